@@ -1,0 +1,188 @@
+"""The symbolic delay plant (1).
+
+    x'(t) = f(x(t), x(t - tau), t, p) + B(t, p) u(t) + w(x(t), t, p)
+    y(t)  = g(x(t), t, p) + v(t, p)
+
+``x``, ``x_delayed`` (x(t - tau)), ``u``, ``t`` and the uncertain parameters ``p`` are CasADi SX
+symbols owned by the plant; the user builds f, B, g, w, v from them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from symilc.errors import SymilcTypeError, SymilcValueError
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """An uncertain plant parameter: its symbol, nominal value and bounds (lower, upper)."""
+
+    name: str
+    symbol: ca.SX
+    nominal: float
+    bounds: tuple[float, float]
+
+
+def as_sx(expr, field: str) -> ca.SX:
+    """``expr`` as a dense SX column or matrix; numbers and nested lists are accepted."""
+    if isinstance(expr, ca.SX):
+        return expr
+    if isinstance(expr, (ca.MX,)):
+        raise SymilcTypeError(field, "is a CasADi MX expression", "build it from the plant's SX symbols")
+    try:
+        return ca.SX(ca.DM(np.atleast_1d(np.asarray(expr, dtype=float)).tolist()))
+    except (TypeError, ValueError, NotImplementedError) as exc:
+        raise SymilcTypeError(
+            field, f"cannot be read as a CasADi expression ({type(expr).__name__})",
+            "pass a casadi.SX expression or numbers") from exc
+
+
+def free_symbols(expr: ca.SX) -> set[str]:
+    """Names of the SX symbols an expression depends on."""
+    return {s.name() for s in ca.symvar(expr)}
+
+
+class Plant:
+    """A nonlinear plant with one uncertain state delay, declared symbolically.
+
+    ``Plant(states=n, inputs=m, outputs=r)``, then ``set_dynamics(f, B, w)`` and
+    ``set_output(g, v)``; optional ``parameter(...)``, ``set_state_bound(...)``, ``set_history(...)``.
+    """
+
+    def __init__(self, states: int, inputs: int, outputs: int, name: str = "plant"):
+        for field, value in (("states", states), ("inputs", inputs), ("outputs", outputs)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise SymilcValueError(field, f"is {value!r}", "give a positive integer dimension")
+        if not isinstance(name, str) or not name:
+            raise SymilcValueError("name", f"is {name!r}", "give the plant a non-empty name")
+        self.n, self.m, self.r = int(states), int(inputs), int(outputs)
+        self.name = name
+        self.x = ca.SX.sym("x", self.n)
+        self.x_delayed = ca.SX.sym("x_tau", self.n)
+        self.u = ca.SX.sym("u", self.m)
+        self.t = ca.SX.sym("t")
+        self.parameters: list[Parameter] = []
+        self.f: ca.SX | None = None
+        self.B: ca.SX | None = None
+        self.w: ca.SX = ca.SX.zeros(self.n, 1)
+        self.g: ca.SX | None = None
+        self.v: ca.SX = ca.SX.zeros(self.r, 1)
+        self.state_bound: np.ndarray | None = None
+        self.history: ca.SX | None = None
+
+    # aliases for the symbols (python-control style short names)
+    @property
+    def xd(self) -> ca.SX:
+        """Alias of ``x_delayed``: the symbol that stands for x(t - tau)."""
+        return self.x_delayed
+
+    @property
+    def p(self) -> ca.SX:
+        """The column of all parameter symbols (empty when there are none)."""
+        return ca.vertcat(*[q.symbol for q in self.parameters]) if self.parameters else ca.SX(0, 1)
+
+    @property
+    def nominal_params(self) -> np.ndarray:
+        return np.array([q.nominal for q in self.parameters], dtype=float)
+
+    @property
+    def param_bounds(self) -> np.ndarray:
+        """(n_p, 2) array of lower and upper parameter bounds."""
+        return np.array([q.bounds for q in self.parameters], dtype=float).reshape(-1, 2)
+
+    def parameter(self, name: str, nominal: float, bounds: tuple[float, float] | None = None) -> ca.SX:
+        """Declare an uncertain parameter; returns its SX symbol for use in f, B, g, w, v."""
+        if not isinstance(name, str) or not name.isidentifier():
+            raise SymilcValueError("parameter name", f"{name!r} is not an identifier", "use a name like 'a' or 'k_1'")
+        if name in {q.name for q in self.parameters} or name in ("x", "x_tau", "u", "t"):
+            raise SymilcValueError("parameter name", f"{name!r} is already used", "give each parameter its own name")
+        nominal = float(nominal)
+        if not np.isfinite(nominal):
+            raise SymilcValueError(f"parameter {name!r} nominal", f"is {nominal}", "give a finite nominal value")
+        lo, hi = (nominal, nominal) if bounds is None else (float(bounds[0]), float(bounds[1]))
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= nominal <= hi):
+            raise SymilcValueError(f"parameter {name!r} bounds", f"({lo}, {hi}) do not hold nominal {nominal}",
+                                   "give finite bounds with lower <= nominal <= upper")
+        symbol = ca.SX.sym(name)
+        self.parameters.append(Parameter(name, symbol, nominal, (lo, hi)))
+        return symbol
+
+    def _check(self, expr, field: str, shape: tuple[int, int], allowed: dict[str, ca.SX]) -> ca.SX:
+        expr = as_sx(expr, field)
+        if expr.shape != shape:
+            if shape[1] == 1 and expr.shape == (1, shape[0]):
+                expr = expr.T
+            else:
+                raise SymilcValueError(field, f"has shape {expr.shape}", f"it must be {shape[0]} x {shape[1]}")
+        allowed_names = set().union(*(free_symbols(s) for s in allowed.values())) | {
+            q.name for q in self.parameters}
+        extra = free_symbols(expr) - allowed_names
+        if extra:
+            raise SymilcValueError(
+                field, f"depends on {sorted(extra)}",
+                f"it may use only {', '.join(allowed)} and the declared parameters")
+        return ca.densify(expr)
+
+    def set_dynamics(self, f, B, w=None) -> None:
+        """x' = f(x, x(t - tau), t) + B(t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional)."""
+        sym = {"plant.x": self.x, "plant.x_delayed": self.x_delayed, "plant.t": self.t}
+        self.f = self._check(f, "f", (self.n, 1), sym)
+        self.B = self._check(B, "B", (self.n, self.m), {"plant.t": self.t})
+        self.w = (ca.SX.zeros(self.n, 1) if w is None
+                  else self._check(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t}))
+
+    def set_output(self, g, v=None) -> None:
+        """y = g(x, t) + v(t); g is r x 1, v r x 1 (optional, may not depend on x)."""
+        self.g = self._check(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t})
+        self.v = (ca.SX.zeros(self.r, 1) if v is None
+                  else self._check(v, "v", (self.r, 1), {"plant.t": self.t}))
+
+    def set_state_bound(self, bound) -> None:
+        """A trial whose |x_i| exceeds bound_i (a scalar or one per state) counts as divergent."""
+        b = np.broadcast_to(np.asarray(bound, dtype=float), (self.n,)).copy() if np.ndim(bound) == 0 \
+            else np.asarray(bound, dtype=float)
+        if b.shape != (self.n,) or not np.all(b > 0):
+            raise SymilcValueError("state bound", f"is {bound!r}",
+                                   f"give one positive number or {self.n} positive numbers")
+        self.state_bound = b
+
+    def set_history(self, history) -> None:
+        """x(t) for t < 0 as an n x 1 expression in plant.t (default: the constant x(0))."""
+        self.history = self._check(history, "history", (self.n, 1), {"plant.t": self.t})
+
+    def require_complete(self) -> None:
+        if self.f is None or self.B is None:
+            raise SymilcValueError("plant", f"{self.name!r} has no dynamics", "call plant.set_dynamics(f=..., B=...)")
+        if self.g is None:
+            raise SymilcValueError("plant", f"{self.name!r} has no output", "call plant.set_output(g=...)")
+
+    # compiled functions, all in the (t, x, ..., p) order
+    def functions(self) -> "PlantFunctions":
+        """The plant's compiled CasADi Functions (built once, cached on the plant)."""
+        self.require_complete()
+        if getattr(self, "_functions", None) is None:
+            self._functions = PlantFunctions(self)
+        return self._functions
+
+
+class PlantFunctions:
+    """CasADi Functions of a complete plant: f, B, w, g, v and the Jacobians the checks need."""
+
+    def __init__(self, plant: Plant):
+        x, xt, t, p = plant.x, plant.x_delayed, plant.t, plant.p
+        gx = ca.jacobian(plant.g, x)
+        self.f = ca.Function("f", [t, x, xt, p], [plant.f], ["t", "x", "x_tau", "p"], ["f"])
+        self.B = ca.Function("B", [t, p], [plant.B], ["t", "p"], ["B"])
+        self.w = ca.Function("w", [t, x, p], [plant.w], ["t", "x", "p"], ["w"])
+        self.g = ca.Function("g", [t, x, p], [plant.g], ["t", "x", "p"], ["g"])
+        self.v = ca.Function("v", [t, p], [plant.v], ["t", "p"], ["v"])
+        self.g_x = ca.Function("g_x", [t, x, p], [gx], ["t", "x", "p"], ["g_x"])
+        self.g_t = ca.Function("g_t", [t, x, p], [ca.jacobian(plant.g, t)], ["t", "x", "p"], ["g_t"])
+        self.f_x = ca.Function("f_x", [t, x, xt, p], [ca.jacobian(plant.f, x)], ["t", "x", "x_tau", "p"], ["f_x"])
+        self.f_xtau = ca.Function("f_xtau", [t, x, xt, p], [ca.jacobian(plant.f, xt)],
+                                  ["t", "x", "x_tau", "p"], ["f_xtau"])
+        self.v_t = ca.Function("v_t", [t, p], [ca.jacobian(plant.v, t)], ["t", "p"], ["v_t"])

@@ -1,0 +1,204 @@
+"""The ILC problem: a plant plus its task (reference, horizon, sampling, delay, first trial)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.plant import Plant, as_sx, free_symbols
+
+
+def _finite_float(value, field: str, fix: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is {value!r}", fix) from exc
+    if not np.isfinite(out):
+        raise SymilcValueError(field, f"is {out}", fix)
+    return out
+
+
+class Problem:
+    """Plant + task: y_d(t) on [0, T], sample time dT, delay bounds tau1 <= tau <= tau2 < T, x_1(0), u_1.
+
+    ``reference`` is y_d(t), an r x 1 expression in ``plant.t``. ``gain`` (optional) is the learning
+    gain L the model proposes, a constant n x r matrix or an expression in t. ``desired_state``
+    (optional) is a known x_d(t), checked against y_d through g. ``u0`` is the first trial's input:
+    None (zero), m numbers, an (N+1, m) array of samples, or an expression in t.
+    """
+
+    def __init__(self, plant: Plant, reference, horizon: float, sample_time: float,
+                 delay_bounds: tuple[float, float], delay: float | None = None, x0=None, u0=None,
+                 gain=None, desired_state=None, name: str | None = None):
+        if not isinstance(plant, Plant):
+            raise SymilcTypeError("plant", f"is a {type(plant).__name__}", "pass a symilc.Plant")
+        plant.require_complete()
+        self.plant = plant
+        self.name = plant.name if name is None else str(name)
+        t = plant.t
+        self.reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
+        self.horizon = _finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
+        if self.horizon <= 0:
+            raise SymilcValueError("horizon", f"is {self.horizon}", "give the trial length T > 0 in seconds")
+        self.sample_time = _finite_float(sample_time, "sample_time", "give the sample period dT > 0")
+        if self.sample_time <= 0 or self.sample_time > self.horizon:
+            raise SymilcValueError("sample_time", f"is {self.sample_time}", "give 0 < dT <= horizon")
+        steps = self.horizon / self.sample_time
+        self.N = int(round(steps))
+        if abs(steps - self.N) > 1e-9 * max(1.0, steps):
+            raise SymilcValueError("sample_time", f"{self.sample_time} does not divide horizon {self.horizon}",
+                                   f"choose dT = T / N, e.g. {self.horizon / max(1, self.N)}")
+        try:
+            tau1, tau2 = (float(b) for b in delay_bounds)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("delay_bounds", f"is {delay_bounds!r}", "give two numbers (tau1, tau2)") from exc
+        if not (np.isfinite(tau1) and np.isfinite(tau2) and 0 <= tau1 <= tau2 < self.horizon):
+            raise SymilcValueError("delay_bounds", f"({tau1}, {tau2}) violate 0 <= tau1 <= tau2 < T = {self.horizon}",
+                                   "give estimated bounds with 0 <= tau1 <= tau2 < horizon")
+        self.delay_bounds = (tau1, tau2)
+        self.delay = 0.5 * (tau1 + tau2) if delay is None else _finite_float(delay, "delay", "give the true tau")
+        self.check_delay(self.delay)
+        self.x0 = np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n)
+        self.u0 = self._first_input(u0)
+        self.gain = None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r))
+        self.desired_state = None
+        if desired_state is not None:
+            self.desired_state = plant._check(desired_state, "desired_state", (plant.n, 1), {"plant.t": t})
+            self._check_desired_state()
+
+    # --- validation helpers -------------------------------------------------------------------
+    def check_delay(self, delay: float, field: str = "delay") -> float:
+        tau1, tau2 = self.delay_bounds
+        delay = _finite_float(delay, field, "give a number")
+        if not tau1 <= delay <= tau2:
+            raise SymilcValueError(field, f"tau = {delay} lies outside the bounds [{tau1}, {tau2}]",
+                                   "give a true delay within delay_bounds, or widen the bounds")
+        return delay
+
+    @staticmethod
+    def _vector(value, field: str, size: int) -> np.ndarray:
+        try:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError(field, f"is {value!r}", f"give {size} numbers") from exc
+        if arr.size != size:
+            raise SymilcValueError(field, f"has {arr.size} entries", f"give exactly {size} numbers")
+        if not np.all(np.isfinite(arr)):
+            raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
+        return arr
+
+    def _first_input(self, u0) -> np.ndarray:
+        m, n_samples = self.plant.m, self.N + 1
+        if u0 is None:
+            return np.zeros((n_samples, m))
+        if isinstance(u0, ca.SX):
+            expr = self.plant._check(u0, "u0", (m, 1), {"plant.t": self.plant.t})
+            fun = ca.Function("u0", [self.plant.t], [expr])
+            return np.asarray(fun.map(n_samples)(self.timepts)).T.reshape(n_samples, m)
+        arr = np.asarray(u0, dtype=float)
+        if arr.size == m:
+            arr = np.tile(arr.reshape(1, m), (n_samples, 1))
+        return self.input_samples(arr, "u0")
+
+    def input_samples(self, u, field: str = "u") -> np.ndarray:
+        """``u`` checked as an (N+1, m) array of finite input samples."""
+        m, n_samples = self.plant.m, self.N + 1
+        arr = np.asarray(u, dtype=float)
+        if arr.ndim == 1 and m == 1:
+            arr = arr.reshape(-1, 1)
+        if arr.shape != (n_samples, m):
+            raise SymilcValueError(field, f"has shape {arr.shape}",
+                                   f"give one row per sample time: shape ({n_samples}, {m})")
+        if not np.all(np.isfinite(arr)):
+            raise SymilcValueError(field, "has non-finite entries", "give finite input samples")
+        return arr
+
+    def _matrix_in_t(self, value, field: str, shape: tuple[int, int]) -> ca.SX:
+        expr = as_sx(value, field)
+        if expr.shape != shape:
+            raise SymilcValueError(field, f"has shape {expr.shape}", f"L must be n x r = {shape[0]} x {shape[1]}")
+        extra = free_symbols(expr) - {self.plant.t.name()}
+        if extra:
+            raise SymilcValueError(field, f"depends on {sorted(extra)}", "L may depend on plant.t only")
+        return ca.densify(expr)
+
+    def _check_desired_state(self) -> None:
+        fn = self.plant.functions()
+        grid = np.linspace(0.0, self.horizon + self.delay_bounds[1], 401)
+        xd = self.desired_state_fn.map(grid.size)(grid)
+        y = np.asarray(fn.g.map(grid.size)(grid, xd, self.plant.nominal_params))
+        yd = np.asarray(self.reference_fn.map(grid.size)(grid))
+        mismatch = float(np.max(np.abs(y - yd)))
+        scale = max(1.0, float(np.max(np.abs(yd))))
+        if not np.isfinite(mismatch) or mismatch > 1e-8 * scale:
+            where = grid[int(np.argmax(np.max(np.abs(y - yd), axis=0)))]
+            raise SymilcValueError("desired_state", f"g(x_d(t), t) misses y_d(t) by {mismatch:.3g} (at t = {where:.4g})",
+                                   "give the x_d whose output is the reference, or leave desired_state out")
+
+    # --- derived quantities ---------------------------------------------------------------------
+    @property
+    def timepts(self) -> np.ndarray:
+        """The sample times t_i = i dT, i = 0..N."""
+        return np.linspace(0.0, self.horizon, self.N + 1)
+
+    @property
+    def reference_fn(self) -> ca.Function:
+        return ca.Function("y_d", [self.plant.t], [self.reference], ["t"], ["y_d"])
+
+    @property
+    def desired_state_fn(self) -> ca.Function | None:
+        if self.desired_state is None:
+            return None
+        return ca.Function("x_d", [self.plant.t], [self.desired_state], ["t"], ["x_d"])
+
+    @property
+    def gain_fn(self) -> ca.Function | None:
+        if self.gain is None:
+            return None
+        return ca.Function("L", [self.plant.t], [self.gain], ["t"], ["L"])
+
+    def reference_samples(self, timepts: np.ndarray | None = None) -> np.ndarray:
+        """y_d at the given times (default the sample times), shape (len, r)."""
+        timepts = self.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+        return np.asarray(self.reference_fn.map(timepts.size)(timepts)).T.reshape(timepts.size, self.plant.r)
+
+    def __repr__(self) -> str:
+        p = self.plant
+        return (f"Problem({self.name!r}: n={p.n}, m={p.m}, r={p.r}, T={self.horizon}, dT={self.sample_time}, "
+                f"tau in [{self.delay_bounds[0]}, {self.delay_bounds[1]}], true tau={self.delay})")
+
+
+def load_problem(path) -> Problem:
+    """Import a model file and return its ``problem()``; clear errors when it cannot."""
+    path = Path(path)
+    if not path.is_file():
+        raise SymilcValueError("model", f"file {str(path)!r} does not exist",
+                               "give the path of a Python file that defines problem(), e.g. models/seed_example.py")
+    module_name = f"symilc_model_{path.stem}_{abs(hash(str(path.resolve())))}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    if spec is None or spec.loader is None:
+        raise SymilcValueError("model", f"{str(path)!r} is not a Python file", "give a .py file that defines problem()")
+    module = importlib.util.module_from_spec(spec)
+    try:
+        sys.modules[module_name] = module
+        spec.loader.exec_module(module)
+    except Exception as exc:  # the user's code may raise anything; report it as a model error
+        sys.modules.pop(module_name, None)
+        if isinstance(exc, (SymilcValueError, SymilcTypeError)):
+            raise
+        raise SymilcValueError("model", f"{str(path)!r} does not import ({type(exc).__name__}: {exc})",
+                               "fix the model file so that `python MODEL` runs") from exc
+    make = getattr(module, "problem", None)
+    if not callable(make):
+        raise SymilcValueError("model", f"{str(path)!r} has no problem() function",
+                               "define `def problem() -> symilc.Problem` in the file")
+    problem = make()
+    if not isinstance(problem, Problem):
+        raise SymilcTypeError("model", f"problem() in {str(path)!r} returned a {type(problem).__name__}",
+                              "return a symilc.Problem")
+    return problem

@@ -1,0 +1,143 @@
+"""Validation of Plant and Problem: each bad input is an error naming the field and the fix."""
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import symilc
+from symilc.errors import SymilcTypeError, SymilcValueError
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def scalar_plant():
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="scalar")
+    plant.set_dynamics(f=-plant.x + 0.1 * plant.x_delayed, B=1.0)
+    plant.set_output(g=plant.x)
+    return plant
+
+
+def make(**overrides):
+    plant = overrides.pop("plant", None) or scalar_plant()
+    kwargs = dict(reference=ca.sin(plant.t), horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.2), delay=0.1)
+    kwargs.update(overrides)
+    return symilc.Problem(plant, **kwargs)
+
+
+@pytest.mark.parametrize("name", ["seed_example", "stable_variant", "wellposed_example", "linear_delay"])
+def test_shipped_models_load(name):
+    problem = symilc.load_problem(MODELS / f"{name}.py")
+    assert isinstance(problem, symilc.Problem)
+    assert problem.timepts[-1] == pytest.approx(problem.horizon)
+
+
+def test_seed_example_as_printed():
+    problem = symilc.load_problem(MODELS / "seed_example.py")
+    assert problem.delay_bounds == (0.02, 0.05) and problem.delay == 0.035
+    assert problem.N == 200 and np.array_equal(problem.x0, [1.0, 0.0])
+    L2 = np.array(problem.gain_fn(2.0))
+    np.testing.assert_allclose(L2, np.diag([0.01, 0.02]) @ np.array([[5.0, 4.0], [-1.0, 1.0]]))
+
+
+@pytest.mark.parametrize("field, kwargs", [
+    ("f", dict(f=ca.vertcat(1, 2), B=1.0)),
+    ("B", dict(f=ca.SX(0), B=ca.DM([[1.0, 2.0]]))),
+])
+def test_dynamics_shapes(field, kwargs):
+    plant = symilc.Plant(1, 1, 1)
+    with pytest.raises(SymilcValueError, match=f"^{field}: .*shape"):
+        plant.set_dynamics(**kwargs)
+
+
+def test_output_and_disturbance_shapes():
+    plant = symilc.Plant(2, 1, 1)
+    with pytest.raises(SymilcValueError, match="^g: "):
+        plant.set_output(g=plant.x)
+    with pytest.raises(SymilcValueError, match="^w: "):
+        plant.set_dynamics(f=plant.x, B=ca.DM([1.0, 0.0]), w=ca.SX.zeros(3, 1))
+    with pytest.raises(SymilcValueError, match="^v: "):
+        plant.set_output(g=plant.x[0], v=ca.vertcat(plant.t, plant.t))
+
+
+def test_free_symbols_rejected():
+    plant = symilc.Plant(1, 1, 1)
+    stranger = ca.SX.sym("k")
+    with pytest.raises(SymilcValueError, match=r"^f: depends on \['k'\].*declared parameters"):
+        plant.set_dynamics(f=stranger * plant.x, B=1.0)
+    with pytest.raises(SymilcValueError, match="^B: depends on"):
+        plant.set_dynamics(f=plant.x, B=plant.x)
+
+
+def test_v_may_not_depend_on_x():
+    plant = symilc.Plant(1, 1, 1)
+    with pytest.raises(SymilcValueError, match=r"^v: depends on \['x'\]"):
+        plant.set_output(g=plant.x, v=plant.x)
+
+
+def test_parameters_usable_and_checked():
+    plant = symilc.Plant(1, 1, 1)
+    a = plant.parameter("a", nominal=2.0, bounds=(1.5, 2.5))
+    plant.set_dynamics(f=-a * plant.x, B=1.0)
+    plant.set_output(g=plant.x)
+    assert plant.nominal_params.tolist() == [2.0]
+    with pytest.raises(SymilcValueError, match="bounds"):
+        plant.parameter("b", nominal=3.0, bounds=(0.0, 1.0))
+    with pytest.raises(SymilcValueError, match="already used"):
+        plant.parameter("a", nominal=2.0)
+
+
+def test_incomplete_plant():
+    plant = symilc.Plant(1, 1, 1)
+    with pytest.raises(SymilcValueError, match="set_dynamics"):
+        symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1))
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(delay_bounds=(0.3, 0.2)), "delay_bounds"),
+    (dict(delay_bounds=(-0.1, 0.2)), "delay_bounds"),
+    (dict(delay_bounds=(0.0, 1.0)), "delay_bounds"),
+    (dict(delay=0.3), "delay"),
+    (dict(sample_time=0.3), "sample_time"),
+    (dict(sample_time=-0.1), "sample_time"),
+    (dict(horizon=0.0), "horizon"),
+    (dict(x0=[1.0, 2.0]), "x0"),
+    (dict(x0=[np.nan]), "x0"),
+    (dict(u0=np.zeros((3, 1))), "u0"),
+    (dict(gain=np.ones((2, 2))), "gain"),
+])
+def test_task_validation(kwargs, field):
+    with pytest.raises(SymilcValueError, match=f"^{field}: .*; "):
+        make(**kwargs)
+
+
+def test_reference_must_be_in_t():
+    plant = scalar_plant()
+    with pytest.raises(SymilcValueError, match="^reference: depends on"):
+        make(plant=plant, reference=plant.x)
+
+
+def test_desired_state_checked_against_reference():
+    plant = scalar_plant()
+    make(plant=plant, desired_state=ca.sin(plant.t))
+    with pytest.raises(SymilcValueError, match="^desired_state: g\\(x_d"):
+        make(plant=plant, desired_state=ca.cos(plant.t))
+
+
+def test_wrong_type_plant():
+    with pytest.raises(SymilcTypeError, match="^plant: "):
+        symilc.Problem("not a plant", reference=0, horizon=1, sample_time=0.1, delay_bounds=(0, 0.1))
+
+
+def test_load_problem_errors(tmp_path):
+    with pytest.raises(SymilcValueError, match="does not exist"):
+        symilc.load_problem(tmp_path / "missing.py")
+    broken = tmp_path / "broken.py"
+    broken.write_text("import nonexistent_module_xyz\n")
+    with pytest.raises(SymilcValueError, match="does not import"):
+        symilc.load_problem(broken)
+    empty = tmp_path / "empty.py"
+    empty.write_text("x = 1\n")
+    with pytest.raises(SymilcValueError, match="no problem\\(\\) function"):
+        symilc.load_problem(empty)
