@@ -161,7 +161,7 @@ class Plant:
             raise SymilcValueError("plant", f"{self.name!r} has no output", "call plant.set_output(g=...)")
 
     # compiled functions, all in the (t, x, ..., p) order
-    def functions(self) -> "PlantFunctions":
+    def functions(self) -> PlantFunctions:
         """The plant's compiled CasADi Functions (built once, cached on the plant)."""
         self.require_complete()
         if getattr(self, "_functions", None) is None:

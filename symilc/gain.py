@@ -1,0 +1,174 @@
+"""The learning gain L(t), an n x r matrix function of time on [0, T].
+
+Structures: ``constant``; ``pwc`` (piecewise constant on K equal segments of [0, T]); ``poly``
+(L(t) = sum_k C_k P_k(2t/T - 1), Legendre polynomials P_k of degree <= D); ``samples`` (values at
+given times, linear in between, held outside); ``expression`` (a CasADi expression in t, such as a
+model's proposed gain). Every structure evaluates vectorized and saves to / loads from JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from numpy.polynomial import legendre
+
+from symilc.errors import SymilcTypeError, SymilcValueError
+
+STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
+
+
+class Gain:
+    """L(t) for t in [0, horizon]: ``coefficients`` has shape (K, n, r) (K = 1, segments, degree+1, samples)."""
+
+    def __init__(self, structure: str, coefficients, horizon: float, timepts=None, expression: str | None = None,
+                 info: dict | None = None):
+        if structure not in STRUCTURES:
+            raise SymilcValueError("structure", f"{structure!r} is unknown", f"use one of {', '.join(STRUCTURES)}")
+        coeffs = np.asarray(coefficients, dtype=float)
+        if coeffs.ndim == 2:
+            coeffs = coeffs[None]
+        if coeffs.ndim != 3 or not np.all(np.isfinite(coeffs)):
+            raise SymilcValueError("gain coefficients", f"have shape {coeffs.shape} or non-finite entries",
+                                   "give finite numbers of shape (K, n, r)")
+        if structure == "constant" and coeffs.shape[0] != 1:
+            raise SymilcValueError("gain coefficients", f"a constant gain has {coeffs.shape[0]} matrices",
+                                   "give one n x r matrix")
+        self.structure = structure
+        self.coefficients = coeffs
+        self.horizon = float(horizon)
+        self.timepts = None if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+        if structure == "samples" and (self.timepts is None or self.timepts.size != coeffs.shape[0]):
+            raise SymilcValueError("gain timepts", "do not match the samples", "give one time per sampled matrix")
+        self.expression = expression
+        self.info = dict(info or {})
+        self._expr_fn = None
+        if structure == "expression":
+            if expression is None:
+                raise SymilcValueError("gain expression", "is missing", "give the serialized CasADi function")
+            self._expr_fn = ca.Function.deserialize(expression)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.coefficients.shape[1], self.coefficients.shape[2]
+
+    @property
+    def is_constant(self) -> bool:
+        return self.structure == "constant"
+
+    # --- construction -----------------------------------------------------------------------------
+    @classmethod
+    def constant(cls, L, horizon: float) -> Gain:
+        return cls("constant", np.atleast_2d(np.asarray(L, dtype=float))[None], horizon)
+
+    @classmethod
+    def from_expression(cls, expr: ca.SX, t: ca.SX, horizon: float) -> Gain:
+        """A gain given as a CasADi expression in the plant's t (constant when it does not depend on t)."""
+        if not ca.depends_on(expr, t):
+            return cls.constant(np.array(ca.evalf(expr)), horizon)
+        fn = ca.Function("L", [t], [expr])
+        return cls("expression", np.array(fn(0.0))[None], horizon, expression=fn.serialize())
+
+    # --- evaluation -------------------------------------------------------------------------------
+    def evaluate(self, timepts) -> np.ndarray:
+        """L at the given times, shape (len(timepts), n, r)."""
+        t = np.asarray(timepts, dtype=float).reshape(-1)
+        c = self.coefficients
+        if self.structure == "constant":
+            return np.broadcast_to(c[0], (t.size,) + c.shape[1:]).copy()
+        if self.structure == "pwc":
+            seg = np.clip((t / self.horizon * c.shape[0]).astype(int), 0, c.shape[0] - 1)
+            return c[seg]
+        if self.structure == "poly":
+            basis = legendre.legvander(np.clip(2.0 * t / self.horizon - 1.0, -1.0, 1.0), c.shape[0] - 1)
+            return np.einsum("tk,kij->tij", basis, c)
+        if self.structure == "samples":
+            flat = c.reshape(c.shape[0], -1)
+            out = np.stack([np.interp(t, self.timepts, flat[:, j]) for j in range(flat.shape[1])], axis=1)
+            return out.reshape((t.size,) + c.shape[1:])
+        values = np.asarray(self._expr_fn.map(t.size)(t))  # n x (r * len)
+        n, r = self.shape
+        return values.reshape(n, t.size, r).transpose(1, 0, 2)
+
+    def __call__(self, t: float) -> np.ndarray:
+        return self.evaluate([t])[0]
+
+    def norm_sup(self, timepts, ord=2) -> float:
+        """sup over the given times of ||L(t)||."""
+        return float(max(np.linalg.norm(L, ord) for L in self.evaluate(timepts)))
+
+    # --- persistence ------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"structure": self.structure, "horizon": self.horizon, "shape": list(self.shape),
+                "coefficients": self.coefficients.tolist(),
+                "timepts": None if self.timepts is None else self.timepts.tolist(),
+                "expression": self.expression, "info": self.info}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Gain:
+        try:
+            return cls(data["structure"], data["coefficients"], data["horizon"], data.get("timepts"),
+                       data.get("expression"), data.get("info"))
+        except KeyError as exc:
+            raise SymilcValueError("gain file", f"lacks the key {exc.args[0]!r}",
+                                   "write gain files with Gain.save or `symilc synthesize -o`") from exc
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=1))
+        return path
+
+    @classmethod
+    def load(cls, path) -> Gain:
+        path = Path(path)
+        if not path.is_file():
+            raise SymilcValueError("gain file", f"{str(path)!r} does not exist", "give a JSON file written by Gain.save")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise SymilcValueError("gain file", f"{str(path)!r} is not JSON ({exc.msg})",
+                                   "give a JSON file written by Gain.save") from exc
+        return cls.from_dict(data)
+
+    def __repr__(self) -> str:
+        n, r = self.shape
+        return f"Gain({self.structure}, {n}x{r}, K={self.coefficients.shape[0]}, T={self.horizon})"
+
+
+def as_gain(value, problem, field: str = "gain") -> Gain:
+    """Any accepted gain form as a ``Gain`` checked against the problem's n x r.
+
+    Accepts a Gain, a constant array, a CasADi SX expression in ``problem.plant.t``, a path to a
+    gain JSON file, or None (the model's proposed gain).
+    """
+    n, r = problem.plant.n, problem.plant.r
+    if value is None:
+        if problem.gain is None:
+            raise SymilcValueError(field, f"none given and model {problem.name!r} proposes none",
+                                   "pass a gain (e.g. from symilc.synthesize) or --gain FILE")
+        value = problem.gain
+    if isinstance(value, (str, Path)):
+        value = Gain.load(value)
+    if isinstance(value, ca.SX):
+        gain = Gain.from_expression(value, problem.plant.t, problem.horizon)
+    elif isinstance(value, Gain):
+        gain = value
+    elif callable(value):
+        gain = Gain("samples", np.stack([np.asarray(value(t), dtype=float).reshape(n, r) for t in problem.timepts]),
+                    problem.horizon, timepts=problem.timepts)
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError(field, f"is a {type(value).__name__}",
+                                  "give an n x r array, a Gain, a CasADi expression in t or a file") from exc
+        if arr.ndim == 1 and arr.size == n * r:
+            arr = arr.reshape(n, r)
+        gain = Gain.constant(arr, problem.horizon) if arr.ndim == 2 else Gain(
+            "samples", arr, problem.horizon, timepts=problem.timepts)
+    if gain.shape != (n, r):
+        raise SymilcValueError(field, f"L is {gain.shape[0]} x {gain.shape[1]}",
+                               f"L must be n x r = {n} x {r} for model {problem.name!r}")
+    return gain
