@@ -1,0 +1,319 @@
+"""CasADi SX expressions as typst math.
+
+``to_typst(expr, symbols)`` walks the SX graph (``op()``, ``dep(i)``, ``is_symbolic()``,
+``is_constant()``) into a small tree, tidies it for reading — exactly, never approximately:
+constants in front, ``a + (-b)`` as ``a - b``, ``x sq(x)`` as ``x^3``, ``c*pi`` as ``c pi`` — and
+prints it with the fewest parentheses that keep the meaning: sums < unary minus < products <
+fractions < powers < atoms. Matrices become ``mat(delim: "[", a, b; c, d)``.
+
+``plant_symbols(plant)`` names the plant's symbols as the paper does: x[i] -> x_(i+1),
+x_delayed[i] -> x_(i+1)(t - tau), u[i] -> u_(i+1), t -> t, parameters by their names.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import casadi as ca
+
+from symilc.errors import SymilcValueError
+
+# precedence: the tighter an operator binds, the higher
+REL, SUM, NEG, PROD, FRAC, POW, ATOM = 0, 1, 2, 3, 4, 5, 6
+
+GREEK = frozenset(
+    "alpha beta gamma delta epsilon zeta eta theta iota kappa lambda mu nu xi omicron pi rho sigma tau upsilon "
+    "phi chi psi omega".split())
+GREEK = GREEK | {g.capitalize() for g in GREEK}
+
+_FUNCTIONS = {
+    ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan", ca.OP_ASIN: "arcsin", ca.OP_ACOS: "arccos",
+    ca.OP_ATAN: "arctan", ca.OP_SINH: "sinh", ca.OP_COSH: "cosh", ca.OP_TANH: "tanh", ca.OP_ASINH: "op(\"arsinh\")",
+    ca.OP_ACOSH: "op(\"arcosh\")", ca.OP_ATANH: "op(\"artanh\")", ca.OP_EXP: "exp", ca.OP_LOG: "ln",
+    ca.OP_SQRT: "sqrt", ca.OP_FABS: "abs", ca.OP_FLOOR: "floor", ca.OP_CEIL: "ceil", ca.OP_SIGN: "op(\"sign\")",
+    ca.OP_ERF: "op(\"erf\")", ca.OP_ERFINV: "op(\"erf\")^(-1)",
+}
+_BINARY_FUNCTIONS = {
+    ca.OP_FMIN: "min", ca.OP_FMAX: "max", ca.OP_ATAN2: "op(\"atan2\")", ca.OP_HYPOT: "op(\"hypot\")",
+    ca.OP_COPYSIGN: "op(\"copysign\")", ca.OP_REMAINDER: "op(\"rem\")",
+}
+_RELATIONS = {ca.OP_LT: "<", ca.OP_LE: "<=", ca.OP_EQ: "=", ca.OP_NE: "!=", ca.OP_AND: "and", ca.OP_OR: "or"}
+_POWER_PREFIX = ("sin", "cos", "tan", "sinh", "cosh", "tanh")   # sin(x)^2 is written sin^2(x)
+
+
+# --- the tree ---------------------------------------------------------------------------------------
+# ("num", value) ("sym", typst) ("add", a, b) ("sub", a, b) ("mul", a, b) ("div", a, b) ("neg", a)
+# ("pow", a, b) ("fn", name, args...) ("rel", op, a, b) ("not", a) ("ifz", cond, a) ("mod", a, b)
+
+def _num(value: float) -> tuple:
+    return ("num", float(value) + 0.0)   # + 0.0 turns -0.0 into 0.0
+
+
+def _is_num(node, value=None) -> bool:
+    return node[0] == "num" and (value is None or node[1] == value)
+
+
+def _is_int(node) -> bool:
+    return node[0] == "num" and float(node[1]).is_integer()
+
+
+def _neg(a: tuple) -> tuple:
+    if a[0] == "num":
+        return _num(-a[1])
+    if a[0] == "neg":
+        return a[1]
+    return ("neg", a)
+
+
+def _add(a: tuple, b: tuple) -> tuple:
+    if _is_num(b, 0.0):
+        return a
+    if _is_num(a, 0.0):
+        return b
+    if b[0] == "neg" or (b[0] == "num" and b[1] < 0):
+        return ("sub", a, _neg(b))
+    return ("add", a, b)
+
+
+def _sub(a: tuple, b: tuple) -> tuple:
+    if _is_num(b, 0.0):
+        return a
+    if _is_num(a, 0.0):
+        return _neg(b)
+    if b[0] == "neg" or (b[0] == "num" and b[1] < 0):
+        return ("add", a, _neg(b))
+    return ("sub", a, b)
+
+
+def _base_exp(node: tuple) -> tuple[tuple, tuple]:
+    return (node[1], node[2]) if node[0] == "pow" else (node, _num(1.0))
+
+
+def _mul(a: tuple, b: tuple) -> tuple:
+    if b[0] == "num" and a[0] != "num":
+        a, b = b, a                       # constants in front
+    if a[0] == "neg":
+        return _neg(_mul(a[1], b))
+    if b[0] == "neg":
+        return _neg(_mul(a, b[1]))
+    if a[0] == "num":
+        if a[1] == 1.0:
+            return b
+        if a[1] == -1.0:
+            return _neg(b)
+        if a[1] < 0:
+            return _neg(_mul(_num(-a[1]), b))
+    (ba, ea), (bb, eb) = _base_exp(a), _base_exp(b)
+    if ba == bb and ba[0] != "num" and _is_int(ea) and _is_int(eb):
+        return _pow(ba, _num(ea[1] + eb[1]))     # x * x^2 = x^3 (CasADi writes x^3 as x*sq(x))
+    if b[0] == "mul" and b[1][0] == "num" and a[0] != "num":
+        return _mul(b[1], _mul(a, b[2]))         # x (2 y) = 2 x y
+    return ("mul", a, b)
+
+
+def _div(a: tuple, b: tuple) -> tuple:
+    if _is_num(b, 1.0):
+        return a
+    if a[0] == "neg":
+        return _neg(_div(a[1], b))
+    if b[0] == "neg":
+        return _neg(_div(a, b[1]))
+    if a[0] == "num" and a[1] < 0:
+        return _neg(_div(_num(-a[1]), b))
+    return ("div", a, b)
+
+
+def _pow(a: tuple, b: tuple) -> tuple:
+    if _is_num(b, 1.0):
+        return a
+    if _is_num(b, 0.5):
+        return ("fn", "sqrt", a)
+    if a[0] == "pow" and _is_int(a[2]) and _is_int(b):
+        return _pow(a[1], _num(a[2][1] * b[1]))    # sq(sq(x)) = x^4
+    return ("pow", a, b)
+
+
+def _tree(e: ca.SX, symbols: dict[str, str]) -> tuple:
+    if e.is_constant():
+        return _num(float(e))
+    if e.is_symbolic():
+        name = e.name()
+        return ("sym", symbols[name] if name in symbols else symbol_name(name))
+    op = e.op()
+    d = [_tree(e.dep(i), symbols) for i in range(e.n_dep())]
+    if op == ca.OP_ADD:
+        return _add(d[0], d[1])
+    if op == ca.OP_SUB:
+        return _sub(d[0], d[1])
+    if op == ca.OP_MUL:
+        return _mul(d[0], d[1])
+    if op == ca.OP_TWICE:
+        return _mul(_num(2.0), d[0])
+    if op == ca.OP_DIV:
+        return _div(d[0], d[1])
+    if op == ca.OP_INV:
+        return _div(_num(1.0), d[0])
+    if op == ca.OP_NEG:
+        return _neg(d[0])
+    if op == ca.OP_SQ:
+        return _pow(d[0], _num(2.0))
+    if op in (ca.OP_POW, ca.OP_CONSTPOW):
+        return _pow(d[0], d[1])
+    if op in _FUNCTIONS:
+        return ("fn", _FUNCTIONS[op], d[0])
+    if op in _BINARY_FUNCTIONS:
+        return ("fn", _BINARY_FUNCTIONS[op], d[0], d[1])
+    if op == ca.OP_LOG1P:
+        return ("fn", "ln", _add(_num(1.0), d[0]))
+    if op == ca.OP_EXPM1:
+        return _sub(("fn", "exp", d[0]), _num(1.0))
+    if op in _RELATIONS:
+        return ("rel", _RELATIONS[op], d[0], d[1])
+    if op == ca.OP_NOT:
+        return ("not", d[0])
+    if op == ca.OP_IF_ELSE_ZERO:
+        return ("ifz", d[0], d[1])
+    if op == ca.OP_FMOD:
+        return ("mod", d[0], d[1])
+    raise SymilcValueError("expression", f"uses CasADi operation {op} ({e}), which has no typst form",
+                           "write it with arithmetic, powers and the elementary functions")
+
+
+# --- printing ---------------------------------------------------------------------------------------
+def format_number(value: float, digits: int = 12) -> str:
+    """A number as typst math: integers without ``.0``, ``digits`` significant digits at most, trailing
+    zeros dropped (0.1 not 0.1000000001), large and small ones as ``m times 10^(e)``, and a non-round
+    multiple c pi of pi (for instance 0.1*pi = 0.314159...) as ``c pi``."""
+    if not math.isfinite(value):
+        return "oo" if value > 0 else ("-oo" if value < 0 else "\"NaN\"")
+    if value != 0 and not _round(value, 6) and _round(value / math.pi, 4):
+        coeff = _plain(value / math.pi, 4)
+        return "pi" if coeff == "1" else ("-pi" if coeff == "-1" else f"{coeff} pi")
+    return _plain(value, digits)
+
+
+def _round(value: float, digits: int) -> bool:
+    """``value`` has at most ``digits`` significant digits (to 1e-12 relative)."""
+    return math.isclose(float(f"{value:.{digits}g}"), value, rel_tol=1e-12, abs_tol=0.0)
+
+
+def _plain(value: float, digits: int) -> str:
+    text = f"{value:.{digits}g}"
+    if "e" in text:
+        mantissa, exponent = text.split("e")
+        exponent = str(int(exponent))
+        if float(mantissa) == 1.0 or float(mantissa) == -1.0:
+            return f"{'-' if mantissa.startswith('-') else ''}10^({exponent})"
+        return f"{mantissa} times 10^({exponent})"
+    if "." in text:
+        text = text.rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def _prec(node: tuple, digits: int) -> int:
+    kind = node[0]
+    if kind == "num":
+        text = format_number(node[1], digits)
+        return NEG if text.startswith("-") else (PROD if (" " in text or "^" in text) else ATOM)
+    return {"sym": ATOM, "add": SUM, "sub": SUM, "neg": NEG, "mul": PROD, "div": FRAC, "pow": POW,
+            "fn": ATOM, "rel": REL, "not": NEG, "ifz": ATOM, "mod": PROD}[kind]
+
+
+def _wrap(node: tuple, level: int, digits: int, in_exp: bool) -> str:
+    text = _print(node, digits, in_exp)
+    return f"({text})" if _prec(node, digits) < level else text
+
+
+def _print(node: tuple, digits: int, in_exp: bool = False) -> str:
+    kind = node[0]
+    if kind == "num":
+        return format_number(node[1], digits)
+    if kind == "sym":
+        return node[1]
+    if kind == "add":
+        return f"{_wrap(node[1], SUM, digits, in_exp)} + {_wrap(node[2], SUM, digits, in_exp)}"
+    if kind == "sub":
+        return f"{_wrap(node[1], SUM, digits, in_exp)} - {_wrap(node[2], NEG, digits, in_exp)}"
+    if kind == "neg":
+        return f"-{_wrap(node[1], PROD, digits, in_exp)}"
+    if kind == "mul":
+        left, right = _wrap(node[1], PROD, digits, in_exp), _wrap(node[2], PROD, digits, in_exp)
+        mixed = left[-1:].isdigit() and right.startswith("frac(") and right[5:6].isdigit()   # 2 frac(1, x) reads 2 1/x
+        joint = " dot " if right[:1].isdigit() or mixed else " "
+        return left + joint + right
+    if kind == "div":
+        if in_exp:
+            return f"{_wrap(node[1], POW, digits, in_exp)}/{_wrap(node[2], POW, digits, in_exp)}"
+        return f"frac({_print(node[1], digits)}, {_print(node[2], digits)})"
+    if kind == "pow":
+        base, exponent = node[1], node[2]
+        exp_text = _print(exponent, digits, True)
+        exp_text = exp_text if re.fullmatch(r"[0-9]|[A-Za-z]", exp_text) else f"({exp_text})"
+        if base[0] == "fn" and base[1] in _POWER_PREFIX and exponent[0] == "num" and exponent[1] > 0:
+            return f"{base[1]}^{exp_text}({_print(base[2], digits, in_exp)})"
+        return f"{_wrap(base, POW + 1 if base[0] != 'fn' else ATOM, digits, in_exp)}^{exp_text}"
+    if kind == "fn":
+        args = ", ".join(_print(a, digits, in_exp) for a in node[2:])
+        return f"{node[1]}({args})"
+    if kind == "rel":
+        return f"{_wrap(node[2], SUM, digits, in_exp)} {node[1]} {_wrap(node[3], SUM, digits, in_exp)}"
+    if kind == "not":
+        return f"not {_wrap(node[1], ATOM, digits, in_exp)}"
+    if kind == "ifz":
+        return f"cases({_print(node[2], digits)} & \"if\" {_print(node[1], digits)}, 0 & \"otherwise\")"
+    if kind == "mod":
+        return f"{_wrap(node[1], POW, digits, in_exp)} mod {_wrap(node[2], POW, digits, in_exp)}"
+    raise AssertionError(kind)
+
+
+# --- public -----------------------------------------------------------------------------------------
+def symbol_name(name: str) -> str:
+    """A CasADi symbol name as typst math: ``a`` -> a, ``alpha`` -> alpha, ``k_1``/``k1`` -> k_1,
+    ``k_gx`` -> k_"gx", ``gain`` -> "gain" (upright: typst reads bare multi-letter words as names)."""
+    match = re.fullmatch(r"([A-Za-z]+?)_?([0-9]+)", name)
+    if match:
+        base, sub = match.groups()
+    elif "_" in name.strip("_"):
+        base, sub = name.strip("_").split("_", 1)
+    else:
+        base, sub = name, ""
+    out = _word(base)
+    if sub:
+        sub_text = sub if sub.isdigit() else _word(sub)
+        out += f"_{sub_text}" if len(sub_text) == 1 or sub_text in GREEK else f"_({sub_text})"
+    return out
+
+
+def _word(word: str) -> str:
+    if (len(word) == 1 and word.isalpha()) or word in GREEK:
+        return word
+    return '"' + word.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def plant_symbols(plant) -> dict[str, str]:
+    """Typst names of a plant's symbols, keyed by CasADi name (see the module docstring)."""
+    def index(i: int, size: int) -> str:
+        return "" if size == 1 else (f"_{i + 1}" if i < 9 else f"_({i + 1})")
+
+    out = {plant.t.name(): "t"}
+    for i in range(plant.n):
+        out[plant.x[i].name()] = f"x{index(i, plant.n)}"
+        out[plant.x_delayed[i].name()] = f"x{index(i, plant.n)}(t - tau)"
+    for i in range(plant.m):
+        out[plant.u[i].name()] = f"u{index(i, plant.m)}"
+    for q in plant.parameters:
+        out[q.symbol.name()] = symbol_name(q.name)
+    return out
+
+
+def to_typst(expr, symbols: dict[str, str] | None = None, digits: int = 12) -> str:
+    """``expr`` (SX, DM, number or array) as typst math (without the ``$``): a scalar as is, anything
+    larger as ``mat(delim: "[", ...)`` with ``,`` between entries and ``;`` between rows."""
+    sx = expr if isinstance(expr, ca.SX) else ca.SX(ca.DM(expr))
+    sx = ca.densify(sx)
+    symbols = symbols or {}
+    cells = [[_print(_tree(sx[i, j], symbols), digits) for j in range(sx.shape[1])] for i in range(sx.shape[0])]
+    if sx.shape == (1, 1):
+        return cells[0][0]
+    return 'mat(delim: "[", ' + "; ".join(", ".join(row) for row in cells) + ")"
