@@ -1,0 +1,548 @@
+"""The PDF report: plant and task, verdict, gain, figures, and what failed, typeset with typst.
+
+``write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None)`` reads only
+what it is given; a section whose result is missing says that the analysis was not run. What it
+reads (duck-typed, nothing else):
+
+- verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
+  where`` (attributes or mapping keys).
+- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
+  ``.active_times``.
+- learning: one ILCResult or a sequence of them (a delay sweep, with and without disturbances), each
+  with ``.error_sup`` (one per iteration), ``.success``, ``.message``, ``.timepts`` (N+1,), ``.y``
+  (iterations, N+1, r), ``.u`` (iterations, N+1, m), and, to label it, ``.delay`` and
+  ``.disturbances`` when present. The first run is the one whose y_k and u_k are drawn.
+
+The typst template (package data ``templates/report.typ``) gets its text from ``data.json``; the
+numbers behind the report go into ``results.json``, attached to the PDF. Fonts are typst's embedded
+ones only, figures are SVG, typst warnings are errors, and the same inputs give the same bytes. The
+file appears atomically: built in memory, written to a temporary file in the target folder, then
+``os.replace``d; a failed build leaves the previous file as it was.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from symilc.errors import SymilcValueError
+from symilc.gain import Gain, as_gain
+from symilc.mathfmt import format_number, plant_symbols, to_typst
+
+FORMAT_VERSION = 1
+MODEL_GAIN = "the model's proposed gain"
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+# --- small formatting helpers -----------------------------------------------------------------------
+def format_value(value, digits: int = 4) -> str:
+    """A number as table text: 4 significant digits, 1.42×10³ outside [1e-3, 1e5); strings as they are."""
+    if value is None:
+        return "–"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if math.isnan(v):
+        return "NaN"
+    if math.isinf(v):
+        return "∞" if v > 0 else "−∞"
+    if v == 0 or 1e-3 <= abs(v) < 1e5:
+        text = f"{v:.{digits}g}"
+        if "e" not in text:
+            return text.replace("-", "−")
+    mantissa, exponent = f"{v:.{digits - 1}e}".split("e")
+    mantissa = mantissa.rstrip("0").rstrip(".")
+    return f"{mantissa.replace('-', '−')}×10{str(int(exponent)).translate(_SUPERSCRIPT)}"
+
+
+def _field(row, name: str):
+    return row.get(name) if isinstance(row, dict) else getattr(row, name, None)
+
+
+def _jsonable(value):
+    """numpy and non-finite numbers as plain JSON (inf, -inf, nan as strings)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def _row_math(values) -> str:
+    """A vector as a transposed row, ``mat(delim: "[", 1, 0)^T``, to keep table rows low."""
+    entries = [format_number(v, 6) for v in np.asarray(values, dtype=float).reshape(-1)]
+    return entries[0] if len(entries) == 1 else 'mat(delim: "[", ' + ", ".join(entries) + ")^T"
+
+
+class _Progress:
+    """One rewritten line on stderr, only when stderr is a terminal (or when forced)."""
+
+    def __init__(self, enabled: bool | None, total: int):
+        self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
+        self.total, self.count = total, 0
+
+    def step(self, what: str) -> None:
+        self.count += 1
+        if self.enabled:
+            sys.stderr.write(f"\rsymilc report [{self.count}/{self.total}] {what}\x1b[K")
+            sys.stderr.flush()
+
+    def done(self, path: Path) -> None:
+        if self.enabled:
+            sys.stderr.write(f"\rsymilc report: wrote {path}\x1b[K\n")
+            sys.stderr.flush()
+
+
+# --- figures ----------------------------------------------------------------------------------------
+def _svg(fig) -> bytes:
+    """A matplotlib figure as deterministic SVG (text as paths, fixed hash salt, no date)."""
+    import matplotlib
+
+    buf = io.BytesIO()
+    with matplotlib.rc_context({"svg.hashsalt": "symilc", "svg.fonttype": "path"}):
+        fig.savefig(buf, format="svg", metadata={"Date": None}, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _figure(width: float = 6.2, height: float = 2.6, ncols: int = 1):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    axes = fig.subplots(1, ncols, squeeze=False)[0]
+    for ax in axes:
+        ax.grid(True, lw=0.4, alpha=0.5)
+    return fig, axes
+
+
+def _gain_figure(gain: Gain, timepts: np.ndarray) -> bytes:
+    values = gain.evaluate(timepts)
+    fig, (ax,) = _figure()
+    n, r = gain.shape
+    for i in range(n):
+        for j in range(r):
+            ax.plot(timepts, values[:, i, j], lw=1.2, label=f"$L_{{{i + 1}{j + 1}}}(t)$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("entries of L(t)")
+    ax.legend(fontsize=7, ncols=min(4, n * r))
+    return _svg(fig)
+
+
+def _run_label(run, index: int, markup: bool = False) -> str:
+    """``τ = 0.02, with w, v`` (or typst markup with math when ``markup``), else ``run i``."""
+    parts = []
+    delay = getattr(run, "delay", None)
+    if delay is not None:
+        parts.append(f"$tau = {format_number(float(delay), 6)}$" if markup else f"τ = {format_value(delay)}")
+    dist = getattr(run, "disturbances", None)
+    if dist is not None:
+        parts.append(("with" if dist else "without") + (" $w, v$" if markup else " w, v"))
+    return ", ".join(parts) if parts else f"run {index + 1}"
+
+
+def _error_figure(runs: list) -> bytes:
+    groups = {}
+    for i, run in enumerate(runs):
+        groups.setdefault(getattr(run, "disturbances", None), []).append((i, run))
+    keys = sorted(groups, key=lambda k: (k is None, not k))
+    fig, axes = _figure(height=2.8, ncols=len(keys))
+    for ax, key in zip(axes, keys, strict=True):
+        for i, run in groups[key]:
+            err = np.asarray(run.error_sup, dtype=float)
+            ax.semilogy(np.arange(1, err.size + 1), np.where(err > 0, err, np.nan), lw=1.1,
+                        label=_run_label(run, i).split(", with")[0])
+        ax.set_xlabel("iteration k")
+        ax.set_ylabel(r"$\sup_t\,|e_k(t)|$")
+        ax.set_title({True: "with disturbances w, v", False: "without disturbances", None: "learning runs"}[key],
+                     fontsize=9)
+        ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _chosen_iterations(run) -> list[int]:
+    err = np.asarray(run.error_sup, dtype=float)
+    k_last = len(run.y) - 1
+    worst = int(np.nanargmax(np.where(np.isfinite(err), err, -np.inf))) if err.size else 0
+    return sorted({0, min(worst, k_last), k_last})
+
+
+def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> bytes:
+    data = np.asarray(run.y if what == "y" else run.u, dtype=float)
+    t = np.asarray(run.timepts, dtype=float)
+    ks = _chosen_iterations(run)
+    width = data.shape[2]
+    fig, axes = _figure(height=2.6, ncols=width)
+    for j, ax in enumerate(axes):
+        if reference is not None:
+            ax.plot(t, reference[:, j], color="k", lw=2.2, alpha=0.35, label="$y_d$")
+        for k in ks:
+            ax.plot(t, data[k, :, j], lw=1.0, label=f"k = {k + 1}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"${what}_{{k,{j + 1}}}(t)$")
+        ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+# --- the sections ----------------------------------------------------------------------------------
+def _plant_section(problem) -> dict:
+    plant = problem.plant
+    s = plant_symbols(plant)
+    eqs = [("f", plant.f), ("B(t)", plant.B), ("w", plant.w), ("g", plant.g), ("v(t)", plant.v),
+           ("y_d (t)", problem.reference)]
+    if problem.desired_state is not None:
+        eqs.append(("x_d (t)", problem.desired_state))
+    equations = [{"lhs": lhs, "rhs": to_typst(expr, s)} for lhs, expr in eqs]
+    for e in equations:   # long right-hand sides get the full width, the others go two to a row
+        e["wide"] = e["lhs"].startswith(("y_d", "x_d")) or len(e["rhs"]) > 90
+    tau1, tau2 = problem.delay_bounds
+    task = [
+        ["delay bounds", f"tau_1 = {format_number(tau1, 6)}, quad tau_2 = {format_number(tau2, 6)}"],
+        ["true delay (simulation)", f"tau = {format_number(problem.delay, 6)}"],
+        ["horizon, sampling", f"T = {format_number(problem.horizon, 6)} \"s\", quad Delta T = "
+                              f"{format_number(problem.sample_time, 6)} \"s\", quad N = {problem.N}"],
+        ["first initial state", f"x_1(0) = {_row_math(problem.x0)}"],
+        ["first input", "u_1(t) = 0" if not np.any(problem.u0) else
+         f"u_1 \"given by samples\", max |u_1| = {format_number(float(np.max(np.abs(problem.u0))), 4)}"],
+    ]
+    for q in plant.parameters:
+        task.append([f"parameter {q.name}", f"{to_typst(q.symbol, s)} = {format_number(q.nominal, 6)} "
+                     f"in [{format_number(q.bounds[0], 6)}, {format_number(q.bounds[1], 6)}]"])
+    if plant.state_bound is not None:
+        task.append(["state bound", f"abs(x_i) <= {_row_math(plant.state_bound)}"])
+    notes = []
+    if problem.desired_state is None:
+        notes.append("The model gives no desired state x_d(t); y_d is only required to be realizable (Assumption 1).")
+    return {"n": plant.n, "m": plant.m, "r": plant.r, "task": task,
+            "equations": equations, "notes": notes}
+
+
+def _verdict_section(verdict) -> tuple[dict | None, dict | None]:
+    if verdict is None:
+        return None, None
+    rows, raw = [], []
+    for row in verdict.checks:
+        status = str(_field(row, "status") or "unknown")
+        where = _field(row, "where")
+        rows.append({"name": str(_field(row, "name")), "value": format_value(_field(row, "value")),
+                     "threshold": format_value(_field(row, "threshold")), "status": status,
+                     "evidence": str(_field(row, "evidence") or ""),
+                     "where": format_value(where) if where is not None else "–"})
+        raw.append({k: _field(row, k) for k in ("name", "value", "threshold", "status", "evidence", "where")})
+    return {"verdict": str(verdict.verdict), "rows": rows}, {"verdict": str(verdict.verdict), "checks": raw}
+
+
+def _say(markup: str, plain: str = "") -> list[str]:
+    """A text item for the template: typst markup written here, then plain text from a result (not parsed)."""
+    return [markup, plain]
+
+
+def _num(value, digits: int = 4) -> str:
+    """A number as inline typst math, 4 significant digits."""
+    return f"${_math_value(value, digits)}$"
+
+
+def _math_value(value, digits: int = 4) -> str:
+    v = float(value)
+    if not math.isfinite(v):
+        return format_number(v)
+    return format_number(float(f"{v:.{digits}g}"), digits)
+
+
+def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dict) -> tuple[dict, dict | None]:
+    out = {"paragraphs": [], "math": None, "arg": "", "figures": []}
+    if gain is None:
+        out["paragraphs"].append(_say("No gain: none was given, the model proposes none, and no synthesis was run, so "
+                                      "condition (7) and the learning runs could not be evaluated."))
+        return out, None
+    n, r = gain.shape
+    out["paragraphs"].append(_say(f"$L$ is {n} × {r}, {source}; structure: {_structure_text(gain)}."))
+    grid = np.linspace(0.0, problem.horizon, 201)
+    if source == MODEL_GAIN and problem.gain is not None:
+        out["math"] = to_typst(problem.gain, plant_symbols(problem.plant))
+        out["arg"] = "(t)" if gain.structure != "constant" else ""
+    elif gain.is_constant:
+        out["math"] = to_typst(gain.coefficients[0], digits=4)
+    if gain.structure != "constant":
+        files["gain.svg"] = _gain_figure(gain, grid)
+        out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
+    out["paragraphs"].append(_say(f"$sup_t norm(L(t))_2 = {_math_value(gain.norm_sup(grid))}$."))
+    if synthesis is None:
+        out["paragraphs"].append(_say("$L$ was not synthesized here (no synthesis was run), so no optimal $rho^*$ is "
+                                      "reported."))
+        return out, None
+    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
+    active = getattr(synthesis, "active_times", None)
+    active = np.asarray([] if active is None else active, dtype=float).reshape(-1)
+    rho_text = _num(rho) if rho is not None else "none"
+    text = (f"$rho^* =$ {rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
+            f"(cvxpy + Clarabel) reached for this structure of $L$; solver status: ")
+    out["paragraphs"].append(_say(text, str(status)))
+    if active.size:
+        shown = ", ".join(_math_value(a) for a in active[:10]) + (", ..." if active.size > 10 else "")
+        out["paragraphs"].append(_say(f"It was found on an active set of {active.size} times: $t in {{{shown}}}$."))
+    message = getattr(synthesis, "message", None)
+    if message:
+        out["paragraphs"].append(_say("Solver message: ", str(message)))
+    data = {"rho": rho, "status": status, "message": message, "active_times": active}
+    return out, data
+
+
+def _structure_text(gain: Gain) -> str:
+    k = gain.coefficients.shape[0]
+    return {"constant": "constant",
+            "pwc": f"piecewise constant on {k} equal segments of $[0, T]$",
+            "poly": f"Legendre polynomial of degree {k - 1} in $2t slash T - 1$",
+            "samples": f"{k} samples, linear in between",
+            "expression": "an expression in $t$"}[gain.structure]
+
+
+def _learning_runs(learning) -> list:
+    if learning is None:
+        return []
+    if isinstance(learning, dict):
+        return list(learning.values())
+    if isinstance(learning, Sequence) and not isinstance(learning, (str, bytes)):
+        return list(learning)
+    return [learning]
+
+
+def _findings(verdict, synthesis, runs: list, gain: Gain | None) -> list[list[str]]:
+    """What failed and why, one sentence per fact, from the numbers."""
+    out = []
+    if verdict is not None:
+        for row in verdict.checks:
+            status, name = str(_field(row, "status")), str(_field(row, "name"))
+            value, threshold = _field(row, "value"), _field(row, "threshold")
+            where, evidence = _field(row, "where"), _field(row, "evidence")
+            place = f" (at {format_value(where)})" if where not in (None, "") else ""
+            if status == "fail":
+                out.append(_say("", f"{name} fails: {format_value(value)} against the threshold "
+                                    f"{format_value(threshold)}{place}." + (f" {evidence}" if evidence else "")))
+            elif status != "pass":
+                out.append(_say("", f"{name} could not be decided ({status})." + (f" {evidence}" if evidence else "")))
+    if synthesis is not None:
+        rho = getattr(synthesis, "rho", None)
+        if rho is None or not np.isfinite(float(rho)):
+            out.append(_say("The synthesis returned no finite $rho^*$: ",
+                            f"status {getattr(synthesis, 'status', None)}. {getattr(synthesis, 'message', '') or ''}"))
+        elif float(rho) >= 1:
+            out.append(_say(f"The best gain of this structure reaches only $rho^* = {_math_value(rho)} >= 1$: "
+                            "condition (7) cannot be met with it."))
+    for i, run in enumerate(runs):
+        err = np.asarray(run.error_sup, dtype=float)
+        label = _run_label(run, i, markup=True)
+        if not getattr(run, "success", True):
+            out.append(_say(f"The learning run ({label}) failed after {err.size} iterations: ", str(run.message)))
+        elif err.size >= 2 and np.isfinite(err[-1]) and err[-1] >= err[0]:
+            out.append(_say(f"The learning run ({label}) did not reduce the error: $sup_t abs(e_k)$ went from "
+                            f"{_num(err[0])} to {_num(err[-1])} in {err.size} iterations."))
+    if not out:
+        done = [what for what, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None))
+                if obj is not None]
+        out.append(_say("Nothing failed in the analyses that were run (" + (", ".join(done) or "none") + ")."))
+    missing = [what for what, obj in (("the verification", verdict), ("the synthesis", synthesis),
+                                      ("the learning runs", runs or None)) if obj is None]
+    if missing:
+        out.append(_say("Not run, so not judged here: " + ", ".join(missing) + "."))
+    if gain is None:
+        out.append(_say("There was no gain to judge."))
+    return out
+
+
+def _summary(problem, verdict, synthesis, runs) -> list[list[str]]:
+    p = problem.plant
+    out = [_say(f"$n = {p.n}$ states, $m = {p.m}$ inputs, $r = {p.r}$ outputs, $T = {_math_value(problem.horizon)}$ s, "
+                f"delay $tau in [{_math_value(problem.delay_bounds[0])}, {_math_value(problem.delay_bounds[1])}]$.")]
+    out.append(_say("Verdict: ", str(verdict.verdict)) if verdict is not None else _say("Verification: not run."))
+    out.append(_say(f"Synthesis: $rho^* =$ {_num(synthesis.rho) if synthesis.rho is not None else 'none'}.")
+               if synthesis is not None else _say("Synthesis: not run."))
+    if runs:
+        first = [float(np.asarray(r.error_sup, dtype=float)[0]) for r in runs if len(r.error_sup)]
+        last = [float(np.asarray(r.error_sup, dtype=float)[-1]) for r in runs if len(r.error_sup)]
+        iters = sorted({len(r.error_sup) for r in runs})
+        failed = sum(not getattr(r, "success", True) for r in runs)
+        span = (f"{_num(min(last))}" if min(last) == max(last) else f"{_num(min(last))} to {_num(max(last))}")
+        out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}, $sup_t abs(e_k)$ from up to "
+                        f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
+                        + (f"; {failed} failed." if failed else "; none failed.")))
+    else:
+        out.append(_say("Learning: not run."))
+    return out
+
+
+# --- the build ------------------------------------------------------------------------------------
+def _check_path(path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() != ".pdf":
+        raise SymilcValueError("output", f"{str(path)!r} does not end in .pdf", "give a path like reports/NAME.pdf")
+    if not path.parent.is_dir():
+        raise SymilcValueError("output", f"folder {str(path.parent)!r} does not exist",
+                               "create the folder first or write into an existing one, e.g. reports/")
+    if path.is_dir():
+        raise SymilcValueError("output", f"{str(path)!r} is a folder", "give a file name ending in .pdf")
+    return path
+
+
+def _resolve_gain(problem, gain, synthesis) -> tuple[Gain | None, str]:
+    if gain is not None:
+        where = f"read from {os.fspath(gain)}" if isinstance(gain, (str, os.PathLike)) else "given to the report"
+        return as_gain(gain, problem), where
+    if synthesis is not None and getattr(synthesis, "gain", None) is not None:
+        return as_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
+    if problem.gain is not None:
+        return as_gain(None, problem), MODEL_GAIN
+    return None, ""
+
+
+def _compile(files: dict[str, bytes]) -> bytes:
+    import typst
+
+    with tempfile.TemporaryDirectory(prefix="symilc-report-") as tmp:
+        root = Path(tmp)
+        for name, content in files.items():
+            (root / name).write_bytes(content)
+        fonts = typst.Fonts(include_system_fonts=False, include_embedded_fonts=True)
+        try:
+            pdf, warnings = typst.compile_with_warnings(
+                str(root / "report.typ"), root=str(root), font_paths=fonts, ignore_system_fonts=True, format="pdf",
+                timestamp=0)
+        except typst.TypstError as exc:
+            raise RuntimeError(f"typst failed to build the report: {exc.diagnostic or exc.message}") from exc
+    if warnings:
+        raise RuntimeError("typst warned while building the report (warnings are errors here): "
+                           + "; ".join(w.diagnostic or w.message for w in warnings))
+    return pdf
+
+
+def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None,
+                 progress: bool | None = None) -> Path:
+    """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
+
+    ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's. Returns the
+    path. Raises a SymilcValueError before any work for a bad path or gain; the file at ``path`` is
+    replaced only by a complete PDF.
+    """
+    path = _check_path(path)
+    runs = _learning_runs(learning)
+    gain_obj, source = _resolve_gain(problem, gain, synthesis)
+    bar = _Progress(progress, 5 + (len(runs) > 0) * 3)
+    files: dict[str, bytes] = {}
+
+    bar.step("plant and task")
+    plant = _plant_section(problem)
+    bar.step("verdict")
+    verdict_view, verdict_data = _verdict_section(verdict)
+    bar.step("gain")
+    gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files)
+
+    figures, notes = [], []
+    if runs:
+        bar.step("figure: error norms")
+        files["errors.svg"] = _error_figure(runs)
+        delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
+        sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
+        figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
+                        f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}."})
+        first = runs[0]
+        ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
+        bar.step("figure: outputs")
+        files["outputs.svg"] = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
+        figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
+                        f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."})
+        bar.step("figure: inputs")
+        files["inputs.svg"] = _trajectory_figure(first, None, "u")
+        figures.append({"file": "inputs.svg",
+                        "caption": f"Inputs $u_k$ at iterations $k = {ks}$ ({_run_label(first, 0, True)})."})
+    else:
+        notes.append("No learning runs were given: error norms, y_k against y_d and u_k are not shown.")
+
+    results = _jsonable({
+        "format": FORMAT_VERSION, "model": problem.name,
+        "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
+                    "sample_time": problem.sample_time, "N": problem.N, "delay_bounds": list(problem.delay_bounds),
+                    "delay": problem.delay, "x0": problem.x0,
+                    "parameters": [{"name": q.name, "nominal": q.nominal, "bounds": list(q.bounds)}
+                                   for q in problem.plant.parameters]},
+        "gain": None if gain_obj is None else {"source": source, **_gain_dict(gain_obj)},
+        "verdict": verdict_data, "synthesis": synthesis_data,
+        "learning": None if not runs else [
+            {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
+             "disturbances": getattr(r, "disturbances", None), "success": getattr(r, "success", None),
+             "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
+            for i, r in enumerate(runs)],
+    })
+    data = {
+        "title": f"symilc report: {problem.name}", "model": problem.name, "version": _version(),
+        "summary": _summary(problem, verdict, synthesis, runs), "plant": plant,
+        "verdict": verdict_view, "verdict_missing": "The verification was not run: no verdict is given.",
+        "gain": gain_view, "figures": figures, "figures_notes": notes,
+        "figures_missing": "No figures: none of the analyses that produce them was run.",
+        "findings": _findings(verdict, synthesis, runs, gain_obj),
+    }
+    files["results.json"] = json.dumps(results, indent=1, sort_keys=True, allow_nan=False).encode()
+    files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()
+    files["report.typ"] = resources.files("symilc").joinpath("templates/report.typ").read_bytes()
+
+    bar.step("typesetting")
+    pdf = _compile(files)
+    bar.step("writing")
+    _write_atomic(path, pdf)
+    bar.done(path)
+    return path
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return f"symilc {metadata.version('symilc')}"
+    except metadata.PackageNotFoundError:
+        return "symilc (not installed)"
+
+
+def _gain_dict(gain: Gain) -> dict:
+    out = gain.to_dict()
+    out.pop("expression", None)   # a serialized CasADi function: not a number; the samples below carry L
+    grid = np.linspace(0.0, gain.horizon, 201)
+    if gain.structure != "constant":
+        out["samples"] = {"timepts": grid, "values": gain.evaluate(grid)}
+    return out
+
+
+def _write_atomic(path: Path, content: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(content)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
