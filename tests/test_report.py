@@ -1,0 +1,263 @@
+"""The PDF report: contents (via pypdf), attachment, determinism, atomic writing, bad input."""
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pypdf
+import pytest
+
+import symilc
+from symilc import report
+from symilc.cli import main
+from symilc.gain import Gain
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+@dataclass
+class Check:
+    name: str
+    value: object
+    threshold: object
+    status: str
+    evidence: str = ""
+    where: object = None
+
+
+@dataclass
+class Verdict:
+    checks: list
+    verdict: str
+
+
+@dataclass
+class Synthesis:
+    gain: object
+    rho: float
+    status: str = "optimal"
+    message: str = "fine-grid sup within 1e-6 of the optimum"
+    active_times: np.ndarray = field(default_factory=lambda: np.array([0.0, 2.5, 7.25]))
+
+
+@dataclass
+class Run:
+    error_sup: np.ndarray
+    success: bool
+    message: str
+    timepts: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    delay: float | None = None
+    disturbances: bool | None = None
+
+
+def fake_run(problem, iterations=12, delay=None, disturbances=None, success=True, message=""):
+    t = problem.timepts
+    yd = problem.reference_samples(t)
+    fade = np.exp(-np.arange(iterations) / 3.0)[:, None, None]
+    y = yd[None] * (1 - fade)
+    u = np.sin(t)[None, :, None] * (1 - fade) * np.ones((1, 1, problem.plant.m))
+    err = np.max(np.abs(yd[None] - y), axis=(1, 2))
+    return Run(err, success, message, t, y, u, delay, disturbances)
+
+
+@pytest.fixture(scope="module")
+def linear():
+    return symilc.load_problem(MODELS / "linear_delay.py")
+
+
+@pytest.fixture(scope="module")
+def full(linear, tmp_path_factory):
+    """A report of the linear plant with every section fed."""
+    verdict = Verdict([
+        Check("Condition (7): sup rho(t)", 0.6123, 1.0, "pass", "2-norm on 4001 points", "t = 1.25"),
+        Check("Initial-state factor rho_0", 0.25, 1.0, "pass", "exact, 2 x 2"),
+        Check("Sampled map spectral radius", 1.3204, 1.0, "fail", "faithful scheme", "tau = 0.02"),
+        Check("Assumption 2: bounded g_x", None, None, "unknown", "growth flagged"),
+    ], "does not converge: the sampled map's spectral radius 1.32 exceeds 1")
+    L = np.array([[0.4321, -0.0123], [0.0456, 0.5678]])
+    synthesis = Synthesis(Gain.constant(L, linear.horizon), 0.4567)
+    runs = [fake_run(linear, delay=tau, disturbances=dist) for tau in (0.02, 0.05) for dist in (True, False)]
+    runs.append(fake_run(linear, 5, 0.037, True, success=False, message="trial 5 left the state bound at t = 1.2"))
+    path = tmp_path_factory.mktemp("full") / "linear.pdf"
+    symilc.write_report(linear, path, verdict=verdict, synthesis=synthesis, learning=runs)
+    return path, verdict, synthesis, runs
+
+
+def text_of(path) -> str:
+    reader = pypdf.PdfReader(path)
+    return "\n".join(page.extract_text() for page in reader.pages)
+
+
+def attachment(path) -> dict:
+    reader = pypdf.PdfReader(path)
+    (data,) = reader.attachments["results.json"]
+    return json.loads(data)
+
+
+def test_full_report_text(full):
+    path, verdict, synthesis, runs = full
+    text = text_of(path)
+    assert "linear delay plant" in text
+    for check in verdict.checks:
+        assert check.name in text
+    assert verdict.verdict in text
+    assert "0.4567" in text                          # rho*
+    for value in ("0.4321", "0.0123", "0.0456", "0.5678"):   # L as typeset
+        assert value in text
+    assert "1.32" in text and "fails" in text         # the failed row in words
+    assert "trial 5 left the state bound" in text    # the failed learning run in words
+
+
+def test_full_report_vector_only(full):
+    reader = pypdf.PdfReader(full[0])
+    assert len(reader.pages) >= 3
+    for page in reader.pages:
+        assert not page.images
+
+
+def test_full_report_attachment(full):
+    path, verdict, synthesis, runs = full
+    data = attachment(path)
+    assert data["model"] == "linear delay plant"
+    assert data["synthesis"]["rho"] == synthesis.rho
+    assert data["synthesis"]["active_times"] == synthesis.active_times.tolist()
+    assert data["gain"]["coefficients"] == synthesis.gain.coefficients.tolist()
+    assert data["verdict"]["verdict"] == verdict.verdict
+    assert data["verdict"]["checks"] == [
+        {"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status, "evidence": c.evidence,
+         "where": c.where} for c in verdict.checks]
+    assert [r["error_sup"] for r in data["learning"]] == [r.error_sup.tolist() for r in runs]
+    assert [r["success"] for r in data["learning"]] == [r.success for r in runs]
+
+
+def test_missing_results_say_not_run(linear, tmp_path):
+    path = symilc.write_report(linear, tmp_path / "bare.pdf")
+    text = text_of(path)
+    assert "verification was not run" in text
+    assert "no synthesis was run" in text
+    assert "No learning runs were given" in text
+    data = attachment(path)
+    assert data["verdict"] is None and data["synthesis"] is None and data["learning"] is None
+    assert data["gain"]["source"] == "the model's proposed gain"
+
+
+def test_seed_model_gain_typeset(tmp_path):
+    problem = symilc.load_problem(MODELS / "seed_example.py")
+    path = symilc.write_report(problem, tmp_path / "seed.pdf")
+    text = text_of(path)
+    assert "seed example" in text
+    assert "0.01" in text and "0.02" in text          # L = diag(0.01, 0.02) B(t), typeset from the expression
+    assert not any(page.images for page in pypdf.PdfReader(path).pages)
+
+
+def test_time_varying_gain_plotted(linear, tmp_path):
+    gain = Gain("poly", np.arange(12.0).reshape(3, 2, 2) / 10, linear.horizon)
+    path = symilc.write_report(linear, tmp_path / "poly.pdf", gain=gain)
+    text = text_of(path)
+    assert "Legendre polynomial of degree 2" in text
+    data = attachment(path)
+    assert data["gain"]["structure"] == "poly"
+    assert np.allclose(data["gain"]["samples"]["values"], gain.evaluate(data["gain"]["samples"]["timepts"]))
+
+
+def test_same_inputs_same_bytes(linear, tmp_path):
+    runs = [fake_run(linear, delay=0.03, disturbances=True)]
+    a = symilc.write_report(linear, tmp_path / "a.pdf", learning=runs).read_bytes()
+    b = symilc.write_report(linear, tmp_path / "b.pdf", learning=runs).read_bytes()
+    assert a == b
+
+
+def test_missing_folder(linear, tmp_path):
+    target = tmp_path / "nope" / "r.pdf"
+    with pytest.raises(symilc.SymilcValueError, match="^output: "):
+        symilc.write_report(linear, target)
+    assert not target.parent.exists()
+
+
+def test_not_pdf(linear, tmp_path):
+    with pytest.raises(symilc.SymilcValueError, match="^output: "):
+        symilc.write_report(linear, tmp_path / "r.txt")
+
+
+def test_wrong_gain_shape_keeps_previous(linear, tmp_path):
+    target = tmp_path / "r.pdf"
+    symilc.write_report(linear, target)
+    before = target.read_bytes()
+    bad = tmp_path / "gain.json"
+    Gain.constant(np.ones((3, 2)), linear.horizon).save(bad)
+    with pytest.raises(symilc.SymilcValueError, match="^gain: "):
+        symilc.write_report(linear, target, gain=bad)
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gain.json", "r.pdf"]
+
+
+def test_failed_build_leaves_no_partial_file(linear, tmp_path, monkeypatch):
+    target = tmp_path / "r.pdf"
+    symilc.write_report(linear, target)
+    before = target.read_bytes()
+
+    real_replace = os.replace
+
+    def failing_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(report.os, "replace", failing_replace)
+    with pytest.raises(OSError, match="disk full"):
+        symilc.write_report(linear, target, learning=[fake_run(linear)])
+    monkeypatch.setattr(report.os, "replace", real_replace)
+    assert target.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["r.pdf"]
+
+
+def test_typst_warning_is_an_error(linear, tmp_path, monkeypatch):
+    real = report._compile
+
+    def with_warning(files):
+        files["report.typ"] = b'#set text(font: "No Such Font")\n' + files["report.typ"]
+        return real(files)
+
+    monkeypatch.setattr(report, "_compile", with_warning)
+    with pytest.raises(RuntimeError, match="warnings are errors"):
+        symilc.write_report(linear, tmp_path / "r.pdf")
+    assert not list(tmp_path.iterdir())
+
+
+def test_progress_only_when_asked_or_on_a_terminal(linear, tmp_path, capsys):
+    symilc.write_report(linear, tmp_path / "a.pdf")
+    assert capsys.readouterr().err == ""             # pytest's stderr is not a terminal
+    symilc.write_report(linear, tmp_path / "b.pdf", progress=True)
+    err = capsys.readouterr().err
+    assert "symilc report [" in err and "typesetting" in err
+
+
+def test_format_value():
+    assert report.format_value(1420.0) == "1420"
+    assert report.format_value(1.42e5) == "1.42×10⁵"
+    assert report.format_value(-2.5e-4) == "−2.5×10⁻⁴"
+    assert report.format_value(0.7939) == "0.7939"
+    assert report.format_value(None) == "–"
+    assert report.format_value(float("inf")) == "∞"
+
+
+def test_cli_report(tmp_path, capsys):
+    target = tmp_path / "linear.pdf"
+    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target)]) == 0
+    assert "linear delay plant" in text_of(target)
+
+
+def test_cli_bad_gain_file(tmp_path, capsys):
+    bad = tmp_path / "gain.json"
+    Gain.constant(np.ones((3, 2)), 2.0).save(bad)
+    target = tmp_path / "linear.pdf"
+    assert main(["report", str(MODELS / "linear_delay.py"), "--gain", str(bad), "-o", str(target)]) == 2
+    assert "gain: L is 3 x 2" in capsys.readouterr().err
+    assert not target.exists()
+
+
+def test_cli_missing_folder(tmp_path, capsys):
+    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(tmp_path / "no" / "x.pdf")]) == 2
+    assert "output: folder" in capsys.readouterr().err
