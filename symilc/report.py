@@ -96,9 +96,9 @@ def _jsonable(value):
 
 
 def _row_math(values) -> str:
-    """A vector as a transposed row, ``mat(delim: "[", 1, 0)^T``, to keep table rows low."""
+    """A vector as a tuple, ``(1, 0)``, to keep table rows low."""
     entries = [format_number(v, 6) for v in np.asarray(values, dtype=float).reshape(-1)]
-    return entries[0] if len(entries) == 1 else 'mat(delim: "[", ' + ", ".join(entries) + ")^T"
+    return entries[0] if len(entries) == 1 else "(" + ", ".join(entries) + ")"
 
 
 class _Progress:
@@ -185,6 +185,42 @@ def _error_figure(runs: list) -> bytes:
     return _svg(fig)
 
 
+def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
+    if value is None:
+        return None
+    try:
+        a, b = (np.asarray(v, dtype=float).reshape(-1) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise SymilcValueError(field, "is not a pair of number sequences", "give (x values, y values)") from exc
+    if a.size != b.size or a.size == 0:
+        raise SymilcValueError(field, f"has {a.size} x values and {b.size} y values", "give two sequences of one length")
+    return a, b
+
+
+def _rho_figure(timepts: np.ndarray, rho: np.ndarray) -> bytes:
+    fig, (ax,) = _figure(height=2.4)
+    ax.plot(timepts, rho, lw=1.2, label=r"$\rho(t)$")
+    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    ax.fill_between(timepts, 1.0, rho, where=rho > 1, color="tab:red", alpha=0.25, label=r"$\rho > 1$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\rho(t)$ of (7)")
+    if np.max(rho) / max(np.min(rho), 1e-300) > 1e3:
+        ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
+    fig, (ax,) = _figure(height=2.4)
+    order = np.argsort(delays)
+    ax.plot(delays[order], radii[order], "o-", lw=1.2, ms=4, label="spectral radius")
+    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    ax.set_xlabel(r"true delay $\tau$ [s]")
+    ax.set_ylabel("spectral radius")
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
 def _chosen_iterations(run) -> list[int]:
     err = np.asarray(run.error_sup, dtype=float)
     k_last = len(run.y) - 1
@@ -237,7 +273,8 @@ def _plant_section(problem) -> dict:
         task.append(["state bound", f"abs(x_i) <= {_row_math(plant.state_bound)}"])
     notes = []
     if problem.desired_state is None:
-        notes.append("The model gives no desired state x_d(t); y_d is only required to be realizable (Assumption 1).")
+        notes.append(_say("The model gives no desired state $x_d (t)$; $y_d$ is only required to be realizable "
+                          "(Assumption 1)."))
     return {"n": plant.n, "m": plant.m, "r": plant.r, "task": task,
             "equations": equations, "notes": notes}
 
@@ -275,7 +312,7 @@ def _math_value(value, digits: int = 4) -> str:
 
 
 def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dict) -> tuple[dict, dict | None]:
-    out = {"paragraphs": [], "math": None, "arg": "", "figures": []}
+    out = {"paragraphs": [], "math": None, "lhs": "L", "figures": []}
     if gain is None:
         out["paragraphs"].append(_say("No gain: none was given, the model proposes none, and no synthesis was run, so "
                                       "condition (7) and the learning runs could not be evaluated."))
@@ -285,7 +322,7 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
     grid = np.linspace(0.0, problem.horizon, 201)
     if source == MODEL_GAIN and problem.gain is not None:
         out["math"] = to_typst(problem.gain, plant_symbols(problem.plant))
-        out["arg"] = "(t)" if gain.structure != "constant" else ""
+        out["lhs"] = "L(t)" if gain.structure != "constant" else "L"
     elif gain.is_constant:
         out["math"] = to_typst(gain.coefficients[0], digits=4)
     if gain.structure != "constant":
@@ -362,14 +399,15 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None) -> list[list[st
         elif err.size >= 2 and np.isfinite(err[-1]) and err[-1] >= err[0]:
             out.append(_say(f"The learning run ({label}) did not reduce the error: $sup_t abs(e_k)$ went from "
                             f"{_num(err[0])} to {_num(err[-1])} in {err.size} iterations."))
-    if not out:
-        done = [what for what, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None))
-                if obj is not None]
-        out.append(_say("Nothing failed in the analyses that were run (" + (", ".join(done) or "none") + ")."))
+    done = [what for what, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None))
+            if obj is not None]
+    if not out and done:
+        out.append(_say("Nothing failed in the analyses that were run (" + ", ".join(done) + ")."))
     missing = [what for what, obj in (("the verification", verdict), ("the synthesis", synthesis),
                                       ("the learning runs", runs or None)) if obj is None]
     if missing:
-        out.append(_say("Not run, so not judged here: " + ", ".join(missing) + "."))
+        out.append(_say(("Not run, so not judged here: " if done else "No analysis was run, so nothing is judged here: ")
+                        + ", ".join(missing) + "."))
     if gain is None:
         out.append(_say("There was no gain to judge."))
     return out
@@ -440,18 +478,23 @@ def _compile(files: dict[str, bytes]) -> bytes:
     return pdf
 
 
-def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None,
-                 progress: bool | None = None) -> Path:
+def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
+                 spectral=None, progress: bool | None = None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
-    ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's. Returns the
-    path. Raises a SymilcValueError before any work for a bad path or gain; the file at ``path`` is
-    replaced only by a complete PDF.
+    ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
+    ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain.
+    ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
+    ``progress``: a progress line on stderr (default: only when stderr is a terminal).
+    Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
+    ``path`` is replaced only by a complete PDF.
     """
     path = _check_path(path)
     runs = _learning_runs(learning)
     gain_obj, source = _resolve_gain(problem, gain, synthesis)
-    bar = _Progress(progress, 5 + (len(runs) > 0) * 3)
+    rho_curve = _pair(rho_curve, "rho_curve")
+    spectral = _pair(spectral, "spectral")
+    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + (rho_curve is not None) + (spectral is not None))
     files: dict[str, bytes] = {}
 
     bar.step("plant and task")
@@ -462,6 +505,24 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files)
 
     figures, notes = [], []
+    if rho_curve is not None:
+        bar.step("figure: condition (7)")
+        files["rho.svg"] = _rho_figure(*rho_curve)
+        t, rho = rho_curve
+        worst = int(np.argmax(rho))
+        figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1; "
+                        f"its largest value on the grid is {_num(rho[worst])} at $t = {_math_value(t[worst])}$."})
+    else:
+        notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
+    if spectral is not None:
+        bar.step("figure: spectral radius")
+        files["spectral.svg"] = _spectral_figure(*spectral)
+        delays, radii = spectral
+        figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
+                        f"the delay interval (below 1: asymptotic convergence); largest {_num(np.max(radii))} at "
+                        f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
+    else:
+        notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
     if runs:
         bar.step("figure: error norms")
         files["errors.svg"] = _error_figure(runs)
@@ -480,9 +541,11 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         figures.append({"file": "inputs.svg",
                         "caption": f"Inputs $u_k$ at iterations $k = {ks}$ ({_run_label(first, 0, True)})."})
     else:
-        notes.append("No learning runs were given: error norms, y_k against y_d and u_k are not shown.")
+        notes.append("No learning runs were given: the error norms per iteration, y_k against y_d and u_k are not shown.")
 
     results = _jsonable({
+        "rho_curve": None if rho_curve is None else {"timepts": rho_curve[0], "rho": rho_curve[1]},
+        "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
         "format": FORMAT_VERSION, "model": problem.name,
         "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
                     "sample_time": problem.sample_time, "N": problem.N, "delay_bounds": list(problem.delay_bounds),
@@ -502,7 +565,6 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         "summary": _summary(problem, verdict, synthesis, runs), "plant": plant,
         "verdict": verdict_view, "verdict_missing": "The verification was not run: no verdict is given.",
         "gain": gain_view, "figures": figures, "figures_notes": notes,
-        "figures_missing": "No figures: none of the analyses that produce them was run.",
         "findings": _findings(verdict, synthesis, runs, gain_obj),
     }
     files["results.json"] = json.dumps(results, indent=1, sort_keys=True, allow_nan=False).encode()

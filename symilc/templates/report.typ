@@ -44,7 +44,7 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 #table(columns: (auto, 1fr), align: (left, left),
   table.header([*Task*], []),
   ..d.plant.task.map(r => (r.at(0), m(r.at(1)))).flatten())
-#for note in d.plant.notes [#text(9pt, note) \ ]
+#for note in d.plant.notes [#text(9pt, say(note)) \ ]
 
 = Verdict
 #if d.verdict == none [
@@ -61,18 +61,14 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 ]
 
 = The gain $L$
-#for p in d.gain.paragraphs [#say(p) \ ]
 #if d.gain.math != none [
-  $ L#d.gain.arg = #m(d.gain.math) $
+  $ #m(d.gain.lhs) = #m(d.gain.math) $
 ]
+#for p in d.gain.paragraphs [#say(p) \ ]
 #for f in d.gain.figures { fig(f) }
 
 = Figures
-#if d.figures.len() == 0 [
-  #notrun(d.figures_missing)
-] else [
-  #for f in d.figures { fig(f) }
-]
+#for f in d.figures { fig(f) }
 #for s in d.figures_notes [#notrun(s)]
 
 = What failed and why
