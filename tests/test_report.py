@@ -83,7 +83,11 @@ def full(linear, tmp_path_factory):
     runs = [fake_run(linear, delay=tau, disturbances=dist) for tau in (0.02, 0.05) for dist in (True, False)]
     runs.append(fake_run(linear, 5, 0.037, True, success=False, message="trial 5 left the state bound at t = 1.2"))
     path = tmp_path_factory.mktemp("full") / "linear.pdf"
-    symilc.write_report(linear, path, verdict=verdict, synthesis=synthesis, learning=runs)
+    t = np.linspace(0.0, linear.horizon, 101)
+    rho_curve = (t, 0.5 + 0.1 * np.sin(t))
+    spectral = ([0.02, 0.035, 0.05], [0.81, 0.7777, 0.83])
+    symilc.write_report(linear, path, verdict=verdict, synthesis=synthesis, learning=runs, rho_curve=rho_curve,
+                        spectral=spectral)
     return path, verdict, synthesis, runs
 
 
@@ -132,6 +136,14 @@ def test_full_report_attachment(full):
          "where": c.where} for c in verdict.checks]
     assert [r["error_sup"] for r in data["learning"]] == [r.error_sup.tolist() for r in runs]
     assert [r["success"] for r in data["learning"]] == [r.success for r in runs]
+    assert data["spectral"] == {"delays": [0.02, 0.035, 0.05], "radius": [0.81, 0.7777, 0.83]}
+    assert np.allclose(data["rho_curve"]["rho"], 0.5 + 0.1 * np.sin(data["rho_curve"]["timepts"]))
+
+
+def test_full_report_figures(full):
+    text = text_of(full[0])
+    assert "against the bound 1" in text and "Spectral radius of the sampled" in text
+    assert "Tracking error" in text and "Outputs" in text and "Inputs" in text
 
 
 def test_missing_results_say_not_run(linear, tmp_path):
@@ -169,6 +181,15 @@ def test_same_inputs_same_bytes(linear, tmp_path):
     a = symilc.write_report(linear, tmp_path / "a.pdf", learning=runs).read_bytes()
     b = symilc.write_report(linear, tmp_path / "b.pdf", learning=runs).read_bytes()
     assert a == b
+
+
+def test_file_mode_follows_umask(linear, tmp_path):
+    umask = os.umask(0o022)
+    try:
+        path = symilc.write_report(linear, tmp_path / "m.pdf")
+    finally:
+        os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o644
 
 
 def test_missing_folder(linear, tmp_path):
