@@ -2,6 +2,7 @@
 typeset without warnings and whose tidied tree must equal the CasADi expression numerically."""
 
 import math
+import re
 from pathlib import Path
 
 import casadi as ca
@@ -198,3 +199,122 @@ def test_random_trees(compiler, expr):
         got = float(evaluate(_tree(expr, {}), {names[k]: v for k, v in env_values.items()}))
     if np.isfinite(expected) and abs(expected) < 1e12:
         assert got == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+# --- property: the printed string means the expression -------------------------------------------------
+class Reader:
+    """A reader for to_typst's output grammar (sums, unary minus, juxtaposition/dot/times, frac, powers,
+    functions, sin^2(x)), evaluating as it parses: parentheses the printer dropped would change the value."""
+
+    TOKEN = re.compile(r'\s*("NaN"|op\("[a-z0-9]+"\)|[A-Za-z]+(?:_[0-9]+)?|[0-9]+(?:\.[0-9]+)?|[-+^(),/])')
+    FUNCTIONS = {"sin": np.sin, "cos": np.cos, "exp": np.exp, "tanh": np.tanh, "sqrt": np.sqrt, "abs": np.abs,
+                 "ln": np.log, "arctan": np.arctan, "sinh": np.sinh, "max": np.fmax, 'op("atan2")': np.arctan2,
+                 'op("hypot")': np.hypot, "frac": np.divide}
+
+    def __init__(self, text: str, env: dict):
+        self.tokens, pos = [], 0
+        text = text.rstrip()
+        while pos < len(text):
+            match = self.TOKEN.match(text, pos)
+            assert match, text[pos:]
+            self.tokens.append(match.group(1))
+            pos = match.end()
+        self.env, self.i = env, 0
+
+    def peek(self):
+        return self.tokens[self.i] if self.i < len(self.tokens) else None
+
+    def take(self, expected=None):
+        token = self.peek()
+        assert expected is None or token == expected, (token, expected, self.tokens)
+        self.i += 1
+        return token
+
+    def value(self):
+        out = self.sum()
+        assert self.peek() is None, self.tokens[self.i:]
+        return out
+
+    def sum(self):
+        out = self.term()
+        while self.peek() in ("+", "-"):
+            out = out + self.term() if self.take() == "+" else out - self.term()
+        return out
+
+    def term(self):
+        if self.peek() == "-":
+            self.take()
+            return -self.term()
+        return self.product()
+
+    def starts_operand(self, token):
+        return token is not None and token not in ("+", "-", ")", ",", "^", "/", "dot", "times")
+
+    def product(self):
+        out = self.quotient()
+        while self.peek() in ("dot", "times") or self.starts_operand(self.peek()):
+            if self.peek() in ("dot", "times"):
+                self.take()
+            out = out * self.quotient()
+        return out
+
+    def quotient(self):
+        out = self.power()
+        while self.peek() == "/":
+            self.take()
+            out = out / self.power()
+        return out
+
+    def exponent(self):
+        token = self.take()
+        if token == "(":
+            out = self.sum()
+            self.take(")")
+            return out
+        return self.atom_of(token)
+
+    def power(self):
+        token = self.take()
+        if token in self.FUNCTIONS:
+            exponent = 1.0
+            if self.peek() == "^":
+                self.take()
+                exponent = self.exponent()
+            self.take("(")
+            args = [self.sum()]
+            while self.peek() == ",":
+                self.take()
+                args.append(self.sum())
+            self.take(")")
+            base = self.FUNCTIONS[token](*args)
+            base = base**exponent
+        elif token == "(":
+            base = self.sum()
+            self.take(")")
+        else:
+            base = self.atom_of(token)
+        if self.peek() == "^":
+            self.take()
+            base = base ** self.exponent()
+        return base
+
+    def atom_of(self, token):
+        if token[0].isdigit():
+            return np.float64(token)
+        if token == "pi":
+            return np.float64(math.pi)
+        if token in ("oo", '"NaN"'):
+            return np.float64(math.inf if token == "oo" else math.nan)
+        return np.float64(self.env[token])
+
+
+@settings(max_examples=300, deadline=None)
+@given(trees)
+def test_printed_string_means_the_expression(expr):
+    env = {"x": 0.7, "y": 1.3, "t": 0.4, "alpha": 2.1, "k_1": 0.9}
+    expected = float(ca.Function("e", SYMBOLS, [expr])(*env.values()))
+    text = to_typst(expr)
+    with np.errstate(all="ignore"):
+        got = float(Reader(text, env).value())
+    if np.isfinite(expected) and abs(expected) < 1e12:
+        assert got == pytest.approx(expected, rel=1e-6, abs=1e-9), text
