@@ -7,11 +7,12 @@ reads (duck-typed, nothing else):
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
   where`` (attributes or mapping keys).
 - synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
-  ``.active_times``.
-- learning: one ILCResult or a sequence of them (a delay sweep, with and without disturbances), each
-  with ``.error_sup`` (one per iteration), ``.success``, ``.message``, ``.timepts`` (N+1,), ``.y``
-  (iterations, N+1, r), ``.u`` (iterations, N+1, m), and, to label it, ``.delay`` and
-  ``.disturbances`` when present. The first run is the one whose y_k and u_k are drawn.
+  ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
+- learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
+  and without disturbances), each with ``.error_sup`` (one per iteration), ``.success``, ``.message``,
+  ``.timepts`` (N+1,), ``.y`` (iterations, N+1, r), ``.u`` (iterations, N+1, m), and, to label it,
+  ``.delay`` and ``.disturbances`` or ``.metadata["disturbances"]`` (and ``.metadata["law"]``) when
+  present. The first run is the one whose y_k and u_k are drawn.
 
 The typst template (package data ``templates/report.typ``) gets its text from ``data.json``; the
 numbers behind the report go into ``results.json``, attached to the PDF. Fonts are typst's embedded
@@ -160,7 +161,7 @@ def _run_label(run, index: int, markup: bool = False) -> str:
     delay = getattr(run, "delay", None)
     if delay is not None:
         parts.append(f"$tau = {format_number(float(delay), 6)}$" if markup else f"τ = {format_value(delay)}")
-    dist = getattr(run, "disturbances", None)
+    dist = _disturbances(run)
     if dist is not None:
         parts.append(("with" if dist else "without") + (" $w, v$" if markup else " w, v"))
     return ", ".join(parts) if parts else f"run {index + 1}"
@@ -169,7 +170,7 @@ def _run_label(run, index: int, markup: bool = False) -> str:
 def _error_figure(runs: list) -> bytes:
     groups = {}
     for i, run in enumerate(runs):
-        groups.setdefault(getattr(run, "disturbances", None), []).append((i, run))
+        groups.setdefault(_disturbances(run), []).append((i, run))
     keys = sorted(groups, key=lambda k: (k is None, not k))
     fig, axes = _figure(height=2.8, ncols=len(keys))
     for ax, key in zip(axes, keys, strict=True):
@@ -197,14 +198,31 @@ def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
     return a, b
 
 
-def _rho_figure(timepts: np.ndarray, rho: np.ndarray) -> bytes:
+def _rho_curves(rho_curve, synthesis) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(label, timepts, rho) curves of (7): the one given, else the synthesis's (worst scenario, along x_d)."""
+    if rho_curve is not None:
+        return [("rho(t) of (7)", *_pair(rho_curve, "rho_curve"))]
+    out = []
+    t = getattr(synthesis, "timepts", None)
+    for attr, label in (("rho_t", "worst parameter/state scenario (synthesis)"), ("rho_xd_t", "along x_d, nominal")):
+        values = getattr(synthesis, attr, None)
+        if t is not None and values is not None and np.size(values) == np.size(t):
+            out.append((label, *_pair((t, values), f"synthesis.{attr}")))
+    return out
+
+
+def _rho_figure(curves) -> bytes:
     fig, (ax,) = _figure(height=2.4)
-    ax.plot(timepts, rho, lw=1.2, label=r"$\rho(t)$")
+    top = max(float(np.max(rho)) for _, _, rho in curves)
+    for label, t, rho in curves:
+        ax.plot(t, rho, lw=1.2, label=label.replace("rho(t)", r"$\rho(t)$").replace("x_d", "$x_d$"))
     ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
-    ax.fill_between(timepts, 1.0, rho, where=rho > 1, color="tab:red", alpha=0.25, label=r"$\rho > 1$")
+    label, t, rho = curves[0]
+    if top > 1:
+        ax.fill_between(t, 1.0, rho, where=rho > 1, color="tab:red", alpha=0.25, label=r"$\rho > 1$")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\rho(t)$ of (7)")
-    if np.max(rho) / max(np.min(rho), 1e-300) > 1e3:
+    if top / max(min(float(np.min(rho)) for _, _, rho in curves), 1e-300) > 1e3:
         ax.set_yscale("log")
     ax.legend(fontsize=7)
     return _svg(fig)
@@ -360,13 +378,24 @@ def _structure_text(gain: Gain) -> str:
 
 
 def _learning_runs(learning) -> list:
+    """The runs in ``learning``: one run, a sequence or dict of them, or sweeps (objects with ``.runs``)."""
     if learning is None:
         return []
     if isinstance(learning, dict):
-        return list(learning.values())
-    if isinstance(learning, Sequence) and not isinstance(learning, (str, bytes)):
-        return list(learning)
-    return [learning]
+        learning = list(learning.values())
+    if not (isinstance(learning, Sequence) and not isinstance(learning, (str, bytes))):
+        learning = [learning]
+    out = []
+    for item in learning:
+        out.extend(item.runs if hasattr(item, "runs") else [item])
+    return out
+
+
+def _disturbances(run):
+    value = getattr(run, "disturbances", None)
+    if value is None:
+        value = (getattr(run, "metadata", None) or {}).get("disturbances")
+    return value
 
 
 def _findings(verdict, synthesis, runs: list, gain: Gain | None) -> list[list[str]]:
@@ -483,7 +512,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
     ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
-    ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain.
+    ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain (default: the
+    synthesis's ``.timepts`` with ``.rho_t`` and ``.rho_xd_t`` when it has them).
     ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
     ``progress``: a progress line on stderr (default: only when stderr is a terminal).
     Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
@@ -492,9 +522,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     path = _check_path(path)
     runs = _learning_runs(learning)
     gain_obj, source = _resolve_gain(problem, gain, synthesis)
-    rho_curve = _pair(rho_curve, "rho_curve")
+    curves = _rho_curves(rho_curve, synthesis)
     spectral = _pair(spectral, "spectral")
-    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + (rho_curve is not None) + (spectral is not None))
+    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None))
     files: dict[str, bytes] = {}
 
     bar.step("plant and task")
@@ -505,13 +535,14 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files)
 
     figures, notes = [], []
-    if rho_curve is not None:
+    if curves:
         bar.step("figure: condition (7)")
-        files["rho.svg"] = _rho_figure(*rho_curve)
-        t, rho = rho_curve
-        worst = int(np.argmax(rho))
-        figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1; "
-                        f"its largest value on the grid is {_num(rho[worst])} at $t = {_math_value(t[worst])}$."})
+        files["rho.svg"] = _rho_figure(curves)
+        worst = "; ".join(f"{label.replace('rho(t)', '$rho(t)$').replace('x_d', '$x_d$')}: largest "
+                          f"{_num(np.max(rho))} at $t = {_math_value(t[int(np.argmax(rho))])}$"
+                          for label, t, rho in curves)
+        figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1 ("
+                        + worst + ")."})
     else:
         notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
     if spectral is not None:
@@ -544,7 +575,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         notes.append("No learning runs were given: the error norms per iteration, y_k against y_d and u_k are not shown.")
 
     results = _jsonable({
-        "rho_curve": None if rho_curve is None else {"timepts": rho_curve[0], "rho": rho_curve[1]},
+        "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in curves] or None,
         "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
         "format": FORMAT_VERSION, "model": problem.name,
         "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
@@ -556,7 +587,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         "verdict": verdict_data, "synthesis": synthesis_data,
         "learning": None if not runs else [
             {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
-             "disturbances": getattr(r, "disturbances", None), "success": getattr(r, "success", None),
+             "disturbances": _disturbances(r), "success": getattr(r, "success", None),
+             "law": (getattr(r, "metadata", None) or {}).get("law"),
              "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
             for i, r in enumerate(runs)],
     })

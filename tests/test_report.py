@@ -137,7 +137,8 @@ def test_full_report_attachment(full):
     assert [r["error_sup"] for r in data["learning"]] == [r.error_sup.tolist() for r in runs]
     assert [r["success"] for r in data["learning"]] == [r.success for r in runs]
     assert data["spectral"] == {"delays": [0.02, 0.035, 0.05], "radius": [0.81, 0.7777, 0.83]}
-    assert np.allclose(data["rho_curve"]["rho"], 0.5 + 0.1 * np.sin(data["rho_curve"]["timepts"]))
+    (curve,) = data["rho_curves"]
+    assert np.allclose(curve["rho"], 0.5 + 0.1 * np.sin(curve["timepts"]))
 
 
 def test_full_report_figures(full):
