@@ -329,7 +329,8 @@ def _math_value(value, digits: int = 4) -> str:
     return format_number(float(f"{v:.{digits}g}"), digits)
 
 
-def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dict) -> tuple[dict, dict | None]:
+def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dict,
+                  skipped: dict) -> tuple[dict, dict | None]:
     out = {"paragraphs": [], "math": None, "lhs": "L", "figures": []}
     if gain is None:
         out["paragraphs"].append(_say("No gain: none was given, the model proposes none, and no synthesis was run, so "
@@ -348,8 +349,9 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
         out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
     out["paragraphs"].append(_say(f"$sup_t norm(L(t))_2 = {_math_value(gain.norm_sup(grid))}$."))
     if synthesis is None:
-        out["paragraphs"].append(_say("$L$ was not synthesized here (no synthesis was run), so no optimal $rho^*$ is "
-                                      "reported."))
+        reason = skipped.get("synthesis")
+        out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
+                                      f" ({reason})." if reason else "."))
         return out, None
     rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
     active = getattr(synthesis, "active_times", None)
@@ -398,7 +400,13 @@ def _disturbances(run):
     return value
 
 
-def _findings(verdict, synthesis, runs: list, gain: Gain | None) -> list[list[str]]:
+def _not_run(skipped: dict, key: str) -> list[str]:
+    """Why an analysis is missing: the caller's reason, else plainly "not run"."""
+    reason = skipped.get(key)
+    return _say(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
+
+
+def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) -> list[list[str]]:
     """What failed and why, one sentence per fact, from the numbers."""
     out = []
     if verdict is not None:
@@ -432,23 +440,21 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None) -> list[list[st
             if obj is not None]
     if not out and done:
         out.append(_say("Nothing failed in the analyses that were run (" + ", ".join(done) + ")."))
-    missing = [what for what, obj in (("the verification", verdict), ("the synthesis", synthesis),
-                                      ("the learning runs", runs or None)) if obj is None]
-    if missing:
-        out.append(_say(("Not run, so not judged here: " if done else "No analysis was run, so nothing is judged here: ")
-                        + ", ".join(missing) + "."))
+    for key, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None)):
+        if obj is None:
+            out.append(_not_run(skipped, key))
     if gain is None:
         out.append(_say("There was no gain to judge."))
     return out
 
 
-def _summary(problem, verdict, synthesis, runs) -> list[list[str]]:
+def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]]:
     p = problem.plant
     out = [_say(f"$n = {p.n}$ states, $m = {p.m}$ inputs, $r = {p.r}$ outputs, $T = {_math_value(problem.horizon)}$ s, "
                 f"delay $tau in [{_math_value(problem.delay_bounds[0])}, {_math_value(problem.delay_bounds[1])}]$.")]
-    out.append(_say("Verdict: ", str(verdict.verdict)) if verdict is not None else _say("Verification: not run."))
+    out.append(_say("Verdict: ", str(verdict.verdict)) if verdict is not None else _not_run(skipped, "verification"))
     out.append(_say(f"Synthesis: $rho^* =$ {_num(synthesis.rho) if synthesis.rho is not None else 'none'}.")
-               if synthesis is not None else _say("Synthesis: not run."))
+               if synthesis is not None else _not_run(skipped, "synthesis"))
     if runs:
         first = [float(np.asarray(r.error_sup, dtype=float)[0]) for r in runs if len(r.error_sup)]
         last = [float(np.asarray(r.error_sup, dtype=float)[-1]) for r in runs if len(r.error_sup)]
@@ -459,7 +465,7 @@ def _summary(problem, verdict, synthesis, runs) -> list[list[str]]:
                         f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
                         + (f"; {failed} failed." if failed else "; none failed.")))
     else:
-        out.append(_say("Learning: not run."))
+        out.append(_not_run(skipped, "learning"))
     return out
 
 
@@ -508,18 +514,23 @@ def _compile(files: dict[str, bytes]) -> bytes:
 
 
 def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
-                 spectral=None, progress: bool | None = None) -> Path:
+                 spectral=None, skipped: dict | None = None, progress: bool | None = None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
     ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
     ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain (default: the
     synthesis's ``.timepts`` with ``.rho_t`` and ``.rho_xd_t`` when it has them).
     ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
+    ``skipped``: why an analysis is missing, {"verification" | "synthesis" | "learning": reason}.
     ``progress``: a progress line on stderr (default: only when stderr is a terminal).
     Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
     ``path`` is replaced only by a complete PDF.
     """
     path = _check_path(path)
+    skipped = {str(k): str(v) for k, v in (skipped or {}).items()}
+    unknown = set(skipped) - {"verification", "synthesis", "learning"}
+    if unknown:
+        raise SymilcValueError("skipped", f"names {sorted(unknown)}", "use the keys verification, synthesis, learning")
     runs = _learning_runs(learning)
     gain_obj, source = _resolve_gain(problem, gain, synthesis)
     curves = _rho_curves(rho_curve, synthesis)
@@ -532,7 +543,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     bar.step("verdict")
     verdict_view, verdict_data = _verdict_section(verdict)
     bar.step("gain")
-    gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files)
+    gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files, skipped)
 
     figures, notes = [], []
     if curves:
@@ -572,7 +583,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         figures.append({"file": "inputs.svg",
                         "caption": f"Inputs $u_k$ at iterations $k = {ks}$ ({_run_label(first, 0, True)})."})
     else:
-        notes.append("No learning runs were given: the error norms per iteration, y_k against y_d and u_k are not shown.")
+        reason = skipped.get("learning")
+        notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
+                     + ": the error norms per iteration, y_k against y_d and u_k are not shown.")
 
     results = _jsonable({
         "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in curves] or None,
@@ -594,10 +607,11 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     })
     data = {
         "title": f"symilc report: {problem.name}", "model": problem.name, "version": _version(),
-        "summary": _summary(problem, verdict, synthesis, runs), "plant": plant,
-        "verdict": verdict_view, "verdict_missing": "The verification was not run: no verdict is given.",
+        "summary": _summary(problem, verdict, synthesis, runs, skipped), "plant": plant,
+        "verdict": verdict_view, "verdict_missing": "The verification was not run: no verdict is given."
+        + (f" ({skipped['verification']})" if skipped.get("verification") else ""),
         "gain": gain_view, "figures": figures, "figures_notes": notes,
-        "findings": _findings(verdict, synthesis, runs, gain_obj),
+        "findings": _findings(verdict, synthesis, runs, gain_obj, skipped),
     }
     files["results.json"] = json.dumps(results, indent=1, sort_keys=True, allow_nan=False).encode()
     files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()

@@ -151,8 +151,17 @@ def test_missing_results_say_not_run(linear, tmp_path):
     path = symilc.write_report(linear, tmp_path / "bare.pdf")
     text = text_of(path)
     assert "verification was not run" in text
-    assert "no synthesis was run" in text
+    assert "No synthesis was run" in text
     assert "No learning runs were given" in text
+    for what in ("Verification", "Synthesis", "Learning"):
+        assert f"{what}: not run." in text
+
+
+def test_skipped_reasons(linear, tmp_path):
+    path = symilc.write_report(linear, tmp_path / "r.pdf", skipped={"synthesis": "the model gives no x_d"})
+    assert "Synthesis: not run (the model gives no x_d)." in text_of(path)
+    with pytest.raises(symilc.SymilcValueError, match="^skipped: "):
+        symilc.write_report(linear, tmp_path / "s.pdf", skipped={"synth": "typo"})
     data = attachment(path)
     assert data["verdict"] is None and data["synthesis"] is None and data["learning"] is None
     assert data["gain"]["source"] == "the model's proposed gain"
