@@ -344,6 +344,11 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
         out["lhs"] = "L(t)" if gain.structure != "constant" else "L"
     elif gain.is_constant:
         out["math"] = to_typst(gain.coefficients[0], digits=4)
+    elif gain.structure == "poly" and gain.coefficients.shape[0] <= 5:
+        terms = [to_typst(c, digits=4) + ("" if k == 0 else f" P_{k}(s)") for k, c in enumerate(gain.coefficients)]
+        lines = [" + ".join(terms[i:i + 2]) for i in range(0, len(terms), 2)]   # two matrices to a line
+        out["math"] = " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1"
+        out["lhs"] = "L(t) &"
     if gain.structure != "constant":
         files["gain.svg"] = _gain_figure(gain, grid)
         out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
@@ -356,8 +361,8 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
     rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
     active = getattr(synthesis, "active_times", None)
     active = np.asarray([] if active is None else active, dtype=float).reshape(-1)
-    rho_text = _num(rho) if rho is not None else "none"
-    text = (f"$rho^* =$ {rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
+    rho_text = f"$rho^* = {_math_value(rho)}$" if rho is not None else "$rho^*$: none"
+    text = (f"{rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
             f"(cvxpy + Clarabel) reached for this structure of $L$; solver status: ")
     out["paragraphs"].append(_say(text, str(status)))
     if active.size:
@@ -453,7 +458,8 @@ def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]
     out = [_say(f"$n = {p.n}$ states, $m = {p.m}$ inputs, $r = {p.r}$ outputs, $T = {_math_value(problem.horizon)}$ s, "
                 f"delay $tau in [{_math_value(problem.delay_bounds[0])}, {_math_value(problem.delay_bounds[1])}]$.")]
     out.append(_say("Verdict: ", str(verdict.verdict)) if verdict is not None else _not_run(skipped, "verification"))
-    out.append(_say(f"Synthesis: $rho^* =$ {_num(synthesis.rho) if synthesis.rho is not None else 'none'}.")
+    out.append(_say(f"Synthesis: $rho^* = {_math_value(synthesis.rho)}$." if synthesis.rho is not None
+                    else "Synthesis: no $rho^*$.")
                if synthesis is not None else _not_run(skipped, "synthesis"))
     if runs:
         first = [float(np.asarray(r.error_sup, dtype=float)[0]) for r in runs if len(r.error_sup)]

@@ -181,6 +181,8 @@ def test_time_varying_gain_plotted(linear, tmp_path):
     path = symilc.write_report(linear, tmp_path / "poly.pdf", gain=gain)
     text = text_of(path)
     assert "Legendre polynomial of degree 2" in text
+    for value in ("0.1", "0.5", "1.1"):              # the coefficient matrices C_0, C_1, C_2 as typeset
+        assert value in text
     data = attachment(path)
     assert data["gain"]["structure"] == "poly"
     assert np.allclose(data["gain"]["samples"]["values"], gain.evaluate(data["gain"]["samples"]["timepts"]))

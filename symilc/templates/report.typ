@@ -62,7 +62,7 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 
 = The gain $L$
 #if d.gain.math != none [
-  $ #m(d.gain.lhs) = #m(d.gain.math) $
+  $ #m(d.gain.lhs + " = " + d.gain.math) $
 ]
 #for p in d.gain.paragraphs [#say(p) \ ]
 #for f in d.gain.figures { fig(f) }
