@@ -2,6 +2,8 @@
 
 import json
 import os
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -193,6 +195,23 @@ def test_same_inputs_same_bytes(linear, tmp_path):
     a = symilc.write_report(linear, tmp_path / "a.pdf", learning=runs).read_bytes()
     b = symilc.write_report(linear, tmp_path / "b.pdf", learning=runs).read_bytes()
     assert a == b
+
+
+def test_same_bytes_across_processes(tmp_path):
+    """Two fresh interpreters with different hash seeds write the same PDF."""
+    outs = []
+    for seed in ("1", "2"):
+        target = tmp_path / f"r{seed}.pdf"
+        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(MODELS.parent))
+        subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODELS / "seed_example.py"), "-o",
+                        str(target)], check=True, env=env, capture_output=True)
+        outs.append(target.read_bytes())
+    assert outs[0] == outs[1]
+
+
+def test_template_uses_no_online_package():
+    template = (Path(report.__file__).parent / "templates" / "report.typ").read_text()
+    assert "@preview" not in template and "#import" not in template
 
 
 def test_file_mode_follows_umask(linear, tmp_path):
