@@ -1,0 +1,49 @@
+"""An independent reference for delay systems: scipy's DOP853 by the method of steps.
+
+Integration restarts at every breakpoint t_i + j tau (j = 0..3) -- the sample times, where a held
+input jumps, and their echoes through the delay -- and x(t - tau) comes from the dense output of
+the pieces already solved (the history x(0) before t = 0).
+"""
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+
+def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3, rtol=1e-13, atol=1e-13):
+    """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples."""
+    dT = timepts[1] - timepts[0]
+    T = timepts[-1]
+    breaks = {float(t) for t in timepts}
+    for j in range(1, echoes + 1):
+        breaks |= {float(t + j * tau) for t in timepts if t + j * tau < T}
+    breaks = np.array(sorted(breaks))
+    breaks = breaks[np.concatenate([[True], np.diff(breaks) > 1e-13])]
+    if tau > 0:  # pieces no longer than tau, so x(t - tau) always lies in a finished piece
+        split = [np.linspace(a, b, int(np.ceil((b - a) / tau)) + 1)[:-1] for a, b in zip(breaks[:-1], breaks[1:])]
+        breaks = np.append(np.concatenate(split), breaks[-1])
+    pieces = []  # (t_start, t_end, dense solution)
+
+    def past(s):
+        if s <= 0:
+            return np.asarray(x0, dtype=float)
+        for a, b, sol in reversed(pieces):
+            if a - 1e-15 <= s <= b + 1e-15:
+                return sol(min(max(s, a), b))
+        raise RuntimeError(f"no piece holds t = {s}")
+
+    def u_of(t, t_left):
+        i = min(int(round(t_left / dT)), len(timepts) - 2) if hold == "zoh" else None
+        if hold == "zoh":
+            return u_samples[i]
+        k = min(int(np.floor(t / dT + 1e-12)), len(timepts) - 2)
+        lam = (t - timepts[k]) / dT
+        return (1 - lam) * u_samples[k] + lam * u_samples[k + 1]
+
+    x = np.asarray(x0, dtype=float)
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        t_left = timepts[min(int(np.floor(a / dT + 1e-9)), len(timepts) - 2)]
+        sol = solve_ivp(lambda t, z: rhs(t, z, past(t - tau), u_of(t, t_left)), (a, b), x,
+                        method="DOP853", rtol=rtol, atol=atol, dense_output=True)
+        pieces.append((a, b, sol.sol))
+        x = sol.y[:, -1]
+    return np.array([past(t) if t > 0 else np.asarray(x0, float) for t in timepts])
