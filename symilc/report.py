@@ -193,20 +193,21 @@ def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = (np.asarray(v, dtype=float).reshape(-1) for v in value)
     except (TypeError, ValueError) as exc:
         raise SymilcValueError(field, "is not a pair of number sequences", "give (x values, y values)") from exc
-    if a.size != b.size or a.size == 0:
+    if a.size != b.size:
         raise SymilcValueError(field, f"has {a.size} x values and {b.size} y values", "give two sequences of one length")
-    return a, b
+    return (a, b) if a.size else None
 
 
 def _rho_curves(rho_curve, synthesis) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """(label, timepts, rho) curves of (7): the one given, else the synthesis's (worst scenario, along x_d)."""
     if rho_curve is not None:
-        return [("rho(t) of (7)", *_pair(rho_curve, "rho_curve"))]
+        pair = _pair(rho_curve, "rho_curve")
+        return [] if pair is None else [("rho(t) of (7)", *pair)]
     out = []
     t = getattr(synthesis, "timepts", None)
     for attr, label in (("rho_t", "worst parameter/state scenario (synthesis)"), ("rho_xd_t", "along x_d, nominal")):
         values = getattr(synthesis, attr, None)
-        if t is not None and values is not None and np.size(values) == np.size(t):
+        if t is not None and values is not None and 0 < np.size(values) == np.size(t):
             out.append((label, *_pair((t, values), f"synthesis.{attr}")))
     return out
 

@@ -52,12 +52,18 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 ] else [
   *#d.verdict.verdict*
   #v(0.3em)
-  #text(8.5pt, table(columns: (2.2fr, 1fr, 0.9fr, 0.7fr, 1.4fr), align: (left, right, right, center, left),
-    table.header([*Check*], [*Value*], [*Threshold*], [*Status*], [*Where*]),
-    ..d.verdict.rows.map(r => (
-      r.name, r.value, r.threshold, status-cell(r.status), r.where,
-      table.cell(colspan: 5, inset: (left: 10pt, bottom: 5pt, top: 0pt), text(7.5pt, fill: luma(70), r.evidence)),
-    )).flatten()))
+  // one unbreakable block per check, so that a check and its evidence stay on one page
+  #let cols = (1.6fr, 0.9fr, 1.5fr, 0.6fr, 1.3fr)
+  #let row(..cells) = grid(columns: cols, column-gutter: 6pt, align: (left, right, left, center, left), ..cells)
+  #set text(8.5pt)
+  #block(below: 3pt, row([*Check*], [*Value*], [*Threshold*], [*Status*], [*Where*]))
+  #line(length: 100%, stroke: 0.6pt)
+  #for r in d.verdict.rows {
+    block(breakable: false, above: 0pt, below: 0pt, width: 100%, inset: (y: 3pt),
+      stroke: (bottom: 0.2pt + luma(190)), stack(spacing: 2.5pt,
+        row(r.name, r.value, r.threshold, status-cell(r.status), r.where),
+        pad(left: 10pt, par(justify: false, text(7.5pt, fill: luma(70), r.evidence)))))
+  }
 ]
 
 = The gain $L$
