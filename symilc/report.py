@@ -5,7 +5,8 @@ what it is given; a section whose result is missing says that the analysis was n
 reads (duck-typed, nothing else):
 
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
-  where`` (attributes or mapping keys).
+  where`` (attributes or mapping keys); for the figures, ``.results`` when present (see
+  ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
 - synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
   ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
 - learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
@@ -198,14 +199,48 @@ def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
     return (a, b) if a.size else None
 
 
+def _verdict_results(verdict) -> dict:
+    """The curves behind a verdict, when it carries them in ``.results`` (symilc.verify's Verdict):
+    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map with ``.u_analysis``/``.x0_analysis``
+    ``.spectral_radius``}), "frozen" (``.omegas``, ``.r``)."""
+    results = getattr(verdict, "results", None) or {}
+    out = {"rho_curve": None, "spectral": None, "frozen": None}
+    cond = results.get("condition")
+    if getattr(cond, "timepts", None) is not None and getattr(cond, "rho", None) is not None:
+        out["rho_curve"] = (cond.timepts, cond.rho)
+    sampled = results.get("sampled") or {}
+    if sampled:
+        taus = sorted(sampled)
+        out["spectral"] = (taus, [max(sampled[t].u_analysis.spectral_radius, sampled[t].x0_analysis.spectral_radius)
+                                  for t in taus])
+    frozen = results.get("frozen")
+    if getattr(frozen, "omegas", None) is not None and getattr(frozen, "r", None) is not None:
+        out["frozen"] = _pair((frozen.omegas, frozen.r), "verdict frozen-time factor")
+    return out
+
+
+def _frozen_figure(omegas: np.ndarray, r: np.ndarray) -> bytes:
+    fig, (ax,) = _figure(height=2.4)
+    ax.plot(omegas, r, lw=1.2, label=r"$r(\omega)$")
+    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    ax.fill_between(omegas, 1.0, r, where=r > 1, color="tab:red", alpha=0.25, label=r"$r > 1$")
+    ax.set_xscale("symlog", linthresh=max(float(omegas[omegas > 0].min()) if np.any(omegas > 0) else 1.0, 1e-3))
+    ax.set_xlabel(r"$\omega$ [rad/s]")
+    ax.set_ylabel(r"$r(\omega)$")
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
 def _rho_curves(rho_curve, synthesis) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(label, timepts, rho) curves of (7): the one given, else the synthesis's (worst scenario, along x_d)."""
-    if rho_curve is not None:
-        pair = _pair(rho_curve, "rho_curve")
-        return [] if pair is None else [("rho(t) of (7)", *pair)]
+    """(label, timepts, rho) curves of (7): the one given (or the verdict's), then the synthesis's worst
+    scenario, and its curve along x_d only when no other curve along x_d is given."""
     out = []
+    pair = _pair(rho_curve, "rho_curve")
+    if pair is not None:
+        out.append(("rho(t) of (7) along x_d (verification)", *pair))
     t = getattr(synthesis, "timepts", None)
-    for attr, label in (("rho_t", "worst parameter/state scenario (synthesis)"), ("rho_xd_t", "along x_d, nominal")):
+    wanted = [("rho_t", "worst scenario of the synthesis")] + ([("rho_xd_t", "along x_d (synthesis)")] if not out else [])
+    for attr, label in wanted:
         values = getattr(synthesis, attr, None)
         if t is not None and values is not None and 0 < np.size(values) == np.size(t):
             out.append((label, *_pair((t, values), f"synthesis.{attr}")))
@@ -412,9 +447,22 @@ def _not_run(skipped: dict, key: str) -> list[str]:
     return _say(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
 
 
+CONVERGED = 1e-3   # sup|e_k| below this, and staying there, counts as "converged" in the findings' sentences
+
+
+def _settled(err: np.ndarray, tol: float = CONVERGED) -> int | None:
+    """The first iteration (1-based) from which sup|e_k| stays below ``tol``, or None."""
+    below = np.isfinite(err) & (err < tol)
+    if not below.size or not below[-1]:
+        return None
+    above = np.flatnonzero(~below)
+    return int(above[-1] + 2) if above.size else 1
+
+
 def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) -> list[list[str]]:
     """What failed and why, one sentence per fact, from the numbers."""
     out = []
+    failed_checks = []
     if verdict is not None:
         for row in verdict.checks:
             status, name = str(_field(row, "status")), str(_field(row, "name"))
@@ -422,8 +470,9 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) 
             where, evidence = _field(row, "where"), _field(row, "evidence")
             place = f" (at {format_value(where)})" if where not in (None, "") else ""
             if status == "fail":
-                out.append(_say("", f"{name} fails: {format_value(value)} against the threshold "
-                                    f"{format_value(threshold)}{place}." + (f" {evidence}" if evidence else "")))
+                failed_checks.append(name)
+                out.append(_say("", f"{name} fails: {format_value(value)}, required {format_value(threshold)}{place}."
+                                + (f" {evidence}" if evidence else "")))
             elif status != "pass":
                 out.append(_say("", f"{name} could not be decided ({status})." + (f" {evidence}" if evidence else "")))
     if synthesis is not None:
@@ -434,6 +483,7 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) 
         elif float(rho) >= 1:
             out.append(_say(f"The best gain of this structure reaches only $rho^* = {_math_value(rho)} >= 1$: "
                             "condition (7) cannot be met with it."))
+    converged = []
     for i, run in enumerate(runs):
         err = np.asarray(run.error_sup, dtype=float)
         label = _run_label(run, i, markup=True)
@@ -442,6 +492,18 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) 
         elif err.size >= 2 and np.isfinite(err[-1]) and err[-1] >= err[0]:
             out.append(_say(f"The learning run ({label}) did not reduce the error: $sup_t abs(e_k)$ went from "
                             f"{_num(err[0])} to {_num(err[-1])} in {err.size} iterations."))
+        elif _settled(err) is not None:
+            converged.append((run, err))
+    if converged:
+        first = max(e[0] for _, e in converged)
+        last = max(e[-1] for _, e in converged)
+        settle = max(_settled(e) for _, e in converged)
+        out.append(_say(f"{len(converged)} of {len(runs)} learning run{'s' if len(runs) > 1 else ''} converged: "
+                        f"$sup_t abs(e_k)$ fell from at most {_num(first)} to at most {_num(last)}, below "
+                        f"${format_number(CONVERGED)}$ from iteration {settle} on."))
+        if failed_checks:
+            out.append(_say("These runs converged although ", "; ".join(failed_checks)
+                            + " failed: those checks are sufficient conditions or global bounds, not necessary ones."))
     done = [what for what, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None))
             if obj is not None]
     if not out and done:
@@ -540,9 +602,11 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         raise SymilcValueError("skipped", f"names {sorted(unknown)}", "use the keys verification, synthesis, learning")
     runs = _learning_runs(learning)
     gain_obj, source = _resolve_gain(problem, gain, synthesis)
-    curves = _rho_curves(rho_curve, synthesis)
-    spectral = _pair(spectral, "spectral")
-    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None))
+    from_verdict = _verdict_results(verdict)
+    curves = _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis)
+    spectral = _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral")
+    frozen = from_verdict["frozen"]
+    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None) + (frozen is not None))
     files: dict[str, bytes] = {}
 
     bar.step("plant and task")
@@ -572,6 +636,18 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                         f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
     else:
         notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
+    if frozen is not None:
+        bar.step("figure: frozen-time factor")
+        omegas, r = frozen
+        files["frozen.svg"] = _frozen_figure(omegas, r)
+        above = np.flatnonzero(r > 1)
+        where = (f"it exceeds 1 from $omega = {_math_value(omegas[above[0]])}$ rad/s" if above.size
+                 else "it stays below 1 on the grid")
+        figures.append({"file": "frozen.svg", "caption": "Frozen-time factor $r(omega) = sup_t norm(I - B_L (t) "
+                        "sum_j g_x B(t + tau_j) e^(i omega tau_j))$ against 1 ($r(0)$ is the sup of (7)); "
+                        f"{where}, peak {_num(np.max(r))} at $omega = {_math_value(omegas[int(np.argmax(r))])}$ "
+                        "rad/s. Above 1 the anticipatory law amplifies those frequencies unless a low-pass "
+                        "$Q$ removes them."})
     if runs:
         bar.step("figure: error norms")
         files["errors.svg"] = _error_figure(runs)
@@ -597,6 +673,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     results = _jsonable({
         "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in curves] or None,
         "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
+        "frozen": None if frozen is None else {"omegas": frozen[0], "r": frozen[1]},
         "format": FORMAT_VERSION, "model": problem.name,
         "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
                     "sample_time": problem.sample_time, "N": problem.N, "delay_bounds": list(problem.delay_bounds),
