@@ -741,3 +741,78 @@ def _write_atomic(path: Path, content: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+ANALYSES = ("verification", "synthesis", "learning")
+
+
+def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
+                 q_filter=None, skip=(), progress: bool | None = None) -> Path:
+    """Run the analyses a report shows, then ``write_report`` (what ``symilc report`` does).
+
+    ``model``: a Problem or a model file. The gain: ``gain`` if given, else the model's, else the one
+    ``symilc.synthesize(problem, structure, scenarios=scenarios)`` finds (run only in that case). Then
+    ``symilc.verify`` and, for the paper's law (with a zero-phase Q of cutoff ``q_filter`` rad/s if
+    given), ``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. ``skip`` names
+    analyses not to run. An analysis that cannot run (a symilc error, or a module not installed) is
+    reported with its reason; bad input (path, gain, options) raises before any numerics.
+    """
+    from symilc.errors import SymilcError
+    from symilc.problem import Problem, load_problem
+
+    problem = model if isinstance(model, Problem) else load_problem(model)
+    _check_path(path)
+    skip = set(skip)
+    if skip - set(ANALYSES):
+        raise SymilcValueError("skip", f"names {sorted(skip - set(ANALYSES))}", f"use {', '.join(ANALYSES)}")
+    given = None if gain is None else as_gain(gain, problem)
+    skipped = {name: "skipped on request" for name in skip}
+
+    def attempt(name: str, run):
+        if name in skipped:
+            return None
+        try:
+            return run()
+        except ImportError as exc:
+            skipped[name] = f"symilc cannot run it here: {exc}"
+        except SymilcError as exc:
+            skipped[name] = f"it could not run: {exc}"
+        return None
+
+    def synthesis_run():
+        from symilc.synthesize import synthesize
+
+        return synthesize(problem, structure=structure, scenarios=scenarios)
+
+    if given is not None:
+        skipped.setdefault("synthesis", "a gain was given")
+    elif problem.gain is not None:
+        skipped.setdefault("synthesis", "the model proposes its own gain")
+    synthesis = attempt("synthesis", synthesis_run)
+    chosen = given if given is not None else as_gain(problem.gain, problem) if problem.gain is not None else (
+        None if synthesis is None or getattr(synthesis, "gain", None) is None else as_gain(synthesis.gain, problem))
+    if chosen is None:
+        for name in ("verification", "learning"):
+            skipped.setdefault(name, "there is no gain")
+
+    def law():
+        from symilc.laws import make_law
+
+        return make_law("paper", problem, chosen, **({} if q_filter is None else {"q_filter": q_filter}))
+
+    def verification_run():
+        from symilc.verify import verify
+
+        return verify(problem, chosen, law=law())
+
+    def learning_run():
+        from symilc.learning import learn_sweep
+
+        the_law = law()
+        return [learn_sweep(problem, the_law, iterations=iterations, disturbances=d, progress=progress)
+                for d in (True, False)]
+
+    verdict = attempt("verification", verification_run)
+    learning = attempt("learning", learning_run)
+    return write_report(problem, path, gain=gain, verdict=verdict, synthesis=synthesis, learning=learning,
+                        skipped=skipped, progress=progress)
