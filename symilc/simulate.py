@@ -374,6 +374,36 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
     return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise)
 
 
+def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
+                      step: float = 1e-5, substeps: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """dy/du and dy/dx0 of one trial at the sample times, by central differences in one batched call.
+
+    Returns (J_u, J_x0) with J_u[i, :, j, :] = d y_i / d u_j, shape (N+1, r, N+1, m), and
+    J_x0 shape (N+1, r, n). The step is ``step`` scaled by max(1, |entry|); the error is
+    O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
+    differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.
+    """
+    p = problem
+    n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
+    u = p.input_samples(u)
+    x0 = p.x0 if x0 is None else p._vector(x0, "x0", n)
+    size = n_samples * m + n
+    base = np.concatenate([u.reshape(-1), x0])
+    h = step * np.maximum(1.0, np.abs(base))
+    shifted = np.concatenate([base + np.diag(h), base - np.diag(h)])  # (2 size, size)
+    runs = simulate_batch(p, shifted[:, :n_samples * m].reshape(-1, n_samples, m), x0=shifted[:, n_samples * m:],
+                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps)
+    failed = [r for r in runs if not r.success]
+    if failed:
+        raise SymilcValueError("u", f"a perturbed trial failed ({failed[0].message})",
+                               "linearize along a trajectory that stays finite and within the state bound")
+    y = np.stack([r.y for r in runs])                     # (2 size, N+1, r)
+    J = (y[:size] - y[size:]) / (2 * h)[:, None, None]    # (size, N+1, r)
+    J_u = J[:n_samples * m].reshape(n_samples, m, n_samples, p.plant.r).transpose(2, 3, 0, 1)
+    J_x0 = J[n_samples * m:].transpose(1, 2, 0)
+    return J_u, J_x0
+
+
 def simulator(problem, substeps: int = 6) -> TrialSimulator:
     """The problem's compiled trial (built on first use and kept on the problem object)."""
     cache = problem.__dict__.setdefault("_simulators", {})

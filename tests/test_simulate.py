@@ -10,6 +10,7 @@ from scipy.linalg import expm
 
 import symilc
 from symilc.errors import SymilcValueError
+from symilc.simulate import build_trial_function
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -191,3 +192,28 @@ def test_batch_bad_input(wellposed):
         symilc.simulate_batch(wellposed, np.zeros((201, 2)))
     with pytest.raises(SymilcValueError, match="^delay: "):
         symilc.simulate_batch(wellposed, np.zeros((2, 201, 2)), delay=[0.03, 0.07])
+
+
+def test_jacobian_matches_forward_ad():
+    """The batched central differences against CasADi forward AD through the (uncompiled) trial."""
+    problem = symilc.load_problem(MODELS / "linear_delay.py")  # small: N = 40
+    plant = problem.plant
+    problem.plant.set_dynamics(f=plant.f + 0.3 * ca.sin(plant.x), B=plant.B)  # make it nonlinear
+    problem = symilc.Problem(plant, reference=problem.reference, horizon=problem.horizon,
+                             sample_time=problem.sample_time, delay_bounds=problem.delay_bounds, delay=0.037)
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=(problem.N + 1, 2))
+    x0 = np.array([0.3, -0.2])
+    J_u, J_x0 = symilc.simulate_jacobian(problem, u, x0=x0)
+    trial = build_trial_function(problem, 6)
+    args = trial.mx_in()
+    _, y = trial(*args)
+    jac = ca.Function("trial_jacobian", args, [ca.jacobian(ca.vec(y), ca.vec(args[0])), ca.jacobian(ca.vec(y), args[1])])
+    n_s = problem.N + 1
+    A_u, A_x = jac(u.T, x0, 0.037, [1.0], 1.0, 0.0, np.zeros((2, n_s)), np.zeros((2, n_s)))
+    A_u = np.array(A_u).reshape(n_s, 2, n_s, 2)  # rows: vec of r x (N+1) = (i, r); cols: (j, m)
+    A_x = np.array(A_x).reshape(n_s, 2, 2)
+    scale = np.max(np.abs(A_u))
+    assert np.max(np.abs(J_u - A_u)) <= 1e-8 * scale
+    assert np.max(np.abs(J_x0 - A_x)) <= 1e-8 * np.max(np.abs(A_x))
+    assert np.all(J_u[0] == 0) and np.max(np.abs(J_u[:, :, -1, :])) == 0  # causal; u_N is never applied
