@@ -1,8 +1,14 @@
 """symilc: iterative learning control for nonlinear systems with an uncertain state delay."""
 
 from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
+from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
+from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
+from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
+from symilc.qfilter import QFilter
 
-__all__ = ["Gain", "as_gain", "Plant", "Problem", "load_problem", "SymilcError", "SymilcTypeError", "SymilcValueError"]
+__all__ = ["Gain", "as_gain", "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult",
+           "SweepResult", "learn", "learn_sweep", "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
+           "Plant", "Problem", "load_problem", "SymilcError", "SymilcTypeError", "SymilcValueError"]

@@ -1,0 +1,167 @@
+"""Trial by trial on a real machine: measured y_k (and x_k(0)) in, u_{k+1} and x_{k+1}(0) out.
+
+A trial file holds one trial on the problem's sample grid t_i = i dT, i = 0..N:
+  CSV: a header ``t,u1..um,y1..yr`` and N+1 rows; the initial state in a first comment line
+       ``# x0: 1.0, 0.0``. The y columns of a trial still to be run are left empty.
+  NPZ: arrays ``t`` (N+1,), ``u`` (N+1, m), ``y`` (N+1, r) (NaN when not yet measured), ``x0`` (n,).
+Workflow: ``write_trial("trial_1.csv", problem, problem.u0, x0=problem.x0)``; run the machine with u
+and x(0) from the file; fill in y; ``next_trial(law, "trial_1.csv", "trial_2.csv")``; repeat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from symilc.errors import SymilcValueError
+
+SUFFIXES = (".csv", ".npz")
+
+
+@dataclass
+class Trial:
+    """One trial's samples: ``t`` (N+1,), ``u`` (N+1, m), ``y`` (N+1, r) or None, ``x0`` (n,)."""
+
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray | None
+    x0: np.ndarray
+
+
+def _suffix(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise SymilcValueError("trial file", f"{str(path)!r} has the suffix {suffix!r}", "use a .csv or .npz file")
+    return suffix
+
+
+def _check_trial(trial: Trial, problem, path: str, need_y: bool) -> Trial:
+    plant, count = problem.plant, problem.N + 1
+    where = f"in {path!r}" if path else ""
+    fix = f"give N+1 = {count} samples, one per sample time t_i = i dT (dT = {problem.sample_time}, T = {problem.horizon})"
+    for name, arr, width in (("t", trial.t.reshape(-1, 1), 1), ("u", trial.u, plant.m), ("y", trial.y, plant.r)):
+        if arr is None:
+            continue
+        if arr.shape[0] != count:
+            raise SymilcValueError(f"trial {name}", f"has {arr.shape[0]} samples {where}".strip(), fix)
+        if arr.shape[1] != width:
+            raise SymilcValueError(f"trial {name}", f"has {arr.shape[1]} columns {where}".strip(),
+                                   f"give {width} column(s) for {name}")
+    if not np.allclose(trial.t, problem.timepts, rtol=0, atol=1e-6 * problem.sample_time + 1e-12):
+        bad = int(np.argmax(np.abs(trial.t - problem.timepts)))
+        raise SymilcValueError("trial t", f"row {bad} has t = {trial.t[bad]:.6g} {where}".strip(),
+                               f"sample at t_i = i dT: row {bad} must be t = {problem.timepts[bad]:.6g}")
+    if trial.x0.shape != (plant.n,) or not np.all(np.isfinite(trial.x0)):
+        raise SymilcValueError("trial x0", f"has {trial.x0.size} entries {where}".strip(),
+                               f"give the trial's initial state: {plant.n} finite numbers")
+    if not np.all(np.isfinite(trial.u)):
+        raise SymilcValueError("trial u", f"has non-finite entries {where}".strip(), "give finite input samples")
+    if need_y:
+        if trial.y is None or not np.all(np.isfinite(trial.y)):
+            raise SymilcValueError("trial y", f"is missing or incomplete {where}".strip(),
+                                   f"measure the outputs and fill in all {count} rows of y1..y{plant.r}")
+    return trial
+
+
+def read_trial(path, problem, need_y: bool = True) -> Trial:
+    """A trial file (CSV or NPZ, see the module doc) checked against the problem's grid and dimensions."""
+    path = Path(path)
+    suffix = _suffix(path)
+    if not path.is_file():
+        raise SymilcValueError("trial file", f"{str(path)!r} does not exist", "give a file written by write_trial")
+    plant = problem.plant
+    if suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                t, u, x0 = (np.asarray(data[k], dtype=float) for k in ("t", "u", "x0"))
+                y = np.asarray(data["y"], dtype=float) if "y" in data else None
+        except (KeyError, ValueError, OSError) as exc:
+            raise SymilcValueError("trial file", f"{str(path)!r} is not a trial ({exc})",
+                                   "write it with write_trial (arrays t, u, y, x0)") from exc
+        u = u.reshape(u.shape[0], -1) if u.ndim else u.reshape(1, 1)
+        if y is not None:
+            y = y.reshape(y.shape[0], -1)
+            if np.all(np.isnan(y)):
+                y = None
+        return _check_trial(Trial(t.reshape(-1), u, y, x0.reshape(-1)), problem, str(path), need_y)
+    text = path.read_text()
+    lines = text.splitlines()
+    x0 = None
+    for line in lines:
+        if line.startswith("#") and "x0:" in line:
+            try:
+                x0 = np.array([float(v) for v in line.split("x0:", 1)[1].split(",")])
+            except ValueError as exc:
+                raise SymilcValueError("trial x0", f"line {line!r} in {str(path)!r} does not parse",
+                                       "write it as '# x0: 1.0, 0.0'") from exc
+    if x0 is None:
+        raise SymilcValueError("trial x0", f"{str(path)!r} has no '# x0: ...' line",
+                               "add the trial's initial state as a first line '# x0: 1.0, 0.0'")
+    rows = [line for line in lines if line.strip() and not line.lstrip().startswith("#")]
+    names = [c.strip() for c in rows[0].split(",")] if rows else []
+    want_u = [f"u{j + 1}" for j in range(plant.m)]
+    want_y = [f"y{j + 1}" for j in range(plant.r)]
+    missing = [c for c in ["t", *want_u] if c not in names]
+    if missing:
+        raise SymilcValueError("trial file", f"{str(path)!r} lacks the columns {missing}",
+                               f"give the header t,{','.join(want_u)},{','.join(want_y)}")
+    table = np.full((len(rows) - 1, len(names)), np.nan)
+    for i, line in enumerate(rows[1:]):
+        cells = line.split(",")
+        if len(cells) != len(names):
+            raise SymilcValueError("trial file", f"data row {i + 1} of {str(path)!r} has {len(cells)} cells",
+                                   f"give {len(names)} comma-separated cells per row, as the header")
+        try:
+            table[i] = [float(c) if c.strip() else np.nan for c in cells]
+        except ValueError as exc:
+            raise SymilcValueError("trial file", f"data row {i + 1} of {str(path)!r} is not numeric ({exc})",
+                                   "give numbers (leave a y cell empty when not yet measured)") from exc
+    col = {name: table[:, j] for j, name in enumerate(names)}
+    t = col["t"]
+    u = np.stack([col[c] for c in want_u], axis=1)
+    y = np.stack([col[c] for c in want_y], axis=1) if all(c in names for c in want_y) else None
+    if y is not None and np.all(np.isnan(y)):
+        y = None
+    return _check_trial(Trial(t, u, y, x0), problem, str(path), need_y)
+
+
+def write_trial(path, problem, u, x0, y=None) -> Path:
+    """Write a trial file (CSV or NPZ by suffix); ``y`` None leaves the measured columns empty."""
+    path = Path(path)
+    suffix = _suffix(path)
+    u = problem.input_samples(u, "trial u")
+    x0 = problem._vector(x0, "trial x0", problem.plant.n)
+    if y is not None:
+        y = np.asarray(y, dtype=float)
+        y = y.reshape(-1, 1) if y.ndim == 1 else y
+        _check_trial(Trial(problem.timepts, u, y, x0), problem, "", True)
+    t = problem.timepts
+    if suffix == ".npz":
+        with open(path, "wb") as fh:
+            np.savez(fh, t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y)
+        return path
+    m, r = problem.plant.m, problem.plant.r
+    header = ",".join(["t"] + [f"u{j + 1}" for j in range(m)] + [f"y{j + 1}" for j in range(r)])
+    rows = [f"# x0: {', '.join(repr(float(v)) for v in x0)}", header]
+    for i in range(t.size):
+        ys = [""] * r if y is None else [repr(float(v)) for v in y[i]]
+        rows.append(",".join([repr(float(t[i]))] + [repr(float(v)) for v in u[i]] + ys))
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def next_trial(law, measured, out=None) -> Trial:
+    """u_{k+1}, x_{k+1}(0) = law.update(u_k, y_k, x_k(0)) from a measured trial (a file or a Trial).
+
+    With ``out`` (a .csv or .npz path) the next trial is also written there, y left empty.
+    """
+    problem = law.problem
+    trial = measured if isinstance(measured, Trial) else read_trial(measured, problem, need_y=True)
+    if isinstance(measured, Trial):
+        _check_trial(trial, problem, "", True)
+    u_next, x0_next = law.update(trial.u, trial.y, trial.x0)
+    if out is not None:
+        write_trial(out, problem, u_next, x0_next)
+    return Trial(problem.timepts, u_next, None, x0_next)

@@ -1,0 +1,247 @@
+"""The learning laws, each an affine map (u_k, y_k, x_k(0)) -> (u_{k+1}, x_{k+1}(0)) on the sample grid.
+
+The paper's law (5)+(6), with e_k = y_d - y_k and the NOMINAL model's B:
+
+    u_{k+1}(t) = Q[ u_k(t) + B_L(t) (e_k'(t + tau1) + e_k'(t + tau2)) ],   B_L = (B^T B)^{-1} B^T L     (5)
+    x_{k+1}(0) = x_k(0) + Itilde L(0) e_k(0),                             Itilde = B (B^T B)^{-1} B^T (6)
+
+(Q is the identity unless a ``q_filter`` is given; (6) can be switched off for a fixed reset.)
+
+Derivatives from samples (``derivative=``):
+  "forward" (default, the faithful scheme): d_j = (e[j+1] - e[j]) / dT located at the hold midpoint
+      c_j = t_j + dT/2 (j = 0..N-1); the update of u_i is evaluated at s_i = t_i + dT/2, where the held
+      u_i acts. With tau1 = tau2 = 0 it is exactly the classic discrete D-type law
+      u_{k+1}[i] = u_k[i] + B_L (e[i+1] - e[i]) / dT (times 2, the two terms of (5)).
+  "central": d_j = (e[j+1] - e[j-1]) / (2 dT) located at t_j (one-sided at both ends), update evaluated
+      at t_i. The central difference reaches half a sample into the future, so it hides half a sample
+      of the law's anticipation; its contraction rates are a discretisation artefact, not a remedy.
+  e_k'(s) between located samples: linear interpolation. Past the last located sample (s beyond
+  T - dT/2, resp. T): the last located derivative is held.
+
+Also, with the same L (so one gain serves every law): the classic D-type (Arimoto) law
+u_{k+1}[i] = u_k[i] + B_L(s_i) e_k'(s_i) (tau1 = tau2 = 0, one term), and the sampled P-type law
+u_{k+1}[i] = u_k[i] + B_L(t_i) e_k[i+1] (e[i+1] is the first sample the held u_i moves; e[N] for
+i = N). The D- and P-type laws default to a fixed reset (``initial_state=False``), as Arimoto's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.gain import Gain, as_gain
+from symilc.qfilter import QFilter
+
+DERIVATIVES = ("forward", "central")
+
+
+def shift_matrix(located: int, queries: int, offset: float) -> np.ndarray:
+    """W (queries x located): (W v)[i] = v linearly interpolated at index position i + offset, held past the ends."""
+    pos = np.clip(np.arange(queries) + float(offset), 0.0, located - 1.0)
+    lo = np.minimum(np.floor(pos).astype(int), max(located - 2, 0))
+    frac = pos - lo
+    W = np.zeros((queries, located))
+    rows = np.arange(queries)
+    W[rows, lo] += 1.0 - frac
+    if located > 1:
+        W[rows, lo + 1] += frac
+    return W
+
+
+def forward_differences(count: int, sample_time: float) -> np.ndarray:
+    """(count-1) x count matrix of (e[j+1] - e[j]) / dT."""
+    return (np.eye(count - 1, count, 1) - np.eye(count - 1, count)) / sample_time
+
+
+def central_differences(count: int, sample_time: float) -> np.ndarray:
+    """count x count matrix of (e[j+1] - e[j-1]) / (2 dT), one-sided forward at j = 0 and backward at j = N."""
+    D = (np.eye(count, count, 1) - np.eye(count, count, -1)) / (2.0 * sample_time)
+    D[0, :2] = np.array([-1.0, 1.0]) / sample_time
+    D[-1, -2:] = np.array([-1.0, 1.0]) / sample_time
+    return D
+
+
+def as_q_filter(q_filter, problem) -> QFilter | None:
+    """None, a QFilter, or a cutoff in rad/s (a 4th-order Butterworth at the problem's sample time)."""
+    if q_filter is None or isinstance(q_filter, QFilter):
+        return q_filter
+    if isinstance(q_filter, (int, float, np.integer, np.floating)) and not isinstance(q_filter, bool):
+        return QFilter(float(q_filter), problem.sample_time, order=4)
+    raise SymilcTypeError("q_filter", f"is a {type(q_filter).__name__}",
+                          "give None, a cutoff in rad/s, or a symilc.QFilter")
+
+
+class LearningLaw:
+    """Base of the laws: u_{k+1} = Q[u_k + Gamma_i (D e_k)_i], x_{k+1}(0) = x_k(0) + K0 e_k(0).
+
+    Subclasses set the (N+1) x (N+1) operator ``D`` on the error samples and the evaluation times
+    ``eval_times`` of Gamma_i = B_L(s_i). ``update`` accepts one trial or a batch (leading axis).
+    """
+
+    kind = "base"
+
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True):
+        self.problem = problem
+        self.gain: Gain = as_gain(gain, problem)
+        self.q_filter = as_q_filter(q_filter, problem)
+        self.initial_state = bool(initial_state)
+        plant = problem.plant
+        self.n, self.m, self.r = plant.n, plant.m, plant.r
+        self.count = problem.N + 1
+        self.reference = problem.reference_samples()
+        self._fn_B = plant.functions().B
+        self.params = plant.nominal_params
+        B0 = self.nominal_B(np.array([0.0]))[0]
+        BtB = B0.T @ B0
+        if np.linalg.matrix_rank(BtB) < self.m:
+            raise SymilcValueError("B", "the nominal B(0) has no full column rank (Assumption 3)",
+                                   "give a plant whose B(t) has full column rank m")
+        self.itilde = B0 @ np.linalg.solve(BtB, B0.T)
+        self.x0_gain = self.itilde @ self.gain(0.0) if self.initial_state else np.zeros((self.n, self.r))
+        self.D = self.derivative_operator()
+        self.Gamma = self.learning_matrix(self.eval_times())
+
+    # --- pieces -----------------------------------------------------------------------------------
+    def nominal_B(self, times: np.ndarray) -> np.ndarray:
+        """The nominal model's B at the given times, shape (len, n, m)."""
+        times = np.asarray(times, dtype=float).reshape(-1)
+        vals = np.asarray(self._fn_B.map(times.size)(times, self.params))
+        return vals.reshape(self.n, times.size, self.m).transpose(1, 0, 2)
+
+    def learning_matrix(self, times: np.ndarray) -> np.ndarray:
+        """B_L(s) = (B^T B)^{-1} B^T L(s) at the given times, shape (len, m, r)."""
+        B = self.nominal_B(times)
+        L = self.gain.evaluate(times)
+        Bt = B.transpose(0, 2, 1)
+        return np.linalg.solve(Bt @ B, Bt @ L)
+
+    def derivative_operator(self) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def eval_times(self) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # --- the update -------------------------------------------------------------------------------
+    def _check(self, value, field: str, width: int, what: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim >= 1 and arr.shape[-1] != width and width == 1:
+            arr = arr[..., None]
+        if arr.ndim < 2 or arr.shape[-2:] != (self.count, width):
+            raise SymilcValueError(field, f"has shape {arr.shape}",
+                                   f"give {what}: shape ({self.count}, {width}), one row per sample time t_i = i dT")
+        return arr
+
+    def update(self, u_k, y_k, x0_k) -> tuple[np.ndarray, np.ndarray]:
+        """(u_{k+1}, x_{k+1}(0)) from trial k's input samples (N+1, m), measured outputs (N+1, r), x_k(0) (n,).
+
+        Affine in (u_k, y_k, x0_k); a leading batch axis on all three is allowed.
+        """
+        u = self._check(u_k, "u_k", self.m, "the trial's input samples")
+        y = self._check(y_k, "y_k", self.r, "the measured outputs at the sample times")
+        x0 = np.asarray(x0_k, dtype=float)
+        if x0.shape[-1:] != (self.n,):
+            raise SymilcValueError("x0_k", f"has shape {x0.shape}", f"give the trial's initial state: {self.n} numbers")
+        e = self.reference - y
+        du = np.einsum("imr,...ir->...im", self.Gamma, np.einsum("ij,...jr->...ir", self.D, e))
+        u_next = u + du
+        if self.q_filter is not None:
+            u_next = self.q_filter(u_next, axis=-2)
+        x0_next = x0 + np.einsum("nr,...r->...n", self.x0_gain, e[..., 0, :])
+        return u_next, x0_next
+
+    def lifted(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P_u, P_e) with vec(u_{k+1}) = P_u vec(u_k) + P_e vec(e_k), vec row-major over (N+1, m) / (N+1, r)."""
+        Q = np.eye(self.count) if self.q_filter is None else self.q_filter.matrix(self.count)
+        Qb = np.kron(Q, np.eye(self.m))
+        G = np.zeros((self.count * self.m, self.count * self.r))
+        for i in range(self.count):
+            G[i * self.m:(i + 1) * self.m, i * self.r:(i + 1) * self.r] = self.Gamma[i]
+        return Qb, Qb @ G @ np.kron(self.D, np.eye(self.r))
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "gain": self.gain.to_dict(), "initial_state": self.initial_state,
+                "q_filter": None if self.q_filter is None else self.q_filter.to_dict(), **self._options()}
+
+    def _options(self) -> dict:
+        return {}
+
+    def __repr__(self) -> str:
+        q = "" if self.q_filter is None else f", Q={self.q_filter}"
+        return f"{type(self).__name__}({self.problem.name!r}, {self.gain}{q}, initial_state={self.initial_state})"
+
+
+class PaperLaw(LearningLaw):
+    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's)."""
+
+    kind = "paper"
+
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True, derivative: str = "forward",
+                 delay_bounds: tuple[float, float] | None = None):
+        if derivative not in DERIVATIVES:
+            raise SymilcValueError("derivative", f"is {derivative!r}", f"use one of {', '.join(DERIVATIVES)}")
+        self.derivative = derivative
+        bounds = problem.delay_bounds if delay_bounds is None else delay_bounds
+        try:
+            tau1, tau2 = (float(b) for b in bounds)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("delay_bounds", f"is {bounds!r}", "give two numbers (tau1, tau2)") from exc
+        if not (np.isfinite(tau1) and np.isfinite(tau2) and 0 <= tau1 <= tau2 < problem.horizon):
+            raise SymilcValueError("delay_bounds", f"({tau1}, {tau2}) violate 0 <= tau1 <= tau2 < T",
+                                   "give estimated bounds with 0 <= tau1 <= tau2 < horizon")
+        self.shifts = (tau1, tau2)
+        super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state)
+
+    def eval_times(self) -> np.ndarray:
+        dT = self.problem.sample_time
+        return self.problem.timepts + (0.5 * dT if self.derivative == "forward" else 0.0)
+
+    def derivative_operator(self) -> np.ndarray:
+        count, dT = self.count, self.problem.sample_time
+        if self.derivative == "forward":
+            diff = forward_differences(count, dT)
+        else:
+            diff = central_differences(count, dT)
+        return sum(shift_matrix(diff.shape[0], count, tau / dT) @ diff for tau in self.shifts)
+
+    def _options(self) -> dict:
+        return {"derivative": self.derivative, "delay_bounds": list(self.shifts)}
+
+
+class DTypeLaw(PaperLaw):
+    """Arimoto's classic D-type law u_{k+1} = Q[u_k + B_L e_k'] (no anticipation, one term)."""
+
+    kind = "d"
+
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False, derivative: str = "forward"):
+        super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state, derivative=derivative,
+                         delay_bounds=(0.0, 0.0))
+        self.shifts = (0.0,)
+        self.D = self.derivative_operator()
+
+    def _options(self) -> dict:
+        return {"derivative": self.derivative}
+
+
+class PTypeLaw(LearningLaw):
+    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N)."""
+
+    kind = "p"
+
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False):
+        super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state)
+
+    def eval_times(self) -> np.ndarray:
+        return self.problem.timepts
+
+    def derivative_operator(self) -> np.ndarray:
+        return shift_matrix(self.count, self.count, 1.0)
+
+
+LAWS = {"paper": PaperLaw, "d": DTypeLaw, "p": PTypeLaw}
+
+
+def make_law(kind: str, problem, gain=None, **options) -> LearningLaw:
+    """A law by name: "paper" (5)+(6), "d" (classic D-type), "p" (P-type)."""
+    if kind not in LAWS:
+        raise SymilcValueError("law", f"{kind!r} is unknown", f"use one of {', '.join(LAWS)}")
+    return LAWS[kind](problem, gain, **options)
