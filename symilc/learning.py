@@ -178,15 +178,17 @@ class SweepResult:
         return ax
 
 
-def _message(sup: np.ndarray, K: int) -> str:
-    k_min = int(np.argmin(sup))
+def _verdict(sup: np.ndarray) -> tuple[bool, str]:
+    """(success, message) of a run that went all the way: it fails when it ends above both its first error and
+    ten times its smallest one (growing, though no trial blew up)."""
+    K, k_min = sup.size, int(np.argmin(sup))
     text = (f"ran {K} iterations: sup|e| {sup[0]:.3g} (k = 1) -> {sup[-1]:.3g} (k = {K}); "
             f"smallest {sup[k_min]:.3g} at k = {k_min + 1}")
-    tail = sup[-min(20, sup.size):]
-    if tail.size >= 10 and tail[-1] > 2 * tail[0] and np.all(np.diff(np.log(tail)) > 0):
-        rate = float(np.exp(np.mean(np.diff(np.log(tail)))))
-        text += f"; still growing by a factor {rate:.3g} per iteration (not converged)"
-    return text
+    if sup[-1] > max(sup[0], 10.0 * sup[k_min]):
+        window = min(50, K - 1)
+        rate = float((sup[-1] / sup[-1 - window]) ** (1.0 / window))
+        return False, text + f"; NOT converged: growing by a factor {rate:.3g} per iteration over the last {window}"
+    return True, text
 
 
 def _progress(k: int, K: int, sup: float, enabled: bool) -> None:
@@ -221,9 +223,12 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
         for b in range(B):
             K = done[b]
             sup = np.max(np.abs(E[b, :K]), axis=(1, 2)) if K else np.zeros(0)
-            message = stop[b] if stop[b] is not None else (_message(sup, K) if K else "no trial ran")
+            if stop[b] is not None or not K:
+                success, message = False, stop[b] or "no trial ran"
+            else:
+                success, message = _verdict(sup)
             out.append(ILCResult(problem.timepts, E[b, :K], U[b, :K], Y[b, :K], X0[b, :K], float(delays[b]),
-                                 stop[b] is None, message, {**meta, "seed": seeds[b]}))
+                                 success, message, {**meta, "seed": seeds[b]}))
         return out
 
     first_sup = np.ones(B)

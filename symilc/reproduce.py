@@ -1,0 +1,233 @@
+"""``symilc reproduce seed``: the paper's Figures 1-4, run truthfully, and the same on the well-posed model.
+
+Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05] (Figs. 1, 2) and
+[0.05, 0.08] (Figs. 3, 4), with (1, 3) and without (2, 4) the disturbances w, v, each at the true
+delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
+models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
+variant (where (7) holds along x_d and the law still diverges), the well-posed model without Q, and the
+paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
+bounds of different width around the same delay). Every caption states what was measured.
+
+The well-posed gain, unless one is given: the constant L minimizing max over both bound sets of
+sup_t rho(t) of (7) along x_d (nominal plant), by Nelder-Mead from L = I/4. It is a small stand-in for
+``symilc synthesize`` (the convex program over the g_x polytope); pass ``gain=`` to use that one.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from symilc.gain import Gain, as_gain
+from symilc.laws import PaperLaw
+from symilc.learning import ILCResult, learn, learn_sweep
+from symilc.problem import Problem, load_problem
+
+BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
+FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))
+TOL = 1e-3
+SIM_BOUNDS = (0.02, 0.08)  # the simulated problem holds every true delay; each law carries its own estimate
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def with_bounds(problem: Problem, bounds, delay: float | None = None) -> Problem:
+    """The same plant and task with other delay bounds (true delay: ``delay`` or their middle)."""
+    return Problem(problem.plant, problem.reference, problem.horizon, problem.sample_time, bounds,
+                   0.5 * (bounds[0] + bounds[1]) if delay is None else delay, problem.x0, problem.u0,
+                   problem.gain, problem.desired_state, problem.name)
+
+
+def rho_along_xd(problem: Problem, gain, bounds=None) -> np.ndarray:
+    """rho(t_i) = ||I - B_L(t_i)[g_x B (t_i + tau1) + g_x B (t_i + tau2)]||_2 along x_d, nominal plant (7)."""
+    plant, fn = problem.plant, problem.plant.functions()
+    tau1, tau2 = problem.delay_bounds if bounds is None else bounds
+    n, m, r = plant.n, plant.m, plant.r
+    par, t = plant.nominal_params, problem.timepts
+
+    def gx_b(s):
+        xd = problem.desired_state_fn.map(s.size)(s)
+        G = np.asarray(fn.g_x.map(s.size)(s, xd, par)).reshape(r, s.size, n).transpose(1, 0, 2)
+        return G @ np.asarray(fn.B.map(s.size)(s, par)).reshape(n, s.size, m).transpose(1, 0, 2)
+
+    C = gx_b(t + tau1) + gx_b(t + tau2)
+    B = np.asarray(fn.B.map(t.size)(t, par)).reshape(n, t.size, m).transpose(1, 0, 2)
+    L = as_gain(gain, problem).evaluate(t)
+    BL = np.linalg.solve(B.transpose(0, 2, 1) @ B, B.transpose(0, 2, 1) @ L)
+    return np.linalg.norm(np.eye(m) - BL @ C, 2, axis=(1, 2))
+
+
+def wellposed_gain(problem: Problem, bound_sets=BOUND_SETS) -> Gain:
+    """A constant L meeting (7) for every bound set: min over L of max_sets sup_t rho(t) (Nelder-Mead)."""
+    n, r = problem.plant.n, problem.plant.r
+
+    def worst(v):
+        return max(float(np.max(rho_along_xd(problem, v.reshape(n, r), b))) for b in bound_sets)
+
+    start = (0.25 * np.eye(n, r)).ravel()
+    best = minimize(worst, start, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-9, "fatol": 1e-12})
+    gain = Gain.constant(best.x.reshape(n, r), problem.horizon)
+    gain.info = {"method": "constant L minimizing max sup_t rho(t) of (7) along x_d by Nelder-Mead",
+                 "rho_along_xd": float(best.fun), "bound_sets": [list(b) for b in bound_sets]}
+    return gain
+
+
+def caption_of(run: ILCResult, tol: float = TOL) -> str:
+    """What one run did, in words: converged to what in how many iterations, or diverged where and why."""
+    sup = run.error_sup
+    head = f"tau = {run.delay:g}: "
+    if not run.success:
+        floor = f"; smallest sup|e| {np.min(sup):.3g}" if sup.size else ""
+        return head + run.message + floor
+    k = run.iterations_to(tol)
+    if k is None:
+        return head + f"bounded, not below {tol:g}: sup|e| {sup[0]:.3g} -> {sup[-1]:.3g} after {run.iterations} " \
+                      f"iterations (smallest {np.min(sup):.3g})"
+    return head + f"converged: sup|e| {sup[0]:.3g} -> {sup[-1]:.3g}, below {tol:g} from k = {k} " \
+                  f"(peak {np.max(sup):.3g})"
+
+
+def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
+    """Asymptotic contraction per iteration: geometric mean ratio of ||e_{k+1} - e_k|| over the iterations where
+    it falls from 1e-2 x its peak down to ``floor`` x its peak (the geometric phase, before round-off)."""
+    d = np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2)))
+    peak = int(np.argmax(d))
+    tail = d[peak:]
+    start = peak + int(np.argmax(tail < 1e-2 * d[peak]))
+    below = np.flatnonzero(d[start:] < floor * d[peak])
+    stop = start + (int(below[0]) if below.size else d.size - 1 - start)
+    if stop - start < 5:
+        return float("nan")
+    return float((d[stop] / d[start]) ** (1.0 / (stop - start)))
+
+
+def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, labels=None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 5.2))
+    for j, run in enumerate(runs):
+        k = np.arange(1, run.iterations + 1)
+        label = f"tau = {run.delay:g}" if labels is None else labels[j]
+        ax.semilogy(k, run.error_sup, label=label + ("" if run.success else " (failed)"))
+    ax.axhline(TOL, color="k", lw=0.6, ls=":")
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel(r"$\sup_t \|e_k(t)\|_\infty$")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.text(0.01, 0.01, "\n".join(captions), fontsize=6.5, va="bottom", wrap=True)
+    fig.subplots_adjust(bottom=0.12 + 0.045 * len(captions), top=0.93)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _paper_figures(problem: Problem, gain, q_filter, prefix: str, label: str, outdir: Path, iterations: int,
+                   progress) -> list[dict]:
+    entries = []
+    p = with_bounds(problem, SIM_BOUNDS)
+    for number, bounds, disturbances in FIGURES:
+        law = PaperLaw(p, gain, q_filter=q_filter, delay_bounds=bounds)
+        delays = [bounds[0], 0.5 * (bounds[0] + bounds[1]), bounds[1]]
+        sweep = learn_sweep(p, law, iterations, delays=delays, disturbances=disturbances, progress=progress)
+        captions = [caption_of(run) for run in sweep.runs]
+        rho = float(np.max(rho_along_xd(p, law.gain, bounds))) if p.desired_state is not None else None
+        what = f"{label}, tau in [{bounds[0]}, {bounds[1]}], {'with' if disturbances else 'without'} w, v"
+        if rho is not None:
+            what += f"; (7) along x_d: rho = {rho:.3g}"
+        path = outdir / f"{prefix}_fig{number}.png"
+        _figure(sweep.runs, f"Fig. {number}: {what}", captions, path)
+        entries.append({"figure": str(path), "paper_figure": number, "model": problem.name, "bounds": list(bounds),
+                        "disturbances": disturbances, "rho7_along_xd": rho, "captions": captions,
+                        "runs": [{"delay": r.delay, "success": r.success, "message": r.message,
+                                  "iterations": r.iterations, "iterations_to_1e-3": r.iterations_to(TOL),
+                                  "error_sup": r.error_sup.tolist()} for r in sweep.runs]})
+    return entries
+
+
+def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress: bool | None = None) -> dict:
+    """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    seed = load_problem(MODELS / "seed_example.py")
+    wellposed = load_problem(MODELS / "wellposed_example.py")
+    stable = load_problem(MODELS / "stable_variant.py")
+    summary: dict = {"tolerance": TOL, "iterations": iterations, "figures": []}
+
+    summary["figures"] += _paper_figures(seed, None, None, "seed", "seed example, the paper's L = diag(0.01, 0.02) B(t)",
+                                         outdir, iterations, progress)
+    wp_gain = wellposed_gain(wellposed) if gain is None else as_gain(gain, wellposed)
+    summary["wellposed_gain"] = wp_gain.to_dict()
+    summary["figures"] += _paper_figures(wellposed, wp_gain, 10.0, "wellposed",
+                                         "well-posed model, L meeting (7), Q = Butterworth(4) 10 rad/s",
+                                         outdir, iterations, progress)
+
+    # without Q the same design diverges
+    p = with_bounds(wellposed, SIM_BOUNDS, 0.035)
+    noq = learn_sweep(p, PaperLaw(p, wp_gain, delay_bounds=BOUND_SETS[0]), iterations, delays=[0.02, 0.035, 0.05],
+                      disturbances=False, progress=progress)
+    captions = [caption_of(r) for r in noq.runs]
+    path = outdir / "wellposed_without_q.png"
+    _figure(noq.runs, "well-posed model, same L, NO Q-filter, tau in [0.02, 0.05], without w, v", captions, path)
+    summary["figures"].append({"figure": str(path), "model": wellposed.name, "q_filter": None, "captions": captions})
+
+    # disturbances that change every trial
+    noisy = learn_sweep(p, PaperLaw(p, wp_gain, q_filter=10.0, delay_bounds=BOUND_SETS[0]), iterations,
+                        seeds=[1, 2, 3], delays=[0.035],
+                        noise=(0.05, 0.01), progress=progress)
+    captions = [caption_of(r) + f" (seed {s}; mean sup|e| over the last 100: {np.mean(r.error_sup[-100:]):.3g})"
+                for r, s in zip(noisy.runs, noisy.seeds, strict=True)]
+    path = outdir / "wellposed_trial_varying_noise.png"
+    _figure(noisy.runs, "well-posed model with Q, w, v plus fresh noise every trial (state 0.05, output 0.01)",
+            captions, path)
+    summary["figures"].append({"figure": str(path), "model": wellposed.name, "noise": [0.05, 0.01],
+                               "captions": captions})
+
+    # the stable variant: (7) holds along x_d, the law diverges
+    run = learn(stable, "paper", iterations, disturbances=False, progress=progress)
+    rho = float(np.max(rho_along_xd(stable, None)))
+    captions = [f"(7) along x_d with the paper's L: rho = {rho:.3g} < 1", caption_of(run)]
+    path = outdir / "stable_variant.png"
+    _figure([run], "stable variant, the paper's L, no Q: (7) holds along x_d", captions, path)
+    summary["figures"].append({"figure": str(path), "model": stable.name, "rho7_along_xd": rho, "captions": captions,
+                               "success": run.success, "message": run.message})
+
+    summary["delay_width"] = delay_width_study(wellposed, wp_gain, iterations, outdir, progress)
+    (outdir / "reproduce_seed.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | None = None, progress=None) -> dict:
+    """The paper's closing claim, tested at the true tau = 0.05: bounds of width 0, 0.02, 0.06 around it, and the
+    paper's two sets (equal width 0.03, different mean); measured contraction per iteration, iterations to 1e-3."""
+    cases = [(0.05, 0.05), (0.04, 0.06), (0.02, 0.08), *BOUND_SETS]
+    rows = []
+    runs = []
+    p = with_bounds(problem, SIM_BOUNDS, 0.05)
+    for bounds in cases:
+        delay = 0.05
+        run = learn(p, PaperLaw(p, gain, q_filter=10.0, delay_bounds=bounds), iterations, delay=delay,
+                    disturbances=False, progress=progress)
+        runs.append(run)
+        rows.append({"bounds": list(bounds), "width": round(bounds[1] - bounds[0], 12), "delay": delay,
+                     "rate": contraction_rate(run), "iterations_to_1e-3": run.iterations_to(TOL),
+                     "success": run.success, "message": run.message})
+    widths = rows[:3]
+    spread = max(r["rate"] for r in widths) / min(r["rate"] for r in widths) - 1.0
+    tighter_faster = widths[0]["rate"] < widths[1]["rate"] < widths[2]["rate"]
+    rates = ", ".join(f"{r['rate']:.4g}" for r in widths)
+    verdict = (f"rates {rates} for widths 0, 0.02, 0.06 around tau = 0.05: "
+               f"the width moves the rate by {100 * spread:.2g}%; "
+               + ("tighter bounds do converge faster, by that margin" if tighter_faster
+                  else "tighter bounds do NOT converge monotonically faster"))
+    out = {"cases": rows, "spread": spread, "tighter_converge_faster": tighter_faster, "verdict": verdict}
+    if outdir is not None:
+        _figure(runs, "delay-bound width with Q (well-posed model): the paper's closing claim",
+                [verdict] + [f"[{r['bounds'][0]}, {r['bounds'][1]}]: rate {r['rate']:.4g}, below 1e-3 from k = "
+                             f"{r['iterations_to_1e-3']}" for r in rows], outdir / "delay_width.png",
+                labels=[f"[{r['bounds'][0]}, {r['bounds'][1]}], tau = {r['delay']:g}" for r in rows])
+    return out
