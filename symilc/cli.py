@@ -10,8 +10,78 @@ from symilc.errors import SymilcError
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="symilc", description=__doc__)
-    parser.add_subparsers(dest="command", required=True)
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    _add_learn(subparsers)
+    _add_reproduce(subparsers)
     return parser
+
+
+def _add_learn(subparsers) -> None:
+    sub = subparsers.add_parser("learn", help="run the learning loop on a model (simulated trials)")
+    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
+    sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
+    sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
+    sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
+    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
+                     help="fresh Gaussian noise every trial: state and output standard deviations")
+    sub.add_argument("--seed", type=int, help="seed of the per-trial noise")
+    sub.add_argument("--save", help="write the ILCResult here (.npz)")
+    sub.add_argument("--plot", help="write the error-per-iteration figure here (.png/.pdf)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
+    sub.set_defaults(run=_run_learn)
+
+
+def _run_learn(args) -> int:
+    import json
+
+    from symilc.laws import make_law
+    from symilc.learning import learn
+    from symilc.problem import load_problem
+
+    problem = load_problem(args.model)
+    law = make_law(args.law, problem, args.gain, q_filter=args.q_filter)
+    result = learn(problem, law, iterations=args.iterations, delay=args.delay,
+                   disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
+                   progress=False if args.json else None, checkpoint=args.save)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        result.plot().figure.savefig(args.plot, dpi=130)
+    if args.json:
+        out = result.summary()
+        out.pop("law", None)
+        out["law"] = args.law
+        print(json.dumps(out))
+    else:
+        print(f"{problem.name}: {law}, true tau = {result.delay:g}")
+        print(result.message)
+    return 0 if result.success else 1
+
+
+def _add_reproduce(subparsers) -> None:
+    sub = subparsers.add_parser("reproduce", help="reproduce the paper's figures (reports/)")
+    sub.add_argument("what", choices=("seed",), help="seed: the paper's Figures 1-4, measured")
+    sub.add_argument("--outdir", default="reports", help="where figures and the JSON summary go (default reports/)")
+    sub.add_argument("--iterations", type=int, default=300, help="trials per run (default 300)")
+    sub.add_argument("--gain", help="gain JSON for the well-posed model (default: a constant L meeting (7))")
+    sub.set_defaults(run=_run_reproduce)
+
+
+def _run_reproduce(args) -> int:
+    from symilc.learning import _check_iterations
+    from symilc.reproduce import reproduce_seed
+
+    summary = reproduce_seed(args.outdir, iterations=_check_iterations(args.iterations), gain=args.gain)
+    for entry in summary["figures"]:
+        print(entry["figure"])
+        for line in entry["captions"]:
+            print("   ", line)
+    print("delay width:", summary["delay_width"]["verdict"])
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

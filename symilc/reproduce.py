@@ -4,7 +4,8 @@ Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05]
 [0.05, 0.08] (Figs. 3, 4), with (1, 3) and without (2, 4) the disturbances w, v, each at the true
 delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
 models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
-variant (where (7) holds along x_d and the law still diverges), the well-posed model without Q, and the
+variant (the law diverges; (7) along x_d holds there only on [0, 0.85] of [0, 5]), the well-posed model
+without Q (where (7) holds with rho = 0.25 and the law still diverges), disturbances that change every trial, and the
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
 bounds of different width around the same delay). Every caption states what was measured.
 
@@ -187,13 +188,18 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     summary["figures"].append({"figure": str(path), "model": wellposed.name, "noise": [0.05, 0.01],
                                "captions": captions})
 
-    # the stable variant: (7) holds along x_d, the law diverges
+    # the stable variant: the law diverges; (7) along x_d holds only on an initial part of [0, T]
     run = learn(stable, "paper", iterations, disturbances=False, progress=progress)
-    rho = float(np.max(rho_along_xd(stable, None)))
-    captions = [f"(7) along x_d with the paper's L: rho = {rho:.3g} < 1", caption_of(run)]
+    rho_t = rho_along_xd(stable, None)
+    fails = stable.timepts[rho_t >= 1]
+    holds = (f"(7) along x_d with the paper's L: rho = {rho_t[0]:.3g} at t = 0, sup {np.max(rho_t):.3g}; "
+             + ("rho < 1 on all of [0, T]" if not fails.size else
+                f"rho >= 1 from t = {fails[0]:.3g} s, so (7) holds only on [0, {fails[0] - stable.sample_time:.3g}]"))
+    captions = [holds, caption_of(run)]
     path = outdir / "stable_variant.png"
-    _figure([run], "stable variant, the paper's L, no Q: (7) holds along x_d", captions, path)
-    summary["figures"].append({"figure": str(path), "model": stable.name, "rho7_along_xd": rho, "captions": captions,
+    _figure([run], "stable variant, the paper's L, no Q", captions, path)
+    summary["figures"].append({"figure": str(path), "model": stable.name, "rho7_along_xd_sup": float(np.max(rho_t)),
+                               "rho7_first_failure": float(fails[0]) if fails.size else None, "captions": captions,
                                "success": run.success, "message": run.message})
 
     summary["delay_width"] = delay_width_study(wellposed, wp_gain, iterations, outdir, progress)

@@ -1,12 +1,19 @@
 """Learning laws (5)+(6), D- and P-type; the ILC loop on the simulator; the paper's headline facts."""
 
+import sys
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.linalg import expm
+from scipy.signal import butter, filtfilt
 
 import symilc
 from symilc import DTypeLaw, PaperLaw, PTypeLaw, SymilcValueError
 from symilc.laws import shift_matrix
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "models"))
 
 
 def first_order(x0=0.0, delay_bounds=(0.0, 0.0), horizon=2.0, sample_time=0.05):
@@ -109,3 +116,193 @@ def test_law_bad_input():
         symilc.learn(p, law, iterations=-3)
     with pytest.raises(SymilcValueError, match="^delay: "):
         symilc.learn(p, law, iterations=3, delay=0.5)
+
+
+# --- the loop on the simulator -------------------------------------------------------------------------------
+def test_arimoto_dtype_drives_first_order_error_to_machine_level():
+    p = first_order()
+    result = symilc.learn(p, DTypeLaw(p, [[1.0]]), iterations=40, disturbances=False)
+    assert result.success, result.message
+    assert result.error_sup[0] > 1.0
+    assert result.error_sup[-1] < 1e-12, result.error_sup[-5:]
+
+
+def lifted_io(A, Ad, B, C, tau, dT, N, h):
+    """vec(y) = G vec(u) (x0 = 0): exact ZOH discretisation of x' = A x + Ad x(t - tau) + B u, y = C x.
+
+    Method of steps on a fine grid h that divides dT and tau: on fine step j the chain
+    z_p(s) = x((j - p d) h + s), p = 0..q (d = tau / h, q = j // d), obeys z_p' = A z_p + Ad z_{p+1} + B u
+    with z_{q+1} in the zero history, a linear ODE with constant input whose flow is one expm.
+    """
+    n, m = B.shape
+    s, d = int(round(dT / h)), int(round(tau / h))
+    assert abs(s * h - dT) < 1e-12 and abs(d * h - tau) < 1e-12
+    cols = (N + 1) * m
+    X = np.zeros((N * s + 1, n, cols))
+    U = np.eye(cols)
+    flows = {}
+    for j in range(N * s):
+        q = j // d
+        if q not in flows:
+            na, ma = n * (q + 1), m * (q + 1)
+            Mx = np.zeros((na + ma, na + ma))
+            for k in range(q + 1):
+                Mx[k * n:(k + 1) * n, k * n:(k + 1) * n] = A
+                if k < q:
+                    Mx[k * n:(k + 1) * n, (k + 1) * n:(k + 2) * n] = Ad
+                Mx[k * n:(k + 1) * n, na + k * m:na + (k + 1) * m] = B
+            E = expm(Mx * h)
+            flows[q] = (E[:n, :na], E[:n, na:])
+        Ex, Eu = flows[q]
+        z0 = np.concatenate([X[j - k * d] for k in range(q + 1)])
+        uc = np.concatenate([U[((j - k * d) // s) * m:((j - k * d) // s + 1) * m] for k in range(q + 1)])
+        X[j + 1] = Ex @ z0 + Eu @ uc
+    return np.einsum("rn,inc->irc", C, X[::s]).reshape((N + 1) * C.shape[0], cols)
+
+
+def independent_law(L, B, taus, N, dT, cutoff=None):
+    """(Q_lift, Gamma_lift) of law (5) written from its definition with np.interp and scipy's filtfilt."""
+    tp = np.arange(N + 1) * dT
+    mid = tp[:-1] + dT / 2
+    D = np.zeros((N + 1, N + 1))
+    for col in range(N + 1):
+        e = np.zeros(N + 1)
+        e[col] = 1.0
+        D[:, col] = sum(np.interp(tp + dT / 2 + tau, mid, np.diff(e) / dT) for tau in taus)
+    Q = np.eye(N + 1)
+    if cutoff is not None:
+        b, a = butter(4, cutoff * dT / np.pi)
+        Q = filtfilt(b, a, np.eye(N + 1), axis=0, padtype="odd", padlen=min(N, int(np.ceil(50 / (cutoff * dT)))))
+    return np.kron(Q, np.eye(B.shape[1])), np.kron(D, np.linalg.solve(B.T @ B, B.T @ L))
+
+
+@pytest.fixture(scope="module")
+def linear_lifted():
+    import linear_delay as lin
+    p = symilc.load_problem("models/linear_delay.py")
+    return p, lin, lifted_io(lin.A, lin.A_D, lin.B, lin.C, p.delay, p.sample_time, p.N, 0.001)
+
+
+@pytest.mark.parametrize("cutoff", [20.0, None])
+def test_linear_delay_contraction_matches_independent_lifted_spectral_radius(linear_lifted, cutoff):
+    p, lin, G = linear_lifted
+    Qb, Gam = independent_law(0.5 * np.eye(2), lin.B, p.delay_bounds, p.N, p.sample_time, cutoff)
+    Tu = Qb @ (np.eye(G.shape[1]) - Gam @ G)  # u_{k+1} - u* = Tu (u_k - u*); e differences follow through G
+    rho = max(abs(np.linalg.eigvals(Tu)))
+    M = np.linalg.matrix_power(Tu, 200)
+    gelfand = (np.linalg.norm(M @ M, 2) / np.linalg.norm(M, 2)) ** (1 / 200)
+    assert gelfand == pytest.approx(rho, rel=0.01)  # the eigenvalues are trustworthy here
+    law = PaperLaw(p, q_filter=cutoff)
+    if cutoff is not None:
+        result = symilc.learn(p, law, iterations=61, disturbances=False)
+        d = np.sqrt(np.sum(np.diff(result.e, axis=0) ** 2, axis=(1, 2)))  # e_k -> e_inf != 0 under Q
+        measured = (d[59] / d[19]) ** (1 / 40)
+        assert rho < 1
+    else:
+        result = symilc.learn(p, law, iterations=300, disturbances=False, divergence_factor=1e300)
+        measured = (result.error_rms[-1] / result.error_rms[99]) ** (1 / 200)  # complex pairs beat: a long window
+        assert rho > 1 and not result.success and "NOT converged" in result.message
+        # the independent map predicts the simulated errors themselves, trial by trial
+        Te = np.eye(G.shape[0]) - G @ Gam
+        e = result.e[0].ravel()
+        for k in range(1, 30):
+            e = Te @ e
+            np.testing.assert_allclose(result.e[k].ravel(), e, atol=1e-5 * np.max(np.abs(e)))
+    assert measured == pytest.approx(rho, rel=0.05)
+
+
+# --- the well-posed model: the headline facts (short, batched versions; the full grid is `symilc reproduce`) --
+@pytest.fixture(scope="module")
+def wellposed():
+    from symilc.reproduce import SIM_BOUNDS, rho_along_xd, wellposed_gain, with_bounds
+    base = symilc.load_problem("models/wellposed_example.py")
+    gain = wellposed_gain(base)  # stand-in for symilc.synthesize: a constant L minimizing sup rho of (7)
+    for bounds in ((0.02, 0.05), (0.05, 0.08)):
+        assert np.max(rho_along_xd(base, gain, bounds)) < 1  # (7) holds
+    return with_bounds(base, SIM_BOUNDS, 0.05), gain
+
+
+@pytest.mark.parametrize("bounds", [(0.02, 0.05), (0.05, 0.08)])
+@pytest.mark.parametrize("disturbances", [False, True])
+def test_wellposed_with_q_converges_below_1e3_within_300_iterations(wellposed, bounds, disturbances):
+    p, gain = wellposed
+    law = PaperLaw(p, gain, q_filter=10.0, delay_bounds=bounds)
+    sweep = symilc.learn_sweep(p, law, iterations=150, delays=[bounds[0], sum(bounds) / 2, bounds[1]],
+                               disturbances=disturbances)
+    for run in sweep.runs:
+        assert run.success, run.message
+        assert run.error_sup[0] == pytest.approx(1.67, abs=0.02)
+        assert run.error_sup[-1] < 1e-3, (run.delay, run.message)
+        assert run.iterations_to(1e-3) <= 150
+
+
+def test_wellposed_bounded_under_disturbances_that_change_every_trial(wellposed):
+    p, gain = wellposed
+    law = PaperLaw(p, gain, q_filter=10.0, delay_bounds=(0.02, 0.05))
+    sweep = symilc.learn_sweep(p, law, iterations=200, delays=[0.035], seeds=[1, 2], noise=(0.05, 0.01))
+    for run in sweep.runs:
+        sup = run.error_sup
+        assert run.success and np.all(np.isfinite(sup))
+        assert np.max(sup[100:]) < 0.5 * sup[0]        # bounded well below the first error
+        assert np.mean(sup[150:]) < 1.5 * np.mean(sup[50:100])  # and not drifting upward
+        assert np.min(sup) > 1e-3                       # fresh noise cannot be learned away
+    assert not np.array_equal(sweep.runs[0].e, sweep.runs[1].e)  # the seeds differ
+    again = symilc.learn(p, law, iterations=3, delay=0.035, seed=1, noise=(0.05, 0.01))
+    np.testing.assert_array_equal(again.e, sweep.runs[0].e[:3])  # and are reproducible
+
+
+def test_wellposed_without_q_diverges_and_says_so(wellposed):
+    p, gain = wellposed
+    run = symilc.learn(p, PaperLaw(p, gain, delay_bounds=(0.02, 0.05)), iterations=120, delay=0.035,
+                       disturbances=False)
+    assert not run.success
+    assert run.message.startswith("diverged at iteration ")
+    assert run.iterations < 120
+    from symilc.reproduce import rho_along_xd
+    assert np.max(rho_along_xd(p, gain, (0.02, 0.05))) < 0.3  # although (7) holds with margin
+
+
+def test_stable_variant_diverges():
+    """The law diverges on the stable variant. NOTE: (7) along x_d with the paper's L holds only on [0, 0.85]
+    (rho from 0.98 up to 2.43 at t = T = 5 in the 2-norm), not on the whole horizon as the model's docstring says;
+    the clean case of divergence although (7) holds is the well-posed model without Q (test above)."""
+    from symilc.reproduce import rho_along_xd
+    p = symilc.load_problem("models/stable_variant.py")
+    rho = rho_along_xd(p, None)
+    assert np.all(rho[p.timepts <= 0.85] < 1) and np.max(rho) > 2
+    run = symilc.learn(p, "paper", iterations=300, disturbances=False)
+    assert not run.success, run.message
+    assert "NOT converged" in run.message or run.message.startswith("diverged")
+    assert run.error_sup[-1] > 10 * run.error_sup[0]
+
+
+# --- results: norms, save/load, CLI -----------------------------------------------------------------------
+def test_result_norms_save_load_and_plot(tmp_path):
+    p = first_order(x0=0.2)
+    result = symilc.learn(p, PaperLaw(p, [[0.8]]), iterations=5, disturbances=False)
+    e = result.e
+    np.testing.assert_allclose(result.error_sup, np.abs(e).max(axis=(1, 2)))
+    np.testing.assert_allclose(result.error_rms, np.sqrt((e ** 2).mean(axis=(1, 2))))
+    np.testing.assert_allclose(result.lambda_norm(0.0), result.error_sup)
+    assert np.all(result.lambda_norm(5.0) <= result.error_sup)
+    assert result.x0[1, 0] == pytest.approx(0.2 + 0.8 * e[0, 0, 0])  # law (6) with Itilde = 1
+    path = result.save(tmp_path / "run.npz")
+    back = symilc.ILCResult.load(path)
+    np.testing.assert_array_equal(back.e, result.e)
+    np.testing.assert_array_equal(back.u, result.u)
+    assert (back.success, back.message, back.delay) == (result.success, result.message, result.delay)
+    assert back.metadata["law"]["kind"] == "paper"
+    assert result.plot() is not None
+
+
+def test_cli_learn_json(capsys):
+    import json
+
+    from symilc.cli import main
+    assert main(["learn", "models/linear_delay.py", "--iterations", "20", "--q-filter", "20", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["error_sup"]) == 20 and out["success"] is True and "ran 20 iterations" in out["message"]
+    assert main(["learn", "models/linear_delay.py", "--iterations", "-1"]) == 2
+    assert "iterations: " in capsys.readouterr().err
+    assert main(["learn", "models/linear_delay.py", "--delay", "0.5"]) == 2
+    assert "delay: " in capsys.readouterr().err
