@@ -17,6 +17,7 @@ sup_t rho(t) of (7) along x_d (nominal plant), by Nelder-Mead from L = I/4. It i
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from symilc.gain import Gain, as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
+from symilc.simulate import simulate
 
 BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
 FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))
@@ -118,11 +120,12 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
     ax.axhline(TOL, color="k", lw=0.6, ls=":")
     ax.set_xlabel("iteration k")
     ax.set_ylabel(r"$\sup_t \|e_k(t)\|_\infty$")
-    ax.set_title(title, fontsize=9)
+    ax.set_title(textwrap.fill(title, 95), fontsize=8.5)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.text(0.01, 0.01, "\n".join(captions), fontsize=6.5, va="bottom", wrap=True)
-    fig.subplots_adjust(bottom=0.12 + 0.045 * len(captions), top=0.93)
+    lines = [textwrap.fill(c, 150, subsequent_indent="    ") for c in captions]
+    fig.text(0.01, 0.01, "\n".join(lines), fontsize=6.5, va="bottom")
+    fig.subplots_adjust(bottom=0.12 + 0.027 * sum(line.count("\n") + 1 for line in lines), top=0.9)
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
@@ -136,6 +139,13 @@ def _paper_figures(problem: Problem, gain, q_filter, prefix: str, label: str, ou
         delays = [bounds[0], 0.5 * (bounds[0] + bounds[1]), bounds[1]]
         sweep = learn_sweep(p, law, iterations, delays=delays, disturbances=disturbances, progress=progress)
         captions = [caption_of(run) for run in sweep.runs]
+        if not any(run.success for run in sweep.runs):
+            first = min(float(run.error_sup[0]) for run in sweep.runs)
+            ratio = max(float(np.min(run.error_sup) / run.error_sup[0]) for run in sweep.runs)
+            sim = simulate(p, p.u0, delay=delays[1], disturbances=disturbances)
+            x_end = ", ".join(f"{v:.3g}" for v in sim.x[-1])
+            captions.append(f"no run converged: the first trial (u = 0) already ends at x(T) = [{x_end}] and misses y_d "
+                            f"by sup|e_1| >= {first:.3g}; no iteration brought the error below {ratio:.3g} x its first")
         rho = float(np.max(rho_along_xd(p, law.gain, bounds))) if p.desired_state is not None else None
         what = f"{label}, tau in [{bounds[0]}, {bounds[1]}], {'with' if disturbances else 'without'} w, v"
         if rho is not None:
@@ -226,10 +236,13 @@ def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | No
     spread = max(r["rate"] for r in widths) / min(r["rate"] for r in widths) - 1.0
     tighter_faster = widths[0]["rate"] < widths[1]["rate"] < widths[2]["rate"]
     rates = ", ".join(f"{r['rate']:.4g}" for r in widths)
-    verdict = (f"rates {rates} for widths 0, 0.02, 0.06 around tau = 0.05: "
-               f"the width moves the rate by {100 * spread:.2g}%; "
-               + ("tighter bounds do converge faster, by that margin" if tighter_faster
-                  else "tighter bounds do NOT converge monotonically faster"))
+    iters = ", ".join(str(r["iterations_to_1e-3"]) for r in widths)
+    a, b = rows[3], rows[4]
+    verdict = (f"width 0 / 0.02 / 0.06 around tau = 0.05: contraction {rates} per iteration, below 1e-3 from k = {iters}; "
+               f"the width moves the rate by {100 * spread:.2g}% "
+               + ("(tighter is faster, by that margin only)" if tighter_faster else "(tighter is NOT monotonically faster)")
+               + f". The paper's two sets, equal width 0.03: [{a['bounds'][0]}, {a['bounds'][1]}] {a['rate']:.4g} vs "
+               f"[{b['bounds'][0]}, {b['bounds'][1]}] {b['rate']:.4g}: the mean delay, not the width, moves the rate")
     out = {"cases": rows, "spread": spread, "tighter_converge_faster": tighter_faster, "verdict": verdict}
     if outdir is not None:
         _figure(runs, "delay-bound width with Q (well-posed model): the paper's closing claim",
