@@ -89,7 +89,7 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
         return head + f"bounded, not below {tol:g}: sup|e| {sup[0]:.3g} -> {sup[-1]:.3g} after {run.iterations} " \
                       f"iterations (smallest {np.min(sup):.3g})"
     return head + f"converged: sup|e| {sup[0]:.3g} -> {sup[-1]:.3g}, below {tol:g} from k = {k} " \
-                  f"(peak {np.max(sup):.3g})"
+                  f"(peak {np.max(sup):.3g}; contraction {contraction_rate(run):.3g} per iteration)"
 
 
 def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
@@ -146,7 +146,13 @@ def _paper_figures(problem: Problem, gain, q_filter, prefix: str, label: str, ou
             x_end = ", ".join(f"{v:.3g}" for v in sim.x[-1])
             captions.append(f"no run converged: the first trial (u = 0) already ends at x(T) = [{x_end}] and misses y_d "
                             f"by sup|e_1| >= {first:.3g}; no iteration brought the error below {ratio:.3g} x its first")
-        rho = float(np.max(rho_along_xd(p, law.gain, bounds))) if p.desired_state is not None else None
+        rho = None
+        if p.desired_state is not None:
+            rho = float(np.max(rho_along_xd(p, law.gain, bounds)))
+            gap = np.linalg.norm(sweep.runs[0].x0 - np.asarray(p.desired_state_fn(0.0)).ravel(), axis=1)
+            k0 = np.flatnonzero(gap < 1e-12)
+            captions.append(f"x_k(0) -> x_d(0) by law (6): |x_k(0) - x_d(0)| {gap[0]:.3g} -> {gap[-1]:.2g}"
+                            + (f", below 1e-12 from k = {k0[0] + 1}" if k0.size else ""))
         what = f"{label}, tau in [{bounds[0]}, {bounds[1]}], {'with' if disturbances else 'without'} w, v"
         if rho is not None:
             what += f"; (7) along x_d: rho = {rho:.3g}"
