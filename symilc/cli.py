@@ -31,6 +31,9 @@ def _add_learn(subparsers) -> None:
     sub.add_argument("--save", help="write the ILCResult here (.npz)")
     sub.add_argument("--plot", help="write the error-per-iteration figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
+    sub.add_argument("--measured", metavar="TRIAL",
+                     help="real experiment: a measured trial file (.csv/.npz with t, u, y, x0); no simulation")
+    sub.add_argument("--next", metavar="FILE", help="with --measured: write the next trial's u and x(0) here")
     sub.set_defaults(run=_run_learn)
 
 
@@ -43,6 +46,8 @@ def _run_learn(args) -> int:
 
     problem = load_problem(args.model)
     law = make_law(args.law, problem, args.gain, q_filter=args.q_filter)
+    if args.measured is not None:
+        return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
                    progress=False if args.json else None, checkpoint=args.save)
@@ -60,6 +65,25 @@ def _run_learn(args) -> int:
         print(f"{problem.name}: {law}, true tau = {result.delay:g}")
         print(result.message)
     return 0 if result.success else 1
+
+
+def _next_trial(law, args) -> int:
+    import json
+
+    from symilc.errors import SymilcValueError
+    from symilc.experiment import next_trial, read_trial
+
+    if args.next is None:
+        raise SymilcValueError("--next", "is missing", "give the file for the next trial: --next trial_2.csv")
+    measured = read_trial(args.measured, law.problem)
+    trial = next_trial(law, measured, args.next)
+    sup = float(abs(law.reference - measured.y).max())
+    if args.json:
+        print(json.dumps({"measured": args.measured, "next": args.next, "error_sup": [sup], "success": True,
+                          "message": f"wrote {args.next}", "x0_next": trial.x0.tolist()}))
+    else:
+        print(f"measured sup|e| = {sup:.4g}; next trial's u and x(0) = {trial.x0.tolist()} written to {args.next}")
+    return 0
 
 
 def _add_reproduce(subparsers) -> None:

@@ -57,3 +57,20 @@ def test_missing_measurements_and_x0_are_refused(tmp_path, problem, law):
         symilc.read_trial(tmp_path / "nox0.csv", problem, need_y=False)
     with pytest.raises(SymilcValueError, match="^trial file: "):
         symilc.read_trial(tmp_path / "p.txt", problem)
+
+
+def test_cli_next_trial(tmp_path, problem, capsys):
+    from symilc.cli import main
+    gain = symilc.Gain.constant([[0.3, -0.1], [0.05, 0.4]], problem.horizon)
+    gain.save(tmp_path / "L.json")
+    y = np.ones((problem.N + 1, 2))
+    symilc.write_trial(tmp_path / "t1.csv", problem, problem.u0, problem.x0, y=y)
+    args = ["learn", "models/wellposed_example.py", "--gain", str(tmp_path / "L.json"), "--q-filter", "10",
+            "--measured", str(tmp_path / "t1.csv")]
+    assert main(args) == 2
+    assert "--next: " in capsys.readouterr().err
+    assert main(args + ["--next", str(tmp_path / "t2.npz")]) == 0
+    want = symilc.PaperLaw(problem, gain, q_filter=10.0).update(problem.u0, y, problem.x0)
+    got = symilc.read_trial(tmp_path / "t2.npz", problem, need_y=False)
+    np.testing.assert_array_equal(got.u, want[0])
+    np.testing.assert_array_equal(got.x0, want[1])

@@ -306,3 +306,14 @@ def test_cli_learn_json(capsys):
     assert "iterations: " in capsys.readouterr().err
     assert main(["learn", "models/linear_delay.py", "--delay", "0.5"]) == 2
     assert "delay: " in capsys.readouterr().err
+
+
+def test_a_failing_trial_stops_the_run_and_names_the_iteration(tmp_path):
+    p = first_order()
+    p.plant.set_state_bound(5.0)
+    law = PTypeLaw(p, [[-20.0]])  # the wrong sign: the input grows every trial until x leaves |x| <= 5
+    run = symilc.learn(p, law, iterations=50, disturbances=False, checkpoint=tmp_path / "ck.npz", checkpoint_every=1)
+    assert not run.success
+    assert run.message.startswith(f"diverged at iteration {run.iterations + 1}: ")
+    back = symilc.ILCResult.load(tmp_path / "ck.npz")  # the checkpoint holds every completed trial
+    assert back.iterations == run.iterations and back.message == run.message
