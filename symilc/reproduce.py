@@ -9,9 +9,10 @@ without Q (where (7) holds with rho = 0.25 and the law still diverges), disturba
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
 bounds of different width around the same delay). Every caption states what was measured.
 
-The well-posed gain, unless one is given: the constant L minimizing max over both bound sets of
-sup_t rho(t) of (7) along x_d (nominal plant), by Nelder-Mead from L = I/4. It is a small stand-in for
-``symilc synthesize`` (the convex program over the g_x polytope); pass ``gain=`` to use that one.
+The well-posed gains, unless one is given: for each bound set, ``symilc.synthesize`` with a degree-3
+Legendre L(t) and (7) imposed over the whole g_x polytope ("global", FINDINGS.md's design). Where the
+synthesis module is not installed, a stand-in: the constant L minimizing max over both bound sets of
+sup_t rho(t) of (7) along x_d (nominal plant), by Nelder-Mead from L = I/4. The summary names which.
 """
 
 from __future__ import annotations
@@ -130,12 +131,28 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
     plt.close(fig)
 
 
-def _paper_figures(problem: Problem, gain, q_filter, prefix: str, label: str, outdir: Path, iterations: int,
+def wellposed_gains(problem: Problem) -> dict:
+    """One gain meeting (7) per bound set (see the module doc): {bounds: Gain}."""
+    try:
+        from symilc.synthesize import synthesize
+    except ImportError:
+        gain = wellposed_gain(problem)
+        return dict.fromkeys(BOUND_SETS, gain)
+    gains = {}
+    for bounds in BOUND_SETS:
+        result = synthesize(with_bounds(problem, bounds), structure="poly:3", scenarios="global")
+        gains[bounds] = result.gain
+        gains[bounds].info = {**gains[bounds].info, "method": "symilc.synthesize poly:3 global", "rho": result.rho,
+                              "rho_along_xd": result.rho_xd}
+    return gains
+
+
+def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: str, outdir: Path, iterations: int,
                    progress) -> list[dict]:
     entries = []
     p = with_bounds(problem, SIM_BOUNDS)
     for number, bounds, disturbances in FIGURES:
-        law = PaperLaw(p, gain, q_filter=q_filter, delay_bounds=bounds)
+        law = PaperLaw(p, gains[bounds], q_filter=q_filter, delay_bounds=bounds)
         delays = [bounds[0], 0.5 * (bounds[0] + bounds[1]), bounds[1]]
         sweep = learn_sweep(p, law, iterations, delays=delays, disturbances=disturbances, progress=progress)
         captions = [caption_of(run) for run in sweep.runs]
@@ -156,6 +173,9 @@ def _paper_figures(problem: Problem, gain, q_filter, prefix: str, label: str, ou
         what = f"{label}, tau in [{bounds[0]}, {bounds[1]}], {'with' if disturbances else 'without'} w, v"
         if rho is not None:
             what += f"; (7) along x_d: rho = {rho:.3g}"
+        if law.gain.info.get("method"):
+            what += f"; L: {law.gain.info['method']}" + (f", global rho* = {law.gain.info['rho']:.3g}"
+                                                        if "rho" in law.gain.info else "")
         path = outdir / f"{prefix}_fig{number}.png"
         _figure(sweep.runs, f"Fig. {number}: {what}", captions, path)
         entries.append({"figure": str(path), "paper_figure": number, "model": problem.name, "bounds": list(bounds),
@@ -175,11 +195,13 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     stable = load_problem(MODELS / "stable_variant.py")
     summary: dict = {"tolerance": TOL, "iterations": iterations, "figures": []}
 
-    summary["figures"] += _paper_figures(seed, None, None, "seed", "seed example, the paper's L = diag(0.01, 0.02) B(t)",
+    summary["figures"] += _paper_figures(seed, dict.fromkeys(BOUND_SETS), None, "seed",
+                                         "seed example, the paper's L = diag(0.01, 0.02) B(t)",
                                          outdir, iterations, progress)
-    wp_gain = wellposed_gain(wellposed) if gain is None else as_gain(gain, wellposed)
-    summary["wellposed_gain"] = wp_gain.to_dict()
-    summary["figures"] += _paper_figures(wellposed, wp_gain, 10.0, "wellposed",
+    gains = wellposed_gains(wellposed) if gain is None else dict.fromkeys(BOUND_SETS, as_gain(gain, wellposed))
+    wp_gain = gains[BOUND_SETS[0]]
+    summary["wellposed_gains"] = {f"{b[0]}-{b[1]}": g.to_dict() for b, g in gains.items()}
+    summary["figures"] += _paper_figures(wellposed, gains, 10.0, "wellposed",
                                          "well-posed model, L meeting (7), Q = Butterworth(4) 10 rad/s",
                                          outdir, iterations, progress)
 
@@ -247,8 +269,9 @@ def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | No
     verdict = (f"width 0 / 0.02 / 0.06 around tau = 0.05: contraction {rates} per iteration, below 1e-3 from k = {iters}; "
                f"the width moves the rate by {100 * spread:.2g}% "
                + ("(tighter is faster, by that margin only)" if tighter_faster else "(tighter is NOT monotonically faster)")
-               + f". The paper's two sets, equal width 0.03: [{a['bounds'][0]}, {a['bounds'][1]}] {a['rate']:.4g} vs "
-               f"[{b['bounds'][0]}, {b['bounds'][1]}] {b['rate']:.4g}: the mean delay, not the width, moves the rate")
+               + f". The paper's two sets (equal width 0.03, means 0.035 and 0.065): [{a['bounds'][0]}, {a['bounds'][1]}] "
+               f"{a['rate']:.4g} vs [{b['bounds'][0]}, {b['bounds'][1]}] {b['rate']:.4g} "
+               f"({100 * (b['rate'] / a['rate'] - 1):+.2g}%)")
     out = {"cases": rows, "spread": spread, "tighter_converge_faster": tighter_faster, "verdict": verdict}
     if outdir is not None:
         _figure(runs, "delay-bound width with Q (well-posed model): the paper's closing claim",
