@@ -8,7 +8,11 @@ from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
+from symilc.simulate import SimulationResult, simulate, simulate_batch
 
-__all__ = ["Gain", "as_gain", "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult",
-           "SweepResult", "learn", "learn_sweep", "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
-           "Plant", "Problem", "load_problem", "SymilcError", "SymilcTypeError", "SymilcValueError"]
+__all__ = [
+    "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "SimulationResult",
+    "SymilcError", "SymilcTypeError", "SymilcValueError",
+    "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
+    "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
+]
