@@ -213,10 +213,11 @@ class DTypeLaw(PaperLaw):
     kind = "d"
 
     def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False, derivative: str = "forward"):
-        super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state, derivative=derivative,
-                         delay_bounds=(0.0, 0.0))
+        if derivative not in DERIVATIVES:
+            raise SymilcValueError("derivative", f"is {derivative!r}", f"use one of {', '.join(DERIVATIVES)}")
+        self.derivative = derivative
         self.shifts = (0.0,)
-        self.D = self.derivative_operator()
+        LearningLaw.__init__(self, problem, gain, q_filter=q_filter, initial_state=initial_state)
 
     def _options(self) -> dict:
         return {"derivative": self.derivative}

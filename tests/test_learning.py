@@ -139,7 +139,7 @@ def lifted_io(A, Ad, B, C, tau, dT, N, h):
     assert abs(s * h - dT) < 1e-12 and abs(d * h - tau) < 1e-12
     cols = (N + 1) * m
     X = np.zeros((N * s + 1, n, cols))
-    U = np.eye(cols)
+    Us = np.eye(cols).reshape(N + 1, m, cols)  # the input of sample i for every unit-input column
     flows = {}
     for j in range(N * s):
         q = j // d
@@ -152,11 +152,10 @@ def lifted_io(A, Ad, B, C, tau, dT, N, h):
                     Mx[k * n:(k + 1) * n, (k + 1) * n:(k + 2) * n] = Ad
                 Mx[k * n:(k + 1) * n, na + k * m:na + (k + 1) * m] = B
             E = expm(Mx * h)
-            flows[q] = (E[:n, :na], E[:n, na:])
+            flows[q] = (E[:n, :na].reshape(n, q + 1, n), E[:n, na:].reshape(n, q + 1, m))
         Ex, Eu = flows[q]
-        z0 = np.concatenate([X[j - k * d] for k in range(q + 1)])
-        uc = np.concatenate([U[((j - k * d) // s) * m:((j - k * d) // s + 1) * m] for k in range(q + 1)])
-        X[j + 1] = Ex @ z0 + Eu @ uc
+        back = j - d * np.arange(q + 1)
+        X[j + 1] = np.einsum("apb,pbc->ac", Ex, X[back]) + np.einsum("apb,pbc->ac", Eu, Us[back // s])
     return np.einsum("rn,inc->irc", C, X[::s]).reshape((N + 1) * C.shape[0], cols)
 
 
@@ -209,6 +208,25 @@ def test_linear_delay_contraction_matches_independent_lifted_spectral_radius(lin
             e = Te @ e
             np.testing.assert_allclose(result.e[k].ravel(), e, atol=1e-5 * np.max(np.abs(e)))
     assert measured == pytest.approx(rho, rel=0.05)
+
+
+def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a_sample():
+    """FINDINGS' pattern on the independent exact map of the linear plant (u_N, which moves no output, left out)."""
+    import linear_delay as lin
+    radius = {}
+    for dT, h in ((0.05, 0.001), (0.025, 0.001)):
+        p = lin.problem(sample_time=dT)
+        G = lifted_io(lin.A, lin.A_D, lin.B, lin.C, p.delay, dT, p.N, h)
+        keep = np.arange(p.N * 2)
+        for name, law in (("forward", PaperLaw(p, initial_state=False)),
+                          ("central", PaperLaw(p, derivative="central", initial_state=False)),
+                          ("classic", DTypeLaw(p, np.eye(2)))):
+            Pu, Pe = law.lifted()
+            radius[name, dT] = max(abs(np.linalg.eigvals((Pu - Pe @ G)[np.ix_(keep, keep)])))
+    assert 1 < radius["forward", 0.05] < radius["forward", 0.025]             # 1.25 -> 1.35
+    assert radius["central", 0.05] < 1 < radius["central", 0.025]            # 0.96: an artefact, gone at dT/2
+    assert radius["central", 0.025] < radius["forward", 0.025]
+    assert radius["classic", 0.05] < 0.2 and radius["classic", 0.025] < 0.2  # no anticipation, no trouble
 
 
 # --- the well-posed model: the headline facts (short, batched versions; the full grid is `symilc reproduce`) --
