@@ -97,6 +97,17 @@ def test_update_is_affine_and_batched_and_lifted():
     np.testing.assert_allclose(Pu @ u[0].ravel() + Pe @ e.ravel(), un[0].ravel(), atol=1e-10)
 
 
+@pytest.mark.parametrize("kind", ["paper", "d", "p"])
+def test_q_filter_wraps_every_law(kind):
+    p = symilc.load_problem("models/linear_delay.py")
+    q = symilc.QFilter(15.0, p.sample_time)
+    rng = np.random.default_rng(6)
+    u, y = rng.normal(size=(2, p.N + 1, 2))
+    plain = symilc.make_law(kind, p, None).update(u, y, p.x0)[0]
+    filtered = symilc.make_law(kind, p, None, q_filter=q).update(u, y, p.x0)[0]
+    np.testing.assert_allclose(filtered, q(plain), atol=1e-13)
+
+
 def test_shift_matrix_interpolates_and_holds():
     W = shift_matrix(4, 5, 0.25)
     v = np.array([0.0, 1.0, 4.0, 9.0])
