@@ -255,6 +255,8 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                            f"max(1, sup|e_1|) = {divergence_factor * first_sup[b]:.3g}")
                 active[b] = False
         if not active.any():
+            if show:
+                sys.stderr.write("\n")
             break
         if k + 1 < iterations:
             idx = np.flatnonzero(active)
@@ -263,8 +265,6 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
         _progress(k + 1, iterations, float(np.nanmax(np.abs(E[:, k]))) if active.any() else np.nan, show)
         if checkpoint is not None and (k + 1) % checkpoint_every == 0:
             _checkpoint(results(), checkpoint)
-    if show and not active.all():
-        sys.stderr.write("\n")
     out = results()
     if checkpoint is not None:
         _checkpoint(out, checkpoint)
