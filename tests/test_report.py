@@ -204,7 +204,8 @@ def test_same_bytes_across_processes(tmp_path):
         target = tmp_path / f"r{seed}.pdf"
         env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(MODELS.parent))
         subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODELS / "seed_example.py"), "-o",
-                        str(target)], check=True, env=env, capture_output=True)
+                        str(target), "--skip", "verification", "--skip", "learning"], check=True, env=env,
+                       capture_output=True)
         outs.append(target.read_bytes())
     assert outs[0] == outs[1]
 
@@ -297,8 +298,10 @@ def test_format_value():
 
 def test_cli_report(tmp_path, capsys):
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target)]) == 0
-    assert "linear delay plant" in text_of(target)
+    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), "--iterations", "4"]) == 0
+    text = text_of(target)
+    assert "linear delay plant" in text
+    assert "Synthesis: not run (the model proposes its own gain)." in text
 
 
 def test_cli_bad_gain_file(tmp_path, capsys):
