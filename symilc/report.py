@@ -483,12 +483,22 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) 
         elif float(rho) >= 1:
             out.append(_say(f"The best gain of this structure reaches only $rho^* = {_math_value(rho)} >= 1$: "
                             "condition (7) cannot be met with it."))
-    converged = []
+    converged, failed = [], [(i, r) for i, r in enumerate(runs) if not getattr(r, "success", True)]
+    if len(failed) > 2:
+        counts = [len(r.error_sup) for _, r in failed]
+        span = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)} to {max(counts)}"
+        i, r = failed[0]
+        out.append(_say(f"{len(failed)} of {len(runs)} learning runs failed, after {span} iterations; the first "
+                        f"({_run_label(r, i, markup=True)}): ", str(r.message)))
+    else:
+        for i, r in failed:
+            out.append(_say(f"The learning run ({_run_label(r, i, markup=True)}) failed after {len(r.error_sup)} "
+                            "iterations: ", str(r.message)))
     for i, run in enumerate(runs):
         err = np.asarray(run.error_sup, dtype=float)
         label = _run_label(run, i, markup=True)
         if not getattr(run, "success", True):
-            out.append(_say(f"The learning run ({label}) failed after {err.size} iterations: ", str(run.message)))
+            continue
         elif err.size >= 2 and np.isfinite(err[-1]) and err[-1] >= err[0]:
             out.append(_say(f"The learning run ({label}) did not reduce the error: $sup_t abs(e_k)$ went from "
                             f"{_num(err[0])} to {_num(err[-1])} in {err.size} iterations."))
@@ -529,7 +539,7 @@ def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]
         last = [float(np.asarray(r.error_sup, dtype=float)[-1]) for r in runs if len(r.error_sup)]
         iters = sorted({len(r.error_sup) for r in runs})
         failed = sum(not getattr(r, "success", True) for r in runs)
-        span = (f"{_num(min(last))}" if min(last) == max(last) else f"{_num(min(last))} to {_num(max(last))}")
+        span = (f"{_num(min(last))}" if min(last) == max(last) else f"between {_num(min(last))} and {_num(max(last))}")
         out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}, $sup_t abs(e_k)$ from up to "
                         f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
                         + (f"; {failed} failed." if failed else "; none failed.")))
