@@ -275,6 +275,24 @@ def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
     return _svg(fig)
 
 
+def _law_text(runs: list) -> str:
+    """The learning law of the first run in words, from its ``.metadata["law"]`` (empty if none)."""
+    law = (getattr(runs[0], "metadata", None) or {}).get("law") if runs else None
+    if not isinstance(law, dict):
+        return ""
+    kind = {"paper": "the paper's law (5)–(6)", "d": "the classic D-type law", "p": "the P-type law"}.get(
+        law.get("kind"), str(law.get("kind", "a learning law")))
+    q = law.get("q_filter")
+    parts = [kind]
+    if law.get("derivative"):
+        parts.append(f"{law['derivative']} differences")
+    parts.append("no Q filter" if not q else
+                 f"zero-phase Butterworth({q.get('order', '?')}) Q with cutoff {format_value(q.get('cutoff'))} rad/s")
+    if "initial_state" in law:
+        parts.append("initial-state law (6) " + ("on" if law["initial_state"] else "off"))
+    return ", ".join(parts)
+
+
 def _chosen_iterations(run) -> list[int]:
     err = np.asarray(run.error_sup, dtype=float)
     k_last = len(run.y) - 1
@@ -351,6 +369,11 @@ def _verdict_section(verdict) -> tuple[dict | None, dict | None]:
 def _say(markup: str, plain: str = "") -> list[str]:
     """A text item for the template: typst markup written here, then plain text from a result (not parsed)."""
     return [markup, plain]
+
+
+def _escape(text: str) -> str:
+    """Plain text made safe inside typst markup."""
+    return "".join("\\" + c if c in "\\*_#$@<>[]`~=/'\"" else c for c in text)
 
 
 def _num(value, digits: int = 4) -> str:
@@ -663,8 +686,10 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         files["errors.svg"] = _error_figure(runs)
         delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
         sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
+        law = _law_text(runs)
         figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
-                        f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}."})
+                        f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
+                        + (f"; {_escape(law)}." if law else ".")})
         first = runs[0]
         ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
         bar.step("figure: outputs")

@@ -54,6 +54,7 @@ class Run:
     u: np.ndarray
     delay: float | None = None
     disturbances: bool | None = None
+    metadata: dict = field(default_factory=dict)
 
 
 def fake_run(problem, iterations=12, delay=None, disturbances=None, success=True, message=""):
@@ -188,6 +189,15 @@ def test_time_varying_gain_plotted(linear, tmp_path):
     data = attachment(path)
     assert data["gain"]["structure"] == "poly"
     assert np.allclose(data["gain"]["samples"]["values"], gain.evaluate(data["gain"]["samples"]["timepts"]))
+
+
+def test_law_described_and_markup_escaped(linear, tmp_path):
+    run = fake_run(linear, delay=0.03)
+    run.metadata = {"disturbances": False, "law": {"kind": "my*law_#1 $x$ [a] <b>", "derivative": "forward",
+                                                   "q_filter": {"cutoff": 10.0, "order": 4}, "initial_state": True}}
+    text = text_of(symilc.write_report(linear, tmp_path / "r.pdf", learning=run))
+    assert "my*law_#1 $x$ [a] <b>, forward differences, zero-phase Butterworth(4) Q with cutoff 10 rad/s" in text
+    assert "without" in text   # labelled from metadata["disturbances"]
 
 
 def test_same_inputs_same_bytes(linear, tmp_path):
