@@ -201,18 +201,21 @@ def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 def _verdict_results(verdict) -> dict:
     """The curves behind a verdict, when it carries them in ``.results`` (symilc.verify's Verdict):
-    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map with ``.u_analysis``/``.x0_analysis``
-    ``.spectral_radius``}), "frozen" (``.omegas``, ``.r``)."""
+    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map whose ``.u_analysis`` and ``.x0_analysis``
+    (either may be None) have ``.spectral_radius``; the larger is the map's}), "frozen" (``.omegas``, ``.r``)."""
     results = getattr(verdict, "results", None) or {}
     out = {"rho_curve": None, "spectral": None, "frozen": None}
     cond = results.get("condition")
     if getattr(cond, "timepts", None) is not None and getattr(cond, "rho", None) is not None:
         out["rho_curve"] = (cond.timepts, cond.rho)
-    sampled = results.get("sampled") or {}
-    if sampled:
-        taus = sorted(sampled)
-        out["spectral"] = (taus, [max(sampled[t].u_analysis.spectral_radius, sampled[t].x0_analysis.spectral_radius)
-                                  for t in taus])
+    radii = {}
+    for tau, analysis in (results.get("sampled") or {}).items():
+        parts = [getattr(getattr(analysis, block, None), "spectral_radius", None) for block in ("u_analysis", "x0_analysis")]
+        parts = [float(p) for p in parts if p is not None]
+        if parts:
+            radii[float(tau)] = max(parts)
+    if radii:
+        out["spectral"] = (sorted(radii), [radii[t] for t in sorted(radii)])
     frozen = results.get("frozen")
     if getattr(frozen, "omegas", None) is not None and getattr(frozen, "r", None) is not None:
         out["frozen"] = _pair((frozen.omegas, frozen.r), "verdict frozen-time factor")
@@ -225,6 +228,7 @@ def _frozen_figure(omegas: np.ndarray, r: np.ndarray) -> bytes:
     ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
     ax.fill_between(omegas, 1.0, r, where=r > 1, color="tab:red", alpha=0.25, label=r"$r > 1$")
     ax.set_xscale("symlog", linthresh=max(float(omegas[omegas > 0].min()) if np.any(omegas > 0) else 1.0, 1e-3))
+    _log_if_large(ax, float(np.max(r)))
     ax.set_xlabel(r"$\omega$ [rad/s]")
     ax.set_ylabel(r"$r(\omega)$")
     ax.legend(fontsize=7)
@@ -247,6 +251,12 @@ def _rho_curves(rho_curve, synthesis) -> list[tuple[str, np.ndarray, np.ndarray]
     return out
 
 
+def _log_if_large(ax, top: float) -> None:
+    """A log y axis when the values dwarf the bound 1 (which a linear axis would flatten to its floor)."""
+    if top > 30:
+        ax.set_yscale("log")
+
+
 def _rho_figure(curves) -> bytes:
     fig, (ax,) = _figure(height=2.4)
     top = max(float(np.max(rho)) for _, _, rho in curves)
@@ -258,8 +268,7 @@ def _rho_figure(curves) -> bytes:
         ax.fill_between(t, 1.0, rho, where=rho > 1, color="tab:red", alpha=0.25, label=r"$\rho > 1$")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\rho(t)$ of (7)")
-    if top / max(min(float(np.min(rho)) for _, _, rho in curves), 1e-300) > 1e3:
-        ax.set_yscale("log")
+    _log_if_large(ax, top)
     ax.legend(fontsize=7)
     return _svg(fig)
 
@@ -269,6 +278,7 @@ def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
     order = np.argsort(delays)
     ax.plot(delays[order], radii[order], "o-", lw=1.2, ms=4, label="spectral radius")
     ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    _log_if_large(ax, float(np.max(radii)))
     ax.set_xlabel(r"true delay $\tau$ [s]")
     ax.set_ylabel("spectral radius")
     ax.legend(fontsize=7)
@@ -679,8 +689,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         figures.append({"file": "frozen.svg", "caption": "Frozen-time factor $r(omega) = sup_t norm(I - B_L (t) "
                         "sum_j g_x B(t + tau_j) e^(i omega tau_j))$ against 1 ($r(0)$ is the sup of (7)); "
                         f"{where}, peak {_num(np.max(r))} at $omega = {_math_value(omegas[int(np.argmax(r))])}$ "
-                        "rad/s. Above 1 the anticipatory law amplifies those frequencies unless a low-pass "
-                        "$Q$ removes them."})
+                        "rad/s. " + ("Since $r(0) >= 1$, (7) itself fails and no low-pass $Q$ can help."
+                                     if r[0] >= 1 else "Above 1 the anticipatory law amplifies those frequencies "
+                                     "unless a low-pass $Q$ removes them.")})
     if runs:
         bar.step("figure: error norms")
         files["errors.svg"] = _error_figure(runs)
