@@ -73,6 +73,15 @@ def format_value(value, digits: int = 4) -> str:
     return f"{mantissa.replace('-', '−')}×10{str(int(exponent)).translate(_SUPERSCRIPT)}"
 
 
+def _clip(text, limit: int) -> str:
+    """``text`` cut to ``limit`` characters at a word boundary, with an ellipsis (the JSON keeps it whole)."""
+    text = "" if text is None else str(text)
+    if len(text) <= limit:
+        return text
+    cut = text[:limit].rsplit(" ", 1)[0]
+    return cut.rstrip(",;:") + " … (in full in the attached results.json)"
+
+
 def _field(row, name: str):
     return row.get(name) if isinstance(row, dict) else getattr(row, name, None)
 
@@ -370,7 +379,7 @@ def _verdict_section(verdict) -> tuple[dict | None, dict | None]:
         where = _field(row, "where")
         rows.append({"name": str(_field(row, "name")), "value": format_value(_field(row, "value")),
                      "threshold": format_value(_field(row, "threshold")), "status": status,
-                     "evidence": str(_field(row, "evidence") or ""),
+                     "evidence": _clip(_field(row, "evidence"), 420),
                      "where": format_value(where) if where is not None else "–"})
         raw.append({k: _field(row, k) for k in ("name", "value", "threshold", "status", "evidence", "where")})
     return {"verdict": str(verdict.verdict), "rows": rows}, {"verdict": str(verdict.verdict), "checks": raw}
@@ -505,9 +514,10 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) 
             if status == "fail":
                 failed_checks.append(name)
                 out.append(_say("", f"{name} fails: {format_value(value)}, required {format_value(threshold)}{place}."
-                                + (f" {evidence}" if evidence else "")))
+                                + (f" {_clip(evidence, 260)}" if evidence else "")))
             elif status != "pass":
-                out.append(_say("", f"{name} could not be decided ({status})." + (f" {evidence}" if evidence else "")))
+                out.append(_say("", f"{name} could not be decided ({status})."
+                                + (f" {_clip(evidence, 260)}" if evidence else "")))
     if synthesis is not None:
         rho = getattr(synthesis, "rho", None)
         if rho is None or not np.isfinite(float(rho)):

@@ -191,6 +191,15 @@ def test_time_varying_gain_plotted(linear, tmp_path):
     assert np.allclose(data["gain"]["samples"]["values"], gain.evaluate(data["gain"]["samples"]["timepts"]))
 
 
+def test_long_evidence_clipped_in_pdf_whole_in_json(linear, tmp_path):
+    evidence = "left out: " + ", ".join(f"u[{i}][0]" for i in range(400))
+    verdict = Verdict([Check("sampled map, tau = 0.02", 5.1e22, "< 1", "fail", evidence, "tau = 0.02")], "diverges")
+    path = symilc.write_report(linear, tmp_path / "r.pdf", verdict=verdict)
+    text = text_of(path)
+    assert "u[399][0]" not in text and "in full in the attached results.json" in text
+    assert attachment(path)["verdict"]["checks"][0]["evidence"] == evidence
+
+
 def test_law_described_and_markup_escaped(linear, tmp_path):
     run = fake_run(linear, delay=0.03)
     run.metadata = {"disturbances": False, "law": {"kind": "my*law_#1 $x$ [a] <b>", "derivative": "forward",
