@@ -1,13 +1,22 @@
-"""``make demo``: load every shipped model and print its problem."""
+"""``make demo``: load every shipped model, print its problem, and write its report to reports/."""
 
 from pathlib import Path
 
 import symilc
+from symilc.report import report_model
+
+# Report options per shipped model. The well-posed model runs the paper's law with the zero-phase
+# Q-filter (Butterworth(4), 10 rad/s) that FINDINGS.md found it needs; the others run the law as printed.
+REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}}
 
 
 def main() -> None:
+    out = Path("reports")
+    out.mkdir(exist_ok=True)
     for path in sorted(Path("models").glob("*.py")):
         print(symilc.load_problem(path))
+        target = report_model(path, out / f"{path.stem}.pdf", **REPORT_OPTIONS.get(path.stem, {}))
+        print(f"  report: {target}")
 
 
 if __name__ == "__main__":
