@@ -1,0 +1,68 @@
+"""How long a report of the well-posed model takes: from a cold start (a fresh interpreter running
+`symilc report`), and phase by phase in one process (synthesis, verification, learning, the PDF).
+
+The issue's goal is 30 s from a cold start. Run: `python benchmarks/report.py`.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "wellposed_example.py"
+
+
+def cold_start(folder: Path) -> float:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODEL), "--q-filter", "10", "-o",
+                    str(folder / "cold.pdf")], check=True, env=env)
+    return time.perf_counter() - start
+
+
+def phases(folder: Path) -> dict[str, float]:
+    sys.path.insert(0, str(ROOT))
+    from symilc.synthesize import synthesize
+    from symilc.verify import verify
+
+    import symilc
+    from symilc.laws import make_law
+    from symilc.learning import learn_sweep
+
+    out, clock = {}, time.perf_counter()
+
+    def lap(name):
+        nonlocal clock
+        now = time.perf_counter()
+        out[name] = now - clock
+        clock = now
+
+    problem = symilc.load_problem(MODEL)
+    synthesis = synthesize(problem, structure="poly:3", scenarios="global")
+    lap("synthesis")
+    law = make_law("paper", problem, synthesis.gain, q_filter=10.0)
+    verdict = verify(problem, synthesis.gain, law=law)
+    lap("verification")
+    runs = [learn_sweep(problem, law, iterations=300, disturbances=d, progress=False) for d in (True, False)]
+    lap("learning (2 x 3 delays x 300 iterations)")
+    symilc.write_report(problem, folder / "warm.pdf", verdict=verdict, synthesis=synthesis, learning=runs)
+    lap("write_report (figures + typst)")
+    return out
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        cold = cold_start(folder)
+        print(f"cold start, `symilc report {MODEL.name} --q-filter 10`: {cold:.1f} s (goal 30 s, ratio {cold / 30:.2f})")
+        for name, seconds in phases(folder).items():
+            print(f"  {name:45s} {seconds:6.1f} s")
+
+
+if __name__ == "__main__":
+    main()
