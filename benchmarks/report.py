@@ -1,5 +1,6 @@
 """How long a report of the well-posed model takes: from a cold start (a fresh interpreter running
-`symilc report`), and phase by phase in one process (synthesis, verification, learning, the PDF).
+`symilc report` with an empty compiled-trial cache, so gcc builds the trials), again with that cache
+warm, and phase by phase in one process (synthesis, verification, learning, the PDF).
 
 The issue's goal is 30 s from a cold start. Run: `python benchmarks/report.py`.
 """
@@ -17,11 +18,11 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "wellposed_example.py"
 
 
-def cold_start(folder: Path) -> float:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+def fresh_interpreter(folder: Path, name: str) -> float:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), SYMILC_CACHE=str(folder / "cache"))
     start = time.perf_counter()
     subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODEL), "--q-filter", "10", "-o",
-                    str(folder / "cold.pdf")], check=True, env=env)
+                    str(folder / f"{name}.pdf")], check=True, env=env)
     return time.perf_counter() - start
 
 
@@ -58,8 +59,12 @@ def phases(folder: Path) -> dict[str, float]:
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        cold = cold_start(folder)
-        print(f"cold start, `symilc report {MODEL.name} --q-filter 10`: {cold:.1f} s (goal 30 s, ratio {cold / 30:.2f})")
+        cold = fresh_interpreter(folder, "cold")
+        warm = fresh_interpreter(folder, "warm-cache")
+        print(f"`symilc report {MODEL.name} --q-filter 10`, goal 30 s:")
+        print(f"  cold start (empty trial cache)  {cold:6.1f} s (ratio to goal {cold / 30:.2f})")
+        print(f"  fresh process, cache warm       {warm:6.1f} s (ratio to goal {warm / 30:.2f})")
+        os.environ["SYMILC_CACHE"] = str(folder / "cache")
         for name, seconds in phases(folder).items():
             print(f"  {name:45s} {seconds:6.1f} s")
 
