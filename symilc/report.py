@@ -583,7 +583,9 @@ def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]
         iters = sorted({len(r.error_sup) for r in runs})
         failed = sum(not getattr(r, "success", True) for r in runs)
         span = (f"{_num(min(last))}" if min(last) == max(last) else f"between {_num(min(last))} and {_num(max(last))}")
-        out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}, $sup_t abs(e_k)$ from up to "
+        law = _law_text(runs)
+        out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}"
+                        + (f" ({_escape(law)})" if law else "") + ", $sup_t abs(e_k)$ from up to "
                         f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
                         + (f"; {failed} failed." if failed else "; none failed.")))
     else:
