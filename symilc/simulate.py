@@ -269,10 +269,18 @@ def build_trial_function(problem, substeps: int) -> ca.Function:
         return ((2 * t_**3 - 3 * t_**2 + 1) * x_a + (t_**3 - 2 * t_**2 + t_) * h_ * d_a
                 + (-2 * t_**3 + 3 * t_**2) * x_b + (t_**3 - t_**2) * h_ * d_b)
 
-    def delayed(k, finished):
+    tau_min = problem.delay_bounds[0]
+
+    def delayed(k, finished, latest):
+        """x(t_i + offset - tau) for lookup k, whose offset is at most ``latest``.
+
+        Step c starts at or after (c - 2) dT / substeps, so a lookup can land in it only when
+        (c - 2) dT / substeps <= latest - tau1; the other finished steps need no test.
+        """
         data = G[:, k]
         for c, segment in enumerate(finished):  # idx == L S + c: the c-th finished step of this interval
-            data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
+            if (c - 2) * dT / substeps <= latest - tau_min + 1e-12 * dT:
+                data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
     def time_terms(offset):
@@ -284,12 +292,13 @@ def build_trial_function(problem, substeps: int) -> ca.Function:
         return fn.f(t_, x, xt, P) + Bu + dist * fn.w(t_, x, P) + w_i
 
     x = X
-    d = F(time_terms(0), x, delayed(0, []))
+    d = F(time_terms(0), x, delayed(0, [], 0.0))
     finished = []
     for j in range(S):
         a, h = st[j], ln[j]
         mid, end = time_terms(a + h / 2), time_terms(a + h)
-        xt_mid, xt_end = delayed(1 + 2 * j, finished), delayed(2 + 2 * j, finished)
+        latest = min(j + 1, substeps) * dT / substeps  # step j ends at or before this offset
+        xt_mid, xt_end = delayed(1 + 2 * j, finished, latest), delayed(2 + 2 * j, finished, latest)
         k1 = d
         k2 = F(mid, x + h / 2 * k1, xt_mid)
         k3 = F(mid, x + h / 2 * k2, xt_mid)

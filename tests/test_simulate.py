@@ -217,3 +217,14 @@ def test_jacobian_matches_forward_ad():
     assert np.max(np.abs(J_u - A_u)) <= 1e-8 * scale
     assert np.max(np.abs(J_x0 - A_x)) <= 1e-8 * np.max(np.abs(A_x))
     assert np.all(J_u[0] == 0) and np.max(np.abs(J_u[:, :, -1, :])) == 0  # causal; u_N is never applied
+
+
+def test_second_bound_set(wellposed, rough_input):
+    """Bounds [0.05, 0.08]: a delay longer than a sample, a buffer of three intervals, fewer in-step lookups."""
+    problem = symilc.Problem(wellposed.plant, reference=wellposed.reference, horizon=wellposed.horizon,
+                             sample_time=wellposed.sample_time, delay_bounds=(0.05, 0.08), delay=0.063,
+                             x0=wellposed.x0)
+    for delay in (0.05, 0.063, 0.08):
+        x = solve_delay_reference(wellposed_rhs, problem.x0, rough_input, problem.timepts, delay)
+        result = symilc.simulate(problem, rough_input, delay=delay)
+        assert np.max(np.abs(result.y - wellposed_output(x, problem.timepts))) <= 2e-8, delay
