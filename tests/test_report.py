@@ -335,3 +335,30 @@ def test_cli_bad_gain_file(tmp_path, capsys):
 def test_cli_missing_folder(tmp_path, capsys):
     assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(tmp_path / "no" / "x.pdf")]) == 2
     assert "output: folder" in capsys.readouterr().err
+
+
+def test_real_results_attached(tmp_path):
+    """With symilc's own verify, synthesize and learn (skipped where a module is not installed yet)."""
+    verify = pytest.importorskip("symilc.verify").verify
+    synthesize = pytest.importorskip("symilc.synthesize").synthesize
+    from symilc.learning import learn
+
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    synthesis = synthesize(problem, structure="constant", scenarios="nominal")
+    verdict = verify(problem, synthesis.gain)
+    run = learn(problem, iterations=5, gain=synthesis.gain, progress=False)
+    path = symilc.write_report(problem, tmp_path / "real.pdf", verdict=verdict, synthesis=synthesis, learning=run)
+    text, data = text_of(path), attachment(path)
+    assert "stable variant" in text
+    for check in verdict.checks:
+        assert check.name in text
+    assert report.format_value(synthesis.rho) in text
+    for value in synthesis.gain.coefficients[0].ravel():
+        assert report.format_value(abs(value)) in text
+    assert data["synthesis"]["rho"] == synthesis.rho
+    assert data["gain"]["coefficients"] == synthesis.gain.coefficients.tolist()
+    assert data["verdict"]["checks"] == report._jsonable(
+        [{k: getattr(c, k) for k in ("name", "value", "threshold", "status", "evidence", "where")}
+         for c in verdict.checks])
+    assert data["learning"][0]["error_sup"] == run.error_sup.tolist()
+    assert not any(page.images for page in pypdf.PdfReader(path).pages)
