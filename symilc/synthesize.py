@@ -1,0 +1,597 @@
+"""Synthesis of the learning gain L: the convex program for the smallest sup-rho of condition (7).
+
+    minimize_L  max_{i, theta}  || I - A(t_i) L(t_i) C_theta(t_i) ||                          (7)
+    A(t) = (B^T B)^{-1} B^T  (nominal model),
+    C_theta(t) = g_x(x_d(t + tau1), t + tau1) B(t + tau1) + g_x(x_d(t + tau2), t + tau2) B(t + tau2)  (plant theta)
+
+The matrix is affine in the coefficients of L (constant, piecewise constant or a Legendre
+polynomial in t), so the program is convex; cvxpy builds it, Clarabel solves it. Norm 2 becomes
+second-order cones for 2 x 2 blocks (sigma_max = (|z1| + |z2|) / 2, exact) and vectors, an LMI
+[[s I, M], [M^T, s I]] >= 0 otherwise; norms 1 and inf are linear. Optional constraints:
+rho_0 = ||I - Itilde L(0) g_x(x_d(0), 0)|| <= rho0_max (the initial-state law (6)), ||L(t)|| <= gain_bound
+and a mask of entries fixed to zero.
+
+Scenarios: parameter samples (default: the nominal plant and the vertices of ``plant.param_bounds``)
+or "global": every g_x(x) with x in a state domain, replaced by the vertices of an interval box that
+holds the entries of g_x over the domain (dense samples polished by a bounded local search). The
+norm is convex in (g_x(t + tau1), g_x(t + tau2)), so its max over the box pair is attained at a
+vertex pair: the vertex pairs are exact scenarios for the box.
+
+The solve runs on an active set: the program on a coarse grid, rho evaluated exactly on the fine
+grid with numpy, the worst local maxima added, re-solved, until the fine-grid sup is within ``tol``
+of the program's optimum. Every block type is one vectorized cvxpy constraint.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from symilc.desired import desired_trajectory
+from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.gain import Gain
+
+METHODS = ("active-set", "full", "loop")
+_MAX_GLOBAL_VERTICES = 64
+# sigma_max of a real 2 x 2 matrix [[a, b], [c, d]] is (|(a + d, c - b)| + |(a - d, b + c)|) / 2
+_Z_2X2 = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, -1.0], [0.0, 1.0, 1.0, 0.0]])
+
+
+# --- input parsing (all before any numerics) ---------------------------------------------------------
+def parse_structure(structure: str) -> tuple[str, int]:
+    """'constant' | 'pwc:K' | 'poly:D' -> (Gain structure, number of basis functions)."""
+    fix = "use 'constant', 'pwc:K' (K >= 1 segments) or 'poly:D' (Legendre degree D >= 0)"
+    if not isinstance(structure, str):
+        raise SymilcTypeError("structure", f"is a {type(structure).__name__}", fix)
+    text = structure.strip().lower()
+    if text == "constant":
+        return "constant", 1
+    kind, sep, count = text.partition(":")
+    if sep and kind in ("pwc", "poly"):
+        try:
+            value = int(count)
+        except ValueError:
+            value = -1
+        if kind == "pwc" and value >= 1:
+            return "pwc", value
+        if kind == "poly" and value >= 0:
+            return "poly", value + 1
+    raise SymilcValueError("structure", f"{structure!r} does not parse", fix)
+
+
+def parse_norm(norm) -> float:
+    """2, 1 or inf (also the strings '2', '1', 'inf')."""
+    text = str(norm).strip().lower()
+    table = {"2": 2.0, "2.0": 2.0, "1": 1.0, "1.0": 1.0, "inf": math.inf}
+    if text not in table:
+        raise SymilcValueError("norm", f"{norm!r} is not supported", "use 2 (spectral), 1 or inf")
+    return table[text]
+
+
+def _positive(value, field: str, fix: str) -> float | None:
+    if value is None:
+        return None
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is {value!r}", fix) from exc
+    if not (np.isfinite(out) and out > 0):
+        raise SymilcValueError(field, f"is {out}", fix)
+    return out
+
+
+def _check_mask(mask, n: int, r: int) -> np.ndarray:
+    if mask is None:
+        return np.ones((n, r), dtype=bool)
+    arr = np.asarray(mask)
+    if arr.shape != (n, r):
+        raise SymilcValueError("mask", f"has shape {arr.shape}",
+                               f"give an n x r = {n} x {r} array, True where L may be nonzero")
+    if arr.dtype != bool and not np.all(np.isin(arr, (0, 1))):
+        raise SymilcValueError("mask", "has entries other than True/False", "give a boolean n x r array")
+    arr = arr.astype(bool)
+    if not arr.any():
+        raise SymilcValueError("mask", "fixes every entry of L to zero", "leave at least one entry free (True)")
+    return arr
+
+
+def _check_grid(grid, horizon: float, default: np.ndarray) -> np.ndarray:
+    if grid is None:
+        return default
+    if np.ndim(grid) == 0:
+        if isinstance(grid, bool) or not isinstance(grid, (int, np.integer)) or grid < 2:
+            raise SymilcValueError("grid", f"is {grid!r}", "give a number of grid points >= 2 or an array of times")
+        return np.linspace(0.0, horizon, int(grid))
+    arr = np.asarray(grid, dtype=float).reshape(-1)
+    if arr.size < 1 or not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > horizon \
+            or np.any(np.diff(arr) <= 0):
+        raise SymilcValueError("grid", "is not an increasing array of times in [0, T]",
+                               f"give increasing times within [0, {horizon}]")
+    return arr
+
+
+def _parameter_scenarios(plant, scenarios) -> tuple[np.ndarray, str]:
+    """(S, n_p) parameter values and a description."""
+    nominal = plant.nominal_params
+    bounds = plant.param_bounds
+    if isinstance(scenarios, str):
+        if scenarios == "nominal":
+            return nominal[None], "nominal"
+        uncertain = [j for j in range(nominal.size) if bounds[j, 0] < bounds[j, 1]]
+        points = [nominal]
+        for corner in itertools.product(*[(bounds[j, 0], bounds[j, 1]) for j in uncertain]):
+            p = nominal.copy()
+            p[uncertain] = corner
+            if uncertain:
+                points.append(p)
+        return np.array(points).reshape(len(points), nominal.size), (
+            f"nominal + {len(points) - 1} parameter vertices" if uncertain else "nominal (no uncertain parameters)")
+    arr = np.asarray(scenarios, dtype=float)
+    if arr.ndim == 1 and nominal.size:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != nominal.size or arr.shape[0] < 1 or not np.all(np.isfinite(arr)):
+        raise SymilcValueError("scenarios", f"parameter samples have shape {arr.shape}",
+                               f"give an (S, {nominal.size}) array of parameter values, 'nominal', 'vertices' or 'global'")
+    return arr, f"{arr.shape[0]} parameter samples"
+
+
+def _check_domain(domain, n: int) -> np.ndarray | None:
+    if domain is None:
+        return None
+    arr = np.asarray(domain, dtype=float)
+    if arr.shape != (n, 2) or not np.all(np.isfinite(arr)) or np.any(arr[:, 0] > arr[:, 1]):
+        raise SymilcValueError("domain", f"has shape {arr.shape} or lower > upper",
+                               f"give an (n, 2) = ({n}, 2) array of finite [lower, upper] state bounds")
+    return arr
+
+
+# --- the result --------------------------------------------------------------------------------------
+@dataclass
+class SynthesisResult:
+    """The synthesized gain and its certificate.
+
+    ``rho`` is rho* = max over the fine grid and every scenario of ||I - A L C_theta|| for the returned
+    gain, evaluated with numpy (not the solver's objective, ``objective``). ``rho_t`` is its worst
+    value over the scenarios at each of ``timepts``; ``rho_xd_t``/``rho_xd`` the same along x_d for
+    the nominal plant; ``rho0`` is ||I - Itilde L(0) g_x(x_d(0), 0)|| (worst parameter scenario).
+    """
+
+    gain: Gain | None
+    rho: float
+    objective: float
+    status: str
+    success: bool
+    message: str
+    timepts: np.ndarray
+    rho_t: np.ndarray
+    rho_xd_t: np.ndarray
+    rho_xd: float
+    rho0: float
+    active_times: np.ndarray
+    rounds: int
+    structure: str
+    norm: float
+    scenarios: str
+    n_scenarios: int
+    method: str
+    build_seconds: float
+    solve_seconds: float
+    total_seconds: float
+    info: dict = field(default_factory=dict)
+
+    def plot(self, ax=None):
+        """rho(t) (worst scenario and along x_d) with rho* and the active times; L(t) below."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
+        else:
+            axes = np.atleast_1d(ax)
+            fig = axes[0].figure
+        a = axes[0]
+        a.plot(self.timepts, self.rho_t, label=f"worst of {self.n_scenarios} scenarios")
+        a.plot(self.timepts, self.rho_xd_t, "--", label="along $x_d$ (nominal)")
+        a.axhline(self.rho, color="k", lw=0.8, label=f"$\\rho^*$ = {self.rho:.4g}")
+        if self.active_times.size:
+            a.plot(self.active_times, np.full(self.active_times.size, self.rho), "|", color="C3", ms=10,
+                   label="active times")
+        a.set_ylabel(r"$\|I - B_L C\|$")
+        a.legend(fontsize=8)
+        a.set_title(f"synthesized L: {self.structure}, norm {self.norm:g}, {self.status}")
+        if self.gain is not None and len(axes) > 1:
+            values = self.gain.evaluate(self.timepts)
+            n, r = self.gain.shape
+            for i, j in itertools.product(range(n), range(r)):
+                axes[1].plot(self.timepts, values[:, i, j], label=f"$L_{{{i + 1}{j + 1}}}$")
+            axes[1].set_xlabel("t [s]")
+            axes[1].set_ylabel("L(t)")
+            axes[1].legend(fontsize=8, ncol=min(4, n * r))
+        return fig
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary (what ``symilc synthesize --json`` prints)."""
+        return {"rho": self.rho, "objective": self.objective, "status": self.status, "success": self.success,
+                "message": self.message, "rho_xd": self.rho_xd, "rho0": self.rho0, "structure": self.structure,
+                "norm": "inf" if math.isinf(self.norm) else int(self.norm), "scenarios": self.scenarios,
+                "n_scenarios": self.n_scenarios, "grid_points": int(self.timepts.size),
+                "active_points": int(self.active_times.size), "rounds": self.rounds, "method": self.method,
+                "build_seconds": self.build_seconds, "solve_seconds": self.solve_seconds,
+                "total_seconds": self.total_seconds}
+
+
+# --- the blocks: affine matrix functions M_p(c) = H_p + G_p c whose norms are constrained ------------
+@dataclass
+class _Family:
+    """Rows p of ||H_p + G_p c|| <= bound (bound None: the objective variable s)."""
+
+    name: str
+    G: np.ndarray        # (R, a, b, nv)
+    H: np.ndarray        # (R, a, b)
+    bound: float | None
+    time_index: np.ndarray  # (R,) index into the fine grid (-1: not a grid row)
+
+    def values(self, c: np.ndarray, ord: float) -> np.ndarray:
+        return matrix_norms(self.H + self.G @ c, ord)
+
+
+def matrix_norms(M: np.ndarray, ord: float) -> np.ndarray:
+    """Induced norms of a stack of matrices (R, a, b), vectorized."""
+    R, a, b = M.shape
+    if ord == 1:
+        return np.abs(M).sum(axis=1).max(axis=1)
+    if math.isinf(ord):
+        return np.abs(M).sum(axis=2).max(axis=1)
+    if a == b == 2:
+        z = M.reshape(R, 4) @ _Z_2X2.T
+        return 0.5 * (np.hypot(z[:, 0], z[:, 1]) + np.hypot(z[:, 2], z[:, 3]))
+    if min(a, b) == 1:
+        return np.linalg.norm(M.reshape(R, -1), axis=1)
+    return np.linalg.svd(M, compute_uv=False)[:, 0]
+
+
+def _norm_constraints(G: np.ndarray, H: np.ndarray, c, bound, ord: float, vectorized: bool) -> list:
+    """cvxpy constraints ||H_p + G_p c||_ord <= bound for every row p (one constraint per block type)."""
+    import cvxpy as cp
+
+    R, a, b, nv = G.shape
+    if ord == 1:  # the 1-norm is the inf-norm of the transpose
+        G, H, a, b = G.transpose(0, 2, 1, 3), H.transpose(0, 2, 1), b, a
+    square2 = ord == 2 and a == b == 2
+    if vectorized and (ord != 2 or square2 or min(a, b) == 1):
+        if square2:
+            G = np.einsum("qe,rev->rqv", _Z_2X2, G.reshape(R, 4, nv))
+            H = H.reshape(R, 4) @ _Z_2X2.T
+        flat = G.reshape(-1, nv) @ c + H.reshape(-1)
+        if square2:
+            E = cp.reshape(flat, (R, 4), order="C")
+            return [cp.norm(E[:, :2], 2, axis=1) + cp.norm(E[:, 2:], 2, axis=1) <= 2 * bound]
+        if ord == 2:
+            return [cp.norm(cp.reshape(flat, (R, a * b), order="C"), 2, axis=1) <= bound]
+        return [cp.sum(cp.abs(cp.reshape(flat, (R * a, b), order="C")), axis=1) <= bound]
+    # one constraint per block: the naive formulation, and the LMI of general 2-norm blocks
+    out = []
+    for p in range(R):
+        Mp = cp.reshape(G[p].reshape(-1, nv) @ c + H[p].reshape(-1), (a, b), order="C")
+        out.append((cp.sigma_max(Mp) if ord == 2 else cp.norm(Mp, "inf")) <= bound)
+    return out
+
+
+def _solve_restricted(families, active, nv, ord, vectorized):
+    """One cvxpy/Clarabel solve over the active rows; returns (c, s, status, solve_seconds)."""
+    import cvxpy as cp
+
+    c = cp.Variable(nv)
+    s = cp.Variable()
+    constraints = []
+    for fam, rows in zip(families, active, strict=True):
+        if rows.size:
+            constraints += _norm_constraints(fam.G[rows], fam.H[rows], c, s if fam.bound is None else fam.bound,
+                                             ord, vectorized)
+    program = cp.Problem(cp.Minimize(s), constraints)
+    try:
+        program.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as exc:
+        return None, math.nan, f"solver_error ({exc})", 0.0
+    stats = program.solver_stats
+    seconds = float(stats.solve_time or 0.0) if stats is not None else 0.0
+    if c.value is None or s.value is None:
+        return None, math.nan, program.status, seconds
+    return np.asarray(c.value, dtype=float), float(s.value), program.status, seconds
+
+
+def _new_rows(fam: _Family, viol: np.ndarray, active_mask: np.ndarray, tol: float, count: int) -> np.ndarray:
+    """The worst violated rows that are local maxima in time (per scenario), at most ``count``."""
+    candidates = np.flatnonzero((viol > tol) & ~active_mask)
+    if candidates.size == 0:
+        return candidates
+    if fam.time_index.min() >= 0:
+        n_t = int(fam.time_index.max()) + 1
+        if viol.size % n_t == 0:
+            V = viol.reshape(n_t, -1)
+            left = np.vstack([np.full((1, V.shape[1]), -np.inf), V[:-1]])
+            right = np.vstack([V[1:], np.full((1, V.shape[1]), -np.inf)])
+            peaks = ((V >= left) & (V >= right)).reshape(-1)
+            peak_candidates = candidates[peaks[candidates]]
+            if peak_candidates.size:
+                candidates = peak_candidates
+    order = np.argsort(viol[candidates])[::-1]
+    return candidates[order[:count]]
+
+
+# --- problem data ------------------------------------------------------------------------------------
+def _eval_map(fun: ca.Function, rows: int, cols: int, *args) -> np.ndarray:
+    """Evaluate a CasADi Function on K points at once; (K, rows, cols)."""
+    K = np.asarray(args[0]).reshape(-1).size
+    out = np.asarray(fun.map(K)(*args))
+    return out.reshape(rows, K, cols).transpose(1, 0, 2)
+
+
+def _basis(kind: str, count: int, horizon: float, timepts: np.ndarray) -> np.ndarray:
+    """phi (len, count) with L(t) = sum_k phi_k(t) C_k, taken from Gain itself (one definition of L)."""
+    unit = Gain(kind, np.eye(count)[:, None, :], horizon)
+    return unit.evaluate(timepts)[:, 0, :]
+
+
+def _default_domain(plant, x_d: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, str]:
+    if plant.state_bound is not None:
+        b = plant.state_bound
+        return np.column_stack([-b, b]), "the plant's state bound |x_i| <= b_i"
+    pts = np.vstack([x_d, x0[None]])
+    lo, hi = pts.min(axis=0) - np.pi, pts.max(axis=0) + np.pi
+    return np.column_stack([lo, hi]), "the box around x_d and x_1(0), widened by pi in every state"
+
+
+def g_x_box(problem, domain: np.ndarray, params: np.ndarray, samples: int = 20000) -> np.ndarray:
+    """(r, n, 2) lower/upper bounds of the entries of g_x(x, t, p) over x in ``domain``, t in [0, T + tau2]
+    and the given parameter values: the extremes of a dense grid, each polished by a bounded L-BFGS-B
+    search from the best sample."""
+    plant = problem.plant
+    n, r = plant.n, plant.r
+    fn = plant.functions()
+    t_end = problem.horizon + problem.delay_bounds[1]
+    z = ca.vertcat(plant.x, plant.t)
+    depends_t = ca.depends_on(ca.jacobian(plant.g, plant.x), plant.t)
+    per = max(2, int(round(samples ** (1.0 / n))))
+    axes = [np.linspace(lo, hi, per) if hi > lo else np.array([lo]) for lo, hi in domain]
+    X = np.array(np.meshgrid(*axes, indexing="ij")).reshape(n, -1)
+    times = np.linspace(0.0, t_end, 21) if depends_t else np.array([0.0])
+    box = np.full((r, n, 2), np.nan)
+    bounds = list(zip(np.append(domain[:, 0], 0.0), np.append(domain[:, 1], t_end if depends_t else 0.0), strict=True))
+    gx = ca.jacobian(plant.g, plant.x)
+    for p in params:
+        values = np.concatenate([_eval_map(fn.g_x, r, n, np.full((1, X.shape[1]), tk), X, p) for tk in times])
+        Z = np.vstack([np.tile(X, times.size), np.repeat(times, X.shape[1])[None]])
+        for i, j in itertools.product(range(r), range(n)):
+            entry = values[:, i, j]
+            expr = ca.substitute(gx[i, j], plant.p, ca.DM(p)) if p.size else gx[i, j]
+            entry_fn = ca.Function("entry", [z], [expr, ca.gradient(expr, z)])
+            spread = entry.max() - entry.min() > 1e-12 * max(1.0, float(np.abs(entry).max()))
+            for col, sign in ((0, 1.0), (1, -1.0)):
+                k = int(np.argmin(sign * entry))
+                best = sign * entry[k]
+                if spread:
+                    best = min(best, _polish(entry_fn, sign, Z[:, k], bounds))
+                best *= sign
+                old = box[i, j, col]
+                box[i, j, col] = best if np.isnan(old) else (min(old, best) if col == 0 else max(old, best))
+    return box
+
+
+def _polish(entry_fn: ca.Function, sign: float, z0: np.ndarray, bounds: list) -> float:
+    """min of sign * entry(z) over the box, by L-BFGS-B from z0."""
+    from scipy.optimize import minimize
+
+    def fun(z):
+        value, grad = entry_fn(z)
+        return sign * float(value), sign * np.asarray(grad, dtype=float).reshape(-1)
+
+    return float(minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds).fun)
+
+
+def _box_vertices(box: np.ndarray) -> np.ndarray:
+    """(V, r, n) vertices of the interval box (entries with lower == upper are not doubled)."""
+    lo, hi = box[..., 0], box[..., 1]
+    varying = np.flatnonzero((hi - lo).reshape(-1) > 1e-12 * np.maximum(1.0, np.abs(hi).reshape(-1)))
+    if 2 ** varying.size > _MAX_GLOBAL_VERTICES:
+        raise SymilcValueError("scenarios", f"the global g_x box has {varying.size} varying entries "
+                               f"({2 ** varying.size} vertices)",
+                               "narrow the domain, or use parameter scenarios instead of 'global'")
+    out = []
+    for corner in itertools.product((0, 1), repeat=varying.size):
+        V = lo.reshape(-1).copy()
+        V[varying] = np.where(np.array(corner, dtype=bool), hi.reshape(-1)[varying], lo.reshape(-1)[varying])
+        out.append(V.reshape(lo.shape))
+    return np.array(out)
+
+
+# --- the program -------------------------------------------------------------------------------------
+def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices", domain=None,
+               rho0_max: float | None = None, gain_bound: float | None = None, mask=None, grid=None,
+               tol: float = 1e-7, method: str = "active-set", max_rounds: int = 60) -> SynthesisResult:
+    """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
+
+    structure: 'constant' | 'pwc:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
+    the vertices of the parameter bounds), 'nominal', 'global' (the g_x box over ``domain``, an (n, 2)
+    state box; default the plant's state bound or x_d's range widened by pi) or an (S, n_p) array of
+    parameter samples. grid: the fine grid (default the sample times; an int is a uniform grid on
+    [0, T]). method: 'active-set' (default), 'full' (every grid row at once, vectorized) or 'loop'
+    (one cvxpy constraint per row: the naive reference formulation).
+    """
+    from symilc.problem import Problem
+
+    start = time.perf_counter()
+    if not isinstance(problem, Problem):
+        raise SymilcTypeError("problem", f"is a {type(problem).__name__}", "pass a symilc.Problem (symilc.load_problem)")
+    plant = problem.plant
+    n, m, r = plant.n, plant.m, plant.r
+    kind, n_basis = parse_structure(structure)
+    ord = parse_norm(norm)
+    rho0_max = _positive(rho0_max, "rho0_max", "give a bound rho0_max > 0 on ||I - Itilde L(0) g_x(x_d(0))||, or None")
+    gain_bound = _positive(gain_bound, "gain_bound", "give a bound > 0 on ||L(t)||, or None")
+    free = _check_mask(mask, n, r)
+    timepts = _check_grid(grid, problem.horizon, problem.timepts)
+    tol = _positive(tol, "tol", "give a tolerance > 0 on rho (e.g. 1e-7)")
+    if method not in METHODS:
+        raise SymilcValueError("method", f"{method!r} is unknown", f"use one of {', '.join(METHODS)}")
+    if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
+        raise SymilcValueError("max_rounds", f"is {max_rounds!r}", "give a positive integer")
+    is_global = isinstance(scenarios, str) and scenarios == "global"
+    if isinstance(scenarios, str) and scenarios not in ("global", "nominal", "vertices"):
+        raise SymilcValueError("scenarios", f"{scenarios!r} is unknown",
+                               "use 'vertices', 'nominal', 'global' or an (S, n_p) array of parameter values")
+    params, scen_text = _parameter_scenarios(plant, "vertices" if is_global else scenarios)
+    domain = _check_domain(domain, n)
+    if domain is not None and not is_global:
+        raise SymilcValueError("domain", "is only used with scenarios='global'", "pass scenarios='global' or drop domain")
+
+    # x_d on the shifted grids; a problem without x_d stops here with desired_state's error
+    tau1, tau2 = problem.delay_bounds
+    P = timepts.size
+    desired = desired_trajectory(problem, np.concatenate([timepts + tau1, timepts + tau2, [0.0]]))
+    if not np.all(np.isfinite(desired.x)):
+        raise SymilcValueError("desired_state", f"x_d of model {problem.name!r} is not finite on [0, T + tau2]",
+                               "give a desired_state that is defined on the whole horizon")
+    x1, x2, xd0 = desired.x[:P], desired.x[P:2 * P], desired.x[2 * P]
+    fn = plant.functions()
+    nominal = plant.nominal_params
+    Bn = _eval_map(fn.B, n, m, timepts[None], nominal)
+    A = np.linalg.solve(np.swapaxes(Bn, 1, 2) @ Bn, np.swapaxes(Bn, 1, 2))       # (P, m, n)
+
+    def along_xd(p):
+        g1 = _eval_map(fn.g_x, r, n, (timepts + tau1)[None], x1.T, p)
+        g2 = _eval_map(fn.g_x, r, n, (timepts + tau2)[None], x2.T, p)
+        return g1, g2
+
+    B1 = np.stack([_eval_map(fn.B, n, m, (timepts + tau1)[None], p) for p in params])   # (Sp, P, n, m)
+    B2 = np.stack([_eval_map(fn.B, n, m, (timepts + tau2)[None], p) for p in params])
+    g1n, g2n = along_xd(nominal)
+    C_xd = g1n @ _eval_map(fn.B, n, m, (timepts + tau1)[None], nominal) \
+        + g2n @ _eval_map(fn.B, n, m, (timepts + tau2)[None], nominal)             # (P, r, m)
+    info = {"params": params.tolist()}
+    if is_global:
+        if domain is None:
+            domain, domain_text = _default_domain(plant, np.vstack([x1, x2]), problem.x0)
+        else:
+            domain_text = "the given domain"
+        box = g_x_box(problem, domain, params)
+        V = _box_vertices(box)
+        # C[s, i] for s = (parameter, vertex at t + tau1, vertex at t + tau2)
+        VB1 = np.einsum("arn,spnm->saprm", V, B1)
+        VB2 = np.einsum("brn,spnm->sbprm", V, B2)
+        C = (VB1[:, :, None] + VB2[:, None, :]).reshape((-1, P, r, m))                # (S, P, r, m)
+        scen_text = (f"global: {V.shape[0]}^2 g_x box vertex pairs x {params.shape[0]} parameter scenario(s) "
+                     f"over {domain_text}")
+        info.update(domain=domain.tolist(), g_x_box=box.tolist(), vertices=V.shape[0])
+    else:
+        C = np.stack([a @ b1 + c @ b2 for (a, c), b1, b2 in
+                      zip((along_xd(p) for p in params), B1, B2, strict=True)])                    # (S, P, r, m)
+    S = C.shape[0]
+
+    phi = _basis(kind, n_basis, problem.horizon, timepts)                             # (P, K)
+    cols = np.flatnonzero(np.tile(free.reshape(-1), n_basis))                         # free coefficients
+    nv = cols.size
+
+    def lift(left, right, weights):
+        """G[p, j, l, v] = weights[p, k] left[p, j, a] right[p, b, l] for v = (k, a, b) (free only)."""
+        full = np.einsum("pk,pja,pbl->pjlkab", weights, left, right)
+        return full.reshape(full.shape[:3] + (-1,))[..., cols]
+
+    # objective rows ordered (time, scenario) so that a row's time is row // S
+    A_rep = np.repeat(A, S, axis=0)
+    C_rows = C.transpose(1, 0, 2, 3).reshape(P * S, r, m)
+    phi_rep = np.repeat(phi, S, axis=0)
+    families = [_Family("rho", -lift(A_rep, C_rows, phi_rep), np.broadcast_to(np.eye(m), (P * S, m, m)).copy(), None,
+                        np.repeat(np.arange(P), S))]
+    # rho_0 = ||I - Itilde L(0) G(0)|| for every parameter scenario
+    B0 = _eval_map(fn.B, n, m, np.zeros((1, 1)), nominal)[0]
+    Itilde = B0 @ np.linalg.solve(B0.T @ B0, B0.T)
+    G0 = np.stack([_eval_map(fn.g_x, r, n, np.zeros((1, 1)), xd0[:, None], p)[0] for p in params])  # (Sp, r, n)
+    phi0 = _basis(kind, n_basis, problem.horizon, np.zeros(1))
+    rho0_G = -lift(np.repeat(Itilde[None], len(params), 0), G0, np.repeat(phi0, len(params), 0))
+    rho0_H = np.broadcast_to(np.eye(n), (len(params), n, n)).copy()
+    if rho0_max is not None:
+        families.append(_Family("rho0", rho0_G, rho0_H, rho0_max, np.full(len(params), -1)))
+    if gain_bound is not None:
+        uniq, where = np.unique(np.round(phi, 14), axis=0, return_index=True)
+        eye_n, eye_r = np.eye(n), np.eye(r)
+        Gl = lift(np.repeat(eye_n[None], where.size, 0), np.repeat(eye_r[None], where.size, 0), phi[where])
+        # lift builds weights * eye_n[j, a] eye_r[b, l]: exactly the entry (j, l) of L(t) = sum_k phi_k C_k
+        families.append(_Family("gain", Gl, np.zeros((where.size, n, r)), gain_bound,
+                                np.full(where.size, -1) if uniq.shape[0] != P else np.sort(where)))
+
+    # the active set
+    if method == "active-set":
+        coarse = np.unique(np.linspace(0, P - 1, min(P, max(11, 4 * n_basis + 1))).round().astype(int))
+        active_masks = [np.isin(families[0].time_index, coarse)] + [np.ones(f.G.shape[0], bool) for f in families[1:]]
+    else:
+        active_masks = [np.ones(f.G.shape[0], bool) for f in families]
+    add_count = max(4, nv)
+    solve_seconds, rounds, status, c_opt, s_opt = 0.0, 0, "not started", None, math.nan
+    while True:
+        rounds += 1
+        c_new, s_new, status, seconds = _solve_restricted(families, [np.flatnonzero(a) for a in active_masks], nv, ord,
+                                                          vectorized=method != "loop")
+        solve_seconds += seconds
+        if c_new is None or status not in ("optimal", "optimal_inaccurate"):
+            c_opt = None
+            break
+        c_opt, s_opt = c_new, s_new
+        if method != "active-set":
+            break
+        added = 0
+        for k, fam in enumerate(families):
+            bound = s_opt if fam.bound is None else fam.bound
+            viol = fam.values(c_opt, ord) - bound
+            rows = _new_rows(fam, viol, active_masks[k], tol, add_count)
+            active_masks[k][rows] = True
+            added += rows.size
+        if added == 0 or rounds >= max_rounds:
+            break
+
+    total = time.perf_counter() - start
+    active_times = timepts[np.unique(families[0].time_index[active_masks[0]])]
+    common = dict(timepts=timepts, active_times=active_times, rounds=rounds, structure=structure, norm=ord,
+                  scenarios=scen_text, n_scenarios=S, method=method, solve_seconds=solve_seconds, info=info)
+    if c_opt is None:
+        why = {"infeasible": "the program is infeasible" + (
+            f" (rho0_max = {rho0_max} or gain_bound = {gain_bound} cannot be met)" if rho0_max or gain_bound else ""),
+            "unbounded": "the program is unbounded"}.get(status, f"the solver failed ({status})")
+        nan_t = np.full(P, np.nan)
+        return SynthesisResult(None, math.nan, math.nan, status, False, why, rho_t=nan_t, rho_xd_t=nan_t,
+                               rho_xd=math.nan, rho0=math.nan, build_seconds=total - solve_seconds,
+                               total_seconds=total, **common)
+    coeffs = np.zeros(n_basis * n * r)
+    coeffs[cols] = c_opt
+    coeffs = coeffs.reshape(n_basis, n, r)
+    rho_rows = families[0].values(c_opt, ord)
+    rho_t = rho_rows.reshape(P, S).max(axis=1)
+    rho = float(rho_t.max())
+    L_t = np.einsum("pk,kab->pab", phi, coeffs)
+    rho_xd_t = matrix_norms(np.eye(m) - A @ L_t @ C_xd, ord)
+    rho0 = float(matrix_norms(rho0_H + rho0_G @ c_opt, ord).max())
+    gap = rho - s_opt
+    converged = gap <= tol + 1e-9 * max(1.0, abs(s_opt))
+    feasible = all(float((f.values(c_opt, ord) - f.bound).max()) <= tol for f in families[1:])
+    success = converged and feasible and status == "optimal"
+    info.update(rho0_max=rho0_max, gain_bound=gain_bound, mask=free.tolist(), tol=tol, grid_points=int(P))
+    gain = Gain(kind, coeffs, problem.horizon, info={
+        "synthesized": True, "structure": structure, "norm": "inf" if math.isinf(ord) else int(ord),
+        "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
+    if success:
+        message = (f"rho* = {rho:.6g} over {P} times x {S} scenarios ({scen_text}); {rounds} round(s), "
+                   f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}")
+    elif status != "optimal":
+        message = f"the solver returned {status}: rho* = {rho:.6g} may be inaccurate (program optimum {s_opt:.6g})"
+    elif not converged:
+        message = (f"the active set did not converge in {rounds} rounds: fine-grid rho = {rho:.6g} exceeds the "
+                   f"program's optimum {s_opt:.6g} by {gap:.3g} > tol = {tol:g}")
+    else:
+        message = "the solution violates rho0_max or gain_bound on the fine grid by more than tol"
+    return SynthesisResult(gain, rho, s_opt, status, success, message, rho_t=rho_t, rho_xd_t=rho_xd_t,
+                           rho_xd=float(rho_xd_t.max()), rho0=rho0, build_seconds=total - solve_seconds,
+                           total_seconds=total, **common)
