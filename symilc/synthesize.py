@@ -584,7 +584,9 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
         "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
     if success:
         message = (f"rho* = {rho:.6g} over {P} times x {S} scenarios ({scen_text}); {rounds} round(s), "
-                   f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}")
+                   f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}; "
+                   + ("condition (7) holds (rho* < 1)" if rho < 1 else
+                      "rho* >= 1: no gain of this structure meets condition (7) on these scenarios"))
     elif status != "optimal":
         message = f"the solver returned {status}: rho* = {rho:.6g} may be inaccurate (program optimum {s_opt:.6g})"
     elif not converged:

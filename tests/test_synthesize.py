@@ -1,0 +1,304 @@
+"""The convex program for L: closed forms, brute force, independent re-evaluation, robustness, bad input."""
+
+import json
+from pathlib import Path
+
+import casadi as ca
+import matplotlib
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+import symilc
+from symilc.cli import main
+from symilc.errors import SymilcValueError
+
+matplotlib.use("Agg")
+MODELS = Path(__file__).resolve().parents[1] / "models"
+TAU = (0.02, 0.05)
+
+
+@pytest.fixture(scope="module")
+def wellposed():
+    return symilc.load_problem(MODELS / "wellposed_example.py")
+
+
+# --- independent numpy model of the well-posed example (no symilc code) -------------------------------
+def wp_B(t):
+    t = np.asarray(t, dtype=float)
+    return np.stack([np.stack([2 + np.sin(0.5 * t), np.ones_like(t)], -1),
+                     np.stack([-0.5 * np.ones_like(t), 1 + 0.5 * np.cos(0.3 * t)], -1)], -2)
+
+
+def wp_xd(t):
+    return np.stack([0.5 + 0.3 * np.sin(0.5 * t), 1 + 0.5 * np.cos(0.3 * t)], -1)
+
+
+def wp_gx(x):
+    one = np.ones(x.shape[:-1])
+    return np.stack([np.stack([2 * one, np.cos(x[..., 1])], -1), np.stack([-0.5 * np.sin(x[..., 0]), one], -1)], -2)
+
+
+def wp_rho(L_t, t, G1=None, G2=None):
+    """max_i ||I - A L C||_2 with C built from g_x along x_d (or the given g_x values)."""
+    B = wp_B(t)
+    A = np.linalg.inv(B)  # (B^T B)^{-1} B^T for square B
+    G1 = wp_gx(wp_xd(t + TAU[0])) if G1 is None else G1
+    G2 = wp_gx(wp_xd(t + TAU[1])) if G2 is None else G2
+    C = G1 @ wp_B(t + TAU[0]) + G2 @ wp_B(t + TAU[1])
+    return np.linalg.norm(np.eye(2) - A @ L_t @ C, 2, axis=(1, 2))
+
+
+# --- a scalar plant whose best gain is known in closed form --------------------------------------------
+def scalar_problem():
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="scalar")
+    t = plant.t
+    plant.set_dynamics(f=-plant.x + 0.2 * plant.x_delayed, B=1 + 0.5 * ca.sin(t))
+    plant.set_output(g=2 * plant.x)
+    return symilc.Problem(plant, reference=2 * ca.sin(t), horizon=4.0, sample_time=0.02, delay_bounds=TAU,
+                          desired_state=ca.sin(t))
+
+
+def scalar_k(t):
+    b = lambda s: 1 + 0.5 * np.sin(s)  # noqa: E731
+    return 2 * (b(t + TAU[0]) + b(t + TAU[1])) / b(t)
+
+
+@pytest.mark.parametrize("norm", [2, 1, "inf"])
+def test_scalar_constant_equioscillation(norm):
+    problem = scalar_problem()
+    k = scalar_k(problem.timepts)
+    res = symilc.synthesize(problem, norm=norm)
+    assert res.success, res.message
+    # min_L max_i |1 - L k_i| = (k_max - k_min) / (k_max + k_min) at L = 2 / (k_max + k_min)
+    assert res.rho == pytest.approx((k.max() - k.min()) / (k.max() + k.min()), abs=1e-7)
+    assert res.gain(0.0)[0, 0] == pytest.approx(2 / (k.max() + k.min()), rel=1e-6)
+
+
+def test_scalar_piecewise_constant_is_equioscillation_per_segment():
+    problem = scalar_problem()
+    t = problem.timepts
+    k = scalar_k(t)
+    K = 7
+    seg = np.clip((t / problem.horizon * K).astype(int), 0, K - 1)
+    best = max((k[seg == s].max() - k[seg == s].min()) / (k[seg == s].max() + k[seg == s].min()) for s in range(K))
+    res = symilc.synthesize(problem, structure=f"pwc:{K}")
+    assert res.success and res.gain.structure == "pwc"
+    assert res.rho == pytest.approx(best, abs=1e-7)
+
+
+# --- brute force on a 2 x 2 case ------------------------------------------------------------------------
+def test_inf_norm_matches_an_independent_linear_program(wellposed):
+    """min s s.t. sum_l |M_jl(t_i)| <= s, M = I - A L C, written as an LP for scipy's HiGHS by hand."""
+    t = np.linspace(0, 10, 41)
+    res = symilc.synthesize(wellposed, norm="inf", grid=t)
+    B = wp_B(t)
+    A = np.linalg.inv(B)
+    C = wp_gx(wp_xd(t + TAU[0])) @ wp_B(t + TAU[0]) + wp_gx(wp_xd(t + TAU[1])) @ wp_B(t + TAU[1])
+    # variables: L (4), s, T (P, 2, 2) >= |M|
+    P = t.size
+    nvar = 5 + 4 * P
+    rows, rhs = [], []
+    for i in range(P):
+        for j in range(2):
+            for l in range(2):
+                dM = np.array([-A[i, j, a] * C[i, b, l] for a in range(2) for b in range(2)])
+                const = float(j == l)
+                tidx = 5 + 4 * i + 2 * j + l
+                for sign in (1, -1):  # sign * (const + dM L) <= T
+                    row = np.zeros(nvar)
+                    row[:4] = sign * dM
+                    row[tidx] = -1
+                    rows.append(row)
+                    rhs.append(-sign * const)
+            row = np.zeros(nvar)
+            row[5 + 4 * i + 2 * j: 5 + 4 * i + 2 * j + 2] = 1
+            row[4] = -1
+            rows.append(row)
+            rhs.append(0.0)
+    cost = np.zeros(nvar)
+    cost[4] = 1
+    lp = linprog(cost, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=[(None, None)] * 5 + [(0, None)] * (4 * P))
+    assert lp.status == 0
+    assert res.rho == pytest.approx(lp.fun, abs=1e-7)
+
+
+def test_spectral_design_is_not_improved_by_any_perturbation(wellposed):
+    t = np.linspace(0, 10, 51)
+    res = symilc.synthesize(wellposed, grid=t)
+    L = res.gain(0.0)
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        trial = L + rng.normal(scale=10 ** rng.uniform(-5, -1), size=(2, 2))
+        assert wp_rho(np.broadcast_to(trial, (t.size, 2, 2)), t).max() >= res.rho - 1e-8
+
+
+# --- the returned rho is what an independent evaluation measures -------------------------------------------
+@pytest.mark.parametrize("structure", ["constant", "pwc:6", "poly:3"])
+def test_rho_equals_independent_reevaluation(wellposed, structure):
+    res = symilc.synthesize(wellposed, structure=structure)
+    t = wellposed.timepts
+    rho_t = wp_rho(res.gain.evaluate(t), t)
+    assert res.rho == pytest.approx(rho_t.max(), abs=1e-10)
+    assert res.rho_xd == pytest.approx(rho_t.max(), abs=1e-10)
+    np.testing.assert_allclose(res.rho_t, rho_t, atol=1e-10)
+    assert res.rho <= res.objective + 1e-7  # the active set converged to the program's optimum
+
+
+@pytest.mark.parametrize("structure,norm", [("constant", 2), ("pwc:5", 2), ("poly:2", "inf"), ("poly:2", 1)])
+def test_active_set_equals_full_program(wellposed, structure, norm):
+    kw = dict(structure=structure, norm=norm, grid=1001)
+    active = symilc.synthesize(wellposed, **kw)
+    full = symilc.synthesize(wellposed, method="full", **kw)
+    assert active.success and full.success
+    assert active.active_times.size < full.active_times.size == 1001
+    assert active.rho == pytest.approx(full.rho, abs=1e-6)
+
+
+def test_wellposed_global_degree3_design(wellposed):
+    res = symilc.synthesize(wellposed, structure="poly:3", scenarios="global")
+    assert res.success, res.message
+    assert res.n_scenarios == 16
+    np.testing.assert_allclose(res.info["g_x_box"], [[[2, 2], [-1, 1]], [[-0.5, 0.5], [1, 1]]], atol=1e-8)
+    assert res.rho == pytest.approx(0.794, abs=1e-3)
+    assert res.rho_xd == pytest.approx(0.676, abs=1e-3)
+    # independently: all 16 vertex pairs of {[[2, +-1], [+-0.5, 1]]} at t + tau1 and t + tau2
+    t = wellposed.timepts
+    L_t = res.gain.evaluate(t)
+    vertices = [np.array([[2, a], [b, 1]]) for a in (-1, 1) for b in (-0.5, 0.5)]
+    worst = max(wp_rho(L_t, t, np.broadcast_to(V1, (t.size, 2, 2)), np.broadcast_to(V2, (t.size, 2, 2))).max()
+                for V1 in vertices for V2 in vertices)
+    assert res.rho == pytest.approx(worst, abs=1e-10)
+    # the initial-state law (6): Itilde = I (B square), G(0) = g_x(x_d(0))
+    rho0 = np.linalg.norm(np.eye(2) - res.gain(0.0) @ wp_gx(wp_xd(np.array(0.0))), 2)
+    assert res.rho0 == pytest.approx(rho0, abs=1e-10) and rho0 < 1
+
+
+# --- robust design over parameter scenarios -------------------------------------------------------------
+def uncertain_problem():
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name="uncertain B")
+    x, t = plant.x, plant.t
+    a = plant.parameter("a", nominal=0.0, bounds=(-0.4, 0.6))
+    plant.set_dynamics(f=-x, B=ca.blockcat([[1 + a + 0.3 * ca.sin(t), 0.3], [0.2 * a, 1 + 0.2 * ca.cos(t)]]))
+    g = ca.vertcat(x[0] + 0.2 * ca.sin(x[1]), x[1])
+    plant.set_output(g=g)
+    x_d = ca.vertcat(ca.sin(t), 0.5 * ca.cos(t))
+    return symilc.Problem(plant, reference=ca.substitute(g, x, x_d), horizon=3.0, sample_time=0.05, delay_bounds=TAU,
+                          desired_state=x_d)
+
+
+def rho_on_scenario(problem, gain, a):
+    """||I - A_nominal L C_a|| along x_d, evaluated with CasADi functions built here."""
+    plant = problem.plant
+    t = problem.timepts
+    B = ca.Function("B", [plant.t, plant.p], [plant.B])
+    gx = ca.Function("gx", [plant.x], [ca.jacobian(plant.g, plant.x)])
+    xd = ca.Function("xd", [plant.t], [problem.desired_state])
+    out = []
+    for ti, L in zip(t, gain.evaluate(t), strict=True):
+        Bn = np.array(B(ti, 0.0))
+        C = sum(np.array(gx(xd(ti + tau))) @ np.array(B(ti + tau, a)) for tau in TAU)
+        out.append(np.linalg.norm(np.eye(2) - np.linalg.pinv(Bn) @ L @ C, 2))
+    return max(out)
+
+
+def test_robust_design_never_worse_on_its_worst_scenario():
+    problem = uncertain_problem()
+    robust = symilc.synthesize(problem, structure="poly:2", scenarios="vertices")
+    nominal = symilc.synthesize(problem, structure="poly:2", scenarios="nominal")
+    assert robust.success and nominal.success and robust.n_scenarios == 3
+    scenarios = (0.0, -0.4, 0.6)
+    worst_robust = max(rho_on_scenario(problem, robust.gain, a) for a in scenarios)
+    worst_nominal = max(rho_on_scenario(problem, nominal.gain, a) for a in scenarios)
+    assert robust.rho == pytest.approx(worst_robust, abs=1e-9)
+    assert nominal.rho == pytest.approx(rho_on_scenario(problem, nominal.gain, 0.0), abs=1e-9)
+    assert worst_robust <= worst_nominal + 1e-7
+    # and samples given explicitly are the same scenarios
+    samples = symilc.synthesize(problem, structure="poly:2", scenarios=np.array([[0.0], [-0.4], [0.6]]))
+    assert samples.rho == pytest.approx(robust.rho, abs=1e-7)
+
+
+# --- constraints ----------------------------------------------------------------------------------------
+def test_rho0_and_gain_bounds_hold_and_cost_rho(wellposed):
+    free = symilc.synthesize(wellposed, structure="poly:3")
+    assert free.rho0 > 0.5 and free.gain.norm_sup(wellposed.timepts) > 0.5  # both bounds below bind
+    initial = symilc.synthesize(wellposed, structure="poly:3", rho0_max=0.3)
+    assert initial.success, initial.message
+    rho0 = np.linalg.norm(np.eye(2) - initial.gain(0.0) @ wp_gx(wp_xd(np.array(0.0))), 2)
+    assert initial.rho0 == pytest.approx(rho0, abs=1e-12) and rho0 <= 0.3 + 1e-7
+    small = symilc.synthesize(wellposed, structure="poly:3", gain_bound=0.45)
+    assert small.success, small.message
+    fine = np.linspace(0, wellposed.horizon, 2001)
+    assert small.gain.norm_sup(wellposed.timepts) <= 0.45 + 1e-7
+    assert small.gain.norm_sup(fine) <= 0.45 + 1e-4  # imposed on the grid; between grid times L is smooth
+    assert min(initial.rho, small.rho) >= free.rho - 1e-9
+
+
+def test_infeasible_program_says_so(wellposed):
+    # ||I - L G|| >= 1 - ||L|| ||G|| > 0.5 when ||L|| <= 1e-3
+    res = symilc.synthesize(wellposed, rho0_max=0.5, gain_bound=1e-3)
+    assert not res.success and res.gain is None
+    assert res.status.startswith("infeasible") and "infeasible" in res.message
+
+
+def test_mask_fixes_entries_to_zero(wellposed):
+    res = symilc.synthesize(wellposed, structure="poly:2", mask=np.eye(2, dtype=bool))
+    assert res.success
+    assert np.all(res.gain.coefficients[:, 0, 1] == 0) and np.all(res.gain.coefficients[:, 1, 0] == 0)
+    t = wellposed.timepts
+    assert res.rho == pytest.approx(wp_rho(res.gain.evaluate(t), t).max(), abs=1e-10)
+
+
+def test_plot_and_gain_round_trip(wellposed, tmp_path):
+    res = symilc.synthesize(wellposed, structure="pwc:4")
+    fig = res.plot()
+    assert len(fig.axes) == 2
+    path = res.gain.save(tmp_path / "g.json")
+    back = symilc.Gain.load(path)
+    t = np.linspace(0, 10, 57)
+    np.testing.assert_array_equal(back.evaluate(t), res.gain.evaluate(t))
+    assert res.build_seconds >= 0 and res.total_seconds >= res.solve_seconds
+
+
+# --- bad input -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs,field", [
+    (dict(structure="pwc"), "structure"), (dict(structure="poly:-1"), "structure"),
+    (dict(structure="spline:3"), "structure"), (dict(structure="pwc:x"), "structure"),
+    (dict(rho0_max=0), "rho0_max"), (dict(rho0_max=-0.5), "rho0_max"),
+    (dict(mask=np.ones((3, 2), bool)), "mask"), (dict(mask=np.zeros((2, 2), bool)), "mask"),
+    (dict(norm="fro"), "norm"), (dict(gain_bound=0.0), "gain_bound"), (dict(grid=1), "grid"),
+    (dict(domain=[[0, 1], [0, 1]]), "domain"), (dict(scenarios="everything"), "scenarios"),
+    (dict(scenarios=np.ones((2, 3))), "scenarios"), (dict(method="fast"), "method"),
+])
+def test_bad_input_names_the_field(wellposed, kwargs, field):
+    with pytest.raises(SymilcValueError, match=f"^{field}: "):
+        symilc.synthesize(wellposed, **kwargs)
+
+
+def test_problem_without_desired_state_is_a_clear_error():
+    seed = symilc.load_problem(MODELS / "seed_example.py")
+    with pytest.raises(SymilcValueError, match="^desired_state: "):
+        symilc.synthesize(seed)
+
+
+# --- command line ---------------------------------------------------------------------------------------
+def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
+    out = tmp_path / "sub" / "gain.json"
+    code = main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--structure", "poly:3",
+                 "--global", "--json"])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["status"] == "optimal" and report["rho"] == pytest.approx(0.794, abs=1e-3)
+    gain = symilc.Gain.load(out)
+    assert gain.structure == "poly" and gain.info["rho"] == pytest.approx(report["rho"])
+    assert [p.name for p in out.parent.iterdir()] == ["gain.json"]  # no temporary file left behind
+
+
+def test_cli_failures(tmp_path, capsys):
+    out = tmp_path / "gain.json"
+    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--structure", "pwc"]) == 2
+    assert capsys.readouterr().err.startswith("symilc synthesize: structure: ")
+    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--rho0-max", "0.5",
+                 "--gain-bound", "0.001", "--json"]) == 1
+    assert json.loads(capsys.readouterr().out)["status"].startswith("infeasible")
+    assert not out.exists()
