@@ -27,6 +27,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -219,7 +220,9 @@ class SynthesisResult:
                 "message": self.message, "rho_xd": self.rho_xd, "rho0": self.rho0, "structure": self.structure,
                 "norm": "inf" if math.isinf(self.norm) else int(self.norm), "scenarios": self.scenarios,
                 "n_scenarios": self.n_scenarios, "grid_points": int(self.timepts.size),
-                "active_points": int(self.active_times.size), "rounds": self.rounds, "method": self.method,
+                "active_times": int(self.active_times.size),
+                "active_rows": self.info.get("active_rows"), "rows": self.info.get("rows"), "rounds": self.rounds,
+                "method": self.method,
                 "build_seconds": self.build_seconds, "solve_seconds": self.solve_seconds,
                 "total_seconds": self.total_seconds}
 
@@ -294,7 +297,9 @@ def _solve_restricted(families, active, nv, ord, vectorized):
                                              ord, vectorized)
     program = cp.Problem(cp.Minimize(s), constraints)
     try:
-        program.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():  # an inaccurate solve is reported through the status instead
+            warnings.simplefilter("ignore", UserWarning)
+            program.solve(solver=cp.CLARABEL)
     except cp.error.SolverError as exc:
         return None, math.nan, f"solver_error ({exc})", 0.0
     stats = program.solver_stats
@@ -435,7 +440,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     gain_bound = _positive(gain_bound, "gain_bound", "give a bound > 0 on ||L(t)||, or None")
     free = _check_mask(mask, n, r)
     timepts = _check_grid(grid, problem.horizon, problem.timepts)
-    tol = _positive(tol, "tol", "give a tolerance > 0 on rho (e.g. 1e-7)")
+    tol = _positive(tol, "tol", "give a tolerance > 0 on rho, relative to max(1, rho) (e.g. 1e-7)")
     if method not in METHODS:
         raise SymilcValueError("method", f"{method!r} is unknown", f"use one of {', '.join(METHODS)}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
@@ -460,7 +465,13 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     fn = plant.functions()
     nominal = plant.nominal_params
     Bn = _eval_map(fn.B, n, m, timepts[None], nominal)
-    A = np.linalg.solve(np.swapaxes(Bn, 1, 2) @ Bn, np.swapaxes(Bn, 1, 2))       # (P, m, n)
+    BtB = np.swapaxes(Bn, 1, 2) @ Bn
+    cond = np.linalg.cond(BtB)
+    if not np.all(np.isfinite(cond)) or cond.max() > 1e12:
+        where = timepts[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
+        raise SymilcValueError("plant.B", f"B(t) loses column rank near t = {where:.4g} (cond(B^T B) = {cond.max():.3g})",
+                               "give a B(t) of full column rank on [0, T] (Assumption 3)")
+    A = np.linalg.solve(BtB, np.swapaxes(Bn, 1, 2))                                  # (P, m, n)
 
     def along_xd(p):
         g1 = _eval_map(fn.g_x, r, n, (timepts + tau1)[None], x1.T, p)
@@ -491,6 +502,9 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
         C = np.stack([a @ b1 + c @ b2 for (a, c), b1, b2 in
                       zip((along_xd(p) for p in params), B1, B2, strict=True)])                    # (S, P, r, m)
     S = C.shape[0]
+    if not np.all(np.isfinite(C)):
+        raise SymilcValueError("plant.g", "g_x B along x_d is not finite on [0, T + tau2]",
+                               "check g and B of the model on the desired trajectory")
 
     phi = _basis(kind, n_basis, problem.horizon, timepts)                             # (P, K)
     cols = np.flatnonzero(np.tile(free.reshape(-1), n_basis))                         # free coefficients
@@ -516,13 +530,11 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     rho0_H = np.broadcast_to(np.eye(n), (len(params), n, n)).copy()
     if rho0_max is not None:
         families.append(_Family("rho0", rho0_G, rho0_H, rho0_max, np.full(len(params), -1)))
-    if gain_bound is not None:
-        uniq, where = np.unique(np.round(phi, 14), axis=0, return_index=True)
-        eye_n, eye_r = np.eye(n), np.eye(r)
-        Gl = lift(np.repeat(eye_n[None], where.size, 0), np.repeat(eye_r[None], where.size, 0), phi[where])
-        # lift builds weights * eye_n[j, a] eye_r[b, l]: exactly the entry (j, l) of L(t) = sum_k phi_k C_k
+    if gain_bound is not None:  # ||L(t_i)|| <= gain_bound at the grid times (once per distinct basis row)
+        where = np.sort(np.unique(np.round(phi, 14), axis=0, return_index=True)[1])
+        Gl = lift(np.repeat(np.eye(n)[None], where.size, 0), np.repeat(np.eye(r)[None], where.size, 0), phi[where])
         families.append(_Family("gain", Gl, np.zeros((where.size, n, r)), gain_bound,
-                                np.full(where.size, -1) if uniq.shape[0] != P else np.sort(where)))
+                                where if where.size == P else np.full(where.size, -1)))
 
     # the active set
     if method == "active-set":
@@ -547,7 +559,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
         for k, fam in enumerate(families):
             bound = s_opt if fam.bound is None else fam.bound
             viol = fam.values(c_opt, ord) - bound
-            rows = _new_rows(fam, viol, active_masks[k], tol, add_count)
+            rows = _new_rows(fam, viol, active_masks[k], tol * max(1.0, abs(bound)), add_count)
             active_masks[k][rows] = True
             added += rows.size
         if added == 0 or rounds >= max_rounds:
@@ -575,10 +587,11 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     rho_xd_t = matrix_norms(np.eye(m) - A @ L_t @ C_xd, ord)
     rho0 = float(matrix_norms(rho0_H + rho0_G @ c_opt, ord).max())
     gap = rho - s_opt
-    converged = gap <= tol + 1e-9 * max(1.0, abs(s_opt))
-    feasible = all(float((f.values(c_opt, ord) - f.bound).max()) <= tol for f in families[1:])
+    converged = gap <= tol * max(1.0, abs(s_opt))
+    feasible = all(float((f.values(c_opt, ord) - f.bound).max()) <= tol * max(1.0, f.bound) for f in families[1:])
     success = converged and feasible and status == "optimal"
-    info.update(rho0_max=rho0_max, gain_bound=gain_bound, mask=free.tolist(), tol=tol, grid_points=int(P))
+    info.update(rho0_max=rho0_max, gain_bound=gain_bound, mask=free.tolist(), tol=tol, grid_points=int(P),
+                active_rows=int(active_masks[0].sum()), rows=int(active_masks[0].size))
     gain = Gain(kind, coeffs, problem.horizon, info={
         "synthesized": True, "structure": structure, "norm": "inf" if math.isinf(ord) else int(ord),
         "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
@@ -591,7 +604,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
         message = f"the solver returned {status}: rho* = {rho:.6g} may be inaccurate (program optimum {s_opt:.6g})"
     elif not converged:
         message = (f"the active set did not converge in {rounds} rounds: fine-grid rho = {rho:.6g} exceeds the "
-                   f"program's optimum {s_opt:.6g} by {gap:.3g} > tol = {tol:g}")
+                   f"program's optimum {s_opt:.6g} by {gap:.3g} > tol = {tol:g} (relative to max(1, rho))")
     else:
         message = "the solution violates rho0_max or gain_bound on the fine grid by more than tol"
     return SynthesisResult(gain, rho, s_opt, status, success, message, rho_t=rho_t, rho_xd_t=rho_xd_t,

@@ -218,6 +218,51 @@ def test_robust_design_never_worse_on_its_worst_scenario():
     assert samples.rho == pytest.approx(robust.rho, abs=1e-7)
 
 
+# --- other shapes: 3 x 3 blocks (LMIs) and m < n (Itilde a projector) -------------------------------------
+def three_state_problem():
+    plant = symilc.Plant(states=3, inputs=3, outputs=3, name="three states")
+    x, t = plant.x, plant.t
+    B = ca.DM.eye(3) + 0.3 * ca.blockcat([[ca.sin(t), 0.2, 0], [0, ca.cos(t), 0.1], [0.1, 0, ca.sin(2 * t)]])
+    plant.set_dynamics(f=-x, B=B)
+    g = x + 0.1 * ca.sin(ca.vertcat(x[1], x[2], x[0]))
+    plant.set_output(g=g)
+    x_d = ca.vertcat(ca.sin(t), ca.cos(t), 0.5 * ca.sin(2 * t))
+    return symilc.Problem(plant, reference=ca.substitute(g, x, x_d), horizon=2.0, sample_time=0.05, delay_bounds=TAU,
+                          desired_state=x_d)
+
+
+def test_three_by_three_blocks_use_lmis_and_agree(tmp_path):
+    problem = three_state_problem()
+    plant = problem.plant
+    t = np.linspace(0, 2, 21)
+    active = symilc.synthesize(problem, structure="poly:1", grid=t)
+    full = symilc.synthesize(problem, structure="poly:1", grid=t, method="full")
+    assert active.success and full.success
+    assert active.rho == pytest.approx(full.rho, abs=1e-6)
+    B = ca.Function("B", [plant.t], [plant.B])
+    gx = ca.Function("gx", [plant.x], [ca.jacobian(plant.g, plant.x)])
+    xd = ca.Function("xd", [plant.t], [problem.desired_state])
+    rho = max(np.linalg.norm(np.eye(3) - np.linalg.inv(np.array(B(ti))) @ L @ sum(
+        np.array(gx(xd(ti + tau))) @ np.array(B(ti + tau)) for tau in TAU), 2)
+        for ti, L in zip(t, active.gain.evaluate(t), strict=True))
+    assert active.rho == pytest.approx(rho, abs=1e-9)
+
+
+def test_fewer_inputs_than_states_keeps_rho0_at_one():
+    """With m < n, Itilde is a rank-m projector: I - Itilde L G keeps the eigenvalue 1 (FINDINGS.md)."""
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="underactuated")
+    x, t = plant.x, plant.t
+    plant.set_dynamics(f=-x, B=ca.vertcat(1.0, 0.5))
+    plant.set_output(g=x[0] + x[1])
+    x_d = ca.vertcat(ca.sin(t), ca.cos(t))
+    problem = symilc.Problem(plant, reference=ca.sin(t) + ca.cos(t), horizon=2.0, sample_time=0.05, delay_bounds=TAU,
+                             desired_state=x_d)
+    res = symilc.synthesize(problem)
+    assert res.success and res.rho < 1e-6  # (7) can be met exactly: B_L C = 1
+    assert res.rho0 >= 1 - 1e-9
+    assert symilc.synthesize(problem, rho0_max=0.9).status.startswith("infeasible")
+
+
 # --- constraints ----------------------------------------------------------------------------------------
 def test_rho0_and_gain_bounds_hold_and_cost_rho(wellposed):
     free = symilc.synthesize(wellposed, structure="poly:3")
