@@ -230,7 +230,7 @@ class SynthesisResult:
 # --- the blocks: affine matrix functions M_p(c) = H_p + G_p c whose norms are constrained ------------
 @dataclass
 class _Family:
-    """Rows p of ||H_p + G_p c|| <= bound (bound None: the objective variable s)."""
+    """Rows p of ||H_p + G_p c|| <= bound (None: the objective variable s; inf: evaluated, never imposed)."""
 
     name: str
     G: np.ndarray        # (R, a, b, nv)
@@ -454,144 +454,43 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     if domain is not None and not is_global:
         raise SymilcValueError("domain", "is only used with scenarios='global'", "pass scenarios='global' or drop domain")
 
-    # x_d on the shifted grids; a problem without x_d stops here with desired_state's error
-    tau1, tau2 = problem.delay_bounds
-    P = timepts.size
-    desired = desired_trajectory(problem, np.concatenate([timepts + tau1, timepts + tau2, [0.0]]))
-    if not np.all(np.isfinite(desired.x)):
-        raise SymilcValueError("desired_state", f"x_d of model {problem.name!r} is not finite on [0, T + tau2]",
-                               "give a desired_state that is defined on the whole horizon")
-    x1, x2, xd0 = desired.x[:P], desired.x[P:2 * P], desired.x[2 * P]
-    fn = plant.functions()
-    nominal = plant.nominal_params
-    Bn = _eval_map(fn.B, n, m, timepts[None], nominal)
-    BtB = np.swapaxes(Bn, 1, 2) @ Bn
-    cond = np.linalg.cond(BtB)
-    if not np.all(np.isfinite(cond)) or cond.max() > 1e12:
-        where = timepts[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
-        raise SymilcValueError("plant.B", f"B(t) loses column rank near t = {where:.4g} (cond(B^T B) = {cond.max():.3g})",
-                               "give a B(t) of full column rank on [0, T] (Assumption 3)")
-    A = np.linalg.solve(BtB, np.swapaxes(Bn, 1, 2))                                  # (P, m, n)
-
-    def along_xd(p):
-        g1 = _eval_map(fn.g_x, r, n, (timepts + tau1)[None], x1.T, p)
-        g2 = _eval_map(fn.g_x, r, n, (timepts + tau2)[None], x2.T, p)
-        return g1, g2
-
-    B1 = np.stack([_eval_map(fn.B, n, m, (timepts + tau1)[None], p) for p in params])   # (Sp, P, n, m)
-    B2 = np.stack([_eval_map(fn.B, n, m, (timepts + tau2)[None], p) for p in params])
-    g1n, g2n = along_xd(nominal)
-    C_xd = g1n @ _eval_map(fn.B, n, m, (timepts + tau1)[None], nominal) \
-        + g2n @ _eval_map(fn.B, n, m, (timepts + tau2)[None], nominal)             # (P, r, m)
-    info = {"params": params.tolist()}
+    data = _condition_data(problem, timepts, params, is_global, domain)
     if is_global:
-        if domain is None:
-            domain, domain_text = _default_domain(plant, np.vstack([x1, x2]), problem.x0)
-        else:
-            domain_text = "the given domain"
-        box = g_x_box(problem, domain, params)
-        V = _box_vertices(box)
-        # C[s, i] for s = (parameter, vertex at t + tau1, vertex at t + tau2)
-        VB1 = np.einsum("arn,spnm->saprm", V, B1)
-        VB2 = np.einsum("brn,spnm->sbprm", V, B2)
-        C = (VB1[:, :, None] + VB2[:, None, :]).reshape((-1, P, r, m))                # (S, P, r, m)
-        scen_text = (f"global: {V.shape[0]}^2 g_x box vertex pairs x {params.shape[0]} parameter scenario(s) "
-                     f"over {domain_text}")
-        info.update(domain=domain.tolist(), g_x_box=box.tolist(), vertices=V.shape[0])
-    else:
-        C = np.stack([a @ b1 + c @ b2 for (a, c), b1, b2 in
-                      zip((along_xd(p) for p in params), B1, B2, strict=True)])                    # (S, P, r, m)
-    S = C.shape[0]
-    if not np.all(np.isfinite(C)):
-        raise SymilcValueError("plant.g", "g_x B along x_d is not finite on [0, T + tau2]",
-                               "check g and B of the model on the desired trajectory")
-
+        scen_text = f"global: {data.info['vertices']}^2 g_x box vertex pairs x {len(params)} parameter scenario(s) " \
+                    f"over {data.info['domain_text']}"
     phi = _basis(kind, n_basis, problem.horizon, timepts)                             # (P, K)
-    cols = np.flatnonzero(np.tile(free.reshape(-1), n_basis))                         # free coefficients
-    nv = cols.size
-
-    def lift(left, right, weights):
-        """G[p, j, l, v] = weights[p, k] left[p, j, a] right[p, b, l] for v = (k, a, b) (free only)."""
-        full = np.einsum("pk,pja,pbl->pjlkab", weights, left, right)
-        return full.reshape(full.shape[:3] + (-1,))[..., cols]
-
-    # objective rows ordered (time, scenario) so that a row's time is row // S
-    A_rep = np.repeat(A, S, axis=0)
-    C_rows = C.transpose(1, 0, 2, 3).reshape(P * S, r, m)
-    phi_rep = np.repeat(phi, S, axis=0)
-    families = [_Family("rho", -lift(A_rep, C_rows, phi_rep), np.broadcast_to(np.eye(m), (P * S, m, m)).copy(), None,
-                        np.repeat(np.arange(P), S))]
-    # rho_0 = ||I - Itilde L(0) G(0)|| for every parameter scenario
-    B0 = _eval_map(fn.B, n, m, np.zeros((1, 1)), nominal)[0]
-    Itilde = B0 @ np.linalg.solve(B0.T @ B0, B0.T)
-    G0 = np.stack([_eval_map(fn.g_x, r, n, np.zeros((1, 1)), xd0[:, None], p)[0] for p in params])  # (Sp, r, n)
-    phi0 = _basis(kind, n_basis, problem.horizon, np.zeros(1))
-    rho0_G = -lift(np.repeat(Itilde[None], len(params), 0), G0, np.repeat(phi0, len(params), 0))
-    rho0_H = np.broadcast_to(np.eye(n), (len(params), n, n)).copy()
-    if rho0_max is not None:
-        families.append(_Family("rho0", rho0_G, rho0_H, rho0_max, np.full(len(params), -1)))
-    if gain_bound is not None:  # ||L(t_i)|| <= gain_bound at the grid times (once per distinct basis row)
-        where = np.sort(np.unique(np.round(phi, 14), axis=0, return_index=True)[1])
-        Gl = lift(np.repeat(np.eye(n)[None], where.size, 0), np.repeat(np.eye(r)[None], where.size, 0), phi[where])
-        families.append(_Family("gain", Gl, np.zeros((where.size, n, r)), gain_bound,
-                                where if where.size == P else np.full(where.size, -1)))
-
-    # the active set
-    if method == "active-set":
-        coarse = np.unique(np.linspace(0, P - 1, min(P, max(11, 4 * n_basis + 1))).round().astype(int))
-        active_masks = [np.isin(families[0].time_index, coarse)] + [np.ones(f.G.shape[0], bool) for f in families[1:]]
-    else:
-        active_masks = [np.ones(f.G.shape[0], bool) for f in families]
-    add_count = max(4, nv)
-    solve_seconds, rounds, status, c_opt, s_opt = 0.0, 0, "not started", None, math.nan
-    while True:
-        rounds += 1
-        c_new, s_new, status, seconds = _solve_restricted(families, [np.flatnonzero(a) for a in active_masks], nv, ord,
-                                                          vectorized=method != "loop")
-        solve_seconds += seconds
-        if c_new is None or status not in ("optimal", "optimal_inaccurate"):
-            c_opt = None
-            break
-        c_opt, s_opt = c_new, s_new
-        if method != "active-set":
-            break
-        added = 0
-        for k, fam in enumerate(families):
-            bound = s_opt if fam.bound is None else fam.bound
-            viol = fam.values(c_opt, ord) - bound
-            rows = _new_rows(fam, viol, active_masks[k], tol * max(1.0, abs(bound)), add_count)
-            active_masks[k][rows] = True
-            added += rows.size
-        if added == 0 or rounds >= max_rounds:
-            break
-
+    cols = np.flatnonzero(np.tile(free.reshape(-1), n_basis))                         # the free coefficients
+    families = _families(data, phi, _basis(kind, n_basis, problem.horizon, np.zeros(1)), cols, rho0_max, gain_bound)
+    n_start = max(11, 4 * n_basis + 1) if method == "active-set" else None
+    c_opt, s_opt, status, rounds, active_masks, solve_seconds = _solve(families, cols.size, ord, method, tol, max_rounds,
+                                                                       n_start)
+    P, S = timepts.size, data.C.shape[0]
     total = time.perf_counter() - start
     active_times = timepts[np.unique(families[0].time_index[active_masks[0]])]
+    info = dict(data.info, rho0_max=rho0_max, gain_bound=gain_bound, mask=free.tolist(), tol=tol, grid_points=int(P),
+                active_rows=int(active_masks[0].sum()), rows=int(active_masks[0].size))
     common = dict(timepts=timepts, active_times=active_times, rounds=rounds, structure=structure, norm=ord,
-                  scenarios=scen_text, n_scenarios=S, method=method, solve_seconds=solve_seconds, info=info)
+                  scenarios=scen_text, n_scenarios=S, method=method, solve_seconds=solve_seconds,
+                  build_seconds=total - solve_seconds, total_seconds=total, info=info)
     if c_opt is None:
         why = {"infeasible": "the program is infeasible" + (
             f" (rho0_max = {rho0_max} or gain_bound = {gain_bound} cannot be met)" if rho0_max or gain_bound else ""),
             "unbounded": "the program is unbounded"}.get(status, f"the solver failed ({status})")
         nan_t = np.full(P, np.nan)
         return SynthesisResult(None, math.nan, math.nan, status, False, why, rho_t=nan_t, rho_xd_t=nan_t,
-                               rho_xd=math.nan, rho0=math.nan, build_seconds=total - solve_seconds,
-                               total_seconds=total, **common)
+                               rho_xd=math.nan, rho0=math.nan, **common)
     coeffs = np.zeros(n_basis * n * r)
     coeffs[cols] = c_opt
     coeffs = coeffs.reshape(n_basis, n, r)
-    rho_rows = families[0].values(c_opt, ord)
-    rho_t = rho_rows.reshape(P, S).max(axis=1)
+    rho_t = families[0].values(c_opt, ord).reshape(P, S).max(axis=1)
     rho = float(rho_t.max())
-    L_t = np.einsum("pk,kab->pab", phi, coeffs)
-    rho_xd_t = matrix_norms(np.eye(m) - A @ L_t @ C_xd, ord)
-    rho0 = float(matrix_norms(rho0_H + rho0_G @ c_opt, ord).max())
+    rho_xd_t = matrix_norms(np.eye(m) - data.A @ np.einsum("pk,kab->pab", phi, coeffs) @ data.C_xd, ord)
+    rho0 = float(families[-1].values(c_opt, ord).max())
     gap = rho - s_opt
     converged = gap <= tol * max(1.0, abs(s_opt))
-    feasible = all(float((f.values(c_opt, ord) - f.bound).max()) <= tol * max(1.0, f.bound) for f in families[1:])
+    feasible = all(float((f.values(c_opt, ord) - f.bound).max()) <= tol * max(1.0, f.bound)
+                   for f in families[1:] if np.isfinite(f.bound))
     success = converged and feasible and status == "optimal"
-    info.update(rho0_max=rho0_max, gain_bound=gain_bound, mask=free.tolist(), tol=tol, grid_points=int(P),
-                active_rows=int(active_masks[0].sum()), rows=int(active_masks[0].size))
     gain = Gain(kind, coeffs, problem.horizon, info={
         "synthesized": True, "structure": structure, "norm": "inf" if math.isinf(ord) else int(ord),
         "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
@@ -608,5 +507,129 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     else:
         message = "the solution violates rho0_max or gain_bound on the fine grid by more than tol"
     return SynthesisResult(gain, rho, s_opt, status, success, message, rho_t=rho_t, rho_xd_t=rho_xd_t,
-                           rho_xd=float(rho_xd_t.max()), rho0=rho0, build_seconds=total - solve_seconds,
-                           total_seconds=total, **common)
+                           rho_xd=float(rho_xd_t.max()), rho0=rho0, **common)
+
+
+@dataclass
+class _ConditionData:
+    """The matrices of (7) and (6) on the grid: A (P, m, n), C (S, P, r, m), C along x_d (P, r, m),
+    Itilde (n, n) and G(0) per parameter scenario (Sp, r, n)."""
+
+    A: np.ndarray
+    C: np.ndarray
+    C_xd: np.ndarray
+    Itilde: np.ndarray
+    G0: np.ndarray
+    info: dict
+
+
+def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global: bool, domain) -> _ConditionData:
+    plant = problem.plant
+    n, m, r = plant.n, plant.m, plant.r
+    tau1, tau2 = problem.delay_bounds
+    P = timepts.size
+    # x_d on the shifted grids; a problem without x_d stops here with desired_state's error
+    desired = desired_trajectory(problem, np.concatenate([timepts + tau1, timepts + tau2, [0.0]]))
+    if not np.all(np.isfinite(desired.x)):
+        raise SymilcValueError("desired_state", f"x_d of model {problem.name!r} is not finite on [0, T + tau2]",
+                               "give a desired_state that is defined on the whole horizon")
+    x1, x2, xd0 = desired.x[:P], desired.x[P:2 * P], desired.x[2 * P]
+    fn = plant.functions()
+    nominal = plant.nominal_params
+    Bn = _eval_map(fn.B, n, m, timepts[None], nominal)
+    BtB = np.swapaxes(Bn, 1, 2) @ Bn
+    cond = np.linalg.cond(BtB)
+    if not np.all(np.isfinite(cond)) or cond.max() > 1e12:
+        where = timepts[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
+        raise SymilcValueError("plant.B", f"B(t) loses column rank near t = {where:.4g} (cond(B^T B) = {cond.max():.3g})",
+                               "give a B(t) of full column rank on [0, T] (Assumption 3)")
+    A = np.linalg.solve(BtB, np.swapaxes(Bn, 1, 2))                                 # (P, m, n)
+
+    def shifted(fun, rows, cols, tau, *args):
+        return _eval_map(fun, rows, cols, (timepts + tau)[None], *args)
+
+    B1 = np.stack([shifted(fn.B, n, m, tau1, p) for p in params])                   # (Sp, P, n, m)
+    B2 = np.stack([shifted(fn.B, n, m, tau2, p) for p in params])
+    C_xd = shifted(fn.g_x, r, n, tau1, x1.T, nominal) @ shifted(fn.B, n, m, tau1, nominal) \
+        + shifted(fn.g_x, r, n, tau2, x2.T, nominal) @ shifted(fn.B, n, m, tau2, nominal)   # (P, r, m)
+    info = {"params": params.tolist()}
+    if is_global:
+        if domain is None:
+            domain, info["domain_text"] = _default_domain(plant, np.vstack([x1, x2]), problem.x0)
+        else:
+            info["domain_text"] = "the given domain"
+        box = g_x_box(problem, domain, params)
+        V = _box_vertices(box)
+        # scenario s = (parameter, vertex at t + tau1, vertex at t + tau2)
+        VB1 = np.einsum("arn,spnm->saprm", V, B1)
+        VB2 = np.einsum("brn,spnm->sbprm", V, B2)
+        C = (VB1[:, :, None] + VB2[:, None, :]).reshape((-1, P, r, m))              # (S, P, r, m)
+        info.update(domain=domain.tolist(), g_x_box=box.tolist(), vertices=V.shape[0])
+    else:
+        C = np.stack([shifted(fn.g_x, r, n, tau1, x1.T, p) @ b1 + shifted(fn.g_x, r, n, tau2, x2.T, p) @ b2
+                      for p, b1, b2 in zip(params, B1, B2, strict=True)])
+    if not np.all(np.isfinite(C)):
+        raise SymilcValueError("plant.g", "g_x B along x_d is not finite on [0, T + tau2]",
+                               "check g and B of the model on the desired trajectory")
+    B0 = _eval_map(fn.B, n, m, np.zeros((1, 1)), nominal)[0]
+    Itilde = B0 @ np.linalg.solve(B0.T @ B0, B0.T)
+    G0 = np.stack([_eval_map(fn.g_x, r, n, np.zeros((1, 1)), xd0[:, None], p)[0] for p in params])
+    return _ConditionData(A, C, C_xd, Itilde, G0, info)
+
+
+def _families(data: _ConditionData, phi: np.ndarray, phi0: np.ndarray, cols: np.ndarray, rho0_max, gain_bound) -> list:
+    """The blocks: rho (the objective), ||L(t_i)|| <= gain_bound (optional) and rho_0 (last; bound inf when
+    unconstrained, so that it is evaluated but never enters the program)."""
+    S, P, r, m = data.C.shape
+    n = data.Itilde.shape[0]
+
+    def lift(left, right, weights):
+        """G[p, j, l, v] = weights[p, k] left[p, j, a] right[p, b, l] for v = (k, a, b) (free ones only)."""
+        full = np.einsum("pk,pja,pbl->pjlkab", weights, left, right)
+        return full.reshape(full.shape[:3] + (-1,))[..., cols]
+
+    # objective rows ordered (time, scenario): a row's time is row // S
+    C_rows = data.C.transpose(1, 0, 2, 3).reshape(P * S, r, m)
+    families = [_Family("rho", -lift(np.repeat(data.A, S, axis=0), C_rows, np.repeat(phi, S, axis=0)),
+                        np.broadcast_to(np.eye(m), (P * S, m, m)).copy(), None, np.repeat(np.arange(P), S))]
+    if gain_bound is not None:  # ||L(t_i)|| <= gain_bound at the grid times (once per distinct basis row)
+        where = np.sort(np.unique(np.round(phi, 14), axis=0, return_index=True)[1])
+        Gl = lift(np.repeat(np.eye(n)[None], where.size, 0), np.repeat(np.eye(r)[None], where.size, 0), phi[where])
+        families.append(_Family("gain", Gl, np.zeros((where.size, n, r)), gain_bound,
+                                where if where.size == P else np.full(where.size, -1)))
+    # rho_0 = ||I - Itilde L(0) G(0)|| for every parameter scenario
+    Sp = data.G0.shape[0]
+    families.append(_Family("rho0", -lift(np.repeat(data.Itilde[None], Sp, 0), data.G0, np.repeat(phi0, Sp, 0)),
+                            np.broadcast_to(np.eye(n), (Sp, n, n)).copy(), math.inf if rho0_max is None else rho0_max,
+                            np.full(Sp, -1)))
+    return families
+
+
+def _solve(families: list, nv: int, ord: float, method: str, tol: float, max_rounds: int, n_start: int | None):
+    """Solve on an active set (``n_start`` coarse times first) or on every row (``n_start`` None).
+    Returns (c, s, status, rounds, active masks, solve seconds)."""
+    objective = families[0]
+    P = int(objective.time_index.max()) + 1
+    masks = [np.full(f.G.shape[0], f.bound is None or np.isfinite(f.bound)) for f in families]
+    if n_start is not None:
+        masks[0] = np.isin(objective.time_index, np.unique(np.linspace(0, P - 1, min(P, n_start)).round().astype(int)))
+    solve_seconds, rounds, c_opt, s_opt = 0.0, 0, None, math.nan
+    while True:
+        rounds += 1
+        c_new, s_new, status, seconds = _solve_restricted(families, [np.flatnonzero(a) for a in masks], nv, ord,
+                                                          vectorized=method != "loop")
+        solve_seconds += seconds
+        if c_new is None or status not in ("optimal", "optimal_inaccurate"):
+            return None, math.nan, status, rounds, masks, solve_seconds
+        c_opt, s_opt = c_new, s_new
+        if n_start is None:
+            break
+        added = 0
+        for k, fam in enumerate(families):
+            bound = s_opt if fam.bound is None else fam.bound
+            rows = _new_rows(fam, fam.values(c_opt, ord) - bound, masks[k], tol * max(1.0, abs(bound)), max(4, nv))
+            masks[k][rows] = True
+            added += rows.size
+        if added == 0 or rounds >= max_rounds:
+            break
+    return c_opt, s_opt, status, rounds, masks, solve_seconds
