@@ -215,8 +215,8 @@ class SynthesisResult:
         return fig
 
     def to_dict(self) -> dict:
-        """A JSON-ready summary (what ``symilc synthesize --json`` prints)."""
-        return {"rho": self.rho, "objective": self.objective, "status": self.status, "success": self.success,
+        """A JSON-ready summary (what ``symilc synthesize --json`` prints); NaN (no solution) becomes null."""
+        out = {"rho": self.rho, "objective": self.objective, "status": self.status, "success": self.success,
                 "message": self.message, "rho_xd": self.rho_xd, "rho0": self.rho0, "structure": self.structure,
                 "norm": "inf" if math.isinf(self.norm) else int(self.norm), "scenarios": self.scenarios,
                 "n_scenarios": self.n_scenarios, "grid_points": int(self.timepts.size),
@@ -225,6 +225,7 @@ class SynthesisResult:
                 "method": self.method,
                 "build_seconds": self.build_seconds, "solve_seconds": self.solve_seconds,
                 "total_seconds": self.total_seconds}
+        return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in out.items()}
 
 
 # --- the blocks: affine matrix functions M_p(c) = H_p + G_p c whose norms are constrained ------------
@@ -473,9 +474,10 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
                   scenarios=scen_text, n_scenarios=S, method=method, solve_seconds=solve_seconds,
                   build_seconds=total - solve_seconds, total_seconds=total, info=info)
     if c_opt is None:
-        why = {"infeasible": "the program is infeasible" + (
-            f" (rho0_max = {rho0_max} or gain_bound = {gain_bound} cannot be met)" if rho0_max or gain_bound else ""),
-            "unbounded": "the program is unbounded"}.get(status, f"the solver failed ({status})")
+        why = f"the solver failed ({status})"
+        if status.startswith("infeasible"):
+            why = f"the program is {status.replace('_', ' ')}" + (
+                f" (rho0_max = {rho0_max} or gain_bound = {gain_bound} cannot be met)" if rho0_max or gain_bound else "")
         nan_t = np.full(P, np.nan)
         return SynthesisResult(None, math.nan, math.nan, status, False, why, rho_t=nan_t, rho_xd_t=nan_t,
                                rho_xd=math.nan, rho0=math.nan, **common)

@@ -7,6 +7,8 @@ import casadi as ca
 import matplotlib
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 import symilc
@@ -73,6 +75,25 @@ def test_scalar_constant_equioscillation(norm):
     # min_L max_i |1 - L k_i| = (k_max - k_min) / (k_max + k_min) at L = 2 / (k_max + k_min)
     assert res.rho == pytest.approx((k.max() - k.min()) / (k.max() + k.min()), abs=1e-7)
     assert res.gain(0.0)[0, 0] == pytest.approx(2 / (k.max() + k.min()), rel=1e-6)
+
+
+@settings(max_examples=15, deadline=None)
+@given(amp=st.floats(0.0, 0.9), freq=st.floats(0.1, 4.0), phase=st.floats(0.0, 6.3), gx=st.floats(-3.0, 3.0))
+def test_scalar_closed_form_for_random_plants(amp, freq, phase, gx):
+    assume(abs(gx) > 0.05)
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="random scalar")
+    t = plant.t
+    plant.set_dynamics(f=-plant.x, B=1 + amp * ca.sin(freq * t + phase))
+    plant.set_output(g=gx * plant.x)
+    problem = symilc.Problem(plant, reference=gx * ca.cos(t), horizon=2.0, sample_time=0.05, delay_bounds=TAU,
+                             desired_state=ca.cos(t))
+    b = lambda s: 1 + amp * np.sin(freq * s + phase)  # noqa: E731
+    tt = problem.timepts
+    k = gx * (b(tt + TAU[0]) + b(tt + TAU[1])) / b(tt)  # one sign throughout: B > 0
+    res = symilc.synthesize(problem, norm=1)
+    kmin, kmax = np.abs(k).min(), np.abs(k).max()
+    assert res.success, res.message
+    assert res.rho == pytest.approx((kmax - kmin) / (kmax + kmin), abs=1e-7)
 
 
 def test_scalar_piecewise_constant_is_equioscillation_per_segment():
@@ -345,5 +366,6 @@ def test_cli_failures(tmp_path, capsys):
     assert capsys.readouterr().err.startswith("symilc synthesize: structure: ")
     assert main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--rho0-max", "0.5",
                  "--gain-bound", "0.001", "--json"]) == 1
-    assert json.loads(capsys.readouterr().out)["status"].startswith("infeasible")
+    report = json.loads(capsys.readouterr().out, parse_constant=lambda token: pytest.fail(f"non-JSON {token}"))
+    assert report["status"].startswith("infeasible") and report["rho"] is None
     assert not out.exists()
