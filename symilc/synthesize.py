@@ -531,11 +531,14 @@ def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global:
     tau1, tau2 = problem.delay_bounds
     P = timepts.size
     # x_d on the shifted grids; a problem without x_d stops here with desired_state's error
-    desired = desired_trajectory(problem, np.concatenate([timepts + tau1, timepts + tau2, [0.0]]))
-    if not np.all(np.isfinite(desired.x)):
-        raise SymilcValueError("desired_state", f"x_d of model {problem.name!r} is not finite on [0, T + tau2]",
-                               "give a desired_state that is defined on the whole horizon")
-    x1, x2, xd0 = desired.x[:P], desired.x[P:2 * P], desired.x[2 * P]
+    times = np.concatenate([timepts + tau1, timepts + tau2, [0.0]])
+    desired = desired_trajectory(problem, times)
+    xd = np.asarray(desired.x, dtype=float)
+    if xd.shape != (times.size, n) or not np.all(np.isfinite(xd)):
+        raise SymilcValueError("desired_state", f"symilc has no x_d on [0, T + tau2] for model {problem.name!r} "
+                               f"({desired.message or 'no finite x_d'})",
+                               "give desired_state= in the Problem (a realizable x_d(t) with g(x_d, t) = y_d)")
+    x1, x2, xd0 = xd[:P], xd[P:2 * P], xd[2 * P]
     fn = plant.functions()
     nominal = plant.nominal_params
     Bn = _eval_map(fn.B, n, m, timepts[None], nominal)

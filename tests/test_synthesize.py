@@ -347,6 +347,29 @@ def test_problem_without_desired_state_is_a_clear_error():
         symilc.synthesize(seed)
 
 
+def test_unreachable_reference_is_a_clear_error():
+    """y = x^2 never equals y_d = -1 - t: no x_d exists, whatever method looks for one."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="unreachable")
+    plant.set_dynamics(f=-plant.x, B=1.0)
+    plant.set_output(g=plant.x ** 2)
+    problem = symilc.Problem(plant, reference=-1 - plant.t, horizon=1.0, sample_time=0.1, delay_bounds=TAU)
+    with pytest.raises(SymilcValueError, match="^desired_state: "):
+        symilc.synthesize(problem)
+
+
+def test_rho_agrees_with_the_verifier(wellposed):
+    condition = pytest.importorskip("symilc.condition", reason="the verifier's condition module is not merged yet")
+    for structure, scenarios in (("pwc:5", "vertices"), ("poly:3", "global")):
+        res = symilc.synthesize(wellposed, structure=structure, scenarios=scenarios)
+        check = condition.condition(wellposed, res.gain, timepts=wellposed.timepts, ord=2)
+        assert check.sup == pytest.approx(res.rho_xd, abs=1e-9)
+        np.testing.assert_allclose(check.rho, res.rho_xd_t, atol=1e-9)
+        assert condition.initial_factor(wellposed, res.gain).norm == pytest.approx(res.rho0, abs=1e-9)
+    problem = uncertain_problem()
+    res = symilc.synthesize(problem, structure="poly:2")
+    assert condition.condition(problem, res.gain, timepts=problem.timepts).sup == pytest.approx(res.rho, abs=1e-9)
+
+
 # --- command line ---------------------------------------------------------------------------------------
 def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
     out = tmp_path / "sub" / "gain.json"
