@@ -557,7 +557,7 @@ def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global:
     B2 = np.stack([shifted(fn.B, n, m, tau2, p) for p in params])
     C_xd = shifted(fn.g_x, r, n, tau1, x1.T, nominal) @ shifted(fn.B, n, m, tau1, nominal) \
         + shifted(fn.g_x, r, n, tau2, x2.T, nominal) @ shifted(fn.B, n, m, tau2, nominal)   # (P, r, m)
-    info = {"params": params.tolist()}
+    info = {"params": params.tolist(), "desired": desired.message}
     if is_global:
         if domain is None:
             domain, info["domain_text"] = _default_domain(plant, np.vstack([x1, x2]), problem.x0)

@@ -341,14 +341,9 @@ def test_bad_input_names_the_field(wellposed, kwargs, field):
         symilc.synthesize(wellposed, **kwargs)
 
 
-def test_problem_without_desired_state_is_a_clear_error():
-    seed = symilc.load_problem(MODELS / "seed_example.py")
-    with pytest.raises(SymilcValueError, match="^desired_state: "):
-        symilc.synthesize(seed)
-
-
-def test_unreachable_reference_is_a_clear_error():
-    """y = x^2 never equals y_d = -1 - t: no x_d exists, whatever method looks for one."""
+def test_problem_without_x_d_is_a_clear_error():
+    """y = x^2 never equals y_d = -1 - t: no x_d exists, whatever method looks for one. (The seed example
+    has no desired_state either, but x_d-by-continuation finds one for it at |x| ~ 1e3.)"""
     plant = symilc.Plant(states=1, inputs=1, outputs=1, name="unreachable")
     plant.set_dynamics(f=-plant.x, B=1.0)
     plant.set_output(g=plant.x ** 2)
