@@ -284,6 +284,24 @@ def test_fewer_inputs_than_states_keeps_rho0_at_one():
     assert symilc.synthesize(problem, rho0_max=0.9).status.startswith("infeasible")
 
 
+def test_global_box_over_a_given_domain_is_exact(wellposed):
+    domain = [[-0.1, 0.3], [0.2, 0.5]]
+    res = symilc.synthesize(wellposed, structure="constant", scenarios="global", domain=domain, grid=21)
+    # g_x = [[2, cos x2], [-0.5 sin x1, 1]]: the extremes sit on the domain's faces
+    expected = [[[2, 2], [np.cos(0.5), np.cos(0.2)]], [[-0.5 * np.sin(0.3), 0.5 * np.sin(0.1)], [1, 1]]]
+    np.testing.assert_allclose(res.info["g_x_box"], expected, atol=1e-9)
+    assert res.success and res.n_scenarios == 16
+
+
+def test_global_with_parameters_is_more_conservative():
+    problem = uncertain_problem()
+    robust = symilc.synthesize(problem, structure="poly:2")
+    worst = symilc.synthesize(problem, structure="poly:2", scenarios="global")
+    assert worst.success and worst.n_scenarios == 3 * 2 * 2  # parameters x (one varying g_x entry)^2
+    np.testing.assert_allclose(worst.info["g_x_box"][0][1], [-0.2, 0.2], atol=1e-9)
+    assert worst.rho >= robust.rho - 1e-9
+
+
 # --- constraints ----------------------------------------------------------------------------------------
 def test_rho0_and_gain_bounds_hold_and_cost_rho(wellposed):
     free = symilc.synthesize(wellposed, structure="poly:3")
