@@ -352,14 +352,32 @@ def _default_domain(plant, x_d: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray,
     return np.column_stack([lo, hi]), "the box around x_d and x_1(0), widened by pi in every state"
 
 
-def g_x_box(problem, domain: np.ndarray, params: np.ndarray, samples: int = 20000) -> np.ndarray:
+def g_x_box(problem, domain: np.ndarray, params: np.ndarray, method: str = "interval",
+            samples: int = 20000) -> tuple[np.ndarray, str]:
     """(r, n, 2) lower/upper bounds of the entries of g_x(x, t, p) over x in ``domain``, t in [0, T + tau2]
-    and the given parameter values: the extremes of a dense grid, each polished by a bounded L-BFGS-B
-    search from the best sample."""
+    and p in the given parameter values, and how they were found.
+
+    "interval": interval arithmetic through g_x's CasADi expression graph over the box (with p over
+    the range of the given values): an outer box, exact for entries in which every variable appears
+    once; falls back to "samples" when an operation has no interval rule or the bound is unbounded.
+    "samples": the extremes of a dense grid, each polished by a bounded L-BFGS-B search (an inner box).
+    """
     plant = problem.plant
+    t_end = problem.horizon + problem.delay_bounds[1]
+    if method == "interval":
+        lower = [np.zeros(1), domain[:, 0], params.min(axis=0)]
+        upper = [np.full(1, t_end), domain[:, 1], params.max(axis=0)]
+        try:
+            lo, hi = _interval_evaluate(plant.functions().g_x, lower, upper)
+        except _NoIntervalRule as exc:
+            box, text = g_x_box(problem, domain, params, "samples", samples)
+            return box, f"{text} ({exc})"
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            return np.stack([lo, hi], axis=-1), "interval arithmetic"
+        box, text = g_x_box(problem, domain, params, "samples", samples)
+        return box, f"{text} (interval bounds are unbounded)"
     n, r = plant.n, plant.r
     fn = plant.functions()
-    t_end = problem.horizon + problem.delay_bounds[1]
     z = ca.vertcat(plant.x, plant.t)
     depends_t = ca.depends_on(ca.jacobian(plant.g, plant.x), plant.t)
     per = max(2, int(round(samples ** (1.0 / n))))
@@ -385,7 +403,115 @@ def g_x_box(problem, domain: np.ndarray, params: np.ndarray, samples: int = 2000
                 best *= sign
                 old = box[i, j, col]
                 box[i, j, col] = best if np.isnan(old) else (min(old, best) if col == 0 else max(old, best))
-    return box
+    return box, f"dense samples ({X.shape[1]} states x {times.size} times) polished by L-BFGS-B"
+
+
+class _NoIntervalRule(Exception):
+    """An operation of the expression graph has no interval rule here."""
+
+
+def _interval_sin(lo: float, hi: float) -> tuple[float, float]:
+    if hi - lo >= 2 * np.pi:
+        return -1.0, 1.0
+
+    def reaches(c):  # some c + 2 k pi lies in [lo, hi]
+        return c + 2 * np.pi * np.ceil((lo - c) / (2 * np.pi)) <= hi
+
+    ends = (np.sin(lo), np.sin(hi))
+    return (-1.0 if reaches(-np.pi / 2) else min(ends)), (1.0 if reaches(np.pi / 2) else max(ends))
+
+
+def _interval_pow(lo: float, hi: float, e: float) -> tuple[float, float]:
+    if float(e).is_integer():
+        k = int(e)
+        if k < 0 and lo <= 0 <= hi:
+            raise _NoIntervalRule("x^k with k < 0 over an interval holding 0")
+        ends = sorted((lo ** k, hi ** k))
+        if k % 2 == 0 and lo < 0 < hi:
+            return 0.0, ends[1] if k > 0 else math.inf
+        return ends[0], ends[1]
+    if lo < 0:
+        raise _NoIntervalRule("x^e, e non-integer, over negative x")
+    return tuple(sorted((lo ** e, hi ** e)))
+
+
+def _interval_evaluate(fun: ca.Function, lower: list, upper: list) -> tuple[np.ndarray, np.ndarray]:
+    """Interval enclosure of the first output of an SX Function over the input box [lower, upper]
+    (dense (rows, cols) lower and upper arrays), one instruction of the algorithm at a time."""
+    lo, hi = np.zeros(fun.sz_w()), np.zeros(fun.sz_w())
+    sp = fun.sparsity_out(0)
+    out_lo, out_hi = np.zeros(sp.shape), np.zeros(sp.shape)
+    rows, cols = sp.get_triplet()
+    monotone = {ca.OP_EXP: np.exp, ca.OP_TANH: np.tanh, ca.OP_ATAN: np.arctan, ca.OP_SINH: np.sinh,
+                ca.OP_SQRT: np.sqrt, ca.OP_LOG: np.log}
+    for k in range(fun.n_instructions()):
+        op, args, res = fun.instruction_id(k), fun.instruction_input(k), fun.instruction_output(k)
+        if op == ca.OP_INPUT:
+            lo[res[0]], hi[res[0]] = lower[args[0]][args[1]], upper[args[0]][args[1]]
+            continue
+        if op == ca.OP_OUTPUT:
+            if res[0] == 0:
+                out_lo[rows[res[1]], cols[res[1]]], out_hi[rows[res[1]], cols[res[1]]] = lo[args[0]], hi[args[0]]
+            continue
+        if op == ca.OP_CONST:
+            lo[res[0]] = hi[res[0]] = fun.instruction_constant(k)
+            continue
+        a, b = lo[args[0]], hi[args[0]]
+        c, d = (lo[args[1]], hi[args[1]]) if len(args) > 1 else (0.0, 0.0)
+        if op == ca.OP_ASSIGN:
+            new = (a, b)
+        elif op == ca.OP_ADD:
+            new = (a + c, b + d)
+        elif op == ca.OP_SUB:
+            new = (a - d, b - c)
+        elif op == ca.OP_NEG:
+            new = (-b, -a)
+        elif op == ca.OP_TWICE:
+            new = (2 * a, 2 * b)
+        elif op in (ca.OP_MUL, ca.OP_DIV, ca.OP_INV):
+            if op != ca.OP_MUL:
+                den = (a, b) if op == ca.OP_INV else (c, d)
+                if den[0] <= 0 <= den[1]:
+                    raise _NoIntervalRule("division by an interval holding 0")
+                inv = (1 / den[1], 1 / den[0])
+                a, b, c, d = (1.0, 1.0, *inv) if op == ca.OP_INV else (a, b, *inv)
+            prods = (a * c, a * d, b * c, b * d)
+            new = (min(prods), max(prods))
+        elif op == ca.OP_SQ:
+            new = _interval_pow(a, b, 2)
+        elif op in (ca.OP_CONSTPOW, ca.OP_POW):
+            if c != d:
+                raise _NoIntervalRule("x^y with a variable exponent")
+            new = _interval_pow(a, b, c)
+        elif op == ca.OP_SIN:
+            new = _interval_sin(a, b)
+        elif op == ca.OP_COS:
+            new = _interval_sin(a + np.pi / 2, b + np.pi / 2)
+        elif op == ca.OP_FABS:
+            new = (0.0 if a <= 0 <= b else min(abs(a), abs(b)), max(abs(a), abs(b)))
+        elif op == ca.OP_COSH:
+            new = (1.0 if a <= 0 <= b else min(np.cosh(a), np.cosh(b)), max(np.cosh(a), np.cosh(b)))
+        elif op in (ca.OP_FMIN, ca.OP_FMAX):
+            f = min if op == ca.OP_FMIN else max
+            new = (f(a, c), f(b, d))
+        elif op in (ca.OP_LT, ca.OP_LE):  # a truth value: 1, 0 or either
+            strict = op == ca.OP_LT
+            new = (1.0, 1.0) if (b < c if strict else b <= c) else (0.0, 0.0) if (a >= d if strict else a > d) \
+                else (0.0, 1.0)
+        elif op == ca.OP_NOT:
+            new = (1.0 - b, 1.0 - a) if (a, b) in ((0.0, 0.0), (1.0, 1.0), (0.0, 1.0)) else (0.0, 1.0)
+        elif op == ca.OP_SIGN:
+            new = (float(np.sign(a)), float(np.sign(b)))
+        elif op == ca.OP_IF_ELSE_ZERO:  # condition ? value : 0
+            new = (0.0, 0.0) if a == b == 0 else (c, d) if not a <= 0 <= b else (min(c, 0.0), max(d, 0.0))
+        elif op in monotone:
+            if op in (ca.OP_SQRT, ca.OP_LOG) and a < 0 or op == ca.OP_LOG and a == 0:
+                raise _NoIntervalRule("sqrt or log outside its domain")
+            new = (monotone[op](a), monotone[op](b))
+        else:
+            raise _NoIntervalRule(f"CasADi operation {op} has no interval rule")
+        lo[res[0]], hi[res[0]] = new
+    return out_lo, out_hi
 
 
 def _polish(entry_fn: ca.Function, sign: float, z0: np.ndarray, bounds: list) -> float:
@@ -418,14 +544,16 @@ def _box_vertices(box: np.ndarray) -> np.ndarray:
 # --- the program -------------------------------------------------------------------------------------
 def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices", domain=None,
                rho0_max: float | None = None, gain_bound: float | None = None, mask=None, grid=None,
-               tol: float = 1e-7, method: str = "active-set", max_rounds: int = 60) -> SynthesisResult:
+               tol: float = 1e-7, method: str = "active-set", max_rounds: int = 60,
+               box: str = "interval") -> SynthesisResult:
     """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
 
     structure: 'constant' | 'pwc:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
     the vertices of the parameter bounds), 'nominal', 'global' (the g_x box over ``domain``, an (n, 2)
     state box; default the plant's state bound or x_d's range widened by pi) or an (S, n_p) array of
-    parameter samples. grid: the fine grid (default the sample times; an int is a uniform grid on
-    [0, T]). method: 'active-set' (default), 'full' (every grid row at once, vectorized) or 'loop'
+    parameter samples; box: how the global g_x box is found, 'interval' (interval arithmetic, an outer
+    box; samples where it has no rule) or 'samples'. grid: the fine grid (default the sample times; an
+    int is a uniform grid on [0, T]). method: 'active-set' (default), 'full' (every grid row at once, vectorized) or 'loop'
     (one cvxpy constraint per row: the naive reference formulation).
     """
     from symilc.problem import Problem
@@ -452,13 +580,15 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
                                "use 'vertices', 'nominal', 'global' or an (S, n_p) array of parameter values")
     params, scen_text = _parameter_scenarios(plant, "vertices" if is_global else scenarios)
     domain = _check_domain(domain, n)
+    if box not in ("interval", "samples"):
+        raise SymilcValueError("box", f"{box!r} is unknown", "use 'interval' or 'samples'")
     if domain is not None and not is_global:
         raise SymilcValueError("domain", "is only used with scenarios='global'", "pass scenarios='global' or drop domain")
 
-    data = _condition_data(problem, timepts, params, is_global, domain)
+    data = _condition_data(problem, timepts, params, is_global, domain, box)
     if is_global:
         scen_text = f"global: {data.info['vertices']}^2 g_x box vertex pairs x {len(params)} parameter scenario(s) " \
-                    f"over {data.info['domain_text']}"
+                    f"over {data.info['domain_text']}, box by {data.info['g_x_box_method']}"
     phi = _basis(kind, n_basis, problem.horizon, timepts)                             # (P, K)
     cols = np.flatnonzero(np.tile(free.reshape(-1), n_basis))                         # the free coefficients
     families = _families(data, phi, _basis(kind, n_basis, problem.horizon, np.zeros(1)), cols, rho0_max, gain_bound)
@@ -525,7 +655,8 @@ class _ConditionData:
     info: dict
 
 
-def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global: bool, domain) -> _ConditionData:
+def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global: bool, domain,
+                    box_method: str) -> _ConditionData:
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     tau1, tau2 = problem.delay_bounds
@@ -563,7 +694,7 @@ def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global:
             domain, info["domain_text"] = _default_domain(plant, np.vstack([x1, x2]), problem.x0)
         else:
             info["domain_text"] = "the given domain"
-        box = g_x_box(problem, domain, params)
+        box, info["g_x_box_method"] = g_x_box(problem, domain, params, box_method)
         V = _box_vertices(box)
         # scenario s = (parameter, vertex at t + tau1, vertex at t + tau2)
         VB1 = np.einsum("arn,spnm->saprm", V, B1)

@@ -293,6 +293,60 @@ def test_global_box_over_a_given_domain_is_exact(wellposed):
     assert res.success and res.n_scenarios == 16
 
 
+def box_problem(g_of_x):
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name="box")
+    x, t = plant.x, plant.t
+    plant.set_dynamics(f=-x, B=ca.DM.eye(2))
+    g = g_of_x(x)
+    plant.set_output(g=g)
+    x_d = ca.vertcat(0.3 * ca.sin(t), 0.2 * ca.cos(t))
+    return symilc.Problem(plant, reference=ca.substitute(g, x, x_d), horizon=1.0, sample_time=0.1, delay_bounds=TAU,
+                          desired_state=x_d)
+
+
+def test_interval_box_encloses_the_sampled_box():
+    from symilc.synthesize import g_x_box
+
+    problem = box_problem(lambda x: ca.vertcat(x[0] * x[0] - 2 * x[0] + ca.sin(x[1]), x[1] + 0.3 * x[0] * x[1]))
+    domain = np.array([[-1.0, 2.0], [-0.5, 1.5]])
+    params = np.zeros((1, 0))
+    outer, how = g_x_box(problem, domain, params, "interval")
+    inner, _ = g_x_box(problem, domain, params, "samples")
+    assert how == "interval arithmetic"
+    assert np.all(outer[..., 0] <= inner[..., 0] + 1e-12) and np.all(outer[..., 1] >= inner[..., 1] - 1e-12)
+    # d/dx1 (x1^2 - 2 x1) = 2 x1 - 2 on [-1, 2]: [-4, 2], exact both ways; cos x2 on [-0.5, 1.5]: [cos 1.5, 1]
+    np.testing.assert_allclose(outer[0, 0], [-4, 2], atol=1e-12)
+    np.testing.assert_allclose(inner[0, 1], [np.cos(1.5), 1], atol=1e-9)
+    np.testing.assert_allclose(outer[0, 1], [np.cos(1.5), 1], atol=1e-12)
+
+
+def test_interval_rules_enclose_every_value():
+    from symilc.synthesize import _interval_evaluate
+
+    x, t = ca.SX.sym("x", 2), ca.SX.sym("t")
+    e = ca.vertcat(ca.exp(0.3 * x[0]) * ca.sqrt(1 + x[1] ** 2) / (2 + ca.sin(x[0] * t)), x[0] ** 3 - ca.fabs(x[1]),
+                   ca.tanh(x[0] - x[1]) + ca.cosh(0.5 * x[1]),
+                   ca.log(3 + ca.cos(x[1])) * ca.atan(x[0]) - x[0] / (1.5 + ca.sin(x[1] + t)) ** 1.5)
+    fun = ca.Function("e", [t, x], [ca.jacobian(e, x)])
+    lower, upper = [np.array([0.0]), np.array([-1.5, -0.7])], [np.array([2.0]), np.array([0.8, 2.5])]
+    lo, hi = _interval_evaluate(fun, lower, upper)
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(np.r_[lower[0], lower[1]], np.r_[upper[0], upper[1]], size=(3000, 3))
+    values = np.asarray(fun.map(3000)(pts[:, 0], pts[:, 1:].T)).reshape(4, 3000, 2).transpose(1, 0, 2)
+    assert np.all(values >= lo - 1e-12) and np.all(values <= hi + 1e-12)
+
+
+def test_interval_box_falls_back_to_samples_without_a_rule():
+    from scipy.special import erfinv
+
+    problem = box_problem(lambda x: ca.vertcat(x[0] + 0.1 * ca.erfinv(0.5 * x[1]), x[1]))
+    res = symilc.synthesize(problem, scenarios="global", domain=[[-1, 1], [-1, 1]], grid=11)
+    assert res.success and "samples" in res.info["g_x_box_method"] and "no interval rule" in res.info["g_x_box_method"]
+    # d/dx2 0.1 erfinv(x2 / 2) = 0.05 sqrt(pi)/2 exp(erfinv(x2 / 2)^2), smallest at 0, largest at +-1
+    slope = lambda v: 0.05 * np.sqrt(np.pi) / 2 * np.exp(erfinv(v / 2) ** 2)  # noqa: E731
+    np.testing.assert_allclose(res.info["g_x_box"][0][1], [slope(0.0), slope(1.0)], atol=1e-8)
+
+
 def test_global_with_parameters_is_more_conservative():
     problem = uncertain_problem()
     robust = symilc.synthesize(problem, structure="poly:2")
