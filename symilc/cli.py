@@ -39,7 +39,10 @@ def _parse_domain(text: str | None):
     if text is None:
         return None
     try:
-        return [[float(v) for v in part.split(":")] for part in text.split(",")]
+        domain = [[float(v) for v in part.split(":")] for part in text.split(",")]
+        if any(len(pair) != 2 for pair in domain):
+            raise ValueError(text)
+        return domain
     except ValueError as exc:
         raise SymilcValueError("--domain", f"{text!r} does not parse", "give lo:hi per state, e.g. -4:4,-4:4") from exc
 
@@ -51,7 +54,7 @@ def _run_synthesize(args) -> int:
     problem = load_problem(args.model)
     result = synthesize(problem, structure=args.structure, norm=args.norm,
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
-                        rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid)
+                        rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
     if result.success and args.output is not None:
         _write_atomic(Path(args.output), json.dumps(result.gain.to_dict(), indent=1))
     if args.json:
@@ -74,7 +77,9 @@ def _add_synthesize(subparsers) -> None:
     sub.add_argument("--gain-bound", type=float, default=None, help="bound on ||L(t)||")
     sub.add_argument("--global", dest="global_", action="store_true",
                      help="impose (7) for every g_x over a state domain (the vertices of a g_x box)")
-    sub.add_argument("--domain", default=None, help="state box for --global, lo:hi per state, e.g. -4:4,-4:4")
+    sub.add_argument("--domain", default=None, help="state box for --global, lo:hi per state, e.g. --domain=-4:4,-4:4")
+    sub.add_argument("--box", default="interval", choices=["interval", "samples"],
+                     help="how --global bounds g_x over the domain (default interval arithmetic)")
     sub.add_argument("--scenarios", default="vertices", choices=["vertices", "nominal"],
                      help="parameter scenarios without --global (default: nominal and the parameter-box vertices)")
     sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")

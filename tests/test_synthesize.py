@@ -459,3 +459,9 @@ def test_cli_failures(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out, parse_constant=lambda token: pytest.fail(f"non-JSON {token}"))
     assert report["status"].startswith("infeasible") and report["rho"] is None
     assert not out.exists()
+    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain", "0:1,2"]) == 2
+    assert capsys.readouterr().err.startswith("symilc synthesize: --domain: ")
+    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain", "0:1,0:1:2"]) == 2
+    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain=-4:4,-4:4",
+                 "--box", "samples"]) == 0
+    assert "box by dense samples" in capsys.readouterr().out
