@@ -13,9 +13,10 @@ and a mask of entries fixed to zero.
 
 Scenarios: parameter samples (default: the nominal plant and the vertices of ``plant.param_bounds``)
 or "global": every g_x(x) with x in a state domain, replaced by the vertices of an interval box that
-holds the entries of g_x over the domain (dense samples polished by a bounded local search). The
-norm is convex in (g_x(t + tau1), g_x(t + tau2)), so its max over the box pair is attained at a
-vertex pair: the vertex pairs are exact scenarios for the box.
+holds the entries of g_x over the domain (interval arithmetic through g_x's CasADi graph, an outer
+box; or dense samples polished by a bounded local search, an inner one). The norm is convex in
+(g_x(t + tau1), g_x(t + tau2)), so its max over the box pair is attained at a vertex pair: the
+vertex pairs are exact scenarios for the box.
 
 The solve runs on an active set: the program on a coarse grid, rho evaluated exactly on the fine
 grid with numpy, the worst local maxima added, re-solved, until the fine-grid sup is within ``tol``
@@ -553,8 +554,9 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     state box; default the plant's state bound or x_d's range widened by pi) or an (S, n_p) array of
     parameter samples; box: how the global g_x box is found, 'interval' (interval arithmetic, an outer
     box; samples where it has no rule) or 'samples'. grid: the fine grid (default the sample times; an
-    int is a uniform grid on [0, T]). method: 'active-set' (default), 'full' (every grid row at once, vectorized) or 'loop'
-    (one cvxpy constraint per row: the naive reference formulation).
+    int is a uniform grid on [0, T]). tol: the active set stops when the fine-grid sup exceeds the
+    program's optimum by at most tol * max(1, rho*). method: 'active-set' (default), 'full' (every
+    grid row at once, vectorized) or 'loop' (one cvxpy constraint per row: the naive formulation).
     """
     from symilc.problem import Problem
 
