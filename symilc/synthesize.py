@@ -40,6 +40,7 @@ from symilc.gain import Gain
 
 METHODS = ("active-set", "full", "loop")
 _MAX_GLOBAL_VERTICES = 64
+_MAX_ENTRIES = 5e7  # numbers in the stacked program data (400 MB)
 # sigma_max of a real 2 x 2 matrix [[a, b], [c, d]] is (|(a + d, c - b)| + |(a - d, b + c)|) / 2
 _Z_2X2 = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, -1.0], [0.0, 1.0, 1.0, 0.0]])
 
@@ -726,6 +727,10 @@ def _families(data: _ConditionData, phi: np.ndarray, phi0: np.ndarray, cols: np.
         full = np.einsum("pk,pja,pbl->pjlkab", weights, left, right)
         return full.reshape(full.shape[:3] + (-1,))[..., cols]
 
+    size = P * S * m * m * cols.size
+    if size > _MAX_ENTRIES:
+        raise SymilcValueError("grid", f"{P} times x {S} scenarios x {cols.size} coefficients need {size:.3g} numbers "
+                               f"(limit {_MAX_ENTRIES:.0g})", "use a coarser grid, fewer scenarios or a smaller structure")
     # objective rows ordered (time, scenario): a row's time is row // S
     C_rows = data.C.transpose(1, 0, 2, 3).reshape(P * S, r, m)
     families = [_Family("rho", -lift(np.repeat(data.A, S, axis=0), C_rows, np.repeat(phi, S, axis=0)),

@@ -413,6 +413,11 @@ def test_bad_input_names_the_field(wellposed, kwargs, field):
         symilc.synthesize(wellposed, **kwargs)
 
 
+def test_too_large_a_program_is_refused_before_it_is_built(wellposed):
+    with pytest.raises(SymilcValueError, match="^grid: "):
+        symilc.synthesize(wellposed, structure="pwc:200", grid=20001, scenarios="global")
+
+
 def test_problem_without_x_d_is_a_clear_error():
     """y = x^2 never equals y_d = -1 - t: no x_d exists, whatever method looks for one. (The seed example
     has no desired_state either, but x_d-by-continuation finds one for it at |x| ~ 1e3.)"""
