@@ -4,7 +4,11 @@ from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
+from symilc.simulate import SimulationResult, simulate, simulate_batch, simulate_jacobian
 from symilc.synthesize import SynthesisResult, synthesize
 
-__all__ = ["Gain", "as_gain", "Plant", "Problem", "load_problem", "SymilcError", "SymilcTypeError", "SymilcValueError",
-           "SynthesisResult", "synthesize"]
+__all__ = [
+    "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
+    "SimulationResult", "synthesize", "SynthesisResult",
+    "SymilcError", "SymilcTypeError", "SymilcValueError",
+]
