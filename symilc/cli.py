@@ -71,7 +71,7 @@ def _add_synthesize(subparsers) -> None:
                                 description="Minimize sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON.")
     sub.add_argument("model", help="model file defining problem()")
     sub.add_argument("-o", "--output", help="gain JSON file to write (atomically; only when the solve succeeds)")
-    sub.add_argument("--structure", default="constant", help="constant | pwc:K | poly:D (default constant)")
+    sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
     sub.add_argument("--rho0-max", type=float, default=None, help="bound on rho_0 = ||I - Itilde L(0) g_x(x_d(0))||")
     sub.add_argument("--gain-bound", type=float, default=None, help="bound on ||L(t)||")

@@ -47,21 +47,26 @@ _Z_2X2 = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 
 
 # --- input parsing (all before any numerics) ---------------------------------------------------------
 def parse_structure(structure: str) -> tuple[str, int]:
-    """'constant' | 'pwc:K' | 'poly:D' -> (Gain structure, number of basis functions)."""
-    fix = "use 'constant', 'pwc:K' (K >= 1 segments) or 'poly:D' (Legendre degree D >= 0)"
+    """'constant' | 'pwc:K' | 'pwl:K' | 'poly:D' -> (Gain structure, number of basis functions).
+
+    pwl:K is continuous and piecewise linear on K equal segments (a linear spline): a Gain of
+    structure "samples" at the K + 1 knots."""
+    fix = "use 'constant', 'pwc:K' (K >= 1 segments), 'pwl:K' (K >= 1 linear segments) or 'poly:D' (degree D >= 0)"
     if not isinstance(structure, str):
         raise SymilcTypeError("structure", f"is a {type(structure).__name__}", fix)
     text = structure.strip().lower()
     if text == "constant":
         return "constant", 1
     kind, sep, count = text.partition(":")
-    if sep and kind in ("pwc", "poly"):
+    if sep and kind in ("pwc", "pwl", "poly"):
         try:
             value = int(count)
         except ValueError:
             value = -1
         if kind == "pwc" and value >= 1:
             return "pwc", value
+        if kind == "pwl" and value >= 1:
+            return "samples", value + 1
         if kind == "poly" and value >= 0:
             return "poly", value + 1
     raise SymilcValueError("structure", f"{structure!r} does not parse", fix)
@@ -339,9 +344,13 @@ def _eval_map(fun: ca.Function, rows: int, cols: int, *args) -> np.ndarray:
     return out.reshape(rows, K, cols).transpose(1, 0, 2)
 
 
+def _knots(kind: str, count: int, horizon: float) -> np.ndarray | None:
+    return np.linspace(0.0, horizon, count) if kind == "samples" else None
+
+
 def _basis(kind: str, count: int, horizon: float, timepts: np.ndarray) -> np.ndarray:
     """phi (len, count) with L(t) = sum_k phi_k(t) C_k, taken from Gain itself (one definition of L)."""
-    unit = Gain(kind, np.eye(count)[:, None, :], horizon)
+    unit = Gain(kind, np.eye(count)[:, None, :], horizon, timepts=_knots(kind, count, horizon))
     return unit.evaluate(timepts)[:, 0, :]
 
 
@@ -550,7 +559,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
                box: str = "interval") -> SynthesisResult:
     """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
 
-    structure: 'constant' | 'pwc:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
+    structure: 'constant' | 'pwc:K' | 'pwl:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
     the vertices of the parameter bounds), 'nominal', 'global' (the g_x box over ``domain``, an (n, 2)
     state box; default the plant's state bound or x_d's range widened by pi) or an (S, n_p) array of
     parameter samples; box: how the global g_x box is found, 'interval' (interval arithmetic, an outer
@@ -626,7 +635,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     feasible = all(float((f.values(c_opt, ord) - f.bound).max()) <= tol * max(1.0, f.bound)
                    for f in families[1:] if np.isfinite(f.bound))
     success = converged and feasible and status == "optimal"
-    gain = Gain(kind, coeffs, problem.horizon, info={
+    gain = Gain(kind, coeffs, problem.horizon, timepts=_knots(kind, n_basis, problem.horizon), info={
         "synthesized": True, "structure": structure, "norm": "inf" if math.isinf(ord) else int(ord),
         "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
     if success:

@@ -155,7 +155,7 @@ def test_spectral_design_is_not_improved_by_any_perturbation(wellposed):
 
 
 # --- the returned rho is what an independent evaluation measures -------------------------------------------
-@pytest.mark.parametrize("structure", ["constant", "pwc:6", "poly:3"])
+@pytest.mark.parametrize("structure", ["constant", "pwc:6", "pwl:5", "poly:3"])
 def test_rho_equals_independent_reevaluation(wellposed, structure):
     res = symilc.synthesize(wellposed, structure=structure)
     t = wellposed.timepts
@@ -387,8 +387,19 @@ def test_mask_fixes_entries_to_zero(wellposed):
     assert res.rho == pytest.approx(wp_rho(res.gain.evaluate(t), t).max(), abs=1e-10)
 
 
-def test_plot_and_gain_round_trip(wellposed, tmp_path):
-    res = symilc.synthesize(wellposed, structure="pwc:4")
+def test_piecewise_linear_gain_is_continuous_and_between_pwc_and_poly(wellposed):
+    res = symilc.synthesize(wellposed, structure="pwl:4")
+    assert res.success and res.gain.structure == "samples" and res.gain.coefficients.shape == (5, 2, 2)
+    np.testing.assert_allclose(res.gain.timepts, [0, 2.5, 5, 7.5, 10])
+    t = np.linspace(0, 10, 1001)
+    assert np.max(np.abs(np.diff(res.gain.evaluate(t), axis=0))) < 0.01  # no jumps
+    constant = symilc.synthesize(wellposed)
+    assert res.rho <= constant.rho + 1e-9  # a constant L is one of its members
+
+
+@pytest.mark.parametrize("structure", ["pwc:4", "pwl:3"])
+def test_plot_and_gain_round_trip(wellposed, tmp_path, structure):
+    res = symilc.synthesize(wellposed, structure=structure)
     fig = res.plot()
     assert len(fig.axes) == 2
     path = res.gain.save(tmp_path / "g.json")
@@ -402,6 +413,7 @@ def test_plot_and_gain_round_trip(wellposed, tmp_path):
 @pytest.mark.parametrize("kwargs,field", [
     (dict(structure="pwc"), "structure"), (dict(structure="poly:-1"), "structure"),
     (dict(structure="spline:3"), "structure"), (dict(structure="pwc:x"), "structure"),
+    (dict(structure="pwl:0"), "structure"),
     (dict(rho0_max=0), "rho0_max"), (dict(rho0_max=-0.5), "rho0_max"),
     (dict(mask=np.ones((3, 2), bool)), "mask"), (dict(mask=np.zeros((2, 2), bool)), "mask"),
     (dict(norm="fro"), "norm"), (dict(gain_bound=0.0), "gain_bound"), (dict(grid=1), "grid"),
