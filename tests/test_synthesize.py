@@ -195,6 +195,17 @@ def test_wellposed_global_degree3_design(wellposed):
     assert res.rho0 == pytest.approx(rho0, abs=1e-10) and rho0 < 1
 
 
+def test_wellposed_global_design_learns_with_a_q_filter(wellposed):
+    """FINDINGS.md: with Q = Butterworth(4) forward-backward at 10 rad/s the design converges, sup|e| 1.67 ->
+    (4-7)e-4 within 150-300 iterations, x_k(0) -> x_d(0) to machine precision."""
+    res = symilc.synthesize(wellposed, structure="poly:3", scenarios="global")
+    law = symilc.make_law("paper", wellposed, res.gain, q_filter=10.0)
+    run = symilc.learn(wellposed, law, iterations=250, progress=False)
+    assert run.error_sup[0] == pytest.approx(1.67, abs=0.01)
+    assert run.error_sup[-1] < 1e-3
+    np.testing.assert_allclose(run.x0[-1], wp_xd(np.array(0.0)), atol=1e-12)
+
+
 # --- robust design over parameter scenarios -------------------------------------------------------------
 def uncertain_problem():
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="uncertain B")
