@@ -9,10 +9,11 @@ from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.simulate import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.synthesize import SynthesisResult, synthesize
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
-    "SimulationResult",
+    "SimulationResult", "synthesize", "SynthesisResult",
     "SymilcError", "SymilcTypeError", "SymilcValueError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
