@@ -92,6 +92,30 @@ class Gain:
         n, r = self.shape
         return values.reshape(n, t.size, r).transpose(1, 0, 2)
 
+    def derivative(self, timepts) -> np.ndarray:
+        """dL/dt at the given times, shape (len(timepts), n, r) (zero for constant and pwc; slope of
+        the segment for samples, zero outside them; AD for an expression)."""
+        t = np.asarray(timepts, dtype=float).reshape(-1)
+        c = self.coefficients
+        n, r = self.shape
+        if self.structure in ("constant", "pwc"):
+            return np.zeros((t.size, n, r))
+        if self.structure == "poly":
+            dc = legendre.legder(c, axis=0) * (2.0 / self.horizon) if c.shape[0] > 1 else np.zeros_like(c)
+            basis = legendre.legvander(np.clip(2.0 * t / self.horizon - 1.0, -1.0, 1.0), dc.shape[0] - 1)
+            return np.einsum("tk,kij->tij", basis, dc)
+        if self.structure == "samples":
+            slopes = np.diff(c, axis=0) / np.diff(self.timepts)[:, None, None] if c.shape[0] > 1 else c[:0]
+            seg = np.searchsorted(self.timepts, t, side="right") - 1
+            inside = (seg >= 0) & (seg < c.shape[0] - 1)
+            out = np.zeros((t.size, n, r))
+            out[inside] = slopes[seg[inside]]
+            return out
+        tm = ca.MX.sym("t")
+        dfun = ca.Function("dL", [tm], [ca.jacobian(self._expr_fn(tm), tm)])
+        values = np.asarray(dfun.map(t.size)(t))  # (n r) x len, column-major per time
+        return values.T.reshape(t.size, r, n).transpose(0, 2, 1)
+
     def __call__(self, t: float) -> np.ndarray:
         return self.evaluate([t])[0]
 
