@@ -1,0 +1,194 @@
+"""Spectral analysis of lifted trial-to-trial maps z_{k+1} = M z_k (+ const), z = (x_k(0), u_k samples).
+
+Lifted maps of causal learning laws are block-lower-triangular and highly defective, so a plain
+LAPACK eigenvalue call is unreliable on them (perturbations of size eps move an eigenvalue of a
+Jordan block of size d by eps^(1/d)). Here:
+
+- ``block_structure``: the finest partition of the indices into consecutive blocks in which M is
+  block-lower-triangular; the eigenvalues are those of the diagonal blocks (``causal_eigenvalues``).
+- ``gelfand_estimate``: (||M^{2K}|| / ||M^K||)^{1/K} by repeated squaring (normalized at every
+  squaring, so rounding perturbs the powers relatively, not M itself); it tends to the spectral radius.
+- ``first_contractive_power``: the first k with ||M^k||_2 < 1, a certificate of convergence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from symilc.errors import SymilcValueError
+
+
+def _square(M) -> np.ndarray:
+    M = np.asarray(M, dtype=float)
+    if M.ndim != 2 or M.shape[0] != M.shape[1] or not np.all(np.isfinite(M)):
+        raise SymilcValueError("M", f"has shape {M.shape} or non-finite entries", "give a finite square matrix")
+    return M
+
+
+def norm2(M) -> float:
+    """The spectral norm ||M||_2 (largest singular value)."""
+    M = _square(M)
+    return float(np.linalg.norm(M, 2)) if M.size else 0.0
+
+
+def block_structure(M, tol: float = 0.0) -> list[tuple[int, int]]:
+    """Consecutive index blocks [start, stop) making M block-lower-triangular, as fine as possible.
+
+    An entry |M[i, j]| > tol * max|M| with j > i forbids a block boundary in (i, j].
+    """
+    M = _square(M)
+    size = M.shape[0]
+    if size == 0:
+        return []
+    scale = float(np.max(np.abs(M))) or 1.0
+    big = np.abs(np.triu(M, 1)) > tol * scale
+    reach = np.where(big.any(axis=1), size - 1 - np.argmax(big[:, ::-1], axis=1), np.arange(size))
+    reach = np.maximum.accumulate(reach)
+    blocks, start = [], 0
+    for i in range(size):
+        if reach[i] <= i:
+            blocks.append((start, i + 1))
+            start = i + 1
+    return blocks
+
+
+def causal_eigenvalues(M, blocks=None, tol: float = 0.0) -> np.ndarray:
+    """Eigenvalues of M from its diagonal blocks (exact for a block-lower-triangular M)."""
+    M = _square(M)
+    blocks = block_structure(M, tol) if blocks is None else blocks
+    parts = [np.linalg.eigvals(M[a:b, a:b]) for a, b in blocks]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def gelfand_estimate(M, squarings: int = 14) -> tuple[float, np.ndarray]:
+    """(||M^{2K}|| / ||M^K||)^{1/K} for K = 2^(squarings-1), and the estimates for K = 1, 2, 4, ...
+
+    2-norms; each power is renormalized, so no overflow. 0 for a nilpotent M.
+    """
+    M = _square(M)
+    if M.size == 0:
+        return 0.0, np.zeros(0)
+    n0 = norm2(M)
+    if n0 == 0.0:
+        return 0.0, np.zeros(0)
+    P, logs = M / n0, [np.log(n0)]
+    for _ in range(int(squarings)):
+        P = P @ P
+        nrm = norm2(P)
+        if nrm == 0.0:
+            return 0.0, np.zeros(0)
+        logs.append(2 * logs[-1] + np.log(nrm))
+        P = P / nrm
+    if len(logs) < 2:
+        return 0.0, np.zeros(0)
+    logs = np.array(logs)
+    K = 2.0 ** np.arange(len(logs) - 1)
+    estimates = np.exp((logs[1:] - logs[:-1]) / K)
+    return float(estimates[-1]), estimates
+
+
+def first_contractive_power(M, kmax: int = 2000) -> int | None:
+    """The first k <= kmax with ||M^k||_2 < 1, or None.
+
+    Cheap bounds skip most SVDs: max column norm <= ||P||_2 <= sqrt(||P||_1 ||P||_inf).
+    """
+    M = _square(M)
+    P = M.copy()
+    for k in range(1, int(kmax) + 1):
+        upper = np.sqrt(np.abs(P).sum(axis=0).max() * np.abs(P).sum(axis=1).max())
+        if upper < 1.0:
+            return k
+        lower = np.sqrt((P * P).sum(axis=0).max())
+        if not np.isfinite(lower) or lower > 1e150:
+            return None
+        if lower < 1.0 and norm2(P) < 1.0:
+            return k
+        P = P @ M
+    return None
+
+
+@dataclass
+class LiftedAnalysis:
+    """Spectral facts of one lifted map M.
+
+    ``spectral_radius``: from the diagonal blocks when the largest block is at most ``small_block``
+    (``radius_source`` = "diagonal blocks"), else the Gelfand estimate ("gelfand"). ``lapack_radius``
+    is numpy's eigenvalue call on all of M, kept only to show how far off it is.
+    """
+
+    spectral_radius: float
+    radius_source: str
+    block_radius: float
+    block_sizes: list[int]
+    gelfand: float
+    gelfand_history: np.ndarray
+    lapack_radius: float
+    norm: float
+    first_k: int | None
+    size: int
+
+    @property
+    def converges(self) -> bool:
+        """Asymptotic convergence of z_{k+1} = M z_k: certified when some ||M^k||_2 < 1."""
+        return self.first_k is not None
+
+    @property
+    def monotone(self) -> bool:
+        """Monotonic convergence in the 2-norm: ||M||_2 < 1."""
+        return self.norm < 1.0
+
+
+def analyze(M, kmax: int = 2000, squarings: int = 14, small_block: int = 8, tol: float = 0.0) -> LiftedAnalysis:
+    """Spectral radius (diagonal blocks / Gelfand), 2-norm and the first contractive power of M."""
+    M = _square(M)
+    blocks = block_structure(M, tol)
+    sizes = [b - a for a, b in blocks]
+    eig = causal_eigenvalues(M, blocks)
+    block_radius = float(np.max(np.abs(eig))) if eig.size else 0.0
+    gelfand, history = gelfand_estimate(M, squarings)
+    small = max(sizes, default=0) <= small_block
+    radius = block_radius if small else gelfand
+    lapack = float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+    first_k = first_contractive_power(M, kmax) if radius < 1.0 or gelfand < 1.0 else None
+    return LiftedAnalysis(radius, "diagonal blocks" if small else "gelfand", block_radius, sizes, gelfand, history,
+                          lapack, norm2(M), first_k, M.shape[0])
+
+
+def compose_trial_map(law_jac: dict, dy_du: np.ndarray, dy_dx0: np.ndarray) -> np.ndarray:
+    """The trial-to-trial Jacobian of z = (x0, vec u) for z_{k+1} = law(u_k, y(u_k, x0_k), x0_k).
+
+    ``law_jac`` holds the law's Jacobians "u_u", "u_y", "u_x0", "x0_u", "x0_y", "x0_x0" (outputs
+    flattened row-major by sample); ``dy_du`` ((N+1) r, (N+1) m) and ``dy_dx0`` ((N+1) r, n) the trial's.
+    """
+    top = np.hstack([law_jac["x0_x0"] + law_jac["x0_y"] @ dy_dx0, law_jac["x0_u"] + law_jac["x0_y"] @ dy_du])
+    bottom = np.hstack([law_jac["u_x0"] + law_jac["u_y"] @ dy_dx0, law_jac["u_u"] + law_jac["u_y"] @ dy_du])
+    return np.vstack([top, bottom])
+
+
+def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
+    """Jacobians of an affine law ``law.update(u, y, x0) -> (u_next, x0_next)`` from basis vectors.
+
+    Exact for an affine law: column j is update(base + e_j) - update(base).
+    """
+    u, y, x0 = (np.asarray(a, dtype=float) for a in (u, y, x0))
+
+    def run(du, dy, dx0):
+        un, xn = law.update(u + du, y + dy, x0 + dx0)
+        return np.asarray(un, dtype=float).reshape(-1), np.asarray(xn, dtype=float).reshape(-1)
+
+    base_u, base_x = run(0.0, 0.0, 0.0)
+    out = {}
+    for name, shape in (("u", u.shape), ("y", y.shape), ("x0", x0.shape)):
+        size = int(np.prod(shape))
+        cols_u, cols_x = np.zeros((base_u.size, size)), np.zeros((base_x.size, size))
+        for j in range(size):
+            e = np.zeros(size)
+            e[j] = 1.0
+            args = [np.zeros(u.shape), np.zeros(y.shape), np.zeros(x0.shape)]
+            args[("u", "y", "x0").index(name)] = e.reshape(shape)
+            un, xn = run(*args)
+            cols_u[:, j], cols_x[:, j] = un - base_u, xn - base_x
+        out[f"u_{name}"], out[f"x0_{name}"] = cols_u, cols_x
+    return out

@@ -1,0 +1,117 @@
+"""Condition (7), the initial-state factor and r(w) against direct numpy evaluations."""
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import symilc
+from symilc.condition import (
+    butterworth_magnitude,
+    condition,
+    fine_timepts,
+    frozen_time_factor,
+    initial_factor,
+    parameter_scenarios,
+)
+from symilc.desired import desired_trajectory
+from symilc.errors import SymilcValueError
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def random_plant(seed):
+    """x' = A x + A_d x(t - tau) + (B0 + B1 sin t) u, y = C x + c sin(x) (elementwise), L(t) = L0 + L1 t / T."""
+    rng = np.random.default_rng(seed)
+    n = 2
+    A, Ad, B0, B1, C = (rng.normal(size=(n, n)) for _ in range(5))
+    B0, B1 = 3 * np.eye(n) + 0.3 * B0, 0.3 * B1       # well conditioned, so rho(t) is smooth
+    c = 0.3 * rng.normal(size=n)
+    L0, L1 = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+    plant = symilc.Plant(states=n, inputs=n, outputs=n, name=f"random {seed}")
+    x, xd, t = plant.x, plant.x_delayed, plant.t
+    plant.set_dynamics(f=ca.DM(A) @ x + ca.DM(Ad) @ xd, B=ca.DM(B0) + ca.DM(B1) * ca.sin(t))
+    plant.set_output(g=ca.DM(C) @ x + ca.DM(c) * ca.sin(x))
+    x_d = ca.vertcat(ca.sin(t), ca.cos(0.5 * t))
+    T = 1.0
+    problem = symilc.Problem(plant, reference=ca.substitute(plant.g, x, x_d), horizon=T, sample_time=0.1,
+                             delay_bounds=(0.02, 0.07), delay=0.03, desired_state=x_d,
+                             gain=ca.DM(L0) + ca.DM(L1) * t / T)
+    def direct(tt, tau1, tau2):
+        Bf = lambda s: B0 + B1 * np.sin(s)                                   # noqa: E731
+        gx = lambda s: C + np.diag(c * np.cos([np.sin(s), np.cos(0.5 * s)]))  # noqa: E731
+        BL = np.linalg.solve(Bf(tt).T @ Bf(tt), Bf(tt).T @ (L0 + L1 * tt / T))
+        return np.eye(n) - BL @ (gx(tt + tau1) @ Bf(tt + tau1) + gx(tt + tau2) @ Bf(tt + tau2))
+    return problem, direct
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([2, 1, np.inf]))
+def test_rho_matches_numpy(seed, ord):
+    problem, direct = random_plant(seed)
+    result = condition(problem, ord=ord, per_sample=3)
+    expected = np.array([np.linalg.norm(direct(t, 0.02, 0.07), ord) for t in result.timepts])
+    assert np.max(np.abs(result.rho - expected)) <= 1e-10 * max(1.0, expected.max())
+    assert result.sup == pytest.approx(expected.max(), rel=1e-12)
+    finer = condition(problem, ord=ord, per_sample=60)
+    assert finer.sup <= result.bound + 1e-12          # the bound between grid points holds
+
+
+def test_stable_variant_numbers():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    result = condition(problem)
+    assert result.timepts.size == problem.N * 10 + 1
+    assert result.sup == pytest.approx(2.4335, abs=1e-3) and result.argmax == pytest.approx(5.0)
+    assert result.rho[0] == pytest.approx(0.98444, abs=1e-4)
+    assert not result.satisfied
+    fine = condition(problem, timepts=np.linspace(0, 5, 20001))
+    assert fine.sup <= result.bound
+    init = initial_factor(problem)
+    assert init.norm < 1
+
+
+def test_frozen_time_factor_and_q():
+    problem = symilc.load_problem(MODELS / "wellposed_example.py")
+    L = 0.35 * np.eye(2)
+    frozen = frozen_time_factor(problem, L)
+    direct = condition(problem, L, timepts=problem.timepts)
+    assert frozen.r[0] == pytest.approx(direct.sup, rel=1e-12)
+    assert frozen.first_above_one is not None and frozen.peak > 1.5
+    wc = frozen.suggest_cutoff(order=4)
+    assert wc is not None and frozen.filtered_sup(wc) < 1 <= frozen.filtered_sup(1.01 * wc)
+    assert butterworth_magnitude([0.0, 10.0], 10.0, 4) == pytest.approx([1.0, 0.5])
+
+
+def test_parameter_scenarios_and_robust_worst_case():
+    problem = symilc.load_problem(MODELS / "linear_delay.py")
+    scen = parameter_scenarios(problem.plant)
+    assert scen.tolist() == [[1.0], [0.8], [1.2]]
+    result = condition(problem)
+    assert result.by_scenario.shape == (3, result.timepts.size)
+    assert np.allclose(result.rho, result.by_scenario.max(axis=0))
+
+
+def test_bad_inputs():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    with pytest.raises(SymilcValueError, match="^ord: "):
+        condition(problem, ord=3)
+    with pytest.raises(SymilcValueError, match="^per_sample: "):
+        fine_timepts(problem, 0)
+    with pytest.raises(SymilcValueError, match="^gain: "):
+        condition(problem, np.eye(3))
+
+
+def test_initial_factor_matches_numpy():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    d = desired_trajectory(problem)
+    x = d.evaluate([0.0])[0][0]
+    gx = np.array([[2 * np.sin(x[1]), 2 * x[0] * np.cos(x[1])], [-x[1] * np.sin(x[0]), np.cos(x[0])]])
+    L0 = np.diag([0.01, 0.02]) @ np.array([[1.0, 0.0], [1.0, 1.0]])
+    A = np.eye(2) - L0 @ gx
+    init = initial_factor(problem, desired=d)
+    assert init.norm == pytest.approx(np.linalg.norm(A, 2), rel=1e-12)
+    assert init.spectral_radius == pytest.approx(max(abs(np.linalg.eigvals(A))), rel=1e-12)
+    assert np.allclose(init.itilde, np.eye(2))

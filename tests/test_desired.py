@@ -1,0 +1,82 @@
+"""Assumption 1: x_d, u_d from a symbolic x_d and by Newton continuation of g(x, t) = y_d(t)."""
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import symilc
+from symilc.condition import condition, initial_factor
+from symilc.desired import continue_output, desired_trajectory
+from symilc.errors import SymilcValueError
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.fixture(scope="module")
+def seed_branch():
+    problem = symilc.load_problem(MODELS / "seed_example.py")
+    return problem, desired_trajectory(problem)
+
+
+def test_symbolic_and_continuation_agree_on_the_stable_variant():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    exact = desired_trajectory(problem)
+    assert exact.success and exact.method == "symbolic"
+    cont = desired_trajectory(problem, method="continuation")
+    assert cont.success and cont.method == "continuation"
+    assert np.max(np.abs(cont.x - exact.x)) < 1e-9
+    later = exact.timepts >= problem.delay             # before tau the two read x_d(t - tau) differently
+    assert np.max(np.abs(cont.u[later] - exact.u[later])) < 1e-6
+    t = np.linspace(0.0, problem.horizon + 0.05, 777)     # off the continuation nodes: Hermite interpolation
+    assert np.max(np.abs(cont.evaluate(t)[0] - exact.evaluate(t)[0])) < 1e-7
+    assert np.max(exact.residual) < 1e-12
+
+
+def test_seed_forward_folds_from_small_starts():
+    problem = symilc.load_problem(MODELS / "seed_example.py")
+    grid = np.stack([a.ravel() for a in np.meshgrid(np.linspace(-20, 20, 9), np.linspace(-50, 50, 9))], axis=1)
+    result = continue_output(problem, starts=grid)
+    forward = [b for b in result.branches if b.direction == "forward"]
+    assert forward and all(not b.covers for b in forward)
+    folds = [b.fold_time for b in forward]
+    assert 1.2 < min(folds) and max(folds) < 3.7          # FINDINGS.md: between t = 1.28 and 3.62
+
+
+def test_seed_backward_branch_is_huge(seed_branch):
+    problem, desired = seed_branch
+    assert desired.success and desired.method == "continuation"
+    assert "backward" in desired.message
+    assert desired.timepts[-1] == pytest.approx(problem.horizon + problem.delay_bounds[1])
+    x = desired.x
+    assert np.min(np.abs(x[:, 0])) > 97 and np.min(np.abs(x[:, 1])) > 1000   # |x| ~ 1e3, far from x(0) = [1, 0]
+    y = np.asarray(problem.plant.functions().g.map(x.shape[0])(desired.timepts, x.T, []))
+    assert np.max(np.abs(y.T - problem.reference_samples(desired.timepts))) < 1e-7 * 1e3
+    assert desired.folds                                   # other branches did fold
+
+
+def test_seed_condition_along_the_branch(seed_branch):
+    # FINDINGS.md: (7) ~ 1.42e3, rho_0 = 22.8 (radius 7.68) on "such a branch"; both depend on the branch
+    # (among the covering branches symilc finds, (7) spans 1.30e3 - 1.45e3 and rho_0 21 - 46).
+    problem, desired = seed_branch
+    rho = condition(problem, desired=desired, per_sample=2)
+    assert 1.2e3 < rho.sup < 1.6e3
+    init = initial_factor(problem, desired=desired)
+    assert 15 < init.norm < 60 and init.spectral_radius > 1
+
+
+def test_errors():
+    problem = symilc.load_problem(MODELS / "seed_example.py")
+    with pytest.raises(SymilcValueError, match="^desired_state: "):
+        desired_trajectory(problem, method="symbolic")
+    with pytest.raises(SymilcValueError, match="^method: "):
+        desired_trajectory(problem, method="magic")
+    with pytest.raises(SymilcValueError, match="^starts: "):
+        continue_output(problem, starts=[[1.0, 2.0, 3.0]])
+    plant = symilc.Plant(states=2, inputs=1, outputs=1)
+    plant.set_dynamics(f=-plant.x, B=ca.DM([1.0, 0.0]))
+    plant.set_output(g=plant.x[0])
+    p = symilc.Problem(plant, reference=ca.sin(plant.t), horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1))
+    with pytest.raises(SymilcValueError, match="^desired_state: "):
+        desired_trajectory(p)

@@ -1,0 +1,107 @@
+"""Lifted-map spectra on matrices whose eigenvalues are known in closed form."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from symilc.errors import SymilcValueError
+from symilc.lifted import (
+    analyze,
+    block_structure,
+    causal_eigenvalues,
+    compose_trial_map,
+    first_contractive_power,
+    gelfand_estimate,
+    law_jacobians,
+)
+
+
+def lifted_dtype(A, B, C, Gam, N):
+    """u_{k+1}[i] = u_k[i] + Gam e_k[i+1] for x[i+1] = A x[i] + B u[i], y = C x: M = I - Gam G (G causal)."""
+    m = B.shape[1]
+    G = np.zeros((N * m, N * m))
+    for i in range(N):
+        for j in range(i + 1):
+            G[i * m:(i + 1) * m, j * m:(j + 1) * m] = C @ np.linalg.matrix_power(A, i - j) @ B
+    return np.eye(N * m) - np.kron(np.eye(N), Gam) @ G
+
+
+A = np.array([[0.9, 0.3], [-0.2, 0.8]])
+B = 0.1 * np.array([[1, 0.4], [0.5, 1]])
+C = np.array([[1, 0.2], [0.1, 1]])
+GAM = np.array([[3.0, 1], [-1, 4.0]])
+
+
+def test_dtype_radius_is_exact_where_lapack_is_not():
+    M = lifted_dtype(A, B, C, GAM, 100)
+    exact = max(abs(np.linalg.eigvals(np.eye(2) - GAM @ C @ B)))
+    result = analyze(M)
+    assert result.radius_source == "diagonal blocks" and max(result.block_sizes) == 2
+    assert result.spectral_radius == pytest.approx(exact, abs=1e-12)
+    assert abs(result.lapack_radius - exact) > 0.03        # LAPACK on the defective whole is off
+    assert result.gelfand == pytest.approx(exact, rel=0.03)
+    k = result.first_k
+    assert k is not None and np.linalg.norm(np.linalg.matrix_power(M, k), 2) < 1
+    assert np.linalg.norm(np.linalg.matrix_power(M, k - 1), 2) >= 1
+    assert result.norm > 1 and not result.monotone and result.converges
+
+
+def test_jordan_block_and_nilpotent():
+    J = 0.947 * np.eye(60) + 0.5 * np.diag(np.ones(59), -1)
+    assert max(abs(causal_eigenvalues(J))) == pytest.approx(0.947, abs=1e-14)
+    assert gelfand_estimate(J)[0] == pytest.approx(0.947, rel=0.02)
+    assert gelfand_estimate(np.diag(np.ones(5), -1))[0] == 0.0
+    assert first_contractive_power(0.5 * np.eye(3)) == 1
+    assert first_contractive_power(1.01 * np.eye(3), kmax=50) is None
+
+
+def test_block_structure_of_a_shifted_map():
+    M = np.tril(np.ones((6, 6)))
+    M[1, 3] = 0.2           # couples indices 1..3 into one block
+    assert block_structure(M) == [(0, 1), (1, 4), (4, 5), (5, 6)]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000))
+def test_block_eigenvalues_match_a_similar_normal_form(seed):
+    rng = np.random.default_rng(seed)
+    blocks = [rng.normal(size=(2, 2)) for _ in range(5)]
+    M = np.zeros((10, 10))
+    for i, D in enumerate(blocks):
+        M[2 * i:2 * i + 2, 2 * i:2 * i + 2] = D
+        M[2 * i + 2:, 2 * i:2 * i + 2] = rng.normal(size=(10 - 2 * i - 2, 2))
+    expected = np.sort_complex(np.concatenate([np.linalg.eigvals(D) for D in blocks]))
+    assert np.allclose(np.sort_complex(causal_eigenvalues(M)), expected, atol=1e-12)
+
+
+class AffineLaw:
+    def __init__(self, rng, N, m, r, n):
+        self.P = {k: rng.normal(size=s) for k, s in {"uu": (N * m, N * m), "uy": (N * m, N * r),
+                                                      "ux": (N * m, n), "xy": (n, N * r), "xx": (n, n)}.items()}
+        self.c = rng.normal(size=N * m)
+        self.shape = (N, m)
+
+    def update(self, u, y, x0):
+        P = self.P
+        un = P["uu"] @ u.ravel() + P["uy"] @ y.ravel() + P["ux"] @ x0 + self.c
+        return un.reshape(self.shape), P["xx"] @ x0 + P["xy"] @ y.ravel()
+
+
+def test_law_jacobians_and_composition():
+    rng = np.random.default_rng(1)
+    N, m, r, n = 4, 2, 2, 3
+    law = AffineLaw(rng, N, m, r, n)
+    jac = law_jacobians(law, rng.normal(size=(N, m)), rng.normal(size=(N, r)), rng.normal(size=n))
+    assert np.allclose(jac["u_u"], law.P["uu"]) and np.allclose(jac["x0_y"], law.P["xy"])
+    assert np.allclose(jac["x0_u"], 0)
+    Gu, Gx = rng.normal(size=(N * r, N * m)), rng.normal(size=(N * r, n))
+    M = compose_trial_map(jac, Gu, Gx)
+    assert M.shape == (n + N * m, n + N * m)
+    assert np.allclose(M[n:, n:], law.P["uu"] + law.P["uy"] @ Gu)
+    assert np.allclose(M[:n, :n], law.P["xx"] + law.P["xy"] @ Gx)
+
+
+def test_bad_input():
+    with pytest.raises(SymilcValueError, match="^M: "):
+        analyze(np.ones((2, 3)))
