@@ -1,0 +1,192 @@
+"""Bounds and Lipschitz constants of Assumptions 2-4 from CasADi Jacobians, over a domain.
+
+    b_f = sup ||f||, b_B = sup ||B||, b_gx = sup ||g_x||, k_f1 = sup ||f_x||, k_f2 = sup ||f_{x_tau}||,
+    k_g = sup ||g_x||, k_gx = sup ||d vec(g_x) / dx||, k_gt = sup ||d g_t / dx||,
+    b_w = sup ||w||, b_v = sup ||v'||                                                    (2-norms)
+
+Each sup is taken over dense random samples of the domain (seeded) and refined by local ascent
+from the best samples, so every value is an estimate from below of the true sup. The domain is a
+tube {x : |x - x_d(t)|_inf <= radius} around x_d (x(t - tau) around x_d(t - tau), tau in [tau1, tau2])
+by default, or a box the user gives. The paper asks for global bounds: evaluating the tube at
+growing radii shows when one cannot exist (the sup keeps growing with the radius).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import minimize
+
+from symilc.condition import parameter_scenarios
+from symilc.errors import SymilcValueError
+
+QUANTITIES = {
+    "b_f": "sup ||f(x, x_tau, t)||", "b_B": "sup ||B(t)||", "b_gx": "sup ||g_x(x, t)||",
+    "k_f1": "sup ||df/dx||", "k_f2": "sup ||df/dx_tau||", "k_g": "sup ||dg/dx||",
+    "k_gx": "sup ||d vec(g_x)/dx||", "k_gt": "sup ||d g_t/dx||", "b_w": "sup ||w(x, t)||",
+    "b_v": "sup ||dv/dt||",
+}
+STATE_FREE = ("b_B", "b_v")
+
+
+@dataclass
+class Bound:
+    """One sup: ``value`` on the main domain (an estimate from below), attained at ``where``.
+
+    ``growth`` maps tube radius -> sup; ``unbounded`` flags growth that rules out a global bound.
+    """
+
+    name: str
+    meaning: str
+    value: float
+    where: dict
+    growth: dict = field(default_factory=dict)
+    unbounded: bool = False
+
+
+@dataclass
+class BoundsResult:
+    """All bounds of Assumptions 2 and 4, plus Assumption 3's sigma_min(B) and Itilde(t) deviation."""
+
+    bounds: dict
+    domain: str
+    sigma_min: float
+    sigma_min_time: float
+    itilde_deviation: float
+    itilde_deviation_time: float
+    samples: int
+
+    def __getitem__(self, name: str) -> Bound:
+        return self.bounds[name]
+
+
+def _quantity_functions(plant):
+    """A CasADi Function (t, x, x_tau, p) -> the matrix whose 2-norm is each quantity."""
+    x, xt, t, p = plant.x, plant.x_delayed, plant.t, plant.p
+    gx = ca.jacobian(plant.g, x)
+    exprs = {"b_f": plant.f, "b_B": plant.B, "b_gx": gx, "k_f1": ca.jacobian(plant.f, x),
+             "k_f2": ca.jacobian(plant.f, xt), "k_g": gx, "k_gx": ca.jacobian(ca.vec(gx), x),
+             "k_gt": ca.jacobian(ca.jacobian(plant.g, t), x), "b_w": plant.w, "b_v": ca.jacobian(plant.v, t)}
+    return {k: ca.Function(k, [t, x, xt, p], [ca.densify(e)]) for k, e in exprs.items()}
+
+
+def _norm2_batch(values: np.ndarray, rows: int, count: int) -> np.ndarray:
+    mats = values.reshape(rows, count, -1).transpose(1, 0, 2)
+    return np.linalg.norm(mats, 2, axis=(1, 2)) if mats.shape[2] > 1 else np.linalg.norm(mats[..., 0], axis=1)
+
+
+class _Domain:
+    """Maps unit coordinates (t in [0, 1], s, s_tau in [-1, 1]^n, tau in [0, 1]) to (t, x, x_tau)."""
+
+    def __init__(self, problem, desired, radius, box):
+        self.T = problem.horizon
+        self.tau = problem.delay_bounds
+        self.desired, self.radius = desired, radius
+        self.box = None if box is None else np.asarray(box, dtype=float)
+
+    def __call__(self, z: np.ndarray):
+        n = (z.shape[1] - 2) // 2
+        t = z[:, 0] * self.T
+        s, st, a = z[:, 1:1 + n], z[:, 1 + n:1 + 2 * n], z[:, -1]
+        if self.box is not None:
+            lo, hi = self.box[:, 0], self.box[:, 1]
+            return t, lo + (s + 1) / 2 * (hi - lo), lo + (st + 1) / 2 * (hi - lo)
+        tau = self.tau[0] + a * (self.tau[1] - self.tau[0])
+        xd, _ = self.desired.evaluate(t)
+        xl, _ = self.desired.evaluate(np.maximum(t - tau, 0.0))
+        return t, xd + self.radius * s, xl + self.radius * st
+
+
+def _sup(fun, domain, params, n, rng, samples, ascents):
+    """sup of ||fun|| over the domain: dense samples, then L-BFGS-B ascent from the best ones."""
+    rows = fun.size1_out(0)
+    lo = np.r_[0.0, -np.ones(2 * n), 0.0]
+    hi = np.r_[1.0, np.ones(2 * n), 1.0]
+    z = lo + (hi - lo) * rng.random((samples, 2 * n + 2))
+    z[:4, 1:1 + 2 * n] = 0.0   # x_d itself and the corners of t
+    z[:4, 0] = [0.0, 1.0, 0.5, 0.25]
+    batch = fun.map(samples)
+
+    def values(zz, bf=batch, count=samples):
+        t, x, xt = domain(zz)
+        out = np.asarray(bf(t, x.T, xt.T, params))
+        return _norm2_batch(out, rows, count)
+
+    vals = values(z)
+    best = np.argsort(vals)[::-1][:ascents]
+    top_v, top_z = float(vals.max()), z[int(np.argmax(vals))]
+    single = fun.map(1)
+    for k in best:
+        res = minimize(lambda zz: -values(zz[None], single, 1)[0], z[k], method="L-BFGS-B",
+                       bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 30})
+        if np.isfinite(res.fun) and -res.fun > top_v:
+            top_v, top_z = float(-res.fun), res.x
+    t, x, xt = domain(top_z[None])
+    return top_v, {"t": float(t[0]), "x": x[0].tolist(), "x_tau": xt[0].tolist()}
+
+
+def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=None,
+                 samples: int = 2000, ascents: int = 3, seed: int = 0, scenarios=None) -> BoundsResult:
+    """The bounds of Assumptions 2-4 (estimates from below) and the A3 checks on [0, T].
+
+    ``box``: (n, 2) lower/upper state bounds (used for x and x_tau) instead of the tube of
+    ``radius`` around x_d. ``radii``: tube radii evaluated to flag growth, default s (1, 10, 100)
+    with s = max(1, max |x_d|_inf); a sup that grows by more than 50% from each radius to the next
+    is flagged as unbounded (no global bound exists).
+    """
+    plant = problem.plant
+    n = plant.n
+    if box is None and desired is None:
+        raise SymilcValueError("desired", "is needed for the tube domain", "pass desired= or a box=")
+    if box is not None:
+        box = np.asarray(box, dtype=float)
+        if box.shape != (n, 2) or not np.all(box[:, 0] <= box[:, 1]):
+            raise SymilcValueError("box", f"has shape {box.shape} or lower > upper", f"give {n} rows (lower, upper)")
+    if not radius > 0:
+        raise SymilcValueError("radius", f"is {radius}", "give a positive tube radius")
+    scenarios = parameter_scenarios(plant) if scenarios is None else np.atleast_2d(np.asarray(scenarios, float))
+    rng = np.random.default_rng(seed)
+    funs = _quantity_functions(plant)
+    main = _Domain(problem, desired, radius, box)
+    if radii is None and desired is not None:
+        scale = max(1.0, float(np.max(np.abs(desired.evaluate(np.linspace(0, problem.horizon, 201))[0]))))
+        radii = (scale, 10 * scale, 100 * scale)
+    out = {}
+    for name, fun in funs.items():
+        value, where = -np.inf, {}
+        for ps in scenarios:
+            v, w = _sup(fun, main, ps, n, rng, samples, ascents)
+            if v > value:
+                value, where = v, dict(w, params=ps.tolist())
+        growth, unbounded = {}, False
+        if desired is not None and name not in STATE_FREE:
+            for rad in radii:
+                growth[float(rad)] = max(_sup(fun, _Domain(problem, desired, rad, None), ps, n, rng,
+                                              samples // 4, 0)[0] for ps in scenarios)
+            g = np.array(list(growth.values()))
+            unbounded = bool(g.size > 1 and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
+        out[name] = Bound(name, QUANTITIES[name], float(value), where, growth, unbounded)
+    sig, sig_t, dev, dev_t = _assumption3(problem, scenarios)
+    domain = (f"box {box.tolist()}" if box is not None else f"tube of radius {radius:g} (inf-norm) around x_d")
+    return BoundsResult(out, domain, sig, sig_t, dev, dev_t, samples)
+
+
+def _assumption3(problem, scenarios, per_sample: int = 10):
+    """min sigma_min(B(t)) and max ||Itilde(t) - Itilde(0)||_2 on a fine grid of [0, T], over scenarios."""
+    plant = problem.plant
+    fn = plant.functions()
+    t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
+    sig, sig_t, dev, dev_t = np.inf, 0.0, 0.0, 0.0
+    for ps in scenarios:
+        Bt = np.asarray(fn.B.map(t.size)(t, ps)).reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
+        s = np.linalg.svd(Bt, compute_uv=False)[:, -1]
+        if s.min() < sig:
+            sig, sig_t = float(s.min()), float(t[int(np.argmin(s))])
+        U = np.linalg.svd(Bt, full_matrices=False)[0]
+        P = U @ U.transpose(0, 2, 1)
+        d = np.linalg.norm(P - P[0], 2, axis=(1, 2))
+        if d.max() > dev:
+            dev, dev_t = float(d.max()), float(t[int(np.argmax(d))])
+    return sig, sig_t, dev, dev_t
