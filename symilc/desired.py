@@ -134,6 +134,19 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
     return desired
 
 
+def resample(problem, desired: DesiredTrajectory, timepts, delay: float, params=None) -> DesiredTrajectory:
+    """The same x_d at other ``timepts``, with u_d and the residual for true delay ``delay``."""
+    plant = problem.plant
+    timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
+    x, xdot = desired.evaluate(timepts)
+    lag = timepts - delay if desired.exact is not None else np.maximum(timepts - delay, 0.0)
+    x_lag, _ = desired.evaluate(lag)
+    u, res = _input_and_residual(plant, timepts, x, xdot, x_lag, params)
+    return DesiredTrajectory(timepts, x, xdot, u, res, desired.method, float(delay), desired.success, desired.message,
+                             desired.branches, desired.exact, desired.spline)
+
+
 def _input_and_residual(plant, timepts, x, xdot, x_lag, params):
     """u_d = (B^T B)^{-1} B^T (x_d' - f) and ||(I - Itilde)(x_d' - f)|| at each time."""
     fn = plant.functions()

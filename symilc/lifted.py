@@ -170,25 +170,65 @@ def compose_trial_map(law_jac: dict, dy_du: np.ndarray, dy_dx0: np.ndarray) -> n
 def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
     """Jacobians of an affine law ``law.update(u, y, x0) -> (u_next, x0_next)`` from basis vectors.
 
-    Exact for an affine law: column j is update(base + e_j) - update(base).
+    Exact for an affine law: column j is update(base + e_j) - update(base). All basis vectors go
+    in one call when the law accepts a leading batch axis, else one call each.
     """
     u, y, x0 = (np.asarray(a, dtype=float) for a in (u, y, x0))
-
-    def run(du, dy, dx0):
-        un, xn = law.update(u + du, y + dy, x0 + dx0)
-        return np.asarray(un, dtype=float).reshape(-1), np.asarray(xn, dtype=float).reshape(-1)
-
-    base_u, base_x = run(0.0, 0.0, 0.0)
-    out = {}
-    for name, shape in (("u", u.shape), ("y", y.shape), ("x0", x0.shape)):
-        size = int(np.prod(shape))
-        cols_u, cols_x = np.zeros((base_u.size, size)), np.zeros((base_x.size, size))
-        for j in range(size):
-            e = np.zeros(size)
-            e[j] = 1.0
-            args = [np.zeros(u.shape), np.zeros(y.shape), np.zeros(x0.shape)]
-            args[("u", "y", "x0").index(name)] = e.reshape(shape)
-            un, xn = run(*args)
-            cols_u[:, j], cols_x[:, j] = un - base_u, xn - base_x
-        out[f"u_{name}"], out[f"x0_{name}"] = cols_u, cols_x
+    sizes = [u.size, y.size, x0.size]
+    total = sum(sizes)
+    batch = [np.broadcast_to(a, (total + 1,) + a.shape).copy() for a in (u, y, x0)]
+    offset = 1
+    for arr, size in zip(batch, sizes, strict=True):
+        arr.reshape(total + 1, -1)[offset:offset + size] += np.eye(size)
+        offset += size
+    try:
+        un, xn = law.update(*batch)
+        un = np.asarray(un, dtype=float).reshape(total + 1, -1)
+        xn = np.asarray(xn, dtype=float).reshape(total + 1, -1)
+    except (ValueError, TypeError, IndexError):
+        outs = [law.update(batch[0][k], batch[1][k], batch[2][k]) for k in range(total + 1)]
+        un = np.stack([np.asarray(o[0], dtype=float).reshape(-1) for o in outs])
+        xn = np.stack([np.asarray(o[1], dtype=float).reshape(-1) for o in outs])
+    du, dx = (un[1:] - un[0]).T, (xn[1:] - xn[0]).T
+    out, offset = {}, 0
+    for name, size in zip(("u", "y", "x0"), sizes, strict=True):
+        out[f"u_{name}"], out[f"x0_{name}"] = du[:, offset:offset + size], dx[:, offset:offset + size]
+        offset += size
     return out
+
+
+@dataclass
+class SampledMap:
+    """The sampled trial-to-trial map M of a law at one true delay, split into its blocks.
+
+    z = (x_k(0), vec u_k); M = [[A00, A0u], [Au0, Auu]] with A0u = 0 for laws whose x0 update reads
+    only e_k(0) (``coupling`` = ||A0u||), so spec M = spec A00 U spec Auu. A00 is I - Itilde L(0) g_x(x_d(0)).
+    """
+
+    delay: float
+    matrix: np.ndarray
+    full: LiftedAnalysis
+    u_analysis: LiftedAnalysis
+    x0_analysis: LiftedAnalysis
+    coupling: float
+
+
+def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
+    """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
+
+    dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (CasADi AD through the compiled trial),
+    the law's Jacobians from basis vectors (exact: the law is affine).
+    """
+    from symilc.simulate import simulate_jacobian  # the simulator module owns the trial's derivatives
+
+    n = problem.plant.n
+    u_d = problem.input_samples(desired.u, "u_d")
+    x0 = desired.x[0]
+    jac = simulate_jacobian(problem, u_d, x0, delay, params)
+    dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
+    count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
+    dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)
+    law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
+    M = compose_trial_map(law_jac, dy_du, dy_dx0)
+    return SampledMap(float(delay), M, analyze(M, kmax=kmax), analyze(M[n:, n:], kmax=kmax),
+                      analyze(M[:n, :n], kmax=kmax), float(np.max(np.abs(M[:n, n:]))) if M[:n, n:].size else 0.0)
