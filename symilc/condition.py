@@ -301,3 +301,27 @@ def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=No
     k = int(np.argmax(r))
     return FrozenTimeFactor(omegas, r, float(omegas[above[0]]) if above.size else None, float(r[k]),
                             float(omegas[k]), delay_bounds)
+
+
+def least_squares_gain(problem, desired=None, timepts=None) -> np.ndarray:
+    """A constant n x r L minimizing sum_i ||I - B_L(t_i) S(t_i)||_F^2 along x_d (nominal plant).
+
+    B_L S is linear in L, so this is one linear least-squares problem: a quick gain to check (7)
+    with, not the convex synthesis of sup rho (``symilc.synthesize``).
+    """
+    plant = problem.plant
+    desired = _desired(problem, desired)
+    timepts = problem.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+    tau1, tau2 = problem.delay_bounds
+    fn = plant.functions()
+    p = plant.nominal_params
+    xa, _ = desired.evaluate(timepts + tau1)
+    xb, _ = desired.evaluate(timepts + tau2)
+    rows = []
+    for t, a, b in zip(timepts, xa, xb, strict=True):
+        B = np.asarray(fn.B(t, p))
+        S = sum(np.asarray(fn.g_x(t + tau, x, p)) @ np.asarray(fn.B(t + tau, p)) for tau, x in ((tau1, a), (tau2, b)))
+        rows.append(np.kron(S.T, np.linalg.solve(B.T @ B, B.T)))   # vec(P L S) = (S^T kron P) vec L
+    target = np.tile(np.eye(plant.m).reshape(-1, order="F"), len(rows))
+    vec = np.linalg.lstsq(np.vstack(rows), target, rcond=None)[0]
+    return vec.reshape(plant.n, plant.r, order="F")

@@ -1,0 +1,72 @@
+"""symilc.verify and `symilc verify`: rows, statuses, the overall verdict and exit codes."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+import symilc
+from symilc.cli import main
+from symilc.condition import least_squares_gain
+from symilc.errors import SymilcValueError
+from symilc.verify import Check, verify
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.fixture(scope="module")
+def wellposed():
+    problem = symilc.load_problem(MODELS / "wellposed_example.py")
+    return problem, least_squares_gain(problem)
+
+
+def test_stable_variant_verdict():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    v = verify(problem)
+    assert v["(7) sup rho(t)"].status == "fail" and v["(7) sup rho(t)"].value == pytest.approx(2.4335, abs=1e-3)
+    assert v["A1 desired trajectory"].status == "pass"
+    assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
+    assert v["A3 sigma_min(B)"].status == "pass"
+    assert v.status == "fail" and v.exit_code == 1
+    if v.converges is None:
+        assert "converges" not in v.verdict
+
+
+def test_wellposed_with_a_gain_meeting_7(wellposed):
+    problem, L = wellposed
+    v = verify(problem, L)
+    c7 = v["(7) sup rho(t)"]
+    assert c7.status == "pass" and c7.value < 0.35
+    assert v["(6) initial-state factor"].status == "pass"
+    frozen = v.results["frozen"]
+    assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.3        # FINDINGS.md: 13-30 rad/s, peak ~ 2
+    assert 35 < frozen.suggest_cutoff() < 45                                    # FINDINGS.md: about 40 rad/s
+    assert v["A2 b_gx"].status == "pass" and v["A3 Itilde constant"].status == "pass"
+    assert "converges" not in v.verdict or v.converges is True                  # never on (7) alone
+    d = v.to_dict()
+    assert {"name", "value", "threshold", "status", "evidence", "where"} <= set(d["checks"][0])
+
+
+def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
+    problem, L = wellposed
+    gain_file = symilc.Gain.constant(L, problem.horizon).save(tmp_path / "L.json")
+    code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"checks", "verdict"}
+    assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
+    assert code == (0 if all(c["status"] == "pass" for c in out["checks"]) else 1)
+    assert main(["verify", str(MODELS / "wellposed_example.py")]) == 2          # no gain anywhere: bad input
+    assert "gain: " in capsys.readouterr().err
+    assert main(["verify", str(tmp_path / "missing.py")]) == 2
+    assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf"]) == 1
+    assert "verdict:" in capsys.readouterr().out
+
+
+def test_bad_inputs():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    with pytest.raises(SymilcValueError, match="^delays: "):
+        verify(problem, delays=[0.5])
+    with pytest.raises(SymilcValueError, match="^confirm: "):
+        verify(problem, confirm=-1)
+    with pytest.raises(ValueError):
+        Check("x", 1.0, "< 1", "maybe", "")
