@@ -2,9 +2,10 @@
 
     x_d'(t) = f(x_d(t), x_d(t - tau), t) + B(t) u_d(t),   y_d(t) = g(x_d(t), t)        (2)
 
-x_d comes (a) from the model's symbolic ``desired_state``, or (b) when r = n, from Newton
-continuation of g(x, t) = y_d(t) in t (forward from roots at t = 0, else backward from roots at
-t = T + tau2), with folds (det g_x -> 0) reported. u_d = (B^T B)^{-1} B^T (x_d' - f); the residual
+x_d comes (a) from the model's symbolic ``desired_state``, (b) when r = n, from Newton
+continuation of g(x, t) = y_d(t) in t (forward from roots at t = 0 and backward from roots at
+t = T + tau2), with folds (det g_x -> 0) reported, or (c) from a CasADi NLP (IPOPT) fitting y_d
+subject to the dynamics. u_d = (B^T B)^{-1} B^T (x_d' - f); the residual
 (I - Itilde)(x_d' - f) must vanish for (2) to hold.
 """
 
@@ -14,9 +15,11 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
+from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from symilc.errors import SymilcValueError
+
+METHODS = ("auto", "symbolic", "continuation", "nlp")
 
 
 @dataclass
@@ -62,7 +65,7 @@ class DesiredTrajectory:
     message: str = ""
     branches: list = field(default_factory=list)
     exact: ca.Function | None = field(default=None, repr=False)
-    spline: CubicHermiteSpline | None = field(default=None, repr=False)
+    spline: CubicHermiteSpline | CubicSpline | None = field(default=None, repr=False)
 
     @property
     def folds(self) -> list[tuple[str, float]]:
@@ -91,14 +94,15 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
     ``method``: "symbolic" (the model's ``desired_state``; x_d(t - tau) for t < tau is the same
     expression continued to negative time), "continuation" (r = n; ``starts`` are initial guesses,
     default x_1(0) and a grid, ``step`` the continuation step, default dT/2; x_d(t - tau) for
-    t < tau is the constant x_d(0), the plant's default history), or "auto" (symbolic when the
-    model gives x_d, else continuation).
+    t < tau is the constant x_d(0), the plant's default history), "nlp" (any r: ``fit_output``), or
+    "auto" (symbolic when the model gives x_d, else continuation when r = n, else nlp).
     """
     plant = problem.plant
-    if method not in ("auto", "symbolic", "continuation"):
-        raise SymilcValueError("method", f"{method!r} is unknown", "use 'auto', 'symbolic' or 'continuation'")
+    if method not in METHODS:
+        raise SymilcValueError("method", f"{method!r} is unknown", f"use one of {', '.join(METHODS)}")
     if method == "auto":
-        method = "symbolic" if problem.desired_state is not None else "continuation"
+        method = ("symbolic" if problem.desired_state is not None else
+                  "continuation" if plant.r == plant.n else "nlp")
     if timepts is None:
         timepts = extended_timepts(problem)
     timepts = np.asarray(timepts, dtype=float).reshape(-1)
@@ -115,7 +119,8 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
         x, xdot = desired.evaluate(timepts)
         x_lag, _ = desired.evaluate(timepts - delay)
     else:
-        desired = continue_output(problem, params=params, starts=starts, step=step)
+        desired = (continue_output(problem, params=params, starts=starts, step=step) if method == "continuation"
+                   else fit_output(problem, params=params, delay=delay))
         desired.delay = delay
         if not desired.success:
             return desired
@@ -123,8 +128,10 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
         x_lag, _ = desired.evaluate(np.maximum(timepts - delay, 0.0))
     u, res = _input_and_residual(plant, timepts, x, xdot, x_lag, params)
     worst = float(np.max(res)) if res.size else 0.0
-    ok = worst <= 1e-8 * max(1.0, float(np.max(np.abs(xdot))))
-    message = ("x_d is realizable: (2) holds with u_d = (B^T B)^{-1} B^T (x_d' - f)" if ok else
+    # an NLP x_d satisfies (2) only to the collocation's accuracy
+    ok = worst <= (1e-3 if method == "nlp" else 1e-8) * max(1.0, float(np.max(np.abs(xdot))))
+    message = ("x_d is realizable: (2) holds with u_d = (B^T B)^{-1} B^T (x_d' - f)"
+               + (f" (to the collocation accuracy: residual {worst:.2g})" if method == "nlp" else "") if ok else
                f"x_d is not realizable: (I - Itilde)(x_d' - f) reaches {worst:.3g} "
                f"at t = {timepts[int(np.argmax(res))]:.4g}")
     if desired.message:
@@ -331,3 +338,69 @@ def _continue(fun, roots, t0: float, t1: float, step: float, fold_tol: float, di
                           float(np.max(np.abs(xs[:k, :, j]))), times[:k].copy(), xs[:k, :, j].copy(),
                           xdots[:k, :, j].copy()))
     return out
+
+
+# --- (c) a CasADi NLP: fit y_d subject to the dynamics ---------------------------------------------------
+
+def _pointwise_guess(problem, params, timepts, iters: int = 20) -> np.ndarray:
+    """(n, K): minimum-norm Gauss-Newton steps on g(x, t_i) = y_d(t_i), node by node from x_1(0)."""
+    fun = _output_functions(problem, params)
+    x = problem.x0.astype(float).copy()
+    out = np.zeros((x.size, timepts.size))
+    for i, t in enumerate(timepts):
+        for _ in range(iters):
+            h, hx, _ = (np.asarray(a) for a in fun(t, x))
+            step = np.linalg.lstsq(hx, h.reshape(-1), rcond=None)[0]
+            x = x - step
+            if np.linalg.norm(step) <= 1e-12 * (1 + np.linalg.norm(x)):
+                break
+        out[:, i] = x
+    return out
+
+
+def fit_output(problem, params=None, delay: float | None = None, timepts=None, regularization: float = 1e-10,
+               tol: float = 1e-6) -> DesiredTrajectory:
+    """min sum_i ||g(x_i, t_i) - y_d(t_i)||^2 + reg sum_i ||u_i||^2 over x_i, u_i (IPOPT), subject to
+    trapezoidal collocation of x' = f(x, x(t - tau), t) + B u on ``timepts`` (default: the sample grid
+    on [0, T + tau2]); x(t - tau) by linear interpolation between nodes, x(0) for t < tau; x(0) free,
+    started from a pointwise Gauss-Newton fit of g(x, t_i) = y_d(t_i) warm-started from x_1(0).
+    x_d(t) is the cubic spline through the nodes (the collocation slopes carry an odd-even mode that
+    u leaves free, so x_d' comes from the spline, and u_d from it by the usual formula; the residual
+    of (2) is then at the collocation's O(dT^2) accuracy). Success needs the fit to reach y_d:
+    max |g - y_d| <= ``tol`` (1 + max |y_d|).
+    """
+    plant = problem.plant
+    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
+    delay = problem.delay if delay is None else float(delay)
+    t = extended_timepts(problem) if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+    fn = plant.functions()
+    n, m, K = plant.n, plant.m, t.size
+    opti = ca.Opti()
+    X, U = opti.variable(n, K), opti.variable(m, K)
+    lag_pos = np.interp(t - delay, t, np.arange(K), left=0.0)
+    lo = np.minimum(np.floor(lag_pos).astype(int), K - 2)
+    w = lag_pos - lo
+    X_lag = ca.horzcat(*[(1 - w[i]) * X[:, lo[i]] + w[i] * X[:, lo[i] + 1] for i in range(K)])
+    F = fn.f.map(K)(t, X, X_lag, params) + ca.horzcat(*[fn.B(t[i], params) @ U[:, i] for i in range(K)])
+    h = np.diff(t)
+    opti.subject_to(X[:, 1:] - X[:, :-1] == (F[:, 1:] + F[:, :-1]) @ ca.diag(ca.DM(h)) / 2)
+    yd = problem.reference_samples(t).T
+    miss = fn.g.map(K)(t, X, params) - yd
+    opti.minimize(ca.sumsqr(miss) + regularization * ca.sumsqr(U))
+    opti.set_initial(X, _pointwise_guess(problem, params, t))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 500, "tol": 1e-12})
+    try:
+        sol = opti.solve()
+        x, u_sol, ok_solver = np.asarray(sol.value(X)).reshape(n, K), np.asarray(sol.value(U)).reshape(m, K), True
+    except RuntimeError:
+        x, u_sol, ok_solver = (np.asarray(opti.debug.value(X)).reshape(n, K),
+                               np.asarray(opti.debug.value(U)).reshape(m, K), False)
+    spline = CubicSpline(t, x.T, axis=0)
+    fit = float(np.max(np.abs(np.asarray(fn.g.map(K)(t, x, params)) - yd)))
+    ok = ok_solver and fit <= tol * (1.0 + float(np.max(np.abs(yd))))
+    msg = (f"x_d by an NLP fit of y_d subject to the dynamics (IPOPT{'' if ok_solver else ' failed'}): "
+           f"max |g(x_d) - y_d| = {fit:.3g} on {K} nodes")
+    if not ok:
+        empty = np.zeros((0, n))
+        return DesiredTrajectory(np.empty(0), empty, empty, np.zeros((0, m)), np.empty(0), "nlp", delay, False, msg)
+    return DesiredTrajectory(t, x.T, spline(t, 1), u_sol.T, np.empty(0), "nlp", delay, True, msg, spline=spline)

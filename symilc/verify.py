@@ -101,7 +101,9 @@ def _a1(problem, desired) -> Check:
     worst = float(np.max(desired.residual))
     covers = desired.timepts[0] <= 1e-12 and desired.timepts[-1] >= end - 1e-12
     size = float(np.max(np.abs(desired.x)))
-    evidence = f"{desired.method} x_d, max |x_d| = {size:.3g}; {desired.message}"
+    gap = float(np.linalg.norm(desired.x[0] - problem.x0))
+    evidence = (f"{desired.method} x_d, max |x_d| = {size:.3g}, ||x_d(0) - x_1(0)|| = {gap:.3g}; "
+                f"{desired.message}")
     return Check("A1 desired trajectory", worst, "||(I - Itilde)(x_d' - f)|| = 0", _status(desired.success and covers),
                  evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}")
 

@@ -80,3 +80,21 @@ def test_errors():
     p = symilc.Problem(plant, reference=ca.sin(plant.t), horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1))
     with pytest.raises(SymilcValueError, match="^desired_state: "):
         desired_trajectory(p)
+
+
+def test_nlp_fit():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    exact = desired_trajectory(problem)
+    fit = desired_trajectory(problem, method="nlp")
+    assert fit.success and fit.method == "nlp"
+    assert np.max(np.abs(fit.x - exact.x)) < 1e-6
+    later = exact.timepts >= problem.delay
+    assert np.max(np.abs(fit.u[later] - exact.u[later])) < 1e-4
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="chain")       # r < n: only the NLP applies
+    x, t = plant.x, plant.t
+    plant.set_dynamics(f=ca.vertcat(x[1], -x[0] - 0.5 * plant.x_delayed[1]), B=ca.DM([0.0, 1.0]))
+    plant.set_output(g=x[0])
+    p = symilc.Problem(plant, reference=ca.sin(t), horizon=2.0, sample_time=0.05, delay_bounds=(0.02, 0.05), x0=[0, 1])
+    chain = desired_trajectory(p)
+    assert chain.method == "nlp" and chain.success
+    assert np.max(np.abs(chain.x[:, 0] - np.sin(chain.timepts))) < 1e-6
