@@ -79,7 +79,7 @@ def test_errors():
     plant.set_output(g=plant.x[0])
     p = symilc.Problem(plant, reference=ca.sin(plant.t), horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1))
     with pytest.raises(SymilcValueError, match="^desired_state: "):
-        desired_trajectory(p)
+        desired_trajectory(p, method="continuation")        # needs r = n
 
 
 def test_nlp_fit():
