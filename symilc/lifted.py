@@ -197,20 +197,55 @@ def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
     return out
 
 
+def irrelevant_coordinates(M: np.ndarray, G: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates of z that cannot matter for the error e = y_d - G z: (fixed, silent) boolean masks.
+
+    fixed: row j of M is e_j^T (z_j never changes, e.g. x_k(0) under a fixed reset); silent: z_j
+    reaches neither the output (G[:, j] = 0) nor any other kept coordinate (M[i, j] = 0, i != j),
+    e.g. the last input sample under a zero-order hold. Their eigenvalues (M[j, j]) are left out of
+    the output-relevant spectrum; the rule is applied until nothing changes.
+    """
+    size = M.shape[0]
+    scale = tol * max(1.0, float(np.max(np.abs(M))) if M.size else 1.0)
+    gscale = tol * max(1.0, float(np.max(np.abs(G))) if G.size else 1.0)
+    eye = np.eye(size)
+    fixed = np.all(np.abs(M - eye) <= scale, axis=1)
+    keep = ~fixed
+    silent = np.zeros(size, dtype=bool)
+    quiet_out = np.all(np.abs(G) <= gscale, axis=0)
+    off = np.abs(M - np.diag(np.diag(M))) > scale
+    while True:
+        reach = off[keep].any(axis=0)        # columns read by some kept row other than their own
+        new = keep & quiet_out & ~reach
+        if not new.any():
+            return fixed, silent
+        silent |= new
+        keep &= ~new
+
+
 @dataclass
 class SampledMap:
     """The sampled trial-to-trial map M of a law at one true delay, split into its blocks.
 
     z = (x_k(0), vec u_k); M = [[A00, A0u], [Au0, Auu]] with A0u = 0 for laws whose x0 update reads
     only e_k(0) (``coupling`` = ||A0u||), so spec M = spec A00 U spec Auu. A00 is I - Itilde L(0) g_x(x_d(0)).
+    The analyses use the output-relevant coordinates only (``fixed``/``silent`` masks: see
+    ``irrelevant_coordinates``); ``u_analysis`` and ``x0_analysis`` are those parts of M.
     """
 
     delay: float
     matrix: np.ndarray
     full: LiftedAnalysis
     u_analysis: LiftedAnalysis
-    x0_analysis: LiftedAnalysis
+    x0_analysis: LiftedAnalysis | None
     coupling: float
+    fixed: np.ndarray
+    silent: np.ndarray
+
+    def left_out(self, n: int, m: int) -> list[str]:
+        """Names of the coordinates left out of the spectrum: "x0[i]" and "u[i][j]"."""
+        names = [f"x0[{i}]" for i in range(n)] + [f"u[{i // m}][{i % m}]" for i in range(self.matrix.shape[0] - n)]
+        return [nm for nm, out in zip(names, self.fixed | self.silent, strict=True) if out]
 
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
@@ -230,5 +265,11 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)
     law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
     M = compose_trial_map(law_jac, dy_du, dy_dx0)
-    return SampledMap(float(delay), M, analyze(M, kmax=kmax), analyze(M[n:, n:], kmax=kmax),
-                      analyze(M[:n, :n], kmax=kmax), float(np.max(np.abs(M[:n, n:]))) if M[:n, n:].size else 0.0)
+    fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))
+    keep = ~(fixed | silent)
+    kx, ku = keep.copy(), keep.copy()
+    kx[n:], ku[:n] = False, False
+    sub = lambda mask: M[np.ix_(mask, mask)]  # noqa: E731
+    return SampledMap(float(delay), M, analyze(sub(keep), kmax=kmax), analyze(sub(ku), kmax=kmax),
+                      analyze(sub(kx), kmax=kmax) if kx.any() else None,
+                      float(np.max(np.abs(M[:n, n:]))) if M[:n, n:].size else 0.0, fixed, silent)

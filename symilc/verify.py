@@ -189,24 +189,26 @@ def _sampled_checks(problem, law, desired_fn, delays):
                                 f"not computed: {exc}"))
             continue
         maps[tau] = analysis
-        a, x0 = analysis.u_analysis, analysis.x0_analysis
-        radius = max(a.spectral_radius, x0.spectral_radius)
-        full = analysis.full
+        a, x0, full = analysis.u_analysis, analysis.x0_analysis, analysis.full
+        radius = full.spectral_radius
         if full.first_k is not None:
             status = "pass"
-        elif radius >= 1 and (a.radius_source == "diagonal blocks" or a.gelfand >= 1):
+        elif radius >= 1 and (full.radius_source == "diagonal blocks" or full.gelfand >= 1):
             status = "fail"
         else:
             status = "unknown"
         cert = (f"||M^k||_2 < 1 from k = {full.first_k}" if full.first_k is not None else
-                "no k with ||M^k||_2 < 1 found")
+                "no k <= 2000 with ||M^k||_2 < 1")
+        x0_text = ("x0 fixed (reset)" if x0 is None else
+                   f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
+        out = analysis.left_out(problem.plant.n, problem.plant.m)
+        left = f"; left out (never reach the error): {', '.join(out)}" if out else ""
         checks.append(Check(
             f"sampled map, tau = {tau:.4g}", radius, "spectral radius < 1", status,
             f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
             f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand {a.gelfand:.4g}, LAPACK {a.lapack_radius:.4g}"
-            f" unreliable), x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}, coupling "
-            f"||dx0'/du|| = {analysis.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
-            f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm)",
+            f" unreliable); {x0_text}; coupling ||dx0'/du|| = {analysis.coupling:.2g}; {cert}; ||M||_2 = "
+            f"{full.norm:.4g} ({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){left}",
             f"tau = {tau:.4g}"))
     return checks, maps
 
