@@ -251,18 +251,18 @@ class SampledMap:
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
-    dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (CasADi AD through the compiled trial),
-    the law's Jacobians from basis vectors (exact: the law is affine).
+    dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial, without w and v so that
+    the point is exactly x_d, u_d), the law's Jacobians from basis vectors (exact: the law is affine).
     """
     from symilc.simulate import simulate_jacobian  # the simulator module owns the trial's derivatives
 
     n = problem.plant.n
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
-    jac = simulate_jacobian(problem, u_d, x0, delay, params)
+    jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params)
     dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
-    dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)
+    dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
     law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
     M = compose_trial_map(law_jac, dy_du, dy_dx0)
     fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))

@@ -240,8 +240,9 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_
     c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, ord, per_sample)
     checks += c
     law_obj, why = _law(problem, gain, law, q_filter)
-    frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj)
-    checks.append(frozen)
+    if law_obj is None or getattr(law_obj, "kind", "paper") == "paper":   # r(w) is a property of law (5)
+        frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj)
+        checks.append(frozen)
     if law_obj is None:
         checks.append(Check("sampled map", None, "spectral radius < 1", "unknown", why))
         sampled = {}

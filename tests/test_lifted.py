@@ -105,3 +105,51 @@ def test_law_jacobians_and_composition():
 def test_bad_input():
     with pytest.raises(SymilcValueError, match="^M: "):
         analyze(np.ones((2, 3)))
+
+
+class DType:
+    """An independent test law: u_{k+1}[i] = u_k[i] + Gam (e[i+1] - e[i]) / dT (e[N+1] := e[N]), fixed reset."""
+
+    kind = "d"
+
+    def __init__(self, problem, Gam):
+        self.yd, self.Gam, self.dT = problem.reference_samples(), np.asarray(Gam), problem.sample_time
+
+    def update(self, u, y, x0):
+        e = self.yd - y
+        de = np.diff(e, axis=-2, append=e[..., -1:, :]) / self.dT
+        return u + de @ self.Gam.T, x0
+
+
+def no_delay_problem():
+    import casadi as ca
+
+    import symilc
+    A = np.array([[-1.0, 0.4], [-0.3, -2.0]])
+    B = np.array([[1.0, 0.2], [0.0, 1.0]])
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name="linear, no delay coupling")
+    plant.set_dynamics(f=ca.DM(A) @ plant.x + 0 * plant.x_delayed, B=ca.DM(B))
+    plant.set_output(g=plant.x)
+    t = plant.t
+    x_d = 0.5 * ca.vertcat(ca.sin(t), 1 - ca.cos(t))
+    problem = symilc.Problem(plant, reference=x_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                             desired_state=x_d, x0=[0, 0])
+    return problem, A, B
+
+
+def test_sampled_map_of_an_independent_dtype_law():
+    from scipy.linalg import expm
+
+    from symilc.desired import desired_trajectory
+    from symilc.lifted import sampled_map
+    problem, A, B = no_delay_problem()
+    Gam = np.array([[0.6, 0.1], [0.0, 0.8]])
+    dT = problem.sample_time
+    Phi = np.linalg.solve(A, expm(A * dT) - np.eye(2)) @ B          # exact ZOH: dy[i+1]/du[i]
+    exact = max(abs(np.linalg.eigvals(np.eye(2) - Gam @ Phi / dT)))
+    d = desired_trajectory(problem, timepts=problem.timepts)
+    sm = sampled_map(problem, DType(problem, Gam), 0.035, d)
+    assert sm.full.radius_source == "diagonal blocks"
+    assert sm.full.spectral_radius == pytest.approx(exact, abs=1e-6)
+    assert sm.left_out(2, 2) == ["x0[0]", "x0[1]", "u[20][0]", "u[20][1]"]   # fixed reset; u[N] never acts
+    assert sm.x0_analysis is None and sm.full.converges

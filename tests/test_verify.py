@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import symilc
@@ -70,3 +71,21 @@ def test_bad_inputs():
         verify(problem, confirm=-1)
     with pytest.raises(ValueError):
         Check("x", 1.0, "< 1", "maybe", "")
+
+
+def test_a_plant_that_passes_everything():
+    import casadi as ca
+
+    from tests.test_lifted import DType
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name="bounded plant")
+    x, xd, t = plant.x, plant.x_delayed, plant.t
+    plant.set_dynamics(f=-2 * ca.tanh(x) + 0.1 * ca.sin(xd[::-1]), B=ca.DM([[1.0, 0.2], [0.0, 1.0]]))
+    plant.set_output(g=x + 0.1 * ca.sin(x))
+    x_d = 0.5 * ca.vertcat(ca.sin(t), 1 - ca.cos(t))
+    problem = symilc.Problem(plant, reference=ca.substitute(plant.g, x, x_d), horizon=1.0, sample_time=0.05,
+                             delay_bounds=(0.02, 0.05), desired_state=x_d, x0=[0, 0], gain=0.4 * np.eye(2))
+    v = verify(problem, law=DType(problem, 0.6 * np.eye(2)))
+    assert all(c.status == "pass" for c in v.checks), v.table()
+    assert v.exit_code == 0 and v.converges is True
+    assert v.verdict.startswith("the sampled law converges locally")
+    assert not any(c.name.startswith("frozen-time") for c in v.checks)    # r(w) belongs to law (5) only
