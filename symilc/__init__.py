@@ -1,13 +1,19 @@
 """symilc: iterative learning control for nonlinear systems with an uncertain state delay."""
 
 from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
+from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
+from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
+from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
+from symilc.qfilter import QFilter
 from symilc.simulate import SimulationResult, simulate, simulate_batch, simulate_jacobian
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
     "SimulationResult",
     "SymilcError", "SymilcTypeError", "SymilcValueError",
+    "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
+    "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
 ]
