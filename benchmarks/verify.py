@@ -32,10 +32,11 @@ def main() -> None:
     L = least_squares_gain(problem)
     with tempfile.TemporaryDirectory() as tmp:
         gain_file = symilc.Gain.constant(L, problem.horizon).save(Path(tmp) / "L.json")
-        cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--json"]
-        proc, wall = timed(lambda: subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT))
-    print(f"symilc verify {MODEL.name}: {wall:.2f} s (budget {BUDGET:g} s, ratio {wall / BUDGET:.2f}), "
-          f"exit {proc.returncode}")
+        for extra in ([], ["--q-filter", "10"]):
+            cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--json", *extra]
+            proc, wall = timed(lambda c=cmd: subprocess.run(c, capture_output=True, text=True, cwd=ROOT))
+            print(f"symilc verify {MODEL.name} {' '.join(extra)}: {wall:.2f} s (budget {BUDGET:g} s, "
+                  f"ratio {wall / BUDGET:.2f}), exit {proc.returncode}")
     desired, t_des = timed(lambda: desired_trajectory(problem))
     stages = {
         "desired x_d, u_d": t_des,

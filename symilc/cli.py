@@ -24,6 +24,8 @@ def _add_verify(subparsers) -> None:
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
+    sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
+                     help="true delays of the sampled-map check (default tau1, mid, tau2)")
     sub.add_argument("--confirm", type=int, default=0, metavar="K", help="iterations of a confirmation learning run")
     sub.add_argument("--json", action="store_true", help="print one JSON object with checks and verdict")
     sub.set_defaults(run=_run_verify)
@@ -35,7 +37,8 @@ def _run_verify(args) -> int:
 
     problem = load_problem(args.model)
     ord = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
-    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, ord=ord, confirm=args.confirm)
+    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, ord=ord,
+                     confirm=args.confirm)
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code
 

@@ -65,18 +65,19 @@ def causal_eigenvalues(M, blocks=None, tol: float = 0.0) -> np.ndarray:
 def gelfand_estimate(M, squarings: int = 14) -> tuple[float, np.ndarray]:
     """(||M^{2K}|| / ||M^K||)^{1/K} for K = 2^(squarings-1), and the estimates for K = 1, 2, 4, ...
 
-    2-norms; each power is renormalized, so no overflow. 0 for a nilpotent M.
+    Frobenius norms (every norm has the same limit, the spectral radius; this one needs no SVD);
+    each power is renormalized, so no overflow. 0 for a nilpotent M.
     """
     M = _square(M)
     if M.size == 0:
         return 0.0, np.zeros(0)
-    n0 = norm2(M)
+    n0 = float(np.linalg.norm(M))
     if n0 == 0.0:
         return 0.0, np.zeros(0)
     P, logs = M / n0, [np.log(n0)]
     for _ in range(int(squarings)):
         P = P @ P
-        nrm = norm2(P)
+        nrm = float(np.linalg.norm(P))
         if nrm == 0.0:
             return 0.0, np.zeros(0)
         logs.append(2 * logs[-1] + np.log(nrm))
@@ -92,19 +93,32 @@ def gelfand_estimate(M, squarings: int = 14) -> tuple[float, np.ndarray]:
 def first_contractive_power(M, kmax: int = 2000) -> int | None:
     """The first k <= kmax with ||M^k||_2 < 1, or None.
 
-    Cheap bounds skip most SVDs: max column norm <= ||P||_2 <= sqrt(||P||_1 ||P||_inf).
+    Cheap bounds skip most SVDs: sqrt(||P||_1 ||P||_inf) >= ||P||_2 >= ||P v|| for the unit vector v
+    that a few power steps on P^T P (warm-started from the previous power's) produce; the exact 2-norm
+    is computed only when that lower bound is below 1.
     """
     M = _square(M)
     P = M.copy()
+    v = np.ones(M.shape[0]) / np.sqrt(max(M.shape[0], 1))
     for k in range(1, int(kmax) + 1):
-        upper = np.sqrt(np.abs(P).sum(axis=0).max() * np.abs(P).sum(axis=1).max())
-        if upper < 1.0:
+        A = np.abs(P)
+        if np.sqrt(A.sum(axis=0).max() * A.sum(axis=1).max()) < 1.0:
             return k
-        lower = np.sqrt((P * P).sum(axis=0).max())
+        for _ in range(4):
+            w = P.T @ (P @ v)
+            nw = np.linalg.norm(w)
+            if nw == 0.0 or not np.isfinite(nw):
+                break
+            v = w / nw
+        lower = np.linalg.norm(P @ v)
         if not np.isfinite(lower) or lower > 1e150:
             return None
-        if lower < 1.0 and norm2(P) < 1.0:
-            return k
+        if lower < 1.0:
+            for _ in range(30):   # sharpen the lower bound before paying for an SVD
+                w = P.T @ (P @ v)
+                v = w / np.linalg.norm(w)
+            if np.linalg.norm(P @ v) < 1.0 and norm2(P) < 1.0:
+                return k
         P = P @ M
     return None
 
@@ -114,18 +128,19 @@ class LiftedAnalysis:
     """Spectral facts of one lifted map M.
 
     ``spectral_radius``: from the diagonal blocks when the largest block is at most ``small_block``
-    (``radius_source`` = "diagonal blocks"), else the Gelfand estimate ("gelfand"). ``lapack_radius``
-    is numpy's eigenvalue call on all of M, kept only to show how far off it is.
+    (``radius_source`` = "diagonal blocks", ``block_radius``), else the Gelfand estimate ("gelfand";
+    ``block_radius`` is then None: a LAPACK call on a large defective block is not to be trusted).
+    ``lapack_radius`` (on request) is numpy's eigenvalue call on all of M, kept to show how far off it is.
     """
 
     spectral_radius: float
     radius_source: str
-    block_radius: float
+    block_radius: float | None
     block_sizes: list[int]
     gelfand: float
     gelfand_history: np.ndarray
-    lapack_radius: float
-    norm: float
+    lapack_radius: float | None
+    norm: float | None
     first_k: int | None
     size: int
 
@@ -135,25 +150,28 @@ class LiftedAnalysis:
         return self.first_k is not None
 
     @property
-    def monotone(self) -> bool:
-        """Monotonic convergence in the 2-norm: ||M||_2 < 1."""
-        return self.norm < 1.0
+    def monotone(self) -> bool | None:
+        """Monotonic convergence in the 2-norm: ||M||_2 < 1 (None when the norm was not computed)."""
+        return None if self.norm is None else self.norm < 1.0
 
 
-def analyze(M, kmax: int = 2000, squarings: int = 14, small_block: int = 8, tol: float = 0.0) -> LiftedAnalysis:
-    """Spectral radius (diagonal blocks / Gelfand), 2-norm and the first contractive power of M."""
+def analyze(M, kmax: int = 2000, squarings: int = 14, small_block: int = 8, tol: float = 0.0,
+            certify: bool = True, lapack: bool = False) -> LiftedAnalysis:
+    """Spectral radius (diagonal blocks / Gelfand) and, with ``certify``, the 2-norm and the first contractive power."""
     M = _square(M)
     blocks = block_structure(M, tol)
     sizes = [b - a for a, b in blocks]
-    eig = causal_eigenvalues(M, blocks)
-    block_radius = float(np.max(np.abs(eig))) if eig.size else 0.0
-    gelfand, history = gelfand_estimate(M, squarings)
     small = max(sizes, default=0) <= small_block
+    block_radius = None
+    if small:
+        eig = causal_eigenvalues(M, blocks)
+        block_radius = float(np.max(np.abs(eig))) if eig.size else 0.0
+    gelfand, history = gelfand_estimate(M, squarings)
     radius = block_radius if small else gelfand
-    lapack = float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
-    first_k = first_contractive_power(M, kmax) if radius < 1.0 or gelfand < 1.0 else None
+    lapack = (float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0) if lapack else None
+    first_k = first_contractive_power(M, kmax) if certify and (radius < 1.0 or gelfand < 1.0) else None
     return LiftedAnalysis(radius, "diagonal blocks" if small else "gelfand", block_radius, sizes, gelfand, history,
-                          lapack, norm2(M), first_k, M.shape[0])
+                          lapack, norm2(M) if certify else None, first_k, M.shape[0])
 
 
 def compose_trial_map(law_jac: dict, dy_du: np.ndarray, dy_dx0: np.ndarray) -> np.ndarray:
@@ -270,6 +288,19 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     kx, ku = keep.copy(), keep.copy()
     kx[n:], ku[:n] = False, False
     sub = lambda mask: M[np.ix_(mask, mask)]  # noqa: E731
-    return SampledMap(float(delay), M, analyze(sub(keep), kmax=kmax), analyze(sub(ku), kmax=kmax),
-                      analyze(sub(kx), kmax=kmax) if kx.any() else None,
-                      float(np.max(np.abs(M[:n, n:]))) if M[:n, n:].size else 0.0, fixed, silent)
+    coupling = float(np.max(np.abs(M[np.ix_(kx, ku)]))) if kx.any() and ku.any() else 0.0
+    u_part = analyze(sub(ku), certify=False)
+    x0_part = analyze(sub(kx), certify=False) if kx.any() else None
+    if coupling == 0.0:   # block-triangular: spec M = spec of the parts; certify on the whole
+        parts = [a for a in (u_part, x0_part) if a is not None]
+        worst = max(parts, key=lambda a: a.spectral_radius)
+        Mk = sub(keep)
+        block_radii = [a.block_radius for a in parts]
+        full = LiftedAnalysis(worst.spectral_radius, worst.radius_source,
+                              None if None in block_radii else max(block_radii),
+                              [b for a in parts for b in a.block_sizes], max(a.gelfand for a in parts),
+                              worst.gelfand_history, None, norm2(Mk),
+                              first_contractive_power(Mk, kmax) if worst.spectral_radius < 1 else None, Mk.shape[0])
+    else:
+        full = analyze(sub(keep), kmax=kmax)
+    return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent)

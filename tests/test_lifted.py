@@ -36,7 +36,7 @@ GAM = np.array([[3.0, 1], [-1, 4.0]])
 def test_dtype_radius_is_exact_where_lapack_is_not():
     M = lifted_dtype(A, B, C, GAM, 100)
     exact = max(abs(np.linalg.eigvals(np.eye(2) - GAM @ C @ B)))
-    result = analyze(M)
+    result = analyze(M, lapack=True)
     assert result.radius_source == "diagonal blocks" and max(result.block_sizes) == 2
     assert result.spectral_radius == pytest.approx(exact, abs=1e-12)
     assert abs(result.lapack_radius - exact) > 0.03        # LAPACK on the defective whole is off

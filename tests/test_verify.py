@@ -23,7 +23,7 @@ def wellposed():
 
 def test_stable_variant_verdict():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
-    v = verify(problem)
+    v = verify(problem, delays=[0.035])
     assert v["(7) sup rho(t)"].status == "fail" and v["(7) sup rho(t)"].value == pytest.approx(2.4335, abs=1e-3)
     assert v["A1 desired trajectory"].status == "pass"
     assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
@@ -35,7 +35,7 @@ def test_stable_variant_verdict():
 
 def test_wellposed_with_a_gain_meeting_7(wellposed):
     problem, L = wellposed
-    v = verify(problem, L)
+    v = verify(problem, L, q_filter=10.0, delays=[0.02])
     c7 = v["(7) sup rho(t)"]
     assert c7.status == "pass" and c7.value < 0.35
     assert v["(6) initial-state factor"].status == "pass"
@@ -43,7 +43,9 @@ def test_wellposed_with_a_gain_meeting_7(wellposed):
     assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.3        # FINDINGS.md: 13-30 rad/s, peak ~ 2
     assert 35 < frozen.suggest_cutoff() < 45                                    # FINDINGS.md: about 40 rad/s
     assert v["A2 b_gx"].status == "pass" and v["A3 Itilde constant"].status == "pass"
-    assert "converges" not in v.verdict or v.converges is True                  # never on (7) alone
+    row = v["sampled map, tau = 0.02"]                                          # with Q(10 rad/s)
+    assert row.status == "pass" and row.value < 1 and "||M^k||_2 < 1 from k" in row.evidence
+    assert v.converges is True and v.verdict.startswith("the sampled law converges locally")
     d = v.to_dict()
     assert {"name", "value", "threshold", "status", "evidence", "where"} <= set(d["checks"][0])
 
@@ -51,7 +53,7 @@ def test_wellposed_with_a_gain_meeting_7(wellposed):
 def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     problem, L = wellposed
     gain_file = symilc.Gain.constant(L, problem.horizon).save(tmp_path / "L.json")
-    code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json"])
+    code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json", "--delays", "0.035"])
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"checks", "verdict"}
     assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
@@ -59,8 +61,21 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     assert main(["verify", str(MODELS / "wellposed_example.py")]) == 2          # no gain anywhere: bad input
     assert "gain: " in capsys.readouterr().err
     assert main(["verify", str(tmp_path / "missing.py")]) == 2
-    assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf"]) == 1
+    assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf", "--delays", "0.05"]) == 1
     assert "verdict:" in capsys.readouterr().out
+
+
+def test_stable_variant_diverges_although_7_holds():
+    # FINDINGS.md: faithful scheme, [0.02, 0.05], dT = 0.05, T = 5: radius 1.32 with a gain meeting (7)
+    # (FINDINGS does not name that gain; the model's own gain fails (7), sup rho = 2.43)
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    L = least_squares_gain(problem)
+    v = verify(problem, L, delays=[0.035])
+    assert v["(7) sup rho(t)"].status == "pass"
+    row = v["sampled map, tau = 0.035"]
+    assert row.status == "fail" and row.value == pytest.approx(1.32, abs=0.01)
+    assert v.converges is False and v.verdict.startswith("the sampled law diverges")
+    assert "although (7) holds" in v.verdict
 
 
 def test_bad_inputs():
