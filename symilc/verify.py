@@ -202,7 +202,8 @@ def _sampled_checks(problem, law, desired_fn, delays):
         x0_text = ("x0 fixed (reset)" if x0 is None else
                    f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
         out = analysis.left_out(problem.plant.n, problem.plant.m)
-        left = f"; left out (never reach the error): {', '.join(out)}" if out else ""
+        shown = ", ".join(out[:6]) + (f", ... ({len(out)} in all)" if len(out) > 6 else "")
+        left = f"; left out (never reach the error): {shown}" if out else ""
         checks.append(Check(
             f"sampled map, tau = {tau:.4g}", radius, "spectral radius < 1", status,
             f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import symilc
 from symilc.cli import main
@@ -104,3 +106,51 @@ def test_a_plant_that_passes_everything():
     assert v.exit_code == 0 and v.converges is True
     assert v.verdict.startswith("the sampled law converges locally")
     assert not any(c.name.startswith("frozen-time") for c in v.checks)    # r(w) belongs to law (5) only
+
+
+def random_linear_delay_problem(seed):
+    """x' = A x + A_d x(t - tau) + B u, y = C x with random A, A_d, B, C; x_1(0) = x_d(0); a D-type gain
+    L = kappa B (C B)^{-1} with kappa in [0.2, 2.6] (the sampled map's radius is about |1 - kappa|)."""
+    import casadi as ca
+    rng = np.random.default_rng(seed)
+    A = -1.5 * np.eye(2) + 0.5 * rng.normal(size=(2, 2))
+    Ad = 0.4 * rng.normal(size=(2, 2))
+    B = np.eye(2) + 0.3 * rng.normal(size=(2, 2))
+    C = np.eye(2) + 0.2 * rng.normal(size=(2, 2))
+    kappa = rng.uniform(0.2, 2.6)
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name=f"random linear delay {seed}")
+    plant.set_dynamics(f=ca.DM(A) @ plant.x + ca.DM(Ad) @ plant.x_delayed, B=ca.DM(B))
+    plant.set_output(g=ca.DM(C) @ plant.x)
+    t = plant.t
+    x_d = ca.vertcat(ca.sin(2 * t), 0.5 * (1 - ca.cos(3 * t)))
+    L = kappa * B @ np.linalg.inv(C @ B)
+    return symilc.Problem(plant, reference=ca.DM(C) @ x_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          delay=0.035, desired_state=x_d, x0=[0.0, 0.0], gain=L)
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_converging_verdict_means_a_converging_run(seed):
+    from symilc.learning import learn
+    problem = random_linear_delay_problem(seed)
+    v = verify(problem, law="d", delays=[problem.delay])
+    row = v[f"sampled map, tau = {problem.delay:.4g}"]
+    run = learn(problem, "d", iterations=120, disturbances=False, progress=False)
+    sup = run.error_sup
+    if v.converges:
+        assert run.success and sup[-1] < 1e-3 * sup[0] + 1e-9, (row.value, sup[[0, -1]])
+    elif row.status == "fail":
+        assert row.value >= 1 and sup[-1] > 1e-3 * sup[0]       # the map's own verdict is not contradicted
+
+
+def test_x0_block_is_the_initial_state_factor_and_confirmation_run():
+    problem = symilc.load_problem(MODELS / "wellposed_example.py")
+    L = least_squares_gain(problem)
+    v = verify(problem, L, q_filter=10.0, delays=[0.05], confirm=40)
+    sm = v.results["sampled"][0.05]
+    n = problem.plant.n
+    assert np.allclose(sm.matrix[:n, :n], v.results["initial"].matrix, atol=1e-6)   # exactly I - Itilde L(0) g_x
+    assert sm.coupling == 0.0
+    assert sm.x0_analysis.spectral_radius == pytest.approx(v.results["initial"].spectral_radius, rel=1e-6)
+    confirm = v["confirmation run"]
+    assert confirm.status in ("pass", "unknown") and "40 iterations" in confirm.evidence
