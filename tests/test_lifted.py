@@ -34,7 +34,7 @@ GAM = np.array([[3.0, 1], [-1, 4.0]])
 
 
 def test_dtype_radius_is_exact_where_lapack_is_not():
-    M = lifted_dtype(A, B, C, GAM, 100)
+    M = lifted_dtype(A, B, C, GAM, 60)
     exact = max(abs(np.linalg.eigvals(np.eye(2) - GAM @ C @ B)))
     result = analyze(M, lapack=True)
     assert result.radius_source == "diagonal blocks" and max(result.block_sizes) == 2

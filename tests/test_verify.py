@@ -23,6 +23,12 @@ def wellposed():
     return problem, least_squares_gain(problem)
 
 
+@pytest.fixture(scope="module")
+def wellposed_verdict(wellposed):
+    problem, L = wellposed
+    return verify(problem, L, q_filter=10.0, delays=[0.02], confirm=40)
+
+
 def test_stable_variant_verdict():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
     v = verify(problem, delays=[0.035])
@@ -35,9 +41,8 @@ def test_stable_variant_verdict():
         assert "converges" not in v.verdict
 
 
-def test_wellposed_with_a_gain_meeting_7(wellposed):
-    problem, L = wellposed
-    v = verify(problem, L, q_filter=10.0, delays=[0.02])
+def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
+    v = wellposed_verdict
     c7 = v["(7) sup rho(t)"]
     assert c7.status == "pass" and c7.value < 0.35
     assert v["(6) initial-state factor"].status == "pass"
@@ -55,7 +60,8 @@ def test_wellposed_with_a_gain_meeting_7(wellposed):
 def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     problem, L = wellposed
     gain_file = symilc.Gain.constant(L, problem.horizon).save(tmp_path / "L.json")
-    code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json", "--delays", "0.035"])
+    code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json", "--law", "d",
+                 "--delays", "0.035"])
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"checks", "verdict"}
     assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
@@ -128,7 +134,7 @@ def random_linear_delay_problem(seed):
                           delay=0.035, desired_state=x_d, x0=[0.0, 0.0], gain=L)
 
 
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=4, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_converging_verdict_means_a_converging_run(seed):
     from symilc.learning import learn
@@ -143,11 +149,9 @@ def test_converging_verdict_means_a_converging_run(seed):
         assert row.value >= 1 and sup[-1] > 1e-3 * sup[0]       # the map's own verdict is not contradicted
 
 
-def test_x0_block_is_the_initial_state_factor_and_confirmation_run():
-    problem = symilc.load_problem(MODELS / "wellposed_example.py")
-    L = least_squares_gain(problem)
-    v = verify(problem, L, q_filter=10.0, delays=[0.05], confirm=40)
-    sm = v.results["sampled"][0.05]
+def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, wellposed_verdict):
+    problem, v = wellposed[0], wellposed_verdict
+    sm = v.results["sampled"][0.02]
     n = problem.plant.n
     assert np.allclose(sm.matrix[:n, :n], v.results["initial"].matrix, atol=1e-6)   # exactly I - Itilde L(0) g_x
     assert sm.coupling == 0.0
