@@ -157,11 +157,13 @@ def _frozen_check(problem, gain, desired, law) -> tuple[Check, object]:
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
                   f"(sup |Q| r < 1)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
-    if q is not None:
-        value = float(np.max(q.frequency_response(frozen.omegas) * frozen.r))
+    if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
+        band = frozen.omegas <= np.pi / problem.sample_time + 1e-12
+        value = float(np.max(q.frequency_response(frozen.omegas[band]) * frozen.r[band]))
         return Check("frozen-time sup |Q| r(w)", value, "< 1", _status(value < 1),
-                     f"law's Q (cutoff {q.cutoff:g} rad/s); r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",
-                     f"w in [0, {frozen.omegas[-1]:.4g}] rad/s"), frozen
+                     f"law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate {np.pi / problem.sample_time:.4g} "
+                     f"rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",
+                     f"w in [0, {np.pi / problem.sample_time:.4g}] rad/s"), frozen
     return Check("frozen-time sup r(w)", frozen.peak, "< 1", _status(frozen.peak < 1),
                  f"r(w) > 1 {first}, peak at w = {frozen.peak_omega:.3g} rad/s (r(0) = {frozen.r[0]:.4g} is (7) "
                  f"on the sample grid); {suggestion}", f"w = {frozen.peak_omega:.4g}"), frozen

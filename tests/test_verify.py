@@ -46,6 +46,7 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     c7 = v["(7) sup rho(t)"]
     assert c7.status == "pass" and c7.value < 0.35
     assert v["(6) initial-state factor"].status == "pass"
+    assert v["frozen-time sup |Q| r(w)"].status == "pass"                      # Q(10) is below the suggested 41.5
     frozen = v.results["frozen"]
     assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.3        # FINDINGS.md: 13-30 rad/s, peak ~ 2
     assert 35 < frozen.suggest_cutoff() < 45                                    # FINDINGS.md: about 40 rad/s
