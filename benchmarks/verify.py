@@ -51,5 +51,73 @@ def main() -> None:
         print(f"  {name:24s} {sec:7.3f} s   {sec / total:5.2f} of verify()")
 
 
+
+def findings() -> None:
+    """Measured beside FINDINGS.md, every number by symilc's own code (``python benchmarks/verify.py --findings``)."""
+    import numpy as np
+
+    from symilc.desired import resample
+    from symilc.laws import make_law
+    from symilc.lifted import sampled_map
+
+    def row(what, measured, findings_value):
+        print(f"  {what:58s} {measured:>28s}   FINDINGS: {findings_value}")
+
+    seed = symilc.load_problem(ROOT / "models" / "seed_example.py")
+    d = desired_trajectory(seed)
+    forward = [b.fold_time for b in d.branches if b.direction == "forward" and not b.covers and b.fold_time > 0
+               and np.all(np.abs(b.start) <= [20, 50])]
+    print("seed example")
+    row("forward folds from roots with |x1| <= 20, |x2| <= 50", f"t in [{min(forward):.3g}, {max(forward):.3g}]",
+        "1.28 .. 3.62")
+    row("chosen branch min |x1|, min |x2|", f"{np.abs(d.x).min(axis=0).round(1).tolist()}", ">= 97, >= 1000")
+    row("(7) sup rho, paper's L, along the chosen branch", f"{condition(seed, desired=d).sup:.4g}", "1.42e3")
+    init = initial_factor(seed, desired=d)
+    row("||I - L(0) g_x(x_d(0))|| (radius), chosen branch", f"{init.norm:.3g} ({init.spectral_radius:.3g})",
+        "22.8 (7.68)")
+    stable = symilc.load_problem(ROOT / "models" / "stable_variant.py")
+    ds = desired_trajectory(stable)
+    L = least_squares_gain(stable)
+    print("stable variant (T = 5, [0.02, 0.05], dT = 0.05, true tau = 0.035)")
+    row("(7) sup rho with the model's (paper's) L", f"{condition(stable, desired=ds).sup:.4g}", "'passes' (issue text)")
+    row("(7) sup rho with a least-squares constant L", f"{condition(stable, L, desired=ds).sup:.4g}", "< 1")
+    for dT in (0.05, 0.025):
+        p = symilc.Problem(stable.plant, stable.reference, stable.horizon, dT, stable.delay_bounds, delay=0.035,
+                           x0=stable.x0, desired_state=stable.desired_state)
+        dd = resample(p, desired_trajectory(p), p.timepts, 0.035)
+        for kind, opts, ref in (("paper", {}, {0.05: "1.32", 0.025: "1.40"}[dT]),
+                                ("paper", {"derivative": "central"}, "0.98 - 1.03"), ("d", {}, "0.474")):
+            radius = sampled_map(p, make_law(kind, p, L, **opts), 0.035, dd).full.spectral_radius
+            row(f"sampled radius, {kind} {opts.get('derivative', 'forward')}, dT = {dT}", f"{radius:.4g}", ref)
+    well = symilc.load_problem(MODEL)
+    dw = desired_trajectory(well)
+    gains = {"least-squares constant L": least_squares_gain(well)}
+    try:
+        from symilc.synthesize import synthesize
+        gains["synthesize poly:3, global"] = synthesize(well, structure="poly:3", scenarios="global").gain
+    except ImportError:
+        print("  (symilc.synthesize not available: only the least-squares gain)")
+    print("well-posed model")
+    for bounds in ((0.02, 0.05), (0.05, 0.08)):
+        p = symilc.Problem(well.plant, well.reference, well.horizon, well.sample_time, bounds, delay=bounds[0],
+                           x0=well.x0, desired_state=well.desired_state)
+        for name, Lw in gains.items():
+            fr = frozen_time_factor(p, Lw, desired=dw)
+            row(f"{bounds}, {name}: r(w) > 1 from, peak", f"{fr.first_above_one:.3g} rad/s, {fr.peak:.3g}",
+                "13 - 30 rad/s, ~2")
+            row(f"{bounds}, {name}: suggested Q cutoff", f"{fr.suggest_cutoff():.3g} rad/s",
+                {0.02: "about 40", 0.05: "about 20"}[bounds[0]])
+            radii = []
+            for tau in (bounds[0], sum(bounds) / 2, bounds[1]):
+                dd = resample(p, dw, p.timepts, tau)
+                radii.append(sampled_map(p, make_law("paper", p, Lw, q_filter=10.0), tau, dd).full.spectral_radius)
+            row(f"{bounds}, {name}: radius with Q(10) at tau1, mid, tau2", " / ".join(f"{r:.3f}" for r in radii),
+                "0.775 - 0.826")
+
+
+if __name__ == "__main__" and "--findings" in sys.argv:
+    findings()
+    sys.exit(0)
+
 if __name__ == "__main__":
     main()

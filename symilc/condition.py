@@ -82,7 +82,8 @@ class ConditionResult:
 
     ``bound`` is max over cells of (rho_i + rho_{i+1} + D_i h)/2 with D_i = max ||M'|| at the cell
     ends plus half its change across the cell: a certified sup when ||M'|| varies at most linearly
-    within a cell (an estimate to second order in h otherwise). ``by_scenario`` is (S, len).
+    within a cell (an estimate to second order in h otherwise; a piecewise-constant L jumps, and the
+    bound does not cover a jump inside a cell). ``by_scenario`` is (S, len).
     """
 
     timepts: np.ndarray

@@ -247,7 +247,8 @@ def continue_output(problem, params=None, starts=None, step: float | None = None
     Predictor: RK4 on x' = -h_x^{-1} h_t; corrector: Newton. A branch folds where the scaled
     det g_x drops below ``fold_tol``, Newton fails, or the correction exceeds the step (a jump).
     Continues forward from the roots at t = 0 and backward from the roots at t = T + tau2; of the
-    branches covering the interval it keeps the one with the smallest max |x|.
+    branches covering the interval it keeps the one whose x_d(0) is nearest x_1(0) (law (6) has to
+    move x_k(0) there), the smaller max |x| on a tie.
     """
     plant = problem.plant
     if plant.r != plant.n:
@@ -265,7 +266,7 @@ def continue_output(problem, params=None, starts=None, step: float | None = None
             branches += _continue(fun, roots, t0, t1, step, fold_tol, direction)
     covering = [b for b in branches if b.covers]
     if covering:
-        best = min(covering, key=lambda b: b.size)
+        best = min(covering, key=lambda b: (round(float(np.linalg.norm(_at_zero(b) - problem.x0)), 9), b.size))
         order = np.argsort(best.timepts)
         t, x, xdot = best.timepts[order], best.x[order], best.xdot[order]
         notes = []
@@ -275,8 +276,8 @@ def continue_output(problem, params=None, starts=None, step: float | None = None
             if mine:
                 notes.append(f"{direction}: {len(folds)} of {len(mine)} branches fold" +
                              (f" (at t in [{min(folds):.3g}, {max(folds):.3g}])" if folds else ""))
-        msg = (f"x_d by {best.direction} continuation from t = {best.start_time:.4g}, the smallest of "
-               f"{len(covering)} covering branches (|x| up to {best.size:.3g}); " + "; ".join(notes))
+        msg = (f"x_d by {best.direction} continuation from t = {best.start_time:.4g}: of {len(covering)} covering "
+               f"branches the one starting nearest x_1(0) (|x| up to {best.size:.3g}); " + "; ".join(notes))
         return DesiredTrajectory(t, x, xdot, np.empty(0), np.empty(0), "continuation", problem.delay,
                                  True, msg, branches, spline=CubicHermiteSpline(t, x, xdot, axis=0))
     folds = [b.fold_time for b in branches if b.fold_time is not None]
@@ -286,6 +287,11 @@ def continue_output(problem, params=None, starts=None, step: float | None = None
     empty = np.zeros((0, plant.n))
     return DesiredTrajectory(np.empty(0), empty, empty, np.zeros((0, plant.m)), np.empty(0), "continuation",
                              problem.delay, False, msg, branches)
+
+
+def _at_zero(branch: Branch) -> np.ndarray:
+    """x at t = 0 on a branch (its first point forward, its last backward)."""
+    return branch.x[0] if branch.direction == "forward" else branch.x[-1]
 
 
 def _continue(fun, roots, t0: float, t1: float, step: float, fold_tol: float, direction: str) -> list[Branch]:

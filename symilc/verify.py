@@ -19,6 +19,8 @@ from symilc.condition import condition, frozen_time_factor, initial_factor
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
+from symilc.laws import make_law
+from symilc.learning import learn
 from symilc.lifted import sampled_map
 
 STATUSES = ("pass", "fail", "unknown")
@@ -151,8 +153,9 @@ def _condition_checks(problem, gain, desired, ord, per_sample):
 
 
 def _frozen_check(problem, gain, desired, law) -> tuple[Check, object]:
-    frozen = frozen_time_factor(problem, gain, desired=desired)
-    q = getattr(law, "q_filter", None) if law is not None else None
+    shifts = tuple(getattr(law, "shifts", problem.delay_bounds))
+    frozen = frozen_time_factor(problem, gain, desired=desired, delay_bounds=shifts if len(shifts) == 2 else None)
+    q = getattr(law, "q_filter", None)
     cutoff = frozen.suggest_cutoff()
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
                   f"(sup |Q| r < 1)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
@@ -170,15 +173,11 @@ def _frozen_check(problem, gain, desired, law) -> tuple[Check, object]:
 
 
 def _law(problem, gain, law, q_filter):
-    """The law object to verify; None (with the reason) when symilc's learning laws are not available."""
+    """The law object to verify: the given object, or one of symilc's laws by name."""
     if law is not None and not isinstance(law, str):
-        return law, ""
-    try:
-        from symilc.laws import make_law
-    except ImportError:
-        return None, "symilc's learning laws (symilc.laws) are not available in this installation"
+        return law
     options = {} if q_filter is None else {"q_filter": q_filter}
-    return make_law(law or "paper", problem, gain, **options), ""
+    return make_law(law or "paper", problem, gain, **options)
 
 
 def _sampled_checks(problem, law, desired_fn, delays):
@@ -186,9 +185,9 @@ def _sampled_checks(problem, law, desired_fn, delays):
     for tau in delays:
         try:
             analysis = sampled_map(problem, law, tau, desired_fn(tau))
-        except ImportError as exc:
+        except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
             checks.append(Check(f"sampled map, tau = {tau:.4g}", None, "spectral radius < 1", "unknown",
-                                f"not computed: {exc}"))
+                                f"not computed: {exc}", f"tau = {tau:.4g}"))
             continue
         maps[tau] = analysis
         a, x0, full = analysis.u_analysis, analysis.x0_analysis, analysis.full
@@ -242,28 +241,19 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_
     checks += a24
     c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, ord, per_sample)
     checks += c
-    law_obj, why = _law(problem, gain, law, q_filter)
-    if law_obj is None or getattr(law_obj, "kind", "paper") == "paper":   # r(w) is a property of law (5)
+    law_obj = _law(problem, gain, law, q_filter)
+    if getattr(law_obj, "kind", "paper") == "paper":   # r(w) is a property of the anticipatory law (5)
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj)
         checks.append(frozen)
-    if law_obj is None:
-        checks.append(Check("sampled map", None, "spectral radius < 1", "unknown", why))
-        sampled = {}
-    else:
-        sampled_rows, sampled = _sampled_checks(
-            problem, law_obj, lambda tau: resample(problem, desired, problem.timepts, tau), delays)
-        checks += sampled_rows
-    results["sampled"] = sampled
-    if confirm and law_obj is not None:
+    sampled_rows, results["sampled"] = _sampled_checks(
+        problem, law_obj, lambda tau: resample(problem, desired, problem.timepts, tau), delays)
+    checks += sampled_rows
+    if confirm:
         checks.append(_confirm(problem, law_obj, confirm, results))
-    return Verdict(problem.name, checks, _overall(checks, sampled), _converges(checks, sampled), results)
+    return Verdict(problem.name, checks, _overall(checks), _converges(checks), results)
 
 
 def _confirm(problem, law, iterations, results) -> Check:
-    try:
-        from symilc.learning import learn
-    except ImportError:
-        return Check("confirmation run", None, "error falls", "unknown", "symilc.learn is not available")
     run = learn(problem, law, iterations=iterations, progress=False)
     results["confirmation"] = run
     sup = np.asarray(run.error_sup)
@@ -273,21 +263,21 @@ def _confirm(problem, law, iterations, results) -> Check:
                  f"{iterations} iterations at tau = {problem.delay}: {run.message}")
 
 
-def _converges(checks, sampled) -> bool | None:
+def _converges(checks) -> bool | None:
     rows = [c for c in checks if c.name.startswith("sampled map")]
     if not rows or any(c.status == "unknown" for c in rows):
         return False if any(c.status == "fail" for c in rows) else None
     return all(c.status == "pass" for c in rows)
 
 
-def _overall(checks, sampled) -> str:
+def _overall(checks) -> str:
     rows = [c for c in checks if c.name.startswith("sampled map")]
     c7 = next(c for c in checks if c.name == "(7) sup rho(t)")
     on7 = f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} " \
           f"(sup rho = {c7.value:.3g})"
     failed_assumptions = [c.name for c in checks if c.status == "fail" and c.name.startswith("A")]
     assumptions = ("; assumptions not met: " + ", ".join(failed_assumptions)) if failed_assumptions else ""
-    conv = _converges(checks, sampled)
+    conv = _converges(checks)
     if conv is True:
         worst = max(c.value for c in rows)
         confirm = next((c for c in checks if c.name == "confirmation run"), None)
