@@ -215,19 +215,21 @@ def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
     return out
 
 
-def irrelevant_coordinates(M: np.ndarray, G: np.ndarray, tol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def irrelevant_coordinates(M: np.ndarray, G: np.ndarray, tol: float = 0.0,
+                           fixed_tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """Coordinates of z that cannot matter for the error e = y_d - G z: (fixed, silent) boolean masks.
 
     fixed: row j of M is e_j^T (z_j never changes, e.g. x_k(0) under a fixed reset); silent: z_j
     reaches neither the output (G[:, j] = 0) nor any other kept coordinate (M[i, j] = 0, i != j),
     e.g. the last input sample under a zero-order hold. Their eigenvalues (M[j, j]) are left out of
-    the output-relevant spectrum; the rule is applied until nothing changes. These zeros are
-    structural, hence exact in Jacobians by differences or AD: ``tol`` is absolute (default 0).
+    the output-relevant spectrum; the rule is applied until nothing changes. The zeros are
+    structural, hence exact in Jacobians by differences or AD: ``tol`` is absolute (default 0);
+    a fixed row is e_j up to the rounding of (x + 1) - x in the law's basis differences (``fixed_tol``).
     """
     size = M.shape[0]
     scale = gscale = float(tol)
     eye = np.eye(size)
-    fixed = np.all(np.abs(M - eye) <= scale, axis=1)
+    fixed = np.all(np.abs(M - eye) <= fixed_tol, axis=1)
     keep = ~fixed
     silent = np.zeros(size, dtype=bool)
     quiet_out = np.all(np.abs(G) <= gscale, axis=0)

@@ -146,9 +146,15 @@ def _condition_checks(problem, gain, desired, ord, per_sample):
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""))
     init = initial_factor(problem, gain, desired=desired, ord=ord)
+    note = ""
+    if problem.plant.m < problem.plant.n:   # Itilde has rank m: I - Itilde L g_x keeps an eigenvalue 1
+        gap = desired.x[0] - problem.x0
+        off = float(np.linalg.norm(gap - init.itilde @ gap))
+        note = (f"; m < n: law (6) moves x_k(0) only within range B(0), and x_d(0) - x_1(0) is "
+                f"{'in it' if off <= 1e-9 * (1 + np.linalg.norm(gap)) else f'{off:.3g} away from it'}")
     c0 = Check("(6) initial-state factor", init.norm, "< 1", _status(init.norm < 1),
                f"||I - Itilde L(0) g_x(x_d(0), 0)|| (the theorem never states it); spectral radius "
-               f"{init.spectral_radius:.4g} (law (6) converges iff < 1)", "t = 0")
+               f"{init.spectral_radius:.4g} (law (6) converges iff < 1){note}", "t = 0")
     return [c7, c0], rho, init
 
 
@@ -289,4 +295,7 @@ def _overall(checks) -> str:
         return (f"the sampled law diverges: its trial-to-trial map has spectral radius {worst:.3g} >= 1 "
                 f"although {on7}" if c7.status == "pass" else
                 f"the sampled law diverges: spectral radius {worst:.3g} >= 1; {on7}") + assumptions
-    return f"convergence not established: the sampled map is undecided or not computed; {on7}{assumptions}"
+    radii = [c.value for c in rows if c.value is not None]
+    why = (f"the sampled map's radius is {max(radii):.4g} but no power is certified contractive"
+           if radii else "the sampled map could not be computed")
+    return f"convergence not established: {why}; {on7}{assumptions}"
