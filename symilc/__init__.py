@@ -9,6 +9,7 @@ from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.simulate import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.verify import Check, Verdict, verify
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
@@ -16,4 +17,5 @@ __all__ = [
     "SymilcError", "SymilcTypeError", "SymilcValueError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
+    "Check", "Verdict", "verify",
 ]
