@@ -213,7 +213,8 @@ def _sampled_checks(problem, law, desired_fn, delays):
         left = f"; left out (never reach the error): {shown}" if out else ""
         checks.append(Check(
             f"sampled map, tau = {tau:.4g}", radius, "spectral radius < 1", status,
-            f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
+            f"{law.__class__.__name__} as it runs, linearized along x_d, u_d at the nominal parameters "
+            f"({full.size} x {full.size}); u block: "
             f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g})"
             f"; {x0_text}; coupling ||dx0'/du|| = {analysis.coupling:.2g}; {cert}; ||M||_2 = "
             f"{full.norm:.4g} ({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){left}",
