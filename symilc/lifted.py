@@ -1,0 +1,308 @@
+"""Spectral analysis of lifted trial-to-trial maps z_{k+1} = M z_k (+ const), z = (x_k(0), u_k samples).
+
+Lifted maps of causal learning laws are block-lower-triangular and highly defective, so a plain
+LAPACK eigenvalue call is unreliable on them (perturbations of size eps move an eigenvalue of a
+Jordan block of size d by eps^(1/d)). Here:
+
+- ``block_structure``: the finest partition of the indices into consecutive blocks in which M is
+  block-lower-triangular; the eigenvalues are those of the diagonal blocks (``causal_eigenvalues``).
+- ``gelfand_estimate``: (||M^{2K}|| / ||M^K||)^{1/K} by repeated squaring (normalized at every
+  squaring, so rounding perturbs the powers relatively, not M itself); it tends to the spectral radius.
+- ``first_contractive_power``: the first k with ||M^k||_2 < 1, a certificate of convergence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from symilc.errors import SymilcValueError
+
+
+def _square(M) -> np.ndarray:
+    M = np.asarray(M, dtype=float)
+    if M.ndim != 2 or M.shape[0] != M.shape[1] or not np.all(np.isfinite(M)):
+        raise SymilcValueError("M", f"has shape {M.shape} or non-finite entries", "give a finite square matrix")
+    return M
+
+
+def norm2(M) -> float:
+    """The spectral norm ||M||_2 (largest singular value)."""
+    M = _square(M)
+    return float(np.linalg.norm(M, 2)) if M.size else 0.0
+
+
+def block_structure(M, tol: float = 0.0) -> list[tuple[int, int]]:
+    """Consecutive index blocks [start, stop) making M block-lower-triangular, as fine as possible.
+
+    An entry |M[i, j]| > tol * max|M| with j > i forbids a block boundary in (i, j].
+    """
+    M = _square(M)
+    size = M.shape[0]
+    if size == 0:
+        return []
+    scale = float(np.max(np.abs(M))) or 1.0
+    big = np.abs(np.triu(M, 1)) > tol * scale
+    reach = np.where(big.any(axis=1), size - 1 - np.argmax(big[:, ::-1], axis=1), np.arange(size))
+    reach = np.maximum.accumulate(reach)
+    blocks, start = [], 0
+    for i in range(size):
+        if reach[i] <= i:
+            blocks.append((start, i + 1))
+            start = i + 1
+    return blocks
+
+
+def causal_eigenvalues(M, blocks=None, tol: float = 0.0) -> np.ndarray:
+    """Eigenvalues of M from its diagonal blocks (exact for a block-lower-triangular M)."""
+    M = _square(M)
+    blocks = block_structure(M, tol) if blocks is None else blocks
+    parts = [np.linalg.eigvals(M[a:b, a:b]) for a, b in blocks]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def gelfand_estimate(M, squarings: int = 14) -> tuple[float, np.ndarray]:
+    """(||M^{2K}|| / ||M^K||)^{1/K} for K = 2^(squarings-1), and the estimates for K = 1, 2, 4, ...
+
+    Frobenius norms (every norm has the same limit, the spectral radius; this one needs no SVD);
+    each power is renormalized, so no overflow. 0 for a nilpotent M.
+    """
+    M = _square(M)
+    if M.size == 0:
+        return 0.0, np.zeros(0)
+    n0 = float(np.linalg.norm(M))
+    if n0 == 0.0:
+        return 0.0, np.zeros(0)
+    P, logs = M / n0, [np.log(n0)]
+    for _ in range(int(squarings)):
+        P = P @ P
+        nrm = float(np.linalg.norm(P))
+        if nrm == 0.0:
+            return 0.0, np.zeros(0)
+        logs.append(2 * logs[-1] + np.log(nrm))
+        P = P / nrm
+    if len(logs) < 2:
+        return 0.0, np.zeros(0)
+    logs = np.array(logs)
+    K = 2.0 ** np.arange(len(logs) - 1)
+    estimates = np.exp((logs[1:] - logs[:-1]) / K)
+    return float(estimates[-1]), estimates
+
+
+def first_contractive_power(M, kmax: int = 2000) -> int | None:
+    """The first k <= kmax with ||M^k||_2 < 1, or None.
+
+    Cheap bounds skip most SVDs: sqrt(||P||_1 ||P||_inf) >= ||P||_2 >= ||P v|| for the unit vector v
+    that a few power steps on P^T P (warm-started from the previous power's) produce; the exact 2-norm
+    is computed only when that lower bound is below 1.
+    """
+    M = _square(M)
+    P = M.copy()
+    v = np.ones(M.shape[0]) / np.sqrt(max(M.shape[0], 1))
+    for k in range(1, int(kmax) + 1):
+        A = np.abs(P)
+        if np.sqrt(A.sum(axis=0).max() * A.sum(axis=1).max()) < 1.0:
+            return k
+        for _ in range(4):
+            w = P.T @ (P @ v)
+            nw = np.linalg.norm(w)
+            if nw == 0.0 or not np.isfinite(nw):
+                break
+            v = w / nw
+        lower = np.linalg.norm(P @ v)
+        if not np.isfinite(lower) or lower > 1e150:
+            return None
+        if lower < 1.0:
+            for _ in range(30):   # sharpen the lower bound before paying for an SVD
+                w = P.T @ (P @ v)
+                v = w / np.linalg.norm(w)
+            if np.linalg.norm(P @ v) < 1.0 and norm2(P) < 1.0:
+                return k
+        P = P @ M
+    return None
+
+
+@dataclass
+class LiftedAnalysis:
+    """Spectral facts of one lifted map M.
+
+    ``spectral_radius``: from the diagonal blocks when the largest block is at most ``small_block``
+    (``radius_source`` = "diagonal blocks", ``block_radius``), else the Gelfand estimate ("gelfand";
+    ``block_radius`` is then None: a LAPACK call on a large defective block is not to be trusted).
+    ``lapack_radius`` (on request) is numpy's eigenvalue call on all of M, kept to show how far off it is.
+    """
+
+    spectral_radius: float
+    radius_source: str
+    block_radius: float | None
+    block_sizes: list[int]
+    gelfand: float
+    gelfand_history: np.ndarray
+    lapack_radius: float | None
+    norm: float | None
+    first_k: int | None
+    size: int
+
+    @property
+    def converges(self) -> bool:
+        """Asymptotic convergence of z_{k+1} = M z_k: certified when some ||M^k||_2 < 1."""
+        return self.first_k is not None
+
+    @property
+    def monotone(self) -> bool | None:
+        """Monotonic convergence in the 2-norm: ||M||_2 < 1 (None when the norm was not computed)."""
+        return None if self.norm is None else self.norm < 1.0
+
+
+def analyze(M, kmax: int = 2000, squarings: int = 14, small_block: int = 8, tol: float = 0.0,
+            certify: bool = True, lapack: bool = False) -> LiftedAnalysis:
+    """Spectral radius (diagonal blocks / Gelfand) and, with ``certify``, the 2-norm and the first contractive power."""
+    M = _square(M)
+    blocks = block_structure(M, tol)
+    sizes = [b - a for a, b in blocks]
+    small = max(sizes, default=0) <= small_block
+    block_radius = None
+    if small:
+        eig = causal_eigenvalues(M, blocks)
+        block_radius = float(np.max(np.abs(eig))) if eig.size else 0.0
+    gelfand, history = gelfand_estimate(M, squarings)
+    radius = block_radius if small else gelfand
+    lapack = (float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0) if lapack else None
+    first_k = first_contractive_power(M, kmax) if certify and (radius < 1.0 or gelfand < 1.0) else None
+    return LiftedAnalysis(radius, "diagonal blocks" if small else "gelfand", block_radius, sizes, gelfand, history,
+                          lapack, norm2(M) if certify else None, first_k, M.shape[0])
+
+
+def compose_trial_map(law_jac: dict, dy_du: np.ndarray, dy_dx0: np.ndarray) -> np.ndarray:
+    """The trial-to-trial Jacobian of z = (x0, vec u) for z_{k+1} = law(u_k, y(u_k, x0_k), x0_k).
+
+    ``law_jac`` holds the law's Jacobians "u_u", "u_y", "u_x0", "x0_u", "x0_y", "x0_x0" (outputs
+    flattened row-major by sample); ``dy_du`` ((N+1) r, (N+1) m) and ``dy_dx0`` ((N+1) r, n) the trial's.
+    """
+    top = np.hstack([law_jac["x0_x0"] + law_jac["x0_y"] @ dy_dx0, law_jac["x0_u"] + law_jac["x0_y"] @ dy_du])
+    bottom = np.hstack([law_jac["u_x0"] + law_jac["u_y"] @ dy_dx0, law_jac["u_u"] + law_jac["u_y"] @ dy_du])
+    return np.vstack([top, bottom])
+
+
+def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
+    """Jacobians of an affine law ``law.update(u, y, x0) -> (u_next, x0_next)`` from basis vectors.
+
+    Exact for an affine law: column j is update(base + e_j) - update(base). All basis vectors go
+    in one call when the law accepts a leading batch axis, else one call each.
+    """
+    u, y, x0 = (np.asarray(a, dtype=float) for a in (u, y, x0))
+    sizes = [u.size, y.size, x0.size]
+    total = sum(sizes)
+    batch = [np.broadcast_to(a, (total + 1,) + a.shape).copy() for a in (u, y, x0)]
+    offset = 1
+    for arr, size in zip(batch, sizes, strict=True):
+        arr.reshape(total + 1, -1)[offset:offset + size] += np.eye(size)
+        offset += size
+    try:
+        un, xn = law.update(*batch)
+        un = np.asarray(un, dtype=float).reshape(total + 1, -1)
+        xn = np.asarray(xn, dtype=float).reshape(total + 1, -1)
+    except (ValueError, TypeError, IndexError):
+        outs = [law.update(batch[0][k], batch[1][k], batch[2][k]) for k in range(total + 1)]
+        un = np.stack([np.asarray(o[0], dtype=float).reshape(-1) for o in outs])
+        xn = np.stack([np.asarray(o[1], dtype=float).reshape(-1) for o in outs])
+    du, dx = (un[1:] - un[0]).T, (xn[1:] - xn[0]).T
+    out, offset = {}, 0
+    for name, size in zip(("u", "y", "x0"), sizes, strict=True):
+        out[f"u_{name}"], out[f"x0_{name}"] = du[:, offset:offset + size], dx[:, offset:offset + size]
+        offset += size
+    return out
+
+
+def irrelevant_coordinates(M: np.ndarray, G: np.ndarray, tol: float = 0.0,
+                           fixed_tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates of z that cannot matter for the error e = y_d - G z: (fixed, silent) boolean masks.
+
+    fixed: row j of M is e_j^T (z_j never changes, e.g. x_k(0) under a fixed reset); silent: z_j
+    reaches neither the output (G[:, j] = 0) nor any other kept coordinate (M[i, j] = 0, i != j),
+    e.g. the last input sample under a zero-order hold. Their eigenvalues (M[j, j]) are left out of
+    the output-relevant spectrum; the rule is applied until nothing changes. The zeros are
+    structural, hence exact in Jacobians by differences or AD: ``tol`` is absolute (default 0);
+    a fixed row is e_j up to the rounding of (x + 1) - x in the law's basis differences (``fixed_tol``).
+    """
+    size = M.shape[0]
+    scale = gscale = float(tol)
+    eye = np.eye(size)
+    fixed = np.all(np.abs(M - eye) <= fixed_tol, axis=1)
+    keep = ~fixed
+    silent = np.zeros(size, dtype=bool)
+    quiet_out = np.all(np.abs(G) <= gscale, axis=0)
+    off = np.abs(M - np.diag(np.diag(M))) > scale
+    while True:
+        reach = off[keep].any(axis=0)        # columns read by some kept row other than their own
+        new = keep & quiet_out & ~reach
+        if not new.any():
+            return fixed, silent
+        silent |= new
+        keep &= ~new
+
+
+@dataclass
+class SampledMap:
+    """The sampled trial-to-trial map M of a law at one true delay, split into its blocks.
+
+    z = (x_k(0), vec u_k); M = [[A00, A0u], [Au0, Auu]] with A0u = 0 for laws whose x0 update reads
+    only e_k(0) (``coupling`` = ||A0u||), so spec M = spec A00 U spec Auu. A00 is I - Itilde L(0) g_x(x_d(0)).
+    The analyses use the output-relevant coordinates only (``fixed``/``silent`` masks: see
+    ``irrelevant_coordinates``); ``u_analysis`` and ``x0_analysis`` are those parts of M.
+    """
+
+    delay: float
+    matrix: np.ndarray
+    full: LiftedAnalysis
+    u_analysis: LiftedAnalysis
+    x0_analysis: LiftedAnalysis | None
+    coupling: float
+    fixed: np.ndarray
+    silent: np.ndarray
+
+    def left_out(self, n: int, m: int) -> list[str]:
+        """Names of the coordinates left out of the spectrum: "x0[i]" and "u[i][j]"."""
+        names = [f"x0[{i}]" for i in range(n)] + [f"u[{i // m}][{i % m}]" for i in range(self.matrix.shape[0] - n)]
+        return [nm for nm, out in zip(names, self.fixed | self.silent, strict=True) if out]
+
+
+def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
+    """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
+
+    dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial, without w and v so that
+    the point is exactly x_d, u_d), the law's Jacobians from basis vectors (exact: the law is affine).
+    """
+    from symilc.simulate import simulate_jacobian  # the simulator module owns the trial's derivatives
+
+    n = problem.plant.n
+    u_d = problem.input_samples(desired.u, "u_d")
+    x0 = desired.x[0]
+    jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params)
+    dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
+    count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
+    dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
+    law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
+    M = compose_trial_map(law_jac, dy_du, dy_dx0)
+    fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))
+    keep = ~(fixed | silent)
+    kx, ku = keep.copy(), keep.copy()
+    kx[n:], ku[:n] = False, False
+    sub = lambda mask: M[np.ix_(mask, mask)]  # noqa: E731
+    coupling = float(np.max(np.abs(M[np.ix_(kx, ku)]))) if kx.any() and ku.any() else 0.0
+    u_part = analyze(sub(ku), certify=False)
+    x0_part = analyze(sub(kx), certify=False) if kx.any() else None
+    if coupling == 0.0:   # block-triangular: spec M = spec of the parts; certify on the whole
+        parts = [a for a in (u_part, x0_part) if a is not None]
+        worst = max(parts, key=lambda a: a.spectral_radius)
+        Mk = sub(keep)
+        block_radii = [a.block_radius for a in parts]
+        full = LiftedAnalysis(worst.spectral_radius, worst.radius_source,
+                              None if None in block_radii else max(block_radii),
+                              [b for a in parts for b in a.block_sizes], max(a.gelfand for a in parts),
+                              worst.gelfand_history, None, norm2(Mk),
+                              first_contractive_power(Mk, kmax) if worst.spectral_radius < 1 else None, Mk.shape[0])
+    else:
+        full = analyze(sub(keep), kmax=kmax)
+    return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent)
