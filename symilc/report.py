@@ -312,6 +312,13 @@ def _law_text(runs: list) -> str:
     return ", ".join(parts)
 
 
+def _cut_note(threshold: float | None, what: str) -> str:
+    if threshold is None:
+        return ""
+    return (f" Beyond $abs({what}) = {_math_value(threshold)}$ the vertical axis is logarithmic (symmetric), so that "
+            f"the diverging iterations fit beside {'$y_d$' if what == 'y' else 'the others'}.")
+
+
 def _chosen_iterations(run) -> list[int]:
     err = np.asarray(run.error_sup, dtype=float)
     k_last = len(run.y) - 1
@@ -319,10 +326,21 @@ def _chosen_iterations(run) -> list[int]:
     return sorted({0, min(worst, k_last), k_last})
 
 
-def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> bytes:
+def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> tuple[bytes, float | None]:
+    """y_k (with y_d) or u_k at the chosen iterations. When diverging iterations would flatten the rest,
+    the vertical axis turns symmetric-logarithmic beyond the size of y_d (for u: of the iterations whose
+    error stayed within 10x the first); returns the figure and that threshold (None: a linear axis)."""
     data = np.asarray(run.y if what == "y" else run.u, dtype=float)
     t = np.asarray(run.timepts, dtype=float)
     ks = _chosen_iterations(run)
+    err = np.asarray(run.error_sup, dtype=float)
+    calm = [k for k in ks if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
+    frame = reference if reference is not None else data[calm]
+    frame = np.abs(frame[np.isfinite(frame)]) if np.size(frame) else np.zeros(0)
+    size = float(frame.max()) if frame.size and frame.max() > 0 else 1.0
+    shown = np.abs(data[ks])
+    big = float(np.nanmax(np.where(np.isfinite(shown), shown, np.nan))) if np.any(np.isfinite(shown)) else 0.0
+    threshold = size if big > 30 * size else None
     width = data.shape[2]
     fig, axes = _figure(height=2.6, ncols=width)
     for j, ax in enumerate(axes):
@@ -330,10 +348,18 @@ def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> bytes:
             ax.plot(t, reference[:, j], color="k", lw=2.2, alpha=0.35, label="$y_d$")
         for k in ks:
             ax.plot(t, data[k, :, j], lw=1.0, label=f"k = {k + 1}")
+        if threshold is not None:
+            from matplotlib.ticker import FixedLocator
+
+            low, high = math.ceil(math.log10(threshold)), math.ceil(math.log10(big))
+            step = max(1, math.ceil((high - low) / 3))
+            powers = [10.0 ** e for e in range(low + step, high + 1, step)] or [10.0 ** high]   # none crowding 0
+            ax.set_yscale("symlog", linthresh=threshold, linscale=2.0)
+            ax.yaxis.set_major_locator(FixedLocator([-p for p in reversed(powers)] + [0.0] + powers))
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"${what}_{{k,{j + 1}}}(t)$")
         ax.legend(fontsize=7)
-    return _svg(fig)
+    return _svg(fig), threshold
 
 
 # --- the sections ----------------------------------------------------------------------------------
@@ -716,13 +742,14 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         first = runs[0]
         ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
         bar.step("figure: outputs")
-        files["outputs.svg"] = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
+        files["outputs.svg"], cut_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
         figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
-                        f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."})
+                        f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
+                        + _cut_note(cut_y, "y")})
         bar.step("figure: inputs")
-        files["inputs.svg"] = _trajectory_figure(first, None, "u")
-        figures.append({"file": "inputs.svg",
-                        "caption": f"Inputs $u_k$ at iterations $k = {ks}$ ({_run_label(first, 0, True)})."})
+        files["inputs.svg"], cut_u = _trajectory_figure(first, None, "u")
+        figures.append({"file": "inputs.svg", "caption": f"Inputs $u_k$ at iterations $k = {ks}$ "
+                        f"({_run_label(first, 0, True)})." + _cut_note(cut_u, "u")})
     else:
         reason = skipped.get("learning")
         notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
