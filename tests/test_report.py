@@ -362,3 +362,14 @@ def test_real_results_attached(tmp_path):
          for c in verdict.checks])
     assert data["learning"][0]["error_sup"] == run.error_sup.tolist()
     assert not any(page.images for page in pypdf.PdfReader(path).pages)
+
+
+def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
+    run = fake_run(linear, iterations=6)
+    run.y[-1] *= 1e8
+    run.u[-1] *= 1e8
+    run.error_sup = np.max(np.abs(linear.reference_samples(run.timepts)[None] - run.y), axis=(1, 2))
+    run.success, run.message = False, "diverged at iteration 6"
+    text = text_of(symilc.write_report(linear, tmp_path / "r.pdf", learning=run))
+    assert text.count("the vertical axis is logarithmic") == 2
+    assert "diverged at iteration 6" in text
