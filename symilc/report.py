@@ -337,10 +337,10 @@ def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> tuple[by
     calm = [k for k in ks if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
     frame = reference if reference is not None else data[calm]
     frame = np.abs(frame[np.isfinite(frame)]) if np.size(frame) else np.zeros(0)
-    size = float(frame.max()) if frame.size and frame.max() > 0 else 1.0
+    size = float(frame.max()) if frame.size and frame.max() > 0 else None   # u_1 = 0 alone sets no scale
     shown = np.abs(data[ks])
     big = float(np.nanmax(np.where(np.isfinite(shown), shown, np.nan))) if np.any(np.isfinite(shown)) else 0.0
-    threshold = size if big > 30 * size else None
+    threshold = size if size is not None and big > 30 * size else None
     width = data.shape[2]
     fig, axes = _figure(height=2.6, ncols=width)
     for j, ax in enumerate(axes):

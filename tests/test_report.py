@@ -371,5 +371,5 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
     run.error_sup = np.max(np.abs(linear.reference_samples(run.timepts)[None] - run.y), axis=(1, 2))
     run.success, run.message = False, "diverged at iteration 6"
     text = text_of(symilc.write_report(linear, tmp_path / "r.pdf", learning=run))
-    assert text.count("the vertical axis is logarithmic") == 2
+    assert text.count("the vertical axis is logarithmic") == 1   # y only: u_1 = 0 gives u no scale
     assert "diverged at iteration 6" in text
