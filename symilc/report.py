@@ -458,6 +458,14 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
         out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
     out["paragraphs"].append(_say(f"$sup_t norm(L(t))_2 = {_math_value(gain.norm_sup(grid))}$."))
     if synthesis is None:
+        info = gain.info or {}
+        if info.get("synthesized") and info.get("rho") is not None:
+            out["paragraphs"].append(_say(
+                f"This gain records its own synthesis: $rho^* = {_math_value(info['rho'])}$"
+                + (f", along $x_d$ {_num(info['rho_xd'])}" if info.get("rho_xd") is not None else "")
+                + (f", $rho_0 = {_math_value(info['rho0'])}$" if info.get("rho0") is not None else "") + "; ",
+                f"structure {info.get('structure')}, norm {info.get('norm')}, scenarios: {info.get('scenarios')}."))
+            return out, None
         reason = skipped.get("synthesis")
         out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
                                       f" ({reason})." if reason else "."))
@@ -853,7 +861,10 @@ def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="g
     given = None if gain is None else as_gain(gain, problem)
     skipped = {name: "skipped on request" for name in skip}
 
+    bar = _Progress(progress, len(ANALYSES))
+
     def attempt(name: str, run):
+        bar.step(name)
         if name in skipped:
             return None
         try:

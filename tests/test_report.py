@@ -373,3 +373,16 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
     text = text_of(symilc.write_report(linear, tmp_path / "r.pdf", learning=run))
     assert text.count("the vertical axis is logarithmic") == 1   # y only: u_1 = 0 gives u no scale
     assert "diverged at iteration 6" in text
+
+
+def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
+    synthesize = pytest.importorskip("symilc.synthesize").synthesize
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    result = synthesize(problem, structure="constant", scenarios="nominal")
+    gain_file = result.gain.save(tmp_path / "gain.json")
+    target = tmp_path / "r.pdf"
+    assert main(["report", str(MODELS / "stable_variant.py"), "--gain", str(gain_file), "-o", str(target),
+                 "--skip", "verification", "--skip", "learning"]) == 0
+    text = text_of(target)
+    assert "This gain records its own synthesis" in text and report.format_value(result.rho) in text
+    assert "Synthesis: not run (a gain was given)." in text
