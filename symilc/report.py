@@ -312,7 +312,7 @@ def _law_text(runs: list) -> str:
     return ", ".join(parts)
 
 
-def _cut_note(threshold: float | None, what: str) -> str:
+def _log_note(threshold: float | None, what: str) -> str:
     if threshold is None:
         return ""
     return (f" Beyond $abs({what}) = {_math_value(threshold)}$ the vertical axis is logarithmic (symmetric), so that "
@@ -750,14 +750,14 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         first = runs[0]
         ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
         bar.step("figure: outputs")
-        files["outputs.svg"], cut_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
+        files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
         figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
                         f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
-                        + _cut_note(cut_y, "y")})
+                        + _log_note(log_y, "y")})
         bar.step("figure: inputs")
-        files["inputs.svg"], cut_u = _trajectory_figure(first, None, "u")
+        files["inputs.svg"], log_u = _trajectory_figure(first, None, "u")
         figures.append({"file": "inputs.svg", "caption": f"Inputs $u_k$ at iterations $k = {ks}$ "
-                        f"({_run_label(first, 0, True)})." + _cut_note(cut_u, "u")})
+                        f"({_run_label(first, 0, True)})." + _log_note(log_u, "u")})
     else:
         reason = skipped.get("learning")
         notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
