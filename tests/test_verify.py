@@ -25,7 +25,10 @@ def wellposed():
 
 @pytest.fixture(scope="module")
 def wellposed_verdict(wellposed):
-    problem, L = wellposed
+    """FINDINGS.md's design: a degree-3 Legendre L from the convex program with global (7), Q = Butterworth(4), 10 rad/s."""
+    from symilc.synthesize import synthesize
+    problem = wellposed[0]
+    L = synthesize(problem, structure="poly:3", scenarios="global").gain
     return verify(problem, L, q_filter=10.0, delays=[0.02], confirm=40)
 
 
@@ -44,15 +47,17 @@ def test_stable_variant_verdict():
 def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     v = wellposed_verdict
     c7 = v["(7) sup rho(t)"]
-    assert c7.status == "pass" and c7.value < 0.35
+    assert c7.status == "pass" and c7.value == pytest.approx(0.676, abs=0.005)   # FINDINGS.md: 0.676 along x_d
     assert v["(6) initial-state factor"].status == "pass"
-    assert v["frozen-time sup |Q| r(w)"].status == "pass"                      # Q(10) is below the suggested 41.5
+    assert v.results["initial"].spectral_radius == pytest.approx(0.55, abs=0.02)  # FINDINGS.md: factor 0.55
+    assert v["frozen-time sup |Q| r(w)"].status == "pass"                      # Q(10) is below the suggested cutoff
     frozen = v.results["frozen"]
-    assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.3        # FINDINGS.md: 13-30 rad/s, peak ~ 2
+    assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.2        # FINDINGS.md: 13-30 rad/s, peak ~ 2
     assert 35 < frozen.suggest_cutoff() < 45                                    # FINDINGS.md: about 40 rad/s
     assert v["A2 b_gx"].status == "pass" and v["A3 Itilde constant"].status == "pass"
-    row = v["sampled map, tau = 0.02"]                                          # with Q(10 rad/s)
-    assert row.status == "pass" and row.value < 1 and "||M^k||_2 < 1 from k" in row.evidence
+    row = v["sampled map, tau = 0.02"]                                          # FINDINGS.md: 0.775 - 0.826
+    assert row.status == "pass" and 0.775 <= row.value <= 0.826 and "||M^k||_2 < 1 from k" in row.evidence
+    assert 80 <= v.results["sampled"][0.02].full.first_k <= 130                 # FINDINGS.md: from k ~ 100
     assert v.converges is True and v.verdict.startswith("the sampled law converges locally")
     d = v.to_dict()
     assert {"name", "value", "threshold", "status", "evidence", "where"} <= set(d["checks"][0])
@@ -159,3 +164,4 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     assert sm.x0_analysis.spectral_radius == pytest.approx(v.results["initial"].spectral_radius, rel=1e-6)
     confirm = v["confirmation run"]
     assert confirm.status in ("pass", "unknown") and "40 iterations" in confirm.evidence
+
