@@ -89,18 +89,16 @@ def findings() -> None:
                                 ("paper", {"derivative": "central"}, "0.98 - 1.03"), ("d", {}, "0.474")):
             radius = sampled_map(p, make_law(kind, p, L, **opts), 0.035, dd).full.spectral_radius
             row(f"sampled radius, {kind} {opts.get('derivative', 'forward')}, dT = {dT}", f"{radius:.4g}", ref)
+    from symilc.synthesize import synthesize
+
     well = symilc.load_problem(MODEL)
     dw = desired_trajectory(well)
-    gains = {"least-squares constant L": least_squares_gain(well)}
-    try:
-        from symilc.synthesize import synthesize
-        gains["synthesize poly:3, global"] = synthesize(well, structure="poly:3", scenarios="global").gain
-    except ImportError:
-        print("  (symilc.synthesize not available: only the least-squares gain)")
-    print("well-posed model")
+    print("well-posed model (gains designed for each bound set)")
     for bounds in ((0.02, 0.05), (0.05, 0.08)):
         p = symilc.Problem(well.plant, well.reference, well.horizon, well.sample_time, bounds, delay=bounds[0],
                            x0=well.x0, desired_state=well.desired_state)
+        gains = {"least-squares constant L": least_squares_gain(p, dw),
+                 "synthesize poly:3, global": synthesize(p, structure="poly:3", scenarios="global").gain}
         for name, Lw in gains.items():
             fr = frozen_time_factor(p, Lw, desired=dw)
             row(f"{bounds}, {name}: r(w) > 1 from, peak", f"{fr.first_above_one:.3g} rad/s, {fr.peak:.3g}",
