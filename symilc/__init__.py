@@ -8,6 +8,7 @@ from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
+from symilc.report import write_report
 from symilc.simulate import SimulationResult, simulate, simulate_batch, simulate_jacobian
 from symilc.synthesize import SynthesisResult, synthesize
 from symilc.verify import Check, Verdict, verify
@@ -18,5 +19,5 @@ __all__ = [
     "SymilcError", "SymilcTypeError", "SymilcValueError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
-    "Check", "Verdict", "verify",
+    "Check", "Verdict", "verify", "write_report",
 ]

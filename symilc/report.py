@@ -1,0 +1,903 @@
+"""The PDF report: plant and task, verdict, gain, figures, and what failed, typeset with typst.
+
+``write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None)`` reads only
+what it is given; a section whose result is missing says that the analysis was not run. What it
+reads (duck-typed, nothing else):
+
+- verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
+  where`` (attributes or mapping keys); for the figures, ``.results`` when present (see
+  ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
+- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
+  ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
+- learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
+  and without disturbances), each with ``.error_sup`` (one per iteration), ``.success``, ``.message``,
+  ``.timepts`` (N+1,), ``.y`` (iterations, N+1, r), ``.u`` (iterations, N+1, m), and, to label it,
+  ``.delay`` and ``.disturbances`` or ``.metadata["disturbances"]`` (and ``.metadata["law"]``) when
+  present. The first run is the one whose y_k and u_k are drawn.
+
+The typst template (package data ``templates/report.typ``) gets its text from ``data.json``; the
+numbers behind the report go into ``results.json``, attached to the PDF. Fonts are typst's embedded
+ones only, figures are SVG, typst warnings are errors, and the same inputs give the same bytes. The
+file appears atomically: built in memory, written to a temporary file in the target folder, then
+``os.replace``d; a failed build leaves the previous file as it was.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from symilc.errors import SymilcValueError
+from symilc.gain import Gain, as_gain
+from symilc.mathfmt import format_number, plant_symbols, to_typst
+
+FORMAT_VERSION = 1
+MODEL_GAIN = "the model's proposed gain"
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+# --- small formatting helpers -----------------------------------------------------------------------
+def format_value(value, digits: int = 4) -> str:
+    """A number as table text: 4 significant digits, 1.42×10³ outside [1e-3, 1e5); strings as they are."""
+    if value is None:
+        return "–"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if math.isnan(v):
+        return "NaN"
+    if math.isinf(v):
+        return "∞" if v > 0 else "−∞"
+    if v == 0 or 1e-3 <= abs(v) < 1e5:
+        text = f"{v:.{digits}g}"
+        if "e" not in text:
+            return text.replace("-", "−")
+    mantissa, exponent = f"{v:.{digits - 1}e}".split("e")
+    mantissa = mantissa.rstrip("0").rstrip(".")
+    return f"{mantissa.replace('-', '−')}×10{str(int(exponent)).translate(_SUPERSCRIPT)}"
+
+
+def _clip(text, limit: int) -> str:
+    """``text`` cut to ``limit`` characters at a word boundary, with an ellipsis (the JSON keeps it whole)."""
+    text = "" if text is None else str(text)
+    if len(text) <= limit:
+        return text
+    cut = text[:limit].rsplit(" ", 1)[0]
+    return cut.rstrip(",;:") + " … (in full in the attached results.json)"
+
+
+def _field(row, name: str):
+    return row.get(name) if isinstance(row, dict) else getattr(row, name, None)
+
+
+def _jsonable(value):
+    """numpy and non-finite numbers as plain JSON (inf, -inf, nan as strings)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def _row_math(values) -> str:
+    """A vector as a tuple, ``(1, 0)``, to keep table rows low."""
+    entries = [format_number(v, 6) for v in np.asarray(values, dtype=float).reshape(-1)]
+    return entries[0] if len(entries) == 1 else "(" + ", ".join(entries) + ")"
+
+
+class _Progress:
+    """One rewritten line on stderr, only when stderr is a terminal (or when forced)."""
+
+    def __init__(self, enabled: bool | None, total: int):
+        self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
+        self.total, self.count = total, 0
+
+    def step(self, what: str) -> None:
+        self.count += 1
+        if self.enabled:
+            sys.stderr.write(f"\rsymilc report [{self.count}/{self.total}] {what}\x1b[K")
+            sys.stderr.flush()
+
+    def done(self, path: Path) -> None:
+        if self.enabled:
+            sys.stderr.write(f"\rsymilc report: wrote {path}\x1b[K\n")
+            sys.stderr.flush()
+
+
+# --- figures ----------------------------------------------------------------------------------------
+def _svg(fig) -> bytes:
+    """A matplotlib figure as deterministic SVG (text as paths, fixed hash salt, no date)."""
+    import matplotlib
+
+    buf = io.BytesIO()
+    with matplotlib.rc_context({"svg.hashsalt": "symilc", "svg.fonttype": "path"}):
+        fig.savefig(buf, format="svg", metadata={"Date": None}, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _figure(width: float = 6.2, height: float = 2.6, ncols: int = 1):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    axes = fig.subplots(1, ncols, squeeze=False)[0]
+    for ax in axes:
+        ax.grid(True, lw=0.4, alpha=0.5)
+    return fig, axes
+
+
+def _gain_figure(gain: Gain, timepts: np.ndarray) -> bytes:
+    values = gain.evaluate(timepts)
+    fig, (ax,) = _figure()
+    n, r = gain.shape
+    for i in range(n):
+        for j in range(r):
+            ax.plot(timepts, values[:, i, j], lw=1.2, label=f"$L_{{{i + 1}{j + 1}}}(t)$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("entries of L(t)")
+    ax.legend(fontsize=7, ncols=min(4, n * r))
+    return _svg(fig)
+
+
+def _run_label(run, index: int, markup: bool = False) -> str:
+    """``τ = 0.02, with w, v`` (or typst markup with math when ``markup``), else ``run i``."""
+    parts = []
+    delay = getattr(run, "delay", None)
+    if delay is not None:
+        parts.append(f"$tau = {format_number(float(delay), 6)}$" if markup else f"τ = {format_value(delay)}")
+    dist = _disturbances(run)
+    if dist is not None:
+        parts.append(("with" if dist else "without") + (" $w, v$" if markup else " w, v"))
+    return ", ".join(parts) if parts else f"run {index + 1}"
+
+
+def _error_figure(runs: list) -> bytes:
+    groups = {}
+    for i, run in enumerate(runs):
+        groups.setdefault(_disturbances(run), []).append((i, run))
+    keys = sorted(groups, key=lambda k: (k is None, not k))
+    fig, axes = _figure(height=2.8, ncols=len(keys))
+    for ax, key in zip(axes, keys, strict=True):
+        for i, run in groups[key]:
+            err = np.asarray(run.error_sup, dtype=float)
+            ax.semilogy(np.arange(1, err.size + 1), np.where(err > 0, err, np.nan), lw=1.1,
+                        label=_run_label(run, i).split(", with")[0])
+        ax.set_xlabel("iteration k")
+        ax.set_ylabel(r"$\sup_t\,|e_k(t)|$")
+        ax.set_title({True: "with disturbances w, v", False: "without disturbances", None: "learning runs"}[key],
+                     fontsize=9)
+        ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
+    if value is None:
+        return None
+    try:
+        a, b = (np.asarray(v, dtype=float).reshape(-1) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise SymilcValueError(field, "is not a pair of number sequences", "give (x values, y values)") from exc
+    if a.size != b.size:
+        raise SymilcValueError(field, f"has {a.size} x values and {b.size} y values", "give two sequences of one length")
+    return (a, b) if a.size else None
+
+
+def _verdict_results(verdict) -> dict:
+    """The curves behind a verdict, when it carries them in ``.results`` (symilc.verify's Verdict):
+    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map whose ``.u_analysis`` and ``.x0_analysis``
+    (either may be None) have ``.spectral_radius``; the larger is the map's}), "frozen" (``.omegas``, ``.r``)."""
+    results = getattr(verdict, "results", None) or {}
+    out = {"rho_curve": None, "spectral": None, "frozen": None}
+    cond = results.get("condition")
+    if getattr(cond, "timepts", None) is not None and getattr(cond, "rho", None) is not None:
+        out["rho_curve"] = (cond.timepts, cond.rho)
+    radii = {}
+    for tau, analysis in (results.get("sampled") or {}).items():
+        parts = [getattr(getattr(analysis, block, None), "spectral_radius", None) for block in ("u_analysis", "x0_analysis")]
+        parts = [float(p) for p in parts if p is not None]
+        if parts:
+            radii[float(tau)] = max(parts)
+    if radii:
+        out["spectral"] = (sorted(radii), [radii[t] for t in sorted(radii)])
+    frozen = results.get("frozen")
+    if getattr(frozen, "omegas", None) is not None and getattr(frozen, "r", None) is not None:
+        out["frozen"] = _pair((frozen.omegas, frozen.r), "verdict frozen-time factor")
+    return out
+
+
+def _frozen_figure(omegas: np.ndarray, r: np.ndarray) -> bytes:
+    fig, (ax,) = _figure(height=2.4)
+    ax.plot(omegas, r, lw=1.2, label=r"$r(\omega)$")
+    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    ax.fill_between(omegas, 1.0, r, where=r > 1, color="tab:red", alpha=0.25, label=r"$r > 1$")
+    ax.set_xscale("symlog", linthresh=max(float(omegas[omegas > 0].min()) if np.any(omegas > 0) else 1.0, 1e-3))
+    _log_if_large(ax, float(np.max(r)))
+    ax.set_xlabel(r"$\omega$ [rad/s]")
+    ax.set_ylabel(r"$r(\omega)$")
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _rho_curves(rho_curve, synthesis) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(label, timepts, rho) curves of (7): the one given (or the verdict's), then the synthesis's worst
+    scenario, and its curve along x_d only when no other curve along x_d is given."""
+    out = []
+    pair = _pair(rho_curve, "rho_curve")
+    if pair is not None:
+        out.append(("rho(t) of (7) along x_d (verification)", *pair))
+    t = getattr(synthesis, "timepts", None)
+    wanted = [("rho_t", "worst scenario of the synthesis")] + ([("rho_xd_t", "along x_d (synthesis)")] if not out else [])
+    for attr, label in wanted:
+        values = getattr(synthesis, attr, None)
+        if t is not None and values is not None and 0 < np.size(values) == np.size(t):
+            out.append((label, *_pair((t, values), f"synthesis.{attr}")))
+    return out
+
+
+def _log_if_large(ax, top: float) -> None:
+    """A log y axis when the values dwarf the bound 1 (which a linear axis would flatten to its floor)."""
+    if top > 30:
+        ax.set_yscale("log")
+
+
+def _rho_figure(curves) -> bytes:
+    fig, (ax,) = _figure(height=2.4)
+    top = max(float(np.max(rho)) for _, _, rho in curves)
+    for label, t, rho in curves:
+        ax.plot(t, rho, lw=1.2, label=label.replace("rho(t)", r"$\rho(t)$").replace("x_d", "$x_d$"))
+    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    label, t, rho = curves[0]
+    if top > 1:
+        ax.fill_between(t, 1.0, rho, where=rho > 1, color="tab:red", alpha=0.25, label=r"$\rho > 1$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\rho(t)$ of (7)")
+    _log_if_large(ax, top)
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
+    fig, (ax,) = _figure(height=2.4)
+    order = np.argsort(delays)
+    ax.plot(delays[order], radii[order], "o-", lw=1.2, ms=4, label="spectral radius")
+    ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
+    _log_if_large(ax, float(np.max(radii)))
+    ax.set_xlabel(r"true delay $\tau$ [s]")
+    ax.set_ylabel("spectral radius")
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _law_text(runs: list) -> str:
+    """The learning law of the first run in words, from its ``.metadata["law"]`` (empty if none)."""
+    law = (getattr(runs[0], "metadata", None) or {}).get("law") if runs else None
+    if not isinstance(law, dict):
+        return ""
+    kind = {"paper": "the paper's law (5)–(6)", "d": "the classic D-type law", "p": "the P-type law"}.get(
+        law.get("kind"), str(law.get("kind", "a learning law")))
+    q = law.get("q_filter")
+    parts = [kind]
+    if law.get("derivative"):
+        parts.append(f"{law['derivative']} differences")
+    parts.append("no Q filter" if not q else
+                 f"zero-phase Butterworth({q.get('order', '?')}) Q with cutoff {format_value(q.get('cutoff'))} rad/s")
+    if "initial_state" in law:
+        parts.append("initial-state law (6) " + ("on" if law["initial_state"] else "off"))
+    return ", ".join(parts)
+
+
+def _cut_note(threshold: float | None, what: str) -> str:
+    if threshold is None:
+        return ""
+    return (f" Beyond $abs({what}) = {_math_value(threshold)}$ the vertical axis is logarithmic (symmetric), so that "
+            f"the diverging iterations fit beside {'$y_d$' if what == 'y' else 'the others'}.")
+
+
+def _chosen_iterations(run) -> list[int]:
+    err = np.asarray(run.error_sup, dtype=float)
+    k_last = len(run.y) - 1
+    worst = int(np.nanargmax(np.where(np.isfinite(err), err, -np.inf))) if err.size else 0
+    return sorted({0, min(worst, k_last), k_last})
+
+
+def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> tuple[bytes, float | None]:
+    """y_k (with y_d) or u_k at the chosen iterations. When diverging iterations would flatten the rest,
+    the vertical axis turns symmetric-logarithmic beyond the size of y_d (for u: of the iterations whose
+    error stayed within 10x the first); returns the figure and that threshold (None: a linear axis)."""
+    data = np.asarray(run.y if what == "y" else run.u, dtype=float)
+    t = np.asarray(run.timepts, dtype=float)
+    ks = _chosen_iterations(run)
+    err = np.asarray(run.error_sup, dtype=float)
+    calm = [k for k in ks if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
+    frame = reference if reference is not None else data[calm]
+    frame = np.abs(frame[np.isfinite(frame)]) if np.size(frame) else np.zeros(0)
+    size = float(frame.max()) if frame.size and frame.max() > 0 else None   # u_1 = 0 alone sets no scale
+    shown = np.abs(data[ks])
+    big = float(np.nanmax(np.where(np.isfinite(shown), shown, np.nan))) if np.any(np.isfinite(shown)) else 0.0
+    threshold = size if size is not None and big > 30 * size else None
+    width = data.shape[2]
+    fig, axes = _figure(height=2.6, ncols=width)
+    for j, ax in enumerate(axes):
+        if reference is not None:
+            ax.plot(t, reference[:, j], color="k", lw=2.2, alpha=0.35, label="$y_d$")
+        for k in ks:
+            ax.plot(t, data[k, :, j], lw=1.0, label=f"k = {k + 1}")
+        if threshold is not None:
+            from matplotlib.ticker import FixedLocator
+
+            low, high = math.ceil(math.log10(threshold)), math.ceil(math.log10(big))
+            step = max(1, math.ceil((high - low) / 3))
+            powers = [10.0 ** e for e in range(low + step, high + 1, step)] or [10.0 ** high]   # none crowding 0
+            ax.set_yscale("symlog", linthresh=threshold, linscale=2.0)
+            ax.yaxis.set_major_locator(FixedLocator([-p for p in reversed(powers)] + [0.0] + powers))
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"${what}_{{k,{j + 1}}}(t)$")
+        ax.legend(fontsize=7)
+    return _svg(fig), threshold
+
+
+# --- the sections ----------------------------------------------------------------------------------
+def _plant_section(problem) -> dict:
+    plant = problem.plant
+    s = plant_symbols(plant)
+    eqs = [("f", plant.f), ("B(t)", plant.B), ("w", plant.w), ("g", plant.g), ("v(t)", plant.v),
+           ("y_d (t)", problem.reference)]
+    if problem.desired_state is not None:
+        eqs.append(("x_d (t)", problem.desired_state))
+    equations = [{"lhs": lhs, "rhs": to_typst(expr, s)} for lhs, expr in eqs]
+    for e in equations:   # long right-hand sides get the full width, the others go two to a row
+        e["wide"] = e["lhs"].startswith(("y_d", "x_d")) or len(e["rhs"]) > 90
+    tau1, tau2 = problem.delay_bounds
+    task = [
+        ["delay bounds", f"tau_1 = {format_number(tau1, 6)}, quad tau_2 = {format_number(tau2, 6)}"],
+        ["true delay (simulation)", f"tau = {format_number(problem.delay, 6)}"],
+        ["horizon, sampling", f"T = {format_number(problem.horizon, 6)} \"s\", quad Delta T = "
+                              f"{format_number(problem.sample_time, 6)} \"s\", quad N = {problem.N}"],
+        ["first initial state", f"x_1(0) = {_row_math(problem.x0)}"],
+        ["first input", "u_1(t) = 0" if not np.any(problem.u0) else
+         f"u_1 \"given by samples\", max |u_1| = {format_number(float(np.max(np.abs(problem.u0))), 4)}"],
+    ]
+    for q in plant.parameters:
+        task.append([f"parameter {q.name}", f"{to_typst(q.symbol, s)} = {format_number(q.nominal, 6)} "
+                     f"in [{format_number(q.bounds[0], 6)}, {format_number(q.bounds[1], 6)}]"])
+    if plant.state_bound is not None:
+        task.append(["state bound", f"abs(x_i) <= {_row_math(plant.state_bound)}"])
+    notes = []
+    if problem.desired_state is None:
+        notes.append(_say("The model gives no desired state $x_d (t)$; $y_d$ is only required to be realizable "
+                          "(Assumption 1)."))
+    return {"n": plant.n, "m": plant.m, "r": plant.r, "task": task,
+            "equations": equations, "notes": notes}
+
+
+def _verdict_section(verdict) -> tuple[dict | None, dict | None]:
+    if verdict is None:
+        return None, None
+    rows, raw = [], []
+    for row in verdict.checks:
+        status = str(_field(row, "status") or "unknown")
+        where = _field(row, "where")
+        rows.append({"name": str(_field(row, "name")), "value": format_value(_field(row, "value")),
+                     "threshold": format_value(_field(row, "threshold")), "status": status,
+                     "evidence": _clip(_field(row, "evidence"), 420),
+                     "where": format_value(where) if where is not None else "–"})
+        raw.append({k: _field(row, k) for k in ("name", "value", "threshold", "status", "evidence", "where")})
+    return {"verdict": str(verdict.verdict), "rows": rows}, {"verdict": str(verdict.verdict), "checks": raw}
+
+
+def _say(markup: str, plain: str = "") -> list[str]:
+    """A text item for the template: typst markup written here, then plain text from a result (not parsed)."""
+    return [markup, plain]
+
+
+def _escape(text: str) -> str:
+    """Plain text made safe inside typst markup."""
+    return "".join("\\" + c if c in "\\*_#$@<>[]`~=/'\"" else c for c in text)
+
+
+def _num(value, digits: int = 4) -> str:
+    """A number as inline typst math, 4 significant digits."""
+    return f"${_math_value(value, digits)}$"
+
+
+def _math_value(value, digits: int = 4) -> str:
+    v = float(value)
+    if not math.isfinite(v):
+        return format_number(v)
+    return format_number(float(f"{v:.{digits}g}"), digits)
+
+
+def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dict,
+                  skipped: dict) -> tuple[dict, dict | None]:
+    out = {"paragraphs": [], "math": None, "lhs": "L", "figures": []}
+    if gain is None:
+        out["paragraphs"].append(_say("No gain: none was given, the model proposes none, and no synthesis was run, so "
+                                      "condition (7) and the learning runs could not be evaluated."))
+        return out, None
+    n, r = gain.shape
+    out["paragraphs"].append(_say(f"$L$ is {n} × {r}, {source}; structure: {_structure_text(gain)}."))
+    grid = np.linspace(0.0, problem.horizon, 201)
+    if source == MODEL_GAIN and problem.gain is not None:
+        out["math"] = to_typst(problem.gain, plant_symbols(problem.plant))
+        out["lhs"] = "L(t)" if gain.structure != "constant" else "L"
+    elif gain.is_constant:
+        out["math"] = to_typst(gain.coefficients[0], digits=4)
+    elif gain.structure == "poly" and gain.coefficients.shape[0] <= 5:
+        terms = [to_typst(c, digits=4) + ("" if k == 0 else f" P_{k}(s)") for k, c in enumerate(gain.coefficients)]
+        lines = [" + ".join(terms[i:i + 2]) for i in range(0, len(terms), 2)]   # two matrices to a line
+        out["math"] = " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1"
+        out["lhs"] = "L(t) &"
+    if gain.structure != "constant":
+        files["gain.svg"] = _gain_figure(gain, grid)
+        out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
+    out["paragraphs"].append(_say(f"$sup_t norm(L(t))_2 = {_math_value(gain.norm_sup(grid))}$."))
+    if synthesis is None:
+        reason = skipped.get("synthesis")
+        out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
+                                      f" ({reason})." if reason else "."))
+        return out, None
+    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
+    active = getattr(synthesis, "active_times", None)
+    active = np.asarray([] if active is None else active, dtype=float).reshape(-1)
+    rho_text = f"$rho^* = {_math_value(rho)}$" if rho is not None else "$rho^*$: none"
+    text = (f"{rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
+            f"(cvxpy + Clarabel) reached for this structure of $L$; solver status: ")
+    out["paragraphs"].append(_say(text, str(status)))
+    if active.size:
+        shown = ", ".join(_math_value(a) for a in active[:10]) + (", ..." if active.size > 10 else "")
+        out["paragraphs"].append(_say(f"It was found on an active set of {active.size} times: $t in {{{shown}}}$."))
+    message = getattr(synthesis, "message", None)
+    if message:
+        out["paragraphs"].append(_say("Solver message: ", str(message)))
+    data = {"rho": rho, "status": status, "message": message, "active_times": active}
+    return out, data
+
+
+def _structure_text(gain: Gain) -> str:
+    k = gain.coefficients.shape[0]
+    return {"constant": "constant",
+            "pwc": f"piecewise constant on {k} equal segments of $[0, T]$",
+            "poly": f"Legendre polynomial of degree {k - 1} in $2t slash T - 1$",
+            "samples": f"{k} samples, linear in between",
+            "expression": "an expression in $t$"}[gain.structure]
+
+
+def _learning_runs(learning) -> list:
+    """The runs in ``learning``: one run, a sequence or dict of them, or sweeps (objects with ``.runs``)."""
+    if learning is None:
+        return []
+    if isinstance(learning, dict):
+        learning = list(learning.values())
+    if not (isinstance(learning, Sequence) and not isinstance(learning, (str, bytes))):
+        learning = [learning]
+    out = []
+    for item in learning:
+        out.extend(item.runs if hasattr(item, "runs") else [item])
+    return out
+
+
+def _disturbances(run):
+    value = getattr(run, "disturbances", None)
+    if value is None:
+        value = (getattr(run, "metadata", None) or {}).get("disturbances")
+    return value
+
+
+def _not_run(skipped: dict, key: str) -> list[str]:
+    """Why an analysis is missing: the caller's reason, else plainly "not run"."""
+    reason = skipped.get(key)
+    return _say(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
+
+
+CONVERGED = 1e-3   # sup|e_k| below this, and staying there, counts as "converged" in the findings' sentences
+
+
+def _settled(err: np.ndarray, tol: float = CONVERGED) -> int | None:
+    """The first iteration (1-based) from which sup|e_k| stays below ``tol``, or None."""
+    below = np.isfinite(err) & (err < tol)
+    if not below.size or not below[-1]:
+        return None
+    above = np.flatnonzero(~below)
+    return int(above[-1] + 2) if above.size else 1
+
+
+def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) -> list[list[str]]:
+    """What failed and why, one sentence per fact, from the numbers."""
+    out = []
+    failed_checks = []
+    if verdict is not None:
+        for row in verdict.checks:
+            status, name = str(_field(row, "status")), str(_field(row, "name"))
+            value, threshold = _field(row, "value"), _field(row, "threshold")
+            where, evidence = _field(row, "where"), _field(row, "evidence")
+            place = f" (at {format_value(where)})" if where not in (None, "") else ""
+            if status == "fail":
+                failed_checks.append(name)
+                out.append(_say("", f"{name} fails: {format_value(value)}, required {format_value(threshold)}{place}."
+                                + (f" {_clip(evidence, 260)}" if evidence else "")))
+            elif status != "pass":
+                out.append(_say("", f"{name} could not be decided ({status})."
+                                + (f" {_clip(evidence, 260)}" if evidence else "")))
+    if synthesis is not None:
+        rho = getattr(synthesis, "rho", None)
+        if rho is None or not np.isfinite(float(rho)):
+            out.append(_say("The synthesis returned no finite $rho^*$: ",
+                            f"status {getattr(synthesis, 'status', None)}. {getattr(synthesis, 'message', '') or ''}"))
+        elif float(rho) >= 1:
+            out.append(_say(f"The best gain of this structure reaches only $rho^* = {_math_value(rho)} >= 1$: "
+                            "condition (7) cannot be met with it."))
+    converged, failed = [], [(i, r) for i, r in enumerate(runs) if not getattr(r, "success", True)]
+    if len(failed) > 2:
+        counts = [len(r.error_sup) for _, r in failed]
+        span = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)} to {max(counts)}"
+        i, r = failed[0]
+        out.append(_say(f"{len(failed)} of {len(runs)} learning runs failed, after {span} iterations; the first "
+                        f"({_run_label(r, i, markup=True)}): ", str(r.message)))
+    else:
+        for i, r in failed:
+            out.append(_say(f"The learning run ({_run_label(r, i, markup=True)}) failed after {len(r.error_sup)} "
+                            "iterations: ", str(r.message)))
+    for i, run in enumerate(runs):
+        err = np.asarray(run.error_sup, dtype=float)
+        label = _run_label(run, i, markup=True)
+        if not getattr(run, "success", True):
+            continue
+        elif err.size >= 2 and np.isfinite(err[-1]) and err[-1] >= err[0]:
+            out.append(_say(f"The learning run ({label}) did not reduce the error: $sup_t abs(e_k)$ went from "
+                            f"{_num(err[0])} to {_num(err[-1])} in {err.size} iterations."))
+        elif _settled(err) is not None:
+            converged.append((run, err))
+    if converged:
+        first = max(e[0] for _, e in converged)
+        last = max(e[-1] for _, e in converged)
+        settle = max(_settled(e) for _, e in converged)
+        out.append(_say(f"{len(converged)} of {len(runs)} learning run{'s' if len(runs) > 1 else ''} converged: "
+                        f"$sup_t abs(e_k)$ fell from at most {_num(first)} to at most {_num(last)}, below "
+                        f"${format_number(CONVERGED)}$ from iteration {settle} on."))
+        if failed_checks:
+            out.append(_say("These runs converged although ", "; ".join(failed_checks)
+                            + " failed: those checks are sufficient conditions or global bounds, not necessary ones."))
+    done = [what for what, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None))
+            if obj is not None]
+    if not out and done:
+        out.append(_say("Nothing failed in the analyses that were run (" + ", ".join(done) + ")."))
+    for key, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None)):
+        if obj is None:
+            out.append(_not_run(skipped, key))
+    if gain is None:
+        out.append(_say("There was no gain to judge."))
+    return out
+
+
+def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]]:
+    p = problem.plant
+    out = [_say(f"$n = {p.n}$ states, $m = {p.m}$ inputs, $r = {p.r}$ outputs, $T = {_math_value(problem.horizon)}$ s, "
+                f"delay $tau in [{_math_value(problem.delay_bounds[0])}, {_math_value(problem.delay_bounds[1])}]$.")]
+    out.append(_say("Verdict: ", str(verdict.verdict)) if verdict is not None else _not_run(skipped, "verification"))
+    out.append(_say(f"Synthesis: $rho^* = {_math_value(synthesis.rho)}$." if synthesis.rho is not None
+                    else "Synthesis: no $rho^*$.")
+               if synthesis is not None else _not_run(skipped, "synthesis"))
+    if runs:
+        first = [float(np.asarray(r.error_sup, dtype=float)[0]) for r in runs if len(r.error_sup)]
+        last = [float(np.asarray(r.error_sup, dtype=float)[-1]) for r in runs if len(r.error_sup)]
+        iters = sorted({len(r.error_sup) for r in runs})
+        failed = sum(not getattr(r, "success", True) for r in runs)
+        span = (f"{_num(min(last))}" if min(last) == max(last) else f"between {_num(min(last))} and {_num(max(last))}")
+        law = _law_text(runs)
+        out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}"
+                        + (f" ({_escape(law)})" if law else "") + ", $sup_t abs(e_k)$ from up to "
+                        f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
+                        + (f"; {failed} failed." if failed else "; none failed.")))
+    else:
+        out.append(_not_run(skipped, "learning"))
+    return out
+
+
+# --- the build ------------------------------------------------------------------------------------
+def _check_path(path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() != ".pdf":
+        raise SymilcValueError("output", f"{str(path)!r} does not end in .pdf", "give a path like reports/NAME.pdf")
+    if not path.parent.is_dir():
+        raise SymilcValueError("output", f"folder {str(path.parent)!r} does not exist",
+                               "create the folder first or write into an existing one, e.g. reports/")
+    if path.is_dir():
+        raise SymilcValueError("output", f"{str(path)!r} is a folder", "give a file name ending in .pdf")
+    return path
+
+
+def _resolve_gain(problem, gain, synthesis) -> tuple[Gain | None, str]:
+    if gain is not None:
+        where = f"read from {os.fspath(gain)}" if isinstance(gain, (str, os.PathLike)) else "given to the report"
+        return as_gain(gain, problem), where
+    if synthesis is not None and getattr(synthesis, "gain", None) is not None:
+        return as_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
+    if problem.gain is not None:
+        return as_gain(None, problem), MODEL_GAIN
+    return None, ""
+
+
+def _compile(files: dict[str, bytes]) -> bytes:
+    import typst
+
+    with tempfile.TemporaryDirectory(prefix="symilc-report-") as tmp:
+        root = Path(tmp)
+        for name, content in files.items():
+            (root / name).write_bytes(content)
+        fonts = typst.Fonts(include_system_fonts=False, include_embedded_fonts=True)
+        try:
+            pdf, warnings = typst.compile_with_warnings(
+                str(root / "report.typ"), root=str(root), font_paths=fonts, ignore_system_fonts=True, format="pdf",
+                timestamp=0)
+        except typst.TypstError as exc:
+            raise RuntimeError(f"typst failed to build the report: {exc.diagnostic or exc.message}") from exc
+    if warnings:
+        raise RuntimeError("typst warned while building the report (warnings are errors here): "
+                           + "; ".join(w.diagnostic or w.message for w in warnings))
+    return pdf
+
+
+def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
+                 spectral=None, skipped: dict | None = None, progress: bool | None = None) -> Path:
+    """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
+
+    ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
+    ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain (default: the
+    synthesis's ``.timepts`` with ``.rho_t`` and ``.rho_xd_t`` when it has them).
+    ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
+    ``skipped``: why an analysis is missing, {"verification" | "synthesis" | "learning": reason}.
+    ``progress``: a progress line on stderr (default: only when stderr is a terminal).
+    Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
+    ``path`` is replaced only by a complete PDF.
+    """
+    path = _check_path(path)
+    skipped = {str(k): str(v) for k, v in (skipped or {}).items()}
+    unknown = set(skipped) - {"verification", "synthesis", "learning"}
+    if unknown:
+        raise SymilcValueError("skipped", f"names {sorted(unknown)}", "use the keys verification, synthesis, learning")
+    runs = _learning_runs(learning)
+    gain_obj, source = _resolve_gain(problem, gain, synthesis)
+    from_verdict = _verdict_results(verdict)
+    curves = _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis)
+    spectral = _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral")
+    frozen = from_verdict["frozen"]
+    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None) + (frozen is not None))
+    files: dict[str, bytes] = {}
+
+    bar.step("plant and task")
+    plant = _plant_section(problem)
+    bar.step("verdict")
+    verdict_view, verdict_data = _verdict_section(verdict)
+    bar.step("gain")
+    gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files, skipped)
+
+    figures, notes = [], []
+    if curves:
+        bar.step("figure: condition (7)")
+        files["rho.svg"] = _rho_figure(curves)
+        worst = "; ".join(f"{label.replace('rho(t)', '$rho(t)$').replace('x_d', '$x_d$')}: largest "
+                          f"{_num(np.max(rho))} at $t = {_math_value(t[int(np.argmax(rho))])}$"
+                          for label, t, rho in curves)
+        figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1 ("
+                        + worst + ")."})
+    else:
+        notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
+    if spectral is not None:
+        bar.step("figure: spectral radius")
+        files["spectral.svg"] = _spectral_figure(*spectral)
+        delays, radii = spectral
+        figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
+                        f"the delay interval (below 1: asymptotic convergence); largest {_num(np.max(radii))} at "
+                        f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
+    else:
+        notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
+    if frozen is not None:
+        bar.step("figure: frozen-time factor")
+        omegas, r = frozen
+        files["frozen.svg"] = _frozen_figure(omegas, r)
+        above = np.flatnonzero(r > 1)
+        where = (f"it exceeds 1 from $omega = {_math_value(omegas[above[0]])}$ rad/s" if above.size
+                 else "it stays below 1 on the grid")
+        figures.append({"file": "frozen.svg", "caption": "Frozen-time factor $r(omega) = sup_t norm(I - B_L (t) "
+                        "sum_j g_x B(t + tau_j) e^(i omega tau_j))$ against 1 ($r(0)$ is the sup of (7)); "
+                        f"{where}, peak {_num(np.max(r))} at $omega = {_math_value(omegas[int(np.argmax(r))])}$ "
+                        "rad/s. " + ("Since $r(0) >= 1$, (7) itself fails and no low-pass $Q$ can help."
+                                     if r[0] >= 1 else "Above 1 the anticipatory law amplifies those frequencies "
+                                     "unless a low-pass $Q$ removes them.")})
+    if runs:
+        bar.step("figure: error norms")
+        files["errors.svg"] = _error_figure(runs)
+        delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
+        sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
+        law = _law_text(runs)
+        figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
+                        f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
+                        + (f"; {_escape(law)}." if law else ".")})
+        first = runs[0]
+        ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
+        bar.step("figure: outputs")
+        files["outputs.svg"], cut_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
+        figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
+                        f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
+                        + _cut_note(cut_y, "y")})
+        bar.step("figure: inputs")
+        files["inputs.svg"], cut_u = _trajectory_figure(first, None, "u")
+        figures.append({"file": "inputs.svg", "caption": f"Inputs $u_k$ at iterations $k = {ks}$ "
+                        f"({_run_label(first, 0, True)})." + _cut_note(cut_u, "u")})
+    else:
+        reason = skipped.get("learning")
+        notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
+                     + ": the error norms per iteration, y_k against y_d and u_k are not shown.")
+
+    results = _jsonable({
+        "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in curves] or None,
+        "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
+        "frozen": None if frozen is None else {"omegas": frozen[0], "r": frozen[1]},
+        "format": FORMAT_VERSION, "model": problem.name,
+        "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
+                    "sample_time": problem.sample_time, "N": problem.N, "delay_bounds": list(problem.delay_bounds),
+                    "delay": problem.delay, "x0": problem.x0,
+                    "parameters": [{"name": q.name, "nominal": q.nominal, "bounds": list(q.bounds)}
+                                   for q in problem.plant.parameters]},
+        "gain": None if gain_obj is None else {"source": source, **_gain_dict(gain_obj)},
+        "verdict": verdict_data, "synthesis": synthesis_data,
+        "learning": None if not runs else [
+            {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
+             "disturbances": _disturbances(r), "success": getattr(r, "success", None),
+             "law": (getattr(r, "metadata", None) or {}).get("law"),
+             "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
+            for i, r in enumerate(runs)],
+    })
+    data = {
+        "title": f"symilc report: {problem.name}", "model": problem.name, "version": _version(),
+        "summary": _summary(problem, verdict, synthesis, runs, skipped), "plant": plant,
+        "verdict": verdict_view, "verdict_missing": "The verification was not run: no verdict is given."
+        + (f" ({skipped['verification']})" if skipped.get("verification") else ""),
+        "gain": gain_view, "figures": figures, "figures_notes": notes,
+        "findings": _findings(verdict, synthesis, runs, gain_obj, skipped),
+    }
+    files["results.json"] = json.dumps(results, indent=1, sort_keys=True, allow_nan=False).encode()
+    files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()
+    files["report.typ"] = resources.files("symilc").joinpath("templates/report.typ").read_bytes()
+
+    bar.step("typesetting")
+    pdf = _compile(files)
+    bar.step("writing")
+    _write_atomic(path, pdf)
+    bar.done(path)
+    return path
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return f"symilc {metadata.version('symilc')}"
+    except metadata.PackageNotFoundError:
+        return "symilc (not installed)"
+
+
+def _gain_dict(gain: Gain) -> dict:
+    out = gain.to_dict()
+    out.pop("expression", None)   # a serialized CasADi function: not a number; the samples below carry L
+    grid = np.linspace(0.0, gain.horizon, 201)
+    if gain.structure != "constant":
+        out["samples"] = {"timepts": grid, "values": gain.evaluate(grid)}
+    return out
+
+
+def _write_atomic(path: Path, content: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(content)
+            fh.flush()
+            os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; give the PDF the usual permissions
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+ANALYSES = ("verification", "synthesis", "learning")
+
+
+def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
+                 q_filter=None, skip=(), progress: bool | None = None) -> Path:
+    """Run the analyses a report shows, then ``write_report`` (what ``symilc report`` does).
+
+    ``model``: a Problem or a model file. The gain: ``gain`` if given, else the model's, else the one
+    ``symilc.synthesize(problem, structure, scenarios=scenarios)`` finds (run only in that case). Then
+    ``symilc.verify`` and, for the paper's law (with a zero-phase Q of cutoff ``q_filter`` rad/s if
+    given), ``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. ``skip`` names
+    analyses not to run. An analysis that cannot run (a symilc error, or a module not installed) is
+    reported with its reason; bad input (path, gain, options) raises before any numerics.
+    """
+    from symilc.errors import SymilcError
+    from symilc.problem import Problem, load_problem
+
+    problem = model if isinstance(model, Problem) else load_problem(model)
+    _check_path(path)
+    skip = set(skip)
+    if skip - set(ANALYSES):
+        raise SymilcValueError("skip", f"names {sorted(skip - set(ANALYSES))}", f"use {', '.join(ANALYSES)}")
+    given = None if gain is None else as_gain(gain, problem)
+    skipped = {name: "skipped on request" for name in skip}
+
+    def attempt(name: str, run):
+        if name in skipped:
+            return None
+        try:
+            return run()
+        except ImportError as exc:
+            skipped[name] = f"symilc cannot run it here: {exc}"
+        except SymilcError as exc:
+            skipped[name] = f"it could not run: {exc}"
+        return None
+
+    def synthesis_run():
+        from symilc.synthesize import synthesize
+
+        return synthesize(problem, structure=structure, scenarios=scenarios)
+
+    if given is not None:
+        skipped.setdefault("synthesis", "a gain was given")
+    elif problem.gain is not None:
+        skipped.setdefault("synthesis", "the model proposes its own gain")
+    synthesis = attempt("synthesis", synthesis_run)
+    chosen = given if given is not None else as_gain(problem.gain, problem) if problem.gain is not None else (
+        None if synthesis is None or getattr(synthesis, "gain", None) is None else as_gain(synthesis.gain, problem))
+    if chosen is None:
+        for name in ("verification", "learning"):
+            skipped.setdefault(name, "there is no gain")
+
+    def law():
+        from symilc.laws import make_law
+
+        return make_law("paper", problem, chosen, **({} if q_filter is None else {"q_filter": q_filter}))
+
+    def verification_run():
+        from symilc.verify import verify
+
+        return verify(problem, chosen, law=law())
+
+    def learning_run():
+        from symilc.learning import learn_sweep
+
+        the_law = law()
+        return [learn_sweep(problem, the_law, iterations=iterations, disturbances=d, progress=progress)
+                for d in (True, False)]
+
+    verdict = attempt("verification", verification_run)
+    learning = attempt("learning", learning_run)
+    return write_report(problem, path, gain=gain, verdict=verdict, synthesis=synthesis, learning=learning,
+                        skipped=skipped, progress=progress)

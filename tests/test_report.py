@@ -1,0 +1,375 @@
+"""The PDF report: contents (via pypdf), attachment, determinism, atomic writing, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pypdf
+import pytest
+
+import symilc
+from symilc import report
+from symilc.cli import main
+from symilc.gain import Gain
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+@dataclass
+class Check:
+    name: str
+    value: object
+    threshold: object
+    status: str
+    evidence: str = ""
+    where: object = None
+
+
+@dataclass
+class Verdict:
+    checks: list
+    verdict: str
+
+
+@dataclass
+class Synthesis:
+    gain: object
+    rho: float
+    status: str = "optimal"
+    message: str = "fine-grid sup within 1e-6 of the optimum"
+    active_times: np.ndarray = field(default_factory=lambda: np.array([0.0, 2.5, 7.25]))
+
+
+@dataclass
+class Run:
+    error_sup: np.ndarray
+    success: bool
+    message: str
+    timepts: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    delay: float | None = None
+    disturbances: bool | None = None
+    metadata: dict = field(default_factory=dict)
+
+
+def fake_run(problem, iterations=12, delay=None, disturbances=None, success=True, message=""):
+    t = problem.timepts
+    yd = problem.reference_samples(t)
+    fade = np.exp(-np.arange(iterations) / 3.0)[:, None, None]
+    y = yd[None] * (1 - fade)
+    u = np.sin(t)[None, :, None] * (1 - fade) * np.ones((1, 1, problem.plant.m))
+    err = np.max(np.abs(yd[None] - y), axis=(1, 2))
+    return Run(err, success, message, t, y, u, delay, disturbances)
+
+
+@pytest.fixture(scope="module")
+def linear():
+    return symilc.load_problem(MODELS / "linear_delay.py")
+
+
+@pytest.fixture(scope="module")
+def full(linear, tmp_path_factory):
+    """A report of the linear plant with every section fed."""
+    verdict = Verdict([
+        Check("Condition (7): sup rho(t)", 0.6123, 1.0, "pass", "2-norm on 4001 points", "t = 1.25"),
+        Check("Initial-state factor rho_0", 0.25, 1.0, "pass", "exact, 2 x 2"),
+        Check("Sampled map spectral radius", 1.3204, 1.0, "fail", "faithful scheme", "tau = 0.02"),
+        Check("Assumption 2: bounded g_x", None, None, "unknown", "growth flagged"),
+    ], "does not converge: the sampled map's spectral radius 1.32 exceeds 1")
+    L = np.array([[0.4321, -0.0123], [0.0456, 0.5678]])
+    synthesis = Synthesis(Gain.constant(L, linear.horizon), 0.4567)
+    runs = [fake_run(linear, delay=tau, disturbances=dist) for tau in (0.02, 0.05) for dist in (True, False)]
+    runs.append(fake_run(linear, 5, 0.037, True, success=False, message="trial 5 left the state bound at t = 1.2"))
+    path = tmp_path_factory.mktemp("full") / "linear.pdf"
+    t = np.linspace(0.0, linear.horizon, 101)
+    rho_curve = (t, 0.5 + 0.1 * np.sin(t))
+    spectral = ([0.02, 0.035, 0.05], [0.81, 0.7777, 0.83])
+    symilc.write_report(linear, path, verdict=verdict, synthesis=synthesis, learning=runs, rho_curve=rho_curve,
+                        spectral=spectral)
+    return path, verdict, synthesis, runs
+
+
+def text_of(path) -> str:
+    reader = pypdf.PdfReader(path)
+    return "\n".join(page.extract_text() for page in reader.pages)
+
+
+def attachment(path) -> dict:
+    reader = pypdf.PdfReader(path)
+    (data,) = reader.attachments["results.json"]
+    return json.loads(data)
+
+
+def test_full_report_text(full):
+    path, verdict, synthesis, runs = full
+    text = text_of(path)
+    assert "linear delay plant" in text
+    for check in verdict.checks:
+        assert check.name in text
+    assert verdict.verdict in text
+    assert "0.4567" in text                          # rho*
+    for value in ("0.4321", "0.0123", "0.0456", "0.5678"):   # L as typeset
+        assert value in text
+    assert "1.32" in text and "fails" in text         # the failed row in words
+    assert "trial 5 left the state bound" in text    # the failed learning run in words
+
+
+def test_full_report_vector_only(full):
+    reader = pypdf.PdfReader(full[0])
+    assert len(reader.pages) >= 3
+    for page in reader.pages:
+        assert not page.images
+
+
+def test_full_report_attachment(full):
+    path, verdict, synthesis, runs = full
+    data = attachment(path)
+    assert data["model"] == "linear delay plant"
+    assert data["synthesis"]["rho"] == synthesis.rho
+    assert data["synthesis"]["active_times"] == synthesis.active_times.tolist()
+    assert data["gain"]["coefficients"] == synthesis.gain.coefficients.tolist()
+    assert data["verdict"]["verdict"] == verdict.verdict
+    assert data["verdict"]["checks"] == [
+        {"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status, "evidence": c.evidence,
+         "where": c.where} for c in verdict.checks]
+    assert [r["error_sup"] for r in data["learning"]] == [r.error_sup.tolist() for r in runs]
+    assert [r["success"] for r in data["learning"]] == [r.success for r in runs]
+    assert data["spectral"] == {"delays": [0.02, 0.035, 0.05], "radius": [0.81, 0.7777, 0.83]}
+    (curve,) = data["rho_curves"]
+    assert np.allclose(curve["rho"], 0.5 + 0.1 * np.sin(curve["timepts"]))
+
+
+def test_full_report_figures(full):
+    text = text_of(full[0])
+    assert "against the bound 1" in text and "Spectral radius of the sampled" in text
+    assert "Tracking error" in text and "Outputs" in text and "Inputs" in text
+
+
+def test_missing_results_say_not_run(linear, tmp_path):
+    path = symilc.write_report(linear, tmp_path / "bare.pdf")
+    text = text_of(path)
+    assert "verification was not run" in text
+    assert "No synthesis was run" in text
+    assert "No learning runs were given" in text
+    for what in ("Verification", "Synthesis", "Learning"):
+        assert f"{what}: not run." in text
+
+
+def test_skipped_reasons(linear, tmp_path):
+    path = symilc.write_report(linear, tmp_path / "r.pdf", skipped={"synthesis": "the model gives no x_d"})
+    assert "Synthesis: not run (the model gives no x_d)." in text_of(path)
+    with pytest.raises(symilc.SymilcValueError, match="^skipped: "):
+        symilc.write_report(linear, tmp_path / "s.pdf", skipped={"synth": "typo"})
+    data = attachment(path)
+    assert data["verdict"] is None and data["synthesis"] is None and data["learning"] is None
+    assert data["gain"]["source"] == "the model's proposed gain"
+
+
+def test_seed_model_gain_typeset(tmp_path):
+    problem = symilc.load_problem(MODELS / "seed_example.py")
+    path = symilc.write_report(problem, tmp_path / "seed.pdf")
+    text = text_of(path)
+    assert "seed example" in text
+    assert "0.01" in text and "0.02" in text          # L = diag(0.01, 0.02) B(t), typeset from the expression
+    assert not any(page.images for page in pypdf.PdfReader(path).pages)
+
+
+def test_time_varying_gain_plotted(linear, tmp_path):
+    gain = Gain("poly", np.arange(12.0).reshape(3, 2, 2) / 10, linear.horizon)
+    path = symilc.write_report(linear, tmp_path / "poly.pdf", gain=gain)
+    text = text_of(path)
+    assert "Legendre polynomial of degree 2" in text
+    for value in ("0.1", "0.5", "1.1"):              # the coefficient matrices C_0, C_1, C_2 as typeset
+        assert value in text
+    data = attachment(path)
+    assert data["gain"]["structure"] == "poly"
+    assert np.allclose(data["gain"]["samples"]["values"], gain.evaluate(data["gain"]["samples"]["timepts"]))
+
+
+def test_long_evidence_clipped_in_pdf_whole_in_json(linear, tmp_path):
+    evidence = "left out: " + ", ".join(f"u[{i}][0]" for i in range(400))
+    verdict = Verdict([Check("sampled map, tau = 0.02", 5.1e22, "< 1", "fail", evidence, "tau = 0.02")], "diverges")
+    path = symilc.write_report(linear, tmp_path / "r.pdf", verdict=verdict)
+    text = text_of(path)
+    assert "u[399][0]" not in text and "in full in the attached results.json" in text
+    assert attachment(path)["verdict"]["checks"][0]["evidence"] == evidence
+
+
+def test_law_described_and_markup_escaped(linear, tmp_path):
+    run = fake_run(linear, delay=0.03)
+    run.metadata = {"disturbances": False, "law": {"kind": "my*law_#1 $x$ [a] <b>", "derivative": "forward",
+                                                   "q_filter": {"cutoff": 10.0, "order": 4}, "initial_state": True}}
+    text = text_of(symilc.write_report(linear, tmp_path / "r.pdf", learning=run))
+    assert "my*law_#1 $x$ [a] <b>, forward differences, zero-phase Butterworth(4) Q with cutoff 10 rad/s" in text
+    assert "without" in text   # labelled from metadata["disturbances"]
+
+
+def test_same_inputs_same_bytes(linear, tmp_path):
+    runs = [fake_run(linear, delay=0.03, disturbances=True)]
+    a = symilc.write_report(linear, tmp_path / "a.pdf", learning=runs).read_bytes()
+    b = symilc.write_report(linear, tmp_path / "b.pdf", learning=runs).read_bytes()
+    assert a == b
+
+
+def test_same_bytes_across_processes(tmp_path):
+    """Two fresh interpreters with different hash seeds write the same PDF."""
+    outs = []
+    for seed in ("1", "2"):
+        target = tmp_path / f"r{seed}.pdf"
+        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(MODELS.parent))
+        subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODELS / "seed_example.py"), "-o",
+                        str(target), "--skip", "verification", "--skip", "learning"], check=True, env=env,
+                       capture_output=True)
+        outs.append(target.read_bytes())
+    assert outs[0] == outs[1]
+
+
+def test_template_uses_no_online_package():
+    template = (Path(report.__file__).parent / "templates" / "report.typ").read_text()
+    assert "@preview" not in template and "#import" not in template
+
+
+def test_file_mode_follows_umask(linear, tmp_path):
+    umask = os.umask(0o022)
+    try:
+        path = symilc.write_report(linear, tmp_path / "m.pdf")
+    finally:
+        os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_missing_folder(linear, tmp_path):
+    target = tmp_path / "nope" / "r.pdf"
+    with pytest.raises(symilc.SymilcValueError, match="^output: "):
+        symilc.write_report(linear, target)
+    assert not target.parent.exists()
+
+
+def test_not_pdf(linear, tmp_path):
+    with pytest.raises(symilc.SymilcValueError, match="^output: "):
+        symilc.write_report(linear, tmp_path / "r.txt")
+
+
+def test_wrong_gain_shape_keeps_previous(linear, tmp_path):
+    target = tmp_path / "r.pdf"
+    symilc.write_report(linear, target)
+    before = target.read_bytes()
+    bad = tmp_path / "gain.json"
+    Gain.constant(np.ones((3, 2)), linear.horizon).save(bad)
+    with pytest.raises(symilc.SymilcValueError, match="^gain: "):
+        symilc.write_report(linear, target, gain=bad)
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gain.json", "r.pdf"]
+
+
+def test_failed_build_leaves_no_partial_file(linear, tmp_path, monkeypatch):
+    target = tmp_path / "r.pdf"
+    symilc.write_report(linear, target)
+    before = target.read_bytes()
+
+    real_replace = os.replace
+
+    def failing_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(report.os, "replace", failing_replace)
+    with pytest.raises(OSError, match="disk full"):
+        symilc.write_report(linear, target, learning=[fake_run(linear)])
+    monkeypatch.setattr(report.os, "replace", real_replace)
+    assert target.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["r.pdf"]
+
+
+def test_typst_warning_is_an_error(linear, tmp_path, monkeypatch):
+    real = report._compile
+
+    def with_warning(files):
+        files["report.typ"] = b'#set text(font: "No Such Font")\n' + files["report.typ"]
+        return real(files)
+
+    monkeypatch.setattr(report, "_compile", with_warning)
+    with pytest.raises(RuntimeError, match="warnings are errors"):
+        symilc.write_report(linear, tmp_path / "r.pdf")
+    assert not list(tmp_path.iterdir())
+
+
+def test_progress_only_when_asked_or_on_a_terminal(linear, tmp_path, capsys):
+    symilc.write_report(linear, tmp_path / "a.pdf")
+    assert capsys.readouterr().err == ""             # pytest's stderr is not a terminal
+    symilc.write_report(linear, tmp_path / "b.pdf", progress=True)
+    err = capsys.readouterr().err
+    assert "symilc report [" in err and "typesetting" in err
+
+
+def test_format_value():
+    assert report.format_value(1420.0) == "1420"
+    assert report.format_value(1.42e5) == "1.42×10⁵"
+    assert report.format_value(-2.5e-4) == "−2.5×10⁻⁴"
+    assert report.format_value(0.7939) == "0.7939"
+    assert report.format_value(None) == "–"
+    assert report.format_value(float("inf")) == "∞"
+
+
+def test_cli_report(tmp_path, capsys):
+    target = tmp_path / "linear.pdf"
+    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), "--iterations", "4"]) == 0
+    text = text_of(target)
+    assert "linear delay plant" in text
+    assert "Synthesis: not run (the model proposes its own gain)." in text
+
+
+def test_cli_bad_gain_file(tmp_path, capsys):
+    bad = tmp_path / "gain.json"
+    Gain.constant(np.ones((3, 2)), 2.0).save(bad)
+    target = tmp_path / "linear.pdf"
+    assert main(["report", str(MODELS / "linear_delay.py"), "--gain", str(bad), "-o", str(target)]) == 2
+    assert "gain: L is 3 x 2" in capsys.readouterr().err
+    assert not target.exists()
+
+
+def test_cli_missing_folder(tmp_path, capsys):
+    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(tmp_path / "no" / "x.pdf")]) == 2
+    assert "output: folder" in capsys.readouterr().err
+
+
+def test_real_results_attached(tmp_path):
+    """With symilc's own verify, synthesize and learn (skipped where a module is not installed yet)."""
+    verify = pytest.importorskip("symilc.verify").verify
+    synthesize = pytest.importorskip("symilc.synthesize").synthesize
+    from symilc.learning import learn
+
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    synthesis = synthesize(problem, structure="constant", scenarios="nominal")
+    verdict = verify(problem, synthesis.gain)
+    run = learn(problem, iterations=5, gain=synthesis.gain, progress=False)
+    path = symilc.write_report(problem, tmp_path / "real.pdf", verdict=verdict, synthesis=synthesis, learning=run)
+    text, data = text_of(path), attachment(path)
+    assert "stable variant" in text
+    for check in verdict.checks:
+        assert check.name in text
+    assert report.format_value(synthesis.rho) in text
+    for value in synthesis.gain.coefficients[0].ravel():
+        assert report.format_value(abs(value)) in text
+    assert data["synthesis"]["rho"] == synthesis.rho
+    assert data["gain"]["coefficients"] == synthesis.gain.coefficients.tolist()
+    assert data["verdict"]["checks"] == report._jsonable(
+        [{k: getattr(c, k) for k in ("name", "value", "threshold", "status", "evidence", "where")}
+         for c in verdict.checks])
+    assert data["learning"][0]["error_sup"] == run.error_sup.tolist()
+    assert not any(page.images for page in pypdf.PdfReader(path).pages)
+
+
+def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
+    run = fake_run(linear, iterations=6)
+    run.y[-1] *= 1e8
+    run.u[-1] *= 1e8
+    run.error_sup = np.max(np.abs(linear.reference_samples(run.timepts)[None] - run.y), axis=(1, 2))
+    run.success, run.message = False, "diverged at iteration 6"
+    text = text_of(symilc.write_report(linear, tmp_path / "r.pdf", learning=run))
+    assert text.count("the vertical axis is logarithmic") == 1   # y only: u_1 = 0 gives u no scale
+    assert "diverged at iteration 6" in text
