@@ -28,12 +28,11 @@ def fresh_interpreter(folder: Path, name: str) -> float:
 
 def phases(folder: Path) -> dict[str, float]:
     sys.path.insert(0, str(ROOT))
-    from symilc.synthesize import synthesize
-    from symilc.verify import verify
-
     import symilc
     from symilc.laws import make_law
     from symilc.learning import learn_sweep
+    from symilc.synthesize import synthesize
+    from symilc.verify import verify
 
     out, clock = {}, time.perf_counter()
 

@@ -4,15 +4,13 @@ Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05]
 [0.05, 0.08] (Figs. 3, 4), with (1, 3) and without (2, 4) the disturbances w, v, each at the true
 delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
 models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
-variant (the law diverges; (7) along x_d holds there only on [0, 0.85] of [0, 5]), the well-posed model
+variant (the law diverges although (7) holds along x_d with the model's gain), the well-posed model
 without Q (where (7) holds with rho = 0.25 and the law still diverges), disturbances that change every trial, and the
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
 bounds of different width around the same delay). Every caption states what was measured.
 
 The well-posed gains, unless one is given: for each bound set, ``symilc.synthesize`` with a degree-3
-Legendre L(t) and (7) imposed over the whole g_x polytope ("global", FINDINGS.md's design). Where the
-synthesis module is not installed, a stand-in: the constant L minimizing max over both bound sets of
-sup_t rho(t) of (7) along x_d (nominal plant), by Nelder-Mead from L = I/4. The summary names which.
+Legendre L(t) and (7) imposed over the whole g_x polytope ("global", FINDINGS.md's design).
 """
 
 from __future__ import annotations
@@ -22,13 +20,14 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
 
-from symilc.gain import Gain, as_gain
+from symilc.condition import condition
+from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
 from symilc.simulate import simulate
+from symilc.synthesize import synthesize
 
 BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
 FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))
@@ -45,37 +44,8 @@ def with_bounds(problem: Problem, bounds, delay: float | None = None) -> Problem
 
 
 def rho_along_xd(problem: Problem, gain, bounds=None) -> np.ndarray:
-    """rho(t_i) = ||I - B_L(t_i)[g_x B (t_i + tau1) + g_x B (t_i + tau2)]||_2 along x_d, nominal plant (7)."""
-    plant, fn = problem.plant, problem.plant.functions()
-    tau1, tau2 = problem.delay_bounds if bounds is None else bounds
-    n, m, r = plant.n, plant.m, plant.r
-    par, t = plant.nominal_params, problem.timepts
-
-    def gx_b(s):
-        xd = problem.desired_state_fn.map(s.size)(s)
-        G = np.asarray(fn.g_x.map(s.size)(s, xd, par)).reshape(r, s.size, n).transpose(1, 0, 2)
-        return G @ np.asarray(fn.B.map(s.size)(s, par)).reshape(n, s.size, m).transpose(1, 0, 2)
-
-    C = gx_b(t + tau1) + gx_b(t + tau2)
-    B = np.asarray(fn.B.map(t.size)(t, par)).reshape(n, t.size, m).transpose(1, 0, 2)
-    L = as_gain(gain, problem).evaluate(t)
-    BL = np.linalg.solve(B.transpose(0, 2, 1) @ B, B.transpose(0, 2, 1) @ L)
-    return np.linalg.norm(np.eye(m) - BL @ C, 2, axis=(1, 2))
-
-
-def wellposed_gain(problem: Problem, bound_sets=BOUND_SETS) -> Gain:
-    """A constant L meeting (7) for every bound set: min over L of max_sets sup_t rho(t) (Nelder-Mead)."""
-    n, r = problem.plant.n, problem.plant.r
-
-    def worst(v):
-        return max(float(np.max(rho_along_xd(problem, v.reshape(n, r), b))) for b in bound_sets)
-
-    start = (0.25 * np.eye(n, r)).ravel()
-    best = minimize(worst, start, method="Nelder-Mead", options={"maxiter": 4000, "xatol": 1e-9, "fatol": 1e-12})
-    gain = Gain.constant(best.x.reshape(n, r), problem.horizon)
-    gain.info = {"method": "constant L minimizing max sup_t rho(t) of (7) along x_d by Nelder-Mead",
-                 "rho_along_xd": float(best.fun), "bound_sets": [list(b) for b in bound_sets]}
-    return gain
+    """rho(t_i) of (7) at the sample times along x_d, for the estimated ``bounds`` (default the problem's)."""
+    return condition(problem, gain, timepts=problem.timepts, delay_bounds=bounds).rho
 
 
 def caption_of(run: ILCResult, tol: float = TOL) -> str:
@@ -133,11 +103,6 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
 
 def wellposed_gains(problem: Problem) -> dict:
     """One gain meeting (7) per bound set (see the module doc): {bounds: Gain}."""
-    try:
-        from symilc.synthesize import synthesize
-    except ImportError:
-        gain = wellposed_gain(problem)
-        return dict.fromkeys(BOUND_SETS, gain)
     gains = {}
     for bounds in BOUND_SETS:
         result = synthesize(with_bounds(problem, bounds), structure="poly:3", scenarios="global")
@@ -226,16 +191,16 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     summary["figures"].append({"figure": str(path), "model": wellposed.name, "noise": [0.05, 0.01],
                                "captions": captions})
 
-    # the stable variant: the law diverges; (7) along x_d holds only on an initial part of [0, T]
+    # the stable variant: the law diverges although (7) holds along x_d with the model's (least-squares) gain
     run = learn(stable, "paper", iterations, disturbances=False, progress=progress)
     rho_t = rho_along_xd(stable, None)
     fails = stable.timepts[rho_t >= 1]
-    holds = (f"(7) along x_d with the paper's L: rho = {rho_t[0]:.3g} at t = 0, sup {np.max(rho_t):.3g}; "
+    holds = (f"(7) along x_d with the model's L: rho = {rho_t[0]:.3g} at t = 0, sup {np.max(rho_t):.3g}; "
              + ("rho < 1 on all of [0, T]" if not fails.size else
                 f"rho >= 1 from t = {fails[0]:.3g} s, so (7) holds only on [0, {fails[0] - stable.sample_time:.3g}]"))
     captions = [holds, caption_of(run)]
     path = outdir / "stable_variant.png"
-    _figure([run], "stable variant, the paper's L, no Q", captions, path)
+    _figure([run], "stable variant, the model's least-squares L (meets (7) along x_d), no Q", captions, path)
     summary["figures"].append({"figure": str(path), "model": stable.name, "rho7_along_xd_sup": float(np.max(rho_t)),
                                "rho7_first_failure": float(fails[0]) if fails.size else None, "captions": captions,
                                "success": run.success, "message": run.message})

@@ -60,16 +60,22 @@ def test_rho_matches_numpy(seed, ord):
     assert finer.sup <= result.bound + 1e-12          # the bound between grid points holds
 
 
+def paper_gain(problem):
+    """The paper's printed gain diag(0.01, 0.02) B(t), on the model's own plant."""
+    return ca.diag(ca.vertcat(0.01, 0.02)) @ problem.plant.B
+
+
 def test_stable_variant_numbers():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
-    result = condition(problem)
+    assert condition(problem).sup < 0.9                 # the model's least-squares gain meets (7) along x_d
+    result = condition(problem, paper_gain(problem))    # the paper's printed gain does not
     assert result.timepts.size == problem.N * 10 + 1
     assert result.sup == pytest.approx(2.4335, abs=1e-3) and result.argmax == pytest.approx(5.0)
     assert result.rho[0] == pytest.approx(0.98444, abs=1e-4)
     assert not result.satisfied
-    fine = condition(problem, timepts=np.linspace(0, 5, 20001))
+    fine = condition(problem, paper_gain(problem), timepts=np.linspace(0, 5, 20001))
     assert fine.sup <= result.bound
-    init = initial_factor(problem)
+    init = initial_factor(problem, paper_gain(problem))
     assert init.norm < 1
 
 
@@ -111,7 +117,7 @@ def test_initial_factor_matches_numpy():
     gx = np.array([[2 * np.sin(x[1]), 2 * x[0] * np.cos(x[1])], [-x[1] * np.sin(x[0]), np.cos(x[0])]])
     L0 = np.diag([0.01, 0.02]) @ np.array([[1.0, 0.0], [1.0, 1.0]])
     A = np.eye(2) - L0 @ gx
-    init = initial_factor(problem, desired=d)
+    init = initial_factor(problem, paper_gain(problem), desired=d)
     assert init.norm == pytest.approx(np.linalg.norm(A, 2), rel=1e-12)
     assert init.spectral_radius == pytest.approx(max(abs(np.linalg.eigvals(A))), rel=1e-12)
     assert np.allclose(init.itilde, np.eye(2))

@@ -243,19 +243,20 @@ def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a
 # --- the well-posed model: the headline facts (short, batched versions; the full grid is `symilc reproduce`) --
 @pytest.fixture(scope="module")
 def wellposed():
-    from symilc.reproduce import SIM_BOUNDS, rho_along_xd, wellposed_gain, with_bounds
+    from symilc.reproduce import SIM_BOUNDS, rho_along_xd, with_bounds
     base = symilc.load_problem("models/wellposed_example.py")
-    gain = wellposed_gain(base)  # stand-in for symilc.synthesize: a constant L minimizing sup rho of (7)
-    for bounds in ((0.02, 0.05), (0.05, 0.08)):
-        assert np.max(rho_along_xd(base, gain, bounds)) < 1  # (7) holds
-    return with_bounds(base, SIM_BOUNDS, 0.05), gain
+    gains = {}
+    for bounds in ((0.02, 0.05), (0.05, 0.08)):  # the constant L of smallest sup rho of (7) along x_d
+        gains[bounds] = symilc.synthesize(with_bounds(base, bounds), structure="constant", scenarios="nominal").gain
+        assert np.max(rho_along_xd(base, gains[bounds], bounds)) < 1  # (7) holds
+    return with_bounds(base, SIM_BOUNDS, 0.05), gains
 
 
 @pytest.mark.parametrize("bounds", [(0.02, 0.05), (0.05, 0.08)])
 @pytest.mark.parametrize("disturbances", [False, True])
 def test_wellposed_with_q_converges_below_1e3_within_300_iterations(wellposed, bounds, disturbances):
-    p, gain = wellposed
-    law = PaperLaw(p, gain, q_filter=10.0, delay_bounds=bounds)
+    p, gains = wellposed
+    law = PaperLaw(p, gains[bounds], q_filter=10.0, delay_bounds=bounds)
     sweep = symilc.learn_sweep(p, law, iterations=150, delays=[bounds[0], sum(bounds) / 2, bounds[1]],
                                disturbances=disturbances)
     for run in sweep.runs:
@@ -266,8 +267,8 @@ def test_wellposed_with_q_converges_below_1e3_within_300_iterations(wellposed, b
 
 
 def test_wellposed_bounded_under_disturbances_that_change_every_trial(wellposed):
-    p, gain = wellposed
-    law = PaperLaw(p, gain, q_filter=10.0, delay_bounds=(0.02, 0.05))
+    p, gains = wellposed
+    law = PaperLaw(p, gains[0.02, 0.05], q_filter=10.0, delay_bounds=(0.02, 0.05))
     sweep = symilc.learn_sweep(p, law, iterations=200, delays=[0.035], seeds=[1, 2], noise=(0.05, 0.01))
     for run in sweep.runs:
         sup = run.error_sup
@@ -281,7 +282,8 @@ def test_wellposed_bounded_under_disturbances_that_change_every_trial(wellposed)
 
 
 def test_wellposed_without_q_diverges_and_says_so(wellposed):
-    p, gain = wellposed
+    p, gains = wellposed
+    gain = gains[0.02, 0.05]
     run = symilc.learn(p, PaperLaw(p, gain, delay_bounds=(0.02, 0.05)), iterations=120, delay=0.035,
                        disturbances=False)
     assert not run.success
@@ -292,13 +294,11 @@ def test_wellposed_without_q_diverges_and_says_so(wellposed):
 
 
 def test_stable_variant_diverges():
-    """The law diverges on the stable variant. NOTE: (7) along x_d with the paper's L holds only on [0, 0.85]
-    (rho from 0.98 up to 2.43 at t = T = 5 in the 2-norm), not on the whole horizon as the model's docstring says;
-    the clean case of divergence although (7) holds is the well-posed model without Q (test above)."""
+    """The law diverges on the stable variant although (7) holds along x_d with the model's gain."""
     from symilc.reproduce import rho_along_xd
     p = symilc.load_problem("models/stable_variant.py")
     rho = rho_along_xd(p, None)
-    assert np.all(rho[p.timepts <= 0.85] < 1) and np.max(rho) > 2
+    assert np.max(rho) < 0.9
     run = symilc.learn(p, "paper", iterations=300, disturbances=False)
     assert not run.success, run.message
     assert "NOT converged" in run.message or run.message.startswith("diverged")

@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -34,7 +35,8 @@ def wellposed_verdict(wellposed):
 
 def test_stable_variant_verdict():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
-    v = verify(problem, delays=[0.035])
+    paper_gain = ca.diag(ca.vertcat(0.01, 0.02)) @ problem.plant.B   # the paper's printed L fails (7) here
+    v = verify(problem, paper_gain, delays=[0.035])
     assert v["(7) sup rho(t)"].status == "fail" and v["(7) sup rho(t)"].value == pytest.approx(2.4335, abs=1e-3)
     assert v["A1 desired trajectory"].status == "pass"
     assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
@@ -81,9 +83,10 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
 
 def test_stable_variant_diverges_although_7_holds():
     # FINDINGS.md: faithful scheme, [0.02, 0.05], dT = 0.05, T = 5: radius 1.32 with a gain meeting (7)
-    # (FINDINGS does not name that gain; the model's own gain fails (7), sup rho = 2.43)
+    # (FINDINGS does not name that gain; the model proposes the least-squares one, computed independently here)
     problem = symilc.load_problem(MODELS / "stable_variant.py")
     L = least_squares_gain(problem)
+    np.testing.assert_allclose(symilc.as_gain(None, problem)(0.0), L, rtol=1e-12)
     v = verify(problem, L, delays=[0.035])
     assert v["(7) sup rho(t)"].status == "pass"
     row = v["sampled map, tau = 0.035"]
