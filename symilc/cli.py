@@ -55,7 +55,8 @@ def _add_verify(subparsers) -> None:
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
     sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
                      help="true delays of the sampled-map check (default tau1, mid, tau2)")
-    sub.add_argument("--confirm", type=int, default=0, metavar="K", help="iterations of a confirmation learning run")
+    sub.add_argument("--confirm", type=int, default=30, metavar="K",
+                     help="iterations of the confirmation learning run near x_d (default 30; 0: none)")
     sub.add_argument("--json", action="store_true", help="print one JSON object with checks and verdict")
     sub.set_defaults(run=_run_verify)
 

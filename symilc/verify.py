@@ -19,9 +19,10 @@ from symilc.condition import condition, frozen_time_factor, initial_factor
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
-from symilc.laws import make_law
+from symilc.laws import LearningLaw, make_law
 from symilc.learning import learn
 from symilc.lifted import sampled_map
+from symilc.problem import Problem
 
 STATUSES = ("pass", "fail", "unknown")
 
@@ -223,12 +224,13 @@ def _sampled_checks(problem, law, desired_fn, delays):
 
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_sample: int = 10,
-           desired=None, confirm: int = 0) -> Verdict:
+           desired=None, confirm: int = 30) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     ``law``: a law object or "paper" (default) | "d" | "p" for the sampled-map check, with ``q_filter``
     (a cutoff in rad/s or a QFilter). ``delays``: true delays for the sampled map (default tau1,
-    (tau1 + tau2)/2, tau2). ``confirm``: iterations of a confirmation learning run (0: none).
+    (tau1 + tau2)/2, tau2). ``confirm``: iterations of the confirmation learning run near x_d (0: none;
+    only for symilc's own laws).
     """
     gain = as_gain(gain, problem)
     if delays is None:
@@ -255,19 +257,39 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_
     sampled_rows, results["sampled"] = _sampled_checks(
         problem, law_obj, lambda tau: resample(problem, desired, problem.timepts, tau), delays)
     checks += sampled_rows
-    if confirm:
-        checks.append(_confirm(problem, law_obj, confirm, results))
+    if confirm and isinstance(law_obj, LearningLaw):  # a law of the user's own cannot be run by learn()
+        checks.append(_confirm(problem, law_obj, confirm, results, desired, sampled_rows))
     return Verdict(problem.name, checks, _overall(checks), _converges(checks), results)
 
 
-def _confirm(problem, law, iterations, results) -> Check:
-    run = learn(problem, law, iterations=iterations, progress=False)
+def _confirm(problem, law, iterations, results, desired, sampled_rows) -> Check:
+    """A short learning run near x_d: from u_d plus a small seeded perturbation and x_d(0), without w, v.
+
+    ||u_{k+1} - u_k|| contracts at the sampled map's spectral radius whatever the law's fixed point
+    (a Q-filter moves it off u_d), so its measured rate per iteration confirms or refutes the map.
+    """
+    tau = problem.delay
+    near = resample(problem, desired, problem.timepts, tau)
+    u0 = near.u + 1e-3 * np.random.default_rng(0).standard_normal(near.u.shape)
+    start = Problem(problem.plant, problem.reference, problem.horizon, problem.sample_time, problem.delay_bounds,
+                    tau, near.x[0], u0, problem.gain, problem.desired_state, problem.name)
+    run = learn(start, law, iterations=iterations, disturbances=False, progress=False)
     results["confirmation"] = run
-    sup = np.asarray(run.error_sup)
-    ok = bool(run.success and sup[-1] < sup[0])
-    status = "pass" if ok else ("fail" if not run.success else "unknown")
-    return Check("confirmation run", float(sup[-1]), f"< first error {sup[0]:.3g}", status,
-                 f"{iterations} iterations at tau = {problem.delay}: {run.message}")
+    steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))     # ||u_{k+1} - u_k||_inf
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    half = steps.size // 2
+    rate = float((steps[-1] / steps[half]) ** (1.0 / (steps.size - 1 - half))) if steps.size - 1 > half else None
+    sampled = [c for c in sampled_rows if c.value is not None]
+    predicted = (min(sampled, key=lambda c: abs(float(c.where.split("=")[1]) - tau)).value if sampled else None)
+    if rate is None:
+        status, what = "fail", "too few finite iterations to measure a rate"
+    else:
+        status = "pass" if run.success and rate < 1 else "fail"
+        what = f"||u_(k+1) - u_k|| changes by a factor {rate:.4g} per iteration"
+    told = "" if predicted is None else f" (sampled map predicts {predicted:.4g})"
+    return Check("confirmation run", rate, "rate < 1", status,
+                 f"{iterations} iterations at tau = {tau:.4g} from u_d + 1e-3 noise and x_d(0), without w, v: "
+                 f"{what}{told}; {run.message}", f"tau = {tau:.4g}")
 
 
 def _converges(checks) -> bool | None:
