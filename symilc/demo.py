@@ -1,9 +1,10 @@
-"""``make demo``: load every shipped model, print its problem, and write its report to reports/."""
+"""``make demo``: the report of every shipped model and the paper's Figures 1-4, reproduced, in reports/."""
 
 from pathlib import Path
 
 import symilc
 from symilc.report import report_model
+from symilc.reproduce import reproduce_seed
 
 # Report options per shipped model. The well-posed model runs the paper's law with the zero-phase
 # Q-filter (Butterworth(4), 10 rad/s) that FINDINGS.md found it needs; the others run the law as printed.
@@ -17,6 +18,9 @@ def main() -> None:
         print(symilc.load_problem(path))
         target = report_model(path, out / f"{path.stem}.pdf", **REPORT_OPTIONS.get(path.stem, {}))
         print(f"  report: {target}")
+    summary = reproduce_seed(out, progress=False)
+    print(f"the paper's Figures 1-4 and the well-posed runs: {len(summary['figures'])} figures, "
+          f"{out / 'reproduce_seed.json'}")
 
 
 if __name__ == "__main__":

@@ -132,6 +132,9 @@ class Gain:
 
     @classmethod
     def from_dict(cls, data: dict) -> Gain:
+        if not isinstance(data, dict):
+            raise SymilcValueError("gain file", f"holds a JSON {type(data).__name__}, not an object",
+                                   "write gain files with Gain.save or `symilc synthesize -o`")
         try:
             return cls(data["structure"], data["coefficients"], data["horizon"], data.get("timepts"),
                        data.get("expression"), data.get("info"))
@@ -195,4 +198,7 @@ def as_gain(value, problem, field: str = "gain") -> Gain:
     if gain.shape != (n, r):
         raise SymilcValueError(field, f"L is {gain.shape[0]} x {gain.shape[1]}",
                                f"L must be n x r = {n} x {r} for model {problem.name!r}")
+    if gain.structure in ("pwc", "poly") and not np.isclose(gain.horizon, problem.horizon, rtol=1e-12):
+        raise SymilcValueError(field, f"L(t) was designed on [0, {gain.horizon:g}], the task runs on "
+                               f"[0, {problem.horizon:g}]", "synthesize the gain for this problem's horizon")
     return gain

@@ -271,8 +271,9 @@ class SampledMap:
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
-    dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial, without w and v so that
-    the point is exactly x_d, u_d), the law's Jacobians from basis vectors (exact: the law is affine).
+    dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
+    w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
+    history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
     """
     from symilc.simulate import simulate_jacobian  # the simulator module owns the trial's derivatives
 

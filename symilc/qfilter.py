@@ -7,7 +7,8 @@ point (2 u[0] - u[j]), which continues a ramp exactly, so Q passes ramps and con
 bias at t = 0 or t = T. EVEN reflection (the mirror image) bends a ramp at the edge and leaves an
 offset there; a D-type law sees only e', so that offset is never learned away and becomes a
 permanent error floor (FINDINGS.md: 1e-2). ``padlen`` defaults to the filter's start-up transient,
-ceil(50 / (w_c dT)) samples (its exp(-zeta w_c t) decay is then below 1e-9), capped at N samples.
+ceil(50 / (w_c dT)) samples (its slowest mode, exp(-cos(3 pi / 8) w_c t) for order 4, has then decayed
+to about 5e-9), capped at N samples.
 Q is linear: ``matrix(count)`` returns its lifted (count x count) matrix.
 """
 

@@ -5,7 +5,7 @@ Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05]
 delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
 models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
 variant (the law diverges although (7) holds along x_d with the model's gain), the well-posed model
-without Q (where (7) holds with rho = 0.25 and the law still diverges), disturbances that change every trial, and the
+without Q (where (7) holds and the law still diverges), disturbances that change every trial, and the
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
 bounds of different width around the same delay). Every caption states what was measured.
 
@@ -123,11 +123,12 @@ def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: 
         captions = [caption_of(run) for run in sweep.runs]
         if not any(run.success for run in sweep.runs):
             first = min(float(run.error_sup[0]) for run in sweep.runs)
-            ratio = max(float(np.min(run.error_sup) / run.error_sup[0]) for run in sweep.runs)
+            ratio = min(float(np.min(run.error_sup) / run.error_sup[0]) for run in sweep.runs)
             sim = simulate(p, p.u0, delay=delays[1], disturbances=disturbances)
             x_end = ", ".join(f"{v:.3g}" for v in sim.x[-1])
-            captions.append(f"no run converged: the first trial (u = 0) already ends at x(T) = [{x_end}] and misses y_d "
-                            f"by sup|e_1| >= {first:.3g}; no iteration brought the error below {ratio:.3g} x its first")
+            captions.append(f"no run converged: the first trial (u = 0) already ends at x(T) = [{x_end}] and misses "
+                            f"y_d by sup|e_1| >= {first:.3g}; no iteration of any run brought the error below "
+                            f"{ratio:.3g} x its first")
         rho = None
         if p.desired_state is not None:
             rho = float(np.max(rho_along_xd(p, law.gain, bounds)))
@@ -200,7 +201,8 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                 f"rho >= 1 from t = {fails[0]:.3g} s, so (7) holds only on [0, {fails[0] - stable.sample_time:.3g}]"))
     captions = [holds, caption_of(run)]
     path = outdir / "stable_variant.png"
-    _figure([run], "stable variant, the model's least-squares L (meets (7) along x_d), no Q", captions, path)
+    verdict7 = "meets (7) along x_d" if not fails.size else "fails (7) along x_d"
+    _figure([run], f"stable variant, the model's least-squares L ({verdict7}), no Q", captions, path)
     summary["figures"].append({"figure": str(path), "model": stable.name, "rho7_along_xd_sup": float(np.max(rho_t)),
                                "rho7_first_failure": float(fails[0]) if fails.size else None, "captions": captions,
                                "success": run.success, "message": run.message})

@@ -182,6 +182,14 @@ def _frozen_check(problem, gain, desired, law) -> tuple[Check, object]:
 def _law(problem, gain, law, q_filter):
     """The law object to verify: the given object, or one of symilc's laws by name."""
     if law is not None and not isinstance(law, str):
+        law_gain = getattr(law, "gain", None)
+        if law_gain is not None and not np.allclose(law_gain.evaluate(problem.timepts),
+                                                    gain.evaluate(problem.timepts), rtol=1e-12, atol=0):
+            raise SymilcValueError("gain", "differs from the gain of the law object given",
+                                   "pass gain=None (the law's gain is then checked) or build the law with this gain")
+        if q_filter is not None:
+            raise SymilcValueError("q_filter", "is given together with a law object",
+                                   "build the law with q_filter=..., or pass law as a name ('paper', 'd', 'p')")
         return law
     options = {} if q_filter is None else {"q_filter": q_filter}
     return make_law(law or "paper", problem, gain, **options)
@@ -232,6 +240,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_
     (tau1 + tau2)/2, tau2). ``confirm``: iterations of the confirmation learning run near x_d (0: none;
     only for symilc's own laws).
     """
+    if gain is None and law is not None and not isinstance(law, str) and getattr(law, "gain", None) is not None:
+        gain = law.gain
     gain = as_gain(gain, problem)
     if delays is None:
         tau1, tau2 = problem.delay_bounds

@@ -453,7 +453,7 @@ def test_problem_without_x_d_is_a_clear_error():
 
 
 def test_rho_agrees_with_the_verifier(wellposed):
-    condition = pytest.importorskip("symilc.condition", reason="the verifier's condition module is not merged yet")
+    from symilc import condition
     for structure, scenarios in (("pwc:5", "vertices"), ("poly:3", "global")):
         res = symilc.synthesize(wellposed, structure=structure, scenarios=scenarios)
         check = condition.condition(wellposed, res.gain, timepts=wellposed.timepts, ord=2)

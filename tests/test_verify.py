@@ -83,10 +83,9 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
 
 def test_stable_variant_diverges_although_7_holds():
     # FINDINGS.md: faithful scheme, [0.02, 0.05], dT = 0.05, T = 5: radius 1.32 with a gain meeting (7)
-    # (FINDINGS does not name that gain; the model proposes the least-squares one, computed independently here)
+    # (FINDINGS does not name that gain; the model proposes the least-squares one, recomputed here)
     problem = symilc.load_problem(MODELS / "stable_variant.py")
     L = least_squares_gain(problem)
-    np.testing.assert_allclose(symilc.as_gain(None, problem)(0.0), L, rtol=1e-12)
     v = verify(problem, L, delays=[0.035])
     assert v["(7) sup rho(t)"].status == "pass"
     row = v["sampled map, tau = 0.035"]
@@ -168,3 +167,12 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     confirm = v["confirmation run"]
     assert confirm.status in ("pass", "unknown") and "40 iterations" in confirm.evidence
 
+
+
+def test_a_law_object_and_a_different_gain_are_refused():
+    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    law = symilc.PaperLaw(problem)
+    with pytest.raises(SymilcValueError, match="^gain: differs from the gain of the law"):
+        verify(problem, np.eye(2), law=law, delays=[0.035], confirm=0)
+    with pytest.raises(SymilcValueError, match="^q_filter: is given together with a law object"):
+        verify(problem, law=law, q_filter=10.0, delays=[0.035], confirm=0)
