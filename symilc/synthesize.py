@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from symilc.condition import parameter_scenarios
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain
@@ -126,19 +127,12 @@ def _check_grid(grid, horizon: float, default: np.ndarray) -> np.ndarray:
 def _parameter_scenarios(plant, scenarios) -> tuple[np.ndarray, str]:
     """(S, n_p) parameter values and a description."""
     nominal = plant.nominal_params
-    bounds = plant.param_bounds
     if isinstance(scenarios, str):
         if scenarios == "nominal":
             return nominal[None], "nominal"
-        uncertain = [j for j in range(nominal.size) if bounds[j, 0] < bounds[j, 1]]
-        points = [nominal]
-        for corner in itertools.product(*[(bounds[j, 0], bounds[j, 1]) for j in uncertain]):
-            p = nominal.copy()
-            p[uncertain] = corner
-            if uncertain:
-                points.append(p)
-        return np.array(points).reshape(len(points), nominal.size), (
-            f"nominal + {len(points) - 1} parameter vertices" if uncertain else "nominal (no uncertain parameters)")
+        points = parameter_scenarios(plant)
+        return points, (f"nominal + {len(points) - 1} parameter vertices" if len(points) > 1
+                        else "nominal (no uncertain parameters)")
     arr = np.asarray(scenarios, dtype=float)
     if arr.ndim == 1 and nominal.size:
         arr = arr[None]
