@@ -30,6 +30,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
+from symilc.problem import parse_delay_bounds
 from symilc.qfilter import QFilter
 
 DERIVATIVES = ("forward", "central")
@@ -180,15 +181,8 @@ class PaperLaw(LearningLaw):
         if derivative not in DERIVATIVES:
             raise SymilcValueError("derivative", f"is {derivative!r}", f"use one of {', '.join(DERIVATIVES)}")
         self.derivative = derivative
-        bounds = problem.delay_bounds if delay_bounds is None else delay_bounds
-        try:
-            tau1, tau2 = (float(b) for b in bounds)
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError("delay_bounds", f"is {bounds!r}", "give two numbers (tau1, tau2)") from exc
-        if not (np.isfinite(tau1) and np.isfinite(tau2) and 0 <= tau1 <= tau2 < problem.horizon):
-            raise SymilcValueError("delay_bounds", f"({tau1}, {tau2}) violate 0 <= tau1 <= tau2 < T",
-                                   "give estimated bounds with 0 <= tau1 <= tau2 < horizon")
-        self.shifts = (tau1, tau2)
+        self.shifts = parse_delay_bounds(problem.delay_bounds if delay_bounds is None else delay_bounds,
+                                         problem.horizon)
         super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state)
 
     def eval_times(self) -> np.ndarray:

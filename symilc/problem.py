@@ -23,6 +23,18 @@ def _finite_float(value, field: str, fix: str) -> float:
     return out
 
 
+def parse_delay_bounds(bounds, horizon: float, field: str = "delay_bounds") -> tuple[float, float]:
+    """(tau1, tau2) checked: two finite numbers with 0 <= tau1 <= tau2 < horizon."""
+    try:
+        tau1, tau2 = (float(b) for b in bounds)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is {bounds!r}", "give two numbers (tau1, tau2)") from exc
+    if not (np.isfinite(tau1) and np.isfinite(tau2) and 0 <= tau1 <= tau2 < horizon):
+        raise SymilcValueError(field, f"({tau1}, {tau2}) violate 0 <= tau1 <= tau2 < T = {horizon}",
+                               "give estimated bounds with 0 <= tau1 <= tau2 < horizon")
+    return tau1, tau2
+
+
 class Problem:
     """Plant + task: y_d(t) on [0, T], sample time dT, delay bounds tau1 <= tau <= tau2 < T, x_1(0), u_1.
 
@@ -53,14 +65,8 @@ class Problem:
         if abs(steps - self.N) > 1e-9 * max(1.0, steps):
             raise SymilcValueError("sample_time", f"{self.sample_time} does not divide horizon {self.horizon}",
                                    f"choose dT = T / N, e.g. {self.horizon / max(1, self.N)}")
-        try:
-            tau1, tau2 = (float(b) for b in delay_bounds)
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError("delay_bounds", f"is {delay_bounds!r}", "give two numbers (tau1, tau2)") from exc
-        if not (np.isfinite(tau1) and np.isfinite(tau2) and 0 <= tau1 <= tau2 < self.horizon):
-            raise SymilcValueError("delay_bounds", f"({tau1}, {tau2}) violate 0 <= tau1 <= tau2 < T = {self.horizon}",
-                                   "give estimated bounds with 0 <= tau1 <= tau2 < horizon")
-        self.delay_bounds = (tau1, tau2)
+        self.delay_bounds = parse_delay_bounds(delay_bounds, self.horizon)
+        tau1, tau2 = self.delay_bounds
         self.delay = 0.5 * (tau1 + tau2) if delay is None else _finite_float(delay, "delay", "give the true tau")
         self.check_delay(self.delay)
         self.x0 = np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n)
