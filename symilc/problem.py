@@ -23,6 +23,14 @@ def _finite_float(value, field: str, fix: str) -> float:
     return out
 
 
+def as_floats(value, field: str, fix: str) -> np.ndarray:
+    """``value`` as a float array, or a SymilcTypeError naming ``field``."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is a {type(value).__name__} that is not numeric ({exc})", fix) from exc
+
+
 class Problem:
     """Plant + task: y_d(t) on [0, T], sample time dT, delay bounds tau1 <= tau <= tau2 < T, x_1(0), u_1.
 
@@ -100,7 +108,7 @@ class Problem:
             expr = self.plant._check(u0, "u0", (m, 1), {"plant.t": self.plant.t})
             fun = ca.Function("u0", [self.plant.t], [expr])
             return np.asarray(fun.map(n_samples)(self.timepts)).T.reshape(n_samples, m)
-        arr = np.asarray(u0, dtype=float)
+        arr = as_floats(u0, "u0", f"give None, {m} numbers, ({n_samples}, {m}) samples or an expression in plant.t")
         if arr.size == m:
             arr = np.tile(arr.reshape(1, m), (n_samples, 1))
         return self.input_samples(arr, "u0")
@@ -108,7 +116,7 @@ class Problem:
     def input_samples(self, u, field: str = "u") -> np.ndarray:
         """``u`` checked as an (N+1, m) array of finite input samples."""
         m, n_samples = self.plant.m, self.N + 1
-        arr = np.asarray(u, dtype=float)
+        arr = as_floats(u, field, f"give one row of {m} numbers per sample time: shape ({n_samples}, {m})")
         if arr.ndim == 1 and m == 1:
             arr = arr.reshape(-1, 1)
         if arr.shape != (n_samples, m):
@@ -171,6 +179,14 @@ class Problem:
         p = self.plant
         return (f"Problem({self.name!r}: n={p.n}, m={p.m}, r={p.r}, T={self.horizon}, dT={self.sample_time}, "
                 f"tau in [{self.delay_bounds[0]}, {self.delay_bounds[1]}], true tau={self.delay})")
+
+
+def check_problem(problem, field: str = "problem") -> Problem:
+    """``problem`` itself when it is a Problem; else a SymilcTypeError naming ``field`` (call it at entry points)."""
+    if not isinstance(problem, Problem):
+        raise SymilcTypeError(field, f"is a {type(problem).__name__}",
+                              "pass a symilc.Problem, e.g. symilc.load_problem('models/seed_example.py')")
+    return problem
 
 
 def load_problem(path) -> Problem:

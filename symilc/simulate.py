@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcValueError
+from symilc.problem import as_floats, check_problem
 
 HOLDS = ("zoh", "linear")
 
@@ -94,7 +95,7 @@ class TrialSimulator:
         n_samples = p.N + 1
 
         def per_trial(value, default, field, shape, fix):
-            arr = np.broadcast_to(default, shape) if value is None else np.asarray(value, dtype=float)
+            arr = np.broadcast_to(default, shape) if value is None else as_floats(value, field, fix)
             if arr.shape not in (shape, lead + shape):
                 raise SymilcValueError(field, f"has shape {arr.shape}", fix)
             if not np.all(np.isfinite(arr)):
@@ -139,7 +140,7 @@ class TrialSimulator:
                   state_noise=None, output_noise=None) -> list[SimulationResult]:
         """K trials in one batched call; every argument is per trial (leading axis K) or shared."""
         p = self.problem
-        u = np.asarray(u, dtype=float)
+        u = as_floats(u, "u", f"give K trials of input samples: shape (K, {p.N + 1}, {p.plant.m})")
         if u.ndim != 3:
             raise SymilcValueError("u", f"has shape {u.shape}", f"give K trials: shape (K, {p.N + 1}, {p.plant.m})")
         K = u.shape[0]
@@ -369,9 +370,11 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
              state_noise=None, output_noise=None, substeps: int = 6) -> SimulationResult:
     """One trial of ``problem`` with input samples ``u`` (N+1, m); see the module docstring.
 
-    ``delay`` is the true tau (default the problem's), ``params`` the plant parameters (default
-    nominal), ``disturbances`` adds the plant's w and v, ``state_noise`` (N+1, n) is added to x'
-    (held per sample) and ``output_noise`` (N+1, r) to y.
+    ``u`` None means zero input (u_i = 0 at every sample). ``delay`` is the true tau (default the
+    problem's), ``x0`` the initial state (default ``problem.x0``), ``params`` the plant parameters
+    (default nominal), ``disturbances`` adds the plant's w and v, ``state_noise`` (N+1, n) is added to
+    x' (held per sample) and ``output_noise`` (N+1, r) to y. Non-numeric arguments raise a
+    SymilcTypeError naming them, wrong shapes or values a SymilcValueError, before the trial runs.
     """
     return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise)
 
@@ -392,7 +395,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
     differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.
     """
-    p = problem
+    p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
     u = p.input_samples(u)
     x0 = p.x0 if x0 is None else p._vector(x0, "x0", n)
@@ -415,6 +418,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
 
 def simulator(problem, substeps: int = 6) -> TrialSimulator:
     """The problem's compiled trial (built on first use and kept on the problem object)."""
+    check_problem(problem)
     cache = problem.__dict__.setdefault("_simulators", {})
     if substeps not in cache:
         cache[substeps] = TrialSimulator(problem, substeps)

@@ -141,3 +141,17 @@ def test_load_problem_errors(tmp_path):
     empty.write_text("x = 1\n")
     with pytest.raises(SymilcValueError, match="no problem\\(\\) function"):
         symilc.load_problem(empty)
+
+
+def test_check_problem():
+    problem = make()
+    assert symilc.problem.check_problem(problem) is problem
+    with pytest.raises(SymilcTypeError, match="^model: is a str; pass a symilc.Problem"):
+        symilc.problem.check_problem("models/x.py", "model")
+
+
+def test_non_numeric_first_input():
+    with pytest.raises(SymilcTypeError, match="^u0: "):
+        make(u0="zero")
+    with pytest.raises(SymilcTypeError, match="^u: "):
+        make().input_samples([["a"]])

@@ -228,3 +228,30 @@ def test_second_bound_set(wellposed, rough_input):
         x = solve_delay_reference(wellposed_rhs, problem.x0, rough_input, problem.timepts, delay)
         result = symilc.simulate(problem, rough_input, delay=delay)
         assert np.max(np.abs(result.y - wellposed_output(x, problem.timepts))) <= 2e-8, delay
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(u="zero"), "u"),
+    (dict(u=[[0.0, 1.0], [2.0]]), "u"),
+    (dict(delay="tau2"), "delay"),
+    (dict(x0=["a", "b"]), "x0"),
+    (dict(params="nominal"), "params"),
+    (dict(output_noise=object()), "output_noise"),
+])
+def test_non_numeric_input_names_the_field(wellposed, kwargs, field):
+    kwargs.setdefault("u", np.zeros((wellposed.N + 1, 2)))
+    with pytest.raises(symilc.SymilcTypeError, match=f"^{field}: .*; "):
+        symilc.simulate(wellposed, **kwargs)
+    with pytest.raises(symilc.SymilcTypeError, match="^u: "):
+        symilc.simulate_batch(wellposed, "zero")
+
+
+def test_u_none_is_zero_input(wellposed):
+    zero = symilc.simulate(wellposed, np.zeros((wellposed.N + 1, 2)))
+    np.testing.assert_array_equal(symilc.simulate(wellposed, None).y, zero.y)
+
+
+@pytest.mark.parametrize("call", [symilc.simulate, symilc.simulate_batch, symilc.simulate_jacobian])
+def test_not_a_problem(call):
+    with pytest.raises(symilc.SymilcTypeError, match="^problem: is a NoneType; "):
+        call(None, np.zeros((3, 1)))
