@@ -84,7 +84,7 @@ def _add_learn(subparsers) -> None:
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
-    sub.add_argument("--seed", type=int, help="seed of the per-trial noise")
+    sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
     sub.add_argument("--save", help="write the ILCResult here (.npz)")
     sub.add_argument("--plot", help="write the error-per-iteration figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")

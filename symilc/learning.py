@@ -7,7 +7,8 @@
 seeds through the batched simulator. A run stops early (``success`` False, ``message`` naming the
 iteration) when a trial's simulation fails or turns non-finite, or when sup|e_k| exceeds
 ``divergence_factor`` times max(1, sup|e_1|). Disturbances that change every trial: ``noise`` =
-(state_std, output_std) adds fresh seeded Gaussian samples, held per sample, to x' and y in every trial.
+(state_std, output_std) adds fresh Gaussian samples, held per sample, to x' and y in every trial, drawn
+from an explicit seed (required when the noise is nonzero).
 """
 
 from __future__ import annotations
@@ -21,17 +22,49 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.laws import LearningLaw, make_law
+from symilc.problem import as_floats, check_problem
 
 
 def _as_law(law, problem, gain=None) -> LearningLaw:
     if isinstance(law, LearningLaw):
-        if law.problem is not problem and law.count != problem.N + 1:
-            raise SymilcValueError("law", "was built for a problem with another sample grid",
-                                   "build the law from the same problem you learn on")
+        if law.problem is not problem:
+            other = law.problem
+            same = (other.plant is problem.plant and law.count == problem.N + 1
+                    and other.sample_time == problem.sample_time
+                    and np.array_equal(law.reference, problem.reference_samples()))
+            if not same:
+                raise SymilcValueError("law", "was built for another problem (plant, sample grid or reference differ)",
+                                       "build the law from the same problem you learn on")
         return law
     if isinstance(law, str):
         return make_law(law, problem, gain)
     raise SymilcTypeError("law", f"is a {type(law).__name__}", "give a law object (e.g. symilc.PaperLaw) or 'paper'|'d'|'p'")
+
+
+def _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every, seed_field: str = "seed") -> float:
+    """The run's options checked before the first trial; returns the divergence factor as a float."""
+    try:
+        factor = float(divergence_factor)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError("divergence_factor", f"is {divergence_factor!r}", "give a number > 0, e.g. 1e3") from exc
+    if not (np.isfinite(factor) and factor > 0):
+        raise SymilcValueError("divergence_factor", f"is {factor}", "give a finite number > 0, e.g. 1e3")
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 1:
+        raise SymilcValueError("checkpoint_every", f"is {checkpoint_every!r}", "give a positive whole number of iterations")
+    for seed in seeds:
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise SymilcTypeError(seed_field, f"holds {seed!r}", f"give None or whole numbers, e.g. {seed_field}=0")
+    if any(noise) and any(seed is None for seed in seeds):
+        raise SymilcValueError(seed_field, "is None while noise is nonzero",
+                               f"pass {seed_field}=... so the noise can be reproduced")
+    if checkpoint is not None:
+        if not isinstance(checkpoint, (str, Path)):
+            raise SymilcTypeError("checkpoint", f"is a {type(checkpoint).__name__}", "give a file path (.npz) or None")
+        path = Path(checkpoint)
+        if path.is_dir() or not path.parent.is_dir():
+            raise SymilcValueError("checkpoint", f"{str(path)!r} is a folder or lies in a folder that does not exist",
+                                   "give a file path (.npz) in an existing folder")
+    return factor
 
 
 def _as_noise(noise) -> tuple[float, float]:
@@ -285,22 +318,24 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
           checkpoint=None, checkpoint_every: int = 25) -> ILCResult:
     """Run ``iterations`` trials of the law on the simulated plant at the true ``delay`` (default: the problem's).
 
-    ``law`` is a law object or "paper" | "d" | "p" (then ``gain`` is its L); ``noise`` adds fresh seeded
-    state/output noise every trial; ``checkpoint`` (a path) saves the result every ``checkpoint_every``
-    iterations so a long run is never lost.
+    ``law`` is a law object or "paper" | "d" | "p" (then ``gain`` is its L); ``noise`` adds fresh
+    state/output noise every trial, drawn from ``seed`` (required when noise is nonzero); ``checkpoint``
+    (a path) saves the result every ``checkpoint_every`` iterations so a long run is never lost.
     """
     from symilc.simulate import simulate
 
+    problem = check_problem(problem)
     iterations = _check_iterations(iterations)
+    noise = _as_noise(noise)
+    divergence_factor = _check_options(noise, [seed], divergence_factor, checkpoint, checkpoint_every)
     law = _as_law(law, problem, gain)
     delay = problem.delay if delay is None else problem.check_delay(delay)
-    noise = _as_noise(noise)
 
     def simulate_many(u, x0, sn, on):
         return [simulate(problem, u[0], x0=x0[0], delay=delay, disturbances=disturbances,
                          state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
 
-    return _run(problem, law, iterations, [delay], [seed], disturbances, noise, float(divergence_factor), progress,
+    return _run(problem, law, iterations, [delay], [seed], disturbances, noise, divergence_factor, progress,
                 checkpoint, checkpoint_every, simulate_many)[0]
 
 
@@ -313,11 +348,11 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     """
     from symilc.simulate import simulate_batch
 
+    problem = check_problem(problem)
     iterations = _check_iterations(iterations)
-    law = _as_law(law, problem, gain)
     tau1, tau2 = problem.delay_bounds
     delays = np.array([tau1, 0.5 * (tau1 + tau2), tau2]) if delays is None else np.atleast_1d(
-        np.asarray(delays, dtype=float))
+        as_floats(delays, "delays", "give true delays within delay_bounds"))
     for tau in delays:
         problem.check_delay(tau, "delays")
     seeds = [None] if seeds is None else list(np.atleast_1d(seeds))
@@ -327,13 +362,15 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     count = max(len(delays), len(seeds))
     delays = np.broadcast_to(delays, (count,)).copy()
     seeds = [seeds[0]] * count if len(seeds) == 1 else seeds
-    seeds = [None if s is None else int(s) for s in seeds]
     noise = _as_noise(noise)
+    divergence_factor = _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every, "seeds")
+    seeds = [None if s is None else int(s) for s in seeds]
+    law = _as_law(law, problem, gain)
 
     def simulate_many(u, x0, sn, on):
         return simulate_batch(problem, u, x0=x0, delay=delays, disturbances=disturbances, state_noise=sn,
                               output_noise=on)
 
-    runs = _run(problem, law, iterations, delays, seeds, disturbances, noise, float(divergence_factor), progress,
+    runs = _run(problem, law, iterations, delays, seeds, disturbances, noise, divergence_factor, progress,
                 checkpoint, checkpoint_every, simulate_many)
     return SweepResult(delays, seeds, runs)

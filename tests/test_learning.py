@@ -129,6 +129,54 @@ def test_law_bad_input():
         symilc.learn(p, law, iterations=3, delay=0.5)
 
 
+def test_law_of_another_problem_is_refused():
+    p = first_order()
+    law = DTypeLaw(p, [[1.0]])
+    other = first_order()  # equal grid and reference, but another plant object
+    with pytest.raises(SymilcValueError, match="^law: was built for another problem"):
+        symilc.learn(other, law, iterations=2)
+    plant, t = p.plant, p.plant.t
+    for changed in (dict(reference=ca.cos(2 * t)), dict(horizon=1.0), dict(sample_time=0.025, horizon=1.0)):
+        kwargs = dict(reference=p.reference, horizon=p.horizon, sample_time=p.sample_time, delay_bounds=(0.0, 0.0))
+        with pytest.raises(SymilcValueError, match="^law: "):
+            symilc.learn_sweep(symilc.Problem(plant, **{**kwargs, **changed}), law, iterations=2)
+    # the same plant and task with another first trial (what verify's confirmation run does) is accepted
+    start = symilc.Problem(plant, p.reference, p.horizon, p.sample_time, p.delay_bounds, x0=[0.3], u0=[0.1])
+    run = symilc.learn(start, law, iterations=2, disturbances=False)
+    assert run.x0[0, 0] == 0.3 and run.u[0, 0, 0] == 0.1
+
+
+@pytest.mark.parametrize("kwargs, field, error", [
+    (dict(checkpoint_every=0), "checkpoint_every", SymilcValueError),
+    (dict(checkpoint_every=2.5), "checkpoint_every", SymilcValueError),
+    (dict(divergence_factor=0.0), "divergence_factor", SymilcValueError),
+    (dict(divergence_factor=float("inf")), "divergence_factor", SymilcValueError),
+    (dict(divergence_factor="big"), "divergence_factor", symilc.SymilcTypeError),
+    (dict(seed=1.5), "seed", symilc.SymilcTypeError),
+    (dict(seed="0"), "seed", symilc.SymilcTypeError),
+    (dict(noise=(0.1, 0.0)), "seed", SymilcValueError),
+    (dict(checkpoint="/no/such/folder/run.npz"), "checkpoint", SymilcValueError),
+    (dict(checkpoint="."), "checkpoint", SymilcValueError),
+    (dict(checkpoint=3), "checkpoint", symilc.SymilcTypeError),
+])
+def test_learn_options_checked_before_the_first_trial(kwargs, field, error, monkeypatch):
+    simulate_module = sys.modules["symilc.simulate"]
+    monkeypatch.setattr(simulate_module, "simulate", lambda *a, **k: pytest.fail("a trial ran"))
+    monkeypatch.setattr(simulate_module, "simulate_batch", lambda *a, **k: pytest.fail("a trial ran"))
+    p = first_order()
+    with pytest.raises(error, match=f"^{field}: "):
+        symilc.learn(p, "d", iterations=3, gain=[[1.0]], **kwargs)
+    sweep = {("seeds" if k == "seed" else k): ([v] if k == "seed" else v) for k, v in kwargs.items()}
+    with pytest.raises(error, match=f"^{'seeds' if field == 'seed' else field}: "):
+        symilc.learn_sweep(p, "d", iterations=3, gain=[[1.0]], delays=[0.0], **sweep)
+
+
+@pytest.mark.parametrize("call", [symilc.learn, symilc.learn_sweep])
+def test_learn_needs_a_problem(call):
+    with pytest.raises(symilc.SymilcTypeError, match="^problem: is a NoneType; "):
+        call(None, "paper", iterations=3)
+
+
 # --- the loop on the simulator -------------------------------------------------------------------------------
 def test_arimoto_dtype_drives_first_order_error_to_machine_level():
     p = first_order()
@@ -346,3 +394,14 @@ def test_a_failing_trial_stops_the_run_and_names_the_iteration(tmp_path):
     assert run.message.startswith(f"diverged at iteration {run.iterations + 1}: ")
     back = symilc.ILCResult.load(tmp_path / "ck.npz")  # the checkpoint holds every completed trial
     assert back.iterations == run.iterations and back.message == run.message
+
+
+def test_cli_learn_noise_uses_seed_zero_by_default(capsys):
+    import json
+
+    from symilc.cli import main
+    argv = ["learn", "models/linear_delay.py", "--iterations", "3", "--noise", "0.01", "0.01", "--json"]
+    assert main(argv) in (0, 1)
+    first = json.loads(capsys.readouterr().out)
+    assert main(argv + ["--seed", "0"]) in (0, 1)
+    assert json.loads(capsys.readouterr().out)["error_sup"] == first["error_sup"] and first["seed"] == 0
