@@ -10,12 +10,14 @@ and x(0) from the file; fill in y; ``next_trial(law, "trial_1.csv", "trial_2.csv
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.problem import check_problem
 
 SUFFIXES = (".csv", ".npz")
 
@@ -35,6 +37,11 @@ def _suffix(path: Path) -> str:
     if suffix not in SUFFIXES:
         raise SymilcValueError("trial file", f"{str(path)!r} has the suffix {suffix!r}", "use a .csv or .npz file")
     return suffix
+
+
+def _columns(arr: np.ndarray) -> np.ndarray:
+    """Samples as rows: a scalar or 1-d array becomes one column, more axes are flattened per row."""
+    return arr.reshape(-1, 1) if arr.ndim < 2 else arr.reshape(arr.shape[0], int(np.prod(arr.shape[1:])))
 
 
 def _check_trial(trial: Trial, problem, path: str, need_y: bool) -> Trial:
@@ -67,26 +74,38 @@ def _check_trial(trial: Trial, problem, path: str, need_y: bool) -> Trial:
 
 def read_trial(path, problem, need_y: bool = True) -> Trial:
     """A trial file (CSV or NPZ, see the module doc) checked against the problem's grid and dimensions."""
+    problem = check_problem(problem)
+    if not isinstance(path, (str, os.PathLike)):
+        raise SymilcTypeError("trial file", f"is a {type(path).__name__}", "give the path of a .csv or .npz trial file")
     path = Path(path)
     suffix = _suffix(path)
     if not path.is_file():
         raise SymilcValueError("trial file", f"{str(path)!r} does not exist", "give a file written by write_trial")
     plant = problem.plant
+    fix = "write it with write_trial (arrays t, u, y, x0)"
     if suffix == ".npz":
         try:
-            with np.load(path, allow_pickle=False) as data:
+            data = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise SymilcValueError("trial file", f"{str(path)!r} is not a trial ({exc})", fix) from exc
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise SymilcValueError("trial file", f"{str(path)!r} holds one array, not the arrays of a trial", fix)
+        try:
+            with data:
                 t, u, x0 = (np.asarray(data[k], dtype=float) for k in ("t", "u", "x0"))
                 y = np.asarray(data["y"], dtype=float) if "y" in data else None
-        except (KeyError, ValueError, OSError) as exc:
-            raise SymilcValueError("trial file", f"{str(path)!r} is not a trial ({exc})",
-                                   "write it with write_trial (arrays t, u, y, x0)") from exc
-        u = u.reshape(u.shape[0], -1) if u.ndim else u.reshape(1, 1)
+        except (KeyError, ValueError, TypeError, OSError) as exc:
+            raise SymilcValueError("trial file", f"{str(path)!r} is not a trial ({exc})", fix) from exc
+        u = _columns(u)
         if y is not None:
-            y = y.reshape(y.shape[0], -1)
+            y = _columns(y)
             if np.all(np.isnan(y)):
                 y = None
         return _check_trial(Trial(t.reshape(-1), u, y, x0.reshape(-1)), problem, str(path), need_y)
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as exc:
+        raise SymilcValueError("trial file", f"{str(path)!r} is not a text (CSV) file ({exc.reason})", fix) from exc
     lines = text.splitlines()
     x0 = None
     for line in lines:

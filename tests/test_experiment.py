@@ -74,3 +74,21 @@ def test_cli_next_trial(tmp_path, problem, capsys):
     got = symilc.read_trial(tmp_path / "t2.npz", problem, need_y=False)
     np.testing.assert_array_equal(got.u, want[0])
     np.testing.assert_array_equal(got.x0, want[1])
+
+
+def test_files_of_the_wrong_kind_are_refused(tmp_path, problem):
+    (tmp_path / "list.csv").write_text("[1, 2, 3]\n")
+    (tmp_path / "binary.csv").write_bytes(b"\xff\xfe\x00garbage")
+    (tmp_path / "list.npz").write_text("[1, 2, 3]\n")
+    np.save(tmp_path / "array.npy", np.arange(3.0))
+    (tmp_path / "array.npy").rename(tmp_path / "array.npz")
+    np.savez(tmp_path / "empty.npz", t=np.zeros(0), u=np.zeros(0), x0=np.zeros(2), y=np.array(1.0))
+    np.savez(tmp_path / "text.npz", t=problem.timepts, u=np.array(["a"] * (problem.N + 1)), x0=np.zeros(2))
+    for name, field in [("list.csv", "trial x0"), ("binary.csv", "trial file"), ("list.npz", "trial file"),
+                        ("array.npz", "trial file"), ("empty.npz", "trial t"), ("text.npz", "trial file")]:
+        with pytest.raises(SymilcValueError, match=f"^{field}: "):
+            symilc.read_trial(tmp_path / name, problem)
+    with pytest.raises(symilc.SymilcTypeError, match="^trial file: is a NoneType"):
+        symilc.read_trial(None, problem)
+    with pytest.raises(symilc.SymilcTypeError, match="^problem: "):
+        symilc.read_trial(tmp_path / "list.csv", None)
