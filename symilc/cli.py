@@ -41,11 +41,16 @@ def _add_report(subparsers) -> None:
 
 
 def _run_report(args) -> int:
+    """0 when the report was written; bad input raises a SymilcError before any numerics (main: exit 2)."""
     from symilc.report import report_model
 
-    report_model(args.model, args.output, gain=args.gain, structure=args.structure,
-                 scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                 q_filter=args.q_filter, skip=args.skip)
+    path = report_model(args.model, args.output, gain=args.gain, structure=args.structure,
+                        scenarios="vertices" if args.local else "global", iterations=args.iterations,
+                        q_filter=args.q_filter, skip=args.skip)
+    print(f"report written to {path}")
+    return 0
+
+
 def _add_verify(subparsers) -> None:
     sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
     sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")

@@ -36,9 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
 from symilc.mathfmt import format_number, plant_symbols, to_typst
+from symilc.problem import as_floats, check_problem, load_problem
 
 FORMAT_VERSION = 1
 MODEL_GAIN = "the model's proposed gain"
@@ -629,6 +630,8 @@ def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]
 
 # --- the build ------------------------------------------------------------------------------------
 def _check_path(path) -> Path:
+    if not isinstance(path, (str, os.PathLike)):
+        raise SymilcTypeError("output", f"is a {type(path).__name__}", "give a path like reports/NAME.pdf")
     path = Path(path)
     if path.suffix.lower() != ".pdf":
         raise SymilcValueError("output", f"{str(path)!r} does not end in .pdf", "give a path like reports/NAME.pdf")
@@ -684,6 +687,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
     ``path`` is replaced only by a complete PDF.
     """
+    problem = check_problem(problem)
     path = _check_path(path)
     skipped = {str(k): str(v) for k, v in (skipped or {}).items()}
     unknown = set(skipped) - {"verification", "synthesis", "learning"}
@@ -837,6 +841,7 @@ def _write_atomic(path: Path, content: bytes) -> None:
 
 
 ANALYSES = ("verification", "synthesis", "learning")
+SCENARIOS = ("global", "vertices", "nominal")   # the string scenarios of symilc.synthesize
 
 
 def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
@@ -847,15 +852,27 @@ def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="g
     ``symilc.synthesize(problem, structure, scenarios=scenarios)`` finds (run only in that case). Then
     ``symilc.verify`` and, for the paper's law (with a zero-phase Q of cutoff ``q_filter`` rad/s if
     given), ``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. ``skip`` names
-    analyses not to run. An analysis that cannot run (a symilc error, or a module not installed) is
-    reported with its reason; bad input (path, gain, options) raises before any numerics.
+    analyses not to run. Bad input (model, path, gain, structure, scenarios, iterations, q_filter,
+    skip) raises a SymilcError before any numerics; an analysis that then cannot run (a symilc error
+    in its numerics, or a module not installed) is reported with its reason.
     """
     from symilc.errors import SymilcError
-    from symilc.problem import Problem, load_problem
+    from symilc.laws import as_q_filter
+    from symilc.learning import _check_iterations
+    from symilc.synthesize import _parameter_scenarios, parse_structure
 
-    problem = model if isinstance(model, Problem) else load_problem(model)
+    problem = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
     _check_path(path)
-    skip = set(skip)
+    iterations = _check_iterations(iterations)
+    parse_structure(structure)
+    if isinstance(scenarios, str):
+        if scenarios not in SCENARIOS:
+            raise SymilcValueError("scenarios", f"{scenarios!r} is unknown",
+                                   f"use {', '.join(SCENARIOS)} or an (S, n_p) array of parameter values")
+    else:
+        _parameter_scenarios(problem.plant, as_floats(scenarios, "scenarios", "give an (S, n_p) array of parameter values"))
+    q_filter = as_q_filter(q_filter, problem)
+    skip = {skip} if isinstance(skip, str) else set(skip)
     if skip - set(ANALYSES):
         raise SymilcValueError("skip", f"names {sorted(skip - set(ANALYSES))}", f"use {', '.join(ANALYSES)}")
     given = None if gain is None else as_gain(gain, problem)

@@ -386,3 +386,42 @@ def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
     text = text_of(target)
     assert "This gain records its own synthesis" in text and report.format_value(result.rho) in text
     assert "Synthesis: not run (a gain was given)." in text
+
+
+@pytest.mark.parametrize("kwargs, field, error", [
+    (dict(iterations=-1), "iterations", symilc.SymilcValueError),
+    (dict(iterations=2.5), "iterations", symilc.SymilcValueError),
+    (dict(structure="poly:x"), "structure", symilc.SymilcValueError),
+    (dict(structure=3), "structure", symilc.SymilcTypeError),
+    (dict(scenarios="everywhere"), "scenarios", symilc.SymilcValueError),
+    (dict(scenarios=[["a"]]), "scenarios", symilc.SymilcTypeError),
+    (dict(scenarios=np.ones((2, 5))), "scenarios", symilc.SymilcValueError),
+    (dict(q_filter="fast"), "q_filter", symilc.SymilcTypeError),
+    (dict(q_filter=1e9), "q_filter cutoff", symilc.SymilcValueError),
+    (dict(skip="everything"), "skip", symilc.SymilcValueError),
+])
+def test_report_model_checks_its_options_first(linear, tmp_path, monkeypatch, kwargs, field, error):
+    for module, name in [("symilc.synthesize", "synthesize"), ("symilc.verify", "verify"),
+                         ("symilc.learning", "learn_sweep")]:
+        monkeypatch.setattr(sys.modules[module], name, lambda *a, **k: pytest.fail("an analysis ran"))
+    target = tmp_path / "x.pdf"
+    with pytest.raises(error, match=f"^{field}: "):
+        report.report_model(linear, target, **kwargs)
+    assert not target.exists()
+
+
+def test_report_needs_a_problem_and_a_path(linear, tmp_path):
+    with pytest.raises(symilc.SymilcTypeError, match="^model: is a NoneType; "):
+        report.report_model(None, tmp_path / "x.pdf")
+    with pytest.raises(symilc.SymilcTypeError, match="^problem: is a NoneType; "):
+        symilc.write_report(None, tmp_path / "x.pdf")
+    with pytest.raises(symilc.SymilcTypeError, match="^output: is a NoneType; "):
+        symilc.write_report(linear, None)
+
+
+@pytest.mark.parametrize("option", [["--iterations", "-1"], ["--structure", "poly:x"], ["--q-filter", "1e9"]])
+def test_cli_report_bad_option_exits_2_without_a_file(tmp_path, capsys, option):
+    target = tmp_path / "x.pdf"
+    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), *option]) == 2
+    assert capsys.readouterr().err.startswith("symilc report: ")
+    assert not target.exists()
