@@ -212,8 +212,9 @@ class SweepResult:
 
 
 def _verdict(sup: np.ndarray) -> tuple[bool, str]:
-    """(success, message) of a run that went all the way: it fails when it ends above both its first error and
-    ten times its smallest one (growing, though no trial blew up)."""
+    """(success, message) of a run that went all the way: it succeeds only when it ends below its first error.
+
+    A run that ends above both its first error and ten times its smallest one is reported as growing."""
     K, k_min = sup.size, int(np.argmin(sup))
     text = (f"ran {K} iterations: sup|e| {sup[0]:.3g} (k = 1) -> {sup[-1]:.3g} (k = {K}); "
             f"smallest {sup[k_min]:.3g} at k = {k_min + 1}")
@@ -221,6 +222,8 @@ def _verdict(sup: np.ndarray) -> tuple[bool, str]:
         window = min(50, K - 1)
         rate = float((sup[-1] / sup[-1 - window]) ** (1.0 / window))
         return False, text + f"; NOT converged: growing by a factor {rate:.3g} per iteration over the last {window}"
+    if K > 1 and not sup[-1] < sup[0]:
+        return False, text + "; NOT converged: the last error is not below the first"
     return True, text
 
 

@@ -562,11 +562,10 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     program's optimum by at most tol * max(1, rho*). method: 'active-set' (default), 'full' (every
     grid row at once, vectorized) or 'loop' (one cvxpy constraint per row: the naive formulation).
     """
-    from symilc.problem import Problem
+    from symilc.problem import check_problem
 
     start = time.perf_counter()
-    if not isinstance(problem, Problem):
-        raise SymilcTypeError("problem", f"is a {type(problem).__name__}", "pass a symilc.Problem (symilc.load_problem)")
+    problem = check_problem(problem)
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     kind, n_basis = parse_structure(structure)

@@ -22,7 +22,7 @@ from symilc.gain import as_gain
 from symilc.laws import LearningLaw, make_law
 from symilc.learning import learn
 from symilc.lifted import sampled_map
-from symilc.problem import Problem
+from symilc.problem import Problem, check_problem
 
 STATUSES = ("pass", "fail", "unknown")
 
@@ -240,6 +240,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_
     (tau1 + tau2)/2, tau2). ``confirm``: iterations of the confirmation learning run near x_d (0: none;
     only for symilc's own laws).
     """
+    problem = check_problem(problem)
     if gain is None and law is not None and not isinstance(law, str) and getattr(law, "gain", None) is not None:
         gain = law.gain
     gain = as_gain(gain, problem)

@@ -405,3 +405,13 @@ def test_cli_learn_noise_uses_seed_zero_by_default(capsys):
     first = json.loads(capsys.readouterr().out)
     assert main(argv + ["--seed", "0"]) in (0, 1)
     assert json.loads(capsys.readouterr().out)["error_sup"] == first["error_sup"] and first["seed"] == 0
+
+
+def test_a_run_that_ends_above_its_first_error_is_no_success():
+    from symilc.learning import _verdict
+    ok, message = _verdict(np.array([1.62, 1.64, 1.66]))
+    assert not ok and "the last error is not below the first" in message
+    ok, message = _verdict(np.array([1.0, 5.0, 0.5]))          # a transient peak, then below the first
+    assert ok
+    ok, message = _verdict(np.array([1.0, 0.01, 2.0]))         # far above its smallest: growing
+    assert not ok and "growing" in message
