@@ -153,7 +153,8 @@ def _add_reproduce(subparsers) -> None:
     sub.add_argument("what", choices=("seed",), help="seed: the paper's Figures 1-4, measured")
     sub.add_argument("--outdir", default="reports", help="where figures and the JSON summary go (default reports/)")
     sub.add_argument("--iterations", type=int, default=300, help="trials per run (default 300)")
-    sub.add_argument("--gain", help="gain JSON for the well-posed model (default: a constant L meeting (7))")
+    sub.add_argument("--gain", help="gain JSON for the well-posed model "
+                     "(default: per bound set, symilc.synthesize poly:3 with (7) imposed globally)")
     sub.set_defaults(run=_run_reproduce)
 
 
