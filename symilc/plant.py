@@ -73,6 +73,8 @@ class Plant:
         self.v: ca.SX = ca.SX.zeros(self.r, 1)
         self.state_bound: np.ndarray | None = None
         self.history: ca.SX | None = None
+        self.revision = 0  # counts the changes to f, B, w, g, v, history, parameters: compiled code follows it
+        self._functions: PlantFunctions | None = None
 
     # aliases for the symbols (python-control style short names)
     @property
@@ -108,6 +110,7 @@ class Plant:
             raise SymilcValueError(f"parameter {name!r} bounds", f"({lo}, {hi}) do not hold nominal {nominal}",
                                    "give finite bounds with lower <= nominal <= upper")
         symbol = ca.SX.sym(name)
+        self._changed()
         self.parameters.append(Parameter(name, symbol, nominal, (lo, hi)))
         return symbol
 
@@ -129,6 +132,7 @@ class Plant:
 
     def set_dynamics(self, f, B, w=None) -> None:
         """x' = f(x, x(t - tau), t) + B(t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional)."""
+        self._changed()
         sym = {"plant.x": self.x, "plant.x_delayed": self.x_delayed, "plant.t": self.t}
         self.f = self._check(f, "f", (self.n, 1), sym)
         self.B = self._check(B, "B", (self.n, self.m), {"plant.t": self.t})
@@ -137,6 +141,7 @@ class Plant:
 
     def set_output(self, g, v=None) -> None:
         """y = g(x, t) + v(t); g is r x 1, v r x 1 (optional, may not depend on x)."""
+        self._changed()
         self.g = self._check(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t})
         self.v = (ca.SX.zeros(self.r, 1) if v is None
                   else self._check(v, "v", (self.r, 1), {"plant.t": self.t}))
@@ -152,6 +157,7 @@ class Plant:
 
     def set_history(self, history) -> None:
         """x(t) for t < 0 as an n x 1 expression in plant.t (default: the constant x(0))."""
+        self._changed()
         self.history = self._check(history, "history", (self.n, 1), {"plant.t": self.t})
 
     def require_complete(self) -> None:
@@ -164,9 +170,13 @@ class Plant:
     def functions(self) -> PlantFunctions:
         """The plant's compiled CasADi Functions (built once, cached on the plant)."""
         self.require_complete()
-        if getattr(self, "_functions", None) is None:
+        if self._functions is None:
             self._functions = PlantFunctions(self)
         return self._functions
+
+    def _changed(self) -> None:
+        self.revision += 1
+        self._functions = None
 
 
 class PlantFunctions:

@@ -417,9 +417,10 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
 
 
 def simulator(problem, substeps: int = 6) -> TrialSimulator:
-    """The problem's compiled trial (built on first use and kept on the problem object)."""
+    """The problem's compiled trial (built on first use, kept on the problem object while the plant is unchanged)."""
     check_problem(problem)
     cache = problem.__dict__.setdefault("_simulators", {})
-    if substeps not in cache:
-        cache[substeps] = TrialSimulator(problem, substeps)
-    return cache[substeps]
+    key = (substeps, problem.plant.revision)
+    if key not in cache:
+        cache[key] = TrialSimulator(problem, substeps)
+    return cache[key]

@@ -255,3 +255,15 @@ def test_u_none_is_zero_input(wellposed):
 def test_not_a_problem(call):
     with pytest.raises(symilc.SymilcTypeError, match="^problem: is a NoneType; "):
         call(None, np.zeros((3, 1)))
+
+
+def test_changing_the_plant_rebuilds_the_trial():
+    plant = symilc.Plant(1, 1, 1, name="changed")
+    plant.set_dynamics(f=-plant.x, B=1.0)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
+    zero = np.zeros((problem.N + 1, 1))
+    first = symilc.simulate(problem, zero).x[-1, 0]
+    plant.set_dynamics(f=-2 * plant.x, B=1.0)
+    second = symilc.simulate(problem, zero).x[-1, 0]
+    assert first == pytest.approx(np.exp(-1.0), rel=1e-7) and second == pytest.approx(np.exp(-2.0), rel=1e-7)
