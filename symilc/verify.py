@@ -40,7 +40,7 @@ class Check:
 
     def __post_init__(self):
         if self.status not in STATUSES:
-            raise ValueError(f"status {self.status!r}")
+            raise SymilcValueError("status", f"{self.status!r} is unknown", f"use one of {', '.join(STATUSES)}")
         if self.value is not None:
             self.value = float(self.value)
 
