@@ -61,8 +61,26 @@ class SimulationResult:
 
 
 def cache_dir() -> Path:
-    """Where compiled trials are kept: $SYMILC_CACHE, else ~/.cache/symilc."""
-    return Path(os.environ.get("SYMILC_CACHE", Path.home() / ".cache" / "symilc"))
+    """Where compiled trials are kept: $SYMILC_CACHE, else ~/.cache/symilc, else the temp folder.
+
+    The first of these that can be created and written is used.
+    """
+    candidates = [os.environ.get("SYMILC_CACHE")]
+    try:
+        candidates.append(Path.home() / ".cache" / "symilc")
+    except RuntimeError:  # no home folder known
+        pass
+    candidates.append(Path(tempfile.gettempdir()) / "symilc-cache")
+    for candidate in filter(None, candidates):
+        folder = Path(candidate)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(folder, os.W_OK):
+            return folder
+    raise SymilcValueError("SYMILC_CACHE", "no writable folder for compiled trials",
+                           "set SYMILC_CACHE to a writable folder")
 
 
 class TrialSimulator:
@@ -349,7 +367,6 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2", "-f
     key = hashlib.sha256("\n".join([function.serialize(), ca.__version__, compiler, " ".join(flags),
                                     sys.platform]).encode()).hexdigest()[:24]
     folder = cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
     library = folder / f"{function.name()}_{key}.so"
     if not library.exists():
         with tempfile.TemporaryDirectory(dir=folder) as tmp:

@@ -267,3 +267,13 @@ def test_changing_the_plant_rebuilds_the_trial():
     plant.set_dynamics(f=-2 * plant.x, B=1.0)
     second = symilc.simulate(problem, zero).x[-1, 0]
     assert first == pytest.approx(np.exp(-1.0), rel=1e-7) and second == pytest.approx(np.exp(-2.0), rel=1e-7)
+
+
+def test_cache_folder_falls_back_when_unwritable(tmp_path, monkeypatch):
+    from symilc.simulate import cache_dir
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    monkeypatch.setenv("SYMILC_CACHE", str(blocked / "sub"))   # cannot be created under a file
+    assert cache_dir() != blocked / "sub"
+    monkeypatch.setenv("SYMILC_CACHE", str(tmp_path / "cache"))
+    assert cache_dir() == tmp_path / "cache" and (tmp_path / "cache").is_dir()
