@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class SymilcError(Exception):
     """Base class of every error symilc raises on purpose: ``field`` names the input, ``fix`` says what is right.
@@ -22,3 +24,11 @@ class SymilcValueError(SymilcError, ValueError):
 
 class SymilcTypeError(SymilcError, TypeError):
     """A value has the wrong type."""
+
+
+def existing_file(path, field: str, fix: str) -> Path:
+    """``path`` as a Path to an existing file, or a SymilcValueError naming ``field`` with ``fix``."""
+    path = Path(path)
+    if not path.is_file():
+        raise SymilcValueError(field, f"{str(path)!r} does not exist", fix)
+    return path

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.problem import check_problem
 
 SUFFIXES = (".csv", ".npz")
@@ -79,8 +79,7 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
         raise SymilcTypeError("trial file", f"is a {type(path).__name__}", "give the path of a .csv or .npz trial file")
     path = Path(path)
     suffix = _suffix(path)
-    if not path.is_file():
-        raise SymilcValueError("trial file", f"{str(path)!r} does not exist", "give a file written by write_trial")
+    existing_file(path, "trial file", "give a file written by write_trial")
     plant = problem.plant
     fix = "write it with write_trial (arrays t, u, y, x0)"
     if suffix == ".npz":

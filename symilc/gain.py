@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -149,9 +149,7 @@ class Gain:
 
     @classmethod
     def load(cls, path) -> Gain:
-        path = Path(path)
-        if not path.is_file():
-            raise SymilcValueError("gain file", f"{str(path)!r} does not exist", "give a JSON file written by Gain.save")
+        path = existing_file(path, "gain file", "give a JSON file written by Gain.save")
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError as exc:

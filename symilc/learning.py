@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
 
@@ -150,9 +150,7 @@ class ILCResult:
 
     @classmethod
     def load(cls, path) -> ILCResult:
-        path = Path(path)
-        if not path.is_file():
-            raise SymilcValueError("result file", f"{str(path)!r} does not exist", "give a file written by ILCResult.save")
+        path = existing_file(path, "result file", "give a file written by ILCResult.save")
         try:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["metadata"]))

@@ -9,7 +9,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.plant import Plant, as_sx, free_symbols
 
 
@@ -198,9 +198,7 @@ def check_problem(problem, field: str = "problem") -> Problem:
 def load_problem(path) -> Problem:
     """Import a model file and return its ``problem()``; clear errors when it cannot."""
     path = Path(path)
-    if not path.is_file():
-        raise SymilcValueError("model", f"file {str(path)!r} does not exist",
-                               "give the path of a Python file that defines problem(), e.g. models/seed_example.py")
+    existing_file(path, "model", "give the path of a Python file that defines problem(), e.g. models/seed_example.py")
     module_name = f"symilc_model_{path.stem}_{abs(hash(str(path.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:
