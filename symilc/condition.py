@@ -223,6 +223,8 @@ class FrozenTimeFactor:
     """r(w) = sup_t ||I - G1(t) e^{i w tau1} - G2(t) e^{i w tau2}|| on ``omegas`` (r(0) is (7)'s sup).
 
     ``first_above_one``: the first w where r > 1 (None if never on the grid); ``peak``/``peak_omega``.
+    With ``sample_time``, |Q| is the response of the digital filter that runs (``symilc.QFilter``), up to
+    the Nyquist rate pi/dT; without it, the continuous 1 / (1 + (w/wc)^{2p}).
     """
 
     omegas: np.ndarray
@@ -231,10 +233,20 @@ class FrozenTimeFactor:
     peak: float
     peak_omega: float
     delay_bounds: tuple[float, float]
+    sample_time: float | None = None
+
+    def q_magnitude(self, cutoff: float, order: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """(mask of ``omegas`` used, |Q(w)| there) of the zero-phase Butterworth of ``order`` and ``cutoff`` (rad/s)."""
+        if self.sample_time is None:
+            return np.ones(self.omegas.size, bool), butterworth_magnitude(self.omegas, cutoff, order)
+        from symilc.qfilter import QFilter  # the filter the learning laws run
+        band = self.omegas <= np.pi / self.sample_time + 1e-12
+        return band, QFilter(cutoff, self.sample_time, order).frequency_response(self.omegas[band])
 
     def filtered_sup(self, cutoff: float, order: int = 4) -> float:
         """sup_w |Q(w)| r(w) for the zero-phase Butterworth |Q| of ``order`` and ``cutoff`` (rad/s)."""
-        return float(np.max(butterworth_magnitude(self.omegas, cutoff, order) * self.r))
+        band, magnitude = self.q_magnitude(cutoff, order)
+        return float(np.max(magnitude * self.r[band]))
 
     def suggest_cutoff(self, order: int = 4, target: float = 1.0) -> float | None:
         """The largest cutoff wc with sup_w |Q(w)| r(w) < target (bisection; it grows with wc).
@@ -244,7 +256,8 @@ class FrozenTimeFactor:
         if self.r[0] >= target:
             return None
         positive = self.omegas[self.omegas > 0]
-        lo, hi = positive[0] * 1e-3, positive[-1] * 1e3
+        lo = positive[0] * 1e-3
+        hi = positive[-1] * 1e3 if self.sample_time is None else np.pi / self.sample_time * (1 - 1e-6)
         if self.filtered_sup(hi, order) < target:
             return float(hi)
         for _ in range(80):
@@ -258,7 +271,8 @@ class FrozenTimeFactor:
             _, ax = plt.subplots()
         ax.plot(self.omegas, self.r, label=r"$r(\omega)$")
         if cutoff is not None:
-            ax.plot(self.omegas, butterworth_magnitude(self.omegas, cutoff, order) * self.r,
+            band, magnitude = self.q_magnitude(cutoff, order)
+            ax.plot(self.omegas[band], magnitude * self.r[band],
                     label=rf"$|Q(\omega)| r(\omega)$, $\omega_c$ = {cutoff:g}")
         ax.axhline(1.0, color="k", ls="--", lw=0.8)
         ax.set_xlabel(r"$\omega$ [rad/s]")
@@ -301,7 +315,7 @@ def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=No
     above = np.nonzero(r > 1.0)[0]
     k = int(np.argmax(r))
     return FrozenTimeFactor(omegas, r, float(omegas[above[0]]) if above.size else None, float(r[k]),
-                            float(omegas[k]), delay_bounds)
+                            float(omegas[k]), delay_bounds, problem.sample_time)
 
 
 def least_squares_gain(problem, desired=None, timepts=None) -> np.ndarray:

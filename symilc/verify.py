@@ -168,8 +168,7 @@ def _frozen_check(problem, gain, desired, law) -> tuple[Check, object]:
                   f"(sup |Q| r < 1)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
-        band = frozen.omegas <= np.pi / problem.sample_time + 1e-12
-        value = float(np.max(q.frequency_response(frozen.omegas[band]) * frozen.r[band]))
+        value = frozen.filtered_sup(q.cutoff, q.order)
         return Check("frozen-time sup |Q| r(w)", value, "< 1", _status(value < 1),
                      f"law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate {np.pi / problem.sample_time:.4g} "
                      f"rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",

@@ -1,5 +1,6 @@
 """symilc.verify and `symilc verify`: rows, statuses, the overall verdict and exit codes."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -55,7 +56,10 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     assert v["frozen-time sup |Q| r(w)"].status == "pass"                      # Q(10) is below the suggested cutoff
     frozen = v.results["frozen"]
     assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.2        # FINDINGS.md: 13-30 rad/s, peak ~ 2
-    assert 35 < frozen.suggest_cutoff() < 45                                    # FINDINGS.md: about 40 rad/s
+    continuous = dataclasses.replace(frozen, sample_time=None)                 # |Q| = 1 / (1 + (w/wc)^8)
+    assert 35 < continuous.suggest_cutoff() < 45                                # FINDINGS.md: about 40 rad/s
+    wc = frozen.suggest_cutoff()                     # the digital Q that runs, up to the Nyquist rate
+    assert wc < continuous.suggest_cutoff() and frozen.filtered_sup(wc) < 1 <= frozen.filtered_sup(1.01 * wc)
     assert v["A2 b_gx"].status == "pass" and v["A3 Itilde constant"].status == "pass"
     row = v["sampled map, tau = 0.02"]                                          # FINDINGS.md: 0.775 - 0.826
     assert row.status == "pass" and 0.775 <= row.value <= 0.826 and "||M^k||_2 < 1 from k" in row.evidence
@@ -142,18 +146,25 @@ def random_linear_delay_problem(seed):
                           delay=0.035, desired_state=x_d, x0=[0.0, 0.0], gain=L)
 
 
-@settings(max_examples=4, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_converging_verdict_means_a_converging_run(seed):
+    """Where the verdict certifies ||M^k||_2 < 1 for the sampled map M, the learning run's input steps
+    d_j = u_{j+1} - u_j (which evolve exactly by M: the plant is linear) shrink over those k iterations;
+    where the map's radius is >= 1, the run does not converge."""
     from symilc.learning import learn
     problem = random_linear_delay_problem(seed)
-    v = verify(problem, law="d", delays=[problem.delay])
+    v = verify(problem, law="d", delays=[problem.delay], confirm=0)
     row = v[f"sampled map, tau = {problem.delay:.4g}"]
-    run = learn(problem, "d", iterations=120, disturbances=False, progress=False)
-    sup = run.error_sup
     if v.converges:
-        assert run.success and sup[-1] < 1e-3 * sup[0] + 1e-9, (row.value, sup[[0, -1]])
+        k = v.results["sampled"][problem.delay].full.first_k
+        run = learn(problem, "d", iterations=k + 2, disturbances=False, progress=False, divergence_factor=1e12)
+        steps = np.diff(run.u, axis=0)[:, :-1, :].reshape(k + 1, -1)   # u_N never reaches the error: left out
+        assert run.iterations == k + 2
+        assert np.linalg.norm(steps[k]) < np.linalg.norm(steps[0]), (row.value, k)
     elif row.status == "fail":
+        run = learn(problem, "d", iterations=120, disturbances=False, progress=False)
+        sup = run.error_sup
         assert row.value >= 1 and sup[-1] > 1e-3 * sup[0]       # the map's own verdict is not contradicted
 
 
