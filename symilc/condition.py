@@ -131,21 +131,6 @@ def fine_timepts(problem, per_sample: int = 10) -> np.ndarray:
     return np.linspace(0.0, problem.horizon, problem.N * int(per_sample) + 1)
 
 
-def condition_matrices(problem, gain=None, timepts=None, desired=None, params=None, delay_bounds=None):
-    """M(t), dM/dt, G1(t), G2(t) of (7) at ``timepts``, each (len, m, m), for one parameter vector."""
-    plant = problem.plant
-    gain = as_gain(gain, problem)
-    timepts = fine_timepts(problem) if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
-    desired = _desired(problem, desired)
-    tau1, tau2 = problem.delay_bounds if delay_bounds is None else delay_bounds
-    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
-    xa, va = desired.evaluate(timepts + tau1)
-    xb, vb = desired.evaluate(timepts + tau2)
-    bracket = _Bracket(problem)
-    return bracket(timepts, xa, xb, va, vb, gain.evaluate(timepts), gain.derivative(timepts), (tau1, tau2),
-                   plant.nominal_params, params)
-
-
 def condition(problem, gain=None, timepts=None, ord=2, per_sample: int = 10, scenarios=None, desired=None,
               delay_bounds=None) -> ConditionResult:
     """rho(t) of (7) on a fine grid, worst case over the parameter scenarios; sup, argmax and bound."""

@@ -123,11 +123,8 @@ class TrialSimulator:
         u = per_trial(u, 0.0, "u", (n_samples, plant.m), f"give one row per sample time: {lead + (n_samples, plant.m)}")
         x0 = per_trial(x0, p.x0, "x0", (plant.n,), f"give {plant.n} initial states per trial")
         delay = per_trial(delay, p.delay, "delay", (), "give one true delay per trial")
-        tau1, tau2 = p.delay_bounds
-        outside = (delay < tau1) | (delay > tau2)
-        if np.any(outside):
-            raise SymilcValueError("delay", f"tau = {np.asarray(delay)[outside].reshape(-1)[0]} lies outside the "
-                                   f"bounds [{tau1}, {tau2}]", "give a true delay within delay_bounds, or widen the bounds")
+        for tau in np.unique(delay):  # the problem's own check, once per distinct delay
+            p.check_delay(float(tau))
         params = per_trial(params, plant.nominal_params, "params", (len(plant.parameters),),
                            f"give {len(plant.parameters)} parameter values per trial")
         if hold not in HOLDS:
