@@ -31,8 +31,8 @@ def phases(folder: Path) -> dict[str, float]:
     import symilc
     from symilc.laws import make_law
     from symilc.learning import learn_sweep
-    from symilc.synthesize import synthesize
-    from symilc.verify import verify
+    from symilc.synthesis import synthesize
+    from symilc.verification import verify
 
     out, clock = {}, time.perf_counter()
 

@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from delay_reference import solve_delay_reference  # noqa: E402
 
 import symilc  # noqa: E402
-from symilc.simulate import simulator  # noqa: E402
+from symilc.simulation import simulator  # noqa: E402
 
 
 def rhs(t, x, xt, u):

@@ -14,7 +14,7 @@ import symilc
 from symilc.bounds import plant_bounds
 from symilc.condition import condition, frozen_time_factor, initial_factor, least_squares_gain
 from symilc.desired import desired_trajectory
-from symilc.verify import verify
+from symilc.verification import verify
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "wellposed_example.py"
@@ -89,7 +89,7 @@ def findings() -> None:
                                 ("paper", {"derivative": "central"}, "0.98 - 1.03"), ("d", {}, "0.474")):
             radius = sampled_map(p, make_law(kind, p, L, **opts), 0.035, dd).full.spectral_radius
             row(f"sampled radius, {kind} {opts.get('derivative', 'forward')}, dT = {dT}", f"{radius:.4g}", ref)
-    from symilc.synthesize import synthesize
+    from symilc.synthesis import synthesize
 
     well = symilc.load_problem(MODEL)
     dw = desired_trajectory(well)

@@ -17,9 +17,9 @@ C = np.array([[1.0, 0.0], [0.0, 1.0]])
 
 def problem(delay_bounds=(0.02, 0.05), delay=0.037, horizon=2.0, sample_time=0.05) -> symilc.Problem:
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="linear delay plant")
-    x, xd, t = plant.x, plant.x_delayed, plant.t
+    x, x_tau, t = plant.x, plant.x_tau, plant.t
     a = plant.parameter("a", nominal=1.0, bounds=(0.8, 1.2))
-    plant.set_dynamics(f=ca.mtimes(ca.DM(A), x) + a*ca.mtimes(ca.DM(A_D), xd), B=ca.DM(B))
+    plant.set_dynamics(f=ca.mtimes(ca.DM(A), x) + a*ca.mtimes(ca.DM(A_D), x_tau), B=ca.DM(B))
     plant.set_output(g=ca.mtimes(ca.DM(C), x))
     return symilc.Problem(
         plant,

@@ -12,9 +12,9 @@ import symilc
 
 def problem() -> symilc.Problem:
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="seed example")
-    x, xd, u, t = plant.x, plant.x_delayed, plant.u, plant.t   # CasADi SX; xd stands for x(t - tau)
+    x, x_tau, u, t = plant.x, plant.x_tau, plant.u, plant.t   # CasADi SX; x_tau stands for x(t - tau)
     plant.set_dynamics(
-        f=ca.vertcat(2*x[0] + 3*ca.sin(xd[1]), 5*x[1] + 2*ca.cos(xd[0])),
+        f=ca.vertcat(2*x[0] + 3*ca.sin(x_tau[1]), 5*x[1] + 2*ca.cos(x_tau[0])),
         B=ca.blockcat([[2*t + 1, t**2], [1 - t, 1]]),
         w=ca.vertcat(0.4*ca.cos(0.1*ca.pi*t), 0.6*ca.cos(0.1*ca.pi*t)),  # optional; may use x and t
     )

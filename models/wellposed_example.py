@@ -12,9 +12,9 @@ import symilc
 
 def problem() -> symilc.Problem:
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="well-posed example")
-    x, xd, t = plant.x, plant.x_delayed, plant.t
+    x, x_tau, t = plant.x, plant.x_tau, plant.t
     plant.set_dynamics(
-        f=ca.vertcat(-2*x[0] + 3*ca.sin(xd[1]), -5*x[1] + 2*ca.cos(xd[0])),
+        f=ca.vertcat(-2*x[0] + 3*ca.sin(x_tau[1]), -5*x[1] + 2*ca.cos(x_tau[0])),
         B=ca.blockcat([[2 + ca.sin(0.5*t), 1], [-0.5, 1 + 0.5*ca.cos(0.3*t)]]),
         w=ca.vertcat(0.4*ca.cos(0.1*ca.pi*t), 0.6*ca.cos(0.1*ca.pi*t)),
     )

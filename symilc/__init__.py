@@ -9,9 +9,9 @@ from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.report import write_report
-from symilc.simulate import SimulationResult, simulate, simulate_batch, simulate_jacobian
-from symilc.synthesize import SynthesisResult, synthesize
-from symilc.verify import Check, Verdict, verify
+from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.synthesis import SynthesisResult, synthesize
+from symilc.verification import Check, Verdict, verify
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",

@@ -64,7 +64,7 @@ class BoundsResult:
 
 def _quantity_functions(plant):
     """A CasADi Function (t, x, x_tau, p) -> the matrix whose 2-norm is each quantity."""
-    x, xt, t, p = plant.x, plant.x_delayed, plant.t, plant.p
+    x, xt, t, p = plant.x, plant.x_tau, plant.t, plant.p
     gx = ca.jacobian(plant.g, x)
     exprs = {"b_f": plant.f, "b_B": plant.B, "b_gx": gx, "k_f1": ca.jacobian(plant.f, x),
              "k_f2": ca.jacobian(plant.f, xt), "k_g": gx, "k_gx": ca.jacobian(ca.vec(gx), x),

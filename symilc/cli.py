@@ -68,7 +68,7 @@ def _add_verify(subparsers) -> None:
 
 def _run_verify(args) -> int:
     from symilc.problem import load_problem
-    from symilc.verify import verify
+    from symilc.verification import verify
 
     problem = load_problem(args.model)
     ord = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
@@ -201,7 +201,7 @@ def _parse_domain(text: str | None):
 
 def _run_synthesize(args) -> int:
     from symilc.problem import load_problem
-    from symilc.synthesize import synthesize
+    from symilc.synthesis import synthesize
 
     problem = load_problem(args.model)
     result = synthesize(problem, structure=args.structure, norm=args.norm,

@@ -323,7 +323,7 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
     state/output noise every trial, drawn from ``seed`` (required when noise is nonzero); ``checkpoint``
     (a path) saves the result every ``checkpoint_every`` iterations so a long run is never lost.
     """
-    from symilc.simulate import simulate
+    from symilc.simulation import simulate
 
     problem = check_problem(problem)
     iterations = _check_iterations(iterations)
@@ -347,7 +347,7 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
 
     ``delays`` (default tau1, mid, tau2) and ``seeds`` are broadcast against each other.
     """
-    from symilc.simulate import simulate_batch
+    from symilc.simulation import simulate_batch
 
     problem = check_problem(problem)
     iterations = _check_iterations(iterations)

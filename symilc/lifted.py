@@ -275,7 +275,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
     history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
     """
-    from symilc.simulate import simulate_jacobian  # the simulator module owns the trial's derivatives
+    from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
     n = problem.plant.n
     u_d = problem.input_samples(desired.u, "u_d")

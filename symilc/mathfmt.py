@@ -7,7 +7,7 @@ prints it with the fewest parentheses that keep the meaning: sums < unary minus 
 fractions < powers < atoms. Matrices become ``mat(delim: "[", a, b; c, d)``.
 
 ``plant_symbols(plant)`` names the plant's symbols as the paper does: x[i] -> x_(i+1),
-x_delayed[i] -> x_(i+1)(t - tau), u[i] -> u_(i+1), t -> t, parameters by their names.
+x_tau[i] -> x_(i+1)(t - tau), u[i] -> u_(i+1), t -> t, parameters by their names.
 """
 
 from __future__ import annotations
@@ -299,7 +299,7 @@ def plant_symbols(plant) -> dict[str, str]:
     out = {plant.t.name(): "t"}
     for i in range(plant.n):
         out[plant.x[i].name()] = f"x{index(i, plant.n)}"
-        out[plant.x_delayed[i].name()] = f"x{index(i, plant.n)}(t - tau)"
+        out[plant.x_tau[i].name()] = f"x{index(i, plant.n)}(t - tau)"
     for i in range(plant.m):
         out[plant.u[i].name()] = f"u{index(i, plant.m)}"
     for q in plant.parameters:

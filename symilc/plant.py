@@ -3,7 +3,7 @@
     x'(t) = f(x(t), x(t - tau), t, p) + B(t, p) u(t) + w(x(t), t, p)
     y(t)  = g(x(t), t, p) + v(t, p)
 
-``x``, ``x_delayed`` (x(t - tau)), ``u``, ``t`` and the uncertain parameters ``p`` are CasADi SX
+``x``, ``x_tau`` (x(t - tau)), ``u``, ``t`` and the uncertain parameters ``p`` are CasADi SX
 symbols owned by the plant; the user builds f, B, g, w, v from them.
 """
 
@@ -62,7 +62,7 @@ class Plant:
         self.n, self.m, self.r = int(states), int(inputs), int(outputs)
         self.name = name
         self.x = ca.SX.sym("x", self.n)
-        self.x_delayed = ca.SX.sym("x_tau", self.n)
+        self.x_tau = ca.SX.sym("x_tau", self.n)
         self.u = ca.SX.sym("u", self.m)
         self.t = ca.SX.sym("t")
         self.parameters: list[Parameter] = []
@@ -75,12 +75,6 @@ class Plant:
         self.history: ca.SX | None = None
         self.revision = 0  # counts the changes to f, B, w, g, v, history, parameters: compiled code follows it
         self._functions: PlantFunctions | None = None
-
-    # aliases for the symbols (python-control style short names)
-    @property
-    def xd(self) -> ca.SX:
-        """Alias of ``x_delayed``: the symbol that stands for x(t - tau)."""
-        return self.x_delayed
 
     @property
     def p(self) -> ca.SX:
@@ -133,7 +127,7 @@ class Plant:
     def set_dynamics(self, f, B, w=None) -> None:
         """x' = f(x, x(t - tau), t) + B(t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional)."""
         self._changed()
-        sym = {"plant.x": self.x, "plant.x_delayed": self.x_delayed, "plant.t": self.t}
+        sym = {"plant.x": self.x, "plant.x_tau": self.x_tau, "plant.t": self.t}
         self.f = self._check(f, "f", (self.n, 1), sym)
         self.B = self._check(B, "B", (self.n, self.m), {"plant.t": self.t})
         self.w = (ca.SX.zeros(self.n, 1) if w is None
@@ -183,7 +177,7 @@ class PlantFunctions:
     """CasADi Functions of a complete plant: f, B, w, g, v and the Jacobians the checks need."""
 
     def __init__(self, plant: Plant):
-        x, xt, t, p = plant.x, plant.x_delayed, plant.t, plant.p
+        x, xt, t, p = plant.x, plant.x_tau, plant.t, plant.p
         gx = ca.jacobian(plant.g, x)
         self.f = ca.Function("f", [t, x, xt, p], [plant.f], ["t", "x", "x_tau", "p"], ["f"])
         self.B = ca.Function("B", [t, p], [plant.B], ["t", "p"], ["B"])

@@ -859,7 +859,7 @@ def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="g
     from symilc.errors import SymilcError
     from symilc.laws import as_q_filter
     from symilc.learning import _check_iterations
-    from symilc.synthesize import _parameter_scenarios, parse_structure
+    from symilc.synthesis import _parameter_scenarios, parse_structure
 
     problem = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
     _check_path(path)
@@ -893,7 +893,7 @@ def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="g
         return None
 
     def synthesis_run():
-        from symilc.synthesize import synthesize
+        from symilc.synthesis import synthesize
 
         return synthesize(problem, structure=structure, scenarios=scenarios)
 
@@ -914,7 +914,7 @@ def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="g
         return make_law("paper", problem, chosen, **({} if q_filter is None else {"q_filter": q_filter}))
 
     def verification_run():
-        from symilc.verify import verify
+        from symilc.verification import verify
 
         return verify(problem, chosen, law=law())
 

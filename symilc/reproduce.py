@@ -26,8 +26,8 @@ from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
-from symilc.simulate import simulate
-from symilc.synthesize import synthesize
+from symilc.simulation import simulate
+from symilc.synthesis import synthesize
 
 BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
 FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))

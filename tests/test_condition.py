@@ -32,8 +32,8 @@ def random_plant(seed):
     c = 0.3 * rng.normal(size=n)
     L0, L1 = rng.normal(size=(n, n)), rng.normal(size=(n, n))
     plant = symilc.Plant(states=n, inputs=n, outputs=n, name=f"random {seed}")
-    x, xd, t = plant.x, plant.x_delayed, plant.t
-    plant.set_dynamics(f=ca.DM(A) @ x + ca.DM(Ad) @ xd, B=ca.DM(B0) + ca.DM(B1) * ca.sin(t))
+    x, x_tau, t = plant.x, plant.x_tau, plant.t
+    plant.set_dynamics(f=ca.DM(A) @ x + ca.DM(Ad) @ x_tau, B=ca.DM(B0) + ca.DM(B1) * ca.sin(t))
     plant.set_output(g=ca.DM(C) @ x + ca.DM(c) * ca.sin(x))
     x_d = ca.vertcat(ca.sin(t), ca.cos(0.5 * t))
     T = 1.0

@@ -92,7 +92,7 @@ def test_nlp_fit():
     assert np.max(np.abs(fit.u[later] - exact.u[later])) < 1e-4
     plant = symilc.Plant(states=2, inputs=1, outputs=1, name="chain")       # r < n: only the NLP applies
     x, t = plant.x, plant.t
-    plant.set_dynamics(f=ca.vertcat(x[1], -x[0] - 0.5 * plant.x_delayed[1]), B=ca.DM([0.0, 1.0]))
+    plant.set_dynamics(f=ca.vertcat(x[1], -x[0] - 0.5 * plant.x_tau[1]), B=ca.DM([0.0, 1.0]))
     plant.set_output(g=x[0])
     p = symilc.Problem(plant, reference=ca.sin(t), horizon=2.0, sample_time=0.05, delay_bounds=(0.02, 0.05), x0=[0, 1])
     chain = desired_trajectory(p)

@@ -160,7 +160,7 @@ def test_law_of_another_problem_is_refused():
     (dict(checkpoint=3), "checkpoint", symilc.SymilcTypeError),
 ])
 def test_learn_options_checked_before_the_first_trial(kwargs, field, error, monkeypatch):
-    simulate_module = sys.modules["symilc.simulate"]
+    simulate_module = sys.modules["symilc.simulation"]
     monkeypatch.setattr(simulate_module, "simulate", lambda *a, **k: pytest.fail("a trial ran"))
     monkeypatch.setattr(simulate_module, "simulate_batch", lambda *a, **k: pytest.fail("a trial ran"))
     p = first_order()

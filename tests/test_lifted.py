@@ -128,7 +128,7 @@ def no_delay_problem():
     A = np.array([[-1.0, 0.4], [-0.3, -2.0]])
     B = np.array([[1.0, 0.2], [0.0, 1.0]])
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="linear, no delay coupling")
-    plant.set_dynamics(f=ca.DM(A) @ plant.x + 0 * plant.x_delayed, B=ca.DM(B))
+    plant.set_dynamics(f=ca.DM(A) @ plant.x + 0 * plant.x_tau, B=ca.DM(B))
     plant.set_output(g=plant.x)
     t = plant.t
     x_d = 0.5 * ca.vertcat(ca.sin(t), 1 - ca.cos(t))

@@ -324,11 +324,11 @@ def test_plant_symbols_scalar_and_many_states(compiler):
     p = symilc.Plant(states=1, inputs=1, outputs=1, name="scalar")
     k = p.parameter("k_1", nominal=2.0, bounds=(1.0, 3.0))
     alpha = p.parameter("alpha", nominal=0.5)
-    p.set_dynamics(f=-k * p.x + alpha * p.x_delayed, B=1 + 0 * p.t)
+    p.set_dynamics(f=-k * p.x + alpha * p.x_tau, B=1 + 0 * p.t)
     p.set_output(g=p.x)
     s = plant_symbols(p)
     assert to_typst(p.f, s) == "alpha x(t - tau) - k_1 x"   # CasADi itself reorders -a + b as b - a
     typeset(compiler, to_typst(p.f, s))
     big = symilc.Plant(states=10, inputs=1, outputs=1)
     s = plant_symbols(big)
-    assert to_typst(big.x[9] + big.x_delayed[8] * big.u[0], s) == "x_(10) + x_9(t - tau) u"
+    assert to_typst(big.x[9] + big.x_tau[8] * big.u[0], s) == "x_(10) + x_9(t - tau) u"

@@ -14,7 +14,7 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 def scalar_plant():
     plant = symilc.Plant(states=1, inputs=1, outputs=1, name="scalar")
-    plant.set_dynamics(f=-plant.x + 0.1 * plant.x_delayed, B=1.0)
+    plant.set_dynamics(f=-plant.x + 0.1 * plant.x_tau, B=1.0)
     plant.set_output(g=plant.x)
     return plant
 

@@ -339,8 +339,8 @@ def test_cli_missing_folder(tmp_path, capsys):
 
 def test_real_results_attached(tmp_path):
     """With symilc's own verify, synthesize and learn (skipped where a module is not installed yet)."""
-    verify = pytest.importorskip("symilc.verify").verify
-    synthesize = pytest.importorskip("symilc.synthesize").synthesize
+    verify = pytest.importorskip("symilc.verification").verify
+    synthesize = pytest.importorskip("symilc.synthesis").synthesize
     from symilc.learning import learn
 
     problem = symilc.load_problem(MODELS / "stable_variant.py")
@@ -376,7 +376,7 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
 
 
 def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
-    synthesize = pytest.importorskip("symilc.synthesize").synthesize
+    synthesize = pytest.importorskip("symilc.synthesis").synthesize
     problem = symilc.load_problem(MODELS / "stable_variant.py")
     result = synthesize(problem, structure="constant", scenarios="nominal")
     gain_file = result.gain.save(tmp_path / "gain.json")
@@ -401,7 +401,7 @@ def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
     (dict(skip="everything"), "skip", symilc.SymilcValueError),
 ])
 def test_report_model_checks_its_options_first(linear, tmp_path, monkeypatch, kwargs, field, error):
-    for module, name in [("symilc.synthesize", "synthesize"), ("symilc.verify", "verify"),
+    for module, name in [("symilc.synthesis", "synthesize"), ("symilc.verification", "verify"),
                          ("symilc.learning", "learn_sweep")]:
         monkeypatch.setattr(sys.modules[module], name, lambda *a, **k: pytest.fail("an analysis ran"))
     target = tmp_path / "x.pdf"

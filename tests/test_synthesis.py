@@ -55,7 +55,7 @@ def wp_rho(L_t, t, G1=None, G2=None):
 def scalar_problem():
     plant = symilc.Plant(states=1, inputs=1, outputs=1, name="scalar")
     t = plant.t
-    plant.set_dynamics(f=-plant.x + 0.2 * plant.x_delayed, B=1 + 0.5 * ca.sin(t))
+    plant.set_dynamics(f=-plant.x + 0.2 * plant.x_tau, B=1 + 0.5 * ca.sin(t))
     plant.set_output(g=2 * plant.x)
     return symilc.Problem(plant, reference=2 * ca.sin(t), horizon=4.0, sample_time=0.02, delay_bounds=TAU,
                           desired_state=ca.sin(t))
@@ -316,7 +316,7 @@ def box_problem(g_of_x):
 
 
 def test_interval_box_encloses_the_sampled_box():
-    from symilc.synthesize import g_x_box
+    from symilc.synthesis import g_x_box
 
     problem = box_problem(lambda x: ca.vertcat(x[0] * x[0] - 2 * x[0] + ca.sin(x[1]), x[1] + 0.3 * x[0] * x[1]))
     domain = np.array([[-1.0, 2.0], [-0.5, 1.5]])
@@ -332,7 +332,7 @@ def test_interval_box_encloses_the_sampled_box():
 
 
 def test_interval_rules_enclose_every_value():
-    from symilc.synthesize import _interval_evaluate
+    from symilc.synthesis import _interval_evaluate
 
     x, t = ca.SX.sym("x", 2), ca.SX.sym("t")
     e = ca.vertcat(ca.exp(0.3 * x[0]) * ca.sqrt(1 + x[1] ** 2) / (2 + ca.sin(x[0] * t)), x[0] ** 3 - ca.fabs(x[1]),

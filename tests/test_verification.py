@@ -14,7 +14,7 @@ import symilc
 from symilc.cli import main
 from symilc.condition import least_squares_gain
 from symilc.errors import SymilcValueError
-from symilc.verify import Check, verify
+from symilc.verification import Check, verify
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -28,7 +28,7 @@ def wellposed():
 @pytest.fixture(scope="module")
 def wellposed_verdict(wellposed):
     """FINDINGS.md's design: a degree-3 Legendre L from the convex program with global (7), Q = Butterworth(4), 10 rad/s."""
-    from symilc.synthesize import synthesize
+    from symilc.synthesis import synthesize
     problem = wellposed[0]
     L = synthesize(problem, structure="poly:3", scenarios="global").gain
     return verify(problem, L, q_filter=10.0, delays=[0.02], confirm=40)
@@ -113,8 +113,8 @@ def test_a_plant_that_passes_everything():
 
     from tests.test_lifted import DType
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="bounded plant")
-    x, xd, t = plant.x, plant.x_delayed, plant.t
-    plant.set_dynamics(f=-2 * ca.tanh(x) + 0.1 * ca.sin(xd[::-1]), B=ca.DM([[1.0, 0.2], [0.0, 1.0]]))
+    x, x_tau, t = plant.x, plant.x_tau, plant.t
+    plant.set_dynamics(f=-2 * ca.tanh(x) + 0.1 * ca.sin(x_tau[::-1]), B=ca.DM([[1.0, 0.2], [0.0, 1.0]]))
     plant.set_output(g=x + 0.1 * ca.sin(x))
     x_d = 0.5 * ca.vertcat(ca.sin(t), 1 - ca.cos(t))
     problem = symilc.Problem(plant, reference=ca.substitute(plant.g, x, x_d), horizon=1.0, sample_time=0.05,
@@ -137,7 +137,7 @@ def random_linear_delay_problem(seed):
     C = np.eye(2) + 0.2 * rng.normal(size=(2, 2))
     kappa = rng.uniform(0.2, 2.6)
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name=f"random linear delay {seed}")
-    plant.set_dynamics(f=ca.DM(A) @ plant.x + ca.DM(Ad) @ plant.x_delayed, B=ca.DM(B))
+    plant.set_dynamics(f=ca.DM(A) @ plant.x + ca.DM(Ad) @ plant.x_tau, B=ca.DM(B))
     plant.set_output(g=ca.DM(C) @ plant.x)
     t = plant.t
     x_d = ca.vertcat(ca.sin(2 * t), 0.5 * (1 - ca.cos(3 * t)))

@@ -10,7 +10,7 @@ from scipy.linalg import expm
 
 import symilc
 from symilc.errors import SymilcValueError
-from symilc.simulate import build_trial_function
+from symilc.simulation import build_trial_function
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -97,7 +97,7 @@ def test_linear_delay_plant_exact_when_delay_is_a_sample():
     """
     a, b, dT = -1.0, 0.5, 0.1
     plant = symilc.Plant(1, 1, 1, name="scalar delay")
-    plant.set_dynamics(f=a * plant.x + b * plant.x_delayed, B=1.0)
+    plant.set_dynamics(f=a * plant.x + b * plant.x_tau, B=1.0)
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=ca.sin(plant.t), horizon=2.0, sample_time=dT,
                              delay_bounds=(dT, dT), delay=dT, x0=[1.0])
@@ -144,7 +144,7 @@ def test_non_finite_state_stops():
 
 def test_history_function_is_used():
     plant = symilc.Plant(1, 1, 1, name="history")
-    plant.set_dynamics(f=plant.x_delayed, B=1.0)  # x' = x(t - 1): x(t) = 1 + integral of history
+    plant.set_dynamics(f=plant.x_tau, B=1.0)  # x' = x(t - 1): x(t) = 1 + integral of history
     plant.set_output(g=plant.x)
     plant.set_history(plant.t)  # x(t) = t for t < 0
     problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(1.0, 1.0),
@@ -270,7 +270,7 @@ def test_changing_the_plant_rebuilds_the_trial():
 
 
 def test_cache_folder_falls_back_when_unwritable(tmp_path, monkeypatch):
-    from symilc.simulate import cache_dir
+    from symilc.simulation import cache_dir
     blocked = tmp_path / "file"
     blocked.write_text("not a folder")
     monkeypatch.setenv("SYMILC_CACHE", str(blocked / "sub"))   # cannot be created under a file
