@@ -5,6 +5,7 @@ from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
 from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
+from symilc.pipeline import Analyses, Analysis, run_analyses
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
@@ -19,5 +20,5 @@ __all__ = [
     "SymilcError", "SymilcTypeError", "SymilcValueError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
-    "Check", "Verdict", "verify", "write_report",
+    "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses",
 ]

@@ -41,14 +41,17 @@ def _add_report(subparsers) -> None:
 
 
 def _run_report(args) -> int:
-    """0 when the report was written; bad input raises a SymilcError before any numerics (main: exit 2)."""
+    """0 when the report was written and every analysis asked for ran, 1 when one failed (the report says
+    which and why); bad input raises a SymilcError before any numerics (main: exit 2)."""
     from symilc.report import report_model
 
-    path = report_model(args.model, args.output, gain=args.gain, structure=args.structure,
-                        scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                        q_filter=args.q_filter, skip=args.skip)
-    print(f"report written to {path}")
-    return 0
+    written = report_model(args.model, args.output, gain=args.gain, structure=args.structure,
+                           scenarios="vertices" if args.local else "global", iterations=args.iterations,
+                           q_filter=args.q_filter, skip=args.skip)
+    print(f"report written to {written.path}")
+    for analysis in written.analyses.failed:
+        print(f"symilc report: {analysis.name} failed: {analysis.reason}", file=sys.stderr)
+    return 0 if written.success else 1
 
 
 def _add_verify(subparsers) -> None:
@@ -159,10 +162,10 @@ def _add_reproduce(subparsers) -> None:
 
 
 def _run_reproduce(args) -> int:
-    from symilc.learning import _check_iterations
+    from symilc.learning import check_iterations
     from symilc.reproduce import reproduce_seed
 
-    summary = reproduce_seed(args.outdir, iterations=_check_iterations(args.iterations), gain=args.gain)
+    summary = reproduce_seed(args.outdir, iterations=check_iterations(args.iterations), gain=args.gain)
     for entry in summary["figures"]:
         print(entry["figure"])
         for line in entry["captions"]:

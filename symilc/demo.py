@@ -16,8 +16,8 @@ def main() -> None:
     out.mkdir(exist_ok=True)
     for path in sorted(Path("models").glob("*.py")):
         print(symilc.load_problem(path))
-        target = report_model(path, out / f"{path.stem}.pdf", **REPORT_OPTIONS.get(path.stem, {}))
-        print(f"  report: {target}")
+        written = report_model(path, out / f"{path.stem}.pdf", **REPORT_OPTIONS.get(path.stem, {}))
+        print(f"  {written.message}")
     summary = reproduce_seed(out, progress=False)
     print(f"the paper's Figures 1-4 and the well-posed runs: {len(summary['figures'])} figures, "
           f"{out / 'reproduce_seed.json'}")

@@ -81,7 +81,8 @@ def _as_noise(noise) -> tuple[float, float]:
     return state, output
 
 
-def _check_iterations(iterations) -> int:
+def check_iterations(iterations) -> int:
+    """``iterations`` as a positive int (the number of trials of a run), else a SymilcValueError naming it."""
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
         raise SymilcValueError("iterations", f"is {iterations!r}", "give a positive whole number of trials, e.g. 300")
     return int(iterations)
@@ -326,7 +327,7 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
     from symilc.simulation import simulate
 
     problem = check_problem(problem)
-    iterations = _check_iterations(iterations)
+    iterations = check_iterations(iterations)
     noise = _as_noise(noise)
     divergence_factor = _check_options(noise, [seed], divergence_factor, checkpoint, checkpoint_every)
     law = _as_law(law, problem, gain)
@@ -350,7 +351,7 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     from symilc.simulation import simulate_batch
 
     problem = check_problem(problem)
-    iterations = _check_iterations(iterations)
+    iterations = check_iterations(iterations)
     tau1, tau2 = problem.delay_bounds
     delays = np.array([tau1, 0.5 * (tau1 + tau2), tau2]) if delays is None else np.atleast_1d(
         as_floats(delays, "delays", "give true delays within delay_bounds"))

@@ -1,7 +1,10 @@
 """The PDF report: plant and task, verdict, gain, figures, and what failed, typeset with typst.
 
 ``write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None)`` reads only
-what it is given; a section whose result is missing says that the analysis was not run. What it
+what it is given and runs no analysis (``symilc.pipeline`` does; ``report_model`` is the two in a row);
+a section whose result is missing says that the analysis was not run, or, for those named in
+``failed``, that it failed and why. A section is a function of the results (``_Context``) that returns
+the dict the template typesets and puts its figures into ``ctx.files`` (see ``SECTIONS``). What it
 reads (duck-typed, nothing else):
 
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
@@ -31,18 +34,19 @@ import os
 import sys
 import tempfile
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.gain import Gain, as_gain
+from symilc.gain import Gain
 from symilc.mathfmt import format_number, plant_symbols, to_typst
-from symilc.problem import as_floats, check_problem, load_problem
+from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
+from symilc.problem import check_problem
 
 FORMAT_VERSION = 1
-MODEL_GAIN = "the model's proposed gain"
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
@@ -363,8 +367,45 @@ def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> tuple[by
     return _svg(fig), threshold
 
 
+# --- what the sections read -----------------------------------------------------------------------
+@dataclass
+class _Context:
+    """The inputs of every section: the problem, the results (missing ones are None or empty), why an
+    analysis has no result (``skipped``) or failed (``failed``), and ``files``, where sections put figures."""
+
+    problem: object
+    gain: Gain | None
+    source: str
+    verdict: object
+    synthesis: object
+    runs: list
+    curves: list
+    spectral: tuple | None
+    frozen: tuple | None
+    skipped: dict
+    failed: dict
+    files: dict = field(default_factory=dict)
+
+    def result(self, key: str):
+        return {"verification": self.verdict, "synthesis": self.synthesis, "learning": self.runs or None}[key]
+
+    @property
+    def trials(self) -> list:
+        """The learning runs with at least one completed trial (a run whose first trial diverged has none)."""
+        return [r for r in self.runs if len(r.error_sup)]
+
+
+def _missing(ctx: _Context, key: str) -> list[str]:
+    """Why an analysis has no result (or a failed one): it failed and why, else "not run" and the caller's reason."""
+    if key in ctx.failed:
+        return _say(f"{key.capitalize()}: failed", f" ({ctx.failed[key]}).")
+    reason = ctx.skipped.get(key)
+    return _say(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
+
+
 # --- the sections ----------------------------------------------------------------------------------
-def _plant_section(problem) -> dict:
+def _plant_section(ctx: _Context) -> dict:
+    problem = ctx.problem
     plant = problem.plant
     s = plant_symbols(plant)
     eqs = [("f", plant.f), ("B(t)", plant.B), ("w", plant.w), ("g", plant.g), ("v(t)", plant.v),
@@ -397,19 +438,25 @@ def _plant_section(problem) -> dict:
             "equations": equations, "notes": notes}
 
 
-def _verdict_section(verdict) -> tuple[dict | None, dict | None]:
-    if verdict is None:
-        return None, None
-    rows, raw = [], []
-    for row in verdict.checks:
-        status = str(_field(row, "status") or "unknown")
-        where = _field(row, "where")
-        rows.append({"name": str(_field(row, "name")), "value": format_value(_field(row, "value")),
-                     "threshold": format_value(_field(row, "threshold")), "status": status,
-                     "evidence": _clip(_field(row, "evidence"), 420),
-                     "where": format_value(where) if where is not None else "–"})
-        raw.append({k: _field(row, k) for k in ("name", "value", "threshold", "status", "evidence", "where")})
-    return {"verdict": str(verdict.verdict), "rows": rows}, {"verdict": str(verdict.verdict), "checks": raw}
+def _verdict_rows(verdict) -> list[dict]:
+    return [{k: _field(row, k) for k in ("name", "value", "threshold", "status", "evidence", "where")}
+            for row in verdict.checks]
+
+
+def _verdict_section(ctx: _Context) -> dict:
+    """{"verdict", "rows"} of the verification, or {"missing": why there is none}."""
+    if ctx.verdict is None:
+        key = "verification"
+        if key in ctx.failed:
+            return {"missing": f"The verification failed: {ctx.failed[key]}"}
+        reason = ctx.skipped.get(key)
+        return {"missing": "The verification was not run: no verdict is given." + (f" ({reason})" if reason else "")}
+    rows = [{"name": str(row["name"]), "value": format_value(row["value"]),
+             "threshold": format_value(row["threshold"]), "status": str(row["status"] or "unknown"),
+             "evidence": _clip(row["evidence"], 420),
+             "where": format_value(row["where"]) if row["where"] is not None else "–"}
+            for row in _verdict_rows(ctx.verdict)]
+    return {"verdict": str(ctx.verdict.verdict), "rows": rows}
 
 
 def _say(markup: str, plain: str = "") -> list[str]:
@@ -434,13 +481,14 @@ def _math_value(value, digits: int = 4) -> str:
     return format_number(float(f"{v:.{digits}g}"), digits)
 
 
-def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dict,
-                  skipped: dict) -> tuple[dict, dict | None]:
+def _gain_section(ctx: _Context) -> dict:
+    problem, gain, source, synthesis = ctx.problem, ctx.gain, ctx.source, ctx.synthesis
     out = {"paragraphs": [], "math": None, "lhs": "L", "figures": []}
     if gain is None:
-        out["paragraphs"].append(_say("No gain: none was given, the model proposes none, and no synthesis was run, so "
+        found = "the synthesis failed" if "synthesis" in ctx.failed else "no synthesis was run"
+        out["paragraphs"].append(_say(f"No gain: none was given, the model proposes none, and {found}, so "
                                       "condition (7) and the learning runs could not be evaluated."))
-        return out, None
+        return out
     n, r = gain.shape
     out["paragraphs"].append(_say(f"$L$ is {n} × {r}, {source}; structure: {_structure_text(gain)}."))
     grid = np.linspace(0.0, problem.horizon, 201)
@@ -455,7 +503,7 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
         out["math"] = " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1"
         out["lhs"] = "L(t) &"
     if gain.structure != "constant":
-        files["gain.svg"] = _gain_figure(gain, grid)
+        ctx.files["gain.svg"] = _gain_figure(gain, grid)
         out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
     out["paragraphs"].append(_say(f"$sup_t norm(L(t))_2 = {_math_value(gain.norm_sup(grid))}$."))
     if synthesis is None:
@@ -466,14 +514,17 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
                 + (f", along $x_d$ {_num(info['rho_xd'])}" if info.get("rho_xd") is not None else "")
                 + (f", $rho_0 = {_math_value(info['rho0'])}$" if info.get("rho0") is not None else "") + "; ",
                 f"structure {info.get('structure')}, norm {info.get('norm')}, scenarios: {info.get('scenarios')}."))
-            return out, None
-        reason = skipped.get("synthesis")
+            return out
+        if "synthesis" in ctx.failed:
+            out["paragraphs"].append(_say("The synthesis failed, so no optimal $rho^*$ is reported",
+                                          f" ({ctx.failed['synthesis']})."))
+            return out
+        reason = ctx.skipped.get("synthesis")
         out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
                                       f" ({reason})." if reason else "."))
-        return out, None
+        return out
     rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
-    active = getattr(synthesis, "active_times", None)
-    active = np.asarray([] if active is None else active, dtype=float).reshape(-1)
+    active = _active_times(synthesis)
     rho_text = f"$rho^* = {_math_value(rho)}$" if rho is not None else "$rho^*$: none"
     text = (f"{rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
             f"(cvxpy + Clarabel) reached for this structure of $L$; solver status: ")
@@ -484,8 +535,12 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
     message = getattr(synthesis, "message", None)
     if message:
         out["paragraphs"].append(_say("Solver message: ", str(message)))
-    data = {"rho": rho, "status": status, "message": message, "active_times": active}
-    return out, data
+    return out
+
+
+def _active_times(synthesis) -> np.ndarray:
+    active = getattr(synthesis, "active_times", None)
+    return np.asarray([] if active is None else active, dtype=float).reshape(-1)
 
 
 def _structure_text(gain: Gain) -> str:
@@ -495,6 +550,68 @@ def _structure_text(gain: Gain) -> str:
             "poly": f"Legendre polynomial of degree {k - 1} in $2t slash T - 1$",
             "samples": f"{k} samples, linear in between",
             "expression": "an expression in $t$"}[gain.structure]
+
+
+def _figures_section(ctx: _Context) -> dict:
+    """The figures of (7), the sampled map, r(w) and the learning runs, with a note for each one missing."""
+    figures, notes, problem = [], [], ctx.problem
+    curves, spectral, frozen = ctx.curves, ctx.spectral, ctx.frozen
+    if curves:
+        ctx.files["rho.svg"] = _rho_figure(curves)
+        worst = "; ".join(f"{label.replace('rho(t)', '$rho(t)$').replace('x_d', '$x_d$')}: largest "
+                          f"{_num(np.max(rho))} at $t = {_math_value(t[int(np.argmax(rho))])}$"
+                          for label, t, rho in curves)
+        figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1 ("
+                        + worst + ")."})
+    else:
+        notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
+    if spectral is not None:
+        ctx.files["spectral.svg"] = _spectral_figure(*spectral)
+        delays, radii = spectral
+        figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
+                        f"the delay interval (below 1: asymptotic convergence); largest {_num(np.max(radii))} at "
+                        f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
+    else:
+        notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
+    if frozen is not None:
+        omegas, r = frozen
+        ctx.files["frozen.svg"] = _frozen_figure(omegas, r)
+        above = np.flatnonzero(r > 1)
+        where = (f"it exceeds 1 from $omega = {_math_value(omegas[above[0]])}$ rad/s" if above.size
+                 else "it stays below 1 on the grid")
+        figures.append({"file": "frozen.svg", "caption": "Frozen-time factor $r(omega) = sup_t norm(I - B_L (t) "
+                        "sum_j g_x B(t + tau_j) e^(i omega tau_j))$ against 1 ($r(0)$ is the sup of (7)); "
+                        f"{where}, peak {_num(np.max(r))} at $omega = {_math_value(omegas[int(np.argmax(r))])}$ "
+                        "rad/s. " + ("Since $r(0) >= 1$, (7) itself fails and no low-pass $Q$ can help."
+                                     if r[0] >= 1 else "Above 1 the anticipatory law amplifies those frequencies "
+                                     "unless a low-pass $Q$ removes them.")})
+    runs = ctx.trials
+    if runs:
+        ctx.files["errors.svg"] = _error_figure(runs)
+        delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
+        sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
+        law = _law_text(runs)
+        figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
+                        f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
+                        + (f"; {_escape(law)}." if law else ".")})
+        first = runs[0]
+        ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
+        ctx.files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
+        figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
+                        f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
+                        + _log_note(log_y, "y")})
+        ctx.files["inputs.svg"], log_u = _trajectory_figure(first, None, "u")
+        figures.append({"file": "inputs.svg", "caption": f"Inputs $u_k$ at iterations $k = {ks}$ "
+                        f"({_run_label(first, 0, True)})." + _log_note(log_u, "u")})
+    elif ctx.runs:
+        notes.append(f"No trial of the {len(ctx.runs)} learning run{'s' if len(ctx.runs) > 1 else ''} completed (the "
+                     f"first: {ctx.runs[0].message}): the error norms per iteration, y_k against y_d and u_k are not shown.")
+    else:
+        reason = ctx.failed.get("learning")
+        reason = f"the learning failed: {reason}" if reason else ctx.skipped.get("learning")
+        notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
+                     + ": the error norms per iteration, y_k against y_d and u_k are not shown.")
+    return {"title": "Figures", "paragraphs": [], "figures": figures, "notes": notes}
 
 
 def _learning_runs(learning) -> list:
@@ -518,12 +635,6 @@ def _disturbances(run):
     return value
 
 
-def _not_run(skipped: dict, key: str) -> list[str]:
-    """Why an analysis is missing: the caller's reason, else plainly "not run"."""
-    reason = skipped.get(key)
-    return _say(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
-
-
 CONVERGED = 1e-3   # sup|e_k| below this, and staying there, counts as "converged" in the findings' sentences
 
 
@@ -536,19 +647,20 @@ def _settled(err: np.ndarray, tol: float = CONVERGED) -> int | None:
     return int(above[-1] + 2) if above.size else 1
 
 
-def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) -> list[list[str]]:
+def _findings(ctx: _Context) -> list[list[str]]:
     """What failed and why, one sentence per fact, from the numbers."""
-    out = []
+    verdict, synthesis, runs = ctx.verdict, ctx.synthesis, ctx.runs
+    out = [_say(f"The {key} failed: ", f"{reason}.") for key, reason in ctx.failed.items()]
     failed_checks = []
     if verdict is not None:
-        for row in verdict.checks:
-            status, name = str(_field(row, "status")), str(_field(row, "name"))
-            value, threshold = _field(row, "value"), _field(row, "threshold")
-            where, evidence = _field(row, "where"), _field(row, "evidence")
+        for row in _verdict_rows(verdict):
+            status, name = str(row["status"]), str(row["name"])
+            where, evidence = row["where"], row["evidence"]
             place = f" (at {format_value(where)})" if where not in (None, "") else ""
             if status == "fail":
                 failed_checks.append(name)
-                out.append(_say("", f"{name} fails: {format_value(value)}, required {format_value(threshold)}{place}."
+                out.append(_say("", f"{name} fails: {format_value(row['value'])}, required "
+                                f"{format_value(row['threshold'])}{place}."
                                 + (f" {_clip(evidence, 260)}" if evidence else "")))
             elif status != "pass":
                 out.append(_say("", f"{name} could not be decided ({status})."
@@ -592,29 +704,40 @@ def _findings(verdict, synthesis, runs: list, gain: Gain | None, skipped: dict) 
         if failed_checks:
             out.append(_say("These runs converged although ", "; ".join(failed_checks)
                             + " failed: those checks are sufficient conditions or global bounds, not necessary ones."))
-    done = [what for what, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None))
-            if obj is not None]
+    done = [key for key in ANALYSES if ctx.result(key) is not None]
     if not out and done:
         out.append(_say("Nothing failed in the analyses that were run (" + ", ".join(done) + ")."))
-    for key, obj in (("verification", verdict), ("synthesis", synthesis), ("learning", runs or None)):
-        if obj is None:
-            out.append(_not_run(skipped, key))
-    if gain is None:
+    for key in ANALYSES:
+        if ctx.result(key) is None and key not in ctx.failed:
+            out.append(_missing(ctx, key))
+    if ctx.gain is None:
         out.append(_say("There was no gain to judge."))
     return out
 
 
-def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]]:
+def _summary(ctx: _Context) -> list[list[str]]:
+    problem, verdict, synthesis = ctx.problem, ctx.verdict, ctx.synthesis
     p = problem.plant
     out = [_say(f"$n = {p.n}$ states, $m = {p.m}$ inputs, $r = {p.r}$ outputs, $T = {_math_value(problem.horizon)}$ s, "
                 f"delay $tau in [{_math_value(problem.delay_bounds[0])}, {_math_value(problem.delay_bounds[1])}]$.")]
-    out.append(_say("Verdict: ", str(verdict.verdict)) if verdict is not None else _not_run(skipped, "verification"))
-    out.append(_say(f"Synthesis: $rho^* = {_math_value(synthesis.rho)}$." if synthesis.rho is not None
-                    else "Synthesis: no $rho^*$.")
-               if synthesis is not None else _not_run(skipped, "synthesis"))
-    if runs:
-        first = [float(np.asarray(r.error_sup, dtype=float)[0]) for r in runs if len(r.error_sup)]
-        last = [float(np.asarray(r.error_sup, dtype=float)[-1]) for r in runs if len(r.error_sup)]
+    if "verification" in ctx.failed or verdict is None:
+        out.append(_missing(ctx, "verification"))
+    else:
+        out.append(_say("Verdict: ", str(verdict.verdict)))
+    if "synthesis" in ctx.failed or synthesis is None:
+        out.append(_missing(ctx, "synthesis"))
+    else:
+        out.append(_say(f"Synthesis: $rho^* = {_math_value(synthesis.rho)}$." if synthesis.rho is not None
+                        else "Synthesis: no $rho^*$."))
+    runs, trials = ctx.runs, ctx.trials
+    if "learning" in ctx.failed or not runs:
+        out.append(_missing(ctx, "learning"))
+    elif not trials:
+        out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}, none completed a trial: ",
+                        f"{runs[0].message}."))
+    else:
+        first = [float(np.asarray(r.error_sup, dtype=float)[0]) for r in trials]
+        last = [float(np.asarray(r.error_sup, dtype=float)[-1]) for r in trials]
         iters = sorted({len(r.error_sup) for r in runs})
         failed = sum(not getattr(r, "success", True) for r in runs)
         span = (f"{_num(min(last))}" if min(last) == max(last) else f"between {_num(min(last))} and {_num(max(last))}")
@@ -623,9 +746,43 @@ def _summary(problem, verdict, synthesis, runs, skipped: dict) -> list[list[str]
                         + (f" ({_escape(law)})" if law else "") + ", $sup_t abs(e_k)$ from up to "
                         f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
                         + (f"; {failed} failed." if failed else "; none failed.")))
-    else:
-        out.append(_not_run(skipped, "learning"))
     return out
+
+
+def _results(ctx: _Context) -> dict:
+    """The numbers behind the report (attached as results.json)."""
+    problem, gain, synthesis, spectral, frozen = ctx.problem, ctx.gain, ctx.synthesis, ctx.spectral, ctx.frozen
+    return _jsonable({
+        "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in ctx.curves] or None,
+        "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
+        "frozen": None if frozen is None else {"omegas": frozen[0], "r": frozen[1]},
+        "format": FORMAT_VERSION, "model": problem.name,
+        "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
+                    "sample_time": problem.sample_time, "N": problem.N, "delay_bounds": list(problem.delay_bounds),
+                    "delay": problem.delay, "x0": problem.x0,
+                    "parameters": [{"name": q.name, "nominal": q.nominal, "bounds": list(q.bounds)}
+                                   for q in problem.plant.parameters]},
+        "gain": None if gain is None else {"source": ctx.source, **_gain_dict(gain)},
+        "verdict": None if ctx.verdict is None else {"verdict": str(ctx.verdict.verdict),
+                                                     "checks": _verdict_rows(ctx.verdict)},
+        "synthesis": None if synthesis is None else {
+            "rho": getattr(synthesis, "rho", None), "status": getattr(synthesis, "status", None),
+            "message": getattr(synthesis, "message", None), "active_times": _active_times(synthesis)},
+        "learning": None if not ctx.runs else [
+            {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
+             "disturbances": _disturbances(r), "success": getattr(r, "success", None),
+             "law": (getattr(r, "metadata", None) or {}).get("law"),
+             "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
+            for i, r in enumerate(ctx.runs)],
+        "analyses": {"failed": ctx.failed, "skipped": ctx.skipped},
+    })
+
+
+# The sections of data.json, each a function of the context: the template typesets "plant", "verdict"
+# and "gain" in their own layouts, and every entry of "sections" (a dict with "title", "paragraphs"
+# (items of ``_say``), "figures" and "notes") in one generic layout, in order. A new section is one more
+# function in SECTIONS that adds its figures to ``ctx.files``.
+SECTIONS = (_figures_section,)
 
 
 # --- the build ------------------------------------------------------------------------------------
@@ -641,17 +798,6 @@ def _check_path(path) -> Path:
     if path.is_dir():
         raise SymilcValueError("output", f"{str(path)!r} is a folder", "give a file name ending in .pdf")
     return path
-
-
-def _resolve_gain(problem, gain, synthesis) -> tuple[Gain | None, str]:
-    if gain is not None:
-        where = f"read from {os.fspath(gain)}" if isinstance(gain, (str, os.PathLike)) else "given to the report"
-        return as_gain(gain, problem), where
-    if synthesis is not None and getattr(synthesis, "gain", None) is not None:
-        return as_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
-    if problem.gain is not None:
-        return as_gain(None, problem), MODEL_GAIN
-    return None, ""
 
 
 def _compile(files: dict[str, bytes]) -> bytes:
@@ -674,127 +820,51 @@ def _compile(files: dict[str, bytes]) -> bytes:
     return pdf
 
 
+def _reasons(value, field: str) -> dict[str, str]:
+    out = {str(k): str(v) for k, v in (value or {}).items()}
+    unknown = set(out) - set(ANALYSES)
+    if unknown:
+        raise SymilcValueError(field, f"names {sorted(unknown)}", "use the keys verification, synthesis, learning")
+    return out
+
+
 def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
-                 spectral=None, skipped: dict | None = None, progress: bool | None = None) -> Path:
+                 spectral=None, skipped: dict | None = None, failed: dict | None = None,
+                 progress: bool | None = None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
     ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
     ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain (default: the
     synthesis's ``.timepts`` with ``.rho_t`` and ``.rho_xd_t`` when it has them).
     ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
-    ``skipped``: why an analysis is missing, {"verification" | "synthesis" | "learning": reason}.
+    ``skipped``: why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
+    ``failed``: the analyses that failed and why (same keys); the report names them, with or without a result.
     ``progress``: a progress line on stderr (default: only when stderr is a terminal).
     Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
     ``path`` is replaced only by a complete PDF.
     """
     problem = check_problem(problem)
     path = _check_path(path)
-    skipped = {str(k): str(v) for k, v in (skipped or {}).items()}
-    unknown = set(skipped) - {"verification", "synthesis", "learning"}
-    if unknown:
-        raise SymilcValueError("skipped", f"names {sorted(unknown)}", "use the keys verification, synthesis, learning")
-    runs = _learning_runs(learning)
-    gain_obj, source = _resolve_gain(problem, gain, synthesis)
+    skipped, failed = _reasons(skipped, "skipped"), _reasons(failed, "failed")
+    gain_obj, source = choose_gain(problem, gain, synthesis)
     from_verdict = _verdict_results(verdict)
-    curves = _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis)
-    spectral = _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral")
-    frozen = from_verdict["frozen"]
-    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None) + (frozen is not None))
-    files: dict[str, bytes] = {}
-
-    bar.step("plant and task")
-    plant = _plant_section(problem)
-    bar.step("verdict")
-    verdict_view, verdict_data = _verdict_section(verdict)
-    bar.step("gain")
-    gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files, skipped)
-
-    figures, notes = [], []
-    if curves:
-        bar.step("figure: condition (7)")
-        files["rho.svg"] = _rho_figure(curves)
-        worst = "; ".join(f"{label.replace('rho(t)', '$rho(t)$').replace('x_d', '$x_d$')}: largest "
-                          f"{_num(np.max(rho))} at $t = {_math_value(t[int(np.argmax(rho))])}$"
-                          for label, t, rho in curves)
-        figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1 ("
-                        + worst + ")."})
-    else:
-        notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
-    if spectral is not None:
-        bar.step("figure: spectral radius")
-        files["spectral.svg"] = _spectral_figure(*spectral)
-        delays, radii = spectral
-        figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
-                        f"the delay interval (below 1: asymptotic convergence); largest {_num(np.max(radii))} at "
-                        f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
-    else:
-        notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
-    if frozen is not None:
-        bar.step("figure: frozen-time factor")
-        omegas, r = frozen
-        files["frozen.svg"] = _frozen_figure(omegas, r)
-        above = np.flatnonzero(r > 1)
-        where = (f"it exceeds 1 from $omega = {_math_value(omegas[above[0]])}$ rad/s" if above.size
-                 else "it stays below 1 on the grid")
-        figures.append({"file": "frozen.svg", "caption": "Frozen-time factor $r(omega) = sup_t norm(I - B_L (t) "
-                        "sum_j g_x B(t + tau_j) e^(i omega tau_j))$ against 1 ($r(0)$ is the sup of (7)); "
-                        f"{where}, peak {_num(np.max(r))} at $omega = {_math_value(omegas[int(np.argmax(r))])}$ "
-                        "rad/s. " + ("Since $r(0) >= 1$, (7) itself fails and no low-pass $Q$ can help."
-                                     if r[0] >= 1 else "Above 1 the anticipatory law amplifies those frequencies "
-                                     "unless a low-pass $Q$ removes them.")})
-    if runs:
-        bar.step("figure: error norms")
-        files["errors.svg"] = _error_figure(runs)
-        delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
-        sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
-        law = _law_text(runs)
-        figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
-                        f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
-                        + (f"; {_escape(law)}." if law else ".")})
-        first = runs[0]
-        ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
-        bar.step("figure: outputs")
-        files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
-        figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
-                        f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
-                        + _log_note(log_y, "y")})
-        bar.step("figure: inputs")
-        files["inputs.svg"], log_u = _trajectory_figure(first, None, "u")
-        figures.append({"file": "inputs.svg", "caption": f"Inputs $u_k$ at iterations $k = {ks}$ "
-                        f"({_run_label(first, 0, True)})." + _log_note(log_u, "u")})
-    else:
-        reason = skipped.get("learning")
-        notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
-                     + ": the error norms per iteration, y_k against y_d and u_k are not shown.")
-
-    results = _jsonable({
-        "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in curves] or None,
-        "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
-        "frozen": None if frozen is None else {"omegas": frozen[0], "r": frozen[1]},
-        "format": FORMAT_VERSION, "model": problem.name,
-        "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
-                    "sample_time": problem.sample_time, "N": problem.N, "delay_bounds": list(problem.delay_bounds),
-                    "delay": problem.delay, "x0": problem.x0,
-                    "parameters": [{"name": q.name, "nominal": q.nominal, "bounds": list(q.bounds)}
-                                   for q in problem.plant.parameters]},
-        "gain": None if gain_obj is None else {"source": source, **_gain_dict(gain_obj)},
-        "verdict": verdict_data, "synthesis": synthesis_data,
-        "learning": None if not runs else [
-            {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
-             "disturbances": _disturbances(r), "success": getattr(r, "success", None),
-             "law": (getattr(r, "metadata", None) or {}).get("law"),
-             "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
-            for i, r in enumerate(runs)],
-    })
-    data = {
-        "title": f"symilc report: {problem.name}", "model": problem.name, "version": _version(),
-        "summary": _summary(problem, verdict, synthesis, runs, skipped), "plant": plant,
-        "verdict": verdict_view, "verdict_missing": "The verification was not run: no verdict is given."
-        + (f" ({skipped['verification']})" if skipped.get("verification") else ""),
-        "gain": gain_view, "figures": figures, "figures_notes": notes,
-        "findings": _findings(verdict, synthesis, runs, gain_obj, skipped),
-    }
-    files["results.json"] = json.dumps(results, indent=1, sort_keys=True, allow_nan=False).encode()
+    ctx = _Context(problem, gain_obj, source, verdict, synthesis, _learning_runs(learning),
+                   _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
+                   _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
+                   from_verdict["frozen"], skipped, failed)
+    bar = _Progress(progress, 6 + len(SECTIONS))
+    data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
+    for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
+        bar.step(key)
+        data[key] = build(ctx)
+    data["sections"] = []
+    for build in SECTIONS:
+        bar.step(build.__name__.strip("_").replace("_section", ""))
+        data["sections"].append(build(ctx))
+    bar.step("findings")
+    data["summary"], data["findings"] = _summary(ctx), _findings(ctx)
+    files = dict(ctx.files)
+    files["results.json"] = json.dumps(_results(ctx), indent=1, sort_keys=True, allow_nan=False).encode()
     files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()
     files["report.typ"] = resources.files("symilc").joinpath("templates/report.typ").read_bytes()
 
@@ -840,92 +910,30 @@ def _write_atomic(path: Path, content: bytes) -> None:
         raise
 
 
-ANALYSES = ("verification", "synthesis", "learning")
-SCENARIOS = ("global", "vertices", "nominal")   # the string scenarios of symilc.synthesize
+@dataclass(frozen=True)
+class ReportResult:
+    """A written report: its ``path`` and the ``analyses`` behind it; ``success`` when none failed."""
+
+    path: Path
+    analyses: Analyses
+
+    @property
+    def success(self) -> bool:
+        return self.analyses.success
+
+    @property
+    def message(self) -> str:
+        return f"report written to {self.path}" + ("" if self.success else f"; {self.analyses.message}")
 
 
 def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
-                 q_filter=None, skip=(), progress: bool | None = None) -> Path:
-    """Run the analyses a report shows, then ``write_report`` (what ``symilc report`` does).
-
-    ``model``: a Problem or a model file. The gain: ``gain`` if given, else the model's, else the one
-    ``symilc.synthesize(problem, structure, scenarios=scenarios)`` finds (run only in that case). Then
-    ``symilc.verify`` and, for the paper's law (with a zero-phase Q of cutoff ``q_filter`` rad/s if
-    given), ``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. ``skip`` names
-    analyses not to run. Bad input (model, path, gain, structure, scenarios, iterations, q_filter,
-    skip) raises a SymilcError before any numerics; an analysis that then cannot run (a symilc error
-    in its numerics, or a module not installed) is reported with its reason.
-    """
-    from symilc.errors import SymilcError
-    from symilc.laws import as_q_filter
-    from symilc.learning import _check_iterations
-    from symilc.synthesis import _parameter_scenarios, parse_structure
-
-    problem = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
+                 q_filter=None, skip=(), progress: bool | None = None) -> ReportResult:
+    """``symilc.pipeline.run_analyses`` (same options), then ``write_report`` of its results (what
+    ``symilc report`` does). The path is checked before any analysis runs."""
     _check_path(path)
-    iterations = _check_iterations(iterations)
-    parse_structure(structure)
-    if isinstance(scenarios, str):
-        if scenarios not in SCENARIOS:
-            raise SymilcValueError("scenarios", f"{scenarios!r} is unknown",
-                                   f"use {', '.join(SCENARIOS)} or an (S, n_p) array of parameter values")
-    else:
-        _parameter_scenarios(problem.plant, as_floats(scenarios, "scenarios", "give an (S, n_p) array of parameter values"))
-    q_filter = as_q_filter(q_filter, problem)
-    skip = {skip} if isinstance(skip, str) else set(skip)
-    if skip - set(ANALYSES):
-        raise SymilcValueError("skip", f"names {sorted(skip - set(ANALYSES))}", f"use {', '.join(ANALYSES)}")
-    given = None if gain is None else as_gain(gain, problem)
-    skipped = {name: "skipped on request" for name in skip}
-
-    bar = _Progress(progress, len(ANALYSES))
-
-    def attempt(name: str, run):
-        bar.step(name)
-        if name in skipped:
-            return None
-        try:
-            return run()
-        except ImportError as exc:
-            skipped[name] = f"symilc cannot run it here: {exc}"
-        except SymilcError as exc:
-            skipped[name] = f"it could not run: {exc}"
-        return None
-
-    def synthesis_run():
-        from symilc.synthesis import synthesize
-
-        return synthesize(problem, structure=structure, scenarios=scenarios)
-
-    if given is not None:
-        skipped.setdefault("synthesis", "a gain was given")
-    elif problem.gain is not None:
-        skipped.setdefault("synthesis", "the model proposes its own gain")
-    synthesis = attempt("synthesis", synthesis_run)
-    chosen = given if given is not None else as_gain(problem.gain, problem) if problem.gain is not None else (
-        None if synthesis is None or getattr(synthesis, "gain", None) is None else as_gain(synthesis.gain, problem))
-    if chosen is None:
-        for name in ("verification", "learning"):
-            skipped.setdefault(name, "there is no gain")
-
-    def law():
-        from symilc.laws import make_law
-
-        return make_law("paper", problem, chosen, **({} if q_filter is None else {"q_filter": q_filter}))
-
-    def verification_run():
-        from symilc.verification import verify
-
-        return verify(problem, chosen, law=law())
-
-    def learning_run():
-        from symilc.learning import learn_sweep
-
-        the_law = law()
-        return [learn_sweep(problem, the_law, iterations=iterations, disturbances=d, progress=progress)
-                for d in (True, False)]
-
-    verdict = attempt("verification", verification_run)
-    learning = attempt("learning", learning_run)
-    return write_report(problem, path, gain=gain, verdict=verdict, synthesis=synthesis, learning=learning,
-                        skipped=skipped, progress=progress)
+    analyses = run_analyses(model, gain=gain, structure=structure, scenarios=scenarios, iterations=iterations,
+                            q_filter=q_filter, skip=skip, progress=progress)
+    written = write_report(analyses.problem, path, gain=gain, verdict=analyses.result("verification"),
+                           synthesis=analyses.result("synthesis"), learning=analyses.result("learning"),
+                           skipped=analyses.reasons("skipped"), failed=analyses.reasons("failed"), progress=progress)
+    return ReportResult(written, analyses)

@@ -38,6 +38,7 @@ from symilc.condition import parameter_scenarios
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain
+from symilc.problem import as_floats
 
 METHODS = ("active-set", "full", "loop")
 _MAX_GLOBAL_VERTICES = 64
@@ -124,22 +125,32 @@ def _check_grid(grid, horizon: float, default: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _parameter_scenarios(plant, scenarios) -> tuple[np.ndarray, str]:
-    """(S, n_p) parameter values and a description."""
+SCENARIOS = ("vertices", "nominal", "global")   # the named scenario sets; or an (S, n_p) array of parameter values
+
+
+def parse_scenarios(plant, scenarios) -> tuple[np.ndarray, str, bool]:
+    """The parameter scenarios of (7): ((S, n_p) values, a description, whether (7) is imposed globally).
+
+    ``scenarios``: "vertices" (the nominal parameters and the vertices of their box, as
+    ``condition.parameter_scenarios`` defines them), "nominal", "global" (the vertices, and every g_x over a
+    state domain) or an (S, n_p) array of parameter values. Raises a SymilcError naming ``scenarios``.
+    """
+    fix = f"use {', '.join(repr(s) for s in SCENARIOS)} or an (S, {plant.nominal_params.size}) array of parameter values"
     nominal = plant.nominal_params
     if isinstance(scenarios, str):
+        if scenarios not in SCENARIOS:
+            raise SymilcValueError("scenarios", f"{scenarios!r} is unknown", fix)
         if scenarios == "nominal":
-            return nominal[None], "nominal"
+            return nominal[None], "nominal", False
         points = parameter_scenarios(plant)
         return points, (f"nominal + {len(points) - 1} parameter vertices" if len(points) > 1
-                        else "nominal (no uncertain parameters)")
-    arr = np.asarray(scenarios, dtype=float)
+                        else "nominal (no uncertain parameters)"), scenarios == "global"
+    arr = as_floats(scenarios, "scenarios", fix)
     if arr.ndim == 1 and nominal.size:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != nominal.size or arr.shape[0] < 1 or not np.all(np.isfinite(arr)):
-        raise SymilcValueError("scenarios", f"parameter samples have shape {arr.shape}",
-                               f"give an (S, {nominal.size}) array of parameter values, 'nominal', 'vertices' or 'global'")
-    return arr, f"{arr.shape[0]} parameter samples"
+        raise SymilcValueError("scenarios", f"parameter samples have shape {arr.shape}", fix)
+    return arr, f"{arr.shape[0]} parameter samples", False
 
 
 def _check_domain(domain, n: int) -> np.ndarray | None:
@@ -579,11 +590,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
         raise SymilcValueError("method", f"{method!r} is unknown", f"use one of {', '.join(METHODS)}")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise SymilcValueError("max_rounds", f"is {max_rounds!r}", "give a positive integer")
-    is_global = isinstance(scenarios, str) and scenarios == "global"
-    if isinstance(scenarios, str) and scenarios not in ("global", "nominal", "vertices"):
-        raise SymilcValueError("scenarios", f"{scenarios!r} is unknown",
-                               "use 'vertices', 'nominal', 'global' or an (S, n_p) array of parameter values")
-    params, scen_text = _parameter_scenarios(plant, "vertices" if is_global else scenarios)
+    params, scen_text, is_global = parse_scenarios(plant, scenarios)
     domain = _check_domain(domain, n)
     if box not in ("interval", "samples"):
         raise SymilcValueError("box", f"{box!r} is unknown", "use 'interval' or 'samples'")

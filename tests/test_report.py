@@ -12,7 +12,7 @@ import pypdf
 import pytest
 
 import symilc
-from symilc import report
+from symilc import pipeline, report
 from symilc.cli import main
 from symilc.gain import Gain
 
@@ -401,9 +401,8 @@ def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
     (dict(skip="everything"), "skip", symilc.SymilcValueError),
 ])
 def test_report_model_checks_its_options_first(linear, tmp_path, monkeypatch, kwargs, field, error):
-    for module, name in [("symilc.synthesis", "synthesize"), ("symilc.verification", "verify"),
-                         ("symilc.learning", "learn_sweep")]:
-        monkeypatch.setattr(sys.modules[module], name, lambda *a, **k: pytest.fail("an analysis ran"))
+    for name in ("synthesize", "verify", "learn_sweep"):
+        monkeypatch.setattr(pipeline, name, lambda *a, **k: pytest.fail("an analysis ran"))
     target = tmp_path / "x.pdf"
     with pytest.raises(error, match=f"^{field}: "):
         report.report_model(linear, target, **kwargs)

@@ -47,8 +47,8 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 #for note in d.plant.notes [#text(9pt, say(note)) \ ]
 
 = Verdict
-#if d.verdict == none [
-  #notrun(d.verdict_missing)
+#if "missing" in d.verdict [
+  #notrun(d.verdict.missing)
 ] else [
   *#d.verdict.verdict*
   #v(0.3em)
@@ -73,9 +73,13 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 #for p in d.gain.paragraphs [#say(p) \ ]
 #for f in d.gain.figures { fig(f) }
 
-= Figures
-#for f in d.figures { fig(f) }
-#for s in d.figures_notes [#notrun(s)]
+// the generic sections: a title, paragraphs, figures, then notes on what is not shown
+#for s in d.sections [
+  = #eval(s.title, mode: "markup")
+  #for p in s.paragraphs [#say(p) \ ]
+  #for f in s.figures { fig(f) }
+  #for n in s.notes [#notrun(n)]
+]
 
 = What failed and why
 #for s in d.findings [- #say(s)]

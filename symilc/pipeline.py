@@ -1,0 +1,203 @@
+"""The analyses a report (or a study) needs, run in order; it returns results and never renders.
+
+    run_analyses(problem, gain=None, ...) -> Analyses
+
+The gain is ``gain`` if given, else the model's, else the one ``symilc.synthesize`` finds (run only
+then). Then ``symilc.verify`` and, for the paper's law (with a zero-phase Q of cutoff ``q_filter``
+rad/s if given), ``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. Every option
+is checked before any numerics (a SymilcError naming it). Each analysis ends as one ``Analysis``
+record: ``ok`` (its result is in ``result``), ``skipped`` (not asked for, or nothing to run it on;
+``reason`` says which) or ``failed`` (``reason`` says why). An analysis fails when it raises a
+SymilcError or one of ``NUMERICAL_FAILURES`` (a singular or non-converging linear-algebra step, a
+floating-point trap), or when its result says that it could not do its job: a synthesis without
+``success``, a verdict that had no desired trajectory x_d to check. Any other exception is a bug and
+propagates; so does an ImportError (every import is a hard dependency).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from symilc.errors import SymilcError, SymilcValueError
+from symilc.gain import Gain, as_gain
+from symilc.laws import as_q_filter, make_law
+from symilc.learning import check_iterations, learn_sweep
+from symilc.problem import Problem, check_problem, load_problem
+from symilc.synthesis import parse_scenarios, parse_structure, synthesize
+from symilc.verification import verify
+
+ANALYSES = ("synthesis", "verification", "learning")   # in the order they run
+STATUSES = ("ok", "failed", "skipped")
+NUMERICAL_FAILURES = (np.linalg.LinAlgError, FloatingPointError)
+MODEL_GAIN = "the model's proposed gain"
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """What became of one analysis: ``status`` ok | failed | skipped, why (``reason``), and its result.
+
+    A failed analysis may still carry a result (a synthesis that did not converge, a verdict without x_d).
+    """
+
+    name: str
+    status: str
+    reason: str = ""
+    result: object = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.name not in ANALYSES:
+            raise SymilcValueError("name", f"{self.name!r} is no analysis", f"use one of {', '.join(ANALYSES)}")
+        if self.status not in STATUSES:
+            raise SymilcValueError("status", f"{self.status!r} is unknown", f"use one of {', '.join(STATUSES)}")
+
+
+@dataclass(frozen=True)
+class Analyses:
+    """The problem, the gain the analyses used (``gain_source`` says where it came from) and one
+    ``Analysis`` per name in ANALYSES. ``success``: no analysis failed; ``message`` names those that did."""
+
+    problem: Problem
+    gain: Gain | None
+    gain_source: str
+    records: tuple[Analysis, ...]
+
+    def __getitem__(self, name: str) -> Analysis:
+        for record in self.records:
+            if record.name == name:
+                return record
+        raise KeyError(name)
+
+    def result(self, name: str):
+        """The result of analysis ``name`` (None when it has none)."""
+        return self[name].result
+
+    def reasons(self, status: str) -> dict[str, str]:
+        """{name: reason} of the analyses with ``status``."""
+        return {r.name: r.reason for r in self.records if r.status == status}
+
+    @property
+    def failed(self) -> tuple[Analysis, ...]:
+        return tuple(r for r in self.records if r.status == "failed")
+
+    @property
+    def success(self) -> bool:
+        return not self.failed
+
+    @property
+    def message(self) -> str:
+        if self.success:
+            return "every analysis that was asked for ran"
+        return "; ".join(f"{r.name} failed: {r.reason}" for r in self.failed)
+
+
+def choose_gain(problem: Problem, gain=None, synthesis=None) -> tuple[Gain | None, str]:
+    """The gain to analyse and where it comes from: ``gain`` (anything ``as_gain`` accepts), else the
+    synthesized one, else the model's; (None, "") when there is none."""
+    if gain is not None:
+        where = f"read from {os.fspath(gain)}" if isinstance(gain, (str, os.PathLike)) else "given by the caller"
+        return as_gain(gain, problem), where
+    if synthesis is not None and getattr(synthesis, "gain", None) is not None:
+        return as_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
+    if problem.gain is not None:
+        return as_gain(None, problem), MODEL_GAIN
+    return None, ""
+
+
+def check_skip(skip) -> set[str]:
+    """The analyses named in ``skip`` (a name or names from ANALYSES), else a SymilcValueError naming it."""
+    names = {skip} if isinstance(skip, str) else set(skip)
+    if names - set(ANALYSES):
+        raise SymilcValueError("skip", f"names {sorted(names - set(ANALYSES))}", f"use {', '.join(ANALYSES)}")
+    return names
+
+
+def attempt(name: str, run: Callable[[], object], judge: Callable[[object], str] | None = None) -> Analysis:
+    """Run one analysis: ok with its result, or failed with the reason (a SymilcError, a numerical
+    failure, or what ``judge(result)`` says is wrong with the result; "" when nothing is)."""
+    try:
+        result = run()
+    except SymilcError as exc:
+        return Analysis(name, "failed", f"it could not run: {exc}")
+    except NUMERICAL_FAILURES as exc:
+        return Analysis(name, "failed", f"a numerical failure ({type(exc).__name__}): {exc}")
+    problem = judge(result) if judge is not None else ""
+    return Analysis(name, "failed" if problem else "ok", problem, result)
+
+
+def _judge_synthesis(result) -> str:
+    return "" if result.success else str(result.message)
+
+
+def _judge_verdict(verdict) -> str:
+    desired = verdict.results.get("desired")
+    if desired is not None and np.size(desired.x) == 0:
+        return f"there is no desired trajectory x_d to check (7) along: {desired.message}"
+    return ""
+
+
+def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
+                 q_filter=None, skip=(), progress: bool | None = None) -> Analyses:
+    """Run what a report shows (see the module docstring) and return an ``Analyses``.
+
+    Parameters
+    ----------
+    model : Problem or path of a model file
+    gain : anything ``symilc.as_gain`` accepts, optional
+        The gain to analyse; default the model's, else a synthesized one.
+    structure, scenarios : str
+        Of the synthesis (``symilc.synthesize``), run only when neither ``gain`` nor the model gives one.
+    iterations : int
+        Trials per learning run.
+    q_filter : float or QFilter, optional
+        Zero-phase Q of the paper's law (a cutoff in rad/s).
+    skip : str or iterable of str
+        Analyses (from ANALYSES) not to run.
+    progress : bool, optional
+        The learning runs' progress line on stderr (default: only on a terminal).
+
+    Returns
+    -------
+    Analyses
+        The gain used and one ``Analysis`` record per analysis.
+    """
+    problem = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
+    iterations = check_iterations(iterations)
+    parse_structure(structure)
+    parse_scenarios(problem.plant, scenarios)
+    q_filter = as_q_filter(q_filter, problem)
+    skip = check_skip(skip)
+    if gain is not None:
+        as_gain(gain, problem)   # checked now, before any numerics
+    records = {name: Analysis(name, "skipped", "skipped on request") for name in skip}
+
+    if gain is not None:
+        records.setdefault("synthesis", Analysis("synthesis", "skipped", "a gain was given"))
+    elif problem.gain is not None:
+        records.setdefault("synthesis", Analysis("synthesis", "skipped", "the model proposes its own gain"))
+    if "synthesis" not in records:
+        records["synthesis"] = attempt(
+            "synthesis", lambda: synthesize(problem, structure=structure, scenarios=scenarios), _judge_synthesis)
+    chosen, source = choose_gain(problem, gain, records["synthesis"].result)
+    if chosen is None:
+        why = "there is no gain" + (f" (the synthesis failed: {records['synthesis'].reason})"
+                                    if records["synthesis"].status == "failed" else "")
+        for name in ("verification", "learning"):
+            records.setdefault(name, Analysis(name, "skipped", why))
+
+    def law():
+        return make_law("paper", problem, chosen, **({} if q_filter is None else {"q_filter": q_filter}))
+
+    def learning():
+        the_law = law()
+        return [learn_sweep(problem, the_law, iterations=iterations, disturbances=d, progress=progress)
+                for d in (True, False)]
+
+    if "verification" not in records:
+        records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=law()), _judge_verdict)
+    if "learning" not in records:
+        records["learning"] = attempt("learning", learning)
+    return Analyses(problem, chosen, source, tuple(records[name] for name in ANALYSES))
