@@ -74,8 +74,7 @@ def _run_verify(args) -> int:
     from symilc.verification import verify
 
     problem = load_problem(args.model)
-    ord = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
-    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, ord=ord,
+    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
                      confirm=args.confirm)
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code

@@ -12,6 +12,7 @@ scenario (nominal and the vertices of the parameter box). x_d is the nominal des
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -36,44 +37,148 @@ def parameter_scenarios(plant) -> np.ndarray:
     return np.array(unique)
 
 
-def _norms(M: np.ndarray, ord) -> np.ndarray:
-    return np.linalg.norm(M, ord=ord, axis=(-2, -1))
+NORMS = {"2": 2.0, "2.0": 2.0, "1": 1.0, "1.0": 1.0, "inf": math.inf}
+# sigma_max of a real 2 x 2 matrix [[a, b], [c, d]] is (|z1| + |z2|) / 2 with (z1, z2) = Z_2X2 @ (a, b, c, d)
+Z_2X2 = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, -1.0], [0.0, 1.0, 1.0, 0.0]])
 
 
-def _check_ord(ord):
-    if ord not in (1, 2, np.inf, "inf"):
-        raise SymilcValueError("ord", f"{ord!r} is not a supported norm", "use 2 (default), 1 or inf")
-    return np.inf if ord == "inf" else ord
+def parse_norm(norm) -> float:
+    """The norm of (7) and (6): 2 (spectral), 1 or inf, also as the strings '2', '1', 'inf'; 2.0, 1.0 or inf."""
+    text = str(norm).strip().lower()
+    if isinstance(norm, bool) or text not in NORMS:
+        raise SymilcValueError("norm", f"{norm!r} is not supported", "use 2 (spectral, the default), 1 or inf")
+    return NORMS[text]
 
 
-class _Bracket:
-    """Compiled M(t) = I - B_L(t) S(t), S = sum_j g_x B(t + tau_j), and dM/dt by forward AD."""
+def matrix_norms(M: np.ndarray, norm: float) -> np.ndarray:
+    """Induced norms of a stack of matrices (..., a, b), vectorized; real 2 x 2 blocks in closed form:
+    sigma_max of [[a, b], [c, d]] is (|(a + d, c - b)| + |(a - d, b + c)|) / 2."""
+    M = np.asarray(M)
+    a, b = M.shape[-2:]
+    if norm == 1:
+        return np.abs(M).sum(axis=-2).max(axis=-1)
+    if math.isinf(norm):
+        return np.abs(M).sum(axis=-1).max(axis=-1)
+    if a == b == 2 and not np.iscomplexobj(M):
+        z = M.reshape(M.shape[:-2] + (4,)) @ Z_2X2.T
+        return 0.5 * (np.hypot(z[..., 0], z[..., 1]) + np.hypot(z[..., 2], z[..., 3]))
+    if min(a, b) == 1:
+        return np.linalg.norm(M.reshape(M.shape[:-2] + (-1,)), axis=-1)
+    return np.linalg.svd(M, compute_uv=False)[..., 0]
 
-    def __init__(self, problem):
+
+def left_inverse(B, timepts=None, field: str = "plant.B") -> tuple[np.ndarray, np.ndarray]:
+    """(B^+, Itilde) of a stack (..., n, m) of matrices of full column rank: B^+ = (B^T B)^{-1} B^T and the
+    range projector Itilde = B B^+, from one reduced QR (B = Q R: B^+ = R^{-1} Q^T, Itilde = Q Q^T), not from
+    the normal equations, whose condition number is cond(B)^2.
+
+    Raises a SymilcValueError naming ``field`` (and the time, from ``timepts``) when some B has cond(B) > 1e6.
+    """
+    B = np.asarray(B, dtype=float)
+    Q, R = np.linalg.qr(B)
+    sv = np.linalg.svd(R, compute_uv=False).reshape(-1, B.shape[-1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
+    if not np.all(cond <= 1e6):
+        k = int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))
+        where = "" if timepts is None else f" near t = {np.asarray(timepts, dtype=float).reshape(-1)[k]:.4g}"
+        raise SymilcValueError(field, f"B(t) loses column rank{where} (cond(B) = {cond[k]:.3g})",
+                               "give a B(t) of full column rank m on [0, T] (Assumption 3)")
+    Qt = np.swapaxes(Q, -1, -2)
+    return np.linalg.solve(R, Qt), Q @ Qt
+
+
+def _pieces(plant) -> tuple[ca.Function, list[tuple[int, int]]]:
+    """(s, x, v, p) -> B(s), dB/ds, g_x(x, s), C = g_x B and dC/ds along x' = v (forward AD), stacked into
+    one column (one conversion to numpy per evaluation), and the shapes of the five."""
+    fn = plant.functions()
+    s, x, v = ca.SX.sym("s"), ca.SX.sym("x", plant.n), ca.SX.sym("v", plant.n)
+    p = ca.SX.sym("p", plant.p.numel())
+    B, gx = fn.B(s, p), fn.g_x(s, x, p)
+    C = gx @ B
+    dB = ca.jacobian(ca.vec(B), s)
+    dC = ca.jtimes(ca.vec(C), ca.vertcat(s, x), ca.vertcat(1, v))
+    shapes = [B.shape, B.shape, gx.shape, C.shape, C.shape]
+    stacked = ca.densify(ca.vertcat(ca.vec(B), dB, ca.vec(gx), ca.vec(C), dC))
+    return ca.Function("pieces", [s, x, v, p], [stacked]), shapes
+
+
+def _evaluate(pieces, times: np.ndarray, x: np.ndarray, v: np.ndarray, p: np.ndarray) -> list[np.ndarray]:
+    """The five outputs of ``_pieces`` at every time at once, each (len, rows, cols)."""
+    fun, shapes = pieces
+    K = times.size
+    out = np.asarray(fun.map(K)(times[None], x.T, v.T, p))
+    sizes = np.cumsum([0] + [a * b for a, b in shapes])
+    return [out[i:j].reshape(b, a, K).transpose(2, 1, 0) for i, j, (a, b) in zip(sizes[:-1], sizes[1:], shapes,
+                                                                                  strict=True)]
+
+
+class ConditionMatrices:
+    """The data of (7) and (6) on ``timepts`` for every parameter scenario p_s, affine in L:
+
+        M_s(t) = I - A(t) L(t) C_s(t),   A = B_n^+ = (B_n^T B_n)^{-1} B_n^T   (B_n: the nominal model's B)
+        C_s(t) = sum_j C_s,j(t),         C_s,j = g_x(x_d(t + tau_j), t + tau_j; p_s) B(t + tau_j; p_s)
+        I - Itilde L(0) G0_s,            Itilde = B_n(0) B_n(0)^+,  G0_s = g_x(x_d(0), 0; p_s)
+
+    Attributes: ``timepts`` (P,), ``scenarios`` (S, n_p; default the nominal parameters and the vertices of
+    their box), ``delay_bounds``, ``A`` and its time derivative ``dA`` (P, m, n), ``B_shift`` (S, 2, P, n, m)
+    = B(t + tau_j; p_s), ``C_parts`` (S, 2, P, r, m), ``C`` and ``dC`` (S, P, r, m) (dC/dt by forward AD of
+    g_x B along x_d, x_d' included), ``x_shift`` (2, P, n) = x_d(t + tau_j), ``itilde`` (n, n), ``G0`` (S, r, n).
+    x_d is the nominal desired trajectory (``desired``; default symilc's).
+    """
+
+    def __init__(self, problem, timepts, scenarios=None, desired=None, delay_bounds=None):
         plant = problem.plant
-        fn = plant.functions()
-        n, m, r = plant.n, plant.m, plant.r
-        t = ca.SX.sym("t")
-        xa, xb, va, vb = (ca.SX.sym(s, n) for s in ("xa", "xb", "va", "vb"))
-        L, Ld = ca.SX.sym("L", n, r), ca.SX.sym("Ld", n, r)
-        tau = ca.SX.sym("tau", 2)
-        pn, ps = ca.SX.sym("pn", plant.p.numel()), ca.SX.sym("ps", plant.p.numel())
-        Bn = fn.B(t, pn)
-        BL = ca.solve(Bn.T @ Bn, Bn.T @ L)
-        G1 = BL @ fn.g_x(t + tau[0], xa, ps) @ fn.B(t + tau[0], ps)
-        G2 = BL @ fn.g_x(t + tau[1], xb, ps) @ fn.B(t + tau[1], ps)
-        M = ca.SX.eye(m) - G1 - G2
-        args = ca.vertcat(t, xa, xb, ca.vec(L))
-        Md = ca.reshape(ca.jtimes(ca.vec(M), args, ca.vertcat(1, va, vb, ca.vec(Ld))), m, m)
-        self.fun = ca.Function("bracket", [t, xa, xb, va, vb, L, Ld, tau, pn, ps], [M, Md, G1, G2])
-        self.m = m
+        self.timepts = t = np.asarray(timepts, dtype=float).reshape(-1)
+        self.scenarios = parameter_scenarios(plant) if scenarios is None else np.atleast_2d(
+            np.asarray(scenarios, dtype=float))
+        self.delay_bounds = problem.delay_bounds if delay_bounds is None else tuple(float(b) for b in delay_bounds)
+        desired = _desired(problem, desired)
+        shifted = [desired.evaluate(t + tau) for tau in self.delay_bounds]
+        x0, v0 = desired.evaluate([0.0])
+        self.x_shift = np.stack([x for x, _ in shifted])
+        if not (np.all(np.isfinite(self.x_shift)) and np.all(np.isfinite(x0))):
+            raise SymilcValueError("desired_state", f"x_d is not finite on [0, T + tau2] for model {problem.name!r}",
+                                   "give desired_state= in the Problem (a realizable x_d(t) with g(x_d, t) = y_d)")
+        fun = _pieces(plant)
+        here = np.append(t, 0.0)
+        Bn, dBn, *_ = _evaluate(fun, here, np.zeros((here.size, plant.n)), np.zeros((here.size, plant.n)),
+                                plant.nominal_params)
+        pinv, projector = left_inverse(Bn, here)
+        self.A, self.itilde = pinv[:-1], projector[-1]
+        A, dB = self.A, dBn[:-1]
+        # d(B^+)/dt = -B^+ B' B^+ + (B^T B)^{-1} B'^T (I - B B^+), with (B^T B)^{-1} = B^+ B^{+T}
+        self.dA = -A @ dB @ A + A @ np.swapaxes(A, 1, 2) @ np.swapaxes(dB, 1, 2) @ (np.eye(plant.n) - projector[:-1])
+        # one evaluation per scenario at t + tau1, t + tau2 and 0
+        times = np.concatenate([t + self.delay_bounds[0], t + self.delay_bounds[1], [0.0]])
+        xs, vs = (np.concatenate([shifted[0][k], shifted[1][k], (x0, v0)[k]]) for k in (0, 1))
+        B, _, gx, C, dC = (np.stack(a) for a in zip(*(_evaluate(fun, times, xs, vs, p) for p in self.scenarios),
+                                                     strict=True))
+        S, P = len(self.scenarios), t.size
+        self.B_shift = B[:, :-1].reshape(S, 2, P, plant.n, plant.m)
+        self.C_parts = C[:, :-1].reshape(S, 2, P, plant.r, plant.m)
+        self.C = self.C_parts.sum(axis=1)
+        self.dC = dC[:, :-1].reshape(S, 2, P, plant.r, plant.m).sum(axis=1)
+        self.G0 = gx[:, -1]
+        if not np.all(np.isfinite(self.C)):
+            raise SymilcValueError("plant.g", "g_x B along x_d is not finite on [0, T + tau2]",
+                                   "check g and B of the model on the desired trajectory")
 
-    def __call__(self, timepts, xa, xb, va, vb, L, Ld, taus, pn, ps):
-        K = timepts.size
-        Lf = L.transpose(1, 0, 2).reshape(L.shape[1], -1)   # n x (r K), CasADi's horizontal stacking
-        Ldf = Ld.transpose(1, 0, 2).reshape(L.shape[1], -1)
-        out = self.fun.map(K)(timepts, xa.T, xb.T, va.T, vb.T, Lf, Ldf, np.asarray(taus, float), pn, ps)
-        return [np.asarray(a).reshape(self.m, K, self.m).transpose(1, 0, 2) for a in out]
+    def bracket(self, L: np.ndarray, dL: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """M_s(t) = I - A L C_s (S, P, m, m) for L (P, n, r) on the grid, and dM_s/dt when L' (``dL``) is given."""
+        AL = self.A @ L
+        M = np.eye(AL.shape[1]) - AL[None] @ self.C
+        if dL is None:
+            return M, None
+        return M, -((self.dA @ L + self.A @ dL)[None] @ self.C + AL[None] @ self.dC)
+
+    def terms(self, L: np.ndarray) -> np.ndarray:
+        """A L C_s,j (S, 2, P, m, m): the two delayed terms of (7) apart, as r(w) needs them."""
+        return (self.A @ L)[None, None] @ self.C_parts
+
+    def initial(self, L0: np.ndarray) -> np.ndarray:
+        """I - Itilde L(0) G0_s (S, n, n), the matrix of law (6)."""
+        return np.eye(self.itilde.shape[0]) - self.itilde @ L0 @ self.G0
 
 
 @dataclass
@@ -83,7 +188,7 @@ class ConditionResult:
     ``bound`` is max over cells of (rho_i + rho_{i+1} + D_i h)/2 with D_i = max ||M'|| at the cell
     ends plus half its change across the cell: a certified sup when ||M'|| varies at most linearly
     within a cell (an estimate to second order in h otherwise; a piecewise-constant L jumps, and the
-    bound does not cover a jump inside a cell). ``by_scenario`` is (S, len).
+    bound does not cover a jump inside a cell). ``by_scenario`` is (S, len); ``norm`` is 2, 1 or inf.
     """
 
     timepts: np.ndarray
@@ -92,7 +197,7 @@ class ConditionResult:
     by_scenario: np.ndarray
     scenarios: np.ndarray
     delay_bounds: tuple[float, float]
-    ord: object
+    norm: float
     sup: float
     argmax: float
     worst_scenario: np.ndarray
@@ -115,9 +220,14 @@ class ConditionResult:
         return ax
 
 
-def _desired(problem, desired):
+def _desired(problem, desired) -> DesiredTrajectory:
+    """The x_d to evaluate (7) along: ``desired``, else symilc's; a SymilcValueError when there is none."""
     if desired is None:
         desired = desired_trajectory(problem)
+        if desired.exact is None and desired.spline is None:
+            raise SymilcValueError("desired_state", f"symilc has no x_d on [0, T + tau2] for model {problem.name!r} "
+                                   f"({desired.message or 'no x_d found'})",
+                                   "give desired_state= in the Problem (a realizable x_d(t) with g(x_d, t) = y_d)")
     if not isinstance(desired, DesiredTrajectory) or (desired.exact is None and desired.spline is None):
         raise SymilcValueError("desired", "has no x_d to evaluate (continuation failed?)",
                                desired.message if isinstance(desired, DesiredTrajectory) else "pass a DesiredTrajectory")
@@ -131,30 +241,18 @@ def fine_timepts(problem, per_sample: int = 10) -> np.ndarray:
     return np.linspace(0.0, problem.horizon, problem.N * int(per_sample) + 1)
 
 
-def condition(problem, gain=None, timepts=None, ord=2, per_sample: int = 10, scenarios=None, desired=None,
+def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, scenarios=None, desired=None,
               delay_bounds=None) -> ConditionResult:
     """rho(t) of (7) on a fine grid, worst case over the parameter scenarios; sup, argmax and bound."""
-    ord = _check_ord(ord)
-    plant = problem.plant
+    norm = parse_norm(norm)
     gain = as_gain(gain, problem)
     timepts = fine_timepts(problem, per_sample) if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
-    desired = _desired(problem, desired)
-    scenarios = parameter_scenarios(plant) if scenarios is None else np.atleast_2d(np.asarray(scenarios, float))
-    delay_bounds = problem.delay_bounds if delay_bounds is None else tuple(float(b) for b in delay_bounds)
-    tau1, tau2 = delay_bounds
-    xa, va = desired.evaluate(timepts + tau1)
-    xb, vb = desired.evaluate(timepts + tau2)
-    L, Ld = gain.evaluate(timepts), gain.derivative(timepts)
-    bracket = _Bracket(problem)
-    rhos, ders = [], []
-    for ps in scenarios:
-        M, Md, _, _ = bracket(timepts, xa, xb, va, vb, L, Ld, delay_bounds, plant.nominal_params, ps)
-        rhos.append(_norms(M, ord))
-        ders.append(_norms(Md, ord))
-    by_scenario, dnorm = np.array(rhos), np.array(ders)
+    data = ConditionMatrices(problem, timepts, scenarios, desired, delay_bounds)
+    M, dM = data.bracket(gain.evaluate(timepts), gain.derivative(timepts))
+    by_scenario = matrix_norms(M, norm)
     worst = np.argmax(by_scenario, axis=0)
     rho = by_scenario[worst, np.arange(timepts.size)]
-    deriv = dnorm.max(axis=0)
+    deriv = matrix_norms(dM, norm).max(axis=0)
     i = int(np.argmax(rho))
     if timepts.size > 1:
         h = np.diff(timepts)
@@ -162,40 +260,35 @@ def condition(problem, gain=None, timepts=None, ord=2, per_sample: int = 10, sce
         bound = float(max(np.max((rho[:-1] + rho[1:] + D * h) / 2), rho.max()))
     else:
         bound = float(rho[0])
-    return ConditionResult(timepts, rho, deriv, by_scenario, scenarios, delay_bounds, ord, float(rho[i]),
-                           float(timepts[i]), scenarios[worst[i]], bound)
+    return ConditionResult(timepts, rho, deriv, by_scenario, data.scenarios, data.delay_bounds, norm, float(rho[i]),
+                           float(timepts[i]), data.scenarios[worst[i]], bound)
 
 
 @dataclass
 class InitialFactor:
-    """I - Itilde L(0) g_x(x_d(0), 0) of law (6): its norm and spectral radius, worst over scenarios."""
+    """I - Itilde L(0) g_x(x_d(0), 0) of law (6): its norm (of kind ``norm_type``: 2, 1 or inf) and spectral
+    radius, worst over scenarios."""
 
     matrix: np.ndarray
     norm: float
     spectral_radius: float
     eigenvalues: np.ndarray
     itilde: np.ndarray
-    ord: object
+    norm_type: float
 
 
-def initial_factor(problem, gain=None, desired=None, ord=2, scenarios=None) -> InitialFactor:
+def initial_factor(problem, gain=None, desired=None, norm=2, scenarios=None) -> InitialFactor:
     """rho_0 = ||I - Itilde L(0) g_x(x_d(0), 0)||; Itilde from the nominal B(0), g_x at each scenario."""
-    ord = _check_ord(ord)
-    plant = problem.plant
-    fn = plant.functions()
+    norm = parse_norm(norm)
     L0 = as_gain(gain, problem).evaluate([0.0])[0]
-    x0, _ = _desired(problem, desired).evaluate([0.0])
-    B0 = np.asarray(fn.B(0.0, plant.nominal_params))
-    itilde = B0 @ np.linalg.solve(B0.T @ B0, B0.T)
-    scenarios = parameter_scenarios(plant) if scenarios is None else np.atleast_2d(np.asarray(scenarios, float))
+    data = ConditionMatrices(problem, np.zeros(1), scenarios, desired)
     best = None
-    for ps in scenarios:
-        A = np.eye(plant.n) - itilde @ L0 @ np.asarray(fn.g_x(0.0, x0[0], ps))
+    for A in data.initial(L0):
         eig = np.linalg.eigvals(A)
-        cand = (float(np.linalg.norm(A, ord)), float(np.max(np.abs(eig))), A, eig)
+        cand = (float(matrix_norms(A, norm)), float(np.max(np.abs(eig))), A, eig)
         if best is None or cand[:2] > best[:2]:
             best = cand
-    return InitialFactor(best[2], best[0], best[1], best[3], itilde, ord)
+    return InitialFactor(best[2], best[0], best[1], best[3], data.itilde, norm)
 
 
 def butterworth_magnitude(omegas, cutoff: float, order: int = 4) -> np.ndarray:
@@ -266,41 +359,33 @@ class FrozenTimeFactor:
 
 
 def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=None, scenarios=None,
-                       delay_bounds=None, ord=2) -> FrozenTimeFactor:
+                       delay_bounds=None, norm=2) -> FrozenTimeFactor:
     """r(w) on ``omegas`` (default 0..max(2 pi / tau1, pi / dT) in 2001 points), worst over scenarios and t.
 
     ``timepts`` defaults to the sample grid of [0, T].
     """
-    ord = _check_ord(ord)
-    plant = problem.plant
+    norm = parse_norm(norm)
     gain = as_gain(gain, problem)
-    delay_bounds = problem.delay_bounds if delay_bounds is None else tuple(float(b) for b in delay_bounds)
-    tau1, tau2 = delay_bounds
+    timepts = problem.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+    data = ConditionMatrices(problem, timepts, scenarios, desired, delay_bounds)
+    tau1, tau2 = data.delay_bounds
     if omegas is None:
         top = max(2 * np.pi / tau1 if tau1 > 0 else 0.0, 2 * np.pi / tau2 if tau2 > 0 else 0.0,
                   np.pi / problem.sample_time)
         omegas = np.linspace(0.0, top, 2001)
     omegas = np.asarray(omegas, dtype=float).reshape(-1)
-    timepts = problem.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
-    desired = _desired(problem, desired)
-    scenarios = parameter_scenarios(plant) if scenarios is None else np.atleast_2d(np.asarray(scenarios, float))
-    xa, va = desired.evaluate(timepts + tau1)
-    xb, vb = desired.evaluate(timepts + tau2)
-    L, Ld = gain.evaluate(timepts), gain.derivative(timepts)
-    bracket = _Bracket(problem)
-    eye = np.eye(plant.m)
+    eye = np.eye(problem.plant.m)
     r = np.zeros(omegas.size)
-    for ps in scenarios:
-        _, _, G1, G2 = bracket(timepts, xa, xb, va, vb, L, Ld, delay_bounds, plant.nominal_params, ps)
+    for G1, G2 in data.terms(gain.evaluate(timepts)):
         for chunk in np.array_split(np.arange(omegas.size), max(1, omegas.size * timepts.size // 200000)):
             z1 = np.exp(1j * omegas[chunk] * tau1)[:, None, None, None]
             z2 = np.exp(1j * omegas[chunk] * tau2)[:, None, None, None]
             F = eye - G1[None] * z1 - G2[None] * z2
-            r[chunk] = np.maximum(r[chunk], _norms(F, ord).max(axis=1))
+            r[chunk] = np.maximum(r[chunk], matrix_norms(F, norm).max(axis=1))
     above = np.nonzero(r > 1.0)[0]
     k = int(np.argmax(r))
     return FrozenTimeFactor(omegas, r, float(omegas[above[0]]) if above.size else None, float(r[k]),
-                            float(omegas[k]), delay_bounds, problem.sample_time)
+                            float(omegas[k]), data.delay_bounds, problem.sample_time)
 
 
 def least_squares_gain(problem, desired=None, timepts=None) -> np.ndarray:
@@ -310,18 +395,9 @@ def least_squares_gain(problem, desired=None, timepts=None) -> np.ndarray:
     with, not the convex synthesis of sup rho (``symilc.synthesize``).
     """
     plant = problem.plant
-    desired = _desired(problem, desired)
     timepts = problem.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
-    tau1, tau2 = problem.delay_bounds
-    fn = plant.functions()
-    p = plant.nominal_params
-    xa, _ = desired.evaluate(timepts + tau1)
-    xb, _ = desired.evaluate(timepts + tau2)
-    rows = []
-    for t, a, b in zip(timepts, xa, xb, strict=True):
-        B = np.asarray(fn.B(t, p))
-        S = sum(np.asarray(fn.g_x(t + tau, x, p)) @ np.asarray(fn.B(t + tau, p)) for tau, x in ((tau1, a), (tau2, b)))
-        rows.append(np.kron(S.T, np.linalg.solve(B.T @ B, B.T)))   # vec(P L S) = (S^T kron P) vec L
+    data = ConditionMatrices(problem, timepts, plant.nominal_params[None], desired)
+    rows = [np.kron(S.T, A) for A, S in zip(data.A, data.C[0], strict=True)]   # vec(A L S) = (S^T kron A) vec L
     target = np.tile(np.eye(plant.m).reshape(-1, order="F"), len(rows))
     vec = np.linalg.lstsq(np.vstack(rows), target, rcond=None)[0]
     return vec.reshape(plant.n, plant.r, order="F")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from symilc.condition import left_inverse
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
 from symilc.problem import parse_delay_bounds
@@ -92,12 +93,7 @@ class LearningLaw:
         self.reference = problem.reference_samples()
         self._fn_B = plant.functions().B
         self.params = plant.nominal_params
-        B0 = self.nominal_B(np.array([0.0]))[0]
-        BtB = B0.T @ B0
-        if np.linalg.matrix_rank(BtB) < self.m:
-            raise SymilcValueError("B", "the nominal B(0) has no full column rank (Assumption 3)",
-                                   "give a plant whose B(t) has full column rank m")
-        self.itilde = B0 @ np.linalg.solve(BtB, B0.T)
+        self.itilde = left_inverse(self.nominal_B(np.array([0.0])), [0.0])[1][0]
         self.x0_gain = self.itilde @ self.gain(0.0) if self.initial_state else np.zeros((self.n, self.r))
         self.D = self.derivative_operator()
         self.Gamma = self.learning_matrix(self.eval_times())
@@ -111,10 +107,7 @@ class LearningLaw:
 
     def learning_matrix(self, times: np.ndarray) -> np.ndarray:
         """B_L(s) = (B^T B)^{-1} B^T L(s) at the given times, shape (len, m, r)."""
-        B = self.nominal_B(times)
-        L = self.gain.evaluate(times)
-        Bt = B.transpose(0, 2, 1)
-        return np.linalg.solve(Bt @ B, Bt @ L)
+        return left_inverse(self.nominal_B(times), times)[0] @ self.gain.evaluate(times)
 
     def derivative_operator(self) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -34,8 +34,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from symilc.condition import parameter_scenarios
-from symilc.desired import desired_trajectory
+from symilc.condition import Z_2X2, ConditionMatrices, matrix_norms, parameter_scenarios, parse_norm
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain
 from symilc.problem import as_floats
@@ -43,8 +42,6 @@ from symilc.problem import as_floats
 METHODS = ("active-set", "full", "loop")
 _MAX_GLOBAL_VERTICES = 64
 _MAX_ENTRIES = 5e7  # numbers in the stacked program data (400 MB)
-# sigma_max of a real 2 x 2 matrix [[a, b], [c, d]] is (|(a + d, c - b)| + |(a - d, b + c)|) / 2
-_Z_2X2 = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, -1.0, 1.0, 0.0], [1.0, 0.0, 0.0, -1.0], [0.0, 1.0, 1.0, 0.0]])
 
 
 # --- input parsing (all before any numerics) ---------------------------------------------------------
@@ -72,15 +69,6 @@ def parse_structure(structure: str) -> tuple[str, int]:
         if kind == "poly" and value >= 0:
             return "poly", value + 1
     raise SymilcValueError("structure", f"{structure!r} does not parse", fix)
-
-
-def parse_norm(norm) -> float:
-    """2, 1 or inf (also the strings '2', '1', 'inf')."""
-    text = str(norm).strip().lower()
-    table = {"2": 2.0, "2.0": 2.0, "1": 1.0, "1.0": 1.0, "inf": math.inf}
-    if text not in table:
-        raise SymilcValueError("norm", f"{norm!r} is not supported", "use 2 (spectral), 1 or inf")
-    return table[text]
 
 
 def _positive(value, field: str, fix: str) -> float | None:
@@ -255,21 +243,6 @@ class _Family:
         return matrix_norms(self.H + self.G @ c, ord)
 
 
-def matrix_norms(M: np.ndarray, ord: float) -> np.ndarray:
-    """Induced norms of a stack of matrices (R, a, b), vectorized."""
-    R, a, b = M.shape
-    if ord == 1:
-        return np.abs(M).sum(axis=1).max(axis=1)
-    if math.isinf(ord):
-        return np.abs(M).sum(axis=2).max(axis=1)
-    if a == b == 2:
-        z = M.reshape(R, 4) @ _Z_2X2.T
-        return 0.5 * (np.hypot(z[:, 0], z[:, 1]) + np.hypot(z[:, 2], z[:, 3]))
-    if min(a, b) == 1:
-        return np.linalg.norm(M.reshape(R, -1), axis=1)
-    return np.linalg.svd(M, compute_uv=False)[:, 0]
-
-
 def _norm_constraints(G: np.ndarray, H: np.ndarray, c, bound, ord: float, vectorized: bool) -> list:
     """cvxpy constraints ||H_p + G_p c||_ord <= bound for every row p (one constraint per block type)."""
     import cvxpy as cp
@@ -280,8 +253,8 @@ def _norm_constraints(G: np.ndarray, H: np.ndarray, c, bound, ord: float, vector
     square2 = ord == 2 and a == b == 2
     if vectorized and (ord != 2 or square2 or min(a, b) == 1):
         if square2:
-            G = np.einsum("qe,rev->rqv", _Z_2X2, G.reshape(R, 4, nv))
-            H = H.reshape(R, 4) @ _Z_2X2.T
+            G = np.einsum("qe,rev->rqv", Z_2X2, G.reshape(R, 4, nv))
+            H = H.reshape(R, 4) @ Z_2X2.T
         flat = G.reshape(-1, nv) @ c + H.reshape(-1)
         if square2:
             E = cp.reshape(flat, (R, 4), order="C")
@@ -656,8 +629,9 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
 
 @dataclass
 class _ConditionData:
-    """The matrices of (7) and (6) on the grid: A (P, m, n), C (S, P, r, m), C along x_d (P, r, m),
-    Itilde (n, n) and G(0) per parameter scenario (Sp, r, n)."""
+    """The matrices of (7) and (6) on the grid (from ``condition.ConditionMatrices``): A (P, m, n), C (S, P, r, m)
+    over the program's scenarios, C along x_d for the nominal plant (P, r, m), Itilde (n, n) and G(0) per
+    parameter scenario (Sp, r, n)."""
 
     A: np.ndarray
     C: np.ndarray
@@ -670,59 +644,25 @@ class _ConditionData:
 def _condition_data(problem, timepts: np.ndarray, params: np.ndarray, is_global: bool, domain,
                     box_method: str) -> _ConditionData:
     plant = problem.plant
-    n, m, r = plant.n, plant.m, plant.r
-    tau1, tau2 = problem.delay_bounds
-    P = timepts.size
-    # x_d on the shifted grids; a problem without x_d stops here with desired_state's error
-    times = np.concatenate([timepts + tau1, timepts + tau2, [0.0]])
-    desired = desired_trajectory(problem, times)
-    xd = np.asarray(desired.x, dtype=float)
-    if xd.shape != (times.size, n) or not np.all(np.isfinite(xd)):
-        raise SymilcValueError("desired_state", f"symilc has no x_d on [0, T + tau2] for model {problem.name!r} "
-                               f"({desired.message or 'no finite x_d'})",
-                               "give desired_state= in the Problem (a realizable x_d(t) with g(x_d, t) = y_d)")
-    x1, x2, xd0 = xd[:P], xd[P:2 * P], xd[2 * P]
-    fn = plant.functions()
-    nominal = plant.nominal_params
-    Bn = _eval_map(fn.B, n, m, timepts[None], nominal)
-    BtB = np.swapaxes(Bn, 1, 2) @ Bn
-    cond = np.linalg.cond(BtB)
-    if not np.all(np.isfinite(cond)) or cond.max() > 1e12:
-        where = timepts[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))]
-        raise SymilcValueError("plant.B", f"B(t) loses column rank near t = {where:.4g} (cond(B^T B) = {cond.max():.3g})",
-                               "give a B(t) of full column rank on [0, T] (Assumption 3)")
-    A = np.linalg.solve(BtB, np.swapaxes(Bn, 1, 2))                                 # (P, m, n)
-
-    def shifted(fun, rows, cols, tau, *args):
-        return _eval_map(fun, rows, cols, (timepts + tau)[None], *args)
-
-    B1 = np.stack([shifted(fn.B, n, m, tau1, p) for p in params])                   # (Sp, P, n, m)
-    B2 = np.stack([shifted(fn.B, n, m, tau2, p) for p in params])
-    C_xd = shifted(fn.g_x, r, n, tau1, x1.T, nominal) @ shifted(fn.B, n, m, tau1, nominal) \
-        + shifted(fn.g_x, r, n, tau2, x2.T, nominal) @ shifted(fn.B, n, m, tau2, nominal)   # (P, r, m)
-    info = {"params": params.tolist(), "desired": desired.message}
+    P, r, m = timepts.size, plant.r, plant.m
+    # the nominal plant first (for rho along x_d), then the program's parameter scenarios
+    data = ConditionMatrices(problem, timepts, np.vstack([plant.nominal_params[None], params]))
+    info = {"params": params.tolist()}
     if is_global:
         if domain is None:
-            domain, info["domain_text"] = _default_domain(plant, np.vstack([x1, x2]), problem.x0)
+            domain, info["domain_text"] = _default_domain(plant, data.x_shift.reshape(-1, plant.n), problem.x0)
         else:
             info["domain_text"] = "the given domain"
         box, info["g_x_box_method"] = g_x_box(problem, domain, params, box_method)
         V = _box_vertices(box)
         # scenario s = (parameter, vertex at t + tau1, vertex at t + tau2)
-        VB1 = np.einsum("arn,spnm->saprm", V, B1)
-        VB2 = np.einsum("brn,spnm->sbprm", V, B2)
+        VB1 = np.einsum("arn,spnm->saprm", V, data.B_shift[1:, 0])
+        VB2 = np.einsum("brn,spnm->sbprm", V, data.B_shift[1:, 1])
         C = (VB1[:, :, None] + VB2[:, None, :]).reshape((-1, P, r, m))              # (S, P, r, m)
         info.update(domain=domain.tolist(), g_x_box=box.tolist(), vertices=V.shape[0])
     else:
-        C = np.stack([shifted(fn.g_x, r, n, tau1, x1.T, p) @ b1 + shifted(fn.g_x, r, n, tau2, x2.T, p) @ b2
-                      for p, b1, b2 in zip(params, B1, B2, strict=True)])
-    if not np.all(np.isfinite(C)):
-        raise SymilcValueError("plant.g", "g_x B along x_d is not finite on [0, T + tau2]",
-                               "check g and B of the model on the desired trajectory")
-    B0 = _eval_map(fn.B, n, m, np.zeros((1, 1)), nominal)[0]
-    Itilde = B0 @ np.linalg.solve(B0.T @ B0, B0.T)
-    G0 = np.stack([_eval_map(fn.g_x, r, n, np.zeros((1, 1)), xd0[:, None], p)[0] for p in params])
-    return _ConditionData(A, C, C_xd, Itilde, G0, info)
+        C = data.C[1:]
+    return _ConditionData(data.A, C, data.C[0], data.itilde, data.G0[1:], info)
 
 
 def _families(data: _ConditionData, phi: np.ndarray, phi0: np.ndarray, cols: np.ndarray, rho0_max, gain_bound) -> list:

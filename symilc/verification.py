@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from symilc.bounds import plant_bounds
-from symilc.condition import condition, frozen_time_factor, initial_factor
+from symilc.condition import condition, frozen_time_factor, initial_factor, parse_norm
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
@@ -133,20 +133,20 @@ def _a2_a4(problem, desired) -> tuple[list[Check], object]:
     return checks, bounds
 
 
-def _condition_checks(problem, gain, desired, ord, per_sample):
-    rho = condition(problem, gain, desired=desired, ord=ord, per_sample=per_sample)
+def _condition_checks(problem, gain, desired, norm, per_sample):
+    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample)
     if rho.bound < 1:
         status = "pass"
     elif rho.sup >= 1:
         status = "fail"
     else:
         status = "unknown"
-    norm = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.ord]
+    kind = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.norm]
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
-               f"{norm}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
+               f"{kind}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""))
-    init = initial_factor(problem, gain, desired=desired, ord=ord)
+    init = initial_factor(problem, gain, desired=desired, norm=norm)
     note = ""
     if problem.plant.m < problem.plant.n:   # Itilde has rank m: I - Itilde L g_x keeps an eigenvalue 1
         gap = desired.x[0] - problem.x0
@@ -230,16 +230,17 @@ def _sampled_checks(problem, law, desired_fn, delays):
     return checks, maps
 
 
-def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_sample: int = 10,
+def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
            desired=None, confirm: int = 30) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     ``law``: a law object or "paper" (default) | "d" | "p" for the sampled-map check, with ``q_filter``
     (a cutoff in rad/s or a QFilter). ``delays``: true delays for the sampled map (default tau1,
     (tau1 + tau2)/2, tau2). ``confirm``: iterations of the confirmation learning run near x_d (0: none;
-    only for symilc's own laws).
+    only for symilc's own laws). ``norm``: of (7) and (6), 2 (default), 1 or inf.
     """
     problem = check_problem(problem)
+    norm = parse_norm(norm)
     if gain is None and law is not None and not isinstance(law, str) and getattr(law, "gain", None) is not None:
         gain = law.gain
     gain = as_gain(gain, problem)
@@ -258,7 +259,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_
                        None, results)
     a24, results["bounds"] = _a2_a4(problem, desired)
     checks += a24
-    c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, ord, per_sample)
+    c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
     if getattr(law_obj, "kind", "paper") == "paper":   # r(w) is a property of the anticipatory law (5)

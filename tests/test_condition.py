@@ -10,11 +10,13 @@ from hypothesis import strategies as st
 
 import symilc
 from symilc.condition import (
+    ConditionMatrices,
     butterworth_magnitude,
     condition,
     fine_timepts,
     frozen_time_factor,
     initial_factor,
+    left_inverse,
     parameter_scenarios,
 )
 from symilc.desired import desired_trajectory
@@ -52,12 +54,43 @@ def random_plant(seed):
 @given(st.integers(0, 2**31 - 1), st.sampled_from([2, 1, np.inf]))
 def test_rho_matches_numpy(seed, ord):
     problem, direct = random_plant(seed)
-    result = condition(problem, ord=ord, per_sample=3)
+    result = condition(problem, norm=ord, per_sample=3)
     expected = np.array([np.linalg.norm(direct(t, 0.02, 0.07), ord) for t in result.timepts])
     assert np.max(np.abs(result.rho - expected)) <= 1e-10 * max(1.0, expected.max())
     assert result.sup == pytest.approx(expected.max(), rel=1e-12)
-    finer = condition(problem, ord=ord, per_sample=60)
+    finer = condition(problem, norm=ord, per_sample=60)
     assert finer.sup <= result.bound + 1e-12          # the bound between grid points holds
+
+
+@settings(max_examples=5, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_condition_matrices_and_their_derivative_match_numpy(seed):
+    """M(t) = I - A L C and dM/dt (AD of g_x B along x_d, the derivative of B^+) against (7) written out in
+    numpy and its central difference in t."""
+    problem, direct = random_plant(seed)
+    t = np.linspace(0.0, 1.0, 7)
+    data = ConditionMatrices(problem, t)
+    gain = symilc.as_gain(None, problem)
+    M, dM = data.bracket(gain.evaluate(t), gain.derivative(t))
+    h = 1e-5
+    for i, ti in enumerate(t):
+        assert np.allclose(M[0, i], direct(ti, 0.02, 0.07), atol=1e-12)
+        central = (direct(ti + h, 0.02, 0.07) - direct(ti - h, 0.02, 0.07)) / (2 * h)
+        assert np.allclose(dM[0, i], central, atol=1e-6 * max(1.0, np.abs(central).max()))
+    assert np.allclose(data.terms(gain.evaluate(t)).sum(axis=1), np.eye(2) - M)
+
+
+def test_left_inverse_is_the_pseudo_inverse_without_normal_equations():
+    rng = np.random.default_rng(3)
+    U, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    V, _ = np.linalg.qr(rng.normal(size=(2, 2)))
+    B = U[:, :2] @ np.diag([1.0, 1e-5]) @ V.T          # cond(B) = 1e5: cond(B^T B) = 1e10
+    pinv, itilde = left_inverse(B[None])
+    assert np.allclose(pinv[0], np.linalg.pinv(B), rtol=1e-9, atol=1e-9)
+    assert np.allclose(pinv[0] @ B, np.eye(2), atol=1e-10)
+    assert np.allclose(itilde[0], U[:, :2] @ U[:, :2].T, atol=1e-10)
+    with pytest.raises(SymilcValueError, match="^plant.B: B\\(t\\) loses column rank near t = 0.5 "):
+        left_inverse(np.stack([B, np.ones((3, 2))]), [0.0, 0.5])
 
 
 def paper_gain(problem):
@@ -102,8 +135,8 @@ def test_parameter_scenarios_and_robust_worst_case():
 
 def test_bad_inputs():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
-    with pytest.raises(SymilcValueError, match="^ord: "):
-        condition(problem, ord=3)
+    with pytest.raises(SymilcValueError, match="^norm: "):
+        condition(problem, norm=3)
     with pytest.raises(SymilcValueError, match="^per_sample: "):
         fine_timepts(problem, 0)
     with pytest.raises(SymilcValueError, match="^gain: "):

@@ -456,7 +456,7 @@ def test_rho_agrees_with_the_verifier(wellposed):
     from symilc import condition
     for structure, scenarios in (("pwc:5", "vertices"), ("poly:3", "global")):
         res = symilc.synthesize(wellposed, structure=structure, scenarios=scenarios)
-        check = condition.condition(wellposed, res.gain, timepts=wellposed.timepts, ord=2)
+        check = condition.condition(wellposed, res.gain, timepts=wellposed.timepts, norm=2)
         assert check.sup == pytest.approx(res.rho_xd, abs=1e-9)
         np.testing.assert_allclose(check.rho, res.rho_xd_t, atol=1e-9)
         assert condition.initial_factor(wellposed, res.gain).norm == pytest.approx(res.rho0, abs=1e-9)
