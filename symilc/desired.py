@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcValueError, check_choice
 
 METHODS = ("auto", "symbolic", "continuation", "nlp")
 
@@ -98,8 +98,7 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
     "auto" (symbolic when the model gives x_d, else continuation when r = n, else nlp).
     """
     plant = problem.plant
-    if method not in METHODS:
-        raise SymilcValueError("method", f"{method!r} is unknown", f"use one of {', '.join(METHODS)}")
+    check_choice(method, METHODS, "method")
     if method == "auto":
         method = ("symbolic" if problem.desired_state is not None else
                   "continuation" if plant.r == plant.n else "nlp")

@@ -32,3 +32,10 @@ def existing_file(path, field: str, fix: str) -> Path:
     if not path.is_file():
         raise SymilcValueError(field, f"{str(path)!r} does not exist", fix)
     return path
+
+
+def check_choice(value, choices, field: str):
+    """``value`` when it is one of ``choices``, else a SymilcValueError naming ``field`` and the choices."""
+    if value not in choices:
+        raise SymilcValueError(field, f"{value!r} is unknown", f"use one of {', '.join(map(str, choices))}")
+    return value

@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre
 
-from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.errors import SymilcTypeError, SymilcValueError, check_choice, existing_file
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -25,8 +25,7 @@ class Gain:
 
     def __init__(self, structure: str, coefficients, horizon: float, timepts=None, expression: str | None = None,
                  info: dict | None = None):
-        if structure not in STRUCTURES:
-            raise SymilcValueError("structure", f"{structure!r} is unknown", f"use one of {', '.join(STRUCTURES)}")
+        check_choice(structure, STRUCTURES, "structure")
         coeffs = np.asarray(coefficients, dtype=float)
         if coeffs.ndim == 2:
             coeffs = coeffs[None]
@@ -119,9 +118,11 @@ class Gain:
     def __call__(self, t: float) -> np.ndarray:
         return self.evaluate([t])[0]
 
-    def norm_sup(self, timepts, ord=2) -> float:
-        """sup over the given times of ||L(t)||."""
-        return float(max(np.linalg.norm(L, ord) for L in self.evaluate(timepts)))
+    def norm_sup(self, timepts, norm=2) -> float:
+        """sup over the given times of ||L(t)|| (``norm`` 2, 1 or inf)."""
+        from symilc.condition import matrix_norms, parse_norm  # condition builds on Gain
+
+        return float(matrix_norms(self.evaluate(timepts), parse_norm(norm)).max())
 
     # --- persistence ------------------------------------------------------------------------------
     def to_dict(self) -> dict:

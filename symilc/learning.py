@@ -88,6 +88,17 @@ def check_iterations(iterations) -> int:
     return int(iterations)
 
 
+def settled_iteration(error_sup, tol: float) -> int | None:
+    """The first iteration (1-based) from which ``error_sup`` (one value per iteration) stays below ``tol``
+    (non-finite values are not below), or None when its last value is not."""
+    err = np.asarray(error_sup, dtype=float)
+    below = np.isfinite(err) & (err < tol)
+    if not below.size or not below[-1]:
+        return None
+    above = np.flatnonzero(~below)
+    return int(above[-1] + 2) if above.size else 1
+
+
 @dataclass
 class ILCResult:
     """What one learning run did. Arrays over iterations k = 1..K (index 0 is the first trial).
@@ -126,11 +137,7 @@ class ILCResult:
 
     def iterations_to(self, tol: float) -> int | None:
         """The first iteration (1-based) from which sup|e_k| stays below ``tol``, or None."""
-        below = self.error_sup < tol
-        if not below.size or not below[-1]:
-            return None
-        last_above = np.flatnonzero(~below)
-        return int(last_above[-1] + 2) if last_above.size else 1
+        return settled_iteration(self.error_sup, tol)
 
     def summary(self) -> dict:
         sup = self.error_sup

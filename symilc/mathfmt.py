@@ -66,24 +66,26 @@ def _neg(a: tuple) -> tuple:
     return ("neg", a)
 
 
-def _add(a: tuple, b: tuple) -> tuple:
+def _sum(op: str, a: tuple, b: tuple) -> tuple:
+    """a + b (``op`` "add") or a - b ("sub") without zero terms, a + (-b) written a - b and a - (-b) a + b."""
     if _is_num(b, 0.0):
         return a
     if _is_num(a, 0.0):
-        return b
+        return b if op == "add" else _neg(b)
     if b[0] == "neg" or (b[0] == "num" and b[1] < 0):
-        return ("sub", a, _neg(b))
-    return ("add", a, b)
+        return ("sub" if op == "add" else "add", a, _neg(b))
+    return (op, a, b)
 
 
-def _sub(a: tuple, b: tuple) -> tuple:
-    if _is_num(b, 0.0):
-        return a
-    if _is_num(a, 0.0):
-        return _neg(b)
-    if b[0] == "neg" or (b[0] == "num" and b[1] < 0):
-        return ("add", a, _neg(b))
-    return ("sub", a, b)
+def _signed(op, a: tuple, b: tuple) -> tuple | None:
+    """op(a, b) with a minus sign of a or b (or of a negative constant a) pulled out in front; None if none."""
+    if a[0] == "neg":
+        return _neg(op(a[1], b))
+    if b[0] == "neg":
+        return _neg(op(a, b[1]))
+    if a[0] == "num" and a[1] < 0:
+        return _neg(op(_num(-a[1]), b))
+    return None
 
 
 def _base_exp(node: tuple) -> tuple[tuple, tuple]:
@@ -93,17 +95,13 @@ def _base_exp(node: tuple) -> tuple[tuple, tuple]:
 def _mul(a: tuple, b: tuple) -> tuple:
     if b[0] == "num" and a[0] != "num":
         a, b = b, a                       # constants in front
-    if a[0] == "neg":
-        return _neg(_mul(a[1], b))
-    if b[0] == "neg":
-        return _neg(_mul(a, b[1]))
-    if a[0] == "num":
-        if a[1] == 1.0:
-            return b
-        if a[1] == -1.0:
-            return _neg(b)
-        if a[1] < 0:
-            return _neg(_mul(_num(-a[1]), b))
+    if _is_num(a, 1.0):
+        return b
+    if _is_num(a, -1.0):
+        return _neg(b)
+    signed = _signed(_mul, a, b)
+    if signed is not None:
+        return signed
     (ba, ea), (bb, eb) = _base_exp(a), _base_exp(b)
     if ba == bb and ba[0] != "num" and _is_int(ea) and _is_int(eb):
         return _pow(ba, _num(ea[1] + eb[1]))     # x * x^2 = x^3 (CasADi writes x^3 as x*sq(x))
@@ -115,13 +113,8 @@ def _mul(a: tuple, b: tuple) -> tuple:
 def _div(a: tuple, b: tuple) -> tuple:
     if _is_num(b, 1.0):
         return a
-    if a[0] == "neg":
-        return _neg(_div(a[1], b))
-    if b[0] == "neg":
-        return _neg(_div(a, b[1]))
-    if a[0] == "num" and a[1] < 0:
-        return _neg(_div(_num(-a[1]), b))
-    return ("div", a, b)
+    signed = _signed(_div, a, b)
+    return ("div", a, b) if signed is None else signed
 
 
 def _pow(a: tuple, b: tuple) -> tuple:
@@ -134,6 +127,17 @@ def _pow(a: tuple, b: tuple) -> tuple:
     return ("pow", a, b)
 
 
+# CasADi operations -> tree nodes, from the trees of their operands
+_NODES = {
+    ca.OP_ADD: lambda a, b: _sum("add", a, b), ca.OP_SUB: lambda a, b: _sum("sub", a, b), ca.OP_MUL: _mul,
+    ca.OP_TWICE: lambda a: _mul(_num(2.0), a), ca.OP_DIV: _div, ca.OP_INV: lambda a: _div(_num(1.0), a),
+    ca.OP_NEG: _neg, ca.OP_SQ: lambda a: _pow(a, _num(2.0)), ca.OP_POW: _pow, ca.OP_CONSTPOW: _pow,
+    ca.OP_LOG1P: lambda a: ("fn", "ln", _sum("add", _num(1.0), a)),
+    ca.OP_EXPM1: lambda a: _sum("sub", ("fn", "exp", a), _num(1.0)),
+    ca.OP_NOT: lambda a: ("not", a), ca.OP_IF_ELSE_ZERO: lambda c, a: ("ifz", c, a), ca.OP_FMOD: lambda a, b: ("mod", a, b),
+}
+
+
 def _tree(e: ca.SX, symbols: dict[str, str]) -> tuple:
     if e.is_constant():
         return _num(float(e))
@@ -142,40 +146,14 @@ def _tree(e: ca.SX, symbols: dict[str, str]) -> tuple:
         return ("sym", symbols[name] if name in symbols else symbol_name(name))
     op = e.op()
     d = [_tree(e.dep(i), symbols) for i in range(e.n_dep())]
-    if op == ca.OP_ADD:
-        return _add(d[0], d[1])
-    if op == ca.OP_SUB:
-        return _sub(d[0], d[1])
-    if op == ca.OP_MUL:
-        return _mul(d[0], d[1])
-    if op == ca.OP_TWICE:
-        return _mul(_num(2.0), d[0])
-    if op == ca.OP_DIV:
-        return _div(d[0], d[1])
-    if op == ca.OP_INV:
-        return _div(_num(1.0), d[0])
-    if op == ca.OP_NEG:
-        return _neg(d[0])
-    if op == ca.OP_SQ:
-        return _pow(d[0], _num(2.0))
-    if op in (ca.OP_POW, ca.OP_CONSTPOW):
-        return _pow(d[0], d[1])
+    if op in _NODES:
+        return _NODES[op](*d)
     if op in _FUNCTIONS:
         return ("fn", _FUNCTIONS[op], d[0])
     if op in _BINARY_FUNCTIONS:
         return ("fn", _BINARY_FUNCTIONS[op], d[0], d[1])
-    if op == ca.OP_LOG1P:
-        return ("fn", "ln", _add(_num(1.0), d[0]))
-    if op == ca.OP_EXPM1:
-        return _sub(("fn", "exp", d[0]), _num(1.0))
     if op in _RELATIONS:
         return ("rel", _RELATIONS[op], d[0], d[1])
-    if op == ca.OP_NOT:
-        return ("not", d[0])
-    if op == ca.OP_IF_ELSE_ZERO:
-        return ("ifz", d[0], d[1])
-    if op == ca.OP_FMOD:
-        return ("mod", d[0], d[1])
     raise SymilcValueError("expression", f"uses CasADi operation {op} ({e}), which has no typst form",
                            "write it with arithmetic, powers and the elementary functions")
 
@@ -225,16 +203,25 @@ def _wrap(node: tuple, level: int, digits: int, in_exp: bool) -> str:
     return f"({text})" if _prec(node, digits) < level else text
 
 
+# infix nodes: (operator, precedence the left and the right operand must have to go without parentheses)
+_INFIX = {"add": ("+", SUM, SUM), "sub": ("-", SUM, NEG), "mod": ("mod", POW, POW)}
+
+
+def _infix(a: tuple, op: str, b: tuple, left: int, right: int, digits: int, in_exp: bool) -> str:
+    return f"{_wrap(a, left, digits, in_exp)} {op} {_wrap(b, right, digits, in_exp)}"
+
+
 def _print(node: tuple, digits: int, in_exp: bool = False) -> str:
     kind = node[0]
     if kind == "num":
         return format_number(node[1], digits)
     if kind == "sym":
         return node[1]
-    if kind == "add":
-        return f"{_wrap(node[1], SUM, digits, in_exp)} + {_wrap(node[2], SUM, digits, in_exp)}"
-    if kind == "sub":
-        return f"{_wrap(node[1], SUM, digits, in_exp)} - {_wrap(node[2], NEG, digits, in_exp)}"
+    if kind in _INFIX:
+        op, left, right = _INFIX[kind]
+        return _infix(node[1], op, node[2], left, right, digits, in_exp)
+    if kind == "rel":
+        return _infix(node[2], node[1], node[3], SUM, SUM, digits, in_exp)
     if kind == "neg":
         return f"-{_wrap(node[1], PROD, digits, in_exp)}"
     if kind == "mul":
@@ -256,14 +243,10 @@ def _print(node: tuple, digits: int, in_exp: bool = False) -> str:
     if kind == "fn":
         args = ", ".join(_print(a, digits, in_exp) for a in node[2:])
         return f"{node[1]}({args})"
-    if kind == "rel":
-        return f"{_wrap(node[2], SUM, digits, in_exp)} {node[1]} {_wrap(node[3], SUM, digits, in_exp)}"
     if kind == "not":
         return f"not {_wrap(node[1], ATOM, digits, in_exp)}"
     if kind == "ifz":
         return f"cases({_print(node[2], digits)} & \"if\" {_print(node[1], digits)}, 0 & \"otherwise\")"
-    if kind == "mod":
-        return f"{_wrap(node[1], POW, digits, in_exp)} mod {_wrap(node[2], POW, digits, in_exp)}"
     raise AssertionError(kind)
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from symilc.errors import SymilcError, SymilcValueError
+from symilc.errors import SymilcError, SymilcValueError, check_choice
 from symilc.gain import Gain, as_gain
 from symilc.laws import as_q_filter, make_law
 from symilc.learning import check_iterations, learn_sweep
@@ -49,39 +49,35 @@ class Analysis:
     result: object = field(default=None, repr=False)
 
     def __post_init__(self):
-        if self.name not in ANALYSES:
-            raise SymilcValueError("name", f"{self.name!r} is no analysis", f"use one of {', '.join(ANALYSES)}")
-        if self.status not in STATUSES:
-            raise SymilcValueError("status", f"{self.status!r} is unknown", f"use one of {', '.join(STATUSES)}")
+        check_choice(self.name, ANALYSES, "name")
+        check_choice(self.status, STATUSES, "status")
 
 
 @dataclass(frozen=True)
 class Analyses:
-    """The problem, the gain the analyses used (``gain_source`` says where it came from) and one
-    ``Analysis`` per name in ANALYSES. ``success``: no analysis failed; ``message`` names those that did."""
+    """The problem, the gain the analyses used (``gain_source`` says where it came from) and ``records``,
+    one ``Analysis`` per name in ANALYSES, in that order (``analyses[name]`` is one of them). ``success``: no
+    analysis failed; ``message`` names those that did."""
 
     problem: Problem
     gain: Gain | None
     gain_source: str
-    records: tuple[Analysis, ...]
+    records: dict[str, Analysis]
 
     def __getitem__(self, name: str) -> Analysis:
-        for record in self.records:
-            if record.name == name:
-                return record
-        raise KeyError(name)
+        return self.records[name]
 
     def result(self, name: str):
         """The result of analysis ``name`` (None when it has none)."""
-        return self[name].result
+        return self.records[name].result
 
     def reasons(self, status: str) -> dict[str, str]:
         """{name: reason} of the analyses with ``status``."""
-        return {r.name: r.reason for r in self.records if r.status == status}
+        return {r.name: r.reason for r in self.records.values() if r.status == status}
 
     @property
     def failed(self) -> tuple[Analysis, ...]:
-        return tuple(r for r in self.records if r.status == "failed")
+        return tuple(r for r in self.records.values() if r.status == "failed")
 
     @property
     def success(self) -> bool:
@@ -200,4 +196,4 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=law()), _judge_verdict)
     if "learning" not in records:
         records["learning"] = attempt("learning", learning)
-    return Analyses(problem, chosen, source, tuple(records[name] for name in ANALYSES))
+    return Analyses(problem, chosen, source, {name: records[name] for name in ANALYSES})

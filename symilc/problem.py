@@ -13,7 +13,8 @@ from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.plant import Plant, as_sx, free_symbols
 
 
-def _finite_float(value, field: str, fix: str) -> float:
+def finite_float(value, field: str, fix: str) -> float:
+    """``value`` as a finite float, else a SymilcTypeError/SymilcValueError naming ``field``."""
     try:
         out = float(value)
     except (TypeError, ValueError) as exc:
@@ -62,10 +63,10 @@ class Problem:
         self.name = plant.name if name is None else str(name)
         t = plant.t
         self.reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
-        self.horizon = _finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
+        self.horizon = finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
         if self.horizon <= 0:
             raise SymilcValueError("horizon", f"is {self.horizon}", "give the trial length T > 0 in seconds")
-        self.sample_time = _finite_float(sample_time, "sample_time", "give the sample period dT > 0")
+        self.sample_time = finite_float(sample_time, "sample_time", "give the sample period dT > 0")
         if self.sample_time <= 0 or self.sample_time > self.horizon:
             raise SymilcValueError("sample_time", f"is {self.sample_time}", "give 0 < dT <= horizon")
         steps = self.horizon / self.sample_time
@@ -75,7 +76,7 @@ class Problem:
                                    f"choose dT = T / N, e.g. {self.horizon / max(1, self.N)}")
         self.delay_bounds = parse_delay_bounds(delay_bounds, self.horizon)
         tau1, tau2 = self.delay_bounds
-        self.delay = 0.5 * (tau1 + tau2) if delay is None else _finite_float(delay, "delay", "give the true tau")
+        self.delay = 0.5 * (tau1 + tau2) if delay is None else finite_float(delay, "delay", "give the true tau")
         self.check_delay(self.delay)
         self.x0 = np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n)
         self.u0 = self._first_input(u0)
@@ -88,7 +89,7 @@ class Problem:
     # --- validation helpers -------------------------------------------------------------------
     def check_delay(self, delay: float, field: str = "delay") -> float:
         tau1, tau2 = self.delay_bounds
-        delay = _finite_float(delay, field, "give a number")
+        delay = finite_float(delay, field, "give a number")
         if not tau1 <= delay <= tau2:
             raise SymilcValueError(field, f"tau = {delay} lies outside the bounds [{tau1}, {tau2}]",
                                    "give a true delay within delay_bounds, or widen the bounds")

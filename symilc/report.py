@@ -42,6 +42,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain
+from symilc.learning import settled_iteration
 from symilc.mathfmt import format_number, plant_symbols, to_typst
 from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem
@@ -638,15 +639,6 @@ def _disturbances(run):
 CONVERGED = 1e-3   # sup|e_k| below this, and staying there, counts as "converged" in the findings' sentences
 
 
-def _settled(err: np.ndarray, tol: float = CONVERGED) -> int | None:
-    """The first iteration (1-based) from which sup|e_k| stays below ``tol``, or None."""
-    below = np.isfinite(err) & (err < tol)
-    if not below.size or not below[-1]:
-        return None
-    above = np.flatnonzero(~below)
-    return int(above[-1] + 2) if above.size else 1
-
-
 def _findings(ctx: _Context) -> list[list[str]]:
     """What failed and why, one sentence per fact, from the numbers."""
     verdict, synthesis, runs = ctx.verdict, ctx.synthesis, ctx.runs
@@ -692,12 +684,12 @@ def _findings(ctx: _Context) -> list[list[str]]:
         elif err.size >= 2 and np.isfinite(err[-1]) and err[-1] >= err[0]:
             out.append(_say(f"The learning run ({label}) did not reduce the error: $sup_t abs(e_k)$ went from "
                             f"{_num(err[0])} to {_num(err[-1])} in {err.size} iterations."))
-        elif _settled(err) is not None:
+        elif settled_iteration(err, CONVERGED) is not None:
             converged.append((run, err))
     if converged:
         first = max(e[0] for _, e in converged)
         last = max(e[-1] for _, e in converged)
-        settle = max(_settled(e) for _, e in converged)
+        settle = max(settled_iteration(e, CONVERGED) for _, e in converged)
         out.append(_say(f"{len(converged)} of {len(runs)} learning run{'s' if len(runs) > 1 else ''} converged: "
                         f"$sup_t abs(e_k)$ fell from at most {_num(first)} to at most {_num(last)}, below "
                         f"${format_number(CONVERGED)}$ from iteration {settle} on."))

@@ -35,9 +35,9 @@ import casadi as ca
 import numpy as np
 
 from symilc.condition import Z_2X2, ConditionMatrices, matrix_norms, parameter_scenarios, parse_norm
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain
-from symilc.problem import as_floats
+from symilc.problem import as_floats, finite_float
 
 METHODS = ("active-set", "full", "loop")
 _MAX_GLOBAL_VERTICES = 64
@@ -74,11 +74,8 @@ def parse_structure(structure: str) -> tuple[str, int]:
 def _positive(value, field: str, fix: str) -> float | None:
     if value is None:
         return None
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise SymilcTypeError(field, f"is {value!r}", fix) from exc
-    if not (np.isfinite(out) and out > 0):
+    out = finite_float(value, field, fix)
+    if out <= 0:
         raise SymilcValueError(field, f"is {out}", fix)
     return out
 
@@ -559,8 +556,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     free = _check_mask(mask, n, r)
     timepts = _check_grid(grid, problem.horizon, problem.timepts)
     tol = _positive(tol, "tol", "give a tolerance > 0 on rho, relative to max(1, rho) (e.g. 1e-7)")
-    if method not in METHODS:
-        raise SymilcValueError("method", f"{method!r} is unknown", f"use one of {', '.join(METHODS)}")
+    check_choice(method, METHODS, "method")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise SymilcValueError("max_rounds", f"is {max_rounds!r}", "give a positive integer")
     params, scen_text, is_global = parse_scenarios(plant, scenarios)

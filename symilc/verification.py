@@ -17,7 +17,7 @@ import numpy as np
 from symilc.bounds import plant_bounds
 from symilc.condition import condition, frozen_time_factor, initial_factor, parse_norm
 from symilc.desired import desired_trajectory, resample
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import LearningLaw, make_law
 from symilc.learning import learn
@@ -39,8 +39,7 @@ class Check:
     where: str = ""
 
     def __post_init__(self):
-        if self.status not in STATUSES:
-            raise SymilcValueError("status", f"{self.status!r} is unknown", f"use one of {', '.join(STATUSES)}")
+        check_choice(self.status, STATUSES, "status")
         if self.value is not None:
             self.value = float(self.value)
 

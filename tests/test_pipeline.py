@@ -88,7 +88,7 @@ def test_analysis_record_is_typed():
 def test_no_x_d_and_no_gain_fails_the_synthesis_and_skips_the_rest(tmp_path):
     problem = symilc.load_problem(model(tmp_path, UNREACHABLE, "nogain", GAIN="None"))
     analyses = run_analyses(problem, iterations=2)
-    assert [(r.name, r.status) for r in analyses.records] == [
+    assert [(r.name, r.status) for r in analyses.records.values()] == [
         ("synthesis", "failed"), ("verification", "skipped"), ("learning", "skipped")]
     assert "desired_state" in analyses["synthesis"].reason
     assert analyses["learning"].reason.startswith("there is no gain (the synthesis failed: ")
