@@ -69,14 +69,15 @@ def matrix_norms(M: np.ndarray, norm: float) -> np.ndarray:
 
 def left_inverse(B, timepts=None, field: str = "plant.B") -> tuple[np.ndarray, np.ndarray]:
     """(B^+, Itilde) of a stack (..., n, m) of matrices of full column rank: B^+ = (B^T B)^{-1} B^T and the
-    range projector Itilde = B B^+, from one reduced QR (B = Q R: B^+ = R^{-1} Q^T, Itilde = Q Q^T), not from
-    the normal equations, whose condition number is cond(B)^2.
+    range projector Itilde = B B^+. A square B is solved directly (B^+ = B^{-1} by LU, Itilde = I); otherwise
+    one reduced QR (B = Q R: B^+ = R^{-1} Q^T, Itilde = Q Q^T). Neither forms the normal equations, whose
+    condition number is cond(B)^2.
 
     Raises a SymilcValueError naming ``field`` (and the time, from ``timepts``) when some B has cond(B) > 1e6.
     """
     B = np.asarray(B, dtype=float)
-    Q, R = np.linalg.qr(B)
-    sv = np.linalg.svd(R, compute_uv=False).reshape(-1, B.shape[-1])
+    n, m = B.shape[-2:]
+    sv = np.linalg.svd(B, compute_uv=False).reshape(-1, m)
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
     if not np.all(cond <= 1e6):
@@ -84,6 +85,10 @@ def left_inverse(B, timepts=None, field: str = "plant.B") -> tuple[np.ndarray, n
         where = "" if timepts is None else f" near t = {np.asarray(timepts, dtype=float).reshape(-1)[k]:.4g}"
         raise SymilcValueError(field, f"B(t) loses column rank{where} (cond(B) = {cond[k]:.3g})",
                                "give a B(t) of full column rank m on [0, T] (Assumption 3)")
+    if n == m:
+        eye = np.broadcast_to(np.eye(n), B.shape)
+        return np.linalg.solve(B, eye), eye.copy()
+    Q, R = np.linalg.qr(B)
     Qt = np.swapaxes(Q, -1, -2)
     return np.linalg.solve(R, Qt), Q @ Qt
 

@@ -89,6 +89,9 @@ def test_left_inverse_is_the_pseudo_inverse_without_normal_equations():
     assert np.allclose(pinv[0], np.linalg.pinv(B), rtol=1e-9, atol=1e-9)
     assert np.allclose(pinv[0] @ B, np.eye(2), atol=1e-10)
     assert np.allclose(itilde[0], U[:, :2] @ U[:, :2].T, atol=1e-10)
+    square = np.array([[1.0, 0.0], [0.5, 1.0]])            # m = n: B^+ = B^{-1}, Itilde = I exactly
+    pinv, itilde = left_inverse(square[None])
+    assert np.array_equal(pinv[0] @ square, np.eye(2)) and np.array_equal(itilde[0], np.eye(2))
     with pytest.raises(SymilcValueError, match="^plant.B: B\\(t\\) loses column rank near t = 0.5 "):
         left_inverse(np.stack([B, np.ones((3, 2))]), [0.0, 0.5])
 
