@@ -13,6 +13,18 @@ the segment and weight of every lookup are computed once per trial.
 The true delay tau is an input of the compiled trial Function (one compiled function serves a whole
 delay sweep); the node buffer is sized for the largest delay, the upper bound tau2. A delay shorter
 than one step reads from the step's own finished part, extrapolating the last node's cubic.
+
+Contract for derived functions (sensitivities, Jacobians):
+
+- ``trial_function(problem, delay=None, substeps=6)`` is the UNcompiled trial as a CasADi Function,
+  differentiable by CasADi (``.forward(k)``, ``.reverse(k)``, ``.jacobian()``). Named inputs, in
+  order: ``u`` (m x N+1, sample i in column i), ``x0`` (n), ``tau`` (1; only when ``delay`` is None,
+  the sweep build), ``p`` (n_p), ``disturbances`` (1: adds w and v, 0: not), ``linear_hold`` (0 zoh,
+  1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1). Outputs ``x``
+  (n x N+1) and ``y`` (r x N+1). With a float ``delay`` the delay is fixed at build time and the
+  ``tau`` input is absent.
+- ``compile_function(function)`` compiles any such Function (or one derived from it) to C and caches
+  it on disk; None when no C compiler is found (then use the Function as it is, on CasADi's VM).
 """
 
 from __future__ import annotations
@@ -92,8 +104,7 @@ class TrialSimulator:
     """
 
     def __init__(self, problem, substeps: int = 6, compile: bool = True):
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-            raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
+        _check_substeps(substeps)
         self.problem = problem
         self.substeps = int(substeps)
         self.function = build_trial_function(problem, self.substeps)
@@ -351,6 +362,38 @@ def build_trial_function(problem, substeps: int) -> ca.Function:
     return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
                        ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
                        ["x", "y"])
+
+
+def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca.Function:
+    """The uncompiled trial Function (see the module docstring for its inputs and outputs).
+
+    Parameters
+    ----------
+    problem : Problem
+    delay : float or None
+        None: the sweep build, the true delay is the input ``tau``. A number: the delay fixed at build time.
+    substeps : int
+        Uniform RK4 steps per sample interval, before the nodes at the delay's echoes.
+
+    Returns
+    -------
+    casadi.Function
+    """
+    p = check_problem(problem)
+    _check_substeps(substeps)
+    sweep = build_trial_function(p, int(substeps))
+    if delay is None:
+        return sweep
+    tau = p.check_delay(delay)
+    args = sweep.mx_in()
+    outs = sweep(*args[:2], tau, *args[3:])
+    names = [sweep.name_in(i) for i in range(sweep.n_in()) if i != 2]
+    return ca.Function("symilc_trial_fixed", args[:2] + args[3:], outs, names, ["x", "y"])
+
+
+def _check_substeps(substeps) -> None:
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+        raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
 
 
 def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2", "-fPIC", "-shared")) -> ca.Function | None:

@@ -10,7 +10,7 @@ from scipy.linalg import expm
 
 import symilc
 from symilc.errors import SymilcValueError
-from symilc.simulation import build_trial_function
+from symilc.simulation import trial_function
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -205,7 +205,7 @@ def test_jacobian_matches_forward_ad():
     u = rng.normal(size=(problem.N + 1, 2))
     x0 = np.array([0.3, -0.2])
     J_u, J_x0 = symilc.simulate_jacobian(problem, u, x0=x0)
-    trial = build_trial_function(problem, 6)
+    trial = trial_function(problem)
     args = trial.mx_in()
     _, y = trial(*args)
     jac = ca.Function("trial_jacobian", args, [ca.jacobian(ca.vec(y), ca.vec(args[0])), ca.jacobian(ca.vec(y), args[1])])
