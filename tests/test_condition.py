@@ -138,8 +138,10 @@ def test_parameter_scenarios_and_robust_worst_case():
 
 def test_bad_inputs():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
-    with pytest.raises(SymilcValueError, match="^norm: "):
-        condition(problem, norm=3)
+    for run in (lambda: condition(problem, norm=3), lambda: symilc.verify(problem, norm="fro"),
+                lambda: symilc.synthesize(problem, norm=True), lambda: symilc.as_gain(None, problem).norm_sup([0.0], 0)):
+        with pytest.raises(SymilcValueError, match="^norm: "):   # one parser, one name, before any numerics
+            run()
     with pytest.raises(SymilcValueError, match="^per_sample: "):
         fine_timepts(problem, 0)
     with pytest.raises(SymilcValueError, match="^gain: "):
