@@ -18,7 +18,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import symilc  # noqa: E402
-from symilc.reproduce import SIM_BOUNDS, reproduce_seed, wellposed_gains, with_bounds  # noqa: E402
+from symilc.reproduce import SIM_BOUNDS, reproduce_seed, wellposed_gains  # noqa: E402
 
 
 def timed(fn):
@@ -30,7 +30,7 @@ def timed(fn):
 def main() -> None:
     base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
     gain = wellposed_gains(base)[0.02, 0.05]  # symilc.synthesize, poly:3, global (7)
-    p = with_bounds(base, SIM_BOUNDS, 0.035)
+    p = base.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
     law = symilc.PaperLaw(p, gain, q_filter=10.0, delay_bounds=(0.02, 0.05))
     delays = np.linspace(0.02, 0.05, 20)
     compile_s, _ = timed(lambda: symilc.learn(p, law, iterations=2, progress=False))

@@ -82,8 +82,7 @@ def findings() -> None:
     row("(7) sup rho with the model's (paper's) L", f"{condition(stable, desired=ds).sup:.4g}", "'passes' (issue text)")
     row("(7) sup rho with a least-squares constant L", f"{condition(stable, L, desired=ds).sup:.4g}", "< 1")
     for dT in (0.05, 0.025):
-        p = symilc.Problem(stable.plant, stable.reference, stable.horizon, dT, stable.delay_bounds, delay=0.035,
-                           x0=stable.x0, desired_state=stable.desired_state)
+        p = stable.replace(sample_time=dT, delay=0.035)
         dd = resample(p, desired_trajectory(p), p.timepts, 0.035)
         for kind, opts, ref in (("paper", {}, {0.05: "1.32", 0.025: "1.40"}[dT]),
                                 ("paper", {"derivative": "central"}, "0.98 - 1.03"), ("d", {}, "0.474")):
@@ -95,8 +94,7 @@ def findings() -> None:
     dw = desired_trajectory(well)
     print("well-posed model (gains designed for each bound set)")
     for bounds in ((0.02, 0.05), (0.05, 0.08)):
-        p = symilc.Problem(well.plant, well.reference, well.horizon, well.sample_time, bounds, delay=bounds[0],
-                           x0=well.x0, desired_state=well.desired_state)
+        p = well.replace(delay_bounds=bounds, delay=bounds[0])
         gains = {"least-squares constant L": least_squares_gain(p, dw),
                  "synthesize poly:3, global": synthesize(p, structure="poly:3", scenarios="global").gain}
         for name, Lw in gains.items():

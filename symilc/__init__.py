@@ -1,6 +1,6 @@
 """symilc: iterative learning control for nonlinear systems with an uncertain state delay."""
 
-from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcAttributeError, SymilcError, SymilcTypeError, SymilcValueError
 from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
@@ -16,7 +16,7 @@ from symilc.verification import Check, Verdict, verify
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
     "SimulationResult", "synthesize", "SynthesisResult",
-    "SymilcError", "SymilcTypeError", "SymilcValueError",
+    "SymilcError", "SymilcTypeError", "SymilcValueError", "SymilcAttributeError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
     "Check", "Verdict", "verify", "write_report",

@@ -26,6 +26,10 @@ class SymilcTypeError(SymilcError, TypeError):
     """A value has the wrong type."""
 
 
+class SymilcAttributeError(SymilcError, AttributeError):
+    """An attribute of a frozen object (a Problem, a complete Plant) was assigned or deleted."""
+
+
 def existing_file(path, field: str, fix: str) -> Path:
     """``path`` as a Path to an existing file, or a SymilcValueError naming ``field`` with ``fix``."""
     path = Path(path)

@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.frozen import Expression, Frozen
 
 
 @dataclass(frozen=True)
@@ -41,40 +42,80 @@ def as_sx(expr, field: str) -> ca.SX:
             "pass a casadi.SX expression or numbers") from exc
 
 
+def _check_name(name) -> None:
+    if not isinstance(name, str) or not name:
+        raise SymilcValueError("name", f"is {name!r}", "give the plant a non-empty name")
+
+
 def free_symbols(expr: ca.SX) -> set[str]:
     """Names of the SX symbols an expression depends on."""
     return {s.name() for s in ca.symvar(expr)}
 
 
-class Plant:
+class Plant(Frozen):
     """A nonlinear plant with one uncertain state delay, declared symbolically.
 
     ``Plant(states=n, inputs=m, outputs=r)``, then ``set_dynamics(f, B, w)`` and
     ``set_output(g, v)``; optional ``parameter(...)``, ``set_state_bound(...)``, ``set_history(...)``.
+    The attributes are read-only (only these methods set them), and the plant is frozen -- the
+    methods refuse too -- once a Problem is built on it or its compiled ``functions()`` are asked
+    for, so a Problem and its compiled trial always describe the plant as it is.
     """
+
+    x = Expression()
+    x_tau = Expression()
+    u = Expression()
+    t = Expression()
+    f = Expression()
+    B = Expression()
+    w = Expression()
+    g = Expression()
+    v = Expression()
+    history = Expression()
+    _DECLARED = ("name", "f", "B", "w", "g", "v", "state_bound", "history")
+    _fix = "declare the plant through set_dynamics, set_output, parameter, set_state_bound, set_history"
 
     def __init__(self, states: int, inputs: int, outputs: int, name: str = "plant"):
         for field, value in (("states", states), ("inputs", inputs), ("outputs", outputs)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise SymilcValueError(field, f"is {value!r}", "give a positive integer dimension")
-        if not isinstance(name, str) or not name:
-            raise SymilcValueError("name", f"is {name!r}", "give the plant a non-empty name")
-        self.n, self.m, self.r = int(states), int(inputs), int(outputs)
-        self.name = name
-        self.x = ca.SX.sym("x", self.n)
-        self.x_tau = ca.SX.sym("x_tau", self.n)
-        self.u = ca.SX.sym("u", self.m)
-        self.t = ca.SX.sym("t")
-        self.parameters: list[Parameter] = []
-        self.f: ca.SX | None = None
-        self.B: ca.SX | None = None
-        self.w: ca.SX = ca.SX.zeros(self.n, 1)
-        self.g: ca.SX | None = None
-        self.v: ca.SX = ca.SX.zeros(self.r, 1)
-        self.state_bound: np.ndarray | None = None
-        self.history: ca.SX | None = None
-        self.revision = 0  # counts the changes to f, B, w, g, v, history, parameters: compiled code follows it
-        self._functions: PlantFunctions | None = None
+        _check_name(name)
+        n, m, r = int(states), int(inputs), int(outputs)
+        self._set(n=n, m=m, r=r, name=name, x=ca.SX.sym("x", n), x_tau=ca.SX.sym("x_tau", n), u=ca.SX.sym("u", m),
+                  t=ca.SX.sym("t"), parameters=(), f=None, B=None, w=ca.SX.zeros(n, 1), g=None,
+                  v=ca.SX.zeros(r, 1), state_bound=None, history=None, frozen=False, _functions=None)
+
+    def replace(self, **changes) -> Plant:
+        """A new (open) plant with the same symbols and parameters and the given declarations changed.
+
+        Parameters
+        ----------
+        **changes
+            Any of name, f, B, w, g, v (as for ``set_dynamics`` / ``set_output``), state_bound, history;
+            None for w, v, state_bound or history removes it. The rest is kept from this plant.
+
+        Returns
+        -------
+        Plant
+            The changed plant, validated like the setters; this plant is unchanged.
+        """
+        unknown = sorted(set(changes) - set(self._DECLARED))
+        if unknown:
+            raise SymilcTypeError("replace", f"got unknown field(s) {unknown}", f"change only {', '.join(self._DECLARED)}")
+        values = {name: getattr(self, name) for name in self._DECLARED} | changes
+        _check_name(values["name"])
+        new = object.__new__(Plant)
+        new._set(**self.__dict__)
+        new._set(name=values["name"], frozen=False, _functions=None, state_bound=None, history=None)
+        if values["f"] is not None:
+            new.set_dynamics(values["f"], values["B"], values["w"])
+        if values["g"] is not None:
+            new.set_output(values["g"], values["v"])
+        if values["state_bound"] is not None:
+            new.set_state_bound(values["state_bound"])
+        if values["history"] is not None:
+            new.set_history(values["history"])
+        return new
 
     @property
     def p(self) -> ca.SX:
@@ -92,6 +133,7 @@ class Plant:
 
     def parameter(self, name: str, nominal: float, bounds: tuple[float, float] | None = None) -> ca.SX:
         """Declare an uncertain parameter; returns its SX symbol for use in f, B, g, w, v."""
+        self._require_open("parameter")
         if not isinstance(name, str) or not name.isidentifier():
             raise SymilcValueError("parameter name", f"{name!r} is not an identifier", "use a name like 'a' or 'k_1'")
         if name in {q.name for q in self.parameters} or name in ("x", "x_tau", "u", "t"):
@@ -104,8 +146,7 @@ class Plant:
             raise SymilcValueError(f"parameter {name!r} bounds", f"({lo}, {hi}) do not hold nominal {nominal}",
                                    "give finite bounds with lower <= nominal <= upper")
         symbol = ca.SX.sym(name)
-        self._changed()
-        self.parameters.append(Parameter(name, symbol, nominal, (lo, hi)))
+        self._set(parameters=(*self.parameters, Parameter(name, symbol, nominal, (lo, hi))))
         return symbol
 
     def _check(self, expr, field: str, shape: tuple[int, int], allowed: dict[str, ca.SX]) -> ca.SX:
@@ -126,51 +167,58 @@ class Plant:
 
     def set_dynamics(self, f, B, w=None) -> None:
         """x' = f(x, x(t - tau), t) + B(t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional)."""
-        self._changed()
+        self._require_open("set_dynamics")
         sym = {"plant.x": self.x, "plant.x_tau": self.x_tau, "plant.t": self.t}
-        self.f = self._check(f, "f", (self.n, 1), sym)
-        self.B = self._check(B, "B", (self.n, self.m), {"plant.t": self.t})
-        self.w = (ca.SX.zeros(self.n, 1) if w is None
-                  else self._check(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t}))
+        self._set(f=self._check(f, "f", (self.n, 1), sym),
+                  B=self._check(B, "B", (self.n, self.m), {"plant.t": self.t}),
+                  w=(ca.SX.zeros(self.n, 1) if w is None
+                     else self._check(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t})))
 
     def set_output(self, g, v=None) -> None:
         """y = g(x, t) + v(t); g is r x 1, v r x 1 (optional, may not depend on x)."""
-        self._changed()
-        self.g = self._check(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t})
-        self.v = (ca.SX.zeros(self.r, 1) if v is None
-                  else self._check(v, "v", (self.r, 1), {"plant.t": self.t}))
+        self._require_open("set_output")
+        self._set(g=self._check(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t}),
+                  v=(ca.SX.zeros(self.r, 1) if v is None
+                     else self._check(v, "v", (self.r, 1), {"plant.t": self.t})))
 
     def set_state_bound(self, bound) -> None:
         """A trial whose |x_i| exceeds bound_i (a scalar or one per state) counts as divergent."""
+        self._require_open("set_state_bound")
         b = np.broadcast_to(np.asarray(bound, dtype=float), (self.n,)).copy() if np.ndim(bound) == 0 \
             else np.asarray(bound, dtype=float)
         if b.shape != (self.n,) or not np.all(b > 0):
             raise SymilcValueError("state bound", f"is {bound!r}",
                                    f"give one positive number or {self.n} positive numbers")
-        self.state_bound = b
+        self._set(state_bound=b)
 
     def set_history(self, history) -> None:
         """x(t) for t < 0 as an n x 1 expression in plant.t (default: the constant x(0))."""
-        self._changed()
-        self.history = self._check(history, "history", (self.n, 1), {"plant.t": self.t})
+        self._require_open("set_history")
+        self._set(history=self._check(history, "history", (self.n, 1), {"plant.t": self.t}))
 
     def require_complete(self) -> None:
-        if self.f is None or self.B is None:
+        if self._f is None or self._B is None:
             raise SymilcValueError("plant", f"{self.name!r} has no dynamics", "call plant.set_dynamics(f=..., B=...)")
-        if self.g is None:
+        if self._g is None:
             raise SymilcValueError("plant", f"{self.name!r} has no output", "call plant.set_output(g=...)")
+
+    def freeze(self) -> None:
+        """Complete the declaration: from now on every method that would change the plant refuses."""
+        self.require_complete()
+        self._set(frozen=True)
+
+    def _require_open(self, method: str) -> None:
+        if self.frozen:
+            raise SymilcValueError(f"plant.{method}", f"{self.name!r} is frozen: a Problem or its compiled functions "
+                                   "use it", "use plant.replace(...) for a changed copy")
 
     # compiled functions, all in the (t, x, ..., p) order
     def functions(self) -> PlantFunctions:
-        """The plant's compiled CasADi Functions (built once, cached on the plant)."""
-        self.require_complete()
+        """The plant's compiled CasADi Functions (built once; the plant is frozen from then on)."""
+        self.freeze()
         if self._functions is None:
-            self._functions = PlantFunctions(self)
+            self._set(_functions=PlantFunctions(self))
         return self._functions
-
-    def _changed(self) -> None:
-        self.revision += 1
-        self._functions = None
 
 
 class PlantFunctions:

@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.frozen import Expression, Frozen
 from symilc.plant import Plant, as_sx, free_symbols
 
 
@@ -43,47 +44,85 @@ def as_floats(value, field: str, fix: str) -> np.ndarray:
         raise SymilcTypeError(field, f"is a {type(value).__name__} that is not numeric ({exc})", fix) from exc
 
 
-class Problem:
+class Problem(Frozen):
     """Plant + task: y_d(t) on [0, T], sample time dT, delay bounds tau1 <= tau <= tau2 < T, x_1(0), u_1.
 
     ``reference`` is y_d(t), an r x 1 expression in ``plant.t``. ``gain`` (optional) is the learning
     gain L the model proposes, a constant n x r matrix or an expression in t. ``desired_state``
     (optional) is a known x_d(t), checked against y_d through g. ``u0`` is the first trial's input:
-    None (zero), m numbers, an (N+1, m) array of samples, or an expression in t.
+    None (zero), m numbers, an (N+1, m) array of samples, or an expression in t. ``delay`` None means
+    the middle of ``delay_bounds``.
+
+    A Problem is frozen: its attributes are read-only and building it freezes its plant.
+    ``problem.replace(field=value, ...)`` returns a new, validated Problem with those changes.
     """
+
+    reference = Expression()
+    gain = Expression()
+    desired_state = Expression()
+    _fix = "use problem.replace(field=value) for a changed copy"
+    _FIELDS = ("plant", "reference", "horizon", "sample_time", "delay_bounds", "delay", "x0", "u0", "gain",
+               "desired_state", "name")
 
     def __init__(self, plant: Plant, reference, horizon: float, sample_time: float,
                  delay_bounds: tuple[float, float], delay: float | None = None, x0=None, u0=None,
                  gain=None, desired_state=None, name: str | None = None):
         if not isinstance(plant, Plant):
             raise SymilcTypeError("plant", f"is a {type(plant).__name__}", "pass a symilc.Plant")
-        plant.require_complete()
-        self.plant = plant
-        self.name = plant.name if name is None else str(name)
+        plant.freeze()
         t = plant.t
-        self.reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
-        self.horizon = _finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
-        if self.horizon <= 0:
-            raise SymilcValueError("horizon", f"is {self.horizon}", "give the trial length T > 0 in seconds")
-        self.sample_time = _finite_float(sample_time, "sample_time", "give the sample period dT > 0")
-        if self.sample_time <= 0 or self.sample_time > self.horizon:
-            raise SymilcValueError("sample_time", f"is {self.sample_time}", "give 0 < dT <= horizon")
-        steps = self.horizon / self.sample_time
-        self.N = int(round(steps))
-        if abs(steps - self.N) > 1e-9 * max(1.0, steps):
-            raise SymilcValueError("sample_time", f"{self.sample_time} does not divide horizon {self.horizon}",
-                                   f"choose dT = T / N, e.g. {self.horizon / max(1, self.N)}")
-        self.delay_bounds = parse_delay_bounds(delay_bounds, self.horizon)
+        reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
+        horizon = _finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
+        if horizon <= 0:
+            raise SymilcValueError("horizon", f"is {horizon}", "give the trial length T > 0 in seconds")
+        sample_time = _finite_float(sample_time, "sample_time", "give the sample period dT > 0")
+        if sample_time <= 0 or sample_time > horizon:
+            raise SymilcValueError("sample_time", f"is {sample_time}", "give 0 < dT <= horizon")
+        steps = horizon / sample_time
+        N = int(round(steps))
+        if abs(steps - N) > 1e-9 * max(1.0, steps):
+            raise SymilcValueError("sample_time", f"{sample_time} does not divide horizon {horizon}",
+                                   f"choose dT = T / N, e.g. {horizon / max(1, N)}")
+        self._set(plant=plant, name=plant.name if name is None else str(name), reference=reference, horizon=horizon,
+                  sample_time=sample_time, N=N, delay_bounds=parse_delay_bounds(delay_bounds, horizon))
         tau1, tau2 = self.delay_bounds
-        self.delay = 0.5 * (tau1 + tau2) if delay is None else _finite_float(delay, "delay", "give the true tau")
-        self.check_delay(self.delay)
-        self.x0 = np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n)
-        self.u0 = self._first_input(u0)
-        self.gain = None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r))
-        self.desired_state = None
+        self._set(delay=self.check_delay(0.5 * (tau1 + tau2) if delay is None
+                                         else _finite_float(delay, "delay", "give the true tau")))
+        self._set(x0=np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n), u0=self._first_input(u0),
+                  gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
+                  desired_state=None if desired_state is None else plant._check(
+                      desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
         if desired_state is not None:
-            self.desired_state = plant._check(desired_state, "desired_state", (plant.n, 1), {"plant.t": t})
             self._check_desired_state()
+        # what replace() starts from: the validated values, except that a default following other fields stays
+        # a default (delay: the middle of the bounds; name: the plant's; u0: zero, constant or y(t) on any grid)
+        first = u0
+        if u0 is not None and not isinstance(u0, ca.SX):
+            first = self.u0 if np.size(u0) != plant.m else self.u0[0]
+        self._set(_arguments={"plant": plant, "reference": reference, "horizon": horizon, "sample_time": sample_time,
+                              "delay_bounds": self.delay_bounds, "delay": None if delay is None else self.delay,
+                              "x0": self.x0, "u0": first, "gain": self._gain, "desired_state": self._desired_state,
+                              "name": name})
+
+    def replace(self, **changes) -> Problem:
+        """A new Problem with the given fields changed, validated like the constructor.
+
+        Parameters
+        ----------
+        **changes
+            Any of the constructor's arguments (plant, reference, horizon, sample_time, delay_bounds,
+            delay, x0, u0, gain, desired_state, name). Fields not given keep this problem's values;
+            ``delay`` and ``name`` given as None (or never given) follow the bounds and the plant.
+
+        Returns
+        -------
+        Problem
+            The changed copy; this problem is unchanged.
+        """
+        unknown = sorted(set(changes) - set(self._FIELDS))
+        if unknown:
+            raise SymilcTypeError("replace", f"got unknown field(s) {unknown}", f"change only {', '.join(self._FIELDS)}")
+        return Problem(**{**self._arguments, **changes})
 
     # --- validation helpers -------------------------------------------------------------------
     def check_delay(self, delay: float, field: str = "delay") -> float:
@@ -162,19 +201,19 @@ class Problem:
 
     @property
     def reference_fn(self) -> ca.Function:
-        return ca.Function("y_d", [self.plant.t], [self.reference], ["t"], ["y_d"])
+        return ca.Function("y_d", [self.plant.t], [self._reference], ["t"], ["y_d"])
 
     @property
     def desired_state_fn(self) -> ca.Function | None:
-        if self.desired_state is None:
+        if self._desired_state is None:
             return None
-        return ca.Function("x_d", [self.plant.t], [self.desired_state], ["t"], ["x_d"])
+        return ca.Function("x_d", [self.plant.t], [self._desired_state], ["t"], ["x_d"])
 
     @property
     def gain_fn(self) -> ca.Function | None:
-        if self.gain is None:
+        if self._gain is None:
             return None
-        return ca.Function("L", [self.plant.t], [self.gain], ["t"], ["L"])
+        return ca.Function("L", [self.plant.t], [self._gain], ["t"], ["L"])
 
     def reference_samples(self, timepts: np.ndarray | None = None) -> np.ndarray:
         """y_d at the given times (default the sample times), shape (len, r)."""

@@ -36,13 +36,6 @@ SIM_BOUNDS = (0.02, 0.08)  # the simulated problem holds every true delay; each 
 MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
-def with_bounds(problem: Problem, bounds, delay: float | None = None) -> Problem:
-    """The same plant and task with other delay bounds (true delay: ``delay`` or their middle)."""
-    return Problem(problem.plant, problem.reference, problem.horizon, problem.sample_time, bounds,
-                   0.5 * (bounds[0] + bounds[1]) if delay is None else delay, problem.x0, problem.u0,
-                   problem.gain, problem.desired_state, problem.name)
-
-
 def rho_along_xd(problem: Problem, gain, bounds=None) -> np.ndarray:
     """rho(t_i) of (7) at the sample times along x_d, for the estimated ``bounds`` (default the problem's)."""
     return condition(problem, gain, timepts=problem.timepts, delay_bounds=bounds).rho
@@ -105,7 +98,7 @@ def wellposed_gains(problem: Problem) -> dict:
     """One gain meeting (7) per bound set (see the module doc): {bounds: Gain}."""
     gains = {}
     for bounds in BOUND_SETS:
-        result = synthesize(with_bounds(problem, bounds), structure="poly:3", scenarios="global")
+        result = synthesize(problem.replace(delay_bounds=bounds, delay=None), structure="poly:3", scenarios="global")
         gains[bounds] = result.gain
         gains[bounds].info = {**gains[bounds].info, "method": "symilc.synthesize poly:3 global", "rho": result.rho,
                               "rho_along_xd": result.rho_xd}
@@ -115,7 +108,7 @@ def wellposed_gains(problem: Problem) -> dict:
 def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: str, outdir: Path, iterations: int,
                    progress) -> list[dict]:
     entries = []
-    p = with_bounds(problem, SIM_BOUNDS)
+    p = problem.replace(delay_bounds=SIM_BOUNDS, delay=None)
     for number, bounds, disturbances in FIGURES:
         law = PaperLaw(p, gains[bounds], q_filter=q_filter, delay_bounds=bounds)
         delays = [bounds[0], 0.5 * (bounds[0] + bounds[1]), bounds[1]]
@@ -172,7 +165,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                                          outdir, iterations, progress)
 
     # without Q the same design diverges
-    p = with_bounds(wellposed, SIM_BOUNDS, 0.035)
+    p = wellposed.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
     noq = learn_sweep(p, PaperLaw(p, wp_gain, delay_bounds=BOUND_SETS[0]), iterations, delays=[0.02, 0.035, 0.05],
                       disturbances=False, progress=progress)
     captions = [caption_of(r) for r in noq.runs]
@@ -218,7 +211,7 @@ def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | No
     cases = [(0.05, 0.05), (0.04, 0.06), (0.02, 0.08), *BOUND_SETS]
     rows = []
     runs = []
-    p = with_bounds(problem, SIM_BOUNDS, 0.05)
+    p = problem.replace(delay_bounds=SIM_BOUNDS, delay=0.05)
     for bounds in cases:
         delay = 0.05
         run = learn(p, PaperLaw(p, gain, q_filter=10.0, delay_bounds=bounds), iterations, delay=delay,

@@ -431,10 +431,9 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
 
 
 def simulator(problem, substeps: int = 6) -> TrialSimulator:
-    """The problem's compiled trial (built on first use, kept on the problem object while the plant is unchanged)."""
+    """The problem's compiled trial (built on first use, kept on the problem object: a Problem is frozen)."""
     check_problem(problem)
     cache = problem.__dict__.setdefault("_simulators", {})
-    key = (substeps, problem.plant.revision)
-    if key not in cache:
-        cache[key] = TrialSimulator(problem, substeps)
-    return cache[key]
+    if substeps not in cache:
+        cache[substeps] = TrialSimulator(problem, substeps)
+    return cache[substeps]

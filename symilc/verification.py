@@ -22,7 +22,7 @@ from symilc.gain import as_gain
 from symilc.laws import LearningLaw, make_law
 from symilc.learning import learn
 from symilc.lifted import sampled_map
-from symilc.problem import Problem, check_problem
+from symilc.problem import check_problem
 
 STATUSES = ("pass", "fail", "unknown")
 
@@ -281,8 +281,7 @@ def _confirm(problem, law, iterations, results, desired, sampled_rows) -> Check:
     tau = problem.delay
     near = resample(problem, desired, problem.timepts, tau)
     u0 = near.u + 1e-3 * np.random.default_rng(0).standard_normal(near.u.shape)
-    start = Problem(problem.plant, problem.reference, problem.horizon, problem.sample_time, problem.delay_bounds,
-                    tau, near.x[0], u0, problem.gain, problem.desired_state, problem.name)
+    start = problem.replace(delay=tau, x0=near.x[0], u0=u0)
     run = learn(start, law, iterations=iterations, disturbances=False, progress=False)
     results["confirmation"] = run
     steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))     # ||u_{k+1} - u_k||_inf

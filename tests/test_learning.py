@@ -43,8 +43,7 @@ def test_dtype_update_equals_closed_form():
 
 def test_faithful_scheme_at_zero_shifts_is_exactly_the_classic_dtype_law():
     p = symilc.load_problem("models/wellposed_example.py")
-    p0 = symilc.Problem(p.plant, p.reference, p.horizon, p.sample_time, (0.0, 0.0), 0.0, p.x0,
-                        desired_state=p.desired_state)
+    p0 = p.replace(delay_bounds=(0.0, 0.0), delay=0.0)
     L = np.array([[0.3, -0.1], [0.05, 0.4]])
     paper = PaperLaw(p0, L, initial_state=False)
     classic = DTypeLaw(p0, 2 * L)
@@ -291,13 +290,15 @@ def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a
 # --- the well-posed model: the headline facts (short, batched versions; the full grid is `symilc reproduce`) --
 @pytest.fixture(scope="module")
 def wellposed():
-    from symilc.reproduce import SIM_BOUNDS, rho_along_xd, with_bounds
+    from symilc.reproduce import SIM_BOUNDS, rho_along_xd
     base = symilc.load_problem("models/wellposed_example.py")
     gains = {}
     for bounds in ((0.02, 0.05), (0.05, 0.08)):  # the constant L of smallest sup rho of (7) along x_d
-        gains[bounds] = symilc.synthesize(with_bounds(base, bounds), structure="constant", scenarios="nominal").gain
+        design = symilc.synthesize(base.replace(delay_bounds=bounds, delay=None), structure="constant",
+                                   scenarios="nominal")
+        gains[bounds] = design.gain
         assert np.max(rho_along_xd(base, gains[bounds], bounds)) < 1  # (7) holds
-    return with_bounds(base, SIM_BOUNDS, 0.05), gains
+    return base.replace(delay_bounds=SIM_BOUNDS, delay=0.05), gains
 
 
 @pytest.mark.parametrize("bounds", [(0.02, 0.05), (0.05, 0.08)])
@@ -387,7 +388,7 @@ def test_cli_learn_json(capsys):
 
 def test_a_failing_trial_stops_the_run_and_names_the_iteration(tmp_path):
     p = first_order()
-    p.plant.set_state_bound(5.0)
+    p = p.replace(plant=p.plant.replace(state_bound=5.0))
     law = PTypeLaw(p, [[-20.0]])  # the wrong sign: the input grows every trial until x leaves |x| <= 5
     run = symilc.learn(p, law, iterations=50, disturbances=False, checkpoint=tmp_path / "ck.npz", checkpoint_every=1)
     assert not run.success

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import symilc
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcAttributeError, SymilcTypeError, SymilcValueError
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -155,3 +155,107 @@ def test_non_numeric_first_input():
         make(u0="zero")
     with pytest.raises(SymilcTypeError, match="^u: "):
         make().input_samples([["a"]])
+
+
+def public_attributes(obj):
+    return [name for name in dir(obj) if not name.startswith("_") and not callable(getattr(obj, name))]
+
+
+def test_problem_is_frozen():
+    plant = scalar_plant()
+    problem = make(plant=plant, x0=[0.5], gain=[[2.0]], desired_state=ca.sin(plant.t))
+    names = public_attributes(problem)
+    assert {"plant", "reference", "horizon", "sample_time", "N", "delay_bounds", "delay", "x0", "u0", "gain",
+            "desired_state", "name", "timepts"} <= set(names)
+    for name in [*names, "replace", "not_an_attribute"]:
+        with pytest.raises(SymilcAttributeError, match=rf"^problem\.{name}: is read-only; use problem\.replace"):
+            setattr(problem, name, 1.0)
+        with pytest.raises(AttributeError, match=rf"^problem\.{name}: cannot be deleted"):
+            delattr(problem, name)
+    for array in (problem.x0, problem.u0):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 7.0
+    expr = problem.reference  # an in-place edit of what is read changes a copy, never the problem
+    expr[0] = 7.0
+    assert problem.reference_samples([0.5])[0, 0] == pytest.approx(np.sin(0.5))
+    assert ca.is_equal(problem.gain, ca.SX(2.0)) and problem.x0[0] == 0.5 and problem.delay == 0.1
+
+
+def test_plant_is_frozen_once_a_problem_uses_it():
+    plant = scalar_plant()
+    plant.parameter("a", nominal=1.0)
+    plant.set_state_bound(10.0)
+    names = public_attributes(plant)
+    assert {"n", "m", "r", "name", "x", "x_tau", "u", "t", "p", "parameters", "f", "B", "w", "g", "v", "state_bound",
+            "history", "frozen"} <= set(names)
+    for name in names:  # read-only even while the plant is being declared
+        with pytest.raises(SymilcAttributeError, match=rf"^plant\.{name}: is read-only; declare the plant through"):
+            setattr(plant, name, None)
+    assert not plant.frozen
+    make(plant=plant)
+    assert plant.frozen
+    for method, args in (("set_dynamics", (plant.x, 1.0)), ("set_output", (plant.x,)), ("set_state_bound", (1.0,)),
+                         ("set_history", (1.0,)), ("parameter", ("b", 1.0))):
+        with pytest.raises(SymilcValueError, match=rf"^plant\.{method}: 'scalar' is frozen.*; use plant\.replace"):
+            getattr(plant, method)(*args)
+    with pytest.raises(ValueError, match="read-only"):
+        plant.state_bound[0] = 1.0
+    with pytest.raises(AttributeError):
+        plant.parameters.append(None)  # a tuple
+    f = plant.f
+    f[0] = 0.0
+    assert ca.depends_on(plant.f, plant.x)
+
+
+def test_compiled_functions_freeze_the_plant():
+    plant = scalar_plant()
+    assert float(plant.functions().f(0.0, 2.0, 1.0, [])) == pytest.approx(-2.0 + 0.1)
+    with pytest.raises(SymilcValueError, match="frozen"):
+        plant.set_output(g=2 * plant.x)
+
+
+def test_replace_gives_a_new_validated_problem():
+    problem = make(delay=None, x0=[0.5], u0=[0.25])
+    assert problem.delay == pytest.approx(0.1)
+    wide = problem.replace(delay_bounds=(0.0, 0.4), horizon=2.0)
+    assert wide is not problem and isinstance(wide, symilc.Problem)
+    assert wide.delay == pytest.approx(0.2) and wide.N == 20 and wide.plant is problem.plant  # the middle of the bounds
+    assert wide.u0.shape == (21, 1) and np.all(wide.u0 == 0.25) and wide.x0[0] == 0.5 and wide.name == "scalar"
+    assert problem.delay == pytest.approx(0.1) and problem.N == 10 and problem.delay_bounds == (0.0, 0.2)
+    assert problem.replace(delay=0.05).delay == 0.05 and problem.replace(name="other").name == "other"
+    assert problem.replace().delay == problem.delay
+    with pytest.raises(SymilcTypeError, match=r"^replace: got unknown field\(s\) \['horizn'\]; change only plant"):
+        problem.replace(horizn=2.0)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(delay_bounds=(0.3, 0.2)), "delay_bounds"),
+    (dict(delay_bounds=(-0.1, 0.2)), "delay_bounds"),
+    (dict(delay_bounds=(0.0, 1.0)), "delay_bounds"),
+    (dict(delay=0.3), "delay"),
+    (dict(sample_time=0.3), "sample_time"),
+    (dict(horizon=0.0), "horizon"),
+    (dict(x0=[1.0, 2.0]), "x0"),
+    (dict(u0=np.zeros((3, 1))), "u0"),
+    (dict(gain=np.ones((2, 2))), "gain"),
+    (dict(horizon=2.0, u0=np.zeros((11, 1))), "u0"),  # samples of the old grid do not fit the new one
+])
+def test_replace_rejects_what_the_constructor_rejects(kwargs, field):
+    problem = make()
+    with pytest.raises(SymilcValueError, match=f"^{field}: .*; "):
+        problem.replace(**kwargs)
+    with pytest.raises(SymilcValueError, match=f"^{field}: .*; "):
+        make(**kwargs)
+
+
+def test_plant_replace():
+    plant = scalar_plant()
+    make(plant=plant)
+    bounded = plant.replace(state_bound=3.0, name="bounded")
+    assert not bounded.frozen and bounded.name == "bounded" and bounded.state_bound.tolist() == [3.0]
+    assert plant.state_bound is None and plant.name == "scalar"
+    assert ca.is_equal(bounded.f, plant.f) and ca.is_equal(bounded.g, plant.g)
+    with pytest.raises(SymilcValueError, match="^f: .*shape"):
+        plant.replace(f=ca.vertcat(plant.x, plant.x))
+    with pytest.raises(SymilcTypeError, match=r"^replace: got unknown field\(s\) \['n'\]"):
+        plant.replace(n=2)

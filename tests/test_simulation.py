@@ -125,7 +125,7 @@ def test_divergence_stops_with_time_and_state():
     free = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
     assert free.success and free.x[-1, 1] > 1e19  # x2 ~ e^{5t}: FINDINGS.md has x(10) ~ [7.9e8, 8.8e20]
     np.testing.assert_allclose(free.x[40], [89, 3.7e3], rtol=0.02)
-    seed.plant.set_state_bound(1e4)
+    seed = seed.replace(plant=seed.plant.replace(state_bound=1e4))
     result = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
     assert not result.success
     assert result.message.startswith("trial diverged at t = 2.")
@@ -197,10 +197,8 @@ def test_batch_bad_input(wellposed):
 def test_jacobian_matches_forward_ad():
     """The batched central differences against CasADi forward AD through the (uncompiled) trial."""
     problem = symilc.load_problem(MODELS / "linear_delay.py")  # small: N = 40
-    plant = problem.plant
-    problem.plant.set_dynamics(f=plant.f + 0.3 * ca.sin(plant.x), B=plant.B)  # make it nonlinear
-    problem = symilc.Problem(plant, reference=problem.reference, horizon=problem.horizon,
-                             sample_time=problem.sample_time, delay_bounds=problem.delay_bounds, delay=0.037)
+    plant = problem.plant.replace(f=problem.plant.f + 0.3 * ca.sin(problem.plant.x))  # make it nonlinear
+    problem = problem.replace(plant=plant, delay=0.037)
     rng = np.random.default_rng(1)
     u = rng.normal(size=(problem.N + 1, 2))
     x0 = np.array([0.3, -0.2])
@@ -221,9 +219,7 @@ def test_jacobian_matches_forward_ad():
 
 def test_second_bound_set(wellposed, rough_input):
     """Bounds [0.05, 0.08]: a delay longer than a sample, a buffer of three intervals, fewer in-step lookups."""
-    problem = symilc.Problem(wellposed.plant, reference=wellposed.reference, horizon=wellposed.horizon,
-                             sample_time=wellposed.sample_time, delay_bounds=(0.05, 0.08), delay=0.063,
-                             x0=wellposed.x0)
+    problem = wellposed.replace(delay_bounds=(0.05, 0.08), delay=0.063)
     for delay in (0.05, 0.063, 0.08):
         x = solve_delay_reference(wellposed_rhs, problem.x0, rough_input, problem.timepts, delay)
         result = symilc.simulate(problem, rough_input, delay=delay)
@@ -257,16 +253,19 @@ def test_not_a_problem(call):
         call(None, np.zeros((3, 1)))
 
 
-def test_changing_the_plant_rebuilds_the_trial():
+def test_a_changed_plant_is_a_new_problem_with_its_own_trial():
     plant = symilc.Plant(1, 1, 1, name="changed")
     plant.set_dynamics(f=-plant.x, B=1.0)
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
     zero = np.zeros((problem.N + 1, 1))
     first = symilc.simulate(problem, zero).x[-1, 0]
-    plant.set_dynamics(f=-2 * plant.x, B=1.0)
-    second = symilc.simulate(problem, zero).x[-1, 0]
+    with pytest.raises(symilc.SymilcValueError, match="^plant.set_dynamics: 'changed' is frozen"):
+        plant.set_dynamics(f=-2 * plant.x, B=1.0)
+    faster = problem.replace(plant=plant.replace(f=-2 * plant.x))
+    second = symilc.simulate(faster, zero).x[-1, 0]
     assert first == pytest.approx(np.exp(-1.0), rel=1e-7) and second == pytest.approx(np.exp(-2.0), rel=1e-7)
+    assert symilc.simulate(problem, zero).x[-1, 0] == first
 
 
 def test_cache_folder_falls_back_when_unwritable(tmp_path, monkeypatch):
