@@ -1,33 +1,75 @@
 """The zero-phase low-pass Q-filter applied to every learning update: u_{k+1} = Q[u_k + Delta u_k].
 
-Q is a Butterworth low-pass of a given order and cutoff (rad/s), run forward and backward
-(``scipy.signal.filtfilt``), so its frequency response is |H(w)|^2: real, non-negative, unit DC gain,
-no phase. Edges: the samples are extended by ``padlen`` samples of ODD reflection about each end
-point (2 u[0] - u[j]), which continues a ramp exactly, so Q passes ramps and constants without a
-bias at t = 0 or t = T. EVEN reflection (the mirror image) bends a ramp at the edge and leaves an
-offset there; a D-type law sees only e', so that offset is never learned away and becomes a
-permanent error floor (FINDINGS.md: 1e-2). ``padlen`` defaults to the filter's start-up transient,
-ceil(50 / (w_c dT)) samples (its slowest mode, exp(-cos(3 pi / 8) w_c t) for order 4, has then decayed
-to about 5e-9), capped at N samples.
-Q is linear: ``matrix(count)`` returns its lifted (count x count) matrix.
+Q is a Butterworth low-pass of a given order and cutoff (rad/s), designed by the bilinear transform
+with the cutoff prewarped (scipy's ``butter``), so one pass is |H(e^{iw dT})|^2 =
+1 / (1 + (tan(w dT / 2) / tan(w_c dT / 2))^(2n)), and run forward and backward
+(``scipy.signal.sosfiltfilt``), so its frequency response is |H|^2: real, non-negative, unit DC
+gain, no phase. The recursion runs in first-order sections, one per pole p: (1 - p)/2 (1 + z^-1) /
+(1 - p z^-1), complex for complex poles (the product is real; its imaginary part is rounding and is
+dropped). The poles are stored themselves, so |1 - p| ~ w_c dT keeps its relative accuracy: the
+single (b, a) polynomial rounds its poles outside the unit circle at order 8, 1 rad/s, dT = 0.01
+(output 2.4e37), and real second-order sections 1 + a1 z^-1 + a2 z^-2 lose |1 - p|^2 ~ (w_c dT)^2 to
+the rounding of a1 (|H|^2 off by 1.4e-8 at order 8, 1 rad/s, dT = 1e-4; these sections: 1e-11).
+Each section has unit DC gain. Edges: the samples are extended by ``padlen`` samples of ODD
+reflection about each end point (2 u[0] - u[j]), which continues a ramp exactly, so Q passes ramps
+and constants without a bias at t = 0 or t = T. EVEN reflection (the mirror image) bends a ramp at
+the edge and leaves an offset there; a D-type law sees only e', so that offset is never learned away
+and becomes a permanent error floor (FINDINGS.md: 1e-2). ``padlen`` defaults to the filter's
+start-up transient: its slowest mode decays as exp(-sin(pi / 2n) w_c t), so ceil(50 / (w_c dT)) samples
+at order 4 (exp(-50 sin(pi / 8)) = 5e-9), scaled by sin(pi / 8) / sin(pi / 2n) at order n to reach the
+same 5e-9, capped at N samples (scipy's limit: on a horizon shorter than that transient the edges
+keep part of it).
+
+Q is linear and costs O(N) per signal: ``q(u)`` applies it, ``q.transpose(w)`` its exact adjoint
+Q^T (the same recursions in reverse order), ``q.matrix(count)`` forms the (count x count) matrix
+(O(count^2): only for small problems and tests).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import butter, filtfilt
+import scipy.sparse as sp
+from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt, sosfreqz
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 
 PADTYPES = ("odd", "even", "constant")
 
 
+def _extension(count: int, edge: int, padtype: str) -> sp.csr_array:
+    """The (count + 2 edge) x count sparse matrix of scipy's odd/even/constant edge extension."""
+    inner = np.arange(count)
+    left, right = np.arange(edge, 0, -1), count - 2 - np.arange(edge)      # x[edge..1], x[N-1..N-edge]
+    rows = np.arange(count + 2 * edge)
+    if padtype == "constant":
+        cols = [np.concatenate([np.zeros(edge, int), inner, np.full(edge, count - 1)])]
+        vals = [np.ones(rows.size)]
+    else:
+        cols = [np.concatenate([left, inner, right])]
+        vals = [np.concatenate([np.full(edge, -1.0 if padtype == "odd" else 1.0), np.ones(count),
+                                np.full(edge, -1.0 if padtype == "odd" else 1.0)])]
+        if padtype == "odd":                                                  # + 2 x[0], + 2 x[N]
+            cols.append(np.concatenate([np.zeros(edge, int), np.full(edge, count - 1)]))
+            vals.append(np.full(2 * edge, 2.0))
+            rows = np.concatenate([rows, np.arange(edge), count + edge + np.arange(edge)])
+    return sp.csr_array((np.concatenate(vals), (rows, np.concatenate(cols))), shape=(count + 2 * edge, count))
+
+
 class QFilter:
     """Zero-phase Butterworth low-pass: ``QFilter(cutoff, sample_time, order=4)``; ``q(u)`` filters along time.
 
-    ``cutoff`` in rad/s (must lie below the Nyquist rate pi / dT); ``padtype`` "odd" (default and the
-    only bias-free choice), "even" or "constant" (kept to demonstrate the offset); ``padlen`` None for
-    the default above.
+    Parameters
+    ----------
+    cutoff : float
+        Cutoff in rad/s, below the Nyquist rate pi / dT (|Q| = 1/2 there: -3 dB per pass).
+    sample_time : float
+        The sample period dT > 0.
+    order : int
+        Butterworth order, 1 to 12.
+    padtype : str
+        "odd" (default and the only bias-free choice), "even" or "constant" (kept to show the offset).
+    padlen : int or None
+        Samples of reflection at each end; None for the default above.
     """
 
     def __init__(self, cutoff: float, sample_time: float, order: int = 4, padtype: str = "odd",
@@ -53,30 +95,64 @@ class QFilter:
         self.sample_time = sample_time
         self.order = int(order)
         self.padtype = padtype
-        self.b, self.a = butter(self.order, cutoff / nyquist)
+        _, poles, _ = butter(self.order, cutoff / nyquist, output="zpk")
+        self.sos = np.zeros((self.order, 6), dtype=complex)                  # one first-order section per pole
+        self.sos[:, 0] = self.sos[:, 1] = (1.0 - poles) / 2.0
+        self.sos[:, 3], self.sos[:, 4] = 1.0, -poles
+        self._zi = sosfilt_zi(self.sos)
         self._padlen = None if padlen is None else int(padlen)
 
     def padlen(self, count: int) -> int:
         """Samples of reflection added at each end for a signal of ``count`` samples."""
-        want = (int(np.ceil(50.0 / (self.cutoff * self.sample_time))) if self._padlen is None else self._padlen)
+        decay = np.sin(np.pi / 8) / np.sin(np.pi / (2 * self.order))     # 1 at order 4
+        want = (int(np.ceil(50.0 * decay / (self.cutoff * self.sample_time))) if self._padlen is None
+                else self._padlen)
         return int(min(max(want, 3 * (self.order + 1)), count - 1))
+
+    def _count(self, u: np.ndarray, axis: int) -> int:
+        count = u.shape[axis]
+        if count < 2:
+            raise SymilcValueError("q_filter input", f"has {count} samples", "filter at least 2 samples")
+        return count
 
     def __call__(self, u: np.ndarray, axis: int = -2) -> np.ndarray:
         """Q applied along ``axis`` (default: time, the second-to-last axis of (..., N+1, m) samples)."""
         u = np.asarray(u, dtype=float)
-        count = u.shape[axis]
-        if count < 2:
-            raise SymilcValueError("q_filter input", f"has {count} samples", "filter at least 2 samples")
-        return filtfilt(self.b, self.a, u, axis=axis, padtype=self.padtype, padlen=self.padlen(count))
+        count = self._count(u, axis)
+        return sosfiltfilt(self.sos, u, axis=axis, padtype=self.padtype, padlen=self.padlen(count)).real
+
+    def transpose(self, w: np.ndarray, axis: int = -2) -> np.ndarray:
+        """Q^T applied along ``axis``: the exact adjoint of ``__call__`` (<Q u, w> = <u, Q^T w>), O(N).
+
+        sosfiltfilt is y = C R F R F_0 E u: E the edge extension, F_0 the forward pass started from
+        the steady state of its first sample (F + h e_0^T, h the free response of ``sosfilt_zi``), R
+        time reversal, F the same pass from that state of its own first sample, C the crop. F is lower
+        triangular Toeplitz, so F^T = R F R, and the adjoint is E^T (R F R + e_0 h^T)(F + e_L h_R^T) C^T.
+        """
+        w = np.moveaxis(np.asarray(w, dtype=float), axis, 0)
+        count = self._count(w, 0)
+        edge = self.padlen(count)
+        length = count + 2 * edge
+        shape = w.shape
+        flat = w.reshape(count, -1)
+        h = sosfilt(self.sos, np.zeros(length), zi=self._zi)[0]                # free response from the unit state
+        v = np.zeros((length, flat.shape[1]))
+        v[edge:edge + count] = flat                                           # C^T
+        v1 = sosfilt(self.sos, v, axis=0)                                     # (R F R + ...)^T of the 2nd pass = F
+        v1[-1] += h[::-1] @ v
+        v2 = sosfilt(self.sos, v1[::-1], axis=0)[::-1]                        # F^T of the 1st pass = R F R
+        v2[0] += h @ v1
+        out = _extension(count, edge, self.padtype).T @ v2
+        return np.moveaxis(np.asarray(out).real.reshape(shape), 0, axis)
 
     def frequency_response(self, omega) -> np.ndarray:
         """|Q(i w)| = |H(e^{i w dT})|^2 of the forward-backward filter at the angular frequencies ``omega`` (rad/s)."""
-        z = np.exp(-1j * np.asarray(omega, dtype=float) * self.sample_time)
-        h = np.polyval(self.b[::-1], z) / np.polyval(self.a[::-1], z)
+        omega = np.atleast_1d(np.asarray(omega, dtype=float))
+        _, h = sosfreqz(self.sos, worN=omega * self.sample_time)
         return np.abs(h) ** 2
 
     def matrix(self, count: int) -> np.ndarray:
-        """The lifted (count x count) matrix of Q on a scalar signal of ``count`` samples."""
+        """The lifted (count x count) matrix of Q on a scalar signal of ``count`` samples (O(count^2): small N only)."""
         return self(np.eye(count), axis=0)
 
     def to_dict(self) -> dict:

@@ -1,4 +1,5 @@
-"""The zero-phase Q-filter: zero phase, unit DC gain, odd padding passes ramps without an edge offset."""
+"""The zero-phase Q-filter: zero phase, unit DC gain, odd padding passes ramps without an edge offset;
+its response against the analytic Butterworth at the extremes it accepts; its transpose."""
 
 import numpy as np
 import pytest
@@ -25,11 +26,53 @@ def test_zero_phase_symmetric_impulse_response():
     assert np.allclose(q.matrix(201).sum(axis=1), 1.0, atol=1e-10)  # unit DC gain at every sample, edges included
 
 
+def butterworth_squared(omega, cutoff, sample_time, order):
+    """|H|^2 of the bilinear-transform Butterworth with the cutoff prewarped, derived by hand.
+
+    The analog prototype |H_a(i W)|^2 = 1 / (1 + (W / W_c)^(2n)) maps through s = (2/dT)(z - 1)/(z + 1):
+    z = e^{i w dT} gives s = i (2/dT) tan(w dT / 2), and prewarping W_c = (2/dT) tan(w_c dT / 2) puts the
+    -3 dB point at w_c, so |H(e^{i w dT})|^2 = 1 / (1 + (tan(w dT/2) / tan(w_c dT/2))^(2n)); Q runs H
+    forward and backward, so its response is that squared magnitude.
+    """
+    ratio = np.tan(np.asarray(omega) * sample_time / 2) / np.tan(cutoff * sample_time / 2)
+    return 1.0 / (1.0 + ratio ** (2 * order))
+
+
 def test_magnitude_is_butterworth_squared():
     q = QFilter(10.0, DT, order=4)
-    mag = q.frequency_response([10.0])[0]
-    assert mag == pytest.approx(0.5, rel=0.05)  # -3 dB per pass, -6 dB forward-backward (bilinear warp ~2%)
+    assert q.frequency_response([10.0])[0] == pytest.approx(0.5, abs=1e-13)  # -3 dB per pass, -6 dB both ways
     assert q.frequency_response([40.0])[0] < 1e-4
+
+
+@pytest.mark.parametrize("order, cutoff, sample_time", [(8, 1.0, 0.01), (8, 1.0, 1e-4), (12, 1.0, 1e-4),
+                                                        (1, 1.0, 1e-4), (4, 10.0, DT), (12, 60.0, DT)])
+def test_frequency_response_is_the_analytic_butterworth_at_the_extremes(order, cutoff, sample_time):
+    omega = cutoff * np.array([0.0, 0.1, 0.5, 0.9, 1.0, 1.1, 2.0, 5.0])
+    q = QFilter(cutoff, sample_time, order=order)
+    np.testing.assert_allclose(q.frequency_response(omega), butterworth_squared(omega, cutoff, sample_time, order),
+                               rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("order, cutoff, sample_time", [(8, 1.0, 0.01), (4, 0.5, 5e-4), (12, 10.0, DT)])
+def test_filtering_a_unit_sine_is_exact_where_the_polynomial_form_broke(order, cutoff, sample_time):
+    """A sine with a whole number of half periods on [0, T] extends by odd reflection into a sine, so Q
+    returns |Q(w)| sin(w t) up to the start-up transient the default padlen lets decay (about 5e-9)."""
+    N = 200_000
+    t = np.arange(N + 1) * sample_time
+    w = 16 * np.pi / t[-1]
+    out = QFilter(cutoff, sample_time, order=order)(np.sin(w * t), axis=0)
+    want = butterworth_squared(w, cutoff, sample_time, order) * np.sin(w * t)
+    assert np.max(np.abs(out - want)) < 1e-8
+
+
+@pytest.mark.parametrize("padtype", ["odd", "even", "constant"])
+@pytest.mark.parametrize("count", [12, 201])
+def test_transpose_is_the_adjoint(padtype, count):
+    q = QFilter(10.0, DT, padtype=padtype)
+    Q = q(np.eye(count), axis=0)
+    np.testing.assert_allclose(q.transpose(np.eye(count), axis=0), Q.T, rtol=0, atol=1e-14)
+    w = np.random.default_rng(1).normal(size=(3, count, 2))
+    np.testing.assert_allclose(q.transpose(w), np.einsum("ji,bjm->bim", Q, w), rtol=0, atol=1e-13)
 
 
 def test_odd_padding_leaves_no_offset_on_a_ramp_even_padding_does():
