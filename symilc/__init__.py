@@ -9,13 +9,14 @@ from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.report import write_report
+from symilc.sensitivities import TrialLinearization, linearize_trial
 from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian
 from symilc.synthesis import SynthesisResult, synthesize
 from symilc.verification import Check, Verdict, verify
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
-    "SimulationResult", "synthesize", "SynthesisResult",
+    "SimulationResult", "TrialLinearization", "linearize_trial", "synthesize", "SynthesisResult",
     "SymilcError", "SymilcTypeError", "SymilcValueError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
