@@ -10,6 +10,7 @@ from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.report import write_report
 from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.studies import StudyResult, study
 from symilc.synthesis import SynthesisResult, synthesize
 from symilc.verification import Check, Verdict, verify
 
@@ -19,5 +20,5 @@ __all__ = [
     "SymilcError", "SymilcTypeError", "SymilcValueError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
-    "Check", "Verdict", "verify", "write_report",
+    "Check", "Verdict", "verify", "write_report", "study", "StudyResult",
 ]

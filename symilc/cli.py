@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reproduce(subparsers)
     _add_synthesize(subparsers)
     _add_verify(subparsers)
+    _add_study(subparsers)
     return parser
 
 
@@ -237,6 +238,70 @@ def _add_synthesize(subparsers) -> None:
     sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (rho, status, ...)")
     sub.set_defaults(run=_run_synthesize)
+
+
+def _add_study(subparsers) -> None:
+    sub = subparsers.add_parser("study", help="Monte Carlo study: sampled plants, each judged by its sampled map or a run",
+                                description="Draw plants from parameter distributions and true delays, judge each by "
+                                            "the sampled map's radius and/or a learning run, in parallel (Dask).")
+    sub.add_argument("model", help="model file defining problem(), e.g. models/uncertain_gain.py")
+    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
+    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    sub.add_argument("--samples", type=int, default=1000, help="number of sampled plants (default 1000)")
+    sub.add_argument("--dist", action="append", default=[], metavar="NAME=SPEC",
+                     help="a parameter's distribution: NAME=normal:MU,SIGMA | NAME=uniform:A,B | NAME=VALUE "
+                          "(repeatable; default: uniform on the parameter's bounds)")
+    sub.add_argument("--delays", default="uniform", help="uniform (default) | grid:K | one true delay TAU")
+    sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
+                     help="learning runs: fresh Gaussian noise every trial (state and output standard deviations)")
+    sub.add_argument("--what", choices=("verify", "learn", "both"), default="verify",
+                     help="verify: the sampled map's radius (default); learn: a learning run; both")
+    sub.add_argument("--iterations", type=int, default=100, help="trials per learning run (default 100)")
+    sub.add_argument("--tol", type=float, default=1e-3, help="error level of iterations_to_tol (default 1e-3)")
+    sub.add_argument("--seed", type=int, default=0, help="root seed of the per-sample streams (default 0)")
+    sub.add_argument("--chunk-size", type=int, default=50, help="samples per task (default 50)")
+    sub.add_argument("--scheduler", metavar="ADDRESS",
+                     help="Dask scheduler address (default: a LocalCluster), or 'processes' | 'serial'")
+    sub.add_argument("--workers", type=int, help="worker processes of the local cluster (default: one per core)")
+    sub.add_argument("--out", metavar="DIR", help="folder for the Parquet table; a study started again there resumes")
+    sub.add_argument("--plot", help="write the study's figure here (.png/.pdf)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (the summary)")
+    sub.set_defaults(run=_run_study)
+
+
+def _run_study(args) -> int:
+    """0 when every sample was computed (whatever it shows); bad input exits 2 before any work."""
+    from symilc.laws import make_law
+    from symilc.problem import load_problem
+    from symilc.studies import study
+
+    distributions = {}
+    for item in args.dist:
+        name, sep, spec = item.partition("=")
+        if not sep or not name:
+            raise SymilcValueError("--dist", f"{item!r} has no NAME=", "give NAME=normal:MU,SIGMA or NAME=uniform:A,B")
+        try:
+            distributions[name] = float(spec)
+        except ValueError:
+            distributions[name] = spec
+    try:
+        delays = float(args.delays)
+    except ValueError:
+        delays = args.delays
+    problem = load_problem(args.model)
+    law = make_law(args.law, problem, args.gain, **({} if args.q_filter is None else {"q_filter": args.q_filter}))
+    result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays, noise=args.noise,
+                   seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out, chunk_size=args.chunk_size,
+                   iterations=args.iterations, tol=args.tol, workers=args.workers,
+                   progress=False if args.json else None)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        result.plot().savefig(args.plot, dpi=130)
+    print(json.dumps(result.summary()) if args.json else result.message)
+    return 0 if result.success else 1
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,710 @@
+"""Monte Carlo robustness studies: many sampled plants, each judged by its sampled map and/or a learning run.
+
+Sample i (i = 0..samples-1) draws its parameters p_i and its true delay tau_i from its own random
+stream, ``SeedSequence(seed).spawn(samples)[i]``, so a sample's values depend on ``seed`` and i
+alone, never on how the work is scheduled. For every sample the study records
+
+- ``what="verify"``: the spectral radius of the sampled trial-to-trial map M(p_i, tau_i), linearized
+  along x_d and the plant's own u_d(p_i) (``symilc.lifted.sampled_map``); ``converged`` is radius < 1;
+- ``what="learn"``: a learning run of ``iterations`` trials on the plant (p_i, tau_i) (with measurement
+  noise when ``noise`` is given, from the sample's second stream); ``converged`` is: the run succeeded and
+  sup|e_k| reached and stayed below ``tol`` (``iterations_to_tol`` is that first iteration);
+- ``what="both"``: both, ``converged`` from the learning run.
+
+Samples are computed in chunks of ``chunk_size`` (one task each: the learning runs of a chunk go through
+one ``simulate_batch`` call per iteration, each sampled map through one batched Jacobian call), on a Dask
+cluster (a ``LocalCluster`` by default, any cluster by its scheduler address), on a process pool where
+Dask is absent, or serially. With ``out``, every finished chunk is written at once to
+``out/part-CCCCCC.parquet`` (atomically) next to ``out/_study.json`` (the settings); a study started
+again with the same settings computes only the missing chunks, and the folder reads as one table
+(``pyarrow.parquet.read_table(out)``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import hashlib
+import io
+import json
+import multiprocessing
+import os
+import pickle
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.plant import Plant, free_symbols
+from symilc.problem import Problem, check_problem
+
+WHAT = ("verify", "learn", "both")
+RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
+                  "message")
+DISTRIBUTIONS = ("normal", "uniform")
+
+
+# --- the sampling design --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Distribution:
+    """One parameter's law: "normal" (a = mean, b = standard deviation), "uniform" on [a, b], or "constant" a."""
+
+    kind: str
+    a: float
+    b: float = 0.0
+
+    def draw(self, rng: np.random.Generator) -> float:
+        if self.kind == "normal":
+            return float(rng.normal(self.a, self.b))
+        if self.kind == "uniform":
+            return float(rng.uniform(self.a, self.b))
+        return self.a
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.a:g}" + ("" if self.kind == "constant" else f",{self.b:g}")
+
+
+def parse_distribution(value, field: str) -> Distribution:
+    """A Distribution from "normal:MU,SIGMA", "uniform:A,B", a tuple ("normal", MU, SIGMA), a number or a Distribution."""
+    fix = "give 'normal:MU,SIGMA' (SIGMA >= 0), 'uniform:A,B' (A <= B) or a number"
+    if isinstance(value, Distribution):
+        return value
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        if not np.isfinite(value):
+            raise SymilcValueError(field, f"is {value}", fix)
+        return Distribution("constant", float(value))
+    if isinstance(value, str):
+        kind, _, rest = value.partition(":")
+        numbers = rest.split(",") if rest else []
+    elif isinstance(value, (tuple, list)) and value and isinstance(value[0], str):
+        kind, numbers = value[0], list(value[1:])
+    else:
+        raise SymilcTypeError(field, f"is {value!r}", fix)
+    if kind not in DISTRIBUTIONS:
+        raise SymilcValueError(field, f"names the distribution {kind!r}", fix)
+    try:
+        a, b = (float(v) for v in numbers)
+    except (TypeError, ValueError) as exc:
+        raise SymilcValueError(field, f"{value!r} does not give two numbers", fix) from exc
+    if not (np.isfinite(a) and np.isfinite(b)) or (kind == "normal" and b < 0) or (kind == "uniform" and a > b):
+        raise SymilcValueError(field, f"{value!r} is not a valid {kind} distribution", fix)
+    return Distribution(kind, a, b)
+
+
+def _parameter_distributions(plant: Plant, distributions) -> list[Distribution]:
+    """One Distribution per plant parameter (in the plant's order); a parameter not given is uniform on its bounds."""
+    if distributions is None:
+        distributions = {}
+    if not isinstance(distributions, dict):
+        raise SymilcTypeError("distributions", f"is a {type(distributions).__name__}",
+                              "give a dict {parameter name: 'normal:MU,SIGMA' | 'uniform:A,B' | number}")
+    names = [q.name for q in plant.parameters]
+    unknown = sorted(set(distributions) - set(names))
+    if unknown:
+        raise SymilcValueError("distributions", f"names {unknown}, not parameters of {plant.name!r}",
+                               f"use the plant's parameter names: {names or 'it has none'}")
+    out = []
+    for q in plant.parameters:
+        if q.name in distributions:
+            out.append(parse_distribution(distributions[q.name], f"distributions[{q.name!r}]"))
+        else:
+            lo, hi = q.bounds
+            out.append(Distribution("uniform", lo, hi) if hi > lo else Distribution("constant", q.nominal))
+    clash = sorted(set(names) & set(RESULT_COLUMNS))
+    if clash:
+        raise SymilcValueError("plant parameters", f"{clash} clash with the study's columns",
+                               f"rename them: the table's columns {RESULT_COLUMNS} are taken")
+    return out
+
+
+def _parse_delays(delays, problem: Problem) -> tuple[str, float | int]:
+    """("uniform", 0) | ("grid", K) | ("fixed", tau): the delay design, checked against the problem's bounds."""
+    fix = "give 'uniform', 'grid:K' (K >= 1 evenly spaced delays, sample i takes the (i mod K)-th) or one delay"
+    if delays is None or delays == "uniform":
+        return "uniform", 0
+    if isinstance(delays, str):
+        kind, _, count = delays.partition(":")
+        if kind == "grid":
+            try:
+                K = int(count)
+            except ValueError as exc:
+                raise SymilcValueError("delays", f"{delays!r} does not give a whole K", fix) from exc
+            if K < 1:
+                raise SymilcValueError("delays", f"{delays!r} has K < 1", fix)
+            return "grid", K
+        raise SymilcValueError("delays", f"is {delays!r}", fix)
+    if isinstance(delays, bool) or not isinstance(delays, (int, float, np.integer, np.floating)):
+        raise SymilcTypeError("delays", f"is {delays!r}", fix)
+    return "fixed", problem.check_delay(delays, "delays")
+
+
+def _whole(value, field: str, fix: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise SymilcValueError(field, f"is {value!r}", fix)
+    return int(value)
+
+
+@dataclass(frozen=True)
+class StudyPlan:
+    """Everything that decides the table (the settings a resumed study must share)."""
+
+    problem: str
+    law: dict
+    samples: int
+    seed: int
+    parameters: tuple[str, ...]
+    distributions: tuple[Distribution, ...]
+    delay_bounds: tuple[float, float]
+    delays: tuple[str, float]
+    noise: tuple[float, float]
+    what: str
+    iterations: int
+    tol: float
+    disturbances: bool
+    chunk_size: int
+
+    @property
+    def chunks(self) -> list[tuple[int, int]]:
+        """[start, stop) sample ranges of the chunks, in order."""
+        return [(a, min(a + self.chunk_size, self.samples)) for a in range(0, self.samples, self.chunk_size)]
+
+    def draw(self, i: int) -> tuple[np.ndarray, float]:
+        """Sample i's parameters and true delay, from the first child of its own seed sequence."""
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(i, 0)))
+        params = np.array([d.draw(rng) for d in self.distributions], dtype=float)
+        kind, value = self.delays
+        tau1, tau2 = self.delay_bounds
+        if kind == "uniform":
+            delay = float(rng.uniform(tau1, tau2))
+        elif kind == "grid":
+            delay = float(np.linspace(tau1, tau2, int(value))[i % int(value)]) if value > 1 else 0.5 * (tau1 + tau2)
+        else:
+            delay = float(value)
+        return params, delay
+
+    def noise_seed(self, i: int) -> np.random.SeedSequence:
+        """The seed of sample i's measurement noise (the second child of its seed sequence)."""
+        return np.random.SeedSequence(self.seed, spawn_key=(i, 1))
+
+    def to_dict(self) -> dict:
+        return {"problem": self.problem, "law": self.law, "samples": self.samples, "seed": self.seed,
+                "distributions": {n: str(d) for n, d in zip(self.parameters, self.distributions, strict=True)},
+                "delay_bounds": list(self.delay_bounds), "delays": list(self.delays), "noise": list(self.noise),
+                "what": self.what, "iterations": self.iterations, "tol": self.tol,
+                "disturbances": self.disturbances, "chunk_size": self.chunk_size}
+
+
+# --- what one chunk computes (in a worker) ------------------------------------------------------------------
+def _restore(cls, state):
+    obj = cls.__new__(cls)
+    obj.__dict__.update(state)
+    return obj
+
+
+class _Pickler(pickle.Pickler):
+    """Pickles a Problem and its Plant without their compiled caches (a worker builds its own)."""
+
+    def reducer_override(self, obj):
+        if type(obj) in (Problem, Plant):
+            state = {k: v for k, v in obj.__dict__.items() if k != "_simulators"}
+            if type(obj) is Plant:
+                state["_functions"] = None
+            return _restore, (type(obj), state)
+        return NotImplemented
+
+
+def _payload(problem, law, plan) -> bytes:
+    import casadi as ca
+
+    buffer = io.BytesIO()
+    with ca.global_pickle_context():
+        _Pickler(buffer).dump((problem, law, plan))
+    return buffer.getvalue()
+
+
+_CONTEXTS: dict[str, dict] = {}
+
+
+def _context(payload: bytes) -> dict:
+    """The unpickled (problem, law, plan) and the nominal x_d, once per process and payload."""
+    import casadi as ca
+
+    from symilc.desired import desired_trajectory
+
+    token = hashlib.sha256(payload).hexdigest()
+    if token not in _CONTEXTS:
+        with ca.global_unpickle_context():
+            problem, law, plan = pickle.loads(payload)
+        if len(_CONTEXTS) >= 4:
+            _CONTEXTS.pop(next(iter(_CONTEXTS)))
+        _CONTEXTS[token] = {"problem": problem, "law": law, "plan": plan,
+                            "desired": desired_trajectory(problem) if plan.what != "learn" else None}
+    return _CONTEXTS[token]
+
+
+def _desired_at(problem, base, delay: float, params: np.ndarray):
+    """x_d, u_d on the sample grid for the plant (params, delay): the nominal x_d re-used when it cannot depend on p."""
+    from symilc.desired import desired_trajectory, resample
+
+    names = {q.name for q in problem.plant.parameters}
+    through_g = bool(free_symbols(problem.plant.g) & names)
+    if base.method == "symbolic" or (base.method == "continuation" and not through_g):
+        return resample(problem, base, problem.timepts, delay, params=params)
+    return desired_trajectory(problem, timepts=problem.timepts, delay=delay, params=params)
+
+
+def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, str]:
+    """The sampled map's spectral radius at (params, delay), or NaN and why not."""
+    from symilc.lifted import sampled_map
+
+    problem, law = ctx["problem"], ctx["law"]
+    if not ctx["desired"].success:
+        return np.nan, f"no x_d: {ctx['desired'].message}"
+    desired = _desired_at(problem, ctx["desired"], delay, params)
+    if not desired.success:
+        return np.nan, f"no x_d at these parameters: {desired.message}"
+    try:   # kmax=1: the radius decides here; certifying ||M^k|| < 1 is verify's job
+        return float(sampled_map(problem, law, delay, desired, params=params, kmax=1).full.spectral_radius), ""
+    except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
+        return np.nan, f"sampled map not computed: {exc}"
+
+
+def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list) -> list:
+    """One learning run per sample, all of them through one batched simulation per iteration."""
+    from symilc.learning import _run
+    from symilc.simulation import simulate_batch
+
+    problem, law, plan = ctx["problem"], ctx["law"], ctx["plan"]
+
+    def simulate_many(u, x0, state_noise, output_noise):
+        return simulate_batch(problem, u, x0=x0, delay=delays, params=params, disturbances=plan.disturbances,
+                              state_noise=state_noise, output_noise=output_noise)
+
+    return _run(problem, law, plan.iterations, delays, seeds, plan.disturbances, plan.noise, 1e3, False, None, 1,
+                simulate_many)
+
+
+def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
+    """The table rows of samples start..stop-1 as columns (numpy arrays, a list of messages)."""
+    ctx = _context(payload)
+    plan: StudyPlan = ctx["plan"]
+    count = stop - start
+    draws = [plan.draw(i) for i in range(start, stop)]
+    params = np.array([d[0] for d in draws], dtype=float).reshape(count, len(plan.parameters))
+    delays = np.array([d[1] for d in draws], dtype=float)
+    radius, messages = np.full(count, np.nan), [""] * count
+    converged = np.zeros(count, dtype=bool)
+    to_tol, first, final = np.full(count, np.nan), np.full(count, np.nan), np.full(count, np.nan)
+    if plan.what != "learn":
+        for j in range(count):
+            radius[j], messages[j] = _radius(ctx, params[j], delays[j])
+        converged = radius < 1.0
+    if plan.what != "verify":
+        runs = _learn_chunk(ctx, params, delays, [plan.noise_seed(i) for i in range(start, stop)])
+        for j, run in enumerate(runs):
+            sup = run.error_sup
+            k = run.iterations_to(plan.tol)
+            converged[j] = bool(run.success and k is not None)
+            to_tol[j] = np.nan if k is None else k
+            first[j], final[j] = (sup[0], sup[-1]) if sup.size else (np.nan, np.nan)
+            if not run.success:
+                messages[j] = "; ".join(m for m in (messages[j], run.message) if m)
+    columns = {"sample": np.arange(start, stop, dtype=np.int64)}
+    columns.update({name: params[:, k] for k, name in enumerate(plan.parameters)})
+    columns.update({"delay": delays, "radius": radius, "converged": converged, "iterations_to_tol": to_tol,
+                    "first_error": first, "final_error": final, "message": messages})
+    return columns
+
+
+# --- where the chunks run ------------------------------------------------------------------------------------
+def _dask():
+    try:
+        import distributed
+    except ImportError:
+        return None
+    return distributed
+
+
+class _Runner:
+    """Runs chunk tasks and yields (chunk index, columns) as they finish; ``close`` stops what it started."""
+
+    def __init__(self, scheduler, workers: int | None):
+        self.kind, self.client, self.cluster, self.pool = "serial", None, None, None
+        distributed = _dask()
+        if scheduler == "serial":
+            return
+        if isinstance(scheduler, concurrent.futures.Executor):
+            self.kind, self.pool, self.own = "pool", scheduler, False
+            return
+        if scheduler == "processes" or (scheduler is None and distributed is None):
+            self.kind, self.own = "pool", True
+            self.pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+            return
+        if distributed is None:
+            raise SymilcValueError("scheduler", f"{scheduler!r} needs Dask, which is not installed",
+                                   "pip install 'symilc[study]', or give scheduler='processes' or 'serial'")
+        self.kind = "dask"
+        if isinstance(scheduler, distributed.Client):
+            self.client = scheduler
+        elif scheduler is None:
+            self.cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                                    processes=True, dashboard_address=None, silence_logs=40)
+            self.client = distributed.Client(self.cluster)
+        elif isinstance(scheduler, str):
+            try:
+                self.client = distributed.Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise SymilcValueError("scheduler", f"no Dask scheduler answers at {scheduler!r} ({exc})",
+                                       "give a running scheduler's address, e.g. tcp://host:8786") from exc
+        else:
+            raise SymilcTypeError("scheduler", f"is a {type(scheduler).__name__}",
+                                  "give None (a LocalCluster), a scheduler address, a dask Client, "
+                                  "a concurrent.futures Executor, 'processes' or 'serial'")
+
+    def run(self, payload: bytes, chunks: list[tuple[int, tuple[int, int]]]):
+        if self.kind == "serial":
+            for index, (start, stop) in chunks:
+                yield index, _run_chunk(payload, start, stop)
+        elif self.kind == "pool":
+            futures = {self.pool.submit(_run_chunk, payload, a, b): index for index, (a, b) in chunks}
+            self.pending = list(futures)
+            for future in concurrent.futures.as_completed(futures):
+                yield futures[future], future.result()
+        else:
+            import distributed
+
+            token = hashlib.sha256(payload).hexdigest()[:16]
+            futures = {self.client.submit(_run_chunk, payload, a, b, key=f"symilc-study-{token}-{index}",
+                                          retries=2): index for index, (a, b) in chunks}
+            self.pending = list(futures)
+            for future, columns in distributed.as_completed(futures, with_results=True):
+                yield futures[future], columns
+
+    def close(self) -> None:
+        for future in getattr(self, "pending", []):
+            future.cancel()
+        if self.kind == "pool" and self.own:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        if self.cluster is not None:
+            self.client.close()
+            self.cluster.close()
+
+
+# --- the study's files -------------------------------------------------------------------------------------
+def _arrow():
+    try:
+        import pyarrow
+        import pyarrow.parquet
+    except ImportError:
+        return None
+    return pyarrow
+
+
+def _check_out(out, plan: StudyPlan) -> Path | None:
+    """The output folder, created; an existing one must hold a study with the same settings."""
+    if out is None:
+        return None
+    if not isinstance(out, (str, Path)):
+        raise SymilcTypeError("out", f"is a {type(out).__name__}", "give a folder path or None")
+    if _arrow() is None:
+        raise SymilcValueError("out", "needs pyarrow to write Parquet, which is not installed",
+                               "pip install 'symilc[study]', or run without out")
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise SymilcValueError("out", f"{str(folder)!r} is a file", "give a folder (new, or of the same study)")
+    if not folder.parent.is_dir():
+        raise SymilcValueError("out", f"{str(folder.parent)!r} does not exist", "give a folder in an existing one")
+    manifest = folder / "_study.json"
+    settings = plan.to_dict()
+    if manifest.exists():
+        try:
+            old = json.loads(manifest.read_text())
+        except (OSError, ValueError) as exc:
+            raise SymilcValueError("out", f"{str(manifest)!r} is unreadable ({exc})", "give a new folder") from exc
+        if old != json.loads(json.dumps(settings)):
+            differ = sorted(k for k in set(old) | set(settings) if old.get(k) != json.loads(json.dumps(settings.get(k))))
+            raise SymilcValueError("out", f"{str(folder)!r} holds a study with other settings ({', '.join(differ)})",
+                                   "give a new folder, or the same settings to resume that study")
+    else:
+        folder.mkdir(exist_ok=True)
+        _write_atomic(manifest, lambda path: path.write_text(json.dumps(settings, indent=1)))
+    return folder
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _part(folder: Path, index: int) -> Path:
+    return folder / f"part-{index:06d}.parquet"
+
+
+def _save_part(folder: Path, index: int, columns: dict) -> None:
+    pa = _arrow()
+    _write_atomic(_part(folder, index), lambda path: pa.parquet.write_table(pa.table(columns), path))
+
+
+def _load_part(folder: Path, index: int, rows: int) -> dict | None:
+    """A chunk written before (None when missing, unreadable or of the wrong length: then it is recomputed)."""
+    path = _part(folder, index)
+    if not path.exists():
+        return None
+    try:
+        table = _arrow().parquet.read_table(path)
+    except (OSError, ValueError):
+        return None
+    if table.num_rows != rows:
+        return None
+    return {name: (table[name].to_pylist() if name == "message" else table[name].to_numpy())
+            for name in table.column_names}
+
+
+# --- the result ----------------------------------------------------------------------------------------------
+@dataclass
+class StudyResult:
+    """The study's table (``columns``: one entry per sample, in sample order) and what produced it.
+
+    Columns: sample, one per plant parameter, delay, radius (NaN with what="learn"), converged,
+    iterations_to_tol, first_error, final_error (NaN with what="verify"), message (why a value is missing
+    or a run failed). ``computed`` / ``resumed``: chunks computed now / read back from ``out``.
+    """
+
+    columns: dict
+    plan: StudyPlan
+    out: Path | None = None
+    computed: int = 0
+    resumed: int = 0
+    success: bool = True
+    message: str = ""
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.columns["sample"].size)
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        return self.plan.parameters
+
+    def table(self):
+        """The table as a pyarrow Table (``.to_pandas()`` gives a DataFrame)."""
+        pa = _arrow()
+        if pa is None:
+            raise SymilcValueError("table", "needs pyarrow, which is not installed", "pip install 'symilc[study]'")
+        return pa.table(self.columns)
+
+    def convergence_probability(self, confidence: float = 0.95, method: str = "wilson") -> tuple[float, float, float]:
+        """(estimate, low, high): the fraction of converged samples and its binomial confidence interval.
+
+        ``method``: "wilson" (score interval) or "exact" (Clopper-Pearson), as ``scipy.stats.binomtest``.
+        A sample whose radius or run could not be computed counts as not converged.
+        """
+        from scipy.stats import binomtest
+
+        if not 0 < confidence < 1:
+            raise SymilcValueError("confidence", f"is {confidence!r}", "give a level in (0, 1), e.g. 0.95")
+        if method not in ("wilson", "exact"):
+            raise SymilcValueError("method", f"is {method!r}", "use 'wilson' or 'exact'")
+        k, n = int(np.sum(self.columns["converged"])), len(self)
+        ci = binomtest(k, n).proportion_ci(confidence, method)
+        return k / n, float(ci.low), float(ci.high)
+
+    def _badness(self) -> np.ndarray:
+        """How bad each sample is: its radius (verify), else its final error; a missing value is worst."""
+        value = self.columns["radius"] if self.plan.what == "verify" else self.columns["final_error"]
+        bad = np.where(np.isnan(value), np.inf, value)
+        if self.plan.what != "verify":
+            bad = np.where(self.columns["converged"], bad, np.inf)
+        return bad
+
+    def worst(self, count: int = 5) -> list[dict]:
+        """The ``count`` worst samples as rows (largest radius with what="verify", else failed runs, then final error)."""
+        count = _whole(count, "count", "give a positive number of samples")
+        order = np.argsort(-self._badness(), kind="stable")[:count]
+        return [{name: (col[j] if name == "message" else col[j].item()) for name, col in self.columns.items()}
+                for j in order]
+
+    def scenarios(self, count: int = 5) -> list[dict]:
+        """The worst samples as verifier scenarios: {"delay": tau, "params": {name: value}}."""
+        return [{"delay": row["delay"], "params": {name: row[name] for name in self.parameters}}
+                for row in self.worst(count)]
+
+    def summary(self, confidence: float = 0.95) -> dict:
+        p, lo, hi = self.convergence_probability(confidence)
+        radius = self.columns["radius"]
+        finite = radius[np.isfinite(radius)]
+        out = {"samples": len(self), "what": self.plan.what, "converged": int(np.sum(self.columns["converged"])),
+               "probability": p, "interval": [lo, hi], "confidence": confidence, "method": "wilson",
+               "computed_chunks": self.computed, "resumed_chunks": self.resumed,
+               "out": None if self.out is None else str(self.out), "worst": self.scenarios(min(5, len(self)))}
+        if finite.size:
+            out["radius"] = {"min": float(finite.min()), "median": float(np.median(finite)),
+                             "p95": float(np.quantile(finite, 0.95)), "max": float(finite.max()),
+                             "missing": int(radius.size - finite.size)}
+        return out
+
+    def plot(self, fig=None):
+        """The radius distribution (what != "learn") or final errors, and that quantity against each parameter and tau."""
+        import matplotlib.pyplot as plt
+
+        learn_only = self.plan.what == "learn"
+        name, value = ("final sup|e|", self.columns["final_error"]) if learn_only else ("radius", self.columns["radius"])
+        axes_of = [*self.parameters, "delay"]
+        if fig is None:
+            fig = plt.figure(figsize=(4 * (1 + len(axes_of)), 3.4))
+        axes = fig.subplots(1, 1 + len(axes_of), squeeze=False)[0]
+        finite = value[np.isfinite(value)]
+        p, lo, hi = self.convergence_probability()
+        axes[0].hist(finite, bins=max(10, min(60, int(np.sqrt(max(finite.size, 1))) * 2)), color="0.4")
+        if not learn_only:
+            axes[0].axvline(1.0, color="C3", lw=1)
+        axes[0].set_xlabel(name)
+        axes[0].set_ylabel("samples")
+        axes[0].set_title(f"P(converge) = {p:.3f} [{lo:.3f}, {hi:.3f}] (95 %)", fontsize=8)
+        ok = self.columns["converged"]
+        for ax, column in zip(axes[1:], axes_of, strict=True):
+            x = self.columns[column]
+            ax.scatter(x[ok], value[ok], s=6, color="C0", label="converged")
+            ax.scatter(x[~ok], value[~ok], s=6, color="C3", label="not converged")
+            ax.set_xlabel(column)
+            ax.set_ylabel(name)
+            if learn_only:
+                ax.set_yscale("log")
+        axes[-1].legend(fontsize=7)
+        fig.tight_layout()
+        return fig
+
+
+# --- the entry point -----------------------------------------------------------------------------------------
+def _as_law_and_gain(problem, law_or_gain, q_filter):
+    from symilc.laws import LearningLaw, make_law
+
+    if isinstance(law_or_gain, LearningLaw):
+        if q_filter is not None:
+            raise SymilcValueError("q_filter", "is given together with a law object", "build the law with q_filter=...")
+        from symilc.learning import _as_law
+
+        return _as_law(law_or_gain, problem)
+    return make_law("paper", problem, law_or_gain, **({} if q_filter is None else {"q_filter": q_filter}))
+
+
+def _progress_printer(total: int):
+    def show(done: int, _total: int) -> None:
+        sys.stderr.write(f"\rstudy: {done}/{total} samples")
+        if done == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+    return show
+
+
+def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, delays="uniform", noise=None,
+          seed: int = 0, what: str = "verify", scheduler=None, out=None, chunk_size: int = 50,
+          iterations: int = 100, tol: float = 1e-3, disturbances: bool = True, q_filter=None,
+          workers: int | None = None, progress=None) -> StudyResult:
+    """Judge ``samples`` plants drawn from ``distributions`` and ``delays`` (see the module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+        The task and plant; its uncertain parameters are the ones sampled.
+    law_or_gain : LearningLaw, Gain, array, path or None
+        A law object, or the gain of the paper's law (None: the model's gain).
+    samples : int
+        Number of sampled plants.
+    distributions : dict, optional
+        {parameter: "normal:MU,SIGMA" | "uniform:A,B" | number}; a parameter not given is uniform on its bounds.
+    delays : "uniform" | "grid:K" | float
+        True delays: uniform on [tau1, tau2], K evenly spaced ones (sample i takes the (i mod K)-th), or one.
+    noise : float or (float, float), optional
+        Measurement noise of the learning runs (state std, output std), fresh every trial.
+    seed : int
+        Root of the per-sample seed sequences.
+    what : "verify" | "learn" | "both"
+        The sampled map's radius, a learning run of ``iterations`` trials, or both.
+    scheduler : None, str, dask Client, Executor, "processes" or "serial"
+        Where the chunks run: None a Dask LocalCluster of ``workers`` processes (a process pool without Dask),
+        a Dask scheduler address or Client, an Executor, a process pool, or this process.
+    out : path, optional
+        Folder for the Parquet parts (resumable); None keeps the table in memory only.
+    chunk_size : int
+        Samples per task.
+    iterations, tol, disturbances, q_filter
+        Learning runs' length, the error level of ``iterations_to_tol``, the plant's w and v, the law's Q.
+    progress : bool or callable(done, total), optional
+        Called after every chunk (default: a line on stderr when it is a terminal).
+
+    Returns
+    -------
+    StudyResult
+        The table and its summaries (``convergence_probability``, ``worst``, ``scenarios``, ``plot``).
+    """
+    from symilc.learning import _as_noise, _check_iterations
+
+    problem = check_problem(problem)
+    samples = _whole(samples, "samples", "give a positive number of sampled plants, e.g. 1000")
+    chunk_size = _whole(chunk_size, "chunk_size", "give a positive number of samples per task, e.g. 50")
+    if what not in WHAT:
+        raise SymilcValueError("what", f"is {what!r}", f"use one of {', '.join(WHAT)}")
+    seed = _whole(seed, "seed", "give a whole number >= 0", minimum=0)
+    noise = _as_noise(noise)
+    if any(noise) and what == "verify":
+        raise SymilcValueError("noise", "has no effect on the sampled map (what='verify')",
+                               "give what='learn' or 'both', or leave noise out")
+    iterations = _check_iterations(iterations)
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError("tol", f"is {tol!r}", "give an error level > 0, e.g. 1e-3") from exc
+    if not (np.isfinite(tol) and tol > 0):
+        raise SymilcValueError("tol", f"is {tol}", "give an error level > 0, e.g. 1e-3")
+    if workers is not None:
+        workers = _whole(workers, "workers", "give a positive number of worker processes, or None")
+    if progress is not None and not isinstance(progress, bool) and not callable(progress):
+        raise SymilcTypeError("progress", f"is a {type(progress).__name__}", "give None, a bool or f(done, total)")
+    dists = _parameter_distributions(problem.plant, distributions)
+    law = _as_law_and_gain(problem, law_or_gain, q_filter)
+    plan = StudyPlan(problem.name, law.describe(), samples, seed, tuple(q.name for q in problem.plant.parameters),
+                     tuple(dists), problem.delay_bounds, _parse_delays(delays, problem), noise, what, iterations, tol,
+                     bool(disturbances), chunk_size)
+    folder = _check_out(out, plan)
+    chunks = plan.chunks
+    results: dict[int, dict] = {}
+    if folder is not None:
+        for index, (a, b) in enumerate(chunks):
+            part = _load_part(folder, index, b - a)
+            if part is not None:
+                results[index] = part
+    resumed = len(results)
+    todo = [(index, chunk) for index, chunk in enumerate(chunks) if index not in results]
+    report = (_progress_printer(samples) if (progress is None and sys.stderr.isatty()) or progress is True
+              else progress if callable(progress) else None)
+    done = sum(b - a for index, (a, b) in enumerate(chunks) if index in results)
+    if todo:
+        runner = _Runner(scheduler, workers)
+        try:
+            for index, columns in runner.run(_payload(problem, law, plan), todo):
+                if folder is not None:
+                    _save_part(folder, index, columns)
+                results[index] = columns
+                done += chunks[index][1] - chunks[index][0]
+                if report is not None:
+                    report(done, samples)
+        finally:
+            runner.close()
+    columns = {name: (sum((results[i][name] for i in range(len(chunks))), []) if name == "message" else
+                      np.concatenate([np.asarray(results[i][name]) for i in range(len(chunks))]))
+               for name in results[0]}
+    columns["converged"] = columns["converged"].astype(bool)
+    uncomputed = int(np.sum(np.isnan(columns["radius"]))) if what != "learn" else 0
+    result = StudyResult(columns, plan, folder, len(todo), resumed, success=uncomputed == 0)
+    p, lo, hi = result.convergence_probability()
+    missing = int(np.sum([bool(m) for m in columns["message"]]))
+    result.message = (f"{samples} sampled plants ({what}): converged {int(np.sum(columns['converged']))} "
+                      f"(P = {p:.3f}, 95 % Wilson interval [{lo:.3f}, {hi:.3f}])"
+                      + (f"; {missing} with a note (see the message column)" if missing else ""))
+    return result
