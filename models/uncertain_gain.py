@@ -1,8 +1,10 @@
 """A scalar delay plant with an uncertain input gain b in [0.5, 2.5] (nominal 1): x' = -x + 0.3 x(t - tau) + b u, y = x.
 
 The paper's law with L = 0.5 scales the error derivative by about 1 - 2 L b / b_nominal = 1 - b per
-iteration, so the nominal plant converges and the plants with b above about 2 diverge: the worst
-vertex (b = 2.5) diverges while the nominal one converges. Small (N = 20 samples) for fast studies.
+iteration. With a Q-filter of cutoff 20 rad/s the sampled map's radius is 0.72 at the nominal b = 1
+and crosses 1 near b = 2.05 (1.38 at the vertex b = 2.5): the worst vertex diverges while the nominal
+plant converges. Without Q the radius stays below 1 up to b = 2 too, but only barely (0.98 at b = 1)
+and a nominal run grows 4000-fold after reaching 6e-4 before it decays. Small (N = 20) for fast studies.
 """
 
 import casadi as ca

@@ -30,6 +30,7 @@ import multiprocessing
 import os
 import pickle
 import sys
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -374,15 +375,18 @@ class _Runner:
         else:
             import distributed
 
-            token = hashlib.sha256(payload).hexdigest()[:16]
-            futures = {self.client.submit(_run_chunk, payload, a, b, key=f"symilc-study-{token}-{index}",
-                                          retries=2): index for index, (a, b) in chunks}
+            run = f"symilc-study-{hashlib.sha256(payload).hexdigest()[:12]}-{uuid.uuid4().hex[:8]}"  # fresh keys per run
+            futures = {self.client.submit(_run_chunk, payload, a, b, key=f"{run}-{index}", retries=2): index
+                       for index, (a, b) in chunks}
             self.pending = list(futures)
-            for future, columns in distributed.as_completed(futures, with_results=True):
-                yield futures[future], columns
+            for future in distributed.as_completed(futures):
+                yield futures[future], future.result()
 
     def close(self) -> None:
-        for future in getattr(self, "pending", []):
+        unfinished = [f for f in getattr(self, "pending", []) if not f.done()]
+        if unfinished and self.kind == "dask":
+            self.client.cancel(unfinished)
+        for future in unfinished if self.kind == "pool" else []:
             future.cancel()
         if self.kind == "pool" and self.own:
             self.pool.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,226 @@
+"""Monte Carlo studies: same table serially, on a 2-worker LocalCluster, after a lost worker and after a resume;
+the convergence probability against a dense grid; bad input rejected before any work."""
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import symilc
+from symilc.cli import main
+from symilc.desired import desired_trajectory, resample
+from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
+from symilc.lifted import sampled_map
+from symilc.studies import parse_distribution
+
+distributed = pytest.importorskip("distributed")  # the test extra installs it; the fallback is tested below too
+pytest.importorskip("pyarrow")
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "uncertain_gain.py"
+SETTINGS = {"samples": 24, "chunk_size": 4, "seed": 7, "q_filter": 20.0}
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return symilc.load_problem(MODEL)
+
+
+@pytest.fixture(scope="module")
+def serial(problem):
+    """The reference table: every chunk computed in this process, in order."""
+    return symilc.study(problem, scheduler="serial", **SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       silence_logs=40)
+    with distributed.Client(cluster) as client:
+        yield client
+    cluster.close()
+
+
+def same_table(a, b) -> None:
+    assert list(a.columns) == list(b.columns)
+    for name in a.columns:
+        if name == "message":
+            assert list(a.columns[name]) == list(b.columns[name])
+        else:   # bit for bit, NaN where NaN
+            x, y = np.asarray(a.columns[name]), np.asarray(b.columns[name])
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), name
+
+
+def test_table_is_tidy_and_seeded_per_sample(problem, serial):
+    assert len(serial) == 24 and list(serial.columns["sample"]) == list(range(24))
+    assert set(serial.columns) == {"sample", "b", "delay", "radius", "converged", "iterations_to_tol",
+                                   "first_error", "final_error", "message"}
+    lo, hi = problem.delay_bounds
+    assert np.all((serial.columns["b"] >= 0.5) & (serial.columns["b"] <= 2.5))
+    assert np.all((serial.columns["delay"] >= lo) & (serial.columns["delay"] <= hi))
+    # sample i's values depend on (seed, i) only: a study of other size and chunking draws the same first plants
+    other = symilc.study(problem, samples=5, chunk_size=2, seed=7, q_filter=20.0, scheduler="serial")
+    for name in ("b", "delay", "radius"):
+        assert other.columns[name].tobytes() == serial.columns[name][:5].tobytes()
+    # the radius is the sampled map of that plant, linearized along its own u_d (computed here directly)
+    law = symilc.make_law("paper", problem, q_filter=20.0)
+    base = desired_trajectory(problem)
+    b, tau = float(serial.columns["b"][3]), float(serial.columns["delay"][3])
+    direct = sampled_map(problem, law, tau, resample(problem, base, problem.timepts, tau, params=[b]), params=[b])
+    assert serial.columns["radius"][3] == pytest.approx(direct.full.spectral_radius, rel=1e-12)
+    assert np.array_equal(serial.columns["converged"], serial.columns["radius"] < 1)
+
+
+def test_local_cluster_gives_the_serial_table_bit_for_bit(problem, serial, client):
+    parallel = symilc.study(problem, scheduler=client, **SETTINGS)
+    same_table(parallel, serial)
+    assert parallel.computed == 6 and parallel.resumed == 0
+
+
+def test_a_killed_worker_loses_nothing(problem, serial, client):
+    pids = client.run(os.getpid)
+    killed, in_flight = [], []
+
+    def kill_one(done, total):   # after the first chunk, kill a worker that holds chunks not yet done
+        if not killed:
+            busy = {w: keys for w, keys in client.processing().items() if keys and w in pids}
+            worker = next(iter(busy), next(iter(pids)))
+            in_flight.extend(busy.get(worker, ()))
+            killed.append(pids[worker])
+            os.kill(pids[worker], signal.SIGKILL)
+
+    result = symilc.study(problem, scheduler=client, progress=kill_one, **SETTINGS)
+    assert in_flight, "the killed worker had no chunk in flight: nothing was recomputed"
+    assert killed[0] not in client.run(os.getpid).values()   # the nanny started a new process
+    same_table(result, serial)
+
+
+def test_an_interrupted_study_resumes_where_it_stopped(problem, serial, client, tmp_path):
+    out = tmp_path / "study"
+    seen = []
+
+    def interrupt(done, total):   # Ctrl-C after the second chunk written
+        seen.append(done)
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        symilc.study(problem, scheduler=client, out=out, progress=interrupt, **SETTINGS)
+    parts = sorted(out.glob("part-*.parquet"))
+    assert len(parts) == 2 and (out / "_study.json").exists()
+    resumed = symilc.study(problem, scheduler="serial", out=out, **SETTINGS)
+    assert resumed.resumed == 2 and resumed.computed == 4
+    same_table(resumed, serial)
+    # the folder reads as one table; a third start computes nothing
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(out).sort_by("sample")
+    assert table.column("radius").to_numpy().tobytes() == serial.columns["radius"].tobytes()
+    again = symilc.study(problem, scheduler="serial", out=out, **SETTINGS)
+    assert again.computed == 0 and again.resumed == 6
+    with pytest.raises(SymilcValueError, match="out: .*other settings \\(seed\\)"):
+        symilc.study(problem, scheduler="serial", out=out, **{**SETTINGS, "seed": 8})
+
+
+def test_process_pool_fallback_gives_the_same_table(problem, serial):
+    same_table(symilc.study(problem, scheduler="processes", workers=2, **SETTINGS), serial)
+
+
+def test_convergence_probability_agrees_with_a_dense_grid(problem):
+    """The worst vertex (b = 2.5) diverges: the fraction of the (b, tau) box where the sampled map's radius is
+    below 1, from a dense grid evaluated directly, lies in the study's 95 % interval (uniform b and tau).
+
+    A 95 % interval misses by design in 1 of 20 seeds: 60 samples at seed 11 did (53 of 60 converged against
+    0.772 on the grid, a 1.6 % event), so the test uses 200 samples at the default seed."""
+    result = symilc.study(problem, samples=200, chunk_size=50, q_filter=20.0, scheduler="serial")
+    p, lo, hi = result.convergence_probability()
+    law = symilc.make_law("paper", problem, q_filter=20.0)
+    base = desired_trajectory(problem)
+    radii = [sampled_map(problem, law, tau, resample(problem, base, problem.timepts, tau, params=[b]), params=[b],
+                         kmax=1).full.spectral_radius
+             for b in np.linspace(0.5, 2.5, 41) for tau in np.linspace(*problem.delay_bounds, 3)]
+    grid = float(np.mean(np.array(radii) < 1))
+    assert 0.6 < grid < 0.9 and max(radii) > 1.3   # a box whose upper end diverges
+    assert lo <= grid <= hi
+    assert lo <= 1 - float(np.mean(np.array(radii) >= 1)) <= hi
+    exact_lo, exact_hi = result.convergence_probability(method="exact")[1:]
+    assert exact_lo <= grid <= exact_hi
+    worst = result.scenarios(3)
+    assert all(s["params"]["b"] > 2 for s in worst) and len(worst) == 3
+    assert worst[0]["delay"] == result.worst(1)[0]["delay"]
+
+
+def test_learning_runs_batched_per_chunk(problem):
+    """what='both': a learning run per plant, batched per chunk, equal to a plain loop of simulate + law.update."""
+    result = symilc.study(problem, samples=6, chunk_size=3, seed=1, what="both", iterations=30,
+                          distributions={"b": "uniform:0.7,2.5"}, q_filter=20.0, scheduler="serial")
+    c = result.columns
+    assert np.all(np.isfinite(c["radius"])) and np.all(np.isfinite(c["final_error"]))
+    law = symilc.make_law("paper", problem, q_filter=20.0)
+    for j in (0, int(np.argmax(c["b"]))):
+        b, tau = [float(c["b"][j])], float(c["delay"][j])
+        u, x0, sup = problem.u0, problem.x0, []
+        for _ in range(30):
+            trial = symilc.simulate(problem, u, x0=x0, delay=tau, params=b)
+            sup.append(float(np.max(np.abs(law.reference - trial.y))))
+            if sup[-1] > 1e3 * max(1.0, sup[0]):
+                break
+            u, x0 = law.update(u, trial.y, x0)
+        assert c["final_error"][j] == pytest.approx(sup[-1], rel=1e-12)
+    grows = c["b"] > 2.1
+    assert grows.any() and np.all(~c["converged"][grows]) and np.all(c["final_error"][grows] > c["first_error"][grows])
+    good = c["converged"]
+    assert good.any() and np.all(c["iterations_to_tol"][good] <= 30) and np.all(c["final_error"][good] < 1e-3)
+    noisy = symilc.study(problem, samples=2, chunk_size=2, seed=1, what="learn", iterations=5, noise=(0.0, 1e-3),
+                         scheduler="serial")
+    assert np.all(np.isnan(noisy.columns["radius"])) and np.all(noisy.columns["final_error"] != c["final_error"][:2])
+    assert len(result.plot().axes) == 3
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"samples": 0}, "samples"),
+    ({"chunk_size": 1.5}, "chunk_size"),
+    ({"what": "fit"}, "what"),
+    ({"seed": -1}, "seed"),
+    ({"distributions": {"c": "normal:1,0.1"}}, "distributions"),
+    ({"distributions": {"b": "normal:1,-0.1"}}, "distributions['b']"),
+    ({"distributions": {"b": "beta:1,2"}}, "distributions['b']"),
+    ({"distributions": ["b"]}, "distributions"),
+    ({"delays": "grid:x"}, "delays"),
+    ({"delays": 0.5}, "delays"),
+    ({"delays": "log"}, "delays"),
+    ({"noise": (0.1, 0.0)}, "noise"),
+    ({"tol": 0}, "tol"),
+    ({"iterations": 0}, "iterations"),
+    ({"out": 3}, "out"),
+    ({"scheduler": 3.0}, "scheduler"),
+    ({"law_or_gain": np.ones((2, 2))}, "gain"),
+])
+def test_bad_input_is_rejected_before_work(problem, kwargs, field, tmp_path):
+    with pytest.raises(SymilcError) as info:
+        symilc.study(problem, **{"samples": 4, **kwargs})
+    assert info.value.field == field
+    with pytest.raises(SymilcTypeError, match="problem"):
+        symilc.study("models/uncertain_gain.py")
+
+
+def test_distribution_forms():
+    assert parse_distribution("normal:1,0.5", "d").kind == "normal"
+    assert parse_distribution(("uniform", 0, 2), "d").b == 2.0
+    assert parse_distribution(1.5, "d").draw(np.random.default_rng(0)) == 1.5
+    with pytest.raises(SymilcValueError):
+        parse_distribution("uniform:2,1", "d")
+
+
+def test_cli_study(tmp_path, capsys):
+    out = tmp_path / "cli"
+    code = main(["study", str(MODEL), "--samples", "8", "--chunk-size", "4", "--dist", "b=uniform:0.5,1.5",
+                 "--q-filter", "20", "--delays", "grid:3", "--scheduler", "serial", "--out", str(out), "--json",
+                 "--plot", str(tmp_path / "study.png")])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["samples"] == 8 and summary["converged"] == 8
+    assert (tmp_path / "study.png").stat().st_size > 0 and len(list(out.glob("part-*.parquet"))) == 2
+    assert main(["study", str(MODEL), "--dist", "b:normal", "--scheduler", "serial"]) == 2
+    assert "--dist" in capsys.readouterr().err
