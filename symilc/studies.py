@@ -331,7 +331,7 @@ class _Runner:
     """Runs chunk tasks and yields (chunk index, columns) as they finish; ``close`` stops what it started."""
 
     def __init__(self, scheduler, workers: int | None):
-        self.kind, self.client, self.cluster, self.pool = "serial", None, None, None
+        self.kind, self.client, self.cluster, self.pool, self.own = "serial", None, None, None, True
         distributed = _dask()
         if scheduler == "serial":
             return
@@ -339,7 +339,7 @@ class _Runner:
             self.kind, self.pool, self.own = "pool", scheduler, False
             return
         if scheduler == "processes" or (scheduler is None and distributed is None):
-            self.kind, self.own = "pool", True
+            self.kind = "pool"
             self.pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
             return
         if distributed is None:
@@ -347,7 +347,7 @@ class _Runner:
                                    "pip install 'symilc[study]', or give scheduler='processes' or 'serial'")
         self.kind = "dask"
         if isinstance(scheduler, distributed.Client):
-            self.client = scheduler
+            self.client, self.own = scheduler, False
         elif scheduler is None:
             self.cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                                     processes=True, dashboard_address=None, silence_logs=40)
@@ -390,9 +390,10 @@ class _Runner:
             future.cancel()
         if self.kind == "pool" and self.own:
             self.pool.shutdown(wait=True, cancel_futures=True)
-        if self.cluster is not None:
+        if self.kind == "dask" and self.own:
             self.client.close()
-            self.cluster.close()
+            if self.cluster is not None:
+                self.cluster.close()
 
 
 # --- the study's files -------------------------------------------------------------------------------------

@@ -6,18 +6,17 @@ import os
 import signal
 from pathlib import Path
 
+import distributed  # the test extra installs dask and pyarrow; the fallback without Dask is tested below
 import numpy as np
 import pytest
 
 import symilc
+from symilc import studies
 from symilc.cli import main
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
 from symilc.lifted import sampled_map
 from symilc.studies import parse_distribution
-
-distributed = pytest.importorskip("distributed")  # the test extra installs it; the fallback is tested below too
-pytest.importorskip("pyarrow")
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "uncertain_gain.py"
 SETTINGS = {"samples": 24, "chunk_size": 4, "seed": 7, "q_filter": 20.0}
@@ -124,8 +123,11 @@ def test_an_interrupted_study_resumes_where_it_stopped(problem, serial, client, 
         symilc.study(problem, scheduler="serial", out=out, **{**SETTINGS, "seed": 8})
 
 
-def test_process_pool_fallback_gives_the_same_table(problem, serial):
-    same_table(symilc.study(problem, scheduler="processes", workers=2, **SETTINGS), serial)
+def test_process_pool_fallback_where_dask_is_absent(problem, serial, monkeypatch):
+    monkeypatch.setattr(studies, "_dask", lambda: None)
+    same_table(symilc.study(problem, workers=2, **SETTINGS), serial)
+    with pytest.raises(SymilcValueError, match="scheduler: .*needs Dask"):
+        symilc.study(problem, scheduler="tcp://127.0.0.1:1", **SETTINGS)
 
 
 def test_convergence_probability_agrees_with_a_dense_grid(problem):

@@ -1,0 +1,71 @@
+"""Benchmark: a study of sampled plants of the uncertain-gain model (b uniform in [0.5, 2.5], tau uniform), the
+sampled-map radius each, serially in one process against a LocalCluster of 2 workers (1 thread each).
+
+    python benchmarks/study.py [--samples 10000] [--chunk-size 100]
+
+Prints the cost per sample, the speed-up and the parallel efficiency on this machine's cores, checks that both
+tables are the same bit for bit, and extrapolates to 10^6 samples. Both runs are warm (one process built its
+compiled trial before the clock starts; the cluster's workers did a small study first); the cluster's start-up
+is timed apart. The simulator inside each sample's batched Jacobian call may use threads of its own.
+"""
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+import symilc
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "uncertain_gain.py"
+
+
+def main() -> None:
+    import distributed
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=10_000)
+    parser.add_argument("--chunk-size", type=int, default=100)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    problem = symilc.load_problem(MODEL)
+    options = {"q_filter": 20.0, "seed": 0, "chunk_size": args.chunk_size}
+    print(f"{args.samples} samples of {problem.name!r} (N = {problem.N}), radius each; cores: {os.cpu_count()}, "
+          f"load average at start: {os.getloadavg()[0]:.1f}")
+    symilc.study(problem, samples=4, scheduler="serial", **options)   # warm: compiled trial, x_d
+    start = time.perf_counter()
+    serial = symilc.study(problem, samples=args.samples, scheduler="serial", **options)
+    t_serial = time.perf_counter() - start
+    start = time.perf_counter()
+    cluster = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
+    client = distributed.Client(cluster)
+    symilc.study(problem, samples=4 * args.workers, scheduler=client, **{**options, "chunk_size": 1})
+    t_start = time.perf_counter() - start
+    start = time.perf_counter()
+    parallel = symilc.study(problem, samples=args.samples, scheduler=client, **options)
+    t_parallel = time.perf_counter() - start
+    client.close()
+    cluster.close()
+    same = all(np.asarray(serial.columns[k]).tobytes() == np.asarray(parallel.columns[k]).tobytes()
+               for k in serial.columns if k != "message") and serial.columns["message"] == parallel.columns["message"]
+    per_sample = t_serial / args.samples
+    speedup = t_serial / t_parallel
+    efficiency = speedup / args.workers
+    p, lo, hi = serial.convergence_probability()
+    print(f"serial:              {t_serial:8.1f} s   {1e3 * per_sample:6.2f} ms per sample")
+    print(f"LocalCluster({args.workers}):     {t_parallel:8.1f} s   {1e3 * t_parallel / args.samples:6.2f} ms per sample"
+          f"   (start-up and warm-up {t_start:.1f} s, apart)")
+    print(f"speed-up {speedup:.2f}, parallel efficiency {efficiency:.2f} on {args.workers} workers; "
+          f"tables identical bit for bit: {same}")
+    print(f"P(converge) = {p:.4f} [{lo:.4f}, {hi:.4f}] (95 % Wilson), {len(serial)} samples")
+    core_hours = 1e6 * per_sample / 3600
+    print(f"10^6 samples: {core_hours:.1f} process-hours at the serial cost; on {args.workers} workers at this "
+          f"efficiency {core_hours / speedup:.1f} h; on 64 workers at the same efficiency "
+          f"{core_hours / (64 * efficiency) * 60:.0f} min; Parquet parts of {args.chunk_size} rows")
+    print(f"load average at end: {os.getloadavg()[0]:.1f} (the machine is shared: ratios, not absolute times, carry)")
+
+
+if __name__ == "__main__":
+    main()
