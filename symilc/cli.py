@@ -291,10 +291,16 @@ def _run_study(args) -> int:
         delays = args.delays
     problem = load_problem(args.model)
     law = make_law(args.law, problem, args.gain, **({} if args.q_filter is None else {"q_filter": args.q_filter}))
-    result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays, noise=args.noise,
-                   seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out, chunk_size=args.chunk_size,
-                   iterations=args.iterations, tol=args.tol, workers=args.workers,
-                   progress=False if args.json else None)
+    try:
+        result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
+                       noise=args.noise, seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out,
+                       chunk_size=args.chunk_size, iterations=args.iterations, tol=args.tol, workers=args.workers,
+                       progress=False if args.json else None)
+    except KeyboardInterrupt:
+        again = " (run the same command again to resume)" if args.out else " (give --out DIR to make a study resumable)"
+        print(f"symilc study: interrupted; the chunks finished so far are in {args.out}" if args.out else
+              "symilc study: interrupted", again, file=sys.stderr, sep="")
+        return 130
     if args.plot:
         import matplotlib
 

@@ -327,6 +327,15 @@ def _dask():
     return distributed
 
 
+def _check_scheduler(scheduler) -> None:
+    distributed = _dask()
+    client = () if distributed is None else (distributed.Client,)
+    if not (scheduler is None or isinstance(scheduler, (str, concurrent.futures.Executor, *client))):
+        raise SymilcTypeError("scheduler", f"is a {type(scheduler).__name__}",
+                              "give None (a LocalCluster), a scheduler address, a dask Client, "
+                              "a concurrent.futures Executor, 'processes' or 'serial'")
+
+
 class _Runner:
     """Runs chunk tasks and yields (chunk index, columns) as they finish; ``close`` stops what it started."""
 
@@ -358,10 +367,6 @@ class _Runner:
             except (OSError, TimeoutError, ValueError) as exc:
                 raise SymilcValueError("scheduler", f"no Dask scheduler answers at {scheduler!r} ({exc})",
                                        "give a running scheduler's address, e.g. tcp://host:8786") from exc
-        else:
-            raise SymilcTypeError("scheduler", f"is a {type(scheduler).__name__}",
-                                  "give None (a LocalCluster), a scheduler address, a dask Client, "
-                                  "a concurrent.futures Executor, 'processes' or 'serial'")
 
     def run(self, payload: bytes, chunks: list[tuple[int, tuple[int, int]]]):
         if self.kind == "serial":
@@ -671,6 +676,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
         workers = _whole(workers, "workers", "give a positive number of worker processes, or None")
     if progress is not None and not isinstance(progress, bool) and not callable(progress):
         raise SymilcTypeError("progress", f"is a {type(progress).__name__}", "give None, a bool or f(done, total)")
+    _check_scheduler(scheduler)
     dists = _parameter_distributions(problem.plant, distributions)
     law = _as_law_and_gain(problem, law_or_gain, q_filter)
     plan = StudyPlan(problem.name, law.describe(), samples, seed, tuple(q.name for q in problem.plant.parameters),

@@ -216,7 +216,7 @@ def test_distribution_forms():
         parse_distribution("uniform:2,1", "d")
 
 
-def test_cli_study(tmp_path, capsys):
+def test_cli_study(tmp_path, capsys, monkeypatch):
     out = tmp_path / "cli"
     code = main(["study", str(MODEL), "--samples", "8", "--chunk-size", "4", "--dist", "b=uniform:0.5,1.5",
                  "--q-filter", "20", "--delays", "grid:3", "--scheduler", "serial", "--out", str(out), "--json",
@@ -226,3 +226,10 @@ def test_cli_study(tmp_path, capsys):
     assert (tmp_path / "study.png").stat().st_size > 0 and len(list(out.glob("part-*.parquet"))) == 2
     assert main(["study", str(MODEL), "--dist", "b:normal", "--scheduler", "serial"]) == 2
     assert "--dist" in capsys.readouterr().err
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(studies, "study", interrupted)
+    assert main(["study", str(MODEL), "--out", str(out)]) == 130
+    assert "run the same command again to resume" in capsys.readouterr().err
