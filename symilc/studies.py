@@ -358,8 +358,13 @@ class _Runner:
         if isinstance(scheduler, distributed.Client):
             self.client, self.own = scheduler, False
         elif scheduler is None:
-            self.cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                                    processes=True, dashboard_address=None, silence_logs=40)
+            try:
+                self.cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                                        processes=True, dashboard_address=None, silence_logs=40)
+            except RuntimeError as exc:   # typically: a script without a main guard, re-imported by every worker
+                raise SymilcValueError("scheduler", f"the default LocalCluster did not start ({exc})",
+                                       "call study() under `if __name__ == '__main__':` (worker processes import "
+                                       "the main script), or give scheduler='serial'") from exc
             self.client = distributed.Client(self.cluster)
         elif isinstance(scheduler, str):
             try:
