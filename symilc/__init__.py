@@ -12,6 +12,7 @@ from symilc.qfilter import QFilter
 from symilc.report import write_report
 from symilc.sensitivities import TrialLinearization, linearize_trial
 from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.studies import StudyResult, study
 from symilc.synthesis import SynthesisResult, synthesize
 from symilc.verification import Check, Verdict, verify
 
@@ -21,5 +22,5 @@ __all__ = [
     "SymilcError", "SymilcTypeError", "SymilcValueError", "SymilcAttributeError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
-    "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses",
+    "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses", "study", "StudyResult",
 ]
