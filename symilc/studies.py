@@ -38,7 +38,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.plant import Plant, free_symbols
-from symilc.problem import Problem, _finite_float, check_problem
+from symilc.problem import Problem, check_problem, finite_float
 
 WHAT = ("verify", "learn", "both")
 RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
@@ -671,7 +671,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
         raise SymilcValueError("noise", "has no effect on the sampled map (what='verify')",
                                "give what='learn' or 'both', or leave noise out")
     iterations = _check_iterations(iterations)
-    tol = _finite_float(tol, "tol", "give an error level > 0, e.g. 1e-3")
+    tol = finite_float(tol, "tol", "give an error level > 0, e.g. 1e-3")
     if tol <= 0:
         raise SymilcValueError("tol", f"is {tol}", "give an error level > 0, e.g. 1e-3")
     if workers is not None:
