@@ -87,10 +87,10 @@ class TrialDerivatives:
 
 
 def trial_derivatives(problem, substeps: int = 6, compile: bool = True) -> TrialDerivatives:
-    """The problem's compiled derivative Functions (built on first use, kept on the problem while the plant is unchanged)."""
+    """The problem's compiled derivative Functions (built on first use, kept on the frozen problem)."""
     check_problem(problem)
     cache = problem.__dict__.setdefault("_derivatives", {})
-    key = (substeps, problem.plant.revision, bool(compile))
+    key = (substeps, bool(compile))
     if key not in cache:
         cache[key] = TrialDerivatives(problem, substeps, compile)
     return cache[key]

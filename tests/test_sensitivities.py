@@ -117,7 +117,7 @@ def test_bad_input_names_the_field(small):
         linearize_trial(small, hold="cubic", compile=False)
     with pytest.raises(symilc.SymilcTypeError, match="problem"):
         linearize_trial("models/wellposed_example.py")
-    bounded = small_nonlinear()
-    bounded.plant.set_state_bound([1e-3, 1e-3])
+    small_problem = small_nonlinear()
+    bounded = small_problem.replace(plant=small_problem.plant.replace(state_bound=[1e-3, 1e-3]))
     with pytest.raises(symilc.SymilcValueError, match="linearization point failed"):
         linearize_trial(bounded, compile=False)
