@@ -5,6 +5,7 @@ from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
 from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
+from symilc.model_laws import GradientLaw, ModelBasedLaw, NewtonLaw, NormOptimalLaw
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
@@ -18,7 +19,8 @@ __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
     "SimulationResult", "TrialLinearization", "linearize_trial", "synthesize", "SynthesisResult",
     "SymilcError", "SymilcTypeError", "SymilcValueError",
-    "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
+    "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law",
+    "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
     "Check", "Verdict", "verify", "write_report",
 ]

@@ -1,0 +1,440 @@
+"""Model-based learning laws on the lifted trial model J = dy/d(u, x(0)) (``symilc.sensitivities``).
+
+With e_k = y_d - y_k and the update d = (du, c) of the input samples and of x(0) (x_{k+1}(0) - x_k(0) =
+P0 c, P0 an orthonormal basis of range B(0), law (6)'s subspace; c = 0 under a fixed reset), the error of
+trial k+1 is predicted by e_{k+1} ~ e_k - G d with G = [J_u, J_x0 P0]. The laws:
+
+  norm-optimal (Amann, Owens, Rogers):
+      d = argmin ||e_k - G d||_Qe^2 + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2
+      J fixed along the design trajectory (``NormOptimalLaw``) or re-linearized along the last trial,
+      (u_k, x_k(0)) (``NewtonLaw``, Gauss-Newton ILC);
+  gradient:  d = beta G^T Qe e_k,  beta = step / ||Qe^(1/2) G||_2^2 (power iteration; matrix-free);
+  robust: G_s for every scenario s (true delays across [tau1, tau2] crossed with the parameter vertices)
+      and either the worst case  min_d max_s ||e_k - G_s d||_Qe^2 + ... (``robust="worst"``, a second-order
+      cone program) or the weighted sum  sum_s w_s ||e_k - G_s d||_Qe^2 + ... (``robust="sum"``, linear);
+  constrained: |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max elementwise (a QP / SOCP).
+
+Qe, R, S are diagonal and constant in time: a number or one value per output (Qe) / input (R, S).
+The unconstrained updates solve their normal equations
+    (sum_s w_s G_s^T Qe G_s + diag(R, R0) + diag(S, 0)) d = sum_s w_s G_s^T Qe e_k - diag(S, 0) (u_k, 0)
+by Cholesky on the dense G when it is small, else by conjugate gradients on G v and G^T w (``solver``):
+J is never formed then. Constrained and worst-case updates solve with cvxpy + Clarabel on the dense G.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from symilc.condition import parameter_scenarios
+from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.laws import LearningLaw
+from symilc.problem import as_floats
+from symilc.sensitivities import linearize_trial
+
+SOLVERS = ("auto", "dense", "cg")
+ROBUST = ("worst", "sum")
+DENSE_LIMIT = 1500  # (N+1) max(m, r) up to which "auto" forms G densely
+
+
+def _weight(value, width: int, field: str, positive: bool) -> np.ndarray:
+    arr = as_floats(value, field, f"give a number or {width} numbers")
+    arr = np.broadcast_to(arr, (width,)) if arr.ndim == 0 or arr.size == 1 else arr.reshape(-1)
+    lowest = "> 0" if positive else ">= 0"
+    if arr.shape != (width,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0 if positive else arr < 0):
+        raise SymilcValueError(field, f"is {np.asarray(value).tolist()!r}",
+                               f"give a finite number {lowest}, or {width} of them (one per channel)")
+    return np.array(arr, dtype=float)
+
+
+def _bound(value, m: int, field: str) -> np.ndarray | None:
+    return None if value is None else _weight(value, m, field, positive=True)
+
+
+class ModelBasedLaw(LearningLaw):
+    """Shared machinery of the model-based laws (see the module doc); subclasses set ``_direction``.
+
+    The design model is the problem's plant at the design ``delay`` (default (tau1 + tau2) / 2) and
+    ``params`` (default nominal), or every scenario of ``scenarios``. It is a LearningLaw without a
+    gain L (``gain`` is None): the loop, the experiment API and the verifier use only ``update``.
+    """
+
+    kind = "model"
+    relinearize = False
+
+    def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
+                 params=None, point="desired", disturbances: bool = True, scenarios=None, robust: str = "worst",
+                 weights=None, u_max=None, du_max=None, solver: str = "auto", cg_tol: float = 1e-10,
+                 cg_maxiter: int | None = None, substeps: int = 6, compile: bool = True):
+        from symilc.problem import check_problem
+
+        self.problem = problem = check_problem(problem)
+        plant = problem.plant
+        self.n, self.m, self.r = plant.n, plant.m, plant.r
+        self.count = problem.N + 1
+        self.reference = problem.reference_samples()
+        self.gain, self.q_filter = None, None
+        self.initial_state = bool(initial_state)
+        self.Qe = _weight(Qe, self.r, "Qe", positive=True)
+        self.R = _weight(R, self.m, "R", positive=True)
+        self.S = _weight(S, self.m, "S", positive=False)
+        self.R0 = float(np.mean(self.R)) if R0 is None else float(_weight(R0, 1, "R0", positive=True)[0])
+        self.u_max, self.du_max = _bound(u_max, self.m, "u_max"), _bound(du_max, self.m, "du_max")
+        if solver not in SOLVERS:
+            raise SymilcValueError("solver", f"is {solver!r}", f"use one of {', '.join(SOLVERS)}")
+        if robust not in ROBUST:
+            raise SymilcValueError("robust", f"is {robust!r}", f"use one of {', '.join(ROBUST)}")
+        self.robust = robust
+        self.disturbances, self.substeps, self.compile = bool(disturbances), int(substeps), bool(compile)
+        self.cg_tol = float(cg_tol)
+        self.cg_maxiter = cg_maxiter
+        self.delay = 0.5 * sum(problem.delay_bounds) if delay is None else problem.check_delay(delay)
+        self.params = plant.nominal_params if params is None else problem._vector(params, "params", len(plant.parameters))
+        self.scenarios = self._scenarios(scenarios, weights)
+        self.constrained = self.u_max is not None or self.du_max is not None
+        self.needs_program = self.constrained or (len(self.scenarios) > 1 and robust == "worst")
+        dense = self.count * max(self.m, self.r) <= DENSE_LIMIT
+        if solver == "cg" and self.needs_program:
+            raise SymilcValueError("solver", "is 'cg' for a constrained or worst-case law",
+                                   "use solver='auto' or 'dense' (the program needs the dense J)")
+        self.dense = self.needs_program or solver == "dense" or (solver == "auto" and dense)
+        B0 = np.asarray(plant.functions().B(0.0, self.params))
+        if np.linalg.matrix_rank(B0) < self.m:
+            raise SymilcValueError("B", "the nominal B(0) has no full column rank (Assumption 3)",
+                                   "give a plant whose B(t) has full column rank m")
+        self.P0 = np.linalg.qr(B0)[0][:, :self.m] if self.initial_state else np.zeros((self.n, 0))
+        self.point = self._point(point)
+        self._models = None if self.relinearize else self._linearize(*self.point)
+        self._program = None
+
+    # --- the design model -------------------------------------------------------------------------
+    def _scenarios(self, scenarios, weights) -> list[tuple[float, np.ndarray, float]]:
+        """(delay, params, weight) of every scenario model; the design point alone when ``scenarios`` is None."""
+        p = self.problem
+        if scenarios is None:
+            return [(self.delay, self.params, 1.0)]
+        if isinstance(scenarios, str):
+            if scenarios != "vertices":
+                raise SymilcValueError("scenarios", f"is {scenarios!r}",
+                                       "give 'vertices' (tau1, mid, tau2 x parameter vertices) or (delay, params) pairs")
+            tau1, tau2 = p.delay_bounds
+            delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
+            pairs = [(d, q) for d in delays for q in parameter_scenarios(p.plant)]
+        else:
+            try:
+                pairs = [(p.check_delay(d, "scenarios"), p._vector(q, "scenarios", len(p.plant.parameters)))
+                         for d, q in scenarios]
+            except (TypeError, ValueError) as exc:
+                if isinstance(exc, SymilcValueError):
+                    raise
+                raise SymilcTypeError("scenarios", f"is {scenarios!r}", "give a list of (delay, params) pairs") from exc
+        w = np.ones(len(pairs)) if weights is None else _weight(weights, len(pairs), "weights", positive=True)
+        w = w / w.sum()
+        return [(float(d), np.asarray(q, dtype=float), float(wi)) for (d, q), wi in zip(pairs, w, strict=True)]
+
+    def _point(self, point) -> tuple[np.ndarray, np.ndarray]:
+        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), or given."""
+        p = self.problem
+        if isinstance(point, str):
+            if point == "first":
+                return p.u0, p.x0
+            if point == "desired":
+                from symilc.desired import desired_trajectory, resample
+
+                desired = desired_trajectory(p, delay=self.delay, params=self.params)
+                if not desired.success:
+                    raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
+                                           "use point='first' (the first trial) or give (u, x0)")
+                near = resample(p, desired, p.timepts, self.delay, self.params)
+                return p.input_samples(near.u, "u_d"), near.x[0]
+            raise SymilcValueError("point", f"is {point!r}", "give 'desired', 'first' or a pair (u, x0)")
+        try:
+            u, x0 = point
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("point", f"is a {type(point).__name__}", "give 'desired', 'first' or (u, x0)") from exc
+        return p.input_samples(u, "point"), p._vector(x0, "point", self.n)
+
+    def _linearize(self, u, x0) -> list:
+        """[(linearization, weight)] per scenario at (u, x0); with the dense G when the law solves densely."""
+        models = []
+        for delay, params, w in self.scenarios:
+            lin = linearize_trial(self.problem, u, x0, delay=delay, params=params, disturbances=self.disturbances,
+                                  substeps=self.substeps, compile=self.compile)
+            G = None
+            if self.dense:
+                dy_du, dy_dx0 = lin.dense()
+                G = np.hstack([dy_du, dy_dx0 @ self.P0])
+            models.append((lin, w, G))
+        return models
+
+    # --- G d and G^T w on the decision vector d = (vec du, c) ---------------------------------------
+    @property
+    def size(self) -> int:
+        return self.count * self.m + self.P0.shape[1]
+
+    def _apply(self, lin, G, d: np.ndarray) -> np.ndarray:
+        """G d for d (K, size) -> (K, (N+1) r)."""
+        if G is not None:
+            return d @ G.T
+        du = d[:, :self.count * self.m].reshape(-1, self.count, self.m)
+        return lin.jvp(du, d[:, self.count * self.m:] @ self.P0.T).reshape(d.shape[0], -1)
+
+    def _adjoint(self, lin, G, w: np.ndarray) -> np.ndarray:
+        """G^T w for w (K, (N+1) r) -> (K, size)."""
+        if G is not None:
+            return w @ G
+        gu, gx = lin.vjp(w.reshape(-1, self.count, self.r))
+        return np.hstack([gu.reshape(w.shape[0], -1), gx @ self.P0])
+
+    def _qe(self) -> np.ndarray:
+        return np.tile(self.Qe, self.count)
+
+    def _reg(self) -> np.ndarray:
+        """diag(R, R0) + diag(S, 0) on d."""
+        return np.concatenate([np.tile(self.R + self.S, self.count), np.full(self.P0.shape[1], self.R0)])
+
+    def _s(self) -> np.ndarray:
+        return np.concatenate([np.tile(self.S, self.count), np.zeros(self.P0.shape[1])])
+
+    # --- the update -------------------------------------------------------------------------------
+    def update(self, u_k, y_k, x0_k) -> tuple[np.ndarray, np.ndarray]:
+        """(u_{k+1}, x_{k+1}(0)) from trial k's inputs (N+1, m), measured outputs (N+1, r) and x_k(0) (n,).
+
+        A leading batch axis on all three is allowed (trials are updated independently).
+        """
+        u = self._check(u_k, "u_k", self.m, "the trial's input samples")
+        y = self._check(y_k, "y_k", self.r, "the measured outputs at the sample times")
+        x0 = np.asarray(x0_k, dtype=float)
+        if x0.shape[-1:] != (self.n,) or x0.shape[:-1] != u.shape[:-2] or y.shape[:-2] != u.shape[:-2]:
+            raise SymilcValueError("x0_k", f"has shape {x0.shape} for inputs of shape {u.shape}",
+                                   f"give the trial's initial state: {self.n} numbers (one row per trial of a batch)")
+        lead = u.shape[:-2]
+        U, X0 = u.reshape(-1, self.count * self.m), x0.reshape(-1, self.n)
+        E = (self.reference - y).reshape(-1, self.count * self.r)
+        if self.relinearize:
+            D = np.stack([self._direction(self._linearize(U[b].reshape(self.count, self.m), X0[b]), E[b:b + 1],
+                                          U[b:b + 1])[0] for b in range(U.shape[0])])
+        else:
+            D = self._direction(self._models, E, U)
+        u_next = U + D[:, :self.count * self.m]
+        x0_next = X0 + D[:, self.count * self.m:] @ self.P0.T
+        return u_next.reshape(lead + (self.count, self.m)), x0_next.reshape(lead + (self.n,))
+
+    def _direction(self, models, E: np.ndarray, U: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # --- the linearization the verifier composes with the trial's -----------------------------------
+    def affine_map(self, models=None) -> tuple[np.ndarray, np.ndarray]:
+        """(K_e, K_u) with d = K_e vec(e_k) - K_u vec(u_k) for the frozen models (dense; small N only)."""
+        models = self._models if models is None else models
+        eye = np.eye(self.count * self.r)
+        K_e = self._direction(models, eye, np.zeros((eye.shape[0], self.count * self.m))).T
+        K_u = -self._direction(models, np.zeros((self.count * self.m, self.count * self.r)),
+                               np.eye(self.count * self.m)).T
+        return K_e, K_u
+
+    def jacobians(self, u, y, x0) -> dict:
+        """The law's Jacobians at (u, y, x0) in the layout of ``symilc.lifted.law_jacobians``.
+
+        Exact for the affine laws (J fixed, unconstrained, weighted-sum robust). For NewtonLaw, J is taken
+        at (u, x0) and its change is left out: exact where e = y_d - y = 0 and S = 0 (there the dropped terms,
+        proportional to e and to d, vanish) -- the point the verifier linearizes at.
+        """
+        if self.needs_program:
+            raise SymilcValueError("law", "is constrained or worst-case robust: its update solves a cone program",
+                                   "verify the unconstrained law, or the weighted-sum robust law (robust='sum')")
+        models = self._linearize(np.asarray(u, dtype=float), np.asarray(x0, dtype=float)) if self.relinearize else None
+        K_e, K_u = self.affine_map(models)
+        nu = self.count * self.m
+        eye = np.eye(nu)
+        return {"u_u": eye - K_u[:nu], "u_y": -K_e[:nu], "u_x0": np.zeros((nu, self.n)),
+                "x0_u": -self.P0 @ K_u[nu:], "x0_y": -self.P0 @ K_e[nu:], "x0_x0": np.eye(self.n)}
+
+    def error_map(self, dy_du: np.ndarray, dy_dx0: np.ndarray, u=None, x0=None) -> np.ndarray:
+        """E = I - G_true K_e: e_{k+1} - e_* = E (e_k - e_*) on the true plant (J_true = [dy_du, dy_dx0]) when S = 0.
+
+        NewtonLaw takes its J at (u, x0) (the point of the true plant's J).
+        """
+        models = self._linearize(np.asarray(u, dtype=float), np.asarray(x0, dtype=float)) if self.relinearize else None
+        K_e, _ = self.affine_map(models)
+        G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
+        return np.eye(dy_du.shape[0]) - G_true @ K_e
+
+    def weighted_norm(self, E: np.ndarray) -> float:
+        """||Qe^(1/2) E Qe^(-1/2)||_2: < 1 means ||e_k||_Qe decreases monotonically."""
+        q = np.sqrt(self._qe())
+        return float(np.linalg.norm(q[:, None] * E / q[None, :], 2))
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "Qe": self.Qe.tolist(), "R": self.R.tolist(), "S": self.S.tolist(), "R0": self.R0,
+                "initial_state": self.initial_state, "delay": self.delay, "params": self.params.tolist(),
+                "scenarios": [[d, q.tolist(), w] for d, q, w in self.scenarios], "robust": self.robust,
+                "u_max": None if self.u_max is None else self.u_max.tolist(),
+                "du_max": None if self.du_max is None else self.du_max.tolist(), "dense": self.dense}
+
+    def __repr__(self) -> str:
+        extra = f", {len(self.scenarios)} scenarios ({self.robust})" if len(self.scenarios) > 1 else ""
+        bounds = ", constrained" if self.constrained else ""
+        return (f"{type(self).__name__}({self.problem.name!r}, Qe={self.Qe.tolist()}, R={self.R.tolist()}, "
+                f"design tau={self.delay:g}{extra}{bounds}, initial_state={self.initial_state})")
+
+
+class NormOptimalLaw(ModelBasedLaw):
+    """Norm-optimal ILC with J fixed along the design trajectory (see the module doc).
+
+    Parameters
+    ----------
+    problem : symilc.Problem
+    Qe, R, S : float or array
+        Diagonal weights of e_{k+1} (per output), of u_{k+1} - u_k and of u_{k+1} (per input).
+    R0 : float, optional
+        Weight of the x(0) step c (default the mean of R).
+    initial_state : bool
+        Learn x(0) within range B(0) (True: resetting x(0) is allowed) or keep it fixed.
+    delay, params : optional
+        The design model's delay (default (tau1 + tau2) / 2) and parameters (default nominal).
+    point : "desired" | "first" | (u, x0)
+        Where J is taken: along x_d, u_d, at the first trial, or at a given point.
+    scenarios : None | "vertices" | list of (delay, params)
+        Robust design over these models ("vertices": tau1, mid, tau2 x the parameter-box vertices).
+    robust : "worst" | "sum"
+        Worst case over the scenarios (an SOCP) or their weighted sum (``weights``, default equal).
+    u_max, du_max : float or array, optional
+        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP).
+    solver : "auto" | "dense" | "cg"
+        Dense Cholesky, or conjugate gradients on J v and J^T w ("auto": dense up to (N+1) max(m, r) = 1500).
+    """
+
+    kind = "noilc"
+
+    def _direction(self, models, E, U):
+        if self.needs_program:
+            return np.stack([self._program_step(models, E[b], U[b]) for b in range(E.shape[0])])
+        qe, reg, s = self._qe(), self._reg(), self._s()
+        S_u = np.hstack([U, np.zeros((U.shape[0], self.P0.shape[1]))]) * s
+        rhs = sum(w * self._adjoint(lin, G, E * qe) for lin, w, G in models) - S_u
+        if self.dense:
+            H = sum(w * (G.T * qe) @ G for _, w, G in models) + np.diag(reg)
+            return cho_solve(cho_factor(H), rhs.T).T
+
+        def normal(d):
+            return sum(w * self._adjoint(lin, G, self._apply(lin, G, d) * qe) for lin, w, G in models) + d * reg
+
+        return conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size)
+
+    def _program_step(self, models, e: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One constrained / worst-case update by cvxpy + Clarabel (parameters: e_k, u_k)."""
+        import cvxpy as cp
+
+        if self._program is None or self.relinearize:
+            qe = np.sqrt(self._qe())
+            nu = self.count * self.m
+            d = cp.Variable(self.size)
+            e_par, u_par = cp.Parameter(self.count * self.r), cp.Parameter(nu)
+            fits = [cp.sum_squares(cp.multiply(qe, e_par - G @ d)) for _, _, G in models]
+            weights = [w for _, w, _ in models]
+            reg = cp.sum_squares(cp.multiply(np.sqrt(np.tile(self.R, self.count)), d[:nu]))
+            reg += self.R0 * cp.sum_squares(d[nu:])
+            if np.any(self.S > 0):
+                reg += cp.sum_squares(cp.multiply(np.sqrt(np.tile(self.S, self.count)), u_par + d[:nu]))
+            constraints = []
+            if len(models) > 1 and self.robust == "worst":
+                t = cp.Variable()
+                constraints += [f <= t for f in fits]
+                objective = t + reg
+            else:
+                objective = sum(w * f for w, f in zip(weights, fits, strict=True)) + reg
+            u_next = cp.reshape(u_par + d[:nu], (self.count, self.m), order="C")
+            if self.u_max is not None:
+                constraints.append(cp.abs(u_next) <= np.tile(self.u_max, (self.count, 1)))
+            if self.du_max is not None:
+                constraints.append(cp.abs(u_next[1:] - u_next[:-1]) <= np.tile(self.du_max, (self.count - 1, 1)))
+            self._program = (cp.Problem(cp.Minimize(objective), constraints), d, e_par, u_par)
+        program, d, e_par, u_par = self._program
+        e_par.value, u_par.value = e, u
+        program.solve(solver="CLARABEL")
+        if d.value is None or program.status not in ("optimal", "optimal_inaccurate"):
+            raise SymilcValueError("u_max", f"the constrained update has no solution ({program.status})",
+                                   "loosen u_max/du_max: the current input must be able to reach the bounds")
+        return np.asarray(d.value, dtype=float)
+
+
+class NewtonLaw(NormOptimalLaw):
+    """Gauss-Newton (Newton) ILC: the norm-optimal update with J re-linearized along the last trial (u_k, x_k(0)).
+
+    Same parameters as NormOptimalLaw (``point`` is not used: J is taken at every trial).
+    """
+
+    kind = "newton"
+    relinearize = True
+
+    def _point(self, point):
+        return None
+
+
+class GradientLaw(ModelBasedLaw):
+    """Gradient ILC d = beta G^T Qe e_k with J fixed along the design trajectory, matrix-free.
+
+    beta = step / ||Qe^(1/2) G||_2^2 (``step`` in (0, 2): monotone in ||e||_Qe for the exact model),
+    the norm by ``power_iterations`` of G^T Qe G on J v and J^T w. Other parameters as NormOptimalLaw
+    (R, S, bounds and robust scenarios do not apply).
+    """
+
+    kind = "gradient"
+
+    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, power_iterations: int = 50, **options):
+        unknown = set(options) - {"initial_state", "delay", "params", "point", "disturbances", "solver", "substeps",
+                                  "compile"}
+        if unknown:
+            raise SymilcValueError(sorted(unknown)[0], "does not apply to GradientLaw",
+                                   "use Qe, step, power_iterations, initial_state, delay, params, point")
+        step = float(as_floats(step, "step", "give a number in (0, 2)"))
+        if not 0 < step < 2:
+            raise SymilcValueError("step", f"is {step}", "give a number in (0, 2)")
+        self.step = step
+        options.setdefault("solver", "cg")
+        super().__init__(problem, Qe=Qe, **options)
+        lin, _, G = self._models[0]
+        q = np.sqrt(self._qe())
+        v = np.random.default_rng(0).standard_normal((1, self.size))
+        sigma2 = 0.0
+        for _ in range(int(power_iterations)):
+            w = self._adjoint(lin, G, self._apply(lin, G, v) * q ** 2)
+            sigma2 = float(np.linalg.norm(w))
+            v = w / sigma2
+        self.beta = self.step / sigma2
+
+    def _direction(self, models, E, U):
+        lin, _, G = models[0]
+        return self.beta * self._adjoint(lin, G, E * self._qe())
+
+    def describe(self) -> dict:
+        return {**super().describe(), "step": self.step, "beta": self.beta}
+
+
+def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.ndarray:
+    """Solve H x = b for every row b of ``rhs`` (K, size) at once; H symmetric positive definite via ``apply``.
+
+    Stops when every ||r|| <= tol ||b|| or after ``maxiter`` steps (rows that converged stay put).
+    """
+    x = np.zeros_like(rhs)
+    r = rhs.copy()
+    p = r.copy()
+    rr = np.einsum("ij,ij->i", r, r)
+    goal = (tol ** 2) * np.maximum(np.einsum("ij,ij->i", rhs, rhs), 1e-300)
+    for _ in range(maxiter):
+        active = rr > goal
+        if not active.any():
+            break
+        Hp = apply(p)
+        pHp = np.einsum("ij,ij->i", p, Hp)
+        alpha = np.where(active, rr / np.where(pHp > 0, pHp, 1.0), 0.0)
+        x += alpha[:, None] * p
+        r -= alpha[:, None] * Hp
+        rr_new = np.einsum("ij,ij->i", r, r)
+        p = r + np.where(active, rr_new / np.maximum(rr, 1e-300), 0.0)[:, None] * p
+        rr = rr_new
+    return x
+
+
+MODEL_LAWS = {"noilc": NormOptimalLaw, "newton": NewtonLaw, "gradient": GradientLaw}
