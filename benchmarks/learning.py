@@ -4,10 +4,17 @@
      goal <= 1 s;
   2. a sweep of 20 true delays in [0.02, 0.05] x 300 iterations through the batched simulator: goal <= 10 s;
   3. (--full) the whole grid of the paper's figures: `symilc reproduce seed` into a temporary directory.
+  4. (--model-laws) side by side on the well-posed model (true tau = 0.035, with w, v): iterations and wall
+     time to sup|e| <= 1e-3 and <= 1e-6 for the paper's law with Q and the model-based laws; and one
+     norm-optimal iteration at N = 20 000 samples, matrix-free (CG on J v, J^T w), in a subprocess whose
+     peak memory is measured: goals <= 10 s and <= 1 GB.
 
-Run: PYTHONPATH=. python benchmarks/learning.py [--full]
+Run: PYTHONPATH=. python benchmarks/learning.py [--full] [--model-laws]
 """
 
+import json
+import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -52,5 +59,57 @@ def main() -> None:
               f"{len(summary['figures'])} figures")
 
 
+def _to(run, tol, design_s, run_s):
+    """(iterations, wall time) to sup|e| <= tol: design time + the run's time pro rata (equal cost per trial)."""
+    k = run.iterations_to(tol)
+    return ("never", "-") if k is None else (str(k), f"{design_s + run_s * k / run.iterations:.2f}")
+
+
+def model_laws() -> None:
+    """Item 4 of the module doc: the paper's law with Q against NOILC, Newton and gradient ILC."""
+    base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
+    gain = wellposed_gains(base)[0.02, 0.05]
+    symilc.learn(base, symilc.PaperLaw(base, gain, q_filter=10.0), iterations=2, progress=False)  # compile
+    cases = [("paper (5)+(6), Q 10 rad/s", lambda: symilc.PaperLaw(base, gain, q_filter=10.0), 300),
+             ("norm-optimal, J along x_d", lambda: symilc.NormOptimalLaw(base, R=1e-6), 15),
+             ("Newton (re-linearized)", lambda: symilc.NewtonLaw(base, R=1e-6), 10),
+             ("gradient, J along x_d", lambda: symilc.GradientLaw(base), 100)]
+    print(f"{'law (well-posed, tau = 0.035, w, v)':36s} {'design s':>8s} {'k<=1e-3':>8s} {'s':>6s} {'k<=1e-6':>8s} "
+          f"{'s':>6s} {'final sup|e|':>12s}")
+    for name, make, iterations in cases:
+        design_s, law = timed(make)
+        run_s, run = timed(lambda law=law, iterations=iterations: symilc.learn(base, law, iterations=iterations,
+                                                                                 progress=False))
+        (k3, s3), (k6, s6) = _to(run, 1e-3, design_s, run_s), _to(run, 1e-6, design_s, run_s)
+        print(f"{name:36s} {design_s:8.2f} {k3:>8s} {s3:>6s} {k6:>8s} {s6:>6s} {run.error_sup[-1]:12.3g}")
+    for attempt in ("cold (builds and compiles)", "warm"):
+        out = subprocess.run([sys.executable, __file__, "--long-child"], capture_output=True, text=True, check=True)
+        child = json.loads(out.stdout.strip().splitlines()[-1])
+        peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20   # kB -> GB, largest child so far
+        print(f"one norm-optimal iteration, N = {child['N']}, matrix-free ({attempt}): {child['update_s']:.2f} s "
+              f"(goal 10 s, ratio {child['update_s'] / 10:.2f}); design {child['design_s']:.1f} s; CG {child['cg'][0]} "
+              f"steps, relative residual {child['cg'][1]:.2g}; sup|e| {child['sup'][0]:.3g} -> {child['sup'][1]:.3g}; "
+              f"peak memory of the subprocess {peak_gb:.2f} GB (goal 1 GB)")
+
+
+def long_child() -> None:
+    """One norm-optimal update on the well-posed plant over T = 1000 s at dT = 0.05 (N = 20 000), printed as JSON."""
+    base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
+    p = symilc.Problem(base.plant, base.reference, 1000.0, base.sample_time, base.delay_bounds, base.delay,
+                       base.x0, desired_state=base.desired_state, name="well-posed, T = 1000 s")
+    design_s, law = timed(lambda: symilc.NormOptimalLaw(p, R=1e-6, point="first", solver="cg", cg_maxiter=12))
+    y = symilc.simulate(p, p.u0).y
+    update_s, (u1, x1) = timed(lambda: law.update(p.u0, y, p.x0))
+    y1 = symilc.simulate(p, u1, x0=x1).y
+    ref = p.reference_samples()
+    print(json.dumps({"N": p.N, "design_s": design_s, "update_s": update_s, "cg": list(law.cg_info),
+                      "sup": [float(np.max(np.abs(ref - y))), float(np.max(np.abs(ref - y1)))]}))
+
+
 if __name__ == "__main__":
-    main()
+    if "--long-child" in sys.argv:
+        long_child()
+    elif "--model-laws" in sys.argv:
+        model_laws()
+    else:
+        main()

@@ -55,8 +55,9 @@ def _add_verify(subparsers) -> None:
     sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
     sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
     sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
                      help="true delays of the sampled-map check (default tau1, mid, tau2)")
@@ -72,10 +73,68 @@ def _run_verify(args) -> int:
 
     problem = load_problem(args.model)
     ord = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
-    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, ord=ord,
+    law = _make_law(args, problem) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
+    verdict = verify(problem, args.gain, law=law, q_filter=args.q_filter, delays=args.delays, ord=ord,
                      confirm=args.confirm)
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code
+
+
+PAPER_LAW_CHOICES = ("paper", "d", "p")
+MODEL_LAW_CHOICES = ("noilc", "newton", "gradient")
+LAW_CHOICES = PAPER_LAW_CHOICES + MODEL_LAW_CHOICES
+
+
+def _add_model_law_options(sub) -> None:
+    group = sub.add_argument_group("model-based laws (--law noilc|newton|gradient)")
+    group.add_argument("--weights", type=float, nargs="+", metavar="W",
+                       help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0; gradient: QE)")
+    group.add_argument("--robust", nargs="?", const="worst", choices=("worst", "sum"),
+                       help="design over tau1, mid, tau2 x the parameter vertices: worst case (SOCP) or equal-weight sum")
+    group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
+    group.add_argument("--du-max", type=float, metavar="X", help="bound |u_{k+1}[i+1] - u_{k+1}[i]| <= X")
+    group.add_argument("--fixed-x0", action="store_true", help="keep x(0) fixed (default: learn it within range B(0))")
+
+
+def _refuse_model_options(args) -> None:
+    """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
+    model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
+                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None}
+    given = [name for name, value in model_options.items() if value is not None]
+    if given:
+        raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
+                               "use it with --law noilc|newton|gradient, or leave it out")
+
+
+def _make_law(args, problem):
+    """The law the options name; options of the other family are refused (exit 2)."""
+    if args.law in PAPER_LAW_CHOICES:
+        _refuse_model_options(args)
+        from symilc.laws import make_law
+
+        return make_law(args.law, problem, args.gain, q_filter=args.q_filter)
+    from symilc.model_laws import MODEL_LAWS
+
+    for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
+        if value is not None:
+            raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
+                                   "leave it out, or use --law paper|d|p")
+    weights = args.weights or []
+    if args.law == "gradient":
+        extra = {"--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max}
+        given = [name for name, value in extra.items() if value is not None]
+        if given or len(weights) > 1:
+            raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
+                                   "give at most --weights QE; robust and bounds need --law noilc|newton")
+        options = {"Qe": weights[0]} if weights else {}
+    else:
+        if weights and len(weights) not in (2, 3):
+            raise SymilcValueError("--weights", f"has {len(weights)} numbers", "give QE R or QE R S")
+        options = dict(zip(("Qe", "R", "S"), weights, strict=False))
+        options.update(u_max=args.u_max, du_max=args.du_max)
+        if args.robust is not None:
+            options.update(scenarios="vertices", robust=args.robust)
+    return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
 
 
 def _add_learn(subparsers) -> None:
@@ -85,8 +144,9 @@ def _add_learn(subparsers) -> None:
     sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
     sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
@@ -102,12 +162,11 @@ def _add_learn(subparsers) -> None:
 def _run_learn(args) -> int:
     import json
 
-    from symilc.laws import make_law
     from symilc.learning import learn
     from symilc.problem import load_problem
 
     problem = load_problem(args.model)
-    law = make_law(args.law, problem, args.gain, q_filter=args.q_filter)
+    law = _make_law(args, problem)
     if args.measured is not None:
         return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay,

@@ -68,6 +68,10 @@ class ModelBasedLaw(LearningLaw):
                  cg_maxiter: int | None = None, substeps: int = 6, compile: bool = True):
         from symilc.problem import check_problem
 
+        self._settings = dict(Qe=Qe, R=R, S=S, R0=R0, initial_state=initial_state, delay=delay, params=params,
+                             disturbances=disturbances, scenarios=scenarios, robust=robust, weights=weights,
+                             u_max=u_max, du_max=du_max, solver=solver, cg_tol=cg_tol, cg_maxiter=cg_maxiter,
+                             substeps=substeps, compile=compile)
         self.problem = problem = check_problem(problem)
         plant = problem.plant
         self.n, self.m, self.r = plant.n, plant.m, plant.r
@@ -106,12 +110,16 @@ class ModelBasedLaw(LearningLaw):
         self.point = self._point(point)
         self._models = None if self.relinearize else self._linearize(*self.point)
         self._program = None
+        self._factor = None   # the Cholesky factor of the normal matrix for the fixed models
+        self.cg_info = None   # (steps, relative residual) of the last CG solve
 
     # --- the design model -------------------------------------------------------------------------
     def _scenarios(self, scenarios, weights) -> list[tuple[float, np.ndarray, float]]:
         """(delay, params, weight) of every scenario model; the design point alone when ``scenarios`` is None."""
         p = self.problem
         if scenarios is None:
+            if weights is not None:
+                raise SymilcValueError("weights", "are given without scenarios", "give scenarios= too, or no weights")
             return [(self.delay, self.params, 1.0)]
         if isinstance(scenarios, str):
             if scenarios != "vertices":
@@ -189,9 +197,10 @@ class ModelBasedLaw(LearningLaw):
     def _qe(self) -> np.ndarray:
         return np.tile(self.Qe, self.count)
 
-    def _reg(self) -> np.ndarray:
-        """diag(R, R0) + diag(S, 0) on d."""
-        return np.concatenate([np.tile(self.R + self.S, self.count), np.full(self.P0.shape[1], self.R0)])
+    def _reg(self, damping: float = 1.0) -> np.ndarray:
+        """diag(R, R0) damping + diag(S, 0) on d."""
+        return np.concatenate([np.tile(damping * self.R + self.S, self.count),
+                               np.full(self.P0.shape[1], damping * self.R0)])
 
     def _s(self) -> np.ndarray:
         return np.concatenate([np.tile(self.S, self.count), np.zeros(self.P0.shape[1])])
@@ -220,13 +229,71 @@ class ModelBasedLaw(LearningLaw):
         x0_next = X0 + D[:, self.count * self.m:] @ self.P0.T
         return u_next.reshape(lead + (self.count, self.m)), x0_next.reshape(lead + (self.n,))
 
-    def _direction(self, models, E: np.ndarray, U: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    def _direction(self, models, E: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """d for rows E (K, (N+1) r) of e_k and U (K, (N+1) m) of u_k: A (sum_s w_s G_s^T Qe e - S u)."""
+        return self._solve(models, self._rhs(models, E, U))
+
+    def _rhs(self, models, E: np.ndarray, U: np.ndarray) -> np.ndarray:
+        S_u = np.hstack([U, np.zeros((U.shape[0], self.P0.shape[1]))]) * self._s()
+        return sum(w * self._adjoint(lin, G, E * self._qe()) for lin, w, G in models) - S_u
+
+    def _solve(self, models, rhs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    # --- the law's Jacobian, matrix-free (the interface of symilc.laws.LearningLaw) -----------------
+    def _check_x0(self, value, field: str) -> np.ndarray:
+        x0 = np.asarray(value, dtype=float)
+        if x0.shape[-1:] != (self.n,):
+            raise SymilcValueError(field, f"has shape {x0.shape}", f"give the trial's initial state: {self.n} numbers")
+        return x0
+
+    def _frozen_models(self):
+        if self.relinearize:
+            raise SymilcValueError("law", "is NewtonLaw: its J follows the trial",
+                                   "take law.frozen(u, x0), the law with J fixed at the point, for its linearization")
+        return self._models
+
+    def linear_update(self, du, dy, dx0) -> tuple[np.ndarray, np.ndarray]:
+        """The law's Jacobian applied to a change (du, dy, dx0) of (u_k, y_k, x_k(0)) (the law without y_d).
+
+        Exact for the affine laws; matrix-free when the law solves by CG.
+        """
+        du = self._check(du, "du", self.m, "an input change")
+        dy = self._check(dy, "dy", self.r, "an output change")
+        dx0 = self._check_x0(dx0, "dx0")
+        lead = du.shape[:-2]
+        D = self._direction(self._frozen_models(), -dy.reshape(-1, self.count * self.r),
+                            du.reshape(-1, self.count * self.m))
+        nu = self.count * self.m
+        return ((du.reshape(-1, nu) + D[:, :nu]).reshape(du.shape),
+                (dx0.reshape(-1, self.n) + D[:, nu:] @ self.P0.T).reshape(lead + (self.n,)))
+
+    def linear_update_transpose(self, wu, wx0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The transpose of ``linear_update`` applied to (wu, wx0), shapes (N+1, m) and (n,).
+
+        Returns
+        -------
+        (gu, gy, gx0) : wu - S A w, -sum_s w_s Qe G_s A w and wx0, with w = (wu, P0^T wx0) and A the
+        inverse of the normal matrix (symmetric).
+        """
+        wu = self._check(wu, "wu", self.m, "a cotangent of u_{k+1}")
+        wx0 = self._check_x0(wx0, "wx0")
+        models = self._frozen_models()
+        nu = self.count * self.m
+        W = np.hstack([wu.reshape(-1, nu), wx0.reshape(-1, self.n) @ self.P0])
+        AW = self._solve(models, W)
+        gy = -sum(w * self._apply(lin, G, AW) for lin, w, G in models) * self._qe()
+        gu = wu.reshape(-1, nu) - (AW * self._s())[:, :nu]
+        return gu.reshape(wu.shape), gy.reshape(wu.shape[:-2] + (self.count, self.r)), np.array(wx0, dtype=float)
+
+    def frozen(self, u, x0) -> ModelBasedLaw:
+        """This law with J fixed at (u, x0) (for NewtonLaw: its linearization there; see ``jacobians``)."""
+        return NormOptimalLaw(self.problem, **{**self._settings, "point": (u, x0)})  # J at the point, R undamped
+
     # --- the linearization the verifier composes with the trial's -----------------------------------
-    def affine_map(self, models=None) -> tuple[np.ndarray, np.ndarray]:
+    def affine_map(self) -> tuple[np.ndarray, np.ndarray]:
         """(K_e, K_u) with d = K_e vec(e_k) - K_u vec(u_k) for the frozen models (dense; small N only)."""
-        models = self._models if models is None else models
+        models = self._frozen_models()
         eye = np.eye(self.count * self.r)
         K_e = self._direction(models, eye, np.zeros((eye.shape[0], self.count * self.m))).T
         K_u = -self._direction(models, np.zeros((self.count * self.m, self.count * self.r)),
@@ -243,8 +310,9 @@ class ModelBasedLaw(LearningLaw):
         if self.needs_program:
             raise SymilcValueError("law", "is constrained or worst-case robust: its update solves a cone program",
                                    "verify the unconstrained law, or the weighted-sum robust law (robust='sum')")
-        models = self._linearize(np.asarray(u, dtype=float), np.asarray(x0, dtype=float)) if self.relinearize else None
-        K_e, K_u = self.affine_map(models)
+        if self.relinearize:
+            return self.frozen(u, x0).jacobians(u, y, x0)
+        K_e, K_u = self.affine_map()
         nu = self.count * self.m
         eye = np.eye(nu)
         return {"u_u": eye - K_u[:nu], "u_y": -K_e[:nu], "u_x0": np.zeros((nu, self.n)),
@@ -255,8 +323,9 @@ class ModelBasedLaw(LearningLaw):
 
         NewtonLaw takes its J at (u, x0) (the point of the true plant's J).
         """
-        models = self._linearize(np.asarray(u, dtype=float), np.asarray(x0, dtype=float)) if self.relinearize else None
-        K_e, _ = self.affine_map(models)
+        if self.relinearize:
+            return self.frozen(u, x0).error_map(dy_du, dy_dx0)
+        K_e, _ = self.affine_map()
         G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
         return np.eye(dy_du.shape[0]) - G_true @ K_e
 
@@ -310,17 +379,25 @@ class NormOptimalLaw(ModelBasedLaw):
     def _direction(self, models, E, U):
         if self.needs_program:
             return np.stack([self._program_step(models, E[b], U[b]) for b in range(E.shape[0])])
-        qe, reg, s = self._qe(), self._reg(), self._s()
-        S_u = np.hstack([U, np.zeros((U.shape[0], self.P0.shape[1]))]) * s
-        rhs = sum(w * self._adjoint(lin, G, E * qe) for lin, w, G in models) - S_u
+        return super()._direction(models, E, U)
+
+    def _solve(self, models, rhs, damping: float = 1.0):
+        """A rhs, A the inverse of sum_s w_s G_s^T Qe G_s + diag(R, R0) damping + diag(S, 0): Cholesky or CG."""
+        qe, reg = self._qe(), self._reg(damping)
+        fixed = models is self._models and damping == 1.0
         if self.dense:
-            H = sum(w * (G.T * qe) @ G for _, w, G in models) + np.diag(reg)
-            return cho_solve(cho_factor(H), rhs.T).T
+            factor = self._factor if fixed else None
+            if factor is None:
+                factor = cho_factor(sum(w * (G.T * qe) @ G for _, w, G in models) + np.diag(reg))
+                if fixed:
+                    self._factor = factor
+            return cho_solve(factor, rhs.T).T
 
         def normal(d):
             return sum(w * self._adjoint(lin, G, self._apply(lin, G, d) * qe) for lin, w, G in models) + d * reg
 
-        return conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size)
+        x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size)
+        return x
 
     def _program_step(self, models, e: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One constrained / worst-case update by cvxpy + Clarabel (parameters: e_k, u_k)."""
@@ -351,25 +428,60 @@ class NormOptimalLaw(ModelBasedLaw):
                 constraints.append(cp.abs(u_next[1:] - u_next[:-1]) <= np.tile(self.du_max, (self.count - 1, 1)))
             self._program = (cp.Problem(cp.Minimize(objective), constraints), d, e_par, u_par)
         program, d, e_par, u_par = self._program
-        e_par.value, u_par.value = e, u
+        # without bounds and S the program is positively homogeneous in (e_k, d): solve it at unit scale
+        scale = float(np.max(np.abs(e))) if not self.constrained and not np.any(self.S > 0) else 1.0
+        scale = scale if scale > 0 else 1.0
+        e_par.value, u_par.value = e / scale, u
         program.solve(solver="CLARABEL")
         if d.value is None or program.status not in ("optimal", "optimal_inaccurate"):
             raise SymilcValueError("u_max", f"the constrained update has no solution ({program.status})",
                                    "loosen u_max/du_max: the current input must be able to reach the bounds")
-        return np.asarray(d.value, dtype=float)
+        return scale * np.asarray(d.value, dtype=float)
 
 
 class NewtonLaw(NormOptimalLaw):
     """Gauss-Newton (Newton) ILC: the norm-optimal update with J re-linearized along the last trial (u_k, x_k(0)).
 
-    Same parameters as NormOptimalLaw (``point`` is not used: J is taken at every trial).
+    Same parameters as NormOptimalLaw (``point`` is not used: J is taken at every trial), and
+    ``max_damping`` (default 1e6): each update checks its step on the model itself, without an extra trial
+    (Levenberg-Marquardt): the predicted e_{k+1} = e_k - (y_model(u_k + du, x_k(0) + dx0) - y_model(u_k, x_k(0)))
+    must be smaller than e_k in the Qe-norm (the weighted sum over scenarios), else R and R0 are multiplied
+    by 10 and the step solved again, up to ``max_damping``. Every update starts from the given R: stateless.
     """
 
     kind = "newton"
     relinearize = True
 
+    def __init__(self, problem, *, max_damping: float = 1e6, **options):
+        self.max_damping = float(_weight(max_damping, 1, "max_damping", positive=True)[0])
+        super().__init__(problem, **options)
+
     def _point(self, point):
         return None
+
+    def _direction(self, models, E, U):
+        if self.needs_program:
+            return super()._direction(models, E, U)
+        from symilc.simulation import simulate
+
+        qe, nu = self._qe(), self.count * self.m
+        rhs = self._rhs(models, E, U)
+        now = float(np.sum(qe * E ** 2))
+        damping = 1.0
+        while True:
+            D = self._solve(models, rhs, damping)
+            if damping * 10 > self.max_damping:
+                return D
+            predicted = 0.0
+            for lin, w, _ in models:
+                sim = simulate(self.problem, lin.u + D[0, :nu].reshape(self.count, self.m),
+                               x0=lin.x0 + self.P0 @ D[0, nu:], delay=lin.delay, params=lin.params,
+                               disturbances=self.disturbances, substeps=self.substeps)
+                change = (sim.y - lin.y).reshape(-1) if sim.success else np.full(E.shape[1], np.inf)
+                predicted += w * float(np.sum(qe * (E[0] - change) ** 2))
+            if predicted < now:
+                return D
+            damping *= 10.0
 
 
 class GradientLaw(ModelBasedLaw):
@@ -404,9 +516,8 @@ class GradientLaw(ModelBasedLaw):
             v = w / sigma2
         self.beta = self.step / sigma2
 
-    def _direction(self, models, E, U):
-        lin, _, G = models[0]
-        return self.beta * self._adjoint(lin, G, E * self._qe())
+    def _solve(self, models, rhs):
+        return self.beta * rhs
 
     def describe(self) -> dict:
         return {**super().describe(), "step": self.step, "beta": self.beta}
@@ -416,12 +527,15 @@ def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.
     """Solve H x = b for every row b of ``rhs`` (K, size) at once; H symmetric positive definite via ``apply``.
 
     Stops when every ||r|| <= tol ||b|| or after ``maxiter`` steps (rows that converged stay put).
+    Returns (x, (steps taken, the largest ||r|| / ||b||)).
     """
     x = np.zeros_like(rhs)
     r = rhs.copy()
     p = r.copy()
     rr = np.einsum("ij,ij->i", r, r)
-    goal = (tol ** 2) * np.maximum(np.einsum("ij,ij->i", rhs, rhs), 1e-300)
+    bb = np.maximum(np.einsum("ij,ij->i", rhs, rhs), 1e-300)
+    goal = (tol ** 2) * bb
+    steps = 0
     for _ in range(maxiter):
         active = rr > goal
         if not active.any():
@@ -434,7 +548,8 @@ def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.
         rr_new = np.einsum("ij,ij->i", r, r)
         p = r + np.where(active, rr_new / np.maximum(rr, 1e-300), 0.0)[:, None] * p
         rr = rr_new
-    return x
+        steps += 1
+    return x, (steps, float(np.sqrt(np.max(rr / bb))) if rr.size else 0.0)
 
 
 MODEL_LAWS = {"noilc": NormOptimalLaw, "newton": NewtonLaw, "gradient": GradientLaw}
