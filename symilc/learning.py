@@ -81,10 +81,22 @@ def _as_noise(noise) -> tuple[float, float]:
     return state, output
 
 
-def _check_iterations(iterations) -> int:
+def check_iterations(iterations) -> int:
+    """``iterations`` as a positive int (the number of trials of a run), else a SymilcValueError naming it."""
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
         raise SymilcValueError("iterations", f"is {iterations!r}", "give a positive whole number of trials, e.g. 300")
     return int(iterations)
+
+
+def settled_iteration(error_sup, tol: float) -> int | None:
+    """The first iteration (1-based) from which ``error_sup`` (one value per iteration) stays below ``tol``
+    (non-finite values are not below), or None when its last value is not."""
+    err = np.asarray(error_sup, dtype=float)
+    below = np.isfinite(err) & (err < tol)
+    if not below.size or not below[-1]:
+        return None
+    above = np.flatnonzero(~below)
+    return int(above[-1] + 2) if above.size else 1
 
 
 @dataclass
@@ -125,11 +137,7 @@ class ILCResult:
 
     def iterations_to(self, tol: float) -> int | None:
         """The first iteration (1-based) from which sup|e_k| stays below ``tol``, or None."""
-        below = self.error_sup < tol
-        if not below.size or not below[-1]:
-            return None
-        last_above = np.flatnonzero(~below)
-        return int(last_above[-1] + 2) if last_above.size else 1
+        return settled_iteration(self.error_sup, tol)
 
     def summary(self) -> dict:
         sup = self.error_sup
@@ -326,7 +334,7 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
     from symilc.simulation import simulate
 
     problem = check_problem(problem)
-    iterations = _check_iterations(iterations)
+    iterations = check_iterations(iterations)
     noise = _as_noise(noise)
     divergence_factor = _check_options(noise, [seed], divergence_factor, checkpoint, checkpoint_every)
     law = _as_law(law, problem, gain)
@@ -350,7 +358,7 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     from symilc.simulation import simulate_batch
 
     problem = check_problem(problem)
-    iterations = _check_iterations(iterations)
+    iterations = check_iterations(iterations)
     tau1, tau2 = problem.delay_bounds
     delays = np.array([tau1, 0.5 * (tau1 + tau2), tau2]) if delays is None else np.atleast_1d(
         as_floats(delays, "delays", "give true delays within delay_bounds"))
