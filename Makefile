@@ -23,7 +23,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check symilc models tests benchmarks
+	$(BIN)/ruff check symilc tests benchmarks
 
 clean:
 	rm -rf $(VENV) build *.egg-info

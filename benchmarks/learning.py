@@ -28,7 +28,7 @@ def timed(fn):
 
 
 def main() -> None:
-    base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
+    base = symilc.load_problem("wellposed_example")
     gain = wellposed_gains(base)[0.02, 0.05]  # symilc.synthesize, poly:3, global (7)
     p = base.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
     law = symilc.PaperLaw(p, gain, q_filter=10.0, delay_bounds=(0.02, 0.05))

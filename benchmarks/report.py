@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "wellposed_example.py"
+MODEL = "wellposed_example"
 
 
 def fresh_interpreter(folder: Path, name: str) -> float:
@@ -60,7 +60,7 @@ def main() -> None:
         folder = Path(tmp)
         cold = fresh_interpreter(folder, "cold")
         warm = fresh_interpreter(folder, "warm-cache")
-        print(f"`symilc report {MODEL.name} --q-filter 10`, goal 30 s:")
+        print(f"`symilc report {MODEL} --q-filter 10`, goal 30 s:")
         print(f"  cold start (empty trial cache)  {cold:6.1f} s (ratio to goal {cold / 30:.2f})")
         print(f"  fresh process, cache warm       {warm:6.1f} s (ratio to goal {warm / 30:.2f})")
         os.environ["SYMILC_CACHE"] = str(folder / "cache")

@@ -1,6 +1,6 @@
 """symilc's compiled trial beside jitcdde and scipy solve_ivp, on the same trials, in one process run.
 
-The trials: models/wellposed_example.py with u = 0 (so every tool integrates exactly the same
+The trials: the shipped wellposed_example with u = 0 (so every tool integrates exactly the same
 delay ODE, driven by the paper's w and the delayed nonlinearity) at delays spread over
 [tau1, tau2]. Accuracy is measured against a DOP853 method-of-steps reference (rtol 1e-13) and
 jitcdde's tolerance is the loosest that reaches symilc's error. Run: `python benchmarks/simulate.py`.
@@ -74,7 +74,7 @@ def jitcdde_trial_factory(problem, delays):
 
 
 def main() -> None:
-    problem = symilc.load_problem(ROOT / "models" / "wellposed_example.py")
+    problem = symilc.load_problem("wellposed_example")
     N, m = problem.N, problem.plant.m
     zero = np.zeros((N + 1, m))
     delays = np.linspace(*problem.delay_bounds, 7)[1:-1]

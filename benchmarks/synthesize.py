@@ -2,7 +2,7 @@
 
     PYTHONPATH=. python benchmarks/synthesize.py [--no-loop] [--loop-grid N]
 
-Cases (models/wellposed_example.py, norm 2): a constant 2 x 2 L on 10 001 grid times, 20 piecewise-
+Cases (the shipped wellposed_example, norm 2): a constant 2 x 2 L on 10 001 grid times, 20 piecewise-
 constant segments on 10 001 times, and the "global" degree-3 Legendre design (201 times x 16 g_x
 vertex pairs). Methods: ``active-set`` (symilc's default), ``full`` (every grid row at once, one
 vectorized constraint per block type) and ``loop`` (one cvxpy constraint per row: the naive
@@ -23,7 +23,7 @@ from pathlib import Path
 import symilc
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "wellposed_example.py"
+MODEL = "wellposed_example"
 CASES = [
     ("constant, 10 001 times", dict(structure="constant", grid=10001), "2 s"),
     ("pwc:20, 10 001 times", dict(structure="pwc:20", grid=10001), "5 s"),
@@ -79,7 +79,7 @@ def main() -> None:
                                   env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
             wall = time.perf_counter() - start
             print(f"CLI end to end, {name:24s}: {wall:6.2f} s (exit {proc.returncode}), "
-                  f"`symilc synthesize {MODEL.relative_to(ROOT)} -o gain.json --json {' '.join(extra)}`")
+                  f"`symilc synthesize {MODEL} -o gain.json --json {' '.join(extra)}`")
 
 
 if __name__ == "__main__":

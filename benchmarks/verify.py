@@ -17,7 +17,7 @@ from symilc.desired import desired_trajectory
 from symilc.verification import verify
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "wellposed_example.py"
+MODEL = "wellposed_example"
 BUDGET = 10.0
 
 
@@ -35,7 +35,7 @@ def main() -> None:
         for extra in ([], ["--q-filter", "10"]):
             cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--json", *extra]
             proc, wall = timed(lambda c=cmd: subprocess.run(c, capture_output=True, text=True, cwd=ROOT))
-            print(f"symilc verify {MODEL.name} {' '.join(extra)}: {wall:.2f} s (budget {BUDGET:g} s, "
+            print(f"symilc verify {MODEL} {' '.join(extra)}: {wall:.2f} s (budget {BUDGET:g} s, "
                   f"ratio {wall / BUDGET:.2f}), exit {proc.returncode}")
     desired, t_des = timed(lambda: desired_trajectory(problem))
     stages = {
@@ -63,7 +63,7 @@ def findings() -> None:
     def row(what, measured, findings_value):
         print(f"  {what:58s} {measured:>28s}   FINDINGS: {findings_value}")
 
-    seed = symilc.load_problem(ROOT / "models" / "seed_example.py")
+    seed = symilc.load_problem("seed_example")
     d = desired_trajectory(seed)
     forward = [b.fold_time for b in d.branches if b.direction == "forward" and not b.covers and b.fold_time > 0
                and np.all(np.abs(b.start) <= [20, 50])]
@@ -75,7 +75,7 @@ def findings() -> None:
     init = initial_factor(seed, desired=d)
     row("||I - L(0) g_x(x_d(0))|| (radius), chosen branch", f"{init.norm:.3g} ({init.spectral_radius:.3g})",
         "22.8 (7.68)")
-    stable = symilc.load_problem(ROOT / "models" / "stable_variant.py")
+    stable = symilc.load_problem("stable_variant")
     ds = desired_trajectory(stable)
     L = least_squares_gain(stable)
     print("stable variant (T = 5, [0.02, 0.05], dT = 0.05, true tau = 0.035)")

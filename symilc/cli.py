@@ -11,6 +11,8 @@ from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError
 
+MODEL_HELP = "a shipped model's name (seed_example, stable_variant, wellposed_example, linear_delay) or a model file"
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="symilc", description=__doc__)
@@ -27,7 +29,7 @@ def _add_report(subparsers) -> None:
     sub = subparsers.add_parser("report", help="write the PDF report of a model",
                                 description="Run the analyses and write the PDF report of MODEL (plant and task, "
                                             "verdict, gain, figures, what failed).")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
     sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf")
     sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
@@ -53,7 +55,7 @@ def _run_report(args) -> int:
 
 def _add_verify(subparsers) -> None:
     sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
@@ -80,7 +82,7 @@ def _run_verify(args) -> int:
 
 def _add_learn(subparsers) -> None:
     sub = subparsers.add_parser("learn", help="run the learning loop on a model (simulated trials)")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
@@ -221,7 +223,7 @@ def _run_synthesize(args) -> int:
 def _add_synthesize(subparsers) -> None:
     sub = subparsers.add_parser("synthesize", help="synthesize the learning gain L (convex program for the smallest rho)",
                                 description="Minimize sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON.")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("-o", "--output", help="gain JSON file to write (atomically; only when the solve succeeds)")
     sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")

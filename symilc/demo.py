@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import symilc
+import symilc.models
 from symilc.report import report_model
 from symilc.reproduce import reproduce_seed
 
@@ -14,9 +15,9 @@ REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}}
 def main() -> None:
     out = Path("reports")
     out.mkdir(exist_ok=True)
-    for path in sorted(Path("models").glob("*.py")):
-        print(symilc.load_problem(path))
-        target = report_model(path, out / f"{path.stem}.pdf", **REPORT_OPTIONS.get(path.stem, {}))
+    for name in symilc.models.names():
+        print(symilc.load_problem(name))
+        target = report_model(name, out / f"{name}.pdf", **REPORT_OPTIONS.get(name, {}))
         print(f"  report: {target}")
     summary = reproduce_seed(out, progress=False)
     print(f"the paper's Figures 1-4 and the well-posed runs: {len(summary['figures'])} figures, "

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.frozen import Expression, Frozen
+from symilc.models import model_file, names
 from symilc.plant import Plant, as_sx, free_symbols
 
 
@@ -230,14 +230,27 @@ def check_problem(problem, field: str = "problem") -> Problem:
     """``problem`` itself when it is a Problem; else a SymilcTypeError naming ``field`` (call it at entry points)."""
     if not isinstance(problem, Problem):
         raise SymilcTypeError(field, f"is a {type(problem).__name__}",
-                              "pass a symilc.Problem, e.g. symilc.load_problem('models/seed_example.py')")
+                              "pass a symilc.Problem, e.g. symilc.load_problem('seed_example')")
     return problem
 
 
-def load_problem(path) -> Problem:
-    """Import a model file and return its ``problem()``; clear errors when it cannot."""
-    path = Path(path)
-    existing_file(path, "model", "give the path of a Python file that defines problem(), e.g. models/seed_example.py")
+def load_problem(model) -> Problem:
+    """The ``problem()`` of a model: a shipped model's name or a model file's path; clear errors when it cannot.
+
+    Parameters
+    ----------
+    model : str or os.PathLike
+        A shipped model's name (``symilc.models.names()``, e.g. ``"seed_example"``) or the path of a
+        Python file that defines ``problem() -> symilc.Problem``.
+
+    Returns
+    -------
+    Problem
+        What the model's ``problem()`` returns.
+    """
+    path = model_file(model)
+    existing_file(path, "model", "give the path of a Python file that defines problem(), or a shipped model's "
+                  f"name ({', '.join(names())})")
     module_name = f"symilc_model_{path.stem}_{abs(hash(str(path.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:

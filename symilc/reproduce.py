@@ -2,8 +2,8 @@
 
 Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05] (Figs. 1, 2) and
 [0.05, 0.08] (Figs. 3, 4), with (1, 3) and without (2, 4) the disturbances w, v, each at the true
-delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
-models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
+delays tau1, mid and tau2. First on the shipped seed_example with the paper's L as printed, then on
+wellposed_example with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
 variant (the law diverges although (7) holds along x_d with the model's gain), the well-posed model
 without Q (where (7) holds and the law still diverges), disturbances that change every trial, and the
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
@@ -33,7 +33,6 @@ BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
 FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))
 TOL = 1e-3
 SIM_BOUNDS = (0.02, 0.08)  # the simulated problem holds every true delay; each law carries its own estimate
-MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
 def rho_along_xd(problem: Problem, gain, bounds=None) -> np.ndarray:
@@ -149,9 +148,9 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    seed = load_problem(MODELS / "seed_example.py")
-    wellposed = load_problem(MODELS / "wellposed_example.py")
-    stable = load_problem(MODELS / "stable_variant.py")
+    seed = load_problem("seed_example")
+    wellposed = load_problem("wellposed_example")
+    stable = load_problem("stable_variant")
     summary: dict = {"tolerance": TOL, "iterations": iterations, "figures": []}
 
     summary["figures"] += _paper_figures(seed, dict.fromkeys(BOUND_SETS), None, "seed",

@@ -1,6 +1,5 @@
 """Assumptions 2-4: sup estimates from below, growth flags and the A3 checks."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,16 +9,14 @@ from symilc.bounds import plant_bounds
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcValueError
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 def load(name):
-    problem = symilc.load_problem(MODELS / f"{name}.py")
+    problem = symilc.load_problem(name)
     return problem, desired_trajectory(problem)
 
 
 def test_linear_plant_constants_are_exact():
-    import models.linear_delay as lin  # noqa: PLC0415
+    import symilc.models.linear_delay as lin  # noqa: PLC0415
     problem, desired = load("linear_delay")
     b = plant_bounds(problem, desired, samples=400)
     assert b["k_f1"].value == pytest.approx(np.linalg.norm(lin.A, 2), rel=1e-9)

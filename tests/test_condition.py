@@ -1,6 +1,5 @@
 """Condition (7), the initial-state factor and r(w) against direct numpy evaluations."""
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -19,8 +18,6 @@ from symilc.condition import (
 )
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcValueError
-
-MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def random_plant(seed):
@@ -66,7 +63,7 @@ def paper_gain(problem):
 
 
 def test_stable_variant_numbers():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     assert condition(problem).sup < 0.9                 # the model's least-squares gain meets (7) along x_d
     result = condition(problem, paper_gain(problem))    # the paper's printed gain does not
     assert result.timepts.size == problem.N * 10 + 1
@@ -80,7 +77,7 @@ def test_stable_variant_numbers():
 
 
 def test_frozen_time_factor_and_q():
-    problem = symilc.load_problem(MODELS / "wellposed_example.py")
+    problem = symilc.load_problem("wellposed_example")
     L = 0.35 * np.eye(2)
     frozen = frozen_time_factor(problem, L)
     direct = condition(problem, L, timepts=problem.timepts)
@@ -92,7 +89,7 @@ def test_frozen_time_factor_and_q():
 
 
 def test_parameter_scenarios_and_robust_worst_case():
-    problem = symilc.load_problem(MODELS / "linear_delay.py")
+    problem = symilc.load_problem("linear_delay")
     scen = parameter_scenarios(problem.plant)
     assert scen.tolist() == [[1.0], [0.8], [1.2]]
     result = condition(problem)
@@ -101,7 +98,7 @@ def test_parameter_scenarios_and_robust_worst_case():
 
 
 def test_bad_inputs():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     with pytest.raises(SymilcValueError, match="^ord: "):
         condition(problem, ord=3)
     with pytest.raises(SymilcValueError, match="^per_sample: "):
@@ -111,7 +108,7 @@ def test_bad_inputs():
 
 
 def test_initial_factor_matches_numpy():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     d = desired_trajectory(problem)
     x = d.evaluate([0.0])[0][0]
     gx = np.array([[2 * np.sin(x[1]), 2 * x[0] * np.cos(x[1])], [-x[1] * np.sin(x[0]), np.cos(x[0])]])

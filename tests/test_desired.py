@@ -1,6 +1,5 @@
 """Assumption 1: x_d, u_d from a symbolic x_d and by Newton continuation of g(x, t) = y_d(t)."""
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -11,17 +10,15 @@ from symilc.condition import condition, initial_factor
 from symilc.desired import continue_output, desired_trajectory
 from symilc.errors import SymilcValueError
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 @pytest.fixture(scope="module")
 def seed_branch():
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     return problem, desired_trajectory(problem)
 
 
 def test_symbolic_and_continuation_agree_on_the_stable_variant():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     exact = desired_trajectory(problem)
     assert exact.success and exact.method == "symbolic"
     cont = desired_trajectory(problem, method="continuation")
@@ -35,7 +32,7 @@ def test_symbolic_and_continuation_agree_on_the_stable_variant():
 
 
 def test_seed_forward_folds_from_small_starts():
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     grid = np.stack([a.ravel() for a in np.meshgrid(np.linspace(-20, 20, 9), np.linspace(-50, 50, 9))], axis=1)
     result = continue_output(problem, starts=grid)
     forward = [b for b in result.branches if b.direction == "forward"]
@@ -67,7 +64,7 @@ def test_seed_condition_along_the_branch(seed_branch):
 
 
 def test_errors():
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     with pytest.raises(SymilcValueError, match="^desired_state: "):
         desired_trajectory(problem, method="symbolic")
     with pytest.raises(SymilcValueError, match="^method: "):
@@ -83,7 +80,7 @@ def test_errors():
 
 
 def test_nlp_fit():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     exact = desired_trajectory(problem)
     fit = desired_trajectory(problem, method="nlp")
     assert fit.success and fit.method == "nlp"

@@ -9,7 +9,7 @@ from symilc import SymilcValueError
 
 @pytest.fixture(scope="module")
 def problem():
-    return symilc.load_problem("models/wellposed_example.py")
+    return symilc.load_problem("wellposed_example")
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_cli_next_trial(tmp_path, problem, capsys):
     gain.save(tmp_path / "L.json")
     y = np.ones((problem.N + 1, 2))
     symilc.write_trial(tmp_path / "t1.csv", problem, problem.u0, problem.x0, y=y)
-    args = ["learn", "models/wellposed_example.py", "--gain", str(tmp_path / "L.json"), "--q-filter", "10",
+    args = ["learn", "wellposed_example", "--gain", str(tmp_path / "L.json"), "--q-filter", "10",
             "--measured", str(tmp_path / "t1.csv")]
     assert main(args) == 2
     assert "--next: " in capsys.readouterr().err

@@ -1,7 +1,6 @@
 """Gain: every structure against its closed form, persistence, and the conversions of as_gain."""
 
 import json
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -11,12 +10,10 @@ import symilc
 from symilc.errors import SymilcValueError
 from symilc.gain import Gain, as_gain
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 @pytest.fixture(scope="module")
 def seed():
-    return symilc.load_problem(MODELS / "seed_example.py")
+    return symilc.load_problem("seed_example")
 
 
 def test_structures_against_closed_forms():

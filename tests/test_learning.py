@@ -1,7 +1,6 @@
 """Learning laws (5)+(6), D- and P-type; the ILC loop on the simulator; the paper's headline facts."""
 
 import sys
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -12,8 +11,6 @@ from scipy.signal import butter, filtfilt
 import symilc
 from symilc import DTypeLaw, PaperLaw, PTypeLaw, SymilcValueError
 from symilc.laws import shift_matrix
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "models"))
 
 
 def first_order(x0=0.0, delay_bounds=(0.0, 0.0), horizon=2.0, sample_time=0.05):
@@ -42,7 +39,7 @@ def test_dtype_update_equals_closed_form():
 
 
 def test_faithful_scheme_at_zero_shifts_is_exactly_the_classic_dtype_law():
-    p = symilc.load_problem("models/wellposed_example.py")
+    p = symilc.load_problem("wellposed_example")
     p0 = p.replace(delay_bounds=(0.0, 0.0), delay=0.0)
     L = np.array([[0.3, -0.1], [0.05, 0.4]])
     paper = PaperLaw(p0, L, initial_state=False)
@@ -81,7 +78,7 @@ def test_central_differences_and_ptype():
 
 
 def test_update_is_affine_and_batched_and_lifted():
-    p = symilc.load_problem("models/linear_delay.py")
+    p = symilc.load_problem("linear_delay")
     law = PaperLaw(p, q_filter=15.0)
     rng = np.random.default_rng(5)
     u, y = rng.normal(size=(2, 3, p.N + 1, 2))
@@ -98,7 +95,7 @@ def test_update_is_affine_and_batched_and_lifted():
 
 @pytest.mark.parametrize("kind", ["paper", "d", "p"])
 def test_q_filter_wraps_every_law(kind):
-    p = symilc.load_problem("models/linear_delay.py")
+    p = symilc.load_problem("linear_delay")
     q = symilc.QFilter(15.0, p.sample_time)
     rng = np.random.default_rng(6)
     u, y = rng.normal(size=(2, p.N + 1, 2))
@@ -235,8 +232,8 @@ def independent_law(L, B, taus, N, dT, cutoff=None):
 
 @pytest.fixture(scope="module")
 def linear_lifted():
-    import linear_delay as lin
-    p = symilc.load_problem("models/linear_delay.py")
+    import symilc.models.linear_delay as lin
+    p = symilc.load_problem("linear_delay")
     return p, lin, lifted_io(lin.A, lin.A_D, lin.B, lin.C, p.delay, p.sample_time, p.N, 0.001)
 
 
@@ -270,7 +267,7 @@ def test_linear_delay_contraction_matches_independent_lifted_spectral_radius(lin
 
 def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a_sample():
     """FINDINGS' pattern on the independent exact map of the linear plant (u_N, which moves no output, left out)."""
-    import linear_delay as lin
+    import symilc.models.linear_delay as lin
     radius = {}
     for dT, h in ((0.05, 0.001), (0.025, 0.001)):
         p = lin.problem(sample_time=dT)
@@ -291,7 +288,7 @@ def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a
 @pytest.fixture(scope="module")
 def wellposed():
     from symilc.reproduce import SIM_BOUNDS, rho_along_xd
-    base = symilc.load_problem("models/wellposed_example.py")
+    base = symilc.load_problem("wellposed_example")
     gains = {}
     for bounds in ((0.02, 0.05), (0.05, 0.08)):  # the constant L of smallest sup rho of (7) along x_d
         design = symilc.synthesize(base.replace(delay_bounds=bounds, delay=None), structure="constant",
@@ -345,7 +342,7 @@ def test_wellposed_without_q_diverges_and_says_so(wellposed):
 def test_stable_variant_diverges():
     """The law diverges on the stable variant although (7) holds along x_d with the model's gain."""
     from symilc.reproduce import rho_along_xd
-    p = symilc.load_problem("models/stable_variant.py")
+    p = symilc.load_problem("stable_variant")
     rho = rho_along_xd(p, None)
     assert np.max(rho) < 0.9
     run = symilc.learn(p, "paper", iterations=300, disturbances=False)
@@ -377,12 +374,12 @@ def test_cli_learn_json(capsys):
     import json
 
     from symilc.cli import main
-    assert main(["learn", "models/linear_delay.py", "--iterations", "20", "--q-filter", "20", "--json"]) == 0
+    assert main(["learn", "linear_delay", "--iterations", "20", "--q-filter", "20", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert len(out["error_sup"]) == 20 and out["success"] is True and "ran 20 iterations" in out["message"]
-    assert main(["learn", "models/linear_delay.py", "--iterations", "-1"]) == 2
+    assert main(["learn", "linear_delay", "--iterations", "-1"]) == 2
     assert "iterations: " in capsys.readouterr().err
-    assert main(["learn", "models/linear_delay.py", "--delay", "0.5"]) == 2
+    assert main(["learn", "linear_delay", "--delay", "0.5"]) == 2
     assert "delay: " in capsys.readouterr().err
 
 
@@ -401,7 +398,7 @@ def test_cli_learn_noise_uses_seed_zero_by_default(capsys):
     import json
 
     from symilc.cli import main
-    argv = ["learn", "models/linear_delay.py", "--iterations", "3", "--noise", "0.01", "0.01", "--json"]
+    argv = ["learn", "linear_delay", "--iterations", "3", "--noise", "0.01", "0.01", "--json"]
     assert main(argv) in (0, 1)
     first = json.loads(capsys.readouterr().out)
     assert main(argv + ["--seed", "0"]) in (0, 1)

@@ -3,7 +3,6 @@ typeset without warnings and whose tidied tree must equal the CasADi expression 
 
 import math
 import re
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -13,9 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import symilc
+import symilc.models
 from symilc.mathfmt import _tree, format_number, plant_symbols, symbol_name, to_typst
-
-MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +30,7 @@ def typeset(compiler, math_text: str) -> None:
 
 
 def shipped(name):
-    problem = symilc.load_problem(MODELS / f"{name}.py")
+    problem = symilc.load_problem(name)
     return problem, plant_symbols(problem.plant)
 
 
@@ -84,8 +82,9 @@ def test_linear_delay_exact():
 
 
 def test_shipped_models_typeset(compiler):
-    for path in sorted(MODELS.glob("*.py")):
-        problem = symilc.load_problem(path)
+    assert symilc.models.names() == ["linear_delay", "seed_example", "stable_variant", "wellposed_example"]
+    for name in symilc.models.names():
+        problem = symilc.load_problem(name)
         s = plant_symbols(problem.plant)
         for expr in (problem.plant.f, problem.plant.B, problem.plant.w, problem.plant.g, problem.plant.v,
                      problem.reference):

@@ -1,15 +1,13 @@
 """Validation of Plant and Problem: each bad input is an error naming the field and the fix."""
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
 import symilc
+import symilc.models
 from symilc.errors import SymilcAttributeError, SymilcTypeError, SymilcValueError
-
-MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def scalar_plant():
@@ -28,13 +26,13 @@ def make(**overrides):
 
 @pytest.mark.parametrize("name", ["seed_example", "stable_variant", "wellposed_example", "linear_delay"])
 def test_shipped_models_load(name):
-    problem = symilc.load_problem(MODELS / f"{name}.py")
+    problem = symilc.load_problem(name)
     assert isinstance(problem, symilc.Problem)
     assert problem.timepts[-1] == pytest.approx(problem.horizon)
 
 
 def test_seed_example_as_printed():
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     assert problem.delay_bounds == (0.02, 0.05) and problem.delay == 0.035
     assert problem.N == 200 and np.array_equal(problem.x0, [1.0, 0.0])
     L2 = np.array(problem.gain_fn(2.0))
@@ -147,7 +145,7 @@ def test_check_problem():
     problem = make()
     assert symilc.problem.check_problem(problem) is problem
     with pytest.raises(SymilcTypeError, match="^model: is a str; pass a symilc.Problem"):
-        symilc.problem.check_problem("models/x.py", "model")
+        symilc.problem.check_problem("x", "model")
 
 
 def test_non_numeric_first_input():
@@ -259,3 +257,13 @@ def test_plant_replace():
         plant.replace(f=ca.vertcat(plant.x, plant.x))
     with pytest.raises(SymilcTypeError, match=r"^replace: got unknown field\(s\) \['n'\]"):
         plant.replace(n=2)
+
+
+def test_load_problem_by_shipped_name(tmp_path, monkeypatch):
+    by_path = symilc.load_problem(symilc.models.FOLDER / "linear_delay.py")
+    monkeypatch.chdir(tmp_path)  # a shipped name needs no file in the working folder
+    by_name = symilc.load_problem("linear_delay")
+    assert by_name.name == by_path.name == "linear delay plant" and by_name.N == by_path.N
+    with pytest.raises(SymilcValueError, match=r"^model: 'no_such_model' does not exist; .*shipped model's name "
+                                               r"\(linear_delay, seed_example, stable_variant, wellposed_example\)"):
+        symilc.load_problem("no_such_model")

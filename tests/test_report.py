@@ -16,8 +16,6 @@ from symilc import report
 from symilc.cli import main
 from symilc.gain import Gain
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
-
 
 @dataclass
 class Check:
@@ -69,7 +67,7 @@ def fake_run(problem, iterations=12, delay=None, disturbances=None, success=True
 
 @pytest.fixture(scope="module")
 def linear():
-    return symilc.load_problem(MODELS / "linear_delay.py")
+    return symilc.load_problem("linear_delay")
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +169,7 @@ def test_skipped_reasons(linear, tmp_path):
 
 
 def test_seed_model_gain_typeset(tmp_path):
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     path = symilc.write_report(problem, tmp_path / "seed.pdf")
     text = text_of(path)
     assert "seed example" in text
@@ -221,8 +219,8 @@ def test_same_bytes_across_processes(tmp_path):
     outs = []
     for seed in ("1", "2"):
         target = tmp_path / f"r{seed}.pdf"
-        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(MODELS.parent))
-        subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODELS / "seed_example.py"), "-o",
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        subprocess.run([sys.executable, "-m", "symilc.cli", "report", "seed_example", "-o",
                         str(target), "--skip", "verification", "--skip", "learning"], check=True, env=env,
                        capture_output=True)
         outs.append(target.read_bytes())
@@ -317,7 +315,7 @@ def test_format_value():
 
 def test_cli_report(tmp_path, capsys):
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), "--iterations", "4"]) == 0
+    assert main(["report", "linear_delay", "-o", str(target), "--iterations", "4"]) == 0
     text = text_of(target)
     assert "linear delay plant" in text
     assert "Synthesis: not run (the model proposes its own gain)." in text
@@ -327,13 +325,13 @@ def test_cli_bad_gain_file(tmp_path, capsys):
     bad = tmp_path / "gain.json"
     Gain.constant(np.ones((3, 2)), 2.0).save(bad)
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "--gain", str(bad), "-o", str(target)]) == 2
+    assert main(["report", "linear_delay", "--gain", str(bad), "-o", str(target)]) == 2
     assert "gain: L is 3 x 2" in capsys.readouterr().err
     assert not target.exists()
 
 
 def test_cli_missing_folder(tmp_path, capsys):
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(tmp_path / "no" / "x.pdf")]) == 2
+    assert main(["report", "linear_delay", "-o", str(tmp_path / "no" / "x.pdf")]) == 2
     assert "output: folder" in capsys.readouterr().err
 
 
@@ -343,7 +341,7 @@ def test_real_results_attached(tmp_path):
     synthesize = pytest.importorskip("symilc.synthesis").synthesize
     from symilc.learning import learn
 
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     synthesis = synthesize(problem, structure="constant", scenarios="nominal")
     verdict = verify(problem, synthesis.gain)
     run = learn(problem, iterations=5, gain=synthesis.gain, progress=False)
@@ -377,11 +375,11 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
 
 def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
     synthesize = pytest.importorskip("symilc.synthesis").synthesize
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     result = synthesize(problem, structure="constant", scenarios="nominal")
     gain_file = result.gain.save(tmp_path / "gain.json")
     target = tmp_path / "r.pdf"
-    assert main(["report", str(MODELS / "stable_variant.py"), "--gain", str(gain_file), "-o", str(target),
+    assert main(["report", "stable_variant", "--gain", str(gain_file), "-o", str(target),
                  "--skip", "verification", "--skip", "learning"]) == 0
     text = text_of(target)
     assert "This gain records its own synthesis" in text and report.format_value(result.rho) in text
@@ -422,6 +420,6 @@ def test_report_needs_a_problem_and_a_path(linear, tmp_path):
 @pytest.mark.parametrize("option", [["--iterations", "-1"], ["--structure", "poly:x"], ["--q-filter", "1e9"]])
 def test_cli_report_bad_option_exits_2_without_a_file(tmp_path, capsys, option):
     target = tmp_path / "x.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), *option]) == 2
+    assert main(["report", "linear_delay", "-o", str(target), *option]) == 2
     assert capsys.readouterr().err.startswith("symilc report: ")
     assert not target.exists()

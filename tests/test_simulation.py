@@ -1,6 +1,5 @@
 """The trial simulator against an independent reference (scipy DOP853, method of steps)."""
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -12,12 +11,10 @@ import symilc
 from symilc.errors import SymilcValueError
 from symilc.simulation import build_trial_function
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 @pytest.fixture(scope="module")
 def wellposed():
-    return symilc.load_problem(MODELS / "wellposed_example.py")
+    return symilc.load_problem("wellposed_example")
 
 
 def wellposed_rhs(t, x, xt, u, disturbances=True):
@@ -121,7 +118,7 @@ def test_linear_delay_plant_exact_when_delay_is_a_sample():
 
 def test_divergence_stops_with_time_and_state():
     """The paper's example with u = 0 grows like e^{5t}; past a declared bound the trial stops."""
-    seed = symilc.load_problem(MODELS / "seed_example.py")
+    seed = symilc.load_problem("seed_example")
     free = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
     assert free.success and free.x[-1, 1] > 1e19  # x2 ~ e^{5t}: FINDINGS.md has x(10) ~ [7.9e8, 8.8e20]
     np.testing.assert_allclose(free.x[40], [89, 3.7e3], rtol=0.02)
@@ -196,7 +193,7 @@ def test_batch_bad_input(wellposed):
 
 def test_jacobian_matches_forward_ad():
     """The batched central differences against CasADi forward AD through the (uncompiled) trial."""
-    problem = symilc.load_problem(MODELS / "linear_delay.py")  # small: N = 40
+    problem = symilc.load_problem("linear_delay")  # small: N = 40
     plant = problem.plant.replace(f=problem.plant.f + 0.3 * ca.sin(problem.plant.x))  # make it nonlinear
     problem = problem.replace(plant=plant, delay=0.037)
     rng = np.random.default_rng(1)

@@ -1,7 +1,6 @@
 """The convex program for L: closed forms, brute force, independent re-evaluation, robustness, bad input."""
 
 import json
-from pathlib import Path
 
 import casadi as ca
 import matplotlib
@@ -16,13 +15,12 @@ from symilc.cli import main
 from symilc.errors import SymilcValueError
 
 matplotlib.use("Agg")
-MODELS = Path(__file__).resolve().parents[1] / "models"
 TAU = (0.02, 0.05)
 
 
 @pytest.fixture(scope="module")
 def wellposed():
-    return symilc.load_problem(MODELS / "wellposed_example.py")
+    return symilc.load_problem("wellposed_example")
 
 
 # --- independent numpy model of the well-posed example (no symilc code) -------------------------------
@@ -468,7 +466,7 @@ def test_rho_agrees_with_the_verifier(wellposed):
 # --- command line ---------------------------------------------------------------------------------------
 def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
     out = tmp_path / "sub" / "gain.json"
-    code = main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--structure", "poly:3",
+    code = main(["synthesize", "wellposed_example", "-o", str(out), "--structure", "poly:3",
                  "--global", "--json"])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
@@ -480,16 +478,16 @@ def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
 
 def test_cli_failures(tmp_path, capsys):
     out = tmp_path / "gain.json"
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--structure", "pwc"]) == 2
+    assert main(["synthesize", "wellposed_example", "--structure", "pwc"]) == 2
     assert capsys.readouterr().err.startswith("symilc synthesize: structure: ")
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--rho0-max", "0.5",
+    assert main(["synthesize", "wellposed_example", "-o", str(out), "--rho0-max", "0.5",
                  "--gain-bound", "0.001", "--json"]) == 1
     report = json.loads(capsys.readouterr().out, parse_constant=lambda token: pytest.fail(f"non-JSON {token}"))
     assert report["status"].startswith("infeasible") and report["rho"] is None
     assert not out.exists()
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain", "0:1,2"]) == 2
+    assert main(["synthesize", "wellposed_example", "--global", "--domain", "0:1,2"]) == 2
     assert capsys.readouterr().err.startswith("symilc synthesize: --domain: ")
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain", "0:1,0:1:2"]) == 2
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain=-4:4,-4:4",
+    assert main(["synthesize", "wellposed_example", "--global", "--domain", "0:1,0:1:2"]) == 2
+    assert main(["synthesize", "wellposed_example", "--global", "--domain=-4:4,-4:4",
                  "--box", "samples"]) == 0
     assert "box by dense samples" in capsys.readouterr().out

@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -16,12 +15,10 @@ from symilc.condition import least_squares_gain
 from symilc.errors import SymilcValueError
 from symilc.verification import Check, verify
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 @pytest.fixture(scope="module")
 def wellposed():
-    problem = symilc.load_problem(MODELS / "wellposed_example.py")
+    problem = symilc.load_problem("wellposed_example")
     return problem, least_squares_gain(problem)
 
 
@@ -35,7 +32,7 @@ def wellposed_verdict(wellposed):
 
 
 def test_stable_variant_verdict():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     paper_gain = ca.diag(ca.vertcat(0.01, 0.02)) @ problem.plant.B   # the paper's printed L fails (7) here
     v = verify(problem, paper_gain, delays=[0.035])
     assert v["(7) sup rho(t)"].status == "fail" and v["(7) sup rho(t)"].value == pytest.approx(2.4335, abs=1e-3)
@@ -72,23 +69,23 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
 def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     problem, L = wellposed
     gain_file = symilc.Gain.constant(L, problem.horizon).save(tmp_path / "L.json")
-    code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json", "--law", "d",
+    code = main(["verify", "wellposed_example", "--gain", str(gain_file), "--json", "--law", "d",
                  "--delays", "0.035"])
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"checks", "verdict"}
     assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
     assert code == (0 if all(c["status"] == "pass" for c in out["checks"]) else 1)
-    assert main(["verify", str(MODELS / "wellposed_example.py")]) == 2          # no gain anywhere: bad input
+    assert main(["verify", "wellposed_example"]) == 2          # no gain anywhere: bad input
     assert "gain: " in capsys.readouterr().err
     assert main(["verify", str(tmp_path / "missing.py")]) == 2
-    assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf", "--delays", "0.05"]) == 1
+    assert main(["verify", "stable_variant", "--norm", "inf", "--delays", "0.05"]) == 1
     assert "verdict:" in capsys.readouterr().out
 
 
 def test_stable_variant_diverges_although_7_holds():
     # FINDINGS.md: faithful scheme, [0.02, 0.05], dT = 0.05, T = 5: radius 1.32 with a gain meeting (7)
     # (FINDINGS does not name that gain; the model proposes the least-squares one, recomputed here)
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     L = least_squares_gain(problem)
     v = verify(problem, L, delays=[0.035])
     assert v["(7) sup rho(t)"].status == "pass"
@@ -99,7 +96,7 @@ def test_stable_variant_diverges_although_7_holds():
 
 
 def test_bad_inputs():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     with pytest.raises(SymilcValueError, match="^delays: "):
         verify(problem, delays=[0.5])
     with pytest.raises(SymilcValueError, match="^confirm: "):
@@ -181,7 +178,7 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
 
 
 def test_a_law_object_and_a_different_gain_are_refused():
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     law = symilc.PaperLaw(problem)
     with pytest.raises(SymilcValueError, match="^gain: differs from the gain of the law"):
         verify(problem, np.eye(2), law=law, delays=[0.035], confirm=0)
