@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError
@@ -119,7 +117,9 @@ def _run_learn(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        result.plot().figure.savefig(args.plot, dpi=130)
+        from symilc.files import save_figure
+
+        save_figure(result.plot().figure, args.plot, dpi=130)
     if args.json:
         out = result.summary()
         out.pop("law", None)
@@ -173,22 +173,6 @@ def _run_reproduce(args) -> int:
     return 0
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _parse_domain(text: str | None):
     if text is None:
         return None
@@ -210,7 +194,8 @@ def _run_synthesize(args) -> int:
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
     if result.success and args.output is not None:
-        _write_atomic(Path(args.output), json.dumps(result.gain.to_dict(), indent=1))
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        result.gain.save(args.output)
     if args.json:
         print(json.dumps(dict(result.to_dict(), output=args.output if result.success else None)))
     else:

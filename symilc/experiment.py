@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.files import atomic_write, write_text
 from symilc.problem import check_problem
 
 SUFFIXES = (".csv", ".npz")
@@ -157,7 +158,7 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
         _check_trial(Trial(problem.timepts, u, y, x0), problem, "", True)
     t = problem.timepts
     if suffix == ".npz":
-        with open(path, "wb") as fh:
+        with atomic_write(path) as fh:
             np.savez(fh, t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y)
         return path
     m, r = problem.plant.m, problem.plant.r
@@ -166,7 +167,7 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     for i in range(t.size):
         ys = [""] * r if y is None else [repr(float(v)) for v in y[i]]
         rows.append(",".join([repr(float(t[i]))] + [repr(float(v)) for v in u[i]] + ys))
-    path.write_text("\n".join(rows) + "\n")
+    write_text(path, "\n".join(rows) + "\n")
     return path
 
 

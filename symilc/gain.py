@@ -16,6 +16,7 @@ import numpy as np
 from numpy.polynomial import legendre
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.files import write_text
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -143,9 +144,8 @@ class Gain:
                                    "write gain files with Gain.save or `symilc synthesize -o`") from exc
 
     def save(self, path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1))
-        return path
+        """The gain as JSON (``Gain.load`` reads it back), written atomically."""
+        return write_text(path, json.dumps(self.to_dict(), indent=1))
 
     @classmethod
     def load(cls, path) -> Gain:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.files import atomic_write
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
 
@@ -143,7 +144,7 @@ class ILCResult:
         """One .npz file: the arrays plus the JSON metadata (delay, success, message, law, ...)."""
         path = Path(path)
         meta = {"delay": self.delay, "success": bool(self.success), "message": self.message, **self.metadata}
-        with open(path, "wb") as fh:
+        with atomic_write(path) as fh:
             np.savez_compressed(fh, timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0,
                                 metadata=np.array(json.dumps(meta)))
         return path

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.files import write_bytes
 from symilc.gain import Gain, as_gain
 from symilc.mathfmt import format_number, plant_symbols, to_typst
 from symilc.problem import as_floats, check_problem, load_problem
@@ -801,7 +802,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     bar.step("typesetting")
     pdf = _compile(files)
     bar.step("writing")
-    _write_atomic(path, pdf)
+    write_bytes(path, pdf)
     bar.done(path)
     return path
 
@@ -824,20 +825,6 @@ def _gain_dict(gain: Gain) -> dict:
     return out
 
 
-def _write_atomic(path: Path, content: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(content)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; give the PDF the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 ANALYSES = ("verification", "synthesis", "learning")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.condition import condition
+from symilc.files import save_figure, write_text
 from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
@@ -89,7 +90,7 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
     lines = [textwrap.fill(c, 150, subsequent_indent="    ") for c in captions]
     fig.text(0.01, 0.01, "\n".join(lines), fontsize=6.5, va="bottom")
     fig.subplots_adjust(bottom=0.12 + 0.027 * sum(line.count("\n") + 1 for line in lines), top=0.9)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -200,7 +201,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                                "success": run.success, "message": run.message})
 
     summary["delay_width"] = delay_width_study(wellposed, wp_gain, iterations, outdir, progress)
-    (outdir / "reproduce_seed.json").write_text(json.dumps(summary, indent=1))
+    write_text(outdir / "reproduce_seed.json", json.dumps(summary, indent=1))
     return summary
 
 

@@ -12,6 +12,7 @@ import pypdf
 import pytest
 
 import symilc
+import symilc.files
 from symilc import report
 from symilc.cli import main
 from symilc.gain import Gain
@@ -270,15 +271,13 @@ def test_failed_build_leaves_no_partial_file(linear, tmp_path, monkeypatch):
     symilc.write_report(linear, target)
     before = target.read_bytes()
 
-    real_replace = os.replace
-
     def failing_replace(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(report.os, "replace", failing_replace)
+    monkeypatch.setattr(symilc.files.os, "replace", failing_replace)
     with pytest.raises(OSError, match="disk full"):
         symilc.write_report(linear, target, learning=[fake_run(linear)])
-    monkeypatch.setattr(report.os, "replace", real_replace)
+    monkeypatch.undo()
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["r.pdf"]
 
