@@ -14,7 +14,6 @@ from an explicit seed (required when the noise is nonzero).
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.files import atomic_write
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
+from symilc.progress import progress_bar
 
 
 def _as_law(law, problem, gain=None) -> LearningLaw:
@@ -226,15 +226,6 @@ def _verdict(sup: np.ndarray) -> tuple[bool, str]:
     return True, text
 
 
-def _progress(k: int, K: int, sup: float, enabled: bool) -> None:
-    if enabled:
-        done = int(30 * k / K)
-        sys.stderr.write(f"\rlearn [{'#' * done}{'.' * (30 - done)}] {k}/{K}  sup|e| = {sup:.3g}  ")
-        if k == K:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
          progress, checkpoint, checkpoint_every, simulate_many) -> list[ILCResult]:
     """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch."""
@@ -249,7 +240,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
     active = np.ones(B, dtype=bool)
     stop = [None] * B
     done = np.zeros(B, dtype=int)
-    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = progress_bar(iterations, "learn", progress)
     meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances),
             "noise": {"state": state_std, "output": output_std}, "divergence_factor": divergence_factor}
 
@@ -290,16 +281,16 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                            f"max(1, sup|e_1|) = {divergence_factor * first_sup[b]:.3g}")
                 active[b] = False
         if not active.any():
-            if show:
-                sys.stderr.write("\n")
             break
         if k + 1 < iterations:
             idx = np.flatnonzero(active)
             u_next, x0_next = law.update(u[idx], Y[idx, k], x0[idx])
             u[idx], x0[idx] = u_next, x0_next
-        _progress(k + 1, iterations, float(np.nanmax(np.abs(E[:, k]))) if active.any() else np.nan, show)
+        bar.set_postfix_str(f"sup|e| = {float(np.nanmax(np.abs(E[:, k]))):.3g}", refresh=False)
+        bar.update()
         if checkpoint is not None and (k + 1) % checkpoint_every == 0:
             _checkpoint(results(), checkpoint)
+    bar.close()
     out = results()
     if checkpoint is not None:
         _checkpoint(out, checkpoint)

@@ -28,7 +28,6 @@ import io
 import json
 import math
 import os
-import sys
 import tempfile
 from collections.abc import Sequence
 from importlib import resources
@@ -41,6 +40,7 @@ from symilc.files import write_bytes
 from symilc.gain import Gain, as_gain
 from symilc.mathfmt import format_number, plant_symbols, to_typst
 from symilc.problem import as_floats, check_problem, load_problem
+from symilc.progress import progress_bar
 
 FORMAT_VERSION = 1
 MODEL_GAIN = "the model's proposed gain"
@@ -112,25 +112,6 @@ def _row_math(values) -> str:
     """A vector as a tuple, ``(1, 0)``, to keep table rows low."""
     entries = [format_number(v, 6) for v in np.asarray(values, dtype=float).reshape(-1)]
     return entries[0] if len(entries) == 1 else "(" + ", ".join(entries) + ")"
-
-
-class _Progress:
-    """One rewritten line on stderr, only when stderr is a terminal (or when forced)."""
-
-    def __init__(self, enabled: bool | None, total: int):
-        self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
-        self.total, self.count = total, 0
-
-    def step(self, what: str) -> None:
-        self.count += 1
-        if self.enabled:
-            sys.stderr.write(f"\rsymilc report [{self.count}/{self.total}] {what}\x1b[K")
-            sys.stderr.flush()
-
-    def done(self, path: Path) -> None:
-        if self.enabled:
-            sys.stderr.write(f"\rsymilc report: wrote {path}\x1b[K\n")
-            sys.stderr.flush()
 
 
 # --- figures ----------------------------------------------------------------------------------------
@@ -700,19 +681,24 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     curves = _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis)
     spectral = _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral")
     frozen = from_verdict["frozen"]
-    bar = _Progress(progress, 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None) + (frozen is not None))
+    steps = 5 + (len(runs) > 0) * 3 + bool(curves) + (spectral is not None) + (frozen is not None)
+    bar = progress_bar(steps, "symilc report", progress)
     files: dict[str, bytes] = {}
 
-    bar.step("plant and task")
+    bar.set_postfix_str("plant and task")
+    bar.update()
     plant = _plant_section(problem)
-    bar.step("verdict")
+    bar.set_postfix_str("verdict")
+    bar.update()
     verdict_view, verdict_data = _verdict_section(verdict)
-    bar.step("gain")
+    bar.set_postfix_str("gain")
+    bar.update()
     gain_view, synthesis_data = _gain_section(problem, gain_obj, source, synthesis, files, skipped)
 
     figures, notes = [], []
     if curves:
-        bar.step("figure: condition (7)")
+        bar.set_postfix_str("figure: condition (7)")
+        bar.update()
         files["rho.svg"] = _rho_figure(curves)
         worst = "; ".join(f"{label.replace('rho(t)', '$rho(t)$').replace('x_d', '$x_d$')}: largest "
                           f"{_num(np.max(rho))} at $t = {_math_value(t[int(np.argmax(rho))])}$"
@@ -722,7 +708,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     else:
         notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
     if spectral is not None:
-        bar.step("figure: spectral radius")
+        bar.set_postfix_str("figure: spectral radius")
+        bar.update()
         files["spectral.svg"] = _spectral_figure(*spectral)
         delays, radii = spectral
         figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
@@ -731,7 +718,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     else:
         notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
     if frozen is not None:
-        bar.step("figure: frozen-time factor")
+        bar.set_postfix_str("figure: frozen-time factor")
+        bar.update()
         omegas, r = frozen
         files["frozen.svg"] = _frozen_figure(omegas, r)
         above = np.flatnonzero(r > 1)
@@ -744,7 +732,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                                      if r[0] >= 1 else "Above 1 the anticipatory law amplifies those frequencies "
                                      "unless a low-pass $Q$ removes them.")})
     if runs:
-        bar.step("figure: error norms")
+        bar.set_postfix_str("figure: error norms")
+        bar.update()
         files["errors.svg"] = _error_figure(runs)
         delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
         sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
@@ -754,12 +743,14 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                         + (f"; {_escape(law)}." if law else ".")})
         first = runs[0]
         ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
-        bar.step("figure: outputs")
+        bar.set_postfix_str("figure: outputs")
+        bar.update()
         files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
         figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
                         f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
                         + _log_note(log_y, "y")})
-        bar.step("figure: inputs")
+        bar.set_postfix_str("figure: inputs")
+        bar.update()
         files["inputs.svg"], log_u = _trajectory_figure(first, None, "u")
         figures.append({"file": "inputs.svg", "caption": f"Inputs $u_k$ at iterations $k = {ks}$ "
                         f"({_run_label(first, 0, True)})." + _log_note(log_u, "u")})
@@ -799,11 +790,13 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()
     files["report.typ"] = resources.files("symilc").joinpath("templates/report.typ").read_bytes()
 
-    bar.step("typesetting")
+    bar.set_postfix_str("typesetting")
+    bar.update()
     pdf = _compile(files)
-    bar.step("writing")
+    bar.set_postfix_str("writing")
+    bar.update()
     write_bytes(path, pdf)
-    bar.done(path)
+    bar.close()
     return path
 
 
@@ -865,10 +858,11 @@ def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="g
     given = None if gain is None else as_gain(gain, problem)
     skipped = {name: "skipped on request" for name in skip}
 
-    bar = _Progress(progress, len(ANALYSES))
+    bar = progress_bar(len(ANALYSES), "symilc report", progress)
 
     def attempt(name: str, run):
-        bar.step(name)
+        bar.set_postfix_str(name)
+        bar.update()
         if name in skipped:
             return None
         try:

@@ -300,7 +300,7 @@ def test_progress_only_when_asked_or_on_a_terminal(linear, tmp_path, capsys):
     assert capsys.readouterr().err == ""             # pytest's stderr is not a terminal
     symilc.write_report(linear, tmp_path / "b.pdf", progress=True)
     err = capsys.readouterr().err
-    assert "symilc report [" in err and "typesetting" in err
+    assert "symilc report:" in err and "typesetting" in err and "writing" in err
 
 
 def test_format_value():
