@@ -67,7 +67,7 @@ def main() -> None:
             diff = f"{abs(res.rho - ref):9.1e}" if same_grid else f"{'(grid ' + str(kw['grid']) + ')':>9s}"
             print(f"{name:26s} {method:11s} {rows:7d} {res.rho:12.9f} {diff} {res.rounds:6d} "
                   f"{res.build_seconds:8.3f} {res.solve_seconds:8.3f} {wall:8.3f} {wall / base:9.1f}"
-                  f"  {'<= ' + goal if method == 'active-set' else ''} {'' if res.success else res.status}")
+                  f"  {'<= ' + goal if method == 'active-set' else ''} {'' if res.success else res.solver_status}")
     print()
     with tempfile.TemporaryDirectory() as tmp:
         for name, extra in (("constant, 10 001 times", ["--grid", "10001"]),

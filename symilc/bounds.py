@@ -63,12 +63,13 @@ class BoundsResult:
 
 
 def _quantity_functions(plant):
-    """A CasADi Function (t, x, x_tau, p) -> the matrix whose 2-norm is each quantity."""
-    x, xt, t, p = plant.x, plant.x_tau, plant.t, plant.p
-    gx = ca.jacobian(plant.g, x)
-    exprs = {"b_f": plant.f, "b_B": plant.B, "b_gx": gx, "k_f1": ca.jacobian(plant.f, x),
-             "k_f2": ca.jacobian(plant.f, xt), "k_g": gx, "k_gx": ca.jacobian(ca.vec(gx), x),
-             "k_gt": ca.jacobian(ca.jacobian(plant.g, t), x), "b_w": plant.w, "b_v": ca.jacobian(plant.v, t)}
+    """A CasADi Function (t, x, x_tau, p) -> the matrix whose 2-norm is each quantity, from the plant's functions."""
+    fn = plant.functions()
+    x, xt, t, p = ca.SX.sym("x", plant.n), ca.SX.sym("x_tau", plant.n), ca.SX.sym("t"), ca.SX.sym("p", plant.p.numel())
+    gx = fn.g_x(t, x, p)
+    exprs = {"b_f": fn.f(t, x, xt, p), "b_B": fn.B(t, p), "b_gx": gx, "k_f1": fn.f_x(t, x, xt, p),
+             "k_f2": fn.f_xtau(t, x, xt, p), "k_g": gx, "k_gx": ca.jacobian(ca.vec(gx), x),
+             "k_gt": ca.jacobian(fn.g_t(t, x, p), x), "b_w": fn.w(t, x, p), "b_v": fn.v_t(t, p)}
     return {k: ca.Function(k, [t, x, xt, p], [ca.densify(e)]) for k, e in exprs.items()}
 
 

@@ -222,7 +222,7 @@ def _add_synthesize(subparsers) -> None:
     sub.add_argument("--scenarios", default="vertices", choices=["vertices", "nominal"],
                      help="parameter scenarios without --global (default: nominal and the parameter-box vertices)")
     sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, status, ...)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, solver_status, ...)")
     sub.set_defaults(run=_run_synthesize)
 
 

@@ -74,7 +74,22 @@ def _check_trial(trial: Trial, problem, path: str, need_y: bool) -> Trial:
 
 
 def read_trial(path, problem, need_y: bool = True) -> Trial:
-    """A trial file (CSV or NPZ, see the module doc) checked against the problem's grid and dimensions."""
+    """A trial file (CSV or NPZ, see the module doc) checked against the problem's grid and dimensions.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A .csv or .npz file with t, u, y and x0.
+    problem : Problem
+        The problem whose sample times and dimensions the trial must have.
+    need_y : bool
+        Whether the measured output y must be present (default True).
+
+    Returns
+    -------
+    Trial
+        The trial's t, u, y (None when absent and not needed) and x0.
+    """
     problem = check_problem(problem)
     if not isinstance(path, (str, os.PathLike)):
         raise SymilcTypeError("trial file", f"is a {type(path).__name__}", "give the path of a .csv or .npz trial file")
@@ -147,7 +162,26 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
 
 
 def write_trial(path, problem, u, x0, y=None) -> Path:
-    """Write a trial file (CSV or NPZ by suffix); ``y`` None leaves the measured columns empty."""
+    """Write a trial file (CSV or NPZ by suffix), atomically; ``y`` None leaves the measured columns empty.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write, ending in .csv or .npz.
+    problem : Problem
+        The problem whose sample times the file lists.
+    u : array_like
+        (N+1, m) input samples.
+    x0 : array_like
+        The n numbers of the trial's initial state.
+    y : array_like, optional
+        (N+1, r) measured outputs.
+
+    Returns
+    -------
+    Path
+        The path written.
+    """
     path = Path(path)
     suffix = _suffix(path)
     u = problem.input_samples(u, "trial u")
@@ -174,7 +208,19 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
 def next_trial(law, measured, out=None) -> Trial:
     """u_{k+1}, x_{k+1}(0) = law.update(u_k, y_k, x_k(0)) from a measured trial (a file or a Trial).
 
-    With ``out`` (a .csv or .npz path) the next trial is also written there, y left empty.
+    Parameters
+    ----------
+    law : LearningLaw
+        The law (it carries the problem the trial must fit).
+    measured : Trial, str or os.PathLike
+        The trial that ran: a Trial with y, or a file written by ``write_trial`` with y filled in.
+    out : str or os.PathLike, optional
+        Also write the next trial there (.csv or .npz), y left empty.
+
+    Returns
+    -------
+    Trial
+        The next trial's t, u and x(0) (y None).
     """
     problem = law.problem
     trial = measured if isinstance(measured, Trial) else read_trial(measured, problem, need_y=True)

@@ -165,8 +165,21 @@ class Gain:
 def as_gain(value, problem, field: str = "gain") -> Gain:
     """Any accepted gain form as a ``Gain`` checked against the problem's n x r.
 
-    Accepts a Gain, a constant array, a CasADi SX expression in ``problem.plant.t``, a path to a
-    gain JSON file, or None (the model's proposed gain).
+    Parameters
+    ----------
+    value : Gain, array_like, casadi.SX, callable, str, os.PathLike or None
+        A Gain; a constant n x r array; an SX expression in ``problem.plant.t``; a function of t
+        returning n x r (sampled at the problem's times); a gain JSON file (``Gain.save``); or None
+        for the model's proposed gain.
+    problem : Problem
+        The problem whose n x r and horizon the gain must fit.
+    field : str
+        The name errors give the value (default "gain").
+
+    Returns
+    -------
+    Gain
+        The gain L(t) on [0, T]; a SymilcValueError / SymilcTypeError naming ``field`` otherwise.
     """
     n, r = problem.plant.n, problem.plant.r
     if value is None:

@@ -236,7 +236,24 @@ LAWS = {"paper": PaperLaw, "d": DTypeLaw, "p": PTypeLaw}
 
 
 def make_law(kind: str, problem, gain=None, **options) -> LearningLaw:
-    """A law by name: "paper" (5)+(6), "d" (classic D-type), "p" (P-type)."""
+    """A law by name: "paper" (5)+(6), "d" (classic D-type), "p" (P-type).
+
+    Parameters
+    ----------
+    kind : str
+        "paper" (``PaperLaw``), "d" (``DTypeLaw``) or "p" (``PTypeLaw``).
+    problem : Problem
+        The problem the law learns.
+    gain : optional
+        Anything ``as_gain`` accepts; None means the model's gain.
+    **options
+        Passed to the law's constructor (e.g. ``q_filter=10.0``).
+
+    Returns
+    -------
+    LearningLaw
+        The law; an unknown ``kind`` is a SymilcValueError naming "law".
+    """
     if kind not in LAWS:
         raise SymilcValueError("law", f"{kind!r} is unknown", f"use one of {', '.join(LAWS)}")
     return LAWS[kind](problem, gain, **options)

@@ -7,7 +7,7 @@ reads (duck-typed, nothing else):
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
   where`` (attributes or mapping keys); for the figures, ``.results`` when present (see
   ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
-- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
+- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.solver_status``, ``.message``,
   ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
 - learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
   and without disturbances), each with ``.error_sup`` (one per iteration), ``.success``, ``.message``,
@@ -453,7 +453,7 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
         out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
                                       f" ({reason})." if reason else "."))
         return out, None
-    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
+    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "solver_status", None)
     active = getattr(synthesis, "active_times", None)
     active = np.asarray([] if active is None else active, dtype=float).reshape(-1)
     rho_text = f"$rho^* = {_math_value(rho)}$" if rho is not None else "$rho^*$: none"
@@ -466,7 +466,7 @@ def _gain_section(problem, gain: Gain | None, source: str, synthesis, files: dic
     message = getattr(synthesis, "message", None)
     if message:
         out["paragraphs"].append(_say("Solver message: ", str(message)))
-    data = {"rho": rho, "status": status, "message": message, "active_times": active}
+    data = {"rho": rho, "solver_status": status, "message": message, "active_times": active}
     return out, data
 
 

@@ -166,7 +166,7 @@ class SynthesisResult:
     gain: Gain | None
     rho: float
     objective: float
-    status: str
+    solver_status: str
     success: bool
     message: str
     timepts: np.ndarray
@@ -204,7 +204,7 @@ class SynthesisResult:
                    label="active times")
         a.set_ylabel(r"$\|I - B_L C\|$")
         a.legend(fontsize=8)
-        a.set_title(f"synthesized L: {self.structure}, norm {self.norm:g}, {self.status}")
+        a.set_title(f"synthesized L: {self.structure}, norm {self.norm:g}, {self.solver_status}")
         if self.gain is not None and len(axes) > 1:
             values = self.gain.evaluate(self.timepts)
             n, r = self.gain.shape
@@ -217,9 +217,10 @@ class SynthesisResult:
 
     def to_dict(self) -> dict:
         """A JSON-ready summary (what ``symilc synthesize --json`` prints); NaN (no solution) becomes null."""
-        out = {"rho": self.rho, "objective": self.objective, "status": self.status, "success": self.success,
-                "message": self.message, "rho_xd": self.rho_xd, "rho0": self.rho0, "structure": self.structure,
-                "norm": "inf" if math.isinf(self.norm) else int(self.norm), "scenarios": self.scenarios,
+        out = {"rho": self.rho, "objective": self.objective, "solver_status": self.solver_status,
+                "success": self.success, "message": self.message, "rho_xd": self.rho_xd, "rho0": self.rho0,
+                "structure": self.structure, "norm": "inf" if math.isinf(self.norm) else int(self.norm),
+                "scenarios": self.scenarios,
                 "n_scenarios": self.n_scenarios, "grid_points": int(self.timepts.size),
                 "active_times": int(self.active_times.size),
                 "active_rows": self.info.get("active_rows"), "rows": self.info.get("rows"), "rounds": self.rounds,

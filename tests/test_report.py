@@ -38,7 +38,7 @@ class Verdict:
 class Synthesis:
     gain: object
     rho: float
-    status: str = "optimal"
+    solver_status: str = "optimal"
     message: str = "fine-grid sup within 1e-6 of the optimum"
     active_times: np.ndarray = field(default_factory=lambda: np.array([0.0, 2.5, 7.25]))
 

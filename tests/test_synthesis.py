@@ -290,7 +290,7 @@ def test_fewer_inputs_than_states_keeps_rho0_at_one():
     res = symilc.synthesize(problem)
     assert res.success and res.rho < 1e-6  # (7) can be met exactly: B_L C = 1
     assert res.rho0 >= 1 - 1e-9
-    assert symilc.synthesize(problem, rho0_max=0.9).status.startswith("infeasible")
+    assert symilc.synthesize(problem, rho0_max=0.9).solver_status.startswith("infeasible")
 
 
 def test_global_box_over_a_given_domain_is_exact(wellposed):
@@ -385,7 +385,7 @@ def test_infeasible_program_says_so(wellposed):
     # ||I - L G|| >= 1 - ||L|| ||G|| > 0.5 when ||L|| <= 1e-3
     res = symilc.synthesize(wellposed, rho0_max=0.5, gain_bound=1e-3)
     assert not res.success and res.gain is None
-    assert res.status.startswith("infeasible") and "infeasible" in res.message
+    assert res.solver_status.startswith("infeasible") and "infeasible" in res.message
 
 
 def test_mask_fixes_entries_to_zero(wellposed):
@@ -470,7 +470,7 @@ def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
                  "--global", "--json"])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["status"] == "optimal" and report["rho"] == pytest.approx(0.794, abs=1e-3)
+    assert report["solver_status"] == "optimal" and report["rho"] == pytest.approx(0.794, abs=1e-3)
     gain = symilc.Gain.load(out)
     assert gain.structure == "poly" and gain.info["rho"] == pytest.approx(report["rho"])
     assert [p.name for p in out.parent.iterdir()] == ["gain.json"]  # no temporary file left behind
@@ -483,7 +483,7 @@ def test_cli_failures(tmp_path, capsys):
     assert main(["synthesize", "wellposed_example", "-o", str(out), "--rho0-max", "0.5",
                  "--gain-bound", "0.001", "--json"]) == 1
     report = json.loads(capsys.readouterr().out, parse_constant=lambda token: pytest.fail(f"non-JSON {token}"))
-    assert report["status"].startswith("infeasible") and report["rho"] is None
+    assert report["solver_status"].startswith("infeasible") and report["rho"] is None
     assert not out.exists()
     assert main(["synthesize", "wellposed_example", "--global", "--domain", "0:1,2"]) == 2
     assert capsys.readouterr().err.startswith("symilc synthesize: --domain: ")
