@@ -17,8 +17,8 @@ def main() -> None:
     out.mkdir(exist_ok=True)
     for name in symilc.models.names():
         print(symilc.load_problem(name))
-        target = report_model(name, out / f"{name}.pdf", **REPORT_OPTIONS.get(name, {}))
-        print(f"  report: {target}")
+        written = report_model(name, out / f"{name}.pdf", **REPORT_OPTIONS.get(name, {}))
+        print(f"  {written.message}")
     summary = reproduce_seed(out, progress=False)
     print(f"the paper's Figures 1-4 and the well-posed runs: {len(summary['figures'])} figures, "
           f"{out / 'reproduce_seed.json'}")

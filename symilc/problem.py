@@ -14,7 +14,8 @@ from symilc.models import model_file, names
 from symilc.plant import Plant, as_sx, free_symbols
 
 
-def _finite_float(value, field: str, fix: str) -> float:
+def finite_float(value, field: str, fix: str) -> float:
+    """``value`` as a finite float, else a SymilcTypeError/SymilcValueError naming ``field``."""
     try:
         out = float(value)
     except (TypeError, ValueError) as exc:
@@ -72,10 +73,10 @@ class Problem(Frozen):
         plant.freeze()
         t = plant.t
         reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
-        horizon = _finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
+        horizon = finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
         if horizon <= 0:
             raise SymilcValueError("horizon", f"is {horizon}", "give the trial length T > 0 in seconds")
-        sample_time = _finite_float(sample_time, "sample_time", "give the sample period dT > 0")
+        sample_time = finite_float(sample_time, "sample_time", "give the sample period dT > 0")
         if sample_time <= 0 or sample_time > horizon:
             raise SymilcValueError("sample_time", f"is {sample_time}", "give 0 < dT <= horizon")
         steps = horizon / sample_time
@@ -87,7 +88,7 @@ class Problem(Frozen):
                   sample_time=sample_time, N=N, delay_bounds=parse_delay_bounds(delay_bounds, horizon))
         tau1, tau2 = self.delay_bounds
         self._set(delay=self.check_delay(0.5 * (tau1 + tau2) if delay is None
-                                         else _finite_float(delay, "delay", "give the true tau")))
+                                         else finite_float(delay, "delay", "give the true tau")))
         self._set(x0=np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n), u0=self._first_input(u0),
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
                   desired_state=None if desired_state is None else plant._check(
@@ -127,7 +128,7 @@ class Problem(Frozen):
     # --- validation helpers -------------------------------------------------------------------
     def check_delay(self, delay: float, field: str = "delay") -> float:
         tau1, tau2 = self.delay_bounds
-        delay = _finite_float(delay, field, "give a number")
+        delay = finite_float(delay, field, "give a number")
         if not tau1 <= delay <= tau2:
             raise SymilcValueError(field, f"tau = {delay} lies outside the bounds [{tau1}, {tau2}]",
                                    "give a true delay within delay_bounds, or widen the bounds")
