@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError
+
+MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc.models.names()) or a model file"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +28,7 @@ def _add_report(subparsers) -> None:
     sub = subparsers.add_parser("report", help="write the PDF report of a model",
                                 description="Run the analyses and write the PDF report of MODEL (plant and task, "
                                             "verdict, gain, figures, what failed).")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
     sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf")
     sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
@@ -57,7 +57,7 @@ def _run_report(args) -> int:
 
 def _add_verify(subparsers) -> None:
     sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
@@ -142,7 +142,7 @@ def _make_law(args, problem):
 
 def _add_learn(subparsers) -> None:
     sub = subparsers.add_parser("learn", help="run the learning loop on a model (simulated trials)")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
@@ -179,7 +179,9 @@ def _run_learn(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        result.plot().figure.savefig(args.plot, dpi=130)
+        from symilc.files import save_figure
+
+        save_figure(result.plot().figure, args.plot, dpi=130)
     if args.json:
         out = result.summary()
         out.pop("law", None)
@@ -233,22 +235,6 @@ def _run_reproduce(args) -> int:
     return 0
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _parse_domain(text: str | None):
     if text is None:
         return None
@@ -270,7 +256,8 @@ def _run_synthesize(args) -> int:
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
     if result.success and args.output is not None:
-        _write_atomic(Path(args.output), json.dumps(result.gain.to_dict(), indent=1))
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        result.gain.save(args.output)
     if args.json:
         print(json.dumps(dict(result.to_dict(), output=args.output if result.success else None)))
     else:
@@ -283,7 +270,7 @@ def _run_synthesize(args) -> int:
 def _add_synthesize(subparsers) -> None:
     sub = subparsers.add_parser("synthesize", help="synthesize the learning gain L (convex program for the smallest rho)",
                                 description="Minimize sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON.")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("-o", "--output", help="gain JSON file to write (atomically; only when the solve succeeds)")
     sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
@@ -297,7 +284,7 @@ def _add_synthesize(subparsers) -> None:
     sub.add_argument("--scenarios", default="vertices", choices=["vertices", "nominal"],
                      help="parameter scenarios without --global (default: nominal and the parameter-box vertices)")
     sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, status, ...)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, solver_status, ...)")
     sub.set_defaults(run=_run_synthesize)
 
 
@@ -305,7 +292,7 @@ def _add_study(subparsers) -> None:
     sub = subparsers.add_parser("study", help="Monte Carlo study: sampled plants, each judged by its sampled map or a run",
                                 description="Draw plants from parameter distributions and true delays, judge each by "
                                             "the sampled map's radius and/or a learning run, in parallel (Dask).")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/uncertain_gain.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")

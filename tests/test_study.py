@@ -4,7 +4,6 @@ the convergence probability against a dense grid; bad input rejected before any 
 import json
 import os
 import signal
-from pathlib import Path
 
 import distributed  # the test extra installs dask and pyarrow; the fallback without Dask is tested below
 import numpy as np
@@ -18,7 +17,7 @@ from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
 from symilc.lifted import sampled_map
 from symilc.studies import parse_distribution
 
-MODEL = Path(__file__).resolve().parents[1] / "models" / "uncertain_gain.py"
+MODEL = "uncertain_gain"
 SETTINGS = {"samples": 24, "chunk_size": 4, "seed": 7, "q_filter": 20.0}
 
 
@@ -205,7 +204,7 @@ def test_bad_input_is_rejected_before_work(problem, kwargs, field, tmp_path):
         symilc.study(problem, **{"samples": 4, **kwargs})
     assert info.value.field == field
     with pytest.raises(SymilcTypeError, match="problem"):
-        symilc.study("models/uncertain_gain.py")
+        symilc.study("uncertain_gain")
 
 
 def test_distribution_forms():

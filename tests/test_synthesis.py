@@ -1,7 +1,6 @@
 """The convex program for L: closed forms, brute force, independent re-evaluation, robustness, bad input."""
 
 import json
-from pathlib import Path
 
 import casadi as ca
 import matplotlib
@@ -16,13 +15,12 @@ from symilc.cli import main
 from symilc.errors import SymilcValueError
 
 matplotlib.use("Agg")
-MODELS = Path(__file__).resolve().parents[1] / "models"
 TAU = (0.02, 0.05)
 
 
 @pytest.fixture(scope="module")
 def wellposed():
-    return symilc.load_problem(MODELS / "wellposed_example.py")
+    return symilc.load_problem("wellposed_example")
 
 
 # --- independent numpy model of the well-posed example (no symilc code) -------------------------------
@@ -292,7 +290,7 @@ def test_fewer_inputs_than_states_keeps_rho0_at_one():
     res = symilc.synthesize(problem)
     assert res.success and res.rho < 1e-6  # (7) can be met exactly: B_L C = 1
     assert res.rho0 >= 1 - 1e-9
-    assert symilc.synthesize(problem, rho0_max=0.9).status.startswith("infeasible")
+    assert symilc.synthesize(problem, rho0_max=0.9).solver_status.startswith("infeasible")
 
 
 def test_global_box_over_a_given_domain_is_exact(wellposed):
@@ -387,7 +385,7 @@ def test_infeasible_program_says_so(wellposed):
     # ||I - L G|| >= 1 - ||L|| ||G|| > 0.5 when ||L|| <= 1e-3
     res = symilc.synthesize(wellposed, rho0_max=0.5, gain_bound=1e-3)
     assert not res.success and res.gain is None
-    assert res.status.startswith("infeasible") and "infeasible" in res.message
+    assert res.solver_status.startswith("infeasible") and "infeasible" in res.message
 
 
 def test_mask_fixes_entries_to_zero(wellposed):
@@ -468,11 +466,11 @@ def test_rho_agrees_with_the_verifier(wellposed):
 # --- command line ---------------------------------------------------------------------------------------
 def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
     out = tmp_path / "sub" / "gain.json"
-    code = main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--structure", "poly:3",
+    code = main(["synthesize", "wellposed_example", "-o", str(out), "--structure", "poly:3",
                  "--global", "--json"])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["status"] == "optimal" and report["rho"] == pytest.approx(0.794, abs=1e-3)
+    assert report["solver_status"] == "optimal" and report["rho"] == pytest.approx(0.794, abs=1e-3)
     gain = symilc.Gain.load(out)
     assert gain.structure == "poly" and gain.info["rho"] == pytest.approx(report["rho"])
     assert [p.name for p in out.parent.iterdir()] == ["gain.json"]  # no temporary file left behind
@@ -480,16 +478,16 @@ def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
 
 def test_cli_failures(tmp_path, capsys):
     out = tmp_path / "gain.json"
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--structure", "pwc"]) == 2
+    assert main(["synthesize", "wellposed_example", "--structure", "pwc"]) == 2
     assert capsys.readouterr().err.startswith("symilc synthesize: structure: ")
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "-o", str(out), "--rho0-max", "0.5",
+    assert main(["synthesize", "wellposed_example", "-o", str(out), "--rho0-max", "0.5",
                  "--gain-bound", "0.001", "--json"]) == 1
     report = json.loads(capsys.readouterr().out, parse_constant=lambda token: pytest.fail(f"non-JSON {token}"))
-    assert report["status"].startswith("infeasible") and report["rho"] is None
+    assert report["solver_status"].startswith("infeasible") and report["rho"] is None
     assert not out.exists()
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain", "0:1,2"]) == 2
+    assert main(["synthesize", "wellposed_example", "--global", "--domain", "0:1,2"]) == 2
     assert capsys.readouterr().err.startswith("symilc synthesize: --domain: ")
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain", "0:1,0:1:2"]) == 2
-    assert main(["synthesize", str(MODELS / "wellposed_example.py"), "--global", "--domain=-4:4,-4:4",
+    assert main(["synthesize", "wellposed_example", "--global", "--domain", "0:1,0:1:2"]) == 2
+    assert main(["synthesize", "wellposed_example", "--global", "--domain=-4:4,-4:4",
                  "--box", "samples"]) == 0
     assert "box by dense samples" in capsys.readouterr().out
