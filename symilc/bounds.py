@@ -57,6 +57,8 @@ class BoundsResult:
     itilde_deviation: float
     itilde_deviation_time: float
     samples: int
+    skipped: int = 0
+    evaluated: int = 0
 
     def __getitem__(self, name: str) -> Bound:
         return self.bounds[name]
@@ -85,6 +87,7 @@ class _Domain:
         self.tau = problem.delay_bounds
         self.desired, self.radius = desired, radius
         self.box = None if box is None else np.asarray(box, dtype=float)
+        self.limit = problem.plant.state_bound   # the plant is declared only inside |x_i| <= bound_i
 
     def __call__(self, z: np.ndarray):
         n = (z.shape[1] - 2) // 2
@@ -96,11 +99,17 @@ class _Domain:
         tau = self.tau[0] + a * (self.tau[1] - self.tau[0])
         xd, _ = self.desired.evaluate(t)
         xl, _ = self.desired.evaluate(np.maximum(t - tau, 0.0))
-        return t, xd + self.radius * s, xl + self.radius * st
+        x, xt = xd + self.radius * s, xl + self.radius * st
+        if self.limit is not None:
+            x, xt = np.clip(x, -self.limit, self.limit), np.clip(xt, -self.limit, self.limit)
+        return t, x, xt
 
 
-def _sup(fun, domain, params, n, rng, samples, ascents):
-    """sup of ||fun|| over the domain: dense samples, then L-BFGS-B ascent from the best ones."""
+def _sup(fun, domain, params, n, rng, samples, ascents, count=None):
+    """sup of ||fun|| over the domain: dense samples, then L-BFGS-B ascent from the best ones.
+
+    Non-finite values (samples where the plant is not defined, e.g. sqrt of a negative state) are skipped
+    and counted in ``count`` (a one-element list); -inf when no sample is finite."""
     rows = fun.size1_out(0)
     lo = np.r_[0.0, -np.ones(2 * n), 0.0]
     hi = np.r_[1.0, np.ones(2 * n), 1.0]
@@ -109,17 +118,25 @@ def _sup(fun, domain, params, n, rng, samples, ascents):
     z[:4, 0] = [0.0, 1.0, 0.5, 0.25]
     batch = fun.map(samples)
 
-    def values(zz, bf=batch, count=samples):
+    def values(zz, bf=batch, size=samples):
         t, x, xt = domain(zz)
-        out = np.asarray(bf(t, x.T, xt.T, params))
-        return _norm2_batch(out, rows, count)
+        out = np.asarray(bf(t, x.T, xt.T, params)).reshape(rows, size, -1)
+        finite = np.all(np.isfinite(out), axis=(0, 2))
+        result = np.full(size, -np.inf)
+        if finite.any():
+            result[finite] = _norm2_batch(out[:, finite].reshape(rows, -1), rows, int(finite.sum()))
+        return result
 
     vals = values(z)
+    if count is not None:
+        count[0] += int(np.sum(~np.isfinite(vals)))
+    if not np.isfinite(vals).any():
+        return -np.inf, {}
     best = np.argsort(vals)[::-1][:ascents]
     top_v, top_z = float(vals.max()), z[int(np.argmax(vals))]
     single = fun.map(1)
     for k in best:
-        res = minimize(lambda zz: -values(zz[None], single, 1)[0], z[k], method="L-BFGS-B",
+        res = minimize(lambda zz: -max(values(zz[None], single, 1)[0], 0.0), z[k], method="L-BFGS-B",
                        bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 30})
         if np.isfinite(res.fun) and -res.fun > top_v:
             top_v, top_z = float(-res.fun), res.x
@@ -154,10 +171,11 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
         scale = max(1.0, float(np.max(np.abs(desired.evaluate(np.linspace(0, problem.horizon, 201))[0]))))
         radii = (scale, 10 * scale, 100 * scale)
     out = {}
+    skipped = [0]
     for name, fun in funs.items():
         value, where = -np.inf, {}
         for ps in scenarios:
-            v, w = _sup(fun, main, ps, n, rng, samples, ascents)
+            v, w = _sup(fun, main, ps, n, rng, samples, ascents, skipped)
             if v > value:
                 value, where = v, dict(w, params=ps.tolist())
         growth, unbounded = {}, False
@@ -166,11 +184,30 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
                 growth[float(rad)] = max(_sup(fun, _Domain(problem, desired, rad, None), ps, n, rng,
                                               samples // 4, 0)[0] for ps in scenarios)
             g = np.array(list(growth.values()))
-            unbounded = bool(g.size > 1 and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
-        out[name] = Bound(name, QUANTITIES[name], float(value), where, growth, unbounded)
+            unbounded = bool(g.size > 1 and np.all(np.isfinite(g)) and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
+        out[name] = Bound(name, QUANTITIES[name], float(value) if np.isfinite(value) else float("nan"), where,
+                          growth, unbounded)
     sig, sig_t, dev, dev_t = _assumption3(problem, scenarios)
     domain = (f"box {box.tolist()}" if box is not None else f"tube of radius {radius:g} (inf-norm) around x_d")
-    return BoundsResult(out, domain, sig, sig_t, dev, dev_t, samples)
+    if plant.state_bound is not None and box is None:
+        domain += f" within the state bound {plant.state_bound.tolist()}"
+    return BoundsResult(out, domain, sig, sig_t, dev, dev_t, samples, skipped[0],
+                        len(funs) * len(scenarios) * samples)
+
+
+def require_full_rank(problem, per_sample: int = 10) -> None:
+    """Raise the Assumption-3 error when the nominal B(t) loses column rank on [0, T] (before any numerics
+    that would invert B^T B)."""
+    plant = problem.plant
+    t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
+    Bt = np.asarray(plant.functions().B.map(t.size)(t, plant.nominal_params))
+    Bt = Bt.reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
+    with np.errstate(all="ignore"):
+        cond = np.linalg.cond(np.swapaxes(Bt, 1, 2) @ Bt) if np.all(np.isfinite(Bt)) else np.array([np.inf])
+    if not np.all(np.isfinite(cond)) or cond.max() > 1e12:
+        where = t[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))] if cond.size == t.size else 0.0
+        raise SymilcValueError("plant.B", f"B(t) loses column rank near t = {where:.4g} (cond(B^T B) = {cond.max():.3g})",
+                               "give a B(t) of full column rank on [0, T] (Assumption 3)")
 
 
 def _assumption3(problem, scenarios, per_sample: int = 10):

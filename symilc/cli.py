@@ -52,30 +52,50 @@ def _run_report(args) -> int:
 
 
 def _add_verify(subparsers) -> None:
-    sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
+    sub = subparsers.add_parser(
+        "verify", help="will the learning law converge? Assumptions 1-4, (7), law (6) and the sampled learning map",
+        description="Check MODEL's learning law as it runs at every declared parameter scenario and delay. Exit "
+                    "status: 0 certified to converge at every checked scenario, 1 shown not to or not certified, "
+                    "2 bad input, 3 an internal error (with its traceback; never a verdict).")
     sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
-    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
+    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L, "
+                                    "else Assumptions 1-4 only and the gain synthesize would propose")
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
     sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
-                     help="true delays of the sampled-map check (default tau1, mid, tau2)")
-    sub.add_argument("--confirm", type=int, default=30, metavar="K",
-                     help="iterations of the confirmation learning run near x_d (default 30; 0: none)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object with checks and verdict")
+                     help="true delays of the sampled-map check, exactly (default tau1, mid, tau2, refined)")
+    sub.add_argument("--delay-tol", type=float, default=0.01, metavar="TOL",
+                     help="refine the delay grid until neighbouring radii differ by less than TOL (default 0.01)")
+    sub.add_argument("--confirm", type=int, default=300, metavar="K",
+                     help="at most K iterations of the confirmation (a renormalized perturbation through the real "
+                          "loop; default 300; 0: none)")
+    sub.add_argument("--strict", action="store_true",
+                     help="exit 0 only when the paper's Assumptions 1-4 and (7) hold as well")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (checks, verdict, converges, "
+                                                         "paper_conditions, scenarios)")
     sub.set_defaults(run=_run_verify)
 
 
 def _run_verify(args) -> int:
+    import traceback
+
     from symilc.problem import load_problem
     from symilc.verification import verify
 
-    problem = load_problem(args.model)
-    ord = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
-    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, ord=ord,
-                     confirm=args.confirm)
+    try:
+        problem = load_problem(args.model)
+        norm = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
+        verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, norm=norm,
+                         confirm=args.confirm, delay_tol=args.delay_tol)
+    except SymilcError:
+        raise
+    except Exception as exc:   # a bug, not a verdict: say so, with the traceback, and never exit 0 or 1
+        traceback.print_exc()
+        print(f"symilc verify: internal error ({type(exc).__name__}: {exc}); this is not a verdict", file=sys.stderr)
+        return 3
     print(verdict.to_json() if args.json else verdict.table())
-    return verdict.exit_code
+    return verdict.exit_code_for(args.strict)
 
 
 def _add_learn(subparsers) -> None:

@@ -23,6 +23,7 @@ import numpy as np
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
+from symilc.rates import contraction_rate
 
 
 def _as_law(law, problem, gain=None) -> LearningLaw:
@@ -218,8 +219,9 @@ def _verdict(sup: np.ndarray) -> tuple[bool, str]:
             f"smallest {sup[k_min]:.3g} at k = {k_min + 1}")
     if sup[-1] > max(sup[0], 10.0 * sup[k_min]):
         window = min(50, K - 1)
-        rate = float((sup[-1] / sup[-1 - window]) ** (1.0 / window))
-        return False, text + f"; NOT converged: growing by a factor {rate:.3g} per iteration over the last {window}"
+        rate = contraction_rate(sup[-1 - window:], minimum=1)
+        return False, text + (f"; NOT converged: growing by a factor {rate.rate:.3g} per iteration over "
+                              f"k = {K - window + rate.start}..{K - window + rate.stop}")
     if K > 1 and not sup[-1] < sup[0]:
         return False, text + "; NOT converged: the last error is not below the first"
     return True, text

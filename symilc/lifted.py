@@ -90,6 +90,18 @@ def gelfand_estimate(M, squarings: int = 14) -> tuple[float, np.ndarray]:
     return float(estimates[-1]), estimates
 
 
+def _below_one(P: np.ndarray) -> bool:
+    """||P||_2 < 1, decided by a Cholesky factorization of I - P^T P (an SVD only when it is too close to call)."""
+    S = np.eye(P.shape[1]) - P.T @ P
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return False
+    if np.min(np.abs(np.diag(L))) ** 2 > 1e-10 * P.shape[1]:
+        return True
+    return norm2(P) < 1.0
+
+
 def first_contractive_power(M, kmax: int = 2000) -> int | None:
     """The first k <= kmax with ||M^k||_2 < 1, or None.
 
@@ -113,12 +125,8 @@ def first_contractive_power(M, kmax: int = 2000) -> int | None:
         lower = np.linalg.norm(P @ v)
         if not np.isfinite(lower) or lower > 1e150:
             return None
-        if lower < 1.0:
-            for _ in range(30):   # sharpen the lower bound before paying for an SVD
-                w = P.T @ (P @ v)
-                v = w / np.linalg.norm(w)
-            if np.linalg.norm(P @ v) < 1.0 and norm2(P) < 1.0:
-                return k
+        if lower < 1.0 and _below_one(P):
+            return k
         P = P @ M
     return None
 
@@ -244,6 +252,86 @@ def irrelevant_coordinates(M: np.ndarray, G: np.ndarray, tol: float = 0.0,
 
 
 @dataclass
+class NeutralModes:
+    """Eigenvalue 1 of the output-relevant map M: its eigenspace, whether it is semisimple, whether e sees it.
+
+    ``basis`` W spans null(M - I) (``geometric`` columns); ``left`` Y spans null(M^T - I). Eigenvalue 1 is
+    semisimple iff Y^T W is invertible (``pairing`` = its smallest singular value; a Jordan chain makes the
+    left and right eigenvectors orthogonal). ``projector`` P1 = W (Y^T W)^-1 Y^T is then the spectral
+    projector, M^k = P1 + R^k with ``rest`` = the analysis of R = M - P1 (the other eigenvalues).
+    ``visibility`` = ||G W|| / ||G|| (0: the error never sees the neutral directions); ``drift`` =
+    ||P1 c|| for the affine term c of z_{k+1} = M z_k + c (> 0: the iterates drift along the family).
+    """
+
+    geometric: int
+    basis: np.ndarray
+    left: np.ndarray
+    pairing: float
+    visibility: float
+    projector: np.ndarray | None
+    rest: LiftedAnalysis | None
+    drift: float | None = None
+
+    @property
+    def semisimple(self) -> bool:
+        return self.projector is not None
+
+    @property
+    def visible(self) -> bool:
+        """The error sees the neutral directions: its limit then depends on x_1(0) as well."""
+        return self.visibility > NEUTRAL_TOL["visible"]
+
+    @property
+    def kind(self) -> str:
+        """"fixed-point family" (semisimple, no drift: the iterates converge to a point fixed by z_1) |
+        "jordan" (z_k grows like k along the chain) | "drift" (the affine term moves z_k along the family)."""
+        if not self.semisimple:
+            return "jordan"
+        if self.drift is not None and self.drift > NEUTRAL_TOL["drift"]:
+            return "drift"
+        return "fixed-point family"
+
+
+NEUTRAL_TOL = {"rank": 1e-7, "pairing": 1e-6, "visible": 1e-5, "drift": 1e-9, "trigger": 1e-5}
+
+
+def neutral_modes(M: np.ndarray, G: np.ndarray, offset: np.ndarray | None = None,
+                  kmax: int = 2000) -> NeutralModes | None:
+    """The eigenvalue-1 structure of M (None when 1 is not an eigenvalue within ``NEUTRAL_TOL["rank"]``).
+
+    ``G``: d e / d z = -(dy/dz) (any sign: only ||G W|| matters); ``offset``: the affine term c.
+    """
+    M = _square(M)
+    size = M.shape[0]
+    A = M - np.eye(size)
+    U, s, Vt = np.linalg.svd(A)
+    tol = NEUTRAL_TOL["rank"] * max(1.0, float(s[0]) if s.size else 1.0)
+    g = int(np.sum(s < tol))
+    if g == 0:
+        return None
+    W, Y = Vt[-g:].T, U[:, -g:]
+    pair = Y.T @ W
+    pairing = float(np.linalg.svd(pair, compute_uv=False)[-1])
+    scale = float(np.linalg.norm(G, 2)) or 1.0
+    visibility = float(np.linalg.norm(G @ W, 2)) / scale
+    if pairing <= NEUTRAL_TOL["pairing"]:
+        return NeutralModes(g, W, Y, pairing, visibility, None, None)
+    P1 = W @ np.linalg.solve(pair, Y.T)
+    R = M - P1
+    rest = analyze(R, kmax=kmax)
+    drift = None if offset is None else float(np.linalg.norm(P1 @ offset))
+    return NeutralModes(g, W, Y, pairing, visibility, P1, rest, drift)
+
+
+def affine_limit(M: np.ndarray, neutral: NeutralModes, offset: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """lim z_k of z_{k+1} = M z_k + c from z_1 = ``start`` when 1 is semisimple and P1 c = 0:
+    P1 z_1 + (I - R)^-1 (I - P1) c, R = M - P1 (the neutral part of z_1 stays, the rest contracts)."""
+    P1 = neutral.projector
+    R = M - P1
+    return P1 @ start + np.linalg.solve(np.eye(M.shape[0]) - R, offset - P1 @ offset)
+
+
+@dataclass
 class SampledMap:
     """The sampled trial-to-trial map M of a law at one true delay, split into its blocks.
 
@@ -261,6 +349,39 @@ class SampledMap:
     coupling: float
     fixed: np.ndarray
     silent: np.ndarray
+    params: np.ndarray | None = None
+    neutral: NeutralModes | None = None
+    limit: dict | None = None
+
+    @property
+    def keep(self) -> np.ndarray:
+        return ~(self.fixed | self.silent)
+
+    @property
+    def decision(self) -> str:
+        """"converges" (some ||M^k||_2 < 1, or the non-neutral part after a fixed-point family is split off),
+        "fixed-point family" (converges to a point that depends on x_1(0)), "diverges", "unknown"."""
+        if self.full.first_k is not None:
+            return "converges"
+        if self.neutral is not None:
+            if self.neutral.kind != "fixed-point family":
+                return "diverges"
+            rest = self.neutral.rest
+            if rest.first_k is not None:
+                return "fixed-point family"
+            return "diverges" if rest.spectral_radius >= 1 and rest.gelfand >= 1 else "unknown"
+        radius = self.full.spectral_radius
+        if radius >= 1 and (self.full.radius_source == "diagonal blocks" or self.full.gelfand >= 1):
+            return "diverges"
+        return "unknown"
+
+    @property
+    def rate(self) -> float:
+        """The predicted asymptotic rate: the spectral radius, or with a fixed-point family the largest
+        modulus among the other eigenvalues."""
+        if self.neutral is not None and self.neutral.rest is not None and self.neutral.kind == "fixed-point family":
+            return self.neutral.rest.spectral_radius
+        return self.full.spectral_radius
 
     def left_out(self, n: int, m: int) -> list[str]:
         """Names of the coordinates left out of the spectrum: "x0[i]" and "u[i][j]"."""
@@ -268,7 +389,8 @@ class SampledMap:
         return [nm for nm, out in zip(names, self.fixed | self.silent, strict=True) if out]
 
 
-def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
+def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
+                law_jac: dict | None = None) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
@@ -284,7 +406,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
     dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
-    law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
+    if law_jac is None:   # an affine law's Jacobians do not depend on the point: callers may pass them once
+        law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
     M = compose_trial_map(law_jac, dy_du, dy_dx0)
     fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))
     keep = ~(fixed | silent)
@@ -306,4 +429,33 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
                               first_contractive_power(Mk, kmax) if worst.spectral_radius < 1 else None, Mk.shape[0])
     else:
         full = analyze(sub(keep), kmax=kmax)
-    return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent)
+    out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
+                     None if params is None else np.asarray(params, dtype=float).reshape(-1))
+    if full.first_k is None and abs(full.spectral_radius - 1.0) < NEUTRAL_TOL["trigger"]:
+        _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]), kmax)
+    return out
+
+
+def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.ndarray, kmax: int) -> None:
+    """Fill ``out.neutral`` and, for a fixed-point family, ``out.limit``: where the linearization says
+    z_k = (x_k(0), u_k) settles from the problem's first trial, and the error e_inf there."""
+    from symilc.simulation import simulate
+
+    n, keep, fixed, M = problem.plant.n, out.keep, out.fixed, out.matrix
+    u_d = problem.input_samples(desired.u, "u_d")
+    z_d = np.concatenate([desired.x[0], u_d.reshape(-1)])
+    trial = simulate(problem, u_d, x0=desired.x[0], delay=delay, disturbances=False, params=params)
+    u_next, x0_next = law.update(u_d, trial.y, desired.x[0])
+    offset = np.concatenate([np.asarray(x0_next, float).reshape(-1), np.asarray(u_next, float).reshape(-1)]) - z_d
+    start = np.concatenate([problem.x0, problem.u0.reshape(-1)]) - z_d
+    Mk = M[np.ix_(keep, keep)]
+    forced = offset[keep] + M[np.ix_(keep, fixed)] @ start[fixed]   # fixed coordinates keep their first value
+    out.neutral = neutral_modes(Mk, G[:, keep], forced, kmax)
+    if out.neutral is None or out.neutral.kind != "fixed-point family":
+        return
+    delta = start.copy()
+    delta[keep] = affine_limit(Mk, out.neutral, forced, start[keep])
+    e_d = problem.reference_samples() - trial.y
+    e_inf = e_d.reshape(-1) - G @ delta   # silent coordinates have zero columns in G
+    out.limit = {"x0": (desired.x[0] + delta[:n]).tolist(), "e_sup": float(np.max(np.abs(e_inf))),
+                 "e_at_x_d": float(np.max(np.abs(e_d)))}

@@ -26,6 +26,7 @@ from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
+from symilc.rates import contraction_rate as rate_of
 from symilc.simulation import simulate
 from symilc.synthesis import synthesize
 
@@ -64,17 +65,9 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
 
 
 def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
-    """Asymptotic contraction per iteration: geometric mean ratio of ||e_{k+1} - e_k|| over the iterations where
-    it falls from 1e-2 x its peak down to ``floor`` x its peak (the geometric phase, before round-off)."""
-    d = np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2)))
-    peak = int(np.argmax(d))
-    tail = d[peak:]
-    start = peak + int(np.argmax(tail < 1e-2 * d[peak]))
-    below = np.flatnonzero(d[start:] < floor * d[peak])
-    stop = start + (int(below[0]) if below.size else d.size - 1 - start)
-    if stop - start < 5:
-        return float("nan")
-    return float((d[stop] / d[start]) ** (1.0 / (stop - start)))
+    """Asymptotic contraction per iteration of ||e_{k+1} - e_k||_2 (``symilc.rates.contraction_rate``: from 1e-2 x
+    its peak down to ``floor`` x its peak, the geometric phase before round-off)."""
+    return rate_of(np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2))), floor=floor).rate
 
 
 def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, labels=None) -> None:

@@ -1,10 +1,16 @@
 """``symilc.verify(problem, gain)``: Assumptions 1-4, condition (7), the initial-state condition and
-the sampled learning map, as a ``Verdict`` with one row per check.
+the sampled learning map over every declared uncertainty, as a ``Verdict`` with one typed row per check.
 
 The overall verdict never says "converges" on (7) alone: the proof of the theorem drops the
-higher-order terms of its Taylor step (11), so only the sampled trial-to-trial map (linearized
-along x_d, u_d for the true delay at tau1, mid and tau2, certified by some ||M^k||_2 < 1) can say
-that the law as it runs converges, and then only locally around x_d.
+higher-order terms of its Taylor step (11), so only the sampled trial-to-trial map -- linearized along
+x_d, u_d for every checked scenario (parameter point x true delay), certified by some ||M^k||_2 < 1, or,
+with a semisimple eigenvalue 1 the error does not see, by the same certificate on the other eigenvalues --
+can say that the law as it runs converges, and then only locally around x_d.
+
+Scenarios: the nominal parameters and every vertex of the parameter box while there are at most
+``MAX_VERTICES`` vertices; beyond that a design of points (nominal, each parameter alone at each bound,
+a seeded Latin hypercube of 2 n_p points) plus a coordinate search from the worst one. Delays: tau1,
+mid, tau2, refined by bisection where neighbouring radii differ by more than ``delay_tol``.
 """
 
 from __future__ import annotations
@@ -14,22 +20,31 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from symilc.bounds import plant_bounds
-from symilc.condition import condition, frozen_time_factor, initial_factor
+from symilc.bounds import plant_bounds, require_full_rank
+from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
-from symilc.laws import LearningLaw, make_law
-from symilc.learning import learn
-from symilc.lifted import sampled_map
-from symilc.problem import Problem, check_problem
+from symilc.laws import make_law
+from symilc.lifted import SampledMap, law_jacobians, sampled_map
+from symilc.problem import check_problem
+from symilc.rates import contraction_rate
 
 STATUSES = ("pass", "fail", "unknown")
+KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain")
+PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
+MAX_VERTICES = 16
+DELAY_TOL = 0.01
+MAX_DELAYS = 17
 
 
 @dataclass
 class Check:
-    """One row: ``status`` is pass | fail | unknown; ``value`` is compared with ``threshold``."""
+    """One row: ``status`` is pass | fail | unknown; ``value`` is compared with ``threshold``.
+
+    ``kind`` (one of ``KINDS``), ``delay`` and ``params`` (the scenario the row is about, if any) are
+    typed fields for code; ``where`` and ``evidence`` are for people.
+    """
 
     name: str
     value: float | None
@@ -37,23 +52,52 @@ class Check:
     status: str
     evidence: str
     where: str = ""
+    kind: str = ""
+    delay: float | None = None
+    params: list[float] | None = None
 
     def __post_init__(self):
         if self.status not in STATUSES:
             raise SymilcValueError("status", f"{self.status!r} is unknown", f"use one of {', '.join(STATUSES)}")
+        if self.kind and self.kind not in KINDS:
+            raise SymilcValueError("kind", f"{self.kind!r} is unknown", f"use one of {', '.join(KINDS)}")
         if self.value is not None:
             self.value = float(self.value)
+        if self.delay is not None:
+            self.delay = float(self.delay)
+        if self.params is not None:
+            self.params = [float(v) for v in np.ravel(self.params)]
+
+
+@dataclass
+class Scenario:
+    """One checked scenario: the true delay, the parameters and the sampled map's decision and rate there."""
+
+    delay: float
+    params: list[float]
+    radius: float | None
+    decision: str
+
+    def to_dict(self) -> dict:
+        return {"delay": self.delay, "parameters": self.params, "radius": self.radius, "decision": self.decision}
 
 
 @dataclass
 class Verdict:
-    """All checks and the overall verdict; ``converges`` is True/False only when the sampled map decides it."""
+    """All checks and the overall verdict.
+
+    ``converges``: True when the sampled law is certified at every checked scenario, False when some
+    scenario is shown not to converge, None when it cannot be certified. ``scenarios``: every checked
+    (delay, parameters, radius). ``checked``: what was checked, in words.
+    """
 
     problem: str
     checks: list[Check]
     verdict: str
     converges: bool | None
     results: dict = field(default_factory=dict, repr=False)
+    scenarios: list[Scenario] = field(default_factory=list)
+    checked: str = ""
 
     @property
     def status(self) -> str:
@@ -61,9 +105,21 @@ class Verdict:
         return "fail" if "fail" in states else ("pass" if states == {"pass"} else "unknown")
 
     @property
+    def paper_conditions(self) -> dict:
+        """pass | fail of the paper's theorem's hypotheses (Assumptions 1-4 and (7)), with the failing rows."""
+        rows = [c for c in self.checks if c.kind in PAPER_KINDS]
+        failing = [c.name for c in rows if c.status != "pass"]
+        return {"status": "pass" if rows and not failing else "fail", "failing": failing}
+
+    def exit_code_for(self, strict: bool = False) -> int:
+        """0 when the law as it runs is certified to converge at every checked scenario (and, with ``strict``,
+        the paper's Assumptions 1-4 and (7) hold), else 1."""
+        ok = self.converges is True and (not strict or self.paper_conditions["status"] == "pass")
+        return 0 if ok else 1
+
+    @property
     def exit_code(self) -> int:
-        """0 when every check passes, 1 otherwise (a failed or undecided check)."""
-        return 0 if self.status == "pass" else 1
+        return self.exit_code_for(False)
 
     def __getitem__(self, name: str) -> Check:
         for c in self.checks:
@@ -71,9 +127,13 @@ class Verdict:
                 return c
         raise KeyError(name)
 
+    def rows(self, kind: str) -> list[Check]:
+        return [c for c in self.checks if c.kind == kind]
+
     def to_dict(self) -> dict:
         return {"problem": self.problem, "checks": [asdict(c) for c in self.checks], "verdict": self.verdict,
-                "status": self.status, "converges": self.converges}
+                "status": self.status, "converges": self.converges, "paper_conditions": self.paper_conditions,
+                "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios]}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1)
@@ -86,7 +146,10 @@ class Verdict:
         lines = ["  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip() for r in rows]
         lines.insert(1, "  ".join("-" * w for w in widths))
         evidence = [f"  {c.name}: {c.evidence}" for c in self.checks]
+        paper = self.paper_conditions
+        cond = "pass" if paper["status"] == "pass" else "fail (" + ", ".join(paper["failing"]) + ")"
         return "\n".join([f"symilc verify: {self.problem}", *lines, "", "evidence:", *evidence, "",
+                          f"checked: {self.checked}", f"paper's conditions (Assumptions 1-4, (7)): {cond}",
                           f"verdict: {self.verdict}"])
 
     def __str__(self) -> str:
@@ -100,7 +163,8 @@ def _status(ok: bool | None) -> str:
 def _a1(problem, desired) -> Check:
     end = problem.horizon + problem.delay_bounds[1]
     if desired.x.size == 0:
-        return Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "fail", desired.message)
+        return Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "fail", desired.message,
+                     kind="A1")
     worst = float(np.max(desired.residual))
     covers = desired.timepts[0] <= 1e-12 and desired.timepts[-1] >= end - 1e-12
     size = float(np.max(np.abs(desired.x)))
@@ -108,28 +172,35 @@ def _a1(problem, desired) -> Check:
     evidence = (f"{desired.method} x_d, max |x_d| = {size:.3g}, ||x_d(0) - x_1(0)|| = {gap:.3g}; "
                 f"{desired.message}")
     return Check("A1 desired trajectory", worst, "||(I - Itilde)(x_d' - f)|| = 0", _status(desired.success and covers),
-                 evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}")
+                 evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}", kind="A1")
 
 
 def _a2_a4(problem, desired) -> tuple[list[Check], object]:
     bounds = plant_bounds(problem, desired)
     checks = []
+    skipped = (f"; {bounds.skipped} of {bounds.evaluated} samples were non-finite (outside the plant's domain) and "
+               "skipped" if bounds.skipped else "")
     for name, label in (("b_f", "A2"), ("b_B", "A2"), ("b_gx", "A2"), ("k_f1", "A2"), ("k_f2", "A2"), ("k_g", "A2"),
                         ("k_gx", "A2"), ("k_gt", "A2"), ("b_w", "A4"), ("b_v", "A4")):
         b = bounds[name]
         growth = ", ".join(f"{v:.3g} (radius {r:.3g})" for r, v in b.growth.items())
-        evidence = (f"{b.meaning} on the {bounds.domain} (an estimate from below)"
-                    + (f"; grows with the tube: {growth}: no global bound exists" if b.unbounded else
-                       (f"; no growth with the tube: {growth}" if growth else "")))
+        finite = np.isfinite(b.value)
+        head = (f"bounded on the checked domain ({b.meaning} = {b.value:.4g} on the {bounds.domain}, an estimate "
+                "from below)" if finite else f"{b.meaning}: no finite sample on the {bounds.domain}")
+        tail = (f"; no global bound: grows with the tube, {growth} (the paper's theorem asks for one; "
+                "information for the local verdict)" if b.unbounded else
+                (f"; no growth with the tube: {growth}" if growth else ""))
         where = f"t = {b.where['t']:.4g}" if "t" in b.where else ""
-        checks.append(Check(f"{label} {name}", b.value, "finite globally", _status(not b.unbounded), evidence, where))
+        status = "unknown" if not finite else _status(not b.unbounded)
+        checks.append(Check(f"{label} {name}", b.value if finite else None, "finite globally (paper)", status,
+                            head + tail + skipped, where, kind=label, params=b.where.get("params")))
     checks.append(Check("A3 sigma_min(B)", bounds.sigma_min, "> 0", _status(bounds.sigma_min > 1e-10),
                         "smallest singular value of B(t) on a grid of 10 points per sample, every parameter scenario",
-                        f"t = {bounds.sigma_min_time:.4g}"))
+                        f"t = {bounds.sigma_min_time:.4g}", kind="A3"))
     checks.append(Check("A3 Itilde constant", bounds.itilde_deviation, "max ||Itilde(t) - Itilde(0)|| = 0",
                         _status(bounds.itilde_deviation < 1e-8),
                         "Itilde(t) = B (B^T B)^{-1} B^T, the range projector of B(t)",
-                        f"t = {bounds.itilde_deviation_time:.4g}"))
+                        f"t = {bounds.itilde_deviation_time:.4g}", kind="A3"))
     return checks, bounds
 
 
@@ -145,7 +216,8 @@ def _condition_checks(problem, gain, desired, ord, per_sample):
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
                f"{norm}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}",
-               f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""))
+               f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""),
+               kind="(7)", params=rho.worst_scenario.tolist() if rho.worst_scenario.size else None)
     init = initial_factor(problem, gain, desired=desired, ord=ord)
     note = ""
     if problem.plant.m < problem.plant.n:   # Itilde has rank m: I - Itilde L g_x keeps an eigenvalue 1
@@ -155,27 +227,45 @@ def _condition_checks(problem, gain, desired, ord, per_sample):
                 f"{'in it' if off <= 1e-9 * (1 + np.linalg.norm(gap)) else f'{off:.3g} away from it'}")
     c0 = Check("(6) initial-state factor", init.norm, "< 1", _status(init.norm < 1),
                f"||I - Itilde L(0) g_x(x_d(0), 0)|| (the theorem never states it); spectral radius "
-               f"{init.spectral_radius:.4g} (law (6) converges iff < 1){note}", "t = 0")
+               f"{init.spectral_radius:.4g} (law (6) alone converges iff < 1; for n > m its eigenvalue 1 is analysed "
+               f"in the sampled map){note}", "t = 0", kind="(6)")
     return [c7, c0], rho, init
 
 
-def _frozen_check(problem, gain, desired, law) -> tuple[Check, object]:
+def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object]:
+    """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one."""
     shifts = tuple(getattr(law, "shifts", problem.delay_bounds))
-    frozen = frozen_time_factor(problem, gain, desired=desired, delay_bounds=shifts if len(shifts) == 2 else None)
+    bounds = shifts if len(shifts) == 2 else None
+    frozen = frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=scenarios)
     q = getattr(law, "q_filter", None)
+    value_of = (lambda f: f.filtered_sup(q.cutoff, q.order)) if q is not None else (lambda f: f.peak)
+    worst = 0
+    if len(scenarios) > 1:   # r(w) is the worst over the scenarios at each w; name the scenario of the sup
+        worst = int(np.argmax([value_of(frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds,
+                                                           scenarios=[ps])) for ps in scenarios]))
     cutoff = frozen.suggest_cutoff()
+    where_p = scenarios[worst].tolist()
+    names = _param_text(problem, scenarios[worst])
+    over = f"worst of {len(scenarios)} parameter scenario(s) at {names}; " if scenarios.shape[1] else ""
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
-                  f"(sup |Q| r < 1)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
+                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
         value = frozen.filtered_sup(q.cutoff, q.order)
         return Check("frozen-time sup |Q| r(w)", value, "< 1", _status(value < 1),
-                     f"law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate {np.pi / problem.sample_time:.4g} "
-                     f"rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",
-                     f"w in [0, {np.pi / problem.sample_time:.4g}] rad/s"), frozen
+                     f"{over}law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate "
+                     f"{np.pi / problem.sample_time:.4g} rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",
+                     f"w in [0, {np.pi / problem.sample_time:.4g}] rad/s", kind="frozen",
+                     params=where_p or None), frozen
     return Check("frozen-time sup r(w)", frozen.peak, "< 1", _status(frozen.peak < 1),
-                 f"r(w) > 1 {first}, peak at w = {frozen.peak_omega:.3g} rad/s (r(0) = {frozen.r[0]:.4g} is (7) "
-                 f"on the sample grid); {suggestion}", f"w = {frozen.peak_omega:.4g}"), frozen
+                 f"{over}r(w) > 1 {first}, peak at w = {frozen.peak_omega:.3g} rad/s (r(0) = {frozen.r[0]:.4g} is (7) "
+                 f"on the sample grid); {suggestion}", f"w = {frozen.peak_omega:.4g}", kind="frozen",
+                 params=where_p or None), frozen
+
+
+def _param_text(problem, params) -> str:
+    names = [q.name for q in problem.plant.parameters]
+    return ", ".join(f"{nm} = {v:.4g}" for nm, v in zip(names, np.ravel(params), strict=True))
 
 
 def _law(problem, gain, law, q_filter):
@@ -194,141 +284,372 @@ def _law(problem, gain, law, q_filter):
     return make_law(law or "paper", problem, gain, **options)
 
 
-def _sampled_checks(problem, law, desired_fn, delays):
-    checks, maps = [], {}
-    for tau in delays:
-        try:
-            analysis = sampled_map(problem, law, tau, desired_fn(tau))
-        except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
-            checks.append(Check(f"sampled map, tau = {tau:.4g}", None, "spectral radius < 1", "unknown",
-                                f"not computed: {exc}", f"tau = {tau:.4g}"))
-            continue
-        maps[tau] = analysis
-        a, x0, full = analysis.u_analysis, analysis.x0_analysis, analysis.full
-        radius = full.spectral_radius
-        if full.first_k is not None:
-            status = "pass"
-        elif radius >= 1 and (full.radius_source == "diagonal blocks" or full.gelfand >= 1):
-            status = "fail"
+def scenario_design(plant, max_vertices: int = MAX_VERTICES, seed: int = 0) -> tuple[np.ndarray, str]:
+    """(S, n_p) parameter points to check and their description.
+
+    At most ``max_vertices`` box vertices: the nominal point and every vertex. Beyond: the nominal point,
+    each parameter alone at each bound, and a Latin hypercube of 2 n_p points (seeded); ``verify`` adds a
+    coordinate search from the worst of them.
+    """
+    bounds = plant.param_bounds
+    count = bounds.shape[0]
+    if count == 0:
+        return np.zeros((1, 0)), "no uncertain parameters"
+    vertices = int(np.prod([len(set(b)) for b in bounds]))
+    if vertices <= max_vertices:
+        design = parameter_scenarios(plant)
+        values = "; ".join(f"{q.name} in {{{', '.join(f'{v:.4g}' for v in sorted(set(design[:, i])))}}}"
+                           for i, q in enumerate(plant.parameters))
+        return design, f"{values} (nominal and all {vertices} vertices)"
+    nominal = plant.nominal_params
+    rows = [nominal]
+    for i in range(count):
+        for b in bounds[i]:
+            row = nominal.copy()
+            row[i] = b
+            rows.append(row)
+    rng = np.random.default_rng(seed)
+    samples = 2 * count
+    strata = (np.argsort(rng.random((count, samples)), axis=1).T + rng.random((samples, count))) / samples
+    rows += list(bounds[:, 0] + strata * (bounds[:, 1] - bounds[:, 0]))
+    return np.array(rows), (f"{len(rows)} parameter points: nominal, each of {count} parameters alone at each bound, "
+                            f"{samples} Latin-hypercube points (seed {seed}), then a coordinate search from the worst")
+
+
+def _map_at(problem, law, desired, tau, params, law_jac=None):
+    """The sampled map at one scenario, or the reason it could not be computed."""
+    try:
+        near = resample(problem, desired, problem.timepts, tau, params=params if params.size else None)
+        return sampled_map(problem, law, tau, near, params=params if params.size else None, law_jac=law_jac)
+    except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
+        return str(exc)
+
+
+def _radius(m) -> float:
+    return m.rate if isinstance(m, SampledMap) else float("nan")
+
+
+def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float):
+    """Sampled maps on design x delays: delays refined where neighbouring radii differ by > ``delay_tol``,
+    then (``search``) a coordinate search over the parameter bounds from the worst point."""
+    maps: dict[tuple[float, tuple], object] = {}
+    points = [tuple(float(v) for v in p) for p in design]
+    near = resample(problem, desired, problem.timepts, delays[0])
+    law_jac = law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0])
+
+    def evaluate(taus, pts):
+        for tau in taus:
+            for pt in pts:
+                if (tau, pt) not in maps:
+                    maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), law_jac)
+
+    taus = sorted(set(delays))
+    evaluate(taus, points)
+    tau1, tau2 = problem.delay_bounds
+    min_gap = (tau2 - tau1) / 32
+    while refine and len(taus) < MAX_DELAYS:
+        gaps = []
+        for a, b in zip(taus[:-1], taus[1:], strict=True):
+            diff = max((abs(_radius(maps[(a, pt)]) - _radius(maps[(b, pt)])) for pt in points), default=0.0)
+            if np.isfinite(diff) and diff > delay_tol and b - a > min_gap:
+                gaps.append((diff, a, b))
+        if not gaps:
+            break
+        _, a, b = max(gaps)
+        taus = sorted(taus + [0.5 * (a + b)])
+        evaluate(taus, points)
+    if search:
+        bounds = problem.plant.param_bounds
+        for _ in range(len(bounds)):
+            (tau, pt), _ = max(maps.items(), key=lambda kv: np.nan_to_num(_radius(kv[1]), nan=-np.inf))
+            improved = False
+            for i in range(len(bounds)):
+                for b in bounds[i]:
+                    cand = list(pt)
+                    cand[i] = float(b)
+                    cand = tuple(cand)
+                    if (tau, cand) not in maps:
+                        evaluate([tau], [cand])
+                        improved |= _radius(maps[(tau, cand)]) > _radius(maps[(tau, pt)])
+            if not improved:
+                break
+    return maps, taus
+
+
+def _sampled_row(problem, law, key, m) -> Check:
+    tau, pt = key
+    params = list(pt)
+    label = f"sampled map, tau = {tau:.4g}" + (f", {_param_text(problem, pt)}" if pt else "")
+    where = f"tau = {tau:.4g}" + (f", {_param_text(problem, pt)}" if pt else "")
+    if not isinstance(m, SampledMap):
+        return Check(label, None, "spectral radius < 1", "unknown", f"not computed: {m}", where, kind="sampled",
+                     delay=tau, params=params or None)
+    a, x0, full = m.u_analysis, m.x0_analysis, m.full
+    decision = m.decision
+    status = {"converges": "pass", "fixed-point family": "pass", "diverges": "fail"}.get(decision, "unknown")
+    cert = (f"||M^k||_2 < 1 from k = {full.first_k}" if full.first_k is not None else
+            "no k <= 2000 with ||M^k||_2 < 1")
+    x0_text = ("x0 fixed (reset)" if x0 is None else
+               f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
+    out = m.left_out(problem.plant.n, problem.plant.m)
+    shown = ", ".join(out[:6]) + (f", ... ({len(out)} in all)" if len(out) > 6 else "")
+    left = f"; left out (never reach the error): {shown}" if out else ""
+    neutral = _neutral_text(m)
+    return Check(
+        label, m.rate, "spectral radius < 1 (neutral modes split off)", status,
+        f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
+        f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g}); {x0_text}; "
+        f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
+        f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}",
+        where, kind="sampled", delay=tau, params=params or None)
+
+
+def _neutral_text(m: SampledMap) -> str:
+    nm = m.neutral
+    if nm is None:
+        return ""
+    head = f"; eigenvalue 1 with {nm.geometric} eigenvector(s)"
+    if nm.kind == "jordan":
+        return head + f" in a Jordan block (left/right pairing {nm.pairing:.2g}): slow divergence"
+    if nm.kind == "drift":
+        return head + f", semisimple, but the affine term pushes along it by {nm.drift:.3g} per iteration: drift"
+    rest = nm.rest
+    cert = (f"||R^k||_2 < 1 from k = {rest.first_k}" if rest.first_k is not None else "R not certified")
+    seen = (f"seen by e with weight {nm.visibility:.2g} (e_inf depends on x_1(0) too)" if nm.visible else
+            f"invisible in e (weight {nm.visibility:.2g})")
+    text = (head + f", semisimple, {seen}: a family of fixed points; the other eigenvalues: radius "
+            f"{rest.spectral_radius:.4g} ({cert})")
+    if m.limit is not None:
+        text += (f"; linearization: x_k(0) -> {np.round(m.limit['x0'], 6).tolist()}, sup|e_inf| = "
+                 f"{m.limit['e_sup']:.3g}")
+    return text
+
+
+def _confirm(problem, law, iterations, desired, reference: SampledMap | None, eps: float = 1e-5) -> Check:
+    """The rate of the real loop near x_d: a perturbation pushed through trial and law and renormalized
+    every iteration (nominal parameters, the problem's delay, no w, v).
+
+    d_{k+1} = (F(z_d + eps d_k) - F(z_d - eps d_k)) / (2 eps), |d_k| = 1, with F(z) = law(u, y(u, x0), x0) run by
+    the simulator (central differences: the plant's curvature does not bias the direction); |d_{k+1}| is the
+    growth at iteration k and ``symilc.rates.contraction_rate`` fits the accumulated growth after the transient.
+    Coordinates the sampled map leaves out (reset x0, silent samples) and, with a fixed-point family, its
+    neutral directions are projected away, so the measured rate is that of the predicted spectrum.
+    """
+    from symilc.simulation import simulate
+
+    tau = problem.delay
+    near = resample(problem, desired, problem.timepts, tau)
+    n = problem.plant.n
+    u_d, x0_d = problem.input_samples(near.u, "u_d"), near.x[0]
+
+    def F(z):
+        u, x0 = z[n:].reshape(u_d.shape), z[:n]
+        trial = simulate(problem, u, x0=x0, delay=tau, disturbances=False)
+        if not trial.success:
+            return None
+        un, xn = law.update(u, trial.y, x0)
+        return np.concatenate([np.ravel(xn), np.ravel(un)])
+
+    z_d = np.concatenate([x0_d, u_d.reshape(-1)])
+    h = eps * max(1.0, float(np.max(np.abs(z_d))))
+    keep = np.ones(z_d.size, bool) if reference is None else reference.keep
+    proj = None
+    if reference is not None and reference.neutral is not None and reference.neutral.semisimple:
+        proj = reference.neutral.projector
+    d = np.where(keep, np.random.default_rng(0).standard_normal(z_d.size), 0.0)
+    d /= np.linalg.norm(d)
+    logs, why = [0.0], ""
+    for k in range(int(iterations)):
+        plus, minus = F(z_d + h * d), F(z_d - h * d)
+        if plus is None or minus is None:
+            why = f"a perturbed trial left the plant's domain at iteration {k + 1}"
+            break
+        d = np.where(keep, (plus - minus) / (2 * h), 0.0)
+        if proj is not None:
+            d[keep] -= proj @ d[keep]
+        growth = float(np.linalg.norm(d))
+        if not np.isfinite(growth) or growth == 0.0:
+            why = "the perturbation vanished (a nilpotent map)" if growth == 0.0 else "non-finite growth"
+            break
+        logs.append(logs[-1] + np.log(growth))
+        d /= growth
+    skip = len(logs) // 2        # the first half is the transient of a far-from-normal map
+    result = contraction_rate(logs[skip:], floor=0.0, logs=True, start=1.0)
+    result.start, result.stop = result.start + skip, result.stop + skip
+    predicted = None if reference is None else reference.rate
+    measured = result.rate
+    status, notes = "unknown", []
+    if np.isfinite(measured) and predicted:
+        off = abs(measured - predicted) / predicted
+        status = "pass" if off <= 0.10 else "fail"
+        if off > 0.10:
+            first_k = None if reference is None else reference.full.first_k
+            cause = ("the fit has not settled: the map is far from normal, so the perturbation reaches the dominant "
+                     "mode only slowly" + (f" (||M^k||_2 < 1 only from k = {first_k})" if first_k else "")
+                     if not result.settled else
+                     "the real loop's linearization differs from the sampled map's (nonlinearity at this perturbation "
+                     "size, noise amplified by a far-from-normal map, or a fixed point away from x_d)")
+            notes.append(f"disagreement {100 * off:.3g}% > 10%: {cause}")
         else:
-            status = "unknown"
-        cert = (f"||M^k||_2 < 1 from k = {full.first_k}" if full.first_k is not None else
-                "no k <= 2000 with ||M^k||_2 < 1")
-        x0_text = ("x0 fixed (reset)" if x0 is None else
-                   f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
-        out = analysis.left_out(problem.plant.n, problem.plant.m)
-        shown = ", ".join(out[:6]) + (f", ... ({len(out)} in all)" if len(out) > 6 else "")
-        left = f"; left out (never reach the error): {shown}" if out else ""
-        checks.append(Check(
-            f"sampled map, tau = {tau:.4g}", radius, "spectral radius < 1", status,
-            f"{law.__class__.__name__} as it runs, linearized along x_d, u_d at the nominal parameters "
-            f"({full.size} x {full.size}); u block: "
-            f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g})"
-            f"; {x0_text}; coupling ||dx0'/du|| = {analysis.coupling:.2g}; {cert}; ||M||_2 = "
-            f"{full.norm:.4g} ({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){left}",
-            f"tau = {tau:.4g}"))
-    return checks, maps
+            notes.append(f"agrees with the prediction to {100 * off:.2g}%")
+    told = "" if predicted is None else f"; predicted (sampled map at tau = {tau:.4g}, nominal parameters) {predicted:.4g}"
+    return Check("confirmation rate", measured if np.isfinite(measured) else None, "within 10% of the predicted rate",
+                 status, f"perturbation of size {h:.2g} renormalized each iteration through the real trial and law at "
+                 f"x_d, u_d ({len(logs) - 1} iterations, central differences): measured {result.describe()}{told}"
+                 + "".join(f"; {t}" for t in notes) + (f"; {why}" if why else ""),
+                 f"tau = {tau:.4g}", kind="confirmation", delay=tau)
 
 
-def verify(problem, gain=None, law=None, q_filter=None, delays=None, ord=2, per_sample: int = 10,
-           desired=None, confirm: int = 30) -> Verdict:
+def _fmt_set(values) -> str:
+    return "{" + ", ".join(f"{v:.4g}" for v in values) + "}"
+
+
+def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
+           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
-    ``law``: a law object or "paper" (default) | "d" | "p" for the sampled-map check, with ``q_filter``
-    (a cutoff in rad/s or a QFilter). ``delays``: true delays for the sampled map (default tau1,
-    (tau1 + tau2)/2, tau2). ``confirm``: iterations of the confirmation learning run near x_d (0: none;
-    only for symilc's own laws).
+    Parameters
+    ----------
+    problem : Problem
+    gain : Gain, array or None
+        The learning gain L; None: the model's, else (no gain anywhere) Assumptions 1-4 only and the
+        gain ``symilc.synthesize`` would propose.
+    law : law object or str
+        "paper" (default) | "d" | "p", or any object with ``update(u, y, x0)`` (affine), checked as it runs.
+    q_filter : float or QFilter, optional
+        A zero-phase Butterworth Q (cutoff in rad/s) for a law given by name.
+    delays : sequence of float, optional
+        True delays to check, exactly; default tau1, mid, tau2 refined by bisection until neighbouring
+        radii differ by less than ``delay_tol`` (at most ``MAX_DELAYS`` delays).
+    norm : 2, 1 or "inf"
+        Norm of (7) and (6).
+    confirm : int
+        Maximum iterations of the confirmation (a renormalized perturbation through the real loop; 0: none).
+
+    Returns
+    -------
+    Verdict
     """
     problem = check_problem(problem)
-    if gain is None and law is not None and not isinstance(law, str) and getattr(law, "gain", None) is not None:
-        gain = law.gain
-    gain = as_gain(gain, problem)
-    if delays is None:
-        tau1, tau2 = problem.delay_bounds
-        delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
-    delays = [problem.check_delay(d, "delays") for d in np.atleast_1d(delays)]
+    law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
+    gain = law_gain if gain is None else gain
+    if delays is not None:
+        delays = [problem.check_delay(d, "delays") for d in np.atleast_1d(delays)]
     if isinstance(confirm, bool) or not isinstance(confirm, (int, np.integer)) or confirm < 0:
         raise SymilcValueError("confirm", f"is {confirm!r}", "give a number of iterations >= 0")
+    if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
+        raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
+    without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
+    gain = None if without_gain else as_gain(gain, problem)
+    require_full_rank(problem)
     desired = desired_trajectory(problem) if desired is None else desired
     results = {"desired": desired}
     checks = [_a1(problem, desired)]
     if desired.x.size == 0:
-        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]"))
-        return Verdict(problem.name, checks, "convergence unknown: no desired trajectory x_d (Assumption 1 fails)",
-                       None, results)
+        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
+        return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
+                       None, results, checked="nothing: no x_d")
     a24, results["bounds"] = _a2_a4(problem, desired)
     checks += a24
-    c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, ord, per_sample)
+    if without_gain:
+        return _proposal(problem, checks, results)
+    c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
-    if getattr(law_obj, "kind", "paper") == "paper":   # r(w) is a property of the anticipatory law (5)
-        frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj)
+    design, described = scenario_design(problem.plant)
+    if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
+        frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
-    sampled_rows, results["sampled"] = _sampled_checks(
-        problem, law_obj, lambda tau: resample(problem, desired, problem.timepts, tau), delays)
-    checks += sampled_rows
-    if confirm and isinstance(law_obj, LearningLaw):  # a law of the user's own cannot be run by learn()
-        checks.append(_confirm(problem, law_obj, confirm, results, desired, sampled_rows))
-    return Verdict(problem.name, checks, _overall(checks), _converges(checks), results)
+    tau1, tau2 = problem.delay_bounds
+    start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
+    maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
+                                len(design) > 1 and "search" in described, delay_tol)
+    results["sampled_maps"] = maps
+    nominal = tuple(float(v) for v in problem.plant.nominal_params)
+    results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
+    rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
+    checks += rows
+    scenarios = [Scenario(r.delay, r.params or [], r.value, maps[(r.delay, tuple(r.params or []))].decision
+                 if isinstance(maps[(r.delay, tuple(r.params or []))], SampledMap) else "unknown") for r in rows]
+    refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
+               f"{MAX_DELAYS} delays)" if delays is None else " (as given)")
+    extra = len({r.params and tuple(r.params) for r in rows}) - len(design)
+    checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
+                + " x ") + f"tau in {_fmt_set(taus)}{refined}")
+    if confirm:
+        key = (problem.delay, nominal)
+        ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal))
+        checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None))
+    converges = _converges(rows)
+    verdict = Verdict(problem.name, checks, "", converges, results, scenarios, checked)
+    verdict.verdict = _overall(problem, verdict, rows, maps)
+    return verdict
 
 
-def _confirm(problem, law, iterations, results, desired, sampled_rows) -> Check:
-    """A short learning run near x_d: from u_d plus a small seeded perturbation and x_d(0), without w, v.
+def _proposal(problem, checks, results) -> Verdict:
+    """No gain anywhere: the gain ``symilc.synthesize`` would propose (constant L, parameter vertices)."""
+    from symilc.synthesis import synthesize
 
-    ||u_{k+1} - u_k|| contracts at the sampled map's spectral radius whatever the law's fixed point
-    (a Q-filter moves it off u_d), so its measured rate per iteration confirms or refutes the map.
-    """
-    tau = problem.delay
-    near = resample(problem, desired, problem.timepts, tau)
-    u0 = near.u + 1e-3 * np.random.default_rng(0).standard_normal(near.u.shape)
-    start = Problem(problem.plant, problem.reference, problem.horizon, problem.sample_time, problem.delay_bounds,
-                    tau, near.x[0], u0, problem.gain, problem.desired_state, problem.name)
-    run = learn(start, law, iterations=iterations, disturbances=False, progress=False)
-    results["confirmation"] = run
-    steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))     # ||u_{k+1} - u_k||_inf
-    steps = steps[np.isfinite(steps) & (steps > 0)]
-    half = steps.size // 2
-    rate = float((steps[-1] / steps[half]) ** (1.0 / (steps.size - 1 - half))) if steps.size - 1 > half else None
-    sampled = [c for c in sampled_rows if c.value is not None]
-    predicted = (min(sampled, key=lambda c: abs(float(c.where.split("=")[1]) - tau)).value if sampled else None)
-    if rate is None:
-        status, what = "fail", "too few finite iterations to measure a rate"
+    design = synthesize(problem)
+    results["proposal"] = design
+    if design.success:
+        row = Check("proposed gain", design.rho, "rho* < 1", _status(design.rho < 1),
+                    f"symilc synthesize (constant L, nominal and vertex parameters) proposes L = "
+                    f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {design.rho:.4g}, "
+                    f"rho_0 = {design.rho0:.4g}; save it with `symilc synthesize MODEL -o gain.json` and verify "
+                    "with --gain", kind="gain")
     else:
-        status = "pass" if run.success and rate < 1 else "fail"
-        what = f"||u_(k+1) - u_k|| changes by a factor {rate:.4g} per iteration"
-    told = "" if predicted is None else f" (sampled map predicts {predicted:.4g})"
-    return Check("confirmation run", rate, "rate < 1", status,
-                 f"{iterations} iterations at tau = {tau:.4g} from u_d + 1e-3 noise and x_d(0), without w, v: "
-                 f"{what}{told}; {run.message}", f"tau = {tau:.4g}")
+        row = Check("proposed gain", None, "rho* < 1", "unknown", f"synthesize found none: {design.message}",
+                    kind="gain")
+    checks.append(row)
+    return Verdict(problem.name, checks, "cannot be certified: no learning gain (the model proposes none and none "
+                   "was given); Assumptions 1-4 were checked and a gain is proposed", None, results,
+                   checked="Assumptions 1-4 only (no gain)")
 
 
-def _converges(checks) -> bool | None:
-    rows = [c for c in checks if c.name.startswith("sampled map")]
-    if not rows or any(c.status == "unknown" for c in rows):
-        return False if any(c.status == "fail" for c in rows) else None
-    return all(c.status == "pass" for c in rows)
+def _converges(rows) -> bool | None:
+    if not rows or any(c.status == "fail" for c in rows):
+        return False if rows else None
+    return True if all(c.status == "pass" for c in rows) else None
 
 
-def _overall(checks) -> str:
-    rows = [c for c in checks if c.name.startswith("sampled map")]
-    c7 = next(c for c in checks if c.name == "(7) sup rho(t)")
+def _overall(problem, verdict: Verdict, rows, maps) -> str:
+    c7 = next(c for c in verdict.checks if c.kind == "(7)")
     on7 = f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} " \
           f"(sup rho = {c7.value:.3g})"
-    failed_assumptions = [c.name for c in checks if c.status == "fail" and c.name.startswith("A")]
-    assumptions = ("; assumptions not met: " + ", ".join(failed_assumptions)) if failed_assumptions else ""
-    conv = _converges(checks)
-    if conv is True:
-        worst = max(c.value for c in rows)
-        confirm = next((c for c in checks if c.name == "confirmation run"), None)
-        tail = "" if confirm is None else f"; confirmation run: {confirm.status}"
-        return (f"the sampled law converges locally around x_d for every checked delay (spectral radius <= "
-                f"{worst:.3g}, certified by ||M^k||_2 < 1); {on7}{assumptions}{tail}")
-    if conv is False:
-        worst = max(c.value for c in rows if c.value is not None)
-        return (f"the sampled law diverges: its trial-to-trial map has spectral radius {worst:.3g} >= 1 "
-                f"although {on7}" if c7.status == "pass" else
-                f"the sampled law diverges: spectral radius {worst:.3g} >= 1; {on7}") + assumptions
-    radii = [c.value for c in rows if c.value is not None]
-    why = (f"the sampled map's radius is {max(radii):.4g} but no power is certified contractive"
-           if radii else "the sampled map could not be computed")
-    return f"convergence not established: {why}; {on7}{assumptions}"
+    paper = verdict.paper_conditions
+    cond = ("the paper's conditions hold" if paper["status"] == "pass" else
+            "paper's conditions not met: " + ", ".join(paper["failing"]))
+    decided = [c for c in rows if c.value is not None]
+
+    def place(c):
+        return c.where + f" (radius {c.value:.4g})"
+
+    if verdict.converges is True:
+        worst = max(decided, key=lambda c: c.value)
+        family = [maps[(c.delay, tuple(c.params or []))] for c in rows]
+        family = [m for m in family if m.decision == "fixed-point family"]
+        head = f"converges locally around x_d at every one of the {len(rows)} checked scenarios"
+        if family:
+            lim = family[0].limit
+            where = ("" if lim is None else
+                     f": x_k(0) -> {np.round(lim['x0'], 6).tolist()}, sup|e_inf| = {lim['e_sup']:.3g} "
+                     f"(linearization at tau = {family[0].delay:.4g})")
+            seen = ("seen by e: the limit error depends on x_1(0) as well" if family[0].neutral.visible else
+                    "invisible in e")
+            head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
+                    f"{where}); " + head)
+        return f"{head}; worst {place(worst)}, certified by ||M^k||_2 < 1; {on7}; {cond}"
+    if verdict.converges is False:
+        bad = [c for c in rows if c.status == "fail"]
+        worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
+        others = f"{len(bad)} of {len(rows)} checked scenarios fail"
+        ok = [c for c in rows if c.status == "pass"]
+        nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
+        note = "; the nominal plant converges" if nominal_ok and problem.plant.parameters else ""
+        value = "-" if worst.value is None else f"{worst.value:.4g}"
+        return (f"does not converge: the sampled law diverges at {worst.where} (radius {value}); {others}{note}; "
+                + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
+    why = ("no sampled map could be computed" if not decided else
+           f"the largest radius is {max(c.value for c in decided):.4g} but not every scenario is certified")
+    return f"cannot be certified: {why}; {on7}; {cond}"

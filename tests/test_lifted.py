@@ -1,5 +1,7 @@
 """Lifted-map spectra on matrices whose eigenvalues are known in closed form."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -15,6 +17,8 @@ from symilc.lifted import (
     gelfand_estimate,
     law_jacobians,
 )
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def lifted_dtype(A, B, C, Gam, N):
@@ -153,3 +157,86 @@ def test_sampled_map_of_an_independent_dtype_law():
     assert sm.full.spectral_radius == pytest.approx(exact, abs=1e-6)
     assert sm.left_out(2, 2) == ["x0[0]", "x0[1]", "u[20][0]", "u[20][1]"]   # fixed reset; u[N] never acts
     assert sm.x0_analysis is None and sm.full.converges
+
+
+def delay_reference(A, Ad, B, C, x0_dim, N, m, dT, tau, T):
+    """y(t_i) = Gx x0 + Gu vec(u) for x' = A x + Ad x(t - tau) + B u, constant history x(0), zero-order hold:
+    the method of steps with matrix exponentials, written independently of symilc's simulator.
+
+    On segment j, s in [0, tau]: X_j(s) = x(j tau + s), X_j' = A X_j + Ad X_{j-1} + B u(j tau + s) (X_{-1} = x0).
+    All segments 0..j are integrated together from their known starts, the constants c = (x0, vec u) riding
+    along; between breakpoints (input jumps i dT - k tau, output times) one expm of [[A_big, E], [0, 0]]."""
+    from scipy.linalg import expm
+    n = x0_dim
+    nc = n + (N + 1) * m
+    rows = np.zeros(((N + 1) * C.shape[0], nc))
+    starts = [np.hstack([np.eye(n), np.zeros((n, nc - n))])]       # X_0(0) = x0, as a map from c
+    segments = int(np.ceil(T / tau - 1e-12))
+    for j in range(segments):
+        size = (j + 1) * n
+        length = min(tau, T - j * tau)
+        outs = [i for i in range(N + 1) if j * tau - 1e-12 <= i * dT < (j + 1) * tau - 1e-12
+                or (j == segments - 1 and i == N)]
+        cuts = {0.0, length} | {i * dT - k * tau for k in range(j + 1) for i in range(N + 1)
+                                if 0 < i * dT - k * tau < length}
+        cuts |= {i * dT - j * tau for i in outs}
+        cuts = sorted(c for c in cuts if -1e-12 <= c <= length + 1e-12)
+        W = np.vstack(starts)                                        # (size, nc)
+        Abig = np.kron(np.eye(j + 1), A) + np.kron(np.eye(j + 1, k=-1), Ad)
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            for i in outs:
+                if abs(i * dT - j * tau - a) < 1e-12:
+                    rows[i * C.shape[0]:(i + 1) * C.shape[0]] = C @ W[j * n:]
+            E = np.zeros((size, nc))
+            E[:n, :n] = Ad                                           # the history x(t) = x0, t < 0
+            mid = 0.5 * (a + b)
+            for k in range(j + 1):
+                sample = min(int(np.floor((k * tau + mid) / dT)), N)
+                E[k * n:(k + 1) * n, n + sample * m:n + (sample + 1) * m] = B
+            H = np.zeros((size + nc, size + nc))
+            H[:size, :size], H[:size, size:] = Abig, E
+            W = (expm(H * (b - a)) @ np.vstack([W, np.eye(nc)]))[:size]
+        for i in outs:
+            if abs(i * dT - j * tau - length) < 1e-12:
+                rows[i * C.shape[0]:(i + 1) * C.shape[0]] = C @ W[j * n:]
+        starts = [starts[0]] + [W[k * n:(k + 1) * n] for k in range(j + 1)]
+    return rows[:, :n], rows[:, n:]
+
+
+def test_sampled_map_with_a_delay_against_an_expm_reference():
+    """The linear delay plant at tau = 0.037 (not a multiple of dT = 0.05) and a = 1.2: the sampled map of the
+    paper's law equals the lifted map built from the law's own lifted matrices and an expm reference to 1e-8."""
+    import importlib.util
+
+    from symilc.desired import desired_trajectory, resample
+    from symilc.laws import make_law
+    from symilc.lifted import sampled_map
+    spec = importlib.util.spec_from_file_location("linear_delay", MODELS / "linear_delay.py")
+    lin = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lin)
+    problem = lin.problem(horizon=0.3, delay=0.037)
+    N, m, n, dT, tau = problem.N, 2, 2, problem.sample_time, 0.037
+    Gx, Gu = delay_reference(lin.A, 1.2 * lin.A_D, lin.B, lin.C, n, N, m, dT, tau, problem.horizon)
+    law = make_law("paper", problem, 0.5 * np.eye(2))
+    P_u, P_e = law.lifted()
+    K0 = law.x0_gain
+    ref = np.block([[np.eye(n) - K0 @ Gx[:2], -K0 @ Gu[:2]], [-P_e @ Gx, P_u - P_e @ Gu]])
+    d = desired_trajectory(problem)
+    sm = sampled_map(problem, law, tau, resample(problem, d, problem.timepts, tau, params=[1.2]), params=[1.2])
+    assert np.max(np.abs(sm.matrix - ref)) < 1e-8
+    Gx2, Gu2 = delay_reference(lin.A, 1.2 * lin.A_D, lin.B, lin.C, n, N, m, dT, 0.047, problem.horizon)
+    assert np.max(np.abs(Gu2 - Gu)) > 1e-5 and np.max(np.abs(Gx2 - Gx)) > 1e-4   # the delay is resolved, not moot
+
+
+def test_neutral_modes_of_small_maps():
+    from symilc.lifted import NeutralModes, neutral_modes
+    G = np.array([[1.0, 0.0, 0.0]])
+    semisimple = np.diag([1.0, 1.0, 0.5])                       # e sees only the first coordinate
+    nm = neutral_modes(semisimple, np.array([[0.0, 0.0, 1.0]]))
+    assert isinstance(nm, NeutralModes) and nm.geometric == 2 and nm.semisimple and not nm.visible
+    assert nm.kind == "fixed-point family" and nm.rest.spectral_radius == pytest.approx(0.5)
+    assert neutral_modes(semisimple, G).visible
+    jordan = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.5]])
+    assert neutral_modes(jordan, G).kind == "jordan"
+    assert neutral_modes(semisimple, G, offset=np.array([1e-3, 0.0, 0.0])).kind == "drift"
+    assert neutral_modes(0.5 * np.eye(3), G) is None

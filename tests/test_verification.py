@@ -43,8 +43,8 @@ def test_stable_variant_verdict():
     assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
     assert v["A3 sigma_min(B)"].status == "pass"
     assert v.status == "fail" and v.exit_code == 1
-    if v.converges is None:
-        assert "converges" not in v.verdict
+    assert v.converges is False and v.verdict.startswith("does not converge")
+    assert v.paper_conditions["status"] == "fail" and "(7) sup rho(t)" in v.paper_conditions["failing"]
 
 
 def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
@@ -64,9 +64,13 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     row = v["sampled map, tau = 0.02"]                                          # FINDINGS.md: 0.775 - 0.826
     assert row.status == "pass" and 0.775 <= row.value <= 0.826 and "||M^k||_2 < 1 from k" in row.evidence
     assert 80 <= v.results["sampled"][0.02].full.first_k <= 130                 # FINDINGS.md: from k ~ 100
-    assert v.converges is True and v.verdict.startswith("the sampled law converges locally")
+    assert v.converges is True and v.verdict.startswith("converges locally") and v.exit_code == 0
     d = v.to_dict()
-    assert {"name", "value", "threshold", "status", "evidence", "where"} <= set(d["checks"][0])
+    assert {"name", "value", "threshold", "status", "evidence", "where", "kind", "delay", "params"} <= set(d["checks"][0])
+    assert {"converges", "paper_conditions", "scenarios", "checked"} <= set(d)
+    assert d["scenarios"] == [{"delay": 0.02, "parameters": [], "radius": row.value, "decision": "converges"}]
+    assert d["paper_conditions"] == {"status": "fail", "failing": ["A2 b_f"]}     # -2 x: a linear drift, no global bound
+    assert v.exit_code_for(strict=True) == 1
 
 
 def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
@@ -77,9 +81,12 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"checks", "verdict"}
     assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
-    assert code == (0 if all(c["status"] == "pass" for c in out["checks"]) else 1)
-    assert main(["verify", str(MODELS / "wellposed_example.py")]) == 2          # no gain anywhere: bad input
-    assert "gain: " in capsys.readouterr().err
+    assert code == (0 if out["converges"] is True else 1)
+    assert main(["verify", str(MODELS / "wellposed_example.py"), "--json"]) == 1   # no gain: A1-A4 and a proposal
+    out = json.loads(capsys.readouterr().out)
+    proposal = [c for c in out["checks"] if c["kind"] == "gain"]
+    assert out["converges"] is None and len(proposal) == 1 and "proposes L = " in proposal[0]["evidence"]
+    assert not any(c["kind"] == "sampled" for c in out["checks"])
     assert main(["verify", str(tmp_path / "missing.py")]) == 2
     assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf", "--delays", "0.05"]) == 1
     assert "verdict:" in capsys.readouterr().out
@@ -94,7 +101,7 @@ def test_stable_variant_diverges_although_7_holds():
     assert v["(7) sup rho(t)"].status == "pass"
     row = v["sampled map, tau = 0.035"]
     assert row.status == "fail" and row.value == pytest.approx(1.32, abs=0.01)
-    assert v.converges is False and v.verdict.startswith("the sampled law diverges")
+    assert v.converges is False and v.verdict.startswith("does not converge")
     assert "although (7) holds" in v.verdict
 
 
@@ -122,7 +129,7 @@ def test_a_plant_that_passes_everything():
     v = verify(problem, law=DType(problem, 0.6 * np.eye(2)))
     assert all(c.status == "pass" for c in v.checks), v.table()
     assert v.exit_code == 0 and v.converges is True
-    assert v.verdict.startswith("the sampled law converges locally")
+    assert v.verdict.startswith("converges locally")
     assert not any(c.name.startswith("frozen-time") for c in v.checks)    # r(w) belongs to law (5) only
 
 
@@ -175,8 +182,9 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     assert np.allclose(sm.matrix[:n, :n], v.results["initial"].matrix, atol=1e-6)   # exactly I - Itilde L(0) g_x
     assert sm.coupling == 0.0
     assert sm.x0_analysis.spectral_radius == pytest.approx(v.results["initial"].spectral_radius, rel=1e-6)
-    confirm = v["confirmation run"]
-    assert confirm.status in ("pass", "unknown") and "40 iterations" in confirm.evidence
+    confirm = v["confirmation rate"]         # a renormalized perturbation through the real loop, 40 iterations
+    assert confirm.kind == "confirmation" and confirm.delay == problem.delay and "40 iterations" in confirm.evidence
+    assert "predicted" in confirm.evidence and confirm.value is not None
 
 
 
@@ -187,3 +195,151 @@ def test_a_law_object_and_a_different_gain_are_refused():
         verify(problem, np.eye(2), law=law, delays=[0.035], confirm=0)
     with pytest.raises(SymilcValueError, match="^q_filter: is given together with a law object"):
         verify(problem, law=law, q_filter=10.0, delays=[0.035], confirm=0)
+
+
+UNCERTAIN_MODEL = """
+import casadi as ca
+import symilc
+
+
+def problem():
+    # x' = -x + 0.3 x(t - tau) + b u, y = x, b in [0.5, 2.5] (nominal 1): the paper's law with L = 0.45 is
+    # fine for b = 1 (rho = 0.1) and overshoots for b = 2.5 (rho = 1.25)
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="uncertain input gain")
+    b = plant.parameter("b", nominal=1.0, bounds=(0.5, 2.5))
+    plant.set_dynamics(f=-plant.x + 0.3 * plant.x_tau, B=b)
+    plant.set_output(g=plant.x)
+    x_d = ca.sin(2 * plant.t)
+    return symilc.Problem(plant, reference=x_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          desired_state=x_d, x0=[0.0], gain=0.45)
+"""
+
+
+@pytest.fixture
+def uncertain_model(tmp_path):
+    path = tmp_path / "uncertain.py"
+    path.write_text(UNCERTAIN_MODEL)
+    return path
+
+
+def test_worst_vertex_decides(uncertain_model):
+    problem = symilc.load_problem(uncertain_model)
+    v = verify(problem, q_filter=8.0, confirm=60)
+    rows = v.rows("sampled")
+    assert {(r.delay, r.params[0]) for r in rows} == {(t, b) for t in (0.02, 0.035, 0.05) for b in (0.5, 1.0, 2.5)}
+    nominal = [r for r in rows if r.params == [1.0]]
+    worst = [r for r in rows if r.params == [2.5]]
+    assert all(r.status == "pass" for r in nominal) and all(r.status == "fail" and r.value > 1 for r in worst)
+    assert v.converges is False and v.exit_code == 1
+    assert v.verdict.startswith("does not converge: the sampled law diverges at tau = 0.02, b = 2.5")
+    assert "the nominal plant converges" in v.verdict
+    assert v.checked.startswith("b in {0.5, 1, 2.5}") and "tau in {0.02, 0.035, 0.05}" in v.checked
+    assert len(v.scenarios) == 9 and max(sc.radius for sc in v.scenarios) == max(r.value for r in worst)
+
+
+def test_cli_exit_codes_for_a_diverging_vertex(uncertain_model, capsys):
+    code = main(["verify", str(uncertain_model), "--q-filter", "8", "--delays", "0.02", "--confirm", "0", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["converges"] is False
+    assert [sc["parameters"] for sc in out["scenarios"] if sc["decision"] == "diverges"] == [[2.5]]
+
+
+def test_delay_grid_is_refined_until_neighbours_agree():
+    """tau1 = 0 and tau2 = 0.05 with a D-type law whose radius moves with the true delay: bisection until
+    neighbouring radii differ by less than delay_tol (or the grid is 1/32 of the interval)."""
+    problem = random_linear_delay_problem(3)
+    problem = symilc.Problem(problem.plant, problem.reference, 1.0, 0.05, (0.0, 0.05), 0.025,
+                             desired_state=problem.desired_state, x0=[0.0, 0.0], gain=problem.gain)
+    v = verify(problem, law="p", confirm=0, delay_tol=1e-4)
+    taus = sorted({r.delay for r in v.rows("sampled")})
+    radii = {r.delay: r.value for r in v.rows("sampled")}
+    assert len(taus) > 3 and taus[0] == 0.0 and taus[-1] == 0.05
+    for a, b in zip(taus[:-1], taus[1:], strict=True):
+        assert abs(radii[a] - radii[b]) < 1e-4 or b - a <= 0.05 / 32 + 1e-12 or len(taus) == 17
+    assert "refined by bisection" in v.checked
+
+
+def n_greater_m_problem(q_filter=8.0):
+    """n = 2 states, m = 1 input: z1' = -z1 + 0.2 z2(t - tau) + u, z2' = -0.5 z2 + 0.3 z1, y = z1 + 0.2 z2, seen
+    through x = T z (so B = T e1 is not a coordinate axis). Law (6) moves x_k(0) only along B(0): the x0 block
+    has an eigenvalue exactly 1, and x_k(0) settles where e_k(0) = 0 along x_1(0) + span B(0)."""
+    T = np.array([[1.0, 0.5], [0.5, 1.0]])
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="n > m plant")
+    z, zt = ca.DM(np.linalg.inv(T)) @ plant.x, ca.DM(np.linalg.inv(T)) @ plant.x_tau
+    plant.set_dynamics(f=ca.DM(T) @ ca.vertcat(-z[0] + 0.2 * zt[1], -0.5 * z[1] + 0.3 * z[0]), B=ca.DM(T[:, :1]))
+    plant.set_output(g=z[0] + 0.2 * z[1])
+    t = plant.t
+    z_d = ca.vertcat(ca.sin(t) + 0.5 * (1 - ca.cos(t)), 0.3 * (1 - ca.cos(t)))
+    problem = symilc.Problem(plant, reference=z_d[0] + 0.2 * z_d[1], horizon=2.0, sample_time=0.05,
+                             delay_bounds=(0.02, 0.05), delay=0.035, desired_state=ca.DM(T) @ z_d,
+                             x0=T @ [0.1, 0.2], gain=0.4375 * T[:, :1])
+    return problem, T
+
+
+def test_n_greater_m_neutral_mode_against_a_long_run():
+    from symilc.rates import contraction_rate
+    problem, T = n_greater_m_problem()
+    v = verify(problem, q_filter=8.0, delays=[0.035], confirm=120)
+    sm = v.results["sampled"][0.035]
+    assert sm.full.spectral_radius == pytest.approx(1.0, abs=1e-9) and sm.full.first_k is None
+    assert sm.neutral.geometric == 1 and sm.neutral.semisimple and sm.decision == "fixed-point family"
+    assert v.converges is True and v.exit_code == 0
+    assert v.verdict.startswith("converges to a fixed point that depends on x_1(0)")
+    # e_k(0) -> 0 within x_1(0) + span B(0): z1(0) + 0.2 z2(0) = y_d(0) = 0 with z2(0) = 0.2 kept
+    expected_x0 = T @ [-0.04, 0.2]
+    assert np.allclose(sm.limit["x0"], expected_x0, atol=1e-6)
+    run = symilc.learn(problem, symilc.PaperLaw(problem, q_filter=8.0), iterations=150, disturbances=False,
+                       progress=False)
+    assert run.success and np.allclose(run.x0[-1], expected_x0, atol=1e-9)
+    assert run.error_sup[-1] == pytest.approx(sm.limit["e_sup"], rel=0.05, abs=1e-6)   # e_inf of the linearization
+    steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))
+    measured = contraction_rate(steps, floor=1e-11).rate
+    assert measured == pytest.approx(sm.rate, rel=0.10)
+    assert v["confirmation rate"].status == "pass"
+
+
+def test_sqrt_of_a_state_does_not_crash():
+    """A tank: h' = -sqrt(h) + u, y = h; around h_d = 0.3 the tube of the bounds reaches h < 0 (NaN)."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="tank")
+    h = plant.x[0]
+    plant.set_dynamics(f=-ca.sqrt(h) + 0.1 * plant.x_tau[0], B=ca.DM([[1.0]]))
+    plant.set_output(g=h)
+    h_d = 0.3 + 0.1 * ca.sin(plant.t)
+    problem = symilc.Problem(plant, reference=h_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                             desired_state=h_d, x0=[0.3], gain=0.4)
+    v = verify(problem, law="d", delays=[0.035], confirm=20)
+    a2 = v["A2 k_f1"]
+    assert "non-finite" in a2.evidence and "skipped" in a2.evidence
+    assert v.converges is True and v.exit_code == 0
+
+
+def test_singular_B_is_one_line_exit_2(tmp_path, capsys):
+    model = tmp_path / "singular.py"
+    model.write_text(
+        "import casadi as ca\nimport symilc\n\ndef problem():\n"
+        "    plant = symilc.Plant(states=2, inputs=2, outputs=2, name='rank-deficient B')\n"
+        "    plant.set_dynamics(f=-plant.x, B=ca.DM([[1.0, 2.0], [0.5, 1.0]]))\n"
+        "    plant.set_output(g=plant.x)\n"
+        "    return symilc.Problem(plant, reference=ca.vertcat(plant.t, plant.t), horizon=1.0, sample_time=0.1,\n"
+        "                          delay_bounds=(0.0, 0.05), gain=[[0.5, 0], [0, 0.5]])\n")
+    assert main(["verify", str(model)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Assumption 3" in err[0] and err[0].startswith("symilc verify: plant.B: ")
+
+
+def test_internal_errors_are_not_verdicts(tmp_path, capsys, monkeypatch):
+    import symilc.verification as verification
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+    monkeypatch.setattr(verification, "verify", broken)
+    assert main(["verify", str(MODELS / "stable_variant.py")]) == 3
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "internal error" in err and "not a verdict" in err
+
+
+def test_typed_rows():
+    with pytest.raises(SymilcValueError, match="^kind: "):
+        Check("x", 1.0, "< 1", "pass", "", kind="nonsense")
+    row = Check("x", 1, "< 1", "pass", "", kind="sampled", delay=0.02, params=np.array([2.5]))
+    assert row.delay == 0.02 and row.params == [2.5] and isinstance(row.value, float)
