@@ -57,3 +57,36 @@ def test_user_box_and_errors():
         plant_bounds(problem)
     with pytest.raises(SymilcValueError, match="^radius: "):
         plant_bounds(problem, desired, radius=0)
+
+
+def test_non_finite_samples_are_skipped_and_the_state_bound_is_kept():
+    """h' = -sqrt(h) + u around h_d = 0.3: a unit tube reaches h < 0 where f is NaN; those samples are counted
+    and skipped. With the state bound |h| <= 0.5 the tube stays below it: sup |f_x| = 1 / (2 sqrt(h)) is then
+    taken on (0, 0.5] only, and sup |f| <= sqrt(0.5)."""
+    import casadi as ca
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="tank")
+    plant.set_dynamics(f=-ca.sqrt(plant.x[0]), B=ca.DM([[1.0]]))
+    plant.set_output(g=plant.x)
+    h_d = 0.3 + 0.1 * ca.sin(plant.t)
+    problem = symilc.Problem(plant, reference=h_d, horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.05),
+                             desired_state=h_d, x0=[0.3])
+    desired = desired_trajectory(problem)
+    b = plant_bounds(problem, desired, samples=400)
+    assert b.skipped > 0 and b.evaluated > b.skipped and np.isfinite(b["b_f"].value)
+    assert b["b_f"].value <= np.sqrt(1.4) + 1e-9
+    plant.set_state_bound(0.5)
+    bounded = plant_bounds(problem, desired, samples=400)
+    assert bounded["b_f"].value <= np.sqrt(0.5) + 1e-9 and "state bound" in bounded.domain
+
+
+def test_rank_deficient_B_is_an_assumption_3_error():
+    import casadi as ca
+
+    from symilc.bounds import require_full_rank
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name="rank-deficient B")
+    plant.set_dynamics(f=-plant.x, B=ca.vertcat(ca.horzcat(1, plant.t), ca.horzcat(0.5, 0.5 * plant.t)))
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=ca.vertcat(plant.t, plant.t), horizon=1.0, sample_time=0.1,
+                             delay_bounds=(0.0, 0.05))
+    with pytest.raises(SymilcValueError, match=r"^plant.B: B\(t\) loses column rank .*Assumption 3"):
+        require_full_rank(problem)

@@ -77,7 +77,7 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     problem, L = wellposed
     gain_file = symilc.Gain.constant(L, problem.horizon).save(tmp_path / "L.json")
     code = main(["verify", str(MODELS / "wellposed_example.py"), "--gain", str(gain_file), "--json", "--law", "d",
-                 "--delays", "0.035"])
+                 "--delays", "0.035", "--confirm", "0"])
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"checks", "verdict"}
     assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
@@ -88,7 +88,7 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     assert out["converges"] is None and len(proposal) == 1 and "proposes L = " in proposal[0]["evidence"]
     assert not any(c["kind"] == "sampled" for c in out["checks"])
     assert main(["verify", str(tmp_path / "missing.py")]) == 2
-    assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf", "--delays", "0.05"]) == 1
+    assert main(["verify", str(MODELS / "stable_variant.py"), "--norm", "inf", "--delays", "0.05", "--confirm", "0"]) == 1
     assert "verdict:" in capsys.readouterr().out
 
 
