@@ -1,9 +1,14 @@
-"""Benchmark: `symilc verify` on the well-posed model (issue budget: 10 s), with a least-squares constant gain.
+"""Benchmark: `symilc verify` on the well-posed model (issue budget: 10 s) with its design -- the degree-3
+Legendre L of `symilc synthesize --structure poly:3 --global` and the Q-filter at 10 rad/s -- on the default
+scenario grid (tau1, mid, tau2, refined to neighbouring radii within 0.01) and on a finer one (0.001).
 
-Prints the wall time of the whole command (a fresh process: imports, compilation, every check) next
-to the budget, and the time of each stage in-process, as side-by-side ratios.
+Prints the wall time of the whole command (a fresh process: imports, compilation, every check) next to the
+budget and the CPU time it used (on a loaded machine the wall time is the larger), then the time of each
+stage in-process, as side-by-side ratios.
 """
 
+import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -14,6 +19,7 @@ import symilc
 from symilc.bounds import plant_bounds
 from symilc.condition import condition, frozen_time_factor, initial_factor, least_squares_gain
 from symilc.desired import desired_trajectory
+from symilc.synthesis import synthesize
 from symilc.verification import verify
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,16 +33,27 @@ def timed(fn):
     return out, time.perf_counter() - start
 
 
+def children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def main() -> None:
     problem = symilc.load_problem(MODEL)
-    L = least_squares_gain(problem)
+    L = synthesize(problem, structure="poly:3", scenarios="global").gain
     with tempfile.TemporaryDirectory() as tmp:
-        gain_file = symilc.Gain.constant(L, problem.horizon).save(Path(tmp) / "L.json")
-        for extra in ([], ["--q-filter", "10"]):
-            cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--json", *extra]
+        gain_file = L.save(Path(tmp) / "L.json")
+        for extra in (["--delay-tol", "0.01"], ["--delay-tol", "0.001"]):
+            cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--q-filter",
+                   "10", "--json", *extra]
+            cpu = children_cpu()
             proc, wall = timed(lambda c=cmd: subprocess.run(c, capture_output=True, text=True, cwd=ROOT))
-            print(f"symilc verify {MODEL.name} {' '.join(extra)}: {wall:.2f} s (budget {BUDGET:g} s, "
-                  f"ratio {wall / BUDGET:.2f}), exit {proc.returncode}")
+            cpu = children_cpu() - cpu
+            out = json.loads(proc.stdout) if proc.stdout.strip() else {}
+            taus = sorted({sc["delay"] for sc in out.get("scenarios", [])})
+            print(f"symilc verify {MODEL.name} --q-filter 10 {' '.join(extra)}: {wall:.2f} s wall, {cpu:.2f} s CPU "
+                  f"(budget {BUDGET:g} s, ratio {wall / BUDGET:.2f} wall / {cpu / BUDGET:.2f} CPU), exit "
+                  f"{proc.returncode}, {len(taus)} delays {taus}")
     desired, t_des = timed(lambda: desired_trajectory(problem))
     stages = {
         "desired x_d, u_d": t_des,
@@ -44,12 +61,12 @@ def main() -> None:
         "(7) on 10 pts/sample": timed(lambda: condition(problem, L, desired=desired))[1],
         "(6) factor": timed(lambda: initial_factor(problem, L, desired=desired))[1],
         "r(w)": timed(lambda: frozen_time_factor(problem, L, desired=desired))[1],
-        "verify() in-process": timed(lambda: verify(problem, L))[1],
+        "verify(), no confirmation": timed(lambda: verify(problem, L, q_filter=10.0, confirm=0))[1],
+        "verify() in-process": timed(lambda: verify(problem, L, q_filter=10.0))[1],
     }
     total = stages["verify() in-process"]
     for name, sec in stages.items():
-        print(f"  {name:24s} {sec:7.3f} s   {sec / total:5.2f} of verify()")
-
+        print(f"  {name:26s} {sec:7.3f} s   {sec / total:5.2f} of verify()")
 
 
 def findings() -> None:
