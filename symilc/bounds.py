@@ -29,6 +29,7 @@ QUANTITIES = {
     "b_v": "sup ||dv/dt||",
 }
 STATE_FREE = ("b_B", "b_v")
+MAX_GROWTH_SCENARIOS = 4   # the growth test samples at most the first few scenarios (nominal first)
 
 
 @dataclass
@@ -109,7 +110,7 @@ def _sup(fun, domain, params, n, rng, samples, ascents, count=None):
     """sup of ||fun|| over the domain: dense samples, then L-BFGS-B ascent from the best ones.
 
     Non-finite values (samples where the plant is not defined, e.g. sqrt of a negative state) are skipped
-    and counted in ``count`` (a one-element list); -inf when no sample is finite."""
+    and counted in ``count`` ([skipped, evaluated]); -inf when no sample is finite."""
     rows = fun.size1_out(0)
     lo = np.r_[0.0, -np.ones(2 * n), 0.0]
     hi = np.r_[1.0, np.ones(2 * n), 1.0]
@@ -130,6 +131,7 @@ def _sup(fun, domain, params, n, rng, samples, ascents, count=None):
     vals = values(z)
     if count is not None:
         count[0] += int(np.sum(~np.isfinite(vals)))
+        count[1] += samples
     if not np.isfinite(vals).any():
         return -np.inf, {}
     best = np.argsort(vals)[::-1][:ascents]
@@ -171,10 +173,14 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
         scale = max(1.0, float(np.max(np.abs(desired.evaluate(np.linspace(0, problem.horizon, 201))[0]))))
         radii = (scale, 10 * scale, 100 * scale)
     out = {}
-    skipped = [0]
+    skipped = [0, 0]
     for name, fun in funs.items():
         value, where = -np.inf, {}
-        for ps in scenarios:
+        if len(scenarios) > 1:   # sample every scenario, ascend only from the worst one
+            found = [(_sup(fun, main, ps, n, rng, samples // 4, 0, skipped), ps) for ps in scenarios]
+            (value, where), top = max(found, key=lambda item: item[0][0])
+            where = dict(where, params=top.tolist())
+        for ps in scenarios if len(scenarios) == 1 else [top]:
             v, w = _sup(fun, main, ps, n, rng, samples, ascents, skipped)
             if v > value:
                 value, where = v, dict(w, params=ps.tolist())
@@ -182,7 +188,7 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
         if desired is not None and name not in STATE_FREE:
             for rad in radii:
                 growth[float(rad)] = max(_sup(fun, _Domain(problem, desired, rad, None), ps, n, rng,
-                                              samples // 4, 0)[0] for ps in scenarios)
+                                              samples // 4, 0)[0] for ps in scenarios[:MAX_GROWTH_SCENARIOS])
             g = np.array(list(growth.values()))
             unbounded = bool(g.size > 1 and np.all(np.isfinite(g)) and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
         out[name] = Bound(name, QUANTITIES[name], float(value) if np.isfinite(value) else float("nan"), where,
@@ -191,8 +197,7 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
     domain = (f"box {box.tolist()}" if box is not None else f"tube of radius {radius:g} (inf-norm) around x_d")
     if plant.state_bound is not None and box is None:
         domain += f" within the state bound {plant.state_bound.tolist()}"
-    return BoundsResult(out, domain, sig, sig_t, dev, dev_t, samples, skipped[0],
-                        len(funs) * len(scenarios) * samples)
+    return BoundsResult(out, domain, sig, sig_t, dev, dev_t, samples, skipped[0], skipped[1])
 
 
 def require_full_rank(problem, per_sample: int = 10) -> None:

@@ -431,7 +431,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
         full = analyze(sub(keep), kmax=kmax)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                      None if params is None else np.asarray(params, dtype=float).reshape(-1))
-    if full.first_k is None and abs(full.spectral_radius - 1.0) < NEUTRAL_TOL["trigger"]:
+    if M is not None and full.first_k is None and abs(full.spectral_radius - 1.0) < NEUTRAL_TOL["trigger"]:
         _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]), kmax)
     return out
 

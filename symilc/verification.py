@@ -16,7 +16,7 @@ mid, tau2, refined by bisection where neighbouring radii differ by more than ``d
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -175,8 +175,8 @@ def _a1(problem, desired) -> Check:
                  evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}", kind="A1")
 
 
-def _a2_a4(problem, desired) -> tuple[list[Check], object]:
-    bounds = plant_bounds(problem, desired)
+def _a2_a4(problem, desired, scenarios) -> tuple[list[Check], object]:
+    bounds = plant_bounds(problem, desired, scenarios=scenarios)
     checks = []
     skipped = (f"; {bounds.skipped} of {bounds.evaluated} samples were non-finite (outside the plant's domain) and "
                "skipped" if bounds.skipped else "")
@@ -236,13 +236,14 @@ def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object
     """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one."""
     shifts = tuple(getattr(law, "shifts", problem.delay_bounds))
     bounds = shifts if len(shifts) == 2 else None
-    frozen = frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=scenarios)
+    per = [frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=[ps]) for ps in scenarios]
     q = getattr(law, "q_filter", None)
     value_of = (lambda f: f.filtered_sup(q.cutoff, q.order)) if q is not None else (lambda f: f.peak)
-    worst = 0
-    if len(scenarios) > 1:   # r(w) is the worst over the scenarios at each w; name the scenario of the sup
-        worst = int(np.argmax([value_of(frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds,
-                                                           scenarios=[ps])) for ps in scenarios]))
+    worst = int(np.argmax([value_of(f) for f in per]))          # the scenario of the sup, named in the row
+    r = np.max([f.r for f in per], axis=0)                      # r(w): the worst scenario at each w
+    above, k = np.nonzero(r > 1.0)[0], int(np.argmax(r))
+    frozen = replace(per[0], r=r, first_above_one=float(per[0].omegas[above[0]]) if above.size else None,
+                     peak=float(r[k]), peak_omega=float(per[0].omegas[k]))
     cutoff = frozen.suggest_cutoff()
     where_p = scenarios[worst].tolist()
     names = _param_text(problem, scenarios[worst])
@@ -549,14 +550,14 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
                        None, results, checked="nothing: no x_d")
-    a24, results["bounds"] = _a2_a4(problem, desired)
+    design, described = scenario_design(problem.plant)
+    a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
     if without_gain:
         return _proposal(problem, checks, results)
     c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
-    design, described = scenario_design(problem.plant)
     if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)

@@ -343,3 +343,24 @@ def test_typed_rows():
         Check("x", 1.0, "< 1", "pass", "", kind="nonsense")
     row = Check("x", 1, "< 1", "pass", "", kind="sampled", delay=0.02, params=np.array([2.5]))
     assert row.delay == 0.02 and row.params == [2.5] and isinstance(row.value, float)
+
+
+def test_many_parameters_design_and_search():
+    """Five parameters (32 vertices > MAX_VERTICES): b = 1 + 0.3 (p1 + ... + p5), p_i in [-0.3, 1]. The design
+    (nominal, axis points, Latin hypercube) misses the corner p = 1 where b = 2.5 diverges; the coordinate
+    search from the worst design point climbs to it."""
+    from symilc.verification import scenario_design
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="five parameters")
+    ps = [plant.parameter(f"p{i}", nominal=0.0, bounds=(-0.3, 1.0)) for i in range(5)]
+    plant.set_dynamics(f=-plant.x + 0.3 * plant.x_tau, B=1 + 0.3 * sum(ps))
+    plant.set_output(g=plant.x)
+    x_d = ca.sin(2 * plant.t)
+    problem = symilc.Problem(plant, reference=x_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                             desired_state=x_d, x0=[0.0], gain=0.45)
+    design, text = scenario_design(plant)
+    assert len(design) == 1 + 10 + 10 and "Latin-hypercube" in text
+    assert not any(np.allclose(row, 1.0) for row in design)
+    v = verify(problem, q_filter=8.0, delays=[0.02], confirm=0)
+    worst = max(v.rows("sampled"), key=lambda r: r.value)
+    assert worst.params == [1.0] * 5 and worst.status == "fail" and v.converges is False
+    assert "coordinate search" in v.checked and "from the search" in v.checked
