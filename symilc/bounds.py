@@ -201,18 +201,19 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
 
 
 def require_full_rank(problem, per_sample: int = 10) -> None:
-    """Raise the Assumption-3 error when the nominal B(t) loses column rank on [0, T] (before any numerics
-    that would invert B^T B)."""
+    """Raise the Assumption-3 error of ``condition.left_inverse`` (the one every command gives) when the nominal
+    B(t) loses column rank on [0, T], before any numerics that would invert B^T B."""
+    from symilc.condition import left_inverse
+
     plant = problem.plant
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
     Bt = np.asarray(plant.functions().B.map(t.size)(t, plant.nominal_params))
     Bt = Bt.reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
-    with np.errstate(all="ignore"):
-        cond = np.linalg.cond(np.swapaxes(Bt, 1, 2) @ Bt) if np.all(np.isfinite(Bt)) else np.array([np.inf])
-    if not np.all(np.isfinite(cond)) or cond.max() > 1e12:
-        where = t[int(np.argmax(np.where(np.isfinite(cond), cond, np.inf)))] if cond.size == t.size else 0.0
-        raise SymilcValueError("plant.B", f"B(t) loses column rank near t = {where:.4g} (cond(B^T B) = {cond.max():.3g})",
-                               "give a B(t) of full column rank on [0, T] (Assumption 3)")
+    if not np.all(np.isfinite(Bt)):
+        k = int(np.argmax(~np.all(np.isfinite(Bt), axis=(1, 2))))
+        raise SymilcValueError("plant.B", f"B(t) is not finite at t = {t[k]:.4g}",
+                               "give a B(t) that is finite and of full column rank m on [0, T] (Assumption 3)")
+    left_inverse(Bt, t)
 
 
 def _assumption3(problem, scenarios, per_sample: int = 10):

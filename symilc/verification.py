@@ -21,9 +21,9 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from symilc.bounds import plant_bounds, require_full_rank
-from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios
+from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios, parse_norm
 from symilc.desired import desired_trajectory, resample
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import SampledMap, law_jacobians, sampled_map
@@ -57,10 +57,9 @@ class Check:
     params: list[float] | None = None
 
     def __post_init__(self):
-        if self.status not in STATUSES:
-            raise SymilcValueError("status", f"{self.status!r} is unknown", f"use one of {', '.join(STATUSES)}")
-        if self.kind and self.kind not in KINDS:
-            raise SymilcValueError("kind", f"{self.kind!r} is unknown", f"use one of {', '.join(KINDS)}")
+        check_choice(self.status, STATUSES, "status")
+        if self.kind:
+            check_choice(self.kind, KINDS, "kind")
         if self.value is not None:
             self.value = float(self.value)
         if self.delay is not None:
@@ -204,21 +203,21 @@ def _a2_a4(problem, desired, scenarios) -> tuple[list[Check], object]:
     return checks, bounds
 
 
-def _condition_checks(problem, gain, desired, ord, per_sample):
-    rho = condition(problem, gain, desired=desired, ord=ord, per_sample=per_sample)
+def _condition_checks(problem, gain, desired, norm, per_sample):
+    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample)
     if rho.bound < 1:
         status = "pass"
     elif rho.sup >= 1:
         status = "fail"
     else:
         status = "unknown"
-    norm = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.ord]
+    label = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.norm]
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
-               f"{norm}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
+               f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""),
                kind="(7)", params=rho.worst_scenario.tolist() if rho.worst_scenario.size else None)
-    init = initial_factor(problem, gain, desired=desired, ord=ord)
+    init = initial_factor(problem, gain, desired=desired, norm=norm)
     note = ""
     if problem.plant.m < problem.plant.n:   # Itilde has rank m: I - Itilde L g_x keeps an eigenvalue 1
         gap = desired.x[0] - problem.x0
@@ -532,6 +531,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     Verdict
     """
     problem = check_problem(problem)
+    norm = parse_norm(norm)
     law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
     gain = law_gain if gain is None else gain
     if delays is not None:

@@ -74,8 +74,7 @@ def test_non_finite_samples_are_skipped_and_the_state_bound_is_kept():
     b = plant_bounds(problem, desired, samples=400)
     assert b.skipped > 0 and b.evaluated > b.skipped and np.isfinite(b["b_f"].value)
     assert b["b_f"].value <= np.sqrt(1.4) + 1e-9
-    plant.set_state_bound(0.5)
-    bounded = plant_bounds(problem, desired, samples=400)
+    bounded = plant_bounds(problem.replace(plant=plant.replace(state_bound=0.5)), desired, samples=400)
     assert bounded["b_f"].value <= np.sqrt(0.5) + 1e-9 and "state bound" in bounded.domain
 
 
