@@ -10,7 +10,8 @@ can say that the law as it runs converges, and then only locally around x_d.
 Scenarios: the nominal parameters and every vertex of the parameter box while there are at most
 ``MAX_VERTICES`` vertices; beyond that a design of points (nominal, each parameter alone at each bound,
 a seeded Latin hypercube of 2 n_p points) plus a coordinate search from the worst one. Delays: tau1,
-mid, tau2, refined by bisection where neighbouring radii differ by more than ``delay_tol``.
+mid, tau2, refined by bisection where neighbouring radii (capped at ``CLEARLY_DIVERGENT`` = 2) differ by more
+than ``delay_tol``.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
 MAX_VERTICES = 16
 DELAY_TOL = 0.01
 MAX_DELAYS = 17
+CLEARLY_DIVERGENT = 2.0   # radii above it count as equal for the delay refinement: no verdict can change there
 
 
 @dataclass
@@ -350,7 +352,9 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     while refine and len(taus) < MAX_DELAYS:
         gaps = []
         for a, b in zip(taus[:-1], taus[1:], strict=True):
-            diff = max((abs(_radius(maps[(a, pt)]) - _radius(maps[(b, pt)])) for pt in points), default=0.0)
+            diff = max((abs(min(_radius(maps[(a, pt)]), CLEARLY_DIVERGENT) - min(_radius(maps[(b, pt)]),
+                                                                                 CLEARLY_DIVERGENT))
+                        for pt in points), default=0.0)
             if np.isfinite(diff) and diff > delay_tol and b - a > min_gap:
                 gaps.append((diff, a, b))
         if not gaps:
