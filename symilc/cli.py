@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError
+
+MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc.models.names()) or a model file"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +28,7 @@ def _add_report(subparsers) -> None:
     sub = subparsers.add_parser("report", help="write the PDF report of a model",
                                 description="Run the analyses and write the PDF report of MODEL (plant and task, "
                                             "verdict, gain, figures, what failed).")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
     sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf")
     sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
@@ -56,40 +56,120 @@ def _run_report(args) -> int:
 
 
 def _add_verify(subparsers) -> None:
-    sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
-    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
+    sub = subparsers.add_parser(
+        "verify", help="will the learning law converge? Assumptions 1-4, (7), law (6) and the sampled learning map",
+        description="Check MODEL's learning law as it runs at every declared parameter scenario and delay. Exit "
+                    "status: 0 certified to converge at every checked scenario, 1 shown not to or not certified, "
+                    "2 bad input, 3 an internal error (with its traceback; never a verdict).")
+    sub.add_argument("model", help=MODEL_HELP)
+    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L, "
+                                    "else Assumptions 1-4 only and the gain synthesize would propose")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
     sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
-                     help="true delays of the sampled-map check (default tau1, mid, tau2)")
-    sub.add_argument("--confirm", type=int, default=30, metavar="K",
-                     help="iterations of the confirmation learning run near x_d (default 30; 0: none)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object with checks and verdict")
+                     help="true delays of the sampled-map check, exactly (default tau1, mid, tau2, refined)")
+    sub.add_argument("--delay-tol", type=float, default=0.01, metavar="TOL",
+                     help="refine the delay grid until neighbouring radii differ by less than TOL (default 0.01)")
+    sub.add_argument("--confirm", type=int, default=300, metavar="K",
+                     help="at most K iterations of the confirmation (a renormalized perturbation through the real "
+                          "loop; default 300; 0: none)")
+    sub.add_argument("--strict", action="store_true",
+                     help="exit 0 only when the paper's Assumptions 1-4 and (7) hold as well")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (checks, verdict, converges, "
+                                                         "paper_conditions, scenarios)")
     sub.set_defaults(run=_run_verify)
 
 
 def _run_verify(args) -> int:
+    import traceback
+
     from symilc.problem import load_problem
     from symilc.verification import verify
 
-    problem = load_problem(args.model)
-    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
-                     confirm=args.confirm)
+    try:
+        problem = load_problem(args.model)
+        law = _make_law(args, problem) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
+        verdict = verify(problem, args.gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
+                         confirm=args.confirm, delay_tol=args.delay_tol)
+    except SymilcError:
+        raise
+    except Exception as exc:   # a bug, not a verdict: say so, with the traceback, and never exit 0 or 1
+        traceback.print_exc()
+        print(f"symilc verify: internal error ({type(exc).__name__}: {exc}); this is not a verdict", file=sys.stderr)
+        return 3
     print(verdict.to_json() if args.json else verdict.table())
-    return verdict.exit_code
+    return verdict.exit_code_for(args.strict)
+
+
+PAPER_LAW_CHOICES = ("paper", "d", "p")
+MODEL_LAW_CHOICES = ("noilc", "newton", "gradient")
+LAW_CHOICES = PAPER_LAW_CHOICES + MODEL_LAW_CHOICES
+
+
+def _add_model_law_options(sub) -> None:
+    group = sub.add_argument_group("model-based laws (--law noilc|newton|gradient)")
+    group.add_argument("--weights", type=float, nargs="+", metavar="W",
+                       help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0; gradient: QE)")
+    group.add_argument("--robust", nargs="?", const="worst", choices=("worst", "sum"),
+                       help="design over tau1, mid, tau2 x the parameter vertices: worst case (SOCP) or equal-weight sum")
+    group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
+    group.add_argument("--du-max", type=float, metavar="X", help="bound |u_{k+1}[i+1] - u_{k+1}[i]| <= X")
+    group.add_argument("--fixed-x0", action="store_true", help="keep x(0) fixed (default: learn it within range B(0))")
+
+
+def _refuse_model_options(args) -> None:
+    """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
+    model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
+                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None}
+    given = [name for name, value in model_options.items() if value is not None]
+    if given:
+        raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
+                               "use it with --law noilc|newton|gradient, or leave it out")
+
+
+def _make_law(args, problem):
+    """The law the options name; options of the other family are refused (exit 2)."""
+    if args.law in PAPER_LAW_CHOICES:
+        _refuse_model_options(args)
+        from symilc.laws import make_law
+
+        return make_law(args.law, problem, args.gain, q_filter=args.q_filter)
+    from symilc.model_laws import MODEL_LAWS
+
+    for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
+        if value is not None:
+            raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
+                                   "leave it out, or use --law paper|d|p")
+    weights = args.weights or []
+    if args.law == "gradient":
+        extra = {"--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max}
+        given = [name for name, value in extra.items() if value is not None]
+        if given or len(weights) > 1:
+            raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
+                                   "give at most --weights QE; robust and bounds need --law noilc|newton")
+        options = {"Qe": weights[0]} if weights else {}
+    else:
+        if weights and len(weights) not in (2, 3):
+            raise SymilcValueError("--weights", f"has {len(weights)} numbers", "give QE R or QE R S")
+        options = dict(zip(("Qe", "R", "S"), weights, strict=False))
+        options.update(u_max=args.u_max, du_max=args.du_max)
+        if args.robust is not None:
+            options.update(scenarios="vertices", robust=args.robust)
+    return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
 
 
 def _add_learn(subparsers) -> None:
     sub = subparsers.add_parser("learn", help="run the learning loop on a model (simulated trials)")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
     sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
@@ -105,12 +185,11 @@ def _add_learn(subparsers) -> None:
 def _run_learn(args) -> int:
     import json
 
-    from symilc.laws import make_law
     from symilc.learning import learn
     from symilc.problem import load_problem
 
     problem = load_problem(args.model)
-    law = make_law(args.law, problem, args.gain, q_filter=args.q_filter)
+    law = _make_law(args, problem)
     if args.measured is not None:
         return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay,
@@ -120,7 +199,9 @@ def _run_learn(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        result.plot().figure.savefig(args.plot, dpi=130)
+        from symilc.files import save_figure
+
+        save_figure(result.plot().figure, args.plot, dpi=130)
     if args.json:
         out = result.summary()
         out.pop("law", None)
@@ -174,22 +255,6 @@ def _run_reproduce(args) -> int:
     return 0
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _parse_domain(text: str | None):
     if text is None:
         return None
@@ -211,7 +276,8 @@ def _run_synthesize(args) -> int:
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
     if result.success and args.output is not None:
-        _write_atomic(Path(args.output), json.dumps(result.gain.to_dict(), indent=1))
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        result.gain.save(args.output)
     if args.json:
         print(json.dumps(dict(result.to_dict(), output=args.output if result.success else None)))
     else:
@@ -224,7 +290,7 @@ def _run_synthesize(args) -> int:
 def _add_synthesize(subparsers) -> None:
     sub = subparsers.add_parser("synthesize", help="synthesize the learning gain L (convex program for the smallest rho)",
                                 description="Minimize sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON.")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("-o", "--output", help="gain JSON file to write (atomically; only when the solve succeeds)")
     sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
@@ -238,7 +304,7 @@ def _add_synthesize(subparsers) -> None:
     sub.add_argument("--scenarios", default="vertices", choices=["vertices", "nominal"],
                      help="parameter scenarios without --global (default: nominal and the parameter-box vertices)")
     sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, status, ...)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, solver_status, ...)")
     sub.set_defaults(run=_run_synthesize)
 
 
@@ -246,7 +312,7 @@ def _add_study(subparsers) -> None:
     sub = subparsers.add_parser("study", help="Monte Carlo study: sampled plants, each judged by its sampled map or a run",
                                 description="Draw plants from parameter distributions and true delays, judge each by "
                                             "the sampled map's radius and/or a learning run, in parallel (Dask).")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/uncertain_gain.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")

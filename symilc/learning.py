@@ -14,15 +14,17 @@ from an explicit seed (required when the noise is nonzero).
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.files import atomic_write
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
+from symilc.progress import progress_bar
+from symilc.rates import contraction_rate
 
 
 def _as_law(law, problem, gain=None) -> LearningLaw:
@@ -151,7 +153,7 @@ class ILCResult:
         """One .npz file: the arrays plus the JSON metadata (delay, success, message, law, ...)."""
         path = Path(path)
         meta = {"delay": self.delay, "success": bool(self.success), "message": self.message, **self.metadata}
-        with open(path, "wb") as fh:
+        with atomic_write(path) as fh:
             np.savez_compressed(fh, timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0,
                                 metadata=np.array(json.dumps(meta)))
         return path
@@ -226,20 +228,12 @@ def _verdict(sup: np.ndarray) -> tuple[bool, str]:
             f"smallest {sup[k_min]:.3g} at k = {k_min + 1}")
     if sup[-1] > max(sup[0], 10.0 * sup[k_min]):
         window = min(50, K - 1)
-        rate = float((sup[-1] / sup[-1 - window]) ** (1.0 / window))
-        return False, text + f"; NOT converged: growing by a factor {rate:.3g} per iteration over the last {window}"
+        rate = contraction_rate(sup[-1 - window:], minimum=1)
+        return False, text + (f"; NOT converged: growing by a factor {rate.rate:.3g} per iteration over "
+                              f"k = {K - window + rate.start}..{K - window + rate.stop}")
     if K > 1 and not sup[-1] < sup[0]:
         return False, text + "; NOT converged: the last error is not below the first"
     return True, text
-
-
-def _progress(k: int, K: int, sup: float, enabled: bool) -> None:
-    if enabled:
-        done = int(30 * k / K)
-        sys.stderr.write(f"\rlearn [{'#' * done}{'.' * (30 - done)}] {k}/{K}  sup|e| = {sup:.3g}  ")
-        if k == K:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
 
 
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
@@ -256,7 +250,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
     active = np.ones(B, dtype=bool)
     stop = [None] * B
     done = np.zeros(B, dtype=int)
-    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = progress_bar(iterations, "learn", progress)
     meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances),
             "noise": {"state": state_std, "output": output_std}, "divergence_factor": divergence_factor}
 
@@ -297,16 +291,16 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                            f"max(1, sup|e_1|) = {divergence_factor * first_sup[b]:.3g}")
                 active[b] = False
         if not active.any():
-            if show:
-                sys.stderr.write("\n")
             break
         if k + 1 < iterations:
             idx = np.flatnonzero(active)
             u_next, x0_next = law.update(u[idx], Y[idx, k], x0[idx])
             u[idx], x0[idx] = u_next, x0_next
-        _progress(k + 1, iterations, float(np.nanmax(np.abs(E[:, k]))) if active.any() else np.nan, show)
+        bar.set_postfix_str(f"sup|e| = {float(np.nanmax(np.abs(E[:, k]))):.3g}", refresh=False)
+        bar.update()
         if checkpoint is not None and (k + 1) % checkpoint_every == 0:
             _checkpoint(results(), checkpoint)
+    bar.close()
     out = results()
     if checkpoint is not None:
         _checkpoint(out, checkpoint)

@@ -10,7 +10,7 @@ reads (duck-typed, nothing else):
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
   where`` (attributes or mapping keys); for the figures, ``.results`` when present (see
   ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
-- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
+- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.solver_status``, ``.message``,
   ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
 - learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
   and without disturbances), each with ``.error_sup`` (one per iteration), ``.success``, ``.message``,
@@ -31,7 +31,6 @@ import io
 import json
 import math
 import os
-import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -41,11 +40,13 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.files import write_bytes
 from symilc.gain import Gain
 from symilc.learning import settled_iteration
 from symilc.mathfmt import format_number, plant_symbols, to_typst
 from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem
+from symilc.progress import progress_bar
 
 FORMAT_VERSION = 1
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
@@ -116,25 +117,6 @@ def _row_math(values) -> str:
     """A vector as a tuple, ``(1, 0)``, to keep table rows low."""
     entries = [format_number(v, 6) for v in np.asarray(values, dtype=float).reshape(-1)]
     return entries[0] if len(entries) == 1 else "(" + ", ".join(entries) + ")"
-
-
-class _Progress:
-    """One rewritten line on stderr, only when stderr is a terminal (or when forced)."""
-
-    def __init__(self, enabled: bool | None, total: int):
-        self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
-        self.total, self.count = total, 0
-
-    def step(self, what: str) -> None:
-        self.count += 1
-        if self.enabled:
-            sys.stderr.write(f"\rsymilc report [{self.count}/{self.total}] {what}\x1b[K")
-            sys.stderr.flush()
-
-    def done(self, path: Path) -> None:
-        if self.enabled:
-            sys.stderr.write(f"\rsymilc report: wrote {path}\x1b[K\n")
-            sys.stderr.flush()
 
 
 # --- figures ----------------------------------------------------------------------------------------
@@ -524,7 +506,7 @@ def _gain_section(ctx: _Context) -> dict:
         out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
                                       f" ({reason})." if reason else "."))
         return out
-    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
+    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "solver_status", None)
     active = _active_times(synthesis)
     rho_text = f"$rho^* = {_math_value(rho)}$" if rho is not None else "$rho^*$: none"
     text = (f"{rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
@@ -758,7 +740,7 @@ def _results(ctx: _Context) -> dict:
         "verdict": None if ctx.verdict is None else {"verdict": str(ctx.verdict.verdict),
                                                      "checks": _verdict_rows(ctx.verdict)},
         "synthesis": None if synthesis is None else {
-            "rho": getattr(synthesis, "rho", None), "status": getattr(synthesis, "status", None),
+            "rho": getattr(synthesis, "rho", None), "solver_status": getattr(synthesis, "solver_status", None),
             "message": getattr(synthesis, "message", None), "active_times": _active_times(synthesis)},
         "learning": None if not ctx.runs else [
             {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
@@ -844,27 +826,32 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
                    from_verdict["frozen"], skipped, failed)
-    bar = _Progress(progress, 6 + len(SECTIONS))
+    bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
+
+    def step(what: str) -> None:
+        bar.set_postfix_str(what, refresh=False)
+        bar.update()
+
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
-        bar.step(key)
+        step(key)
         data[key] = build(ctx)
     data["sections"] = []
     for build in SECTIONS:
-        bar.step(build.__name__.strip("_").replace("_section", ""))
+        step(build.__name__.strip("_").replace("_section", ""))
         data["sections"].append(build(ctx))
-    bar.step("findings")
+    step("findings")
     data["summary"], data["findings"] = _summary(ctx), _findings(ctx)
     files = dict(ctx.files)
     files["results.json"] = json.dumps(_results(ctx), indent=1, sort_keys=True, allow_nan=False).encode()
     files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()
     files["report.typ"] = resources.files("symilc").joinpath("templates/report.typ").read_bytes()
 
-    bar.step("typesetting")
+    step("typesetting")
     pdf = _compile(files)
-    bar.step("writing")
-    _write_atomic(path, pdf)
-    bar.done(path)
+    step("writing")
+    write_bytes(path, pdf)
+    bar.close()
     return path
 
 
@@ -884,22 +871,6 @@ def _gain_dict(gain: Gain) -> dict:
     if gain.structure != "constant":
         out["samples"] = {"timepts": grid, "values": gain.evaluate(grid)}
     return out
-
-
-def _write_atomic(path: Path, content: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(content)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; give the PDF the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,5 @@
 """Assumptions 2-4: sup estimates from below, growth flags and the A3 checks."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,16 +9,14 @@ from symilc.bounds import plant_bounds
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcValueError
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 def load(name):
-    problem = symilc.load_problem(MODELS / f"{name}.py")
+    problem = symilc.load_problem(name)
     return problem, desired_trajectory(problem)
 
 
 def test_linear_plant_constants_are_exact():
-    import models.linear_delay as lin  # noqa: PLC0415
+    import symilc.models.linear_delay as lin  # noqa: PLC0415
     problem, desired = load("linear_delay")
     b = plant_bounds(problem, desired, samples=400)
     assert b["k_f1"].value == pytest.approx(np.linalg.norm(lin.A, 2), rel=1e-9)
@@ -57,3 +54,35 @@ def test_user_box_and_errors():
         plant_bounds(problem)
     with pytest.raises(SymilcValueError, match="^radius: "):
         plant_bounds(problem, desired, radius=0)
+
+
+def test_non_finite_samples_are_skipped_and_the_state_bound_is_kept():
+    """h' = -sqrt(h) + u around h_d = 0.3: a unit tube reaches h < 0 where f is NaN; those samples are counted
+    and skipped. With the state bound |h| <= 0.5 the tube stays below it: sup |f_x| = 1 / (2 sqrt(h)) is then
+    taken on (0, 0.5] only, and sup |f| <= sqrt(0.5)."""
+    import casadi as ca
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="tank")
+    plant.set_dynamics(f=-ca.sqrt(plant.x[0]), B=ca.DM([[1.0]]))
+    plant.set_output(g=plant.x)
+    h_d = 0.3 + 0.1 * ca.sin(plant.t)
+    problem = symilc.Problem(plant, reference=h_d, horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.05),
+                             desired_state=h_d, x0=[0.3])
+    desired = desired_trajectory(problem)
+    b = plant_bounds(problem, desired, samples=400)
+    assert b.skipped > 0 and b.evaluated > b.skipped and np.isfinite(b["b_f"].value)
+    assert b["b_f"].value <= np.sqrt(1.4) + 1e-9
+    bounded = plant_bounds(problem.replace(plant=plant.replace(state_bound=0.5)), desired, samples=400)
+    assert bounded["b_f"].value <= np.sqrt(0.5) + 1e-9 and "state bound" in bounded.domain
+
+
+def test_rank_deficient_B_is_an_assumption_3_error():
+    import casadi as ca
+
+    from symilc.bounds import require_full_rank
+    plant = symilc.Plant(states=2, inputs=2, outputs=2, name="rank-deficient B")
+    plant.set_dynamics(f=-plant.x, B=ca.vertcat(ca.horzcat(1, plant.t), ca.horzcat(0.5, 0.5 * plant.t)))
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=ca.vertcat(plant.t, plant.t), horizon=1.0, sample_time=0.1,
+                             delay_bounds=(0.0, 0.05))
+    with pytest.raises(SymilcValueError, match=r"^plant.B: B\(t\) loses column rank .*Assumption 3"):
+        require_full_rank(problem)
