@@ -828,9 +828,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                    from_verdict["frozen"], skipped, failed)
     bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
 
-    def step(what: str) -> None:
-        bar.set_postfix_str(what, refresh=False)
+    def step(what: str) -> None:   # shown at once (set_postfix_str refreshes), not only when tqdm's interval allows
         bar.update()
+        bar.set_postfix_str(what)
 
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
