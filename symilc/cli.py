@@ -1,60 +1,93 @@
-"""Command line: ``symilc SUBCOMMAND MODEL ...``; bad input becomes one line and exit status 2."""
+"""symilc: ILC for nonlinear systems with an uncertain state delay (verify, synthesize, learn, report).
+
+Exit status of every command: 0 = it did what it set out to do, 1 = it ran and the answer is no (what
+"no" means is in each command's --help), 2 = bad input or an environment failure, printed as one
+line on stderr: "symilc COMMAND: field: problem; fix". Every output path is checked before the work
+starts; symilc never creates folders: an output's folder must exist and be writable.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
+from importlib import metadata
 from pathlib import Path
 
-from symilc.errors import SymilcError, SymilcValueError
+from symilc.errors import SymilcError, SymilcValueError, output_file, writable_folder
+
+GAIN_HELP = "gain JSON file (symilc synthesize -o / Gain.save); default: the model's L"
+FORCE_HELP = "use a --gain file made for another model or task anyway (says what differs)"
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _version() -> str:
+    try:
+        return metadata.version("symilc")
+    except metadata.PackageNotFoundError:   # run from a source tree that is not installed
+        return "unknown (not installed)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with symilc's one-line errors (exit 2); subcommand parsers inherit it."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message}; see {self.prog} --help\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="symilc", description=__doc__)
-    subparsers = parser.add_subparsers(dest="command", required=True)
-    _add_report(subparsers)
-    _add_learn(subparsers)
-    _add_reproduce(subparsers)
-    _add_synthesize(subparsers)
-    _add_verify(subparsers)
+    parser = _Parser(prog="symilc", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"symilc {_version()}")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common = _Parser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bars (they are also off when stderr is not a terminal)")
+    for add in (_add_verify, _add_synthesize, _add_learn, _add_trial, _add_report, _add_reproduce):
+        add(subparsers, common)
     return parser
 
 
-def _add_report(subparsers) -> None:
-    sub = subparsers.add_parser("report", help="write the PDF report of a model",
-                                description="Run the analyses and write the PDF report of MODEL (plant and task, "
-                                            "verdict, gain, figures, what failed).")
-    sub.add_argument("model", help="model file defining problem()")
-    sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
-    sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf")
-    sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
-    sub.add_argument("--local", action="store_true", help="synthesize for (7) along x_d only, not the global g_x box")
-    sub.add_argument("--q-filter", type=float, default=None, metavar="CUTOFF",
-                     help="zero-phase Butterworth(4) Q on the paper's law, cutoff in rad/s (default: none)")
-    sub.add_argument("--iterations", type=int, default=300, help="learning iterations per run (default 300)")
-    sub.add_argument("--skip", action="append", default=[], choices=["verification", "synthesis", "learning"],
-                     help="an analysis not to run (repeatable)")
-    sub.set_defaults(run=_run_report)
+def _command(subparsers, common, name: str, help: str, description: str, exits: str):
+    return subparsers.add_parser(name, help=help, description=description, parents=[common],
+                                 epilog="exit status:\n" + exits + "\n  2  bad input or an environment failure "
+                                        "(one line on stderr naming the field and the fix)",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
-def _run_report(args) -> int:
-    """0 when the report was written; bad input raises a SymilcError before any numerics (main: exit 2)."""
-    from symilc.report import report_model
-
-    path = report_model(args.model, args.output, gain=args.gain, structure=args.structure,
-                        scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                        q_filter=args.q_filter, skip=args.skip)
-    print(f"report written to {path}")
-    return 0
+def _progress(args) -> bool | None:
+    """Progress off with --quiet or --json; else on exactly when stderr is a terminal (None)."""
+    return False if args.quiet or getattr(args, "json", False) else None
 
 
-def _add_verify(subparsers) -> None:
-    sub = subparsers.add_parser("verify", help="check Assumptions 1-4, (7), law (6) and the sampled learning map")
+def _note(args, text: str) -> None:
+    """A line on stderr (a warning or a stage of a long run); --quiet keeps only warnings."""
+    print(f"symilc {args.command}: {text}", file=sys.stderr)
+
+
+def _gain(args, problem):
+    """--gain checked against the problem's fingerprint (--force: used anyway, the differences printed)."""
+    from symilc.gain import as_gain
+
+    if getattr(args, "gain", None) is None:
+        return None
+    gain = as_gain(args.gain, problem, "--gain", force=args.force)
+    if gain.info.get("forced"):
+        _note(args, f"--force: using {args.gain} although it was made for another model or task: "
+                    + "; ".join(gain.info["forced"]))
+        return gain
+    return args.gain
+
+
+# --- verify ------------------------------------------------------------------------------------------
+def _add_verify(subparsers, common) -> None:
+    sub = _command(subparsers, common, "verify", "check Assumptions 1-4, (7), law (6) and the sampled learning map",
+                   "Check MODEL's assumptions, condition (7), the initial-state law (6) and the sampled "
+                   "trial-to-trial map of the law as it runs.",
+                   "  0  the law converges: every check passes\n  1  a check fails or is undecided")
     sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
-    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
+    sub.add_argument("--gain", help=GAIN_HELP)
+    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
@@ -72,119 +105,35 @@ def _run_verify(args) -> int:
 
     problem = load_problem(args.model)
     ord = {"2": 2, "1": 1, "inf": "inf"}[args.norm]
-    verdict = verify(problem, args.gain, law=args.law, q_filter=args.q_filter, delays=args.delays, ord=ord,
-                     confirm=args.confirm)
+    verdict = verify(problem, _gain(args, problem), law=args.law, q_filter=args.q_filter, delays=args.delays,
+                     ord=ord, confirm=args.confirm)
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code
 
 
-def _add_learn(subparsers) -> None:
-    sub = subparsers.add_parser("learn", help="run the learning loop on a model (simulated trials)")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
-    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
-    sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
-    sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
-    sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
-    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
-    sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
-                     help="fresh Gaussian noise every trial: state and output standard deviations")
-    sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
-    sub.add_argument("--save", help="write the ILCResult here (.npz)")
-    sub.add_argument("--plot", help="write the error-per-iteration figure here (.png/.pdf)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
-    sub.add_argument("--measured", metavar="TRIAL",
-                     help="real experiment: a measured trial file (.csv/.npz with t, u, y, x0); no simulation")
-    sub.add_argument("--next", metavar="FILE", help="with --measured: write the next trial's u and x(0) here")
-    sub.set_defaults(run=_run_learn)
-
-
-def _run_learn(args) -> int:
-    import json
-
-    from symilc.laws import make_law
-    from symilc.learning import learn
-    from symilc.problem import load_problem
-
-    problem = load_problem(args.model)
-    law = make_law(args.law, problem, args.gain, q_filter=args.q_filter)
-    if args.measured is not None:
-        return _next_trial(law, args)
-    result = learn(problem, law, iterations=args.iterations, delay=args.delay,
-                   disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=False if args.json else None, checkpoint=args.save)
-    if args.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        result.plot().figure.savefig(args.plot, dpi=130)
-    if args.json:
-        out = result.summary()
-        out.pop("law", None)
-        out["law"] = args.law
-        print(json.dumps(out))
-    else:
-        print(f"{problem.name}: {law}, true tau = {result.delay:g}")
-        print(result.message)
-    return 0 if result.success else 1
-
-
-def _next_trial(law, args) -> int:
-    import json
-
-    from symilc.errors import SymilcValueError
-    from symilc.experiment import next_trial, read_trial
-
-    if args.next is None:
-        raise SymilcValueError("--next", "is missing", "give the file for the next trial: --next trial_2.csv")
-    measured = read_trial(args.measured, law.problem)
-    trial = next_trial(law, measured, args.next)
-    sup = float(abs(law.reference - measured.y).max())
-    if args.json:
-        print(json.dumps({"measured": args.measured, "next": args.next, "error_sup": [sup], "success": True,
-                          "message": f"wrote {args.next}", "x0_next": trial.x0.tolist()}))
-    else:
-        print(f"measured sup|e| = {sup:.4g}; next trial's u and x(0) = {trial.x0.tolist()} written to {args.next}")
-    return 0
-
-
-def _add_reproduce(subparsers) -> None:
-    sub = subparsers.add_parser("reproduce", help="reproduce the paper's figures (reports/)")
-    sub.add_argument("what", choices=("seed",), help="seed: the paper's Figures 1-4, measured")
-    sub.add_argument("--outdir", default="reports", help="where figures and the JSON summary go (default reports/)")
-    sub.add_argument("--iterations", type=int, default=300, help="trials per run (default 300)")
-    sub.add_argument("--gain", help="gain JSON for the well-posed model "
-                     "(default: per bound set, symilc.synthesize poly:3 with (7) imposed globally)")
-    sub.set_defaults(run=_run_reproduce)
-
-
-def _run_reproduce(args) -> int:
-    from symilc.learning import _check_iterations
-    from symilc.reproduce import reproduce_seed
-
-    summary = reproduce_seed(args.outdir, iterations=_check_iterations(args.iterations), gain=args.gain)
-    for entry in summary["figures"]:
-        print(entry["figure"])
-        for line in entry["captions"]:
-            print("   ", line)
-    print("delay width:", summary["delay_width"]["verdict"])
-    return 0
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+# --- synthesize --------------------------------------------------------------------------------------
+def _add_synthesize(subparsers, common) -> None:
+    sub = _command(subparsers, common, "synthesize", "synthesize the learning gain L (convex program for the smallest rho)",
+                   "Minimize rho* = sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON with the "
+                   "fingerprint of MODEL and its task.",
+                   "  0  a gain meets (7) (rho* < 1); written to -o when given\n"
+                   "  1  no gain of this structure meets (7) (rho* >= 1) or the solver failed; nothing written")
+    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("-o", "--output", help="gain JSON file to write (its folder must exist; only when rho* < 1)")
+    sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
+    sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
+    sub.add_argument("--rho0-max", type=float, default=None, help="bound on rho_0 = ||I - Itilde L(0) g_x(x_d(0))||")
+    sub.add_argument("--gain-bound", type=float, default=None, help="bound on ||L(t)||")
+    sub.add_argument("--global", dest="global_", action="store_true",
+                     help="impose (7) for every g_x over a state domain (the vertices of a g_x box)")
+    sub.add_argument("--domain", default=None, help="state box for --global, lo:hi per state, e.g. --domain=-4:4,-4:4")
+    sub.add_argument("--box", default="interval", choices=["interval", "samples"],
+                     help="how --global bounds g_x over the domain (default interval arithmetic)")
+    sub.add_argument("--scenarios", default="vertices", choices=["vertices", "nominal"],
+                     help="parameter scenarios without --global (default: nominal and the parameter-box vertices)")
+    sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, status, ...)")
+    sub.set_defaults(run=_run_synthesize)
 
 
 def _parse_domain(text: str | None):
@@ -203,50 +152,255 @@ def _run_synthesize(args) -> int:
     from symilc.problem import load_problem
     from symilc.synthesis import synthesize
 
+    output = None if args.output is None else output_file(args.output, "--output", (".json",), "gain")
     problem = load_problem(args.model)
     result = synthesize(problem, structure=args.structure, norm=args.norm,
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
-    if result.success and args.output is not None:
-        _write_atomic(Path(args.output), json.dumps(result.gain.to_dict(), indent=1))
+    meets = bool(result.success and result.rho < 1)
+    if meets and output is not None:
+        _write_atomic(output, json.dumps(result.gain.to_dict(problem), indent=1))
     if args.json:
-        print(json.dumps(dict(result.to_dict(), output=args.output if result.success else None)))
+        print(json.dumps(dict(result.to_dict(), meets=meets, output=str(output) if meets and output else None)))
+        return 0 if meets else 1
+    print(result.message)
+    if meets:
+        print(f"gain written to {output}" if output is not None else "no -o given: gain not written")
+    elif result.success:
+        print(f"no gain of structure {args.structure} meets condition (7): rho* = {result.rho:.4g} >= 1; "
+              "nothing written (try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds)")
     else:
-        print(result.message)
-        if result.success and args.output is not None:
-            print(f"gain written to {args.output}")
+        print("nothing written: the synthesis did not finish")
+    return 0 if meets else 1
+
+
+# --- learn -------------------------------------------------------------------------------------------
+def _add_learn(subparsers, common) -> None:
+    sub = _command(subparsers, common, "learn", "run the learning loop on a model (simulated trials)",
+                   "Run the learning law on MODEL's simulated plant for --iterations trials; or, with "
+                   "--measured and --next, turn one measured trial of a real machine into the next.",
+                   "  0  the run met its criterion: the last trial's sup|e_K| <= --tol\n"
+                   "     (with --measured: the next trial was written)\n"
+                   "  1  it did not (the message says what verify's sampled map predicts when it ran)")
+    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("--gain", help=GAIN_HELP)
+    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+    sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
+    sub.add_argument("--tol", type=float, default=1e-3,
+                     help="success criterion: sup_t |e_K(t)| <= TOL on the last trial (default 1e-3)")
+    sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
+    sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
+    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
+                     help="fresh Gaussian noise every trial: state and output standard deviations")
+    sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
+    sub.add_argument("--save", help="write the ILCResult here (.npz; its folder must exist)")
+    sub.add_argument("--plot", help="write the figure (error norms, y_k vs y_d, u_k) here (.png/.pdf/.svg)")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
+    sub.add_argument("--measured", metavar="TRIAL",
+                     help="real experiment: a measured trial file (.csv/.npz with t, u, y, x0); no simulation")
+    sub.add_argument("--next", metavar="FILE", help="with --measured: write the next trial's u and x(0) here")
+    sub.set_defaults(run=_run_learn)
+
+
+def _prediction(args, problem, law, delay: float) -> str:
+    """What the sampled map (verify's check) says about this law at this delay, in words."""
+    from symilc.desired import desired_trajectory, resample
+    from symilc.lifted import sampled_map
+
+    if not args.quiet and not args.json:
+        _note(args, f"the run missed --tol; linearizing the sampled map at tau = {delay:g} as verify does ...")
+    try:
+        desired = desired_trajectory(problem)
+        if desired.x.size == 0:
+            return f"verify's prediction is not available: no desired trajectory x_d ({desired.message})"
+        full = sampled_map(problem, law, delay, resample(problem, desired, problem.timepts, delay)).full
+    except SymilcError as exc:
+        return f"verify's prediction is not available: {exc}"
+    radius = full.spectral_radius
+    if full.first_k is not None:
+        return (f"verify predicts convergence (sampled-map spectral radius {radius:.3g} at tau = {delay:g}, "
+                f"||M^k||_2 < 1 from k = {full.first_k}): the run is still in its transient, try more --iterations")
+    if radius >= 1:
+        return f"verify agrees: the sampled map has spectral radius {radius:.3g} >= 1 at tau = {delay:g}"
+    return f"verify is undecided: spectral radius {radius:.3g} < 1 but no power ||M^k||_2 < 1 certified"
+
+
+def _run_learn(args) -> int:
+    from symilc.laws import make_law
+    from symilc.learning import learn
+    from symilc.problem import load_problem
+
+    if args.measured is not None:
+        if args.next is None:
+            raise SymilcValueError("--next", "is missing", "give the file for the next trial: --next trial_2.csv")
+        output_file(args.next, "--next", (".csv", ".npz"), "trial_2")
+    elif args.next is not None:
+        raise SymilcValueError("--next", "is given without --measured", "give the measured trial: --measured trial_1.csv")
+    save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
+    plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
+    problem = load_problem(args.model)
+    law = make_law(args.law, problem, _gain(args, problem), q_filter=args.q_filter)
+    if args.measured is not None:
+        return _next_trial(law, args)
+    result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
+                   disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
+                   progress=_progress(args), checkpoint=save)
+    message = result.message
+    if not result.success and not message.startswith("diverged"):
+        message += "; " + _prediction(args, problem, law, result.delay)
+    if plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        fig = result.plot()
+        fig.savefig(plot, dpi=130)
+    if args.json:
+        out = result.summary()
+        out.update(law=args.law, message=message, tol=args.tol)
+        print(json.dumps(out))
+    else:
+        print(f"{problem.name}: {law}, true tau = {result.delay:g}")
+        print(message)
     return 0 if result.success else 1
 
 
-def _add_synthesize(subparsers) -> None:
-    sub = subparsers.add_parser("synthesize", help="synthesize the learning gain L (convex program for the smallest rho)",
-                                description="Minimize sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON.")
+def _next_trial(law, args) -> int:
+    from symilc.experiment import next_trial, read_trial
+
+    measured = read_trial(args.measured, law.problem)
+    trial = next_trial(law, measured, args.next)
+    sup = float(abs(law.reference - measured.y).max())
+    if args.json:
+        print(json.dumps({"measured": args.measured, "next": args.next, "error_sup": [sup], "success": True,
+                          "message": f"wrote {args.next}", "x0_next": trial.x0.tolist()}))
+    else:
+        print(f"measured sup|e| = {sup:.4g}; next trial's u and x(0) = {trial.x0.tolist()} written to {args.next}")
+    return 0
+
+
+# --- trial -------------------------------------------------------------------------------------------
+def _add_trial(subparsers, common) -> None:
+    sub = _command(subparsers, common, "trial", "write the first trial file of a real experiment",
+                   "Write trial 1 of MODEL's task: t, the first input u_1 and x_1(0), with empty y columns "
+                   "to fill in from the machine; then: symilc learn MODEL --measured FILE --next trial_2.csv.",
+                   "  0  the file was written")
     sub.add_argument("model", help="model file defining problem()")
-    sub.add_argument("-o", "--output", help="gain JSON file to write (atomically; only when the solve succeeds)")
-    sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
-    sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
-    sub.add_argument("--rho0-max", type=float, default=None, help="bound on rho_0 = ||I - Itilde L(0) g_x(x_d(0))||")
-    sub.add_argument("--gain-bound", type=float, default=None, help="bound on ||L(t)||")
-    sub.add_argument("--global", dest="global_", action="store_true",
-                     help="impose (7) for every g_x over a state domain (the vertices of a g_x box)")
-    sub.add_argument("--domain", default=None, help="state box for --global, lo:hi per state, e.g. --domain=-4:4,-4:4")
-    sub.add_argument("--box", default="interval", choices=["interval", "samples"],
-                     help="how --global bounds g_x over the domain (default interval arithmetic)")
-    sub.add_argument("--scenarios", default="vertices", choices=["vertices", "nominal"],
-                     help="parameter scenarios without --global (default: nominal and the parameter-box vertices)")
-    sub.add_argument("--grid", type=int, default=None, help="number of grid times on [0, T] (default the sample times)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object (rho, status, ...)")
-    sub.set_defaults(run=_run_synthesize)
+    sub.add_argument("-o", "--output", required=True, help="the trial file to write (.csv or .npz)")
+    sub.set_defaults(run=_run_trial)
+
+
+def _run_trial(args) -> int:
+    from symilc.experiment import write_trial
+    from symilc.problem import load_problem
+
+    path = output_file(args.output, "--output", (".csv", ".npz"), "trial_1")
+    problem = load_problem(args.model)
+    write_trial(path, problem, problem.u0, problem.x0)
+    print(f"trial 1 of {problem.name!r} ({problem.N + 1} samples, x0 = {problem.x0.tolist()}) written to {path}; "
+          f"fill in y1..y{problem.plant.r}, then: symilc learn {args.model} --measured {path} --next trial_2"
+          f"{path.suffix}")
+    return 0
+
+
+# --- report ------------------------------------------------------------------------------------------
+def _add_report(subparsers, common) -> None:
+    sub = _command(subparsers, common, "report", "write the PDF report of a model",
+                   "Run the analyses and write the PDF report of MODEL (plant and task, verdict, gain, "
+                   "figures, what failed).", "  0  the report was written")
+    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
+    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+    sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf (folder must exist)")
+    sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
+    sub.add_argument("--local", action="store_true", help="synthesize for (7) along x_d only, not the global g_x box")
+    sub.add_argument("--q-filter", type=float, default=None, metavar="CUTOFF",
+                     help="zero-phase Butterworth(4) Q on the paper's law, cutoff in rad/s (default: none)")
+    sub.add_argument("--iterations", type=int, default=300, help="learning iterations per run (default 300)")
+    sub.add_argument("--skip", action="append", default=[], choices=["verification", "synthesis", "learning"],
+                     help="an analysis not to run (repeatable)")
+    sub.set_defaults(run=_run_report)
+
+
+def _run_report(args) -> int:
+    from symilc.problem import load_problem
+    from symilc.report import report_model
+
+    output_file(args.output, "--output", (".pdf",), "reports/NAME")
+    problem = load_problem(args.model)
+    path = report_model(problem, args.output, gain=_gain(args, problem), structure=args.structure,
+                        scenarios="vertices" if args.local else "global", iterations=args.iterations,
+                        q_filter=args.q_filter, skip=args.skip, progress=_progress(args))
+    print(f"report written to {path}")
+    return 0
+
+
+# --- reproduce ---------------------------------------------------------------------------------------
+def _add_reproduce(subparsers, common) -> None:
+    sub = _command(subparsers, common, "reproduce", "reproduce the paper's figures (reports/)",
+                   "Run the paper's Section 4 (Figures 1-4) truthfully, then the same on the well-posed model.",
+                   "  0  the figures and reproduce_seed.json were written")
+    sub.add_argument("what", choices=("seed",), help="seed: the paper's Figures 1-4, measured")
+    sub.add_argument("--outdir", default="reports", help="existing folder for the figures and JSON (default reports/)")
+    sub.add_argument("--iterations", type=int, default=300, help="trials per run (default 300)")
+    sub.add_argument("--gain", help="gain JSON for the well-posed model "
+                     "(default: per bound set, symilc.synthesize poly:3 with (7) imposed globally)")
+    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+    sub.set_defaults(run=_run_reproduce)
+
+
+def _run_reproduce(args) -> int:
+    from symilc.learning import _check_iterations
+    from symilc.problem import load_problem
+    from symilc.reproduce import MODELS, reproduce_seed
+
+    writable_folder(args.outdir, "--outdir")
+    iterations = _check_iterations(args.iterations)
+    gain = None if args.gain is None else _gain(args, load_problem(MODELS / "wellposed_example.py"))
+    summary = reproduce_seed(args.outdir, iterations=iterations, gain=gain, progress=_progress(args))
+    for entry in summary["figures"]:
+        print(entry["figure"])
+        for line in entry["captions"]:
+            print("   ", line)
+    print("delay width:", summary["delay_width"]["verdict"])
+    return 0
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same (existing) folder and a rename."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit status (0, 1 as the command's --help says; 2 on bad input)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
     except SymilcError as exc:
         print(f"symilc {args.command}: {exc}", file=sys.stderr)
-        return 2
+    except OSError as exc:   # the environment failed mid-run: a disk full, a file removed, a permission changed
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"symilc {args.command}: {where}{exc.strerror or exc}; check the path, its permissions and free space",
+              file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"symilc {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return 2
 
 
 if __name__ == "__main__":

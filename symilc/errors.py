@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shlex
+import tempfile
 from pathlib import Path
 
 
@@ -30,5 +33,43 @@ def existing_file(path, field: str, fix: str) -> Path:
     """``path`` as a Path to an existing file, or a SymilcValueError naming ``field`` with ``fix``."""
     path = Path(path)
     if not path.is_file():
-        raise SymilcValueError(field, f"{str(path)!r} does not exist", fix)
+        raise SymilcValueError(field, f"{str(path)!r} {'is a folder' if path.is_dir() else 'does not exist'}", fix)
     return path
+
+
+def output_file(path, field: str, suffixes: tuple[str, ...] = (), example: str = "results/NAME") -> Path:
+    """``path`` as a Path symilc may write, checked before any work: the one rule for every output.
+
+    The file's folder must already exist and be writable (symilc never creates folders); the path
+    may not name a folder; with ``suffixes`` its suffix must be one of them. Anything else is a
+    SymilcValueError naming ``field``.
+    """
+    if not isinstance(path, (str, os.PathLike)) or not os.fspath(path):
+        raise SymilcTypeError(field, f"is {path!r}", f"give a file path, e.g. {example}{(suffixes or ('',))[0]}")
+    path = Path(path)
+    if path.is_dir():
+        raise SymilcValueError(field, f"{str(path)!r} is a folder", f"give a file name in it, e.g. "
+                               f"{path / Path(example).name}{(suffixes or ('',))[0]}")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise SymilcValueError(field, f"{str(path)!r} does not end in {' or '.join(suffixes)}",
+                               f"give a file name like {example}{suffixes[0]}")
+    writable_folder(path.parent, field)
+    return path
+
+
+def writable_folder(folder, field: str) -> Path:
+    """``folder`` as a Path to an existing folder a file can be created in, else a SymilcValueError."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise SymilcValueError(field, f"{str(folder)!r} is a file, not a folder", "give an existing folder")
+    if not folder.is_dir():
+        raise SymilcValueError(field, f"folder {str(folder)!r} does not exist",
+                               f"create it first (mkdir -p {shlex.quote(str(folder))}) or write into an existing folder")
+    try:   # a real probe: os.access says yes to root even where nothing can be created (/proc)
+        fd, probe = tempfile.mkstemp(prefix=".symilc-probe-", dir=folder)
+    except OSError as exc:
+        raise SymilcValueError(field, f"folder {str(folder)!r} is not writable ({exc.strerror})",
+                               "write into a folder you can create files in") from exc
+    os.close(fd)
+    os.unlink(probe)
+    return folder

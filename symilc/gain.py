@@ -4,10 +4,17 @@ Structures: ``constant``; ``pwc`` (piecewise constant on K equal segments of [0,
 (L(t) = sum_k C_k P_k(2t/T - 1), Legendre polynomials P_k of degree <= D); ``samples`` (values at
 given times, linear in between, held outside); ``expression`` (a CasADi expression in t, such as a
 model's proposed gain). Every structure evaluates vectorized and saves to / loads from JSON.
+
+A gain carries the ``fingerprint`` of the model and task it was designed for (``fingerprint``):
+the model's name, hashes of its plant and reference, T, dT and the delay bounds. A gain *file* with
+a fingerprint is accepted only for a problem with the same fingerprint unless ``force=True``
+(``--force``), which records what differs in ``gain.info["forced"]``. Hand-written files without a
+fingerprint are taken as they are.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -15,7 +22,7 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre
 
-from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -24,10 +31,14 @@ class Gain:
     """L(t) for t in [0, horizon]: ``coefficients`` has shape (K, n, r) (K = 1, segments, degree+1, samples)."""
 
     def __init__(self, structure: str, coefficients, horizon: float, timepts=None, expression: str | None = None,
-                 info: dict | None = None):
-        if structure not in STRUCTURES:
+                 info: dict | None = None, fingerprint: dict | None = None):
+        if not isinstance(structure, str) or structure not in STRUCTURES:
             raise SymilcValueError("structure", f"{structure!r} is unknown", f"use one of {', '.join(STRUCTURES)}")
-        coeffs = np.asarray(coefficients, dtype=float)
+        try:
+            coeffs = np.asarray(coefficients, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("gain coefficients", f"are not numbers ({exc})",
+                                  "give finite numbers of shape (K, n, r)") from exc
         if coeffs.ndim == 2:
             coeffs = coeffs[None]
         if coeffs.ndim != 3 or not np.all(np.isfinite(coeffs)):
@@ -38,17 +49,33 @@ class Gain:
                                    "give one n x r matrix")
         self.structure = structure
         self.coefficients = coeffs
-        self.horizon = float(horizon)
-        self.timepts = None if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+        try:
+            self.horizon = float(horizon)
+            self.timepts = None if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("gain horizon or timepts", f"are not numbers ({exc})",
+                                  "give the horizon T and the sample times as numbers") from exc
+        if not (np.isfinite(self.horizon) and self.horizon > 0):
+            raise SymilcValueError("gain horizon", f"is {self.horizon}", "give the horizon T > 0 it was designed on")
         if structure == "samples" and (self.timepts is None or self.timepts.size != coeffs.shape[0]):
             raise SymilcValueError("gain timepts", "do not match the samples", "give one time per sampled matrix")
         self.expression = expression
+        if info is not None and not isinstance(info, dict):
+            raise SymilcValueError("gain info", f"is a {type(info).__name__}", "give a dict or None")
         self.info = dict(info or {})
+        if fingerprint is not None and not isinstance(fingerprint, dict):
+            raise SymilcValueError("gain fingerprint", f"is a {type(fingerprint).__name__}",
+                                   "give the dict symilc.gain.fingerprint(problem) returns, or None")
+        self.fingerprint = None if fingerprint is None else dict(fingerprint)
         self._expr_fn = None
         if structure == "expression":
             if expression is None:
                 raise SymilcValueError("gain expression", "is missing", "give the serialized CasADi function")
-            self._expr_fn = ca.Function.deserialize(expression)
+            try:
+                self._expr_fn = ca.Function.deserialize(expression)
+            except (RuntimeError, TypeError) as exc:
+                raise SymilcValueError("gain expression", "is not a serialized CasADi function",
+                                       "write expression gains with Gain.from_expression and Gain.save") from exc
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -124,11 +151,13 @@ class Gain:
         return float(max(np.linalg.norm(L, ord) for L in self.evaluate(timepts)))
 
     # --- persistence ------------------------------------------------------------------------------
-    def to_dict(self) -> dict:
+    def to_dict(self, problem=None) -> dict:
+        """The JSON form; with ``problem`` its fingerprint is recorded, else the gain's own (if any)."""
+        stamp = self.fingerprint if problem is None else fingerprint(problem)
         return {"structure": self.structure, "horizon": self.horizon, "shape": list(self.shape),
                 "coefficients": self.coefficients.tolist(),
                 "timepts": None if self.timepts is None else self.timepts.tolist(),
-                "expression": self.expression, "info": self.info}
+                "expression": self.expression, "info": self.info, "fingerprint": stamp}
 
     @classmethod
     def from_dict(cls, data: dict) -> Gain:
@@ -137,14 +166,15 @@ class Gain:
                                    "write gain files with Gain.save or `symilc synthesize -o`")
         try:
             return cls(data["structure"], data["coefficients"], data["horizon"], data.get("timepts"),
-                       data.get("expression"), data.get("info"))
+                       data.get("expression"), data.get("info"), data.get("fingerprint"))
         except KeyError as exc:
             raise SymilcValueError("gain file", f"lacks the key {exc.args[0]!r}",
                                    "write gain files with Gain.save or `symilc synthesize -o`") from exc
 
-    def save(self, path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1))
+    def save(self, path, problem=None) -> Path:
+        """Write the gain as JSON (with ``problem``'s fingerprint when given); the folder must exist."""
+        path = output_file(path, "gain file", (".json",), "gain")
+        path.write_text(json.dumps(self.to_dict(problem), indent=1))
         return path
 
     @classmethod
@@ -152,6 +182,9 @@ class Gain:
         path = existing_file(path, "gain file", "give a JSON file written by Gain.save")
         try:
             data = json.loads(path.read_text())
+        except UnicodeDecodeError as exc:
+            raise SymilcValueError("gain file", f"{str(path)!r} is not a text (JSON) file ({exc.reason})",
+                                   "give a JSON file written by Gain.save") from exc
         except json.JSONDecodeError as exc:
             raise SymilcValueError("gain file", f"{str(path)!r} is not JSON ({exc.msg})",
                                    "give a JSON file written by Gain.save") from exc
@@ -159,14 +192,52 @@ class Gain:
 
     def __repr__(self) -> str:
         n, r = self.shape
-        return f"Gain({self.structure}, {n}x{r}, K={self.coefficients.shape[0]}, T={self.horizon})"
+        made = "" if not self.fingerprint else f", for {self.fingerprint.get('model')!r}"
+        return f"Gain({self.structure}, {n}x{r}, K={self.coefficients.shape[0]}, T={self.horizon:g}{made})"
 
 
-def as_gain(value, problem, field: str = "gain") -> Gain:
+def _digest(*parts) -> str:
+    return hashlib.sha256("\n".join(str(p) for p in parts).encode()).hexdigest()[:16]
+
+
+def fingerprint(problem) -> dict:
+    """What a gain is designed for: the model's name, hashes of the plant (f, B, w, g, v, history,
+    parameters with bounds) and of y_d, and the task's horizon T, sample time dT and delay bounds."""
+    plant = problem.plant
+    return {"model": problem.name,
+            "plant": _digest(plant.n, plant.m, plant.r, plant.f, plant.B, plant.w, plant.g, plant.v, plant.history,
+                             [(q.name, q.nominal, q.bounds) for q in plant.parameters]),
+            "reference": _digest(problem.reference), "horizon": problem.horizon,
+            "sample_time": problem.sample_time, "delay_bounds": list(problem.delay_bounds)}
+
+
+def fingerprint_differences(gain: Gain, problem) -> list[str]:
+    """What differs between the problem a gain was made for and ``problem`` (empty: same, or no fingerprint)."""
+    made = gain.fingerprint
+    if not made:
+        return []
+    here = fingerprint(problem)
+    out = []
+    for key, what in (("model", "model name"), ("plant", "plant (f, B, w, g, v, history or parameters)"),
+                      ("reference", "reference y_d"), ("horizon", "horizon T"), ("sample_time", "sample time dT"),
+                      ("delay_bounds", "delay bounds")):
+        if key not in made:
+            continue
+        if key in ("plant", "reference"):
+            if made[key] != here[key]:
+                out.append(f"{what} differs")
+        elif made[key] != here[key]:
+            out.append(f"{what}: {made[key]!r} (gain) vs {here[key]!r} (here)")
+    return out
+
+
+def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
     """Any accepted gain form as a ``Gain`` checked against the problem's n x r.
 
     Accepts a Gain, a constant array, a CasADi SX expression in ``problem.plant.t``, a path to a
-    gain JSON file, or None (the model's proposed gain).
+    gain JSON file, or None (the model's proposed gain). A file whose fingerprint names another
+    model or task is a SymilcValueError saying what differs, unless ``force`` (then the differences
+    are kept in ``gain.info["forced"]``).
     """
     n, r = problem.plant.n, problem.plant.r
     if value is None:
@@ -175,7 +246,15 @@ def as_gain(value, problem, field: str = "gain") -> Gain:
                                    "pass a gain (e.g. from symilc.synthesize) or --gain FILE")
         value = problem.gain
     if isinstance(value, (str, Path)):
-        value = Gain.load(value)
+        path, value = value, Gain.load(value)
+        differs = fingerprint_differences(value, problem)
+        if differs and not force:
+            raise SymilcValueError(field, f"{str(path)!r} was made for {value.fingerprint.get('model')!r}, not this "
+                                   f"model and task ({'; '.join(differs)})",
+                                   f"synthesize a gain for {problem.name!r} (symilc synthesize MODEL -o gain.json), "
+                                   "or pass --force (force=True) to use it anyway")
+        if differs:
+            value.info["forced"] = differs
     if isinstance(value, ca.SX):
         gain = Gain.from_expression(value, problem.plant.t, problem.horizon)
     elif isinstance(value, Gain):

@@ -23,6 +23,7 @@ import numpy as np
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
+from symilc.results import Result, axes_for, shape, short
 
 
 def _as_law(law, problem, gain=None) -> LearningLaw:
@@ -54,6 +55,8 @@ def _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every
     for seed in seeds:
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise SymilcTypeError(seed_field, f"holds {seed!r}", f"give None or whole numbers, e.g. {seed_field}=0")
+        if seed is not None and seed < 0:
+            raise SymilcValueError(seed_field, f"holds {seed!r}", f"give None or whole numbers >= 0, e.g. {seed_field}=0")
     if any(noise) and any(seed is None for seed in seeds):
         raise SymilcValueError(seed_field, "is None while noise is nonzero",
                                f"pass {seed_field}=... so the noise can be reproduced")
@@ -81,14 +84,26 @@ def _as_noise(noise) -> tuple[float, float]:
     return state, output
 
 
+def _check_tol(tol) -> float | None:
+    if tol is None:
+        return None
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError("tol", f"is {tol!r}", "give a tolerance on sup|e_K| > 0, e.g. 1e-3") from exc
+    if not (np.isfinite(tol) and tol > 0):
+        raise SymilcValueError("tol", f"is {tol}", "give a finite tolerance on sup|e_K| > 0, e.g. 1e-3")
+    return tol
+
+
 def _check_iterations(iterations) -> int:
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
         raise SymilcValueError("iterations", f"is {iterations!r}", "give a positive whole number of trials, e.g. 300")
     return int(iterations)
 
 
-@dataclass
-class ILCResult:
+@dataclass(repr=False)
+class ILCResult(Result):
     """What one learning run did. Arrays over iterations k = 1..K (index 0 is the first trial).
 
     ``e`` (K, N+1, r) = y_d - y_k, ``u`` (K, N+1, m) the inputs applied, ``y`` (K, N+1, r) the
@@ -161,24 +176,59 @@ class ILCResult:
         delay, success, message = meta.pop("delay"), meta.pop("success"), meta.pop("message")
         return cls(delay=delay, success=success, message=message, metadata=meta, **arrays)
 
+    def __repr__(self) -> str:
+        sup = self.error_sup
+        errors = f", sup|e| {sup[0]:.3g} -> {sup[-1]:.3g}" if sup.size else ""
+        return (f"ILCResult({self.iterations} iterations, tau = {self.delay:g}, e {shape(self.e)}{errors}, "
+                f"success={self.success}: {short(self.message, 60)!r})")
+
     def plot(self, ax=None, label: str | None = None):
-        """sup|e_k| against k on a log scale; the title is the run's message."""
-        import matplotlib.pyplot as plt
+        """sup|e_k| against k (log scale), y_k against y_d, and u_k, for the first and last trials.
 
-        if ax is None:
-            _, ax = plt.subplots(figsize=(6, 3.5))
+        Parameters
+        ----------
+        ax : None, one Axes or three Axes
+            None: a new figure with the three panels. One Axes: the error norms only.
+        label : str, optional
+            Legend entry of the error-norm curve (default the delay).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        axes = axes_for(ax, 3, (7, 8))
         k = np.arange(1, self.iterations + 1)
-        ax.semilogy(k, self.error_sup, label=label or f"tau = {self.delay:g}")
-        ax.set_xlabel("iteration k")
-        ax.set_ylabel("sup_t |e_k(t)|")
-        ax.grid(True, which="both", alpha=0.3)
+        a = axes[0]
+        a.semilogy(k, self.error_sup, label=label or f"$\\tau$ = {self.delay:g}")
+        a.set_xlabel("iteration k")
+        a.set_ylabel(r"$\sup_t |e_k(t)|$")
+        a.grid(True, which="both", alpha=0.3)
         if label is None:
-            ax.set_title(self.message, fontsize=8, wrap=True)
-        return ax
+            if self.metadata.get("tol") is not None:
+                a.axhline(self.metadata["tol"], color="k", lw=0.8, ls=":", label=f"tol = {self.metadata['tol']:g}")
+            a.legend(fontsize=8)
+            a.set_title(short(self.message, 110), fontsize=8)
+        if len(axes) >= 3 and self.iterations:
+            picks = sorted({0, self.iterations - 1})
+            y_d = self.y[0] + self.e[0]
+            for j in range(y_d.shape[1]):
+                axes[1].plot(self.timepts, y_d[:, j], "k--", lw=1, label=f"$y_{{d,{j + 1}}}$")
+                for kk in picks:
+                    axes[1].plot(self.timepts, self.y[kk, :, j], label=f"$y_{{{kk + 1},{j + 1}}}$")
+            for j in range(self.u.shape[2]):
+                for kk in picks:
+                    axes[2].plot(self.timepts, self.u[kk, :, j], label=f"$u_{{{kk + 1},{j + 1}}}$")
+            axes[1].set_ylabel("$y_k(t)$, $y_d(t)$")
+            axes[2].set_ylabel("$u_k(t)$")
+            for a in axes[1:3]:
+                a.set_xlabel("t [s]")
+                a.grid(True, alpha=0.3)
+                a.legend(fontsize=7, ncol=4)
+        return axes[0].figure
 
 
-@dataclass
-class SweepResult:
+@dataclass(repr=False)
+class SweepResult(Result):
     """The same learning run for many (delay, seed) pairs: ``runs`` in the order of ``delays``/``seeds``."""
 
     delays: np.ndarray
@@ -198,24 +248,43 @@ class SweepResult:
     def success(self) -> bool:
         return all(r.success for r in self.runs)
 
+    @property
+    def message(self) -> str:
+        """One line per run: its delay, seed and message."""
+        return "\n".join(f"tau = {r.delay:g}" + ("" if s is None else f", seed {s}") + f": {r.message}"
+                         for r, s in zip(self.runs, self.seeds, strict=True))
+
+    def __repr__(self) -> str:
+        ok = sum(r.success for r in self.runs)
+        return (f"SweepResult({len(self.runs)} runs, delays {np.round(self.delays, 6).tolist()}, "
+                f"{ok}/{len(self.runs)} succeeded)")
+
     def plot(self, ax=None):
-        import matplotlib.pyplot as plt
-
-        if ax is None:
-            _, ax = plt.subplots(figsize=(6, 3.5))
+        """sup|e_k| against k for every run on one Axes (``ax`` or a new one); returns the Figure."""
+        a = axes_for(ax, 1, (6, 3.5))[0]
         for r, s in zip(self.runs, self.seeds, strict=True):
-            r.plot(ax, label=f"tau = {r.delay:g}" + ("" if s is None else f", seed {s}"))
-        ax.legend(fontsize=7)
-        return ax
+            r.plot(a, label=f"$\\tau$ = {r.delay:g}" + ("" if s is None else f", seed {s}"))
+        a.legend(fontsize=7)
+        return a.figure
 
 
-def _verdict(sup: np.ndarray) -> tuple[bool, str]:
-    """(success, message) of a run that went all the way: it succeeds only when it ends below its first error.
+def _verdict(sup: np.ndarray, tol: float | None = None) -> tuple[bool, str]:
+    """(success, message) of a run that went all the way.
 
-    A run that ends above both its first error and ten times its smallest one is reported as growing."""
+    With ``tol``: it succeeds exactly when its last error sup|e_K| <= tol. Without: only when it ends
+    below its first error. A run that ends above both its first error and ten times its smallest one
+    is reported as growing."""
     K, k_min = sup.size, int(np.argmin(sup))
     text = (f"ran {K} iterations: sup|e| {sup[0]:.3g} (k = 1) -> {sup[-1]:.3g} (k = {K}); "
             f"smallest {sup[k_min]:.3g} at k = {k_min + 1}")
+    if tol is not None:
+        below = sup <= tol
+        since = int(K - np.argmin(below[::-1])) + 1 if not below.all() else 1
+        if sup[-1] <= tol:
+            return True, text + f"; met the tolerance: sup|e_K| <= tol = {tol:g} (below it from k = {since})"
+        growing = sup[-1] > max(sup[0], 10.0 * sup[k_min])
+        return False, text + (f"; NOT met: sup|e_K| = {sup[-1]:.3g} > tol = {tol:g}"
+                              + ("; the error is growing" if growing else ""))
     if sup[-1] > max(sup[0], 10.0 * sup[k_min]):
         window = min(50, K - 1)
         rate = float((sup[-1] / sup[-1 - window]) ** (1.0 / window))
@@ -235,7 +304,7 @@ def _progress(k: int, K: int, sup: float, enabled: bool) -> None:
 
 
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
-         progress, checkpoint, checkpoint_every, simulate_many) -> list[ILCResult]:
+         progress, checkpoint, checkpoint_every, simulate_many, tol=None) -> list[ILCResult]:
     """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch."""
     B, count = len(delays), problem.N + 1
     n, m, r = problem.plant.n, problem.plant.m, problem.plant.r
@@ -249,7 +318,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
     stop = [None] * B
     done = np.zeros(B, dtype=int)
     show = sys.stderr.isatty() if progress is None else bool(progress)
-    meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances),
+    meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances), "tol": tol,
             "noise": {"state": state_std, "output": output_std}, "divergence_factor": divergence_factor}
 
     def results() -> list[ILCResult]:
@@ -260,7 +329,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
             if stop[b] is not None or not K:
                 success, message = False, stop[b] or "no trial ran"
             else:
-                success, message = _verdict(sup)
+                success, message = _verdict(sup, tol)
             out.append(ILCResult(problem.timepts, E[b, :K], U[b, :K], Y[b, :K], X0[b, :K], float(delays[b]),
                                  success, message, {**meta, "seed": seeds[b]}))
         return out
@@ -316,12 +385,14 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
 
 def learn(problem, law="paper", iterations: int = 100, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
-          checkpoint=None, checkpoint_every: int = 25) -> ILCResult:
+          checkpoint=None, checkpoint_every: int = 25, tol: float | None = None) -> ILCResult:
     """Run ``iterations`` trials of the law on the simulated plant at the true ``delay`` (default: the problem's).
 
     ``law`` is a law object or "paper" | "d" | "p" (then ``gain`` is its L); ``noise`` adds fresh
     state/output noise every trial, drawn from ``seed`` (required when noise is nonzero); ``checkpoint``
     (a path) saves the result every ``checkpoint_every`` iterations so a long run is never lost.
+    ``tol``: the run succeeds exactly when its last sup|e_K| <= tol (None: when it ends below its
+    first error).
     """
     from symilc.simulation import simulate
 
@@ -329,6 +400,7 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
     iterations = _check_iterations(iterations)
     noise = _as_noise(noise)
     divergence_factor = _check_options(noise, [seed], divergence_factor, checkpoint, checkpoint_every)
+    tol = _check_tol(tol)
     law = _as_law(law, problem, gain)
     delay = problem.delay if delay is None else problem.check_delay(delay)
 
@@ -337,15 +409,16 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
                          state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
 
     return _run(problem, law, iterations, [delay], [seed], disturbances, noise, divergence_factor, progress,
-                checkpoint, checkpoint_every, simulate_many)[0]
+                checkpoint, checkpoint_every, simulate_many, tol)[0]
 
 
 def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=None, disturbances: bool = True,
                 noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
-                checkpoint=None, checkpoint_every: int = 25) -> SweepResult:
+                checkpoint=None, checkpoint_every: int = 25, tol: float | None = None) -> SweepResult:
     """The same learning run for every (delay, seed) pair at once, through ``simulate_batch``.
 
-    ``delays`` (default tau1, mid, tau2) and ``seeds`` are broadcast against each other.
+    ``delays`` (default tau1, mid, tau2) and ``seeds`` are broadcast against each other; ``tol`` as in
+    ``learn``.
     """
     from symilc.simulation import simulate_batch
 
@@ -365,6 +438,7 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     seeds = [seeds[0]] * count if len(seeds) == 1 else seeds
     noise = _as_noise(noise)
     divergence_factor = _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every, "seeds")
+    tol = _check_tol(tol)
     seeds = [None if s is None else int(s) for s in seeds]
     law = _as_law(law, problem, gain)
 
@@ -373,5 +447,5 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
                               output_noise=on)
 
     runs = _run(problem, law, iterations, delays, seeds, disturbances, noise, divergence_factor, progress,
-                checkpoint, checkpoint_every, simulate_many)
+                checkpoint, checkpoint_every, simulate_many, tol)
     return SweepResult(delays, seeds, runs)

@@ -96,10 +96,14 @@ class Plant:
             raise SymilcValueError("parameter name", f"{name!r} is not an identifier", "use a name like 'a' or 'k_1'")
         if name in {q.name for q in self.parameters} or name in ("x", "x_tau", "u", "t"):
             raise SymilcValueError("parameter name", f"{name!r} is already used", "give each parameter its own name")
-        nominal = float(nominal)
+        try:
+            nominal = float(nominal)
+            lo, hi = (nominal, nominal) if bounds is None else (float(bounds[0]), float(bounds[1]))
+        except (TypeError, ValueError, IndexError) as exc:
+            raise SymilcTypeError(f"parameter {name!r}", f"nominal {nominal!r} or bounds {bounds!r} are not numbers",
+                                  "give a number nominal= and bounds=(lower, upper)") from exc
         if not np.isfinite(nominal):
             raise SymilcValueError(f"parameter {name!r} nominal", f"is {nominal}", "give a finite nominal value")
-        lo, hi = (nominal, nominal) if bounds is None else (float(bounds[0]), float(bounds[1]))
         if not (np.isfinite(lo) and np.isfinite(hi) and lo <= nominal <= hi):
             raise SymilcValueError(f"parameter {name!r} bounds", f"({lo}, {hi}) do not hold nominal {nominal}",
                                    "give finite bounds with lower <= nominal <= upper")
@@ -142,8 +146,11 @@ class Plant:
 
     def set_state_bound(self, bound) -> None:
         """A trial whose |x_i| exceeds bound_i (a scalar or one per state) counts as divergent."""
-        b = np.broadcast_to(np.asarray(bound, dtype=float), (self.n,)).copy() if np.ndim(bound) == 0 \
-            else np.asarray(bound, dtype=float)
+        try:
+            b = np.broadcast_to(np.asarray(bound, dtype=float), (self.n,)).copy() if np.ndim(bound) == 0 \
+                else np.asarray(bound, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("state bound", f"is {bound!r}", f"give one positive number or {self.n} numbers") from exc
         if b.shape != (self.n,) or not np.all(b > 0):
             raise SymilcValueError("state bound", f"is {bound!r}",
                                    f"give one positive number or {self.n} positive numbers")

@@ -217,7 +217,13 @@ def load_problem(path) -> Problem:
     if not callable(make):
         raise SymilcValueError("model", f"{str(path)!r} has no problem() function",
                                "define `def problem() -> symilc.Problem` in the file")
-    problem = make()
+    try:
+        problem = make()
+    except (SymilcValueError, SymilcTypeError):
+        raise
+    except Exception as exc:  # the user's problem() may raise anything: a model error naming it
+        raise SymilcValueError("model", f"problem() in {str(path)!r} raised {type(exc).__name__}: {exc}",
+                               "fix problem() so that it returns a symilc.Problem") from exc
     if not isinstance(problem, Problem):
         raise SymilcTypeError("model", f"problem() in {str(path)!r} returned a {type(problem).__name__}",
                               "return a symilc.Problem")

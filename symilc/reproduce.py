@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.condition import condition
+from symilc.errors import writable_folder
 from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
@@ -154,8 +155,7 @@ def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: 
 
 def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress: bool | None = None) -> dict:
     """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+    outdir = writable_folder(outdir, "outdir")   # symilc's one rule: output folders must exist
     seed = load_problem(MODELS / "seed_example.py")
     wellposed = load_problem(MODELS / "wellposed_example.py")
     stable = load_problem(MODELS / "stable_variant.py")

@@ -31,12 +31,13 @@ import numpy as np
 
 from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, check_problem
+from symilc.results import Result, axes_for, shape, short
 
 HOLDS = ("zoh", "linear")
 
 
-@dataclass
-class SimulationResult:
+@dataclass(repr=False)
+class SimulationResult(Result):
     """One trial: states and measured outputs at the sample times; ``success`` False on divergence."""
 
     timepts: np.ndarray  # (N+1,)
@@ -47,17 +48,19 @@ class SimulationResult:
     success: bool
     message: str
 
-    def plot(self, ax=None):
-        """Outputs over time (up to the failure, when there is one)."""
-        import matplotlib.pyplot as plt
+    def __repr__(self) -> str:
+        return (f"SimulationResult(tau = {self.delay:g}, x {shape(self.x)}, y {shape(self.y)}, "
+                f"success={self.success}: {short(self.message, 60)!r})")
 
-        if ax is None:
-            _, ax = plt.subplots()
-        ax.plot(self.timepts, self.y)
+    def plot(self, ax=None):
+        """Outputs over time (up to the failure, when there is one) on ``ax`` or a new Axes; returns the Figure."""
+        ax = axes_for(ax, 1, (6, 3.5))[0]
+        ax.plot(self.timepts, self.y, label=[f"$y_{j + 1}$" for j in range(np.shape(self.y)[1])])
         ax.set_xlabel("t [s]")
         ax.set_ylabel("y")
-        ax.set_title(self.message if not self.success else f"trial at tau = {self.delay:g}")
-        return ax
+        ax.legend(fontsize=8)
+        ax.set_title(short(self.message, 110) if not self.success else f"trial at tau = {self.delay:g}", fontsize=9)
+        return ax.figure
 
 
 def cache_dir() -> Path:

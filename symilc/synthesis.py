@@ -37,7 +37,8 @@ import numpy as np
 from symilc.condition import parameter_scenarios
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.gain import Gain
+from symilc.gain import Gain, fingerprint
+from symilc.results import Result, axes_for
 
 METHODS = ("active-set", "full", "loop")
 _MAX_GLOBAL_VERTICES = 64
@@ -153,8 +154,8 @@ def _check_domain(domain, n: int) -> np.ndarray | None:
 
 
 # --- the result --------------------------------------------------------------------------------------
-@dataclass
-class SynthesisResult:
+@dataclass(repr=False)
+class SynthesisResult(Result):
     """The synthesized gain and its certificate.
 
     ``rho`` is rho* = max over the fine grid and every scenario of ||I - A L C_theta|| for the returned
@@ -186,15 +187,17 @@ class SynthesisResult:
     total_seconds: float
     info: dict = field(default_factory=dict)
 
-    def plot(self, ax=None):
-        """rho(t) (worst scenario and along x_d) with rho* and the active times; L(t) below."""
-        import matplotlib.pyplot as plt
+    def __repr__(self) -> str:
+        return (f"SynthesisResult({self.structure}, norm {self.norm:g}, rho* = {self.rho:.4g}, rho_0 = {self.rho0:.4g}, "
+                f"{self.timepts.size} times x {self.n_scenarios} scenarios, {self.status}, success={self.success})")
 
-        if ax is None:
-            fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
-        else:
-            axes = np.atleast_1d(ax)
-            fig = axes[0].figure
+    def plot(self, ax=None):
+        """rho(t) (worst scenario and along x_d) with rho* and the active times; L(t) below (when two Axes).
+
+        ``ax``: None (a new figure with both panels), one Axes (rho only) or two. Returns the Figure.
+        """
+        axes = axes_for(ax, 2, (7, 5.5))
+        fig = axes[0].figure
         a = axes[0]
         a.plot(self.timepts, self.rho_t, label=f"worst of {self.n_scenarios} scenarios")
         a.plot(self.timepts, self.rho_xd_t, "--", label="along $x_d$ (nominal)")
@@ -630,7 +633,8 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     success = converged and feasible and status == "optimal"
     gain = Gain(kind, coeffs, problem.horizon, timepts=_knots(kind, n_basis, problem.horizon), info={
         "synthesized": True, "structure": structure, "norm": "inf" if math.isinf(ord) else int(ord),
-        "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
+        "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name},
+        fingerprint=fingerprint(problem))
     if success:
         message = (f"rho* = {rho:.6g} over {P} times x {S} scenarios ({scen_text}); {rounds} round(s), "
                    f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}; "

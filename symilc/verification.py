@@ -23,6 +23,7 @@ from symilc.laws import LearningLaw, make_law
 from symilc.learning import learn
 from symilc.lifted import sampled_map
 from symilc.problem import Problem, check_problem
+from symilc.results import Result, axes_for, short
 
 STATUSES = ("pass", "fail", "unknown")
 
@@ -45,8 +46,8 @@ class Check:
             self.value = float(self.value)
 
 
-@dataclass
-class Verdict:
+@dataclass(repr=False)
+class Verdict(Result):
     """All checks and the overall verdict; ``converges`` is True/False only when the sampled map decides it."""
 
     problem: str
@@ -91,6 +92,47 @@ class Verdict:
 
     def __str__(self) -> str:
         return self.table()
+
+    # --- the interface every symilc result has (symilc.results) ---------------------------------------
+    @property
+    def success(self) -> bool:
+        """True exactly when every check passes (``exit_code`` 0)."""
+        return self.status == "pass"
+
+    @property
+    def message(self) -> str:
+        """The overall verdict in words."""
+        return self.verdict
+
+    def __repr__(self) -> str:
+        counts = {s: sum(c.status == s for c in self.checks) for s in STATUSES}
+        return (f"Verdict({self.problem!r}: {len(self.checks)} checks, {counts['pass']} pass, {counts['fail']} fail, "
+                f"{counts['unknown']} unknown; converges={self.converges}; {short(self.verdict, 60)!r})")
+
+    def plot(self, ax=None):
+        """rho(t) of (7) against 1 and, on a second Axes, the sampled map's spectral radius per delay.
+
+        ``ax``: None (a new figure with both panels), one Axes (rho(t) only) or two. Returns the Figure.
+        """
+        axes = axes_for(ax, 2, (6.5, 5))
+        rho = self.results.get("condition")
+        a = axes[0]
+        if rho is not None:
+            a.plot(rho.timepts, rho.rho, label=r"$\rho(t)$ of (7)")
+        a.axhline(1.0, color="k", lw=0.8, ls=":", label="1")
+        a.set_xlabel("t [s]")
+        a.set_ylabel(r"$\rho(t)$")
+        a.legend(fontsize=8)
+        a.set_title(short(self.verdict, 110), fontsize=8)
+        if len(axes) > 1:
+            rows = [c for c in self.checks if c.name.startswith("sampled map") and c.value is not None]
+            taus = [float(c.where.split("=")[1]) for c in rows]
+            axes[1].plot(taus, [c.value for c in rows], "o-", label="spectral radius")
+            axes[1].axhline(1.0, color="k", lw=0.8, ls=":", label="1")
+            axes[1].set_xlabel(r"true delay $\tau$ [s]")
+            axes[1].set_ylabel("sampled-map radius")
+            axes[1].legend(fontsize=8)
+        return a.figure
 
 
 def _status(ok: bool | None) -> str:

@@ -84,3 +84,47 @@ def test_gain_files_that_are_not_gains(tmp_path, seed):
 def test_unknown_structure():
     with pytest.raises(SymilcValueError, match="^structure: "):
         Gain("spline", np.ones((1, 2, 2)), 1.0)
+
+
+# --- the fingerprint of the model and task a gain file was made for ----------------------------------------
+def _changed(problem, **task):
+    from symilc.problem import Problem
+
+    args = dict(reference=problem.reference, horizon=problem.horizon, sample_time=problem.sample_time,
+                delay_bounds=problem.delay_bounds, delay=None, x0=problem.x0)
+    args.update(task)
+    return Problem(problem.plant, **args)
+
+
+def test_a_gain_file_is_accepted_for_its_own_problem_only(tmp_path, seed):
+    path = Gain.constant(np.eye(2), seed.horizon).save(tmp_path / "g.json", seed)
+    assert as_gain(path, seed).fingerprint == symilc.gain.fingerprint(seed)
+    other = _changed(seed, delay_bounds=(0.05, 0.08))
+    with pytest.raises(SymilcValueError, match=r"delay bounds: \[0.02, 0.05\] \(gain\) vs \[0.05, 0.08\] \(here\)"):
+        as_gain(path, other)
+    with pytest.raises(SymilcValueError, match="reference y_d differs.*--force"):
+        as_gain(path, _changed(seed, reference=ca.vertcat(seed.plant.t, 1)))
+    with pytest.raises(SymilcValueError, match=r"sample time dT: 0.05 \(gain\) vs 0.1 \(here\)"):
+        as_gain(path, _changed(seed, sample_time=0.1))
+    forced = as_gain(path, other, force=True)
+    assert forced.info["forced"] == ["delay bounds: [0.02, 0.05] (gain) vs [0.05, 0.08] (here)"]
+    assert as_gain(path, _changed(seed, x0=[0.5, 0.5])).shape == (2, 2)   # x_1(0) is not part of the design
+
+
+def test_a_changed_plant_changes_the_fingerprint(seed):
+    linear = symilc.load_problem(MODELS / "linear_delay.py")
+    gain = Gain.constant(np.eye(2), seed.horizon)
+    gain.fingerprint = symilc.gain.fingerprint(seed)
+    differs = symilc.gain.fingerprint_differences(gain, linear)
+    assert "plant (f, B, w, g, v, history or parameters) differs" in differs and any("model name" in d for d in differs)
+
+
+def test_hand_written_gain_files_without_a_fingerprint_are_taken_as_they_are(tmp_path, seed):
+    path = tmp_path / "hand.json"
+    path.write_text(json.dumps({"structure": "constant", "coefficients": [[1.0, 0.0], [0.0, 1.0]], "horizon": 10.0}))
+    assert as_gain(path, seed).fingerprint is None
+
+
+def test_synthesize_stamps_its_gain(seed):
+    problem = symilc.load_problem(MODELS / "linear_delay.py")
+    assert symilc.synthesize(problem).gain.fingerprint == symilc.gain.fingerprint(problem)

@@ -1,0 +1,131 @@
+"""Exit codes with one meaning per command, --version, help texts, the trial command, --force,
+and the result objects' shared interface (short reprs, no truth value, .plot() -> Figure)."""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib
+import numpy as np
+import pytest
+
+import symilc
+from symilc.cli import build_parser, main
+from tests.test_cli_fuzz import model_text
+
+matplotlib.use("Agg")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 1-state model whose paper law converges in a few iterations (spectral radius 0.5)."""
+    path = tmp_path_factory.mktemp("cli") / "tiny.py"
+    path.write_text(model_text())
+    return path
+
+
+def run(argv, capsys):
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.startswith("symilc 0.")
+
+
+@pytest.mark.parametrize("command", ["verify", "synthesize", "learn", "trial", "report", "reproduce"])
+def test_every_help_states_the_exit_codes(command):
+    parser = build_parser()
+    sub = parser._subparsers._group_actions[0].choices[command]
+    text = sub.format_help()
+    assert "exit status:" in text and "  0  " in text and "  2  bad input" in text and "--quiet" in text
+
+
+def test_synthesize_exits_1_and_writes_nothing_when_no_gain_meets_7(tmp_path, capsys):
+    model = tmp_path / "flip.py"     # B = a with a in [-1, 1.2]: the sign of B is unknown, no constant L helps
+    model.write_text(model_text(B="a", bounds="(-1.0, 1.2)"))
+    code, out, _ = run(["synthesize", model, "-o", tmp_path / "g.json"], capsys)
+    assert code == 1 and "no gain of structure constant meets condition (7)" in out and "nothing written" in out
+    assert not (tmp_path / "g.json").exists()
+    code, out, _ = run(["synthesize", model, "--json"], capsys)
+    data = json.loads(out)
+    assert code == 1 and data["meets"] is False and data["rho"] >= 1 - 1e-9
+
+
+def test_synthesize_exits_0_and_records_the_fingerprint(tiny, tmp_path, capsys):
+    code, out, _ = run(["synthesize", tiny, "-o", tmp_path / "g.json"], capsys)
+    assert code == 0 and "gain written to" in out
+    stored = json.loads((tmp_path / "g.json").read_text())
+    assert stored["fingerprint"] == symilc.gain.fingerprint(symilc.load_problem(tiny))
+
+
+def test_learn_exit_code_is_the_tolerance(tiny, capsys):
+    code, out, _ = run(["learn", tiny, "--iterations", "40", "-q"], capsys)
+    assert code == 0 and "met the tolerance: sup|e_K| <= tol = 0.001" in out
+    code, out, _ = run(["learn", tiny, "--iterations", "40", "-q", "--tol", "1e-30"], capsys)
+    assert code == 1 and "NOT met" in out      # the same run, a tolerance it cannot reach (round-off is 1e-16)
+
+
+def test_learn_says_what_verify_predicts_when_they_disagree(tiny, capsys):
+    code, out, _ = run(["learn", tiny, "--iterations", "2", "-q"], capsys)
+    assert code == 1 and "NOT met" in out
+    # the law converges (radius 0.5 on this scalar plant): verify's prediction says the run is in its transient
+    assert "verify predicts convergence" in out and "try more --iterations" in out
+
+
+def test_learn_plot_draws_three_panels(tiny, tmp_path, capsys):
+    path = tmp_path / "run.png"
+    code, _, _ = run(["learn", tiny, "--iterations", "8", "-q", "--plot", path], capsys)
+    assert code == 0 and path.stat().st_size > 0
+    problem = symilc.load_problem(tiny)
+    fig = symilc.learn(problem, iterations=3, progress=False).plot()
+    labels = [a.get_ylabel() for a in fig.axes]
+    assert len(fig.axes) == 3 and labels[1].startswith("$y_k") and labels[2] == "$u_k(t)$"
+
+
+def test_force_uses_a_gain_of_another_model_and_says_what_differs(tiny, tmp_path, capsys):
+    other = tmp_path / "other.py"
+    other.write_text(model_text(name='"other"', f="-2*a*x + 0.1*x_tau"))
+    gain = tmp_path / "other.json"
+    symilc.Gain.constant([[0.5]], 1.0).save(gain, symilc.load_problem(other))
+    code, _, err = run(["learn", tiny, "--gain", gain, "--iterations", "3", "-q"], capsys)
+    assert code == 2 and "was made for 'other'" in err and "plant (f, B, w, g, v, history or parameters) differs" in err
+    code, out, err = run(["learn", tiny, "--gain", gain, "--iterations", "40", "-q", "--force"], capsys)
+    assert code == 0 and "--force: using" in err and "model name: 'other' (gain) vs 'tiny' (here)" in err
+
+
+def test_trial_writes_the_first_trial_file(tiny, tmp_path, capsys):
+    path = tmp_path / "trial_1.csv"
+    code, out, _ = run(["trial", tiny, "-o", path], capsys)
+    assert code == 0 and "--measured" in out
+    problem = symilc.load_problem(tiny)
+    trial = symilc.read_trial(path, problem, need_y=False)
+    assert trial.y is None and np.array_equal(trial.t, problem.timepts) and np.array_equal(trial.u, problem.u0)
+    # the loop the README describes: fill in y, get trial 2
+    text = path.read_text().splitlines()
+    filled = text[:2] + [line + "0.1" for line in text[2:]]
+    path.write_text("\n".join(filled) + "\n")
+    code, out, _ = run(["learn", tiny, "--measured", path, "--next", tmp_path / "trial_2.csv"], capsys)
+    assert code == 0 and (tmp_path / "trial_2.csv").exists()
+
+
+def test_results_have_short_reprs_no_truth_value_and_plot_a_figure(tiny):
+    from matplotlib.figure import Figure
+
+    problem = symilc.load_problem(tiny)
+    design = symilc.synthesize(problem)
+    run_ = symilc.learn(problem, iterations=5, progress=False)
+    sweep = symilc.learn_sweep(problem, iterations=3, delays=[0.01, 0.02], progress=False)
+    sim = symilc.simulate(problem, None)
+    verdict = symilc.verify(problem, confirm=0)
+    for result in (design, run_, sweep, sim, verdict):
+        assert len(repr(result)) < 250, repr(result)
+        assert isinstance(result.success, bool) and isinstance(result.message, str)
+        with pytest.raises(TypeError, match="use .success"):
+            bool(result)
+        assert isinstance(result.plot(), Figure)
+    assert "rho* = " in repr(design) and "sup|e|" in repr(run_) and "checks" in repr(verdict)
+    assert verdict.success == (verdict.exit_code == 0) and verdict.message == verdict.verdict
