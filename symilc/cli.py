@@ -2,14 +2,16 @@
 
 Exit status of every command: 0 = it did what it set out to do, 1 = it ran and the answer is no (what
 "no" means is in each command's --help), 2 = bad input or an environment failure, printed as one
-line on stderr: "symilc COMMAND: field: problem; fix". Every output path is checked before the work
-starts; symilc never creates folders: an output's folder must exist and be writable.
+line on stderr: "symilc COMMAND: field: problem; fix", 3 = an internal error (a bug in symilc; set
+SYMILC_TRACEBACK=1 for the traceback). Every output path is checked before the work starts; symilc
+never creates folders: an output's folder must exist and be writable.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -51,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _command(subparsers, common, name: str, help: str, description: str, exits: str):
     return subparsers.add_parser(name, help=help, description=description, parents=[common],
                                  epilog="exit status:\n" + exits + "\n  2  bad input or an environment failure "
-                                        "(one line on stderr naming the field and the fix)",
+                                        "(one line on stderr naming the field and the fix)\n"
+                                        "  3  an internal error: a bug in symilc (SYMILC_TRACEBACK=1 shows it)",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
@@ -400,6 +403,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"symilc {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:   # not the input, not the environment: a bug in symilc, never a verdict
+        if os.environ.get("SYMILC_TRACEBACK"):
+            raise
+        print(f"symilc {args.command}: internal error ({type(exc).__name__}: {exc}); this is a bug in symilc: "
+              "please report it with the model (SYMILC_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 3
     return 2
 
 

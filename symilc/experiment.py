@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.problem import check_problem
 
 SUFFIXES = (".csv", ".npz")
@@ -30,6 +30,11 @@ class Trial:
     u: np.ndarray
     y: np.ndarray | None
     x0: np.ndarray
+
+    def __repr__(self) -> str:
+        y = "not measured" if self.y is None else f"y {self.y.shape[0]} x {self.y.shape[1]}"
+        return f"Trial({self.t.size} samples on [0, {self.t[-1]:g}], u {self.u.shape[0]} x {self.u.shape[1]}, {y}, " \
+               f"x0 = {np.round(self.x0, 6).tolist()})"
 
 
 def _suffix(path: Path) -> str:
@@ -146,8 +151,12 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
 
 
 def write_trial(path, problem, u, x0, y=None) -> Path:
-    """Write a trial file (CSV or NPZ by suffix); ``y`` None leaves the measured columns empty."""
-    path = Path(path)
+    """Write a trial file (CSV or NPZ by suffix); ``y`` None leaves the measured columns empty.
+
+    The file's folder must exist (symilc never creates folders).
+    """
+    problem = check_problem(problem)
+    path = output_file(path, "trial file", SUFFIXES, "trial_1")
     suffix = _suffix(path)
     u = problem.input_samples(u, "trial u")
     x0 = problem._vector(x0, "trial x0", problem.plant.n)

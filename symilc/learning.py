@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem
 from symilc.results import Result, axes_for, shape, short
@@ -63,10 +63,7 @@ def _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every
     if checkpoint is not None:
         if not isinstance(checkpoint, (str, Path)):
             raise SymilcTypeError("checkpoint", f"is a {type(checkpoint).__name__}", "give a file path (.npz) or None")
-        path = Path(checkpoint)
-        if path.is_dir() or not path.parent.is_dir():
-            raise SymilcValueError("checkpoint", f"{str(path)!r} is a folder or lies in a folder that does not exist",
-                                   "give a file path (.npz) in an existing folder")
+        output_file(checkpoint, "checkpoint", (".npz",), "run")
     return factor
 
 
@@ -155,8 +152,8 @@ class ILCResult(Result):
 
     # --- persistence --------------------------------------------------------------------------------
     def save(self, path) -> Path:
-        """One .npz file: the arrays plus the JSON metadata (delay, success, message, law, ...)."""
-        path = Path(path)
+        """One .npz file: the arrays plus the JSON metadata (delay, success, message, law, ...); its folder must exist."""
+        path = output_file(path, "result file", (".npz",), "run")
         meta = {"delay": self.delay, "success": bool(self.success), "message": self.message, **self.metadata}
         with open(path, "wb") as fh:
             np.savez_compressed(fh, timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0,
