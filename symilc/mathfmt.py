@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import re
+from fractions import Fraction
 
 import casadi as ca
 
@@ -183,14 +184,29 @@ def _tree(e: ca.SX, symbols: dict[str, str]) -> tuple:
 # --- printing ---------------------------------------------------------------------------------------
 def format_number(value: float, digits: int = 12) -> str:
     """A number as typst math: integers without ``.0``, ``digits`` significant digits at most, trailing
-    zeros dropped (0.1 not 0.1000000001), large and small ones as ``m times 10^(e)``, and a non-round
-    multiple c pi of pi (for instance 0.1*pi = 0.314159...) as ``c pi``."""
+    zeros dropped (0.1 not 0.1000000001), large and small ones as ``m times 10^(e)``, a non-round
+    ratio p/q of small integers (1/1.5 = 0.666...) as ``frac(p, q)``, and a non-round multiple c pi
+    of pi (for instance 0.1*pi = 0.314159...) as ``c pi``."""
     if not math.isfinite(value):
         return "oo" if value > 0 else ("-oo" if value < 0 else "\"NaN\"")
+    ratio = _fraction(value)
+    if ratio is not None:
+        p, q = ratio
+        return f"{'-' if p < 0 else ''}frac({abs(p)}, {q})"
     if value != 0 and not _round(value, 6) and _round(value / math.pi, 4):
         coeff = _plain(value / math.pi, 4)
         return "pi" if coeff == "1" else ("-pi" if coeff == "-1" else f"{coeff} pi")
     return _plain(value, digits)
+
+
+def _fraction(value: float, largest: int = 64) -> tuple[int, int] | None:
+    """(p, q) with q <= ``largest`` when ``value`` is p/q to 1e-12 but has no short decimal form."""
+    if value == 0 or _round(value, 6) or abs(value) > 1e6:
+        return None
+    ratio = Fraction(value).limit_denominator(largest)
+    if ratio.denominator > 1 and math.isclose(ratio.numerator / ratio.denominator, value, rel_tol=1e-12):
+        return ratio.numerator, ratio.denominator
+    return None
 
 
 def _round(value: float, digits: int) -> bool:
@@ -228,7 +244,8 @@ def _wrap(node: tuple, level: int, digits: int, in_exp: bool) -> str:
 def _print(node: tuple, digits: int, in_exp: bool = False) -> str:
     kind = node[0]
     if kind == "num":
-        return format_number(node[1], digits)
+        text = format_number(node[1], digits)
+        return re.sub(r"frac\((\d+), (\d+)\)", r"\1/\2", text) if in_exp else text
     if kind == "sym":
         return node[1]
     if kind == "add":
@@ -317,3 +334,123 @@ def to_typst(expr, symbols: dict[str, str] | None = None, digits: int = 12) -> s
     if sx.shape == (1, 1):
         return cells[0][0]
     return 'mat(delim: "[", ' + "; ".join(", ".join(row) for row in cells) + ")"
+
+
+# --- prose with ASCII formulas (the verdict's sentences) as typst markup -------------------------------
+_NORM = re.compile(r"\|\|(.+?)\|\|(_(?:\d|inf|oo)\b)?")
+_IDENT = r"[A-Za-z]+\d*(?:_(?:\([^()\s]*\)|\{[^{}\s]*\}|[A-Za-z0-9]+))?'?"
+_FUNCTION_WORDS = {"sup", "inf", "max", "min", "sin", "cos", "tan", "exp", "ln", "log", "det", "norm"}
+_MATH_WORD = re.compile(rf"""^(?:
+    {_IDENT}_\S*                                  # x_d, g_x(x_d(0)), u_(k+1), sigma_min(B)
+  | (?:tau|rho|sigma|omega|lambda|Delta)\d*(?:\(\S*\))?   # tau, tau1, rho(t)
+  | Itilde\S*                                     # I tilde
+  | [A-Za-z]\(\S*\)                               # r(w), L(0), B(t)
+  | \S*\^\S+                                      # M^k, B^T, B)^{-1}
+  | (?:sup)?\|\S+\|                                # sup|e|, |Q|
+  | \d+(?:\.\d+)?e[-+]?\d+                          # 1e-3
+  | \x00\d+\x00                                   # a protected norm
+)$""", re.VERBOSE)
+_OPERATOR = {"<", ">", "=", "<=", ">=", "+", "-", "!=", "in", "x"}
+_NUMBER = re.compile(r"^[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?$")
+
+
+def _math_of(text: str) -> str:
+    """One ASCII formula (``||I - Itilde L(0) g_x||_2 < 1``) as typst math."""
+    text = _NORM.sub(lambda m: f"norm({m.group(1)})" + (m.group(2) or "").replace("inf", "oo"), text)
+    text = text.replace("{", "(").replace("}", ")").replace("<=", "≤").replace(">=", "≥").replace("!=", "≠")
+    text = re.sub(r"([A-Za-z]+)_([A-Za-z0-9]+)'", r"\1'_\2", text)                  # x_d' -> x'_d
+    text = re.sub(r"([A-Za-z]_(?:\([^()]*\)|[A-Za-z0-9]+))\(", r"\1 (", text)       # g_x(x) -> g_x (x)
+    out, pos = [], 0
+    for match in re.finditer(r"[A-Za-z]+\d*|\d+(?:\.\d+)?(?:e[-+]?\d+)?", text):
+        out.append(text[pos:match.start()])
+        word = match.group()
+        pos = match.end()
+        if word[0].isdigit():
+            out.append(format_number(float(word), 6) if "e" in word else word)
+        elif word == "Itilde":
+            out.append("tilde(I)")
+        elif word in _FUNCTION_WORDS or (len(word) == 1 and word.isalpha()):
+            out.append(word)
+        elif re.fullmatch(r"(tau|rho|sigma|omega|lambda|Delta)\d*", word):
+            base = word.rstrip("0123456789")
+            out.append(base + (f"_{word[len(base):]}" if word != base else ""))
+        elif re.fullmatch(r"[a-z]\d+", word):      # x0, tau2 -> x_0
+            out.append(f"{word[0]}_{word[1:]}")
+        else:
+            out.append('"' + word + '"')
+    out.append(text[pos:])
+    return "".join(out)
+
+
+def _markup_text(text: str) -> str:
+    text = text.replace("<=", "≤").replace(">=", "≥")
+    return re.sub(r"([\\*_#$`<>@\[\]~=/'\"-])", r"\\\1", text)
+
+
+def prose(text: str) -> str:
+    """A sentence with ASCII formulas (``||M^k||_2 < 1 from k = 101``, ``x_d``, ``tau = 0.035``) as
+    typst markup: the formulas become ``$...$`` math, everything else is escaped text."""
+    text = str(text)
+    norms: list[str] = []
+
+    def protect(m):
+        norms.append(m.group(0))
+        return f"\x00{len(norms) - 1}\x00"
+
+    tokens = re.split(r"(\s+)", _NORM.sub(protect, text))
+    words = tokens[0::2]
+    math_at = [False] * len(words)
+    for i, word in enumerate(words):
+        core = _core(word)
+        math_at[i] = bool(core) and bool(_MATH_WORD.match(core))
+    for i in range(len(words) - 1, 0, -1):   # sup, max before a formula belong to it
+        if _core(words[i - 1]) in ("sup", "max", "min") and math_at[i]:
+            math_at[i - 1] = True
+    for i, word in enumerate(words):   # a capital letter beside a formula belongs to it: B (B^T B)^{-1}
+        if re.fullmatch(r"\(?[A-Z]\)?", word) and ((i > 0 and math_at[i - 1]) or (i + 1 < len(words) and math_at[i + 1])):
+            math_at[i] = True
+    # a formula goes on over "op operand" pairs: ``rho(t) < 1``, ``tau = 0.035``, ``k = 101``
+    for i in range(len(words) - 2):
+        if words[i + 1] in _OPERATOR and (math_at[i] or re.fullmatch(r"[A-Za-z]", _core(words[i]))):
+            nxt = _core(words[i + 2])
+            if math_at[i + 2] or _NUMBER.match(nxt) or re.fullmatch(r"[A-Za-z]", nxt):
+                math_at[i] = math_at[i + 1] = math_at[i + 2] = True
+    out, i = [], 0
+    while i < len(words):
+        if not math_at[i]:
+            out.append(_markup_text(_restore(words[i], norms)))
+            if i < len(tokens) // 2:
+                out.append(tokens[2 * i + 1])
+            i += 1
+            continue
+        j = i
+        while (j + 1 < len(words) and math_at[j + 1] and not words[j].endswith((";", ":", ".", ","))
+               and not (_NUMBER.match(_core(words[j + 1])) and words[j] not in _OPERATOR)):
+            j += 1
+        span = "".join(w + (tokens[2 * k + 1] if k < j else "") for k, w in zip(range(i, j + 1), words[i:j + 1]))
+        span = _restore(span, norms)
+        core = _core(span)
+        start = span.index(core)
+        out.append(_markup_text(span[:start]) + f"${_math_of(core)}$" + _markup_text(span[start + len(core):]))
+        if j < len(tokens) // 2:
+            out.append(tokens[2 * j + 1])
+        i = j + 1
+    return "".join(out)
+
+
+def _core(word: str) -> str:
+    """``word`` without the punctuation around it and without unbalanced brackets at its ends."""
+    core = word.rstrip(",;:.").lstrip("[")
+    while True:
+        if core.endswith("]"):
+            core = core[:-1]
+        elif core.startswith("(") and core.count("(") > core.count(")"):
+            core = core[1:]
+        elif core.endswith(")") and core.count(")") > core.count("("):
+            core = core[:-1]
+        else:
+            return core.rstrip(",;:.")
+
+
+def _restore(text: str, norms: list[str]) -> str:
+    return re.sub("\x00(\\d+)\x00", lambda m: norms[int(m.group(1))], text)

@@ -102,8 +102,8 @@ def test_numbers(value, text):
 
 
 def test_numbers_digits():
-    assert format_number(1 / 3, 4) == "0.3333"
-    assert format_number(2 / 3) == "0.666666666667"
+    assert format_number(0.123456789, 4) == "0.1235"
+    assert format_number(2 / 3) == "frac(2, 3)"      # not 0.666666666667 (issue 14)
 
 
 @pytest.mark.parametrize("name, text", [
@@ -332,3 +332,37 @@ def test_plant_symbols_scalar_and_many_states(compiler):
     big = symilc.Plant(states=10, inputs=1, outputs=1)
     s = plant_symbols(big)
     assert to_typst(big.x[9] + big.x_tau[8] * big.u[0], s) == "x_(10) + x_9(t - tau) u"
+
+
+def test_ratios_of_small_integers_print_as_fractions():
+    x = ca.SX.sym("x")
+    assert format_number(1 / 1.5) == "frac(2, 3)" and format_number(-1 / 3) == "-frac(1, 3)"
+    assert format_number(0.035) == "0.035" and format_number(0.1234567) == "0.1234567"
+    assert to_typst(x ** (1 / 3)) == "x^(1/3)"
+
+
+PROSE = [
+    ("||I - Itilde L(0) g_x(x_d(0), 0)|| < 1", "$norm(I - tilde(I) L(0) g_x (x_d (0), 0)) < 1$"),
+    ("certified by ||M^k||_2 < 1 from k = 101;", "certified by $norm(M^k)_2 < 1$ from $k = 101$;"),
+    ("linearized along x_d, u_d", "linearized along $x_d$, $u_d$"),
+    ("Itilde(t) = B (B^T B)^{-1} B^T, the range", "$tilde(I)(t) = B (B^T B)^(-1) B^T$, the range"),
+    ("||(I - Itilde)(x_d' - f)|| = 0", "$norm((I - tilde(I))(x'_d - f)) = 0$"),
+    ("(7) holds (sup rho = 0.794)", "(7) holds $(sup rho = 0.794)$"),
+    ("x_d on [0, T + tau2] with (2)", "$x_d$ on \\[0, $T + tau_2$\\] with (2)"),
+    ("spectral radius <= 0.788", "spectral radius ≤ 0.788"),
+]
+
+
+@pytest.mark.parametrize("text, markup", PROSE)
+def test_prose_typesets_the_ascii_formulas(text, markup):
+    from symilc.mathfmt import prose
+
+    assert prose(text) == markup
+
+
+def test_prose_compiles_without_warnings(compiler):
+    from symilc.mathfmt import prose
+
+    source = "#set page(width: 12cm, height: auto)\n" + "\n\n".join(prose(t) for t, _ in PROSE)
+    _, warnings = compiler.compile_with_warnings(source.encode(), format="pdf")
+    assert not warnings
