@@ -311,7 +311,9 @@ def _run_trial(args) -> int:
 def _add_report(subparsers, common) -> None:
     sub = _command(subparsers, common, "report", "write the PDF report of a model",
                    "Run the analyses and write the PDF report of MODEL (plant and task, verdict, gain, "
-                   "figures, what failed).", "  0  the report was written")
+                   "figures, what failed).",
+                   "  0  the report was written and every analysis asked for ran\n"
+                   "  1  the report was written, but an analysis failed (the PDF and stderr say which and why)")
     sub.add_argument("model", help="model file defining problem()")
     sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
     sub.add_argument("--force", action="store_true", help=FORCE_HELP)
@@ -332,11 +334,13 @@ def _run_report(args) -> int:
 
     output_file(args.output, "--output", (".pdf",), "reports/NAME")
     problem = load_problem(args.model)
-    path = report_model(problem, args.output, gain=_gain(args, problem), structure=args.structure,
-                        scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                        q_filter=args.q_filter, skip=args.skip, progress=_progress(args))
-    print(f"report written to {path}")
-    return 0
+    written = report_model(problem, args.output, gain=_gain(args, problem), structure=args.structure,
+                           scenarios="vertices" if args.local else "global", iterations=args.iterations,
+                           q_filter=args.q_filter, skip=args.skip, progress=_progress(args))
+    print(f"report written to {written.path}")
+    for analysis in written.analyses.failed:
+        _note(args, f"{analysis.name} failed: {analysis.reason}")
+    return 0 if written.success else 1
 
 
 # --- reproduce ---------------------------------------------------------------------------------------
@@ -354,12 +358,12 @@ def _add_reproduce(subparsers, common) -> None:
 
 
 def _run_reproduce(args) -> int:
-    from symilc.learning import _check_iterations
+    from symilc.learning import check_iterations
     from symilc.problem import load_problem
     from symilc.reproduce import MODELS, reproduce_seed
 
     writable_folder(args.outdir, "--outdir")
-    iterations = _check_iterations(args.iterations)
+    iterations = check_iterations(args.iterations)
     gain = None if args.gain is None else _gain(args, load_problem(MODELS / "wellposed_example.py"))
     summary = reproduce_seed(args.outdir, iterations=iterations, gain=gain, progress=_progress(args))
     for entry in summary["figures"]:
