@@ -45,7 +45,8 @@ def output_file(path, field: str, suffixes: tuple[str, ...] = (), example: str =
     SymilcValueError naming ``field``.
     """
     if not isinstance(path, (str, os.PathLike)) or not os.fspath(path):
-        raise SymilcTypeError(field, f"is {path!r}", f"give a file path, e.g. {example}{(suffixes or ('',))[0]}")
+        raise SymilcTypeError(field, "is empty" if isinstance(path, str) else f"is a {type(path).__name__}",
+                              f"give a file path, e.g. {example}{(suffixes or ('',))[0]}")
     path = Path(path)
     if path.is_dir():
         raise SymilcValueError(field, f"{str(path)!r} is a folder", f"give a file name in it, e.g. "

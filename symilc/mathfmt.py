@@ -336,6 +336,21 @@ def to_typst(expr, symbols: dict[str, str] | None = None, digits: int = 12) -> s
     return 'mat(delim: "[", ' + "; ".join(", ".join(row) for row in cells) + ")"
 
 
+# --- what the report's fonts can show --------------------------------------------------------------
+_COVERED = ((0x20, 0x7E), (0xA0, 0x24F), (0x370, 0x3FF), (0x400, 0x4FF), (0x1E00, 0x1EFF), (0x2000, 0x206F),
+            (0x20A0, 0x20BF), (0x2100, 0x214F), (0x2190, 0x22FF))
+
+
+def unsupported_characters(text: str) -> list[str]:
+    """The characters of ``text`` the report's embedded fonts (Libertinus Serif, New Computer Modern)
+    have no glyph for (CJK, emoji, ...), each once, in order."""
+    out = []
+    for ch in str(text):
+        if ch not in out and ch not in "\n\t" and not any(lo <= ord(ch) <= hi for lo, hi in _COVERED):
+            out.append(ch)
+    return out
+
+
 # --- prose with ASCII formulas (the verdict's sentences) as typst markup -------------------------------
 _NORM = re.compile(r"\|\|(.+?)\|\|(_(?:\d|inf|oo)\b)?")
 _IDENT = r"[A-Za-z]+\d*(?:_(?:\([^()\s]*\)|\{[^{}\s]*\}|[A-Za-z0-9]+))?'?"
@@ -440,10 +455,12 @@ def prose(text: str) -> str:
 
 def _core(word: str) -> str:
     """``word`` without the punctuation around it and without unbalanced brackets at its ends."""
-    core = word.rstrip(",;:.").lstrip("[")
+    core = word.rstrip(",;:.")
     while True:
-        if core.endswith("]"):
+        if core.endswith("]") and core.count("]") > core.count("["):
             core = core[:-1]
+        elif core.startswith("[") and core.count("[") > core.count("]"):
+            core = core[1:]
         elif core.startswith("(") and core.count("(") > core.count(")"):
             core = core[1:]
         elif core.endswith(")") and core.count(")") > core.count("("):

@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcValueError, output_file
 from symilc.gain import Gain
-from symilc.mathfmt import format_number, plant_symbols, to_typst
+from symilc.mathfmt import format_number, plant_symbols, prose, to_typst, unsupported_characters
 from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
-from symilc.problem import check_problem
+from symilc.problem import check_problem, load_problem
 
 FORMAT_VERSION = 1
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
@@ -451,17 +451,18 @@ def _verdict_section(ctx: _Context) -> dict:
             return {"missing": f"The verification failed: {ctx.failed[key]}"}
         reason = ctx.skipped.get(key)
         return {"missing": "The verification was not run: no verdict is given." + (f" ({reason})" if reason else "")}
-    rows = [{"name": str(row["name"]), "value": format_value(row["value"]),
-             "threshold": format_value(row["threshold"]), "status": str(row["status"] or "unknown"),
-             "evidence": _clip(row["evidence"], 420),
-             "where": format_value(row["where"]) if row["where"] is not None else "–"}
+    rows = [{"name": prose(str(row["name"])), "value": format_value(row["value"]),   # markup: formulas typeset
+             "threshold": prose(format_value(row["threshold"])), "status": str(row["status"] or "unknown"),
+             "evidence": prose(_clip(row["evidence"], 420)),
+             "where": prose(format_value(row["where"])) if row["where"] is not None else "–"}
             for row in _verdict_rows(ctx.verdict)]
-    return {"verdict": str(ctx.verdict.verdict), "rows": rows}
+    return {"verdict": prose(str(ctx.verdict.verdict)), "rows": rows}
 
 
 def _say(markup: str, plain: str = "") -> list[str]:
-    """A text item for the template: typst markup written here, then plain text from a result (not parsed)."""
-    return [markup, plain]
+    """A text item for the template: typst markup written here, then text from a result, escaped except
+    for its ASCII formulas, which ``mathfmt.prose`` typesets."""
+    return [markup, prose(plain)]
 
 
 def _escape(text: str) -> str:
@@ -495,13 +496,11 @@ def _gain_section(ctx: _Context) -> dict:
     if source == MODEL_GAIN and problem.gain is not None:
         out["math"] = to_typst(problem.gain, plant_symbols(problem.plant))
         out["lhs"] = "L(t)" if gain.structure != "constant" else "L"
-    elif gain.is_constant:
-        out["math"] = to_typst(gain.coefficients[0], digits=4)
-    elif gain.structure == "poly" and gain.coefficients.shape[0] <= 5:
-        terms = [to_typst(c, digits=4) + ("" if k == 0 else f" P_{k}(s)") for k, c in enumerate(gain.coefficients)]
-        lines = [" + ".join(terms[i:i + 2]) for i in range(0, len(terms), 2)]   # two matrices to a line
-        out["math"] = " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1"
-        out["lhs"] = "L(t) &"
+    else:
+        out["math"], out["lhs"] = _gain_math(gain, _cleaned(gain, synthesis), problem.horizon)
+        if out["math"] is None:
+            out["paragraphs"].append(_say(f"Its {gain.coefficients.shape[0]} coefficient matrices are too many to "
+                                          "typeset; the figure shows $L(t)$ and results.json holds them."))
     if gain.structure != "constant":
         ctx.files["gain.svg"] = _gain_figure(gain, grid)
         out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
@@ -536,6 +535,39 @@ def _gain_section(ctx: _Context) -> dict:
     if message:
         out["paragraphs"].append(_say("Solver message: ", str(message)))
     return out
+
+
+TYPESET_MATRICES = 8   # a gain with more coefficient matrices is shown by its figure only
+
+
+def _cleaned(gain: Gain, synthesis) -> np.ndarray:
+    """The gain's coefficients with entries below the solver's tolerance (relative to the largest) set to 0."""
+    tol = float((getattr(synthesis, "info", None) or {}).get("tol", 1e-7))
+    coeffs = np.array(gain.coefficients, dtype=float)
+    coeffs[np.abs(coeffs) < tol * max(1.0, float(np.max(np.abs(coeffs))))] = 0.0
+    return coeffs
+
+
+def _gain_math(gain: Gain, coeffs: np.ndarray, horizon: float) -> tuple[str | None, str]:
+    """(typst math, left side) of L(t) for every structure, or (None, "L") when it has too many matrices."""
+    count = coeffs.shape[0]
+    mats = [to_typst(c, digits=4) for c in coeffs]
+    if gain.structure == "constant":
+        return mats[0], "L"
+    if count > TYPESET_MATRICES or gain.structure == "expression":
+        return None, "L"
+    if gain.structure == "poly":
+        terms = [c + ("" if k == 0 else f" P_{k}(s)") for k, c in enumerate(mats)]
+        lines = [" + ".join(terms[i:i + 2]) for i in range(0, len(terms), 2)]   # two matrices to a line
+        return " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1", "L(t) &"
+    if gain.structure == "pwc":
+        edges = [format_number(k * horizon / count, 4) for k in range(count + 1)]
+        rows = [f"{c} & \"if\" {edges[k]} <= t {'<=' if k == count - 1 else '<'} {edges[k + 1]}"
+                for k, c in enumerate(mats)]
+        return "cases(" + ", ".join(rows) + ")", "L(t)"
+    times = [format_number(float(t), 4) for t in gain.timepts]       # samples: linear in between, held outside
+    rows = [f"{c} & \"at\" t = {times[k]}" for k, c in enumerate(mats)]
+    return "cases(" + ", ".join(rows) + ", \"linear in between, held outside\")", "L(t)"
 
 
 def _active_times(synthesis) -> np.ndarray:
@@ -786,18 +818,22 @@ SECTIONS = (_figures_section,)
 
 
 # --- the build ------------------------------------------------------------------------------------
+def _check_glyphs(problem) -> None:
+    """Refuse names the PDF's fonts cannot show (they would print as missing-glyph boxes)."""
+    names = [("model name", problem.name), ("plant name", problem.plant.name)]
+    names += [(f"parameter {q.name!r}", q.name) for q in problem.plant.parameters]
+    for what, text in names:
+        bad = unsupported_characters(text)
+        if bad:
+            shown = ", ".join(f"{c!r} (U+{ord(c):04X})" for c in bad[:5])
+            raise SymilcValueError(what, f"{text!r} has characters the report's fonts cannot show: {shown}",
+                                   "use Latin, Greek or Cyrillic letters in names that go into the PDF "
+                                   "(it embeds no CJK or emoji font)")
+
+
 def _check_path(path) -> Path:
-    if not isinstance(path, (str, os.PathLike)):
-        raise SymilcTypeError("output", f"is a {type(path).__name__}", "give a path like reports/NAME.pdf")
-    path = Path(path)
-    if path.suffix.lower() != ".pdf":
-        raise SymilcValueError("output", f"{str(path)!r} does not end in .pdf", "give a path like reports/NAME.pdf")
-    if not path.parent.is_dir():
-        raise SymilcValueError("output", f"folder {str(path.parent)!r} does not exist",
-                               "create the folder first or write into an existing one, e.g. reports/")
-    if path.is_dir():
-        raise SymilcValueError("output", f"{str(path)!r} is a folder", "give a file name ending in .pdf")
-    return path
+    """The PDF's path, checked by symilc's one rule for outputs (``errors.output_file``)."""
+    return output_file(path, "output", (".pdf",), "reports/NAME")
 
 
 def _compile(files: dict[str, bytes]) -> bytes:
@@ -845,6 +881,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     """
     problem = check_problem(problem)
     path = _check_path(path)
+    _check_glyphs(problem)
     skipped, failed = _reasons(skipped, "skipped"), _reasons(failed, "failed")
     gain_obj, source = choose_gain(problem, gain, synthesis)
     from_verdict = _verdict_results(verdict)
@@ -929,8 +966,10 @@ class ReportResult:
 def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
                  q_filter=None, skip=(), progress: bool | None = None) -> ReportResult:
     """``symilc.pipeline.run_analyses`` (same options), then ``write_report`` of its results (what
-    ``symilc report`` does). The path is checked before any analysis runs."""
+    ``symilc report`` does). The path and the names the PDF shows are checked before any analysis runs."""
     _check_path(path)
+    model = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
+    _check_glyphs(model)
     analyses = run_analyses(model, gain=gain, structure=structure, scenarios=scenarios, iterations=iterations,
                             q_filter=q_filter, skip=skip, progress=progress)
     written = write_report(analyses.problem, path, gain=gain, verdict=analyses.result("verification"),

@@ -89,7 +89,7 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
         k = np.arange(1, run.iterations + 1)
         label = f"tau = {run.delay:g}" if labels is None else labels[j]
         ax.semilogy(k, run.error_sup, label=label + ("" if run.success else " (failed)"))
-    ax.axhline(TOL, color="k", lw=0.6, ls=":")
+    ax.axhline(TOL, color="k", lw=0.6, ls=":", label=f"{TOL:g} (counted as converged)")
     ax.set_xlabel("iteration k")
     ax.set_ylabel(r"$\sup_t \|e_k(t)\|_\infty$")
     ax.set_title(textwrap.fill(title, 95), fontsize=8.5)
@@ -188,7 +188,8 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                 for r, s in zip(noisy.runs, noisy.seeds, strict=True)]
     path = outdir / "wellposed_trial_varying_noise.png"
     _figure(noisy.runs, "well-posed model with Q, w, v plus fresh noise every trial (state 0.05, output 0.01)",
-            captions, path)
+            captions, path, labels=[f"tau = {r.delay:g}, noise seed {s}" for r, s in zip(noisy.runs, noisy.seeds,
+                                                                                          strict=True)])
     summary["figures"].append({"figure": str(path), "model": wellposed.name, "noise": [0.05, 0.01],
                                "captions": captions})
 

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -15,6 +16,7 @@ import symilc
 from symilc import pipeline, report
 from symilc.cli import main
 from symilc.gain import Gain
+from symilc.mathfmt import prose
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
 
@@ -109,8 +111,10 @@ def test_full_report_text(full):
     path, verdict, synthesis, runs = full
     text = text_of(path)
     assert "linear delay plant" in text
-    for check in verdict.checks:
-        assert check.name in text
+    for check in verdict.checks:   # the words of each check; its formulas are typeset (issue 14)
+        assert check.name.split(":")[0].split(" rho")[0].split(" g_x")[0] in text
+    assert "sup rho(t)" not in text and "rho_0" not in text and "g_x" not in text
+    assert "sup𝜌(𝑡)" in text and "𝜌0" in text
     assert verdict.verdict in text
     assert "0.4567" in text                          # rho*
     for value in ("0.4321", "0.0123", "0.0456", "0.5678"):   # L as typeset
@@ -162,7 +166,7 @@ def test_missing_results_say_not_run(linear, tmp_path):
 
 def test_skipped_reasons(linear, tmp_path):
     path = symilc.write_report(linear, tmp_path / "r.pdf", skipped={"synthesis": "the model gives no x_d"})
-    assert "Synthesis: not run (the model gives no x_d)." in text_of(path)
+    assert "Synthesis: not run (the model gives no 𝑥𝑑)." in text_of(path)   # x_d typeset
     with pytest.raises(symilc.SymilcValueError, match="^skipped: "):
         symilc.write_report(linear, tmp_path / "s.pdf", skipped={"synth": "typo"})
     data = attachment(path)
@@ -350,8 +354,10 @@ def test_real_results_attached(tmp_path):
     path = symilc.write_report(problem, tmp_path / "real.pdf", verdict=verdict, synthesis=synthesis, learning=run)
     text, data = text_of(path), attachment(path)
     assert "stable variant" in text
-    for check in verdict.checks:
-        assert check.name in text
+    for check in verdict.checks:   # its words as text, its formulas typeset (no ASCII math in the PDF)
+        for word in re.sub(r"\$[^$]*\$", " ", prose(check.name)).replace("\\", "").split():
+            assert word in text, (check.name, word)
+    assert "||" not in text and "x_d" not in text and "Itilde" not in text
     assert report.format_value(synthesis.rho) in text
     for value in synthesis.gain.coefficients[0].ravel():
         assert report.format_value(abs(value)) in text

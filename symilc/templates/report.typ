@@ -14,7 +14,8 @@
   description: "The numbers behind this report (symilc)")
 
 #let m(s) = eval(s, mode: "math")
-#let say(p) = [#eval(p.at(0), mode: "markup")#p.at(1)]
+#let mk(s) = eval(s, mode: "markup")
+#let say(p) = [#mk(p.at(0))#mk(p.at(1))]
 #let notrun(s) = block(fill: luma(240), inset: 6pt, radius: 2pt, width: 100%, emph(s))
 #let fig(f) = figure(image(f.file, width: f.at("width", default: 100%)), caption: eval(f.caption, mode: "markup"))
 #let status-cell(s) = {
@@ -50,7 +51,7 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 #if "missing" in d.verdict [
   #notrun(d.verdict.missing)
 ] else [
-  *#d.verdict.verdict*
+  *#mk(d.verdict.verdict)*
   #v(0.3em)
   // one unbreakable block per check, so that a check and its evidence stay on one page
   #let cols = (1.6fr, 0.9fr, 1.5fr, 0.6fr, 1.3fr)
@@ -61,8 +62,8 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
   #for r in d.verdict.rows {
     block(breakable: false, above: 0pt, below: 0pt, width: 100%, inset: (y: 3pt),
       stroke: (bottom: 0.2pt + luma(190)), stack(spacing: 2.5pt,
-        row(r.name, r.value, r.threshold, status-cell(r.status), r.where),
-        pad(left: 10pt, par(justify: false, text(7.5pt, fill: luma(70), r.evidence)))))
+        row(mk(r.name), r.value, mk(r.threshold), status-cell(r.status), mk(r.where)),
+        pad(left: 10pt, par(justify: false, text(7.5pt, fill: luma(70), mk(r.evidence))))))
   }
 ]
 
