@@ -146,9 +146,11 @@ class Gain:
     def __call__(self, t: float) -> np.ndarray:
         return self.evaluate([t])[0]
 
-    def norm_sup(self, timepts, ord=2) -> float:
-        """sup over the given times of ||L(t)||."""
-        return float(max(np.linalg.norm(L, ord) for L in self.evaluate(timepts)))
+    def norm_sup(self, timepts, norm=2) -> float:
+        """sup over the given times of ||L(t)|| (``norm`` 2, 1 or inf)."""
+        from symilc.condition import matrix_norms, parse_norm  # condition builds on Gain
+
+        return float(matrix_norms(self.evaluate(timepts), parse_norm(norm)).max())
 
     # --- persistence ------------------------------------------------------------------------------
     def to_dict(self, problem=None) -> dict:
