@@ -206,11 +206,12 @@ def _add_learn(subparsers, common) -> None:
     sub.set_defaults(run=_run_learn)
 
 
-def _prediction(args, problem, law, delay: float) -> str:
-    """What the sampled map (verify's check) says about this law at this delay, in words."""
+def _prediction(args, problem, law, result) -> str:
+    """What the sampled map (verify's check) says about this law at the run's delay, in words."""
     from symilc.desired import desired_trajectory, resample
     from symilc.lifted import sampled_map
 
+    delay = result.delay
     if not args.quiet and not args.json:
         _note(args, f"the run missed --tol; linearizing the sampled map at tau = {delay:g} as verify does ...")
     try:
@@ -222,8 +223,13 @@ def _prediction(args, problem, law, delay: float) -> str:
         return f"verify's prediction is not available: {exc}"
     radius = full.spectral_radius
     if full.first_k is not None:
-        return (f"verify predicts convergence (sampled-map spectral radius {radius:.3g} at tau = {delay:g}, "
-                f"||M^k||_2 < 1 from k = {full.first_k}): the run is still in its transient, try more --iterations")
+        sup = result.error_sup
+        head = (f"verify predicts convergence (sampled-map spectral radius {radius:.3g} at tau = {delay:g}, "
+                f"||M^k||_2 < 1 from k = {full.first_k})")
+        if sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:   # no longer falling
+            return (head + f": the error has settled near {sup.min():.3g}, the floor of this law's fixed point "
+                    "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff")
+        return head + ": the run is still in its transient, try more --iterations"
     if radius >= 1:
         return f"verify agrees: the sampled map has spectral radius {radius:.3g} >= 1 at tau = {delay:g}"
     return f"verify is undecided: spectral radius {radius:.3g} < 1 but no power ||M^k||_2 < 1 certified"
@@ -251,7 +257,7 @@ def _run_learn(args) -> int:
                    progress=_progress(args), checkpoint=save)
     message = result.message
     if not result.success and not message.startswith("diverged"):
-        message += "; " + _prediction(args, problem, law, result.delay)
+        message += "; " + _prediction(args, problem, law, result)
     if plot is not None:
         import matplotlib
 

@@ -366,3 +366,11 @@ def test_prose_compiles_without_warnings(compiler):
     source = "#set page(width: 12cm, height: auto)\n" + "\n\n".join(prose(t) for t, _ in PROSE)
     _, warnings = compiler.compile_with_warnings(source.encode(), format="pdf")
     assert not warnings
+
+
+def test_characters_the_report_fonts_lack():
+    from symilc.mathfmt import unsupported_characters
+
+    assert unsupported_characters("two tanks, Kessel Ä, τ-Regler, Ёмкость") == []
+    assert unsupported_characters("水箱 two 水") == ["水", "箱"]
+    assert unsupported_characters("plant 🚀") == ["🚀"]

@@ -430,3 +430,36 @@ def test_cli_report_bad_option_exits_2_without_a_file(tmp_path, capsys, option):
     assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), *option]) == 2
     assert capsys.readouterr().err.startswith("symilc report: ")
     assert not target.exists()
+
+
+# --- typesetting of every gain structure (issue 14) ---------------------------------------------------------
+def test_every_gain_structure_is_typeset_and_tiny_coefficients_are_cleaned(compiler_fonts=None):
+    import typst
+
+    from symilc.report import _cleaned, _gain_math
+
+    T = 4.0
+    pwc = Gain("pwc", [[[1.0]], [[0.5]], [[1e-17]]], T)
+    math_text, lhs = _gain_math(pwc, _cleaned(pwc, None), T)
+    assert lhs == "L(t)" and math_text == ('cases(1 & "if" 0 <= t < frac(4, 3), 0.5 & "if" frac(4, 3) <= t < '
+                                           'frac(8, 3), 0 & "if" frac(8, 3) <= t <= 4)')
+    poly = Gain("poly", [[[0.25]], [[1e-17]]], T)
+    assert _gain_math(poly, _cleaned(poly, None), T)[0].startswith("0.25 + 0 P_1(s)")
+    samples = Gain("samples", [[[1.0]], [[2.0]]], T, timepts=[0.0, 4.0])
+    assert _gain_math(samples, samples.coefficients, T)[0] == (
+        'cases(1 & "at" t = 0, 2 & "at" t = 4, "linear in between, held outside")')
+    assert _gain_math(Gain("pwc", np.ones((9, 1, 1)), T), np.ones((9, 1, 1)), T) == (None, "L")
+    fonts = typst.Fonts(include_system_fonts=False, include_embedded_fonts=True)
+    compiler = typst.Compiler(font_paths=fonts, ignore_system_fonts=True)
+    for gain in (pwc, poly, samples):
+        text, lhs = _gain_math(gain, _cleaned(gain, None), T)
+        _, warnings = compiler.compile_with_warnings(
+            f"#set page(width: auto, height: auto)\n$ {lhs} = {text} $".encode(), format="pdf")
+        assert not warnings
+
+
+def test_names_the_fonts_cannot_show_are_refused_before_any_work(linear, tmp_path):
+    cjk = linear.replace(name="水箱 plant")
+    with pytest.raises(symilc.SymilcValueError, match="model name: .* cannot show: '水' \\(U\\+6C34\\)"):
+        report.report_model(cjk, tmp_path / "r.pdf")
+    assert not (tmp_path / "r.pdf").exists()
