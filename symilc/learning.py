@@ -22,7 +22,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.laws import LearningLaw, make_law
-from symilc.problem import as_floats, check_problem
+from symilc.problem import as_floats, check_problem, finite_float
 from symilc.results import Result, axes_for, shape, short
 
 
@@ -84,12 +84,10 @@ def _as_noise(noise) -> tuple[float, float]:
 def _check_tol(tol) -> float | None:
     if tol is None:
         return None
-    try:
-        tol = float(tol)
-    except (TypeError, ValueError) as exc:
-        raise SymilcTypeError("tol", f"is {tol!r}", "give a tolerance on sup|e_K| > 0, e.g. 1e-3") from exc
-    if not (np.isfinite(tol) and tol > 0):
-        raise SymilcValueError("tol", f"is {tol}", "give a finite tolerance on sup|e_K| > 0, e.g. 1e-3")
+    fix = "give a finite tolerance on sup|e_K| > 0, e.g. 1e-3"
+    tol = finite_float(tol, "tol", fix)
+    if tol <= 0:
+        raise SymilcValueError("tol", f"is {tol}", fix)
     return tol
 
 

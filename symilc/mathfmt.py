@@ -359,11 +359,13 @@ def _math_of(text: str) -> str:
     text = re.sub(r"([A-Za-z]+)_([A-Za-z0-9]+)'", r"\1'_\2", text)                  # x_d' -> x'_d
     text = re.sub(r"([A-Za-z]_(?:\([^()]*\)|[A-Za-z0-9]+))\(", r"\1 (", text)       # g_x(x) -> g_x (x)
     out, pos = [], 0
-    for match in re.finditer(r"[A-Za-z]+\d*|\d+(?:\.\d+)?(?:e[-+]?\d+)?", text):
+    for match in re.finditer(r"[A-Za-z]+\d*_[A-Za-z0-9]+|[A-Za-z]+\d*|\d+(?:\.\d+)?(?:e[-+]?\d+)?", text):
         out.append(text[pos:match.start()])
         word = match.group()
         pos = match.end()
-        if word[0].isdigit():
+        if "_" in word:                            # k_f1 -> k_"f1", x_d -> x_d, sigma_min -> sigma_"min"
+            out.append(symbol_name(word))
+        elif word[0].isdigit():
             out.append(format_number(float(word), 6) if "e" in word else word)
         elif word == "Itilde":
             out.append("tilde(I)")
