@@ -25,6 +25,14 @@ def finite_float(value, field: str, fix: str) -> float:
     return out
 
 
+def _dividing_sample_times(horizon: float, steps: float) -> str:
+    """The sample times T / N with a short decimal form nearest to T / ``steps`` (say, 0.03 s on 10 s:
+    '0.03125 (N = 320) or 0.025 (N = 400)'), else T / round(steps)."""
+    near = sorted(range(max(1, int(steps / 2)), int(2 * steps) + 2), key=lambda n: abs(n - steps))
+    short = [n for n in near if float(f"{horizon / n:.4g}") == horizon / n][:2]
+    return " or ".join(f"{horizon / n:g} (N = {n})" for n in (short or [max(1, round(steps))]))
+
+
 def parse_delay_bounds(bounds, horizon: float, field: str = "delay_bounds") -> tuple[float, float]:
     """(tau1, tau2) checked: two finite numbers with 0 <= tau1 <= tau2 < horizon."""
     try:
@@ -82,8 +90,8 @@ class Problem(Frozen):
         steps = horizon / sample_time
         N = int(round(steps))
         if abs(steps - N) > 1e-9 * max(1.0, steps):
-            raise SymilcValueError("sample_time", f"{sample_time} does not divide horizon {horizon}",
-                                   f"choose dT = T / N, e.g. {horizon / max(1, N)}")
+            raise SymilcValueError("sample_time", f"{sample_time:g} does not divide horizon {horizon:g}",
+                                   f"choose dT = T / N, e.g. {_dividing_sample_times(horizon, steps)}")
         self._set(plant=plant, name=plant.name if name is None else str(name), reference=reference, horizon=horizon,
                   sample_time=sample_time, N=N, delay_bounds=parse_delay_bounds(delay_bounds, horizon))
         tau1, tau2 = self.delay_bounds

@@ -302,6 +302,7 @@ def test_messages_name_the_field_and_the_fix(files, capsys):
         "learn gain for another model": ("--gain:", "made for 'other'", "horizon T: 2.0 (gain) vs 1.0 (here)",
                                          "--force"),
         "reproduce --outdir missing": ("--outdir: folder", "does not exist"),
+        "verify model sample time does not divide": ("0.3 does not divide horizon 1;", "0.25 (N = 4) or 0.5 (N = 2)"),
     }
     all_cases = cases(files)
     for name, parts in checks.items():
