@@ -2,8 +2,8 @@
 
 Exit status of every command: 0 = it did what it set out to do, 1 = it ran and the answer is no (what
 "no" means is in each command's --help), 2 = bad input or an environment failure, printed as one
-line on stderr: "symilc COMMAND: field: problem; fix", 3 = an internal error (a bug in symilc; set
-SYMILC_TRACEBACK=1 for the traceback). Every output path is checked before the work starts; symilc
+line on stderr: "symilc COMMAND: field: problem; fix", 3 = an internal error (a bug in symilc, never a verdict;
+printed with its traceback). Every output path is checked before the work starts; symilc
 never creates folders: an output's folder must exist and be writable.
 """
 
@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from importlib import metadata
 from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError, output_file, writable_folder
 
+MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc.models.names()) or a model file"
 GAIN_HELP = "gain JSON file (symilc synthesize -o / Gain.save); default: the model's L"
 FORCE_HELP = "use a --gain file made for another model or task anyway (says what differs)"
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
@@ -54,7 +54,7 @@ def _command(subparsers, common, name: str, help: str, description: str, exits: 
     return subparsers.add_parser(name, help=help, description=description, parents=[common],
                                  epilog="exit status:\n" + exits + "\n  2  bad input or an environment failure "
                                         "(one line on stderr naming the field and the fix)\n"
-                                        "  3  an internal error: a bug in symilc (SYMILC_TRACEBACK=1 shows it)",
+                                        "  3  an internal error: a bug in symilc, never a verdict (with its traceback)",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
@@ -84,21 +84,30 @@ def _gain(args, problem):
 
 # --- verify ------------------------------------------------------------------------------------------
 def _add_verify(subparsers, common) -> None:
-    sub = _command(subparsers, common, "verify", "check Assumptions 1-4, (7), law (6) and the sampled learning map",
-                   "Check MODEL's assumptions, condition (7), the initial-state law (6) and the sampled "
-                   "trial-to-trial map of the law as it runs.",
-                   "  0  the law converges: every check passes\n  1  a check fails or is undecided")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
-    sub.add_argument("--gain", help=GAIN_HELP)
+    sub = _command(subparsers, common, "verify",
+                   "will the learning law converge? Assumptions 1-4, (7), law (6) and the sampled learning map",
+                   "Check MODEL's learning law as it runs at every declared parameter scenario and delay.",
+                   "  0  certified to converge at every checked scenario (--strict: and the paper's conditions hold)\n"
+                   "  1  shown not to converge, or not certified")
+    sub.add_argument("model", help=MODEL_HELP)
+    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L, "
+                                    "else Assumptions 1-4 only and the gain synthesize would propose")
     sub.add_argument("--force", action="store_true", help=FORCE_HELP)
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="law of the sampled-map check")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="law of the sampled-map check")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
     sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
-                     help="true delays of the sampled-map check (default tau1, mid, tau2)")
-    sub.add_argument("--confirm", type=int, default=30, metavar="K",
-                     help="iterations of the confirmation learning run near x_d (default 30; 0: none)")
-    sub.add_argument("--json", action="store_true", help="print one JSON object with checks and verdict")
+                     help="true delays of the sampled-map check, exactly (default tau1, mid, tau2, refined)")
+    sub.add_argument("--delay-tol", type=float, default=0.01, metavar="TOL",
+                     help="refine the delay grid until neighbouring radii differ by less than TOL (default 0.01)")
+    sub.add_argument("--confirm", type=int, default=300, metavar="K",
+                     help="at most K iterations of the confirmation (a renormalized perturbation through the real "
+                          "loop; default 300; 0: none)")
+    sub.add_argument("--strict", action="store_true",
+                     help="exit 0 only when the paper's Assumptions 1-4 and (7) hold as well")
+    sub.add_argument("--json", action="store_true", help="print one JSON object (checks, verdict, converges, "
+                                                         "paper_conditions, scenarios)")
     sub.set_defaults(run=_run_verify)
 
 
@@ -107,10 +116,69 @@ def _run_verify(args) -> int:
     from symilc.verification import verify
 
     problem = load_problem(args.model)
-    verdict = verify(problem, _gain(args, problem), law=args.law, q_filter=args.q_filter, delays=args.delays,
-                     norm=args.norm, confirm=args.confirm)
+    gain = _gain(args, problem)
+    law = _make_law(args, problem, gain) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
+    verdict = verify(problem, gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
+                     confirm=args.confirm, delay_tol=args.delay_tol)
     print(verdict.to_json() if args.json else verdict.table())
-    return verdict.exit_code
+    return verdict.exit_code_for(args.strict)
+
+
+PAPER_LAW_CHOICES = ("paper", "d", "p")
+MODEL_LAW_CHOICES = ("noilc", "newton", "gradient")
+LAW_CHOICES = PAPER_LAW_CHOICES + MODEL_LAW_CHOICES
+
+
+def _add_model_law_options(sub) -> None:
+    group = sub.add_argument_group("model-based laws (--law noilc|newton|gradient)")
+    group.add_argument("--weights", type=float, nargs="+", metavar="W",
+                       help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0; gradient: QE)")
+    group.add_argument("--robust", nargs="?", const="worst", choices=("worst", "sum"),
+                       help="design over tau1, mid, tau2 x the parameter vertices: worst case (SOCP) or equal-weight sum")
+    group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
+    group.add_argument("--du-max", type=float, metavar="X", help="bound |u_{k+1}[i+1] - u_{k+1}[i]| <= X")
+    group.add_argument("--fixed-x0", action="store_true", help="keep x(0) fixed (default: learn it within range B(0))")
+
+
+def _refuse_model_options(args) -> None:
+    """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
+    model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
+                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None}
+    given = [name for name, value in model_options.items() if value is not None]
+    if given:
+        raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
+                               "use it with --law noilc|newton|gradient, or leave it out")
+
+
+def _make_law(args, problem, gain):
+    """The law the options name, with ``gain`` (from ``_gain``); options of the other family are refused (exit 2)."""
+    if args.law in PAPER_LAW_CHOICES:
+        _refuse_model_options(args)
+        from symilc.laws import make_law
+
+        return make_law(args.law, problem, gain, q_filter=args.q_filter)
+    from symilc.model_laws import MODEL_LAWS
+
+    for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
+        if value is not None:
+            raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
+                                   "leave it out, or use --law paper|d|p")
+    weights = args.weights or []
+    if args.law == "gradient":
+        extra = {"--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max}
+        given = [name for name, value in extra.items() if value is not None]
+        if given or len(weights) > 1:
+            raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
+                                   "give at most --weights QE; robust and bounds need --law noilc|newton")
+        options = {"Qe": weights[0]} if weights else {}
+    else:
+        if weights and len(weights) not in (2, 3):
+            raise SymilcValueError("--weights", f"has {len(weights)} numbers", "give QE R or QE R S")
+        options = dict(zip(("Qe", "R", "S"), weights, strict=False))
+        options.update(u_max=args.u_max, du_max=args.du_max)
+        if args.robust is not None:
+            options.update(scenarios="vertices", robust=args.robust)
+    return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
 
 
 # --- synthesize --------------------------------------------------------------------------------------
@@ -120,7 +188,7 @@ def _add_synthesize(subparsers, common) -> None:
                    "fingerprint of MODEL and its task.",
                    "  0  a gain meets (7) (rho* < 1); written to -o when given\n"
                    "  1  no gain of this structure meets (7) (rho* >= 1) or the solver failed; nothing written")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("-o", "--output", help="gain JSON file to write (its folder must exist; only when rho* < 1)")
     sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
@@ -161,7 +229,7 @@ def _run_synthesize(args) -> int:
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
     meets = bool(result.success and result.rho < 1)
     if meets and output is not None:
-        _write_atomic(output, json.dumps(result.gain.to_dict(problem), indent=1))
+        result.gain.save(output, problem)
     if args.json:
         print(json.dumps(dict(result.to_dict(), meets=meets, output=str(output) if meets and output else None)))
         return 0 if meets else 1
@@ -184,7 +252,7 @@ def _add_learn(subparsers, common) -> None:
                    "  0  the run met its criterion: the last trial's sup|e_K| <= --tol\n"
                    "     (with --measured: the next trial was written)\n"
                    "  1  it did not (the message says what verify's sampled map predicts when it ran)")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/wellposed_example.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help=GAIN_HELP)
     sub.add_argument("--force", action="store_true", help=FORCE_HELP)
     sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
@@ -192,8 +260,9 @@ def _add_learn(subparsers, common) -> None:
                      help="success criterion: sup_t |e_K(t)| <= TOL on the last trial (default 1e-3)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
     sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
@@ -236,7 +305,7 @@ def _prediction(args, problem, law, result) -> str:
 
 
 def _run_learn(args) -> int:
-    from symilc.laws import make_law
+    from symilc.files import save_figure
     from symilc.learning import learn
     from symilc.problem import load_problem
 
@@ -249,7 +318,7 @@ def _run_learn(args) -> int:
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
     problem = load_problem(args.model)
-    law = make_law(args.law, problem, _gain(args, problem), q_filter=args.q_filter)
+    law = _make_law(args, problem, _gain(args, problem))
     if args.measured is not None:
         return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
@@ -262,8 +331,7 @@ def _run_learn(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        fig = result.plot()
-        fig.savefig(plot, dpi=130)
+        save_figure(result.plot(), plot, dpi=130)
     if args.json:
         out = result.summary()
         out.update(law=args.law, message=message, tol=args.tol)
@@ -294,7 +362,7 @@ def _add_trial(subparsers, common) -> None:
                    "Write trial 1 of MODEL's task: t, the first input u_1 and x_1(0), with empty y columns "
                    "to fill in from the machine; then: symilc learn MODEL --measured FILE --next trial_2.csv.",
                    "  0  the file was written")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("-o", "--output", required=True, help="the trial file to write (.csv or .npz)")
     sub.set_defaults(run=_run_trial)
 
@@ -319,7 +387,7 @@ def _add_report(subparsers, common) -> None:
                    "figures, what failed).",
                    "  0  the report was written and every analysis asked for ran\n"
                    "  1  the report was written, but an analysis failed (the PDF and stderr say which and why)")
-    sub.add_argument("model", help="model file defining problem()")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
     sub.add_argument("--force", action="store_true", help=FORCE_HELP)
     sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf (folder must exist)")
@@ -365,11 +433,11 @@ def _add_reproduce(subparsers, common) -> None:
 def _run_reproduce(args) -> int:
     from symilc.learning import check_iterations
     from symilc.problem import load_problem
-    from symilc.reproduce import MODELS, reproduce_seed
+    from symilc.reproduce import reproduce_seed
 
     writable_folder(args.outdir, "--outdir")
     iterations = check_iterations(args.iterations)
-    gain = None if args.gain is None else _gain(args, load_problem(MODELS / "wellposed_example.py"))
+    gain = None if args.gain is None else _gain(args, load_problem("wellposed_example"))
     summary = reproduce_seed(args.outdir, iterations=iterations, gain=gain, progress=_progress(args))
     for entry in summary["figures"]:
         print(entry["figure"])
@@ -379,30 +447,12 @@ def _run_reproduce(args) -> int:
     return 0
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same (existing) folder and a rename."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _add_study(subparsers, common) -> None:
     sub = _command(subparsers, common, "study", "Monte Carlo study: sampled plants, each judged by its sampled map or a run",
                    "Draw plants from parameter distributions and true delays, judge each by the sampled map's radius "
                    "and/or a learning run, in parallel (Dask).",
                    "  0  every sample was computed (whatever it shows)\n  1  some samples could not be computed")
-    sub.add_argument("model", help="model file defining problem(), e.g. models/uncertain_gain.py")
+    sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help=GAIN_HELP)
     sub.add_argument("--force", action="store_true", help=FORCE_HELP)
     sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
@@ -468,7 +518,9 @@ def _run_study(args) -> int:
         import matplotlib
 
         matplotlib.use("Agg")
-        result.plot().savefig(plot, dpi=130)
+        from symilc.files import save_figure
+
+        save_figure(result.plot(), plot, dpi=130)
     print(json.dumps(result.summary()) if args.json else result.message)
     return 0 if result.success else 1
 
@@ -489,10 +541,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"symilc {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:   # not the input, not the environment: a bug in symilc, never a verdict
-        if os.environ.get("SYMILC_TRACEBACK"):
-            raise
-        print(f"symilc {args.command}: internal error ({type(exc).__name__}: {exc}); this is a bug in symilc: "
-              "please report it with the model (SYMILC_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        import traceback
+
+        traceback.print_exc()
+        print(f"symilc {args.command}: internal error ({type(exc).__name__}: {exc}); this is not a verdict but a bug "
+              "in symilc: please report it with the model", file=sys.stderr)
         return 3
     return 2
 

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.polynomial import legendre
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
+from symilc.files import write_text
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -174,10 +175,10 @@ class Gain:
                                    "write gain files with Gain.save or `symilc synthesize -o`") from exc
 
     def save(self, path, problem=None) -> Path:
-        """Write the gain as JSON (with ``problem``'s fingerprint when given); the folder must exist."""
+        """The gain as JSON (``Gain.load`` reads it back), written atomically, with ``problem``'s
+        fingerprint when given (else the gain's own); the folder must exist."""
         path = output_file(path, "gain file", (".json",), "gain")
-        path.write_text(json.dumps(self.to_dict(problem), indent=1))
-        return path
+        return write_text(path, json.dumps(self.to_dict(problem), indent=1))
 
     @classmethod
     def load(cls, path) -> Gain:
@@ -236,10 +237,24 @@ def fingerprint_differences(gain: Gain, problem) -> list[str]:
 def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
     """Any accepted gain form as a ``Gain`` checked against the problem's n x r.
 
-    Accepts a Gain, a constant array, a CasADi SX expression in ``problem.plant.t``, a path to a
-    gain JSON file, or None (the model's proposed gain). A file whose fingerprint names another
-    model or task is a SymilcValueError saying what differs, unless ``force`` (then the differences
-    are kept in ``gain.info["forced"]``).
+    Parameters
+    ----------
+    value : Gain, array_like, casadi.SX, callable, str, os.PathLike or None
+        A Gain; a constant n x r array; an SX expression in ``problem.plant.t``; a function of t
+        returning n x r (sampled at the problem's times); a gain JSON file (``Gain.save``); or None
+        for the model's proposed gain.
+    problem : Problem
+        The problem whose n x r and horizon the gain must fit.
+    field : str
+        The name errors give the value (default "gain").
+    force : bool
+        Use a gain file whose fingerprint names another model or task (the differences are kept in
+        ``gain.info["forced"]``); without it that is a SymilcValueError saying what differs.
+
+    Returns
+    -------
+    Gain
+        The gain L(t) on [0, T]; a SymilcValueError / SymilcTypeError naming ``field`` otherwise.
     """
     n, r = problem.plant.n, problem.plant.r
     if value is None:

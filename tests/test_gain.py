@@ -1,7 +1,6 @@
 """Gain: every structure against its closed form, persistence, and the conversions of as_gain."""
 
 import json
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -11,12 +10,10 @@ import symilc
 from symilc.errors import SymilcValueError
 from symilc.gain import Gain, as_gain
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-
 
 @pytest.fixture(scope="module")
 def seed():
-    return symilc.load_problem(MODELS / "seed_example.py")
+    return symilc.load_problem("seed_example")
 
 
 def test_structures_against_closed_forms():
@@ -112,7 +109,7 @@ def test_a_gain_file_is_accepted_for_its_own_problem_only(tmp_path, seed):
 
 
 def test_a_changed_plant_changes_the_fingerprint(seed):
-    linear = symilc.load_problem(MODELS / "linear_delay.py")
+    linear = symilc.load_problem("linear_delay")
     gain = Gain.constant(np.eye(2), seed.horizon)
     gain.fingerprint = symilc.gain.fingerprint(seed)
     differs = symilc.gain.fingerprint_differences(gain, linear)
@@ -126,5 +123,5 @@ def test_hand_written_gain_files_without_a_fingerprint_are_taken_as_they_are(tmp
 
 
 def test_synthesize_stamps_its_gain(seed):
-    problem = symilc.load_problem(MODELS / "linear_delay.py")
+    problem = symilc.load_problem("linear_delay")
     assert symilc.synthesize(problem).gain.fingerprint == symilc.gain.fingerprint(problem)

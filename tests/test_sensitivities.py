@@ -2,20 +2,18 @@
 the exact linear case (y is affine in (u, x0)), the adjoint identity, and symilc.simulate_jacobian."""
 
 import importlib.util
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
 import symilc
+import symilc.models
 from symilc.sensitivities import linearize_trial
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def load_model(name):
-    spec = importlib.util.spec_from_file_location(f"model_{name}", ROOT / "models" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"model_{name}", symilc.models.FOLDER / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -116,8 +114,8 @@ def test_bad_input_names_the_field(small):
     with pytest.raises(symilc.SymilcValueError, match="hold"):
         linearize_trial(small, hold="cubic", compile=False)
     with pytest.raises(symilc.SymilcTypeError, match="problem"):
-        linearize_trial("models/wellposed_example.py")
+        linearize_trial("wellposed_example")
     bounded = small_nonlinear()
-    bounded.plant.set_state_bound([1e-3, 1e-3])
+    bounded = bounded.replace(plant=bounded.plant.replace(state_bound=[1e-3, 1e-3]))
     with pytest.raises(symilc.SymilcValueError, match="linearization point failed"):
         linearize_trial(bounded, compile=False)
