@@ -119,7 +119,7 @@ def _run_verify(args) -> int:
     gain = _gain(args, problem)
     law = _make_law(args, problem, gain) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
     verdict = verify(problem, gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
-                     confirm=args.confirm, delay_tol=args.delay_tol)
+                     confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args))
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code_for(args.strict)
 
@@ -226,7 +226,8 @@ def _run_synthesize(args) -> int:
     problem = load_problem(args.model)
     result = synthesize(problem, structure=args.structure, norm=args.norm,
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
-                        rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box)
+                        rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box,
+                        progress=_progress(args))
     meets = bool(result.success and result.rho < 1)
     if meets and output is not None:
         result.gain.save(output, problem)

@@ -38,6 +38,7 @@ from symilc.condition import Z_2X2, ConditionMatrices, matrix_norms, parameter_s
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain, fingerprint
 from symilc.problem import as_floats, finite_float
+from symilc.progress import progress_bar
 from symilc.results import Result, axes_for
 
 METHODS = ("active-set", "full", "loop")
@@ -535,7 +536,7 @@ def _box_vertices(box: np.ndarray) -> np.ndarray:
 def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices", domain=None,
                rho0_max: float | None = None, gain_bound: float | None = None, mask=None, grid=None,
                tol: float = 1e-7, method: str = "active-set", max_rounds: int = 60,
-               box: str = "interval") -> SynthesisResult:
+               box: str = "interval", progress: bool | None = None) -> SynthesisResult:
     """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
 
     structure: 'constant' | 'pwc:K' | 'pwl:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
@@ -546,6 +547,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     int is a uniform grid on [0, T]). tol: the active set stops when the fine-grid sup exceeds the
     program's optimum by at most tol * max(1, rho*). method: 'active-set' (default), 'full' (every
     grid row at once, vectorized) or 'loop' (one cvxpy constraint per row: the naive formulation).
+    progress: a bar on stderr (None: only when stderr is a terminal).
     """
     from symilc.problem import check_problem
 
@@ -570,7 +572,11 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     if domain is not None and not is_global:
         raise SymilcValueError("domain", "is only used with scenarios='global'", "pass scenarios='global' or drop domain")
 
+    bar = progress_bar(2, "synthesize", progress)
+    bar.set_postfix_str("the matrices of (7)")
     data = _condition_data(problem, timepts, params, is_global, domain, box)
+    bar.update()
+    bar.set_postfix_str("solving")
     if is_global:
         scen_text = f"global: {data.info['vertices']}^2 g_x box vertex pairs x {len(params)} parameter scenario(s) " \
                     f"over {data.info['domain_text']}, box by {data.info['g_x_box_method']}"
@@ -580,6 +586,8 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     n_start = max(11, 4 * n_basis + 1) if method == "active-set" else None
     c_opt, s_opt, status, rounds, active_masks, solve_seconds = _solve(families, cols.size, ord, method, tol, max_rounds,
                                                                        n_start)
+    bar.update()
+    bar.close()
     P, S = timepts.size, data.C.shape[0]
     total = time.perf_counter() - start
     active_times = timepts[np.unique(families[0].time_index[active_masks[0]])]

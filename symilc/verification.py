@@ -29,6 +29,7 @@ from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import SampledMap, law_jacobians, sampled_map
 from symilc.problem import check_problem
+from symilc.progress import progress_bar
 from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, short
 
@@ -557,7 +558,7 @@ def _fmt_set(values) -> str:
 
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
-           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL) -> Verdict:
+           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL, progress: bool | None = None) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -577,6 +578,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         Norm of (7) and (6).
     confirm : int
         Maximum iterations of the confirmation (a renormalized perturbation through the real loop; 0: none).
+    progress : bool or None
+        A bar on stderr over the stages (None: only when stderr is a terminal).
 
     Returns
     -------
@@ -595,24 +598,34 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
     gain = None if without_gain else as_gain(gain, problem)
     require_full_rank(problem)
+    bar = progress_bar(5, "verify", progress)
+    bar.set_postfix_str("x_d")
     desired = desired_trajectory(problem) if desired is None else desired
+    bar.update()
+    bar.set_postfix_str("Assumptions 1-4")
     results = {"desired": desired}
     checks = [_a1(problem, desired)]
     if desired.x.size == 0:
+        bar.close()
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
                        None, results, checked="nothing: no x_d")
     design, described = scenario_design(problem.plant)
     a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
+    bar.update()
     if without_gain:
+        bar.close()
         return _proposal(problem, checks, results)
+    bar.set_postfix_str("(7), (6), r(w)")
     c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
     if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
+    bar.update()
+    bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
@@ -629,10 +642,14 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     extra = len({r.params and tuple(r.params) for r in rows}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
                 + " x ") + f"tau in {_fmt_set(taus)}{refined}")
+    bar.update()
+    bar.set_postfix_str("confirmation")
     if confirm:
         key = (problem.delay, nominal)
         ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal))
         checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None))
+    bar.update()
+    bar.close()
     converges = _converges(rows)
     verdict = Verdict(problem.name, checks, "", converges, results, scenarios, checked)
     verdict.verdict = _overall(problem, verdict, rows, maps)

@@ -129,3 +129,16 @@ def test_results_have_short_reprs_no_truth_value_and_plot_a_figure(tiny):
         assert isinstance(result.plot(), Figure)
     assert "rho* = " in repr(design) and "sup|e|" in repr(run_) and "checks" in repr(verdict)
     assert verdict.success == (verdict.exit_code == 0) and verdict.message == verdict.verdict
+
+
+def test_progress_on_stderr_only_when_asked_or_on_a_terminal(tiny, capsys):
+    problem = symilc.load_problem(tiny)
+    code, out, err = run(["synthesize", tiny], capsys)        # stderr is not a terminal here: no bar
+    assert code == 0 and err == "" and "rho* = " in out      # the one-line summary either way
+    symilc.synthesize(problem, progress=True)
+    symilc.verify(problem, confirm=0, progress=True)
+    symilc.learn(problem, iterations=3, progress=True)
+    err = capsys.readouterr().err
+    assert "synthesize" in err and "verify" in err and "learn" in err
+    code, _, err = run(["learn", tiny, "--iterations", "3", "--quiet"], capsys)
+    assert err == ""
