@@ -5,7 +5,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy.optimize import minimize
-from test_sensitivities import ROOT, load_model, small_nonlinear
+from test_sensitivities import load_model, small_nonlinear
 
 import symilc
 from symilc.model_laws import conjugate_gradients
@@ -218,7 +218,7 @@ def test_cli_learn_with_a_model_law(capsys):
 
     from symilc.cli import main
 
-    model = str(ROOT / "models" / "multi_sample_delay.py")
+    model = "multi_sample_delay"
     assert main(["learn", model, "--law", "noilc", "--weights", "1", "1e-6", "--iterations", "12", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["success"] and out["law"] == "noilc" and out["error_sup"][-1] <= 1e-6 and len(out["error_sup"]) == 12
