@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ import symilc.files
 from symilc import pipeline, report
 from symilc.cli import main
 from symilc.gain import Gain
+from symilc.mathfmt import prose
 
 
 @dataclass
@@ -108,8 +110,10 @@ def test_full_report_text(full):
     path, verdict, synthesis, runs = full
     text = text_of(path)
     assert "linear delay plant" in text
-    for check in verdict.checks:
-        assert check.name in text
+    for check in verdict.checks:   # the words of each check; its formulas are typeset (issue 14)
+        assert check.name.split(":")[0].split(" rho")[0].split(" g_x")[0] in text
+    assert "sup rho(t)" not in text and "rho_0" not in text and "g_x" not in text
+    assert "sup𝜌(𝑡)" in text and "𝜌0" in text
     assert verdict.verdict in text
     assert "0.4567" in text                          # rho*
     for value in ("0.4321", "0.0123", "0.0456", "0.5678"):   # L as typeset
@@ -161,7 +165,7 @@ def test_missing_results_say_not_run(linear, tmp_path):
 
 def test_skipped_reasons(linear, tmp_path):
     path = symilc.write_report(linear, tmp_path / "r.pdf", skipped={"synthesis": "the model gives no x_d"})
-    assert "Synthesis: not run (the model gives no x_d)." in text_of(path)
+    assert "Synthesis: not run (the model gives no 𝑥𝑑)." in text_of(path)   # x_d typeset
     with pytest.raises(symilc.SymilcValueError, match="^skipped: "):
         symilc.write_report(linear, tmp_path / "s.pdf", skipped={"synth": "typo"})
     data = attachment(path)
@@ -347,8 +351,10 @@ def test_real_results_attached(tmp_path):
     path = symilc.write_report(problem, tmp_path / "real.pdf", verdict=verdict, synthesis=synthesis, learning=run)
     text, data = text_of(path), attachment(path)
     assert "stable variant" in text
-    for check in verdict.checks:
-        assert check.name in text
+    for check in verdict.checks:   # its words as text, its formulas typeset (no ASCII math in the PDF)
+        for word in re.sub(r"\$[^$]*\$", " ", prose(check.name)).replace("\\", "").split():
+            assert word in text, (check.name, word)
+    assert "||" not in text and "x_d" not in text and "Itilde" not in text
     assert report.format_value(synthesis.rho) in text
     for value in synthesis.gain.coefficients[0].ravel():
         assert report.format_value(abs(value)) in text
@@ -421,3 +427,36 @@ def test_cli_report_bad_option_exits_2_without_a_file(tmp_path, capsys, option):
     assert main(["report", "linear_delay", "-o", str(target), *option]) == 2
     assert capsys.readouterr().err.startswith("symilc report: ")
     assert not target.exists()
+
+
+# --- typesetting of every gain structure (issue 14) ---------------------------------------------------------
+def test_every_gain_structure_is_typeset_and_tiny_coefficients_are_cleaned(compiler_fonts=None):
+    import typst
+
+    from symilc.report import _cleaned, _gain_math
+
+    T = 4.0
+    pwc = Gain("pwc", [[[1.0]], [[0.5]], [[1e-17]]], T)
+    math_text, lhs = _gain_math(pwc, _cleaned(pwc, None), T)
+    assert lhs == "L(t)" and math_text == ('cases(1 & "if" 0 <= t < frac(4, 3), 0.5 & "if" frac(4, 3) <= t < '
+                                           'frac(8, 3), 0 & "if" frac(8, 3) <= t <= 4)')
+    poly = Gain("poly", [[[0.25]], [[1e-17]]], T)
+    assert _gain_math(poly, _cleaned(poly, None), T)[0].startswith("0.25 + 0 P_1(s)")
+    samples = Gain("samples", [[[1.0]], [[2.0]]], T, timepts=[0.0, 4.0])
+    assert _gain_math(samples, samples.coefficients, T)[0] == (
+        'cases(1 & "at" t = 0, 2 & "at" t = 4, "linear in between, held outside")')
+    assert _gain_math(Gain("pwc", np.ones((9, 1, 1)), T), np.ones((9, 1, 1)), T) == (None, "L")
+    fonts = typst.Fonts(include_system_fonts=False, include_embedded_fonts=True)
+    compiler = typst.Compiler(font_paths=fonts, ignore_system_fonts=True)
+    for gain in (pwc, poly, samples):
+        text, lhs = _gain_math(gain, _cleaned(gain, None), T)
+        _, warnings = compiler.compile_with_warnings(
+            f"#set page(width: auto, height: auto)\n$ {lhs} = {text} $".encode(), format="pdf")
+        assert not warnings
+
+
+def test_names_the_fonts_cannot_show_are_refused_before_any_work(linear, tmp_path):
+    cjk = linear.replace(name="水箱 plant")
+    with pytest.raises(symilc.SymilcValueError, match="model name: .* cannot show: '水' \\(U\\+6C34\\)"):
+        report.report_model(cjk, tmp_path / "r.pdf")
+    assert not (tmp_path / "r.pdf").exists()
