@@ -338,7 +338,10 @@ class SampledMap:
     z = (x_k(0), vec u_k); M = [[A00, A0u], [Au0, Auu]] with A0u = 0 for laws whose x0 update reads
     only e_k(0) (``coupling`` = ||A0u||), so spec M = spec A00 U spec Auu. A00 is I - Itilde L(0) g_x(x_d(0)).
     The analyses use the output-relevant coordinates only (``fixed``/``silent`` masks: see
-    ``irrelevant_coordinates``); ``u_analysis`` and ``x0_analysis`` are those parts of M.
+    ``irrelevant_coordinates``); ``u_analysis`` and ``x0_analysis`` are those parts of M. ``params``: the
+    parameters the trial ran with (None: nominal). When M is not certified and has an eigenvalue 1,
+    ``neutral`` holds its analysis (``NeutralModes``) and, for a fixed-point family, ``limit`` where the
+    linearization says the loop settles from the problem's first trial: "x0" (x_inf(0)), "e_sup" (sup|e_inf|).
     """
 
     delay: float

@@ -574,11 +574,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
     rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
     checks += rows
-    scenarios = [Scenario(r.delay, r.params or [], r.value, maps[(r.delay, tuple(r.params or []))].decision
-                 if isinstance(maps[(r.delay, tuple(r.params or []))], SampledMap) else "unknown") for r in rows]
+    scenarios = [Scenario(tau, list(pt), m.rate if isinstance(m, SampledMap) else None,
+                          m.decision if isinstance(m, SampledMap) else "unknown") for (tau, pt), m in sorted(maps.items())]
     refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
                f"{MAX_DELAYS} delays)" if delays is None else " (as given)")
-    extra = len({r.params and tuple(r.params) for r in rows}) - len(design)
+    extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
                 + " x ") + f"tau in {_fmt_set(taus)}{refined}")
     if confirm:
@@ -644,7 +644,8 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
                     "invisible in e")
             head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
                     f"{where}); " + head)
-        return f"{head}; worst {place(worst)}, certified by ||M^k||_2 < 1; {on7}; {cond}"
+        how = "||M^k||_2 < 1" + (" (with the neutral modes split off: ||R^k||_2 < 1, R = M - P1)" if family else "")
+        return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if verdict.converges is False:
         bad = [c for c in rows if c.status == "fail"]
         worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))

@@ -296,6 +296,12 @@ def test_n_greater_m_neutral_mode_against_a_long_run():
     measured = contraction_rate(steps, floor=1e-11).rate
     assert measured == pytest.approx(sm.rate, rel=0.10)
     assert v["confirmation rate"].status == "pass"
+    # without Q the fixed points all have e = 0: the neutral direction is invisible in e
+    d_law = symilc.DTypeLaw(problem, initial_state=True)
+    vd = verify(problem, law=d_law, delays=[0.035], confirm=0)
+    smd = vd.results["sampled"][0.035]
+    assert smd.decision == "fixed-point family" and not smd.neutral.visible and smd.limit["e_sup"] < 1e-9
+    assert "semisimple, invisible in e" in vd.verdict and np.allclose(smd.limit["x0"], expected_x0, atol=1e-6)
 
 
 def test_sqrt_of_a_state_does_not_crash():
