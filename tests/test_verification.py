@@ -37,7 +37,7 @@ def wellposed_verdict(wellposed):
 def test_stable_variant_verdict():
     problem = symilc.load_problem(MODELS / "stable_variant.py")
     paper_gain = ca.diag(ca.vertcat(0.01, 0.02)) @ problem.plant.B   # the paper's printed L fails (7) here
-    v = verify(problem, paper_gain, delays=[0.035])
+    v = verify(problem, paper_gain, delays=[0.035], confirm=0)
     assert v["(7) sup rho(t)"].status == "fail" and v["(7) sup rho(t)"].value == pytest.approx(2.4335, abs=1e-3)
     assert v["A1 desired trajectory"].status == "pass"
     assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
@@ -97,7 +97,7 @@ def test_stable_variant_diverges_although_7_holds():
     # (FINDINGS does not name that gain; the model proposes the least-squares one, recomputed here)
     problem = symilc.load_problem(MODELS / "stable_variant.py")
     L = least_squares_gain(problem)
-    v = verify(problem, L, delays=[0.035])
+    v = verify(problem, L, delays=[0.035], confirm=0)
     assert v["(7) sup rho(t)"].status == "pass"
     row = v["sampled map, tau = 0.035"]
     assert row.status == "fail" and row.value == pytest.approx(1.32, abs=0.01)
