@@ -102,6 +102,22 @@ def _below_one(P: np.ndarray) -> bool:
     return norm2(P) < 1.0
 
 
+def contractive_power_of_two(M, kmax: int = 2000) -> int | None:
+    """Some k = 2^j <= kmax with ||M^k||_2 < 1 (by repeated squaring: about log2 k products), or None.
+
+    A cheaper certificate than ``first_contractive_power`` when the first such k is not needed."""
+    P, k = _square(M).copy(), 1
+    while k <= kmax:
+        if np.linalg.norm(P) < 1.0:                     # Frobenius >= 2-norm
+            return k
+        if np.max(np.linalg.norm(P, axis=0)) < 1.0 and _below_one(P):   # a column of norm >= 1: not below 1
+            return k
+        if not np.all(np.isfinite(P)) or np.linalg.norm(P) > 1e150:
+            return None
+        P, k = P @ P, 2 * k
+    return None
+
+
 def first_contractive_power(M, kmax: int = 2000) -> int | None:
     """The first k <= kmax with ||M^k||_2 < 1, or None.
 
@@ -151,6 +167,14 @@ class LiftedAnalysis:
     norm: float | None
     first_k: int | None
     size: int
+    first_k_exact: bool = True
+
+    def certificate(self) -> str:
+        """The convergence certificate in words."""
+        if self.first_k is None:
+            return "no k <= 2000 with ||M^k||_2 < 1"
+        return (f"||M^k||_2 < 1 from k = {self.first_k}" if self.first_k_exact else
+                f"||M^k||_2 < 1 at k = {self.first_k} (a power of two, not necessarily the first k)")
 
     @property
     def converges(self) -> bool:
@@ -393,12 +417,13 @@ class SampledMap:
 
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
-                law_jac: dict | None = None) -> SampledMap:
+                law_jac: dict | None = None, first_k: bool = True) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
     w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
     history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
+    ``first_k=False`` certifies with some power of two (``contractive_power_of_two``) instead of the first k.
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
@@ -429,7 +454,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
                               None if None in block_radii else max(block_radii),
                               [b for a in parts for b in a.block_sizes], max(a.gelfand for a in parts),
                               worst.gelfand_history, None, norm2(Mk),
-                              first_contractive_power(Mk, kmax) if worst.spectral_radius < 1 else None, Mk.shape[0])
+                              (first_contractive_power if first_k else contractive_power_of_two)(Mk, kmax)
+                              if worst.spectral_radius < 1 else None, Mk.shape[0], first_k)
     else:
         full = analyze(sub(keep), kmax=kmax)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,

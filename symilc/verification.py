@@ -27,7 +27,7 @@ from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import make_law
-from symilc.lifted import SampledMap, law_jacobians, sampled_map
+from symilc.lifted import SampledMap, first_contractive_power, law_jacobians, sampled_map
 from symilc.problem import check_problem
 from symilc.rates import contraction_rate
 
@@ -322,7 +322,8 @@ def _map_at(problem, law, desired, tau, params, law_jac=None):
     """The sampled map at one scenario, or the reason it could not be computed."""
     try:
         near = resample(problem, desired, problem.timepts, tau, params=params if params.size else None)
-        return sampled_map(problem, law, tau, near, params=params if params.size else None, law_jac=law_jac)
+        return sampled_map(problem, law, tau, near, params=params if params.size else None, law_jac=law_jac,
+                           first_k=False)
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
         return str(exc)
 
@@ -380,6 +381,15 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     return maps, taus
 
 
+def _first_power_of_worst(maps) -> None:
+    """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep a power of two)."""
+    certified = [m for m in maps.values() if isinstance(m, SampledMap) and m.full.first_k is not None]
+    if certified:
+        worst = max(certified, key=lambda m: m.full.spectral_radius)
+        Mk = worst.matrix[np.ix_(worst.keep, worst.keep)]
+        worst.full = replace(worst.full, first_k=first_contractive_power(Mk), first_k_exact=True)
+
+
 def _sampled_row(problem, law, key, m) -> Check:
     tau, pt = key
     params = list(pt)
@@ -391,8 +401,7 @@ def _sampled_row(problem, law, key, m) -> Check:
     a, x0, full = m.u_analysis, m.x0_analysis, m.full
     decision = m.decision
     status = {"converges": "pass", "fixed-point family": "pass", "diverges": "fail"}.get(decision, "unknown")
-    cert = (f"||M^k||_2 < 1 from k = {full.first_k}" if full.first_k is not None else
-            "no k <= 2000 with ||M^k||_2 < 1")
+    cert = full.certificate()
     x0_text = ("x0 fixed (reset)" if x0 is None else
                f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
     out = m.left_out(problem.plant.n, problem.plant.m)
@@ -569,6 +578,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
                                 len(design) > 1 and "search" in described, delay_tol)
+    _first_power_of_worst(maps)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}

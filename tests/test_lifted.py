@@ -49,6 +49,10 @@ def test_dtype_radius_is_exact_where_lapack_is_not():
     assert k is not None and np.linalg.norm(np.linalg.matrix_power(M, k), 2) < 1
     assert np.linalg.norm(np.linalg.matrix_power(M, k - 1), 2) >= 1
     assert result.norm > 1 and not result.monotone and result.converges
+    from symilc.lifted import contractive_power_of_two
+    k2 = contractive_power_of_two(M)
+    assert k2 >= k and k2 & (k2 - 1) == 0 and np.linalg.norm(np.linalg.matrix_power(M, k2), 2) < 1
+    assert contractive_power_of_two(1.01 * np.eye(3), kmax=64) is None
 
 
 def test_jordan_block_and_nilpotent():
