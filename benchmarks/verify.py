@@ -23,7 +23,7 @@ from symilc.synthesis import synthesize
 from symilc.verification import verify
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "wellposed_example.py"
+MODEL = "wellposed_example"
 BUDGET = 10.0
 
 
@@ -51,7 +51,7 @@ def main() -> None:
             cpu = children_cpu() - cpu
             out = json.loads(proc.stdout) if proc.stdout.strip() else {}
             taus = sorted({sc["delay"] for sc in out.get("scenarios", [])})
-            print(f"symilc verify {MODEL.name} --q-filter 10 {' '.join(extra)}: {wall:.2f} s wall, {cpu:.2f} s CPU "
+            print(f"symilc verify {MODEL} --q-filter 10 {' '.join(extra)}: {wall:.2f} s wall, {cpu:.2f} s CPU "
                   f"(budget {BUDGET:g} s, ratio {wall / BUDGET:.2f} wall / {cpu / BUDGET:.2f} CPU), exit "
                   f"{proc.returncode}, {len(taus)} delays {taus}")
     desired, t_des = timed(lambda: desired_trajectory(problem))
@@ -80,7 +80,7 @@ def findings() -> None:
     def row(what, measured, findings_value):
         print(f"  {what:58s} {measured:>28s}   FINDINGS: {findings_value}")
 
-    seed = symilc.load_problem(ROOT / "models" / "seed_example.py")
+    seed = symilc.load_problem("seed_example")
     d = desired_trajectory(seed)
     forward = [b.fold_time for b in d.branches if b.direction == "forward" and not b.covers and b.fold_time > 0
                and np.all(np.abs(b.start) <= [20, 50])]
@@ -92,7 +92,7 @@ def findings() -> None:
     init = initial_factor(seed, desired=d)
     row("||I - L(0) g_x(x_d(0))|| (radius), chosen branch", f"{init.norm:.3g} ({init.spectral_radius:.3g})",
         "22.8 (7.68)")
-    stable = symilc.load_problem(ROOT / "models" / "stable_variant.py")
+    stable = symilc.load_problem("stable_variant")
     ds = desired_trajectory(stable)
     L = least_squares_gain(stable)
     print("stable variant (T = 5, [0.02, 0.05], dT = 0.05, true tau = 0.035)")

@@ -10,7 +10,7 @@ reads (duck-typed, nothing else):
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
   where`` (attributes or mapping keys); for the figures, ``.results`` when present (see
   ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
-- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.status``, ``.message``,
+- synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.solver_status``, ``.message``,
   ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
 - learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
   and without disturbances), each with ``.error_sup`` (one per iteration), ``.success``, ``.message``,
@@ -31,7 +31,6 @@ import io
 import json
 import math
 import os
-import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,12 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcValueError, output_file
+from symilc.files import write_bytes
 from symilc.gain import Gain
 from symilc.learning import settled_iteration
-from symilc.mathfmt import format_number, plant_symbols, to_typst
+from symilc.mathfmt import format_number, plant_symbols, prose, to_typst, unsupported_characters
 from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
-from symilc.problem import check_problem
+from symilc.problem import check_problem, load_problem
+from symilc.progress import progress_bar
 
 FORMAT_VERSION = 1
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
@@ -116,25 +117,6 @@ def _row_math(values) -> str:
     """A vector as a tuple, ``(1, 0)``, to keep table rows low."""
     entries = [format_number(v, 6) for v in np.asarray(values, dtype=float).reshape(-1)]
     return entries[0] if len(entries) == 1 else "(" + ", ".join(entries) + ")"
-
-
-class _Progress:
-    """One rewritten line on stderr, only when stderr is a terminal (or when forced)."""
-
-    def __init__(self, enabled: bool | None, total: int):
-        self.enabled = sys.stderr.isatty() if enabled is None else bool(enabled)
-        self.total, self.count = total, 0
-
-    def step(self, what: str) -> None:
-        self.count += 1
-        if self.enabled:
-            sys.stderr.write(f"\rsymilc report [{self.count}/{self.total}] {what}\x1b[K")
-            sys.stderr.flush()
-
-    def done(self, path: Path) -> None:
-        if self.enabled:
-            sys.stderr.write(f"\rsymilc report: wrote {path}\x1b[K\n")
-            sys.stderr.flush()
 
 
 # --- figures ----------------------------------------------------------------------------------------
@@ -452,17 +434,18 @@ def _verdict_section(ctx: _Context) -> dict:
             return {"missing": f"The verification failed: {ctx.failed[key]}"}
         reason = ctx.skipped.get(key)
         return {"missing": "The verification was not run: no verdict is given." + (f" ({reason})" if reason else "")}
-    rows = [{"name": str(row["name"]), "value": format_value(row["value"]),
-             "threshold": format_value(row["threshold"]), "status": str(row["status"] or "unknown"),
-             "evidence": _clip(row["evidence"], 420),
-             "where": format_value(row["where"]) if row["where"] is not None else "–"}
+    rows = [{"name": prose(str(row["name"])), "value": format_value(row["value"]),   # markup: formulas typeset
+             "threshold": prose(format_value(row["threshold"])), "status": str(row["status"] or "unknown"),
+             "evidence": prose(_clip(row["evidence"], 420)),
+             "where": prose(format_value(row["where"])) if row["where"] is not None else "–"}
             for row in _verdict_rows(ctx.verdict)]
-    return {"verdict": str(ctx.verdict.verdict), "rows": rows}
+    return {"verdict": prose(str(ctx.verdict.verdict)), "rows": rows}
 
 
 def _say(markup: str, plain: str = "") -> list[str]:
-    """A text item for the template: typst markup written here, then plain text from a result (not parsed)."""
-    return [markup, plain]
+    """A text item for the template: typst markup written here, then text from a result, escaped except
+    for its ASCII formulas, which ``mathfmt.prose`` typesets."""
+    return [markup, prose(plain)]
 
 
 def _escape(text: str) -> str:
@@ -496,13 +479,11 @@ def _gain_section(ctx: _Context) -> dict:
     if source == MODEL_GAIN and problem.gain is not None:
         out["math"] = to_typst(problem.gain, plant_symbols(problem.plant))
         out["lhs"] = "L(t)" if gain.structure != "constant" else "L"
-    elif gain.is_constant:
-        out["math"] = to_typst(gain.coefficients[0], digits=4)
-    elif gain.structure == "poly" and gain.coefficients.shape[0] <= 5:
-        terms = [to_typst(c, digits=4) + ("" if k == 0 else f" P_{k}(s)") for k, c in enumerate(gain.coefficients)]
-        lines = [" + ".join(terms[i:i + 2]) for i in range(0, len(terms), 2)]   # two matrices to a line
-        out["math"] = " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1"
-        out["lhs"] = "L(t) &"
+    else:
+        out["math"], out["lhs"] = _gain_math(gain, _cleaned(gain, synthesis), problem.horizon)
+        if out["math"] is None:
+            out["paragraphs"].append(_say(f"Its {gain.coefficients.shape[0]} coefficient matrices are too many to "
+                                          "typeset; the figure shows $L(t)$ and results.json holds them."))
     if gain.structure != "constant":
         ctx.files["gain.svg"] = _gain_figure(gain, grid)
         out["figures"].append({"file": "gain.svg", "caption": "The entries of the gain $L(t)$ over the horizon."})
@@ -524,7 +505,7 @@ def _gain_section(ctx: _Context) -> dict:
         out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
                                       f" ({reason})." if reason else "."))
         return out
-    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "status", None)
+    rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "solver_status", None)
     active = _active_times(synthesis)
     rho_text = f"$rho^* = {_math_value(rho)}$" if rho is not None else "$rho^*$: none"
     text = (f"{rho_text}: the smallest $sup_t$ of the left side of (7) that the convex program "
@@ -537,6 +518,39 @@ def _gain_section(ctx: _Context) -> dict:
     if message:
         out["paragraphs"].append(_say("Solver message: ", str(message)))
     return out
+
+
+TYPESET_MATRICES = 8   # a gain with more coefficient matrices is shown by its figure only
+
+
+def _cleaned(gain: Gain, synthesis) -> np.ndarray:
+    """The gain's coefficients with entries below the solver's tolerance (relative to the largest) set to 0."""
+    tol = float((getattr(synthesis, "info", None) or {}).get("tol", 1e-7))
+    coeffs = np.array(gain.coefficients, dtype=float)
+    coeffs[np.abs(coeffs) < tol * max(1.0, float(np.max(np.abs(coeffs))))] = 0.0
+    return coeffs
+
+
+def _gain_math(gain: Gain, coeffs: np.ndarray, horizon: float) -> tuple[str | None, str]:
+    """(typst math, left side) of L(t) for every structure, or (None, "L") when it has too many matrices."""
+    count = coeffs.shape[0]
+    mats = [to_typst(c, digits=4) for c in coeffs]
+    if gain.structure == "constant":
+        return mats[0], "L"
+    if count > TYPESET_MATRICES or gain.structure == "expression":
+        return None, "L"
+    if gain.structure == "poly":
+        terms = [c + ("" if k == 0 else f" P_{k}(s)") for k, c in enumerate(mats)]
+        lines = [" + ".join(terms[i:i + 2]) for i in range(0, len(terms), 2)]   # two matrices to a line
+        return " \\ & + ".join(lines) + ", quad s = frac(2 t, T) - 1", "L(t) &"
+    if gain.structure == "pwc":
+        edges = [format_number(k * horizon / count, 4) for k in range(count + 1)]
+        rows = [f"{c} & \"if\" {edges[k]} <= t {'<=' if k == count - 1 else '<'} {edges[k + 1]}"
+                for k, c in enumerate(mats)]
+        return "cases(" + ", ".join(rows) + ")", "L(t)"
+    times = [format_number(float(t), 4) for t in gain.timepts]       # samples: linear in between, held outside
+    rows = [f"{c} & \"at\" t = {times[k]}" for k, c in enumerate(mats)]
+    return "cases(" + ", ".join(rows) + ", \"linear in between, held outside\")", "L(t)"
 
 
 def _active_times(synthesis) -> np.ndarray:
@@ -758,7 +772,7 @@ def _results(ctx: _Context) -> dict:
         "verdict": None if ctx.verdict is None else {"verdict": str(ctx.verdict.verdict),
                                                      "checks": _verdict_rows(ctx.verdict)},
         "synthesis": None if synthesis is None else {
-            "rho": getattr(synthesis, "rho", None), "status": getattr(synthesis, "status", None),
+            "rho": getattr(synthesis, "rho", None), "solver_status": getattr(synthesis, "solver_status", None),
             "message": getattr(synthesis, "message", None), "active_times": _active_times(synthesis)},
         "learning": None if not ctx.runs else [
             {"label": _run_label(r, i), "delay": getattr(r, "delay", None),
@@ -778,18 +792,22 @@ SECTIONS = (_figures_section,)
 
 
 # --- the build ------------------------------------------------------------------------------------
+def _check_glyphs(problem) -> None:
+    """Refuse names the PDF's fonts cannot show (they would print as missing-glyph boxes)."""
+    names = [("model name", problem.name), ("plant name", problem.plant.name)]
+    names += [(f"parameter {q.name!r}", q.name) for q in problem.plant.parameters]
+    for what, text in names:
+        bad = unsupported_characters(text)
+        if bad:
+            shown = ", ".join(f"{c!r} (U+{ord(c):04X})" for c in bad[:5])
+            raise SymilcValueError(what, f"{text!r} has characters the report's fonts cannot show: {shown}",
+                                   "use Latin, Greek or Cyrillic letters in names that go into the PDF "
+                                   "(it embeds no CJK or emoji font)")
+
+
 def _check_path(path) -> Path:
-    if not isinstance(path, (str, os.PathLike)):
-        raise SymilcTypeError("output", f"is a {type(path).__name__}", "give a path like reports/NAME.pdf")
-    path = Path(path)
-    if path.suffix.lower() != ".pdf":
-        raise SymilcValueError("output", f"{str(path)!r} does not end in .pdf", "give a path like reports/NAME.pdf")
-    if not path.parent.is_dir():
-        raise SymilcValueError("output", f"folder {str(path.parent)!r} does not exist",
-                               "create the folder first or write into an existing one, e.g. reports/")
-    if path.is_dir():
-        raise SymilcValueError("output", f"{str(path)!r} is a folder", "give a file name ending in .pdf")
-    return path
+    """The PDF's path, checked by symilc's one rule for outputs (``errors.output_file``)."""
+    return output_file(path, "output", (".pdf",), "reports/NAME")
 
 
 def _compile(files: dict[str, bytes]) -> bytes:
@@ -837,6 +855,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     """
     problem = check_problem(problem)
     path = _check_path(path)
+    _check_glyphs(problem)
     skipped, failed = _reasons(skipped, "skipped"), _reasons(failed, "failed")
     gain_obj, source = choose_gain(problem, gain, synthesis)
     from_verdict = _verdict_results(verdict)
@@ -844,27 +863,32 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
                    from_verdict["frozen"], skipped, failed)
-    bar = _Progress(progress, 6 + len(SECTIONS))
+    bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
+
+    def step(what: str) -> None:
+        bar.set_postfix_str(what, refresh=False)
+        bar.update()
+
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
-        bar.step(key)
+        step(key)
         data[key] = build(ctx)
     data["sections"] = []
     for build in SECTIONS:
-        bar.step(build.__name__.strip("_").replace("_section", ""))
+        step(build.__name__.strip("_").replace("_section", ""))
         data["sections"].append(build(ctx))
-    bar.step("findings")
+    step("findings")
     data["summary"], data["findings"] = _summary(ctx), _findings(ctx)
     files = dict(ctx.files)
     files["results.json"] = json.dumps(_results(ctx), indent=1, sort_keys=True, allow_nan=False).encode()
     files["data.json"] = json.dumps(_jsonable(data), sort_keys=True, allow_nan=False).encode()
     files["report.typ"] = resources.files("symilc").joinpath("templates/report.typ").read_bytes()
 
-    bar.step("typesetting")
+    step("typesetting")
     pdf = _compile(files)
-    bar.step("writing")
-    _write_atomic(path, pdf)
-    bar.done(path)
+    step("writing")
+    write_bytes(path, pdf)
+    bar.close()
     return path
 
 
@@ -886,22 +910,6 @@ def _gain_dict(gain: Gain) -> dict:
     return out
 
 
-def _write_atomic(path: Path, content: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(content)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; give the PDF the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 @dataclass(frozen=True)
 class ReportResult:
     """A written report: its ``path`` and the ``analyses`` behind it; ``success`` when none failed."""
@@ -921,8 +929,10 @@ class ReportResult:
 def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
                  q_filter=None, skip=(), progress: bool | None = None) -> ReportResult:
     """``symilc.pipeline.run_analyses`` (same options), then ``write_report`` of its results (what
-    ``symilc report`` does). The path is checked before any analysis runs."""
+    ``symilc report`` does). The path and the names the PDF shows are checked before any analysis runs."""
     _check_path(path)
+    model = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
+    _check_glyphs(model)
     analyses = run_analyses(model, gain=gain, structure=structure, scenarios=scenarios, iterations=iterations,
                             q_filter=q_filter, skip=skip, progress=progress)
     written = write_report(analyses.problem, path, gain=gain, verdict=analyses.result("verification"),

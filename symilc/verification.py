@@ -29,7 +29,9 @@ from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import SampledMap, first_contractive_power, law_jacobians, sampled_map
 from symilc.problem import check_problem
+from symilc.progress import progress_bar
 from symilc.rates import contraction_rate
+from symilc.results import Result, axes_for, short
 
 STATUSES = ("pass", "fail", "unknown")
 KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain")
@@ -83,8 +85,8 @@ class Scenario:
         return {"delay": self.delay, "parameters": self.params, "radius": self.radius, "decision": self.decision}
 
 
-@dataclass
-class Verdict:
+@dataclass(repr=False)
+class Verdict(Result):
     """All checks and the overall verdict.
 
     ``converges``: True when the sampled law is certified at every checked scenario, False when some
@@ -155,6 +157,53 @@ class Verdict:
 
     def __str__(self) -> str:
         return self.table()
+
+    # --- the interface every symilc result has (symilc.results) ---------------------------------------
+    @property
+    def success(self) -> bool:
+        """True exactly when ``exit_code`` is 0: the law as it runs is certified to converge at every checked
+        scenario (the paper's conditions are ``paper_conditions``)."""
+        return self.exit_code == 0
+
+    @property
+    def message(self) -> str:
+        """The overall verdict in words."""
+        return self.verdict
+
+    def __repr__(self) -> str:
+        counts = {s: sum(c.status == s for c in self.checks) for s in STATUSES}
+        return (f"Verdict({self.problem!r}: {len(self.checks)} checks, {counts['pass']} pass, {counts['fail']} fail, "
+                f"{counts['unknown']} unknown; converges={self.converges}; {short(self.verdict, 60)!r})")
+
+    def plot(self, ax=None):
+        """rho(t) of (7) against 1 and, on a second Axes, the sampled map's spectral radius per delay.
+
+        ``ax``: None (a new figure with both panels), one Axes (rho(t) only) or two. Returns the Figure.
+        """
+        axes = axes_for(ax, 2, (6.5, 5))
+        rho = self.results.get("condition")
+        a = axes[0]
+        if rho is not None:
+            a.plot(rho.timepts, rho.rho, label=r"$\rho(t)$ of (7)")
+        a.axhline(1.0, color="k", lw=0.8, ls=":", label="1")
+        a.set_xlabel("t [s]")
+        a.set_ylabel(r"$\rho(t)$")
+        a.legend(fontsize=8)
+        a.set_title(short(self.verdict, 110), fontsize=8)
+        if len(axes) > 1:   # one curve per parameter scenario
+            curves = {}
+            for c in self.checks:
+                if c.kind == "sampled" and c.value is not None and c.delay is not None:
+                    curves.setdefault(tuple(c.params or ()), []).append((c.delay, c.value))
+            for params, points in curves.items():
+                points.sort()
+                label = "p = " + ", ".join(f"{v:g}" for v in params) if params else "spectral radius"
+                axes[1].plot(*zip(*points, strict=True), "o-", ms=3, label=label)
+            axes[1].axhline(1.0, color="k", lw=0.8, ls=":", label="1")
+            axes[1].set_xlabel(r"true delay $\tau$ [s]")
+            axes[1].set_ylabel("sampled-map radius")
+            axes[1].legend(fontsize=8)
+        return a.figure
 
 
 def _status(ok: bool | None) -> str:
@@ -518,7 +567,7 @@ def _fmt_set(values) -> str:
 
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
-           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL) -> Verdict:
+           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL, progress: bool | None = None) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -538,6 +587,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         Norm of (7) and (6).
     confirm : int
         Maximum iterations of the confirmation (a renormalized perturbation through the real loop; 0: none).
+    progress : bool or None
+        A bar on stderr over the stages (None: only when stderr is a terminal).
 
     Returns
     -------
@@ -556,24 +607,34 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
     gain = None if without_gain else as_gain(gain, problem)
     require_full_rank(problem)
+    bar = progress_bar(5, "verify", progress)
+    bar.set_postfix_str("x_d")
     desired = desired_trajectory(problem) if desired is None else desired
+    bar.update()
+    bar.set_postfix_str("Assumptions 1-4")
     results = {"desired": desired}
     checks = [_a1(problem, desired)]
     if desired.x.size == 0:
+        bar.close()
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
                        None, results, checked="nothing: no x_d")
     design, described = scenario_design(problem.plant)
     a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
+    bar.update()
     if without_gain:
+        bar.close()
         return _proposal(problem, checks, results)
+    bar.set_postfix_str("(7), (6), r(w)")
     c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
     if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
+    bar.update()
+    bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
@@ -591,10 +652,14 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
                 + " x ") + f"tau in {_fmt_set(taus)}{refined}")
+    bar.update()
+    bar.set_postfix_str("confirmation")
     if confirm:
         key = (problem.delay, nominal)
         ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal))
         checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None))
+    bar.update()
+    bar.close()
     converges = _converges(rows)
     verdict = Verdict(problem.name, checks, "", converges, results, scenarios, checked)
     verdict.verdict = _overall(problem, verdict, rows, maps)
