@@ -42,7 +42,7 @@ def main() -> None:
     problem = symilc.load_problem(MODEL)
     L = synthesize(problem, structure="poly:3", scenarios="global").gain
     with tempfile.TemporaryDirectory() as tmp:
-        gain_file = L.save(Path(tmp) / "L.json")
+        gain_file = L.save(Path(tmp) / "L.json", problem)
         for extra in (["--delay-tol", "0.01"], ["--delay-tol", "0.001"]):
             cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--q-filter",
                    "10", "--json", *extra]
