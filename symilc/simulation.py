@@ -4,15 +4,31 @@
     y_i   = g(x(t_i), t_i) + v(t_i) + v_i
 
 u(t) is held between the samples u_i at t_i = i dT (zero-order hold, or linear). Every sample
-interval has ``substeps`` uniform RK4 steps plus nodes at the offsets tau mod dT and 2 tau mod dT,
-where the input jumps reappear through the delay, so no step straddles a kink of x' or x''.
-x(t - tau) at every RK stage is the cubic Hermite interpolant of the stored nodes (state and
-one-sided derivative at both ends of every step). The node grid repeats with the sample period, so
-the segment and weight of every lookup are computed once per trial.
+interval is cut at the offsets tau mod dT and 2 tau mod dT, where the input jumps reappear through
+the delay, so no RK4 step straddles a kink of x' or x''. x(t - tau) at every RK stage is the cubic
+Hermite interpolant of the stored nodes (state and one-sided derivative at both ends of every step).
+The node grid repeats with the sample period, so every lookup's segment and weight depend on tau only.
 
-The true delay tau is an input of the compiled trial Function (one compiled function serves a whole
-delay sweep); the node buffer is sized for the largest delay, the upper bound tau2. A delay shorter
-than one step reads from the step's own finished part, extrapolating the last node's cubic.
+Two builds of one trial, chosen automatically:
+
+- the *fixed* build, one per delay value: tau is a number at build time, so the grid is balanced
+  (each piece between the cuts gets ceil(length / (dT / substeps)) equal steps), the lookups'
+  segments and Hermite weights are constants, B(t), w(t) and v(t) that depend on t alone are tables
+  computed once at build time, and the trial is an explicit loop of one compiled interval function.
+  It runs whenever trials repeat at one delay: a batch at one delay (learning, Jacobians), or a
+  delay met before (or found in the disk cache) by ``simulate``. Batches run in SIMD lanes: the same
+  generated C compiled as C++ with ``casadi_real`` a vector of doubles and glibc's vector sin/cos,
+  on every core; CasADi's threaded ``map`` when no C++ compiler is found.
+- the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the two cut
+  nodes, the node buffer is sized for tau2; one compiled function serves a whole delay sweep
+  (CasADi's threaded ``map`` for batches). A delay shorter than one step reads from the step's own
+  finished part, extrapolating the last node's cubic (both builds).
+
+Compiled trials are cached on disk ($SYMILC_CACHE, see ``cache_dir``) and in memory under a key
+computed from the plant's expressions and every option the trial depends on (N, dT, T, delay bounds,
+history, substeps, the build and its delay) before any graph is built, so a warm process loads the
+library without building anything. Calls are thread-safe (a call buffer per thread). The CasADi VM
+runs the trial when no C compiler is found.
 
 Contract for derived functions (sensitivities, Jacobians):
 
@@ -21,21 +37,29 @@ Contract for derived functions (sensitivities, Jacobians):
   order: ``u`` (m x N+1, sample i in column i), ``x0`` (n), ``tau`` (1; only when ``delay`` is None,
   the sweep build), ``p`` (n_p), ``disturbances`` (1: adds w and v, 0: not), ``linear_hold`` (0 zoh,
   1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1). Outputs ``x``
-  (n x N+1) and ``y`` (r x N+1). With a float ``delay`` the delay is fixed at build time and the
-  ``tau`` input is absent.
+  (n x N+1) and ``y`` (r x N+1). With a float ``delay`` the delay is fixed at build time (the fixed
+  build) and the ``tau`` input is absent.
 - ``compile_function(function)`` compiles any such Function (or one derived from it) to C and caches
-  it on disk; None when no C compiler is found (then use the Function as it is, on CasADi's VM).
+  it on disk under a hash of the function; None when no C compiler is found (then use the Function as
+  it is, on CasADi's VM).
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import math
 import os
+import platform
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import casadi as ca
@@ -45,6 +69,11 @@ from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, check_problem
 
 HOLDS = ("zoh", "linear")
+BUILDS = ("auto", "fixed", "sweep")
+_VERSION = "symilc-trial-2"   # part of every cache key: change it when the generated trial changes
+_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")   # the fixed build and its SIMD lanes
+_SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
+_KEPT = 32                      # compiled trials kept in memory, least recently used dropped first
 
 
 @dataclass
@@ -95,125 +124,80 @@ def cache_dir() -> Path:
                            "set SYMILC_CACHE to a writable folder")
 
 
-class TrialSimulator:
-    """The compiled trial of one problem (built once; every call is a fresh, stateless trial).
+# --- cache keys, before any graph is built ---------------------------------------------------------
+_PROBLEM_KEYS: OrderedDict[int, tuple] = OrderedDict()  # id(problem) -> (problem, token, {options: key})
+_LOCK = threading.RLock()
 
-    Inputs of the trial Function, in order: u (m x N+1), x0 (n), tau, p, disturbance flag (1 adds
-    w and v), hold flag (0 zoh, 1 linear), state noise (n x N+1, held), output noise (r x N+1).
-    Outputs: x (n x N+1), y (r x N+1).
+
+def _token(problem) -> tuple:
+    """Everything a compiled trial depends on, as objects compared by identity (cheap, per call)."""
+    plant = problem.plant
+    return (plant, plant.revision, plant.f, plant.B, plant.w, plant.g, plant.v, plant.history,
+            *plant.parameters, problem.N, problem.sample_time, problem.horizon, *problem.delay_bounds)
+
+
+def _same(a: tuple, b: tuple) -> bool:
+    return len(a) == len(b) and all(x is y or (type(x) in (int, float) and x == y) for x, y in zip(a, b))
+
+
+def trial_key(problem, substeps: int = 6, delay: float | None = None) -> str:
+    """The cache key of a trial: a hash of the plant's expressions and of N, dT, T, the delay bounds,
+    the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay).
+
+    Computed from the model, never from a built graph; remembered per problem object while nothing
+    it depends on changes.
     """
-
-    def __init__(self, problem, substeps: int = 6, compile: bool = True):
-        _check_substeps(substeps)
-        self.problem = problem
-        self.substeps = int(substeps)
-        self.function = build_trial_function(problem, self.substeps)
-        self.compiled = False
-        if compile:
-            compiled = compile_function(self.function)
-            if compiled is not None:
-                self.function, self.compiled = compiled, True
-        self._buffer = self.function.buffer()
-        self._batched: dict[int, ca.Function] = {}
-
-    def _arguments(self, u, x0, delay, params, disturbances, hold, state_noise, output_noise, K=None):
-        """The trial Function's inputs, checked; with K, every one has a leading axis of K trials."""
-        p = self.problem
-        plant = p.plant
-        lead = () if K is None else (K,)
-        n_samples = p.N + 1
-
-        def per_trial(value, default, field, shape, fix):
-            arr = np.broadcast_to(default, shape) if value is None else as_floats(value, field, fix)
-            if arr.shape not in (shape, lead + shape):
-                raise SymilcValueError(field, f"has shape {arr.shape}", fix)
-            if not np.all(np.isfinite(arr)):
-                raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
-            return np.ascontiguousarray(np.broadcast_to(arr, lead + shape), dtype=float)
-
-        u = per_trial(u, 0.0, "u", (n_samples, plant.m), f"give one row per sample time: {lead + (n_samples, plant.m)}")
-        x0 = per_trial(x0, p.x0, "x0", (plant.n,), f"give {plant.n} initial states per trial")
-        delay = per_trial(delay, p.delay, "delay", (), "give one true delay per trial")
-        for tau in np.unique(delay):  # the problem's own check, once per distinct delay
-            p.check_delay(float(tau))
-        params = per_trial(params, plant.nominal_params, "params", (len(plant.parameters),),
-                           f"give {len(plant.parameters)} parameter values per trial")
-        if hold not in HOLDS:
-            raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
-        flags = [np.full(lead + (1,), 1.0 if disturbances else 0.0), np.full(lead + (1,), 1.0 if hold == "linear" else 0.0)]
-        state_noise = per_trial(state_noise, 0.0, "state_noise", (n_samples, plant.n),
-                                f"give samples of shape {(n_samples, plant.n)}")
-        output_noise = per_trial(output_noise, 0.0, "output_noise", (n_samples, plant.r),
-                                 f"give samples of shape {(n_samples, plant.r)}")
-        return [u, x0, delay.reshape(lead + (1,)), params, *flags, state_noise, output_noise]
-
-    def run(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-            state_noise=None, output_noise=None) -> SimulationResult:
-        """One trial (see ``simulate``)."""
-        args = self._arguments(u, x0, delay, params, disturbances, hold, state_noise, output_noise)
-        p = self.problem
-        x = np.empty((p.N + 1, p.plant.n))
-        y = np.empty((p.N + 1, p.plant.r))
-        buf, trigger = self._buffer
-        for i, a in enumerate(args):
-            buf.set_arg(i, memoryview(a))
-        buf.set_res(0, memoryview(x))
-        buf.set_res(1, memoryview(y))
-        trigger()
-        return self._result(x, y, args[0], float(args[2][0]))
-
-    def run_batch(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                  state_noise=None, output_noise=None) -> list[SimulationResult]:
-        """K trials in one batched call; every argument is per trial (leading axis K) or shared."""
-        p = self.problem
-        u = as_floats(u, "u", f"give K trials of input samples: shape (K, {p.N + 1}, {p.plant.m})")
-        if u.ndim != 3:
-            raise SymilcValueError("u", f"has shape {u.shape}", f"give K trials: shape (K, {p.N + 1}, {p.plant.m})")
-        K = u.shape[0]
-        inputs = self._arguments(u, x0, delay, params, disturbances, hold, state_noise, output_noise, K)
-        if K not in self._batched:
-            mapped = self.function.map(K, "thread", max(1, os.cpu_count() or 1))
-            self._batched[K] = (mapped, mapped.buffer())
-        _, (buf, trigger) = self._batched[K]
-        n, r, n_samples = p.plant.n, p.plant.r, p.N + 1
-        x_all, y_all = np.empty((K, n_samples, n)), np.empty((K, n_samples, r))
-        for i, a in enumerate(inputs):  # trial k's C-ordered block is the k-th column block of the mapped input
-            buf.set_arg(i, memoryview(a.reshape(-1)))
-        buf.set_res(0, memoryview(x_all.reshape(-1)))
-        buf.set_res(1, memoryview(y_all.reshape(-1)))
-        trigger()
-        return [self._result(x_all[k], y_all[k], inputs[0][k], float(inputs[2][k, 0])) for k in range(K)]
-
-    def _result(self, x, y, u, delay) -> SimulationResult:
-        p = self.problem
-        timepts = p.timepts
-        bound = p.plant.state_bound
-        bad = ~np.all(np.isfinite(x), axis=1)
-        if bound is not None:
-            bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
-        if not bad.any():
-            return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed")
-        i = int(np.argmax(bad))
-        state = x[i]
-        if not np.all(np.isfinite(state)):
-            what = f"the state turned non-finite ({_fmt_vec(state)})"
-        else:
-            j = int(np.argmax(np.abs(state) / bound))
-            what = f"|x_{j + 1}| = {abs(state[j]):.4g} crossed the state bound {bound[j]:.4g}"
-        x, y = x.copy(), y.copy()
-        x[i:] = np.nan
-        y[i:] = np.nan
-        last = f"; last good state x({timepts[i - 1]:.4g}) = {_fmt_vec(x[i - 1])}" if i > 0 else ""
-        return SimulationResult(timepts, x, y, np.array(u), delay, False,
-                                f"trial diverged at t = {timepts[i]:.4g}: {what}{last}")
+    options = (int(substeps), None if delay is None else float(delay))
+    token = _token(problem)
+    with _LOCK:
+        entry = _PROBLEM_KEYS.get(id(problem))
+        if entry is None or entry[0] is not problem or not _same(entry[1], token):
+            entry = _PROBLEM_KEYS[id(problem)] = (problem, token, {})
+            while len(_PROBLEM_KEYS) > 4 * _KEPT:
+                _PROBLEM_KEYS.popitem(last=False)
+        key = entry[2].get(options)
+        if key is None:
+            plant = problem.plant
+            exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
+            model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
+            parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}", f"N {problem.N!r}",
+                     f"dT {problem.sample_time!r}", f"T {problem.horizon!r}",
+                     f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
+                     "sweep" if delay is None else f"fixed {options[1]!r}"]
+            key = entry[2][options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
+    return key
 
 
-def _fmt_vec(v: np.ndarray) -> str:
-    return "[" + ", ".join(f"{a:.4g}" for a in v) + "]"
+# --- the trial Functions -------------------------------------------------------------------------------
+def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca.Function:
+    """The uncompiled trial Function (see the module docstring for its inputs and outputs).
+
+    Parameters
+    ----------
+    problem : Problem
+    delay : float or None
+        None: the sweep build, the true delay is the input ``tau``. A number: the fixed build at that delay.
+    substeps : int
+        Sweep build: uniform RK4 steps per sample interval before the two cut nodes. Fixed build: the
+        longest step is dT / substeps.
+
+    Returns
+    -------
+    casadi.Function
+    """
+    p = check_problem(problem)
+    _check_substeps(substeps)
+    if delay is None:
+        return _sweep_trial(p, int(substeps))
+    return _fixed_trial(p, int(substeps), p.check_delay(delay))
 
 
-def build_trial_function(problem, substeps: int) -> ca.Function:
-    """The trial as one CasADi Function: a step per sample interval, unrolled with ``mapaccum``."""
+def _check_substeps(substeps) -> None:
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+        raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
+
+def _sweep_trial(problem, substeps: int) -> ca.Function:
+    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``."""
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
@@ -364,83 +348,678 @@ def build_trial_function(problem, substeps: int) -> ca.Function:
                        ["x", "y"])
 
 
-def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca.Function:
-    """The uncompiled trial Function (see the module docstring for its inputs and outputs).
+# --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
+def fixed_grid(sample_time: float, substeps: int, delay: float) -> tuple[list[float], list[float]]:
+    """Step starts and lengths in one sample interval: cut at 0, tau mod dT, 2 tau mod dT; each piece
+    between the cuts in ceil(length / (dT / substeps)) equal steps."""
+    dT, eps = sample_time, 1e-9 * sample_time
+    cuts = [0.0]
+    for k in (1, 2):
+        s = math.fmod(k * delay, dT)
+        if eps < s < dT - eps and all(abs(s - c) > eps for c in cuts):
+            cuts.append(s)
+    edges = sorted(cuts) + [dT]
+    starts, lengths = [], []
+    for a, b in zip(edges, edges[1:]):
+        k = max(1, math.ceil((b - a) * substeps / dT - 1e-9))
+        starts += [a + q * (b - a) / k for q in range(k)]
+        lengths += [(b - a) / k] * k
+    return starts, lengths
+
+
+def _locate(s: float, j: int, delay: float, dT: float, starts, lengths) -> tuple[int, int, float]:
+    """Where x(t_i + s - tau) is read, for a stage of step j: (lag in intervals, step, Hermite theta).
+
+    Lag 0 is the interval being computed; a point not yet finished there is extrapolated from the
+    newest finished step."""
+    eps = 1e-9 * dT
+    target = s - delay
+    q = math.floor(target / dT)
+    r = target - q * dT
+    if r > dT - eps:
+        q, r = q + 1, 0.0
+    elif r < eps:
+        r = 0.0
+    seg = max(k for k, a in enumerate(starts) if a <= r + eps)
+    lag = -q
+    if lag == 0 and seg >= j:
+        if j > 0:
+            seg = j - 1
+        else:
+            lag, seg, r = 1, len(starts) - 1, r + dT
+    return lag, seg, (r - starts[seg]) / lengths[seg]
+
+
+def _hermite(data, theta: float, h: float, n: int):
+    """The cubic Hermite interpolant of segment ``data`` = (x_a, x'_a, x_b, x'_b) at a constant theta."""
+    t = theta
+    coefficients = (2 * t**3 - 3 * t**2 + 1, (t**3 - 2 * t**2 + t) * h, -2 * t**3 + 3 * t**2, (t**3 - t**2) * h)
+    terms = [c * data[k * n:(k + 1) * n] for k, c in enumerate(coefficients) if c != 0.0]
+    return sum(terms[1:], terms[0])
+
+
+def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
+    plant = problem.plant
+    n, m = plant.n, plant.m
+    N, dT = problem.N, problem.sample_time
+    n_p = len(plant.parameters)
+    fn = plant.functions()
+    starts, lengths = fixed_grid(dT, substeps, delay)
+    S = len(starts)
+    offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
+    located = [_locate(s, max(0, (k - 1) // 2), delay, dT, starts, lengths) for k, s in enumerate(offsets)]
+    lags = max(lag for lag, _, _ in located)
+
+    # time-only terms: tables of B(t) and w(t) at every stage time, v(t) at the sample times
+    times = (problem.timepts[:N, None] + np.array(offsets)[None, :]).reshape(-1)
+    p0 = plant.nominal_params
+    table_B = not ca.depends_on(plant.B, plant.p) if n_p else True
+    table_w = not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p))
+    columns = []
+    if table_B:
+        columns.append(np.array(fn.B.map(times.size)(times, p0)).reshape(n, times.size, m).transpose(1, 2, 0)
+                       .reshape(N, len(offsets) * n * m))  # B(t) column-major per stage time
+    if table_w:
+        columns.append(np.array(fn.w.map(times.size)(times, np.zeros(n), p0)).T.reshape(N, len(offsets) * n))
+    table = np.concatenate(columns, axis=1).T if columns else np.zeros((0, N))
+
+    # --- one sample interval ------------------------------------------------------------------------
+    X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
+    prev = [ca.SX.sym(f"interval_minus_{lag}", 4 * n, S) for lag in range(1, lags + 1)]
+    TAB, P, DIST, LIN = ca.SX.sym("table", table.shape[0]), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
+    finished: list[ca.SX] = []
+    lookups: dict[int, ca.SX] = {}
+
+    def delayed(k, x_stage):
+        if delay == 0:
+            return x_stage
+        if k not in lookups:
+            lag, seg, theta = located[k]
+            data = finished[seg] if lag == 0 else prev[lag - 1][:, seg]
+            lookups[k] = _hermite(data, theta, lengths[seg], n)
+        return lookups[k]
+
+    def rhs(k, x):
+        t, off, row = T + offsets[k], offsets[k], 0
+        if table_B:
+            B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
+            row = len(offsets) * n * m
+        else:
+            B = fn.B(t, P)
+        w = TAB[row + k * n:row + (k + 1) * n] if table_w else fn.w(t, x, P)
+        u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
+        return fn.f(t, x, delayed(k, x), P) + ca.mtimes(B, u) + DIST * w + W_i
+
+    x = X
+    d = rhs(0, x)
+    for j, h in enumerate(lengths):
+        mid, end = 1 + 2 * j, 2 + 2 * j
+        k1 = d
+        k2 = rhs(mid, x + h / 2 * k1)
+        k3 = rhs(mid, x + h / 2 * k2)
+        k4 = rhs(end, x + h * k3)
+        x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
+        finished.append(ca.vertcat(x, d, x_new, d_new))
+        x, d = x_new, d_new
+    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN],
+                           ca.cse([x, ca.horzcat(*finished)]))
+
+    # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
+    x0 = ca.SX.sym("x0", n)
+    if plant.history is None:
+        history = [ca.repmat(ca.vertcat(x0, ca.SX.zeros(n), x0, ca.SX.zeros(n)), 1, S)] * lags
+    else:
+        h_expr = ca.substitute(plant.history, plant.p, P)
+        h_fun = ca.Function("h", [plant.t, P], [ca.vertcat(h_expr, ca.jacobian(h_expr, plant.t))])
+        history = [ca.horzcat(*[ca.vertcat(h_fun(-lag * dT + a, P), h_fun(-lag * dT + a + h, P))
+                                for a, h in zip(starts, lengths)]) for lag in range(1, lags + 1)]
+    history = ca.Function("symilc_history", [x0, P], history)
+    Xs, Ps, Ds = ca.MX.sym("x", n, N + 1), ca.MX.sym("p", n_p), ca.MX.sym("disturbances")
+    output = ca.Function("symilc_output", [Xs, Ps, Ds], [_outputs(problem, Xs, Ps, Ds)])
+    return _FixedParts(interval, history, output, table, lags, S * 4 * n)
+
+
+@dataclass(frozen=True)
+class _FixedParts:
+    """The fixed build in pieces: the interval step, the history segments, the outputs, the time tables."""
+
+    interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin)
+    history: ca.Function   # (x0, p) -> the segments of the intervals -1..-lags
+    output: ca.Function    # (x (n x N+1), p, dist) -> g + dist v
+    table: np.ndarray      # (rows, N): B(t), w(t) at the stage times of every interval
+    lags: int
+    segment: int           # doubles per interval's segments
+
+
+def _fixed_trial(problem, substeps: int, delay: float) -> ca.Function:
+    """The fixed build as one MX Function: an explicit loop over the sample intervals."""
+    parts = _fixed_parts(problem, substeps, delay)
+    plant, N = problem.plant, problem.N
+    n, m, r = plant.n, plant.m, plant.r
+    U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
+    DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
+    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    history = parts.history.call([X0, PP])
+    tables = ca.MX(ca.DM(parts.table))
+    done: list[ca.MX] = []
+    x, xs = X0, [X0]
+    for i in range(N):
+        back = [done[i - lag] if i >= lag else history[lag - i - 1] for lag in range(1, parts.lags + 1)]
+        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], tables[:, i], float(problem.timepts[i]), W[:, i],
+                                    PP, DD, LL)
+        done.append(segment)
+        xs.append(x)
+    X_all = ca.horzcat(*xs)
+    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, parts.output(X_all, PP, DD) + V],
+                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
+
+
+def _outputs(problem, X_all, P, dist):
+    """g(x(t_i), t_i) + dist v(t_i) at the sample times; v tabulated when it depends on t alone."""
+    plant, fn, n_s = problem.plant, problem.plant.functions(), problem.N + 1
+    times = problem.timepts
+    g = fn.g.map(n_s)(ca.DM(times).T, X_all, P)
+    if plant.parameters and ca.depends_on(plant.v, plant.p):
+        return g + dist * fn.v.map(n_s)(ca.DM(times).T, P)
+    return g + dist * ca.DM(np.array(fn.v.map(n_s)(times, plant.nominal_params)))
+
+
+# --- compiling, on disk ------------------------------------------------------------------------------
+_COMPILERS: dict[tuple, str | None] = {}
+
+
+def _compiler(cxx: bool = False) -> str | None:
+    """The C (or C++) compiler: $CC / $CXX when set (None when it is not found), else gcc / g++, else
+    cc / c++; None when there is none."""
+    variable, default, fallback = ("CXX", "g++", "c++") if cxx else ("CC", "gcc", "cc")
+    key = (cxx, os.environ.get(variable), os.environ.get("PATH"))
+    if key not in _COMPILERS:
+        chosen = os.environ.get(variable)
+        _COMPILERS[key] = shutil.which(chosen) if chosen else shutil.which(default) or shutil.which(fallback)
+    return _COMPILERS[key]
+
+
+def _machine() -> str:
+    """What -march=native compiles for: the CPU's flags (a library built elsewhere is never loaded here)."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            flags = next((line for line in info if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        flags = platform.processor()
+    return f"{sys.platform} {platform.machine()} {flags}"
+
+
+def _library_key(key: str, compiler: str, flags) -> str:
+    return hashlib.sha256("\n".join([key, compiler, " ".join(flags), _machine()]).encode()).hexdigest()[:24]
+
+
+def _generate(functions) -> str:
+    """CasADi's C for one Function or a list of them."""
+    with tempfile.TemporaryDirectory() as tmp:
+        generator = ca.CodeGenerator("generated.c")
+        for function in functions if isinstance(functions, list) else [functions]:
+            generator.add(function)
+        generator.generate(tmp + os.sep)
+        return (Path(tmp) / "generated.c").read_text()
+
+
+def compile_function(function: ca.Function, flags: tuple[str, ...] = _SWEEP_FLAGS,
+                     key: str | None = None) -> ca.Function | None:
+    """``function`` compiled to C with the machine's C compiler and cached on disk.
 
     Parameters
     ----------
-    problem : Problem
-    delay : float or None
-        None: the sweep build, the true delay is the input ``tau``. A number: the delay fixed at build time.
-    substeps : int
-        Uniform RK4 steps per sample interval, before the nodes at the delay's echoes.
+    function : casadi.Function
+        Any CasADi Function (a trial, or one derived from it such as ``trial.forward(1)``).
+    flags : tuple of str
+        Compiler flags.
+    key : str, optional
+        The cache key; default a hash of the serialized function (which needs the built graph).
 
     Returns
     -------
-    casadi.Function
+    casadi.Function or None
+        The compiled Function, or None (callers keep the CasADi VM) when no C compiler is found or
+        the compiler fails.
     """
-    p = check_problem(problem)
-    _check_substeps(substeps)
-    sweep = build_trial_function(p, int(substeps))
-    if delay is None:
-        return sweep
-    tau = p.check_delay(delay)
-    args = sweep.mx_in()
-    outs = sweep(*args[:2], tau, *args[3:])
-    names = [sweep.name_in(i) for i in range(sweep.n_in()) if i != 2]
-    return ca.Function("symilc_trial_fixed", args[:2] + args[3:], outs, names, ["x", "y"])
-
-
-def _check_substeps(substeps) -> None:
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
-
-
-def compile_function(function: ca.Function, flags: tuple[str, ...] = ("-O2", "-fPIC", "-shared")) -> ca.Function | None:
-    """``function`` compiled to C with the machine's gcc, cached on disk under a hash of the function.
-
-    Returns None (callers keep the CasADi VM) when no C compiler is found.
-    """
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    compiler = _compiler()
     if compiler is None:
         return None
-    key = hashlib.sha256("\n".join([function.serialize(), ca.__version__, compiler, " ".join(flags),
-                                    sys.platform]).encode()).hexdigest()[:24]
-    folder = cache_dir()
-    library = folder / f"{function.name()}_{key}.so"
-    if not library.exists():
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            source = f"{function.name()}_{key}.c"
-            generator = ca.CodeGenerator(source)
-            generator.add(function)
-            generator.generate(tmp + os.sep)
-            built = Path(tmp) / "lib.so"
-            result = subprocess.run([compiler, *flags, "-o", str(built), str(Path(tmp) / source), "-lm"],
-                                    capture_output=True, text=True)
-            if result.returncode != 0:
-                return None
-            os.replace(built, library)  # atomic: a concurrent build never sees a half-written library
+    key = key or hashlib.sha256(function.serialize().encode()).hexdigest()[:24]
+    library = cache_dir() / f"{function.name()}_{_library_key(key, compiler, flags)}.so"
+    if not library.exists() and not _compile_source(_generate(function), library, compiler, flags):
+        return None
     return ca.external(function.name(), str(library))
 
 
+def _fixed_source(problem, parts: _FixedParts) -> str:
+    """C for the fixed build: CasADi's code for the three pieces and symilc's loop over the intervals."""
+    code = _generate([parts.interval, parts.history, parts.output])
+    plant = problem.plant
+    values = {"N": problem.N, "NX": plant.n, "NU": plant.m, "NY": plant.r, "NP": len(plant.parameters),
+              "LAGS": parts.lags, "SEG": parts.segment, "ROWS": parts.table.shape[0],
+              "TABLE": ",".join(map(repr, parts.table.T.reshape(-1).tolist())) or "0",
+              "TIMES": ",".join(map(repr, problem.timepts[:problem.N].tolist()))}
+    driver = resources.files("symilc").joinpath("templates/fixed_trial.c").read_text()
+    for name, value in values.items():
+        driver = driver.replace(f"@{name}@", str(value))
+    return code + "\n" + driver
+
+
+def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("-lm",)) -> bool:
+    """``code`` compiled to ``library``, atomically (a concurrent build never sees a half-written file)."""
+    with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
+        source = Path(tmp) / ("trial.cpp" if compiler == _compiler(cxx=True) else "trial.c")
+        source.write_text(code)
+        built = Path(tmp) / "lib.so"
+        result = subprocess.run([compiler, *flags, "-o", str(built), str(source), *libraries],
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            return False
+        os.replace(built, library)
+    return True
+
+
+def _as_lanes(code: str) -> str:
+    """The C of a fixed build made C++ with casadi_real a vector of doubles (simd_lanes.hpp)."""
+    code = re.sub(r"\((a\d+)\?([\w.+-]+):([\w.+-]+)\)", r"symilc_select(\1,\2,\3)", code)  # if_else, lane by lane
+    code = re.sub(r"casadi_copy\(0, 0, [^;]*\);", "", code)  # copies of empty matrices (no parameters)
+    code = code.replace("return x<y ? x : y;", "return symilc_select(x<y, x, y);")
+    code = code.replace("return x>y ? x : y;", "return symilc_select(x>y, x, y);")
+    return resources.files("symilc").joinpath("templates/simd_lanes.hpp").read_text() + code
+
+
+def _load_batch(library: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(library))
+    lib.symilc_batch.restype = ctypes.c_int
+    lib.symilc_batch.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    return lib
+
+
+class FixedTrial:
+    """The compiled fixed build: C for single trials, C++ SIMD lanes (one trial per lane) for batches,
+    chunks of lanes over every core; the C build on every core when no C++ compiler is found.
+    Thread-safe: every call allocates its own work."""
+
+    compiled = True
+
+    def __init__(self, library: Path):
+        self._library = library
+        self._scalar = _load_batch(library)
+        self._lanes: ctypes.CDLL | None | bool = False  # False: not tried yet
+        self._local = threading.local()
+
+    def lanes(self) -> ctypes.CDLL | None:
+        """The SIMD build, compiled on first use from the C source kept beside the library."""
+        if self._lanes is False:
+            with _LOCK:
+                if self._lanes is False:
+                    self._lanes = None
+                    compiler, source = _compiler(cxx=True), self._library.with_suffix(".c")
+                    if compiler is not None and source.exists():
+                        library = self._library.with_name(f"{self._library.stem}_lanes.so")
+                        if library.exists() or _compile_source(_as_lanes(source.read_text()), library, compiler,
+                                                               _FLAGS, ("-lmvec", "-lm", "-pthread")):
+                            self._lanes = _load_batch(library)
+        return self._lanes
+
+    @staticmethod
+    def _run(lib, K: int, args, per_trial, outs, threads: int) -> None:
+        pointers = np.array([a.ctypes.data for a in args], dtype=np.uintp)
+        results = np.array([a.ctypes.data for a in outs], dtype=np.uintp)
+        flags = np.array(per_trial, dtype=np.int_)
+        lib.symilc_batch(K, pointers.ctypes.data, flags.ctypes.data, results.ctypes.data, threads)
+
+    def call(self, args, *shapes) -> list[np.ndarray]:
+        """One trial; the arguments are copied into this thread's buffers (cheaper than their addresses)."""
+        local = self._local
+        if not hasattr(local, "inputs"):
+            local.inputs = [np.empty(a.shape) for a in args]
+            local.outputs = [np.empty(shape) for shape in shapes]
+            local.kept = [np.array([a.ctypes.data for a in local.inputs], dtype=np.uintp),
+                          np.zeros(len(args), dtype=np.int_),
+                          np.array([a.ctypes.data for a in local.outputs], dtype=np.uintp)]
+            local.addresses = [a.ctypes.data for a in local.kept]
+        for buffer, a in zip(local.inputs, args):
+            np.copyto(buffer, a)
+        pointers, flags, results = local.addresses
+        self._scalar.symilc_batch(1, pointers, flags, results, 1)
+        return [a.copy() for a in local.outputs]
+
+    def call_batch(self, K: int, args, per_trial, outs, simd: bool = True) -> None:
+        lib = (self.lanes() if simd else None) or self._scalar
+        self._run(lib, K, args, per_trial, outs, os.cpu_count() or 1)
+
+
+# --- compiled trials in memory ---------------------------------------------------------------------------
+class CompiledTrial:
+    """A trial Function (the sweep build compiled, or either build on CasADi's VM), its batched forms
+    (CasADi's threaded map) and a call buffer per thread."""
+
+    def __init__(self, function: ca.Function, compiled: bool):
+        self.function = function
+        self.compiled = compiled
+        self._local = threading.local()
+        self._mapped: dict[int, ca.Function] = {}
+
+    def _buffer(self, function: ca.Function, slot):
+        buffers = self._local.__dict__.setdefault("buffers", {})
+        if slot not in buffers:
+            buffers[slot] = function.buffer()
+        return buffers[slot]
+
+    def call(self, args, *shapes) -> list[np.ndarray]:
+        """One trial: new C-ordered outputs of ``shapes`` (CasADi reads C-ordered (N+1, k) as k x N+1)."""
+        outs = [np.empty(shape) for shape in shapes]
+        buf, trigger = self._buffer(self.function, None)
+        for i, a in enumerate(args):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(outs):
+            buf.set_res(i, memoryview(a))
+        trigger()
+        return outs
+
+    def call_batch(self, K: int, args, per_trial, outs, simd: bool = True) -> None:
+        """K trials: ``args[i]`` holds K blocks when ``per_trial[i]``, else one block shared by all."""
+        if K not in self._mapped:
+            self._mapped[K] = self.function.map(K, "thread", max(1, os.cpu_count() or 1))
+        buf, trigger = self._buffer(self._mapped[K], K)
+        kept = [a if shared else np.ascontiguousarray(np.broadcast_to(a, (K, *a.shape)))
+                for a, shared in zip(args, per_trial)]
+        for i, a in enumerate(kept):  # trial k's C-ordered block is the k-th column block of the mapped input
+            buf.set_arg(i, memoryview(a.reshape(-1)))
+        for i, a in enumerate(outs):
+            buf.set_res(i, memoryview(a.reshape(-1)))
+        trigger()
+
+
+_TRIALS: OrderedDict[str, CompiledTrial] = OrderedDict()
+_REQUESTS: dict[str, int] = {}
+
+
+def _library(key: str, delay: float | None, compiler: str) -> Path:
+    if delay is None:
+        return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
+    return cache_dir() / f"symilc_fixed_{_library_key(key, compiler, _FLAGS)}.so"
+
+
+def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None = None) -> CompiledTrial | FixedTrial:
+    """The trial for ``(problem, substeps, delay)`` from memory, else from the disk cache (no graph is
+    built), else built and compiled; on CasADi's VM when no C compiler is found."""
+    key = key or trial_key(problem, substeps, delay)
+    compiler = _compiler()
+    memory_key = f"{key} {compiler}"
+    trial = _TRIALS.get(memory_key)
+    if trial is None:
+        with _LOCK:
+            trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler)
+            _TRIALS[memory_key] = trial
+            while len(_TRIALS) > _KEPT:
+                _TRIALS.popitem(last=False)
+    return trial
+
+
+def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
+    library = None if compiler is None else _library(key, delay, compiler)
+    if delay is None:
+        if library is not None and library.exists():
+            return CompiledTrial(ca.external("symilc_trial", str(library)), True)
+        function = _sweep_trial(problem, substeps)
+        compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
+        return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
+    if library is not None and library.exists():
+        return FixedTrial(library)
+    if library is not None:
+        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay))
+        if _compile_source(code, library, compiler, _FLAGS, ("-lm", "-pthread")):
+            source = library.with_suffix(".c")
+            _write_atomic(source, code)
+            return FixedTrial(library)
+    return CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as tmp:
+        tmp.write(text)
+    os.replace(tmp.name, path)
+
+
+def _has_trial(problem, substeps: int, delay: float) -> bool:
+    """Whether the fixed build at ``delay`` is in memory or on disk already."""
+    key = trial_key(problem, substeps, delay)
+    compiler = _compiler()
+    return f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, delay, compiler).exists())
+
+
+def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
+    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build: with "auto", the
+    fixed build once the delay repeats or is cached in memory or on disk, else the sweep build."""
+    if build not in BUILDS:
+        raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+    if build == "sweep":
+        return _compiled_trial(problem, substeps, None), False
+    key = trial_key(problem, substeps, tau)
+    trial = _TRIALS.get(f"{key} {_compiler()}")
+    if trial is None and build == "auto":
+        with _LOCK:
+            _REQUESTS[key] = _REQUESTS.get(key, 0) + 1
+            if len(_REQUESTS) > 64 * _KEPT:
+                _REQUESTS.clear()
+            if _REQUESTS[key] == 1 and not _has_trial(problem, substeps, tau):
+                return _compiled_trial(problem, substeps, None), False
+    return trial or _compiled_trial(problem, substeps, tau, key), True
+
+
+_ZEROS: dict[tuple, np.ndarray] = {}
+_FLAG = {False: np.zeros(1), True: np.ones(1)}  # the trial's 0/1 inputs (disturbances, linear hold)
+for _flag in _FLAG.values():
+    _flag.flags.writeable = False
+
+
+def _zeros(shape: tuple) -> np.ndarray:
+    """A read-only array of zeros (the default input and noises), one per shape."""
+    if shape not in _ZEROS:
+        z = np.zeros(shape)
+        z.flags.writeable = False
+        _ZEROS[shape] = z
+    return _ZEROS[shape]
+
+
+# --- the public calls --------------------------------------------------------------------------------------
+def _samples(value, default, field: str, shape: tuple, fix: str, lead: tuple = ()) -> tuple[np.ndarray, bool]:
+    """``value`` as a contiguous float array of ``shape`` (shared) or ``lead + shape`` (per trial).
+
+    ``fix`` is formatted with ``shape`` (the expected one) only when there is an error."""
+    if value is None:
+        return default, False
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value
+    else:
+        arr = as_floats(value, field, fix.format(shape=lead + shape))
+    if arr.shape == shape:
+        per_trial = False
+    elif lead and arr.shape == lead + shape:
+        per_trial = True
+    else:
+        raise SymilcValueError(field, f"has shape {arr.shape}", fix.format(shape=lead + shape))
+    if not np.isfinite(arr).all():
+        raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
+    return (arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)), per_trial
+
+
+class TrialSimulator:
+    """The trials of one problem (cheap: the compiled functions live in a cache keyed by ``trial_key``).
+
+    Inputs of the trial Functions: see the module docstring; every call is a fresh, stateless trial.
+    """
+
+    def __init__(self, problem, substeps: int = 6):
+        _check_substeps(substeps)
+        self.problem = check_problem(problem)
+        self.substeps = int(substeps)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the sweep build runs as compiled C (False: the CasADi VM)."""
+        return _compiled_trial(self.problem, self.substeps, None).compiled
+
+    def _common(self, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
+        p = self.problem
+        plant, n_s = p.plant, p.N + 1
+        if hold not in HOLDS:
+            raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
+        u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
+        x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
+                      "give the initial states, shape {shape}", lead)
+        params = _samples(params, None if params is not None else plant.nominal_params, "params",
+                          (len(plant.parameters),), "give the parameter values, shape {shape}", lead)
+        state_noise = _samples(state_noise, _zeros((n_s, plant.n)), "state_noise", (n_s, plant.n),
+                               "give samples of shape {shape}", lead)
+        output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
+                                "give samples of shape {shape}", lead)
+        flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
+        return [u, x0, params, *flags, state_noise, output_noise]
+
+    def run(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
+            state_noise=None, output_noise=None, build: str = "auto") -> SimulationResult:
+        """One trial (see ``simulate``)."""
+        p = self.problem
+        tau = p.delay if delay is None else p.check_delay(delay)
+        args = [a for a, _ in self._common(u, x0, params, disturbances, hold, state_noise, output_noise)]
+        trial, fixed = _trial_for(p, self.substeps, tau, build)
+        if not fixed:
+            args.insert(2, np.array([tau]))
+        x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
+        return _result(p, x, y, args[0], tau, None)
+
+    def run_batch(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
+                  state_noise=None, output_noise=None, build: str = "auto", simd: bool = True) -> list[SimulationResult]:
+        """K trials in one batched call; every argument is per trial (leading axis K) or shared."""
+        p = self.problem
+        plant = p.plant
+        u = as_floats(u, "u", f"give K trials of input samples: shape (K, {p.N + 1}, {plant.m})")
+        if u.ndim != 3:
+            raise SymilcValueError("u", f"has shape {u.shape}", f"give K trials: shape (K, {p.N + 1}, {plant.m})")
+        K = u.shape[0]
+        inputs = self._common(u, x0, params, disturbances, hold, state_noise, output_noise, (K,))
+        if delay is None:
+            taus = np.full(K, p.delay)
+        else:
+            taus = as_floats(delay, "delay", "give one true delay per trial")
+            if taus.shape not in ((), (K,)):
+                raise SymilcValueError("delay", f"has shape {taus.shape}", f"give one true delay per trial: shape ({K},)")
+            taus = np.broadcast_to(taus, (K,))
+        distinct = np.unique(taus)
+        for tau in distinct:  # the problem's own check, once per distinct delay
+            p.check_delay(float(tau))
+        if build not in BUILDS:
+            raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+        x_all = np.empty((K, p.N + 1, plant.n))
+        y_all = np.empty((K, p.N + 1, plant.r))
+        args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
+        if build == "fixed" or (build == "auto" and distinct.size == 1 and K > 1):
+            for tau in distinct:  # one fixed build per delay
+                rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
+                part = [a[rows] if f else a for a, f in zip(args, per_trial)]
+                count = K if distinct.size == 1 else rows.size
+                xs, ys = (x_all, y_all) if distinct.size == 1 else (np.empty((count, *x_all.shape[1:])),
+                                                                      np.empty((count, *y_all.shape[1:])))
+                _compiled_trial(p, self.substeps, float(tau)).call_batch(
+                    count, [np.ascontiguousarray(a) for a in part], per_trial, (xs, ys), simd)
+                if distinct.size > 1:
+                    x_all[rows], y_all[rows] = xs, ys
+        else:
+            delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
+            _compiled_trial(p, self.substeps, None).call_batch(
+                K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
+        return _results(p, x_all, y_all, args[0], per_trial[0], taus)
+
+
+def _results(p, x_all, y_all, u, u_per_trial: bool, taus) -> list[SimulationResult]:
+    """SimulationResults of a batch; the check for divergence is vectorized over the trials."""
+    ok = np.isfinite(x_all).all(axis=(1, 2))
+    bound = p.plant.state_bound
+    if bound is not None:
+        ok &= (np.abs(x_all) <= bound).all(axis=(1, 2))
+    timepts = _timepts(p)
+    out = []
+    for k in range(x_all.shape[0]):
+        u_k = np.array(u[k] if u_per_trial else u)
+        if ok[k]:
+            out.append(SimulationResult(timepts, x_all[k], y_all[k], u_k, float(taus[k]), True, "trial completed"))
+        else:
+            out.append(_result(p, x_all[k], y_all[k], u_k, float(taus[k]), False))
+    return out
+
+
+_TIMEPTS: dict[tuple, np.ndarray] = {}
+
+
+def _timepts(p) -> np.ndarray:
+    """``p.timepts``, computed once per (N, T)."""
+    key = (p.N, p.horizon)
+    if key not in _TIMEPTS:
+        timepts = p.timepts
+        timepts.flags.writeable = False
+        _TIMEPTS[key] = timepts
+    return _TIMEPTS[key]
+
+
+def _result(p, x, y, u, delay, ok: bool | None) -> SimulationResult:
+    """The SimulationResult of one trial; ``ok`` None: check it here."""
+    timepts = _timepts(p)
+    bound = p.plant.state_bound
+    if ok is None:
+        ok = bool(np.isfinite(x).all()) and (bound is None or bool((np.abs(x) <= bound).all()))
+    if ok:
+        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed")
+    bad = ~np.all(np.isfinite(x), axis=1)
+    if bound is not None:
+        bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
+    i = int(np.argmax(bad))
+    state = x[i]
+    if not np.all(np.isfinite(state)):
+        what = f"the state turned non-finite ({_fmt_vec(state)})"
+    else:
+        j = int(np.argmax(np.abs(state) / bound))
+        what = f"|x_{j + 1}| = {abs(state[j]):.4g} crossed the state bound {bound[j]:.4g}"
+    x, y = x.copy(), y.copy()
+    x[i:] = np.nan
+    y[i:] = np.nan
+    last = f"; last good state x({timepts[i - 1]:.4g}) = {_fmt_vec(x[i - 1])}" if i > 0 else ""
+    return SimulationResult(timepts, x, y, np.array(u), delay, False,
+                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}")
+
+
+def _fmt_vec(v: np.ndarray) -> str:
+    return "[" + ", ".join(f"{a:.4g}" for a in v) + "]"
+
+
 def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-             state_noise=None, output_noise=None, substeps: int = 6) -> SimulationResult:
+             state_noise=None, output_noise=None, substeps: int = 6, build: str = "auto") -> SimulationResult:
     """One trial of ``problem`` with input samples ``u`` (N+1, m); see the module docstring.
 
     ``u`` None means zero input (u_i = 0 at every sample). ``delay`` is the true tau (default the
     problem's), ``x0`` the initial state (default ``problem.x0``), ``params`` the plant parameters
     (default nominal), ``disturbances`` adds the plant's w and v, ``state_noise`` (N+1, n) is added to
-    x' (held per sample) and ``output_noise`` (N+1, r) to y. Non-numeric arguments raise a
-    SymilcTypeError naming them, wrong shapes or values a SymilcValueError, before the trial runs.
+    x' (held per sample) and ``output_noise`` (N+1, r) to y. ``build`` is "auto" (the fixed build once
+    a delay repeats or is cached, else the sweep build), "fixed" or "sweep". Non-numeric arguments
+    raise a SymilcTypeError naming them, wrong shapes or values a SymilcValueError, before the trial runs.
     """
-    return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise)
+    return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise, build)
 
 
 def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                   state_noise=None, output_noise=None, substeps: int = 6) -> list[SimulationResult]:
+                   state_noise=None, output_noise=None, substeps: int = 6, build: str = "auto") -> list[SimulationResult]:
     """K trials in one batched call: ``u`` is (K, N+1, m); x0 (K, n), delay (K,), params (K, n_p),
-    noises (K, N+1, .) are per trial, or shared when given for one trial."""
-    return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise)
+    noises (K, N+1, .) are per trial, or shared when given for one trial.
+
+    With one delay for all trials ("auto", K > 1) or ``build="fixed"`` the fixed build runs (one per
+    distinct delay), in SIMD lanes on every core; otherwise the sweep build in CasADi's threaded map.
+    """
+    return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise,
+                                                  build)
 
 
 def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
@@ -474,10 +1053,5 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
 
 
 def simulator(problem, substeps: int = 6) -> TrialSimulator:
-    """The problem's compiled trial (built on first use, kept on the problem object while the plant is unchanged)."""
-    check_problem(problem)
-    cache = problem.__dict__.setdefault("_simulators", {})
-    key = (substeps, problem.plant.revision)
-    if key not in cache:
-        cache[key] = TrialSimulator(problem, substeps)
-    return cache[key]
+    """The trials of ``problem`` (compiled on first use, kept in a cache keyed by ``trial_key``)."""
+    return TrialSimulator(problem, substeps)

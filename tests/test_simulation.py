@@ -44,52 +44,75 @@ def reference_zoh(wellposed, rough_input):
     return wellposed_output(x, wellposed.timepts)
 
 
-def test_held_input_matches_reference(wellposed, rough_input, reference_zoh):
-    result = symilc.simulate(wellposed, rough_input, delay=0.037)
+BUILDS = ["fixed", "sweep"]
+
+
+@pytest.mark.parametrize("build", BUILDS)
+def test_held_input_matches_reference(wellposed, rough_input, reference_zoh, build):
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, build=build)
     assert result.success, result.message
     assert np.max(np.abs(result.y - reference_zoh)) <= 1e-8
 
 
-def test_linear_input_matches_reference(wellposed, rough_input):
+@pytest.mark.parametrize("build", BUILDS)
+def test_linear_input_matches_reference(wellposed, rough_input, build):
     x = solve_delay_reference(wellposed_rhs, wellposed.x0, rough_input, wellposed.timepts, 0.037, hold="linear")
-    result = symilc.simulate(wellposed, rough_input, delay=0.037, hold="linear")
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, hold="linear", build=build)
     assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 1e-6
 
 
-def test_batched_call_matches_reference_and_single_calls(wellposed, rough_input, reference_zoh):
+def test_batches_match_reference_and_single_calls(wellposed, rough_input, reference_zoh):
+    """A delay sweep runs the sweep build, a batch at one delay the fixed build (SIMD lanes): each
+    agrees with single calls of its build (vector sin/cos may differ from libm's in the last bit)."""
     delays = np.array([0.02, 0.037, 0.05])
     batch = symilc.simulate_batch(wellposed, np.stack([rough_input] * 3), delay=delays)
     assert np.max(np.abs(batch[1].y - reference_zoh)) <= 1e-8
     for d, res in zip(delays, batch):
-        single = symilc.simulate(wellposed, rough_input, delay=d)
-        np.testing.assert_array_equal(res.y, single.y)
+        single = symilc.simulate(wellposed, rough_input, delay=d, build="sweep")
+        np.testing.assert_allclose(res.y, single.y, rtol=0, atol=1e-12)
         assert res.delay == d
+    inputs = rough_input + np.random.default_rng(3).normal(scale=0.1, size=(9, *rough_input.shape))
+    same = symilc.simulate_batch(wellposed, inputs, delay=0.037)  # 9 trials: two full chunks of 4 lanes and a rest
+    assert np.max(np.abs(same[0].y - symilc.simulate(wellposed, inputs[0], delay=0.037, build="sweep").y)) <= 1e-8
+    scalar = symilc.simulation.simulator(wellposed).run_batch(inputs, delay=0.037, simd=False)
+    for k in range(9):
+        single = symilc.simulate(wellposed, inputs[k], delay=0.037, build="fixed")
+        np.testing.assert_array_equal(scalar[k].y, single.y)
+        np.testing.assert_allclose(same[k].y, single.y, rtol=0, atol=1e-12)
 
 
 def test_order_four_in_the_substeps(wellposed, rough_input, reference_zoh):
-    """The grid aligned with the delay's echoes keeps RK4's order: doubling the steps divides the error by ~16."""
-    coarse = np.max(np.abs(symilc.simulate(wellposed, rough_input, delay=0.037, substeps=3).y - reference_zoh))
-    fine = np.max(np.abs(symilc.simulate(wellposed, rough_input, delay=0.037, substeps=6).y - reference_zoh))
-    assert 8 < coarse / fine < 40
+    """The grid aligned with the delay's echoes keeps RK4's order: halving the steps divides the error by ~16.
+
+    Sweep build: 3 or 6 uniform steps plus the two echo nodes; fixed build: longest step dT/6 or dT/12
+    (every piece of the balanced grid gets exactly twice the steps)."""
+    def error(substeps, build):
+        y = symilc.simulate(wellposed, rough_input, delay=0.037, substeps=substeps, build=build).y
+        return np.max(np.abs(y - reference_zoh))
+    assert 8 < error(3, "sweep") / error(6, "sweep") < 40
+    assert 8 < error(6, "fixed") / error(12, "fixed") < 40
 
 
+@pytest.mark.parametrize("build", BUILDS)
 @pytest.mark.parametrize("delay", [0.02, 0.05])
-def test_delay_at_the_bounds(wellposed, rough_input, delay):
+def test_delay_at_the_bounds(wellposed, rough_input, delay, build):
     """tau = dT (tau mod dT = 0) and a delay below half a sample both stay accurate."""
     x = solve_delay_reference(wellposed_rhs, wellposed.x0, rough_input, wellposed.timepts, delay)
-    result = symilc.simulate(wellposed, rough_input, delay=delay)
-    assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 2e-8
+    result = symilc.simulate(wellposed, rough_input, delay=delay, build=build)
+    assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 1e-8
 
 
-def test_without_disturbances(wellposed, rough_input):
+@pytest.mark.parametrize("build", BUILDS)
+def test_without_disturbances(wellposed, rough_input, build):
     x = solve_delay_reference(lambda t, x, xt, u: wellposed_rhs(t, x, xt, u, False), wellposed.x0, rough_input,
                               wellposed.timepts, 0.037)
     y = np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1)
-    result = symilc.simulate(wellposed, rough_input, delay=0.037, disturbances=False)
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, disturbances=False, build=build)
     assert np.max(np.abs(result.y - y)) <= 1e-8
 
 
-def test_linear_delay_plant_exact_when_delay_is_a_sample():
+@pytest.mark.parametrize("build", BUILDS)
+def test_linear_delay_plant_exact_when_delay_is_a_sample(build):
     """x' = a x + b x(t - dT) + u, held u, history 1: exact by the method of steps.
 
     On [t_i, t_{i+1}], y_j(s) = x(t_{i-j} + s) for j = 0..i obey y_j' = a y_j + b y_{j+1} + u_{i-j}
@@ -115,7 +138,7 @@ def test_linear_delay_plant_exact_when_delay_is_a_sample():
                 A[j, k] += b            # y_{i+1} is the history x = 1
         start = np.array([x[i - j] for j in range(k)] + [1.0])
         x.append((expm(A * dT) @ start)[0])
-    result = symilc.simulate(problem, u[:, None])
+    result = symilc.simulate(problem, u[:, None], build=build)
     assert np.max(np.abs(result.x[:, 0] - np.array(x))) <= 1e-9
 
 
@@ -133,41 +156,44 @@ def test_divergence_stops_with_time_and_state():
     assert np.isnan(result.y[-1]).all() and np.isfinite(result.y[0]).all()
 
 
-def test_non_finite_state_stops():
+@pytest.mark.parametrize("build", BUILDS)
+def test_non_finite_state_stops(build):
     plant = symilc.Plant(1, 1, 1, name="finite escape")
     plant.set_dynamics(f=plant.x**2, B=1.0)  # x' = x^2 from x(0) = 1 escapes at t = 1
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
-    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)))
+    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)), build=build)
     assert not result.success and "non-finite" in result.message
 
 
-def test_history_function_is_used():
+@pytest.mark.parametrize("build", BUILDS)
+def test_history_function_is_used(build):
     plant = symilc.Plant(1, 1, 1, name="history")
     plant.set_dynamics(f=plant.x_tau, B=1.0)  # x' = x(t - 1): x(t) = 1 + integral of history
     plant.set_output(g=plant.x)
     plant.set_history(plant.t)  # x(t) = t for t < 0
     problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(1.0, 1.0),
                              delay=1.0, x0=[0.0])
-    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)))
+    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)), build=build)
     t = problem.timepts
     # on [0, 1]: x' = t - 1; on [1, 2]: x' = x(t - 1) = (t-1)^2/2 - (t-1), from x(1) = -1/2
     exact = np.where(t <= 1, 0.5 * t**2 - t, -0.5 + (t - 1) ** 3 / 6 - (t - 1) ** 2 / 2)
     np.testing.assert_allclose(result.x[:, 0], exact, atol=1e-12)
 
 
-def test_parameters_and_noise_enter(wellposed):
+@pytest.mark.parametrize("build", BUILDS)
+def test_parameters_and_noise_enter(build):
     plant = symilc.Plant(1, 1, 1, name="param")
     k = plant.parameter("k", nominal=1.0, bounds=(0.5, 2.0))
     plant.set_dynamics(f=-k * plant.x, B=1.0)
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
     zero = np.zeros((problem.N + 1, 1))
-    result = symilc.simulate(problem, zero, params=[2.0])
+    result = symilc.simulate(problem, zero, params=[2.0], build=build)
     np.testing.assert_allclose(result.x[:, 0], np.exp(-2 * problem.timepts), rtol=1e-7)  # RK4, h = dT/8
-    noisy = symilc.simulate(problem, zero, output_noise=np.full((problem.N + 1, 1), 0.5))
+    noisy = symilc.simulate(problem, zero, output_noise=np.full((problem.N + 1, 1), 0.5), build=build)
     np.testing.assert_allclose(noisy.y[:, 0] - noisy.x[:, 0], 0.5)
-    pushed = symilc.simulate(problem, zero, state_noise=np.ones((problem.N + 1, 1)))
+    pushed = symilc.simulate(problem, zero, state_noise=np.ones((problem.N + 1, 1)), build=build)
     np.testing.assert_allclose(pushed.x[:, 0], 1.0, atol=1e-12)  # x' = -x + 1 from x(0) = 1 stays at 1
 
 
@@ -219,15 +245,16 @@ def test_jacobian_matches_forward_ad():
     assert np.all(J_u[0] == 0) and np.max(np.abs(J_u[:, :, -1, :])) == 0  # causal; u_N is never applied
 
 
-def test_second_bound_set(wellposed, rough_input):
+@pytest.mark.parametrize("build", BUILDS)
+def test_second_bound_set(wellposed, rough_input, build):
     """Bounds [0.05, 0.08]: a delay longer than a sample, a buffer of three intervals, fewer in-step lookups."""
     problem = symilc.Problem(wellposed.plant, reference=wellposed.reference, horizon=wellposed.horizon,
                              sample_time=wellposed.sample_time, delay_bounds=(0.05, 0.08), delay=0.063,
                              x0=wellposed.x0)
     for delay in (0.05, 0.063, 0.08):
         x = solve_delay_reference(wellposed_rhs, problem.x0, rough_input, problem.timepts, delay)
-        result = symilc.simulate(problem, rough_input, delay=delay)
-        assert np.max(np.abs(result.y - wellposed_output(x, problem.timepts))) <= 2e-8, delay
+        result = symilc.simulate(problem, rough_input, delay=delay, build=build)
+        assert np.max(np.abs(result.y - wellposed_output(x, problem.timepts))) <= 1e-8, delay
 
 
 @pytest.mark.parametrize("kwargs, field", [
@@ -246,9 +273,10 @@ def test_non_numeric_input_names_the_field(wellposed, kwargs, field):
         symilc.simulate_batch(wellposed, "zero")
 
 
-def test_u_none_is_zero_input(wellposed):
-    zero = symilc.simulate(wellposed, np.zeros((wellposed.N + 1, 2)))
-    np.testing.assert_array_equal(symilc.simulate(wellposed, None).y, zero.y)
+@pytest.mark.parametrize("build", BUILDS)
+def test_u_none_is_zero_input(wellposed, build):
+    zero = symilc.simulate(wellposed, np.zeros((wellposed.N + 1, 2)), build=build)
+    np.testing.assert_array_equal(symilc.simulate(wellposed, None, build=build).y, zero.y)
 
 
 @pytest.mark.parametrize("call", [symilc.simulate, symilc.simulate_batch, symilc.simulate_jacobian])
