@@ -1,5 +1,7 @@
 """The trial simulator against an independent reference (scipy DOP853, method of steps)."""
 
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import casadi as ca
@@ -9,6 +11,7 @@ from delay_reference import solve_delay_reference
 from scipy.linalg import expm
 
 import symilc
+from symilc import simulation
 from symilc.errors import SymilcValueError
 from symilc.simulation import trial_function
 
@@ -74,7 +77,7 @@ def test_batches_match_reference_and_single_calls(wellposed, rough_input, refere
     inputs = rough_input + np.random.default_rng(3).normal(scale=0.1, size=(9, *rough_input.shape))
     same = symilc.simulate_batch(wellposed, inputs, delay=0.037)  # 9 trials: two full chunks of 4 lanes and a rest
     assert np.max(np.abs(same[0].y - symilc.simulate(wellposed, inputs[0], delay=0.037, build="sweep").y)) <= 1e-8
-    scalar = symilc.simulation.simulator(wellposed).run_batch(inputs, delay=0.037, simd=False)
+    scalar = simulation.simulator(wellposed).run_batch(inputs, delay=0.037, simd=False)
     for k in range(9):
         single = symilc.simulate(wellposed, inputs[k], delay=0.037, build="fixed")
         np.testing.assert_array_equal(scalar[k].y, single.y)
@@ -305,3 +308,102 @@ def test_cache_folder_falls_back_when_unwritable(tmp_path, monkeypatch):
     assert cache_dir() != blocked / "sub"
     monkeypatch.setenv("SYMILC_CACHE", str(tmp_path / "cache"))
     assert cache_dir() == tmp_path / "cache" and (tmp_path / "cache").is_dir()
+
+
+def decay_problem(horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.1), name="decay"):
+    """x' = -x from x(0) = 1 (x(t) = e^-t), with a delay the dynamics ignore."""
+    plant = symilc.Plant(1, 1, 1, name=name)
+    plant.set_dynamics(f=-plant.x + 0 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    return symilc.Problem(plant, reference=0.0, horizon=horizon, sample_time=sample_time,
+                          delay_bounds=delay_bounds, delay=0.05, x0=[1.0])
+
+
+def test_cache_key_follows_everything_the_trial_depends_on(wellposed):
+    """Problems that differ only in horizon (same N) or delay bounds never share a compiled trial; a
+    new but identical Problem does."""
+    twin = symilc.load_problem(MODELS / "wellposed_example.py")
+    assert simulation.trial_key(twin, 6, 0.037) == simulation.trial_key(wellposed, 6, 0.037)
+    assert simulation._compiled_trial(twin, 6, 0.037) is simulation._compiled_trial(wellposed, 6, 0.037)
+    short, long_ = decay_problem(1.0, 0.1), decay_problem(2.0, 0.2)  # N = 10 both
+    narrow, wide = decay_problem(delay_bounds=(0.0, 0.1)), decay_problem(delay_bounds=(0.0, 0.3))
+    for delay in (None, 0.05):
+        assert simulation.trial_key(short, 6, delay) != simulation.trial_key(long_, 6, delay)
+        assert simulation.trial_key(narrow, 6, delay) != simulation.trial_key(wide, 6, delay)
+        assert simulation.trial_key(narrow, 6, delay) != simulation.trial_key(narrow, 7, delay)
+    assert simulation.trial_key(narrow, 6, 0.05) != simulation.trial_key(narrow, 6, 0.06)
+    for build in BUILDS:
+        for p in (short, long_, narrow, wide):
+            result = symilc.simulate(p, None, build=build)
+            np.testing.assert_allclose(result.x[:, 0], np.exp(-p.timepts), rtol=1e-7)
+
+
+def test_a_warm_start_builds_no_graph(wellposed, monkeypatch):
+    """With the library on disk, a fresh process (nothing in memory) runs the trial without building a graph."""
+    expected = symilc.simulate(wellposed, None, delay=0.037, build="fixed").y
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setattr(simulation, "_PROBLEM_KEYS", OrderedDict())
+    monkeypatch.setattr(simulation, "_REQUESTS", {})
+    for name in ("_fixed_parts", "_fixed_trial", "_sweep_trial"):
+        monkeypatch.setattr(simulation, name, lambda *a: pytest.fail("a graph was built"))
+    fresh = symilc.load_problem(MODELS / "wellposed_example.py")
+    result = symilc.simulate(fresh, None, delay=0.037)  # automatic: the fixed build, found on disk
+    np.testing.assert_array_equal(result.y, expected)
+
+
+def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
+    """A first trial at a delay runs the sweep build; when the delay repeats, the fixed build."""
+    monkeypatch.setenv("SYMILC_CACHE", str(tmp_path))  # nothing on disk
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setattr(simulation, "_REQUESTS", {})
+    problem = decay_problem(name="automatic choice")
+    fixed = simulation.trial_key(problem, 6, 0.05)
+    in_memory = lambda: any(k.startswith(fixed) for k in simulation._TRIALS)  # noqa: E731
+    symilc.simulate(problem, None)
+    assert not in_memory()
+    second = symilc.simulate(problem, None)
+    assert in_memory()
+    np.testing.assert_allclose(second.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+
+
+def test_threads_give_the_serial_results(wellposed, rough_input):
+    """simulate and simulate_batch on one Problem from 8 threads: the same results as serial calls."""
+    inputs = rough_input + np.random.default_rng(5).normal(scale=0.2, size=(8, *rough_input.shape))
+    jobs = [("simulate", k, build) for k in range(8) for build in BUILDS] + [("batch", k, None) for k in range(4)]
+
+    def run(job):
+        kind, k, build = job
+        if kind == "simulate":
+            return symilc.simulate(wellposed, inputs[k], delay=0.037, build=build).y
+        return np.stack([r.y for r in symilc.simulate_batch(wellposed, inputs[k:k + 5], delay=0.037)])
+
+    serial = [run(job) for job in jobs]
+    with ThreadPoolExecutor(8) as pool:
+        threaded = list(pool.map(run, jobs * 4))
+    for got, want in zip(threaded, serial * 4):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_without_any_compiler_the_casadi_vm_runs(tmp_path, monkeypatch):
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setenv("CC", str(tmp_path / "no-cc"))
+    monkeypatch.setenv("CXX", str(tmp_path / "no-c++"))
+    problem = decay_problem(name="no compiler")
+    for build in BUILDS:
+        result = symilc.simulate(problem, None, build=build)
+        np.testing.assert_allclose(result.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+        assert not simulation._compiled_trial(problem, 6, None if build == "sweep" else 0.05).compiled
+    batch = symilc.simulate_batch(problem, np.zeros((3, problem.N + 1, 1)), delay=[0.0, 0.05, 0.1])
+    for r in batch:
+        np.testing.assert_allclose(r.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+
+
+def test_without_a_cxx_compiler_batches_run_the_c_build_on_threads(monkeypatch):
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setenv("CXX", "/no/such/c++")
+    problem = decay_problem(name="no c++")
+    inputs = np.random.default_rng(2).normal(size=(5, problem.N + 1, 1))
+    batch = symilc.simulate_batch(problem, inputs, delay=0.05)
+    assert simulation._compiled_trial(problem, 6, 0.05).lanes() is None
+    for k in range(5):
+        np.testing.assert_array_equal(batch[k].y, symilc.simulate(problem, inputs[k], build="fixed").y)
