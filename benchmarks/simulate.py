@@ -1,14 +1,23 @@
-"""symilc's compiled trial beside jitcdde and scipy solve_ivp, on the same trials, in one process run.
+"""symilc's trial beside jitcdde and scipy on the same trial, in one process run.
 
-The trials: models/wellposed_example.py with u = 0 (so every tool integrates exactly the same
-delay ODE, driven by the paper's w and the delayed nonlinearity) at delays spread over
-[tau1, tau2]. Accuracy is measured against a DOP853 method-of-steps reference (rtol 1e-13) and
-jitcdde's tolerance is the loosest that reaches symilc's error. Run: `python benchmarks/simulate.py`.
+The trial: models/wellposed_example.py (w and v on) with a rough held input u_i ~ N(0, 1) (seed 0),
+tau = 0.037, x0 = [1, 0]. Every method's max |y - y_ref| is measured against a DOP853
+method-of-steps reference at rtol 1e-13 (tests/delay_reference.py). Timings are medians over
+interleaved rounds (each round times every method once), so a load change hits all methods alike.
+
+jitcdde gets a correct held-input harness: it lands exactly on every sample instant, sets the input
+there with ``set_parameters``, marks the derivative's jump with ``adjust_diff(shift_ratio=1e-8)``
+(the default 1e-4 leaves an error floor near 9e-9) and steps with ``try_single_step`` up to the next
+instant, at rtol 1e-9, atol 1e-11.
+
+Run: `python benchmarks/simulate.py [--rounds 7]`.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -19,106 +28,146 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from delay_reference import solve_delay_reference  # noqa: E402
+from delay_reference import solve_delay_reference, wellposed_output, wellposed_rhs  # noqa: E402
 
 import symilc  # noqa: E402
-from symilc.simulation import simulator  # noqa: E402
+
+MODEL = ROOT / "models" / "wellposed_example.py"
+TAU = 0.037
+WARM_START = f"""
+import time
+start = time.perf_counter()
+import numpy as np
+import symilc
+imported = time.perf_counter()
+problem = symilc.load_problem({str(MODEL)!r})
+u = np.random.default_rng(0).normal(size=(problem.N + 1, 2))
+result = symilc.simulate(problem, u, delay={TAU})
+done = time.perf_counter()
+assert result.success
+print(imported - start, done - imported)
+"""
 
 
-def rhs(t, x, xt, u):
-    B = np.array([[2 + np.sin(0.5 * t), 1], [-0.5, 1 + 0.5 * np.cos(0.3 * t)]])
-    f = np.array([-2 * x[0] + 3 * np.sin(xt[1]), -5 * x[1] + 2 * np.cos(xt[0])])
-    return f + B @ u + np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
-
-
-def best_of(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
-def jitcdde_trial_factory(problem, delays):
-    """One compiled jitcdde per delay (numeric delays let it step on the propagated discontinuities)."""
-    import symengine
+def jitcdde_trial(problem, u):
+    """The well-posed model in jitcdde, with the input as control parameters; returns trial()."""
+    import symengine as se
     from jitcdde import jitcdde, t, y
 
-    compiled = {}
+    u1, u2 = se.symbols("u1 u2")
+    w = se.cos(0.1 * se.pi * t)
+    f = [-2 * y(0) + 3 * se.sin(y(1, t - TAU)) + (2 + se.sin(0.5 * t)) * u1 + u2 + 0.4 * w,
+         -5 * y(1) + 2 * se.cos(y(0, t - TAU)) - 0.5 * u1 + (1 + 0.5 * se.cos(0.3 * t)) * u2 + 0.6 * w]
+    dde = jitcdde(f, control_pars=[u1, u2], max_delay=TAU, verbose=False)
     here = os.getcwd()
-    for delay in delays:
-        f = [-2 * y(0) + 3 * symengine.sin(y(1, t - delay)) + 0.4 * symengine.cos(0.1 * symengine.pi * t),
-             -5 * y(1) + 2 * symengine.cos(y(0, t - delay)) + 0.6 * symengine.cos(0.1 * symengine.pi * t)]
-        dde = jitcdde(f, max_delay=problem.delay_bounds[1], verbose=False)
-        with tempfile.TemporaryDirectory() as build:  # jitcdde's setuptools build must not read our pyproject
-            os.chdir(build)
-            try:
-                dde.compile_C(verbose=False)
-            finally:
-                os.chdir(here)
-        compiled[delay] = dde
+    with tempfile.TemporaryDirectory() as build:  # jitcdde's setuptools build must not read our pyproject
+        os.chdir(build)
+        try:
+            dde.compile_C(verbose=False)
+        finally:
+            os.chdir(here)
+    times = problem.timepts
 
-    def trial(delay, tolerance):
-        dde = compiled[delay]
+    def trial():
         dde.purge_past()
         dde.constant_past(problem.x0, time=0.0)
-        dde.set_integration_parameters(atol=tolerance, rtol=tolerance, first_step=1e-4, max_step=problem.sample_time)
-        dde.step_on_discontinuities(propagations=1)  # up to t = tau <= t_1: no sample is skipped
-        out = [np.array(problem.x0)]
-        for ti in problem.timepts[1:]:
-            out.append(dde.integrate(ti))
-        return np.array(out)
+        dde.set_integration_parameters(rtol=1e-9, atol=1e-11, first_step=1e-4, max_step=problem.sample_time)
+        out, attempts = [np.array(problem.x0)], 0
+        for i in range(problem.N):
+            dde.set_parameters(*u[i])
+            dde.adjust_diff(shift_ratio=1e-8)
+            target = times[i + 1]
+            while target - dde.t > 1e-12:
+                free = dde.dt
+                dde.dt = min(free, target - dde.t)  # land exactly on the next sample instant
+                attempts += 1
+                if dde.try_single_step(dde.dt):
+                    dde.DDE.accept_step()
+                    if dde.dt < free and target - dde.t <= 1e-12:
+                        dde.dt = free          # the cut was only to land; keep the step size
+            out.append(dde.DDE.get_recent_state(target))
+            dde.DDE.forget(dde.max_delay)
+        return np.array(out), attempts
 
     return trial
 
 
+def median_time(fn, repeat: int = 1) -> float:
+    start = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - start) / repeat
+
+
 def main() -> None:
-    problem = symilc.load_problem(ROOT / "models" / "wellposed_example.py")
-    N, m = problem.N, problem.plant.m
-    zero = np.zeros((N + 1, m))
-    delays = np.linspace(*problem.delay_bounds, 7)[1:-1]
-    reference = {d: solve_delay_reference(rhs, problem.x0, zero, problem.timepts, d) for d in delays}
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=7)
+    args = parser.parse_args()
+
+    problem = symilc.load_problem(MODEL)
+    N, times = problem.N, problem.timepts
+    u = np.random.default_rng(0).normal(size=(N + 1, 2))
+    batch_u = np.random.default_rng(1).normal(size=(1000, N + 1, 2))
+    y_ref = wellposed_output(solve_delay_reference(wellposed_rhs, problem.x0, u, times, TAU), times)
 
     start = time.perf_counter()
-    sim = simulator(problem)
-    print(f"symilc: compiled trial ready in {time.perf_counter() - start:.2f} s (C: {sim.compiled}, cached on disk)")
-    err_symilc = max(np.max(np.abs(sim.run(zero, delay=d).x - reference[d])) for d in delays)
-    t_symilc = best_of(lambda: [sim.run(zero, delay=d) for d in delays], 20) / len(delays)
+    for _ in range(2):  # a delay that repeats: the fixed build (compiled once, then on disk)
+        first = symilc.simulate(problem, u, delay=TAU)
+    symilc.simulate_batch(problem, batch_u[:8], delay=TAU)  # the SIMD build
+    print(f"symilc: trials compiled or loaded in {time.perf_counter() - start:.1f} s")
+    warm = [float(v) for v in subprocess.run([sys.executable, "-c", WARM_START], capture_output=True, text=True,
+                                             check=True).stdout.split()]
+    sweep = symilc.simulate(problem, u, delay=TAU, build="sweep")
+    jit = jitcdde_trial(problem, u)
+    x_jit, attempts = jit()
 
-    batch_u = np.zeros((1000, N + 1, m))
-    batch_d = np.linspace(*problem.delay_bounds, 1000)
-    sim.run_batch(batch_u, delay=batch_d)
-    t_batch = best_of(lambda: sim.run_batch(batch_u, delay=batch_d), 3)
+    def scipy_trial():
+        return solve_delay_reference(wellposed_rhs, problem.x0, u, times, TAU, rtol=1e-10, atol=1e-10)
 
-    t_scipy = best_of(lambda: solve_delay_reference(rhs, problem.x0, zero, problem.timepts, delays[0],
-                                                    rtol=1e-10, atol=1e-10), 1)
-    err_scipy = np.max(np.abs(solve_delay_reference(rhs, problem.x0, zero, problem.timepts, delays[0],
-                                                    rtol=1e-10, atol=1e-10) - reference[delays[0]]))
+    errors = {
+        "symilc.simulate (fixed build)": np.max(np.abs(first.y - y_ref)),
+        "symilc.simulate (sweep build)": np.max(np.abs(sweep.y - y_ref)),
+        "jitcdde (rtol 1e-9, atol 1e-11)": np.max(np.abs(wellposed_output(x_jit, times) - y_ref)),
+        "scipy DOP853, method of steps (rtol 1e-10)": np.max(np.abs(wellposed_output(scipy_trial(), times) - y_ref)),
+    }
+    batch_error = max(np.max(np.abs(r.y - symilc.simulate(problem, batch_u[k], delay=TAU).y))
+                      for k, r in enumerate(symilc.simulate_batch(problem, batch_u[:16], delay=TAU)))
 
-    jit_trial = jitcdde_trial_factory(problem, delays)
-    chosen = None
-    for tol in (1e-8, 1e-9, 1e-10, 1e-11):
-        try:
-            err = max(np.max(np.abs(jit_trial(d, tol) - reference[d])) for d in delays)
-        except Exception as exc:  # jitcdde raises UnsuccessfulIntegration when the tolerance is too tight
-            print(f"jitcdde at tolerance {tol:.0e}: {type(exc).__name__}")
-            break
-        print(f"jitcdde at tolerance {tol:.0e}: error {err:.1e}")
-        chosen = (tol, err)
-        if err <= err_symilc:
-            break
-    tol, err_jit = chosen
-    t_jit = best_of(lambda: [jit_trial(d, tol) for d in delays], 3) / len(delays)
+    rounds = {name: [] for name in [*errors, "symilc.simulate_batch, 1000 trials", "sweep batch, 1000 delays"]}
+    delays = np.linspace(*problem.delay_bounds, 1000)
+    for _ in range(args.rounds):
+        rounds["symilc.simulate (fixed build)"].append(median_time(lambda: symilc.simulate(problem, u, delay=TAU), 200))
+        rounds["symilc.simulate (sweep build)"].append(
+            median_time(lambda: symilc.simulate(problem, u, delay=TAU, build="sweep"), 50))
+        rounds["symilc.simulate_batch, 1000 trials"].append(
+            median_time(lambda: symilc.simulate_batch(problem, batch_u, delay=TAU)))
+        rounds["sweep batch, 1000 delays"].append(median_time(lambda: symilc.simulate_batch(problem, batch_u, delay=delays)))
+        rounds["jitcdde (rtol 1e-9, atol 1e-11)"].append(median_time(jit))
+        rounds["scipy DOP853, method of steps (rtol 1e-10)"].append(median_time(scipy_trial))
+    t = {name: float(np.median(v)) for name, v in rounds.items()}
 
-    print(f"\none trial, {N + 1} samples, max |x - x_ref| over {len(delays)} delays")
-    print(f"  symilc (compiled RK4, aligned grid)  {t_symilc * 1e6:10.1f} us   error {err_symilc:.1e}")
-    print(f"  jitcdde (tol {tol:.0e})               {t_jit * 1e6:10.1f} us   error {err_jit:.1e}")
-    print(f"  scipy solve_ivp DOP853 (rtol 1e-10)   {t_scipy * 1e6:10.1f} us   error {err_scipy:.1e}")
-    print(f"  ratio jitcdde / symilc: {t_jit / t_symilc:8.1f}x    scipy / symilc: {t_scipy / t_symilc:8.1f}x")
-    print(f"\nbatch of 1000 trials (delay sweep) in one call: {t_batch * 1e3:.1f} ms "
-          f"({t_batch / 1000 * 1e6:.1f} us per trial; single calls: {t_symilc * 1e6:.1f} us)")
-    print("goals (2 cores): one trial <= 100 us, 1000 trials <= 100 ms, >= 300x faster than jitcdde")
+    fast, jit_name = "symilc.simulate (fixed build)", "jitcdde (rtol 1e-9, atol 1e-11)"
+    print(f"\none {N + 1}-sample trial, tau = {TAU}, rough held input; medians of {args.rounds} interleaved rounds")
+    print(f"  {'method':44s} {'max |y - y_ref|':>16s} {'per trial':>12s} {'x symilc':>10s}")
+    for name, err in errors.items():
+        print(f"  {name:44s} {err:16.1e} {t[name] * 1e6:10.1f} us {t[name] / t[fast]:10.1f}")
+    print(f"  jitcdde step attempts per sample: {attempts / N:.0f}")
+    print(f"\n  simulate_batch, 1000 trials at tau = {TAU} (SIMD lanes, {os.cpu_count()} threads): "
+          f"{t['symilc.simulate_batch, 1000 trials'] * 1e3:.1f} ms; max |y - y_single| = {batch_error:.1e}")
+    print(f"  simulate_batch, 1000 trials over 1000 delays (sweep build, threaded map): "
+          f"{t['sweep batch, 1000 delays'] * 1e3:.1f} ms")
+    print(f"  warm process start: import symilc {warm[0]:.2f} s, then load_problem + first trial {warm[1]:.3f} s")
+
+    goals = [("one trial through symilc.simulate <= 100 us", t[fast] <= 100e-6, f"{t[fast] * 1e6:.0f} us"),
+             (">= 300x jitcdde", t[jit_name] / t[fast] >= 300, f"{t[jit_name] / t[fast]:.0f}x"),
+             ("1000 trials <= 20 ms through simulate_batch", t["symilc.simulate_batch, 1000 trials"] <= 20e-3,
+              f"{t['symilc.simulate_batch, 1000 trials'] * 1e3:.1f} ms"),
+             ("warm start (load_problem + first trial) <= 0.5 s", warm[1] <= 0.5, f"{warm[1]:.3f} s"),
+             ("every symilc error <= 1e-8", max(errors[fast], errors["symilc.simulate (sweep build)"]) <= 1e-8,
+              f"{max(errors[fast], errors['symilc.simulate (sweep build)']):.1e}")]
+    print(f"\ngoals ({os.cpu_count()} cores; timings move with the machine's load, the ratios less so):")
+    for goal, met, value in goals:
+        print(f"  {'met   ' if met else 'MISSED'} {goal}: {value}")
 
 
 if __name__ == "__main__":

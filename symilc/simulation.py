@@ -15,13 +15,16 @@ Two builds of one trial, chosen automatically:
   (each piece between the cuts gets ceil(length / (dT / substeps)) equal steps), the lookups'
   segments and Hermite weights are constants, B(t), w(t) and v(t) that depend on t alone are tables
   computed once at build time, and the trial is an explicit loop of one compiled interval function.
-  It runs whenever trials repeat at one delay: a batch at one delay (learning, Jacobians), or a
-  delay met before (or found in the disk cache) by ``simulate``. Batches run in SIMD lanes: the same
-  generated C compiled as C++ with ``casadi_real`` a vector of doubles and glibc's vector sin/cos,
-  on every core; CasADi's threaded ``map`` when no C++ compiler is found.
+  It runs wherever trials repeat at one delay (learning and confirmation runs, Jacobians): for
+  every call at a delay already compiled (in memory or on disk) and for the first 8 delays a
+  problem asks for (it compiles in about a second). Batches run in SIMD lanes: the same C compiled
+  as C++ with ``casadi_real`` a vector of doubles, chunks of lanes on every core; the C build on
+  every core when no C++ compiler is found. Both use glibc's vector sin/cos/exp/log and no fused
+  multiply-adds, so a trial gives bit-identical results alone or in a batch.
 - the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the two cut
   nodes, the node buffer is sized for tau2; one compiled function serves a whole delay sweep
-  (CasADi's threaded ``map`` for batches). A delay shorter than one step reads from the step's own
+  (CasADi's threaded ``map`` for batches). It runs for batches over more than 8 delays and for
+  single calls once a problem has asked for more than 8 delays. A delay shorter than one step reads from the step's own
   finished part, extrapolating the last node's cubic (both builds).
 
 Compiled trials are cached on disk ($SYMILC_CACHE, see ``cache_dir``) and in memory under a key
@@ -70,8 +73,9 @@ from symilc.problem import as_floats, check_problem
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-2"   # part of every cache key: change it when the generated trial changes
-_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")   # the fixed build and its SIMD lanes
+_VERSION = "symilc-trial-3"   # part of every cache key: change it when the generated trial changes
+# the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
 _KEPT = 32                      # compiled trials kept in memory, least recently used dropped first
 
@@ -601,7 +605,7 @@ def _fixed_source(problem, parts: _FixedParts) -> str:
               "LAGS": parts.lags, "SEG": parts.segment, "ROWS": parts.table.shape[0],
               "TABLE": ",".join(map(repr, parts.table.T.reshape(-1).tolist())) or "0",
               "TIMES": ",".join(map(repr, problem.timepts[:problem.N].tolist()))}
-    driver = resources.files("symilc").joinpath("templates/fixed_trial.c").read_text()
+    driver = _template("fixed_trial.c")
     for name, value in values.items():
         driver = driver.replace(f"@{name}@", str(value))
     return code + "\n" + driver
@@ -621,13 +625,25 @@ def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("
     return True
 
 
+def _template(name: str) -> str:
+    return resources.files("symilc").joinpath(f"templates/{name}").read_text()
+
+
+def _compile_fixed(code: str, library: Path, compiler: str, lanes: bool) -> bool:
+    """The fixed build's C (``_fixed_source``) compiled as C, or with ``lanes`` as C++ in SIMD lanes;
+    both with glibc's vector math, else (no libmvec) both without it."""
+    prelude = _template("vector_math.h") + (_template("simd_lanes.hpp") + _as_lanes(code) if lanes
+                                             else _template("scalar_math.h") + code)
+    return (_compile_source(prelude, library, compiler, _FLAGS, ("-lmvec", "-lm", "-pthread"))
+            or _compile_source(prelude, library, compiler, (*_FLAGS, "-DSYMILC_NO_MVEC"), ("-lm", "-pthread")))
+
+
 def _as_lanes(code: str) -> str:
-    """The C of a fixed build made C++ with casadi_real a vector of doubles (simd_lanes.hpp)."""
+    """The C of a fixed build made fit for casadi_real a vector of doubles (simd_lanes.hpp)."""
     code = re.sub(r"\((a\d+)\?([\w.+-]+):([\w.+-]+)\)", r"symilc_select(\1,\2,\3)", code)  # if_else, lane by lane
     code = re.sub(r"casadi_copy\(0, 0, [^;]*\);", "", code)  # copies of empty matrices (no parameters)
     code = code.replace("return x<y ? x : y;", "return symilc_select(x<y, x, y);")
-    code = code.replace("return x>y ? x : y;", "return symilc_select(x>y, x, y);")
-    return resources.files("symilc").joinpath("templates/simd_lanes.hpp").read_text() + code
+    return code.replace("return x>y ? x : y;", "return symilc_select(x>y, x, y);")
 
 
 def _load_batch(library: Path) -> ctypes.CDLL:
@@ -659,8 +675,7 @@ class FixedTrial:
                     compiler, source = _compiler(cxx=True), self._library.with_suffix(".c")
                     if compiler is not None and source.exists():
                         library = self._library.with_name(f"{self._library.stem}_lanes.so")
-                        if library.exists() or _compile_source(_as_lanes(source.read_text()), library, compiler,
-                                                               _FLAGS, ("-lmvec", "-lm", "-pthread")):
+                        if library.exists() or _compile_fixed(source.read_text(), library, compiler, lanes=True):
                             self._lanes = _load_batch(library)
         return self._lanes
 
@@ -735,7 +750,8 @@ class CompiledTrial:
 
 
 _TRIALS: OrderedDict[str, CompiledTrial] = OrderedDict()
-_REQUESTS: dict[str, int] = {}
+_REQUESTS: dict[str, set] = {}  # sweep key -> the fixed keys asked for automatically
+_NEW_DELAYS = 8                  # distinct delays per problem that get a fixed build automatically
 
 
 def _library(key: str, delay: float | None, compiler: str) -> Path:
@@ -772,9 +788,8 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
         return FixedTrial(library)
     if library is not None:
         code = _fixed_source(problem, _fixed_parts(problem, substeps, delay))
-        if _compile_source(code, library, compiler, _FLAGS, ("-lm", "-pthread")):
-            source = library.with_suffix(".c")
-            _write_atomic(source, code)
+        _write_atomic(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
+        if _compile_fixed(code, library, compiler, lanes=False):
             return FixedTrial(library)
     return CompiledTrial(_fixed_trial(problem, substeps, delay), False)
 
@@ -792,22 +807,30 @@ def _has_trial(problem, substeps: int, delay: float) -> bool:
     return f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, delay, compiler).exists())
 
 
+def _wants_fixed(problem, substeps: int, tau: float, key: str) -> bool:
+    """The automatic choice at delay ``tau``: the fixed build when it is compiled already (in memory or
+    on disk) or for the first ``_NEW_DELAYS`` delays a problem asks for; the sweep build after that."""
+    compiler = _compiler()
+    if f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, tau, compiler).exists()):
+        return True
+    with _LOCK:
+        asked = _REQUESTS.setdefault(trial_key(problem, substeps, None), set())
+        if key in asked or len(asked) < _NEW_DELAYS:
+            asked.add(key)
+            return True
+    return False
+
+
 def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
-    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build: with "auto", the
-    fixed build once the delay repeats or is cached in memory or on disk, else the sweep build."""
+    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build."""
     if build not in BUILDS:
         raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
     if build == "sweep":
         return _compiled_trial(problem, substeps, None), False
     key = trial_key(problem, substeps, tau)
     trial = _TRIALS.get(f"{key} {_compiler()}")
-    if trial is None and build == "auto":
-        with _LOCK:
-            _REQUESTS[key] = _REQUESTS.get(key, 0) + 1
-            if len(_REQUESTS) > 64 * _KEPT:
-                _REQUESTS.clear()
-            if _REQUESTS[key] == 1 and not _has_trial(problem, substeps, tau):
-                return _compiled_trial(problem, substeps, None), False
+    if trial is None and build == "auto" and not _wants_fixed(problem, substeps, tau, key):
+        return _compiled_trial(problem, substeps, None), False
     return trial or _compiled_trial(problem, substeps, tau, key), True
 
 
@@ -918,7 +941,8 @@ class TrialSimulator:
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
         args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
-        if build == "fixed" or (build == "auto" and distinct.size == 1 and K > 1):
+        if build == "fixed" or (build == "auto" and distinct.size <= _NEW_DELAYS and all(
+                _wants_fixed(p, self.substeps, float(tau), trial_key(p, self.substeps, float(tau))) for tau in distinct)):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
                 part = [a[rows] if f else a for a, f in zip(args, per_trial)]
@@ -1003,8 +1027,8 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
     ``u`` None means zero input (u_i = 0 at every sample). ``delay`` is the true tau (default the
     problem's), ``x0`` the initial state (default ``problem.x0``), ``params`` the plant parameters
     (default nominal), ``disturbances`` adds the plant's w and v, ``state_noise`` (N+1, n) is added to
-    x' (held per sample) and ``output_noise`` (N+1, r) to y. ``build`` is "auto" (the fixed build once
-    a delay repeats or is cached, else the sweep build), "fixed" or "sweep". Non-numeric arguments
+    x' (held per sample) and ``output_noise`` (N+1, r) to y. ``build`` is "auto" (see the module
+    docstring), "fixed" (the delay compiled in) or "sweep" (the delay an input). Non-numeric arguments
     raise a SymilcTypeError naming them, wrong shapes or values a SymilcValueError, before the trial runs.
     """
     return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise, build)
@@ -1015,8 +1039,8 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
     """K trials in one batched call: ``u`` is (K, N+1, m); x0 (K, n), delay (K,), params (K, n_p),
     noises (K, N+1, .) are per trial, or shared when given for one trial.
 
-    With one delay for all trials ("auto", K > 1) or ``build="fixed"`` the fixed build runs (one per
-    distinct delay), in SIMD lanes on every core; otherwise the sweep build in CasADi's threaded map.
+    With up to 8 distinct delays ("auto") or ``build="fixed"`` the fixed build runs (one per distinct
+    delay) in SIMD lanes on every core; otherwise the sweep build in CasADi's threaded map.
     """
     return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise,
                                                   build)

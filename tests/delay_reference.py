@@ -2,7 +2,8 @@
 
 Integration restarts at every breakpoint t_i + j tau (j = 0..3) -- the sample times, where a held
 input jumps, and their echoes through the delay -- and x(t - tau) comes from the dense output of
-the pieces already solved (the history x(0) before t = 0).
+the pieces already solved (the history x(0) before t = 0). Also the well-posed model
+(models/wellposed_example.py) written out in numpy, independently of its CasADi file.
 """
 
 import numpy as np
@@ -47,3 +48,17 @@ def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3
         pieces.append((a, b, sol.sol))
         x = sol.y[:, -1]
     return np.array([past(t) if t > 0 else np.asarray(x0, float) for t in timepts])
+
+
+def wellposed_rhs(t, x, xt, u, disturbances=True):
+    """x' of the well-posed model in numpy: f(x, x(t - tau)) + B(t) u + w(t)."""
+    B = np.array([[2 + np.sin(0.5 * t), 1], [-0.5, 1 + 0.5 * np.cos(0.3 * t)]])
+    f = np.array([-2 * x[0] + 3 * np.sin(xt[1]), -5 * x[1] + 2 * np.cos(xt[0])])
+    w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
+    return f + B @ u + (w if disturbances else 0)
+
+
+def wellposed_output(x, t):
+    """y = g(x) + v(t) of the well-posed model, for states x (len(t), 2)."""
+    v = np.array([0.1, 0.2])[None] * np.sin(0.1 * np.pi * t)[:, None]
+    return np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1) + v

@@ -7,7 +7,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
-from delay_reference import solve_delay_reference
+from delay_reference import solve_delay_reference, wellposed_output, wellposed_rhs
 from scipy.linalg import expm
 
 import symilc
@@ -21,19 +21,6 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 @pytest.fixture(scope="module")
 def wellposed():
     return symilc.load_problem(MODELS / "wellposed_example.py")
-
-
-def wellposed_rhs(t, x, xt, u, disturbances=True):
-    """The well-posed model written out in numpy, independently of its CasADi file."""
-    B = np.array([[2 + np.sin(0.5 * t), 1], [-0.5, 1 + 0.5 * np.cos(0.3 * t)]])
-    f = np.array([-2 * x[0] + 3 * np.sin(xt[1]), -5 * x[1] + 2 * np.cos(xt[0])])
-    w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
-    return f + B @ u + (w if disturbances else 0)
-
-
-def wellposed_output(x, t):
-    v = np.array([0.1, 0.2])[None] * np.sin(0.1 * np.pi * t)[:, None]
-    return np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1) + v
 
 
 @pytest.fixture(scope="module")
@@ -65,23 +52,22 @@ def test_linear_input_matches_reference(wellposed, rough_input, build):
 
 
 def test_batches_match_reference_and_single_calls(wellposed, rough_input, reference_zoh):
-    """A delay sweep runs the sweep build, a batch at one delay the fixed build (SIMD lanes): each
-    agrees with single calls of its build (vector sin/cos may differ from libm's in the last bit)."""
+    """A batch gives bit-identical results to single calls of its build: the sweep build in CasADi's
+    threaded map, the fixed build (one per delay) in SIMD lanes or in C on threads."""
     delays = np.array([0.02, 0.037, 0.05])
-    batch = symilc.simulate_batch(wellposed, np.stack([rough_input] * 3), delay=delays)
-    assert np.max(np.abs(batch[1].y - reference_zoh)) <= 1e-8
-    for d, res in zip(delays, batch):
-        single = symilc.simulate(wellposed, rough_input, delay=d, build="sweep")
-        np.testing.assert_allclose(res.y, single.y, rtol=0, atol=1e-12)
-        assert res.delay == d
+    for build in BUILDS:
+        batch = symilc.simulate_batch(wellposed, np.stack([rough_input] * 3), delay=delays, build=build)
+        assert np.max(np.abs(batch[1].y - reference_zoh)) <= 1e-8
+        for d, res in zip(delays, batch):
+            np.testing.assert_array_equal(res.y, symilc.simulate(wellposed, rough_input, delay=d, build=build).y)
+            assert res.delay == d
     inputs = rough_input + np.random.default_rng(3).normal(scale=0.1, size=(9, *rough_input.shape))
-    same = symilc.simulate_batch(wellposed, inputs, delay=0.037)  # 9 trials: two full chunks of 4 lanes and a rest
-    assert np.max(np.abs(same[0].y - symilc.simulate(wellposed, inputs[0], delay=0.037, build="sweep").y)) <= 1e-8
-    scalar = simulation.simulator(wellposed).run_batch(inputs, delay=0.037, simd=False)
+    lanes = symilc.simulate_batch(wellposed, inputs, delay=0.037)  # 9 trials: whole chunks of lanes and a rest
+    threads = simulation.simulator(wellposed).run_batch(inputs, delay=0.037, simd=False)
     for k in range(9):
         single = symilc.simulate(wellposed, inputs[k], delay=0.037, build="fixed")
-        np.testing.assert_array_equal(scalar[k].y, single.y)
-        np.testing.assert_allclose(same[k].y, single.y, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(lanes[k].y, single.y)
+        np.testing.assert_array_equal(threads[k].y, single.y)
 
 
 def test_order_four_in_the_substeps(wellposed, rough_input, reference_zoh):
@@ -352,18 +338,23 @@ def test_a_warm_start_builds_no_graph(wellposed, monkeypatch):
 
 
 def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
-    """A first trial at a delay runs the sweep build; when the delay repeats, the fixed build."""
+    """The fixed build for the first 8 delays a problem asks for and for every delay compiled already;
+    the sweep build for further delays, and for batches over more than 8 delays."""
     monkeypatch.setenv("SYMILC_CACHE", str(tmp_path))  # nothing on disk
     monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
     monkeypatch.setattr(simulation, "_REQUESTS", {})
     problem = decay_problem(name="automatic choice")
-    fixed = simulation.trial_key(problem, 6, 0.05)
-    in_memory = lambda: any(k.startswith(fixed) for k in simulation._TRIALS)  # noqa: E731
-    symilc.simulate(problem, None)
-    assert not in_memory()
-    second = symilc.simulate(problem, None)
-    assert in_memory()
-    np.testing.assert_allclose(second.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+    built = lambda delay: any(k.startswith(simulation.trial_key(problem, 6, delay)) for k in simulation._TRIALS)  # noqa: E731
+    delays = np.linspace(0.0, 0.1, 10)
+    for delay in delays[:8]:
+        symilc.simulate(problem, None, delay=delay)
+        assert built(delay)
+    ninth = symilc.simulate(problem, None, delay=delays[8])
+    assert not built(delays[8]) and built(None)
+    np.testing.assert_allclose(ninth.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+    symilc.simulate(problem, None, delay=delays[0])  # compiled: still the fixed build
+    symilc.simulate_batch(problem, np.zeros((10, problem.N + 1, 1)), delay=delays)
+    assert not built(delays[9])
 
 
 def test_threads_give_the_serial_results(wellposed, rough_input):

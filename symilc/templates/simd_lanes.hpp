@@ -1,23 +1,9 @@
-// symilc: casadi_real as a vector of doubles, one lane per trial (put before CasADi's generated C,
-// compiled as C++). Arithmetic maps to the vector unit, sin/cos/exp/log to glibc's libmvec, other
+// symilc: casadi_real as a vector of doubles, one lane per trial (after vector_math.h, before CasADi's
+// generated C, compiled as C++). Arithmetic maps to the vector unit, sin/cos/exp/log to glibc's libmvec, other
 // functions and if_else run lane by lane.
 #include <cmath>
-
-#if defined(__AVX512F__)
-#define SYMILC_LANES 8
-#define SYMILC_MVEC(f) _ZGVeN8v_##f
-#elif defined(__AVX2__)
-#define SYMILC_LANES 4
-#define SYMILC_MVEC(f) _ZGVdN4v_##f
-#elif defined(__SSE2__)
-#define SYMILC_LANES 2
-#define SYMILC_MVEC(f) _ZGVbN2v_##f
-#else
-#define SYMILC_LANES 2
-#endif
+#define SYMILC_LANES SYMILC_WIDTH
 #define SYMILC_LANE(x, l) ((x).v[l])
-
-typedef double symilc_v __attribute__((vector_size(8 * SYMILC_LANES)));
 
 struct vreal {
   symilc_v v;
@@ -59,10 +45,6 @@ inline vreal symilc_select(vreal c, vreal a, vreal b) {
   inline vreal f(vreal a, vreal b) { vreal r; for (int l = 0; l < SYMILC_LANES; ++l) r.v[l] = std::f(a.v[l], b.v[l]); return r; }
 
 #ifdef SYMILC_MVEC
-extern "C" symilc_v SYMILC_MVEC(sin)(symilc_v);
-extern "C" symilc_v SYMILC_MVEC(cos)(symilc_v);
-extern "C" symilc_v SYMILC_MVEC(exp)(symilc_v);
-extern "C" symilc_v SYMILC_MVEC(log)(symilc_v);
 inline vreal sin(vreal a) { return SYMILC_MVEC(sin)(a.v); }
 inline vreal cos(vreal a) { return SYMILC_MVEC(cos)(a.v); }
 inline vreal exp(vreal a) { return SYMILC_MVEC(exp)(a.v); }
