@@ -4,6 +4,9 @@ The trial: models/wellposed_example.py (w and v on) with a rough held input u_i 
 tau = 0.037, x0 = [1, 0]. Every method's max |y - y_ref| is measured against a DOP853
 method-of-steps reference at rtol 1e-13 (tests/delay_reference.py). Timings are medians over
 interleaved rounds (each round times every method once), so a load change hits all methods alike.
+Wall time and CPU time are both printed: on a loaded machine the wall time of a single-threaded
+call is its CPU time plus the time other processes hold the core, so CPU time estimates an idle
+machine (for the 2-thread batch: CPU time / cores) and the goals are judged on both.
 
 jitcdde gets a correct held-input harness: it lands exactly on every sample instant, sets the input
 there with ``set_parameters``, marks the derivative's jump with ``adjust_diff(shift_ratio=1e-8)``
@@ -92,11 +95,12 @@ def jitcdde_trial(problem, u):
     return trial
 
 
-def median_time(fn, repeat: int = 1) -> float:
-    start = time.perf_counter()
+def timed(fn, repeat: int = 1) -> tuple[float, float]:
+    """(wall, CPU) seconds per call; CPU time counts every thread of the process."""
+    wall, cpu = time.perf_counter(), time.process_time()
     for _ in range(repeat):
         fn()
-    return (time.perf_counter() - start) / repeat
+    return (time.perf_counter() - wall) / repeat, (time.process_time() - cpu) / repeat
 
 
 def main() -> None:
@@ -133,41 +137,51 @@ def main() -> None:
     batch_error = max(np.max(np.abs(r.y - symilc.simulate(problem, batch_u[k], delay=TAU).y))
                       for k, r in enumerate(symilc.simulate_batch(problem, batch_u[:16], delay=TAU)))
 
-    rounds = {name: [] for name in [*errors, "symilc.simulate_batch, 1000 trials", "sweep batch, 1000 delays"]}
     delays = np.linspace(*problem.delay_bounds, 1000)
+    cases = {
+        "symilc.simulate (fixed build)": (lambda: symilc.simulate(problem, u, delay=TAU), 200),
+        "symilc.simulate (sweep build)": (lambda: symilc.simulate(problem, u, delay=TAU, build="sweep"), 50),
+        "batch": (lambda: symilc.simulate_batch(problem, batch_u, delay=TAU), 1),
+        "sweep batch": (lambda: symilc.simulate_batch(problem, batch_u, delay=delays), 1),
+        "jitcdde (rtol 1e-9, atol 1e-11)": (jit, 1),
+        "scipy DOP853, method of steps (rtol 1e-10)": (scipy_trial, 1),
+    }
+    rounds = {name: [] for name in cases}
     for _ in range(args.rounds):
-        rounds["symilc.simulate (fixed build)"].append(median_time(lambda: symilc.simulate(problem, u, delay=TAU), 200))
-        rounds["symilc.simulate (sweep build)"].append(
-            median_time(lambda: symilc.simulate(problem, u, delay=TAU, build="sweep"), 50))
-        rounds["symilc.simulate_batch, 1000 trials"].append(
-            median_time(lambda: symilc.simulate_batch(problem, batch_u, delay=TAU)))
-        rounds["sweep batch, 1000 delays"].append(median_time(lambda: symilc.simulate_batch(problem, batch_u, delay=delays)))
-        rounds["jitcdde (rtol 1e-9, atol 1e-11)"].append(median_time(jit))
-        rounds["scipy DOP853, method of steps (rtol 1e-10)"].append(median_time(scipy_trial))
-    t = {name: float(np.median(v)) for name, v in rounds.items()}
+        for name, (fn, repeat) in cases.items():
+            rounds[name].append(timed(fn, repeat))
+    wall = {name: float(np.median([w for w, _ in v])) for name, v in rounds.items()}
+    cpu = {name: float(np.median([c for _, c in v])) for name, v in rounds.items()}
+    cores = os.cpu_count() or 1
 
     fast, jit_name = "symilc.simulate (fixed build)", "jitcdde (rtol 1e-9, atol 1e-11)"
     print(f"\none {N + 1}-sample trial, tau = {TAU}, rough held input; medians of {args.rounds} interleaved rounds")
-    print(f"  {'method':44s} {'max |y - y_ref|':>16s} {'per trial':>12s} {'x symilc':>10s}")
+    print(f"  {'method':44s} {'max |y - y_ref|':>16s} {'wall':>12s} {'CPU':>12s} {'x symilc (wall, CPU)':>22s}")
     for name, err in errors.items():
-        print(f"  {name:44s} {err:16.1e} {t[name] * 1e6:10.1f} us {t[name] / t[fast]:10.1f}")
+        print(f"  {name:44s} {err:16.1e} {wall[name] * 1e6:9.1f} us {cpu[name] * 1e6:9.1f} us "
+              f"{wall[name] / wall[fast]:10.1f} {cpu[name] / cpu[fast]:10.1f}")
     print(f"  jitcdde step attempts per sample: {attempts / N:.0f}")
-    print(f"\n  simulate_batch, 1000 trials at tau = {TAU} (SIMD lanes, {os.cpu_count()} threads): "
-          f"{t['symilc.simulate_batch, 1000 trials'] * 1e3:.1f} ms; max |y - y_single| = {batch_error:.1e}")
-    print(f"  simulate_batch, 1000 trials over 1000 delays (sweep build, threaded map): "
-          f"{t['sweep batch, 1000 delays'] * 1e3:.1f} ms")
+    print(f"\n  simulate_batch, 1000 trials at tau = {TAU} (SIMD lanes, {cores} threads): wall "
+          f"{wall['batch'] * 1e3:.1f} ms, CPU {cpu['batch'] * 1e3:.1f} ms (/ {cores} cores: "
+          f"{cpu['batch'] / cores * 1e3:.1f} ms); max |y - y_single| = {batch_error:.1e}")
+    print(f"  simulate_batch, 1000 trials over 1000 delays (sweep build, threaded map): wall "
+          f"{wall['sweep batch'] * 1e3:.1f} ms, CPU {cpu['sweep batch'] * 1e3:.1f} ms")
     print(f"  warm process start: import symilc {warm[0]:.2f} s, then load_problem + first trial {warm[1]:.3f} s")
+    print(f"  load average during the run: {os.getloadavg()[0]:.1f} on {cores} cores")
 
-    goals = [("one trial through symilc.simulate <= 100 us", t[fast] <= 100e-6, f"{t[fast] * 1e6:.0f} us"),
-             (">= 300x jitcdde", t[jit_name] / t[fast] >= 300, f"{t[jit_name] / t[fast]:.0f}x"),
-             ("1000 trials <= 20 ms through simulate_batch", t["symilc.simulate_batch, 1000 trials"] <= 20e-3,
-              f"{t['symilc.simulate_batch, 1000 trials'] * 1e3:.1f} ms"),
-             ("warm start (load_problem + first trial) <= 0.5 s", warm[1] <= 0.5, f"{warm[1]:.3f} s"),
-             ("every symilc error <= 1e-8", max(errors[fast], errors["symilc.simulate (sweep build)"]) <= 1e-8,
-              f"{max(errors[fast], errors['symilc.simulate (sweep build)']):.1e}")]
-    print(f"\ngoals ({os.cpu_count()} cores; timings move with the machine's load, the ratios less so):")
-    for goal, met, value in goals:
-        print(f"  {'met   ' if met else 'MISSED'} {goal}: {value}")
+    err = max(errors[fast], errors["symilc.simulate (sweep build)"])
+    goals = [("one trial through symilc.simulate <= 100 us", wall[fast] <= 100e-6, cpu[fast] <= 100e-6,
+              f"wall {wall[fast] * 1e6:.0f} us, CPU {cpu[fast] * 1e6:.0f} us"),
+             (">= 300x jitcdde", wall[jit_name] / wall[fast] >= 300, cpu[jit_name] / cpu[fast] >= 300,
+              f"wall {wall[jit_name] / wall[fast]:.0f}x, CPU {cpu[jit_name] / cpu[fast]:.0f}x"),
+             ("1000 trials <= 20 ms through simulate_batch", wall["batch"] <= 20e-3, cpu["batch"] / cores <= 20e-3,
+              f"wall {wall['batch'] * 1e3:.1f} ms, CPU / {cores} cores {cpu['batch'] / cores * 1e3:.1f} ms"),
+             ("warm start (load_problem + first trial) <= 0.5 s", warm[1] <= 0.5, warm[1] <= 0.5, f"{warm[1]:.3f} s"),
+             ("every symilc error <= 1e-8", err <= 1e-8, err <= 1e-8, f"{err:.1e}")]
+    print(f"\ngoals ({cores} cores; wall times move with the machine's load, CPU times and ratios much less):")
+    for goal, met_wall, met_cpu, value in goals:
+        verdict = "met" if met_wall else ("met on CPU time" if met_cpu else "MISSED")
+        print(f"  {verdict:16s} {goal}: {value}")
 
 
 if __name__ == "__main__":

@@ -5,10 +5,7 @@
 
 #if defined(SYMILC_NO_MVEC)
 #define SYMILC_WIDTH 2
-#elif defined(__AVX512F__)
-#define SYMILC_WIDTH 8
-#define SYMILC_MVEC(f) _ZGVeN8v_##f
-#elif defined(__AVX2__)
+#elif defined(__AVX2__)  /* also on AVX-512 machines: the 8-wide functions cost a scalar call 40 % more */
 #define SYMILC_WIDTH 4
 #define SYMILC_MVEC(f) _ZGVdN4v_##f
 #elif defined(__SSE2__) && defined(__x86_64__)
