@@ -1,6 +1,6 @@
 """symilc's trial beside jitcdde and scipy on the same trial, in one process run.
 
-The trial: models/wellposed_example.py (w and v on) with a rough held input u_i ~ N(0, 1) (seed 0),
+The trial: the shipped wellposed_example (w and v on) with a rough held input u_i ~ N(0, 1) (seed 0),
 tau = 0.037, x0 = [1, 0]. Every method's max |y - y_ref| is measured against a DOP853
 method-of-steps reference at rtol 1e-13 (tests/delay_reference.py). Timings are medians over
 interleaved rounds (each round times every method once), so a load change hits all methods alike.
@@ -35,7 +35,7 @@ from delay_reference import solve_delay_reference, wellposed_output, wellposed_r
 
 import symilc  # noqa: E402
 
-MODEL = ROOT / "models" / "wellposed_example.py"
+MODEL = "wellposed_example"
 TAU = 0.037
 WARM_START = f"""
 import time

@@ -17,7 +17,7 @@ from symilc.desired import desired_trajectory
 from symilc.verification import verify
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "wellposed_example.py"
+MODEL = "wellposed_example"
 BUDGET = 10.0
 
 
@@ -35,7 +35,7 @@ def main() -> None:
         for extra in ([], ["--q-filter", "10"]):
             cmd = [sys.executable, "-m", "symilc.cli", "verify", str(MODEL), "--gain", str(gain_file), "--json", *extra]
             proc, wall = timed(lambda c=cmd: subprocess.run(c, capture_output=True, text=True, cwd=ROOT))
-            print(f"symilc verify {MODEL.name} {' '.join(extra)}: {wall:.2f} s (budget {BUDGET:g} s, "
+            print(f"symilc verify {MODEL} {' '.join(extra)}: {wall:.2f} s (budget {BUDGET:g} s, "
                   f"ratio {wall / BUDGET:.2f}), exit {proc.returncode}")
     desired, t_des = timed(lambda: desired_trajectory(problem))
     stages = {
@@ -63,7 +63,7 @@ def findings() -> None:
     def row(what, measured, findings_value):
         print(f"  {what:58s} {measured:>28s}   FINDINGS: {findings_value}")
 
-    seed = symilc.load_problem(ROOT / "models" / "seed_example.py")
+    seed = symilc.load_problem("seed_example")
     d = desired_trajectory(seed)
     forward = [b.fold_time for b in d.branches if b.direction == "forward" and not b.covers and b.fold_time > 0
                and np.all(np.abs(b.start) <= [20, 50])]
@@ -75,15 +75,14 @@ def findings() -> None:
     init = initial_factor(seed, desired=d)
     row("||I - L(0) g_x(x_d(0))|| (radius), chosen branch", f"{init.norm:.3g} ({init.spectral_radius:.3g})",
         "22.8 (7.68)")
-    stable = symilc.load_problem(ROOT / "models" / "stable_variant.py")
+    stable = symilc.load_problem("stable_variant")
     ds = desired_trajectory(stable)
     L = least_squares_gain(stable)
     print("stable variant (T = 5, [0.02, 0.05], dT = 0.05, true tau = 0.035)")
     row("(7) sup rho with the model's (paper's) L", f"{condition(stable, desired=ds).sup:.4g}", "'passes' (issue text)")
     row("(7) sup rho with a least-squares constant L", f"{condition(stable, L, desired=ds).sup:.4g}", "< 1")
     for dT in (0.05, 0.025):
-        p = symilc.Problem(stable.plant, stable.reference, stable.horizon, dT, stable.delay_bounds, delay=0.035,
-                           x0=stable.x0, desired_state=stable.desired_state)
+        p = stable.replace(sample_time=dT, delay=0.035)
         dd = resample(p, desired_trajectory(p), p.timepts, 0.035)
         for kind, opts, ref in (("paper", {}, {0.05: "1.32", 0.025: "1.40"}[dT]),
                                 ("paper", {"derivative": "central"}, "0.98 - 1.03"), ("d", {}, "0.474")):
@@ -95,8 +94,7 @@ def findings() -> None:
     dw = desired_trajectory(well)
     print("well-posed model (gains designed for each bound set)")
     for bounds in ((0.02, 0.05), (0.05, 0.08)):
-        p = symilc.Problem(well.plant, well.reference, well.horizon, well.sample_time, bounds, delay=bounds[0],
-                           x0=well.x0, desired_state=well.desired_state)
+        p = well.replace(delay_bounds=bounds, delay=bounds[0])
         gains = {"least-squares constant L": least_squares_gain(p, dw),
                  "synthesize poly:3, global": synthesize(p, structure="poly:3", scenarios="global").gain}
         for name, Lw in gains.items():

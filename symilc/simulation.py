@@ -134,14 +134,13 @@ _LOCK = threading.RLock()
 
 
 def _token(problem) -> tuple:
-    """Everything a compiled trial depends on, as objects compared by identity (cheap, per call)."""
-    plant = problem.plant
-    return (plant, plant.revision, plant.f, plant.B, plant.w, plant.g, plant.v, plant.history,
-            *plant.parameters, problem.N, problem.sample_time, problem.horizon, *problem.delay_bounds)
+    """Everything a compiled trial depends on, as objects compared by identity (cheap, per call). A
+    Problem and its plant are frozen, so the problem object itself stands for all of it."""
+    return (problem, problem.plant)
 
 
 def _same(a: tuple, b: tuple) -> bool:
-    return len(a) == len(b) and all(x is y or (type(x) in (int, float) and x == y) for x, y in zip(a, b))
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
 def trial_key(problem, substeps: int = 6, delay: float | None = None) -> str:
