@@ -240,7 +240,8 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     params = plant.nominal_params if params is None else p._vector(params, "params", len(plant.parameters))
     if hold not in HOLDS:
         raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
-    sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps)
+    sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps,
+                   build="sweep")  # the build the derivatives are taken of
     if not sim.success:
         raise SymilcValueError("u", f"the trial at the linearization point failed ({sim.message})",
                                "linearize along a trajectory that stays finite and within the state bound")

@@ -73,7 +73,7 @@ from symilc.problem import as_floats, check_problem
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-4"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-5"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -442,16 +442,22 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
             lookups[k] = _hermite(data, theta, lengths[seg], n)
         return lookups[k]
 
+    forcing: dict[int, ca.SX] = {}
+
     def rhs(k, x):
+        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table."""
         t, off, row = T + offsets[k], offsets[k], 0
         if table_B:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
             row = len(offsets) * n * m
         else:
             B = fn.B(t, P)
-        w = TAB[row + k * n:row + (k + 1) * n] if table_w else fn.w(t, x, P)
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
-        return fn.f(t, x, delayed(k, x), P) + ca.mtimes(B, u) + DIST * w + W_i
+        if not table_w:
+            return fn.f(t, x, delayed(k, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+        if k not in forcing:
+            forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
+        return fn.f(t, x, delayed(k, x), P) + forcing[k]
 
     x = X
     d = rhs(0, x)
@@ -739,8 +745,7 @@ class CompiledTrial:
         if K not in self._mapped:
             self._mapped[K] = self.function.map(K, "thread", max(1, os.cpu_count() or 1))
         buf, trigger = self._buffer(self._mapped[K], K)
-        kept = [a if shared else np.ascontiguousarray(np.broadcast_to(a, (K, *a.shape)))
-                for a, shared in zip(args, per_trial)]
+        kept = [a if per else np.ascontiguousarray(np.broadcast_to(a, (K, *a.shape))) for a, per in zip(args, per_trial)]
         for i, a in enumerate(kept):  # trial k's C-ordered block is the k-th column block of the mapped input
             buf.set_arg(i, memoryview(a.reshape(-1)))
         for i, a in enumerate(outs):

@@ -48,11 +48,11 @@ def test_jvp_matches_central_differences_of_the_simulator(small):
     rng = np.random.default_rng(1)
     du, dx0 = rng.standard_normal(u.shape), rng.standard_normal(2)
     h = 1e-5
-    plus = symilc.simulate(small, u + h * du, x0=x0 + h * dx0, delay=0.06, params=[1.3]).y
-    minus = symilc.simulate(small, u - h * du, x0=x0 - h * dx0, delay=0.06, params=[1.3]).y
+    plus = symilc.simulate(small, u + h * du, x0=x0 + h * dx0, delay=0.06, params=[1.3], build="sweep").y
+    minus = symilc.simulate(small, u - h * du, x0=x0 - h * dx0, delay=0.06, params=[1.3], build="sweep").y
     reference = (plus - minus) / (2 * h)
     assert np.max(np.abs(lin.jvp(du, dx0) - reference)) <= 1e-7 * np.max(np.abs(reference))
-    assert np.array_equal(lin.y, symilc.simulate(small, u, x0=x0, delay=0.06, params=[1.3]).y)
+    assert np.array_equal(lin.y, symilc.simulate(small, u, x0=x0, delay=0.06, params=[1.3], build="sweep").y)
 
 
 def test_vjp_is_the_adjoint_of_jvp_batched(small):
@@ -92,7 +92,7 @@ def test_linear_plant_is_exact_and_causal_compiled():
     u, x0 = point(p, 7)
     lin = linearize_trial(p, u, x0, delay=0.045)
     du, dx0 = 3.0 * np.random.default_rng(8).standard_normal(u.shape), np.array([1.0, -2.0])
-    moved = symilc.simulate(p, u + du, x0=x0 + dx0, delay=0.045).y
+    moved = symilc.simulate(p, u + du, x0=x0 + dx0, delay=0.045, build="sweep").y
     assert np.max(np.abs(lin.y + lin.jvp(du, dx0) - moved)) <= 1e-11 * np.max(np.abs(moved))
     dy_du, _ = lin.dense()
     count, m, r = lin.shape
