@@ -24,8 +24,10 @@ Two builds of one trial, chosen automatically:
 - the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the two cut
   nodes, the node buffer is sized for tau2; one compiled function serves a whole delay sweep
   (CasADi's threaded ``map`` for batches). It runs for batches over more than 8 delays and for
-  single calls once a problem has asked for more than 8 delays. A delay shorter than one step reads from the step's own
-  finished part, extrapolating the last node's cubic (both builds).
+  single calls once a problem has asked for more than 8 delays.
+
+A delay shorter than one step reads from the step's own finished part, extrapolating the last
+node's cubic (both builds).
 
 Compiled trials are cached on disk ($SYMILC_CACHE, see ``cache_dir``) and in memory under a key
 computed from the plant's expressions and every option the trial depends on (N, dT, T, delay bounds,
@@ -44,7 +46,8 @@ Contract for derived functions (sensitivities, Jacobians):
   build) and the ``tau`` input is absent.
 - ``compile_function(function)`` compiles any such Function (or one derived from it) to C and caches
   it on disk under a hash of the function; None when no C compiler is found (then use the Function as
-  it is, on CasADi's VM).
+  it is, on CasADi's VM). ``simulate`` itself runs the fixed build as symilc's C loop over the same
+  interval function (with libmvec's sin/cos), so the two may differ in the last bits.
 """
 
 from __future__ import annotations
