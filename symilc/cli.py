@@ -91,6 +91,8 @@ def _add_learn(subparsers) -> None:
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
     sub.add_argument("--save", help="write the ILCResult here (.npz)")
+    sub.add_argument("--keep", choices=("summary", "last", "all"), default="summary",
+                     help="trials the result holds: first, worst and last (default), the last, or all")
     sub.add_argument("--plot", help="write the error-per-iteration figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
     sub.add_argument("--measured", metavar="TRIAL",
@@ -112,7 +114,7 @@ def _run_learn(args) -> int:
         return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=False if args.json else None, checkpoint=args.save)
+                   progress=False if args.json else None, checkpoint=args.save, keep=args.keep)
     if args.plot:
         import matplotlib
 

@@ -22,11 +22,18 @@ Also, with the same L (so one gain serves every law): the classic D-type (Arimot
 u_{k+1}[i] = u_k[i] + B_L(s_i) e_k'(s_i) (tau1 = tau2 = 0, one term), and the sampled P-type law
 u_{k+1}[i] = u_k[i] + B_L(t_i) e_k[i+1] (e[i+1] is the first sample the held u_i moves; e[N] for
 i = N). The D- and P-type laws default to a fixed reset (``initial_state=False``), as Arimoto's.
+
+Cost: O(N) time and memory per trial. The differences and the interpolation at t + tau_j are sparse
+(scipy.sparse) operators with a few entries per row, B_L a product per sample, Q a recursion; one code
+path serves one trial and a batch (a leading axis). ``linear_update`` and ``linear_update_transpose``
+apply the law's Jacobian and its transpose (the matrix-free verifier); ``lifted`` forms the dense
+lifted matrices, for small N only.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
@@ -36,30 +43,45 @@ from symilc.qfilter import QFilter
 DERIVATIVES = ("forward", "central")
 
 
-def shift_matrix(located: int, queries: int, offset: float) -> np.ndarray:
-    """W (queries x located): (W v)[i] = v linearly interpolated at index position i + offset, held past the ends."""
+def shift_matrix(located: int, queries: int, offset: float) -> sp.csr_array:
+    """Sparse W (queries x located): (W v)[i] = v linearly interpolated at index position i + offset, held past the ends."""
     pos = np.clip(np.arange(queries) + float(offset), 0.0, located - 1.0)
     lo = np.minimum(np.floor(pos).astype(int), max(located - 2, 0))
     frac = pos - lo
-    W = np.zeros((queries, located))
     rows = np.arange(queries)
-    W[rows, lo] += 1.0 - frac
-    if located > 1:
-        W[rows, lo + 1] += frac
-    return W
+    if located == 1:
+        return sp.csr_array((np.ones(queries), (rows, lo)), shape=(queries, located))
+    return sp.csr_array((np.concatenate([1.0 - frac, frac]), (np.tile(rows, 2), np.concatenate([lo, lo + 1]))),
+                        shape=(queries, located))
 
 
-def forward_differences(count: int, sample_time: float) -> np.ndarray:
-    """(count-1) x count matrix of (e[j+1] - e[j]) / dT."""
-    return (np.eye(count - 1, count, 1) - np.eye(count - 1, count)) / sample_time
+def _bands(rows: int, cols: int, bands: dict[int, float]) -> sp.csr_array:
+    """Sparse rows x cols matrix with the constant value bands[k] on the k-th diagonal."""
+    parts = [(np.arange(max(0, -k), min(rows, cols - k)), k, v) for k, v in bands.items()]
+    data = np.concatenate([np.full(i.size, v) for i, _, v in parts])
+    return sp.csr_array((data, (np.concatenate([i for i, _, _ in parts]), np.concatenate([i + k for i, k, _ in parts]))),
+                        shape=(rows, cols))
 
 
-def central_differences(count: int, sample_time: float) -> np.ndarray:
-    """count x count matrix of (e[j+1] - e[j-1]) / (2 dT), one-sided forward at j = 0 and backward at j = N."""
-    D = (np.eye(count, count, 1) - np.eye(count, count, -1)) / (2.0 * sample_time)
+def forward_differences(count: int, sample_time: float) -> sp.csr_array:
+    """Sparse (count-1) x count matrix of (e[j+1] - e[j]) / dT."""
+    return _bands(count - 1, count, {1: 1.0 / sample_time, 0: -1.0 / sample_time})
+
+
+def central_differences(count: int, sample_time: float) -> sp.csr_array:
+    """Sparse count x count matrix of (e[j+1] - e[j-1]) / (2 dT), one-sided forward at j = 0 and backward at j = N."""
+    D = sp.lil_array(_bands(count, count, {1: 0.5 / sample_time, -1: -0.5 / sample_time}))
     D[0, :2] = np.array([-1.0, 1.0]) / sample_time
-    D[-1, -2:] = np.array([-1.0, 1.0]) / sample_time
-    return D
+    D[count - 1, count - 2:] = np.array([-1.0, 1.0]) / sample_time
+    return sp.csr_array(D)
+
+
+def along_time(op, v: np.ndarray) -> np.ndarray:
+    """A (rows x count) matrix applied along the time axis (second to last) of (..., count, width) samples."""
+    v = np.asarray(v, dtype=float)
+    moved = np.moveaxis(v, -2, 0)
+    out = op @ moved.reshape(moved.shape[0], -1)
+    return np.moveaxis(np.asarray(out).reshape((op.shape[0],) + moved.shape[1:]), 0, -2)
 
 
 def as_q_filter(q_filter, problem) -> QFilter | None:
@@ -75,8 +97,8 @@ def as_q_filter(q_filter, problem) -> QFilter | None:
 class LearningLaw:
     """Base of the laws: u_{k+1} = Q[u_k + Gamma_i (D e_k)_i], x_{k+1}(0) = x_k(0) + K0 e_k(0).
 
-    Subclasses set the (N+1) x (N+1) operator ``D`` on the error samples and the evaluation times
-    ``eval_times`` of Gamma_i = B_L(s_i). ``update`` accepts one trial or a batch (leading axis).
+    Subclasses set the sparse (N+1) x (N+1) operator ``D`` on the error samples and the evaluation
+    times ``eval_times`` of Gamma_i = B_L(s_i). ``update`` accepts one trial or a batch (leading axis).
     """
 
     kind = "base"
@@ -116,7 +138,7 @@ class LearningLaw:
         Bt = B.transpose(0, 2, 1)
         return np.linalg.solve(Bt @ B, Bt @ L)
 
-    def derivative_operator(self) -> np.ndarray:  # pragma: no cover - abstract
+    def derivative_operator(self) -> sp.csr_array:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def eval_times(self) -> np.ndarray:  # pragma: no cover - abstract
@@ -132,6 +154,15 @@ class LearningLaw:
                                    f"give {what}: shape ({self.count}, {width}), one row per sample time t_i = i dT")
         return arr
 
+    def _check_x0(self, value, field: str) -> np.ndarray:
+        x0 = np.asarray(value, dtype=float)
+        if x0.shape[-1:] != (self.n,):
+            raise SymilcValueError(field, f"has shape {x0.shape}", f"give the trial's initial state: {self.n} numbers")
+        return x0
+
+    def _filter(self, u: np.ndarray) -> np.ndarray:
+        return u if self.q_filter is None else self.q_filter(u, axis=-2)
+
     def update(self, u_k, y_k, x0_k) -> tuple[np.ndarray, np.ndarray]:
         """(u_{k+1}, x_{k+1}(0)) from trial k's input samples (N+1, m), measured outputs (N+1, r), x_k(0) (n,).
 
@@ -139,25 +170,50 @@ class LearningLaw:
         """
         u = self._check(u_k, "u_k", self.m, "the trial's input samples")
         y = self._check(y_k, "y_k", self.r, "the measured outputs at the sample times")
-        x0 = np.asarray(x0_k, dtype=float)
-        if x0.shape[-1:] != (self.n,):
-            raise SymilcValueError("x0_k", f"has shape {x0.shape}", f"give the trial's initial state: {self.n} numbers")
+        x0 = self._check_x0(x0_k, "x0_k")
         e = self.reference - y
-        du = np.einsum("imr,...ir->...im", self.Gamma, np.einsum("ij,...jr->...ir", self.D, e))
-        u_next = u + du
-        if self.q_filter is not None:
-            u_next = self.q_filter(u_next, axis=-2)
+        u_next = self._filter(u + np.einsum("imr,...ir->...im", self.Gamma, along_time(self.D, e)))
         x0_next = x0 + np.einsum("nr,...r->...n", self.x0_gain, e[..., 0, :])
         return u_next, x0_next
 
+    def linear_update(self, du, dy, dx0) -> tuple[np.ndarray, np.ndarray]:
+        """The law's Jacobian applied to a change (du, dy, dx0) of (u_k, y_k, x_k(0)), O(N).
+
+        Returns
+        -------
+        (du_next, dx0_next) : Q[du - Gamma D dy] and dx0 - K0 dy[0] (the law without y_d).
+        """
+        du = self._check(du, "du", self.m, "an input change")
+        dy = self._check(dy, "dy", self.r, "an output change")
+        dx0 = self._check_x0(dx0, "dx0")
+        du_next = self._filter(du - np.einsum("imr,...ir->...im", self.Gamma, along_time(self.D, dy)))
+        return du_next, dx0 - np.einsum("nr,...r->...n", self.x0_gain, dy[..., 0, :])
+
+    def linear_update_transpose(self, wu, wx0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The transpose of ``linear_update`` applied to (wu, wx0), shapes (N+1, m) and (n,), O(N).
+
+        Returns
+        -------
+        (gu, gy, gx0) : Q^T wu, -D^T Gamma^T Q^T wu - e_0 (K0^T wx0), and wx0.
+        """
+        wu = self._check(wu, "wu", self.m, "a cotangent of u_{k+1}")
+        wx0 = self._check_x0(wx0, "wx0")
+        gu = wu if self.q_filter is None else self.q_filter.transpose(wu, axis=-2)
+        gy = -along_time(self.D.T, np.einsum("imr,...im->...ir", self.Gamma, gu))
+        gy[..., 0, :] -= np.einsum("nr,...n->...r", self.x0_gain, wx0)
+        return gu, gy, wx0.copy()
+
     def lifted(self) -> tuple[np.ndarray, np.ndarray]:
-        """(P_u, P_e) with vec(u_{k+1}) = P_u vec(u_k) + P_e vec(e_k), vec row-major over (N+1, m) / (N+1, r)."""
+        """(P_u, P_e) with vec(u_{k+1}) = P_u vec(u_k) + P_e vec(e_k), vec row-major over (N+1, m) / (N+1, r).
+
+        Dense ((N+1) m)^2 matrices: for small N only (the verifier's dense path and tests).
+        """
         Q = np.eye(self.count) if self.q_filter is None else self.q_filter.matrix(self.count)
         Qb = np.kron(Q, np.eye(self.m))
         G = np.zeros((self.count * self.m, self.count * self.r))
         for i in range(self.count):
             G[i * self.m:(i + 1) * self.m, i * self.r:(i + 1) * self.r] = self.Gamma[i]
-        return Qb, Qb @ G @ np.kron(self.D, np.eye(self.r))
+        return Qb, Qb @ G @ np.kron(self.D.toarray(), np.eye(self.r))
 
     def describe(self) -> dict:
         return {"kind": self.kind, "gain": self.gain.to_dict(), "initial_state": self.initial_state,
@@ -171,50 +227,58 @@ class LearningLaw:
         return f"{type(self).__name__}({self.problem.name!r}, {self.gain}{q}, initial_state={self.initial_state})"
 
 
-class PaperLaw(LearningLaw):
-    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's)."""
+class DifferenceLaw(LearningLaw):
+    """The laws on e_k' from sample differences: u_{k+1} = Q[u_k + B_L(s) sum_j e_k'(s + shift_j)] (+ (6)).
 
-    kind = "paper"
+    ``derivative`` "forward" or "central" (module docstring); ``shifts`` the times added to s.
+    """
 
     def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True, derivative: str = "forward",
-                 delay_bounds: tuple[float, float] | None = None):
+                 shifts: tuple[float, ...] = (0.0,)):
         if derivative not in DERIVATIVES:
             raise SymilcValueError("derivative", f"is {derivative!r}", f"use one of {', '.join(DERIVATIVES)}")
         self.derivative = derivative
-        self.shifts = parse_delay_bounds(problem.delay_bounds if delay_bounds is None else delay_bounds,
-                                         problem.horizon)
+        self.shifts = tuple(float(s) for s in shifts)
         super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state)
 
     def eval_times(self) -> np.ndarray:
         dT = self.problem.sample_time
         return self.problem.timepts + (0.5 * dT if self.derivative == "forward" else 0.0)
 
-    def derivative_operator(self) -> np.ndarray:
+    def derivative_operator(self) -> sp.csr_array:
         count, dT = self.count, self.problem.sample_time
         if self.derivative == "forward":
             diff = forward_differences(count, dT)
         else:
             diff = central_differences(count, dT)
-        return sum(shift_matrix(diff.shape[0], count, tau / dT) @ diff for tau in self.shifts)
+        return sp.csr_array(sum(shift_matrix(diff.shape[0], count, tau / dT) @ diff for tau in self.shifts))
+
+    def _options(self) -> dict:
+        return {"derivative": self.derivative}
+
+
+class PaperLaw(DifferenceLaw):
+    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's)."""
+
+    kind = "paper"
+
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True, derivative: str = "forward",
+                 delay_bounds: tuple[float, float] | None = None):
+        shifts = parse_delay_bounds(problem.delay_bounds if delay_bounds is None else delay_bounds, problem.horizon)
+        super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state, derivative=derivative,
+                         shifts=shifts)
 
     def _options(self) -> dict:
         return {"derivative": self.derivative, "delay_bounds": list(self.shifts)}
 
 
-class DTypeLaw(PaperLaw):
+class DTypeLaw(DifferenceLaw):
     """Arimoto's classic D-type law u_{k+1} = Q[u_k + B_L e_k'] (no anticipation, one term)."""
 
     kind = "d"
 
     def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False, derivative: str = "forward"):
-        if derivative not in DERIVATIVES:
-            raise SymilcValueError("derivative", f"is {derivative!r}", f"use one of {', '.join(DERIVATIVES)}")
-        self.derivative = derivative
-        self.shifts = (0.0,)
-        LearningLaw.__init__(self, problem, gain, q_filter=q_filter, initial_state=initial_state)
-
-    def _options(self) -> dict:
-        return {"derivative": self.derivative}
+        super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state, derivative=derivative)
 
 
 class PTypeLaw(LearningLaw):
@@ -228,7 +292,7 @@ class PTypeLaw(LearningLaw):
     def eval_times(self) -> np.ndarray:
         return self.problem.timepts
 
-    def derivative_operator(self) -> np.ndarray:
+    def derivative_operator(self) -> sp.csr_array:
         return shift_matrix(self.count, self.count, 1.0)
 
 

@@ -87,13 +87,39 @@ def _check_iterations(iterations) -> int:
     return int(iterations)
 
 
+NORMS = ("error_sup", "error_rms", "error_change", "input_change")
+KEEP_MODES = ("summary", "last", "all")
+
+
+def _as_keep(keep, iterations: int):
+    """"summary" | "last" | "all", or the set of 0-based iterations from a list of 1-based ones."""
+    if isinstance(keep, str):
+        if keep not in KEEP_MODES:
+            raise SymilcValueError("keep", f"is {keep!r}", f"use one of {', '.join(KEEP_MODES)} or a list of iterations")
+        return keep
+    try:
+        wanted = [int(k) for k in keep if not isinstance(k, bool) and int(k) == k]
+        ok = len(wanted) == len(keep)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not all(1 <= k <= iterations for k in wanted):
+        raise SymilcValueError("keep", f"is {keep!r}",
+                               f"give 'summary', 'last', 'all' or whole iterations from 1 to {iterations}")
+    return {k - 1 for k in wanted}
+
+
 @dataclass
 class ILCResult:
-    """What one learning run did. Arrays over iterations k = 1..K (index 0 is the first trial).
+    """What one learning run did over iterations k = 1..K (array index 0 is the first trial).
 
-    ``e`` (K, N+1, r) = y_d - y_k, ``u`` (K, N+1, m) the inputs applied, ``y`` (K, N+1, r) the
-    measured outputs, ``x0`` (K, n) the initial states; ``error_sup`` (K,) = max_i ||e_k[i]||_inf,
-    ``error_rms`` (K,) = the RMS of all entries of e_k.
+    Every iteration: ``x0`` (K, n) the initial states, ``error_sup`` (K,) = max_i ||e_k[i]||_inf,
+    ``error_rms`` (K,) = the RMS of all entries of e_k, ``error_change`` (K-1,) = ||e_{k+1} - e_k||_2
+    (all entries) and ``input_change`` (K-1,) = max |u_{k+1} - u_k|, all computed on the full trials.
+    The trials kept (``learn(..., keep=...)``; by default the first, the worst and the last, which is
+    what the report shows): ``kept`` their 0-based iterations (increasing), ``e`` = y_d - y_k,
+    ``u`` (the inputs applied) and ``y`` (the measured outputs), each (len(kept), N+1, .).
+    ``trial(k)`` is one of them by its 1-based number. Built from ``e``, ``u`` alone (``kept`` None),
+    every iteration is taken as kept and the norms are computed.
     """
 
     timepts: np.ndarray
@@ -105,21 +131,59 @@ class ILCResult:
     success: bool
     message: str
     metadata: dict = field(default_factory=dict)
+    kept: np.ndarray | None = None
+    norms: dict | None = None
+
+    def __post_init__(self):
+        if self.kept is None:
+            self.kept = np.arange(self.e.shape[0])
+        self.kept = np.asarray(self.kept, dtype=int)
+        if self.norms is None:
+            if self.kept.size != self.x0.shape[0]:
+                raise SymilcValueError("norms", "are missing while not every trial is kept",
+                                       "pass the per-iteration norms, or every trial")
+            e, u = np.asarray(self.e, dtype=float), np.asarray(self.u, dtype=float)
+            self.norms = {"error_sup": np.max(np.abs(e), axis=(1, 2)) if e.size else np.zeros(0),
+                          "error_rms": np.sqrt(np.mean(e ** 2, axis=(1, 2))) if e.size else np.zeros(0),
+                          "error_change": np.sqrt(np.sum(np.diff(e, axis=0) ** 2, axis=(1, 2))),
+                          "input_change": (np.max(np.abs(np.diff(u, axis=0)), axis=(1, 2)) if len(u) > 1
+                                           else np.zeros(0))}
+        self.norms = {k: np.asarray(self.norms[k], dtype=float) for k in NORMS}
 
     @property
     def iterations(self) -> int:
-        return int(self.e.shape[0])
+        return int(self.norms["error_sup"].size)
 
     @property
     def error_sup(self) -> np.ndarray:
-        return np.max(np.abs(self.e), axis=(1, 2)) if self.e.size else np.zeros(0)
+        return self.norms["error_sup"]
 
     @property
     def error_rms(self) -> np.ndarray:
-        return np.sqrt(np.mean(self.e ** 2, axis=(1, 2))) if self.e.size else np.zeros(0)
+        return self.norms["error_rms"]
+
+    @property
+    def error_change(self) -> np.ndarray:
+        return self.norms["error_change"]
+
+    @property
+    def input_change(self) -> np.ndarray:
+        return self.norms["input_change"]
+
+    def trial(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u_k, y_k, e_k) of iteration k (1-based), if it was kept."""
+        rows = np.flatnonzero(self.kept == int(k) - 1)
+        if not rows.size:
+            raise SymilcValueError("k", f"iteration {k} was not kept (kept: {(self.kept + 1).tolist()})",
+                                   f"run learn(..., keep=[{k}]) or keep='all'")
+        j = int(rows[0])
+        return self.u[j], self.y[j], self.e[j]
 
     def lambda_norm(self, lam: float) -> np.ndarray:
-        """sup_t e^{-lam t} ||e_k(t)||_inf per iteration (the paper's lambda-norm)."""
+        """sup_t e^{-lam t} ||e_k(t)||_inf per iteration (the paper's lambda-norm); needs every trial kept."""
+        if self.kept.size != self.iterations:
+            raise SymilcValueError("lambda_norm", f"needs every trial; this run kept {self.kept.size} of "
+                                   f"{self.iterations}", "run learn(..., keep='all')")
         weight = np.exp(-float(lam) * self.timepts)
         return np.max(weight[None, :] * np.max(np.abs(self.e), axis=2), axis=1)
 
@@ -144,8 +208,8 @@ class ILCResult:
         path = Path(path)
         meta = {"delay": self.delay, "success": bool(self.success), "message": self.message, **self.metadata}
         with open(path, "wb") as fh:
-            np.savez_compressed(fh, timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0,
-                                metadata=np.array(json.dumps(meta)))
+            np.savez_compressed(fh, timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0, kept=self.kept,
+                                metadata=np.array(json.dumps(meta)), **self.norms)
         return path
 
     @classmethod
@@ -155,6 +219,9 @@ class ILCResult:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["metadata"]))
                 arrays = {k: data[k] for k in ("timepts", "e", "u", "y", "x0")}
+                if "kept" in data:   # files of symilc before the kept trials: every trial, norms computed
+                    arrays["kept"] = data["kept"]
+                    arrays["norms"] = {k: data[k] for k in NORMS}
         except (KeyError, ValueError, OSError) as exc:
             raise SymilcValueError("result file", f"{str(path)!r} is not an ILCResult ({exc})",
                                    "give a file written by ILCResult.save") from exc
@@ -234,35 +301,77 @@ def _progress(k: int, K: int, sup: float, enabled: bool) -> None:
         sys.stderr.flush()
 
 
+class _Trials:
+    """What one run records, trial by trial: the norms of every trial and the trials ``keep`` asks for."""
+
+    def __init__(self, keep, count: int, m: int, r: int, n: int):
+        self.keep, self.shape = keep, (count, m, r, n)
+        self.norms = {k: [] for k in NORMS}
+        self.x0, self.stored = [], {}
+        self.last = self.worst = None
+        self.worst_sup = -np.inf
+
+    def add(self, k: int, u: np.ndarray, y: np.ndarray, e: np.ndarray, x0: np.ndarray) -> float:
+        """Record trial k (0-based); returns its sup|e|."""
+        sup = float(np.max(np.abs(e)))
+        self.norms["error_sup"].append(sup)
+        self.norms["error_rms"].append(float(np.sqrt(np.mean(e ** 2))))
+        if self.last is not None:
+            u_prev, _, e_prev = self.last[1]
+            self.norms["error_change"].append(float(np.sqrt(np.sum((e - e_prev) ** 2))))
+            self.norms["input_change"].append(float(np.max(np.abs(u - u_prev))))
+        self.x0.append(np.array(x0, dtype=float))
+        trial = (np.array(u, dtype=float), np.array(y, dtype=float), e)
+        if self.keep == "all" or (isinstance(self.keep, set) and k in self.keep) or (self.keep == "summary" and k == 0):
+            self.stored[k] = trial
+        if self.keep == "summary" and sup > self.worst_sup:
+            self.worst_sup, self.worst = sup, (k, trial)
+        self.last = (k, trial)
+        return sup
+
+    def result(self, timepts, delay: float, success: bool, message: str, meta: dict) -> ILCResult:
+        rows = dict(self.stored)
+        for extra in ((self.last, self.worst) if self.keep == "summary" else (self.last,) if self.keep == "last" else ()):
+            if extra is not None:
+                rows[extra[0]] = extra[1]
+        kept = sorted(rows)
+        count, m, r, n = self.shape
+        stack = lambda j, width: (np.stack([rows[k][j] for k in kept]) if kept  # noqa: E731
+                                  else np.zeros((0, count, width)))
+        x0 = np.array(self.x0) if self.x0 else np.zeros((0, n))
+        return ILCResult(timepts, stack(2, r), stack(0, m), stack(1, r), x0, delay, success, message, meta,
+                         kept=np.array(kept, dtype=int), norms={k: np.array(v) for k, v in self.norms.items()})
+
+
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
-         progress, checkpoint, checkpoint_every, simulate_many) -> list[ILCResult]:
-    """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch."""
+         progress, checkpoint, checkpoint_every, simulate_many, keep) -> list[ILCResult]:
+    """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch.
+
+    Memory: O(B N) for the current trials plus the kept ones, whatever the number of iterations.
+    """
     B, count = len(delays), problem.N + 1
     n, m, r = problem.plant.n, problem.plant.m, problem.plant.r
     state_std, output_std = noise
     rngs = [np.random.default_rng(s) for s in seeds]
     u = np.broadcast_to(problem.u0, (B, count, m)).copy()
     x0 = np.broadcast_to(problem.x0, (B, n)).copy()
-    E = np.full((B, iterations, count, r), np.nan)
-    U, Y, X0 = np.full((B, iterations, count, m), np.nan), np.full_like(E, np.nan), np.full((B, iterations, n), np.nan)
+    y_now = np.zeros((B, count, r))
+    records = [_Trials(keep, count, m, r, n) for _ in range(B)]
     active = np.ones(B, dtype=bool)
     stop = [None] * B
-    done = np.zeros(B, dtype=int)
     show = sys.stderr.isatty() if progress is None else bool(progress)
     meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances),
             "noise": {"state": state_std, "output": output_std}, "divergence_factor": divergence_factor}
 
     def results() -> list[ILCResult]:
         out = []
-        for b in range(B):
-            K = done[b]
-            sup = np.max(np.abs(E[b, :K]), axis=(1, 2)) if K else np.zeros(0)
-            if stop[b] is not None or not K:
+        for b, rec in enumerate(records):
+            sup = np.array(rec.norms["error_sup"])
+            if stop[b] is not None or not sup.size:
                 success, message = False, stop[b] or "no trial ran"
             else:
                 success, message = _verdict(sup)
-            out.append(ILCResult(problem.timepts, E[b, :K], U[b, :K], Y[b, :K], X0[b, :K], float(delays[b]),
-                                 success, message, {**meta, "seed": seeds[b]}))
+            out.append(rec.result(problem.timepts, float(delays[b]), success, message, {**meta, "seed": seeds[b]}))
         return out
 
     first_sup = np.ones(B)
@@ -270,6 +379,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
         sn = np.stack([g.normal(0.0, state_std, (count, n)) for g in rngs]) if state_std > 0 else None
         on = np.stack([g.normal(0.0, output_std, (count, r)) for g in rngs]) if output_std > 0 else None
         sims = simulate_many(u, x0, sn, on)
+        sups = []
         for b in np.flatnonzero(active):
             sim = sims[b]
             y = np.asarray(sim.y, dtype=float).reshape(count, r) if sim.success else None
@@ -279,9 +389,9 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                            if not sim.success else f"diverged at iteration {k + 1}: the measured output is not finite")
                 active[b] = False
                 continue
-            U[b, k], Y[b, k], E[b, k], X0[b, k] = u[b], y, e, x0[b]
-            done[b] = k + 1
-            sup = float(np.max(np.abs(e)))
+            y_now[b] = y
+            sup = records[b].add(k, u[b], y, e, x0[b])
+            sups.append(sup)
             if k == 0:
                 first_sup[b] = max(1.0, sup)
             elif sup > divergence_factor * first_sup[b]:
@@ -294,9 +404,9 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
             break
         if k + 1 < iterations:
             idx = np.flatnonzero(active)
-            u_next, x0_next = law.update(u[idx], Y[idx, k], x0[idx])
+            u_next, x0_next = law.update(u[idx], y_now[idx], x0[idx])
             u[idx], x0[idx] = u_next, x0_next
-        _progress(k + 1, iterations, float(np.nanmax(np.abs(E[:, k]))) if active.any() else np.nan, show)
+        _progress(k + 1, iterations, max(sups), show)
         if checkpoint is not None and (k + 1) % checkpoint_every == 0:
             _checkpoint(results(), checkpoint)
     out = results()
@@ -316,17 +426,21 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
 
 def learn(problem, law="paper", iterations: int = 100, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
-          checkpoint=None, checkpoint_every: int = 25) -> ILCResult:
+          checkpoint=None, checkpoint_every: int = 25, keep="summary") -> ILCResult:
     """Run ``iterations`` trials of the law on the simulated plant at the true ``delay`` (default: the problem's).
 
     ``law`` is a law object or "paper" | "d" | "p" (then ``gain`` is its L); ``noise`` adds fresh
     state/output noise every trial, drawn from ``seed`` (required when noise is nonzero); ``checkpoint``
     (a path) saves the result every ``checkpoint_every`` iterations so a long run is never lost.
+    ``keep`` says which trials (u, y, e) the result holds: "summary" (the first, the worst and the
+    last: what the report shows), "last", "all", or a list of 1-based iterations; the norms of every
+    trial are kept whatever ``keep`` says, so memory does not grow with the iterations.
     """
     from symilc.simulation import simulate
 
     problem = check_problem(problem)
     iterations = _check_iterations(iterations)
+    keep = _as_keep(keep, iterations)
     noise = _as_noise(noise)
     divergence_factor = _check_options(noise, [seed], divergence_factor, checkpoint, checkpoint_every)
     law = _as_law(law, problem, gain)
@@ -337,20 +451,22 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
                          state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
 
     return _run(problem, law, iterations, [delay], [seed], disturbances, noise, divergence_factor, progress,
-                checkpoint, checkpoint_every, simulate_many)[0]
+                checkpoint, checkpoint_every, simulate_many, keep)[0]
 
 
 def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=None, disturbances: bool = True,
                 noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
-                checkpoint=None, checkpoint_every: int = 25) -> SweepResult:
+                checkpoint=None, checkpoint_every: int = 25, keep="summary") -> SweepResult:
     """The same learning run for every (delay, seed) pair at once, through ``simulate_batch``.
 
-    ``delays`` (default tau1, mid, tau2) and ``seeds`` are broadcast against each other.
+    ``delays`` (default tau1, mid, tau2) and ``seeds`` are broadcast against each other; the other
+    options as in ``learn``.
     """
     from symilc.simulation import simulate_batch
 
     problem = check_problem(problem)
     iterations = _check_iterations(iterations)
+    keep = _as_keep(keep, iterations)
     tau1, tau2 = problem.delay_bounds
     delays = np.array([tau1, 0.5 * (tau1 + tau2), tau2]) if delays is None else np.atleast_1d(
         as_floats(delays, "delays", "give true delays within delay_bounds"))
@@ -373,5 +489,5 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
                               output_noise=on)
 
     runs = _run(problem, law, iterations, delays, seeds, disturbances, noise, divergence_factor, progress,
-                checkpoint, checkpoint_every, simulate_many)
+                checkpoint, checkpoint_every, simulate_many, keep)
     return SweepResult(delays, seeds, runs)

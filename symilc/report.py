@@ -320,35 +320,62 @@ def _log_note(threshold: float | None, what: str) -> str:
             f"the diverging iterations fit beside {'$y_d$' if what == 'y' else 'the others'}.")
 
 
-def _chosen_iterations(run) -> list[int]:
+def _chosen_iterations(run) -> list[tuple[int, int]]:
+    """(iteration, row) of the first, the worst and the last of the trials the run kept (``run.kept``;
+    a run without it holds every iteration), rows indexing ``run.y`` and ``run.u``."""
+    kept = [int(k) for k in getattr(run, "kept", range(len(run.y)))]
+    if not kept:
+        return []
     err = np.asarray(run.error_sup, dtype=float)
-    k_last = len(run.y) - 1
-    worst = int(np.nanargmax(np.where(np.isfinite(err), err, -np.inf))) if err.size else 0
-    return sorted({0, min(worst, k_last), k_last})
+    sup = [err[k] if k < err.size and np.isfinite(err[k]) else -np.inf for k in kept]
+    return [(kept[j], j) for j in sorted({0, int(np.argmax(sup)), len(kept) - 1})]
+
+
+PLOT_POINTS = 1500
+
+
+def _decimated(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, v) thinned for a line plot to the smallest and largest sample of each of ``points`` buckets (and
+    both ends), in time order: the curve's envelope survives, the figure no longer grows with N."""
+    size = v.size
+    if size <= 2 * points + 2:
+        return t, v
+    step = -(-size // points)
+    padded = np.full(points * step, np.nan)
+    padded[:size] = v
+    blocks = padded.reshape(points, step)
+    base = np.arange(points) * step
+    finite = np.isfinite(blocks).any(axis=1)
+    lo = base[finite] + np.nanargmin(blocks[finite], axis=1)
+    hi = base[finite] + np.nanargmax(blocks[finite], axis=1)
+    idx = np.unique(np.concatenate([[0, size - 1], lo, hi]))
+    return t[idx], v[idx]
 
 
 def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> tuple[bytes, float | None]:
     """y_k (with y_d) or u_k at the chosen iterations. When diverging iterations would flatten the rest,
     the vertical axis turns symmetric-logarithmic beyond the size of y_d (for u: of the iterations whose
-    error stayed within 10x the first); returns the figure and that threshold (None: a linear axis)."""
+    error stayed within 10x the first); returns the figure and that threshold (None: a linear axis).
+    Long trials are decimated for drawing (``_decimated``); the scales come from the full data."""
     data = np.asarray(run.y if what == "y" else run.u, dtype=float)
     t = np.asarray(run.timepts, dtype=float)
-    ks = _chosen_iterations(run)
+    chosen = _chosen_iterations(run)
+    rows = [row for _, row in chosen]
     err = np.asarray(run.error_sup, dtype=float)
-    calm = [k for k in ks if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
+    calm = [row for k, row in chosen if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
     frame = reference if reference is not None else data[calm]
     frame = np.abs(frame[np.isfinite(frame)]) if np.size(frame) else np.zeros(0)
     size = float(frame.max()) if frame.size and frame.max() > 0 else None   # u_1 = 0 alone sets no scale
-    shown = np.abs(data[ks])
+    shown = np.abs(data[rows])
     big = float(np.nanmax(np.where(np.isfinite(shown), shown, np.nan))) if np.any(np.isfinite(shown)) else 0.0
     threshold = size if size is not None and big > 30 * size else None
     width = data.shape[2]
     fig, axes = _figure(height=2.6, ncols=width)
     for j, ax in enumerate(axes):
         if reference is not None:
-            ax.plot(t, reference[:, j], color="k", lw=2.2, alpha=0.35, label="$y_d$")
-        for k in ks:
-            ax.plot(t, data[k, :, j], lw=1.0, label=f"k = {k + 1}")
+            ax.plot(*_decimated(t, reference[:, j]), color="k", lw=2.2, alpha=0.35, label="$y_d$")
+        for k, row in chosen:
+            ax.plot(*_decimated(t, data[row, :, j]), lw=1.0, label=f"k = {k + 1}")
         if threshold is not None:
             from matplotlib.ticker import FixedLocator
 
@@ -752,7 +779,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                         f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
                         + (f"; {_escape(law)}." if law else ".")})
         first = runs[0]
-        ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
+        ks = ", ".join(str(k + 1) for k, _ in _chosen_iterations(first))
         bar.step("figure: outputs")
         files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
         figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "

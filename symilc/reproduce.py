@@ -66,7 +66,7 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
 def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
     """Asymptotic contraction per iteration: geometric mean ratio of ||e_{k+1} - e_k|| over the iterations where
     it falls from 1e-2 x its peak down to ``floor`` x its peak (the geometric phase, before round-off)."""
-    d = np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2)))
+    d = run.error_change
     peak = int(np.argmax(d))
     tail = d[peak:]
     start = peak + int(np.argmax(tail < 1e-2 * d[peak]))

@@ -285,7 +285,7 @@ def _confirm(problem, law, iterations, results, desired, sampled_rows) -> Check:
                     tau, near.x[0], u0, problem.gain, problem.desired_state, problem.name)
     run = learn(start, law, iterations=iterations, disturbances=False, progress=False)
     results["confirmation"] = run
-    steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))     # ||u_{k+1} - u_k||_inf
+    steps = run.input_change                                        # ||u_{k+1} - u_k||_inf
     steps = steps[np.isfinite(steps) & (steps > 0)]
     half = steps.size // 2
     rate = float((steps[-1] / steps[half]) ** (1.0 / (steps.size - 1 - half))) if steps.size - 1 > half else None

@@ -253,11 +253,11 @@ def test_linear_delay_contraction_matches_independent_lifted_spectral_radius(lin
     law = PaperLaw(p, q_filter=cutoff)
     if cutoff is not None:
         result = symilc.learn(p, law, iterations=61, disturbances=False)
-        d = np.sqrt(np.sum(np.diff(result.e, axis=0) ** 2, axis=(1, 2)))  # e_k -> e_inf != 0 under Q
+        d = result.error_change  # ||e_{k+1} - e_k||: e_k -> e_inf != 0 under Q
         measured = (d[59] / d[19]) ** (1 / 40)
         assert rho < 1
     else:
-        result = symilc.learn(p, law, iterations=300, disturbances=False, divergence_factor=1e300)
+        result = symilc.learn(p, law, iterations=300, disturbances=False, divergence_factor=1e300, keep=range(1, 31))
         measured = (result.error_rms[-1] / result.error_rms[99]) ** (1 / 200)  # complex pairs beat: a long window
         assert rho > 1 and not result.success and "NOT converged" in result.message
         # the independent map predicts the simulated errors themselves, trial by trial
@@ -317,7 +317,7 @@ def test_wellposed_with_q_converges_below_1e3_within_300_iterations(wellposed, b
 def test_wellposed_bounded_under_disturbances_that_change_every_trial(wellposed):
     p, gains = wellposed
     law = PaperLaw(p, gains[0.02, 0.05], q_filter=10.0, delay_bounds=(0.02, 0.05))
-    sweep = symilc.learn_sweep(p, law, iterations=200, delays=[0.035], seeds=[1, 2], noise=(0.05, 0.01))
+    sweep = symilc.learn_sweep(p, law, iterations=200, delays=[0.035], seeds=[1, 2], noise=(0.05, 0.01), keep=[1, 2, 3])
     for run in sweep.runs:
         sup = run.error_sup
         assert run.success and np.all(np.isfinite(sup))
@@ -325,7 +325,7 @@ def test_wellposed_bounded_under_disturbances_that_change_every_trial(wellposed)
         assert np.mean(sup[150:]) < 1.5 * np.mean(sup[50:100])  # and not drifting upward
         assert np.min(sup) > 1e-3                       # fresh noise cannot be learned away
     assert not np.array_equal(sweep.runs[0].e, sweep.runs[1].e)  # the seeds differ
-    again = symilc.learn(p, law, iterations=3, delay=0.035, seed=1, noise=(0.05, 0.01))
+    again = symilc.learn(p, law, iterations=3, delay=0.035, seed=1, noise=(0.05, 0.01), keep="all")
     np.testing.assert_array_equal(again.e, sweep.runs[0].e[:3])  # and are reproducible
 
 
@@ -356,7 +356,7 @@ def test_stable_variant_diverges():
 # --- results: norms, save/load, CLI -----------------------------------------------------------------------
 def test_result_norms_save_load_and_plot(tmp_path):
     p = first_order(x0=0.2)
-    result = symilc.learn(p, PaperLaw(p, [[0.8]]), iterations=5, disturbances=False)
+    result = symilc.learn(p, PaperLaw(p, [[0.8]]), iterations=5, disturbances=False, keep="all")
     e = result.e
     np.testing.assert_allclose(result.error_sup, np.abs(e).max(axis=(1, 2)))
     np.testing.assert_allclose(result.error_rms, np.sqrt((e ** 2).mean(axis=(1, 2))))
@@ -415,3 +415,59 @@ def test_a_run_that_ends_above_its_first_error_is_no_success():
     assert ok
     ok, message = _verdict(np.array([1.0, 0.01, 2.0]))         # far above its smallest: growing
     assert not ok and "growing" in message
+
+
+@pytest.mark.parametrize("kind, options", [("paper", {"q_filter": 15.0}), ("paper", {"derivative": "central"}),
+                                           ("d", {}), ("p", {"q_filter": 15.0, "initial_state": True})])
+def test_linear_update_is_the_jacobian_and_its_transpose_the_adjoint(kind, options):
+    """J v = update(z + v) - update(z) (the law is affine); <J v, w> = <v, J^T w> for random v, w."""
+    p = symilc.load_problem("models/linear_delay.py")
+    law = symilc.make_law(kind, p, None, **options)
+    rng = np.random.default_rng(7)
+    u, y, du, dy = rng.normal(size=(4, p.N + 1, 2))
+    x0, dx0, wx0 = rng.normal(size=(3, 2))
+    wu = rng.normal(size=(p.N + 1, 2))
+    base, moved = law.update(u, y, x0), law.update(u + du, y + dy, x0 + dx0)
+    ju, jx = law.linear_update(du, dy, dx0)
+    np.testing.assert_allclose(ju, moved[0] - base[0], atol=1e-9)
+    np.testing.assert_allclose(jx, moved[1] - base[1], atol=1e-12)
+    gu, gy, gx = law.linear_update_transpose(wu, wx0)
+    lhs = np.sum(ju * wu) + np.sum(jx * wx0)
+    rhs = np.sum(du * gu) + np.sum(dy * gy) + np.sum(dx0 * gx)
+    assert lhs == pytest.approx(rhs, rel=1e-12)
+    batch = law.linear_update_transpose(np.stack([wu, 2 * wu]), np.stack([wx0, 2 * wx0]))
+    np.testing.assert_allclose(batch[1][1], 2 * gy, atol=1e-12)
+
+
+def test_keep_stores_the_chosen_trials_and_the_norms_of_every_trial(tmp_path):
+    p = symilc.load_problem("models/linear_delay.py")
+    law = PaperLaw(p)   # no Q: the error first grows, so the worst trial is neither the first nor the last
+    full = symilc.learn(p, law, iterations=12, disturbances=False, keep="all", divergence_factor=1e300)
+    e, u = full.e, full.u
+    np.testing.assert_allclose(full.error_change, np.sqrt(np.sum(np.diff(e, axis=0) ** 2, axis=(1, 2))))
+    np.testing.assert_allclose(full.input_change, np.max(np.abs(np.diff(u, axis=0)), axis=(1, 2)))
+    worst = int(np.argmax(full.error_sup))
+    for keep, want in (("summary", sorted({0, worst, 11})), ("last", [11]), ([2, 5], [1, 4])):
+        run = symilc.learn(p, law, iterations=12, disturbances=False, keep=keep, divergence_factor=1e300)
+        assert run.kept.tolist() == want and run.e.shape == (len(want), p.N + 1, 2)
+        for name in ("error_sup", "error_rms", "error_change", "input_change"):
+            np.testing.assert_array_equal(getattr(run, name), getattr(full, name))
+        np.testing.assert_array_equal(run.x0, full.x0)
+        for k in want:
+            for a, b in zip(run.trial(k + 1), (u[k], full.y[k], e[k]), strict=True):
+                np.testing.assert_array_equal(a, b)
+    with pytest.raises(SymilcValueError, match="^k: iteration 3 was not kept"):
+        run.trial(3)
+    with pytest.raises(SymilcValueError, match="^lambda_norm: "):
+        run.lambda_norm(1.0)
+    back = symilc.ILCResult.load(run.save(tmp_path / "kept.npz"))
+    assert back.kept.tolist() == run.kept.tolist() and back.iterations == 12
+    np.testing.assert_array_equal(back.error_change, run.error_change)
+
+
+@pytest.mark.parametrize("keep", ["some", [0], [1.5], [13], 3, [True]])
+def test_bad_keep_is_refused_before_the_first_trial(keep, monkeypatch):
+    monkeypatch.setattr(sys.modules["symilc.simulation"], "simulate", lambda *a, **k: pytest.fail("a trial ran"))
+    p = first_order()
+    with pytest.raises(SymilcValueError, match="^keep: "):
+        symilc.learn(p, "d", iterations=12, gain=[[1.0]], keep=keep)

@@ -158,7 +158,8 @@ def test_converging_verdict_means_a_converging_run(seed):
     row = v[f"sampled map, tau = {problem.delay:.4g}"]
     if v.converges:
         k = v.results["sampled"][problem.delay].full.first_k
-        run = learn(problem, "d", iterations=k + 2, disturbances=False, progress=False, divergence_factor=1e12)
+        run = learn(problem, "d", iterations=k + 2, disturbances=False, progress=False, divergence_factor=1e12,
+                    keep="all")
         steps = np.diff(run.u, axis=0)[:, :-1, :].reshape(k + 1, -1)   # u_N never reaches the error: left out
         assert run.iterations == k + 2
         assert np.linalg.norm(steps[k]) < np.linalg.norm(steps[0]), (row.value, k)
