@@ -1,23 +1,28 @@
 """symilc: iterative learning control for nonlinear systems with an uncertain state delay."""
 
-from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcAttributeError, SymilcError, SymilcTypeError, SymilcValueError
 from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
 from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
+from symilc.model_laws import GradientLaw, ModelBasedLaw, NewtonLaw, NormOptimalLaw
+from symilc.pipeline import Analyses, Analysis, run_analyses
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.report import write_report
+from symilc.sensitivities import TrialLinearization, linearize_trial
 from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.studies import StudyResult, study
 from symilc.synthesis import SynthesisResult, synthesize
 from symilc.verification import Check, Verdict, verify
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
-    "SimulationResult", "synthesize", "SynthesisResult",
-    "SymilcError", "SymilcTypeError", "SymilcValueError",
-    "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law", "ILCResult", "SweepResult", "learn", "learn_sweep",
+    "SimulationResult", "TrialLinearization", "linearize_trial", "synthesize", "SynthesisResult",
+    "SymilcError", "SymilcTypeError", "SymilcValueError", "SymilcAttributeError",
+    "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law",
+    "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
-    "Check", "Verdict", "verify", "write_report",
+    "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses", "study", "StudyResult",
 ]

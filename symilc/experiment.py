@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.files import atomic_write, write_text
 from symilc.problem import check_problem
 
 SUFFIXES = (".csv", ".npz")
@@ -73,7 +74,22 @@ def _check_trial(trial: Trial, problem, path: str, need_y: bool) -> Trial:
 
 
 def read_trial(path, problem, need_y: bool = True) -> Trial:
-    """A trial file (CSV or NPZ, see the module doc) checked against the problem's grid and dimensions."""
+    """A trial file (CSV or NPZ, see the module doc) checked against the problem's grid and dimensions.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A .csv or .npz file with t, u, y and x0.
+    problem : Problem
+        The problem whose sample times and dimensions the trial must have.
+    need_y : bool
+        Whether the measured output y must be present (default True).
+
+    Returns
+    -------
+    Trial
+        The trial's t, u, y (None when absent and not needed) and x0.
+    """
     problem = check_problem(problem)
     if not isinstance(path, (str, os.PathLike)):
         raise SymilcTypeError("trial file", f"is a {type(path).__name__}", "give the path of a .csv or .npz trial file")
@@ -146,7 +162,26 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
 
 
 def write_trial(path, problem, u, x0, y=None) -> Path:
-    """Write a trial file (CSV or NPZ by suffix); ``y`` None leaves the measured columns empty."""
+    """Write a trial file (CSV or NPZ by suffix), atomically; ``y`` None leaves the measured columns empty.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write, ending in .csv or .npz.
+    problem : Problem
+        The problem whose sample times the file lists.
+    u : array_like
+        (N+1, m) input samples.
+    x0 : array_like
+        The n numbers of the trial's initial state.
+    y : array_like, optional
+        (N+1, r) measured outputs.
+
+    Returns
+    -------
+    Path
+        The path written.
+    """
     path = Path(path)
     suffix = _suffix(path)
     u = problem.input_samples(u, "trial u")
@@ -157,7 +192,7 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
         _check_trial(Trial(problem.timepts, u, y, x0), problem, "", True)
     t = problem.timepts
     if suffix == ".npz":
-        with open(path, "wb") as fh:
+        with atomic_write(path) as fh:
             np.savez(fh, t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y)
         return path
     m, r = problem.plant.m, problem.plant.r
@@ -166,14 +201,26 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     for i in range(t.size):
         ys = [""] * r if y is None else [repr(float(v)) for v in y[i]]
         rows.append(",".join([repr(float(t[i]))] + [repr(float(v)) for v in u[i]] + ys))
-    path.write_text("\n".join(rows) + "\n")
+    write_text(path, "\n".join(rows) + "\n")
     return path
 
 
 def next_trial(law, measured, out=None) -> Trial:
     """u_{k+1}, x_{k+1}(0) = law.update(u_k, y_k, x_k(0)) from a measured trial (a file or a Trial).
 
-    With ``out`` (a .csv or .npz path) the next trial is also written there, y left empty.
+    Parameters
+    ----------
+    law : LearningLaw
+        The law (it carries the problem the trial must fit).
+    measured : Trial, str or os.PathLike
+        The trial that ran: a Trial with y, or a file written by ``write_trial`` with y filled in.
+    out : str or os.PathLike, optional
+        Also write the next trial there (.csv or .npz), y left empty.
+
+    Returns
+    -------
+    Trial
+        The next trial's t, u and x(0) (y None).
     """
     problem = law.problem
     trial = measured if isinstance(measured, Trial) else read_trial(measured, problem, need_y=True)
