@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.condition import condition
+from symilc.errors import writable_folder
 from symilc.files import save_figure, write_text
 from symilc.gain import as_gain
 from symilc.laws import PaperLaw
@@ -74,7 +75,7 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
         k = np.arange(1, run.iterations + 1)
         label = f"tau = {run.delay:g}" if labels is None else labels[j]
         ax.semilogy(k, run.error_sup, label=label + ("" if run.success else " (failed)"))
-    ax.axhline(TOL, color="k", lw=0.6, ls=":")
+    ax.axhline(TOL, color="k", lw=0.6, ls=":", label=f"{TOL:g} (counted as converged)")
     ax.set_xlabel("iteration k")
     ax.set_ylabel(r"$\sup_t \|e_k(t)\|_\infty$")
     ax.set_title(textwrap.fill(title, 95), fontsize=8.5)
@@ -140,8 +141,7 @@ def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: 
 
 def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress: bool | None = None) -> dict:
     """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+    outdir = writable_folder(outdir, "outdir")   # symilc's one rule: output folders must exist
     seed = load_problem("seed_example")
     wellposed = load_problem("wellposed_example")
     stable = load_problem("stable_variant")
@@ -174,7 +174,8 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                 for r, s in zip(noisy.runs, noisy.seeds, strict=True)]
     path = outdir / "wellposed_trial_varying_noise.png"
     _figure(noisy.runs, "well-posed model with Q, w, v plus fresh noise every trial (state 0.05, output 0.01)",
-            captions, path)
+            captions, path, labels=[f"tau = {r.delay:g}, noise seed {s}" for r, s in zip(noisy.runs, noisy.seeds,
+                                                                                          strict=True)])
     summary["figures"].append({"figure": str(path), "model": wellposed.name, "noise": [0.05, 0.01],
                                "captions": captions})
 
