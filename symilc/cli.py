@@ -268,6 +268,8 @@ def _add_learn(subparsers, common) -> None:
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
     sub.add_argument("--save", help="write the ILCResult here (.npz; its folder must exist)")
+    sub.add_argument("--keep", choices=("summary", "last", "all"), default="summary",
+                     help="trials the result holds: first, worst and last (default), the last, or all")
     sub.add_argument("--plot", help="write the figure (error norms, y_k vs y_d, u_k) here (.png/.pdf/.svg)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
     sub.add_argument("--measured", metavar="TRIAL",
@@ -324,7 +326,7 @@ def _run_learn(args) -> int:
         return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=_progress(args), checkpoint=save)
+                   progress=_progress(args), checkpoint=save, keep=args.keep)
     message = result.message
     if not result.success and not message.startswith("diverged"):
         message += "; " + _prediction(args, problem, law, result)

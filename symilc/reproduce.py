@@ -61,7 +61,7 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
 def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
     """Asymptotic contraction per iteration of ||e_{k+1} - e_k||_2 (``symilc.rates.contraction_rate``: from 1e-2 x
     its peak down to ``floor`` x its peak, the geometric phase before round-off)."""
-    return rate_of(np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2))), floor=floor).rate
+    return rate_of(run.error_change, floor=floor).rate
 
 
 def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, labels=None) -> None:
