@@ -658,7 +658,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     StudyResult
         The table and its summaries (``convergence_probability``, ``worst``, ``scenarios``, ``plot``).
     """
-    from symilc.learning import _as_noise, _check_iterations
+    from symilc.learning import _as_noise, check_iterations
 
     problem = check_problem(problem)
     samples = _whole(samples, "samples", "give a positive number of sampled plants, e.g. 1000")
@@ -670,7 +670,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     if any(noise) and what == "verify":
         raise SymilcValueError("noise", "has no effect on the sampled map (what='verify')",
                                "give what='learn' or 'both', or leave noise out")
-    iterations = _check_iterations(iterations)
+    iterations = check_iterations(iterations)
     tol = _finite_float(tol, "tol", "give an error level > 0, e.g. 1e-3")
     if tol <= 0:
         raise SymilcValueError("tol", f"is {tol}", "give an error level > 0, e.g. 1e-3")
