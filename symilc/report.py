@@ -384,6 +384,7 @@ class _Context:
     frozen: tuple | None
     skipped: dict
     failed: dict
+    study: object = None
     files: dict = field(default_factory=dict)
 
     def result(self, key: str):
@@ -775,14 +776,56 @@ def _results(ctx: _Context) -> dict:
              "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
             for i, r in enumerate(ctx.runs)],
         "analyses": {"failed": ctx.failed, "skipped": ctx.skipped},
+        "study": None if ctx.study is None else {**ctx.study.summary(), "settings": ctx.study.plan.to_dict()},
     })
+
+
+def _study_section(ctx: _Context) -> dict | None:
+    """A Monte Carlo study (``symilc.study``): what was sampled, P(converge) with its interval, the radius
+    distribution, the worst samples; None (no section) when no study was given."""
+    result = ctx.study
+    if result is None:
+        return None
+    from matplotlib.figure import Figure
+
+    plan, summary = result.plan, result.summary()
+    lo, hi = summary["interval"]
+    dists = ", ".join(f"{_escape(name)} {_escape(str(d))}" for name, d in zip(plan.parameters, plan.distributions,
+                                                                                 strict=True))
+    tau1, tau2 = plan.delay_bounds
+    delays = {"uniform": f"uniform on [{_math_value(tau1)}, {_math_value(tau2)}]", "fixed": _escape(str(plan.delays[1])),
+              "grid": f"{plan.delays[1]} evenly spaced in [{_math_value(tau1)}, {_math_value(tau2)}]"}[plan.delays[0]]
+    judged = {"verify": "the spectral radius of its sampled map (converged: below 1)",
+              "learn": f"a learning run of {plan.iterations} trials (converged: it reached {_escape(f'{plan.tol:g}')})",
+              "both": f"its sampled map and a learning run of {plan.iterations} trials (converged: the run)"}[plan.what]
+    paragraphs = [
+        _say(f"{len(result)} sampled plants (seed {plan.seed}; {dists or 'no uncertain parameter'}; true delay "
+             f"{delays}), each judged by {judged}. "
+             f"Converged: {summary['converged']} of {len(result)}, $P = {_math_value(summary['probability'])}$ with "
+             f"95 % Wilson interval $[{_math_value(lo)}, {_math_value(hi)}]$."),
+    ]
+    if "radius" in summary:
+        r = summary["radius"]
+        paragraphs.append(_say(f"Spectral radius: smallest {_num(r['min'])}, median {_num(r['median'])}, 95th "
+                               f"percentile {_num(r['p95'])}, largest {_num(r['max'])}"
+                               + (f"; {r['missing']} not computed." if r["missing"] else ".")))
+    worst = "; ".join(", ".join([*(f"{k} = {v:.4g}" for k, v in s["params"].items()), f"τ = {s['delay']:.4g}"])
+                      for s in summary["worst"][:3])
+    paragraphs.append(_say("Worst samples (scenarios for the verifier): ", worst))
+    fig = Figure(figsize=(6.2, 2.6), layout="constrained")
+    result.plot(fig)
+    ctx.files["study.svg"] = _svg(fig)
+    what = "final error" if plan.what == "learn" else "spectral radius"
+    figures = [{"file": "study.svg", "caption": f"Distribution of the {what} over the sampled plants (left; the "
+                "line marks 1), and against each sampled quantity; red: not converged."}]
+    return {"title": "Robustness study", "paragraphs": paragraphs, "figures": figures, "notes": []}
 
 
 # The sections of data.json, each a function of the context: the template typesets "plant", "verdict"
 # and "gain" in their own layouts, and every entry of "sections" (a dict with "title", "paragraphs"
 # (items of ``_say``), "figures" and "notes") in one generic layout, in order. A new section is one more
 # function in SECTIONS that adds its figures to ``ctx.files``.
-SECTIONS = (_figures_section,)
+SECTIONS = (_figures_section, _study_section)   # a section may be None: not shown
 
 
 # --- the build ------------------------------------------------------------------------------------
@@ -828,9 +871,17 @@ def _reasons(value, field: str) -> dict[str, str]:
     return out
 
 
+def _check_study(study):
+    from symilc.studies import StudyResult
+
+    if study is not None and not isinstance(study, StudyResult):
+        raise SymilcTypeError("study", f"is a {type(study).__name__}", "give the result of symilc.study, or None")
+    return study
+
+
 def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
                  spectral=None, skipped: dict | None = None, failed: dict | None = None,
-                 progress: bool | None = None) -> Path:
+                 progress: bool | None = None, study=None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
     ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
@@ -840,6 +891,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     ``skipped``: why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
     ``failed``: the analyses that failed and why (same keys); the report names them, with or without a result.
     ``progress``: a progress line on stderr (default: only when stderr is a terminal).
+    ``study``: a ``symilc.study`` result: adds the section "Robustness study" (and its summary to results.json).
     Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
     ``path`` is replaced only by a complete PDF.
     """
@@ -851,7 +903,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     ctx = _Context(problem, gain_obj, source, verdict, synthesis, _learning_runs(learning),
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
-                   from_verdict["frozen"], skipped, failed)
+                   from_verdict["frozen"], skipped, failed, _check_study(study))
     bar = _Progress(progress, 6 + len(SECTIONS))
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
@@ -860,7 +912,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     data["sections"] = []
     for build in SECTIONS:
         bar.step(build.__name__.strip("_").replace("_section", ""))
-        data["sections"].append(build(ctx))
+        section = build(ctx)
+        if section is not None:
+            data["sections"].append(section)
     bar.step("findings")
     data["summary"], data["findings"] = _summary(ctx), _findings(ctx)
     files = dict(ctx.files)

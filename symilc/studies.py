@@ -571,7 +571,7 @@ class StudyResult:
         name, value = ("final sup|e|", self.columns["final_error"]) if learn_only else ("radius", self.columns["radius"])
         axes_of = [*self.parameters, "delay"]
         if fig is None:
-            fig = plt.figure(figsize=(4 * (1 + len(axes_of)), 3.4))
+            fig = plt.figure(figsize=(4 * (1 + len(axes_of)), 3.4), layout="constrained")
         axes = fig.subplots(1, 1 + len(axes_of), squeeze=False)[0]
         finite = value[np.isfinite(value)]
         p, lo, hi = self.convergence_probability()
@@ -590,8 +590,9 @@ class StudyResult:
             ax.set_ylabel(name)
             if learn_only:
                 ax.set_yscale("log")
+            else:
+                ax.axhline(1.0, color="C3", lw=0.6)
         axes[-1].legend(fontsize=7)
-        fig.tight_layout()
         return fig
 
 

@@ -233,3 +233,24 @@ def test_cli_study(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(studies, "study", interrupted)
     assert main(["study", str(MODEL), "--out", str(out)]) == 130
     assert "run the same command again to resume" in capsys.readouterr().err
+
+
+def test_report_section(problem, serial, tmp_path):
+    import pypdf
+
+    skipped = {name: "not asked" for name in ("verification", "synthesis", "learning")}
+    path = symilc.write_report(problem, tmp_path / "study.pdf", study=serial, skipped=skipped)
+    reader = pypdf.PdfReader(path)
+    text = " ".join(" ".join(page.extract_text().split()) for page in reader.pages)
+    p, lo, hi = serial.convergence_probability()
+    assert "Robustness study" in text and f"Converged: {int(np.sum(serial.columns['converged']))} of 24" in text
+    worst = serial.worst(1)[0]
+    assert f"b = {worst['b']:.4g}, τ = {worst['delay']:.4g}" in text
+    (data,) = reader.attachments["results.json"]
+    summary = json.loads(data)["study"]
+    assert summary["interval"] == [lo, hi] and summary["settings"]["seed"] == 7
+    assert "Robustness study" not in " ".join(
+        page.extract_text() for page in pypdf.PdfReader(symilc.write_report(
+            problem, tmp_path / "plain.pdf", skipped=skipped)).pages)
+    with pytest.raises(SymilcTypeError, match="study"):
+        symilc.write_report(problem, tmp_path / "bad.pdf", study={"b": [1.0]})
