@@ -809,8 +809,8 @@ def _study_section(ctx: _Context) -> dict | None:
         paragraphs.append(_say(f"Spectral radius: smallest {_num(r['min'])}, median {_num(r['median'])}, 95th "
                                f"percentile {_num(r['p95'])}, largest {_num(r['max'])}"
                                + (f"; {r['missing']} not computed." if r["missing"] else ".")))
-    worst = "; ".join(", ".join([*(f"{k} = {v:.4g}" for k, v in s["params"].items()), f"τ = {s['delay']:.4g}"])
-                      for s in summary["worst"][:3])
+    worst = "; ".join(", ".join([*(f"{k} = {v:.4g}" for k, v in zip(plan.parameters, s["parameters"], strict=True)),
+                                 f"τ = {s['delay']:.4g}"]) for s in summary["worst"][:3])
     paragraphs.append(_say("Worst samples (scenarios for the verifier): ", worst))
     fig = Figure(figsize=(6.2, 2.6), layout="constrained")
     result.plot(fig)

@@ -545,8 +545,12 @@ class StudyResult:
                 for j in order]
 
     def scenarios(self, count: int = 5) -> list[dict]:
-        """The worst samples as verifier scenarios: {"delay": tau, "params": {name: value}}."""
-        return [{"delay": row["delay"], "params": {name: row[name] for name in self.parameters}}
+        """The worst samples as scenarios in the verifier's form: {"delay": tau, "parameters": [p in plant order]}.
+
+        ``verify(problem, gain, delays=[s["delay"] for s in ...])`` checks their delays today; the
+        verdict's own ``scenarios`` entries have this form.
+        """
+        return [{"delay": row["delay"], "parameters": [row[name] for name in self.parameters]}
                 for row in self.worst(count)]
 
     def summary(self, confidence: float = 0.95) -> dict:

@@ -150,7 +150,7 @@ def test_convergence_probability_agrees_with_a_dense_grid(problem):
     exact_lo, exact_hi = result.convergence_probability(method="exact")[1:]
     assert exact_lo <= grid <= exact_hi
     worst = result.scenarios(3)
-    assert all(s["params"]["b"] > 2 for s in worst) and len(worst) == 3
+    assert all(s["parameters"][0] > 2 for s in worst) and len(worst) == 3
     assert worst[0]["delay"] == result.worst(1)[0]["delay"]
 
 
