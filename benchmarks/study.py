@@ -12,13 +12,12 @@ is timed apart. The simulator inside each sample's batched Jacobian call may use
 import argparse
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 
 import symilc
 
-MODEL = Path(__file__).resolve().parents[1] / "models" / "uncertain_gain.py"
+MODEL = "uncertain_gain"
 
 
 def main() -> None:

@@ -15,7 +15,8 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre
 
-from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
+from symilc.errors import SymilcTypeError, SymilcValueError, check_choice, existing_file
+from symilc.files import write_text
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -25,8 +26,7 @@ class Gain:
 
     def __init__(self, structure: str, coefficients, horizon: float, timepts=None, expression: str | None = None,
                  info: dict | None = None):
-        if structure not in STRUCTURES:
-            raise SymilcValueError("structure", f"{structure!r} is unknown", f"use one of {', '.join(STRUCTURES)}")
+        check_choice(structure, STRUCTURES, "structure")
         coeffs = np.asarray(coefficients, dtype=float)
         if coeffs.ndim == 2:
             coeffs = coeffs[None]
@@ -119,9 +119,11 @@ class Gain:
     def __call__(self, t: float) -> np.ndarray:
         return self.evaluate([t])[0]
 
-    def norm_sup(self, timepts, ord=2) -> float:
-        """sup over the given times of ||L(t)||."""
-        return float(max(np.linalg.norm(L, ord) for L in self.evaluate(timepts)))
+    def norm_sup(self, timepts, norm=2) -> float:
+        """sup over the given times of ||L(t)|| (``norm`` 2, 1 or inf)."""
+        from symilc.condition import matrix_norms, parse_norm  # condition builds on Gain
+
+        return float(matrix_norms(self.evaluate(timepts), parse_norm(norm)).max())
 
     # --- persistence ------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -143,9 +145,8 @@ class Gain:
                                    "write gain files with Gain.save or `symilc synthesize -o`") from exc
 
     def save(self, path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1))
-        return path
+        """The gain as JSON (``Gain.load`` reads it back), written atomically."""
+        return write_text(path, json.dumps(self.to_dict(), indent=1))
 
     @classmethod
     def load(cls, path) -> Gain:
@@ -165,8 +166,21 @@ class Gain:
 def as_gain(value, problem, field: str = "gain") -> Gain:
     """Any accepted gain form as a ``Gain`` checked against the problem's n x r.
 
-    Accepts a Gain, a constant array, a CasADi SX expression in ``problem.plant.t``, a path to a
-    gain JSON file, or None (the model's proposed gain).
+    Parameters
+    ----------
+    value : Gain, array_like, casadi.SX, callable, str, os.PathLike or None
+        A Gain; a constant n x r array; an SX expression in ``problem.plant.t``; a function of t
+        returning n x r (sampled at the problem's times); a gain JSON file (``Gain.save``); or None
+        for the model's proposed gain.
+    problem : Problem
+        The problem whose n x r and horizon the gain must fit.
+    field : str
+        The name errors give the value (default "gain").
+
+    Returns
+    -------
+    Gain
+        The gain L(t) on [0, T]; a SymilcValueError / SymilcTypeError naming ``field`` otherwise.
     """
     n, r = problem.plant.n, problem.plant.r
     if value is None:

@@ -2,8 +2,8 @@
 
 Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05] (Figs. 1, 2) and
 [0.05, 0.08] (Figs. 3, 4), with (1, 3) and without (2, 4) the disturbances w, v, each at the true
-delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
-models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
+delays tau1, mid and tau2. First on the shipped seed_example with the paper's L as printed, then on
+wellposed_example with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
 variant (the law diverges although (7) holds along x_d with the model's gain), the well-posed model
 without Q (where (7) holds and the law still diverges), disturbances that change every trial, and the
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
@@ -22,10 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from symilc.condition import condition
+from symilc.files import save_figure, write_text
 from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
+from symilc.rates import contraction_rate as rate_of
 from symilc.simulation import simulate
 from symilc.synthesis import synthesize
 
@@ -33,14 +35,6 @@ BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
 FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))
 TOL = 1e-3
 SIM_BOUNDS = (0.02, 0.08)  # the simulated problem holds every true delay; each law carries its own estimate
-MODELS = Path(__file__).resolve().parent.parent / "models"
-
-
-def with_bounds(problem: Problem, bounds, delay: float | None = None) -> Problem:
-    """The same plant and task with other delay bounds (true delay: ``delay`` or their middle)."""
-    return Problem(problem.plant, problem.reference, problem.horizon, problem.sample_time, bounds,
-                   0.5 * (bounds[0] + bounds[1]) if delay is None else delay, problem.x0, problem.u0,
-                   problem.gain, problem.desired_state, problem.name)
 
 
 def rho_along_xd(problem: Problem, gain, bounds=None) -> np.ndarray:
@@ -64,17 +58,9 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
 
 
 def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
-    """Asymptotic contraction per iteration: geometric mean ratio of ||e_{k+1} - e_k|| over the iterations where
-    it falls from 1e-2 x its peak down to ``floor`` x its peak (the geometric phase, before round-off)."""
-    d = np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2)))
-    peak = int(np.argmax(d))
-    tail = d[peak:]
-    start = peak + int(np.argmax(tail < 1e-2 * d[peak]))
-    below = np.flatnonzero(d[start:] < floor * d[peak])
-    stop = start + (int(below[0]) if below.size else d.size - 1 - start)
-    if stop - start < 5:
-        return float("nan")
-    return float((d[stop] / d[start]) ** (1.0 / (stop - start)))
+    """Asymptotic contraction per iteration of ||e_{k+1} - e_k||_2 (``symilc.rates.contraction_rate``: from 1e-2 x
+    its peak down to ``floor`` x its peak, the geometric phase before round-off)."""
+    return rate_of(np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2))), floor=floor).rate
 
 
 def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, labels=None) -> None:
@@ -97,7 +83,7 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
     lines = [textwrap.fill(c, 150, subsequent_indent="    ") for c in captions]
     fig.text(0.01, 0.01, "\n".join(lines), fontsize=6.5, va="bottom")
     fig.subplots_adjust(bottom=0.12 + 0.027 * sum(line.count("\n") + 1 for line in lines), top=0.9)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -105,7 +91,7 @@ def wellposed_gains(problem: Problem) -> dict:
     """One gain meeting (7) per bound set (see the module doc): {bounds: Gain}."""
     gains = {}
     for bounds in BOUND_SETS:
-        result = synthesize(with_bounds(problem, bounds), structure="poly:3", scenarios="global")
+        result = synthesize(problem.replace(delay_bounds=bounds, delay=None), structure="poly:3", scenarios="global")
         gains[bounds] = result.gain
         gains[bounds].info = {**gains[bounds].info, "method": "symilc.synthesize poly:3 global", "rho": result.rho,
                               "rho_along_xd": result.rho_xd}
@@ -115,7 +101,7 @@ def wellposed_gains(problem: Problem) -> dict:
 def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: str, outdir: Path, iterations: int,
                    progress) -> list[dict]:
     entries = []
-    p = with_bounds(problem, SIM_BOUNDS)
+    p = problem.replace(delay_bounds=SIM_BOUNDS, delay=None)
     for number, bounds, disturbances in FIGURES:
         law = PaperLaw(p, gains[bounds], q_filter=q_filter, delay_bounds=bounds)
         delays = [bounds[0], 0.5 * (bounds[0] + bounds[1]), bounds[1]]
@@ -156,9 +142,9 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    seed = load_problem(MODELS / "seed_example.py")
-    wellposed = load_problem(MODELS / "wellposed_example.py")
-    stable = load_problem(MODELS / "stable_variant.py")
+    seed = load_problem("seed_example")
+    wellposed = load_problem("wellposed_example")
+    stable = load_problem("stable_variant")
     summary: dict = {"tolerance": TOL, "iterations": iterations, "figures": []}
 
     summary["figures"] += _paper_figures(seed, dict.fromkeys(BOUND_SETS), None, "seed",
@@ -172,7 +158,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                                          outdir, iterations, progress)
 
     # without Q the same design diverges
-    p = with_bounds(wellposed, SIM_BOUNDS, 0.035)
+    p = wellposed.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
     noq = learn_sweep(p, PaperLaw(p, wp_gain, delay_bounds=BOUND_SETS[0]), iterations, delays=[0.02, 0.035, 0.05],
                       disturbances=False, progress=progress)
     captions = [caption_of(r) for r in noq.runs]
@@ -208,7 +194,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                                "success": run.success, "message": run.message})
 
     summary["delay_width"] = delay_width_study(wellposed, wp_gain, iterations, outdir, progress)
-    (outdir / "reproduce_seed.json").write_text(json.dumps(summary, indent=1))
+    write_text(outdir / "reproduce_seed.json", json.dumps(summary, indent=1))
     return summary
 
 
@@ -218,7 +204,7 @@ def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | No
     cases = [(0.05, 0.05), (0.04, 0.06), (0.02, 0.08), *BOUND_SETS]
     rows = []
     runs = []
-    p = with_bounds(problem, SIM_BOUNDS, 0.05)
+    p = problem.replace(delay_bounds=SIM_BOUNDS, delay=0.05)
     for bounds in cases:
         delay = 0.05
         run = learn(p, PaperLaw(p, gain, q_filter=10.0, delay_bounds=bounds), iterations, delay=delay,

@@ -12,11 +12,10 @@ import pypdf
 import pytest
 
 import symilc
+import symilc.files
 from symilc import pipeline, report
 from symilc.cli import main
 from symilc.gain import Gain
-
-MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
 @dataclass
@@ -39,7 +38,7 @@ class Verdict:
 class Synthesis:
     gain: object
     rho: float
-    status: str = "optimal"
+    solver_status: str = "optimal"
     message: str = "fine-grid sup within 1e-6 of the optimum"
     active_times: np.ndarray = field(default_factory=lambda: np.array([0.0, 2.5, 7.25]))
 
@@ -69,7 +68,7 @@ def fake_run(problem, iterations=12, delay=None, disturbances=None, success=True
 
 @pytest.fixture(scope="module")
 def linear():
-    return symilc.load_problem(MODELS / "linear_delay.py")
+    return symilc.load_problem("linear_delay")
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +170,7 @@ def test_skipped_reasons(linear, tmp_path):
 
 
 def test_seed_model_gain_typeset(tmp_path):
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     path = symilc.write_report(problem, tmp_path / "seed.pdf")
     text = text_of(path)
     assert "seed example" in text
@@ -221,8 +220,8 @@ def test_same_bytes_across_processes(tmp_path):
     outs = []
     for seed in ("1", "2"):
         target = tmp_path / f"r{seed}.pdf"
-        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(MODELS.parent))
-        subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODELS / "seed_example.py"), "-o",
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        subprocess.run([sys.executable, "-m", "symilc.cli", "report", "seed_example", "-o",
                         str(target), "--skip", "verification", "--skip", "learning"], check=True, env=env,
                        capture_output=True)
         outs.append(target.read_bytes())
@@ -272,15 +271,13 @@ def test_failed_build_leaves_no_partial_file(linear, tmp_path, monkeypatch):
     symilc.write_report(linear, target)
     before = target.read_bytes()
 
-    real_replace = os.replace
-
     def failing_replace(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(report.os, "replace", failing_replace)
+    monkeypatch.setattr(symilc.files.os, "replace", failing_replace)
     with pytest.raises(OSError, match="disk full"):
         symilc.write_report(linear, target, learning=[fake_run(linear)])
-    monkeypatch.setattr(report.os, "replace", real_replace)
+    monkeypatch.undo()
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["r.pdf"]
 
@@ -303,7 +300,7 @@ def test_progress_only_when_asked_or_on_a_terminal(linear, tmp_path, capsys):
     assert capsys.readouterr().err == ""             # pytest's stderr is not a terminal
     symilc.write_report(linear, tmp_path / "b.pdf", progress=True)
     err = capsys.readouterr().err
-    assert "symilc report [" in err and "typesetting" in err
+    assert "symilc report:" in err and "typesetting" in err and "writing" in err
 
 
 def test_format_value():
@@ -317,7 +314,7 @@ def test_format_value():
 
 def test_cli_report(tmp_path, capsys):
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), "--iterations", "4"]) == 0
+    assert main(["report", "linear_delay", "-o", str(target), "--iterations", "4"]) == 0
     text = text_of(target)
     assert "linear delay plant" in text
     assert "Synthesis: not run (the model proposes its own gain)." in text
@@ -327,13 +324,13 @@ def test_cli_bad_gain_file(tmp_path, capsys):
     bad = tmp_path / "gain.json"
     Gain.constant(np.ones((3, 2)), 2.0).save(bad)
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "--gain", str(bad), "-o", str(target)]) == 2
+    assert main(["report", "linear_delay", "--gain", str(bad), "-o", str(target)]) == 2
     assert "gain: L is 3 x 2" in capsys.readouterr().err
     assert not target.exists()
 
 
 def test_cli_missing_folder(tmp_path, capsys):
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(tmp_path / "no" / "x.pdf")]) == 2
+    assert main(["report", "linear_delay", "-o", str(tmp_path / "no" / "x.pdf")]) == 2
     assert "output: folder" in capsys.readouterr().err
 
 
@@ -343,7 +340,7 @@ def test_real_results_attached(tmp_path):
     synthesize = pytest.importorskip("symilc.synthesis").synthesize
     from symilc.learning import learn
 
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     synthesis = synthesize(problem, structure="constant", scenarios="nominal")
     verdict = verify(problem, synthesis.gain)
     run = learn(problem, iterations=5, gain=synthesis.gain, progress=False)
@@ -377,11 +374,11 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
 
 def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
     synthesize = pytest.importorskip("symilc.synthesis").synthesize
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     result = synthesize(problem, structure="constant", scenarios="nominal")
     gain_file = result.gain.save(tmp_path / "gain.json")
     target = tmp_path / "r.pdf"
-    assert main(["report", str(MODELS / "stable_variant.py"), "--gain", str(gain_file), "-o", str(target),
+    assert main(["report", "stable_variant", "--gain", str(gain_file), "-o", str(target),
                  "--skip", "verification", "--skip", "learning"]) == 0
     text = text_of(target)
     assert "This gain records its own synthesis" in text and report.format_value(result.rho) in text
@@ -421,6 +418,6 @@ def test_report_needs_a_problem_and_a_path(linear, tmp_path):
 @pytest.mark.parametrize("option", [["--iterations", "-1"], ["--structure", "poly:x"], ["--q-filter", "1e9"]])
 def test_cli_report_bad_option_exits_2_without_a_file(tmp_path, capsys, option):
     target = tmp_path / "x.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), *option]) == 2
+    assert main(["report", "linear_delay", "-o", str(target), *option]) == 2
     assert capsys.readouterr().err.startswith("symilc report: ")
     assert not target.exists()
