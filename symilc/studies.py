@@ -4,8 +4,10 @@ Sample i (i = 0..samples-1) draws its parameters p_i and its true delay tau_i fr
 stream, ``SeedSequence(seed).spawn(samples)[i]``, so a sample's values depend on ``seed`` and i
 alone, never on how the work is scheduled. For every sample the study records
 
-- ``what="verify"``: the spectral radius of the sampled trial-to-trial map M(p_i, tau_i), linearized
-  along x_d and the plant's own u_d(p_i) (``symilc.lifted.sampled_map``); ``converged`` is radius < 1;
+- ``what="verify"``: the rate of the sampled trial-to-trial map M(p_i, tau_i), linearized along x_d and
+  the plant's own u_d(p_i) (``symilc.lifted.sampled_map``: its spectral radius, or the other modes' when
+  eigenvalue 1 is a family of fixed points the error does not see); ``converged`` is rate < 1 (and no
+  Jordan block or drift at eigenvalue 1);
 - ``what="learn"``: a learning run of ``iterations`` trials on the plant (p_i, tau_i) (with measurement
   noise when ``noise`` is given, from the sample's second stream); ``converged`` is: the run succeeded and
   sup|e_k| reached and stayed below ``tol`` (``iterations_to_tol`` is that first iteration);
@@ -255,20 +257,33 @@ def _desired_at(problem, base, delay: float, params: np.ndarray):
     return desired_trajectory(problem, timepts=problem.timepts, delay=delay, params=params)
 
 
-def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, str]:
-    """The sampled map's spectral radius at (params, delay), or NaN and why not."""
-    from symilc.lifted import sampled_map
+def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, str]:
+    """(rate, converges, note) of the sampled map at (params, delay); NaN, False and why when not computed.
+
+    The rate is the spectral radius, or, when eigenvalue 1 is a semisimple family of fixed points the
+    error does not see, the largest modulus among the other eigenvalues (``SampledMap.rate``); a Jordan
+    block at 1 or a drift along the family does not converge.
+    """
+    from symilc.laws import LAWS
+    from symilc.lifted import law_jacobians, sampled_map
 
     problem, law = ctx["problem"], ctx["law"]
     if not ctx["desired"].success:
-        return np.nan, f"no x_d: {ctx['desired'].message}"
+        return np.nan, False, f"no x_d: {ctx['desired'].message}"
     desired = _desired_at(problem, ctx["desired"], delay, params)
     if not desired.success:
-        return np.nan, f"no x_d at these parameters: {desired.message}"
-    try:   # kmax=1: the radius decides here; certifying ||M^k|| < 1 is verify's job
-        return float(sampled_map(problem, law, delay, desired, params=params, kmax=1).full.spectral_radius), ""
+        return np.nan, False, f"no x_d at these parameters: {desired.message}"
+    if "law_jac" not in ctx:   # symilc's own laws are affine: their Jacobians, taken once at the first trial
+        ctx["law_jac"] = (law_jacobians(law, problem.u0, problem.reference_samples(), problem.x0)
+                          if type(law) in LAWS.values() else None)
+    try:   # kmax=1: the rate decides here; certifying ||M^k|| < 1 is verify's job
+        sm = sampled_map(problem, law, delay, desired, params=params, kmax=1, law_jac=ctx["law_jac"])
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
-        return np.nan, f"sampled map not computed: {exc}"
+        return np.nan, False, f"sampled map not computed: {exc}"
+    rate, kind = float(sm.rate), None if sm.neutral is None else sm.neutral.kind
+    note = "" if kind is None else f"eigenvalue 1: {kind}" + (" (rate of the other modes)" if
+                                                             kind == "fixed-point family" else "")
+    return rate, rate < 1.0 and kind in (None, "fixed-point family"), note
 
 
 def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list) -> list:
@@ -299,8 +314,7 @@ def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
     to_tol, first, final = np.full(count, np.nan), np.full(count, np.nan), np.full(count, np.nan)
     if plan.what != "learn":
         for j in range(count):
-            radius[j], messages[j] = _radius(ctx, params[j], delays[j])
-        converged = radius < 1.0
+            radius[j], converged[j], messages[j] = _radius(ctx, params[j], delays[j])
     if plan.what != "verify":
         runs = _learn_chunk(ctx, params, delays, [plan.noise_seed(i) for i in range(start, stop)])
         for j, run in enumerate(runs):

@@ -253,3 +253,17 @@ def test_report_section(problem, serial, tmp_path):
             problem, tmp_path / "plain.pdf", skipped=skipped)).pages)
     with pytest.raises(SymilcTypeError, match="study"):
         symilc.write_report(problem, tmp_path / "bad.pdf", study={"b": [1.0]})
+
+
+def test_a_neutral_fixed_point_family_counts_as_converging():
+    """n > m (the verifier's plant): the x0 block keeps an eigenvalue exactly 1, a semisimple family of fixed
+    points the error does not see; the study reports the other modes' rate and counts the plant as converging."""
+    from test_verification import n_greater_m_problem
+
+    problem, _ = n_greater_m_problem()
+    result = symilc.study(problem, samples=2, chunk_size=2, delays=0.035, q_filter=8.0, scheduler="serial")
+    sm = symilc.verify(problem, q_filter=8.0, delays=[0.035], confirm=0).results["sampled"][0.035]
+    assert sm.full.spectral_radius == pytest.approx(1.0, abs=1e-9) and sm.decision == "fixed-point family"
+    assert np.all(result.columns["converged"]) and np.all(result.columns["radius"] < 1)
+    assert result.columns["radius"][0] == pytest.approx(sm.rate, rel=1e-9)
+    assert "fixed-point family" in result.columns["message"][0]
