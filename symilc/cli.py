@@ -314,7 +314,7 @@ def _add_study(subparsers) -> None:
                                             "the sampled map's radius and/or a learning run, in parallel (Dask).")
     sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L")
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
     sub.add_argument("--samples", type=int, default=1000, help="number of sampled plants (default 1000)")
     sub.add_argument("--dist", action="append", default=[], metavar="NAME=SPEC",
@@ -335,12 +335,12 @@ def _add_study(subparsers) -> None:
     sub.add_argument("--out", metavar="DIR", help="folder for the Parquet table; a study started again there resumes")
     sub.add_argument("--plot", help="write the study's figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (the summary)")
+    _add_model_law_options(sub)
     sub.set_defaults(run=_run_study)
 
 
 def _run_study(args) -> int:
     """0 when every sample was computed (whatever it shows); bad input exits 2 before any work."""
-    from symilc.laws import make_law
     from symilc.problem import load_problem
     from symilc.studies import study
 
@@ -358,7 +358,7 @@ def _run_study(args) -> int:
     except ValueError:
         delays = args.delays
     problem = load_problem(args.model)
-    law = make_law(args.law, problem, args.gain, **({} if args.q_filter is None else {"q_filter": args.q_filter}))
+    law = _make_law(args, problem)
     try:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
                        noise=args.noise, seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out,

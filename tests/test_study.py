@@ -225,6 +225,10 @@ def test_cli_study(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "study.png").stat().st_size > 0 and len(list(out.glob("part-*.parquet"))) == 2
     assert main(["study", str(MODEL), "--dist", "b:normal", "--scheduler", "serial"]) == 2
     assert "--dist" in capsys.readouterr().err
+    # the model-based laws run through a study too (the law object travels to the workers)
+    assert main(["study", str(MODEL), "--law", "newton", "--samples", "2", "--scheduler", "serial", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["samples"] == 2
+    assert main(["study", str(MODEL), "--law", "newton", "--q-filter", "20", "--scheduler", "serial"]) == 2
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
