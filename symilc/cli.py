@@ -372,8 +372,10 @@ def _run_study(args) -> int:
     if args.plot:
         import matplotlib
 
+        from symilc.files import save_figure
+
         matplotlib.use("Agg")
-        result.plot().savefig(args.plot, dpi=130)
+        save_figure(result.plot(), args.plot, dpi=130)
     print(json.dumps(result.summary()) if args.json else result.message)
     return 0 if result.success else 1
 
