@@ -31,7 +31,6 @@ import json
 import multiprocessing
 import os
 import pickle
-import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +41,7 @@ from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.files import atomic_write, write_text
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
+from symilc.progress import progress_bar
 
 WHAT = ("verify", "learn", "both")
 RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
@@ -620,15 +620,6 @@ def _as_law_and_gain(problem, law_or_gain, q_filter):
     return make_law("paper", problem, law_or_gain, **({} if q_filter is None else {"q_filter": q_filter}))
 
 
-def _progress_printer(total: int):
-    def show(done: int, _total: int) -> None:
-        sys.stderr.write(f"\rstudy: {done}/{total} samples")
-        if done == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-    return show
-
-
 def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, delays="uniform", noise=None,
           seed: int = 0, what: str = "verify", scheduler=None, out=None, chunk_size: int = 50,
           iterations: int = 100, tol: float = 1e-3, disturbances: bool = True, q_filter=None,
@@ -663,7 +654,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     iterations, tol, disturbances, q_filter
         Learning runs' length, the error level of ``iterations_to_tol``, the plant's w and v, the law's Q.
     progress : bool or callable(done, total), optional
-        Called after every chunk (default: a line on stderr when it is a terminal).
+        A progress bar (default: on a terminal only), or a function called after every chunk.
 
     Returns
     -------
@@ -706,20 +697,23 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
                 results[index] = part
     resumed = len(results)
     todo = [(index, chunk) for index, chunk in enumerate(chunks) if index not in results]
-    report = (_progress_printer(samples) if (progress is None and sys.stderr.isatty()) or progress is True
-              else progress if callable(progress) else None)
     done = sum(b - a for index, (a, b) in enumerate(chunks) if index in results)
     if todo:
         runner = _Runner(scheduler, workers)
+        bar = progress_bar(samples, "symilc study", None if callable(progress) else progress)
+        bar.update(done)
         try:
             for index, columns in runner.run(_payload(problem, law, plan), todo):
                 if folder is not None:
                     _save_part(folder, index, columns)
                 results[index] = columns
-                done += chunks[index][1] - chunks[index][0]
-                if report is not None:
-                    report(done, samples)
+                count = chunks[index][1] - chunks[index][0]
+                done += count
+                bar.update(count)
+                if callable(progress):
+                    progress(done, samples)
         finally:
+            bar.close()
             runner.close()
     columns = {name: (sum((results[i][name] for i in range(len(chunks))), []) if name == "message" else
                       np.concatenate([np.asarray(results[i][name]) for i in range(len(chunks))]))
