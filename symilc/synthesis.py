@@ -36,8 +36,10 @@ import numpy as np
 
 from symilc.condition import Z_2X2, ConditionMatrices, matrix_norms, parameter_scenarios, parse_norm
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
-from symilc.gain import Gain
+from symilc.gain import Gain, fingerprint
 from symilc.problem import as_floats, finite_float
+from symilc.progress import progress_bar
+from symilc.results import Result, axes_for
 
 METHODS = ("active-set", "full", "loop")
 _MAX_GLOBAL_VERTICES = 64
@@ -149,8 +151,8 @@ def _check_domain(domain, n: int) -> np.ndarray | None:
 
 
 # --- the result --------------------------------------------------------------------------------------
-@dataclass
-class SynthesisResult:
+@dataclass(repr=False)
+class SynthesisResult(Result):
     """The synthesized gain and its certificate.
 
     ``rho`` is rho* = max over the fine grid and every scenario of ||I - A L C_theta|| for the returned
@@ -182,15 +184,17 @@ class SynthesisResult:
     total_seconds: float
     info: dict = field(default_factory=dict)
 
-    def plot(self, ax=None):
-        """rho(t) (worst scenario and along x_d) with rho* and the active times; L(t) below."""
-        import matplotlib.pyplot as plt
+    def __repr__(self) -> str:
+        return (f"SynthesisResult({self.structure}, norm {self.norm:g}, rho* = {self.rho:.4g}, rho_0 = {self.rho0:.4g}, "
+                f"{self.timepts.size} times x {self.n_scenarios} scenarios, {self.solver_status}, success={self.success})")
 
-        if ax is None:
-            fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
-        else:
-            axes = np.atleast_1d(ax)
-            fig = axes[0].figure
+    def plot(self, ax=None):
+        """rho(t) (worst scenario and along x_d) with rho* and the active times; L(t) below (when two Axes).
+
+        ``ax``: None (a new figure with both panels), one Axes (rho only) or two. Returns the Figure.
+        """
+        axes = axes_for(ax, 2, (7, 5.5))
+        fig = axes[0].figure
         a = axes[0]
         a.plot(self.timepts, self.rho_t, label=f"worst of {self.n_scenarios} scenarios")
         a.plot(self.timepts, self.rho_xd_t, "--", label="along $x_d$ (nominal)")
@@ -532,7 +536,7 @@ def _box_vertices(box: np.ndarray) -> np.ndarray:
 def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices", domain=None,
                rho0_max: float | None = None, gain_bound: float | None = None, mask=None, grid=None,
                tol: float = 1e-7, method: str = "active-set", max_rounds: int = 60,
-               box: str = "interval") -> SynthesisResult:
+               box: str = "interval", progress: bool | None = None) -> SynthesisResult:
     """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
 
     structure: 'constant' | 'pwc:K' | 'pwl:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
@@ -543,6 +547,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     int is a uniform grid on [0, T]). tol: the active set stops when the fine-grid sup exceeds the
     program's optimum by at most tol * max(1, rho*). method: 'active-set' (default), 'full' (every
     grid row at once, vectorized) or 'loop' (one cvxpy constraint per row: the naive formulation).
+    progress: a bar on stderr (None: only when stderr is a terminal).
     """
     from symilc.problem import check_problem
 
@@ -567,7 +572,11 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     if domain is not None and not is_global:
         raise SymilcValueError("domain", "is only used with scenarios='global'", "pass scenarios='global' or drop domain")
 
+    bar = progress_bar(2, "synthesize", progress)
+    bar.set_postfix_str("the matrices of (7)")
     data = _condition_data(problem, timepts, params, is_global, domain, box)
+    bar.update()
+    bar.set_postfix_str("solving")
     if is_global:
         scen_text = f"global: {data.info['vertices']}^2 g_x box vertex pairs x {len(params)} parameter scenario(s) " \
                     f"over {data.info['domain_text']}, box by {data.info['g_x_box_method']}"
@@ -577,6 +586,8 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     n_start = max(11, 4 * n_basis + 1) if method == "active-set" else None
     c_opt, s_opt, status, rounds, active_masks, solve_seconds = _solve(families, cols.size, ord, method, tol, max_rounds,
                                                                        n_start)
+    bar.update()
+    bar.close()
     P, S = timepts.size, data.C.shape[0]
     total = time.perf_counter() - start
     active_times = timepts[np.unique(families[0].time_index[active_masks[0]])]
@@ -607,7 +618,8 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     success = converged and feasible and status == "optimal"
     gain = Gain(kind, coeffs, problem.horizon, timepts=_knots(kind, n_basis, problem.horizon), info={
         "synthesized": True, "structure": structure, "norm": "inf" if math.isinf(ord) else int(ord),
-        "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name})
+        "rho": rho, "rho_xd": float(rho_xd_t.max()), "rho0": rho0, "scenarios": scen_text, "model": problem.name},
+        fingerprint=fingerprint(problem))
     if success:
         message = (f"rho* = {rho:.6g} over {P} times x {S} scenarios ({scen_text}); {rounds} round(s), "
                    f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}; "

@@ -248,7 +248,7 @@ def test_report_section(problem, serial, tmp_path):
     p, lo, hi = serial.convergence_probability()
     assert "Robustness study" in text and f"Converged: {int(np.sum(serial.columns['converged']))} of 24" in text
     worst = serial.worst(1)[0]
-    assert f"b = {worst['b']:.4g}, τ = {worst['delay']:.4g}" in text
+    assert f"= {worst['b']:.4g}, τ = {worst['delay']:.4g}" in text   # the name b is typeset as math
     (data,) = reader.attachments["results.json"]
     summary = json.loads(data)["study"]
     assert summary["interval"] == [lo, hi] and summary["settings"]["seed"] == 7
