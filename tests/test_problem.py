@@ -265,5 +265,6 @@ def test_load_problem_by_shipped_name(tmp_path, monkeypatch):
     by_name = symilc.load_problem("linear_delay")
     assert by_name.name == by_path.name == "linear delay plant" and by_name.N == by_path.N
     with pytest.raises(SymilcValueError, match=r"^model: 'no_such_model' does not exist; .*shipped model's name "
-                                               r"\(linear_delay, seed_example, stable_variant, wellposed_example\)"):
+                                               r"\(linear_delay, multi_sample_delay, seed_example, stable_variant, "
+                                               r"uncertain_gain, wellposed_example\)"):
         symilc.load_problem("no_such_model")
