@@ -417,20 +417,21 @@ class SampledMap:
 
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
-                law_jac: dict | None = None, first_k: bool = True) -> SampledMap:
+                law_jac: dict | None = None, first_k: bool = True, build: str = "auto") -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
     w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
     history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
     ``first_k=False`` certifies with some power of two (``contractive_power_of_two``) instead of the first k.
+    ``build``: the simulator build of the Jacobian's trials ("auto" | "fixed" | "sweep", see ``simulate_batch``).
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
     n = problem.plant.n
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
-    jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params)
+    jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params, build=build)
     dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
     dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)

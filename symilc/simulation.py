@@ -1057,13 +1057,14 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
 
 
 def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                      step: float = 1e-5, substeps: int = 6) -> tuple[np.ndarray, np.ndarray]:
+                      step: float = 1e-5, substeps: int = 6, build: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """dy/du and dy/dx0 of one trial at the sample times, by central differences in one batched call.
 
     Returns (J_u, J_x0) with J_u[i, :, j, :] = d y_i / d u_j, shape (N+1, r, N+1, m), and
     J_x0 shape (N+1, r, n). The step is ``step`` scaled by max(1, |entry|); the error is
     O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
     differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.
+    ``build`` as in ``simulate_batch``.
     """
     p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
@@ -1074,7 +1075,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     h = step * np.maximum(1.0, np.abs(base))
     shifted = np.concatenate([base + np.diag(h), base - np.diag(h)])  # (2 size, size)
     runs = simulate_batch(p, shifted[:, :n_samples * m].reshape(-1, n_samples, m), x0=shifted[:, n_samples * m:],
-                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps)
+                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps, build=build)
     failed = [r for r in runs if not r.success]
     if failed:
         raise SymilcValueError("u", f"a perturbed trial failed ({failed[0].message})",

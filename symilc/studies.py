@@ -187,6 +187,13 @@ class StudyPlan:
             delay = float(value)
         return params, delay
 
+    @property
+    def build(self) -> str:
+        """The simulator build of every trial, fixed by the design, never by what a process ran before: one
+        fixed build per delay when the design has at most 8 delays (``simulate_batch``), else the sweep build."""
+        kind, value = self.delays
+        return "fixed" if kind == "fixed" or (kind == "grid" and value <= 8) else "sweep"
+
     def noise_seed(self, i: int) -> np.random.SeedSequence:
         """The seed of sample i's measurement noise (the second child of its seed sequence)."""
         return np.random.SeedSequence(self.seed, spawn_key=(i, 1))
@@ -278,7 +285,8 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
         ctx["law_jac"] = (law_jacobians(law, problem.u0, problem.reference_samples(), problem.x0)
                           if type(law) in LAWS.values() else None)
     try:   # kmax=1: the rate decides here; certifying ||M^k|| < 1 is verify's job
-        sm = sampled_map(problem, law, delay, desired, params=params, kmax=1, law_jac=ctx["law_jac"])
+        sm = sampled_map(problem, law, delay, desired, params=params, kmax=1, law_jac=ctx["law_jac"],
+                         build=ctx["plan"].build)
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
         return np.nan, False, f"sampled map not computed: {exc}"
     rate, kind = float(sm.rate), None if sm.neutral is None else sm.neutral.kind
@@ -296,7 +304,7 @@ def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list)
 
     def simulate_many(u, x0, state_noise, output_noise):
         return simulate_batch(problem, u, x0=x0, delay=delays, params=params, disturbances=plan.disturbances,
-                              state_noise=state_noise, output_noise=output_noise)
+                              state_noise=state_noise, output_noise=output_noise, build=plan.build)
 
     return _run(problem, law, plan.iterations, delays, seeds, plan.disturbances, plan.noise, 1e3, False, None, 1,
                 simulate_many)

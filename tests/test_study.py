@@ -66,7 +66,8 @@ def test_table_is_tidy_and_seeded_per_sample(problem, serial):
     law = symilc.make_law("paper", problem, q_filter=20.0)
     base = desired_trajectory(problem)
     b, tau = float(serial.columns["b"][3]), float(serial.columns["delay"][3])
-    direct = sampled_map(problem, law, tau, resample(problem, base, problem.timepts, tau, params=[b]), params=[b])
+    direct = sampled_map(problem, law, tau, resample(problem, base, problem.timepts, tau, params=[b]), params=[b],
+                         build="sweep")   # the study's build for delays drawn uniformly
     assert serial.columns["radius"][3] == pytest.approx(direct.full.spectral_radius, rel=1e-12)
     assert np.array_equal(serial.columns["converged"], serial.columns["radius"] < 1)
 
@@ -164,7 +165,7 @@ def test_learning_runs_batched_per_chunk(problem):
         b, tau = [float(c["b"][j])], float(c["delay"][j])
         u, x0, sup = problem.u0, problem.x0, []
         for _ in range(30):
-            trial = symilc.simulate(problem, u, x0=x0, delay=tau, params=b)
+            trial = symilc.simulate(problem, u, x0=x0, delay=tau, params=b, build="sweep")   # the study's build
             sup.append(float(np.max(np.abs(law.reference - trial.y))))
             if sup[-1] > 1e3 * max(1.0, sup[0]):
                 break
