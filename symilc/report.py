@@ -829,7 +829,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
 
     def step(what: str) -> None:
-        bar.set_postfix_str(what, refresh=False)
+        bar.set_postfix_str(what)  # refreshed: a report's few steps each show
         bar.update()
 
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}

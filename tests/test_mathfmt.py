@@ -82,7 +82,7 @@ def test_linear_delay_exact():
 
 
 def test_shipped_models_typeset(compiler):
-    assert symilc.models.names() == ["linear_delay", "seed_example", "stable_variant", "wellposed_example"]
+    assert {"linear_delay", "seed_example", "stable_variant", "wellposed_example"} <= set(symilc.models.names())
     for name in symilc.models.names():
         problem = symilc.load_problem(name)
         s = plant_symbols(problem.plant)

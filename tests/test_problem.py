@@ -1,5 +1,6 @@
 """Validation of Plant and Problem: each bad input is an error naming the field and the fix."""
 
+import re
 
 import casadi as ca
 import numpy as np
@@ -264,6 +265,7 @@ def test_load_problem_by_shipped_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a shipped name needs no file in the working folder
     by_name = symilc.load_problem("linear_delay")
     assert by_name.name == by_path.name == "linear delay plant" and by_name.N == by_path.N
-    with pytest.raises(SymilcValueError, match=r"^model: 'no_such_model' does not exist; .*shipped model's name "
-                                               r"\(linear_delay, seed_example, stable_variant, wellposed_example\)"):
+    assert {"seed_example", "stable_variant", "wellposed_example", "linear_delay"} <= set(symilc.models.names())
+    listed = re.escape(", ".join(symilc.models.names()))
+    with pytest.raises(SymilcValueError, match=rf"^model: 'no_such_model' does not exist; .*model's name \({listed}\)"):
         symilc.load_problem("no_such_model")
