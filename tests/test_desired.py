@@ -38,7 +38,7 @@ def test_seed_forward_folds_from_small_starts():
     forward = [b for b in result.branches if b.direction == "forward"]
     assert forward and all(not b.covers for b in forward)
     folds = [b.fold_time for b in forward]
-    assert 1.2 < min(folds) and max(folds) < 3.7          # FINDINGS.md: between t = 1.28 and 3.62
+    assert 1.2 < min(folds) and max(folds) < 3.7          # docs/findings.md: between t = 1.275 and 3.675
 
 
 def test_seed_backward_branch_is_huge(seed_branch):
@@ -53,14 +53,33 @@ def test_seed_backward_branch_is_huge(seed_branch):
     assert desired.folds                                   # other branches did fold
 
 
+def seed_gx(x):
+    """g_x of the printed g = [2 x1 sin x2, x2 cos x1], written out here."""
+    return np.array([[2 * np.sin(x[1]), 2 * x[0] * np.cos(x[1])], [-x[1] * np.sin(x[0]), np.cos(x[0])]])
+
+
+def seed_B(t):
+    return np.array([[2 * t + 1, t**2], [1 - t, 1.0]])
+
+
 def test_seed_condition_along_the_branch(seed_branch):
-    # FINDINGS.md: (7) ~ 1.42e3, rho_0 = 22.8 (radius 7.68) on "such a branch"; both depend on the branch
-    # (among the covering branches symilc finds, (7) spans 1.30e3 - 1.45e3 and rho_0 21 - 46).
+    """(7) and (6) along the branch x_d that symilc found, against the closed forms in numpy: with L = diag(0.01,
+    0.02) B(t) and B square, B_L = B^-1 L and Itilde = I. The values depend on the branch (a different covering
+    branch gives others); what holds on every one is that both fail by far."""
     problem, desired = seed_branch
-    rho = condition(problem, desired=desired, per_sample=2)
-    assert 1.2e3 < rho.sup < 1.6e3
+    tau1, tau2 = problem.delay_bounds
+    t = problem.timepts
+    rho = condition(problem, desired=desired, timepts=t)
+    xs = {tau: desired.evaluate(t + tau)[0] for tau in (tau1, tau2)}
+    expected = [np.linalg.norm(np.eye(2) - np.linalg.solve(seed_B(ti), np.diag([0.01, 0.02]) @ seed_B(ti)) @ sum(
+        seed_gx(xs[tau][i]) @ seed_B(ti + tau) for tau in (tau1, tau2)), 2) for i, ti in enumerate(t)]
+    np.testing.assert_allclose(rho.rho, expected, rtol=1e-10)
+    assert rho.sup > 1e3  # (7) fails by three orders of magnitude
     init = initial_factor(problem, desired=desired)
-    assert 15 < init.norm < 60 and init.spectral_radius > 1
+    A0 = np.eye(2) - np.diag([0.01, 0.02]) @ seed_B(0.0) @ seed_gx(desired.evaluate([0.0])[0][0])
+    assert init.norm == pytest.approx(np.linalg.norm(A0, 2), rel=1e-10) and init.norm > 10
+    assert init.spectral_radius == pytest.approx(max(abs(np.linalg.eigvals(A0))), rel=1e-10)
+    assert init.spectral_radius > 1  # law (6) expands x_k(0) - x_d(0) too
 
 
 def test_errors():

@@ -266,7 +266,9 @@ def test_linear_delay_contraction_matches_independent_lifted_spectral_radius(lin
 
 
 def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a_sample():
-    """FINDINGS' pattern on the independent exact map of the linear plant (u_N, which moves no output, left out)."""
+    """On the independent exact map of the linear plant (u_N, which moves no output, left out): the faithful
+    (forward-difference) scheme's radius is above 1 and grows as dT shrinks, central differences fall below 1
+    at dT = 0.05 only (half a sample of anticipation hidden by the stencil), the classic D-type law is far below 1."""
     import symilc.models.linear_delay as lin
     radius = {}
     for dT, h in ((0.05, 0.001), (0.025, 0.001)):
@@ -399,10 +401,13 @@ def test_cli_learn_noise_uses_seed_zero_by_default(capsys):
 
     from symilc.cli import main
     argv = ["learn", "linear_delay", "--iterations", "3", "--noise", "0.01", "0.01", "--json"]
-    assert main(argv) in (0, 1)
+    assert main(argv) == 0  # three trials shrink the error (sup|e| 2.0 -> 1.29) long before the slow mode grows
     first = json.loads(capsys.readouterr().out)
-    assert main(argv + ["--seed", "0"]) in (0, 1)
-    assert json.loads(capsys.readouterr().out)["error_sup"] == first["error_sup"] and first["seed"] == 0
+    assert first["success"] is True and first["error_sup"][-1] < first["error_sup"][0] and first["seed"] == 0
+    assert main(argv + ["--seed", "0"]) == 0
+    assert json.loads(capsys.readouterr().out)["error_sup"] == first["error_sup"]
+    assert main(argv + ["--seed", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["error_sup"] != first["error_sup"]  # the seed is used
 
 
 def test_a_run_that_ends_above_its_first_error_is_no_success():

@@ -80,7 +80,9 @@ def test_odd_padding_leaves_no_offset_on_a_ramp_even_padding_does():
     odd = QFilter(10.0, DT)(ramp)
     assert np.max(np.abs(odd - ramp)) < 1e-8
     even = QFilter(10.0, DT, padtype="even")(ramp)
-    assert abs(even[0, 0] - ramp[0, 0]) > 0.1  # the bias at t = 0 a D-type law never removes (FINDINGS)
+    # even padding mirrors the ramp into a V at t = 0 that the low-pass rounds off: a bias there that a
+    # D-type law (which learns only from e') never removes
+    assert abs(even[0, 0] - ramp[0, 0]) > 0.1
 
 
 def test_linear_and_batched():

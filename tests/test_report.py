@@ -335,10 +335,8 @@ def test_cli_missing_folder(tmp_path, capsys):
 
 
 def test_real_results_attached(tmp_path):
-    """With symilc's own verify, synthesize and learn (skipped where a module is not installed yet)."""
-    verify = pytest.importorskip("symilc.verification").verify
-    synthesize = pytest.importorskip("symilc.synthesis").synthesize
-    from symilc.learning import learn
+    """With symilc's own verify, synthesize and learn."""
+    from symilc import learn, synthesize, verify
 
     problem = symilc.load_problem("stable_variant")
     synthesis = synthesize(problem, structure="constant", scenarios="nominal")
@@ -373,9 +371,8 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
 
 
 def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
-    synthesize = pytest.importorskip("symilc.synthesis").synthesize
     problem = symilc.load_problem("stable_variant")
-    result = synthesize(problem, structure="constant", scenarios="nominal")
+    result = symilc.synthesize(problem, structure="constant", scenarios="nominal")
     gain_file = result.gain.save(tmp_path / "gain.json")
     target = tmp_path / "r.pdf"
     assert main(["report", "stable_variant", "--gain", str(gain_file), "-o", str(target),

@@ -120,8 +120,21 @@ def test_divergence_stops_with_time_and_state():
     """The paper's example with u = 0 grows like e^{5t}; past a declared bound the trial stops."""
     seed = symilc.load_problem("seed_example")
     free = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
-    assert free.success and free.x[-1, 1] > 1e19  # x2 ~ e^{5t}: FINDINGS.md has x(10) ~ [7.9e8, 8.8e20]
-    np.testing.assert_allclose(free.x[40], [89, 3.7e3], rtol=0.02)
+    assert free.success
+
+    def seed_rhs(t, x, xt, u):  # the printed example, u = 0, with its w (written out here, not read from the model)
+        w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
+        return np.array([2 * x[0] + 3 * np.sin(xt[1]), 5 * x[1] + 2 * np.cos(xt[0])]) + w
+
+    early = seed.timepts[:41]  # [0, 2] against the independent reference, then a bound for the rest
+    x = solve_delay_reference(seed_rhs, seed.x0, np.zeros((41, 2)), early, seed.delay, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(free.x[:21], x[:21], rtol=2e-7)  # [0, 1]
+    # past t = 1 the term 3 sin(x2(t - tau)) oscillates at about 5 x2 > 100 rad/s, faster than the fixed RK4 step
+    # dT/6 resolves; its amplitude is bounded, so the state still follows the reference to 1 % up to t = 2
+    np.testing.assert_allclose(free.x[21:41], x[21:], rtol=1e-2)
+    # from t = 2 on, x2' = 5 x2 + d with |d| <= 2 + 0.6: x2(10) lies within (x2(2) -+ 2.6/5) e^{5 * 8}
+    low, high = ((free.x[40, 1] + s * 2.6 / 5) * np.exp(40.0) for s in (-1, 1))
+    assert low * (1 - 1e-6) <= free.x[-1, 1] <= high * (1 + 1e-6) and low > 8e20
     seed = seed.replace(plant=seed.plant.replace(state_bound=1e4))
     result = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
     assert not result.success

@@ -194,12 +194,15 @@ def test_wellposed_global_degree3_design(wellposed):
 
 
 def test_wellposed_global_design_learns_with_a_q_filter(wellposed):
-    """FINDINGS.md: with Q = Butterworth(4) forward-backward at 10 rad/s the design converges, sup|e| 1.67 ->
-    (4-7)e-4 within 150-300 iterations, x_k(0) -> x_d(0) to machine precision."""
+    """With Q = Butterworth(4) forward-backward at 10 rad/s the design converges below 1e-3 within 250
+    iterations and x_k(0) -> x_d(0) to machine precision."""
     res = symilc.synthesize(wellposed, structure="poly:3", scenarios="global")
     law = symilc.make_law("paper", wellposed, res.gain, q_filter=10.0)
     run = symilc.learn(wellposed, law, iterations=250, progress=False)
-    assert run.error_sup[0] == pytest.approx(1.67, abs=0.01)
+    # the first trial is the model's u_1 = 0: its error is the free response's (test_simulation checks that
+    # trial against scipy's DOP853)
+    free = symilc.simulate(wellposed, None)
+    assert run.error_sup[0] == pytest.approx(np.max(np.abs(wellposed.reference_samples() - free.y)), rel=1e-12)
     assert run.error_sup[-1] < 1e-3
     np.testing.assert_allclose(run.x0[-1], wp_xd(np.array(0.0)), atol=1e-12)
 
@@ -279,7 +282,8 @@ def test_three_by_three_blocks_use_lmis_and_agree(tmp_path):
 
 
 def test_fewer_inputs_than_states_keeps_rho0_at_one():
-    """With m < n, Itilde is a rank-m projector: I - Itilde L G keeps the eigenvalue 1 (FINDINGS.md)."""
+    """With m < n, Itilde = B (B^T B)^{-1} B^T is a rank-m projector: I - Itilde L G keeps the eigenvalue 1 on
+    the null space of B^T, so rho_0 >= 1 whatever L is."""
     plant = symilc.Plant(states=2, inputs=1, outputs=1, name="underactuated")
     x, t = plant.x, plant.t
     plant.set_dynamics(f=-x, B=ca.vertcat(1.0, 0.5))
