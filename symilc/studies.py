@@ -37,8 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.files import atomic_write, write_text
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
+from symilc.progress import progress_bar
 
 WHAT = ("verify", "learn", "both")
 RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
@@ -443,17 +445,8 @@ def _check_out(out, plan: StudyPlan) -> Path | None:
                                    "give a new folder, or the same settings to resume that study")
     else:
         folder.mkdir(exist_ok=True)
-        _write_atomic(manifest, lambda path: path.write_text(json.dumps(settings, indent=1)))
+        write_text(manifest, json.dumps(settings, indent=1))
     return folder
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _part(folder: Path, index: int) -> Path:
@@ -462,7 +455,8 @@ def _part(folder: Path, index: int) -> Path:
 
 def _save_part(folder: Path, index: int, columns: dict) -> None:
     pa = _arrow()
-    _write_atomic(_part(folder, index), lambda path: pa.parquet.write_table(pa.table(columns), path))
+    with atomic_write(_part(folder, index)) as handle:
+        pa.parquet.write_table(pa.table(columns), handle)
 
 
 def _load_part(folder: Path, index: int, rows: int) -> dict | None:
@@ -609,11 +603,12 @@ def _as_law_and_gain(problem, law_or_gain, q_filter):
 
 
 def _progress_printer(total: int):
+    bar = progress_bar(total, "study", True)
+
     def show(done: int, _total: int) -> None:
-        sys.stderr.write(f"\rstudy: {done}/{total} samples")
+        bar.update(done - bar.n)
         if done == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+            bar.close()
     return show
 
 

@@ -6,8 +6,9 @@ import json
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from scipy.optimize import brentq
 
 import symilc
 from symilc.cli import main
@@ -24,7 +25,8 @@ def wellposed():
 
 @pytest.fixture(scope="module")
 def wellposed_verdict(wellposed):
-    """FINDINGS.md's design: a degree-3 Legendre L from the convex program with global (7), Q = Butterworth(4), 10 rad/s."""
+    """The well-posed design of docs/findings.md: a degree-3 Legendre L from the convex program with global (7),
+    Q = Butterworth(4), 10 rad/s."""
     from symilc.synthesis import synthesize
     problem = wellposed[0]
     L = synthesize(problem, structure="poly:3", scenarios="global").gain
@@ -47,20 +49,22 @@ def test_stable_variant_verdict():
 def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     v = wellposed_verdict
     c7 = v["(7) sup rho(t)"]
-    assert c7.status == "pass" and c7.value == pytest.approx(0.676, abs=0.005)   # FINDINGS.md: 0.676 along x_d
+    assert c7.status == "pass" and c7.value == pytest.approx(0.676, abs=0.005)   # docs/findings.md: 0.6757
     assert v["(6) initial-state factor"].status == "pass"
-    assert v.results["initial"].spectral_radius == pytest.approx(0.55, abs=0.02)  # FINDINGS.md: factor 0.55
+    assert v.results["initial"].spectral_radius == pytest.approx(0.5576, abs=0.02)  # docs/findings.md
     assert v["frozen-time sup |Q| r(w)"].status == "pass"                      # Q(10) is below the suggested cutoff
     frozen = v.results["frozen"]
-    assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.2        # FINDINGS.md: 13-30 rad/s, peak ~ 2
+    assert 13 < frozen.first_above_one < 30 and 1.8 < frozen.peak < 2.2        # docs/findings.md: 24.2 rad/s, 1.99
     continuous = dataclasses.replace(frozen, sample_time=None)                 # |Q| = 1 / (1 + (w/wc)^8)
-    assert 35 < continuous.suggest_cutoff() < 45                                # FINDINGS.md: about 40 rad/s
+    # the largest wc with max_w r(w) / (1 + (w/wc)^8) <= 1, by scipy's root finder on the same r(w)
+    wc_ref = brentq(lambda wc: np.max(frozen.r / (1 + (frozen.omegas / wc) ** 8)) - 1, 1.0, 1e3)
+    assert continuous.suggest_cutoff() == pytest.approx(wc_ref, rel=1e-6)
     wc = frozen.suggest_cutoff()                     # the digital Q that runs, up to the Nyquist rate
     assert wc < continuous.suggest_cutoff() and frozen.filtered_sup(wc) < 1 <= frozen.filtered_sup(1.01 * wc)
     assert v["A2 b_gx"].status == "pass" and v["A3 Itilde constant"].status == "pass"
-    row = v["sampled map, tau = 0.02"]                                          # FINDINGS.md: 0.775 - 0.826
+    row = v["sampled map, tau = 0.02"]                                          # docs/findings.md: 0.7862
     assert row.status == "pass" and 0.775 <= row.value <= 0.826 and "||M^k||_2 < 1 from k" in row.evidence
-    assert 80 <= v.results["sampled"][0.02].full.first_k <= 130                 # FINDINGS.md: from k ~ 100
+    assert 80 <= v.results["sampled"][0.02].full.first_k <= 130                 # docs/findings.md: k = 101
     assert v.converges is True and v.verdict.startswith("converges locally") and v.exit_code == 0
     d = v.to_dict()
     assert {"name", "value", "threshold", "status", "evidence", "where", "kind", "delay", "params"} <= set(d["checks"][0])
@@ -78,7 +82,15 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"checks", "verdict"}
     assert all({"name", "value", "threshold", "status"} <= set(c) for c in out["checks"])
-    assert code == (0 if out["converges"] is True else 1)
+    # expected, independently: the classic D-type law contracts where Arimoto's factor max_t rho(I - L g_x B)
+    # along x_d is below 1 (the sampled map differs from it by O(dT)); here it is 0.69
+    fn, t = problem.plant.functions(), problem.timepts
+    x_d = np.asarray(problem.desired_state_fn.map(t.size)(t)).T
+    arimoto = max(max(abs(np.linalg.eigvals(np.eye(2) - L @ np.asarray(fn.g_x(ti, xi, [])) @ np.asarray(fn.B(ti, [])))))
+                  for ti, xi in zip(t, x_d, strict=True))
+    assert arimoto < 0.75
+    sampled = [c for c in out["checks"] if c["kind"] == "sampled"]
+    assert code == 0 and out["converges"] is True and [c["status"] for c in sampled] == ["pass"]
     assert main(["verify", "wellposed_example", "--json"]) == 1   # no gain: A1-A4 and a proposal
     out = json.loads(capsys.readouterr().out)
     proposal = [c for c in out["checks"] if c["kind"] == "gain"]
@@ -90,8 +102,8 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
 
 
 def test_stable_variant_diverges_although_7_holds():
-    # FINDINGS.md: faithful scheme, [0.02, 0.05], dT = 0.05, T = 5: radius 1.32 with a gain meeting (7)
-    # (FINDINGS does not name that gain; the model proposes the least-squares one, recomputed here)
+    # docs/findings.md: faithful scheme, [0.02, 0.05], dT = 0.05, T = 5: radius 1.32 with the model's
+    # least-squares gain (recomputed here), which meets (7)
     problem = symilc.load_problem("stable_variant")
     L = least_squares_gain(problem)
     v = verify(problem, L, delays=[0.035])
@@ -150,8 +162,10 @@ def random_linear_delay_problem(seed):
                           delay=0.035, desired_state=x_d, x0=[0.0, 0.0], gain=L)
 
 
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=4, deadline=None)
 @given(st.integers(0, 2**31 - 1))
+@example(1)  # kappa = 0.52: converges
+@example(0)  # kappa = 2.27: diverges
 def test_converging_verdict_means_a_converging_run(seed):
     """Where the verdict certifies ||M^k||_2 < 1 for the sampled map M, the learning run's input steps
     d_j = u_{j+1} - u_j (which evolve exactly by M: the plant is linear) shrink over those k iterations;
@@ -160,16 +174,19 @@ def test_converging_verdict_means_a_converging_run(seed):
     problem = random_linear_delay_problem(seed)
     v = verify(problem, law="d", delays=[problem.delay], confirm=0)
     row = v[f"sampled map, tau = {problem.delay:.4g}"]
+    assert v.converges in (True, False), v.table()  # a linear plant, one delay: the map decides, never "unknown"
     if v.converges:
+        assert row.status == "pass" and row.value < 1
         k = v.results["sampled"][problem.delay].full.first_k
         run = learn(problem, "d", iterations=k + 2, disturbances=False, progress=False, divergence_factor=1e12)
         steps = np.diff(run.u, axis=0)[:, :-1, :].reshape(k + 1, -1)   # u_N never reaches the error: left out
         assert run.iterations == k + 2
         assert np.linalg.norm(steps[k]) < np.linalg.norm(steps[0]), (row.value, k)
-    elif row.status == "fail":
+    else:
+        assert row.status == "fail" and row.value >= 1
         run = learn(problem, "d", iterations=120, disturbances=False, progress=False)
         sup = run.error_sup
-        assert row.value >= 1 and sup[-1] > 1e-3 * sup[0]       # the map's own verdict is not contradicted
+        assert sup[-1] > 1e-3 * sup[0]       # the map's own verdict is not contradicted
 
 
 def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, wellposed_verdict):
