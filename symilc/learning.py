@@ -383,13 +383,41 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
 def learn(problem, law="paper", iterations: int = 100, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
           checkpoint=None, checkpoint_every: int = 25, tol: float | None = None) -> ILCResult:
-    """Run ``iterations`` trials of the law on the simulated plant at the true ``delay`` (default: the problem's).
+    """Run ``iterations`` trials of the law on the simulated plant at the true ``delay``.
 
-    ``law`` is a law object or "paper" | "d" | "p" (then ``gain`` is its L); ``noise`` adds fresh
-    state/output noise every trial, drawn from ``seed`` (required when noise is nonzero); ``checkpoint``
-    (a path) saves the result every ``checkpoint_every`` iterations so a long run is never lost.
-    ``tol``: the run succeeds exactly when its last sup|e_K| <= tol (None: when it ends below its
-    first error).
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task.
+    law : LearningLaw or str
+        A law object, or "paper" | "d" | "p" (then ``gain`` is its L).
+    iterations : int
+        The number of trials K.
+    delay : float, optional
+        The true tau (default the problem's).
+    disturbances : bool
+        Add the plant's w and v.
+    seed : int, optional
+        Seed of the per-trial noise (required when ``noise`` is nonzero).
+    noise : float or (float, float), optional
+        Fresh state/output noise every trial (standard deviations).
+    gain : optional
+        The L of a law given by name (anything ``as_gain`` accepts; default the model's).
+    divergence_factor : float
+        A trial whose sup|e| exceeds this times max(1, sup|e_1|) stops the run as divergent.
+    progress : bool, optional
+        A bar on stderr (None: only when stderr is a terminal).
+    checkpoint : str or os.PathLike, optional
+        Save the result there (atomically) every ``checkpoint_every`` iterations, so a long run is never lost.
+    checkpoint_every : int
+        Iterations between checkpoints.
+    tol : float, optional
+        The run succeeds exactly when its last sup|e_K| <= tol (None: when it ends below its first error).
+
+    Returns
+    -------
+    ILCResult
+        e, u, y, x0 per iteration, error norms, ``success`` and ``message``.
     """
     from symilc.simulation import simulate
 
@@ -414,8 +442,20 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
                 checkpoint=None, checkpoint_every: int = 25, tol: float | None = None) -> SweepResult:
     """The same learning run for every (delay, seed) pair at once, through ``simulate_batch``.
 
-    ``delays`` (default tau1, mid, tau2) and ``seeds`` are broadcast against each other; ``tol`` as in
-    ``learn``.
+    Parameters
+    ----------
+    problem, law, iterations, disturbances, noise, gain, divergence_factor, progress, checkpoint,
+    checkpoint_every, tol
+        As for ``learn``.
+    delays : array_like, optional
+        True delays (default tau1, mid, tau2), broadcast against ``seeds``.
+    seeds : array_like, optional
+        Noise seeds, one per run.
+
+    Returns
+    -------
+    SweepResult
+        One ILCResult per (delay, seed) pair.
     """
     from symilc.simulation import simulate_batch
 

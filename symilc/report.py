@@ -843,15 +843,32 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                  progress: bool | None = None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
-    ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
-    ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain (default: the
-    synthesis's ``.timepts`` with ``.rho_t`` and ``.rho_xd_t`` when it has them).
-    ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
-    ``skipped``: why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
-    ``failed``: the analyses that failed and why (same keys); the report names them, with or without a result.
-    ``progress``: a progress line on stderr (default: only when stderr is a terminal).
-    Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
-    ``path`` is replaced only by a complete PDF.
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task.
+    path : str or os.PathLike
+        The PDF to write (its folder must exist); replaced only by a complete PDF.
+    gain : optional
+        Anything ``as_gain`` accepts; default the synthesized gain, else the model's.
+    verdict, synthesis, learning : optional
+        Results of ``verify``, ``synthesize`` and ``learn`` / ``learn_sweep`` (or objects with their fields).
+    rho_curve : (timepts, rho), optional
+        The left side of (7) over [0, T] for that gain (default: the synthesis's ``.timepts`` with
+        ``.rho_t`` and ``.rho_xd_t`` when it has them).
+    spectral : (delays, radii), optional
+        The sampled learning map's spectral radius across [tau1, tau2].
+    skipped : dict, optional
+        Why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
+    failed : dict, optional
+        The analyses that failed and why (same keys); the report names them, with or without a result.
+    progress : bool, optional
+        A progress bar on stderr (default: only when stderr is a terminal).
+
+    Returns
+    -------
+    Path
+        The path written. A bad path or gain is a SymilcValueError before any work.
     """
     problem = check_problem(problem)
     path = _check_path(path)

@@ -430,19 +430,57 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
              state_noise=None, output_noise=None, substeps: int = 6) -> SimulationResult:
     """One trial of ``problem`` with input samples ``u`` (N+1, m); see the module docstring.
 
-    ``u`` None means zero input (u_i = 0 at every sample). ``delay`` is the true tau (default the
-    problem's), ``x0`` the initial state (default ``problem.x0``), ``params`` the plant parameters
-    (default nominal), ``disturbances`` adds the plant's w and v, ``state_noise`` (N+1, n) is added to
-    x' (held per sample) and ``output_noise`` (N+1, r) to y. Non-numeric arguments raise a
-    SymilcTypeError naming them, wrong shapes or values a SymilcValueError, before the trial runs.
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task.
+    u : array_like or None
+        (N+1, m) input samples u_i, held between samples; None means u_i = 0 at every sample.
+    x0 : array_like, optional
+        The initial state (default ``problem.x0``).
+    delay : float, optional
+        The true tau within the delay bounds (default the problem's).
+    disturbances : bool
+        Add the plant's w and v (default True).
+    params : array_like, optional
+        The plant parameters (default nominal).
+    hold : str
+        "zoh" (default) or "linear" interpolation of u between samples.
+    state_noise, output_noise : array_like, optional
+        (N+1, n) added to x' (held per sample) and (N+1, r) added to y.
+    substeps : int
+        RK4 steps per sample interval.
+
+    Returns
+    -------
+    SimulationResult
+        x and y at the sample times, ``success`` and ``message`` (a trial that leaves the state bound
+        or turns non-finite stops there). Non-numeric arguments raise a SymilcTypeError naming them,
+        wrong shapes or values a SymilcValueError, before the trial runs.
     """
     return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise)
 
 
 def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
                    state_noise=None, output_noise=None, substeps: int = 6) -> list[SimulationResult]:
-    """K trials in one batched call: ``u`` is (K, N+1, m); x0 (K, n), delay (K,), params (K, n_p),
-    noises (K, N+1, .) are per trial, or shared when given for one trial."""
+    """K trials in one batched call.
+
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task.
+    u : array_like
+        (K, N+1, m) input samples, one row block per trial.
+    x0, delay, params, state_noise, output_noise : optional
+        As for ``simulate``, per trial ((K, n), (K,), (K, n_p), (K, N+1, .)) or shared when given once.
+    disturbances, hold, substeps
+        As for ``simulate``.
+
+    Returns
+    -------
+    list of SimulationResult
+        One result per trial, in order.
+    """
     return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise)
 
 
@@ -450,7 +488,16 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
                       step: float = 1e-5, substeps: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """dy/du and dy/dx0 of one trial at the sample times, by central differences in one batched call.
 
-    Returns (J_u, J_x0) with J_u[i, :, j, :] = d y_i / d u_j, shape (N+1, r, N+1, m), and
+    Parameters
+    ----------
+    problem, u, x0, delay, disturbances, params, hold, substeps
+        As for ``simulate``: the trial to linearize around.
+    step : float
+        The relative difference step (scaled by max(1, |entry|)).
+
+    Returns
+    -------
+    (J_u, J_x0) with J_u[i, :, j, :] = d y_i / d u_j, shape (N+1, r, N+1, m), and
     J_x0 shape (N+1, r, n). The step is ``step`` scaled by max(1, |entry|); the error is
     O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
     differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.

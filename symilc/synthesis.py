@@ -539,15 +539,45 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
                box: str = "interval", progress: bool | None = None) -> SynthesisResult:
     """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
 
-    structure: 'constant' | 'pwc:K' | 'pwl:K' | 'poly:D'. norm: 2, 1 or inf. scenarios: 'vertices' (nominal and
-    the vertices of the parameter bounds), 'nominal', 'global' (the g_x box over ``domain``, an (n, 2)
-    state box; default the plant's state bound or x_d's range widened by pi) or an (S, n_p) array of
-    parameter samples; box: how the global g_x box is found, 'interval' (interval arithmetic, an outer
-    box; samples where it has no rule) or 'samples'. grid: the fine grid (default the sample times; an
-    int is a uniform grid on [0, T]). tol: the active set stops when the fine-grid sup exceeds the
-    program's optimum by at most tol * max(1, rho*). method: 'active-set' (default), 'full' (every
-    grid row at once, vectorized) or 'loop' (one cvxpy constraint per row: the naive formulation).
-    progress: a bar on stderr (None: only when stderr is a terminal).
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task (x_d is computed when the model gives none).
+    structure : str
+        'constant' | 'pwc:K' | 'pwl:K' | 'poly:D' (Legendre of degree D).
+    norm : 2, 1 or inf
+        The norm of (7).
+    scenarios : str or array_like
+        'vertices' (nominal and the vertices of the parameter bounds), 'nominal', 'global' (the g_x box
+        over ``domain``) or an (S, n_p) array of parameter samples.
+    domain : array_like, optional
+        The (n, 2) state box of 'global' (default the plant's state bound or x_d's range widened by pi).
+    rho0_max : float, optional
+        An upper bound imposed on the initial-state factor of law (6).
+    gain_bound : float, optional
+        A bound on ||L(t)||.
+    mask : array_like, optional
+        A boolean n x r array: the entries of L that may be nonzero (False fixes one to zero).
+    grid : array_like or int, optional
+        The fine grid (default the sample times; an int is a uniform grid on [0, T]).
+    tol : float
+        The active set stops when the fine-grid sup exceeds the program's optimum by at most tol * max(1, rho*).
+    method : str
+        'active-set' (default), 'full' (every grid row at once, vectorized) or 'loop' (one cvxpy constraint
+        per row: the naive formulation).
+    max_rounds : int
+        Active-set rounds at most.
+    box : str
+        How the global g_x box is found: 'interval' (interval arithmetic, an outer box; samples where it
+        has no rule) or 'samples'.
+    progress : bool, optional
+        A bar on stderr (None: only when stderr is a terminal).
+
+    Returns
+    -------
+    SynthesisResult
+        The gain (None when the program fails), rho* and its curves, ``solver_status``, ``success`` and
+        ``message``.
     """
     from symilc.problem import check_problem
 
