@@ -99,10 +99,15 @@ def wellposed_gains(problem: Problem) -> dict:
     return gains
 
 
+def _simulated(problem: Problem) -> Problem:
+    """The problem with the bounds SIM_BOUNDS: itself when it has them, so its compiled trial serves every run."""
+    return problem if problem.delay_bounds == SIM_BOUNDS else problem.replace(delay_bounds=SIM_BOUNDS, delay=None)
+
+
 def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: str, outdir: Path, iterations: int,
                    progress) -> list[dict]:
     entries = []
-    p = problem.replace(delay_bounds=SIM_BOUNDS, delay=None)
+    p = _simulated(problem)
     for number, bounds, disturbances in FIGURES:
         law = PaperLaw(p, gains[bounds], q_filter=q_filter, delay_bounds=bounds)
         delays = [bounds[0], 0.5 * (bounds[0] + bounds[1]), bounds[1]]
@@ -143,7 +148,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
     outdir = writable_folder(outdir, "outdir")   # symilc's one rule: output folders must exist
     seed = load_problem("seed_example")
-    wellposed = load_problem("wellposed_example")
+    wellposed = _simulated(load_problem("wellposed_example"))  # one compiled trial for all its runs
     stable = load_problem("stable_variant")
     summary: dict = {"tolerance": TOL, "iterations": iterations, "figures": []}
 
@@ -158,7 +163,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                                          outdir, iterations, progress)
 
     # without Q the same design diverges
-    p = wellposed.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
+    p = _simulated(wellposed)  # every run below names its true delays
     noq = learn_sweep(p, PaperLaw(p, wp_gain, delay_bounds=BOUND_SETS[0]), iterations, delays=[0.02, 0.035, 0.05],
                       disturbances=False, progress=progress)
     captions = [caption_of(r) for r in noq.runs]
@@ -205,7 +210,7 @@ def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | No
     cases = [(0.05, 0.05), (0.04, 0.06), (0.02, 0.08), *BOUND_SETS]
     rows = []
     runs = []
-    p = problem.replace(delay_bounds=SIM_BOUNDS, delay=0.05)
+    p = _simulated(problem)
     for bounds in cases:
         delay = 0.05
         run = learn(p, PaperLaw(p, gain, q_filter=10.0, delay_bounds=bounds), iterations, delay=delay,
