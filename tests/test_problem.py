@@ -93,7 +93,7 @@ def test_incomplete_plant():
         symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1))
 
 
-@pytest.mark.parametrize("kwargs, field", [
+BAD_TASKS = [
     (dict(delay_bounds=(0.3, 0.2)), "delay_bounds"),
     (dict(delay_bounds=(-0.1, 0.2)), "delay_bounds"),
     (dict(delay_bounds=(0.0, 1.0)), "delay_bounds"),
@@ -105,7 +105,10 @@ def test_incomplete_plant():
     (dict(x0=[np.nan]), "x0"),
     (dict(u0=np.zeros((3, 1))), "u0"),
     (dict(gain=np.ones((2, 2))), "gain"),
-])
+]
+
+
+@pytest.mark.parametrize("kwargs, field", BAD_TASKS)
 def test_task_validation(kwargs, field):
     with pytest.raises(SymilcValueError, match=f"^{field}: .*; "):
         make(**kwargs)
@@ -227,16 +230,7 @@ def test_replace_gives_a_new_validated_problem():
         problem.replace(horizn=2.0)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(delay_bounds=(0.3, 0.2)), "delay_bounds"),
-    (dict(delay_bounds=(-0.1, 0.2)), "delay_bounds"),
-    (dict(delay_bounds=(0.0, 1.0)), "delay_bounds"),
-    (dict(delay=0.3), "delay"),
-    (dict(sample_time=0.3), "sample_time"),
-    (dict(horizon=0.0), "horizon"),
-    (dict(x0=[1.0, 2.0]), "x0"),
-    (dict(u0=np.zeros((3, 1))), "u0"),
-    (dict(gain=np.ones((2, 2))), "gain"),
+@pytest.mark.parametrize("kwargs, field", BAD_TASKS + [
     (dict(horizon=2.0, u0=np.zeros((11, 1))), "u0"),  # samples of the old grid do not fit the new one
 ])
 def test_replace_rejects_what_the_constructor_rejects(kwargs, field):
