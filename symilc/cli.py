@@ -268,6 +268,8 @@ def _add_learn(subparsers, common) -> None:
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
     sub.add_argument("--save", help="write the ILCResult here (.npz; its folder must exist)")
+    sub.add_argument("--keep", choices=("summary", "last", "all"), default="summary",
+                     help="trials the result holds: first, worst and last (default), the last, or all")
     sub.add_argument("--plot", help="write the figure (error norms, y_k vs y_d, u_k) here (.png/.pdf/.svg)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (error_sup, success, message, ...)")
     sub.add_argument("--measured", metavar="TRIAL",
@@ -324,7 +326,7 @@ def _run_learn(args) -> int:
         return _next_trial(law, args)
     result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=_progress(args), checkpoint=save)
+                   progress=_progress(args), checkpoint=save, keep=args.keep)
     message = result.message
     if not result.success and not message.startswith("diverged"):
         message += "; " + _prediction(args, problem, law, result)
@@ -456,7 +458,7 @@ def _add_study(subparsers, common) -> None:
     sub.add_argument("model", help=MODEL_HELP)
     sub.add_argument("--gain", help=GAIN_HELP)
     sub.add_argument("--force", action="store_true", help=FORCE_HELP)
-    sub.add_argument("--law", choices=("paper", "d", "p"), default="paper", help="learning law (default paper)")
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
     sub.add_argument("--samples", type=int, default=1000, help="number of sampled plants (default 1000)")
     sub.add_argument("--dist", action="append", default=[], metavar="NAME=SPEC",
@@ -477,12 +479,12 @@ def _add_study(subparsers, common) -> None:
     sub.add_argument("--out", metavar="DIR", help="folder for the Parquet table; a study started again there resumes")
     sub.add_argument("--plot", help="write the study's figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (the summary)")
+    _add_model_law_options(sub)
     sub.set_defaults(run=_run_study)
 
 
 def _run_study(args) -> int:
     """0 when every sample was computed (whatever it shows); bad input exits 2 before any work."""
-    from symilc.laws import make_law
     from symilc.problem import load_problem
     from symilc.studies import study
 
@@ -503,8 +505,7 @@ def _run_study(args) -> int:
     if args.out is not None:
         writable_folder(Path(args.out).parent, "--out")
     problem = load_problem(args.model)
-    law = make_law(args.law, problem, _gain(args, problem),
-                   **({} if args.q_filter is None else {"q_filter": args.q_filter}))
+    law = _make_law(args, problem, _gain(args, problem))
     try:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
                        noise=args.noise, seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out,

@@ -149,7 +149,7 @@ def test_convergence_probability_agrees_with_a_dense_grid(problem):
     exact_lo, exact_hi = result.convergence_probability(method="exact")[1:]
     assert exact_lo <= grid <= exact_hi
     worst = result.scenarios(3)
-    assert all(s["params"]["b"] > 2 for s in worst) and len(worst) == 3
+    assert all(s["parameters"][0] > 2 for s in worst) and len(worst) == 3
     assert worst[0]["delay"] == result.worst(1)[0]["delay"]
 
 
@@ -225,6 +225,10 @@ def test_cli_study(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "study.png").stat().st_size > 0 and len(list(out.glob("part-*.parquet"))) == 2
     assert main(["study", str(MODEL), "--dist", "b:normal", "--scheduler", "serial"]) == 2
     assert "--dist" in capsys.readouterr().err
+    # the model-based laws run through a study too (the law object travels to the workers)
+    assert main(["study", str(MODEL), "--law", "newton", "--samples", "2", "--scheduler", "serial", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["samples"] == 2
+    assert main(["study", str(MODEL), "--law", "newton", "--q-filter", "20", "--scheduler", "serial"]) == 2
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
@@ -232,3 +236,38 @@ def test_cli_study(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(studies, "study", interrupted)
     assert main(["study", str(MODEL), "--out", str(out)]) == 130
     assert "run the same command again to resume" in capsys.readouterr().err
+
+
+def test_report_section(problem, serial, tmp_path):
+    import pypdf
+
+    skipped = {name: "not asked" for name in ("verification", "synthesis", "learning")}
+    path = symilc.write_report(problem, tmp_path / "study.pdf", study=serial, skipped=skipped)
+    reader = pypdf.PdfReader(path)
+    text = " ".join(" ".join(page.extract_text().split()) for page in reader.pages)
+    p, lo, hi = serial.convergence_probability()
+    assert "Robustness study" in text and f"Converged: {int(np.sum(serial.columns['converged']))} of 24" in text
+    worst = serial.worst(1)[0]
+    assert f"= {worst['b']:.4g}, τ = {worst['delay']:.4g}" in text   # the name b is typeset as math
+    (data,) = reader.attachments["results.json"]
+    summary = json.loads(data)["study"]
+    assert summary["interval"] == [lo, hi] and summary["settings"]["seed"] == 7
+    assert "Robustness study" not in " ".join(
+        page.extract_text() for page in pypdf.PdfReader(symilc.write_report(
+            problem, tmp_path / "plain.pdf", skipped=skipped)).pages)
+    with pytest.raises(SymilcTypeError, match="study"):
+        symilc.write_report(problem, tmp_path / "bad.pdf", study={"b": [1.0]})
+
+
+def test_a_neutral_fixed_point_family_counts_as_converging():
+    """n > m (the verifier's plant): the x0 block keeps an eigenvalue exactly 1, a semisimple family of fixed
+    points the error does not see; the study reports the other modes' rate and counts the plant as converging."""
+    from test_verification import n_greater_m_problem
+
+    problem, _ = n_greater_m_problem()
+    result = symilc.study(problem, samples=2, chunk_size=2, delays=0.035, q_filter=8.0, scheduler="serial")
+    sm = symilc.verify(problem, q_filter=8.0, delays=[0.035], confirm=0).results["sampled"][0.035]
+    assert sm.full.spectral_radius == pytest.approx(1.0, abs=1e-9) and sm.decision == "fixed-point family"
+    assert np.all(result.columns["converged"]) and np.all(result.columns["radius"] < 1)
+    assert result.columns["radius"][0] == pytest.approx(sm.rate, rel=1e-9)
+    assert "fixed-point family" in result.columns["message"][0]

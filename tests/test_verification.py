@@ -36,7 +36,7 @@ def wellposed_verdict(wellposed):
 def test_stable_variant_verdict():
     problem = symilc.load_problem("stable_variant")
     paper_gain = ca.diag(ca.vertcat(0.01, 0.02)) @ problem.plant.B   # the paper's printed L fails (7) here
-    v = verify(problem, paper_gain, delays=[0.035])
+    v = verify(problem, paper_gain, delays=[0.035], confirm=0)
     assert v["(7) sup rho(t)"].status == "fail" and v["(7) sup rho(t)"].value == pytest.approx(2.4335, abs=1e-3)
     assert v["A1 desired trajectory"].status == "pass"
     assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
@@ -106,7 +106,7 @@ def test_stable_variant_diverges_although_7_holds():
     # least-squares gain (recomputed here), which meets (7)
     problem = symilc.load_problem("stable_variant")
     L = least_squares_gain(problem)
-    v = verify(problem, L, delays=[0.035])
+    v = verify(problem, L, delays=[0.035], confirm=0)
     assert v["(7) sup rho(t)"].status == "pass"
     row = v["sampled map, tau = 0.035"]
     assert row.status == "fail" and row.value == pytest.approx(1.32, abs=0.01)
@@ -178,7 +178,8 @@ def test_converging_verdict_means_a_converging_run(seed):
     if v.converges:
         assert row.status == "pass" and row.value < 1
         k = v.results["sampled"][problem.delay].full.first_k
-        run = learn(problem, "d", iterations=k + 2, disturbances=False, progress=False, divergence_factor=1e12)
+        run = learn(problem, "d", iterations=k + 2, disturbances=False, progress=False, divergence_factor=1e12,
+                    keep="all")
         steps = np.diff(run.u, axis=0)[:, :-1, :].reshape(k + 1, -1)   # u_N never reaches the error: left out
         assert run.iterations == k + 2
         assert np.linalg.norm(steps[k]) < np.linalg.norm(steps[0]), (row.value, k)
@@ -310,6 +311,12 @@ def test_n_greater_m_neutral_mode_against_a_long_run():
     measured = contraction_rate(steps, floor=1e-11).rate
     assert measured == pytest.approx(sm.rate, rel=0.10)
     assert v["confirmation rate"].status == "pass"
+    # without Q the fixed points all have e = 0: the neutral direction is invisible in e
+    d_law = symilc.DTypeLaw(problem, initial_state=True)
+    vd = verify(problem, law=d_law, delays=[0.035], confirm=0)
+    smd = vd.results["sampled"][0.035]
+    assert smd.decision == "fixed-point family" and not smd.neutral.visible and smd.limit["e_sup"] < 1e-9
+    assert "semisimple, invisible in e" in vd.verdict and np.allclose(smd.limit["x0"], expected_x0, atol=1e-6)
 
 
 def test_sqrt_of_a_state_does_not_crash():
