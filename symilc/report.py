@@ -945,7 +945,6 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     def step(what: str) -> None:
         bar.set_postfix_str(what)  # refreshed: a report's few steps each show
         bar.update()
-        bar.set_postfix_str(what)
 
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
