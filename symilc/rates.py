@@ -81,6 +81,8 @@ def contraction_rate(values, floor: float = 1e-9, start: float = 1e-2, minimum: 
         return RateEstimate(float("nan"), first, last, False, (float("nan"), float("nan")))
     mid = (first + last) // 2
     rate = float(np.exp((lg[last] - lg[first]) / (last - first)))
+    if mid == first:   # too short to split: one half
+        return RateEstimate(rate, first, last, False, (rate, rate))
     halves = (float(np.exp((lg[mid] - lg[first]) / (mid - first))), float(np.exp((lg[last] - lg[mid]) / (last - mid))))
     settled = abs(halves[1] - halves[0]) <= settle * max(halves)
     return RateEstimate(rate, first, last, bool(settled), halves)
