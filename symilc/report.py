@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcValueError, output_file
+from symilc.errors import SymilcTypeError, SymilcValueError, output_file
 from symilc.files import write_bytes
 from symilc.gain import Gain
 from symilc.learning import settled_iteration
@@ -47,6 +47,7 @@ from symilc.mathfmt import format_number, plant_symbols, prose, to_typst, unsupp
 from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem, load_problem
 from symilc.progress import progress_bar
+from symilc.results import decimated
 
 FORMAT_VERSION = 1
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
@@ -307,35 +308,41 @@ def _log_note(threshold: float | None, what: str) -> str:
             f"the diverging iterations fit beside {'$y_d$' if what == 'y' else 'the others'}.")
 
 
-def _chosen_iterations(run) -> list[int]:
+def _chosen_iterations(run) -> list[tuple[int, int]]:
+    """(iteration, row) of the first, the worst and the last of the trials the run kept (``run.kept``;
+    a run without it holds every iteration), rows indexing ``run.y`` and ``run.u``."""
+    kept = [int(k) for k in getattr(run, "kept", range(len(run.y)))]
+    if not kept:
+        return []
     err = np.asarray(run.error_sup, dtype=float)
-    k_last = len(run.y) - 1
-    worst = int(np.nanargmax(np.where(np.isfinite(err), err, -np.inf))) if err.size else 0
-    return sorted({0, min(worst, k_last), k_last})
+    sup = [err[k] if k < err.size and np.isfinite(err[k]) else -np.inf for k in kept]
+    return [(kept[j], j) for j in sorted({0, int(np.argmax(sup)), len(kept) - 1})]
 
 
 def _trajectory_figure(run, reference: np.ndarray | None, what: str) -> tuple[bytes, float | None]:
     """y_k (with y_d) or u_k at the chosen iterations. When diverging iterations would flatten the rest,
     the vertical axis turns symmetric-logarithmic beyond the size of y_d (for u: of the iterations whose
-    error stayed within 10x the first); returns the figure and that threshold (None: a linear axis)."""
+    error stayed within 10x the first); returns the figure and that threshold (None: a linear axis).
+    Long trials are decimated for drawing (``symilc.results.decimated``); the scales come from the full data."""
     data = np.asarray(run.y if what == "y" else run.u, dtype=float)
     t = np.asarray(run.timepts, dtype=float)
-    ks = _chosen_iterations(run)
+    chosen = _chosen_iterations(run)
+    rows = [row for _, row in chosen]
     err = np.asarray(run.error_sup, dtype=float)
-    calm = [k for k in ks if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
+    calm = [row for k, row in chosen if k < err.size and np.isfinite(err[k]) and err[k] <= 10 * err[0]]
     frame = reference if reference is not None else data[calm]
     frame = np.abs(frame[np.isfinite(frame)]) if np.size(frame) else np.zeros(0)
     size = float(frame.max()) if frame.size and frame.max() > 0 else None   # u_1 = 0 alone sets no scale
-    shown = np.abs(data[ks])
+    shown = np.abs(data[rows])
     big = float(np.nanmax(np.where(np.isfinite(shown), shown, np.nan))) if np.any(np.isfinite(shown)) else 0.0
     threshold = size if size is not None and big > 30 * size else None
     width = data.shape[2]
     fig, axes = _figure(height=2.6, ncols=width)
     for j, ax in enumerate(axes):
         if reference is not None:
-            ax.plot(t, reference[:, j], color="k", lw=2.2, alpha=0.35, label="$y_d$")
-        for k in ks:
-            ax.plot(t, data[k, :, j], lw=1.0, label=f"k = {k + 1}")
+            ax.plot(*decimated(t, reference[:, j]), color="k", lw=2.2, alpha=0.35, label="$y_d$")
+        for k, row in chosen:
+            ax.plot(*decimated(t, data[row, :, j]), lw=1.0, label=f"k = {k + 1}")
         if threshold is not None:
             from matplotlib.ticker import FixedLocator
 
@@ -367,6 +374,7 @@ class _Context:
     frozen: tuple | None
     skipped: dict
     failed: dict
+    study: object = None
     files: dict = field(default_factory=dict)
 
     def result(self, key: str):
@@ -610,7 +618,7 @@ def _figures_section(ctx: _Context) -> dict:
                         f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
                         + (f"; {_escape(law)}." if law else ".")})
         first = runs[0]
-        ks = ", ".join(str(k + 1) for k in _chosen_iterations(first))
+        ks = ", ".join(str(k + 1) for k, _ in _chosen_iterations(first))
         ctx.files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
         figures.append({"file": "outputs.svg", "caption": f"Outputs $y_k$ against $y_d$ at iterations $k = {ks}$ "
                         f"({_run_label(first, 0, True)}): the first, the one with the largest error, the last."
@@ -781,14 +789,56 @@ def _results(ctx: _Context) -> dict:
              "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
             for i, r in enumerate(ctx.runs)],
         "analyses": {"failed": ctx.failed, "skipped": ctx.skipped},
+        "study": None if ctx.study is None else {**ctx.study.summary(), "settings": ctx.study.plan.to_dict()},
     })
+
+
+def _study_section(ctx: _Context) -> dict | None:
+    """A Monte Carlo study (``symilc.study``): what was sampled, P(converge) with its interval, the radius
+    distribution, the worst samples; None (no section) when no study was given."""
+    result = ctx.study
+    if result is None:
+        return None
+    from matplotlib.figure import Figure
+
+    plan, summary = result.plan, result.summary()
+    lo, hi = summary["interval"]
+    dists = ", ".join(f"{_escape(name)} {_escape(str(d))}" for name, d in zip(plan.parameters, plan.distributions,
+                                                                                 strict=True))
+    tau1, tau2 = plan.delay_bounds
+    delays = {"uniform": f"uniform on [{_math_value(tau1)}, {_math_value(tau2)}]", "fixed": _escape(str(plan.delays[1])),
+              "grid": f"{plan.delays[1]} evenly spaced in [{_math_value(tau1)}, {_math_value(tau2)}]"}[plan.delays[0]]
+    judged = {"verify": "the spectral radius of its sampled map (converged: below 1)",
+              "learn": f"a learning run of {plan.iterations} trials (converged: it reached {_escape(f'{plan.tol:g}')})",
+              "both": f"its sampled map and a learning run of {plan.iterations} trials (converged: the run)"}[plan.what]
+    paragraphs = [
+        _say(f"{len(result)} sampled plants (seed {plan.seed}; {dists or 'no uncertain parameter'}; true delay "
+             f"{delays}), each judged by {judged}. "
+             f"Converged: {summary['converged']} of {len(result)}, $P = {_math_value(summary['probability'])}$ with "
+             f"95 % Wilson interval $[{_math_value(lo)}, {_math_value(hi)}]$."),
+    ]
+    if "radius" in summary:
+        r = summary["radius"]
+        paragraphs.append(_say(f"Spectral radius: smallest {_num(r['min'])}, median {_num(r['median'])}, 95th "
+                               f"percentile {_num(r['p95'])}, largest {_num(r['max'])}"
+                               + (f"; {r['missing']} not computed." if r["missing"] else ".")))
+    worst = "; ".join(", ".join([*(f"{k} = {v:.4g}" for k, v in zip(plan.parameters, s["parameters"], strict=True)),
+                                 f"τ = {s['delay']:.4g}"]) for s in summary["worst"][:3])
+    paragraphs.append(_say("Worst samples (scenarios for the verifier): ", worst))
+    fig = Figure(figsize=(6.2, 2.6), layout="constrained")
+    result.plot(fig)
+    ctx.files["study.svg"] = _svg(fig)
+    what = "final error" if plan.what == "learn" else "spectral radius"
+    figures = [{"file": "study.svg", "caption": f"Distribution of the {what} over the sampled plants (left; the "
+                "line marks 1), and against each sampled quantity; red: not converged."}]
+    return {"title": "Robustness study", "paragraphs": paragraphs, "figures": figures, "notes": []}
 
 
 # The sections of data.json, each a function of the context: the template typesets "plant", "verdict"
 # and "gain" in their own layouts, and every entry of "sections" (a dict with "title", "paragraphs"
 # (items of ``_say``), "figures" and "notes") in one generic layout, in order. A new section is one more
 # function in SECTIONS that adds its figures to ``ctx.files``.
-SECTIONS = (_figures_section,)
+SECTIONS = (_figures_section, _study_section)   # a section may be None: not shown
 
 
 # --- the build ------------------------------------------------------------------------------------
@@ -838,20 +888,47 @@ def _reasons(value, field: str) -> dict[str, str]:
     return out
 
 
+def _check_study(study):
+    from symilc.studies import StudyResult
+
+    if study is not None and not isinstance(study, StudyResult):
+        raise SymilcTypeError("study", f"is a {type(study).__name__}", "give the result of symilc.study, or None")
+    return study
+
+
 def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
                  spectral=None, skipped: dict | None = None, failed: dict | None = None,
-                 progress: bool | None = None) -> Path:
+                 progress: bool | None = None, study=None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
-    ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
-    ``rho_curve``: (timepts, rho) — the left side of (7) over [0, T] for that gain (default: the
-    synthesis's ``.timepts`` with ``.rho_t`` and ``.rho_xd_t`` when it has them).
-    ``spectral``: (delays, radii) — the sampled learning map's spectral radius across [tau1, tau2].
-    ``skipped``: why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
-    ``failed``: the analyses that failed and why (same keys); the report names them, with or without a result.
-    ``progress``: a progress line on stderr (default: only when stderr is a terminal).
-    Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
-    ``path`` is replaced only by a complete PDF.
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task.
+    path : str or os.PathLike
+        The PDF to write (its folder must exist); replaced only by a complete PDF.
+    gain : optional
+        Anything ``as_gain`` accepts; default the synthesized gain, else the model's.
+    verdict, synthesis, learning : optional
+        Results of ``verify``, ``synthesize`` and ``learn`` / ``learn_sweep`` (or objects with their fields).
+    rho_curve : (timepts, rho), optional
+        The left side of (7) over [0, T] for that gain (default: the synthesis's ``.timepts`` with
+        ``.rho_t`` and ``.rho_xd_t`` when it has them).
+    spectral : (delays, radii), optional
+        The sampled learning map's spectral radius across [tau1, tau2].
+    skipped : dict, optional
+        Why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
+    failed : dict, optional
+        The analyses that failed and why (same keys); the report names them, with or without a result.
+    progress : bool, optional
+        A progress bar on stderr (default: only when stderr is a terminal).
+    study : StudyResult, optional
+        A ``symilc.study`` result: adds the section "Robustness study" (and its summary to results.json).
+
+    Returns
+    -------
+    Path
+        The path written. A bad path or gain is a SymilcValueError before any work.
     """
     problem = check_problem(problem)
     path = _check_path(path)
@@ -862,12 +939,13 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     ctx = _Context(problem, gain_obj, source, verdict, synthesis, _learning_runs(learning),
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
-                   from_verdict["frozen"], skipped, failed)
+                   from_verdict["frozen"], skipped, failed, _check_study(study))
     bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
 
     def step(what: str) -> None:
-        bar.set_postfix_str(what, refresh=False)
+        bar.set_postfix_str(what)  # refreshed: a report's few steps each show
         bar.update()
+        bar.set_postfix_str(what)
 
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
@@ -876,7 +954,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     data["sections"] = []
     for build in SECTIONS:
         step(build.__name__.strip("_").replace("_section", ""))
-        data["sections"].append(build(ctx))
+        section = build(ctx)
+        if section is not None:
+            data["sections"].append(section)
     step("findings")
     data["summary"], data["findings"] = _summary(ctx), _findings(ctx)
     files = dict(ctx.files)

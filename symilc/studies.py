@@ -4,8 +4,10 @@ Sample i (i = 0..samples-1) draws its parameters p_i and its true delay tau_i fr
 stream, ``SeedSequence(seed).spawn(samples)[i]``, so a sample's values depend on ``seed`` and i
 alone, never on how the work is scheduled. For every sample the study records
 
-- ``what="verify"``: the spectral radius of the sampled trial-to-trial map M(p_i, tau_i), linearized
-  along x_d and the plant's own u_d(p_i) (``symilc.lifted.sampled_map``); ``converged`` is radius < 1;
+- ``what="verify"``: the rate of the sampled trial-to-trial map M(p_i, tau_i), linearized along x_d and
+  the plant's own u_d(p_i) (``symilc.lifted.sampled_map``: its spectral radius, or the other modes' when
+  eigenvalue 1 is a family of fixed points the error does not see); ``converged`` is rate < 1 (and no
+  Jordan block or drift at eigenvalue 1);
 - ``what="learn"``: a learning run of ``iterations`` trials on the plant (p_i, tau_i) (with measurement
   noise when ``noise`` is given, from the sample's second stream); ``converged`` is: the run succeeded and
   sup|e_k| reached and stayed below ``tol`` (``iterations_to_tol`` is that first iteration);
@@ -29,7 +31,6 @@ import json
 import multiprocessing
 import os
 import pickle
-import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,8 +38,10 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.files import atomic_write, write_text
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
+from symilc.progress import progress_bar
 
 WHAT = ("verify", "learn", "both")
 RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
@@ -184,6 +187,13 @@ class StudyPlan:
             delay = float(value)
         return params, delay
 
+    @property
+    def build(self) -> str:
+        """The simulator build of every trial, fixed by the design, never by what a process ran before: one
+        fixed build per delay when the design has at most 8 delays (``simulate_batch``), else the sweep build."""
+        kind, value = self.delays
+        return "fixed" if kind == "fixed" or (kind == "grid" and value <= 8) else "sweep"
+
     def noise_seed(self, i: int) -> np.random.SeedSequence:
         """The seed of sample i's measurement noise (the second child of its seed sequence)."""
         return np.random.SeedSequence(self.seed, spawn_key=(i, 1))
@@ -255,20 +265,34 @@ def _desired_at(problem, base, delay: float, params: np.ndarray):
     return desired_trajectory(problem, timepts=problem.timepts, delay=delay, params=params)
 
 
-def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, str]:
-    """The sampled map's spectral radius at (params, delay), or NaN and why not."""
-    from symilc.lifted import sampled_map
+def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, str]:
+    """(rate, converges, note) of the sampled map at (params, delay); NaN, False and why when not computed.
+
+    The rate is the spectral radius, or, when eigenvalue 1 is a semisimple family of fixed points the
+    error does not see, the largest modulus among the other eigenvalues (``SampledMap.rate``); a Jordan
+    block at 1 or a drift along the family does not converge.
+    """
+    from symilc.laws import LAWS
+    from symilc.lifted import law_jacobians, sampled_map
 
     problem, law = ctx["problem"], ctx["law"]
     if not ctx["desired"].success:
-        return np.nan, f"no x_d: {ctx['desired'].message}"
+        return np.nan, False, f"no x_d: {ctx['desired'].message}"
     desired = _desired_at(problem, ctx["desired"], delay, params)
     if not desired.success:
-        return np.nan, f"no x_d at these parameters: {desired.message}"
-    try:   # kmax=1: the radius decides here; certifying ||M^k|| < 1 is verify's job
-        return float(sampled_map(problem, law, delay, desired, params=params, kmax=1).full.spectral_radius), ""
+        return np.nan, False, f"no x_d at these parameters: {desired.message}"
+    if "law_jac" not in ctx:   # symilc's own laws are affine: their Jacobians, taken once at the first trial
+        ctx["law_jac"] = (law_jacobians(law, problem.u0, problem.reference_samples(), problem.x0)
+                          if type(law) in LAWS.values() else None)
+    try:   # kmax=1: the rate decides here; certifying ||M^k|| < 1 is verify's job
+        sm = sampled_map(problem, law, delay, desired, params=params, kmax=1, law_jac=ctx["law_jac"],
+                         build=ctx["plan"].build)
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
-        return np.nan, f"sampled map not computed: {exc}"
+        return np.nan, False, f"sampled map not computed: {exc}"
+    rate, kind = float(sm.rate), None if sm.neutral is None else sm.neutral.kind
+    note = "" if kind is None else f"eigenvalue 1: {kind}" + (" (rate of the other modes)" if
+                                                             kind == "fixed-point family" else "")
+    return rate, rate < 1.0 and kind in (None, "fixed-point family"), note
 
 
 def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list) -> list:
@@ -280,7 +304,7 @@ def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list)
 
     def simulate_many(u, x0, state_noise, output_noise):
         return simulate_batch(problem, u, x0=x0, delay=delays, params=params, disturbances=plan.disturbances,
-                              state_noise=state_noise, output_noise=output_noise)
+                              state_noise=state_noise, output_noise=output_noise, build=plan.build)
 
     return _run(problem, law, plan.iterations, delays, seeds, plan.disturbances, plan.noise, 1e3, False, None, 1,
                 simulate_many)
@@ -299,8 +323,7 @@ def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
     to_tol, first, final = np.full(count, np.nan), np.full(count, np.nan), np.full(count, np.nan)
     if plan.what != "learn":
         for j in range(count):
-            radius[j], messages[j] = _radius(ctx, params[j], delays[j])
-        converged = radius < 1.0
+            radius[j], converged[j], messages[j] = _radius(ctx, params[j], delays[j])
     if plan.what != "verify":
         runs = _learn_chunk(ctx, params, delays, [plan.noise_seed(i) for i in range(start, stop)])
         for j, run in enumerate(runs):
@@ -443,17 +466,8 @@ def _check_out(out, plan: StudyPlan) -> Path | None:
                                    "give a new folder, or the same settings to resume that study")
     else:
         folder.mkdir(exist_ok=True)
-        _write_atomic(manifest, lambda path: path.write_text(json.dumps(settings, indent=1)))
+        write_text(manifest, json.dumps(settings, indent=1))
     return folder
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _part(folder: Path, index: int) -> Path:
@@ -462,7 +476,8 @@ def _part(folder: Path, index: int) -> Path:
 
 def _save_part(folder: Path, index: int, columns: dict) -> None:
     pa = _arrow()
-    _write_atomic(_part(folder, index), lambda path: pa.parquet.write_table(pa.table(columns), path))
+    with atomic_write(_part(folder, index)) as handle:
+        pa.parquet.write_table(pa.table(columns), handle)
 
 
 def _load_part(folder: Path, index: int, rows: int) -> dict | None:
@@ -545,8 +560,12 @@ class StudyResult:
                 for j in order]
 
     def scenarios(self, count: int = 5) -> list[dict]:
-        """The worst samples as verifier scenarios: {"delay": tau, "params": {name: value}}."""
-        return [{"delay": row["delay"], "params": {name: row[name] for name in self.parameters}}
+        """The worst samples as scenarios in the verifier's form: {"delay": tau, "parameters": [p in plant order]}.
+
+        ``verify(problem, gain, delays=[s["delay"] for s in ...])`` checks their delays today; the
+        verdict's own ``scenarios`` entries have this form.
+        """
+        return [{"delay": row["delay"], "parameters": [row[name] for name in self.parameters]}
                 for row in self.worst(count)]
 
     def summary(self, confidence: float = 0.95) -> dict:
@@ -571,7 +590,7 @@ class StudyResult:
         name, value = ("final sup|e|", self.columns["final_error"]) if learn_only else ("radius", self.columns["radius"])
         axes_of = [*self.parameters, "delay"]
         if fig is None:
-            fig = plt.figure(figsize=(4 * (1 + len(axes_of)), 3.4))
+            fig = plt.figure(figsize=(4 * (1 + len(axes_of)), 3.4), layout="constrained")
         axes = fig.subplots(1, 1 + len(axes_of), squeeze=False)[0]
         finite = value[np.isfinite(value)]
         p, lo, hi = self.convergence_probability()
@@ -590,8 +609,9 @@ class StudyResult:
             ax.set_ylabel(name)
             if learn_only:
                 ax.set_yscale("log")
+            else:
+                ax.axhline(1.0, color="C3", lw=0.6)
         axes[-1].legend(fontsize=7)
-        fig.tight_layout()
         return fig
 
 
@@ -606,15 +626,6 @@ def _as_law_and_gain(problem, law_or_gain, q_filter):
 
         return _as_law(law_or_gain, problem)
     return make_law("paper", problem, law_or_gain, **({} if q_filter is None else {"q_filter": q_filter}))
-
-
-def _progress_printer(total: int):
-    def show(done: int, _total: int) -> None:
-        sys.stderr.write(f"\rstudy: {done}/{total} samples")
-        if done == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-    return show
 
 
 def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, delays="uniform", noise=None,
@@ -651,7 +662,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     iterations, tol, disturbances, q_filter
         Learning runs' length, the error level of ``iterations_to_tol``, the plant's w and v, the law's Q.
     progress : bool or callable(done, total), optional
-        Called after every chunk (default: a line on stderr when it is a terminal).
+        A progress bar (default: on a terminal only), or a function called after every chunk.
 
     Returns
     -------
@@ -694,20 +705,23 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
                 results[index] = part
     resumed = len(results)
     todo = [(index, chunk) for index, chunk in enumerate(chunks) if index not in results]
-    report = (_progress_printer(samples) if (progress is None and sys.stderr.isatty()) or progress is True
-              else progress if callable(progress) else None)
     done = sum(b - a for index, (a, b) in enumerate(chunks) if index in results)
     if todo:
         runner = _Runner(scheduler, workers)
+        bar = progress_bar(samples, "symilc study", None if callable(progress) else progress)
+        bar.update(done)
         try:
             for index, columns in runner.run(_payload(problem, law, plan), todo):
                 if folder is not None:
                     _save_part(folder, index, columns)
                 results[index] = columns
-                done += chunks[index][1] - chunks[index][0]
-                if report is not None:
-                    report(done, samples)
+                count = chunks[index][1] - chunks[index][0]
+                done += count
+                bar.update(count)
+                if callable(progress):
+                    progress(done, samples)
         finally:
+            bar.close()
             runner.close()
     columns = {name: (sum((results[i][name] for i in range(len(chunks))), []) if name == "message" else
                       np.concatenate([np.asarray(results[i][name]) for i in range(len(chunks))]))

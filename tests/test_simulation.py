@@ -1,13 +1,16 @@
 """The trial simulator against an independent reference (scipy DOP853, method of steps)."""
 
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 
 import casadi as ca
 import numpy as np
 import pytest
-from delay_reference import solve_delay_reference
+from delay_reference import solve_delay_reference, wellposed_output, wellposed_rhs
 from scipy.linalg import expm
 
 import symilc
+from symilc import simulation
 from symilc.errors import SymilcValueError
 from symilc.simulation import trial_function
 
@@ -15,19 +18,6 @@ from symilc.simulation import trial_function
 @pytest.fixture(scope="module")
 def wellposed():
     return symilc.load_problem("wellposed_example")
-
-
-def wellposed_rhs(t, x, xt, u, disturbances=True):
-    """The well-posed model written out in numpy, independently of its CasADi file."""
-    B = np.array([[2 + np.sin(0.5 * t), 1], [-0.5, 1 + 0.5 * np.cos(0.3 * t)]])
-    f = np.array([-2 * x[0] + 3 * np.sin(xt[1]), -5 * x[1] + 2 * np.cos(xt[0])])
-    w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
-    return f + B @ u + (w if disturbances else 0)
-
-
-def wellposed_output(x, t):
-    v = np.array([0.1, 0.2])[None] * np.sin(0.1 * np.pi * t)[:, None]
-    return np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1) + v
 
 
 @pytest.fixture(scope="module")
@@ -41,52 +31,74 @@ def reference_zoh(wellposed, rough_input):
     return wellposed_output(x, wellposed.timepts)
 
 
-def test_held_input_matches_reference(wellposed, rough_input, reference_zoh):
-    result = symilc.simulate(wellposed, rough_input, delay=0.037)
+BUILDS = ["fixed", "sweep"]
+
+
+@pytest.mark.parametrize("build", BUILDS)
+def test_held_input_matches_reference(wellposed, rough_input, reference_zoh, build):
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, build=build)
     assert result.success, result.message
     assert np.max(np.abs(result.y - reference_zoh)) <= 1e-8
 
 
-def test_linear_input_matches_reference(wellposed, rough_input):
+@pytest.mark.parametrize("build", BUILDS)
+def test_linear_input_matches_reference(wellposed, rough_input, build):
     x = solve_delay_reference(wellposed_rhs, wellposed.x0, rough_input, wellposed.timepts, 0.037, hold="linear")
-    result = symilc.simulate(wellposed, rough_input, delay=0.037, hold="linear")
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, hold="linear", build=build)
     assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 1e-6
 
 
-def test_batched_call_matches_reference_and_single_calls(wellposed, rough_input, reference_zoh):
+def test_batches_match_reference_and_single_calls(wellposed, rough_input, reference_zoh):
+    """A batch gives bit-identical results to single calls of its build: the sweep build in CasADi's
+    threaded map, the fixed build (one per delay) in SIMD lanes or in C on threads."""
     delays = np.array([0.02, 0.037, 0.05])
-    batch = symilc.simulate_batch(wellposed, np.stack([rough_input] * 3), delay=delays)
-    assert np.max(np.abs(batch[1].y - reference_zoh)) <= 1e-8
-    for d, res in zip(delays, batch):
-        single = symilc.simulate(wellposed, rough_input, delay=d)
-        np.testing.assert_array_equal(res.y, single.y)
-        assert res.delay == d
+    for build in BUILDS:
+        batch = symilc.simulate_batch(wellposed, np.stack([rough_input] * 3), delay=delays, build=build)
+        assert np.max(np.abs(batch[1].y - reference_zoh)) <= 1e-8
+        for d, res in zip(delays, batch):
+            np.testing.assert_array_equal(res.y, symilc.simulate(wellposed, rough_input, delay=d, build=build).y)
+            assert res.delay == d
+    inputs = rough_input + np.random.default_rng(3).normal(scale=0.1, size=(9, *rough_input.shape))
+    lanes = symilc.simulate_batch(wellposed, inputs, delay=0.037)  # 9 trials: whole chunks of lanes and a rest
+    threads = simulation.simulator(wellposed).run_batch(inputs, delay=0.037, simd=False)
+    for k in range(9):
+        single = symilc.simulate(wellposed, inputs[k], delay=0.037, build="fixed")
+        np.testing.assert_array_equal(lanes[k].y, single.y)
+        np.testing.assert_array_equal(threads[k].y, single.y)
 
 
 def test_order_four_in_the_substeps(wellposed, rough_input, reference_zoh):
-    """The grid aligned with the delay's echoes keeps RK4's order: doubling the steps divides the error by ~16."""
-    coarse = np.max(np.abs(symilc.simulate(wellposed, rough_input, delay=0.037, substeps=3).y - reference_zoh))
-    fine = np.max(np.abs(symilc.simulate(wellposed, rough_input, delay=0.037, substeps=6).y - reference_zoh))
-    assert 8 < coarse / fine < 40
+    """The grid aligned with the delay's echoes keeps RK4's order: halving the steps divides the error by ~16.
+
+    Sweep build: 3 or 6 uniform steps plus the two echo nodes; fixed build: longest step dT/6 or dT/12
+    (every piece of the balanced grid gets exactly twice the steps)."""
+    def error(substeps, build):
+        y = symilc.simulate(wellposed, rough_input, delay=0.037, substeps=substeps, build=build).y
+        return np.max(np.abs(y - reference_zoh))
+    assert 8 < error(3, "sweep") / error(6, "sweep") < 40
+    assert 8 < error(6, "fixed") / error(12, "fixed") < 40
 
 
+@pytest.mark.parametrize("build", BUILDS)
 @pytest.mark.parametrize("delay", [0.02, 0.05])
-def test_delay_at_the_bounds(wellposed, rough_input, delay):
+def test_delay_at_the_bounds(wellposed, rough_input, delay, build):
     """tau = dT (tau mod dT = 0) and a delay below half a sample both stay accurate."""
     x = solve_delay_reference(wellposed_rhs, wellposed.x0, rough_input, wellposed.timepts, delay)
-    result = symilc.simulate(wellposed, rough_input, delay=delay)
-    assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 2e-8
+    result = symilc.simulate(wellposed, rough_input, delay=delay, build=build)
+    assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 1e-8
 
 
-def test_without_disturbances(wellposed, rough_input):
+@pytest.mark.parametrize("build", BUILDS)
+def test_without_disturbances(wellposed, rough_input, build):
     x = solve_delay_reference(lambda t, x, xt, u: wellposed_rhs(t, x, xt, u, False), wellposed.x0, rough_input,
                               wellposed.timepts, 0.037)
     y = np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1)
-    result = symilc.simulate(wellposed, rough_input, delay=0.037, disturbances=False)
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, disturbances=False, build=build)
     assert np.max(np.abs(result.y - y)) <= 1e-8
 
 
-def test_linear_delay_plant_exact_when_delay_is_a_sample():
+@pytest.mark.parametrize("build", BUILDS)
+def test_linear_delay_plant_exact_when_delay_is_a_sample(build):
     """x' = a x + b x(t - dT) + u, held u, history 1: exact by the method of steps.
 
     On [t_i, t_{i+1}], y_j(s) = x(t_{i-j} + s) for j = 0..i obey y_j' = a y_j + b y_{j+1} + u_{i-j}
@@ -112,7 +124,7 @@ def test_linear_delay_plant_exact_when_delay_is_a_sample():
                 A[j, k] += b            # y_{i+1} is the history x = 1
         start = np.array([x[i - j] for j in range(k)] + [1.0])
         x.append((expm(A * dT) @ start)[0])
-    result = symilc.simulate(problem, u[:, None])
+    result = symilc.simulate(problem, u[:, None], build=build)
     assert np.max(np.abs(result.x[:, 0] - np.array(x))) <= 1e-9
 
 
@@ -120,8 +132,21 @@ def test_divergence_stops_with_time_and_state():
     """The paper's example with u = 0 grows like e^{5t}; past a declared bound the trial stops."""
     seed = symilc.load_problem("seed_example")
     free = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
-    assert free.success and free.x[-1, 1] > 1e19  # x2 ~ e^{5t}: FINDINGS.md has x(10) ~ [7.9e8, 8.8e20]
-    np.testing.assert_allclose(free.x[40], [89, 3.7e3], rtol=0.02)
+    assert free.success
+
+    def seed_rhs(t, x, xt, u):  # the printed example, u = 0, with its w (written out here, not read from the model)
+        w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
+        return np.array([2 * x[0] + 3 * np.sin(xt[1]), 5 * x[1] + 2 * np.cos(xt[0])]) + w
+
+    early = seed.timepts[:41]  # [0, 2] against the independent reference, then a bound for the rest
+    x = solve_delay_reference(seed_rhs, seed.x0, np.zeros((41, 2)), early, seed.delay, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(free.x[:21], x[:21], rtol=2e-7)  # [0, 1]
+    # past t = 1 the term 3 sin(x2(t - tau)) oscillates at about 5 x2 > 100 rad/s, faster than the fixed RK4 step
+    # dT/6 resolves; its amplitude is bounded, so the state still follows the reference to 1 % up to t = 2
+    np.testing.assert_allclose(free.x[21:41], x[21:], rtol=1e-2)
+    # from t = 2 on, x2' = 5 x2 + d with |d| <= 2 + 0.6: x2(10) lies within (x2(2) -+ 2.6/5) e^{5 * 8}
+    low, high = ((free.x[40, 1] + s * 2.6 / 5) * np.exp(40.0) for s in (-1, 1))
+    assert low * (1 - 1e-6) <= free.x[-1, 1] <= high * (1 + 1e-6) and low > 8e20
     seed = seed.replace(plant=seed.plant.replace(state_bound=1e4))
     result = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
     assert not result.success
@@ -130,41 +155,44 @@ def test_divergence_stops_with_time_and_state():
     assert np.isnan(result.y[-1]).all() and np.isfinite(result.y[0]).all()
 
 
-def test_non_finite_state_stops():
+@pytest.mark.parametrize("build", BUILDS)
+def test_non_finite_state_stops(build):
     plant = symilc.Plant(1, 1, 1, name="finite escape")
     plant.set_dynamics(f=plant.x**2, B=1.0)  # x' = x^2 from x(0) = 1 escapes at t = 1
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
-    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)))
+    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)), build=build)
     assert not result.success and "non-finite" in result.message
 
 
-def test_history_function_is_used():
+@pytest.mark.parametrize("build", BUILDS)
+def test_history_function_is_used(build):
     plant = symilc.Plant(1, 1, 1, name="history")
     plant.set_dynamics(f=plant.x_tau, B=1.0)  # x' = x(t - 1): x(t) = 1 + integral of history
     plant.set_output(g=plant.x)
     plant.set_history(plant.t)  # x(t) = t for t < 0
     problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(1.0, 1.0),
                              delay=1.0, x0=[0.0])
-    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)))
+    result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)), build=build)
     t = problem.timepts
     # on [0, 1]: x' = t - 1; on [1, 2]: x' = x(t - 1) = (t-1)^2/2 - (t-1), from x(1) = -1/2
     exact = np.where(t <= 1, 0.5 * t**2 - t, -0.5 + (t - 1) ** 3 / 6 - (t - 1) ** 2 / 2)
     np.testing.assert_allclose(result.x[:, 0], exact, atol=1e-12)
 
 
-def test_parameters_and_noise_enter(wellposed):
+@pytest.mark.parametrize("build", BUILDS)
+def test_parameters_and_noise_enter(build):
     plant = symilc.Plant(1, 1, 1, name="param")
     k = plant.parameter("k", nominal=1.0, bounds=(0.5, 2.0))
     plant.set_dynamics(f=-k * plant.x, B=1.0)
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
     zero = np.zeros((problem.N + 1, 1))
-    result = symilc.simulate(problem, zero, params=[2.0])
+    result = symilc.simulate(problem, zero, params=[2.0], build=build)
     np.testing.assert_allclose(result.x[:, 0], np.exp(-2 * problem.timepts), rtol=1e-7)  # RK4, h = dT/8
-    noisy = symilc.simulate(problem, zero, output_noise=np.full((problem.N + 1, 1), 0.5))
+    noisy = symilc.simulate(problem, zero, output_noise=np.full((problem.N + 1, 1), 0.5), build=build)
     np.testing.assert_allclose(noisy.y[:, 0] - noisy.x[:, 0], 0.5)
-    pushed = symilc.simulate(problem, zero, state_noise=np.ones((problem.N + 1, 1)))
+    pushed = symilc.simulate(problem, zero, state_noise=np.ones((problem.N + 1, 1)), build=build)
     np.testing.assert_allclose(pushed.x[:, 0], 1.0, atol=1e-12)  # x' = -x + 1 from x(0) = 1 stays at 1
 
 
@@ -214,13 +242,14 @@ def test_jacobian_matches_forward_ad():
     assert np.all(J_u[0] == 0) and np.max(np.abs(J_u[:, :, -1, :])) == 0  # causal; u_N is never applied
 
 
-def test_second_bound_set(wellposed, rough_input):
+@pytest.mark.parametrize("build", BUILDS)
+def test_second_bound_set(wellposed, rough_input, build):
     """Bounds [0.05, 0.08]: a delay longer than a sample, a buffer of three intervals, fewer in-step lookups."""
     problem = wellposed.replace(delay_bounds=(0.05, 0.08), delay=0.063)
     for delay in (0.05, 0.063, 0.08):
         x = solve_delay_reference(wellposed_rhs, problem.x0, rough_input, problem.timepts, delay)
-        result = symilc.simulate(problem, rough_input, delay=delay)
-        assert np.max(np.abs(result.y - wellposed_output(x, problem.timepts))) <= 2e-8, delay
+        result = symilc.simulate(problem, rough_input, delay=delay, build=build)
+        assert np.max(np.abs(result.y - wellposed_output(x, problem.timepts))) <= 1e-8, delay
 
 
 @pytest.mark.parametrize("kwargs, field", [
@@ -239,9 +268,10 @@ def test_non_numeric_input_names_the_field(wellposed, kwargs, field):
         symilc.simulate_batch(wellposed, "zero")
 
 
-def test_u_none_is_zero_input(wellposed):
-    zero = symilc.simulate(wellposed, np.zeros((wellposed.N + 1, 2)))
-    np.testing.assert_array_equal(symilc.simulate(wellposed, None).y, zero.y)
+@pytest.mark.parametrize("build", BUILDS)
+def test_u_none_is_zero_input(wellposed, build):
+    zero = symilc.simulate(wellposed, np.zeros((wellposed.N + 1, 2)), build=build)
+    np.testing.assert_array_equal(symilc.simulate(wellposed, None, build=build).y, zero.y)
 
 
 @pytest.mark.parametrize("call", [symilc.simulate, symilc.simulate_batch, symilc.simulate_jacobian])
@@ -273,3 +303,107 @@ def test_cache_folder_falls_back_when_unwritable(tmp_path, monkeypatch):
     assert cache_dir() != blocked / "sub"
     monkeypatch.setenv("SYMILC_CACHE", str(tmp_path / "cache"))
     assert cache_dir() == tmp_path / "cache" and (tmp_path / "cache").is_dir()
+
+
+def decay_problem(horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.1), name="decay"):
+    """x' = -x from x(0) = 1 (x(t) = e^-t), with a delay the dynamics ignore."""
+    plant = symilc.Plant(1, 1, 1, name=name)
+    plant.set_dynamics(f=-plant.x + 0 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    return symilc.Problem(plant, reference=0.0, horizon=horizon, sample_time=sample_time,
+                          delay_bounds=delay_bounds, delay=0.05, x0=[1.0])
+
+
+def test_cache_key_follows_everything_the_trial_depends_on(wellposed):
+    """Problems that differ only in horizon (same N) or delay bounds never share a compiled trial; a
+    new but identical Problem does."""
+    twin = symilc.load_problem("wellposed_example")
+    assert simulation.trial_key(twin, 6, 0.037) == simulation.trial_key(wellposed, 6, 0.037)
+    assert simulation._compiled_trial(twin, 6, 0.037) is simulation._compiled_trial(wellposed, 6, 0.037)
+    short, long_ = decay_problem(1.0, 0.1), decay_problem(2.0, 0.2)  # N = 10 both
+    narrow, wide = decay_problem(delay_bounds=(0.0, 0.1)), decay_problem(delay_bounds=(0.0, 0.3))
+    for delay in (None, 0.05):
+        assert simulation.trial_key(short, 6, delay) != simulation.trial_key(long_, 6, delay)
+        assert simulation.trial_key(narrow, 6, delay) != simulation.trial_key(wide, 6, delay)
+        assert simulation.trial_key(narrow, 6, delay) != simulation.trial_key(narrow, 7, delay)
+    assert simulation.trial_key(narrow, 6, 0.05) != simulation.trial_key(narrow, 6, 0.06)
+    for build in BUILDS:
+        for p in (short, long_, narrow, wide):
+            result = symilc.simulate(p, None, build=build)
+            np.testing.assert_allclose(result.x[:, 0], np.exp(-p.timepts), rtol=1e-7)
+
+
+def test_a_warm_start_builds_no_graph(wellposed, monkeypatch):
+    """With the library on disk, a fresh process (nothing in memory) runs the trial without building a graph."""
+    expected = symilc.simulate(wellposed, None, delay=0.037, build="fixed").y
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setattr(simulation, "_PROBLEM_KEYS", OrderedDict())
+    monkeypatch.setattr(simulation, "_REQUESTS", {})
+    for name in ("_fixed_parts", "_fixed_trial", "_sweep_trial"):
+        monkeypatch.setattr(simulation, name, lambda *a: pytest.fail("a graph was built"))
+    fresh = symilc.load_problem("wellposed_example")
+    result = symilc.simulate(fresh, None, delay=0.037)  # automatic: the fixed build, found on disk
+    np.testing.assert_array_equal(result.y, expected)
+
+
+def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
+    """The fixed build for the first 8 delays a problem asks for and for every delay compiled already;
+    the sweep build for further delays, and for batches over more than 8 delays."""
+    monkeypatch.setenv("SYMILC_CACHE", str(tmp_path))  # nothing on disk
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setattr(simulation, "_REQUESTS", {})
+    problem = decay_problem(name="automatic choice")
+    built = lambda delay: any(k.startswith(simulation.trial_key(problem, 6, delay)) for k in simulation._TRIALS)  # noqa: E731
+    delays = np.linspace(0.0, 0.1, 10)
+    for delay in delays[:8]:
+        symilc.simulate(problem, None, delay=delay)
+        assert built(delay)
+    ninth = symilc.simulate(problem, None, delay=delays[8])
+    assert not built(delays[8]) and built(None)
+    np.testing.assert_allclose(ninth.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+    symilc.simulate(problem, None, delay=delays[0])  # compiled: still the fixed build
+    symilc.simulate_batch(problem, np.zeros((10, problem.N + 1, 1)), delay=delays)
+    assert not built(delays[9])
+
+
+def test_threads_give_the_serial_results(wellposed, rough_input):
+    """simulate and simulate_batch on one Problem from 8 threads: the same results as serial calls."""
+    inputs = rough_input + np.random.default_rng(5).normal(scale=0.2, size=(8, *rough_input.shape))
+    jobs = [("simulate", k, build) for k in range(8) for build in BUILDS] + [("batch", k, None) for k in range(4)]
+
+    def run(job):
+        kind, k, build = job
+        if kind == "simulate":
+            return symilc.simulate(wellposed, inputs[k], delay=0.037, build=build).y
+        return np.stack([r.y for r in symilc.simulate_batch(wellposed, inputs[k:k + 5], delay=0.037)])
+
+    serial = [run(job) for job in jobs]
+    with ThreadPoolExecutor(8) as pool:
+        threaded = list(pool.map(run, jobs * 4))
+    for got, want in zip(threaded, serial * 4):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_without_any_compiler_the_casadi_vm_runs(tmp_path, monkeypatch):
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setenv("CC", str(tmp_path / "no-cc"))
+    monkeypatch.setenv("CXX", str(tmp_path / "no-c++"))
+    problem = decay_problem(name="no compiler")
+    for build in BUILDS:
+        result = symilc.simulate(problem, None, build=build)
+        np.testing.assert_allclose(result.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+        assert not simulation._compiled_trial(problem, 6, None if build == "sweep" else 0.05).compiled
+    batch = symilc.simulate_batch(problem, np.zeros((3, problem.N + 1, 1)), delay=[0.0, 0.05, 0.1])
+    for r in batch:
+        np.testing.assert_allclose(r.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+
+
+def test_without_a_cxx_compiler_batches_run_the_c_build_on_threads(monkeypatch):
+    monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
+    monkeypatch.setenv("CXX", "/no/such/c++")
+    problem = decay_problem(name="no c++")
+    inputs = np.random.default_rng(2).normal(size=(5, problem.N + 1, 1))
+    batch = symilc.simulate_batch(problem, inputs, delay=0.05)
+    assert simulation._compiled_trial(problem, 6, 0.05).lanes() is None
+    for k in range(5):
+        np.testing.assert_array_equal(batch[k].y, symilc.simulate(problem, inputs[k], build="fixed").y)
