@@ -1,0 +1,159 @@
+"""Cost of symilc's commands against the number of samples N: wall time and peak memory, fitted exponents.
+
+Each measurement runs in its own subprocess (peak memory from resource.getrusage(RUSAGE_SELF).ru_maxrss
+of that process; an address-space cap, --cap-gb, keeps a runaway size from taking the shared machine),
+with an empty compile cache unless --warm, so the time includes building and compiling the trial for
+that N, as a new user's first run does:
+
+  learn   K iterations (default 100) of the paper's law (5)+(6) with a zero-phase Q;
+  verify  symilc.verify with the same law (sampled map at the default delays, no confirmation run).
+
+Models: the linear delay model (L = 0.5 I, Q 20 rad/s) and the well-posed model (constant L from
+symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipped sample time
+(problem.replace(horizon=N dT)). The exponent is the least-squares slope of log(cost) on log(N)
+over the sizes measured; memory is fitted above the baseline of a process that only imports symilc
+and builds the problem at the smallest N. Goals (issue 12): exponent <= 1.15 for every command; at
+N = 20 000 learn <= 1 GB and verify <= 2 GB.
+
+Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
+     [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+Q_CUTOFF = {"linear_delay": 20.0, "wellposed_example": 10.0}
+
+
+def scaled_problem(model: str, N: int):
+    """The shipped model with horizon N dT at its own sample time dT, and the gain the benchmark uses
+    (None: the model's own L)."""
+    import symilc
+
+    base = symilc.load_problem(model)
+    gain = None
+    if base.gain is None:   # the well-posed model proposes none: the constant L of smallest (7) at the shipped N
+        gain = symilc.synthesize(base, structure="constant", scenarios="nominal").gain.evaluate([0.0])[0]
+    return base.replace(horizon=N * base.sample_time), gain
+
+
+def child(command: str, model: str, N: int, iterations: int) -> dict:
+    """One measurement, in this (fresh) process; returns what the parent prints."""
+    import symilc
+
+    start = time.perf_counter()
+    p, gain = scaled_problem(model, N)
+    setup = time.perf_counter() - start
+    law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF[model])
+    if command == "baseline":
+        out = {"ok": True, "message": "import symilc and build the problem"}
+    elif command == "learn":
+        run = symilc.learn(p, law, iterations=iterations, disturbances=True, progress=False)
+        out = {"ok": bool(np.isfinite(run.error_sup[-1])), "message": run.message}
+    else:
+        v = symilc.verify(p, law=law, confirm=0)
+        out = {"ok": v.converges is not None, "message": v.verdict}
+    out.update(wall=time.perf_counter() - start, setup=setup,
+               peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+    return out
+
+
+def measure(command: str, model: str, N: int, iterations: int, cap_gb: float, warm: bool) -> dict:
+    """Run ``child`` in a subprocess under an address-space cap; a crash or the cap gives ok = False."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    tmp = None
+    if not warm:
+        tmp = tempfile.TemporaryDirectory(prefix="symilc-scaling-")
+        env["SYMILC_CACHE"] = tmp.name
+    cap = int(cap_gb * 2 ** 30)
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, __file__, "--child", command, model, str(N), str(iterations)],
+                          capture_output=True, text=True, env=env, preexec_fn=limit)
+    wall = time.perf_counter() - start
+    if tmp is not None:
+        tmp.cleanup()
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"command": command, "model": model, "N": N, "ok": False, "wall": wall, "peak_mb": None,
+                "message": f"exit {proc.returncode} (cap {cap_gb:g} GB): {tail}"}
+    return {"command": command, "model": model, "N": N, **json.loads(lines[-1])}
+
+
+def exponent(sizes, costs) -> float | None:
+    """Least-squares slope of log(cost) against log(N) (None with fewer than two positive points)."""
+    pts = [(n, c) for n, c in zip(sizes, costs, strict=True) if c is not None and c > 0]
+    if len(pts) < 2:
+        return None
+    x, y = np.log([n for n, _ in pts]), np.log([c for _, c in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--learn", default="200,2000,20000,200000")
+    parser.add_argument("--verify", default="200,2000,20000")
+    parser.add_argument("--models", default="linear_delay,wellposed_example")
+    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--cap-gb", type=float, default=8.0)
+    parser.add_argument("--warm", action="store_true", help="reuse the compile cache (SYMILC_CACHE) instead of a fresh one")
+    parser.add_argument("--json", help="also write the rows here")
+    parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        command, model, N, iterations = args.child
+        print(json.dumps(child(command, model, int(N), int(iterations))))
+        return
+    sizes = {"learn": [int(s) for s in args.learn.split(",") if s],
+             "verify": [int(s) for s in args.verify.split(",") if s]}
+    rows = []
+    print("machine: 2 cores shared with other jobs; timings are noisy (compare ratios within one run)")
+    print(f"{'command':7} {'model':18} {'N':>7} {'wall s':>9} {'peak MB':>9}  result")
+    for model in args.models.split(","):
+        base = measure("baseline", model, min(min(sizes["learn"] or [200]), 200), 1, args.cap_gb, True)
+        print(f"{'import':7} {model:18} {base['N']:>7} {base['wall']:>9.2f} {base['peak_mb'] or float('nan'):>9.0f}"
+              "  baseline (import, problem)")
+        for command in ("learn", "verify"):
+            got = []
+            for N in sizes[command]:
+                row = measure(command, model, N, args.iterations, args.cap_gb, args.warm)
+                rows.append(row)
+                got.append(row)
+                peak = row["peak_mb"]
+                print(f"{command:7} {model:18} {N:>7} {row['wall']:>9.2f} {peak if peak else float('nan'):>9.0f}  "
+                      f"{'ok' if row['ok'] else 'FAILED'}: {row['message'][:90]}", flush=True)
+            ok = [r for r in got if r["ok"]]
+            if len(ok) >= 2:
+                t_exp = exponent([r["N"] for r in ok], [r["wall"] for r in ok])
+                m_exp = exponent([r["N"] for r in ok], [r["peak_mb"] - base["peak_mb"] for r in ok])
+                goal = 1024.0 if command == "learn" else 2048.0
+                at = next((r for r in ok if r["N"] == 20000), None)
+                mem = "" if at is None else (f"; at N = 20 000 peak {at['peak_mb']:.0f} MB "
+                                             f"(goal <= {goal:.0f}: {'met' if at['peak_mb'] <= goal else 'NOT met'})")
+                print(f"  -> {command} {model}: time ~ N^{t_exp:.2f}, memory above baseline ~ N^{m_exp:.2f} "
+                      f"(goal exponent <= 1.15: {'met' if max(t_exp, m_exp) <= 1.15 else 'NOT met'}){mem}")
+            rows.append({"command": f"{command} fit", "model": model, "sizes": [r["N"] for r in ok],
+                         "time_exponent": exponent([r["N"] for r in ok], [r["wall"] for r in ok]),
+                         "baseline_mb": base["peak_mb"]})
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
