@@ -93,7 +93,9 @@ def measure(command: str, model: str, N: int, iterations: int, cap_gb: float, wa
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         return {"command": command, "model": model, "N": N, "ok": False, "wall": wall, "peak_mb": None,
                 "message": f"exit {proc.returncode} (cap {cap_gb:g} GB): {tail}"}
-    return {"command": command, "model": model, "N": N, **json.loads(lines[-1])}
+    inside = json.loads(lines[-1])
+    inside["inside"] = inside.pop("wall")   # the child's own time after its imports; wall is the whole process
+    return {"command": command, "model": model, "N": N, **inside, "wall": wall}
 
 
 def exponent(sizes, costs) -> float | None:

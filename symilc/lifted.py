@@ -352,6 +352,8 @@ class SampledMap:
     params: np.ndarray | None = None
     neutral: NeutralModes | None = None
     limit: dict | None = None
+    method: str = "dense"
+    certificate: str | None = None
 
     @property
     def keep(self) -> np.ndarray:
@@ -390,8 +392,11 @@ class SampledMap:
 
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
-                law_jac: dict | None = None) -> SampledMap:
+                law_jac: dict | None = None, method: str = "auto") -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
+
+    ``method``: "dense" forms M (below), "operator" never does (``operator_sampled_map``), "auto" the
+    dense path up to ``OPERATOR_SIZE`` coordinates and for laws without a transpose, else operators.
 
     dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
     w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
@@ -399,7 +404,12 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
+    if method not in METHODS:
+        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
     n = problem.plant.n
+    size = n + (problem.N + 1) * problem.plant.m
+    if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")):
+        return operator_sampled_map(problem, law, delay, desired, params, kmax)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
     jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params)
@@ -459,3 +469,182 @@ def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.
     e_inf = e_d.reshape(-1) - G @ delta   # silent coordinates have zero columns in G
     out.limit = {"x0": (desired.x[0] + delta[:n]).tolist(), "e_sup": float(np.max(np.abs(e_inf))),
                  "e_at_x_d": float(np.max(np.abs(e_d)))}
+
+
+# --- the matrix-free path: M as a LinearOperator through the trial's J v / J^T w and the law's sparse Jacobian ----
+OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
+PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend before it says "not computed"
+
+
+def trial_map_operator(problem, law, delay: float, desired, params=None):
+    """(M, J) as scipy LinearOperators: M z = law's Jacobian applied to (du, J (du, dx0), dx0), z = (x0, vec u),
+    and J = dy/d(u, x0) of the trial along x_d, u_d (``symilc.sensitivities``: CasADi forward/reverse mode).
+    M^T w = (gx0 + J_x0^T gy, gu + J_u^T gy) with (gu, gy, gx0) the law's transpose. O(N) per product."""
+    from scipy.sparse.linalg import LinearOperator
+
+    from symilc.sensitivities import linearize_trial
+
+    if not hasattr(law, "linear_update_transpose"):
+        raise SymilcValueError("method", f"'operator' needs a law with linear_update and its transpose "
+                               f"({type(law).__name__} has none)", "use method='dense' for this law")
+    n, m, count = problem.plant.n, problem.plant.m, problem.N + 1
+    u_d = problem.input_samples(desired.u, "u_d")
+    lin = linearize_trial(problem, u_d, x0=desired.x[0], delay=delay, params=params, disturbances=False)
+    size = n + count * m
+
+    def matvec(z):
+        z = np.asarray(z, dtype=float).reshape(-1)
+        du, dx0 = z[n:].reshape(count, m), z[:n]
+        un, xn = law.linear_update(du, lin.jvp(du, dx0), dx0)
+        return np.concatenate([xn, un.reshape(-1)])
+
+    def rmatvec(w):
+        w = np.asarray(w, dtype=float).reshape(-1)
+        gu, gy, gx0 = law.linear_update_transpose(w[n:].reshape(count, m), w[:n])
+        hu, hx0 = lin.vjp(gy)
+        return np.concatenate([gx0 + hx0, (gu + hu).reshape(-1)])
+
+    return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, dtype=float), lin
+
+
+def _restricted(M, keep: np.ndarray):
+    """P M P^T for the coordinates ``keep`` (a boolean mask), as a LinearOperator."""
+    from scipy.sparse.linalg import LinearOperator
+
+    idx = np.flatnonzero(keep)
+
+    def embed(v):
+        z = np.zeros(M.shape[0])
+        z[idx] = np.asarray(v, dtype=float).reshape(-1)
+        return z
+
+    return LinearOperator((idx.size, idx.size), matvec=lambda v: M.matvec(embed(v))[idx],
+                          rmatvec=lambda w: M.rmatvec(embed(w))[idx], dtype=float)
+
+
+def operator_radius(M, steps: int = 400, seed: int = 0) -> tuple[float, str, float, np.ndarray]:
+    """(radius, source, gelfand, history): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator),
+    cross-checked by the power-iteration estimate (||M^{2K} v|| / ||M^K v||)^(1/K), K = steps / 2, from a
+    seeded random v (``history``: the estimates for K = 1, 2, 4, ...). Where ARPACK does not converge the
+    radius is the power-iteration estimate (source "power iteration")."""
+    from scipy.sparse.linalg import ArpackNoConvergence, eigs
+
+    size = M.shape[0]
+    v = np.random.default_rng(seed).standard_normal(size)
+    logs = [0.0]
+    v /= np.linalg.norm(v)
+    for _ in range(int(steps)):
+        v = M.matvec(v)
+        nv = float(np.linalg.norm(v))
+        if nv == 0.0 or not np.isfinite(nv):
+            break
+        logs.append(logs[-1] + np.log(nv))
+        v /= nv
+    logs = np.array(logs)
+    half = (logs.size - 1) // 2
+    gelfand = float(np.exp((logs[-1] - logs[half]) / max(logs.size - 1 - half, 1))) if half else 0.0
+    K = 2 ** np.arange(int(np.log2(max(half, 1))) + 1)
+    history = np.array([np.exp((logs[2 * k] - logs[k]) / k) for k in K if 2 * k < logs.size])
+    if size < 3:
+        return gelfand, "power iteration", gelfand, history
+    try:
+        vals = eigs(M, k=min(6, size - 2), which="LM", ncv=min(size - 1, 60), tol=1e-12, maxiter=20 * size,
+                    return_eigenvectors=False, v0=np.random.default_rng(seed + 1).standard_normal(size))
+        return float(np.max(np.abs(vals))), "arpack", gelfand, history
+    except ArpackNoConvergence:
+        return gelfand, "power iteration", gelfand, history
+
+
+def operator_norm(M, tol: float = 1e-12) -> float:
+    """||M||_2 of a LinearOperator: its largest singular value (ARPACK svds on M^T M)."""
+    from scipy.sparse.linalg import svds
+
+    if min(M.shape) < 2:
+        v = M.matvec(np.ones(M.shape[1]))
+        return float(np.linalg.norm(v))
+    return float(svds(M, k=1, tol=tol, return_singular_vectors=False, random_state=0)[0])
+
+
+def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET) -> tuple[int | None, str]:
+    """(k, why): the first k <= kmax with ||M^k||_2 < 1 by power iteration on (M^k)^T M^k, scanning k = 1, 2, ...
+    while the products with M stay within ``budget``; k None with the reason when it was not found."""
+    from scipy.sparse.linalg import LinearOperator
+
+    spent = 0
+    for k in range(1, int(kmax) + 1):
+        if spent + 2 * k * 30 > budget:
+            return None, (f"not computed beyond k = {k - 1}: ||M^k||_2 for larger k needs more than the budget of "
+                          f"{budget} products with M ({spent} spent)")
+
+        def power(v, k=k):
+            for _ in range(k):
+                v = M.matvec(v)
+            return v
+
+        def rpower(w, k=k):
+            for _ in range(k):
+                w = M.rmatvec(w)
+            return w
+
+        Mk = LinearOperator(M.shape, matvec=power, rmatvec=rpower, dtype=float)
+        value = operator_norm(Mk, tol=1e-10)
+        spent += 2 * k * 30
+        if value < 1.0:
+            return k, f"||M^{k}||_2 = {value:.6g} < 1"
+    return None, f"no k <= {kmax} with ||M^k||_2 < 1"
+
+
+def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
+    """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
+
+    Coordinates left out as in ``irrelevant_coordinates``: x_k(0) entries the law never moves (rows of
+    its gain K0 that are zero) and the coordinates the trial's J has a zero column for (found exactly from
+    one J^T w of a random w) that M moves only onto themselves (one product each). The x0 block (n x n)
+    and the coupling dx0'/du are formed from n products; the u block's radius by ARPACK cross-checked by
+    power iteration; the certificate as in ``operator_first_contractive_power`` (``certificate`` says why
+    when it was not computed). Neutral modes are not split here (``neutral`` stays None).
+    """
+    n = problem.plant.n
+    M, lin = trial_map_operator(problem, law, delay, desired, params)
+    size = M.shape[0]
+    count, m, r = lin.shape
+    fixed = np.zeros(size, dtype=bool)
+    fixed[:n] = ~np.any(np.asarray(law.x0_gain) != 0.0, axis=1)
+    gu, gx = lin.vjp(np.random.default_rng(2).standard_normal((count, r)))
+    quiet = np.concatenate([gx, gu.reshape(-1)]) == 0.0          # zero columns of J = dy/dz
+    silent = np.zeros(size, dtype=bool)
+    for j in np.flatnonzero(quiet & ~fixed):
+        col = M.matvec(np.eye(1, size, j).ravel())
+        col[j] = 0.0
+        if not np.any(col[~(fixed | silent)]):
+            silent[j] = True
+    keep = ~(fixed | silent)
+    kx, ku = keep.copy(), keep.copy()
+    kx[n:], ku[:n] = False, False
+    coupling, x0_part = 0.0, None
+    if kx.any():
+        rows = np.stack([M.rmatvec(np.eye(1, size, i).ravel()) for i in np.flatnonzero(kx)])
+        coupling = float(np.max(np.abs(rows[:, ku]))) if ku.any() else 0.0
+        x0_part = analyze(rows[:, kx], certify=False)
+    Mu = _restricted(M, ku)
+    radius, source, gelfand, history = operator_radius(Mu)
+    u_part = LiftedAnalysis(radius, source, None, [int(ku.sum())], gelfand, history, None, None, None, int(ku.sum()))
+    parts = [a for a in (u_part, x0_part) if a is not None]
+    worst = max(parts, key=lambda a: a.spectral_radius)
+    Mk = _restricted(M, keep)
+    if coupling != 0.0:
+        worst_radius, worst_source, gel, hist = operator_radius(Mk)
+    else:
+        worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
+                                                 max(a.gelfand for a in parts), worst.gelfand_history)
+    first_k, why = (operator_first_contractive_power(Mk, kmax) if worst_radius < 1 else
+                    (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
+    full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
+                          first_k, int(keep.sum()))
+    out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
+                     None if params is None else np.asarray(params, dtype=float).reshape(-1))
+    out.method, out.certificate = "operator", why
+    return out
+
+
+METHODS = ("auto", "dense", "operator")
