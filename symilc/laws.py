@@ -196,6 +196,13 @@ class LearningLaw:
         gy[..., 0, :] -= np.einsum("nr,...n->...r", self.x0_gain, wx0)
         return gu, gy, wx0.copy()
 
+    @property
+    def causal(self) -> bool:
+        """u_{k+1}[i] reads e_k only up to sample i + 1 (no Q, D reaching at most one sample ahead), so the
+        trial-to-trial map is block-lower-triangular and its eigenvalues are those of its diagonal blocks."""
+        D = self.D.tocoo()
+        return self.q_filter is None and (D.nnz == 0 or int(np.max(D.col - D.row)) <= 1)
+
     def lifted(self) -> tuple[np.ndarray, np.ndarray]:
         """(P_u, P_e) with vec(u_{k+1}) = P_u vec(u_k) + P_e vec(e_k), vec row-major over (N+1, m) / (N+1, r).
 

@@ -396,7 +396,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     ``method``: "dense" forms M (below), "operator" never does (``operator_sampled_map``), "auto" the
-    dense path up to ``OPERATOR_SIZE`` coordinates and for laws without a transpose, else operators.
+    dense path up to ``OPERATOR_SIZE`` coordinates, for laws without a transpose and for causal laws
+    (their radius needs the diagonal blocks), else operators.
 
     dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
     w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
@@ -408,7 +409,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
         raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
     n = problem.plant.n
     size = n + (problem.N + 1) * problem.plant.m
-    if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")):
+    if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")
+                                and not getattr(law, "causal", False)):
         return operator_sampled_map(problem, law, delay, desired, params, kmax)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
@@ -487,6 +489,11 @@ def trial_map_operator(problem, law, delay: float, desired, params=None):
     if not hasattr(law, "linear_update_transpose"):
         raise SymilcValueError("method", f"'operator' needs a law with linear_update and its transpose "
                                f"({type(law).__name__} has none)", "use method='dense' for this law")
+    if getattr(law, "causal", False):
+        raise SymilcValueError("method", f"'operator' cannot give the radius of {type(law).__name__}'s causal map: "
+                               "it is block-lower-triangular and defective, so its eigenvalues must come from the "
+                               "diagonal blocks, which the matrix-free path does not form",
+                               "use method='dense' (or 'auto') for this law")
     n, m, count = problem.plant.n, problem.plant.m, problem.N + 1
     u_d = problem.input_samples(desired.u, "u_d")
     lin = linearize_trial(problem, u_d, x0=desired.x[0], delay=delay, params=params, disturbances=False)
@@ -566,31 +573,40 @@ def operator_norm(M, tol: float = 1e-12) -> float:
 
 
 def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET) -> tuple[int | None, str]:
-    """(k, why): the first k <= kmax with ||M^k||_2 < 1 by power iteration on (M^k)^T M^k, scanning k = 1, 2, ...
-    while the products with M stay within ``budget``; k None with the reason when it was not found."""
-    from scipy.sparse.linalg import LinearOperator
+    """(k, why): the first k <= kmax with ||M^k||_2 < 1, scanning k = 1, 2, ...: ||M^k||_2^2 is the largest
+    eigenvalue of (M^k)^T M^k (ARPACK eigsh, warm-started from the previous k's singular vector), while the
+    products with M stay within ``budget``; k None with the reason when it was not found."""
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
-    spent = 0
+    size = M.shape[0]
+    spent, v = 0, np.random.default_rng(3).standard_normal(size)
     for k in range(1, int(kmax) + 1):
-        if spent + 2 * k * 30 > budget:
-            return None, (f"not computed beyond k = {k - 1}: ||M^k||_2 for larger k needs more than the budget of "
-                          f"{budget} products with M ({spent} spent)")
+        used = [0]
 
-        def power(v, k=k):
+        def gram(x, k=k, used=used):
             for _ in range(k):
-                v = M.matvec(v)
-            return v
-
-        def rpower(w, k=k):
+                x = M.matvec(x)
             for _ in range(k):
-                w = M.rmatvec(w)
-            return w
+                x = M.rmatvec(x)
+            used[0] += 2 * k
+            return x
 
-        Mk = LinearOperator(M.shape, matvec=power, rmatvec=rpower, dtype=float)
-        value = operator_norm(Mk, tol=1e-10)
-        spent += 2 * k * 30
-        if value < 1.0:
-            return k, f"||M^{k}||_2 = {value:.6g} < 1"
+        op = LinearOperator((size, size), matvec=gram, dtype=float)
+        try:
+            if size < 3:
+                value = float(np.sqrt(np.linalg.norm(gram(np.eye(size)[:, 0]))))   # 1 x 1 or tiny: direct
+            else:
+                vals, vecs = eigsh(op, k=1, which="LA", v0=v, ncv=min(size - 1, 8), tol=1e-10,
+                                   maxiter=max(50, (budget - spent) // (2 * k) + 1))
+                value, v = float(np.sqrt(max(vals[0], 0.0))), vecs[:, 0]
+        except ArpackNoConvergence:
+            value = None
+        spent += used[0]
+        if value is not None and value < 1.0:
+            return k, f"||M^{k}||_2 = {value:.6g} < 1 ({spent} products with M)"
+        if spent > budget:
+            return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
+                          f"(||M^{k}||_2 = {value if value is None else round(value, 6)})")
     return None, f"no k <= {kmax} with ||M^k||_2 < 1"
 
 

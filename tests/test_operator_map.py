@@ -1,0 +1,51 @@
+"""The matrix-free sampled map (M as a LinearOperator through J v, J^T w and the law's transpose) agrees
+with the dense one: spectral radius to 1e-6, the first k with ||M^k||_2 < 1 exactly, ||M||_2, the x0 block."""
+
+import numpy as np
+import pytest
+
+import symilc
+from symilc.desired import desired_trajectory, resample
+from symilc.lifted import sampled_map
+
+
+@pytest.fixture(scope="module")
+def linear():
+    p = symilc.load_problem("linear_delay")
+    return p, resample(p, desired_trajectory(p), p.timepts, p.delay)
+
+
+def test_operator_path_agrees_with_the_dense_path(linear):
+    p, desired = linear
+    law = symilc.PaperLaw(p, q_filter=20.0)
+    dense = sampled_map(p, law, p.delay, desired, method="dense")
+    oper = sampled_map(p, law, p.delay, desired, method="operator")
+    assert (dense.method, oper.method) == ("dense", "operator")
+    assert oper.full.spectral_radius == pytest.approx(dense.full.spectral_radius, abs=1e-6)
+    assert oper.full.first_k == dense.full.first_k and oper.full.first_k is not None, oper.certificate
+    assert oper.full.norm == pytest.approx(dense.full.norm, rel=1e-8)
+    np.testing.assert_array_equal(oper.fixed, dense.fixed)
+    np.testing.assert_array_equal(oper.silent, dense.silent)
+    if dense.x0_analysis is not None:
+        assert oper.x0_analysis.spectral_radius == pytest.approx(dense.x0_analysis.spectral_radius, abs=1e-9)
+    assert oper.coupling == pytest.approx(dense.coupling, abs=1e-9)
+
+
+def test_operator_products_are_the_dense_map(linear):
+    p, desired = linear
+    law = symilc.PaperLaw(p, q_filter=20.0)
+    dense = sampled_map(p, law, p.delay, desired, method="dense")
+    oper = sampled_map(p, law, p.delay, desired, method="operator")
+    z = np.random.default_rng(0).standard_normal(dense.matrix.shape[0])
+    np.testing.assert_allclose(oper.matrix.matvec(z), dense.matrix @ z, atol=1e-6 * np.abs(dense.matrix).max())
+    np.testing.assert_allclose(oper.matrix.rmatvec(z), dense.matrix.T @ z, atol=1e-6 * np.abs(dense.matrix).max())
+
+
+def test_bad_method_and_causal_laws_stay_dense(linear):
+    p, desired = linear
+    with pytest.raises(symilc.SymilcValueError, match="^method: "):
+        sampled_map(p, symilc.PaperLaw(p), p.delay, desired, method="sparse")
+    law = symilc.DTypeLaw(p, np.eye(2))   # block-lower-triangular: ARPACK on it would miss (0.555 vs 0.524)
+    assert law.causal and not symilc.PaperLaw(p).causal and not symilc.DTypeLaw(p, np.eye(2), q_filter=20.0).causal
+    with pytest.raises(symilc.SymilcValueError, match="^method: 'operator' cannot give the radius"):
+        sampled_map(p, law, p.delay, desired, method="operator")
