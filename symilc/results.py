@@ -45,7 +45,19 @@ PLOT_POINTS = 1500
 
 def decimated(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """(t, v) thinned for a line plot to the smallest and largest sample of each of ``points`` buckets (and
-    both ends), in time order: the curve's envelope survives, the figure no longer grows with N."""
+    both ends), in time order: the curve's envelope survives, the figure no longer grows with N.
+
+    Parameters
+    ----------
+    t, v : arrays (N+1,)
+        Sample times and values of one curve.
+    points : int
+        Buckets; curves of at most 2 points + 2 samples are returned unchanged.
+
+    Returns
+    -------
+    (t, v) : the kept samples (at most 2 points + 2), O(N) to compute. Norms belong on the full data.
+    """
     size = v.size
     if size <= 2 * points + 2:
         return t, v

@@ -469,3 +469,15 @@ def test_bad_keep_is_refused_before_the_first_trial(keep, monkeypatch):
     p = first_order()
     with pytest.raises(SymilcValueError, match="^keep: "):
         symilc.learn(p, "d", iterations=12, gain=[[1.0]], keep=keep)
+
+
+def test_decimated_keeps_the_envelope_and_a_bounded_size():
+    from symilc.results import PLOT_POINTS, decimated
+    t = np.linspace(0.0, 100.0, 100_001)
+    v = np.sin(3 * t) + (t > 60.0013) * 5.0          # a spike-like step between buckets survives
+    v[77_777] = -9.0
+    td, vd = decimated(t, v)
+    assert td.size <= 2 * PLOT_POINTS + 2 and np.all(np.diff(td) > 0)
+    assert vd.max() == v.max() and vd.min() == v.min() and td[0] == t[0] and td[-1] == t[-1]
+    small = np.arange(50.0)
+    assert decimated(small, small)[1] is small        # short trials are drawn as they are
