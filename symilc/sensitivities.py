@@ -32,7 +32,7 @@ from scipy.sparse.linalg import LinearOperator
 
 from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, check_problem
-from symilc.simulation import HOLDS, build_trial_function, compile_function, simulate
+from symilc.simulation import HOLDS, compile_function, simulate, trial_function
 
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")  # -O2 takes 3x longer to build the derivatives for 10% speed
 CHUNK = 64  # directions per batched call: bounds the memory of one call at K (N+1) (n + m + r) numbers
@@ -43,7 +43,7 @@ def _trial_function(problem, substeps: int) -> ca.Function:
 
     The adapter to symilc.simulation's builder; nothing else here depends on how the trial is built.
     """
-    return build_trial_function(problem, substeps)
+    return trial_function(problem, None, substeps)
 
 
 class TrialDerivatives:
@@ -240,7 +240,8 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     params = plant.nominal_params if params is None else p._vector(params, "params", len(plant.parameters))
     if hold not in HOLDS:
         raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
-    sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps)
+    sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps,
+                   build="sweep")  # the build the derivatives are taken of
     if not sim.success:
         raise SymilcValueError("u", f"the trial at the linearization point failed ({sim.message})",
                                "linearize along a trajectory that stays finite and within the state bound")
