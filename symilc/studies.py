@@ -307,7 +307,7 @@ def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list)
                               state_noise=state_noise, output_noise=output_noise, build=plan.build)
 
     return _run(problem, law, plan.iterations, delays, seeds, plan.disturbances, plan.noise, 1e3, False, None, 1,
-                simulate_many)
+                simulate_many, "last")   # the error norms of every iteration are kept whatever trials are
 
 
 def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
