@@ -189,8 +189,11 @@ def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
     """Jacobians of an affine law ``law.update(u, y, x0) -> (u_next, x0_next)`` from basis vectors.
 
     Exact for an affine law: column j is update(base + e_j) - update(base). All basis vectors go
-    in one call when the law accepts a leading batch axis, else one call each.
+    in one call when the law accepts a leading batch axis, else one call each. A law with its own
+    ``jacobians(u, y, x0)`` (the model-based laws: exact, also where the law is not affine) gives them itself.
     """
+    if hasattr(law, "jacobians"):
+        return law.jacobians(u, y, x0)
     u, y, x0 = (np.asarray(a, dtype=float) for a in (u, y, x0))
     sizes = [u.size, y.size, x0.size]
     total = sum(sizes)
@@ -261,6 +264,7 @@ class SampledMap:
     coupling: float
     fixed: np.ndarray
     silent: np.ndarray
+    error_norm: float | None = None   # model-based laws: ||Qe^(1/2) (I - J K) Qe^(-1/2)||_2 (< 1: monotone ||e||_Qe)
 
     def left_out(self, n: int, m: int) -> list[str]:
         """Names of the coordinates left out of the spectrum: "x0[i]" and "u[i][j]"."""
@@ -306,4 +310,5 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
                               first_contractive_power(Mk, kmax) if worst.spectral_radius < 1 else None, Mk.shape[0])
     else:
         full = analyze(sub(keep), kmax=kmax)
-    return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent)
+    error_norm = law.weighted_norm(law.error_map(dy_du, dy_dx0, u_d, x0)) if hasattr(law, "error_map") else None
+    return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent, error_norm)

@@ -32,7 +32,7 @@ from scipy.sparse.linalg import LinearOperator
 
 from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, check_problem
-from symilc.simulation import HOLDS, build_trial_function, compile_function, simulate
+from symilc.simulation import HOLDS, compile_function, simulate, trial_function
 
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")  # -O2 takes 3x longer to build the derivatives for 10% speed
 CHUNK = 64  # directions per batched call: bounds the memory of one call at K (N+1) (n + m + r) numbers
@@ -41,9 +41,10 @@ CHUNK = 64  # directions per batched call: bounds the memory of one call at K (N
 def _trial_function(problem, substeps: int) -> ca.Function:
     """The uncompiled (differentiable) trial: (u (m x N+1), x0, tau, p, disturbances, linear_hold, W, V) -> (x, y).
 
-    The adapter to symilc.simulation's builder; nothing else here depends on how the trial is built.
+    The sweep build of ``symilc.simulation.trial_function`` (the true delay a runtime input, so one compiled
+    derivative serves every delay); nothing else here depends on how the trial is built.
     """
-    return build_trial_function(problem, substeps)
+    return trial_function(problem, None, substeps)
 
 
 class TrialDerivatives:

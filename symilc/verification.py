@@ -224,7 +224,9 @@ def _sampled_checks(problem, law, desired_fn, delays):
             f"({full.size} x {full.size}); u block: "
             f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g})"
             f"; {x0_text}; coupling ||dx0'/du|| = {analysis.coupling:.2g}; {cert}; ||M||_2 = "
-            f"{full.norm:.4g} ({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){left}",
+            f"{full.norm:.4g} ({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){left}"
+            + ("" if analysis.error_norm is None else f"; error map ||I - J K||_Qe = {analysis.error_norm:.4g} "
+               f"({'monotonic' if analysis.error_norm < 1 else 'not monotonic'} in ||e||_Qe)"),
             f"tau = {tau:.4g}"))
     return checks, maps
 

@@ -228,3 +228,23 @@ def test_cli_learn_with_a_model_law(capsys):
                         (["--law", "gradient", "--robust"], "--robust")):
         assert main(["learn", model, *argv]) == 2
         assert field in capsys.readouterr().err
+
+
+def test_verify_certifies_the_norm_optimal_law_where_the_papers_diverges(long_delay):
+    """The sampled map of NOILC on the true plant at tau1 and tau2: radius < 1, error map ||I - J K||_Qe < 1;
+    the error map predicts what one update does to a small error on the simulated plant."""
+    law = symilc.NormOptimalLaw(long_delay, R=1e-6)
+    verdict = symilc.verify(long_delay, law=law, delays=[0.04, 0.1], confirm=0)
+    assert verdict.converges is True
+    maps = verdict.results["sampled"]
+    assert all(m.error_norm is not None and m.error_norm < 1 for m in maps.values())
+    assert all("||I - J K||_Qe" in c.evidence for c in verdict.checks if c.name.startswith("sampled map"))
+    # independent check of the error map at tau2: a small perturbation from the converged input
+    run = symilc.learn(long_delay, law, iterations=12, delay=0.1, disturbances=False, progress=False)
+    u, x0 = run.u[-1] + 1e-4 * np.random.default_rng(0).standard_normal(run.u[-1].shape), run.x0[-1]
+    e0 = long_delay.reference_samples() - symilc.simulate(long_delay, u, x0=x0, delay=0.1, disturbances=False).y
+    u1, x1 = law.update(u, long_delay.reference_samples() - e0, x0)
+    e1 = long_delay.reference_samples() - symilc.simulate(long_delay, u1, x0=x1, delay=0.1, disturbances=False).y
+    dy_du, dy_dx0 = symilc.linearize_trial(long_delay, run.u[-1], run.x0[-1], delay=0.1, disturbances=False).dense()
+    predicted = law.error_map(dy_du, dy_dx0) @ e0.reshape(-1)
+    assert np.max(np.abs(predicted - e1.reshape(-1))) <= 1e-2 * np.max(np.abs(e0))
