@@ -83,17 +83,31 @@ def model_laws() -> None:
         (k3, s3), (k6, s6) = _to(run, 1e-3, design_s, run_s), _to(run, 1e-6, design_s, run_s)
         print(f"{name:36s} {design_s:8.2f} {k3:>8s} {s3:>6s} {k6:>8s} {s6:>6s} {run.error_sup[-1]:12.3g}")
     for attempt in ("cold (builds and compiles)", "warm"):
-        out = subprocess.run([sys.executable, __file__, "--long-child"], capture_output=True, text=True, check=True)
-        child = json.loads(out.stdout.strip().splitlines()[-1])
+        try:
+            out = subprocess.run([sys.executable, __file__, "--long-child"], capture_output=True, text=True,
+                                 timeout=900)
+        except subprocess.TimeoutExpired:
+            print(f"one norm-optimal iteration, N = 20000 ({attempt}): NOT MEASURED, the subprocess took > 900 s")
+            break
         peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20   # kB -> GB, largest child so far
+        if out.returncode != 0:
+            last = (out.stderr.strip().splitlines() or ["no message"])[-1]
+            print(f"one norm-optimal iteration, N = 20000 ({attempt}): FAILED ({last}); peak memory {peak_gb:.2f} GB "
+                  f"(the subprocess is limited to {LONG_MEMORY_LIMIT_GB} GB of address space)")
+            break
+        child = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"one norm-optimal iteration, N = {child['N']}, matrix-free ({attempt}): {child['update_s']:.2f} s "
               f"(goal 10 s, ratio {child['update_s'] / 10:.2f}); design {child['design_s']:.1f} s; CG {child['cg'][0]} "
               f"steps, relative residual {child['cg'][1]:.2g}; sup|e| {child['sup'][0]:.3g} -> {child['sup'][1]:.3g}; "
               f"peak memory of the subprocess {peak_gb:.2f} GB (goal 1 GB)")
 
 
+LONG_MEMORY_LIMIT_GB = 4   # address-space limit of the N = 20 000 subprocess, so a blow-up fails instead of swapping
+
+
 def long_child() -> None:
     """One norm-optimal update on the well-posed plant over T = 1000 s at dT = 0.05 (N = 20 000), printed as JSON."""
+    resource.setrlimit(resource.RLIMIT_AS, (LONG_MEMORY_LIMIT_GB * 2**30,) * 2)
     base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
     p = symilc.Problem(base.plant, base.reference, 1000.0, base.sample_time, base.delay_bounds, base.delay,
                        base.x0, desired_state=base.desired_state, name="well-posed, T = 1000 s")

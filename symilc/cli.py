@@ -38,6 +38,9 @@ def _add_report(subparsers) -> None:
     sub.add_argument("--iterations", type=int, default=300, help="learning iterations per run (default 300)")
     sub.add_argument("--skip", action="append", default=[], choices=["verification", "synthesis", "learning"],
                      help="an analysis not to run (repeatable)")
+    sub.add_argument("--laws", action="store_true",
+                     help="also compare the laws side by side: the paper's with and without Q, D-type, norm-optimal, "
+                          "Newton (error norms on one figure, certificates in one table)")
     sub.set_defaults(run=_run_report)
 
 
@@ -48,7 +51,7 @@ def _run_report(args) -> int:
 
     written = report_model(args.model, args.output, gain=args.gain, structure=args.structure,
                            scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                           q_filter=args.q_filter, skip=args.skip)
+                           q_filter=args.q_filter, skip=args.skip, laws=args.laws)
     print(f"report written to {written.path}")
     for analysis in written.analyses.failed:
         print(f"symilc report: {analysis.name} failed: {analysis.reason}", file=sys.stderr)

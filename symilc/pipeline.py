@@ -31,6 +31,7 @@ from symilc.synthesis import parse_scenarios, parse_structure, synthesize
 from symilc.verification import verify
 
 ANALYSES = ("synthesis", "verification", "learning")   # in the order they run
+OPTIONAL = ("laws",)   # run only when asked for: the laws side by side (symilc.model_laws.compare_laws)
 STATUSES = ("ok", "failed", "skipped")
 NUMERICAL_FAILURES = (np.linalg.LinAlgError, FloatingPointError)
 MODEL_GAIN = "the model's proposed gain"
@@ -49,7 +50,7 @@ class Analysis:
     result: object = field(default=None, repr=False)
 
     def __post_init__(self):
-        check_choice(self.name, ANALYSES, "name")
+        check_choice(self.name, ANALYSES + OPTIONAL, "name")
         check_choice(self.status, STATUSES, "status")
 
 
@@ -136,7 +137,7 @@ def _judge_verdict(verdict) -> str:
 
 
 def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
-                 q_filter=None, skip=(), progress: bool | None = None) -> Analyses:
+                 q_filter=None, skip=(), progress: bool | None = None, laws: bool = False) -> Analyses:
     """Run what a report shows (see the module docstring) and return an ``Analyses``.
 
     Parameters
@@ -154,6 +155,9 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         Analyses (from ANALYSES) not to run.
     progress : bool, optional
         The learning runs' progress line on stderr (default: only on a terminal).
+    laws : bool
+        Also compare the laws side by side (the record "laws": ``symilc.model_laws.compare_laws`` with the
+        chosen gain, Q at ``q_filter`` or 10 rad/s).
 
     Returns
     -------
@@ -196,4 +200,9 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=law()), _judge_verdict)
     if "learning" not in records:
         records["learning"] = attempt("learning", learning)
-    return Analyses(problem, chosen, source, {name: records[name] for name in ANALYSES})
+    if laws:
+        from symilc.model_laws import compare_laws
+
+        cutoff = 10.0 if q_filter is None else q_filter.cutoff
+        records["laws"] = attempt("laws", lambda: compare_laws(problem, chosen, q_filter=cutoff, iterations=iterations))
+    return Analyses(problem, chosen, source, {name: records[name] for name in ANALYSES + OPTIONAL if name in records})

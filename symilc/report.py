@@ -44,7 +44,7 @@ from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain
 from symilc.learning import settled_iteration
 from symilc.mathfmt import format_number, plant_symbols, to_typst
-from symilc.pipeline import ANALYSES, MODEL_GAIN, Analyses, choose_gain, run_analyses
+from symilc.pipeline import ANALYSES, MODEL_GAIN, OPTIONAL, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem
 
 FORMAT_VERSION = 1
@@ -386,9 +386,11 @@ class _Context:
     skipped: dict
     failed: dict
     files: dict = field(default_factory=dict)
+    laws: object = None   # a symilc.model_laws.LawComparison, when the laws were compared
 
     def result(self, key: str):
-        return {"verification": self.verdict, "synthesis": self.synthesis, "learning": self.runs or None}[key]
+        return {"verification": self.verdict, "synthesis": self.synthesis, "learning": self.runs or None,
+                "laws": self.laws}[key]
 
     @property
     def trials(self) -> list:
@@ -615,6 +617,51 @@ def _figures_section(ctx: _Context) -> dict:
     return {"title": "Figures", "paragraphs": [], "figures": figures, "notes": notes}
 
 
+def _laws_figure(laws) -> bytes:
+    fig, (ax,) = _figure(height=2.8)
+    for name, err in zip(laws.names, laws.error_sup, strict=True):
+        err = np.asarray(err, dtype=float)
+        if err.size:
+            ax.semilogy(np.arange(1, err.size + 1), np.where(err > 0, err, np.nan), lw=1.1, label=name)
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel(r"$\sup_t\,|e_k(t)|$")
+    ax.legend(fontsize=7)
+    return _svg(fig)
+
+
+def _laws_section(ctx: _Context) -> dict | None:
+    """The laws side by side (``symilc.model_laws.compare_laws``): error norms on one log figure, certificates in
+    one table; None when the comparison was not asked for."""
+    laws = ctx.laws
+    if laws is None:
+        if "laws" not in ctx.failed:
+            return None
+        return {"title": "The laws side by side", "paragraphs": [_missing(ctx, "laws")], "figures": [], "notes": []}
+    title = "The laws side by side"
+    if not laws.learnable:
+        return {"title": title, "paragraphs": [_say("*No law can learn this task.* ", laws.message + ".")],
+                "figures": [], "notes": []}
+    ctx.files["laws.svg"] = _laws_figure(laws)
+    rows = []
+    for name, err, radius, norm in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, strict=True):
+        err = np.asarray(err, dtype=float)
+        rows.append([name, "-" if radius is None else _num(radius), "-" if norm is None else _num(norm),
+                     str(err.size), "-" if not err.size else _num(float(err[-1])),
+                     "-" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
+    delays = ", ".join(_math_value(d) for d in laws.delays)
+    paragraphs = [_say("Every law learns at the true delay "
+                       f"$tau = {_math_value(ctx.problem.delay)}$ with the plant's $w, v$, from the same first trial "
+                       f"($sup_t abs(e_1) = {_math_value(laws.first_sup)}$). Certificate: the largest spectral radius "
+                       f"of the sampled trial-to-trial map along $x_d$ over $tau in {{{delays}}}$ (below 1: "
+                       "convergence), and for the model-based laws the largest $norm(I - J K)_(Q_e)$ of the error "
+                       "map (below 1: $norm(e_k)_(Q_e)$ decreases monotonically).", laws.message)]
+    table = {"header": ["law", "radius", "||I - JK||_Qe", "iterations", "final sup|e|", "below the first"],
+             "rows": rows}
+    return {"title": title, "paragraphs": paragraphs, "table": table, "notes": [],
+            "figures": [{"file": "laws.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration of each "
+                         "law (log axis)."}]}
+
+
 def _learning_runs(learning) -> list:
     """The runs in ``learning``: one run, a sequence or dict of them, or sweeps (objects with ``.runs``)."""
     if learning is None:
@@ -767,14 +814,16 @@ def _results(ctx: _Context) -> dict:
              "message": getattr(r, "message", None), "error_sup": np.asarray(r.error_sup, dtype=float)}
             for i, r in enumerate(ctx.runs)],
         "analyses": {"failed": ctx.failed, "skipped": ctx.skipped},
+        **({} if ctx.laws is None else {"laws": ctx.laws.to_dict()}),
     })
 
 
 # The sections of data.json, each a function of the context: the template typesets "plant", "verdict"
 # and "gain" in their own layouts, and every entry of "sections" (a dict with "title", "paragraphs"
-# (items of ``_say``), "figures" and "notes") in one generic layout, in order. A new section is one more
+# (items of ``_say``), "figures", "notes" and optionally a "table" {"header", "rows"}) in one generic layout,
+# in order. A new section is one more
 # function in SECTIONS that adds its figures to ``ctx.files``.
-SECTIONS = (_figures_section,)
+SECTIONS = (_figures_section, _laws_section)
 
 
 # --- the build ------------------------------------------------------------------------------------
@@ -814,7 +863,7 @@ def _compile(files: dict[str, bytes]) -> bytes:
 
 def _reasons(value, field: str) -> dict[str, str]:
     out = {str(k): str(v) for k, v in (value or {}).items()}
-    unknown = set(out) - set(ANALYSES)
+    unknown = set(out) - set(ANALYSES + OPTIONAL)
     if unknown:
         raise SymilcValueError(field, f"names {sorted(unknown)}", "use the keys verification, synthesis, learning")
     return out
@@ -822,7 +871,7 @@ def _reasons(value, field: str) -> dict[str, str]:
 
 def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
                  spectral=None, skipped: dict | None = None, failed: dict | None = None,
-                 progress: bool | None = None) -> Path:
+                 progress: bool | None = None, laws=None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
     ``gain``: anything ``as_gain`` accepts; default the synthesized gain, else the model's.
@@ -832,6 +881,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     ``skipped``: why an analysis was not run, {"verification" | "synthesis" | "learning": reason}.
     ``failed``: the analyses that failed and why (same keys); the report names them, with or without a result.
     ``progress``: a progress line on stderr (default: only when stderr is a terminal).
+    ``laws``: a ``symilc.model_laws.LawComparison`` (the laws side by side: one section, figure and table).
     Returns the path. Raises a SymilcValueError before any work for a bad path or gain; the file at
     ``path`` is replaced only by a complete PDF.
     """
@@ -843,7 +893,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     ctx = _Context(problem, gain_obj, source, verdict, synthesis, _learning_runs(learning),
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
-                   from_verdict["frozen"], skipped, failed)
+                   from_verdict["frozen"], skipped, failed, laws=laws)
     bar = _Progress(progress, 6 + len(SECTIONS))
     data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
@@ -852,7 +902,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     data["sections"] = []
     for build in SECTIONS:
         bar.step(build.__name__.strip("_").replace("_section", ""))
-        data["sections"].append(build(ctx))
+        section = build(ctx)
+        if section is not None:   # a section of an optional analysis that was not asked for
+            data["sections"].append(section)
     bar.step("findings")
     data["summary"], data["findings"] = _summary(ctx), _findings(ctx)
     files = dict(ctx.files)
@@ -919,13 +971,14 @@ class ReportResult:
 
 
 def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
-                 q_filter=None, skip=(), progress: bool | None = None) -> ReportResult:
+                 q_filter=None, skip=(), progress: bool | None = None, laws: bool = False) -> ReportResult:
     """``symilc.pipeline.run_analyses`` (same options), then ``write_report`` of its results (what
     ``symilc report`` does). The path is checked before any analysis runs."""
     _check_path(path)
     analyses = run_analyses(model, gain=gain, structure=structure, scenarios=scenarios, iterations=iterations,
-                            q_filter=q_filter, skip=skip, progress=progress)
+                            q_filter=q_filter, skip=skip, progress=progress, laws=laws)
     written = write_report(analyses.problem, path, gain=gain, verdict=analyses.result("verification"),
                            synthesis=analyses.result("synthesis"), learning=analyses.result("learning"),
-                           skipped=analyses.reasons("skipped"), failed=analyses.reasons("failed"), progress=progress)
+                           skipped=analyses.reasons("skipped"), failed=analyses.reasons("failed"), progress=progress,
+                           laws=analyses.result("laws") if "laws" in analyses.records else None)
     return ReportResult(written, analyses)

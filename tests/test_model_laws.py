@@ -248,3 +248,27 @@ def test_verify_certifies_the_norm_optimal_law_where_the_papers_diverges(long_de
     dy_du, dy_dx0 = symilc.linearize_trial(long_delay, run.u[-1], run.x0[-1], delay=0.1, disturbances=False).dense()
     predicted = law.error_map(dy_du, dy_dx0) @ e0.reshape(-1)
     assert np.max(np.abs(predicted - e1.reshape(-1))) <= 1e-2 * np.max(np.abs(e0))
+
+
+def test_report_section_compares_the_laws_and_says_when_none_can_learn(tmp_path, long_delay):
+    import json
+
+    import pypdf
+
+    from symilc.model_laws import LawComparison, compare_laws
+
+    seed = load_model("seed_example").problem()
+    unlearnable = compare_laws(seed)
+    assert not unlearnable.learnable and unlearnable.first_sup >= 1e20     # the first trial reaches 1e20
+    path = symilc.write_report(seed, tmp_path / "seed.pdf", laws=unlearnable)
+    text = " ".join("\n".join(page.extract_text() for page in pypdf.PdfReader(path).pages).split())
+    assert "No law can learn this task" in text
+    made = LawComparison(["paper (5)+(6)", "norm-optimal (J along x_d)"], [np.array([0.4, 2.0, 9.0]),
+                         np.array([0.4, 1e-3, 1e-9])], [1.61, 0.0127], [None, 0.093], ["diverged", "ran 3"],
+                         [0.04, 0.07, 0.1], 0.4, True, "")
+    path = symilc.write_report(long_delay, tmp_path / "laws.pdf", laws=made)
+    reader = pypdf.PdfReader(path)
+    text = " ".join("\n".join(page.extract_text() for page in reader.pages).split())
+    assert "The laws side by side" in text and "0.0127" in text and "1.61" in text
+    (data,) = reader.attachments["results.json"]
+    assert json.loads(data)["laws"]["radius"] == [1.61, 0.0127]

@@ -77,6 +77,7 @@ $ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t
 #for s in d.sections [
   = #eval(s.title, mode: "markup")
   #for p in s.paragraphs [#say(p) \ ]
+  #if "table" in s { table(columns: s.table.header.len(), ..s.table.header.map(h => strong(h)), ..s.table.rows.flatten()) }
   #for f in s.figures { fig(f) }
   #for n in s.notes [#notrun(n)]
 ]
