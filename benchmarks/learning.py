@@ -35,7 +35,7 @@ def timed(fn):
 
 
 def main() -> None:
-    base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
+    base = symilc.load_problem("wellposed_example")
     gain = wellposed_gains(base)[0.02, 0.05]  # symilc.synthesize, poly:3, global (7)
     p = base.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
     law = symilc.PaperLaw(p, gain, q_filter=10.0, delay_bounds=(0.02, 0.05))
@@ -67,7 +67,7 @@ def _to(run, tol, design_s, run_s):
 
 def model_laws() -> None:
     """Item 4 of the module doc: the paper's law with Q against NOILC, Newton and gradient ILC."""
-    base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
+    base = symilc.load_problem("wellposed_example")
     gain = wellposed_gains(base)[0.02, 0.05]
     symilc.learn(base, symilc.PaperLaw(base, gain, q_filter=10.0), iterations=2, progress=False)  # compile
     cases = [("paper (5)+(6), Q 10 rad/s", lambda: symilc.PaperLaw(base, gain, q_filter=10.0), 300),
@@ -108,7 +108,7 @@ LONG_MEMORY_LIMIT_GB = 4   # address-space limit of the N = 20 000 subprocess, s
 def long_child() -> None:
     """One norm-optimal update on the well-posed plant over T = 1000 s at dT = 0.05 (N = 20 000), printed as JSON."""
     resource.setrlimit(resource.RLIMIT_AS, (LONG_MEMORY_LIMIT_GB * 2**30,) * 2)
-    base = symilc.load_problem(Path(__file__).resolve().parent.parent / "models" / "wellposed_example.py")
+    base = symilc.load_problem("wellposed_example")
     p = symilc.Problem(base.plant, base.reference, 1000.0, base.sample_time, base.delay_bounds, base.delay,
                        base.x0, desired_state=base.desired_state, name="well-posed, T = 1000 s")
     design_s, law = timed(lambda: symilc.NormOptimalLaw(p, R=1e-6, point="first", solver="cg", cg_maxiter=12))

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.frozen import Expression, Frozen
+from symilc.models import model_file, names
 from symilc.plant import Plant, as_sx, free_symbols
 
 
@@ -23,6 +23,14 @@ def finite_float(value, field: str, fix: str) -> float:
     if not np.isfinite(out):
         raise SymilcValueError(field, f"is {out}", fix)
     return out
+
+
+def _dividing_sample_times(horizon: float, steps: float) -> str:
+    """The sample times T / N with a short decimal form nearest to T / ``steps`` (say, 0.03 s on 10 s:
+    '0.03125 (N = 320) or 0.025 (N = 400)'), else T / round(steps)."""
+    near = sorted(range(max(1, int(steps / 2)), int(2 * steps) + 2), key=lambda n: abs(n - steps))
+    short = [n for n in near if float(f"{horizon / n:.4g}") == horizon / n][:2]
+    return " or ".join(f"{horizon / n:g} (N = {n})" for n in (short or [max(1, round(steps))]))
 
 
 def parse_delay_bounds(bounds, horizon: float, field: str = "delay_bounds") -> tuple[float, float]:
@@ -82,8 +90,8 @@ class Problem(Frozen):
         steps = horizon / sample_time
         N = int(round(steps))
         if abs(steps - N) > 1e-9 * max(1.0, steps):
-            raise SymilcValueError("sample_time", f"{sample_time} does not divide horizon {horizon}",
-                                   f"choose dT = T / N, e.g. {horizon / max(1, N)}")
+            raise SymilcValueError("sample_time", f"{sample_time:g} does not divide horizon {horizon:g}",
+                                   f"choose dT = T / N, e.g. {_dividing_sample_times(horizon, steps)}")
         self._set(plant=plant, name=plant.name if name is None else str(name), reference=reference, horizon=horizon,
                   sample_time=sample_time, N=N, delay_bounds=parse_delay_bounds(delay_bounds, horizon))
         tau1, tau2 = self.delay_bounds
@@ -231,14 +239,27 @@ def check_problem(problem, field: str = "problem") -> Problem:
     """``problem`` itself when it is a Problem; else a SymilcTypeError naming ``field`` (call it at entry points)."""
     if not isinstance(problem, Problem):
         raise SymilcTypeError(field, f"is a {type(problem).__name__}",
-                              "pass a symilc.Problem, e.g. symilc.load_problem('models/seed_example.py')")
+                              "pass a symilc.Problem, e.g. symilc.load_problem('seed_example')")
     return problem
 
 
-def load_problem(path) -> Problem:
-    """Import a model file and return its ``problem()``; clear errors when it cannot."""
-    path = Path(path)
-    existing_file(path, "model", "give the path of a Python file that defines problem(), e.g. models/seed_example.py")
+def load_problem(model) -> Problem:
+    """The ``problem()`` of a model: a shipped model's name or a model file's path; clear errors when it cannot.
+
+    Parameters
+    ----------
+    model : str or os.PathLike
+        A shipped model's name (``symilc.models.names()``, e.g. ``"seed_example"``) or the path of a
+        Python file that defines ``problem() -> symilc.Problem``.
+
+    Returns
+    -------
+    Problem
+        What the model's ``problem()`` returns.
+    """
+    path = model_file(model)
+    existing_file(path, "model", "give the path of a Python file that defines problem(), or a shipped model's "
+                  f"name ({', '.join(names())})")
     module_name = f"symilc_model_{path.stem}_{abs(hash(str(path.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:
@@ -257,7 +278,13 @@ def load_problem(path) -> Problem:
     if not callable(make):
         raise SymilcValueError("model", f"{str(path)!r} has no problem() function",
                                "define `def problem() -> symilc.Problem` in the file")
-    problem = make()
+    try:
+        problem = make()
+    except (SymilcValueError, SymilcTypeError):
+        raise
+    except Exception as exc:  # the user's problem() may raise anything: a model error naming it
+        raise SymilcValueError("model", f"problem() in {str(path)!r} raised {type(exc).__name__}: {exc}",
+                               "fix problem() so that it returns a symilc.Problem") from exc
     if not isinstance(problem, Problem):
         raise SymilcTypeError("model", f"problem() in {str(path)!r} returned a {type(problem).__name__}",
                               "return a symilc.Problem")

@@ -2,8 +2,8 @@
 
 Figures 1-4 of Section 4: sup_t |e_k(t)| per iteration k for tau in [0.02, 0.05] (Figs. 1, 2) and
 [0.05, 0.08] (Figs. 3, 4), with (1, 3) and without (2, 4) the disturbances w, v, each at the true
-delays tau1, mid and tau2. First on models/seed_example.py with the paper's L as printed, then on
-models/wellposed_example.py with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
+delays tau1, mid and tau2. First on the shipped seed_example with the paper's L as printed, then on
+wellposed_example with a gain meeting (7) and Q = Butterworth(4), 10 rad/s. Then: the stable
 variant (the law diverges although (7) holds along x_d with the model's gain), the well-posed model
 without Q (where (7) holds and the law still diverges), disturbances that change every trial, and the
 paper's closing claim that tighter delay bounds converge faster (measured contraction per iteration for
@@ -22,10 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from symilc.condition import condition
+from symilc.errors import writable_folder
+from symilc.files import save_figure, write_text
 from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
+from symilc.rates import contraction_rate as rate_of
 from symilc.simulation import simulate
 from symilc.synthesis import synthesize
 
@@ -33,7 +36,6 @@ BOUND_SETS = ((0.02, 0.05), (0.05, 0.08))
 FIGURES = ((1, BOUND_SETS[0], True), (2, BOUND_SETS[0], False), (3, BOUND_SETS[1], True), (4, BOUND_SETS[1], False))
 TOL = 1e-3
 SIM_BOUNDS = (0.02, 0.08)  # the simulated problem holds every true delay; each law carries its own estimate
-MODELS = Path(__file__).resolve().parent.parent / "models"
 
 
 def rho_along_xd(problem: Problem, gain, bounds=None) -> np.ndarray:
@@ -57,17 +59,9 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
 
 
 def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
-    """Asymptotic contraction per iteration: geometric mean ratio of ||e_{k+1} - e_k|| over the iterations where
-    it falls from 1e-2 x its peak down to ``floor`` x its peak (the geometric phase, before round-off)."""
-    d = np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2)))
-    peak = int(np.argmax(d))
-    tail = d[peak:]
-    start = peak + int(np.argmax(tail < 1e-2 * d[peak]))
-    below = np.flatnonzero(d[start:] < floor * d[peak])
-    stop = start + (int(below[0]) if below.size else d.size - 1 - start)
-    if stop - start < 5:
-        return float("nan")
-    return float((d[stop] / d[start]) ** (1.0 / (stop - start)))
+    """Asymptotic contraction per iteration of ||e_{k+1} - e_k||_2 (``symilc.rates.contraction_rate``: from 1e-2 x
+    its peak down to ``floor`` x its peak, the geometric phase before round-off)."""
+    return rate_of(np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2))), floor=floor).rate
 
 
 def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, labels=None) -> None:
@@ -81,7 +75,7 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
         k = np.arange(1, run.iterations + 1)
         label = f"tau = {run.delay:g}" if labels is None else labels[j]
         ax.semilogy(k, run.error_sup, label=label + ("" if run.success else " (failed)"))
-    ax.axhline(TOL, color="k", lw=0.6, ls=":")
+    ax.axhline(TOL, color="k", lw=0.6, ls=":", label=f"{TOL:g} (counted as converged)")
     ax.set_xlabel("iteration k")
     ax.set_ylabel(r"$\sup_t \|e_k(t)\|_\infty$")
     ax.set_title(textwrap.fill(title, 95), fontsize=8.5)
@@ -90,7 +84,7 @@ def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, 
     lines = [textwrap.fill(c, 150, subsequent_indent="    ") for c in captions]
     fig.text(0.01, 0.01, "\n".join(lines), fontsize=6.5, va="bottom")
     fig.subplots_adjust(bottom=0.12 + 0.027 * sum(line.count("\n") + 1 for line in lines), top=0.9)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -147,11 +141,10 @@ def _paper_figures(problem: Problem, gains: dict, q_filter, prefix: str, label: 
 
 def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress: bool | None = None) -> dict:
     """Write the figures and ``reproduce_seed.json`` into ``outdir``; return the summary."""
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    seed = load_problem(MODELS / "seed_example.py")
-    wellposed = load_problem(MODELS / "wellposed_example.py")
-    stable = load_problem(MODELS / "stable_variant.py")
+    outdir = writable_folder(outdir, "outdir")   # symilc's one rule: output folders must exist
+    seed = load_problem("seed_example")
+    wellposed = load_problem("wellposed_example")
+    stable = load_problem("stable_variant")
     summary: dict = {"tolerance": TOL, "iterations": iterations, "figures": []}
 
     summary["figures"] += _paper_figures(seed, dict.fromkeys(BOUND_SETS), None, "seed",
@@ -181,7 +174,8 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                 for r, s in zip(noisy.runs, noisy.seeds, strict=True)]
     path = outdir / "wellposed_trial_varying_noise.png"
     _figure(noisy.runs, "well-posed model with Q, w, v plus fresh noise every trial (state 0.05, output 0.01)",
-            captions, path)
+            captions, path, labels=[f"tau = {r.delay:g}, noise seed {s}" for r, s in zip(noisy.runs, noisy.seeds,
+                                                                                          strict=True)])
     summary["figures"].append({"figure": str(path), "model": wellposed.name, "noise": [0.05, 0.01],
                                "captions": captions})
 
@@ -201,7 +195,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
                                "success": run.success, "message": run.message})
 
     summary["delay_width"] = delay_width_study(wellposed, wp_gain, iterations, outdir, progress)
-    (outdir / "reproduce_seed.json").write_text(json.dumps(summary, indent=1))
+    write_text(outdir / "reproduce_seed.json", json.dumps(summary, indent=1))
     return summary
 
 

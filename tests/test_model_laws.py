@@ -5,7 +5,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy.optimize import minimize
-from test_sensitivities import ROOT, load_model, small_nonlinear
+from test_sensitivities import load_model, small_nonlinear
 
 import symilc
 from symilc.model_laws import conjugate_gradients
@@ -218,7 +218,7 @@ def test_cli_learn_with_a_model_law(capsys):
 
     from symilc.cli import main
 
-    model = str(ROOT / "models" / "multi_sample_delay.py")
+    model = "multi_sample_delay"
     assert main(["learn", model, "--law", "noilc", "--weights", "1", "1e-6", "--iterations", "12", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["success"] and out["law"] == "noilc" and out["error_sup"][-1] <= 1e-6 and len(out["error_sup"]) == 12
@@ -272,3 +272,12 @@ def test_report_section_compares_the_laws_and_says_when_none_can_learn(tmp_path,
     assert "The laws side by side" in text and "0.0127" in text and "1.61" in text
     (data,) = reader.attachments["results.json"]
     assert json.loads(data)["laws"]["radius"] == [1.61, 0.0127]
+
+
+def test_verify_a_model_law_on_a_model_without_a_gain():
+    """A model that proposes no L (the linear plant without its gain): verify still certifies NOILC; (7) does not apply."""
+    p = load_model("linear_delay").problem().replace(gain=None)
+    law = symilc.NormOptimalLaw(p, R=1e-6, point="first", compile=False)
+    verdict = symilc.verify(p, law=law, delays=[0.02, 0.05], confirm=0)
+    assert verdict.converges is True and "(7) does not apply" in verdict.verdict
+    assert verdict["(7) sup rho(t)"].value is None

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -12,11 +13,11 @@ import pypdf
 import pytest
 
 import symilc
+import symilc.files
 from symilc import pipeline, report
 from symilc.cli import main
 from symilc.gain import Gain
-
-MODELS = Path(__file__).resolve().parent.parent / "models"
+from symilc.mathfmt import prose
 
 
 @dataclass
@@ -39,7 +40,7 @@ class Verdict:
 class Synthesis:
     gain: object
     rho: float
-    status: str = "optimal"
+    solver_status: str = "optimal"
     message: str = "fine-grid sup within 1e-6 of the optimum"
     active_times: np.ndarray = field(default_factory=lambda: np.array([0.0, 2.5, 7.25]))
 
@@ -69,7 +70,7 @@ def fake_run(problem, iterations=12, delay=None, disturbances=None, success=True
 
 @pytest.fixture(scope="module")
 def linear():
-    return symilc.load_problem(MODELS / "linear_delay.py")
+    return symilc.load_problem("linear_delay")
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +110,10 @@ def test_full_report_text(full):
     path, verdict, synthesis, runs = full
     text = text_of(path)
     assert "linear delay plant" in text
-    for check in verdict.checks:
-        assert check.name in text
+    for check in verdict.checks:   # the words of each check; its formulas are typeset (issue 14)
+        assert check.name.split(":")[0].split(" rho")[0].split(" g_x")[0] in text
+    assert "sup rho(t)" not in text and "rho_0" not in text and "g_x" not in text
+    assert "sup𝜌(𝑡)" in text and "𝜌0" in text
     assert verdict.verdict in text
     assert "0.4567" in text                          # rho*
     for value in ("0.4321", "0.0123", "0.0456", "0.5678"):   # L as typeset
@@ -162,7 +165,7 @@ def test_missing_results_say_not_run(linear, tmp_path):
 
 def test_skipped_reasons(linear, tmp_path):
     path = symilc.write_report(linear, tmp_path / "r.pdf", skipped={"synthesis": "the model gives no x_d"})
-    assert "Synthesis: not run (the model gives no x_d)." in text_of(path)
+    assert "Synthesis: not run (the model gives no 𝑥𝑑)." in text_of(path)   # x_d typeset
     with pytest.raises(symilc.SymilcValueError, match="^skipped: "):
         symilc.write_report(linear, tmp_path / "s.pdf", skipped={"synth": "typo"})
     data = attachment(path)
@@ -171,7 +174,7 @@ def test_skipped_reasons(linear, tmp_path):
 
 
 def test_seed_model_gain_typeset(tmp_path):
-    problem = symilc.load_problem(MODELS / "seed_example.py")
+    problem = symilc.load_problem("seed_example")
     path = symilc.write_report(problem, tmp_path / "seed.pdf")
     text = text_of(path)
     assert "seed example" in text
@@ -221,8 +224,8 @@ def test_same_bytes_across_processes(tmp_path):
     outs = []
     for seed in ("1", "2"):
         target = tmp_path / f"r{seed}.pdf"
-        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(MODELS.parent))
-        subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODELS / "seed_example.py"), "-o",
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        subprocess.run([sys.executable, "-m", "symilc.cli", "report", "seed_example", "-o",
                         str(target), "--skip", "verification", "--skip", "learning"], check=True, env=env,
                        capture_output=True)
         outs.append(target.read_bytes())
@@ -272,15 +275,13 @@ def test_failed_build_leaves_no_partial_file(linear, tmp_path, monkeypatch):
     symilc.write_report(linear, target)
     before = target.read_bytes()
 
-    real_replace = os.replace
-
     def failing_replace(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(report.os, "replace", failing_replace)
+    monkeypatch.setattr(symilc.files.os, "replace", failing_replace)
     with pytest.raises(OSError, match="disk full"):
         symilc.write_report(linear, target, learning=[fake_run(linear)])
-    monkeypatch.setattr(report.os, "replace", real_replace)
+    monkeypatch.undo()
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["r.pdf"]
 
@@ -303,7 +304,7 @@ def test_progress_only_when_asked_or_on_a_terminal(linear, tmp_path, capsys):
     assert capsys.readouterr().err == ""             # pytest's stderr is not a terminal
     symilc.write_report(linear, tmp_path / "b.pdf", progress=True)
     err = capsys.readouterr().err
-    assert "symilc report [" in err and "typesetting" in err
+    assert "symilc report:" in err and "typesetting" in err and "writing" in err
 
 
 def test_format_value():
@@ -317,7 +318,7 @@ def test_format_value():
 
 def test_cli_report(tmp_path, capsys):
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), "--iterations", "4"]) == 0
+    assert main(["report", "linear_delay", "-o", str(target), "--iterations", "4"]) == 0
     text = text_of(target)
     assert "linear delay plant" in text
     assert "Synthesis: not run (the model proposes its own gain)." in text
@@ -327,13 +328,13 @@ def test_cli_bad_gain_file(tmp_path, capsys):
     bad = tmp_path / "gain.json"
     Gain.constant(np.ones((3, 2)), 2.0).save(bad)
     target = tmp_path / "linear.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "--gain", str(bad), "-o", str(target)]) == 2
+    assert main(["report", "linear_delay", "--gain", str(bad), "-o", str(target)]) == 2
     assert "gain: L is 3 x 2" in capsys.readouterr().err
     assert not target.exists()
 
 
 def test_cli_missing_folder(tmp_path, capsys):
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(tmp_path / "no" / "x.pdf")]) == 2
+    assert main(["report", "linear_delay", "-o", str(tmp_path / "no" / "x.pdf")]) == 2
     assert "output: folder" in capsys.readouterr().err
 
 
@@ -343,15 +344,17 @@ def test_real_results_attached(tmp_path):
     synthesize = pytest.importorskip("symilc.synthesis").synthesize
     from symilc.learning import learn
 
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     synthesis = synthesize(problem, structure="constant", scenarios="nominal")
     verdict = verify(problem, synthesis.gain)
     run = learn(problem, iterations=5, gain=synthesis.gain, progress=False)
     path = symilc.write_report(problem, tmp_path / "real.pdf", verdict=verdict, synthesis=synthesis, learning=run)
     text, data = text_of(path), attachment(path)
     assert "stable variant" in text
-    for check in verdict.checks:
-        assert check.name in text
+    for check in verdict.checks:   # its words as text, its formulas typeset (no ASCII math in the PDF)
+        for word in re.sub(r"\$[^$]*\$", " ", prose(check.name)).replace("\\", "").split():
+            assert word in text, (check.name, word)
+    assert "||" not in text and "x_d" not in text and "Itilde" not in text
     assert report.format_value(synthesis.rho) in text
     for value in synthesis.gain.coefficients[0].ravel():
         assert report.format_value(abs(value)) in text
@@ -377,11 +380,11 @@ def test_diverging_run_keeps_y_d_visible(linear, tmp_path):
 
 def test_gain_file_from_synthesize_says_how_it_was_found(tmp_path):
     synthesize = pytest.importorskip("symilc.synthesis").synthesize
-    problem = symilc.load_problem(MODELS / "stable_variant.py")
+    problem = symilc.load_problem("stable_variant")
     result = synthesize(problem, structure="constant", scenarios="nominal")
     gain_file = result.gain.save(tmp_path / "gain.json")
     target = tmp_path / "r.pdf"
-    assert main(["report", str(MODELS / "stable_variant.py"), "--gain", str(gain_file), "-o", str(target),
+    assert main(["report", "stable_variant", "--gain", str(gain_file), "-o", str(target),
                  "--skip", "verification", "--skip", "learning"]) == 0
     text = text_of(target)
     assert "This gain records its own synthesis" in text and report.format_value(result.rho) in text
@@ -421,6 +424,39 @@ def test_report_needs_a_problem_and_a_path(linear, tmp_path):
 @pytest.mark.parametrize("option", [["--iterations", "-1"], ["--structure", "poly:x"], ["--q-filter", "1e9"]])
 def test_cli_report_bad_option_exits_2_without_a_file(tmp_path, capsys, option):
     target = tmp_path / "x.pdf"
-    assert main(["report", str(MODELS / "linear_delay.py"), "-o", str(target), *option]) == 2
+    assert main(["report", "linear_delay", "-o", str(target), *option]) == 2
     assert capsys.readouterr().err.startswith("symilc report: ")
     assert not target.exists()
+
+
+# --- typesetting of every gain structure (issue 14) ---------------------------------------------------------
+def test_every_gain_structure_is_typeset_and_tiny_coefficients_are_cleaned(compiler_fonts=None):
+    import typst
+
+    from symilc.report import _cleaned, _gain_math
+
+    T = 4.0
+    pwc = Gain("pwc", [[[1.0]], [[0.5]], [[1e-17]]], T)
+    math_text, lhs = _gain_math(pwc, _cleaned(pwc, None), T)
+    assert lhs == "L(t)" and math_text == ('cases(1 & "if" 0 <= t < frac(4, 3), 0.5 & "if" frac(4, 3) <= t < '
+                                           'frac(8, 3), 0 & "if" frac(8, 3) <= t <= 4)')
+    poly = Gain("poly", [[[0.25]], [[1e-17]]], T)
+    assert _gain_math(poly, _cleaned(poly, None), T)[0].startswith("0.25 + 0 P_1(s)")
+    samples = Gain("samples", [[[1.0]], [[2.0]]], T, timepts=[0.0, 4.0])
+    assert _gain_math(samples, samples.coefficients, T)[0] == (
+        'cases(1 & "at" t = 0, 2 & "at" t = 4, "linear in between, held outside")')
+    assert _gain_math(Gain("pwc", np.ones((9, 1, 1)), T), np.ones((9, 1, 1)), T) == (None, "L")
+    fonts = typst.Fonts(include_system_fonts=False, include_embedded_fonts=True)
+    compiler = typst.Compiler(font_paths=fonts, ignore_system_fonts=True)
+    for gain in (pwc, poly, samples):
+        text, lhs = _gain_math(gain, _cleaned(gain, None), T)
+        _, warnings = compiler.compile_with_warnings(
+            f"#set page(width: auto, height: auto)\n$ {lhs} = {text} $".encode(), format="pdf")
+        assert not warnings
+
+
+def test_names_the_fonts_cannot_show_are_refused_before_any_work(linear, tmp_path):
+    cjk = linear.replace(name="水箱 plant")
+    with pytest.raises(symilc.SymilcValueError, match="model name: .* cannot show: '水' \\(U\\+6C34\\)"):
+        report.report_model(cjk, tmp_path / "r.pdf")
+    assert not (tmp_path / "r.pdf").exists()

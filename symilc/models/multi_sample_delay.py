@@ -5,8 +5,8 @@
 
 The proposed gain is the constant L fitting condition (7) along x_d in least squares
 (symilc.condition.least_squares_gain): (7) holds, yet the paper's anticipatory law (5) diverges on the
-sampled grid (see `symilc verify models/multi_sample_delay.py`); the model-based laws converge
-(`symilc learn models/multi_sample_delay.py --law newton`).
+sampled grid (see `symilc verify multi_sample_delay`); the model-based laws converge
+(`symilc learn multi_sample_delay --law newton`).
 """
 
 import casadi as ca
