@@ -38,3 +38,24 @@ def axes_for(ax, panels: int, figsize: tuple[float, float]) -> list:
         fig, axes = plt.subplots(panels, 1, figsize=figsize, layout="constrained", squeeze=False)
         return list(axes[:, 0])
     return list(np.ravel(np.asarray(ax, dtype=object)))
+
+
+PLOT_POINTS = 1500
+
+
+def decimated(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, v) thinned for a line plot to the smallest and largest sample of each of ``points`` buckets (and
+    both ends), in time order: the curve's envelope survives, the figure no longer grows with N."""
+    size = v.size
+    if size <= 2 * points + 2:
+        return t, v
+    step = -(-size // points)
+    padded = np.full(points * step, np.nan)
+    padded[:size] = v
+    blocks = padded.reshape(points, step)
+    base = np.arange(points) * step
+    finite = np.isfinite(blocks).any(axis=1)
+    lo = base[finite] + np.nanargmin(blocks[finite], axis=1)
+    hi = base[finite] + np.nanargmax(blocks[finite], axis=1)
+    idx = np.unique(np.concatenate([[0, size - 1], lo, hi]))
+    return t[idx], v[idx]

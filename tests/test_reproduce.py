@@ -85,12 +85,13 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
                              text=True, check=True)
     assert "warning" not in (install.stdout + install.stderr).lower()
     work = tmp_path / "elsewhere"
-    work.mkdir()
+    (work / "out").mkdir(parents=True)
     env = {**os.environ, "PYTHONPATH": str(site)}
     where = subprocess.run([sys.executable, "-c", "import symilc.models as m; print(m.FOLDER)"], cwd=work, env=env,
                            capture_output=True, text=True, check=True)
     assert Path(where.stdout.strip()) == site / "symilc" / "models"
     symilc_cli = str(site / "bin" / "symilc")
+    (work / "out").mkdir()   # symilc never creates the folder an output goes into
     run = subprocess.run([symilc_cli, "reproduce", "seed", "--iterations", "2", "--outdir", "out"], cwd=work, env=env,
                          capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
