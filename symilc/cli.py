@@ -401,6 +401,9 @@ def _add_report(subparsers, common) -> None:
     sub.add_argument("--iterations", type=int, default=300, help="learning iterations per run (default 300)")
     sub.add_argument("--skip", action="append", default=[], choices=["verification", "synthesis", "learning"],
                      help="an analysis not to run (repeatable)")
+    sub.add_argument("--laws", action="store_true",
+                     help="also compare the laws side by side: the paper's with and without Q, D-type, norm-optimal, "
+                          "Newton (error norms on one figure, certificates in one table)")
     sub.set_defaults(run=_run_report)
 
 
@@ -412,7 +415,7 @@ def _run_report(args) -> int:
     problem = load_problem(args.model)
     written = report_model(problem, args.output, gain=_gain(args, problem), structure=args.structure,
                            scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                           q_filter=args.q_filter, skip=args.skip, progress=_progress(args))
+                           q_filter=args.q_filter, skip=args.skip, progress=_progress(args), laws=args.laws)
     print(f"report written to {written.path}")
     for analysis in written.analyses.failed:
         _note(args, f"{analysis.name} failed: {analysis.reason}")

@@ -8,7 +8,8 @@ from tqdm import tqdm
 
 
 def progress_bar(total: int, description: str, enabled: bool | None = None) -> tqdm:
-    """A tqdm bar of ``total`` steps on stderr, removed when closed.
+    """A tqdm bar of ``total`` steps on stderr, removed when closed; every step is drawn (a step can be quicker than
+    tqdm's default 0.1 s between draws, and the step names are what the bar is for).
 
     Parameters
     ----------
@@ -24,5 +25,5 @@ def progress_bar(total: int, description: str, enabled: bool | None = None) -> t
     tqdm
         The bar; ``set_postfix_str`` says what the current step is, ``close`` ends it.
     """
-    return tqdm(total=total, desc=description, file=sys.stderr, leave=False, dynamic_ncols=True,
+    return tqdm(total=total, desc=description, file=sys.stderr, leave=False, dynamic_ncols=True, mininterval=0,
                 disable=None if enabled is None else not enabled)

@@ -41,7 +41,8 @@ CHUNK = 64  # directions per batched call: bounds the memory of one call at K (N
 def _trial_function(problem, substeps: int) -> ca.Function:
     """The uncompiled (differentiable) trial: (u (m x N+1), x0, tau, p, disturbances, linear_hold, W, V) -> (x, y).
 
-    The adapter to symilc.simulation's builder; nothing else here depends on how the trial is built.
+    The sweep build of ``symilc.simulation.trial_function`` (the true delay a runtime input, so one compiled
+    derivative serves every delay); nothing else here depends on how the trial is built.
     """
     return trial_function(problem, None, substeps)
 

@@ -462,7 +462,9 @@ def _sampled_row(problem, law, key, m) -> Check:
         f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
         f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g}); {x0_text}; "
         f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
-        f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}",
+        f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}"
+        + ("" if m.error_norm is None else f"; error map ||I - J K||_Qe = {m.error_norm:.4g} "
+           f"({'monotonic' if m.error_norm < 1 else 'not monotonic'} in ||e||_Qe)"),
         where, kind="sampled", delay=tau, params=params or None)
 
 
@@ -605,7 +607,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
         raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
-    gain = None if without_gain else as_gain(gain, problem)
+    model_based = gain is None and problem.gain is None and hasattr(law, "error_map")   # no L: (7), (6) do not apply
+    gain = None if without_gain or model_based else as_gain(gain, problem)
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
@@ -627,7 +630,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         bar.close()
         return _proposal(problem, checks, results)
     bar.set_postfix_str("(7), (6), r(w)")
-    c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
+    if model_based:
+        c = [Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain L; (7) "
+                   "and (6) are conditions of the paper's law (5)+(6)", kind="(7)")]
+    else:
+        c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
     if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
@@ -695,8 +702,8 @@ def _converges(rows) -> bool | None:
 
 def _overall(problem, verdict: Verdict, rows, maps) -> str:
     c7 = next(c for c in verdict.checks if c.kind == "(7)")
-    on7 = f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} " \
-          f"(sup rho = {c7.value:.3g})"
+    on7 = (f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} "
+           f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
     paper = verdict.paper_conditions
     cond = ("the paper's conditions hold" if paper["status"] == "pass" else
             "paper's conditions not met: " + ", ".join(paper["failing"]))

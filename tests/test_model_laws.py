@@ -228,3 +228,56 @@ def test_cli_learn_with_a_model_law(capsys):
                         (["--law", "gradient", "--robust"], "--robust")):
         assert main(["learn", model, *argv]) == 2
         assert field in capsys.readouterr().err
+
+
+def test_verify_certifies_the_norm_optimal_law_where_the_papers_diverges(long_delay):
+    """The sampled map of NOILC on the true plant at tau1 and tau2: radius < 1, error map ||I - J K||_Qe < 1;
+    the error map predicts what one update does to a small error on the simulated plant."""
+    law = symilc.NormOptimalLaw(long_delay, R=1e-6)
+    verdict = symilc.verify(long_delay, law=law, delays=[0.04, 0.1], confirm=0)
+    assert verdict.converges is True
+    maps = verdict.results["sampled"]
+    assert all(m.error_norm is not None and m.error_norm < 1 for m in maps.values())
+    assert all("||I - J K||_Qe" in c.evidence for c in verdict.checks if c.name.startswith("sampled map"))
+    # independent check of the error map at tau2: a small perturbation from the converged input
+    run = symilc.learn(long_delay, law, iterations=12, delay=0.1, disturbances=False, progress=False)
+    u, x0 = run.u[-1] + 1e-4 * np.random.default_rng(0).standard_normal(run.u[-1].shape), run.x0[-1]
+    e0 = long_delay.reference_samples() - symilc.simulate(long_delay, u, x0=x0, delay=0.1, disturbances=False).y
+    u1, x1 = law.update(u, long_delay.reference_samples() - e0, x0)
+    e1 = long_delay.reference_samples() - symilc.simulate(long_delay, u1, x0=x1, delay=0.1, disturbances=False).y
+    dy_du, dy_dx0 = symilc.linearize_trial(long_delay, run.u[-1], run.x0[-1], delay=0.1, disturbances=False).dense()
+    predicted = law.error_map(dy_du, dy_dx0) @ e0.reshape(-1)
+    assert np.max(np.abs(predicted - e1.reshape(-1))) <= 1e-2 * np.max(np.abs(e0))
+
+
+def test_report_section_compares_the_laws_and_says_when_none_can_learn(tmp_path, long_delay):
+    import json
+
+    import pypdf
+
+    from symilc.model_laws import LawComparison, compare_laws
+
+    seed = load_model("seed_example").problem()
+    unlearnable = compare_laws(seed)
+    assert not unlearnable.learnable and unlearnable.first_sup >= 1e20     # the first trial reaches 1e20
+    path = symilc.write_report(seed, tmp_path / "seed.pdf", laws=unlearnable)
+    text = " ".join("\n".join(page.extract_text() for page in pypdf.PdfReader(path).pages).split())
+    assert "No law can learn this task" in text
+    made = LawComparison(["paper (5)+(6)", "norm-optimal (J along x_d)"], [np.array([0.4, 2.0, 9.0]),
+                         np.array([0.4, 1e-3, 1e-9])], [1.61, 0.0127], [None, 0.093], ["diverged", "ran 3"],
+                         [0.04, 0.07, 0.1], 0.4, True, "")
+    path = symilc.write_report(long_delay, tmp_path / "laws.pdf", laws=made)
+    reader = pypdf.PdfReader(path)
+    text = " ".join("\n".join(page.extract_text() for page in reader.pages).split())
+    assert "The laws side by side" in text and "0.0127" in text and "1.61" in text
+    (data,) = reader.attachments["results.json"]
+    assert json.loads(data)["laws"]["radius"] == [1.61, 0.0127]
+
+
+def test_verify_a_model_law_on_a_model_without_a_gain():
+    """A model that proposes no L (the linear plant without its gain): verify still certifies NOILC; (7) does not apply."""
+    p = load_model("linear_delay").problem().replace(gain=None)
+    law = symilc.NormOptimalLaw(p, R=1e-6, point="first", compile=False)
+    verdict = symilc.verify(p, law=law, delays=[0.02, 0.05], confirm=0)
+    assert verdict.converges is True and "(7) does not apply" in verdict.verdict
+    assert verdict["(7) sup rho(t)"].value is None
