@@ -3,7 +3,7 @@
 Integration restarts at every breakpoint t_i + j tau (j = 0..3) -- the sample times, where a held
 input jumps, and their echoes through the delay -- and x(t - tau) comes from the dense output of
 the pieces already solved (the history x(0) before t = 0). Also the well-posed model
-(models/wellposed_example.py) written out in numpy, independently of its CasADi file.
+(the shipped wellposed_example) written out in numpy, independently of its CasADi file.
 """
 
 import numpy as np

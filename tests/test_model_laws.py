@@ -210,7 +210,7 @@ def test_bad_input_names_the_field(long_delay):
     with pytest.raises(symilc.SymilcValueError, match="y_k"):
         law.update(long_delay.u0, np.zeros((3, 2)), long_delay.x0)
     with pytest.raises(symilc.SymilcTypeError, match="problem"):
-        symilc.NewtonLaw("models/multi_sample_delay.py")
+        symilc.NewtonLaw("multi_sample_delay")
 
 
 def test_cli_learn_with_a_model_law(capsys):
