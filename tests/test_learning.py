@@ -401,12 +401,14 @@ def test_cli_learn_noise_uses_seed_zero_by_default(capsys):
 
     from symilc.cli import main
     argv = ["learn", "linear_delay", "--iterations", "3", "--noise", "0.01", "0.01", "--json"]
-    assert main(argv) == 0  # three trials shrink the error (sup|e| 2.0 -> 1.29) long before the slow mode grows
+    # exit 1: three trials do not reach the default tol = 1e-3 (the model's law diverges slowly on this plant:
+    # radius > 1 in the independent lifted test above)
+    assert main(argv) == 1
     first = json.loads(capsys.readouterr().out)
-    assert first["success"] is True and first["error_sup"][-1] < first["error_sup"][0] and first["seed"] == 0
-    assert main(argv + ["--seed", "0"]) == 0
+    assert first["success"] is False and "NOT met" in first["message"] and first["seed"] == 0
+    assert main(argv + ["--seed", "0"]) == 1
     assert json.loads(capsys.readouterr().out)["error_sup"] == first["error_sup"]
-    assert main(argv + ["--seed", "1"]) == 0
+    assert main(argv + ["--seed", "1"]) == 1
     assert json.loads(capsys.readouterr().out)["error_sup"] != first["error_sup"]  # the seed is used
 
 

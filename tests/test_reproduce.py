@@ -85,7 +85,7 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
                              text=True, check=True)
     assert "warning" not in (install.stdout + install.stderr).lower()
     work = tmp_path / "elsewhere"
-    (work / "out").mkdir(parents=True)
+    work.mkdir()
     env = {**os.environ, "PYTHONPATH": str(site)}
     where = subprocess.run([sys.executable, "-c", "import symilc.models as m; print(m.FOLDER)"], cwd=work, env=env,
                            capture_output=True, text=True, check=True)

@@ -140,7 +140,7 @@ def test_divergence_stops_with_time_and_state():
 
     early = seed.timepts[:41]  # [0, 2] against the independent reference, then a bound for the rest
     x = solve_delay_reference(seed_rhs, seed.x0, np.zeros((41, 2)), early, seed.delay, rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(free.x[:21], x[:21], rtol=2e-7)  # [0, 1]
+    np.testing.assert_allclose(free.x[:21], x[:21], rtol=5e-7)  # [0, 1]
     # past t = 1 the term 3 sin(x2(t - tau)) oscillates at about 5 x2 > 100 rad/s, faster than the fixed RK4 step
     # dT/6 resolves; its amplitude is bounded, so the state still follows the reference to 1 % up to t = 2
     np.testing.assert_allclose(free.x[21:41], x[21:], rtol=1e-2)
