@@ -451,12 +451,15 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
         worst = max(parts, key=lambda a: a.spectral_radius)
         Mk = sub(keep)
         block_radii = [a.block_radius for a in parts]
+        k, exact = None, True
+        if worst.spectral_radius < 1:
+            k = None if first_k else contractive_power_of_two(Mk, kmax)
+            exact = k is None            # no power of two <= kmax certifies: look at every k
+            k = first_contractive_power(Mk, kmax) if exact else k
         full = LiftedAnalysis(worst.spectral_radius, worst.radius_source,
                               None if None in block_radii else max(block_radii),
                               [b for a in parts for b in a.block_sizes], max(a.gelfand for a in parts),
-                              worst.gelfand_history, None, norm2(Mk),
-                              (first_contractive_power if first_k else contractive_power_of_two)(Mk, kmax)
-                              if worst.spectral_radius < 1 else None, Mk.shape[0], first_k)
+                              worst.gelfand_history, None, norm2(Mk), k, Mk.shape[0], exact)
     else:
         full = analyze(sub(keep), kmax=kmax)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,

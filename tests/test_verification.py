@@ -169,12 +169,20 @@ def random_linear_delay_problem(seed):
 def test_converging_verdict_means_a_converging_run(seed):
     """Where the verdict certifies ||M^k||_2 < 1 for the sampled map M, the learning run's input steps
     d_j = u_{j+1} - u_j (which evolve exactly by M: the plant is linear) shrink over those k iterations;
-    where the map's radius is >= 1, the run does not converge."""
+    where the map's radius is >= 1, the run does not converge; undecided only when the radius is below 1 but the
+    transient of the far-from-normal map outlasts k = 2000 (e.g. radius 0.979 with 20 equal diagonal blocks:
+    ||M^k|| ~ C(k, 19) 0.979^k > 1 there), and then the verdict says so and exits 1."""
     from symilc.learning import learn
     problem = random_linear_delay_problem(seed)
     v = verify(problem, law="d", delays=[problem.delay], confirm=0)
     row = v[f"sampled map, tau = {problem.delay:.4g}"]
-    assert v.converges in (True, False), v.table()  # a linear plant, one delay: the map decides, never "unknown"
+    M = v.results["sampled"][problem.delay]
+    if v.converges is None:
+        Mk = M.matrix[np.ix_(M.keep, M.keep)]
+        assert row.status == "unknown" and row.value < 1 and "no k <= 2000" in row.evidence
+        assert np.linalg.norm(np.linalg.matrix_power(Mk, 2000), 2) >= 1 and v.exit_code == 1
+        assert v.verdict.startswith("cannot be certified")
+        return
     if v.converges:
         assert row.status == "pass" and row.value < 1
         k = v.results["sampled"][problem.delay].full.first_k
@@ -304,7 +312,7 @@ def test_n_greater_m_neutral_mode_against_a_long_run():
     expected_x0 = T @ [-0.04, 0.2]
     assert np.allclose(sm.limit["x0"], expected_x0, atol=1e-6)
     run = symilc.learn(problem, symilc.PaperLaw(problem, q_filter=8.0), iterations=150, disturbances=False,
-                       progress=False)
+                       progress=False, keep="all")
     assert run.success and np.allclose(run.x0[-1], expected_x0, atol=1e-9)
     assert run.error_sup[-1] == pytest.approx(sm.limit["e_sup"], rel=0.05, abs=1e-6)   # e_inf of the linearization
     steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))
