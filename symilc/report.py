@@ -667,9 +667,9 @@ def _laws_section(ctx: _Context) -> dict | None:
     rows = []
     for name, err, radius, norm in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, strict=True):
         err = np.asarray(err, dtype=float)
-        rows.append([_escape(name), "-" if radius is None else _num(radius), "-" if norm is None else _num(norm),
-                     str(err.size), "-" if not err.size else _num(float(err[-1])),
-                     "-" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
+        rows.append([_escape(name), "–" if radius is None else _num(radius), "–" if norm is None else _num(norm),
+                     str(err.size), "–" if not err.size else _num(float(err[-1])),
+                     "–" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
     delays = ", ".join(_math_value(d) for d in laws.delays)
     paragraphs = [_say("Every law learns at the true delay "
                        f"$tau = {_math_value(ctx.problem.delay)}$ with the plant's $w, v$, from the same first trial "
