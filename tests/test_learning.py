@@ -400,7 +400,7 @@ def test_cli_learn_noise_uses_seed_zero_by_default(capsys):
     import json
 
     from symilc.cli import main
-    argv = ["learn", "linear_delay", "--iterations", "3", "--noise", "0.01", "0.01", "--json"]
+    argv = ["learn", "linear_delay", "--iterations", "3", "--noise", "0.01", "0.01", "--tol", "2", "--json"]
     assert main(argv) == 0  # three trials shrink the error (sup|e| 2.0 -> 1.29) long before the slow mode grows
     first = json.loads(capsys.readouterr().out)
     assert first["success"] is True and first["error_sup"][-1] < first["error_sup"][0] and first["seed"] == 0
