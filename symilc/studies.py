@@ -42,6 +42,7 @@ from symilc.files import atomic_write, write_text
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
 from symilc.progress import progress_bar
+from symilc.results import Result, short
 
 WHAT = ("verify", "learn", "both")
 RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
@@ -496,8 +497,8 @@ def _load_part(folder: Path, index: int, rows: int) -> dict | None:
 
 
 # --- the result ----------------------------------------------------------------------------------------------
-@dataclass
-class StudyResult:
+@dataclass(repr=False)
+class StudyResult(Result):
     """The study's table (``columns``: one entry per sample, in sample order) and what produced it.
 
     Columns: sample, one per plant parameter, delay, radius (NaN with what="learn"), converged,
@@ -516,6 +517,13 @@ class StudyResult:
 
     def __len__(self) -> int:
         return int(self.columns["sample"].size)
+
+    def __repr__(self) -> str:
+        if not len(self):
+            return f"StudyResult(0 samples, success={self.success}: {short(self.message, 60)!r})"
+        p, lo, hi = self.convergence_probability()
+        return (f"StudyResult({len(self)} samples ({self.plan.what}), P(converge) = {p:.3g} [{lo:.3g}, {hi:.3g}], "
+                f"success={self.success}: {short(self.message, 60)!r})")
 
     @property
     def parameters(self) -> tuple[str, ...]:
@@ -582,8 +590,12 @@ class StudyResult:
                              "missing": int(radius.size - finite.size)}
         return out
 
-    def plot(self, fig=None):
-        """The radius distribution (what != "learn") or final errors, and that quantity against each parameter and tau."""
+    def plot(self, ax=None):
+        """The radius distribution (what != "learn") or final errors, and that quantity against each parameter and tau.
+
+        ``ax``: None (a new Figure) or a matplotlib Figure to draw into (the panels are its subplots); returns the Figure.
+        """
+        fig = ax
         import matplotlib.pyplot as plt
 
         learn_only = self.plan.what == "learn"

@@ -272,3 +272,16 @@ def test_a_neutral_fixed_point_family_counts_as_converging():
     assert np.all(result.columns["converged"]) and np.all(result.columns["radius"] < 1)
     assert result.columns["radius"][0] == pytest.approx(sm.rate, rel=1e-9)
     assert "fixed-point family" in result.columns["message"][0]
+
+
+def test_result_repr_is_short_and_has_no_truth_value(serial):
+    text = repr(serial)
+    p, lo, hi = serial.convergence_probability()
+    assert text.startswith("StudyResult(24 samples (verify), P(converge) = ") and f"{p:.3g}" in text and len(text) < 200
+    with pytest.raises(TypeError, match="ambiguous"):
+        bool(serial)
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    assert serial.plot(fig) is fig and serial.plot().axes
+    plt.close("all")
