@@ -243,12 +243,6 @@ class ModelBasedLaw(LearningLaw):
         raise NotImplementedError
 
     # --- the law's Jacobian, matrix-free (the interface of symilc.laws.LearningLaw) -----------------
-    def _check_x0(self, value, field: str) -> np.ndarray:
-        x0 = np.asarray(value, dtype=float)
-        if x0.shape[-1:] != (self.n,):
-            raise SymilcValueError(field, f"has shape {x0.shape}", f"give the trial's initial state: {self.n} numbers")
-        return x0
-
     def _frozen_models(self):
         if self.relinearize:
             raise SymilcValueError("law", "is NewtonLaw: its J follows the trial",
