@@ -570,8 +570,8 @@ class StudyResult(Result):
     def scenarios(self, count: int = 5) -> list[dict]:
         """The worst samples as scenarios in the verifier's form: {"delay": tau, "parameters": [p in plant order]}.
 
-        ``verify(problem, gain, delays=[s["delay"] for s in ...])`` checks their delays today; the
-        verdict's own ``scenarios`` entries have this form.
+        ``verify(problem, gain, parameters=[s["parameters"] for s in ...], delays=[s["delay"] for s in ...])``
+        checks them (crossed with the delays); the verdict's own ``scenarios`` entries have this form.
         """
         return [{"delay": row["delay"], "parameters": [row[name] for name in self.parameters]}
                 for row in self.worst(count)]

@@ -28,7 +28,7 @@ from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import SampledMap, first_contractive_power, law_jacobians, sampled_map
-from symilc.problem import check_problem
+from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
 from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, short
@@ -564,12 +564,37 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, ep
                  f"tau = {tau:.4g}", kind="confirmation", delay=tau)
 
 
+def _parameter_points(plant, parameters) -> np.ndarray | None:
+    """``parameters`` as an (S, n_p) array inside the parameter box, or None; a SymilcValueError names the field."""
+    if parameters is None:
+        return None
+    count = plant.param_bounds.shape[0]
+    if count == 0:
+        raise SymilcValueError("parameters", "were given, but the plant declares no uncertain parameter",
+                               "leave parameters out, or declare them with plant.parameter(...)")
+    fix = f"give rows of {count} number(s) ({', '.join(q.name for q in plant.parameters)}) within their bounds"
+    points = as_floats(parameters, "parameters", fix)
+    if points.ndim == 1 and points.size == count:
+        points = points[None, :]
+    if points.ndim != 2 or points.shape[1] != count or points.shape[0] == 0:
+        raise SymilcValueError("parameters", f"has shape {points.shape}", fix)
+    if not np.all(np.isfinite(points)):
+        raise SymilcValueError("parameters", "has non-finite entries", fix)
+    lo, hi = plant.param_bounds[:, 0], plant.param_bounds[:, 1]
+    outside = np.any((points < lo) | (points > hi), axis=1)
+    if outside.any():
+        raise SymilcValueError("parameters", f"row {int(np.argmax(outside))} = {points[outside][0].tolist()} lies "
+                               f"outside the bounds {plant.param_bounds.tolist()}", fix)
+    return points
+
+
 def _fmt_set(values) -> str:
     return "{" + ", ".join(f"{v:.4g}" for v in values) + "}"
 
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
-           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL, progress: bool | None = None) -> Verdict:
+           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL, progress: bool | None = None,
+           parameters=None) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -591,12 +616,17 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         Maximum iterations of the confirmation (a renormalized perturbation through the real loop; 0: none).
     progress : bool or None
         A bar on stderr over the stages (None: only when stderr is a terminal).
+    parameters : array (S, n_p), optional
+        Parameter points checked besides the design of ``scenario_design`` (crossed with the delays like
+        it), e.g. the worst plants of a study: ``[s["parameters"] for s in study_result.scenarios()]``.
+        Each within the declared parameter bounds.
 
     Returns
     -------
     Verdict
     """
     problem = check_problem(problem)
+    given_points = _parameter_points(problem.plant, parameters)
     norm = parse_norm(norm)
     law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
     gain = law_gain if gain is None else gain
@@ -623,6 +653,9 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
                        None, results, checked="nothing: no x_d")
     design, described = scenario_design(problem.plant)
+    if given_points is not None:
+        design = np.unique(np.vstack([design, given_points]), axis=0)
+        described += f"; plus {len(given_points)} given parameter point(s)"
     a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
     bar.update()

@@ -285,3 +285,22 @@ def test_result_repr_is_short_and_has_no_truth_value(serial):
     fig = plt.figure()
     assert serial.plot(fig) is fig and serial.plot().axes
     plt.close("all")
+
+
+def test_worst_samples_feed_back_into_the_verifier(problem, serial):
+    worst = serial.scenarios(2)
+    points = [s["parameters"] for s in worst]
+    verdict = symilc.verify(problem, parameters=points, delays=[worst[0]["delay"]], q_filter=20.0, confirm=0)
+    checked = {tuple(s.params) for s in verdict.scenarios}
+    assert all(tuple(p) in checked for p in points) and "2 given parameter point(s)" in verdict.checked
+    direct = sampled_map(problem, symilc.make_law("paper", problem, q_filter=20.0), worst[0]["delay"],
+                         resample(problem, desired_trajectory(problem), problem.timepts, worst[0]["delay"],
+                                  params=points[0]), params=points[0])
+    row = next(s for s in verdict.scenarios if tuple(s.params) == tuple(points[0]))
+    assert row.radius == pytest.approx(direct.rate, rel=1e-9)
+    assert row.radius > 1   # the study's worst plant diverges, so the verdict that checks it must say so
+    assert verdict.converges is False and verdict.exit_code_for(False) == 1 and "does not converge" in verdict.verdict
+    for bad, what in (([[3.0]], "outside the bounds"), ([[1.0, 2.0]], "shape"), ([[np.nan]], "non-finite"),
+                      ("b", "not numeric")):
+        with pytest.raises(symilc.SymilcError, match=f"^parameters: .*{what}"):
+            symilc.verify(problem, parameters=bad, confirm=0)
