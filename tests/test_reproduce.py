@@ -91,6 +91,7 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
                            capture_output=True, text=True, check=True)
     assert Path(where.stdout.strip()) == site / "symilc" / "models"
     symilc_cli = str(site / "bin" / "symilc")
+    (work / "out").mkdir()   # symilc never creates the folder an output goes into
     run = subprocess.run([symilc_cli, "reproduce", "seed", "--iterations", "2", "--outdir", "out"], cwd=work, env=env,
                          capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
