@@ -335,6 +335,11 @@ def _law(problem, gain, law, q_filter):
     return make_law(law or "paper", problem, gain, **options)
 
 
+def _vertex_count(plant) -> int:
+    """How many distinct vertices the parameter box has (1 without parameters)."""
+    return int(np.prod([len(set(b)) for b in plant.param_bounds]))
+
+
 def scenario_design(plant, max_vertices: int = MAX_VERTICES, seed: int = 0) -> tuple[np.ndarray, str]:
     """(S, n_p) parameter points to check and their description.
 
@@ -346,7 +351,7 @@ def scenario_design(plant, max_vertices: int = MAX_VERTICES, seed: int = 0) -> t
     count = bounds.shape[0]
     if count == 0:
         return np.zeros((1, 0)), "no uncertain parameters"
-    vertices = int(np.prod([len(set(b)) for b in bounds]))
+    vertices = _vertex_count(plant)
     if vertices <= max_vertices:
         design = parameter_scenarios(plant)
         values = "; ".join(f"{q.name} in {{{', '.join(f'{v:.4g}' for v in sorted(set(design[:, i])))}}}"
@@ -678,7 +683,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
-                                len(design) > 1 and "search" in described, delay_tol)
+                                len(design) > 1 and _vertex_count(problem.plant) > MAX_VERTICES, delay_tol)
     _first_power_of_worst(maps)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
