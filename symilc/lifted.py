@@ -385,6 +385,7 @@ class SampledMap:
     method: str = "dense"
     certificate: str | None = None
     error_norm: float | None = None   # model-based laws: ||Qe^(1/2) (I - J K) Qe^(-1/2)||_2 (< 1: monotone ||e||_Qe)
+    by_norm: bool = False             # a worst-case law: error_norm is the sup over its weights and alone certifies
 
     @property
     def keep(self) -> np.ndarray:
@@ -393,7 +394,12 @@ class SampledMap:
     @property
     def decision(self) -> str:
         """"converges" (some ||M^k||_2 < 1, or the non-neutral part after a fixed-point family is split off),
-        "fixed-point family" (converges to a point that depends on x_1(0)), "diverges", "unknown"."""
+        "fixed-point family" (converges to a point that depends on x_1(0)), "diverges", "unknown".
+
+        A worst-case law (``by_norm``) switches among affine laws as it runs: only sup ||I - J K||_Qe < 1 decides
+        ("converges"); M, the map of the worst weights, cannot show divergence of the switching loop ("unknown")."""
+        if self.by_norm:
+            return "converges" if self.error_norm < 1 else "unknown"
         if self.full.first_k is not None:
             return "converges"
         if self.neutral is not None:
@@ -411,7 +417,9 @@ class SampledMap:
     @property
     def rate(self) -> float:
         """The predicted asymptotic rate: the spectral radius, or with a fixed-point family the largest
-        modulus among the other eigenvalues."""
+        modulus among the other eigenvalues; a worst-case law's bound sup ||I - J K||_Qe (``by_norm``)."""
+        if self.by_norm:
+            return self.error_norm
         if self.neutral is not None and self.neutral.rest is not None and self.neutral.kind == "fixed-point family":
             return self.neutral.rest.spectral_radius
         return self.full.spectral_radius
@@ -444,7 +452,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     n = problem.plant.n
     size = n + (problem.N + 1) * problem.plant.m
     if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")
-                                and not getattr(law, "causal", False)):
+                                and not getattr(law, "causal", False) and not getattr(law, "needs_program", False)):
         return operator_sampled_map(problem, law, delay, desired, params, kmax)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
@@ -452,6 +460,10 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
     dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
+    error_norm, by_norm = None, False
+    if hasattr(law, "local_law"):   # a model-based law: the affine law its update equals near x_d on this plant
+        local, error_norm, by_norm = law.local_law(u_d, x0, dy_du, dy_dx0)
+        law, law_jac = local, (law_jac if local is law else None)
     if law_jac is None:   # an affine law's Jacobians do not depend on the point: callers may pass them once
         law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
     M = compose_trial_map(law_jac, dy_du, dy_dx0)
@@ -479,9 +491,9 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
                               worst.gelfand_history, None, norm2(Mk), k, Mk.shape[0], exact)
     else:
         full = analyze(sub(keep), kmax=kmax)
-    error_norm = law.weighted_norm(law.error_map(dy_du, dy_dx0, u_d, x0)) if hasattr(law, "error_map") else None
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
-                     None if params is None else np.asarray(params, dtype=float).reshape(-1), error_norm=error_norm)
+                     None if params is None else np.asarray(params, dtype=float).reshape(-1), error_norm=error_norm,
+                     by_norm=by_norm)
     if M is not None and full.first_k is None and abs(full.spectral_radius - 1.0) < NEUTRAL_TOL["trigger"]:
         _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]), kmax)
     return out

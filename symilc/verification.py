@@ -392,7 +392,8 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
-    law_jac = law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0])
+    law_jac = (None if getattr(law, "needs_program", False) else   # a program's Jacobian depends on the plant
+               law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
         for tau in taus:
@@ -468,8 +469,13 @@ def _sampled_row(problem, law, key, m) -> Check:
         f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g}); {x0_text}; "
         f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
         f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}"
-        + ("" if m.error_norm is None else f"; error map ||I - J K||_Qe = {m.error_norm:.4g} "
-           f"({'monotonic' if m.error_norm < 1 else 'not monotonic'} in ||e||_Qe)"),
+        + ("" if m.error_norm is None or m.by_norm else f"; error map ||I - J K||_Qe = {m.error_norm:.4g} "
+           f"({'monotonic' if m.error_norm < 1 else 'not monotonic'} in ||e||_Qe)")
+        + (f"; worst case: the program's update is the weighted-sum law of some scenario weights lambda at every "
+           f"e_k (KKT), so the certificate is sup over lambda of ||I - J K_lambda||_Qe = {m.error_norm:.4g} "
+           f"({'< 1: ||e_k||_Qe decreases whatever lambda the program picks' if m.error_norm < 1 else '>= 1: not certified'}"
+           "; searched over the simplex's vertices, edge midpoints, centroid and by Nelder-Mead; M above is the map "
+           "of the worst lambda found)" if m.by_norm else ""),
         where, kind="sampled", delay=tau, params=params or None)
 
 
@@ -548,7 +554,10 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, ep
     predicted = None if reference is None else reference.rate
     measured = result.rate
     status, notes = "unknown", []
-    if np.isfinite(measured) and predicted:
+    if np.isfinite(measured) and predicted and reference.by_norm:   # a bound on a switching loop, not its rate
+        status = "pass" if measured <= 1.10 * predicted else "fail"
+        notes.append(f"{'within' if status == 'pass' else 'above'} the worst-case bound {predicted:.4g} (+10%)")
+    elif np.isfinite(measured) and predicted:
         off = abs(measured - predicted) / predicted
         status = "pass" if off <= 0.10 else "fail"
         if off > 0.10:
@@ -765,6 +774,8 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
             head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
                     f"{where}); " + head)
         how = "||M^k||_2 < 1" + (" (with the neutral modes split off: ||R^k||_2 < 1, R = M - P1)" if family else "")
+        if any(isinstance(m, SampledMap) and m.by_norm for m in maps.values()):
+            how = "sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < 1 (monotone ||e_k||_Qe)"
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if verdict.converges is False:
         bad = [c for c in rows if c.status == "fail"]
@@ -778,4 +789,8 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
     why = ("no sampled map could be computed" if not decided else
            f"the largest radius is {max(c.value for c in decided):.4g} but not every scenario is certified")
+    if any(isinstance(m, SampledMap) and m.by_norm and m.error_norm >= 1 for m in maps.values()):
+        why += (" (a worst-case law: its certificate, the sup over all scenario weights of ||I - J K||_Qe, is "
+                ">= 1 somewhere -- a sufficient bound, not a sign of divergence; the weighted-sum law, robust='sum', "
+                "is affine and certified by its sampled map)")
     return f"cannot be certified: {why}; {on7}; {cond}"

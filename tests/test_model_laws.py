@@ -8,6 +8,7 @@ from scipy.optimize import minimize
 from test_sensitivities import load_model, small_nonlinear
 
 import symilc
+from symilc.desired import desired_trajectory, resample
 from symilc.model_laws import conjugate_gradients
 
 
@@ -108,13 +109,14 @@ def test_constrained_law_reaches_the_constrained_optimum_of_the_plant():
     assert np.max(np.abs(final - best.x)) <= 1e-4
 
 
-def robust_plant():
+def robust_plant(uncertain_gain: bool = True):
     """Input gain b in [0.5, 3] (nominal 1) and the delay in [0.02, 0.06]: the near-inverse nominal design
     overshoots by the factor 1 - 3 = -2 at b = 3. The best uniform contraction over b in [0.5, 3] is
-    (6 - 1) / (6 + 1) = 0.714 (worst case) and 0.78 for the equal-weight sum, before the delay's share."""
-    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="uncertain gain")
+    (6 - 1) / (6 + 1) = 0.714 (worst case) and 0.78 for the equal-weight sum, before the delay's share.
+    ``uncertain_gain=False``: b = 1 known, only the delay uncertain."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="uncertain gain" if uncertain_gain else "uncertain delay")
     x, x_tau, t = plant.x, plant.x_tau, plant.t
-    b = plant.parameter("b", nominal=1.0, bounds=(0.5, 3.0))
+    b = plant.parameter("b", nominal=1.0, bounds=(0.5, 3.0)) if uncertain_gain else 1.0
     plant.set_dynamics(f=-x[0] + 0.5 * ca.sin(x_tau[0]), B=b * (1 + 0.1 * ca.cos(t)))
     plant.set_output(g=x[0] + 0.1 * x[0] ** 3)
     return symilc.Problem(plant, reference=0.5 * ca.sin(2 * t), horizon=1.0, sample_time=0.05,
@@ -281,3 +283,60 @@ def test_verify_a_model_law_on_a_model_without_a_gain():
     verdict = symilc.verify(p, law=law, delays=[0.02, 0.05], confirm=0)
     assert verdict.converges is True and "(7) does not apply" in verdict.verdict
     assert verdict["(7) sup rho(t)"].value is None
+
+
+def test_verify_a_bounded_law_inside_and_at_its_bounds():
+    """Bounds that u_d stays strictly inside: near x_d the bounded update is the unbounded one (its minimizer is
+    feasible), so the certificate is the unbounded law's; a bound u_d reaches: not certified, and the row says why."""
+    p = robust_plant(uncertain_gain=False)
+    u_d = p.input_samples(resample(p, desired_trajectory(p), p.timepts, p.delay).u, "u_d")   # bounds well away from it
+    top = float(np.max(np.abs(u_d)))
+    free = symilc.NormOptimalLaw(p, R=1e-6, point="first", initial_state=False, compile=False)
+    loose = symilc.NormOptimalLaw(p, R=1e-6, point="first", initial_state=False, u_max=2 * top, compile=False)
+    tight = symilc.NormOptimalLaw(p, R=1e-6, point="first", initial_state=False, u_max=0.8 * top, compile=False)
+    delays = [0.02, 0.06]
+    reference, bounded = (symilc.verify(p, law=law, delays=delays, confirm=0) for law in (free, loose))
+    assert bounded.converges is True and bounded.exit_code == 0
+    for key, m in reference.results["sampled_maps"].items():
+        b = bounded.results["sampled_maps"][key]
+        assert b.rate == pytest.approx(m.rate, rel=1e-12) and b.error_norm == pytest.approx(m.error_norm, rel=1e-12)
+    at_bound = symilc.verify(p, law=tight, delays=delays, confirm=0)
+    assert at_bound.converges is None and at_bound.exit_code == 1 and at_bound.verdict.startswith("cannot be certified")
+    rows = [c for c in at_bound.checks if c.kind == "sampled"]
+    assert all(c.status == "unknown" and "u_max" in c.evidence and "reaches the bound" in c.evidence for c in rows)
+
+
+def test_verify_a_worst_case_law_by_its_sup_over_the_scenario_weights():
+    """The worst-case update is, at every e_k, the weighted-sum law of some weights lambda (KKT), so verify
+    certifies it by sup_lambda ||I - J K_lambda||_Qe < 1. Checked: the sup against a dense grid over lambda (two
+    scenarios: lambda in [0, 1]); the real loop at the checked delays decreases ||e_k||_Qe monotonically and by at
+    most the certified factor per trial. Where the scenarios differ much (b in [0.5, 3]) the bound is not < 1: the
+    verdict is "cannot be certified", never "does not converge", and names the weighted-sum law as the way out."""
+    p = robust_plant(uncertain_gain=False)
+    scenarios = [(0.02, []), (0.06, [])]
+    law = symilc.NormOptimalLaw(p, R=1e-6, point="first", initial_state=False, scenarios=scenarios, compile=False)
+    assert law.needs_program
+    delays = [0.02, 0.04, 0.06]
+    verdict = symilc.verify(p, law=law, delays=delays, confirm=0)
+    assert verdict.converges is True and "sup over the worst-case weights" in verdict.verdict
+    reference = p.reference_samples()
+    for (delay, _), m in verdict.results["sampled_maps"].items():
+        assert m.by_norm and m.error_norm < 1
+        near = resample(p, desired_trajectory(p), p.timepts, delay)   # where verify linearizes the true plant
+        lin = symilc.linearize_trial(p, p.input_samples(near.u, "u_d"), near.x[0], delay=delay, disturbances=False,
+                                     compile=False)
+        dy_du, dy_dx0 = lin.dense()
+        grid = max(law._twin([1 - a, a]).error_norm(dy_du, dy_dx0) for a in np.linspace(0, 1, 201))
+        assert m.error_norm >= grid - 1e-6, (delay, m.error_norm, grid)
+        u, x0, norms = p.u0, p.x0, []
+        for _ in range(8):
+            e = reference - symilc.simulate(p, u, x0=x0, delay=delay).y
+            norms.append(float(np.linalg.norm(e[1:])))    # e(0) = 0 for every trial: x(0) is fixed at x_d(0)
+            u, x0 = law.update(u, reference - e, x0)
+        ratios = np.array(norms[1:]) / np.array(norms[:-1])
+        assert np.all(ratios < m.error_norm * 1.05 + 1e-3), (delay, ratios, m.error_norm)
+    p = robust_plant()
+    wide = symilc.NormOptimalLaw(p, R=1e-6, point="first", initial_state=False, scenarios="vertices", compile=False)
+    broad = symilc.verify(p, law=wide, delays=[0.04], confirm=0)
+    assert broad.converges is None and broad.exit_code == 1 and broad.verdict.startswith("cannot be certified")
+    assert "robust='sum'" in broad.verdict
