@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
+from symilc import pointwise
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcValueError
 
@@ -208,7 +209,7 @@ def require_full_rank(problem, per_sample: int = 10) -> None:
 
     plant = problem.plant
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
-    Bt = np.asarray(plant.functions().B.map(t.size)(t, plant.nominal_params))
+    Bt = pointwise.evaluate(plant.functions().B, t.size, t, plant.nominal_params)[0]
     Bt = Bt.reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
     if not np.all(np.isfinite(Bt)):
         k = int(np.argmax(~np.all(np.isfinite(Bt), axis=(1, 2))))
@@ -224,7 +225,7 @@ def _assumption3(problem, scenarios, per_sample: int = 10):
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
     sig, sig_t, dev, dev_t = np.inf, 0.0, 0.0, 0.0
     for ps in scenarios:
-        Bt = np.asarray(fn.B.map(t.size)(t, ps)).reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
+        Bt = pointwise.evaluate(fn.B, t.size, t, ps)[0].reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
         s = np.linalg.svd(Bt, compute_uv=False)[:, -1]
         if s.min() < sig:
             sig, sig_t = float(s.min()), float(t[int(np.argmin(s))])

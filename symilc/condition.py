@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from symilc import pointwise
 from symilc.desired import DesiredTrajectory, desired_trajectory
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
@@ -51,8 +52,9 @@ def parse_norm(norm) -> float:
 
 
 def matrix_norms(M: np.ndarray, norm: float) -> np.ndarray:
-    """Induced norms of a stack of matrices (..., a, b), vectorized; real 2 x 2 blocks in closed form:
-    sigma_max of [[a, b], [c, d]] is (|(a + d, c - b)| + |(a - d, b + c)|) / 2."""
+    """Induced norms of a stack of matrices (..., a, b), vectorized; 2 x 2 blocks in closed form: real,
+    sigma_max of [[a, b], [c, d]] is (|(a + d, c - b)| + |(a - d, b + c)|) / 2; complex, sigma_max^2 is the
+    larger eigenvalue of M^H M = [[p, q], [q*, s]]: (p + s) / 2 + hypot((p - s) / 2, |q|) (no cancellation)."""
     M = np.asarray(M)
     a, b = M.shape[-2:]
     if norm == 1:
@@ -62,6 +64,11 @@ def matrix_norms(M: np.ndarray, norm: float) -> np.ndarray:
     if a == b == 2 and not np.iscomplexobj(M):
         z = M.reshape(M.shape[:-2] + (4,)) @ Z_2X2.T
         return 0.5 * (np.hypot(z[..., 0], z[..., 1]) + np.hypot(z[..., 2], z[..., 3]))
+    if a == b == 2:
+        power = np.abs(M) ** 2
+        p, s_ = power[..., 0, 0] + power[..., 1, 0], power[..., 0, 1] + power[..., 1, 1]
+        q = np.abs(np.conj(M[..., 0, 0]) * M[..., 0, 1] + np.conj(M[..., 1, 0]) * M[..., 1, 1])
+        return np.sqrt(0.5 * (p + s_) + np.hypot(0.5 * (p - s_), q))
     if min(a, b) == 1:
         return np.linalg.norm(M.reshape(M.shape[:-2] + (-1,)), axis=-1)
     return np.linalg.svd(M, compute_uv=False)[..., 0]
@@ -112,7 +119,7 @@ def _evaluate(pieces, times: np.ndarray, x: np.ndarray, v: np.ndarray, p: np.nda
     """The five outputs of ``_pieces`` at every time at once, each (len, rows, cols)."""
     fun, shapes = pieces
     K = times.size
-    out = np.asarray(fun.map(K)(times[None], x.T, v.T, p))
+    out = pointwise.evaluate(fun, K, times[None], x.T, v.T, p)[0]
     sizes = np.cumsum([0] + [a * b for a, b in shapes])
     return [out[i:j].reshape(b, a, K).transpose(2, 1, 0) for i, j, (a, b) in zip(sizes[:-1], sizes[1:], shapes,
                                                                                   strict=True)]

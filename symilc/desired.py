@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
+from symilc import pointwise
 from symilc.errors import SymilcValueError, check_choice
 
 METHODS = ("auto", "symbolic", "continuation", "nlp")
@@ -76,7 +77,7 @@ class DesiredTrajectory:
         """x_d(t) and x_d'(t) at ``timepts``, each (len, n)."""
         t = np.asarray(timepts, dtype=float).reshape(-1)
         if self.exact is not None:
-            x, xdot = (np.asarray(a).T for a in self.exact.map(t.size)(t))
+            x, xdot = (a.T for a in pointwise.evaluate(self.exact, t.size, t))
             return x.reshape(t.size, -1), xdot.reshape(t.size, -1)
         if self.spline is None:
             raise SymilcValueError("desired trajectory", "has no x_d to evaluate", "compute it first")
@@ -157,8 +158,8 @@ def _input_and_residual(plant, timepts, x, xdot, x_lag, params):
     """u_d = (B^T B)^{-1} B^T (x_d' - f) and ||(I - Itilde)(x_d' - f)|| at each time."""
     fn = plant.functions()
     K = timepts.size
-    drift = np.asarray(fn.f.map(K)(timepts, x.T, x_lag.T, params)).T.reshape(K, plant.n)
-    Bt = np.asarray(fn.B.map(K)(timepts, params)).reshape(plant.n, K, plant.m).transpose(1, 0, 2)
+    drift = pointwise.evaluate(fn.f, K, timepts, x.T, x_lag.T, params)[0].T.reshape(K, plant.n)
+    Bt = pointwise.evaluate(fn.B, K, timepts, params)[0].reshape(plant.n, K, plant.m).transpose(1, 0, 2)
     gap = xdot - drift
     u = np.stack([np.linalg.lstsq(Bk, gk, rcond=None)[0] for Bk, gk in zip(Bt, gap, strict=True)])
     res = np.linalg.norm(gap - np.einsum("kij,kj->ki", Bt, u), axis=1)
@@ -401,7 +402,7 @@ def fit_output(problem, params=None, delay: float | None = None, timepts=None, r
         x, u_sol, ok_solver = (np.asarray(opti.debug.value(X)).reshape(n, K),
                                np.asarray(opti.debug.value(U)).reshape(m, K), False)
     spline = CubicSpline(t, x.T, axis=0)
-    fit = float(np.max(np.abs(np.asarray(fn.g.map(K)(t, x, params)) - yd)))
+    fit = float(np.max(np.abs(pointwise.evaluate(fn.g, K, t, x, params)[0] - yd)))
     ok = ok_solver and fit <= tol * (1.0 + float(np.max(np.abs(yd))))
     msg = (f"x_d by an NLP fit of y_d subject to the dynamics (IPOPT{'' if ok_solver else ' failed'}): "
            f"max |g(x_d) - y_d| = {fit:.3g} on {K} nodes")

@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre
 
+from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.files import write_text
 
@@ -116,7 +117,7 @@ class Gain:
             flat = c.reshape(c.shape[0], -1)
             out = np.stack([np.interp(t, self.timepts, flat[:, j]) for j in range(flat.shape[1])], axis=1)
             return out.reshape((t.size,) + c.shape[1:])
-        values = np.asarray(self._expr_fn.map(t.size)(t))  # n x (r * len)
+        values = pointwise.evaluate(self._expr_fn, t.size, t)[0]  # n x (r * len)
         n, r = self.shape
         return values.reshape(n, t.size, r).transpose(1, 0, 2)
 
@@ -141,7 +142,7 @@ class Gain:
             return out
         tm = ca.MX.sym("t")
         dfun = ca.Function("dL", [tm], [ca.jacobian(self._expr_fn(tm), tm)])
-        values = np.asarray(dfun.map(t.size)(t))  # (n r) x len, column-major per time
+        values = pointwise.evaluate(dfun, t.size, t)[0]  # (n r) x len, column-major per time
         return values.T.reshape(t.size, r, n).transpose(0, 2, 1)
 
     def __call__(self, t: float) -> np.ndarray:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from symilc import pointwise
 from symilc.condition import left_inverse
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
@@ -124,7 +125,7 @@ class LearningLaw:
     def nominal_B(self, times: np.ndarray) -> np.ndarray:
         """The nominal model's B at the given times, shape (len, n, m)."""
         times = np.asarray(times, dtype=float).reshape(-1)
-        vals = np.asarray(self._fn_B.map(times.size)(times, self.params))
+        vals = pointwise.evaluate(self._fn_B, times.size, times, self.params)[0]
         return vals.reshape(self.n, times.size, self.m).transpose(1, 0, 2)
 
     def learning_matrix(self, times: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ import sys
 import casadi as ca
 import numpy as np
 
+from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.frozen import Expression, Frozen
 from symilc.models import model_file, names
@@ -161,7 +162,7 @@ class Problem(Frozen):
         if isinstance(u0, ca.SX):
             expr = self.plant._check(u0, "u0", (m, 1), {"plant.t": self.plant.t})
             fun = ca.Function("u0", [self.plant.t], [expr])
-            return np.asarray(fun.map(n_samples)(self.timepts)).T.reshape(n_samples, m)
+            return pointwise.evaluate(fun, n_samples, self.timepts)[0].T.reshape(n_samples, m)
         arr = as_floats(u0, "u0", f"give None, {m} numbers, ({n_samples}, {m}) samples or an expression in plant.t")
         if arr.size == m:
             arr = np.tile(arr.reshape(1, m), (n_samples, 1))
@@ -192,9 +193,9 @@ class Problem(Frozen):
     def _check_desired_state(self) -> None:
         fn = self.plant.functions()
         grid = np.linspace(0.0, self.horizon + self.delay_bounds[1], 401)
-        xd = self.desired_state_fn.map(grid.size)(grid)
-        y = np.asarray(fn.g.map(grid.size)(grid, xd, self.plant.nominal_params))
-        yd = np.asarray(self.reference_fn.map(grid.size)(grid))
+        xd = pointwise.evaluate(self.desired_state_fn, grid.size, grid)[0]
+        y = pointwise.evaluate(fn.g, grid.size, grid, xd, self.plant.nominal_params)[0]
+        yd = pointwise.evaluate(self.reference_fn, grid.size, grid)[0]
         mismatch = float(np.max(np.abs(y - yd)))
         scale = max(1.0, float(np.max(np.abs(yd))))
         if not np.isfinite(mismatch) or mismatch > 1e-8 * scale:
@@ -227,7 +228,7 @@ class Problem(Frozen):
     def reference_samples(self, timepts: np.ndarray | None = None) -> np.ndarray:
         """y_d at the given times (default the sample times), shape (len, r)."""
         timepts = self.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
-        return np.asarray(self.reference_fn.map(timepts.size)(timepts)).T.reshape(timepts.size, self.plant.r)
+        return pointwise.evaluate(self.reference_fn, timepts.size, timepts)[0].T.reshape(timepts.size, self.plant.r)
 
     def __repr__(self) -> str:
         p = self.plant

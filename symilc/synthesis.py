@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from symilc import pointwise
 from symilc.condition import Z_2X2, ConditionMatrices, matrix_norms, parameter_scenarios, parse_norm
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain, fingerprint
@@ -320,7 +321,7 @@ def _new_rows(fam: _Family, viol: np.ndarray, active_mask: np.ndarray, tol: floa
 def _eval_map(fun: ca.Function, rows: int, cols: int, *args) -> np.ndarray:
     """Evaluate a CasADi Function on K points at once; (K, rows, cols)."""
     K = np.asarray(args[0]).reshape(-1).size
-    out = np.asarray(fun.map(K)(*args))
+    out = pointwise.evaluate(fun, K, *args)[0]
     return out.reshape(rows, K, cols).transpose(1, 0, 2)
 
 

@@ -16,6 +16,7 @@ from symilc.condition import (
     frozen_time_factor,
     initial_factor,
     left_inverse,
+    matrix_norms,
     parameter_scenarios,
 )
 from symilc.desired import desired_trajectory
@@ -156,3 +157,17 @@ def test_initial_factor_matches_numpy():
     assert init.norm == pytest.approx(np.linalg.norm(A, 2), rel=1e-12)
     assert init.spectral_radius == pytest.approx(max(abs(np.linalg.eigvals(A))), rel=1e-12)
     assert np.allclose(init.itilde, np.eye(2))
+
+
+@given(st.integers(0, 2 ** 31), st.sampled_from([1, 2, 3]), st.booleans(), st.sampled_from([2, 1, np.inf]))
+def test_matrix_norms_against_numpy_one_matrix_at_a_time(seed, size, complex_, norm):
+    """The vectorized induced norms (2 x 2 in closed form, real and complex) against np.linalg.norm per matrix,
+    on well- and ill-conditioned stacks (a rank-one matrix and a near-identity one included)."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((6, size, size)) * 10.0 ** rng.uniform(-3, 3, (6, 1, 1))
+    if complex_:
+        M = M + 1j * rng.standard_normal(M.shape)
+    M[0] = np.outer(M[0][:, 0], M[0][0])          # rank one
+    M[1] = np.eye(size) + 1e-9 * M[1]              # nearly the identity
+    expected = [np.linalg.norm(A, norm) for A in M]
+    assert np.allclose(matrix_norms(M, norm), expected, rtol=1e-10, atol=0)
