@@ -13,7 +13,10 @@ there with ``set_parameters``, marks the derivative's jump with ``adjust_diff(sh
 (the default 1e-4 leaves an error floor near 9e-9) and steps with ``try_single_step`` up to the next
 instant, at rtol 1e-9, atol 1e-11.
 
-Run: `python benchmarks/simulate.py [--rounds 7]`.
+Run: `python benchmarks/simulate.py [--rounds 7]`; `--compile` prints instead the cold compile time
+of the fixed build at N = 200, 20 000 and 200 000 (horizon scaled at the shipped sample time), each in
+a fresh process with an empty compile cache: the library does not depend on N (the time tables are
+run-time data), so the time should not grow with N.
 """
 
 from __future__ import annotations
@@ -50,6 +53,34 @@ done = time.perf_counter()
 assert result.success
 print(imported - start, done - imported)
 """
+
+
+COLD_BUILD = """
+import sys, time
+import numpy as np
+import symilc
+base = symilc.load_problem({model!r})
+problem = base.replace(horizon={N} * base.sample_time)
+start = time.perf_counter()
+symilc.simulate(problem, np.zeros((problem.N + 1, 2)), delay={tau}, build="fixed")
+first = time.perf_counter() - start
+start = time.perf_counter()
+symilc.simulate(problem, np.zeros((problem.N + 1, 2)), delay={tau}, build="fixed")
+print(problem.N, first, time.perf_counter() - start)
+"""
+
+
+def compile_times(sizes=(200, 20_000, 200_000)) -> None:
+    """The fixed build's first call (compile + one trial) and a second call, at each N, cold cache."""
+    print(f"fixed build of {MODEL} at tau = {TAU}, cold compile cache, fresh process per N:")
+    for N in sizes:
+        with tempfile.TemporaryDirectory() as cache:
+            out = subprocess.run([sys.executable, "-c", COLD_BUILD.format(model=MODEL, N=N, tau=TAU)], check=True,
+                                 capture_output=True, text=True, env={**os.environ, "SYMILC_CACHE": cache})
+        n, first, second = out.stdout.split()
+        print(f"  N = {int(n):7d}: first call (compile + trial) {float(first):6.2f} s, "
+              f"then one trial {float(second) * 1e3:8.2f} ms")
+    print(f"  load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 def jitcdde_trial(problem, u):
@@ -106,7 +137,11 @@ def timed(fn, repeat: int = 1) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--compile", action="store_true", help="the fixed build's cold compile time against N")
     args = parser.parse_args()
+    if args.compile:
+        compile_times()
+        return
 
     problem = symilc.load_problem(MODEL)
     N, times = problem.N, problem.timepts

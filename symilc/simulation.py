@@ -32,7 +32,9 @@ node's cubic (both builds).
 Compiled trials are cached on disk ($SYMILC_CACHE, see ``cache_dir``) and in memory under a key
 computed from the plant's expressions and every option the trial depends on (N, dT, T, delay bounds,
 history, substeps, the build and its delay) before any graph is built, so a warm process loads the
-library without building anything. Calls are thread-safe (a call buffer per thread). The CasADi VM
+library without building anything. The fixed build's library leaves N and T out: its time tables
+(B, w, v at the stage times) are run-time data the library fills once per horizon, so its source
+and compile time do not grow with N and one library serves every horizon at one sample time. Calls are thread-safe (a call buffer per thread). The CasADi VM
 runs the trial when no C compiler is found.
 
 Contract for derived functions (sensitivities, Jacobians):
@@ -77,7 +79,7 @@ from symilc.results import Result, axes_for, shape, short
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-5"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-6"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -149,14 +151,16 @@ def _same(a: tuple, b: tuple) -> bool:
     return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
-def trial_key(problem, substeps: int = 6, delay: float | None = None) -> str:
+def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True) -> str:
     """The cache key of a trial: a hash of the plant's expressions and of N, dT, T, the delay bounds,
     the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay).
+    ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
+    horizon at one sample time (its time tables are run-time data).
 
     Computed from the model, never from a built graph; remembered per problem object while nothing
     it depends on changes.
     """
-    options = (int(substeps), None if delay is None else float(delay))
+    options = (int(substeps), None if delay is None else float(delay), bool(horizon))
     token = _token(problem)
     with _LOCK:
         entry = _PROBLEM_KEYS.get(id(problem))
@@ -169,8 +173,8 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None) -> str:
             plant = problem.plant
             exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
             model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
-            parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}", f"N {problem.N!r}",
-                     f"dT {problem.sample_time!r}", f"T {problem.horizon!r}",
+            parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}",
+                     *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                      f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
                      "sweep" if delay is None else f"fixed {options[1]!r}"]
             key = entry[2][options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
@@ -407,35 +411,48 @@ def _hermite(data, theta: float, h: float, n: int):
     return sum(terms[1:], terms[0])
 
 
+def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
+    """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables."""
+    plant = problem.plant
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay)
+    offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
+    located = [_locate(s, max(0, (k - 1) // 2), delay, problem.sample_time, starts, lengths)
+               for k, s in enumerate(offsets)]
+    n_p = len(plant.parameters)
+    return _FixedLayout(starts, lengths, offsets, located, max(lag for lag, _, _ in located),
+                        not ca.depends_on(plant.B, plant.p) if n_p else True,
+                        not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p)),
+                        not (n_p and ca.depends_on(plant.v, plant.p)))
+
+
+@dataclass(frozen=True)
+class _FixedLayout:
+    starts: list[float]
+    lengths: list[float]
+    offsets: list[float]   # the stage times in an interval
+    located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau)
+    lags: int
+    table_B: bool          # B(t), w(t), v(t) depend on t alone: tabulated at the nominal parameters
+    table_w: bool
+    table_v: bool
+
+
 def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
     plant = problem.plant
     n, m = plant.n, plant.m
-    N, dT = problem.N, problem.sample_time
+    dT = problem.sample_time
     n_p = len(plant.parameters)
     fn = plant.functions()
-    starts, lengths = fixed_grid(dT, substeps, delay)
+    layout = _fixed_layout(problem, substeps, delay)
+    starts, lengths, offsets, located, lags = layout.starts, layout.lengths, layout.offsets, layout.located, layout.lags
+    table_B, table_w = layout.table_B, layout.table_w
     S = len(starts)
-    offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
-    located = [_locate(s, max(0, (k - 1) // 2), delay, dT, starts, lengths) for k, s in enumerate(offsets)]
-    lags = max(lag for lag, _, _ in located)
-
-    # time-only terms: tables of B(t) and w(t) at every stage time, v(t) at the sample times
-    times = (problem.timepts[:N, None] + np.array(offsets)[None, :]).reshape(-1)
-    p0 = plant.nominal_params
-    table_B = not ca.depends_on(plant.B, plant.p) if n_p else True
-    table_w = not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p))
-    columns = []
-    if table_B:
-        columns.append(np.array(fn.B.map(times.size)(times, p0)).reshape(n, times.size, m).transpose(1, 2, 0)
-                       .reshape(N, len(offsets) * n * m))  # B(t) column-major per stage time
-    if table_w:
-        columns.append(np.array(fn.w.map(times.size)(times, np.zeros(n), p0)).T.reshape(N, len(offsets) * n))
-    table = np.concatenate(columns, axis=1).T if columns else np.zeros((0, N))
+    rows = (len(offsets) * n * m if table_B else 0) + (len(offsets) * n if table_w else 0)
 
     # --- one sample interval ------------------------------------------------------------------------
     X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
     prev = [ca.SX.sym(f"interval_minus_{lag}", 4 * n, S) for lag in range(1, lags + 1)]
-    TAB, P, DIST, LIN = ca.SX.sym("table", table.shape[0]), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
+    TAB, P, DIST, LIN = ca.SX.sym("table", rows), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
     finished: list[ca.SX] = []
     lookups: dict[int, ca.SX] = {}
 
@@ -490,54 +507,57 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         history = [ca.horzcat(*[ca.vertcat(h_fun(-lag * dT + a, P), h_fun(-lag * dT + a + h, P))
                                 for a, h in zip(starts, lengths)]) for lag in range(1, lags + 1)]
     history = ca.Function("symilc_history", [x0, P], history)
-    Xs, Ps, Ds = ca.MX.sym("x", n, N + 1), ca.MX.sym("p", n_p), ca.MX.sym("disturbances")
-    output = ca.Function("symilc_output", [Xs, Ps, Ds], [_outputs(problem, Xs, Ps, Ds)])
-    return _FixedParts(interval, history, output, table, lags, S * 4 * n)
+
+    # one sample's output: g(x, t) + dist v(t), v from the table when it depends on t alone
+    Xs, Ts, Vs = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("v", plant.r if layout.table_v else 0)
+    y = fn.g(Ts, Xs, P) + DIST * (Vs if layout.table_v else fn.v(Ts, P))
+    output = ca.Function("symilc_output", [Xs, Ts, Vs, P, DIST], [y])
+
+    # the tables' rows: B(t), w(t) at the stage times of the interval from t_i, and v(t_i)
+    p0 = plant.nominal_params
+    row = ([ca.vec(fn.B(T + off, p0)) for off in offsets] if table_B else []) + \
+          ([fn.w(T + off, ca.DM.zeros(n), p0) for off in offsets] if table_w else [])
+    terms = ca.Function("symilc_terms", [T], [ca.vertcat(ca.SX(0, 1), *row)])
+    v_term = ca.Function("symilc_v_term", [Ts], [fn.v(Ts, p0) if layout.table_v else ca.SX(0, 1)])
+    return _FixedParts(interval, history, output, terms, v_term, lags, S * 4 * n, rows, Vs.numel())
 
 
 @dataclass(frozen=True)
 class _FixedParts:
-    """The fixed build in pieces: the interval step, the history segments, the outputs, the time tables."""
+    """The fixed build in pieces: the interval step, the history segments, one sample's output."""
 
     interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin)
     history: ca.Function   # (x0, p) -> the segments of the intervals -1..-lags
-    output: ca.Function    # (x (n x N+1), p, dist) -> g + dist v
-    table: np.ndarray      # (rows, N): B(t), w(t) at the stage times of every interval
+    output: ca.Function    # (x, t, v(t) or empty, p, dist) -> g + dist v
+    terms: ca.Function     # t_i -> the table's row of the interval from t_i
+    v_term: ca.Function    # t -> v(t) (empty when v depends on the parameters)
     lags: int
     segment: int           # doubles per interval's segments
+    rows: int              # time-table entries per interval
+    nv: int                # tabulated v entries per sample
 
 
 def _fixed_trial(problem, substeps: int, delay: float) -> ca.Function:
     """The fixed build as one MX Function: an explicit loop over the sample intervals."""
     parts = _fixed_parts(problem, substeps, delay)
-    plant, N = problem.plant, problem.N
+    plant, N, times = problem.plant, problem.N, problem.timepts
+    table = np.array(parts.terms.map(N)(times[:N])).T.reshape(N, parts.rows)
     n, m, r = plant.n, plant.m, plant.r
     U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
     W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
     history = parts.history.call([X0, PP])
-    tables = ca.MX(ca.DM(parts.table))
     done: list[ca.MX] = []
     x, xs = X0, [X0]
     for i in range(N):
         back = [done[i - lag] if i >= lag else history[lag - i - 1] for lag in range(1, parts.lags + 1)]
-        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], tables[:, i], float(problem.timepts[i]), W[:, i],
-                                    PP, DD, LL)
+        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL)
         done.append(segment)
         xs.append(x)
     X_all = ca.horzcat(*xs)
-    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, parts.output(X_all, PP, DD) + V],
+    Y_all = parts.output.map(N + 1)(X_all, times[None, :], parts.v_term.map(N + 1)(times[None, :]), PP, DD)
+    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
                        ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
-
-
-def _outputs(problem, X_all, P, dist):
-    """g(x(t_i), t_i) + dist v(t_i) at the sample times; v tabulated when it depends on t alone."""
-    plant, fn, n_s = problem.plant, problem.plant.functions(), problem.N + 1
-    times = problem.timepts
-    g = fn.g.map(n_s)(ca.DM(times).T, X_all, P)
-    if plant.parameters and ca.depends_on(plant.v, plant.p):
-        return g + dist * fn.v.map(n_s)(ca.DM(times).T, P)
-    return g + dist * ca.DM(np.array(fn.v.map(n_s)(times, plant.nominal_params)))
 
 
 # --- compiling, on disk ------------------------------------------------------------------------------
@@ -609,13 +629,12 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = _SWEEP_FLAG
 
 
 def _fixed_source(problem, parts: _FixedParts) -> str:
-    """C for the fixed build: CasADi's code for the three pieces and symilc's loop over the intervals."""
-    code = _generate([parts.interval, parts.history, parts.output])
+    """C for the fixed build: CasADi's code for the three pieces and symilc's loop over the intervals
+    (independent of N: the time tables are run-time data)."""
+    code = _generate([parts.interval, parts.history, parts.output, parts.terms, parts.v_term])
     plant = problem.plant
-    values = {"N": problem.N, "NX": plant.n, "NU": plant.m, "NY": plant.r, "NP": len(plant.parameters),
-              "LAGS": parts.lags, "SEG": parts.segment, "ROWS": parts.table.shape[0],
-              "TABLE": ",".join(map(repr, parts.table.T.reshape(-1).tolist())) or "0",
-              "TIMES": ",".join(map(repr, problem.timepts[:problem.N].tolist()))}
+    values = {"NX": plant.n, "NU": plant.m, "NY": plant.r, "NP": len(plant.parameters), "LAGS": parts.lags,
+              "SEG": parts.segment, "ROWS": parts.rows, "NV": parts.nv}
     driver = _template("fixed_trial.c")
     for name, value in values.items():
         driver = driver.replace(f"@{name}@", str(value))
@@ -660,20 +679,31 @@ def _as_lanes(code: str) -> str:
 def _load_batch(library: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(library))
     lib.symilc_batch.restype = ctypes.c_int
-    lib.symilc_batch.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    lib.symilc_fill.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    lib.symilc_shape.argtypes = [ctypes.c_void_p]
+    lib.symilc_batch.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long,
+                                 ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     return lib
 
 
 class FixedTrial:
     """The compiled fixed build: C for single trials, C++ SIMD lanes (one trial per lane) for batches,
     chunks of lanes over every core; the C build on every core when no C++ compiler is found.
+    The library does not depend on N: it fills the time tables of one horizon (B(t), w(t) at every
+    stage time, v(t) at ``timepts``) once, here, and every call reads them (read-only).
     Thread-safe: every call allocates its own work."""
 
     compiled = True
 
-    def __init__(self, library: Path):
+    def __init__(self, library: Path, timepts: np.ndarray):
         self._library = library
         self._scalar = _load_batch(library)
+        shape = np.zeros(2, dtype=np.int_)
+        self._scalar.symilc_shape(shape.ctypes.data)
+        N = timepts.size - 1
+        self._tables = [np.ascontiguousarray(timepts, dtype=float), np.empty((N, shape[0])), np.empty((N + 1, shape[1]))]
+        self._scalar.symilc_fill(N, *(a.ctypes.data for a in self._tables))
+        self._head = (N, self._tables[1].ctypes.data, self._tables[0].ctypes.data, self._tables[2].ctypes.data)
         self._lanes: ctypes.CDLL | None | bool = False  # False: not tried yet
         self._local = threading.local()
 
@@ -690,12 +720,11 @@ class FixedTrial:
                             self._lanes = _load_batch(library)
         return self._lanes
 
-    @staticmethod
-    def _run(lib, K: int, args, per_trial, outs, threads: int) -> None:
+    def _run(self, lib, K: int, args, per_trial, outs, threads: int) -> None:
         pointers = np.array([a.ctypes.data for a in args], dtype=np.uintp)
         results = np.array([a.ctypes.data for a in outs], dtype=np.uintp)
         flags = np.array(per_trial, dtype=np.int_)
-        lib.symilc_batch(K, pointers.ctypes.data, flags.ctypes.data, results.ctypes.data, threads)
+        lib.symilc_batch(*self._head, K, pointers.ctypes.data, flags.ctypes.data, results.ctypes.data, threads)
 
     def call(self, args, *shapes) -> list[np.ndarray]:
         """One trial; the arguments are copied into this thread's buffers (cheaper than their addresses)."""
@@ -710,7 +739,7 @@ class FixedTrial:
         for buffer, a in zip(local.inputs, args):
             np.copyto(buffer, a)
         pointers, flags, results = local.addresses
-        self._scalar.symilc_batch(1, pointers, flags, results, 1)
+        self._scalar.symilc_batch(*self._head, 1, pointers, flags, results, 1)
         return [a.copy() for a in local.outputs]
 
     def call_batch(self, K: int, args, per_trial, outs, simd: bool = True) -> None:
@@ -764,9 +793,12 @@ _REQUESTS: dict[str, set] = {}  # sweep key -> the fixed keys asked for automati
 _NEW_DELAYS = 8                  # distinct delays per problem that get a fixed build automatically
 
 
-def _library(key: str, delay: float | None, compiler: str) -> Path:
+def _library(problem, substeps: int, delay: float | None, compiler: str) -> Path:
+    """The library file of a build: the sweep build's per horizon, the fixed build's for every horizon."""
     if delay is None:
+        key = trial_key(problem, substeps, None)
         return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
+    key = trial_key(problem, substeps, delay, horizon=False)
     return cache_dir() / f"symilc_fixed_{_library_key(key, compiler, _FLAGS)}.so"
 
 
@@ -787,7 +819,7 @@ def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None
 
 
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
-    library = None if compiler is None else _library(key, delay, compiler)
+    library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
         if library is not None and library.exists():
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
@@ -795,12 +827,12 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
     if library is not None and library.exists():
-        return FixedTrial(library)
+        return FixedTrial(library, problem.timepts)
     if library is not None:
         code = _fixed_source(problem, _fixed_parts(problem, substeps, delay))
         _write_atomic(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
         if _compile_fixed(code, library, compiler, lanes=False):
-            return FixedTrial(library)
+            return FixedTrial(library, problem.timepts)
     return CompiledTrial(_fixed_trial(problem, substeps, delay), False)
 
 
@@ -814,14 +846,14 @@ def _has_trial(problem, substeps: int, delay: float) -> bool:
     """Whether the fixed build at ``delay`` is in memory or on disk already."""
     key = trial_key(problem, substeps, delay)
     compiler = _compiler()
-    return f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, delay, compiler).exists())
+    return f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(problem, substeps, delay, compiler).exists())
 
 
 def _wants_fixed(problem, substeps: int, tau: float, key: str) -> bool:
     """The automatic choice at delay ``tau``: the fixed build when it is compiled already (in memory or
     on disk) or for the first ``_NEW_DELAYS`` delays a problem asks for; the sweep build after that."""
     compiler = _compiler()
-    if f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, tau, compiler).exists()):
+    if f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(problem, substeps, tau, compiler).exists()):
         return True
     with _LOCK:
         asked = _REQUESTS.setdefault(trial_key(problem, substeps, None), set())
