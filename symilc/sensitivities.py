@@ -6,15 +6,21 @@ A trial maps the input samples and the initial state to the measured outputs at 
 
 and its lifted Jacobian is J = [J_u, J_x0] = [dY/du, dY/dx(0)] at a point (u, x(0)). Here
 
-    jvp:  dy = J_u du + J_x0 dx0                       (CasADi forward mode)
-    vjp:  (du, dx0) = (J_u^T dy, J_x0^T dy)            (CasADi reverse mode)
+    jvp:  dy = J_u du + J_x0 dx0                       (forward mode)
+    vjp:  (du, dx0) = (J_u^T dy, J_x0^T dy)            (reverse mode)
 
-both through the same trial Function the simulator runs (RK4 with the delay nodes, Hermite lookups),
-so they are exact derivatives of the discretised trial, not of the continuous system. The two
-derivative Functions are compiled to C (cached on disk like the trial; the CasADi VM when no compiler
-is found) and evaluated batched: a leading axis of K directions runs as one threaded ``map`` call.
-``dense()`` forms J only by batched products (the cheaper side: N+1 r adjoint or (N+1) m + n tangent
-directions); for large N use the products and never form J.
+both of the fixed build of ``symilc.simulation`` at the trial's delay (the build ``simulate`` runs for
+one delay: RK4 on the balanced grid with the delay nodes, Hermite lookups), so they are exact
+derivatives of that discretised trial, not of the continuous system. Compiled, they are the fixed
+build's C loop run with CasADi's forward and reverse mode of its small pieces (one sample interval,
+the history, one sample's output; ``symilc.simulation.fixed_derivatives``): the tangent runs forward
+through the intervals with a tangent ring of the last intervals' segments; the adjoint runs a primal
+pass storing every x_i and every interval's segments (O(N) memory) and then backwards through the
+intervals, accumulating the adjoints of the segments in a ring. So a product costs a few trials and
+memory O(N), at every N; K directions run batched (SIMD lanes, chunks over every core). Without a C
+compiler (or ``compile=False``) CasADi's forward and reverse mode of the whole fixed trial on its VM
+(for small N). ``dense()`` forms J only by batched products (the cheaper side: N+1 r adjoint or
+(N+1) m + n tangent directions); for large N use the products and never form J.
 
 Layout: arrays are sample-major, as everywhere in symilc: ``du[..., i, j]`` is the j-th input at t_i.
 Flattened (``dense``, ``operator``) they are row-major over (sample, channel), the layout of
@@ -32,68 +38,90 @@ from scipy.sparse.linalg import LinearOperator
 
 from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, check_problem
-from symilc.simulation import HOLDS, compile_function, simulate, trial_function
+from symilc.simulation import HOLDS, FixedTrial, fixed_derivatives, simulate, trial_function
 
-COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")  # -O2 takes 3x longer to build the derivatives for 10% speed
-CHUNK = 64  # directions per batched call: bounds the memory of one call at K (N+1) (n + m + r) numbers
-
-
-def _trial_function(problem, substeps: int) -> ca.Function:
-    """The uncompiled (differentiable) trial: (u (m x N+1), x0, tau, p, disturbances, linear_hold, W, V) -> (x, y).
-
-    The sweep build of ``symilc.simulation.trial_function`` (the true delay a runtime input, so one compiled
-    derivative serves every delay); nothing else here depends on how the trial is built.
-    """
-    return trial_function(problem, None, substeps)
+CHUNK = 64  # directions per call on CasADi's VM: bounds the memory of one call at K (N+1) (n + m + r) numbers
+SIMD_DIRECTIONS = 16  # from this many directions on, the compiled products run in SIMD lanes
 
 
 class TrialDerivatives:
-    """The compiled jvp/vjp Functions of one problem's trial (built once, shared by every linearization).
+    """jvp and vjp of one problem's fixed trial at one delay (built once, shared by every linearization there).
 
-    jvp: (u, x0, tau, p, disturbances, linear_hold, du, dx0) -> dy;  vjp: (u, x0, tau, p, disturbances,
-    linear_hold, dy) -> (du, dx0); CasADi column-major (channel x sample) matrices.
+    ``point`` is (u (N+1, m), x0 (n,), p (n_p,), disturbances (1,), linear_hold (1,)); directions carry a
+    leading axis K: jvp(point, du (K, N+1, m), dx0 (K, n)) -> dy (K, N+1, r); vjp(point, dy (K, N+1, r))
+    -> (du (K, N+1, m), dx0 (K, n)).
     """
 
-    def __init__(self, problem, substeps: int = 6, compile: bool = True):
+    def __init__(self, problem, delay: float, substeps: int = 6, compile: bool = True):
         plant = problem.plant
+        self._shape = (problem.N + 1, plant.n, plant.m, plant.r)
+        self.library = fixed_derivatives(problem, substeps, delay) if compile else None
+        self.compiled = self.library is not None
+        self._maps: dict[tuple[str, int], ca.Function] = {}
+        if self.compiled:
+            count, n, _, r = self._shape
+            self._noise = [np.zeros((count, n)), np.zeros((count, r))]
+            return
         n, m, r, count = plant.n, plant.m, plant.r, problem.N + 1
-        trial = _trial_function(problem, substeps)
-        U, X0 = ca.MX.sym("u", m, count), ca.MX.sym("x0", n)
-        TAU, P = ca.MX.sym("tau"), ca.MX.sym("p", len(plant.parameters))
+        trial = trial_function(problem, delay, substeps)
+        U, X0, P = ca.MX.sym("u", m, count), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
         DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
         dU, dX0, dY = ca.MX.sym("du", m, count), ca.MX.sym("dx0", n), ca.MX.sym("dy", r, count)
-        _, y = trial(U, X0, TAU, P, DIST, LIN, ca.DM.zeros(n, count), ca.DM.zeros(r, count))
+        _, y = trial(U, X0, P, DIST, LIN, ca.DM.zeros(n, count), ca.DM.zeros(r, count))
         z, dz = ca.vertcat(ca.vec(U), X0), ca.vertcat(ca.vec(dU), dX0)
-        point = [U, X0, TAU, P, DIST, LIN]
-        names = ["u", "x0", "tau", "p", "disturbances", "linear_hold"]
-        jvp = ca.Function("symilc_jvp", [*point, dU, dX0], [ca.jtimes(y, z, dz)], [*names, "du", "dx0"], ["dy"])
+        point = [U, X0, P, DIST, LIN]
         adj = ca.jtimes(y, z, dY, True)
-        vjp = ca.Function("symilc_vjp", [*point, dY], [ca.reshape(adj[:m * count], m, count), adj[m * count:]],
-                          [*names, "dy"], ["du", "dx0"])
-        self.compiled = False
-        if compile:
-            cj, cv = compile_function(jvp, COMPILE_FLAGS), compile_function(vjp, COMPILE_FLAGS)
-            if cj is not None and cv is not None:
-                jvp, vjp, self.compiled = cj, cv, True
-        self.jvp, self.vjp = jvp, vjp
-        self._maps: dict[tuple[str, int], ca.Function] = {}
+        self._vm = {"jvp": ca.Function("symilc_jvp", [*point, dU, dX0], [ca.jtimes(y, z, dz)]),
+                    "vjp": ca.Function("symilc_vjp", [*point, dY], [ca.reshape(adj[:m * count], m, count),
+                                                                     adj[m * count:]])}
 
-    def mapped(self, which: str, K: int) -> ca.Function:
-        """``which`` ("jvp" or "vjp") over K directions at once (threaded); shared inputs broadcast."""
+    def _mapped(self, which: str, K: int) -> ca.Function:
+        """The VM's ``which`` ("jvp" or "vjp") over K directions at once (threaded); shared inputs broadcast."""
         key = (which, K)
         if key not in self._maps:
-            fn = getattr(self, which)
+            fn = self._vm[which]
             self._maps[key] = fn if K == 1 else fn.map(K, "thread", max(1, os.cpu_count() or 1))
         return self._maps[key]
 
+    def jvp(self, point, du: np.ndarray, dx0: np.ndarray) -> np.ndarray:
+        count, n, m, r = self._shape
+        K = du.shape[0]
+        out = np.empty((K, count, r))
+        if self.compiled:
+            self.library.call_batch(K, [*point, *self._noise, np.ascontiguousarray(du), np.ascontiguousarray(dx0)],
+                                    [False] * 7 + [True, True], [out], K >= SIMD_DIRECTIONS, FixedTrial.TANGENT)
+            return out
+        vm_point = [point[0].T, *point[1:]]
+        for a in range(0, K, CHUNK):
+            b = min(K, a + CHUNK)
+            dy = self._mapped("jvp", b - a)(*vm_point, du[a:b].reshape(-1, m).T, dx0[a:b].T)
+            out[a:b] = np.asarray(dy).T.reshape(b - a, count, r)
+        return out
 
-def trial_derivatives(problem, substeps: int = 6, compile: bool = True) -> TrialDerivatives:
-    """The problem's compiled derivative Functions (built on first use, kept on the frozen problem)."""
+    def vjp(self, point, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        count, n, m, r = self._shape
+        K = dy.shape[0]
+        du, dx0 = np.empty((K, count, m)), np.empty((K, n))
+        if self.compiled:
+            self.library.call_batch(K, [*point, *self._noise, np.ascontiguousarray(dy)], [False] * 7 + [True],
+                                    [du, dx0], K >= SIMD_DIRECTIONS, FixedTrial.ADJOINT)
+            return du, dx0
+        vm_point = [point[0].T, *point[1:]]
+        for a in range(0, K, CHUNK):
+            b = min(K, a + CHUNK)
+            gu, gx = self._mapped("vjp", b - a)(*vm_point, dy[a:b].reshape(-1, r).T)
+            du[a:b] = np.asarray(gu).T.reshape(b - a, count, m)
+            dx0[a:b] = np.asarray(gx).T.reshape(b - a, n)
+        return du, dx0
+
+
+def trial_derivatives(problem, delay: float, substeps: int = 6, compile: bool = True) -> TrialDerivatives:
+    """The derivatives of the problem's fixed trial at ``delay`` (built on first use, kept on the frozen problem)."""
     check_problem(problem)
     cache = problem.__dict__.setdefault("_derivatives", {})
-    key = (substeps, bool(compile))
+    key = (float(delay), substeps, bool(compile))
     if key not in cache:
-        cache[key] = TrialDerivatives(problem, substeps, compile)
+        cache[key] = TrialDerivatives(problem, float(delay), substeps, compile)
     return cache[key]
 
 
@@ -122,8 +150,8 @@ class TrialLinearization:
         return self.u.shape[0], self.u.shape[1], self.y.shape[1]
 
     def _point(self) -> list:
-        return [self.u.T, self.x0, self.delay, self.params, 1.0 if self.disturbances else 0.0,
-                1.0 if self.hold == "linear" else 0.0]
+        return [self.u, self.x0, self.params, np.ones(1) if self.disturbances else np.zeros(1),
+                np.ones(1) if self.hold == "linear" else np.zeros(1)]
 
     def _directions(self, value, field: str, width: int) -> tuple[np.ndarray, bool]:
         """``value`` as (K, N+1, width); ``single`` when it had no leading axis."""
@@ -146,28 +174,14 @@ class TrialLinearization:
         if dx0.shape not in ((n,), (K, n)) or not np.all(np.isfinite(dx0)):
             raise SymilcValueError("dx0", f"has shape {dx0.shape} or non-finite entries",
                                    f"give {n} finite numbers per direction: ({n},) or ({K}, {n})")
-        dx0 = np.broadcast_to(dx0, (K, n))
-        out = np.empty((K, count, r))
-        for a in range(0, K, CHUNK):
-            b = min(K, a + CHUNK)
-            fn = self.derivatives.mapped("jvp", b - a)
-            dy = fn(*self._point(), du[a:b].reshape(-1, m).T, dx0[a:b].T)
-            out[a:b] = np.asarray(dy).T.reshape(b - a, count, r)
+        out = self.derivatives.jvp(self._point(), du, np.broadcast_to(dx0, (K, n)))
         return out[0] if single else out
 
     def vjp(self, dy) -> tuple[np.ndarray, np.ndarray]:
         """(J_u^T dy, J_x0^T dy) for dy (N+1, r) or (K, N+1, r): shapes (.., N+1, m) and (.., n)."""
         count, m, r = self.shape
-        n = self.x0.size
         dy, single = self._directions(dy, "dy", r)
-        K = dy.shape[0]
-        du, dx0 = np.empty((K, count, m)), np.empty((K, n))
-        for a in range(0, K, CHUNK):
-            b = min(K, a + CHUNK)
-            fn = self.derivatives.mapped("vjp", b - a)
-            gu, gx = fn(*self._point(), dy[a:b].reshape(-1, r).T)
-            du[a:b] = np.asarray(gu).T.reshape(b - a, count, m)
-            dx0[a:b] = np.asarray(gx).T.reshape(b - a, n)
+        du, dx0 = self.derivatives.vjp(self._point(), dy)
         return (du[0], dx0[0]) if single else (du, dx0)
 
     def dense(self) -> tuple[np.ndarray, np.ndarray]:
@@ -215,7 +229,8 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     x0 : array (n,), optional
         Initial state of the point (default ``problem.x0``).
     delay : float, optional
-        True delay tau of the trial (default the problem's); any value in the delay bounds.
+        True delay tau of the trial (default the problem's); any value in the delay bounds. J is that
+        of the fixed build at this delay (the build ``simulate`` runs for one delay).
     params : array, optional
         Plant parameters (default nominal).
     disturbances : bool
@@ -224,7 +239,8 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     substeps : int
         RK4 steps per sample interval, as in ``simulate``.
     compile : bool
-        Compile the derivative Functions to C (cached on disk); False uses the CasADi VM.
+        Compile the fixed build's tangent and adjoint loops to C (cached on disk); False (or no C
+        compiler) uses CasADi's forward and reverse mode of the fixed trial on its VM (small N only).
 
     Returns
     -------
@@ -242,10 +258,10 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     if hold not in HOLDS:
         raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
     sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps,
-                   build="sweep")  # the build the derivatives are taken of
+                   build="fixed")  # the build the derivatives are taken of
     if not sim.success:
         raise SymilcValueError("u", f"the trial at the linearization point failed ({sim.message})",
                                "linearize along a trajectory that stays finite and within the state bound")
     return TrialLinearization(p, np.ascontiguousarray(u, dtype=float), np.array(x0, dtype=float), float(delay),
                               np.asarray(params, dtype=float).reshape(-1), bool(disturbances), hold, sim.x, sim.y,
-                              trial_derivatives(p, substeps, compile))
+                              trial_derivatives(p, delay, substeps, compile))

@@ -34,8 +34,9 @@ computed from the plant's expressions and every option the trial depends on (N, 
 history, substeps, the build and its delay) before any graph is built, so a warm process loads the
 library without building anything. The fixed build's library leaves N and T out: its time tables
 (B, w, v at the stage times) are run-time data the library fills once per horizon, so its source
-and compile time do not grow with N and one library serves every horizon at one sample time. Calls are thread-safe (a call buffer per thread). The CasADi VM
-runs the trial when no C compiler is found.
+and compile time do not grow with N and one library serves every horizon at one sample time.
+Calls are thread-safe (a call buffer per thread). The CasADi VM runs the trial when no C compiler is
+found.
 
 Contract for derived functions (sensitivities, Jacobians):
 
@@ -50,6 +51,10 @@ Contract for derived functions (sensitivities, Jacobians):
   it on disk under a hash of the function; None when no C compiler is found (then use the Function as
   it is, on CasADi's VM). ``simulate`` itself runs the fixed build as symilc's C loop over the same
   interval function (with libmvec's sin/cos), so the two may differ in the last bits.
+- ``fixed_derivatives(problem, substeps, delay)`` is the fixed build's C loop compiled with tangent
+  and adjoint loops over the intervals (CasADi forward / reverse mode of the interval, history and
+  output pieces): exact J v and J^T w of the fixed trial at O(N) cost, batched over directions
+  (``symilc.sensitivities`` uses it).
 """
 
 from __future__ import annotations
@@ -79,7 +84,7 @@ from symilc.results import Result, axes_for, shape, short
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-6"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-7"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -522,6 +527,44 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
     return _FixedParts(interval, history, output, terms, v_term, lags, S * 4 * n, rows, Vs.numel())
 
 
+def _flat(parts) -> ca.SX:
+    return ca.vertcat(*[ca.vec(a) for a in parts])
+
+
+def _split(flat: ca.SX, like) -> list[ca.SX]:
+    """``flat`` cut into dense matrices shaped like ``like`` (column-major, as ``_flat`` stacks them)."""
+    cuts = np.cumsum([0] + [a.numel() for a in like]).tolist()
+    return [ca.densify(ca.reshape(flat[a:b], x.shape)) for a, b, x in zip(cuts, cuts[1:], like)]
+
+
+def _tangent(function: ca.Function, wrt: list[int], primal: bool) -> ca.Function:
+    """(inputs, seeds of the inputs ``wrt``) -> ([outputs,] their tangents): CasADi forward mode on SX."""
+    ins = function.sx_in()
+    outs = function.call(ins)
+    seeds = [ca.SX.sym(f"d{k}", ins[k].shape) for k in wrt]
+    tangents = _split(ca.jtimes(_flat(outs), _flat([ins[k] for k in wrt]), _flat(seeds)), outs)
+    return ca.Function(f"{function.name()}_fwd", ins + seeds, ([ca.densify(o) for o in outs] if primal else []) + tangents)
+
+
+def _adjoint(function: ca.Function, wrt: list[int]) -> ca.Function:
+    """(inputs, adjoints of every output) -> adjoints of the inputs ``wrt``: CasADi reverse mode on SX."""
+    ins = function.sx_in()
+    outs = function.call(ins)
+    seeds = [ca.SX.sym(f"bar{k}", o.shape) for k, o in enumerate(outs)]
+    wanted = [ins[k] for k in wrt]
+    return ca.Function(f"{function.name()}_rev", ins + seeds,
+                       _split(ca.jtimes(_flat(outs), _flat(wanted), _flat(seeds), True), wanted))
+
+
+def _fixed_derivatives(parts: _FixedParts) -> list[ca.Function]:
+    """The tangent and adjoint Functions of the interval (w.r.t. x, the previous segments, u_i, u_next),
+    the history (w.r.t. x0) and one sample's output (w.r.t. x) that the template's loops chain."""
+    interval = list(range(parts.lags + 1)) + [parts.lags + 1, parts.lags + 2]
+    return [_tangent(parts.interval, interval, True), _adjoint(parts.interval, interval),
+            _tangent(parts.history, [0], False), _adjoint(parts.history, [0]),
+            _tangent(parts.output, [0], False), _adjoint(parts.output, [0])]
+
+
 @dataclass(frozen=True)
 class _FixedParts:
     """The fixed build in pieces: the interval step, the history segments, one sample's output."""
@@ -628,10 +671,14 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = _SWEEP_FLAG
     return ca.external(function.name(), str(library))
 
 
-def _fixed_source(problem, parts: _FixedParts) -> str:
-    """C for the fixed build: CasADi's code for the three pieces and symilc's loop over the intervals
-    (independent of N: the time tables are run-time data)."""
-    code = _generate([parts.interval, parts.history, parts.output, parts.terms, parts.v_term])
+def _fixed_source(problem, parts: _FixedParts, derivatives: bool = False) -> str:
+    """C for the fixed build: CasADi's code for the pieces and symilc's loop over the intervals
+    (independent of N: the time tables are run-time data); with ``derivatives`` also the tangent and
+    adjoint loops."""
+    pieces = [parts.interval, parts.history, parts.output, parts.terms, parts.v_term]
+    code = _generate(pieces + (_fixed_derivatives(parts) if derivatives else []))
+    if derivatives:
+        code = "#define SYMILC_DERIVATIVES 1\n" + code
     plant = problem.plant
     values = {"NX": plant.n, "NU": plant.m, "NY": plant.r, "NP": len(plant.parameters), "LAGS": parts.lags,
               "SEG": parts.segment, "ROWS": parts.rows, "NV": parts.nv}
@@ -681,8 +728,8 @@ def _load_batch(library: Path) -> ctypes.CDLL:
     lib.symilc_batch.restype = ctypes.c_int
     lib.symilc_fill.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
     lib.symilc_shape.argtypes = [ctypes.c_void_p]
-    lib.symilc_batch.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long,
-                                 ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    lib.symilc_batch.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                 ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     return lib
 
 
@@ -691,7 +738,10 @@ class FixedTrial:
     chunks of lanes over every core; the C build on every core when no C++ compiler is found.
     The library does not depend on N: it fills the time tables of one horizon (B(t), w(t) at every
     stage time, v(t) at ``timepts``) once, here, and every call reads them (read-only).
-    Thread-safe: every call allocates its own work."""
+    Thread-safe: every call allocates its own work. A library built with derivatives also runs the
+    modes TANGENT (inputs + du, dx0 -> dy) and ADJOINT (inputs + dy -> du, dx0) of ``call_batch``."""
+
+    TRIAL, TANGENT, ADJOINT = 0, 1, 2
 
     compiled = True
 
@@ -720,11 +770,11 @@ class FixedTrial:
                             self._lanes = _load_batch(library)
         return self._lanes
 
-    def _run(self, lib, K: int, args, per_trial, outs, threads: int) -> None:
+    def _run(self, lib, mode: int, K: int, args, per_trial, outs, threads: int) -> None:
         pointers = np.array([a.ctypes.data for a in args], dtype=np.uintp)
         results = np.array([a.ctypes.data for a in outs], dtype=np.uintp)
         flags = np.array(per_trial, dtype=np.int_)
-        lib.symilc_batch(*self._head, K, pointers.ctypes.data, flags.ctypes.data, results.ctypes.data, threads)
+        lib.symilc_batch(mode, *self._head, K, pointers.ctypes.data, flags.ctypes.data, results.ctypes.data, threads)
 
     def call(self, args, *shapes) -> list[np.ndarray]:
         """One trial; the arguments are copied into this thread's buffers (cheaper than their addresses)."""
@@ -739,12 +789,14 @@ class FixedTrial:
         for buffer, a in zip(local.inputs, args):
             np.copyto(buffer, a)
         pointers, flags, results = local.addresses
-        self._scalar.symilc_batch(*self._head, 1, pointers, flags, results, 1)
+        self._scalar.symilc_batch(self.TRIAL, *self._head, 1, pointers, flags, results, 1)
         return [a.copy() for a in local.outputs]
 
-    def call_batch(self, K: int, args, per_trial, outs, simd: bool = True) -> None:
+    def call_batch(self, K: int, args, per_trial, outs, simd: bool = True, mode: int = TRIAL) -> None:
+        """K trials (or directions in mode TANGENT / ADJOINT): C-contiguous ``args``, K blocks where
+        ``per_trial``; results into the C-contiguous ``outs``."""
         lib = (self.lanes() if simd else None) or self._scalar
-        self._run(lib, K, args, per_trial, outs, os.cpu_count() or 1)
+        self._run(lib, mode, K, args, per_trial, outs, os.cpu_count() or 1)
 
 
 # --- compiled trials in memory ---------------------------------------------------------------------------
@@ -793,13 +845,15 @@ _REQUESTS: dict[str, set] = {}  # sweep key -> the fixed keys asked for automati
 _NEW_DELAYS = 8                  # distinct delays per problem that get a fixed build automatically
 
 
-def _library(problem, substeps: int, delay: float | None, compiler: str) -> Path:
-    """The library file of a build: the sweep build's per horizon, the fixed build's for every horizon."""
+def _library(problem, substeps: int, delay: float | None, compiler: str, derivatives: bool = False) -> Path:
+    """The library file of a build: the sweep build's per horizon, the fixed build's (with or without
+    its derivatives) for every horizon."""
     if delay is None:
         key = trial_key(problem, substeps, None)
         return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
     key = trial_key(problem, substeps, delay, horizon=False)
-    return cache_dir() / f"symilc_fixed_{_library_key(key, compiler, _FLAGS)}.so"
+    name = "symilc_fixed_derivatives" if derivatives else "symilc_fixed"
+    return cache_dir() / f"{name}_{_library_key(key, compiler, _FLAGS)}.so"
 
 
 def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None = None) -> CompiledTrial | FixedTrial:
@@ -826,14 +880,39 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
         function = _sweep_trial(problem, substeps)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
-    if library is not None and library.exists():
-        return FixedTrial(library, problem.timepts)
-    if library is not None:
-        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay))
+    return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler)) or \
+        CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+
+
+def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False) -> FixedTrial | None:
+    """The compiled fixed build from the disk cache, else built; None when the compiler fails."""
+    library = _library(problem, substeps, delay, compiler, derivatives)
+    if not library.exists():
+        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay), derivatives)
         _write_atomic(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
-        if _compile_fixed(code, library, compiler, lanes=False):
-            return FixedTrial(library, problem.timepts)
-    return CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+        if not _compile_fixed(code, library, compiler, lanes=False):
+            return None
+    return FixedTrial(library, problem.timepts)
+
+
+def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None:
+    """The fixed build at ``delay`` compiled with its tangent and adjoint loops (``FixedTrial.TANGENT``,
+    ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial; None when no C compiler is found
+    (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
+    compiler = _compiler()
+    if compiler is None:
+        return None
+    memory_key = f"{trial_key(problem, substeps, delay)} {compiler} derivatives"
+    with _LOCK:
+        trial = _TRIALS.get(memory_key)
+        if trial is None:
+            trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True)
+            if trial is None:
+                return None
+            _TRIALS[memory_key] = trial
+            while len(_TRIALS) > _KEPT:
+                _TRIALS.popitem(last=False)
+    return trial
 
 
 def _write_atomic(path: Path, text: str) -> None:
