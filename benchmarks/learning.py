@@ -6,8 +6,10 @@
   3. (--full) the whole grid of the paper's figures: `symilc reproduce seed` into a temporary directory.
   4. (--model-laws) side by side on the well-posed model (true tau = 0.035, with w, v): iterations and wall
      time to sup|e| <= 1e-3 and <= 1e-6 for the paper's law with Q and the model-based laws; and one
-     norm-optimal iteration at N = 20 000 samples, matrix-free (CG on J v, J^T w), in a subprocess whose
-     peak memory is measured: goals <= 10 s and <= 1 GB.
+     norm-optimal iteration at N = 20 000 samples (T = 1000 s), matrix-free (preconditioned CG on J v,
+     J^T w to a relative residual of 1e-10; J at the first trial), in a subprocess whose peak memory is
+     measured: goals <= 10 s and <= 1 GB; in the same subprocess Newton ILC at N = 20 000 until
+     sup|e| <= 1e-6 (at most 8 iterations), with its wall time per iteration.
 
 Run: PYTHONPATH=. python benchmarks/learning.py [--full] [--model-laws]
 """
@@ -96,10 +98,15 @@ def model_laws() -> None:
                   f"(the subprocess is limited to {LONG_MEMORY_LIMIT_GB} GB of address space)")
             break
         child = json.loads(out.stdout.strip().splitlines()[-1])
+        met = "met" if child["update_s"] <= 10 and peak_gb <= 1 else "MISSED"
         print(f"one norm-optimal iteration, N = {child['N']}, matrix-free ({attempt}): {child['update_s']:.2f} s "
               f"(goal 10 s, ratio {child['update_s'] / 10:.2f}); design {child['design_s']:.1f} s; CG {child['cg'][0]} "
               f"steps, relative residual {child['cg'][1]:.2g}; sup|e| {child['sup'][0]:.3g} -> {child['sup'][1]:.3g}; "
-              f"peak memory of the subprocess {peak_gb:.2f} GB (goal 1 GB)")
+              f"peak memory of the subprocess {peak_gb:.2f} GB (goal 1 GB): {met}")
+        newton = child["newton"]
+        print(f"  Newton ILC, N = {child['N']}: sup|e| " + " -> ".join(f"{v:.2g}" for v in newton["sup"])
+              + f" in {len(newton['sup']) - 1} iterations, {newton['seconds'] / (len(newton['sup']) - 1):.2f} s each "
+              f"(update + trial), CG steps {newton['cg']}")
 
 
 LONG_MEMORY_LIMIT_GB = 4   # address-space limit of the N = 20 000 subprocess, so a blow-up fails instead of swapping
@@ -111,13 +118,23 @@ def long_child() -> None:
     base = symilc.load_problem("wellposed_example")
     p = symilc.Problem(base.plant, base.reference, 1000.0, base.sample_time, base.delay_bounds, base.delay,
                        base.x0, desired_state=base.desired_state, name="well-posed, T = 1000 s")
-    design_s, law = timed(lambda: symilc.NormOptimalLaw(p, R=1e-6, point="first", solver="cg", cg_maxiter=12))
+    design_s, law = timed(lambda: symilc.NormOptimalLaw(p, R=1e-6, point="first", solver="cg"))
     y = symilc.simulate(p, p.u0).y
     update_s, (u1, x1) = timed(lambda: law.update(p.u0, y, p.x0))
     y1 = symilc.simulate(p, u1, x0=x1).y
     ref = p.reference_samples()
+    newton, u, x0, yk, sups, steps = symilc.NewtonLaw(p, R=1e-6, solver="cg"), p.u0, p.x0, y, [], []
+    start = time.perf_counter()
+    while len(sups) < 9:
+        sups.append(float(np.max(np.abs(ref - yk))))
+        if sups[-1] <= 1e-6:
+            break
+        u, x0 = newton.update(u, yk, x0)
+        steps.append(newton.cg_info[0])
+        yk = symilc.simulate(p, u, x0=x0).y
     print(json.dumps({"N": p.N, "design_s": design_s, "update_s": update_s, "cg": list(law.cg_info),
-                      "sup": [float(np.max(np.abs(ref - y))), float(np.max(np.abs(ref - y1)))]}))
+                      "sup": [float(np.max(np.abs(ref - y))), float(np.max(np.abs(ref - y1)))],
+                      "newton": {"sup": sups, "cg": steps, "seconds": time.perf_counter() - start}}))
 
 
 if __name__ == "__main__":

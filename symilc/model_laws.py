@@ -18,7 +18,10 @@ Qe, R, S are diagonal and constant in time: a number or one value per output (Qe
 The unconstrained updates solve their normal equations
     (sum_s w_s G_s^T Qe G_s + diag(R, R0) + diag(S, 0)) d = sum_s w_s G_s^T Qe e_k - diag(S, 0) (u_k, 0)
 by Cholesky on the dense G when it is small, else by conjugate gradients on G v and G^T w (``solver``):
-J is never formed then. Constrained and worst-case updates solve with cvxpy + Clarabel on the dense G.
+J is never formed then. CG is preconditioned by the local inverse of G along the design trajectory
+(``LocalInverse``: M^-1 = P Qe^-1 P^T ~ (G^T Qe G)^-1, P inverting y_{i+1} - y_i ~ dT g_x (A x_i + B u_i)
+sample by sample), so its step count does not grow with N. Constrained and worst-case updates solve
+with cvxpy + Clarabel on the dense G.
 """
 
 from __future__ import annotations
@@ -392,7 +395,8 @@ class NormOptimalLaw(ModelBasedLaw):
         def normal(d):
             return sum(w * self._adjoint(lin, G, self._apply(lin, G, d) * qe) for lin, w, G in models) + d * reg
 
-        x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size)
+        precondition = LocalInverse(self, models[0][0], damping)
+        x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size, precondition)
         return x
 
     def _program_step(self, models, e: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -519,16 +523,84 @@ class GradientLaw(ModelBasedLaw):
         return {**super().describe(), "step": self.step, "beta": self.beta}
 
 
-def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.ndarray:
-    """Solve H x = b for every row b of ``rhs`` (K, size) at once; H symmetric positive definite via ``apply``.
+class LocalInverse:
+    """A preconditioner for H = G^T Qe G + diag(R, R0) damping: M^-1 = P Qe^-1 P^T + eps I ~ H^-1.
+
+    P is a local inverse of G along the linearization's trajectory x_i: from y_{i+1} - y_i ~ dT g_x(x_i)
+    (A_i x_i + B(t_i) u_i), with A_i = f_x + f_x_tau there (both at x_i) and K_i = dT g_x B,
+
+        du_i = Gamma_i (e_{i+1} - e_i + dT Lambda_i e_i),   Gamma_i = (K_i^T Qe K_i + R)^-1 K_i^T Qe,
+        Lambda_i = -(K_i / dT) (g_x A_i^-1 B_i)^-1    (so P also inverts G's DC gain; 0 where A_i or
+                                                       the DC gain is singular, or r != m),
+        c = (K_c^T Qe K_c + R0)^-1 K_c^T Qe e_0,      K_c = g_x(x_0) P0,   du_N = 0,
+
+    which is exact for y = C x with C invertible to O(dT^2) per sample. eps I (eps = 1e-8 times the mean
+    square of Gamma) keeps M^-1 definite where P is zero (u_N: G never sees it).
+    """
+
+    def __init__(self, law: ModelBasedLaw, lin, damping: float = 1.0):
+        p = law.problem
+        fn, count, n, m, r = p.plant.functions(), law.count, law.n, law.m, law.r
+        times, x, params, dT = p.timepts, lin.x.T, lin.params, p.sample_time
+
+        def stacked(f, *args, rows):
+            return np.array(f.map(count)(times, *args)).reshape(rows, count, -1).transpose(1, 0, 2)
+
+        gx = stacked(fn.g_x, x, params, rows=r)                                            # (count, r, n)
+        B = stacked(fn.B, params, rows=n)                                                  # (count, n, m)
+        A = stacked(fn.f_x, x, x, params, rows=n) + stacked(fn.f_xtau, x, x, params, rows=n)
+        K = dT * gx @ B                                                                    # (count, r, m)
+        KQ = K.transpose(0, 2, 1) * law.Qe
+        self.gamma = np.linalg.solve(KQ @ K + np.diag(damping * law.R), KQ)                # (count, m, r)
+        self.lam = np.zeros((count, r, r))
+        if r == m:
+            ok = np.linalg.cond(A) < 1e12
+            dc = gx[ok] @ np.linalg.solve(A[ok], B[ok])                                    # g_x A^-1 B
+            good = np.linalg.cond(dc) < 1e12
+            self.lam[np.flatnonzero(ok)[good]] = -(K[ok][good] / dT) @ np.linalg.inv(dc[good])
+        Kc = gx[0] @ law.P0
+        KcQ = Kc.T * law.Qe
+        self.gamma_c = np.linalg.solve(KcQ @ Kc + damping * law.R0 * np.eye(Kc.shape[1]), KcQ)  # (c, r)
+        self.qe, self.dT, self.shape = law.Qe, dT, (count, m, r)
+        self.eps = 1e-8 * float(np.mean(self.gamma ** 2))
+
+    def _p(self, e: np.ndarray) -> np.ndarray:
+        """P e for e (K, count, r) -> (K, size)."""
+        count, m, _ = self.shape
+        de = np.diff(e, axis=1) + self.dT * np.einsum("irk,jik->jir", self.lam[:-1], e[:, :-1])
+        du = np.zeros((e.shape[0], count, m))
+        du[:, :-1] = np.einsum("imr,jir->jim", self.gamma[:-1], de)
+        return np.hstack([du.reshape(e.shape[0], -1), e[:, 0] @ self.gamma_c.T])
+
+    def _pt(self, d: np.ndarray) -> np.ndarray:
+        """P^T d for d (K, size) -> (K, count, r)."""
+        count, m, r = self.shape
+        du = d[:, :count * m].reshape(-1, count, m)
+        z = np.einsum("imr,jim->jir", self.gamma[:-1], du[:, :-1])
+        e = np.zeros((d.shape[0], count, r))
+        e[:, 1:] += z
+        e[:, :-1] += self.dT * np.einsum("irk,jir->jik", self.lam[:-1], z) - z
+        e[:, 0] += d[:, count * m:] @ self.gamma_c
+        return e
+
+    def __call__(self, d: np.ndarray) -> np.ndarray:
+        """M^-1 d for d (K, size)."""
+        return self._p(self._pt(d) / self.qe) + self.eps * d
+
+
+def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int, precondition=None) -> np.ndarray:
+    """Solve H x = b for every row b of ``rhs`` (K, size) at once; H symmetric positive definite via ``apply``,
+    preconditioned by the symmetric positive definite ``precondition`` (~ H^-1; None: the identity).
 
     Stops when every ||r|| <= tol ||b|| or after ``maxiter`` steps (rows that converged stay put).
     Returns (x, (steps taken, the largest ||r|| / ||b||)).
     """
     x = np.zeros_like(rhs)
     r = rhs.copy()
-    p = r.copy()
+    z = r if precondition is None else precondition(r)
+    p = z.copy()
     rr = np.einsum("ij,ij->i", r, r)
+    rz = np.einsum("ij,ij->i", r, z)
     bb = np.maximum(np.einsum("ij,ij->i", rhs, rhs), 1e-300)
     goal = (tol ** 2) * bb
     steps = 0
@@ -538,12 +610,13 @@ def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.
             break
         Hp = apply(p)
         pHp = np.einsum("ij,ij->i", p, Hp)
-        alpha = np.where(active, rr / np.where(pHp > 0, pHp, 1.0), 0.0)
+        alpha = np.where(active, rz / np.where(pHp > 0, pHp, 1.0), 0.0)
         x += alpha[:, None] * p
         r -= alpha[:, None] * Hp
-        rr_new = np.einsum("ij,ij->i", r, r)
-        p = r + np.where(active, rr_new / np.maximum(rr, 1e-300), 0.0)[:, None] * p
-        rr = rr_new
+        z = r if precondition is None else precondition(r)
+        rz_new = np.einsum("ij,ij->i", r, z)
+        p = z + np.where(active, rz_new / np.where(rz != 0, rz, 1.0), 0.0)[:, None] * p
+        rr, rz = np.einsum("ij,ij->i", r, r), rz_new
         steps += 1
     return x, (steps, float(np.sqrt(np.max(rr / bb))) if rr.size else 0.0)
 

@@ -161,6 +161,32 @@ def test_cg_update_equals_the_dense_update():
     assert np.allclose(x, np.linalg.inv(H), rtol=0, atol=1e-13) and steps <= 3 and residual <= 1e-14
 
 
+def test_local_inverse_preconditioner_is_symmetric_and_cuts_cg_steps():
+    """M^-1 = P Qe^-1 P^T + eps I is symmetric positive definite (P^T is P's transpose), and CG with it needs
+    fewer steps than without on the same normal equations (same solution)."""
+    from symilc.model_laws import LocalInverse
+    p = small_nonlinear(horizon=2.0)
+    law = symilc.NormOptimalLaw(p, Qe=[1.0, 2.0], R=1e-6, point="first", solver="cg")
+    lin = law._models[0][0]
+    M = LocalInverse(law, lin)
+    rng = np.random.default_rng(4)
+    e, d = rng.standard_normal((3, law.count, law.r)), rng.standard_normal((3, law.size))
+    assert np.allclose(np.einsum("ki,ki->k", M._p(e), d), np.einsum("kij,kij->k", e, M._pt(d)), rtol=1e-12, atol=0)
+    dense = np.stack([M(row[None])[0] for row in np.eye(law.size)])
+    assert np.allclose(dense, dense.T, rtol=0, atol=1e-10 * np.max(np.abs(dense)))
+    assert np.min(np.linalg.eigvalsh(0.5 * (dense + dense.T))) > 0
+    qe, reg = law._qe(), law._reg()
+
+    def normal(v):
+        return law._adjoint(lin, None, law._apply(lin, None, v) * qe) + v * reg
+
+    rhs = rng.standard_normal((1, law.size))
+    plain, (plain_steps, _) = conjugate_gradients(normal, rhs, 1e-10, 5000)
+    pre, (pre_steps, residual) = conjugate_gradients(normal, rhs, 1e-10, 5000, M)
+    assert residual <= 1e-10 and pre_steps < plain_steps / 5, (pre_steps, plain_steps)
+    assert np.max(np.abs(pre - plain)) <= 1e-6 * np.max(np.abs(plain))
+
+
 def test_gradient_law_is_monotone_with_the_exact_model():
     p = load_model("linear_delay").problem()
     law = symilc.GradientLaw(p, point="first", delay=p.delay, compile=False)
