@@ -15,6 +15,7 @@ Run: PYTHONPATH=. python benchmarks/learning.py [--full] [--model-laws]
 """
 
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -84,10 +85,13 @@ def model_laws() -> None:
                                                                                  progress=False))
         (k3, s3), (k6, s6) = _to(run, 1e-3, design_s, run_s), _to(run, 1e-6, design_s, run_s)
         print(f"{name:36s} {design_s:8.2f} {k3:>8s} {s3:>6s} {k6:>8s} {s6:>6s} {run.error_sup[-1]:12.3g}")
-    for attempt in ("cold (builds and compiles)", "warm"):
+    cold = tempfile.TemporaryDirectory()
+    for attempt, cache in (("cold: empty compile cache, builds and compiles", cold.name),
+                           ("warm", os.environ.get("SYMILC_CACHE", ""))):
+        env = {**os.environ, "SYMILC_CACHE": cache} if cache else dict(os.environ)
         try:
             out = subprocess.run([sys.executable, __file__, "--long-child"], capture_output=True, text=True,
-                                 timeout=900)
+                                 timeout=900, env=env)
         except subprocess.TimeoutExpired:
             print(f"one norm-optimal iteration, N = 20000 ({attempt}): NOT MEASURED, the subprocess took > 900 s")
             break
