@@ -123,15 +123,19 @@ static void symilc_time_terms(symilc_work* ws, long i) {  /* sample i's time ter
   for (e = 0; e < SYM_NV; ++e) ws->vt[e] = tb->vtab[i * SYM_NV + e];
 }
 
+static void symilc_output_args(symilc_work* ws, long i) {  /* (x_i, t_i, v(t_i), p, dist) */
+  ws->arg[0] = ws->x + i * SYM_NX;
+  ws->arg[1] = ws->time;
+  ws->arg[2] = ws->vt;
+  ws->arg[3] = ws->in[2];
+  ws->arg[4] = ws->in[3];
+}
+
 static void symilc_sample(symilc_work* ws, long i) {  /* y_i = g(x_i, t_i) + dist v(t_i) + output noise */
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
   long e;
-  arg[0] = ws->x + i * SYM_NX;
-  arg[1] = ws->time;
-  arg[2] = ws->vt;
-  arg[3] = ws->in[2];
-  arg[4] = ws->in[3];
+  symilc_output_args(ws, i);
   res[0] = ws->out[1] + i * SYM_NY;
   symilc_output(arg, res, ws->iw, ws->w, 0);
   for (e = 0; e < SYM_NY; ++e) ws->out[1][i * SYM_NY + e] += ws->in[6][i * SYM_NY + e];
@@ -178,11 +182,7 @@ static void symilc_tangent(symilc_work* ws) {
   for (e = 0; e < SYM_NX; ++e) X[e] = in[1][e], DX[e] = in[8][e];
   for (i = 0; i <= N; ++i) {
     symilc_time_terms(ws, i);
-    arg[0] = X + i * SYM_NX;  /* dy_i = g_x dx_i */
-    arg[1] = ws->time;
-    arg[2] = ws->vt;
-    arg[3] = in[2];
-    arg[4] = in[3];
+    symilc_output_args(ws, i);  /* dy_i = g_x dx_i */
     arg[5] = DX + i * SYM_NX;
     res[0] = dy + i * SYM_NY;
     symilc_output_fwd(arg, res, ws->iw, ws->w, 0);
@@ -204,11 +204,7 @@ static void symilc_adjoint_sample(symilc_work* ws, long i) {  /* xbar += g_x(x_i
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
   long e;
-  arg[0] = ws->x + i * SYM_NX;
-  arg[1] = ws->time;
-  arg[2] = ws->vt;
-  arg[3] = ws->in[2];
-  arg[4] = ws->in[3];
+  symilc_output_args(ws, i);
   arg[5] = ws->in[7] + i * SYM_NY;
   res[0] = ws->tmp;
   symilc_output_rev(arg, res, ws->iw, ws->w, 0);
