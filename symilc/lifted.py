@@ -453,7 +453,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     size = n + (problem.N + 1) * problem.plant.m
     if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")
                                 and not getattr(law, "causal", False) and not getattr(law, "needs_program", False)):
-        return operator_sampled_map(problem, law, delay, desired, params, kmax)
+        return operator_sampled_map(problem, law, delay, desired, params, kmax, first_k)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
     jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params, build=build)
@@ -527,6 +527,7 @@ def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.
 # --- the matrix-free path: M as a LinearOperator through the trial's J v / J^T w and the law's sparse Jacobian ----
 OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
 PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend before it says "not computed"
+RADIUS_BUDGET = 3000      # products with M ARPACK may spend on the radius before the power iteration's estimate stands
 
 
 def trial_map_operator(problem, law, delay: float, desired, params=None):
@@ -565,7 +566,7 @@ def trial_map_operator(problem, law, delay: float, desired, params=None):
     return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, dtype=float), lin
 
 
-def _restricted(M, keep: np.ndarray):
+def restricted_operator(M, keep: np.ndarray):
     """P M P^T for the coordinates ``keep`` (a boolean mask), as a LinearOperator."""
     from scipy.sparse.linalg import LinearOperator
 
@@ -580,11 +581,14 @@ def _restricted(M, keep: np.ndarray):
                           rmatvec=lambda w: M.rmatvec(embed(w))[idx], dtype=float)
 
 
-def operator_radius(M, steps: int = 400, seed: int = 0) -> tuple[float, str, float, np.ndarray]:
+def operator_radius(M, steps: int = 400, seed: int = 0,
+                    budget: int = RADIUS_BUDGET) -> tuple[float, str, float, np.ndarray]:
     """(radius, source, gelfand, history): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator),
     cross-checked by the power-iteration estimate (||M^{2K} v|| / ||M^K v||)^(1/K), K = steps / 2, from a
-    seeded random v (``history``: the estimates for K = 1, 2, 4, ...). Where ARPACK does not converge the
-    radius is the power-iteration estimate (source "power iteration")."""
+    seeded random v (``history``: the estimates for K = 1, 2, 4, ...). Where ARPACK does not converge within
+    ``budget`` products (its restarts are capped, so the cost stays linear in N; at large N the eigenvalues
+    near the radius crowd together and Arnoldi needs ever more restarts) the radius is the power-iteration
+    estimate (source "power iteration (ARPACK did not converge in <budget> products)")."""
     from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
     size = M.shape[0]
@@ -605,33 +609,42 @@ def operator_radius(M, steps: int = 400, seed: int = 0) -> tuple[float, str, flo
     history = np.array([np.exp((logs[2 * k] - logs[k]) / k) for k in K if 2 * k < logs.size])
     if size < 3:
         return gelfand, "power iteration", gelfand, history
+    k, ncv = min(6, size - 2), min(size - 1, 60)
     try:
-        vals = eigs(M, k=min(6, size - 2), which="LM", ncv=min(size - 1, 60), tol=1e-12, maxiter=20 * size,
+        vals = eigs(M, k=k, which="LM", ncv=ncv, tol=1e-12, maxiter=max(1, budget // max(ncv - k, 1)),
                     return_eigenvectors=False, v0=np.random.default_rng(seed + 1).standard_normal(size))
         return float(np.max(np.abs(vals))), "arpack", gelfand, history
     except ArpackNoConvergence:
-        return gelfand, "power iteration", gelfand, history
+        return gelfand, f"power iteration (ARPACK did not converge in {budget} products)", gelfand, history
 
 
-def operator_norm(M, tol: float = 1e-12) -> float:
-    """||M||_2 of a LinearOperator: its largest singular value (ARPACK svds on M^T M)."""
-    from scipy.sparse.linalg import svds
+def operator_norm(M, tol: float = 1e-12, budget: int = RADIUS_BUDGET) -> float | None:
+    """||M||_2 of a LinearOperator: its largest singular value (ARPACK svds on M^T M); None when it does not
+    converge within about ``budget`` products."""
+    from scipy.sparse.linalg import ArpackNoConvergence, svds
 
     if min(M.shape) < 2:
         v = M.matvec(np.ones(M.shape[1]))
         return float(np.linalg.norm(v))
-    return float(svds(M, k=1, tol=tol, return_singular_vectors=False, random_state=0)[0])
+    try:
+        return float(svds(M, k=1, tol=tol, return_singular_vectors=False, random_state=0,
+                          maxiter=max(1, budget // 40))[0])
+    except ArpackNoConvergence:
+        return None
 
 
-def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET) -> tuple[int | None, str]:
-    """(k, why): the first k <= kmax with ||M^k||_2 < 1, scanning k = 1, 2, ...: ||M^k||_2^2 is the largest
-    eigenvalue of (M^k)^T M^k (ARPACK eigsh, warm-started from the previous k's singular vector), while the
-    products with M stay within ``budget``; k None with the reason when it was not found."""
+def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
+                                     first: bool = True) -> tuple[int | None, str]:
+    """(k, why): the first k <= kmax with ||M^k||_2 < 1, scanning k = 1, 2, ... (``first``; else k = 1, 2, 4, ...,
+    a power of two, not necessarily the first): ||M^k||_2^2 is the largest eigenvalue of (M^k)^T M^k (ARPACK
+    eigsh, warm-started from the previous k's singular vector), while the products with M stay within
+    ``budget``; k None with the reason when it was not found."""
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
     size = M.shape[0]
     spent, v = 0, np.random.default_rng(3).standard_normal(size)
-    for k in range(1, int(kmax) + 1):
+    powers = range(1, int(kmax) + 1) if first else [2 ** j for j in range(int(np.log2(max(kmax, 1))) + 1)]
+    for k in powers:
         used = [0]
 
         def gram(x, k=k, used=used):
@@ -654,14 +667,16 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
             value = None
         spent += used[0]
         if value is not None and value < 1.0:
-            return k, f"||M^{k}||_2 = {value:.6g} < 1 ({spent} products with M)"
+            which = "" if first else ", a power of two, not necessarily the first k"
+            return k, f"||M^{k}||_2 = {value:.6g} < 1 ({spent} products with M{which})"
         if spent > budget:
             return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
                           f"(||M^{k}||_2 = {value if value is None else round(value, 6)})")
     return None, f"no k <= {kmax} with ||M^k||_2 < 1"
 
 
-def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000) -> SampledMap:
+def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
+                         first_k: bool = True) -> SampledMap:
     """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
 
     Coordinates left out as in ``irrelevant_coordinates``: x_k(0) entries the law never moves (rows of
@@ -693,21 +708,21 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
         rows = np.stack([M.rmatvec(np.eye(1, size, i).ravel()) for i in np.flatnonzero(kx)])
         coupling = float(np.max(np.abs(rows[:, ku]))) if ku.any() else 0.0
         x0_part = analyze(rows[:, kx], certify=False)
-    Mu = _restricted(M, ku)
+    Mu = restricted_operator(M, ku)
     radius, source, gelfand, history = operator_radius(Mu)
     u_part = LiftedAnalysis(radius, source, None, [int(ku.sum())], gelfand, history, None, None, None, int(ku.sum()))
     parts = [a for a in (u_part, x0_part) if a is not None]
     worst = max(parts, key=lambda a: a.spectral_radius)
-    Mk = _restricted(M, keep)
+    Mk = restricted_operator(M, keep)
     if coupling != 0.0:
         worst_radius, worst_source, gel, hist = operator_radius(Mk)
     else:
         worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
                                                  max(a.gelfand for a in parts), worst.gelfand_history)
-    first_k, why = (operator_first_contractive_power(Mk, kmax) if worst_radius < 1 else
-                    (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
+    k, why = (operator_first_contractive_power(Mk, kmax, first=first_k) if worst_radius < 1 else
+              (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
-                          first_k, int(keep.sum()))
+                          k, int(keep.sum()), first_k or k is None)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                      None if params is None else np.asarray(params, dtype=float).reshape(-1))
     out.method, out.certificate = "operator", why

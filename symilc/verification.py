@@ -27,7 +27,14 @@ from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import make_law
-from symilc.lifted import SampledMap, first_contractive_power, law_jacobians, sampled_map
+from symilc.lifted import (
+    SampledMap,
+    first_contractive_power,
+    law_jacobians,
+    operator_first_contractive_power,
+    restricted_operator,
+    sampled_map,
+)
 from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
 from symilc.rates import contraction_rate
@@ -441,6 +448,11 @@ def _first_power_of_worst(maps) -> None:
     certified = [m for m in maps.values() if isinstance(m, SampledMap) and m.full.first_k is not None]
     if certified:
         worst = max(certified, key=lambda m: m.full.spectral_radius)
+        if worst.method == "operator":   # the first k within the product budget, else the power of two stays
+            k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep))
+            if k is not None:
+                worst.full, worst.certificate = replace(worst.full, first_k=k, first_k_exact=True), why
+            return
         Mk = worst.matrix[np.ix_(worst.keep, worst.keep)]
         worst.full = replace(worst.full, first_k=first_contractive_power(Mk), first_k_exact=True)
 
@@ -456,7 +468,8 @@ def _sampled_row(problem, law, key, m) -> Check:
     a, x0, full = m.u_analysis, m.x0_analysis, m.full
     decision = m.decision
     status = {"converges": "pass", "fixed-point family": "pass", "diverges": "fail"}.get(decision, "unknown")
-    cert = full.certificate()
+    cert = (m.certificate if m.method == "operator" and full.first_k is None and m.certificate else
+            full.certificate())
     x0_text = ("x0 fixed (reset)" if x0 is None else
                f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
     out = m.left_out(problem.plant.n, problem.plant.m)
