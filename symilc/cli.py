@@ -82,6 +82,34 @@ def _gain(args, problem):
     return args.gain
 
 
+def _add_model(sub, gain_help: str = GAIN_HELP) -> None:
+    """The MODEL argument and its --gain / --force (every command that runs a model's law)."""
+    sub.add_argument("model", help=MODEL_HELP)
+    _add_gain(sub, gain_help)
+
+
+def _add_gain(sub, gain_help: str) -> None:
+    sub.add_argument("--gain", help=gain_help)
+    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
+def _add_law(sub, law_help: str = "learning law (default paper)") -> None:
+    """--law, --q-filter and the model-based laws' options (verify, learn, study)."""
+    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help=law_help)
+    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model_law_options(sub)
+
+
+def _save_plot(result, path) -> None:
+    """``result.plot()`` written to ``path`` (checked by ``output_file`` before the run) without a display."""
+    import matplotlib
+
+    from symilc.files import save_figure
+
+    matplotlib.use("Agg")
+    save_figure(result.plot(), path, dpi=130)
+
+
 # --- verify ------------------------------------------------------------------------------------------
 def _add_verify(subparsers, common) -> None:
     sub = _command(subparsers, common, "verify",
@@ -89,13 +117,9 @@ def _add_verify(subparsers, common) -> None:
                    "Check MODEL's learning law as it runs at every declared parameter scenario and delay.",
                    "  0  certified to converge at every checked scenario (--strict: and the paper's conditions hold)\n"
                    "  1  shown not to converge, or not certified")
-    sub.add_argument("model", help=MODEL_HELP)
-    sub.add_argument("--gain", help="gain JSON file (Gain.save / symilc synthesize -o); default: the model's L, "
-                                    "else Assumptions 1-4 only and the gain synthesize would propose")
-    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
-    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="law of the sampled-map check")
-    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
-    _add_model_law_options(sub)
+    _add_model(sub, "gain JSON file (Gain.save / symilc synthesize -o); default: the model's L, "
+                    "else Assumptions 1-4 only and the gain synthesize would propose")
+    _add_law(sub, "law of the sampled-map check")
     sub.add_argument("--norm", choices=("2", "1", "inf"), default="2", help="norm of (7) and (6) (default 2)")
     sub.add_argument("--delays", type=float, nargs="+", metavar="TAU",
                      help="true delays of the sampled-map check, exactly (default tau1, mid, tau2, refined)")
@@ -253,17 +277,13 @@ def _add_learn(subparsers, common) -> None:
                    "  0  the run met its criterion: the last trial's sup|e_K| <= --tol\n"
                    "     (with --measured: the next trial was written)\n"
                    "  1  it did not (the message says what verify's sampled map predicts when it ran)")
-    sub.add_argument("model", help=MODEL_HELP)
-    sub.add_argument("--gain", help=GAIN_HELP)
-    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+    _add_model(sub)
     sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
     sub.add_argument("--tol", type=float, default=1e-3,
                      help="success criterion: sup_t |e_K(t)| <= TOL on the last trial (default 1e-3)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
     sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
-    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
-    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
-    _add_model_law_options(sub)
+    _add_law(sub)
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
@@ -308,7 +328,6 @@ def _prediction(args, problem, law, result) -> str:
 
 
 def _run_learn(args) -> int:
-    from symilc.files import save_figure
     from symilc.learning import learn
     from symilc.problem import load_problem
 
@@ -331,10 +350,7 @@ def _run_learn(args) -> int:
     if not result.success and not message.startswith("diverged"):
         message += "; " + _prediction(args, problem, law, result)
     if plot is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        save_figure(result.plot(), plot, dpi=130)
+        _save_plot(result, plot)
     if args.json:
         out = result.summary()
         out.update(law=args.law, message=message, tol=args.tol)
@@ -390,9 +406,7 @@ def _add_report(subparsers, common) -> None:
                    "figures, what failed).",
                    "  0  the report was written and every analysis asked for ran\n"
                    "  1  the report was written, but an analysis failed (the PDF and stderr say which and why)")
-    sub.add_argument("model", help=MODEL_HELP)
-    sub.add_argument("--gain", help="gain JSON file (default: the model's gain, else a synthesized one)")
-    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+    _add_model(sub, "gain JSON file (default: the model's gain, else a synthesized one)")
     sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf (folder must exist)")
     sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
     sub.add_argument("--local", action="store_true", help="synthesize for (7) along x_d only, not the global g_x box")
@@ -430,9 +444,8 @@ def _add_reproduce(subparsers, common) -> None:
     sub.add_argument("what", choices=("seed",), help="seed: the paper's Figures 1-4, measured")
     sub.add_argument("--outdir", default="reports", help="existing folder for the figures and JSON (default reports/)")
     sub.add_argument("--iterations", type=int, default=300, help="trials per run (default 300)")
-    sub.add_argument("--gain", help="gain JSON for the well-posed model "
-                     "(default: per bound set, symilc.synthesize poly:3 with (7) imposed globally)")
-    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
+    _add_gain(sub, "gain JSON for the well-posed model "
+                   "(default: per bound set, symilc.synthesize poly:3 with (7) imposed globally)")
     sub.set_defaults(run=_run_reproduce)
 
 
@@ -458,11 +471,8 @@ def _add_study(subparsers, common) -> None:
                    "Draw plants from parameter distributions and true delays, judge each by the sampled map's radius "
                    "and/or a learning run, in parallel (Dask).",
                    "  0  every sample was computed (whatever it shows)\n  1  some samples could not be computed")
-    sub.add_argument("model", help=MODEL_HELP)
-    sub.add_argument("--gain", help=GAIN_HELP)
-    sub.add_argument("--force", action="store_true", help=FORCE_HELP)
-    sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help="learning law (default paper)")
-    sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    _add_model(sub)
+    _add_law(sub)
     sub.add_argument("--samples", type=int, default=1000, help="number of sampled plants (default 1000)")
     sub.add_argument("--dist", action="append", default=[], metavar="NAME=SPEC",
                      help="a parameter's distribution: NAME=normal:MU,SIGMA | NAME=uniform:A,B | NAME=VALUE "
@@ -482,7 +492,6 @@ def _add_study(subparsers, common) -> None:
     sub.add_argument("--out", metavar="DIR", help="folder for the Parquet table; a study started again there resumes")
     sub.add_argument("--plot", help="write the study's figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (the summary)")
-    _add_model_law_options(sub)
     sub.set_defaults(run=_run_study)
 
 
@@ -520,12 +529,7 @@ def _run_study(args) -> int:
               "symilc study: interrupted", again, file=sys.stderr, sep="")
         return 130
     if plot is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        from symilc.files import save_figure
-
-        save_figure(result.plot(), plot, dpi=130)
+        _save_plot(result, plot)
     print(json.dumps(result.summary()) if args.json else result.message)
     return 0 if result.success else 1
 

@@ -55,9 +55,7 @@ def write_bytes(path, content: bytes) -> Path:
 
 def write_text(path, text: str) -> Path:
     """``text`` written atomically (UTF-8) to ``path``; returns the path."""
-    with atomic_write(path, "w") as handle:
-        handle.write(text)
-    return Path(path)
+    return write_bytes(path, text.encode("utf-8"))
 
 
 def save_figure(figure, path, **options) -> Path:

@@ -105,20 +105,26 @@ class LearningLaw:
     kind = "base"
 
     def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True):
-        self.problem = problem
         self.gain: Gain = as_gain(gain, problem)
         self.q_filter = as_q_filter(q_filter, problem)
-        self.initial_state = bool(initial_state)
+        self._take_task(problem, initial_state)
         plant = problem.plant
-        self.n, self.m, self.r = plant.n, plant.m, plant.r
-        self.count = problem.N + 1
-        self.reference = problem.reference_samples()
         self._fn_B = plant.functions().B
         self.params = plant.nominal_params
         self.itilde = left_inverse(self.nominal_B(np.array([0.0])), [0.0])[1][0]
         self.x0_gain = self.itilde @ self.gain(0.0) if self.initial_state else np.zeros((self.n, self.r))
         self.D = self.derivative_operator()
         self.Gamma = self.learning_matrix(self.eval_times())
+
+    def _take_task(self, problem, initial_state: bool) -> None:
+        """What every law keeps of its task: the problem, n, m, r, count = N + 1, the y_d samples and
+        whether x(0) is learned (subclasses without a gain, such as the model-based laws, call this alone)."""
+        self.problem = problem
+        plant = problem.plant
+        self.n, self.m, self.r = plant.n, plant.m, plant.r
+        self.count = problem.N + 1
+        self.reference = problem.reference_samples()
+        self.initial_state = bool(initial_state)
 
     # --- pieces -----------------------------------------------------------------------------------
     def nominal_B(self, times: np.ndarray) -> np.ndarray:

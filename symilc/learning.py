@@ -28,7 +28,9 @@ from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, decimated, shape, short
 
 
-def _as_law(law, problem, gain=None) -> LearningLaw:
+def as_law(law, problem, gain=None) -> LearningLaw:
+    """``law`` checked against ``problem``: a law object built for it (or for a problem with the same plant,
+    sample grid and reference), or a name ("paper" | "d" | "p") made with ``gain``; else a SymilcError."""
     if isinstance(law, LearningLaw):
         if law.problem is not problem:
             other = law.problem
@@ -55,6 +57,8 @@ def _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every
     if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 1:
         raise SymilcValueError("checkpoint_every", f"is {checkpoint_every!r}", "give a positive whole number of iterations")
     for seed in seeds:
+        if isinstance(seed, np.random.SeedSequence):
+            continue
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise SymilcTypeError(seed_field, f"holds {seed!r}", f"give None or whole numbers, e.g. {seed_field}=0")
         if seed is not None and seed < 0:
@@ -69,7 +73,8 @@ def _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every
     return factor
 
 
-def _as_noise(noise) -> tuple[float, float]:
+def as_noise(noise) -> tuple[float, float]:
+    """``noise`` (None, one std, (state_std, output_std) or {"state": .., "output": ..}) as two stds >= 0."""
     if noise is None:
         return 0.0, 0.0
     if isinstance(noise, dict):
@@ -132,6 +137,11 @@ def _as_keep(keep, iterations: int):
     return {k - 1 for k in wanted}
 
 
+def _norm(name: str) -> property:
+    """The per-iteration norm ``name`` of NORMS (defined in ILCResult's docstring) as a read-only array."""
+    return property(lambda self: self.norms[name], doc=f"``norms[{name!r}]``, one value per iteration.")
+
+
 @dataclass(repr=False)
 class ILCResult(Result):
     """What one learning run did over iterations k = 1..K (array index 0 is the first trial).
@@ -178,21 +188,10 @@ class ILCResult(Result):
     def iterations(self) -> int:
         return int(self.norms["error_sup"].size)
 
-    @property
-    def error_sup(self) -> np.ndarray:
-        return self.norms["error_sup"]
-
-    @property
-    def error_rms(self) -> np.ndarray:
-        return self.norms["error_rms"]
-
-    @property
-    def error_change(self) -> np.ndarray:
-        return self.norms["error_change"]
-
-    @property
-    def input_change(self) -> np.ndarray:
-        return self.norms["input_change"]
+    error_sup = _norm("error_sup")
+    error_rms = _norm("error_rms")
+    error_change = _norm("error_change")
+    input_change = _norm("input_change")
 
     def trial(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(u_k, y_k, e_k) of iteration k (1-based), if it was kept."""
@@ -411,6 +410,11 @@ class _Trials:
                          kept=np.array(kept, dtype=int), norms={k: np.array(v) for k, v in self.norms.items()})
 
 
+def _seed_record(seed):
+    """A seed as JSON holds it: None, an int, or [entropy, *spawn_key] of a numpy SeedSequence."""
+    return [seed.entropy, *seed.spawn_key] if isinstance(seed, np.random.SeedSequence) else seed
+
+
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
          progress, checkpoint, checkpoint_every, simulate_many, keep, tol=None) -> list[ILCResult]:
     """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch.
@@ -439,7 +443,8 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                 success, message = False, stop[b] or "no trial ran"
             else:
                 success, message = _verdict(sup, tol)
-            out.append(rec.result(problem.timepts, float(delays[b]), success, message, {**meta, "seed": seeds[b]}))
+            out.append(rec.result(problem.timepts, float(delays[b]), success, message,
+                                  {**meta, "seed": _seed_record(seeds[b])}))
         return out
 
     first_sup = np.ones(B)
@@ -540,10 +545,10 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
     problem = check_problem(problem)
     iterations = check_iterations(iterations)
     keep = _as_keep(keep, iterations)
-    noise = _as_noise(noise)
+    noise = as_noise(noise)
     divergence_factor = _check_options(noise, [seed], divergence_factor, checkpoint, checkpoint_every)
     tol = _check_tol(tol)
-    law = _as_law(law, problem, gain)
+    law = as_law(law, problem, gain)
     delay = problem.delay if delay is None else problem.check_delay(delay)
 
     def simulate_many(u, x0, sn, on):
@@ -556,8 +561,9 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
 
 def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=None, disturbances: bool = True,
                 noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
-                checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None) -> SweepResult:
-    """The same learning run for every (delay, seed) pair at once, through ``simulate_batch``.
+                checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None, params=None,
+                build: str = "auto") -> SweepResult:
+    """The same learning run for every (delay, seed[, params]) at once, through ``simulate_batch``.
 
     Parameters
     ----------
@@ -567,14 +573,18 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     delays : array_like, optional
         True delays (default tau1, mid, tau2), broadcast against ``seeds``.
     seeds : array_like, optional
-        Noise seeds, one per run.
+        Noise seeds (whole numbers or numpy SeedSequences), one per run.
+    params : array_like, optional
+        The plant parameters: (n_p,) for every run or (B, n_p), one row per run (default nominal).
+    build : str
+        The simulator build of every trial, as for ``simulate_batch`` (default "auto").
 
     Returns
     -------
     SweepResult
         One ILCResult per (delay, seed) pair.
     """
-    from symilc.simulation import simulate_batch
+    from symilc.simulation import BUILDS, simulate_batch
 
     problem = check_problem(problem)
     iterations = check_iterations(iterations)
@@ -591,16 +601,31 @@ def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=
     count = max(len(delays), len(seeds))
     delays = np.broadcast_to(delays, (count,)).copy()
     seeds = [seeds[0]] * count if len(seeds) == 1 else seeds
-    noise = _as_noise(noise)
+    noise = as_noise(noise)
     divergence_factor = _check_options(noise, seeds, divergence_factor, checkpoint, checkpoint_every, "seeds")
     tol = _check_tol(tol)
-    seeds = [None if s is None else int(s) for s in seeds]
-    law = _as_law(law, problem, gain)
+    seeds = [s if s is None or isinstance(s, np.random.SeedSequence) else int(s) for s in seeds]
+    params = _per_run_params(problem, params, count)
+    if build not in BUILDS:
+        raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+    law = as_law(law, problem, gain)
 
     def simulate_many(u, x0, sn, on):
-        return simulate_batch(problem, u, x0=x0, delay=delays, disturbances=disturbances, state_noise=sn,
-                              output_noise=on)
+        return simulate_batch(problem, u, x0=x0, delay=delays, disturbances=disturbances, params=params,
+                              state_noise=sn, output_noise=on, build=build)
 
     runs = _run(problem, law, iterations, delays, seeds, disturbances, noise, divergence_factor, progress,
                 checkpoint, checkpoint_every, simulate_many, keep, tol)
-    return SweepResult(delays, seeds, runs)
+    return SweepResult(delays, [_seed_record(s) for s in seeds], runs)
+
+
+def _per_run_params(problem, params, count: int) -> np.ndarray | None:
+    """``params`` as (n_p,) or (count, n_p) finite values (None: nominal), else a SymilcValueError."""
+    if params is None:
+        return None
+    n_p = len(problem.plant.parameters)
+    fix = f"give {n_p} finite parameter values, or ({count}, {n_p}): one row per run"
+    arr = as_floats(params, "params", fix)
+    if arr.shape not in ((n_p,), (count, n_p)) or not np.all(np.isfinite(arr)):
+        raise SymilcValueError("params", f"has shape {arr.shape} or non-finite entries", fix)
+    return arr

@@ -74,13 +74,10 @@ class ModelBasedLaw(LearningLaw):
                              disturbances=disturbances, scenarios=scenarios, robust=robust, weights=weights,
                              u_max=u_max, du_max=du_max, solver=solver, cg_tol=cg_tol, cg_maxiter=cg_maxiter,
                              substeps=substeps, compile=compile)
-        self.problem = problem = check_problem(problem)
+        problem = check_problem(problem)
+        self._take_task(problem, initial_state)
         plant = problem.plant
-        self.n, self.m, self.r = plant.n, plant.m, plant.r
-        self.count = problem.N + 1
-        self.reference = problem.reference_samples()
         self.gain, self.q_filter = None, None
-        self.initial_state = bool(initial_state)
         self.Qe = _weight(Qe, self.r, "Qe", positive=True)
         self.R = _weight(R, self.m, "R", positive=True)
         self.S = _weight(S, self.m, "S", positive=False)

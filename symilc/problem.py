@@ -208,21 +208,21 @@ class Problem(Frozen):
         """The sample times t_i = i dT, i = 0..N."""
         return np.linspace(0.0, self.horizon, self.N + 1)
 
+    def _of_time(self, name: str, expr: ca.SX | None) -> ca.Function | None:
+        """``expr`` as the CasADi Function ``name``(t) (None when it is not declared)."""
+        return None if expr is None else ca.Function(name, [self.plant.t], [expr], ["t"], [name])
+
     @property
     def reference_fn(self) -> ca.Function:
-        return ca.Function("y_d", [self.plant.t], [self._reference], ["t"], ["y_d"])
+        return self._of_time("y_d", self._reference)
 
     @property
     def desired_state_fn(self) -> ca.Function | None:
-        if self._desired_state is None:
-            return None
-        return ca.Function("x_d", [self.plant.t], [self._desired_state], ["t"], ["x_d"])
+        return self._of_time("x_d", self._desired_state)
 
     @property
     def gain_fn(self) -> ca.Function | None:
-        if self._gain is None:
-            return None
-        return ca.Function("L", [self.plant.t], [self._gain], ["t"], ["L"])
+        return self._of_time("L", self._gain)
 
     def reference_samples(self, timepts: np.ndarray | None = None) -> np.ndarray:
         """y_d at the given times (default the sample times), shape (len, r)."""

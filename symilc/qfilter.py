@@ -6,10 +6,12 @@ with the cutoff prewarped (scipy's ``butter``), so one pass is |H(e^{iw dT})|^2 
 (``scipy.signal.sosfiltfilt``), so its frequency response is |H|^2: real, non-negative, unit DC
 gain, no phase. The recursion runs in first-order sections, one per pole p: (1 - p)/2 (1 + z^-1) /
 (1 - p z^-1), complex for complex poles (the product is real; its imaginary part is rounding and is
-dropped). The poles are stored themselves, so |1 - p| ~ w_c dT keeps its relative accuracy: the
-single (b, a) polynomial rounds its poles outside the unit circle at order 8, 1 rad/s, dT = 0.01
-(output 2.4e37), and real second-order sections 1 + a1 z^-1 + a2 z^-2 lose |1 - p|^2 ~ (w_c dT)^2 to
-the rounding of a1 (|H|^2 off by 1.4e-8 at order 8, 1 rad/s, dT = 1e-4; these sections: 1e-11).
+dropped). The poles are stored themselves, so |1 - p| ~ w_c dT is known to a few eps (relative error
+eps / (w_c dT): |Q| is within 1.2e-11 of the analytic response at order 8, 1 rad/s, dT = 1e-4 and
+within 1.7e-7 at dT = 1e-9, tests/test_qfilter.py); the single (b, a) polynomial rounds its poles
+outside the unit circle at order 8, 1 rad/s, dT = 0.01 (output 2.4e37), and real second-order
+sections 1 + a1 z^-1 + a2 z^-2 lose |1 - p|^2 ~ (w_c dT)^2 to the rounding of a1 (|H|^2 off by
+1.4e-8 at order 8, 1 rad/s, dT = 1e-4; these sections: 1e-11).
 Each section has unit DC gain. Edges: the samples are extended by ``padlen`` samples of ODD
 reflection about each end point (2 u[0] - u[j]), which continues a ramp exactly, so Q passes ramps
 and constants without a bias at t = 0 or t = T. EVEN reflection (the mirror image) bends a ramp at

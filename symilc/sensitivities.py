@@ -136,6 +136,12 @@ class TrialLinearization:
                                    f"give finite ({count}, {width}) samples, or (K, {count}, {width}) for K directions")
         return arr, single
 
+    def _chunks(self, kind: str, K: int):
+        """(a, b, the ``kind`` derivative mapped over b - a directions) for directions a..b-1, CHUNK at a time."""
+        for a in range(0, K, CHUNK):
+            b = min(K, a + CHUNK)
+            yield a, b, self.derivatives.mapped(kind, b - a)
+
     def jvp(self, du, dx0=None) -> np.ndarray:
         """dy = J_u du + J_x0 dx0 for du (N+1, m) or (K, N+1, m) and dx0 (n,) or (K, n) (None: 0)."""
         count, m, r = self.shape
@@ -148,9 +154,7 @@ class TrialLinearization:
                                    f"give {n} finite numbers per direction: ({n},) or ({K}, {n})")
         dx0 = np.broadcast_to(dx0, (K, n))
         out = np.empty((K, count, r))
-        for a in range(0, K, CHUNK):
-            b = min(K, a + CHUNK)
-            fn = self.derivatives.mapped("jvp", b - a)
+        for a, b, fn in self._chunks("jvp", K):
             dy = fn(*self._point(), du[a:b].reshape(-1, m).T, dx0[a:b].T)
             out[a:b] = np.asarray(dy).T.reshape(b - a, count, r)
         return out[0] if single else out
@@ -162,9 +166,7 @@ class TrialLinearization:
         dy, single = self._directions(dy, "dy", r)
         K = dy.shape[0]
         du, dx0 = np.empty((K, count, m)), np.empty((K, n))
-        for a in range(0, K, CHUNK):
-            b = min(K, a + CHUNK)
-            fn = self.derivatives.mapped("vjp", b - a)
+        for a, b, fn in self._chunks("vjp", K):
             gu, gx = fn(*self._point(), dy[a:b].reshape(-1, r).T)
             du[a:b] = np.asarray(gu).T.reshape(b - a, count, m)
             dx0[a:b] = np.asarray(gx).T.reshape(b - a, n)

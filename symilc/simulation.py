@@ -72,6 +72,7 @@ import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcValueError
+from symilc.files import write_text
 from symilc.problem import as_floats, check_problem
 from symilc.results import Result, axes_for, shape, short
 
@@ -798,16 +799,10 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
         return FixedTrial(library)
     if library is not None:
         code = _fixed_source(problem, _fixed_parts(problem, substeps, delay))
-        _write_atomic(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
+        write_text(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
         if _compile_fixed(code, library, compiler, lanes=False):
             return FixedTrial(library)
     return CompiledTrial(_fixed_trial(problem, substeps, delay), False)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as tmp:
-        tmp.write(text)
-    os.replace(tmp.name, path)
 
 
 def _has_trial(problem, substeps: int, delay: float) -> bool:

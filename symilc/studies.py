@@ -298,17 +298,12 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
 
 def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list) -> list:
     """One learning run per sample, all of them through one batched simulation per iteration."""
-    from symilc.learning import _run
-    from symilc.simulation import simulate_batch
+    from symilc.learning import learn_sweep
 
-    problem, law, plan = ctx["problem"], ctx["law"], ctx["plan"]
-
-    def simulate_many(u, x0, state_noise, output_noise):
-        return simulate_batch(problem, u, x0=x0, delay=delays, params=params, disturbances=plan.disturbances,
-                              state_noise=state_noise, output_noise=output_noise, build=plan.build)
-
-    return _run(problem, law, plan.iterations, delays, seeds, plan.disturbances, plan.noise, 1e3, False, None, 1,
-                simulate_many, "last")   # the error norms of every iteration are kept whatever trials are
+    plan = ctx["plan"]
+    return learn_sweep(ctx["problem"], ctx["law"], plan.iterations, delays=delays, seeds=seeds, params=params,
+                       disturbances=plan.disturbances, noise=plan.noise, progress=False, keep="last",
+                       build=plan.build).runs   # the error norms of every iteration are kept whatever trials are
 
 
 def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
@@ -634,9 +629,9 @@ def _as_law_and_gain(problem, law_or_gain, q_filter):
     if isinstance(law_or_gain, LearningLaw):
         if q_filter is not None:
             raise SymilcValueError("q_filter", "is given together with a law object", "build the law with q_filter=...")
-        from symilc.learning import _as_law
+        from symilc.learning import as_law
 
-        return _as_law(law_or_gain, problem)
+        return as_law(law_or_gain, problem)
     return make_law("paper", problem, law_or_gain, **({} if q_filter is None else {"q_filter": q_filter}))
 
 
@@ -681,7 +676,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     StudyResult
         The table and its summaries (``convergence_probability``, ``worst``, ``scenarios``, ``plot``).
     """
-    from symilc.learning import _as_noise, check_iterations
+    from symilc.learning import as_noise, check_iterations
 
     problem = check_problem(problem)
     samples = _whole(samples, "samples", "give a positive number of sampled plants, e.g. 1000")
@@ -689,7 +684,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     if what not in WHAT:
         raise SymilcValueError("what", f"is {what!r}", f"use one of {', '.join(WHAT)}")
     seed = _whole(seed, "seed", "give a whole number >= 0", minimum=0)
-    noise = _as_noise(noise)
+    noise = as_noise(noise)
     if any(noise) and what == "verify":
         raise SymilcValueError("noise", "has no effect on the sampled map (what='verify')",
                                "give what='learn' or 'both', or leave noise out")

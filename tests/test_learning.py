@@ -488,3 +488,24 @@ def test_decimated_keeps_the_envelope_and_a_bounded_size():
     assert vd.max() == v.max() and vd.min() == v.min() and td[0] == t[0] and td[-1] == t[-1]
     small = np.arange(50.0)
     assert decimated(small, small)[1] is small        # short trials are drawn as they are
+
+
+def test_a_sweep_over_plants_runs_each_parameter_row_as_its_own_plant(tmp_path):
+    """uncertain_gain, x' = -x + 0.3 x(t - tau) + b u with x(0) = 0, u_1 = 0: the first trials are 0 for every b,
+    so u_2 (from e_1 and the nominal B_L) is the same and y_2 is linear in b: y_2(b = 2.5) = 5 y_2(b = 0.5)."""
+    p = symilc.load_problem("uncertain_gain")
+    rows = np.array([[0.5], [2.5]])
+    seeds = [np.random.SeedSequence(3, spawn_key=(j,)) for j in range(2)]
+    sweep = symilc.learn_sweep(p, "paper", iterations=2, delays=[0.04, 0.04], seeds=seeds, params=rows,
+                               disturbances=False, keep="all", build="fixed")
+    low, high = sweep.runs
+    np.testing.assert_array_equal(low.u, high.u)
+    assert np.abs(low.y[1]).max() > 0.01
+    np.testing.assert_allclose(high.y[1], 5.0 * low.y[1], rtol=1e-12, atol=1e-15)
+    assert low.metadata["seed"] == [3, 0] and "seed [3, 1]" in sweep.message
+    symilc.ILCResult.load(high.save(tmp_path / "high.npz"))   # the SeedSequence is recorded as JSON holds it
+    for bad in (np.ones((3, 1)), [np.nan], np.ones(2)):
+        with pytest.raises(SymilcValueError, match="^params: "):
+            symilc.learn_sweep(p, "paper", iterations=2, delays=[0.04, 0.04], params=bad)
+    with pytest.raises(SymilcValueError, match="^build: "):
+        symilc.learn_sweep(p, "paper", iterations=2, build="fast")

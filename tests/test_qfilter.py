@@ -44,13 +44,20 @@ def test_magnitude_is_butterworth_squared():
     assert q.frequency_response([40.0])[0] < 1e-4
 
 
-@pytest.mark.parametrize("order, cutoff, sample_time", [(8, 1.0, 0.01), (8, 1.0, 1e-4), (12, 1.0, 1e-4),
-                                                        (1, 1.0, 1e-4), (4, 10.0, DT), (12, 60.0, DT)])
+@pytest.mark.parametrize("order, cutoff, sample_time", [
+    (8, 1.0, 0.01), (8, 1.0, 1e-4), (8, 1.0, 1e-5), (8, 1.0, 1e-6), (8, 1.0, 1e-7), (8, 1.0, 1e-8), (8, 1.0, 1e-9),
+    (12, 1.0, 1e-4), (12, 1.0, 1e-9), (1, 1.0, 1e-4), (1, 1.0, 1e-9), (4, 10.0, DT), (12, 60.0, DT)])
 def test_frequency_response_is_the_analytic_butterworth_at_the_extremes(order, cutoff, sample_time):
+    """Agreement to the rounding of the poles: a pole p = 1 - O(w_c dT) in double precision is off by a few
+    eps, a relative error delta <= 4 eps / (w_c dT) of 1 - p, i.e. of the cutoff; 1 / (1 + r^2n) moves by at
+    most n delta / 2 under it, and evaluating the sections at z = e^{i w dT} cancels the same way: in all
+    n 4 eps / (w_c dT) (7e-13 at order 8, dT = 0.01; 7e-6 at dT = 1e-9, where the measured gap is 1.7e-7)."""
     omega = cutoff * np.array([0.0, 0.1, 0.5, 0.9, 1.0, 1.1, 2.0, 5.0])
     q = QFilter(cutoff, sample_time, order=order)
+    bound = max(1e-13, order * 4 * np.finfo(float).eps / (cutoff * sample_time))
     np.testing.assert_allclose(q.frequency_response(omega), butterworth_squared(omega, cutoff, sample_time, order),
-                               rtol=0, atol=1e-9)
+                               rtol=0, atol=bound)
+    assert q.frequency_response([cutoff])[0] == pytest.approx(0.5, abs=bound)   # -3 dB per pass at the cutoff
 
 
 @pytest.mark.parametrize("order, cutoff, sample_time", [(8, 1.0, 0.01), (4, 0.5, 5e-4), (12, 10.0, DT)])
