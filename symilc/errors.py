@@ -12,6 +12,15 @@ class SymilcError(Exception):
     """Base class of every error symilc raises on purpose: ``field`` names the input, ``fix`` says what is right.
 
     The message reads "field: problem; fix".
+
+    Parameters
+    ----------
+    field : str
+        The input at fault, as the caller spells it (an argument, an option such as --gain, a model field).
+    problem : str
+        What is wrong with it.
+    fix : str
+        What to give instead.
     """
 
     def __init__(self, field: str, problem: str, fix: str):

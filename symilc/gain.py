@@ -29,7 +29,26 @@ STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
 
 class Gain:
-    """L(t) for t in [0, horizon]: ``coefficients`` has shape (K, n, r) (K = 1, segments, degree+1, samples)."""
+    """L(t) for t in [0, horizon]: ``coefficients`` has shape (K, n, r) (K = 1, segments, degree+1, samples).
+
+    Parameters
+    ----------
+    structure : str
+        One of STRUCTURES: "constant", "pwc" (K equal segments), "poly" (Legendre, degree K - 1),
+        "samples" (at ``timepts``, linear in between) or "expression".
+    coefficients : array_like
+        (K, n, r), or one (n, r) matrix.
+    horizon : float
+        The T the gain was designed on.
+    timepts : array_like, optional
+        The K sample times of a "samples" gain.
+    expression : str, optional
+        The serialized CasADi Function of an "expression" gain (``Gain.from_expression`` makes it).
+    info : dict, optional
+        How the gain was found (the synthesis' settings and results), kept in its file.
+    fingerprint : dict, optional
+        The model and task the gain was made for (``Gain.save`` writes it; ``as_gain`` checks it).
+    """
 
     def __init__(self, structure: str, coefficients, horizon: float, timepts=None, expression: str | None = None,
                  info: dict | None = None, fingerprint: dict | None = None):

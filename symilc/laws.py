@@ -100,6 +100,17 @@ class LearningLaw:
 
     Subclasses set the sparse (N+1) x (N+1) operator ``D`` on the error samples and the evaluation
     times ``eval_times`` of Gamma_i = B_L(s_i). ``update`` accepts one trial or a batch (leading axis).
+
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task the law runs on.
+    gain : optional
+        L (anything ``as_gain`` accepts; default the model's gain).
+    q_filter : float or QFilter, optional
+        The Q of every update: a cutoff in rad/s (Butterworth(4)) or a QFilter (default none).
+    initial_state : bool
+        Learn x(0) by (6) (default True).
     """
 
     kind = "base"
@@ -264,7 +275,17 @@ class DifferenceLaw(LearningLaw):
 
 
 class PaperLaw(DifferenceLaw):
-    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's)."""
+    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's).
+
+    Parameters
+    ----------
+    problem, gain, q_filter, initial_state
+        As for ``LearningLaw``.
+    derivative : str
+        "forward" or "central" differences of e_k (module docstring).
+    delay_bounds : (float, float), optional
+        The (tau1, tau2) the law anticipates with (default the problem's).
+    """
 
     kind = "paper"
 
@@ -279,7 +300,15 @@ class PaperLaw(DifferenceLaw):
 
 
 class DTypeLaw(DifferenceLaw):
-    """Arimoto's classic D-type law u_{k+1} = Q[u_k + B_L e_k'] (no anticipation, one term)."""
+    """Arimoto's classic D-type law u_{k+1} = Q[u_k + B_L e_k'] (no anticipation, one term).
+
+    Parameters
+    ----------
+    problem, gain, q_filter, derivative
+        As for ``PaperLaw``.
+    initial_state : bool
+        Learn x(0) by (6) (default False: the classic law keeps x(0)).
+    """
 
     kind = "d"
 
@@ -288,7 +317,15 @@ class DTypeLaw(DifferenceLaw):
 
 
 class PTypeLaw(LearningLaw):
-    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N)."""
+    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N).
+
+    Parameters
+    ----------
+    problem, gain, q_filter
+        As for ``LearningLaw``.
+    initial_state : bool
+        Learn x(0) by (6) (default False).
+    """
 
     kind = "p"
 

@@ -59,6 +59,21 @@ class ModelBasedLaw(LearningLaw):
     The design model is the problem's plant at the design ``delay`` (default (tau1 + tau2) / 2) and
     ``params`` (default nominal), or every scenario of ``scenarios``. It is a LearningLaw without a
     gain L (``gain`` is None): the loop, the experiment API and the verifier use only ``update``.
+
+    Parameters
+    ----------
+    problem, Qe, R, S, R0, initial_state, delay, params, point, scenarios, robust, u_max, du_max, solver
+        As for ``NormOptimalLaw``.
+    disturbances : bool
+        Include the plant's w and v in the design model (default True).
+    weights : array_like, optional
+        The scenarios' weights with ``robust="sum"`` (default equal).
+    cg_tol, cg_maxiter : optional
+        Tolerance and iteration cap of the conjugate gradients (``solver="cg"``).
+    substeps : int
+        RK4 steps per sample of the design model's trial.
+    compile : bool
+        Compile the design model's trial and its derivatives to C (default True).
     """
 
     kind = "model"
@@ -440,6 +455,13 @@ class NewtonLaw(NormOptimalLaw):
     (Levenberg-Marquardt): the predicted e_{k+1} = e_k - (y_model(u_k + du, x_k(0) + dx0) - y_model(u_k, x_k(0)))
     must be smaller than e_k in the Qe-norm (the weighted sum over scenarios), else R and R0 are multiplied
     by 10 and the step solved again, up to ``max_damping``. Every update starts from the given R: stateless.
+
+    Parameters
+    ----------
+    max_damping : float
+        The largest factor on R and R0 before a step is taken as it is.
+    **options
+        problem and the rest: as for ``NormOptimalLaw`` (but ``point``).
     """
 
     kind = "newton"
@@ -483,6 +505,17 @@ class GradientLaw(ModelBasedLaw):
     beta = step / ||Qe^(1/2) G||_2^2 (``step`` in (0, 2): monotone in ||e||_Qe for the exact model),
     the norm by ``power_iterations`` of G^T Qe G on J v and J^T w. Other parameters as NormOptimalLaw
     (R, S, bounds and robust scenarios do not apply).
+
+    Parameters
+    ----------
+    Qe : float or array
+        Diagonal weight of the error (per output).
+    step : float
+        beta ||Qe^(1/2) G||_2^2, in (0, 2).
+    power_iterations : int
+        Power iterations for ||Qe^(1/2) G||_2.
+    **options
+        problem, initial_state, delay, params, point, disturbances, substeps, compile: as for ``NormOptimalLaw``.
     """
 
     kind = "gradient"

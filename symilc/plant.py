@@ -60,6 +60,13 @@ class Plant(Frozen):
     The attributes are read-only (only these methods set them), and the plant is frozen -- the
     methods refuse too -- once a Problem is built on it or its compiled ``functions()`` are asked
     for, so a Problem and its compiled trial always describe the plant as it is.
+
+    Parameters
+    ----------
+    states, inputs, outputs : int
+        The dimensions n of x, m of u and r of y (each >= 1).
+    name : str
+        The plant's name (in reports, fingerprints and messages).
     """
 
     x = Expression()

@@ -64,6 +64,31 @@ class Problem(Frozen):
 
     A Problem is frozen: its attributes are read-only and building it freezes its plant.
     ``problem.replace(field=value, ...)`` returns a new, validated Problem with those changes.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (frozen by this call).
+    reference : casadi.SX or number
+        y_d(t), r x 1 in ``plant.t``.
+    horizon : float
+        T > 0.
+    sample_time : float
+        dT, with T / dT a whole number N.
+    delay_bounds : (float, float)
+        tau1 <= tau2 < T.
+    delay : float, optional
+        The true tau within the bounds (default their middle).
+    x0 : array_like, optional
+        x_1(0), n numbers (default 0).
+    u0 : optional
+        u_1: None (zero), m numbers, (N+1, m) samples or an expression in t.
+    gain : optional
+        The L the model proposes: an n x r matrix or an expression in t.
+    desired_state : casadi.SX, optional
+        A known x_d(t), n x 1 in ``plant.t``, checked against y_d through g.
+    name : str, optional
+        The problem's name (default the plant's).
     """
 
     reference = Expression()
