@@ -9,9 +9,22 @@ the pieces already solved (the history x(0) before t = 0). Also the well-posed m
 import numpy as np
 from scipy.integrate import solve_ivp
 
+_SOLVED: dict = {}
+
 
 def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3, rtol=1e-13, atol=1e-13):
-    """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples."""
+    """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples.
+
+    A solve is kept for the session under everything it depends on (``rhs`` by identity), so the tests that
+    hold several builds against one reference pay for it once."""
+    arrays = [np.asarray(a, dtype=float) for a in (x0, u_samples, timepts)]
+    key = (rhs, *((a.shape, a.tobytes()) for a in arrays), float(tau), hold, echoes, rtol, atol)
+    if key not in _SOLVED:
+        _SOLVED[key] = _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol)
+    return _SOLVED[key].copy()
+
+
+def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol):
     dT = timepts[1] - timepts[0]
     T = timepts[-1]
     breaks = {float(t) for t in timepts}
@@ -56,6 +69,11 @@ def wellposed_rhs(t, x, xt, u, disturbances=True):
     f = np.array([-2 * x[0] + 3 * np.sin(xt[1]), -5 * x[1] + 2 * np.cos(xt[0])])
     w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
     return f + B @ u + (w if disturbances else 0)
+
+
+def wellposed_rhs_undisturbed(t, x, xt, u):
+    """``wellposed_rhs`` without w."""
+    return wellposed_rhs(t, x, xt, u, False)
 
 
 def wellposed_output(x, t):

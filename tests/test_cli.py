@@ -8,10 +8,10 @@ import json
 import matplotlib
 import numpy as np
 import pytest
+from test_cli_fuzz import model_text
 
 import symilc
 from symilc.cli import build_parser, main
-from tests.test_cli_fuzz import model_text
 
 matplotlib.use("Agg")
 

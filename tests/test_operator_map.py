@@ -15,11 +15,16 @@ def linear():
     return p, resample(p, desired_trajectory(p), p.timepts, p.delay)
 
 
-def test_operator_path_agrees_with_the_dense_path(linear):
+@pytest.fixture(scope="module")
+def both_paths(linear):
+    """The sampled map of the paper's law with Q(20) on linear_delay, dense and as an operator."""
     p, desired = linear
     law = symilc.PaperLaw(p, q_filter=20.0)
-    dense = sampled_map(p, law, p.delay, desired, method="dense")
-    oper = sampled_map(p, law, p.delay, desired, method="operator")
+    return sampled_map(p, law, p.delay, desired, method="dense"), sampled_map(p, law, p.delay, desired, method="operator")
+
+
+def test_operator_path_agrees_with_the_dense_path(both_paths):
+    dense, oper = both_paths
     assert (dense.method, oper.method) == ("dense", "operator")
     assert oper.full.spectral_radius == pytest.approx(dense.full.spectral_radius, abs=1e-6)
     assert oper.full.first_k == dense.full.first_k and oper.full.first_k is not None, oper.certificate
@@ -31,11 +36,8 @@ def test_operator_path_agrees_with_the_dense_path(linear):
     assert oper.coupling == pytest.approx(dense.coupling, abs=1e-9)
 
 
-def test_operator_products_are_the_dense_map(linear):
-    p, desired = linear
-    law = symilc.PaperLaw(p, q_filter=20.0)
-    dense = sampled_map(p, law, p.delay, desired, method="dense")
-    oper = sampled_map(p, law, p.delay, desired, method="operator")
+def test_operator_products_are_the_dense_map(both_paths):
+    dense, oper = both_paths
     z = np.random.default_rng(0).standard_normal(dense.matrix.shape[0])
     np.testing.assert_allclose(oper.matrix.matvec(z), dense.matrix @ z, atol=1e-6 * np.abs(dense.matrix).max())
     np.testing.assert_allclose(oper.matrix.rmatvec(z), dense.matrix.T @ z, atol=1e-6 * np.abs(dense.matrix).max())

@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -68,8 +69,8 @@ def test_reproduce_wellposed_gains_meet_condition_7(reproduced):
     assert widths == [0.0, 0.02, 0.06, 0.03, 0.03]
 
 
-def test_reproduce_rejects_bad_iterations(capsys):
-    assert main(["reproduce", "seed", "--iterations", "0"]) == 2
+def test_reproduce_rejects_bad_iterations(tmp_path, capsys):
+    assert main(["reproduce", "seed", "--iterations", "0", "--outdir", str(tmp_path)]) == 2
     assert capsys.readouterr().err.startswith("symilc reproduce: iterations: is 0; ")
 
 
@@ -80,6 +81,10 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
                            capture_output=True, text=True, check=True)
     assert "warning" not in (build.stdout + build.stderr).lower()
     (wheel,) = (tmp_path / "dist").glob("symilc-*.whl")
+    source = {path.relative_to(ROOT).as_posix() for path in (ROOT / "symilc").rglob("*")
+              if path.is_file() and "__pycache__" not in path.parts}
+    missing = source - set(zipfile.ZipFile(wheel).namelist())
+    assert not missing, f"not packaged: {sorted(missing)}"   # the templates, models and report template included
     site = tmp_path / "site"
     install = subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], capture_output=True,
                              text=True, check=True)

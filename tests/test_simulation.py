@@ -6,7 +6,7 @@ from concurrent.futures import ThreadPoolExecutor
 import casadi as ca
 import numpy as np
 import pytest
-from delay_reference import solve_delay_reference, wellposed_output, wellposed_rhs
+from delay_reference import solve_delay_reference, wellposed_output, wellposed_rhs, wellposed_rhs_undisturbed
 from scipy.linalg import expm
 
 import symilc
@@ -90,8 +90,7 @@ def test_delay_at_the_bounds(wellposed, rough_input, delay, build):
 
 @pytest.mark.parametrize("build", BUILDS)
 def test_without_disturbances(wellposed, rough_input, build):
-    x = solve_delay_reference(lambda t, x, xt, u: wellposed_rhs(t, x, xt, u, False), wellposed.x0, rough_input,
-                              wellposed.timepts, 0.037)
+    x = solve_delay_reference(wellposed_rhs_undisturbed, wellposed.x0, rough_input, wellposed.timepts, 0.037)
     y = np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1)
     result = symilc.simulate(wellposed, rough_input, delay=0.037, disturbances=False, build=build)
     assert np.max(np.abs(result.y - y)) <= 1e-8

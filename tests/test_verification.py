@@ -126,8 +126,7 @@ def test_bad_inputs():
 
 def test_a_plant_that_passes_everything():
     import casadi as ca
-
-    from tests.test_lifted import DType
+    from test_lifted import DType
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="bounded plant")
     x, x_tau, t = plant.x, plant.x_tau, plant.t
     plant.set_dynamics(f=-2 * ca.tanh(x) + 0.1 * ca.sin(x_tau[::-1]), B=ca.DM([[1.0, 0.2], [0.0, 1.0]]))
