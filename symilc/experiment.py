@@ -18,7 +18,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.files import atomic_write, write_text
-from symilc.problem import check_problem
+from symilc.problem import as_vector, check_problem
 
 SUFFIXES = (".csv", ".npz")
 
@@ -192,7 +192,7 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     path = output_file(path, "trial file", SUFFIXES, "trial_1")
     suffix = _suffix(path)
     u = problem.input_samples(u, "trial u")
-    x0 = problem._vector(x0, "trial x0", problem.plant.n)
+    x0 = as_vector(x0, "trial x0", problem.plant.n)
     if y is not None:
         y = np.asarray(y, dtype=float)
         y = y.reshape(-1, 1) if y.ndim == 1 else y

@@ -31,7 +31,7 @@ from scipy.linalg import cho_factor, cho_solve
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.laws import LearningLaw
-from symilc.problem import as_floats
+from symilc.problem import as_floats, as_vector
 from symilc.sensitivities import linearize_trial
 
 SOLVERS = ("auto", "dense", "cg")
@@ -107,7 +107,7 @@ class ModelBasedLaw(LearningLaw):
         self.cg_tol = float(cg_tol)
         self.cg_maxiter = cg_maxiter
         self.delay = 0.5 * sum(problem.delay_bounds) if delay is None else problem.check_delay(delay)
-        self.params = plant.nominal_params if params is None else problem._vector(params, "params", len(plant.parameters))
+        self.params = plant.nominal_params if params is None else as_vector(params, "params", len(plant.parameters))
         self.scenarios = self._scenarios(scenarios, weights)
         self.constrained = self.u_max is not None or self.du_max is not None
         self.needs_program = self.constrained or (len(self.scenarios) > 1 and robust == "worst")
@@ -144,7 +144,7 @@ class ModelBasedLaw(LearningLaw):
             pairs = [(d, q) for d in delays for q in parameter_scenarios(p.plant)]
         else:
             try:
-                pairs = [(p.check_delay(d, "scenarios"), p._vector(q, "scenarios", len(p.plant.parameters)))
+                pairs = [(p.check_delay(d, "scenarios"), as_vector(q, "scenarios", len(p.plant.parameters)))
                          for d, q in scenarios]
             except (TypeError, ValueError) as exc:
                 if isinstance(exc, SymilcValueError):
@@ -174,7 +174,7 @@ class ModelBasedLaw(LearningLaw):
             u, x0 = point
         except (TypeError, ValueError) as exc:
             raise SymilcTypeError("point", f"is a {type(point).__name__}", "give 'desired', 'first' or (u, x0)") from exc
-        return p.input_samples(u, "point"), p._vector(x0, "point", self.n)
+        return p.input_samples(u, "point"), as_vector(x0, "point", self.n)
 
     def _linearize(self, u, x0) -> list:
         """[(linearization, weight)] per scenario at (u, x0); with the dense G when the law solves densely."""

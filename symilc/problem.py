@@ -45,6 +45,19 @@ def parse_delay_bounds(bounds, horizon: float, field: str = "delay_bounds") -> t
     return tau1, tau2
 
 
+def as_vector(value, field: str, size: int) -> np.ndarray:
+    """``value`` as ``size`` finite floats (flattened), else a SymilcTypeError/SymilcValueError naming ``field``."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is {value!r}", f"give {size} numbers") from exc
+    if arr.size != size:
+        raise SymilcValueError(field, f"has {arr.size} entries", f"give exactly {size} numbers")
+    if not np.all(np.isfinite(arr)):
+        raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
+    return arr
+
+
 def as_floats(value, field: str, fix: str) -> np.ndarray:
     """``value`` as a float array, or a SymilcTypeError naming ``field``."""
     try:
@@ -122,7 +135,7 @@ class Problem(Frozen):
         tau1, tau2 = self.delay_bounds
         self._set(delay=self.check_delay(0.5 * (tau1 + tau2) if delay is None
                                          else finite_float(delay, "delay", "give the true tau")))
-        self._set(x0=np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n), u0=self._first_input(u0),
+        self._set(x0=np.zeros(plant.n) if x0 is None else as_vector(x0, "x0", plant.n), u0=self._first_input(u0),
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
                   desired_state=None if desired_state is None else plant._check(
                       desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
@@ -166,18 +179,6 @@ class Problem(Frozen):
             raise SymilcValueError(field, f"tau = {delay} lies outside the bounds [{tau1}, {tau2}]",
                                    "give a true delay within delay_bounds, or widen the bounds")
         return delay
-
-    @staticmethod
-    def _vector(value, field: str, size: int) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError(field, f"is {value!r}", f"give {size} numbers") from exc
-        if arr.size != size:
-            raise SymilcValueError(field, f"has {arr.size} entries", f"give exactly {size} numbers")
-        if not np.all(np.isfinite(arr)):
-            raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
-        return arr
 
     def _first_input(self, u0) -> np.ndarray:
         m, n_samples = self.plant.m, self.N + 1

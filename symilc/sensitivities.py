@@ -31,7 +31,7 @@ import numpy as np
 from scipy.sparse.linalg import LinearOperator
 
 from symilc.errors import SymilcValueError
-from symilc.problem import as_floats, check_problem
+from symilc.problem import as_floats, as_vector, check_problem
 from symilc.simulation import HOLDS, compile_function, simulate, trial_function
 
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")  # -O2 takes 3x longer to build the derivatives for 10% speed
@@ -238,9 +238,9 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     p = check_problem(problem)
     plant = p.plant
     u = p.u0 * 0.0 if u is None else p.input_samples(u)
-    x0 = p.x0 if x0 is None else p._vector(x0, "x0", plant.n)
+    x0 = p.x0 if x0 is None else as_vector(x0, "x0", plant.n)
     delay = p.delay if delay is None else p.check_delay(delay)
-    params = plant.nominal_params if params is None else p._vector(params, "params", len(plant.parameters))
+    params = plant.nominal_params if params is None else as_vector(params, "params", len(plant.parameters))
     if hold not in HOLDS:
         raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
     sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps,

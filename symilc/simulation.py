@@ -73,7 +73,7 @@ import numpy as np
 
 from symilc.errors import SymilcValueError
 from symilc.files import write_text
-from symilc.problem import as_floats, check_problem
+from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, axes_for, shape, short
 
 HOLDS = ("zoh", "linear")
@@ -1111,7 +1111,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
     u = p.input_samples(u)
-    x0 = p.x0 if x0 is None else p._vector(x0, "x0", n)
+    x0 = p.x0 if x0 is None else as_vector(x0, "x0", n)
     size = n_samples * m + n
     base = np.concatenate([u.reshape(-1), x0])
     h = step * np.maximum(1.0, np.abs(base))
