@@ -160,7 +160,25 @@ class Plant(Frozen):
         self._set(parameters=(*self.parameters, Parameter(name, symbol, nominal, (lo, hi))))
         return symbol
 
-    def _check(self, expr, field: str, shape: tuple[int, int], allowed: dict[str, ca.SX]) -> ca.SX:
+    def check_expression(self, expr, field: str, shape: tuple[int, int], allowed: dict[str, ca.SX]) -> ca.SX:
+        """``expr`` as a dense SX of ``shape`` in the ``allowed`` symbols and the declared parameters.
+
+        Parameters
+        ----------
+        expr : casadi.SX or numbers
+            The expression (a 1 x k row is taken as the k x 1 column it stands for).
+        field : str
+            Its name in the SymilcError raised when the type, shape or symbols are wrong.
+        shape : (int, int)
+            The shape it must have.
+        allowed : dict
+            {name in messages: symbol}, e.g. {"plant.t": plant.t}.
+
+        Returns
+        -------
+        casadi.SX
+            The checked, densified expression.
+        """
         expr = as_sx(expr, field)
         if expr.shape != shape:
             if shape[1] == 1 and expr.shape == (1, shape[0]):
@@ -180,17 +198,17 @@ class Plant(Frozen):
         """x' = f(x, x(t - tau), t) + B(t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional)."""
         self._require_open("set_dynamics")
         sym = {"plant.x": self.x, "plant.x_tau": self.x_tau, "plant.t": self.t}
-        self._set(f=self._check(f, "f", (self.n, 1), sym),
-                  B=self._check(B, "B", (self.n, self.m), {"plant.t": self.t}),
+        self._set(f=self.check_expression(f, "f", (self.n, 1), sym),
+                  B=self.check_expression(B, "B", (self.n, self.m), {"plant.t": self.t}),
                   w=(ca.SX.zeros(self.n, 1) if w is None
-                     else self._check(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t})))
+                     else self.check_expression(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t})))
 
     def set_output(self, g, v=None) -> None:
         """y = g(x, t) + v(t); g is r x 1, v r x 1 (optional, may not depend on x)."""
         self._require_open("set_output")
-        self._set(g=self._check(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t}),
+        self._set(g=self.check_expression(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t}),
                   v=(ca.SX.zeros(self.r, 1) if v is None
-                     else self._check(v, "v", (self.r, 1), {"plant.t": self.t})))
+                     else self.check_expression(v, "v", (self.r, 1), {"plant.t": self.t})))
 
     def set_state_bound(self, bound) -> None:
         """A trial whose |x_i| exceeds bound_i (a scalar or one per state) counts as divergent."""
@@ -208,7 +226,7 @@ class Plant(Frozen):
     def set_history(self, history) -> None:
         """x(t) for t < 0 as an n x 1 expression in plant.t (default: the constant x(0))."""
         self._require_open("set_history")
-        self._set(history=self._check(history, "history", (self.n, 1), {"plant.t": self.t}))
+        self._set(history=self.check_expression(history, "history", (self.n, 1), {"plant.t": self.t}))
 
     def require_complete(self) -> None:
         if self._f is None or self._B is None:

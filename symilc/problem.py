@@ -118,7 +118,7 @@ class Problem(Frozen):
             raise SymilcTypeError("plant", f"is a {type(plant).__name__}", "pass a symilc.Plant")
         plant.freeze()
         t = plant.t
-        reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
+        reference = plant.check_expression(reference, "reference", (plant.r, 1), {"plant.t": t})
         horizon = finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
         if horizon <= 0:
             raise SymilcValueError("horizon", f"is {horizon}", "give the trial length T > 0 in seconds")
@@ -137,7 +137,7 @@ class Problem(Frozen):
                                          else finite_float(delay, "delay", "give the true tau")))
         self._set(x0=np.zeros(plant.n) if x0 is None else as_vector(x0, "x0", plant.n), u0=self._first_input(u0),
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
-                  desired_state=None if desired_state is None else plant._check(
+                  desired_state=None if desired_state is None else plant.check_expression(
                       desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
         if desired_state is not None:
             self._check_desired_state()
@@ -185,7 +185,7 @@ class Problem(Frozen):
         if u0 is None:
             return np.zeros((n_samples, m))
         if isinstance(u0, ca.SX):
-            expr = self.plant._check(u0, "u0", (m, 1), {"plant.t": self.plant.t})
+            expr = self.plant.check_expression(u0, "u0", (m, 1), {"plant.t": self.plant.t})
             fun = ca.Function("u0", [self.plant.t], [expr])
             return np.asarray(fun.map(n_samples)(self.timepts)).T.reshape(n_samples, m)
         arr = as_floats(u0, "u0", f"give None, {m} numbers, ({n_samples}, {m}) samples or an expression in plant.t")
