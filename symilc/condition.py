@@ -21,6 +21,7 @@ import numpy as np
 from symilc.desired import DesiredTrajectory, desired_trajectory
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
+from symilc.results import single_axes
 
 
 def parameter_scenarios(plant) -> np.ndarray:
@@ -213,16 +214,15 @@ class ConditionResult:
         self.satisfied = bool(self.bound < 1.0)
 
     def plot(self, ax=None):
-        import matplotlib.pyplot as plt
-        if ax is None:
-            _, ax = plt.subplots()
+        """rho(t) of every scenario and the line rho = 1 on ``ax`` or a new Axes; returns the Figure."""
+        ax = single_axes(ax)
         for s, row in zip(self.scenarios, self.by_scenario, strict=True):
             ax.plot(self.timepts, row, lw=0.8, label=f"p = {np.round(s, 4).tolist()}" if s.size else "nominal")
         ax.axhline(1.0, color="k", ls="--", lw=0.8)
         ax.set_xlabel("t [s]")
         ax.set_ylabel(r"$\rho(t)$ of (7)")
         ax.legend(fontsize="small")
-        return ax
+        return ax.figure
 
 
 def _desired(problem, desired) -> DesiredTrajectory:
@@ -349,9 +349,9 @@ class FrozenTimeFactor:
         return float(lo)
 
     def plot(self, ax=None, cutoff: float | None = None, order: int = 4):
-        import matplotlib.pyplot as plt
-        if ax is None:
-            _, ax = plt.subplots()
+        """r(w), and |Q(w)| r(w) for a Q of ``cutoff`` and ``order``, with the line 1 on ``ax`` or a new Axes;
+        returns the Figure."""
+        ax = single_axes(ax)
         ax.plot(self.omegas, self.r, label=r"$r(\omega)$")
         if cutoff is not None:
             band, magnitude = self.q_magnitude(cutoff, order)
@@ -360,7 +360,7 @@ class FrozenTimeFactor:
         ax.axhline(1.0, color="k", ls="--", lw=0.8)
         ax.set_xlabel(r"$\omega$ [rad/s]")
         ax.legend(fontsize="small")
-        return ax
+        return ax.figure
 
 
 def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=None, scenarios=None,

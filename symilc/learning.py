@@ -25,7 +25,7 @@ from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem, finite_float
 from symilc.progress import progress_bar
 from symilc.rates import contraction_rate
-from symilc.results import Result, axes_for, decimated, shape, short
+from symilc.results import Result, axes_for, decimated, shape, short, single_axes
 
 
 def as_law(law, problem, gain=None) -> LearningLaw:
@@ -334,7 +334,7 @@ class SweepResult(Result):
 
     def plot(self, ax=None):
         """sup|e_k| against k for every run on one Axes (``ax`` or a new one); returns the Figure."""
-        a = axes_for(ax, 1, (6, 3.5))[0]
+        a = single_axes(ax)
         for r, s in zip(self.runs, self.seeds, strict=True):
             r.plot(a, label=f"$\\tau$ = {r.delay:g}" + ("" if s is None else f", seed {s}"))
         a.legend(fontsize=7)

@@ -40,6 +40,11 @@ def axes_for(ax, panels: int, figsize: tuple[float, float]) -> list:
     return list(np.ravel(np.asarray(ax, dtype=object)))
 
 
+def single_axes(ax, figsize: tuple[float, float] = (6, 3.5)):
+    """The one Axes a single-panel ``plot(ax=None)`` draws into: ``ax``, or a new one (``axes_for``)."""
+    return axes_for(ax, 1, figsize)[0]
+
+
 PLOT_POINTS = 1500
 
 

@@ -74,7 +74,7 @@ import numpy as np
 from symilc.errors import SymilcValueError
 from symilc.files import write_text
 from symilc.problem import as_floats, as_vector, check_problem
-from symilc.results import Result, axes_for, shape, short
+from symilc.results import Result, shape, short, single_axes
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
@@ -103,7 +103,7 @@ class SimulationResult(Result):
 
     def plot(self, ax=None):
         """Outputs over time (up to the failure, when there is one) on ``ax`` or a new Axes; returns the Figure."""
-        ax = axes_for(ax, 1, (6, 3.5))[0]
+        ax = single_axes(ax)
         ax.plot(self.timepts, self.y, label=[f"$y_{j + 1}$" for j in range(np.shape(self.y)[1])])
         ax.set_xlabel("t [s]")
         ax.set_ylabel("y")

@@ -128,6 +128,9 @@ def test_results_have_short_reprs_no_truth_value_and_plot_a_figure(tiny):
             bool(result)
         assert isinstance(result.plot(), Figure)
     assert "rho* = " in repr(design) and "sup|e|" in repr(run_) and "checks" in repr(verdict)
+    from symilc.condition import condition, frozen_time_factor
+    for analysis in (condition(problem, design.gain), frozen_time_factor(problem, design.gain)):
+        assert isinstance(analysis.plot(), Figure)   # the condition's analyses follow the same .plot() contract
     assert verdict.success == (verdict.exit_code == 0) and verdict.message == verdict.verdict
 
 
