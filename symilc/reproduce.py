@@ -28,7 +28,7 @@ from symilc.gain import as_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
-from symilc.rates import contraction_rate as rate_of
+from symilc.rates import contraction_rate
 from symilc.simulation import simulate
 from symilc.synthesis import synthesize
 
@@ -55,13 +55,13 @@ def caption_of(run: ILCResult, tol: float = TOL) -> str:
         return head + f"bounded, not below {tol:g}: sup|e| {sup[0]:.3g} -> {sup[-1]:.3g} after {run.iterations} " \
                       f"iterations (smallest {np.min(sup):.3g})"
     return head + f"converged: sup|e| {sup[0]:.3g} -> {sup[-1]:.3g}, below {tol:g} from k = {k} " \
-                  f"(peak {np.max(sup):.3g}; contraction {contraction_rate(run):.3g} per iteration)"
+                  f"(peak {np.max(sup):.3g}; contraction {_run_rate(run):.3g} per iteration)"
 
 
-def contraction_rate(run: ILCResult, floor: float = 1e-9) -> float:
+def _run_rate(run: ILCResult, floor: float = 1e-9) -> float:
     """Asymptotic contraction per iteration of ||e_{k+1} - e_k||_2 (``symilc.rates.contraction_rate``: from 1e-2 x
     its peak down to ``floor`` x its peak, the geometric phase before round-off)."""
-    return rate_of(run.error_change, floor=floor).rate
+    return contraction_rate(run.error_change, floor=floor).rate
 
 
 def _figure(runs: list[ILCResult], title: str, captions: list[str], path: Path, labels=None) -> None:
@@ -217,7 +217,7 @@ def delay_width_study(problem: Problem, gain, iterations: int, outdir: Path | No
                     disturbances=False, progress=progress)
         runs.append(run)
         rows.append({"bounds": list(bounds), "width": round(bounds[1] - bounds[0], 12), "delay": delay,
-                     "rate": contraction_rate(run), "iterations_to_1e-3": run.iterations_to(TOL),
+                     "rate": _run_rate(run), "iterations_to_1e-3": run.iterations_to(TOL),
                      "success": run.success, "message": run.message})
     widths = rows[:3]
     spread = max(r["rate"] for r in widths) / min(r["rate"] for r in widths) - 1.0
