@@ -867,10 +867,15 @@ def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None
     if trial is None:
         with _LOCK:
             trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler)
-            _TRIALS[memory_key] = trial
-            while len(_TRIALS) > _KEPT:
-                _TRIALS.popitem(last=False)
+            _keep(memory_key, trial)
     return trial
+
+
+def _keep(memory_key: str, trial) -> None:
+    """``trial`` kept in memory under ``memory_key``, the oldest dropped beyond _KEPT (caller holds _LOCK)."""
+    _TRIALS[memory_key] = trial
+    while len(_TRIALS) > _KEPT:
+        _TRIALS.popitem(last=False)
 
 
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
@@ -910,9 +915,7 @@ def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None
             trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True)
             if trial is None:
                 return None
-            _TRIALS[memory_key] = trial
-            while len(_TRIALS) > _KEPT:
-                _TRIALS.popitem(last=False)
+            _keep(memory_key, trial)
     return trial
 
 
