@@ -46,6 +46,19 @@ def parse_delay_bounds(bounds, horizon: float, field: str = "delay_bounds") -> t
     return tau1, tau2
 
 
+def as_vector(value, field: str, size: int) -> np.ndarray:
+    """``value`` as ``size`` finite floats (flattened), else a SymilcTypeError/SymilcValueError naming ``field``."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is {value!r}", f"give {size} numbers") from exc
+    if arr.size != size:
+        raise SymilcValueError(field, f"has {arr.size} entries", f"give exactly {size} numbers")
+    if not np.all(np.isfinite(arr)):
+        raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
+    return arr
+
+
 def as_floats(value, field: str, fix: str) -> np.ndarray:
     """``value`` as a float array, or a SymilcTypeError naming ``field``."""
     try:
@@ -65,6 +78,31 @@ class Problem(Frozen):
 
     A Problem is frozen: its attributes are read-only and building it freezes its plant.
     ``problem.replace(field=value, ...)`` returns a new, validated Problem with those changes.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (frozen by this call).
+    reference : casadi.SX or number
+        y_d(t), r x 1 in ``plant.t``.
+    horizon : float
+        T > 0.
+    sample_time : float
+        dT, with T / dT a whole number N.
+    delay_bounds : (float, float)
+        tau1 <= tau2 < T.
+    delay : float, optional
+        The true tau within the bounds (default their middle).
+    x0 : array_like, optional
+        x_1(0), n numbers (default 0).
+    u0 : optional
+        u_1: None (zero), m numbers, (N+1, m) samples or an expression in t.
+    gain : optional
+        The L the model proposes: an n x r matrix or an expression in t.
+    desired_state : casadi.SX, optional
+        A known x_d(t), n x 1 in ``plant.t``, checked against y_d through g.
+    name : str, optional
+        The problem's name (default the plant's).
     """
 
     reference = Expression()
@@ -81,7 +119,7 @@ class Problem(Frozen):
             raise SymilcTypeError("plant", f"is a {type(plant).__name__}", "pass a symilc.Plant")
         plant.freeze()
         t = plant.t
-        reference = plant._check(reference, "reference", (plant.r, 1), {"plant.t": t})
+        reference = plant.check_expression(reference, "reference", (plant.r, 1), {"plant.t": t})
         horizon = finite_float(horizon, "horizon", "give the trial length T > 0 in seconds")
         if horizon <= 0:
             raise SymilcValueError("horizon", f"is {horizon}", "give the trial length T > 0 in seconds")
@@ -98,9 +136,9 @@ class Problem(Frozen):
         tau1, tau2 = self.delay_bounds
         self._set(delay=self.check_delay(0.5 * (tau1 + tau2) if delay is None
                                          else finite_float(delay, "delay", "give the true tau")))
-        self._set(x0=np.zeros(plant.n) if x0 is None else self._vector(x0, "x0", plant.n), u0=self._first_input(u0),
+        self._set(x0=np.zeros(plant.n) if x0 is None else as_vector(x0, "x0", plant.n), u0=self._first_input(u0),
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
-                  desired_state=None if desired_state is None else plant._check(
+                  desired_state=None if desired_state is None else plant.check_expression(
                       desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
         if desired_state is not None:
             self._check_desired_state()
@@ -143,24 +181,12 @@ class Problem(Frozen):
                                    "give a true delay within delay_bounds, or widen the bounds")
         return delay
 
-    @staticmethod
-    def _vector(value, field: str, size: int) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError(field, f"is {value!r}", f"give {size} numbers") from exc
-        if arr.size != size:
-            raise SymilcValueError(field, f"has {arr.size} entries", f"give exactly {size} numbers")
-        if not np.all(np.isfinite(arr)):
-            raise SymilcValueError(field, "has non-finite entries", "give finite numbers")
-        return arr
-
     def _first_input(self, u0) -> np.ndarray:
         m, n_samples = self.plant.m, self.N + 1
         if u0 is None:
             return np.zeros((n_samples, m))
         if isinstance(u0, ca.SX):
-            expr = self.plant._check(u0, "u0", (m, 1), {"plant.t": self.plant.t})
+            expr = self.plant.check_expression(u0, "u0", (m, 1), {"plant.t": self.plant.t})
             fun = ca.Function("u0", [self.plant.t], [expr])
             return pointwise.evaluate(fun, n_samples, self.timepts)[0].T.reshape(n_samples, m)
         arr = as_floats(u0, "u0", f"give None, {m} numbers, ({n_samples}, {m}) samples or an expression in plant.t")
@@ -209,21 +235,21 @@ class Problem(Frozen):
         """The sample times t_i = i dT, i = 0..N."""
         return np.linspace(0.0, self.horizon, self.N + 1)
 
+    def _of_time(self, name: str, expr: ca.SX | None) -> ca.Function | None:
+        """``expr`` as the CasADi Function ``name``(t) (None when it is not declared)."""
+        return None if expr is None else ca.Function(name, [self.plant.t], [expr], ["t"], [name])
+
     @property
     def reference_fn(self) -> ca.Function:
-        return ca.Function("y_d", [self.plant.t], [self._reference], ["t"], ["y_d"])
+        return self._of_time("y_d", self._reference)
 
     @property
     def desired_state_fn(self) -> ca.Function | None:
-        if self._desired_state is None:
-            return None
-        return ca.Function("x_d", [self.plant.t], [self._desired_state], ["t"], ["x_d"])
+        return self._of_time("x_d", self._desired_state)
 
     @property
     def gain_fn(self) -> ca.Function | None:
-        if self._gain is None:
-            return None
-        return ca.Function("L", [self.plant.t], [self._gain], ["t"], ["L"])
+        return self._of_time("L", self._gain)
 
     def reference_samples(self, timepts: np.ndarray | None = None) -> np.ndarray:
         """y_d at the given times (default the sample times), shape (len, r)."""

@@ -79,8 +79,9 @@ import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcValueError
-from symilc.problem import as_floats, check_problem
-from symilc.results import Result, axes_for, shape, short
+from symilc.files import write_text
+from symilc.problem import as_floats, as_vector, check_problem
+from symilc.results import Result, shape, short, single_axes
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
@@ -109,7 +110,7 @@ class SimulationResult(Result):
 
     def plot(self, ax=None):
         """Outputs over time (up to the failure, when there is one) on ``ax`` or a new Axes; returns the Figure."""
-        ax = axes_for(ax, 1, (6, 3.5))[0]
+        ax = single_axes(ax)
         ax.plot(self.timepts, self.y, label=[f"$y_{j + 1}$" for j in range(np.shape(self.y)[1])])
         ax.set_xlabel("t [s]")
         ax.set_ylabel("y")
@@ -866,10 +867,15 @@ def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None
     if trial is None:
         with _LOCK:
             trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler)
-            _TRIALS[memory_key] = trial
-            while len(_TRIALS) > _KEPT:
-                _TRIALS.popitem(last=False)
+            _keep(memory_key, trial)
     return trial
+
+
+def _keep(memory_key: str, trial) -> None:
+    """``trial`` kept in memory under ``memory_key``, the oldest dropped beyond _KEPT (caller holds _LOCK)."""
+    _TRIALS[memory_key] = trial
+    while len(_TRIALS) > _KEPT:
+        _TRIALS.popitem(last=False)
 
 
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
@@ -889,7 +895,7 @@ def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives
     library = _library(problem, substeps, delay, compiler, derivatives)
     if not library.exists():
         code = _fixed_source(problem, _fixed_parts(problem, substeps, delay), derivatives)
-        _write_atomic(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
+        write_text(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
         if not _compile_fixed(code, library, compiler, lanes=False):
             return None
     return FixedTrial(library, problem.timepts)
@@ -909,16 +915,8 @@ def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None
             trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True)
             if trial is None:
                 return None
-            _TRIALS[memory_key] = trial
-            while len(_TRIALS) > _KEPT:
-                _TRIALS.popitem(last=False)
+            _keep(memory_key, trial)
     return trial
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as tmp:
-        tmp.write(text)
-    os.replace(tmp.name, path)
 
 
 def _has_trial(problem, substeps: int, delay: float) -> bool:
@@ -1227,7 +1225,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
     u = p.input_samples(u)
-    x0 = p.x0 if x0 is None else p._vector(x0, "x0", n)
+    x0 = p.x0 if x0 is None else as_vector(x0, "x0", n)
     size = n_samples * m + n
     base = np.concatenate([u.reshape(-1), x0])
     h = step * np.maximum(1.0, np.abs(base))
