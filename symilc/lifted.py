@@ -430,6 +430,17 @@ class SampledMap:
         return [nm for nm, out in zip(names, self.fixed | self.silent, strict=True) if out]
 
 
+def uses_operator(problem, law, method: str = "auto") -> bool:
+    """Whether ``sampled_map`` takes the matrix-free path: ``method`` "operator", or "auto" beyond ``OPERATOR_SIZE``
+    coordinates for a law with a transpose whose map is neither causal nor a program's."""
+    if method not in METHODS:
+        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
+    size = problem.plant.n + (problem.N + 1) * problem.plant.m
+    return method == "operator" or (method == "auto" and size > OPERATOR_SIZE
+                                    and hasattr(law, "linear_update_transpose") and not getattr(law, "causal", False)
+                                    and not getattr(law, "needs_program", False))
+
+
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
                 method: str = "auto") -> SampledMap:
@@ -447,12 +458,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
-    if method not in METHODS:
-        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
     n = problem.plant.n
-    size = n + (problem.N + 1) * problem.plant.m
-    if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")
-                                and not getattr(law, "causal", False) and not getattr(law, "needs_program", False)):
+    if uses_operator(problem, law, method):
         return operator_sampled_map(problem, law, delay, desired, params, kmax, first_k)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]

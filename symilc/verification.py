@@ -34,6 +34,7 @@ from symilc.lifted import (
     operator_first_contractive_power,
     restricted_operator,
     sampled_map,
+    uses_operator,
 )
 from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
@@ -399,7 +400,8 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
-    law_jac = (None if getattr(law, "needs_program", False) else   # a program's Jacobian depends on the plant
+    # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
+    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
