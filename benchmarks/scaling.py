@@ -107,6 +107,24 @@ def exponent(sizes, costs) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
+def dense_reference(N: int) -> None:
+    """What the matrix-free verifier is up against at N: M formed from N products, its spectrum and certificate."""
+    import symilc
+    from symilc.desired import desired_trajectory, resample
+    from symilc.lifted import contractive_power_of_two, operator_radius, trial_map_operator
+
+    p, gain = scaled_problem("wellposed_example", N)
+    law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF["wellposed_example"])
+    near = resample(p, desired_trajectory(p), p.timepts, p.delay)
+    M, _ = trial_map_operator(p, law, p.delay, near)
+    D = M.matmat(np.eye(M.shape[0]))
+    moduli = np.sort(np.abs(np.linalg.eigvals(D)))[::-1]
+    radius, source, gelfand, _ = operator_radius(M)
+    print(f"N = {N}, tau = {p.delay:g}: dense radius {moduli[0]:.6f} (next moduli {np.round(moduli[1:6], 6).tolist()}), "
+          f"first power of two with ||M^k||_2 < 1: {contractive_power_of_two(D)}; matrix-free: {radius:.6f} "
+          f"({source}), power-iteration estimate {gelfand:.6f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--learn", default="200,2000,20000,200000")
@@ -117,7 +135,13 @@ def main() -> None:
     parser.add_argument("--warm", action="store_true", help="reuse the compile cache (SYMILC_CACHE) instead of a fresh one")
     parser.add_argument("--json", help="also write the rows here")
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--dense-reference", type=int, metavar="N",
+                        help="instead: the well-posed model's sampled map at N formed densely (N products), its "
+                             "eigenvalues by LAPACK, the first power of two with ||M^k||_2 < 1, against ARPACK")
     args = parser.parse_args()
+    if args.dense_reference:
+        dense_reference(args.dense_reference)
+        return
     if args.child:
         command, model, N, iterations = args.child
         print(json.dumps(child(command, model, int(N), int(iterations))))

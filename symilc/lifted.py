@@ -396,6 +396,10 @@ class SampledMap:
         """"converges" (some ||M^k||_2 < 1, or the non-neutral part after a fixed-point family is split off),
         "fixed-point family" (converges to a point that depends on x_1(0)), "diverges", "unknown".
 
+        The operator path's radius decides "diverges" only where ARPACK converged: its fallback, the power
+        iteration's growth over a few hundred products, measured 0.99 at N = 2 000 where LAPACK on the formed M
+        gives 0.934 (a far-from-normal map grows for hundreds of iterations before it contracts).
+
         A worst-case law (``by_norm``) switches among affine laws as it runs: only sup ||I - J K||_Qe < 1 decides
         ("converges"); M, the map of the worst weights, cannot show divergence of the switching loop ("unknown")."""
         if self.by_norm:
@@ -409,8 +413,10 @@ class SampledMap:
             if rest.first_k is not None:
                 return "fixed-point family"
             return "diverges" if rest.spectral_radius >= 1 and rest.gelfand >= 1 else "unknown"
-        radius = self.full.spectral_radius
-        if radius >= 1 and (self.full.radius_source == "diagonal blocks" or self.full.gelfand >= 1):
+        radius, source = self.full.spectral_radius, self.full.radius_source
+        if source.startswith("power iteration"):   # ARPACK did not converge: a transient can pass for growth
+            return "unknown"
+        if radius >= 1 and (source == "diagonal blocks" or self.full.gelfand >= 1):
             return "diverges"
         return "unknown"
 

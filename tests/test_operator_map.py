@@ -51,3 +51,17 @@ def test_bad_method_and_causal_laws_stay_dense(linear):
     assert law.causal and not symilc.PaperLaw(p).causal and not symilc.DTypeLaw(p, np.eye(2), q_filter=20.0).causal
     with pytest.raises(symilc.SymilcValueError, match="^method: 'operator' cannot give the radius"):
         sampled_map(p, law, p.delay, desired, method="operator")
+
+
+def test_a_power_iteration_estimate_never_says_diverges():
+    """Where ARPACK did not converge the radius is the power iteration's growth, which a far-from-normal map
+    shows for hundreds of iterations before it contracts: such a map is "unknown", never "diverges"."""
+    from symilc.lifted import LiftedAnalysis, SampledMap
+
+    def verdict(source):
+        full = LiftedAnalysis(1.011, source, None, [4], 1.011, np.array([1.011]), None, None, None, 4)
+        flags = np.zeros(4, dtype=bool)
+        return SampledMap(0.035, None, full, full, None, 0.0, flags, flags, method="operator").decision
+
+    assert verdict("power iteration (ARPACK did not converge in 3000 products)") == "unknown"
+    assert verdict("arpack") == "diverges"
