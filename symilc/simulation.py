@@ -16,15 +16,16 @@ Two builds of one trial, chosen automatically:
   segments and Hermite weights are constants, B(t), w(t) and v(t) that depend on t alone are tables
   computed once at build time, and the trial is an explicit loop of one compiled interval function.
   It runs wherever trials repeat at one delay (learning and confirmation runs, Jacobians): for
-  every call at a delay already compiled (in memory or on disk) and for the first 8 delays a
-  problem asks for (it compiles in about a second). Batches run in SIMD lanes: the same C compiled
+  every ``simulate`` call and every batch over at most 8 distinct delays (it compiles in about a
+  second per delay, once; the choice depends on the call alone, so results never depend on what
+  ran before). Batches run in SIMD lanes: the same C compiled
   as C++ with ``casadi_real`` a vector of doubles, chunks of lanes on every core; the C build on
   every core when no C++ compiler is found. Both use glibc's vector sin/cos/exp/log and no fused
   multiply-adds, so a trial gives bit-identical results alone or in a batch.
 - the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the two cut
   nodes, the node buffer is sized for tau2; one compiled function serves a whole delay sweep
-  (CasADi's threaded ``map`` for batches). It runs for batches over more than 8 delays and for
-  single calls once a problem has asked for more than 8 delays.
+  (CasADi's threaded ``map`` for batches). It runs for batches over more than 8 delays and
+  with ``build="sweep"`` (single calls over many delays).
 
 A delay shorter than one step reads from the step's own finished part, extrapolating the last
 node's cubic (both builds).
@@ -760,8 +761,7 @@ class CompiledTrial:
 
 
 _TRIALS: OrderedDict[str, CompiledTrial] = OrderedDict()
-_REQUESTS: dict[str, set] = {}  # sweep key -> the fixed keys asked for automatically
-_NEW_DELAYS = 8                  # distinct delays per problem that get a fixed build automatically
+_BATCH_DELAYS = 8  # a batch over at most this many distinct delays runs one fixed build per delay
 
 
 def _library(key: str, delay: float | None, compiler: str) -> Path:
@@ -810,38 +810,13 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp.name, path)
 
 
-def _has_trial(problem, substeps: int, delay: float) -> bool:
-    """Whether the fixed build at ``delay`` is in memory or on disk already."""
-    key = trial_key(problem, substeps, delay)
-    compiler = _compiler()
-    return f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, delay, compiler).exists())
-
-
-def _wants_fixed(problem, substeps: int, tau: float, key: str) -> bool:
-    """The automatic choice at delay ``tau``: the fixed build when it is compiled already (in memory or
-    on disk) or for the first ``_NEW_DELAYS`` delays a problem asks for; the sweep build after that."""
-    compiler = _compiler()
-    if f"{key} {compiler}" in _TRIALS or (compiler is not None and _library(key, tau, compiler).exists()):
-        return True
-    with _LOCK:
-        asked = _REQUESTS.setdefault(trial_key(problem, substeps, None), set())
-        if key in asked or len(asked) < _NEW_DELAYS:
-            asked.add(key)
-            return True
-    return False
-
-
 def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
-    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build."""
+    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed)."""
     if build not in BUILDS:
         raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
     if build == "sweep":
         return _compiled_trial(problem, substeps, None), False
-    key = trial_key(problem, substeps, tau)
-    trial = _TRIALS.get(f"{key} {_compiler()}")
-    if trial is None and build == "auto" and not _wants_fixed(problem, substeps, tau, key):
-        return _compiled_trial(problem, substeps, None), False
-    return trial or _compiled_trial(problem, substeps, tau, key), True
+    return _compiled_trial(problem, substeps, tau), True
 
 
 _ZEROS: dict[tuple, np.ndarray] = {}
@@ -951,8 +926,7 @@ class TrialSimulator:
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
         args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
-        if build == "fixed" or (build == "auto" and distinct.size <= _NEW_DELAYS and all(
-                _wants_fixed(p, self.substeps, float(tau), trial_key(p, self.substeps, float(tau))) for tau in distinct)):
+        if build == "fixed" or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
                 part = [a[rows] if f else a for a, f in zip(args, per_trial)]

@@ -338,7 +338,6 @@ def test_a_warm_start_builds_no_graph(wellposed, monkeypatch):
     expected = symilc.simulate(wellposed, None, delay=0.037, build="fixed").y
     monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
     monkeypatch.setattr(simulation, "_PROBLEM_KEYS", OrderedDict())
-    monkeypatch.setattr(simulation, "_REQUESTS", {})
     for name in ("_fixed_parts", "_fixed_trial", "_sweep_trial"):
         monkeypatch.setattr(simulation, name, lambda *a: pytest.fail("a graph was built"))
     fresh = symilc.load_problem("wellposed_example")
@@ -347,23 +346,20 @@ def test_a_warm_start_builds_no_graph(wellposed, monkeypatch):
 
 
 def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
-    """The fixed build for the first 8 delays a problem asks for and for every delay compiled already;
-    the sweep build for further delays, and for batches over more than 8 delays."""
+    """The fixed build for single trials and batches over up to 8 delays, the sweep build for more: the
+    choice depends on the call alone."""
     monkeypatch.setenv("SYMILC_CACHE", str(tmp_path))  # nothing on disk
     monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
-    monkeypatch.setattr(simulation, "_REQUESTS", {})
     problem = decay_problem(name="automatic choice")
     built = lambda delay: any(k.startswith(simulation.trial_key(problem, 6, delay)) for k in simulation._TRIALS)  # noqa: E731
-    delays = np.linspace(0.0, 0.1, 10)
-    for delay in delays[:8]:
-        symilc.simulate(problem, None, delay=delay)
-        assert built(delay)
-    ninth = symilc.simulate(problem, None, delay=delays[8])
-    assert not built(delays[8]) and built(None)
-    np.testing.assert_allclose(ninth.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
-    symilc.simulate(problem, None, delay=delays[0])  # compiled: still the fixed build
-    symilc.simulate_batch(problem, np.zeros((10, problem.N + 1, 1)), delay=delays)
-    assert not built(delays[9])
+    single = symilc.simulate(problem, None, delay=0.03)
+    assert built(0.03) and not built(None)
+    np.testing.assert_allclose(single.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+    delays = np.linspace(0.0, 0.1, 9)
+    symilc.simulate_batch(problem, np.zeros((9, problem.N + 1, 1)), delay=delays)
+    assert built(None) and not built(delays[1])
+    symilc.simulate_batch(problem, np.zeros((2, problem.N + 1, 1)), delay=delays[:2])
+    assert built(delays[1])
 
 
 def test_threads_give_the_serial_results(wellposed, rough_input):
