@@ -78,7 +78,7 @@ from symilc.results import Result, axes_for, shape, short
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-5"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-6"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -350,9 +350,7 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     _, _, xs = trial(X0, hist0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0, st0, ln0,
                      PP, DIST, LIN)
     X_all = ca.horzcat(X0, xs)
-    tt, xx, pp, dd = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("p", n_p), ca.SX.sym("d")
-    output = ca.Function("output", [tt, xx, pp, dd], [fn.g(tt, xx, pp) + dd * fn.v(tt, pp)]).map(N + 1)
-    Y_all = output(times, X_all, PP, DIST) + V
+    Y_all = _outputs(problem, X_all, PP, DIST) + V
     return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
                        ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
                        ["x", "y"])

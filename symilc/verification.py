@@ -377,7 +377,7 @@ def _map_at(problem, law, desired, tau, params, law_jac=None):
     try:
         near = resample(problem, desired, problem.timepts, tau, params=params if params.size else None)
         return sampled_map(problem, law, tau, near, params=params if params.size else None, law_jac=law_jac,
-                           first_k=False)
+                           first_k=False, build="fixed")   # one compiled trial per delay, whatever the grid's size
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
         return str(exc)
 

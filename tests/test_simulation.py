@@ -1,5 +1,8 @@
 """The trial simulator against an independent reference (scipy DOP853, method of steps)."""
 
+import os
+import subprocess
+import sys
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 
@@ -360,6 +363,46 @@ def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
     assert built(None) and not built(delays[1])
     symilc.simulate_batch(problem, np.zeros((2, problem.N + 1, 1)), delay=delays[:2])
     assert built(delays[1])
+
+
+HISTORY_MODEL = """
+import symilc
+
+def problem():
+    plant = symilc.Plant(1, 1, 1, name="history independence")
+    plant.set_dynamics(f=-plant.x + 0.5 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    return symilc.Problem(plant, reference=0.0, horizon=0.6, sample_time=0.1, delay_bounds=(0.0, 0.1),
+                          delay=0.05, x0=[1.0])
+"""
+HISTORY_CALLS = """
+import sys, numpy as np, symilc
+problem = symilc.load_problem(sys.argv[1])
+u = np.random.default_rng(4).normal(size=(problem.N + 1, 1))
+for delay in np.linspace(0.0, 0.1, int(sys.argv[3])):
+    symilc.simulate(problem, u, delay=delay)
+single = symilc.simulate(problem, u, delay=0.037).y
+batch = np.stack([r.y for r in symilc.simulate_batch(problem, np.stack([u, -u]), delay=[0.037, 0.061])])
+sweep = symilc.simulate(problem, u, delay=0.037, build="sweep").y
+np.savez(sys.argv[2], single=single, batch=batch, sweep=sweep)
+"""
+
+
+def test_the_same_call_gives_the_same_bits_whatever_ran_before(tmp_path):
+    """The build follows from the call's arguments alone: a trial and a batch at tau = 0.037 are bit-identical
+    whether they run first in a fresh process or after 12 other delays (each process with an empty cache; the
+    old rule gave the first 8 delays the fixed build, later ones the sweep build)."""
+    model = tmp_path / "history.py"
+    model.write_text(HISTORY_MODEL)
+    runs = {}
+    for others in (0, 12):
+        env = dict(os.environ, SYMILC_CACHE=str(tmp_path / f"cache{others}"))
+        subprocess.run([sys.executable, "-c", HISTORY_CALLS, str(model), str(tmp_path / f"{others}.npz"), str(others)],
+                       env=env, check=True)
+        runs[others] = np.load(tmp_path / f"{others}.npz")
+    for name in ("single", "batch"):
+        np.testing.assert_array_equal(runs[12][name], runs[0][name])
+    assert 0 < np.max(np.abs(runs[0]["sweep"] - runs[0]["single"])) < 1e-6   # the builds differ: a switch would show
 
 
 def test_threads_give_the_serial_results(wellposed, rough_input):
