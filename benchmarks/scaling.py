@@ -10,10 +10,12 @@ that N, as a new user's first run does:
 
 Models: the linear delay model (L = 0.5 I, Q 20 rad/s) and the well-posed model (constant L from
 symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipped sample time
-(problem.replace(horizon=N dT)). The exponent is the least-squares slope of log(cost) on log(N)
-over the sizes measured; memory is fitted above the baseline of a process that only imports symilc
-and builds the problem at the smallest N. Goals (issue 12): exponent <= 1.15 for every command; at
-N = 20 000 learn <= 1 GB and verify <= 2 GB.
+(problem.replace(horizon=N dT)). Costs are fitted above the baseline of a process that only imports
+symilc and builds the problem at the smallest N (its wall time and peak memory), so a constant
+start-up does not flatten the fit: the exponent printed is the least-squares slope of log(cost) on
+log(N) over the sizes measured, and beside it the slope between the two largest sizes (the one the
+goal is checked on: a constant compile time flattens the small sizes). Goals (issue 12): exponent
+<= 1.15 for every command; at N = 20 000 learn <= 1 GB and verify <= 2 GB.
 
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
@@ -141,18 +143,27 @@ def main() -> None:
                 print(f"{command:7} {model:18} {N:>7} {row['wall']:>9.2f} {peak if peak else float('nan'):>9.0f}  "
                       f"{'ok' if row['ok'] else 'FAILED'}: {row['message'][:90]}", flush=True)
             ok = [r for r in got if r["ok"]]
+            sizes_ok = [r["N"] for r in ok]
+            wall = [r["wall"] - base["wall"] for r in ok]
+            memory = [r["peak_mb"] - base["peak_mb"] for r in ok]
+            fit = {"time": (exponent(sizes_ok, wall), exponent(sizes_ok[-2:], wall[-2:])),
+                   "memory": (exponent(sizes_ok, memory), exponent(sizes_ok[-2:], memory[-2:]))}
             if len(ok) >= 2:
-                t_exp = exponent([r["N"] for r in ok], [r["wall"] for r in ok])
-                m_exp = exponent([r["N"] for r in ok], [r["peak_mb"] - base["peak_mb"] for r in ok])
                 goal = 1024.0 if command == "learn" else 2048.0
                 at = next((r for r in ok if r["N"] == 20000), None)
                 mem = "" if at is None else (f"; at N = 20 000 peak {at['peak_mb']:.0f} MB "
                                              f"(goal <= {goal:.0f}: {'met' if at['peak_mb'] <= goal else 'NOT met'})")
-                print(f"  -> {command} {model}: time ~ N^{t_exp:.2f}, memory above baseline ~ N^{m_exp:.2f} "
-                      f"(goal exponent <= 1.15: {'met' if max(t_exp, m_exp) <= 1.15 else 'NOT met'}){mem}")
-            rows.append({"command": f"{command} fit", "model": model, "sizes": [r["N"] for r in ok],
-                         "time_exponent": exponent([r["N"] for r in ok], [r["wall"] for r in ok]),
-                         "baseline_mb": base["peak_mb"]})
+                last = [v[1] for v in fit.values() if v[1] is not None]
+                text = ", ".join(f"{what} above baseline ~ N^{a:.2f} (N^{b:.2f} from N = {sizes_ok[-2]} to "
+                                 f"{sizes_ok[-1]})" for what, (a, b) in fit.items() if a is not None)
+                print(f"  -> {command} {model}: {text} (goal exponent <= 1.15: "
+                      f"{'met' if last and max(last) <= 1.15 else 'NOT met'}){mem}")
+                per = ", ".join(f"N = {n}: {1e6 * w / n:.1f} us" for n, w in zip(sizes_ok, wall, strict=True))
+                print(f"     wall above baseline per sample: {per}")
+            rows.append({"command": f"{command} fit", "model": model, "sizes": sizes_ok,
+                         "time_exponent": fit["time"][0], "time_exponent_largest": fit["time"][1],
+                         "memory_exponent": fit["memory"][0], "memory_exponent_largest": fit["memory"][1],
+                         "baseline_s": base["wall"], "baseline_mb": base["peak_mb"]})
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 
