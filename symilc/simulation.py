@@ -269,9 +269,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
             b = a + lengths[j]
             history += [hist(a), hist_dot(a), hist(b), hist_dot(b)]
     gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(2 * S + 1) for c in range(seg)])
-    offsets_v = ca.vertcat(0, *[o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)])  # stage times
     setup = ca.Function("setup", [tau, x0, p_sym], [index_v, theta_v, hseg_v, starts_v, lengths_v,
-                                                    ca.vertcat(*history), gather_v, offsets_v])
+                                                    ca.vertcat(*history), gather_v])
 
     # --- one sample interval: S RK4 steps as one SX Function ---------------------------------------
     # Lookups into the buffer are gathered (one parametric read per interval) before the step; a
@@ -305,40 +304,20 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
                 data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
-    # B(t) and (when it depends on t and p alone) w(t) at the 2S+1 stage times, one table column per interval
-    # computed before the loop: only their entries that vary (constants stay constants in the step)
-    n_stage = 2 * S + 1
-    table_w = not ca.depends_on(plant.w, plant.x)
-    tp = ca.vertcat(plant.t, plant.p)
-    entries = ca.vertcat(ca.vec(plant.B), plant.w if table_w else ca.SX(0, 1))
-    varying = [k for k in range(entries.numel()) if ca.depends_on(entries[k], tp)]
-    tab = ca.SX.sym("table", n_stage * len(varying))
-
-    def tabulated(k):
-        """B and (w or None) at stage time k: table reads for the varying entries, constants for the rest."""
-        values = [ca.SX(ca.evalf(e)) if e.is_constant() else None for e in ca.vertsplit(entries)]
-        for q, e in enumerate(varying):
-            values[e] = tab[k * len(varying) + q]
-        B = ca.reshape(ca.vertcat(*values[:n * m]), n, m)
-        return B, ca.vertcat(*values[n * m:]) if table_w else None
-
-    def time_terms(k, offset):
-        """Stage time k at ``offset``: (t, B u + dist w + w_i) when w is a table, (t, B u) else."""
+    def time_terms(offset):
         t_ = t_i + offset
-        B, w = tabulated(k)
-        Bu = ca.mtimes(B, u_i + lin * (offset / dT) * (u_next - u_i))
-        return t_, (Bu + dist * w + w_i) if table_w else Bu
+        return t_, ca.mtimes(fn.B(t_, P), u_i + lin * (offset / dT) * (u_next - u_i))
 
     def F(terms, x, xt):
-        t_, forcing = terms
-        return fn.f(t_, x, xt, P) + forcing + (0 if table_w else dist * fn.w(t_, x, P) + w_i)
+        t_, Bu = terms
+        return fn.f(t_, x, xt, P) + Bu + dist * fn.w(t_, x, P) + w_i
 
     x = X
-    d = F(time_terms(0, 0), x, delayed(0, [], 0.0))
+    d = F(time_terms(0), x, delayed(0, [], 0.0))
     finished = []
     for j in range(S):
         a, h = st[j], ln[j]
-        mid, end = time_terms(1 + 2 * j, a + h / 2), time_terms(2 + 2 * j, a + h)
+        mid, end = time_terms(a + h / 2), time_terms(a + h)
         latest = min(j + 1, substeps) * dT / substeps  # step j ends at or before this offset
         xt_mid, xt_end = delayed(1 + 2 * j, finished, latest), delayed(2 + 2 * j, finished, latest)
         k1 = d
@@ -350,14 +329,14 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         finished.append(ca.vertcat(x, d, x_new, d_new))
         x, d = x_new, d_new
     outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
-    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, tab, idx, th, hs, st, ln, P, dist, lin], outputs)
+    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin], outputs)
 
     # the step of the unrolled trial: gather, integrate, shift the buffer
     Xm, buf = ca.MX.sym("x", n), ca.MX.sym("buf", L * S * seg)
     gather = ca.MX.sym("gather", seg * n_look)
     args = [ca.MX.sym(interval.name_in(i), interval.sparsity_in(i)) for i in range(2, interval.n_in())]
     x_end, fresh = interval(Xm, ca.reshape(buf[gather], seg, n_look), *args)
-    step = ca.Function("step", [Xm, buf, *args[:5], gather, *args[5:]],
+    step = ca.Function("step", [Xm, buf, *args[:4], gather, *args[4:]],
                        [x_end, ca.vertcat(buf[S * seg:], fresh), x_end])
 
     # --- the trial --------------------------------------------------------------------------------
@@ -365,14 +344,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     X0, TAU, PP = ca.MX.sym("x0", n), ca.MX.sym("tau"), ca.MX.sym("p", n_p)
     DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
     W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
-    idx0, th0, hs0, st0, ln0, hist0, gather0, off0 = setup(TAU, X0, PP)
+    idx0, th0, hs0, st0, ln0, hist0, gather0 = setup(TAU, X0, PP)
     times = ca.DM(problem.timepts).T
-    off, t0 = ca.SX.sym("offsets", n_stage), ca.SX.sym("t_i")
-    stages = ca.Function("tables", [off, t0, p_sym], [ca.vertcat(*[ca.substitute(entries[varying], tp, ca.vertcat(
-        t0 + off[k], p_sym)) for k in range(n_stage)])]).map(N)
     trial = step.mapaccum("trial", N, 2, {"base": N})
-    _, _, xs = trial(X0, hist0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], stages(off0, times[:, :N], PP), gather0,
-                     idx0, th0, hs0, st0, ln0, PP, DIST, LIN)
+    _, _, xs = trial(X0, hist0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0, st0, ln0,
+                     PP, DIST, LIN)
     X_all = ca.horzcat(X0, xs)
     Y_all = _outputs(problem, X_all, PP, DIST) + V
     return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
