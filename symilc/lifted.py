@@ -483,11 +483,12 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                      None if params is None else np.asarray(params, dtype=float).reshape(-1), error_norm=error_norm)
     if M is not None and full.first_k is None and abs(full.spectral_radius - 1.0) < NEUTRAL_TOL["trigger"]:
-        _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]), kmax)
+        _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]), kmax, build)
     return out
 
 
-def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.ndarray, kmax: int) -> None:
+def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.ndarray, kmax: int,
+                   build: str = "auto") -> None:
     """Fill ``out.neutral`` and, for a fixed-point family, ``out.limit``: where the linearization says
     z_k = (x_k(0), u_k) settles from the problem's first trial, and the error e_inf there."""
     from symilc.simulation import simulate
@@ -495,7 +496,8 @@ def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.
     n, keep, fixed, M = problem.plant.n, out.keep, out.fixed, out.matrix
     u_d = problem.input_samples(desired.u, "u_d")
     z_d = np.concatenate([desired.x[0], u_d.reshape(-1)])
-    trial = simulate(problem, u_d, x0=desired.x[0], delay=delay, disturbances=False, params=params)
+    trial = simulate(problem, u_d, x0=desired.x[0], delay=delay, disturbances=False, params=params,
+                     build=build)   # the build of the Jacobian's trials (one delay: "auto" is "fixed")
     u_next, x0_next = law.update(u_d, trial.y, desired.x[0])
     offset = np.concatenate([np.asarray(x0_next, float).reshape(-1), np.asarray(u_next, float).reshape(-1)]) - z_d
     start = np.concatenate([problem.x0, problem.u0.reshape(-1)]) - z_d

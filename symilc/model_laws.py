@@ -472,7 +472,7 @@ class NewtonLaw(NormOptimalLaw):
             for lin, w, _ in models:
                 sim = simulate(self.problem, lin.u + D[0, :nu].reshape(self.count, self.m),
                                x0=lin.x0 + self.P0 @ D[0, nu:], delay=lin.delay, params=lin.params,
-                               disturbances=self.disturbances, substeps=self.substeps)
+                               disturbances=self.disturbances, substeps=self.substeps, build="sweep")  # lin.y's build
                 change = (sim.y - lin.y).reshape(-1) if sim.success else np.full(E.shape[1], np.inf)
                 predicted += w * float(np.sum(qe * (E[0] - change) ** 2))
             if predicted < now:
