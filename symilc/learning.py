@@ -13,6 +13,7 @@ from an explicit seed (required when the noise is nonzero).
 
 from __future__ import annotations
 
+import ctypes
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -411,11 +412,34 @@ class _Trials:
                          kept=np.array(kept, dtype=int), norms={k: np.array(v) for k, v in self.norms.items()})
 
 
+TRIM_BYTES = 2 ** 20   # trials at least this large (all runs of a batch) give freed heap pages back every iteration
+
+
+def _heap_trimmer(trial_bytes: int):
+    """glibc's ``malloc_trim(0)`` when a batch of trials holds at least ``TRIM_BYTES``, else (or without glibc) a no-op.
+
+    Every iteration frees and allocates trial-sized arrays (inputs, outputs, the law's filter passes)
+    between the long-lived ones (the loop's state, the kept trials). glibc serves them from its heap once
+    its mmap threshold has grown past their size, and the holes they leave are not given back: at
+    N = 200 000 (well-posed model, 100 iterations) the peak RSS was 1.02 GB, with the trim 0.43 GB (what
+    is alive), in the same time (``benchmarks/scaling.py``).
+    """
+    if trial_bytes >= TRIM_BYTES:
+        try:
+            trim = ctypes.CDLL(None).malloc_trim
+        except (AttributeError, OSError, TypeError):   # not glibc
+            return lambda: None
+        trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+        return lambda: trim(0)
+    return lambda: None
+
+
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
          progress, checkpoint, checkpoint_every, simulate_many, keep, tol=None) -> list[ILCResult]:
     """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch.
 
-    Memory: O(B N) for the current trials plus the kept ones, whatever the number of iterations.
+    Memory: O(B N) for the current trials plus the kept ones, whatever the number of iterations (large
+    trials: freed heap pages are given back every iteration, ``_heap_trimmer``).
     """
     B, count = len(delays), problem.N + 1
     n, m, r = problem.plant.n, problem.plant.m, problem.plant.r
@@ -443,6 +467,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
         return out
 
     first_sup = np.ones(B)
+    trim = _heap_trimmer(B * count * (n + m + r) * 8)
     for k in range(iterations):
         sn = np.stack([g.normal(0.0, state_std, (count, n)) for g in rngs]) if state_std > 0 else None
         on = np.stack([g.normal(0.0, output_std, (count, r)) for g in rngs]) if output_std > 0 else None
@@ -474,6 +499,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
             u[idx], x0[idx] = u_next, x0_next
         bar.set_postfix_str(f"sup|e| = {max(sups):.3g}", refresh=False)
         bar.update()
+        trim()
         if checkpoint is not None and (k + 1) % checkpoint_every == 0:
             _checkpoint(results(), checkpoint)
     bar.close()

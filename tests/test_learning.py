@@ -488,3 +488,18 @@ def test_decimated_keeps_the_envelope_and_a_bounded_size():
     assert vd.max() == v.max() and vd.min() == v.min() and td[0] == t[0] and td[-1] == t[-1]
     small = np.arange(50.0)
     assert decimated(small, small)[1] is small        # short trials are drawn as they are
+
+
+def test_long_trials_give_freed_heap_pages_back_without_changing_the_run(monkeypatch):
+    """Above TRIM_BYTES the loop calls the trimmer once per iteration (glibc's malloc_trim, else a no-op);
+    the run is the same bit for bit."""
+    from symilc import learning
+    p = first_order()
+    plain = symilc.learn(p, "d", iterations=5, gain=[[1.0]])
+    calls = []
+    real = learning._heap_trimmer(learning.TRIM_BYTES)
+    monkeypatch.setattr(learning, "_heap_trimmer", lambda size: (lambda: calls.append(real())))
+    trimmed = symilc.learn(p, "d", iterations=5, gain=[[1.0]])
+    assert len(calls) == 5
+    np.testing.assert_array_equal(trimmed.error_sup, plain.error_sup)
+    np.testing.assert_array_equal(trimmed.u, plain.u)
