@@ -18,16 +18,22 @@ Qe, R, S are diagonal and constant in time: a number or one value per output (Qe
 The unconstrained updates solve their normal equations
     (sum_s w_s G_s^T Qe G_s + diag(R, R0) + diag(S, 0)) d = sum_s w_s G_s^T Qe e_k - diag(S, 0) (u_k, 0)
 by Cholesky on the dense G when it is small, else by conjugate gradients on G v and G^T w (``solver``):
-J is never formed then. Constrained and worst-case updates solve with cvxpy + Clarabel on the dense G.
+J is never formed then. CG is preconditioned by the local inverse of G along the design trajectory
+(``LocalInverse``: M^-1 = P Qe^-1 P^T ~ (G^T Qe G)^-1, P inverting y_{i+1} - y_i ~ dT g_x (A x_i + B u_i)
+sample by sample), so its step count does not grow with N. Constrained and worst-case updates solve
+with cvxpy + Clarabel on the dense G.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import minimize
 
+from symilc import pointwise
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.laws import LearningLaw
@@ -304,8 +310,10 @@ class ModelBasedLaw(LearningLaw):
         proportional to e and to d, vanish) -- the point the verifier linearizes at.
         """
         if self.needs_program:
-            raise SymilcValueError("law", "is constrained or worst-case robust: its update solves a cone program",
-                                   "verify the unconstrained law, or the weighted-sum robust law (robust='sum')")
+            raise SymilcValueError("law", "is constrained or worst-case robust: its update solves a cone program, "
+                                   "so its Jacobian depends on the plant it runs on",
+                                   "take law.local_law(u, x0, dy_du, dy_dx0), the affine law it equals near e = 0 "
+                                   "(what symilc.verify does)")
         if self.relinearize:
             return self.frozen(u, x0).jacobians(u, y, x0)
         K_e, K_u = self.affine_map()
@@ -325,10 +333,110 @@ class ModelBasedLaw(LearningLaw):
         G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
         return np.eye(dy_du.shape[0]) - G_true @ K_e
 
-    def weighted_norm(self, E: np.ndarray) -> float:
-        """||Qe^(1/2) E Qe^(-1/2)||_2: < 1 means ||e_k||_Qe decreases monotonically."""
+    def local_law(self, u, x0, dy_du: np.ndarray, dy_dx0: np.ndarray) -> tuple[ModelBasedLaw, float, bool]:
+        """The affine law this law's update equals near (u, e = 0) on a true plant J_true = [dy_du, dy_dx0].
+
+        Returns (law, error_norm, by_norm): ``error_norm`` = ||Qe^(1/2) (I - J_true K) Qe^(-1/2)||_2 of that law,
+        and ``by_norm`` True when only that norm (< 1) certifies the real update (the worst case, below).
+
+        - Affine laws (unconstrained, weighted sum): the law itself.
+        - Bounds: for u strictly inside them and e small, the unconstrained minimizer is feasible and so solves
+          the convex program: the law without bounds. A u on or outside a bound raises SymilcValueError.
+        - Worst case over the scenarios (S = 0): at every e the program's saddle point makes the update the
+          weighted-sum law of some weights lambda in the simplex (KKT), so e_{k+1} = (I - J_true K_lambda(e_k)) e_k;
+          sup_lambda of the norm < 1 then gives monotone convergence of ||e_k||_Qe whatever lambda the program
+          picks. The sup is searched (``worst_weights``); the weighted-sum law at the maximizer is returned.
+        """
+        if self.relinearize:
+            return self.frozen(u, x0).local_law(u, x0, dy_du, dy_dx0)
+        law = self
+        if self.constrained:
+            self._check_inside(np.asarray(u, dtype=float).reshape(self.count, self.m))
+            law = self._twin()
+        if not law.needs_program:
+            return law, law.error_norm(dy_du, dy_dx0), False
+        if np.any(self.S > 0):
+            raise SymilcValueError("S", "is positive in a worst-case design: the update then depends on u_k as well, "
+                                   "so no certificate on e alone covers it", "verify with S = 0 or robust='sum'")
+        G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
+        norm, weights = law.worst_weights(G_true)
+        return law._twin(weights), norm, True
+
+    def _check_inside(self, u: np.ndarray) -> None:
+        """SymilcValueError unless u lies strictly inside the bounds (where the bounded update is the unbounded one)."""
+        checks = [("u_max", np.abs(u), self.u_max, "|u_d|"),
+                  ("du_max", np.abs(np.diff(u, axis=0)), self.du_max, "|u_d[i+1] - u_d[i]|")]
+        for field, value, bound, what in checks:
+            if bound is None or value.size == 0:
+                continue
+            slack = bound - value
+            if np.min(slack) <= 1e-9 * np.max(bound):
+                i, j = np.unravel_index(np.argmin(slack), slack.shape)
+                raise SymilcValueError(field, f"max {what} = {value[i, j]:.4g} (sample {i}, input {j}) reaches the "
+                                       f"bound {bound[j]:.4g}: the bounded law cannot follow u_d there, so e = 0 is "
+                                       "not its fixed point", f"loosen {field}, or verify the law without bounds")
+
+    def _twin(self, weights=None) -> ModelBasedLaw:
+        """This law without bounds and, with ``weights``, as the weighted sum over its scenarios (same models)."""
+        twin = copy.copy(self)
+        twin.u_max = twin.du_max = None
+        twin.constrained = False
+        if weights is not None:
+            twin.robust = "sum"
+            twin.scenarios = [(d, q, float(w)) for (d, q, _), w in zip(self.scenarios, weights, strict=True)]
+            twin._models = [(lin, float(w), G) for (lin, _, G), w in zip(self._models, weights, strict=True)]
+        twin.needs_program = twin.constrained or (len(twin.scenarios) > 1 and twin.robust == "worst")
+        twin._settings = {**self._settings, "u_max": None, "du_max": None, "robust": twin.robust,
+                          "weights": None if weights is None else [w for *_, w in twin.scenarios]}
+        twin._program = twin._factor = None
+        return twin
+
+    def worst_weights(self, G_true: np.ndarray, refine: int = 20) -> tuple[float, np.ndarray]:
+        """max over lambda in the simplex of ||Qe^(1/2) (I - G_true K_lambda) Qe^(-1/2)||_2 and its maximizer, with
+        K_lambda = (sum_s lambda_s G_s^T Qe G_s + diag(R, R0))^-1 sum_s lambda_s G_s^T Qe.
+
+        Searched over the vertices, the edge midpoints and the centroid, then by Nelder-Mead on softmax weights
+        from the best of those (``refine`` evaluations per scenario): a lower bound of the sup that is exact at
+        the points tried.
+        """
+        qe = self._qe()
+        normal = [(G.T * qe) @ G for _, _, G in self._models]
+        rhs = [G.T * qe for _, _, G in self._models]
+        reg = np.diag(self._reg())
+        eye, reached = np.eye(G_true.shape[0]), _reached(G_true)
+
+        def norm(lam: np.ndarray) -> float:
+            K = cho_solve(cho_factor(sum(a * H for a, H in zip(lam, normal, strict=True)) + reg),
+                          sum(a * b for a, b in zip(lam, rhs, strict=True)))
+            return self.weighted_norm(eye - G_true @ K, reached)
+
+        s = len(normal)
+        corners = np.eye(s)
+        candidates = [*corners, *[(corners[i] + corners[j]) / 2 for i in range(s) for j in range(i)], np.full(s, 1 / s)]
+        values = [norm(c) for c in candidates]
+        best = int(np.argmax(values))
+        lam, value = candidates[best], values[best]
+        if s > 1:
+            softmax = lambda z: np.exp(z - z.max()) / np.exp(z - z.max()).sum()  # noqa: E731
+            found = minimize(lambda z: -norm(softmax(z)), np.log(lam + 1e-3), method="Nelder-Mead",
+                             options={"maxfev": refine * s, "xatol": 1e-4, "fatol": 1e-8})
+            if -found.fun > value:
+                lam, value = softmax(found.x), float(-found.fun)
+        return value, lam
+
+    def weighted_norm(self, E: np.ndarray, reached=None) -> float:
+        """||Qe^(1/2) E Qe^(-1/2)||_2 on the error samples ``reached`` (a mask; default all): < 1 means ||e_k||_Qe
+        decreases monotonically. A sample no input or x(0) step reaches (a zero row of J_true: e(0) under a fixed
+        reset) keeps its value from trial to trial, so it is left out: the others form an invariant subspace."""
         q = np.sqrt(self._qe())
-        return float(np.linalg.norm(q[:, None] * E / q[None, :], 2))
+        W = q[:, None] * E / q[None, :]
+        if reached is not None:
+            W = W[np.ix_(reached, reached)]
+        return float(np.linalg.norm(W, 2)) if W.size else 0.0
+
+    def error_norm(self, dy_du: np.ndarray, dy_dx0: np.ndarray) -> float:
+        """``weighted_norm`` of ``error_map`` on the error samples the true plant's input and x(0) steps reach."""
+        return self.weighted_norm(self.error_map(dy_du, dy_dx0), _reached(dy_du, dy_dx0 @ self.P0))
 
     def describe(self) -> dict:
         return {"kind": self.kind, "Qe": self.Qe.tolist(), "R": self.R.tolist(), "S": self.S.tolist(), "R0": self.R0,
@@ -392,7 +500,8 @@ class NormOptimalLaw(ModelBasedLaw):
         def normal(d):
             return sum(w * self._adjoint(lin, G, self._apply(lin, G, d) * qe) for lin, w, G in models) + d * reg
 
-        x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size)
+        precondition = LocalInverse(self, models[0][0], damping)
+        x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size, precondition)
         return x
 
     def _program_step(self, models, e: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -472,7 +581,7 @@ class NewtonLaw(NormOptimalLaw):
             for lin, w, _ in models:
                 sim = simulate(self.problem, lin.u + D[0, :nu].reshape(self.count, self.m),
                                x0=lin.x0 + self.P0 @ D[0, nu:], delay=lin.delay, params=lin.params,
-                               disturbances=self.disturbances, substeps=self.substeps, build="sweep")  # lin.y's build
+                               disturbances=self.disturbances, substeps=self.substeps, build="fixed")  # lin.y's build
                 change = (sim.y - lin.y).reshape(-1) if sim.success else np.full(E.shape[1], np.inf)
                 predicted += w * float(np.sum(qe * (E[0] - change) ** 2))
             if predicted < now:
@@ -519,16 +628,89 @@ class GradientLaw(ModelBasedLaw):
         return {**super().describe(), "step": self.step, "beta": self.beta}
 
 
-def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.ndarray:
-    """Solve H x = b for every row b of ``rhs`` (K, size) at once; H symmetric positive definite via ``apply``.
+def _reached(*blocks: np.ndarray) -> np.ndarray:
+    """The error samples some column of the blocks of J_true reaches (its nonzero rows)."""
+    return np.any(np.hstack(blocks) != 0, axis=1)
+
+
+class LocalInverse:
+    """A preconditioner for H = G^T Qe G + diag(R, R0) damping: M^-1 = P Qe^-1 P^T + eps I ~ H^-1.
+
+    P is a local inverse of G along the linearization's trajectory x_i: from y_{i+1} - y_i ~ dT g_x(x_i)
+    (A_i x_i + B(t_i) u_i), with A_i = f_x + f_x_tau there (both at x_i) and K_i = dT g_x B,
+
+        du_i = Gamma_i (e_{i+1} - e_i + dT Lambda_i e_i),   Gamma_i = (K_i^T Qe K_i + R)^-1 K_i^T Qe,
+        Lambda_i = -(K_i / dT) (g_x A_i^-1 B_i)^-1    (so P also inverts G's DC gain; 0 where A_i or
+                                                       the DC gain is singular, or r != m),
+        c = (K_c^T Qe K_c + R0)^-1 K_c^T Qe e_0,      K_c = g_x(x_0) P0,   du_N = 0,
+
+    which is exact for y = C x with C invertible to O(dT^2) per sample. eps I (eps = 1e-8 times the mean
+    square of Gamma) keeps M^-1 definite where P is zero (u_N: G never sees it).
+    """
+
+    def __init__(self, law: ModelBasedLaw, lin, damping: float = 1.0):
+        p = law.problem
+        fn, count, n, m, r = p.plant.functions(), law.count, law.n, law.m, law.r
+        times, x, params, dT = p.timepts, lin.x.T, lin.params, p.sample_time
+
+        def stacked(f, *args, rows):
+            return pointwise.evaluate(f, count, times, *args)[0].reshape(rows, count, -1).transpose(1, 0, 2)
+
+        gx = stacked(fn.g_x, x, params, rows=r)                                            # (count, r, n)
+        B = stacked(fn.B, params, rows=n)                                                  # (count, n, m)
+        A = stacked(fn.f_x, x, x, params, rows=n) + stacked(fn.f_xtau, x, x, params, rows=n)
+        K = dT * gx @ B                                                                    # (count, r, m)
+        KQ = K.transpose(0, 2, 1) * law.Qe
+        self.gamma = np.linalg.solve(KQ @ K + np.diag(damping * law.R), KQ)                # (count, m, r)
+        self.lam = np.zeros((count, r, r))
+        if r == m:
+            ok = np.linalg.cond(A) < 1e12
+            dc = gx[ok] @ np.linalg.solve(A[ok], B[ok])                                    # g_x A^-1 B
+            good = np.linalg.cond(dc) < 1e12
+            self.lam[np.flatnonzero(ok)[good]] = -(K[ok][good] / dT) @ np.linalg.inv(dc[good])
+        Kc = gx[0] @ law.P0
+        KcQ = Kc.T * law.Qe
+        self.gamma_c = np.linalg.solve(KcQ @ Kc + damping * law.R0 * np.eye(Kc.shape[1]), KcQ)  # (c, r)
+        self.qe, self.dT, self.shape = law.Qe, dT, (count, m, r)
+        self.eps = 1e-8 * float(np.mean(self.gamma ** 2))
+
+    def _p(self, e: np.ndarray) -> np.ndarray:
+        """P e for e (K, count, r) -> (K, size)."""
+        count, m, _ = self.shape
+        de = np.diff(e, axis=1) + self.dT * np.einsum("irk,jik->jir", self.lam[:-1], e[:, :-1])
+        du = np.zeros((e.shape[0], count, m))
+        du[:, :-1] = np.einsum("imr,jir->jim", self.gamma[:-1], de)
+        return np.hstack([du.reshape(e.shape[0], -1), e[:, 0] @ self.gamma_c.T])
+
+    def _pt(self, d: np.ndarray) -> np.ndarray:
+        """P^T d for d (K, size) -> (K, count, r)."""
+        count, m, r = self.shape
+        du = d[:, :count * m].reshape(-1, count, m)
+        z = np.einsum("imr,jim->jir", self.gamma[:-1], du[:, :-1])
+        e = np.zeros((d.shape[0], count, r))
+        e[:, 1:] += z
+        e[:, :-1] += self.dT * np.einsum("irk,jir->jik", self.lam[:-1], z) - z
+        e[:, 0] += d[:, count * m:] @ self.gamma_c
+        return e
+
+    def __call__(self, d: np.ndarray) -> np.ndarray:
+        """M^-1 d for d (K, size)."""
+        return self._p(self._pt(d) / self.qe) + self.eps * d
+
+
+def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int, precondition=None) -> np.ndarray:
+    """Solve H x = b for every row b of ``rhs`` (K, size) at once; H symmetric positive definite via ``apply``,
+    preconditioned by the symmetric positive definite ``precondition`` (~ H^-1; None: the identity).
 
     Stops when every ||r|| <= tol ||b|| or after ``maxiter`` steps (rows that converged stay put).
     Returns (x, (steps taken, the largest ||r|| / ||b||)).
     """
     x = np.zeros_like(rhs)
     r = rhs.copy()
-    p = r.copy()
+    z = r if precondition is None else precondition(r)
+    p = z.copy()
     rr = np.einsum("ij,ij->i", r, r)
+    rz = np.einsum("ij,ij->i", r, z)
     bb = np.maximum(np.einsum("ij,ij->i", rhs, rhs), 1e-300)
     goal = (tol ** 2) * bb
     steps = 0
@@ -538,12 +720,13 @@ def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int) -> np.
             break
         Hp = apply(p)
         pHp = np.einsum("ij,ij->i", p, Hp)
-        alpha = np.where(active, rr / np.where(pHp > 0, pHp, 1.0), 0.0)
+        alpha = np.where(active, rz / np.where(pHp > 0, pHp, 1.0), 0.0)
         x += alpha[:, None] * p
         r -= alpha[:, None] * Hp
-        rr_new = np.einsum("ij,ij->i", r, r)
-        p = r + np.where(active, rr_new / np.maximum(rr, 1e-300), 0.0)[:, None] * p
-        rr = rr_new
+        z = r if precondition is None else precondition(r)
+        rz_new = np.einsum("ij,ij->i", r, z)
+        p = z + np.where(active, rz_new / np.where(rz != 0, rz, 1.0), 0.0)[:, None] * p
+        rr, rz = np.einsum("ij,ij->i", r, r), rz_new
         steps += 1
     return x, (steps, float(np.sqrt(np.max(rr / bb))) if rr.size else 0.0)
 
