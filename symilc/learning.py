@@ -381,7 +381,8 @@ class _Trials:
         self.worst_sup = -np.inf
 
     def add(self, k: int, u: np.ndarray, y: np.ndarray, e: np.ndarray, x0: np.ndarray) -> float:
-        """Record trial k (0-based); returns its sup|e|."""
+        """Record trial k (0-based); returns its sup|e|. ``u``, ``y`` and ``e`` are kept as they are (the
+        trial's own arrays, never changed afterwards: no copies of long trials)."""
         sup = float(np.max(np.abs(e)))
         self.norms["error_sup"].append(sup)
         self.norms["error_rms"].append(float(np.sqrt(np.mean(e ** 2))))
@@ -390,7 +391,7 @@ class _Trials:
             self.norms["error_change"].append(float(np.sqrt(np.sum((e - e_prev) ** 2))))
             self.norms["input_change"].append(float(np.max(np.abs(u - u_prev))))
         self.x0.append(np.array(x0, dtype=float))
-        trial = (np.array(u, dtype=float), np.array(y, dtype=float), e)
+        trial = (u, y, e)
         if self.keep == "all" or (isinstance(self.keep, set) and k in self.keep) or (self.keep == "summary" and k == 0):
             self.stored[k] = trial
         if self.keep == "summary" and sup > self.worst_sup:
@@ -483,7 +484,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                 active[b] = False
                 continue
             y_now[b] = y
-            sup = records[b].add(k, u[b], y, e, x0[b])
+            sup = records[b].add(k, sim.u, y, e, x0[b])   # sim.u: the trial's own copy of u[b]
             sups.append(sup)
             if k == 0:
                 first_sup[b] = max(1.0, sup)
