@@ -101,25 +101,42 @@ class LearningLaw:
 
     Subclasses set the sparse (N+1) x (N+1) operator ``D`` on the error samples and the evaluation
     times ``eval_times`` of Gamma_i = B_L(s_i). ``update`` accepts one trial or a batch (leading axis).
+
+    Parameters
+    ----------
+    problem : Problem
+        The plant and task the law runs on.
+    gain : optional
+        L (anything ``as_gain`` accepts; default the model's gain).
+    q_filter : float or QFilter, optional
+        The Q of every update: a cutoff in rad/s (Butterworth(4)) or a QFilter (default none).
+    initial_state : bool
+        Learn x(0) by (6) (default True).
     """
 
     kind = "base"
 
     def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True):
-        self.problem = problem
         self.gain: Gain = as_gain(gain, problem)
         self.q_filter = as_q_filter(q_filter, problem)
-        self.initial_state = bool(initial_state)
+        self._take_task(problem, initial_state)
         plant = problem.plant
-        self.n, self.m, self.r = plant.n, plant.m, plant.r
-        self.count = problem.N + 1
-        self.reference = problem.reference_samples()
         self._fn_B = plant.functions().B
         self.params = plant.nominal_params
         self.itilde = left_inverse(self.nominal_B(np.array([0.0])), [0.0])[1][0]
         self.x0_gain = self.itilde @ self.gain(0.0) if self.initial_state else np.zeros((self.n, self.r))
         self.D = self.derivative_operator()
         self.Gamma = self.learning_matrix(self.eval_times())
+
+    def _take_task(self, problem, initial_state: bool) -> None:
+        """What every law keeps of its task: the problem, n, m, r, count = N + 1, the y_d samples and
+        whether x(0) is learned (subclasses without a gain, such as the model-based laws, call this alone)."""
+        self.problem = problem
+        plant = problem.plant
+        self.n, self.m, self.r = plant.n, plant.m, plant.r
+        self.count = problem.N + 1
+        self.reference = problem.reference_samples()
+        self.initial_state = bool(initial_state)
 
     # --- pieces -----------------------------------------------------------------------------------
     def nominal_B(self, times: np.ndarray) -> np.ndarray:
@@ -259,7 +276,17 @@ class DifferenceLaw(LearningLaw):
 
 
 class PaperLaw(DifferenceLaw):
-    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's)."""
+    """The paper's anticipatory law (5)+(6) with the estimated bounds (tau1, tau2) (default: the problem's).
+
+    Parameters
+    ----------
+    problem, gain, q_filter, initial_state
+        As for ``LearningLaw``.
+    derivative : str
+        "forward" or "central" differences of e_k (module docstring).
+    delay_bounds : (float, float), optional
+        The (tau1, tau2) the law anticipates with (default the problem's).
+    """
 
     kind = "paper"
 
@@ -274,7 +301,15 @@ class PaperLaw(DifferenceLaw):
 
 
 class DTypeLaw(DifferenceLaw):
-    """Arimoto's classic D-type law u_{k+1} = Q[u_k + B_L e_k'] (no anticipation, one term)."""
+    """Arimoto's classic D-type law u_{k+1} = Q[u_k + B_L e_k'] (no anticipation, one term).
+
+    Parameters
+    ----------
+    problem, gain, q_filter, derivative
+        As for ``PaperLaw``.
+    initial_state : bool
+        Learn x(0) by (6) (default False: the classic law keeps x(0)).
+    """
 
     kind = "d"
 
@@ -283,7 +318,15 @@ class DTypeLaw(DifferenceLaw):
 
 
 class PTypeLaw(LearningLaw):
-    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N)."""
+    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N).
+
+    Parameters
+    ----------
+    problem, gain, q_filter
+        As for ``LearningLaw``.
+    initial_state : bool
+        Learn x(0) by (6) (default False).
+    """
 
     kind = "p"
 

@@ -37,7 +37,7 @@ from symilc import pointwise
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.laws import LearningLaw
-from symilc.problem import as_floats
+from symilc.problem import as_floats, as_vector
 from symilc.sensitivities import linearize_trial
 
 SOLVERS = ("auto", "dense", "cg")
@@ -65,6 +65,21 @@ class ModelBasedLaw(LearningLaw):
     The design model is the problem's plant at the design ``delay`` (default (tau1 + tau2) / 2) and
     ``params`` (default nominal), or every scenario of ``scenarios``. It is a LearningLaw without a
     gain L (``gain`` is None): the loop, the experiment API and the verifier use only ``update``.
+
+    Parameters
+    ----------
+    problem, Qe, R, S, R0, initial_state, delay, params, point, scenarios, robust, u_max, du_max, solver
+        As for ``NormOptimalLaw``.
+    disturbances : bool
+        Include the plant's w and v in the design model (default True).
+    weights : array_like, optional
+        The scenarios' weights with ``robust="sum"`` (default equal).
+    cg_tol, cg_maxiter : optional
+        Tolerance and iteration cap of the conjugate gradients (``solver="cg"``).
+    substeps : int
+        RK4 steps per sample of the design model's trial.
+    compile : bool
+        Compile the design model's trial and its derivatives to C (default True).
     """
 
     kind = "model"
@@ -80,13 +95,10 @@ class ModelBasedLaw(LearningLaw):
                              disturbances=disturbances, scenarios=scenarios, robust=robust, weights=weights,
                              u_max=u_max, du_max=du_max, solver=solver, cg_tol=cg_tol, cg_maxiter=cg_maxiter,
                              substeps=substeps, compile=compile)
-        self.problem = problem = check_problem(problem)
+        problem = check_problem(problem)
+        self._take_task(problem, initial_state)
         plant = problem.plant
-        self.n, self.m, self.r = plant.n, plant.m, plant.r
-        self.count = problem.N + 1
-        self.reference = problem.reference_samples()
         self.gain, self.q_filter = None, None
-        self.initial_state = bool(initial_state)
         self.Qe = _weight(Qe, self.r, "Qe", positive=True)
         self.R = _weight(R, self.m, "R", positive=True)
         self.S = _weight(S, self.m, "S", positive=False)
@@ -101,7 +113,7 @@ class ModelBasedLaw(LearningLaw):
         self.cg_tol = float(cg_tol)
         self.cg_maxiter = cg_maxiter
         self.delay = 0.5 * sum(problem.delay_bounds) if delay is None else problem.check_delay(delay)
-        self.params = plant.nominal_params if params is None else problem._vector(params, "params", len(plant.parameters))
+        self.params = plant.nominal_params if params is None else as_vector(params, "params", len(plant.parameters))
         self.scenarios = self._scenarios(scenarios, weights)
         self.constrained = self.u_max is not None or self.du_max is not None
         self.needs_program = self.constrained or (len(self.scenarios) > 1 and robust == "worst")
@@ -138,7 +150,7 @@ class ModelBasedLaw(LearningLaw):
             pairs = [(d, q) for d in delays for q in parameter_scenarios(p.plant)]
         else:
             try:
-                pairs = [(p.check_delay(d, "scenarios"), p._vector(q, "scenarios", len(p.plant.parameters)))
+                pairs = [(p.check_delay(d, "scenarios"), as_vector(q, "scenarios", len(p.plant.parameters)))
                          for d, q in scenarios]
             except (TypeError, ValueError) as exc:
                 if isinstance(exc, SymilcValueError):
@@ -168,7 +180,7 @@ class ModelBasedLaw(LearningLaw):
             u, x0 = point
         except (TypeError, ValueError) as exc:
             raise SymilcTypeError("point", f"is a {type(point).__name__}", "give 'desired', 'first' or (u, x0)") from exc
-        return p.input_samples(u, "point"), p._vector(x0, "point", self.n)
+        return p.input_samples(u, "point"), as_vector(x0, "point", self.n)
 
     def _linearize(self, u, x0) -> list:
         """[(linearization, weight)] per scenario at (u, x0); with the dense G when the law solves densely."""
@@ -552,6 +564,13 @@ class NewtonLaw(NormOptimalLaw):
     (Levenberg-Marquardt): the predicted e_{k+1} = e_k - (y_model(u_k + du, x_k(0) + dx0) - y_model(u_k, x_k(0)))
     must be smaller than e_k in the Qe-norm (the weighted sum over scenarios), else R and R0 are multiplied
     by 10 and the step solved again, up to ``max_damping``. Every update starts from the given R: stateless.
+
+    Parameters
+    ----------
+    max_damping : float
+        The largest factor on R and R0 before a step is taken as it is.
+    **options
+        problem and the rest: as for ``NormOptimalLaw`` (but ``point``).
     """
 
     kind = "newton"
@@ -595,6 +614,17 @@ class GradientLaw(ModelBasedLaw):
     beta = step / ||Qe^(1/2) G||_2^2 (``step`` in (0, 2): monotone in ||e||_Qe for the exact model),
     the norm by ``power_iterations`` of G^T Qe G on J v and J^T w. Other parameters as NormOptimalLaw
     (R, S, bounds and robust scenarios do not apply).
+
+    Parameters
+    ----------
+    Qe : float or array
+        Diagonal weight of the error (per output).
+    step : float
+        beta ||Qe^(1/2) G||_2^2, in (0, 2).
+    power_iterations : int
+        Power iterations for ||Qe^(1/2) G||_2.
+    **options
+        problem, initial_state, delay, params, point, disturbances, substeps, compile: as for ``NormOptimalLaw``.
     """
 
     kind = "gradient"

@@ -126,8 +126,7 @@ def test_bad_inputs():
 
 def test_a_plant_that_passes_everything():
     import casadi as ca
-
-    from tests.test_lifted import DType
+    from test_lifted import DType
     plant = symilc.Plant(states=2, inputs=2, outputs=2, name="bounded plant")
     x, x_tau, t = plant.x, plant.x_tau, plant.t
     plant.set_dynamics(f=-2 * ca.tanh(x) + 0.1 * ca.sin(x_tau[::-1]), B=ca.DM([[1.0, 0.2], [0.0, 1.0]]))
@@ -208,6 +207,10 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     confirm = v["confirmation rate"]         # a renormalized perturbation through the real loop, 40 iterations
     assert confirm.kind == "confirmation" and confirm.delay == problem.delay and "40 iterations" in confirm.evidence
     assert "predicted" in confirm.evidence and confirm.value is not None
+    # 40 iterations are too few to confirm here: this map is far from normal (||M^k||_2 < 1 only from k = 128 at
+    # the problem's delay), so the fit has not settled on the dominant mode, and the row says so
+    assert confirm.status == "fail" and "the fit has not settled" in confirm.evidence
+    assert "only from k = " in confirm.evidence
 
 
 
