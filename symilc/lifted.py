@@ -396,6 +396,10 @@ class SampledMap:
         """"converges" (some ||M^k||_2 < 1, or the non-neutral part after a fixed-point family is split off),
         "fixed-point family" (converges to a point that depends on x_1(0)), "diverges", "unknown".
 
+        The operator path's radius decides "diverges" only where ARPACK converged: its fallback, the power
+        iteration's growth over a few hundred products, measured 0.99 at N = 2 000 where LAPACK on the formed M
+        gives 0.934 (a far-from-normal map grows for hundreds of iterations before it contracts).
+
         A worst-case law (``by_norm``) switches among affine laws as it runs: only sup ||I - J K||_Qe < 1 decides
         ("converges"); M, the map of the worst weights, cannot show divergence of the switching loop ("unknown")."""
         if self.by_norm:
@@ -409,8 +413,10 @@ class SampledMap:
             if rest.first_k is not None:
                 return "fixed-point family"
             return "diverges" if rest.spectral_radius >= 1 and rest.gelfand >= 1 else "unknown"
-        radius = self.full.spectral_radius
-        if radius >= 1 and (self.full.radius_source == "diagonal blocks" or self.full.gelfand >= 1):
+        radius, source = self.full.spectral_radius, self.full.radius_source
+        if source.startswith("power iteration"):   # ARPACK did not converge: a transient can pass for growth
+            return "unknown"
+        if radius >= 1 and (source == "diagonal blocks" or self.full.gelfand >= 1):
             return "diverges"
         return "unknown"
 
@@ -430,6 +436,17 @@ class SampledMap:
         return [nm for nm, out in zip(names, self.fixed | self.silent, strict=True) if out]
 
 
+def uses_operator(problem, law, method: str = "auto") -> bool:
+    """Whether ``sampled_map`` takes the matrix-free path: ``method`` "operator", or "auto" beyond ``OPERATOR_SIZE``
+    coordinates for a law with a transpose whose map is neither causal nor a program's."""
+    if method not in METHODS:
+        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
+    size = problem.plant.n + (problem.N + 1) * problem.plant.m
+    return method == "operator" or (method == "auto" and size > OPERATOR_SIZE
+                                    and hasattr(law, "linear_update_transpose") and not getattr(law, "causal", False)
+                                    and not getattr(law, "needs_program", False))
+
+
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
                 method: str = "auto") -> SampledMap:
@@ -447,12 +464,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
-    if method not in METHODS:
-        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
     n = problem.plant.n
-    size = n + (problem.N + 1) * problem.plant.m
-    if method == "operator" or (method == "auto" and size > OPERATOR_SIZE and hasattr(law, "linear_update_transpose")
-                                and not getattr(law, "causal", False) and not getattr(law, "needs_program", False)):
+    if uses_operator(problem, law, method):
         return operator_sampled_map(problem, law, delay, desired, params, kmax, first_k)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
