@@ -490,6 +490,21 @@ def test_decimated_keeps_the_envelope_and_a_bounded_size():
     assert decimated(small, small)[1] is small        # short trials are drawn as they are
 
 
+def test_long_trials_give_freed_heap_pages_back_without_changing_the_run(monkeypatch):
+    """Above TRIM_BYTES the loop calls the trimmer once per iteration (glibc's malloc_trim, else a no-op);
+    the run is the same bit for bit."""
+    from symilc import learning
+    p = first_order()
+    plain = symilc.learn(p, "d", iterations=5, gain=[[1.0]])
+    calls = []
+    real = learning._heap_trimmer(learning.TRIM_BYTES)
+    monkeypatch.setattr(learning, "_heap_trimmer", lambda size: (lambda: calls.append(real())))
+    trimmed = symilc.learn(p, "d", iterations=5, gain=[[1.0]])
+    assert len(calls) == 5
+    np.testing.assert_array_equal(trimmed.error_sup, plain.error_sup)
+    np.testing.assert_array_equal(trimmed.u, plain.u)
+
+
 def test_a_sweep_over_plants_runs_each_parameter_row_as_its_own_plant(tmp_path):
     """uncertain_gain, x' = -x + 0.3 x(t - tau) + b u with x(0) = 0, u_1 = 0: the first trials are 0 for every b,
     so u_2 (from e_1 and the nominal B_L) is the same and y_2 is linear in b: y_2(b = 2.5) = 5 y_2(b = 0.5)."""
