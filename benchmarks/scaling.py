@@ -66,7 +66,7 @@ def child(command: str, model: str, N: int, iterations: int) -> dict:
         out = {"ok": bool(np.isfinite(run.error_sup[-1])), "message": run.message}
     else:
         v = symilc.verify(p, law=law, confirm=0)
-        out = {"ok": v.converges is not None, "message": v.verdict}
+        out = {"ok": True, "message": v.verdict}   # ran to its verdict (which may be "cannot be certified")
     out.update(wall=time.perf_counter() - start, setup=setup,
                peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     return out

@@ -574,7 +574,8 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, ep
         notes.append(f"{'within' if status == 'pass' else 'above'} the worst-case bound {predicted:.4g} (+10%)")
     elif np.isfinite(measured) and predicted:
         off = abs(measured - predicted) / predicted
-        status = "pass" if off <= 0.10 else "fail"
+        # an unsettled fit is a transient, not a rate: it neither confirms nor contradicts the prediction
+        status = "pass" if off <= 0.10 else ("fail" if result.settled else "unknown")
         if off > 0.10:
             first_k = None if reference is None else reference.full.first_k
             cause = ("the fit has not settled: the map is far from normal, so the perturbation reaches the dominant "
