@@ -19,6 +19,10 @@ import numpy as np
 
 from symilc.errors import SymilcValueError
 
+OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
+PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend before it says "not computed"
+RADIUS_BUDGET = 3000      # products with M ARPACK may spend on the radius before the power iteration's estimate stands
+
 
 def _square(M) -> np.ndarray:
     M = np.asarray(M, dtype=float)
@@ -449,7 +453,7 @@ def uses_operator(problem, law, method: str = "auto") -> bool:
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
-                method: str = "auto") -> SampledMap:
+                method: str = "auto", products: int = PRODUCT_BUDGET) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     ``method``: "dense" forms M (below), "operator" never does (``operator_sampled_map``), "auto" the
@@ -461,12 +465,13 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
     ``first_k=False`` certifies with some power of two (``contractive_power_of_two``) instead of the first k.
     ``build``: the simulator build of the Jacobian's trials ("auto" | "fixed" | "sweep", see ``simulate_batch``).
+    ``products``: the operator path's budget of products with M for the certificate.
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
     n = problem.plant.n
     if uses_operator(problem, law, method):
-        return operator_sampled_map(problem, law, delay, desired, params, kmax, first_k)
+        return operator_sampled_map(problem, law, delay, desired, params, kmax, first_k, products)
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
     jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params, build=build)
@@ -540,9 +545,6 @@ def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.
 
 
 # --- the matrix-free path: M as a LinearOperator through the trial's J v / J^T w and the law's sparse Jacobian ----
-OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
-PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend before it says "not computed"
-RADIUS_BUDGET = 3000      # products with M ARPACK may spend on the radius before the power iteration's estimate stands
 
 
 def trial_map_operator(problem, law, delay: float, desired, params=None):
@@ -691,7 +693,7 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
 
 
 def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
-                         first_k: bool = True) -> SampledMap:
+                         first_k: bool = True, products: int = PRODUCT_BUDGET) -> SampledMap:
     """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
 
     Coordinates left out as in ``irrelevant_coordinates``: x_k(0) entries the law never moves (rows of
@@ -734,7 +736,7 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     else:
         worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
                                                  max(a.gelfand for a in parts), worst.gelfand_history)
-    k, why = (operator_first_contractive_power(Mk, kmax, first=first_k) if worst_radius < 1 else
+    k, why = (operator_first_contractive_power(Mk, kmax, products, first_k) if worst_radius < 1 else
               (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
                           k, int(keep.sum()), first_k or k is None)

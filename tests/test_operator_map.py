@@ -65,3 +65,24 @@ def test_a_power_iteration_estimate_never_says_diverges():
 
     assert verdict("power iteration (ARPACK did not converge in 3000 products)") == "unknown"
     assert verdict("arpack") == "diverges"
+
+
+@pytest.mark.parametrize("model", ["linear_delay", "wellposed_example"])
+def test_the_two_paths_agree_on_the_shipped_models_at_200_samples(model):
+    """Issue 12's check at N = 200 (the linear model's horizon scaled at its dT): the first k with ||M^k||_2 < 1
+    exactly, the operator certificate given the products the first k needs (k = 66 on the well-posed design:
+    about 40 000), and the radius to 1e-6 -- against LAPACK on the formed map. The dense path's own radius is
+    its Gelfand estimate at K = 2^13, which a complex pair's phase keeps 2.2e-6 above that on the well-posed
+    design (the linear model's agrees to 1e-6 as well)."""
+    base = symilc.load_problem(model)
+    p = base.replace(horizon=200 * base.sample_time)
+    gain = p.gain if p.gain is not None else symilc.synthesize(p, structure="constant", scenarios="nominal").gain
+    law = symilc.PaperLaw(p, gain, q_filter={"linear_delay": 20.0, "wellposed_example": 10.0}[model])
+    desired = resample(p, desired_trajectory(p), p.timepts, p.delay)
+    dense = sampled_map(p, law, p.delay, desired, method="dense")
+    oper = sampled_map(p, law, p.delay, desired, method="operator", products=60000)
+    assert p.N == 200 and dense.full.first_k is not None
+    assert oper.full.first_k == dense.full.first_k, oper.certificate
+    lapack = np.max(np.abs(np.linalg.eigvals(dense.matrix[np.ix_(dense.keep, dense.keep)])))
+    assert oper.full.spectral_radius == pytest.approx(lapack, abs=1e-6)
+    assert dense.full.spectral_radius == pytest.approx(lapack, abs=1e-6 if model == "linear_delay" else 3e-6)
