@@ -20,7 +20,9 @@ import numpy as np
 from symilc.errors import SymilcValueError
 
 OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
-PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend before it says "not computed"
+PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend at least before "not computed"
+SAMPLE_PRODUCTS = 60_000_000   # ... or this many samples' worth of products (N + 1 per product), at most:
+MAX_PRODUCTS = 40_000          # so its time stays about constant from N = 1 500 to 15 000 and linear beyond
 RADIUS_BUDGET = 3000      # products with M ARPACK may spend on the radius before the power iteration's estimate stands
 
 
@@ -453,7 +455,7 @@ def uses_operator(problem, law, method: str = "auto") -> bool:
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
-                method: str = "auto", products: int = PRODUCT_BUDGET) -> SampledMap:
+                method: str = "auto", products: int | None = None) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     ``method``: "dense" forms M (below), "operator" never does (``operator_sampled_map``), "auto" the
@@ -465,7 +467,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
     ``first_k=False`` certifies with some power of two (``contractive_power_of_two``) instead of the first k.
     ``build``: the simulator build of the Jacobian's trials ("auto" | "fixed" | "sweep", see ``simulate_batch``).
-    ``products``: the operator path's budget of products with M for the certificate.
+    ``products``: the operator path's budget of products with M for the certificate (None: ``certificate_budget``).
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
@@ -692,8 +694,14 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
     return None, f"no k <= {kmax} with ||M^k||_2 < 1"
 
 
+def certificate_budget(N: int) -> int:
+    """Products with M the operator certificate may spend at N samples: max(PRODUCT_BUDGET, SAMPLE_PRODUCTS /
+    (N + 1)), at most MAX_PRODUCTS (k = 512 at N = 2 000 took 22 838)."""
+    return int(min(MAX_PRODUCTS, max(PRODUCT_BUDGET, SAMPLE_PRODUCTS // (N + 1))))
+
+
 def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
-                         first_k: bool = True, products: int = PRODUCT_BUDGET) -> SampledMap:
+                         first_k: bool = True, products: int | None = None) -> SampledMap:
     """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
 
     Coordinates left out as in ``irrelevant_coordinates``: x_k(0) entries the law never moves (rows of
@@ -736,7 +744,9 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     else:
         worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
                                                  max(a.gelfand for a in parts), worst.gelfand_history)
-    k, why = (operator_first_contractive_power(Mk, kmax, products, first_k) if worst_radius < 1 else
+    budget = certificate_budget(problem.N) if products is None else int(products)
+    estimated = worst_source.startswith("power iteration")   # not a radius: the certificate may still hold
+    k, why = (operator_first_contractive_power(Mk, kmax, budget, first_k) if worst_radius < 1 or estimated else
               (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
                           k, int(keep.sum()), first_k or k is None)

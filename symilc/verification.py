@@ -773,6 +773,8 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
     decided = [c for c in rows if c.value is not None]
 
     def place(c):
+        if "ARPACK did not converge" in c.evidence:   # the matrix-free path's fallback: not the radius itself
+            return c.where + f" (power-iteration estimate {c.value:.4g}; ARPACK did not converge)"
         return c.where + f" (radius {c.value:.4g})"
 
     if verdict.converges is True:
