@@ -805,8 +805,10 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
         value = "-" if worst.value is None else f"{worst.value:.4g}"
         return (f"does not converge: the sampled law diverges at {worst.where} (radius {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
+    top = max(decided, key=lambda c: c.value) if decided else None
+    what = "power-iteration estimate of the radius" if top and "ARPACK did not converge" in top.evidence else "radius"
     why = ("no sampled map could be computed" if not decided else
-           f"the largest radius is {max(c.value for c in decided):.4g} but not every scenario is certified")
+           f"the largest {what} is {top.value:.4g} but not every scenario is certified")
     if any(isinstance(m, SampledMap) and m.by_norm and m.error_norm >= 1 for m in maps.values()):
         why += (" (a worst-case law: its certificate, the sup over all scenario weights of ||I - J K||_Qe, is "
                 ">= 1 somewhere -- a sufficient bound, not a sign of divergence; the weighted-sum law, robust='sum', "
