@@ -161,7 +161,8 @@ def main() -> None:
     x_jit, attempts = jit()
 
     def scipy_trial():
-        return solve_delay_reference(wellposed_rhs, problem.x0, u, times, TAU, rtol=1e-10, atol=1e-10)
+        return solve_delay_reference(wellposed_rhs, problem.x0, u, times, TAU, rtol=1e-10, atol=1e-10,
+                                     cache=False)   # timed: every call solves
 
     errors = {
         "symilc.simulate (fixed build)": np.max(np.abs(first.y - y_ref)),

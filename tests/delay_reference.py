@@ -12,12 +12,16 @@ from scipy.integrate import solve_ivp
 _SOLVED: dict = {}
 
 
-def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3, rtol=1e-13, atol=1e-13):
+def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3, rtol=1e-13, atol=1e-13,
+                          cache=True):
     """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples.
 
-    A solve is kept for the session under everything it depends on (``rhs`` by identity), so the tests that
-    hold several builds against one reference pay for it once."""
+    With ``cache`` a solve is kept for the session under everything it depends on (``rhs`` by identity), so
+    the tests that hold several builds against one reference pay for it once; a benchmark timing the solve
+    passes ``cache=False``."""
     arrays = [np.asarray(a, dtype=float) for a in (x0, u_samples, timepts)]
+    if not cache:
+        return _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol)
     key = (rhs, *((a.shape, a.tobytes()) for a in arrays), float(tau), hold, echoes, rtol, atol)
     if key not in _SOLVED:
         _SOLVED[key] = _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol)
