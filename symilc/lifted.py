@@ -420,11 +420,16 @@ class SampledMap:
                 return "fixed-point family"
             return "diverges" if rest.spectral_radius >= 1 and rest.gelfand >= 1 else "unknown"
         radius, source = self.full.spectral_radius, self.full.radius_source
-        if source.startswith("power iteration"):   # ARPACK did not converge: a transient can pass for growth
+        if self.radius_estimated:   # a transient can pass for growth
             return "unknown"
         if radius >= 1 and (source == "diagonal blocks" or self.full.gelfand >= 1):
             return "diverges"
         return "unknown"
+
+    @property
+    def radius_estimated(self) -> bool:
+        """Whether the radius is the power iteration's growth (the operator path where ARPACK did not converge)."""
+        return radius_estimated(self.full.radius_source)
 
     @property
     def rate(self) -> float:
@@ -637,6 +642,11 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
         return gelfand, f"power iteration (ARPACK did not converge in {budget} products)", gelfand, history
 
 
+def radius_estimated(source: str) -> bool:
+    """Whether ``operator_radius``'s ``source`` is the power-iteration estimate rather than a converged radius."""
+    return source.startswith("power iteration")
+
+
 def operator_norm(M, tol: float = 1e-12, budget: int = RADIUS_BUDGET) -> float | None:
     """||M||_2 of a LinearOperator: its largest singular value (ARPACK svds on M^T M); None when it does not
     converge within about ``budget`` products."""
@@ -745,7 +755,7 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
         worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
                                                  max(a.gelfand for a in parts), worst.gelfand_history)
     budget = certificate_budget(problem.N) if products is None else int(products)
-    estimated = worst_source.startswith("power iteration")   # not a radius: the certificate may still hold
+    estimated = radius_estimated(worst_source)   # not a radius: the certificate may still hold
     k, why = (operator_first_contractive_power(Mk, kmax, budget, first_k) if worst_radius < 1 or estimated else
               (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),

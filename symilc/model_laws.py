@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
+from scipy.special import softmax
 
 from symilc import pointwise
 from symilc.condition import parameter_scenarios
@@ -429,7 +430,6 @@ class ModelBasedLaw(LearningLaw):
         best = int(np.argmax(values))
         lam, value = candidates[best], values[best]
         if s > 1:
-            softmax = lambda z: np.exp(z - z.max()) / np.exp(z - z.max()).sum()  # noqa: E731
             found = minimize(lambda z: -norm(softmax(z)), np.log(lam + 1e-3), method="Nelder-Mead",
                              options={"maxfev": refine * s, "xatol": 1e-4, "fatol": 1e-8})
             if -found.fun > value:

@@ -772,8 +772,12 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
             "paper's conditions not met: " + ", ".join(paper["failing"]))
     decided = [c for c in rows if c.value is not None]
 
+    def estimated(c) -> bool:   # the matrix-free path's fallback: not the radius itself
+        m = maps.get((c.delay, tuple(c.params or [])))
+        return isinstance(m, SampledMap) and m.radius_estimated
+
     def place(c):
-        if "ARPACK did not converge" in c.evidence:   # the matrix-free path's fallback: not the radius itself
+        if estimated(c):
             return c.where + f" (power-iteration estimate {c.value:.4g}; ARPACK did not converge)"
         return c.where + f" (radius {c.value:.4g})"
 
@@ -806,7 +810,7 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
         return (f"does not converge: the sampled law diverges at {worst.where} (radius {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
     top = max(decided, key=lambda c: c.value) if decided else None
-    what = "power-iteration estimate of the radius" if top and "ARPACK did not converge" in top.evidence else "radius"
+    what = "power-iteration estimate of the radius" if top and estimated(top) else "radius"
     why = ("no sampled map could be computed" if not decided else
            f"the largest {what} is {top.value:.4g} but not every scenario is certified")
     if any(isinstance(m, SampledMap) and m.by_norm and m.error_norm >= 1 for m in maps.values()):
