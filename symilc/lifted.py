@@ -662,46 +662,102 @@ def operator_norm(M, tol: float = 1e-12, budget: int = RADIUS_BUDGET) -> float |
         return None
 
 
+class _Expands(Exception):
+    """Raised inside the Gram product when some x has ||M^k x|| >= ||x|| (y = M^k x): proof that ||M^k||_2 >= 1."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray):
+        super().__init__()
+        self.x, self.y = x, y
+
+
 def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
                                      first: bool = True) -> tuple[int | None, str]:
     """(k, why): the first k <= kmax with ||M^k||_2 < 1, scanning k = 1, 2, ... (``first``; else k = 1, 2, 4, ...,
-    a power of two, not necessarily the first): ||M^k||_2^2 is the largest eigenvalue of (M^k)^T M^k (ARPACK
-    eigsh, warm-started from the previous k's singular vector), while the products with M stay within
-    ``budget``; k None with the reason when it was not found."""
+    the first power of two, not necessarily the first k): ||M^k||_2^2 is the largest eigenvalue of (M^k)^T M^k
+    (ARPACK eigsh, warm-started from the previous k's best vector), while the products with M stay within
+    ``budget``; k None with the reason when it was not found.
+
+    A k is rejected by a lower bound as soon as one vector shows ||M^k x|| >= ||x|| (so ||M^k||_2 >= 1): first
+    the chain M^j v of the last vector that grew, carried on from j to k (k - j products), then any vector the
+    eigensolver asks about, after its k forward products. A k far from contractive so costs a few products, not
+    2 k per Lanczos step until convergence; only the k that certifies pays for a converged eigsh. ``why`` says up
+    to which k every power is proved not contractive, and by how much the vector that proved it grew."""
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
     size = M.shape[0]
     spent, v = 0, np.random.default_rng(3).standard_normal(size)
-    powers = range(1, int(kmax) + 1) if first else [2 ** j for j in range(int(np.log2(max(kmax, 1))) + 1)]
+    v /= np.linalg.norm(v)
+    y, j = v, 0            # the chain: y = M^j v with ||v|| = 1 (j None: no chain)
+    proved, growth = 0, 1.0   # ||M^i||_2 >= 1 for every i <= proved; growth = ||M^proved v|| of the chain's v
+    powers = range(1, int(kmax) + 1) if first else [2 ** i for i in range(int(np.log2(max(kmax, 1))) + 1)]
+    value, bound = None, "= "
     for k in powers:
+        if j is not None and j < k:
+            for i in range(j + 1, k + 1):
+                y = M.matvec(y)
+                if proved == i - 1 and np.linalg.norm(y) >= 1.0:
+                    proved, growth = i, float(np.linalg.norm(y))
+            spent, j = spent + k - j, k
+            if np.linalg.norm(y) >= 1.0:
+                value, bound = float(np.linalg.norm(y)), ">= "
+                if spent > budget:
+                    break
+                continue
         used = [0]
 
         def gram(x, k=k, used=used):
+            x = np.asarray(x, dtype=float).reshape(-1)
+            z = x
             for _ in range(k):
-                x = M.matvec(x)
+                z = M.matvec(z)
+            used[0] += k
+            if np.linalg.norm(z) >= np.linalg.norm(x) > 0.0:
+                raise _Expands(x, z)
             for _ in range(k):
-                x = M.rmatvec(x)
-            used[0] += 2 * k
-            return x
+                z = M.rmatvec(z)
+            used[0] += k
+            return z
 
-        op = LinearOperator((size, size), matvec=gram, dtype=float)
+        bound = "= "
         try:
-            if size < 3:
-                value = float(np.sqrt(np.linalg.norm(gram(np.eye(size)[:, 0]))))   # 1 x 1 or tiny: direct
+            if size < 3:   # too small for ARPACK: M^k formed from its columns
+                P = np.eye(size)
+                for _ in range(k):
+                    P = np.column_stack([M.matvec(c) for c in P.T])
+                used[0] += k * size
+                value = norm2(P)
             else:
-                vals, vecs = eigsh(op, k=1, which="LA", v0=v, ncv=min(size - 1, 8), tol=1e-10,
-                                   maxiter=max(50, (budget - spent) // (2 * k) + 1))
-                value, v = float(np.sqrt(max(vals[0], 0.0))), vecs[:, 0]
+                vals, vecs = eigsh(LinearOperator((size, size), matvec=gram, dtype=float), k=1, which="LA", v0=v,
+                                   ncv=min(size - 1, 8), tol=1e-10, maxiter=max(50, (budget - spent) // (2 * k) + 1))
+                value, v, j = float(np.sqrt(max(vals[0], 0.0))), vecs[:, 0], None
         except ArpackNoConvergence:
-            value = None
+            value, j = None, None
+        except _Expands as grew:
+            scale = float(np.linalg.norm(grew.x))
+            v, y, j = grew.x / scale, grew.y / scale, k
+            value, bound = float(np.linalg.norm(y)), ">= "
         spent += used[0]
         if value is not None and value < 1.0:
-            which = "" if first else ", a power of two, not necessarily the first k"
+            which = "" if first else ", the first power of two, not necessarily the first k"
             return k, f"||M^{k}||_2 = {value:.6g} < 1 ({spent} products with M{which})"
+        if value is not None and proved == k - 1:
+            proved, growth = k, value
         if spent > budget:
-            return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
-                          f"(||M^{k}||_2 = {value if value is None else round(value, 6)})")
-    return None, f"no k <= {kmax} with ||M^k||_2 < 1"
+            break
+    else:
+        return None, (f"no {'k' if first else 'power of two k'} <= {kmax} with ||M^k||_2 < 1"
+                      + _proved_text(proved, growth, spent))
+    return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
+                  f"(||M^{k}||_2 {bound}{value if value is None else round(value, 6)})"
+                  + _proved_text(proved, growth, spent))
+
+
+def _proved_text(proved: int, growth: float, spent: int) -> str:
+    """The lower bounds the scan proved, for ``operator_first_contractive_power``'s reason."""
+    if proved < 2:
+        return ""
+    return (f"; ||M^k||_2 >= 1 for every k <= {proved} (a unit vector grows to {growth:.4g} at k = {proved}; "
+            f"{spent} products)")
 
 
 def certificate_budget(N: int) -> int:

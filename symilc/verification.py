@@ -29,6 +29,7 @@ from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import (
     SampledMap,
+    certificate_budget,
     first_contractive_power,
     law_jacobians,
     operator_first_contractive_power,
@@ -445,13 +446,15 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     return maps, taus
 
 
-def _first_power_of_worst(maps) -> None:
-    """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep a power of two)."""
+def _first_power_of_worst(maps, N: int) -> None:
+    """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep a power of two);
+    on the operator path within the certificate's budget at N samples (``certificate_budget``)."""
     certified = [m for m in maps.values() if isinstance(m, SampledMap) and m.full.first_k is not None]
     if certified:
         worst = max(certified, key=lambda m: m.full.spectral_radius)
         if worst.method == "operator":   # the first k within the product budget, else the power of two stays
-            k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep))
+            k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep),
+                                                      budget=certificate_budget(N))
             if k is not None:
                 worst.full, worst.certificate = replace(worst.full, first_k=k, first_k_exact=True), why
             return
@@ -709,7 +712,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
                                 len(design) > 1 and _vertex_count(problem.plant) > MAX_VERTICES, delay_tol)
-    _first_power_of_worst(maps)
+    _first_power_of_worst(maps, problem.N)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}

@@ -3,6 +3,8 @@ with the dense one: spectral radius to 1e-6, the first k with ||M^k||_2 < 1 exac
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 import symilc
 from symilc.desired import desired_trajectory, resample
@@ -70,19 +72,75 @@ def test_a_power_iteration_estimate_never_says_diverges():
 @pytest.mark.parametrize("model", ["linear_delay", "wellposed_example"])
 def test_the_two_paths_agree_on_the_shipped_models_at_200_samples(model):
     """Issue 12's check at N = 200 (the linear model's horizon scaled at its dT): the first k with ||M^k||_2 < 1
-    exactly, the operator certificate given the products the first k needs (k = 66 on the well-posed design:
-    about 40 000), and the radius to 1e-6 -- against LAPACK on the formed map. The dense path's own radius is
-    its Gelfand estimate at K = 2^13, which a complex pair's phase keeps 2.2e-6 above that on the well-posed
-    design (the linear model's agrees to 1e-6 as well)."""
+    exactly, the operator certificate within its default budget (k = 66 on the well-posed design: 1 452
+    products, most k rejected by a growing vector), and the radius to 1e-6 -- against LAPACK on the formed map.
+    The dense path's own radius is its Gelfand estimate at K = 2^13, which a complex pair's phase keeps 2.2e-6
+    above that on the well-posed design (the linear model's agrees to 1e-6 as well)."""
     base = symilc.load_problem(model)
     p = base.replace(horizon=200 * base.sample_time)
     gain = p.gain if p.gain is not None else symilc.synthesize(p, structure="constant", scenarios="nominal").gain
     law = symilc.PaperLaw(p, gain, q_filter={"linear_delay": 20.0, "wellposed_example": 10.0}[model])
     desired = resample(p, desired_trajectory(p), p.timepts, p.delay)
     dense = sampled_map(p, law, p.delay, desired, method="dense")
-    oper = sampled_map(p, law, p.delay, desired, method="operator", products=60000)
+    oper = sampled_map(p, law, p.delay, desired, method="operator", first_k=True)
     assert p.N == 200 and dense.full.first_k is not None
     assert oper.full.first_k == dense.full.first_k, oper.certificate
     lapack = np.max(np.abs(np.linalg.eigvals(dense.matrix[np.ix_(dense.keep, dense.keep)])))
     assert oper.full.spectral_radius == pytest.approx(lapack, abs=1e-6)
     assert dense.full.spectral_radius == pytest.approx(lapack, abs=1e-6 if model == "linear_delay" else 3e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(4, 24), st.floats(0.6, 0.97), st.floats(1.0, 3.0))
+def test_operator_certificate_finds_the_dense_first_k(seed, size, radius, skew):
+    """The matrix-free certificate (chain and eigsh lower bounds reject a k; a converged eigsh accepts it) finds
+    the same first k, and the same first power of two, as the dense scan, on far-from-normal maps whose
+    ||M^k||_2 rises and falls with k (rotations at ``radius`` in a basis of condition about 10^skew)."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import contractive_power_of_two, first_contractive_power, operator_first_contractive_power
+
+    rng = np.random.default_rng(seed)
+    blocks = np.zeros((size, size))
+    for i in range(0, size - 1, 2):
+        a = rng.uniform(0.3, np.pi)
+        blocks[i:i + 2, i:i + 2] = radius * rng.uniform(0.5, 1.0) ** (i > 0) * np.array(
+            [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    if size % 2:
+        blocks[-1, -1] = radius * rng.uniform(-1.0, 1.0)
+    U, _, Vt = np.linalg.svd(rng.standard_normal((size, size)))
+    S = U @ np.diag(np.logspace(0.0, skew, size)) @ Vt
+    A = S @ blocks @ np.linalg.inv(S)
+    norms = [np.linalg.norm(np.linalg.matrix_power(A, k), 2) for k in range(1, 401)]
+    dense = first_contractive_power(A, kmax=400)
+    assume(dense is not None and min(abs(np.array(norms[:dense]) - 1.0)) > 1e-6)
+    k, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, budget=10**6)
+    assert k == dense, why
+    assert norms[k - 1] < 1.0 <= max(norms[:k - 1], default=0.0) or k == 1
+    power, why = operator_first_contractive_power(aslinearoperator(A), kmax=512, budget=10**6, first=False)
+    assert power == contractive_power_of_two(A, kmax=512), why
+
+
+def test_a_budget_too_small_says_what_it_proved():
+    """Where the budget runs out the certificate says how far it got and what it proved: ||M^k||_2 >= 1 at the
+    last k, from a vector that grew (a lower bound), not a converged value."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import operator_first_contractive_power
+
+    A = np.array([[0.99, 50.0], [0.0, 0.99]])   # ||A^k||_2 >= 1 until k is near 900
+    k, why = operator_first_contractive_power(aslinearoperator(A), kmax=2000, budget=300)
+    assert k is None and "budget of 300 products" in why and "||M^" in why and ">= " in why and "for every k <= " in why, why
+
+
+def test_tiny_operators_get_the_exact_norm():
+    """Below ARPACK's size (2 x 2) the certificate forms M^k: ||M^k e_1|| alone would be a lower bound."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import first_contractive_power, operator_first_contractive_power
+
+    for A in (np.array([[0.5, 0.0], [3.0, 0.5]]), np.array([[0.5, 3.0], [0.0, 0.5]]), np.array([[0.9]])):
+        k, why = operator_first_contractive_power(aslinearoperator(A), kmax=50)
+        assert k == first_contractive_power(A) and k is not None, why
+    k, why = operator_first_contractive_power(aslinearoperator(np.array([[0.2, 0.0], [0.0, 1.1]])), kmax=50)
+    assert k is None and "no k <= 50" in why   # ||A^k e_1|| = 0.2^k < 1 would have passed as a norm
