@@ -174,13 +174,17 @@ class LiftedAnalysis:
     first_k: int | None
     size: int
     first_k_exact: bool = True
+    weight: float = 0.0   # lambda (1/s) of the certificate's norm ||W M^k W^-1||_2, W = e^(-lambda t) (0: ||M^k||_2)
 
     def certificate(self) -> str:
         """The convergence certificate in words."""
         if self.first_k is None:
             return "no k <= 2000 with ||M^k||_2 < 1"
+        if self.weight:
+            return (f"||W M^k W^-1||_2 < 1 at k = {self.first_k}, W = diag(e^(-lambda t)), lambda = {self.weight:.4g}"
+                    " /s (not necessarily the first k)")
         return (f"||M^k||_2 < 1 from k = {self.first_k}" if self.first_k_exact else
-                f"||M^k||_2 < 1 at k = {self.first_k} (a power of two, not necessarily the first k)")
+                f"||M^k||_2 < 1 at k = {self.first_k} (not necessarily the first k)")
 
     @property
     def converges(self) -> bool:
@@ -470,7 +474,8 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     dy/du, dy/dx0 come from ``symilc.simulate_jacobian`` (the compiled trial from x_d(0) with u_d, without
     w and v; on [0, tau] the simulated history is the plant's, so the point is x_d only as far as the
     history agrees with x_d on [-tau, 0]), the law's Jacobians from basis vectors (exact: the law is affine).
-    ``first_k=False`` certifies with some power of two (``contractive_power_of_two``) instead of the first k.
+    ``first_k=False`` certifies with some k instead of the first (dense: a power of two, ``contractive_power_of_two``;
+    operator: where a growing vector has decayed, ``operator_first_contractive_power``).
     ``build``: the simulator build of the Jacobian's trials ("auto" | "fixed" | "sweep", see ``simulate_batch``).
     ``products``: the operator path's budget of products with M for the certificate (None: ``certificate_budget``).
     """
@@ -670,99 +675,199 @@ class _Expands(Exception):
         self.x, self.y = x, y
 
 
-def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
-                                     first: bool = True) -> tuple[int | None, str]:
-    """(k, why): the first k <= kmax with ||M^k||_2 < 1, scanning k = 1, 2, ... (``first``; else k = 1, 2, 4, ...,
-    the first power of two, not necessarily the first k): ||M^k||_2^2 is the largest eigenvalue of (M^k)^T M^k
-    (ARPACK eigsh, warm-started from the previous k's best vector), while the products with M stay within
-    ``budget``; k None with the reason when it was not found.
+DECAYED = 0.1   # first=False: eigsh is asked about k only where the growing vector's chain has fallen below this
+GRAM_TOLS = (1e-2, 1e-4, 1e-10)   # eigsh's relative residuals on (M^k)^T M^k: the certificate is sqrt(theta (1 + tol)) < 1
 
-    A k is rejected by a lower bound as soon as one vector shows ||M^k x|| >= ||x|| (so ||M^k||_2 >= 1): first
-    the chain M^j v of the last vector that grew, carried on from j to k (k - j products), then any vector the
-    eigensolver asks about, after its k forward products. A k far from contractive so costs a few products, not
-    2 k per Lanczos step until convergence; only the k that certifies pays for a converged eigsh. ``why`` says up
-    to which k every power is proved not contractive, and by how much the vector that proved it grew."""
+
+def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
+                                     first: bool = True, name: str = "M") -> tuple[int | None, str]:
+    """(k, why): the first k <= kmax with ||M^k||_2 < 1 (``first``), else some such k, not necessarily the first;
+    k None with the reason when none was found within ``budget`` products with M.
+
+    One chain y_j = M^j v advances a product per k: while ||y_j|| >= 1 (||v|| = 1), ||M^j||_2 >= 1 is proved and
+    j is passed over. Where the chain has fallen below 1 (``first``; else below ``DECAYED``) eigsh (ARPACK
+    Lanczos, 4 vectors) on the Gram (M^k)^T M^k decides: a vector x it asks about with ||M^k x|| >= ||x|| rejects
+    k after its k forward products and becomes the chain's v; a converged largest eigenvalue theta certifies k
+    when sqrt(theta (1 + tol)) < 1 (Lanczos' theta is below the largest, by at most its residual; tol 1e-2, then
+    1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues cluster converges slowly). So only
+    the certifying k pays for a converged eigsh, and on a far-from-normal map a k costs about one product.
+    ``why`` says up to which k every power is proved not contractive, and how much the proving vector grew
+    (``name``: what to call M there)."""
+    return _scan(M, kmax, budget, first, name)[:2]
+
+
+def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None, str, float | None]:
+    """``operator_first_contractive_power`` with the norm it certified (or the last bound) as a third value."""
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
     size = M.shape[0]
     spent, v = 0, np.random.default_rng(3).standard_normal(size)
     v /= np.linalg.norm(v)
-    y, j = v, 0            # the chain: y = M^j v with ||v|| = 1 (j None: no chain)
-    proved, growth = 0, 1.0   # ||M^i||_2 >= 1 for every i <= proved; growth = ||M^proved v|| of the chain's v
-    powers = range(1, int(kmax) + 1) if first else [2 ** i for i in range(int(np.log2(max(kmax, 1))) + 1)]
-    value, bound = None, "= "
-    for k in powers:
-        if j is not None and j < k:
-            for i in range(j + 1, k + 1):
-                y = M.matvec(y)
-                if proved == i - 1 and np.linalg.norm(y) >= 1.0:
-                    proved, growth = i, float(np.linalg.norm(y))
-            spent, j = spent + k - j, k
-            if np.linalg.norm(y) >= 1.0:
-                value, bound = float(np.linalg.norm(y)), ">= "
-                if spent > budget:
-                    break
-                continue
-        used = [0]
+    y = v
+    proved, growth = 0, 1.0   # ||M^i||_2 >= 1 for every i <= proved; growth: the proving vector's ||M^proved v||
+    value, bound, k = None, "= ", 0
+    for k in range(1, int(kmax) + 1):
+        y = M.matvec(y)
+        spent += 1
+        grown = float(np.linalg.norm(y))
+        if grown >= 1.0:
+            if proved == k - 1:
+                proved, growth = k, grown
+            value, bound = grown, ">= "
+        elif grown < (1.0 if first else DECAYED) or size < 3:
+            used = [0]
 
-        def gram(x, k=k, used=used):
-            x = np.asarray(x, dtype=float).reshape(-1)
-            z = x
-            for _ in range(k):
-                z = M.matvec(z)
-            used[0] += k
-            if np.linalg.norm(z) >= np.linalg.norm(x) > 0.0:
-                raise _Expands(x, z)
-            for _ in range(k):
-                z = M.rmatvec(z)
-            used[0] += k
-            return z
-
-        bound = "= "
-        try:
-            if size < 3:   # too small for ARPACK: M^k formed from its columns
-                P = np.eye(size)
+            def gram(x, k=k, used=used):
+                x = np.asarray(x, dtype=float).reshape(-1)
+                z = x
                 for _ in range(k):
-                    P = np.column_stack([M.matvec(c) for c in P.T])
-                used[0] += k * size
-                value = norm2(P)
-            else:
-                vals, vecs = eigsh(LinearOperator((size, size), matvec=gram, dtype=float), k=1, which="LA", v0=v,
-                                   ncv=min(size - 1, 8), tol=1e-10, maxiter=max(50, (budget - spent) // (2 * k) + 1))
-                value, v, j = float(np.sqrt(max(vals[0], 0.0))), vecs[:, 0], None
-        except ArpackNoConvergence:
-            value, j = None, None
-        except _Expands as grew:
-            scale = float(np.linalg.norm(grew.x))
-            v, y, j = grew.x / scale, grew.y / scale, k
-            value, bound = float(np.linalg.norm(y)), ">= "
-        spent += used[0]
-        if value is not None and value < 1.0:
-            which = "" if first else ", the first power of two, not necessarily the first k"
-            return k, f"||M^{k}||_2 = {value:.6g} < 1 ({spent} products with M{which})"
-        if value is not None and proved == k - 1:
-            proved, growth = k, value
+                    z = M.matvec(z)
+                used[0] += k
+                if np.linalg.norm(z) >= np.linalg.norm(x) > 0.0:
+                    raise _Expands(x, z)
+                for _ in range(k):
+                    z = M.rmatvec(z)
+                used[0] += k
+                return z
+
+            try:
+                if size < 3:   # too small for ARPACK: M^k formed from its columns
+                    P = np.eye(size)
+                    for _ in range(k):
+                        P = np.column_stack([M.matvec(c) for c in P.T])
+                    used[0] += k * size
+                    value, bound = norm2(P), "= "
+                else:
+                    gram_op, start = LinearOperator((size, size), matvec=gram, dtype=float), v
+                    for tol in GRAM_TOLS:   # loose first; tight only where the loose bound is too close to 1
+                        vals, vecs = eigsh(gram_op, k=1, which="LA", v0=start, ncv=min(size - 1, 4), tol=tol,
+                                           maxiter=max(50, (budget - spent - used[0]) // (2 * k) + 1))
+                        theta, start = max(float(vals[0]), 0.0), vecs[:, 0]
+                        value, bound = float(np.sqrt(theta * (1.0 + tol))), "= "
+                        if value < 1.0 or theta >= 1.0:
+                            break
+                    if value >= 1.0:   # the Ritz vector grows: it carries the chain on
+                        v = vecs[:, 0] / np.linalg.norm(vecs[:, 0])
+                        y = v
+                        for _ in range(k):
+                            y = M.matvec(y)
+                        used[0] += k
+            except ArpackNoConvergence:
+                value, bound = None, "= "
+            except _Expands as grew:
+                scale = float(np.linalg.norm(grew.x))
+                v, y = grew.x / scale, grew.y / scale
+                value, bound = float(np.linalg.norm(y)), ">= "
+            spent += used[0]
+            if value is not None and value < 1.0:
+                which = "" if first else ", not necessarily the first k"
+                return k, f"||{name}^{k}||_2 <= {value:.6g} < 1 ({spent} products with M{which})", value
+            if value is not None and proved == k - 1:
+                proved, growth = k, value
         if spent > budget:
-            break
-    else:
-        return None, (f"no {'k' if first else 'power of two k'} <= {kmax} with ||M^k||_2 < 1"
-                      + _proved_text(proved, growth, spent))
-    return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
-                  f"(||M^{k}||_2 {bound}{value if value is None else round(value, 6)})"
-                  + _proved_text(proved, growth, spent))
+            return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
+                          f"(||{name}^{k}||_2 {bound}{value if value is None else round(value, 6)})"
+                          + _proved_text(proved, growth, spent, name)), value
+    return None, f"no k <= {kmax} with ||{name}^k||_2 < 1" + _proved_text(proved, growth, spent, name), value
 
 
-def _proved_text(proved: int, growth: float, spent: int) -> str:
+def _proved_text(proved: int, growth: float, spent: int, name: str = "M") -> str:
     """The lower bounds the scan proved, for ``operator_first_contractive_power``'s reason."""
     if proved < 2:
         return ""
-    return (f"; ||M^k||_2 >= 1 for every k <= {proved} (a unit vector grows to {growth:.4g} at k = {proved}; "
+    return (f"; ||{name}^k||_2 >= 1 for every k <= {proved} (a unit vector grows to {growth:.4g} at k = {proved}; "
             f"{spent} products)")
+
+
+class _Counted:
+    """A LinearOperator's products, counted (``count``)."""
+
+    def __init__(self, M):
+        from scipy.sparse.linalg import LinearOperator
+
+        self.count = 0
+
+        def matvec(x):
+            self.count += 1
+            return M.matvec(x)
+
+        def rmatvec(x):
+            self.count += 1
+            return M.rmatvec(x)
+
+        self.op = LinearOperator(M.shape, matvec=matvec, rmatvec=rmatvec, dtype=float)
+
+
+def weighted(M, w: np.ndarray):
+    """W M W^-1 for W = diag(w), as a LinearOperator (its transpose W^-1 M^T W)."""
+    from scipy.sparse.linalg import LinearOperator
+
+    return LinearOperator(M.shape, matvec=lambda x: w * M.matvec(np.asarray(x, dtype=float).reshape(-1) / w),
+                          rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w, dtype=float)
+
+
+WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0)   # lambda T of the time weights tried (300: within e^(+-150))
+WEIGHT_PROBE = 32    # products per weight of the probe chain that orders them
+
+
+def time_weights(M, times: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """[(lambda, w)], w = e^(-lambda (t - t_mid)) at the coordinates' ``times``, for lambda T in ``WEIGHT_SPANS``
+    (T the span of ``times``; lambda 0: the plain 2-norm), best first: ordered by the norm a probe chain of
+    ``WEIGHT_PROBE`` products from one unit vector reaches under W M W^-1 (the smaller, the shorter the
+    transient). len(...) * WEIGHT_PROBE products."""
+    times = np.asarray(times, dtype=float)
+    T = float(times.max() - times.min()) if times.size else 0.0
+    mid = 0.5 * (times.max() + times.min()) if times.size else 0.0
+    start = np.random.default_rng(4).standard_normal(M.shape[0])
+    start /= np.linalg.norm(start)
+    probes = []
+    for lam in sorted({span / T for span in WEIGHT_SPANS} if T > 0 else {0.0}):
+        w = np.exp(-lam * (times - mid))
+        op, y = weighted(M, w), start
+        for _ in range(WEIGHT_PROBE):
+            y = op.matvec(y)
+        norm = float(np.linalg.norm(y))
+        probes.append((norm if np.isfinite(norm) else np.inf, lam, w))
+    return [(lam, w) for _, lam, w in sorted(probes, key=lambda p: (p[0], p[1]))]
+
+
+def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
+                               weights: list | None = None) -> tuple[int | None, str, float]:
+    """(k, why, lambda): some k with ||W M^k W^-1||_2 < 1 for W = diag(e^(-lambda (t - t_mid))), t the time of
+    each coordinate (``times``), which certifies convergence: rho(M) = rho(W M W^-1) <= ||W M^k W^-1||_2^(1/k).
+
+    The exponentially weighted norm is the lambda-norm of ILC's convergence proofs (the paper's among them), here
+    in 2-norm form. A learning transient that travels forward in time (an error front crossing the horizon
+    while it grows) makes ||M^k||_2 < 1 only once it has left the horizon, after about as many trials as the
+    horizon is long (the well-posed design: k = 66 / 505 / about 5 000 at N = 200 / 2 000 / 20 000); a weight
+    that falls along t discounts the front by e^(-lambda) per unit of time it travels, so a k bounded in N
+    certifies (12 / 26 / 50). The weights are ``time_weights``'s (or ``weights``, from it), tried best first
+    by ``operator_first_contractive_power`` with the products left."""
+    times = np.asarray(times, dtype=float)
+    spent = 0
+    if weights is None:
+        weights = time_weights(M, times)
+        spent = len(weights) * WEIGHT_PROBE
+    mid = 0.5 * (times.max() + times.min()) if times.size else 0.0
+    reasons = []
+    for lam, w in weights:
+        if spent >= budget:
+            break
+        counted = _Counted(weighted(M, w) if lam else M)
+        name = f"M_W(lambda = {lam:.4g})" if lam else "M"
+        k, why, value = _scan(counted.op, kmax, budget - spent, False, name)
+        spent += counted.count
+        if k is not None:
+            where = (f"; M_W = W M W^-1, W = diag(e^(-lambda (t - {mid:.4g}))): rho(M) <= {value ** (1.0 / k):.6g}"
+                     if lam else "")
+            return k, why + where + f"; {spent} products in all for the certificate", lam
+        reasons.append(why)
+    return None, "; ".join(reasons) or f"not computed: the budget of {budget} products went on the probes", 0.0
 
 
 def certificate_budget(N: int) -> int:
     """Products with M the operator certificate may spend at N samples: max(PRODUCT_BUDGET, SAMPLE_PRODUCTS /
-    (N + 1)), at most MAX_PRODUCTS (k = 512 at N = 2 000 took 22 838)."""
+    (N + 1)), at most MAX_PRODUCTS."""
     return int(min(MAX_PRODUCTS, max(PRODUCT_BUDGET, SAMPLE_PRODUCTS // (N + 1))))
 
 
@@ -774,8 +879,9 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     its gain K0 that are zero) and the coordinates the trial's J has a zero column for (found exactly from
     one J^T w of a random w) that M moves only onto themselves (one product each). The x0 block (n x n)
     and the coupling dx0'/du are formed from n products; the u block's radius by ARPACK cross-checked by
-    power iteration; the certificate as in ``operator_first_contractive_power`` (``certificate`` says why
-    when it was not computed). Neutral modes are not split here (``neutral`` stays None).
+    power iteration; the certificate as in ``operator_first_contractive_power`` (``first_k``) or, for some k,
+    ``weighted_contractive_power`` in a time-weighted 2-norm (``certificate`` says which, or why it was not
+    computed). Neutral modes are not split here (``neutral`` stays None).
     """
     n = problem.plant.n
     M, lin = trial_map_operator(problem, law, delay, desired, params)
@@ -799,23 +905,34 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
         rows = np.stack([M.rmatvec(np.eye(1, size, i).ravel()) for i in np.flatnonzero(kx)])
         coupling = float(np.max(np.abs(rows[:, ku]))) if ku.any() else 0.0
         x0_part = analyze(rows[:, kx], certify=False)
+    Mk = restricted_operator(M, keep)
+    times = np.concatenate([np.zeros(n), np.repeat(problem.timepts, m)])
+    weights = time_weights(Mk, times[keep])   # W M W^-1 has M's spectrum; the best-conditioned goes to ARPACK
+    rate, w = weights[0]
+    scale = np.ones(size)
+    scale[keep] = w
+    named = f" on W M W^-1 (lambda = {rate:.4g} /s)" if rate else ""
     Mu = restricted_operator(M, ku)
-    radius, source, gelfand, history = operator_radius(Mu)
+    radius, source, gelfand, history = operator_radius(weighted(Mu, scale[ku]) if rate else Mu)
+    source += named
     u_part = LiftedAnalysis(radius, source, None, [int(ku.sum())], gelfand, history, None, None, None, int(ku.sum()))
     parts = [a for a in (u_part, x0_part) if a is not None]
     worst = max(parts, key=lambda a: a.spectral_radius)
-    Mk = restricted_operator(M, keep)
     if coupling != 0.0:
-        worst_radius, worst_source, gel, hist = operator_radius(Mk)
+        worst_radius, worst_source, gel, hist = operator_radius(weighted(Mk, w) if rate else Mk)
+        worst_source += named
     else:
         worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
                                                  max(a.gelfand for a in parts), worst.gelfand_history)
     budget = certificate_budget(problem.N) if products is None else int(products)
     estimated = radius_estimated(worst_source)   # not a radius: the certificate may still hold
-    k, why = (operator_first_contractive_power(Mk, kmax, budget, first_k) if worst_radius < 1 or estimated else
-              (None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1"))
+    k, why, lam = None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1", 0.0
+    if (worst_radius < 1 or estimated) and first_k:   # the budget, not kmax, bounds k here
+        k, why = operator_first_contractive_power(Mk, max(kmax, budget), budget)
+    elif worst_radius < 1 or estimated:
+        k, why, lam = weighted_contractive_power(Mk, times[keep], max(kmax, budget), budget, weights)
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
-                          k, int(keep.sum()), first_k or k is None)
+                          k, int(keep.sum()), first_k or k is None, weight=lam)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                      None if params is None else np.asarray(params, dtype=float).reshape(-1))
     out.method, out.certificate = "operator", why

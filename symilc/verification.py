@@ -447,16 +447,18 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
 
 
 def _first_power_of_worst(maps, N: int) -> None:
-    """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep a power of two);
+    """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep theirs, some k);
     on the operator path within the certificate's budget at N samples (``certificate_budget``)."""
     certified = [m for m in maps.values() if isinstance(m, SampledMap) and m.full.first_k is not None]
     if certified:
         worst = max(certified, key=lambda m: m.full.spectral_radius)
-        if worst.method == "operator":   # the first k within the product budget, else the power of two stays
+        if worst.method == "operator":   # the first k within the product budget, else the k found stays
             k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep),
                                                       budget=certificate_budget(N))
             if k is not None:
-                worst.full, worst.certificate = replace(worst.full, first_k=k, first_k_exact=True), why
+                worst.full, worst.certificate = replace(worst.full, first_k=k, first_k_exact=True, weight=0.0), why
+            else:   # the weighted certificate stands; what the plain 2-norm showed is the transient's size
+                worst.certificate += f"; the plain 2-norm's first k: {why}"
             return
         Mk = worst.matrix[np.ix_(worst.keep, worst.keep)]
         worst.full = replace(worst.full, first_k=first_contractive_power(Mk), first_k_exact=True)
@@ -473,8 +475,7 @@ def _sampled_row(problem, law, key, m) -> Check:
     a, x0, full = m.u_analysis, m.x0_analysis, m.full
     decision = m.decision
     status = {"converges": "pass", "fixed-point family": "pass", "diverges": "fail"}.get(decision, "unknown")
-    cert = (m.certificate if m.method == "operator" and full.first_k is None and m.certificate else
-            full.certificate())
+    cert = m.certificate if m.method == "operator" and m.certificate else full.certificate()
     x0_text = ("x0 fixed (reset)" if x0 is None else
                f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
     out = m.left_out(problem.plant.n, problem.plant.m)

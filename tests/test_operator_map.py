@@ -94,11 +94,11 @@ def test_the_two_paths_agree_on_the_shipped_models_at_200_samples(model):
 @given(st.integers(0, 2**32 - 1), st.integers(4, 24), st.floats(0.6, 0.97), st.floats(1.0, 3.0))
 def test_operator_certificate_finds_the_dense_first_k(seed, size, radius, skew):
     """The matrix-free certificate (chain and eigsh lower bounds reject a k; a converged eigsh accepts it) finds
-    the same first k, and the same first power of two, as the dense scan, on far-from-normal maps whose
+    the same first k as the dense scan (and with first=False a k no smaller that certifies) on far-from-normal maps whose
     ||M^k||_2 rises and falls with k (rotations at ``radius`` in a basis of condition about 10^skew)."""
     from scipy.sparse.linalg import aslinearoperator
 
-    from symilc.lifted import contractive_power_of_two, first_contractive_power, operator_first_contractive_power
+    from symilc.lifted import first_contractive_power, operator_first_contractive_power
 
     rng = np.random.default_rng(seed)
     blocks = np.zeros((size, size))
@@ -117,8 +117,8 @@ def test_operator_certificate_finds_the_dense_first_k(seed, size, radius, skew):
     k, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, budget=10**6)
     assert k == dense, why
     assert norms[k - 1] < 1.0 <= max(norms[:k - 1], default=0.0) or k == 1
-    power, why = operator_first_contractive_power(aslinearoperator(A), kmax=512, budget=10**6, first=False)
-    assert power == contractive_power_of_two(A, kmax=512), why
+    some, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, budget=10**6, first=False)
+    assert some is not None and some >= k and norms[some - 1] < 1.0, why
 
 
 def test_a_budget_too_small_says_what_it_proved():
@@ -144,3 +144,39 @@ def test_tiny_operators_get_the_exact_norm():
         assert k == first_contractive_power(A) and k is not None, why
     k, why = operator_first_contractive_power(aslinearoperator(np.array([[0.2, 0.0], [0.0, 1.1]])), kmax=50)
     assert k is None and "no k <= 50" in why   # ||A^k e_1|| = 0.2^k < 1 would have passed as a norm
+
+
+def test_weighted_operator_is_the_similarity():
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import weighted
+
+    rng = np.random.default_rng(1)
+    A, w, x = rng.standard_normal((7, 7)), np.exp(rng.uniform(-30.0, 30.0, 7)), rng.standard_normal(7)
+    WAW = (w[:, None] * A) / w[None, :]
+    np.testing.assert_allclose(weighted(aslinearoperator(A), w).matvec(x), WAW @ x, rtol=1e-12)
+    np.testing.assert_allclose(weighted(aslinearoperator(A), w).rmatvec(x), WAW.T @ x, rtol=1e-12)
+
+
+@pytest.mark.parametrize("N", [100, 400, 1000])
+def test_time_weights_certify_a_travelling_front_at_a_k_bounded_in_N(N):
+    """M = 0.5 I + 0.6 S (S the shift to the next sample): spectrum {0.5}, but an error front that grows by up to
+    1.1 per trial while it travels one sample, so ||M^k||_2 < 1 only once it has left the horizon (the first k
+    grows with N: checked densely). In the weight e^(-lambda t) the shift costs e^(-lambda dt), and the certificate
+    ||W M^k W^-1||_2 < 1 (checked densely) comes at a k that does not grow with N; its bound on rho holds."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import first_contractive_power, weighted_contractive_power
+
+    dt = 0.05
+    M = 0.5 * np.eye(N) + 0.6 * np.eye(N, k=-1)
+    times = dt * np.arange(N)
+    k, why, lam = weighted_contractive_power(aslinearoperator(M), times, budget=20000)
+    assert k is not None and k <= 40 and lam > 0, why
+    w = np.exp(-lam * (times - times.mean()))
+    P = np.linalg.matrix_power((w[:, None] * M) / w[None, :], k)
+    assert np.linalg.norm(P, 2) < 1.0
+    bound = float(why.split("rho(M) <= ")[1].split(";")[0])
+    assert 0.5 <= bound < 1.0
+    if N <= 400:   # the plain 2-norm needs a k that grows with the horizon
+        assert first_contractive_power(M, kmax=5000) > 2 * N // 10 > k
