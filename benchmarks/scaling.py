@@ -19,6 +19,8 @@ goal is checked on: a constant compile time flattens the small sizes). Goals (is
 
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
+     PYTHONPATH=. python benchmarks/scaling.py --dense-reference N   (the map at N formed: LAPACK vs matrix-free)
+     PYTHONPATH=. python benchmarks/scaling.py --transient N STEPS   (the plain 2-norm's transient, matrix-free)
 """
 
 from __future__ import annotations
@@ -109,22 +111,63 @@ def exponent(sizes, costs) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def dense_reference(N: int) -> None:
-    """What the matrix-free verifier is up against at N: M formed from N products, its spectrum and certificate."""
+def _reference_map(N: int):
+    """The benchmark's well-posed design at N: (problem, M restricted to the coordinates verify keeps, times)."""
     import symilc
     from symilc.desired import desired_trajectory, resample
-    from symilc.lifted import contractive_power_of_two, operator_radius, trial_map_operator
+    from symilc.lifted import restricted_operator, trial_map_operator
 
     p, gain = scaled_problem("wellposed_example", N)
     law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF["wellposed_example"])
     near = resample(p, desired_trajectory(p), p.timepts, p.delay)
     M, _ = trial_map_operator(p, law, p.delay, near)
+    n, m = p.plant.n, p.plant.m
+    keep = np.ones(M.shape[0], dtype=bool)
+    keep[:n] = np.any(np.asarray(law.x0_gain) != 0.0, axis=1)   # x0 entries the law never moves
+    times = np.concatenate([np.zeros(n), np.repeat(p.timepts, m)])[keep]
+    return p, restricted_operator(M, keep), times
+
+
+def dense_reference(N: int) -> None:
+    """What the matrix-free verifier is up against at N: M formed from N products; LAPACK's eigenvalues of M and
+    of the similar W M W^-1 (W = e^(-lambda t), the weight verify picks), ARPACK on both, the certificates."""
+    from symilc import lifted
+
+    p, M, times = _reference_map(N)
     D = M.matmat(np.eye(M.shape[0]))
-    moduli = np.sort(np.abs(np.linalg.eigvals(D)))[::-1]
-    radius, source, gelfand, _ = operator_radius(M)
-    print(f"N = {N}, tau = {p.delay:g}: dense radius {moduli[0]:.6f} (next moduli {np.round(moduli[1:6], 6).tolist()}), "
-          f"first power of two with ||M^k||_2 < 1: {contractive_power_of_two(D)}; matrix-free: {radius:.6f} "
-          f"({source}), power-iteration estimate {gelfand:.6f}")
+    lam, w = lifted.time_weights(M, times)[0]
+    DW = (w[:, None] * D) / w[None, :]
+    for name, A, op in (("M", D, M), (f"W M W^-1 (lambda = {lam:g} /s)", DW, lifted.weighted(M, w))):
+        moduli = np.sort(np.abs(np.linalg.eigvals(A)))[::-1]
+        radius, source, gelfand, _ = lifted.operator_radius(op)
+        print(f"N = {N}, tau = {p.delay:g}, {name}: LAPACK radius {moduli[0]:.6f} "
+              f"(next {np.round(moduli[1:4], 6).tolist()}); matrix-free {radius:.6f} ({source}), "
+              f"power iteration {gelfand:.6f}", flush=True)
+    print(f"  first power of two with ||M^k||_2 < 1 (dense squaring): {lifted.contractive_power_of_two(D)}")
+    k, why, lam, _ = lifted.weighted_contractive_power(M, times, budget=20000)
+    print(f"  weighted certificate: {why}")
+    if k is not None:
+        wc = np.exp(-lam * (times - 0.5 * (times.max() + times.min())))
+        P = np.linalg.matrix_power((wc[:, None] * D) / wc[None, :], k)
+        print(f"  the same formed densely: ||W M^{k} W^-1||_2 = {np.linalg.norm(P, 2):.6f} (LAPACK SVD)")
+
+
+def transient(N: int, steps: int) -> None:
+    """||M^j v|| of one seeded unit vector v, j up to ``steps``, without forming M: how long and how far the plain
+    2-norm's transient grows before it decays (a lower bound on ||M^j||_2 wherever it is >= 1)."""
+    import time as clock
+
+    _, M, _ = _reference_map(N)
+    v = np.random.default_rng(3).standard_normal(M.shape[0])
+    v /= np.linalg.norm(v)
+    log, start = 0.0, clock.perf_counter()
+    for j in range(1, steps + 1):
+        v = M.matvec(v)
+        norm = float(np.linalg.norm(v))
+        log += np.log(norm)
+        v /= norm
+        if j & (j - 1) == 0 or j % 1000 == 0:
+            print(f"N = {N}: ||M^{j} v|| = {np.exp(log):.4g} ({clock.perf_counter() - start:.0f} s)", flush=True)
 
 
 def main() -> None:
@@ -139,10 +182,15 @@ def main() -> None:
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--dense-reference", type=int, metavar="N",
                         help="instead: the well-posed model's sampled map at N formed densely (N products), its "
-                             "eigenvalues by LAPACK, the first power of two with ||M^k||_2 < 1, against ARPACK")
+                             "eigenvalues by LAPACK unweighted and time-weighted, against ARPACK, the certificates")
+    parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
+                        help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
     args = parser.parse_args()
     if args.dense_reference:
         dense_reference(args.dense_reference)
+        return
+    if args.transient:
+        transient(*args.transient)
         return
     if args.child:
         command, model, N, iterations = args.child

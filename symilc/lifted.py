@@ -832,8 +832,8 @@ def time_weights(M, times: np.ndarray) -> list[tuple[float, np.ndarray]]:
 
 
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
-                               weights: list | None = None) -> tuple[int | None, str, float]:
-    """(k, why, lambda): some k with ||W M^k W^-1||_2 < 1 for W = diag(e^(-lambda (t - t_mid))), t the time of
+                               weights: list | None = None) -> tuple[int | None, str, float, float | None]:
+    """(k, why, lambda, norm): some k with ||W M^k W^-1||_2 <= norm < 1 for W = diag(e^(-lambda (t - t_mid))), t the time of
     each coordinate (``times``), which certifies convergence: rho(M) = rho(W M W^-1) <= ||W M^k W^-1||_2^(1/k).
 
     The exponentially weighted norm is the lambda-norm of ILC's convergence proofs (the paper's among them), here
@@ -860,9 +860,9 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: i
         if k is not None:
             where = (f"; M_W = W M W^-1, W = diag(e^(-lambda (t - {mid:.4g}))): rho(M) <= {value ** (1.0 / k):.6g}"
                      if lam else "")
-            return k, why + where + f"; {spent} products in all for the certificate", lam
+            return k, why + where + f"; {spent} products in all for the certificate", lam, value
         reasons.append(why)
-    return None, "; ".join(reasons) or f"not computed: the budget of {budget} products went on the probes", 0.0
+    return None, "; ".join(reasons) or f"not computed: the budget of {budget} products went on the probes", 0.0, None
 
 
 def certificate_budget(N: int) -> int:
@@ -930,7 +930,7 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     if (worst_radius < 1 or estimated) and first_k:   # the budget, not kmax, bounds k here
         k, why = operator_first_contractive_power(Mk, max(kmax, budget), budget)
     elif worst_radius < 1 or estimated:
-        k, why, lam = weighted_contractive_power(Mk, times[keep], max(kmax, budget), budget, weights)
+        k, why, lam, _ = weighted_contractive_power(Mk, times[keep], max(kmax, budget), budget, weights)
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
                           k, int(keep.sum()), first_k or k is None, weight=lam)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,

@@ -171,12 +171,28 @@ def test_time_weights_certify_a_travelling_front_at_a_k_bounded_in_N(N):
     dt = 0.05
     M = 0.5 * np.eye(N) + 0.6 * np.eye(N, k=-1)
     times = dt * np.arange(N)
-    k, why, lam = weighted_contractive_power(aslinearoperator(M), times, budget=20000)
+    k, why, lam, norm = weighted_contractive_power(aslinearoperator(M), times, budget=20000)
     assert k is not None and k <= 40 and lam > 0, why
     w = np.exp(-lam * (times - times.mean()))
     P = np.linalg.matrix_power((w[:, None] * M) / w[None, :], k)
-    assert np.linalg.norm(P, 2) < 1.0
-    bound = float(why.split("rho(M) <= ")[1].split(";")[0])
-    assert 0.5 <= bound < 1.0
+    assert np.linalg.norm(P, 2) <= norm < 1.0
+    assert 0.5 <= norm ** (1.0 / k) < 1.0 and f"rho(M) <= {norm ** (1.0 / k):.6g}" in why
     if N <= 400:   # the plain 2-norm needs a k that grows with the horizon
         assert first_contractive_power(M, kmax=5000) > 2 * N // 10 > k
+
+
+def test_weighted_certificate_bounds_a_closed_form_radius():
+    """A tridiagonal Toeplitz map 0.5 + 0.6 (front to the next sample) + 0.05 (smoothing back, as a Q-filter's):
+    its eigenvalues are 0.5 + 2 sqrt(0.6 * 0.05) cos(j pi / (N + 1)), radius 0.846 -- where LAPACK on the formed
+    400 x 400 matrix returns 1.1 here (rounding in a far-from-normal map) and the plain 2-norm grows for hundreds
+    of trials. The weighted certificate proves rho < 1, and its bound lies above the exact radius."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import weighted_contractive_power
+
+    N = 400
+    M = 0.5 * np.eye(N) + 0.6 * np.eye(N, k=-1) + 0.05 * np.eye(N, k=1)
+    exact = 0.5 + 2.0 * np.sqrt(0.6 * 0.05) * np.cos(np.pi / (N + 1))
+    k, why, lam, norm = weighted_contractive_power(aslinearoperator(M), 0.05 * np.arange(N), budget=20000)
+    assert k is not None and lam > 0, why
+    assert exact <= norm ** (1.0 / k) < 1.0
