@@ -806,7 +806,8 @@ def weighted(M, w: np.ndarray):
                           rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w, dtype=float)
 
 
-WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0)   # lambda T of the time weights tried (300: within e^(+-150))
+WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0, -10.0, -30.0, -100.0, -300.0)   # lambda T tried (|.| <= 300:
+#   the weights stay within e^(+-150)); lambda < 0 for a front that travels back in time (an anticipating law)
 WEIGHT_PROBE = 32    # products per weight of the probe chain that orders them
 
 
