@@ -317,7 +317,7 @@ def _prediction(args, problem, law, result) -> str:
     if full.first_k is not None:
         sup = result.error_sup
         head = (f"verify predicts convergence (sampled-map spectral radius {radius:.3g} at tau = {delay:g}, "
-                f"||M^k||_2 < 1 from k = {full.first_k})")
+                f"{full.certificate()})")
         if sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:   # no longer falling
             return (head + f": the error has settled near {sup.min():.3g}, the floor of this law's fixed point "
                     "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff")

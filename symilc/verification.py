@@ -583,7 +583,7 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, ep
         if off > 0.10:
             first_k = None if reference is None else reference.full.first_k
             cause = ("the fit has not settled: the map is far from normal, so the perturbation reaches the dominant "
-                     "mode only slowly" + (f" (||M^k||_2 < 1 only from k = {first_k})" if first_k else "")
+                     "mode only slowly" + (f" ({reference.full.certificate()})" if first_k else "")
                      if not result.settled else
                      "the real loop's linearization differs from the sampled map's (nonlinearity at this perturbation "
                      "size, noise amplified by a far-from-normal map, or a fixed point away from x_d)")

@@ -207,10 +207,10 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     confirm = v["confirmation rate"]         # a renormalized perturbation through the real loop, 40 iterations
     assert confirm.kind == "confirmation" and confirm.delay == problem.delay and "40 iterations" in confirm.evidence
     assert "predicted" in confirm.evidence and confirm.value is not None
-    # 40 iterations are too few to confirm here: this map is far from normal (||M^k||_2 < 1 only from k = 128 at
+    # 40 iterations are too few to confirm here: this map is far from normal (||M^k||_2 < 1 only at k = 128 at
     # the problem's delay), so the fit has not settled on the dominant mode: the row says so and stays undecided
     assert confirm.status == "unknown" and "the fit has not settled" in confirm.evidence
-    assert "only from k = " in confirm.evidence
+    assert "||M^k||_2 < 1 " in confirm.evidence   # the certificate, and its k
 
 
 
