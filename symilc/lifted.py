@@ -667,6 +667,10 @@ def operator_norm(M, tol: float = 1e-12, budget: int = RADIUS_BUDGET) -> float |
         return None
 
 
+class _Spent(Exception):
+    """Raised inside the Gram product when the next product would overrun the certificate's budget."""
+
+
 class _Expands(Exception):
     """Raised inside the Gram product when some x has ||M^k x|| >= ||x|| (y = M^k x): proof that ||M^k||_2 >= 1."""
 
@@ -710,14 +714,14 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
         y = M.matvec(y)
         spent += 1
         grown = float(np.linalg.norm(y))
-        if grown >= 1.0:
-            if proved == k - 1:
-                proved, growth = k, grown
-            value, bound = grown, ">= "
-        elif grown < (1.0 if first else DECAYED) or size < 3:
+        lower = grown                      # a proved lower bound on ||M^k||_2
+        value, bound = grown, ">= "
+        if grown < (1.0 if first else DECAYED) or (size < 3 and grown < 1.0):
             used = [0]
 
             def gram(x, k=k, used=used):
+                if spent + used[0] + 2 * k > budget:
+                    raise _Spent()
                 x = np.asarray(x, dtype=float).reshape(-1)
                 z = x
                 for _ in range(k):
@@ -736,35 +740,38 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
                     for _ in range(k):
                         P = np.column_stack([M.matvec(c) for c in P.T])
                     used[0] += k * size
-                    value, bound = norm2(P), "= "
+                    value = lower = norm2(P)
+                    bound = "= "
                 else:
                     gram_op, start = LinearOperator((size, size), matvec=gram, dtype=float), v
                     for tol in GRAM_TOLS:   # loose first; tight only where the loose bound is too close to 1
                         vals, vecs = eigsh(gram_op, k=1, which="LA", v0=start, ncv=min(size - 1, 4), tol=tol,
-                                           maxiter=max(50, (budget - spent - used[0]) // (2 * k) + 1))
+                                           maxiter=10 ** 6)   # the budget stops it (_Spent)
                         theta, start = max(float(vals[0]), 0.0), vecs[:, 0]
-                        value, bound = float(np.sqrt(theta * (1.0 + tol))), "= "
+                        value, bound = float(np.sqrt(theta * (1.0 + tol))), "<= "
+                        lower = max(lower, float(np.sqrt(theta)))   # a Rayleigh quotient of (M^k)^T M^k
                         if value < 1.0 or theta >= 1.0:
                             break
-                    if value >= 1.0:   # the Ritz vector grows: it carries the chain on
+                    if value >= 1.0:   # the Ritz vector carries the chain on
                         v = vecs[:, 0] / np.linalg.norm(vecs[:, 0])
                         y = v
                         for _ in range(k):
                             y = M.matvec(y)
                         used[0] += k
-            except ArpackNoConvergence:
+            except (ArpackNoConvergence, _Spent):
                 value, bound = None, "= "
             except _Expands as grew:
                 scale = float(np.linalg.norm(grew.x))
                 v, y = grew.x / scale, grew.y / scale
-                value, bound = float(np.linalg.norm(y)), ">= "
+                value = lower = float(np.linalg.norm(y))
+                bound = ">= "
             spent += used[0]
             if value is not None and value < 1.0:
                 which = "" if first else ", not necessarily the first k"
                 return k, f"||{name}^{k}||_2 <= {value:.6g} < 1 ({spent} products with M{which})", value
-            if value is not None and proved == k - 1:
-                proved, growth = k, value
-        if spent > budget:
+        if lower >= 1.0 and proved == k - 1:
+            proved, growth = k, lower
+        if spent >= budget:
             return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
                           f"(||{name}^{k}||_2 {bound}{value if value is None else round(value, 6)})"
                           + _proved_text(proved, growth, spent, name)), value
