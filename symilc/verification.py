@@ -3,7 +3,8 @@ the sampled learning map over every declared uncertainty, as a ``Verdict`` with 
 
 The overall verdict never says "converges" on (7) alone: the proof of the theorem drops the
 higher-order terms of its Taylor step (11), so only the sampled trial-to-trial map -- linearized along
-x_d, u_d for every checked scenario (parameter point x true delay), certified by some ||M^k||_2 < 1, or,
+x_d, u_d for every checked scenario (parameter point x true delay), certified by some ||M^k||_2 < 1 (matrix-free:
+in a time-weighted 2-norm, ``lifted.weighted_contractive_power``), or,
 with a semisimple eigenvalue 1 the error does not see, by the same certificate on the other eigenvalues --
 can say that the law as it runs converges, and then only locally around x_d.
 
@@ -800,6 +801,9 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
             head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
                     f"{where}); " + head)
         how = "||M^k||_2 < 1" + (" (with the neutral modes split off: ||R^k||_2 < 1, R = M - P1)" if family else "")
+        if any(isinstance(m, SampledMap) and m.full.weight for m in maps.values()):
+            how = ("||M^k||_2 < 1 or, on the matrix-free maps, ||W M^k W^-1||_2 < 1 in a time weight W = e^(-lambda t) "
+                   "(the same eigenvalues)")
         if any(isinstance(m, SampledMap) and m.by_norm for m in maps.values()):
             how = "sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < 1 (monotone ||e_k||_Qe)"
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
