@@ -6,7 +6,8 @@ with an empty compile cache unless --warm, so the time includes building and com
 that N, as a new user's first run does:
 
   learn   K iterations (default 100) of the paper's law (5)+(6) with a zero-phase Q;
-  verify  symilc.verify with the same law (sampled map at the default delays, no confirmation run).
+  verify  symilc.verify with the same law, no confirmation run, at tau1, mid, tau2 (the same scenarios at
+          every N; --refine: verify's own refinement, which adds delays where the radius varies).
 
 Models: the linear delay model (L = 0.5 I, Q 20 rad/s) and the well-posed model (constant L from
 symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipped sample time
@@ -39,6 +40,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 Q_CUTOFF = {"linear_delay": 20.0, "wellposed_example": 10.0}
+REFINE = os.environ.get("SYMILC_SCALING_REFINE") == "1"   # --refine: verify's own delay refinement (more delays
+#   where the radius varies along the delay interval, which it does more at long horizons)
 
 
 def scaled_problem(model: str, N: int):
@@ -66,8 +69,9 @@ def child(command: str, model: str, N: int, iterations: int) -> dict:
     elif command == "learn":
         run = symilc.learn(p, law, iterations=iterations, disturbances=True, progress=False)
         out = {"ok": bool(np.isfinite(run.error_sup[-1])), "message": run.message}
-    else:
-        v = symilc.verify(p, law=law, confirm=0)
+    else:   # the same scenarios at every N (tau1, mid, tau2 x the parameter design): equal work per N
+        tau1, tau2 = p.delay_bounds
+        v = symilc.verify(p, law=law, confirm=0, delays=None if REFINE else [tau1, 0.5 * (tau1 + tau2), tau2])
         out = {"ok": True, "message": v.verdict}   # ran to its verdict (which may be "cannot be certified")
     out.update(wall=time.perf_counter() - start, setup=setup,
                peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
@@ -177,6 +181,8 @@ def main() -> None:
     parser.add_argument("--models", default="linear_delay,wellposed_example")
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--cap-gb", type=float, default=8.0)
+    parser.add_argument("--refine", action="store_true",
+                        help="verify with its default delay refinement instead of the fixed tau1, mid, tau2")
     parser.add_argument("--warm", action="store_true", help="reuse the compile cache (SYMILC_CACHE) instead of a fresh one")
     parser.add_argument("--json", help="also write the rows here")
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
@@ -186,6 +192,8 @@ def main() -> None:
     parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
                         help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
     args = parser.parse_args()
+    if args.refine:
+        os.environ["SYMILC_SCALING_REFINE"] = "1"   # the children inherit it
     if args.dense_reference:
         dense_reference(args.dense_reference)
         return

@@ -30,7 +30,6 @@ from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import (
     SampledMap,
-    certificate_budget,
     first_contractive_power,
     law_jacobians,
     operator_first_contractive_power,
@@ -447,15 +446,15 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     return maps, taus
 
 
-def _first_power_of_worst(maps, N: int) -> None:
+def _first_power_of_worst(maps) -> None:
     """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep theirs, some k);
-    on the operator path within the certificate's budget at N samples (``certificate_budget``)."""
+    on the operator path an extra within ``lifted.PRODUCT_BUDGET`` products (the trials the plain 2-norm may grow
+    for, or a lower bound on them), so verify stays O(N)."""
     certified = [m for m in maps.values() if isinstance(m, SampledMap) and m.full.first_k is not None]
     if certified:
         worst = max(certified, key=lambda m: m.full.spectral_radius)
         if worst.method == "operator":   # the first k within the product budget, else the k found stays
-            k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep),
-                                                      budget=certificate_budget(N))
+            k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep))
             if k is not None:
                 worst.full, worst.certificate = replace(worst.full, first_k=k, first_k_exact=True, weight=0.0), why
             else:   # the weighted certificate stands; what the plain 2-norm showed is the transient's size
@@ -714,7 +713,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
                                 len(design) > 1 and _vertex_count(problem.plant) > MAX_VERTICES, delay_tol)
-    _first_power_of_worst(maps, problem.N)
+    _first_power_of_worst(maps)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
