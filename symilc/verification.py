@@ -29,6 +29,7 @@ from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import (
+    METHODS,
     SampledMap,
     first_contractive_power,
     law_jacobians,
@@ -381,12 +382,13 @@ def scenario_design(plant, max_vertices: int = MAX_VERTICES, seed: int = 0) -> t
                             f"{samples} Latin-hypercube points (seed {seed}), then a coordinate search from the worst")
 
 
-def _map_at(problem, law, desired, tau, params, law_jac=None):
+def _map_at(problem, law, desired, tau, params, law_jac=None, method: str = "auto"):
     """The sampled map at one scenario, or the reason it could not be computed."""
     try:
         near = resample(problem, desired, problem.timepts, tau, params=params if params.size else None)
         return sampled_map(problem, law, tau, near, params=params if params.size else None, law_jac=law_jac,
-                           first_k=False, build="fixed")   # one compiled trial per delay, whatever the grid's size
+                           first_k=False, build="fixed",   # one compiled trial per delay, whatever the grid's size
+                           method=method)
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
         return str(exc)
 
@@ -395,21 +397,22 @@ def _radius(m) -> float:
     return m.rate if isinstance(m, SampledMap) else float("nan")
 
 
-def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float):
+def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
+                   method: str = "auto"):
     """Sampled maps on design x delays: delays refined where neighbouring radii differ by > ``delay_tol``,
     then (``search``) a coordinate search over the parameter bounds from the worst point."""
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
     # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
-    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law) else
+    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law, method) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
         for tau in taus:
             for pt in pts:
                 if (tau, pt) not in maps:
-                    maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), law_jac)
+                    maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), law_jac, method)
 
     taus = sorted(set(delays))
     evaluate(taus, points)
@@ -628,7 +631,7 @@ def _fmt_set(values) -> str:
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
            desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL, progress: bool | None = None,
-           parameters=None) -> Verdict:
+           parameters=None, method: str = "auto") -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -654,12 +657,17 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         Parameter points checked besides the design of ``scenario_design`` (crossed with the delays like
         it), e.g. the worst plants of a study: ``[s["parameters"] for s in study_result.scenarios()]``.
         Each within the declared parameter bounds.
+    method : "auto", "dense" or "operator"
+        The sampled maps' path (``lifted.sampled_map``): "auto" forms M up to ``lifted.OPERATOR_SIZE``
+        coordinates and goes matrix-free beyond; "operator" always matrix-free (O(N) memory), "dense" always formed.
 
     Returns
     -------
     Verdict
     """
     problem = check_problem(problem)
+    if method not in METHODS:
+        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
     given_points = _parameter_points(problem.plant, parameters)
     norm = parse_norm(norm)
     law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
@@ -712,7 +720,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
-                                len(design) > 1 and _vertex_count(problem.plant) > MAX_VERTICES, delay_tol)
+                                len(design) > 1 and _vertex_count(problem.plant) > MAX_VERTICES, delay_tol, method)
     _first_power_of_worst(maps)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
@@ -730,7 +738,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.set_postfix_str("confirmation")
     if confirm:
         key = (problem.delay, nominal)
-        ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal))
+        ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal), method=method)
         checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None))
     bar.update()
     bar.close()

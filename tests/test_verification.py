@@ -120,6 +120,8 @@ def test_bad_inputs():
         verify(problem, delays=[0.5])
     with pytest.raises(SymilcValueError, match="^confirm: "):
         verify(problem, confirm=-1)
+    with pytest.raises(SymilcValueError, match="^method: .*use one of auto, dense, operator"):
+        verify(problem, method="sparse")
     with pytest.raises(ValueError):
         Check("x", 1.0, "< 1", "maybe", "")
 
@@ -396,3 +398,25 @@ def test_many_parameters_design_and_search():
     worst = max(v.rows("sampled"), key=lambda r: r.value)
     assert worst.params == [1.0] * 5 and worst.status == "fail" and v.converges is False
     assert "coordinate search" in v.checked and "from the search" in v.checked
+
+
+def test_matrix_free_verify_agrees_with_the_dense_one(wellposed):
+    """verify(method="operator") at the shipped N: the same verdict and radii as the formed maps (ARPACK on the
+    time-weighted map against LAPACK, 1e-6); the worst map's plain first k on both paths, the other map certified
+    in the weighted norm at a k below the plain one's (66)."""
+    problem, _ = wellposed
+    L = symilc.synthesize(problem, structure="constant", scenarios="nominal").gain
+    dense = verify(problem, L, q_filter=10.0, delays=[0.02, 0.05], confirm=0)
+    oper = verify(problem, L, q_filter=10.0, delays=[0.02, 0.05], confirm=0, method="operator")
+    assert dense.converges is True and oper.converges is True
+    for key, m in dense.results["sampled_maps"].items():
+        o = oper.results["sampled_maps"][key]
+        assert (m.method, o.method) == ("dense", "operator")
+        lapack = np.max(np.abs(np.linalg.eigvals(m.matrix[np.ix_(m.keep, m.keep)])))
+        assert o.full.spectral_radius == pytest.approx(lapack, abs=1e-6), o.full.radius_source
+        assert o.full.first_k is not None
+        if m.full.first_k_exact:   # the worst map: its plain first k, exactly, on both paths
+            assert o.full.first_k == m.full.first_k and o.full.weight == 0.0
+        else:                      # the others: the weighted certificate, at a k below the plain one's
+            assert o.full.weight > 0 and "W M^k W^-1" in o.full.certificate() and o.full.first_k < 66
+    assert "time weight" in oper.verdict and "time weight" not in dense.verdict
