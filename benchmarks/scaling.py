@@ -7,7 +7,8 @@ that N, as a new user's first run does:
 
   learn   K iterations (default 100) of the paper's law (5)+(6) with a zero-phase Q;
   verify  symilc.verify with the same law, no confirmation run, at tau1, mid, tau2 (the same scenarios at
-          every N; --refine: verify's own refinement, which adds delays where the radius varies).
+          every N; --refine: verify's own refinement, which adds delays where the radius varies; --method
+          operator: the matrix-free path at every N, also where "auto" forms M, so its own exponent shows).
 
 Models: the linear delay model (L = 0.5 I, Q 20 rad/s) and the well-posed model (constant L from
 symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipped sample time
@@ -20,6 +21,7 @@ goal is checked on: a constant compile time flattens the small sizes). Goals (is
 
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
+     [--method auto|dense|operator] [--refine]
      PYTHONPATH=. python benchmarks/scaling.py --dense-reference N   (the map at N formed: LAPACK vs matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --transient N STEPS   (the plain 2-norm's transient, matrix-free)
 """
@@ -42,6 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 Q_CUTOFF = {"linear_delay": 20.0, "wellposed_example": 10.0}
 REFINE = os.environ.get("SYMILC_SCALING_REFINE") == "1"   # --refine: verify's own delay refinement (more delays
 #   where the radius varies along the delay interval, which it does more at long horizons)
+METHOD = os.environ.get("SYMILC_SCALING_METHOD", "auto")   # --method: verify's sampled-map path
 
 
 def scaled_problem(model: str, N: int):
@@ -71,7 +74,8 @@ def child(command: str, model: str, N: int, iterations: int) -> dict:
         out = {"ok": bool(np.isfinite(run.error_sup[-1])), "message": run.message}
     else:   # the same scenarios at every N (tau1, mid, tau2 x the parameter design): equal work per N
         tau1, tau2 = p.delay_bounds
-        v = symilc.verify(p, law=law, confirm=0, delays=None if REFINE else [tau1, 0.5 * (tau1 + tau2), tau2])
+        v = symilc.verify(p, law=law, confirm=0, delays=None if REFINE else [tau1, 0.5 * (tau1 + tau2), tau2],
+                          method=METHOD)
         out = {"ok": True, "message": v.verdict}   # ran to its verdict (which may be "cannot be certified")
     out.update(wall=time.perf_counter() - start, setup=setup,
                peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
@@ -181,6 +185,8 @@ def main() -> None:
     parser.add_argument("--models", default="linear_delay,wellposed_example")
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--cap-gb", type=float, default=8.0)
+    parser.add_argument("--method", default="auto", choices=["auto", "dense", "operator"],
+                        help="verify's sampled-map path (auto: formed up to 1 500 coordinates, matrix-free beyond)")
     parser.add_argument("--refine", action="store_true",
                         help="verify with its default delay refinement instead of the fixed tau1, mid, tau2")
     parser.add_argument("--warm", action="store_true", help="reuse the compile cache (SYMILC_CACHE) instead of a fresh one")
@@ -193,7 +199,8 @@ def main() -> None:
                         help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
     args = parser.parse_args()
     if args.refine:
-        os.environ["SYMILC_SCALING_REFINE"] = "1"   # the children inherit it
+        os.environ["SYMILC_SCALING_REFINE"] = "1"   # the children inherit these
+    os.environ["SYMILC_SCALING_METHOD"] = args.method
     if args.dense_reference:
         dense_reference(args.dense_reference)
         return
@@ -234,10 +241,12 @@ def main() -> None:
                 mem = "" if at is None else (f"; at N = 20 000 peak {at['peak_mb']:.0f} MB "
                                              f"(goal <= {goal:.0f}: {'met' if at['peak_mb'] <= goal else 'NOT met'})")
                 last = [v[1] for v in fit.values() if v[1] is not None]
+                every = [v[0] for v in fit.values() if v[0] is not None]
                 text = ", ".join(f"{what} above baseline ~ N^{a:.2f} (N^{b:.2f} from N = {sizes_ok[-2]} to "
                                  f"{sizes_ok[-1]})" for what, (a, b) in fit.items() if a is not None)
-                print(f"  -> {command} {model}: {text} (goal exponent <= 1.15: "
-                      f"{'met' if last and max(last) <= 1.15 else 'NOT met'}){mem}")
+                verdict = ("met on all sizes" if every and max(every) <= 1.15 else
+                           "met between the two largest sizes only" if last and max(last) <= 1.15 else "NOT met")
+                print(f"  -> {command} {model}: {text} (goal exponent <= 1.15: {verdict}){mem}")
                 per = ", ".join(f"N = {n}: {1e6 * w / n:.1f} us" for n, w in zip(sizes_ok, wall, strict=True))
                 print(f"     wall above baseline per sample: {per}")
             rows.append({"command": f"{command} fit", "model": model, "sizes": sizes_ok,
