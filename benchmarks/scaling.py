@@ -15,8 +15,9 @@ symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipp
 (problem.replace(horizon=N dT)). Costs are fitted above the baseline of a process that only imports
 symilc and builds the problem at the smallest N (its wall time and peak memory), so a constant
 start-up does not flatten the fit: the exponent printed is the least-squares slope of log(cost) on
-log(N) over the sizes measured, and beside it the slope between the two largest sizes (the one the
-goal is checked on: a constant compile time flattens the small sizes). Goals (issue 12): exponent
+log(N) over the sizes measured, and beside it the slope between the two largest sizes (a constant compile
+time flattens the small sizes; verify's default forms M below 1 500 coordinates, 20 times faster there than
+its matrix-free path); the goal line says on which of the two the goal is met. Goals (issue 12): exponent
 <= 1.15 for every command; at N = 20 000 learn <= 1 GB and verify <= 2 GB.
 
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
