@@ -9,6 +9,10 @@ Jordan block of size d by eps^(1/d)). Here:
 - ``gelfand_estimate``: (||M^{2K}|| / ||M^K||)^{1/K} by repeated squaring (normalized at every
   squaring, so rounding perturbs the powers relatively, not M itself); it tends to the spectral radius.
 - ``first_contractive_power``: the first k with ||M^k||_2 < 1, a certificate of convergence.
+- The matrix-free path (``operator_sampled_map``, large N): M as a LinearOperator; its radius by ARPACK and
+  its certificate in a time-weighted 2-norm, ||W M^k W^-1||_2 < 1 with W = e^(-lambda t)
+  (``weighted_contractive_power``): W M W^-1 has M's eigenvalues and is far closer to normal when an error
+  front travels along t, which keeps k bounded in N and makes ARPACK converge where LAPACK on M is off.
 """
 
 from __future__ import annotations
