@@ -156,7 +156,7 @@ def dense_reference(N: int) -> None:
     k, why, lam, _ = lifted.weighted_contractive_power(M, times, budget=20000)
     print(f"  weighted certificate: {why}")
     if k is not None:
-        wc = np.exp(-lam * (times - 0.5 * (times.max() + times.min())))
+        wc = lifted.time_weight(lam, times)
         P = np.linalg.matrix_power((wc[:, None] * D) / wc[None, :], k)
         print(f"  the same formed densely: ||W M^{k} W^-1||_2 = {np.linalg.norm(P, 2):.6f} (LAPACK SVD)")
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcValueError, check_choice
 
 OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
 PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend at least before "not computed"
@@ -458,8 +458,7 @@ class SampledMap:
 def uses_operator(problem, law, method: str = "auto") -> bool:
     """Whether ``sampled_map`` takes the matrix-free path: ``method`` "operator", or "auto" beyond ``OPERATOR_SIZE``
     coordinates for a law with a transpose whose map is neither causal nor a program's."""
-    if method not in METHODS:
-        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
+    check_choice(method, METHODS, "method")
     size = problem.plant.n + (problem.N + 1) * problem.plant.m
     return method == "operator" or (method == "auto" and size > OPERATOR_SIZE
                                     and hasattr(law, "linear_update_transpose") and not getattr(law, "causal", False)
@@ -704,8 +703,9 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
     return _scan(M, kmax, budget, first, name)[:2]
 
 
-def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None, str, float | None]:
-    """``operator_first_contractive_power`` with the norm it certified (or the last bound) as a third value."""
+def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None, str, float | None, int]:
+    """``operator_first_contractive_power`` with the norm it certified (or the last bound) and the products it
+    spent."""
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
     size = M.shape[0]
@@ -772,41 +772,22 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
             spent += used[0]
             if value is not None and value < 1.0:
                 which = "" if first else ", not necessarily the first k"
-                return k, f"||{name}^{k}||_2 <= {value:.6g} < 1 ({spent} products with M{which})", value
+                return k, f"||{name}^{k}||_2 <= {value:.6g} < 1 ({spent} products with M{which})", value, spent
         if lower >= 1.0 and proved == k - 1:
             proved, growth = k, lower
         if spent >= budget:
             return None, (f"not computed beyond k = {k}: the budget of {budget} products with M is spent "
                           f"(||{name}^{k}||_2 {bound}{value if value is None else round(value, 6)})"
-                          + _proved_text(proved, growth, spent, name)), value
-    return None, f"no k <= {kmax} with ||{name}^k||_2 < 1" + _proved_text(proved, growth, spent, name), value
+                          + _proved_text(proved, growth, spent, name)), value, spent
+    return None, f"no k <= {kmax} with ||{name}^k||_2 < 1" + _proved_text(proved, growth, spent, name), value, spent
 
 
-def _proved_text(proved: int, growth: float, spent: int, name: str = "M") -> str:
+def _proved_text(proved: int, growth: float, spent: int, name: str) -> str:
     """The lower bounds the scan proved, for ``operator_first_contractive_power``'s reason."""
     if proved < 2:
         return ""
     return (f"; ||{name}^k||_2 >= 1 for every k <= {proved} (a unit vector grows to {growth:.4g} at k = {proved}; "
             f"{spent} products)")
-
-
-class _Counted:
-    """A LinearOperator's products, counted (``count``)."""
-
-    def __init__(self, M):
-        from scipy.sparse.linalg import LinearOperator
-
-        self.count = 0
-
-        def matvec(x):
-            self.count += 1
-            return M.matvec(x)
-
-        def rmatvec(x):
-            self.count += 1
-            return M.rmatvec(x)
-
-        self.op = LinearOperator(M.shape, matvec=matvec, rmatvec=rmatvec, dtype=float)
 
 
 def weighted(M, w: np.ndarray):
@@ -822,19 +803,24 @@ WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0, -10.0, -30.0, -100.0, -300.0)   #
 WEIGHT_PROBE = 32    # products per weight of the probe chain that orders them
 
 
+def time_weight(lam: float, times: np.ndarray) -> np.ndarray:
+    """w = e^(-lambda (t - t_mid)) at ``times`` (t_mid the middle of their span, so w stays within e^(+-lambda T / 2))."""
+    times = np.asarray(times, dtype=float)
+    return np.exp(-lam * (times - 0.5 * (times.max() + times.min()))) if times.size else np.ones(0)
+
+
 def time_weights(M, times: np.ndarray) -> list[tuple[float, np.ndarray]]:
-    """[(lambda, w)], w = e^(-lambda (t - t_mid)) at the coordinates' ``times``, for lambda T in ``WEIGHT_SPANS``
+    """[(lambda, w)], w = ``time_weight(lambda, times)`` at the coordinates' times, for lambda T in ``WEIGHT_SPANS``
     (T the span of ``times``; lambda 0: the plain 2-norm), best first: ordered by the norm a probe chain of
     ``WEIGHT_PROBE`` products from one unit vector reaches under W M W^-1 (the smaller, the shorter the
     transient). len(...) * WEIGHT_PROBE products."""
     times = np.asarray(times, dtype=float)
     T = float(times.max() - times.min()) if times.size else 0.0
-    mid = 0.5 * (times.max() + times.min()) if times.size else 0.0
     start = np.random.default_rng(4).standard_normal(M.shape[0])
     start /= np.linalg.norm(start)
     probes = []
     for lam in sorted({span / T for span in WEIGHT_SPANS} if T > 0 else {0.0}):
-        w = np.exp(-lam * (times - mid))
+        w = time_weight(lam, times)
         op, y = weighted(M, w), start
         for _ in range(WEIGHT_PROBE):
             y = op.matvec(y)
@@ -851,7 +837,7 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: i
     The exponentially weighted norm is the lambda-norm of ILC's convergence proofs (the paper's among them), here
     in 2-norm form. A learning transient that travels forward in time (an error front crossing the horizon
     while it grows) makes ||M^k||_2 < 1 only once it has left the horizon, after about as many trials as the
-    horizon is long (the well-posed design: k = 66 / 505 / about 5 000 at N = 200 / 2 000 / 20 000); a weight
+    horizon is long (the well-posed design: k = 66 / 505 / thousands at N = 200 / 2 000 / 20 000); a weight
     that falls along t discounts the front by e^(-lambda) per unit of time it travels, so a k bounded in N
     certifies (12 / 26 / 50). The weights are ``time_weights``'s (or ``weights``, from it), tried best first
     by ``operator_first_contractive_power`` with the products left."""
@@ -865,10 +851,9 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: i
     for lam, w in weights:
         if spent >= budget:
             break
-        counted = _Counted(weighted(M, w) if lam else M)
         name = f"M_W(lambda = {lam:.4g})" if lam else "M"
-        k, why, value = _scan(counted.op, kmax, budget - spent, False, name)
-        spent += counted.count
+        k, why, value, used = _scan(weighted(M, w) if lam else M, kmax, budget - spent, False, name)
+        spent += used
         if k is not None:
             where = (f"; M_W = W M W^-1, W = diag(e^(-lambda (t - {mid:.4g}))): rho(M) <= {value ** (1.0 / k):.6g}"
                      if lam else "")

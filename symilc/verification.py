@@ -666,8 +666,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     Verdict
     """
     problem = check_problem(problem)
-    if method not in METHODS:
-        raise SymilcValueError("method", f"is {method!r}", f"use one of {', '.join(METHODS)}")
+    check_choice(method, METHODS, "method")
     given_points = _parameter_points(problem.plant, parameters)
     norm = parse_norm(norm)
     law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
