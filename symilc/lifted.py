@@ -617,7 +617,10 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
                     budget: int = RADIUS_BUDGET) -> tuple[float, str, float, np.ndarray]:
     """(radius, source, gelfand, history): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator),
     cross-checked by the power-iteration estimate (||M^{2K} v|| / ||M^K v||)^(1/K), K = steps / 2, from a
-    seeded random v (``history``: the estimates for K = 1, 2, 4, ...). Where ARPACK does not converge within
+    seeded random v (``history``: the estimates for K = 1, 2, 4, ...). ARPACK starts from the power iteration's
+    last vector, rich in the dominant eigenvectors: on the well-posed design's W M W^-1 at N = 2 000 it then
+    converges in 528 products, against 2 500 from a random start and 2 865 from the power vector plus 1 % of
+    a random one. Where ARPACK does not converge within
     ``budget`` products (its restarts are capped, so the cost stays linear in N; at large N the eigenvalues
     near the radius crowd together and Arnoldi needs ever more restarts) the radius is the power-iteration
     estimate (source "power iteration (ARPACK did not converge in <budget> products)")."""
@@ -627,10 +630,12 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
     v = np.random.default_rng(seed).standard_normal(size)
     logs = [0.0]
     v /= np.linalg.norm(v)
-    for _ in range(int(steps)):
+    for j in range(1, int(steps) + 1):
         v = M.matvec(v)
         nv = float(np.linalg.norm(v))
-        if nv == 0.0 or not np.isfinite(nv):
+        if nv == 0.0:   # a random v with M^j v = 0: M^j = 0 (with probability 1), nilpotent, radius 0
+            return 0.0, f"power iteration (M^{j} v = 0 for a random v)", 0.0, np.zeros(0)
+        if not np.isfinite(nv):
             break
         logs.append(logs[-1] + np.log(nv))
         v /= nv
@@ -641,10 +646,11 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
     history = np.array([np.exp((logs[2 * k] - logs[k]) / k) for k in K if 2 * k < logs.size])
     if size < 3:
         return gelfand, "power iteration", gelfand, history
-    k, ncv = min(6, size - 2), min(size - 1, 60)
+    k, ncv = min(6, size - 2), min(size, 60)   # ARPACK: k + 1 < ncv <= size
+    start = v if np.all(np.isfinite(v)) and np.any(v) else np.random.default_rng(seed + 1).standard_normal(size)
     try:
         vals = eigs(M, k=k, which="LM", ncv=ncv, tol=1e-12, maxiter=max(1, budget // max(ncv - k, 1)),
-                    return_eigenvectors=False, v0=np.random.default_rng(seed + 1).standard_normal(size))
+                    return_eigenvectors=False, v0=start)
         return float(np.max(np.abs(vals))), "arpack", gelfand, history
     except ArpackNoConvergence:
         return gelfand, f"power iteration (ARPACK did not converge in {budget} products)", gelfand, history
@@ -683,6 +689,7 @@ class _Expands(Exception):
 
 
 DECAYED = 0.1   # first=False: eigsh is asked about k only where the growing vector's chain has fallen below this
+GRAM_VECTORS = 4   # eigsh's Lanczos vectors on the Gram: it asks at least this many Gram products (2 k products each)
 GRAM_TOLS = (1e-2, 1e-4, 1e-10)   # eigsh's relative residuals on (M^k)^T M^k: the certificate is sqrt(theta (1 + tol)) < 1
 
 
@@ -693,12 +700,14 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
 
     One chain y_j = M^j v advances a product per k: while ||y_j|| >= 1 (||v|| = 1), ||M^j||_2 >= 1 is proved and
     j is passed over. Where the chain has fallen below 1 (``first``; else below ``DECAYED``) eigsh (ARPACK
-    Lanczos, 4 vectors) on the Gram (M^k)^T M^k decides: a vector x it asks about with ||M^k x|| >= ||x|| rejects
-    k after its k forward products and becomes the chain's v; a converged largest eigenvalue theta certifies k
-    when sqrt(theta (1 + tol)) < 1 (Lanczos' theta is below the largest, by at most its residual; tol 1e-2, then
-    1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues cluster converges slowly). So only
-    the certifying k pays for a converged eigsh, and on a far-from-normal map a k costs about one product.
-    ``why`` says up to which k every power is proved not contractive, and how much the proving vector grew
+    Lanczos, ``GRAM_VECTORS`` vectors) on the Gram (M^k)^T M^k decides (the scan stops where the budget left
+    cannot pay for its first Lanczos basis, 2 k GRAM_VECTORS products): a vector x it asks about with
+    ||M^k x|| >= ||x|| rejects k after its k forward products and becomes the chain's v; a converged largest
+    eigenvalue theta certifies k when sqrt(theta (1 + tol)) < 1 (Lanczos' theta is below the largest, by at most
+    its residual; tol 1e-2, then 1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues
+    cluster converges slowly). So only the certifying k pays for a converged eigsh, and on a far-from-normal map
+    a k costs about one product. ``why`` says up to which k every power is proved not contractive, and how much
+    the proving vector grew
     (``name``: what to call M there)."""
     return _scan(M, kmax, budget, first, name)[:2]
 
@@ -721,6 +730,11 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
         lower = grown                      # a proved lower bound on ||M^k||_2
         value, bound = grown, ">= "
         if grown < (1.0 if first else DECAYED) or (size < 3 and grown < 1.0):
+            lanczos = min(size - 1, GRAM_VECTORS)
+            if size >= 3 and budget - spent < 2 * k * lanczos:   # eigsh's first Lanczos basis alone overruns
+                return None, (f"not computed beyond k = {k}: eigsh on (M^{k})^T M^{k} needs at least "
+                              f"{2 * k * lanczos} products, {budget - spent} of the budget of {budget} are left"
+                              + _proved_text(proved, growth, spent, name)), None, spent
             used = [0]
 
             def gram(x, k=k, used=used):
@@ -749,7 +763,7 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
                 else:
                     gram_op, start = LinearOperator((size, size), matvec=gram, dtype=float), v
                     for tol in GRAM_TOLS:   # loose first; tight only where the loose bound is too close to 1
-                        vals, vecs = eigsh(gram_op, k=1, which="LA", v0=start, ncv=min(size - 1, 4), tol=tol,
+                        vals, vecs = eigsh(gram_op, k=1, which="LA", v0=start, ncv=lanczos, tol=tol,
                                            maxiter=10 ** 6)   # the budget stops it (_Spent)
                         theta, start = max(float(vals[0]), 0.0), vecs[:, 0]
                         value, bound = float(np.sqrt(theta * (1.0 + tol))), "<= "

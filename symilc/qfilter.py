@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt, sosfreqz
+from scipy.signal import butter, sosfilt, sosfilt_zi, sosfreqz
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 
@@ -118,10 +118,22 @@ class QFilter:
         return count
 
     def __call__(self, u: np.ndarray, axis: int = -2) -> np.ndarray:
-        """Q applied along ``axis`` (default: time, the second-to-last axis of (..., N+1, m) samples)."""
-        u = np.asarray(u, dtype=float)
-        count = self._count(u, axis)
-        return sosfiltfilt(self.sos, u, axis=axis, padtype=self.padtype, padlen=self.padlen(count)).real
+        """Q applied along ``axis`` (default: time, the second-to-last axis of (..., N+1, m) samples).
+
+        scipy's ``sosfiltfilt`` step by step, y = C R F R F_0 E u (see ``transpose``), with the sections'
+        steady state (``sosfilt_zi``) computed once per filter instead of on every call, which was half of
+        the filter's time in the matrix-free verifier's products (equal to ``sosfiltfilt``:
+        tests/test_qfilter.py).
+        """
+        u = np.moveaxis(np.asarray(u, dtype=float), axis, 0)
+        count = self._count(u, 0)
+        edge = self.padlen(count)
+        shape = u.shape
+        x = _extension(count, edge, self.padtype) @ u.reshape(count, -1)     # E
+        zi = self._zi[:, :, None]
+        y = sosfilt(self.sos, x, axis=0, zi=zi * x[:1])[0]                   # F_0
+        y = sosfilt(self.sos, y[::-1], axis=0, zi=zi * y[-1:])[0][::-1]      # R F R
+        return np.moveaxis(y[edge:edge + count].real.reshape(shape), 0, axis)   # C
 
     def transpose(self, w: np.ndarray, axis: int = -2) -> np.ndarray:
         """Q^T applied along ``axis``: the exact adjoint of ``__call__`` (<Q u, w> = <u, Q^T w>), O(N).

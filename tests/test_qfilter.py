@@ -82,6 +82,20 @@ def test_transpose_is_the_adjoint(padtype, count):
     np.testing.assert_allclose(q.transpose(w), np.einsum("ji,bjm->bim", Q, w), rtol=0, atol=1e-13)
 
 
+@pytest.mark.parametrize("padtype", ["odd", "even", "constant"])
+@pytest.mark.parametrize("count, padlen", [(2, None), (12, None), (201, None), (201, 0), (5000, 7)])
+def test_the_recursion_is_scipys_sosfiltfilt(padtype, count, padlen):
+    """Q's own forward-backward pass (its sections' steady state computed once) against scipy.signal.sosfiltfilt
+    on the same sections, padding and axis: equal to rounding."""
+    from scipy.signal import sosfiltfilt
+
+    q = QFilter(7.0, DT, order=5, padtype=padtype, padlen=padlen)
+    u = np.random.default_rng(count).normal(size=(3, count, 2))
+    want = sosfiltfilt(q.sos, u, axis=1, padtype=padtype, padlen=q.padlen(count)).real
+    np.testing.assert_allclose(q(u, axis=1), want, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(q(u[0, :, 1], axis=0), want[0, :, 1], rtol=0, atol=1e-13)
+
+
 def test_odd_padding_leaves_no_offset_on_a_ramp_even_padding_does():
     ramp = (1.0 + 2.0 * T)[:, None]
     odd = QFilter(10.0, DT)(ramp)
