@@ -23,7 +23,8 @@ its matrix-free path); the goal line says on which of the two the goal is met. G
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
      [--method auto|dense|operator] [--refine]
-     PYTHONPATH=. python benchmarks/scaling.py --dense-reference N   (the map at N formed: LAPACK vs matrix-free)
+     PYTHONPATH=. python benchmarks/scaling.py --dense-reference N [--delay TAU]   (the map at N formed: LAPACK vs
+                                                                                    matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --transient N STEPS   (the plain 2-norm's transient, matrix-free)
 """
 
@@ -120,14 +121,16 @@ def exponent(sizes, costs) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def _reference_map(N: int):
-    """The benchmark's well-posed design at N: (problem, M restricted to the coordinates verify keeps, times)."""
+def _reference_map(N: int, delay: float | None = None):
+    """The benchmark's well-posed design at N and ``delay`` (None: the nominal one): (problem, M restricted to the
+    coordinates verify keeps, times)."""
     import symilc
     from symilc.desired import desired_trajectory, resample
     from symilc.lifted import restricted_operator, trial_map_operator
 
     p, gain = scaled_problem("wellposed_example", N)
     law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF["wellposed_example"])
+    p = p if delay is None else p.replace(delay=float(delay))
     near = resample(p, desired_trajectory(p), p.timepts, p.delay)
     M, _ = trial_map_operator(p, law, p.delay, near)
     n, m = p.plant.n, p.plant.m
@@ -137,12 +140,12 @@ def _reference_map(N: int):
     return p, restricted_operator(M, keep), times
 
 
-def dense_reference(N: int) -> None:
+def dense_reference(N: int, delay: float | None = None) -> None:
     """What the matrix-free verifier is up against at N: M formed from N products; LAPACK's eigenvalues of M and
     of the similar W M W^-1 (W = e^(-lambda t), the weight verify picks), ARPACK on both, the certificates."""
     from symilc import lifted
 
-    p, M, times = _reference_map(N)
+    p, M, times = _reference_map(N, delay)
     D = M.matmat(np.eye(M.shape[0]))
     lam, w = lifted.time_weights(M, times)[0]
     DW = (w[:, None] * D) / w[None, :]
@@ -196,6 +199,7 @@ def main() -> None:
     parser.add_argument("--dense-reference", type=int, metavar="N",
                         help="instead: the well-posed model's sampled map at N formed densely (N products), its "
                              "eigenvalues by LAPACK unweighted and time-weighted, against ARPACK, the certificates")
+    parser.add_argument("--delay", type=float, help="with --dense-reference: the delay tau (default: the nominal)")
     parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
                         help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
     args = parser.parse_args()
@@ -203,7 +207,7 @@ def main() -> None:
         os.environ["SYMILC_SCALING_REFINE"] = "1"   # the children inherit these
     os.environ["SYMILC_SCALING_METHOD"] = args.method
     if args.dense_reference:
-        dense_reference(args.dense_reference)
+        dense_reference(args.dense_reference, args.delay)
         return
     if args.transient:
         transient(*args.transient)

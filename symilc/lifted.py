@@ -615,15 +615,20 @@ def restricted_operator(M, keep: np.ndarray):
 
 def operator_radius(M, steps: int = 400, seed: int = 0,
                     budget: int = RADIUS_BUDGET) -> tuple[float, str, float, np.ndarray]:
-    """(radius, source, gelfand, history): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator),
-    cross-checked by the power-iteration estimate (||M^{2K} v|| / ||M^K v||)^(1/K), K = steps / 2, from a
-    seeded random v (``history``: the estimates for K = 1, 2, 4, ...). ARPACK starts from the power iteration's
-    last vector, rich in the dominant eigenvectors: on the well-posed design's W M W^-1 at N = 2 000 it then
-    converges in 528 products, against 2 500 from a random start and 2 865 from the power vector plus 1 % of
-    a random one. Where ARPACK does not converge within
-    ``budget`` products (its restarts are capped, so the cost stays linear in N; at large N the eigenvalues
-    near the radius crowd together and Arnoldi needs ever more restarts) the radius is the power-iteration
-    estimate (source "power iteration (ARPACK did not converge in <budget> products)")."""
+    """(radius, source, gelfand, history): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator, the two
+    of largest modulus), cross-checked by the power-iteration estimate (||M^{2K} v|| / ||M^K v||)^(1/K),
+    K = steps / 2, from a seeded random v (``history``: the estimates for K = 1, 2, 4, ...).
+
+    ARPACK starts from the power iteration's last vector, rich in the dominant eigenvectors, and is asked for
+    two eigenvalues, not six: below the top two the spectrum of a long-horizon map crowds (the linear delay
+    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then pairs at 0.6058 down to the fourth digit), and
+    six never converged there in 3 000 products; two converge in 61, equal to LAPACK on the formed map to 1e-14
+    (the power estimate, 0.71037, is off by 8e-4 between the two close top eigenvalues). A Ritz value >= 1, a
+    divergence claim, must be confirmed: its Ritz vector must grow at that rate over ``CONFIRM_STEPS`` products
+    (a far-from-normal map has Ritz values with tiny residuals far from any eigenvalue: ncv = 120 gave 10.2
+    on that map). Where ARPACK does not converge within ``budget`` products (its restarts are capped, so the
+    cost stays linear in N), or its value >= 1 is not confirmed, the radius is the power-iteration estimate
+    (source "power iteration (...)", never a divergence verdict)."""
     from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
     size = M.shape[0]
@@ -646,14 +651,41 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
     history = np.array([np.exp((logs[2 * k] - logs[k]) / k) for k in K if 2 * k < logs.size])
     if size < 3:
         return gelfand, "power iteration", gelfand, history
-    k, ncv = min(6, size - 2), min(size, 60)   # ARPACK: k + 1 < ncv <= size
+    k, ncv = min(2, size - 2), min(size, 60)   # ARPACK: k + 1 < ncv <= size
     start = v if np.all(np.isfinite(v)) and np.any(v) else np.random.default_rng(seed + 1).standard_normal(size)
     try:
-        vals = eigs(M, k=k, which="LM", ncv=ncv, tol=1e-12, maxiter=max(1, budget // max(ncv - k, 1)),
-                    return_eigenvectors=False, v0=start)
-        return float(np.max(np.abs(vals))), "arpack", gelfand, history
+        vals, vecs = eigs(M, k=k, which="LM", ncv=ncv, tol=1e-12, maxiter=max(1, budget // max(ncv - k, 1)),
+                          v0=start)
     except ArpackNoConvergence:
         return gelfand, f"power iteration (ARPACK did not converge in {budget} products)", gelfand, history
+    top = int(np.argmax(np.abs(vals)))
+    radius = float(abs(vals[top]))
+    if radius >= 1.0:   # a divergence claim: its Ritz vector must grow like it
+        growth = _growth(M, vecs[:, top], CONFIRM_STEPS)
+        if abs(growth - radius) > 1e-3 * radius:
+            return gelfand, (f"power iteration (ARPACK's {radius:.6g} is not confirmed: its Ritz vector grows at "
+                             f"{growth:.6g} per product over {CONFIRM_STEPS})"), gelfand, history
+    return radius, "arpack", gelfand, history
+
+
+CONFIRM_STEPS = 32   # products (of the real and the imaginary part) that confirm a Ritz value >= 1
+
+
+def _growth(M, x: np.ndarray, steps: int) -> float:
+    """(||M^steps x|| / ||x||)^(1/steps) of a (complex) vector x, M applied to its real and imaginary parts: |theta|
+    for an eigenvector of theta, and not for a pseudo-eigenvector of a far-from-normal M (a Ritz value with a
+    small residual that is no eigenvalue)."""
+    parts = [np.real(x), np.imag(x)]
+    start = float(np.sqrt(sum(np.linalg.norm(q) ** 2 for q in parts)))
+    log = 0.0
+    for _ in range(steps):
+        parts = [M.matvec(q) for q in parts]
+        norm = float(np.sqrt(sum(np.linalg.norm(q) ** 2 for q in parts)))
+        if not np.isfinite(norm) or norm == 0.0:
+            return 0.0 if norm == 0.0 else np.inf
+        log += np.log(norm)
+        parts = [q / norm for q in parts]
+    return float(np.exp((log - np.log(start)) / steps))
 
 
 def radius_estimated(source: str) -> bool:
@@ -813,7 +845,8 @@ def weighted(M, w: np.ndarray):
 
 
 WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0, -10.0, -30.0, -100.0, -300.0)   # lambda T tried (|.| <= 300:
-#   the weights stay within e^(+-150)); lambda < 0 for a front that travels back in time (an anticipating law)
+#   the weights stay within e^(+-150); at lambda T = 600, N = 20 000, ARPACK converged to a spurious 3.56 on the
+#   well-posed map, docs/findings.md); lambda < 0 for a front that travels back in time (an anticipating law)
 WEIGHT_PROBE = 32    # products per weight of the probe chain that orders them
 
 

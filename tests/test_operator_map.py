@@ -133,6 +133,55 @@ def test_a_budget_too_small_says_what_it_proved():
     assert k is None and "budget of 300 products" in why and "||M^" in why and ">= " in why and "for every k <= " in why, why
 
 
+def test_the_scan_stops_where_the_budget_cannot_pay_for_the_gram():
+    """Where the chain has decayed at k but the budget left is below eigsh's first Lanczos basis (8 k products)
+    the scan stops there, having spent k products, and says so; with the budget it certifies the dense first k."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import _scan, first_contractive_power
+
+    A = 0.9 * np.eye(6) + 2.0 * np.eye(6, k=1)   # a Jordan-like transient: ||A^k||_2 >= 1 up to k = 255
+    first = first_contractive_power(A, 5000)
+    k, why, value, spent = _scan(aslinearoperator(A), 5000, 2000, True, "M")
+    assert k is None and value is None and spent < first and "needs at least" in why and "of the budget of 2000" in why
+    proved = int(why.split("for every k <= ")[1].split(" ")[0])
+    assert proved < first                      # what it proved is true
+    k, why, value, spent = _scan(aslinearoperator(A), 5000, 10 ** 5, True, "M")
+    assert k == first and value < 1.0 and spent <= 10 ** 5, why
+
+
+def test_radius_of_small_and_nilpotent_operators():
+    """ARPACK's sizes 3 to 8 (k + 1 < ncv <= size) and a map that sends a random vector to zero: LAPACK's radius."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import operator_radius
+
+    rng = np.random.default_rng(7)
+    for size in range(3, 10):
+        S = rng.normal(size=(size, size))
+        A = (S + S.T) / (2.0 * size)             # symmetric: its eigenvalues are well-conditioned
+        radius, source, _, _ = operator_radius(aslinearoperator(A))
+        assert source == "arpack" and radius == pytest.approx(np.max(np.abs(np.linalg.eigvalsh(A))), abs=1e-10)
+    radius, source, _, _ = operator_radius(aslinearoperator(np.eye(12, k=1)))   # nilpotent: N^12 = 0
+    assert radius == 0.0 and "= 0 for a random v" in source
+
+
+def test_a_ritz_value_above_one_must_grow_like_an_eigenvalue():
+    """A divergence claim is confirmed by its Ritz vector's growth: an eigenvector of 1.2 grows at 1.2; a
+    pseudo-eigenvector of 1.1 (residual 3e-7) of a nilpotent-plus-0.5 Jordan map, whose eigenvalues are all 0.5,
+    does not."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import CONFIRM_STEPS, _growth, operator_radius
+
+    B = np.diag(np.r_[1.2, np.linspace(0.0, 0.9, 20)])
+    assert operator_radius(aslinearoperator(B))[:2] == (pytest.approx(1.2, abs=1e-12), "arpack")
+    A = 0.5 * np.eye(10) + 3.0 * np.eye(10, k=1)
+    x = 0.2 ** np.arange(10)
+    assert np.linalg.norm(A @ x - 1.1 * x) < 1e-6
+    assert abs(_growth(aslinearoperator(A), x, CONFIRM_STEPS) - 1.1) > 0.1
+
+
 def test_tiny_operators_get_the_exact_norm():
     """Below ARPACK's size (2 x 2) the certificate forms M^k: ||M^k e_1|| alone would be a lower bound."""
     from scipy.sparse.linalg import aslinearoperator
