@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m symilc.demo
 
+# two workers (the 2-core machine), each test module on one of them so its fixtures are built once:
+# 342 s from an empty compile cache, against 570-590 s in one process
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/simulate.py
