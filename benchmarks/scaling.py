@@ -26,6 +26,7 @@ Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [
      PYTHONPATH=. python benchmarks/scaling.py --dense-reference N [--delay TAU]   (the map at N formed: LAPACK vs
                                                                                     matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --transient N STEPS   (the plain 2-norm's transient, matrix-free)
+     PYTHONPATH=. python benchmarks/scaling.py --long-run N ITERATIONS   (verify's verdict against the loop at N)
 """
 
 from __future__ import annotations
@@ -182,6 +183,33 @@ def transient(N: int, steps: int) -> None:
             print(f"N = {N}: ||M^{j} v|| = {np.exp(log):.4g} ({clock.perf_counter() - start:.0f} s)", flush=True)
 
 
+def long_run(N: int, iterations: int) -> None:
+    """verify's verdict on the well-posed design at N against the loop itself: ``iterations`` trials of the same law
+    at tau1, mid and tau2 (``learn_sweep``, no disturbances, so the linearized verdict is what is tested), with
+    sup|e| at the first trial, its peak and the last, and the trial from which it stays below its first value."""
+    import symilc
+
+    p, gain = scaled_problem("wellposed_example", N)
+    law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF["wellposed_example"])
+    tau1, tau2 = p.delay_bounds
+    delays = [tau1, 0.5 * (tau1 + tau2), tau2]
+    start = time.perf_counter()
+    v = symilc.verify(p, law=law, confirm=0, delays=delays)
+    print(f"N = {N}: verify ({time.perf_counter() - start:.0f} s): {v.verdict[:160]}", flush=True)
+    for check in v.checks:
+        if check.kind == "sampled" and "plain 2-norm" in check.evidence:
+            print(f"  {check.where}: {check.evidence[check.evidence.index('the plain 2-norm'):][:260]}")
+    start = time.perf_counter()
+    sweep = symilc.learn_sweep(p, law, iterations=iterations, delays=delays, disturbances=False, progress=False)
+    print(f"  {iterations} trials at each delay ({time.perf_counter() - start:.0f} s):")
+    for tau, sup in zip(delays, sweep.error_sup, strict=True):
+        sup = sup[np.isfinite(sup)]
+        above = np.flatnonzero(sup >= sup[0])
+        settled = int(above[-1]) + 2 if above.size else 1
+        print(f"  tau = {tau:g}: sup|e| {sup[0]:.3g} at trial 1, peak {sup.max():.3g} at trial {int(sup.argmax()) + 1}, "
+              f"{sup[-1]:.3g} at trial {sup.size}; below its first value from trial {settled} on", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--learn", default="200,2000,20000,200000")
@@ -200,6 +228,8 @@ def main() -> None:
                         help="instead: the well-posed model's sampled map at N formed densely (N products), its "
                              "eigenvalues by LAPACK unweighted and time-weighted, against ARPACK, the certificates")
     parser.add_argument("--delay", type=float, help="with --dense-reference: the delay tau (default: the nominal)")
+    parser.add_argument("--long-run", type=int, nargs=2, metavar=("N", "ITERATIONS"),
+                        help="instead: verify's verdict on the well-posed design at N against ITERATIONS trials of the loop")
     parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
                         help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
     args = parser.parse_args()
@@ -211,6 +241,9 @@ def main() -> None:
         return
     if args.transient:
         transient(*args.transient)
+        return
+    if args.long_run:
+        long_run(*args.long_run)
         return
     if args.child:
         command, model, N, iterations = args.child
