@@ -16,7 +16,7 @@ symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipp
 symilc and builds the problem at the smallest N (its wall time and peak memory), so a constant
 start-up does not flatten the fit: the exponent printed is the least-squares slope of log(cost) on
 log(N) over the sizes measured, and beside it the slope between the two largest sizes (a constant compile
-time flattens the small sizes; verify's default forms M below 1 500 coordinates, 20 times faster there than
+time flattens the small sizes; verify's default forms M up to 800 coordinates, 4 times faster at N = 200 than
 its matrix-free path); the goal line says on which of the two the goal is met. Goals (issue 12): exponent
 <= 1.15 for every command; at N = 20 000 learn <= 1 GB and verify <= 2 GB.
 
@@ -218,7 +218,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--cap-gb", type=float, default=8.0)
     parser.add_argument("--method", default="auto", choices=["auto", "dense", "operator"],
-                        help="verify's sampled-map path (auto: formed up to 1 500 coordinates, matrix-free beyond)")
+                        help="verify's sampled-map path (auto: formed up to 800 coordinates, matrix-free beyond)")
     parser.add_argument("--refine", action="store_true",
                         help="verify with its default delay refinement instead of the fixed tau1, mid, tau2")
     parser.add_argument("--warm", action="store_true", help="reuse the compile cache (SYMILC_CACHE) instead of a fresh one")

@@ -23,7 +23,9 @@ import numpy as np
 
 from symilc.errors import SymilcValueError, check_choice
 
-OPERATOR_SIZE = 1500      # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
+OPERATOR_SIZE = 800       # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
+#   (one map, tau = 0.035: formed 2.1 s vs matrix-free 2.6 s at 602 coordinates, 7.9 vs 7.2 s at 902 and 43.6 vs 8.4 s
+#   at 1 402 on the well-posed design; 4.2 vs 1.6 s at 902 on the linear model)
 PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may spend at least before "not computed"
 SAMPLE_PRODUCTS = 60_000_000   # ... or this many samples' worth of products (N + 1 per product), at most:
 MAX_PRODUCTS = 40_000          # so its time stays about constant from N = 1 500 to 15 000 and linear beyond
