@@ -50,16 +50,18 @@ REFINE = os.environ.get("SYMILC_SCALING_REFINE") == "1"   # --refine: verify's o
 METHOD = os.environ.get("SYMILC_SCALING_METHOD", "auto")   # --method: verify's sampled-map path
 
 
-def scaled_problem(model: str, N: int):
-    """The shipped model with horizon N dT at its own sample time dT, and the gain the benchmark uses
-    (None: the model's own L)."""
+def scaled_design(model: str, N: int):
+    """(problem, law): the shipped model with horizon N dT at its own sample time dT, and the paper's law with
+    the benchmark's Q and gain (the model's own L, or for the well-posed model, which proposes none, the
+    constant L of smallest (7) at the shipped N)."""
     import symilc
 
     base = symilc.load_problem(model)
     gain = None
-    if base.gain is None:   # the well-posed model proposes none: the constant L of smallest (7) at the shipped N
+    if base.gain is None:
         gain = symilc.synthesize(base, structure="constant", scenarios="nominal").gain.evaluate([0.0])[0]
-    return base.replace(horizon=N * base.sample_time), gain
+    p = base.replace(horizon=N * base.sample_time)
+    return p, symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF[model])
 
 
 def child(command: str, model: str, N: int, iterations: int) -> dict:
@@ -67,9 +69,8 @@ def child(command: str, model: str, N: int, iterations: int) -> dict:
     import symilc
 
     start = time.perf_counter()
-    p, gain = scaled_problem(model, N)
+    p, law = scaled_design(model, N)
     setup = time.perf_counter() - start
-    law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF[model])
     if command == "baseline":
         out = {"ok": True, "message": "import symilc and build the problem"}
     elif command == "learn":
@@ -125,12 +126,10 @@ def exponent(sizes, costs) -> float | None:
 def _reference_map(N: int, delay: float | None = None):
     """The benchmark's well-posed design at N and ``delay`` (None: the nominal one): (problem, M restricted to the
     coordinates verify keeps, times)."""
-    import symilc
     from symilc.desired import desired_trajectory, resample
     from symilc.lifted import restricted_operator, trial_map_operator
 
-    p, gain = scaled_problem("wellposed_example", N)
-    law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF["wellposed_example"])
+    p, law = scaled_design("wellposed_example", N)
     p = p if delay is None else p.replace(delay=float(delay))
     near = resample(p, desired_trajectory(p), p.timepts, p.delay)
     M, _ = trial_map_operator(p, law, p.delay, near)
@@ -189,8 +188,7 @@ def long_run(N: int, iterations: int) -> None:
     sup|e| at the first trial, its peak and the last, and the trial from which it stays below its first value."""
     import symilc
 
-    p, gain = scaled_problem("wellposed_example", N)
-    law = symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF["wellposed_example"])
+    p, law = scaled_design("wellposed_example", N)
     tau1, tau2 = p.delay_bounds
     delays = [tau1, 0.5 * (tau1 + tau2), tau2]
     start = time.perf_counter()
@@ -204,8 +202,7 @@ def long_run(N: int, iterations: int) -> None:
     print(f"  {iterations} trials at each delay ({time.perf_counter() - start:.0f} s):")
     for tau, sup in zip(delays, sweep.error_sup, strict=True):
         sup = sup[np.isfinite(sup)]
-        above = np.flatnonzero(sup >= sup[0])
-        settled = int(above[-1]) + 2 if above.size else 1
+        settled = int(np.flatnonzero(sup >= sup[0])[-1]) + 2   # the last trial at or above the first, plus one
         print(f"  tau = {tau:g}: sup|e| {sup[0]:.3g} at trial 1, peak {sup.max():.3g} at trial {int(sup.argmax()) + 1}, "
               f"{sup[-1]:.3g} at trial {sup.size}; below its first value from trial {settled} on", flush=True)
 

@@ -654,7 +654,7 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
     if size < 3:
         return gelfand, "power iteration", gelfand, history
     k, ncv = min(2, size - 2), min(size, 60)   # ARPACK: k + 1 < ncv <= size
-    start = v if np.all(np.isfinite(v)) and np.any(v) else np.random.default_rng(seed + 1).standard_normal(size)
+    start = v if np.all(np.isfinite(v)) else np.random.default_rng(seed + 1).standard_normal(size)
     try:
         vals, vecs = eigs(M, k=k, which="LM", ncv=ncv, tol=1e-12, maxiter=max(1, budget // max(ncv - k, 1)),
                           v0=start)
@@ -677,17 +677,16 @@ def _growth(M, x: np.ndarray, steps: int) -> float:
     """(||M^steps x|| / ||x||)^(1/steps) of a (complex) vector x, M applied to its real and imaginary parts: |theta|
     for an eigenvector of theta, and not for a pseudo-eigenvector of a far-from-normal M (a Ritz value with a
     small residual that is no eigenvalue)."""
-    parts = [np.real(x), np.imag(x)]
-    start = float(np.sqrt(sum(np.linalg.norm(q) ** 2 for q in parts)))
-    log = 0.0
+    z = np.asarray(x, dtype=complex)
+    log = -np.log(np.linalg.norm(z))
     for _ in range(steps):
-        parts = [M.matvec(q) for q in parts]
-        norm = float(np.sqrt(sum(np.linalg.norm(q) ** 2 for q in parts)))
+        z = M.matvec(z.real) + 1j * M.matvec(z.imag)
+        norm = float(np.linalg.norm(z))
         if not np.isfinite(norm) or norm == 0.0:
             return 0.0 if norm == 0.0 else np.inf
         log += np.log(norm)
-        parts = [q / norm for q in parts]
-    return float(np.exp((log - np.log(start)) / steps))
+        z /= norm
+    return float(np.exp(log / steps))
 
 
 def radius_estimated(source: str) -> bool:
@@ -741,8 +740,7 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
     its residual; tol 1e-2, then 1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues
     cluster converges slowly). So only the certifying k pays for a converged eigsh, and on a far-from-normal map
     a k costs about one product. ``why`` says up to which k every power is proved not contractive, and how much
-    the proving vector grew
-    (``name``: what to call M there)."""
+    the proving vector grew (``name``: what to call M there)."""
     return _scan(M, kmax, budget, first, name)[:2]
 
 
@@ -757,6 +755,7 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
     y = v
     proved, growth = 0, 1.0   # ||M^i||_2 >= 1 for every i <= proved; growth: the proving vector's ||M^proved v||
     value, bound, k = None, "= ", 0
+    lanczos = min(size - 1, GRAM_VECTORS)
     for k in range(1, int(kmax) + 1):
         y = M.matvec(y)
         spent += 1
@@ -764,7 +763,6 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
         lower = grown                      # a proved lower bound on ||M^k||_2
         value, bound = grown, ">= "
         if grown < (1.0 if first else DECAYED) or (size < 3 and grown < 1.0):
-            lanczos = min(size - 1, GRAM_VECTORS)
             if size >= 3 and budget - spent < 2 * k * lanczos:   # eigsh's first Lanczos basis alone overruns
                 return None, (f"not computed beyond k = {k}: eigsh on (M^{k})^T M^{k} needs at least "
                               f"{2 * k * lanczos} products, {budget - spent} of the budget of {budget} are left"
