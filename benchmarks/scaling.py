@@ -23,8 +23,10 @@ its matrix-free path); the goal line says on which of the two the goal is met. G
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
      [--method auto|dense|operator] [--refine]
-     PYTHONPATH=. python benchmarks/scaling.py --dense-reference N [--delay TAU]   (the map at N formed: LAPACK vs
-                                                                                    matrix-free)
+     PYTHONPATH=. python benchmarks/scaling.py --dense-reference N [--delay TAU] [--model M]   (the map at N formed:
+                                                                                    LAPACK vs matrix-free)
+     PYTHONPATH=. python benchmarks/scaling.py --count-products N [--model M] [--method ...]   (where verify's
+                                                                                    products with M go)
      PYTHONPATH=. python benchmarks/scaling.py --transient N STEPS   (the plain 2-norm's transient, matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --long-run N ITERATIONS   (verify's verdict against the loop at N)
 """
@@ -123,13 +125,13 @@ def exponent(sizes, costs) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def _reference_map(N: int, delay: float | None = None):
-    """The benchmark's well-posed design at N and ``delay`` (None: the nominal one): (problem, M restricted to the
-    coordinates verify keeps, times)."""
+def _reference_map(N: int, delay: float | None = None, model: str = "wellposed_example"):
+    """The benchmark's design of ``model`` at N and ``delay`` (None: the nominal one), at its nominal parameters:
+    (problem, M restricted to the coordinates verify keeps, times)."""
     from symilc.desired import desired_trajectory, resample
     from symilc.lifted import restricted_operator, trial_map_operator
 
-    p, law = scaled_design("wellposed_example", N)
+    p, law = scaled_design(model, N)
     p = p if delay is None else p.replace(delay=float(delay))
     near = resample(p, desired_trajectory(p), p.timepts, p.delay)
     M, _ = trial_map_operator(p, law, p.delay, near)
@@ -140,12 +142,12 @@ def _reference_map(N: int, delay: float | None = None):
     return p, restricted_operator(M, keep), times
 
 
-def dense_reference(N: int, delay: float | None = None) -> None:
+def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_example") -> None:
     """What the matrix-free verifier is up against at N: M formed from N products; LAPACK's eigenvalues of M and
     of the similar W M W^-1 (W = e^(-lambda t), the weight verify picks), ARPACK on both, the certificates."""
     from symilc import lifted
 
-    p, M, times = _reference_map(N, delay)
+    p, M, times = _reference_map(N, delay, model)
     D = M.matmat(np.eye(M.shape[0]))
     lam, w = lifted.time_weights(M, times)[0]
     DW = (w[:, None] * D) / w[None, :]
@@ -162,6 +164,55 @@ def dense_reference(N: int, delay: float | None = None) -> None:
         wc = lifted.time_weight(lam, times)
         P = np.linalg.matrix_power((wc[:, None] * D) / wc[None, :], k)
         print(f"  the same formed densely: ||W M^{k} W^-1||_2 = {np.linalg.norm(P, 2):.6f} (LAPACK SVD)")
+
+
+def count_products(N: int, model: str, method: str) -> None:
+    """verify at tau1, mid and tau2 (as the verify rows) with the products with M counted and timed by the part of
+    the matrix-free path that spends them: where the time goes at N."""
+    import collections
+
+    from scipy.sparse.linalg import LinearOperator
+
+    import symilc
+    from symilc import lifted, verification
+
+    counts, seconds = collections.Counter(), collections.Counter()
+
+    def counted(module, name):
+        inner = getattr(module, name)
+
+        def wrapper(M, *args, **kwargs):
+            used = [0]
+
+            def product(f):
+                def g(x):
+                    used[0] += 1
+                    return f(x)
+                return g
+
+            op = LinearOperator(M.shape, matvec=product(M.matvec), rmatvec=product(M.rmatvec), dtype=float)
+            start = time.perf_counter()
+            try:
+                return inner(op, *args, **kwargs)
+            finally:
+                counts[name] += used[0]
+                seconds[name] += time.perf_counter() - start
+        setattr(module, name, wrapper)
+
+    for name in ("time_weights", "operator_radius", "weighted_contractive_power", "operator_norm"):
+        counted(lifted, name)
+    counted(verification, "operator_first_contractive_power")   # the worst map's plain first k (verify's import)
+    p, law = scaled_design(model, N)
+    tau1, tau2 = p.delay_bounds
+    start = time.perf_counter()
+    v = symilc.verify(p, law=law, confirm=0, delays=[tau1, 0.5 * (tau1 + tau2), tau2], method=method)
+    wall = time.perf_counter() - start
+    total = sum(counts.values())
+    print(f"{model}, N = {N}: verify {wall:.1f} s, {total} products with M"
+          + (f" ({1e3 * wall / total:.2f} ms per product, everything included)" if total else " (the maps are formed)"))
+    for name, used in counts.items():
+        print(f"  {name:34} {used:>7} products {seconds[name]:>8.1f} s")
+    print(f"  verdict: {v.verdict[:160]}")
 
 
 def transient(N: int, steps: int) -> None:
@@ -225,6 +276,10 @@ def main() -> None:
                         help="instead: the well-posed model's sampled map at N formed densely (N products), its "
                              "eigenvalues by LAPACK unweighted and time-weighted, against ARPACK, the certificates")
     parser.add_argument("--delay", type=float, help="with --dense-reference: the delay tau (default: the nominal)")
+    parser.add_argument("--model", default="wellposed_example", choices=sorted(Q_CUTOFF),
+                        help="with --dense-reference or --count-products: the model (default wellposed_example)")
+    parser.add_argument("--count-products", type=int, metavar="N",
+                        help="instead: verify at N with its products with M counted by the part that spends them")
     parser.add_argument("--long-run", type=int, nargs=2, metavar=("N", "ITERATIONS"),
                         help="instead: verify's verdict on the well-posed design at N against ITERATIONS trials of the loop")
     parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
@@ -234,13 +289,16 @@ def main() -> None:
         os.environ["SYMILC_SCALING_REFINE"] = "1"   # the children inherit these
     os.environ["SYMILC_SCALING_METHOD"] = args.method
     if args.dense_reference:
-        dense_reference(args.dense_reference, args.delay)
+        dense_reference(args.dense_reference, args.delay, args.model)
         return
     if args.transient:
         transient(*args.transient)
         return
     if args.long_run:
         long_run(*args.long_run)
+        return
+    if args.count_products:
+        count_products(args.count_products, args.model, args.method)
         return
     if args.child:
         command, model, N, iterations = args.child

@@ -623,9 +623,9 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
 
     ARPACK starts from the power iteration's last vector, rich in the dominant eigenvectors, and is asked for
     two eigenvalues, not six: below the top two the spectrum of a long-horizon map crowds (the linear delay
-    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then pairs at 0.6058 down to the fourth digit), and
-    six never converged there in 3 000 products; two converge in 61, equal to LAPACK on the formed map to 1e-14
-    (the power estimate, 0.71037, is off by 8e-4 between the two close top eigenvalues). A Ritz value >= 1, a
+    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then a complex pair at 0.606838), and six never
+    converged there in 3 000 products; two converge to LAPACK's radius of the formed map (docs/findings.md; the
+    power estimates there are off by up to 9e-4 between the two close top eigenvalues). A Ritz value >= 1, a
     divergence claim, must be confirmed: its Ritz vector must grow at that rate over ``CONFIRM_STEPS`` products
     (a far-from-normal map has Ritz values with tiny residuals far from any eigenvalue: ncv = 120 gave 10.2
     on that map). Where ARPACK does not converge within ``budget`` products (its restarts are capped, so the
