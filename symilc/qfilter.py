@@ -150,6 +150,8 @@ class QFilter:
         shape = w.shape
         flat = w.reshape(count, -1)
         h = sosfilt(self.sos, np.zeros(length), zi=self._zi)[0]                # free response from the unit state
+        h[np.abs(h) < np.finfo(float).tiny] = 0.0   # subnormal: the decay stalls there, orders of magnitude above
+        #   the true e^(-rate t), which a time weight e^(lambda t) over a long horizon amplifies (adjoint off by 1e108)
         v = np.zeros((length, flat.shape[1]))
         v[edge:edge + count] = flat                                           # C^T
         v1 = sosfilt(self.sos, v, axis=0)                                     # (R F R + ...)^T of the 2nd pass = F

@@ -82,6 +82,22 @@ def test_transpose_is_the_adjoint(padtype, count):
     np.testing.assert_allclose(q.transpose(w), np.einsum("ji,bjm->bim", Q, w), rtol=0, atol=1e-13)
 
 
+def test_the_transpose_stays_the_adjoint_under_a_long_time_weight():
+    """The verifier's time-weighted map W Q W^-1, W = e^(-lambda (t - t_mid)), over lambda T = 1 000 (weights within
+    e^(+-500)): Q^T's free response from the unit state decays into subnormal numbers, where it stalls far above the
+    true e^(-rate t); the weight multiplied that into <x, W^-1 Q^T W y> off by 1e108. It is cut at the smallest
+    normal number, so the identity holds to rounding."""
+    count, q = 20_001, QFilter(10.0, 0.05)
+    t = np.arange(count) * 0.05
+    w = np.exp(-(1000.0 / t[-1]) * (t - t[-1] / 2))[:, None]
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=(count, 2)), rng.normal(size=(count, 2))
+    forward, back = w * q(x / w, axis=0), q.transpose(w * y, axis=0) / w
+    assert np.all(np.isfinite(back))
+    assert abs(np.sum(forward * y) - np.sum(x * back)) < 1e-12 * np.linalg.norm(forward) * np.linalg.norm(y)
+    assert np.linalg.norm(back) < 2 * np.linalg.norm(y)   # W Q W^-1 is a bounded smoother here, and so its transpose
+
+
 @pytest.mark.parametrize("padtype", ["odd", "even", "constant"])
 @pytest.mark.parametrize("count, padlen", [(2, None), (12, None), (201, None), (201, 0), (5000, 7)])
 def test_the_recursion_is_scipys_sosfiltfilt(padtype, count, padlen):
