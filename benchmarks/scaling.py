@@ -151,12 +151,22 @@ def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_
     D = M.matmat(np.eye(M.shape[0]))
     lam, w = lifted.time_weights(M, times)[0]
     DW = (w[:, None] * D) / w[None, :]
-    for name, A, op in (("M", D, M), (f"W M W^-1 (lambda = {lam:g} /s)", DW, lifted.weighted(M, w))):
-        moduli = np.sort(np.abs(np.linalg.eigvals(A)))[::-1]
+    for name, A, op in (("M", D, M), (f"W M W^-1 (lambda = {lam:.4g} /s)", DW, lifted.weighted(M, w))):
+        values = np.linalg.eigvals(A)
+        moduli = np.sort(np.abs(values))[::-1]
         radius, source, gelfand, _ = lifted.operator_radius(op)
         print(f"N = {N}, tau = {p.delay:g}, {name}: LAPACK radius {moduli[0]:.6f} "
               f"(next {np.round(moduli[1:4], 6).tolist()}); matrix-free {radius:.6f} ({source}), "
               f"power iteration {gelfand:.6f}", flush=True)
+    top = values[np.argmax(np.abs(values))]   # of W M W^-1: where in t its eigenvector lives (inverse iteration)
+    x = np.random.default_rng(0).standard_normal(DW.shape[0]) + 0j
+    for _ in range(3):
+        x = np.linalg.solve(DW - top * (1 + 1e-10) * np.eye(DW.shape[0]), x)
+        x /= np.linalg.norm(x)
+    mass = np.abs(x) / np.abs(x).max()
+    span = times[mass > 1e-6]
+    print(f"  the top eigenvector of W M W^-1 ({top:.6f}): above 1e-6 of its peak only for t in [{span.min():g}, "
+          f"{span.max():g}] s of [0, {times.max():g}], its peak at t = {times[np.argmax(mass)]:g} s")
     print(f"  first power of two with ||M^k||_2 < 1 (dense squaring): {lifted.contractive_power_of_two(D)}")
     k, why, lam, _ = lifted.weighted_contractive_power(M, times, budget=20000)
     print(f"  weighted certificate: {why}")
@@ -168,7 +178,8 @@ def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_
 
 def count_products(N: int, model: str, method: str) -> None:
     """verify at tau1, mid and tau2 (as the verify rows) with the products with M counted and timed by the part of
-    the matrix-free path that spends them: where the time goes at N."""
+    the matrix-free path that spends them: where the time goes at N; then each sampled map's row (radius, its
+    source, the certificate)."""
     import collections
 
     from scipy.sparse.linalg import LinearOperator
@@ -199,7 +210,7 @@ def count_products(N: int, model: str, method: str) -> None:
                 seconds[name] += time.perf_counter() - start
         setattr(module, name, wrapper)
 
-    for name in ("time_weights", "operator_radius", "weighted_contractive_power", "operator_norm"):
+    for name in ("time_weights", "power_estimate", "arpack_radius", "weighted_contractive_power", "operator_norm"):
         counted(lifted, name)
     counted(verification, "operator_first_contractive_power")   # the worst map's plain first k (verify's import)
     p, law = scaled_design(model, N)
@@ -212,6 +223,9 @@ def count_products(N: int, model: str, method: str) -> None:
           + (f" ({1e3 * wall / total:.2f} ms per product, everything included)" if total else " (the maps are formed)"))
     for name, used in counts.items():
         print(f"  {name:34} {used:>7} products {seconds[name]:>8.1f} s")
+    for c in v.checks:
+        if c.kind == "sampled":
+            print(f"  {c.name}: {c.evidence}")
     print(f"  verdict: {v.verdict[:160]}")
 
 

@@ -17,7 +17,7 @@ Jordan block of size d by eps^(1/d)). Here:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,6 +30,11 @@ PRODUCT_BUDGET = 4000     # products with M the certificate ||M^k||_2 < 1 may sp
 SAMPLE_PRODUCTS = 60_000_000   # ... or this many samples' worth of products (N + 1 per product), at most:
 MAX_PRODUCTS = 40_000          # so its time stays about constant from N = 1 500 to 15 000 and linear beyond
 RADIUS_BUDGET = 3000      # products with M ARPACK may spend on the radius before the power iteration's estimate stands
+RATE_BUDGET = 600         # ... of those, before the certificate is tried: once ||W M^k W^-1||_2 < 1 has decided the
+#   verdict, the radius is only the rate reported, and the rest of RADIUS_BUDGET is spent only where no certificate
+#   was found (at N = 20 000 one map spent 3 000 products for a Ritz value that is no eigenvalue, docs/findings.md)
+RADIUS_TOL = 1e-10        # ARPACK's relative residual for the radius: above the rounding floor of a product, which
+#   grows with the size (9e-13 on the well-posed map at N = 20 000, where 1e-12 never converged)
 
 
 def _square(M) -> np.ndarray:
@@ -615,33 +620,28 @@ def restricted_operator(M, keep: np.ndarray):
                           rmatvec=lambda w: M.rmatvec(embed(w))[idx], dtype=float)
 
 
-def operator_radius(M, steps: int = 400, seed: int = 0,
-                    budget: int = RADIUS_BUDGET) -> tuple[float, str, float, np.ndarray]:
-    """(radius, source, gelfand, history): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator, the two
-    of largest modulus), cross-checked by the power-iteration estimate (||M^{2K} v|| / ||M^K v||)^(1/K),
-    K = steps / 2, from a seeded random v (``history``: the estimates for K = 1, 2, 4, ...).
+@dataclass
+class PowerEstimate:
+    """The power iteration of ``power_estimate``: ``gelfand`` (||M^{2K} v|| / ||M^K v||)^(1/K), ``history`` its
+    values for K = 1, 2, 4, ..., ``vector`` the last normalized M^j v (None where M^j v = 0: ``zero`` says at
+    which j)."""
 
-    ARPACK starts from the power iteration's last vector, rich in the dominant eigenvectors, and is asked for
-    two eigenvalues, not six: below the top two the spectrum of a long-horizon map crowds (the linear delay
-    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then a complex pair at 0.606838), and six never
-    converged there in 3 000 products; two converge to LAPACK's radius of the formed map (docs/findings.md; the
-    power estimates there are off by up to 9e-4 between the two close top eigenvalues). A Ritz value >= 1, a
-    divergence claim, must be confirmed: its Ritz vector must grow at that rate over ``CONFIRM_STEPS`` products
-    (a far-from-normal map has Ritz values with tiny residuals far from any eigenvalue: ncv = 120 gave 10.2
-    on that map). Where ARPACK does not converge within ``budget`` products (its restarts are capped, so the
-    cost stays linear in N), or its value >= 1 is not confirmed, the radius is the power-iteration estimate
-    (source "power iteration (...)", never a divergence verdict)."""
-    from scipy.sparse.linalg import ArpackNoConvergence, eigs
+    gelfand: float
+    history: np.ndarray
+    vector: np.ndarray | None
+    zero: str | None = None
 
-    size = M.shape[0]
-    v = np.random.default_rng(seed).standard_normal(size)
+
+def power_estimate(M, steps: int = 400, seed: int = 0) -> PowerEstimate:
+    """``steps`` products of M from a seeded random unit v, normalized at each (``PowerEstimate``)."""
+    v = np.random.default_rng(seed).standard_normal(M.shape[0])
     logs = [0.0]
     v /= np.linalg.norm(v)
     for j in range(1, int(steps) + 1):
         v = M.matvec(v)
         nv = float(np.linalg.norm(v))
         if nv == 0.0:   # a random v with M^j v = 0: M^j = 0 (with probability 1), nilpotent, radius 0
-            return 0.0, f"power iteration (M^{j} v = 0 for a random v)", 0.0, np.zeros(0)
+            return PowerEstimate(0.0, np.zeros(0), None, f"power iteration (M^{j} v = 0 for a random v)")
         if not np.isfinite(nv):
             break
         logs.append(logs[-1] + np.log(nv))
@@ -651,23 +651,54 @@ def operator_radius(M, steps: int = 400, seed: int = 0,
     gelfand = float(np.exp((logs[-1] - logs[half]) / max(logs.size - 1 - half, 1))) if half else 0.0
     K = 2 ** np.arange(int(np.log2(max(half, 1))) + 1)
     history = np.array([np.exp((logs[2 * k] - logs[k]) / k) for k in K if 2 * k < logs.size])
+    return PowerEstimate(gelfand, history, v if np.all(np.isfinite(v)) else None)
+
+
+def operator_radius(M, steps: int = 400, seed: int = 0,
+                    budget: int = RADIUS_BUDGET) -> tuple[float, str, float, np.ndarray]:
+    """(radius, source, gelfand, history): ``arpack_radius`` after ``power_estimate`` (``steps`` products)."""
+    power = power_estimate(M, steps, seed)
+    return (*arpack_radius(M, power, budget, seed), power.gelfand, power.history)
+
+
+def arpack_radius(M, power: PowerEstimate, budget: int = RADIUS_BUDGET, seed: int = 0) -> tuple[float, str]:
+    """(radius, source): ARPACK's largest |eigenvalue| of M (scipy eigs on the operator, the two of largest
+    modulus, relative residual ``RADIUS_TOL``), else the power iteration's estimate ``power``.
+
+    ARPACK starts from the power iteration's last vector, rich in the dominant eigenvectors, and is asked for
+    two eigenvalues, not six: below the top two the spectrum of a long-horizon map crowds (the linear delay
+    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then a complex pair at 0.606838), and six never
+    converged there in 3 000 products; two converge to LAPACK's radius of the formed map (docs/findings.md; the
+    power estimates there are off by up to 9e-4 between the two close top eigenvalues). A Ritz value >= 1, a
+    divergence claim, must be confirmed: its Ritz vector must grow at that rate over ``CONFIRM_STEPS`` products
+    (a far-from-normal map has Ritz values with tiny residuals far from any eigenvalue: ncv = 120 gave 10.2
+    on that map, and 2.93 with residual 3e-15 on the well-posed map at N = 20 000, tau = 0.05). Where ARPACK does
+    not converge within ``budget`` products (its restarts are capped, so the cost stays linear in N), or its
+    value >= 1 is not confirmed, the radius is the power-iteration estimate (source "power iteration (...)",
+    never a divergence verdict)."""
+    from scipy.sparse.linalg import ArpackNoConvergence, eigs
+
+    size = M.shape[0]
+    gelfand = power.gelfand
+    if power.zero is not None:
+        return 0.0, power.zero
     if size < 3:
-        return gelfand, "power iteration", gelfand, history
+        return gelfand, "power iteration"
     k, ncv = min(2, size - 2), min(size, 60)   # ARPACK: k + 1 < ncv <= size
-    start = v if np.all(np.isfinite(v)) else np.random.default_rng(seed + 1).standard_normal(size)
+    start = power.vector if power.vector is not None else np.random.default_rng(seed + 1).standard_normal(size)
     try:
-        vals, vecs = eigs(M, k=k, which="LM", ncv=ncv, tol=1e-12, maxiter=max(1, budget // max(ncv - k, 1)),
+        vals, vecs = eigs(M, k=k, which="LM", ncv=ncv, tol=RADIUS_TOL, maxiter=max(1, budget // max(ncv - k, 1)),
                           v0=start)
     except ArpackNoConvergence:
-        return gelfand, f"power iteration (ARPACK did not converge in {budget} products)", gelfand, history
+        return gelfand, f"power iteration (ARPACK did not converge in {budget} products)"
     top = int(np.argmax(np.abs(vals)))
     radius = float(abs(vals[top]))
     if radius >= 1.0:   # a divergence claim: its Ritz vector must grow like it
         growth = _growth(M, vecs[:, top], CONFIRM_STEPS)
         if abs(growth - radius) > 1e-3 * radius:
             return gelfand, (f"power iteration (ARPACK's {radius:.6g} is not confirmed: its Ritz vector grows at "
-                             f"{growth:.6g} per product over {CONFIRM_STEPS})"), gelfand, history
-    return radius, "arpack", gelfand, history
+                             f"{growth:.6g} per product over {CONFIRM_STEPS})")
+    return radius, "arpack"
 
 
 CONFIRM_STEPS = 32   # products (of the real and the imaginary part) that confirm a Ritz value >= 1
@@ -733,9 +764,11 @@ def operator_first_contractive_power(M, kmax: int = 2000, budget: int = PRODUCT_
 
     One chain y_j = M^j v advances a product per k: while ||y_j|| >= 1 (||v|| = 1), ||M^j||_2 >= 1 is proved and
     j is passed over. Where the chain has fallen below 1 (``first``; else below ``DECAYED``) eigsh (ARPACK
-    Lanczos, ``GRAM_VECTORS`` vectors) on the Gram (M^k)^T M^k decides (the scan stops where the budget left
-    cannot pay for its first Lanczos basis, 2 k GRAM_VECTORS products): a vector x it asks about with
-    ||M^k x|| >= ||x|| rejects k after its k forward products and becomes the chain's v; a converged largest
+    Lanczos, ``GRAM_VECTORS`` vectors) on the Gram (M^k)^T M^k decides (the scan stops, whether or not the chain
+    has fallen, at the first k where the budget left cannot pay for that basis, 2 k GRAM_VECTORS products: no
+    k from there on can be certified, so about budget / 9 products is the most the lower bounds cost): a vector x
+    it asks about with ||M^k x|| >= ||x|| rejects k after its k forward products and becomes the chain's v; a
+    converged largest
     eigenvalue theta certifies k when sqrt(theta (1 + tol)) < 1 (Lanczos' theta is below the largest, by at most
     its residual; tol 1e-2, then 1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues
     cluster converges slowly). So only the certifying k pays for a converged eigsh, and on a far-from-normal map
@@ -762,11 +795,13 @@ def _scan(M, kmax: int, budget: int, first: bool, name: str) -> tuple[int | None
         grown = float(np.linalg.norm(y))
         lower = grown                      # a proved lower bound on ||M^k||_2
         value, bound = grown, ">= "
+        # eigsh's first Lanczos basis alone overruns the budget: no k from here on can be certified, and the
+        # chain would only extend a lower bound (at N = 20 000 up to kmax: 2 000 products for ">= 1 up to 2 000")
+        if size >= 3 and budget - spent < 2 * k * lanczos:
+            return None, (f"not computed beyond k = {k}: eigsh on (M^{k})^T M^{k} needs at least "
+                          f"{2 * k * lanczos} products, {budget - spent} of the budget of {budget} are left"
+                          + _proved_text(proved, growth, spent, name)), None, spent
         if grown < (1.0 if first else DECAYED) or (size < 3 and grown < 1.0):
-            if size >= 3 and budget - spent < 2 * k * lanczos:   # eigsh's first Lanczos basis alone overruns
-                return None, (f"not computed beyond k = {k}: eigsh on (M^{k})^T M^{k} needs at least "
-                              f"{2 * k * lanczos} products, {budget - spent} of the budget of {budget} are left"
-                              + _proved_text(proved, growth, spent, name)), None, spent
             used = [0]
 
             def gram(x, k=k, used=used):
@@ -844,9 +879,9 @@ def weighted(M, w: np.ndarray):
                           rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w, dtype=float)
 
 
-WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0, -10.0, -30.0, -100.0, -300.0)   # lambda T tried (|.| <= 300:
-#   the weights stay within e^(+-150); at lambda T = 600, N = 20 000, ARPACK converged to a spurious 3.56 on the
-#   well-posed map, docs/findings.md); lambda < 0 for a front that travels back in time (an anticipating law)
+WEIGHT_SPANS = (0.0, 10.0, 30.0, 100.0, 300.0, 1000.0, -10.0, -30.0, -100.0, -300.0, -1000.0)   # lambda T tried:
+#   the weights stay within e^(+-500) ~ 1e(+-217), inside double range; lambda < 0 for a front that travels back
+#   in time (an anticipating law)
 WEIGHT_PROBE = 32    # products per weight of the probe chain that orders them
 
 
@@ -860,20 +895,43 @@ def time_weights(M, times: np.ndarray) -> list[tuple[float, np.ndarray]]:
     """[(lambda, w)], w = ``time_weight(lambda, times)`` at the coordinates' times, for lambda T in ``WEIGHT_SPANS``
     (T the span of ``times``; lambda 0: the plain 2-norm), best first: ordered by the norm a probe chain of
     ``WEIGHT_PROBE`` products from one unit vector reaches under W M W^-1 (the smaller, the shorter the
-    transient). len(...) * WEIGHT_PROBE products."""
+    transient; the chain is normalized at every product, so only its log-norm grows). The grid's steps are
+    about 3, so the best lambda != 0 is refined by factors 3^(+-1/2), then 3^(+-1/4) around the best so far (the
+    well-posed map at N = 2 000, tau = 0.05: lambda = 1 /s leaves a transient the power iteration reads as 0.819
+    and ARPACK needs 815 products; at 2 /s both give the radius 0.803773, ARPACK in 61). A weight under which one
+    product overflows (lambda above the decay rate of the map's anticipating part: W M W^-1 is then unbounded
+    in all but name) is left out, except lambda = 0. At most (len(WEIGHT_SPANS) + 4) * WEIGHT_PROBE products."""
     times = np.asarray(times, dtype=float)
     T = float(times.max() - times.min()) if times.size else 0.0
     start = np.random.default_rng(4).standard_normal(M.shape[0])
     start /= np.linalg.norm(start)
-    probes = []
-    for lam in sorted({span / T for span in WEIGHT_SPANS} if T > 0 else {0.0}):
+    widest = max(abs(span) for span in WEIGHT_SPANS) * (1.0 + 1e-12)
+
+    def probe(lam: float) -> tuple[float, float, np.ndarray] | None:
         w = time_weight(lam, times)
-        op, y = weighted(M, w), start
-        for _ in range(WEIGHT_PROBE):
-            y = op.matvec(y)
-        norm = float(np.linalg.norm(y))
-        probes.append((norm if np.isfinite(norm) else np.inf, lam, w))
-    return [(lam, w) for _, lam, w in sorted(probes, key=lambda p: (p[0], p[1]))]
+        op, y, log = weighted(M, w), start, 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _ in range(WEIGHT_PROBE):
+                y = op.matvec(y)
+                norm = float(np.linalg.norm(y))
+                if not np.isfinite(norm) or norm == 0.0:
+                    break
+                log, y = log + np.log(norm), y / norm
+        if norm == 0.0:
+            return -np.inf, lam, w
+        return (log, lam, w) if np.isfinite(norm) else ((np.inf, lam, w) if lam == 0.0 else None)
+
+    def order(p):
+        return p[0], p[1]
+
+    probes = [p for lam in sorted({span / T for span in WEIGHT_SPANS} if T > 0 else {0.0}) if (p := probe(lam))]
+    best = min(probes, key=order)
+    for step in (3.0 ** 0.5, 3.0 ** 0.25):
+        if best[1] == 0.0 or not np.isfinite(best[0]):
+            break
+        probes += [p for lam in (best[1] / step, best[1] * step) if abs(lam) * T <= widest and (p := probe(lam))]
+        best = min(probes, key=order)
+    return [(lam, w) for _, lam, w in sorted(probes, key=order)]
 
 
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: int = PRODUCT_BUDGET,
@@ -886,8 +944,8 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = 2000, budget: i
     while it grows) makes ||M^k||_2 < 1 only once it has left the horizon, after about as many trials as the
     horizon is long (the well-posed design: k = 66 / 505 / thousands at N = 200 / 2 000 / 20 000); a weight
     that falls along t discounts the front by e^(-lambda) per unit of time it travels, so a k bounded in N
-    certifies (12 / 26 / 50). The weights are ``time_weights``'s (or ``weights``, from it), tried best first
-    by ``operator_first_contractive_power`` with the products left."""
+    certifies (8 / 17 / 24 at lambda = 2.28 / 1.73 / 1 /s). The weights are ``time_weights``'s (or ``weights``,
+    from it), tried best first by ``operator_first_contractive_power`` with the products left."""
     times = np.asarray(times, dtype=float)
     spent = 0
     if weights is None:
@@ -957,14 +1015,20 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     scale[keep] = w
     named = f" on W M W^-1 (lambda = {rate:.4g} /s)" if rate else ""
     Mu = restricted_operator(M, ku)
-    radius, source, gelfand, history = operator_radius(weighted(Mu, scale[ku]) if rate else Mu)
-    source += named
-    u_part = LiftedAnalysis(radius, source, None, [int(ku.sum())], gelfand, history, None, None, None, int(ku.sum()))
+    op_u = weighted(Mu, scale[ku]) if rate else Mu
+    power_u = power_estimate(op_u)
+    radius, source = arpack_radius(op_u, power_u, RATE_BUDGET)
+    u_part = LiftedAnalysis(radius, source + named, None, [int(ku.sum())], power_u.gelfand, power_u.history, None,
+                            None, None, int(ku.sum()))
     parts = [a for a in (u_part, x0_part) if a is not None]
     worst = max(parts, key=lambda a: a.spectral_radius)
+    op, power = (op_u, power_u) if worst is u_part else (None, None)   # the x0 block is formed: its radius is exact
     if coupling != 0.0:
-        worst_radius, worst_source, gel, hist = operator_radius(weighted(Mk, w) if rate else Mk)
+        op = weighted(Mk, w) if rate else Mk
+        power = power_estimate(op)
+        worst_radius, worst_source = arpack_radius(op, power, RATE_BUDGET)
         worst_source += named
+        gel, hist = power.gelfand, power.history
     else:
         worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
                                                  max(a.gelfand for a in parts), worst.gelfand_history)
@@ -975,6 +1039,11 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
         k, why = operator_first_contractive_power(Mk, max(kmax, budget), budget)
     elif worst_radius < 1 or estimated:
         k, why, lam, _ = weighted_contractive_power(Mk, times[keep], max(kmax, budget), budget, weights)
+    if k is None and estimated and op is not None:   # no certificate: the verdict rests on the radius
+        worst_radius, worst_source = arpack_radius(op, power, RADIUS_BUDGET - RATE_BUDGET)
+        worst_source += named
+        if coupling == 0.0:
+            u_part = replace(u_part, spectral_radius=worst_radius, radius_source=worst_source)
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
                           k, int(keep.sum()), first_k or k is None, weight=lam)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,

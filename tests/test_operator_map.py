@@ -69,6 +69,30 @@ def test_a_power_iteration_estimate_never_says_diverges():
     assert verdict("arpack") == "diverges"
 
 
+def test_arpack_gets_its_full_budget_only_where_no_certificate_decides(linear, monkeypatch):
+    """ARPACK first gets RATE_BUDGET products; where ||M^k||_2 < 1 then decides "converges" the radius is only
+    the rate reported and no more is spent on it; where no certificate is found (here: a certificate budget of
+    one product) the rest of RADIUS_BUDGET goes to it, from the same power iteration."""
+    from symilc import lifted
+
+    p, desired = linear
+    law = symilc.PaperLaw(p, q_filter=20.0)
+    calls = []
+
+    def unconverged(op, power, budget, seed=0):
+        calls.append((budget, power.gelfand))
+        return power.gelfand, f"power iteration (ARPACK did not converge in {budget} products)"
+
+    monkeypatch.setattr(lifted, "arpack_radius", unconverged)
+    certified = lifted.operator_sampled_map(p, law, p.delay, desired)
+    assert [b for b, _ in calls] == [lifted.RATE_BUDGET] and certified.decision == "converges"
+    calls.clear()
+    undecided = lifted.operator_sampled_map(p, law, p.delay, desired, products=1)
+    assert [b for b, _ in calls] == [lifted.RATE_BUDGET, lifted.RADIUS_BUDGET - lifted.RATE_BUDGET]
+    assert calls[0][1] == calls[1][1] and undecided.full.first_k is None and undecided.decision == "unknown"
+    assert f"did not converge in {lifted.RADIUS_BUDGET - lifted.RATE_BUDGET}" in undecided.full.radius_source
+
+
 @pytest.mark.parametrize("model", ["linear_delay", "wellposed_example"])
 def test_the_two_paths_agree_on_the_shipped_models_at_200_samples(model):
     """Issue 12's check at N = 200 (the linear model's horizon scaled at its dT): the first k with ||M^k||_2 < 1
@@ -205,6 +229,26 @@ def test_weighted_operator_is_the_similarity():
     WAW = (w[:, None] * A) / w[None, :]
     np.testing.assert_allclose(weighted(aslinearoperator(A), w).matvec(x), WAW @ x, rtol=1e-12)
     np.testing.assert_allclose(weighted(aslinearoperator(A), w).rmatvec(x), WAW.T @ x, rtol=1e-12)
+
+
+def test_a_weight_that_overflows_a_product_is_left_out():
+    """M = I / 2 + 1e-3 e_0 1^T: the output at t = 0 reads every later input, a coupling that never decays. Under
+    W = e^(-lambda (t - t_mid)) with lambda T = 1 000 one product multiplies it by e^(1 000) and overflows; that
+    weight is dropped without a warning, lambda T = -1 000 (which discounts it) and the plain norm stay."""
+    import warnings
+
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import time_weights
+
+    N = 201
+    M = 0.5 * np.eye(N)
+    M[0] += 1e-3
+    times = np.linspace(0.0, 10.0, N)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        spans = {round(lam * 10.0) for lam, _ in time_weights(aslinearoperator(M), times)}
+    assert 1000 not in spans and {0, 300, -1000} <= spans
 
 
 @pytest.mark.parametrize("N", [100, 400, 1000])
