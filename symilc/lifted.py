@@ -667,7 +667,7 @@ def arpack_radius(M, power: PowerEstimate, budget: int = RADIUS_BUDGET, seed: in
 
     ARPACK starts from the power iteration's last vector, rich in the dominant eigenvectors, and is asked for
     two eigenvalues, not six: below the top two the spectrum of a long-horizon map crowds (the linear delay
-    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then a complex pair at 0.606838), and six never
+    model's W M W^-1 at N = 2 000: 0.711130 and 0.709312, then an ill-conditioned complex pair near 0.61), and six never
     converged there in 3 000 products; two converge to LAPACK's radius of the formed map (docs/findings.md; the
     power estimates there are off by up to 9e-4 between the two close top eigenvalues). A Ritz value >= 1, a
     divergence claim, must be confirmed: its Ritz vector must grow at that rate over ``CONFIRM_STEPS`` products
