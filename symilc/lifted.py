@@ -1020,18 +1020,18 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     radius, source = arpack_radius(op_u, power_u, RATE_BUDGET)
     u_part = LiftedAnalysis(radius, source + named, None, [int(ku.sum())], power_u.gelfand, power_u.history, None,
                             None, None, int(ku.sum()))
-    parts = [a for a in (u_part, x0_part) if a is not None]
-    worst = max(parts, key=lambda a: a.spectral_radius)
-    op, power = (op_u, power_u) if worst is u_part else (None, None)   # the x0 block is formed: its radius is exact
-    if coupling != 0.0:
-        op = weighted(Mk, w) if rate else Mk
-        power = power_estimate(op)
-        worst_radius, worst_source = arpack_radius(op, power, RATE_BUDGET)
-        worst_source += named
-        gel, hist = power.gelfand, power.history
-    else:
-        worst_radius, worst_source, gel, hist = (worst.spectral_radius, worst.radius_source,
-                                                 max(a.gelfand for a in parts), worst.gelfand_history)
+    op_full = (weighted(Mk, w) if rate else Mk) if coupling != 0.0 else None   # coupled: spec M is not the blocks'
+    power_full = power_estimate(op_full) if op_full is not None else None
+    radius_full = arpack_radius(op_full, power_full, RATE_BUDGET) if op_full is not None else None
+
+    def worst_of() -> tuple[float, str, float, np.ndarray]:
+        if radius_full is not None:
+            return radius_full[0], radius_full[1] + named, power_full.gelfand, power_full.history
+        parts = [a for a in (u_part, x0_part) if a is not None]
+        worst = max(parts, key=lambda a: a.spectral_radius)
+        return worst.spectral_radius, worst.radius_source, max(a.gelfand for a in parts), worst.gelfand_history
+
+    worst_radius, worst_source, gel, hist = worst_of()
     budget = certificate_budget(problem.N) if products is None else int(products)
     estimated = radius_estimated(worst_source)   # not a radius: the certificate may still hold
     k, why, lam = None, f"not computed: the spectral radius {worst_radius:.6g} is not below 1", 0.0
@@ -1039,11 +1039,13 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
         k, why = operator_first_contractive_power(Mk, max(kmax, budget), budget)
     elif worst_radius < 1 or estimated:
         k, why, lam, _ = weighted_contractive_power(Mk, times[keep], max(kmax, budget), budget, weights)
-    if k is None and estimated and op is not None:   # no certificate: the verdict rests on the radius
-        worst_radius, worst_source = arpack_radius(op, power, RADIUS_BUDGET - RATE_BUDGET)
-        worst_source += named
-        if coupling == 0.0:
-            u_part = replace(u_part, spectral_radius=worst_radius, radius_source=worst_source)
+    if k is None:   # no certificate: the verdict rests on the radii, which get the rest of RADIUS_BUDGET
+        if radius_estimated(u_part.radius_source):
+            radius, source = arpack_radius(op_u, power_u, RADIUS_BUDGET - RATE_BUDGET)
+            u_part = replace(u_part, spectral_radius=radius, radius_source=source + named)
+        if radius_full is not None and radius_estimated(radius_full[1]):
+            radius_full = arpack_radius(op_full, power_full, RADIUS_BUDGET - RATE_BUDGET)
+        worst_radius, worst_source, gel, hist = worst_of()
     full = LiftedAnalysis(worst_radius, worst_source, None, [int(keep.sum())], gel, hist, None, operator_norm(Mk),
                           k, int(keep.sum()), first_k or k is None, weight=lam)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
