@@ -145,6 +145,8 @@ def _reference_map(N: int, delay: float | None = None, model: str = "wellposed_e
 def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_example") -> None:
     """What the matrix-free verifier is up against at N: M formed from N products; LAPACK's eigenvalues of M and
     of the similar W M W^-1 (W = e^(-lambda t), the weight verify picks), ARPACK on both, the certificates."""
+    from scipy.linalg import lu_factor, lu_solve
+
     from symilc import lifted
 
     p, M, times = _reference_map(N, delay, model)
@@ -159,9 +161,10 @@ def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_
               f"(next {np.round(moduli[1:4], 6).tolist()}); matrix-free {radius:.6f} ({source}), "
               f"power iteration {gelfand:.6f}", flush=True)
     top = values[np.argmax(np.abs(values))]   # of W M W^-1: where in t its eigenvector lives (inverse iteration)
+    shifted = lu_factor(DW - top * (1 + 1e-10) * np.eye(DW.shape[0]))
     x = np.random.default_rng(0).standard_normal(DW.shape[0]) + 0j
     for _ in range(3):
-        x = np.linalg.solve(DW - top * (1 + 1e-10) * np.eye(DW.shape[0]), x)
+        x = lu_solve(shifted, x)
         x /= np.linalg.norm(x)
     mass = np.abs(x) / np.abs(x).max()
     span = times[mass > 1e-6]

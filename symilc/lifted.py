@@ -624,18 +624,19 @@ def restricted_operator(M, keep: np.ndarray):
 class PowerEstimate:
     """The power iteration of ``power_estimate``: ``gelfand`` (||M^{2K} v|| / ||M^K v||)^(1/K), ``history`` its
     values for K = 1, 2, 4, ..., ``vector`` the last normalized M^j v (None where M^j v = 0: ``zero`` says at
-    which j)."""
+    which j), ``log_norm`` log ||M^steps v|| (inf where a product overflowed)."""
 
     gelfand: float
     history: np.ndarray
     vector: np.ndarray | None
     zero: str | None = None
+    log_norm: float = -np.inf
 
 
 def power_estimate(M, steps: int = 400, seed: int = 0) -> PowerEstimate:
     """``steps`` products of M from a seeded random unit v, normalized at each (``PowerEstimate``)."""
     v = np.random.default_rng(seed).standard_normal(M.shape[0])
-    logs = [0.0]
+    logs, log_norm = [0.0], None
     v /= np.linalg.norm(v)
     for j in range(1, int(steps) + 1):
         v = M.matvec(v)
@@ -643,6 +644,7 @@ def power_estimate(M, steps: int = 400, seed: int = 0) -> PowerEstimate:
         if nv == 0.0:   # a random v with M^j v = 0: M^j = 0 (with probability 1), nilpotent, radius 0
             return PowerEstimate(0.0, np.zeros(0), None, f"power iteration (M^{j} v = 0 for a random v)")
         if not np.isfinite(nv):
+            log_norm = np.inf
             break
         logs.append(logs[-1] + np.log(nv))
         v /= nv
@@ -651,7 +653,8 @@ def power_estimate(M, steps: int = 400, seed: int = 0) -> PowerEstimate:
     gelfand = float(np.exp((logs[-1] - logs[half]) / max(logs.size - 1 - half, 1))) if half else 0.0
     K = 2 ** np.arange(int(np.log2(max(half, 1))) + 1)
     history = np.array([np.exp((logs[2 * k] - logs[k]) / k) for k in K if 2 * k < logs.size])
-    return PowerEstimate(gelfand, history, v if np.all(np.isfinite(v)) else None)
+    return PowerEstimate(gelfand, history, v if np.all(np.isfinite(v)) else None,
+                         log_norm=logs[-1] if log_norm is None else log_norm)
 
 
 def operator_radius(M, steps: int = 400, seed: int = 0,
@@ -903,23 +906,14 @@ def time_weights(M, times: np.ndarray) -> list[tuple[float, np.ndarray]]:
     in all but name) is left out, except lambda = 0. At most (len(WEIGHT_SPANS) + 4) * WEIGHT_PROBE products."""
     times = np.asarray(times, dtype=float)
     T = float(times.max() - times.min()) if times.size else 0.0
-    start = np.random.default_rng(4).standard_normal(M.shape[0])
-    start /= np.linalg.norm(start)
     widest = max(abs(span) for span in WEIGHT_SPANS) * (1.0 + 1e-12)
 
     def probe(lam: float) -> tuple[float, float, np.ndarray] | None:
         w = time_weight(lam, times)
-        op, y, log = weighted(M, w), start, 0.0
         with np.errstate(over="ignore", invalid="ignore"):
-            for _ in range(WEIGHT_PROBE):
-                y = op.matvec(y)
-                norm = float(np.linalg.norm(y))
-                if not np.isfinite(norm) or norm == 0.0:
-                    break
-                log, y = log + np.log(norm), y / norm
-        if norm == 0.0:
-            return -np.inf, lam, w
-        return (log, lam, w) if np.isfinite(norm) else ((np.inf, lam, w) if lam == 0.0 else None)
+            chain = power_estimate(weighted(M, w), WEIGHT_PROBE, seed=4)   # the same unit start for every lambda
+        log = -np.inf if chain.zero is not None else chain.log_norm
+        return (log, lam, w) if log < np.inf or lam == 0.0 else None   # overflowed: unusable, except lambda 0
 
     def order(p):
         return p[0], p[1]
