@@ -22,6 +22,7 @@ from scipy.optimize import minimize
 from symilc import pointwise
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcValueError
+from symilc.norms import left_inverse
 
 QUANTITIES = {
     "b_f": "sup ||f(x, x_tau, t)||", "b_B": "sup ||B(t)||", "b_gx": "sup ||g_x(x, t)||",
@@ -203,10 +204,8 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
 
 
 def require_full_rank(problem, per_sample: int = 10) -> None:
-    """Raise the Assumption-3 error of ``condition.left_inverse`` (the one every command gives) when the nominal
+    """Raise the Assumption-3 error of ``norms.left_inverse`` (the one every command gives) when the nominal
     B(t) loses column rank on [0, T], before any numerics that would invert B^T B."""
-    from symilc.condition import left_inverse
-
     plant = problem.plant
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
     Bt = pointwise.evaluate(plant.functions().B, t.size, t, plant.nominal_params)[0]

@@ -25,6 +25,7 @@ from numpy.polynomial import legendre
 from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.files import write_text
+from symilc.norms import matrix_norms, parse_norm
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 
@@ -169,7 +170,6 @@ class Gain:
 
     def norm_sup(self, timepts, norm=2) -> float:
         """sup over the given times of ||L(t)|| (``norm`` 2, 1 or inf)."""
-        from symilc.condition import matrix_norms, parse_norm  # condition builds on Gain
 
         return float(matrix_norms(self.evaluate(timepts), parse_norm(norm)).max())
 

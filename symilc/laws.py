@@ -36,9 +36,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from symilc import pointwise
-from symilc.condition import left_inverse
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
+from symilc.norms import left_inverse
 from symilc.problem import parse_delay_bounds
 from symilc.qfilter import QFilter
 

@@ -35,9 +35,10 @@ import casadi as ca
 import numpy as np
 
 from symilc import pointwise
-from symilc.condition import Z_2X2, ConditionMatrices, matrix_norms, parameter_scenarios, parse_norm
+from symilc.condition import ConditionMatrices, parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain, fingerprint
+from symilc.norms import Z_2X2, matrix_norms, parse_norm
 from symilc.problem import as_floats, finite_float
 from symilc.progress import progress_bar
 from symilc.results import Result, axes_for

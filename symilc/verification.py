@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from symilc.bounds import plant_bounds, require_full_rank
-from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios, parse_norm
+from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
@@ -38,6 +38,7 @@ from symilc.lifted import (
     sampled_map,
     uses_operator,
 )
+from symilc.norms import parse_norm
 from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
 from symilc.rates import contraction_rate

@@ -15,12 +15,11 @@ from symilc.condition import (
     fine_timepts,
     frozen_time_factor,
     initial_factor,
-    left_inverse,
-    matrix_norms,
     parameter_scenarios,
 )
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcValueError
+from symilc.norms import left_inverse, matrix_norms
 
 
 def random_plant(seed):
