@@ -156,9 +156,9 @@ def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_
     for name, A, op in (("M", D, M), (f"W M W^-1 (lambda = {lam:.4g} /s)", DW, lifted.weighted(M, w))):
         values = np.linalg.eigvals(A)
         moduli = np.sort(np.abs(values))[::-1]
-        radius, source, gelfand, _ = lifted.operator_radius(op)
+        radius, gelfand, _ = lifted.operator_radius(op)
         print(f"N = {N}, tau = {p.delay:g}, {name}: LAPACK radius {moduli[0]:.6f} "
-              f"(next {np.round(moduli[1:4], 6).tolist()}); matrix-free {radius:.6f} ({source}), "
+              f"(next {np.round(moduli[1:4], 6).tolist()}); matrix-free {radius.value:.6f} ({radius.describe()}), "
               f"power iteration {gelfand:.6f}", flush=True)
     top = values[np.argmax(np.abs(values))]   # of W M W^-1: where in t its eigenvector lives (inverse iteration)
     shifted = lu_factor(DW - top * (1 + 1e-10) * np.eye(DW.shape[0]))
@@ -171,7 +171,8 @@ def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_
     print(f"  the top eigenvector of W M W^-1 ({top:.6f}): above 1e-6 of its peak only for t in [{span.min():g}, "
           f"{span.max():g}] s of [0, {times.max():g}], its peak at t = {times[np.argmax(mass)]:g} s")
     print(f"  first power of two with ||M^k||_2 < 1 (dense squaring): {lifted.contractive_power_of_two(D)}")
-    k, why, lam, _ = lifted.weighted_contractive_power(M, times, budget=20000)
+    found = lifted.weighted_contractive_power(M, times, products=20000)
+    k, why, lam = found.k, found.why, found.weight
     print(f"  weighted certificate: {why}")
     if k is not None:
         wc = lifted.time_weight(lam, times)
@@ -180,52 +181,23 @@ def dense_reference(N: int, delay: float | None = None, model: str = "wellposed_
 
 
 def count_products(N: int, model: str, method: str) -> None:
-    """verify at tau1, mid and tau2 (as the verify rows) with the products with M counted and timed by the part of
-    the matrix-free path that spends them: where the time goes at N; then each sampled map's row (radius, its
-    source, the certificate)."""
-    import collections
-
-    from scipy.sparse.linalg import LinearOperator
-
+    """verify at tau1, mid and tau2 (as the verify rows) and the products with M each purpose spent (the Verdict's
+    own count, ``Verdict.products``): where the time goes at N; then each sampled map's row (radius, its
+    source, the certificate) and the limit that stopped a search."""
     import symilc
-    from symilc import lifted, verification
 
-    counts, seconds = collections.Counter(), collections.Counter()
-
-    def counted(module, name):
-        inner = getattr(module, name)
-
-        def wrapper(M, *args, **kwargs):
-            used = [0]
-
-            def product(f):
-                def g(x):
-                    used[0] += 1
-                    return f(x)
-                return g
-
-            op = LinearOperator(M.shape, matvec=product(M.matvec), rmatvec=product(M.rmatvec), dtype=float)
-            start = time.perf_counter()
-            try:
-                return inner(op, *args, **kwargs)
-            finally:
-                counts[name] += used[0]
-                seconds[name] += time.perf_counter() - start
-        setattr(module, name, wrapper)
-
-    for name in ("time_weights", "power_estimate", "arpack_radius", "weighted_contractive_power", "operator_norm"):
-        counted(lifted, name)
-    counted(verification, "operator_first_contractive_power")   # the worst map's plain first k (verify's import)
     p, law = scaled_design(model, N)
     tau1, tau2 = p.delay_bounds
     start = time.perf_counter()
     v = symilc.verify(p, law=law, confirm=0, delays=[tau1, 0.5 * (tau1 + tau2), tau2], method=method)
     wall = time.perf_counter() - start
-    total = sum(counts.values())
+    total = sum(v.products.values())
     print(f"{model}, N = {N}: verify {wall:.1f} s, {total} products with M"
           + (f" ({1e3 * wall / total:.2f} ms per product, everything included)" if total else " (the maps are formed)"))
-    for name, used in counts.items():
-        print(f"  {name:34} {used:>7} products {seconds[name]:>8.1f} s")
+    for name, used in v.products.items():
+        print(f"  {name:34} {used:>7} products")
+    for sc in v.scenarios:
+        print(f"  tau = {sc.delay:g}: {sc.decision}, rate {sc.radius:.6g}, products {sc.products}, limit {sc.limit}")
     for c in v.checks:
         if c.kind == "sampled":
             print(f"  {c.name}: {c.evidence}")

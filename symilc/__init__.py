@@ -5,6 +5,7 @@ from symilc.experiment import Trial, next_trial, read_trial, write_trial
 from symilc.gain import Gain, as_gain
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
 from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
+from symilc.lifted import Budget, Decision, MapVerdict
 from symilc.model_laws import GradientLaw, ModelBasedLaw, NewtonLaw, NormOptimalLaw
 from symilc.pipeline import Analyses, Analysis, run_analyses
 from symilc.plant import Plant
@@ -24,5 +25,6 @@ __all__ = [
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law",
     "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
+    "Budget", "Decision", "MapVerdict",
     "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses", "study", "StudyResult",
 ]

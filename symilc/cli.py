@@ -130,20 +130,27 @@ def _add_verify(subparsers, common) -> None:
                           "loop; default 300; 0: none)")
     sub.add_argument("--strict", action="store_true",
                      help="exit 0 only when the paper's Assumptions 1-4 and (7) hold as well")
+    sub.add_argument("--max-products", type=int, metavar="P",
+                     help="at most P products with M per matrix-free certificate (default 40000; the budget's "
+                          "max_products)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (checks, verdict, converges, "
                                                          "paper_conditions, scenarios)")
     sub.set_defaults(run=_run_verify)
 
 
 def _run_verify(args) -> int:
+    from symilc.lifted import Budget
     from symilc.problem import load_problem
     from symilc.verification import verify
 
     problem = load_problem(args.model)
     gain = _gain(args, problem)
     law = _make_law(args, problem, gain) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
+    if args.max_products is not None and args.max_products < 1:
+        raise SymilcValueError("--max-products", f"is {args.max_products}", "give a number of products >= 1")
+    budget = None if args.max_products is None else Budget(max_products=args.max_products)
     verdict = verify(problem, gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
-                     confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args))
+                     confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args), budget=budget)
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code_for(args.strict)
 
@@ -298,33 +305,37 @@ def _add_learn(subparsers, common) -> None:
     sub.set_defaults(run=_run_learn)
 
 
-def _prediction(args, problem, law, result) -> str:
-    """What the sampled map (verify's check) says about this law at the run's delay, in words."""
-    from symilc.desired import desired_trajectory, resample
-    from symilc.lifted import sampled_map
+def _hint(args, result) -> str:
+    """What the run itself says when it missed --tol, and the verify command that would decide.
 
-    delay = result.delay
-    if not args.quiet and not args.json:
-        _note(args, f"the run missed --tol; linearizing the sampled map at tau = {delay:g} as verify does ...")
-    try:
-        desired = desired_trajectory(problem)
-        if desired.x.size == 0:
-            return f"verify's prediction is not available: no desired trajectory x_d ({desired.message})"
-        full = sampled_map(problem, law, delay, resample(problem, desired, problem.timepts, delay)).full
-    except SymilcError as exc:
-        return f"verify's prediction is not available: {exc}"
-    radius = full.spectral_radius
-    if full.first_k is not None:
+    Reads only what the run measured (the rate of ||e_{k+1} - e_k|| over its geometric phase, symilc.rates), so
+    the hint costs nothing next to the run; the sampled map is verify's, run on request."""
+    import numpy as np
+
+    from symilc.rates import contraction_rate
+
+    change = result.error_change
+    rate = contraction_rate(change) if change.size >= 4 else None
+    command = f"symilc verify {args.model} --delays {result.delay:g}" + _law_flags(args)
+    ask = f"`{command}` decides whether the sampled law converges"
+    if rate is None or not np.isfinite(rate.rate):
+        return f"too few iterations to measure a rate; run more --iterations, or {ask}"
+    measured = f"the run measured a rate of {rate.describe()}"
+    if rate.rate < 1 and rate.settled:
         sup = result.error_sup
-        head = (f"verify predicts convergence (sampled-map spectral radius {radius:.3g} at tau = {delay:g}, "
-                f"{full.certificate()})")
-        if sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:   # no longer falling
-            return (head + f": the error has settled near {sup.min():.3g}, the floor of this law's fixed point "
-                    "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff")
-        return head + ": the run is still in its transient, try more --iterations"
-    if radius >= 1:
-        return f"verify agrees: the sampled map has spectral radius {radius:.3g} >= 1 at tau = {delay:g}"
-    return f"verify is undecided: spectral radius {radius:.3g} < 1 but no power ||M^k||_2 < 1 certified"
+        if sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:   # contracting steps, but no longer falling
+            return (f"{measured}, but sup|e| has settled near {sup.min():.3g}: the floor of this law's fixed point "
+                    "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff; " + ask)
+        more = int(np.ceil(np.log(args.tol / max(sup[-1], 1e-300)) / np.log(rate.rate))) if sup[-1] > 0 else 0
+        return f"{measured}: about {max(more, 1)} more iterations would reach --tol at that rate; {ask}"
+    return f"{measured}; {ask}"
+
+
+def _law_flags(args) -> str:
+    """The --law / --q-filter / --gain flags of ``args``, for a command the user can paste."""
+    flags = "" if args.law == "paper" else f" --law {args.law}"
+    flags += "" if args.q_filter is None else f" --q-filter {args.q_filter:g}"
+    return flags + ("" if args.gain is None else f" --gain {args.gain}")
 
 
 def _run_learn(args) -> int:
@@ -348,7 +359,7 @@ def _run_learn(args) -> int:
                    progress=_progress(args), checkpoint=save, keep=args.keep)
     message = result.message
     if not result.success and not message.startswith("diverged"):
-        message += "; " + _prediction(args, problem, law, result)
+        message += "; " + _hint(args, result)
     if plot is not None:
         _save_plot(result, plot)
     if args.json:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -767,8 +768,9 @@ MODEL_LAWS = {"noilc": NormOptimalLaw, "newton": NewtonLaw, "gradient": Gradient
 @dataclass
 class LawComparison:
     """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
-    its certificate (worst sampled-map spectral radius over ``delays``, and for model-based laws the worst
-    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach."""
+    its certificate (``verdicts[j]``: the sampled maps' ``MapVerdict`` at each of ``delays``; ``radius[j]`` the worst
+    of their rates, and for model-based laws the worst ||I - J K||_Qe), or ``learnable`` False and ``message`` when
+    the first trial already leaves any model's reach."""
 
     names: list
     error_sup: list
@@ -779,10 +781,12 @@ class LawComparison:
     first_sup: float
     learnable: bool
     message: str
+    verdicts: list = dataclass_field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
                 "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
+                "decisions": [[v.decision.value for v in row] for row in self.verdicts],
                 "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
                 "message": self.message}
 
@@ -836,12 +840,14 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
             out.names.append(name)
             out.error_sup.append(np.zeros(0))
             out.radius.append(None)
+            out.verdicts.append([])
             out.error_norm.append(None)
             out.messages.append(f"not run: {exc}")
             continue
         out.names.append(name)
         out.error_sup.append(run.error_sup)
-        out.radius.append(max(m.full.spectral_radius for m in maps) if maps else None)
+        out.radius.append(max(m.verdict.rate for m in maps) if maps else None)
+        out.verdicts.append([m.verdict for m in maps])
         norms = [m.error_norm for m in maps if m.error_norm is not None]
         out.error_norm.append(max(norms) if norms else None)
         out.messages.append(run.message)

@@ -199,21 +199,19 @@ def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 def _verdict_results(verdict) -> dict:
     """The curves behind a verdict, when it carries them in ``.results`` (symilc.verify's Verdict):
-    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map whose ``.u_analysis`` and ``.x0_analysis``
-    (either may be None) have ``.spectral_radius``; the larger is the map's}), "frozen" (``.omegas``, ``.r``)."""
+    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map whose ``verdict.rate`` is the map's rate: its
+    spectral radius, or with a fixed-point family that of the other eigenvalues}), "frozen" (``.omegas``, ``.r``)."""
     results = getattr(verdict, "results", None) or {}
     out = {"rho_curve": None, "spectral": None, "frozen": None}
     cond = results.get("condition")
     if getattr(cond, "timepts", None) is not None and getattr(cond, "rho", None) is not None:
         out["rho_curve"] = (cond.timepts, cond.rho)
-    radii = {}
-    for tau, analysis in (results.get("sampled") or {}).items():
-        parts = [getattr(getattr(analysis, block, None), "spectral_radius", None) for block in ("u_analysis", "x0_analysis")]
-        parts = [float(p) for p in parts if p is not None]
-        if parts:
-            radii[float(tau)] = max(parts)
-    if radii:
-        out["spectral"] = (sorted(radii), [radii[t] for t in sorted(radii)])
+    rates = {float(tau): (float(m.verdict.rate), m.verdict.decision.value)
+             for tau, m in (results.get("sampled") or {}).items() if getattr(m, "verdict", None) is not None}
+    if rates:
+        taus = sorted(rates)
+        out["spectral"] = (taus, [rates[t][0] for t in taus])
+        out["decisions"] = [rates[t][1] for t in taus]
     frozen = results.get("frozen")
     if getattr(frozen, "omegas", None) is not None and getattr(frozen, "r", None) is not None:
         out["frozen"] = _pair((frozen.omegas, frozen.r), "verdict frozen-time factor")
@@ -274,11 +272,11 @@ def _rho_figure(curves) -> bytes:
 def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
     fig, (ax,) = _figure(height=2.4)
     order = np.argsort(delays)
-    ax.plot(delays[order], radii[order], "o-", lw=1.2, ms=4, label="spectral radius")
+    ax.plot(delays[order], radii[order], "o-", lw=1.2, ms=4, label="rate of the sampled map")
     ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
     _log_if_large(ax, float(np.max(radii)))
     ax.set_xlabel(r"true delay $\tau$ [s]")
-    ax.set_ylabel("spectral radius")
+    ax.set_ylabel("rate (spectral radius)")
     ax.legend(fontsize=7)
     return _svg(fig)
 
@@ -377,6 +375,7 @@ class _Context:
     study: object = None
     files: dict = field(default_factory=dict)
     laws: object = None   # a symilc.model_laws.LawComparison, when the laws were compared
+    decisions: list | None = None   # the sampled maps' decisions at the delays of ``spectral`` (from the verdict)
 
     def result(self, key: str):
         return {"verification": self.verdict, "synthesis": self.synthesis, "learning": self.runs or None,
@@ -594,7 +593,8 @@ def _figures_section(ctx: _Context) -> dict:
         ctx.files["spectral.svg"] = _spectral_figure(*spectral)
         delays, radii = spectral
         figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
-                        f"the delay interval (below 1: asymptotic convergence); largest {_num(np.max(radii))} at "
+                        "the delay interval (with a family of fixed points, that of the other eigenvalues: the "
+                        f"rate; below 1 and certified: convergence); largest {_num(np.max(radii))} at "
                         f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
     else:
         notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
@@ -815,7 +815,8 @@ def _results(ctx: _Context) -> dict:
     problem, gain, synthesis, spectral, frozen = ctx.problem, ctx.gain, ctx.synthesis, ctx.spectral, ctx.frozen
     return _jsonable({
         "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in ctx.curves] or None,
-        "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1]},
+        "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1],
+                                                   **({} if ctx.decisions is None else {"decision": ctx.decisions})},
         "frozen": None if frozen is None else {"omegas": frozen[0], "r": frozen[1]},
         "format": FORMAT_VERSION, "model": problem.name,
         "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
@@ -991,7 +992,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     ctx = _Context(problem, gain_obj, source, verdict, synthesis, _learning_runs(learning),
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
-                   from_verdict["frozen"], skipped, failed, _check_study(study), laws=laws)
+                   from_verdict["frozen"], skipped, failed, _check_study(study), laws=laws,
+                   decisions=from_verdict.get("decisions") if spectral is None else None)
     bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
 
     def step(what: str) -> None:

@@ -4,10 +4,11 @@ Sample i (i = 0..samples-1) draws its parameters p_i and its true delay tau_i fr
 stream, ``SeedSequence(seed).spawn(samples)[i]``, so a sample's values depend on ``seed`` and i
 alone, never on how the work is scheduled. For every sample the study records
 
-- ``what="verify"``: the rate of the sampled trial-to-trial map M(p_i, tau_i), linearized along x_d and
-  the plant's own u_d(p_i) (``symilc.lifted.sampled_map``: its spectral radius, or the other modes' when
-  eigenvalue 1 is a family of fixed points the error does not see); ``converged`` is rate < 1 (and no
-  Jordan block or drift at eigenvalue 1);
+- ``what="verify"``: the sampled trial-to-trial map M(p_i, tau_i), linearized along x_d and the plant's own
+  u_d(p_i) (``symilc.lifted.sampled_map``), as its ``MapVerdict``: ``radius`` is the verdict's rate (the spectral
+  radius, or the other modes' when eigenvalue 1 is a family of fixed points), ``converged`` its decision
+  (converges or fixed-point family: certified, as in ``symilc verify``), the message column the decision
+  otherwise;
 - ``what="learn"``: a learning run of ``iterations`` trials on the plant (p_i, tau_i) (with measurement
   noise when ``noise`` is given, from the sample's second stream); ``converged`` is: the run succeeded and
   sup|e_k| reached and stayed below ``tol`` (``iterations_to_tol`` is that first iteration);
@@ -267,11 +268,9 @@ def _desired_at(problem, base, delay: float, params: np.ndarray):
 
 
 def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, str]:
-    """(rate, converges, note) of the sampled map at (params, delay); NaN, False and why when not computed.
-
-    The rate is the spectral radius, or, when eigenvalue 1 is a semisimple family of fixed points the
-    error does not see, the largest modulus among the other eigenvalues (``SampledMap.rate``); a Jordan
-    block at 1 or a drift along the family does not converge.
+    """(rate, converges, note) of the sampled map's ``MapVerdict`` at (params, delay); NaN, False and why when
+    not computed. The certificate is any k with ||M^k||_2 < 1 (a power of two on the dense path: about log2 k
+    products), not the first: verify's scenario maps are certified the same way.
     """
     from symilc.laws import LAWS
     from symilc.lifted import law_jacobians, sampled_map
@@ -285,15 +284,14 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
     if "law_jac" not in ctx:   # symilc's own laws are affine: their Jacobians, taken once at the first trial
         ctx["law_jac"] = (law_jacobians(law, problem.u0, problem.reference_samples(), problem.x0)
                           if type(law) in LAWS.values() else None)
-    try:   # kmax=1: the rate decides here; certifying ||M^k|| < 1 is verify's job
-        sm = sampled_map(problem, law, delay, desired, params=params, kmax=1, law_jac=ctx["law_jac"],
+    try:
+        sm = sampled_map(problem, law, delay, desired, params=params, law_jac=ctx["law_jac"], first_k=False,
                          build=ctx["plan"].build)
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
         return np.nan, False, f"sampled map not computed: {exc}"
-    rate, kind = float(sm.rate), None if sm.neutral is None else sm.neutral.kind
-    note = "" if kind is None else f"eigenvalue 1: {kind}" + (" (rate of the other modes)" if
-                                                             kind == "fixed-point family" else "")
-    return rate, rate < 1.0 and kind in (None, "fixed-point family"), note
+    verdict = sm.verdict
+    note = "" if verdict.decision.value == "converges" else verdict.decision.value
+    return float(verdict.rate), verdict.converges, note
 
 
 def _learn_chunk(ctx: dict, params: np.ndarray, delays: np.ndarray, seeds: list) -> list:

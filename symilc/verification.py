@@ -9,10 +9,11 @@ with a semisimple eigenvalue 1 the error does not see, by the same certificate o
 can say that the law as it runs converges, and then only locally around x_d.
 
 Scenarios: the nominal parameters and every vertex of the parameter box while there are at most
-``MAX_VERTICES`` vertices; beyond that a design of points (nominal, each parameter alone at each bound,
+``Budget.max_vertices`` vertices; beyond that a design of points (nominal, each parameter alone at each bound,
 a seeded Latin hypercube of 2 n_p points) plus a coordinate search from the worst one. Delays: tau1,
-mid, tau2, refined by bisection where neighbouring radii (capped at ``CLEARLY_DIVERGENT`` = 2) differ by more
-than ``delay_tol``.
+mid, tau2, refined by bisection where neighbouring radii (capped at ``Budget.clearly_divergent``) differ by more
+than ``delay_tol``. Every map's decision and rate is its ``MapVerdict`` (``symilc.lifted.decision``); the rows,
+the scenarios, the JSON and the overall sentence read it. The ``Budget`` that ran is in the Verdict.
 """
 
 from __future__ import annotations
@@ -30,7 +31,10 @@ from symilc.gain import as_gain
 from symilc.laws import make_law
 from symilc.lifted import (
     METHODS,
+    Budget,
+    Decision,
     SampledMap,
+    as_budget,
     first_contractive_power,
     law_jacobians,
     operator_first_contractive_power,
@@ -47,10 +51,6 @@ from symilc.results import Result, axes_for, short
 STATUSES = ("pass", "fail", "unknown")
 KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain")
 PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
-MAX_VERTICES = 16
-DELAY_TOL = 0.01
-MAX_DELAYS = 17
-CLEARLY_DIVERGENT = 2.0   # radii above it count as equal for the delay refinement: no verdict can change there
 
 
 @dataclass
@@ -83,17 +83,26 @@ class Check:
             self.params = [float(v) for v in np.ravel(self.params)]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Scenario:
-    """One checked scenario: the true delay, the parameters and the sampled map's decision and rate there."""
+    """One checked scenario: the true delay, the parameters and the sampled map's ``MapVerdict`` there (None: the
+    map could not be computed). ``radius`` is the verdict's rate; ``products``: the map's products with M per
+    purpose; ``limit``: the budget limit that stopped its certificate search, or None."""
 
     delay: float
     params: list[float]
     radius: float | None
     decision: str
+    verdict: object = None
+    products: dict = field(default_factory=dict)
+    limit: str | None = None
 
     def to_dict(self) -> dict:
-        return {"delay": self.delay, "parameters": self.params, "radius": self.radius, "decision": self.decision}
+        out = {"delay": self.delay, "parameters": self.params, "radius": self.radius, "decision": self.decision,
+               "products": self.products, "limit": self.limit}
+        if self.verdict is not None:
+            out["verdict"] = self.verdict.to_dict()
+        return out
 
 
 @dataclass(repr=False)
@@ -112,6 +121,7 @@ class Verdict(Result):
     results: dict = field(default_factory=dict, repr=False)
     scenarios: list[Scenario] = field(default_factory=list)
     checked: str = ""
+    budget: Budget = field(default_factory=Budget)
 
     @property
     def status(self) -> str:
@@ -121,9 +131,7 @@ class Verdict(Result):
     @property
     def paper_conditions(self) -> dict:
         """pass | fail of the paper's theorem's hypotheses (Assumptions 1-4 and (7)), with the failing rows."""
-        rows = [c for c in self.checks if c.kind in PAPER_KINDS]
-        failing = [c.name for c in rows if c.status != "pass"]
-        return {"status": "pass" if rows and not failing else "fail", "failing": failing}
+        return _paper_conditions(self.checks)
 
     def exit_code_for(self, strict: bool = False) -> int:
         """0 when the law as it runs is certified to converge at every checked scenario (and, with ``strict``,
@@ -147,7 +155,17 @@ class Verdict(Result):
     def to_dict(self) -> dict:
         return {"problem": self.problem, "checks": [asdict(c) for c in self.checks], "verdict": self.verdict,
                 "status": self.status, "converges": self.converges, "paper_conditions": self.paper_conditions,
-                "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios]}
+                "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios],
+                "budget": self.budget.to_dict(), "products": self.products}
+
+    @property
+    def products(self) -> dict:
+        """Products with M per purpose, summed over the scenarios (the matrix-free maps; empty when all are dense)."""
+        total: dict[str, int] = {}
+        for sc in self.scenarios:
+            for purpose, count in sc.products.items():
+                total[purpose] = total.get(purpose, 0) + count
+        return total
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1)
@@ -215,6 +233,12 @@ class Verdict(Result):
             axes[1].set_ylabel("sampled-map radius")
             axes[1].legend(fontsize=8)
         return a.figure
+
+
+def _paper_conditions(checks) -> dict:
+    rows = [c for c in checks if c.kind in PAPER_KINDS]
+    failing = [c.name for c in rows if c.status != "pass"]
+    return {"status": "pass" if rows and not failing else "fail", "failing": failing}
 
 
 def _status(ok: bool | None) -> str:
@@ -351,7 +375,7 @@ def _vertex_count(plant) -> int:
     return int(np.prod([len(set(b)) for b in plant.param_bounds]))
 
 
-def scenario_design(plant, max_vertices: int = MAX_VERTICES, seed: int = 0) -> tuple[np.ndarray, str]:
+def scenario_design(plant, max_vertices: int = Budget.max_vertices, seed: int = 0) -> tuple[np.ndarray, str]:
     """(S, n_p) parameter points to check and their description.
 
     At most ``max_vertices`` box vertices: the nominal point and every vertex. Beyond: the nominal point,
@@ -383,12 +407,13 @@ def scenario_design(plant, max_vertices: int = MAX_VERTICES, seed: int = 0) -> t
                             f"{samples} Latin-hypercube points (seed {seed}), then a coordinate search from the worst")
 
 
-def _map_at(problem, law, desired, tau, params, law_jac=None, method: str = "auto"):
+def _map_at(problem, law, desired, tau, params, budget: Budget, law_jac=None, method: str = "auto"):
     """The sampled map at one scenario, or the reason it could not be computed."""
     try:
         near = resample(problem, desired, problem.timepts, tau, params=params if params.size else None)
-        return sampled_map(problem, law, tau, near, params=params if params.size else None, law_jac=law_jac,
-                           first_k=False, build="fixed",   # one compiled trial per delay, whatever the grid's size
+        return sampled_map(problem, law, tau, near, params=params if params.size else None, budget=budget,
+                           law_jac=law_jac, first_k=False,
+                           build="fixed",   # one compiled trial per delay, whatever the grid's size
                            method=method)
     except SymilcValueError as exc:   # a perturbed trial along x_d failed: no linearization there
         return str(exc)
@@ -399,32 +424,32 @@ def _radius(m) -> float:
 
 
 def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
-                   method: str = "auto"):
+                   budget: Budget, method: str = "auto"):
     """Sampled maps on design x delays: delays refined where neighbouring radii differ by > ``delay_tol``,
     then (``search``) a coordinate search over the parameter bounds from the worst point."""
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
     # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
-    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law, method) else
+    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law, method, budget) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
         for tau in taus:
             for pt in pts:
                 if (tau, pt) not in maps:
-                    maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), law_jac, method)
+                    maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), budget, law_jac, method)
 
     taus = sorted(set(delays))
     evaluate(taus, points)
     tau1, tau2 = problem.delay_bounds
     min_gap = (tau2 - tau1) / 32
-    while refine and len(taus) < MAX_DELAYS:
+    cap = budget.clearly_divergent   # radii above it count as equal: no verdict can change there
+    while refine and len(taus) < budget.max_delays:
         gaps = []
         for a, b in zip(taus[:-1], taus[1:], strict=True):
-            diff = max((abs(min(_radius(maps[(a, pt)]), CLEARLY_DIVERGENT) - min(_radius(maps[(b, pt)]),
-                                                                                 CLEARLY_DIVERGENT))
-                        for pt in points), default=0.0)
+            diff = max((abs(min(_radius(maps[(a, pt)]), cap) - min(_radius(maps[(b, pt)]), cap)) for pt in points),
+                       default=0.0)
             if np.isfinite(diff) and diff > delay_tol and b - a > min_gap:
                 gaps.append((diff, a, b))
         if not gaps:
@@ -450,22 +475,29 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     return maps, taus
 
 
-def _first_power_of_worst(maps) -> None:
-    """The first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep theirs, some k);
-    on the operator path an extra within ``lifted.PRODUCT_BUDGET`` products (the trials the plain 2-norm may grow
-    for, or a lower bound on them), so verify stays O(N)."""
-    certified = [m for m in maps.values() if isinstance(m, SampledMap) and m.full.first_k is not None]
-    if certified:
-        worst = max(certified, key=lambda m: m.full.spectral_radius)
-        if worst.method == "operator":   # the first k within the product budget, else the k found stays
-            k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep))
-            if k is not None:
-                worst.full, worst.certificate = replace(worst.full, first_k=k, first_k_exact=True, weight=0.0), why
-            else:   # the weighted certificate stands; what the plain 2-norm showed is the transient's size
-                worst.certificate += f"; the plain 2-norm's first k: {why}"
-            return
+def _first_power_of_worst(maps, budget: Budget) -> dict:
+    """``maps`` with the first k with ||M^k||_2 < 1 for the certified map of largest radius (the others keep theirs,
+    some k); on the operator path an extra within ``budget.certificate_products`` products (the trials the plain
+    2-norm may grow for, or a lower bound on them), so verify stays O(N). A new dict: no map is changed."""
+    certified = [key for key, m in maps.items() if isinstance(m, SampledMap) and m.full.first_k is not None]
+    if not certified:
+        return maps
+    key = max(certified, key=lambda key: maps[key].full.spectral_radius)
+    worst = maps[key]
+    if worst.method == "operator":   # the first k within the product budget, else the k found stays
+        k, why = operator_first_contractive_power(restricted_operator(worst.matrix, worst.keep), budget.kmax,
+                                                  budget.certificate_products, True, "M", budget)
+        if k is not None:
+            worst = replace(worst, full=replace(worst.full, first_k=k, first_k_exact=True, weight=0.0,
+                                                certified_norm=None), certificate=why)
+        else:   # the weighted certificate stands; what the plain 2-norm showed is the transient's size
+            worst = replace(worst, certificate=worst.certificate + f"; the plain 2-norm's first k: {why}")
+    else:
         Mk = worst.matrix[np.ix_(worst.keep, worst.keep)]
-        worst.full = replace(worst.full, first_k=first_contractive_power(Mk), first_k_exact=True)
+        worst = replace(worst, full=replace(worst.full, first_k=first_contractive_power(Mk, budget.kmax),
+                                            first_k_exact=True))
+        worst = replace(worst, certificate=worst.full.certificate())
+    return {**maps, key: worst}
 
 
 def _sampled_row(problem, law, key, m) -> Check:
@@ -477,9 +509,9 @@ def _sampled_row(problem, law, key, m) -> Check:
         return Check(label, None, "spectral radius < 1", "unknown", f"not computed: {m}", where, kind="sampled",
                      delay=tau, params=params or None)
     a, x0, full = m.u_analysis, m.x0_analysis, m.full
-    decision = m.decision
-    status = {"converges": "pass", "fixed-point family": "pass", "diverges": "fail"}.get(decision, "unknown")
-    cert = m.certificate if m.method == "operator" and m.certificate else full.certificate()
+    verdict = m.verdict
+    status = verdict.status
+    cert = m.certificate or full.certificate()
     x0_text = ("x0 fixed (reset)" if x0 is None else
                f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
     out = m.left_out(problem.plant.n, problem.plant.m)
@@ -487,7 +519,8 @@ def _sampled_row(problem, law, key, m) -> Check:
     left = f"; left out (never reach the error): {shown}" if out else ""
     neutral = _neutral_text(m)
     return Check(
-        label, m.rate, "spectral radius < 1 (neutral modes split off)", status,
+        label, verdict.rate, "spectral radius < 1 (neutral modes split off)", status,
+        f"{verdict.decision.value}: {verdict.evidence}; "
         f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
         f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g}); {x0_text}; "
         f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
@@ -512,7 +545,7 @@ def _neutral_text(m: SampledMap) -> str:
     if nm.kind == "drift":
         return head + f", semisimple, but the affine term pushes along it by {nm.drift:.3g} per iteration: drift"
     rest = nm.rest
-    cert = (f"||R^k||_2 < 1 from k = {rest.first_k}" if rest.first_k is not None else "R not certified")
+    cert = rest.certificate().replace("M^", "R^") if rest.first_k is not None else "R not certified"
     seen = (f"seen by e with weight {nm.visibility:.2g} (e_inf depends on x_1(0) too)" if nm.visible else
             f"invisible in e (weight {nm.visibility:.2g})")
     text = (head + f", semisimple, {seen}: a family of fixed points; the other eigenvalues: radius "
@@ -523,12 +556,14 @@ def _neutral_text(m: SampledMap) -> str:
     return text
 
 
-def _confirm(problem, law, iterations, desired, reference: SampledMap | None, eps: float = 1e-5) -> Check:
+def _confirm(problem, law, iterations, desired, reference: SampledMap | None, tol: float,
+             eps: float = 1e-5) -> Check:
     """The rate of the real loop near x_d: a perturbation pushed through trial and law and renormalized
     every iteration (nominal parameters, the problem's delay, no w, v).
 
     d_{k+1} = (F(z_d + eps d_k) - F(z_d - eps d_k)) / (2 eps), |d_k| = 1, with F(z) = law(u, y(u, x0), x0) run by
-    the simulator (central differences: the plant's curvature does not bias the direction); |d_{k+1}| is the
+    the simulator (central differences: the plant's curvature does not bias the direction); ``tol``: the relative
+    agreement with the predicted rate that passes; |d_{k+1}| is the
     growth at iteration k and ``symilc.rates.contraction_rate`` fits the accumulated growth after the transient.
     Coordinates the sampled map leaves out (reset x0, silent samples) and, with a fixed-point family, its
     neutral directions are projected away, so the measured rate is that of the predicted spectrum.
@@ -578,24 +613,26 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, ep
     measured = result.rate
     status, notes = "unknown", []
     if np.isfinite(measured) and predicted and reference.by_norm:   # a bound on a switching loop, not its rate
-        status = "pass" if measured <= 1.10 * predicted else "fail"
-        notes.append(f"{'within' if status == 'pass' else 'above'} the worst-case bound {predicted:.4g} (+10%)")
+        status = "pass" if measured <= (1 + tol) * predicted else "fail"
+        notes.append(f"{'within' if status == 'pass' else 'above'} the worst-case bound {predicted:.4g} "
+                     f"(+{100 * tol:.3g}%)")
     elif np.isfinite(measured) and predicted:
         off = abs(measured - predicted) / predicted
         # an unsettled fit is a transient, not a rate: it neither confirms nor contradicts the prediction
-        status = "pass" if off <= 0.10 else ("fail" if result.settled else "unknown")
-        if off > 0.10:
+        status = "pass" if off <= tol else ("fail" if result.settled else "unknown")
+        if off > tol:
             first_k = None if reference is None else reference.full.first_k
             cause = ("the fit has not settled: the map is far from normal, so the perturbation reaches the dominant "
                      "mode only slowly" + (f" ({reference.full.certificate()})" if first_k else "")
                      if not result.settled else
                      "the real loop's linearization differs from the sampled map's (nonlinearity at this perturbation "
                      "size, noise amplified by a far-from-normal map, or a fixed point away from x_d)")
-            notes.append(f"disagreement {100 * off:.3g}% > 10%: {cause}")
+            notes.append(f"disagreement {100 * off:.3g}% > {100 * tol:.3g}%: {cause}")
         else:
             notes.append(f"agrees with the prediction to {100 * off:.2g}%")
     told = "" if predicted is None else f"; predicted (sampled map at tau = {tau:.4g}, nominal parameters) {predicted:.4g}"
-    return Check("confirmation rate", measured if np.isfinite(measured) else None, "within 10% of the predicted rate",
+    return Check("confirmation rate", measured if np.isfinite(measured) else None,
+                 f"within {100 * tol:.3g}% of the predicted rate",
                  status, f"perturbation of size {h:.2g} renormalized each iteration through the real trial and law at "
                  f"x_d, u_d ({len(logs) - 1} iterations, central differences): measured {result.describe()}{told}"
                  + "".join(f"; {t}" for t in notes) + (f"; {why}" if why else ""),
@@ -631,8 +668,8 @@ def _fmt_set(values) -> str:
 
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
-           desired=None, confirm: int = 300, delay_tol: float = DELAY_TOL, progress: bool | None = None,
-           parameters=None, method: str = "auto") -> Verdict:
+           desired=None, confirm: int = 300, delay_tol: float = 0.01, progress: bool | None = None,
+           parameters=None, method: str = "auto", budget: Budget | None = None) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -647,7 +684,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         A zero-phase Butterworth Q (cutoff in rad/s) for a law given by name.
     delays : sequence of float, optional
         True delays to check, exactly; default tau1, mid, tau2 refined by bisection until neighbouring
-        radii differ by less than ``delay_tol`` (at most ``MAX_DELAYS`` delays).
+        radii differ by less than ``delay_tol`` (at most ``budget.max_delays`` delays).
     norm : 2, 1 or "inf"
         Norm of (7) and (6).
     confirm : int
@@ -659,8 +696,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         it), e.g. the worst plants of a study: ``[s["parameters"] for s in study_result.scenarios()]``.
         Each within the declared parameter bounds.
     method : "auto", "dense" or "operator"
-        The sampled maps' path (``lifted.sampled_map``): "auto" forms M up to ``lifted.OPERATOR_SIZE``
+        The sampled maps' path (``lifted.sampled_map``): "auto" forms M up to ``budget.operator_size``
         coordinates and goes matrix-free beyond; "operator" always matrix-free (O(N) memory), "dense" always formed.
+    budget : Budget, optional
+        Every size, product count, tolerance and seed of the sampled maps and the scenario search
+        (``symilc.Budget``; None: its defaults). The Verdict keeps it (``budget``) and its JSON says it.
 
     Returns
     -------
@@ -668,6 +708,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     """
     problem = check_problem(problem)
     check_choice(method, METHODS, "method")
+    budget = as_budget(budget)
     given_points = _parameter_points(problem.plant, parameters)
     norm = parse_norm(norm)
     law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
@@ -694,7 +735,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
                        None, results, checked="nothing: no x_d")
-    design, described = scenario_design(problem.plant)
+    design, described = scenario_design(problem.plant, budget.max_vertices, budget.seed)
     if given_points is not None:
         design = np.unique(np.vstack([design, given_points]), axis=0)
         described += f"; plus {len(given_points)} given parameter point(s)"
@@ -719,18 +760,18 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
-    maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design,
-                                len(design) > 1 and _vertex_count(problem.plant) > MAX_VERTICES, delay_tol, method)
-    _first_power_of_worst(maps)
+    search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
+    maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design, search, delay_tol,
+                                budget, method)
+    maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
     rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
     checks += rows
-    scenarios = [Scenario(tau, list(pt), m.rate if isinstance(m, SampledMap) else None,
-                          m.decision if isinstance(m, SampledMap) else "unknown") for (tau, pt), m in sorted(maps.items())]
+    scenarios = [_scenario(tau, pt, m) for (tau, pt), m in sorted(maps.items())]
     refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
-               f"{MAX_DELAYS} delays)" if delays is None else " (as given)")
+               f"{budget.max_delays} delays)" if delays is None else " (as given)")
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
                 + " x ") + f"tau in {_fmt_set(taus)}{refined}")
@@ -738,14 +779,15 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.set_postfix_str("confirmation")
     if confirm:
         key = (problem.delay, nominal)
-        ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal), method=method)
-        checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None))
+        ref = maps.get(key) or _map_at(problem, law_obj, desired, problem.delay, np.array(nominal), budget,
+                                       method=method)
+        checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None,
+                               budget.confirm_tol))
     bar.update()
     bar.close()
-    converges = _converges(rows)
-    verdict = Verdict(problem.name, checks, "", converges, results, scenarios, checked)
-    verdict.verdict = _overall(problem, verdict, rows, maps)
-    return verdict
+    converges = _converges(maps)
+    return Verdict(problem.name, checks, _overall(problem, checks, converges, rows, maps), converges, results,
+                   scenarios, checked, budget)
 
 
 def _proposal(problem, checks, results) -> Verdict:
@@ -769,52 +811,64 @@ def _proposal(problem, checks, results) -> Verdict:
                    checked="Assumptions 1-4 only (no gain)")
 
 
-def _converges(rows) -> bool | None:
-    if not rows or any(c.status == "fail" for c in rows):
-        return False if rows else None
-    return True if all(c.status == "pass" for c in rows) else None
+def _scenario(tau, pt, m) -> Scenario:
+    if not isinstance(m, SampledMap):
+        return Scenario(tau, list(pt), None, Decision.UNKNOWN.value)
+    v = m.verdict
+    return Scenario(tau, list(pt), v.rate, v.decision.value, v, dict(m.products), m.limit_hit)
 
 
-def _overall(problem, verdict: Verdict, rows, maps) -> str:
-    c7 = next(c for c in verdict.checks if c.kind == "(7)")
+def _converges(maps) -> bool | None:
+    """True when every map converges, False when one diverges, else None (nothing computed counts as None)."""
+    decisions = [m.verdict.decision if isinstance(m, SampledMap) else Decision.UNKNOWN for m in maps.values()]
+    if not decisions:
+        return None
+    if Decision.DIVERGES in decisions:
+        return False
+    return True if all(d in (Decision.CONVERGES, Decision.FIXED_POINT_FAMILY) for d in decisions) else None
+
+
+def _overall(problem, checks, converges, rows, maps) -> str:
+    c7 = next(c for c in checks if c.kind == "(7)")
     on7 = (f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} "
            f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
-    paper = verdict.paper_conditions
+    paper = _paper_conditions(checks)
     cond = ("the paper's conditions hold" if paper["status"] == "pass" else
             "paper's conditions not met: " + ", ".join(paper["failing"]))
     decided = [c for c in rows if c.value is not None]
 
-    def estimated(c) -> bool:   # the matrix-free path's fallback: not the radius itself
-        m = maps.get((c.delay, tuple(c.params or [])))
-        return isinstance(m, SampledMap) and m.radius_estimated
+    def map_of(c):
+        return maps.get((c.delay, tuple(c.params or [])))
 
     def place(c):
-        if estimated(c):
-            return c.where + f" (power-iteration estimate {c.value:.4g}; ARPACK did not converge)"
-        return c.where + f" (radius {c.value:.4g})"
+        m = map_of(c)
+        if isinstance(m, SampledMap) and m.radius_estimated:
+            return c.where + f" (power-iteration estimate {c.value:.4g}; {m.full.radius.note})"
+        return c.where + f" (rate {c.value:.4g})"
 
-    if verdict.converges is True:
+    if converges is True:
         worst = max(decided, key=lambda c: c.value)
-        family = [maps[(c.delay, tuple(c.params or []))] for c in rows]
-        family = [m for m in family if m.decision == "fixed-point family"]
+        family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
         head = f"converges locally around x_d at every one of the {len(rows)} checked scenarios"
         if family:
             lim = family[0].limit
             where = ("" if lim is None else
-                     f": x_k(0) -> {np.round(lim['x0'], 6).tolist()}, sup|e_inf| = {lim['e_sup']:.3g} "
-                     f"(linearization at tau = {family[0].delay:.4g})")
+                     f": x_k(0) -> {np.round(lim['x0'], 6).tolist()}"
+                     + (f", sup|e_inf| = {lim['e_sup']:.3g}" if "e_sup" in lim else "")
+                     + f" (linearization at tau = {family[0].delay:.4g})")
             seen = ("seen by e: the limit error depends on x_1(0) as well" if family[0].neutral.visible else
                     "invisible in e")
             head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
                     f"{where}); " + head)
         how = "||M^k||_2 < 1" + (" (with the neutral modes split off: ||R^k||_2 < 1, R = M - P1)" if family else "")
-        if any(isinstance(m, SampledMap) and m.full.weight for m in maps.values()):
+        if any(m.full.weight or (m.neutral is not None and m.neutral.rest is not None and m.neutral.rest.weight)
+               for m in maps.values()):
             how = ("||M^k||_2 < 1 or, on the matrix-free maps, ||W M^k W^-1||_2 < 1 in a time weight W = e^(-lambda t) "
-                   "(the same eigenvalues)")
-        if any(isinstance(m, SampledMap) and m.by_norm for m in maps.values()):
+                   "(the same eigenvalues)" + (" with the neutral modes split off" if family else ""))
+        if any(m.by_norm for m in maps.values()):
             how = "sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < 1 (monotone ||e_k||_Qe)"
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
-    if verdict.converges is False:
+    if converges is False:
         bad = [c for c in rows if c.status == "fail"]
         worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
         others = f"{len(bad)} of {len(rows)} checked scenarios fail"
@@ -822,10 +876,12 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
         note = "; the nominal plant converges" if nominal_ok and problem.plant.parameters else ""
         value = "-" if worst.value is None else f"{worst.value:.4g}"
-        return (f"does not converge: the sampled law diverges at {worst.where} (radius {value}); {others}{note}; "
+        return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
     top = max(decided, key=lambda c: c.value) if decided else None
-    what = "power-iteration estimate of the radius" if top and estimated(top) else "radius"
+    top_map = None if top is None else map_of(top)
+    what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
+            else "rate")
     why = ("no sampled map could be computed" if not decided else
            f"the largest {what} is {top.value:.4g} but not every scenario is certified")
     if any(isinstance(m, SampledMap) and m.by_norm and m.error_norm >= 1 for m in maps.values()):
@@ -833,3 +889,20 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
                 ">= 1 somewhere -- a sufficient bound, not a sign of divergence; the weighted-sum law, robust='sum', "
                 "is affine and certified by its sampled map)")
     return f"cannot be certified: {why}; {on7}; {cond}"
+
+
+def __getattr__(name: str):
+    old = {"MAX_VERTICES": "max_vertices", "MAX_DELAYS": "max_delays", "CLEARLY_DIVERGENT": "clearly_divergent"}
+    if name in old:
+        import warnings
+
+        warnings.warn(f"symilc.verification.{name} is deprecated: use symilc.Budget().{old[name]}",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(Budget(), old[name])
+    if name == "DELAY_TOL":
+        import warnings
+
+        warnings.warn("symilc.verification.DELAY_TOL is deprecated: verify's delay_tol argument (default 0.01)",
+                      DeprecationWarning, stacklevel=2)
+        return 0.01
+    raise AttributeError(f"module 'symilc.verification' has no attribute {name!r}")

@@ -11,6 +11,7 @@ import pytest
 from test_cli_fuzz import model_text
 
 import symilc
+import symilc.rates
 from symilc.cli import build_parser, main
 
 matplotlib.use("Agg")
@@ -69,11 +70,17 @@ def test_learn_exit_code_is_the_tolerance(tiny, capsys):
     assert code == 1 and "NOT met" in out      # the same run, a tolerance it cannot reach (round-off is 1e-16)
 
 
-def test_learn_says_what_verify_predicts_when_they_disagree(tiny, capsys):
+def test_learn_hints_from_what_the_run_measured_and_names_the_verify_command(tiny, capsys):
+    """A run that misses --tol reads its own rate (no sampled map is built inside learn) and prints the verify
+    command that decides; on this scalar plant the law contracts by 0.5 per iteration (its sampled map's radius)."""
     code, out, _ = run(["learn", tiny, "--iterations", "2", "-q"], capsys)
     assert code == 1 and "NOT met" in out
-    # the law converges (radius 0.5 on this scalar plant): verify's prediction says the run is in its transient
-    assert "verify predicts convergence" in out and "try more --iterations" in out
+    assert "too few iterations to measure a rate" in out and f"`symilc verify {tiny} --delays " in out
+    code, out, _ = run(["learn", tiny, "--iterations", "12", "-q", "--tol", "1e-9"], capsys)
+    same = symilc.learn(symilc.load_problem(tiny), iterations=12, tol=1e-9, progress=False)
+    measured = symilc.rates.contraction_rate(same.error_change)
+    assert code == 1 and f"the run measured a rate of {measured.describe()}" in out, out
+    assert measured.rate < 0.5 and f"--delays {same.delay:g}`" in out
 
 
 def test_learn_plot_draws_three_panels(tiny, tmp_path, capsys):

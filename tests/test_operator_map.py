@@ -55,42 +55,32 @@ def test_bad_method_and_causal_laws_stay_dense(linear):
         sampled_map(p, law, p.delay, desired, method="operator")
 
 
-def test_a_power_iteration_estimate_never_says_diverges():
-    """Where ARPACK did not converge the radius is the power iteration's growth, which a far-from-normal map
-    shows for hundreds of iterations before it contracts: such a map is "unknown", never "diverges"."""
-    from symilc.lifted import LiftedAnalysis, SampledMap
-
-    def verdict(source):
-        full = LiftedAnalysis(1.011, source, None, [4], 1.011, np.array([1.011]), None, None, None, 4)
-        flags = np.zeros(4, dtype=bool)
-        return SampledMap(0.035, None, full, full, None, 0.0, flags, flags, method="operator").decision
-
-    assert verdict("power iteration (ARPACK did not converge in 3000 products)") == "unknown"
-    assert verdict("arpack") == "diverges"
-
-
 def test_arpack_gets_its_full_budget_only_where_no_certificate_decides(linear, monkeypatch):
-    """ARPACK first gets RATE_BUDGET products; where ||M^k||_2 < 1 then decides "converges" the radius is only
+    """ARPACK first gets budget.rate_products; where ||M^k||_2 < 1 then decides "converges" the radius is only
     the rate reported and no more is spent on it; where no certificate is found (here: a certificate budget of
-    one product) the rest of RADIUS_BUDGET goes to it, from the same power iteration."""
-    from symilc import lifted
+    one product) the rest of budget.radius_products goes to it, from the same power iteration; the map says which
+    limit stopped the search and how many products each purpose used."""
+    from symilc.lifted import Budget, RadiusFact, maps
 
     p, desired = linear
     law = symilc.PaperLaw(p, q_filter=20.0)
-    calls = []
+    calls, budget = [], Budget()
 
-    def unconverged(op, power, budget, seed=0):
-        calls.append((budget, power.gelfand))
-        return power.gelfand, f"power iteration (ARPACK did not converge in {budget} products)"
+    def unconverged(op, power, products, budget=None):
+        calls.append((products, power.gelfand))
+        return RadiusFact(power.gelfand, "power iteration", False, f"ARPACK did not converge in {products} products")
 
-    monkeypatch.setattr(lifted, "arpack_radius", unconverged)
-    certified = lifted.operator_sampled_map(p, law, p.delay, desired)
-    assert [b for b, _ in calls] == [lifted.RATE_BUDGET] and certified.decision == "converges"
+    monkeypatch.setattr(maps, "arpack_radius", unconverged)
+    certified = maps.operator_sampled_map(p, law, p.delay, desired)
+    assert [b for b, _ in calls] == [budget.rate_products] and certified.decision == "converges"
+    assert certified.limit_hit is None and certified.products["certificate"] > 0
     calls.clear()
-    undecided = lifted.operator_sampled_map(p, law, p.delay, desired, products=1)
-    assert [b for b, _ in calls] == [lifted.RATE_BUDGET, lifted.RADIUS_BUDGET - lifted.RATE_BUDGET]
+    undecided = maps.operator_sampled_map(p, law, p.delay, desired, products=1)
+    rest = budget.radius_products - budget.rate_products
+    assert [b for b, _ in calls] == [budget.rate_products, rest]
     assert calls[0][1] == calls[1][1] and undecided.full.first_k is None and undecided.decision == "unknown"
-    assert f"did not converge in {lifted.RADIUS_BUDGET - lifted.RATE_BUDGET}" in undecided.full.radius_source
+    assert f"did not converge in {rest}" in undecided.full.radius_source and not undecided.full.radius.trusted
+    assert undecided.limit_hit in ("products", "gram basis")
 
 
 @pytest.mark.parametrize("model", ["linear_delay", "wellposed_example"])
@@ -138,10 +128,10 @@ def test_operator_certificate_finds_the_dense_first_k(seed, size, radius, skew):
     norms = [np.linalg.norm(np.linalg.matrix_power(A, k), 2) for k in range(1, 401)]
     dense = first_contractive_power(A, kmax=400)
     assume(dense is not None and min(abs(np.array(norms[:dense]) - 1.0)) > 1e-6)
-    k, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, budget=10**6)
+    k, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, products=10**6)
     assert k == dense, why
     assert norms[k - 1] < 1.0 <= max(norms[:k - 1], default=0.0) or k == 1
-    some, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, budget=10**6, first=False)
+    some, why = operator_first_contractive_power(aslinearoperator(A), kmax=400, products=10**6, first=False)
     assert some is not None and some >= k and norms[some - 1] < 1.0, why
 
 
@@ -153,7 +143,7 @@ def test_a_budget_too_small_says_what_it_proved():
     from symilc.lifted import operator_first_contractive_power
 
     A = np.array([[0.99, 50.0], [0.0, 0.99]])   # ||A^k||_2 >= 1 until k is near 900
-    k, why = operator_first_contractive_power(aslinearoperator(A), kmax=2000, budget=300)
+    k, why = operator_first_contractive_power(aslinearoperator(A), kmax=2000, products=300)
     assert k is None and "budget of 300 products" in why and "||M^" in why and ">= " in why and "for every k <= " in why, why
 
 
@@ -162,16 +152,18 @@ def test_the_scan_stops_where_the_budget_cannot_pay_for_the_gram():
     the scan stops there, having spent k products, and says so; with the budget it certifies the dense first k."""
     from scipy.sparse.linalg import aslinearoperator
 
-    from symilc.lifted import _scan, first_contractive_power
+    from symilc.lifted import first_contractive_power
+    from symilc.lifted.operator import _scan
 
     A = 0.9 * np.eye(6) + 2.0 * np.eye(6, k=1)   # a Jordan-like transient: ||A^k||_2 >= 1 up to k = 255
     first = first_contractive_power(A, 5000)
-    k, why, value, spent = _scan(aslinearoperator(A), 5000, 2000, True, "M")
-    assert k is None and value is None and spent < first and "needs at least" in why and "of the budget of 2000" in why
-    proved = int(why.split("for every k <= ")[1].split(" ")[0])
+    found = _scan(aslinearoperator(A), 5000, 2000, True, "M")
+    assert found.k is None and found.norm is None and found.spent < first and found.limit == "gram basis"
+    assert "needs at least" in found.why and "of the budget of 2000" in found.why
+    proved = int(found.why.split("for every k <= ")[1].split(" ")[0])
     assert proved < first                      # what it proved is true
-    k, why, value, spent = _scan(aslinearoperator(A), 5000, 10 ** 5, True, "M")
-    assert k == first and value < 1.0 and spent <= 10 ** 5, why
+    found = _scan(aslinearoperator(A), 5000, 10 ** 5, True, "M")
+    assert found.k == first and found.norm < 1.0 and found.spent <= 10 ** 5 and found.limit is None, found.why
 
 
 def test_radius_of_small_and_nilpotent_operators():
@@ -184,10 +176,11 @@ def test_radius_of_small_and_nilpotent_operators():
     for size in range(3, 10):
         S = rng.normal(size=(size, size))
         A = (S + S.T) / (2.0 * size)             # symmetric: its eigenvalues are well-conditioned
-        radius, source, _, _ = operator_radius(aslinearoperator(A))
-        assert source == "arpack" and radius == pytest.approx(np.max(np.abs(np.linalg.eigvalsh(A))), abs=1e-10)
-    radius, source, _, _ = operator_radius(aslinearoperator(np.eye(12, k=1)))   # nilpotent: N^12 = 0
-    assert radius == 0.0 and "= 0 for a random v" in source
+        radius, _, _ = operator_radius(aslinearoperator(A))
+        assert radius.method == "arpack" and radius.trusted
+        assert radius.value == pytest.approx(np.max(np.abs(np.linalg.eigvalsh(A))), abs=1e-10)
+    radius, _, _ = operator_radius(aslinearoperator(np.eye(12, k=1)))   # nilpotent: N^12 = 0
+    assert radius.value == 0.0 and "= 0 for a random v" in radius.note
 
 
 def test_a_ritz_value_above_one_must_grow_like_an_eigenvalue():
@@ -196,14 +189,16 @@ def test_a_ritz_value_above_one_must_grow_like_an_eigenvalue():
     does not."""
     from scipy.sparse.linalg import aslinearoperator
 
-    from symilc.lifted import CONFIRM_STEPS, _growth, operator_radius
+    from symilc.lifted import Budget, operator_radius
+    from symilc.lifted.operator import _growth
 
     B = np.diag(np.r_[1.2, np.linspace(0.0, 0.9, 20)])
-    assert operator_radius(aslinearoperator(B))[:2] == (pytest.approx(1.2, abs=1e-12), "arpack")
+    radius = operator_radius(aslinearoperator(B))[0]
+    assert radius.value == pytest.approx(1.2, abs=1e-12) and radius.method == "arpack" and radius.trusted
     A = 0.5 * np.eye(10) + 3.0 * np.eye(10, k=1)
     x = 0.2 ** np.arange(10)
     assert np.linalg.norm(A @ x - 1.1 * x) < 1e-6
-    assert abs(_growth(aslinearoperator(A), x, CONFIRM_STEPS) - 1.1) > 0.1
+    assert abs(_growth(aslinearoperator(A), x, Budget().confirm_steps) - 1.1) > 0.1
 
 
 def test_tiny_operators_get_the_exact_norm():
@@ -264,7 +259,8 @@ def test_time_weights_certify_a_travelling_front_at_a_k_bounded_in_N(N):
     dt = 0.05
     M = 0.5 * np.eye(N) + 0.6 * np.eye(N, k=-1)
     times = dt * np.arange(N)
-    k, why, lam, norm = weighted_contractive_power(aslinearoperator(M), times, budget=20000)
+    found = weighted_contractive_power(aslinearoperator(M), times, products=20000)
+    k, why, lam, norm = found.k, found.why, found.weight, found.norm
     assert k is not None and k <= 40 and lam > 0, why
     w = np.exp(-lam * (times - times.mean()))
     P = np.linalg.matrix_power((w[:, None] * M) / w[None, :], k)
@@ -286,6 +282,7 @@ def test_weighted_certificate_bounds_a_closed_form_radius():
     N = 400
     M = 0.5 * np.eye(N) + 0.6 * np.eye(N, k=-1) + 0.05 * np.eye(N, k=1)
     exact = 0.5 + 2.0 * np.sqrt(0.6 * 0.05) * np.cos(np.pi / (N + 1))
-    k, why, lam, norm = weighted_contractive_power(aslinearoperator(M), 0.05 * np.arange(N), budget=20000)
+    found = weighted_contractive_power(aslinearoperator(M), 0.05 * np.arange(N), products=20000)
+    k, why, lam, norm = found.k, found.why, found.weight, found.norm
     assert k is not None and lam > 0, why
     assert exact <= norm ** (1.0 / k) < 1.0

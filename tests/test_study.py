@@ -14,7 +14,7 @@ from symilc import studies
 from symilc.cli import main
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcError, SymilcTypeError, SymilcValueError
-from symilc.lifted import sampled_map
+from symilc.lifted import Budget, sampled_map
 from symilc.studies import parse_distribution
 
 MODEL = "uncertain_gain"
@@ -141,7 +141,7 @@ def test_convergence_probability_agrees_with_a_dense_grid(problem):
     law = symilc.make_law("paper", problem, q_filter=20.0)
     base = desired_trajectory(problem)
     radii = [sampled_map(problem, law, tau, resample(problem, base, problem.timepts, tau, params=[b]), params=[b],
-                         kmax=1).full.spectral_radius
+                         budget=Budget(kmax=1)).full.spectral_radius
              for b in np.linspace(0.5, 2.5, 41) for tau in np.linspace(*problem.delay_bounds, 3)]
     grid = float(np.mean(np.array(radii) < 1))
     assert 0.6 < grid < 0.9 and max(radii) > 1.3   # a box whose upper end diverges

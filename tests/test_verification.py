@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 
 import casadi as ca
 import numpy as np
@@ -69,7 +70,12 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     d = v.to_dict()
     assert {"name", "value", "threshold", "status", "evidence", "where", "kind", "delay", "params"} <= set(d["checks"][0])
     assert {"converges", "paper_conditions", "scenarios", "checked"} <= set(d)
-    assert d["scenarios"] == [{"delay": 0.02, "parameters": [], "radius": row.value, "decision": "converges"}]
+    sc = d["scenarios"]
+    assert [{k: s[k] for k in ("delay", "parameters", "radius", "decision")} for s in sc] == [
+        {"delay": 0.02, "parameters": [], "radius": row.value, "decision": "converges"}]
+    assert sc[0]["verdict"]["certificate"] == {"kind": "2-norm", "k": v.results["sampled"][0.02].full.first_k,
+                                               "norm": None, "weight": 0.0, "first": True}
+    assert sc[0]["limit"] is None and d["budget"]["kmax"] == 2000
     assert d["paper_conditions"] == {"status": "fail", "failing": ["A2 b_f"]}     # -2 x: a linear drift, no global bound
     assert v.exit_code_for(strict=True) == 1
 
@@ -212,7 +218,7 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     # 40 iterations are too few to confirm here: this map is far from normal (||M^k||_2 < 1 only at k = 128 at
     # the problem's delay), so the fit has not settled on the dominant mode: the row says so and stays undecided
     assert confirm.status == "unknown" and "the fit has not settled" in confirm.evidence
-    assert "||M^k||_2 < 1 " in confirm.evidence   # the certificate, and its k
+    assert re.search(r"\|\|M\^\d+\|\|_2 < 1", confirm.evidence)   # the certificate, and its k
 
 
 
@@ -418,5 +424,5 @@ def test_matrix_free_verify_agrees_with_the_dense_one(wellposed):
         if m.full.first_k_exact:   # the worst map: its plain first k, exactly, on both paths
             assert o.full.first_k == m.full.first_k and o.full.weight == 0.0
         else:                      # the others: the weighted certificate, at a k below the plain one's
-            assert o.full.weight > 0 and "W M^k W^-1" in o.full.certificate() and o.full.first_k < 66
+            assert o.full.weight > 0 and o.full.certificate_fact.kind == "weighted 2-norm" and o.full.first_k < 66
     assert "time weight" in oper.verdict and "time weight" not in dense.verdict

@@ -1,0 +1,122 @@
+"""``Budget``: every size, product count, tolerance, power and seed the verdict's numerics use, in one frozen object.
+
+``verify(..., budget=Budget(...))`` passes it down to every sampled map, so a run is steered by its arguments and
+the messages quote the budget that ran. ``Budget()`` holds the defaults; ``dataclasses.replace`` (or
+``Budget(max_products=...)``) makes a changed copy. The comments give the measurement behind each default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from symilc.errors import SymilcValueError
+
+
+@dataclass(frozen=True)
+class Budget:
+    """The verdict's budgets and tolerances (frozen; ``dataclasses.replace`` makes a changed copy).
+
+    Parameters
+    ----------
+    operator_size : int
+        method "auto" forms M up to this many coordinates z = (x0, u) and goes matrix-free beyond (one map at
+        tau = 0.035: formed 2.1 s vs matrix-free 2.6 s at 602 coordinates, 43.6 vs 8.4 s at 1 402).
+    kmax : int
+        The largest power k a dense certificate ||M^k||_2 < 1 looks at.
+    squarings, small_block : int
+        Repeated squarings of the dense Gelfand estimate; diagonal blocks up to ``small_block`` give the radius by
+        LAPACK.
+    certificate_products, sample_products, max_products : int
+        Products with M the matrix-free certificate may spend: max(certificate_products, sample_products / (N + 1)),
+        at most max_products (so its time stays about constant from N = 1 500 to 15 000 and linear beyond).
+    radius_products, rate_products : int
+        ARPACK's products on a radius before the power estimate stands; of those, what it gets before the
+        certificate is tried (once a certificate decides, the radius is only the reported rate).
+    power_steps, confirm_steps, weight_probe : int
+        Products of the power estimate; products that confirm a Ritz value >= 1; products per time weight of the
+        probe that ranks the weights.
+    radius_tol : float
+        ARPACK's relative residual (above the rounding floor of a product: 9e-13 at 40 004 coordinates).
+    gram_tols : tuple of float
+        eigsh's residuals on (M^k)^T M^k, loose first.
+    decayed : float
+        The chain's norm below which eigsh is asked about k when any k will do.
+    gram_vectors : int
+        eigsh's Lanczos basis on the Gram.
+    neutral_rank, neutral_pairing, neutral_visible, neutral_drift, neutral_trigger : float
+        The eigenvalue-1 analysis: rank of M - I, left/right pairing, visibility in e, drift, and how close to 1 a
+        radius must be for it to run.
+    weight_spans : tuple of float
+        The lambda T tried for the time weight W = e^(-lambda t) (within e^(+-500): double range).
+    max_vertices, max_delays : int
+        ``symilc.verify``: every vertex of the parameter box up to this many; the delay refinement's cap.
+    clearly_divergent : float
+        Radii above it count as equal for the delay refinement.
+    confirm_tol : float
+        The confirmation's relative agreement with the predicted rate.
+    seed : int
+        The power estimate's start; the scan, the probe and the quiet-column test use seed + 3, + 4, + 2.
+    """
+
+    operator_size: int = 800
+    kmax: int = 2000
+    squarings: int = 14
+    small_block: int = 8
+    certificate_products: int = 4000
+    sample_products: int = 60_000_000
+    max_products: int = 40_000
+    radius_products: int = 3000
+    rate_products: int = 600
+    power_steps: int = 400
+    confirm_steps: int = 32
+    weight_probe: int = 32
+    radius_tol: float = 1e-10
+    gram_tols: tuple[float, ...] = (1e-2, 1e-4, 1e-10)
+    decayed: float = 0.1
+    gram_vectors: int = 4
+    neutral_rank: float = 1e-7
+    neutral_pairing: float = 1e-6
+    neutral_visible: float = 1e-5
+    neutral_drift: float = 1e-9
+    neutral_trigger: float = 1e-5
+    weight_spans: tuple[float, ...] = (0.0, 10.0, 30.0, 100.0, 300.0, 1000.0, -10.0, -30.0, -100.0, -300.0, -1000.0)
+    max_vertices: int = 16
+    max_delays: int = 17
+    clearly_divergent: float = 2.0
+    confirm_tol: float = 0.10
+    seed: int = 0
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "seed":
+                ok = isinstance(value, int) and not isinstance(value, bool) and value >= 0
+            elif isinstance(value, tuple):
+                ok = len(value) > 0 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            elif f.type == "int":
+                ok = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+            else:
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+            if not ok:
+                raise SymilcValueError(f"budget.{f.name}", f"is {value!r}",
+                                       "give a positive number (a seed: an integer >= 0; a tuple: numbers)")
+        if self.rate_products > self.radius_products:
+            raise SymilcValueError("budget.rate_products", f"{self.rate_products} exceeds radius_products = "
+                                   f"{self.radius_products}", "give rate_products <= radius_products")
+
+    def certificate_budget(self, N: int) -> int:
+        """Products with M the matrix-free certificate may spend at N samples: max(certificate_products,
+        sample_products / (N + 1)), at most max_products."""
+        return int(min(self.max_products, max(self.certificate_products, self.sample_products // (N + 1))))
+
+    def to_dict(self) -> dict:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+
+
+def as_budget(value) -> Budget:
+    """``value`` as a Budget: None gives the defaults; a Budget passes; anything else is named."""
+    if value is None:
+        return Budget()
+    if isinstance(value, Budget):
+        return value
+    raise SymilcValueError("budget", f"is a {type(value).__name__}", "give symilc.Budget(...) or leave it out")

@@ -1,0 +1,209 @@
+"""``MapVerdict``: the one place a sampled map's facts become a decision, a rate and the sentence that says so.
+
+Each map yields typed facts (``MapFacts``): its radius with the method that produced it and whether it is the
+radius itself (``RadiusFact.trusted``; a power-iteration estimate is not: a far-from-normal map grows for hundreds
+of products before it contracts), the certificate of convergence or None (``Certificate``), the eigenvalue-1
+structure (``NeutralFact``) and, for a worst-case law, its error-norm bound. ``decide`` maps them, purely, to a
+frozen ``MapVerdict``; every consumer (verify's rows and JSON, the report, learn's hint, studies, law comparisons)
+reads that object.
+
+The decision table (first matching row wins):
+
+================================  ==================  =====================================
+facts                             decision            rate
+================================  ==================  =====================================
+worst-case law, sup norm < 1      converges           the norm bound
+worst-case law, sup norm >= 1     unknown             the norm bound
+a certificate                     converges           the radius
+eigenvalue 1 Jordan or drift      diverges            the radius
+eigenvalue 1 semisimple, the      fixed-point family  the other eigenvalues' radius
+other eigenvalues certified
+... other radius >= 1, trusted    diverges            the other eigenvalues' radius
+... otherwise                     unknown             the other eigenvalues' radius
+radius >= 1, trusted              diverges            the radius
+otherwise                         unknown             the radius
+================================  ==================  =====================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+
+class Decision(StrEnum):
+    """What the sampled map says about the loop near x_d."""
+
+    CONVERGES = "converges"
+    FIXED_POINT_FAMILY = "fixed-point family"
+    DIVERGES = "diverges"
+    UNKNOWN = "unknown"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+RADIUS_METHODS = ("diagonal blocks", "gelfand", "arpack", "power iteration", "error norm")
+
+
+@dataclass(frozen=True)
+class RadiusFact:
+    """A spectral radius, the ``method`` that produced it (one of ``RADIUS_METHODS``) and whether it is the radius
+    itself (``trusted``: it may then decide "diverges") or an estimate; ``note``: why an estimate stands, and
+    on which operator (e.g. the weighted map W M W^-1) it was computed."""
+
+    value: float
+    method: str
+    trusted: bool
+    note: str = ""
+
+    def __post_init__(self):
+        if self.method not in RADIUS_METHODS:
+            raise ValueError(f"RadiusFact.method {self.method!r} is not one of {RADIUS_METHODS}")
+
+    def describe(self) -> str:
+        what = "radius" if self.trusted else "estimate of the radius"
+        return f"{what} {self.value:.4g} ({self.method}{'; ' + self.note if self.note else ''})"
+
+
+CERTIFICATE_KINDS = ("2-norm", "weighted 2-norm", "error norm")
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Proof of convergence: ``kind`` "2-norm" (||M^k||_2 < 1), "weighted 2-norm" (||W M^k W^-1||_2 < 1,
+    W = e^(-``weight`` t)) or "error norm" (a worst-case law's sup ||I - J K||_Qe < 1, k = 1); ``norm`` the bound
+    (None where only "< 1" was decided); ``first``: k is the first such power."""
+
+    kind: str
+    k: int
+    norm: float | None = None
+    weight: float = 0.0
+    first: bool = False
+
+    def __post_init__(self):
+        if self.kind not in CERTIFICATE_KINDS:
+            raise ValueError(f"Certificate.kind {self.kind!r} is not one of {CERTIFICATE_KINDS}")
+
+    def describe(self, name: str = "M") -> str:
+        bound = "< 1" if self.norm is None else f"<= {self.norm:.6g} < 1"
+        if self.kind == "error norm":
+            return f"sup ||I - J K||_Qe {bound}"
+        if self.kind == "weighted 2-norm":
+            return (f"||W {name}^{self.k} W^-1||_2 {bound}, W = diag(e^(-lambda t)), lambda = {self.weight:.4g} /s"
+                    + ("" if self.first else " (not necessarily the first k)"))
+        return (f"||{name}^k||_2 {bound} from k = {self.k}" if self.first else
+                f"||{name}^{self.k}||_2 {bound} (not necessarily the first k)")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "k": self.k, "norm": self.norm, "weight": self.weight, "first": self.first}
+
+
+NEUTRAL_KINDS = ("fixed-point family", "jordan", "drift")
+
+
+@dataclass(frozen=True)
+class NeutralFact:
+    """Eigenvalue 1 of the map: ``kind`` (one of ``NEUTRAL_KINDS``), ``geometric`` eigenvectors, ``visible`` in e;
+    for a semisimple 1 the radius of the other eigenvalues (``rest``) and their certificate (``rest_certificate``)."""
+
+    kind: str
+    geometric: int
+    visible: bool
+    rest: RadiusFact | None = None
+    rest_certificate: Certificate | None = None
+
+    def __post_init__(self):
+        if self.kind not in NEUTRAL_KINDS:
+            raise ValueError(f"NeutralFact.kind {self.kind!r} is not one of {NEUTRAL_KINDS}")
+
+
+@dataclass(frozen=True)
+class MapFacts:
+    """What one sampled map showed: its ``radius``, a ``certificate`` or None, the ``neutral`` modes or None and,
+    for a worst-case law (``by_norm``), the bound ``error_norm`` that alone decides."""
+
+    radius: RadiusFact
+    certificate: Certificate | None = None
+    neutral: NeutralFact | None = None
+    error_norm: float | None = None
+    by_norm: bool = False
+
+
+@dataclass(frozen=True)
+class MapVerdict:
+    """The decision of one sampled map, its predicted asymptotic ``rate`` and the ``evidence`` in words."""
+
+    decision: Decision
+    rate: float
+    evidence: str
+    facts: MapFacts
+
+    @property
+    def converges(self) -> bool:
+        """Converges (to x_d's point, or to a point of the fixed-point family)."""
+        return self.decision in (Decision.CONVERGES, Decision.FIXED_POINT_FAMILY)
+
+    @property
+    def status(self) -> str:
+        """A verdict row's status: pass | fail | unknown."""
+        return {Decision.DIVERGES: "fail", Decision.UNKNOWN: "unknown"}.get(self.decision, "pass")
+
+    def sentence(self, where: str = "") -> str:
+        """One line for people: the decision, the rate and the evidence (``where``: e.g. "at tau = 0.05")."""
+        at = f" {where}" if where else ""
+        return f"{self.decision.value}{at}: rate {_num(self.rate)}; {self.evidence}"
+
+    def to_dict(self) -> dict:
+        f = self.facts
+        return {"decision": self.decision.value, "rate": None if not math.isfinite(self.rate) else self.rate,
+                "radius": {"value": f.radius.value, "method": f.radius.method, "trusted": f.radius.trusted},
+                "certificate": None if f.certificate is None else f.certificate.to_dict(),
+                "neutral": None if f.neutral is None else {
+                    "kind": f.neutral.kind, "geometric": f.neutral.geometric, "visible": f.neutral.visible,
+                    "rest_radius": None if f.neutral.rest is None else f.neutral.rest.value,
+                    "rest_certificate": (None if f.neutral.rest_certificate is None else
+                                         f.neutral.rest_certificate.to_dict())},
+                "evidence": self.evidence}
+
+
+def _num(value: float) -> str:
+    return f"{value:.4g}" if math.isfinite(value) else "not computed"
+
+
+def decide(facts: MapFacts) -> MapVerdict:
+    """The decision table of this module's docstring, applied to ``facts``."""
+    radius, cert, neutral = facts.radius, facts.certificate, facts.neutral
+    if facts.by_norm:
+        bound = facts.error_norm
+        if bound < 1:
+            return MapVerdict(Decision.CONVERGES, bound, f"worst-case bound sup ||I - J K||_Qe = {bound:.4g} < 1",
+                              facts)
+        return MapVerdict(Decision.UNKNOWN, bound, f"worst-case bound sup ||I - J K||_Qe = {bound:.4g} >= 1: a "
+                          "sufficient bound, not a sign of divergence", facts)
+    if cert is not None:
+        return MapVerdict(Decision.CONVERGES, radius.value, f"certified by {cert.describe()}; {radius.describe()}",
+                          facts)
+    if neutral is not None:
+        if neutral.kind == "jordan":
+            return MapVerdict(Decision.DIVERGES, radius.value, "eigenvalue 1 in a Jordan block: slow divergence",
+                              facts)
+        if neutral.kind == "drift":
+            return MapVerdict(Decision.DIVERGES, radius.value, "eigenvalue 1 semisimple, but the affine term pushes "
+                              "the iterates along it: drift", facts)
+        rest = neutral.rest
+        seen = "seen by e: the limit depends on x_1(0)" if neutral.visible else "invisible in e"
+        head = f"eigenvalue 1 semisimple ({neutral.geometric} eigenvector(s), {seen}): a family of fixed points"
+        if neutral.rest_certificate is not None:
+            return MapVerdict(Decision.FIXED_POINT_FAMILY, rest.value, f"{head}; the other eigenvalues: "
+                              f"{rest.describe()}, certified by {neutral.rest_certificate.describe('R')}", facts)
+        if rest is not None and rest.trusted and rest.value >= 1:
+            return MapVerdict(Decision.DIVERGES, rest.value, f"{head}; but the other eigenvalues: {rest.describe()} "
+                              ">= 1", facts)
+        return MapVerdict(Decision.UNKNOWN, rest.value if rest is not None else radius.value,
+                          f"{head}; the other eigenvalues are not certified"
+                          + (f" ({rest.describe()})" if rest is not None else ""), facts)
+    if radius.trusted and radius.value >= 1:
+        return MapVerdict(Decision.DIVERGES, radius.value, f"{radius.describe()} >= 1", facts)
+    return MapVerdict(Decision.UNKNOWN, radius.value, f"{radius.describe()}, no certificate", facts)

@@ -1,0 +1,110 @@
+"""The one decision: ``decide`` from a table of typed facts, and the Budget that steers the numerics behind them."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import symilc
+from symilc.lifted import (
+    Budget,
+    Certificate,
+    Decision,
+    MapFacts,
+    NeutralFact,
+    RadiusFact,
+    decide,
+    first_contractive_power,
+)
+
+TRUSTED = RadiusFact(0.8, "arpack", True)
+ESTIMATE = RadiusFact(1.011, "power iteration", False, "ARPACK did not converge in 600 products")
+CERT = Certificate("weighted 2-norm", 8, 0.76, 2.28)
+REST = RadiusFact(0.7, "gelfand", True)
+REST_CERT = Certificate("2-norm", 12, None, 0.0, True)
+
+CASES = [   # (facts, decision, rate)
+    (MapFacts(TRUSTED, CERT), Decision.CONVERGES, 0.8),
+    (MapFacts(ESTIMATE, CERT), Decision.CONVERGES, 1.011),          # a certificate needs no trusted radius
+    (MapFacts(RadiusFact(1.2, "arpack", True)), Decision.DIVERGES, 1.2),
+    (MapFacts(RadiusFact(1.2, "diagonal blocks", True)), Decision.DIVERGES, 1.2),
+    (MapFacts(ESTIMATE), Decision.UNKNOWN, 1.011),                   # an estimate never says "diverges"
+    (MapFacts(TRUSTED), Decision.UNKNOWN, 0.8),                      # below 1 but not certified
+    (MapFacts(RadiusFact(1.0, "gelfand", True), None, NeutralFact("fixed-point family", 1, False, REST, REST_CERT)),
+     Decision.FIXED_POINT_FAMILY, 0.7),
+    (MapFacts(RadiusFact(1.0, "gelfand", True), None, NeutralFact("fixed-point family", 1, True, REST, None)),
+     Decision.UNKNOWN, 0.7),
+    (MapFacts(RadiusFact(1.0, "gelfand", True), None,
+              NeutralFact("fixed-point family", 1, False, RadiusFact(1.05, "gelfand", True), None)),
+     Decision.DIVERGES, 1.05),
+    (MapFacts(RadiusFact(1.0, "gelfand", True), None,
+              NeutralFact("fixed-point family", 1, False, RadiusFact(1.05, "power iteration", False), None)),
+     Decision.UNKNOWN, 1.05),
+    (MapFacts(RadiusFact(1.0, "gelfand", True), None, NeutralFact("jordan", 1, True)), Decision.DIVERGES, 1.0),
+    (MapFacts(RadiusFact(1.0, "gelfand", True), None, NeutralFact("drift", 1, True, REST, REST_CERT)),
+     Decision.DIVERGES, 1.0),
+    (MapFacts(TRUSTED, None, None, 0.9, True), Decision.CONVERGES, 0.9),       # a worst-case law: its bound alone
+    (MapFacts(RadiusFact(0.5, "gelfand", True), CERT, None, 1.3, True), Decision.UNKNOWN, 1.3),
+]
+
+
+@pytest.mark.parametrize("facts, decision, rate", CASES)
+def test_the_decision_table(facts, decision, rate):
+    verdict = decide(facts)
+    assert verdict.decision is decision and verdict.rate == pytest.approx(rate)
+    assert verdict.status == {Decision.CONVERGES: "pass", Decision.FIXED_POINT_FAMILY: "pass",
+                              Decision.DIVERGES: "fail", Decision.UNKNOWN: "unknown"}[decision]
+    assert verdict.sentence().startswith(decision.value) and verdict.to_dict()["decision"] == decision.value
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        verdict.rate = 0.0
+
+
+def test_facts_reject_unknown_methods_and_kinds():
+    with pytest.raises(ValueError, match="method"):
+        RadiusFact(0.5, "power iteration (ARPACK did not converge)", False)
+    with pytest.raises(ValueError, match="kind"):
+        Certificate("lambda-norm", 3)
+    with pytest.raises(ValueError, match="kind"):
+        NeutralFact("family", 1, False)
+
+
+def test_the_certificate_message_quotes_the_kmax_that_ran():
+    """A dense search that finds nothing says which kmax it searched (the budget), not a fixed number."""
+    from symilc.lifted import analyze
+
+    A = np.array([[0.99, 50.0], [0.0, 0.99]])   # ||A^k||_2 >= 1 until k is near 900 (checked by the dense scan)
+    assert first_contractive_power(A, 2000) > 300
+    short = analyze(A, Budget(kmax=300))
+    assert short.first_k is None and short.certificate() == "no k <= 300 with ||M^k||_2 < 1"
+    assert analyze(A).certificate_fact.k == first_contractive_power(A, 2000)
+
+
+def test_budget_is_frozen_checked_and_sizes_the_certificate():
+    b = Budget()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        b.kmax = 5
+    with pytest.raises(symilc.SymilcValueError, match="^budget.max_products: "):
+        Budget(max_products=0)
+    with pytest.raises(symilc.SymilcValueError, match="^budget.rate_products: "):
+        Budget(rate_products=5000)
+    # max(4 000, 6e7 / (N + 1)), at most 40 000: 40 000 at N = 1 000, 29 985 at N = 2 000, 4 000 at N = 20 000
+    assert [b.certificate_budget(N) for N in (1000, 2000, 20000)] == [40000, 60_000_000 // 2001, 4000]
+    assert Budget(max_products=500).certificate_budget(2000) == 500
+    assert b.to_dict()["weight_spans"][0] == 0.0
+
+
+def test_old_module_globals_are_deprecated_aliases_of_the_budget():
+    from symilc import lifted
+
+    with pytest.warns(DeprecationWarning, match="Budget"):
+        assert lifted.RATE_BUDGET == Budget().rate_products
+    with pytest.warns(DeprecationWarning):
+        assert lifted.certificate_budget(2000) == Budget().certificate_budget(2000)
+
+
+def test_cli_max_products_is_checked(capsys):
+    from symilc.cli import main
+
+    assert main(["verify", "linear_delay", "--max-products", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--max-products" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
