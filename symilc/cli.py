@@ -17,7 +17,7 @@ from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError, output_file, writable_folder
 
-MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc.models.names()) or a model file"
+MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc models lists them) or a model file"
 GAIN_HELP = "gain JSON file (symilc synthesize -o / Gain.save); default: the model's L"
 FORCE_HELP = "use a --gain file made for another model or task anyway (says what differs)"
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")

@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import symilc
-import symilc.models
+import symilc.shipped
 from symilc.report import report_model
 from symilc.reproduce import reproduce_seed
 
@@ -15,7 +15,7 @@ REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}}
 def main() -> None:
     out = Path("reports")
     out.mkdir(exist_ok=True)
-    for name in symilc.models.names():
+    for name in symilc.shipped.names():
         print(symilc.load_problem(name))
         written = report_model(name, out / f"{name}.pdf", **REPORT_OPTIONS.get(name, {}))
         print(f"  {written.message}")

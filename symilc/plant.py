@@ -9,6 +9,7 @@ symbols owned by the plant; the user builds f, B, g, w, v from them.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
@@ -123,6 +124,13 @@ class Plant(Frozen):
         if values["history"] is not None:
             new.set_history(values["history"])
         return new
+
+    @property
+    def x_delayed(self) -> ca.SX:
+        """Deprecated alias of ``x_tau`` (x(t - tau)), the name before 0.2.0; removed in 0.3.0."""
+        warnings.warn("Plant.x_delayed is deprecated since symilc 0.2.0 and will be removed in 0.3.0; "
+                      "use plant.x_tau (the same symbol, x(t - tau))", DeprecationWarning, stacklevel=2)
+        return self.x_tau
 
     @property
     def p(self) -> ca.SX:

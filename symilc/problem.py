@@ -11,8 +11,8 @@ import numpy as np
 from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.frozen import Expression, Frozen
-from symilc.models import model_file, names
 from symilc.plant import Plant, as_sx, free_symbols
+from symilc.shipped import closest, model_file, names
 
 
 def finite_float(value, field: str, fix: str) -> float:
@@ -270,23 +270,18 @@ def check_problem(problem, field: str = "problem") -> Problem:
     return problem
 
 
-def load_problem(model) -> Problem:
-    """The ``problem()`` of a model: a shipped model's name or a model file's path; clear errors when it cannot.
+def load_model_module(model):
+    """The imported module of a model: a shipped model's name or a model file's path (what ``load_problem`` runs).
 
-    Parameters
-    ----------
-    model : str or os.PathLike
-        A shipped model's name (``symilc.models.names()``, e.g. ``"seed_example"``) or the path of a
-        Python file that defines ``problem() -> symilc.Problem``.
-
-    Returns
-    -------
-    Problem
-        What the model's ``problem()`` returns.
+    A shipped model and a user's model file go through this one loader. Errors name the field ``model``
+    and the fix: a missing file (with the closest shipped name when it looks like a typo of one), a file
+    that does not import.
     """
     path = model_file(model)
-    existing_file(path, "model", "give the path of a Python file that defines problem(), or a shipped model's "
-                  f"name ({', '.join(names())})")
+    near = None if path.is_file() else closest(model)
+    hint = f"did you mean {near!r}? " if near else ""
+    existing_file(path, "model", f"{hint}give the path of a Python file that defines problem(), or a shipped "
+                  f"model's name ({', '.join(names())}; symilc models lists them)")
     module_name = f"symilc_model_{path.stem}_{abs(hash(str(path.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:
@@ -301,6 +296,25 @@ def load_problem(model) -> Problem:
             raise
         raise SymilcValueError("model", f"{str(path)!r} does not import ({type(exc).__name__}: {exc})",
                                "fix the model file so that `python MODEL` runs") from exc
+    return module
+
+
+def load_problem(model) -> Problem:
+    """The ``problem()`` of a model: a shipped model's name or a model file's path; clear errors when it cannot.
+
+    Parameters
+    ----------
+    model : str or os.PathLike
+        A shipped model's name (``symilc.shipped.names()``, e.g. ``"wellposed_example"``; ``symilc models``
+        lists them) or the path of a Python file that defines ``problem() -> symilc.Problem``.
+
+    Returns
+    -------
+    Problem
+        What the model's ``problem()`` returns.
+    """
+    path = model_file(model)
+    module = load_model_module(model)
     make = getattr(module, "problem", None)
     if not callable(make):
         raise SymilcValueError("model", f"{str(path)!r} has no problem() function",

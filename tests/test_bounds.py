@@ -8,6 +8,7 @@ import symilc
 from symilc.bounds import plant_bounds
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcValueError
+from symilc.problem import load_model_module
 
 
 def load(name):
@@ -16,7 +17,7 @@ def load(name):
 
 
 def test_linear_plant_constants_are_exact():
-    import symilc.models.linear_delay as lin  # noqa: PLC0415
+    lin = load_model_module("linear_delay")
     problem, desired = load("linear_delay")
     b = plant_bounds(problem, desired, samples=400)
     assert b["k_f1"].value == pytest.approx(np.linalg.norm(lin.A, 2), rel=1e-9)

@@ -11,6 +11,7 @@ from scipy.signal import butter, filtfilt
 import symilc
 from symilc import DTypeLaw, PaperLaw, PTypeLaw, SymilcValueError
 from symilc.laws import shift_matrix
+from symilc.problem import load_model_module
 
 
 def first_order(x0=0.0, delay_bounds=(0.0, 0.0), horizon=2.0, sample_time=0.05):
@@ -232,7 +233,7 @@ def independent_law(L, B, taus, N, dT, cutoff=None):
 
 @pytest.fixture(scope="module")
 def linear_lifted():
-    import symilc.models.linear_delay as lin
+    lin = load_model_module("linear_delay")
     p = symilc.load_problem("linear_delay")
     return p, lin, lifted_io(lin.A, lin.A_D, lin.B, lin.C, p.delay, p.sample_time, p.N, 0.001)
 
@@ -269,7 +270,7 @@ def test_faithful_radius_rises_as_dt_shrinks_and_central_differences_hide_half_a
     """On the independent exact map of the linear plant (u_N, which moves no output, left out): the faithful
     (forward-difference) scheme's radius is above 1 and grows as dT shrinks, central differences fall below 1
     at dT = 0.05 only (half a sample of anticipation hidden by the stencil), the classic D-type law is far below 1."""
-    import symilc.models.linear_delay as lin
+    lin = load_model_module("linear_delay")
     radius = {}
     for dT, h in ((0.05, 0.001), (0.025, 0.001)):
         p = lin.problem(sample_time=dT)

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import symilc
-import symilc.models
+import symilc.shipped
 from symilc.mathfmt import _tree, format_number, plant_symbols, symbol_name, to_typst
 
 
@@ -82,8 +82,8 @@ def test_linear_delay_exact():
 
 
 def test_shipped_models_typeset(compiler):
-    assert {"linear_delay", "seed_example", "stable_variant", "wellposed_example"} <= set(symilc.models.names())
-    for name in symilc.models.names():
+    assert {"linear_delay", "seed_example", "stable_variant", "wellposed_example"} <= set(symilc.shipped.names())
+    for name in symilc.shipped.names():
         problem = symilc.load_problem(name)
         s = plant_symbols(problem.plant)
         for expr in (problem.plant.f, problem.plant.B, problem.plant.w, problem.plant.g, problem.plant.v,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import symilc
-import symilc.models
+import symilc.shipped
 from symilc.errors import SymilcAttributeError, SymilcTypeError, SymilcValueError
 
 
@@ -160,7 +160,9 @@ def test_non_numeric_first_input():
 
 
 def public_attributes(obj):
-    return [name for name in dir(obj) if not name.startswith("_") and not callable(getattr(obj, name))]
+    deprecated = {"x_delayed"}   # an alias that warns on every read (tests/test_shipped.py)
+    return [name for name in dir(obj) if not name.startswith("_") and name not in deprecated
+            and not callable(getattr(obj, name))]
 
 
 def test_problem_is_frozen():
@@ -255,11 +257,11 @@ def test_plant_replace():
 
 
 def test_load_problem_by_shipped_name(tmp_path, monkeypatch):
-    by_path = symilc.load_problem(symilc.models.FOLDER / "linear_delay.py")
+    by_path = symilc.load_problem(symilc.shipped.folder() / "linear_delay.py")
     monkeypatch.chdir(tmp_path)  # a shipped name needs no file in the working folder
     by_name = symilc.load_problem("linear_delay")
     assert by_name.name == by_path.name == "linear delay plant" and by_name.N == by_path.N
-    assert {"seed_example", "stable_variant", "wellposed_example", "linear_delay"} <= set(symilc.models.names())
-    listed = re.escape(", ".join(symilc.models.names()))
-    with pytest.raises(SymilcValueError, match=rf"^model: 'no_such_model' does not exist; .*model's name \({listed}\)"):
+    assert {"seed_example", "stable_variant", "wellposed_example", "linear_delay"} <= set(symilc.shipped.names())
+    listed = re.escape(", ".join(symilc.shipped.names()))
+    with pytest.raises(SymilcValueError, match=rf"^model: 'no_such_model' does not exist; .*model's name \({listed};"):
         symilc.load_problem("no_such_model")

@@ -83,6 +83,7 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("symilc-*.whl")
     source = {path.relative_to(ROOT).as_posix() for path in (ROOT / "symilc").rglob("*")
               if path.is_file() and "__pycache__" not in path.parts}
+    source |= {f"symilc/models/{path.name}" for path in (ROOT / "models").glob("*.py")}   # models/ ships as data
     missing = source - set(zipfile.ZipFile(wheel).namelist())
     assert not missing, f"not packaged: {sorted(missing)}"   # the templates, models and report template included
     site = tmp_path / "site"
@@ -92,9 +93,11 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {**os.environ, "PYTHONPATH": str(site)}
-    where = subprocess.run([sys.executable, "-c", "import symilc.models as m; print(m.FOLDER)"], cwd=work, env=env,
+    where = subprocess.run([sys.executable, "-c", "import symilc, symilc.shipped as s; print(s.folder()); "
+                            "print(symilc.load_problem('wellposed_example').name)"], cwd=work, env=env,
                            capture_output=True, text=True, check=True)
-    assert Path(where.stdout.strip()) == site / "symilc" / "models"
+    folder, name = where.stdout.split("\n")[:2]
+    assert Path(folder) == site / "symilc" / "models" and name == "well-posed example"
     symilc_cli = str(site / "bin" / "symilc")
     (work / "out").mkdir()   # symilc never creates the folder an output goes into
     run = subprocess.run([symilc_cli, "reproduce", "seed", "--iterations", "2", "--outdir", "out"], cwd=work, env=env,

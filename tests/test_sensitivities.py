@@ -3,22 +3,14 @@ fixed build (the build J is taken of), the exact linear case (y is affine in (u,
 matrix-exponential method-of-steps reference), the adjoint identity, and symilc.simulate_jacobian.
 Both the compiled tangent/adjoint loops and CasADi's VM (compile=False)."""
 
-import importlib.util
 
 import casadi as ca
 import numpy as np
 import pytest
 
 import symilc
-import symilc.models
+from symilc.problem import load_model_module
 from symilc.sensitivities import linearize_trial
-
-
-def load_model(name):
-    spec = importlib.util.spec_from_file_location(f"model_{name}", symilc.models.FOLDER / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def small_nonlinear(horizon=1.0, sample_time=0.05):
@@ -119,7 +111,7 @@ def test_dense_matches_simulate_jacobian_and_the_operator(small):
 
 def test_linear_plant_is_exact_and_causal_compiled():
     """y is affine in (u, x0): y(u + du) - y(u) = J du to rounding, whatever du's size; J_u is block-lower-triangular."""
-    p = load_model("linear_delay").problem()
+    p = load_model_module("linear_delay").problem()
     u, x0 = point(p, 7)
     lin = linearize_trial(p, u, x0, delay=0.045)
     du, dx0 = 3.0 * np.random.default_rng(8).standard_normal(u.shape), np.array([1.0, -2.0])
@@ -137,7 +129,7 @@ def test_dense_of_the_linear_plant_against_a_matrix_exponential_reference(delay)
     """The linear delay plant at tau below, at and above dT = 0.05: dense() against the method of steps with
     matrix exponentials (tests/test_lifted.py), which knows nothing of RK4 or Hermite lookups."""
     from test_lifted import delay_reference
-    model = load_model("linear_delay")
+    model = load_model_module("linear_delay")
     p = model.problem(delay_bounds=(0.02, 0.1), delay=delay, horizon=0.4)
     lin = linearize_trial(p, *point(p, 11), delay=delay)
     dy_du, dy_dx0 = lin.dense()
