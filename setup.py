@@ -3,10 +3,10 @@
 Every other setting is in pyproject.toml.
 """
 
-from setuptools import find_packages, setup
+from setuptools import find_namespace_packages, setup
 
 setup(
-    packages=[*find_packages(include=["symilc", "symilc.*"]), "symilc.models"],
+    packages=[*find_namespace_packages(include=["symilc", "symilc.*"]), "symilc.models"],
     package_dir={"symilc.models": "models"},
     package_data={"symilc.models": ["*.py"]},
 )

@@ -70,7 +70,7 @@ def main() -> None:
 
 
 def findings() -> None:
-    """Measured beside FINDINGS.md, every number by symilc's own code (``python benchmarks/verify.py --findings``)."""
+    """Measured beside docs/findings.md, every number by symilc's own code (``python benchmarks/verify.py --findings``)."""
     import numpy as np
 
     from symilc.desired import resample
@@ -78,7 +78,7 @@ def findings() -> None:
     from symilc.lifted import sampled_map
 
     def row(what, measured, findings_value):
-        print(f"  {what:58s} {measured:>28s}   FINDINGS: {findings_value}")
+        print(f"  {what:58s} {measured:>28s}   findings: {findings_value}")
 
     seed = symilc.load_problem("seed_example")
     d = desired_trajectory(seed)

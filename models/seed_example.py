@@ -2,7 +2,7 @@
 
 The paper prints the gain as "L = [0.01; 0.02] B(t)". A 2 x 1 column times the 2 x 2 B(t) is not
 defined; L must be n x r = 2 x 2, so the column is read as the diagonal: L(t) = diag(0.01, 0.02) B(t).
-(FINDINGS.md also reports the other reading, B(t) diag(0.01, 0.02).)
+(The other reading, B(t) diag(0.01, 0.02), is discussed in docs/findings.md.)
 """
 
 import casadi as ca

@@ -4,7 +4,7 @@ y_d = g(x_d(t)) for x_d = [0.5 + 0.3 sin 0.5t, 1 + 0.5 cos 0.3t], on T = 5 s. Th
 the constant L that fits condition (7) along x_d in least squares (symilc.condition.least_squares_gain,
 computed when the model loads): (7) then holds along x_d (sup rho about 0.87), yet the anticipatory
 law (5) diverges -- the sampled map's spectral radius is about 1.32 (faithful scheme, bounds
-[0.02, 0.05], dT = 0.05), as FINDINGS.md measured. The paper's printed gain diag(0.01, 0.02) B(t)
+[0.02, 0.05], dT = 0.05), as docs/findings.md records. The paper's printed gain diag(0.01, 0.02) B(t)
 fails (7) on this model (sup rho = 2.43 at t = 5, because B(t) grows like t^2).
 """
 

@@ -3,14 +3,17 @@
 Exit status of every command: 0 = it did what it set out to do, 1 = it ran and the answer is no (what
 "no" means is in each command's --help), 2 = bad input or an environment failure, printed as one
 line on stderr: "symilc COMMAND: field: problem; fix", 3 = an internal error (a bug in symilc, never a verdict;
-printed with its traceback). Every output path is checked before the work starts; symilc
-never creates folders: an output's folder must exist and be writable.
+printed with its traceback). Every output path is checked before the work starts; a missing output
+folder is created; every file written is announced. Where a next step follows, the last line says it:
+"next: COMMAND   # why" (``symilc.hints``). ``python -m symilc`` is the same as ``symilc``.
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
+import re
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -31,10 +34,44 @@ def _version() -> str:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with symilc's one-line errors (exit 2); subcommand parsers inherit it."""
+    """argparse with symilc's one-line errors (exit 2) and a "did you mean" for a misspelt command, choice or
+    option; no option prefixes (``--iteration`` is not ``--iterations``). Subcommand parsers inherit it."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: {message}; see {self.prog} --help\n")
+        self.exit(2, f"{self.prog}: {message}{_did_you_mean(message)}; see {self.prog} --help\n")
+
+    def parse_args(self, args=None, namespace=None):
+        """As argparse's, but an unknown option is reported by the subcommand it was given to, with the closest
+        of that subcommand's options."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            sub = self._subparser(getattr(parsed, "command", None)) or self
+            options = [o for action in sub._actions for o in action.option_strings]
+            unknown = next((e.split("=")[0] for e in extras if e.startswith("-")), None)
+            near = difflib.get_close_matches(unknown, options, n=1, cutoff=0.6) if unknown else []
+            hint = f"; did you mean {near[0]}?" if near else ""
+            sub.exit(2, f"{sub.prog}: unrecognized arguments: {' '.join(extras)}{hint}; see {sub.prog} --help\n")
+        return parsed
+
+    def _subparser(self, name):
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                return action.choices.get(name)
+        return None
+
+
+def _did_you_mean(message: str) -> str:
+    """"; did you mean 'X'?" for argparse's "invalid choice: 'Y' (choose from ...)", else ""."""
+    found = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if not found:
+        return ""
+    choices = re.findall(r"'([^']*)'", found.group(2)) or [c.strip() for c in found.group(2).split(",")]
+    near = difflib.get_close_matches(found.group(1), choices, n=1, cutoff=0.5)
+    return f"; did you mean {near[0]!r}?" if near else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     common = _Parser(add_help=False)
     common.add_argument("-q", "--quiet", action="store_true",
                         help="no progress bars (they are also off when stderr is not a terminal)")
-    for add in (_add_verify, _add_synthesize, _add_learn, _add_trial, _add_report, _add_reproduce, _add_study):
+    for add in (_add_verify, _add_synthesize, _add_learn, _add_trial, _add_report, _add_reproduce, _add_study,
+                _add_models, _add_new):
         add(subparsers, common)
     return parser
 
@@ -66,6 +104,26 @@ def _progress(args) -> bool | None:
 def _note(args, text: str) -> None:
     """A line on stderr (a warning or a stage of a long run); --quiet keeps only warnings."""
     print(f"symilc {args.command}: {text}", file=sys.stderr)
+
+
+def _hint(args, hint) -> None:
+    """The next step (a ``symilc.hints.Hint``), as the last line on stdout; none in --json mode."""
+    if hint is not None and not getattr(args, "json", False):
+        print(hint)
+
+
+def _require_gain(args, problem) -> None:
+    """No --gain, the model proposes none, and the law needs an L: the same refusal in learn, report and study,
+    naming the gain ``symilc synthesize`` proposes and the command that writes it (``hints.missing_gain``)."""
+    if getattr(args, "gain", None) is not None or problem.gain is not None:
+        return
+    from symilc.hints import missing_gain
+    from symilc.synthesis import synthesize
+
+    hint = missing_gain(args.model, synthesize(problem))
+    _hint(args, hint)   # the line verify prints in the same situation
+    raise SymilcValueError("--gain", "none given and the model proposes none",
+                           f"run `{hint.command}` (it writes the gain symilc proposes), then pass --gain gain.json")
 
 
 def _gain(args, problem):
@@ -145,7 +203,18 @@ def _run_verify(args) -> int:
     verdict = verify(problem, gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
                      confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args))
     print(verdict.to_json() if args.json else verdict.table())
+    _hint(args, _after_verify(args, verdict))
     return verdict.exit_code_for(args.strict)
+
+
+def _after_verify(args, verdict):
+    from symilc import hints
+
+    if args.law in MODEL_LAW_CHOICES:
+        return None if verdict.converges is not True else hints.Hint(
+            "verify certifies convergence: run the learning loop", hints.command("symilc", "learn", args.model,
+                                                                                  "--law", args.law))
+    return hints.after_verify(args.model, verdict, args.gain, args.q_filter)
 
 
 PAPER_LAW_CHOICES = ("paper", "d", "p")
@@ -230,6 +299,14 @@ def _add_synthesize(subparsers, common) -> None:
     sub.set_defaults(run=_run_synthesize)
 
 
+def _after_synthesize(args, output):
+    from symilc.hints import Hint, command
+
+    if output is None:
+        return Hint("write the gain to a file", command("symilc", "synthesize", args.model, "-o", "gain.json"))
+    return Hint("verify the law with this gain as it runs", command("symilc", "verify", args.model, "--gain", output))
+
+
 def _parse_domain(text: str | None):
     if text is None:
         return None
@@ -261,6 +338,7 @@ def _run_synthesize(args) -> int:
     print(result.message)
     if meets:
         print(f"gain written to {output}" if output is not None else "no -o given: gain not written")
+        _hint(args, _after_synthesize(args, output))
     elif result.success:
         print(f"no gain of structure {args.structure} meets condition (7): rho* = {result.rho:.4g} >= 1; "
               "nothing written (try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds)")
@@ -278,7 +356,7 @@ def _add_learn(subparsers, common) -> None:
                    "     (with --measured: the next trial was written)\n"
                    "  1  it did not (the message says what verify's sampled map predicts when it ran)")
     _add_model(sub)
-    sub.add_argument("--iterations", type=int, default=100, help="number of trials K (default 100)")
+    sub.add_argument("--iterations", type=int, default=300, help="number of trials K (default 300)")
     sub.add_argument("--tol", type=float, default=1e-3,
                      help="success criterion: sup_t |e_K(t)| <= TOL on the last trial (default 1e-3)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
@@ -296,6 +374,12 @@ def _add_learn(subparsers, common) -> None:
                      help="real experiment: a measured trial file (.csv/.npz with t, u, y, x0); no simulation")
     sub.add_argument("--next", metavar="FILE", help="with --measured: write the next trial's u and x(0) here")
     sub.set_defaults(run=_run_learn)
+
+
+def _settled(sup) -> bool:
+    """Whether a run's sup|e_k| (one value per iteration) has stopped falling: its last value is above 0.9 times the
+    value three quarters of the way through."""
+    return sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]
 
 
 def _prediction(args, problem, law, result) -> str:
@@ -318,7 +402,7 @@ def _prediction(args, problem, law, result) -> str:
         sup = result.error_sup
         head = (f"verify predicts convergence (sampled-map spectral radius {radius:.3g} at tau = {delay:g}, "
                 f"{full.certificate()})")
-        if sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:   # no longer falling
+        if _settled(sup):   # no longer falling
             return (head + f": the error has settled near {sup.min():.3g}, the floor of this law's fixed point "
                     "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff")
         return head + ": the run is still in its transient, try more --iterations"
@@ -340,6 +424,8 @@ def _run_learn(args) -> int:
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
     problem = load_problem(args.model)
+    if args.law in PAPER_LAW_CHOICES:
+        _require_gain(args, problem)
     law = _make_law(args, problem, _gain(args, problem))
     if args.measured is not None:
         return _next_trial(law, args)
@@ -353,12 +439,47 @@ def _run_learn(args) -> int:
         _save_plot(result, plot)
     if args.json:
         out = result.summary()
-        out.update(law=args.law, message=message, tol=args.tol)
+        out.update(law=args.law, message=message, tol=args.tol, written=[str(p) for p in (save, plot) if p])
         print(json.dumps(out))
     else:
         print(f"{problem.name}: {law}, true tau = {result.delay:g}")
         print(message)
+        _announce_learn_files(save, plot)
+        _hint(args, _after_learn(args, result))
     return 0 if result.success else 1
+
+
+def _announce_learn_files(save, plot) -> None:
+    if save is not None:
+        print(f"run saved to {save}")
+    if plot is not None:
+        print(f"figure written to {plot}")
+
+
+def _after_learn(args, result):
+    """The next step after a simulated learning run: the report on success; verify's cure after a divergence; a
+    tolerance the run can meet when its error settled above --tol; more iterations while it is still falling."""
+    import numpy as np
+
+    from symilc import hints
+
+    if args.law in MODEL_LAW_CHOICES:
+        law = ["--law", args.law]
+    else:
+        law = hints.law_options(args.gain, args.q_filter)
+    if result.success:
+        return hints.Hint("the run met its tolerance: write the report",
+                          hints.command("symilc", "report", args.model, *law))
+    sup = result.error_sup
+    if result.message.startswith("diverged") or not np.all(np.isfinite(sup)) or sup[-1] > sup[0]:
+        return hints.verify_first(args.model, args.gain, args.q_filter, "the run did not converge") \
+            if args.law not in MODEL_LAW_CHOICES else None
+    if _settled(sup):
+        tol = hints.nice_above(float(np.min(sup)))
+        return hints.Hint(f"the error settled near {np.min(sup):.3g}, above --tol {args.tol:g}: the floor of this law's "
+                          "fixed point; a tolerance it can meet", hints.rerun(args.argv, "--tol", tol))
+    return hints.Hint("the error is still falling: more iterations",
+                      hints.rerun(args.argv, "--iterations", 2 * args.iterations))
 
 
 def _next_trial(law, args) -> int:
@@ -406,10 +527,12 @@ def _add_report(subparsers, common) -> None:
                    "figures, what failed).",
                    "  0  the report was written and every analysis asked for ran\n"
                    "  1  the report was written, but an analysis failed (the PDF and stderr say which and why)")
-    _add_model(sub, "gain JSON file (default: the model's gain, else a synthesized one)")
-    sub.add_argument("-o", "--output", required=True, help="the PDF to write, e.g. reports/NAME.pdf (folder must exist)")
-    sub.add_argument("--structure", default="poly:3", help="structure of a synthesized L (default poly:3)")
-    sub.add_argument("--local", action="store_true", help="synthesize for (7) along x_d only, not the global g_x box")
+    _add_model(sub, "gain JSON file (default: the model's gain; without one, give --structure to synthesize one)")
+    sub.add_argument("-o", "--output", help="the PDF to write (default reports/MODEL.pdf; a missing folder is created)")
+    sub.add_argument("--structure", default=None,
+                     help="synthesize L with this structure for the report (constant | pwc:K | pwl:K | poly:D) "
+                          "when no --gain is given and the model proposes none")
+    sub.add_argument("--local", action="store_true", help="with --structure: (7) along x_d only, not the global g_x box")
     sub.add_argument("--q-filter", type=float, default=None, metavar="CUTOFF",
                      help="zero-phase Butterworth(4) Q on the paper's law, cutoff in rad/s (default: none)")
     sub.add_argument("--iterations", type=int, default=300, help="learning iterations per run (default 300)")
@@ -425,15 +548,26 @@ def _run_report(args) -> int:
     from symilc.problem import load_problem
     from symilc.report import report_model
 
-    output_file(args.output, "--output", (".pdf",), "reports/NAME")
+    output = output_file(_report_path(args), "--output", (".pdf",), "reports/NAME")
     problem = load_problem(args.model)
-    written = report_model(problem, args.output, gain=_gain(args, problem), structure=args.structure,
+    if args.structure is None:
+        _require_gain(args, problem)
+    written = report_model(problem, output, gain=_gain(args, problem), structure=args.structure or "poly:3",
                            scenarios="vertices" if args.local else "global", iterations=args.iterations,
                            q_filter=args.q_filter, skip=args.skip, progress=_progress(args), laws=args.laws)
     print(f"report written to {written.path}")
     for analysis in written.analyses.failed:
         _note(args, f"{analysis.name} failed: {analysis.reason}")
+    if "learning" in written.analyses.reasons("failed"):
+        from symilc.hints import verify_first
+
+        _hint(args, verify_first(args.model, args.gain, args.q_filter, "every learning run failed"))
     return 0 if written.success else 1
+
+
+def _report_path(args) -> str:
+    """-o, else reports/STEM.pdf: STEM is the shipped model's name or the model file's stem."""
+    return args.output if args.output is not None else str(Path("reports") / f"{Path(args.model).stem}.pdf")
 
 
 # --- reproduce ---------------------------------------------------------------------------------------
@@ -482,7 +616,7 @@ def _add_study(subparsers, common) -> None:
                      help="learning runs: fresh Gaussian noise every trial (state and output standard deviations)")
     sub.add_argument("--what", choices=("verify", "learn", "both"), default="verify",
                      help="verify: the sampled map's radius (default); learn: a learning run; both")
-    sub.add_argument("--iterations", type=int, default=100, help="trials per learning run (default 100)")
+    sub.add_argument("--iterations", type=int, default=300, help="trials per learning run (default 300)")
     sub.add_argument("--tol", type=float, default=1e-3, help="error level of iterations_to_tol (default 1e-3)")
     sub.add_argument("--seed", type=int, default=0, help="root seed of the per-sample streams (default 0)")
     sub.add_argument("--chunk-size", type=int, default=50, help="samples per task (default 50)")
@@ -534,10 +668,59 @@ def _run_study(args) -> int:
     return 0 if result.success else 1
 
 
+# --- models, new ------------------------------------------------------------------------------------
+def _add_models(subparsers, common) -> None:
+    sub = _command(subparsers, common, "models", "list the shipped models (usable by name in every command)",
+                   "List the models shipped with symilc: each name works wherever a MODEL is asked for.",
+                   "  0  the list was printed")
+    sub.set_defaults(run=_run_models)
+
+
+def _run_models(args) -> int:
+    from symilc import shipped
+
+    names = shipped.names()
+    width = max(map(len, names))
+    for name in names:
+        print(f"{name.ljust(width)}  {shipped.summary(name)}")
+    print(f"(files in {shipped.folder()}; `symilc new FILE` writes a commented model to start your own)")
+    return 0
+
+
+TEMPLATE = "model.py.tmpl"   # in symilc/templates: the commented model `symilc new` writes
+
+
+def _add_new(subparsers, common) -> None:
+    sub = _command(subparsers, common, "new", "write a commented model file to start from",
+                   "Write a commented model file (two tanks in cascade with a transport delay) that runs as it is "
+                   "and says what every part of a model may contain; edit it into your plant.",
+                   "  0  the file was written")
+    sub.add_argument("file", help="the model file to write (.py); an existing file is never replaced")
+    sub.set_defaults(run=_run_new)
+
+
+def _run_new(args) -> int:
+    from importlib import resources
+
+    from symilc.files import write_text
+
+    path = output_file(args.file, "FILE", (".py",), "my_plant")
+    if path.exists():
+        raise SymilcValueError("FILE", f"{str(path)!r} exists", "give a new file name, e.g. my_plant.py")
+    write_text(path, resources.files("symilc.templates").joinpath(TEMPLATE).read_text(encoding="utf-8"))
+    print(f"model written to {path}")
+    from symilc.hints import Hint, command
+
+    _hint(args, Hint("check the model and get a proposed gain", command("symilc", "verify", path)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; its exit status (0, 1 as the command's --help says; 2 on bad input)."""
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return int(args.run(args) or 0)
     except SymilcError as exc:

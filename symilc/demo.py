@@ -8,7 +8,7 @@ from symilc.report import report_model
 from symilc.reproduce import reproduce_seed
 
 # Report options per shipped model. The well-posed model runs the paper's law with the zero-phase
-# Q-filter (Butterworth(4), 10 rad/s) that FINDINGS.md found it needs; the others run the law as printed.
+# Q-filter (Butterworth(4), 10 rad/s) that docs/findings.md shows it needs; the others run the law as printed.
 REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}}
 
 

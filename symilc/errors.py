@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shlex
 import tempfile
 from pathlib import Path
 
@@ -60,7 +59,7 @@ def check_choice(value, choices, field: str):
 def output_file(path, field: str, suffixes: tuple[str, ...] = (), example: str = "results/NAME") -> Path:
     """``path`` as a Path symilc may write, checked before any work: the one rule for every output.
 
-    The file's folder must already exist and be writable (symilc never creates folders); the path
+    The file's folder is created when it is missing (``writable_folder``) and must be writable; the path
     may not name a folder; with ``suffixes`` its suffix must be one of them. Anything else is a
     SymilcValueError naming ``field``.
     """
@@ -79,13 +78,17 @@ def output_file(path, field: str, suffixes: tuple[str, ...] = (), example: str =
 
 
 def writable_folder(folder, field: str) -> Path:
-    """``folder`` as a Path to an existing folder a file can be created in, else a SymilcValueError."""
+    """``folder`` as a Path to a folder a file can be created in, created (with its parents) when it is missing;
+    else a SymilcValueError naming ``field``."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
-        raise SymilcValueError(field, f"{str(folder)!r} is a file, not a folder", "give an existing folder")
+        raise SymilcValueError(field, f"{str(folder)!r} is a file, not a folder", "give a folder")
     if not folder.is_dir():
-        raise SymilcValueError(field, f"folder {str(folder)!r} does not exist",
-                               f"create it first (mkdir -p {shlex.quote(str(folder))}) or write into an existing folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SymilcValueError(field, f"folder {str(folder)!r} cannot be created ({exc.strerror})",
+                                   "give a folder inside one you can write, e.g. reports/") from exc
     try:   # a real probe: os.access says yes to root even where nothing can be created (/proc)
         fd, probe = tempfile.mkstemp(prefix=".symilc-probe-", dir=folder)
     except OSError as exc:

@@ -168,7 +168,7 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
 
 def write_trial(path, problem, u, x0, y=None) -> Path:
     """Write a trial file (CSV or NPZ by suffix), atomically; ``y`` None leaves the measured columns empty.
-    The file's folder must exist (symilc never creates folders).
+    The file's folder is created when it is missing.
 
     Parameters
     ----------

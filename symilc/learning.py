@@ -524,7 +524,7 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
             run.save(path.with_name(f"{path.stem}_{j}{path.suffix or '.npz'}"))
 
 
-def learn(problem, law="paper", iterations: int = 100, delay: float | None = None, disturbances: bool = True,
+def learn(problem, law="paper", iterations: int = 300, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
           checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None) -> ILCResult:
     """Run ``iterations`` trials of the law on the simulated plant at the true ``delay``.
@@ -586,7 +586,7 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
                 checkpoint, checkpoint_every, simulate_many, keep, tol)[0]
 
 
-def learn_sweep(problem, law="paper", iterations: int = 100, delays=None, seeds=None, disturbances: bool = True,
+def learn_sweep(problem, law="paper", iterations: int = 300, delays=None, seeds=None, disturbances: bool = True,
                 noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
                 checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None, params=None,
                 build: str = "auto") -> SweepResult:

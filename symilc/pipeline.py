@@ -10,8 +10,8 @@ record: ``ok`` (its result is in ``result``), ``skipped`` (not asked for, or not
 ``reason`` says which) or ``failed`` (``reason`` says why). An analysis fails when it raises a
 SymilcError or one of ``NUMERICAL_FAILURES`` (a singular or non-converging linear-algebra step, a
 floating-point trap), or when its result says that it could not do its job: a synthesis without
-``success``, a verdict that had no desired trajectory x_d to check. Any other exception is a bug and
-propagates; so does an ImportError (every import is a hard dependency).
+``success``, a verdict that had no desired trajectory x_d to check, learning runs that all failed. Any
+other exception is a bug and propagates; so does an ImportError (every import is a hard dependency).
 """
 
 from __future__ import annotations
@@ -129,6 +129,14 @@ def _judge_synthesis(result) -> str:
     return "" if result.success else str(result.message)
 
 
+def _judge_learning(sweeps) -> str:
+    """A learning analysis whose every run failed (diverged, or ended above its first error) failed."""
+    runs = [run for sweep in sweeps for run in sweep.runs]
+    if runs and not any(run.success for run in runs):
+        return f"every one of the {len(runs)} runs failed (the first: {runs[0].message})"
+    return ""
+
+
 def _judge_verdict(verdict) -> str:
     desired = verdict.results.get("desired")
     if desired is not None and np.size(desired.x) == 0:
@@ -199,7 +207,7 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     if "verification" not in records:
         records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=law()), _judge_verdict)
     if "learning" not in records:
-        records["learning"] = attempt("learning", learning)
+        records["learning"] = attempt("learning", learning, _judge_learning)
     if laws:
         from symilc.model_laws import compare_laws
 

@@ -140,6 +140,7 @@ class Problem(Frozen):
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
                   desired_state=None if desired_state is None else plant.check_expression(
                       desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
+        self._check_reference_finite()
         if desired_state is not None:
             self._check_desired_state()
         # what replace() starts from: the validated values, except that a default following other fields stays
@@ -215,6 +216,18 @@ class Problem(Frozen):
         if extra:
             raise SymilcValueError(field, f"depends on {sorted(extra)}", "L may depend on plant.t only")
         return ca.densify(expr)
+
+    def _check_reference_finite(self) -> None:
+        """y_d must be finite on [0, T + tau2] (the law reads it up to T + tau2): the sample times and a fine grid."""
+        grid = np.union1d(self.timepts, np.linspace(0.0, self.horizon + self.delay_bounds[1], 1001))
+        with np.errstate(all="ignore"):
+            yd = pointwise.evaluate(self.reference_fn, grid.size, grid)[0]
+        bad = ~np.all(np.isfinite(yd), axis=0)
+        if bad.any():
+            where = float(grid[int(np.argmax(bad))])
+            raise SymilcValueError("reference", f"y_d(t) is not finite at t = {where:.4g} "
+                                   f"({np.asarray(yd)[:, int(np.argmax(bad))].tolist()})",
+                                   f"give a y_d(t) that is finite on [0, T + tau2] = [0, {grid[-1]:g}]")
 
     def _check_desired_state(self) -> None:
         fn = self.plant.functions()

@@ -16,7 +16,7 @@ Each section has unit DC gain. Edges: the samples are extended by ``padlen`` sam
 reflection about each end point (2 u[0] - u[j]), which continues a ramp exactly, so Q passes ramps
 and constants without a bias at t = 0 or t = T. EVEN reflection (the mirror image) bends a ramp at
 the edge and leaves an offset there; a D-type law sees only e', so that offset is never learned away
-and becomes a permanent error floor (FINDINGS.md: 1e-2). ``padlen`` defaults to the filter's
+and becomes a permanent error floor (docs/findings.md: 1e-2). ``padlen`` defaults to the filter's
 start-up transient: its slowest mode decays as exp(-sin(pi / 2n) w_c t), so ceil(50 / (w_c dT)) samples
 at order 4 (exp(-50 sin(pi / 8)) = 5e-9), scaled by sin(pi / 8) / sin(pi / 2n) at order n to reach the
 same 5e-9, capped at N samples (scipy's limit: on a horizon shorter than that transient the edges

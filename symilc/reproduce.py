@@ -10,7 +10,7 @@ paper's closing claim that tighter delay bounds converge faster (measured contra
 bounds of different width around the same delay). Every caption states what was measured.
 
 The well-posed gains, unless one is given: for each bound set, ``symilc.synthesize`` with a degree-3
-Legendre L(t) and (7) imposed over the whole g_x polytope ("global", FINDINGS.md's design).
+Legendre L(t) and (7) imposed over the whole g_x polytope ("global", the design in docs/findings.md).
 """
 
 from __future__ import annotations

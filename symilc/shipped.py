@@ -38,11 +38,12 @@ def model_file(model) -> Path:
 
 
 def summary(name: str) -> str:
-    """The first line of the shipped model ``name``'s module docstring (what ``symilc models`` lists)."""
+    """The first sentence of the shipped model ``name``'s module docstring (what ``symilc models`` lists)."""
     import ast
 
     doc = ast.get_docstring(ast.parse(model_file(name).read_text(encoding="utf-8"))) or ""
-    return doc.strip().splitlines()[0] if doc.strip() else ""
+    paragraph = " ".join(doc.strip().split("\n\n")[0].split())
+    return paragraph.split(": ")[0].split(". ")[0].rstrip(".")
 
 
 def closest(model) -> str | None:

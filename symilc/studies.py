@@ -637,7 +637,7 @@ def _as_law_and_gain(problem, law_or_gain, q_filter):
 
 def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, delays="uniform", noise=None,
           seed: int = 0, what: str = "verify", scheduler=None, out=None, chunk_size: int = 50,
-          iterations: int = 100, tol: float = 1e-3, disturbances: bool = True, q_filter=None,
+          iterations: int = 300, tol: float = 1e-3, disturbances: bool = True, q_filter=None,
           workers: int | None = None, progress=None) -> StudyResult:
     """Judge ``samples`` plants drawn from ``distributions`` and ``delays`` (see the module docstring).
 

@@ -8,6 +8,7 @@ SystemExit(2), a second stderr line or another exit status fails the test.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,7 +177,7 @@ def files(tmp_path_factory):
 def cases(files) -> dict[str, list[str]]:
     p = {k: str(v) for k, v in files.items()}
     root, good, folder = files["root"], p["good"], p["folder"]
-    missing = str(root / "no" / "such" / "folder")
+    missing = str(Path(good) / "no" / "folder")   # under a file: a folder that cannot be created
     out = {}
     for name in BAD_MODELS:
         out[f"verify model {name}"] = ["verify", p[f"model:{name}"]]
@@ -306,12 +307,12 @@ def test_messages_name_the_field_and_the_fix(files, capsys):
     checks = {
         "verify model problem() raises": ("model: problem() in", "RuntimeError: model author bug", "fix problem()"),
         "verify model nominal is a word": ("parameter 'a'", "'one'", "give a number"),
-        "synthesize -o missing folder": ("--output: folder", "does not exist", "mkdir -p"),
+        "synthesize -o missing folder": ("--output: folder", "cannot be created", "a folder inside one you can write"),
         "synthesize -o /proc": ("--output: folder '/proc' is not writable",),
         "--plot unknown extension": ("--plot:", ".png or .pdf or .svg"),
         "learn gain for another model": ("--gain:", "made for 'other'", "horizon T: 2.0 (gain) vs 1.0 (here)",
                                          "--force"),
-        "reproduce --outdir missing": ("--outdir: folder", "does not exist"),
+        "reproduce --outdir missing": ("--outdir: folder", "cannot be created"),
         "verify model sample time does not divide": ("0.3 does not divide horizon 1;", "0.25 (N = 4) or 0.5 (N = 2)"),
     }
     all_cases = cases(files)

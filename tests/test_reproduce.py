@@ -99,7 +99,6 @@ def test_an_installed_wheel_reproduces_and_reports(tmp_path):
     folder, name = where.stdout.split("\n")[:2]
     assert Path(folder) == site / "symilc" / "models" and name == "well-posed example"
     symilc_cli = str(site / "bin" / "symilc")
-    (work / "out").mkdir()   # symilc never creates the folder an output goes into
     run = subprocess.run([symilc_cli, "reproduce", "seed", "--iterations", "2", "--outdir", "out"], cwd=work, env=env,
                          capture_output=True, text=True)
     assert run.returncode == 0, run.stderr

@@ -470,7 +470,6 @@ def test_rho_agrees_with_the_verifier(wellposed):
 # --- command line ---------------------------------------------------------------------------------------
 def test_cli_writes_the_gain_and_prints_json(tmp_path, capsys):
     out = tmp_path / "sub" / "gain.json"
-    out.parent.mkdir()   # symilc never creates folders (tests/test_cli_fuzz.py checks the refusal)
     code = main(["synthesize", "wellposed_example", "-o", str(out), "--structure", "poly:3",
                  "--global", "--json"])
     assert code == 0

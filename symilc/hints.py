@@ -1,0 +1,114 @@
+"""What the command line tells a user to run next: one sentence per situation, shared by every command.
+
+The same situation gets the same words from every command: a missing gain (``missing_gain``: the gain
+``symilc synthesize MODEL`` proposes and the command that writes it), a law that does not converge as it
+runs (``cure``: the Q-filter verify's frozen-time check suggests), and the step after a success. Each hint
+is a ``Hint``: why, and the exact command line, built from the options the user gave so that copying it
+runs the next step on the same model, gain and law.
+"""
+
+from __future__ import annotations
+
+import math
+import shlex
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Hint:
+    """One suggested next step: ``reason`` in words and the ``command`` to run (a shell line)."""
+
+    reason: str
+    command: str
+
+    def __str__(self) -> str:
+        return f"next: {self.command}   # {self.reason}"
+
+
+def command(*words) -> str:
+    """``words`` as one shell line, quoted where a word needs it (``symilc verify 'my model.py'``)."""
+    return shlex.join(str(w) for w in words if w is not None)
+
+
+def nice_below(value: float) -> float:
+    """The largest of 1, 2, 3, 5 x 10^k at or below 0.7 ``value``: a round cutoff with a margin under a bound."""
+    target = 0.7 * value
+    exponent = math.floor(math.log10(target))
+    for mantissa in (5, 3, 2, 1):
+        if mantissa * 10.0 ** exponent <= target:
+            return float(f"{mantissa * 10.0 ** exponent:.12g}")
+    return float(f"{10.0 ** exponent:.12g}")
+
+
+def nice_above(value: float) -> float:
+    """The smallest of 1, 2, 5 x 10^k at or above 1.5 ``value``: a round tolerance with a margin over a floor."""
+    target = 1.5 * value
+    exponent = math.floor(math.log10(target))
+    for mantissa in (1, 2, 5, 10):
+        if mantissa * 10.0 ** exponent >= target:
+            return float(f"{mantissa * 10.0 ** exponent:.12g}")
+    return float(f"{10.0 ** (exponent + 1):.12g}")
+
+
+def law_options(gain, q_filter) -> list[str]:
+    """The options that name a law of the paper's family: ``--gain FILE`` and ``--q-filter CUTOFF`` when given."""
+    out = [] if gain is None else ["--gain", str(gain)]
+    return out + ([] if q_filter is None else ["--q-filter", f"{q_filter:g}"])
+
+
+def missing_gain(model: str, design) -> Hint:
+    """No gain given and the model proposes none: the gain ``symilc synthesize MODEL`` proposes (``design``, its
+    ``SynthesisResult`` with the default options) and the command that writes it. Every command says this."""
+    if design.success and design.rho is not None and design.rho < 1:
+        coefficients = [[round(float(v), 4) for v in row] for row in design.gain.evaluate([0.0])[0]]
+        reason = (f"no gain: the model proposes none and no --gain was given; symilc synthesize proposes the constant "
+                  f"L = {coefficients} (rho* = {design.rho:.3g} < 1): this writes it, then pass --gain gain.json")
+    else:
+        reason = ("no gain: the model proposes none and no --gain was given, and no constant L meets (7) "
+                  f"({design.message}); try a time-varying structure")
+        return Hint(reason, command("symilc", "synthesize", model, "-o", "gain.json", "--structure", "poly:3"))
+    return Hint(reason, command("symilc", "synthesize", model, "-o", "gain.json"))
+
+
+def suggested_cutoff(verdict) -> float | None:
+    """The Q-filter cutoff (rad/s) verify's frozen-time check suggests for ``verdict``'s law, rounded down with a
+    margin (``nice_below``), or None when verify knows no such cure."""
+    frozen = verdict.results.get("frozen")
+    bound = None if frozen is None else frozen.suggest_cutoff()
+    return None if bound is None or not math.isfinite(bound) or bound <= 0 else nice_below(bound)
+
+
+def after_verify(model: str, verdict, gain, q_filter) -> Hint | None:
+    """The next step after ``symilc verify``: write the proposed gain, the cure of a law that does not converge
+    (a Q-filter below the suggested cutoff), or, when it converges, the learning run."""
+    design = verdict.results.get("proposal")
+    if design is not None:
+        return missing_gain(model, design)
+    if verdict.converges is True:
+        return Hint("verify certifies convergence: run the learning loop",
+                    command("symilc", "learn", model, *law_options(gain, q_filter)))
+    cutoff = suggested_cutoff(verdict)
+    if cutoff is not None and (q_filter is None or q_filter > cutoff):
+        return Hint(f"the cure verify found: a Q-filter with cutoff below {verdict.results['frozen'].suggest_cutoff():.3g}"
+                    " rad/s (its frozen-time row)", command("symilc", "verify", model, *law_options(gain, cutoff)))
+    return None
+
+
+def rerun(argv: list[str], option: str, value) -> str:
+    """The command line ``symilc ARGV`` again with ``option`` set to ``value`` (replaced when it was given)."""
+    words = list(argv)
+    for i, word in enumerate(words):
+        if word == option and i + 1 < len(words):
+            words[i + 1] = f"{value:g}" if isinstance(value, float) else str(value)
+            return command("symilc", *words)
+        if word.startswith(option + "="):
+            words[i] = f"{option}={value:g}" if isinstance(value, float) else f"{option}={value}"
+            return command("symilc", *words)
+    return command("symilc", *words, option, f"{value:g}" if isinstance(value, float) else value)
+
+
+def verify_first(model: str, gain, q_filter, what: str) -> Hint:
+    """``what`` went wrong in a run (learn, report): verify says whether the law converges as it runs and names the
+    cure when it knows one."""
+    return Hint(f"{what}; verify says why and names the cure when it knows one",
+                command("symilc", "verify", model, *law_options(gain, q_filter)))
