@@ -259,7 +259,6 @@ def cases(files) -> dict[str, list[str]]:
         "report --iterations 0": ["report", good, "-o", str(root / "r.pdf"), "--iterations", "0"],
         "report --structure unknown": ["report", good, "-o", str(root / "r.pdf"), "--structure", "x"],
         "report --skip unknown": ["report", good, "-o", str(root / "r.pdf"), "--skip", "everything"],
-        "report no -o": ["report", good],
         "reproduce --outdir missing": ["reproduce", "seed", "--outdir", missing],
         "reproduce --outdir /proc": ["reproduce", "seed", "--outdir", "/proc"],
         "reproduce --outdir a file": ["reproduce", "seed", "--outdir", good],

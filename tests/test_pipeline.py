@@ -108,11 +108,16 @@ def test_report_on_a_model_without_x_d_exits_1_and_names_the_failed_analysis(tmp
 
 
 def test_report_on_a_diverging_first_trial_says_so(tmp_path, capsys):
+    """Every run failed: the report says so on its first page, exits 1 and points to verify."""
     path = model(tmp_path, DIVERGING, "diverging")
     target = tmp_path / "diverging.pdf"
-    assert main(["report", str(path), "-o", str(target), "--skip", "verification", "--iterations", "3"]) == 0
+    assert main(["report", str(path), "-o", str(target), "--skip", "verification", "--iterations", "3"]) == 1
+    out, err = capsys.readouterr()
+    assert "learning failed: every one of the 6 runs failed" in err
+    assert f"next: symilc verify {path}" in out
+    first_page = " ".join(pypdf.PdfReader(target).pages[0].extract_text().split())
+    assert "Learning: failed (every one of the 6 runs failed (the first: diverged at iteration 1" in first_page
     text = " ".join(text_of(target).split())
-    assert "Learning: 6 runs, none completed a trial: diverged at iteration 1" in text
     assert "crossed the state bound 2" in text
     assert "No trial of the 6 learning runs completed" in text
     assert "6 of 6 learning runs failed, after 0 iterations" in text
