@@ -1,31 +1,45 @@
-# `make demo` and `make test` each set up .venv when it is missing, install symilc with what
-# they need, and run. Nothing else needs to be installed by hand.
+# `make demo`, `make test` and `make docs` each set up .venv when it is missing, install symilc with what
+# that target needs (and no more), and run. Nothing else needs to be installed by hand.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test docs bench lint clean
 
-$(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test,bench]"
-	touch $(STAMP)
 
-demo: $(STAMP)
+# one stamp per set of extras: the demo needs symilc alone, the tests also their tools and the docs builder
+$(VENV)/.installed-demo: pyproject.toml setup.py | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml setup.py | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[test,bench]"
+	touch $@
+
+$(VENV)/.installed-docs: pyproject.toml setup.py | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	touch $@
+
+demo: $(VENV)/.installed-demo
 	$(BIN)/python -m symilc.demo
 
-# two workers (the 2-core machine), each test module on one of them so its fixtures are built once:
-# 342 s from an empty compile cache, against 570-590 s in one process
-test: $(STAMP)
+# two workers (the 2-core machine), each test module on one of them so its fixtures are built once;
+# the suite also builds the docs site (tests/test_docs.py), so CI checks it
+test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -n 2 --dist loadscope
 
-bench: $(STAMP)
+# the docs site into site/, warnings as errors
+docs: $(VENV)/.installed-docs
+	$(BIN)/python -m mkdocs build --strict
+
+bench: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/simulate.py
 
-lint: $(STAMP)
-	$(BIN)/ruff check symilc tests benchmarks
+lint: $(VENV)/.installed-test
+	$(BIN)/ruff check symilc tests benchmarks models
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build site *.egg-info

@@ -3,6 +3,10 @@ site_description: Iterative learning control for nonlinear systems with an uncer
 docs_dir: docs
 site_dir: site
 strict: true
+exclude_docs: |
+  hooks.py
+hooks:
+  - docs/hooks.py
 theme:
   name: material
   features:

@@ -282,7 +282,7 @@ def _add_synthesize(subparsers, common) -> None:
                    "  0  a gain meets (7) (rho* < 1); written to -o when given\n"
                    "  1  no gain of this structure meets (7) (rho* >= 1) or the solver failed; nothing written")
     sub.add_argument("model", help=MODEL_HELP)
-    sub.add_argument("-o", "--output", help="gain JSON file to write (its folder must exist; only when rho* < 1)")
+    sub.add_argument("-o", "--output", help="gain JSON file to write (only when rho* < 1)")
     sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
     sub.add_argument("--rho0-max", type=float, default=None, help="bound on rho_0 = ||I - Itilde L(0) g_x(x_d(0))||")
@@ -365,7 +365,7 @@ def _add_learn(subparsers, common) -> None:
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
-    sub.add_argument("--save", help="write the ILCResult here (.npz; its folder must exist)")
+    sub.add_argument("--save", help="write the ILCResult here (.npz)")
     sub.add_argument("--keep", choices=("summary", "last", "all"), default="summary",
                      help="trials the result holds: first, worst and last (default), the last, or all")
     sub.add_argument("--plot", help="write the figure (error norms, y_k vs y_d, u_k) here (.png/.pdf/.svg)")
@@ -576,7 +576,7 @@ def _add_reproduce(subparsers, common) -> None:
                    "Run the paper's Section 4 (Figures 1-4) truthfully, then the same on the well-posed model.",
                    "  0  the figures and reproduce_seed.json were written")
     sub.add_argument("what", choices=("seed",), help="seed: the paper's Figures 1-4, measured")
-    sub.add_argument("--outdir", default="reports", help="existing folder for the figures and JSON (default reports/)")
+    sub.add_argument("--outdir", default="reports", help="folder for the figures and JSON (default reports/)")
     sub.add_argument("--iterations", type=int, default=300, help="trials per run (default 300)")
     _add_gain(sub, "gain JSON for the well-posed model "
                    "(default: per bound set, symilc.synthesize poly:3 with (7) imposed globally)")
