@@ -1,4 +1,28 @@
-"""symilc: iterative learning control for nonlinear systems with an uncertain state delay."""
+"""symilc: iterative learning control for nonlinear systems with an uncertain state delay.
+
+A plant is written symbolically in CasADi (``Plant``), with its task (``Problem``: reference y_d(t),
+horizon, sample period, delay bounds, first trial), in a model file whose ``problem()`` returns it.
+symilc then verifies whether the learning law converges as it runs (``verify``), synthesizes the gain L
+of condition (7) (``synthesize``), runs the learning loop on the simulated plant (``learn``,
+``learn_sweep``) or trial by trial on a real machine (``next_trial``), and writes a PDF report
+(``write_report``, ``run_analyses``).
+
+Quick start::
+
+    import symilc
+
+    problem = symilc.load_problem("wellposed_example")     # a shipped model's name, or a model file
+    design = symilc.synthesize(problem, structure="poly:3", scenarios="global")
+    verdict = symilc.verify(problem, design.gain, q_filter=10.0)
+    print(verdict.verdict)
+    run = symilc.learn(problem, symilc.PaperLaw(problem, design.gain, q_filter=10.0))
+    print(run.message)
+
+The same from the shell: ``symilc verify MODEL``, ``symilc synthesize MODEL -o gain.json``,
+``symilc learn MODEL --gain gain.json``, ``symilc report MODEL --gain gain.json``; ``symilc models`` lists
+the shipped models and ``symilc new FILE`` writes a commented model to start from. The documentation
+site (``make docs``) has the tutorial, the model-file reference and the API reference.
+"""
 
 from symilc.errors import SymilcAttributeError, SymilcError, SymilcTypeError, SymilcValueError
 from symilc.experiment import Trial, next_trial, read_trial, write_trial

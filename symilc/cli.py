@@ -651,6 +651,8 @@ def _run_study(args) -> int:
     if args.out is not None:
         writable_folder(Path(args.out).parent, "--out")
     problem = load_problem(args.model)
+    if args.law in PAPER_LAW_CHOICES:
+        _require_gain(args, problem)
     law = _make_law(args, problem, _gain(args, problem))
     try:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
@@ -665,6 +667,8 @@ def _run_study(args) -> int:
     if plot is not None:
         _save_plot(result, plot)
     print(json.dumps(result.summary()) if args.json else result.message)
+    if plot is not None and not args.json:
+        print(f"figure written to {plot}")
     return 0 if result.success else 1
 
 

@@ -246,11 +246,11 @@ def test_file_mode_follows_umask(linear, tmp_path):
     assert path.stat().st_mode & 0o777 == 0o644
 
 
-def test_missing_folder(linear, tmp_path):
-    target = tmp_path / "nope" / "r.pdf"
-    with pytest.raises(symilc.SymilcValueError, match="^output: "):
+def test_a_folder_that_cannot_be_created(linear, tmp_path):
+    (tmp_path / "a_file").write_text("")
+    target = tmp_path / "a_file" / "nope" / "r.pdf"            # under a file: no folder can be made there
+    with pytest.raises(symilc.SymilcValueError, match="^output: folder .* cannot be created"):
         symilc.write_report(linear, target)
-    assert not target.parent.exists()
 
 
 def test_not_pdf(linear, tmp_path):
@@ -333,8 +333,9 @@ def test_cli_bad_gain_file(tmp_path, capsys):
     assert not target.exists()
 
 
-def test_cli_missing_folder(tmp_path, capsys):
-    assert main(["report", "linear_delay", "-o", str(tmp_path / "no" / "x.pdf")]) == 2
+def test_cli_folder_that_cannot_be_created(tmp_path, capsys):
+    (tmp_path / "a_file").write_text("")
+    assert main(["report", "linear_delay", "-o", str(tmp_path / "a_file" / "no" / "x.pdf")]) == 2
     assert "output: folder" in capsys.readouterr().err
 
 
