@@ -113,3 +113,25 @@ def test_the_old_models_module_still_works_and_warns():
         import symilc.models as old
     assert any(issubclass(w.category, DeprecationWarning) for w in caught)
     assert old.names() == symilc.shipped.names() and old.model_file("linear_delay").is_file()
+
+
+@pytest.mark.parametrize(("bound", "cutoff"), [(3.59, 2.0), (42.9, 30.0), (1.0, 0.5), (0.143, 0.1)])
+def test_the_suggested_cutoff_is_a_round_number_with_a_margin_below_the_bound(bound, cutoff):
+    from symilc.hints import nice_below
+
+    assert nice_below(bound) == cutoff and nice_below(bound) <= 0.7 * bound
+
+
+@pytest.mark.parametrize(("floor", "tol"), [(0.00227, 0.005), (0.0004, 0.001), (0.09, 0.2)])
+def test_the_suggested_tolerance_is_a_round_number_with_a_margin_above_the_floor(floor, tol):
+    from symilc.hints import nice_above
+
+    assert nice_above(floor) == tol and nice_above(floor) >= 1.5 * floor
+
+
+def test_rerun_replaces_or_adds_one_option():
+    from symilc.hints import rerun
+
+    assert rerun(["learn", "m.py", "--tol", "1e-3"], "--tol", 0.005) == "symilc learn m.py --tol 0.005"
+    assert rerun(["learn", "m.py", "--tol=1e-3"], "--tol", 0.005) == "symilc learn m.py --tol=0.005"
+    assert rerun(["learn", "my model.py"], "--iterations", 600) == "symilc learn 'my model.py' --iterations 600"
