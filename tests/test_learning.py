@@ -152,7 +152,7 @@ def test_law_of_another_problem_is_refused():
     (dict(seed=1.5), "seed", symilc.SymilcTypeError),
     (dict(seed="0"), "seed", symilc.SymilcTypeError),
     (dict(noise=(0.1, 0.0)), "seed", SymilcValueError),
-    (dict(checkpoint="/no/such/folder/run.npz"), "checkpoint", SymilcValueError),
+    (dict(checkpoint=__file__ + "/no/folder/run.npz"), "checkpoint", SymilcValueError),   # under a file
     (dict(checkpoint="."), "checkpoint", SymilcValueError),
     (dict(checkpoint=3), "checkpoint", symilc.SymilcTypeError),
 ])

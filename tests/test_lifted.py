@@ -18,7 +18,7 @@ from symilc.lifted import (
     law_jacobians,
 )
 
-MODELS = Path(__file__).resolve().parents[1] / "symilc" / "models"
+MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def lifted_dtype(A, B, C, Gam, N):

@@ -5,11 +5,12 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy.optimize import minimize
-from test_sensitivities import load_model, small_nonlinear
+from test_sensitivities import small_nonlinear
 
 import symilc
 from symilc.desired import desired_trajectory, resample
 from symilc.model_laws import conjugate_gradients
+from symilc.problem import load_model_module as load_model
 
 
 def weighted_norms(run, Qe=1.0):
