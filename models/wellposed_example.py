@@ -1,4 +1,6 @@
-"""A well-posed demonstration of the method, with bounded, well-conditioned B(t)
+"""A well-posed demonstration of the method: g a global diffeomorphism, a realizable y_d.
+
+Bounded, well-conditioned B(t)
 (det in [1.02, 4.54], cond <= 2.44), g a global diffeomorphism with bounded g_x
 (det in [1.5, 2.5]), a realizable y_d = g(x_d), and the paper's w, v, T, sample time and x(0).
 
