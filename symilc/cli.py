@@ -597,6 +597,7 @@ def _run_reproduce(args) -> int:
         for line in entry["captions"]:
             print("   ", line)
     print("delay width:", summary["delay_width"]["verdict"])
+    print(f"summary written to {Path(args.outdir) / 'reproduce_seed.json'}")
     return 0
 
 
