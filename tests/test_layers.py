@@ -13,8 +13,9 @@ LAYERS = [
     # leaves: errors, helpers, the norms, the shipped-model registry (its files are data, at the top), the budget
     # and the decision (pure records)
     ["symilc.errors", "symilc.frozen", "symilc.files", "symilc.progress", "symilc.results", "symilc.mathfmt",
-     "symilc.pointwise", "symilc.rates", "symilc.norms", "symilc.qfilter", "symilc.models",
-     "symilc.lifted.budget", "symilc.lifted.decision"],
+     "symilc.pointwise", "symilc.rates", "symilc.norms", "symilc.qfilter", "symilc.shipped",
+     "symilc.hints", "symilc.lifted.budget", "symilc.lifted.decision"],
+    ["symilc.models"],   # the deprecated alias of the registry
     ["symilc.plant"],
     ["symilc.problem"],
     ["symilc.simulation", "symilc.desired", "symilc.gain"],
@@ -27,7 +28,8 @@ LAYERS = [
     ["symilc.pipeline"],
     ["symilc.report"],
     ["symilc", "symilc.cli"],
-    ["symilc.demo", "symilc.models.*"],   # the shipped models are user code: they import symilc itself
+    ["symilc.__main__"],
+    ["symilc.demo"],
 ]
 
 
