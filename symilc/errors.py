@@ -42,6 +42,10 @@ class SymilcAttributeError(SymilcError, AttributeError):
     """An attribute of a frozen object (a Problem, a complete Plant) was assigned or deleted."""
 
 
+class SymilcWarning(UserWarning):
+    """Something symilc did differently from what was asked, and why (e.g. a cached library it refused)."""
+
+
 def existing_file(path, field: str, fix: str) -> Path:
     """``path`` as a Path to an existing file, or a SymilcValueError naming ``field`` with ``fix``."""
     path = Path(path)

@@ -30,7 +30,7 @@ Two builds of one trial, chosen automatically:
 A delay shorter than one step reads from the step's own finished part, extrapolating the last
 node's cubic (both builds).
 
-Compiled trials are cached on disk ($SYMILC_CACHE, see ``cache_dir``) and in memory under a key
+Compiled trials are cached on disk (a private folder, see ``symilc.cache``) and in memory under a key
 computed from the plant's expressions and every option the trial depends on (N, dT, T, delay bounds,
 history, substeps, the build and its delay) before any graph is built, so a warm process loads the
 library without building anything. The fixed build's library leaves N and T out: its time tables
@@ -79,8 +79,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from symilc.cache import cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcValueError
-from symilc.files import write_text
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
 
@@ -118,29 +118,6 @@ class SimulationResult(Result):
         ax.legend(fontsize=8)
         ax.set_title(short(self.message, 110) if not self.success else f"trial at tau = {self.delay:g}", fontsize=9)
         return ax.figure
-
-
-def cache_dir() -> Path:
-    """Where compiled trials are kept: $SYMILC_CACHE, else ~/.cache/symilc, else the temp folder.
-
-    The first of these that can be created and written is used.
-    """
-    candidates = [os.environ.get("SYMILC_CACHE")]
-    try:
-        candidates.append(Path.home() / ".cache" / "symilc")
-    except RuntimeError:  # no home folder known
-        pass
-    candidates.append(Path(tempfile.gettempdir()) / "symilc-cache")
-    for candidate in filter(None, candidates):
-        folder = Path(candidate)
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(folder, os.W_OK):
-            return folder
-    raise SymilcValueError("SYMILC_CACHE", "no writable folder for compiled trials",
-                           "set SYMILC_CACHE to a writable folder")
 
 
 # --- cache keys, before any graph is built ---------------------------------------------------------
@@ -668,7 +645,7 @@ def compile_function(function: ca.Function, flags: tuple[str, ...] = _SWEEP_FLAG
         return None
     key = key or hashlib.sha256(function.serialize().encode()).hexdigest()[:24]
     library = cache_dir() / f"{function.name()}_{_library_key(key, compiler, flags)}.so"
-    if not library.exists() and not _compile_source(_generate(function), library, compiler, flags):
+    if not trusted(library) and not _compile_source(_generate(function), library, compiler, flags):
         return None
     return ca.external(function.name(), str(library))
 
@@ -700,7 +677,7 @@ def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("
                                 capture_output=True, text=True)
         if result.returncode != 0:
             return False
-        os.replace(built, library)
+        store_file(built, library)   # its hash recorded: only this library is ever loaded from there
     return True
 
 
@@ -765,10 +742,11 @@ class FixedTrial:
             with _LOCK:
                 if self._lanes is False:
                     self._lanes = None
-                    compiler, source = _compiler(cxx=True), self._library.with_suffix(".c")
-                    if compiler is not None and source.exists():
+                    compiler = _compiler(cxx=True)
+                    code = None if compiler is None else read_trusted_text(self._library.with_suffix(".c"))
+                    if code is not None:
                         library = self._library.with_name(f"{self._library.stem}_lanes.so")
-                        if library.exists() or _compile_fixed(source.read_text(), library, compiler, lanes=True):
+                        if trusted(library) or _compile_fixed(code, library, compiler, lanes=True):
                             self._lanes = _load_batch(library)
         return self._lanes
 
@@ -881,7 +859,7 @@ def _keep(memory_key: str, trial) -> None:
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
     library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
-        if library is not None and library.exists():
+        if library is not None and trusted(library):
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
         function = _sweep_trial(problem, substeps)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
@@ -893,9 +871,9 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
 def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False) -> FixedTrial | None:
     """The compiled fixed build from the disk cache, else built; None when the compiler fails."""
     library = _library(problem, substeps, delay, compiler, derivatives)
-    if not library.exists():
+    if not trusted(library):
         code = _fixed_source(problem, _fixed_parts(problem, substeps, delay), derivatives)
-        write_text(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
+        store_text(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
         if not _compile_fixed(code, library, compiler, lanes=False):
             return None
     return FixedTrial(library, problem.timepts)
