@@ -12,22 +12,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from importlib import metadata
 from pathlib import Path
 
 from symilc.errors import SymilcError, SymilcValueError, output_file, writable_folder
+from symilc.version import version
 
 MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc.models.names()) or a model file"
 GAIN_HELP = "gain JSON file (symilc synthesize -o / Gain.save); default: the model's L"
 FORCE_HELP = "use a --gain file made for another model or task anyway (says what differs)"
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
-
-
-def _version() -> str:
-    try:
-        return metadata.version("symilc")
-    except metadata.PackageNotFoundError:   # run from a source tree that is not installed
-        return "unknown (not installed)"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -40,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="symilc", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"symilc {_version()}")
+    parser.add_argument("--version", action="version", version=f"symilc {version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     common = _Parser(add_help=False)
     common.add_argument("-q", "--quiet", action="store_true",

@@ -48,6 +48,7 @@ from symilc.pipeline import ANALYSES, MODEL_GAIN, OPTIONAL, Analyses, choose_gai
 from symilc.problem import check_problem, load_problem
 from symilc.progress import progress_bar
 from symilc.results import decimated
+from symilc.version import version
 
 FORMAT_VERSION = 1
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
@@ -998,7 +999,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
         bar.set_postfix_str(what)  # refreshed: a report's few steps each show
         bar.update()
 
-    data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": _version()}
+    data = {"title": f"symilc report: {problem.name}", "model": problem.name, "version": f"symilc {version()}"}
     for key, build in (("plant", _plant_section), ("verdict", _verdict_section), ("gain", _gain_section)):
         step(key)
         data[key] = build(ctx)
@@ -1021,15 +1022,6 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     write_bytes(path, pdf)
     bar.close()
     return path
-
-
-def _version() -> str:
-    from importlib import metadata
-
-    try:
-        return f"symilc {metadata.version('symilc')}"
-    except metadata.PackageNotFoundError:
-        return "symilc (not installed)"
 
 
 def _gain_dict(gain: Gain) -> dict:

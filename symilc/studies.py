@@ -17,17 +17,18 @@ Samples are computed in chunks of ``chunk_size`` (one task each: the learning ru
 one ``simulate_batch`` call per iteration, each sampled map through one batched Jacobian call), on a Dask
 cluster (a ``LocalCluster`` by default, any cluster by its scheduler address), on a process pool where
 Dask is absent, or serially. With ``out``, every finished chunk is written at once to
-``out/part-CCCCCC.parquet`` (atomically) next to ``out/_study.json`` (the settings); a study started
-again with the same settings computes only the missing chunks, and the folder reads as one table
-(``pyarrow.parquet.read_table(out)``).
+``out/part-CCCCCC.parquet`` (atomically, stamped with the study's identity) next to ``out/_study.json``
+(the settings) and ``out/_study.lock`` (``symilc.study_folder``: one running study per folder); a study
+started again with the same settings computes only the missing chunks, and the folder reads as one
+table (``pyarrow.parquet.read_table(out)``).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import hashlib
 import io
-import json
 import multiprocessing
 import os
 import pickle
@@ -38,11 +39,12 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.files import atomic_write, write_text
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
 from symilc.progress import progress_bar
 from symilc.results import Result, short
+from symilc.study_folder import StudyFolder, arrow
+from symilc.version import version
 
 WHAT = ("verify", "learn", "both")
 RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
@@ -426,69 +428,15 @@ class _Runner:
 
 
 # --- the study's files -------------------------------------------------------------------------------------
-def _arrow():
-    try:
-        import pyarrow
-        import pyarrow.parquet
-    except ImportError:
-        return None
-    return pyarrow
+def _settings(plan: StudyPlan, problem) -> dict:
+    """What a study folder's manifest records: the plan, the problem's fingerprint (plant, y_d, T, dT, delay
+    bounds, x_1(0), u_1) and symilc's version."""
+    from symilc.gain import fingerprint
 
-
-def _check_out(out, plan: StudyPlan) -> Path | None:
-    """The output folder, created; an existing one must hold a study with the same settings."""
-    if out is None:
-        return None
-    if not isinstance(out, (str, Path)):
-        raise SymilcTypeError("out", f"is a {type(out).__name__}", "give a folder path or None")
-    if _arrow() is None:
-        raise SymilcValueError("out", "needs pyarrow to write Parquet, which is not installed",
-                               "pip install 'symilc[study]', or run without out")
-    folder = Path(out)
-    if folder.exists() and not folder.is_dir():
-        raise SymilcValueError("out", f"{str(folder)!r} is a file", "give a folder (new, or of the same study)")
-    if not folder.parent.is_dir():
-        raise SymilcValueError("out", f"{str(folder.parent)!r} does not exist", "give a folder in an existing one")
-    manifest = folder / "_study.json"
-    settings = plan.to_dict()
-    if manifest.exists():
-        try:
-            old = json.loads(manifest.read_text())
-        except (OSError, ValueError) as exc:
-            raise SymilcValueError("out", f"{str(manifest)!r} is unreadable ({exc})", "give a new folder") from exc
-        if old != json.loads(json.dumps(settings)):
-            differ = sorted(k for k in set(old) | set(settings) if old.get(k) != json.loads(json.dumps(settings.get(k))))
-            raise SymilcValueError("out", f"{str(folder)!r} holds a study with other settings ({', '.join(differ)})",
-                                   "give a new folder, or the same settings to resume that study")
-    else:
-        folder.mkdir(exist_ok=True)
-        write_text(manifest, json.dumps(settings, indent=1))
-    return folder
-
-
-def _part(folder: Path, index: int) -> Path:
-    return folder / f"part-{index:06d}.parquet"
-
-
-def _save_part(folder: Path, index: int, columns: dict) -> None:
-    pa = _arrow()
-    with atomic_write(_part(folder, index)) as handle:
-        pa.parquet.write_table(pa.table(columns), handle)
-
-
-def _load_part(folder: Path, index: int, rows: int) -> dict | None:
-    """A chunk written before (None when missing, unreadable or of the wrong length: then it is recomputed)."""
-    path = _part(folder, index)
-    if not path.exists():
-        return None
-    try:
-        table = _arrow().parquet.read_table(path)
-    except (OSError, ValueError):
-        return None
-    if table.num_rows != rows:
-        return None
-    return {name: (table[name].to_pylist() if name == "message" else table[name].to_numpy())
-            for name in table.column_names}
+    stamp = fingerprint(problem)
+    stamp["start"] = hashlib.sha256(np.ascontiguousarray(problem.x0, dtype=float).tobytes()
+                                    + np.ascontiguousarray(problem.u0, dtype=float).tobytes()).hexdigest()[:16]
+    return dict(plan.to_dict(), fingerprint=stamp, symilc=version())
 
 
 # --- the result ----------------------------------------------------------------------------------------------
@@ -526,7 +474,7 @@ class StudyResult(Result):
 
     def table(self):
         """The table as a pyarrow Table (``.to_pandas()`` gives a DataFrame)."""
-        pa = _arrow()
+        pa = arrow()
         if pa is None:
             raise SymilcValueError("table", "needs pyarrow, which is not installed", "pip install 'symilc[study]'")
         return pa.table(self.columns)
@@ -702,12 +650,21 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     plan = StudyPlan(problem.name, law.describe(), samples, seed, tuple(q.name for q in problem.plant.parameters),
                      tuple(dists), problem.delay_bounds, _parse_delays(delays, problem), noise, what, iterations, tol,
                      bool(disturbances), chunk_size)
-    folder = _check_out(out, plan)
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise SymilcTypeError("out", f"is a {type(out).__name__}", "give a folder path or None")
+    with contextlib.ExitStack() as stack:
+        folder = None if out is None else stack.enter_context(StudyFolder(out, _settings(plan, problem)))
+        return _study(problem, law, plan, folder, scheduler, workers, progress)
+
+
+def _study(problem, law, plan: StudyPlan, folder: StudyFolder | None, scheduler, workers, progress) -> StudyResult:
+    """The study's chunks: those ``folder`` holds read back, the others computed (and saved there)."""
+    samples, what = plan.samples, plan.what
     chunks = plan.chunks
     results: dict[int, dict] = {}
     if folder is not None:
         for index, (a, b) in enumerate(chunks):
-            part = _load_part(folder, index, b - a)
+            part = folder.load(index, b - a)
             if part is not None:
                 results[index] = part
     resumed = len(results)
@@ -720,7 +677,7 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
         try:
             for index, columns in runner.run(_payload(problem, law, plan), todo):
                 if folder is not None:
-                    _save_part(folder, index, columns)
+                    folder.save(index, columns)
                 results[index] = columns
                 count = chunks[index][1] - chunks[index][0]
                 done += count
@@ -735,7 +692,8 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
                for name in results[0]}
     columns["converged"] = columns["converged"].astype(bool)
     uncomputed = int(np.sum(np.isnan(columns["radius"]))) if what != "learn" else 0
-    result = StudyResult(columns, plan, folder, len(todo), resumed, success=uncomputed == 0)
+    result = StudyResult(columns, plan, None if folder is None else folder.folder, len(todo), resumed,
+                         success=uncomputed == 0)
     p, lo, hi = result.convergence_probability()
     missing = int(np.sum([bool(m) for m in columns["message"]]))
     result.message = (f"{samples} sampled plants ({what}): converged {int(np.sum(columns['converged']))} "

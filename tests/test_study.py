@@ -119,7 +119,7 @@ def test_an_interrupted_study_resumes_where_it_stopped(problem, serial, client, 
     assert table.column("radius").to_numpy().tobytes() == serial.columns["radius"].tobytes()
     again = symilc.study(problem, scheduler="serial", out=out, **SETTINGS)
     assert again.computed == 0 and again.resumed == 6
-    with pytest.raises(SymilcValueError, match="out: .*other settings \\(seed\\)"):
+    with pytest.raises(SymilcValueError, match="out: .*other settings \\(seed: 7 there vs 8 here\\)"):
         symilc.study(problem, scheduler="serial", out=out, **{**SETTINGS, "seed": 8})
 
 
