@@ -10,11 +10,16 @@ never creates folders: an output's folder must exist and be writable.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import shlex
+import signal
 import sys
+import threading
+import warnings
 from pathlib import Path
 
-from symilc.errors import SymilcError, SymilcValueError, output_file, writable_folder
+from symilc.errors import SymilcError, SymilcRunError, SymilcValueError, SymilcWarning, output_file, writable_folder
 from symilc.version import version
 
 MODEL_HELP = "a shipped model's name (seed_example, wellposed_example, ...: symilc.models.names()) or a model file"
@@ -482,6 +487,8 @@ def _add_study(subparsers, common) -> None:
     sub.add_argument("--scheduler", metavar="ADDRESS",
                      help="Dask scheduler address (default: a LocalCluster), or 'processes' | 'serial'")
     sub.add_argument("--workers", type=int, help="worker processes of the local cluster (default: one per core)")
+    sub.add_argument("--connect-timeout", type=float, default=20.0, metavar="SECONDS",
+                     help="seconds the --scheduler address has to answer as a Dask scheduler (default 20)")
     sub.add_argument("--out", metavar="DIR", help="folder for the Parquet table; a study started again there resumes")
     sub.add_argument("--plot", help="write the study's figure here (.png/.pdf)")
     sub.add_argument("--json", action="store_true", help="print one JSON object (the summary)")
@@ -515,7 +522,12 @@ def _run_study(args) -> int:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
                        noise=args.noise, seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out,
                        chunk_size=args.chunk_size, iterations=args.iterations, tol=args.tol, workers=args.workers,
-                       progress=_progress(args))
+                       progress=_progress(args), connect_timeout=args.connect_timeout)
+    except SymilcRunError as exc:   # the cluster failed, not the input and not the user: exit 1, say how to go on
+        again = (f"; the chunks finished so far are in {args.out}; resume with: {args.invocation}" if args.out else
+                 f"; give --out DIR to make the study resumable: {args.invocation} --out DIR")
+        print(f"symilc study: {exc.reason}{again}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         again = " (run the same command again to resume)" if args.out else " (give --out DIR to make a study resumable)"
         print(f"symilc study: interrupted; the chunks finished so far are in {args.out}" if args.out else
@@ -527,29 +539,89 @@ def _run_study(args) -> int:
     return 0 if result.success else 1
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived: raised in the main thread so that every ``finally`` and temporary-file cleanup runs
+    (a BaseException, as KeyboardInterrupt, so that no ``except Exception`` swallows it)."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
+
+
+@contextlib.contextmanager
+def _signals_and_warnings(command: str):
+    """SIGTERM raises ``Terminated`` (SIGINT already raises KeyboardInterrupt); symilc's warnings print as one
+    line "symilc COMMAND: warning: ..."; both restored afterwards."""
+    def one_line(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, SymilcWarning):
+            print(f"symilc {command}: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    with warnings.catch_warnings():
+        shown = warnings.showwarning
+        warnings.showwarning = one_line
+        try:
+            yield
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run one command; its exit status (0, 1 as the command's --help says; 2 on bad input)."""
+    """Run one command; its exit status (0, 1 as the command's --help says; 2 on bad input; 130 after Ctrl-C,
+    143 after SIGTERM, with every temporary file removed and every previous output intact)."""
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.invocation = shlex.join(["symilc", *argv])
     try:
-        return int(args.run(args) or 0)
-    except SymilcError as exc:
+        with _signals_and_warnings(args.command):
+            return int(args.run(args) or 0)
+    except BaseException as exc:   # noqa: BLE001 -- every way out becomes one line and an exit status
+        return _failed(args, exc)
+
+
+def _signal_behind(exc: BaseException) -> BaseException | None:
+    """The Terminated or KeyboardInterrupt that ``exc`` is, or arose while handling (a library's cleanup can
+    fail when a signal cuts its work short: then its error carries the signal as its context)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, (Terminated, KeyboardInterrupt)):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__context__ or exc.__cause__
+    return None
+
+
+def _failed(args, exc: BaseException) -> int:
+    """The exit status (and the line on stderr) of a command that raised ``exc``."""
+    behind = _signal_behind(exc)
+    if isinstance(behind, Terminated):
+        print(f"symilc {args.command}: terminated (SIGTERM); outputs are as they were or complete, temporary "
+              "files removed", file=sys.stderr)
+        return 143
+    if isinstance(behind, KeyboardInterrupt):
+        print(f"symilc {args.command}: interrupted", file=sys.stderr)
+        return 130
+    if isinstance(exc, SymilcError):
         print(f"symilc {args.command}: {exc}", file=sys.stderr)
-    except OSError as exc:   # the environment failed mid-run: a disk full, a file removed, a permission changed
+        return 2
+    if isinstance(exc, OSError):   # the environment failed mid-run: a disk full, a file removed, a permission changed
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"symilc {args.command}: {where}{exc.strerror or exc}; check the path, its permissions and free space",
               file=sys.stderr)
-    except KeyboardInterrupt:
-        print(f"symilc {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:   # not the input, not the environment: a bug in symilc, never a verdict
-        import traceback
+        return 2
+    if not isinstance(exc, Exception):   # SystemExit, GeneratorExit: not ours to translate
+        raise exc
+    import traceback  # not the input, not the environment: a bug in symilc, never a verdict
 
-        traceback.print_exc()
-        print(f"symilc {args.command}: internal error ({type(exc).__name__}: {exc}); this is not a verdict but a bug "
-              "in symilc: please report it with the model", file=sys.stderr)
-        return 3
-    return 2
+    traceback.print_exception(exc)
+    print(f"symilc {args.command}: internal error ({type(exc).__name__}: {exc}); this is not a verdict but a bug "
+          "in symilc: please report it with the model", file=sys.stderr)
+    return 3
 
 
 if __name__ == "__main__":

@@ -42,6 +42,15 @@ class SymilcAttributeError(SymilcError, AttributeError):
     """An attribute of a frozen object (a Problem, a complete Plant) was assigned or deleted."""
 
 
+class SymilcRunError(RuntimeError):
+    """A run that could not finish for a reason outside its input (a Dask worker lost too often, the
+    scheduler gone): ``reason`` says what happened; the CLI prints it with the command that resumes (exit 1)."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(reason)
+
+
 class SymilcWarning(UserWarning):
     """Something symilc did differently from what was asked, and why (e.g. a cached library it refused)."""
 

@@ -11,14 +11,16 @@ and x(0) from the file; fill in y; ``next_trial(law, "trial_1.csv", "trial_2.csv
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
-from symilc.files import atomic_write, write_text
+from symilc.files import atomic_write, read_npz, read_text, write_text
 from symilc.problem import as_vector, check_problem
+from symilc.results import short
 
 SUFFIXES = (".csv", ".npz")
 
@@ -48,6 +50,18 @@ def _suffix(path: Path) -> str:
 def _columns(arr: np.ndarray) -> np.ndarray:
     """Samples as rows: a scalar or 1-d array becomes one column, more axes are flattened per row."""
     return arr.reshape(-1, 1) if arr.ndim < 2 else arr.reshape(arr.shape[0], int(np.prod(arr.shape[1:])))
+
+
+CSV_BYTES_PER_CELL = 64   # a trial CSV may hold this many bytes per cell (repr of a float needs 24)
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+
+
+def _number(cell: str) -> float:
+    """A CSV cell as a float: decimal syntax only (no ``1_000``, no hex, no words but nan and inf)."""
+    text = cell.strip()
+    if not _NUMBER.fullmatch(text):
+        raise ValueError(f"{short(text, 40)!r} is not a decimal number")
+    return float(text)
 
 
 def _check_trial(trial: Trial, problem, path: str, need_y: bool) -> Trial:
@@ -103,37 +117,32 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
     existing_file(path, "trial file", "give a file written by write_trial")
     plant = problem.plant
     fix = "write it with write_trial (arrays t, u, y, x0)"
+    count = problem.N + 1
     if suffix == ".npz":
+        arrays = read_npz(path, "trial file", fix, {"t": count, "u": count * plant.m, "x0": plant.n,
+                                                    "y": count * plant.r}, optional=("y",),
+                          fields={name: f"trial {name}" for name in ("t", "u", "y", "x0")})
         try:
-            data = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise SymilcValueError("trial file", f"{str(path)!r} is not a trial ({exc})", fix) from exc
-        if not isinstance(data, np.lib.npyio.NpzFile):
-            raise SymilcValueError("trial file", f"{str(path)!r} holds one array, not the arrays of a trial", fix)
-        try:
-            with data:
-                t, u, x0 = (np.asarray(data[k], dtype=float) for k in ("t", "u", "x0"))
-                y = np.asarray(data["y"], dtype=float) if "y" in data else None
-        except (KeyError, ValueError, TypeError, OSError) as exc:
-            raise SymilcValueError("trial file", f"{str(path)!r} is not a trial ({exc})", fix) from exc
+            t, u, x0 = (np.asarray(arrays[k], dtype=float) for k in ("t", "u", "x0"))
+            y = np.asarray(arrays["y"], dtype=float) if "y" in arrays else None
+        except (ValueError, TypeError) as exc:
+            raise SymilcValueError("trial file", f"{str(path)!r} holds arrays that are not numbers ({exc})", fix) from exc
         u = _columns(u)
         if y is not None:
             y = _columns(y)
             if np.all(np.isnan(y)):
                 y = None
         return _check_trial(Trial(t.reshape(-1), u, y, x0.reshape(-1)), problem, str(path), need_y)
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError as exc:
-        raise SymilcValueError("trial file", f"{str(path)!r} is not a text (CSV) file ({exc.reason})", fix) from exc
+    text = read_text(path, "trial file", fix, max_bytes=CSV_BYTES_PER_CELL * (count + 8) * (1 + plant.m + plant.r)
+                     + (1 << 20))
     lines = text.splitlines()
     x0 = None
     for line in lines:
         if line.startswith("#") and "x0:" in line:
             try:
-                x0 = np.array([float(v) for v in line.split("x0:", 1)[1].split(",")])
+                x0 = np.array([_number(v) for v in line.split("x0:", 1)[1].split(",")])
             except ValueError as exc:
-                raise SymilcValueError("trial x0", f"line {line!r} in {str(path)!r} does not parse",
+                raise SymilcValueError("trial x0", f"line {short(line, 80)!r} in {str(path)!r} does not parse ({exc})",
                                        "write it as '# x0: 1.0, 0.0'") from exc
     if x0 is None:
         raise SymilcValueError("trial x0", f"{str(path)!r} has no '# x0: ...' line",
@@ -142,10 +151,13 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
     names = [c.strip() for c in rows[0].split(",")] if rows else []
     want_u = [f"u{j + 1}" for j in range(plant.m)]
     want_y = [f"y{j + 1}" for j in range(plant.r)]
+    header = f"give the header t,{','.join(want_u)},{','.join(want_y)}"
+    twice = sorted({c for c in names if names.count(c) > 1})
+    if twice:
+        raise SymilcValueError("trial file", f"{str(path)!r} names the columns {twice} more than once", header)
     missing = [c for c in ["t", *want_u] if c not in names]
     if missing:
-        raise SymilcValueError("trial file", f"{str(path)!r} lacks the columns {missing}",
-                               f"give the header t,{','.join(want_u)},{','.join(want_y)}")
+        raise SymilcValueError("trial file", f"{str(path)!r} lacks the columns {missing}", header)
     table = np.full((len(rows) - 1, len(names)), np.nan)
     for i, line in enumerate(rows[1:]):
         cells = line.split(",")
@@ -153,10 +165,11 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
             raise SymilcValueError("trial file", f"data row {i + 1} of {str(path)!r} has {len(cells)} cells",
                                    f"give {len(names)} comma-separated cells per row, as the header")
         try:
-            table[i] = [float(c) if c.strip() else np.nan for c in cells]
+            table[i] = [_number(c) if c.strip() else np.nan for c in cells]
         except ValueError as exc:
             raise SymilcValueError("trial file", f"data row {i + 1} of {str(path)!r} is not numeric ({exc})",
-                                   "give numbers (leave a y cell empty when not yet measured)") from exc
+                                   "give numbers such as 1000, -0.5 or 1.5e-3 (leave a y cell empty when not yet "
+                                   "measured)") from exc
     col = {name: table[:, j] for j, name in enumerate(names)}
     t = col["t"]
     u = np.stack([col[c] for c in want_u], axis=1)

@@ -3,16 +3,34 @@
 The content goes to a temporary file in the target's folder, is flushed and fsync'ed, gets the
 usual permissions (0666 less the umask) and is then ``os.replace``d onto the target in one step: a
 crash or an error mid-write leaves the previous file exactly as it was (or no file), never half of one.
+
+The temporary file is named ``.<target>.<host>-<pid>.<random>.tmp``. It is removed on any exception,
+including the ``Terminated`` that the CLI raises on SIGTERM and the KeyboardInterrupt of SIGINT; one left
+by a process killed outright (SIGKILL, a power cut) is removed by the next write of the same target on
+the same host once its process is gone.
+
+Every file symilc reads from a user goes through the bounded readers at the end (``read_text``,
+``read_json``, ``read_npz``): a size limit before reading, a nesting limit before parsing, array
+headers checked against what the caller needs before anything is allocated.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
+import re
+import socket
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
+
+import numpy as np
+
+from symilc.errors import SymilcValueError
 
 
 @contextlib.contextmanager
@@ -31,7 +49,9 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
     context manager yielding the open temporary file.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    host = _host()
+    remove_stale_temporaries(path, host)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{host}-{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as handle:
             yield handle
@@ -44,6 +64,45 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40] or "host"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:   # it exists but belongs to someone else
+        return True
+    return True
+
+
+def remove_stale_temporaries(path, host: str | None = None) -> list[Path]:
+    """The temporary files of ``atomic_write`` for ``path`` left by dead processes of this host, removed.
+
+    Returns
+    -------
+    list of Path
+        The files removed (a temporary file of a live process, or of another host, is left alone).
+    """
+    path = Path(path)
+    host = host or _host()
+    pattern = re.compile(re.escape(f".{path.name}.{host}-") + r"(\d+)\.[^.]+\.tmp")
+    removed = []
+    try:
+        candidates = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for candidate in candidates:
+        match = pattern.fullmatch(candidate.name)
+        if match and int(match.group(1)) != os.getpid() and not _alive(int(match.group(1))):
+            with contextlib.suppress(OSError):
+                candidate.unlink()
+                removed.append(candidate)
+    return removed
 
 
 def write_bytes(path, content: bytes) -> Path:
@@ -64,3 +123,127 @@ def save_figure(figure, path, **options) -> Path:
     with atomic_write(path, "wb") as handle:
         figure.savefig(handle, format=path.suffix.lstrip(".").lower() or "png", **options)
     return path
+
+
+# --- reading what a user hands symilc: bounded before anything is allocated or recursed -------------------------
+MAX_JSON_DEPTH = 64   # nesting a symilc file ever needs is below 10
+
+
+def read_text(path, field: str, fix: str, max_bytes: int) -> str:
+    """The UTF-8 text of ``path`` (a byte-order mark accepted and dropped), at most ``max_bytes`` long.
+
+    Every refusal is a SymilcValueError naming ``field`` with ``fix``: a file larger than the bound
+    (checked before it is read), one that is not UTF-8 text.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise SymilcValueError(field, f"{str(path)!r} is {size} bytes, more than the {max_bytes} this file can need", fix)
+    with open(path, "rb") as handle:
+        data = handle.read(max_bytes + 1)
+    if len(data) > max_bytes:   # it grew while being read
+        raise SymilcValueError(field, f"{str(path)!r} is more than {max_bytes} bytes", fix)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise SymilcValueError(field, f"{str(path)!r} is not UTF-8 text ({exc.reason} at byte {exc.start})", fix) from exc
+
+
+_JSON_TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
+
+
+def json_depth(text: str) -> int:
+    """The deepest nesting of arrays and objects in JSON ``text`` (strings skipped), found without recursion."""
+    depth = deepest = 0
+    for token in _JSON_TOKENS.finditer(text):
+        char = token.group(0)
+        if char in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif char in "]}":
+            depth -= 1
+    return deepest
+
+
+def parse_json(text: str, where: str, field: str, fix: str, max_depth: int = MAX_JSON_DEPTH):
+    """``text`` parsed as JSON after its nesting is checked against ``max_depth`` (a SymilcValueError otherwise)."""
+    depth = json_depth(text)
+    if depth > max_depth:
+        raise SymilcValueError(field, f"{where} nests {depth} levels deep, more than {max_depth}", fix)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SymilcValueError(field, f"{where} is not JSON ({exc.msg} at line {exc.lineno})", fix) from exc
+
+
+def read_json(path, field: str, fix: str, max_bytes: int, max_depth: int = MAX_JSON_DEPTH):
+    """The JSON in ``path``: its size bounded before reading, its nesting before parsing (``read_text``, ``parse_json``)."""
+    return parse_json(read_text(path, field, fix, max_bytes), repr(str(path)), field, fix, max_depth)
+
+
+def read_npz(path, field: str, fix: str, shapes: dict, optional: tuple[str, ...] = (),
+             max_bytes: int = 1 << 32, fields: dict | None = None, text: tuple[str, ...] = ()) -> dict:
+    """The arrays ``shapes`` names from the .npz ``path``, each header checked before its array is allocated.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The .npz file (numpy's zip of .npy members; nothing pickled is ever loaded).
+    field, fix : str
+        What a SymilcValueError names, and the fix it gives.
+    shapes : dict
+        {name: element count the array must have, or None (any count)}.
+    optional : tuple of str
+        Names in ``shapes`` that may be absent.
+    max_bytes : int
+        The most bytes one array may declare.
+    fields : dict, optional
+        {name: the field a wrong element count of that array names} (default ``field``).
+    text : tuple of str
+        Names whose array may be text (numpy's unicode dtype); every other array must be numeric.
+
+    Returns
+    -------
+    dict
+        {name: ndarray} of the arrays present. A member whose header declares more bytes than its
+        own uncompressed size, than ``max_bytes``, or another element count than ``shapes`` gives, or
+        of another kind than numbers (or text, see ``text``), is refused before anything is read.
+    """
+    path = Path(path)
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise SymilcValueError(field, f"{str(path)!r} is not an .npz file ({exc})", fix) from exc
+    out = {}
+    with archive:
+        members = {info.filename: info for info in archive.infolist()}
+        for name, count in shapes.items():
+            info = members.get(f"{name}.npy")
+            if info is None:
+                if name in optional:
+                    continue
+                raise SymilcValueError(field, f"{str(path)!r} has no array {name!r}", fix)
+            try:
+                with archive.open(info) as member:
+                    version = np.lib.format.read_magic(member)
+                    reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                              else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = reader(member)
+            except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+                raise SymilcValueError(field, f"array {name!r} of {str(path)!r} has no valid header ({exc})", fix) from exc
+            elements = math.prod(shape)
+            declared = elements * dtype.itemsize
+            if dtype.kind not in ("biufU" if name in text else "biuf") or dtype.hasobject:
+                raise SymilcValueError(field, f"array {name!r} of {str(path)!r} has dtype {dtype}", fix)
+            if declared > min(info.file_size, max_bytes):
+                raise SymilcValueError(field, f"array {name!r} of {str(path)!r} declares shape {shape} "
+                                       f"({declared} bytes) in a member of {info.file_size} bytes", fix)
+            if count is not None and elements != count:
+                raise SymilcValueError((fields or {}).get(name, field), f"array {name!r} of {str(path)!r} has shape {shape} "
+                                       f"({elements} numbers); {count} are needed", fix)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                out = {name: data[name] for name in shapes if f"{name}.npy" in members}
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+            raise SymilcValueError(field, f"{str(path)!r} is not readable ({exc})", fix) from exc
+    return out

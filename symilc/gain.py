@@ -24,9 +24,11 @@ from numpy.polynomial import legendre
 
 from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
-from symilc.files import write_text
+from symilc.files import read_json, write_text
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
+MAX_GAIN_BYTES = 1 << 28   # a gain file's size bound (a samples gain of 10^6 times x 10 entries fits)
+MAX_INFO_DEPTH = 32        # nesting of a gain's info record
 
 
 class Gain:
@@ -80,9 +82,22 @@ class Gain:
             raise SymilcValueError("gain horizon", f"is {self.horizon}", "give the horizon T > 0 it was designed on")
         if structure == "samples" and (self.timepts is None or self.timepts.size != coeffs.shape[0]):
             raise SymilcValueError("gain timepts", "do not match the samples", "give one time per sampled matrix")
+        if self.timepts is not None:
+            if not np.all(np.isfinite(self.timepts)):
+                raise SymilcValueError("gain timepts", f"has a non-finite time at index "
+                                       f"{int(np.argmin(np.isfinite(self.timepts)))}", "give finite sample times")
+            steps = np.diff(self.timepts)
+            if np.any(steps <= 0):
+                bad = int(np.argmax(steps <= 0)) + 1
+                raise SymilcValueError("gain timepts", f"are not strictly increasing: t[{bad}] = {self.timepts[bad]:g} "
+                                       f"after t[{bad - 1}] = {self.timepts[bad - 1]:g}",
+                                       "give strictly increasing sample times")
         self.expression = expression
         if info is not None and not isinstance(info, dict):
             raise SymilcValueError("gain info", f"is a {type(info).__name__}", "give a dict or None")
+        if info is not None and _depth(info) > MAX_INFO_DEPTH:
+            raise SymilcValueError("gain info", f"nests deeper than {MAX_INFO_DEPTH} levels",
+                                   "keep the record of how the gain was found flat (a dict of numbers and text)")
         self.info = dict(info or {})
         if fingerprint is not None and not isinstance(fingerprint, dict):
             raise SymilcValueError("gain fingerprint", f"is a {type(fingerprint).__name__}",
@@ -201,22 +216,29 @@ class Gain:
         return write_text(path, json.dumps(self.to_dict(problem), indent=1))
 
     @classmethod
-    def load(cls, path) -> Gain:
-        path = existing_file(path, "gain file", "give a JSON file written by Gain.save")
-        try:
-            data = json.loads(path.read_text())
-        except UnicodeDecodeError as exc:
-            raise SymilcValueError("gain file", f"{str(path)!r} is not a text (JSON) file ({exc.reason})",
-                                   "give a JSON file written by Gain.save") from exc
-        except json.JSONDecodeError as exc:
-            raise SymilcValueError("gain file", f"{str(path)!r} is not JSON ({exc.msg})",
-                                   "give a JSON file written by Gain.save") from exc
-        return cls.from_dict(data)
+    def load(cls, path, max_bytes: int = MAX_GAIN_BYTES) -> Gain:
+        """A gain file (``save``): at most ``max_bytes`` long and nested at most ``files.MAX_JSON_DEPTH`` deep,
+        both checked before it is parsed."""
+        fix = "give a JSON file written by Gain.save"
+        path = existing_file(path, "gain file", fix)
+        return cls.from_dict(read_json(path, "gain file", fix, max_bytes))
 
     def __repr__(self) -> str:
         n, r = self.shape
         made = "" if not self.fingerprint else f", for {self.fingerprint.get('model')!r}"
         return f"Gain({self.structure}, {n}x{r}, K={self.coefficients.shape[0]}, T={self.horizon:g}{made})"
+
+
+def _depth(value) -> int:
+    """How deeply dicts and lists nest in ``value``, found without recursion."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        item, level = stack.pop()
+        if isinstance(item, (dict, list, tuple)):
+            deepest = max(deepest, level)
+            if level <= MAX_INFO_DEPTH:
+                stack.extend((v, level + 1) for v in (item.values() if isinstance(item, dict) else item))
+    return deepest
 
 
 def _digest(*parts) -> str:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
-from symilc.files import atomic_write
+from symilc.files import atomic_write, parse_json, read_npz
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem, finite_float
 from symilc.progress import progress_bar
@@ -234,17 +234,19 @@ class ILCResult(Result):
 
     @classmethod
     def load(cls, path) -> ILCResult:
-        path = existing_file(path, "result file", "give a file written by ILCResult.save")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                meta = json.loads(str(data["metadata"]))
-                arrays = {k: data[k] for k in ("timepts", "e", "u", "y", "x0")}
-                if "kept" in data:   # files of symilc before the kept trials: every trial, norms computed
-                    arrays["kept"] = data["kept"]
-                    arrays["norms"] = {k: data[k] for k in NORMS}
-        except (KeyError, ValueError, OSError) as exc:
-            raise SymilcValueError("result file", f"{str(path)!r} is not an ILCResult ({exc})",
-                                   "give a file written by ILCResult.save") from exc
+        fix = "give a file written by ILCResult.save"
+        path = existing_file(path, "result file", fix)
+        names = ("metadata", "timepts", "e", "u", "y", "x0", "kept", *NORMS)
+        arrays = read_npz(path, "result file", fix, dict.fromkeys(names), optional=("kept", *NORMS), text=("metadata",))
+        meta = parse_json(str(arrays.pop("metadata")), repr(str(path)), "result file", fix)
+        if not isinstance(meta, dict) or not {"delay", "success", "message"} <= set(meta):
+            raise SymilcValueError("result file", f"{str(path)!r} is not an ILCResult (its metadata)", fix)
+        norms = {k: arrays.pop(k) for k in NORMS if k in arrays}
+        if "kept" in arrays:   # files of symilc before the kept trials have neither: every trial, norms computed
+            if len(norms) != len(NORMS):
+                raise SymilcValueError("result file", f"{str(path)!r} lacks the arrays "
+                                       f"{[k for k in NORMS if k not in norms]}", fix)
+            arrays["norms"] = norms
         delay, success, message = meta.pop("delay"), meta.pop("success"), meta.pop("message")
         return cls(delay=delay, success=success, message=message, metadata=meta, **arrays)
 

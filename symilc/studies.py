@@ -25,6 +25,7 @@ table (``pyarrow.parquet.read_table(out)``).
 
 from __future__ import annotations
 
+import asyncio
 import concurrent.futures
 import contextlib
 import hashlib
@@ -32,13 +33,14 @@ import io
 import multiprocessing
 import os
 import pickle
+import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcError, SymilcRunError, SymilcTypeError, SymilcValueError
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
 from symilc.progress import progress_bar
@@ -357,10 +359,92 @@ def _check_scheduler(scheduler) -> None:
                               "a concurrent.futures Executor, 'processes' or 'serial'")
 
 
+def _probe_dask(address: str, timeout: float) -> None:
+    """A SymilcValueError unless a Dask scheduler answers at the tcp ``address`` within ``timeout`` seconds.
+
+    A Dask scheduler sends its handshake (one length-prefixed msgpack message naming its compression and
+    pickle protocol) as soon as a connection opens; distributed's own handshake has no timeout and trusts the
+    length prefix, so a service that is not Dask would hang the client or have it allocate what the first
+    bytes claim. The probe reads at most ``MAX_HANDSHAKE`` bytes, all within the deadline, then closes.
+    """
+    import socket
+    import struct
+    import time
+    from urllib.parse import urlsplit
+
+    fix = "give a running Dask scheduler's address, e.g. tcp://host:8786 (or --scheduler processes | serial)"
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme != "tcp":
+        return   # tls://, inproc://, ...: distributed's own connect (and its timeout) decides
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError as exc:
+        raise SymilcValueError("scheduler", f"{address!r} is not a host:port address ({exc})", fix) from exc
+    if not host or port is None:
+        raise SymilcValueError("scheduler", f"{address!r} has no host and port", fix)
+    deadline = time.monotonic() + timeout
+
+    def left() -> float:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError
+        return remaining
+
+    def read(sock, count: int) -> bytes:
+        data = b""
+        while len(data) < count:
+            sock.settimeout(left())
+            chunk = sock.recv(count - len(data))
+            if not chunk:
+                raise ConnectionError("the connection was closed")
+            data += chunk
+        return data
+
+    try:
+        with socket.create_connection((host, port), timeout=left()) as sock:
+            (size,) = struct.unpack("<Q", read(sock, 8))
+            if not 0 < size <= MAX_HANDSHAKE:
+                raise ConnectionError(f"its first message claims {size} bytes, not a Dask handshake")
+            if b"pickle-protocol" not in read(sock, size):
+                raise ConnectionError("its first message is not a Dask handshake")
+    except TimeoutError:
+        raise SymilcValueError("scheduler", f"nothing answered as a Dask scheduler at {address!r} within "
+                               f"{timeout:g} s", fix) from None
+    except OSError as exc:   # refused, unreachable, closed, not Dask
+        raise SymilcValueError("scheduler", f"no Dask scheduler answers at {address!r} "
+                               f"({exc.strerror or exc})", fix) from None
+
+
+MAX_HANDSHAKE = 1 << 16   # bytes a scheduler's handshake may claim (it is about 100)
+
+
+def _dask_failure(exc: BaseException, index: int, chunk: tuple[int, int], retries: int) -> SymilcRunError:
+    """A failure of the Dask cluster as what it is (a worker lost, the scheduler gone, a task cancelled)."""
+    import distributed
+
+    where = f"chunk {index} (samples {chunk[0]}..{chunk[1] - 1})"
+    if isinstance(exc, distributed.KilledWorker):
+        deaths = exc.args[2] if len(exc.args) > 2 else "?"
+        return SymilcRunError(f"Dask workers were lost: every worker that ran {where} died while running it "
+                              f"({deaths} allowed failures, distributed.scheduler.allowed-failures; the task "
+                              f"was submitted with {retries} retries)")
+    if isinstance(exc, (distributed.client.FutureCancelledError, asyncio.CancelledError,
+                        concurrent.futures.CancelledError)):
+        return SymilcRunError(f"the Dask scheduler cancelled {where} ({type(exc).__name__}: {short(str(exc), 120)}); "
+                              "the scheduler or its workers were shut down or restarted")
+    if isinstance(exc, (OSError, distributed.comm.CommClosedError, TimeoutError)):
+        return SymilcRunError(f"the connection to the Dask scheduler was lost while waiting for {where} "
+                              f"({type(exc).__name__}: {short(str(exc), 120)})")
+    return SymilcRunError(f"{where} failed on a Dask worker ({type(exc).__name__}: {short(str(exc), 160)}), "
+                          f"after {retries} retries")
+
+
 class _Runner:
     """Runs chunk tasks and yields (chunk index, columns) as they finish; ``close`` stops what it started."""
 
-    def __init__(self, scheduler, workers: int | None):
+    RETRIES = 2   # a chunk that raised on a worker is tried again this many times
+
+    def __init__(self, scheduler, workers: int | None, connect_timeout: float):
         self.kind, self.client, self.cluster, self.pool, self.own = "serial", None, None, None, True
         distributed = _dask()
         if scheduler == "serial":
@@ -382,14 +466,20 @@ class _Runner:
             try:
                 self.cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                                         processes=True, dashboard_address=None, silence_logs=40)
-            except RuntimeError as exc:   # typically: a script without a main guard, re-imported by every worker
-                raise SymilcValueError("scheduler", f"the default LocalCluster did not start ({exc})",
-                                       "call study() under `if __name__ == '__main__':` (worker processes import "
-                                       "the main script), or give scheduler='serial'") from exc
+            except (RuntimeError, OSError, TimeoutError) as exc:
+                main = sys.modules.get("__main__")
+                script = getattr(main, "__file__", None)
+                hint = ("; worker processes import the main script, so a script must call study() under "
+                        "`if __name__ == '__main__':`") if script and "symilc" not in Path(script).parts else ""
+                raise SymilcValueError("scheduler", f"the local Dask cluster did not start ({type(exc).__name__}: "
+                                       f"{short(str(exc), 160)})",
+                                       "give scheduler='processes' or 'serial', or a running scheduler's address"
+                                       + hint) from exc
             self.client = distributed.Client(self.cluster)
         elif isinstance(scheduler, str):
+            _probe_dask(scheduler, connect_timeout)
             try:
-                self.client = distributed.Client(scheduler, timeout="20s")
+                self.client = distributed.Client(scheduler, timeout=f"{connect_timeout}s")
             except (OSError, TimeoutError, ValueError) as exc:
                 raise SymilcValueError("scheduler", f"no Dask scheduler answers at {scheduler!r} ({exc})",
                                        "give a running scheduler's address, e.g. tcp://host:8786") from exc
@@ -407,16 +497,27 @@ class _Runner:
             import distributed
 
             run = f"symilc-study-{hashlib.sha256(payload).hexdigest()[:12]}-{uuid.uuid4().hex[:8]}"  # fresh keys per run
-            futures = {self.client.submit(_run_chunk, payload, a, b, key=f"{run}-{index}", retries=2): index
+            futures = {self.client.submit(_run_chunk, payload, a, b, key=f"{run}-{index}", retries=self.RETRIES): index
                        for index, (a, b) in chunks}
+            spans = dict(chunks)
             self.pending = list(futures)
             for future in distributed.as_completed(futures):
-                yield futures[future], future.result()
+                index = futures[future]
+                try:
+                    columns = future.result()
+                except (KeyboardInterrupt, SystemExit, GeneratorExit):
+                    raise
+                except SymilcError:
+                    raise   # symilc's own verdict on its input, raised in the worker
+                except BaseException as exc:   # noqa: BLE001 -- the cluster failed: say how, never "interrupted"
+                    raise _dask_failure(exc, index, spans[index], self.RETRIES) from exc
+                yield index, columns
 
     def close(self) -> None:
         unfinished = [f for f in getattr(self, "pending", []) if not f.done()]
         if unfinished and self.kind == "dask":
-            self.client.cancel(unfinished)
+            with contextlib.suppress(Exception):   # the scheduler may be gone already
+                self.client.cancel(unfinished)
         for future in unfinished if self.kind == "pool" else []:
             future.cancel()
         if self.kind == "pool" and self.own:
@@ -586,7 +687,7 @@ def _as_law_and_gain(problem, law_or_gain, q_filter):
 def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, delays="uniform", noise=None,
           seed: int = 0, what: str = "verify", scheduler=None, out=None, chunk_size: int = 50,
           iterations: int = 100, tol: float = 1e-3, disturbances: bool = True, q_filter=None,
-          workers: int | None = None, progress=None) -> StudyResult:
+          workers: int | None = None, progress=None, connect_timeout: float = 20.0) -> StudyResult:
     """Judge ``samples`` plants drawn from ``distributions`` and ``delays`` (see the module docstring).
 
     Parameters
@@ -618,6 +719,14 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
         Learning runs' length, the error level of ``iterations_to_tol``, the plant's w and v, the law's Q.
     progress : bool or callable(done, total), optional
         A progress bar (default: on a terminal only), or a function called after every chunk.
+    connect_timeout : float
+        Seconds a scheduler address has to answer as a Dask scheduler (else a SymilcValueError).
+
+    Raises
+    ------
+    SymilcRunError
+        When the Dask cluster fails (workers lost too often, the scheduler gone): the chunks finished
+        before it are in ``out``, and the same call resumes.
 
     Returns
     -------
@@ -645,6 +754,9 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     if progress is not None and not isinstance(progress, bool) and not callable(progress):
         raise SymilcTypeError("progress", f"is a {type(progress).__name__}", "give None, a bool or f(done, total)")
     _check_scheduler(scheduler)
+    connect_timeout = finite_float(connect_timeout, "connect_timeout", "give seconds > 0, e.g. 20")
+    if connect_timeout <= 0:
+        raise SymilcValueError("connect_timeout", f"is {connect_timeout}", "give seconds > 0, e.g. 20")
     dists = _parameter_distributions(problem.plant, distributions)
     law = _as_law_and_gain(problem, law_or_gain, q_filter)
     plan = StudyPlan(problem.name, law.describe(), samples, seed, tuple(q.name for q in problem.plant.parameters),
@@ -654,10 +766,11 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
         raise SymilcTypeError("out", f"is a {type(out).__name__}", "give a folder path or None")
     with contextlib.ExitStack() as stack:
         folder = None if out is None else stack.enter_context(StudyFolder(out, _settings(plan, problem)))
-        return _study(problem, law, plan, folder, scheduler, workers, progress)
+        return _study(problem, law, plan, folder, scheduler, workers, progress, connect_timeout)
 
 
-def _study(problem, law, plan: StudyPlan, folder: StudyFolder | None, scheduler, workers, progress) -> StudyResult:
+def _study(problem, law, plan: StudyPlan, folder: StudyFolder | None, scheduler, workers, progress,
+           connect_timeout: float) -> StudyResult:
     """The study's chunks: those ``folder`` holds read back, the others computed (and saved there)."""
     samples, what = plan.samples, plan.what
     chunks = plan.chunks
@@ -671,7 +784,7 @@ def _study(problem, law, plan: StudyPlan, folder: StudyFolder | None, scheduler,
     todo = [(index, chunk) for index, chunk in enumerate(chunks) if index not in results]
     done = sum(b - a for index, (a, b) in enumerate(chunks) if index in results)
     if todo:
-        runner = _Runner(scheduler, workers)
+        runner = _Runner(scheduler, workers, connect_timeout)
         bar = progress_bar(samples, "symilc study", None if callable(progress) else progress)
         bar.update(done)
         try:

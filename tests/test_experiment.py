@@ -43,7 +43,7 @@ def test_wrong_length_is_refused(tmp_path, problem, law):
     with pytest.raises(SymilcValueError, match=r"^trial t: has 191 samples .*N\+1 = 201 samples"):
         symilc.next_trial(law, tmp_path / "short.csv")
     np.savez(tmp_path / "short.npz", t=problem.timepts, u=problem.u0, x0=problem.x0, y=np.zeros((150, 2)))
-    with pytest.raises(SymilcValueError, match="^trial y: has 150 samples"):
+    with pytest.raises(SymilcValueError, match="^trial y: .* has shape \\(150, 2\\) \\(300 numbers\\); 402 are needed"):
         symilc.next_trial(law, tmp_path / "short.npz")
 
 
