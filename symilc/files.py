@@ -140,9 +140,9 @@ def read_text(path, field: str, fix: str, max_bytes: int) -> str:
     if size > max_bytes:
         raise SymilcValueError(field, f"{str(path)!r} is {size} bytes, more than the {max_bytes} this file can need", fix)
     with open(path, "rb") as handle:
-        data = handle.read(max_bytes + 1)
-    if len(data) > max_bytes:   # it grew while being read
-        raise SymilcValueError(field, f"{str(path)!r} is more than {max_bytes} bytes", fix)
+        data = handle.read(size + 1)   # read(n) allocates n bytes at once: the file's size, not the bound
+    if len(data) > size:   # it grew while being read
+        raise SymilcValueError(field, f"{str(path)!r} grew while it was read", "give a file that is not being written")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
