@@ -382,9 +382,28 @@ def _math_of(text: str) -> str:
     return "".join(out)
 
 
+_MARKUP_SPECIAL = re.compile(r"([\\*_#$`<>@\[\]~=/'\"+-])|(?<=\.)\.|\.(?=\.)")   # shown as the characters
+_ENUMERATION = re.compile(r"^(\s*\d+)\.")
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
+
+
+def escape(text, start: bool = True) -> str:
+    """Any text as typst markup that shows exactly these characters: the one escaping of text a user gave
+    (names, paths, failure reasons, a gain's record) and of the words ``prose`` does not typeset.
+
+    Every character typst markup gives a meaning to is escaped: emphasis, math, code, labels, references,
+    links and comments, the list, enumeration and heading markers, smart quotes, dashes, "..." and the
+    "1." of an enumeration at the start; line breaks become spaces and other control characters are
+    dropped (a PDF line cannot show them). ``start`` False: the text goes after other text on its line
+    (a "1." there is no enumeration).
+    """
+    text = _CONTROL.sub("", re.sub(r"\s*[\r\n]+\s*", " ", str(text)))
+    text = _MARKUP_SPECIAL.sub(r"\\\g<0>", text)
+    return _ENUMERATION.sub(r"\1\\.", text) if start else text
+
+
 def _markup_text(text: str) -> str:
-    text = text.replace("<=", "≤").replace(">=", "≥")
-    return re.sub(r"([\\*_#$`<>@\[\]~=/'\"-])", r"\\\1", text)
+    return escape(text.replace("<=", "≤").replace(">=", "≥"), start=False)
 
 
 def prose(text: str) -> str:

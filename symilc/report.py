@@ -43,7 +43,7 @@ from symilc.errors import SymilcTypeError, SymilcValueError, output_file
 from symilc.files import write_bytes
 from symilc.gain import Gain
 from symilc.learning import settled_iteration
-from symilc.mathfmt import format_number, plant_symbols, prose, to_typst, unsupported_characters
+from symilc.mathfmt import escape, format_number, plant_symbols, prose, to_typst, unsupported_characters
 from symilc.pipeline import ANALYSES, MODEL_GAIN, OPTIONAL, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem, load_problem
 from symilc.progress import progress_bar
@@ -392,9 +392,9 @@ class _Context:
 def _missing(ctx: _Context, key: str) -> list[str]:
     """Why an analysis has no result (or a failed one): it failed and why, else "not run" and the caller's reason."""
     if key in ctx.failed:
-        return _say(f"{key.capitalize()}: failed", f" ({ctx.failed[key]}).")
+        return _user(f"{key.capitalize()}: failed", f" ({ctx.failed[key]}).")
     reason = ctx.skipped.get(key)
-    return _say(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
+    return _user(f"{key.capitalize()}: not run", f" ({reason})." if reason else ".")
 
 
 # --- the sections ----------------------------------------------------------------------------------
@@ -459,9 +459,26 @@ def _say(markup: str, plain: str = "") -> list[str]:
     return [markup, prose(plain)]
 
 
-def _escape(text: str) -> str:
-    """Plain text made safe inside typst markup."""
-    return "".join("\\" + c if c in "\\*_#$@<>[]`~=/'\"" else c for c in text)
+def _user(markup: str, text: str = "") -> list[str]:
+    """A text item for the template: typst markup written here, then text a user gave (a name, a path, a
+    failure reason, a gain's record), shown literally (``_literal``). The template evaluates every piece of
+    an item on its own, so nothing after a piece can change how it reads."""
+    return [markup, _literal(text)]
+
+
+def _literal(text) -> str:
+    """Text a user gave as markup that shows it character for character: escaped by ``mathfmt.escape`` (no
+    formula typeset, no markup obeyed) and never hyphenated (a path or a name split by a hyphen would lie)."""
+    return f"#text(hyphenate: false)[{escape(text)}]" if str(text) else ""
+
+
+def _recorded(symbol: str, value) -> list[str]:
+    """``symbol = value`` of a gain's own record as text pieces: math for a number, the text shown literally for
+    anything else (a hand-edited file may hold a string where a number belongs)."""
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if number:
+        return [f"${symbol + ' = ' if symbol else ''}{_math_value(value)}$"]
+    return [f"${symbol}$ = " if symbol else "", _literal(value)]
 
 
 def _num(value, digits: int = 4) -> str:
@@ -485,7 +502,7 @@ def _gain_section(ctx: _Context) -> dict:
                                       "condition (7) and the learning runs could not be evaluated."))
         return out
     n, r = gain.shape
-    out["paragraphs"].append(_say(f"$L$ is {n} × {r}, {source}; structure: {_structure_text(gain)}."))
+    out["paragraphs"].append([f"$L$ is {n} × {r}, ", _literal(source), f"; structure: {_structure_text(gain)}."])
     grid = np.linspace(0.0, problem.horizon, 201)
     if source == MODEL_GAIN and problem.gain is not None:
         out["math"] = to_typst(problem.gain, plant_symbols(problem.plant))
@@ -502,19 +519,20 @@ def _gain_section(ctx: _Context) -> dict:
     if synthesis is None:
         info = gain.info or {}
         if info.get("synthesized") and info.get("rho") is not None:
-            out["paragraphs"].append(_say(
-                f"This gain records its own synthesis: $rho^* = {_math_value(info['rho'])}$"
-                + (f", along $x_d$ {_num(info['rho_xd'])}" if info.get("rho_xd") is not None else "")
-                + (f", $rho_0 = {_math_value(info['rho0'])}$" if info.get("rho0") is not None else "") + "; ",
-                f"structure {info.get('structure')}, norm {info.get('norm')}, scenarios: {info.get('scenarios')}."))
+            out["paragraphs"].append([
+                "This gain records its own synthesis: ", *_recorded("rho^*", info["rho"]),
+                *([", along $x_d$ ", *_recorded("", info["rho_xd"])] if info.get("rho_xd") is not None else []),
+                *([", ", *_recorded("rho_0", info["rho0"])] if info.get("rho0") is not None else []), "; ",
+                _literal(f"structure {info.get('structure')}, norm {info.get('norm')}, "
+                         f"scenarios: {info.get('scenarios')}."), ""])
             return out
         if "synthesis" in ctx.failed:
-            out["paragraphs"].append(_say("The synthesis failed, so no optimal $rho^*$ is reported",
-                                          f" ({ctx.failed['synthesis']})."))
+            out["paragraphs"].append(_user("The synthesis failed, so no optimal $rho^*$ is reported",
+                                           f" ({ctx.failed['synthesis']})."))
             return out
         reason = ctx.skipped.get("synthesis")
-        out["paragraphs"].append(_say("No synthesis was run, so no optimal $rho^*$ is reported",
-                                      f" ({reason})." if reason else "."))
+        out["paragraphs"].append(_user("No synthesis was run, so no optimal $rho^*$ is reported",
+                                       f" ({reason})." if reason else "."))
         return out
     rho, status = getattr(synthesis, "rho", None), getattr(synthesis, "solver_status", None)
     active = _active_times(synthesis)
@@ -619,7 +637,7 @@ def _figures_section(ctx: _Context) -> dict:
         law = _law_text(runs)
         figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
                         f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
-                        + (f"; {_escape(law)}." if law else ".")})
+                        + (f"; {escape(law)}." if law else ".")})
         first = runs[0]
         ks = ", ".join(str(k + 1) for k, _ in _chosen_iterations(first))
         ctx.files["outputs.svg"], log_y = _trajectory_figure(first, problem.reference_samples(first.timepts), "y")
@@ -668,7 +686,7 @@ def _laws_section(ctx: _Context) -> dict | None:
     rows = []
     for name, err, radius, norm in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, strict=True):
         err = np.asarray(err, dtype=float)
-        rows.append([_escape(name), "–" if radius is None else _num(radius), "–" if norm is None else _num(norm),
+        rows.append([escape(name), "–" if radius is None else _num(radius), "–" if norm is None else _num(norm),
                      str(err.size), "–" if not err.size else _num(float(err[-1])),
                      "–" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
     delays = ", ".join(_math_value(d) for d in laws.delays)
@@ -712,7 +730,7 @@ CONVERGED = 1e-3   # sup|e_k| below this, and staying there, counts as "converge
 def _findings(ctx: _Context) -> list[list[str]]:
     """What failed and why, one sentence per fact, from the numbers."""
     verdict, synthesis, runs = ctx.verdict, ctx.synthesis, ctx.runs
-    out = [_say(f"The {key} failed: ", f"{reason}.") for key, reason in ctx.failed.items()]
+    out = [_user(f"The {key} failed: ", f"{reason}.") for key, reason in ctx.failed.items()]
     failed_checks = []
     if verdict is not None:
         for row in _verdict_rows(verdict):
@@ -805,7 +823,7 @@ def _summary(ctx: _Context) -> list[list[str]]:
         span = (f"{_num(min(last))}" if min(last) == max(last) else f"between {_num(min(last))} and {_num(max(last))}")
         law = _law_text(runs)
         out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}"
-                        + (f" ({_escape(law)})" if law else "") + ", $sup_t abs(e_k)$ from up to "
+                        + (f" ({escape(law)})" if law else "") + ", $sup_t abs(e_k)$ from up to "
                         f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
                         + (f"; {failed} failed." if failed else "; none failed.")))
     return out
@@ -852,13 +870,13 @@ def _study_section(ctx: _Context) -> dict | None:
 
     plan, summary = result.plan, result.summary()
     lo, hi = summary["interval"]
-    dists = ", ".join(f"{_escape(name)} {_escape(str(d))}" for name, d in zip(plan.parameters, plan.distributions,
+    dists = ", ".join(f"{escape(name)} {escape(str(d))}" for name, d in zip(plan.parameters, plan.distributions,
                                                                                  strict=True))
     tau1, tau2 = plan.delay_bounds
-    delays = {"uniform": f"uniform on [{_math_value(tau1)}, {_math_value(tau2)}]", "fixed": _escape(str(plan.delays[1])),
+    delays = {"uniform": f"uniform on [{_math_value(tau1)}, {_math_value(tau2)}]", "fixed": escape(str(plan.delays[1])),
               "grid": f"{plan.delays[1]} evenly spaced in [{_math_value(tau1)}, {_math_value(tau2)}]"}[plan.delays[0]]
     judged = {"verify": "the spectral radius of its sampled map (converged: below 1)",
-              "learn": f"a learning run of {plan.iterations} trials (converged: it reached {_escape(f'{plan.tol:g}')})",
+              "learn": f"a learning run of {plan.iterations} trials (converged: it reached {escape(f'{plan.tol:g}')})",
               "both": f"its sampled map and a learning run of {plan.iterations} trials (converged: the run)"}[plan.what]
     paragraphs = [
         _say(f"{len(result)} sampled plants (seed {plan.seed}; {dists or 'no uncertain parameter'}; true delay "

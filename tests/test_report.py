@@ -165,7 +165,7 @@ def test_missing_results_say_not_run(linear, tmp_path):
 
 def test_skipped_reasons(linear, tmp_path):
     path = symilc.write_report(linear, tmp_path / "r.pdf", skipped={"synthesis": "the model gives no x_d"})
-    assert "Synthesis: not run (the model gives no 𝑥𝑑)." in text_of(path)   # x_d typeset
+    assert "Synthesis: not run (the model gives no x_d)." in text_of(path)   # a reason is shown as given
     with pytest.raises(symilc.SymilcValueError, match="^skipped: "):
         symilc.write_report(linear, tmp_path / "s.pdf", skipped={"synth": "typo"})
     data = attachment(path)

@@ -15,7 +15,7 @@
 
 #let m(s) = eval(s, mode: "math")
 #let mk(s) = eval(s, mode: "markup")
-#let say(p) = [#mk(p.at(0))#mk(p.at(1))]
+#let say(p) = p.map(mk).join()   // a text item: pieces of markup, each evaluated on its own
 #let notrun(s) = block(fill: luma(240), inset: 6pt, radius: 2pt, width: 100%, emph(s))
 #let fig(f) = figure(image(f.file, width: f.at("width", default: 100%)), caption: eval(f.caption, mode: "markup"))
 #let status-cell(s) = {
