@@ -24,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.files import atomic_write
+from symilc.files import atomic_write, parse_json, read_json
 
 MANIFEST, LOCK = "_study.json", "_study.lock"
 _KEY = b"symilc.study.identity"
@@ -122,14 +122,7 @@ class StudyFolder:
 
     def _read_manifest(self, path: Path) -> dict:
         fix = "give a new folder (this one does not hold a study symilc wrote)"
-        try:
-            if path.stat().st_size > MAX_MANIFEST_BYTES:
-                raise SymilcValueError("out", f"{str(path)!r} is larger than {MAX_MANIFEST_BYTES} bytes", fix)
-            old = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError, RecursionError) as exc:
-            if isinstance(exc, SymilcValueError):
-                raise
-            raise SymilcValueError("out", f"{str(path)!r} is unreadable ({type(exc).__name__})", fix) from exc
+        old = read_json(path, "out", fix, MAX_MANIFEST_BYTES)
         if not isinstance(old, dict):
             raise SymilcValueError("out", f"{str(path)!r} is not a study manifest", fix)
         return old
@@ -159,9 +152,9 @@ class StudyFolder:
             return None
         if metadata.get(_KEY) != self.identity.encode():
             try:
-                theirs = json.loads(metadata[_SETTINGS])
+                theirs = parse_json(metadata[_SETTINGS].decode("utf-8"), repr(str(path)), "out", "")
                 differ = "; ".join(differences(theirs, self.settings)) or "its identity differs"
-            except (KeyError, ValueError, TypeError):
+            except (KeyError, ValueError, TypeError, AttributeError):   # SymilcValueError: too deep, not JSON
                 differ = "it carries no study identity"
             raise SymilcValueError("out", f"{str(path)!r} was written by another study ({differ})",
                                    "give a new folder; a folder holds one study")

@@ -93,3 +93,16 @@ def test_the_manifest_records_what_decides_the_table(problem, tmp_path):
     other = problem.replace(x0=np.asarray(problem.x0) + 0.5)
     with pytest.raises(SymilcValueError, match="fingerprint"):
         symilc.study(other, samples=2, chunk_size=2, q_filter=20.0, seed=3, scheduler="serial", out=out)
+
+
+def test_a_hostile_manifest_is_refused_cleanly(tmp_path):
+    folder = tmp_path / "hostile"
+    folder.mkdir()
+    (folder / MANIFEST).write_text("[" * 50_000 + "]" * 50_000)
+    with pytest.raises(SymilcValueError, match="^out: .*nests 50000 levels"):
+        StudyFolder(folder, {"seed": 0})
+    (folder / MANIFEST).write_text('["not", "a", "manifest"]')
+    with pytest.raises(SymilcValueError, match="^out: .*is not a study manifest"):
+        StudyFolder(folder, {"seed": 0})
+    StudyFolder(folder.with_name("fresh"), {"seed": 0}).close()   # the lock was released on each refusal
+    StudyFolder(folder.with_name("fresh"), {"seed": 0}).close()
