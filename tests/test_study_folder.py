@@ -104,5 +104,5 @@ def test_a_hostile_manifest_is_refused_cleanly(tmp_path):
     (folder / MANIFEST).write_text('["not", "a", "manifest"]')
     with pytest.raises(SymilcValueError, match="^out: .*is not a study manifest"):
         StudyFolder(folder, {"seed": 0})
-    StudyFolder(folder.with_name("fresh"), {"seed": 0}).close()   # the lock was released on each refusal
-    StudyFolder(folder.with_name("fresh"), {"seed": 0}).close()
+    (folder / MANIFEST).unlink()
+    StudyFolder(folder, {"seed": 0}).close()   # the refusals released the lock
