@@ -466,7 +466,7 @@ class _Runner:
             try:
                 self.cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                                         processes=True, dashboard_address=None, silence_logs=40)
-            except (RuntimeError, OSError, TimeoutError) as exc:
+            except Exception as exc:   # noqa: BLE001 -- a cluster that does not start is the environment's failure
                 main = sys.modules.get("__main__")
                 script = getattr(main, "__file__", None)
                 hint = ("; worker processes import the main script, so a script must call study() under "
@@ -762,8 +762,6 @@ def study(problem, law_or_gain=None, samples: int = 1000, distributions=None, de
     plan = StudyPlan(problem.name, law.describe(), samples, seed, tuple(q.name for q in problem.plant.parameters),
                      tuple(dists), problem.delay_bounds, _parse_delays(delays, problem), noise, what, iterations, tol,
                      bool(disturbances), chunk_size)
-    if out is not None and not isinstance(out, (str, os.PathLike)):
-        raise SymilcTypeError("out", f"is a {type(out).__name__}", "give a folder path or None")
     with contextlib.ExitStack() as stack:
         folder = None if out is None else stack.enter_context(StudyFolder(out, _settings(plan, problem)))
         return _study(problem, law, plan, folder, scheduler, workers, progress, connect_timeout)

@@ -4,6 +4,7 @@ import contextlib
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 
@@ -128,3 +129,23 @@ def test_a_real_scheduler_address_passes_the_probe():
         result = symilc.study(problem, scheduler=cluster.scheduler_address, connect_timeout=10, **settings)
     serial = symilc.study(problem, scheduler="serial", **settings)
     assert result.columns["radius"].tobytes() == serial.columns["radius"].tobytes()
+
+
+@pytest.mark.parametrize("script, hint", [(None, False), ("/home/someone/run_study.py", True)])
+def test_a_local_cluster_that_does_not_start_is_said_as_such(monkeypatch, script, hint):
+    """The main-guard advice only where it can apply: a study started from a script file."""
+    import types
+
+    def dies(*args, **kwargs):
+        raise RuntimeError("Nanny failed to start: a worker process died during start-up")
+
+    monkeypatch.setattr(distributed, "LocalCluster", dies)
+    main_module = types.ModuleType("__main__")
+    if script:
+        main_module.__file__ = script
+    monkeypatch.setitem(sys.modules, "__main__", main_module)
+    with pytest.raises(symilc.SymilcValueError) as info:
+        symilc.study(symilc.load_problem("uncertain_gain"), samples=2, chunk_size=2, q_filter=20.0)
+    message = str(info.value)
+    assert message.startswith("scheduler: the local Dask cluster did not start (RuntimeError: Nanny failed")
+    assert ("__name__ == '__main__'" in message) == hint
