@@ -16,21 +16,28 @@ the cache can run code as the user. The rules:
   owned by the user, writable by nobody else, and the content's hash equals the recorded one.
   Anything else (a planted library, a changed mode, a wrong hash, no sidecar) is not loaded: the
   caller rebuilds it, and the reason is said once.
+- **Builds.** A library is compiled in a private ``build_folder`` of the cache and moved into place
+  complete; the build folders and partial files of a process that was killed are removed by the next
+  build on the same host.
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
 import hashlib
 import os
+import re
 import shutil
 import stat
 import tempfile
 import threading
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 from symilc.errors import SymilcWarning
+from symilc.files import host_tag, remove_stale
 
 SIDECAR = ".sha256"
 _LOCK = threading.Lock()
@@ -193,7 +200,7 @@ def store_file(built, target, mode: int = 0o700) -> Path:
 def store_text(target, text: str) -> Path:
     """``text`` stored at ``target`` in the cache (atomically, mode 0600) with its recorded hash."""
     target = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=_temporary_prefix("part"), suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(text.encode("utf-8"))
@@ -209,8 +216,24 @@ def read_trusted_text(path) -> str | None:
     return Path(path).read_text(encoding="utf-8") if trusted(path) else None
 
 
+def _temporary_prefix(kind: str) -> str:
+    return f".{kind}.{host_tag()}-{os.getpid()}."
+
+
+_STALE = r"\.(?:build|part)\.{host}-(\d+)\..*"
+
+
+@contextlib.contextmanager
+def build_folder(parent) -> Iterator[Path]:
+    """A private folder in the cache (``parent``) for one build, removed afterwards, also on SIGTERM or Ctrl-C;
+    the build folders and partial files of processes of this host that are gone are removed first."""
+    remove_stale(parent, _STALE.format(host=re.escape(host_tag())))
+    with tempfile.TemporaryDirectory(prefix=_temporary_prefix("build"), dir=parent) as tmp:
+        yield Path(tmp)
+
+
 def _write_private(path: Path, content: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)   # mkstemp: 0600
+    fd, tmp = tempfile.mkstemp(prefix=_temporary_prefix("part"), suffix=".tmp", dir=path.parent)   # mkstemp: 0600
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(content)

@@ -49,7 +49,7 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
     context manager yielding the open temporary file.
     """
     path = Path(path)
-    host = _host()
+    host = host_tag()
     remove_stale_temporaries(path, host)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{host}-{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
@@ -66,11 +66,12 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
         raise
 
 
-def _host() -> str:
+def host_tag() -> str:
     return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40] or "host"
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host exists."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -89,18 +90,28 @@ def remove_stale_temporaries(path, host: str | None = None) -> list[Path]:
         The files removed (a temporary file of a live process, or of another host, is left alone).
     """
     path = Path(path)
-    host = host or _host()
-    pattern = re.compile(re.escape(f".{path.name}.{host}-") + r"(\d+)\.[^.]+\.tmp")
-    removed = []
+    host = host or host_tag()
+    return remove_stale(path.parent, re.escape(f".{path.name}.{host}-") + r"(\d+)\.[^.]+\.tmp")
+
+
+def remove_stale(folder, pattern: str) -> list[Path]:
+    """The entries of ``folder`` whose name matches ``pattern`` (its first group: the pid of the process that
+    made them) and whose process is gone, removed (files, or folders with what they hold)."""
+    import shutil
+
+    regex, removed = re.compile(pattern), []
     try:
-        candidates = list(path.parent.iterdir())
+        candidates = list(Path(folder).iterdir())
     except OSError:
         return removed
     for candidate in candidates:
-        match = pattern.fullmatch(candidate.name)
-        if match and int(match.group(1)) != os.getpid() and not _alive(int(match.group(1))):
+        match = regex.fullmatch(candidate.name)
+        if match and int(match.group(1)) != os.getpid() and not process_alive(int(match.group(1))):
             with contextlib.suppress(OSError):
-                candidate.unlink()
+                if candidate.is_dir() and not candidate.is_symlink():
+                    shutil.rmtree(candidate)
+                else:
+                    candidate.unlink()
                 removed.append(candidate)
     return removed
 

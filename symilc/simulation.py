@@ -79,7 +79,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from symilc.cache import cache_dir, read_trusted_text, store_file, store_text, trusted
+from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
@@ -669,10 +669,10 @@ def _fixed_source(problem, parts: _FixedParts, derivatives: bool = False) -> str
 
 def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("-lm",)) -> bool:
     """``code`` compiled to ``library``, atomically (a concurrent build never sees a half-written file)."""
-    with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
-        source = Path(tmp) / ("trial.cpp" if compiler == _compiler(cxx=True) else "trial.c")
+    with build_folder(library.parent) as tmp:
+        source = tmp / ("trial.cpp" if compiler == _compiler(cxx=True) else "trial.c")
         source.write_text(code)
-        built = Path(tmp) / "lib.so"
+        built = tmp / "lib.so"
         result = subprocess.run([compiler, *flags, "-o", str(built), str(source), *libraries],
                                 capture_output=True, text=True)
         if result.returncode != 0:

@@ -122,3 +122,22 @@ def test_a_parent_others_can_write_makes_the_folder_unsafe(tmp_path):
     assert "writable by others" in cache.folder_problem(parent / "cache")
     os.chmod(parent, 0o1777)  # sticky, as /tmp: only the owner can rename it
     assert cache.folder_problem(parent / "cache") is None
+
+
+@needs_gcc
+def test_a_killed_build_leaves_nothing_the_next_build_keeps(fresh):
+    """A build folder and a partial file of a process that is gone are removed by the next build; a live one stays."""
+    from symilc.files import host_tag
+
+    folder = cache.cache_dir()
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale_dir = folder / f".build.{host_tag()}-{dead.pid}.abcdefgh"
+    stale_dir.mkdir()
+    (stale_dir / "trial.c").write_text("half")
+    stale_file = folder / f".part.{host_tag()}-{dead.pid}.abcdefgh.tmp"
+    stale_file.write_text("half")
+    live = folder / f".build.{host_tag()}-{os.getpid()}.abcdefgh"
+    live.mkdir()
+    np.testing.assert_allclose(_run(decay_problem("after a killed build")).x[-1, 0], np.exp(-1.0), rtol=1e-7)
+    assert not stale_dir.exists() and not stale_file.exists() and live.exists()

@@ -58,9 +58,9 @@ def test_a_later_run_removes_the_stale_temporaries_of_a_killed_one(tmp_path):
     _wait_for_a_temporary(run, tmp_path)
     run.kill()   # SIGKILL: nothing can clean up
     run.wait(60)
-    stale = tmp_path / f".run.npz.{files._host()}-{run.pid}.abcdefgh.tmp"
+    stale = tmp_path / f".run.npz.{files.host_tag()}-{run.pid}.abcdefgh.tmp"
     stale.write_bytes(b"half a file")   # what a write cut short leaves, whether or not the kill hit one
-    alive = tmp_path / f".run.npz.{files._host()}-{os.getpid()}.abcdefgh.tmp"   # a live writer's: left alone
+    alive = tmp_path / f".run.npz.{files.host_tag()}-{os.getpid()}.abcdefgh.tmp"   # a live writer's: left alone
     alive.write_bytes(b"in progress")
     later = _start(tmp_path, 3)
     assert later.wait(120) in (0, 1), later.communicate()
