@@ -3,7 +3,8 @@
 Exit status of every command: 0 = it did what it set out to do, 1 = it ran and the answer is no (what
 "no" means is in each command's --help), 2 = bad input or an environment failure, printed as one
 line on stderr: "symilc COMMAND: field: problem; fix", 3 = an internal error (a bug in symilc, never a verdict;
-printed with its traceback). Every output path is checked before the work starts; symilc
+printed with its traceback), 130 = interrupted (Ctrl-C), 143 = terminated (SIGTERM; temporary files removed,
+previous outputs intact). Every output path is checked before the work starts; symilc
 never creates folders: an output's folder must exist and be writable.
 """
 
@@ -545,6 +546,7 @@ class Terminated(BaseException):
 
 
 def _terminate(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)   # a second SIGTERM must not cut the cleanup short
     raise Terminated
 
 
