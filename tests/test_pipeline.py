@@ -102,8 +102,8 @@ def test_report_on_a_model_without_x_d_exits_1_and_names_the_failed_analysis(tmp
     assert main(["report", str(path), "-o", str(target), "--skip", "learning"]) == 1
     assert "verification failed: there is no desired trajectory x_d" in capsys.readouterr().err
     text = " ".join(text_of(target).split())
-    assert "Verification: failed (there is no desired trajectory 𝑥𝑑" in text          # x_d typeset (issue 14)
-    assert "The verification failed: there is no desired trajectory 𝑥𝑑" in text
+    assert "Verification: failed (there is no desired trajectory x_d" in text   # a reason is shown as written
+    assert "The verification failed: there is no desired trajectory x_d" in text
     assert "Learning: not run (skipped on request)." in text
 
 
