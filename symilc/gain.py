@@ -25,6 +25,7 @@ from numpy.polynomial import legendre
 from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.files import read_json, write_text
+from symilc.norms import matrix_norms, parse_norm
 
 STRUCTURES = ("constant", "pwc", "poly", "samples", "expression")
 MAX_GAIN_BYTES = 1 << 28   # a gain file's size bound (a samples gain of 10^6 times x 10 entries fits)
@@ -184,7 +185,6 @@ class Gain:
 
     def norm_sup(self, timepts, norm=2) -> float:
         """sup over the given times of ||L(t)|| (``norm`` 2, 1 or inf)."""
-        from symilc.condition import matrix_norms, parse_norm  # condition builds on Gain
 
         return float(matrix_norms(self.evaluate(timepts), parse_norm(norm)).max())
 
