@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
-from symilc.files import atomic_write, read_npz, read_text, write_text
+from symilc.files import atomic_write, read_npz, read_text, write_npz, write_text
 from symilc.problem import as_vector, check_problem
 from symilc.results import short
 
@@ -213,7 +213,7 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     t = problem.timepts
     if suffix == ".npz":
         with atomic_write(path) as fh:
-            np.savez(fh, t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y)
+            write_npz(fh, dict(t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y))
         return path
     m, r = problem.plant.m, problem.plant.r
     header = ",".join(["t"] + [f"u{j + 1}" for j in range(m)] + [f"y{j + 1}" for j in range(r)])

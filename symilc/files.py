@@ -66,6 +66,19 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
         raise
 
 
+def write_npz(handle: IO, arrays: dict, compress: bool = False) -> None:
+    """``arrays`` (name -> array) as a numpy .npz archive on the open binary ``handle``.
+
+    As ``numpy.savez``, but the archive and each member are closed by their own ``with``: a signal that cuts the
+    write short leaves no open zip object for the garbage collector to flush later into a closed file (numpy's
+    savez closes its archive only on success)."""
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(handle, mode="w", compression=method, allowZip64=True) as archive:
+        for name, value in arrays.items():
+            with archive.open(f"{name}.npy", mode="w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+
+
 def host_tag() -> str:
     return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())[:40] or "host"
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
-from symilc.files import atomic_write, parse_json, read_npz
+from symilc.files import atomic_write, parse_json, read_npz, write_npz
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem, finite_float
 from symilc.progress import progress_bar
@@ -228,8 +228,8 @@ class ILCResult(Result):
         path = output_file(path, "result file", (".npz",), "run")
         meta = {"delay": self.delay, "success": bool(self.success), "message": self.message, **self.metadata}
         with atomic_write(path) as fh:
-            np.savez_compressed(fh, timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0, kept=self.kept,
-                                metadata=np.array(json.dumps(meta)), **self.norms)
+            write_npz(fh, dict(timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0, kept=self.kept,
+                               metadata=np.array(json.dumps(meta)), **self.norms), compress=True)
         return path
 
     @classmethod
