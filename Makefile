@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test docs bench lint clean
+.PHONY: demo test docs bench bench-docs lint clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -37,6 +37,16 @@ docs: $(VENV)/.installed-docs
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/simulate.py
+
+# the tables of docs/benchmarks.md: each benchmark writes its own into docs/benchmarks/ (atomically), headed by
+# this command and the machine; the sizes are the ones that take a few minutes each on 2 cores
+bench-docs: $(VENV)/.installed-test
+	$(BIN)/python benchmarks/verify.py --markdown docs/benchmarks/verify.md
+	$(BIN)/python benchmarks/synthesize.py --loop-grid 1001 --markdown docs/benchmarks/synthesize.md
+	$(BIN)/python benchmarks/learning.py --markdown docs/benchmarks/learning.md
+	$(BIN)/python benchmarks/learning.py --model-laws --markdown docs/benchmarks/learning-laws.md
+	$(BIN)/python benchmarks/report.py --markdown docs/benchmarks/report.md
+	$(BIN)/python benchmarks/study.py --samples 2000 --markdown docs/benchmarks/study.md
 
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check symilc tests benchmarks models

@@ -5,6 +5,7 @@ site_dir: site
 strict: true
 exclude_docs: |
   hooks.py
+  /benchmarks/
 hooks:
   - docs/hooks.py
 theme:

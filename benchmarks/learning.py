@@ -11,9 +11,10 @@
      measured: goals <= 10 s and <= 1 GB; in the same subprocess Newton ILC at N = 20 000 until
      sup|e| <= 1e-6 (at most 8 iterations), with its wall time per iteration.
 
-Run: PYTHONPATH=. python benchmarks/learning.py [--full] [--model-laws]
+Run: PYTHONPATH=. python benchmarks/learning.py [--full] [--model-laws] [--markdown FILE]
 """
 
+import argparse
 import json
 import os
 import resource
@@ -27,6 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import tables  # noqa: E402
+
 import symilc  # noqa: E402
 from symilc.reproduce import SIM_BOUNDS, reproduce_seed, wellposed_gains  # noqa: E402
 
@@ -37,7 +40,7 @@ def timed(fn):
     return time.perf_counter() - start, out
 
 
-def main() -> None:
+def main(run: tables.Run, markdown: Path | None, full: bool) -> None:
     base = symilc.load_problem("wellposed_example")
     gain = wellposed_gains(base)[0.02, 0.05]  # symilc.synthesize, poly:3, global (7)
     p = base.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
@@ -45,21 +48,21 @@ def main() -> None:
     delays = np.linspace(0.02, 0.05, 20)
     compile_s, _ = timed(lambda: symilc.learn(p, law, iterations=2, progress=False))
     symilc.learn_sweep(p, law, iterations=2, delays=delays, progress=False)  # builds the batched function
-    run_s, run = timed(lambda: symilc.learn(p, law, iterations=300, progress=False))
+    run_s, result = timed(lambda: symilc.learn(p, law, iterations=300, progress=False))
     sweep_s, sweep = timed(lambda: symilc.learn_sweep(p, law, iterations=300, delays=delays, progress=False))
     worst = np.nanmax(sweep.error_sup[:, -1])
-    rows = [("300-iteration run, well-posed, Q(10 rad/s)", run_s, 1.0, run.message),
-            ("sweep 20 delays x 300 iterations (batched)", sweep_s, 10.0,
+    rows = [("300-iteration run, well-posed, Q(10 rad/s)", f"{run_s:.3f}", "1", f"{run_s:.2f}", result.message),
+            ("sweep 20 delays x 300 iterations (batched)", f"{sweep_s:.3f}", "10", f"{sweep_s / 10:.2f}",
              f"all {len(sweep.runs)} succeeded: {sweep.success}; worst final sup|e| {worst:.3g}")]
-    print(f"(first call incl. building/compiling the trial: {compile_s:.2f} s)")
-    print(f"{'case':46s} {'measured s':>11s} {'goal s':>7s} {'ratio':>6s}  result")
-    for name, secs, goal, note in rows:
-        print(f"{name:46s} {secs:11.3f} {goal:7.1f} {secs / goal:6.2f}  {note}")
-    if "--full" in sys.argv:
+    if full:
         with tempfile.TemporaryDirectory() as tmp:
             full_s, summary = timed(lambda: reproduce_seed(tmp, iterations=300, gain=gain, progress=False))
-        print(f"{'symilc reproduce seed (full grid)':46s} {full_s:11.3f} {'-':>7s} {'-':>6s}  "
-              f"{len(summary['figures'])} figures")
+        rows.append(("symilc reproduce seed (full grid)", f"{full_s:.3f}", "-", "-", f"{len(summary['figures'])} figures"))
+    run.emit([tables.Table("learning runs of the well-posed model (tau = 0.035, poly:3 global L), after compilation, "
+                           "against their goals", ("case", "measured s", "goal s", "measured / goal", "result"), rows,
+                           (f"the first call, which builds the trial (or loads it from the compile cache), took "
+                            f"{compile_s:.2f} s",))],
+             markdown)
 
 
 def _to(run, tol, design_s, run_s):
@@ -68,7 +71,7 @@ def _to(run, tol, design_s, run_s):
     return ("never", "-") if k is None else (str(k), f"{design_s + run_s * k / run.iterations:.2f}")
 
 
-def model_laws() -> None:
+def model_laws(run: tables.Run, markdown: Path | None) -> None:
     """Item 4 of the module doc: the paper's law with Q against NOILC, Newton and gradient ILC."""
     base = symilc.load_problem("wellposed_example")
     gain = wellposed_gains(base)[0.02, 0.05]
@@ -77,14 +80,14 @@ def model_laws() -> None:
              ("norm-optimal, J along x_d", lambda: symilc.NormOptimalLaw(base, R=1e-6), 15),
              ("Newton (re-linearized)", lambda: symilc.NewtonLaw(base, R=1e-6), 10),
              ("gradient, J along x_d", lambda: symilc.GradientLaw(base), 100)]
-    print(f"{'law (well-posed, tau = 0.035, w, v)':36s} {'design s':>8s} {'k<=1e-3':>8s} {'s':>6s} {'k<=1e-6':>8s} "
-          f"{'s':>6s} {'final sup|e|':>12s}")
+    laws = []
     for name, make, iterations in cases:
         design_s, law = timed(make)
-        run_s, run = timed(lambda law=law, iterations=iterations: symilc.learn(base, law, iterations=iterations,
-                                                                                 progress=False))
-        (k3, s3), (k6, s6) = _to(run, 1e-3, design_s, run_s), _to(run, 1e-6, design_s, run_s)
-        print(f"{name:36s} {design_s:8.2f} {k3:>8s} {s3:>6s} {k6:>8s} {s6:>6s} {run.error_sup[-1]:12.3g}")
+        run_s, result = timed(lambda law=law, iterations=iterations: symilc.learn(base, law, iterations=iterations,
+                                                                                    progress=False))
+        (k3, s3), (k6, s6) = _to(result, 1e-3, design_s, run_s), _to(result, 1e-6, design_s, run_s)
+        laws.append((name, f"{design_s:.2f}", k3, s3, k6, s6, f"{result.error_sup[-1]:.3g}"))
+    long_rows, notes = [], []
     cold = tempfile.TemporaryDirectory()
     for attempt, cache in (("cold: empty compile cache, builds and compiles", cold.name),
                            ("warm", os.environ.get("SYMILC_CACHE", ""))):
@@ -93,24 +96,35 @@ def model_laws() -> None:
             out = subprocess.run([sys.executable, __file__, "--long-child"], capture_output=True, text=True,
                                  timeout=900, env=env)
         except subprocess.TimeoutExpired:
-            print(f"one norm-optimal iteration, N = 20000 ({attempt}): NOT MEASURED, the subprocess took > 900 s")
+            notes.append(f"one norm-optimal iteration, N = 20000 ({attempt}): NOT MEASURED, the subprocess took > 900 s")
             break
         peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20   # kB -> GB, largest child so far
         if out.returncode != 0:
             last = (out.stderr.strip().splitlines() or ["no message"])[-1]
-            print(f"one norm-optimal iteration, N = 20000 ({attempt}): FAILED ({last}); peak memory {peak_gb:.2f} GB "
-                  f"(the subprocess is limited to {LONG_MEMORY_LIMIT_GB} GB of address space)")
+            notes.append(f"one norm-optimal iteration, N = 20000 ({attempt}): FAILED ({last}); peak memory "
+                         f"{peak_gb:.2f} GB (the subprocess is limited to {LONG_MEMORY_LIMIT_GB} GB of address space)")
             break
         child = json.loads(out.stdout.strip().splitlines()[-1])
         met = "met" if child["update_s"] <= 10 and peak_gb <= 1 else "MISSED"
-        print(f"one norm-optimal iteration, N = {child['N']}, matrix-free ({attempt}): {child['update_s']:.2f} s "
-              f"(goal 10 s, ratio {child['update_s'] / 10:.2f}); design {child['design_s']:.1f} s; CG {child['cg'][0]} "
-              f"steps, relative residual {child['cg'][1]:.2g}; sup|e| {child['sup'][0]:.3g} -> {child['sup'][1]:.3g}; "
-              f"peak memory of the subprocess {peak_gb:.2f} GB (goal 1 GB): {met}")
+        long_rows.append((f"one norm-optimal iteration, matrix-free ({attempt})", str(child["N"]),
+                          f"{child['update_s']:.2f}", "10", f"{child['update_s'] / 10:.2f}", f"{peak_gb:.2f}", "1", met,
+                          f"design {child['design_s']:.1f} s; CG {child['cg'][0]} steps, relative residual "
+                          f"{child['cg'][1]:.2g}; sup|e| {child['sup'][0]:.3g} -> {child['sup'][1]:.3g}"))
         newton = child["newton"]
-        print(f"  Newton ILC, N = {child['N']}: sup|e| " + " -> ".join(f"{v:.2g}" for v in newton["sup"])
-              + f" in {len(newton['sup']) - 1} iterations, {newton['seconds'] / (len(newton['sup']) - 1):.2f} s each "
-              f"(update + trial), CG steps {newton['cg']}")
+        steps = len(newton["sup"]) - 1
+        long_rows.append((f"Newton ILC iteration, update + trial ({attempt})", str(child["N"]),
+                          f"{newton['seconds'] / max(steps, 1):.2f}", "-", "-", f"{peak_gb:.2f}", "1", "-",
+                          "sup|e| " + " -> ".join(f"{v:.2g}" for v in newton["sup"])
+                          + f" in {steps} iterations, CG steps {newton['cg']}"))
+    run.emit([
+        tables.Table("learning laws side by side on the well-posed model (tau = 0.035, with w, v): iterations k and "
+                     "seconds (design + run) to sup|e| <= 1e-3 and <= 1e-6",
+                     ("law", "design s", "k to 1e-3", "s to 1e-3", "k to 1e-6", "s to 1e-6", "final sup|e|"),
+                     laws),
+        tables.Table("long horizon, T = 1000 s (N = 20 000 samples), in a subprocess whose peak memory is measured",
+                     ("case", "N", "seconds", "goal s", "s / goal", "peak GB", "goal GB", "goals", "detail"),
+                     long_rows, tuple(notes)),
+    ], markdown)
 
 
 LONG_MEMORY_LIMIT_GB = 4   # address-space limit of the N = 20 000 subprocess, so a blow-up fails instead of swapping
@@ -142,9 +156,16 @@ def long_child() -> None:
 
 
 if __name__ == "__main__":
-    if "--long-child" in sys.argv:
+    run = tables.Run.start()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--full", action="store_true", help="also time `symilc reproduce seed` (the whole grid)")
+    parser.add_argument("--model-laws", action="store_true", help="the model-based laws and N = 20 000 instead")
+    parser.add_argument("--long-child", action="store_true", help=argparse.SUPPRESS)   # the N = 20 000 subprocess
+    tables.add_markdown_option(parser)
+    args = parser.parse_args()
+    if args.long_child:
         long_child()
-    elif "--model-laws" in sys.argv:
-        model_laws()
+    elif args.model_laws:
+        model_laws(run, args.markdown)
     else:
-        main()
+        main(run, args.markdown, args.full)

@@ -2,17 +2,20 @@
 `symilc report` with an empty compiled-trial cache, so gcc builds the trials), again with that cache
 warm, and phase by phase in one process (synthesis, verification, learning, the PDF).
 
-The issue's goal is 30 s from a cold start. Run: `python benchmarks/report.py`.
+The goal is 30 s from a cold start. Run: `python benchmarks/report.py [--markdown FILE]`.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import tables
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = "wellposed_example"
@@ -55,18 +58,25 @@ def phases(folder: Path) -> dict[str, float]:
     return out
 
 
-def main() -> None:
+def main(run: tables.Run, markdown: Path | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         cold = fresh_interpreter(folder, "cold")
         warm = fresh_interpreter(folder, "warm-cache")
-        print(f"`symilc report {MODEL} --q-filter 10`, goal 30 s:")
-        print(f"  cold start (empty trial cache)  {cold:6.1f} s (ratio to goal {cold / 30:.2f})")
-        print(f"  fresh process, cache warm       {warm:6.1f} s (ratio to goal {warm / 30:.2f})")
         os.environ["SYMILC_CACHE"] = str(folder / "cache")
-        for name, seconds in phases(folder).items():
-            print(f"  {name:45s} {seconds:6.1f} s")
+        laps = phases(folder)
+    run.emit([
+        tables.Table(f"`symilc report {MODEL} --q-filter 10` in a fresh process, against the 30 s goal",
+                     ("start", "seconds", "goal s", "seconds / goal"),
+                     [("cold (empty compiled-trial cache)", f"{cold:.1f}", "30", f"{cold / 30:.2f}"),
+                      ("compiled-trial cache warm", f"{warm:.1f}", "30", f"{warm / 30:.2f}")]),
+        tables.Table("the same report phase by phase in one process (cache warm)", ("phase", "seconds"),
+                     [(name, f"{seconds:.1f}") for name, seconds in laps.items()]),
+    ], markdown)
 
 
 if __name__ == "__main__":
-    main()
+    run = tables.Run.start()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    tables.add_markdown_option(parser)
+    main(run, parser.parse_args().markdown)

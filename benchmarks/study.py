@@ -1,7 +1,7 @@
 """Benchmark: a study of sampled plants of the uncertain-gain model (b uniform in [0.5, 2.5], tau uniform), the
 sampled-map radius each, serially in one process against a LocalCluster of 2 workers (1 thread each).
 
-    python benchmarks/study.py [--samples 10000] [--chunk-size 100]
+    python benchmarks/study.py [--samples 10000] [--chunk-size 100] [--workers 2] [--markdown FILE]
 
 Prints the cost per sample, the speed-up and the parallel efficiency on this machine's cores, checks that both
 tables are the same bit for bit, and extrapolates to 10^6 samples. Both runs are warm (one process built its
@@ -14,6 +14,7 @@ import os
 import time
 
 import numpy as np
+import tables
 
 import symilc
 
@@ -23,15 +24,15 @@ MODEL = "uncertain_gain"
 def main() -> None:
     import distributed
 
+    run = tables.Run.start()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=10_000)
     parser.add_argument("--chunk-size", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
+    tables.add_markdown_option(parser)
     args = parser.parse_args()
     problem = symilc.load_problem(MODEL)
     options = {"q_filter": 20.0, "seed": 0, "chunk_size": args.chunk_size}
-    print(f"{args.samples} samples of {problem.name!r} (N = {problem.N}), radius each; cores: {os.cpu_count()}, "
-          f"load average at start: {os.getloadavg()[0]:.1f}")
     symilc.study(problem, samples=4, scheduler="serial", **options)   # warm: compiled trial, x_d
     start = time.perf_counter()
     serial = symilc.study(problem, samples=args.samples, scheduler="serial", **options)
@@ -53,17 +54,21 @@ def main() -> None:
     speedup = t_serial / t_parallel
     efficiency = speedup / args.workers
     p, lo, hi = serial.convergence_probability()
-    print(f"serial:              {t_serial:8.1f} s   {1e3 * per_sample:6.2f} ms per sample")
-    print(f"LocalCluster({args.workers}):     {t_parallel:8.1f} s   {1e3 * t_parallel / args.samples:6.2f} ms per sample"
-          f"   (start-up and warm-up {t_start:.1f} s, apart)")
-    print(f"speed-up {speedup:.2f}, parallel efficiency {efficiency:.2f} on {args.workers} workers; "
-          f"tables identical bit for bit: {same}")
-    print(f"P(converge) = {p:.4f} [{lo:.4f}, {hi:.4f}] (95 % Wilson), {len(serial)} samples")
     core_hours = 1e6 * per_sample / 3600
-    print(f"10^6 samples: {core_hours:.1f} process-hours at the serial cost; on {args.workers} workers at this "
-          f"efficiency {core_hours / speedup:.1f} h; on 64 workers at the same efficiency "
-          f"{core_hours / (64 * efficiency) * 60:.0f} min; Parquet parts of {args.chunk_size} rows")
-    print(f"load average at end: {os.getloadavg()[0]:.1f} (the machine is shared: ratios, not absolute times, carry)")
+    run.emit([tables.Table(
+        f"a study of {args.samples} sampled plants of {problem.name!r} (N = {problem.N}), the sampled-map radius "
+        f"each: one process against a LocalCluster of {args.workers} workers",
+        ("scheduler", "seconds", "ms per sample", "speed-up", "parallel efficiency"),
+        [("serial", f"{t_serial:.1f}", f"{1e3 * per_sample:.2f}", "1", "-"),
+         (f"LocalCluster({args.workers})", f"{t_parallel:.1f}", f"{1e3 * t_parallel / args.samples:.2f}",
+          f"{speedup:.2f}", f"{efficiency:.2f}")],
+        (f"the cluster's start-up and warm-up ({t_start:.1f} s) is timed apart",
+         f"the two result tables are identical bit for bit: {same}",
+         f"P(converge) = {p:.4f} [{lo:.4f}, {hi:.4f}] (95 % Wilson interval) over {len(serial)} samples",
+         f"10^6 samples at these costs: {core_hours:.1f} process-hours serially, {core_hours / speedup:.1f} h on "
+         f"{args.workers} workers, {core_hours / (64 * efficiency) * 60:.0f} min on 64 workers at the same efficiency "
+         f"(Parquet parts of {args.chunk_size} rows)",
+         f"load average at the end: {os.getloadavg()[0]:.1f}"))], args.markdown)
 
 
 if __name__ == "__main__":

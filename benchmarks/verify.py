@@ -5,8 +5,11 @@ scenario grid (tau1, mid, tau2, refined to neighbouring radii within 0.01) and o
 Prints the wall time of the whole command (a fresh process: imports, compilation, every check) next to the
 budget and the CPU time it used (on a loaded machine the wall time is the larger), then the time of each
 stage in-process, as side-by-side ratios.
+
+    python benchmarks/verify.py [--markdown FILE] [--findings]
 """
 
+import argparse
 import json
 import resource
 import subprocess
@@ -14,6 +17,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import tables
 
 import symilc
 from symilc.bounds import plant_bounds
@@ -38,9 +43,10 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def main() -> None:
+def main(run: tables.Run, markdown: Path | None) -> None:
     problem = symilc.load_problem(MODEL)
     L = synthesize(problem, structure="poly:3", scenarios="global").gain
+    commands = []
     with tempfile.TemporaryDirectory() as tmp:
         gain_file = L.save(Path(tmp) / "L.json", problem)
         for extra in (["--delay-tol", "0.01"], ["--delay-tol", "0.001"]):
@@ -51,22 +57,30 @@ def main() -> None:
             cpu = children_cpu() - cpu
             out = json.loads(proc.stdout) if proc.stdout.strip() else {}
             taus = sorted({sc["delay"] for sc in out.get("scenarios", [])})
-            print(f"symilc verify {MODEL} --q-filter 10 {' '.join(extra)}: {wall:.2f} s wall, {cpu:.2f} s CPU "
-                  f"(budget {BUDGET:g} s, ratio {wall / BUDGET:.2f} wall / {cpu / BUDGET:.2f} CPU), exit "
-                  f"{proc.returncode}, {len(taus)} delays {taus}")
+            commands.append((f"`symilc verify {MODEL} --gain L.json --q-filter 10 {' '.join(extra)}`",
+                             f"{len(taus)}: " + ", ".join(f"{t:.4g}" for t in taus), f"{wall:.2f}", f"{cpu:.2f}",
+                             f"{BUDGET:g}", f"{wall / BUDGET:.2f}", f"{cpu / BUDGET:.2f}", str(proc.returncode)))
     desired, t_des = timed(lambda: desired_trajectory(problem))
     stages = {
         "desired x_d, u_d": t_des,
         "bounds (A2-A4)": timed(lambda: plant_bounds(problem, desired))[1],
-        "(7) on 10 pts/sample": timed(lambda: condition(problem, L, desired=desired))[1],
+        "(7) on 10 points per sample": timed(lambda: condition(problem, L, desired=desired))[1],
         "(6) factor": timed(lambda: initial_factor(problem, L, desired=desired))[1],
         "r(w)": timed(lambda: frozen_time_factor(problem, L, desired=desired))[1],
         "verify(), no confirmation": timed(lambda: verify(problem, L, q_filter=10.0, confirm=0))[1],
         "verify() in-process": timed(lambda: verify(problem, L, q_filter=10.0))[1],
     }
     total = stages["verify() in-process"]
-    for name, sec in stages.items():
-        print(f"  {name:26s} {sec:7.3f} s   {sec / total:5.2f} of verify()")
+    run.emit([
+        tables.Table("`symilc verify` on the well-posed design (poly:3 global L, Q 10 rad/s), a fresh process "
+                     "each, against the 10 s budget",
+                     ("command", "delays checked", "wall s", "CPU s", "budget s", "wall / budget", "CPU / budget",
+                      "exit"), commands,
+                     ("CPU time counts the process's every thread; on a loaded machine the wall time is the larger.",)),
+        tables.Table("the stages of verify() in one process (warm: compiled, imported)",
+                     ("stage", "seconds", "share of verify()"),
+                     [(name, f"{sec:.3f}", f"{sec / total:.2f}") for name, sec in stages.items()]),
+    ], markdown)
 
 
 def findings() -> None:
@@ -128,9 +142,13 @@ def findings() -> None:
                 "0.775 - 0.826")
 
 
-if __name__ == "__main__" and "--findings" in sys.argv:
-    findings()
-    sys.exit(0)
-
 if __name__ == "__main__":
-    main()
+    run = tables.Run.start()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--findings", action="store_true", help="the measured facts beside docs/findings.md instead")
+    tables.add_markdown_option(parser)
+    args = parser.parse_args()
+    if args.findings:
+        findings()
+    else:
+        main(run, args.markdown)
