@@ -1,6 +1,7 @@
-"""How long a report of the well-posed model takes: from a cold start (a fresh interpreter running
-`symilc report` with an empty compiled-trial cache, so gcc builds the trials), again with that cache
-warm, and phase by phase in one process (synthesis, verification, learning, the PDF).
+"""How long a report of the well-posed model takes: from a cold start (fresh interpreters running
+`symilc synthesize` for the gain, then `symilc report` with it, on an empty compiled-trial cache, so gcc
+builds the trials), again with that cache warm, and phase by phase in one process (synthesis,
+verification, learning, the PDF).
 
 The goal is 30 s from a cold start. Run: `python benchmarks/report.py [--markdown FILE]`.
 """
@@ -21,12 +22,20 @@ ROOT = Path(__file__).resolve().parents[1]
 MODEL = "wellposed_example"
 
 
-def fresh_interpreter(folder: Path, name: str) -> float:
+SYNTHESIZE = ["synthesize", MODEL, "--structure", "poly:3", "--global", "-o"]   # the design phases() uses
+REPORT = ["report", MODEL, "--q-filter", "10", "--gain"]
+
+
+def fresh_interpreter(folder: Path, name: str) -> tuple[float, float]:
+    """(seconds of `symilc synthesize`, seconds of `symilc report`), each a fresh process on the folder's cache."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), SYMILC_CACHE=str(folder / "cache"))
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODEL), "--q-filter", "10", "-o",
-                    str(folder / f"{name}.pdf")], check=True, env=env)
-    return time.perf_counter() - start
+    gain = folder / f"{name}-gain.json"
+    seconds = []
+    for args in ([*SYNTHESIZE, str(gain)], [*REPORT, str(gain), "-o", str(folder / f"{name}.pdf")]):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "symilc.cli", *args], check=True, env=env)
+        seconds.append(time.perf_counter() - start)
+    return seconds[0], seconds[1]
 
 
 def phases(folder: Path) -> dict[str, float]:
@@ -65,11 +74,15 @@ def main(run: tables.Run, markdown: Path | None) -> None:
         warm = fresh_interpreter(folder, "warm-cache")
         os.environ["SYMILC_CACHE"] = str(folder / "cache")
         laps = phases(folder)
+    rows = []
+    for start, (synthesis, report) in (("cold (empty compiled-trial cache)", cold),
+                                       ("compiled-trial cache warm", warm)):
+        rows.append((start, f"{synthesis:.1f}", f"{report:.1f}", f"{synthesis + report:.1f}", "30",
+                     f"{(synthesis + report) / 30:.2f}"))
     run.emit([
-        tables.Table(f"`symilc report {MODEL} --q-filter 10` in a fresh process, against the 30 s goal",
-                     ("start", "seconds", "goal s", "seconds / goal"),
-                     [("cold (empty compiled-trial cache)", f"{cold:.1f}", "30", f"{cold / 30:.2f}"),
-                      ("compiled-trial cache warm", f"{warm:.1f}", "30", f"{warm / 30:.2f}")]),
+        tables.Table(f"`symilc {' '.join(SYNTHESIZE)} gain.json`, then `symilc {' '.join(REPORT)} gain.json`, each a "
+                     "fresh process, against the 30 s goal",
+                     ("start", "synthesize s", "report s", "total s", "goal s", "total / goal"), rows),
         tables.Table("the same report phase by phase in one process (cache warm)", ("phase", "seconds"),
                      [(name, f"{seconds:.1f}") for name, seconds in laps.items()]),
     ], markdown)
