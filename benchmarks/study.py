@@ -10,7 +10,6 @@ is timed apart. The simulator inside each sample's batched Jacobian call may use
 """
 
 import argparse
-import os
 import time
 
 import numpy as np
@@ -67,8 +66,7 @@ def main() -> None:
          f"P(converge) = {p:.4f} [{lo:.4f}, {hi:.4f}] (95 % Wilson interval) over {len(serial)} samples",
          f"10^6 samples at these costs: {core_hours:.1f} process-hours serially, {core_hours / speedup:.1f} h on "
          f"{args.workers} workers, {core_hours / (64 * efficiency) * 60:.0f} min on 64 workers at the same efficiency "
-         f"(Parquet parts of {args.chunk_size} rows)",
-         f"load average at the end: {os.getloadavg()[0]:.1f}"))], args.markdown)
+         f"(Parquet parts of {args.chunk_size} rows)"))], args.markdown)
 
 
 if __name__ == "__main__":

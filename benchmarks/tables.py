@@ -12,7 +12,7 @@ A script takes its :class:`Run` first, builds its results as :class:`Table` obje
     run.emit([tables.Table("what was measured", ("case", "symilc", "reference", "ratio"), rows)], args.markdown)
 
 The fragment starts with one line saying the command that made it (script path relative to the project,
-its arguments) and the machine it ran on (cores, CPU model, memory, the load average at the start); it
+its arguments) and the machine it ran on (cores, CPU model, memory); it
 names no person and no date. The file is written atomically: a reader (or a build of the docs) sees the
 old fragment or the new one, never half of one, and an interrupted run leaves the old one in place.
 """
@@ -76,9 +76,9 @@ def add_markdown_option(parser: argparse.ArgumentParser) -> None:
                         help="also write the result tables as markdown to FILE (atomically; for docs/benchmarks/)")
 
 
-def machine(load: float | None = None) -> str:
+def machine() -> str:
     """The machine in a few words: cores, CPU model (from /proc/cpuinfo where there is one, else the platform),
-    memory, operating system and Python, and ``load`` (a load average) when given."""
+    memory, operating system and Python."""
     model = ""
     try:
         with open("/proc/cpuinfo") as info:
@@ -92,8 +92,6 @@ def machine(load: float | None = None) -> str:
     except (ValueError, OSError, AttributeError):
         pass
     parts.append(f"{platform.system()} {platform.machine()}, Python {platform.python_version()}")
-    if load is not None:
-        parts.append(f"load average {load:.1f} at the start")
     return ", ".join(parts)
 
 
@@ -113,12 +111,12 @@ def command_line(argv: Sequence[str]) -> str:
     return shlex.join(["python", *(relative(a, always=k == 0) for k, a in enumerate(argv))])
 
 
-def write_markdown(path: Path, tables: Sequence[Table], command: str, load: float | None = None) -> Path:
+def write_markdown(path: Path, tables: Sequence[Table], command: str) -> Path:
     """Write ``tables`` to ``path`` as markdown under a line naming ``command`` and the :func:`machine`;
     atomically (a temporary file in the same folder, then a rename). Returns ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = "\n\n".join([f"Made by `{command}` on {machine(load)}.", *(t.markdown() for t in tables)]) + "\n"
+    text = "\n\n".join([f"Made by `{command}` on {machine()}.", *(t.markdown() for t in tables)]) + "\n"
     handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.chmod(tmp, 0o644)   # mkstemp's 0600 would make the committed page unreadable to others
@@ -133,23 +131,16 @@ def write_markdown(path: Path, tables: Sequence[Table], command: str, load: floa
     return path
 
 
-def load_average() -> float | None:
-    """The 1-minute load average, or None where the system has none."""
-    return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-
-
 @dataclass(frozen=True)
 class Run:
-    """One run of a benchmark script: its command line and the load average when it started (take it with
-    :meth:`start` before the work, so the header describes the machine the work ran on)."""
+    """One run of a benchmark script: its command line (the header of the tables it writes)."""
 
     argv: tuple[str, ...]
-    load: float | None
 
     @classmethod
     def start(cls, argv: Sequence[str] | None = None) -> Run:
-        """This run: ``argv`` (default: ``sys.argv``) and the load average now."""
-        return cls(tuple(sys.argv if argv is None else argv), load_average())
+        """This run: ``argv`` (default: ``sys.argv``)."""
+        return cls(tuple(sys.argv if argv is None else argv))
 
     def emit(self, tables: Sequence[Table], markdown: Path | None) -> None:
         """Print ``tables`` and, when ``markdown`` is a path, write them there (:func:`write_markdown`) under
@@ -157,5 +148,5 @@ class Run:
         for table in tables:
             print(f"\n{table.text()}")
         if markdown is not None:
-            written = write_markdown(markdown, tables, command_line(self.argv), self.load)
+            written = write_markdown(markdown, tables, command_line(self.argv))
             print(f"\nwrote {written}")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import platform
 import re
 import sys
 from html.parser import HTMLParser
@@ -69,11 +70,11 @@ def test_the_terminal_text_pads_every_column_to_its_widest_cell():
 def test_the_file_is_written_atomically_under_the_command_and_the_machine(tmp_path, monkeypatch):
     target = tmp_path / "out" / "x.md"
     argv = [str(ROOT / "benchmarks" / "x.py"), "--samples", "3", "--markdown", str(ROOT / "docs" / "x.md")]
-    tables.write_markdown(target, [tables.Table("t", ("a",), [("1",)])], tables.command_line(argv), load=1.5)
+    tables.write_markdown(target, [tables.Table("t", ("a",), [("1",)])], tables.command_line(argv))
     first = target.read_text().splitlines()[0]
     assert first.startswith("Made by `python benchmarks/x.py --samples 3 --markdown docs/x.md` on "
                             f"{os.cpu_count()} cores, ")
-    assert first.endswith(", load average 1.5 at the start.")
+    assert first.endswith(f"Python {platform.python_version()}.")     # the machine, and nothing about its load
     assert str(ROOT) not in first and os.environ.get("USER", "\0") not in first
     assert sorted(p.name for p in target.parent.iterdir()) == ["x.md"]      # no temporary file left
     assert oct(target.stat().st_mode & 0o777) == oct(0o644)
