@@ -586,9 +586,12 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
     z_d = np.concatenate([x0_d, u_d.reshape(-1)])
     h = eps * max(1.0, float(np.max(np.abs(z_d))))
     keep = np.ones(z_d.size, bool) if reference is None else reference.keep
-    proj = None
+    proj, where = None, keep
     if reference is not None and reference.neutral is not None and reference.neutral.semisimple:
         proj = reference.neutral.projector
+        if proj.shape[0] != int(keep.sum()):   # the matrix-free path's: the x0 block's, whose left eigenvectors
+            where = keep.copy()                # [y; 0] read x0 only, so removing P00 d_x0 removes the neutral part
+            where[n:] = False
     d = np.where(keep, np.random.default_rng(0).standard_normal(z_d.size), 0.0)
     d /= np.linalg.norm(d)
     logs, why = [0.0], ""
@@ -599,7 +602,7 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
             break
         d = np.where(keep, (plus - minus) / (2 * h), 0.0)
         if proj is not None:
-            d[keep] -= proj @ d[keep]
+            d[where] -= proj @ d[where]
         growth = float(np.linalg.norm(d))
         if not np.isfinite(growth) or growth == 0.0:
             why = "the perturbation vanished (a nilpotent map)" if growth == 0.0 else "non-finite growth"

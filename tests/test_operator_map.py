@@ -55,28 +55,34 @@ def test_bad_method_and_causal_laws_stay_dense(linear):
         sampled_map(p, law, p.delay, desired, method="operator")
 
 
-def test_arpack_gets_its_full_budget_only_where_no_certificate_decides(linear, monkeypatch):
-    """ARPACK first gets budget.rate_products; where ||M^k||_2 < 1 then decides "converges" the radius is only
-    the rate reported and no more is spent on it; where no certificate is found (here: a certificate budget of
-    one product) the rest of budget.radius_products goes to it, from the same power iteration; the map says which
-    limit stopped the search and how many products each purpose used."""
+def test_arpack_gets_its_full_budget_only_where_the_radius_is_still_an_estimate(linear, monkeypatch):
+    """ARPACK first gets budget.rate_products; a radius it converged to there is final; where it did not, the rest
+    of budget.radius_products goes to it, from the same power iteration, certificate or not (the rate reported must
+    be the radius). The map says which limit stopped a search and how many products each purpose used."""
     from symilc.lifted import Budget, RadiusFact, maps
 
     p, desired = linear
     law = symilc.PaperLaw(p, q_filter=20.0)
     calls, budget = [], Budget()
+    rest = budget.radius_products - budget.rate_products
 
-    def unconverged(op, power, products, budget=None):
-        calls.append((products, power.gelfand))
-        return RadiusFact(power.gelfand, "power iteration", False, f"ARPACK did not converge in {products} products")
+    def fake(trusted):
+        def arpack(op, power, products, budget=None):
+            calls.append((products, power.gelfand))
+            return RadiusFact(power.gelfand, "arpack", True) if trusted else RadiusFact(
+                power.gelfand, "power iteration", False, f"ARPACK did not converge in {products} products")
+        return arpack
 
-    monkeypatch.setattr(maps, "arpack_radius", unconverged)
+    monkeypatch.setattr(maps, "arpack_radius", fake(True))
     certified = maps.operator_sampled_map(p, law, p.delay, desired)
     assert [b for b, _ in calls] == [budget.rate_products] and certified.decision == "converges"
     assert certified.limit_hit is None and certified.products["certificate"] > 0
+    monkeypatch.setattr(maps, "arpack_radius", fake(False))
+    calls.clear()
+    estimated = maps.operator_sampled_map(p, law, p.delay, desired)
+    assert [b for b, _ in calls] == [budget.rate_products, rest] and estimated.decision == "converges"
     calls.clear()
     undecided = maps.operator_sampled_map(p, law, p.delay, desired, products=1)
-    rest = budget.radius_products - budget.rate_products
     assert [b for b, _ in calls] == [budget.rate_products, rest]
     assert calls[0][1] == calls[1][1] and undecided.full.first_k is None and undecided.decision == "unknown"
     assert f"did not converge in {rest}" in undecided.full.radius_source and not undecided.full.radius.trusted

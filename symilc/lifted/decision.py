@@ -67,13 +67,15 @@ class RadiusFact:
         return f"{what} {self.value:.4g} ({self.method}{'; ' + self.note if self.note else ''})"
 
 
-CERTIFICATE_KINDS = ("2-norm", "weighted 2-norm", "error norm")
+CERTIFICATE_KINDS = ("2-norm", "weighted 2-norm", "diagonal blocks", "error norm")
 
 
 @dataclass(frozen=True)
 class Certificate:
     """Proof of convergence: ``kind`` "2-norm" (||M^k||_2 < 1), "weighted 2-norm" (||W M^k W^-1||_2 < 1,
-    W = e^(-``weight`` t)) or "error norm" (a worst-case law's sup ||I - J K||_Qe < 1, k = 1); ``norm`` the bound
+    W = e^(-``weight`` t)), "diagonal blocks" (a block-lower-triangular map: its formed x0 block certified and its
+    u block by ||(W) Auu^k (W^-1)||_2 < 1, so every eigenvalue is below 1) or "error norm" (a worst-case law's
+    sup ||I - J K||_Qe < 1, k = 1); ``norm`` the bound
     (None where only "< 1" was decided); ``first``: k is the first such power."""
 
     kind: str
@@ -90,6 +92,9 @@ class Certificate:
         bound = "< 1" if self.norm is None else f"<= {self.norm:.6g} < 1"
         if self.kind == "error norm":
             return f"sup ||I - J K||_Qe {bound}"
+        if self.kind == "diagonal blocks":
+            weight = f"W A_uu^{self.k} W^-1, lambda = {self.weight:.4g} /s" if self.weight else f"A_uu^{self.k}"
+            return f"both diagonal blocks of the block-triangular {name}: the x0 block formed, ||{weight}||_2 {bound}"
         if self.kind == "weighted 2-norm":
             return (f"||W {name}^{self.k} W^-1||_2 {bound}, W = diag(e^(-lambda t)), lambda = {self.weight:.4g} /s"
                     + ("" if self.first else " (not necessarily the first k)"))

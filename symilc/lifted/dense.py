@@ -162,7 +162,8 @@ class LiftedAnalysis:
     the power iteration's estimate. ``lapack_radius`` (on request) is numpy's eigenvalue call on all of M, kept to
     show how far off it is. ``first_k``: a k with ||M^k||_2 < 1 (``first_k_exact``: the first one; ``weight``
     lambda > 0: in the weighted norm ||W M^k W^-1||_2, W = e^(-lambda t)), ``certified_norm`` its bound where one
-    was computed, ``kmax`` the largest power the search looked at.
+    was computed, ``kmax`` the largest power the search looked at; ``blocks``: M is block-lower-triangular and
+    first_k certifies its u block (the x0 block, n x n, is certified formed), which bounds its spectrum below 1.
     """
 
     radius: RadiusFact
@@ -178,6 +179,7 @@ class LiftedAnalysis:
     weight: float = 0.0
     kmax: int = Budget.kmax
     certified_norm: float | None = None
+    blocks: bool = False   # block-lower-triangular: first_k certifies the u block, the x0 block is certified formed
 
     @property
     def spectral_radius(self) -> float:
@@ -193,6 +195,9 @@ class LiftedAnalysis:
         """The typed certificate, or None."""
         if self.first_k is None:
             return None
+        if self.blocks:
+            return Certificate("diagonal blocks", int(self.first_k), self.certified_norm, float(self.weight),
+                               bool(self.first_k_exact))
         return Certificate("weighted 2-norm" if self.weight else "2-norm", int(self.first_k), self.certified_norm,
                            float(self.weight), bool(self.first_k_exact))
 

@@ -207,7 +207,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
         Mk = sub(keep)
         block_radii = [a.block_radius for a in parts]
         k, exact = None, True
-        if worst.spectral_radius < 1:
+        if worst.spectral_radius < 1 - budget.neutral_trigger:   # at 1: the neutral split below decides
             k = None if first_k else contractive_power_of_two(Mk, kmax)
             exact = k is None            # no power of two <= kmax certifies: look at every k
             k = first_contractive_power(Mk, kmax) if exact else k
@@ -404,7 +404,7 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     elif not x0_ok:
         why = f"not computed: the x0 block's other eigenvalues are not certified ({neutral.rest.certificate()})"
     spend("certificate", before)
-    if k is None:   # no certificate: the verdict rests on the radii, which get the rest of the radius products
+    if k is None or not worst.trusted:   # the verdict or the rate rests on the radii: the rest of their products
         before = counter[0]
         rest = budget.radius_products - budget.rate_products
         if not u_radius.trusted:
@@ -418,15 +418,16 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     u_part = LiftedAnalysis(u_radius, None, [int(ku.sum())], power_u.gelfand, power_u.history, None, None, None,
                             int(ku.sum()))
     before = counter[0]
-    norm = operator_norm(Mk, budget.radius_products)
+    norm = operator_norm(restricted_operator(M, keep) if split else Mk, budget.radius_products)
     spend("norm", before)
-    found_k = None if split else k   # with the split, the map's own certificate is its rest's (neutral.rest)
-    full = LiftedAnalysis(worst, None, [int(keep.sum())], gel, hist, None, norm, found_k, int(keep.sum()),
-                          first_k or k is None, weight=lam, kmax=max(budget.kmax, cert_products),
-                          certified_norm=value)
-    if split:
+    if split:   # R = M - P1 is block-lower-triangular too: its spectrum is the x0 block's rest and the u block's
         neutral = replace(neutral, rest=replace(neutral.rest, radius=worst, first_k=k, first_k_exact=first_k,
-                                                weight=lam, certified_norm=value))
+                                                weight=lam, certified_norm=value, blocks=True))
+        if x0_part.radius.value > worst.value:   # M's own radius is the neutral eigenvalue 1
+            worst, gel, hist = x0_part.radius, x0_part.gelfand, x0_part.gelfand_history
+    full = LiftedAnalysis(worst, None, [int(keep.sum())], gel, hist, None, norm, None if split else k,
+                          int(keep.sum()), first_k or k is None, weight=lam, kmax=max(budget.kmax, cert_products),
+                          certified_norm=value)
     return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                       None if params is None else np.asarray(params, dtype=float).reshape(-1), neutral=neutral,
                       method="operator", certificate=why, products=used, limit_hit=None if k is not None else
