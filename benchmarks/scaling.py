@@ -12,8 +12,9 @@ that N, as a new user's first run does:
 
 Models: the linear delay model (L = 0.5 I, Q 20 rad/s) and the well-posed model (constant L from
 symilc.synthesize at the shipped N, Q 10 rad/s), the horizon scaled at the shipped sample time
-(problem.replace(horizon=N dT)). Costs are fitted above the baseline of a process that only imports
-symilc and builds the problem at the smallest N (its wall time and peak memory), so a constant
+(problem.replace(horizon=N dT)); --models n_greater_m: the tests' n > m plant (tests/nm_plant.py, dT = 0.01,
+Q 20 rad/s), whose verdict is a fixed-point family at every N. Costs are fitted above the baseline of a process
+that only imports symilc and builds the problem at the smallest N (its wall time and peak memory), so a constant
 start-up does not flatten the fit: the exponent printed is the least-squares slope of log(cost) on
 log(N) over the sizes measured, and beside it the slope between the two largest sizes (a constant compile
 time flattens the small sizes; verify's default forms M up to 800 coordinates, 4 times faster at N = 200 than
@@ -46,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-Q_CUTOFF = {"linear_delay": 20.0, "wellposed_example": 10.0}
+Q_CUTOFF = {"linear_delay": 20.0, "wellposed_example": 10.0, "n_greater_m": 20.0}
 REFINE = os.environ.get("SYMILC_SCALING_REFINE") == "1"   # --refine: verify's own delay refinement (more delays
 #   where the radius varies along the delay interval, which it does more at long horizons)
 METHOD = os.environ.get("SYMILC_SCALING_METHOD", "auto")   # --method: verify's sampled-map path
@@ -58,6 +59,12 @@ def scaled_design(model: str, N: int):
     constant L of smallest (7) at the shipped N)."""
     import symilc
 
+    if model == "n_greater_m":   # the tests' n > m plant (3 states, 2 inputs), exact x_d at any horizon
+        sys.path.insert(0, str(ROOT / "tests"))
+        import nm_plant
+
+        p = nm_plant.problem(N)
+        return p, nm_plant.law(p)
     base = symilc.load_problem(model)
     gain = None
     if base.gain is None:
