@@ -847,7 +847,7 @@ def _overall(problem, checks, converges, rows, maps) -> str:
         m = map_of(c)
         if isinstance(m, SampledMap) and m.radius_estimated:
             return c.where + f" (power-iteration estimate {c.value:.4g}; {m.full.radius.note})"
-        return c.where + f" (radius {c.value:.4g})"
+        return c.where + f" (rate {c.value:.4g})"
 
     if converges is True:
         worst = max(decided, key=lambda c: c.value)
@@ -879,12 +879,12 @@ def _overall(problem, checks, converges, rows, maps) -> str:
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
         note = "; the nominal plant converges" if nominal_ok and problem.plant.parameters else ""
         value = "-" if worst.value is None else f"{worst.value:.4g}"
-        return (f"does not converge: the sampled law diverges at {worst.where} (radius {value}); {others}{note}; "
+        return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
     top = max(decided, key=lambda c: c.value) if decided else None
     top_map = None if top is None else map_of(top)
     what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
-            else "radius")
+            else "rate")
     why = ("no sampled map could be computed" if not decided else
            f"the largest {what} is {top.value:.4g} but not every scenario is certified")
     if any(isinstance(m, SampledMap) and m.by_norm and m.error_norm >= 1 for m in maps.values()):
