@@ -86,7 +86,7 @@ from symilc.results import Result, shape, short, single_axes
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-8"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-10"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -221,7 +221,9 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
-    S = substeps + 2                                   # RK4 steps per sample interval
+    jumps = plant.history is not None                  # a declared history may jump at t = 0 (see _fixed_layout)
+    cuts = 3 if jumps else 2                           # cut nodes: k tau mod dT, k = 1 .. cuts
+    S = substeps + cuts                                # RK4 steps per sample interval
     L = int(np.ceil(problem.delay_bounds[1] / dT)) + 1  # buffered intervals, enough for tau <= tau2
     seg = 4 * n                                        # per step: x_a, x'_a, x_b, x'_b
     n_p = len(plant.parameters)
@@ -231,19 +233,24 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     tau = ca.SX.sym("tau")
     sigma = tau - dT * ca.floor(tau / dT)
     sigma = ca.if_else(sigma > dT * (1 - 1e-12), 0, sigma)
-    sigma2 = 2 * sigma - dT * ca.floor(2 * sigma / dT)
     starts = [k * dT / substeps for k in range(substeps)]
-    for node in (ca.fmin(sigma, sigma2), ca.fmax(sigma, sigma2)):  # insert into the sorted step starts
+    for k in range(1, cuts + 1):  # insert k sigma mod dT into the sorted step starts
+        node = k * sigma - dT * ca.floor(k * sigma / dT)
         bounded = [-np.inf, *starts, np.inf]
         starts = [ca.fmax(bounded[k], ca.fmin(node, bounded[k + 1])) for k in range(len(starts) + 1)]
     lengths = [b - a for a, b in zip(starts, starts[1:] + [dT])]
     starts_v, lengths_v = ca.vertcat(*starts), ca.vertcat(*lengths)
 
-    def lookup(s, newest: int):
-        """Segment index, weight and length for x(t_i + s), using segments up to index ``newest``."""
+    tol = 1e-9 * dT
+
+    def lookup(s, newest: int, left: bool = False):
+        """Segment index, weight and length for x(t_i + s), using segments up to index ``newest``; a
+        point on a node from the segment starting there, or with ``left`` from the one ending there."""
         m_int = ca.floor(s / dT)
         within = s - m_int * dT
-        j = ca.sum1(ca.le(starts_v, within)) - 1
+        wrap = within > dT - tol
+        m_int, within = m_int + wrap, within - wrap * dT
+        j = ca.sum1(ca.lt(starts_v, within - tol) if left else ca.le(starts_v, within + tol)) - 1  # -1: the interval before
         index = ca.fmin((L + m_int) * S + j, newest)
         interval = ca.floor(index / S)
         jj = index - interval * S
@@ -256,7 +263,9 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     table = [lookup(-tau, L * S - 1)]                 # the interval start, before any new step
     for j in range(S):
         table.append(lookup(starts[j] + 0.5 * lengths[j] - tau, L * S + j - 1))
-        table.append(lookup(starts[j] + lengths[j] - tau, L * S + j - 1))
+        table.append(lookup(starts[j] + lengths[j] - tau, L * S + j - 1, left=True))
+    if jumps:  # the first stage of steps 1 .. S-1 reads from the right of a node
+        table += [lookup(starts[j] - tau, L * S + j - 1) for j in range(1, S)]
     index_v = ca.vertcat(*[e[0] for e in table])
     theta_v = ca.vertcat(*[e[1] for e in table])
     hseg_v = ca.vertcat(*[e[2] for e in table])
@@ -278,14 +287,14 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
             a = i * dT + starts[j]
             b = a + lengths[j]
             history += [hist(a), hist_dot(a), hist(b), hist_dot(b)]
-    gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(2 * S + 1) for c in range(seg)])
+    n_look = len(table)
+    gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(n_look) for c in range(seg)])
     setup = ca.Function("setup", [tau, x0, p_sym], [index_v, theta_v, hseg_v, starts_v, lengths_v,
                                                     ca.vertcat(*history), gather_v])
 
     # --- one sample interval: S RK4 steps as one SX Function ---------------------------------------
     # Lookups into the buffer are gathered (one parametric read per interval) before the step; a
     # lookup that falls into the interval being computed (tau < dT) picks among its finished steps.
-    n_look = 2 * S + 1
     X = ca.SX.sym("x", n)
     G = ca.SX.sym("gathered", seg, n_look)
     u_i, u_next = ca.SX.sym("u_i", m), ca.SX.sym("u_next", m)
@@ -305,12 +314,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     def delayed(k, finished, latest):
         """x(t_i + offset - tau) for lookup k, whose offset is at most ``latest``.
 
-        Step c starts at or after (c - 2) dT / substeps, so a lookup can land in it only when
-        (c - 2) dT / substeps <= latest - tau1; the other finished steps need no test.
+        Step c starts at or after (c - cuts) dT / substeps, so a lookup can land in it only when
+        (c - cuts) dT / substeps <= latest - tau1; the other finished steps need no test.
         """
         data = G[:, k]
         for c, segment in enumerate(finished):  # idx == L S + c: the c-th finished step of this interval
-            if (c - 2) * dT / substeps <= latest - tau_min + 1e-12 * dT:
+            if (c - cuts) * dT / substeps <= latest - tau_min + 1e-12 * dT:
                 data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
@@ -338,6 +347,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
         finished.append(ca.vertcat(x, d, x_new, d_new))
         x, d = x_new, d_new
+        if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
+            d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
     outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
     interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin], outputs)
 
@@ -369,12 +380,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
-def fixed_grid(sample_time: float, substeps: int, delay: float) -> tuple[list[float], list[float]]:
-    """Step starts and lengths in one sample interval: cut at 0, tau mod dT, 2 tau mod dT; each piece
-    between the cuts in ceil(length / (dT / substeps)) equal steps."""
+def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2) -> tuple[list[float], list[float]]:
+    """Step starts and lengths in one sample interval: cut at 0 and at k tau mod dT for k = 1 ..
+    ``multiples``; each piece between the cuts in ceil(length / (dT / substeps)) equal steps."""
     dT, eps = sample_time, 1e-9 * sample_time
     cuts = [0.0]
-    for k in (1, 2):
+    for k in range(1, multiples + 1):
         s = math.fmod(k * delay, dT)
         if eps < s < dT - eps and all(abs(s - c) > eps for c in cuts):
             cuts.append(s)
@@ -387,11 +398,13 @@ def fixed_grid(sample_time: float, substeps: int, delay: float) -> tuple[list[fl
     return starts, lengths
 
 
-def _locate(s: float, j: int, delay: float, dT: float, starts, lengths) -> tuple[int, int, float]:
+def _locate(s: float, j: int, delay: float, dT: float, starts, lengths, left: bool = False) -> tuple[int, int, float]:
     """Where x(t_i + s - tau) is read, for a stage of step j: (lag in intervals, step, Hermite theta).
 
-    Lag 0 is the interval being computed; a point not yet finished there is extrapolated from the
-    newest finished step."""
+    A point on a node is read from the step that starts there, or with ``left`` from the step that
+    ends there (theta 1): the two differ at t - tau = 0 when the history jumps there, and a step's
+    end stages need the left value, its first stage the right one. Lag 0 is the interval being
+    computed; a point not yet finished there is extrapolated from the newest finished step."""
     eps = 1e-9 * dT
     target = s - delay
     q = math.floor(target / dT)
@@ -401,6 +414,11 @@ def _locate(s: float, j: int, delay: float, dT: float, starts, lengths) -> tuple
     elif r < eps:
         r = 0.0
     seg = max(k for k, a in enumerate(starts) if a <= r + eps)
+    if left and abs(r - starts[seg]) <= eps:
+        if seg > 0:
+            seg, r = seg - 1, starts[seg]
+        else:
+            q, seg, r = q - 1, len(starts) - 1, dT
     lag = -q
     if lag == 0 and seg >= j:
         if j > 0:
@@ -419,14 +437,28 @@ def _hermite(data, theta: float, h: float, n: int):
 
 
 def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
-    """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables."""
+    """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables.
+
+    A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, x'' at 2 tau
+    and the third derivative at 3 tau, so the grid is cut at all three (else at tau and 2 tau, where the input jumps
+    reappear), and a step's first stage reads the delayed state from the right of a node
+    (``restarts``) where its end stages read from the left."""
     plant = problem.plant
-    starts, lengths = fixed_grid(problem.sample_time, substeps, delay)
+    jumps = plant.history is not None
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2)
+    dT = problem.sample_time
     offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
-    located = [_locate(s, max(0, (k - 1) // 2), delay, problem.sample_time, starts, lengths)
+    located = [_locate(s, max(0, (k - 1) // 2), delay, dT, starts, lengths, left=k > 0 and k % 2 == 0)
                for k, s in enumerate(offsets)]
+    restarts = {}
+    if jumps:  # step j >= 1 starts where step j - 1 ends (stage 2 j): its own lookup when that reads elsewhere
+        for j in range(1, len(starts)):
+            right = _locate(starts[j], j, delay, dT, starts, lengths)
+            if right != located[2 * j]:
+                restarts[j] = right
     n_p = len(plant.parameters)
-    return _FixedLayout(starts, lengths, offsets, located, max(lag for lag, _, _ in located),
+    everything = located + list(restarts.values())
+    return _FixedLayout(starts, lengths, offsets, located, restarts, max(lag for lag, _, _ in everything),
                         not ca.depends_on(plant.B, plant.p) if n_p else True,
                         not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p)),
                         not (n_p and ca.depends_on(plant.v, plant.p)))
@@ -437,7 +469,8 @@ class _FixedLayout:
     starts: list[float]
     lengths: list[float]
     offsets: list[float]   # the stage times in an interval
-    located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau)
+    located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau); from the left on a node
+    restarts: dict         # step -> the lookup of its first stage, where it differs from the left one
     lags: int
     table_B: bool          # B(t), w(t), v(t) depend on t alone: tabulated at the nominal parameters
     table_w: bool
@@ -464,18 +497,21 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
     lookups: dict[int, ca.SX] = {}
 
     def delayed(k, x_stage):
+        """x(t - tau) at stage time k, or (k a tuple ("restart", j)) at the first stage of step j."""
         if delay == 0:
             return x_stage
         if k not in lookups:
-            lag, seg, theta = located[k]
+            lag, seg, theta = layout.restarts[k[1]] if isinstance(k, tuple) else located[k]
             data = finished[seg] if lag == 0 else prev[lag - 1][:, seg]
             lookups[k] = _hermite(data, theta, lengths[seg], n)
         return lookups[k]
 
     forcing: dict[int, ca.SX] = {}
 
-    def rhs(k, x):
-        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table."""
+    def rhs(k, x, look=None):
+        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table;
+        the delayed state from lookup ``look`` (default: the stage time's own)."""
+        look = k if look is None else look
         t, off, row = T + offsets[k], offsets[k], 0
         if table_B:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
@@ -484,10 +520,10 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
             B = fn.B(t, P)
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
         if not table_w:
-            return fn.f(t, x, delayed(k, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
         if k not in forcing:
             forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
-        return fn.f(t, x, delayed(k, x), P) + forcing[k]
+        return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
     d = rhs(0, x)
@@ -500,9 +536,10 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
         finished.append(ca.vertcat(x, d, x_new, d_new))
-        x, d = x_new, d_new
+        # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
+        x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
     interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN],
-                           ca.cse([x, ca.horzcat(*finished)]))
+                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -513,7 +550,7 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         h_fun = ca.Function("h", [plant.t, P], [ca.vertcat(h_expr, ca.jacobian(h_expr, plant.t))])
         history = [ca.horzcat(*[ca.vertcat(h_fun(-lag * dT + a, P), h_fun(-lag * dT + a + h, P))
                                 for a, h in zip(starts, lengths)]) for lag in range(1, lags + 1)]
-    history = ca.Function("symilc_history", [x0, P], history)
+    history = ca.Function("symilc_history", [x0, P], [ca.densify(h) for h in history])  # the C reads dense segments
 
     # one sample's output: g(x, t) + dist v(t), v from the table when it depends on t alone
     Xs, Ts, Vs = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("v", plant.r if layout.table_v else 0)
@@ -721,8 +758,7 @@ def _as_lanes(code: str) -> str:
     """The C of a fixed build made fit for casadi_real a vector of doubles (simd_lanes.hpp)."""
     code = re.sub(r"\((a\d+)\?([\w.+-]+):([\w.+-]+)\)", r"symilc_select(\1,\2,\3)", code)  # if_else, lane by lane
     code = re.sub(r"casadi_copy\(0, 0, [^;]*\);", "", code)  # copies of empty matrices (no parameters)
-    code = code.replace("return x<y ? x : y;", "return symilc_select(x<y, x, y);")
-    return code.replace("return x>y ? x : y;", "return symilc_select(x>y, x, y);")
+    return code.replace("return x<0 ? -1 : x>0 ? 1 : x;", "return symilc_select(x<0, -1, symilc_select(x>0, 1, x));")
 
 
 def _load_batch(library: Path) -> ctypes.CDLL:

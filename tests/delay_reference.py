@@ -2,7 +2,8 @@
 
 Integration restarts at every breakpoint t_i + j tau (j = 0..3) -- the sample times, where a held
 input jumps, and their echoes through the delay -- and x(t - tau) comes from the dense output of
-the pieces already solved (the history x(0) before t = 0). Also the well-posed model
+the pieces already solved (before t = 0 the history: x(0), or a given function; the pieces that end
+at or before t = tau read it up to t - tau = 0, the later ones read the solution from x(0)). Also the well-posed model
 (the shipped wellposed_example) written out in numpy, independently of its CasADi file.
 """
 
@@ -13,22 +14,22 @@ _SOLVED: dict = {}
 
 
 def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3, rtol=1e-13, atol=1e-13,
-                          cache=True):
+                          cache=True, history=None):
     """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples.
 
     With ``cache`` a solve is kept for the session under everything it depends on (``rhs`` by identity), so
     the tests that hold several builds against one reference pay for it once; a benchmark timing the solve
-    passes ``cache=False``."""
+    passes ``cache=False``. ``history(t)`` gives x for t < 0 (default x0)."""
     arrays = [np.asarray(a, dtype=float) for a in (x0, u_samples, timepts)]
     if not cache:
-        return _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol)
-    key = (rhs, *((a.shape, a.tobytes()) for a in arrays), float(tau), hold, echoes, rtol, atol)
+        return _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol, history)
+    key = (rhs, *((a.shape, a.tobytes()) for a in arrays), float(tau), hold, echoes, rtol, atol, history)
     if key not in _SOLVED:
-        _SOLVED[key] = _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol)
+        _SOLVED[key] = _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol, history)
     return _SOLVED[key].copy()
 
 
-def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol):
+def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol, history):
     dT = timepts[1] - timepts[0]
     T = timepts[-1]
     breaks = {float(t) for t in timepts}
@@ -41,7 +42,9 @@ def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol):
         breaks = np.append(np.concatenate(split), breaks[-1])
     pieces = []  # (t_start, t_end, dense solution)
 
-    def past(s):
+    def past(s, before_tau=False):
+        if s < 0 or (s == 0 and before_tau):
+            return np.asarray(x0 if history is None else history(s), dtype=float)
         if s <= 0:
             return np.asarray(x0, dtype=float)
         for a, b, sol in reversed(pieces):
@@ -60,7 +63,8 @@ def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol):
     x = np.asarray(x0, dtype=float)
     for a, b in zip(breaks[:-1], breaks[1:]):
         t_left = timepts[min(int(np.floor(a / dT + 1e-9)), len(timepts) - 2)]
-        sol = solve_ivp(lambda t, z: rhs(t, z, past(t - tau), u_of(t, t_left)), (a, b), x,
+        before = a < tau - 1e-13
+        sol = solve_ivp(lambda t, z: rhs(t, z, past(t - tau, before), u_of(t, t_left)), (a, b), x,
                         method="DOP853", rtol=rtol, atol=atol, dense_output=True)
         pieces.append((a, b, sol.sol))
         x = sol.y[:, -1]

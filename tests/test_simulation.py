@@ -1,5 +1,6 @@
 """The trial simulator against an independent reference (scipy DOP853, method of steps)."""
 
+import math
 import os
 import subprocess
 import sys
@@ -445,3 +446,48 @@ def test_without_a_cxx_compiler_batches_run_the_c_build_on_threads(monkeypatch):
     assert simulation._compiled_trial(problem, 6, 0.05).lanes() is None
     for k in range(5):
         np.testing.assert_array_equal(batch[k].y, symilc.simulate(problem, inputs[k], build="fixed").y)
+
+
+def _steps_solution(t: np.ndarray) -> np.ndarray:
+    """u' = -u(t - 1), u = 0 for t < 0, u(0) = 1, by the method of steps: on [k, k+1],
+    u(t) = sum_{j <= k} (-1)^j (t - j)^j / j! (each step integrates the previous piece once)."""
+    out = np.zeros_like(t)
+    for j in range(int(np.ceil(t.max())) + 1):
+        out += np.where(t >= j, (-1.0) ** j * np.maximum(t - j, 0.0) ** j / math.factorial(j), 0.0)
+    return out
+
+
+@pytest.mark.parametrize("build", BUILDS)
+@pytest.mark.parametrize("dT", [0.1, 0.05])
+def test_a_history_jump_keeps_the_smooth_error(build, dT):
+    """The history (0) differs from x(0) = 1: x' jumps at t = tau; the step ending there reads the
+    delayed state from the left of t - tau = 0, the step starting there from the right."""
+    plant = symilc.Plant(1, 1, 1, name="history jump")
+    plant.set_dynamics(f=-plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    plant.set_history(0 * plant.t)
+    problem = symilc.Problem(plant, reference=0.0, horizon=10.0, sample_time=dT, delay_bounds=(1.0, 1.0),
+                             delay=1.0, x0=[1.0])
+    result = symilc.simulate(problem, None, build=build)
+    assert result.success, result.message
+    assert np.max(np.abs(result.x[:, 0] - _steps_solution(problem.timepts))) <= 1e-8
+
+
+@pytest.mark.parametrize("build", BUILDS)
+def test_a_history_jump_off_the_sample_grid(build):
+    """tau = 0.37 with dT = 0.1: the jumps at tau, 2 tau, 3 tau fall inside sample intervals, where the
+    grid is cut; against a DOP853 method-of-steps reference."""
+    tau = 0.37
+    plant = symilc.Plant(1, 1, 1, name="history jump, off grid")
+    plant.set_dynamics(f=-0.5 * plant.x + ca.sin(plant.x_tau), B=1.0)
+    plant.set_output(g=plant.x)
+    plant.set_history(0.2 + 0 * plant.t)
+    problem = symilc.Problem(plant, reference=0.0, horizon=3.0, sample_time=0.1, delay_bounds=(0.3, 0.4),
+                             delay=tau, x0=[1.0])
+    result = symilc.simulate(problem, None, build=build)
+
+    def rhs(t, x, xt, u):
+        return -0.5 * x + np.sin(xt) + u
+
+    x = solve_delay_reference(rhs, [1.0], np.zeros((problem.N + 1, 1)), problem.timepts, tau, history=lambda t: [0.2])
+    assert np.max(np.abs(result.x - x)) <= 1e-8

@@ -1,11 +1,33 @@
-/* symilc: the C build's sin, cos, exp, log through the same vector functions as the SIMD lanes. */
+/* symilc: the C build's elementary functions through the same vector functions as the SIMD lanes
+   (a broadcast scalar in, lane 0 out), so a trial alone and in a lane round alike. */
 #ifdef SYMILC_MVEC
-static inline double symilc_sin(double x) { return SYMILC_MVEC(sin)((symilc_v){0} + x)[0]; }
-static inline double symilc_cos(double x) { return SYMILC_MVEC(cos)((symilc_v){0} + x)[0]; }
-static inline double symilc_exp(double x) { return SYMILC_MVEC(exp)((symilc_v){0} + x)[0]; }
-static inline double symilc_log(double x) { return SYMILC_MVEC(log)((symilc_v){0} + x)[0]; }
+#define SYMILC_SCALAR1(f) \
+  static inline double symilc_##f(double x) { return SYMILC_MVEC(f)((symilc_v){0} + x)[0]; }
+#define SYMILC_SCALAR2(f) \
+  static inline double symilc_##f(double x, double y) { return SYMILC_MVEC2(f)((symilc_v){0} + x, (symilc_v){0} + y)[0]; }
+SYMILC_MVEC_ALL(SYMILC_SCALAR1, SYMILC_SCALAR2)
 #define sin symilc_sin
 #define cos symilc_cos
 #define exp symilc_exp
 #define log symilc_log
+#define pow symilc_pow
+#ifdef SYMILC_MVEC_FULL
+#define tan symilc_tan
+#define asin symilc_asin
+#define acos symilc_acos
+#define atan symilc_atan
+#define sinh symilc_sinh
+#define cosh symilc_cosh
+#define tanh symilc_tanh
+#define asinh symilc_asinh
+#define acosh symilc_acosh
+#define atanh symilc_atanh
+#define expm1 symilc_expm1
+#define log1p symilc_log1p
+#define log10 symilc_log10
+#define cbrt symilc_cbrt
+#define erf symilc_erf
+#define atan2 symilc_atan2
+#define hypot symilc_hypot
+#endif
 #endif

@@ -1,9 +1,22 @@
 // symilc: casadi_real as a vector of doubles, one lane per trial (after vector_math.h, before CasADi's
-// generated C, compiled as C++). Arithmetic maps to the vector unit, sin/cos/exp/log to glibc's libmvec, other
-// functions and if_else run lane by lane.
+// generated C, compiled as C++). Arithmetic, comparisons and if_else map to the vector unit; the
+// elementary functions to glibc's libmvec (vector_math.h: all of them on glibc >= 2.35); sqrt, fabs,
+// floor, ceil, fmin, fmax and copysign to exact vector instructions; what is left (fmod, the functions
+// libmvec lacks on an older glibc) runs lane by lane through the scalar library.
 #include <cmath>
+#if defined(__AVX__)
+#include <immintrin.h>
+#elif defined(__SSE4_1__)
+#include <smmintrin.h>
+#elif defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 #define SYMILC_LANES SYMILC_WIDTH
 #define SYMILC_LANE(x, l) ((x).v[l])
+// CasADi's helpers (casadi_fabs, casadi_fmin, casadi_expm1, ...) call the C99 functions, as in the C build
+#ifndef __STDC_VERSION__
+#define __STDC_VERSION__ 199901L
+#endif
 
 struct vreal {
   symilc_v v;
@@ -33,11 +46,7 @@ inline vreal operator!=(vreal a, vreal b) { return SYMILC_MASK(a.v != b.v); }
 inline vreal operator!(vreal a) { return SYMILC_MASK(a.v == 0); }
 inline vreal operator&&(vreal a, vreal b) { return SYMILC_MASK((a.v != 0) & (b.v != 0)); }
 inline vreal operator||(vreal a, vreal b) { return SYMILC_MASK((a.v != 0) | (b.v != 0)); }
-inline vreal symilc_select(vreal c, vreal a, vreal b) {
-  vreal r;
-  for (int l = 0; l < SYMILC_LANES; ++l) r.v[l] = c.v[l] != 0 ? a.v[l] : b.v[l];
-  return r;
-}
+inline vreal symilc_select(vreal c, vreal a, vreal b) { return c.v != 0 ? a.v : b.v; }
 
 #define SYMILC_UNARY(f) \
   inline vreal f(vreal a) { vreal r; for (int l = 0; l < SYMILC_LANES; ++l) r.v[l] = std::f(a.v[l]); return r; }
@@ -45,18 +54,39 @@ inline vreal symilc_select(vreal c, vreal a, vreal b) {
   inline vreal f(vreal a, vreal b) { vreal r; for (int l = 0; l < SYMILC_LANES; ++l) r.v[l] = std::f(a.v[l], b.v[l]); return r; }
 
 #ifdef SYMILC_MVEC
-inline vreal sin(vreal a) { return SYMILC_MVEC(sin)(a.v); }
-inline vreal cos(vreal a) { return SYMILC_MVEC(cos)(a.v); }
-inline vreal exp(vreal a) { return SYMILC_MVEC(exp)(a.v); }
-inline vreal log(vreal a) { return SYMILC_MVEC(log)(a.v); }
+#define SYMILC_VECTOR1(f) inline vreal f(vreal a) { return SYMILC_MVEC(f)(a.v); }
+#define SYMILC_VECTOR2(f) inline vreal f(vreal a, vreal b) { return SYMILC_MVEC2(f)(a.v, b.v); }
+SYMILC_MVEC_ALL(SYMILC_VECTOR1, SYMILC_VECTOR2)
 #else
-SYMILC_UNARY(sin) SYMILC_UNARY(cos) SYMILC_UNARY(exp) SYMILC_UNARY(log)
+SYMILC_MVEC_BASE(SYMILC_UNARY, SYMILC_BINARY)
 #endif
-SYMILC_UNARY(tan) SYMILC_UNARY(asin) SYMILC_UNARY(acos) SYMILC_UNARY(atan) SYMILC_UNARY(sinh) SYMILC_UNARY(cosh)
-SYMILC_UNARY(tanh) SYMILC_UNARY(asinh) SYMILC_UNARY(acosh) SYMILC_UNARY(atanh) SYMILC_UNARY(sqrt) SYMILC_UNARY(fabs)
-SYMILC_UNARY(floor) SYMILC_UNARY(ceil) SYMILC_UNARY(erf) SYMILC_UNARY(expm1) SYMILC_UNARY(log1p) SYMILC_UNARY(cbrt)
-SYMILC_UNARY(log10)
-SYMILC_BINARY(pow) SYMILC_BINARY(atan2) SYMILC_BINARY(fmod) SYMILC_BINARY(fmin) SYMILC_BINARY(fmax)
-SYMILC_BINARY(copysign) SYMILC_BINARY(hypot)
+#ifndef SYMILC_MVEC_FULL
+SYMILC_MVEC_MORE(SYMILC_UNARY, SYMILC_BINARY)
+#endif
+SYMILC_BINARY(fmod)
+
+// exact in every lane: the same bits as the scalar functions
+inline vreal fabs(vreal a) { return (symilc_v)((symilc_vi)a.v & ~(symilc_vi{} + (1LL << 63))); }
+inline vreal copysign(vreal a, vreal b) {
+  symilc_vi sign = symilc_vi{} + (1LL << 63);
+  return (symilc_v)(((symilc_vi)a.v & ~sign) | ((symilc_vi)b.v & sign));
+}
+inline vreal fmin(vreal a, vreal b) { return (a.v < b.v) | (b.v != b.v) ? a.v : b.v; }  // C's fmin: a NaN loses
+inline vreal fmax(vreal a, vreal b) { return (a.v > b.v) | (b.v != b.v) ? a.v : b.v; }
+#if defined(__AVX__) && SYMILC_WIDTH == 4
+inline vreal sqrt(vreal a) { return (symilc_v)_mm256_sqrt_pd((__m256d)a.v); }
+inline vreal floor(vreal a) { return (symilc_v)_mm256_round_pd((__m256d)a.v, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }
+inline vreal ceil(vreal a) { return (symilc_v)_mm256_round_pd((__m256d)a.v, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC); }
+#elif defined(__SSE2__) && SYMILC_WIDTH == 2
+inline vreal sqrt(vreal a) { return (symilc_v)_mm_sqrt_pd((__m128d)a.v); }
+#if defined(__SSE4_1__)
+inline vreal floor(vreal a) { return (symilc_v)_mm_round_pd((__m128d)a.v, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }
+inline vreal ceil(vreal a) { return (symilc_v)_mm_round_pd((__m128d)a.v, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC); }
+#else
+SYMILC_UNARY(floor) SYMILC_UNARY(ceil)
+#endif
+#else
+SYMILC_UNARY(sqrt) SYMILC_UNARY(floor) SYMILC_UNARY(ceil)
+#endif
 
 #define casadi_real vreal
