@@ -12,14 +12,16 @@ from symilc.problem import Problem, load_problem
 from symilc.qfilter import QFilter
 from symilc.report import write_report
 from symilc.sensitivities import TrialLinearization, linearize_trial
-from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian
+from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian, step_choice
+from symilc.stepping import StepChoice, StepPolicy
 from symilc.studies import StudyResult, study
 from symilc.synthesis import SynthesisResult, synthesize
 from symilc.verification import Check, Verdict, verify
 
 __all__ = [
     "Gain", "as_gain", "Plant", "Problem", "load_problem", "simulate", "simulate_batch", "simulate_jacobian",
-    "SimulationResult", "TrialLinearization", "linearize_trial", "synthesize", "SynthesisResult",
+    "SimulationResult", "StepChoice", "StepPolicy", "step_choice", "TrialLinearization", "linearize_trial",
+    "synthesize", "SynthesisResult",
     "SymilcError", "SymilcTypeError", "SymilcValueError", "SymilcAttributeError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law",
     "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "ILCResult", "SweepResult", "learn", "learn_sweep",

@@ -79,10 +79,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.files import write_text
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
+from symilc.stepping import StepChoice, StepPolicy, choose_substeps, excitation, jacobian_spectra, mode_error, modes_of
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
@@ -95,7 +96,8 @@ _KEPT = 32                      # compiled trials kept in memory, least recently
 
 @dataclass(repr=False)
 class SimulationResult(Result):
-    """One trial: states and measured outputs at the sample times; ``success`` False on divergence."""
+    """One trial: states and measured outputs at the sample times; ``success`` False on divergence or
+    when the RK4 step cannot be trusted (``steps`` says how the step was chosen and why)."""
 
     timepts: np.ndarray  # (N+1,)
     x: np.ndarray        # (N+1, n)
@@ -104,6 +106,7 @@ class SimulationResult(Result):
     delay: float
     success: bool
     message: str
+    steps: StepChoice | None = None
 
     def __repr__(self) -> str:
         return (f"SimulationResult(tau = {self.delay:g}, x {shape(self.x)}, y {shape(self.y)}, "
@@ -964,6 +967,91 @@ def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[Compiled
     return _compiled_trial(problem, substeps, tau), True
 
 
+# --- the step choice: once per problem, policy and given substeps ------------------------------------
+_CHOICES: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), policy, given) -> (problem, StepChoice)
+
+
+def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> StepChoice:
+    """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``): chosen from the
+    plant's Jacobians along a probe trial (the problem's u_1, x_1(0) and delay, every corner of the
+    parameter box) against ``steps`` (default ``StepPolicy()``), or, with ``substeps``, that number
+    checked for stability. Computed once per problem object, policy and ``substeps``."""
+    if steps is not None and not isinstance(steps, StepPolicy):
+        raise SymilcTypeError("steps", f"is a {type(steps).__name__}", "pass a symilc.StepPolicy or None")
+    if substeps is not None:
+        _check_substeps(substeps)
+        substeps = int(substeps)
+    key = (id(problem), steps, substeps)
+    entry = _CHOICES.get(key)  # the fast path: one lookup per trial
+    if entry is not None and entry[0] is problem:
+        return entry[1]
+    policy = StepPolicy() if steps is None else steps
+    p = check_problem(problem)
+    choice = _choose(p, policy, substeps)
+    with _LOCK:
+        _CHOICES[key] = (problem, choice)
+        while len(_CHOICES) > 4 * _KEPT:
+            _CHOICES.popitem(last=False)
+    return choice
+
+
+def _parameter_corners(plant) -> list[np.ndarray]:
+    """The nominal parameters and the corners of their box (each parameter at its ends, the others
+    nominal, beyond four parameters)."""
+    nominal = np.asarray(plant.nominal_params, dtype=float)
+    bounds = [par.bounds for par in plant.parameters]
+    if not bounds:
+        return [nominal]
+    if len(bounds) <= 4:
+        grid = np.array(np.meshgrid(*bounds, indexing="ij")).reshape(len(bounds), -1).T
+        return [nominal, *grid]
+    corners = [nominal]
+    for k, (low, high) in enumerate(bounds):
+        for value in (low, high):
+            corner = nominal.copy()
+            corner[k] = value
+            corners.append(corner)
+    return corners
+
+
+def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
+    """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the
+    Jacobians along them and the probe's own error (at 2x its steps, within max_substeps); a probe
+    that blew up is run again at the steps it suggests."""
+    plant, times = p.plant, p.timepts
+    probe = policy.min_substeps if given is None else given
+    corners = _parameter_corners(plant)
+    if plant.history is None:
+        history = lambda t: np.tile(p.x0, (t.size, 1))  # noqa: E731
+    else:
+        h_fun = ca.Function("history", [plant.t, plant.p], [plant.history])
+        history = lambda t: np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T  # noqa: E731
+    args = [a for a, _ in _inputs(p, p.u0, None, None, True, "zoh", None, None)]
+
+    def states(substeps: int) -> np.ndarray:
+        return _compiled_trial(p, substeps, p.delay).call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
+
+    for _ in range(3):
+        x = states(probe)
+        back = times - p.delay
+        delayed = np.empty_like(x)
+        past = back < 0
+        if past.any():
+            delayed[past] = history(back[past])
+        for j in range(plant.n):
+            delayed[~past, j] = np.interp(back[~past], times, x[:, j])
+        eigs, radii = jacobian_spectra(p, x, delayed, corners)
+        scale = 1.0
+        if given is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
+            modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
+            scale = excitation(modelled, x, states(2 * probe))
+        choice = choose_substeps(p.sample_time, p.N, eigs, radii, times, policy, given, scale)
+        if given is not None or np.isfinite(x).all() or choice.substeps == probe:
+            return choice
+        probe = choice.substeps
+    return choice
+
+
 _ZEROS: dict[tuple, np.ndarray] = {}
 _FLAG = {False: np.zeros(1), True: np.ones(1)}  # the trial's 0/1 inputs (disturbances, linear hold)
 for _flag in _FLAG.values():
@@ -1001,16 +1089,39 @@ def _samples(value, default, field: str, shape: tuple, fix: str, lead: tuple = (
     return (arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)), per_trial
 
 
+def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
+    """The trial's inputs as (array, per trial) pairs, checked (``lead``: the batch's leading axis)."""
+    plant, n_s = p.plant, p.N + 1
+    if hold not in HOLDS:
+        raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
+    u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
+    x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
+                  "give the initial states, shape {shape}", lead)
+    params = _samples(params, None if params is not None else plant.nominal_params, "params",
+                      (len(plant.parameters),), "give the parameter values, shape {shape}", lead)
+    state_noise = _samples(state_noise, _zeros((n_s, plant.n)), "state_noise", (n_s, plant.n),
+                           "give samples of shape {shape}", lead)
+    output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
+                            "give samples of shape {shape}", lead)
+    flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
+    return [u, x0, params, *flags, state_noise, output_noise]
+
+
 class TrialSimulator:
-    """The trials of one problem (cheap: the compiled functions live in a cache keyed by ``trial_key``).
+    """The trials of one problem (cheap: the compiled functions live in a cache keyed by ``trial_key``,
+    the step choice in one keyed by the problem).
 
     Inputs of the trial Functions: see the module docstring; every call is a fresh, stateless trial.
+    ``substeps`` None: symilc chooses them (``step_choice``) against ``steps``; a number: that many,
+    checked for stability. A step that cannot be trusted makes every trial a failure that says why,
+    without running it.
     """
 
-    def __init__(self, problem, substeps: int = 6):
-        _check_substeps(substeps)
+    def __init__(self, problem, substeps: int | None = None, steps: StepPolicy | None = None):
         self.problem = check_problem(problem)
-        self.substeps = int(substeps)
+        self.choice = step_choice(self.problem, substeps, steps)
+        self.substeps = self.choice.substeps
+        self.state_limit = self.choice.policy.state_limit
 
     @property
     def compiled(self) -> bool:
@@ -1018,21 +1129,7 @@ class TrialSimulator:
         return _compiled_trial(self.problem, self.substeps, None).compiled
 
     def _common(self, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
-        p = self.problem
-        plant, n_s = p.plant, p.N + 1
-        if hold not in HOLDS:
-            raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
-        u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
-        x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
-                      "give the initial states, shape {shape}", lead)
-        params = _samples(params, None if params is not None else plant.nominal_params, "params",
-                          (len(plant.parameters),), "give the parameter values, shape {shape}", lead)
-        state_noise = _samples(state_noise, _zeros((n_s, plant.n)), "state_noise", (n_s, plant.n),
-                               "give samples of shape {shape}", lead)
-        output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
-                                "give samples of shape {shape}", lead)
-        flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
-        return [u, x0, params, *flags, state_noise, output_noise]
+        return _inputs(self.problem, u, x0, params, disturbances, hold, state_noise, output_noise, lead)
 
     def run(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
             state_noise=None, output_noise=None, build: str = "auto") -> SimulationResult:
@@ -1040,11 +1137,22 @@ class TrialSimulator:
         p = self.problem
         tau = p.delay if delay is None else p.check_delay(delay)
         args = [a for a, _ in self._common(u, x0, params, disturbances, hold, state_noise, output_noise)]
+        if build not in BUILDS:
+            raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+        if not self.choice.ok:
+            return self._refused(args[0], tau)
         trial, fixed = _trial_for(p, self.substeps, tau, build)
         if not fixed:
             args.insert(2, np.array([tau]))
         x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
-        return _result(p, x, y, args[0], tau, None)
+        return _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+
+    def _refused(self, u, tau: float) -> SimulationResult:
+        """The trial not run: its step cannot be trusted (``self.choice.message`` says why)."""
+        p = self.problem
+        nan = np.full((p.N + 1, p.plant.n), np.nan), np.full((p.N + 1, p.plant.r), np.nan)
+        return SimulationResult(_timepts(p), *nan, np.array(u), float(tau), False,
+                                f"trial not run: {self.choice.message}", self.choice)
 
     def run_batch(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
                   state_noise=None, output_noise=None, build: str = "auto", simd: bool = True) -> list[SimulationResult]:
@@ -1068,9 +1176,11 @@ class TrialSimulator:
             p.check_delay(float(tau))
         if build not in BUILDS:
             raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+        args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
+        if not self.choice.ok:
+            return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
         if build == "fixed" or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
@@ -1086,23 +1196,28 @@ class TrialSimulator:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
             _compiled_trial(p, self.substeps, None).call_batch(
                 K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
-        return _results(p, x_all, y_all, args[0], per_trial[0], taus)
+        return _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
 
 
-def _results(p, x_all, y_all, u, u_per_trial: bool, taus) -> list[SimulationResult]:
-    """SimulationResults of a batch; the check for divergence is vectorized over the trials."""
-    ok = np.isfinite(x_all).all(axis=(1, 2))
+def _bound(p, limit: float) -> np.ndarray:
+    """The state bound a trial must stay within: the plant's, and ``limit`` on every entry."""
     bound = p.plant.state_bound
-    if bound is not None:
-        ok &= (np.abs(x_all) <= bound).all(axis=(1, 2))
+    return np.full(p.plant.n, float(limit)) if bound is None else np.minimum(bound, limit)
+
+
+def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, limit: float) -> list[SimulationResult]:
+    """SimulationResults of a batch; the check for divergence is vectorized over the trials."""
+    with np.errstate(invalid="ignore"):
+        ok = (np.abs(x_all) <= _bound(p, limit)).all(axis=(1, 2))  # False where NaN
     timepts = _timepts(p)
     out = []
     for k in range(x_all.shape[0]):
         u_k = np.array(u[k] if u_per_trial else u)
         if ok[k]:
-            out.append(SimulationResult(timepts, x_all[k], y_all[k], u_k, float(taus[k]), True, "trial completed"))
+            out.append(SimulationResult(timepts, x_all[k], y_all[k], u_k, float(taus[k]), True, "trial completed",
+                                        choice))
         else:
-            out.append(_result(p, x_all[k], y_all[k], u_k, float(taus[k]), False))
+            out.append(_result(p, x_all[k], y_all[k], u_k, float(taus[k]), False, choice, limit))
     return out
 
 
@@ -1119,30 +1234,33 @@ def _timepts(p) -> np.ndarray:
     return _TIMEPTS[key]
 
 
-def _result(p, x, y, u, delay, ok: bool | None) -> SimulationResult:
-    """The SimulationResult of one trial; ``ok`` None: check it here."""
+def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float) -> SimulationResult:
+    """The SimulationResult of one trial; ``ok`` None: check it here. A trial stops where its state
+    turns non-finite or leaves the plant's state bound or ``limit``."""
     timepts = _timepts(p)
-    bound = p.plant.state_bound
+    bound = _bound(p, limit)
     if ok is None:
-        ok = bool(np.isfinite(x).all()) and (bound is None or bool((np.abs(x) <= bound).all()))
+        with np.errstate(invalid="ignore"):
+            ok = bool((np.abs(x) <= bound).all())
     if ok:
-        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed")
+        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed", choice)
     bad = ~np.all(np.isfinite(x), axis=1)
-    if bound is not None:
-        bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
+    bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
     i = int(np.argmax(bad))
     state = x[i]
     if not np.all(np.isfinite(state)):
         what = f"the state turned non-finite ({_fmt_vec(state)})"
     else:
         j = int(np.argmax(np.abs(state) / bound))
-        what = f"|x_{j + 1}| = {abs(state[j]):.4g} crossed the state bound {bound[j]:.4g}"
+        declared = p.plant.state_bound is not None and p.plant.state_bound[j] <= limit
+        name = "the state bound" if declared else "the state limit (StepPolicy.state_limit)"
+        what = f"|x_{j + 1}| = {abs(state[j]):.4g} crossed {name} {bound[j]:.4g}"
     x, y = x.copy(), y.copy()
     x[i:] = np.nan
     y[i:] = np.nan
     last = f"; last good state x({timepts[i - 1]:.4g}) = {_fmt_vec(x[i - 1])}" if i > 0 else ""
     return SimulationResult(timepts, x, y, np.array(u), delay, False,
-                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}")
+                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}", choice)
 
 
 def _fmt_vec(v: np.ndarray) -> str:
@@ -1150,7 +1268,8 @@ def _fmt_vec(v: np.ndarray) -> str:
 
 
 def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-             state_noise=None, output_noise=None, substeps: int = 6, build: str = "auto") -> SimulationResult:
+             state_noise=None, output_noise=None, substeps: int | None = None, build: str = "auto",
+             steps: StepPolicy | None = None) -> SimulationResult:
     """One trial of ``problem`` with input samples ``u`` (N+1, m); see the module docstring.
 
     Parameters
@@ -1171,23 +1290,29 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
         "zoh" (default) or "linear" interpolation of u between samples.
     state_noise, output_noise : array_like, optional
         (N+1, n) added to x' (held per sample) and (N+1, r) added to y.
-    substeps : int
-        RK4 steps per sample interval.
+    substeps : int, optional
+        RK4 steps per sample interval (before the cuts at k tau mod dT); default: chosen from the
+        plant's stiffness against ``steps`` (``step_choice``). A number given is checked for stability.
     build : str
         "auto" (see the module docstring), "fixed" (the delay compiled in) or "sweep" (the delay an input).
+    steps : StepPolicy, optional
+        The accuracy the chosen step must meet, its budget and the state limit (default ``StepPolicy()``).
 
     Returns
     -------
     SimulationResult
         x and y at the sample times, ``success`` and ``message`` (a trial that leaves the state bound
-        or turns non-finite stops there). Non-numeric arguments raise a SymilcTypeError naming them,
-        wrong shapes or values a SymilcValueError, before the trial runs.
+        or ``steps.state_limit`` or turns non-finite stops there; a trial whose step cannot be trusted
+        is not run), ``steps`` (the StepChoice). Non-numeric arguments raise a SymilcTypeError naming
+        them, wrong shapes or values a SymilcValueError, before the trial runs.
     """
-    return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise, build)
+    return simulator(problem, substeps, steps).run(u, x0, delay, disturbances, params, hold, state_noise,
+                                                   output_noise, build)
 
 
 def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                   state_noise=None, output_noise=None, substeps: int = 6, build: str = "auto") -> list[SimulationResult]:
+                   state_noise=None, output_noise=None, substeps: int | None = None, build: str = "auto",
+                   steps: StepPolicy | None = None) -> list[SimulationResult]:
     """K trials in one batched call.
 
     With up to 8 distinct delays ("auto") or ``build="fixed"`` the fixed build runs (one per distinct
@@ -1201,7 +1326,7 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
         (K, N+1, m) input samples, one row block per trial.
     x0, delay, params, state_noise, output_noise : optional
         As for ``simulate``, per trial ((K, n), (K,), (K, n_p), (K, N+1, .)) or shared when given once.
-    disturbances, hold, substeps, build
+    disturbances, hold, substeps, build, steps
         As for ``simulate``.
 
     Returns
@@ -1209,12 +1334,13 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
     list of SimulationResult
         One result per trial, in order.
     """
-    return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise,
-                                                  build)
+    return simulator(problem, substeps, steps).run_batch(u, x0, delay, disturbances, params, hold, state_noise,
+                                                         output_noise, build)
 
 
 def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                      step: float = 1e-5, substeps: int = 6, build: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+                      step: float = 1e-5, substeps: int | None = None, build: str = "auto",
+                      steps: StepPolicy | None = None) -> tuple[np.ndarray, np.ndarray]:
     """dy/du and dy/dx0 of one trial at the sample times, by central differences in one batched call.
 
     Parameters
@@ -1230,7 +1356,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     J_x0 shape (N+1, r, n). The step is ``step`` scaled by max(1, |entry|); the error is
     O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
     differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.
-    ``build`` as in ``simulate_batch``.
+    ``build``, ``steps`` as in ``simulate_batch``.
     """
     p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
@@ -1241,7 +1367,8 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     h = step * np.maximum(1.0, np.abs(base))
     shifted = np.concatenate([base + np.diag(h), base - np.diag(h)])  # (2 size, size)
     runs = simulate_batch(p, shifted[:, :n_samples * m].reshape(-1, n_samples, m), x0=shifted[:, n_samples * m:],
-                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps, build=build)
+                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps, build=build,
+                          steps=steps)
     failed = [r for r in runs if not r.success]
     if failed:
         raise SymilcValueError("u", f"a perturbed trial failed ({failed[0].message})",
@@ -1253,6 +1380,6 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     return J_u, J_x0
 
 
-def simulator(problem, substeps: int = 6) -> TrialSimulator:
+def simulator(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> TrialSimulator:
     """The trials of ``problem`` (compiled on first use, kept in a cache keyed by ``trial_key``)."""
-    return TrialSimulator(problem, substeps)
+    return TrialSimulator(problem, substeps, steps)

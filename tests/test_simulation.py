@@ -491,3 +491,112 @@ def test_a_history_jump_off_the_sample_grid(build):
 
     x = solve_delay_reference(rhs, [1.0], np.zeros((problem.N + 1, 1)), problem.timepts, tau, history=lambda t: [0.2])
     assert np.max(np.abs(result.x - x)) <= 1e-8
+
+
+def _stiff_problem(lam: float) -> symilc.Problem:
+    plant = symilc.Plant(1, 1, 1, name=f"stiff {lam:g}")
+    plant.set_dynamics(f=lam * plant.x + 0.3 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    return symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.05, delay_bounds=(0.3, 0.4), delay=0.35,
+                          x0=[1.0])
+
+
+def _stiff_exact(lam: float, N: int, lag: int = 7, b: float = 0.3, dT: float = 0.05) -> np.ndarray:
+    """x' = lam x + b x(t - lag dT), x = 1 for t <= 0, exactly: on [t_i, t_{i+1}] the chain y_q(s) =
+    x(t_{i - q lag} + s), q = 0 .. i // lag, obeys y_q' = lam y_q + b y_{q+1} (the last reads the history
+    1), a constant-coefficient system solved by one expm per interval."""
+    x = [1.0]
+    for i in range(N):
+        k = i // lag + 1
+        A = np.zeros((k + 1, k + 1))
+        for q in range(k):
+            A[q, q] = lam
+            A[q, q + 1 if q + 1 < k else k] = b
+        start = np.array([x[i - q * lag] for q in range(k)] + [1.0])
+        x.append((expm(A * dT) @ start)[0])
+    return np.array(x)
+
+
+@pytest.mark.parametrize("lam", [-100.0, -500.0, -1000.0, -5000.0])
+def test_stiff_plants_match_the_exact_solution_or_fail(lam):
+    """The step is chosen from rho(df/dx) along a probe and the mode error: every trial is within 1e-8
+    of the exact solution or says it failed."""
+    problem = _stiff_problem(lam)
+    result = symilc.simulate(problem, None)
+    assert result.steps.chosen and result.steps.stability <= 2.5
+    if result.success:
+        assert np.max(np.abs(result.x[:, 0] - _stiff_exact(lam, problem.N))) <= 1e-8
+    else:
+        assert "too stiff" in result.message
+
+
+def test_a_step_outside_the_stability_region_is_refused():
+    """The issue's case: lambda = -500 and 6 given substeps used to grow to 1e30 and report success."""
+    result = symilc.simulate(_stiff_problem(-500.0), None, substeps=6)
+    assert not result.success and not result.steps.chosen
+    assert "outside its stability region" in result.message and "give at least 11 substeps" in result.message
+    assert np.isnan(result.x).all()
+    batch = symilc.simulate_batch(_stiff_problem(-500.0), np.zeros((3, 41, 1)), substeps=6)
+    assert all(not r.success and "stability region" in r.message for r in batch)
+
+
+def test_a_budget_too_small_for_the_tolerance_is_a_failure():
+    steps = symilc.StepPolicy(max_substeps=16)
+    result = symilc.simulate(_stiff_problem(-100.0), None, steps=steps)
+    assert not result.success and "too stiff for explicit RK4" in result.message and "max_substeps" in result.message
+    loose = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(tolerance=1e-4, max_substeps=16))
+    assert loose.success and loose.steps.substeps <= 16
+    assert np.max(np.abs(loose.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-4
+
+
+def test_the_shipped_models_keep_their_step(wellposed):
+    choice = simulation.step_choice(wellposed)
+    assert choice.ok and choice.substeps == 6 and choice.radius == pytest.approx(5.0)
+
+
+def test_a_state_past_the_limit_is_a_failure_naming_the_time():
+    plant = symilc.Plant(1, 1, 1, name="growth")
+    plant.set_dynamics(f=plant.x, B=1.0)  # x = e^t
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=5.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
+    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(state_limit=100.0))
+    assert not result.success
+    assert result.message.startswith("trial diverged at t = 4.7") and "state limit" in result.message
+
+
+def test_bad_step_policies_name_the_field():
+    for kwargs, field in [({"tolerance": 0.0}, "tolerance"), ({"max_substeps": 0}, "max_substeps"),
+                          ({"min_substeps": 8, "max_substeps": 4}, "max_substeps"), ({"state_limit": -1}, "state_limit")]:
+        with pytest.raises(SymilcValueError, match=field):
+            symilc.StepPolicy(**kwargs)
+    with pytest.raises(symilc.SymilcTypeError, match="steps"):
+        symilc.simulate(_stiff_problem(-100.0), None, steps={"tolerance": 1e-6})
+
+
+def test_every_function_in_simd_lanes_matches_the_scalar_library():
+    """A plant with every elementary function: the SIMD lanes (libmvec, vector instructions) give the
+    single trial's bits, and both agree with CasADi's VM (the scalar C library) to rounding."""
+    plant = symilc.Plant(2, 1, 1, name="every function")
+    x, xt = plant.x, plant.x_tau
+    a = 0.5 * ca.tanh(x[0])
+    terms = [ca.tanh(xt[1]), ca.atan(x[1]), ca.sqrt(1 + x[0] ** 2), ca.sin(x[1]) * ca.cos(xt[0]), ca.exp(-x[0] ** 2),
+             ca.log(2 + x[1] ** 2), ca.tan(a), ca.asin(a), ca.acos(a), ca.sinh(a), ca.cosh(a), ca.asinh(x[1]),
+             ca.acosh(2 + x[0] ** 2), ca.atanh(a), ca.expm1(a), ca.log1p(a + 1), ca.erf(x[1]),
+             ca.atan2(x[0], 1 + x[1] ** 2), ca.hypot(x[0], x[1]), ca.fabs(x[1]), ca.fmin(x[0], x[1]),
+             ca.fmax(x[0], xt[1]), ca.power(1 + x[0] ** 2, 0.7), ca.sign(x[1]), ca.floor(3 * x[0]), ca.ceil(3 * x[1]),
+             ca.if_else(x[0] > 0, x[0], -x[1]), ca.log10(1 + x[1] ** 2), ca.copysign(x[0], x[1])]
+    plant.set_dynamics(f=ca.vertcat(-x[0] + 0.05 * sum(terms), -2 * x[1] + ca.sqrt(1 + xt[0] ** 2) - 1),
+                       B=ca.vertcat(1.0, 0.5))
+    plant.set_output(g=x[0])
+    problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.02, delay_bounds=(0.01, 0.1),
+                             delay=0.037, x0=[0.5, -0.3])
+    u = np.random.default_rng(0).normal(size=(9, problem.N + 1, 1))
+    batch = symilc.simulate_batch(problem, u, substeps=6)
+    assert simulation._compiled_trial(problem, 6, 0.037).lanes() is not None  # the C++ lanes compiled
+    vm = trial_function(problem, 0.037)
+    zeros = np.zeros((2, problem.N + 1)), np.zeros((1, problem.N + 1))
+    for k in (0, 4, 8):
+        single = symilc.simulate(problem, u[k], substeps=6)
+        assert np.array_equal(single.x, batch[k].x)
+        scalar = np.array(vm(u[k].T, problem.x0, [], 1, 0, *zeros)[0]).T
+        assert np.max(np.abs(scalar - single.x)) <= 1e-13

@@ -1,0 +1,237 @@
+"""How many RK4 steps a sample interval needs: the plant's stiffness along a trajectory against a
+stated accuracy.
+
+The trial integrates with the classical RK4 method; on a mode x' = mu x its step h multiplies the
+state by R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, z = mu h, where the exact flow multiplies by e^z.
+So for every eigenvalue mu of the state Jacobian A = d(f + w)/dx at the points of a trajectory,
+the error of that mode at unit amplitude, seen at the sample times t_i = i dT with m steps per
+sample, is
+
+    E(mu, m) = max_i |R(mu dT / m)^(m i) - e^(mu i dT)|
+
+This is exactly the error of a stiff decaying transient (an initial state off the slow manifold, a
+jump of the input or of the history) and it also catches a step outside RK4's stability region
+(|R| > 1 on a decaying mode grows without bound). Only the modes that do not grow (Re mu <= 0)
+count, here and in rho(A) below: stiffness is about those, and a growing mode (the paper's
+unstable example, a finite-time escape) is the plant's own divergence, whose relative error RK4
+keeps at about h^4 mu^5 / 120 per unit time at the step the other modes need. The delayed Jacobian
+A_tau = df/dx(t - tau) adds to how fast the state can move: the step also keeps
+h (rho(A) + rho(A_tau)) within ``STABLE`` = 2.5, inside RK4's stability boundary (2.785 on the
+negative real axis, 2.83 on the imaginary one).
+
+E assumes every mode excited at the scale of the state; a trajectory that excites its fast modes
+less has a smaller error. So E is scaled by ``excitation``: the error of the probe trajectory itself,
+measured by Richardson (the probe at m and 2m steps, |x_m - x_2m| 16/15, relative where |x| > 1),
+over E at m; at most 1, and 1 when the probe is not finite.
+
+``choose_substeps`` picks the smallest m in [min_substeps, max_substeps] whose step keeps
+h (rho(A) + rho(A_tau)) <= STABLE and excitation E <= tolerance / MARGIN (the rest of the tolerance
+is left for what E leaves out); when none does, the choice is not ``ok`` and says why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from symilc.errors import SymilcValueError
+
+STABLE = 2.5  # |h| (rho(A) + rho(A_tau)) at most this: inside RK4's stability region with a margin
+MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left for what E leaves out (the
+              # delayed term's forcing, the Hermite interpolation of x(t - tau), input jumps)
+
+
+@dataclass(frozen=True)
+class StepPolicy:
+    """What the step choice must meet, and its budget.
+
+    tolerance : float
+        The error allowed on every mode of the Jacobian along the probe trajectory (unit amplitude,
+        at the sample times; the modes that decay or oscillate).
+    min_substeps, max_substeps : int
+        RK4 steps per sample interval (before the cuts at k tau mod dT) searched over: the default
+        minimum keeps non-stiff plants on the grid they were tuned on, the maximum bounds the
+        compiled trial's size (its compile time grows about linearly: some seconds at 128).
+    state_limit : float
+        A state entry beyond this (in absolute value) stops the trial as diverged, also when the
+        plant declares no state bound (the default is past any physical state, below where a lost
+        step takes a trial: 1e30 and beyond).
+    """
+
+    tolerance: float = 1e-8
+    min_substeps: int = 6
+    max_substeps: int = 128
+    state_limit: float = 1e24
+
+    def __post_init__(self):
+        if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
+            raise SymilcValueError("tolerance", f"is {self.tolerance!r}", "give a number in (0, 1), e.g. 1e-8")
+        for name in ("min_substeps", "max_substeps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise SymilcValueError(name, f"is {value!r}", "give a positive whole number of RK4 steps")
+        if self.max_substeps < self.min_substeps:
+            raise SymilcValueError("max_substeps", f"is {self.max_substeps} < min_substeps {self.min_substeps}",
+                                   "give max_substeps >= min_substeps")
+        if not (isinstance(self.state_limit, (int, float)) and self.state_limit > 0):
+            raise SymilcValueError("state_limit", f"is {self.state_limit!r}", "give a positive number, e.g. 1e24")
+
+
+@dataclass(frozen=True)
+class StepChoice:
+    """The RK4 steps of a trial and why: recorded in every SimulationResult.
+
+    substeps : the RK4 steps per sample interval used (before the cuts at k tau mod dT)
+    chosen : True when symilc chose them, False when the caller gave them (then only checked)
+    radius, delayed_radius : the largest rho(A) and rho(A_tau) found along the probe trajectory
+    stiff_time : the time of the probe where rho(A) is largest
+    stability : h (rho(A) + rho(A_tau)) with h = dT / substeps; at most STABLE for a stable step
+    excitation : the factor on E measured on the probe (module docstring)
+    error : the largest mode error E times the excitation at these substeps
+    policy : the StepPolicy it was chosen (or checked) against
+    ok : the step is stable and (for a chosen step) E <= tolerance / 2 (``MARGIN``)
+    message : one line saying so, or what to change
+    """
+
+    substeps: int
+    chosen: bool
+    radius: float
+    delayed_radius: float
+    stiff_time: float
+    stability: float
+    excitation: float
+    error: float
+    policy: StepPolicy
+    ok: bool
+    message: str
+
+
+def jacobian_spectra(problem, states: np.ndarray, delayed: np.ndarray, params: list[np.ndarray]):
+    """Eigenvalues of A = d(f + w)/dx and spectral radii of A_tau = df/dx(t - tau) at the sample
+    times, for every parameter vector in ``params``.
+
+    Returns (eigenvalues (P, N+1, n) complex, delayed radii (P, N+1)), NaN where a state is not
+    finite; the eigenvalues of growing modes (Re > 0) are NaN too (module docstring).
+    """
+    plant = problem.plant
+    jac = ca.Function("symilc_jacobians", [plant.t, plant.x, plant.x_tau, plant.p],
+                      [ca.jacobian(plant.f + plant.w, plant.x), ca.jacobian(plant.f, plant.x_tau)])
+    times = problem.timepts
+    n, count = plant.n, times.size
+    finite = np.isfinite(states).all(axis=1) & np.isfinite(delayed).all(axis=1)
+    safe_x, safe_d = np.where(finite[:, None], states, 0.0), np.where(finite[:, None], delayed, 0.0)
+    mapped = jac.map(count)
+    eigs, radii = [], []
+    for p in params:
+        A, Ad = mapped(times[None, :], safe_x.T, safe_d.T, np.asarray(p, dtype=float).reshape(-1, 1))
+        A = np.array(A).reshape(n, count, n, order="F").transpose(1, 0, 2)   # (N+1, n, n)
+        Ad = np.array(Ad).reshape(n, count, n, order="F").transpose(1, 0, 2)
+        with np.errstate(invalid="ignore", over="ignore"):
+            ev = np.linalg.eigvals(np.where(np.isfinite(A), A, 0.0))
+            rd = np.abs(np.linalg.eigvals(np.where(np.isfinite(Ad), Ad, 0.0))).max(axis=1)
+        ev[ev.real > 0] = np.nan
+        ev[~finite] = np.nan
+        rd[~finite] = np.nan
+        eigs.append(ev)
+        radii.append(rd)
+    return np.array(eigs), np.array(radii)
+
+
+def mode_error(mu: np.ndarray, sample_time: float, substeps: int, samples: int) -> float:
+    """The largest E(mu, m) over the modes ``mu`` (module docstring) at m = ``substeps``, over ``samples`` samples."""
+    mu = np.asarray(mu, dtype=complex).ravel()
+    mu = mu[np.isfinite(mu)]
+    if mu.size == 0:
+        return 0.0
+    z = mu * sample_time / substeps
+    i = np.arange(1, samples + 1)[:, None]
+    with np.errstate(over="ignore", invalid="ignore"):
+        R = (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** substeps          # one sample interval
+        err = np.abs(R ** i - np.exp(mu * sample_time * i))
+    err = np.where(np.isfinite(err), err, np.inf)
+    return float(err.max())
+
+
+def excitation(modes_error: float, x_m: np.ndarray, x_2m: np.ndarray) -> float:
+    """The probe's measured error over the modelled one ``modes_error`` at m steps (module
+    docstring): in [0, 1]; 1 when a probe is not finite, stays at its initial state, or nothing is modelled."""
+    if modes_error <= 0 or not (np.isfinite(x_m).all() and np.isfinite(x_2m).all()):
+        return 1.0
+    if np.abs(x_2m - x_2m[0]).max() <= 1e-12 * max(1.0, np.abs(x_2m[0]).max()):
+        return 1.0  # a probe that stays put says nothing about the modes
+    measured = float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) * 16 / 15
+    return min(1.0, measured / modes_error)
+
+
+def modes_of(eigs: np.ndarray) -> np.ndarray:
+    """The eigenvalues that decide the error: finite, rounded to 4 digits, each once."""
+    mu = eigs[np.isfinite(eigs)]
+    if mu.size == 0:
+        return mu
+    scale = np.maximum(np.abs(mu), 1e-300)
+    digits = np.round(mu.real / scale, 4) * scale + 1j * np.round(mu.imag / scale, 4) * scale
+    return np.unique(digits)
+
+
+def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_radii: np.ndarray,
+                    times: np.ndarray, policy: StepPolicy, given: int | None = None,
+                    scale: float = 1.0) -> StepChoice:
+    """The RK4 steps per sample for the modes ``eigs`` (P, N+1, n) and delayed radii (P, N+1) found
+    along a trajectory at ``times``, the mode error scaled by ``scale`` (``excitation``); ``given``
+    checks a caller's number instead of choosing one."""
+    modes = modes_of(eigs)
+    radius_t = np.where(np.isfinite(eigs), np.abs(eigs), 0.0).max(axis=(0, 2))   # per sample time
+    radius = float(radius_t.max())
+    stiff_time = float(times[int(np.argmax(radius_t))])
+    delayed = float(np.where(np.isfinite(delayed_radii), delayed_radii, 0.0).max())
+    speed = radius + delayed
+
+    def judged(m: int) -> tuple[float, float]:
+        return sample_time / m * speed, scale * mode_error(modes, sample_time, m, samples)
+
+    if given is not None:
+        m = int(given)
+        stability, error = judged(m)
+        ok = stability <= STABLE
+        if ok:
+            message = (f"RK4, {m} steps per sample (given): h (rho(A) + rho(A_tau)) = {stability:.3g}, "
+                       f"mode error {error:.2g}")
+        else:
+            message = (f"RK4 with {m} steps per sample (given) is outside its stability region: "
+                       f"h (rho(A) + rho(A_tau)) = {stability:.3g} > {STABLE} (rho(A) = {radius:.4g} at "
+                       f"t = {stiff_time:.4g}); give at least {math.ceil(sample_time * speed / STABLE)} substeps "
+                       "or leave the choice to symilc")
+        return StepChoice(m, False, radius, delayed, stiff_time, stability, scale, error, policy, ok, message)
+
+    need_stable = max(policy.min_substeps, math.ceil(sample_time * speed / STABLE - 1e-12))
+    low, found, m = need_stable, None, need_stable
+    goal = policy.tolerance / MARGIN
+    while m <= policy.max_substeps:          # double until the goal is met, then bisect
+        if judged(m)[1] <= goal:
+            found = m
+            break
+        if m == policy.max_substeps:
+            break
+        low, m = m + 1, min(2 * m, policy.max_substeps)
+    if found is not None:
+        high = found
+        while low < high:
+            mid = (low + high) // 2
+            if judged(mid)[1] <= goal:
+                high = mid
+            else:
+                low = mid + 1
+        stability, error = judged(high)
+        message = (f"RK4, {high} steps per sample (chosen): rho(A) = {radius:.4g}, rho(A_tau) = {delayed:.4g}, "
+                   f"h (rho(A) + rho(A_tau)) = {stability:.3g}, mode error {error:.2g} <= {policy.tolerance:g} / {MARGIN:g}")
+        return StepChoice(high, True, radius, delayed, stiff_time, stability, scale, error, policy, True, message)
+
+    m = policy.max_substeps
+    stability, error = judged(m)
+    message = (f"the plant is too stiff for explicit RK4 at dT = {sample_time:g}: rho(A) = {radius:.4g} at "
+               f"t = {stiff_time:.4g}, and {m} steps per sample (max_substeps) give a mode error {error:.2g} > "
+               f"tolerance / {MARGIN:g} = {goal:.2g}; lower the sample time, raise max_substeps, or loosen the tolerance")
+    return StepChoice(m, True, radius, delayed, stiff_time, stability, scale, error, policy, False, message)
