@@ -13,10 +13,15 @@ there with ``set_parameters``, marks the derivative's jump with ``adjust_diff(sh
 (the default 1e-4 leaves an error floor near 9e-9) and steps with ``try_single_step`` up to the next
 instant, at rtol 1e-9, atol 1e-11.
 
-Run: `python benchmarks/simulate.py [--rounds 7]`; `--compile` prints instead the cold compile time
-of the fixed build at N = 200, 20 000 and 200 000 (horizon scaled at the shipped sample time), each in
-a fresh process with an empty compile cache: the library does not depend on N (the time tables are
-run-time data), so the time should not grow with N.
+The table that follows runs every shipped model and a 2-state plant written once with tanh / atan /
+sqrt and once with sin / cos / exp (input 0.3 N(0, 1), seed 0): one trial through ``simulate``, 1000
+trials through ``simulate_batch`` (SIMD lanes on every core), jitcdde with the same harness on the
+same plant (translated from the model's CasADi expressions), and symilc's states against jitcdde's.
+
+Run: `python benchmarks/simulate.py [--rounds 7] [--plants]` (`--plants`: only the table); `--compile`
+prints instead the cold compile time of the fixed build at N = 200, 20 000 and 200 000 (horizon scaled
+at the shipped sample time), each in a fresh process with an empty compile cache: the library does not
+depend on N (the time tables are run-time data), so the time should not grow with N.
 """
 
 from __future__ import annotations
@@ -83,16 +88,62 @@ def compile_times(sizes=(200, 20_000, 200_000)) -> None:
     print(f"  load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
-def jitcdde_trial(problem, u):
-    """The well-posed model in jitcdde, with the input as control parameters; returns trial()."""
+_SYMENGINE_OPS = {
+    "ADD": lambda a, b: a + b, "SUB": lambda a, b: a - b, "MUL": lambda a, b: a * b, "DIV": lambda a, b: a / b,
+    "NEG": lambda a: -a, "SQ": lambda a: a**2, "TWICE": lambda a: 2 * a, "INV": lambda a: 1 / a,
+    "POW": lambda a, b: a**b, "CONSTPOW": lambda a, b: a**b,
+}
+_SYMENGINE_FUNCTIONS = {"SQRT": "sqrt", "SIN": "sin", "COS": "cos", "TAN": "tan", "EXP": "exp", "LOG": "log",
+                        "TANH": "tanh", "SINH": "sinh", "COSH": "cosh", "ATAN": "atan", "ASIN": "asin",
+                        "ACOS": "acos", "FABS": "Abs", "ATAN2": "atan2", "ERF": "erf"}
+
+
+def to_symengine(expr, names: dict):
+    """A scalar CasADi SX expression as a symengine one; ``names`` maps SX symbol names to symengine."""
+    import casadi as ca
+    import symengine as se
+
+    ops = {getattr(ca, f"OP_{k}"): v for k, v in _SYMENGINE_OPS.items()}
+    ops.update({getattr(ca, f"OP_{k}"): getattr(se, v) for k, v in _SYMENGINE_FUNCTIONS.items()})
+    memo: dict = {}
+
+    def convert(e):
+        if e.is_constant():
+            return se.RealDouble(float(ca.DM(e)))
+        if e.is_symbolic():
+            return names[e.name()]
+        key = e.element_hash()
+        if key not in memo:
+            memo[key] = ops[e.op()](*(convert(e.dep(i)) for i in range(e.n_dep())))
+        return memo[key]
+
+    return convert(expr)
+
+
+def jitcdde_trial(problem, u, delay: float):
+    """The problem's plant (nominal parameters, w on) in jitcdde with the input as control parameters;
+    returns trial() -> (x at the sample times, step attempts). Expressions are translated from the
+    model's CasADi graph."""
+    import casadi as ca
     import symengine as se
     from jitcdde import jitcdde, t, y
 
-    u1, u2 = se.symbols("u1 u2")
-    w = se.cos(0.1 * se.pi * t)
-    f = [-2 * y(0) + 3 * se.sin(y(1, t - TAU)) + (2 + se.sin(0.5 * t)) * u1 + u2 + 0.4 * w,
-         -5 * y(1) + 2 * se.cos(y(0, t - TAU)) - 0.5 * u1 + (1 + 0.5 * se.cos(0.3 * t)) * u2 + 0.6 * w]
-    dde = jitcdde(f, control_pars=[u1, u2], max_delay=TAU, verbose=False)
+    plant = problem.plant
+    n, m = plant.n, plant.m
+    us = se.symbols(" ".join(f"u{j}" for j in range(m))) if m > 1 else [se.Symbol("u0")]
+    names = {plant.t.name(): t}
+    names.update({plant.x[j].name(): y(j) for j in range(n)})
+    names.update({plant.x_tau[j].name(): y(j, t - delay) for j in range(n)})
+    rhs = ca.substitute(plant.f + plant.w, plant.p, ca.DM(plant.nominal_params))
+    B = ca.substitute(plant.B, plant.p, ca.DM(plant.nominal_params))
+    f = []
+    for i in range(n):
+        row = to_symengine(rhs[i], names)
+        for j in range(m):
+            if not B[i, j].is_zero():
+                row = row + to_symengine(B[i, j], names) * us[j]
+        f.append(row)
+    dde = jitcdde(f, control_pars=list(us), max_delay=max(delay, 1e-6), verbose=False)
     here = os.getcwd()
     with tempfile.TemporaryDirectory() as build:  # jitcdde's setuptools build must not read our pyproject
         os.chdir(build)
@@ -126,6 +177,67 @@ def jitcdde_trial(problem, u):
     return trial
 
 
+def function_plant(kind: str):
+    """The 2-state plant of the issue written with tanh / atan / sqrt, or with sin / cos / exp."""
+    import casadi as ca
+
+    plant = symilc.Plant(2, 1, 1, name=f"two states, {kind}")
+    x, xt = plant.x, plant.x_tau
+    if kind == "tanh/atan/sqrt":
+        f = ca.vertcat(-x[0] + ca.tanh(xt[1]) + 0.3 * ca.atan(x[1]),
+                       -2 * x[1] + ca.sqrt(1 + xt[0] ** 2) - 1 + 0.2 * ca.tanh(x[0]))
+    else:
+        f = ca.vertcat(-x[0] + ca.sin(xt[1]) + 0.3 * ca.cos(x[1]),
+                       -2 * x[1] + ca.exp(-xt[0] ** 2) - 1 + 0.2 * ca.sin(x[0]))
+    plant.set_dynamics(f=f, B=ca.vertcat(1.0, 0.5))
+    plant.set_output(g=x[0])
+    return symilc.Problem(plant, reference=0.0, horizon=10.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          delay=0.035, x0=[0.5, -0.2])
+
+
+def plants_table(rounds: int) -> None:
+    """Every shipped model and the two function plants: one trial, 1000 trials, jitcdde on the same plant."""
+    cases = [(name, symilc.load_problem(name)) for name in symilc_models()]
+    cases += [(kind, function_plant(kind)) for kind in ("tanh/atan/sqrt", "sin/cos/exp")]
+    cores = os.cpu_count() or 1
+    rows = []
+    for name, problem in cases:
+        m, tau = problem.plant.m, problem.delay
+        u = np.random.default_rng(0).normal(size=(problem.N + 1, m)) * 0.3
+        batch_u = np.random.default_rng(1).normal(size=(1000, problem.N + 1, m)) * 0.3
+        first = symilc.simulate(problem, u, delay=tau)
+        symilc.simulate_batch(problem, batch_u[:8], delay=tau)
+        jit = jitcdde_trial(problem, u, tau)
+        x_jit, _ = jit()
+        single, batch, jit_times = [], [], []
+        for _ in range(rounds):
+            single.append(timed(lambda: symilc.simulate(problem, u, delay=tau), 200))
+            batch.append(timed(lambda: symilc.simulate_batch(problem, batch_u, delay=tau), 1))
+            jit_times.append(timed(jit, 1))
+        med = [tuple(float(np.median([r[k] for r in v])) for k in (0, 1)) for v in (single, batch, jit_times)]
+        rows.append((name, problem.N, first.steps.substeps, med,
+                     float(np.max(np.abs(first.x - x_jit) / np.maximum(1.0, np.abs(x_jit))))))
+    print(f"\nshipped models and function plants: medians of {rounds} rounds, {cores} cores, "
+          f"load {os.getloadavg()[0]:.1f}; input u ~ 0.3 N(0, 1); x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|)")
+    print("| plant | N | substeps | one trial (wall / CPU) | 1000 trials (wall / CPU per core) | jitcdde one trial "
+          "| jitcdde / symilc | x vs jitcdde |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, N, sub, (one, thousand, jt), diff in rows:
+        print(f"| {name} | {N} | {sub} | {one[0] * 1e6:.0f} / {one[1] * 1e6:.0f} us | {thousand[0] * 1e3:.1f} / "
+              f"{thousand[1] / cores * 1e3:.1f} ms | {jt[0] * 1e3:.1f} ms | {jt[0] / one[0]:.0f}x | {diff:.1e} |")
+    worst_one = max(r[3][0][1] for r in rows)
+    worst_batch = max(r[3][1][1] / cores for r in rows)
+    print(f"\ngoals: one trial <= 50 us: {'met' if worst_one <= 50e-6 else 'MISSED'} "
+          f"(worst CPU {worst_one * 1e6:.0f} us); 1000 trials <= 20 ms: "
+          f"{'met' if worst_batch <= 20e-3 else 'MISSED'} (worst CPU / core {worst_batch * 1e3:.1f} ms)")
+
+
+def symilc_models() -> list[str]:
+    from symilc.models import names
+
+    return names()
+
+
 def timed(fn, repeat: int = 1) -> tuple[float, float]:
     """(wall, CPU) seconds per call; CPU time counts every thread of the process."""
     wall, cpu = time.perf_counter(), time.process_time()
@@ -138,9 +250,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--compile", action="store_true", help="the fixed build's cold compile time against N")
+    parser.add_argument("--plants", action="store_true", help="only the table over the shipped models and the "
+                        "function plants")
     args = parser.parse_args()
     if args.compile:
         compile_times()
+        return
+    if args.plants:
+        plants_table(args.rounds)
         return
 
     problem = symilc.load_problem(MODEL)
@@ -157,7 +274,7 @@ def main() -> None:
     warm = [float(v) for v in subprocess.run([sys.executable, "-c", WARM_START], capture_output=True, text=True,
                                              check=True).stdout.split()]
     sweep = symilc.simulate(problem, u, delay=TAU, build="sweep")
-    jit = jitcdde_trial(problem, u)
+    jit = jitcdde_trial(problem, u, TAU)
     x_jit, attempts = jit()
 
     def scipy_trial():
@@ -218,6 +335,7 @@ def main() -> None:
     for goal, met_wall, met_cpu, value in goals:
         verdict = "met" if met_wall else ("met on CPU time" if met_cpu else "MISSED")
         print(f"  {verdict:16s} {goal}: {value}")
+    plants_table(args.rounds)
 
 
 if __name__ == "__main__":

@@ -287,6 +287,8 @@ def _add_learn(subparsers, common) -> None:
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
+    sub.add_argument("--substeps", type=int, default=None,
+                     help="RK4 steps per sample interval (default: chosen from the plant's stiffness; shown)")
     sub.add_argument("--save", help="write the ILCResult here (.npz; its folder must exist)")
     sub.add_argument("--keep", choices=("summary", "last", "all"), default="summary",
                      help="trials the result holds: first, worst and last (default), the last, or all")
@@ -330,6 +332,7 @@ def _prediction(args, problem, law, result) -> str:
 def _run_learn(args) -> int:
     from symilc.learning import learn
     from symilc.problem import load_problem
+    from symilc.simulation import step_choice
 
     if args.measured is not None:
         if args.next is None:
@@ -343,9 +346,10 @@ def _run_learn(args) -> int:
     law = _make_law(args, problem, _gain(args, problem))
     if args.measured is not None:
         return _next_trial(law, args)
+    steps = step_choice(problem, args.substeps)  # checks --substeps before the run
     result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=_progress(args), checkpoint=save, keep=args.keep)
+                   progress=_progress(args), checkpoint=save, keep=args.keep, substeps=args.substeps)
     message = result.message
     if not result.success and not message.startswith("diverged"):
         message += "; " + _prediction(args, problem, law, result)
@@ -353,10 +357,11 @@ def _run_learn(args) -> int:
         _save_plot(result, plot)
     if args.json:
         out = result.summary()
-        out.update(law=args.law, message=message, tol=args.tol)
+        out.update(law=args.law, message=message, tol=args.tol, substeps=steps.substeps, steps=steps.message)
         print(json.dumps(out))
     else:
         print(f"{problem.name}: {law}, true tau = {result.delay:g}")
+        print(f"simulation: {steps.message}")
         print(message)
     return 0 if result.success else 1
 

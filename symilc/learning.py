@@ -526,7 +526,8 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
 
 def learn(problem, law="paper", iterations: int = 100, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
-          checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None) -> ILCResult:
+          checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None,
+          substeps: int | None = None) -> ILCResult:
     """Run ``iterations`` trials of the law on the simulated plant at the true ``delay``.
 
     Parameters
@@ -561,6 +562,9 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
         whatever ``keep`` says, so memory does not grow with the iterations.
     tol : float, optional
         The run succeeds exactly when its last sup|e_K| <= tol (None: when it ends below its first error).
+    substeps : int, optional
+        RK4 steps per sample interval of every trial (default: chosen from the plant's stiffness,
+        ``symilc.simulation.step_choice``).
 
     Returns
     -------
@@ -579,7 +583,7 @@ def learn(problem, law="paper", iterations: int = 100, delay: float | None = Non
     delay = problem.delay if delay is None else problem.check_delay(delay)
 
     def simulate_many(u, x0, sn, on):
-        return [simulate(problem, u[0], x0=x0[0], delay=delay, disturbances=disturbances,
+        return [simulate(problem, u[0], x0=x0[0], delay=delay, disturbances=disturbances, substeps=substeps,
                          state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
 
     return _run(problem, law, iterations, [delay], [seed], disturbances, noise, divergence_factor, progress,

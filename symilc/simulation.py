@@ -9,6 +9,15 @@ the delay, so no RK4 step straddles a kink of x' or x''. x(t - tau) at every RK 
 Hermite interpolant of the stored nodes (state and one-sided derivative at both ends of every step).
 The node grid repeats with the sample period, so every lookup's segment and weight depend on tau only.
 
+A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, in x'' at 2 tau and
+in the third derivative at 3 tau. The grid of such a plant is also cut at 3 tau mod dT, and a lookup
+that lands on a node reads the step ending there for a step's end stages and the step starting there
+for its first stage, so the step that ends at t = tau sees the history's h(0) and the next one x(0).
+
+The number of RK4 steps per sample interval (``substeps``) is chosen from the plant's stiffness and a
+stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
+the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
+
 Two builds of one trial, chosen automatically:
 
 - the *fixed* build, one per delay value: tau is a number at build time, so the grid is balanced
@@ -972,10 +981,25 @@ _CHOICES: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), policy, giv
 
 
 def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> StepChoice:
-    """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``): chosen from the
-    plant's Jacobians along a probe trial (the problem's u_1, x_1(0) and delay, every corner of the
-    parameter box) against ``steps`` (default ``StepPolicy()``), or, with ``substeps``, that number
-    checked for stability. Computed once per problem object, policy and ``substeps``."""
+    """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``).
+
+    Chosen from the plant's Jacobians along a probe trial (the problem's u_1, x_1(0) and delay, every
+    corner of the parameter box) and the probe's own error, against ``steps``; or, with ``substeps``,
+    that number checked for stability. Computed once per problem object, policy and ``substeps``.
+
+    Parameters
+    ----------
+    problem : Problem
+    substeps : int, optional
+        A number of RK4 steps per sample interval to check instead of choosing one.
+    steps : StepPolicy, optional
+        The tolerance, the budget and the state limit (default ``StepPolicy()``).
+
+    Returns
+    -------
+    StepChoice
+        The substeps, the stiffness found, the estimated error, ``ok`` and a one-line ``message``.
+    """
     if steps is not None and not isinstance(steps, StepPolicy):
         raise SymilcTypeError("steps", f"is a {type(steps).__name__}", "pass a symilc.StepPolicy or None")
     if substeps is not None:

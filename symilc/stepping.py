@@ -48,6 +48,8 @@ MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left fo
 class StepPolicy:
     """What the step choice must meet, and its budget.
 
+    Parameters
+    ----------
     tolerance : float
         The error allowed on every mode of the Jacobian along the probe trajectory (unit amplitude,
         at the sample times; the modes that decay or oscillate).
@@ -57,14 +59,14 @@ class StepPolicy:
         compiled trial's size (its compile time grows about linearly: some seconds at 128).
     state_limit : float
         A state entry beyond this (in absolute value) stops the trial as diverged, also when the
-        plant declares no state bound (the default is past any physical state, below where a lost
-        step takes a trial: 1e30 and beyond).
+        plant declares no state bound. The default lies past any physical state, so that a
+        divergence can still be measured far out, and stops a trial long before overflow.
     """
 
     tolerance: float = 1e-8
     min_substeps: int = 6
     max_substeps: int = 128
-    state_limit: float = 1e24
+    state_limit: float = 1e50
 
     def __post_init__(self):
         if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
@@ -77,13 +79,15 @@ class StepPolicy:
             raise SymilcValueError("max_substeps", f"is {self.max_substeps} < min_substeps {self.min_substeps}",
                                    "give max_substeps >= min_substeps")
         if not (isinstance(self.state_limit, (int, float)) and self.state_limit > 0):
-            raise SymilcValueError("state_limit", f"is {self.state_limit!r}", "give a positive number, e.g. 1e24")
+            raise SymilcValueError("state_limit", f"is {self.state_limit!r}", "give a positive number, e.g. 1e50")
 
 
 @dataclass(frozen=True)
 class StepChoice:
     """The RK4 steps of a trial and why: recorded in every SimulationResult.
 
+    Attributes
+    ----------
     substeps : the RK4 steps per sample interval used (before the cuts at k tau mod dT)
     chosen : True when symilc chose them, False when the caller gave them (then only checked)
     radius, delayed_radius : the largest rho(A) and rho(A_tau) found along the probe trajectory

@@ -8,7 +8,7 @@ import symilc
 
 # records symilc returns (their fields are described in their class docstrings), never built by a user
 RETURNED = {"SimulationResult", "TrialLinearization", "SynthesisResult", "ILCResult", "SweepResult", "Trial", "Check",
-            "Verdict", "Analysis", "Analyses", "StudyResult"}
+            "Verdict", "Analysis", "Analyses", "StudyResult", "StepChoice"}
 PUBLIC = [name for name in symilc.__all__ if not inspect.ismodule(getattr(symilc, name))]
 
 
