@@ -600,3 +600,39 @@ def test_every_function_in_simd_lanes_matches_the_scalar_library():
         assert np.array_equal(single.x, batch[k].x)
         scalar = np.array(vm(u[k].T, problem.x0, [], 1, 0, *zeros)[0]).T
         assert np.max(np.abs(scalar - single.x)) <= 1e-13
+
+
+_OWN_MATH_CHECK = r"""
+#include <stdio.h>
+#include <math.h>
+#include "vector_math.h"
+int main(void) {  /* the largest error of our vector tanh and atan against the C library's, in ulp */
+  double worst_t = 0, worst_a = 0;
+  for (long k = 0; k < 400000; ++k) {
+    double x = k < 200000 ? -30.0 + 60.0 * k / 200000.0
+                          : (k % 2 ? -1 : 1) * pow(10.0, -300.0 + 310.0 * (k - 200000) / 200000.0);
+    symilc_v v = (symilc_v){0} + x;
+    double t = symilc_own_tanh(v)[0], a = symilc_own_atan(v)[0];
+    double et = fabs(t - tanh(x)) / fmax(fabs(tanh(x)), 1e-300), ea = fabs(a - atan(x)) / fmax(fabs(atan(x)), 1e-300);
+    if (et > worst_t) worst_t = et;
+    if (ea > worst_a) worst_a = ea;
+  }
+  printf("%.17g %.17g\n", worst_t / 2.220446049250313e-16, worst_a / 2.220446049250313e-16);
+  return 0;
+}
+"""
+
+
+def test_own_vector_tanh_and_atan_match_the_scalar_library(tmp_path):
+    """Where libmvec lacks tanh and atan (glibc < 2.35, or no libmvec) both builds use symilc's own
+    vectorized ones: within 2 ulp of the C library's on [-30, 30] and on |x| from 1e-300 to 1e10."""
+    compiler = simulation._compiler()
+    if compiler is None:
+        pytest.skip("no C compiler")
+    (tmp_path / "vector_math.h").write_text(simulation._template("vector_math.h"))
+    (tmp_path / "check.c").write_text(_OWN_MATH_CHECK)
+    subprocess.run([compiler, "-O2", "-ffp-contract=off", "-DSYMILC_NO_MVEC", "-o", str(tmp_path / "check"),
+                    str(tmp_path / "check.c"), "-lm"], check=True)
+    ulps = [float(v) for v in subprocess.run([str(tmp_path / "check")], capture_output=True, text=True,
+                                             check=True).stdout.split()]
+    assert max(ulps) <= 2.0, ulps

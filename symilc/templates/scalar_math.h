@@ -31,3 +31,9 @@ SYMILC_MVEC_ALL(SYMILC_SCALAR1, SYMILC_SCALAR2)
 #define hypot symilc_hypot
 #endif
 #endif
+#ifndef SYMILC_MVEC_FULL
+static inline double symilc_tanh(double x) { return symilc_own_tanh((symilc_v){0} + x)[0]; }
+static inline double symilc_atan(double x) { return symilc_own_atan((symilc_v){0} + x)[0]; }
+#define tanh symilc_tanh
+#define atan symilc_atan
+#endif

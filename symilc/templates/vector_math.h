@@ -27,8 +27,9 @@ typedef long long symilc_vi __attribute__((vector_size(8 * SYMILC_WIDTH)));
 
 /* the functions of one argument (X) and of two (Y) that libmvec has, oldest first */
 #define SYMILC_MVEC_BASE(X, Y) X(sin) X(cos) X(exp) X(log) Y(pow)
-#define SYMILC_MVEC_MORE(X, Y) X(tan) X(asin) X(acos) X(atan) X(sinh) X(cosh) X(tanh) X(asinh) X(acosh) \
-  X(atanh) X(expm1) X(log1p) X(log10) X(cbrt) X(erf) Y(atan2) Y(hypot)
+#define SYMILC_MVEC_OTHERS(X, Y) X(tan) X(asin) X(acos) X(sinh) X(cosh) X(asinh) X(acosh) X(atanh) X(expm1) \
+  X(log1p) X(log10) X(cbrt) X(erf) Y(atan2) Y(hypot)
+#define SYMILC_MVEC_MORE(X, Y) X(tanh) X(atan) SYMILC_MVEC_OTHERS(X, Y)
 #ifdef SYMILC_MVEC_FULL
 #define SYMILC_MVEC_ALL(X, Y) SYMILC_MVEC_BASE(X, Y) SYMILC_MVEC_MORE(X, Y)
 #else
@@ -45,4 +46,48 @@ SYMILC_MVEC_ALL(SYMILC_DECLARE1, SYMILC_DECLARE2)
 #ifdef __cplusplus
 }
 #endif
+#endif
+
+#ifndef SYMILC_MVEC_FULL
+/* Without libmvec's tanh and atan (glibc < 2.35, or no libmvec): our own, vectorized, in both builds
+   (rational approximations after Cephes, within a few ulp of the C library's; tested). */
+static inline symilc_v symilc_blend(symilc_vi mask, symilc_v a, symilc_v b) {
+  return (symilc_v)((mask & (symilc_vi)a) | (~mask & (symilc_vi)b));
+}
+static inline symilc_v symilc_vexp(symilc_v x) {
+#ifdef SYMILC_MVEC
+  return SYMILC_MVEC(exp)(x);
+#else
+  symilc_v r;
+  int l;
+  for (l = 0; l < SYMILC_WIDTH; ++l) r[l] = exp(x[l]);
+  return r;
+#endif
+}
+#define SYMILC_SIGN ((symilc_vi){0} + (long long)0x8000000000000000ULL)
+static inline symilc_v symilc_own_tanh(symilc_v x) {
+  symilc_vi sign = (symilc_vi)x & SYMILC_SIGN;
+  symilc_v a = (symilc_v)((symilc_vi)x & ~SYMILC_SIGN), z = x * x;
+  symilc_v big = (symilc_v)((symilc_vi)(1.0 - 2.0 / (symilc_vexp(2.0 * a) + 1.0)) | sign);
+  symilc_v p = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z - 1.61468768441708447952e3;
+  symilc_v q = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z + 4.84406305325125486048e3;
+  return symilc_blend(a < 0.625, x + x * z * p / q, big);
+}
+static inline symilc_v symilc_own_atan(symilc_v x) {
+  symilc_vi sign = (symilc_vi)x & SYMILC_SIGN;
+  symilc_v a = (symilc_v)((symilc_vi)x & ~SYMILC_SIGN);
+  symilc_vi far = a > 2.41421356237309504880, mid = (a > 0.66) & ~far;  /* tan(3 pi / 8), then pi / 4 */
+  symilc_v r = symilc_blend(far, -1.0 / a, symilc_blend(mid, (a - 1.0) / (a + 1.0), a));
+  symilc_v base = symilc_blend(far, (symilc_v){0} + 1.57079632679489661923,
+                               symilc_blend(mid, (symilc_v){0} + 0.78539816339744830962, (symilc_v){0}));
+  symilc_v more = symilc_blend(far, (symilc_v){0} + 6.123233995736765886130e-17,
+                               symilc_blend(mid, (symilc_v){0} + 3.061616997868382943065e-17, (symilc_v){0}));
+  symilc_v z = r * r;
+  symilc_v p = (((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z - 7.500855792314704667340e1) * z
+                - 1.228866684490136173410e2) * z - 6.485021904942025371773e1;
+  symilc_v q = ((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z
+                 + 4.328810604912902668951e2) * z + 4.853903996359136964868e2) * z + 1.945506571482613964425e2;
+  symilc_v y = base + (r * (z * p / q) + r + more);
+  return (symilc_v)((symilc_vi)y | sign);
+}
 #endif
