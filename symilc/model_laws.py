@@ -78,8 +78,8 @@ class ModelBasedLaw(LearningLaw):
         The scenarios' weights with ``robust="sum"`` (default equal).
     cg_tol, cg_maxiter : optional
         Tolerance and iteration cap of the conjugate gradients (``solver="cg"``).
-    substeps : int
-        RK4 steps per sample of the design model's trial.
+    substeps : int, optional
+        RK4 steps per sample of the design model's trial (default: as ``simulate`` chooses them).
     compile : bool
         Compile the design model's trial and its derivatives to C (default True).
     """
@@ -90,7 +90,7 @@ class ModelBasedLaw(LearningLaw):
     def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
                  params=None, point="desired", disturbances: bool = True, scenarios=None, robust: str = "worst",
                  weights=None, u_max=None, du_max=None, solver: str = "auto", cg_tol: float = 1e-10,
-                 cg_maxiter: int | None = None, substeps: int = 6, compile: bool = True):
+                 cg_maxiter: int | None = None, substeps: int | None = None, compile: bool = True):
         from symilc.problem import check_problem
 
         self._settings = dict(Qe=Qe, R=R, S=S, R0=R0, initial_state=initial_state, delay=delay, params=params,
@@ -111,7 +111,7 @@ class ModelBasedLaw(LearningLaw):
         if robust not in ROBUST:
             raise SymilcValueError("robust", f"is {robust!r}", f"use one of {', '.join(ROBUST)}")
         self.robust = robust
-        self.disturbances, self.substeps, self.compile = bool(disturbances), int(substeps), bool(compile)
+        self.disturbances, self.substeps, self.compile = bool(disturbances), substeps, bool(compile)
         self.cg_tol = float(cg_tol)
         self.cg_maxiter = cg_maxiter
         self.delay = 0.5 * sum(problem.delay_bounds) if delay is None else problem.check_delay(delay)

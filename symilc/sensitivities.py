@@ -38,7 +38,7 @@ from scipy.sparse.linalg import LinearOperator
 
 from symilc.errors import SymilcValueError
 from symilc.problem import as_floats, as_vector, check_problem
-from symilc.simulation import HOLDS, FixedTrial, fixed_derivatives, simulate, trial_function
+from symilc.simulation import HOLDS, FixedTrial, fixed_derivatives, simulate, step_choice, trial_function
 
 CHUNK = 64  # directions per call on CasADi's VM: bounds the memory of one call at K (N+1) (n + m + r) numbers
 SIMD_DIRECTIONS = 16  # from this many directions on, the compiled products run in SIMD lanes
@@ -52,8 +52,9 @@ class TrialDerivatives:
     -> (du (K, N+1, m), dx0 (K, n)).
     """
 
-    def __init__(self, problem, delay: float, substeps: int = 6, compile: bool = True):
+    def __init__(self, problem, delay: float, substeps: int | None = None, compile: bool = True):
         plant = problem.plant
+        substeps = step_choice(problem, substeps).substeps  # None: the steps simulate chooses
         self._shape = (problem.N + 1, plant.n, plant.m, plant.r)
         self.library = fixed_derivatives(problem, substeps, delay) if compile else None
         self.compiled = self.library is not None
@@ -115,9 +116,11 @@ class TrialDerivatives:
         return du, dx0
 
 
-def trial_derivatives(problem, delay: float, substeps: int = 6, compile: bool = True) -> TrialDerivatives:
-    """The derivatives of the problem's fixed trial at ``delay`` (built on first use, kept on the frozen problem)."""
+def trial_derivatives(problem, delay: float, substeps: int | None = None, compile: bool = True) -> TrialDerivatives:
+    """The derivatives of the problem's fixed trial at ``delay`` (built on first use, kept on the frozen problem);
+    ``substeps`` None: the steps ``simulate`` chooses (``step_choice``)."""
     check_problem(problem)
+    substeps = step_choice(problem, substeps).substeps
     cache = problem.__dict__.setdefault("_derivatives", {})
     key = (float(delay), substeps, bool(compile))
     if key not in cache:
@@ -218,7 +221,7 @@ class TrialLinearization:
 
 
 def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturbances: bool = True,
-                    hold: str = "zoh", substeps: int = 6, compile: bool = True) -> TrialLinearization:
+                    hold: str = "zoh", substeps: int | None = None, compile: bool = True) -> TrialLinearization:
     """The trial of ``problem`` at (u, x0), linearized: J = dy/d(u, x(0)) as products (see the module doc).
 
     Parameters
@@ -236,8 +239,8 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     disturbances : bool
         Whether the plant's w and v act (w may depend on x, so it changes J).
     hold : "zoh" | "linear"
-    substeps : int
-        RK4 steps per sample interval, as in ``simulate``.
+    substeps : int, optional
+        RK4 steps per sample interval, as in ``simulate`` (default: its choice, ``step_choice``).
     compile : bool
         Compile the fixed build's tangent and adjoint loops to C (cached on disk); False (or no C
         compiler) uses CasADi's forward and reverse mode of the fixed trial on its VM (small N only).
