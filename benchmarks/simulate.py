@@ -233,7 +233,7 @@ def plants_table(rounds: int) -> None:
 
 
 def symilc_models() -> list[str]:
-    from symilc.models import names
+    from symilc.shipped import names
 
     return names()
 
