@@ -9,6 +9,15 @@ the delay, so no RK4 step straddles a kink of x' or x''. x(t - tau) at every RK 
 Hermite interpolant of the stored nodes (state and one-sided derivative at both ends of every step).
 The node grid repeats with the sample period, so every lookup's segment and weight depend on tau only.
 
+A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, in x'' at 2 tau and
+in the third derivative at 3 tau. The grid of such a plant is also cut at 3 tau mod dT, and a lookup
+that lands on a node reads the step ending there for a step's end stages and the step starting there
+for its first stage, so the step that ends at t = tau sees the history's h(0) and the next one x(0).
+
+The number of RK4 steps per sample interval (``substeps``) is chosen from the plant's stiffness and a
+stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
+the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
+
 Two builds of one trial, chosen automatically:
 
 - the *fixed* build, one per delay value: tau is a number at build time, so the grid is balanced
@@ -80,13 +89,14 @@ import casadi as ca
 import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
+from symilc.stepping import StepChoice, StepPolicy, choose_substeps, excitation, jacobian_spectra, mode_error, modes_of
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-8"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-11"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -95,7 +105,8 @@ _KEPT = 32                      # compiled trials kept in memory, least recently
 
 @dataclass(repr=False)
 class SimulationResult(Result):
-    """One trial: states and measured outputs at the sample times; ``success`` False on divergence."""
+    """One trial: states and measured outputs at the sample times; ``success`` False on divergence or
+    when the RK4 step cannot be trusted (``steps`` says how the step was chosen and why)."""
 
     timepts: np.ndarray  # (N+1,)
     x: np.ndarray        # (N+1, n)
@@ -104,6 +115,7 @@ class SimulationResult(Result):
     delay: float
     success: bool
     message: str
+    steps: StepChoice | None = None
 
     def __repr__(self) -> str:
         return (f"SimulationResult(tau = {self.delay:g}, x {shape(self.x)}, y {shape(self.y)}, "
@@ -198,7 +210,9 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
-    S = substeps + 2                                   # RK4 steps per sample interval
+    jumps = plant.history is not None                  # a declared history may jump at t = 0 (see _fixed_layout)
+    cuts = 3 if jumps else 2                           # cut nodes: k tau mod dT, k = 1 .. cuts
+    S = substeps + cuts                                # RK4 steps per sample interval
     L = int(np.ceil(problem.delay_bounds[1] / dT)) + 1  # buffered intervals, enough for tau <= tau2
     seg = 4 * n                                        # per step: x_a, x'_a, x_b, x'_b
     n_p = len(plant.parameters)
@@ -208,19 +222,24 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     tau = ca.SX.sym("tau")
     sigma = tau - dT * ca.floor(tau / dT)
     sigma = ca.if_else(sigma > dT * (1 - 1e-12), 0, sigma)
-    sigma2 = 2 * sigma - dT * ca.floor(2 * sigma / dT)
     starts = [k * dT / substeps for k in range(substeps)]
-    for node in (ca.fmin(sigma, sigma2), ca.fmax(sigma, sigma2)):  # insert into the sorted step starts
+    for k in range(1, cuts + 1):  # insert k sigma mod dT into the sorted step starts
+        node = k * sigma - dT * ca.floor(k * sigma / dT)
         bounded = [-np.inf, *starts, np.inf]
         starts = [ca.fmax(bounded[k], ca.fmin(node, bounded[k + 1])) for k in range(len(starts) + 1)]
     lengths = [b - a for a, b in zip(starts, starts[1:] + [dT])]
     starts_v, lengths_v = ca.vertcat(*starts), ca.vertcat(*lengths)
 
-    def lookup(s, newest: int):
-        """Segment index, weight and length for x(t_i + s), using segments up to index ``newest``."""
+    tol = 1e-9 * dT
+
+    def lookup(s, newest: int, left: bool = False):
+        """Segment index, weight and length for x(t_i + s), using segments up to index ``newest``; a
+        point on a node from the segment starting there, or with ``left`` from the one ending there."""
         m_int = ca.floor(s / dT)
         within = s - m_int * dT
-        j = ca.sum1(ca.le(starts_v, within)) - 1
+        wrap = within > dT - tol
+        m_int, within = m_int + wrap, within - wrap * dT
+        j = ca.sum1(ca.lt(starts_v, within - tol) if left else ca.le(starts_v, within + tol)) - 1  # -1: the interval before
         index = ca.fmin((L + m_int) * S + j, newest)
         interval = ca.floor(index / S)
         jj = index - interval * S
@@ -233,7 +252,9 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     table = [lookup(-tau, L * S - 1)]                 # the interval start, before any new step
     for j in range(S):
         table.append(lookup(starts[j] + 0.5 * lengths[j] - tau, L * S + j - 1))
-        table.append(lookup(starts[j] + lengths[j] - tau, L * S + j - 1))
+        table.append(lookup(starts[j] + lengths[j] - tau, L * S + j - 1, left=True))
+    if jumps:  # the first stage of steps 1 .. S-1 reads from the right of a node
+        table += [lookup(starts[j] - tau, L * S + j - 1) for j in range(1, S)]
     index_v = ca.vertcat(*[e[0] for e in table])
     theta_v = ca.vertcat(*[e[1] for e in table])
     hseg_v = ca.vertcat(*[e[2] for e in table])
@@ -255,14 +276,14 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
             a = i * dT + starts[j]
             b = a + lengths[j]
             history += [hist(a), hist_dot(a), hist(b), hist_dot(b)]
-    gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(2 * S + 1) for c in range(seg)])
+    n_look = len(table)
+    gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(n_look) for c in range(seg)])
     setup = ca.Function("setup", [tau, x0, p_sym], [index_v, theta_v, hseg_v, starts_v, lengths_v,
                                                     ca.vertcat(*history), gather_v])
 
     # --- one sample interval: S RK4 steps as one SX Function ---------------------------------------
     # Lookups into the buffer are gathered (one parametric read per interval) before the step; a
     # lookup that falls into the interval being computed (tau < dT) picks among its finished steps.
-    n_look = 2 * S + 1
     X = ca.SX.sym("x", n)
     G = ca.SX.sym("gathered", seg, n_look)
     u_i, u_next = ca.SX.sym("u_i", m), ca.SX.sym("u_next", m)
@@ -282,12 +303,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     def delayed(k, finished, latest):
         """x(t_i + offset - tau) for lookup k, whose offset is at most ``latest``.
 
-        Step c starts at or after (c - 2) dT / substeps, so a lookup can land in it only when
-        (c - 2) dT / substeps <= latest - tau1; the other finished steps need no test.
+        Step c starts at or after (c - cuts) dT / substeps, so a lookup can land in it only when
+        (c - cuts) dT / substeps <= latest - tau1; the other finished steps need no test.
         """
         data = G[:, k]
         for c, segment in enumerate(finished):  # idx == L S + c: the c-th finished step of this interval
-            if (c - 2) * dT / substeps <= latest - tau_min + 1e-12 * dT:
+            if (c - cuts) * dT / substeps <= latest - tau_min + 1e-12 * dT:
                 data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
@@ -315,6 +336,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
         finished.append(ca.vertcat(x, d, x_new, d_new))
         x, d = x_new, d_new
+        if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
+            d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
     outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
     interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin], outputs)
 
@@ -346,12 +369,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
-def fixed_grid(sample_time: float, substeps: int, delay: float) -> tuple[list[float], list[float]]:
-    """Step starts and lengths in one sample interval: cut at 0, tau mod dT, 2 tau mod dT; each piece
-    between the cuts in ceil(length / (dT / substeps)) equal steps."""
+def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2) -> tuple[list[float], list[float]]:
+    """Step starts and lengths in one sample interval: cut at 0 and at k tau mod dT for k = 1 ..
+    ``multiples``; each piece between the cuts in ceil(length / (dT / substeps)) equal steps."""
     dT, eps = sample_time, 1e-9 * sample_time
     cuts = [0.0]
-    for k in (1, 2):
+    for k in range(1, multiples + 1):
         s = math.fmod(k * delay, dT)
         if eps < s < dT - eps and all(abs(s - c) > eps for c in cuts):
             cuts.append(s)
@@ -364,11 +387,13 @@ def fixed_grid(sample_time: float, substeps: int, delay: float) -> tuple[list[fl
     return starts, lengths
 
 
-def _locate(s: float, j: int, delay: float, dT: float, starts, lengths) -> tuple[int, int, float]:
+def _locate(s: float, j: int, delay: float, dT: float, starts, lengths, left: bool = False) -> tuple[int, int, float]:
     """Where x(t_i + s - tau) is read, for a stage of step j: (lag in intervals, step, Hermite theta).
 
-    Lag 0 is the interval being computed; a point not yet finished there is extrapolated from the
-    newest finished step."""
+    A point on a node is read from the step that starts there, or with ``left`` from the step that
+    ends there (theta 1): the two differ at t - tau = 0 when the history jumps there, and a step's
+    end stages need the left value, its first stage the right one. Lag 0 is the interval being
+    computed; a point not yet finished there is extrapolated from the newest finished step."""
     eps = 1e-9 * dT
     target = s - delay
     q = math.floor(target / dT)
@@ -378,6 +403,11 @@ def _locate(s: float, j: int, delay: float, dT: float, starts, lengths) -> tuple
     elif r < eps:
         r = 0.0
     seg = max(k for k, a in enumerate(starts) if a <= r + eps)
+    if left and abs(r - starts[seg]) <= eps:
+        if seg > 0:
+            seg, r = seg - 1, starts[seg]
+        else:
+            q, seg, r = q - 1, len(starts) - 1, dT
     lag = -q
     if lag == 0 and seg >= j:
         if j > 0:
@@ -396,14 +426,28 @@ def _hermite(data, theta: float, h: float, n: int):
 
 
 def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
-    """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables."""
+    """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables.
+
+    A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, x'' at 2 tau
+    and the third derivative at 3 tau, so the grid is cut at all three (else at tau and 2 tau, where the input jumps
+    reappear), and a step's first stage reads the delayed state from the right of a node
+    (``restarts``) where its end stages read from the left."""
     plant = problem.plant
-    starts, lengths = fixed_grid(problem.sample_time, substeps, delay)
+    jumps = plant.history is not None
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2)
+    dT = problem.sample_time
     offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
-    located = [_locate(s, max(0, (k - 1) // 2), delay, problem.sample_time, starts, lengths)
+    located = [_locate(s, max(0, (k - 1) // 2), delay, dT, starts, lengths, left=k > 0 and k % 2 == 0)
                for k, s in enumerate(offsets)]
+    restarts = {}
+    if jumps:  # step j >= 1 starts where step j - 1 ends (stage 2 j): its own lookup when that reads elsewhere
+        for j in range(1, len(starts)):
+            right = _locate(starts[j], j, delay, dT, starts, lengths)
+            if right != located[2 * j]:
+                restarts[j] = right
     n_p = len(plant.parameters)
-    return _FixedLayout(starts, lengths, offsets, located, max(lag for lag, _, _ in located),
+    everything = located + list(restarts.values())
+    return _FixedLayout(starts, lengths, offsets, located, restarts, max(lag for lag, _, _ in everything),
                         not ca.depends_on(plant.B, plant.p) if n_p else True,
                         not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p)),
                         not (n_p and ca.depends_on(plant.v, plant.p)))
@@ -414,7 +458,8 @@ class _FixedLayout:
     starts: list[float]
     lengths: list[float]
     offsets: list[float]   # the stage times in an interval
-    located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau)
+    located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau); from the left on a node
+    restarts: dict         # step -> the lookup of its first stage, where it differs from the left one
     lags: int
     table_B: bool          # B(t), w(t), v(t) depend on t alone: tabulated at the nominal parameters
     table_w: bool
@@ -441,18 +486,21 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
     lookups: dict[int, ca.SX] = {}
 
     def delayed(k, x_stage):
+        """x(t - tau) at stage time k, or (k a tuple ("restart", j)) at the first stage of step j."""
         if delay == 0:
             return x_stage
         if k not in lookups:
-            lag, seg, theta = located[k]
+            lag, seg, theta = layout.restarts[k[1]] if isinstance(k, tuple) else located[k]
             data = finished[seg] if lag == 0 else prev[lag - 1][:, seg]
             lookups[k] = _hermite(data, theta, lengths[seg], n)
         return lookups[k]
 
     forcing: dict[int, ca.SX] = {}
 
-    def rhs(k, x):
-        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table."""
+    def rhs(k, x, look=None):
+        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table;
+        the delayed state from lookup ``look`` (default: the stage time's own)."""
+        look = k if look is None else look
         t, off, row = T + offsets[k], offsets[k], 0
         if table_B:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
@@ -461,10 +509,10 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
             B = fn.B(t, P)
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
         if not table_w:
-            return fn.f(t, x, delayed(k, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
         if k not in forcing:
             forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
-        return fn.f(t, x, delayed(k, x), P) + forcing[k]
+        return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
     d = rhs(0, x)
@@ -477,9 +525,10 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
         finished.append(ca.vertcat(x, d, x_new, d_new))
-        x, d = x_new, d_new
+        # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
+        x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
     interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN],
-                           ca.cse([x, ca.horzcat(*finished)]))
+                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -490,7 +539,7 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         h_fun = ca.Function("h", [plant.t, P], [ca.vertcat(h_expr, ca.jacobian(h_expr, plant.t))])
         history = [ca.horzcat(*[ca.vertcat(h_fun(-lag * dT + a, P), h_fun(-lag * dT + a + h, P))
                                 for a, h in zip(starts, lengths)]) for lag in range(1, lags + 1)]
-    history = ca.Function("symilc_history", [x0, P], history)
+    history = ca.Function("symilc_history", [x0, P], [ca.densify(h) for h in history])  # the C reads dense segments
 
     # one sample's output: g(x, t) + dist v(t), v from the table when it depends on t alone
     Xs, Ts, Vs = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("v", plant.r if layout.table_v else 0)
@@ -698,8 +747,7 @@ def _as_lanes(code: str) -> str:
     """The C of a fixed build made fit for casadi_real a vector of doubles (simd_lanes.hpp)."""
     code = re.sub(r"\((a\d+)\?([\w.+-]+):([\w.+-]+)\)", r"symilc_select(\1,\2,\3)", code)  # if_else, lane by lane
     code = re.sub(r"casadi_copy\(0, 0, [^;]*\);", "", code)  # copies of empty matrices (no parameters)
-    code = code.replace("return x<y ? x : y;", "return symilc_select(x<y, x, y);")
-    return code.replace("return x>y ? x : y;", "return symilc_select(x>y, x, y);")
+    return code.replace("return x<0 ? -1 : x>0 ? 1 : x;", "return symilc_select(x<0, -1, symilc_select(x>0, 1, x));")
 
 
 def _load_batch(library: Path) -> ctypes.CDLL:
@@ -906,6 +954,106 @@ def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[Compiled
     return _compiled_trial(problem, substeps, tau), True
 
 
+# --- the step choice: once per problem, policy and given substeps ------------------------------------
+_CHOICES: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), policy, given) -> (problem, StepChoice)
+
+
+def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> StepChoice:
+    """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``).
+
+    Chosen from the plant's Jacobians along a probe trial (the problem's u_1, x_1(0) and delay, every
+    corner of the parameter box) and the probe's own error, against ``steps``; or, with ``substeps``,
+    that number checked for stability. Computed once per problem object, policy and ``substeps``.
+
+    Parameters
+    ----------
+    problem : Problem
+    substeps : int, optional
+        A number of RK4 steps per sample interval to check instead of choosing one.
+    steps : StepPolicy, optional
+        The tolerance, the budget and the state limit (default ``StepPolicy()``).
+
+    Returns
+    -------
+    StepChoice
+        The substeps, the stiffness found, the estimated error, ``ok`` and a one-line ``message``.
+    """
+    if steps is not None and not isinstance(steps, StepPolicy):
+        raise SymilcTypeError("steps", f"is a {type(steps).__name__}", "pass a symilc.StepPolicy or None")
+    if substeps is not None:
+        _check_substeps(substeps)
+        substeps = int(substeps)
+    key = (id(problem), steps, substeps)
+    entry = _CHOICES.get(key)  # the fast path: one lookup per trial
+    if entry is not None and entry[0] is problem:
+        return entry[1]
+    policy = StepPolicy() if steps is None else steps
+    p = check_problem(problem)
+    choice = _choose(p, policy, substeps)
+    with _LOCK:
+        _CHOICES[key] = (problem, choice)
+        while len(_CHOICES) > 4 * _KEPT:
+            _CHOICES.popitem(last=False)
+    return choice
+
+
+def _parameter_corners(plant) -> list[np.ndarray]:
+    """The nominal parameters and the corners of their box (each parameter at its ends, the others
+    nominal, beyond four parameters)."""
+    nominal = np.asarray(plant.nominal_params, dtype=float)
+    bounds = [par.bounds for par in plant.parameters]
+    if not bounds:
+        return [nominal]
+    if len(bounds) <= 4:
+        grid = np.array(np.meshgrid(*bounds, indexing="ij")).reshape(len(bounds), -1).T
+        return [nominal, *grid]
+    corners = [nominal]
+    for k, (low, high) in enumerate(bounds):
+        for value in (low, high):
+            corner = nominal.copy()
+            corner[k] = value
+            corners.append(corner)
+    return corners
+
+
+def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
+    """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the
+    Jacobians along them and the probe's own error (at 2x its steps, within max_substeps); a probe
+    that blew up is run again at the steps it suggests."""
+    plant, times = p.plant, p.timepts
+    probe = policy.min_substeps if given is None else given
+    corners = _parameter_corners(plant)
+    if plant.history is None:
+        history = lambda t: np.tile(p.x0, (t.size, 1))  # noqa: E731
+    else:
+        h_fun = ca.Function("history", [plant.t, plant.p], [plant.history])
+        history = lambda t: np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T  # noqa: E731
+    args = [a for a, _ in _inputs(p, p.u0, None, None, True, "zoh", None, None)]
+
+    def states(substeps: int) -> np.ndarray:
+        return _compiled_trial(p, substeps, p.delay).call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
+
+    for _ in range(3):
+        x = states(probe)
+        back = times - p.delay
+        delayed = np.empty_like(x)
+        past = back < 0
+        if past.any():
+            delayed[past] = history(back[past])
+        for j in range(plant.n):
+            delayed[~past, j] = np.interp(back[~past], times, x[:, j])
+        eigs, radii = jacobian_spectra(p, x, delayed, corners)
+        scale = 1.0
+        if given is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
+            modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
+            scale = excitation(modelled, x, states(2 * probe))
+        choice = choose_substeps(p.sample_time, p.N, eigs, radii, times, policy, given, scale)
+        if given is not None or np.isfinite(x).all() or choice.substeps == probe:
+            return choice
+        probe = choice.substeps
+    return choice
+
+
 _ZEROS: dict[tuple, np.ndarray] = {}
 _FLAG = {False: np.zeros(1), True: np.ones(1)}  # the trial's 0/1 inputs (disturbances, linear hold)
 for _flag in _FLAG.values():
@@ -943,16 +1091,39 @@ def _samples(value, default, field: str, shape: tuple, fix: str, lead: tuple = (
     return (arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)), per_trial
 
 
+def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
+    """The trial's inputs as (array, per trial) pairs, checked (``lead``: the batch's leading axis)."""
+    plant, n_s = p.plant, p.N + 1
+    if hold not in HOLDS:
+        raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
+    u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
+    x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
+                  "give the initial states, shape {shape}", lead)
+    params = _samples(params, None if params is not None else plant.nominal_params, "params",
+                      (len(plant.parameters),), "give the parameter values, shape {shape}", lead)
+    state_noise = _samples(state_noise, _zeros((n_s, plant.n)), "state_noise", (n_s, plant.n),
+                           "give samples of shape {shape}", lead)
+    output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
+                            "give samples of shape {shape}", lead)
+    flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
+    return [u, x0, params, *flags, state_noise, output_noise]
+
+
 class TrialSimulator:
-    """The trials of one problem (cheap: the compiled functions live in a cache keyed by ``trial_key``).
+    """The trials of one problem (cheap: the compiled functions live in a cache keyed by ``trial_key``,
+    the step choice in one keyed by the problem).
 
     Inputs of the trial Functions: see the module docstring; every call is a fresh, stateless trial.
+    ``substeps`` None: symilc chooses them (``step_choice``) against ``steps``; a number: that many,
+    checked for stability. A step that cannot be trusted makes every trial a failure that says why,
+    without running it.
     """
 
-    def __init__(self, problem, substeps: int = 6):
-        _check_substeps(substeps)
+    def __init__(self, problem, substeps: int | None = None, steps: StepPolicy | None = None):
         self.problem = check_problem(problem)
-        self.substeps = int(substeps)
+        self.choice = step_choice(self.problem, substeps, steps)
+        self.substeps = self.choice.substeps
+        self.state_limit = self.choice.policy.state_limit
 
     @property
     def compiled(self) -> bool:
@@ -960,21 +1131,7 @@ class TrialSimulator:
         return _compiled_trial(self.problem, self.substeps, None).compiled
 
     def _common(self, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
-        p = self.problem
-        plant, n_s = p.plant, p.N + 1
-        if hold not in HOLDS:
-            raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
-        u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
-        x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
-                      "give the initial states, shape {shape}", lead)
-        params = _samples(params, None if params is not None else plant.nominal_params, "params",
-                          (len(plant.parameters),), "give the parameter values, shape {shape}", lead)
-        state_noise = _samples(state_noise, _zeros((n_s, plant.n)), "state_noise", (n_s, plant.n),
-                               "give samples of shape {shape}", lead)
-        output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
-                                "give samples of shape {shape}", lead)
-        flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
-        return [u, x0, params, *flags, state_noise, output_noise]
+        return _inputs(self.problem, u, x0, params, disturbances, hold, state_noise, output_noise, lead)
 
     def run(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
             state_noise=None, output_noise=None, build: str = "auto") -> SimulationResult:
@@ -982,11 +1139,22 @@ class TrialSimulator:
         p = self.problem
         tau = p.delay if delay is None else p.check_delay(delay)
         args = [a for a, _ in self._common(u, x0, params, disturbances, hold, state_noise, output_noise)]
+        if build not in BUILDS:
+            raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+        if not self.choice.ok:
+            return self._refused(args[0], tau)
         trial, fixed = _trial_for(p, self.substeps, tau, build)
         if not fixed:
             args.insert(2, np.array([tau]))
         x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
-        return _result(p, x, y, args[0], tau, None)
+        return _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+
+    def _refused(self, u, tau: float) -> SimulationResult:
+        """The trial not run: its step cannot be trusted (``self.choice.message`` says why)."""
+        p = self.problem
+        nan = np.full((p.N + 1, p.plant.n), np.nan), np.full((p.N + 1, p.plant.r), np.nan)
+        return SimulationResult(_timepts(p), *nan, np.array(u), float(tau), False,
+                                f"trial not run: {self.choice.message}", self.choice)
 
     def run_batch(self, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
                   state_noise=None, output_noise=None, build: str = "auto", simd: bool = True) -> list[SimulationResult]:
@@ -1010,9 +1178,11 @@ class TrialSimulator:
             p.check_delay(float(tau))
         if build not in BUILDS:
             raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+        args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
+        if not self.choice.ok:
+            return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
         if build == "fixed" or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
@@ -1028,23 +1198,28 @@ class TrialSimulator:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
             _compiled_trial(p, self.substeps, None).call_batch(
                 K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
-        return _results(p, x_all, y_all, args[0], per_trial[0], taus)
+        return _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
 
 
-def _results(p, x_all, y_all, u, u_per_trial: bool, taus) -> list[SimulationResult]:
-    """SimulationResults of a batch; the check for divergence is vectorized over the trials."""
-    ok = np.isfinite(x_all).all(axis=(1, 2))
+def _bound(p, limit: float) -> np.ndarray:
+    """The state bound a trial must stay within: the plant's, and ``limit`` on every entry."""
     bound = p.plant.state_bound
-    if bound is not None:
-        ok &= (np.abs(x_all) <= bound).all(axis=(1, 2))
+    return np.full(p.plant.n, float(limit)) if bound is None else np.minimum(bound, limit)
+
+
+def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, limit: float) -> list[SimulationResult]:
+    """SimulationResults of a batch; the check for divergence is vectorized over the trials."""
+    with np.errstate(invalid="ignore"):
+        ok = (np.abs(x_all) <= _bound(p, limit)).all(axis=(1, 2))  # False where NaN
     timepts = _timepts(p)
     out = []
     for k in range(x_all.shape[0]):
         u_k = np.array(u[k] if u_per_trial else u)
         if ok[k]:
-            out.append(SimulationResult(timepts, x_all[k], y_all[k], u_k, float(taus[k]), True, "trial completed"))
+            out.append(SimulationResult(timepts, x_all[k], y_all[k], u_k, float(taus[k]), True, "trial completed",
+                                        choice))
         else:
-            out.append(_result(p, x_all[k], y_all[k], u_k, float(taus[k]), False))
+            out.append(_result(p, x_all[k], y_all[k], u_k, float(taus[k]), False, choice, limit))
     return out
 
 
@@ -1061,30 +1236,33 @@ def _timepts(p) -> np.ndarray:
     return _TIMEPTS[key]
 
 
-def _result(p, x, y, u, delay, ok: bool | None) -> SimulationResult:
-    """The SimulationResult of one trial; ``ok`` None: check it here."""
+def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float) -> SimulationResult:
+    """The SimulationResult of one trial; ``ok`` None: check it here. A trial stops where its state
+    turns non-finite or leaves the plant's state bound or ``limit``."""
     timepts = _timepts(p)
-    bound = p.plant.state_bound
+    bound = _bound(p, limit)
     if ok is None:
-        ok = bool(np.isfinite(x).all()) and (bound is None or bool((np.abs(x) <= bound).all()))
+        with np.errstate(invalid="ignore"):
+            ok = bool((np.abs(x) <= bound).all())
     if ok:
-        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed")
+        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed", choice)
     bad = ~np.all(np.isfinite(x), axis=1)
-    if bound is not None:
-        bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
+    bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
     i = int(np.argmax(bad))
     state = x[i]
     if not np.all(np.isfinite(state)):
         what = f"the state turned non-finite ({_fmt_vec(state)})"
     else:
         j = int(np.argmax(np.abs(state) / bound))
-        what = f"|x_{j + 1}| = {abs(state[j]):.4g} crossed the state bound {bound[j]:.4g}"
+        declared = p.plant.state_bound is not None and p.plant.state_bound[j] <= limit
+        name = "the state bound" if declared else "the state limit (StepPolicy.state_limit)"
+        what = f"|x_{j + 1}| = {abs(state[j]):.4g} crossed {name} {bound[j]:.4g}"
     x, y = x.copy(), y.copy()
     x[i:] = np.nan
     y[i:] = np.nan
     last = f"; last good state x({timepts[i - 1]:.4g}) = {_fmt_vec(x[i - 1])}" if i > 0 else ""
     return SimulationResult(timepts, x, y, np.array(u), delay, False,
-                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}")
+                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}", choice)
 
 
 def _fmt_vec(v: np.ndarray) -> str:
@@ -1092,7 +1270,8 @@ def _fmt_vec(v: np.ndarray) -> str:
 
 
 def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-             state_noise=None, output_noise=None, substeps: int = 6, build: str = "auto") -> SimulationResult:
+             state_noise=None, output_noise=None, substeps: int | None = None, build: str = "auto",
+             steps: StepPolicy | None = None) -> SimulationResult:
     """One trial of ``problem`` with input samples ``u`` (N+1, m); see the module docstring.
 
     Parameters
@@ -1113,23 +1292,29 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
         "zoh" (default) or "linear" interpolation of u between samples.
     state_noise, output_noise : array_like, optional
         (N+1, n) added to x' (held per sample) and (N+1, r) added to y.
-    substeps : int
-        RK4 steps per sample interval.
+    substeps : int, optional
+        RK4 steps per sample interval (before the cuts at k tau mod dT); default: chosen from the
+        plant's stiffness against ``steps`` (``step_choice``). A number given is checked for stability.
     build : str
         "auto" (see the module docstring), "fixed" (the delay compiled in) or "sweep" (the delay an input).
+    steps : StepPolicy, optional
+        The accuracy the chosen step must meet, its budget and the state limit (default ``StepPolicy()``).
 
     Returns
     -------
     SimulationResult
         x and y at the sample times, ``success`` and ``message`` (a trial that leaves the state bound
-        or turns non-finite stops there). Non-numeric arguments raise a SymilcTypeError naming them,
-        wrong shapes or values a SymilcValueError, before the trial runs.
+        or ``steps.state_limit`` or turns non-finite stops there; a trial whose step cannot be trusted
+        is not run), ``steps`` (the StepChoice). Non-numeric arguments raise a SymilcTypeError naming
+        them, wrong shapes or values a SymilcValueError, before the trial runs.
     """
-    return simulator(problem, substeps).run(u, x0, delay, disturbances, params, hold, state_noise, output_noise, build)
+    return simulator(problem, substeps, steps).run(u, x0, delay, disturbances, params, hold, state_noise,
+                                                   output_noise, build)
 
 
 def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                   state_noise=None, output_noise=None, substeps: int = 6, build: str = "auto") -> list[SimulationResult]:
+                   state_noise=None, output_noise=None, substeps: int | None = None, build: str = "auto",
+                   steps: StepPolicy | None = None) -> list[SimulationResult]:
     """K trials in one batched call.
 
     With up to 8 distinct delays ("auto") or ``build="fixed"`` the fixed build runs (one per distinct
@@ -1143,7 +1328,7 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
         (K, N+1, m) input samples, one row block per trial.
     x0, delay, params, state_noise, output_noise : optional
         As for ``simulate``, per trial ((K, n), (K,), (K, n_p), (K, N+1, .)) or shared when given once.
-    disturbances, hold, substeps, build
+    disturbances, hold, substeps, build, steps
         As for ``simulate``.
 
     Returns
@@ -1151,12 +1336,13 @@ def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, p
     list of SimulationResult
         One result per trial, in order.
     """
-    return simulator(problem, substeps).run_batch(u, x0, delay, disturbances, params, hold, state_noise, output_noise,
-                                                  build)
+    return simulator(problem, substeps, steps).run_batch(u, x0, delay, disturbances, params, hold, state_noise,
+                                                         output_noise, build)
 
 
 def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
-                      step: float = 1e-5, substeps: int = 6, build: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+                      step: float = 1e-5, substeps: int | None = None, build: str = "auto",
+                      steps: StepPolicy | None = None) -> tuple[np.ndarray, np.ndarray]:
     """dy/du and dy/dx0 of one trial at the sample times, by central differences in one batched call.
 
     Parameters
@@ -1172,7 +1358,7 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     J_x0 shape (N+1, r, n). The step is ``step`` scaled by max(1, |entry|); the error is
     O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
     differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.
-    ``build`` as in ``simulate_batch``.
+    ``build``, ``steps`` as in ``simulate_batch``.
     """
     p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
@@ -1183,7 +1369,8 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     h = step * np.maximum(1.0, np.abs(base))
     shifted = np.concatenate([base + np.diag(h), base - np.diag(h)])  # (2 size, size)
     runs = simulate_batch(p, shifted[:, :n_samples * m].reshape(-1, n_samples, m), x0=shifted[:, n_samples * m:],
-                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps, build=build)
+                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps, build=build,
+                          steps=steps)
     failed = [r for r in runs if not r.success]
     if failed:
         raise SymilcValueError("u", f"a perturbed trial failed ({failed[0].message})",
@@ -1195,6 +1382,6 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     return J_u, J_x0
 
 
-def simulator(problem, substeps: int = 6) -> TrialSimulator:
+def simulator(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> TrialSimulator:
     """The trials of ``problem`` (compiled on first use, kept in a cache keyed by ``trial_key``)."""
-    return TrialSimulator(problem, substeps)
+    return TrialSimulator(problem, substeps, steps)

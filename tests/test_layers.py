@@ -18,7 +18,7 @@ LAYERS = [
      "symilc.study_folder"],
     ["symilc.models"],   # the deprecated alias of the registry
     ["symilc.plant"],
-    ["symilc.problem"],
+    ["symilc.problem", "symilc.stepping"],
     ["symilc.simulation", "symilc.desired", "symilc.gain"],
     ["symilc.sensitivities", "symilc.condition", "symilc.laws", "symilc.experiment"],
     ["symilc.bounds", "symilc.lifted.dense", "symilc.learning", "symilc.synthesis"],
