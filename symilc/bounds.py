@@ -19,17 +19,16 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
-from symilc import pointwise
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcValueError
 
 QUANTITIES = {
-    "b_f": "sup ||f(x, x_tau, t)||", "b_B": "sup ||B(t)||", "b_gx": "sup ||g_x(x, t)||",
+    "b_f": "sup ||f(x, x_tau, t)||", "b_B": "sup ||B(x, t)||", "b_gx": "sup ||g_x(x, t)||",
     "k_f1": "sup ||df/dx||", "k_f2": "sup ||df/dx_tau||", "k_g": "sup ||dg/dx||",
     "k_gx": "sup ||d vec(g_x)/dx||", "k_gt": "sup ||d g_t/dx||", "b_w": "sup ||w(x, t)||",
     "b_v": "sup ||dv/dt||",
 }
-STATE_FREE = ("b_B", "b_v")
+STATE_FREE = ("b_B", "b_v")   # b_B only while B does not depend on x
 MAX_GROWTH_SCENARIOS = 4   # the growth test samples at most the first few scenarios (nominal first)
 
 
@@ -71,7 +70,7 @@ def _quantity_functions(plant):
     fn = plant.functions()
     x, xt, t, p = ca.SX.sym("x", plant.n), ca.SX.sym("x_tau", plant.n), ca.SX.sym("t"), ca.SX.sym("p", plant.p.numel())
     gx = fn.g_x(t, x, p)
-    exprs = {"b_f": fn.f(t, x, xt, p), "b_B": fn.B(t, p), "b_gx": gx, "k_f1": fn.f_x(t, x, xt, p),
+    exprs = {"b_f": fn.f(t, x, xt, p), "b_B": fn.B(t, x, p), "b_gx": gx, "k_f1": fn.f_x(t, x, xt, p),
              "k_f2": fn.f_xtau(t, x, xt, p), "k_g": gx, "k_gx": ca.jacobian(ca.vec(gx), x),
              "k_gt": ca.jacobian(fn.g_t(t, x, p), x), "b_w": fn.w(t, x, p), "b_v": fn.v_t(t, p)}
     return {k: ca.Function(k, [t, x, xt, p], [ca.densify(e)]) for k, e in exprs.items()}
@@ -187,7 +186,8 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
             if v > value:
                 value, where = v, dict(w, params=ps.tolist())
         growth, unbounded = {}, False
-        if desired is not None and name not in STATE_FREE:
+        state_free = name in STATE_FREE and not (name == "b_B" and plant.state_dependent_B)
+        if desired is not None and not state_free:
             for rad in radii:
                 growth[float(rad)] = max(_sup(fun, _Domain(problem, desired, rad, None), ps, n, rng,
                                               samples // 4, 0)[0] for ps in scenarios[:MAX_GROWTH_SCENARIOS])
@@ -195,7 +195,7 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
             unbounded = bool(g.size > 1 and np.all(np.isfinite(g)) and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
         out[name] = Bound(name, QUANTITIES[name], float(value) if np.isfinite(value) else float("nan"), where,
                           growth, unbounded)
-    sig, sig_t, dev, dev_t = _assumption3(problem, scenarios)
+    sig, sig_t, dev, dev_t = _assumption3(problem, scenarios, desired)
     domain = (f"box {box.tolist()}" if box is not None else f"tube of radius {radius:g} (inf-norm) around x_d")
     if plant.state_bound is not None and box is None:
         domain += f" within the state bound {plant.state_bound.tolist()}"
@@ -204,13 +204,13 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
 
 def require_full_rank(problem, per_sample: int = 10) -> None:
     """Raise the Assumption-3 error of ``condition.left_inverse`` (the one every command gives) when the nominal
-    B(t) loses column rank on [0, T], before any numerics that would invert B^T B."""
+    B(t) loses column rank on [0, T], before any numerics that would invert B^T B. A state-dependent B(x, t) is
+    taken at x_1(0), the one state known before x_d."""
     from symilc.condition import left_inverse
 
     plant = problem.plant
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
-    Bt = pointwise.evaluate(plant.functions().B, t.size, t, plant.nominal_params)[0]
-    Bt = Bt.reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
+    Bt = plant.functions().input_matrices(t, problem.x0, plant.nominal_params)
     if not np.all(np.isfinite(Bt)):
         k = int(np.argmax(~np.all(np.isfinite(Bt), axis=(1, 2))))
         raise SymilcValueError("plant.B", f"B(t) is not finite at t = {t[k]:.4g}",
@@ -218,14 +218,16 @@ def require_full_rank(problem, per_sample: int = 10) -> None:
     left_inverse(Bt, t)
 
 
-def _assumption3(problem, scenarios, per_sample: int = 10):
-    """min sigma_min(B(t)) and max ||Itilde(t) - Itilde(0)||_2 on a fine grid of [0, T], over scenarios."""
+def _assumption3(problem, scenarios, desired=None, per_sample: int = 10):
+    """min sigma_min(B) and max ||Itilde(t) - Itilde(0)||_2 on a fine grid of [0, T], over scenarios; a
+    state-dependent B(x, t) along x_d (``desired``), else at x_1(0)."""
     plant = problem.plant
     fn = plant.functions()
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
+    states = desired.evaluate(t)[0] if plant.state_dependent_B and desired is not None else problem.x0
     sig, sig_t, dev, dev_t = np.inf, 0.0, 0.0, 0.0
     for ps in scenarios:
-        Bt = pointwise.evaluate(fn.B, t.size, t, ps)[0].reshape(plant.n, t.size, plant.m).transpose(1, 0, 2)
+        Bt = fn.input_matrices(t, states, ps)
         s = np.linalg.svd(Bt, compute_uv=False)[:, -1]
         if s.min() < sig:
             sig, sig_t = float(s.min()), float(t[int(np.argmin(s))])

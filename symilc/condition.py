@@ -5,8 +5,9 @@
     r(w)   = sup_t || I - B_L(t) sum_j g_x(x_d(t+tau_j)) B(t+tau_j) e^{i w tau_j} ||
 
 B_L(t) = (B^T B)^{-1} B^T L(t) and Itilde = B (B^T B)^{-1} B^T use the nominal model's B (the law
-knows only that); g_x and B inside the bracket belong to the true plant, taken at every parameter
-scenario (nominal and the vertices of the parameter box). x_d is the nominal desired state.
+knows only that), a state-dependent B(x, t) taken along x_d(t) (``nominal_input_matrix``); g_x and B
+inside the bracket belong to the true plant, taken at every parameter scenario (nominal and the vertices of
+the parameter box), B(x, t) at x_d(t + tau_j). x_d is the nominal desired state.
 """
 
 from __future__ import annotations
@@ -102,14 +103,14 @@ def left_inverse(B, timepts=None, field: str = "plant.B") -> tuple[np.ndarray, n
 
 
 def _pieces(plant) -> tuple[ca.Function, list[tuple[int, int]]]:
-    """(s, x, v, p) -> B(s), dB/ds, g_x(x, s), C = g_x B and dC/ds along x' = v (forward AD), stacked into
+    """(s, x, v, p) -> B(x, s), dB/ds, g_x(x, s), C = g_x B and dC/ds along x' = v (forward AD), stacked into
     one column (one conversion to numpy per evaluation), and the shapes of the five."""
     fn = plant.functions()
     s, x, v = ca.SX.sym("s"), ca.SX.sym("x", plant.n), ca.SX.sym("v", plant.n)
     p = ca.SX.sym("p", plant.p.numel())
-    B, gx = fn.B(s, p), fn.g_x(s, x, p)
+    B, gx = fn.B(s, x, p), fn.g_x(s, x, p)
     C = gx @ B
-    dB = ca.jacobian(ca.vec(B), s)
+    dB = ca.jtimes(ca.vec(B), ca.vertcat(s, x), ca.vertcat(1, v))
     dC = ca.jtimes(ca.vec(C), ca.vertcat(s, x), ca.vertcat(1, v))
     shapes = [B.shape, B.shape, gx.shape, C.shape, C.shape]
     stacked = ca.densify(ca.vertcat(ca.vec(B), dB, ca.vec(gx), ca.vec(C), dC))
@@ -155,8 +156,7 @@ class ConditionMatrices:
                                    "give desired_state= in the Problem (a realizable x_d(t) with g(x_d, t) = y_d)")
         fun = _pieces(plant)
         here = np.append(t, 0.0)
-        Bn, dBn, *_ = _evaluate(fun, here, np.zeros((here.size, plant.n)), np.zeros((here.size, plant.n)),
-                                plant.nominal_params)
+        Bn, dBn, *_ = _evaluate(fun, here, *desired.evaluate(here), plant.nominal_params)
         pinv, projector = left_inverse(Bn, here)
         self.A, self.itilde = pinv[:-1], projector[-1]
         A, dB = self.A, dBn[:-1]
@@ -244,6 +244,16 @@ def _desired(problem, desired) -> DesiredTrajectory:
         raise SymilcValueError("desired", "has no x_d to evaluate (continuation failed?)",
                                desired.message if isinstance(desired, DesiredTrajectory) else "pass a DesiredTrajectory")
     return desired
+
+
+def nominal_input_matrix(problem, timepts, desired=None) -> np.ndarray:
+    """The nominal model's B at ``timepts``, (K, n, m): B(t), or a state-dependent B(x_d(t), t) along the nominal
+    x_d (``desired``, default symilc's; a SymilcValueError naming desired_state when there is none), the one
+    state trajectory the law (5) and condition (7) are stated along."""
+    plant = problem.plant
+    timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    states = _desired(problem, desired).evaluate(timepts)[0] if plant.state_dependent_B else np.zeros(plant.n)
+    return plant.functions().input_matrices(timepts, states, plant.nominal_params)
 
 
 def fine_timepts(problem, per_sample: int = 10) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The desired trajectory of Assumption 1: x_d and u_d on [0, T + tau2] from y_d.
 
-    x_d'(t) = f(x_d(t), x_d(t - tau), t) + B(t) u_d(t),   y_d(t) = g(x_d(t), t)        (2)
+    x_d'(t) = f(x_d(t), x_d(t - tau), t) + B(x_d(t), t) u_d(t),   y_d(t) = g(x_d(t), t)        (2)
 
 x_d comes (a) from the model's symbolic ``desired_state``, (b) when r = n, from Newton
 continuation of g(x, t) = y_d(t) in t (forward from roots at t = 0 and backward from roots at
@@ -159,7 +159,7 @@ def _input_and_residual(plant, timepts, x, xdot, x_lag, params):
     fn = plant.functions()
     K = timepts.size
     drift = pointwise.evaluate(fn.f, K, timepts, x.T, x_lag.T, params)[0].T.reshape(K, plant.n)
-    Bt = pointwise.evaluate(fn.B, K, timepts, params)[0].reshape(plant.n, K, plant.m).transpose(1, 0, 2)
+    Bt = fn.input_matrices(timepts, x, params)
     gap = xdot - drift
     u = np.stack([np.linalg.lstsq(Bk, gk, rcond=None)[0] for Bk, gk in zip(Bt, gap, strict=True)])
     res = np.linalg.norm(gap - np.einsum("kij,kj->ki", Bt, u), axis=1)
@@ -387,7 +387,7 @@ def fit_output(problem, params=None, delay: float | None = None, timepts=None, r
     lo = np.minimum(np.floor(lag_pos).astype(int), K - 2)
     w = lag_pos - lo
     X_lag = ca.horzcat(*[(1 - w[i]) * X[:, lo[i]] + w[i] * X[:, lo[i] + 1] for i in range(K)])
-    F = fn.f.map(K)(t, X, X_lag, params) + ca.horzcat(*[fn.B(t[i], params) @ U[:, i] for i in range(K)])
+    F = fn.f.map(K)(t, X, X_lag, params) + ca.horzcat(*[fn.B(t[i], X[:, i], params) @ U[:, i] for i in range(K)])
     h = np.diff(t)
     opti.subject_to(X[:, 1:] - X[:, :-1] == (F[:, 1:] + F[:, :-1]) @ ca.diag(ca.DM(h)) / 2)
     yd = problem.reference_samples(t).T

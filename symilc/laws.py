@@ -35,8 +35,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from symilc import pointwise
-from symilc.condition import left_inverse
+from symilc.condition import left_inverse, nominal_input_matrix
+from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
 from symilc.problem import parse_delay_bounds
@@ -121,8 +121,9 @@ class LearningLaw:
         self.q_filter = as_q_filter(q_filter, problem)
         self._take_task(problem, initial_state)
         plant = problem.plant
-        self._fn_B = plant.functions().B
         self.params = plant.nominal_params
+        # a state-dependent B(x, t) is taken along the nominal x_d, found once
+        self._desired = desired_trajectory(problem) if plant.state_dependent_B else None
         self.itilde = left_inverse(self.nominal_B(np.array([0.0])), [0.0])[1][0]
         self.x0_gain = self.itilde @ self.gain(0.0) if self.initial_state else np.zeros((self.n, self.r))
         self.D = self.derivative_operator()
@@ -140,10 +141,8 @@ class LearningLaw:
 
     # --- pieces -----------------------------------------------------------------------------------
     def nominal_B(self, times: np.ndarray) -> np.ndarray:
-        """The nominal model's B at the given times, shape (len, n, m)."""
-        times = np.asarray(times, dtype=float).reshape(-1)
-        vals = pointwise.evaluate(self._fn_B, times.size, times, self.params)[0]
-        return vals.reshape(self.n, times.size, self.m).transpose(1, 0, 2)
+        """The nominal model's B at the given times, shape (len, n, m) (a state-dependent B along x_d)."""
+        return nominal_input_matrix(self.problem, times, self._desired)
 
     def learning_matrix(self, times: np.ndarray) -> np.ndarray:
         """B_L(s) = (B^T B)^{-1} B^T L(s) at the given times, shape (len, m, r)."""

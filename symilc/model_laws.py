@@ -123,7 +123,7 @@ class ModelBasedLaw(LearningLaw):
             raise SymilcValueError("solver", "is 'cg' for a constrained or worst-case law",
                                    "use solver='auto' or 'dense' (the program needs the dense J)")
         self.dense = self.needs_program or solver == "dense" or (solver == "auto" and dense)
-        B0 = np.asarray(plant.functions().B(0.0, self.params))
+        B0 = np.asarray(plant.functions().B(0.0, problem.x0, self.params))   # B(x, t) at x_1(0)
         if np.linalg.matrix_rank(B0) < self.m:
             raise SymilcValueError("B", "the nominal B(0) has no full column rank (Assumption 3)",
                                    "give a plant whose B(t) has full column rank m")
@@ -687,7 +687,7 @@ class LocalInverse:
             return pointwise.evaluate(f, count, times, *args)[0].reshape(rows, count, -1).transpose(1, 0, 2)
 
         gx = stacked(fn.g_x, x, params, rows=r)                                            # (count, r, n)
-        B = stacked(fn.B, params, rows=n)                                                  # (count, n, m)
+        B = stacked(fn.B, x, params, rows=n)                                               # (count, n, m)
         A = stacked(fn.f_x, x, x, params, rows=n) + stacked(fn.f_xtau, x, x, params, rows=n)
         K = dT * gx @ B                                                                    # (count, r, m)
         KQ = K.transpose(0, 2, 1) * law.Qe

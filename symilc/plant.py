@@ -1,7 +1,11 @@
 """The symbolic delay plant (1).
 
-    x'(t) = f(x(t), x(t - tau), t, p) + B(t, p) u(t) + w(x(t), t, p)
+    x'(t) = f(x(t), x(t - tau), t, p) + B(x(t), t, p) u(t) + w(x(t), t, p)
     y(t)  = g(x(t), t, p) + v(t, p)
+
+The input matrix B may depend on the state x(t) (input-affine plants such as M(q)^-1 in mechanics), not on
+x(t - tau): condition (7) takes B at x_d(t + tau_j), where a delayed state would be x_d(t + tau_j - tau)
+with the unknown true tau.
 
 ``x``, ``x_tau`` (x(t - tau)), ``u``, ``t`` and the uncertain parameters ``p`` are CasADi SX
 symbols owned by the plant; the user builds f, B, g, w, v from them.
@@ -14,6 +18,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.frozen import Expression, Frozen
 
@@ -125,6 +130,11 @@ class Plant(Frozen):
         return new
 
     @property
+    def state_dependent_B(self) -> bool:
+        """True when the input matrix B depends on the state x (not on t and the parameters alone)."""
+        return self._B is not None and bool(ca.depends_on(self._B, self.x))
+
+    @property
     def p(self) -> ca.SX:
         """The column of all parameter symbols (empty when there are none)."""
         return ca.vertcat(*[q.symbol for q in self.parameters]) if self.parameters else ca.SX(0, 1)
@@ -195,11 +205,17 @@ class Plant(Frozen):
         return ca.densify(expr)
 
     def set_dynamics(self, f, B, w=None) -> None:
-        """x' = f(x, x(t - tau), t) + B(t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional)."""
+        """x' = f(x, x(t - tau), t) + B(x, t) u + w(x, t); f is n x 1, B n x m, w n x 1 (optional).
+
+        B may use plant.x and plant.t (not plant.x_tau: condition (7) evaluates B along x_d at t + tau_j).
+        """
         self._require_open("set_dynamics")
         sym = {"plant.x": self.x, "plant.x_tau": self.x_tau, "plant.t": self.t}
+        if isinstance(B, ca.SX) and ca.depends_on(B, self.x_tau):
+            raise SymilcValueError("B", "depends on plant.x_tau",
+                                   "B may use plant.x and plant.t; move the delayed-state terms into f")
         self._set(f=self.check_expression(f, "f", (self.n, 1), sym),
-                  B=self.check_expression(B, "B", (self.n, self.m), {"plant.t": self.t}),
+                  B=self.check_expression(B, "B", (self.n, self.m), {"plant.x": self.x, "plant.t": self.t}),
                   w=(ca.SX.zeros(self.n, 1) if w is None
                      else self.check_expression(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t})))
 
@@ -260,7 +276,7 @@ class PlantFunctions:
         x, xt, t, p = plant.x, plant.x_tau, plant.t, plant.p
         gx = ca.jacobian(plant.g, x)
         self.f = ca.Function("f", [t, x, xt, p], [plant.f], ["t", "x", "x_tau", "p"], ["f"])
-        self.B = ca.Function("B", [t, p], [plant.B], ["t", "p"], ["B"])
+        self.B = ca.Function("B", [t, x, p], [plant.B], ["t", "x", "p"], ["B"])
         self.w = ca.Function("w", [t, x, p], [plant.w], ["t", "x", "p"], ["w"])
         self.g = ca.Function("g", [t, x, p], [plant.g], ["t", "x", "p"], ["g"])
         self.v = ca.Function("v", [t, p], [plant.v], ["t", "p"], ["v"])
@@ -270,3 +286,12 @@ class PlantFunctions:
         self.f_xtau = ca.Function("f_xtau", [t, x, xt, p], [ca.jacobian(plant.f, xt)],
                                   ["t", "x", "x_tau", "p"], ["f_xtau"])
         self.v_t = ca.Function("v_t", [t, p], [ca.jacobian(plant.v, t)], ["t", "p"], ["v_t"])
+
+    def input_matrices(self, timepts, states, params) -> np.ndarray:
+        """B(x(t_k), t_k; p) at every time, shape (K, n, m); ``states`` (K, n) is ignored where B does not use x."""
+        timepts = np.asarray(timepts, dtype=float).reshape(-1)
+        K = timepts.size
+        n = self.f.size1_out(0)
+        states = np.broadcast_to(np.asarray(states, dtype=float), (K, n))
+        vals = pointwise.evaluate(self.B, K, timepts, states.T, np.asarray(params, dtype=float))[0]
+        return vals.reshape(n, K, -1).transpose(1, 0, 2)

@@ -401,8 +401,8 @@ def _plant_section(ctx: _Context) -> dict:
     problem = ctx.problem
     plant = problem.plant
     s = plant_symbols(plant)
-    eqs = [("f", plant.f), ("B(t)", plant.B), ("w", plant.w), ("g", plant.g), ("v(t)", plant.v),
-           ("y_d (t)", problem.reference)]
+    eqs = [("f", plant.f), ("B(x, t)" if plant.state_dependent_B else "B(t)", plant.B), ("w", plant.w),
+           ("g", plant.g), ("v(t)", plant.v), ("y_d (t)", problem.reference)]
     if problem.desired_state is not None:
         eqs.append(("x_d (t)", problem.desired_state))
     equations = [{"lhs": lhs, "rhs": to_typst(expr, s)} for lhs, expr in eqs]

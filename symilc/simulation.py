@@ -1,6 +1,6 @@
 """One trial of the delay system (1) on the sample grid, compiled; many trials at once.
 
-    x'(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
+    x'(t) = f(x(t), x(t - tau), t) + B(x, t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
     y_i   = g(x(t_i), t_i) + v(t_i) + v_i
 
 u(t) is held between the samples u_i at t_i = i dT (zero-order hold, or linear). Every sample
@@ -316,11 +316,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
     def time_terms(offset):
         t_ = t_i + offset
-        return t_, ca.mtimes(fn.B(t_, P), u_i + lin * (offset / dT) * (u_next - u_i))
+        return t_, u_i + lin * (offset / dT) * (u_next - u_i)
 
     def F(terms, x, xt):
-        t_, Bu = terms
-        return fn.f(t_, x, xt, P) + Bu + dist * fn.w(t_, x, P) + w_i
+        t_, u_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
+        return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_i
 
     x = X
     d = F(time_terms(0), x, delayed(0, [], 0.0))
@@ -427,7 +427,7 @@ def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
                for k, s in enumerate(offsets)]
     n_p = len(plant.parameters)
     return _FixedLayout(starts, lengths, offsets, located, max(lag for lag, _, _ in located),
-                        not ca.depends_on(plant.B, plant.p) if n_p else True,
+                        not plant.state_dependent_B and not (n_p and ca.depends_on(plant.B, plant.p)),
                         not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p)),
                         not (n_p and ca.depends_on(plant.v, plant.p)))
 
@@ -439,7 +439,7 @@ class _FixedLayout:
     offsets: list[float]   # the stage times in an interval
     located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau)
     lags: int
-    table_B: bool          # B(t), w(t), v(t) depend on t alone: tabulated at the nominal parameters
+    table_B: bool          # B, w, v depend on t alone: tabulated at the nominal parameters
     table_w: bool
     table_v: bool
 
@@ -481,10 +481,12 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
             row = len(offsets) * n * m
         else:
-            B = fn.B(t, P)
+            B = fn.B(t, x, P)   # a state-dependent B(x, t) (or one with parameters) at the stage's state
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
         if not table_w:
             return fn.f(t, x, delayed(k, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+        if plant.state_dependent_B:   # B u changes with the stage's state: no bracket to share
+            return fn.f(t, x, delayed(k, x), P) + (ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i)
         if k not in forcing:
             forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
         return fn.f(t, x, delayed(k, x), P) + forcing[k]
@@ -522,7 +524,7 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
 
     # the tables' rows: B(t), w(t) at the stage times of the interval from t_i, and v(t_i)
     p0 = plant.nominal_params
-    row = ([ca.vec(fn.B(T + off, p0)) for off in offsets] if table_B else []) + \
+    row = ([ca.vec(fn.B(T + off, ca.DM.zeros(n), p0)) for off in offsets] if table_B else []) + \
           ([fn.w(T + off, ca.DM.zeros(n), p0) for off in offsets] if table_w else [])
     terms = ca.Function("symilc_terms", [T], [ca.vertcat(ca.SX(0, 1), *row)])
     v_term = ca.Function("symilc_v_term", [Ts], [fn.v(Ts, p0) if layout.table_v else ca.SX(0, 1)])

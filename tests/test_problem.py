@@ -65,8 +65,12 @@ def test_free_symbols_rejected():
     stranger = ca.SX.sym("k")
     with pytest.raises(SymilcValueError, match=r"^f: depends on \['k'\].*declared parameters"):
         plant.set_dynamics(f=stranger * plant.x, B=1.0)
-    with pytest.raises(SymilcValueError, match="^B: depends on"):
-        plant.set_dynamics(f=plant.x, B=plant.x)
+    with pytest.raises(SymilcValueError, match=r"^B: depends on \['k'\]"):
+        plant.set_dynamics(f=plant.x, B=stranger * plant.x)
+    with pytest.raises(SymilcValueError, match="^B: depends on plant.x_tau"):
+        plant.set_dynamics(f=plant.x, B=plant.x_tau)
+    plant.set_dynamics(f=plant.x, B=plant.x)   # B(x, t) is allowed
+    assert plant.state_dependent_B
 
 
 def test_v_may_not_depend_on_x():

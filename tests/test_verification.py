@@ -86,7 +86,7 @@ def test_cli_json_and_exit_codes(wellposed, tmp_path, capsys):
     # along x_d is below 1 (the sampled map differs from it by O(dT)); here it is 0.69
     fn, t = problem.plant.functions(), problem.timepts
     x_d = np.asarray(problem.desired_state_fn.map(t.size)(t)).T
-    arimoto = max(max(abs(np.linalg.eigvals(np.eye(2) - L @ np.asarray(fn.g_x(ti, xi, [])) @ np.asarray(fn.B(ti, [])))))
+    arimoto = max(max(abs(np.linalg.eigvals(np.eye(2) - L @ np.asarray(fn.g_x(ti, xi, [])) @ np.asarray(fn.B(ti, xi, [])))))
                   for ti, xi in zip(t, x_d, strict=True))
     assert arimoto < 0.75
     sampled = [c for c in out["checks"] if c["kind"] == "sampled"]

@@ -36,7 +36,7 @@
 
 = Plant and task
 The plant (1) with state $x in RR^#d.plant.n$, input $u in RR^#d.plant.m$ and output $y in RR^#d.plant.r$:
-$ dot(x)(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x(t), t), quad y(t) = g(x(t), t) + v(t), $
+$ dot(x)(t) = f(x(t), x(t - tau), t) + B(x(t), t) u(t) + w(x(t), t), quad y(t) = g(x(t), t) + v(t), $
 #grid(columns: (1fr, 1fr), row-gutter: 1.1em, align: center + horizon,
   ..d.plant.equations.filter(e => not e.wide).map(e => $ #m(e.lhs) = #m(e.rhs) $))
 #for e in d.plant.equations.filter(e => e.wide) [
