@@ -246,6 +246,56 @@ def _desired(problem, desired) -> DesiredTrajectory:
     return desired
 
 
+@dataclass(frozen=True)
+class RelativeDegree:
+    """The relative degree of each output y_i with respect to u(t), along ``along`` (in words).
+
+    ``degrees[i]`` is the smallest k with d/dx(L_f^{k-1} g_i) B != 0 at some checked point (L_f the derivative
+    along x' = f(x, x_tau, t), the terms through x(t - tau) left out: they carry u(t - tau), not u(t)); None
+    when u(t) reaches y_i within no k <= n. The paper's law (5)+(6) needs every degree to be 1 (g_x B of full
+    rank); the model-based laws (norm-optimal, Newton, gradient) need none of it.
+    """
+
+    degrees: tuple[int | None, ...]
+    along: str
+
+    @property
+    def one(self) -> bool:
+        return all(d == 1 for d in self.degrees)
+
+    def describe(self) -> str:
+        parts = [f"y_{i + 1}: {'none (u never reaches it)' if d is None else d}" for i, d in enumerate(self.degrees)]
+        return f"relative degree {', '.join(parts)} (along {self.along})"
+
+
+def relative_degrees(problem, timepts, states, along: str, tol: float = 1e-10) -> RelativeDegree:
+    """Each output's relative degree, tested at the points (timepts[k], states[k]) at the nominal parameters.
+
+    A coefficient counts as zero when it is below ``tol`` times max(1, ||d h / dx|| ||B||) at every point.
+    """
+    plant = problem.plant
+    timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    states = np.broadcast_to(np.asarray(states, dtype=float), (timepts.size, plant.n))
+    x, xt, t = plant.x, plant.x_tau, plant.t
+    args = [t, x, xt, plant.p]
+    drift = plant.f + plant.w
+    degrees = []
+    for i in range(plant.r):
+        h, found = plant.g[i], None
+        for k in range(1, plant.n + 1):
+            hx = ca.jacobian(h, x)
+            fun = ca.Function("coefficient", args, [ca.densify(hx @ plant.B), ca.densify(hx)])
+            coef, grad = pointwise.evaluate(fun, timepts.size, timepts, states.T, states.T, plant.nominal_params)
+            scale = max(1.0, float(np.max(np.abs(grad)))) * max(1.0, float(np.max(np.abs(
+                plant.functions().input_matrices(timepts, states, plant.nominal_params)))))
+            if float(np.max(np.abs(coef))) > tol * scale:
+                found = k
+                break
+            h = hx @ drift + ca.jacobian(h, t)
+        degrees.append(found)
+    return RelativeDegree(tuple(degrees), along)
+
+
 def nominal_input_matrix(problem, timepts, desired=None) -> np.ndarray:
     """The nominal model's B at ``timepts``, (K, n, m): B(t), or a state-dependent B(x_d(t), t) along the nominal
     x_d (``desired``, default symilc's; a SymilcValueError naming desired_state when there is none), the one

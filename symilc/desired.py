@@ -11,6 +11,7 @@ subject to the dynamics. u_d = (B^T B)^{-1} B^T (x_d' - f); the residual
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -142,9 +143,15 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
 
 
 def resample(problem, desired: DesiredTrajectory, timepts, delay: float, params=None) -> DesiredTrajectory:
-    """The same x_d at other ``timepts``, with u_d and the residual for true delay ``delay``."""
+    """The same x_d at other ``timepts``, with u_d and the residual for true delay ``delay``. A model's fixed
+    point (``fixed_point``) keeps its input and trajectory on its sample grid (there is no x_d to resample)."""
     plant = problem.plant
     timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    if desired.method == "fixed point":
+        if not (timepts.shape == desired.timepts.shape and np.allclose(timepts, desired.timepts)):
+            raise SymilcValueError("timepts", "differ from the fixed point's sample grid",
+                                   "resample a model's fixed point on its own sample grid only")
+        return dataclasses.replace(desired, delay=float(delay))
     params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
     x, xdot = desired.evaluate(timepts)
     lag = timepts - delay if desired.exact is not None else np.maximum(timepts - delay, 0.0)
@@ -410,3 +417,54 @@ def fit_output(problem, params=None, delay: float | None = None, timepts=None, r
         empty = np.zeros((0, n))
         return DesiredTrajectory(np.empty(0), empty, empty, np.zeros((0, m)), np.empty(0), "nlp", delay, False, msg)
     return DesiredTrajectory(t, x.T, spline(t, 1), u_sol.T, np.empty(0), "nlp", delay, True, msg, spline=spline)
+
+
+# --- (d) the model's own fixed point: no x_d needed ---------------------------------------------------
+
+def fixed_point(problem, delay: float | None = None, params=None, iterations: int = 30, tol: float = 1e-8,
+                damping: float = 1e-14) -> DesiredTrajectory:
+    """The input a model-based law converges to on the model, and its trajectory: Gauss-Newton on the model.
+
+    Minimizes ||y_d - y(u, x_1(0))||^2 over the input samples u (x(0) kept at x_1(0)) from the first trial u_1:
+    u <- u + du with du the damped least-squares solution of J_u du = y_d - y(u) (scipy's LSQR on J v and
+    J^T w of the trial, ``damping`` ||du||^2). It stops when max |y_d - y| <= ``tol`` (1 + max |y_d|), when
+    ||y_d - y|| decreased by less than 0.1 % in a step (the least-squares minimum), when the step is below
+    ``tol`` relative to u, or after ``iterations`` steps. For a plant that is linear in the state
+    (``plant.is_linear``) the trial is affine and one step reaches the least-squares input. It is the point the
+    verifier linearizes a model-based law at when there is no x_d (r < n, relative degree above one): a law
+    that drives e_k to its least-squares minimum on the model has it as a fixed point.
+
+    Returns a DesiredTrajectory (method "fixed point") on the sample grid, ``success`` when the steps settled;
+    ``residual`` is |y_d - y| per sample (not (2)'s residual: no x_d is claimed).
+    """
+    from scipy.sparse.linalg import lsqr
+
+    from symilc.sensitivities import linearize_trial
+
+    plant = problem.plant
+    delay = problem.delay if delay is None else problem.check_delay(delay)
+    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
+    u, x0, yd = problem.u0.copy(), problem.x0, problem.reference_samples()
+    steps, settled, last = 0, False, np.inf
+    for step in range(1, iterations + 1):
+        steps = step
+        lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+        e = yd - lin.y
+        size = float(np.linalg.norm(e))
+        if float(np.max(np.abs(e))) <= tol * (1.0 + float(np.max(np.abs(yd)))) or size >= (1.0 - 1e-3) * last:
+            settled = True   # tracks y_d, or the least-squares error no longer decreases
+            break
+        du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
+                  iter_lim=20 * u.size)[0].reshape(u.shape)
+        u, last = u + du, size
+        if plant.is_linear or np.linalg.norm(du) <= tol * max(1.0, np.linalg.norm(u)):
+            settled = True
+            break
+    lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+    miss = np.linalg.norm(yd - lin.y, axis=1)
+    t = problem.timepts
+    spline = CubicSpline(t, lin.x, axis=0)
+    message = (f"the model's own fixed point by Gauss-Newton on the model ({steps} step(s), "
+               f"{'settled' if settled else 'not settled'}): max |y_d - y| = {float(np.max(miss)):.3g}")
+    return DesiredTrajectory(t, lin.x, spline(t, 1), u, miss, "fixed point", float(delay), settled, message,
+                             spline=spline)

@@ -7,6 +7,11 @@ The input matrix B may depend on the state x(t) (input-affine plants such as M(q
 x(t - tau): condition (7) takes B at x_d(t + tau_j), where a delayed state would be x_d(t + tau_j - tau)
 with the unknown true tau.
 
+Known inputs r (a reference into a feedback loop, a feed-forward, a measured disturbance: ``known_input``)
+are signals no law may change. They are held between samples like u and enter affinely through constant
+matrices, x' = ... + E r, y = ... + F r; their samples belong to the task (``Problem(known_inputs=...)``). A
+known signal that is not held is an expression in ``plant.t`` written into f, g, w or v.
+
 ``x``, ``x_tau`` (x(t - tau)), ``u``, ``t`` and the uncertain parameters ``p`` are CasADi SX
 symbols owned by the plant; the user builds f, B, g, w, v from them.
 """
@@ -21,6 +26,16 @@ import numpy as np
 from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.frozen import Expression, Frozen
+
+
+@dataclass(frozen=True)
+class KnownInput:
+    """A known input (``Plant.known_input``): its name, SX symbol, number of channels and hold."""
+
+    name: str
+    symbol: ca.SX
+    size: int
+    hold: str
 
 
 @dataclass(frozen=True)
@@ -95,7 +110,8 @@ class Plant(Frozen):
         n, m, r = int(states), int(inputs), int(outputs)
         self._set(n=n, m=m, r=r, name=name, x=ca.SX.sym("x", n), x_tau=ca.SX.sym("x_tau", n), u=ca.SX.sym("u", m),
                   t=ca.SX.sym("t"), parameters=(), f=None, B=None, w=ca.SX.zeros(n, 1), g=None,
-                  v=ca.SX.zeros(r, 1), state_bound=None, history=None, frozen=False, _functions=None)
+                  v=ca.SX.zeros(r, 1), state_bound=None, history=None, frozen=False, _functions=None,
+                  known_inputs=(), E=np.zeros((n, 0)), F=np.zeros((r, 0)), _declared={})
 
     def replace(self, **changes) -> Plant:
         """A new (open) plant with the same symbols and parameters and the given declarations changed.
@@ -114,11 +130,11 @@ class Plant(Frozen):
         unknown = sorted(set(changes) - set(self._DECLARED))
         if unknown:
             raise SymilcTypeError("replace", f"got unknown field(s) {unknown}", f"change only {', '.join(self._DECLARED)}")
-        values = {name: getattr(self, name) for name in self._DECLARED} | changes
+        values = {name: getattr(self, name) for name in self._DECLARED} | self._declared | changes
         _check_name(values["name"])
         new = object.__new__(Plant)
         new._set(**self.__dict__)
-        new._set(name=values["name"], frozen=False, _functions=None, state_bound=None, history=None)
+        new._set(name=values["name"], frozen=False, _functions=None, state_bound=None, history=None, _declared={})
         if values["f"] is not None:
             new.set_dynamics(values["f"], values["B"], values["w"])
         if values["g"] is not None:
@@ -129,10 +145,30 @@ class Plant(Frozen):
             new.set_history(values["history"])
         return new
 
+    @classmethod
+    def from_control(cls, system, *, known=(), delay_matrix=None, parameters=None, name: str | None = None) -> Plant:
+        """A plant from a python-control StateSpace, TransferFunction or NonlinearIOSystem (``symilc.bridge``;
+        the optional extra ``symilc[control]``): ``known`` names the inputs that are known signals, ``delay_matrix``
+        is A_d of A_d x(t - tau), ``parameters`` {name: (system at a second point, nominal, bounds)}."""
+        from symilc.bridge import from_control
+
+        return from_control(system, known=known, delay_matrix=delay_matrix, parameters=parameters, name=name)
+
     @property
     def state_dependent_B(self) -> bool:
         """True when the input matrix B depends on the state x (not on t and the parameters alone)."""
         return self._B is not None and bool(ca.depends_on(self._B, self.x))
+
+    @property
+    def is_linear(self) -> bool:
+        """True when f is affine in (x, x_tau), B does not depend on x and g is affine in x (t and p may enter
+        anywhere): the trial is then affine in (u, x(0)), so its linearization is the same at every point."""
+        if self._f is None or self._g is None:
+            return False
+        states = ca.vertcat(self.x, self.x_tau)
+        return not (ca.depends_on(ca.jacobian(self._f, states), states) or self.state_dependent_B
+                    or ca.depends_on(ca.jacobian(self._g, self.x), self.x)
+                    or ca.depends_on(ca.jacobian(self._w, self.x), self.x))
 
     @property
     def p(self) -> ca.SX:
@@ -169,6 +205,55 @@ class Plant(Frozen):
         symbol = ca.SX.sym(name)
         self._set(parameters=(*self.parameters, Parameter(name, symbol, nominal, (lo, hi))))
         return symbol
+
+    def known_input(self, name: str, size: int = 1, hold: str = "zoh") -> ca.SX:
+        """Declare a known input: a signal of ``size`` channels that no law changes; returns its SX symbol.
+
+        It is held between samples (``hold="zoh"``, the only hold: a continuous known signal is an expression in
+        plant.t written into f, g, w or v) and may enter f and g affinely with constant coefficients (x' = ... + E r,
+        y = ... + F r); its samples are the task's (``Problem(known_inputs={name: ...})``). Declare it before
+        ``set_dynamics`` and ``set_output``.
+        """
+        self._require_open("known_input")
+        taken = {q.name for q in self.parameters} | {k.name for k in self.known_inputs} | {"x", "x_tau", "u", "t"}
+        if not isinstance(name, str) or not name.isidentifier() or name in taken:
+            raise SymilcValueError("known input name", f"{name!r} is not a new identifier",
+                                   "give each known input its own name, like 'r' or 'd_load'")
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+            raise SymilcValueError(f"known input {name!r} size", f"is {size!r}", "give a positive number of channels")
+        if hold != "zoh":
+            raise SymilcValueError(f"known input {name!r} hold", f"is {hold!r}",
+                                   "known inputs are held between samples ('zoh'); write a continuous known signal "
+                                   "as an expression in plant.t in f, g, w or v")
+        if self._f is not None or self._g is not None:
+            raise SymilcValueError("plant.known_input", "comes after set_dynamics or set_output",
+                                   "declare the known inputs first, then use their symbols in f and g")
+        symbol = ca.SX.sym(name, int(size))
+        self._set(known_inputs=(*self.known_inputs, KnownInput(name, symbol, int(size), hold)),
+                  E=np.zeros((self.n, self.known_count + int(size))), F=np.zeros((self.r, self.known_count + int(size))))
+        return symbol
+
+    @property
+    def known_count(self) -> int:
+        """The number of known-input channels (all known inputs stacked in declaration order)."""
+        return sum(k.size for k in self.known_inputs)
+
+    @property
+    def known_symbols(self) -> ca.SX:
+        return ca.vertcat(*[k.symbol for k in self.known_inputs]) if self.known_inputs else ca.SX(0, 1)
+
+    def _split_known(self, expr: ca.SX, field: str) -> tuple[ca.SX, np.ndarray]:
+        """``expr`` = rest + M r with M constant: (rest, M); a SymilcValueError when r enters otherwise."""
+        r = self.known_symbols
+        rows = expr.shape[0]
+        if not self.known_inputs or not ca.depends_on(expr, r):
+            return expr, np.zeros((rows, self.known_count))
+        M = ca.jacobian(expr, r)
+        if ca.depends_on(M, ca.vertcat(r, self.x, self.x_tau, self.t, self.p)):
+            raise SymilcValueError(field, "uses a known input other than as a constant times it",
+                                   "let the known inputs enter f and g as E r and F r with constant E, F")
+        rest = ca.substitute(expr, r, ca.SX.zeros(r.shape))
+        return ca.simplify(rest), np.asarray(ca.evalf(M), dtype=float).reshape(rows, self.known_count)
 
     def check_expression(self, expr, field: str, shape: tuple[int, int], allowed: dict[str, ca.SX]) -> ca.SX:
         """``expr`` as a dense SX of ``shape`` in the ``allowed`` symbols and the declared parameters.
@@ -210,11 +295,14 @@ class Plant(Frozen):
         B may use plant.x and plant.t (not plant.x_tau: condition (7) evaluates B along x_d at t + tau_j).
         """
         self._require_open("set_dynamics")
-        sym = {"plant.x": self.x, "plant.x_tau": self.x_tau, "plant.t": self.t}
+        sym = {"plant.x": self.x, "plant.x_tau": self.x_tau, "plant.t": self.t, "the known inputs": self.known_symbols}
         if isinstance(B, ca.SX) and ca.depends_on(B, self.x_tau):
             raise SymilcValueError("B", "depends on plant.x_tau",
                                    "B may use plant.x and plant.t; move the delayed-state terms into f")
-        self._set(f=self.check_expression(f, "f", (self.n, 1), sym),
+        declared = self.check_expression(f, "f", (self.n, 1), sym)
+        f, E = self._split_known(declared, "f")
+        self._set(_declared={**self._declared, "f": declared}, E=E)
+        self._set(f=f,
                   B=self.check_expression(B, "B", (self.n, self.m), {"plant.x": self.x, "plant.t": self.t}),
                   w=(ca.SX.zeros(self.n, 1) if w is None
                      else self.check_expression(w, "w", (self.n, 1), {"plant.x": self.x, "plant.t": self.t})))
@@ -222,7 +310,11 @@ class Plant(Frozen):
     def set_output(self, g, v=None) -> None:
         """y = g(x, t) + v(t); g is r x 1, v r x 1 (optional, may not depend on x)."""
         self._require_open("set_output")
-        self._set(g=self.check_expression(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t}),
+        declared = self.check_expression(g, "g", (self.r, 1), {"plant.x": self.x, "plant.t": self.t,
+                                                               "the known inputs": self.known_symbols})
+        g, F = self._split_known(declared, "g")
+        self._set(_declared={**self._declared, "g": declared}, F=F)
+        self._set(g=g,
                   v=(ca.SX.zeros(self.r, 1) if v is None
                      else self.check_expression(v, "v", (self.r, 1), {"plant.t": self.t})))
 

@@ -23,8 +23,16 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from symilc.bounds import plant_bounds, require_full_rank
-from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios, parse_norm
-from symilc.desired import desired_trajectory, resample
+from symilc.condition import (
+    RelativeDegree,
+    condition,
+    frozen_time_factor,
+    initial_factor,
+    parameter_scenarios,
+    parse_norm,
+    relative_degrees,
+)
+from symilc.desired import desired_trajectory, fixed_point, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
 from symilc.laws import make_law
@@ -44,7 +52,8 @@ from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, short
 
 STATUSES = ("pass", "fail", "unknown")
-KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain")
+KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain", "relative degree",
+         "fixed point")
 PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
 MAX_VERTICES = 16
 DELAY_TOL = 0.01
@@ -146,7 +155,10 @@ class Verdict(Result):
     def to_dict(self) -> dict:
         return {"problem": self.problem, "checks": [asdict(c) for c in self.checks], "verdict": self.verdict,
                 "status": self.status, "converges": self.converges, "paper_conditions": self.paper_conditions,
-                "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios]}
+                "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios],
+                "relative_degree": (list(self.results["relative_degree"].degrees)
+                                    if "relative_degree" in self.results else None),
+                "not_stated": self.results.get("not_stated", [])}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1)
@@ -218,6 +230,34 @@ class Verdict(Result):
 
 def _status(ok: bool | None) -> str:
     return "unknown" if ok is None else ("pass" if ok else "fail")
+
+
+MODEL_LAW_NAMES = ("noilc", "newton", "gradient")
+APPLYING_LAWS = "the model-based laws noilc (norm-optimal), newton (Gauss-Newton) and gradient"
+
+
+def _relative_degree(problem, desired) -> RelativeDegree:
+    """Each output's relative degree along x_d (at most 64 of its samples), else at x_1(0) on the sample grid."""
+    if desired.x.size:
+        pick = np.unique(np.linspace(0, desired.timepts.size - 1, 64).astype(int))
+        return relative_degrees(problem, desired.timepts[pick], desired.x[pick], "x_d")
+    pick = np.unique(np.linspace(0, problem.N, 64).astype(int))
+    return relative_degrees(problem, problem.timepts[pick], problem.x0, "x_1(0)")
+
+
+def _not_stated(problem, degree: RelativeDegree, desired) -> list[dict]:
+    """The paper's conditions that cannot be stated for this plant and task (or only in part), and why."""
+    out = []
+    if desired is None or desired.x.size == 0:
+        why = "no desired trajectory x_d with g(x_d, t) = y_d (r < n leaves a family, or none is realizable)"
+        out += [{"condition": c, "stated": "no", "why": why} for c in ("A1", "A2", "A3", "A4", "(7)", "(6)")]
+    if not degree.one:
+        why = f"{degree.describe()}: g_x B is singular, and (7), (6) and r(w) presuppose relative degree one"
+        out += [{"condition": c, "stated": "no", "why": why} for c in ("(7)", "(6)", "r(w)")]
+    if problem.plant.state_dependent_B:
+        why = "B depends on x: B_L, Itilde and g_x B are taken along x_d, not uniformly in x"
+        out += [{"condition": c, "stated": "along x_d only", "why": why} for c in ("A3", "(7)", "(6)")]
+    return out
 
 
 def _a1(problem, desired) -> Check:
@@ -688,15 +728,41 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.set_postfix_str("Assumptions 1-4")
     results = {"desired": desired}
     checks = [_a1(problem, desired)]
-    if desired.x.size == 0:
-        bar.close()
-        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
-        return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
-                       None, results, checked="nothing: no x_d")
     design, described = scenario_design(problem.plant)
     if given_points is not None:
         design = np.unique(np.vstack([design, given_points]), axis=0)
         described += f"; plus {len(given_points)} given parameter point(s)"
+    gain_law = not (model_based or hasattr(law, "error_map") or law in MODEL_LAW_NAMES)
+    degree = _relative_degree(problem, desired)
+    results["relative_degree"] = degree
+    checks.append(Check("relative degree", max((d for d in degree.degrees if d is not None), default=None),
+                        "1 (law (5)+(6): g_x B of full rank)" if gain_law else "any (a model-based law)",
+                        _status(degree.one) if gain_law else "pass", degree.describe(), kind="relative degree"))
+    if gain_law and not degree.one:
+        bar.close()
+        results["not_stated"] = _not_stated(problem, degree, desired)
+        return Verdict(problem.name, checks, f"law (5)+(6) does not apply: {degree.describe()}, so g_x B has no "
+                       f"full rank and the learning gain acts on no first derivative of the error; the laws that "
+                       f"apply: {APPLYING_LAWS} (symilc verify MODEL --law noilc)", None, results,
+                       checked="the relative degree")
+    if desired.x.size == 0 and gain_law:
+        bar.close()
+        results["not_stated"] = _not_stated(problem, degree, desired)
+        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
+        return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails); "
+                       f"the model-based laws need none: {APPLYING_LAWS}", None, results, checked="nothing: no x_d")
+    if desired.x.size == 0:   # a model-based law: verified along its own fixed point on the model
+        bar.set_postfix_str("fixed point")
+        law_obj = _law(problem, None, law, None)
+        desired = fixed_point(problem, delay=getattr(law_obj, "delay", None))
+        results["desired"], results["not_stated"] = desired, _not_stated(problem, degree, None)
+        checks.append(Check("model fixed point", float(np.max(desired.residual)), "settled",
+                            _status(desired.success), desired.message, kind="fixed point"))
+        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
+                            "L, and there is no x_d; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
+        return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
+                                delay_tol, method, bar)
+    results["not_stated"] = _not_stated(problem, degree, desired)
     a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
     bar.update()
@@ -715,6 +781,13 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
     bar.update()
+    return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, delay_tol,
+                            method, bar)
+
+
+def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, delay_tol,
+                     method, bar) -> Verdict:
+    """The sampled maps over design x delays along ``desired``, the confirmation run and the overall verdict."""
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
@@ -796,7 +869,9 @@ def _overall(problem, verdict: Verdict, rows, maps) -> str:
         worst = max(decided, key=lambda c: c.value)
         family = [maps[(c.delay, tuple(c.params or []))] for c in rows]
         family = [m for m in family if m.decision == "fixed-point family"]
-        head = f"converges locally around x_d at every one of the {len(rows)} checked scenarios"
+        around = ("the model's own fixed point (no x_d)" if verdict.results["desired"].method == "fixed point"
+                  else "x_d")
+        head = f"converges locally around {around} at every one of the {len(rows)} checked scenarios"
         if family:
             lim = family[0].limit
             where = ("" if lim is None else

@@ -83,3 +83,64 @@ def test_learn_report_and_study_run_on_it(tmp_path, capsys):
                  "--iterations", "20", "--workers", "1", "--out", str(tmp_path / "study"), "--json", "-q"])
     summary = json.loads(capsys.readouterr().out)
     assert code == 0 and summary["converged"] == 3, summary
+
+
+# --- relative degree and no x_d ------------------------------------------------------------------------
+
+def _chain(outputs):
+    """x1' = x2, x2' = x3, x3' = -x1 - x2 - x3 + 0.2 x1(t - tau) + u: y = x1, x2, x3 have degrees 3, 2, 1."""
+    plant = symilc.Plant(states=3, inputs=1, outputs=len(outputs), name="chain")
+    x, xt = plant.x, plant.x_tau
+    plant.set_dynamics(f=ca.vertcat(x[1], x[2], -x[0] - x[1] - x[2] + 0.2 * xt[0]), B=ca.vertcat(0, 0, 1))
+    plant.set_output(g=ca.vertcat(*[x[i] for i in outputs]))
+    return symilc.Problem(plant, reference=ca.DM.zeros(len(outputs), 1), horizon=1.0, sample_time=0.05,
+                          delay_bounds=(0.05, 0.1))
+
+
+def test_relative_degrees_of_an_integrator_chain():
+    from symilc.condition import relative_degrees
+
+    p = _chain([0, 1, 2])
+    rd = relative_degrees(p, p.timepts, np.zeros(3), "x = 0")
+    assert rd.degrees == (3, 2, 1) and not rd.one
+    assert "y_1: 3" in rd.describe() and "y_3: 1" in rd.describe()
+
+
+def test_paper_law_refused_for_relative_degree_two_naming_the_laws_that_apply(capsys):
+    code = main(["verify", "relative_degree_two", "--json", "-q"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["converges"] is None and out["relative_degree"] == [2]
+    assert "relative degree y_1: 2" in out["verdict"] and "noilc" in out["verdict"] and "gradient" in out["verdict"]
+    assert {"condition": "(7)", "stated": "no"}.items() <= next(c for c in out["not_stated"]
+                                                              if c["condition"] == "(7)").items()
+
+
+def test_nonlinear_relative_degree_two_verdict_and_rate_agree_with_a_30_iteration_run():
+    """No x_d (r < n, the NLP finds none to (2)'s accuracy): the norm-optimal law is verified along its own fixed
+    point on the model (Gauss-Newton); the rate of its sampled map is the rate of the loop's input steps."""
+    p = symilc.load_problem("relative_degree_two")
+    law = symilc.NormOptimalLaw(p, R=1e-11, initial_state=False)
+    v = symilc.verify(p, law=law, delays=[p.delay], confirm=0)
+    sm = v.results["sampled"][p.delay]
+    assert v.converges is True and v.exit_code == 0 and 0.3 < sm.rate < 1
+    assert v.results["desired"].method == "fixed point" and "fixed point" in v.verdict
+    run = symilc.learn(p, law, iterations=30, disturbances=False, progress=False, keep="all")
+    steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))
+    assert contraction_rate(steps, floor=1e-11).rate == pytest.approx(sm.rate, rel=0.10)
+
+
+def test_fixed_point_of_a_linear_plant_is_the_least_squares_input():
+    """For a plant linear in the state one Gauss-Newton step is the exact least-squares input: against numpy's
+    lstsq on the trial's dense Jacobian (the trial is affine)."""
+    from symilc.desired import fixed_point
+    from symilc.sensitivities import linearize_trial
+
+    p = _chain([1])
+    p = p.replace(reference=0.1 + 0.5 * ca.sin(3 * p.plant.t))   # y(0) = x2(0) = 0 misses 0.1: least squares
+    fp = fixed_point(p)
+    lin = linearize_trial(p, np.zeros((p.N + 1, 1)))
+    J = lin.dense()[0]
+    target = (p.reference_samples() - lin.y).reshape(-1)
+    best = np.linalg.norm(J @ np.linalg.lstsq(J, target, rcond=None)[0] - target)
+    reached = np.linalg.norm(p.reference_samples() - symilc.simulate(p, fp.u).y)
+    assert fp.success and best == pytest.approx(0.1, rel=1e-6) and reached == pytest.approx(best, rel=1e-8)
