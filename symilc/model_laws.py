@@ -36,13 +36,14 @@ from scipy.special import softmax
 
 from symilc import pointwise
 from symilc.condition import parameter_scenarios
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.laws import LearningLaw
 from symilc.problem import as_floats, as_vector
 from symilc.sensitivities import linearize_trial
 
 SOLVERS = ("auto", "dense", "cg")
 ROBUST = ("worst", "sum")
+POINTS = ("auto", "desired", "fixed point", "first")   # the named linearization points of a model-based law
 DENSE_LIMIT = 1500  # (N+1) max(m, r) up to which "auto" forms G densely
 
 
@@ -87,7 +88,7 @@ class ModelBasedLaw(LearningLaw):
     relinearize = False
 
     def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
-                 params=None, point="desired", disturbances: bool = True, scenarios=None, robust: str = "worst",
+                 params=None, point="auto", disturbances: bool = True, scenarios=None, robust: str = "worst",
                  weights=None, u_max=None, du_max=None, solver: str = "auto", cg_tol: float = 1e-10,
                  cg_maxiter: int | None = None, substeps: int = 6, compile: bool = True):
         from symilc.problem import check_problem
@@ -162,21 +163,28 @@ class ModelBasedLaw(LearningLaw):
         return [(float(d), np.asarray(q, dtype=float), float(wi)) for (d, q), wi in zip(pairs, w, strict=True)]
 
     def _point(self, point) -> tuple[np.ndarray, np.ndarray]:
-        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), or given."""
+        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), the model's own
+        fixed point ("fixed point", ``desired.fixed_point``), or given; "auto": the first trial for a plant
+        linear in the state (J is the same everywhere), else x_d, u_d when there is an x_d, else the fixed point."""
         p = self.problem
         if isinstance(point, str):
+            from symilc.desired import desired_trajectory, fixed_point, resample
+
+            check_choice(point, POINTS, "point")
+            if point == "auto" and p.plant.is_linear:
+                point = "first"
             if point == "first":
                 return p.u0, p.x0
-            if point == "desired":
-                from symilc.desired import desired_trajectory, resample
-
-                desired = desired_trajectory(p, delay=self.delay, params=self.params)
-                if not desired.success:
-                    raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
-                                           "use point='first' (the first trial) or give (u, x0)")
-                near = resample(p, desired, p.timepts, self.delay, self.params)
-                return p.input_samples(near.u, "u_d"), near.x[0]
-            raise SymilcValueError("point", f"is {point!r}", "give 'desired', 'first' or a pair (u, x0)")
+            desired = desired_trajectory(p, delay=self.delay, params=self.params) if point != "fixed point" else None
+            if point == "fixed point" or (point == "auto" and not desired.success):
+                found = fixed_point(p, delay=self.delay, params=self.params)
+                return p.input_samples(found.u, "u"), found.x[0]
+            if not desired.success:
+                raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
+                                       "use point='fixed point' (the model's own), 'first' (the first trial) "
+                                       "or give (u, x0)")
+            near = resample(p, desired, p.timepts, self.delay, self.params)
+            return p.input_samples(near.u, "u_d"), near.x[0]
         try:
             u, x0 = point
         except (TypeError, ValueError) as exc:
@@ -478,8 +486,10 @@ class NormOptimalLaw(ModelBasedLaw):
         Learn x(0) within range B(0) (True: resetting x(0) is allowed) or keep it fixed.
     delay, params : optional
         The design model's delay (default (tau1 + tau2) / 2) and parameters (default nominal).
-    point : "desired" | "first" | (u, x0)
-        Where J is taken: along x_d, u_d, at the first trial, or at a given point.
+    point : "auto" | "desired" | "fixed point" | "first" | (u, x0)
+        Where J is taken: along x_d, u_d, at the model's own fixed point (Gauss-Newton on the model), at the
+        first trial, or at a given point; "auto" (default): the first trial when the plant is linear in the
+        state (J is the same everywhere), else x_d, u_d when symilc finds an x_d, else the fixed point.
     scenarios : None | "vertices" | list of (delay, params)
         Robust design over these models ("vertices": tau1, mid, tau2 x the parameter-box vertices).
     robust : "worst" | "sum"
@@ -621,6 +631,9 @@ class GradientLaw(ModelBasedLaw):
         Diagonal weight of the error (per output).
     step : float
         beta ||Qe^(1/2) G||_2^2, in (0, 2).
+    beta : float, optional
+        The step beta itself (then ``step`` is not used and no power iteration runs), as absolute step sizes
+        are given elsewhere (IterativeLearningControl2.jl's GradientILC(beta)).
     power_iterations : int
         Power iterations for ||Qe^(1/2) G||_2.
     **options
@@ -629,7 +642,8 @@ class GradientLaw(ModelBasedLaw):
 
     kind = "gradient"
 
-    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, power_iterations: int = 50, **options):
+    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, beta: float | None = None, power_iterations: int = 50,
+                 **options):
         unknown = set(options) - {"initial_state", "delay", "params", "point", "disturbances", "solver", "substeps",
                                   "compile"}
         if unknown:
@@ -641,6 +655,11 @@ class GradientLaw(ModelBasedLaw):
         self.step = step
         options.setdefault("solver", "cg")
         super().__init__(problem, Qe=Qe, **options)
+        if beta is not None:
+            self.beta = float(as_floats(beta, "beta", "give a positive step size"))
+            if not (np.isfinite(self.beta) and self.beta > 0):
+                raise SymilcValueError("beta", f"is {beta!r}", "give a positive step size")
+            return
         lin, _, G = self._models[0]
         q = np.sqrt(self._qe())
         v = np.random.default_rng(0).standard_normal((1, self.size))

@@ -103,6 +103,9 @@ class Problem(Frozen):
         A known x_d(t), n x 1 in ``plant.t``, checked against y_d through g.
     name : str, optional
         The problem's name (default the plant's).
+    known_inputs : dict or array, optional
+        The samples of the plant's known inputs (``plant.known_input``): {name: (N+1, size) samples or an
+        expression in ``plant.t``}, or one (N+1, q) array; held between samples like u, never learned.
     """
 
     reference = Expression()
@@ -110,11 +113,11 @@ class Problem(Frozen):
     desired_state = Expression()
     _fix = "use problem.replace(field=value) for a changed copy"
     _FIELDS = ("plant", "reference", "horizon", "sample_time", "delay_bounds", "delay", "x0", "u0", "gain",
-               "desired_state", "name")
+               "desired_state", "name", "known_inputs")
 
     def __init__(self, plant: Plant, reference, horizon: float, sample_time: float,
                  delay_bounds: tuple[float, float], delay: float | None = None, x0=None, u0=None,
-                 gain=None, desired_state=None, name: str | None = None):
+                 gain=None, desired_state=None, name: str | None = None, known_inputs=None):
         if not isinstance(plant, Plant):
             raise SymilcTypeError("plant", f"is a {type(plant).__name__}", "pass a symilc.Plant")
         plant.freeze()
@@ -140,6 +143,7 @@ class Problem(Frozen):
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),
                   desired_state=None if desired_state is None else plant.check_expression(
                       desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
+        self._set(known=self._known_samples(known_inputs))
         if desired_state is not None:
             self._check_desired_state()
         # what replace() starts from: the validated values, except that a default following other fields stays
@@ -150,7 +154,7 @@ class Problem(Frozen):
         self._set(_arguments={"plant": plant, "reference": reference, "horizon": horizon, "sample_time": sample_time,
                               "delay_bounds": self.delay_bounds, "delay": None if delay is None else self.delay,
                               "x0": self.x0, "u0": first, "gain": self._gain, "desired_state": self._desired_state,
-                              "name": name})
+                              "name": name, "known_inputs": known_inputs})
 
     def replace(self, **changes) -> Problem:
         """A new Problem with the given fields changed, validated like the constructor.
@@ -193,6 +197,61 @@ class Problem(Frozen):
         if arr.size == m:
             arr = np.tile(arr.reshape(1, m), (n_samples, 1))
         return self.input_samples(arr, "u0")
+
+    def _known_samples(self, known) -> np.ndarray:
+        """The known inputs' samples (N+1, q), q = plant.known_count: from {name: samples or expression in t}
+        (every declared known input named once) or one (N+1, q) array; zero when the plant declares none."""
+        plant, n_samples = self.plant, self.N + 1
+        q = plant.known_count
+        if known is None or q == 0:
+            if known is not None and np.size(known):
+                raise SymilcValueError("known_inputs", "are given for a plant that declares none",
+                                       "declare them with plant.known_input(name), or leave known_inputs out")
+            if q:
+                raise SymilcValueError("known_inputs", f"are missing: the plant declares "
+                                       f"{', '.join(k.name for k in plant.known_inputs)}",
+                                       "give known_inputs={name: samples (N+1 rows) or an expression in plant.t}")
+            return np.zeros((n_samples, 0))
+        if not isinstance(known, dict):
+            if len(plant.known_inputs) > 1:
+                arr = as_floats(known, "known_inputs", f"give a dict {{name: samples}} or ({n_samples}, {q}) samples")
+                return self._channel_samples(arr, "known_inputs", q)
+            known = {plant.known_inputs[0].name: known}
+        names = [k.name for k in plant.known_inputs]
+        unknown = sorted(set(known) - set(names))
+        missing = [k for k in names if k not in known]
+        if unknown or missing:
+            raise SymilcValueError("known_inputs", f"name {unknown or missing} (the plant declares {names})",
+                                   "give exactly one entry per declared known input")
+        columns = []
+        for k in plant.known_inputs:
+            value, field = known[k.name], f"known_inputs[{k.name!r}]"
+            if isinstance(value, ca.SX):
+                expr = plant.check_expression(value, field, (k.size, 1), {"plant.t": plant.t})
+                fun = ca.Function(k.name, [plant.t], [expr])
+                columns.append(pointwise.evaluate(fun, n_samples, self.timepts)[0].T.reshape(n_samples, k.size))
+            else:
+                arr = as_floats(value, field, f"give ({n_samples}, {k.size}) samples or an expression in plant.t")
+                columns.append(self._channel_samples(arr, field, k.size))
+        return np.hstack(columns)
+
+    def _channel_samples(self, arr: np.ndarray, field: str, width: int) -> np.ndarray:
+        n_samples = self.N + 1
+        if arr.ndim == 1 and width == 1:
+            arr = arr.reshape(-1, 1)
+        if arr.shape == (width, n_samples) and width != n_samples:
+            arr = arr.T
+        if arr.shape != (n_samples, width) or not np.all(np.isfinite(arr)):
+            raise SymilcValueError(field, f"has shape {arr.shape} or non-finite entries",
+                                   f"give finite samples, one row per sample time: shape ({n_samples}, {width})")
+        return arr
+
+    @property
+    def known_forcing(self) -> tuple[np.ndarray, np.ndarray]:
+        """(E r_i, F r_i) at every sample, shapes (N+1, n) and (N+1, r): what the known inputs add to x' (held
+        over the sample interval) and to y_i; zeros without known inputs."""
+        plant = self.plant
+        return self.known @ plant.E.T, self.known @ plant.F.T
 
     def input_samples(self, u, field: str = "u") -> np.ndarray:
         """``u`` checked as an (N+1, m) array of finite input samples."""

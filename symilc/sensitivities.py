@@ -58,16 +58,15 @@ class TrialDerivatives:
         self.library = fixed_derivatives(problem, substeps, delay) if compile else None
         self.compiled = self.library is not None
         self._maps: dict[tuple[str, int], ca.Function] = {}
-        if self.compiled:
-            count, n, _, r = self._shape
-            self._noise = [np.zeros((count, n)), np.zeros((count, r))]
+        if self.compiled:   # the point's known inputs (E r_i, F r_i) ride on the noise inputs, as in simulate
+            self._noise = [np.ascontiguousarray(a) for a in problem.known_forcing]
             return
         n, m, r, count = plant.n, plant.m, plant.r, problem.N + 1
         trial = trial_function(problem, delay, substeps)
         U, X0, P = ca.MX.sym("u", m, count), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
         DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
         dU, dX0, dY = ca.MX.sym("du", m, count), ca.MX.sym("dx0", n), ca.MX.sym("dy", r, count)
-        _, y = trial(U, X0, P, DIST, LIN, ca.DM.zeros(n, count), ca.DM.zeros(r, count))
+        _, y = trial(U, X0, P, DIST, LIN, *(ca.DM(a.T) for a in problem.known_forcing))
         z, dz = ca.vertcat(ca.vec(U), X0), ca.vertcat(ca.vec(dU), dX0)
         point = [U, X0, P, DIST, LIN]
         adj = ca.jtimes(y, z, dY, True)

@@ -3,6 +3,9 @@
     x'(t) = f(x(t), x(t - tau), t) + B(x, t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
     y_i   = g(x(t_i), t_i) + v(t_i) + v_i
 
+Known inputs r (``Plant.known_input``) are held like u: E r_i joins w_i and F r_i joins v_i (``simulate`` and
+``simulate_batch`` add them; the trial Functions take them through ``state_noise`` and ``output_noise``).
+
 u(t) is held between the samples u_i at t_i = i dT (zero-order hold, or linear). Every sample
 interval is cut at the offsets tau mod dT and 2 tau mod dT, where the input jumps reappear through
 the delay, so no RK4 step straddles a kink of x' or x''. x(t - tau) at every RK stage is the cubic
@@ -997,6 +1000,9 @@ class TrialSimulator:
                                "give samples of shape {shape}", lead)
         output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
                                 "give samples of shape {shape}", lead)
+        if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i
+            state_noise, output_noise = ((noise + forcing, per_trial) for (noise, per_trial), forcing
+                                         in zip((state_noise, output_noise), p.known_forcing, strict=True))
         flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
         return [u, x0, params, *flags, state_noise, output_noise]
 
