@@ -422,12 +422,13 @@ def fit_output(problem, params=None, delay: float | None = None, timepts=None, r
 # --- (d) the model's own fixed point: no x_d needed ---------------------------------------------------
 
 def fixed_point(problem, delay: float | None = None, params=None, iterations: int = 30, tol: float = 1e-8,
-                damping: float = 1e-14) -> DesiredTrajectory:
+                damping: float = 1e-14, dense_size: int = 1500, lsqr_steps: int = 2000) -> DesiredTrajectory:
     """The input a model-based law converges to on the model, and its trajectory: Gauss-Newton on the model.
 
     Minimizes ||y_d - y(u, x_1(0))||^2 over the input samples u (x(0) kept at x_1(0)) from the first trial u_1:
-    u <- u + du with du the damped least-squares solution of J_u du = y_d - y(u) (scipy's LSQR on J v and
-    J^T w of the trial, ``damping`` ||du||^2). It stops when max |y_d - y| <= ``tol`` (1 + max |y_d|), when
+    u <- u + du with du the least-squares solution of J_u du = y_d - y(u): minimum-norm on the dense J_u (numpy's
+    SVD-based lstsq) up to ``dense_size`` input samples, else scipy's LSQR on J v and J^T w of the trial with
+    ``damping`` ||du||^2, at most ``lsqr_steps`` steps. It stops when max |y_d - y| <= ``tol`` (1 + max |y_d|), when
     ||y_d - y|| decreased by less than 0.1 % in a step (the least-squares minimum), when the step is below
     ``tol`` relative to u, or after ``iterations`` steps. For a plant that is linear in the state
     (``plant.is_linear``) the trial is affine and one step reaches the least-squares input. It is the point the
@@ -454,8 +455,12 @@ def fixed_point(problem, delay: float | None = None, params=None, iterations: in
         if float(np.max(np.abs(e))) <= tol * (1.0 + float(np.max(np.abs(yd)))) or size >= (1.0 - 1e-3) * last:
             settled = True   # tracks y_d, or the least-squares error no longer decreases
             break
-        du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
-                  iter_lim=20 * u.size)[0].reshape(u.shape)
+        if u.size <= dense_size:   # a dense least-squares solve: J's conditioning (dT^k at degree k) costs it nothing
+            J = lin.dense()[0]
+            du = np.linalg.lstsq(J, e.reshape(-1), rcond=1e-13)[0].reshape(u.shape)
+        else:
+            du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
+                      iter_lim=lsqr_steps)[0].reshape(u.shape)
         u, last = u + du, size
         if plant.is_linear or np.linalg.norm(du) <= tol * max(1.0, np.linalg.norm(u)):
             settled = True

@@ -723,16 +723,23 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
-    desired = desired_trajectory(problem) if desired is None else desired
+    gain_law = not (model_based or hasattr(law, "error_map") or law in MODEL_LAW_NAMES)
+    if desired is None and not gain_law and problem.plant.is_linear:
+        # a model-based law on a plant linear in the state: its sampled map is the same at every point, no x_d needed
+        desired = fixed_point(problem, delay=getattr(law, "delay", None))
+        checks = [Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "unknown",
+                        "not sought: the plant is linear in the state, so the model-based law's sampled map is the same "
+                        "at every point", kind="A1")]
+    else:
+        desired = desired_trajectory(problem) if desired is None else desired
+        checks = [_a1(problem, desired)]
     bar.update()
     bar.set_postfix_str("Assumptions 1-4")
     results = {"desired": desired}
-    checks = [_a1(problem, desired)]
     design, described = scenario_design(problem.plant)
     if given_points is not None:
         design = np.unique(np.vstack([design, given_points]), axis=0)
         described += f"; plus {len(given_points)} given parameter point(s)"
-    gain_law = not (model_based or hasattr(law, "error_map") or law in MODEL_LAW_NAMES)
     degree = _relative_degree(problem, desired)
     results["relative_degree"] = degree
     checks.append(Check("relative degree", max((d for d in degree.degrees if d is not None), default=None),
@@ -751,10 +758,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails); "
                        f"the model-based laws need none: {APPLYING_LAWS}", None, results, checked="nothing: no x_d")
-    if desired.x.size == 0:   # a model-based law: verified along its own fixed point on the model
+    if desired.x.size == 0 or desired.method == "fixed point":   # a model-based law, along its model's fixed point
         bar.set_postfix_str("fixed point")
         law_obj = _law(problem, None, law, None)
-        desired = fixed_point(problem, delay=getattr(law_obj, "delay", None))
+        if desired.method != "fixed point":
+            desired = fixed_point(problem, delay=getattr(law_obj, "delay", None))
         results["desired"], results["not_stated"] = desired, _not_stated(problem, degree, None)
         checks.append(Check("model fixed point", float(np.max(desired.residual)), "settled",
                             _status(desired.success), desired.message, kind="fixed point"))
