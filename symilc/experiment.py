@@ -4,6 +4,9 @@ A trial file holds one trial on the problem's sample grid t_i = i dT, i = 0..N:
   CSV: a header ``t,u1..um,y1..yr`` and N+1 rows; the initial state in a first comment line
        ``# x0: 1.0, 0.0``. The y columns of a trial still to be run are left empty.
   NPZ: arrays ``t`` (N+1,), ``u`` (N+1, m), ``y`` (N+1, r) (NaN when not yet measured), ``x0`` (n,).
+A plant with known inputs (``Plant.known_input``) gets their samples in columns of their own, after u (CSV:
+one column per channel, named after the known input, with the channel number when it has several; NPZ: the
+array ``known`` (N+1, q)): the machine applies them as they are; they are written for it, never read back.
 Workflow: ``write_trial("trial_1.csv", problem, problem.u0, x0=problem.x0)``; run the machine with u
 and x(0) from the file; fill in y; ``next_trial(law, "trial_1.csv", "trial_2.csv")``; repeat.
 """
@@ -166,6 +169,11 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
     return _check_trial(Trial(t, u, y, x0), problem, str(path), need_y)
 
 
+def known_columns(plant) -> list[str]:
+    """The CSV column names of the plant's known-input channels: the name, or name1..namek for k channels."""
+    return [k.name if k.size == 1 else f"{k.name}{j + 1}" for k in plant.known_inputs for j in range(k.size)]
+
+
 def write_trial(path, problem, u, x0, y=None) -> Path:
     """Write a trial file (CSV or NPZ by suffix), atomically; ``y`` None leaves the measured columns empty.
     The file's folder must exist (symilc never creates folders).
@@ -200,14 +208,16 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     t = problem.timepts
     if suffix == ".npz":
         with atomic_write(path) as fh:
-            np.savez(fh, t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y)
+            np.savez(fh, t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y,
+                     **({"known": problem.known} if problem.plant.known_count else {}))
         return path
     m, r = problem.plant.m, problem.plant.r
-    header = ",".join(["t"] + [f"u{j + 1}" for j in range(m)] + [f"y{j + 1}" for j in range(r)])
+    header = ",".join(["t"] + [f"u{j + 1}" for j in range(m)] + known_columns(problem.plant)
+                      + [f"y{j + 1}" for j in range(r)])
     rows = [f"# x0: {', '.join(repr(float(v)) for v in x0)}", header]
     for i in range(t.size):
         ys = [""] * r if y is None else [repr(float(v)) for v in y[i]]
-        rows.append(",".join([repr(float(t[i]))] + [repr(float(v)) for v in u[i]] + ys))
+        rows.append(",".join([repr(float(t[i]))] + [repr(float(v)) for v in (*u[i], *problem.known[i])] + ys))
     write_text(path, "\n".join(rows) + "\n")
     return path
 

@@ -18,6 +18,7 @@ symbols owned by the plant; the user builds f, B, g, w, v from them.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import casadi as ca
@@ -216,7 +217,7 @@ class Plant(Frozen):
         """
         self._require_open("known_input")
         taken = {q.name for q in self.parameters} | {k.name for k in self.known_inputs} | {"x", "x_tau", "u", "t"}
-        if not isinstance(name, str) or not name.isidentifier() or name in taken:
+        if not isinstance(name, str) or not name.isidentifier() or name in taken or re.fullmatch(r"[uy]\d+", name):
             raise SymilcValueError("known input name", f"{name!r} is not a new identifier",
                                    "give each known input its own name, like 'r' or 'd_load'")
         if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:

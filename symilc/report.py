@@ -403,6 +403,8 @@ def _plant_section(ctx: _Context) -> dict:
     s = plant_symbols(plant)
     eqs = [("f", plant.f), ("B(x, t)" if plant.state_dependent_B else "B(t)", plant.B), ("w", plant.w),
            ("g", plant.g), ("v(t)", plant.v), ("y_d (t)", problem.reference)]
+    if plant.known_inputs:   # x' = ... + E r, y = ... + F r, r the known inputs (held, never learned)
+        eqs += [("E", plant.E), ("F", plant.F)]
     if problem.desired_state is not None:
         eqs.append(("x_d (t)", problem.desired_state))
     equations = [{"lhs": lhs, "rhs": to_typst(expr, s)} for lhs, expr in eqs]

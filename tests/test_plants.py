@@ -144,3 +144,65 @@ def test_fixed_point_of_a_linear_plant_is_the_least_squares_input():
     best = np.linalg.norm(J @ np.linalg.lstsq(J, target, rcond=None)[0] - target)
     reached = np.linalg.norm(p.reference_samples() - symilc.simulate(p, fp.u).y)
     assert fp.success and best == pytest.approx(0.1, rel=1e-6) and reached == pytest.approx(best, rel=1e-8)
+
+
+# --- known inputs ----------------------------------------------------------------------------------------
+
+def _known_plant():
+    """x1' = -x1 + 0.3 x2(t - tau) + u + 2 r,  x2' = -2 x2 + x1 - r;  y = x1 + 0.5 r (r a held reference)."""
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="known input")
+    r = plant.known_input("r")
+    x, xt = plant.x, plant.x_tau
+    plant.set_dynamics(f=ca.vertcat(-x[0] + 0.3 * xt[1] + 2 * r, -2 * x[1] + x[0] - r), B=ca.vertcat(1, 0))
+    plant.set_output(g=x[0] + 0.5 * r)
+    return plant
+
+
+def test_known_inputs_are_held_and_enter_as_E_r_and_F_r():
+    """Against scipy by the method of steps with r held between samples like u (an independent integration)."""
+    plant = _known_plant()
+    t = plant.t
+    p = symilc.Problem(plant, reference=ca.sin(t), horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.08),
+                       delay=0.05, known_inputs={"r": ca.cos(3 * t)})
+    assert np.allclose(plant.E.ravel(), [2, -1]) and np.allclose(plant.F.ravel(), [0.5])
+    u = np.sin(5 * p.timepts).reshape(-1, 1)
+    held = np.hstack([u, p.known])
+
+    def rhs(s, x, x_tau, v):
+        return np.array([-x[0] + 0.3 * x_tau[1] + v[0] + 2 * v[1], -2 * x[1] + x[0] - v[1]])
+
+    x = solve_delay_reference(rhs, [0.0, 0.0], held, p.timepts, 0.05)
+    for build in ("fixed", "sweep"):
+        y = symilc.simulate(p, u, build=build).y[:, 0]
+        assert np.max(np.abs(y - (x[:, 0] + 0.5 * p.known[:, 0]))) <= 1e-8
+
+
+def test_known_inputs_in_trial_files_and_never_learned(tmp_path):
+    from symilc.experiment import read_trial, write_trial
+
+    plant = _known_plant()
+    p = symilc.Problem(plant, reference=ca.sin(plant.t), horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.08),
+                       known_inputs={"r": np.linspace(0, 1, 21)})
+    path = write_trial(tmp_path / "trial_1.csv", p, p.u0, p.x0)
+    lines = path.read_text().splitlines()
+    assert lines[1] == "t,u1,r,y1" and float(lines[-1].split(",")[2]) == 1.0
+    assert read_trial(path, p, need_y=False).u.shape == (21, 1)
+    law = symilc.NormOptimalLaw(p, R=1e-8, initial_state=False)
+    run = symilc.learn(p, law, iterations=4, disturbances=False, progress=False, keep="all")
+    assert run.u.shape[-1] == 1 and run.error_sup[-1] < 1e-3 * run.error_sup[0]
+
+
+def test_known_input_errors_name_the_fix():
+    plant = symilc.Plant(states=1, inputs=1, outputs=1)
+    r = plant.known_input("r")
+    with pytest.raises(SymilcValueError, match="^f: uses a known input other than as a constant times it"):
+        plant.set_dynamics(f=-plant.x + plant.x * r, B=1)
+    plant.set_dynamics(f=-plant.x + r, B=1)
+    plant.set_output(g=plant.x)
+    with pytest.raises(SymilcValueError, match="^known_inputs: are missing: the plant declares r"):
+        symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1))
+    with pytest.raises(SymilcValueError, match=r"^known_inputs\['r'\]: has shape"):
+        symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0, 0.1),
+                       known_inputs={"r": np.zeros(5)})
+    with pytest.raises(SymilcValueError, match="^known input name"):
+        symilc.Plant(1, 1, 1).known_input("y1")
