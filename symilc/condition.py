@@ -252,7 +252,9 @@ class RelativeDegree:
 
     ``degrees[i]`` is the smallest k with d/dx(L_f^{k-1} g_i) B != 0 at some checked point (L_f the derivative
     along x' = f(x, x_tau, t), the terms through x(t - tau) left out: they carry u(t - tau), not u(t)); None
-    when u(t) reaches y_i within no k <= n. The paper's law (5)+(6) needs every degree to be 1 (g_x B of full
+    when u(t) reaches y_i within no k <= n. For a discrete-time plant it is the delay in samples from u_i to
+    y_{i+k}: L_f^{k-1} g is g composed k - 1 times with x -> f(x, x_tau, t) + w. The paper's law (5)+(6) needs
+    every degree to be 1 (g_x B of full
     rank); the model-based laws (norm-optimal, Newton, gradient) need none of it.
     """
 
@@ -291,7 +293,7 @@ def relative_degrees(problem, timepts, states, along: str, tol: float = 1e-10) -
             if float(np.max(np.abs(coef))) > tol * scale:
                 found = k
                 break
-            h = hx @ drift + ca.jacobian(h, t)
+            h = ca.substitute(h, x, drift) if plant.discrete else hx @ drift + ca.jacobian(h, t)
         degrees.append(found)
     return RelativeDegree(tuple(degrees), along)
 

@@ -88,6 +88,10 @@ class Plant(Frozen):
         The dimensions n of x, m of u and r of y (each >= 1).
     name : str
         The plant's name (in reports, fingerprints and messages).
+    discrete : bool
+        A discrete-time plant x_{i+1} = f(x_i, x_{i-d}, t_i) + B(x_i, t_i) u_i + w(x_i, t_i), y_i = g(x_i, t_i) +
+        v(t_i) on the problem's sample grid, with an integer delay d = tau / dT (``plant.x_tau`` stands for
+        x_{i-d}; the delay bounds are whole samples). Default False: continuous time.
     """
 
     x = Expression()
@@ -103,7 +107,7 @@ class Plant(Frozen):
     _DECLARED = ("name", "f", "B", "w", "g", "v", "state_bound", "history")
     _fix = "declare the plant through set_dynamics, set_output, parameter, set_state_bound, set_history"
 
-    def __init__(self, states: int, inputs: int, outputs: int, name: str = "plant"):
+    def __init__(self, states: int, inputs: int, outputs: int, name: str = "plant", discrete: bool = False):
         for field, value in (("states", states), ("inputs", inputs), ("outputs", outputs)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise SymilcValueError(field, f"is {value!r}", "give a positive integer dimension")
@@ -112,7 +116,7 @@ class Plant(Frozen):
         self._set(n=n, m=m, r=r, name=name, x=ca.SX.sym("x", n), x_tau=ca.SX.sym("x_tau", n), u=ca.SX.sym("u", m),
                   t=ca.SX.sym("t"), parameters=(), f=None, B=None, w=ca.SX.zeros(n, 1), g=None,
                   v=ca.SX.zeros(r, 1), state_bound=None, history=None, frozen=False, _functions=None,
-                  known_inputs=(), E=np.zeros((n, 0)), F=np.zeros((r, 0)), _declared={})
+                  known_inputs=(), E=np.zeros((n, 0)), F=np.zeros((r, 0)), _declared={}, discrete=bool(discrete))
 
     def replace(self, **changes) -> Plant:
         """A new (open) plant with the same symbols and parameters and the given declarations changed.

@@ -137,7 +137,14 @@ class Problem(Frozen):
         self._set(plant=plant, name=plant.name if name is None else str(name), reference=reference, horizon=horizon,
                   sample_time=sample_time, N=N, delay_bounds=parse_delay_bounds(delay_bounds, horizon))
         tau1, tau2 = self.delay_bounds
-        self._set(delay=self.check_delay(0.5 * (tau1 + tau2) if delay is None
+        middle = 0.5 * (tau1 + tau2)
+        if plant.discrete:   # whole samples: d1 <= d <= d2
+            for field, value in (("delay_bounds", tau1), ("delay_bounds", tau2), ("delay", delay)):
+                if value is not None and abs(float(value) / sample_time - round(float(value) / sample_time)) > 1e-9:
+                    raise SymilcValueError(field, f"{value} is not a whole number of samples dT = {sample_time:g}",
+                                           "give the delays of a discrete-time plant as d dT with whole d")
+            middle = round(middle / sample_time) * sample_time
+        self._set(delay=self.check_delay(middle if delay is None
                                          else finite_float(delay, "delay", "give the true tau")))
         self._set(x0=np.zeros(plant.n) if x0 is None else as_vector(x0, "x0", plant.n), u0=self._first_input(u0),
                   gain=None if gain is None else self._matrix_in_t(gain, "gain", (plant.n, plant.r)),

@@ -184,6 +184,7 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
             exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
             model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
             parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}",
+                     *(["discrete"] if plant.discrete else []),
                      *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                      f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
                      "sweep" if delay is None else f"fixed {options[1]!r}"]
@@ -210,9 +211,37 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca
     """
     p = check_problem(problem)
     _check_substeps(substeps)
+    if p.plant.discrete:
+        if delay is None:
+            raise SymilcValueError("delay", "is None for a discrete-time plant", "give the delay: d = tau / dT samples")
+        return _discrete_trial(p, p.check_delay(delay))
     if delay is None:
         return _sweep_trial(p, int(substeps))
     return _fixed_trial(p, int(substeps), p.check_delay(delay))
+
+
+def _discrete_trial(problem, delay: float) -> ca.Function:
+    """A discrete-time plant's trial, the fixed build's signature: x_{i+1} = f(x_i, x_{i-d}, t_i) + B u_i
+    + dist w + w_i with d = round(tau / dT), x_j = history(t_j) (default x_0) for j < 0; u is applied per
+    sample (``linear_hold`` has no meaning here and is ignored)."""
+    plant, N, times, dT = problem.plant, problem.N, problem.timepts, problem.sample_time
+    fn = plant.functions()
+    n, m, r = plant.n, plant.m, plant.r
+    d = int(round(delay / dT))
+    U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
+    DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
+    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    past = None if plant.history is None else ca.Function("h", [plant.t, plant.p], [plant.history])
+    xs = [X0]
+    for i in range(N):
+        lag = xs[i - d] if i >= d else (X0 if past is None else past(times[i] - d * dT, PP))
+        x = xs[i]
+        xs.append(fn.f(times[i], x, lag, PP) + ca.mtimes(fn.B(times[i], x, PP), U[:, i])
+                  + DD * fn.w(times[i], x, PP) + W[:, i])
+    X_all = ca.horzcat(*xs)
+    Y_all = fn.g.map(N + 1)(times[None, :], X_all, PP) + DD * fn.v.map(N + 1)(times[None, :], PP)
+    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
+                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
 
 
 def _check_substeps(substeps) -> None:
@@ -884,6 +913,8 @@ def _keep(memory_key: str, trial) -> None:
 
 
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
+    if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
+        return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay), False)
     library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
         if library is not None and library.exists():
@@ -911,7 +942,7 @@ def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None
     ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial; None when no C compiler is found
     (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
     compiler = _compiler()
-    if compiler is None:
+    if compiler is None or problem.plant.discrete:
         return None
     memory_key = f"{trial_key(problem, substeps, delay)} {compiler} derivatives"
     with _LOCK:
@@ -928,7 +959,7 @@ def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[Compiled
     """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed)."""
     if build not in BUILDS:
         raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
-    if build == "sweep":
+    if build == "sweep" and not problem.plant.discrete:
         return _compiled_trial(problem, substeps, None), False
     return _compiled_trial(problem, substeps, tau), True
 
@@ -1043,7 +1074,7 @@ class TrialSimulator:
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
         args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
-        if build == "fixed" or (build == "auto" and distinct.size <= _BATCH_DELAYS):
+        if build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
                 part = [a[rows] if f else a for a, f in zip(args, per_trial)]

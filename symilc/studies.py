@@ -242,7 +242,7 @@ def _context(payload: bytes) -> dict:
     """The unpickled (problem, law, plan) and the nominal x_d, once per process and payload."""
     import casadi as ca
 
-    from symilc.desired import desired_trajectory
+    from symilc.desired import desired_trajectory, fixed_point
 
     token = hashlib.sha256(payload).hexdigest()
     if token not in _CONTEXTS:
@@ -250,8 +250,11 @@ def _context(payload: bytes) -> dict:
             problem, law, plan = pickle.loads(payload)
         if len(_CONTEXTS) >= 4:
             _CONTEXTS.pop(next(iter(_CONTEXTS)))
-        _CONTEXTS[token] = {"problem": problem, "law": law, "plan": plan,
-                            "desired": desired_trajectory(problem) if plan.what != "learn" else None}
+        # a model-based law on a plant linear in the state or in discrete time: along its model's fixed point,
+        # as verify takes it (no x_d)
+        own = getattr(law, "gain", None) is None and (problem.plant.is_linear or problem.plant.discrete)
+        desired = None if plan.what == "learn" else fixed_point(problem) if own else desired_trajectory(problem)
+        _CONTEXTS[token] = {"problem": problem, "law": law, "plan": plan, "desired": desired}
     return _CONTEXTS[token]
 
 
@@ -261,7 +264,7 @@ def _desired_at(problem, base, delay: float, params: np.ndarray):
 
     names = {q.name for q in problem.plant.parameters}
     through_g = bool(free_symbols(problem.plant.g) & names)
-    if base.method == "symbolic" or (base.method == "continuation" and not through_g):
+    if base.method in ("symbolic", "fixed point") or (base.method == "continuation" and not through_g):
         return resample(problem, base, problem.timepts, delay, params=params)
     return desired_trajectory(problem, timepts=problem.timepts, delay=delay, params=params)
 

@@ -248,6 +248,10 @@ def _relative_degree(problem, desired) -> RelativeDegree:
 def _not_stated(problem, degree: RelativeDegree, desired) -> list[dict]:
     """The paper's conditions that cannot be stated for this plant and task (or only in part), and why."""
     out = []
+    if problem.plant.discrete:
+        why = ("a discrete-time plant: Assumptions 1-4, (7), (6) and r(w) are stated for x' = f + B u in continuous "
+               "time; the sampled map and its certificate are the verdict")
+        return [{"condition": c, "stated": "no", "why": why} for c in ("A1", "A2", "A3", "A4", "(7)", "(6)", "r(w)")]
     if desired is None or desired.x.size == 0:
         why = "no desired trajectory x_d with g(x_d, t) = y_d (r < n leaves a family, or none is realizable)"
         out += [{"condition": c, "stated": "no", "why": why} for c in ("A1", "A2", "A3", "A4", "(7)", "(6)")]
@@ -724,12 +728,21 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
     gain_law = not (model_based or hasattr(law, "error_map") or law in MODEL_LAW_NAMES)
-    if desired is None and not gain_law and problem.plant.is_linear:
-        # a model-based law on a plant linear in the state: its sampled map is the same at every point, no x_d needed
+    if desired is None and not gain_law and (problem.plant.is_linear or problem.plant.discrete):
+        # a model-based law on a plant linear in the state (its sampled map is the same at every point) or in
+        # discrete time (x_d and (2) are continuous-time notions): along the law's fixed point on the model
         desired = fixed_point(problem, delay=getattr(law, "delay", None))
-        checks = [Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "unknown",
-                        "not sought: the plant is linear in the state, so the model-based law's sampled map is the same "
-                        "at every point", kind="A1")]
+        why = ("the plant is linear in the state, so the model-based law's sampled map is the same at every point"
+               if problem.plant.is_linear else "a discrete-time plant: x_d of (2) is a continuous-time notion")
+        checks = [Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "unknown", f"not sought: {why}",
+                        kind="A1")]
+    elif problem.plant.discrete and gain_law:
+        bar.close()
+        results = {"not_stated": _not_stated(problem, None, None)}
+        return Verdict(problem.name, [], "law (5)+(6) does not apply: it and its conditions are stated in continuous "
+                       f"time (derivatives of the error at t + tau_j), and the plant is discrete-time; the laws that "
+                       f"apply: {APPLYING_LAWS} (symilc verify MODEL --law noilc)", None, results,
+                       checked="the plant's time base")
     else:
         desired = desired_trajectory(problem) if desired is None else desired
         checks = [_a1(problem, desired)]

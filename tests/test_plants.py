@@ -206,3 +206,83 @@ def test_known_input_errors_name_the_fix():
                        known_inputs={"r": np.zeros(5)})
     with pytest.raises(SymilcValueError, match="^known input name"):
         symilc.Plant(1, 1, 1).known_input("y1")
+
+
+# --- discrete-time plants --------------------------------------------------------------------------------
+
+def _markov_lifted(d: int, N: int) -> np.ndarray:
+    """dy_i/du_j of the shipped discrete_delay plant from the Markov parameters of its augmented state
+    (x_i, x_{i-1}, ..., x_{i-d}), in numpy alone."""
+    from symilc.models import discrete_delay as model
+
+    n = model.A.shape[0]
+    Aa = np.zeros((n * (d + 1), n * (d + 1)))
+    Aa[:n, :n] = model.A
+    Aa[:n, n * d:] += model.A_D
+    Aa[n:, :-n] = np.eye(n * d)
+    Ba = np.vstack([model.B, np.zeros((n * d, 1))])
+    Ca = np.hstack([model.C, np.zeros((1, n * d))])
+    markov = [(Ca @ np.linalg.matrix_power(Aa, k) @ Ba).item() for k in range(N)]
+    J = np.zeros((N + 1, N + 1))
+    for i in range(1, N + 1):
+        J[i, :i] = markov[i - 1::-1]
+    return J
+
+
+@pytest.fixture(scope="module")
+def discrete():
+    return symilc.load_problem("discrete_delay")
+
+
+def test_discrete_trial_is_the_recursion(discrete):
+    from symilc.models import discrete_delay as model
+
+    p = discrete
+    u = np.cos(7 * p.timepts).reshape(-1, 1)
+    x = np.zeros((p.N + 1, 2))
+    for i in range(p.N):
+        lag = x[i - 3] if i >= 3 else x[0]
+        x[i + 1] = model.A @ x[i] + model.A_D @ lag + model.B[:, 0] * u[i, 0]
+    y = symilc.simulate(p, u, delay=0.06).y[:, 0]
+    assert np.max(np.abs(y - x @ model.C[0])) <= 1e-12
+    assert np.allclose(symilc.simulate(p, u, delay=0.06).y, symilc.simulate_batch(p, u[None], delay=[0.06])[0].y)
+
+
+def test_discrete_verdict_against_the_markov_lifted_matrix(discrete):
+    """The norm-optimal law designed at d = 4 (the middle of [2, 5] samples, 3.5, rounded), run at d = 3:
+    u_{k+1} = u_k + (J4^T J4 + R)^-1 J4^T e_k, so M = I - (J4^T J4 + R)^-1 J4^T J3 on the inputs that reach the
+    error. verify's sampled map is that matrix to 1e-10; its rate is a Gelfand estimate (the radius of a causal
+    map is taken so), which meets the eigenvalues of M to 1e-6."""
+    p = discrete
+    law = symilc.NormOptimalLaw(p, R=0.05, initial_state=False)
+    v = symilc.verify(p, law=law, delays=[0.06], confirm=0)
+    sm = v.results["sampled"][0.06]
+    J3, J4 = _markov_lifted(3, p.N), _markov_lifted(4, p.N)
+    M = np.eye(p.N + 1) - np.linalg.solve(J4.T @ J4 + 0.05 * np.eye(p.N + 1), J4.T @ J3)
+    kept = np.flatnonzero(sm.keep)
+    n = p.plant.n
+    assert np.array_equal(kept, np.arange(n, n + p.N))   # u_0 .. u_{N-1}; x(0) fixed, u_N never reaches e
+    assert np.max(np.abs(np.asarray(sm.matrix)[n:, n:] - M)) <= 1e-10
+    exact = np.max(np.abs(np.linalg.eigvals(M[:p.N, :p.N])))
+    assert v.converges is True and sm.rate == pytest.approx(exact, rel=1e-5)
+
+
+def test_discrete_plant_refuses_the_paper_law_and_runs_learn_report_study(tmp_path, capsys):
+    assert main(["verify", "discrete_delay", "-q"]) == 1
+    assert "discrete-time; the laws that apply" in capsys.readouterr().out
+    noilc = ["--law", "noilc", "--weights", "1", "0.05", "--fixed-x0"]
+    assert main(["learn", "discrete_delay", *noilc, "--iterations", "10", "-q"]) == 0
+    pdf = tmp_path / "discrete.pdf"
+    assert main(["report", "discrete_delay", "-o", str(pdf), "--iterations", "10", "-q"]) == 0 and pdf.exists()
+    capsys.readouterr()
+    code = main(["study", "discrete_delay", *noilc, "--samples", "3", "--what", "both", "--iterations", "10",
+                 "--workers", "1", "--out", str(tmp_path / "study"), "--json", "-q"])
+    assert code == 0 and json.loads(capsys.readouterr().out)["converged"] == 3
+
+
+def test_discrete_delays_are_whole_samples():
+    plant = symilc.Plant(1, 1, 1, discrete=True)
+    plant.set_dynamics(f=0.5 * plant.x_tau, B=1)
+    plant.set_output(g=plant.x)
+    with pytest.raises(SymilcValueError, match="^delay_bounds: 0.03 is not a whole number of samples"):
+        symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.02, delay_bounds=(0.03, 0.1))
