@@ -21,6 +21,7 @@ from scipy.optimize import minimize
 
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcValueError
+from symilc.norms import left_inverse
 
 QUANTITIES = {
     "b_f": "sup ||f(x, x_tau, t)||", "b_B": "sup ||B(x, t)||", "b_gx": "sup ||g_x(x, t)||",
@@ -203,11 +204,9 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
 
 
 def require_full_rank(problem, per_sample: int = 10) -> None:
-    """Raise the Assumption-3 error of ``condition.left_inverse`` (the one every command gives) when the nominal
+    """Raise the Assumption-3 error of ``norms.left_inverse`` (the one every command gives) when the nominal
     B(t) loses column rank on [0, T], before any numerics that would invert B^T B. A state-dependent B(x, t) is
     taken at x_1(0), the one state known before x_d."""
-    from symilc.condition import left_inverse
-
     plant = problem.plant
     t = np.linspace(0.0, problem.horizon, problem.N * per_sample + 1)
     Bt = plant.functions().input_matrices(t, problem.x0, plant.nominal_params)

@@ -1,6 +1,6 @@
 """python-control systems as symilc plants (the optional extra ``symilc[control]``).
 
-``from_control(system, ...)`` (also ``Plant.from_control``) takes a continuous-time ``control.StateSpace``, a
+``Plant.from_control(system, ...)`` takes a continuous-time ``control.StateSpace``, a
 ``control.TransferFunction`` (converted by ``control.ss``) or a ``control.NonlinearIOSystem`` and returns an
 open ``Plant``:
 
@@ -23,7 +23,6 @@ import casadi as ca
 import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.plant import Plant
 
 
 def _control():
@@ -69,8 +68,9 @@ def _known_names(system, idx: list[int]) -> list[str]:
     return names
 
 
-def from_control(system, *, known=(), delay_matrix=None, parameters=None, name: str | None = None) -> Plant:
-    """A symilc Plant from a continuous-time python-control system (see the module doc).
+def from_control(plant_class, system, *, known=(), delay_matrix=None, parameters=None, name: str | None = None):
+    """A symilc Plant from a continuous-time python-control system (see the module doc); ``Plant.from_control``
+    calls it with ``plant_class`` = symilc.Plant (this module sits below the plant in the import graph).
 
     Parameters
     ----------
@@ -105,7 +105,7 @@ def from_control(system, *, known=(), delay_matrix=None, parameters=None, name: 
     n, outputs = system.nstates, system.noutputs
     idx = _indices(system, known)
     u_idx = [i for i in range(system.ninputs) if i not in idx]
-    plant = Plant(states=n, inputs=len(u_idx), outputs=outputs, name=name or str(system.name))
+    plant = plant_class(states=n, inputs=len(u_idx), outputs=outputs, name=name or str(system.name))
     r = [plant.known_input(k) for k in _known_names(system, idx)]
     x, x_tau, u = plant.x, plant.x_tau, plant.u
     inputs = [None] * system.ninputs

@@ -35,10 +35,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from symilc.condition import left_inverse, nominal_input_matrix
+from symilc.condition import nominal_input_matrix
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
+from symilc.norms import left_inverse
 from symilc.problem import parse_delay_bounds
 from symilc.qfilter import QFilter
 

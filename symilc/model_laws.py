@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -36,6 +37,7 @@ from scipy.special import softmax
 
 from symilc import pointwise
 from symilc.condition import parameter_scenarios
+from symilc.desired import DesiredTrajectory
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.laws import LearningLaw
 from symilc.problem import as_floats, as_vector
@@ -164,11 +166,11 @@ class ModelBasedLaw(LearningLaw):
 
     def _point(self, point) -> tuple[np.ndarray, np.ndarray]:
         """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), the model's own
-        fixed point ("fixed point", ``desired.fixed_point``), or given; "auto": the first trial for a plant
+        fixed point ("fixed point", ``fixed_point``), or given; "auto": the first trial for a plant
         linear in the state (J is the same everywhere), else x_d, u_d when there is an x_d, else the fixed point."""
         p = self.problem
         if isinstance(point, str):
-            from symilc.desired import desired_trajectory, fixed_point, resample
+            from symilc.desired import desired_trajectory, resample
 
             check_choice(point, POINTS, "point")
             if point == "auto" and p.plant.is_linear:
@@ -786,8 +788,9 @@ MODEL_LAWS = {"noilc": NormOptimalLaw, "newton": NewtonLaw, "gradient": Gradient
 @dataclass
 class LawComparison:
     """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
-    its certificate (worst sampled-map spectral radius over ``delays``, and for model-based laws the worst
-    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach."""
+    its certificate (``verdicts[j]``: the sampled maps' ``MapVerdict`` at each of ``delays``; ``radius[j]`` the worst
+    of their rates, and for model-based laws the worst ||I - J K||_Qe), or ``learnable`` False and ``message`` when
+    the first trial already leaves any model's reach."""
 
     names: list
     error_sup: list
@@ -798,10 +801,12 @@ class LawComparison:
     first_sup: float
     learnable: bool
     message: str
+    verdicts: list = dataclass_field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
                 "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
+                "decisions": [[v.decision.value for v in row] for row in self.verdicts],
                 "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
                 "message": self.message}
 
@@ -855,13 +860,70 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
             out.names.append(name)
             out.error_sup.append(np.zeros(0))
             out.radius.append(None)
+            out.verdicts.append([])
             out.error_norm.append(None)
             out.messages.append(f"not run: {exc}")
             continue
         out.names.append(name)
         out.error_sup.append(run.error_sup)
-        out.radius.append(max(m.full.spectral_radius for m in maps) if maps else None)
+        out.radius.append(max(m.verdict.rate for m in maps) if maps else None)
+        out.verdicts.append([m.verdict for m in maps])
         norms = [m.error_norm for m in maps if m.error_norm is not None]
         out.error_norm.append(max(norms) if norms else None)
         out.messages.append(run.message)
     return out
+
+
+# --- the model's own fixed point: where a model-based law is linearized without x_d ---------------------------
+
+def fixed_point(problem, delay: float | None = None, params=None, iterations: int = 30, tol: float = 1e-8,
+                damping: float = 1e-14, dense_size: int = 1500, lsqr_steps: int = 2000) -> DesiredTrajectory:
+    """The input a model-based law converges to on the model, and its trajectory: Gauss-Newton on the model.
+
+    Minimizes ||y_d - y(u, x_1(0))||^2 over the input samples u (x(0) kept at x_1(0)) from the first trial u_1:
+    u <- u + du with du the least-squares solution of J_u du = y_d - y(u): minimum-norm on the dense J_u (numpy's
+    SVD-based lstsq) up to ``dense_size`` input samples, else scipy's LSQR on J v and J^T w of the trial with
+    ``damping`` ||du||^2, at most ``lsqr_steps`` steps. It stops when max |y_d - y| <= ``tol`` (1 + max |y_d|), when
+    ||y_d - y|| decreased by less than 0.1 % in a step (the least-squares minimum), when the step is below
+    ``tol`` relative to u, or after ``iterations`` steps. For a plant that is linear in the state
+    (``plant.is_linear``) the trial is affine and one step reaches the least-squares input. It is the point the
+    verifier linearizes a model-based law at when there is no x_d (r < n, relative degree above one): a law
+    that drives e_k to its least-squares minimum on the model has it as a fixed point.
+
+    Returns a DesiredTrajectory (method "fixed point") on the sample grid, ``success`` when the steps settled;
+    ``residual`` is |y_d - y| per sample (not (2)'s residual: no x_d is claimed).
+    """
+    from scipy.interpolate import CubicSpline
+    from scipy.sparse.linalg import lsqr
+
+    plant = problem.plant
+    delay = problem.delay if delay is None else problem.check_delay(delay)
+    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
+    u, x0, yd = problem.u0.copy(), problem.x0, problem.reference_samples()
+    steps, settled, last = 0, False, np.inf
+    for step in range(1, iterations + 1):
+        steps = step
+        lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+        e = yd - lin.y
+        size = float(np.linalg.norm(e))
+        if float(np.max(np.abs(e))) <= tol * (1.0 + float(np.max(np.abs(yd)))) or size >= (1.0 - 1e-3) * last:
+            settled = True   # tracks y_d, or the least-squares error no longer decreases
+            break
+        if u.size <= dense_size:   # a dense least-squares solve: J's conditioning (dT^k at degree k) costs it nothing
+            J = lin.dense()[0]
+            du = np.linalg.lstsq(J, e.reshape(-1), rcond=1e-13)[0].reshape(u.shape)
+        else:
+            du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
+                      iter_lim=lsqr_steps)[0].reshape(u.shape)
+        u, last = u + du, size
+        if plant.is_linear or np.linalg.norm(du) <= tol * max(1.0, np.linalg.norm(u)):
+            settled = True
+            break
+    lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+    miss = np.linalg.norm(yd - lin.y, axis=1)
+    t = problem.timepts
+    spline = CubicSpline(t, lin.x, axis=0)
+    message = (f"the model's own fixed point by Gauss-Newton on the model ({steps} step(s), "
+               f"{'settled' if settled else 'not settled'}): max |y_d - y| = {float(np.max(miss)):.3g}")
+    return DesiredTrajectory(t, lin.x, spline(t, 1), u, miss, "fixed point", float(delay), settled, message,
+                             spline=spline)

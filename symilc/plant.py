@@ -157,7 +157,7 @@ class Plant(Frozen):
         is A_d of A_d x(t - tau), ``parameters`` {name: (system at a second point, nominal, bounds)}."""
         from symilc.bridge import from_control
 
-        return from_control(system, known=known, delay_matrix=delay_matrix, parameters=parameters, name=name)
+        return from_control(cls, system, known=known, delay_matrix=delay_matrix, parameters=parameters, name=name)
 
     @property
     def state_dependent_B(self) -> bool:

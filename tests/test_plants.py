@@ -132,7 +132,7 @@ def test_nonlinear_relative_degree_two_verdict_and_rate_agree_with_a_30_iteratio
 def test_fixed_point_of_a_linear_plant_is_the_least_squares_input():
     """For a plant linear in the state one Gauss-Newton step is the exact least-squares input: against numpy's
     lstsq on the trial's dense Jacobian (the trial is affine)."""
-    from symilc.desired import fixed_point
+    from symilc.model_laws import fixed_point
     from symilc.sensitivities import linearize_trial
 
     p = _chain([1])
