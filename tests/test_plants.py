@@ -286,3 +286,30 @@ def test_discrete_delays_are_whole_samples():
     plant.set_output(g=plant.x)
     with pytest.raises(SymilcValueError, match="^delay_bounds: 0.03 is not a whole number of samples"):
         symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.02, delay_bounds=(0.03, 0.1))
+
+
+# --- python-control --------------------------------------------------------------------------------------
+
+def test_from_control_transfer_function_and_nonlinear_system():
+    """1/(s + 1)^2 from a TransferFunction: its held unit step is 1 - (1 + t) e^-t at the samples (closed form);
+    a NonlinearIOSystem x' = -x + (1 + 0.2 sin x) u becomes the state_dependent_gain plant's dynamics."""
+    ct = pytest.importorskip("control")
+    plant = symilc.Plant.from_control(ct.tf([1], [1, 2, 1]), delay_matrix=np.zeros((2, 2)), name="tf")
+    p = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.05, delay_bounds=(0, 0))
+    y = symilc.simulate(p, np.ones((p.N + 1, 1))).y[:, 0]
+    t = p.timepts
+    assert plant.is_linear and np.max(np.abs(y - (1 - (1 + t) * np.exp(-t)))) <= 1e-8
+
+    system = ct.nlsys(lambda t, x, u, params: -x + (1 + 0.2 * np.sin(x)) * u[0],
+                      lambda t, x, u, params: x, inputs=1, outputs=1, states=1)
+    nl = symilc.Plant.from_control(system, delay_matrix=[[0.5]], name="nl")
+    assert nl.state_dependent_B
+    reference = symilc.load_problem("state_dependent_gain")
+    p2 = symilc.Problem(nl, reference=0.5 * ca.sin(nl.t), horizon=2.0, sample_time=0.02, delay_bounds=(0.04, 0.08),
+                        delay=0.06)
+    u = np.sin(3 * p2.timepts).reshape(-1, 1)
+    assert np.allclose(symilc.simulate(p2, u).y, symilc.simulate(reference, u).y, atol=1e-12)
+    with pytest.raises(SymilcValueError, match="^system: has a direct feedthrough D from u to y"):
+        symilc.Plant.from_control(ct.ss([[-1.0]], [[1.0]], [[1.0]], [[1.0]]))
+    with pytest.raises(SymilcValueError, match="^system: is discrete-time"):
+        symilc.Plant.from_control(ct.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], dt=0.1))
