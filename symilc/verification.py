@@ -854,8 +854,13 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
+    refine = delays is None
+    dT = problem.sample_time
+    every = [d * dT for d in range(round(tau1 / dT), round(tau2 / dT) + 1)]
+    if problem.plant.discrete and delays is None and len(every) <= budget.max_delays:
+        start, refine = every, False   # a discrete-time plant: every whole-sample delay of the bounds
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
-    maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design, search, delay_tol,
+    maps, taus = _scenario_grid(problem, law_obj, desired, start, refine, design, search, delay_tol,
                                 budget, method)
     maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps
@@ -864,7 +869,8 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
     checks += rows
     scenarios = [_scenario(tau, pt, m) for (tau, pt), m in sorted(maps.items())]
-    refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
+    refined = (" (every whole-sample delay)" if delays is None and not refine else
+               f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
                f"{budget.max_delays} delays)" if delays is None else " (as given)")
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")

@@ -271,6 +271,10 @@ def test_discrete_plant_refuses_the_paper_law_and_runs_learn_report_study(tmp_pa
     assert main(["verify", "discrete_delay", "-q"]) == 1
     assert "discrete-time; the laws that apply" in capsys.readouterr().out
     noilc = ["--law", "noilc", "--weights", "1", "0.05", "--fixed-x0"]
+    assert main(["verify", "discrete_delay", *noilc, "--confirm", "0", "--json", "-q"]) == 0
+    out = json.loads(capsys.readouterr().out)   # every whole-sample delay of d in [2, 5], no delay between samples
+    assert [sc["delay"] for sc in out["scenarios"]] == [0.04, 0.06, 0.08, 0.1] and "(7)" in [
+        c["condition"] for c in out["not_stated"]]
     assert main(["learn", "discrete_delay", *noilc, "--iterations", "10", "-q"]) == 0
     pdf = tmp_path / "discrete.pdf"
     assert main(["report", "discrete_delay", "-o", str(pdf), "--iterations", "10", "-q"]) == 0 and pdf.exists()
