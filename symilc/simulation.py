@@ -793,6 +793,10 @@ class FixedTrial:
         self._lanes: ctypes.CDLL | None | bool = False  # False: not tried yet
         self._local = threading.local()
 
+    def __reduce__(self):
+        """Pickled as its library's path and grid (a worker loads the library from the same disk cache)."""
+        return FixedTrial, (self._library, self._tables[0].copy())
+
     def lanes(self) -> ctypes.CDLL | None:
         """The SIMD build, compiled on first use from the C source kept beside the library."""
         if self._lanes is False:

@@ -317,3 +317,18 @@ def test_from_control_transfer_function_and_nonlinear_system():
         symilc.Plant.from_control(ct.ss([[-1.0]], [[1.0]], [[1.0]], [[1.0]]))
     with pytest.raises(SymilcValueError, match="^system: is discrete-time"):
         symilc.Plant.from_control(ct.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], dt=0.1))
+
+
+def test_a_model_based_law_pickles_for_a_study(gain_plant):
+    """A study ships its law to the workers: the compiled trial derivatives inside a model-based law pickle as
+    their library's path, and the unpickled law updates exactly as the original."""
+    import pickle
+
+    law = symilc.NormOptimalLaw(gain_plant, R=1e-6)
+    with ca.global_pickle_context():
+        payload = pickle.dumps(law)
+    with ca.global_unpickle_context():
+        copy = pickle.loads(payload)
+    y = symilc.simulate(gain_plant, gain_plant.u0).y
+    for a, b in zip(law.update(gain_plant.u0, y, gain_plant.x0), copy.update(gain_plant.u0, y, gain_plant.x0)):
+        assert np.array_equal(a, b)
