@@ -3,19 +3,19 @@
 from pathlib import Path
 
 import symilc
-import symilc.models
+import symilc.shipped
 from symilc.report import report_model
 from symilc.reproduce import reproduce_seed
 
 # Report options per shipped model. The well-posed model runs the paper's law with the zero-phase
-# Q-filter (Butterworth(4), 10 rad/s) that FINDINGS.md found it needs; the others run the law as printed.
+# Q-filter (Butterworth(4), 10 rad/s) that docs/findings.md shows it needs; the others run the law as printed.
 REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}}
 
 
 def main() -> None:
     out = Path("reports")
     out.mkdir(exist_ok=True)
-    for name in symilc.models.names():
+    for name in symilc.shipped.names():
         print(symilc.load_problem(name))
         written = report_model(name, out / f"{name}.pdf", **REPORT_OPTIONS.get(name, {}))
         print(f"  {written.message}")

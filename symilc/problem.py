@@ -11,8 +11,8 @@ import numpy as np
 from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file
 from symilc.frozen import Expression, Frozen
-from symilc.models import model_file, names
 from symilc.plant import Plant, as_sx, free_symbols
+from symilc.shipped import closest, model_file, names
 
 
 def finite_float(value, field: str, fix: str) -> float:
@@ -151,6 +151,7 @@ class Problem(Frozen):
                   desired_state=None if desired_state is None else plant.check_expression(
                       desired_state, "desired_state", (plant.n, 1), {"plant.t": t}))
         self._set(known=self._known_samples(known_inputs))
+        self._check_reference_finite()
         if desired_state is not None:
             self._check_desired_state()
         # what replace() starts from: the validated values, except that a default following other fields stays
@@ -282,6 +283,18 @@ class Problem(Frozen):
             raise SymilcValueError(field, f"depends on {sorted(extra)}", "L may depend on plant.t only")
         return ca.densify(expr)
 
+    def _check_reference_finite(self) -> None:
+        """y_d must be finite on [0, T + tau2] (the law reads it up to T + tau2): the sample times and a fine grid."""
+        grid = np.union1d(self.timepts, np.linspace(0.0, self.horizon + self.delay_bounds[1], 1001))
+        with np.errstate(all="ignore"):
+            yd = pointwise.evaluate(self.reference_fn, grid.size, grid)[0]
+        bad = ~np.all(np.isfinite(yd), axis=0)
+        if bad.any():
+            where = float(grid[int(np.argmax(bad))])
+            raise SymilcValueError("reference", f"y_d(t) is not finite at t = {where:.4g} "
+                                   f"({np.asarray(yd)[:, int(np.argmax(bad))].tolist()})",
+                                   f"give a y_d(t) that is finite on [0, T + tau2] = [0, {grid[-1]:g}]")
+
     def _check_desired_state(self) -> None:
         fn = self.plant.functions()
         grid = np.linspace(0.0, self.horizon + self.delay_bounds[1], 401)
@@ -336,23 +349,18 @@ def check_problem(problem, field: str = "problem") -> Problem:
     return problem
 
 
-def load_problem(model) -> Problem:
-    """The ``problem()`` of a model: a shipped model's name or a model file's path; clear errors when it cannot.
+def load_model_module(model):
+    """The imported module of a model: a shipped model's name or a model file's path (what ``load_problem`` runs).
 
-    Parameters
-    ----------
-    model : str or os.PathLike
-        A shipped model's name (``symilc.models.names()``, e.g. ``"seed_example"``) or the path of a
-        Python file that defines ``problem() -> symilc.Problem``.
-
-    Returns
-    -------
-    Problem
-        What the model's ``problem()`` returns.
+    A shipped model and a user's model file go through this one loader. Errors name the field ``model``
+    and the fix: a missing file (with the closest shipped name when it looks like a typo of one), a file
+    that does not import.
     """
     path = model_file(model)
-    existing_file(path, "model", "give the path of a Python file that defines problem(), or a shipped model's "
-                  f"name ({', '.join(names())})")
+    near = None if path.is_file() else closest(model)
+    hint = f"did you mean {near!r}? " if near else ""
+    existing_file(path, "model", f"{hint}give the path of a Python file that defines problem(), or a shipped "
+                  f"model's name ({', '.join(names())}; symilc models lists them)")
     module_name = f"symilc_model_{path.stem}_{abs(hash(str(path.resolve())))}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:
@@ -367,6 +375,25 @@ def load_problem(model) -> Problem:
             raise
         raise SymilcValueError("model", f"{str(path)!r} does not import ({type(exc).__name__}: {exc})",
                                "fix the model file so that `python MODEL` runs") from exc
+    return module
+
+
+def load_problem(model) -> Problem:
+    """The ``problem()`` of a model: a shipped model's name or a model file's path; clear errors when it cannot.
+
+    Parameters
+    ----------
+    model : str or os.PathLike
+        A shipped model's name (``symilc.shipped.names()``, e.g. ``"wellposed_example"``; ``symilc models``
+        lists them) or the path of a Python file that defines ``problem() -> symilc.Problem``.
+
+    Returns
+    -------
+    Problem
+        What the model's ``problem()`` returns.
+    """
+    path = model_file(model)
+    module = load_model_module(model)
     make = getattr(module, "problem", None)
     if not callable(make):
         raise SymilcValueError("model", f"{str(path)!r} has no problem() function",

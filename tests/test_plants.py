@@ -15,6 +15,18 @@ from symilc.errors import SymilcValueError
 from symilc.rates import contraction_rate
 
 
+def shipped_module(name: str):
+    """A shipped model file as a module (its constants and its problem() with arguments)."""
+    import importlib.util
+
+    from symilc.shipped import model_file
+
+    spec = importlib.util.spec_from_file_location(f"shipped_{name}", model_file(name))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="module")
 def gain_plant():
     """x' = -x + 0.5 x(t - tau) + (1 + 0.2 sin x) u, y = x (the shipped state_dependent_gain)."""
@@ -213,8 +225,7 @@ def test_known_input_errors_name_the_fix():
 def _markov_lifted(d: int, N: int) -> np.ndarray:
     """dy_i/du_j of the shipped discrete_delay plant from the Markov parameters of its augmented state
     (x_i, x_{i-1}, ..., x_{i-d}), in numpy alone."""
-    from symilc.models import discrete_delay as model
-
+    model = shipped_module("discrete_delay")
     n = model.A.shape[0]
     Aa = np.zeros((n * (d + 1), n * (d + 1)))
     Aa[:n, :n] = model.A
@@ -235,8 +246,7 @@ def discrete():
 
 
 def test_discrete_trial_is_the_recursion(discrete):
-    from symilc.models import discrete_delay as model
-
+    model = shipped_module("discrete_delay")
     p = discrete
     u = np.cos(7 * p.timepts).reshape(-1, 1)
     x = np.zeros((p.N + 1, 2))

@@ -53,9 +53,9 @@ def test_gradient_matches_the_peer(servo):
 def test_two_output_norm_optimal_matches_the_peer():
     """The peer's MIMO test: outputs motor position and velocity, the reference and its central difference, the
     model itself as the plant (no actual)."""
-    from symilc.models import double_mass_servo
+    from test_plants import shipped_module
 
-    two = double_mass_servo.problem(outputs=2)
+    two = shipped_module("double_mass_servo").problem(outputs=2)
     assert two.plant.r == 2 and two.plant.known_count == 2
     law = symilc.NormOptimalLaw(two, Qe=1.0, R=1e-4, S=1e-5, initial_state=False)
     assert _last_error_norm(two, law, 5, load=0.0) == pytest.approx(4.906366002179874, abs=1e-3)
