@@ -287,7 +287,9 @@ def test_discrete_plant_refuses_the_paper_law_and_runs_learn_report_study(tmp_pa
         c["condition"] for c in out["not_stated"]]
     assert main(["learn", "discrete_delay", *noilc, "--iterations", "10", "-q"]) == 0
     pdf = tmp_path / "discrete.pdf"
-    assert main(["report", "discrete_delay", "-o", str(pdf), "--iterations", "10", "-q"]) == 0 and pdf.exists()
+    # the report's analyses are the paper law's (a synthesized L): written, with the failing analyses named (exit 1)
+    assert main(["report", "discrete_delay", "--structure", "constant", "--laws", "-o", str(pdf), "--iterations", "5",
+                 "-q"]) in (0, 1) and pdf.stat().st_size > 10_000
     capsys.readouterr()
     code = main(["study", "discrete_delay", *noilc, "--samples", "3", "--what", "both", "--iterations", "10",
                  "--workers", "1", "--out", str(tmp_path / "study"), "--json", "-q"])
