@@ -14,7 +14,8 @@ LAYERS = [
     # and the decision (pure records)
     ["symilc.errors", "symilc.frozen", "symilc.files", "symilc.progress", "symilc.results", "symilc.mathfmt",
      "symilc.pointwise", "symilc.rates", "symilc.norms", "symilc.qfilter", "symilc.shipped",
-     "symilc.hints", "symilc.lifted.budget", "symilc.lifted.decision", "symilc.bridge"],
+     "symilc.hints", "symilc.lifted.budget", "symilc.lifted.decision", "symilc.version", "symilc.cache",
+     "symilc.study_folder", "symilc.bridge"],
     ["symilc.models"],   # the deprecated alias of the registry
     ["symilc.plant"],
     ["symilc.problem"],
