@@ -771,8 +771,9 @@ class FixedTrial:
         self._local = threading.local()
 
     def __reduce__(self):
-        """Pickled as its library's path and grid (a worker loads the library from the same disk cache)."""
-        return FixedTrial, (self._library, self._tables[0].copy())
+        """Pickled as its library's path and grid: a worker loads the library from the same compile cache, and only
+        when the cache trusts it (``_restore_fixed``)."""
+        return _restore_fixed, (self._library, self._tables[0].copy())
 
     def lanes(self) -> ctypes.CDLL | None:
         """The SIMD build, compiled on first use from the C source kept beside the library."""
@@ -906,6 +907,14 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
     return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler)) or \
         CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+
+
+def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
+    """An unpickled FixedTrial: its library loaded only when the compile cache trusts it."""
+    if not trusted(library):
+        raise SymilcValueError("compiled trial", f"{str(library)!r} is not a library this machine's compile cache trusts",
+                               "build the law where it runs (a study's workers share the machine's compile cache)")
+    return FixedTrial(library, timepts)
 
 
 def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False) -> FixedTrial | None:
