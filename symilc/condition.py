@@ -5,8 +5,9 @@
     r(w)   = sup_t || I - B_L(t) sum_j g_x(x_d(t+tau_j)) B(t+tau_j) e^{i w tau_j} ||
 
 B_L(t) = (B^T B)^{-1} B^T L(t) and Itilde = B (B^T B)^{-1} B^T use the nominal model's B (the law
-knows only that); g_x and B inside the bracket belong to the true plant, taken at every parameter
-scenario (nominal and the vertices of the parameter box). x_d is the nominal desired state.
+knows only that), a state-dependent B(x, t) taken along x_d(t) (``nominal_input_matrix``); g_x and B
+inside the bracket belong to the true plant, taken at every parameter scenario (nominal and the vertices of
+the parameter box), B(x, t) at x_d(t + tau_j). x_d is the nominal desired state.
 """
 
 from __future__ import annotations
@@ -40,14 +41,14 @@ def parameter_scenarios(plant) -> np.ndarray:
 
 
 def _pieces(plant) -> tuple[ca.Function, list[tuple[int, int]]]:
-    """(s, x, v, p) -> B(s), dB/ds, g_x(x, s), C = g_x B and dC/ds along x' = v (forward AD), stacked into
+    """(s, x, v, p) -> B(x, s), dB/ds, g_x(x, s), C = g_x B and dC/ds along x' = v (forward AD), stacked into
     one column (one conversion to numpy per evaluation), and the shapes of the five."""
     fn = plant.functions()
     s, x, v = ca.SX.sym("s"), ca.SX.sym("x", plant.n), ca.SX.sym("v", plant.n)
     p = ca.SX.sym("p", plant.p.numel())
-    B, gx = fn.B(s, p), fn.g_x(s, x, p)
+    B, gx = fn.B(s, x, p), fn.g_x(s, x, p)
     C = gx @ B
-    dB = ca.jacobian(ca.vec(B), s)
+    dB = ca.jtimes(ca.vec(B), ca.vertcat(s, x), ca.vertcat(1, v))
     dC = ca.jtimes(ca.vec(C), ca.vertcat(s, x), ca.vertcat(1, v))
     shapes = [B.shape, B.shape, gx.shape, C.shape, C.shape]
     stacked = ca.densify(ca.vertcat(ca.vec(B), dB, ca.vec(gx), ca.vec(C), dC))
@@ -93,8 +94,7 @@ class ConditionMatrices:
                                    "give desired_state= in the Problem (a realizable x_d(t) with g(x_d, t) = y_d)")
         fun = _pieces(plant)
         here = np.append(t, 0.0)
-        Bn, dBn, *_ = _evaluate(fun, here, np.zeros((here.size, plant.n)), np.zeros((here.size, plant.n)),
-                                plant.nominal_params)
+        Bn, dBn, *_ = _evaluate(fun, here, *desired.evaluate(here), plant.nominal_params)
         pinv, projector = left_inverse(Bn, here)
         self.A, self.itilde = pinv[:-1], projector[-1]
         A, dB = self.A, dBn[:-1]
@@ -182,6 +182,68 @@ def _desired(problem, desired) -> DesiredTrajectory:
         raise SymilcValueError("desired", "has no x_d to evaluate (continuation failed?)",
                                desired.message if isinstance(desired, DesiredTrajectory) else "pass a DesiredTrajectory")
     return desired
+
+
+@dataclass(frozen=True)
+class RelativeDegree:
+    """The relative degree of each output y_i with respect to u(t), along ``along`` (in words).
+
+    ``degrees[i]`` is the smallest k with d/dx(L_f^{k-1} g_i) B != 0 at some checked point (L_f the derivative
+    along x' = f(x, x_tau, t), the terms through x(t - tau) left out: they carry u(t - tau), not u(t)); None
+    when u(t) reaches y_i within no k <= n. For a discrete-time plant it is the delay in samples from u_i to
+    y_{i+k}: L_f^{k-1} g is g composed k - 1 times with x -> f(x, x_tau, t) + w. The paper's law (5)+(6) needs
+    every degree to be 1 (g_x B of full
+    rank); the model-based laws (norm-optimal, Newton, gradient) need none of it.
+    """
+
+    degrees: tuple[int | None, ...]
+    along: str
+
+    @property
+    def one(self) -> bool:
+        return all(d == 1 for d in self.degrees)
+
+    def describe(self) -> str:
+        parts = [f"y_{i + 1}: {'none (u never reaches it)' if d is None else d}" for i, d in enumerate(self.degrees)]
+        return f"relative degree {', '.join(parts)} (along {self.along})"
+
+
+def relative_degrees(problem, timepts, states, along: str, tol: float = 1e-10) -> RelativeDegree:
+    """Each output's relative degree, tested at the points (timepts[k], states[k]) at the nominal parameters.
+
+    A coefficient counts as zero when it is below ``tol`` times max(1, ||d h / dx|| ||B||) at every point.
+    """
+    plant = problem.plant
+    timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    states = np.broadcast_to(np.asarray(states, dtype=float), (timepts.size, plant.n))
+    x, xt, t = plant.x, plant.x_tau, plant.t
+    args = [t, x, xt, plant.p]
+    drift = plant.f + plant.w
+    degrees = []
+    for i in range(plant.r):
+        h, found = plant.g[i], None
+        for k in range(1, plant.n + 1):
+            hx = ca.jacobian(h, x)
+            fun = ca.Function("coefficient", args, [ca.densify(hx @ plant.B), ca.densify(hx)])
+            coef, grad = pointwise.evaluate(fun, timepts.size, timepts, states.T, states.T, plant.nominal_params)
+            scale = max(1.0, float(np.max(np.abs(grad)))) * max(1.0, float(np.max(np.abs(
+                plant.functions().input_matrices(timepts, states, plant.nominal_params)))))
+            if float(np.max(np.abs(coef))) > tol * scale:
+                found = k
+                break
+            h = ca.substitute(h, x, drift) if plant.discrete else hx @ drift + ca.jacobian(h, t)
+        degrees.append(found)
+    return RelativeDegree(tuple(degrees), along)
+
+
+def nominal_input_matrix(problem, timepts, desired=None) -> np.ndarray:
+    """The nominal model's B at ``timepts``, (K, n, m): B(t), or a state-dependent B(x_d(t), t) along the nominal
+    x_d (``desired``, default symilc's; a SymilcValueError naming desired_state when there is none), the one
+    state trajectory the law (5) and condition (7) are stated along."""
+    plant = problem.plant
+    timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    states = _desired(problem, desired).evaluate(timepts)[0] if plant.state_dependent_B else np.zeros(plant.n)
+    return plant.functions().input_matrices(timepts, states, plant.nominal_params)
 
 
 def fine_timepts(problem, per_sample: int = 10) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The desired trajectory of Assumption 1: x_d and u_d on [0, T + tau2] from y_d.
 
-    x_d'(t) = f(x_d(t), x_d(t - tau), t) + B(t) u_d(t),   y_d(t) = g(x_d(t), t)        (2)
+    x_d'(t) = f(x_d(t), x_d(t - tau), t) + B(x_d(t), t) u_d(t),   y_d(t) = g(x_d(t), t)        (2)
 
 x_d comes (a) from the model's symbolic ``desired_state``, (b) when r = n, from Newton
 continuation of g(x, t) = y_d(t) in t (forward from roots at t = 0 and backward from roots at
@@ -11,6 +11,7 @@ subject to the dynamics. u_d = (B^T B)^{-1} B^T (x_d' - f); the residual
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -142,9 +143,15 @@ def desired_trajectory(problem, timepts=None, delay: float | None = None, params
 
 
 def resample(problem, desired: DesiredTrajectory, timepts, delay: float, params=None) -> DesiredTrajectory:
-    """The same x_d at other ``timepts``, with u_d and the residual for true delay ``delay``."""
+    """The same x_d at other ``timepts``, with u_d and the residual for true delay ``delay``. A model's fixed
+    point (``fixed_point``) keeps its input and trajectory on its sample grid (there is no x_d to resample)."""
     plant = problem.plant
     timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    if desired.method == "fixed point":
+        if not (timepts.shape == desired.timepts.shape and np.allclose(timepts, desired.timepts)):
+            raise SymilcValueError("timepts", "differ from the fixed point's sample grid",
+                                   "resample a model's fixed point on its own sample grid only")
+        return dataclasses.replace(desired, delay=float(delay))
     params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
     x, xdot = desired.evaluate(timepts)
     lag = timepts - delay if desired.exact is not None else np.maximum(timepts - delay, 0.0)
@@ -159,7 +166,7 @@ def _input_and_residual(plant, timepts, x, xdot, x_lag, params):
     fn = plant.functions()
     K = timepts.size
     drift = pointwise.evaluate(fn.f, K, timepts, x.T, x_lag.T, params)[0].T.reshape(K, plant.n)
-    Bt = pointwise.evaluate(fn.B, K, timepts, params)[0].reshape(plant.n, K, plant.m).transpose(1, 0, 2)
+    Bt = fn.input_matrices(timepts, x, params)
     gap = xdot - drift
     u = np.stack([np.linalg.lstsq(Bk, gk, rcond=None)[0] for Bk, gk in zip(Bt, gap, strict=True)])
     res = np.linalg.norm(gap - np.einsum("kij,kj->ki", Bt, u), axis=1)
@@ -387,7 +394,7 @@ def fit_output(problem, params=None, delay: float | None = None, timepts=None, r
     lo = np.minimum(np.floor(lag_pos).astype(int), K - 2)
     w = lag_pos - lo
     X_lag = ca.horzcat(*[(1 - w[i]) * X[:, lo[i]] + w[i] * X[:, lo[i] + 1] for i in range(K)])
-    F = fn.f.map(K)(t, X, X_lag, params) + ca.horzcat(*[fn.B(t[i], params) @ U[:, i] for i in range(K)])
+    F = fn.f.map(K)(t, X, X_lag, params) + ca.horzcat(*[fn.B(t[i], X[:, i], params) @ U[:, i] for i in range(K)])
     h = np.diff(t)
     opti.subject_to(X[:, 1:] - X[:, :-1] == (F[:, 1:] + F[:, :-1]) @ ca.diag(ca.DM(h)) / 2)
     yd = problem.reference_samples(t).T

@@ -37,13 +37,15 @@ from scipy.special import softmax
 
 from symilc import pointwise
 from symilc.condition import parameter_scenarios
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.desired import DesiredTrajectory
+from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.laws import LearningLaw
 from symilc.problem import as_floats, as_vector
 from symilc.sensitivities import linearize_trial
 
 SOLVERS = ("auto", "dense", "cg")
 ROBUST = ("worst", "sum")
+POINTS = ("auto", "desired", "fixed point", "first")   # the named linearization points of a model-based law
 DENSE_LIMIT = 1500  # (N+1) max(m, r) up to which "auto" forms G densely
 
 
@@ -88,7 +90,7 @@ class ModelBasedLaw(LearningLaw):
     relinearize = False
 
     def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
-                 params=None, point="desired", disturbances: bool = True, scenarios=None, robust: str = "worst",
+                 params=None, point="auto", disturbances: bool = True, scenarios=None, robust: str = "worst",
                  weights=None, u_max=None, du_max=None, solver: str = "auto", cg_tol: float = 1e-10,
                  cg_maxiter: int | None = None, substeps: int | None = None, compile: bool = True):
         from symilc.problem import check_problem
@@ -124,7 +126,7 @@ class ModelBasedLaw(LearningLaw):
             raise SymilcValueError("solver", "is 'cg' for a constrained or worst-case law",
                                    "use solver='auto' or 'dense' (the program needs the dense J)")
         self.dense = self.needs_program or solver == "dense" or (solver == "auto" and dense)
-        B0 = np.asarray(plant.functions().B(0.0, self.params))
+        B0 = np.asarray(plant.functions().B(0.0, problem.x0, self.params))   # B(x, t) at x_1(0)
         if np.linalg.matrix_rank(B0) < self.m:
             raise SymilcValueError("B", "the nominal B(0) has no full column rank (Assumption 3)",
                                    "give a plant whose B(t) has full column rank m")
@@ -163,21 +165,28 @@ class ModelBasedLaw(LearningLaw):
         return [(float(d), np.asarray(q, dtype=float), float(wi)) for (d, q), wi in zip(pairs, w, strict=True)]
 
     def _point(self, point) -> tuple[np.ndarray, np.ndarray]:
-        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), or given."""
+        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), the model's own
+        fixed point ("fixed point", ``fixed_point``), or given; "auto": the first trial for a plant
+        linear in the state (J is the same everywhere), else x_d, u_d when there is an x_d, else the fixed point."""
         p = self.problem
         if isinstance(point, str):
+            from symilc.desired import desired_trajectory, resample
+
+            check_choice(point, POINTS, "point")
+            if point == "auto" and p.plant.is_linear:
+                point = "first"
             if point == "first":
                 return p.u0, p.x0
-            if point == "desired":
-                from symilc.desired import desired_trajectory, resample
-
-                desired = desired_trajectory(p, delay=self.delay, params=self.params)
-                if not desired.success:
-                    raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
-                                           "use point='first' (the first trial) or give (u, x0)")
-                near = resample(p, desired, p.timepts, self.delay, self.params)
-                return p.input_samples(near.u, "u_d"), near.x[0]
-            raise SymilcValueError("point", f"is {point!r}", "give 'desired', 'first' or a pair (u, x0)")
+            desired = desired_trajectory(p, delay=self.delay, params=self.params) if point != "fixed point" else None
+            if point == "fixed point" or (point == "auto" and not desired.success):
+                found = fixed_point(p, delay=self.delay, params=self.params)
+                return p.input_samples(found.u, "u"), found.x[0]
+            if not desired.success:
+                raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
+                                       "use point='fixed point' (the model's own), 'first' (the first trial) "
+                                       "or give (u, x0)")
+            near = resample(p, desired, p.timepts, self.delay, self.params)
+            return p.input_samples(near.u, "u_d"), near.x[0]
         try:
             u, x0 = point
         except (TypeError, ValueError) as exc:
@@ -479,8 +488,10 @@ class NormOptimalLaw(ModelBasedLaw):
         Learn x(0) within range B(0) (True: resetting x(0) is allowed) or keep it fixed.
     delay, params : optional
         The design model's delay (default (tau1 + tau2) / 2) and parameters (default nominal).
-    point : "desired" | "first" | (u, x0)
-        Where J is taken: along x_d, u_d, at the first trial, or at a given point.
+    point : "auto" | "desired" | "fixed point" | "first" | (u, x0)
+        Where J is taken: along x_d, u_d, at the model's own fixed point (Gauss-Newton on the model), at the
+        first trial, or at a given point; "auto" (default): the first trial when the plant is linear in the
+        state (J is the same everywhere), else x_d, u_d when symilc finds an x_d, else the fixed point.
     scenarios : None | "vertices" | list of (delay, params)
         Robust design over these models ("vertices": tau1, mid, tau2 x the parameter-box vertices).
     robust : "worst" | "sum"
@@ -622,6 +633,9 @@ class GradientLaw(ModelBasedLaw):
         Diagonal weight of the error (per output).
     step : float
         beta ||Qe^(1/2) G||_2^2, in (0, 2).
+    beta : float, optional
+        The step beta itself (then ``step`` is not used and no power iteration runs), as absolute step sizes
+        are given elsewhere (IterativeLearningControl2.jl's GradientILC(beta)).
     power_iterations : int
         Power iterations for ||Qe^(1/2) G||_2.
     **options
@@ -630,7 +644,8 @@ class GradientLaw(ModelBasedLaw):
 
     kind = "gradient"
 
-    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, power_iterations: int = 50, **options):
+    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, beta: float | None = None, power_iterations: int = 50,
+                 **options):
         unknown = set(options) - {"initial_state", "delay", "params", "point", "disturbances", "solver", "substeps",
                                   "compile"}
         if unknown:
@@ -642,6 +657,11 @@ class GradientLaw(ModelBasedLaw):
         self.step = step
         options.setdefault("solver", "cg")
         super().__init__(problem, Qe=Qe, **options)
+        if beta is not None:
+            self.beta = float(as_floats(beta, "beta", "give a positive step size"))
+            if not (np.isfinite(self.beta) and self.beta > 0):
+                raise SymilcValueError("beta", f"is {beta!r}", "give a positive step size")
+            return
         lin, _, G = self._models[0]
         q = np.sqrt(self._qe())
         v = np.random.default_rng(0).standard_normal((1, self.size))
@@ -688,7 +708,7 @@ class LocalInverse:
             return pointwise.evaluate(f, count, times, *args)[0].reshape(rows, count, -1).transpose(1, 0, 2)
 
         gx = stacked(fn.g_x, x, params, rows=r)                                            # (count, r, n)
-        B = stacked(fn.B, params, rows=n)                                                  # (count, n, m)
+        B = stacked(fn.B, x, params, rows=n)                                               # (count, n, m)
         A = stacked(fn.f_x, x, x, params, rows=n) + stacked(fn.f_xtau, x, x, params, rows=n)
         K = dT * gx @ B                                                                    # (count, r, m)
         KQ = K.transpose(0, 2, 1) * law.Qe
@@ -852,3 +872,58 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
         out.error_norm.append(max(norms) if norms else None)
         out.messages.append(run.message)
     return out
+
+
+# --- the model's own fixed point: where a model-based law is linearized without x_d ---------------------------
+
+def fixed_point(problem, delay: float | None = None, params=None, iterations: int = 30, tol: float = 1e-8,
+                damping: float = 1e-14, dense_size: int = 1500, lsqr_steps: int = 2000) -> DesiredTrajectory:
+    """The input a model-based law converges to on the model, and its trajectory: Gauss-Newton on the model.
+
+    Minimizes ||y_d - y(u, x_1(0))||^2 over the input samples u (x(0) kept at x_1(0)) from the first trial u_1:
+    u <- u + du with du the least-squares solution of J_u du = y_d - y(u): minimum-norm on the dense J_u (numpy's
+    SVD-based lstsq) up to ``dense_size`` input samples, else scipy's LSQR on J v and J^T w of the trial with
+    ``damping`` ||du||^2, at most ``lsqr_steps`` steps. It stops when max |y_d - y| <= ``tol`` (1 + max |y_d|), when
+    ||y_d - y|| decreased by less than 0.1 % in a step (the least-squares minimum), when the step is below
+    ``tol`` relative to u, or after ``iterations`` steps. For a plant that is linear in the state
+    (``plant.is_linear``) the trial is affine and one step reaches the least-squares input. It is the point the
+    verifier linearizes a model-based law at when there is no x_d (r < n, relative degree above one): a law
+    that drives e_k to its least-squares minimum on the model has it as a fixed point.
+
+    Returns a DesiredTrajectory (method "fixed point") on the sample grid, ``success`` when the steps settled;
+    ``residual`` is |y_d - y| per sample (not (2)'s residual: no x_d is claimed).
+    """
+    from scipy.interpolate import CubicSpline
+    from scipy.sparse.linalg import lsqr
+
+    plant = problem.plant
+    delay = problem.delay if delay is None else problem.check_delay(delay)
+    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
+    u, x0, yd = problem.u0.copy(), problem.x0, problem.reference_samples()
+    steps, settled, last = 0, False, np.inf
+    for step in range(1, iterations + 1):
+        steps = step
+        lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+        e = yd - lin.y
+        size = float(np.linalg.norm(e))
+        if float(np.max(np.abs(e))) <= tol * (1.0 + float(np.max(np.abs(yd)))) or size >= (1.0 - 1e-3) * last:
+            settled = True   # tracks y_d, or the least-squares error no longer decreases
+            break
+        if u.size <= dense_size:   # a dense least-squares solve: J's conditioning (dT^k at degree k) costs it nothing
+            J = lin.dense()[0]
+            du = np.linalg.lstsq(J, e.reshape(-1), rcond=1e-13)[0].reshape(u.shape)
+        else:
+            du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
+                      iter_lim=lsqr_steps)[0].reshape(u.shape)
+        u, last = u + du, size
+        if plant.is_linear or np.linalg.norm(du) <= tol * max(1.0, np.linalg.norm(u)):
+            settled = True
+            break
+    lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+    miss = np.linalg.norm(yd - lin.y, axis=1)
+    t = problem.timepts
+    spline = CubicSpline(t, lin.x, axis=0)
+    message = (f"the model's own fixed point by Gauss-Newton on the model ({steps} step(s), "
+               f"{'settled' if settled else 'not settled'}): max |y_d - y| = {float(np.max(miss)):.3g}")
+    return DesiredTrajectory(t, lin.x, spline(t, 1), u, miss, "fixed point", float(delay), settled, message,
+                             spline=spline)

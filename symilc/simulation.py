@@ -1,7 +1,10 @@
 """One trial of the delay system (1) on the sample grid, compiled; many trials at once.
 
-    x'(t) = f(x(t), x(t - tau), t) + B(t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
+    x'(t) = f(x(t), x(t - tau), t) + B(x, t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
     y_i   = g(x(t_i), t_i) + v(t_i) + v_i
+
+Known inputs r (``Plant.known_input``) are held like u: E r_i joins w_i and F r_i joins v_i (``simulate`` and
+``simulate_batch`` add them; the trial Functions take them through ``state_noise`` and ``output_noise``).
 
 u(t) is held between the samples u_i at t_i = i dT (zero-order hold, or linear). Every sample
 interval is cut at the offsets tau mod dT and 2 tau mod dT, where the input jumps reappear through
@@ -170,6 +173,7 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
             exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
             model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
             parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}",
+                     *(["discrete"] if plant.discrete else []),
                      *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                      f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
                      "sweep" if delay is None else f"fixed {options[1]!r}"]
@@ -196,9 +200,37 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca
     """
     p = check_problem(problem)
     _check_substeps(substeps)
+    if p.plant.discrete:
+        if delay is None:
+            raise SymilcValueError("delay", "is None for a discrete-time plant", "give the delay: d = tau / dT samples")
+        return _discrete_trial(p, p.check_delay(delay))
     if delay is None:
         return _sweep_trial(p, int(substeps))
     return _fixed_trial(p, int(substeps), p.check_delay(delay))
+
+
+def _discrete_trial(problem, delay: float) -> ca.Function:
+    """A discrete-time plant's trial, the fixed build's signature: x_{i+1} = f(x_i, x_{i-d}, t_i) + B u_i
+    + dist w + w_i with d = round(tau / dT), x_j = history(t_j) (default x_0) for j < 0; u is applied per
+    sample (``linear_hold`` has no meaning here and is ignored)."""
+    plant, N, times, dT = problem.plant, problem.N, problem.timepts, problem.sample_time
+    fn = plant.functions()
+    n, m, r = plant.n, plant.m, plant.r
+    d = int(round(delay / dT))
+    U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
+    DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
+    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    past = None if plant.history is None else ca.Function("h", [plant.t, plant.p], [plant.history])
+    xs = [X0]
+    for i in range(N):
+        lag = xs[i - d] if i >= d else (X0 if past is None else past(times[i] - d * dT, PP))
+        x = xs[i]
+        xs.append(fn.f(times[i], x, lag, PP) + ca.mtimes(fn.B(times[i], x, PP), U[:, i])
+                  + DD * fn.w(times[i], x, PP) + W[:, i])
+    X_all = ca.horzcat(*xs)
+    Y_all = fn.g.map(N + 1)(times[None, :], X_all, PP) + DD * fn.v.map(N + 1)(times[None, :], PP)
+    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
+                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
 
 
 def _check_substeps(substeps) -> None:
@@ -314,11 +346,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
     def time_terms(offset):
         t_ = t_i + offset
-        return t_, ca.mtimes(fn.B(t_, P), u_i + lin * (offset / dT) * (u_next - u_i))
+        return t_, u_i + lin * (offset / dT) * (u_next - u_i)
 
     def F(terms, x, xt):
-        t_, Bu = terms
-        return fn.f(t_, x, xt, P) + Bu + dist * fn.w(t_, x, P) + w_i
+        t_, u_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
+        return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_i
 
     x = X
     d = F(time_terms(0), x, delayed(0, [], 0.0))
@@ -448,7 +480,7 @@ def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
     n_p = len(plant.parameters)
     everything = located + list(restarts.values())
     return _FixedLayout(starts, lengths, offsets, located, restarts, max(lag for lag, _, _ in everything),
-                        not ca.depends_on(plant.B, plant.p) if n_p else True,
+                        not plant.state_dependent_B and not (n_p and ca.depends_on(plant.B, plant.p)),
                         not ca.depends_on(plant.w, ca.vertcat(plant.x, plant.p)),
                         not (n_p and ca.depends_on(plant.v, plant.p)))
 
@@ -461,7 +493,7 @@ class _FixedLayout:
     located: list[tuple]   # per stage time: (lag, step, theta) of its lookup x(t - tau); from the left on a node
     restarts: dict         # step -> the lookup of its first stage, where it differs from the left one
     lags: int
-    table_B: bool          # B(t), w(t), v(t) depend on t alone: tabulated at the nominal parameters
+    table_B: bool          # B, w, v depend on t alone: tabulated at the nominal parameters
     table_w: bool
     table_v: bool
 
@@ -506,10 +538,12 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
             row = len(offsets) * n * m
         else:
-            B = fn.B(t, P)
+            B = fn.B(t, x, P)   # a state-dependent B(x, t) (or one with parameters) at the stage's state
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
         if not table_w:
             return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+        if plant.state_dependent_B:   # B u changes with the stage's state: no bracket to share
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i)
         if k not in forcing:
             forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
@@ -548,7 +582,7 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
 
     # the tables' rows: B(t), w(t) at the stage times of the interval from t_i, and v(t_i)
     p0 = plant.nominal_params
-    row = ([ca.vec(fn.B(T + off, p0)) for off in offsets] if table_B else []) + \
+    row = ([ca.vec(fn.B(T + off, ca.DM.zeros(n), p0)) for off in offsets] if table_B else []) + \
           ([fn.w(T + off, ca.DM.zeros(n), p0) for off in offsets] if table_w else [])
     terms = ca.Function("symilc_terms", [T], [ca.vertcat(ca.SX(0, 1), *row)])
     v_term = ca.Function("symilc_v_term", [Ts], [fn.v(Ts, p0) if layout.table_v else ca.SX(0, 1)])
@@ -784,6 +818,11 @@ class FixedTrial:
         self._lanes: ctypes.CDLL | None | bool = False  # False: not tried yet
         self._local = threading.local()
 
+    def __reduce__(self):
+        """Pickled as its library's path and grid: a worker loads the library from the same compile cache, and only
+        when the cache trusts it (``_restore_fixed``)."""
+        return _restore_fixed, (self._library, self._tables[0].copy())
+
     def lanes(self) -> ctypes.CDLL | None:
         """The SIMD build, compiled on first use from the C source kept beside the library."""
         if self._lanes is False:
@@ -905,6 +944,8 @@ def _keep(memory_key: str, trial) -> None:
 
 
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
+    if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
+        return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay), False)
     library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
         if library is not None and trusted(library):
@@ -914,6 +955,14 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
     return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler)) or \
         CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+
+
+def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
+    """An unpickled FixedTrial: its library loaded only when the compile cache trusts it."""
+    if not trusted(library):
+        raise SymilcValueError("compiled trial", f"{str(library)!r} is not a library this machine's compile cache trusts",
+                               "build the law where it runs (a study's workers share the machine's compile cache)")
+    return FixedTrial(library, timepts)
 
 
 def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False) -> FixedTrial | None:
@@ -932,7 +981,7 @@ def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None
     ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial; None when no C compiler is found
     (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
     compiler = _compiler()
-    if compiler is None:
+    if compiler is None or problem.plant.discrete:
         return None
     memory_key = f"{trial_key(problem, substeps, delay)} {compiler} derivatives"
     with _LOCK:
@@ -949,7 +998,7 @@ def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[Compiled
     """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed)."""
     if build not in BUILDS:
         raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
-    if build == "sweep":
+    if build == "sweep" and not problem.plant.discrete:
         return _compiled_trial(problem, substeps, None), False
     return _compiled_trial(problem, substeps, tau), True
 
@@ -1021,6 +1070,9 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     Jacobians along them and the probe's own error (at 2x its steps, within max_substeps); a probe
     that blew up is run again at the steps it suggests."""
     plant, times = p.plant, p.timepts
+    if plant.discrete:   # the trial is the recursion x_{i+1} = f(...) itself: there is no integrator step to choose
+        return StepChoice(1, False, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True,
+                          "discrete time: the trial is the plant's own recursion, no integrator step")
     probe = policy.min_substeps if given is None else given
     corners = _parameter_corners(plant)
     if plant.history is None:
@@ -1105,6 +1157,9 @@ def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lea
                            "give samples of shape {shape}", lead)
     output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
                             "give samples of shape {shape}", lead)
+    if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i
+        state_noise, output_noise = ((noise + forcing, per_trial) for (noise, per_trial), forcing
+                                     in zip((state_noise, output_noise), p.known_forcing, strict=True))
     flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
     return [u, x0, params, *flags, state_noise, output_noise]
 
@@ -1183,7 +1238,7 @@ class TrialSimulator:
             return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        if build == "fixed" or (build == "auto" and distinct.size <= _BATCH_DELAYS):
+        if build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
                 part = [a[rows] if f else a for a, f in zip(args, per_trial)]

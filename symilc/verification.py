@@ -24,7 +24,14 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from symilc.bounds import plant_bounds, require_full_rank
-from symilc.condition import condition, frozen_time_factor, initial_factor, parameter_scenarios
+from symilc.condition import (
+    RelativeDegree,
+    condition,
+    frozen_time_factor,
+    initial_factor,
+    parameter_scenarios,
+    relative_degrees,
+)
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
@@ -42,6 +49,7 @@ from symilc.lifted import (
     sampled_map,
     uses_operator,
 )
+from symilc.model_laws import fixed_point
 from symilc.norms import parse_norm
 from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
@@ -49,7 +57,8 @@ from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, short
 
 STATUSES = ("pass", "fail", "unknown")
-KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain")
+KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain", "relative degree",
+         "fixed point")
 PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
 
 
@@ -156,6 +165,9 @@ class Verdict(Result):
         return {"problem": self.problem, "checks": [asdict(c) for c in self.checks], "verdict": self.verdict,
                 "status": self.status, "converges": self.converges, "paper_conditions": self.paper_conditions,
                 "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios],
+                "relative_degree": (list(self.results["relative_degree"].degrees)
+                                    if "relative_degree" in self.results else None),
+                "not_stated": self.results.get("not_stated", []),
                 "budget": self.budget.to_dict(), "products": self.products}
 
     @property
@@ -243,6 +255,38 @@ def _paper_conditions(checks) -> dict:
 
 def _status(ok: bool | None) -> str:
     return "unknown" if ok is None else ("pass" if ok else "fail")
+
+
+MODEL_LAW_NAMES = ("noilc", "newton", "gradient")
+APPLYING_LAWS = "the model-based laws noilc (norm-optimal), newton (Gauss-Newton) and gradient"
+
+
+def _relative_degree(problem, desired) -> RelativeDegree:
+    """Each output's relative degree along x_d (at most 64 of its samples), else at x_1(0) on the sample grid."""
+    if desired.x.size:
+        pick = np.unique(np.linspace(0, desired.timepts.size - 1, 64).astype(int))
+        return relative_degrees(problem, desired.timepts[pick], desired.x[pick], "x_d")
+    pick = np.unique(np.linspace(0, problem.N, 64).astype(int))
+    return relative_degrees(problem, problem.timepts[pick], problem.x0, "x_1(0)")
+
+
+def _not_stated(problem, degree: RelativeDegree, desired) -> list[dict]:
+    """The paper's conditions that cannot be stated for this plant and task (or only in part), and why."""
+    out = []
+    if problem.plant.discrete:
+        why = ("a discrete-time plant: Assumptions 1-4, (7), (6) and r(w) are stated for x' = f + B u in continuous "
+               "time; the sampled map and its certificate are the verdict")
+        return [{"condition": c, "stated": "no", "why": why} for c in ("A1", "A2", "A3", "A4", "(7)", "(6)", "r(w)")]
+    if desired is None or desired.x.size == 0:
+        why = "no desired trajectory x_d with g(x_d, t) = y_d (r < n leaves a family, or none is realizable)"
+        out += [{"condition": c, "stated": "no", "why": why} for c in ("A1", "A2", "A3", "A4", "(7)", "(6)")]
+    if not degree.one:
+        why = f"{degree.describe()}: g_x B is singular, and (7), (6) and r(w) presuppose relative degree one"
+        out += [{"condition": c, "stated": "no", "why": why} for c in ("(7)", "(6)", "r(w)")]
+    if problem.plant.state_dependent_B:
+        why = "B depends on x: B_L, Itilde and g_x B are taken along x_d, not uniformly in x"
+        out += [{"condition": c, "stated": "along x_d only", "why": why} for c in ("A3", "(7)", "(6)")]
+    return out
 
 
 def _a1(problem, desired) -> Check:
@@ -728,20 +772,63 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
-    desired = desired_trajectory(problem) if desired is None else desired
+    gain_law = not (model_based or hasattr(law, "error_map") or law in MODEL_LAW_NAMES)
+    if desired is None and not gain_law and (problem.plant.is_linear or problem.plant.discrete):
+        # a model-based law on a plant linear in the state (its sampled map is the same at every point) or in
+        # discrete time (x_d and (2) are continuous-time notions): along the law's fixed point on the model
+        desired = fixed_point(problem, delay=getattr(law, "delay", None))
+        why = ("the plant is linear in the state, so the model-based law's sampled map is the same at every point"
+               if problem.plant.is_linear else "a discrete-time plant: x_d of (2) is a continuous-time notion")
+        checks = [Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "unknown", f"not sought: {why}",
+                        kind="A1")]
+    elif problem.plant.discrete and gain_law:
+        bar.close()
+        results = {"not_stated": _not_stated(problem, None, None)}
+        return Verdict(problem.name, [], "law (5)+(6) does not apply: it and its conditions are stated in continuous "
+                       f"time (derivatives of the error at t + tau_j), and the plant is discrete-time; the laws that "
+                       f"apply: {APPLYING_LAWS} (symilc verify MODEL --law noilc)", None, results,
+                       checked="the plant's time base")
+    else:
+        desired = desired_trajectory(problem) if desired is None else desired
+        checks = [_a1(problem, desired)]
     bar.update()
     bar.set_postfix_str("Assumptions 1-4")
     results = {"desired": desired}
-    checks = [_a1(problem, desired)]
-    if desired.x.size == 0:
-        bar.close()
-        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
-        return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails)",
-                       None, results, checked="nothing: no x_d")
     design, described = scenario_design(problem.plant, budget.max_vertices, budget.seed)
     if given_points is not None:
         design = np.unique(np.vstack([design, given_points]), axis=0)
         described += f"; plus {len(given_points)} given parameter point(s)"
+    degree = _relative_degree(problem, desired)
+    results["relative_degree"] = degree
+    checks.append(Check("relative degree", max((d for d in degree.degrees if d is not None), default=None),
+                        "1 (law (5)+(6): g_x B of full rank)" if gain_law else "any (a model-based law)",
+                        _status(degree.one) if gain_law else "pass", degree.describe(), kind="relative degree"))
+    if gain_law and not degree.one:
+        bar.close()
+        results["not_stated"] = _not_stated(problem, degree, desired)
+        return Verdict(problem.name, checks, f"law (5)+(6) does not apply: {degree.describe()}, so g_x B has no "
+                       f"full rank and the learning gain acts on no first derivative of the error; the laws that "
+                       f"apply: {APPLYING_LAWS} (symilc verify MODEL --law noilc)", None, results,
+                       checked="the relative degree")
+    if desired.x.size == 0 and gain_law:
+        bar.close()
+        results["not_stated"] = _not_stated(problem, degree, desired)
+        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
+        return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails); "
+                       f"the model-based laws need none: {APPLYING_LAWS}", None, results, checked="nothing: no x_d")
+    if desired.x.size == 0 or desired.method == "fixed point":   # a model-based law, along its model's fixed point
+        bar.set_postfix_str("fixed point")
+        law_obj = _law(problem, None, law, None)
+        if desired.method != "fixed point":
+            desired = fixed_point(problem, delay=getattr(law_obj, "delay", None))
+        results["desired"], results["not_stated"] = desired, _not_stated(problem, degree, None)
+        checks.append(Check("model fixed point", float(np.max(desired.residual)), "settled",
+                            _status(desired.success), desired.message, kind="fixed point"))
+        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
+                            "L, and there is no x_d; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
+        return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
+                                delay_tol, method, bar, budget)
+    results["not_stated"] = _not_stated(problem, degree, desired)
     a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
     bar.update()
@@ -760,11 +847,23 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
     bar.update()
+    return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, delay_tol,
+                            method, bar, budget)
+
+
+def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, delay_tol,
+                     method, bar, budget) -> Verdict:
+    """The sampled maps over design x delays along ``desired``, the confirmation run and the overall verdict."""
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
+    refine = delays is None
+    dT = problem.sample_time
+    every = [d * dT for d in range(round(tau1 / dT), round(tau2 / dT) + 1)]
+    if problem.plant.discrete and delays is None and len(every) <= budget.max_delays:
+        start, refine = every, False   # a discrete-time plant: every whole-sample delay of the bounds
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
-    maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design, search, delay_tol,
+    maps, taus = _scenario_grid(problem, law_obj, desired, start, refine, design, search, delay_tol,
                                 budget, method)
     maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps
@@ -773,7 +872,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
     checks += rows
     scenarios = [_scenario(tau, pt, m) for (tau, pt), m in sorted(maps.items())]
-    refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
+    refined = (" (every whole-sample delay)" if delays is None and not refine else
+               f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
                f"{budget.max_delays} delays)" if delays is None else " (as given)")
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
@@ -789,7 +889,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.update()
     bar.close()
     converges = _converges(maps)
-    return Verdict(problem.name, checks, _overall(problem, checks, converges, rows, maps), converges, results,
+    around = "the model's own fixed point (no x_d)" if desired.method == "fixed point" else "x_d"
+    return Verdict(problem.name, checks, _overall(problem, checks, converges, rows, maps, around), converges, results,
                    scenarios, checked, budget)
 
 
@@ -831,7 +932,7 @@ def _converges(maps) -> bool | None:
     return True if all(d in (Decision.CONVERGES, Decision.FIXED_POINT_FAMILY) for d in decisions) else None
 
 
-def _overall(problem, checks, converges, rows, maps) -> str:
+def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str:
     c7 = next(c for c in checks if c.kind == "(7)")
     on7 = (f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} "
            f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
@@ -852,7 +953,7 @@ def _overall(problem, checks, converges, rows, maps) -> str:
     if converges is True:
         worst = max(decided, key=lambda c: c.value)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
-        head = f"converges locally around x_d at every one of the {len(rows)} checked scenarios"
+        head = f"converges locally around {around} at every one of the {len(rows)} checked scenarios"
         if family:
             lim = family[0].limit
             where = ("" if lim is None else
