@@ -32,6 +32,8 @@ lifted matrices, for small N only.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -39,6 +41,7 @@ from symilc import pointwise
 from symilc.condition import left_inverse
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
+from symilc.law_protocol import LawCapabilities
 from symilc.problem import parse_delay_bounds
 from symilc.qfilter import QFilter
 
@@ -215,6 +218,11 @@ class LearningLaw:
         return gu, gy, wx0.copy()
 
     @property
+    def capabilities(self) -> LawCapabilities:
+        """The law protocol's optional parts (``symilc.law_protocol``): an affine law with an exact transpose."""
+        return LawCapabilities(transpose=True, causal=self.causal, affine=True, gain=self.gain, q_filter=self.q_filter)
+
+    @property
     def causal(self) -> bool:
         """u_{k+1}[i] reads e_k only up to sample i + 1 (no Q, D reaching at most one sample ahead), so the
         trial-to-trial map is block-lower-triangular and its eigenvalues are those of its diagonal blocks."""
@@ -295,6 +303,11 @@ class PaperLaw(DifferenceLaw):
         shifts = parse_delay_bounds(problem.delay_bounds if delay_bounds is None else delay_bounds, problem.horizon)
         super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state, derivative=derivative,
                          shifts=shifts)
+
+    @property
+    def capabilities(self) -> LawCapabilities:
+        """As ``LearningLaw``'s, anticipating by (tau1, tau2): the frozen-time factor r(w) applies."""
+        return replace(super().capabilities, anticipation=self.shifts)
 
     def _options(self) -> dict:
         return {"derivative": self.derivative, "delay_bounds": list(self.shifts)}

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from symilc.errors import SymilcValueError, check_choice
+from symilc.law_protocol import capabilities
 
 OPERATOR_SIZE = 800       # method="auto": the dense path up to this many coordinates z = (x0, u), else operators
 #   (one map, tau = 0.035: formed 2.1 s vs matrix-free 2.6 s at 602 coordinates, 7.9 vs 7.2 s at 902 and 43.6 vs 8.4 s
@@ -245,7 +246,7 @@ def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
     in one call when the law accepts a leading batch axis, else one call each. A law with its own
     ``jacobians(u, y, x0)`` (the model-based laws: exact, also where the law is not affine) gives them itself.
     """
-    if hasattr(law, "jacobians"):
+    if capabilities(law).jacobians:
         return law.jacobians(u, y, x0)
     u, y, x0 = (np.asarray(a, dtype=float) for a in (u, y, x0))
     sizes = [u.size, y.size, x0.size]
@@ -467,9 +468,9 @@ def uses_operator(problem, law, method: str = "auto") -> bool:
     coordinates for a law with a transpose whose map is neither causal nor a program's."""
     check_choice(method, METHODS, "method")
     size = problem.plant.n + (problem.N + 1) * problem.plant.m
+    offers = capabilities(law)
     return method == "operator" or (method == "auto" and size > OPERATOR_SIZE
-                                    and hasattr(law, "linear_update_transpose") and not getattr(law, "causal", False)
-                                    and not getattr(law, "needs_program", False))
+                                    and offers.transpose and not offers.causal and not offers.program)
 
 
 def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
@@ -501,7 +502,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 20
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
     dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
     error_norm, by_norm = None, False
-    if hasattr(law, "local_law"):   # a model-based law: the affine law its update equals near x_d on this plant
+    if capabilities(law).local:   # a model-based law: the affine law its update equals near x_d on this plant
         local, error_norm, by_norm = law.local_law(u_d, x0, dy_du, dy_dx0)
         law, law_jac = local, (law_jac if local is law else None)
     if law_jac is None:   # an affine law's Jacobians do not depend on the point: callers may pass them once
@@ -577,10 +578,11 @@ def trial_map_operator(problem, law, delay: float, desired, params=None):
 
     from symilc.sensitivities import linearize_trial
 
-    if not hasattr(law, "linear_update_transpose"):
+    offers = capabilities(law)
+    if not offers.transpose:
         raise SymilcValueError("method", f"'operator' needs a law with linear_update and its transpose "
                                f"({type(law).__name__} has none)", "use method='dense' for this law")
-    if getattr(law, "causal", False):
+    if offers.causal:
         raise SymilcValueError("method", f"'operator' cannot give the radius of {type(law).__name__}'s causal map: "
                                "it is block-lower-triangular and defective, so its eigenvalues must come from the "
                                "diagonal blocks, which the matrix-free path does not form",

@@ -37,6 +37,7 @@ from scipy.special import softmax
 from symilc import pointwise
 from symilc.condition import parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.law_protocol import LawCapabilities
 from symilc.laws import LearningLaw
 from symilc.problem import as_floats, as_vector
 from symilc.sensitivities import linearize_trial
@@ -184,11 +185,18 @@ class ModelBasedLaw(LearningLaw):
         return p.input_samples(u, "point"), as_vector(x0, "point", self.n)
 
     def _linearize(self, u, x0) -> list:
-        """[(linearization, weight)] per scenario at (u, x0); with the dense G when the law solves densely."""
+        """[(linearization, weight, G)] per scenario at (u, x0); G dense when the law solves densely, else None."""
+        return self._with_matrices(self._trials(u, x0))
+
+    def _trials(self, u, x0) -> list:
+        """[(linearization, weight)] per scenario: the design model's trials at (u, x0), J as products."""
+        return [(linearize_trial(self.problem, u, x0, delay=delay, params=params, disturbances=self.disturbances,
+                                 substeps=self.substeps, compile=self.compile), w) for delay, params, w in self.scenarios]
+
+    def _with_matrices(self, trials) -> list:
+        """The trials with their dense G = [J_u, J_x0 P0] when the law solves densely (else None)."""
         models = []
-        for delay, params, w in self.scenarios:
-            lin = linearize_trial(self.problem, u, x0, delay=delay, params=params, disturbances=self.disturbances,
-                                  substeps=self.substeps, compile=self.compile)
+        for lin, w in trials:
             G = None
             if self.dense:
                 dy_du, dy_dx0 = lin.dense()
@@ -260,6 +268,14 @@ class ModelBasedLaw(LearningLaw):
 
     def _solve(self, models, rhs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    @property
+    def capabilities(self) -> LawCapabilities:
+        """A model-based law (``symilc.law_protocol``): certified through its affine twin near e = 0 (``local_law``);
+        with J fixed and no program, also an exact transpose and its own Jacobians."""
+        fixed = not self.relinearize and not self.needs_program
+        return LawCapabilities(transpose=fixed, program=self.needs_program, jacobians=not self.needs_program,
+                               local=True)
 
     # --- the law's Jacobian, matrix-free (the interface of symilc.laws.LearningLaw) -----------------
     def _frozen_models(self):
@@ -556,56 +572,134 @@ class NormOptimalLaw(ModelBasedLaw):
         return scale * np.asarray(d.value, dtype=float)
 
 
-class NewtonLaw(NormOptimalLaw):
-    """Gauss-Newton (Newton) ILC: the norm-optimal update with J re-linearized along the last trial (u_k, x_k(0)).
+@dataclass(frozen=True)
+class InnerSolve:
+    """What the inner solve of one update did on the model (``NewtonLaw``).
 
-    Same parameters as NormOptimalLaw (``point`` is not used: J is taken at every trial), and
-    ``max_damping`` (default 1e6): each update checks its step on the model itself, without an extra trial
-    (Levenberg-Marquardt): the predicted e_{k+1} = e_k - (y_model(u_k + du, x_k(0) + dx0) - y_model(u_k, x_k(0)))
-    must be smaller than e_k in the Qe-norm (the weighted sum over scenarios), else R and R0 are multiplied
-    by 10 and the step solved again, up to ``max_damping``. Every update starts from the given R: stateless.
+    Attributes
+    ----------
+    iterations : int
+        Gauss-Newton / Levenberg-Marquardt steps taken (each one re-linearizes the model at the new input).
+    objective : float
+        The model-corrected objective at the update: sum_s w_s ||e_k - (y_s(u_k + d) - y_s(u_k))||_Qe^2
+        + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2 (its value at d = 0 is ``start``).
+    start : float
+        The objective at d = 0.
+    stopped : str
+        "converged" (a step decreased the objective by at most ``inner_tol`` of its value), "budget" (``inner``
+        steps taken), or "damping" (no step within ``max_damping`` decreased it).
+    """
+
+    iterations: int
+    objective: float
+    start: float
+    stopped: str
+
+
+class NewtonLaw(NormOptimalLaw):
+    """Gauss-Newton (Newton) ILC: each update solves the model-corrected problem on the model, re-linearized.
+
+    With the model's trial y_s(u, x0) (scenario s; one scenario by default) and the measured error e_k, the
+    update d = (du, c) minimizes
+
+        f(d) = sum_s w_s ||e_k - (y_s(u_k + du, x_k(0) + P0 c) - y_s(u_k, x_k(0)))||_Qe^2
+               + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2,
+
+    the norm-optimal objective with the model's prediction of e_{k+1} corrected by the measured trial (the
+    problem rockit's ILC example solves every trial). ``inner`` Gauss-Newton steps from d = 0 (warm start:
+    the last trial's input), each with J re-linearized at the current u_k + du and solved like
+    ``NormOptimalLaw`` (Cholesky on the dense J, or conjugate gradients on J v and J^T w: matrix-free). A step
+    must decrease f on the model itself, without an extra trial (Levenberg-Marquardt): else R and R0 in the
+    step's normal equations are multiplied by 10 and the step solved again, up to ``max_damping`` (the first
+    step is then taken as it is, a later one ends the solve). The solve stops when a step decreases f by at
+    most ``inner_tol`` times its value, or after ``inner`` steps. ``inner=1`` is the one-step Gauss-Newton ILC
+    linearized at the last trial. Every update starts from the given R: stateless; ``last_inner`` says
+    what the last update's solve did (``InnerSolve``). Constrained and worst-case laws take one program step.
+
+    Near the fixed point (e = 0, S = 0) the solution's derivative in e_k is that of the one-step law (the
+    terms from J's change are proportional to the residual, which vanishes there), so the certificate is the
+    same: that of the norm-optimal law linearized at the point (``frozen``).
 
     Parameters
     ----------
+    inner : int
+        Gauss-Newton steps per update, at most (default 20: the rockit example converges in fewer).
+    inner_tol : float
+        Relative decrease of f below which the solve stops (default 1e-10).
     max_damping : float
-        The largest factor on R and R0 before a step is taken as it is.
+        The largest factor on R and R0 in a step's normal equations.
     **options
-        problem and the rest: as for ``NormOptimalLaw`` (but ``point``).
+        problem and the rest: as for ``NormOptimalLaw`` (but ``point``: J is taken at every trial).
     """
 
     kind = "newton"
     relinearize = True
 
-    def __init__(self, problem, *, max_damping: float = 1e6, **options):
+    def __init__(self, problem, *, inner: int = 20, inner_tol: float = 1e-10, max_damping: float = 1e6, **options):
+        if isinstance(inner, bool) or not isinstance(inner, (int, np.integer)) or inner < 1:
+            raise SymilcValueError("inner", f"is {inner!r}", "give the number of Gauss-Newton steps per update, >= 1")
+        self.inner = int(inner)
+        self.inner_tol = float(_weight(inner_tol, 1, "inner_tol", positive=True)[0])
         self.max_damping = float(_weight(max_damping, 1, "max_damping", positive=True)[0])
+        self.last_inner: InnerSolve | None = None
         super().__init__(problem, **options)
 
     def _point(self, point):
         return None
 
+    def _objective(self, residuals, d: np.ndarray, U: np.ndarray) -> float:
+        """f(d) for one row: the scenarios' weighted fits of the residuals and the penalties on d and u_k + du."""
+        qe, nu = self._qe(), self.count * self.m
+        fit = sum(w * float(np.sum(qe * r ** 2)) for r, w in residuals)
+        u_next = (U + d[:nu]).reshape(self.count, self.m)
+        return fit + float(np.sum((self._reg() - self._s()) * d ** 2)) + float(np.sum(self.S * u_next ** 2))
+
     def _direction(self, models, E, U):
         if self.needs_program:
             return super()._direction(models, E, U)
-        from symilc.simulation import simulate
-
         qe, nu = self._qe(), self.count * self.m
-        rhs = self._rhs(models, E, U)
-        now = float(np.sum(qe * E ** 2))
-        damping = 1.0
-        while True:
-            D = self._solve(models, rhs, damping)
-            if damping * 10 > self.max_damping:
-                return D
-            predicted = 0.0
-            for lin, w, _ in models:
-                sim = simulate(self.problem, lin.u + D[0, :nu].reshape(self.count, self.m),
-                               x0=lin.x0 + self.P0 @ D[0, nu:], delay=lin.delay, params=lin.params,
-                               disturbances=self.disturbances, substeps=self.substeps, build="fixed")  # lin.y's build
-                change = (sim.y - lin.y).reshape(-1) if sim.success else np.full(E.shape[1], np.inf)
-                predicted += w * float(np.sum(qe * (E[0] - change) ** 2))
-            if predicted < now:
-                return D
-            damping *= 10.0
+        base = [lin for lin, _, _ in models]
+        d = np.zeros((1, self.size))
+        U_ext = np.hstack([U, np.zeros((1, self.P0.shape[1]))])
+        residuals = [(E[0], w) for _, w, _ in models]
+        start = f = self._objective(residuals, d[0], U[0])
+        stopped, steps = "budget", 0
+        for step in range(self.inner):
+            fits = sum(w * self._adjoint(lin, G, (r * qe)[None])
+                       for (lin, w, G), (r, _) in zip(models, residuals, strict=True))
+            rhs = fits - (self._reg() - self._s()) * d - self._s() * (U_ext + d)
+            damping, accepted = 1.0, None
+            while accepted is None:
+                trial = d + self._solve(models, rhs, damping)
+                try:
+                    trials = self._trials(base[0].u + trial[0, :nu].reshape(self.count, self.m),
+                                          base[0].x0 + self.P0 @ trial[0, nu:])
+                    moved = [(E[0] - (lin.y - b.y).reshape(-1), w) for (lin, w), b in zip(trials, base, strict=True)]
+                    value = self._objective(moved, trial[0], U[0])
+                except SymilcValueError:   # the model's trial fails there: a shorter step
+                    value = np.inf
+                if value < f:
+                    accepted = (trial, trials, moved, value)
+                elif damping * 10 > self.max_damping:
+                    if step == 0:
+                        self.last_inner = InnerSolve(1, float(value), start, "damping")
+                        return trial
+                    accepted = False
+                else:
+                    damping *= 10.0
+            if accepted is False:
+                stopped = "damping"
+                break
+            d, trials, residuals, value = accepted
+            steps += 1
+            decrease, f = f - value, value
+            if decrease <= self.inner_tol * f:
+                stopped = "converged"
+                break
+            if step + 1 < self.inner:
+                models = self._with_matrices(trials)
+        self.last_inner = InnerSolve(steps, float(f), start, stopped)
+        return d
 
 
 class GradientLaw(ModelBasedLaw):
@@ -764,85 +858,16 @@ def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int, precon
 MODEL_LAWS = {"noilc": NormOptimalLaw, "newton": NewtonLaw, "gradient": GradientLaw}
 
 
-@dataclass
-class LawComparison:
-    """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
-    its certificate (worst sampled-map spectral radius over ``delays``, and for model-based laws the worst
-    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach."""
-
-    names: list
-    error_sup: list
-    radius: list
-    error_norm: list
-    messages: list
-    delays: list
-    first_sup: float
-    learnable: bool
-    message: str
-
-    def to_dict(self) -> dict:
-        return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
-                "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
-                "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
-                "message": self.message}
+_MOVED = {"compare_laws", "LawComparison", "UNLEARNABLE"}
 
 
-UNLEARNABLE = 1e10   # a first trial whose error reaches this is far outside any linearization
+def __getattr__(name: str):
+    """``compare_laws`` and ``LawComparison`` moved to ``symilc.comparison`` (above the laws it compares)."""
+    if name in _MOVED:
+        import warnings
 
+        from symilc import comparison
 
-def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model_iterations: int = 15) -> LawComparison:
-    """The paper's law with and without Q (cutoff ``q_filter`` rad/s), the D-type law (all with ``gain``, when
-    there is one) and the norm-optimal and Newton laws, each learning ``iterations`` (model-based:
-    ``model_iterations``) trials at the problem's delay with its w, v, and certified by the sampled map at
-    tau1, mid, tau2 along x_d. When the first trial diverges or its error reaches 1e10, no law is run.
-    """
-    from symilc.desired import desired_trajectory, resample
-    from symilc.gain import as_gain
-    from symilc.laws import DTypeLaw, PaperLaw
-    from symilc.learning import learn
-    from symilc.lifted import sampled_map
-    from symilc.problem import check_problem
-    from symilc.simulation import simulate
-
-    p = check_problem(problem)
-    tau1, tau2 = p.delay_bounds
-    delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
-    first = simulate(p, p.u0)
-    first_sup = float(np.max(np.abs(p.reference_samples() - first.y))) if first.success else float("inf")
-    if not first.success or not first_sup < UNLEARNABLE:
-        what = first.message if not first.success else f"its error reaches sup|e| = {first_sup:.3g}"
-        return LawComparison([], [], [], [], [], delays, first_sup, False,
-                             f"no law can learn this task: the first trial (u_1, x_1(0)) already diverges ({what}); "
-                             "a model-based law would have to linearize along that trajectory, and the paper's law "
-                             "acts on the same error")
-    gain = None if gain is None and p.gain is None else as_gain(gain, p)
-    laws = []
-    if gain is not None:
-        laws += [("paper (5)+(6)", lambda: PaperLaw(p, gain), iterations),
-                 (f"paper with Q ({q_filter:g} rad/s)", lambda: PaperLaw(p, gain, q_filter=q_filter), iterations),
-                 ("D-type", lambda: DTypeLaw(p, gain), iterations)]
-    laws += [("norm-optimal (J along x_d)", lambda: NormOptimalLaw(p), model_iterations),
-             ("Newton (J along the last trial)", lambda: NewtonLaw(p), model_iterations)]
-    desired = desired_trajectory(p)
-    out = LawComparison([], [], [], [], [], delays, first_sup, True,
-                        "" if gain is not None else "the model proposes no gain: the paper's and D-type laws are not run")
-    for name, make, k in laws:
-        try:
-            law = make()
-            run = learn(p, law, iterations=k, progress=False)
-            maps = [sampled_map(p, law, tau, resample(p, desired, p.timepts, tau)) for tau in delays] \
-                if desired.success else []
-        except SymilcValueError as exc:
-            out.names.append(name)
-            out.error_sup.append(np.zeros(0))
-            out.radius.append(None)
-            out.error_norm.append(None)
-            out.messages.append(f"not run: {exc}")
-            continue
-        out.names.append(name)
-        out.error_sup.append(run.error_sup)
-        out.radius.append(max(m.full.spectral_radius for m in maps) if maps else None)
-        norms = [m.error_norm for m in maps if m.error_norm is not None]
-        out.error_norm.append(max(norms) if norms else None)
-        out.messages.append(run.message)
-    return out
+        warnings.warn(f"symilc.model_laws.{name} moved to symilc.comparison.{name}", DeprecationWarning, stacklevel=2)
+        return getattr(comparison, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -31,7 +31,7 @@ from symilc.synthesis import parse_scenarios, parse_structure, synthesize
 from symilc.verification import verify
 
 ANALYSES = ("synthesis", "verification", "learning")   # in the order they run
-OPTIONAL = ("laws",)   # run only when asked for: the laws side by side (symilc.model_laws.compare_laws)
+OPTIONAL = ("laws",)   # run only when asked for: the laws side by side (symilc.comparison.compare_laws)
 STATUSES = ("ok", "failed", "skipped")
 NUMERICAL_FAILURES = (np.linalg.LinAlgError, FloatingPointError)
 MODEL_GAIN = "the model's proposed gain"
@@ -156,7 +156,7 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     progress : bool, optional
         The learning runs' progress line on stderr (default: only on a terminal).
     laws : bool
-        Also compare the laws side by side (the record "laws": ``symilc.model_laws.compare_laws`` with the
+        Also compare the laws side by side (the record "laws": ``symilc.comparison.compare_laws`` with the
         chosen gain, Q at ``q_filter`` or 10 rad/s).
 
     Returns
@@ -201,7 +201,7 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     if "learning" not in records:
         records["learning"] = attempt("learning", learning)
     if laws:
-        from symilc.model_laws import compare_laws
+        from symilc.comparison import compare_laws
 
         cutoff = 10.0 if q_filter is None else q_filter.cutoff
         records["laws"] = attempt("laws", lambda: compare_laws(problem, chosen, q_filter=cutoff, iterations=iterations))

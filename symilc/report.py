@@ -376,7 +376,7 @@ class _Context:
     failed: dict
     study: object = None
     files: dict = field(default_factory=dict)
-    laws: object = None   # a symilc.model_laws.LawComparison, when the laws were compared
+    laws: object = None   # a symilc.comparison.LawComparison, when the laws were compared
 
     def result(self, key: str):
         return {"verification": self.verdict, "synthesis": self.synthesis, "learning": self.runs or None,
@@ -652,7 +652,7 @@ def _laws_figure(laws) -> bytes:
 
 
 def _laws_section(ctx: _Context) -> dict | None:
-    """The laws side by side (``symilc.model_laws.compare_laws``): error norms on one log figure, certificates in
+    """The laws side by side (``symilc.comparison.compare_laws``): error norms on one log figure, certificates in
     one table; None when the comparison was not asked for."""
     laws = ctx.laws
     if laws is None:
@@ -974,7 +974,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     study : StudyResult, optional
         A ``symilc.study`` result: adds the section "Robustness study" (and its summary to results.json).
     laws : LawComparison, optional
-        A ``symilc.model_laws.compare_laws`` result: adds the section "The laws side by side" (one log figure
+        A ``symilc.comparison.compare_laws`` result: adds the section "The laws side by side" (one log figure
         of the error norms, one table of the certificates).
 
     Returns

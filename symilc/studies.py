@@ -273,7 +273,7 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
     error does not see, the largest modulus among the other eigenvalues (``SampledMap.rate``); a Jordan
     block at 1 or a drift along the family does not converge.
     """
-    from symilc.laws import LAWS
+    from symilc.law_protocol import capabilities
     from symilc.lifted import law_jacobians, sampled_map
 
     problem, law = ctx["problem"], ctx["law"]
@@ -284,7 +284,7 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
         return np.nan, False, f"no x_d at these parameters: {desired.message}"
     if "law_jac" not in ctx:   # symilc's own laws are affine: their Jacobians, taken once at the first trial
         ctx["law_jac"] = (law_jacobians(law, problem.u0, problem.reference_samples(), problem.x0)
-                          if type(law) in LAWS.values() else None)
+                          if capabilities(law).affine else None)
     try:   # kmax=1: the rate decides here; certifying ||M^k|| < 1 is verify's job
         sm = sampled_map(problem, law, delay, desired, params=params, kmax=1, law_jac=ctx["law_jac"],
                          build=ctx["plan"].build)

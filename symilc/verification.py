@@ -27,6 +27,7 @@ from symilc.condition import condition, frozen_time_factor, initial_factor, para
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
+from symilc.law_protocol import capabilities
 from symilc.laws import make_law
 from symilc.lifted import (
     METHODS,
@@ -294,10 +295,10 @@ def _condition_checks(problem, gain, desired, norm, per_sample):
 
 def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object]:
     """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one."""
-    shifts = tuple(getattr(law, "shifts", problem.delay_bounds))
-    bounds = shifts if len(shifts) == 2 else None
+    offers = capabilities(law)
+    bounds = offers.anticipation
     per = [frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=[ps]) for ps in scenarios]
-    q = getattr(law, "q_filter", None)
+    q = offers.q_filter
     value_of = (lambda f: f.filtered_sup(q.cutoff, q.order)) if q is not None else (lambda f: f.peak)
     worst = int(np.argmax([value_of(f) for f in per]))          # the scenario of the sup, named in the row
     r = np.max([f.r for f in per], axis=0)                      # r(w): the worst scenario at each w
@@ -332,7 +333,7 @@ def _param_text(problem, params) -> str:
 def _law(problem, gain, law, q_filter):
     """The law object to verify: the given object, or one of symilc's laws by name."""
     if law is not None and not isinstance(law, str):
-        law_gain = getattr(law, "gain", None)
+        law_gain = capabilities(law).gain
         if law_gain is not None and not np.allclose(law_gain.evaluate(problem.timepts),
                                                     gain.evaluate(problem.timepts), rtol=1e-12, atol=0):
             raise SymilcValueError("gain", "differs from the gain of the law object given",
@@ -405,7 +406,7 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
     # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
-    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law, method) else
+    law_jac = (None if capabilities(law).program or uses_operator(problem, law, method) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
@@ -669,7 +670,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     check_choice(method, METHODS, "method")
     given_points = _parameter_points(problem.plant, parameters)
     norm = parse_norm(norm)
-    law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
+    law_gain = None if law is None or isinstance(law, str) else capabilities(law).gain
     gain = law_gain if gain is None else gain
     if delays is not None:
         delays = [problem.check_delay(d, "delays") for d in np.atleast_1d(delays)]
@@ -678,7 +679,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
         raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
-    model_based = gain is None and problem.gain is None and hasattr(law, "error_map")   # no L: (7), (6) do not apply
+    model_based = (gain is None and problem.gain is None and law is not None and not isinstance(law, str)
+                   and capabilities(law).local)   # no L: (7), (6) do not apply
     gain = None if without_gain or model_based else as_gain(gain, problem)
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
@@ -711,7 +713,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
-    if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
+    if capabilities(law_obj).anticipation is not None:   # r(w) is a property of the anticipatory law (5)
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
     bar.update()

@@ -283,7 +283,7 @@ def test_report_section_compares_the_laws_and_says_when_none_can_learn(tmp_path,
 
     import pypdf
 
-    from symilc.model_laws import LawComparison, compare_laws
+    from symilc.comparison import LawComparison, compare_laws
 
     seed = load_model("seed_example").problem()
     unlearnable = compare_laws(seed)

@@ -1,0 +1,97 @@
+"""The laws side by side: ``compare_laws`` runs and certifies symilc's laws on one problem (``LawComparison``).
+
+It sits above the laws it compares (``symilc.laws``, ``symilc.model_laws``), the learning loop and the
+sampled maps; it decides nothing of its own: every law's certificate is its sampled map's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from symilc.desired import desired_trajectory, resample
+from symilc.errors import SymilcValueError
+from symilc.gain import as_gain
+from symilc.laws import DTypeLaw, PaperLaw
+from symilc.learning import learn
+from symilc.lifted import sampled_map
+from symilc.model_laws import NewtonLaw, NormOptimalLaw
+from symilc.problem import check_problem
+from symilc.simulation import simulate
+
+
+@dataclass
+class LawComparison:
+    """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
+    its certificate (worst sampled-map spectral radius over ``delays``, and for model-based laws the worst
+    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach."""
+
+    names: list
+    error_sup: list
+    radius: list
+    error_norm: list
+    messages: list
+    delays: list
+    first_sup: float
+    learnable: bool
+    message: str
+
+    def to_dict(self) -> dict:
+        return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
+                "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
+                "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
+                "message": self.message}
+
+
+UNLEARNABLE = 1e10   # a first trial whose error reaches this is far outside any linearization
+
+
+def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model_iterations: int = 15) -> LawComparison:
+    """The paper's law with and without Q (cutoff ``q_filter`` rad/s), the D-type law (all with ``gain``, when
+    there is one) and the norm-optimal and Newton laws, each learning ``iterations`` (model-based:
+    ``model_iterations``) trials at the problem's delay with its w, v, and certified by the sampled map at
+    tau1, mid, tau2 along x_d. When the first trial diverges or its error reaches 1e10, no law is run.
+    """
+    p = check_problem(problem)
+    tau1, tau2 = p.delay_bounds
+    delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
+    first = simulate(p, p.u0)
+    first_sup = float(np.max(np.abs(p.reference_samples() - first.y))) if first.success else float("inf")
+    if not first.success or not first_sup < UNLEARNABLE:
+        what = first.message if not first.success else f"its error reaches sup|e| = {first_sup:.3g}"
+        return LawComparison([], [], [], [], [], delays, first_sup, False,
+                             f"no law can learn this task: the first trial (u_1, x_1(0)) already diverges ({what}); "
+                             "a model-based law would have to linearize along that trajectory, and the paper's law "
+                             "acts on the same error")
+    gain = None if gain is None and p.gain is None else as_gain(gain, p)
+    laws = []
+    if gain is not None:
+        laws += [("paper (5)+(6)", lambda: PaperLaw(p, gain), iterations),
+                 (f"paper with Q ({q_filter:g} rad/s)", lambda: PaperLaw(p, gain, q_filter=q_filter), iterations),
+                 ("D-type", lambda: DTypeLaw(p, gain), iterations)]
+    laws += [("norm-optimal (J along x_d)", lambda: NormOptimalLaw(p), model_iterations),
+             ("Newton (J along the last trial)", lambda: NewtonLaw(p), model_iterations)]
+    desired = desired_trajectory(p)
+    out = LawComparison([], [], [], [], [], delays, first_sup, True,
+                        "" if gain is not None else "the model proposes no gain: the paper's and D-type laws are not run")
+    for name, make, k in laws:
+        try:
+            law = make()
+            run = learn(p, law, iterations=k, progress=False)
+            maps = [sampled_map(p, law, tau, resample(p, desired, p.timepts, tau)) for tau in delays] \
+                if desired.success else []
+        except SymilcValueError as exc:
+            out.names.append(name)
+            out.error_sup.append(np.zeros(0))
+            out.radius.append(None)
+            out.error_norm.append(None)
+            out.messages.append(f"not run: {exc}")
+            continue
+        out.names.append(name)
+        out.error_sup.append(run.error_sup)
+        out.radius.append(max(m.full.spectral_radius for m in maps) if maps else None)
+        norms = [m.error_norm for m in maps if m.error_norm is not None]
+        out.error_norm.append(max(norms) if norms else None)
+        out.messages.append(run.message)
+    return out

@@ -1,0 +1,44 @@
+"""Newton ILC with an inner solve on the model, against rockit's ILC example (meco-group/rockit,
+examples/iterative_learning.py): the same plant, model, penalty and discretisation (``rockit_pendulum``), whose
+published error norms are the reference."""
+
+import numpy as np
+import pytest
+import rockit_pendulum as rp
+
+import symilc
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return rp.problem()
+
+
+def test_the_inner_solve_matches_rockit_trial_by_trial(pendulum):
+    law = symilc.NewtonLaw(pendulum, R=rp.MOVE_PENALTY, params=rp.MODEL, substeps=rp.MODEL_SUBSTEPS,
+                           initial_state=False)
+    run = symilc.learn(pendulum, law, iterations=11, progress=False, keep="all")
+    norms = np.sqrt(np.sum(run.e ** 2, axis=(1, 2)))          # ||y_ref - y_k||_2 over the 100 samples, as rockit
+    assert norms[0] == pytest.approx(rp.ERROR_NORMS[0], abs=1e-6)   # trial 0: the same task
+    assert norms[1] == pytest.approx(rp.ERROR_NORMS[1], rel=0.05)
+    assert norms[2] == pytest.approx(rp.ERROR_NORMS[2], rel=0.05)
+    assert norms[10] == pytest.approx(rp.LAST_ERROR_NORM, abs=1e-4)
+    assert law.last_inner.iterations >= 2 and law.last_inner.stopped in ("converged", "damping")
+    assert law.last_inner.objective < law.last_inner.start
+
+
+def test_one_inner_step_is_the_one_step_gauss_newton_law(pendulum):
+    """inner=1 linearizes once at the last trial: the same fixed point, one to two trials later than rockit."""
+    law = symilc.NewtonLaw(pendulum, R=rp.MOVE_PENALTY, params=rp.MODEL, substeps=rp.MODEL_SUBSTEPS,
+                           initial_state=False, inner=1)
+    run = symilc.learn(pendulum, law, iterations=11, progress=False, keep="all")
+    norms = np.sqrt(np.sum(run.e ** 2, axis=(1, 2)))
+    assert norms[1] > 3 * rp.ERROR_NORMS[1]                     # one step falls far short of the solved problem
+    assert norms[10] == pytest.approx(rp.LAST_ERROR_NORM, abs=1e-4)
+    assert law.last_inner.iterations == 1 and law.last_inner.stopped == "budget"
+
+
+def test_inner_options_are_checked(pendulum):
+    for options, field in ((dict(inner=0), "inner"), (dict(inner=2.5), "inner"), (dict(inner_tol=-1.0), "inner_tol")):
+        with pytest.raises(symilc.SymilcValueError, match=field):
+            symilc.NewtonLaw(pendulum, compile=False, **options)
