@@ -162,12 +162,15 @@ def _add_model_law_options(sub) -> None:
     group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
     group.add_argument("--du-max", type=float, metavar="X", help="bound |u_{k+1}[i+1] - u_{k+1}[i]| <= X")
     group.add_argument("--fixed-x0", action="store_true", help="keep x(0) fixed (default: learn it within range B(0))")
+    group.add_argument("--inner", type=int, metavar="K",
+                       help="--law newton: at most K Gauss-Newton steps on the model per update (default 20; it stops "
+                            "earlier once a step no longer decreases the model-corrected objective; 1: one step)")
 
 
 def _refuse_model_options(args) -> None:
     """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
     model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
-                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None}
+                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None, "--inner": args.inner}
     given = [name for name, value in model_options.items() if value is not None]
     if given:
         raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
@@ -194,6 +197,8 @@ def _make_law(args, problem, gain):
         if given or len(weights) > 1:
             raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
                                    "give at most --weights QE; robust and bounds need --law noilc|newton")
+        if args.inner is not None:
+            raise SymilcValueError("--inner", "does not apply to --law gradient", "use it with --law newton")
         options = {"Qe": weights[0]} if weights else {}
     else:
         if weights and len(weights) not in (2, 3):
@@ -202,6 +207,11 @@ def _make_law(args, problem, gain):
         options.update(u_max=args.u_max, du_max=args.du_max)
         if args.robust is not None:
             options.update(scenarios="vertices", robust=args.robust)
+        if args.inner is not None:
+            if args.law != "newton":
+                raise SymilcValueError("--inner", f"does not apply to --law {args.law}",
+                                       "use it with --law newton (the law that solves on the model), or leave it out")
+            options["inner"] = args.inner
     return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
 
 

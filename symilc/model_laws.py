@@ -702,54 +702,129 @@ class NewtonLaw(NormOptimalLaw):
         return d
 
 
+@dataclass(frozen=True)
+class NormEstimate:
+    """The largest eigenvalue of a symmetric positive semidefinite H (here G^T Qe G = ||Qe^(1/2) G||_2^2).
+
+    Attributes
+    ----------
+    value : float
+        The largest Ritz value theta (a lower bound of lambda_max: H's Rayleigh quotient at the Ritz vector).
+    bound : float
+        theta + ||H y - theta y|| (y the unit Ritz vector): an eigenvalue of H lies within the residual of theta,
+        and theta approximates lambda_max, so lambda_max <= ``bound``. Exact (= value) when H was formed.
+    products : int
+        Products with H spent (0 when H was formed and factored by LAPACK).
+    method : str
+        "LAPACK" (H formed) or "Lanczos" (ARPACK's on H's products, relative tolerance ``tol``).
+    """
+
+    value: float
+    bound: float
+    products: int
+    method: str
+
+
+def largest_eigenvalue(apply, size: int, tol: float, maxiter: int, seed: int = 0) -> NormEstimate:
+    """lambda_max of the symmetric PSD H given by ``apply`` (rows (K, size) -> H rows), converged to ``tol``.
+
+    Lanczos (scipy ``eigsh``, ``which="LA"``) from a seeded random start, at most ``maxiter`` restarts; the
+    bound adds the Ritz residual. Small H (size <= 2) is formed from ``size`` products and solved by LAPACK.
+    """
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+
+    if size <= 2:
+        H = apply(np.eye(size))
+        top = float(np.linalg.eigvalsh(0.5 * (H + H.T))[-1])
+        return NormEstimate(top, top, size, "LAPACK")
+    count = [0]
+
+    def matvec(v):
+        count[0] += 1
+        return apply(np.asarray(v, dtype=float).reshape(1, -1))[0]
+
+    H = LinearOperator((size, size), matvec=matvec, dtype=float)
+    v0 = np.random.default_rng(seed).standard_normal(size)
+    try:
+        vals, vecs = eigsh(H, k=1, which="LA", tol=tol, maxiter=maxiter, v0=v0)
+    except ArpackNoConvergence as exc:
+        raise SymilcValueError("norm_tol", f"{tol:g}: Lanczos did not reach it in {maxiter} restarts",
+                               "loosen norm_tol or raise norm_maxiter") from exc
+    y = vecs[:, 0] / np.linalg.norm(vecs[:, 0])
+    theta = float(vals[0])
+    residual = float(np.linalg.norm(matvec(y) - theta * y))
+    return NormEstimate(theta, theta + residual, count[0], "Lanczos")
+
+
 class GradientLaw(ModelBasedLaw):
     """Gradient ILC d = beta G^T Qe e_k with J fixed along the design trajectory, matrix-free.
 
-    beta = step / ||Qe^(1/2) G||_2^2 (``step`` in (0, 2): monotone in ||e||_Qe for the exact model),
-    the norm by ``power_iterations`` of G^T Qe G on J v and J^T w. Other parameters as NormOptimalLaw
-    (R, S, bounds and robust scenarios do not apply).
+    beta = step / s, with s an upper bound of ||Qe^(1/2) G||_2^2 = lambda_max(G^T Qe G): the largest Ritz value
+    of a Lanczos run on J v and J^T w converged to the relative tolerance ``norm_tol``, plus its residual
+    (``NormEstimate``; exact by LAPACK when the law forms G, ``solver="dense"``). For the exact model the
+    error map is I - beta G G^T Qe, whose eigenvalues lie in [1 - beta lambda_max, 1]; so with
+    beta lambda_max in [step value / bound, step] within (0, 2) (``certified_step``), ||e_k||_Qe decreases
+    monotonically. Other parameters as NormOptimalLaw (R, S, bounds and robust scenarios do not apply).
 
     Parameters
     ----------
     Qe : float or array
         Diagonal weight of the error (per output).
     step : float
-        beta ||Qe^(1/2) G||_2^2, in (0, 2).
-    power_iterations : int
-        Power iterations for ||Qe^(1/2) G||_2.
+        beta ||Qe^(1/2) G||_2^2 at the bound, in (0, 2).
+    norm_tol : float
+        Relative tolerance of the Lanczos estimate of ||Qe^(1/2) G||_2^2 (default 1e-8).
+    norm_maxiter : int
+        Lanczos restarts at most (default 1000).
+    power_iterations : int, optional
+        Deprecated (a fixed count of power iterations): use norm_tol; given, it warns and caps the restarts.
     **options
         problem, initial_state, delay, params, point, disturbances, substeps, compile: as for ``NormOptimalLaw``.
     """
 
     kind = "gradient"
 
-    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, power_iterations: int = 50, **options):
+    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, norm_tol: float = 1e-8, norm_maxiter: int = 1000,
+                 power_iterations: int | None = None, **options):
         unknown = set(options) - {"initial_state", "delay", "params", "point", "disturbances", "solver", "substeps",
                                   "compile"}
         if unknown:
             raise SymilcValueError(sorted(unknown)[0], "does not apply to GradientLaw",
-                                   "use Qe, step, power_iterations, initial_state, delay, params, point")
+                                   "use Qe, step, norm_tol, initial_state, delay, params, point")
         step = float(as_floats(step, "step", "give a number in (0, 2)"))
         if not 0 < step < 2:
             raise SymilcValueError("step", f"is {step}", "give a number in (0, 2)")
+        tol = float(_weight(norm_tol, 1, "norm_tol", positive=True)[0])
+        if power_iterations is not None:
+            import warnings
+
+            warnings.warn("GradientLaw(power_iterations=...) is deprecated: the norm is converged to norm_tol",
+                          DeprecationWarning, stacklevel=2)
+            norm_maxiter = int(power_iterations)
         self.step = step
         options.setdefault("solver", "cg")
         super().__init__(problem, Qe=Qe, **options)
         lin, _, G = self._models[0]
-        q = np.sqrt(self._qe())
-        v = np.random.default_rng(0).standard_normal((1, self.size))
-        sigma2 = 0.0
-        for _ in range(int(power_iterations)):
-            w = self._adjoint(lin, G, self._apply(lin, G, v) * q ** 2)
-            sigma2 = float(np.linalg.norm(w))
-            v = w / sigma2
-        self.beta = self.step / sigma2
+        qe = self._qe()
+        if G is not None:
+            top = float(np.linalg.norm(np.sqrt(qe)[:, None] * G, 2) ** 2)
+            self.norm = NormEstimate(top, top, 0, "LAPACK")
+        else:
+            self.norm = largest_eigenvalue(lambda v: self._adjoint(lin, G, self._apply(lin, G, v) * qe), self.size,
+                                           tol, int(norm_maxiter))
+        self.beta = self.step / self.norm.bound
+
+    @property
+    def certified_step(self) -> tuple[float, float]:
+        """The interval that holds beta ||Qe^(1/2) G||_2^2: [step value / bound, step], inside (0, 2)."""
+        return self.step * self.norm.value / self.norm.bound, self.step
 
     def _solve(self, models, rhs):
         return self.beta * rhs
 
     def describe(self) -> dict:
-        return {**super().describe(), "step": self.step, "beta": self.beta}
+        return {**super().describe(), "step": self.step, "beta": self.beta, "norm": self.norm.value,
+                "norm_bound": self.norm.bound, "norm_method": self.norm.method, "norm_products": self.norm.products}
 
 
 def _reached(*blocks: np.ndarray) -> np.ndarray:

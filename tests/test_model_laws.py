@@ -194,7 +194,14 @@ def test_gradient_law_is_monotone_with_the_exact_model():
     law = symilc.GradientLaw(p, point="first", delay=p.delay, compile=False)
     dy_du, dy_dx0 = symilc.linearize_trial(p, compile=False).dense()
     G = np.hstack([dy_du, dy_dx0 @ law.P0])
-    assert law.beta == pytest.approx(1.0 / np.linalg.norm(G, 2) ** 2, rel=1e-6)
+    exact = np.linalg.norm(G, 2) ** 2                      # LAPACK's SVD of the formed J
+    assert law.norm.method == "Lanczos" and law.norm.products > 0
+    assert law.norm.value == pytest.approx(exact, rel=1e-9)   # converged to norm_tol, not a fixed count
+    assert exact <= law.norm.bound * (1 + 1e-12) and law.beta * exact <= law.step
+    low, high = law.certified_step
+    assert 0 < low <= law.beta * exact * (1 + 1e-12) and law.beta * exact <= high < 2
+    with pytest.warns(DeprecationWarning, match="power_iterations"):
+        symilc.GradientLaw(p, point="first", delay=p.delay, compile=False, power_iterations=200)
     run = symilc.learn(p, law, iterations=20, disturbances=False, progress=False)
     assert np.all(np.diff(weighted_norms(run)) < 0)
 
@@ -253,7 +260,10 @@ def test_cli_learn_with_a_model_law(capsys):
     for argv, field in ((["--law", "paper", "--u-max", "1"], "--u-max"),
                         (["--law", "noilc", "--q-filter", "10"], "--q-filter"),
                         (["--law", "noilc", "--weights", "1"], "--weights"),
-                        (["--law", "gradient", "--robust"], "--robust")):
+                        (["--law", "gradient", "--robust"], "--robust"),
+                        (["--law", "noilc", "--inner", "3"], "--inner"),
+                        (["--law", "paper", "--inner", "3"], "--inner"),
+                        (["--law", "newton", "--inner", "0"], "inner")):
         assert main(["learn", model, *argv]) == 2
         assert field in capsys.readouterr().err
 
