@@ -142,19 +142,20 @@ def _run_verify(args) -> int:
     problem = load_problem(args.model)
     gain = _gain(args, problem)
     law = _make_law(args, problem, gain) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
-    verdict = verify(problem, gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
+    q_filter = None if args.law in MODEL_LAW_CHOICES else args.q_filter   # a law object carries its own Q
+    verdict = verify(problem, gain, law=law, q_filter=q_filter, delays=args.delays, norm=args.norm,
                      confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args))
     print(verdict.to_json() if args.json else verdict.table())
     return verdict.exit_code_for(args.strict)
 
 
 PAPER_LAW_CHOICES = ("paper", "d", "p")
-MODEL_LAW_CHOICES = ("noilc", "newton", "gradient")
+MODEL_LAW_CHOICES = ("noilc", "newton", "gradient", "inverse")
 LAW_CHOICES = PAPER_LAW_CHOICES + MODEL_LAW_CHOICES
 
 
 def _add_model_law_options(sub) -> None:
-    group = sub.add_argument_group("model-based laws (--law noilc|newton|gradient)")
+    group = sub.add_argument_group("model-based laws (--law noilc|newton|gradient|inverse)")
     group.add_argument("--weights", type=float, nargs="+", metavar="W",
                        help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0; gradient: QE)")
     group.add_argument("--robust", nargs="?", const="worst", choices=("worst", "sum"),
@@ -162,6 +163,8 @@ def _add_model_law_options(sub) -> None:
     group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
     group.add_argument("--du-max", type=float, metavar="X", help="bound |u_{k+1}[i+1] - u_{k+1}[i]| <= X")
     group.add_argument("--fixed-x0", action="store_true", help="keep x(0) fixed (default: learn it within range B(0))")
+    group.add_argument("--gamma", type=float, metavar="G",
+                       help="--law inverse: the learning rate in (0, 2) of u_{k+1} = Q (u_k + G L e_k) (default 0.5)")
     group.add_argument("--inner", type=int, metavar="K",
                        help="--law newton: at most K Gauss-Newton steps on the model per update (default 20; it stops "
                             "earlier once a step no longer decreases the model-corrected objective; 1: one step)")
@@ -170,7 +173,8 @@ def _add_model_law_options(sub) -> None:
 def _refuse_model_options(args) -> None:
     """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
     model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
-                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None, "--inner": args.inner}
+                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None, "--inner": args.inner,
+                     "--gamma": args.gamma}
     given = [name for name, value in model_options.items() if value is not None]
     if given:
         raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
@@ -186,6 +190,10 @@ def _make_law(args, problem, gain):
         return make_law(args.law, problem, gain, q_filter=args.q_filter)
     from symilc.model_laws import MODEL_LAWS
 
+    if args.law == "inverse":
+        return _inverse_law(args, problem)
+    if args.gamma is not None:
+        raise SymilcValueError("--gamma", f"does not apply to --law {args.law}", "use it with --law inverse")
     for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
         if value is not None:
             raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
@@ -213,6 +221,22 @@ def _make_law(args, problem, gain):
                                        "use it with --law newton (the law that solves on the model), or leave it out")
             options["inner"] = args.inner
     return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
+
+
+def _inverse_law(args, problem):
+    """--law inverse: Q (u_k + gamma L e_k), L the model's lifted inverse; --q-filter, --gamma and --weights R."""
+    from symilc.inverse_law import InverseLaw
+
+    given = {"--gain": args.gain, "--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max,
+             "--inner": args.inner, "--fixed-x0": args.fixed_x0 or None}
+    wrong = [name for name, value in given.items() if value is not None]
+    if wrong or (args.weights and len(args.weights) != 1):
+        raise SymilcValueError(wrong[0] if wrong else "--weights", "does not apply to --law inverse",
+                               "give --gamma, --q-filter and at most --weights R (the inverse's regularization)")
+    options = {"R": args.weights[0]} if args.weights else {}
+    if args.gamma is not None:
+        options["gamma"] = args.gamma
+    return InverseLaw(problem, q_filter=args.q_filter, **options)
 
 
 # --- synthesize --------------------------------------------------------------------------------------

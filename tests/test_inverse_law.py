@@ -1,0 +1,67 @@
+"""The inverse-model law u_{k+1} = S Q S (u_k + gamma L e_k): the exact linear case in closed form, its transpose,
+and verify's predicted rate against a 30-iteration run."""
+
+import numpy as np
+import pytest
+from test_sensitivities import load_model
+
+import symilc
+from symilc.inverse_law import InverseLaw
+from symilc.law_protocol import capabilities
+from symilc.rates import contraction_rate
+
+
+@pytest.fixture(scope="module")
+def linear():
+    return load_model("linear_delay").problem()
+
+
+def test_with_the_exact_model_one_update_scales_the_error_by_one_minus_gamma(linear):
+    """A linear plant and its exact lifted inverse: e_{k+1} = (1 - gamma) e_k on every sample an input reaches."""
+    law = InverseLaw(linear, gamma=0.3, delay=linear.delay, R=1e-12)
+    u0 = 0.1 * np.random.default_rng(0).standard_normal(linear.u0.shape)
+    first = symilc.simulate(linear, u0)
+    e0 = linear.reference_samples() - first.y
+    u1, x1 = law.update(u0, first.y, linear.x0)
+    e1 = linear.reference_samples() - symilc.simulate(linear, u1, x0=x1).y
+    assert np.allclose(x1, linear.x0)                                        # a fixed reset
+    assert np.max(np.abs(e1[1:] - 0.7 * e0[1:])) <= 1e-6 * np.max(np.abs(e0))
+    assert np.allclose(e1[0], e0[0])                                        # y(0) is not reached by any input
+
+
+def test_the_transpose_is_exact_and_the_law_declares_what_it_offers(linear):
+    law = InverseLaw(linear, gamma=0.5, q_filter=20.0)
+    rng = np.random.default_rng(1)
+    du, dy = rng.standard_normal(linear.u0.shape), rng.standard_normal((linear.N + 1, 2))
+    wu, wx0 = rng.standard_normal(linear.u0.shape), rng.standard_normal(2)
+    dx0 = rng.standard_normal(2)
+    un, xn = law.linear_update(du, dy, dx0)
+    gu, gy, gx0 = law.linear_update_transpose(wu, wx0)
+    assert np.sum(un * wu) + xn @ wx0 == pytest.approx(np.sum(du * gu) + np.sum(dy * gy) + dx0 @ gx0, rel=1e-10)
+    P_u, P_e = law.lifted()
+    assert np.allclose(P_u @ du.ravel() - P_e @ dy.ravel(), un.ravel(), atol=1e-10)
+    offers = capabilities(law)
+    assert offers.transpose and offers.local and offers.affine and not offers.causal and offers.gain is None
+
+
+@pytest.mark.parametrize("q_filter", [None, 20.0])
+def test_verify_predicts_the_rate_of_a_30_iteration_run(linear, q_filter):
+    """Designed on a model with the delayed coupling 10 % off (a = 1.1, true 1); the rate of ||e_{k+1} - e_k||
+    over 30 trials (Q leaves a fixed error floor) within 10 % of the sampled map's radius at the true delay."""
+    law = InverseLaw(linear, gamma=0.5, params=[1.1], q_filter=q_filter)
+    verdict = symilc.verify(linear, law=law, delays=[linear.delay], confirm=0, progress=False)
+    (sampled,) = verdict.results["sampled"].values()
+    assert verdict.converges is True and sampled.error_norm < 1
+    run = symilc.learn(linear, law, iterations=30, progress=False, keep="all")
+    steps = np.sqrt(np.sum(np.diff(run.e, axis=0) ** 2, axis=(1, 2)))
+    measured = contraction_rate(steps, floor=1e-12).rate
+    assert measured == pytest.approx(sampled.rate, rel=0.1)
+
+
+def test_bad_input_names_the_field(linear):
+    for value in (0.0, 2.0, "fast"):
+        with pytest.raises(symilc.SymilcError, match="gamma"):
+            InverseLaw(linear, gamma=value, compile=False)
+    law = InverseLaw(linear, compile=False)
+    with pytest.raises(symilc.SymilcValueError, match="y_k"):
+        law.update(linear.u0, np.zeros((3, 2)), linear.x0)
