@@ -1,10 +1,12 @@
 """symilc: iterative learning control for nonlinear systems with an uncertain state delay."""
 
 from symilc.errors import SymilcAttributeError, SymilcError, SymilcTypeError, SymilcValueError
-from symilc.experiment import Trial, next_trial, read_trial, write_trial
+from symilc.experiment import Trial, next_trial, read_trial, write_experiments, write_trial
 from symilc.gain import Gain, as_gain
+from symilc.inverse_law import InverseLaw
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
 from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
+from symilc.model_free import ModelFreeLaw
 from symilc.model_laws import GradientLaw, ModelBasedLaw, NewtonLaw, NormOptimalLaw
 from symilc.pipeline import Analyses, Analysis, run_analyses
 from symilc.plant import Plant
@@ -22,7 +24,8 @@ __all__ = [
     "SimulationResult", "TrialLinearization", "linearize_trial", "synthesize", "SynthesisResult",
     "SymilcError", "SymilcTypeError", "SymilcValueError", "SymilcAttributeError",
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law",
-    "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "ILCResult", "SweepResult", "learn", "learn_sweep",
-    "QFilter", "Trial", "next_trial", "read_trial", "write_trial",
+    "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "InverseLaw", "ModelFreeLaw",
+    "ILCResult", "SweepResult", "learn", "learn_sweep",
+    "QFilter", "Trial", "next_trial", "read_trial", "write_experiments", "write_trial",
     "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses", "study", "StudyResult",
 ]

@@ -150,21 +150,27 @@ def _run_verify(args) -> int:
 
 
 PAPER_LAW_CHOICES = ("paper", "d", "p")
-MODEL_LAW_CHOICES = ("noilc", "newton", "gradient", "inverse")
+MODEL_LAW_CHOICES = ("noilc", "newton", "gradient", "inverse", "model-free")
 LAW_CHOICES = PAPER_LAW_CHOICES + MODEL_LAW_CHOICES
 
 
 def _add_model_law_options(sub) -> None:
-    group = sub.add_argument_group("model-based laws (--law noilc|newton|gradient|inverse)")
+    group = sub.add_argument_group("model-based and model-free laws (--law noilc|newton|gradient|inverse|model-free)")
     group.add_argument("--weights", type=float, nargs="+", metavar="W",
                        help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0; gradient: QE)")
     group.add_argument("--robust", nargs="?", const="worst", choices=("worst", "sum"),
                        help="design over tau1, mid, tau2 x the parameter vertices: worst case (SOCP) or equal-weight sum")
     group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
     group.add_argument("--du-max", type=float, metavar="X", help="bound |u_{k+1}[i+1] - u_{k+1}[i]| <= X")
+    group.add_argument("--y-max", type=float, metavar="X",
+                       help="bound the predicted outputs |y_{k+1}| <= X (constrained update; the active ones reported)")
+    group.add_argument("--u-total-max", type=float, metavar="X",
+                       help="bound the total input sum_i |u_{k+1}[i]| dT <= X per input (constrained update)")
     group.add_argument("--fixed-x0", action="store_true", help="keep x(0) fixed (default: learn it within range B(0))")
     group.add_argument("--gamma", type=float, metavar="G",
                        help="--law inverse: the learning rate in (0, 2) of u_{k+1} = Q (u_k + G L e_k) (default 0.5)")
+    group.add_argument("--step", type=float, metavar="B",
+                       help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required)")
     group.add_argument("--inner", type=int, metavar="K",
                        help="--law newton: at most K Gauss-Newton steps on the model per update (default 20; it stops "
                             "earlier once a step no longer decreases the model-corrected objective; 1: one step)")
@@ -174,7 +180,8 @@ def _refuse_model_options(args) -> None:
     """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
     model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
                      "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None, "--inner": args.inner,
-                     "--gamma": args.gamma}
+                     "--gamma": args.gamma, "--step": args.step, "--y-max": args.y_max,
+                     "--u-total-max": args.u_total_max}
     given = [name for name, value in model_options.items() if value is not None]
     if given:
         raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
@@ -192,15 +199,19 @@ def _make_law(args, problem, gain):
 
     if args.law == "inverse":
         return _inverse_law(args, problem)
-    if args.gamma is not None:
-        raise SymilcValueError("--gamma", f"does not apply to --law {args.law}", "use it with --law inverse")
+    if args.law == "model-free":
+        return _model_free_law(args, problem)
+    for name, value, law in (("--gamma", args.gamma, "inverse"), ("--step", args.step, "model-free")):
+        if value is not None:
+            raise SymilcValueError(name, f"does not apply to --law {args.law}", f"use it with --law {law}")
     for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
         if value is not None:
             raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
                                    "leave it out, or use --law paper|d|p")
     weights = args.weights or []
     if args.law == "gradient":
-        extra = {"--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max}
+        extra = {"--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max, "--y-max": args.y_max,
+                 "--u-total-max": args.u_total_max}
         given = [name for name, value in extra.items() if value is not None]
         if given or len(weights) > 1:
             raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
@@ -212,7 +223,7 @@ def _make_law(args, problem, gain):
         if weights and len(weights) not in (2, 3):
             raise SymilcValueError("--weights", f"has {len(weights)} numbers", "give QE R or QE R S")
         options = dict(zip(("Qe", "R", "S"), weights, strict=False))
-        options.update(u_max=args.u_max, du_max=args.du_max)
+        options.update(u_max=args.u_max, du_max=args.du_max, y_max=args.y_max, u_total_max=args.u_total_max)
         if args.robust is not None:
             options.update(scenarios="vertices", robust=args.robust)
         if args.inner is not None:
@@ -228,7 +239,8 @@ def _inverse_law(args, problem):
     from symilc.inverse_law import InverseLaw
 
     given = {"--gain": args.gain, "--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max,
-             "--inner": args.inner, "--fixed-x0": args.fixed_x0 or None}
+             "--inner": args.inner, "--fixed-x0": args.fixed_x0 or None, "--step": args.step, "--y-max": args.y_max,
+             "--u-total-max": args.u_total_max}
     wrong = [name for name, value in given.items() if value is not None]
     if wrong or (args.weights and len(args.weights) != 1):
         raise SymilcValueError(wrong[0] if wrong else "--weights", "does not apply to --law inverse",
@@ -237,6 +249,22 @@ def _inverse_law(args, problem):
     if args.gamma is not None:
         options["gamma"] = args.gamma
     return InverseLaw(problem, q_filter=args.q_filter, **options)
+
+
+def _model_free_law(args, problem):
+    """--law model-free: the gradient from two experiments per update; --step (required), nothing else."""
+    from symilc.model_free import ModelFreeLaw
+
+    given = {"--gain": args.gain, "--q-filter": args.q_filter, "--weights": args.weights, "--robust": args.robust,
+             "--u-max": args.u_max, "--du-max": args.du_max, "--inner": args.inner, "--gamma": args.gamma,
+             "--fixed-x0": args.fixed_x0 or None, "--y-max": args.y_max, "--u-total-max": args.u_total_max}
+    wrong = [name for name, value in given.items() if value is not None]
+    if wrong:
+        raise SymilcValueError(wrong[0], "does not apply to --law model-free", "give --step only")
+    if args.step is None:
+        raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
+                               "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
+    return ModelFreeLaw(problem, step=args.step)
 
 
 # --- synthesize --------------------------------------------------------------------------------------
@@ -329,6 +357,9 @@ def _add_learn(subparsers, common) -> None:
     sub.add_argument("--measured", metavar="TRIAL",
                      help="real experiment: a measured trial file (.csv/.npz with t, u, y, x0); no simulation")
     sub.add_argument("--next", metavar="FILE", help="with --measured: write the next trial's u and x(0) here")
+    sub.add_argument("--experiments", nargs="+", metavar="TRIAL",
+                     help="with --measured and --law model-free: the law's measured gradient experiments (without "
+                          "it, learn writes the experiments to run next to --next)")
     sub.set_defaults(run=_run_learn)
 
 
@@ -371,6 +402,9 @@ def _run_learn(args) -> int:
         output_file(args.next, "--next", (".csv", ".npz"), "trial_2")
     elif args.next is not None:
         raise SymilcValueError("--next", "is given without --measured", "give the measured trial: --measured trial_1.csv")
+    if args.experiments is not None and args.measured is None:
+        raise SymilcValueError("--experiments", "is given without --measured",
+                               "give the measured trial too: --measured trial_1.csv --experiments ...")
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
     problem = load_problem(args.model)
@@ -396,11 +430,20 @@ def _run_learn(args) -> int:
 
 
 def _next_trial(law, args) -> int:
-    from symilc.experiment import next_trial, read_trial
+    from symilc.experiment import next_trial, read_trial, write_experiments
+    from symilc.law_protocol import capabilities
 
     measured = read_trial(args.measured, law.problem)
-    trial = next_trial(law, measured, args.next)
     sup = float(abs(law.reference - measured.y).max())
+    extra = capabilities(law).extra_trials
+    if extra and args.experiments is None:
+        paths = [str(p) for p in write_experiments(law, measured, args.next)]
+        message = (f"measured sup|e| = {sup:.4g}; the law measures its gradient first: run the {extra} experiments "
+                   f"{', '.join(paths)} on the machine, fill in y, then add --experiments {' '.join(paths)}")
+        print(json.dumps({"measured": args.measured, "experiments": paths, "error_sup": [sup], "success": True,
+                          "message": message}) if args.json else message)
+        return 0
+    trial = next_trial(law, measured, args.next, experiments=args.experiments)
     if args.json:
         print(json.dumps({"measured": args.measured, "next": args.next, "error_sup": [sup], "success": True,
                           "message": f"wrote {args.next}", "x0_next": trial.x0.tolist()}))

@@ -212,7 +212,39 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     return path
 
 
-def next_trial(law, measured, out=None) -> Trial:
+def _measured(law, measured) -> Trial:
+    problem = law.problem
+    trial = measured if isinstance(measured, Trial) else read_trial(measured, problem, need_y=True)
+    if isinstance(measured, Trial):
+        _check_trial(trial, problem, "", True)
+    return trial
+
+
+def experiment_files(out) -> list[Path]:
+    """Where ``write_experiments`` puts the experiments of the update that writes ``out``: ``<stem>_experiment<j>``."""
+    out = Path(out)
+    return [out.with_name(f"{out.stem}_experiment{j}{out.suffix}") for j in (1, 2)]
+
+
+def write_experiments(law, measured, out) -> list[Path]:
+    """The extra experiments a law needs before it can update from ``measured`` (the model-free law's two),
+    written as trial files next to ``out`` (``experiment_files``), y left empty; their paths.
+
+    Run them on the machine, fill in y, then ``next_trial(law, measured, out, experiments=paths)``.
+    """
+    from symilc.law_protocol import capabilities
+
+    if not capabilities(law).extra_trials:
+        raise SymilcValueError("law", f"{type(law).__name__} needs no experiments besides the trial",
+                               "call next_trial(law, measured, out) directly")
+    trial = _measured(law, measured)
+    paths = experiment_files(out)
+    for path, (u, x0) in zip(paths, law.experiment_inputs(trial.u, trial.y, trial.x0), strict=True):
+        write_trial(path, law.problem, u, x0)
+    return paths
+
+
+def next_trial(law, measured, out=None, experiments=None) -> Trial:
     """u_{k+1}, x_{k+1}(0) = law.update(u_k, y_k, x_k(0)) from a measured trial (a file or a Trial).
 
     Parameters
@@ -223,17 +255,32 @@ def next_trial(law, measured, out=None) -> Trial:
         The trial that ran: a Trial with y, or a file written by ``write_trial`` with y filled in.
     out : str or os.PathLike, optional
         Also write the next trial there (.csv or .npz), y left empty.
+    experiments : list of Trial or paths, optional
+        For a law that measures its gradient by extra experiments (``capabilities(law).extra_trials``; the
+        model-free law): those experiments as run, y filled in (``write_experiments`` writes them to run).
 
     Returns
     -------
     Trial
         The next trial's t, u and x(0) (y None).
     """
+    from symilc.law_protocol import capabilities
+
     problem = law.problem
-    trial = measured if isinstance(measured, Trial) else read_trial(measured, problem, need_y=True)
-    if isinstance(measured, Trial):
-        _check_trial(trial, problem, "", True)
-    u_next, x0_next = law.update(trial.u, trial.y, trial.x0)
+    trial = _measured(law, measured)
+    extra = capabilities(law).extra_trials
+    if extra and experiments is None:
+        raise SymilcValueError("experiments", f"are missing: {type(law).__name__} measures its gradient with {extra} "
+                               "experiments besides the trial", "write them with write_experiments(law, measured, out) "
+                               "(CLI: learn --measured without --experiments), run them, then pass experiments=")
+    if not extra and experiments is not None:
+        raise SymilcValueError("experiments", f"are given, but {type(law).__name__} learns from the trial alone",
+                               "leave them out")
+    if extra:
+        runs = [_measured(law, e) for e in experiments]
+        u_next, x0_next = law.update(trial.u, trial.y, trial.x0, experiments=[r.y for r in runs])
+    else:
+        u_next, x0_next = law.update(trial.u, trial.y, trial.x0)
     if out is not None:
         write_trial(out, problem, u_next, x0_next)
     return Trial(problem.timepts, u_next, None, x0_next)

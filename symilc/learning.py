@@ -22,6 +22,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.files import atomic_write
+from symilc.law_protocol import capabilities
 from symilc.laws import LearningLaw, make_law
 from symilc.problem import as_floats, check_problem, finite_float
 from symilc.progress import progress_bar
@@ -459,6 +460,8 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
     bar = progress_bar(iterations, "learn", progress)
     meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances), "tol": tol,
             "noise": {"state": state_std, "output": output_std}, "divergence_factor": divergence_factor}
+    extra = capabilities(law).extra_trials   # experiments besides the trial itself, per update
+    extra_run = np.zeros(B, dtype=int)
 
     def results() -> list[ILCResult]:
         out = []
@@ -468,8 +471,9 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                 success, message = False, stop[b] or "no trial ran"
             else:
                 success, message = _verdict(sup, tol)
+            counted = {"experiments": int(len(rec.norms["error_sup"]) + extra_run[b])} if extra else {}
             out.append(rec.result(problem.timepts, float(delays[b]), success, message,
-                                  {**meta, "seed": _seed_record(seeds[b])}))
+                                  {**meta, "seed": _seed_record(seeds[b]), **counted}))
         return out
 
     first_sup = np.ones(B)
@@ -501,7 +505,13 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
             break
         if k + 1 < iterations:
             idx = np.flatnonzero(active)
-            u_next, x0_next = law.update(u[idx], y_now[idx], x0[idx])
+            if extra:
+                idx, measured = _experiments(law, u, x0, y_now, idx, simulate_many, rngs, noise, k, stop, active)
+                extra_run[idx] += extra
+                u_next, x0_next = law.update(u[idx], y_now[idx], x0[idx], experiments=measured) if idx.size \
+                    else (u[idx], x0[idx])
+            else:
+                u_next, x0_next = law.update(u[idx], y_now[idx], x0[idx])
             u[idx], x0[idx] = u_next, x0_next
         bar.set_postfix_str(f"sup|e| = {max(sups):.3g}", refresh=False)
         bar.update()
@@ -513,6 +523,31 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
     if checkpoint is not None:
         _checkpoint(out, checkpoint)
     return out
+
+
+def _experiments(law, u, x0, y_now, idx, simulate_many, rngs, noise, k, stop, active):
+    """Run the law's extra experiments for the active runs ``idx`` (each with fresh noise); (runs whose
+    experiments all ran, [their measured outputs per experiment]). A failed experiment stops its run."""
+    count, r = y_now.shape[1:]
+    state_std, output_std = noise
+    measured = []
+    for u_e, x0_e in law.experiment_inputs(u[idx], y_now[idx], x0[idx]):
+        full_u, full_x0 = u.copy(), x0.copy()
+        full_u[idx], full_x0[idx] = u_e, x0_e
+        sn = np.stack([g.normal(0.0, state_std, (count, x0.shape[1])) for g in rngs]) if state_std > 0 else None
+        on = np.stack([g.normal(0.0, output_std, (count, r)) for g in rngs]) if output_std > 0 else None
+        sims = simulate_many(full_u, full_x0, sn, on)
+        ys = np.zeros((len(idx), count, r))
+        for j, b in enumerate(idx):
+            if not sims[b].success:
+                stop[b] = (f"diverged at iteration {k + 1}: an experiment of the law's update failed "
+                           f"({sims[b].message})")
+                active[b] = False
+                continue
+            ys[j] = np.asarray(sims[b].y, dtype=float).reshape(count, r)
+        measured.append(ys)
+    ran = active[idx]
+    return idx[ran], [ys[ran] for ys in measured]
 
 
 def _checkpoint(runs: list[ILCResult], path) -> None:

@@ -12,7 +12,10 @@ trial k+1 is predicted by e_{k+1} ~ e_k - G d with G = [J_u, J_x0 P0]. The laws:
   robust: G_s for every scenario s (true delays across [tau1, tau2] crossed with the parameter vertices)
       and either the worst case  min_d max_s ||e_k - G_s d||_Qe^2 + ... (``robust="worst"``, a second-order
       cone program) or the weighted sum  sum_s w_s ||e_k - G_s d||_Qe^2 + ... (``robust="sum"``, linear);
-  constrained: |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max elementwise (a QP / SOCP).
+  constrained: |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max elementwise, the predicted outputs
+      |y_k + G_s d| <= y_max elementwise for every scenario s (y_k measured: the model predicts the change),
+      and the total input sum_i |u_{k+1}[i]| dT <= u_total_max per input (a QP / SOCP); the constraints at
+      their bound after an update are ``last_active`` (``ActiveSet``).
 
 Qe, R, S are diagonal and constant in time: a number or one value per output (Qe) / input (R, S).
 The unconstrained updates solve their normal equations
@@ -89,14 +92,15 @@ class ModelBasedLaw(LearningLaw):
 
     def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
                  params=None, point="desired", disturbances: bool = True, scenarios=None, robust: str = "worst",
-                 weights=None, u_max=None, du_max=None, solver: str = "auto", cg_tol: float = 1e-10,
+                 weights=None, u_max=None, du_max=None, y_max=None, u_total_max=None, solver: str = "auto",
+                 cg_tol: float = 1e-10,
                  cg_maxiter: int | None = None, substeps: int = 6, compile: bool = True):
         from symilc.problem import check_problem
 
         self._settings = dict(Qe=Qe, R=R, S=S, R0=R0, initial_state=initial_state, delay=delay, params=params,
                              disturbances=disturbances, scenarios=scenarios, robust=robust, weights=weights,
-                             u_max=u_max, du_max=du_max, solver=solver, cg_tol=cg_tol, cg_maxiter=cg_maxiter,
-                             substeps=substeps, compile=compile)
+                             u_max=u_max, du_max=du_max, y_max=y_max, u_total_max=u_total_max, solver=solver,
+                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, substeps=substeps, compile=compile)
         problem = check_problem(problem)
         self._take_task(problem, initial_state)
         plant = problem.plant
@@ -106,6 +110,8 @@ class ModelBasedLaw(LearningLaw):
         self.S = _weight(S, self.m, "S", positive=False)
         self.R0 = float(np.mean(self.R)) if R0 is None else float(_weight(R0, 1, "R0", positive=True)[0])
         self.u_max, self.du_max = _bound(u_max, self.m, "u_max"), _bound(du_max, self.m, "du_max")
+        self.y_max, self.u_total_max = _bound(y_max, self.r, "y_max"), _bound(u_total_max, self.m, "u_total_max")
+        self.last_active: ActiveSet | None = None
         if solver not in SOLVERS:
             raise SymilcValueError("solver", f"is {solver!r}", f"use one of {', '.join(SOLVERS)}")
         if robust not in ROBUST:
@@ -117,7 +123,7 @@ class ModelBasedLaw(LearningLaw):
         self.delay = 0.5 * sum(problem.delay_bounds) if delay is None else problem.check_delay(delay)
         self.params = plant.nominal_params if params is None else as_vector(params, "params", len(plant.parameters))
         self.scenarios = self._scenarios(scenarios, weights)
-        self.constrained = self.u_max is not None or self.du_max is not None
+        self.constrained = any(b is not None for b in (self.u_max, self.du_max, self.y_max, self.u_total_max))
         self.needs_program = self.constrained or (len(self.scenarios) > 1 and robust == "worst")
         dense = self.count * max(self.m, self.r) <= DENSE_LIMIT
         if solver == "cg" and self.needs_program:
@@ -393,29 +399,33 @@ class ModelBasedLaw(LearningLaw):
 
     def _check_inside(self, u: np.ndarray) -> None:
         """SymilcValueError unless u lies strictly inside the bounds (where the bounded update is the unbounded one)."""
-        checks = [("u_max", np.abs(u), self.u_max, "|u_d|"),
-                  ("du_max", np.abs(np.diff(u, axis=0)), self.du_max, "|u_d[i+1] - u_d[i]|")]
-        for field, value, bound, what in checks:
+        total = np.sum(np.abs(u), axis=0, keepdims=True) * self.problem.sample_time
+        checks = [("u_max", np.abs(u), self.u_max, "|u_d|", "input"),
+                  ("du_max", np.abs(np.diff(u, axis=0)), self.du_max, "|u_d[i+1] - u_d[i]|", "input"),
+                  ("y_max", np.abs(self.reference), self.y_max, "|y_d|", "output"),
+                  ("u_total_max", total, self.u_total_max, "sum |u_d| dT", "input")]
+        for field, value, bound, what, channel in checks:
             if bound is None or value.size == 0:
                 continue
             slack = bound - value
             if np.min(slack) <= 1e-9 * np.max(bound):
                 i, j = np.unravel_index(np.argmin(slack), slack.shape)
-                raise SymilcValueError(field, f"max {what} = {value[i, j]:.4g} (sample {i}, input {j}) reaches the "
+                raise SymilcValueError(field, f"max {what} = {value[i, j]:.4g} (sample {i}, {channel} {j}) reaches the "
                                        f"bound {bound[j]:.4g}: the bounded law cannot follow u_d there, so e = 0 is "
                                        "not its fixed point", f"loosen {field}, or verify the law without bounds")
 
     def _twin(self, weights=None) -> ModelBasedLaw:
         """This law without bounds and, with ``weights``, as the weighted sum over its scenarios (same models)."""
         twin = copy.copy(self)
-        twin.u_max = twin.du_max = None
+        twin.u_max = twin.du_max = twin.y_max = twin.u_total_max = None
         twin.constrained = False
         if weights is not None:
             twin.robust = "sum"
             twin.scenarios = [(d, q, float(w)) for (d, q, _), w in zip(self.scenarios, weights, strict=True)]
             twin._models = [(lin, float(w), G) for (lin, _, G), w in zip(self._models, weights, strict=True)]
         twin.needs_program = twin.constrained or (len(twin.scenarios) > 1 and twin.robust == "worst")
-        twin._settings = {**self._settings, "u_max": None, "du_max": None, "robust": twin.robust,
+        twin._settings = {**self._settings, "u_max": None, "du_max": None, "y_max": None, "u_total_max": None,
+                          "robust": twin.robust,
                           "weights": None if weights is None else [w for *_, w in twin.scenarios]}
         twin._program = twin._factor = None
         return twin
@@ -471,13 +481,43 @@ class ModelBasedLaw(LearningLaw):
                 "initial_state": self.initial_state, "delay": self.delay, "params": self.params.tolist(),
                 "scenarios": [[d, q.tolist(), w] for d, q, w in self.scenarios], "robust": self.robust,
                 "u_max": None if self.u_max is None else self.u_max.tolist(),
-                "du_max": None if self.du_max is None else self.du_max.tolist(), "dense": self.dense}
+                "du_max": None if self.du_max is None else self.du_max.tolist(),
+                "y_max": None if self.y_max is None else self.y_max.tolist(),
+                "u_total_max": None if self.u_total_max is None else self.u_total_max.tolist(), "dense": self.dense}
 
     def __repr__(self) -> str:
         extra = f", {len(self.scenarios)} scenarios ({self.robust})" if len(self.scenarios) > 1 else ""
         bounds = ", constrained" if self.constrained else ""
         return (f"{type(self).__name__}({self.problem.name!r}, Qe={self.Qe.tolist()}, R={self.R.tolist()}, "
                 f"design tau={self.delay:g}{extra}{bounds}, initial_state={self.initial_state})")
+
+
+@dataclass(frozen=True)
+class ActiveSet:
+    """The constraints at their bound after a constrained update: ``active[name]`` lists (sample, channel) pairs
+    with |value| >= (1 - tol) bound ("u_max", "du_max", "y_max" per sample and channel; "u_total_max" with
+    sample None), and ``slack[name]`` the smallest bound - |value| over that family."""
+
+    active: dict
+    slack: dict
+
+    @classmethod
+    def of(cls, named, tol: float) -> ActiveSet:
+        """From the program's (name, cvxpy expression, bound) triples after a solve."""
+        active, slack = {}, {}
+        for name, expr, bound in named:
+            value = np.abs(np.asarray(expr.value, dtype=float))
+            gap = bound - value
+            hits = [(None if name == "u_total_max" else int(i), int(j))
+                    for i, j in zip(*np.nonzero(value >= (1 - tol) * bound), strict=True)]
+            active[name] = sorted(set(active.get(name, [])) | set(hits), key=lambda h: (h[0] or 0, h[1]))
+            slack[name] = min(slack.get(name, np.inf), float(np.min(gap)))
+        return cls(active, slack)
+
+    @property
+    def names(self) -> list[str]:
+        """The families with at least one active constraint."""
+        return [name for name, hits in self.active.items() if hits]
 
 
 class NormOptimalLaw(ModelBasedLaw):
@@ -501,7 +541,11 @@ class NormOptimalLaw(ModelBasedLaw):
     robust : "worst" | "sum"
         Worst case over the scenarios (an SOCP) or their weighted sum (``weights``, default equal).
     u_max, du_max : float or array, optional
-        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP).
+        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP), per input.
+    y_max : float or array, optional
+        Bounds on the predicted outputs of trial k+1, |y_k + G d| <= y_max per output (every scenario's G).
+    u_total_max : float or array, optional
+        Bounds on the total input of trial k+1, sum_i |u_{k+1}[i]| dT <= u_total_max per input.
     solver : "auto" | "dense" | "cg"
         Dense Cholesky, or conjugate gradients on J v and J^T w ("auto": dense up to (N+1) max(m, r) = 1500).
     """
@@ -555,12 +599,26 @@ class NormOptimalLaw(ModelBasedLaw):
             else:
                 objective = sum(w * f for w, f in zip(weights, fits, strict=True)) + reg
             u_next = cp.reshape(u_par + d[:nu], (self.count, self.m), order="C")
+            named = []   # (name, expression, bound): the constraints |expression| <= bound, for the active set
             if self.u_max is not None:
-                constraints.append(cp.abs(u_next) <= np.tile(self.u_max, (self.count, 1)))
+                named.append(("u_max", u_next, np.tile(self.u_max, (self.count, 1))))
             if self.du_max is not None:
-                constraints.append(cp.abs(u_next[1:] - u_next[:-1]) <= np.tile(self.du_max, (self.count - 1, 1)))
-            self._program = (cp.Problem(cp.Minimize(objective), constraints), d, e_par, u_par)
-        program, d, e_par, u_par = self._program
+                named.append(("du_max", u_next[1:] - u_next[:-1], np.tile(self.du_max, (self.count - 1, 1))))
+            if self.y_max is not None:
+                y_par = cp.Parameter(self.count * self.r)
+                for _, _, G in models:
+                    named.append(("y_max", cp.reshape(y_par + G @ d, (self.count, self.r), order="C"),
+                                  np.tile(self.y_max, (self.count, 1))))
+            else:
+                y_par = None
+            if self.u_total_max is not None:
+                named.append(("u_total_max", cp.reshape(cp.sum(cp.abs(u_next), axis=0) * self.problem.sample_time,
+                                                        (1, self.m), order="C"), self.u_total_max[None, :]))
+            constraints += [cp.abs(x) <= bound for _, x, bound in named]
+            self._program = (cp.Problem(cp.Minimize(objective), constraints), d, e_par, u_par, y_par, named)
+        program, d, e_par, u_par, y_par, named = self._program
+        if y_par is not None:
+            y_par.value = self.reference.reshape(-1) - e
         # without bounds and S the program is positively homogeneous in (e_k, d): solve it at unit scale
         scale = float(np.max(np.abs(e))) if not self.constrained and not np.any(self.S > 0) else 1.0
         scale = scale if scale > 0 else 1.0
@@ -568,7 +626,10 @@ class NormOptimalLaw(ModelBasedLaw):
         program.solve(solver="CLARABEL")
         if d.value is None or program.status not in ("optimal", "optimal_inaccurate"):
             raise SymilcValueError("u_max", f"the constrained update has no solution ({program.status})",
-                                   "loosen u_max/du_max: the current input must be able to reach the bounds")
+                                   "loosen u_max/du_max/y_max/u_total_max: the current input and output must be "
+                                   "able to reach the bounds")
+        if named:
+            self.last_active = ActiveSet.of(named, tol=1e-6)
         return scale * np.asarray(d.value, dtype=float)
 
 

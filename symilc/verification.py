@@ -405,8 +405,10 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
-    # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
-    law_jac = (None if capabilities(law).program or uses_operator(problem, law, method) else
+    # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on, and
+    # a law that measures its gradient by experiments has none of its own)
+    offers = capabilities(law)
+    law_jac = (None if offers.program or offers.extra_trials or uses_operator(problem, law, method) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
@@ -540,12 +542,21 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, ep
     n = problem.plant.n
     u_d, x0_d = problem.input_samples(near.u, "u_d"), near.x[0]
 
+    extra = capabilities(law).extra_trials
+
     def F(z):
         u, x0 = z[n:].reshape(u_d.shape), z[:n]
         trial = simulate(problem, u, x0=x0, delay=tau, disturbances=False)
         if not trial.success:
             return None
-        un, xn = law.update(u, trial.y, x0)
+        if extra:   # the law measures its gradient with experiments of its own: they run on the same plant
+            runs = [simulate(problem, ue, x0=xe, delay=tau, disturbances=False)
+                    for ue, xe in law.experiment_inputs(u, trial.y, x0)]
+            if not all(r.success for r in runs):
+                return None
+            un, xn = law.update(u, trial.y, x0, experiments=[r.y for r in runs])
+        else:
+            un, xn = law.update(u, trial.y, x0)
         return np.concatenate([np.ravel(xn), np.ravel(un)])
 
     z_d = np.concatenate([x0_d, u_d.reshape(-1)])
