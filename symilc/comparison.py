@@ -13,10 +13,12 @@ import numpy as np
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError
 from symilc.gain import as_gain
+from symilc.inverse_law import InverseLaw
 from symilc.laws import DTypeLaw, PaperLaw
 from symilc.learning import learn
 from symilc.lifted import sampled_map
-from symilc.model_laws import NewtonLaw, NormOptimalLaw
+from symilc.model_free import ModelFreeLaw
+from symilc.model_laws import GradientLaw, NewtonLaw, NormOptimalLaw
 from symilc.problem import check_problem
 from symilc.simulation import simulate
 
@@ -25,7 +27,9 @@ from symilc.simulation import simulate
 class LawComparison:
     """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
     its certificate (worst sampled-map spectral radius over ``delays``, and for model-based laws the worst
-    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach."""
+    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach.
+    ``experiments[j]`` counts the trials law j ran on the plant: its iterations plus the extra experiments of a law
+    that measures its gradient (the model-free law's two per update)."""
 
     names: list
     error_sup: list
@@ -36,12 +40,13 @@ class LawComparison:
     first_sup: float
     learnable: bool
     message: str
+    experiments: list | None = None
 
     def to_dict(self) -> dict:
         return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
                 "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
                 "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
-                "message": self.message}
+                "message": self.message, "experiments": self.experiments}
 
 
 UNLEARNABLE = 1e10   # a first trial whose error reaches this is far outside any linearization
@@ -49,7 +54,9 @@ UNLEARNABLE = 1e10   # a first trial whose error reaches this is far outside any
 
 def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model_iterations: int = 15) -> LawComparison:
     """The paper's law with and without Q (cutoff ``q_filter`` rad/s), the D-type law (all with ``gain``, when
-    there is one) and the norm-optimal and Newton laws, each learning ``iterations`` (model-based:
+    there is one), the norm-optimal and Newton laws, the inverse-model law (gamma 0.5, the same Q) and, for
+    plants with as many inputs as outputs, the model-free law (step 1 / ||G||^2 of the model's lifted G along
+    x_d: monotone for the exact model), each learning ``iterations`` (model-based and model-free:
     ``model_iterations``) trials at the problem's delay with its w, v, and certified by the sampled map at
     tau1, mid, tau2 along x_d. When the first trial diverges or its error reaches 1e10, no law is run.
     """
@@ -71,10 +78,16 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
                  (f"paper with Q ({q_filter:g} rad/s)", lambda: PaperLaw(p, gain, q_filter=q_filter), iterations),
                  ("D-type", lambda: DTypeLaw(p, gain), iterations)]
     laws += [("norm-optimal (J along x_d)", lambda: NormOptimalLaw(p), model_iterations),
-             ("Newton (J along the last trial)", lambda: NewtonLaw(p), model_iterations)]
+             ("Newton (J along the last trial)", lambda: NewtonLaw(p), model_iterations),
+             (f"inverse model (gamma 0.5, Q {q_filter:g} rad/s)", lambda: InverseLaw(p, q_filter=q_filter),
+              model_iterations)]
+    if p.plant.m == p.plant.r:
+        laws.append(("model-free (step 1/||G||^2)", lambda: ModelFreeLaw(p, step=1.0 / GradientLaw(p).norm.bound),
+                     model_iterations))
     desired = desired_trajectory(p)
     out = LawComparison([], [], [], [], [], delays, first_sup, True,
-                        "" if gain is not None else "the model proposes no gain: the paper's and D-type laws are not run")
+                        "" if gain is not None else "the model proposes no gain: the paper's and D-type laws are not run",
+                        [])
     for name, make, k in laws:
         try:
             law = make()
@@ -87,6 +100,7 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
             out.radius.append(None)
             out.error_norm.append(None)
             out.messages.append(f"not run: {exc}")
+            out.experiments.append(0)
             continue
         out.names.append(name)
         out.error_sup.append(run.error_sup)
@@ -94,4 +108,5 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
         norms = [m.error_norm for m in maps if m.error_norm is not None]
         out.error_norm.append(max(norms) if norms else None)
         out.messages.append(run.message)
+        out.experiments.append(int(run.metadata.get("experiments", run.error_sup.size)))
     return out

@@ -665,10 +665,13 @@ def _laws_section(ctx: _Context) -> dict | None:
                 "figures": [], "notes": []}
     ctx.files["laws.svg"] = _laws_figure(laws)
     rows = []
-    for name, err, radius, norm in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, strict=True):
+    trials = laws.experiments or [np.asarray(err).size for err in laws.error_sup]
+    for name, err, radius, norm, ran in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, trials,
+                                            strict=True):
         err = np.asarray(err, dtype=float)
         rows.append([_escape(name), "–" if radius is None else _num(radius), "–" if norm is None else _num(norm),
-                     str(err.size), "–" if not err.size else _num(float(err[-1])),
+                     str(err.size) if ran == err.size else f"{err.size} ({ran} trials)",
+                     "–" if not err.size else _num(float(err[-1])),
                      "–" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
     delays = ", ".join(_math_value(d) for d in laws.delays)
     paragraphs = [_say("Every law learns at the true delay "

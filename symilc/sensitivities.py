@@ -53,6 +53,7 @@ class TrialDerivatives:
     """
 
     def __init__(self, problem, delay: float, substeps: int = 6, compile: bool = True):
+        self._built_from = (problem, float(delay), int(substeps), bool(compile))
         plant = problem.plant
         self._shape = (problem.N + 1, plant.n, plant.m, plant.r)
         self.library = fixed_derivatives(problem, substeps, delay) if compile else None
@@ -74,6 +75,10 @@ class TrialDerivatives:
         self._vm = {"jvp": ca.Function("symilc_jvp", [*point, dU, dX0], [ca.jtimes(y, z, dz)]),
                     "vjp": ca.Function("symilc_vjp", [*point, dY], [ca.reshape(adj[:m * count], m, count),
                                                                      adj[m * count:]])}
+
+    def __reduce__(self):
+        """Pickled as the call that builds it: the compiled library is this process's, a worker loads its own."""
+        return trial_derivatives, self._built_from
 
     def _mapped(self, which: str, K: int) -> ca.Function:
         """The VM's ``which`` ("jvp" or "vjp") over K directions at once (threaded); shared inputs broadcast."""

@@ -69,3 +69,27 @@ def test_compare_laws_moved_and_its_old_name_warns():
     with pytest.raises(AttributeError):
         model_laws.no_such_name   # noqa: B018
     assert np.isfinite(comparison.UNLEARNABLE)
+
+
+def test_compare_laws_runs_and_certifies_the_new_laws(linear):
+    """The inverse-model and model-free laws side by side with the others, each certified by its sampled map; the
+    model-free law's extra experiments are counted."""
+    from symilc.comparison import compare_laws
+
+    out = compare_laws(linear, q_filter=20.0, iterations=30, model_iterations=10)
+    rows = dict(zip(out.names, zip(out.radius, out.error_norm, out.experiments, out.error_sup, strict=True),
+                    strict=True))
+    inverse = rows["inverse model (gamma 0.5, Q 20 rad/s)"]
+    free = rows["model-free (step 1/||G||^2)"]
+    assert inverse[0] < 1 and inverse[1] < 1 and inverse[2] == 10
+    assert free[0] < 1 and free[2] == 10 + 2 * 9 and free[3][-1] < free[3][0]
+    assert out.to_dict()["experiments"] == out.experiments
+
+
+def test_a_study_runs_the_model_based_and_inverse_laws(linear):
+    """Their design models hold compiled trial derivatives: a study pickles them as the call that rebuilds them."""
+    from symilc.inverse_law import InverseLaw
+
+    for law in (InverseLaw(linear, q_filter=20.0), symilc.NormOptimalLaw(linear)):
+        result = symilc.study(linear, law, samples=1, what="verify", workers=1, progress=False)
+        assert result.columns["converged"].tolist() == [True] and result.columns["radius"][0] < 1
