@@ -231,6 +231,20 @@ def write_experiments(law, measured, out) -> list[Path]:
     written as trial files next to ``out`` (``experiment_files``), y left empty; their paths.
 
     Run them on the machine, fill in y, then ``next_trial(law, measured, out, experiments=paths)``.
+
+    Parameters
+    ----------
+    law : LearningLaw
+        A law with ``capabilities(law).extra_trials`` > 0 (the model-free law).
+    measured : Trial, str or os.PathLike
+        The trial that ran, y filled in.
+    out : str or os.PathLike
+        The next trial's file; the experiments go next to it as ``<stem>_experiment1``, ``<stem>_experiment2``.
+
+    Returns
+    -------
+    list of Path
+        The experiment files written (u and x(0), y empty).
     """
     from symilc.law_protocol import capabilities
 
