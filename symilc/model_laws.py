@@ -29,42 +29,25 @@ with cvxpy + Clarabel on the dense G.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.optimize import minimize
-from scipy.special import softmax
 
 from symilc import pointwise
-from symilc.condition import parameter_scenarios
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.design_model import DesignModel, bound_vector, weight_vector
+from symilc.errors import SymilcValueError
 from symilc.law_protocol import LawCapabilities
 from symilc.laws import LearningLaw
+from symilc.model_certificate import ModelCertificate
 from symilc.problem import as_floats, as_vector
-from symilc.sensitivities import linearize_trial
 
 SOLVERS = ("auto", "dense", "cg")
 ROBUST = ("worst", "sum")
 DENSE_LIMIT = 1500  # (N+1) max(m, r) up to which "auto" forms G densely
 
 
-def _weight(value, width: int, field: str, positive: bool) -> np.ndarray:
-    arr = as_floats(value, field, f"give a number or {width} numbers")
-    arr = np.broadcast_to(arr, (width,)) if arr.ndim == 0 or arr.size == 1 else arr.reshape(-1)
-    lowest = "> 0" if positive else ">= 0"
-    if arr.shape != (width,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0 if positive else arr < 0):
-        raise SymilcValueError(field, f"is {np.asarray(value).tolist()!r}",
-                               f"give a finite number {lowest}, or {width} of them (one per channel)")
-    return np.array(arr, dtype=float)
-
-
-def _bound(value, m: int, field: str) -> np.ndarray | None:
-    return None if value is None else _weight(value, m, field, positive=True)
-
-
-class ModelBasedLaw(LearningLaw):
+class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
     """Shared machinery of the model-based laws (see the module doc); subclasses set ``_direction``.
 
     The design model is the problem's plant at the design ``delay`` (default (tau1 + tau2) / 2) and
@@ -105,12 +88,12 @@ class ModelBasedLaw(LearningLaw):
         self._take_task(problem, initial_state)
         plant = problem.plant
         self.gain, self.q_filter = None, None
-        self.Qe = _weight(Qe, self.r, "Qe", positive=True)
-        self.R = _weight(R, self.m, "R", positive=True)
-        self.S = _weight(S, self.m, "S", positive=False)
-        self.R0 = float(np.mean(self.R)) if R0 is None else float(_weight(R0, 1, "R0", positive=True)[0])
-        self.u_max, self.du_max = _bound(u_max, self.m, "u_max"), _bound(du_max, self.m, "du_max")
-        self.y_max, self.u_total_max = _bound(y_max, self.r, "y_max"), _bound(u_total_max, self.m, "u_total_max")
+        self.Qe = weight_vector(Qe, self.r, "Qe", positive=True)
+        self.R = weight_vector(R, self.m, "R", positive=True)
+        self.S = weight_vector(S, self.m, "S", positive=False)
+        self.R0 = float(np.mean(self.R)) if R0 is None else float(weight_vector(R0, 1, "R0", positive=True)[0])
+        self.u_max, self.du_max = bound_vector(u_max, self.m, "u_max"), bound_vector(du_max, self.m, "du_max")
+        self.y_max, self.u_total_max = bound_vector(y_max, self.r, "y_max"), bound_vector(u_total_max, self.m, "u_total_max")
         self.last_active: ActiveSet | None = None
         if solver not in SOLVERS:
             raise SymilcValueError("solver", f"is {solver!r}", f"use one of {', '.join(SOLVERS)}")
@@ -140,94 +123,6 @@ class ModelBasedLaw(LearningLaw):
         self._program = None
         self._factor = None   # the Cholesky factor of the normal matrix for the fixed models
         self.cg_info = None   # (steps, relative residual) of the last CG solve
-
-    # --- the design model -------------------------------------------------------------------------
-    def _scenarios(self, scenarios, weights) -> list[tuple[float, np.ndarray, float]]:
-        """(delay, params, weight) of every scenario model; the design point alone when ``scenarios`` is None."""
-        p = self.problem
-        if scenarios is None:
-            if weights is not None:
-                raise SymilcValueError("weights", "are given without scenarios", "give scenarios= too, or no weights")
-            return [(self.delay, self.params, 1.0)]
-        if isinstance(scenarios, str):
-            if scenarios != "vertices":
-                raise SymilcValueError("scenarios", f"is {scenarios!r}",
-                                       "give 'vertices' (tau1, mid, tau2 x parameter vertices) or (delay, params) pairs")
-            tau1, tau2 = p.delay_bounds
-            delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
-            pairs = [(d, q) for d in delays for q in parameter_scenarios(p.plant)]
-        else:
-            try:
-                pairs = [(p.check_delay(d, "scenarios"), as_vector(q, "scenarios", len(p.plant.parameters)))
-                         for d, q in scenarios]
-            except (TypeError, ValueError) as exc:
-                if isinstance(exc, SymilcValueError):
-                    raise
-                raise SymilcTypeError("scenarios", f"is {scenarios!r}", "give a list of (delay, params) pairs") from exc
-        w = np.ones(len(pairs)) if weights is None else _weight(weights, len(pairs), "weights", positive=True)
-        w = w / w.sum()
-        return [(float(d), np.asarray(q, dtype=float), float(wi)) for (d, q), wi in zip(pairs, w, strict=True)]
-
-    def _point(self, point) -> tuple[np.ndarray, np.ndarray]:
-        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), or given."""
-        p = self.problem
-        if isinstance(point, str):
-            if point == "first":
-                return p.u0, p.x0
-            if point == "desired":
-                from symilc.desired import desired_trajectory, resample
-
-                desired = desired_trajectory(p, delay=self.delay, params=self.params)
-                if not desired.success:
-                    raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
-                                           "use point='first' (the first trial) or give (u, x0)")
-                near = resample(p, desired, p.timepts, self.delay, self.params)
-                return p.input_samples(near.u, "u_d"), near.x[0]
-            raise SymilcValueError("point", f"is {point!r}", "give 'desired', 'first' or a pair (u, x0)")
-        try:
-            u, x0 = point
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError("point", f"is a {type(point).__name__}", "give 'desired', 'first' or (u, x0)") from exc
-        return p.input_samples(u, "point"), as_vector(x0, "point", self.n)
-
-    def _linearize(self, u, x0) -> list:
-        """[(linearization, weight, G)] per scenario at (u, x0); G dense when the law solves densely, else None."""
-        return self._with_matrices(self._trials(u, x0))
-
-    def _trials(self, u, x0) -> list:
-        """[(linearization, weight)] per scenario: the design model's trials at (u, x0), J as products."""
-        return [(linearize_trial(self.problem, u, x0, delay=delay, params=params, disturbances=self.disturbances,
-                                 substeps=self.substeps, compile=self.compile), w) for delay, params, w in self.scenarios]
-
-    def _with_matrices(self, trials) -> list:
-        """The trials with their dense G = [J_u, J_x0 P0] when the law solves densely (else None)."""
-        models = []
-        for lin, w in trials:
-            G = None
-            if self.dense:
-                dy_du, dy_dx0 = lin.dense()
-                G = np.hstack([dy_du, dy_dx0 @ self.P0])
-            models.append((lin, w, G))
-        return models
-
-    # --- G d and G^T w on the decision vector d = (vec du, c) ---------------------------------------
-    @property
-    def size(self) -> int:
-        return self.count * self.m + self.P0.shape[1]
-
-    def _apply(self, lin, G, d: np.ndarray) -> np.ndarray:
-        """G d for d (K, size) -> (K, (N+1) r)."""
-        if G is not None:
-            return d @ G.T
-        du = d[:, :self.count * self.m].reshape(-1, self.count, self.m)
-        return lin.jvp(du, d[:, self.count * self.m:] @ self.P0.T).reshape(d.shape[0], -1)
-
-    def _adjoint(self, lin, G, w: np.ndarray) -> np.ndarray:
-        """G^T w for w (K, (N+1) r) -> (K, size)."""
-        if G is not None:
-            return w @ G
-        gu, gx = lin.vjp(w.reshape(-1, self.count, self.r))
-        return np.hstack([gu.reshape(w.shape[0], -1), gx @ self.P0])
 
     def _qe(self) -> np.ndarray:
         return np.tile(self.Qe, self.count)
@@ -327,7 +222,7 @@ class ModelBasedLaw(LearningLaw):
         """This law with J fixed at (u, x0) (for NewtonLaw: its linearization there; see ``jacobians``)."""
         return NormOptimalLaw(self.problem, **{**self._settings, "point": (u, x0)})  # J at the point, R undamped
 
-    # --- the linearization the verifier composes with the trial's -----------------------------------
+    # --- the linearization the verifier composes (the certificate hooks: symilc.model_certificate) ------
     def affine_map(self) -> tuple[np.ndarray, np.ndarray]:
         """(K_e, K_u) with d = K_e vec(e_k) - K_u vec(u_k) for the frozen models (dense; small N only)."""
         models = self._frozen_models()
@@ -356,125 +251,6 @@ class ModelBasedLaw(LearningLaw):
         eye = np.eye(nu)
         return {"u_u": eye - K_u[:nu], "u_y": -K_e[:nu], "u_x0": np.zeros((nu, self.n)),
                 "x0_u": -self.P0 @ K_u[nu:], "x0_y": -self.P0 @ K_e[nu:], "x0_x0": np.eye(self.n)}
-
-    def error_map(self, dy_du: np.ndarray, dy_dx0: np.ndarray, u=None, x0=None) -> np.ndarray:
-        """E = I - G_true K_e: e_{k+1} - e_* = E (e_k - e_*) on the true plant (J_true = [dy_du, dy_dx0]) when S = 0.
-
-        NewtonLaw takes its J at (u, x0) (the point of the true plant's J).
-        """
-        if self.relinearize:
-            return self.frozen(u, x0).error_map(dy_du, dy_dx0)
-        K_e, _ = self.affine_map()
-        G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
-        return np.eye(dy_du.shape[0]) - G_true @ K_e
-
-    def local_law(self, u, x0, dy_du: np.ndarray, dy_dx0: np.ndarray) -> tuple[ModelBasedLaw, float, bool]:
-        """The affine law this law's update equals near (u, e = 0) on a true plant J_true = [dy_du, dy_dx0].
-
-        Returns (law, error_norm, by_norm): ``error_norm`` = ||Qe^(1/2) (I - J_true K) Qe^(-1/2)||_2 of that law,
-        and ``by_norm`` True when only that norm (< 1) certifies the real update (the worst case, below).
-
-        - Affine laws (unconstrained, weighted sum): the law itself.
-        - Bounds: for u strictly inside them and e small, the unconstrained minimizer is feasible and so solves
-          the convex program: the law without bounds. A u on or outside a bound raises SymilcValueError.
-        - Worst case over the scenarios (S = 0): at every e the program's saddle point makes the update the
-          weighted-sum law of some weights lambda in the simplex (KKT), so e_{k+1} = (I - J_true K_lambda(e_k)) e_k;
-          sup_lambda of the norm < 1 then gives monotone convergence of ||e_k||_Qe whatever lambda the program
-          picks. The sup is searched (``worst_weights``); the weighted-sum law at the maximizer is returned.
-        """
-        if self.relinearize:
-            return self.frozen(u, x0).local_law(u, x0, dy_du, dy_dx0)
-        law = self
-        if self.constrained:
-            self._check_inside(np.asarray(u, dtype=float).reshape(self.count, self.m))
-            law = self._twin()
-        if not law.needs_program:
-            return law, law.error_norm(dy_du, dy_dx0), False
-        if np.any(self.S > 0):
-            raise SymilcValueError("S", "is positive in a worst-case design: the update then depends on u_k as well, "
-                                   "so no certificate on e alone covers it", "verify with S = 0 or robust='sum'")
-        G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
-        norm, weights = law.worst_weights(G_true)
-        return law._twin(weights), norm, True
-
-    def _check_inside(self, u: np.ndarray) -> None:
-        """SymilcValueError unless u lies strictly inside the bounds (where the bounded update is the unbounded one)."""
-        total = np.sum(np.abs(u), axis=0, keepdims=True) * self.problem.sample_time
-        checks = [("u_max", np.abs(u), self.u_max, "|u_d|", "input"),
-                  ("du_max", np.abs(np.diff(u, axis=0)), self.du_max, "|u_d[i+1] - u_d[i]|", "input"),
-                  ("y_max", np.abs(self.reference), self.y_max, "|y_d|", "output"),
-                  ("u_total_max", total, self.u_total_max, "sum |u_d| dT", "input")]
-        for field, value, bound, what, channel in checks:
-            if bound is None or value.size == 0:
-                continue
-            slack = bound - value
-            if np.min(slack) <= 1e-9 * np.max(bound):
-                i, j = np.unravel_index(np.argmin(slack), slack.shape)
-                raise SymilcValueError(field, f"max {what} = {value[i, j]:.4g} (sample {i}, {channel} {j}) reaches the "
-                                       f"bound {bound[j]:.4g}: the bounded law cannot follow u_d there, so e = 0 is "
-                                       "not its fixed point", f"loosen {field}, or verify the law without bounds")
-
-    def _twin(self, weights=None) -> ModelBasedLaw:
-        """This law without bounds and, with ``weights``, as the weighted sum over its scenarios (same models)."""
-        twin = copy.copy(self)
-        twin.u_max = twin.du_max = twin.y_max = twin.u_total_max = None
-        twin.constrained = False
-        if weights is not None:
-            twin.robust = "sum"
-            twin.scenarios = [(d, q, float(w)) for (d, q, _), w in zip(self.scenarios, weights, strict=True)]
-            twin._models = [(lin, float(w), G) for (lin, _, G), w in zip(self._models, weights, strict=True)]
-        twin.needs_program = twin.constrained or (len(twin.scenarios) > 1 and twin.robust == "worst")
-        twin._settings = {**self._settings, "u_max": None, "du_max": None, "y_max": None, "u_total_max": None,
-                          "robust": twin.robust,
-                          "weights": None if weights is None else [w for *_, w in twin.scenarios]}
-        twin._program = twin._factor = None
-        return twin
-
-    def worst_weights(self, G_true: np.ndarray, refine: int = 20) -> tuple[float, np.ndarray]:
-        """max over lambda in the simplex of ||Qe^(1/2) (I - G_true K_lambda) Qe^(-1/2)||_2 and its maximizer, with
-        K_lambda = (sum_s lambda_s G_s^T Qe G_s + diag(R, R0))^-1 sum_s lambda_s G_s^T Qe.
-
-        Searched over the vertices, the edge midpoints and the centroid, then by Nelder-Mead on softmax weights
-        from the best of those (``refine`` evaluations per scenario): a lower bound of the sup that is exact at
-        the points tried.
-        """
-        qe = self._qe()
-        normal = [(G.T * qe) @ G for _, _, G in self._models]
-        rhs = [G.T * qe for _, _, G in self._models]
-        reg = np.diag(self._reg())
-        eye, reached = np.eye(G_true.shape[0]), _reached(G_true)
-
-        def norm(lam: np.ndarray) -> float:
-            K = cho_solve(cho_factor(sum(a * H for a, H in zip(lam, normal, strict=True)) + reg),
-                          sum(a * b for a, b in zip(lam, rhs, strict=True)))
-            return self.weighted_norm(eye - G_true @ K, reached)
-
-        s = len(normal)
-        corners = np.eye(s)
-        candidates = [*corners, *[(corners[i] + corners[j]) / 2 for i in range(s) for j in range(i)], np.full(s, 1 / s)]
-        values = [norm(c) for c in candidates]
-        best = int(np.argmax(values))
-        lam, value = candidates[best], values[best]
-        if s > 1:
-            found = minimize(lambda z: -norm(softmax(z)), np.log(lam + 1e-3), method="Nelder-Mead",
-                             options={"maxfev": refine * s, "xatol": 1e-4, "fatol": 1e-8})
-            if -found.fun > value:
-                lam, value = softmax(found.x), float(-found.fun)
-        return value, lam
-
-    def weighted_norm(self, E: np.ndarray, reached=None) -> float:
-        """||Qe^(1/2) E Qe^(-1/2)||_2 on the error samples ``reached`` (a mask; default all): < 1 means ||e_k||_Qe
-        decreases monotonically. A sample no input or x(0) step reaches (a zero row of J_true: e(0) under a fixed
-        reset) keeps its value from trial to trial, so it is left out: the others form an invariant subspace."""
-        q = np.sqrt(self._qe())
-        W = q[:, None] * E / q[None, :]
-        if reached is not None:
-            W = W[np.ix_(reached, reached)]
-        return float(np.linalg.norm(W, 2)) if W.size else 0.0
-
-    def error_norm(self, dy_du: np.ndarray, dy_dx0: np.ndarray) -> float:
-        """``weighted_norm`` of ``error_map`` on the error samples the true plant's input and x(0) steps reach."""
-        return self.weighted_norm(self.error_map(dy_du, dy_dx0), _reached(dy_du, dy_dx0 @ self.P0))
 
     def describe(self) -> dict:
         return {"kind": self.kind, "Qe": self.Qe.tolist(), "R": self.R.tolist(), "S": self.S.tolist(), "R0": self.R0,
@@ -700,8 +476,8 @@ class NewtonLaw(NormOptimalLaw):
         if isinstance(inner, bool) or not isinstance(inner, (int, np.integer)) or inner < 1:
             raise SymilcValueError("inner", f"is {inner!r}", "give the number of Gauss-Newton steps per update, >= 1")
         self.inner = int(inner)
-        self.inner_tol = float(_weight(inner_tol, 1, "inner_tol", positive=True)[0])
-        self.max_damping = float(_weight(max_damping, 1, "max_damping", positive=True)[0])
+        self.inner_tol = float(weight_vector(inner_tol, 1, "inner_tol", positive=True)[0])
+        self.max_damping = float(weight_vector(max_damping, 1, "max_damping", positive=True)[0])
         self.last_inner: InnerSolve | None = None
         super().__init__(problem, **options)
 
@@ -855,7 +631,7 @@ class GradientLaw(ModelBasedLaw):
         step = float(as_floats(step, "step", "give a number in (0, 2)"))
         if not 0 < step < 2:
             raise SymilcValueError("step", f"is {step}", "give a number in (0, 2)")
-        tol = float(_weight(norm_tol, 1, "norm_tol", positive=True)[0])
+        tol = float(weight_vector(norm_tol, 1, "norm_tol", positive=True)[0])
         if power_iterations is not None:
             import warnings
 
@@ -886,11 +662,6 @@ class GradientLaw(ModelBasedLaw):
     def describe(self) -> dict:
         return {**super().describe(), "step": self.step, "beta": self.beta, "norm": self.norm.value,
                 "norm_bound": self.norm.bound, "norm_method": self.norm.method, "norm_products": self.norm.products}
-
-
-def _reached(*blocks: np.ndarray) -> np.ndarray:
-    """The error samples some column of the blocks of J_true reaches (its nonzero rows)."""
-    return np.any(np.hstack(blocks) != 0, axis=1)
 
 
 class LocalInverse:
