@@ -494,7 +494,8 @@ def _add_report(subparsers, common) -> None:
                      help="an analysis not to run (repeatable)")
     sub.add_argument("--laws", action="store_true",
                      help="also compare the laws side by side: the paper's with and without Q, D-type, norm-optimal, "
-                          "Newton (error norms on one figure, certificates in one table)")
+                          "Newton, inverse-model and (m = r) model-free (error norms on one figure, certificates and "
+                          "trials on the plant in one table)")
     sub.set_defaults(run=_run_report)
 
 
