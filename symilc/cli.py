@@ -97,6 +97,8 @@ def _add_law(sub, law_help: str = "learning law (default paper)") -> None:
     """--law, --q-filter and the model-based laws' options (verify, learn, study)."""
     sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help=law_help)
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    sub.add_argument("--lead", type=int, metavar="K",
+                     help="--law p: read the error K samples ahead (default 1; more: a non-causal lead law)")
     _add_model_law_options(sub)
 
 
@@ -141,8 +143,9 @@ def _run_verify(args) -> int:
 
     problem = load_problem(args.model)
     gain = _gain(args, problem)
-    law = _make_law(args, problem, gain) if args.law in MODEL_LAW_CHOICES else _refuse_model_options(args) or args.law
-    q_filter = None if args.law in MODEL_LAW_CHOICES else args.q_filter   # a law object carries its own Q
+    as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
+    law = _make_law(args, problem, gain) if as_object else _refuse_model_options(args) or args.law
+    q_filter = None if as_object else args.q_filter   # a law object carries its own Q
     verdict = verify(problem, gain, law=law, q_filter=q_filter, delays=args.delays, norm=args.norm,
                      confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args))
     print(verdict.to_json() if args.json else verdict.table())
@@ -194,9 +197,14 @@ def _make_law(args, problem, gain):
         _refuse_model_options(args)
         from symilc.laws import make_law
 
-        return make_law(args.law, problem, gain, q_filter=args.q_filter)
+        if args.lead is not None and args.law != "p":
+            raise SymilcValueError("--lead", f"does not apply to --law {args.law}", "use it with --law p")
+        lead = {} if args.lead is None else {"lead": args.lead}
+        return make_law(args.law, problem, gain, q_filter=args.q_filter, **lead)
     from symilc.model_laws import MODEL_LAWS
 
+    if args.lead is not None:
+        raise SymilcValueError("--lead", f"does not apply to --law {args.law}", "use it with --law p")
     if args.law == "inverse":
         return _inverse_law(args, problem)
     if args.law == "model-free":

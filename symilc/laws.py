@@ -331,7 +331,11 @@ class DTypeLaw(DifferenceLaw):
 
 
 class PTypeLaw(LearningLaw):
-    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N).
+    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i + lead]] (e[N] held for i + lead > N).
+
+    ``lead`` = 1 (default) reads the first sample the held u_i moves; a lead of a few samples more is the
+    non-causal "lead" design of heuristic ILC, which compensates the plant's lag (its map is then no longer
+    block-lower-triangular: ``causal`` is False).
 
     Parameters
     ----------
@@ -339,18 +343,26 @@ class PTypeLaw(LearningLaw):
         As for ``LearningLaw``.
     initial_state : bool
         Learn x(0) by (6) (default False).
+    lead : int
+        Samples ahead the error is read, >= 1.
     """
 
     kind = "p"
 
-    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False):
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False, lead: int = 1):
+        if isinstance(lead, bool) or not isinstance(lead, (int, np.integer)) or lead < 1:
+            raise SymilcValueError("lead", f"is {lead!r}", "give a whole number of samples >= 1")
+        self.lead = int(lead)
         super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state)
 
     def eval_times(self) -> np.ndarray:
         return self.problem.timepts
 
     def derivative_operator(self) -> sp.csr_array:
-        return shift_matrix(self.count, self.count, 1.0)
+        return shift_matrix(self.count, self.count, float(self.lead))
+
+    def _options(self) -> dict:
+        return {"lead": self.lead}
 
 
 LAWS = {"paper": PaperLaw, "d": DTypeLaw, "p": PTypeLaw}

@@ -65,3 +65,16 @@ def test_bad_input_names_the_field(linear):
     law = InverseLaw(linear, compile=False)
     with pytest.raises(symilc.SymilcValueError, match="y_k"):
         law.update(linear.u0, np.zeros((3, 2)), linear.x0)
+
+
+def test_a_p_type_law_with_a_lead_reads_the_error_that_many_samples_ahead(linear):
+    law = symilc.PTypeLaw(linear, lead=3)
+    rng = np.random.default_rng(2)
+    u, y = rng.standard_normal(linear.u0.shape), rng.standard_normal((linear.N + 1, 2))
+    e = linear.reference_samples() - y
+    ahead = np.vstack([e[3:], np.repeat(e[-1:], 3, axis=0)])                    # e[N] held past the end
+    gamma = law.learning_matrix(linear.timepts)
+    assert np.allclose(law.update(u, y, linear.x0)[0], u + np.einsum("imr,ir->im", gamma, ahead))
+    assert not law.causal
+    with pytest.raises(symilc.SymilcValueError, match="lead"):
+        symilc.PTypeLaw(linear, lead=0)
