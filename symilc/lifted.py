@@ -969,6 +969,18 @@ def certificate_budget(N: int) -> int:
     return int(min(MAX_PRODUCTS, max(PRODUCT_BUDGET, SAMPLE_PRODUCTS // (N + 1))))
 
 
+def _unmoved_initial_state(law, n: int, count: int, m: int) -> np.ndarray:
+    """The x_k(0) entries the law never moves (for the paper's law: the zero rows of K0 = Itilde L(0)): x0_{k+1}[i]
+    reads nothing but x0_k[i] exactly when the transpose of the law's Jacobian sends e_i to zero (n products of
+    the law alone, whatever law it is)."""
+    zeros = np.zeros((count, m))
+    unmoved = np.zeros(n, dtype=bool)
+    for i in range(n):
+        gu, gy, _ = law.linear_update_transpose(zeros, np.eye(n)[i])
+        unmoved[i] = not (np.any(gu) or np.any(gy))
+    return unmoved
+
+
 def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax: int = 2000,
                          first_k: bool = True, products: int | None = None) -> SampledMap:
     """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
@@ -986,7 +998,7 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, kmax:
     size = M.shape[0]
     count, m, r = lin.shape
     fixed = np.zeros(size, dtype=bool)
-    fixed[:n] = ~np.any(np.asarray(law.x0_gain) != 0.0, axis=1)
+    fixed[:n] = _unmoved_initial_state(law, n, count, m)
     gu, gx = lin.vjp(np.random.default_rng(2).standard_normal((count, r)))
     quiet = np.concatenate([gx, gu.reshape(-1)]) == 0.0          # zero columns of J = dy/dz
     silent = np.zeros(size, dtype=bool)

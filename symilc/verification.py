@@ -690,8 +690,9 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
         raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
-    model_based = (gain is None and problem.gain is None and law is not None and not isinstance(law, str)
-                   and capabilities(law).local)   # no L: (7), (6) do not apply
+    # a law without L (model-based, inverse-model, model-free): (7) and (6) are conditions of the paper's law,
+    # whatever gain the model file declares for it
+    model_based = gain is None and law is not None and not isinstance(law, str) and capabilities(law).local
     gain = None if without_gain or model_based else as_gain(gain, problem)
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)

@@ -78,3 +78,17 @@ def test_a_p_type_law_with_a_lead_reads_the_error_that_many_samples_ahead(linear
     assert not law.causal
     with pytest.raises(symilc.SymilcValueError, match="lead"):
         symilc.PTypeLaw(linear, lead=0)
+
+
+def test_the_matrix_free_map_agrees_with_the_formed_one(linear):
+    """The inverse law (and a norm-optimal law) on the operator path: L and L^T by products, x(0) left fixed."""
+    from symilc.desired import desired_trajectory, resample
+    from symilc.lifted import sampled_map
+
+    near = resample(linear, desired_trajectory(linear), linear.timepts, linear.delay)
+    for law in (InverseLaw(linear, gamma=0.5, params=[1.1], q_filter=20.0),
+                symilc.NormOptimalLaw(linear, R=1e-4, params=[1.2], initial_state=False)):
+        dense = sampled_map(linear, law, linear.delay, near, method="dense")
+        free = sampled_map(linear, law, linear.delay, near, method="operator")
+        assert free.method == "operator" and free.decision == dense.decision == "converges"
+        assert free.rate == pytest.approx(dense.rate, rel=1e-3)
