@@ -349,6 +349,8 @@ class NormOptimalLaw(ModelBasedLaw):
             return sum(w * self._adjoint(lin, G, self._apply(lin, G, d) * qe) for lin, w, G in models) + d * reg
 
         precondition = LocalInverse(self, models[0][0], damping)
+        if not precondition.definite:   # relative degree > 1 everywhere: P is zero, so plain CG
+            precondition = None
         x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size, precondition)
         return x
 
@@ -676,7 +678,9 @@ class LocalInverse:
         c = (K_c^T Qe K_c + R0)^-1 K_c^T Qe e_0,      K_c = g_x(x_0) P0,   du_N = 0,
 
     which is exact for y = C x with C invertible to O(dT^2) per sample. eps I (eps = 1e-8 times the mean
-    square of Gamma) keeps M^-1 definite where P is zero (u_N: G never sees it).
+    square of Gamma) keeps M^-1 definite where P is zero (u_N: G never sees it). Where g_x B = 0 at every
+    sample (relative degree > 1: y = x1 of a pendulum) Gamma and eps vanish, ``definite`` is False and the
+    solve runs plain CG.
     """
 
     def __init__(self, law: ModelBasedLaw, lin, damping: float = 1.0):
@@ -704,6 +708,7 @@ class LocalInverse:
         self.gamma_c = np.linalg.solve(KcQ @ Kc + damping * law.R0 * np.eye(Kc.shape[1]), KcQ)  # (c, r)
         self.qe, self.dT, self.shape = law.Qe, dT, (count, m, r)
         self.eps = 1e-8 * float(np.mean(self.gamma ** 2))
+        self.definite = self.eps > 0   # False where g_x B = 0 at every sample (relative degree > 1): M^-1 = 0
 
     def _p(self, e: np.ndarray) -> np.ndarray:
         """P e for e (K, count, r) -> (K, size)."""

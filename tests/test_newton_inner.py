@@ -42,3 +42,15 @@ def test_inner_options_are_checked(pendulum):
     for options, field in ((dict(inner=0), "inner"), (dict(inner=2.5), "inner"), (dict(inner_tol=-1.0), "inner_tol")):
         with pytest.raises(symilc.SymilcValueError, match=field):
             symilc.NewtonLaw(pendulum, compile=False, **options)
+
+
+def test_the_matrix_free_inner_solve_agrees_with_the_dense_one(pendulum):
+    """solver='cg': every Gauss-Newton step by conjugate gradients on J v and J^T w (J never formed)."""
+    options = dict(R=rp.MOVE_PENALTY, params=rp.MODEL, substeps=rp.MODEL_SUBSTEPS, initial_state=False)
+    y = symilc.simulate(pendulum, pendulum.u0).y
+    dense = symilc.NewtonLaw(pendulum, solver="dense", **options)
+    free = symilc.NewtonLaw(pendulum, solver="cg", cg_tol=1e-12, **options)
+    u_dense, _ = dense.update(pendulum.u0, y, pendulum.x0)
+    u_free, _ = free.update(pendulum.u0, y, pendulum.x0)
+    assert not free.dense and free.last_inner.iterations == dense.last_inner.iterations
+    assert np.max(np.abs(u_free - u_dense)) <= 1e-6 * np.max(np.abs(u_dense))
