@@ -54,3 +54,29 @@ def test_the_matrix_free_inner_solve_agrees_with_the_dense_one(pendulum):
     u_free, _ = free.update(pendulum.u0, y, pendulum.x0)
     assert not free.dense and free.last_inner.iterations == dense.last_inner.iterations
     assert np.max(np.abs(u_free - u_dense)) <= 1e-6 * np.max(np.abs(u_dense))
+
+
+def _gain_mismatch():
+    """x1' = -x1 + 0.3 x2(t - tau) + b u, x2' = x1 - 2 x2, y = x1: a linear plant whose input gain b the model
+    overestimates (model b = 1.5, true 1), so near e = 0 the error shrinks by 1 - 1/1.5 = 1/3 per trial."""
+    import casadi as ca
+
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="gain mismatch")
+    x, x_tau, t = plant.x, plant.x_tau, plant.t
+    b = plant.parameter("b", nominal=1.0, bounds=(0.9, 1.1))
+    plant.set_dynamics(f=ca.vertcat(-x[0] + 0.3 * x_tau[1], x[0] - 2 * x[1]), B=ca.vertcat(b, 0))
+    plant.set_output(g=x[0])
+    return symilc.Problem(plant, reference=ca.sin(3 * t), horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05))
+
+
+def test_verify_predicts_the_rate_of_a_30_iteration_run():
+    from symilc.rates import contraction_rate
+
+    problem = _gain_mismatch()
+    law = symilc.NewtonLaw(problem, R=1e-9, params=[1.5], initial_state=False)
+    verdict = symilc.verify(problem, law=law, delays=[problem.delay], confirm=0, progress=False)
+    rate = max(m.rate for m in verdict.results["sampled"].values())
+    assert verdict.converges is True and rate == pytest.approx(1 / 3, rel=0.02)
+    run = symilc.learn(problem, law, iterations=30, progress=False, keep="all")
+    measured = contraction_rate(np.sqrt(np.sum(run.e ** 2, axis=(1, 2))), floor=1e-12).rate
+    assert measured == pytest.approx(rate, rel=0.1)
