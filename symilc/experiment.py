@@ -18,6 +18,7 @@ import numpy as np
 
 from symilc.errors import SymilcTypeError, SymilcValueError, existing_file, output_file
 from symilc.files import atomic_write, write_text
+from symilc.law_protocol import capabilities
 from symilc.problem import as_vector, check_problem
 
 SUFFIXES = (".csv", ".npz")
@@ -246,8 +247,6 @@ def write_experiments(law, measured, out) -> list[Path]:
     list of Path
         The experiment files written (u and x(0), y empty).
     """
-    from symilc.law_protocol import capabilities
-
     if not capabilities(law).extra_trials:
         raise SymilcValueError("law", f"{type(law).__name__} needs no experiments besides the trial",
                                "call next_trial(law, measured, out) directly")
@@ -278,8 +277,6 @@ def next_trial(law, measured, out=None, experiments=None) -> Trial:
     Trial
         The next trial's t, u and x(0) (y None).
     """
-    from symilc.law_protocol import capabilities
-
     problem = law.problem
     trial = _measured(law, measured)
     extra = capabilities(law).extra_trials

@@ -30,7 +30,7 @@ import numpy as np
 from symilc.errors import SymilcValueError
 from symilc.law_protocol import LawCapabilities
 from symilc.laws import LearningLaw
-from symilc.problem import as_floats
+from symilc.problem import as_floats, check_problem
 
 EXPERIMENTS = 2   # extra experiments per update: the mean input and the mean input plus the reversed error
 
@@ -58,8 +58,6 @@ class ModelFreeLaw(LearningLaw):
     kind = "model-free"
 
     def __init__(self, problem, *, step: float, perturbation: float = 1.0):
-        from symilc.problem import check_problem
-
         problem = check_problem(problem)
         self._take_task(problem, False)
         if self.m != self.r:
