@@ -6,6 +6,7 @@ from symilc.gain import Gain, as_gain
 from symilc.inverse_law import InverseLaw
 from symilc.laws import DTypeLaw, LearningLaw, PaperLaw, PTypeLaw, make_law
 from symilc.learning import ILCResult, SweepResult, learn, learn_sweep
+from symilc.lifted import Budget, Decision, MapVerdict
 from symilc.model_free import ModelFreeLaw
 from symilc.model_laws import GradientLaw, ModelBasedLaw, NewtonLaw, NormOptimalLaw
 from symilc.pipeline import Analyses, Analysis, run_analyses
@@ -27,5 +28,6 @@ __all__ = [
     "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "InverseLaw", "ModelFreeLaw",
     "ILCResult", "SweepResult", "learn", "learn_sweep",
     "QFilter", "Trial", "next_trial", "read_trial", "write_experiments", "write_trial",
+    "Budget", "Decision", "MapVerdict",
     "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses", "study", "StudyResult",
 ]

@@ -6,7 +6,7 @@ sampled maps; it decides nothing of its own: every law's certificate is its samp
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,8 +26,9 @@ from symilc.simulation import simulate
 @dataclass
 class LawComparison:
     """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
-    its certificate (worst sampled-map spectral radius over ``delays``, and for model-based laws the worst
-    ||I - J K||_Qe), or ``learnable`` False and ``message`` when the first trial already leaves any model's reach.
+    its certificate (``verdicts[j]``: the sampled maps' ``MapVerdict`` at each of ``delays``; ``radius[j]`` the worst
+    of their rates, and for model-based laws the worst ||I - J K||_Qe), or ``learnable`` False and ``message`` when
+    the first trial already leaves any model's reach.
     ``experiments[j]`` counts the trials law j ran on the plant: its iterations plus the extra experiments of a law
     that measures its gradient (the model-free law's two per update)."""
 
@@ -40,13 +41,15 @@ class LawComparison:
     first_sup: float
     learnable: bool
     message: str
+    verdicts: list = field(default_factory=list)
     experiments: list | None = None
 
     def to_dict(self) -> dict:
         return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
                 "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
-                "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
-                "message": self.message, "experiments": self.experiments}
+                "decisions": [[v.decision.value for v in row] for row in self.verdicts], "delays": self.delays,
+                "first_sup": self.first_sup, "learnable": self.learnable, "message": self.message,
+                "experiments": self.experiments}
 
 
 UNLEARNABLE = 1e10   # a first trial whose error reaches this is far outside any linearization
@@ -87,7 +90,7 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
     desired = desired_trajectory(p)
     out = LawComparison([], [], [], [], [], delays, first_sup, True,
                         "" if gain is not None else "the model proposes no gain: the paper's and D-type laws are not run",
-                        [])
+                        experiments=[])
     for name, make, k in laws:
         try:
             law = make()
@@ -98,13 +101,15 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
             out.names.append(name)
             out.error_sup.append(np.zeros(0))
             out.radius.append(None)
+            out.verdicts.append([])
             out.error_norm.append(None)
             out.messages.append(f"not run: {exc}")
             out.experiments.append(0)
             continue
         out.names.append(name)
         out.error_sup.append(run.error_sup)
-        out.radius.append(max(m.full.spectral_radius for m in maps) if maps else None)
+        out.radius.append(max(m.verdict.rate for m in maps) if maps else None)
+        out.verdicts.append([m.verdict for m in maps])
         norms = [m.error_norm for m in maps if m.error_norm is not None]
         out.error_norm.append(max(norms) if norms else None)
         out.messages.append(run.message)
