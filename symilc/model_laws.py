@@ -411,6 +411,9 @@ class NormOptimalLaw(ModelBasedLaw):
         return scale * np.asarray(d.value, dtype=float)
 
 
+LATER_DAMPING = 100.0   # a later inner step that decreases f at none of R x 1, 10, 100 is at the model's rounding
+
+
 @dataclass(frozen=True)
 class InnerSolve:
     """What the inner solve of one update did on the model (``NewtonLaw``).
@@ -449,9 +452,11 @@ class NewtonLaw(NormOptimalLaw):
     the last trial's input), each with J re-linearized at the current u_k + du and solved like
     ``NormOptimalLaw`` (Cholesky on the dense J, or conjugate gradients on J v and J^T w: matrix-free). A step
     must decrease f on the model itself, without an extra trial (Levenberg-Marquardt): else R and R0 in the
-    step's normal equations are multiplied by 10 and the step solved again, up to ``max_damping`` (the first
-    step is then taken as it is, a later one ends the solve). The solve stops when a step decreases f by at
-    most ``inner_tol`` times its value, or after ``inner`` steps. ``inner=1`` is the one-step Gauss-Newton ILC
+    step's normal equations are multiplied by 10 and the step solved again, up to ``max_damping`` for the first
+    step (which is then taken as it is) and up to 100 for a later one (which then ends the solve: the
+    objective has reached the rounding of the model's trials). The solve stops when the Gauss-Newton model
+    predicts, or a step achieves, a decrease of f by at most ``inner_tol`` times its value (then no model
+    trial is spent on the step), or after ``inner`` steps. ``inner=1`` is the one-step Gauss-Newton ILC
     linearized at the last trial. Every update starts from the given R: stateless; ``last_inner`` says
     what the last update's solve did (``InnerSolve``). Constrained and worst-case laws take one program step.
 
@@ -509,7 +514,12 @@ class NewtonLaw(NormOptimalLaw):
             rhs = fits - (self._reg() - self._s()) * d - self._s() * (U_ext + d)
             damping, accepted = 1.0, None
             while accepted is None:
-                trial = d + self._solve(models, rhs, damping)
+                move = self._solve(models, rhs, damping)
+                # the Gauss-Newton model predicts f to fall by rhs . move / 2: below inner_tol f the solve is done
+                if damping == 1.0 and 0.5 * float(np.sum(move * rhs)) <= self.inner_tol * f:
+                    accepted = "converged"
+                    break
+                trial = d + move
                 try:
                     trials = self._trials(base[0].u + trial[0, :nu].reshape(self.count, self.m),
                                           base[0].x0 + self.P0 @ trial[0, nu:])
@@ -519,15 +529,15 @@ class NewtonLaw(NormOptimalLaw):
                     value = np.inf
                 if value < f:
                     accepted = (trial, trials, moved, value)
-                elif damping * 10 > self.max_damping:
+                elif damping * 10 > (self.max_damping if step == 0 else min(self.max_damping, LATER_DAMPING)):
                     if step == 0:
                         self.last_inner = InnerSolve(1, float(value), start, "damping")
                         return trial
                     accepted = False
                 else:
                     damping *= 10.0
-            if accepted is False:
-                stopped = "damping"
+            if accepted is False or accepted == "converged":
+                stopped = "damping" if accepted is False else "converged"
                 break
             d, trials, residuals, value = accepted
             steps += 1
