@@ -4,9 +4,9 @@ solve of the same program written here from the lifted J, and the active set it 
 import cvxpy as cp
 import numpy as np
 import pytest
-from test_sensitivities import load_model
 
 import symilc
+from symilc.problem import load_model_module as load_model
 
 
 @pytest.fixture(scope="module")

@@ -3,11 +3,11 @@ and verify's predicted rate against a 30-iteration run."""
 
 import numpy as np
 import pytest
-from test_sensitivities import load_model
 
 import symilc
 from symilc.inverse_law import InverseLaw
 from symilc.law_protocol import capabilities
+from symilc.problem import load_model_module as load_model
 from symilc.rates import contraction_rate
 
 

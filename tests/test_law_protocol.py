@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_sensitivities import load_model
 
 import symilc
 from symilc.law_protocol import UPDATE_ONLY, LawCapabilities, capabilities
+from symilc.problem import load_model_module as load_model
 
 PACKAGE = Path(symilc.__file__).parent
 
