@@ -1,12 +1,14 @@
-"""How long a report of the well-posed model takes: from a cold start (a fresh interpreter running
-`symilc report` with an empty compiled-trial cache, so gcc builds the trials), again with that cache
-warm, and phase by phase in one process (synthesis, verification, learning, the PDF).
+"""How long a report of the well-posed model takes: from a cold start (fresh interpreters running
+`symilc synthesize` for the gain, then `symilc report` with it, on an empty compiled-trial cache, so gcc
+builds the trials), again with that cache warm, and phase by phase in one process (synthesis,
+verification, learning, the PDF).
 
-The issue's goal is 30 s from a cold start. Run: `python benchmarks/report.py`.
+The goal is 30 s from a cold start. Run: `python benchmarks/report.py [--markdown FILE]`.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
@@ -14,16 +16,26 @@ import tempfile
 import time
 from pathlib import Path
 
+import tables
+
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = "wellposed_example"
 
 
-def fresh_interpreter(folder: Path, name: str) -> float:
+SYNTHESIZE = ["synthesize", MODEL, "--structure", "poly:3", "--global", "-o"]   # the design phases() uses
+REPORT = ["report", MODEL, "--q-filter", "10", "--gain"]
+
+
+def fresh_interpreter(folder: Path, name: str) -> tuple[float, float]:
+    """(seconds of `symilc synthesize`, seconds of `symilc report`), each a fresh process on the folder's cache."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), SYMILC_CACHE=str(folder / "cache"))
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "symilc.cli", "report", str(MODEL), "--q-filter", "10", "-o",
-                    str(folder / f"{name}.pdf")], check=True, env=env)
-    return time.perf_counter() - start
+    gain = folder / f"{name}-gain.json"
+    seconds = []
+    for args in ([*SYNTHESIZE, str(gain)], [*REPORT, str(gain), "-o", str(folder / f"{name}.pdf")]):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "symilc.cli", *args], check=True, env=env)
+        seconds.append(time.perf_counter() - start)
+    return seconds[0], seconds[1]
 
 
 def phases(folder: Path) -> dict[str, float]:
@@ -55,18 +67,29 @@ def phases(folder: Path) -> dict[str, float]:
     return out
 
 
-def main() -> None:
+def main(run: tables.Run, markdown: Path | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         cold = fresh_interpreter(folder, "cold")
         warm = fresh_interpreter(folder, "warm-cache")
-        print(f"`symilc report {MODEL} --q-filter 10`, goal 30 s:")
-        print(f"  cold start (empty trial cache)  {cold:6.1f} s (ratio to goal {cold / 30:.2f})")
-        print(f"  fresh process, cache warm       {warm:6.1f} s (ratio to goal {warm / 30:.2f})")
         os.environ["SYMILC_CACHE"] = str(folder / "cache")
-        for name, seconds in phases(folder).items():
-            print(f"  {name:45s} {seconds:6.1f} s")
+        laps = phases(folder)
+    rows = []
+    for start, (synthesis, report) in (("cold (empty compiled-trial cache)", cold),
+                                       ("compiled-trial cache warm", warm)):
+        rows.append((start, f"{synthesis:.1f}", f"{report:.1f}", f"{synthesis + report:.1f}", "30",
+                     f"{(synthesis + report) / 30:.2f}"))
+    run.emit([
+        tables.Table(f"`symilc {' '.join(SYNTHESIZE)} gain.json`, then `symilc {' '.join(REPORT)} gain.json`, each a "
+                     "fresh process, against the 30 s goal",
+                     ("start", "synthesize s", "report s", "total s", "goal s", "total / goal"), rows),
+        tables.Table("the same report phase by phase in one process (cache warm)", ("phase", "seconds"),
+                     [(name, f"{seconds:.1f}") for name, seconds in laps.items()]),
+    ], markdown)
 
 
 if __name__ == "__main__":
-    main()
+    run = tables.Run.start()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    tables.add_markdown_option(parser)
+    main(run, parser.parse_args().markdown)
