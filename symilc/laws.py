@@ -32,6 +32,8 @@ lifted matrices, for small N only.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -39,6 +41,7 @@ from symilc.condition import nominal_input_matrix
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.gain import Gain, as_gain
+from symilc.law_protocol import LawCapabilities
 from symilc.norms import left_inverse
 from symilc.problem import parse_delay_bounds
 from symilc.qfilter import QFilter
@@ -215,6 +218,11 @@ class LearningLaw:
         return gu, gy, wx0.copy()
 
     @property
+    def capabilities(self) -> LawCapabilities:
+        """The law protocol's optional parts (``symilc.law_protocol``): an affine law with an exact transpose."""
+        return LawCapabilities(transpose=True, causal=self.causal, affine=True, gain=self.gain, q_filter=self.q_filter)
+
+    @property
     def causal(self) -> bool:
         """u_{k+1}[i] reads e_k only up to sample i + 1 (no Q, D reaching at most one sample ahead), so the
         trial-to-trial map is block-lower-triangular and its eigenvalues are those of its diagonal blocks."""
@@ -296,6 +304,11 @@ class PaperLaw(DifferenceLaw):
         super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state, derivative=derivative,
                          shifts=shifts)
 
+    @property
+    def capabilities(self) -> LawCapabilities:
+        """As ``LearningLaw``'s, anticipating by (tau1, tau2): the frozen-time factor r(w) applies."""
+        return replace(super().capabilities, anticipation=self.shifts)
+
     def _options(self) -> dict:
         return {"derivative": self.derivative, "delay_bounds": list(self.shifts)}
 
@@ -318,7 +331,11 @@ class DTypeLaw(DifferenceLaw):
 
 
 class PTypeLaw(LearningLaw):
-    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i+1]] (e[N] held for i = N).
+    """The sampled P-type law u_{k+1}[i] = Q[u_k[i] + B_L(t_i) e_k[i + lead]] (e[N] held for i + lead > N).
+
+    ``lead`` = 1 (default) reads the first sample the held u_i moves; a lead of a few samples more is the
+    non-causal "lead" design of heuristic ILC, which compensates the plant's lag (its map is then no longer
+    block-lower-triangular: ``causal`` is False).
 
     Parameters
     ----------
@@ -326,18 +343,26 @@ class PTypeLaw(LearningLaw):
         As for ``LearningLaw``.
     initial_state : bool
         Learn x(0) by (6) (default False).
+    lead : int
+        Samples ahead the error is read, >= 1.
     """
 
     kind = "p"
 
-    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False):
+    def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = False, lead: int = 1):
+        if isinstance(lead, bool) or not isinstance(lead, (int, np.integer)) or lead < 1:
+            raise SymilcValueError("lead", f"is {lead!r}", "give a whole number of samples >= 1")
+        self.lead = int(lead)
         super().__init__(problem, gain, q_filter=q_filter, initial_state=initial_state)
 
     def eval_times(self) -> np.ndarray:
         return self.problem.timepts
 
     def derivative_operator(self) -> sp.csr_array:
-        return shift_matrix(self.count, self.count, 1.0)
+        return shift_matrix(self.count, self.count, float(self.lead))
+
+    def _options(self) -> dict:
+        return {"lead": self.lead}
 
 
 LAWS = {"paper": PaperLaw, "d": DTypeLaw, "p": PTypeLaw}

@@ -12,7 +12,10 @@ trial k+1 is predicted by e_{k+1} ~ e_k - G d with G = [J_u, J_x0 P0]. The laws:
   robust: G_s for every scenario s (true delays across [tau1, tau2] crossed with the parameter vertices)
       and either the worst case  min_d max_s ||e_k - G_s d||_Qe^2 + ... (``robust="worst"``, a second-order
       cone program) or the weighted sum  sum_s w_s ||e_k - G_s d||_Qe^2 + ... (``robust="sum"``, linear);
-  constrained: |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max elementwise (a QP / SOCP).
+  constrained: |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max elementwise, the predicted outputs
+      |y_k + G_s d| <= y_max elementwise for every scenario s (y_k measured: the model predicts the change),
+      and the total input sum_i |u_{k+1}[i]| dT <= u_total_max per input (a QP / SOCP); the constraints at
+      their bound after an update are ``last_active`` (``ActiveSet``).
 
 Qe, R, S are diagonal and constant in time: a number or one value per output (Qe) / input (R, S).
 The unconstrained updates solve their normal equations
@@ -26,44 +29,25 @@ with cvxpy + Clarabel on the dense G.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
-from dataclasses import field as dataclass_field
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.optimize import minimize
-from scipy.special import softmax
 
 from symilc import pointwise
-from symilc.condition import parameter_scenarios
-from symilc.desired import DesiredTrajectory
-from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
+from symilc.design_model import DesignModel, bound_vector, weight_vector
+from symilc.errors import SymilcValueError
+from symilc.law_protocol import LawCapabilities
 from symilc.laws import LearningLaw
+from symilc.model_certificate import ModelCertificate
 from symilc.problem import as_floats, as_vector
-from symilc.sensitivities import linearize_trial
 
 SOLVERS = ("auto", "dense", "cg")
 ROBUST = ("worst", "sum")
-POINTS = ("auto", "desired", "fixed point", "first")   # the named linearization points of a model-based law
 DENSE_LIMIT = 1500  # (N+1) max(m, r) up to which "auto" forms G densely
 
 
-def _weight(value, width: int, field: str, positive: bool) -> np.ndarray:
-    arr = as_floats(value, field, f"give a number or {width} numbers")
-    arr = np.broadcast_to(arr, (width,)) if arr.ndim == 0 or arr.size == 1 else arr.reshape(-1)
-    lowest = "> 0" if positive else ">= 0"
-    if arr.shape != (width,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0 if positive else arr < 0):
-        raise SymilcValueError(field, f"is {np.asarray(value).tolist()!r}",
-                               f"give a finite number {lowest}, or {width} of them (one per channel)")
-    return np.array(arr, dtype=float)
-
-
-def _bound(value, m: int, field: str) -> np.ndarray | None:
-    return None if value is None else _weight(value, m, field, positive=True)
-
-
-class ModelBasedLaw(LearningLaw):
+class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
     """Shared machinery of the model-based laws (see the module doc); subclasses set ``_direction``.
 
     The design model is the problem's plant at the design ``delay`` (default (tau1 + tau2) / 2) and
@@ -91,23 +75,26 @@ class ModelBasedLaw(LearningLaw):
 
     def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
                  params=None, point="auto", disturbances: bool = True, scenarios=None, robust: str = "worst",
-                 weights=None, u_max=None, du_max=None, solver: str = "auto", cg_tol: float = 1e-10,
-                 cg_maxiter: int | None = None, substeps: int | None = None, compile: bool = True):
+                 weights=None, u_max=None, du_max=None, y_max=None, u_total_max=None, solver: str = "auto",
+                 cg_tol: float = 1e-10, cg_maxiter: int | None = None, substeps: int | None = None,
+                 compile: bool = True):
         from symilc.problem import check_problem
 
         self._settings = dict(Qe=Qe, R=R, S=S, R0=R0, initial_state=initial_state, delay=delay, params=params,
                              disturbances=disturbances, scenarios=scenarios, robust=robust, weights=weights,
-                             u_max=u_max, du_max=du_max, solver=solver, cg_tol=cg_tol, cg_maxiter=cg_maxiter,
-                             substeps=substeps, compile=compile)
+                             u_max=u_max, du_max=du_max, y_max=y_max, u_total_max=u_total_max, solver=solver,
+                             cg_tol=cg_tol, cg_maxiter=cg_maxiter, substeps=substeps, compile=compile)
         problem = check_problem(problem)
         self._take_task(problem, initial_state)
         plant = problem.plant
         self.gain, self.q_filter = None, None
-        self.Qe = _weight(Qe, self.r, "Qe", positive=True)
-        self.R = _weight(R, self.m, "R", positive=True)
-        self.S = _weight(S, self.m, "S", positive=False)
-        self.R0 = float(np.mean(self.R)) if R0 is None else float(_weight(R0, 1, "R0", positive=True)[0])
-        self.u_max, self.du_max = _bound(u_max, self.m, "u_max"), _bound(du_max, self.m, "du_max")
+        self.Qe = weight_vector(Qe, self.r, "Qe", positive=True)
+        self.R = weight_vector(R, self.m, "R", positive=True)
+        self.S = weight_vector(S, self.m, "S", positive=False)
+        self.R0 = float(np.mean(self.R)) if R0 is None else float(weight_vector(R0, 1, "R0", positive=True)[0])
+        self.u_max, self.du_max = bound_vector(u_max, self.m, "u_max"), bound_vector(du_max, self.m, "du_max")
+        self.y_max, self.u_total_max = bound_vector(y_max, self.r, "y_max"), bound_vector(u_total_max, self.m, "u_total_max")
+        self.last_active: ActiveSet | None = None
         if solver not in SOLVERS:
             raise SymilcValueError("solver", f"is {solver!r}", f"use one of {', '.join(SOLVERS)}")
         if robust not in ROBUST:
@@ -119,7 +106,7 @@ class ModelBasedLaw(LearningLaw):
         self.delay = 0.5 * sum(problem.delay_bounds) if delay is None else problem.check_delay(delay)
         self.params = plant.nominal_params if params is None else as_vector(params, "params", len(plant.parameters))
         self.scenarios = self._scenarios(scenarios, weights)
-        self.constrained = self.u_max is not None or self.du_max is not None
+        self.constrained = any(b is not None for b in (self.u_max, self.du_max, self.y_max, self.u_total_max))
         self.needs_program = self.constrained or (len(self.scenarios) > 1 and robust == "worst")
         dense = self.count * max(self.m, self.r) <= DENSE_LIMIT
         if solver == "cg" and self.needs_program:
@@ -136,94 +123,6 @@ class ModelBasedLaw(LearningLaw):
         self._program = None
         self._factor = None   # the Cholesky factor of the normal matrix for the fixed models
         self.cg_info = None   # (steps, relative residual) of the last CG solve
-
-    # --- the design model -------------------------------------------------------------------------
-    def _scenarios(self, scenarios, weights) -> list[tuple[float, np.ndarray, float]]:
-        """(delay, params, weight) of every scenario model; the design point alone when ``scenarios`` is None."""
-        p = self.problem
-        if scenarios is None:
-            if weights is not None:
-                raise SymilcValueError("weights", "are given without scenarios", "give scenarios= too, or no weights")
-            return [(self.delay, self.params, 1.0)]
-        if isinstance(scenarios, str):
-            if scenarios != "vertices":
-                raise SymilcValueError("scenarios", f"is {scenarios!r}",
-                                       "give 'vertices' (tau1, mid, tau2 x parameter vertices) or (delay, params) pairs")
-            tau1, tau2 = p.delay_bounds
-            delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
-            pairs = [(d, q) for d in delays for q in parameter_scenarios(p.plant)]
-        else:
-            try:
-                pairs = [(p.check_delay(d, "scenarios"), as_vector(q, "scenarios", len(p.plant.parameters)))
-                         for d, q in scenarios]
-            except (TypeError, ValueError) as exc:
-                if isinstance(exc, SymilcValueError):
-                    raise
-                raise SymilcTypeError("scenarios", f"is {scenarios!r}", "give a list of (delay, params) pairs") from exc
-        w = np.ones(len(pairs)) if weights is None else _weight(weights, len(pairs), "weights", positive=True)
-        w = w / w.sum()
-        return [(float(d), np.asarray(q, dtype=float), float(wi)) for (d, q), wi in zip(pairs, w, strict=True)]
-
-    def _point(self, point) -> tuple[np.ndarray, np.ndarray]:
-        """(u, x0) of the design linearization: x_d, u_d ("desired"), the first trial ("first"), the model's own
-        fixed point ("fixed point", ``fixed_point``), or given; "auto": the first trial for a plant
-        linear in the state (J is the same everywhere), else x_d, u_d when there is an x_d, else the fixed point."""
-        p = self.problem
-        if isinstance(point, str):
-            from symilc.desired import desired_trajectory, resample
-
-            check_choice(point, POINTS, "point")
-            if point == "auto" and p.plant.is_linear:
-                point = "first"
-            if point == "first":
-                return p.u0, p.x0
-            desired = desired_trajectory(p, delay=self.delay, params=self.params) if point != "fixed point" else None
-            if point == "fixed point" or (point == "auto" and not desired.success):
-                found = fixed_point(p, delay=self.delay, params=self.params)
-                return p.input_samples(found.u, "u"), found.x[0]
-            if not desired.success:
-                raise SymilcValueError("point", f"no desired trajectory to linearize along ({desired.message})",
-                                       "use point='fixed point' (the model's own), 'first' (the first trial) "
-                                       "or give (u, x0)")
-            near = resample(p, desired, p.timepts, self.delay, self.params)
-            return p.input_samples(near.u, "u_d"), near.x[0]
-        try:
-            u, x0 = point
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError("point", f"is a {type(point).__name__}", "give 'desired', 'first' or (u, x0)") from exc
-        return p.input_samples(u, "point"), as_vector(x0, "point", self.n)
-
-    def _linearize(self, u, x0) -> list:
-        """[(linearization, weight)] per scenario at (u, x0); with the dense G when the law solves densely."""
-        models = []
-        for delay, params, w in self.scenarios:
-            lin = linearize_trial(self.problem, u, x0, delay=delay, params=params, disturbances=self.disturbances,
-                                  substeps=self.substeps, compile=self.compile)
-            G = None
-            if self.dense:
-                dy_du, dy_dx0 = lin.dense()
-                G = np.hstack([dy_du, dy_dx0 @ self.P0])
-            models.append((lin, w, G))
-        return models
-
-    # --- G d and G^T w on the decision vector d = (vec du, c) ---------------------------------------
-    @property
-    def size(self) -> int:
-        return self.count * self.m + self.P0.shape[1]
-
-    def _apply(self, lin, G, d: np.ndarray) -> np.ndarray:
-        """G d for d (K, size) -> (K, (N+1) r)."""
-        if G is not None:
-            return d @ G.T
-        du = d[:, :self.count * self.m].reshape(-1, self.count, self.m)
-        return lin.jvp(du, d[:, self.count * self.m:] @ self.P0.T).reshape(d.shape[0], -1)
-
-    def _adjoint(self, lin, G, w: np.ndarray) -> np.ndarray:
-        """G^T w for w (K, (N+1) r) -> (K, size)."""
-        if G is not None:
-            return w @ G
-        gu, gx = lin.vjp(w.reshape(-1, self.count, self.r))
-        return np.hstack([gu.reshape(w.shape[0], -1), gx @ self.P0])
 
     def _qe(self) -> np.ndarray:
         return np.tile(self.Qe, self.count)
@@ -271,6 +170,14 @@ class ModelBasedLaw(LearningLaw):
     def _solve(self, models, rhs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    @property
+    def capabilities(self) -> LawCapabilities:
+        """A model-based law (``symilc.law_protocol``): certified through its affine twin near e = 0 (``local_law``);
+        with J fixed and no program, also an exact transpose and its own Jacobians."""
+        fixed = not self.relinearize and not self.needs_program
+        return LawCapabilities(transpose=fixed, program=self.needs_program, jacobians=not self.needs_program,
+                               local=True)
+
     # --- the law's Jacobian, matrix-free (the interface of symilc.laws.LearningLaw) -----------------
     def _frozen_models(self):
         if self.relinearize:
@@ -315,7 +222,7 @@ class ModelBasedLaw(LearningLaw):
         """This law with J fixed at (u, x0) (for NewtonLaw: its linearization there; see ``jacobians``)."""
         return NormOptimalLaw(self.problem, **{**self._settings, "point": (u, x0)})  # J at the point, R undamped
 
-    # --- the linearization the verifier composes with the trial's -----------------------------------
+    # --- the linearization the verifier composes (the certificate hooks: symilc.model_certificate) ------
     def affine_map(self) -> tuple[np.ndarray, np.ndarray]:
         """(K_e, K_u) with d = K_e vec(e_k) - K_u vec(u_k) for the frozen models (dense; small N only)."""
         models = self._frozen_models()
@@ -345,133 +252,48 @@ class ModelBasedLaw(LearningLaw):
         return {"u_u": eye - K_u[:nu], "u_y": -K_e[:nu], "u_x0": np.zeros((nu, self.n)),
                 "x0_u": -self.P0 @ K_u[nu:], "x0_y": -self.P0 @ K_e[nu:], "x0_x0": np.eye(self.n)}
 
-    def error_map(self, dy_du: np.ndarray, dy_dx0: np.ndarray, u=None, x0=None) -> np.ndarray:
-        """E = I - G_true K_e: e_{k+1} - e_* = E (e_k - e_*) on the true plant (J_true = [dy_du, dy_dx0]) when S = 0.
-
-        NewtonLaw takes its J at (u, x0) (the point of the true plant's J).
-        """
-        if self.relinearize:
-            return self.frozen(u, x0).error_map(dy_du, dy_dx0)
-        K_e, _ = self.affine_map()
-        G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
-        return np.eye(dy_du.shape[0]) - G_true @ K_e
-
-    def local_law(self, u, x0, dy_du: np.ndarray, dy_dx0: np.ndarray) -> tuple[ModelBasedLaw, float, bool]:
-        """The affine law this law's update equals near (u, e = 0) on a true plant J_true = [dy_du, dy_dx0].
-
-        Returns (law, error_norm, by_norm): ``error_norm`` = ||Qe^(1/2) (I - J_true K) Qe^(-1/2)||_2 of that law,
-        and ``by_norm`` True when only that norm (< 1) certifies the real update (the worst case, below).
-
-        - Affine laws (unconstrained, weighted sum): the law itself.
-        - Bounds: for u strictly inside them and e small, the unconstrained minimizer is feasible and so solves
-          the convex program: the law without bounds. A u on or outside a bound raises SymilcValueError.
-        - Worst case over the scenarios (S = 0): at every e the program's saddle point makes the update the
-          weighted-sum law of some weights lambda in the simplex (KKT), so e_{k+1} = (I - J_true K_lambda(e_k)) e_k;
-          sup_lambda of the norm < 1 then gives monotone convergence of ||e_k||_Qe whatever lambda the program
-          picks. The sup is searched (``worst_weights``); the weighted-sum law at the maximizer is returned.
-        """
-        if self.relinearize:
-            return self.frozen(u, x0).local_law(u, x0, dy_du, dy_dx0)
-        law = self
-        if self.constrained:
-            self._check_inside(np.asarray(u, dtype=float).reshape(self.count, self.m))
-            law = self._twin()
-        if not law.needs_program:
-            return law, law.error_norm(dy_du, dy_dx0), False
-        if np.any(self.S > 0):
-            raise SymilcValueError("S", "is positive in a worst-case design: the update then depends on u_k as well, "
-                                   "so no certificate on e alone covers it", "verify with S = 0 or robust='sum'")
-        G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
-        norm, weights = law.worst_weights(G_true)
-        return law._twin(weights), norm, True
-
-    def _check_inside(self, u: np.ndarray) -> None:
-        """SymilcValueError unless u lies strictly inside the bounds (where the bounded update is the unbounded one)."""
-        checks = [("u_max", np.abs(u), self.u_max, "|u_d|"),
-                  ("du_max", np.abs(np.diff(u, axis=0)), self.du_max, "|u_d[i+1] - u_d[i]|")]
-        for field, value, bound, what in checks:
-            if bound is None or value.size == 0:
-                continue
-            slack = bound - value
-            if np.min(slack) <= 1e-9 * np.max(bound):
-                i, j = np.unravel_index(np.argmin(slack), slack.shape)
-                raise SymilcValueError(field, f"max {what} = {value[i, j]:.4g} (sample {i}, input {j}) reaches the "
-                                       f"bound {bound[j]:.4g}: the bounded law cannot follow u_d there, so e = 0 is "
-                                       "not its fixed point", f"loosen {field}, or verify the law without bounds")
-
-    def _twin(self, weights=None) -> ModelBasedLaw:
-        """This law without bounds and, with ``weights``, as the weighted sum over its scenarios (same models)."""
-        twin = copy.copy(self)
-        twin.u_max = twin.du_max = None
-        twin.constrained = False
-        if weights is not None:
-            twin.robust = "sum"
-            twin.scenarios = [(d, q, float(w)) for (d, q, _), w in zip(self.scenarios, weights, strict=True)]
-            twin._models = [(lin, float(w), G) for (lin, _, G), w in zip(self._models, weights, strict=True)]
-        twin.needs_program = twin.constrained or (len(twin.scenarios) > 1 and twin.robust == "worst")
-        twin._settings = {**self._settings, "u_max": None, "du_max": None, "robust": twin.robust,
-                          "weights": None if weights is None else [w for *_, w in twin.scenarios]}
-        twin._program = twin._factor = None
-        return twin
-
-    def worst_weights(self, G_true: np.ndarray, refine: int = 20) -> tuple[float, np.ndarray]:
-        """max over lambda in the simplex of ||Qe^(1/2) (I - G_true K_lambda) Qe^(-1/2)||_2 and its maximizer, with
-        K_lambda = (sum_s lambda_s G_s^T Qe G_s + diag(R, R0))^-1 sum_s lambda_s G_s^T Qe.
-
-        Searched over the vertices, the edge midpoints and the centroid, then by Nelder-Mead on softmax weights
-        from the best of those (``refine`` evaluations per scenario): a lower bound of the sup that is exact at
-        the points tried.
-        """
-        qe = self._qe()
-        normal = [(G.T * qe) @ G for _, _, G in self._models]
-        rhs = [G.T * qe for _, _, G in self._models]
-        reg = np.diag(self._reg())
-        eye, reached = np.eye(G_true.shape[0]), _reached(G_true)
-
-        def norm(lam: np.ndarray) -> float:
-            K = cho_solve(cho_factor(sum(a * H for a, H in zip(lam, normal, strict=True)) + reg),
-                          sum(a * b for a, b in zip(lam, rhs, strict=True)))
-            return self.weighted_norm(eye - G_true @ K, reached)
-
-        s = len(normal)
-        corners = np.eye(s)
-        candidates = [*corners, *[(corners[i] + corners[j]) / 2 for i in range(s) for j in range(i)], np.full(s, 1 / s)]
-        values = [norm(c) for c in candidates]
-        best = int(np.argmax(values))
-        lam, value = candidates[best], values[best]
-        if s > 1:
-            found = minimize(lambda z: -norm(softmax(z)), np.log(lam + 1e-3), method="Nelder-Mead",
-                             options={"maxfev": refine * s, "xatol": 1e-4, "fatol": 1e-8})
-            if -found.fun > value:
-                lam, value = softmax(found.x), float(-found.fun)
-        return value, lam
-
-    def weighted_norm(self, E: np.ndarray, reached=None) -> float:
-        """||Qe^(1/2) E Qe^(-1/2)||_2 on the error samples ``reached`` (a mask; default all): < 1 means ||e_k||_Qe
-        decreases monotonically. A sample no input or x(0) step reaches (a zero row of J_true: e(0) under a fixed
-        reset) keeps its value from trial to trial, so it is left out: the others form an invariant subspace."""
-        q = np.sqrt(self._qe())
-        W = q[:, None] * E / q[None, :]
-        if reached is not None:
-            W = W[np.ix_(reached, reached)]
-        return float(np.linalg.norm(W, 2)) if W.size else 0.0
-
-    def error_norm(self, dy_du: np.ndarray, dy_dx0: np.ndarray) -> float:
-        """``weighted_norm`` of ``error_map`` on the error samples the true plant's input and x(0) steps reach."""
-        return self.weighted_norm(self.error_map(dy_du, dy_dx0), _reached(dy_du, dy_dx0 @ self.P0))
-
     def describe(self) -> dict:
         return {"kind": self.kind, "Qe": self.Qe.tolist(), "R": self.R.tolist(), "S": self.S.tolist(), "R0": self.R0,
                 "initial_state": self.initial_state, "delay": self.delay, "params": self.params.tolist(),
                 "scenarios": [[d, q.tolist(), w] for d, q, w in self.scenarios], "robust": self.robust,
                 "u_max": None if self.u_max is None else self.u_max.tolist(),
-                "du_max": None if self.du_max is None else self.du_max.tolist(), "dense": self.dense}
+                "du_max": None if self.du_max is None else self.du_max.tolist(),
+                "y_max": None if self.y_max is None else self.y_max.tolist(),
+                "u_total_max": None if self.u_total_max is None else self.u_total_max.tolist(), "dense": self.dense}
 
     def __repr__(self) -> str:
         extra = f", {len(self.scenarios)} scenarios ({self.robust})" if len(self.scenarios) > 1 else ""
         bounds = ", constrained" if self.constrained else ""
         return (f"{type(self).__name__}({self.problem.name!r}, Qe={self.Qe.tolist()}, R={self.R.tolist()}, "
                 f"design tau={self.delay:g}{extra}{bounds}, initial_state={self.initial_state})")
+
+
+@dataclass(frozen=True)
+class ActiveSet:
+    """The constraints at their bound after a constrained update: ``active[name]`` lists (sample, channel) pairs
+    with |value| >= (1 - tol) bound ("u_max", "du_max", "y_max" per sample and channel; "u_total_max" with
+    sample None), and ``slack[name]`` the smallest bound - |value| over that family."""
+
+    active: dict
+    slack: dict
+
+    @classmethod
+    def of(cls, named, tol: float) -> ActiveSet:
+        """From the program's (name, cvxpy expression, bound) triples after a solve."""
+        active, slack = {}, {}
+        for name, expr, bound in named:
+            value = np.abs(np.asarray(expr.value, dtype=float))
+            gap = bound - value
+            hits = [(None if name == "u_total_max" else int(i), int(j))
+                    for i, j in zip(*np.nonzero(value >= (1 - tol) * bound), strict=True)]
+            active[name] = sorted(set(active.get(name, [])) | set(hits), key=lambda h: (h[0] or 0, h[1]))
+            slack[name] = min(slack.get(name, np.inf), float(np.min(gap)))
+        return cls(active, slack)
+
+    @property
+    def names(self) -> list[str]:
+        """The families with at least one active constraint."""
+        return [name for name, hits in self.active.items() if hits]
 
 
 class NormOptimalLaw(ModelBasedLaw):
@@ -488,16 +310,18 @@ class NormOptimalLaw(ModelBasedLaw):
         Learn x(0) within range B(0) (True: resetting x(0) is allowed) or keep it fixed.
     delay, params : optional
         The design model's delay (default (tau1 + tau2) / 2) and parameters (default nominal).
-    point : "auto" | "desired" | "fixed point" | "first" | (u, x0)
-        Where J is taken: along x_d, u_d, at the model's own fixed point (Gauss-Newton on the model), at the
-        first trial, or at a given point; "auto" (default): the first trial when the plant is linear in the
-        state (J is the same everywhere), else x_d, u_d when symilc finds an x_d, else the fixed point.
+    point : "desired" | "first" | (u, x0)
+        Where J is taken: along x_d, u_d, at the first trial, or at a given point.
     scenarios : None | "vertices" | list of (delay, params)
         Robust design over these models ("vertices": tau1, mid, tau2 x the parameter-box vertices).
     robust : "worst" | "sum"
         Worst case over the scenarios (an SOCP) or their weighted sum (``weights``, default equal).
     u_max, du_max : float or array, optional
-        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP).
+        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP), per input.
+    y_max : float or array, optional
+        Bounds on the predicted outputs of trial k+1, |y_k + G d| <= y_max per output (every scenario's G).
+    u_total_max : float or array, optional
+        Bounds on the total input of trial k+1, sum_i |u_{k+1}[i]| dT <= u_total_max per input.
     solver : "auto" | "dense" | "cg"
         Dense Cholesky, or conjugate gradients on J v and J^T w ("auto": dense up to (N+1) max(m, r) = 1500).
     """
@@ -525,6 +349,8 @@ class NormOptimalLaw(ModelBasedLaw):
             return sum(w * self._adjoint(lin, G, self._apply(lin, G, d) * qe) for lin, w, G in models) + d * reg
 
         precondition = LocalInverse(self, models[0][0], damping)
+        if not precondition.definite:   # relative degree > 1 everywhere: P is zero, so plain CG
+            precondition = None
         x, self.cg_info = conjugate_gradients(normal, rhs, self.cg_tol, self.cg_maxiter or 10 * self.size, precondition)
         return x
 
@@ -551,12 +377,26 @@ class NormOptimalLaw(ModelBasedLaw):
             else:
                 objective = sum(w * f for w, f in zip(weights, fits, strict=True)) + reg
             u_next = cp.reshape(u_par + d[:nu], (self.count, self.m), order="C")
+            named = []   # (name, expression, bound): the constraints |expression| <= bound, for the active set
             if self.u_max is not None:
-                constraints.append(cp.abs(u_next) <= np.tile(self.u_max, (self.count, 1)))
+                named.append(("u_max", u_next, np.tile(self.u_max, (self.count, 1))))
             if self.du_max is not None:
-                constraints.append(cp.abs(u_next[1:] - u_next[:-1]) <= np.tile(self.du_max, (self.count - 1, 1)))
-            self._program = (cp.Problem(cp.Minimize(objective), constraints), d, e_par, u_par)
-        program, d, e_par, u_par = self._program
+                named.append(("du_max", u_next[1:] - u_next[:-1], np.tile(self.du_max, (self.count - 1, 1))))
+            if self.y_max is not None:
+                y_par = cp.Parameter(self.count * self.r)
+                for _, _, G in models:
+                    named.append(("y_max", cp.reshape(y_par + G @ d, (self.count, self.r), order="C"),
+                                  np.tile(self.y_max, (self.count, 1))))
+            else:
+                y_par = None
+            if self.u_total_max is not None:
+                named.append(("u_total_max", cp.reshape(cp.sum(cp.abs(u_next), axis=0) * self.problem.sample_time,
+                                                        (1, self.m), order="C"), self.u_total_max[None, :]))
+            constraints += [cp.abs(x) <= bound for _, x, bound in named]
+            self._program = (cp.Problem(cp.Minimize(objective), constraints), d, e_par, u_par, y_par, named)
+        program, d, e_par, u_par, y_par, named = self._program
+        if y_par is not None:
+            y_par.value = self.reference.reshape(-1) - e
         # without bounds and S the program is positively homogeneous in (e_k, d): solve it at unit scale
         scale = float(np.max(np.abs(e))) if not self.constrained and not np.any(self.S > 0) else 1.0
         scale = scale if scale > 0 else 1.0
@@ -564,96 +404,255 @@ class NormOptimalLaw(ModelBasedLaw):
         program.solve(solver="CLARABEL")
         if d.value is None or program.status not in ("optimal", "optimal_inaccurate"):
             raise SymilcValueError("u_max", f"the constrained update has no solution ({program.status})",
-                                   "loosen u_max/du_max: the current input must be able to reach the bounds")
+                                   "loosen u_max/du_max/y_max/u_total_max: the current input and output must be "
+                                   "able to reach the bounds")
+        if named:
+            self.last_active = ActiveSet.of(named, tol=1e-6)
         return scale * np.asarray(d.value, dtype=float)
 
 
-class NewtonLaw(NormOptimalLaw):
-    """Gauss-Newton (Newton) ILC: the norm-optimal update with J re-linearized along the last trial (u_k, x_k(0)).
+LATER_DAMPING = 100.0   # a later inner step that decreases f at none of R x 1, 10, 100 is at the model's rounding
 
-    Same parameters as NormOptimalLaw (``point`` is not used: J is taken at every trial), and
-    ``max_damping`` (default 1e6): each update checks its step on the model itself, without an extra trial
-    (Levenberg-Marquardt): the predicted e_{k+1} = e_k - (y_model(u_k + du, x_k(0) + dx0) - y_model(u_k, x_k(0)))
-    must be smaller than e_k in the Qe-norm (the weighted sum over scenarios), else R and R0 are multiplied
-    by 10 and the step solved again, up to ``max_damping``. Every update starts from the given R: stateless.
+
+@dataclass(frozen=True)
+class InnerSolve:
+    """What the inner solve of one update did on the model (``NewtonLaw``).
+
+    Attributes
+    ----------
+    iterations : int
+        Gauss-Newton / Levenberg-Marquardt steps taken (each one re-linearizes the model at the new input).
+    objective : float
+        The model-corrected objective at the update: sum_s w_s ||e_k - (y_s(u_k + d) - y_s(u_k))||_Qe^2
+        + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2 (its value at d = 0 is ``start``).
+    start : float
+        The objective at d = 0.
+    stopped : str
+        "converged" (a step decreased the objective by at most ``inner_tol`` of its value), "budget" (``inner``
+        steps taken), or "damping" (no step within ``max_damping`` decreased it).
+    """
+
+    iterations: int
+    objective: float
+    start: float
+    stopped: str
+
+
+class NewtonLaw(NormOptimalLaw):
+    """Gauss-Newton (Newton) ILC: each update solves the model-corrected problem on the model, re-linearized.
+
+    With the model's trial y_s(u, x0) (scenario s; one scenario by default) and the measured error e_k, the
+    update d = (du, c) minimizes
+
+        f(d) = sum_s w_s ||e_k - (y_s(u_k + du, x_k(0) + P0 c) - y_s(u_k, x_k(0)))||_Qe^2
+               + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2,
+
+    the norm-optimal objective with the model's prediction of e_{k+1} corrected by the measured trial (the
+    problem rockit's ILC example solves every trial). ``inner`` Gauss-Newton steps from d = 0 (warm start:
+    the last trial's input), each with J re-linearized at the current u_k + du and solved like
+    ``NormOptimalLaw`` (Cholesky on the dense J, or conjugate gradients on J v and J^T w: matrix-free). A step
+    must decrease f on the model itself, without an extra trial (Levenberg-Marquardt): else R and R0 in the
+    step's normal equations are multiplied by 10 and the step solved again, up to ``max_damping`` for the first
+    step (which is then taken as it is) and up to 100 for a later one (which then ends the solve: the
+    objective has reached the rounding of the model's trials). The solve stops when the Gauss-Newton model
+    predicts, or a step achieves, a decrease of f by at most ``inner_tol`` times its value (then no model
+    trial is spent on the step), or after ``inner`` steps. ``inner=1`` is the one-step Gauss-Newton ILC
+    linearized at the last trial. Every update starts from the given R: stateless; ``last_inner`` says
+    what the last update's solve did (``InnerSolve``). Constrained and worst-case laws take one program step.
+
+    Near the fixed point (e = 0, S = 0) the solution's derivative in e_k is that of the one-step law (the
+    terms from J's change are proportional to the residual, which vanishes there), so the certificate is the
+    same: that of the norm-optimal law linearized at the point (``frozen``).
 
     Parameters
     ----------
+    inner : int
+        Gauss-Newton steps per update, at most (default 20: the rockit example converges in fewer).
+    inner_tol : float
+        Relative decrease of f below which the solve stops (default 1e-10).
     max_damping : float
-        The largest factor on R and R0 before a step is taken as it is.
+        The largest factor on R and R0 in a step's normal equations.
     **options
-        problem and the rest: as for ``NormOptimalLaw`` (but ``point``).
+        problem and the rest: as for ``NormOptimalLaw`` (but ``point``: J is taken at every trial).
     """
 
     kind = "newton"
     relinearize = True
 
-    def __init__(self, problem, *, max_damping: float = 1e6, **options):
-        self.max_damping = float(_weight(max_damping, 1, "max_damping", positive=True)[0])
+    def __init__(self, problem, *, inner: int = 20, inner_tol: float = 1e-10, max_damping: float = 1e6, **options):
+        if isinstance(inner, bool) or not isinstance(inner, (int, np.integer)) or inner < 1:
+            raise SymilcValueError("inner", f"is {inner!r}", "give the number of Gauss-Newton steps per update, >= 1")
+        self.inner = int(inner)
+        self.inner_tol = float(weight_vector(inner_tol, 1, "inner_tol", positive=True)[0])
+        self.max_damping = float(weight_vector(max_damping, 1, "max_damping", positive=True)[0])
+        self.last_inner: InnerSolve | None = None
         super().__init__(problem, **options)
 
     def _point(self, point):
         return None
 
+    def _objective(self, residuals, d: np.ndarray, U: np.ndarray) -> float:
+        """f(d) for one row: the scenarios' weighted fits of the residuals and the penalties on d and u_k + du."""
+        qe, nu = self._qe(), self.count * self.m
+        fit = sum(w * float(np.sum(qe * r ** 2)) for r, w in residuals)
+        u_next = (U + d[:nu]).reshape(self.count, self.m)
+        return fit + float(np.sum((self._reg() - self._s()) * d ** 2)) + float(np.sum(self.S * u_next ** 2))
+
     def _direction(self, models, E, U):
         if self.needs_program:
             return super()._direction(models, E, U)
-        from symilc.simulation import simulate
-
         qe, nu = self._qe(), self.count * self.m
-        rhs = self._rhs(models, E, U)
-        now = float(np.sum(qe * E ** 2))
-        damping = 1.0
-        while True:
-            D = self._solve(models, rhs, damping)
-            if damping * 10 > self.max_damping:
-                return D
-            predicted = 0.0
-            for lin, w, _ in models:
-                sim = simulate(self.problem, lin.u + D[0, :nu].reshape(self.count, self.m),
-                               x0=lin.x0 + self.P0 @ D[0, nu:], delay=lin.delay, params=lin.params,
-                               disturbances=self.disturbances, substeps=self.substeps, build="fixed")  # lin.y's build
-                change = (sim.y - lin.y).reshape(-1) if sim.success else np.full(E.shape[1], np.inf)
-                predicted += w * float(np.sum(qe * (E[0] - change) ** 2))
-            if predicted < now:
-                return D
-            damping *= 10.0
+        base = [lin for lin, _, _ in models]
+        d = np.zeros((1, self.size))
+        U_ext = np.hstack([U, np.zeros((1, self.P0.shape[1]))])
+        residuals = [(E[0], w) for _, w, _ in models]
+        start = f = self._objective(residuals, d[0], U[0])
+        stopped, steps = "budget", 0
+        for step in range(self.inner):
+            fits = sum(w * self._adjoint(lin, G, (r * qe)[None])
+                       for (lin, w, G), (r, _) in zip(models, residuals, strict=True))
+            rhs = fits - (self._reg() - self._s()) * d - self._s() * (U_ext + d)
+            damping, accepted = 1.0, None
+            while accepted is None:
+                move = self._solve(models, rhs, damping)
+                # the Gauss-Newton model predicts f to fall by rhs . move / 2: below inner_tol f the solve is done
+                if damping == 1.0 and 0.5 * float(np.sum(move * rhs)) <= self.inner_tol * f:
+                    accepted = "converged"
+                    break
+                trial = d + move
+                try:
+                    trials = self._trials(base[0].u + trial[0, :nu].reshape(self.count, self.m),
+                                          base[0].x0 + self.P0 @ trial[0, nu:])
+                    moved = [(E[0] - (lin.y - b.y).reshape(-1), w) for (lin, w), b in zip(trials, base, strict=True)]
+                    value = self._objective(moved, trial[0], U[0])
+                except SymilcValueError:   # the model's trial fails there: a shorter step
+                    value = np.inf
+                if value < f:
+                    accepted = (trial, trials, moved, value)
+                elif damping * 10 > (self.max_damping if step == 0 else min(self.max_damping, LATER_DAMPING)):
+                    if step == 0:
+                        self.last_inner = InnerSolve(1, float(value), start, "damping")
+                        return trial
+                    accepted = False
+                else:
+                    damping *= 10.0
+            if accepted is False or accepted == "converged":
+                stopped = "damping" if accepted is False else "converged"
+                break
+            d, trials, residuals, value = accepted
+            steps += 1
+            decrease, f = f - value, value
+            if decrease <= self.inner_tol * f:
+                stopped = "converged"
+                break
+            if step + 1 < self.inner:
+                models = self._with_matrices(trials)
+        self.last_inner = InnerSolve(steps, float(f), start, stopped)
+        return d
+
+
+@dataclass(frozen=True)
+class NormEstimate:
+    """The largest eigenvalue of a symmetric positive semidefinite H (here G^T Qe G = ||Qe^(1/2) G||_2^2).
+
+    Attributes
+    ----------
+    value : float
+        The largest Ritz value theta (a lower bound of lambda_max: H's Rayleigh quotient at the Ritz vector).
+    bound : float
+        theta + ||H y - theta y|| (y the unit Ritz vector): an eigenvalue of H lies within the residual of theta,
+        and theta approximates lambda_max, so lambda_max <= ``bound``. Exact (= value) when H was formed.
+    products : int
+        Products with H spent (0 when H was formed and factored by LAPACK).
+    method : str
+        "LAPACK" (H formed) or "Lanczos" (ARPACK's on H's products, relative tolerance ``tol``).
+    """
+
+    value: float
+    bound: float
+    products: int
+    method: str
+
+
+def largest_eigenvalue(apply, size: int, tol: float, maxiter: int, seed: int = 0) -> NormEstimate:
+    """lambda_max of the symmetric PSD H given by ``apply`` (rows (K, size) -> H rows), converged to ``tol``.
+
+    Lanczos (scipy ``eigsh``, ``which="LA"``) from a seeded random start, at most ``maxiter`` restarts; the
+    bound adds the Ritz residual. Small H (size <= 2) is formed from ``size`` products and solved by LAPACK.
+    """
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+
+    if size <= 2:
+        H = apply(np.eye(size))
+        top = float(np.linalg.eigvalsh(0.5 * (H + H.T))[-1])
+        return NormEstimate(top, top, size, "LAPACK")
+    count = [0]
+
+    def matvec(v):
+        count[0] += 1
+        return apply(np.asarray(v, dtype=float).reshape(1, -1))[0]
+
+    H = LinearOperator((size, size), matvec=matvec, dtype=float)
+    v0 = np.random.default_rng(seed).standard_normal(size)
+    try:
+        vals, vecs = eigsh(H, k=1, which="LA", tol=tol, maxiter=maxiter, v0=v0)
+    except ArpackNoConvergence as exc:
+        raise SymilcValueError("norm_tol", f"{tol:g}: Lanczos did not reach it in {maxiter} restarts",
+                               "loosen norm_tol or raise norm_maxiter") from exc
+    y = vecs[:, 0] / np.linalg.norm(vecs[:, 0])
+    theta = float(vals[0])
+    residual = float(np.linalg.norm(matvec(y) - theta * y))
+    return NormEstimate(theta, theta + residual, count[0], "Lanczos")
 
 
 class GradientLaw(ModelBasedLaw):
     """Gradient ILC d = beta G^T Qe e_k with J fixed along the design trajectory, matrix-free.
 
-    beta = step / ||Qe^(1/2) G||_2^2 (``step`` in (0, 2): monotone in ||e||_Qe for the exact model),
-    the norm by ``power_iterations`` of G^T Qe G on J v and J^T w. Other parameters as NormOptimalLaw
-    (R, S, bounds and robust scenarios do not apply).
+    beta = step / s, with s an upper bound of ||Qe^(1/2) G||_2^2 = lambda_max(G^T Qe G): the largest Ritz value
+    of a Lanczos run on J v and J^T w converged to the relative tolerance ``norm_tol``, plus its residual
+    (``NormEstimate``; exact by LAPACK when the law forms G, ``solver="dense"``). For the exact model the
+    error map is I - beta G G^T Qe, whose eigenvalues lie in [1 - beta lambda_max, 1]; so with
+    beta lambda_max in [step value / bound, step] within (0, 2) (``certified_step``), ||e_k||_Qe decreases
+    monotonically. Other parameters as NormOptimalLaw (R, S, bounds and robust scenarios do not apply).
 
     Parameters
     ----------
     Qe : float or array
         Diagonal weight of the error (per output).
     step : float
-        beta ||Qe^(1/2) G||_2^2, in (0, 2).
+        beta ||Qe^(1/2) G||_2^2 at the bound, in (0, 2).
+    norm_tol : float
+        Relative tolerance of the Lanczos estimate of ||Qe^(1/2) G||_2^2 (default 1e-8).
+    norm_maxiter : int
+        Lanczos restarts at most (default 1000).
     beta : float, optional
-        The step beta itself (then ``step`` is not used and no power iteration runs), as absolute step sizes
+        The step beta itself (then ``step`` is not used and no norm is estimated), as absolute step sizes
         are given elsewhere (IterativeLearningControl2.jl's GradientILC(beta)).
-    power_iterations : int
-        Power iterations for ||Qe^(1/2) G||_2.
+    power_iterations : int, optional
+        Deprecated (a fixed count of power iterations): use norm_tol; given, it warns and caps the restarts.
     **options
         problem, initial_state, delay, params, point, disturbances, substeps, compile: as for ``NormOptimalLaw``.
     """
 
     kind = "gradient"
 
-    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, beta: float | None = None, power_iterations: int = 50,
-                 **options):
+    def __init__(self, problem, *, Qe=1.0, step: float = 1.0, beta: float | None = None, norm_tol: float = 1e-8,
+                 norm_maxiter: int = 1000, power_iterations: int | None = None, **options):
         unknown = set(options) - {"initial_state", "delay", "params", "point", "disturbances", "solver", "substeps",
                                   "compile"}
         if unknown:
             raise SymilcValueError(sorted(unknown)[0], "does not apply to GradientLaw",
-                                   "use Qe, step, power_iterations, initial_state, delay, params, point")
+                                   "use Qe, step, norm_tol, initial_state, delay, params, point")
         step = float(as_floats(step, "step", "give a number in (0, 2)"))
         if not 0 < step < 2:
             raise SymilcValueError("step", f"is {step}", "give a number in (0, 2)")
+        tol = float(weight_vector(norm_tol, 1, "norm_tol", positive=True)[0])
+        if power_iterations is not None:
+            import warnings
+
+            warnings.warn("GradientLaw(power_iterations=...) is deprecated: the norm is converged to norm_tol",
+                          DeprecationWarning, stacklevel=2)
+            norm_maxiter = int(power_iterations)
         self.step = step
         options.setdefault("solver", "cg")
         super().__init__(problem, Qe=Qe, **options)
@@ -661,27 +660,35 @@ class GradientLaw(ModelBasedLaw):
             self.beta = float(as_floats(beta, "beta", "give a positive step size"))
             if not (np.isfinite(self.beta) and self.beta > 0):
                 raise SymilcValueError("beta", f"is {beta!r}", "give a positive step size")
+            self.norm = None
             return
         lin, _, G = self._models[0]
-        q = np.sqrt(self._qe())
-        v = np.random.default_rng(0).standard_normal((1, self.size))
-        sigma2 = 0.0
-        for _ in range(int(power_iterations)):
-            w = self._adjoint(lin, G, self._apply(lin, G, v) * q ** 2)
-            sigma2 = float(np.linalg.norm(w))
-            v = w / sigma2
-        self.beta = self.step / sigma2
+        qe = self._qe()
+        if G is not None:
+            top = float(np.linalg.norm(np.sqrt(qe)[:, None] * G, 2) ** 2)
+            self.norm = NormEstimate(top, top, 0, "LAPACK")
+        else:
+            self.norm = largest_eigenvalue(lambda v: self._adjoint(lin, G, self._apply(lin, G, v) * qe), self.size,
+                                           tol, int(norm_maxiter))
+        self.beta = self.step / self.norm.bound
+
+    @property
+    def certified_step(self) -> tuple[float, float] | None:
+        """The interval that holds beta ||Qe^(1/2) G||_2^2: [step value / bound, step], inside (0, 2); None when
+        ``beta`` was given (no norm was estimated: the sampled map's certificate is the only one)."""
+        if self.norm is None:
+            return None
+        return self.step * self.norm.value / self.norm.bound, self.step
 
     def _solve(self, models, rhs):
         return self.beta * rhs
 
     def describe(self) -> dict:
-        return {**super().describe(), "step": self.step, "beta": self.beta}
-
-
-def _reached(*blocks: np.ndarray) -> np.ndarray:
-    """The error samples some column of the blocks of J_true reaches (its nonzero rows)."""
-    return np.any(np.hstack(blocks) != 0, axis=1)
+        norm = self.norm
+        return {**super().describe(), "step": None if norm is None else self.step, "beta": self.beta,
+                "norm": None if norm is None else norm.value, "norm_bound": None if norm is None else norm.bound,
+                "norm_method": None if norm is None else norm.method,
+                "norm_products": None if norm is None else norm.products}
 
 
 class LocalInverse:
@@ -696,7 +703,9 @@ class LocalInverse:
         c = (K_c^T Qe K_c + R0)^-1 K_c^T Qe e_0,      K_c = g_x(x_0) P0,   du_N = 0,
 
     which is exact for y = C x with C invertible to O(dT^2) per sample. eps I (eps = 1e-8 times the mean
-    square of Gamma) keeps M^-1 definite where P is zero (u_N: G never sees it).
+    square of Gamma) keeps M^-1 definite where P is zero (u_N: G never sees it). Where g_x B = 0 at every
+    sample (relative degree > 1: y = x1 of a pendulum) Gamma and eps vanish, ``definite`` is False and the
+    solve runs plain CG.
     """
 
     def __init__(self, law: ModelBasedLaw, lin, damping: float = 1.0):
@@ -724,6 +733,7 @@ class LocalInverse:
         self.gamma_c = np.linalg.solve(KcQ @ Kc + damping * law.R0 * np.eye(Kc.shape[1]), KcQ)  # (c, r)
         self.qe, self.dT, self.shape = law.Qe, dT, (count, m, r)
         self.eps = 1e-8 * float(np.mean(self.gamma ** 2))
+        self.definite = self.eps > 0   # False where g_x B = 0 at every sample (relative degree > 1): M^-1 = 0
 
     def _p(self, e: np.ndarray) -> np.ndarray:
         """P e for e (K, count, r) -> (K, size)."""
@@ -785,145 +795,16 @@ def conjugate_gradients(apply, rhs: np.ndarray, tol: float, maxiter: int, precon
 MODEL_LAWS = {"noilc": NormOptimalLaw, "newton": NewtonLaw, "gradient": GradientLaw}
 
 
-@dataclass
-class LawComparison:
-    """The laws side by side on one problem at its true delay: ``error_sup[j]`` per iteration of law ``names[j]``,
-    its certificate (``verdicts[j]``: the sampled maps' ``MapVerdict`` at each of ``delays``; ``radius[j]`` the worst
-    of their rates, and for model-based laws the worst ||I - J K||_Qe), or ``learnable`` False and ``message`` when
-    the first trial already leaves any model's reach."""
-
-    names: list
-    error_sup: list
-    radius: list
-    error_norm: list
-    messages: list
-    delays: list
-    first_sup: float
-    learnable: bool
-    message: str
-    verdicts: list = dataclass_field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return {"names": self.names, "error_sup": [np.asarray(e).tolist() for e in self.error_sup],
-                "radius": self.radius, "error_norm": self.error_norm, "messages": self.messages,
-                "decisions": [[v.decision.value for v in row] for row in self.verdicts],
-                "delays": self.delays, "first_sup": self.first_sup, "learnable": self.learnable,
-                "message": self.message}
+_MOVED = {"compare_laws", "LawComparison", "UNLEARNABLE"}
 
 
-UNLEARNABLE = 1e10   # a first trial whose error reaches this is far outside any linearization
+def __getattr__(name: str):
+    """``compare_laws`` and ``LawComparison`` moved to ``symilc.comparison`` (above the laws it compares)."""
+    if name in _MOVED:
+        import warnings
 
+        from symilc import comparison
 
-def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model_iterations: int = 15) -> LawComparison:
-    """The paper's law with and without Q (cutoff ``q_filter`` rad/s), the D-type law (all with ``gain``, when
-    there is one) and the norm-optimal and Newton laws, each learning ``iterations`` (model-based:
-    ``model_iterations``) trials at the problem's delay with its w, v, and certified by the sampled map at
-    tau1, mid, tau2 along x_d. When the first trial diverges or its error reaches 1e10, no law is run.
-    """
-    from symilc.desired import desired_trajectory, resample
-    from symilc.gain import as_gain
-    from symilc.laws import DTypeLaw, PaperLaw
-    from symilc.learning import learn
-    from symilc.lifted import sampled_map
-    from symilc.problem import check_problem
-    from symilc.simulation import simulate
-
-    p = check_problem(problem)
-    tau1, tau2 = p.delay_bounds
-    delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})
-    first = simulate(p, p.u0)
-    first_sup = float(np.max(np.abs(p.reference_samples() - first.y))) if first.success else float("inf")
-    if not first.success or not first_sup < UNLEARNABLE:
-        what = first.message if not first.success else f"its error reaches sup|e| = {first_sup:.3g}"
-        return LawComparison([], [], [], [], [], delays, first_sup, False,
-                             f"no law can learn this task: the first trial (u_1, x_1(0)) already diverges ({what}); "
-                             "a model-based law would have to linearize along that trajectory, and the paper's law "
-                             "acts on the same error")
-    gain = None if gain is None and p.gain is None else as_gain(gain, p)
-    laws = []
-    if gain is not None:
-        laws += [("paper (5)+(6)", lambda: PaperLaw(p, gain), iterations),
-                 (f"paper with Q ({q_filter:g} rad/s)", lambda: PaperLaw(p, gain, q_filter=q_filter), iterations),
-                 ("D-type", lambda: DTypeLaw(p, gain), iterations)]
-    laws += [("norm-optimal (J along x_d)", lambda: NormOptimalLaw(p), model_iterations),
-             ("Newton (J along the last trial)", lambda: NewtonLaw(p), model_iterations)]
-    desired = desired_trajectory(p)
-    out = LawComparison([], [], [], [], [], delays, first_sup, True,
-                        "" if gain is not None else "the model proposes no gain: the paper's and D-type laws are not run")
-    for name, make, k in laws:
-        try:
-            law = make()
-            run = learn(p, law, iterations=k, progress=False)
-            maps = [sampled_map(p, law, tau, resample(p, desired, p.timepts, tau)) for tau in delays] \
-                if desired.success else []
-        except SymilcValueError as exc:
-            out.names.append(name)
-            out.error_sup.append(np.zeros(0))
-            out.radius.append(None)
-            out.verdicts.append([])
-            out.error_norm.append(None)
-            out.messages.append(f"not run: {exc}")
-            continue
-        out.names.append(name)
-        out.error_sup.append(run.error_sup)
-        out.radius.append(max(m.verdict.rate for m in maps) if maps else None)
-        out.verdicts.append([m.verdict for m in maps])
-        norms = [m.error_norm for m in maps if m.error_norm is not None]
-        out.error_norm.append(max(norms) if norms else None)
-        out.messages.append(run.message)
-    return out
-
-
-# --- the model's own fixed point: where a model-based law is linearized without x_d ---------------------------
-
-def fixed_point(problem, delay: float | None = None, params=None, iterations: int = 30, tol: float = 1e-8,
-                damping: float = 1e-14, dense_size: int = 1500, lsqr_steps: int = 2000) -> DesiredTrajectory:
-    """The input a model-based law converges to on the model, and its trajectory: Gauss-Newton on the model.
-
-    Minimizes ||y_d - y(u, x_1(0))||^2 over the input samples u (x(0) kept at x_1(0)) from the first trial u_1:
-    u <- u + du with du the least-squares solution of J_u du = y_d - y(u): minimum-norm on the dense J_u (numpy's
-    SVD-based lstsq) up to ``dense_size`` input samples, else scipy's LSQR on J v and J^T w of the trial with
-    ``damping`` ||du||^2, at most ``lsqr_steps`` steps. It stops when max |y_d - y| <= ``tol`` (1 + max |y_d|), when
-    ||y_d - y|| decreased by less than 0.1 % in a step (the least-squares minimum), when the step is below
-    ``tol`` relative to u, or after ``iterations`` steps. For a plant that is linear in the state
-    (``plant.is_linear``) the trial is affine and one step reaches the least-squares input. It is the point the
-    verifier linearizes a model-based law at when there is no x_d (r < n, relative degree above one): a law
-    that drives e_k to its least-squares minimum on the model has it as a fixed point.
-
-    Returns a DesiredTrajectory (method "fixed point") on the sample grid, ``success`` when the steps settled;
-    ``residual`` is |y_d - y| per sample (not (2)'s residual: no x_d is claimed).
-    """
-    from scipy.interpolate import CubicSpline
-    from scipy.sparse.linalg import lsqr
-
-    plant = problem.plant
-    delay = problem.delay if delay is None else problem.check_delay(delay)
-    params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
-    u, x0, yd = problem.u0.copy(), problem.x0, problem.reference_samples()
-    steps, settled, last = 0, False, np.inf
-    for step in range(1, iterations + 1):
-        steps = step
-        lin = linearize_trial(problem, u, x0, delay=delay, params=params)
-        e = yd - lin.y
-        size = float(np.linalg.norm(e))
-        if float(np.max(np.abs(e))) <= tol * (1.0 + float(np.max(np.abs(yd)))) or size >= (1.0 - 1e-3) * last:
-            settled = True   # tracks y_d, or the least-squares error no longer decreases
-            break
-        if u.size <= dense_size:   # a dense least-squares solve: J's conditioning (dT^k at degree k) costs it nothing
-            J = lin.dense()[0]
-            du = np.linalg.lstsq(J, e.reshape(-1), rcond=1e-13)[0].reshape(u.shape)
-        else:
-            du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
-                      iter_lim=lsqr_steps)[0].reshape(u.shape)
-        u, last = u + du, size
-        if plant.is_linear or np.linalg.norm(du) <= tol * max(1.0, np.linalg.norm(u)):
-            settled = True
-            break
-    lin = linearize_trial(problem, u, x0, delay=delay, params=params)
-    miss = np.linalg.norm(yd - lin.y, axis=1)
-    t = problem.timepts
-    spline = CubicSpline(t, lin.x, axis=0)
-    message = (f"the model's own fixed point by Gauss-Newton on the model ({steps} step(s), "
-               f"{'settled' if settled else 'not settled'}): max |y_d - y| = {float(np.max(miss)):.3g}")
-    return DesiredTrajectory(t, lin.x, spline(t, 1), u, miss, "fixed point", float(delay), settled, message,
-                             spline=spline)
+        warnings.warn(f"symilc.model_laws.{name} moved to symilc.comparison.{name}", DeprecationWarning, stacklevel=2)
+        return getattr(comparison, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

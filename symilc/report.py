@@ -375,7 +375,7 @@ class _Context:
     failed: dict
     study: object = None
     files: dict = field(default_factory=dict)
-    laws: object = None   # a symilc.model_laws.LawComparison, when the laws were compared
+    laws: object = None   # a symilc.comparison.LawComparison, when the laws were compared
     decisions: list | None = None   # the sampled maps' decisions at the delays of ``spectral`` (from the verdict)
 
     def result(self, key: str):
@@ -673,7 +673,7 @@ def _laws_figure(laws) -> bytes:
 
 
 def _laws_section(ctx: _Context) -> dict | None:
-    """The laws side by side (``symilc.model_laws.compare_laws``): error norms on one log figure, certificates in
+    """The laws side by side (``symilc.comparison.compare_laws``): error norms on one log figure, certificates in
     one table; None when the comparison was not asked for."""
     laws = ctx.laws
     if laws is None:
@@ -686,10 +686,13 @@ def _laws_section(ctx: _Context) -> dict | None:
                 "figures": [], "notes": []}
     ctx.files["laws.svg"] = _laws_figure(laws)
     rows = []
-    for name, err, radius, norm in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, strict=True):
+    trials = laws.experiments or [np.asarray(err).size for err in laws.error_sup]
+    for name, err, radius, norm, ran in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, trials,
+                                            strict=True):
         err = np.asarray(err, dtype=float)
         rows.append([escape(name), "–" if radius is None else _num(radius), "–" if norm is None else _num(norm),
-                     str(err.size), "–" if not err.size else _num(float(err[-1])),
+                     str(err.size) if ran == err.size else f"{err.size} ({ran} trials)",
+                     "–" if not err.size else _num(float(err[-1])),
                      "–" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
     delays = ", ".join(_math_value(d) for d in laws.delays)
     paragraphs = [_say("Every law learns at the true delay "
@@ -996,7 +999,7 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     study : StudyResult, optional
         A ``symilc.study`` result: adds the section "Robustness study" (and its summary to results.json).
     laws : LawComparison, optional
-        A ``symilc.model_laws.compare_laws`` result: adds the section "The laws side by side" (one log figure
+        A ``symilc.comparison.compare_laws`` result: adds the section "The laws side by side" (one log figure
         of the error norms, one table of the certificates).
 
     Returns

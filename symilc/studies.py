@@ -220,11 +220,12 @@ def _restore(cls, state):
 
 
 class _Pickler(pickle.Pickler):
-    """Pickles a Problem and its Plant without their compiled caches (a worker builds its own)."""
+    """Pickles a Problem and its Plant without their compiled caches, simulators and trial derivatives (a worker
+    builds its own)."""
 
     def reducer_override(self, obj):
         if type(obj) in (Problem, Plant):
-            state = {k: v for k, v in obj.__dict__.items() if k != "_simulators"}
+            state = {k: v for k, v in obj.__dict__.items() if k not in ("_simulators", "_derivatives")}
             if type(obj) is Plant:
                 state["_functions"] = None
             return _restore, (type(obj), state)
@@ -247,8 +248,8 @@ def _context(payload: bytes) -> dict:
     """The unpickled (problem, law, plan) and the nominal x_d, once per process and payload."""
     import casadi as ca
 
+    from symilc.design_model import fixed_point
     from symilc.desired import desired_trajectory
-    from symilc.model_laws import fixed_point
 
     token = hashlib.sha256(payload).hexdigest()
     if token not in _CONTEXTS:
@@ -280,7 +281,7 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
     not computed. The certificate is any k with ||M^k||_2 < 1 (a power of two on the dense path: about log2 k
     products), not the first: verify's scenario maps are certified the same way.
     """
-    from symilc.laws import LAWS
+    from symilc.law_protocol import capabilities
     from symilc.lifted import law_jacobians, sampled_map
 
     problem, law = ctx["problem"], ctx["law"]
@@ -291,7 +292,7 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
         return np.nan, False, f"no x_d at these parameters: {desired.message}"
     if "law_jac" not in ctx:   # symilc's own laws are affine: their Jacobians, taken once at the first trial
         ctx["law_jac"] = (law_jacobians(law, problem.u0, problem.reference_samples(), problem.x0)
-                          if type(law) in LAWS.values() else None)
+                          if capabilities(law).affine else None)
     try:
         sm = sampled_map(problem, law, delay, desired, params=params, law_jac=ctx["law_jac"], first_k=False,
                          build=ctx["plan"].build)

@@ -32,9 +32,11 @@ from symilc.condition import (
     parameter_scenarios,
     relative_degrees,
 )
+from symilc.design_model import fixed_point
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
+from symilc.law_protocol import capabilities
 from symilc.laws import make_law
 from symilc.lifted import (
     METHODS,
@@ -49,7 +51,6 @@ from symilc.lifted import (
     sampled_map,
     uses_operator,
 )
-from symilc.model_laws import fixed_point
 from symilc.norms import parse_norm
 from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
@@ -363,10 +364,10 @@ def _condition_checks(problem, gain, desired, norm, per_sample):
 
 def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object]:
     """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one."""
-    shifts = tuple(getattr(law, "shifts", problem.delay_bounds))
-    bounds = shifts if len(shifts) == 2 else None
+    offers = capabilities(law)
+    bounds = offers.anticipation
     per = [frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=[ps]) for ps in scenarios]
-    q = getattr(law, "q_filter", None)
+    q = offers.q_filter
     value_of = (lambda f: f.filtered_sup(q.cutoff, q.order)) if q is not None else (lambda f: f.peak)
     worst = int(np.argmax([value_of(f) for f in per]))          # the scenario of the sup, named in the row
     r = np.max([f.r for f in per], axis=0)                      # r(w): the worst scenario at each w
@@ -401,7 +402,7 @@ def _param_text(problem, params) -> str:
 def _law(problem, gain, law, q_filter):
     """The law object to verify: the given object, or one of symilc's laws by name."""
     if law is not None and not isinstance(law, str):
-        law_gain = getattr(law, "gain", None)
+        law_gain = capabilities(law).gain
         if law_gain is not None and not np.allclose(law_gain.evaluate(problem.timepts),
                                                     gain.evaluate(problem.timepts), rtol=1e-12, atol=0):
             raise SymilcValueError("gain", "differs from the gain of the law object given",
@@ -474,8 +475,10 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
-    # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
-    law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law, method, budget) else
+    # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on, and
+    # a law that measures its gradient by experiments has none of its own)
+    offers = capabilities(law)
+    law_jac = (None if offers.program or offers.extra_trials or uses_operator(problem, law, method, budget) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
 
     def evaluate(taus, pts):
@@ -619,12 +622,21 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
     n = problem.plant.n
     u_d, x0_d = problem.input_samples(near.u, "u_d"), near.x[0]
 
+    extra = capabilities(law).extra_trials
+
     def F(z):
         u, x0 = z[n:].reshape(u_d.shape), z[:n]
         trial = simulate(problem, u, x0=x0, delay=tau, disturbances=False)
         if not trial.success:
             return None
-        un, xn = law.update(u, trial.y, x0)
+        if extra:   # the law measures its gradient with experiments of its own: they run on the same plant
+            runs = [simulate(problem, ue, x0=xe, delay=tau, disturbances=False)
+                    for ue, xe in law.experiment_inputs(u, trial.y, x0)]
+            if not all(r.success for r in runs):
+                return None
+            un, xn = law.update(u, trial.y, x0, experiments=[r.y for r in runs])
+        else:
+            un, xn = law.update(u, trial.y, x0)
         return np.concatenate([np.ravel(xn), np.ravel(un)])
 
     z_d = np.concatenate([x0_d, u_d.reshape(-1)])
@@ -758,7 +770,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     budget = as_budget(budget)
     given_points = _parameter_points(problem.plant, parameters)
     norm = parse_norm(norm)
-    law_gain = None if law is None or isinstance(law, str) else getattr(law, "gain", None)
+    law_gain = None if law is None or isinstance(law, str) else capabilities(law).gain
     gain = law_gain if gain is None else gain
     if delays is not None:
         delays = [problem.check_delay(d, "delays") for d in np.atleast_1d(delays)]
@@ -767,7 +779,9 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
         raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
-    model_based = gain is None and problem.gain is None and hasattr(law, "error_map")   # no L: (7), (6) do not apply
+    # a law without L (model-based, inverse-model, model-free): (7) and (6) are conditions of the paper's law,
+    # whatever gain the model file declares for it
+    model_based = gain is None and law is not None and not isinstance(law, str) and capabilities(law).local
     gain = None if without_gain or model_based else as_gain(gain, problem)
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
@@ -843,7 +857,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
     checks += c
     law_obj = _law(problem, gain, law, q_filter)
-    if getattr(law_obj, "kind", None) == "paper":   # r(w) is a property of the anticipatory law (5)
+    if capabilities(law_obj).anticipation is not None:   # r(w) is a property of the anticipatory law (5)
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
     bar.update()

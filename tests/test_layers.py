@@ -15,18 +15,19 @@ LAYERS = [
     ["symilc.errors", "symilc.frozen", "symilc.files", "symilc.progress", "symilc.results", "symilc.mathfmt",
      "symilc.pointwise", "symilc.rates", "symilc.norms", "symilc.qfilter", "symilc.shipped",
      "symilc.hints", "symilc.lifted.budget", "symilc.lifted.decision", "symilc.version", "symilc.cache",
-     "symilc.study_folder", "symilc.bridge"],
+     "symilc.study_folder", "symilc.bridge", "symilc.law_protocol", "symilc.model_certificate"],
     ["symilc.models"],   # the deprecated alias of the registry
     ["symilc.plant"],
     ["symilc.problem", "symilc.stepping"],
     ["symilc.simulation", "symilc.desired", "symilc.gain"],
     ["symilc.sensitivities", "symilc.condition", "symilc.laws", "symilc.experiment"],
-    ["symilc.bounds", "symilc.lifted.dense", "symilc.learning", "symilc.synthesis"],
+    ["symilc.bounds", "symilc.lifted.dense", "symilc.learning", "symilc.synthesis", "symilc.design_model",
+     "symilc.model_free"],
     ["symilc.lifted.operator", "symilc.reproduce"],
     ["symilc.lifted.maps"],
     ["symilc.lifted"],
-    ["symilc.verification", "symilc.model_laws", "symilc.studies"],
-    ["symilc.pipeline"],
+    ["symilc.verification", "symilc.model_laws", "symilc.inverse_law", "symilc.studies"],
+    ["symilc.pipeline", "symilc.comparison"],
     ["symilc.report"],
     ["symilc", "symilc.cli"],
     ["symilc.__main__"],
@@ -51,10 +52,17 @@ def layer_of(name: str) -> int:
     raise KeyError(name)
 
 
+def _without_moved_names(tree: ast.Module) -> ast.Module:
+    """The module without its module-level ``__getattr__``: the deprecated aliases of names that moved to a module
+    above (``symilc.model_laws.compare_laws`` -> ``symilc.comparison``) import it only when the old name is used."""
+    tree.body = [n for n in tree.body if not (isinstance(n, ast.FunctionDef) and n.name == "__getattr__")]
+    return tree
+
+
 def imports(path: pathlib.Path, known: set[str]) -> set[str]:
     """The symilc modules ``path`` imports (``from symilc import x`` names module x when x is one)."""
     found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(_without_moved_names(ast.parse(path.read_text()))):
         if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             targets = ([f"{node.module}.{a.name}" for a in node.names] if node.module == "symilc"
                        else [node.module])

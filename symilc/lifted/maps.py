@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from symilc.errors import SymilcValueError, check_choice
+from symilc.law_protocol import capabilities
 from symilc.lifted.budget import Budget
 from symilc.lifted.decision import MapFacts, MapVerdict, RadiusFact, decide
 from symilc.lifted.dense import (
@@ -48,7 +49,7 @@ def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
     in one call when the law accepts a leading batch axis, else one call each. A law with its own
     ``jacobians(u, y, x0)`` (the model-based laws: exact, also where the law is not affine) gives them itself.
     """
-    if hasattr(law, "jacobians"):
+    if capabilities(law).jacobians:
         return law.jacobians(u, y, x0)
     u, y, x0 = (np.asarray(a, dtype=float) for a in (u, y, x0))
     sizes = [u.size, y.size, x0.size]
@@ -151,9 +152,9 @@ def uses_operator(problem, law, method: str = "auto", budget: Budget | None = No
     check_choice(method, METHODS, "method")
     budget = Budget() if budget is None else budget
     size = problem.plant.n + (problem.N + 1) * problem.plant.m
+    offers = capabilities(law)
     return method == "operator" or (method == "auto" and size > budget.operator_size
-                                    and hasattr(law, "linear_update_transpose") and not getattr(law, "causal", False)
-                                    and not getattr(law, "needs_program", False))
+                                    and offers.transpose and not offers.causal and not offers.program)
 
 
 def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
@@ -187,7 +188,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
     dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
     error_norm, by_norm = None, False
-    if hasattr(law, "local_law"):   # a model-based law: the affine law its update equals near x_d on this plant
+    if capabilities(law).local:   # a model-based law: the affine law its update equals near x_d on this plant
         local, error_norm, by_norm = law.local_law(u_d, x0, dy_du, dy_dx0)
         law, law_jac = local, (law_jac if local is law else None)
     if law_jac is None:   # an affine law's Jacobians do not depend on the point: callers may pass them once
@@ -272,10 +273,11 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
 
     from symilc.sensitivities import linearize_trial
 
-    if not hasattr(law, "linear_update_transpose"):
+    offers = capabilities(law)
+    if not offers.transpose:
         raise SymilcValueError("method", f"'operator' needs a law with linear_update and its transpose "
                                f"({type(law).__name__} has none)", "use method='dense' for this law")
-    if getattr(law, "causal", False):
+    if offers.causal:
         raise SymilcValueError("method", f"'operator' cannot give the radius of {type(law).__name__}'s causal map: "
                                "it is block-lower-triangular and defective, so its eigenvalues must come from the "
                                "diagonal blocks, which the matrix-free path does not form",
@@ -302,6 +304,18 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
         return np.concatenate([gx0 + hx0, (gu + hu).reshape(-1)])
 
     return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, dtype=float), lin
+
+
+def _unmoved_initial_state(law, n: int, count: int, m: int) -> np.ndarray:
+    """The x_k(0) entries the law never moves (for the paper's law: the zero rows of K0 = Itilde L(0)): x0_{k+1}[i]
+    reads nothing but x0_k[i] exactly when the transpose of the law's Jacobian sends e_i to zero (n products of
+    the law alone, whatever law it is)."""
+    zeros = np.zeros((count, m))
+    unmoved = np.zeros(n, dtype=bool)
+    for i in range(n):
+        gu, gy, _ = law.linear_update_transpose(zeros, np.eye(n)[i])
+        unmoved[i] = not (np.any(gu) or np.any(gy))
+    return unmoved
 
 
 def operator_sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
@@ -335,7 +349,7 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     size = M.shape[0]
     count, m, r = lin.shape
     fixed = np.zeros(size, dtype=bool)
-    fixed[:n] = ~np.any(np.asarray(law.x0_gain) != 0.0, axis=1)
+    fixed[:n] = _unmoved_initial_state(law, n, count, m)
     gu, gx = lin.vjp(np.random.default_rng(budget.seed + 2).standard_normal((count, r)))
     quiet = np.concatenate([gx, gu.reshape(-1)]) == 0.0          # zero columns of J = dy/dz
     silent = np.zeros(size, dtype=bool)
