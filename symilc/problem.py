@@ -164,6 +164,12 @@ class Problem(Frozen):
                               "x0": self.x0, "u0": first, "gain": self._gain, "desired_state": self._desired_state,
                               "name": name, "known_inputs": known_inputs})
 
+    def __getstate__(self) -> dict:
+        """What pickles (a study ships problems and laws to its workers): the problem's fields, not the caches
+        derived from them in this process (``_derivatives``, the compiled trial derivatives, which hold the problem
+        themselves and which a worker builds again from it)."""
+        return {name: value for name, value in self.__dict__.items() if name != "_derivatives"}
+
     def replace(self, **changes) -> Problem:
         """A new Problem with the given fields changed, validated like the constructor.
 

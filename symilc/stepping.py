@@ -131,8 +131,9 @@ def jacobian_spectra(problem, states: np.ndarray, delayed: np.ndarray, params: l
     eigs, radii = [], []
     for p in params:
         A, Ad = mapped(times[None, :], safe_x.T, safe_d.T, np.asarray(p, dtype=float).reshape(-1, 1))
-        A = np.array(A).reshape(n, count, n, order="F").transpose(1, 0, 2)   # (N+1, n, n)
-        Ad = np.array(Ad).reshape(n, count, n, order="F").transpose(1, 0, 2)
+        # the map stacks the count Jacobians side by side, n x (count n): column k n + j is A_k's column j
+        A = np.array(A).reshape(n, n, count, order="F").transpose(2, 0, 1)   # (N+1, n, n)
+        Ad = np.array(Ad).reshape(n, n, count, order="F").transpose(2, 0, 1)
         with np.errstate(invalid="ignore", over="ignore"):
             ev = np.linalg.eigvals(np.where(np.isfinite(A), A, 0.0))
             rd = np.abs(np.linalg.eigvals(np.where(np.isfinite(Ad), Ad, 0.0))).max(axis=1)

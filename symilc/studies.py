@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from symilc.errors import SymilcError, SymilcRunError, SymilcTypeError, SymilcValueError
+from symilc.law_protocol import capabilities
 from symilc.plant import Plant, free_symbols
 from symilc.problem import Problem, check_problem, finite_float
 from symilc.progress import progress_bar
@@ -259,7 +260,7 @@ def _context(payload: bytes) -> dict:
             _CONTEXTS.pop(next(iter(_CONTEXTS)))
         # a model-based law on a plant linear in the state or in discrete time: along its model's fixed point,
         # as verify takes it (no x_d)
-        own = getattr(law, "gain", None) is None and (problem.plant.is_linear or problem.plant.discrete)
+        own = capabilities(law).gain is None and (problem.plant.is_linear or problem.plant.discrete)
         desired = None if plan.what == "learn" else fixed_point(problem) if own else desired_trajectory(problem)
         _CONTEXTS[token] = {"problem": problem, "law": law, "plan": plan, "desired": desired}
     return _CONTEXTS[token]
@@ -281,7 +282,6 @@ def _radius(ctx: dict, params: np.ndarray, delay: float) -> tuple[float, bool, s
     not computed. The certificate is any k with ||M^k||_2 < 1 (a power of two on the dense path: about log2 k
     products), not the first: verify's scenario maps are certified the same way.
     """
-    from symilc.law_protocol import capabilities
     from symilc.lifted import law_jacobians, sampled_map
 
     problem, law = ctx["problem"], ctx["law"]

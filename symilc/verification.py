@@ -415,6 +415,14 @@ def _law(problem, gain, law, q_filter):
     return make_law(law or "paper", problem, gain, **options)
 
 
+def _design_delay(law) -> float | None:
+    """The delay of a model-based law's design model (a law that declares ``local``: a ``DesignModel``), else None
+    (the fixed point is then sought at the problem's delay)."""
+    if law is None or isinstance(law, str) or not capabilities(law).local:
+        return None
+    return law.delay
+
+
 def _vertex_count(plant) -> int:
     """How many distinct vertices the parameter box has (1 without parameters)."""
     return int(np.prod([len(set(b)) for b in plant.param_bounds]))
@@ -786,11 +794,12 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
-    gain_law = not (model_based or hasattr(law, "error_map") or law in MODEL_LAW_NAMES)
+    local = law is not None and not isinstance(law, str) and capabilities(law).local
+    gain_law = not (model_based or local or law in MODEL_LAW_NAMES)
     if desired is None and not gain_law and (problem.plant.is_linear or problem.plant.discrete):
         # a model-based law on a plant linear in the state (its sampled map is the same at every point) or in
         # discrete time (x_d and (2) are continuous-time notions): along the law's fixed point on the model
-        desired = fixed_point(problem, delay=getattr(law, "delay", None))
+        desired = fixed_point(problem, delay=_design_delay(law))
         why = ("the plant is linear in the state, so the model-based law's sampled map is the same at every point"
                if problem.plant.is_linear else "a discrete-time plant: x_d of (2) is a continuous-time notion")
         checks = [Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "unknown", f"not sought: {why}",
@@ -834,7 +843,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         bar.set_postfix_str("fixed point")
         law_obj = _law(problem, None, law, None)
         if desired.method != "fixed point":
-            desired = fixed_point(problem, delay=getattr(law_obj, "delay", None))
+            desired = fixed_point(problem, delay=_design_delay(law_obj))
         results["desired"], results["not_stated"] = desired, _not_stated(problem, degree, None)
         checks.append(Check("model fixed point", float(np.max(desired.residual)), "settled",
                             _status(desired.success), desired.message, kind="fixed point"))

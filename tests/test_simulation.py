@@ -636,3 +636,23 @@ def test_own_vector_tanh_and_atan_match_the_scalar_library(tmp_path):
     ulps = [float(v) for v in subprocess.run([str(tmp_path / "check")], capture_output=True, text=True,
                                              check=True).stdout.split()]
     assert max(ulps) <= 2.0, ulps
+
+
+def test_jacobian_spectra_are_each_sample_times_own_eigenvalues():
+    """The stepping module's eigenvalues of d(f + w)/dx at each sample time equal numpy's on the Jacobian evaluated
+    there alone (a time-varying 3-state plant, so that mixing up the times or the columns shows)."""
+    from symilc.stepping import jacobian_spectra
+
+    plant = symilc.Plant(3, 1, 1, name="three modes")
+    x, t = plant.x, plant.t
+    A = ca.SX([[-1.0, 2.0, 0.0], [0.0, -30.0, 1.0], [0.5, 0.0, -400.0]]) * (1 + 0.5 * ca.sin(t))
+    plant.set_dynamics(f=ca.mtimes(A, x) + 0.1 * plant.x_tau, B=ca.DM([[1.0], [0.0], [0.0]]))
+    plant.set_output(g=x[0])
+    problem = symilc.Problem(plant, reference=0.0 * t, horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.05))
+    states = np.random.default_rng(0).standard_normal((problem.N + 1, 3))
+    eigs, radii = jacobian_spectra(problem, states, states, [np.zeros(0)])
+    for i, ti in enumerate(problem.timepts):
+        exact = np.linalg.eigvals(np.array([[-1.0, 2.0, 0.0], [0.0, -30.0, 1.0], [0.5, 0.0, -400.0]])
+                                  * (1 + 0.5 * np.sin(ti)))
+        np.testing.assert_allclose(np.sort_complex(eigs[0, i]), np.sort_complex(exact), rtol=1e-12)
+        assert radii[0, i] == pytest.approx(0.1, rel=1e-12)
