@@ -186,8 +186,12 @@ def _add_verify(subparsers, common) -> None:
     sub.add_argument("--confirm", type=int, default=300, metavar="K",
                      help="at most K iterations of the confirmation (a renormalized perturbation through the real "
                           "loop; default 300; 0: none)")
+    sub.add_argument("--start", type=int, default=300, metavar="K",
+                     help="at most K trials of the loop from the declared x_1(0), u_1 at the worst converging "
+                          "scenario (default 300; 0: not run)")
     sub.add_argument("--strict", action="store_true",
-                     help="exit 0 only when the paper's Assumptions 1-4 and (7) hold as well")
+                     help="exit 0 only when the paper's Assumptions 1-4 and (7) hold as well and the decision is "
+                          "certified over the whole box")
     sub.add_argument("--max-products", type=int, metavar="P",
                      help="at most P products with M per matrix-free certificate (default 40000; the budget's "
                           "max_products)")
@@ -208,7 +212,8 @@ def _run_verify(args) -> int:
         raise SymilcValueError("--max-products", f"is {args.max_products}", "give a number of products >= 1")
     budget = None if args.max_products is None else Budget(max_products=args.max_products)
     verdict = verify(problem, gain, law=law, q_filter=args.q_filter, delays=args.delays, norm=args.norm,
-                     confirm=args.confirm, delay_tol=args.delay_tol, progress=_progress(args), budget=budget)
+                     confirm=args.confirm, start=args.start, delay_tol=args.delay_tol, progress=_progress(args),
+                     budget=budget)
     print(verdict.to_json() if args.json else verdict.table())
     _hint(args, _after_verify(args, verdict))
     return verdict.exit_code_for(args.strict)

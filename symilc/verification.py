@@ -49,7 +49,7 @@ from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, short
 
 STATUSES = ("pass", "fail", "unknown")
-KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain")
+KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "start", "gain")
 PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
 
 
@@ -105,6 +105,63 @@ class Scenario:
         return out
 
 
+@dataclass(frozen=True)
+class Coverage:
+    """What the decision covers: ``kind`` "searched" (the worst-point search below; its maps are "checked at N
+    points") or "given" (the delays and points the caller fixed); ``points``: the number of (delay, parameters)
+    scenarios whose map was computed; ``worst``: (delay, parameters, rate) of the largest rate found; ``stages``:
+    the search's stages in words, each with its count. No cell bound closes on the box yet, so a Coverage is never
+    "certified over the box" and ``verify --strict`` fails on it (see ``Verdict.exit_code_for``)."""
+
+    kind: str
+    points: int
+    worst: tuple | None
+    stages: tuple[str, ...]
+
+    @property
+    def certified(self) -> bool:
+        return self.kind == "certified"
+
+    def describe(self) -> str:
+        if self.worst is None:
+            return f"checked at {self.points} points; no map could be computed"
+        tau, params, rate = self.worst
+        at = f"tau = {tau:.4g}" + (f", p = {[round(v, 6) for v in params]}" if params else "")
+        return (f"checked at {self.points} points, worst found at {at} (rate {rate:.4g}); not certified over the box"
+                f" ({'; '.join(self.stages)})")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "certified": self.certified, "points": self.points,
+                "worst": None if self.worst is None else {"delay": self.worst[0], "parameters": list(self.worst[1]),
+                                                          "rate": self.worst[2]},
+                "stages": list(self.stages), "text": self.describe()}
+
+
+@dataclass(frozen=True)
+class StartRun:
+    """The nonlinear loop from the declared x_1(0), u_1 at one scenario (``delay``, ``params``), without w, v.
+
+    ``outcome``: "enters" (for ``Budget.start_window`` trials in a row its step agreed with the certified map's
+    prediction to ``Budget.start_tol``: from there the certified linearization governs it), "diverges" (a trial
+    failed, or sup|e_k| passed ``Budget.start_divergence`` x max(1, sup|e_1|)), or "undecided" (neither within
+    ``iterations``). ``entered``: the trial from which it agreed (1-based), else None; ``mismatch``: the relative
+    disagreement ||d_{k+1} - M d_k|| / ||d_k|| per trial; ``error_sup``: sup|e_k| per trial; ``why``: in words."""
+
+    delay: float
+    params: list[float]
+    outcome: str
+    iterations: int
+    entered: int | None
+    mismatch: list[float]
+    error_sup: list[float]
+    why: str
+
+    def to_dict(self) -> dict:
+        return {"delay": self.delay, "parameters": self.params, "outcome": self.outcome,
+                "iterations": self.iterations, "entered": self.entered, "why": self.why,
+                "error_sup": [float(v) for v in self.error_sup]}
+
+
 @dataclass(repr=False)
 class Verdict(Result):
     """All checks and the overall verdict.
@@ -122,6 +179,8 @@ class Verdict(Result):
     scenarios: list[Scenario] = field(default_factory=list)
     checked: str = ""
     budget: Budget = field(default_factory=Budget)
+    start: StartRun | None = None
+    coverage: Coverage | None = None
 
     @property
     def status(self) -> str:
@@ -134,9 +193,11 @@ class Verdict(Result):
         return _paper_conditions(self.checks)
 
     def exit_code_for(self, strict: bool = False) -> int:
-        """0 when the law as it runs is certified to converge at every checked scenario (and, with ``strict``,
-        the paper's Assumptions 1-4 and (7) hold), else 1."""
-        ok = self.converges is True and (not strict or self.paper_conditions["status"] == "pass")
+        """0 when the law as it runs is certified to converge at every checked scenario and from the declared
+        start (and, with ``strict``, the paper's Assumptions 1-4 and (7) hold and the decision is certified over
+        the whole box: ``coverage.certified``), else 1."""
+        ok = self.converges is True and (not strict or (self.paper_conditions["status"] == "pass" and
+                                                         self.coverage is not None and self.coverage.certified))
         return 0 if ok else 1
 
     @property
@@ -156,7 +217,9 @@ class Verdict(Result):
         return {"problem": self.problem, "checks": [asdict(c) for c in self.checks], "verdict": self.verdict,
                 "status": self.status, "converges": self.converges, "paper_conditions": self.paper_conditions,
                 "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios],
-                "budget": self.budget.to_dict(), "products": self.products}
+                "budget": self.budget.to_dict(), "products": self.products,
+                "start": None if self.start is None else self.start.to_dict(),
+                "coverage": None if self.coverage is None else self.coverage.to_dict()}
 
     @property
     def products(self) -> dict:
@@ -423,16 +486,42 @@ def _radius(m) -> float:
     return m.rate if isinstance(m, SampledMap) else float("nan")
 
 
+def delay_grid(problem, budget: Budget) -> list[float]:
+    """The delays the search starts from: tau1, tau2 and every multiple of ``sample_time / budget.tau_per_sample``
+    between them, which holds the multiples of sample_time / 2 (the delay/sample resonances: where tau mod
+    sample_time crosses a sample or a hold midpoint, the nodes the delayed input jumps reappear at) when
+    ``tau_per_sample`` is even. Beyond ``budget.max_delays`` delays: tau1, tau2, the resonances and an even grid,
+    ``max_delays`` in all (resonances first)."""
+    tau1, tau2 = problem.delay_bounds
+    if tau2 <= tau1:
+        return [float(tau1)]
+
+    def multiples(step):
+        return [j * step for j in range(int(np.ceil(tau1 / step + 1e-9)), int(np.floor(tau2 / step - 1e-9)) + 1)]
+
+    fine = sorted({float(tau1), float(tau2), *(round(t, 12) for t in multiples(problem.sample_time
+                                                                                  / budget.tau_per_sample))})
+    if len(fine) <= budget.max_delays:
+        return fine
+    chosen = [float(tau1), float(tau2)] + [round(t, 12) for t in multiples(problem.sample_time / 2)]
+    chosen = sorted(set(chosen))[: budget.max_delays]
+    room = budget.max_delays - len(chosen)
+    return sorted(set(chosen) | {float(t) for t in np.linspace(tau1, tau2, room + 2)[1:-1]})
+
+
 def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
                    budget: Budget, method: str = "auto"):
-    """Sampled maps on design x delays: delays refined where neighbouring radii differ by > ``delay_tol``,
-    then (``search``) a coordinate search over the parameter bounds from the worst point."""
+    """Sampled maps on design x delays, delays refined where neighbouring radii differ by > ``delay_tol``; then,
+    with parameters, the worst-point search (``refine``: the delays were not given): an axis grid through the worst
+    point, the stack-up corners (``search``: the design does not hold every vertex), a parabolic refinement from
+    the best starts, and the delay grid again at the worst point found. Returns (maps, taus, stages)."""
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
     # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on)
     law_jac = (None if getattr(law, "needs_program", False) or uses_operator(problem, law, method, budget) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
+    stages: list[str] = []
 
     def evaluate(taus, pts):
         for tau in taus:
@@ -440,12 +529,20 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
                 if (tau, pt) not in maps:
                     maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), budget, law_jac, method)
 
+    def rate(key) -> float:
+        return np.nan_to_num(_radius(maps[key]), nan=-np.inf) if key in maps else -np.inf
+
+    def worst_key():
+        return max(maps, key=rate)
+
     taus = sorted(set(delays))
     evaluate(taus, points)
+    stages.append(f"{len(points)} design point(s) x {len(taus)} delay(s)")
     tau1, tau2 = problem.delay_bounds
     min_gap = (tau2 - tau1) / 32
     cap = budget.clearly_divergent   # radii above it count as equal: no verdict can change there
-    while refine and len(taus) < budget.max_delays:
+    grid_size = len(taus)
+    while refine and len(taus) < grid_size + budget.max_delays:
         gaps = []
         for a, b in zip(taus[:-1], taus[1:], strict=True):
             diff = max((abs(min(_radius(maps[(a, pt)]), cap) - min(_radius(maps[(b, pt)]), cap)) for pt in points),
@@ -457,22 +554,82 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
         _, a, b = max(gaps)
         taus = sorted(taus + [0.5 * (a + b)])
         evaluate(taus, points)
-    if search:
-        bounds = problem.plant.param_bounds
-        for _ in range(len(bounds)):
-            (tau, pt), _ = max(maps.items(), key=lambda kv: np.nan_to_num(_radius(kv[1]), nan=-np.inf))
-            improved = False
+    if len(taus) > grid_size:
+        stages.append(f"{len(taus) - grid_size} delay(s) by bisection (neighbouring rates within {delay_tol:g})")
+    bounds = problem.plant.param_bounds
+    if bounds.shape[0] == 0 or not refine:
+        return maps, taus, stages
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    count = len(maps)
+    tau_w, pt_w = worst_key()
+    axis = []
+    for i in range(len(bounds)):   # an interior maximum along one parameter: a grid on each axis
+        for value in np.linspace(lo[i], hi[i], budget.param_grid):
+            cand = list(pt_w)
+            cand[i] = float(value)
+            axis.append(tuple(cand))
+    evaluate([tau_w], axis)
+    stages.append(f"{len(maps) - count} on a {budget.param_grid}-point grid along each parameter's axis through the "
+                  f"worst point")
+    if search:   # the stack-up: corners where several parameters push the same way
+        count = len(maps)
+        evaluate([tau_w], _corners(bounds, maps, tau_w, rate, budget))
+        stages.append(f"{len(maps) - count} stack-up corner(s)")
+    count = len(maps)
+    starts = sorted({pt for (tau, pt) in maps if tau == tau_w}, key=lambda pt: -rate((tau_w, pt)))[:3]
+    for pt in starts:   # multi-start: a coordinate-wise parabola through finite differences, the step halved
+        step = (hi - lo) / (2 * (budget.param_grid - 1))
+        for _ in range(budget.refine_steps):
             for i in range(len(bounds)):
-                for b in bounds[i]:
+                if step[i] <= 0:
+                    continue
+                trio = []
+                for shift in (-step[i], 0.0, step[i]):
                     cand = list(pt)
-                    cand[i] = float(b)
-                    cand = tuple(cand)
-                    if (tau, cand) not in maps:
-                        evaluate([tau], [cand])
-                        improved |= _radius(maps[(tau, cand)]) > _radius(maps[(tau, pt)])
-            if not improved:
-                break
-    return maps, taus
+                    cand[i] = float(np.clip(pt[i] + shift, lo[i], hi[i]))
+                    trio.append(tuple(cand))
+                evaluate([tau_w], trio)
+                values = [rate((tau_w, c)) for c in trio]
+                best = trio[int(np.argmax(values))]
+                curv = values[0] - 2 * values[1] + values[2]
+                if np.all(np.isfinite(values)) and curv < 0:   # the vertex of the parabola, within two steps
+                    move = float(np.clip(0.5 * step[i] * (values[0] - values[2]) / curv, -2 * step[i], 2 * step[i]))
+                    cand = list(pt)
+                    cand[i] = float(np.clip(pt[i] + move, lo[i], hi[i]))
+                    evaluate([tau_w], [tuple(cand)])
+                    if rate((tau_w, tuple(cand))) > rate((tau_w, best)):
+                        best = tuple(cand)
+                pt = best
+            step = step / 2
+    stages.append(f"{len(maps) - count} by a parabolic refinement (finite differences) from the {len(starts)} best "
+                  f"point(s), {budget.refine_steps} rounds")
+    count = len(maps)
+    _, pt_w = worst_key()
+    evaluate(taus, [pt_w])   # the worst point found, over the whole delay grid
+    if len(maps) > count:
+        stages.append(f"{len(maps) - count} for the worst point over the delay grid")
+    return maps, taus, stages
+
+
+def _corners(bounds, maps, tau, rate, budget: Budget) -> list[tuple]:
+    """Box corners for the stack-up search: all of them up to ``budget.max_corners``; beyond, the corner each
+    parameter's axis grid points to (its larger-rate bound), its opposite, their one-parameter flips and seeded
+    random corners, ``budget.max_corners`` in all."""
+    count = len(bounds)
+    if 2 ** count <= budget.max_corners:
+        return [tuple(float(bounds[i, b]) for i, b in enumerate(bits))
+                for bits in np.ndindex(*(2,) * count)]
+    toward = []
+    for i in range(count):
+        ends = [[pt for (t, pt) in maps if t == tau and pt[i] == bounds[i, b]] for b in (0, 1)]
+        best = [max((rate((tau, pt)) for pt in e), default=-np.inf) for e in ends]
+        toward.append(int(best[1] >= best[0]))
+    bits = [toward, [1 - b for b in toward]]
+    bits += [[1 - b if j == i else b for j, b in enumerate(toward)] for i in range(count)]
+    rng = np.random.default_rng(budget.seed + 5)
+    while len(bits) < budget.max_corners:
+        bits.append(list(rng.integers(0, 2, count)))
+    return [tuple(float(bounds[i, b]) for i, b in enumerate(row)) for row in bits[: budget.max_corners]]
 
 
 def _first_power_of_worst(maps, budget: Budget) -> dict:
@@ -639,6 +796,78 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
                  f"tau = {tau:.4g}", kind="confirmation", delay=tau)
 
 
+def run_from_start(problem, law, delay: float, params, reference: SampledMap, iterations: int,
+                   budget: Budget) -> StartRun:
+    """``StartRun`` of the loop from the problem's x_1(0), u_1 at ``delay``, ``params`` (the worst scenario), with
+    ``reference`` the certified map there: each step d_k = z_{k+1} - z_k (z = (x_k(0), vec u_k)) is compared with
+    the map's prediction M d_{k-1}; at most ``iterations`` trials."""
+    from symilc.simulation import simulate
+
+    p = None if params is None or np.size(params) == 0 else np.asarray(params, float)
+    u, x0 = problem.u0.copy(), problem.x0.copy()
+    ref = problem.reference_samples()
+    keep = reference.keep
+    z = np.concatenate([x0, u.reshape(-1)])
+    scale = max(1.0, float(np.max(np.abs(z))))
+    step, errors, mismatch, agree, entered = None, [], [], 0, None
+    outcome, why = "undecided", ""
+    for k in range(int(iterations)):
+        trial = simulate(problem, u, x0=x0, delay=delay, disturbances=False, params=p)
+        if not trial.success:
+            outcome, why = "diverges", f"trial {k + 1} from the declared start failed: {trial.message}"
+            break
+        sup = float(np.max(np.abs(ref - trial.y)))
+        errors.append(sup)
+        if not np.isfinite(sup) or sup > budget.start_divergence * max(1.0, errors[0]):
+            outcome, why = "diverges", (f"sup|e_{k + 1}| = {sup:.3g} exceeds {budget.start_divergence:g} x "
+                                        f"max(1, sup|e_1|) = {budget.start_divergence * max(1.0, errors[0]):.3g}")
+            break
+        un, xn = law.update(u, trial.y, x0)
+        un, xn = np.asarray(un, float).reshape(u.shape), np.asarray(xn, float).reshape(-1)
+        z_next = np.concatenate([xn, un.reshape(-1)])
+        new = np.where(keep, z_next - z, 0.0)
+        if step is not None and float(np.linalg.norm(step)) <= 1e-12 * scale:   # settled to rounding
+            outcome, entered, why = "enters", k, f"the step vanished at trial {k}"
+            break
+        if step is not None:
+            before = float(np.linalg.norm(step))
+            predicted = np.where(keep, reference.matrix.dot(step), 0.0)
+            mismatch.append(float(np.linalg.norm(new - predicted)) / before)
+            agree = agree + 1 if mismatch[-1] <= budget.start_tol else 0
+            if agree >= budget.start_window:
+                entered = k + 2 - agree
+                outcome, why = "enters", (f"from trial {entered} its steps agree with the certified map's prediction "
+                                          f"M d to {100 * max(mismatch[-agree:]):.2g}% "
+                                          f"(<= {100 * budget.start_tol:g}%)")
+                break
+        step, z, u, x0 = new, z_next, un, xn
+    else:
+        why = (f"within {iterations} trials its steps never agreed with the certified map's prediction for "
+               f"{budget.start_window} trials in a row (last disagreement "
+               f"{100 * mismatch[-1]:.3g}%)" if mismatch else f"{iterations} trial(s) are too few to compare steps")
+    return StartRun(float(delay), [] if p is None else p.tolist(), outcome, len(errors), entered, mismatch,
+                    errors, why)
+
+
+def _start_check(problem, law, maps, iterations: int, budget: Budget) -> tuple[Check, StartRun] | None:
+    """The run from the declared start at the worst converging scenario (largest rate), or None when none converges."""
+    ok = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap) and m.verdict.converges]
+    if not ok:
+        return None
+    (tau, pt), m = max(ok, key=lambda kv: kv[1].rate)
+    run = run_from_start(problem, law, tau, np.array(pt), m, iterations, budget)
+    where = f"tau = {tau:.4g}" + (f", {_param_text(problem, pt)}" if pt else "")
+    status = {"enters": "pass", "diverges": "fail", "undecided": "unknown"}[run.outcome]
+    text = {"enters": "enters the certified neighbourhood", "diverges": "diverges",
+            "undecided": "does not enter the certified neighbourhood"}[run.outcome]
+    return Check("from the declared start", run.error_sup[-1] if run.error_sup else None,
+                 "enters the certified neighbourhood", status,
+                 f"the loop from the declared x_1(0), u_1 (no w, v) at the worst converging scenario {where} "
+                 f"{text}: {run.why}; sup|e| per trial {_fmt_set(run.error_sup[:6])}"
+                 + ("..." if len(run.error_sup) > 6 else ""), where, kind="start", delay=tau,
+                 params=list(pt) or None), run
+
+
 def _parameter_points(plant, parameters) -> np.ndarray | None:
     """``parameters`` as an (S, n_p) array inside the parameter box, or None; a SymilcValueError names the field."""
     if parameters is None:
@@ -669,7 +898,7 @@ def _fmt_set(values) -> str:
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
            desired=None, confirm: int = 300, delay_tol: float = 0.01, progress: bool | None = None,
-           parameters=None, method: str = "auto", budget: Budget | None = None) -> Verdict:
+           parameters=None, method: str = "auto", budget: Budget | None = None, start: int = 300) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -689,6 +918,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         Norm of (7) and (6).
     confirm : int
         Maximum iterations of the confirmation (a renormalized perturbation through the real loop; 0: none).
+    start : int
+        Maximum trials of the run from the declared x_1(0), u_1 at the worst converging scenario (``run_from_start``;
+        0: not run, and the verdict says so). A run that diverges makes the verdict "converges near x_d, not from the
+        declared start" (``converges`` False); one that does not enter the certified neighbourhood within ``start``
+        trials leaves it uncertified (``converges`` None).
     progress : bool or None
         A bar on stderr over the stages (None: only when stderr is a terminal).
     parameters : array (S, n_p), optional
@@ -715,8 +949,10 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     gain = law_gain if gain is None else gain
     if delays is not None:
         delays = [problem.check_delay(d, "delays") for d in np.atleast_1d(delays)]
-    if isinstance(confirm, bool) or not isinstance(confirm, (int, np.integer)) or confirm < 0:
-        raise SymilcValueError("confirm", f"is {confirm!r}", "give a number of iterations >= 0")
+    for name, value in (("confirm", confirm), ("start", start)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise SymilcValueError(name, f"is {value!r}", "give a number of iterations >= 0")
+    start_trials = int(start)
     if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
         raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
@@ -759,22 +995,31 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.update()
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
-    start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
+    start = delays if delays is not None else delay_grid(problem, budget)
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
-    maps, taus = _scenario_grid(problem, law_obj, desired, start, delays is None, design, search, delay_tol,
-                                budget, method)
+    maps, taus, stages = _scenario_grid(problem, law_obj, desired, start, delays is None, design, search, delay_tol,
+                                        budget, method)
     maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
-    rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
+    computed = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap)]
+    top = max(computed, key=lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), default=None)
+    coverage = Coverage("searched" if delays is None else "given", len(maps),
+                        None if top is None else (top[0][0], list(top[0][1]), float(top[1].rate)), tuple(stages))
+    results["coverage"] = coverage
+    design_points = {tuple(float(v) for v in p) for p in design}
+    shown = {key for key, m in maps.items() if key[1] in design_points or not isinstance(m, SampledMap)
+             or not m.verdict.converges} | ({top[0]} if top is not None else set())
+    rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items()) if key in shown]
     checks += rows
     scenarios = [_scenario(tau, pt, m) for (tau, pt), m in sorted(maps.items())]
-    refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
-               f"{budget.max_delays} delays)" if delays is None else " (as given)")
+    refined = (f" (tau1, tau2, a grid of spacing <= sample time / {budget.tau_per_sample} and the multiples of "
+               f"half the sample time, refined by bisection until neighbouring radii differ by < {delay_tol:g})"
+               if delays is None else " (as given)")
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
-                + " x ") + f"tau in {_fmt_set(taus)}{refined}")
+                + " x ") + f"tau in {_fmt_set(taus)}{refined}; {coverage.describe()}")
     bar.update()
     bar.set_postfix_str("confirmation")
     if confirm:
@@ -783,11 +1028,26 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
                                        method=method)
         checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None,
                                budget.confirm_tol))
+    converges = _converges(maps)
+    start_run = None
+    if start_trials and converges is True:
+        found = _start_check(problem, law_obj, maps, start_trials, budget)
+        if found is not None:
+            checks.append(found[0])
+            start_run = results["start"] = found[1]
     bar.update()
     bar.close()
-    converges = _converges(maps)
-    return Verdict(problem.name, checks, _overall(problem, checks, converges, rows, maps), converges, results,
-                   scenarios, checked, budget)
+    verdict = _overall(problem, checks, converges, rows, maps)
+    if start_run is not None and start_run.outcome == "enters":
+        verdict += f"; from the declared start: enters the certified neighbourhood at trial {start_run.entered}"
+    elif start_run is not None:
+        verdict = (f"converges near x_d, not from the declared start: the loop from x_1(0), u_1 "
+                   f"{'diverges' if start_run.outcome == 'diverges' else 'does not enter the certified neighbourhood'}"
+                   f" at {checks[-1].where} ({start_run.why}); near x_d: {verdict}")
+        converges = False if start_run.outcome == "diverges" else None
+    elif converges is True:
+        verdict += "; from the declared start: not run (start = 0)"
+    return Verdict(problem.name, checks, verdict, converges, results, scenarios, checked, budget, start_run, coverage)
 
 
 def _proposal(problem, checks, results) -> Verdict:

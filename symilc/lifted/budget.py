@@ -54,6 +54,15 @@ class Budget:
         Radii above it count as equal for the delay refinement.
     confirm_tol : float
         The confirmation's relative agreement with the predicted rate.
+    start_tol, start_window, start_divergence : float, int, float
+        The run from the declared x_1(0), u_1: it has entered the certified neighbourhood once, for
+        ``start_window`` trials in a row, its step d_{k+1} = z_{k+2} - z_{k+1} agrees with the certified map's
+        prediction M d_k to ``start_tol`` relative (the linearization then governs the loop); it diverges when
+        sup|e_k| exceeds ``start_divergence`` x max(1, sup|e_1|) or a trial fails.
+    param_grid, refine_steps, max_corners, tau_per_sample : int
+        The worst-point search over the box: points per parameter on each axis through the worst point; rounds of
+        the finite-difference (parabolic) refinement from the worst points; corners of the stack-up search; delays
+        per sample time on the delay grid.
     seed : int
         The power estimate's start; the scan, the probe and the quiet-column test use seed + 3, + 4, + 2.
     """
@@ -84,6 +93,13 @@ class Budget:
     max_delays: int = 17
     clearly_divergent: float = 2.0
     confirm_tol: float = 0.10
+    start_tol: float = 0.05
+    start_window: int = 3
+    start_divergence: float = 1e3
+    param_grid: int = 5
+    refine_steps: int = 3
+    max_corners: int = 64
+    tau_per_sample: int = 4
     seed: int = 0
 
     def __post_init__(self):

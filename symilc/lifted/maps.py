@@ -227,12 +227,15 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
 
 
 def _affine_offset(problem, law, delay, desired, params, build: str = "auto") -> tuple[np.ndarray, np.ndarray]:
-    """(c, e_d): the affine term c = law(x_d, u_d) - z_d of the map at x_d (one trial, no w, v) and the error there."""
+    """(c, e_d): the affine term c = law(x_d, u_d) - z_d of the map at x_d and the error there, from one trial
+    WITH the plant's declared w and v: the loop repeats them every trial, so they are part of the affine term whose
+    component along a neutral mode is drift (a constant output offset v that law (6) cannot cancel moves x_k(0)
+    by the same step every trial)."""
     from symilc.simulation import simulate
 
     u_d = problem.input_samples(desired.u, "u_d")
     z_d = np.concatenate([desired.x[0], u_d.reshape(-1)])
-    trial = simulate(problem, u_d, x0=desired.x[0], delay=delay, disturbances=False, params=params,
+    trial = simulate(problem, u_d, x0=desired.x[0], delay=delay, disturbances=True, params=params,
                      build=build)   # the build of the Jacobian's trials (one delay: "auto" is "fixed")
     u_next, x0_next = law.update(u_d, trial.y, desired.x[0])
     offset = np.concatenate([np.asarray(x0_next, float).reshape(-1), np.asarray(u_next, float).reshape(-1)]) - z_d

@@ -1,0 +1,173 @@
+"""What "converges" covers: the whole declared box, the declared start, the declared disturbances.
+
+One plant per way a verdict built on a few points, on x_d alone or on the linear part alone goes wrong; each verdict
+is checked against a truth that does not use verify: a long run of the learning loop (``symilc.learn_sweep``) or
+the exact recursion of the initial-state law (6).
+"""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import symilc
+from symilc.verification import verify
+
+
+def input_gain_problem(b_of, params, bounds, nominal):
+    """x' = -x + 0.3 x(t - tau) + b(p) u, y = x, x_d = sin 2t, the paper's law with L = 0.45: (7) is
+    |1 - 0.9 b|, so the loop diverges where b(p) > 2.22 and converges where b is near 1."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="input gain b(p)")
+    ps = [plant.parameter(name, nominal=nominal, bounds=bounds) for name in params]
+    plant.set_dynamics(f=-plant.x + 0.3 * plant.x_tau, B=b_of(ps))
+    plant.set_output(g=plant.x)
+    x_d = ca.sin(2 * plant.t)
+    return symilc.Problem(plant, reference=x_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          desired_state=x_d, x0=[0.0], gain=0.45)
+
+
+def long_run(problem, params, delay, iterations=300):
+    """The real loop (paper's law, Q = 8 rad/s) at one scenario: (diverged, sup|e| of the first and last trial)."""
+    law = symilc.PaperLaw(problem, q_filter=8.0)
+    run = symilc.learn_sweep(problem, law, iterations=iterations, delays=[delay], disturbances=False,
+                             params=np.atleast_2d(params) if params else None, progress=False).runs[0]
+    return bool(not run.success or run.error_sup[-1] > 10 * run.error_sup[0]), run.error_sup[0], run.error_sup[-1]
+
+
+def test_worst_parameter_inside_the_box():
+    """b = 1 + 1.5 exp(-((p - 0.37) / 0.15)^2), p in [0, 1]: b is 1 at the nominal point and at both bounds, 2.5 at
+    p = 0.37, off every axis grid point. The search refines to p = 0.37; the long run there diverges, at p = 0
+    it converges."""
+    problem = input_gain_problem(lambda ps: 1 + 1.5 * ca.exp(-((ps[0] - 0.37) / 0.15) ** 2), ["p"], (0.0, 1.0), 0.0)
+    v = verify(problem, q_filter=8.0, confirm=0, start=0)
+    cov = v.to_dict()["coverage"]
+    assert v.converges is False and v.exit_code == 1
+    assert cov["kind"] == "searched" and not cov["certified"] and cov["points"] == len(v.scenarios)
+    assert cov["worst"]["parameters"][0] == pytest.approx(0.37, abs=0.02) and cov["worst"]["rate"] > 1
+    assert "checked at" in v.checked and "worst found at" in v.checked and "parabolic refinement" in v.checked
+    tau = cov["worst"]["delay"]
+    assert long_run(problem, [0.37], tau)[0] is True
+    assert long_run(problem, [0.0], tau)[0] is False
+
+
+def test_five_parameters_worst_at_a_stack_up_corner():
+    """b = 1 + 1.55 max(0, (p1 + ... + p5 - 3) / 2)^2, p_i in [-1, 1]: b = 1 wherever fewer than four parameters
+    push together -- at the nominal point, at every axis point and at almost every Latin-hypercube point -- and
+    2.55 at the corner p = 1, where the loop diverges with radius near 1.09. The corner search finds it; the long
+    run there diverges."""
+    b_of = lambda ps: 1 + 1.55 * ca.fmax(0, (sum(ps) - 3) / 2) ** 2   # noqa: E731
+    problem = input_gain_problem(b_of, [f"p{i}" for i in range(5)], (-1.0, 1.0), 0.0)
+    v = verify(problem, q_filter=8.0, confirm=0, start=0)
+    cov = v.coverage
+    assert v.converges is False
+    assert cov.worst[1] == [1.0] * 5 and 1.05 < cov.worst[2] < 1.15
+    assert "32 stack-up corner(s)" in v.checked
+    assert long_run(problem, [1.0] * 5, cov.worst[0])[0] is True
+    assert long_run(problem, [1.0, 1.0, 1.0, 1.0, -1.0], cov.worst[0])[0] is False
+
+
+def spike_problem(K=12.0):
+    """x' = Phi(x - x(t - tau)) + u, y = x, x_d = t (also before 0), Phi' = K exp(-((d - 0.09) / 0.003)^2): along
+    the ramp x_d(t) - x_d(t - tau) = tau, so the plant is x' = u except for tau within a few 0.003 of 0.09
+    (2.25 samples of 0.04 s), where it is x' = K (x - x(t - tau)) + u, an input gain near 1 / (1 - K tau)."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="delay spike")
+    x, xt, t = plant.x[0], plant.x_tau[0], plant.t
+    w = 0.003
+    plant.set_dynamics(f=K * w * np.sqrt(np.pi) / 2 * ca.erf((x - xt - 0.09) / w), B=1.0)
+    plant.set_output(g=x)
+    plant.set_history(t)   # the ramp before t = 0 too: x_d(t) - x_d(t - tau) = tau at every t, u_d constant
+    return symilc.Problem(plant, reference=t, horizon=1.0, sample_time=0.04, delay_bounds=(0.04, 0.1),
+                          desired_state=t, x0=[0.0], gain=0.45, delay=0.07)
+
+
+def test_a_narrow_spike_of_the_radius_in_tau():
+    """tau1, mid, tau2 = 0.04, 0.07, 0.1 all see the radius of x' = u, so no bisection starts; the grid
+    of quarter samples holds 0.09, where the radius is above 2 (a coarse delay_tol: the grid alone must find it).
+    The long run at 0.09 diverges, at 0.07 it converges."""
+    problem = spike_problem()
+    v = verify(problem, q_filter=8.0, confirm=0, start=0, delay_tol=1.0)
+    assert v.converges is False
+    worst = v.coverage.worst
+    assert worst[0] == pytest.approx(0.09, abs=1e-9) and worst[2] > 2
+    assert {0.07, 0.09} <= {sc.delay for sc in v.scenarios}
+    assert near_run(problem, 0.09) > 1e3      # a perturbation of x_d's input grows until Phi saturates
+    assert near_run(problem, 0.07) < 1e-3
+
+
+def near_run(problem, delay, size=1e-8, iterations=30):
+    """How much the real loop (paper's law, Q = 8 rad/s) amplifies a perturbation of ``size`` of u_d over
+    ``iterations`` trials: two runs, from u_d and from u_d + the perturbation, and the growth of max|u_b - u_a|.
+    The spike is a property of the linearization, so its truth is the loop near x_d. u_d in closed form: along
+    x_d = t, u_d = 1 - Phi(tau), a constant the hold reproduces exactly."""
+    from scipy.special import erf
+
+    t = problem.timepts
+    w, K = 0.003, 12.0
+    u_d = np.full(t.size, 1 - K * w * np.sqrt(np.pi) / 2 * erf((delay - 0.09) / w))
+    push = size * np.random.default_rng(1).standard_normal(t.size)
+    runs = []
+    for u0 in (u_d, u_d + push):
+        start = problem.replace(u0=u0.reshape(-1, 1))
+        runs.append(symilc.learn(start, symilc.PaperLaw(start, q_filter=8.0), iterations=iterations, delay=delay,
+                                 disturbances=False, progress=False, keep="all"))
+    gap = np.max(np.abs(runs[1].u - runs[0].u), axis=(1, 2))
+    return gap[-1] / gap[0]
+
+
+def cubic_output_problem(u0):
+    """x' = -x + 0.3 x(t - tau) + u, y = x + x^3, x_d = 0.3 sin 2t, a norm-optimal law with J fixed along x_d:
+    near x_d it converges (rate 0.13); from u_1 = 3 the plant's gain is about 1 + 3 x^2 ~ 30 times the model's,
+    and the loop overshoots further every trial."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="cubic output")
+    x = plant.x
+    plant.set_dynamics(f=-x + 0.3 * plant.x_tau, B=1.0)
+    plant.set_output(g=x + x ** 3)
+    x_d = 0.3 * ca.sin(2 * plant.t)
+    return symilc.Problem(plant, reference=x_d + x_d ** 3, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          desired_state=x_d, x0=[0.0], u0=u0)
+
+
+def test_a_start_outside_the_basin_of_a_model_based_law():
+    far, near = cubic_output_problem(3.0), cubic_output_problem(0.0)
+    v = verify(far, law=symilc.NormOptimalLaw(far, R=1e-4), delays=[0.035], confirm=0, start=30)
+    assert v.converges is False and v.exit_code == 1
+    assert v.verdict.startswith("converges near x_d, not from the declared start")
+    assert v["from the declared start"].status == "fail" and v.to_dict()["start"]["outcome"] == "diverges"
+    truth = symilc.learn(far, symilc.NormOptimalLaw(far, R=1e-4), iterations=30, delay=0.035, disturbances=False,
+                         progress=False)
+    assert not truth.success and "diverged" in truth.message
+    w = verify(near, law=symilc.NormOptimalLaw(near, R=1e-4), delays=[0.035], confirm=0, start=30)
+    assert w.converges is True and w.start.outcome == "enters" and "from the declared start: enters" in w.verdict
+    truth = symilc.learn(near, symilc.NormOptimalLaw(near, R=1e-4), iterations=30, delay=0.035, disturbances=False,
+                         progress=False)
+    assert truth.success and truth.error_sup[-1] < 1e-9
+
+
+def offset_problem(v):
+    """n = 2 > m = 1: x1' = -x1 + 0.2 x2(t - tau) + u, x2' = -x2 + 0.5 x1, y = x2 + (1 - e^(-10 t)) x1 + v. At t = 0
+    the output sees only x2, which law (6) (it moves x(0) along B = e1) cannot move: e_k(0) = y_d(0) - x2(0) - v is
+    the same every trial, and x1_{k+1}(0) = x1_k(0) + L1 e_k(0) = x1_1(0) - k L1 v exactly."""
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="output offset, n > m")
+    x, xt, t = plant.x, plant.x_tau, plant.t
+    plant.set_dynamics(f=ca.vertcat(-x[0] + 0.2 * xt[1], -x[1] + 0.5 * x[0]), B=ca.DM([[1.0], [0.0]]))
+    plant.set_output(g=x[1] + (1 - ca.exp(-10 * t)) * x[0], v=None if v is None else ca.DM([v]))
+    y_d = 0.5 * ca.sin(2 * t) * (1 - ca.exp(-10 * t)) + ca.sin(t) ** 2
+    return symilc.Problem(plant, reference=y_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          delay=0.035, x0=[0.0, 0.0], gain=[[0.5], [0.0]])
+
+
+def test_drift_from_a_declared_output_offset():
+    with_v, without = offset_problem(0.05), offset_problem(None)
+    v = verify(with_v, q_filter=8.0, delays=[0.035], confirm=0, start=0)
+    sm = v.results["sampled"][0.035]
+    assert v.converges is False and sm.neutral.kind == "drift" and sm.verdict.decision == "diverges"
+    assert v.to_dict()["scenarios"][0]["verdict"]["neutral"]["kind"] == "drift"
+    run = symilc.learn(with_v, symilc.PaperLaw(with_v, q_filter=8.0), iterations=40, disturbances=True,
+                       progress=False, keep="all")
+    k = np.arange(run.x0.shape[0])
+    assert np.allclose(run.x0[:, 0], -k * 0.5 * 0.05, atol=1e-12)        # the exact recursion of law (6)
+    assert run.error_sup[-1] > 2 * run.error_sup[10]                     # and the error grows with it
+    w = verify(without, q_filter=8.0, delays=[0.035], confirm=0, start=0)
+    assert w.converges is True and w.results["sampled"][0.035].neutral.kind == "fixed-point family"
+    run = symilc.learn(without, symilc.PaperLaw(without, q_filter=8.0), iterations=40, disturbances=True,
+                       progress=False)
+    assert run.success and np.allclose(run.x0[-1], [0.0, 0.0]) and run.error_sup[-1] < 1e-2
