@@ -6,14 +6,18 @@ higher-order terms of its Taylor step (11), so only the sampled trial-to-trial m
 x_d, u_d for every checked scenario (parameter point x true delay), certified by some ||M^k||_2 < 1 (matrix-free:
 in a time-weighted 2-norm, ``lifted.weighted_contractive_power``), or,
 with a semisimple eigenvalue 1 the error does not see, by the same certificate on the other eigenvalues --
-can say that the law as it runs converges, and then only locally around x_d.
+can say that the law as it runs converges near x_d; the run from the declared start then says whether the loop
+gets there (``run_from_start``).
 
-Scenarios: the nominal parameters and every vertex of the parameter box while there are at most
-``Budget.max_vertices`` vertices; beyond that a design of points (nominal, each parameter alone at each bound,
-a seeded Latin hypercube of 2 n_p points) plus a coordinate search from the worst one. Delays: tau1,
-mid, tau2, refined by bisection where neighbouring radii (capped at ``Budget.clearly_divergent``) differ by more
-than ``delay_tol``. Every map's decision and rate is its ``MapVerdict`` (``symilc.lifted.decision``); the rows,
-the scenarios, the JSON and the overall sentence read it. The ``Budget`` that ran is in the Verdict.
+Scenarios (``Coverage`` records them): ``delay_grid`` (tau1, tau2 and the multiples of sample_time /
+``Budget.tau_per_sample``, with the half-sample resonances), refined by bisection where neighbouring radii (capped at
+``Budget.clearly_divergent``) differ by more than ``delay_tol``; the nominal parameters and every vertex while there
+are at most ``Budget.max_vertices``, beyond that a design (nominal, each parameter alone at each bound, a seeded
+Latin hypercube of 2 n_p points) and the stack-up corners; then an axis grid through the worst point, a parabolic
+refinement from the best starts and the worst point over the delay grid. Every map's decision and rate is its
+``MapVerdict`` (``symilc.lifted.decision``); the rows, the scenarios, the JSON and the overall sentence read it. The
+affine term of the neutral-mode analysis holds the declared w, v (``symilc.lifted.maps``). The ``Budget`` that ran
+is in the Verdict.
 """
 
 from __future__ import annotations
@@ -442,8 +446,8 @@ def scenario_design(plant, max_vertices: int = Budget.max_vertices, seed: int = 
     """(S, n_p) parameter points to check and their description.
 
     At most ``max_vertices`` box vertices: the nominal point and every vertex. Beyond: the nominal point,
-    each parameter alone at each bound, and a Latin hypercube of 2 n_p points (seeded); ``verify`` adds a
-    coordinate search from the worst of them.
+    each parameter alone at each bound, and a Latin hypercube of 2 n_p points (seeded); ``verify`` adds the
+    stack-up corners and the worst-point search (``_scenario_grid``).
     """
     bounds = plant.param_bounds
     count = bounds.shape[0]
@@ -467,7 +471,8 @@ def scenario_design(plant, max_vertices: int = Budget.max_vertices, seed: int = 
     strata = (np.argsort(rng.random((count, samples)), axis=1).T + rng.random((samples, count))) / samples
     rows += list(bounds[:, 0] + strata * (bounds[:, 1] - bounds[:, 0]))
     return np.array(rows), (f"{len(rows)} parameter points: nominal, each of {count} parameters alone at each bound, "
-                            f"{samples} Latin-hypercube points (seed {seed}), then a coordinate search from the worst")
+                            f"{samples} Latin-hypercube points (seed {seed}), then the stack-up corners and the worst-point "
+                            "search")
 
 
 def _map_at(problem, law, desired, tau, params, budget: Budget, law_jac=None, method: str = "auto"):
@@ -511,8 +516,8 @@ def delay_grid(problem, budget: Budget) -> list[float]:
 
 def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
                    budget: Budget, method: str = "auto"):
-    """Sampled maps on design x delays, delays refined where neighbouring radii differ by > ``delay_tol``; then,
-    with parameters, the worst-point search (``refine``: the delays were not given): an axis grid through the worst
+    """Sampled maps on design x delays, delays refined (``refine``: the delays were not given) where neighbouring
+    radii differ by > ``delay_tol``; then, with parameters, the worst-point search: an axis grid through the worst
     point, the stack-up corners (``search``: the design does not hold every vertex), a parabolic refinement from
     the best starts, and the delay grid again at the worst point found. Returns (maps, taus, stages)."""
     maps: dict[tuple[float, tuple], object] = {}
@@ -557,7 +562,7 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     if len(taus) > grid_size:
         stages.append(f"{len(taus) - grid_size} delay(s) by bisection (neighbouring rates within {delay_tol:g})")
     bounds = problem.plant.param_bounds
-    if bounds.shape[0] == 0 or not refine:
+    if bounds.shape[0] == 0:
         return maps, taus, stages
     lo, hi = bounds[:, 0], bounds[:, 1]
     count = len(maps)
@@ -700,7 +705,8 @@ def _neutral_text(m: SampledMap) -> str:
     if nm.kind == "jordan":
         return head + f" in a Jordan block (left/right pairing {nm.pairing:.2g}): slow divergence"
     if nm.kind == "drift":
-        return head + f", semisimple, but the affine term pushes along it by {nm.drift:.3g} per iteration: drift"
+        return head + (f", semisimple, but the affine term (the declared w, v and the initial error) pushes along it by "
+                       f"{nm.drift:.3g} per iteration: drift, no fixed point")
     rest = nm.rest
     cert = rest.certificate().replace("M^", "R^") if rest.first_k is not None else "R not certified"
     seen = (f"seen by e with weight {nm.visibility:.2g} (e_inf depends on x_1(0) too)" if nm.visible else

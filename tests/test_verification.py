@@ -260,15 +260,18 @@ def test_worst_vertex_decides(uncertain_model):
     problem = symilc.load_problem(uncertain_model)
     v = verify(problem, q_filter=8.0, confirm=60)
     rows = v.rows("sampled")
-    assert {(r.delay, r.params[0]) for r in rows} == {(t, b) for t in (0.02, 0.035, 0.05) for b in (0.5, 1.0, 2.5)}
+    grid = (0.02, 0.025, 0.0375, 0.05)   # tau1, tau2 and the multiples of dT / 4 = 0.0125 between them
+    assert {(r.delay, r.params[0]) for r in rows if r.params[0] in (0.5, 1.0, 2.5)} >= {
+        (t, b) for t in grid for b in (0.5, 1.0, 2.5)}
     nominal = [r for r in rows if r.params == [1.0]]
     worst = [r for r in rows if r.params == [2.5]]
     assert all(r.status == "pass" for r in nominal) and all(r.status == "fail" and r.value > 1 for r in worst)
     assert v.converges is False and v.exit_code == 1
     assert v.verdict.startswith("does not converge: the sampled law diverges at tau = 0.02, b = 2.5")
     assert "the nominal plant converges" in v.verdict
-    assert v.checked.startswith("b in {0.5, 1, 2.5}") and "tau in {0.02, 0.035, 0.05}" in v.checked
-    assert len(v.scenarios) == 9 and max(sc.radius for sc in v.scenarios) == max(r.value for r in worst)
+    assert v.checked.startswith("b in {0.5, 1, 2.5}") and "tau in {0.02, 0.025, 0.0375, 0.05" in v.checked
+    assert max(sc.radius for sc in v.scenarios) == v.coverage.worst[2] >= max(r.value for r in worst)
+    assert v.coverage.worst[1][0] == pytest.approx(2.5) and v.coverage.kind == "searched"
 
 
 def test_cli_exit_codes_for_a_diverging_vertex(uncertain_model, capsys):
@@ -387,8 +390,8 @@ def test_typed_rows():
 
 def test_many_parameters_design_and_search():
     """Five parameters (32 vertices > MAX_VERTICES): b = 1 + 0.3 (p1 + ... + p5), p_i in [-0.3, 1]. The design
-    (nominal, axis points, Latin hypercube) misses the corner p = 1 where b = 2.5 diverges; the coordinate
-    search from the worst design point climbs to it."""
+    (nominal, axis points, Latin hypercube) misses the corner p = 1 where b = 2.5 diverges; the stack-up corners
+    hold it."""
     from symilc.verification import scenario_design
     plant = symilc.Plant(states=1, inputs=1, outputs=1, name="five parameters")
     ps = [plant.parameter(f"p{i}", nominal=0.0, bounds=(-0.3, 1.0)) for i in range(5)]
@@ -402,8 +405,10 @@ def test_many_parameters_design_and_search():
     assert not any(np.allclose(row, 1.0) for row in design)
     v = verify(problem, q_filter=8.0, delays=[0.02], confirm=0)
     worst = max(v.rows("sampled"), key=lambda r: r.value)
-    assert worst.params == [1.0] * 5 and worst.status == "fail" and v.converges is False
-    assert "coordinate search" in v.checked and "from the search" in v.checked
+    corner = [r for r in v.rows("sampled") if r.params == [1.0] * 5]
+    assert corner and corner[0].status == "fail" and v.converges is False
+    assert np.all(np.array(worst.params) > 0.95) and worst.status == "fail"   # the refinement: near the corner
+    assert "stack-up corner" in v.checked and "from the search" in v.checked
 
 
 def test_matrix_free_verify_agrees_with_the_dense_one(wellposed):
