@@ -540,6 +540,9 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     def worst_key():
         return max(maps, key=rate)
 
+    def diverged() -> bool:   # a scenario shown to diverge decides the verdict: the search may stop
+        return any(isinstance(m, SampledMap) and m.verdict.decision is Decision.DIVERGES for m in maps.values())
+
     taus = sorted(set(delays))
     evaluate(taus, points)
     stages.append(f"{len(points)} design point(s) x {len(taus)} delay(s)")
@@ -547,7 +550,7 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     min_gap = (tau2 - tau1) / 32
     cap = budget.clearly_divergent   # radii above it count as equal: no verdict can change there
     grid_size = len(taus)
-    while refine and len(taus) < grid_size + budget.max_delays:
+    while refine and len(taus) < budget.max_delays:
         gaps = []
         for a, b in zip(taus[:-1], taus[1:], strict=True):
             diff = max((abs(min(_radius(maps[(a, pt)]), cap) - min(_radius(maps[(b, pt)]), cap)) for pt in points),
@@ -561,8 +564,17 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
         evaluate(taus, points)
     if len(taus) > grid_size:
         stages.append(f"{len(taus) - grid_size} delay(s) by bisection (neighbouring rates within {delay_tol:g})")
+    if refine and not diverged():   # the delay grid of quarter samples and the half-sample resonances
+        extra = [t for t in delay_grid(problem, budget) if t not in taus]
+        taus = sorted(taus + extra)
+        evaluate(taus, points)
+        if extra:
+            stages.append(f"{len(extra)} delay(s) of the sample-time grid (sample time / {budget.tau_per_sample}, "
+                          "the half-sample resonances)")
     bounds = problem.plant.param_bounds
-    if bounds.shape[0] == 0:
+    if bounds.shape[0] == 0 or diverged():
+        if diverged() and bounds.shape[0] and refine:
+            stages.append("the search stopped: a scenario is shown to diverge")
         return maps, taus, stages
     lo, hi = bounds[:, 0], bounds[:, 1]
     count = len(maps)
@@ -576,13 +588,13 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     evaluate([tau_w], axis)
     stages.append(f"{len(maps) - count} on a {budget.param_grid}-point grid along each parameter's axis through the "
                   f"worst point")
-    if search:   # the stack-up: corners where several parameters push the same way
+    if search and not diverged():   # the stack-up: corners where several parameters push the same way
         count = len(maps)
         evaluate([tau_w], _corners(bounds, maps, tau_w, rate, budget))
         stages.append(f"{len(maps) - count} stack-up corner(s)")
     count = len(maps)
     starts = sorted({pt for (tau, pt) in maps if tau == tau_w}, key=lambda pt: -rate((tau_w, pt)))[:3]
-    for pt in starts:   # multi-start: a coordinate-wise parabola through finite differences, the step halved
+    for pt in starts if not diverged() else []:   # multi-start: coordinate-wise parabolas, the step halved
         step = (hi - lo) / (2 * (budget.param_grid - 1))
         for _ in range(budget.refine_steps):
             for i in range(len(bounds)):
@@ -606,13 +618,16 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
                         best = tuple(cand)
                 pt = best
             step = step / 2
-    stages.append(f"{len(maps) - count} by a parabolic refinement (finite differences) from the {len(starts)} best "
-                  f"point(s), {budget.refine_steps} rounds")
+    if len(maps) > count:
+        stages.append(f"{len(maps) - count} by a parabolic refinement (finite differences) from the {len(starts)} "
+                      f"best point(s), {budget.refine_steps} rounds")
     count = len(maps)
-    _, pt_w = worst_key()
-    evaluate(taus, [pt_w])   # the worst point found, over the whole delay grid
+    if not diverged():
+        evaluate(taus, [worst_key()[1]])   # the worst point found, over the whole delay grid
     if len(maps) > count:
         stages.append(f"{len(maps) - count} for the worst point over the delay grid")
+    if diverged():
+        stages.append("the search stopped: a scenario is shown to diverge")
     return maps, taus, stages
 
 
@@ -1001,7 +1016,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.update()
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
-    start = delays if delays is not None else delay_grid(problem, budget)
+    start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
     maps, taus, stages = _scenario_grid(problem, law_obj, desired, start, delays is None, design, search, delay_tol,
                                         budget, method)
@@ -1020,9 +1035,9 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items()) if key in shown]
     checks += rows
     scenarios = [_scenario(tau, pt, m) for (tau, pt), m in sorted(maps.items())]
-    refined = (f" (tau1, tau2, a grid of spacing <= sample time / {budget.tau_per_sample} and the multiples of "
-               f"half the sample time, refined by bisection until neighbouring radii differ by < {delay_tol:g})"
-               if delays is None else " (as given)")
+    refined = (f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g}, then, "
+               f"unless a scenario diverges, the multiples of sample time / {budget.tau_per_sample}, which hold the "
+               "half-sample resonances)" if delays is None else " (as given)")
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
                 + " x ") + f"tau in {_fmt_set(taus)}{refined}; {coverage.describe()}")

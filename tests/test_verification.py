@@ -260,18 +260,17 @@ def test_worst_vertex_decides(uncertain_model):
     problem = symilc.load_problem(uncertain_model)
     v = verify(problem, q_filter=8.0, confirm=60)
     rows = v.rows("sampled")
-    grid = (0.02, 0.025, 0.0375, 0.05)   # tau1, tau2 and the multiples of dT / 4 = 0.0125 between them
-    assert {(r.delay, r.params[0]) for r in rows if r.params[0] in (0.5, 1.0, 2.5)} >= {
-        (t, b) for t in grid for b in (0.5, 1.0, 2.5)}
+    assert {(r.delay, r.params[0]) for r in rows} == {(t, b) for t in (0.02, 0.035, 0.05) for b in (0.5, 1.0, 2.5)}
     nominal = [r for r in rows if r.params == [1.0]]
     worst = [r for r in rows if r.params == [2.5]]
     assert all(r.status == "pass" for r in nominal) and all(r.status == "fail" and r.value > 1 for r in worst)
     assert v.converges is False and v.exit_code == 1
     assert v.verdict.startswith("does not converge: the sampled law diverges at tau = 0.02, b = 2.5")
     assert "the nominal plant converges" in v.verdict
-    assert v.checked.startswith("b in {0.5, 1, 2.5}") and "tau in {0.02, 0.025, 0.0375, 0.05" in v.checked
-    assert max(sc.radius for sc in v.scenarios) == v.coverage.worst[2] >= max(r.value for r in worst)
-    assert v.coverage.worst[1][0] == pytest.approx(2.5) and v.coverage.kind == "searched"
+    assert v.checked.startswith("b in {0.5, 1, 2.5}") and "tau in {0.02, 0.035, 0.05}" in v.checked
+    assert len(v.scenarios) == 9 and max(sc.radius for sc in v.scenarios) == max(r.value for r in worst)
+    # a diverging scenario decides: the search stops, and says so
+    assert v.coverage.worst[1] == [2.5] and "the search stopped" in v.checked
 
 
 def test_cli_exit_codes_for_a_diverging_vertex(uncertain_model, capsys):
