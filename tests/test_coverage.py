@@ -161,6 +161,9 @@ def test_drift_from_a_declared_output_offset():
     sm = v.results["sampled"][0.035]
     assert v.converges is False and sm.neutral.kind == "drift" and sm.verdict.decision == "diverges"
     assert v.to_dict()["scenarios"][0]["verdict"]["neutral"]["kind"] == "drift"
+    op = verify(with_v, q_filter=8.0, delays=[0.035], confirm=0, start=0, method="operator")   # the same decision
+    assert op.results["sampled"][0.035].method == "operator" and op.results["sampled"][0.035].neutral.kind == "drift"
+    assert op.converges is False
     run = symilc.learn(with_v, symilc.PaperLaw(with_v, q_filter=8.0), iterations=40, disturbances=True,
                        progress=False, keep="all")
     k = np.arange(run.x0.shape[0])
@@ -168,6 +171,8 @@ def test_drift_from_a_declared_output_offset():
     assert run.error_sup[-1] > 2 * run.error_sup[10]                     # and the error grows with it
     w = verify(without, q_filter=8.0, delays=[0.035], confirm=0, start=0)
     assert w.converges is True and w.results["sampled"][0.035].neutral.kind == "fixed-point family"
+    op = verify(without, q_filter=8.0, delays=[0.035], confirm=0, start=0, method="operator")
+    assert op.converges is True and op.results["sampled"][0.035].neutral.kind == "fixed-point family"
     run = symilc.learn(without, symilc.PaperLaw(without, q_filter=8.0), iterations=40, disturbances=True,
                        progress=False)
     assert run.success and np.allclose(run.x0[-1], [0.0, 0.0]) and run.error_sup[-1] < 1e-2
