@@ -148,13 +148,13 @@ class StartRun:
     ``outcome``: "enters" (for ``Budget.start_window`` trials in a row its step agreed with the certified map's
     prediction to ``Budget.start_tol``: from there the certified linearization governs it), "diverges" (a trial
     failed, or sup|e_k| passed ``Budget.start_divergence`` x max(1, sup|e_1|)), or "undecided" (neither within
-    ``iterations``). ``entered``: the trial from which it agreed (1-based), else None; ``mismatch``: the relative
-    disagreement ||d_{k+1} - M d_k|| / ||d_k|| per trial; ``error_sup``: sup|e_k| per trial; ``why``: in words."""
+    the trials allowed). ``trials``: the trials run; ``entered``: the trial from which it agreed (1-based), else
+    None; ``mismatch``: the relative disagreement ||d_{k+1} - M d_k|| / ||d_k|| per trial; ``error_sup``: sup|e_k| per trial; ``why``: in words."""
 
     delay: float
     params: list[float]
     outcome: str
-    iterations: int
+    trials: int
     entered: int | None
     mismatch: list[float]
     error_sup: list[float]
@@ -162,7 +162,7 @@ class StartRun:
 
     def to_dict(self) -> dict:
         return {"delay": self.delay, "parameters": self.params, "outcome": self.outcome,
-                "iterations": self.iterations, "entered": self.entered, "why": self.why,
+                "trials": self.trials, "entered": self.entered, "why": self.why,
                 "error_sup": [float(v) for v in self.error_sup]}
 
 
@@ -821,7 +821,8 @@ def run_from_start(problem, law, delay: float, params, reference: SampledMap, it
                    budget: Budget) -> StartRun:
     """``StartRun`` of the loop from the problem's x_1(0), u_1 at ``delay``, ``params`` (the worst scenario), with
     ``reference`` the certified map there: each step d_k = z_{k+1} - z_k (z = (x_k(0), vec u_k)) is compared with
-    the map's prediction M d_{k-1}; at most ``iterations`` trials."""
+    the map's prediction M d_{k-1} (a worst-case law, ``reference.by_norm``: sup|e_{k+1}| / sup|e_k| with its
+    bound ``reference.error_norm``); at most ``iterations`` trials."""
     from symilc.simulation import simulate
 
     p = None if params is None or np.size(params) == 0 else np.asarray(params, float)
@@ -850,17 +851,21 @@ def run_from_start(problem, law, delay: float, params, reference: SampledMap, it
         if step is not None and float(np.linalg.norm(step)) <= 1e-12 * scale:   # settled to rounding
             outcome, entered, why = "enters", k, f"the step vanished at trial {k}"
             break
-        if step is not None:
+        if step is not None and reference.by_norm:   # a worst-case law: its certificate bounds the error's decrease
+            mismatch.append(max(0.0, errors[-1] / max(errors[-2], 1e-300) / reference.error_norm - 1.0))
+            agree = agree + 1 if mismatch[-1] <= budget.start_tol else 0
+        elif step is not None:
             before = float(np.linalg.norm(step))
             predicted = np.where(keep, reference.matrix.dot(step), 0.0)
             mismatch.append(float(np.linalg.norm(new - predicted)) / before)
             agree = agree + 1 if mismatch[-1] <= budget.start_tol else 0
-            if agree >= budget.start_window:
-                entered = k + 2 - agree
-                outcome, why = "enters", (f"from trial {entered} its steps agree with the certified map's prediction "
-                                          f"M d to {100 * max(mismatch[-agree:]):.2g}% "
-                                          f"(<= {100 * budget.start_tol:g}%)")
-                break
+        if step is not None and agree >= budget.start_window:
+            entered = k + 2 - agree
+            what = ("sup|e| decreases by at most the worst-case bound" if reference.by_norm else
+                    "steps agree with the certified map's prediction M d")
+            outcome, why = "enters", (f"from trial {entered} its {what} to {100 * max(mismatch[-agree:]):.2g}% "
+                                      f"(<= {100 * budget.start_tol:g}%)")
+            break
         step, z, u, x0 = new, z_next, un, xn
     else:
         why = (f"within {iterations} trials its steps never agreed with the certified map's prediction for "

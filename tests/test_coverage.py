@@ -176,3 +176,56 @@ def test_drift_from_a_declared_output_offset():
     run = symilc.learn(without, symilc.PaperLaw(without, q_filter=8.0), iterations=40, disturbances=True,
                        progress=False)
     assert run.success and np.allclose(run.x0[-1], [0.0, 0.0]) and run.error_sup[-1] < 1e-2
+
+
+INTERIOR_MODEL = '''
+import casadi as ca
+import symilc
+
+
+def problem():
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="interior worst")
+    p = plant.parameter("p", nominal=0.0, bounds=(0.0, 1.0))
+    plant.set_dynamics(f=-plant.x + 0.3 * plant.x_tau, B=1 + 1.5 * ca.exp(-((p - 0.37) / 0.15) ** 2))
+    plant.set_output(g=plant.x)
+    x_d = ca.sin(2 * plant.t)
+    return symilc.Problem(plant, reference=x_d, horizon=1.0, sample_time=0.05, delay_bounds=(0.02, 0.05),
+                          desired_state=x_d, x0=[0.0], gain=0.45)
+'''
+
+CONVERGING_MODEL = '''
+import casadi as ca
+import symilc
+
+
+def problem():
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="bounded, converging")
+    x = plant.x
+    plant.set_dynamics(f=-2 * ca.tanh(x) + 0.1 * ca.sin(plant.x_tau), B=1.0)
+    plant.set_output(g=x + 0.1 * ca.sin(x))
+    x_d = 0.5 * ca.sin(plant.t)
+    return symilc.Problem(plant, reference=x_d + 0.1 * ca.sin(x_d), horizon=1.0, sample_time=0.05,
+                          delay_bounds=(0.02, 0.05), desired_state=x_d, x0=[0.0], gain=0.4)
+'''
+
+
+def test_cli_names_what_was_checked_and_strict_asks_for_a_box_certificate(tmp_path, capsys):
+    import json
+
+    from symilc.cli import main
+
+    model = tmp_path / "interior.py"
+    model.write_text(INTERIOR_MODEL)
+    assert main(["verify", str(model), "--q-filter", "8", "--confirm", "0", "--start", "0", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["coverage"]["kind"] == "searched" and out["coverage"]["text"].startswith("checked at")
+    assert out["coverage"]["worst"]["parameters"][0] == pytest.approx(0.37, abs=0.02)
+    model = tmp_path / "converging.py"
+    model.write_text(CONVERGING_MODEL)
+    assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "20", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["converges"] is True and out["start"]["outcome"] == "enters" and out["start"]["trials"] <= 20
+    assert out["coverage"]["certified"] is False and out["paper_conditions"]["status"] == "pass"
+    # the paper's conditions hold, but no box certificate closes: --strict refuses
+    assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "0", "--strict"]) == 1
+    assert "not certified over the box" in capsys.readouterr().out
