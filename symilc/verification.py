@@ -149,7 +149,8 @@ class StartRun:
     prediction to ``Budget.start_tol``: from there the certified linearization governs it), "diverges" (a trial
     failed, or sup|e_k| passed ``Budget.start_divergence`` x max(1, sup|e_1|)), or "undecided" (neither within
     the trials allowed). ``trials``: the trials run; ``entered``: the trial from which it agreed (1-based), else
-    None; ``mismatch``: the relative disagreement ||d_{k+1} - M d_k|| / ||d_k|| per trial; ``error_sup``: sup|e_k| per trial; ``why``: in words."""
+    None; ``mismatch``: the relative disagreement ||d_{k+1} - M d_k|| / ||d_k|| per trial; ``error_sup``: sup|e_k|
+    per trial; ``why``: in words."""
 
     delay: float
     params: list[float]
