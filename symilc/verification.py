@@ -566,12 +566,14 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     if len(taus) > grid_size:
         stages.append(f"{len(taus) - grid_size} delay(s) by bisection (neighbouring rates within {delay_tol:g})")
     if refine and not diverged():   # the delay grid of quarter samples and the half-sample resonances
-        extra = [t for t in delay_grid(problem, budget) if t not in taus]
+        scale = max(abs(tau1), abs(tau2), problem.sample_time)
+        extra = [t for t in delay_grid(problem, budget) if all(abs(t - s) > 1e-9 * scale for s in taus)]
         taus = sorted(taus + extra)
-        evaluate(taus, points)
+        worst_point = worst_key()[1]   # at the worst design point (the worst point found gets them all below)
+        evaluate(taus, [worst_point])
         if extra:
             stages.append(f"{len(extra)} delay(s) of the sample-time grid (sample time / {budget.tau_per_sample}, "
-                          "the half-sample resonances)")
+                          "the half-sample resonances) at the worst design point")
     bounds = problem.plant.param_bounds
     if bounds.shape[0] == 0 or diverged():
         if diverged() and bounds.shape[0] and refine:
@@ -1136,7 +1138,7 @@ def _overall(problem, checks, converges, rows, maps) -> str:
     if converges is True:
         worst = max(decided, key=lambda c: c.value)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
-        head = f"converges locally around x_d at every one of the {len(rows)} checked scenarios"
+        head = f"converges locally around x_d at every one of the {len(maps)} checked scenarios"
         if family:
             lim = family[0].limit
             where = ("" if lim is None else
@@ -1158,7 +1160,7 @@ def _overall(problem, checks, converges, rows, maps) -> str:
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
         worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
-        others = f"{len(bad)} of {len(rows)} checked scenarios fail"
+        others = f"{len(bad)} of {len(maps)} checked scenarios fail"
         ok = [c for c in rows if c.status == "pass"]
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
         note = "; the nominal plant converges" if nominal_ok and problem.plant.parameters else ""
