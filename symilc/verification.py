@@ -496,8 +496,8 @@ def delay_grid(problem, budget: Budget) -> list[float]:
     """The delays the search starts from: tau1, tau2 and every multiple of ``sample_time / budget.tau_per_sample``
     between them, which holds the multiples of sample_time / 2 (the delay/sample resonances: where tau mod
     sample_time crosses a sample or a hold midpoint, the nodes the delayed input jumps reappear at) when
-    ``tau_per_sample`` is even. Beyond ``budget.max_delays`` delays: tau1, tau2, the resonances and an even grid,
-    ``max_delays`` in all (resonances first)."""
+    ``tau_per_sample`` is even. Beyond ``budget.max_delays`` delays: tau1, tau2 and the resonances (an even choice of
+    them when they alone are too many), an even grid filling the rest, ``max_delays`` in all."""
     tau1, tau2 = problem.delay_bounds
     if tau2 <= tau1:
         return [float(tau1)]
@@ -509,8 +509,10 @@ def delay_grid(problem, budget: Budget) -> list[float]:
                                                                                   / budget.tau_per_sample))})
     if len(fine) <= budget.max_delays:
         return fine
-    chosen = [float(tau1), float(tau2)] + [round(t, 12) for t in multiples(problem.sample_time / 2)]
-    chosen = sorted(set(chosen))[: budget.max_delays]
+    chosen = sorted({float(tau1), float(tau2), *(round(t, 12) for t in multiples(problem.sample_time / 2))})
+    if len(chosen) > budget.max_delays:   # more resonances than room: an even choice of them, the ends kept
+        chosen = [chosen[i] for i in sorted(set(np.round(np.linspace(0, len(chosen) - 1,
+                                                                     budget.max_delays)).astype(int)))]
     room = budget.max_delays - len(chosen)
     return sorted(set(chosen) | {float(t) for t in np.linspace(tau1, tau2, room + 2)[1:-1]})
 

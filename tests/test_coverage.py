@@ -229,3 +229,18 @@ def test_cli_names_what_was_checked_and_strict_asks_for_a_box_certificate(tmp_pa
     # the paper's conditions hold, but no box certificate closes: --strict refuses
     assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "0", "--strict"]) == 1
     assert "not certified over the box" in capsys.readouterr().out
+
+
+def test_delay_grid_follows_the_sample_time():
+    """tau1, tau2 and the quarter samples between them (which hold the half-sample resonances); a wide interval
+    keeps its ends and an even choice of the resonances, max_delays in all."""
+    from symilc.lifted import Budget
+    from symilc.verification import delay_grid
+
+    problem = spike_problem()                      # dT = 0.04, tau in [0.04, 0.1]
+    assert np.allclose(delay_grid(problem, Budget()), np.arange(0.04, 0.1 + 1e-9, 0.01))
+    wide = problem.replace(delay_bounds=(0.0, 0.96), delay=0.5)
+    grid = delay_grid(wide, Budget())
+    assert len(grid) == 17 and grid[0] == 0.0 and grid[-1] == 0.96
+    assert all(abs(t / 0.02 - round(t / 0.02)) < 1e-9 for t in grid)   # each a multiple of dT / 2
+    assert max(np.diff(grid)) < 0.1
