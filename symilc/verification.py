@@ -6,14 +6,18 @@ higher-order terms of its Taylor step (11), so only the sampled trial-to-trial m
 x_d, u_d for every checked scenario (parameter point x true delay), certified by some ||M^k||_2 < 1 (matrix-free:
 in a time-weighted 2-norm, ``lifted.weighted_contractive_power``), or,
 with a semisimple eigenvalue 1 the error does not see, by the same certificate on the other eigenvalues --
-can say that the law as it runs converges, and then only locally around x_d.
+can say that the law as it runs converges near x_d; the run from the declared start then says whether the loop
+gets there (``run_from_start``).
 
-Scenarios: the nominal parameters and every vertex of the parameter box while there are at most
-``Budget.max_vertices`` vertices; beyond that a design of points (nominal, each parameter alone at each bound,
-a seeded Latin hypercube of 2 n_p points) plus a coordinate search from the worst one. Delays: tau1,
-mid, tau2, refined by bisection where neighbouring radii (capped at ``Budget.clearly_divergent``) differ by more
-than ``delay_tol``. Every map's decision and rate is its ``MapVerdict`` (``symilc.lifted.decision``); the rows,
-the scenarios, the JSON and the overall sentence read it. The ``Budget`` that ran is in the Verdict.
+Scenarios (``Coverage`` records them): ``delay_grid`` (tau1, tau2 and the multiples of sample_time /
+``Budget.tau_per_sample``, with the half-sample resonances), refined by bisection where neighbouring radii (capped at
+``Budget.clearly_divergent``) differ by more than ``delay_tol``; the nominal parameters and every vertex while there
+are at most ``Budget.max_vertices``, beyond that a design (nominal, each parameter alone at each bound, a seeded
+Latin hypercube of 2 n_p points) and the stack-up corners; then an axis grid through the worst point, a parabolic
+refinement from the best starts and the worst point over the delay grid. Every map's decision and rate is its
+``MapVerdict`` (``symilc.lifted.decision``); the rows, the scenarios, the JSON and the overall sentence read it. The
+affine term of the neutral-mode analysis holds the declared w, v (``symilc.lifted.maps``). The ``Budget`` that ran
+is in the Verdict.
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ from symilc.rates import contraction_rate
 from symilc.results import Result, axes_for, short
 
 STATUSES = ("pass", "fail", "unknown")
-KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "gain", "relative degree",
+KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "start", "gain", "relative degree",
          "fixed point")
 PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
 
@@ -115,6 +119,64 @@ class Scenario:
         return out
 
 
+@dataclass(frozen=True)
+class Coverage:
+    """What the decision covers: ``kind`` "searched" (the worst-point search below; its maps are "checked at N
+    points") or "given" (the delays and points the caller fixed); ``points``: the number of (delay, parameters)
+    scenarios whose map was computed; ``worst``: (delay, parameters, rate) of the largest rate found; ``stages``:
+    the search's stages in words, each with its count. No cell bound closes on the box yet, so a Coverage is never
+    "certified over the box" and ``verify --strict`` fails on it (see ``Verdict.exit_code_for``)."""
+
+    kind: str
+    points: int
+    worst: tuple | None
+    stages: tuple[str, ...]
+
+    @property
+    def certified(self) -> bool:
+        return self.kind == "certified"
+
+    def describe(self) -> str:
+        if self.worst is None:
+            return f"checked at {self.points} points; no map could be computed"
+        tau, params, rate = self.worst
+        at = f"tau = {tau:.4g}" + (f", p = {[round(v, 6) for v in params]}" if params else "")
+        return (f"checked at {self.points} points, worst found at {at} (rate {rate:.4g}); not certified over the box"
+                f" ({'; '.join(self.stages)})")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "certified": self.certified, "points": self.points,
+                "worst": None if self.worst is None else {"delay": self.worst[0], "parameters": list(self.worst[1]),
+                                                          "rate": self.worst[2]},
+                "stages": list(self.stages), "text": self.describe()}
+
+
+@dataclass(frozen=True)
+class StartRun:
+    """The nonlinear loop from the declared x_1(0), u_1 at one scenario (``delay``, ``params``), without w, v.
+
+    ``outcome``: "enters" (for ``Budget.start_window`` trials in a row its step agreed with the certified map's
+    prediction to ``Budget.start_tol``: from there the certified linearization governs it), "diverges" (a trial
+    failed, or sup|e_k| passed ``Budget.start_divergence`` x max(1, sup|e_1|)), or "undecided" (neither within
+    the trials allowed). ``trials``: the trials run; ``entered``: the trial from which it agreed (1-based), else
+    None; ``mismatch``: the relative disagreement ||d_{k+1} - M d_k|| / ||d_k|| per trial; ``error_sup``: sup|e_k|
+    per trial; ``why``: in words."""
+
+    delay: float
+    params: list[float]
+    outcome: str
+    trials: int
+    entered: int | None
+    mismatch: list[float]
+    error_sup: list[float]
+    why: str
+
+    def to_dict(self) -> dict:
+        return {"delay": self.delay, "parameters": self.params, "outcome": self.outcome,
+                "trials": self.trials, "entered": self.entered, "why": self.why,
+                "error_sup": [float(v) for v in self.error_sup]}
+
+
 @dataclass(repr=False)
 class Verdict(Result):
     """All checks and the overall verdict.
@@ -132,6 +194,8 @@ class Verdict(Result):
     scenarios: list[Scenario] = field(default_factory=list)
     checked: str = ""
     budget: Budget = field(default_factory=Budget)
+    start: StartRun | None = None
+    coverage: Coverage | None = None
 
     @property
     def status(self) -> str:
@@ -144,9 +208,11 @@ class Verdict(Result):
         return _paper_conditions(self.checks)
 
     def exit_code_for(self, strict: bool = False) -> int:
-        """0 when the law as it runs is certified to converge at every checked scenario (and, with ``strict``,
-        the paper's Assumptions 1-4 and (7) hold), else 1."""
-        ok = self.converges is True and (not strict or self.paper_conditions["status"] == "pass")
+        """0 when the law as it runs is certified to converge at every checked scenario and from the declared
+        start (and, with ``strict``, the paper's Assumptions 1-4 and (7) hold and the decision is certified over
+        the whole box: ``coverage.certified``), else 1."""
+        ok = self.converges is True and (not strict or (self.paper_conditions["status"] == "pass" and
+                                                         self.coverage is not None and self.coverage.certified))
         return 0 if ok else 1
 
     @property
@@ -169,7 +235,9 @@ class Verdict(Result):
                 "relative_degree": (list(self.results["relative_degree"].degrees)
                                     if "relative_degree" in self.results else None),
                 "not_stated": self.results.get("not_stated", []),
-                "budget": self.budget.to_dict(), "products": self.products}
+                "budget": self.budget.to_dict(), "products": self.products,
+                "start": None if self.start is None else self.start.to_dict(),
+                "coverage": None if self.coverage is None else self.coverage.to_dict()}
 
     @property
     def products(self) -> dict:
@@ -432,8 +500,8 @@ def scenario_design(plant, max_vertices: int = Budget.max_vertices, seed: int = 
     """(S, n_p) parameter points to check and their description.
 
     At most ``max_vertices`` box vertices: the nominal point and every vertex. Beyond: the nominal point,
-    each parameter alone at each bound, and a Latin hypercube of 2 n_p points (seeded); ``verify`` adds a
-    coordinate search from the worst of them.
+    each parameter alone at each bound, and a Latin hypercube of 2 n_p points (seeded); ``verify`` adds the
+    stack-up corners and the worst-point search (``_scenario_grid``).
     """
     bounds = plant.param_bounds
     count = bounds.shape[0]
@@ -457,7 +525,8 @@ def scenario_design(plant, max_vertices: int = Budget.max_vertices, seed: int = 
     strata = (np.argsort(rng.random((count, samples)), axis=1).T + rng.random((samples, count))) / samples
     rows += list(bounds[:, 0] + strata * (bounds[:, 1] - bounds[:, 0]))
     return np.array(rows), (f"{len(rows)} parameter points: nominal, each of {count} parameters alone at each bound, "
-                            f"{samples} Latin-hypercube points (seed {seed}), then a coordinate search from the worst")
+                            f"{samples} Latin-hypercube points (seed {seed}), then the stack-up corners and the worst-point "
+                            "search")
 
 
 def _map_at(problem, law, desired, tau, params, budget: Budget, law_jac=None, method: str = "auto"):
@@ -476,10 +545,37 @@ def _radius(m) -> float:
     return m.rate if isinstance(m, SampledMap) else float("nan")
 
 
+def delay_grid(problem, budget: Budget) -> list[float]:
+    """The delays the search starts from: tau1, tau2 and every multiple of ``sample_time / budget.tau_per_sample``
+    between them, which holds the multiples of sample_time / 2 (the delay/sample resonances: where tau mod
+    sample_time crosses a sample or a hold midpoint, the nodes the delayed input jumps reappear at) when
+    ``tau_per_sample`` is even. Beyond ``budget.max_delays`` delays: tau1, tau2 and the resonances (an even choice of
+    them when they alone are too many), an even grid filling the rest, ``max_delays`` in all."""
+    tau1, tau2 = problem.delay_bounds
+    if tau2 <= tau1:
+        return [float(tau1)]
+
+    def multiples(step):
+        return [j * step for j in range(int(np.ceil(tau1 / step + 1e-9)), int(np.floor(tau2 / step - 1e-9)) + 1)]
+
+    fine = sorted({float(tau1), float(tau2), *(round(t, 12) for t in multiples(problem.sample_time
+                                                                                  / budget.tau_per_sample))})
+    if len(fine) <= budget.max_delays:
+        return fine
+    chosen = sorted({float(tau1), float(tau2), *(round(t, 12) for t in multiples(problem.sample_time / 2))})
+    if len(chosen) > budget.max_delays:   # more resonances than room: an even choice of them, the ends kept
+        chosen = [chosen[i] for i in sorted(set(np.round(np.linspace(0, len(chosen) - 1,
+                                                                     budget.max_delays)).astype(int)))]
+    room = budget.max_delays - len(chosen)
+    return sorted(set(chosen) | {float(t) for t in np.linspace(tau1, tau2, room + 2)[1:-1]})
+
+
 def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
                    budget: Budget, method: str = "auto"):
-    """Sampled maps on design x delays: delays refined where neighbouring radii differ by > ``delay_tol``,
-    then (``search``) a coordinate search over the parameter bounds from the worst point."""
+    """Sampled maps on design x delays, delays refined (``refine``: the delays were not given) where neighbouring
+    radii differ by > ``delay_tol``; then, with parameters, the worst-point search: an axis grid through the worst
+    point, the stack-up corners (``search``: the design does not hold every vertex), a parabolic refinement from
+    the best starts, and the delay grid again at the worst point found. Returns (maps, taus, stages)."""
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     near = resample(problem, desired, problem.timepts, delays[0])
@@ -488,6 +584,7 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
     offers = capabilities(law)
     law_jac = (None if offers.program or offers.extra_trials or uses_operator(problem, law, method, budget) else
                law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
+    stages: list[str] = []
 
     def evaluate(taus, pts):
         for tau in taus:
@@ -495,11 +592,22 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
                 if (tau, pt) not in maps:
                     maps[(tau, pt)] = _map_at(problem, law, desired, tau, np.array(pt), budget, law_jac, method)
 
+    def rate(key) -> float:
+        return np.nan_to_num(_radius(maps[key]), nan=-np.inf) if key in maps else -np.inf
+
+    def worst_key():
+        return max(maps, key=rate)
+
+    def diverged() -> bool:   # a scenario shown to diverge decides the verdict: the search may stop
+        return any(isinstance(m, SampledMap) and m.verdict.decision is Decision.DIVERGES for m in maps.values())
+
     taus = sorted(set(delays))
     evaluate(taus, points)
+    stages.append(f"{len(points)} design point(s) x {len(taus)} delay(s)")
     tau1, tau2 = problem.delay_bounds
     min_gap = (tau2 - tau1) / 32
     cap = budget.clearly_divergent   # radii above it count as equal: no verdict can change there
+    grid_size = len(taus)
     while refine and len(taus) < budget.max_delays:
         gaps = []
         for a, b in zip(taus[:-1], taus[1:], strict=True):
@@ -512,22 +620,96 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
         _, a, b = max(gaps)
         taus = sorted(taus + [0.5 * (a + b)])
         evaluate(taus, points)
-    if search:
-        bounds = problem.plant.param_bounds
-        for _ in range(len(bounds)):
-            (tau, pt), _ = max(maps.items(), key=lambda kv: np.nan_to_num(_radius(kv[1]), nan=-np.inf))
-            improved = False
+    if len(taus) > grid_size:
+        stages.append(f"{len(taus) - grid_size} delay(s) by bisection (neighbouring rates within {delay_tol:g})")
+    if refine and not diverged():   # the delay grid of quarter samples and the half-sample resonances
+        scale = max(abs(tau1), abs(tau2), problem.sample_time)
+        extra = [t for t in delay_grid(problem, budget) if all(abs(t - s) > 1e-9 * scale for s in taus)]
+        taus = sorted(taus + extra)
+        worst_point = worst_key()[1]   # at the worst design point (the worst point found gets them all below)
+        evaluate(taus, [worst_point])
+        if extra:
+            stages.append(f"{len(extra)} delay(s) of the sample-time grid (sample time / {budget.tau_per_sample}, "
+                          "the half-sample resonances) at the worst design point")
+    bounds = problem.plant.param_bounds
+    if bounds.shape[0] == 0 or diverged():
+        if diverged() and bounds.shape[0] and refine:
+            stages.append("the search stopped: a scenario is shown to diverge")
+        return maps, taus, stages
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    count = len(maps)
+    tau_w, pt_w = worst_key()
+    axis = []
+    for i in range(len(bounds)):   # an interior maximum along one parameter: a grid on each axis
+        for value in np.linspace(lo[i], hi[i], budget.param_grid):
+            cand = list(pt_w)
+            cand[i] = float(value)
+            axis.append(tuple(cand))
+    evaluate([tau_w], axis)
+    stages.append(f"{len(maps) - count} on a {budget.param_grid}-point grid along each parameter's axis through the "
+                  f"worst point")
+    if search and not diverged():   # the stack-up: corners where several parameters push the same way
+        count = len(maps)
+        evaluate([tau_w], _corners(bounds, maps, tau_w, rate, budget))
+        stages.append(f"{len(maps) - count} stack-up corner(s)")
+    count = len(maps)
+    starts = sorted({pt for (tau, pt) in maps if tau == tau_w}, key=lambda pt: -rate((tau_w, pt)))[:3]
+    for pt in starts if not diverged() else []:   # multi-start: coordinate-wise parabolas, the step halved
+        step = (hi - lo) / (2 * (budget.param_grid - 1))
+        for _ in range(budget.refine_steps):
             for i in range(len(bounds)):
-                for b in bounds[i]:
+                if step[i] <= 0:
+                    continue
+                trio = []
+                for shift in (-step[i], 0.0, step[i]):
                     cand = list(pt)
-                    cand[i] = float(b)
-                    cand = tuple(cand)
-                    if (tau, cand) not in maps:
-                        evaluate([tau], [cand])
-                        improved |= _radius(maps[(tau, cand)]) > _radius(maps[(tau, pt)])
-            if not improved:
-                break
-    return maps, taus
+                    cand[i] = float(np.clip(pt[i] + shift, lo[i], hi[i]))
+                    trio.append(tuple(cand))
+                evaluate([tau_w], trio)
+                values = [rate((tau_w, c)) for c in trio]
+                best = trio[int(np.argmax(values))]
+                curv = values[0] - 2 * values[1] + values[2]
+                if np.all(np.isfinite(values)) and curv < 0:   # the vertex of the parabola, within two steps
+                    move = float(np.clip(0.5 * step[i] * (values[0] - values[2]) / curv, -2 * step[i], 2 * step[i]))
+                    cand = list(pt)
+                    cand[i] = float(np.clip(pt[i] + move, lo[i], hi[i]))
+                    evaluate([tau_w], [tuple(cand)])
+                    if rate((tau_w, tuple(cand))) > rate((tau_w, best)):
+                        best = tuple(cand)
+                pt = best
+            step = step / 2
+    if len(maps) > count:
+        stages.append(f"{len(maps) - count} by a parabolic refinement (finite differences) from the {len(starts)} "
+                      f"best point(s), {budget.refine_steps} rounds")
+    count = len(maps)
+    if not diverged():
+        evaluate(taus, [worst_key()[1]])   # the worst point found, over the whole delay grid
+    if len(maps) > count:
+        stages.append(f"{len(maps) - count} for the worst point over the delay grid")
+    if diverged():
+        stages.append("the search stopped: a scenario is shown to diverge")
+    return maps, taus, stages
+
+
+def _corners(bounds, maps, tau, rate, budget: Budget) -> list[tuple]:
+    """Box corners for the stack-up search: all of them up to ``budget.max_corners``; beyond, the corner each
+    parameter's axis grid points to (its larger-rate bound), its opposite, their one-parameter flips and seeded
+    random corners, ``budget.max_corners`` in all."""
+    count = len(bounds)
+    if 2 ** count <= budget.max_corners:
+        return [tuple(float(bounds[i, b]) for i, b in enumerate(bits))
+                for bits in np.ndindex(*(2,) * count)]
+    toward = []
+    for i in range(count):
+        ends = [[pt for (t, pt) in maps if t == tau and pt[i] == bounds[i, b]] for b in (0, 1)]
+        best = [max((rate((tau, pt)) for pt in e), default=-np.inf) for e in ends]
+        toward.append(int(best[1] >= best[0]))
+    bits = [toward, [1 - b for b in toward]]
+    bits += [[1 - b if j == i else b for j, b in enumerate(toward)] for i in range(count)]
+    rng = np.random.default_rng(budget.seed + 5)
+    while len(bits) < budget.max_corners:
+        bits.append(list(rng.integers(0, 2, count)))
+    return [tuple(float(bounds[i, b]) for i, b in enumerate(row)) for row in bits[: budget.max_corners]]
 
 
 def _first_power_of_worst(maps, budget: Budget) -> dict:
@@ -598,7 +780,8 @@ def _neutral_text(m: SampledMap) -> str:
     if nm.kind == "jordan":
         return head + f" in a Jordan block (left/right pairing {nm.pairing:.2g}): slow divergence"
     if nm.kind == "drift":
-        return head + f", semisimple, but the affine term pushes along it by {nm.drift:.3g} per iteration: drift"
+        return head + (f", semisimple, but the affine term (the declared w, v and the initial error) pushes along it by "
+                       f"{nm.drift:.3g} per iteration: drift, no fixed point")
     rest = nm.rest
     cert = rest.certificate().replace("M^", "R^") if rest.first_k is not None else "R not certified"
     seen = (f"seen by e with weight {nm.visibility:.2g} (e_inf depends on x_1(0) too)" if nm.visible else
@@ -706,6 +889,83 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
                  f"tau = {tau:.4g}", kind="confirmation", delay=tau)
 
 
+def run_from_start(problem, law, delay: float, params, reference: SampledMap, iterations: int,
+                   budget: Budget) -> StartRun:
+    """``StartRun`` of the loop from the problem's x_1(0), u_1 at ``delay``, ``params`` (the worst scenario), with
+    ``reference`` the certified map there: each step d_k = z_{k+1} - z_k (z = (x_k(0), vec u_k)) is compared with
+    the map's prediction M d_{k-1} (a worst-case law, ``reference.by_norm``: sup|e_{k+1}| / sup|e_k| with its
+    bound ``reference.error_norm``); at most ``iterations`` trials."""
+    from symilc.simulation import simulate
+
+    p = None if params is None or np.size(params) == 0 else np.asarray(params, float)
+    u, x0 = problem.u0.copy(), problem.x0.copy()
+    ref = problem.reference_samples()
+    keep = reference.keep
+    z = np.concatenate([x0, u.reshape(-1)])
+    scale = max(1.0, float(np.max(np.abs(z))))
+    step, errors, mismatch, agree, entered = None, [], [], 0, None
+    outcome, why = "undecided", ""
+    for k in range(int(iterations)):
+        trial = simulate(problem, u, x0=x0, delay=delay, disturbances=False, params=p)
+        if not trial.success:
+            outcome, why = "diverges", f"trial {k + 1} from the declared start failed: {trial.message}"
+            break
+        sup = float(np.max(np.abs(ref - trial.y)))
+        errors.append(sup)
+        if not np.isfinite(sup) or sup > budget.start_divergence * max(1.0, errors[0]):
+            outcome, why = "diverges", (f"sup|e_{k + 1}| = {sup:.3g} exceeds {budget.start_divergence:g} x "
+                                        f"max(1, sup|e_1|) = {budget.start_divergence * max(1.0, errors[0]):.3g}")
+            break
+        un, xn = law.update(u, trial.y, x0)
+        un, xn = np.asarray(un, float).reshape(u.shape), np.asarray(xn, float).reshape(-1)
+        z_next = np.concatenate([xn, un.reshape(-1)])
+        new = np.where(keep, z_next - z, 0.0)
+        if step is not None and float(np.linalg.norm(step)) <= 1e-12 * scale:   # settled to rounding
+            outcome, entered, why = "enters", k, f"the step vanished at trial {k}"
+            break
+        if step is not None and reference.by_norm:   # a worst-case law: its certificate bounds the error's decrease
+            mismatch.append(max(0.0, errors[-1] / max(errors[-2], 1e-300) / reference.error_norm - 1.0))
+            agree = agree + 1 if mismatch[-1] <= budget.start_tol else 0
+        elif step is not None:
+            before = float(np.linalg.norm(step))
+            predicted = np.where(keep, reference.matrix.dot(step), 0.0)
+            mismatch.append(float(np.linalg.norm(new - predicted)) / before)
+            agree = agree + 1 if mismatch[-1] <= budget.start_tol else 0
+        if step is not None and agree >= budget.start_window:
+            entered = k + 2 - agree
+            what = ("sup|e| decreases by at most the worst-case bound" if reference.by_norm else
+                    "steps agree with the certified map's prediction M d")
+            outcome, why = "enters", (f"from trial {entered} its {what} to {100 * max(mismatch[-agree:]):.2g}% "
+                                      f"(<= {100 * budget.start_tol:g}%)")
+            break
+        step, z, u, x0 = new, z_next, un, xn
+    else:
+        why = (f"within {iterations} trials its steps never agreed with the certified map's prediction for "
+               f"{budget.start_window} trials in a row (last disagreement "
+               f"{100 * mismatch[-1]:.3g}%)" if mismatch else f"{iterations} trial(s) are too few to compare steps")
+    return StartRun(float(delay), [] if p is None else p.tolist(), outcome, len(errors), entered, mismatch,
+                    errors, why)
+
+
+def _start_check(problem, law, maps, iterations: int, budget: Budget) -> tuple[Check, StartRun] | None:
+    """The run from the declared start at the worst converging scenario (largest rate), or None when none converges."""
+    ok = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap) and m.verdict.converges]
+    if not ok:
+        return None
+    (tau, pt), m = max(ok, key=lambda kv: kv[1].rate)
+    run = run_from_start(problem, law, tau, np.array(pt), m, iterations, budget)
+    where = f"tau = {tau:.4g}" + (f", {_param_text(problem, pt)}" if pt else "")
+    status = {"enters": "pass", "diverges": "fail", "undecided": "unknown"}[run.outcome]
+    text = {"enters": "enters the certified neighbourhood", "diverges": "diverges",
+            "undecided": "does not enter the certified neighbourhood"}[run.outcome]
+    return Check("from the declared start", run.error_sup[-1] if run.error_sup else None,
+                 "enters the certified neighbourhood", status,
+                 f"the loop from the declared x_1(0), u_1 (no w, v) at the worst converging scenario {where} "
+                 f"{text}: {run.why}; sup|e| per trial {_fmt_set(run.error_sup[:6])}"
+                 + ("..." if len(run.error_sup) > 6 else ""), where, kind="start", delay=tau,
+                 params=list(pt) or None), run
+
+
 def _parameter_points(plant, parameters) -> np.ndarray | None:
     """``parameters`` as an (S, n_p) array inside the parameter box, or None; a SymilcValueError names the field."""
     if parameters is None:
@@ -736,7 +996,7 @@ def _fmt_set(values) -> str:
 
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
            desired=None, confirm: int = 300, delay_tol: float = 0.01, progress: bool | None = None,
-           parameters=None, method: str = "auto", budget: Budget | None = None) -> Verdict:
+           parameters=None, method: str = "auto", budget: Budget | None = None, start: int = 300) -> Verdict:
     """Check ``problem`` with learning gain ``gain`` (default: the model's) and report a ``Verdict``.
 
     Parameters
@@ -756,6 +1016,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         Norm of (7) and (6).
     confirm : int
         Maximum iterations of the confirmation (a renormalized perturbation through the real loop; 0: none).
+    start : int
+        Maximum trials of the run from the declared x_1(0), u_1 at the worst converging scenario (``run_from_start``;
+        0: not run, and the verdict says so). A run that diverges makes the verdict "converges near x_d, not from the
+        declared start" (``converges`` False); one that does not enter the certified neighbourhood within ``start``
+        trials leaves it uncertified (``converges`` None).
     progress : bool or None
         A bar on stderr over the stages (None: only when stderr is a terminal).
     parameters : array (S, n_p), optional
@@ -782,8 +1047,10 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     gain = law_gain if gain is None else gain
     if delays is not None:
         delays = [problem.check_delay(d, "delays") for d in np.atleast_1d(delays)]
-    if isinstance(confirm, bool) or not isinstance(confirm, (int, np.integer)) or confirm < 0:
-        raise SymilcValueError("confirm", f"is {confirm!r}", "give a number of iterations >= 0")
+    for name, value in (("confirm", confirm), ("start", start)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise SymilcValueError(name, f"is {value!r}", "give a number of iterations >= 0")
+    start_trials = int(start)
     if not (isinstance(delay_tol, (int, float)) and delay_tol > 0):
         raise SymilcValueError("delay_tol", f"is {delay_tol!r}", "give a positive tolerance on neighbouring radii")
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
@@ -886,21 +1153,30 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     if problem.plant.discrete and delays is None and len(every) <= budget.max_delays:
         start, refine = every, False   # a discrete-time plant: every whole-sample delay of the bounds
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
-    maps, taus = _scenario_grid(problem, law_obj, desired, start, refine, design, search, delay_tol,
-                                budget, method)
+    maps, taus, stages = _scenario_grid(problem, law_obj, desired, start, refine, design, search, delay_tol,
+                                        budget, method)
     maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
-    rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items())]
+    computed = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap)]
+    top = max(computed, key=lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), default=None)
+    coverage = Coverage("searched" if delays is None else "given", len(maps),
+                        None if top is None else (top[0][0], list(top[0][1]), float(top[1].rate)), tuple(stages))
+    results["coverage"] = coverage
+    design_points = {tuple(float(v) for v in p) for p in design}
+    shown = {key for key, m in maps.items() if key[1] in design_points or not isinstance(m, SampledMap)
+             or not m.verdict.converges} | ({top[0]} if top is not None else set())
+    rows = [_sampled_row(problem, law_obj, key, m) for key, m in sorted(maps.items()) if key in shown]
     checks += rows
     scenarios = [_scenario(tau, pt, m) for (tau, pt), m in sorted(maps.items())]
     refined = (" (every whole-sample delay)" if delays is None and not refine else
-               f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g} or "
-               f"{budget.max_delays} delays)" if delays is None else " (as given)")
+               f" (tau1, mid, tau2 refined by bisection until neighbouring radii differ by < {delay_tol:g}, then, "
+               f"unless a scenario diverges, the multiples of sample time / {budget.tau_per_sample}, which hold the "
+               "half-sample resonances)" if delays is None else " (as given)")
     extra = len({pt for _, pt in maps}) - len(design)
     checked = (("" if not design.shape[1] else described + (f" (+{extra} from the search)" if extra > 0 else "")
-                + " x ") + f"tau in {_fmt_set(taus)}{refined}")
+                + " x ") + f"tau in {_fmt_set(taus)}{refined}; {coverage.describe()}")
     bar.update()
     bar.set_postfix_str("confirmation")
     if confirm:
@@ -909,12 +1185,27 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
                                        method=method)
         checks.append(_confirm(problem, law_obj, confirm, desired, ref if isinstance(ref, SampledMap) else None,
                                budget.confirm_tol))
+    converges = _converges(maps)
+    start_run = None
+    if start_trials and converges is True:
+        found = _start_check(problem, law_obj, maps, start_trials, budget)
+        if found is not None:
+            checks.append(found[0])
+            start_run = results["start"] = found[1]
     bar.update()
     bar.close()
-    converges = _converges(maps)
     around = "the model's own fixed point (no x_d)" if desired.method == "fixed point" else "x_d"
-    return Verdict(problem.name, checks, _overall(problem, checks, converges, rows, maps, around), converges, results,
-                   scenarios, checked, budget)
+    verdict = _overall(problem, checks, converges, rows, maps, around)
+    if start_run is not None and start_run.outcome == "enters":
+        verdict += f"; from the declared start: enters the certified neighbourhood at trial {start_run.entered}"
+    elif start_run is not None:
+        verdict = (f"converges near {around}, not from the declared start: the loop from x_1(0), u_1 "
+                   f"{'diverges' if start_run.outcome == 'diverges' else 'does not enter the certified neighbourhood'}"
+                   f" at {checks[-1].where} ({start_run.why}); near {around}: {verdict}")
+        converges = False if start_run.outcome == "diverges" else None
+    elif converges is True:
+        verdict += "; from the declared start: not run (start = 0)"
+    return Verdict(problem.name, checks, verdict, converges, results, scenarios, checked, budget, start_run, coverage)
 
 
 def _proposal(problem, checks, results) -> Verdict:
@@ -976,7 +1267,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
     if converges is True:
         worst = max(decided, key=lambda c: c.value)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
-        head = f"converges locally around {around} at every one of the {len(rows)} checked scenarios"
+        head = f"converges locally around {around} at every one of the {len(maps)} checked scenarios"
         if family:
             lim = family[0].limit
             where = ("" if lim is None else
@@ -998,7 +1289,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
         worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
-        others = f"{len(bad)} of {len(rows)} checked scenarios fail"
+        others = f"{len(bad)} of {len(maps)} checked scenarios fail"
         ok = [c for c in rows if c.status == "pass"]
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
         note = "; the nominal plant converges" if nominal_ok and problem.plant.parameters else ""
