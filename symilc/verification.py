@@ -1117,7 +1117,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
                             "L, and there is no x_d; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
         return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
-                                delay_tol, method, bar, budget)
+                                start_trials, delay_tol, method, bar, budget)
     results["not_stated"] = _not_stated(problem, degree, desired)
     a24, results["bounds"] = _a2_a4(problem, desired, design)
     checks += a24
@@ -1137,13 +1137,14 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
         checks.append(frozen)
     bar.update()
-    return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, delay_tol,
-                            method, bar, budget)
+    return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
+                            start_trials, delay_tol, method, bar, budget)
 
 
-def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, delay_tol,
-                     method, bar, budget) -> Verdict:
-    """The sampled maps over design x delays along ``desired``, the confirmation run and the overall verdict."""
+def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, start_trials,
+                     delay_tol, method, bar, budget) -> Verdict:
+    """The sampled maps over design x delays along ``desired``, the confirmation run, the run from the declared
+    start (``start_trials`` trials at most; 0: none) and the overall verdict."""
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
