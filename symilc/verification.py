@@ -36,7 +36,7 @@ from symilc.condition import (
     parameter_scenarios,
     relative_degrees,
 )
-from symilc.design_model import fixed_point
+from symilc.design_model import DesignModel, fixed_point
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
 from symilc.gain import as_gain
@@ -484,11 +484,9 @@ def _law(problem, gain, law, q_filter):
 
 
 def _design_delay(law) -> float | None:
-    """The delay of a model-based law's design model (a law that declares ``local``: a ``DesignModel``), else None
-    (the fixed point is then sought at the problem's delay)."""
-    if law is None or isinstance(law, str) or not capabilities(law).local:
-        return None
-    return law.delay
+    """The delay of a model-based law's design model (a ``DesignModel``), else None (the inverse-model and
+    model-free laws, a law by name: the fixed point is then sought at the problem's delay)."""
+    return law.delay if isinstance(law, DesignModel) else None
 
 
 def _vertex_count(plant) -> int:
