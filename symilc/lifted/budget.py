@@ -7,7 +7,8 @@ the messages quote the budget that ran. ``Budget()`` holds the defaults; ``datac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import warnings
+from dataclasses import dataclass, fields, replace
 
 from symilc.errors import SymilcValueError
 
@@ -120,3 +121,34 @@ def as_budget(value) -> Budget:
     if isinstance(value, Budget):
         return value
     raise SymilcValueError("budget", f"is a {type(value).__name__}", "give symilc.Budget(...) or leave it out")
+
+
+def legacy_products(budget, products: int | None, caller: str) -> tuple[Budget, int | None]:
+    """(Budget, products) of a function whose ``budget=`` was once the count of products with M.
+
+    An int ``budget`` is that old keyword: it becomes ``products`` with a DeprecationWarning (the Budget is then
+    the defaults); anything else goes through ``as_budget``. Giving both an int budget and products is named."""
+    if isinstance(budget, int) and not isinstance(budget, bool):
+        if products is not None:
+            raise SymilcValueError(f"{caller}(budget=...)", f"is the old count of products ({budget}) and "
+                                   f"products={products} is given too", "give products=<int> alone")
+        warnings.warn(f"{caller}(budget=<int>) is deprecated: pass products={budget} (budget= takes a "
+                      "symilc.Budget now)", DeprecationWarning, stacklevel=3)
+        return Budget(), budget
+    return as_budget(budget), products
+
+
+def legacy_budget(budget, caller: str, **old) -> Budget:
+    """The Budget of a function whose budget fields were once keywords (``old``: e.g. kmax=2000, None where not
+    given; an int ``budget`` in kmax's old position counts as kmax): each given one replaces its Budget field,
+    with a DeprecationWarning."""
+    if isinstance(budget, int) and not isinstance(budget, bool) and old.get("kmax") is None:
+        old["kmax"], budget = budget, None
+    given = {name: value for name, value in old.items() if value is not None}
+    budget = as_budget(budget)
+    if given:
+        spelled = ", ".join(f"{name}={value!r}" for name, value in given.items())
+        warnings.warn(f"{caller}({spelled}) is deprecated: pass budget=symilc.Budget({spelled})",
+                      DeprecationWarning, stacklevel=3)
+        budget = replace(budget, **given)
+    return budget

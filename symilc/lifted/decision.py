@@ -28,6 +28,7 @@ otherwise                         unknown             the radius
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -61,6 +62,16 @@ class RadiusFact:
     def __post_init__(self):
         if self.method not in RADIUS_METHODS:
             raise ValueError(f"RadiusFact.method {self.method!r} is not one of {RADIUS_METHODS}")
+
+    def __iter__(self):
+        """Deprecated: arpack_radius's old result, unpacked as (radius, source text)."""
+        warnings.warn("unpacking a RadiusFact as (radius, source) is deprecated: read its fields .value, .method, "
+                      ".trusted, .note", DeprecationWarning, stacklevel=2)
+        return iter((self.value, self._source()))
+
+    def _source(self) -> str:
+        """The old source text: the method, with the note in parentheses."""
+        return f"{self.method} ({self.note})" if self.note else self.method
 
     def describe(self) -> str:
         what = "radius" if self.trusted else "estimate of the radius"

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from symilc.errors import SymilcValueError
-from symilc.lifted.budget import Budget
+from symilc.lifted.budget import Budget, legacy_budget
 from symilc.lifted.decision import Certificate, NeutralFact, RadiusFact
 
 
@@ -212,11 +212,12 @@ class LiftedAnalysis:
         return None if self.norm is None else self.norm < 1.0
 
 
-def analyze(M, budget: Budget | None = None, tol: float = 0.0, certify: bool = True,
-            lapack: bool = False) -> LiftedAnalysis:
+def analyze(M, budget: Budget | None = None, tol: float = 0.0, certify: bool = True, lapack: bool = False, *,
+            kmax: int | None = None, squarings: int | None = None, small_block: int | None = None) -> LiftedAnalysis:
     """Spectral radius (diagonal blocks / Gelfand) and, with ``certify``, the 2-norm and the first contractive power
-    up to ``budget.kmax``."""
-    budget = Budget() if budget is None else budget
+    up to ``budget.kmax``. ``kmax``, ``squarings``, ``small_block`` (or an int ``budget``, kmax's old place) are
+    deprecated: they replace those fields of the Budget."""
+    budget = legacy_budget(budget, "analyze", kmax=kmax, squarings=squarings, small_block=small_block)
     M = _square(M)
     blocks = block_structure(M, tol)
     sizes = [b - a for a, b in blocks]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from symilc.errors import SymilcValueError, check_choice
-from symilc.lifted.budget import Budget
+from symilc.lifted.budget import Budget, legacy_budget
 from symilc.lifted.decision import MapFacts, MapVerdict, RadiusFact, decide
 from symilc.lifted.dense import (
     LiftedAnalysis,
@@ -158,7 +158,7 @@ def uses_operator(problem, law, method: str = "auto", budget: Budget | None = No
 
 def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
-                method: str = "auto", products: int | None = None) -> SampledMap:
+                method: str = "auto", products: int | None = None, *, kmax: int | None = None) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     ``method``: "dense" forms M (below), "operator" never does (``operator_sampled_map``), "auto" the
@@ -172,10 +172,11 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
     operator: in a time-weighted norm, ``weighted_contractive_power``), up to ``budget.kmax``.
     ``build``: the simulator build of the Jacobian's trials ("auto" | "fixed" | "sweep", see ``simulate_batch``).
     ``products``: the operator path's products with M for the certificate (None: ``budget.certificate_budget(N)``).
+    ``kmax`` (or an int ``budget``, its old place) is deprecated: ``budget=Budget(kmax=...)``.
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
-    budget = Budget() if budget is None else budget
+    budget = legacy_budget(budget, "sampled_map", kmax=kmax)
     n = problem.plant.n
     if uses_operator(problem, law, method, budget):
         return operator_sampled_map(problem, law, delay, desired, params, budget, first_k, products)
@@ -305,7 +306,8 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
 
 
 def operator_sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
-                         first_k: bool = True, products: int | None = None) -> SampledMap:
+                         first_k: bool = True, products: int | None = None, *,
+                         kmax: int | None = None) -> SampledMap:
     """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
 
     Coordinates left out as in ``irrelevant_coordinates``: x_k(0) entries the law never moves (rows of
@@ -321,9 +323,10 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     the n x n x0 block, and the other eigenvalues are the x0 block's others and the u block's: the formed x0 block
     gets ``neutral_modes`` (with the affine term, from one trial), the u block alone gets the certificate, and the
     map's certificate is the u block's when the x0 block's other eigenvalues are certified too. ``products``
-    counts products with M per purpose ("structure", "weights", "radius", "certificate", "norm").
+    counts products with M per purpose ("structure", "weights", "radius", "certificate", "norm"). ``kmax`` (or an
+    int ``budget``, its old place) is deprecated: ``budget=Budget(kmax=...)``.
     """
-    budget = Budget() if budget is None else budget
+    budget = legacy_budget(budget, "operator_sampled_map", kmax=kmax)
     n = problem.plant.n
     counter = [0]
     M, lin = trial_map_operator(problem, law, delay, desired, params, counter)

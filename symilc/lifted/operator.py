@@ -10,11 +10,12 @@ Every product count, tolerance and seed comes from the ``Budget`` passed in (its
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from symilc.lifted.budget import Budget
+from symilc.lifted.budget import Budget, legacy_products
 from symilc.lifted.decision import RadiusFact
 from symilc.lifted.dense import norm2
 
@@ -71,17 +72,30 @@ def power_estimate(M, steps: int = Budget.power_steps, seed: int = Budget.seed) 
                          log_norm=logs[-1] if log_norm is None else log_norm)
 
 
-def operator_radius(M, budget: Budget | None = None,
-                    products: int | None = None) -> tuple[RadiusFact, float, np.ndarray]:
+def operator_radius(M, budget: Budget | None = None, products: int | None = None, *, steps: int | None = None,
+                    seed: int | None = None) -> tuple[RadiusFact, float, np.ndarray]:
     """(radius, gelfand, history): ``arpack_radius`` (``products``, default ``budget.radius_products``) after
-    ``power_estimate`` (``budget.power_steps`` products)."""
-    budget = Budget() if budget is None else budget
+    ``power_estimate`` (``budget.power_steps`` products).
+
+    Deprecated: the old keywords ``steps``, ``seed`` and ``budget=<int>`` (the products) give the old result
+    (radius value, source text, gelfand, history) with a DeprecationWarning."""
+    old = steps is not None or seed is not None or (isinstance(budget, int) and not isinstance(budget, bool))
+    budget, products = legacy_products(budget, products, "operator_radius")
+    if old:
+        warnings.warn("operator_radius(steps=, seed=, budget=<int>) is deprecated: pass budget=symilc.Budget("
+                      "power_steps=..., seed=...) and products=<int>; it returns (RadiusFact, gelfand, history)",
+                      DeprecationWarning, stacklevel=2)
+        budget = Budget(power_steps=budget.power_steps if steps is None else steps,
+                        seed=budget.seed if seed is None else seed)
     power = power_estimate(M, budget.power_steps, budget.seed)
     products = budget.radius_products if products is None else products
-    return arpack_radius(M, power, products, budget), power.gelfand, power.history
+    fact = arpack_radius(M, power, products, budget)
+    if old:
+        return fact.value, fact._source(), power.gelfand, power.history
+    return fact, power.gelfand, power.history
 
 
-def arpack_radius(M, power: PowerEstimate, products: int, budget: Budget | None = None) -> RadiusFact:
+def arpack_radius(M, power: PowerEstimate, products: int | None = None, budget: Budget | None = None) -> RadiusFact:
     """ARPACK's largest |eigenvalue| of M (scipy eigs on the operator, the two of largest
     modulus, relative residual ``budget.radius_tol``), else the power iteration's estimate ``power``.
 
@@ -95,8 +109,10 @@ def arpack_radius(M, power: PowerEstimate, products: int, budget: Budget | None 
     on that map, and 2.93 with residual 3e-15 on the well-posed map at N = 20 000, tau = 0.05). Where ARPACK does
     not converge within ``products`` products (its restarts are capped, so the cost stays linear in N), or its
     value >= 1 is not confirmed, the radius is the power-iteration estimate (method "power iteration", not
-    trusted: never a divergence verdict)."""
-    budget = Budget() if budget is None else budget
+    trusted: never a divergence verdict). ``products`` None: ``budget.radius_products``; ``budget=<int>`` (the
+    old count of products) is deprecated."""
+    budget, products = legacy_products(budget, products, "arpack_radius")
+    products = budget.radius_products if products is None else products
     from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
     size = M.shape[0]
@@ -138,10 +154,19 @@ def _growth(M, x: np.ndarray, steps: int) -> float:
     return float(np.exp(log / steps))
 
 
-def operator_norm(M, products: int = Budget.radius_products, tol: float = 1e-12) -> float | None:
+def operator_norm(M, products: int = Budget.radius_products, tol: float = 1e-12, *,
+                  budget: int | None = None) -> float | None:
     """||M||_2 of a LinearOperator: its largest singular value (ARPACK svds on M^T M); None when it does not
-    converge within about ``products`` products."""
+    converge within about ``products`` products. Deprecated: ``budget=<int>`` (the products) and a float in
+    ``products``'s place (the old order was tol first)."""
     from scipy.sparse.linalg import ArpackNoConvergence, svds
+
+    if isinstance(products, float):
+        warnings.warn("operator_norm(M, tol) is deprecated: the second argument is products now; pass tol=...",
+                      DeprecationWarning, stacklevel=2)
+        products, tol = Budget.radius_products, products
+    if budget is not None:
+        _, products = legacy_products(budget, None, "operator_norm")
 
     if min(M.shape) < 2:
         v = M.matvec(np.ones(M.shape[1]))
@@ -165,7 +190,7 @@ class _Expands(Exception):
         self.x, self.y = x, y
 
 
-def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int = Budget.certificate_products,
+def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int | None = None,
                                      first: bool = True, name: str = "M",
                                      budget: Budget | None = None) -> tuple[int | None, str]:
     """(k, why): the first k <= kmax with ||M^k||_2 < 1 (``first``), else some such k, not necessarily the first;
@@ -182,7 +207,10 @@ def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int =
     its residual; tol 1e-2, then 1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues
     cluster converges slowly). So only the certifying k pays for a converged eigsh, and on a far-from-normal map
     a k costs about one product. ``why`` says up to which k every power is proved not contractive, and how much
-    the proving vector grew (``name``: what to call M there)."""
+    the proving vector grew (``name``: what to call M there). ``products`` None: ``budget.certificate_products``;
+    ``budget=<int>`` (the old name of products) is deprecated."""
+    budget, products = legacy_products(budget, products, "operator_first_contractive_power")
+    products = budget.certificate_products if products is None else products
     found = _scan(M, kmax, products, first, name, budget)
     return found.k, found.why
 
@@ -199,6 +227,12 @@ class Search:
     spent: int
     limit: str | None = None
     weight: float = 0.0   # lambda (1/s) of the norm that certified (0: the plain 2-norm)
+
+    def __iter__(self):
+        """Deprecated: weighted_contractive_power's old result, unpacked as (k, why, lambda, norm)."""
+        warnings.warn("unpacking weighted_contractive_power's result as (k, why, lambda, norm) is deprecated: read "
+                      "its fields .k, .why, .weight, .norm", DeprecationWarning, stacklevel=2)
+        return iter((self.k, self.why, self.weight, self.norm))
 
 
 def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | None = None) -> Search:
@@ -347,7 +381,7 @@ def time_weights(M, times: np.ndarray, budget: Budget | None = None) -> list[tup
 
 
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
-                               products: int = Budget.certificate_products, weights: list | None = None,
+                               products: int | None = None, weights: list | None = None,
                                budget: Budget | None = None) -> Search:
     """A ``Search`` (k, why, norm, weight lambda): some k with ||W M^k W^-1||_2 <= norm < 1,
     W = diag(e^(-lambda (t - t_mid))), t the time of each coordinate (``times``), which certifies convergence:
@@ -359,8 +393,11 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
     horizon is long (the well-posed design: k = 66 / 505 / thousands at N = 200 / 2 000 / 20 000); a weight
     that falls along t discounts the front by e^(-lambda) per unit of time it travels, so a k bounded in N
     certifies (8 / 17 / 24 at lambda = 2.28 / 1.73 / 1 /s). The weights are ``time_weights``'s (or ``weights``,
-    from it), tried best first by ``operator_first_contractive_power`` with the products left."""
-    budget = Budget() if budget is None else budget
+    from it), tried best first by ``operator_first_contractive_power`` with the products left. ``products`` None:
+    ``budget.certificate_products``; ``budget=<int>`` (the old name of products) is deprecated, and so is unpacking
+    the result as the old (k, why, lambda, norm)."""
+    budget, products = legacy_products(budget, products, "weighted_contractive_power")
+    products = budget.certificate_products if products is None else products
     times = np.asarray(times, dtype=float)
     spent = 0
     if weights is None:
