@@ -39,6 +39,10 @@ from symilc.lifted.operator import (
 )
 
 METHODS = ("auto", "dense", "operator")
+# M Z with this many columns or more (and fewer than the compiled trial's SIMD lanes) is padded to a full set of
+# lanes, which cost less: on the n > m test plant at N = 20 000 one M Z took 115 ms with 16 columns (SIMD), 124 ms
+# with 9 and 133 ms with 11 (no SIMD), 13.5 ms with one
+PAD_LANES_FROM = 9
 
 
 def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
@@ -268,10 +272,13 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
     """(M, J) as scipy LinearOperators: M z = law's Jacobian applied to (du, J (du, dx0), dx0), z = (x0, vec u),
     and J = dy/d(u, x0) of the trial along x_d, u_d (``symilc.sensitivities``: CasADi forward/reverse mode).
     M^T w = (gx0 + J_x0^T gy, gu + J_u^T gy) with (gu, gy, gx0) the law's transpose. O(N) per product;
-    ``counter`` (a list of one int), when given, counts the products (M z and M^T w alike)."""
+    ``counter`` (a list of one int), when given, counts the products (M z and M^T w alike; M Z counts one per
+    column). ``M.matmat(Z)`` runs Z's columns as one batch of directions through the trial's J v (SIMD lanes from
+    16 columns on: a third of the cost per column of single products) and the law's update (its leading batch
+    axis); the columns are those of single products, bit for bit."""
     from scipy.sparse.linalg import LinearOperator
 
-    from symilc.sensitivities import linearize_trial
+    from symilc.sensitivities import SIMD_DIRECTIONS, linearize_trial
 
     if not hasattr(law, "linear_update_transpose"):
         raise SymilcValueError("method", f"'operator' needs a law with linear_update and its transpose "
@@ -295,6 +302,17 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
         un, xn = law.linear_update(du, lin.jvp(du, dx0), dx0)
         return np.concatenate([xn, un.reshape(-1)])
 
+    def matmat(Z):
+        Z = np.asarray(Z, dtype=float)
+        K = Z.shape[1]
+        counter[0] += K
+        if PAD_LANES_FROM <= K < SIMD_DIRECTIONS:   # a full set of lanes costs less than K directions one by one
+            Z = np.hstack([Z, np.repeat(Z[:, :1], SIMD_DIRECTIONS - K, axis=1)])
+        lanes = Z.shape[1]
+        du, dx0 = np.ascontiguousarray(Z[n:].T).reshape(lanes, count, m), np.ascontiguousarray(Z[:n].T)
+        un, xn = law.linear_update(du, lin.jvp(du, dx0), dx0)
+        return np.concatenate([np.asarray(xn).reshape(lanes, n), np.asarray(un).reshape(lanes, -1)], axis=1)[:K].T
+
     def rmatvec(w):
         counter[0] += 1
         w = np.asarray(w, dtype=float).reshape(-1)
@@ -302,7 +320,7 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
         hu, hx0 = lin.vjp(gy)
         return np.concatenate([gx0 + hx0, (gu + hu).reshape(-1)])
 
-    return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, dtype=float), lin
+    return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, matmat=matmat, dtype=float), lin
 
 
 def operator_sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,

@@ -31,8 +31,14 @@ def restricted_operator(M, keep: np.ndarray):
         z[idx] = np.asarray(v, dtype=float).reshape(-1)
         return z
 
+    def embed_columns(V):
+        Z = np.zeros((M.shape[0], V.shape[1]))
+        Z[idx] = V
+        return Z
+
     return LinearOperator((idx.size, idx.size), matvec=lambda v: M.matvec(embed(v))[idx],
-                          rmatvec=lambda w: M.rmatvec(embed(w))[idx], dtype=float)
+                          rmatvec=lambda w: M.rmatvec(embed(w))[idx],
+                          matmat=lambda V: M.matmat(embed_columns(np.asarray(V, dtype=float)))[idx], dtype=float)
 
 
 @dataclass
@@ -335,7 +341,9 @@ def weighted(M, w: np.ndarray):
     from scipy.sparse.linalg import LinearOperator
 
     return LinearOperator(M.shape, matvec=lambda x: w * M.matvec(np.asarray(x, dtype=float).reshape(-1) / w),
-                          rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w, dtype=float)
+                          rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w,
+                          matmat=lambda X: w[:, None] * M.matmat(np.asarray(X, dtype=float) / w[:, None]),
+                          dtype=float)
 
 
 def time_weight(lam: float, times: np.ndarray) -> np.ndarray:
@@ -359,25 +367,53 @@ def time_weights(M, times: np.ndarray, budget: Budget | None = None) -> list[tup
     T = float(times.max() - times.min()) if times.size else 0.0
     widest = max(abs(span) for span in budget.weight_spans) * (1.0 + 1e-12)
 
-    def probe(lam: float) -> tuple[float, float, np.ndarray] | None:
-        w = time_weight(lam, times)
-        with np.errstate(over="ignore", invalid="ignore"):
-            # the same unit start for every lambda
-            chain = power_estimate(weighted(M, w), budget.weight_probe, seed=budget.seed + 4)
-        log = -np.inf if chain.zero is not None else chain.log_norm
-        return (log, lam, w) if log < np.inf or lam == 0.0 else None   # overflowed: unusable, except lambda 0
+    def probe(lams: list[float]) -> list[tuple[float, float, np.ndarray]]:
+        ws = [time_weight(lam, times) for lam in lams]
+        logs = _probe_chains(M, ws, budget.weight_probe, budget.seed + 4)   # the same unit start for every lambda
+        # overflowed (log inf): unusable, except lambda 0
+        return [(log, lam, w) for log, lam, w in zip(logs, lams, ws, strict=True) if log < np.inf or lam == 0.0]
 
     def order(p):
         return p[0], p[1]
 
-    probes = [p for lam in sorted({span / T for span in budget.weight_spans} if T > 0 else {0.0}) if (p := probe(lam))]
+    probes = probe(sorted({span / T for span in budget.weight_spans} if T > 0 else {0.0}))
     best = min(probes, key=order)
     for step in (3.0 ** 0.5, 3.0 ** 0.25):
         if best[1] == 0.0 or not np.isfinite(best[0]):
             break
-        probes += [p for lam in (best[1] / step, best[1] * step) if abs(lam) * T <= widest and (p := probe(lam))]
+        probes += probe([lam for lam in (best[1] / step, best[1] * step) if abs(lam) * T <= widest])
         best = min(probes, key=order)
     return [(lam, w) for _, lam, w in sorted(probes, key=order)]
+
+
+def _probe_chains(M, ws: list[np.ndarray], steps: int, seed: int) -> list[float]:
+    """log ||(W M W^-1)^steps v|| for each weight w of ``ws`` (W = diag(w)) from one seeded unit v, normalized at
+    every product: ``power_estimate``'s ``log_norm`` (-inf where a chain reaches 0, inf where a product overflows),
+    the chains run side by side as the columns of one ``M.matmat`` per step (the compiled trial's SIMD lanes), each
+    column the product a single chain would take, bit for bit."""
+    v = np.random.default_rng(seed).standard_normal(M.shape[0])
+    v /= np.linalg.norm(v)
+    logs = [0.0] * len(ws)
+    live = list(range(len(ws)))
+    V = np.repeat(v[:, None], len(ws), axis=1)
+    W = np.column_stack(ws) if ws else np.ones((M.shape[0], 0))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(int(steps)):
+            if not live:
+                break
+            Y = np.ascontiguousarray((W[:, live] * M.matmat(V / W[:, live])).T)   # a row per live chain
+            kept = []
+            for row, j in zip(Y, live, strict=True):
+                norm = float(np.linalg.norm(row))
+                if norm == 0.0 or not np.isfinite(norm):
+                    logs[j] = -np.inf if norm == 0.0 else np.inf
+                    continue
+                logs[j] += np.log(norm)
+                row /= norm
+                kept.append(j)
+            V = Y[[live.index(j) for j in kept]].T
+            live = kept
+    return logs
 
 
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
