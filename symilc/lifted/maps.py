@@ -14,7 +14,7 @@ import numpy as np
 
 from symilc.errors import SymilcValueError, check_choice
 from symilc.law_protocol import capabilities
-from symilc.lifted.budget import Budget
+from symilc.lifted.budget import Budget, legacy_budget
 from symilc.lifted.decision import MapFacts, MapVerdict, RadiusFact, decide
 from symilc.lifted.dense import (
     LiftedAnalysis,
@@ -40,6 +40,10 @@ from symilc.lifted.operator import (
 )
 
 METHODS = ("auto", "dense", "operator")
+# M Z with this many columns or more (and fewer than the compiled trial's SIMD lanes) is padded to a full set of
+# lanes, which cost less: on the n > m test plant at N = 20 000 one M Z took 115 ms with 16 columns (SIMD), 124 ms
+# with 9 and 133 ms with 11 (no SIMD), 13.5 ms with one
+PAD_LANES_FROM = 9
 
 
 def law_jacobians(law, u: np.ndarray, y: np.ndarray, x0: np.ndarray) -> dict:
@@ -159,7 +163,7 @@ def uses_operator(problem, law, method: str = "auto", budget: Budget | None = No
 
 def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
-                method: str = "auto", products: int | None = None) -> SampledMap:
+                method: str = "auto", products: int | None = None, *, kmax: int | None = None) -> SampledMap:
     """Linearize z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) along x_d, u_d (``desired`` on the sample grid).
 
     ``method``: "dense" forms M (below), "operator" never does (``operator_sampled_map``), "auto" the
@@ -173,10 +177,11 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
     operator: in a time-weighted norm, ``weighted_contractive_power``), up to ``budget.kmax``.
     ``build``: the simulator build of the Jacobian's trials ("auto" | "fixed" | "sweep", see ``simulate_batch``).
     ``products``: the operator path's products with M for the certificate (None: ``budget.certificate_budget(N)``).
+    ``kmax`` (or an int ``budget``, its old place) is deprecated: ``budget=Budget(kmax=...)``.
     """
     from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
-    budget = Budget() if budget is None else budget
+    budget = legacy_budget(budget, "sampled_map", kmax=kmax)
     n = problem.plant.n
     if uses_operator(problem, law, method, budget):
         return operator_sampled_map(problem, law, delay, desired, params, budget, first_k, products)
@@ -271,10 +276,13 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
     """(M, J) as scipy LinearOperators: M z = law's Jacobian applied to (du, J (du, dx0), dx0), z = (x0, vec u),
     and J = dy/d(u, x0) of the trial along x_d, u_d (``symilc.sensitivities``: CasADi forward/reverse mode).
     M^T w = (gx0 + J_x0^T gy, gu + J_u^T gy) with (gu, gy, gx0) the law's transpose. O(N) per product;
-    ``counter`` (a list of one int), when given, counts the products (M z and M^T w alike)."""
+    ``counter`` (a list of one int), when given, counts the products (M z and M^T w alike; M Z counts one per
+    column). ``M.matmat(Z)`` runs Z's columns as one batch of directions through the trial's J v (SIMD lanes from
+    16 columns on: a third of the cost per column of single products) and the law's update (its leading batch
+    axis); the columns are those of single products, bit for bit."""
     from scipy.sparse.linalg import LinearOperator
 
-    from symilc.sensitivities import linearize_trial
+    from symilc.sensitivities import SIMD_DIRECTIONS, linearize_trial
 
     offers = capabilities(law)
     if not offers.transpose:
@@ -299,6 +307,17 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
         un, xn = law.linear_update(du, lin.jvp(du, dx0), dx0)
         return np.concatenate([xn, un.reshape(-1)])
 
+    def matmat(Z):
+        Z = np.asarray(Z, dtype=float)
+        K = Z.shape[1]
+        counter[0] += K
+        if PAD_LANES_FROM <= K < SIMD_DIRECTIONS:   # a full set of lanes costs less than K directions one by one
+            Z = np.hstack([Z, np.repeat(Z[:, :1], SIMD_DIRECTIONS - K, axis=1)])
+        lanes = Z.shape[1]
+        du, dx0 = np.ascontiguousarray(Z[n:].T).reshape(lanes, count, m), np.ascontiguousarray(Z[:n].T)
+        un, xn = law.linear_update(du, lin.jvp(du, dx0), dx0)
+        return np.concatenate([np.asarray(xn).reshape(lanes, n), np.asarray(un).reshape(lanes, -1)], axis=1)[:K].T
+
     def rmatvec(w):
         counter[0] += 1
         w = np.asarray(w, dtype=float).reshape(-1)
@@ -306,7 +325,7 @@ def trial_map_operator(problem, law, delay: float, desired, params=None, counter
         hu, hx0 = lin.vjp(gy)
         return np.concatenate([gx0 + hx0, (gu + hu).reshape(-1)])
 
-    return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, dtype=float), lin
+    return LinearOperator((size, size), matvec=matvec, rmatvec=rmatvec, matmat=matmat, dtype=float), lin
 
 
 def _unmoved_initial_state(law, n: int, count: int, m: int) -> np.ndarray:
@@ -322,7 +341,8 @@ def _unmoved_initial_state(law, n: int, count: int, m: int) -> np.ndarray:
 
 
 def operator_sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
-                         first_k: bool = True, products: int | None = None) -> SampledMap:
+                         first_k: bool = True, products: int | None = None, *,
+                         kmax: int | None = None) -> SampledMap:
     """``sampled_map`` without forming M (``method="operator"``): the same fields, ``matrix`` a LinearOperator.
 
     Coordinates left out as in ``irrelevant_coordinates``: x_k(0) entries the law never moves (rows of
@@ -338,9 +358,10 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     the n x n x0 block, and the other eigenvalues are the x0 block's others and the u block's: the formed x0 block
     gets ``neutral_modes`` (with the affine term, from one trial), the u block alone gets the certificate, and the
     map's certificate is the u block's when the x0 block's other eigenvalues are certified too. ``products``
-    counts products with M per purpose ("structure", "weights", "radius", "certificate", "norm").
+    counts products with M per purpose ("structure", "weights", "radius", "certificate", "norm"). ``kmax`` (or an
+    int ``budget``, its old place) is deprecated: ``budget=Budget(kmax=...)``.
     """
-    budget = Budget() if budget is None else budget
+    budget = legacy_budget(budget, "operator_sampled_map", kmax=kmax)
     n = problem.plant.n
     counter = [0]
     M, lin = trial_map_operator(problem, law, delay, desired, params, counter)

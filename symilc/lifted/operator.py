@@ -10,11 +10,12 @@ Every product count, tolerance and seed comes from the ``Budget`` passed in (its
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from symilc.lifted.budget import Budget
+from symilc.lifted.budget import Budget, legacy_products
 from symilc.lifted.decision import RadiusFact
 from symilc.lifted.dense import norm2
 
@@ -30,8 +31,14 @@ def restricted_operator(M, keep: np.ndarray):
         z[idx] = np.asarray(v, dtype=float).reshape(-1)
         return z
 
+    def embed_columns(V):
+        Z = np.zeros((M.shape[0], V.shape[1]))
+        Z[idx] = V
+        return Z
+
     return LinearOperator((idx.size, idx.size), matvec=lambda v: M.matvec(embed(v))[idx],
-                          rmatvec=lambda w: M.rmatvec(embed(w))[idx], dtype=float)
+                          rmatvec=lambda w: M.rmatvec(embed(w))[idx],
+                          matmat=lambda V: M.matmat(embed_columns(np.asarray(V, dtype=float)))[idx], dtype=float)
 
 
 @dataclass
@@ -71,17 +78,30 @@ def power_estimate(M, steps: int = Budget.power_steps, seed: int = Budget.seed) 
                          log_norm=logs[-1] if log_norm is None else log_norm)
 
 
-def operator_radius(M, budget: Budget | None = None,
-                    products: int | None = None) -> tuple[RadiusFact, float, np.ndarray]:
+def operator_radius(M, budget: Budget | None = None, products: int | None = None, *, steps: int | None = None,
+                    seed: int | None = None) -> tuple[RadiusFact, float, np.ndarray]:
     """(radius, gelfand, history): ``arpack_radius`` (``products``, default ``budget.radius_products``) after
-    ``power_estimate`` (``budget.power_steps`` products)."""
-    budget = Budget() if budget is None else budget
+    ``power_estimate`` (``budget.power_steps`` products).
+
+    Deprecated: the old keywords ``steps``, ``seed`` and ``budget=<int>`` (the products) give the old result
+    (radius value, source text, gelfand, history) with a DeprecationWarning."""
+    old = steps is not None or seed is not None or (isinstance(budget, int) and not isinstance(budget, bool))
+    budget, products = legacy_products(budget, products, "operator_radius")
+    if old:
+        warnings.warn("operator_radius(steps=, seed=, budget=<int>) is deprecated: pass budget=symilc.Budget("
+                      "power_steps=..., seed=...) and products=<int>; it returns (RadiusFact, gelfand, history)",
+                      DeprecationWarning, stacklevel=2)
+        budget = Budget(power_steps=budget.power_steps if steps is None else steps,
+                        seed=budget.seed if seed is None else seed)
     power = power_estimate(M, budget.power_steps, budget.seed)
     products = budget.radius_products if products is None else products
-    return arpack_radius(M, power, products, budget), power.gelfand, power.history
+    fact = arpack_radius(M, power, products, budget)
+    if old:
+        return fact.value, fact._source(), power.gelfand, power.history
+    return fact, power.gelfand, power.history
 
 
-def arpack_radius(M, power: PowerEstimate, products: int, budget: Budget | None = None) -> RadiusFact:
+def arpack_radius(M, power: PowerEstimate, products: int | None = None, budget: Budget | None = None) -> RadiusFact:
     """ARPACK's largest |eigenvalue| of M (scipy eigs on the operator, the two of largest
     modulus, relative residual ``budget.radius_tol``), else the power iteration's estimate ``power``.
 
@@ -95,8 +115,10 @@ def arpack_radius(M, power: PowerEstimate, products: int, budget: Budget | None 
     on that map, and 2.93 with residual 3e-15 on the well-posed map at N = 20 000, tau = 0.05). Where ARPACK does
     not converge within ``products`` products (its restarts are capped, so the cost stays linear in N), or its
     value >= 1 is not confirmed, the radius is the power-iteration estimate (method "power iteration", not
-    trusted: never a divergence verdict)."""
-    budget = Budget() if budget is None else budget
+    trusted: never a divergence verdict). ``products`` None: ``budget.radius_products``; ``budget=<int>`` (the
+    old count of products) is deprecated."""
+    budget, products = legacy_products(budget, products, "arpack_radius")
+    products = budget.radius_products if products is None else products
     from scipy.sparse.linalg import ArpackNoConvergence, eigs
 
     size = M.shape[0]
@@ -138,10 +160,19 @@ def _growth(M, x: np.ndarray, steps: int) -> float:
     return float(np.exp(log / steps))
 
 
-def operator_norm(M, products: int = Budget.radius_products, tol: float = 1e-12) -> float | None:
+def operator_norm(M, products: int = Budget.radius_products, tol: float = 1e-12, *,
+                  budget: int | None = None) -> float | None:
     """||M||_2 of a LinearOperator: its largest singular value (ARPACK svds on M^T M); None when it does not
-    converge within about ``products`` products."""
+    converge within about ``products`` products. Deprecated: ``budget=<int>`` (the products) and a float in
+    ``products``'s place (the old order was tol first)."""
     from scipy.sparse.linalg import ArpackNoConvergence, svds
+
+    if isinstance(products, float):
+        warnings.warn("operator_norm(M, tol) is deprecated: the second argument is products now; pass tol=...",
+                      DeprecationWarning, stacklevel=2)
+        products, tol = Budget.radius_products, products
+    if budget is not None:
+        _, products = legacy_products(budget, None, "operator_norm")
 
     if min(M.shape) < 2:
         v = M.matvec(np.ones(M.shape[1]))
@@ -165,7 +196,7 @@ class _Expands(Exception):
         self.x, self.y = x, y
 
 
-def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int = Budget.certificate_products,
+def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int | None = None,
                                      first: bool = True, name: str = "M",
                                      budget: Budget | None = None) -> tuple[int | None, str]:
     """(k, why): the first k <= kmax with ||M^k||_2 < 1 (``first``), else some such k, not necessarily the first;
@@ -182,7 +213,10 @@ def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int =
     its residual; tol 1e-2, then 1e-4 and 1e-10 where that bound is too close to 1: a Gram whose top eigenvalues
     cluster converges slowly). So only the certifying k pays for a converged eigsh, and on a far-from-normal map
     a k costs about one product. ``why`` says up to which k every power is proved not contractive, and how much
-    the proving vector grew (``name``: what to call M there)."""
+    the proving vector grew (``name``: what to call M there). ``products`` None: ``budget.certificate_products``;
+    ``budget=<int>`` (the old name of products) is deprecated."""
+    budget, products = legacy_products(budget, products, "operator_first_contractive_power")
+    products = budget.certificate_products if products is None else products
     found = _scan(M, kmax, products, first, name, budget)
     return found.k, found.why
 
@@ -199,6 +233,12 @@ class Search:
     spent: int
     limit: str | None = None
     weight: float = 0.0   # lambda (1/s) of the norm that certified (0: the plain 2-norm)
+
+    def __iter__(self):
+        """Deprecated: weighted_contractive_power's old result, unpacked as (k, why, lambda, norm)."""
+        warnings.warn("unpacking weighted_contractive_power's result as (k, why, lambda, norm) is deprecated: read "
+                      "its fields .k, .why, .weight, .norm", DeprecationWarning, stacklevel=2)
+        return iter((self.k, self.why, self.weight, self.norm))
 
 
 def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | None = None) -> Search:
@@ -301,7 +341,9 @@ def weighted(M, w: np.ndarray):
     from scipy.sparse.linalg import LinearOperator
 
     return LinearOperator(M.shape, matvec=lambda x: w * M.matvec(np.asarray(x, dtype=float).reshape(-1) / w),
-                          rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w, dtype=float)
+                          rmatvec=lambda x: M.rmatvec(w * np.asarray(x, dtype=float).reshape(-1)) / w,
+                          matmat=lambda X: w[:, None] * M.matmat(np.asarray(X, dtype=float) / w[:, None]),
+                          dtype=float)
 
 
 def time_weight(lam: float, times: np.ndarray) -> np.ndarray:
@@ -325,29 +367,57 @@ def time_weights(M, times: np.ndarray, budget: Budget | None = None) -> list[tup
     T = float(times.max() - times.min()) if times.size else 0.0
     widest = max(abs(span) for span in budget.weight_spans) * (1.0 + 1e-12)
 
-    def probe(lam: float) -> tuple[float, float, np.ndarray] | None:
-        w = time_weight(lam, times)
-        with np.errstate(over="ignore", invalid="ignore"):
-            # the same unit start for every lambda
-            chain = power_estimate(weighted(M, w), budget.weight_probe, seed=budget.seed + 4)
-        log = -np.inf if chain.zero is not None else chain.log_norm
-        return (log, lam, w) if log < np.inf or lam == 0.0 else None   # overflowed: unusable, except lambda 0
+    def probe(lams: list[float]) -> list[tuple[float, float, np.ndarray]]:
+        ws = [time_weight(lam, times) for lam in lams]
+        logs = _probe_chains(M, ws, budget.weight_probe, budget.seed + 4)   # the same unit start for every lambda
+        # overflowed (log inf): unusable, except lambda 0
+        return [(log, lam, w) for log, lam, w in zip(logs, lams, ws, strict=True) if log < np.inf or lam == 0.0]
 
     def order(p):
         return p[0], p[1]
 
-    probes = [p for lam in sorted({span / T for span in budget.weight_spans} if T > 0 else {0.0}) if (p := probe(lam))]
+    probes = probe(sorted({span / T for span in budget.weight_spans} if T > 0 else {0.0}))
     best = min(probes, key=order)
     for step in (3.0 ** 0.5, 3.0 ** 0.25):
         if best[1] == 0.0 or not np.isfinite(best[0]):
             break
-        probes += [p for lam in (best[1] / step, best[1] * step) if abs(lam) * T <= widest and (p := probe(lam))]
+        probes += probe([lam for lam in (best[1] / step, best[1] * step) if abs(lam) * T <= widest])
         best = min(probes, key=order)
     return [(lam, w) for _, lam, w in sorted(probes, key=order)]
 
 
+def _probe_chains(M, ws: list[np.ndarray], steps: int, seed: int) -> list[float]:
+    """log ||(W M W^-1)^steps v|| for each weight w of ``ws`` (W = diag(w)) from one seeded unit v, normalized at
+    every product: ``power_estimate``'s ``log_norm`` (-inf where a chain reaches 0, inf where a product overflows),
+    the chains run side by side as the columns of one ``M.matmat`` per step (the compiled trial's SIMD lanes), each
+    column the product a single chain would take, bit for bit."""
+    v = np.random.default_rng(seed).standard_normal(M.shape[0])
+    v /= np.linalg.norm(v)
+    logs = [0.0] * len(ws)
+    live = list(range(len(ws)))
+    V = np.repeat(v[:, None], len(ws), axis=1)
+    W = np.column_stack(ws) if ws else np.ones((M.shape[0], 0))
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(int(steps)):
+            if not live:
+                break
+            Y = np.ascontiguousarray((W[:, live] * M.matmat(V / W[:, live])).T)   # a row per live chain
+            kept = []
+            for row, j in zip(Y, live, strict=True):
+                norm = float(np.linalg.norm(row))
+                if norm == 0.0 or not np.isfinite(norm):
+                    logs[j] = -np.inf if norm == 0.0 else np.inf
+                    continue
+                logs[j] += np.log(norm)
+                row /= norm
+                kept.append(j)
+            V = Y[[live.index(j) for j in kept]].T
+            live = kept
+    return logs
+
+
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
-                               products: int = Budget.certificate_products, weights: list | None = None,
+                               products: int | None = None, weights: list | None = None,
                                budget: Budget | None = None) -> Search:
     """A ``Search`` (k, why, norm, weight lambda): some k with ||W M^k W^-1||_2 <= norm < 1,
     W = diag(e^(-lambda (t - t_mid))), t the time of each coordinate (``times``), which certifies convergence:
@@ -359,8 +429,11 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
     horizon is long (the well-posed design: k = 66 / 505 / thousands at N = 200 / 2 000 / 20 000); a weight
     that falls along t discounts the front by e^(-lambda) per unit of time it travels, so a k bounded in N
     certifies (8 / 17 / 24 at lambda = 2.28 / 1.73 / 1 /s). The weights are ``time_weights``'s (or ``weights``,
-    from it), tried best first by ``operator_first_contractive_power`` with the products left."""
-    budget = Budget() if budget is None else budget
+    from it), tried best first by ``operator_first_contractive_power`` with the products left. ``products`` None:
+    ``budget.certificate_products``; ``budget=<int>`` (the old name of products) is deprecated, and so is unpacking
+    the result as the old (k, why, lambda, norm)."""
+    budget, products = legacy_products(budget, products, "weighted_contractive_power")
+    products = budget.certificate_products if products is None else products
     times = np.asarray(times, dtype=float)
     spent = 0
     if weights is None:
