@@ -89,15 +89,58 @@ def test_a_narrow_spike_of_the_radius_in_tau():
     worst = v.coverage.worst
     assert worst[0] == pytest.approx(0.09, abs=1e-9) and worst[2] > 2
     assert {0.07, 0.09} <= {sc.delay for sc in v.scenarios}
-    assert near_run(problem, 0.09) > 1e3      # a perturbation of x_d's input grows until Phi saturates
-    assert near_run(problem, 0.07) < 1e-3
+    assert max(near_run(problem, 0.09)) > 1e3   # a perturbation of x_d's input grows until Phi saturates
+    assert near_run(problem, 0.07)[-1] < 1e-3
+
+
+def test_the_spike_map_against_a_method_of_steps_reference():
+    """At tau = 0.09 the simulator's Jacobian of y in u (the fixed build, with the ramp history) equals finite
+    differences of scipy's method-of-steps solution, and the lifted map built from those differences has the
+    map's radius: the spike is the plant's, neither the simulator's nor the map's."""
+    from delay_reference import solve_delay_reference
+    from scipy.special import erf
+
+    from symilc.lifted.dense import compose_trial_map
+    from symilc.lifted.maps import law_jacobians, sampled_map
+    from symilc.simulation import simulate_jacobian
+
+    problem, tau, h = spike_problem(), 0.09, 1e-6
+    t, count = problem.timepts, problem.N + 1
+    phi = lambda d: 12.0 * 0.003 * np.sqrt(np.pi) / 2 * erf((d - 0.09) / 0.003)   # noqa: E731
+    u_d = np.full((count, 1), 1 - phi(tau))
+    rhs = lambda s, x, xt, u: phi(x - xt) + u   # noqa: E731
+
+    def y(u):
+        return solve_delay_reference(rhs, [0.0], u, t, tau, history=lambda s: np.array([s]), cache=False).reshape(-1)
+
+    base = y(u_d)
+    assert np.max(np.abs(base - t)) < 1e-12
+    fd = np.column_stack([(y(u_d + h * np.eye(count)[:, [j]]) - base) / h for j in range(count)])
+    dy_du, dy_dx0 = (np.asarray(a, float) for a in simulate_jacobian(problem, u_d, x0=[0.0], delay=tau,
+                                                                          disturbances=False, build="fixed")[:2])
+    dy_du, dy_dx0 = dy_du.reshape(count, count), dy_dx0.reshape(count, 1)
+    assert np.max(np.abs(dy_du - fd)) < 1e-4 * np.max(np.abs(fd))
+    law = symilc.PaperLaw(problem, q_filter=8.0)
+    truth = compose_trial_map(law_jacobians(law, u_d, problem.reference_samples(), np.zeros(1)), fd, dy_dx0)
+    rho = max(abs(np.linalg.eigvals(truth)))
+    near = symilc.desired.resample(problem, symilc.desired.desired_trajectory(problem), t, tau)
+    m = sampled_map(problem, law, tau, near, first_k=False, build="fixed")
+    assert rho > 2 and m.rate == pytest.approx(rho, rel=1e-3)
 
 
 def near_run(problem, delay, size=1e-8, iterations=30):
-    """How much the real loop (paper's law, Q = 8 rad/s) amplifies a perturbation of ``size`` of u_d over
-    ``iterations`` trials: two runs, from u_d and from u_d + the perturbation, and the growth of max|u_b - u_a|.
+    """How much the real loop (paper's law, Q = 8 rad/s) amplifies a perturbation of ``size`` of u_d, trial by
+    trial: two runs, from u_d and from u_d + the perturbation, and max|u_b - u_a| at each trial over the first.
     The spike is a property of the linearization, so its truth is the loop near x_d. u_d in closed form: along
-    x_d = t, u_d = 1 - Phi(tau), a constant the hold reproduces exactly."""
+    x_d = t, u_d = 1 - Phi(tau), a constant the hold reproduces exactly.
+
+    Read a divergence as the largest amplification, never the last: where the map's radius is above 1 (about 7
+    at 0.09, as a lifted map from finite differences of a method-of-steps solution also says) the run from u_d
+    leaves x_d too, from its round-off (1e-15, times 7 per trial), and once both runs are out of the spike's
+    0.003-wide linear zone they settle in the same saturated regime of Phi, so their gap shrinks back (to 0.27
+    of the first after 30 trials). Which saturated state each run reaches hangs on its round-off: before the
+    simulator cut its grid at the history's echoes the two runs happened to end apart and the last gap looked
+    right. Where the loop converges the last gap is the one to read."""
     from scipy.special import erf
 
     t = problem.timepts
@@ -110,7 +153,7 @@ def near_run(problem, delay, size=1e-8, iterations=30):
         runs.append(symilc.learn(start, symilc.PaperLaw(start, q_filter=8.0), iterations=iterations, delay=delay,
                                  disturbances=False, progress=False, keep="all"))
     gap = np.max(np.abs(runs[1].u - runs[0].u), axis=(1, 2))
-    return gap[-1] / gap[0]
+    return gap / gap[0]
 
 
 def cubic_output_problem(u0):
