@@ -8,6 +8,8 @@ has relative degree two from a. The parameter ``load`` moves the plant from the 
 "actual" plant of the tests (1: Jl = 1.5); every matrix is affine in 1 / Jl, so the family is exact.
 
 ``problem(outputs=2)`` adds the motor velocity as a second output, its reference the central difference of r.
+``problem(location="reference")`` adds a to the reference at the controller's input instead of to its torque
+(the peer's ``HeuristicILC(..., :ref)``: y = G_r (r + a)).
 """
 
 import casadi as ca
@@ -28,11 +30,21 @@ def double_mass(Jl: float, outputs: int = 1, Jm=1.0, k=100.0, c0=1.0, c1=1.0, c2
                  outputs=[f"y{i}" for i in range(outputs)])
 
 
-def closed_loop(Jl: float, outputs: int = 1) -> ct.StateSpace:
-    """Inputs: the learned a, then the references r0 (into the controller) and r1.. (into nothing)."""
+LOCATIONS = ("input", "reference")
+
+
+def closed_loop(Jl: float, outputs: int = 1, location: str = "input") -> ct.StateSpace:
+    """Inputs: the learned a, then the references r0 (into the controller) and r1.. (into nothing).
+
+    ``location`` "input" adds a to the controller's torque, "reference" to r0 where the controller reads it.
+    """
+    if location not in LOCATIONS:
+        raise symilc.SymilcValueError("location", f"is {location!r}", f"use one of {', '.join(LOCATIONS)}")
+    at_input = location == "input"
     controller = ct.tf([10, 20, 10], [0.02, 1, 0], inputs=["e"], outputs=["u_c"])
-    blocks = [double_mass(Jl, outputs), controller, ct.summing_junction(inputs=["r0", "-y0"], output="e"),
-              ct.summing_junction(inputs=["u_c", "a"], output="torque")]
+    blocks = [double_mass(Jl, outputs), controller,
+              ct.summing_junction(inputs=["r0", "-y0"] if at_input else ["r0", "a", "-y0"], output="e"),
+              ct.summing_junction(inputs=["u_c", "a"] if at_input else ["u_c"], output="torque")]
     blocks += [ct.ss([], [], [], [[0.0]], inputs=[f"r{i}"], outputs=[f"unused{i}"]) for i in range(1, outputs)]
     refs, ys = [f"r{i}" for i in range(outputs)], [f"y{i}" for i in range(outputs)]
     return ct.interconnect(blocks, inplist=["a", *refs], outlist=ys, inputs=["a", *refs], outputs=ys, check_unused=False)
@@ -51,11 +63,12 @@ def central_difference(t):
                                  (funnysin(t + dT) - funnysin(t - dT)) / (2 * dT)))
 
 
-def problem(outputs: int = 1) -> symilc.Problem:
+def problem(outputs: int = 1, location: str = "input") -> symilc.Problem:
     refs = [f"r{i}" for i in range(outputs)]
-    plant = symilc.Plant.from_control(closed_loop(1.0, outputs), known=refs,
-                                      parameters={"load": (closed_loop(1.5, outputs), 0.0, (0.0, 1.0))},
-                                      name="double-mass servo" + ("" if outputs == 1 else f", {outputs} outputs"))
+    name = "double-mass servo" + ("" if outputs == 1 else f", {outputs} outputs")
+    plant = symilc.Plant.from_control(closed_loop(1.0, outputs, location), known=refs,
+                                      parameters={"load": (closed_loop(1.5, outputs, location), 0.0, (0.0, 1.0))},
+                                      name=name + ("" if location == "input" else ", a added to the reference"))
     t = plant.t
     signals = [funnysin(t), central_difference(t)][:outputs]
     return symilc.Problem(plant, reference=ca.vertcat(*signals), horizon=HORIZON, sample_time=SAMPLE_TIME,

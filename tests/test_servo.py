@@ -7,6 +7,11 @@ closed loop with the reference and the learned input held between samples, which
 error. Its OptimizationILC(rho, lambda) is symilc's NormOptimalLaw with S = rho (input) and R = lambda (change),
 Qe = 1, x(0) fixed; its GradientILC(beta) is GradientLaw(beta=beta); ||E|| is the 2-norm of all samples of the
 last trial's error, the law designed on the model (Jl = 1) and run on the "actual" plant (Jl = 1.5).
+
+Its HeuristicILC(Q, L, location) is symilc's InverseLaw with gamma = 0.5 (L = 0.5 G^-1), a vanishing R (the peer's
+L is the transfer-function inverse, which on zero initial state is the exact lifted inverse) and the peer's Q,
+written out below (``PeerQ``); location :ref is the model file's ``problem(location="reference")``. Its
+ModelFreeILC(alpha, beta) is ModelFreeLaw(step=beta, perturbation=alpha).
 """
 
 from __future__ import annotations
@@ -18,8 +23,55 @@ import pytest
 
 import symilc
 from symilc.cli import main
+from symilc.qfilter import QFilter
 
 pytest.importorskip("control")
+
+SAMPLE_TIME = 0.02
+
+
+class PeerQ(QFilter):
+    """The peer's Q = c2d(tf(1, [tau, 1]), Ts), run backward then forward from zero state (its lsim_zerophase).
+
+    One pass is the zero-order-hold sampling of 1 / (tau s + 1), q(z) = (1 - p) / (z - p) with p = exp(-Ts / tau):
+    strictly causal, so its lifted matrix T is strictly lower triangular, and the two passes are T (J T J) = T T^T
+    (J the time reversal): symmetric, and its first output sample is always 0. symilc's QFilter is a bilinear
+    Butterworth with odd reflection at both ends; this one is written here only to run the peer's settings.
+    """
+
+    def __init__(self, tau: float, sample_time: float):
+        super().__init__(1.0 / tau, sample_time, order=1)
+        self.tau, self.pole = tau, float(np.exp(-sample_time / tau))
+
+    def _pass(self, u: np.ndarray) -> np.ndarray:
+        from scipy.signal import lfilter
+
+        return lfilter([0.0, 1.0 - self.pole], [1.0, -self.pole], u, axis=0)
+
+    def __call__(self, u, axis=-2):
+        u = np.moveaxis(np.asarray(u, dtype=float), axis, 0)
+        return np.moveaxis(self._pass(self._pass(u[::-1])[::-1]), 0, axis)
+
+    def transpose(self, w, axis=-2):
+        return self(w, axis)
+
+    def frequency_response(self, omega):
+        z = np.exp(1j * np.asarray(omega, dtype=float) * self.sample_time)
+        return (1.0 - self.pole) ** 2 / np.abs(z - self.pole) ** 2
+
+    def to_dict(self) -> dict:
+        return {"first_order_zoh_tau": self.tau, "sample_time": self.sample_time}
+
+
+def test_peer_q_is_the_zero_order_hold_first_order_low_pass():
+    from scipy.signal import cont2discrete
+
+    q = PeerQ(0.1, SAMPLE_TIME)
+    num, den, _ = cont2discrete(([1.0], [0.1, 1.0]), SAMPLE_TIME, method="zoh")
+    assert np.allclose(num.ravel(), [0.0, 1.0 - q.pole]) and np.allclose(den, [1.0, -q.pole])
+    Q = q.matrix(40)
+    T = np.tril(q.pole ** np.subtract.outer(np.arange(40), np.arange(40) + 1.0), -1) * (1.0 - q.pole)
+    assert np.allclose(Q, T @ T.T) and np.all(Q[0] == 0.0)
 
 
 @pytest.fixture(scope="module")
@@ -27,11 +79,19 @@ def servo():
     return symilc.load_problem("double_mass_servo")
 
 
-def _last_error_norm(problem, law, iterations, load):
+def _run(problem, law, iterations, load, keep="last"):
     run = symilc.learn_sweep(problem, law, iterations=iterations, params=[load], disturbances=False, progress=False,
-                             keep="last").runs[0]
+                             keep=keep).runs[0]
     assert run.iterations == iterations
-    return float(np.linalg.norm(np.asarray(run.e)[-1]))
+    return run
+
+
+def _last_error_norm(problem, law, iterations, load):
+    return float(np.linalg.norm(np.asarray(_run(problem, law, iterations, load).e)[-1]))
+
+
+def _error_norms(problem, law, iterations, load):
+    return np.linalg.norm(np.asarray(_run(problem, law, iterations, load, keep="all").e)[..., 0], axis=1)
 
 
 def test_the_servo_is_six_states_with_the_reference_a_known_input(servo):
@@ -48,6 +108,58 @@ def test_norm_optimal_matches_the_peer(servo):
 def test_gradient_matches_the_peer(servo):
     law = symilc.GradientLaw(servo, beta=500.0, initial_state=False)
     assert _last_error_norm(servo, law, 10, load=1.0) == pytest.approx(0.8851911872861579, abs=1e-3)
+
+
+def test_inverse_law_at_the_input_matches_the_peer(servo):
+    """HeuristicILC(Q3, 0.5 inv(Gu), :input), Q3 = c2d(tf(1, [0.1, 1]), Ts), five trials: ||E|| 1.4163930.
+
+    The limit R -> 0 of symilc's regularized inverse is reached by R = 1e-14 (R = 1e-12: 1.41700, 1e-14: 1.41656,
+    1e-16: 1.41655); what is left, 1.7e-4, is the integrator against the peer's exact zero-order-hold sampling.
+    """
+    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, point="first", q_filter=PeerQ(0.1, SAMPLE_TIME))
+    norms = _error_norms(servo, law, 5, load=1.0)
+    assert np.all(np.diff(norms) < 0)
+    assert norms[-1] == pytest.approx(1.416392979780404, abs=1e-3)
+
+
+def test_inverse_law_at_the_reference_matches_the_peer():
+    """HeuristicILC(Q1, 0.5 inv(Gr), :ref), Q1 = c2d(tf(1, [0.05, 1]), Ts), a added to r: ||E|| 0.6358365."""
+    from test_plants import shipped_module
+
+    at_reference = shipped_module("double_mass_servo").problem(location="reference")
+    law = symilc.InverseLaw(at_reference, gamma=0.5, R=1e-14, point="first", q_filter=PeerQ(0.05, SAMPLE_TIME))
+    norms = _error_norms(at_reference, law, 5, load=1.0)
+    assert np.all(np.diff(norms) < 0)
+    assert norms[-1] == pytest.approx(0.6358364794186305, abs=1e-3)
+
+
+def test_butterworth_q_at_the_same_cutoff_does_not_reproduce_the_peer(servo):
+    """symilc's own Q at the peer's cutoff (Butterworth(1), 10 rad/s) has nearly the peer's |Q| inside the band,
+    yet the input case's error grows instead of falling to 1.416. The difference is the edges: the peer's
+    zero-state passes pin Q's first output sample to 0 and damp the first samples, where the exact inverse asks for
+    the largest input (the reference leaves 0 steeply and the plant has relative degree two); odd reflection passes
+    that input on, and the actual plant's mismatch there grows the error trial by trial, at the start of the trial."""
+    butterworth = QFilter(10.0, SAMPLE_TIME, order=1)
+    omega = np.array([1.0, 5.0, 10.0])
+    assert np.allclose(np.abs(butterworth.frequency_response(omega)),
+                       PeerQ(0.1, SAMPLE_TIME).frequency_response(omega), atol=3e-3)
+    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, point="first", q_filter=butterworth)
+    run = _run(servo, law, 5, load=1.0, keep="all")
+    norms = np.linalg.norm(np.asarray(run.e)[..., 0], axis=1)
+    assert np.all(np.diff(norms) > 0) and norms[-1] > 10 * 1.416392979780404
+    e, u = np.asarray(run.e)[-1, :, 0], np.asarray(run.u)[-1, :, 0]
+    assert np.sum(e[:e.size // 8] ** 2) > 0.5 * np.sum(e ** 2) and np.argmax(np.abs(u)) == 0
+
+
+def test_model_free_matches_the_peer(servo):
+    """ModelFreeILC(1, 500), ten trials: ||E|| 0.9347317, and the experiments counted. The peer runs three
+    rollouts per iteration, also for the update after the last trial (30); symilc skips that unused update:
+    10 trials + 2 experiments for each of the 9 updates."""
+    run = _run(servo, symilc.ModelFreeLaw(servo, step=500.0, perturbation=1.0), 10, load=1.0, keep="all")
+    norms = np.linalg.norm(np.asarray(run.e)[..., 0], axis=1)
+    assert np.all(np.diff(norms) < 0)
+    assert norms[-1] == pytest.approx(0.9347317369952786, abs=1e-6)
+    assert run.metadata["experiments"] == 10 + 2 * 9
 
 
 def test_two_output_norm_optimal_matches_the_peer():
@@ -70,3 +182,10 @@ def test_verify_certifies_noilc_and_refuses_the_paper_law(capsys):
     code = main(["verify", "double_mass_servo", "-q"])
     text = capsys.readouterr().out
     assert code == 1 and "relative degree y_1: 2" in text and "noilc" in text and "gradient" in text
+
+
+def test_an_unknown_location_names_the_field():
+    from test_plants import shipped_module
+
+    with pytest.raises(symilc.SymilcValueError, match="location"):
+        shipped_module("double_mass_servo").problem(location="torque")
