@@ -135,20 +135,23 @@ def test_inverse_law_at_the_reference_matches_the_peer():
 
 def test_butterworth_q_at_the_same_cutoff_does_not_reproduce_the_peer(servo):
     """symilc's own Q at the peer's cutoff (Butterworth(1), 10 rad/s) has nearly the peer's |Q| inside the band,
-    yet the input case's error grows instead of falling to 1.416. The difference is the edges: the peer's
-    zero-state passes pin Q's first output sample to 0 and damp the first samples, where the exact inverse asks for
-    the largest input (the reference leaves 0 steeply and the plant has relative degree two); odd reflection passes
-    that input on, and the actual plant's mismatch there grows the error trial by trial, at the start of the trial."""
+    yet the error grows over the five trials instead of falling to 1.416, on the actual plant and on the model
+    itself alike, so neither the band nor the plant mismatch is the cause. The cause is the first samples: y_1
+    reaches the reference's steep start (funnysin(0.02) = 0.098) only through g_1 ~ dT^2 (relative degree two),
+    so the exact inverse asks for u_0 of several hundred. The peer's zero-state passes pin Q's first output
+    sample to 0 and so never learn it; odd reflection about u_0 passes most of it, and the law's fixed point
+    u = Q (u + gamma L e) then keeps a large error, most of it in the first eighth of the trial."""
     butterworth = QFilter(10.0, SAMPLE_TIME, order=1)
     omega = np.array([1.0, 5.0, 10.0])
     assert np.allclose(np.abs(butterworth.frequency_response(omega)),
                        PeerQ(0.1, SAMPLE_TIME).frequency_response(omega), atol=3e-3)
     law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, point="first", q_filter=butterworth)
-    run = _run(servo, law, 5, load=1.0, keep="all")
-    norms = np.linalg.norm(np.asarray(run.e)[..., 0], axis=1)
-    assert np.all(np.diff(norms) > 0) and norms[-1] > 10 * 1.416392979780404
-    e, u = np.asarray(run.e)[-1, :, 0], np.asarray(run.u)[-1, :, 0]
-    assert np.sum(e[:e.size // 8] ** 2) > 0.5 * np.sum(e ** 2) and np.argmax(np.abs(u)) == 0
+    for load in (1.0, 0.0):
+        run = _run(servo, law, 5, load=load, keep="all")
+        norms = np.linalg.norm(np.asarray(run.e)[..., 0], axis=1)
+        assert np.all(np.diff(norms) > 0) and norms[-1] > 10 * 1.416392979780404
+        e, u = np.asarray(run.e)[-1, :, 0], np.asarray(run.u)[-1, :, 0]
+        assert np.sum(e[:e.size // 8] ** 2) > 0.5 * np.sum(e ** 2) and np.argmax(np.abs(u)) == 0 and u[0] > 100
 
 
 def test_model_free_matches_the_peer(servo):
