@@ -18,12 +18,13 @@ that only imports symilc and builds the problem at the smallest N (its wall time
 start-up does not flatten the fit: the exponent printed is the least-squares slope of log(cost) on
 log(N) over the sizes measured, and beside it the slope between the two largest sizes (a constant compile
 time flattens the small sizes; verify's default forms M up to 800 coordinates, 4 times faster at N = 200 than
-its matrix-free path); the goal line says on which of the two the goal is met. Goals (issue 12): exponent
+its matrix-free path); the goal column says on which of the two the goal is met. Goals (issue 12): exponent
 <= 1.15 for every command; at N = 20 000 learn <= 1 GB and verify <= 2 GB.
 
 Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [--verify 200,2000,20000]
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
-     [--method auto|dense|operator] [--refine]
+     [--method auto|dense|operator] [--refine] [--markdown FILE]   (--markdown: also write the tables there,
+                                                                    benchmarks/tables.py)
      PYTHONPATH=. python benchmarks/scaling.py --dense-reference N [--delay TAU] [--model M]   (the map at N formed:
                                                                                     LAPACK vs matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --count-products N [--model M] [--method ...]   (where verify's
@@ -45,6 +46,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import tables
 
 ROOT = Path(__file__).resolve().parent.parent
 Q_CUTOFF = {"linear_delay": 20.0, "wellposed_example": 10.0, "n_greater_m": 20.0}
@@ -255,6 +257,7 @@ def long_run(N: int, iterations: int) -> None:
 
 
 def main() -> None:
+    run = tables.Run.start()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--learn", default="200,2000,20000,200000")
     parser.add_argument("--verify", default="200,2000,20000")
@@ -280,6 +283,7 @@ def main() -> None:
                         help="instead: verify's verdict on the well-posed design at N against ITERATIONS trials of the loop")
     parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
                         help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
+    tables.add_markdown_option(parser)
     args = parser.parse_args()
     if args.refine:
         os.environ["SYMILC_SCALING_REFINE"] = "1"   # the children inherit these
@@ -302,22 +306,27 @@ def main() -> None:
         return
     sizes = {"learn": [int(s) for s in args.learn.split(",") if s],
              "verify": [int(s) for s in args.verify.split(",") if s]}
-    rows = []
-    print("machine: 2 cores shared with other jobs; timings are noisy (compare ratios within one run)")
-    print(f"{'command':7} {'model':18} {'N':>7} {'wall s':>9} {'peak MB':>9}  result")
+    rows, cost_rows, fit_rows = [], [], []
     for model in args.models.split(","):
         base = measure("baseline", model, min(min(sizes["learn"] or [200]), 200), 1, args.cap_gb, True)
-        print(f"{'import':7} {model:18} {base['N']:>7} {base['wall']:>9.2f} {base['peak_mb'] or float('nan'):>9.0f}"
-              "  baseline (import, problem)")
+        cost_rows.append(("import", model, str(base["N"]), f"{base['wall']:.2f}", "-",
+                          f"{base['peak_mb'] or float('nan'):.0f}", "-", "baseline (import, problem)"))
+        print(f"import  {model} N = {base['N']}: {base['wall']:.2f} s, {base['peak_mb'] or float('nan'):.0f} MB",
+              flush=True)
         for command in ("learn", "verify"):
             got = []
+            goal = 1024.0 if command == "learn" else 2048.0
             for N in sizes[command]:
                 row = measure(command, model, N, args.iterations, args.cap_gb, args.warm)
                 rows.append(row)
                 got.append(row)
                 peak = row["peak_mb"]
-                print(f"{command:7} {model:18} {N:>7} {row['wall']:>9.2f} {peak if peak else float('nan'):>9.0f}  "
-                      f"{'ok' if row['ok'] else 'FAILED'}: {row['message'][:90]}", flush=True)
+                result = f"{'ok' if row['ok'] else 'FAILED'}: {row['message'][:90]}"
+                cost_rows.append((command, model, str(N), f"{row['wall']:.2f}",
+                                  f"{1e6 * (row['wall'] - base['wall']) / N:.1f}" if row["ok"] else "-",
+                                  f"{peak:.0f}" if peak else "-", f"{peak / goal:.2f}" if peak else "-", result))
+                print(f"{command:7} {model} N = {N}: {row['wall']:.2f} s, {peak or float('nan'):.0f} MB, {result}",
+                      flush=True)
             ok = [r for r in got if r["ok"]]
             sizes_ok = [r["N"] for r in ok]
             wall = [r["wall"] - base["wall"] for r in ok]
@@ -325,23 +334,37 @@ def main() -> None:
             fit = {"time": (exponent(sizes_ok, wall), exponent(sizes_ok[-2:], wall[-2:])),
                    "memory": (exponent(sizes_ok, memory), exponent(sizes_ok[-2:], memory[-2:]))}
             if len(ok) >= 2:
-                goal = 1024.0 if command == "learn" else 2048.0
                 at = next((r for r in ok if r["N"] == 20000), None)
-                mem = "" if at is None else (f"; at N = 20 000 peak {at['peak_mb']:.0f} MB "
-                                             f"(goal <= {goal:.0f}: {'met' if at['peak_mb'] <= goal else 'NOT met'})")
+                mem = ("not measured" if at is None else
+                       f"{at['peak_mb']:.0f} MB, goal <= {goal:.0f}: {'met' if at['peak_mb'] <= goal else 'NOT met'}")
                 last = [v[1] for v in fit.values() if v[1] is not None]
                 every = [v[0] for v in fit.values() if v[0] is not None]
-                text = ", ".join(f"{what} above baseline ~ N^{a:.2f} (N^{b:.2f} from N = {sizes_ok[-2]} to "
-                                 f"{sizes_ok[-1]})" for what, (a, b) in fit.items() if a is not None)
                 verdict = ("met on all sizes" if every and max(every) <= 1.15 else
                            "met between the two largest sizes only" if last and max(last) <= 1.15 else "NOT met")
-                print(f"  -> {command} {model}: {text} (goal exponent <= 1.15: {verdict}){mem}")
-                per = ", ".join(f"N = {n}: {1e6 * w / n:.1f} us" for n, w in zip(sizes_ok, wall, strict=True))
-                print(f"     wall above baseline per sample: {per}")
+                slope = lambda a, b: "-" if a is None else f"N^{a:.2f} (N^{b:.2f})"  # noqa: E731
+                fit_rows.append((command, model, ", ".join(map(str, sizes_ok)), slope(*fit["time"]),
+                                 slope(*fit["memory"]), verdict, mem))
             rows.append({"command": f"{command} fit", "model": model, "sizes": sizes_ok,
                          "time_exponent": fit["time"][0], "time_exponent_largest": fit["time"][1],
                          "memory_exponent": fit["memory"][0], "memory_exponent_largest": fit["memory"][1],
                          "baseline_s": base["wall"], "baseline_mb": base["peak_mb"]})
+    cache = "the compile cache kept from run to run (--warm)" if args.warm else "an empty compile cache per process"
+    scenarios = "verify's own delay refinement" if REFINE else "verify at tau1, mid, tau2"
+    run.emit([
+        tables.Table(f"wall time and peak memory of each command against N, a fresh process each, {cache}; "
+                     f"learn: {args.iterations} iterations; {scenarios} (method {args.method})",
+                     ("command", "model", "N", "wall s", "wall above baseline per sample, us", "peak MB",
+                      "peak / goal", "result"), cost_rows,
+                     ("The baseline is a process that only imports symilc and builds the problem; its time and "
+                      "memory are taken off before fitting.",
+                      "Memory goals at N = 20 000: learn <= 1024 MB, verify <= 2048 MB (peak / goal uses the same "
+                      "goal at every N).")),
+        tables.Table("fitted exponents of the cost above the baseline against N (goal: exponent <= 1.15)",
+                     ("command", "model", "sizes", "time: all sizes (two largest)", "memory: all sizes (two largest)",
+                      "exponent goal", "peak at N = 20 000"), fit_rows,
+                     ("The exponent is the least-squares slope of log(cost) on log(N); in brackets the slope between "
+                      "the two largest sizes, which a constant compile time flattens less.",)),
+    ], args.markdown)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

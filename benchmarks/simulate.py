@@ -18,9 +18,10 @@ sqrt and once with sin / cos / exp (input 0.3 N(0, 1), seed 0): one trial throug
 trials through ``simulate_batch`` (SIMD lanes on every core), jitcdde with the same harness on the
 same plant (translated from the model's CasADi expressions), and symilc's states against jitcdde's.
 
-Run: `python benchmarks/simulate.py [--rounds 7] [--plants]` (`--plants`: only the table); `--compile`
-prints instead the cold compile time of the fixed build at N = 200, 20 000 and 200 000 (horizon scaled
-at the shipped sample time), each in a fresh process with an empty compile cache: the library does not
+Run: `python benchmarks/simulate.py [--rounds 7] [--plants] [--markdown FILE]` (`--plants`: only the table;
+`--markdown`: also write the tables there, benchmarks/tables.py); `--compile` measures instead the cold
+compile time of the fixed build at N = 200, 20 000 and 200 000 (horizon scaled at the shipped sample time,
+also with `--markdown`), each in a fresh process with an empty compile cache: the library does not
 depend on N (the time tables are run-time data), so the time should not grow with N.
 """
 
@@ -35,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import tables
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -75,17 +77,20 @@ print(problem.N, first, time.perf_counter() - start)
 """
 
 
-def compile_times(sizes=(200, 20_000, 200_000)) -> None:
+def compile_times(sizes=(200, 20_000, 200_000)) -> tables.Table:
     """The fixed build's first call (compile + one trial) and a second call, at each N, cold cache."""
-    print(f"fixed build of {MODEL} at tau = {TAU}, cold compile cache, fresh process per N:")
+    rows = []
     for N in sizes:
         with tempfile.TemporaryDirectory() as cache:
             out = subprocess.run([sys.executable, "-c", COLD_BUILD.format(model=MODEL, N=N, tau=TAU)], check=True,
                                  capture_output=True, text=True, env={**os.environ, "SYMILC_CACHE": cache})
         n, first, second = out.stdout.split()
-        print(f"  N = {int(n):7d}: first call (compile + trial) {float(first):6.2f} s, "
-              f"then one trial {float(second) * 1e3:8.2f} ms")
-    print(f"  load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        rows.append((f"{int(n):,}".replace(",", " "), f"{float(first):.2f}", f"{float(second) * 1e3:.2f}"))
+    return tables.Table(f"the fixed build of {MODEL} at tau = {TAU}: cold compile cache, a fresh process per N "
+                        "(goal: independent of N)",
+                        ("N", "first call: compile + one trial, s", "then one trial, ms"), rows,
+                        ("The compiled library does not depend on N (the time tables are run-time data), so the "
+                         "first column should not grow with N.",))
 
 
 _SYMENGINE_OPS = {
@@ -195,7 +200,7 @@ def function_plant(kind: str):
                           delay=0.035, x0=[0.5, -0.2])
 
 
-def plants_table(rounds: int) -> None:
+def plants_table(rounds: int) -> list[tables.Table]:
     """Every shipped model and the two function plants: one trial, 1000 trials, jitcdde on the same plant."""
     cases = [(name, symilc.load_problem(name)) for name in symilc_models()]
     cases += [(kind, function_plant(kind)) for kind in ("tanh/atan/sqrt", "sin/cos/exp")]
@@ -217,19 +222,22 @@ def plants_table(rounds: int) -> None:
         med = [tuple(float(np.median([r[k] for r in v])) for k in (0, 1)) for v in (single, batch, jit_times)]
         rows.append((name, problem.N, first.steps.substeps, med,
                      float(np.max(np.abs(first.x - x_jit) / np.maximum(1.0, np.abs(x_jit))))))
-    print(f"\nshipped models and function plants: medians of {rounds} rounds, {cores} cores, "
-          f"load {os.getloadavg()[0]:.1f}; input u ~ 0.3 N(0, 1); x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|)")
-    print("| plant | N | substeps | one trial (wall / CPU) | 1000 trials (wall / CPU per core) | jitcdde one trial "
-          "| jitcdde / symilc | x vs jitcdde |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, N, sub, (one, thousand, jt), diff in rows:
-        print(f"| {name} | {N} | {sub} | {one[0] * 1e6:.0f} / {one[1] * 1e6:.0f} us | {thousand[0] * 1e3:.1f} / "
-              f"{thousand[1] / cores * 1e3:.1f} ms | {jt[0] * 1e3:.1f} ms | {jt[0] / one[0]:.0f}x | {diff:.1e} |")
     worst_one = max(r[3][0][1] for r in rows)
     worst_batch = max(r[3][1][1] / cores for r in rows)
-    print(f"\ngoals: one trial <= 50 us: {'met' if worst_one <= 50e-6 else 'MISSED'} "
-          f"(worst CPU {worst_one * 1e6:.0f} us); 1000 trials <= 20 ms: "
-          f"{'met' if worst_batch <= 20e-3 else 'MISSED'} (worst CPU / core {worst_batch * 1e3:.1f} ms)")
+    table = tables.Table(
+        f"every shipped model and two function plants: symilc beside jitcdde on the same plant, medians of {rounds} "
+        "rounds, input u ~ 0.3 N(0, 1)",
+        ("plant", "N", "substeps", "one trial (wall / CPU)", "1000 trials (wall / CPU per core)",
+         "jitcdde one trial", "jitcdde / symilc", "x vs jitcdde"),
+        [(name, str(N), str(sub), f"{one[0] * 1e6:.0f} / {one[1] * 1e6:.0f} us",
+          f"{thousand[0] * 1e3:.1f} / {thousand[1] / cores * 1e3:.1f} ms", f"{jt[0] * 1e3:.1f} ms",
+          f"{jt[0] / one[0]:.0f}x", f"{diff:.1e}") for name, N, sub, (one, thousand, jt), diff in rows],
+        ("x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|) over the trial.",
+         f"CPU per core: the batch's CPU time over the {cores} cores it runs on.",
+         f"goal one trial <= 50 us: {'met' if worst_one <= 50e-6 else 'MISSED'} (worst CPU {worst_one * 1e6:.0f} us); "
+         f"goal 1000 trials <= 20 ms: {'met' if worst_batch <= 20e-3 else 'MISSED'} "
+         f"(worst CPU per core {worst_batch * 1e3:.1f} ms)."))
+    return [table]
 
 
 def symilc_models() -> list[str]:
@@ -247,17 +255,19 @@ def timed(fn, repeat: int = 1) -> tuple[float, float]:
 
 
 def main() -> None:
+    run = tables.Run.start()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--compile", action="store_true", help="the fixed build's cold compile time against N")
     parser.add_argument("--plants", action="store_true", help="only the table over the shipped models and the "
                         "function plants")
+    tables.add_markdown_option(parser)
     args = parser.parse_args()
     if args.compile:
-        compile_times()
+        run.emit([compile_times()], args.markdown)
         return
     if args.plants:
-        plants_table(args.rounds)
+        run.emit(plants_table(args.rounds), args.markdown)
         return
 
     problem = symilc.load_problem(MODEL)
@@ -270,7 +280,7 @@ def main() -> None:
     for _ in range(2):  # a delay that repeats: the fixed build (compiled once, then on disk)
         first = symilc.simulate(problem, u, delay=TAU)
     symilc.simulate_batch(problem, batch_u[:8], delay=TAU)  # the SIMD build
-    print(f"symilc: trials compiled or loaded in {time.perf_counter() - start:.1f} s")
+    prepared = time.perf_counter() - start
     warm = [float(v) for v in subprocess.run([sys.executable, "-c", WARM_START], capture_output=True, text=True,
                                              check=True).stdout.split()]
     sweep = symilc.simulate(problem, u, delay=TAU, build="sweep")
@@ -308,19 +318,24 @@ def main() -> None:
     cores = os.cpu_count() or 1
 
     fast, jit_name = "symilc.simulate (fixed build)", "jitcdde (rtol 1e-9, atol 1e-11)"
-    print(f"\none {N + 1}-sample trial, tau = {TAU}, rough held input; medians of {args.rounds} interleaved rounds")
-    print(f"  {'method':44s} {'max |y - y_ref|':>16s} {'wall':>12s} {'CPU':>12s} {'x symilc (wall, CPU)':>22s}")
-    for name, err in errors.items():
-        print(f"  {name:44s} {err:16.1e} {wall[name] * 1e6:9.1f} us {cpu[name] * 1e6:9.1f} us "
-              f"{wall[name] / wall[fast]:10.1f} {cpu[name] / cpu[fast]:10.1f}")
-    print(f"  jitcdde step attempts per sample: {attempts / N:.0f}")
-    print(f"\n  simulate_batch, 1000 trials at tau = {TAU} (SIMD lanes, {cores} threads): wall "
-          f"{wall['batch'] * 1e3:.1f} ms, CPU {cpu['batch'] * 1e3:.1f} ms (/ {cores} cores: "
-          f"{cpu['batch'] / cores * 1e3:.1f} ms); max |y - y_single| = {batch_error:.1e}")
-    print(f"  simulate_batch, 1000 trials over 1000 delays (sweep build, threaded map): wall "
-          f"{wall['sweep batch'] * 1e3:.1f} ms, CPU {cpu['sweep batch'] * 1e3:.1f} ms")
-    print(f"  warm process start: import symilc {warm[0]:.2f} s, then load_problem + first trial {warm[1]:.3f} s")
-    print(f"  load average during the run: {os.getloadavg()[0]:.1f} on {cores} cores")
+    trial = tables.Table(
+        f"one {N + 1}-sample trial of {MODEL}, tau = {TAU}, rough held input: error against a DOP853 method-of-steps "
+        f"reference (rtol 1e-13), medians of {args.rounds} interleaved rounds",
+        ("method", "max |y - y_ref|", "wall us", "CPU us", "wall / symilc", "CPU / symilc"),
+        [(name, f"{err:.1e}", f"{wall[name] * 1e6:.1f}", f"{cpu[name] * 1e6:.1f}", f"{wall[name] / wall[fast]:.1f}",
+          f"{cpu[name] / cpu[fast]:.1f}") for name, err in errors.items()],
+        (f"jitcdde step attempts per sample: {attempts / N:.0f}.",
+         f"symilc's trials compiled (or loaded from the compile cache) in {prepared:.1f} s before the rounds."))
+    batches = tables.Table(
+        f"many trials and a warm process start ({cores} threads)",
+        ("measured", "wall", "CPU", f"CPU / {cores} cores", "check"),
+        [(f"simulate_batch, 1000 trials at tau = {TAU} (SIMD lanes)", f"{wall['batch'] * 1e3:.1f} ms",
+          f"{cpu['batch'] * 1e3:.1f} ms", f"{cpu['batch'] / cores * 1e3:.1f} ms",
+          f"max |y - y_single| = {batch_error:.1e}"),
+         ("simulate_batch, 1000 trials over 1000 delays (sweep build)", f"{wall['sweep batch'] * 1e3:.1f} ms",
+          f"{cpu['sweep batch'] * 1e3:.1f} ms", f"{cpu['sweep batch'] / cores * 1e3:.1f} ms", "-"),
+         ("warm process start: import symilc", f"{warm[0]:.2f} s", "-", "-", "-"),
+         ("warm process start: `load_problem` + first trial", f"{warm[1]:.3f} s", "-", "-", "-")])
 
     err = max(errors[fast], errors["symilc.simulate (sweep build)"])
     goals = [("one trial through symilc.simulate <= 100 us", wall[fast] <= 100e-6, cpu[fast] <= 100e-6,
@@ -331,11 +346,14 @@ def main() -> None:
               f"wall {wall['batch'] * 1e3:.1f} ms, CPU / {cores} cores {cpu['batch'] / cores * 1e3:.1f} ms"),
              ("warm start (load_problem + first trial) <= 0.5 s", warm[1] <= 0.5, warm[1] <= 0.5, f"{warm[1]:.3f} s"),
              ("every symilc error <= 1e-8", err <= 1e-8, err <= 1e-8, f"{err:.1e}")]
-    print(f"\ngoals ({cores} cores; wall times move with the machine's load, CPU times and ratios much less):")
-    for goal, met_wall, met_cpu, value in goals:
-        verdict = "met" if met_wall else ("met on CPU time" if met_cpu else "MISSED")
-        print(f"  {verdict:16s} {goal}: {value}")
-    plants_table(args.rounds)
+    verdicts = tables.Table(
+        "the goals, judged on wall and on CPU time",
+        ("goal", "measured", "verdict"),
+        [(goal, value, "met" if met_wall else ("met on CPU time" if met_cpu else "MISSED"))
+         for goal, met_wall, met_cpu, value in goals],
+        ("A single-threaded call's wall time is its CPU time plus the time other processes hold the core, so "
+         "CPU time (for the threaded batch: CPU time over the cores) is what an idle machine would show.",))
+    run.emit([trial, batches, verdicts, *plants_table(args.rounds)], args.markdown)
 
 
 if __name__ == "__main__":
