@@ -47,6 +47,9 @@ bench-docs: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/learning.py --model-laws --markdown docs/benchmarks/learning-laws.md
 	$(BIN)/python benchmarks/report.py --markdown docs/benchmarks/report.md
 	$(BIN)/python benchmarks/study.py --samples 2000 --markdown docs/benchmarks/study.md
+	$(BIN)/python benchmarks/simulate.py --markdown docs/benchmarks/simulate.md
+	$(BIN)/python benchmarks/simulate.py --compile --markdown docs/benchmarks/simulate-compile.md
+	$(BIN)/python benchmarks/scaling.py --learn 200,2000,20000,200000 --verify 200,2000 --markdown docs/benchmarks/scaling.md
 
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check symilc tests benchmarks models
