@@ -212,16 +212,20 @@ def plants_table(rounds: int) -> list[tables.Table]:
         batch_u = np.random.default_rng(1).normal(size=(1000, problem.N + 1, m)) * 0.3
         first = symilc.simulate(problem, u, delay=tau)
         symilc.simulate_batch(problem, batch_u[:8], delay=tau)
-        jit = jitcdde_trial(problem, u, tau)
-        x_jit, _ = jit()
+        # jitcdde integrates a continuous-time delay equation; the translation carries no known inputs
+        comparable = not (problem.plant.discrete or problem.plant.known_count)
+        jit = jitcdde_trial(problem, u, tau) if comparable else None
+        x_jit = jit()[0] if comparable else None
         single, batch, jit_times = [], [], []
         for _ in range(rounds):
             single.append(timed(lambda: symilc.simulate(problem, u, delay=tau), 200))
             batch.append(timed(lambda: symilc.simulate_batch(problem, batch_u, delay=tau), 1))
-            jit_times.append(timed(jit, 1))
-        med = [tuple(float(np.median([r[k] for r in v])) for k in (0, 1)) for v in (single, batch, jit_times)]
+            if comparable:
+                jit_times.append(timed(jit, 1))
+        med = [tuple(float(np.median([r[k] for r in v])) for k in (0, 1)) if v else None
+               for v in (single, batch, jit_times)]
         rows.append((name, problem.N, first.steps.substeps, med,
-                     float(np.max(np.abs(first.x - x_jit) / np.maximum(1.0, np.abs(x_jit))))))
+                     float(np.max(np.abs(first.x - x_jit) / np.maximum(1.0, np.abs(x_jit)))) if comparable else None))
     worst_one = max(r[3][0][1] for r in rows)
     worst_batch = max(r[3][1][1] / cores for r in rows)
     table = tables.Table(
@@ -230,9 +234,11 @@ def plants_table(rounds: int) -> list[tables.Table]:
         ("plant", "N", "substeps", "one trial (wall / CPU)", "1000 trials (wall / CPU per core)",
          "jitcdde one trial", "jitcdde / symilc", "x vs jitcdde"),
         [(name, str(N), str(sub), f"{one[0] * 1e6:.0f} / {one[1] * 1e6:.0f} us",
-          f"{thousand[0] * 1e3:.1f} / {thousand[1] / cores * 1e3:.1f} ms", f"{jt[0] * 1e3:.1f} ms",
-          f"{jt[0] / one[0]:.0f}x", f"{diff:.1e}") for name, N, sub, (one, thousand, jt), diff in rows],
-        ("x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|) over the trial.",
+          f"{thousand[0] * 1e3:.1f} / {thousand[1] / cores * 1e3:.1f} ms",
+          "-" if jt is None else f"{jt[0] * 1e3:.1f} ms", "-" if jt is None else f"{jt[0] / one[0]:.0f}x",
+          "-" if diff is None else f"{diff:.1e}") for name, N, sub, (one, thousand, jt), diff in rows],
+        ("x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|) over the trial; '-': a discrete-time plant or one "
+         "with known inputs, which has no jitcdde counterpart here.",
          f"CPU per core: the batch's CPU time over the {cores} cores it runs on.",
          f"goal one trial <= 50 us: {'met' if worst_one <= 50e-6 else 'MISSED'} (worst CPU {worst_one * 1e6:.0f} us); "
          f"goal 1000 trials <= 20 ms: {'met' if worst_batch <= 20e-3 else 'MISSED'} "
