@@ -461,7 +461,8 @@ class _Runner:
             return
         if distributed is None:
             raise SymilcValueError("scheduler", f"{scheduler!r} needs Dask, which is not installed",
-                                   "pip install 'symilc[study]', or give scheduler='processes' or 'serial'")
+                                   "pip install 'dask[distributed]' (a dependency of symilc), or give scheduler='processes' "
+                                   "or 'serial'")
         self.kind = "dask"
         if isinstance(scheduler, distributed.Client):
             self.client, self.own = scheduler, False
