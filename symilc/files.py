@@ -69,14 +69,18 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
 def write_npz(handle: IO, arrays: dict, compress: bool = False) -> None:
     """``arrays`` (name -> array) as a numpy .npz archive on the open binary ``handle``.
 
-    As ``numpy.savez``, but the archive and each member are closed by their own ``with``: a signal that cuts the
-    write short leaves no open zip object for the garbage collector to flush later into a closed file (numpy's
-    savez closes its archive only on success)."""
+    As ``numpy.savez``, but a write cut short (a signal) abandons the archive: no zip object is left for the garbage
+    collector to flush later into the closed file (numpy's savez closes its archive only on success)."""
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    with zipfile.ZipFile(handle, mode="w", compression=method, allowZip64=True) as archive:
+    archive = zipfile.ZipFile(handle, mode="w", compression=method, allowZip64=True)
+    try:
         for name, value in arrays.items():
             with archive.open(f"{name}.npy", mode="w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+        archive.close()
+    except BaseException:
+        archive.fp = None   # abandoned half-written (the caller removes the file): nothing may flush it later
+        raise
 
 
 def host_tag() -> str:

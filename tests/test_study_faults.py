@@ -87,9 +87,11 @@ def test_nothing_listening_fails_at_once(capsys):
 
 def test_lost_workers_are_reported_as_lost_workers(tmp_path):
     """Workers killed while they run a chunk: a SymilcRunError that says so (never an interrupt); the chunks
-    finished before it stay in the folder and the same call resumes to the serial table."""
+    finished before it stay in the folder and the same call resumes to the serial table. Twenty chunks of a few
+    milliseconds each, so that the worker is still busy when the kill lands after the first one (with four, a
+    warm compile cache let it finish them all first)."""
     problem = symilc.load_problem("uncertain_gain")
-    settings = {"samples": 8, "chunk_size": 2, "q_filter": 20.0, "seed": 5}
+    settings = {"samples": 40, "chunk_size": 2, "q_filter": 20.0, "seed": 5}
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                            dashboard_address=None, silence_logs=50)
