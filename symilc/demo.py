@@ -7,9 +7,10 @@ import symilc.shipped
 from symilc.report import report_model
 from symilc.reproduce import reproduce_seed
 
-# Report options per shipped model. The well-posed model runs the paper's law with the zero-phase
-# Q-filter (Butterworth(4), 10 rad/s) that docs/findings.md shows it needs; the others run the law as printed.
-REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}}
+# Report options per shipped model. The well-posed model and the state-dependent gain run the paper's law with
+# the zero-phase Q-filter (Butterworth(4); 10 and 15 rad/s) that verify names as their cure; the others run the
+# law as printed.
+REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}, "state_dependent_gain": {"q_filter": 15.0}}
 
 
 def main() -> None:
