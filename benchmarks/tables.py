@@ -24,10 +24,11 @@ import os
 import platform
 import shlex
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from symilc.files import write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -113,21 +114,11 @@ def command_line(argv: Sequence[str]) -> str:
 
 def write_markdown(path: Path, tables: Sequence[Table], command: str) -> Path:
     """Write ``tables`` to ``path`` as markdown under a line naming ``command`` and the :func:`machine`;
-    atomically (a temporary file in the same folder, then a rename). Returns ``path``."""
+    atomically (``symilc.files.write_text``: a temporary file in the same folder, then a rename). Returns ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = "\n\n".join([f"Made by `{command}` on {machine()}.", *(t.markdown() for t in tables)]) + "\n"
-    handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o644)   # mkstemp's 0600 would make the committed page unreadable to others
-        with os.fdopen(handle, "w") as out:
-            out.write(text)
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    write_text(path, text)   # atomically, with the usual permissions
     return path
 
 
