@@ -249,8 +249,8 @@ def _context(payload: bytes) -> dict:
     """The unpickled (problem, law, plan) and the nominal x_d, once per process and payload."""
     import casadi as ca
 
-    from symilc.design_model import fixed_point
     from symilc.desired import desired_trajectory
+    from symilc.verification import model_fixed_point
 
     token = hashlib.sha256(payload).hexdigest()
     if token not in _CONTEXTS:
@@ -258,10 +258,8 @@ def _context(payload: bytes) -> dict:
             problem, law, plan = pickle.loads(payload)
         if len(_CONTEXTS) >= 4:
             _CONTEXTS.pop(next(iter(_CONTEXTS)))
-        # a model-based law on a plant linear in the state or in discrete time: along its model's fixed point,
-        # as verify takes it (no x_d)
-        own = capabilities(law).gain is None and (problem.plant.is_linear or problem.plant.discrete)
-        desired = None if plan.what == "learn" else fixed_point(problem) if own else desired_trajectory(problem)
+        own = None if plan.what == "learn" else model_fixed_point(problem, law)   # as verify takes it (no x_d)
+        desired = None if plan.what == "learn" else own if own is not None else desired_trajectory(problem)
         _CONTEXTS[token] = {"problem": problem, "law": law, "plan": plan, "desired": desired}
     return _CONTEXTS[token]
 

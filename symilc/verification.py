@@ -483,6 +483,31 @@ def _law(problem, gain, law, q_filter):
     return make_law(law or "paper", problem, gain, **options)
 
 
+def _law_update(problem, law, u, y, x0, delay: float, params=None):
+    """``law.update`` after one trial (u, y, x0) of the loop at ``delay``, running the experiments of a law that
+    measures its gradient by experiments of its own (``extra_trials``) on the same plant; None when one failed."""
+    from symilc.simulation import simulate
+
+    if not capabilities(law).extra_trials:
+        return law.update(u, y, x0)
+    runs = [simulate(problem, ue, x0=xe, delay=delay, disturbances=False, params=params)
+            for ue, xe in law.experiment_inputs(u, y, x0)]
+    if not all(r.success for r in runs):
+        return None
+    return law.update(u, y, x0, experiments=[r.y for r in runs])
+
+
+def model_fixed_point(problem, law):
+    """The point a law without a gain L (model-based, inverse-model, model-free; object or name) is verified along on
+    a plant linear in the state (its sampled map is the same at every point) or in discrete time (x_d and (2) are
+    continuous-time notions): the law's fixed point on the model (``fixed_point``); None for every other law and
+    plant (x_d is sought). One decision for verify and the studies."""
+    local = law is not None and not isinstance(law, str) and capabilities(law).local
+    if not (local or law in MODEL_LAW_NAMES) or not (problem.plant.is_linear or problem.plant.discrete):
+        return None
+    return fixed_point(problem, delay=_design_delay(law))
+
+
 def _design_delay(law) -> float | None:
     """The delay of a model-based law's design model (a ``DesignModel``), else None (the inverse-model and
     model-free laws, a law by name: the fixed point is then sought at the problem's delay)."""
@@ -811,22 +836,13 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
     n = problem.plant.n
     u_d, x0_d = problem.input_samples(near.u, "u_d"), near.x[0]
 
-    extra = capabilities(law).extra_trials
-
     def F(z):
         u, x0 = z[n:].reshape(u_d.shape), z[:n]
         trial = simulate(problem, u, x0=x0, delay=tau, disturbances=False)
         if not trial.success:
             return None
-        if extra:   # the law measures its gradient with experiments of its own: they run on the same plant
-            runs = [simulate(problem, ue, x0=xe, delay=tau, disturbances=False)
-                    for ue, xe in law.experiment_inputs(u, trial.y, x0)]
-            if not all(r.success for r in runs):
-                return None
-            un, xn = law.update(u, trial.y, x0, experiments=[r.y for r in runs])
-        else:
-            un, xn = law.update(u, trial.y, x0)
-        return np.concatenate([np.ravel(xn), np.ravel(un)])
+        out = _law_update(problem, law, u, trial.y, x0, tau)
+        return None if out is None else np.concatenate([np.ravel(out[1]), np.ravel(out[0])])
 
     z_d = np.concatenate([x0_d, u_d.reshape(-1)])
     h = eps * max(1.0, float(np.max(np.abs(z_d))))
@@ -914,8 +930,11 @@ def run_from_start(problem, law, delay: float, params, reference: SampledMap, it
             outcome, why = "diverges", (f"sup|e_{k + 1}| = {sup:.3g} exceeds {budget.start_divergence:g} x "
                                         f"max(1, sup|e_1|) = {budget.start_divergence * max(1.0, errors[0]):.3g}")
             break
-        un, xn = law.update(u, trial.y, x0)
-        un, xn = np.asarray(un, float).reshape(u.shape), np.asarray(xn, float).reshape(-1)
+        out = _law_update(problem, law, u, trial.y, x0, delay, p)
+        if out is None:
+            outcome, why = "diverges", f"an experiment of trial {k + 1} from the declared start failed"
+            break
+        un, xn = np.asarray(out[0], float).reshape(u.shape), np.asarray(out[1], float).reshape(-1)
         z_next = np.concatenate([xn, un.reshape(-1)])
         new = np.where(keep, z_next - z, 0.0)
         if step is not None and float(np.linalg.norm(step)) <= 1e-12 * scale:   # settled to rounding
@@ -1054,17 +1073,16 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     without_gain = gain is None and problem.gain is None and (law is None or isinstance(law, str))
     # a law without L (model-based, inverse-model, model-free): (7) and (6) are conditions of the paper's law,
     # whatever gain the model file declares for it
-    model_based = gain is None and law is not None and not isinstance(law, str) and capabilities(law).local
+    local = law is not None and not isinstance(law, str) and capabilities(law).local
+    model_based = gain is None and local
     gain = None if without_gain or model_based else as_gain(gain, problem)
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
-    local = law is not None and not isinstance(law, str) and capabilities(law).local
-    gain_law = not (model_based or local or law in MODEL_LAW_NAMES)
-    if desired is None and not gain_law and (problem.plant.is_linear or problem.plant.discrete):
-        # a model-based law on a plant linear in the state (its sampled map is the same at every point) or in
-        # discrete time (x_d and (2) are continuous-time notions): along the law's fixed point on the model
-        desired = fixed_point(problem, delay=_design_delay(law))
+    gain_law = not (local or law in MODEL_LAW_NAMES)
+    own = None if desired is not None else model_fixed_point(problem, law)
+    if own is not None:
+        desired = own
         why = ("the plant is linear in the state, so the model-based law's sampled map is the same at every point"
                if problem.plant.is_linear else "a discrete-time plant: x_d of (2) is a continuous-time notion")
         checks = [Check("A1 desired trajectory", None, "x_d on [0, T + tau2] with (2)", "unknown", f"not sought: {why}",
@@ -1237,12 +1255,12 @@ def _scenario(tau, pt, m) -> Scenario:
 
 def _converges(maps) -> bool | None:
     """True when every map converges, False when one diverges, else None (nothing computed counts as None)."""
-    decisions = [m.verdict.decision if isinstance(m, SampledMap) else Decision.UNKNOWN for m in maps.values()]
-    if not decisions:
+    verdicts = [m.verdict if isinstance(m, SampledMap) else None for m in maps.values()]
+    if not verdicts:
         return None
-    if Decision.DIVERGES in decisions:
+    if any(v is not None and v.decision is Decision.DIVERGES for v in verdicts):
         return False
-    return True if all(d in (Decision.CONVERGES, Decision.FIXED_POINT_FAMILY) for d in decisions) else None
+    return True if all(v is not None and v.converges for v in verdicts) else None
 
 
 def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str:

@@ -103,3 +103,18 @@ def test_bad_input_names_the_field(siso):
                           delay_bounds=(0.0, 0.0))
     with pytest.raises(symilc.SymilcValueError, match="inputs as outputs"):
         symilc.ModelFreeLaw(wide, step=1.0)
+
+
+def test_the_loops_verify_runs_give_a_model_free_law_its_experiments(siso, jacobian):
+    """verify's runs of the loop (the confirmation, the run from the declared start) update a model-free law with the
+    experiments it asks for, run on the same plant: the same step as the law given them by hand."""
+    from symilc.verification import _law_update
+
+    law = symilc.ModelFreeLaw(siso, step=1.5 / np.linalg.norm(jacobian, 2) ** 2)
+    trial = symilc.simulate(siso, siso.u0, x0=siso.x0, disturbances=False)
+    u, x0 = _law_update(siso, law, siso.u0, trial.y, siso.x0, siso.delay)
+    by_hand = law.update(siso.u0, trial.y, siso.x0, experiments=[
+        symilc.simulate(siso, ue, x0=xe, disturbances=False).y for ue, xe in law.experiment_inputs(siso.u0, trial.y,
+                                                                                                   siso.x0)])
+    np.testing.assert_allclose(u, by_hand[0], rtol=0, atol=0)
+    np.testing.assert_allclose(x0, by_hand[1], rtol=0, atol=0)
