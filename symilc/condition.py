@@ -219,6 +219,7 @@ def relative_degrees(problem, timepts, states, along: str, tol: float = 1e-10) -
     x, xt, t = plant.x, plant.x_tau, plant.t
     args = [t, x, xt, plant.p]
     drift = plant.f + plant.w
+    b_scale = max(1.0, float(np.max(np.abs(plant.functions().input_matrices(timepts, states, plant.nominal_params)))))
     degrees = []
     for i in range(plant.r):
         h, found = plant.g[i], None
@@ -226,8 +227,7 @@ def relative_degrees(problem, timepts, states, along: str, tol: float = 1e-10) -
             hx = ca.jacobian(h, x)
             fun = ca.Function("coefficient", args, [ca.densify(hx @ plant.B), ca.densify(hx)])
             coef, grad = pointwise.evaluate(fun, timepts.size, timepts, states.T, states.T, plant.nominal_params)
-            scale = max(1.0, float(np.max(np.abs(grad)))) * max(1.0, float(np.max(np.abs(
-                plant.functions().input_matrices(timepts, states, plant.nominal_params)))))
+            scale = max(1.0, float(np.max(np.abs(grad)))) * b_scale
             if float(np.max(np.abs(coef))) > tol * scale:
                 found = k
                 break

@@ -161,7 +161,7 @@ def fixed_point(problem, delay: float | None = None, params=None, iterations: in
     delay = problem.delay if delay is None else problem.check_delay(delay)
     params = plant.nominal_params if params is None else np.asarray(params, dtype=float)
     u, x0, yd = problem.u0.copy(), problem.x0, problem.reference_samples()
-    steps, settled, last = 0, False, np.inf
+    steps, settled, last, lin = 0, False, np.inf, None
     for step in range(1, iterations + 1):
         steps = step
         lin = linearize_trial(problem, u, x0, delay=delay, params=params)
@@ -176,11 +176,12 @@ def fixed_point(problem, delay: float | None = None, params=None, iterations: in
         else:
             du = lsqr(lin.operator(), e.reshape(-1), damp=np.sqrt(damping), atol=1e-14, btol=1e-14,
                       iter_lim=lsqr_steps)[0].reshape(u.shape)
-        u, last = u + du, size
+        u, last, lin = u + du, size, None   # lin was at the previous u
         if plant.is_linear or np.linalg.norm(du) <= tol * max(1.0, np.linalg.norm(u)):
             settled = True
             break
-    lin = linearize_trial(problem, u, x0, delay=delay, params=params)
+    if lin is None:   # the loop did not stop where it had just linearized
+        lin = linearize_trial(problem, u, x0, delay=delay, params=params)
     miss = np.linalg.norm(yd - lin.y, axis=1)
     t = problem.timepts
     spline = CubicSpline(t, lin.x, axis=0)

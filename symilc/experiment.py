@@ -126,11 +126,8 @@ def read_trial(path, problem, need_y: bool = True) -> Trial:
         arrays = read_npz(path, "trial file", fix, {"t": count, "u": count * plant.m, "x0": plant.n,
                                                     "y": count * plant.r}, optional=("y",),
                           fields={name: f"trial {name}" for name in ("t", "u", "y", "x0")})
-        try:
-            t, u, x0 = (np.asarray(arrays[k], dtype=float) for k in ("t", "u", "x0"))
-            y = np.asarray(arrays["y"], dtype=float) if "y" in arrays else None
-        except (ValueError, TypeError) as exc:
-            raise SymilcValueError("trial file", f"{str(path)!r} holds arrays that are not numbers ({exc})", fix) from exc
+        t, u, x0 = (np.asarray(arrays[k], dtype=float) for k in ("t", "u", "x0"))   # read_npz admits numbers only
+        y = np.asarray(arrays["y"], dtype=float) if "y" in arrays else None
         u = _columns(u)
         if y is not None:
             y = _columns(y)

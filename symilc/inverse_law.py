@@ -34,6 +34,7 @@ import numpy as np
 from symilc.errors import SymilcValueError
 from symilc.law_protocol import LawCapabilities
 from symilc.laws import LearningLaw, as_q_filter
+from symilc.model_certificate import reached_norm, reached_samples
 from symilc.model_laws import NormOptimalLaw
 from symilc.problem import as_floats
 
@@ -152,9 +153,7 @@ class InverseLaw(LearningLaw):
         P_u, P_e = self.lifted()
         if self.q_filter is not None:
             return float(np.linalg.norm(P_u - P_e @ dy_du, 2))
-        reached = np.any(dy_du != 0, axis=1)
-        E = np.eye(dy_du.shape[0]) - dy_du @ P_e
-        return float(np.linalg.norm(E[np.ix_(reached, reached)], 2)) if reached.any() else 0.0
+        return reached_norm(np.eye(dy_du.shape[0]) - dy_du @ P_e, reached_samples(dy_du))
 
     def local_law(self, u, x0, dy_du: np.ndarray, dy_dx0: np.ndarray) -> tuple[InverseLaw, float, bool]:
         """(the law itself, its ``monotone_norm`` on the true plant, False): affine, so it is its own local law."""

@@ -17,9 +17,15 @@ from scipy.special import softmax
 from symilc.errors import SymilcValueError
 
 
-def _reached(*blocks: np.ndarray) -> np.ndarray:
+def reached_samples(*blocks: np.ndarray) -> np.ndarray:
     """The error samples some column of the blocks of J_true reaches (its nonzero rows)."""
     return np.any(np.hstack(blocks) != 0, axis=1)
+
+
+def reached_norm(E: np.ndarray, reached=None) -> float:
+    """||E||_2 on the error samples ``reached`` (a mask; default all), 0 where none is reached."""
+    W = E if reached is None else E[np.ix_(reached, reached)]
+    return float(np.linalg.norm(W, 2)) if W.size else 0.0
 
 
 class ModelCertificate:
@@ -95,7 +101,7 @@ class ModelCertificate:
         twin._settings = {**self._settings, "u_max": None, "du_max": None, "y_max": None, "u_total_max": None,
                           "robust": twin.robust,
                           "weights": None if weights is None else [w for *_, w in twin.scenarios]}
-        twin._program = twin._factor = None
+        twin._program = twin._factor = twin._gram = None
         return twin
 
     def worst_weights(self, G_true: np.ndarray, refine: int = 20) -> tuple[float, np.ndarray]:
@@ -110,7 +116,7 @@ class ModelCertificate:
         normal = [(G.T * qe) @ G for _, _, G in self._models]
         rhs = [G.T * qe for _, _, G in self._models]
         reg = np.diag(self._reg())
-        eye, reached = np.eye(G_true.shape[0]), _reached(G_true)
+        eye, reached = np.eye(G_true.shape[0]), reached_samples(G_true)
 
         def norm(lam: np.ndarray) -> float:
             K = cho_solve(cho_factor(sum(a * H for a, H in zip(lam, normal, strict=True)) + reg),
@@ -135,11 +141,8 @@ class ModelCertificate:
         decreases monotonically. A sample no input or x(0) step reaches (a zero row of J_true: e(0) under a fixed
         reset) keeps its value from trial to trial, so it is left out: the others form an invariant subspace."""
         q = np.sqrt(self._qe())
-        W = q[:, None] * E / q[None, :]
-        if reached is not None:
-            W = W[np.ix_(reached, reached)]
-        return float(np.linalg.norm(W, 2)) if W.size else 0.0
+        return reached_norm(q[:, None] * E / q[None, :], reached)
 
     def error_norm(self, dy_du: np.ndarray, dy_dx0: np.ndarray) -> float:
         """``weighted_norm`` of ``error_map`` on the error samples the true plant's input and x(0) steps reach."""
-        return self.weighted_norm(self.error_map(dy_du, dy_dx0), _reached(dy_du, dy_dx0 @ self.P0))
+        return self.weighted_norm(self.error_map(dy_du, dy_dx0), reached_samples(dy_du, dy_dx0 @ self.P0))

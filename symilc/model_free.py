@@ -30,6 +30,7 @@ import numpy as np
 from symilc.errors import SymilcValueError
 from symilc.law_protocol import LawCapabilities
 from symilc.laws import LearningLaw
+from symilc.model_certificate import reached_norm, reached_samples
 from symilc.problem import as_floats, check_problem
 
 EXPERIMENTS = 2   # extra experiments per update: the mean input and the mean input plus the reversed error
@@ -116,9 +117,7 @@ class ModelFreeLaw(LearningLaw):
     def local_law(self, u, x0, dy_du: np.ndarray, dy_dx0: np.ndarray) -> tuple[GradientTwin, float, bool]:
         """(the affine law u + beta R J R e, ||I - beta J R J R||_2 on the reached samples, False)."""
         K = self.step * self.reversed_map(dy_du)
-        reached = np.any(dy_du != 0, axis=1)
-        E = np.eye(dy_du.shape[0]) - dy_du @ K
-        norm = float(np.linalg.norm(E[np.ix_(reached, reached)], 2)) if reached.any() else 0.0
+        norm = reached_norm(np.eye(dy_du.shape[0]) - dy_du @ K, reached_samples(dy_du))
         return GradientTwin(self, K), norm, False
 
     def describe(self) -> dict:

@@ -122,6 +122,7 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
         self._models = None if self.relinearize else self._linearize(*self.point)
         self._program = None
         self._factor = None   # the Cholesky factor of the normal matrix for the fixed models
+        self._gram = None     # (models, sum_s w_s G_s^T Qe G_s): damping changes only the diagonal added to it
         self.cg_info = None   # (steps, relative residual) of the last CG solve
 
     def _qe(self) -> np.ndarray:
@@ -340,7 +341,9 @@ class NormOptimalLaw(ModelBasedLaw):
         if self.dense:
             factor = self._factor if fixed else None
             if factor is None:
-                factor = cho_factor(sum(w * (G.T * qe) @ G for _, w, G in models) + np.diag(reg))
+                if self._gram is None or self._gram[0] is not models:
+                    self._gram = (models, sum(w * (G.T * qe) @ G for _, w, G in models))
+                factor = cho_factor(self._gram[1] + np.diag(reg))
                 if fixed:
                     self._factor = factor
             return cho_solve(factor, rhs.T).T
@@ -511,7 +514,7 @@ class NewtonLaw(NormOptimalLaw):
         for step in range(self.inner):
             fits = sum(w * self._adjoint(lin, G, (r * qe)[None])
                        for (lin, w, G), (r, _) in zip(models, residuals, strict=True))
-            rhs = fits - (self._reg() - self._s()) * d - self._s() * (U_ext + d)
+            rhs = fits - self._reg() * d - self._s() * U_ext
             damping, accepted = 1.0, None
             while accepted is None:
                 move = self._solve(models, rhs, damping)

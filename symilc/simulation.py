@@ -995,9 +995,8 @@ def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None
 
 
 def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
-    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed)."""
-    if build not in BUILDS:
-        raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
+    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed); ``build``
+    checked by the caller."""
     if build == "sweep" and not problem.plant.discrete:
         return _compiled_trial(problem, substeps, None), False
     return _compiled_trial(problem, substeps, tau), True
