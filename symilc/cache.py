@@ -17,8 +17,8 @@ the cache can run code as the user. The rules:
   Anything else (a planted library, a changed mode, a wrong hash, no sidecar) is not loaded: the
   caller rebuilds it, and the reason is said once.
 - **Builds.** A library is compiled in a private ``build_folder`` of the cache and moved into place
-  complete; the build folders and partial files of a process that was killed are removed by the next
-  build on the same host.
+  complete; the build folders of a process that was killed are removed by the next build on the same
+  host, and its partial files (``files.atomic_write``'s) by the next write of the same file.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from symilc.errors import SymilcWarning
-from symilc.files import host_tag, remove_stale
+from symilc.files import atomic_write, host_tag, remove_stale
 
 SIDECAR = ".sha256"
 _LOCK = threading.Lock()
@@ -145,6 +145,12 @@ def _digest(path: Path) -> str:
     return sha.hexdigest()
 
 
+def _record_digest(target: Path, digest: str) -> None:
+    """``digest`` written (atomically, mode 0600) to ``target``'s sidecar, before ``target`` itself is put in place."""
+    with atomic_write(target.with_name(target.name + SIDECAR), permissions=0o600) as handle:
+        handle.write((digest + "\n").encode("ascii"))
+
+
 def _file_problem(path: Path) -> str | None:
     try:
         info = os.lstat(path)
@@ -192,22 +198,18 @@ def store_file(built, target, mode: int = 0o700) -> Path:
     recorded in ``target``'s sidecar (written atomically, mode 0600)."""
     built, target = Path(built), Path(target)
     os.chmod(built, mode)
-    _write_private(target.with_name(target.name + SIDECAR), (_digest(built) + "\n").encode("ascii"))
+    _record_digest(target, _digest(built))
     os.replace(built, target)
     return target
 
 
 def store_text(target, text: str) -> Path:
-    """``text`` stored at ``target`` in the cache (atomically, mode 0600) with its recorded hash."""
-    target = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=_temporary_prefix("part"), suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(text.encode("utf-8"))
-        store_file(tmp, target, 0o600)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """``text`` stored at ``target`` in the cache (atomically, mode 0600) with its recorded hash (of the bytes in
+    hand: the file is not read back)."""
+    target, content = Path(target), text.encode("utf-8")
+    _record_digest(target, hashlib.sha256(content).hexdigest())
+    with atomic_write(target, permissions=0o600) as handle:
+        handle.write(content)
     return target
 
 
@@ -220,7 +222,7 @@ def _temporary_prefix(kind: str) -> str:
     return f".{kind}.{host_tag()}-{os.getpid()}."
 
 
-_STALE = r"\.(?:build|part)\.{host}-(\d+)\..*"
+_STALE = r"\.build\.{host}-(\d+)\..*"   # a partial file is atomic_write's: removed by the next write of its target
 
 
 @contextlib.contextmanager
@@ -230,16 +232,3 @@ def build_folder(parent) -> Iterator[Path]:
     remove_stale(parent, _STALE.format(host=re.escape(host_tag())))
     with tempfile.TemporaryDirectory(prefix=_temporary_prefix("build"), dir=parent) as tmp:
         yield Path(tmp)
-
-
-def _write_private(path: Path, content: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=_temporary_prefix("part"), suffix=".tmp", dir=path.parent)   # mkstemp: 0600
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(content)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

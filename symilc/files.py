@@ -34,7 +34,7 @@ from symilc.errors import SymilcValueError
 
 
 @contextlib.contextmanager
-def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
+def atomic_write(path, mode: str = "wb", permissions: int | None = None) -> Iterator[IO]:
     """Open a temporary file beside ``path`` for writing; on success it replaces ``path``, on error it is removed.
 
     Parameters
@@ -43,6 +43,8 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
         The file to (re)write; its folder must exist.
     mode : str
         "wb" (bytes) or "w" (text, UTF-8).
+    permissions : int, optional
+        The file's mode bits (e.g. 0o600 for a private file); default the usual ones, 0666 less the umask.
 
     Returns
     -------
@@ -57,9 +59,11 @@ def atomic_write(path, mode: str = "wb") -> Iterator[IO]:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
+        if permissions is None:
+            umask = os.umask(0)
+            os.umask(umask)
+            permissions = 0o666 & ~umask   # mkstemp makes 0600; give the file the usual permissions
+        os.chmod(tmp, permissions)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

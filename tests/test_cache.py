@@ -126,7 +126,8 @@ def test_a_parent_others_can_write_makes_the_folder_unsafe(tmp_path):
 
 @needs_gcc
 def test_a_killed_build_leaves_nothing_the_next_build_keeps(fresh):
-    """A build folder and a partial file of a process that is gone are removed by the next build; a live one stays."""
+    """A build folder of a process that is gone is removed by the next build, a live one stays; a partial file of a
+    store cut short is removed by the next store of the same file."""
     from symilc.files import host_tag
 
     folder = cache.cache_dir()
@@ -135,9 +136,30 @@ def test_a_killed_build_leaves_nothing_the_next_build_keeps(fresh):
     stale_dir = folder / f".build.{host_tag()}-{dead.pid}.abcdefgh"
     stale_dir.mkdir()
     (stale_dir / "trial.c").write_text("half")
-    stale_file = folder / f".part.{host_tag()}-{dead.pid}.abcdefgh.tmp"
+    target = folder / "lanes.c"
+    stale_file = folder / f".{target.name}.{host_tag()}-{dead.pid}.abcdefgh.tmp"
     stale_file.write_text("half")
     live = folder / f".build.{host_tag()}-{os.getpid()}.abcdefgh"
     live.mkdir()
     np.testing.assert_allclose(_run(decay_problem("after a killed build")).x[-1, 0], np.exp(-1.0), rtol=1e-7)
-    assert not stale_dir.exists() and not stale_file.exists() and live.exists()
+    assert not stale_dir.exists() and live.exists()
+    cache.store_text(target, "whole")
+    assert not stale_file.exists() and cache.read_trusted_text(target) == "whole"
+
+
+def test_stored_text_is_private_and_hashed_without_reading_it_back(fresh, monkeypatch):
+    """store_text writes the file and its sidecar with mode 0600 and records the SHA-256 of the bytes it was given
+    (hashlib's, computed here independently); it never opens the file it wrote to hash it."""
+    import hashlib
+
+    folder = cache.cache_dir()
+    target = folder / "code.c"
+    text = "int f(void) { return 1; }  /* é */\n"
+    monkeypatch.setattr(cache, "_digest", lambda path: pytest.fail(f"store_text read {path} back"))
+    cache.store_text(target, text)
+    monkeypatch.undo()
+    sidecar = folder / ("code.c" + cache.SIDECAR)
+    assert sidecar.read_text().strip() == hashlib.sha256(text.encode("utf-8")).hexdigest()
+    assert (target.stat().st_mode & 0o777) == 0o600 and (sidecar.stat().st_mode & 0o777) == 0o600
+    assert cache.trusted(target) and cache.read_trusted_text(target) == text
+    assert sorted(p.name for p in folder.iterdir()) == ["code.c", "code.c" + cache.SIDECAR]   # no temporary left

@@ -28,6 +28,20 @@ def test_round_trip_and_permissions(tmp_path):
         os.umask(umask)
 
 
+def test_permissions_are_the_callers_when_given(tmp_path):
+    """``permissions`` sets the mode bits whatever the umask (a private file: 0600), replacing an existing file's."""
+    target = tmp_path / "private.bin"
+    target.write_bytes(b"old")
+    os.chmod(target, 0o644)
+    umask = os.umask(0)
+    try:
+        with atomic_write(target, permissions=0o600) as handle:
+            handle.write(b"new")
+    finally:
+        os.umask(umask)
+    assert target.read_bytes() == b"new" and (target.stat().st_mode & 0o777) == 0o600
+
+
 def test_error_mid_write_leaves_the_old_file(tmp_path):
     target = tmp_path / "a.bin"
     target.write_bytes(b"old")
