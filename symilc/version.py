@@ -1,13 +1,12 @@
-"""symilc's version, as installed: the one place it is read (a leaf)."""
+"""symilc's version: the one place it is written (a leaf). The packaging reads it from here
+(``pyproject.toml``: ``[tool.setuptools.dynamic]``), so the version a tree reports is the tree's own, whatever
+distribution is installed beside it."""
 
 from __future__ import annotations
 
-from importlib import metadata
+VERSION = "0.2.0"
 
 
 def version() -> str:
-    """The installed distribution's version, or "unknown (not installed)" when run from a bare source tree."""
-    try:
-        return metadata.version("symilc")
-    except metadata.PackageNotFoundError:
-        return "unknown (not installed)"
+    """symilc's version (``VERSION``)."""
+    return VERSION

@@ -37,6 +37,23 @@ def test_version(capsys):
     assert exc.value.code == 0 and capsys.readouterr().out.startswith("symilc 0.")
 
 
+def test_version_is_the_trees_own_and_the_packagings(capsys, monkeypatch):
+    """--version reads symilc/version.py (not the metadata of whatever distribution is installed), and the packaging
+    takes its version from there too: one source."""
+    import tomllib
+    from pathlib import Path
+
+    import symilc.version
+
+    monkeypatch.setattr(symilc.version, "VERSION", "9.8.7")
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.strip() == "symilc 9.8.7"
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert "version" not in project["project"] and "version" in project["project"]["dynamic"]
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "symilc.version.VERSION"}
+
+
 @pytest.mark.parametrize("command", ["verify", "synthesize", "learn", "trial", "report", "reproduce"])
 def test_every_help_states_the_exit_codes(command):
     parser = build_parser()

@@ -9,13 +9,13 @@ import re
 import shutil
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
 
 import symilc
 from symilc.cli import build_parser
+from symilc.version import VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -79,7 +79,7 @@ def test_the_command_pages_carry_the_options_of_the_parser(site):
 
 def test_the_changelog_names_the_version_and_is_on_the_site(site):
     """The newest changelog entry is the package's version (semantic versioning: MAJOR.MINOR.PATCH)."""
-    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    version = VERSION   # symilc/version.py, which the packaging reads (pyproject.toml: dynamic)
     assert re.fullmatch(r"\d+\.\d+\.\d+", version)
     headings = re.findall(r"^## (\S+)", (ROOT / "CHANGELOG.md").read_text(), re.M)
     assert headings[0] == version
