@@ -221,15 +221,12 @@ def _restore(cls, state):
 
 
 class _Pickler(pickle.Pickler):
-    """Pickles a Problem and its Plant without their compiled caches, simulators and trial derivatives (a worker
-    builds its own)."""
+    """Pickles a Plant without its compiled functions (a worker builds its own); a Problem pickles as its own
+    ``__getstate__`` says (without the trial derivatives)."""
 
     def reducer_override(self, obj):
-        if type(obj) in (Problem, Plant):
-            state = {k: v for k, v in obj.__dict__.items() if k not in ("_simulators", "_derivatives")}
-            if type(obj) is Plant:
-                state["_functions"] = None
-            return _restore, (type(obj), state)
+        if type(obj) is Plant:
+            return _restore, (Plant, {**obj.__dict__, "_functions": None})
         return NotImplemented
 
 

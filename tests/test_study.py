@@ -304,3 +304,22 @@ def test_worst_samples_feed_back_into_the_verifier(problem, serial):
                       ("b", "not numeric")):
         with pytest.raises(symilc.SymilcError, match=f"^parameters: .*{what}"):
             symilc.verify(problem, parameters=bad, confirm=0)
+
+
+def test_the_payload_ships_no_compiled_cache():
+    """What a study ships to its workers: the Problem as its ``__getstate__`` says (no trial derivatives) and the
+    Plant without its compiled functions; both caches here hold something that cannot be pickled at all."""
+    import pickle
+
+    import casadi as ca
+
+    problem = symilc.load_problem("linear_delay")
+    problem.__dict__["_derivatives"] = {"cached": lambda: None}
+    problem.plant.__dict__["_functions"] = lambda: None
+    plan = {"what": "verify"}
+    with ca.global_unpickle_context():
+        shipped, law, back = pickle.loads(studies._payload(problem, "paper", plan))
+    assert "_derivatives" not in shipped.__dict__ and shipped.plant._functions is None
+    assert law == "paper" and back == plan and shipped.name == problem.name and shipped.N == problem.N
+    fresh = symilc.load_problem("linear_delay")
+    np.testing.assert_array_equal(symilc.simulate(shipped, shipped.u0).y, symilc.simulate(fresh, fresh.u0).y)
