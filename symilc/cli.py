@@ -209,7 +209,8 @@ def _run_verify(args) -> int:
     problem = load_problem(args.model)
     gain = _gain(args, problem)
     as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
-    law = _make_law(args, problem, gain) if as_object else _refuse_model_options(args) or args.law
+    _check_law_options(args)
+    law = _make_law(args, problem, gain) if as_object else args.law
     q_filter = None if as_object else args.q_filter   # a law object carries its own Q
     if args.max_products is not None and args.max_products < 1:
         raise SymilcValueError("--max-products", f"is {args.max_products}", "give a number of products >= 1")
@@ -225,11 +226,7 @@ def _run_verify(args) -> int:
 def _after_verify(args, verdict):
     from symilc import hints
 
-    if args.law in MODEL_LAW_CHOICES:
-        return None if verdict.converges is not True else hints.Hint(
-            "verify certifies convergence: run the learning loop", hints.command("symilc", "learn", args.model,
-                                                                                  "--law", args.law))
-    return hints.after_verify(args.model, verdict, args.gain, args.q_filter)
+    return hints.after_verify(args.model, verdict, _law_options(args))
 
 
 PAPER_LAW_CHOICES = ("paper", "d", "p")
@@ -259,100 +256,86 @@ def _add_model_law_options(sub) -> None:
                             "earlier once a step no longer decreases the model-corrected objective; 1: one step)")
 
 
-def _refuse_model_options(args) -> None:
-    """A SymilcValueError when an option of the model-based laws is given with --law paper|d|p."""
-    model_options = {"--weights": args.weights, "--robust": args.robust, "--u-max": args.u_max,
-                     "--du-max": args.du_max, "--fixed-x0": args.fixed_x0 or None, "--inner": args.inner,
-                     "--gamma": args.gamma, "--step": args.step, "--y-max": args.y_max,
-                     "--u-total-max": args.u_total_max}
-    given = [name for name, value in model_options.items() if value is not None]
-    if given:
-        raise SymilcValueError(given[0], f"does not apply to --law {args.law}",
-                               "use it with --law noilc|newton|gradient, or leave it out")
+# The laws each option of _add_gain and _add_law applies to: the one place that decides "does not apply to this law"
+# (_check_law_options) and the one list of the options that name a law, copied into the next-step hints
+# (_law_options). A new law option is one more entry here and one add_argument in _add_law.
+CONSTRAINED_LAWS = ("noilc", "newton")   # the laws that solve a program on the model: robust, bounded
+LAW_OPTIONS = {
+    "--gain": PAPER_LAW_CHOICES, "--force": PAPER_LAW_CHOICES,
+    "--q-filter": PAPER_LAW_CHOICES + ("inverse",), "--lead": ("p",),
+    "--weights": CONSTRAINED_LAWS + ("gradient", "inverse"),
+    "--robust": CONSTRAINED_LAWS, "--u-max": CONSTRAINED_LAWS, "--du-max": CONSTRAINED_LAWS,
+    "--y-max": CONSTRAINED_LAWS, "--u-total-max": CONSTRAINED_LAWS,
+    "--fixed-x0": CONSTRAINED_LAWS + ("gradient",),
+    "--gamma": ("inverse",), "--step": ("model-free",), "--inner": ("newton",),
+}
+SYNTHESIS_OPTIONS = {"--structure": PAPER_LAW_CHOICES, "--local": PAPER_LAW_CHOICES}   # report's own gain
+# how many numbers --weights takes per law, and what they are
+WEIGHTS = {"noilc": ((2, 3), "QE R or QE R S"), "newton": ((2, 3), "QE R or QE R S"), "gradient": ((1,), "QE"),
+           "inverse": ((1,), "R (the inverse's regularization)")}
+
+
+def _given(args, flag: str):
+    """The value of option ``flag`` in ``args``, or None when it was not given (or the command has no such option)."""
+    value = getattr(args, flag[2:].replace("-", "_"), None)
+    return None if value is False else value
+
+
+def _check_law_options(args, table=LAW_OPTIONS) -> None:
+    """A SymilcValueError naming the first option given that does not apply to ``args.law`` (``table``: option ->
+    the laws it applies to), or a --weights of the wrong length for the law."""
+    for flag, laws in table.items():
+        if _given(args, flag) is not None and args.law not in laws:
+            raise SymilcValueError(flag, f"does not apply to --law {args.law}",
+                                   f"use it with --law {'|'.join(laws)}, or leave it out")
+    if _given(args, "--weights") is not None:
+        counts, meaning = WEIGHTS[args.law]
+        if len(args.weights) not in counts:
+            raise SymilcValueError("--weights", f"has {len(args.weights)} numbers for --law {args.law}",
+                                   f"give {meaning}")
+
+
+def _law_options(args) -> dict:
+    """{option: value} of the law the user gave: --law (unless the default) and the LAW_OPTIONS given, for a next
+    step that runs the same law (``hints.law_flags`` writes them)."""
+    options = {"--law": None if args.law == "paper" else args.law, **{flag: _given(args, flag) for flag in LAW_OPTIONS}}
+    return {flag: value for flag, value in options.items() if value is not None}
+
+
+def _paper_options(args) -> dict:
+    """The options of a law of the paper's family besides its gain and Q (``make_law``'s): --lead."""
+    return {} if args.lead is None else {"lead": args.lead}
 
 
 def _make_law(args, problem, gain):
-    """The law the options name, with ``gain`` (from ``_gain``); options of the other family are refused (exit 2)."""
+    """The law the options name, with ``gain`` (from ``_gain``); an option that does not apply to it is refused."""
+    _check_law_options(args)
     if args.law in PAPER_LAW_CHOICES:
-        _refuse_model_options(args)
         from symilc.laws import make_law
 
-        if args.lead is not None and args.law != "p":
-            raise SymilcValueError("--lead", f"does not apply to --law {args.law}", "use it with --law p")
-        lead = {} if args.lead is None else {"lead": args.lead}
-        return make_law(args.law, problem, gain, q_filter=args.q_filter, **lead)
+        return make_law(args.law, problem, gain, q_filter=args.q_filter, **_paper_options(args))
+    weights = args.weights or []
+    if args.law == "inverse":
+        from symilc.inverse_law import InverseLaw
+
+        given = {"R": weights[0] if weights else None, "gamma": args.gamma}
+        return InverseLaw(problem, q_filter=args.q_filter, **{k: v for k, v in given.items() if v is not None})
+    if args.law == "model-free":
+        from symilc.model_free import ModelFreeLaw
+
+        if args.step is None:
+            raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
+                                   "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
+        return ModelFreeLaw(problem, step=args.step)
     from symilc.model_laws import MODEL_LAWS
 
-    if args.lead is not None:
-        raise SymilcValueError("--lead", f"does not apply to --law {args.law}", "use it with --law p")
-    if args.law == "inverse":
-        return _inverse_law(args, problem)
-    if args.law == "model-free":
-        return _model_free_law(args, problem)
-    for name, value, law in (("--gamma", args.gamma, "inverse"), ("--step", args.step, "model-free")):
-        if value is not None:
-            raise SymilcValueError(name, f"does not apply to --law {args.law}", f"use it with --law {law}")
-    for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
-        if value is not None:
-            raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
-                                   "leave it out, or use --law paper|d|p")
-    weights = args.weights or []
-    if args.law == "gradient":
-        extra = {"--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max, "--y-max": args.y_max,
-                 "--u-total-max": args.u_total_max}
-        given = [name for name, value in extra.items() if value is not None]
-        if given or len(weights) > 1:
-            raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
-                                   "give at most --weights QE; robust and bounds need --law noilc|newton")
-        if args.inner is not None:
-            raise SymilcValueError("--inner", "does not apply to --law gradient", "use it with --law newton")
-        options = {"Qe": weights[0]} if weights else {}
-    else:
-        if weights and len(weights) not in (2, 3):
-            raise SymilcValueError("--weights", f"has {len(weights)} numbers", "give QE R or QE R S")
-        options = dict(zip(("Qe", "R", "S"), weights, strict=False))
-        options.update(u_max=args.u_max, du_max=args.du_max, y_max=args.y_max, u_total_max=args.u_total_max)
-        if args.robust is not None:
-            options.update(scenarios="vertices", robust=args.robust)
-        if args.inner is not None:
-            if args.law != "newton":
-                raise SymilcValueError("--inner", f"does not apply to --law {args.law}",
-                                       "use it with --law newton (the law that solves on the model), or leave it out")
-            options["inner"] = args.inner
+    options = dict(zip(("Qe", "R", "S"), weights, strict=False))
+    given = {"u_max": args.u_max, "du_max": args.du_max, "y_max": args.y_max, "u_total_max": args.u_total_max,
+             "inner": args.inner}
+    options.update({k: v for k, v in given.items() if v is not None})
+    if args.robust is not None:
+        options.update(scenarios="vertices", robust=args.robust)
     return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
-
-
-def _inverse_law(args, problem):
-    """--law inverse: Q (u_k + gamma L e_k), L the model's lifted inverse; --q-filter, --gamma and --weights R."""
-    from symilc.inverse_law import InverseLaw
-
-    given = {"--gain": args.gain, "--robust": args.robust, "--u-max": args.u_max, "--du-max": args.du_max,
-             "--inner": args.inner, "--fixed-x0": args.fixed_x0 or None, "--step": args.step, "--y-max": args.y_max,
-             "--u-total-max": args.u_total_max}
-    wrong = [name for name, value in given.items() if value is not None]
-    if wrong or (args.weights and len(args.weights) != 1):
-        raise SymilcValueError(wrong[0] if wrong else "--weights", "does not apply to --law inverse",
-                               "give --gamma, --q-filter and at most --weights R (the inverse's regularization)")
-    options = {"R": args.weights[0]} if args.weights else {}
-    if args.gamma is not None:
-        options["gamma"] = args.gamma
-    return InverseLaw(problem, q_filter=args.q_filter, **options)
-
-
-def _model_free_law(args, problem):
-    """--law model-free: the gradient from two experiments per update; --step (required), nothing else."""
-    from symilc.model_free import ModelFreeLaw
-
-    given = {"--gain": args.gain, "--q-filter": args.q_filter, "--weights": args.weights, "--robust": args.robust,
-             "--u-max": args.u_max, "--du-max": args.du_max, "--inner": args.inner, "--gamma": args.gamma,
-             "--fixed-x0": args.fixed_x0 or None, "--y-max": args.y_max, "--u-total-max": args.u_total_max}
-    wrong = [name for name, value in given.items() if value is not None]
-    if wrong:
-        raise SymilcValueError(wrong[0], "does not apply to --law model-free", "give --step only")
-    if args.step is None:
-        raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
-                               "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
-    return ModelFreeLaw(problem, step=args.step)
 
 
 # --- synthesize --------------------------------------------------------------------------------------
@@ -475,12 +458,13 @@ def _measured_prediction(args, result) -> str:
     the hint costs nothing next to the run; the sampled map is verify's, run on request."""
     import numpy as np
 
+    from symilc.hints import command, law_flags, word
     from symilc.rates import contraction_rate
 
     change = result.error_change
     rate = contraction_rate(change) if change.size >= 4 else None
-    command = f"symilc verify {args.model} --delays {result.delay:g}" + _law_flags(args)
-    ask = f"`{command}` decides whether the sampled law converges"
+    verify = command("symilc", "verify", args.model, "--delays", word(result.delay), *law_flags(_law_options(args)))
+    ask = f"`{verify}` decides whether the sampled law converges"
     if rate is None or not np.isfinite(rate.rate):
         return f"too few iterations to measure a rate; run more --iterations, or {ask}"
     measured = f"the run measured a rate of {rate.describe()}"
@@ -492,13 +476,6 @@ def _measured_prediction(args, result) -> str:
         more = int(np.ceil(np.log(args.tol / max(sup[-1], 1e-300)) / np.log(rate.rate))) if sup[-1] > 0 else 0
         return f"{measured}: about {max(more, 1)} more iterations would reach --tol at that rate; {ask}"
     return f"{measured}; {ask}"
-
-
-def _law_flags(args) -> str:
-    """The --law / --q-filter / --gain flags of ``args``, for a command the user can paste."""
-    flags = "" if args.law == "paper" else f" --law {args.law}"
-    flags += "" if args.q_filter is None else f" --q-filter {args.q_filter:g}"
-    return flags + ("" if args.gain is None else f" --gain {args.gain}")
 
 
 def _run_learn(args) -> int:
@@ -560,17 +537,13 @@ def _after_learn(args, result):
 
     from symilc import hints
 
-    if args.law in MODEL_LAW_CHOICES:
-        law = ["--law", args.law]
-    else:
-        law = hints.law_options(args.gain, args.q_filter)
+    law = _law_options(args)
     if result.success:
         return hints.Hint("the run met its tolerance: write the report",
-                          hints.command("symilc", "report", args.model, *law))
+                          hints.command("symilc", "report", args.model, *hints.law_flags(law)))
     sup = result.error_sup
     if result.message.startswith("diverged") or not np.all(np.isfinite(sup)) or sup[-1] > sup[0]:
-        return hints.verify_first(args.model, args.gain, args.q_filter, "the run did not converge") \
-            if args.law not in MODEL_LAW_CHOICES else None
+        return hints.verify_first(args.model, law, "the run did not converge")
     if _settled(sup):
         tol = hints.nice_above(float(np.min(sup)))
         return hints.Hint(f"the error settled near {np.min(sup):.3g}, above --tol {args.tol:g}: the floor of this law's "
@@ -639,8 +612,8 @@ def _add_report(subparsers, common) -> None:
                      help="synthesize L with this structure for the report (constant | pwc:K | pwl:K | poly:D) "
                           "when no --gain is given and the model proposes none")
     sub.add_argument("--local", action="store_true", help="with --structure: (7) along x_d only, not the global g_x box")
-    sub.add_argument("--q-filter", type=float, default=None, metavar="CUTOFF",
-                     help="zero-phase Butterworth(4) Q on the paper's law, cutoff in rad/s (default: none)")
+    _add_law(sub, "the law the report verifies and runs (default paper); a law without L (noilc, newton, gradient, "
+                  "inverse, model-free) is verified along its own fixed point on the model where verify does that")
     sub.add_argument("--iterations", type=int, default=300, help="learning iterations per run (default 300)")
     sub.add_argument("--skip", action="append", default=[], choices=["verification", "synthesis", "learning"],
                      help="an analysis not to run (repeatable)")
@@ -657,18 +630,24 @@ def _run_report(args) -> int:
 
     output = output_file(_report_path(args), "--output", (".pdf",), "reports/NAME")
     problem = load_problem(args.model)
-    if args.structure is None:
-        _require_gain(args, problem)
-    written = report_model(problem, output, gain=_gain(args, problem), structure=args.structure or "poly:3",
-                           scenarios="vertices" if args.local else "global", iterations=args.iterations,
-                           q_filter=args.q_filter, skip=args.skip, progress=_progress(args), laws=args.laws)
+    _check_law_options(args, {**LAW_OPTIONS, **SYNTHESIS_OPTIONS})
+    if args.law in PAPER_LAW_CHOICES:   # built by the analyses, with the gain they choose (maybe synthesized)
+        if args.structure is None:
+            _require_gain(args, problem)
+        law, gain, options = args.law, _gain(args, problem), _paper_options(args)
+    else:
+        law, gain, options = _make_law(args, problem, None), None, {}
+    written = report_model(problem, output, gain=gain, law=law, law_options=options,
+                           structure=args.structure or "poly:3", scenarios="vertices" if args.local else "global",
+                           iterations=args.iterations, q_filter=args.q_filter if isinstance(law, str) else None,
+                           skip=args.skip, progress=_progress(args), laws=args.laws)
     print(f"report written to {written.path}")
     for analysis in written.analyses.failed:
         _note(args, f"{analysis.name} failed: {analysis.reason}")
     if "learning" in written.analyses.reasons("failed"):
         from symilc.hints import verify_first
 
-        _hint(args, verify_first(args.model, args.gain, args.q_filter, "every learning run failed"))
+        _hint(args, verify_first(args.model, _law_options(args), "every learning run failed"))
     return 0 if written.success else 1
 
 

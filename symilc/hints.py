@@ -4,13 +4,16 @@ The same situation gets the same words from every command: a missing gain (``mis
 ``symilc synthesize MODEL`` proposes and the command that writes it), a law that does not converge as it
 runs (``cure``: the Q-filter verify's frozen-time check suggests), and the step after a success. Each hint
 is a ``Hint``: why, and the exact command line, built from the options the user gave so that copying it
-runs the next step on the same model, gain and law.
+runs the next step on the same model, gain and law: the law is the CLI's {option: value} mapping of the law
+options given, written into a command by ``law_flags`` alone, and every word is quoted by ``command``.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import shlex
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 
@@ -50,10 +53,27 @@ def nice_above(value: float) -> float:
     return float(f"{10.0 ** (exponent + 1):.12g}")
 
 
-def law_options(gain, q_filter) -> list[str]:
-    """The options that name a law of the paper's family: ``--gain FILE`` and ``--q-filter CUTOFF`` when given."""
-    out = [] if gain is None else ["--gain", str(gain)]
-    return out + ([] if q_filter is None else ["--q-filter", f"{q_filter:g}"])
+def word(value) -> str:
+    """``value`` as a command-line word that reads back as the same value: a float in its shortest such form
+    (``10``, ``1e-05``, ``0.1``), a path or anything else as its text."""
+    if isinstance(value, float):
+        short = f"{value:g}"
+        return short if float(short) == value else repr(value)
+    return os.fspath(value) if isinstance(value, os.PathLike) else str(value)
+
+
+def law_flags(law: Mapping[str, object]) -> list[str]:
+    """The words of the law options ``law`` ({"--option": value} as the CLI collects them from what the user gave):
+    a flag alone for True, a flag and each element of a list or tuple, a flag and its value otherwise; None and
+    False are left out. The one place a next step's law options are written (``command`` quotes them)."""
+    words = []
+    for flag, value in law.items():
+        if value is None or value is False:
+            continue
+        words.append(flag)
+        if value is not True:
+            words += [word(v) for v in value] if isinstance(value, (list, tuple)) else [word(value)]
+    return words
 
 
 def missing_gain(model: str, design) -> Hint:
@@ -78,37 +98,40 @@ def suggested_cutoff(verdict) -> float | None:
     return None if bound is None or not math.isfinite(bound) or bound <= 0 else nice_below(bound)
 
 
-def after_verify(model: str, verdict, gain, q_filter) -> Hint | None:
-    """The next step after ``symilc verify``: write the proposed gain, the cure of a law that does not converge
-    (a Q-filter below the suggested cutoff), or, when it converges, the learning run."""
+def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
+    """The next step after ``symilc verify`` of the law ``law`` (as ``law_flags`` takes it): write the proposed
+    gain, the cure of a law that does not converge (a Q-filter below the suggested cutoff), or, when it converges,
+    the learning run of the same law."""
     design = verdict.results.get("proposal")
     if design is not None:
         return missing_gain(model, design)
     if verdict.converges is True:
         return Hint("verify certifies convergence: run the learning loop",
-                    command("symilc", "learn", model, *law_options(gain, q_filter)))
+                    command("symilc", "learn", model, *law_flags(law)))
     cutoff = suggested_cutoff(verdict)
+    q_filter = law.get("--q-filter")
     if cutoff is not None and (q_filter is None or q_filter > cutoff):
         return Hint(f"the cure verify found: a Q-filter with cutoff below {verdict.results['frozen'].suggest_cutoff():.3g}"
-                    " rad/s (its frozen-time row)", command("symilc", "verify", model, *law_options(gain, cutoff)))
+                    " rad/s (its frozen-time row)",
+                    command("symilc", "verify", model, *law_flags({**law, "--q-filter": cutoff})))
     return None
 
 
 def rerun(argv: list[str], option: str, value) -> str:
     """The command line ``symilc ARGV`` again with ``option`` set to ``value`` (replaced when it was given)."""
     words = list(argv)
-    for i, word in enumerate(words):
-        if word == option and i + 1 < len(words):
-            words[i + 1] = f"{value:g}" if isinstance(value, float) else str(value)
+    for i, given in enumerate(words):
+        if given == option and i + 1 < len(words):
+            words[i + 1] = word(value)
             return command("symilc", *words)
-        if word.startswith(option + "="):
-            words[i] = f"{option}={value:g}" if isinstance(value, float) else f"{option}={value}"
+        if given.startswith(option + "="):
+            words[i] = f"{option}={word(value)}"
             return command("symilc", *words)
-    return command("symilc", *words, option, f"{value:g}" if isinstance(value, float) else value)
+    return command("symilc", *words, option, word(value))
 
 
-def verify_first(model: str, gain, q_filter, what: str) -> Hint:
-    """``what`` went wrong in a run (learn, report): verify says whether the law converges as it runs and names the
-    cure when it knows one."""
+def verify_first(model: str, law: Mapping[str, object], what: str) -> Hint:
+    """``what`` went wrong in a run (learn, report) of the law ``law`` (as ``law_flags`` takes it): verify says
+    whether that law converges as it runs and names the cure when it knows one."""
     return Hint(f"{what}; verify says why and names the cure when it knows one",
-                command("symilc", "verify", model, *law_options(gain, q_filter)))
+                command("symilc", "verify", model, *law_flags(law)))

@@ -2,10 +2,14 @@
 
     run_analyses(problem, gain=None, ...) -> Analyses
 
-The gain is ``gain`` if given, else the model's, else the one ``symilc.synthesize`` finds (run only
-then). Then ``symilc.verify`` and, for the paper's law (with a zero-phase Q of cutoff ``q_filter``
-rad/s if given), ``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. Every option
-is checked before any numerics (a SymilcError naming it). Each analysis ends as one ``Analysis``
+The law is one of the paper's family by name ("paper", "d", "p"; with a zero-phase Q of cutoff
+``q_filter`` rad/s if given), built with the gain: ``gain`` if given, else the model's, else the one
+``symilc.synthesize`` finds (run only then); or a law object (any law of the capability protocol,
+``symilc.law_protocol``), which brings its own gain or none: a law without L (model-based,
+inverse-model, model-free) needs no synthesis, and verify takes it along its own fixed point on the
+model where it does that (``verification.model_fixed_point``). Then ``symilc.verify`` and
+``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. Every option is checked
+before any numerics (a SymilcError naming it). Each analysis ends as one ``Analysis``
 record: ``ok`` (its result is in ``result``), ``skipped`` (not asked for, or nothing to run it on;
 ``reason`` says which) or ``failed`` (``reason`` says why). An analysis fails when it raises a
 SymilcError or one of ``NUMERICAL_FAILURES`` (a singular or non-converging linear-algebra step, a
@@ -24,8 +28,9 @@ import numpy as np
 
 from symilc.errors import SymilcError, SymilcValueError, check_choice
 from symilc.gain import Gain, as_gain
-from symilc.laws import as_q_filter, make_law
-from symilc.learning import check_iterations, learn_sweep
+from symilc.law_protocol import capabilities
+from symilc.laws import LAWS, as_q_filter, make_law
+from symilc.learning import as_law, check_iterations, learn_sweep
 from symilc.problem import Problem, check_problem, load_problem
 from symilc.synthesis import parse_scenarios, parse_structure, synthesize
 from symilc.verification import verify
@@ -35,6 +40,7 @@ OPTIONAL = ("laws",)   # run only when asked for: the laws side by side (symilc.
 STATUSES = ("ok", "failed", "skipped")
 NUMERICAL_FAILURES = (np.linalg.LinAlgError, FloatingPointError)
 MODEL_GAIN = "the model's proposed gain"
+LAW_GAIN = "the law's own gain"
 
 
 @dataclass(frozen=True)
@@ -56,14 +62,15 @@ class Analysis:
 
 @dataclass(frozen=True)
 class Analyses:
-    """The problem, the gain the analyses used (``gain_source`` says where it came from) and ``records``,
-    one ``Analysis`` per name in ANALYSES, in that order (``analyses[name]`` is one of them). ``success``: no
-    analysis failed; ``message`` names those that did."""
+    """The problem, the gain the analyses used (``gain_source`` says where it came from), the ``law`` they verified
+    and ran, and ``records``, one ``Analysis`` per name in ANALYSES, in that order (``analyses[name]`` is one of
+    them). ``success``: no analysis failed; ``message`` names those that did."""
 
     problem: Problem
     gain: Gain | None
     gain_source: str
     records: dict[str, Analysis]
+    law: object = None   # the law verified and run (None: there was no gain to build the paper's law with)
 
     def __getitem__(self, name: str) -> Analysis:
         return self.records[name]
@@ -144,8 +151,24 @@ def _judge_verdict(verdict) -> str:
     return ""
 
 
+def check_law(problem: Problem, law, gain, q_filter, law_options):
+    """``law`` checked for ``problem``: a name of the paper's family, returned as it is, or a law object built for it
+    (``learning.as_law``), given without ``gain``, ``q_filter`` and ``law_options`` (it carries its own gain and Q);
+    else a SymilcError naming the field."""
+    if isinstance(law, str):
+        if law not in LAWS:
+            raise SymilcValueError("law", f"{law!r} is unknown", f"use one of {', '.join(LAWS)}, or a law object")
+        return law
+    for name, value in (("gain", gain), ("q_filter", q_filter), ("law_options", law_options)):
+        if value:
+            raise SymilcValueError(name, "is given together with a law object",
+                                   "build the law with it, or pass the law by name ('paper', 'd', 'p')")
+    return as_law(law, problem)
+
+
 def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
-                 q_filter=None, skip=(), progress: bool | None = None, laws: bool = False) -> Analyses:
+                 q_filter=None, skip=(), progress: bool | None = None, laws: bool = False, law="paper",
+                 law_options=None) -> Analyses:
     """Run what a report shows (see the module docstring) and return an ``Analyses``.
 
     Parameters
@@ -166,6 +189,12 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     laws : bool
         Also compare the laws side by side (the record "laws": ``symilc.comparison.compare_laws`` with the
         chosen gain, Q at ``q_filter`` or 10 rad/s).
+    law : str or law object
+        "paper" (default), "d" or "p", built with the chosen gain, ``q_filter`` and ``law_options``; or a law
+        object built for ``model`` (then ``gain``, ``q_filter`` and ``law_options`` are not given): its own gain
+        is the one analysed, and a law without one is verified and run as it is, with no synthesis.
+    law_options : dict, optional
+        Further options of the law named by ``law`` (``make_law``'s, e.g. {"lead": 2} for "p").
 
     Returns
     -------
@@ -178,34 +207,33 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     parse_scenarios(problem.plant, scenarios)
     q_filter = as_q_filter(q_filter, problem)
     skip = check_skip(skip)
+    law = check_law(problem, law, gain, q_filter, law_options)
     if gain is not None:
         as_gain(gain, problem)   # checked now, before any numerics
     records = {name: Analysis(name, "skipped", "skipped on request") for name in skip}
 
-    if gain is not None:
-        records.setdefault("synthesis", Analysis("synthesis", "skipped", "a gain was given"))
-    elif problem.gain is not None:
-        records.setdefault("synthesis", Analysis("synthesis", "skipped", "the model proposes its own gain"))
-    if "synthesis" not in records:
-        records["synthesis"] = attempt(
-            "synthesis", lambda: synthesize(problem, structure=structure, scenarios=scenarios), _judge_synthesis)
-    chosen, source = choose_gain(problem, gain, records["synthesis"].result)
-    if chosen is None:
+    if isinstance(law, str):
+        chosen, source = _gain_of_the_paper_family(problem, gain, structure, scenarios, records)
+        options = dict(law_options or {}, **({} if q_filter is None else {"q_filter": q_filter}))
+        the_law = None if chosen is None else make_law(law, problem, chosen, **options)
+    else:
+        the_law, chosen = law, capabilities(law).gain
+        source = LAW_GAIN if chosen is not None else ""
+        q_filter = capabilities(law).q_filter
+        records.setdefault("synthesis", Analysis("synthesis", "skipped", "the law brings its own gain" if chosen is not None
+                                                 else "the law has no gain L: it learns from the model"))
+    if the_law is None:
         why = "there is no gain" + (f" (the synthesis failed: {records['synthesis'].reason})"
                                     if records["synthesis"].status == "failed" else "")
         for name in ("verification", "learning"):
             records.setdefault(name, Analysis(name, "skipped", why))
 
-    def law():
-        return make_law("paper", problem, chosen, **({} if q_filter is None else {"q_filter": q_filter}))
-
     def learning():
-        the_law = law()
         return [learn_sweep(problem, the_law, iterations=iterations, disturbances=d, progress=progress)
                 for d in (True, False)]
 
     if "verification" not in records:
-        records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=law()), _judge_verdict)
+        records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=the_law), _judge_verdict)
     if "learning" not in records:
         records["learning"] = attempt("learning", learning, _judge_learning)
     if laws:
@@ -213,4 +241,18 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
 
         cutoff = 10.0 if q_filter is None else q_filter.cutoff
         records["laws"] = attempt("laws", lambda: compare_laws(problem, chosen, q_filter=cutoff, iterations=iterations))
-    return Analyses(problem, chosen, source, {name: records[name] for name in ANALYSES + OPTIONAL if name in records})
+    return Analyses(problem, chosen, source, {name: records[name] for name in ANALYSES + OPTIONAL if name in records},
+                    the_law)
+
+
+def _gain_of_the_paper_family(problem, gain, structure, scenarios, records) -> tuple[Gain | None, str]:
+    """The gain a law of the paper's family runs with and where it comes from (``choose_gain``), after the synthesis
+    (recorded in ``records``) when neither ``gain`` nor the model gives one."""
+    if gain is not None:
+        records.setdefault("synthesis", Analysis("synthesis", "skipped", "a gain was given"))
+    elif problem.gain is not None:
+        records.setdefault("synthesis", Analysis("synthesis", "skipped", "the model proposes its own gain"))
+    if "synthesis" not in records:
+        records["synthesis"] = attempt(
+            "synthesis", lambda: synthesize(problem, structure=structure, scenarios=scenarios), _judge_synthesis)
+    return choose_gain(problem, gain, records["synthesis"].result)

@@ -12,6 +12,8 @@ reads (duck-typed, nothing else):
   ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
 - synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.solver_status``, ``.message``,
   ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
+- law: the law object verified and run (``describe()``; its gain through ``symilc.law_protocol``), when
+  given; without one the law is read from the first learning run's ``.metadata["law"]``.
 - learning: one ILCResult, a sequence of them, or sweeps holding them in ``.runs`` (a delay sweep, with
   and without disturbances), each with ``.error_sup`` (one per iteration), ``.success``, ``.message``,
   ``.timepts`` (N+1,), ``.y`` (iterations, N+1, r), ``.u`` (iterations, N+1, m), and, to label it,
@@ -42,9 +44,10 @@ import numpy as np
 from symilc.errors import SymilcTypeError, SymilcValueError, output_file
 from symilc.files import write_bytes
 from symilc.gain import Gain
+from symilc.law_protocol import capabilities
 from symilc.learning import settled_iteration
 from symilc.mathfmt import escape, format_number, plant_symbols, prose, to_typst, unsupported_characters
-from symilc.pipeline import ANALYSES, MODEL_GAIN, OPTIONAL, Analyses, choose_gain, run_analyses
+from symilc.pipeline import ANALYSES, LAW_GAIN, MODEL_GAIN, OPTIONAL, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem, load_problem
 from symilc.progress import progress_bar
 from symilc.results import decimated
@@ -282,21 +285,33 @@ def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
     return _svg(fig)
 
 
-def _law_text(runs: list) -> str:
-    """The learning law of the first run in words, from its ``.metadata["law"]`` (empty if none)."""
-    law = (getattr(runs[0], "metadata", None) or {}).get("law") if runs else None
+LAW_NAMES = {"paper": "the paper's law (5)–(6)", "d": "the classic D-type law", "p": "the P-type law",
+             "noilc": "the norm-optimal law", "newton": "the Newton law", "gradient": "the gradient law",
+             "inverse": "the inverse-model law", "model-free": "the model-free gradient law"}
+GAIN_LAWS = ("paper", "d", "p")   # the kinds that learn with a gain L, and whose x(0) update is law (6)
+
+
+def _law_name(law: dict) -> str:
+    kind = law.get("kind")
+    return LAW_NAMES.get(kind, str(kind or "a learning law"))
+
+
+def _law_text(law: dict | None) -> str:
+    """A law in words, from its ``describe()`` (empty if none)."""
     if not isinstance(law, dict):
         return ""
-    kind = {"paper": "the paper's law (5)–(6)", "d": "the classic D-type law", "p": "the P-type law"}.get(
-        law.get("kind"), str(law.get("kind", "a learning law")))
-    q = law.get("q_filter")
-    parts = [kind]
+    kind = law.get("kind")
+    parts = [_law_name(law)]
     if law.get("derivative"):
         parts.append(f"{law['derivative']} differences")
-    parts.append("no Q filter" if not q else
-                 f"zero-phase Butterworth({q.get('order', '?')}) Q with cutoff {format_value(q.get('cutoff'))} rad/s")
+    if "q_filter" in law:
+        q = law["q_filter"]
+        parts.append("no Q filter" if not q else
+                     f"zero-phase Butterworth({q.get('order', '?')}) Q with cutoff {format_value(q.get('cutoff'))} rad/s")
     if "initial_state" in law:
-        parts.append("initial-state law (6) " + ("on" if law["initial_state"] else "off"))
+        on = bool(law["initial_state"])
+        parts.append(("initial-state law (6) " + ("on" if on else "off")) if kind in GAIN_LAWS
+                     else ("x(0) learned" if on else "x(0) kept"))
     return ", ".join(parts)
 
 
@@ -376,6 +391,7 @@ class _Context:
     study: object = None
     files: dict = field(default_factory=dict)
     laws: object = None   # a symilc.comparison.LawComparison, when the laws were compared
+    law: dict | None = None   # the verified and run law's describe(), when known
     decisions: list | None = None   # the sampled maps' decisions at the delays of ``spectral`` (from the verdict)
 
     def result(self, key: str):
@@ -386,6 +402,11 @@ class _Context:
     def trials(self) -> list:
         """The learning runs with at least one completed trial (a run whose first trial diverged has none)."""
         return [r for r in self.runs if len(r.error_sup)]
+
+
+def _gainless(ctx: _Context) -> bool:
+    """Whether the law of the report learns without a gain L (a model-based, inverse-model or model-free law)."""
+    return ctx.law is not None and ctx.law.get("kind") not in GAIN_LAWS
 
 
 def _missing(ctx: _Context, key: str) -> list[str]:
@@ -497,6 +518,13 @@ def _math_value(value, digits: int = 4) -> str:
 def _gain_section(ctx: _Context) -> dict:
     problem, gain, source, synthesis = ctx.problem, ctx.gain, ctx.source, ctx.synthesis
     out = {"paragraphs": [], "math": None, "lhs": "L", "figures": []}
+    if gain is None and _gainless(ctx):
+        out["paragraphs"].append(_say(f"No gain: {escape(_law_name(ctx.law))} has none. It computes each update from "
+                                      "the model, so condition (7) and the initial-state condition (6), conditions "
+                                      "of the paper's law (5)–(6), do not apply; the verdict linearizes the law as it "
+                                      "runs, along $x_d$ or, where there is none, along the law's own fixed point on "
+                                      "the model."))
+        return out
     if gain is None:
         found = "the synthesis failed" if "synthesis" in ctx.failed else "no synthesis was run"
         out["paragraphs"].append(_say(f"No gain: none was given, the model proposes none, and {found}, so "
@@ -636,7 +664,7 @@ def _figures_section(ctx: _Context) -> dict:
         ctx.files["errors.svg"] = _error_figure(runs)
         delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
         sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
-        law = _law_text(runs)
+        law = _law_text(ctx.law)
         figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
                         f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
                         + (f"; {escape(law)}." if law else ".")})
@@ -795,7 +823,7 @@ def _findings(ctx: _Context) -> list[list[str]]:
     for key in ANALYSES:
         if ctx.result(key) is None and key not in ctx.failed:
             out.append(_missing(ctx, key))
-    if ctx.gain is None:
+    if ctx.gain is None and not _gainless(ctx):
         out.append(_say("There was no gain to judge."))
     return out
 
@@ -826,7 +854,7 @@ def _summary(ctx: _Context) -> list[list[str]]:
         iters = sorted({len(r.error_sup) for r in runs})
         failed = sum(not getattr(r, "success", True) for r in runs)
         span = (f"{_num(min(last))}" if min(last) == max(last) else f"between {_num(min(last))} and {_num(max(last))}")
-        law = _law_text(runs)
+        law = _law_text(ctx.law)
         out.append(_say(f"Learning: {len(runs)} run{'s' if len(runs) > 1 else ''}"
                         + (f" ({escape(law)})" if law else "") + ", $sup_t abs(e_k)$ from up to "
                         f"{_num(max(first))} to {span} after {'/'.join(map(str, iters))} iterations"
@@ -849,6 +877,7 @@ def _results(ctx: _Context) -> dict:
                     "parameters": [{"name": q.name, "nominal": q.nominal, "bounds": list(q.bounds)}
                                    for q in problem.plant.parameters]},
         "gain": None if gain is None else {"source": ctx.source, **_gain_dict(gain)},
+        "law": ctx.law,
         "verdict": None if ctx.verdict is None else {"verdict": str(ctx.verdict.verdict),
                                                      "checks": _verdict_rows(ctx.verdict)},
         "synthesis": None if synthesis is None else {
@@ -972,7 +1001,7 @@ def _check_study(study):
 
 def write_report(problem, path, gain=None, verdict=None, synthesis=None, learning=None, rho_curve=None,
                  spectral=None, skipped: dict | None = None, failed: dict | None = None,
-                 progress: bool | None = None, study=None, laws=None) -> Path:
+                 progress: bool | None = None, study=None, laws=None, law=None) -> Path:
     """Write the PDF report of ``problem`` to ``path`` (see the module docstring for what is read).
 
     Parameters
@@ -1001,6 +1030,9 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     laws : LawComparison, optional
         A ``symilc.comparison.compare_laws`` result: adds the section "The laws side by side" (one log figure
         of the error norms, one table of the certificates).
+    law : law object, optional
+        The law verified and run (``run_analyses``' ``law``): the report names it, and a law without a gain L
+        (model-based, inverse-model, model-free) is reported without one. Default: the first learning run's law.
 
     Returns
     -------
@@ -1011,13 +1043,16 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     path = _check_path(path)
     _check_glyphs(problem)
     skipped, failed = _reasons(skipped, "skipped"), _reasons(failed, "failed")
-    gain_obj, source = choose_gain(problem, gain, synthesis)
+    runs = _learning_runs(learning)
+    gain_obj, source = _law_gain(problem, gain, synthesis, law)
+    description = law.describe() if law is not None else \
+        (getattr(runs[0], "metadata", None) or {}).get("law") if runs else None
     from_verdict = _verdict_results(verdict)
-    ctx = _Context(problem, gain_obj, source, verdict, synthesis, _learning_runs(learning),
+    ctx = _Context(problem, gain_obj, source, verdict, synthesis, runs,
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
                    from_verdict["frozen"], skipped, failed, _check_study(study), laws=laws,
-                   decisions=from_verdict.get("decisions") if spectral is None else None)
+                   decisions=from_verdict.get("decisions") if spectral is None else None, law=description)
     bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
 
     def step(what: str) -> None:
@@ -1049,6 +1084,23 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
     return path
 
 
+def _law_gain(problem, gain, synthesis, law) -> tuple[Gain | None, str]:
+    """The gain the report shows and where it comes from: ``choose_gain``'s, unless ``law`` is given and learns with
+    another gain (its own) or with none (a law without L: then no gain may be given)."""
+    if law is None:
+        return choose_gain(problem, gain, synthesis)
+    own = capabilities(law).gain
+    if own is None:
+        if gain is not None:
+            raise SymilcValueError("gain", "is given with a law that has no gain L", "leave it out, or give the law "
+                                   "that learns with it")
+        return None, ""
+    chosen, source = choose_gain(problem, gain, synthesis)
+    if chosen is None or not np.array_equal(chosen.evaluate(problem.timepts), own.evaluate(problem.timepts)):
+        return own, LAW_GAIN
+    return chosen, source
+
+
 def _gain_dict(gain: Gain) -> dict:
     out = gain.to_dict()
     out.pop("expression", None)   # a serialized CasADi function: not a number; the samples below carry L
@@ -1075,16 +1127,19 @@ class ReportResult:
 
 
 def report_model(model, path, gain=None, structure: str = "poly:3", scenarios="global", iterations: int = 300,
-                 q_filter=None, skip=(), progress: bool | None = None, laws: bool = False) -> ReportResult:
-    """``symilc.pipeline.run_analyses`` (same options), then ``write_report`` of its results (what
-    ``symilc report`` does). The path and the names the PDF shows are checked before any analysis runs."""
+                 q_filter=None, skip=(), progress: bool | None = None, laws: bool = False, law="paper",
+                 law_options=None) -> ReportResult:
+    """``symilc.pipeline.run_analyses`` (same options: ``law`` a name of the paper's family or any law object),
+    then ``write_report`` of its results (what ``symilc report`` does). The path and the names the PDF shows are
+    checked before any analysis runs."""
     _check_path(path)
     model = load_problem(model) if isinstance(model, (str, os.PathLike)) else check_problem(model, "model")
     _check_glyphs(model)
     analyses = run_analyses(model, gain=gain, structure=structure, scenarios=scenarios, iterations=iterations,
-                            q_filter=q_filter, skip=skip, progress=progress, laws=laws)
+                            q_filter=q_filter, skip=skip, progress=progress, laws=laws, law=law,
+                            law_options=law_options)
     written = write_report(analyses.problem, path, gain=gain, verdict=analyses.result("verification"),
                            synthesis=analyses.result("synthesis"), learning=analyses.result("learning"),
                            skipped=analyses.reasons("skipped"), failed=analyses.reasons("failed"), progress=progress,
-                           laws=analyses.result("laws") if "laws" in analyses.records else None)
+                           laws=analyses.result("laws") if "laws" in analyses.records else None, law=analyses.law)
     return ReportResult(written, analyses)
