@@ -206,10 +206,10 @@ def _run_verify(args) -> int:
     from symilc.problem import load_problem
     from symilc.verification import verify
 
+    _check_law_options(args)
     problem = load_problem(args.model)
     gain = _gain(args, problem)
     as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
-    _check_law_options(args)
     law = _make_law(args, problem, gain) if as_object else args.law
     q_filter = None if as_object else args.q_filter   # a law object carries its own Q
     if args.max_products is not None and args.max_products < 1:
@@ -283,7 +283,10 @@ def _given(args, flag: str):
 
 def _check_law_options(args, table=LAW_OPTIONS) -> None:
     """A SymilcValueError naming the first option given that does not apply to ``args.law`` (``table``: option ->
-    the laws it applies to), or a --weights of the wrong length for the law."""
+    the laws it applies to), a --weights of the wrong length for the law, or the --step the model-free law needs."""
+    if args.law == "model-free" and args.step is None:
+        raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
+                               "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
     for flag, laws in table.items():
         if _given(args, flag) is not None and args.law not in laws:
             raise SymilcValueError(flag, f"does not apply to --law {args.law}",
@@ -308,8 +311,8 @@ def _paper_options(args) -> dict:
 
 
 def _make_law(args, problem, gain):
-    """The law the options name, with ``gain`` (from ``_gain``); an option that does not apply to it is refused."""
-    _check_law_options(args)
+    """The law the options name, with ``gain`` (from ``_gain``); the options were checked (``_check_law_options``)
+    before the command started its work."""
     if args.law in PAPER_LAW_CHOICES:
         from symilc.laws import make_law
 
@@ -323,9 +326,6 @@ def _make_law(args, problem, gain):
     if args.law == "model-free":
         from symilc.model_free import ModelFreeLaw
 
-        if args.step is None:
-            raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
-                                   "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
         return ModelFreeLaw(problem, step=args.step)
     from symilc.model_laws import MODEL_LAWS
 
@@ -492,6 +492,7 @@ def _run_learn(args) -> int:
     if args.experiments is not None and args.measured is None:
         raise SymilcValueError("--experiments", "is given without --measured",
                                "give the measured trial too: --measured trial_1.csv --experiments ...")
+    _check_law_options(args)
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
     problem = load_problem(args.model)
@@ -628,9 +629,9 @@ def _run_report(args) -> int:
     from symilc.problem import load_problem
     from symilc.report import report_model
 
+    _check_law_options(args, {**LAW_OPTIONS, **SYNTHESIS_OPTIONS})
     output = output_file(_report_path(args), "--output", (".pdf",), "reports/NAME")
     problem = load_problem(args.model)
-    _check_law_options(args, {**LAW_OPTIONS, **SYNTHESIS_OPTIONS})
     if args.law in PAPER_LAW_CHOICES:   # built by the analyses, with the gain they choose (maybe synthesized)
         if args.structure is None:
             _require_gain(args, problem)
@@ -736,6 +737,7 @@ def _run_study(args) -> int:
         delays = float(args.delays)
     except ValueError:
         delays = args.delays
+    _check_law_options(args)
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "study")
     if args.out is not None:
         writable_folder(Path(args.out).parent, "--out")

@@ -121,3 +121,22 @@ def test_report_on_a_diverging_first_trial_says_so(tmp_path, capsys):
     assert "crossed the state bound 2" in text
     assert "No trial of the 6 learning runs completed" in text
     assert "6 of 6 learning runs failed, after 0 iterations" in text
+
+
+def test_a_law_object_is_analysed_as_it_is_and_checked_first():
+    """run_analyses with a law object: its own gain (none for a law without L, so no synthesis), and no gain, Q or
+    law options beside it; a law built for another problem or an unknown name is refused before any numerics."""
+    problem = symilc.load_problem("discrete_delay")
+    law = symilc.NormOptimalLaw(problem, R=0.05, initial_state=False)
+    for kwargs, field in (({"gain": 0.5}, "gain"), ({"q_filter": 5.0}, "q_filter"),
+                          ({"law_options": {"lead": 2}}, "law_options")):
+        with pytest.raises(SymilcValueError, match=f"^{field}: is given together with a law object"):
+            run_analyses(problem, law=law, **kwargs)
+    with pytest.raises(SymilcValueError, match="^law: was built for another problem"):
+        run_analyses(symilc.load_problem("linear_delay"), law=law)
+    with pytest.raises(SymilcValueError, match="^law: 'noilc' is unknown"):
+        run_analyses(problem, law="noilc")
+    analyses = run_analyses(problem, law=law, iterations=5, skip=("learning",))
+    assert analyses.law is law and analyses.gain is None and analyses.gain_source == ""
+    assert analyses["synthesis"].status == "skipped" and analyses["verification"].status == "ok"
+    assert analyses.result("verification").converges is True
