@@ -8,7 +8,7 @@ The law is one of the paper's family by name ("paper", "d", "p"; with a zero-pha
 ``symilc.law_protocol``), which brings its own gain or none: a law without L (model-based,
 inverse-model, model-free) needs no synthesis, and verify takes it along its own fixed point on the
 model where it does that (``verification.model_fixed_point``). Then ``symilc.verify`` and
-``learn_sweep`` over tau1, mid, tau2 with and without the disturbances. Every option is checked
+``learn_sweep`` over tau1, mid, tau2 (the distinct ones) with and without the disturbances. Every option is checked
 before any numerics (a SymilcError naming it). Each analysis ends as one ``Analysis``
 record: ``ok`` (its result is in ``result``), ``skipped`` (not asked for, or nothing to run it on;
 ``reason`` says which) or ``failed`` (``reason`` says why). An analysis fails when it raises a
@@ -228,8 +228,11 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         for name in ("verification", "learning"):
             records.setdefault(name, Analysis(name, "skipped", why))
 
+    tau1, tau2 = problem.delay_bounds
+    delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})   # one run per distinct delay (a known delay: one)
+
     def learning():
-        return [learn_sweep(problem, the_law, iterations=iterations, disturbances=d, progress=progress)
+        return [learn_sweep(problem, the_law, iterations=iterations, delays=delays, disturbances=d, progress=progress)
                 for d in (True, False)]
 
     if "verification" not in records:

@@ -636,6 +636,8 @@ def _figures_section(ctx: _Context) -> dict:
                           for label, t, rho in curves)
         figures.append({"file": "rho.svg", "caption": "The left side $rho(t)$ of condition (7) against the bound 1 ("
                         + worst + ")."})
+    elif _gainless(ctx):
+        notes.append("Condition (7) is a condition of the paper's law and does not apply to this law: no ρ(t) figure.")
     else:
         notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
     if spectral is not None:

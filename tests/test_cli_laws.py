@@ -124,3 +124,19 @@ def test_an_option_that_does_not_apply_to_the_law_is_one_line_and_exit_2(argv, f
     assert code == 2 and out == "" and "Traceback" not in err and len(err.splitlines()) == 1, err
     assert err.startswith(f"symilc {argv[0]}: {field}: ") and ("; use it with --law" in err or "; give" in err), err
     assert not (tmp_path / "reports").exists()   # refused before any work
+
+
+def test_make_demo_reports_the_plants_outside_the_class_with_the_law_verify_certifies():
+    """make demo's law for the servo is the one `symilc verify double_mass_servo --law noilc --weights 1 1e-4 1e-5
+    --fixed-x0` certifies (tests/test_servo.py), and its law for the discrete-time plant verifies as converging."""
+    import symilc
+    from symilc.cli import _make_law, build_parser
+    from symilc.demo import report_options
+
+    servo = symilc.load_problem("double_mass_servo")
+    args = build_parser().parse_args(["verify", "double_mass_servo", "--law", "noilc", "--weights", "1", "1e-4",
+                                      "1e-5", "--fixed-x0"])
+    assert report_options("double_mass_servo", servo)["law"].describe() == _make_law(args, servo, None).describe()
+    plant = symilc.load_problem("discrete_delay")
+    law = report_options("discrete_delay", plant)["law"]
+    assert symilc.verify(plant, law=law, confirm=0, start=0, progress=False).converges is True
