@@ -237,7 +237,8 @@ LAW_CHOICES = PAPER_LAW_CHOICES + MODEL_LAW_CHOICES
 def _add_model_law_options(sub) -> None:
     group = sub.add_argument_group("model-based and model-free laws (--law noilc|newton|gradient|inverse|model-free)")
     group.add_argument("--weights", type=float, nargs="+", metavar="W",
-                       help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0; gradient: QE)")
+                       help="QE R [S]: weights of e_{k+1}, u_{k+1} - u_k and u_{k+1} (default 1 1e-6 0); "
+                            "gradient: QE; inverse: R, its regularization")
     group.add_argument("--robust", nargs="?", const="worst", choices=("worst", "sum"),
                        help="design over tau1, mid, tau2 x the parameter vertices: worst case (SOCP) or equal-weight sum")
     group.add_argument("--u-max", type=float, metavar="X", help="bound |u_{k+1}| <= X (constrained update)")
@@ -308,6 +309,14 @@ def _law_options(args) -> dict:
 def _paper_options(args) -> dict:
     """The options of a law of the paper's family besides its gain and Q (``make_law``'s): --lead."""
     return {} if args.lead is None else {"lead": args.lead}
+
+
+def _law_to_run(args, problem):
+    """The law learn and study run: ``_make_law`` with the --gain (a law of the paper's family needs one:
+    ``_require_gain``)."""
+    if args.law in PAPER_LAW_CHOICES:
+        _require_gain(args, problem)
+    return _make_law(args, problem, _gain(args, problem))
 
 
 def _make_law(args, problem, gain):
@@ -496,9 +505,7 @@ def _run_learn(args) -> int:
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
     problem = load_problem(args.model)
-    if args.law in PAPER_LAW_CHOICES:
-        _require_gain(args, problem)
-    law = _make_law(args, problem, _gain(args, problem))
+    law = _law_to_run(args, problem)
     if args.measured is not None:
         return _next_trial(law, args)
     steps = step_choice(problem, args.substeps)  # checks --substeps before the run
@@ -742,9 +749,7 @@ def _run_study(args) -> int:
     if args.out is not None:
         writable_folder(Path(args.out).parent, "--out")
     problem = load_problem(args.model)
-    if args.law in PAPER_LAW_CHOICES:
-        _require_gain(args, problem)
-    law = _make_law(args, problem, _gain(args, problem))
+    law = _law_to_run(args, problem)
     try:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
                        noise=args.noise, seed=args.seed, what=args.what, scheduler=args.scheduler, out=args.out,
