@@ -140,3 +140,16 @@ def test_make_demo_reports_the_plants_outside_the_class_with_the_law_verify_cert
     plant = symilc.load_problem("discrete_delay")
     law = report_options("discrete_delay", plant)["law"]
     assert symilc.verify(plant, law=law, confirm=0, start=0, progress=False).converges is True
+
+
+def test_report_of_the_p_type_law_with_a_lead(tmp_path, capsys):
+    """--law p --lead K reaches the report's law (built by the analyses with the model's gain), and the PDF says so."""
+    model = tmp_path / "tiny.py"
+    model.write_text(model_text())
+    pdf = tmp_path / "p.pdf"
+    code, out, err = run(["report", model, "--law", "p", "--lead", "2", "--iterations", "5", "-o", pdf, "-q"], capsys)
+    assert code == 0 and err == ""
+    results = attached_results(pdf)
+    assert results["law"]["kind"] == "p" and results["law"]["lead"] == 2
+    assert all(run["law"]["lead"] == 2 for run in results["learning"])
+    assert results["gain"]["source"] == "the model's proposed gain"
