@@ -57,8 +57,10 @@ def shift_matrix(located: int, queries: int, offset: float) -> sp.csr_array:
     rows = np.arange(queries)
     if located == 1:
         return sp.csr_array((np.ones(queries), (rows, lo)), shape=(queries, located))
-    return sp.csr_array((np.concatenate([1.0 - frac, frac]), (np.tile(rows, 2), np.concatenate([lo, lo + 1]))),
-                        shape=(queries, located))
+    W = sp.csr_array((np.concatenate([1.0 - frac, frac]), (np.tile(rows, 2), np.concatenate([lo, lo + 1]))),
+                     shape=(queries, located))
+    W.eliminate_zeros()   # an integer offset weighs one neighbour 0: stored, it would read as a dependence
+    return W
 
 
 def _bands(rows: int, cols: int, bands: dict[int, float]) -> sp.csr_array:
@@ -227,7 +229,8 @@ class LearningLaw:
         """u_{k+1}[i] reads e_k only up to sample i + 1 (no Q, D reaching at most one sample ahead), so the
         trial-to-trial map is block-lower-triangular and its eigenvalues are those of its diagonal blocks."""
         D = self.D.tocoo()
-        return self.q_filter is None and (D.nnz == 0 or int(np.max(D.col - D.row)) <= 1)
+        ahead = (D.col - D.row)[D.data != 0]   # the structure is where D is nonzero, not what sparse stores
+        return self.q_filter is None and (ahead.size == 0 or int(np.max(ahead)) <= 1)
 
     def lifted(self) -> tuple[np.ndarray, np.ndarray]:
         """(P_u, P_e) with vec(u_{k+1}) = P_u vec(u_k) + P_e vec(e_k), vec row-major over (N+1, m) / (N+1, r).

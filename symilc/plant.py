@@ -197,13 +197,27 @@ class Plant(Frozen):
         """(n_p, 2) array of lower and upper parameter bounds."""
         return np.array([q.bounds for q in self.parameters], dtype=float).reshape(-1, 2)
 
+    def _name_use(self, name: str) -> str | None:
+        """What already carries ``name`` ("a parameter's name", "a known input's name", a plant symbol), or None.
+
+        Parameters and known inputs share one namespace: both are symbols of f, B, g, w, v and names in files."""
+        if name in {q.name for q in self.parameters}:
+            return "a parameter's name"
+        if name in {k.name for k in self.known_inputs}:
+            return "a known input's name"
+        if name in ("x", "x_tau", "u", "t"):
+            return f"the plant's symbol plant.{name}"
+        return None
+
     def parameter(self, name: str, nominal: float, bounds: tuple[float, float] | None = None) -> ca.SX:
         """Declare an uncertain parameter; returns its SX symbol for use in f, B, g, w, v."""
         self._require_open("parameter")
         if not isinstance(name, str) or not name.isidentifier():
             raise SymilcValueError("parameter name", f"{name!r} is not an identifier", "use a name like 'a' or 'k_1'")
-        if name in {q.name for q in self.parameters} or name in ("x", "x_tau", "u", "t"):
-            raise SymilcValueError("parameter name", f"{name!r} is already used", "give each parameter its own name")
+        taken = self._name_use(name)
+        if taken is not None:
+            raise SymilcValueError("parameter name", f"{name!r} is already used, as {taken}",
+                                   "give the parameter a name of its own, like 'a' or 'k_1'")
         try:
             nominal = float(nominal)
             lo, hi = (nominal, nominal) if bounds is None else (float(bounds[0]), float(bounds[1]))
@@ -228,8 +242,11 @@ class Plant(Frozen):
         ``set_dynamics`` and ``set_output``.
         """
         self._require_open("known_input")
-        taken = {q.name for q in self.parameters} | {k.name for k in self.known_inputs} | {"x", "x_tau", "u", "t"}
-        if not isinstance(name, str) or not name.isidentifier() or name in taken or re.fullmatch(r"[uy]\d+", name):
+        taken = self._name_use(name) if isinstance(name, str) else None
+        if taken is not None:
+            raise SymilcValueError("known input name", f"{name!r} is already used, as {taken}",
+                                   "give the known input a name of its own, like 'r' or 'd_load'")
+        if not isinstance(name, str) or not name.isidentifier() or re.fullmatch(r"[uy]\d+", name):
             raise SymilcValueError("known input name", f"{name!r} is not a new identifier",
                                    "give each known input its own name, like 'r' or 'd_load'")
         if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:

@@ -80,6 +80,17 @@ def test_a_p_type_law_with_a_lead_reads_the_error_that_many_samples_ahead(linear
         symilc.PTypeLaw(linear, lead=0)
 
 
+@pytest.mark.parametrize("lead", [1, 2])
+def test_a_p_type_law_is_causal_exactly_when_its_lifted_map_reads_at_most_one_sample_ahead(linear, lead):
+    """``causal`` against the formed P_e: u_{k+1}[i] reads e_k[j] for j <= i + 1 only with lead 1."""
+    law = symilc.PTypeLaw(linear, lead=lead)
+    _, P_e = law.lifted()
+    m, r = linear.plant.m, linear.plant.r
+    rows, cols = np.nonzero(P_e)
+    ahead = int(np.max(cols // r - rows // m))
+    assert ahead == lead and law.causal is (ahead <= 1) and capabilities(law).causal is law.causal
+
+
 def test_the_matrix_free_map_agrees_with_the_formed_one(linear):
     """The inverse law (and a norm-optimal law) on the operator path: L and L^T by products, x(0) left fixed."""
     from symilc.desired import desired_trajectory, resample

@@ -344,3 +344,17 @@ def test_a_model_based_law_pickles_for_a_study(gain_plant):
     y = symilc.simulate(gain_plant, gain_plant.u0).y
     for a, b in zip(law.update(gain_plant.u0, y, gain_plant.x0), copy.update(gain_plant.u0, y, gain_plant.x0)):
         assert np.array_equal(a, b)
+
+
+def test_a_parameter_and_a_known_input_cannot_share_a_name():
+    """Both are symbols of f and g and names in files: either order is refused, naming the field and the other use."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1)
+    plant.known_input("r")
+    with pytest.raises(SymilcValueError, match="^parameter name: 'r' is already used, as a known input's name"):
+        plant.parameter("r", nominal=1.0)
+    other = symilc.Plant(states=1, inputs=1, outputs=1)
+    other.parameter("k", nominal=1.0)
+    with pytest.raises(SymilcValueError, match="^known input name: 'k' is already used, as a parameter's name"):
+        other.known_input("k")
+    with pytest.raises(SymilcValueError, match="^parameter name: 't' is already used, as the plant's symbol plant.t"):
+        other.parameter("t", nominal=1.0)
