@@ -36,7 +36,7 @@ from symilc.model_laws import GradientLaw, ModelBasedLaw, NewtonLaw, NormOptimal
 from symilc.pipeline import Analyses, Analysis, run_analyses
 from symilc.plant import Plant
 from symilc.problem import Problem, load_problem
-from symilc.qfilter import QFilter
+from symilc.qfilter import FirstOrderQFilter, QFilter, make_q_filter
 from symilc.report import write_report
 from symilc.sensitivities import TrialLinearization, linearize_trial
 from symilc.simulation import SimulationResult, simulate, simulate_batch, simulate_jacobian, step_choice
@@ -53,7 +53,7 @@ __all__ = [
     "DTypeLaw", "LearningLaw", "PaperLaw", "PTypeLaw", "make_law",
     "ModelBasedLaw", "NormOptimalLaw", "NewtonLaw", "GradientLaw", "InverseLaw", "ModelFreeLaw",
     "ILCResult", "SweepResult", "learn", "learn_sweep",
-    "QFilter", "Trial", "next_trial", "read_trial", "write_experiments", "write_trial",
+    "QFilter", "FirstOrderQFilter", "make_q_filter", "Trial", "next_trial", "read_trial", "write_experiments", "write_trial",
     "Budget", "Decision", "MapVerdict",
     "Check", "Verdict", "verify", "write_report", "Analysis", "Analyses", "run_analyses", "study", "StudyResult",
 ]

@@ -154,6 +154,9 @@ def _add_law(sub, law_help: str = "learning law (default paper)") -> None:
     """--law, --q-filter and the model-based laws' options (verify, learn, study)."""
     sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help=law_help)
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    sub.add_argument("--q-kind", choices=("butterworth", "first-order"), metavar="KIND",
+                     help="--q-filter's kind: butterworth (default) or first-order (the zero-order-hold 1/(s/CUTOFF + 1) "
+                          "run backward then forward from zero state: HeuristicILC's Q)")
     sub.add_argument("--lead", type=int, metavar="K",
                      help="--law p: read the error K samples ahead (default 1; more: a non-causal lead law)")
     _add_model_law_options(sub)
@@ -210,7 +213,7 @@ def _run_verify(args) -> int:
     gain = _gain(args, problem)
     as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
     law = _make_law(args, problem, gain) if as_object else _refuse_model_options(args) or args.law
-    q_filter = None if as_object else args.q_filter   # a law object carries its own Q
+    q_filter = None if as_object else _q_filter(args, problem)   # a law object carries its own Q
     if args.max_products is not None and args.max_products < 1:
         raise SymilcValueError("--max-products", f"is {args.max_products}", "give a number of products >= 1")
     budget = None if args.max_products is None else Budget(max_products=args.max_products)
@@ -271,6 +274,18 @@ def _refuse_model_options(args) -> None:
                                "use it with --law noilc|newton|gradient, or leave it out")
 
 
+def _q_filter(args, problem):
+    """--q-filter CUTOFF as the law's Q: the cutoff itself (Butterworth(4)) or the --q-kind filter at it."""
+    kind = getattr(args, "q_kind", None)
+    if kind is None or args.q_filter is None:
+        if kind is not None:
+            raise SymilcValueError("--q-kind", "is given without --q-filter", "give the cutoff: --q-filter CUTOFF")
+        return args.q_filter
+    from symilc.qfilter import make_q_filter
+
+    return make_q_filter(kind, args.q_filter, problem.sample_time)
+
+
 def _make_law(args, problem, gain):
     """The law the options name, with ``gain`` (from ``_gain``); options of the other family are refused (exit 2)."""
     if args.law in PAPER_LAW_CHOICES:
@@ -280,7 +295,7 @@ def _make_law(args, problem, gain):
         if args.lead is not None and args.law != "p":
             raise SymilcValueError("--lead", f"does not apply to --law {args.law}", "use it with --law p")
         lead = {} if args.lead is None else {"lead": args.lead}
-        return make_law(args.law, problem, gain, q_filter=args.q_filter, **lead)
+        return make_law(args.law, problem, gain, q_filter=_q_filter(args, problem), **lead)
     from symilc.model_laws import MODEL_LAWS
 
     if args.lead is not None:
@@ -292,7 +307,7 @@ def _make_law(args, problem, gain):
     for name, value, law in (("--gamma", args.gamma, "inverse"), ("--step", args.step, "model-free")):
         if value is not None:
             raise SymilcValueError(name, f"does not apply to --law {args.law}", f"use it with --law {law}")
-    for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter)):
+    for name, value in (("--gain", args.gain), ("--q-filter", args.q_filter), ("--q-kind", args.q_kind)):
         if value is not None:
             raise SymilcValueError(name, f"does not apply to --law {args.law} (a model-based law has no L or Q)",
                                    "leave it out, or use --law paper|d|p")
@@ -336,14 +351,15 @@ def _inverse_law(args, problem):
     options = {"R": args.weights[0]} if args.weights else {}
     if args.gamma is not None:
         options["gamma"] = args.gamma
-    return InverseLaw(problem, q_filter=args.q_filter, **options)
+    return InverseLaw(problem, q_filter=_q_filter(args, problem), **options)
 
 
 def _model_free_law(args, problem):
     """--law model-free: the gradient from two experiments per update; --step (required), nothing else."""
     from symilc.model_free import ModelFreeLaw
 
-    given = {"--gain": args.gain, "--q-filter": args.q_filter, "--weights": args.weights, "--robust": args.robust,
+    given = {"--gain": args.gain, "--q-filter": args.q_filter, "--q-kind": args.q_kind, "--weights": args.weights,
+             "--robust": args.robust,
              "--u-max": args.u_max, "--du-max": args.du_max, "--inner": args.inner, "--gamma": args.gamma,
              "--fixed-x0": args.fixed_x0 or None, "--y-max": args.y_max, "--u-total-max": args.u_total_max}
     wrong = [name for name, value in given.items() if value is not None]
@@ -498,6 +514,7 @@ def _law_flags(args) -> str:
     """The --law / --q-filter / --gain flags of ``args``, for a command the user can paste."""
     flags = "" if args.law == "paper" else f" --law {args.law}"
     flags += "" if args.q_filter is None else f" --q-filter {args.q_filter:g}"
+    flags += "" if getattr(args, "q_kind", None) is None else f" --q-kind {args.q_kind}"
     return flags + ("" if args.gain is None else f" --gain {args.gain}")
 
 

@@ -333,6 +333,11 @@ class FrozenTimeFactor:
         band = self.omegas <= np.pi / self.sample_time + 1e-12
         return band, QFilter(cutoff, self.sample_time, order).frequency_response(self.omegas[band])
 
+    def sup_with(self, q_filter) -> float:
+        """sup_w |Q(w)| r(w) for a law's digital Q-filter (its own ``frequency_response``), w up to its Nyquist rate."""
+        band = self.omegas <= np.pi / q_filter.sample_time + 1e-12
+        return float(np.max(q_filter.frequency_response(self.omegas[band]) * self.r[band]))
+
     def filtered_sup(self, cutoff: float, order: int = 4) -> float:
         """sup_w |Q(w)| r(w) for the zero-phase Butterworth |Q| of ``order`` and ``cutoff`` (rad/s)."""
         band, magnitude = self.q_magnitude(cutoff, order)

@@ -48,18 +48,20 @@ class InverseLaw(LearningLaw):
         The plant and task.
     gamma : float
         The learning rate in (0, 2): with the exact model the error shrinks by (1 - gamma) per trial.
-    q_filter : float or QFilter, optional
-        Q: a cutoff in rad/s (Butterworth(4), forward-backward) or a QFilter (default none).
+    q_filter : float, QFilter or FirstOrderQFilter, optional
+        Q: a cutoff in rad/s (Butterworth(4), forward-backward) or a Q-filter object (default none).
     R : float
         The regularization of the inverse (relative to nothing: G's entries carry the plant's units).
     delay, params, point, disturbances, substeps, compile, solver
-        The design model, as for ``NormOptimalLaw`` (default the mid delay, nominal parameters, along x_d).
+        The design model, as for ``NormOptimalLaw`` and with its defaults: the mid delay, nominal parameters,
+        ``point="auto"`` (the first trial for a plant linear in the state, else along x_d, else the model's fixed
+        point) and the RK4 steps ``simulate`` chooses (``substeps=None``).
     """
 
     kind = "inverse"
 
     def __init__(self, problem, *, gamma: float = 0.5, q_filter=None, R: float = 1e-6, delay=None, params=None,
-                 point="desired", disturbances: bool = True, substeps: int = 6, compile: bool = True,
+                 point="auto", disturbances: bool = True, substeps: int | None = None, compile: bool = True,
                  solver: str = "auto"):
         gamma = float(as_floats(gamma, "gamma", "give a learning rate in (0, 2)"))
         if not 0 < gamma < 2:

@@ -44,7 +44,7 @@ from symilc.gain import Gain, as_gain
 from symilc.law_protocol import LawCapabilities
 from symilc.norms import left_inverse
 from symilc.problem import parse_delay_bounds
-from symilc.qfilter import QFilter
+from symilc.qfilter import QFilter, ZeroPhaseFilter
 
 DERIVATIVES = ("forward", "central")
 
@@ -92,14 +92,20 @@ def along_time(op, v: np.ndarray) -> np.ndarray:
     return np.moveaxis(np.asarray(out).reshape((op.shape[0],) + moved.shape[1:]), 0, -2)
 
 
-def as_q_filter(q_filter, problem) -> QFilter | None:
-    """None, a QFilter, or a cutoff in rad/s (a 4th-order Butterworth at the problem's sample time)."""
-    if q_filter is None or isinstance(q_filter, QFilter):
+def as_q_filter(q_filter, problem) -> ZeroPhaseFilter | None:
+    """None, a Q-filter (``QFilter``, ``FirstOrderQFilter``), or a cutoff in rad/s (a 4th-order Butterworth at the
+    problem's sample time)."""
+    if isinstance(q_filter, ZeroPhaseFilter):
+        if not np.isclose(q_filter.sample_time, problem.sample_time, rtol=1e-12, atol=0.0):
+            raise SymilcValueError("q_filter", f"runs at dT = {q_filter.sample_time:g}, the problem's samples at "
+                                   f"dT = {problem.sample_time:g}", "build the filter with the problem's sample_time")
         return q_filter
+    if q_filter is None:
+        return None
     if isinstance(q_filter, (int, float, np.integer, np.floating)) and not isinstance(q_filter, bool):
         return QFilter(float(q_filter), problem.sample_time, order=4)
     raise SymilcTypeError("q_filter", f"is a {type(q_filter).__name__}",
-                          "give None, a cutoff in rad/s, or a symilc.QFilter")
+                          "give None, a cutoff in rad/s, a symilc.QFilter or a symilc.FirstOrderQFilter")
 
 
 class LearningLaw:

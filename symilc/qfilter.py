@@ -25,13 +25,22 @@ keep part of it).
 Q is linear and costs O(N) per signal: ``q(u)`` applies it, ``q.transpose(w)`` its exact adjoint
 Q^T (the same recursions in reverse order), ``q.matrix(count)`` forms the (count x count) matrix
 (O(count^2): only for small problems and tests).
+
+A second kind, ``FirstOrderQFilter`` ("first-order"), is the Q of IterativeLearningControl2.jl's
+``HeuristicILC`` and of MATLAB-style heuristic designs: the zero-order-hold sampling of 1 / (s / w_c + 1),
+q(z) = (1 - p) / (z - p) with p = exp(-w_c dT), run backward and then forward in time from zero state
+(the peer's ``lsim_zerophase``). One pass is strictly causal (a one-sample delay), its lifted matrix T
+strictly lower triangular Toeplitz, and the two passes are T (R T R) = T T^T (R the time reversal):
+symmetric, |Q| = (1 - p)^2 / |e^{i w dT} - p|^2, and its first output sample is always 0, so an update
+filtered by it never moves u_0. Both kinds share the interface of ``ZeroPhaseFilter``; ``make_q_filter``
+builds one by its kind's name (``Q_KINDS``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.signal import butter, sosfilt, sosfilt_zi, sosfreqz
+from scipy.signal import butter, lfilter, sosfilt, sosfilt_zi, sosfreqz
 
 from symilc.errors import SymilcTypeError, SymilcValueError
 
@@ -57,7 +66,95 @@ def _extension(count: int, edge: int, padtype: str) -> sp.csr_array:
     return sp.csr_array((np.concatenate(vals), (rows, np.concatenate(cols))), shape=(count + 2 * edge, count))
 
 
-class QFilter:
+class ZeroPhaseFilter:
+    """The interface of a Q-filter: a linear, zero-phase low-pass on the sample grid, applied along time.
+
+    ``q(u, axis)`` applies Q, ``q.transpose(w, axis)`` its exact adjoint, ``q.matrix(count)`` its lifted matrix,
+    ``q.frequency_response(omega)`` |Q| at angular frequencies (rad/s, real and >= 0: no phase), ``q.cutoff``
+    (rad/s), ``q.sample_time``, ``q.kind`` (the name ``make_q_filter`` takes) and ``q.to_dict()``.
+    """
+
+    kind = "abstract"
+
+    def _set_grid(self, cutoff, sample_time) -> None:
+        """Check and keep the cutoff (rad/s, finite and > 0) and the sample period dT (> 0)."""
+        try:
+            cutoff, sample_time = float(cutoff), float(sample_time)
+        except (TypeError, ValueError) as exc:
+            raise SymilcTypeError("q_filter cutoff", f"is {cutoff!r}", "give the cutoff in rad/s as a number") from exc
+        if not np.isfinite(sample_time) or sample_time <= 0:
+            raise SymilcValueError("q_filter sample_time", f"is {sample_time}", "give the sample period dT > 0")
+        if not (np.isfinite(cutoff) and cutoff > 0):
+            raise SymilcValueError("q_filter cutoff", f"is {cutoff} rad/s", "give a cutoff > 0 in rad/s")
+        self.cutoff, self.sample_time = cutoff, sample_time
+
+    def _count(self, u: np.ndarray, axis: int) -> int:
+        count = u.shape[axis]
+        if count < 2:
+            raise SymilcValueError("q_filter input", f"has {count} samples", "filter at least 2 samples")
+        return count
+
+    def matrix(self, count: int) -> np.ndarray:
+        """The lifted (count x count) matrix of Q on a scalar signal of ``count`` samples (O(count^2): small N only)."""
+        return self(np.eye(count), axis=0)
+
+
+class FirstOrderQFilter(ZeroPhaseFilter):
+    """IterativeLearningControl2.jl's heuristic Q: ``FirstOrderQFilter(cutoff, sample_time)`` (the module doc).
+
+    q(z) = (1 - p) / (z - p), p = exp(-cutoff dT): the zero-order-hold sampling of 1 / (tau s + 1) with
+    tau = 1 / cutoff (the peer's ``c2d(tf(1, [tau, 1]), Ts)``), run backward then forward from zero state. Q = T T^T
+    with T the strictly lower triangular Toeplitz matrix of one pass, T[i, j] = (1 - p) p^(i - j - 1) for i > j.
+
+    Parameters
+    ----------
+    cutoff : float
+        1 / tau in rad/s (> 0; |Q| = 1/2 near it when cutoff dT is small).
+    sample_time : float
+        The sample period dT > 0.
+    """
+
+    kind = "first-order"
+    order = 1
+
+    def __init__(self, cutoff: float, sample_time: float):
+        self._set_grid(cutoff, sample_time)
+        self.pole = float(np.exp(-self.cutoff * self.sample_time))
+
+    def _pass(self, u: np.ndarray) -> np.ndarray:
+        """T u along axis 0: y[i] = p y[i-1] + (1 - p) u[i-1], y[0] = 0 (zero state)."""
+        return lfilter([0.0, 1.0 - self.pole], [1.0, -self.pole], u, axis=0)
+
+    def __call__(self, u: np.ndarray, axis: int = -2) -> np.ndarray:
+        """Q u = T R T R u along ``axis`` (default time, the second-to-last axis): backward, then forward."""
+        u = np.moveaxis(np.asarray(u, dtype=float), axis, 0)
+        self._count(u, 0)
+        return np.moveaxis(self._pass(self._pass(u[::-1])[::-1]), 0, axis)
+
+    def transpose(self, w: np.ndarray, axis: int = -2) -> np.ndarray:
+        """Q^T w: Q = T T^T is symmetric, so the same two passes (exact)."""
+        return self(w, axis)
+
+    def frequency_response(self, omega) -> np.ndarray:
+        """|Q(i w)| = (1 - p)^2 / |e^{i w dT} - p|^2 of the two passes away from the edges."""
+        z = np.exp(1j * np.atleast_1d(np.asarray(omega, dtype=float)) * self.sample_time)
+        return (1.0 - self.pole) ** 2 / np.abs(z - self.pole) ** 2
+
+    def matrix(self, count: int) -> np.ndarray:
+        """Q = T T^T formed from T's closed form (exact: Q is linear)."""
+        lag = np.subtract.outer(np.arange(count), np.arange(count)) - 1.0
+        T = np.where(lag >= 0, (1.0 - self.pole) * self.pole ** np.maximum(lag, 0.0), 0.0)
+        return T @ T.T
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "cutoff": self.cutoff, "sample_time": self.sample_time}
+
+    def __repr__(self) -> str:
+        return (f"FirstOrderQFilter(zoh 1/(s/{self.cutoff:g} + 1), backward-forward from zero state, "
+                f"dT={self.sample_time})")
+
+
+class QFilter(ZeroPhaseFilter):
     """Zero-phase Butterworth low-pass: ``QFilter(cutoff, sample_time, order=4)``; ``q(u)`` filters along time.
 
     Parameters
@@ -74,16 +171,14 @@ class QFilter:
         Samples of reflection at each end; None for the default above.
     """
 
+    kind = "butterworth"
+
     def __init__(self, cutoff: float, sample_time: float, order: int = 4, padtype: str = "odd",
                  padlen: int | None = None):
-        try:
-            cutoff, sample_time = float(cutoff), float(sample_time)
-        except (TypeError, ValueError) as exc:
-            raise SymilcTypeError("q_filter cutoff", f"is {cutoff!r}", "give the cutoff in rad/s as a number") from exc
-        if not np.isfinite(sample_time) or sample_time <= 0:
-            raise SymilcValueError("q_filter sample_time", f"is {sample_time}", "give the sample period dT > 0")
+        self._set_grid(cutoff, sample_time)
+        cutoff, sample_time = self.cutoff, self.sample_time
         nyquist = np.pi / sample_time
-        if not (np.isfinite(cutoff) and 0 < cutoff < nyquist):
+        if not cutoff < nyquist:
             raise SymilcValueError("q_filter cutoff", f"is {cutoff} rad/s",
                                    f"give 0 < cutoff < pi/dT = {nyquist:.4g} rad/s (the Nyquist rate)")
         if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= 12:
@@ -93,8 +188,6 @@ class QFilter:
         if padlen is not None and (isinstance(padlen, bool) or not isinstance(padlen, (int, np.integer))
                                    or padlen < 0):
             raise SymilcValueError("q_filter padlen", f"is {padlen!r}", "give a non-negative integer or None")
-        self.cutoff = cutoff
-        self.sample_time = sample_time
         self.order = int(order)
         self.padtype = padtype
         _, poles, _ = butter(self.order, cutoff / nyquist, output="zpk")
@@ -110,12 +203,6 @@ class QFilter:
         want = (int(np.ceil(50.0 * decay / (self.cutoff * self.sample_time))) if self._padlen is None
                 else self._padlen)
         return int(min(max(want, 3 * (self.order + 1)), count - 1))
-
-    def _count(self, u: np.ndarray, axis: int) -> int:
-        count = u.shape[axis]
-        if count < 2:
-            raise SymilcValueError("q_filter input", f"has {count} samples", "filter at least 2 samples")
-        return count
 
     def __call__(self, u: np.ndarray, axis: int = -2) -> np.ndarray:
         """Q applied along ``axis`` (default: time, the second-to-last axis of (..., N+1, m) samples).
@@ -167,13 +254,19 @@ class QFilter:
         _, h = sosfreqz(self.sos, worN=omega * self.sample_time)
         return np.abs(h) ** 2
 
-    def matrix(self, count: int) -> np.ndarray:
-        """The lifted (count x count) matrix of Q on a scalar signal of ``count`` samples (O(count^2): small N only)."""
-        return self(np.eye(count), axis=0)
-
     def to_dict(self) -> dict:
-        return {"cutoff": self.cutoff, "sample_time": self.sample_time, "order": self.order,
+        return {"kind": self.kind, "cutoff": self.cutoff, "sample_time": self.sample_time, "order": self.order,
                 "padtype": self.padtype, "padlen": self._padlen}
 
     def __repr__(self) -> str:
         return f"QFilter(Butterworth({self.order}), cutoff={self.cutoff} rad/s, dT={self.sample_time}, {self.padtype})"
+
+
+Q_KINDS = {"butterworth": QFilter, "first-order": FirstOrderQFilter}
+
+
+def make_q_filter(kind: str, cutoff: float, sample_time: float) -> ZeroPhaseFilter:
+    """A Q-filter by its kind's name: "butterworth" (``QFilter``, order 4) or "first-order" (``FirstOrderQFilter``)."""
+    if kind not in Q_KINDS:
+        raise SymilcValueError("q_filter kind", f"is {kind!r}", f"use one of {', '.join(Q_KINDS)}")
+    return Q_KINDS[kind](cutoff, sample_time)

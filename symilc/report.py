@@ -293,8 +293,9 @@ def _law_text(runs: list) -> str:
     parts = [kind]
     if law.get("derivative"):
         parts.append(f"{law['derivative']} differences")
-    parts.append("no Q filter" if not q else
-                 f"zero-phase Butterworth({q.get('order', '?')}) Q with cutoff {format_value(q.get('cutoff'))} rad/s")
+    shape = ("first-order (zero-order hold, zero state)" if q and q.get("kind") == "first-order"
+             else f"Butterworth({q.get('order', '?')})" if q else "")
+    parts.append("no Q filter" if not q else f"zero-phase {shape} Q with cutoff {format_value(q.get('cutoff'))} rad/s")
     if "initial_state" in law:
         parts.append("initial-state law (6) " + ("on" if law["initial_state"] else "off"))
     return ", ".join(parts)

@@ -436,7 +436,7 @@ def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object
     bounds = offers.anticipation
     per = [frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=[ps]) for ps in scenarios]
     q = offers.q_filter
-    value_of = (lambda f: f.filtered_sup(q.cutoff, q.order)) if q is not None else (lambda f: f.peak)
+    value_of = (lambda f: f.sup_with(q)) if q is not None else (lambda f: f.peak)
     worst = int(np.argmax([value_of(f) for f in per]))          # the scenario of the sup, named in the row
     r = np.max([f.r for f in per], axis=0)                      # r(w): the worst scenario at each w
     above, k = np.nonzero(r > 1.0)[0], int(np.argmax(r))
@@ -450,7 +450,7 @@ def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object
                   f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
-        value = frozen.filtered_sup(q.cutoff, q.order)
+        value = frozen.sup_with(q)
         return Check("frozen-time sup |Q| r(w)", value, "< 1", _status(value < 1),
                      f"{over}law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate "
                      f"{np.pi / problem.sample_time:.4g} rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",

@@ -44,10 +44,13 @@ def test_the_transpose_is_exact_and_the_law_declares_what_it_offers(linear):
     assert offers.transpose and offers.local and offers.affine and not offers.causal and offers.gain is None
 
 
-@pytest.mark.parametrize("q_filter", [None, 20.0])
+@pytest.mark.parametrize("q_filter", [None, 20.0, "first-order"])
 def test_verify_predicts_the_rate_of_a_30_iteration_run(linear, q_filter):
     """Designed on a model with the delayed coupling 10 % off (a = 1.1, true 1); the rate of ||e_{k+1} - e_k||
-    over 30 trials (Q leaves a fixed error floor) within 10 % of the sampled map's radius at the true delay."""
+    over 30 trials (Q leaves a fixed error floor) within 10 % of the sampled map's radius at the true delay.
+    With either kind of Q: Butterworth(4) at 20 rad/s, or the first-order zero-state Q at 20 rad/s."""
+    if q_filter == "first-order":
+        q_filter = symilc.FirstOrderQFilter(20.0, linear.sample_time)
     law = InverseLaw(linear, gamma=0.5, params=[1.1], q_filter=q_filter)
     verdict = symilc.verify(linear, law=law, delays=[linear.delay], confirm=0, progress=False)
     (sampled,) = verdict.results["sampled"].values()
@@ -103,3 +106,24 @@ def test_the_matrix_free_map_agrees_with_the_formed_one(linear):
         free = sampled_map(linear, law, linear.delay, near, method="operator")
         assert free.method == "operator" and free.decision == dense.decision == "converges"
         assert free.rate == pytest.approx(dense.rate, rel=1e-3)
+
+
+def test_the_cli_selects_the_first_order_q(linear, capsys):
+    """--q-filter CUTOFF --q-kind first-order is InverseLaw(q_filter=FirstOrderQFilter(CUTOFF, dT)); --q-kind alone,
+    or with a law without Q, is one line naming the field (exit 2)."""
+    import json
+
+    from symilc.cli import main
+
+    code = main(["learn", "linear_delay", "--law", "inverse", "--q-filter", "20", "--q-kind", "first-order",
+                 "--iterations", "4", "--json", "-q"])
+    out = json.loads(capsys.readouterr().out)
+    law = InverseLaw(linear, q_filter=symilc.FirstOrderQFilter(20.0, linear.sample_time))
+    run = symilc.learn(linear, law, iterations=4, progress=False)
+    assert code == 1 and out["error_sup"] == pytest.approx(run.error_sup.tolist(), rel=1e-9)
+    for argv, field in ((["--law", "inverse", "--q-kind", "first-order"], "--q-kind"),
+                        (["--law", "noilc", "--q-filter", "20", "--q-kind", "first-order"], "--q-filter"),
+                        (["--law", "noilc", "--q-kind", "first-order"], "--q-kind")):
+        assert main(["learn", "linear_delay", *argv, "--iterations", "2", "-q"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f": {field}: " in err[0]

@@ -138,3 +138,54 @@ def test_bad_input(kwargs, field):
     args = {"cutoff": 10.0, "sample_time": DT, **kwargs}
     with pytest.raises(SymilcValueError, match=f"^{field}: "):
         QFilter(**args)
+
+
+def test_the_first_order_kind_is_t_t_transpose_in_closed_form():
+    """FirstOrderQFilter: one pass y[i] = p y[i-1] + (1 - p) u[i-1] from y[0] = 0 (written here as a loop), the
+    backward pass first; Q = T T^T in closed form, symmetric, its transpose the adjoint, |Q| at the analytic
+    (1 - p)^2 / |e^{i w dT} - p|^2 (the steady response of a long sine, away from the edges)."""
+    from symilc import FirstOrderQFilter
+
+    q = FirstOrderQFilter(8.0, DT)
+    p = np.exp(-8.0 * DT)
+
+    def one_pass(u):
+        y = np.zeros_like(u)
+        for i in range(1, u.size):
+            y[i] = p * y[i - 1] + (1 - p) * u[i - 1]
+        return y
+
+    u = np.random.default_rng(4).standard_normal(T.size)
+    expected = one_pass(one_pass(u[::-1])[::-1])
+    np.testing.assert_allclose(q(u[:, None])[:, 0], expected, atol=1e-13)
+    Q = q.matrix(T.size)
+    np.testing.assert_allclose(Q @ u, expected, atol=1e-13)
+    assert np.array_equal(Q, Q.T) and np.all(Q[0] == 0.0)
+    w = np.random.default_rng(5).standard_normal((T.size, 2))
+    v = np.random.default_rng(6).standard_normal((T.size, 2))
+    assert np.sum(q(v) * w) == pytest.approx(np.sum(v * q.transpose(w)), rel=1e-12)
+    omega = 3.0
+    long = np.arange(4001) * DT
+    out = q(np.sin(omega * long)[:, None])[:, 0]
+    middle = slice(1500, 2500)
+    gain = np.max(np.abs(out[middle])) / 1.0
+    assert gain == pytest.approx(float(q.frequency_response(omega)[0]), rel=1e-3)
+    assert float(q.frequency_response(omega)[0]) == pytest.approx((1 - p) ** 2 / abs(np.exp(1j * omega * DT) - p) ** 2)
+
+
+def test_a_q_filter_by_its_kinds_name_and_its_checks():
+    from symilc import FirstOrderQFilter, make_q_filter
+    from symilc.laws import as_q_filter
+    from symilc.problem import load_model_module
+
+    assert isinstance(make_q_filter("butterworth", 10.0, DT), QFilter)
+    assert isinstance(make_q_filter("first-order", 10.0, DT), FirstOrderQFilter)
+    assert make_q_filter("first-order", 10.0, DT).to_dict() == {"kind": "first-order", "cutoff": 10.0,
+                                                                 "sample_time": DT}
+    with pytest.raises(SymilcValueError, match="^q_filter kind: "):
+        make_q_filter("chebyshev", 10.0, DT)
+    with pytest.raises(SymilcValueError, match="^q_filter cutoff: "):
+        FirstOrderQFilter(0.0, DT)
+    problem = load_model_module("linear_delay").problem()
+    with pytest.raises(SymilcValueError, match="^q_filter: runs at dT"):
+        as_q_filter(FirstOrderQFilter(10.0, 2 * problem.sample_time), problem)

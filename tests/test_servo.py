@@ -10,7 +10,7 @@ last trial's error, the law designed on the model (Jl = 1) and run on the "actua
 
 Its HeuristicILC(Q, L, location) is symilc's InverseLaw with gamma = 0.5 (L = 0.5 G^-1), a vanishing R (the peer's
 L is the transfer-function inverse, which on zero initial state is the exact lifted inverse) and the peer's Q,
-written out below (``PeerQ``); location :ref is the model file's ``problem(location="reference")``. Its
+symilc's ``FirstOrderQFilter`` at cutoff 1 / tau; location :ref is the model file's ``problem(location="reference")``. Its
 ModelFreeILC(alpha, beta) is ModelFreeLaw(step=beta, perturbation=alpha).
 """
 
@@ -30,48 +30,19 @@ pytest.importorskip("control")
 SAMPLE_TIME = 0.02
 
 
-class PeerQ(QFilter):
-    """The peer's Q = c2d(tf(1, [tau, 1]), Ts), run backward then forward from zero state (its lsim_zerophase).
+def test_the_first_order_q_is_the_peers_zero_order_hold_low_pass_backward_then_forward():
+    """The peer's Q = c2d(tf(1, [tau, 1]), Ts) (zero-order hold), run by its lsim_zerophase: lsim from zero state on
+    the reversed signal, reversed again, lsim once more. Written here with scipy's cont2discrete and lfilter."""
+    from scipy.signal import cont2discrete, lfilter
 
-    One pass is the zero-order-hold sampling of 1 / (tau s + 1), q(z) = (1 - p) / (z - p) with p = exp(-Ts / tau):
-    strictly causal, so its lifted matrix T is strictly lower triangular, and the two passes are T (J T J) = T T^T
-    (J the time reversal): symmetric, and its first output sample is always 0. symilc's QFilter is a bilinear
-    Butterworth with odd reflection at both ends; this one is written here only to run the peer's settings.
-    """
-
-    def __init__(self, tau: float, sample_time: float):
-        super().__init__(1.0 / tau, sample_time, order=1)
-        self.tau, self.pole = tau, float(np.exp(-sample_time / tau))
-
-    def _pass(self, u: np.ndarray) -> np.ndarray:
-        from scipy.signal import lfilter
-
-        return lfilter([0.0, 1.0 - self.pole], [1.0, -self.pole], u, axis=0)
-
-    def __call__(self, u, axis=-2):
-        u = np.moveaxis(np.asarray(u, dtype=float), axis, 0)
-        return np.moveaxis(self._pass(self._pass(u[::-1])[::-1]), 0, axis)
-
-    def transpose(self, w, axis=-2):
-        return self(w, axis)
-
-    def frequency_response(self, omega):
-        z = np.exp(1j * np.asarray(omega, dtype=float) * self.sample_time)
-        return (1.0 - self.pole) ** 2 / np.abs(z - self.pole) ** 2
-
-    def to_dict(self) -> dict:
-        return {"first_order_zoh_tau": self.tau, "sample_time": self.sample_time}
-
-
-def test_peer_q_is_the_zero_order_hold_first_order_low_pass():
-    from scipy.signal import cont2discrete
-
-    q = PeerQ(0.1, SAMPLE_TIME)
+    q = symilc.FirstOrderQFilter(10.0, SAMPLE_TIME)
     num, den, _ = cont2discrete(([1.0], [0.1, 1.0]), SAMPLE_TIME, method="zoh")
-    assert np.allclose(num.ravel(), [0.0, 1.0 - q.pole]) and np.allclose(den, [1.0, -q.pole])
-    Q = q.matrix(40)
-    T = np.tril(q.pole ** np.subtract.outer(np.arange(40), np.arange(40) + 1.0), -1) * (1.0 - q.pole)
-    assert np.allclose(Q, T @ T.T) and np.all(Q[0] == 0.0)
+    num, den = np.ravel(num), np.ravel(den)
+    u = np.random.default_rng(3).standard_normal((40, 2))
+    peer = lfilter(num, den, lfilter(num, den, u[::-1], axis=0)[::-1], axis=0)
+    assert np.allclose(q(u, axis=0), peer, rtol=0, atol=1e-13)
+    assert np.allclose(q.matrix(40) @ u, peer, rtol=0, atol=1e-13)
+    assert np.all(q.matrix(40)[0] == 0.0)
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +87,7 @@ def test_inverse_law_at_the_input_matches_the_peer(servo):
     The limit R -> 0 of symilc's regularized inverse is reached by R = 1e-14 (R = 1e-12: 1.41700, 1e-14: 1.41656,
     1e-16: 1.41655); what is left, 1.7e-4, is the integrator against the peer's exact zero-order-hold sampling.
     """
-    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, point="first", q_filter=PeerQ(0.1, SAMPLE_TIME))
+    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, q_filter=symilc.FirstOrderQFilter(10.0, SAMPLE_TIME))
     norms = _error_norms(servo, law, 5, load=1.0)
     assert np.all(np.diff(norms) < 0)
     assert norms[-1] == pytest.approx(1.416392979780404, abs=1e-3)
@@ -127,10 +98,33 @@ def test_inverse_law_at_the_reference_matches_the_peer():
     from test_plants import shipped_module
 
     at_reference = shipped_module("double_mass_servo").problem(location="reference")
-    law = symilc.InverseLaw(at_reference, gamma=0.5, R=1e-14, point="first", q_filter=PeerQ(0.05, SAMPLE_TIME))
+    law = symilc.InverseLaw(at_reference, gamma=0.5, R=1e-14, q_filter=symilc.FirstOrderQFilter(20.0, SAMPLE_TIME))
     norms = _error_norms(at_reference, law, 5, load=1.0)
     assert np.all(np.diff(norms) < 0)
     assert norms[-1] == pytest.approx(0.6358364794186305, abs=1e-3)
+
+
+def test_verify_certifies_the_inverse_law_with_the_peers_q(servo):
+    """The law of HeuristicILC(Q3, 0.5 inv(Gu), :input) certified by verify, whose rate on the model itself
+    (load 0) is the spectral radius of S Q S (I - 0.5 L J) formed here with numpy: L J the projection onto the
+    samples the input reaches (J's pseudo-inverse), Q = T T^T from the peer's recursion on basis vectors."""
+    from scipy.signal import lfilter
+
+    q = symilc.FirstOrderQFilter(10.0, SAMPLE_TIME)
+    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, q_filter=q)
+    verdict = symilc.verify(servo, law=law, delays=[0.0], confirm=0, start=0, progress=False,
+                            budget=symilc.Budget(param_grid=2, refine_steps=1))
+    assert verdict.converges is True
+    rates = {tuple(s["parameters"]): s["radius"] for s in verdict.to_dict()["scenarios"]}
+    J = symilc.linearize_trial(servo).dense()[0]
+    count, pole = servo.N + 1, q.pole
+    eye = np.eye(count)
+    T = lfilter([0.0, 1.0 - pole], [1.0, -pole], eye, axis=0)
+    S = eye.copy()
+    S[-1] = S[-2]
+    M = S @ T @ T.T @ S @ (eye - 0.5 * np.linalg.pinv(J, rcond=1e-13) @ J)
+    assert rates[(0.0,)] == pytest.approx(np.max(np.abs(np.linalg.eigvals(M))), rel=1e-3)
+    assert max(rates.values()) < 1
 
 
 def test_butterworth_q_at_the_same_cutoff_does_not_reproduce_the_peer(servo):
@@ -144,8 +138,8 @@ def test_butterworth_q_at_the_same_cutoff_does_not_reproduce_the_peer(servo):
     butterworth = QFilter(10.0, SAMPLE_TIME, order=1)
     omega = np.array([1.0, 5.0, 10.0])
     assert np.allclose(np.abs(butterworth.frequency_response(omega)),
-                       PeerQ(0.1, SAMPLE_TIME).frequency_response(omega), atol=3e-3)
-    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, point="first", q_filter=butterworth)
+                       symilc.FirstOrderQFilter(10.0, SAMPLE_TIME).frequency_response(omega), atol=3e-3)
+    law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, q_filter=butterworth)
     for load in (1.0, 0.0):
         run = _run(servo, law, 5, load=load, keep="all")
         norms = np.linalg.norm(np.asarray(run.e)[..., 0], axis=1)
