@@ -258,8 +258,9 @@ def _add_model_law_options(sub) -> None:
     group.add_argument("--step", type=float, metavar="B",
                        help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required)")
     group.add_argument("--inner", type=int, metavar="K",
-                       help="--law newton: at most K Gauss-Newton steps on the model per update (default 20; it stops "
-                            "earlier once a step no longer decreases the model-corrected objective; 1: one step)")
+                       help="--law newton|noilc: at most K Gauss-Newton steps on the model per update, solving the "
+                            "model-corrected problem (newton: default 20; noilc: default 1, its affine step with the "
+                            "fixed J; it stops earlier once a step no longer decreases the objective)")
 
 
 def _refuse_model_options(args) -> None:
@@ -320,7 +321,7 @@ def _make_law(args, problem, gain):
             raise SymilcValueError(given[0] if given else "--weights", "does not apply to --law gradient",
                                    "give at most --weights QE; robust and bounds need --law noilc|newton")
         if args.inner is not None:
-            raise SymilcValueError("--inner", "does not apply to --law gradient", "use it with --law newton")
+            raise SymilcValueError("--inner", "does not apply to --law gradient", "use it with --law newton|noilc")
         options = {"Qe": weights[0]} if weights else {}
     else:
         if weights and len(weights) not in (2, 3):
@@ -330,9 +331,6 @@ def _make_law(args, problem, gain):
         if args.robust is not None:
             options.update(scenarios="vertices", robust=args.robust)
         if args.inner is not None:
-            if args.law != "newton":
-                raise SymilcValueError("--inner", f"does not apply to --law {args.law}",
-                                       "use it with --law newton (the law that solves on the model), or leave it out")
             options["inner"] = args.inner
     return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
 

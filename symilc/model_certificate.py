@@ -34,9 +34,9 @@ class ModelCertificate:
     def error_map(self, dy_du: np.ndarray, dy_dx0: np.ndarray, u=None, x0=None) -> np.ndarray:
         """E = I - G_true K_e: e_{k+1} - e_* = E (e_k - e_*) on the true plant (J_true = [dy_du, dy_dx0]) when S = 0.
 
-        NewtonLaw takes its J at (u, x0) (the point of the true plant's J).
+        A law with an inner solve (NewtonLaw, ``inner`` > 1) takes its J at (u, x0) (the point of the true plant's J).
         """
-        if self.relinearize:
+        if self.solves_on_model:
             return self.frozen(u, x0).error_map(dy_du, dy_dx0)
         K_e, _ = self.affine_map()
         G_true = np.hstack([dy_du, dy_dx0 @ self.P0])
@@ -56,7 +56,7 @@ class ModelCertificate:
           sup_lambda of the norm < 1 then gives monotone convergence of ||e_k||_Qe whatever lambda the program
           picks. The sup is searched (``worst_weights``); the weighted-sum law at the maximizer is returned.
         """
-        if self.relinearize:
+        if self.solves_on_model:   # near the fixed point: the one-step law with J at the point (NewtonLaw's doc)
             return self.frozen(u, x0).local_law(u, x0, dy_du, dy_dx0)
         law = self
         if self.constrained:

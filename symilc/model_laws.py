@@ -71,7 +71,8 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
     """
 
     kind = "model"
-    relinearize = False
+    relinearize = False   # J taken at every trial, none fixed at a design point (NewtonLaw)
+    inner = 1             # Gauss-Newton steps on the model per update (NormOptimalLaw, NewtonLaw: ``inner``)
 
     def __init__(self, problem, *, Qe=1.0, R=1e-6, S=0.0, R0=None, initial_state: bool = True, delay=None,
                  params=None, point="auto", disturbances: bool = True, scenarios=None, robust: str = "worst",
@@ -151,14 +152,22 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
         lead = u.shape[:-2]
         U, X0 = u.reshape(-1, self.count * self.m), x0.reshape(-1, self.n)
         E = (self.reference - y).reshape(-1, self.count * self.r)
-        if self.relinearize:
-            D = np.stack([self._direction(self._linearize(U[b].reshape(self.count, self.m), X0[b]), E[b:b + 1],
-                                          U[b:b + 1])[0] for b in range(U.shape[0])])
+        if self.solves_on_model:
+            D = np.stack([self._model_step(U[b], X0[b], E[b]) for b in range(U.shape[0])])
         else:
             D = self._direction(self._models, E, U)
         u_next = U + D[:, :self.count * self.m]
         x0_next = X0 + D[:, self.count * self.m:] @ self.P0.T
         return u_next.reshape(lead + (self.count, self.m)), x0_next.reshape(lead + (self.n,))
+
+    @property
+    def solves_on_model(self) -> bool:
+        """The update runs the model's trials at the current input (J re-linearized: NewtonLaw, or ``inner`` > 1):
+        not affine in e_k; certified by its linearization at the point (``frozen``)."""
+        return self.relinearize or self.inner > 1
+
+    def _model_step(self, u: np.ndarray, x0: np.ndarray, e: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
 
     def _direction(self, models, E: np.ndarray, U: np.ndarray) -> np.ndarray:
         """d for rows E (K, (N+1) r) of e_k and U (K, (N+1) m) of u_k: A (sum_s w_s G_s^T Qe e - S u)."""
@@ -175,14 +184,14 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
     def capabilities(self) -> LawCapabilities:
         """A model-based law (``symilc.law_protocol``): certified through its affine twin near e = 0 (``local_law``);
         with J fixed and no program, also an exact transpose and its own Jacobians."""
-        fixed = not self.relinearize and not self.needs_program
+        fixed = not self.solves_on_model and not self.needs_program
         return LawCapabilities(transpose=fixed, program=self.needs_program, jacobians=not self.needs_program,
                                local=True)
 
     # --- the law's Jacobian, matrix-free (the interface of symilc.laws.LearningLaw) -----------------
     def _frozen_models(self):
-        if self.relinearize:
-            raise SymilcValueError("law", "is NewtonLaw: its J follows the trial",
+        if self.solves_on_model:
+            raise SymilcValueError("law", f"is {type(self).__name__} with an inner solve: its J follows the trial",
                                    "take law.frozen(u, x0), the law with J fixed at the point, for its linearization")
         return self._models
 
@@ -220,7 +229,8 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
         return gu.reshape(wu.shape), gy.reshape(wu.shape[:-2] + (self.count, self.r)), np.array(wx0, dtype=float)
 
     def frozen(self, u, x0) -> ModelBasedLaw:
-        """This law with J fixed at (u, x0) (for NewtonLaw: its linearization there; see ``jacobians``)."""
+        """This law with J fixed at (u, x0), one step per update (for a law with an inner solve: its linearization
+        there; see ``jacobians``)."""
         return NormOptimalLaw(self.problem, **{**self._settings, "point": (u, x0)})  # J at the point, R undamped
 
     # --- the linearization the verifier composes (the certificate hooks: symilc.model_certificate) ------
@@ -245,7 +255,7 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
                                    "so its Jacobian depends on the plant it runs on",
                                    "take law.local_law(u, x0, dy_du, dy_dx0), the affine law it equals near e = 0 "
                                    "(what symilc.verify does)")
-        if self.relinearize:
+        if self.solves_on_model:
             return self.frozen(u, x0).jacobians(u, y, x0)
         K_e, K_u = self.affine_map()
         nu = self.count * self.m
@@ -260,13 +270,15 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
                 "u_max": None if self.u_max is None else self.u_max.tolist(),
                 "du_max": None if self.du_max is None else self.du_max.tolist(),
                 "y_max": None if self.y_max is None else self.y_max.tolist(),
-                "u_total_max": None if self.u_total_max is None else self.u_total_max.tolist(), "dense": self.dense}
+                "u_total_max": None if self.u_total_max is None else self.u_total_max.tolist(), "dense": self.dense,
+                "inner": self.inner}
 
     def __repr__(self) -> str:
         extra = f", {len(self.scenarios)} scenarios ({self.robust})" if len(self.scenarios) > 1 else ""
         bounds = ", constrained" if self.constrained else ""
+        inner = f", inner={self.inner}" if self.solves_on_model else ""
         return (f"{type(self).__name__}({self.problem.name!r}, Qe={self.Qe.tolist()}, R={self.R.tolist()}, "
-                f"design tau={self.delay:g}{extra}{bounds}, initial_state={self.initial_state})")
+                f"design tau={self.delay:g}{extra}{bounds}{inner}, initial_state={self.initial_state})")
 
 
 @dataclass(frozen=True)
@@ -297,6 +309,33 @@ class ActiveSet:
         return [name for name, hits in self.active.items() if hits]
 
 
+LATER_DAMPING = 100.0   # a later inner step that decreases f at none of R x 1, 10, 100 is at the model's rounding
+
+
+@dataclass(frozen=True)
+class InnerSolve:
+    """What the inner solve of one update did on the model (``NewtonLaw``).
+
+    Attributes
+    ----------
+    iterations : int
+        Gauss-Newton / Levenberg-Marquardt steps taken (each one re-linearizes the model at the new input).
+    objective : float
+        The model-corrected objective at the update: sum_s w_s ||e_k - (y_s(u_k + d) - y_s(u_k))||_Qe^2
+        + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2 (its value at d = 0 is ``start``).
+    start : float
+        The objective at d = 0.
+    stopped : str
+        "converged" (a step decreased the objective by at most ``inner_tol`` of its value), "budget" (``inner``
+        steps taken), or "damping" (no step within ``max_damping`` decreased it).
+    """
+
+    iterations: int
+    objective: float
+    start: float
+    stopped: str
+
+
 class NormOptimalLaw(ModelBasedLaw):
     """Norm-optimal ILC with J fixed along the design trajectory (see the module doc).
 
@@ -325,14 +364,103 @@ class NormOptimalLaw(ModelBasedLaw):
         Bounds on the total input of trial k+1, sum_i |u_{k+1}[i]| dT <= u_total_max per input.
     solver : "auto" | "dense" | "cg"
         Dense Cholesky, or conjugate gradients on J v and J^T w ("auto": dense up to (N+1) max(m, r) = 1500).
+    inner : int
+        1 (default): the update above, affine in e_k, J fixed. K > 1: the update solves the model-corrected
+        problem f(d) of ``NewtonLaw`` with these weights by at most K Gauss-Newton steps on the model, the first
+        one this law's own step with the fixed J (so ``inner=1`` is the law above), every later one with J
+        re-linearized at the current u_k + du (``NewtonLaw``'s inner solve: the same code). Unconstrained and
+        weighted-sum laws only.
+    inner_tol, max_damping : float
+        The inner solve's stopping rule and Levenberg-Marquardt damping cap (``NewtonLaw``).
     """
 
     kind = "noilc"
+
+    def __init__(self, problem, *, inner: int = 1, inner_tol: float = 1e-10, max_damping: float = 1e6, **options):
+        if isinstance(inner, bool) or not isinstance(inner, (int, np.integer)) or inner < 1:
+            raise SymilcValueError("inner", f"is {inner!r}", "give the number of Gauss-Newton steps per update, >= 1")
+        self.inner = int(inner)
+        self.inner_tol = float(weight_vector(inner_tol, 1, "inner_tol", positive=True)[0])
+        self.max_damping = float(weight_vector(max_damping, 1, "max_damping", positive=True)[0])
+        self.last_inner: InnerSolve | None = None
+        super().__init__(problem, **options)
+        if self.inner > 1 and self.needs_program and not self.relinearize:
+            raise SymilcValueError("inner", f"is {inner} for a constrained or worst-case law (a cone program per "
+                                   "update)", "use inner=1 with bounds or robust='worst', or robust='sum' without bounds")
 
     def _direction(self, models, E, U):
         if self.needs_program:
             return np.stack([self._program_step(models, E[b], U[b]) for b in range(E.shape[0])])
         return super()._direction(models, E, U)
+
+    # --- the inner solve of the model-corrected problem (inner > 1, and NewtonLaw) ---------------------
+    def _model_step(self, u: np.ndarray, x0: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """d for one trial (u, x0, e as flat rows) from the model's trials at (u_k, x_k(0)): a program step with J
+        there (a constrained or worst-case NewtonLaw), else the inner solve, its first step with J fixed at the
+        design point (``relinearize`` False) or at (u_k, x_k(0))."""
+        base = self._trials(u.reshape(self.count, self.m), x0)
+        first = self._models if not self.relinearize else self._with_matrices(base)
+        if self.needs_program:
+            return self._direction(first, e[None], u[None])[0]
+        return self._inner_solve(first, [lin for lin, _ in base], e[None], u[None])[0]
+
+    def _objective(self, residuals, d: np.ndarray, U: np.ndarray) -> float:
+        """f(d) for one row: the scenarios' weighted fits of the residuals and the penalties on d and u_k + du."""
+        nu = self.count * self.m
+        fit = sum(w * float(np.sum(self._qe() * r ** 2)) for r, w in residuals)
+        u_next = (U + d[:nu]).reshape(self.count, self.m)
+        return fit + float(np.sum((self._reg() - self._s()) * d ** 2)) + float(np.sum(self.S * u_next ** 2))
+
+    def _inner_solve(self, models, base: list, E: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Gauss-Newton / Levenberg-Marquardt on f(d) from d = 0 (``NewtonLaw``'s doc): the first step with
+        ``models``, each later one with J at the accepted iterate; ``base`` the model's trials at (u_k, x_k(0))."""
+        qe, nu = self._qe(), self.count * self.m
+        d = np.zeros((1, self.size))
+        U_ext = np.hstack([U, np.zeros((1, self.P0.shape[1]))])
+        residuals = [(E[0], w) for _, w, _ in models]
+        start = f = self._objective(residuals, d[0], U[0])
+        stopped, steps = "budget", 0
+        for step in range(self.inner):
+            fits = sum(w * self._adjoint(lin, G, (r * qe)[None])
+                       for (lin, w, G), (r, _) in zip(models, residuals, strict=True))
+            rhs = fits - self._reg() * d - self._s() * U_ext
+            damping, accepted = 1.0, None
+            while accepted is None:
+                move = self._solve(models, rhs, damping)
+                # the Gauss-Newton model predicts f to fall by rhs . move / 2: below inner_tol f the solve is done
+                if damping == 1.0 and 0.5 * float(np.sum(move * rhs)) <= self.inner_tol * f:
+                    accepted = "converged"
+                    break
+                trial = d + move
+                try:
+                    trials = self._trials(base[0].u + trial[0, :nu].reshape(self.count, self.m),
+                                          base[0].x0 + self.P0 @ trial[0, nu:])
+                    moved = [(E[0] - (lin.y - b.y).reshape(-1), w) for (lin, w), b in zip(trials, base, strict=True)]
+                    value = self._objective(moved, trial[0], U[0])
+                except SymilcValueError:   # the model's trial fails there: a shorter step
+                    value = np.inf
+                if value < f:
+                    accepted = (trial, trials, moved, value)
+                elif damping * 10 > (self.max_damping if step == 0 else min(self.max_damping, LATER_DAMPING)):
+                    if step == 0:
+                        self.last_inner = InnerSolve(1, float(value), start, "damping")
+                        return trial
+                    accepted = False
+                else:
+                    damping *= 10.0
+            if accepted is False or accepted == "converged":
+                stopped = "damping" if accepted is False else "converged"
+                break
+            d, trials, residuals, value = accepted
+            steps += 1
+            decrease, f = f - value, value
+            if decrease <= self.inner_tol * f:
+                stopped = "converged"
+                break
+            if step + 1 < self.inner:
+                models = self._with_matrices(trials)
+        self.last_inner = InnerSolve(steps, float(f), start, stopped)
+        return d
 
     def _solve(self, models, rhs, damping: float = 1.0):
         """A rhs, A the inverse of sum_s w_s G_s^T Qe G_s + diag(R, R0) damping + diag(S, 0): Cholesky or CG."""
@@ -414,33 +542,6 @@ class NormOptimalLaw(ModelBasedLaw):
         return scale * np.asarray(d.value, dtype=float)
 
 
-LATER_DAMPING = 100.0   # a later inner step that decreases f at none of R x 1, 10, 100 is at the model's rounding
-
-
-@dataclass(frozen=True)
-class InnerSolve:
-    """What the inner solve of one update did on the model (``NewtonLaw``).
-
-    Attributes
-    ----------
-    iterations : int
-        Gauss-Newton / Levenberg-Marquardt steps taken (each one re-linearizes the model at the new input).
-    objective : float
-        The model-corrected objective at the update: sum_s w_s ||e_k - (y_s(u_k + d) - y_s(u_k))||_Qe^2
-        + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2 (its value at d = 0 is ``start``).
-    start : float
-        The objective at d = 0.
-    stopped : str
-        "converged" (a step decreased the objective by at most ``inner_tol`` of its value), "budget" (``inner``
-        steps taken), or "damping" (no step within ``max_damping`` decreased it).
-    """
-
-    iterations: int
-    objective: float
-    start: float
-    stopped: str
-
-
 class NewtonLaw(NormOptimalLaw):
     """Gauss-Newton (Newton) ILC: each update solves the model-corrected problem on the model, re-linearized.
 
@@ -482,76 +583,12 @@ class NewtonLaw(NormOptimalLaw):
     kind = "newton"
     relinearize = True
 
-    def __init__(self, problem, *, inner: int = 20, inner_tol: float = 1e-10, max_damping: float = 1e6, **options):
-        if isinstance(inner, bool) or not isinstance(inner, (int, np.integer)) or inner < 1:
-            raise SymilcValueError("inner", f"is {inner!r}", "give the number of Gauss-Newton steps per update, >= 1")
-        self.inner = int(inner)
-        self.inner_tol = float(weight_vector(inner_tol, 1, "inner_tol", positive=True)[0])
-        self.max_damping = float(weight_vector(max_damping, 1, "max_damping", positive=True)[0])
-        self.last_inner: InnerSolve | None = None
-        super().__init__(problem, **options)
+    def __init__(self, problem, *, inner: int = 20, **options):
+        super().__init__(problem, inner=inner, **options)
 
     def _point(self, point):
         return None
 
-    def _objective(self, residuals, d: np.ndarray, U: np.ndarray) -> float:
-        """f(d) for one row: the scenarios' weighted fits of the residuals and the penalties on d and u_k + du."""
-        qe, nu = self._qe(), self.count * self.m
-        fit = sum(w * float(np.sum(qe * r ** 2)) for r, w in residuals)
-        u_next = (U + d[:nu]).reshape(self.count, self.m)
-        return fit + float(np.sum((self._reg() - self._s()) * d ** 2)) + float(np.sum(self.S * u_next ** 2))
-
-    def _direction(self, models, E, U):
-        if self.needs_program:
-            return super()._direction(models, E, U)
-        qe, nu = self._qe(), self.count * self.m
-        base = [lin for lin, _, _ in models]
-        d = np.zeros((1, self.size))
-        U_ext = np.hstack([U, np.zeros((1, self.P0.shape[1]))])
-        residuals = [(E[0], w) for _, w, _ in models]
-        start = f = self._objective(residuals, d[0], U[0])
-        stopped, steps = "budget", 0
-        for step in range(self.inner):
-            fits = sum(w * self._adjoint(lin, G, (r * qe)[None])
-                       for (lin, w, G), (r, _) in zip(models, residuals, strict=True))
-            rhs = fits - self._reg() * d - self._s() * U_ext
-            damping, accepted = 1.0, None
-            while accepted is None:
-                move = self._solve(models, rhs, damping)
-                # the Gauss-Newton model predicts f to fall by rhs . move / 2: below inner_tol f the solve is done
-                if damping == 1.0 and 0.5 * float(np.sum(move * rhs)) <= self.inner_tol * f:
-                    accepted = "converged"
-                    break
-                trial = d + move
-                try:
-                    trials = self._trials(base[0].u + trial[0, :nu].reshape(self.count, self.m),
-                                          base[0].x0 + self.P0 @ trial[0, nu:])
-                    moved = [(E[0] - (lin.y - b.y).reshape(-1), w) for (lin, w), b in zip(trials, base, strict=True)]
-                    value = self._objective(moved, trial[0], U[0])
-                except SymilcValueError:   # the model's trial fails there: a shorter step
-                    value = np.inf
-                if value < f:
-                    accepted = (trial, trials, moved, value)
-                elif damping * 10 > (self.max_damping if step == 0 else min(self.max_damping, LATER_DAMPING)):
-                    if step == 0:
-                        self.last_inner = InnerSolve(1, float(value), start, "damping")
-                        return trial
-                    accepted = False
-                else:
-                    damping *= 10.0
-            if accepted is False or accepted == "converged":
-                stopped = "damping" if accepted is False else "converged"
-                break
-            d, trials, residuals, value = accepted
-            steps += 1
-            decrease, f = f - value, value
-            if decrease <= self.inner_tol * f:
-                stopped = "converged"
-                break
-            if step + 1 < self.inner:
-                models = self._with_matrices(trials)
-        self.last_inner = InnerSolve(steps, float(f), start, stopped)
-        return d
 
 
 @dataclass(frozen=True)

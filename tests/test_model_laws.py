@@ -262,7 +262,7 @@ def test_cli_learn_with_a_model_law(capsys):
                         (["--law", "noilc", "--q-filter", "10"], "--q-filter"),
                         (["--law", "noilc", "--weights", "1"], "--weights"),
                         (["--law", "gradient", "--robust"], "--robust"),
-                        (["--law", "noilc", "--inner", "3"], "--inner"),
+                        (["--law", "gradient", "--inner", "3"], "--inner"),
                         (["--law", "paper", "--inner", "3"], "--inner"),
                         (["--law", "newton", "--inner", "0"], "inner")):
         assert main(["learn", model, *argv]) == 2
