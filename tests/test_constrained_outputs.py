@@ -55,19 +55,22 @@ def test_bounds_are_checked_and_the_certificate_needs_the_reference_inside_them(
         law.local_law(linear.u0, linear.x0, np.zeros((22, 22)), np.zeros((22, 2)))
 
 
-def test_verify_predicts_the_rate_of_a_constrained_law_over_a_30_iteration_run():
+@pytest.mark.parametrize("bound", ["u_max", "u_total_max"])
+def test_verify_predicts_the_rate_of_a_constrained_law_over_a_30_iteration_run(bound):
     """A bounded law on a plant whose input gain the model underestimates (model b = 0.75, true 1): its updates
-    overshoot u_d by a third, so u_max = 1.1 max |u_d| is active in the first update, and inactive near the fixed
-    point, where verify certifies the unbounded twin with the rate |1 - 1 / 0.75| = 1/3. The run's rate, measured
-    above the cone solver's accuracy (Clarabel's 1e-8: the error settles there), within 10 % of verify's."""
+    overshoot u_d by a third, so u_max = 1.1 max |u_d| (or the total input at 1.1 that of u_d) is active in the
+    first update, and inactive near the fixed point, where verify certifies the unbounded twin with the rate
+    |1 - 1 / 0.75| = 1/3. The run's rate, measured above the cone solver's accuracy (Clarabel's 1e-8: the error
+    settles there), within 10 % of verify's."""
     from test_newton_inner import _gain_mismatch
 
-    from symilc.desired import desired_trajectory, resample
+    from symilc.design_model import fixed_point
     from symilc.rates import contraction_rate
 
     p = _gain_mismatch()
-    u_d = p.input_samples(resample(p, desired_trajectory(p), p.timepts, p.delay).u, "u_d")
-    law = symilc.NormOptimalLaw(p, R=1e-9, params=[0.75], initial_state=False, u_max=1.1 * np.max(np.abs(u_d)))
+    u_d = fixed_point(p).u          # the held input samples with y = y_d at the samples: where the law converges
+    limit = np.max(np.abs(u_d)) if bound == "u_max" else np.sum(np.abs(u_d)) * p.sample_time
+    law = symilc.NormOptimalLaw(p, R=1e-9, params=[0.75], initial_state=False, **{bound: 1.1 * limit})
     verdict = symilc.verify(p, law=law, delays=[p.delay], confirm=0, progress=False)
     rate = {tuple(s["parameters"]): s["radius"] for s in verdict.to_dict()["scenarios"]}[(1.0,)]
     assert verdict.converges is True and rate == pytest.approx(1 / 3, rel=1e-3)
@@ -77,6 +80,6 @@ def test_verify_predicts_the_rate_of_a_constrained_law_over_a_30_iteration_run()
         norms.append(float(np.linalg.norm(p.reference_samples() - y)))
         u, x0 = law.update(u, y, x0)
         active.append(law.last_active.names)
-    assert active[0] == ["u_max"] and not any(active[3:])
+    assert active[0] == [bound] and not any(active[3:])
     measured = contraction_rate(np.array(norms), floor=1e-6 * norms[0]).rate
     assert measured == pytest.approx(rate, rel=0.1)
