@@ -56,8 +56,30 @@ class ModelBasedLaw(DesignModel, ModelCertificate, LearningLaw):
 
     Parameters
     ----------
-    problem, Qe, R, S, R0, initial_state, delay, params, point, scenarios, robust, u_max, du_max, solver
-        As for ``NormOptimalLaw``.
+    problem : symilc.Problem
+    Qe, R, S : float or array
+        Diagonal weights of e_{k+1} (per output), of u_{k+1} - u_k and of u_{k+1} (per input).
+    R0 : float, optional
+        Weight of the x(0) step c (default the mean of R).
+    initial_state : bool
+        Learn x(0) within range B(0) (True: resetting x(0) is allowed) or keep it fixed.
+    delay, params : optional
+        The design model's delay (default (tau1 + tau2) / 2) and parameters (default nominal).
+    point : "auto" | "desired" | "fixed point" | "first" | (u, x0)
+        Where J is taken: along x_d, u_d, at the model's own fixed point, at the first trial, or at a given point;
+        "auto" (default): the first trial for a plant linear in the state, else x_d, else the fixed point.
+    scenarios : None | "vertices" | list of (delay, params)
+        Robust design over these models ("vertices": tau1, mid, tau2 x the parameter-box vertices).
+    robust : "worst" | "sum"
+        Worst case over the scenarios (an SOCP) or their weighted sum (``weights``, default equal).
+    u_max, du_max : float or array, optional
+        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP), per input.
+    y_max : float or array, optional
+        Bounds on the predicted outputs of trial k+1, |y_k + G d| <= y_max per output (every scenario's G).
+    u_total_max : float or array, optional
+        Bounds on the total input of trial k+1, sum_i |u_{k+1}[i]| dT <= u_total_max per input.
+    solver : "auto" | "dense" | "cg"
+        Dense Cholesky, or conjugate gradients on J v and J^T w ("auto": dense up to (N+1) max(m, r) = 1500).
     disturbances : bool
         Include the plant's w and v in the design model (default True).
     weights : array_like, optional
@@ -341,29 +363,6 @@ class NormOptimalLaw(ModelBasedLaw):
 
     Parameters
     ----------
-    problem : symilc.Problem
-    Qe, R, S : float or array
-        Diagonal weights of e_{k+1} (per output), of u_{k+1} - u_k and of u_{k+1} (per input).
-    R0 : float, optional
-        Weight of the x(0) step c (default the mean of R).
-    initial_state : bool
-        Learn x(0) within range B(0) (True: resetting x(0) is allowed) or keep it fixed.
-    delay, params : optional
-        The design model's delay (default (tau1 + tau2) / 2) and parameters (default nominal).
-    point : "desired" | "first" | (u, x0)
-        Where J is taken: along x_d, u_d, at the first trial, or at a given point.
-    scenarios : None | "vertices" | list of (delay, params)
-        Robust design over these models ("vertices": tau1, mid, tau2 x the parameter-box vertices).
-    robust : "worst" | "sum"
-        Worst case over the scenarios (an SOCP) or their weighted sum (``weights``, default equal).
-    u_max, du_max : float or array, optional
-        Bounds |u_{k+1}| <= u_max and |u_{k+1}[i+1] - u_{k+1}[i]| <= du_max (a QP / SOCP), per input.
-    y_max : float or array, optional
-        Bounds on the predicted outputs of trial k+1, |y_k + G d| <= y_max per output (every scenario's G).
-    u_total_max : float or array, optional
-        Bounds on the total input of trial k+1, sum_i |u_{k+1}[i]| dT <= u_total_max per input.
-    solver : "auto" | "dense" | "cg"
-        Dense Cholesky, or conjugate gradients on J v and J^T w ("auto": dense up to (N+1) max(m, r) = 1500).
     inner : int
         1 (default): the update above, affine in e_k, J fixed. K > 1: the update solves the model-corrected
         problem f(d) of ``NewtonLaw`` with these weights by at most K Gauss-Newton steps on the model, the first
@@ -372,6 +371,9 @@ class NormOptimalLaw(ModelBasedLaw):
         weighted-sum laws only.
     inner_tol, max_damping : float
         The inner solve's stopping rule and Levenberg-Marquardt damping cap (``NewtonLaw``).
+    **options
+        The design model, the weights and the bounds: problem, Qe, R, S, R0, initial_state, delay, params, point,
+        scenarios, robust, weights, u_max, du_max, y_max, u_total_max, solver, ... as for ``ModelBasedLaw``.
     """
 
     kind = "noilc"
@@ -572,12 +574,10 @@ class NewtonLaw(NormOptimalLaw):
     ----------
     inner : int
         Gauss-Newton steps per update, at most (default 20: the rockit example converges in fewer).
-    inner_tol : float
-        Relative decrease of f below which the solve stops (default 1e-10).
-    max_damping : float
-        The largest factor on R and R0 in a step's normal equations.
     **options
-        problem and the rest: as for ``NormOptimalLaw`` (but ``point``: J is taken at every trial).
+        inner_tol (the relative decrease of f below which the solve stops, default 1e-10), max_damping (the
+        largest factor on R and R0 in a step's normal equations, default 1e6), problem and the rest: as for
+        ``NormOptimalLaw`` (but ``point``: J is taken at every trial).
     """
 
     kind = "newton"
