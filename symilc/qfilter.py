@@ -266,7 +266,22 @@ Q_KINDS = {"butterworth": QFilter, "first-order": FirstOrderQFilter}
 
 
 def make_q_filter(kind: str, cutoff: float, sample_time: float) -> ZeroPhaseFilter:
-    """A Q-filter by its kind's name: "butterworth" (``QFilter``, order 4) or "first-order" (``FirstOrderQFilter``)."""
+    """A Q-filter by its kind's name (what ``--q-kind`` selects).
+
+    Parameters
+    ----------
+    kind : str
+        "butterworth" (``QFilter``, order 4, odd reflection) or "first-order" (``FirstOrderQFilter``).
+    cutoff : float
+        The cutoff in rad/s.
+    sample_time : float
+        The problem's sample period dT.
+
+    Returns
+    -------
+    ZeroPhaseFilter
+        The filter; an unknown ``kind`` is a SymilcValueError naming "q_filter kind".
+    """
     if kind not in Q_KINDS:
         raise SymilcValueError("q_filter kind", f"is {kind!r}", f"use one of {', '.join(Q_KINDS)}")
     return Q_KINDS[kind](cutoff, sample_time)
