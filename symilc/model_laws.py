@@ -7,7 +7,9 @@ trial k+1 is predicted by e_{k+1} ~ e_k - G d with G = [J_u, J_x0 P0]. The laws:
   norm-optimal (Amann, Owens, Rogers):
       d = argmin ||e_k - G d||_Qe^2 + ||du||_R^2 + R0 ||c||^2 + ||u_k + du||_S^2
       J fixed along the design trajectory (``NormOptimalLaw``) or re-linearized along the last trial,
-      (u_k, x_k(0)) (``NewtonLaw``, Gauss-Newton ILC);
+      (u_k, x_k(0)) (``NewtonLaw``, Gauss-Newton ILC); with the model's trial in place of G d (the
+      model-corrected problem), solved on the model by Gauss-Newton steps (``NewtonLaw``, and
+      ``NormOptimalLaw(inner=K)``, whose first step is its fixed-J one);
   gradient:  d = beta G^T Qe e_k,  beta = step / ||Qe^(1/2) G||_2^2 (power iteration; matrix-free);
   robust: G_s for every scenario s (true delays across [tau1, tau2] crossed with the parameter vertices)
       and either the worst case  min_d max_s ||e_k - G_s d||_Qe^2 + ... (``robust="worst"``, a second-order
@@ -336,7 +338,7 @@ LATER_DAMPING = 100.0   # a later inner step that decreases f at none of R x 1, 
 
 @dataclass(frozen=True)
 class InnerSolve:
-    """What the inner solve of one update did on the model (``NewtonLaw``).
+    """What the inner solve of one update did on the model (``NewtonLaw``, ``NormOptimalLaw`` with ``inner`` > 1).
 
     Attributes
     ----------
@@ -588,7 +590,6 @@ class NewtonLaw(NormOptimalLaw):
 
     def _point(self, point):
         return None
-
 
 
 @dataclass(frozen=True)

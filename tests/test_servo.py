@@ -90,7 +90,7 @@ def test_inverse_law_at_the_input_matches_the_peer(servo):
     law = symilc.InverseLaw(servo, gamma=0.5, R=1e-14, q_filter=symilc.FirstOrderQFilter(10.0, SAMPLE_TIME))
     norms = _error_norms(servo, law, 5, load=1.0)
     assert np.all(np.diff(norms) < 0)
-    assert norms[-1] == pytest.approx(1.416392979780404, abs=1e-3)
+    assert norms[-1] == pytest.approx(1.416392979780404, abs=5e-4)
 
 
 def test_inverse_law_at_the_reference_matches_the_peer():
@@ -101,7 +101,7 @@ def test_inverse_law_at_the_reference_matches_the_peer():
     law = symilc.InverseLaw(at_reference, gamma=0.5, R=1e-14, q_filter=symilc.FirstOrderQFilter(20.0, SAMPLE_TIME))
     norms = _error_norms(at_reference, law, 5, load=1.0)
     assert np.all(np.diff(norms) < 0)
-    assert norms[-1] == pytest.approx(0.6358364794186305, abs=1e-3)
+    assert norms[-1] == pytest.approx(0.6358364794186305, abs=5e-4)
 
 
 def test_verify_certifies_the_inverse_law_with_the_peers_q(servo):
