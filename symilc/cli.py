@@ -231,7 +231,7 @@ def _after_verify(args, verdict):
     if args.law in MODEL_LAW_CHOICES:
         return None if verdict.converges is not True else hints.Hint(
             "verify certifies convergence: run the learning loop", hints.command("symilc", "learn", args.model,
-                                                                                  "--law", args.law))
+                                                                                  *_law_flags(args).split()))
     return hints.after_verify(args.model, verdict, args.gain, args.q_filter)
 
 

@@ -121,6 +121,10 @@ def test_the_cli_selects_the_first_order_q(linear, capsys):
     law = InverseLaw(linear, q_filter=symilc.FirstOrderQFilter(20.0, linear.sample_time))
     run = symilc.learn(linear, law, iterations=4, progress=False)
     assert code == 1 and out["error_sup"] == pytest.approx(run.error_sup.tolist(), rel=1e-9)
+    assert main(["verify", "linear_delay", "--law", "inverse", "--q-filter", "20", "--q-kind", "first-order",
+                 "--delays", str(linear.delay), "--confirm", "0", "--start", "0"]) == 0
+    hint = [line for line in capsys.readouterr().out.splitlines() if line.startswith("next:")]
+    assert hint and "learn linear_delay --law inverse --q-filter 20 --q-kind first-order" in hint[0]
     for argv, field in ((["--law", "inverse", "--q-kind", "first-order"], "--q-kind"),
                         (["--law", "noilc", "--q-filter", "20", "--q-kind", "first-order"], "--q-filter"),
                         (["--law", "noilc", "--q-kind", "first-order"], "--q-kind")):
