@@ -154,6 +154,9 @@ def _add_law(sub, law_help: str = "learning law (default paper)") -> None:
     """--law, --q-filter and the model-based laws' options (verify, learn, study)."""
     sub.add_argument("--law", choices=LAW_CHOICES, default="paper", help=law_help)
     sub.add_argument("--q-filter", type=float, metavar="CUTOFF", help="zero-phase Butterworth(4) Q, cutoff in rad/s")
+    sub.add_argument("--q-kind", choices=("butterworth", "first-order"), metavar="KIND",
+                     help="--q-filter's kind: butterworth (default) or first-order (the zero-order-hold 1/(s/CUTOFF + 1) "
+                          "run backward then forward from zero state: HeuristicILC's Q)")
     sub.add_argument("--lead", type=int, metavar="K",
                      help="--law p: read the error K samples ahead (default 1; more: a non-causal lead law)")
     _add_model_law_options(sub)
@@ -211,7 +214,7 @@ def _run_verify(args) -> int:
     gain = _gain(args, problem)
     as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
     law = _make_law(args, problem, gain) if as_object else args.law
-    q_filter = None if as_object else args.q_filter   # a law object carries its own Q
+    q_filter = None if as_object else _q_filter(args, problem)   # a law object carries its own Q
     if args.max_products is not None and args.max_products < 1:
         raise SymilcValueError("--max-products", f"is {args.max_products}", "give a number of products >= 1")
     budget = None if args.max_products is None else Budget(max_products=args.max_products)
@@ -253,8 +256,9 @@ def _add_model_law_options(sub) -> None:
     group.add_argument("--step", type=float, metavar="B",
                        help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required)")
     group.add_argument("--inner", type=int, metavar="K",
-                       help="--law newton: at most K Gauss-Newton steps on the model per update (default 20; it stops "
-                            "earlier once a step no longer decreases the model-corrected objective; 1: one step)")
+                       help="--law newton|noilc: at most K Gauss-Newton steps on the model per update, solving the "
+                            "model-corrected problem (newton: default 20; noilc: default 1, its affine step with the "
+                            "fixed J; it stops earlier once a step no longer decreases the objective)")
 
 
 # The laws each option of _add_gain and _add_law applies to: the one place that decides "does not apply to this law"
@@ -263,12 +267,12 @@ def _add_model_law_options(sub) -> None:
 CONSTRAINED_LAWS = ("noilc", "newton")   # the laws that solve a program on the model: robust, bounded
 LAW_OPTIONS = {
     "--gain": PAPER_LAW_CHOICES, "--force": PAPER_LAW_CHOICES,
-    "--q-filter": PAPER_LAW_CHOICES + ("inverse",), "--lead": ("p",),
+    "--q-filter": PAPER_LAW_CHOICES + ("inverse",), "--q-kind": PAPER_LAW_CHOICES + ("inverse",), "--lead": ("p",),
     "--weights": CONSTRAINED_LAWS + ("gradient", "inverse"),
     "--robust": CONSTRAINED_LAWS, "--u-max": CONSTRAINED_LAWS, "--du-max": CONSTRAINED_LAWS,
     "--y-max": CONSTRAINED_LAWS, "--u-total-max": CONSTRAINED_LAWS,
     "--fixed-x0": CONSTRAINED_LAWS + ("gradient",),
-    "--gamma": ("inverse",), "--step": ("model-free",), "--inner": ("newton",),
+    "--gamma": ("inverse",), "--step": ("model-free",), "--inner": ("newton", "noilc"),
 }
 SYNTHESIS_OPTIONS = {"--structure": PAPER_LAW_CHOICES, "--local": PAPER_LAW_CHOICES}   # report's own gain
 # how many numbers --weights takes per law, and what they are
@@ -319,19 +323,31 @@ def _law_to_run(args, problem):
     return _make_law(args, problem, _gain(args, problem))
 
 
+def _q_filter(args, problem):
+    """--q-filter CUTOFF as the law's Q: the cutoff itself (Butterworth(4)) or the --q-kind filter at it."""
+    kind = getattr(args, "q_kind", None)
+    if kind is None or args.q_filter is None:
+        if kind is not None:
+            raise SymilcValueError("--q-kind", "is given without --q-filter", "give the cutoff: --q-filter CUTOFF")
+        return args.q_filter
+    from symilc.qfilter import make_q_filter
+
+    return make_q_filter(kind, args.q_filter, problem.sample_time)
+
+
 def _make_law(args, problem, gain):
     """The law the options name, with ``gain`` (from ``_gain``); the options were checked (``_check_law_options``)
     before the command started its work."""
     if args.law in PAPER_LAW_CHOICES:
         from symilc.laws import make_law
 
-        return make_law(args.law, problem, gain, q_filter=args.q_filter, **_paper_options(args))
+        return make_law(args.law, problem, gain, q_filter=_q_filter(args, problem), **_paper_options(args))
     weights = args.weights or []
     if args.law == "inverse":
         from symilc.inverse_law import InverseLaw
 
         given = {"R": weights[0] if weights else None, "gamma": args.gamma}
-        return InverseLaw(problem, q_filter=args.q_filter, **{k: v for k, v in given.items() if v is not None})
+        return InverseLaw(problem, q_filter=_q_filter(args, problem), **{k: v for k, v in given.items() if v is not None})
     if args.law == "model-free":
         from symilc.model_free import ModelFreeLaw
 
@@ -647,7 +663,7 @@ def _run_report(args) -> int:
         law, gain, options = _make_law(args, problem, None), None, {}
     written = report_model(problem, output, gain=gain, law=law, law_options=options,
                            structure=args.structure or "poly:3", scenarios="vertices" if args.local else "global",
-                           iterations=args.iterations, q_filter=args.q_filter if isinstance(law, str) else None,
+                           iterations=args.iterations, q_filter=_q_filter(args, problem) if isinstance(law, str) else None,
                            skip=args.skip, progress=_progress(args), laws=args.laws)
     print(f"report written to {written.path}")
     for analysis in written.analyses.failed:

@@ -44,7 +44,7 @@ from symilc.gain import Gain, as_gain
 from symilc.law_protocol import LawCapabilities
 from symilc.norms import left_inverse
 from symilc.problem import parse_delay_bounds
-from symilc.qfilter import QFilter
+from symilc.qfilter import QFilter, ZeroPhaseFilter
 
 DERIVATIVES = ("forward", "central")
 
@@ -57,8 +57,10 @@ def shift_matrix(located: int, queries: int, offset: float) -> sp.csr_array:
     rows = np.arange(queries)
     if located == 1:
         return sp.csr_array((np.ones(queries), (rows, lo)), shape=(queries, located))
-    return sp.csr_array((np.concatenate([1.0 - frac, frac]), (np.tile(rows, 2), np.concatenate([lo, lo + 1]))),
-                        shape=(queries, located))
+    W = sp.csr_array((np.concatenate([1.0 - frac, frac]), (np.tile(rows, 2), np.concatenate([lo, lo + 1]))),
+                     shape=(queries, located))
+    W.eliminate_zeros()   # an integer offset weighs one neighbour 0: stored, it would read as a dependence
+    return W
 
 
 def _bands(rows: int, cols: int, bands: dict[int, float]) -> sp.csr_array:
@@ -90,14 +92,20 @@ def along_time(op, v: np.ndarray) -> np.ndarray:
     return np.moveaxis(np.asarray(out).reshape((op.shape[0],) + moved.shape[1:]), 0, -2)
 
 
-def as_q_filter(q_filter, problem) -> QFilter | None:
-    """None, a QFilter, or a cutoff in rad/s (a 4th-order Butterworth at the problem's sample time)."""
-    if q_filter is None or isinstance(q_filter, QFilter):
+def as_q_filter(q_filter, problem) -> ZeroPhaseFilter | None:
+    """None, a Q-filter (``QFilter``, ``FirstOrderQFilter``), or a cutoff in rad/s (a 4th-order Butterworth at the
+    problem's sample time)."""
+    if isinstance(q_filter, ZeroPhaseFilter):
+        if not np.isclose(q_filter.sample_time, problem.sample_time, rtol=1e-12, atol=0.0):
+            raise SymilcValueError("q_filter", f"runs at dT = {q_filter.sample_time:g}, the problem's samples at "
+                                   f"dT = {problem.sample_time:g}", "build the filter with the problem's sample_time")
         return q_filter
+    if q_filter is None:
+        return None
     if isinstance(q_filter, (int, float, np.integer, np.floating)) and not isinstance(q_filter, bool):
         return QFilter(float(q_filter), problem.sample_time, order=4)
     raise SymilcTypeError("q_filter", f"is a {type(q_filter).__name__}",
-                          "give None, a cutoff in rad/s, or a symilc.QFilter")
+                          "give None, a cutoff in rad/s, a symilc.QFilter or a symilc.FirstOrderQFilter")
 
 
 class LearningLaw:
@@ -227,7 +235,8 @@ class LearningLaw:
         """u_{k+1}[i] reads e_k only up to sample i + 1 (no Q, D reaching at most one sample ahead), so the
         trial-to-trial map is block-lower-triangular and its eigenvalues are those of its diagonal blocks."""
         D = self.D.tocoo()
-        return self.q_filter is None and (D.nnz == 0 or int(np.max(D.col - D.row)) <= 1)
+        ahead = (D.col - D.row)[D.data != 0]   # the structure is where D is nonzero, not what sparse stores
+        return self.q_filter is None and (ahead.size == 0 or int(np.max(ahead)) <= 1)
 
     def lifted(self) -> tuple[np.ndarray, np.ndarray]:
         """(P_u, P_e) with vec(u_{k+1}) = P_u vec(u_k) + P_e vec(e_k), vec row-major over (N+1, m) / (N+1, r).

@@ -306,8 +306,9 @@ def _law_text(law: dict | None) -> str:
         parts.append(f"{law['derivative']} differences")
     if "q_filter" in law:
         q = law["q_filter"]
-        parts.append("no Q filter" if not q else
-                     f"zero-phase Butterworth({q.get('order', '?')}) Q with cutoff {format_value(q.get('cutoff'))} rad/s")
+        shape = ("first-order (zero-order hold, zero state)" if q and q.get("kind") == "first-order"
+                 else f"Butterworth({q.get('order', '?')})" if q else "")
+        parts.append("no Q filter" if not q else f"zero-phase {shape} Q with cutoff {format_value(q.get('cutoff'))} rad/s")
     if "initial_state" in law:
         on = bool(law["initial_state"])
         parts.append(("initial-state law (6) " + ("on" if on else "off")) if kind in GAIN_LAWS
