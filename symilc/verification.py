@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from symilc.bounds import plant_bounds, require_full_rank
+from symilc.cells import BoxCertificate, box_certificate
 from symilc.condition import (
     RelativeDegree,
     condition,
@@ -121,16 +122,21 @@ class Scenario:
 
 @dataclass(frozen=True)
 class Coverage:
-    """What the decision covers: ``kind`` "searched" (the worst-point search below; its maps are "checked at N
-    points") or "given" (the delays and points the caller fixed); ``points``: the number of (delay, parameters)
-    scenarios whose map was computed; ``worst``: (delay, parameters, rate) of the largest rate found; ``stages``:
-    the search's stages in words, each with its count. No cell bound closes on the box yet, so a Coverage is never
-    "certified over the box" and ``verify --strict`` fails on it (see ``Verdict.exit_code_for``)."""
+    """What the decision covers: ``kind`` "certified" (every cell of the box closed: ``box``, a
+    ``symilc.cells.BoxCertificate``), "searched" (the worst-point search below alone decides; its maps are "checked
+    at N points", and ``box`` says why no cell certificate closed, or None when none was tried because a map does not
+    converge) or "given" (the delays and points the caller fixed); ``points``: the number of (delay, parameters)
+    scenarios whose map the search computed; ``worst``: (delay, parameters, rate) of the largest rate found;
+    ``stages``: the search's stages in words, each with its count; ``conditions_at``: the parameter points (7), (6)
+    and r(w) were evaluated at (the nominal point, the vertices, the design, the search's and the cells' points).
+    ``verify --strict`` requires "certified" (see ``Verdict.exit_code_for``)."""
 
     kind: str
     points: int
     worst: tuple | None
     stages: tuple[str, ...]
+    box: BoxCertificate | None = None
+    conditions_at: tuple[tuple[float, ...], ...] = ()
 
     @property
     def certified(self) -> bool:
@@ -141,14 +147,18 @@ class Coverage:
             return f"checked at {self.points} points; no map could be computed"
         tau, params, rate = self.worst
         at = f"tau = {tau:.4g}" + (f", p = {[round(v, 6) for v in params]}" if params else "")
-        return (f"checked at {self.points} points, worst found at {at} (rate {rate:.4g}); not certified over the box"
-                f" ({'; '.join(self.stages)})")
+        search = f"checked at {self.points} points, worst found at {at} (rate {rate:.4g})"
+        if self.certified:
+            return f"{self.box.describe()}; the search: {search}"
+        cells = "" if self.box is None else f"; {self.box.describe()}"
+        return f"{search}; not certified over the box ({'; '.join(self.stages)}){cells}"
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "certified": self.certified, "points": self.points,
                 "worst": None if self.worst is None else {"delay": self.worst[0], "parameters": list(self.worst[1]),
                                                           "rate": self.worst[2]},
-                "stages": list(self.stages), "text": self.describe()}
+                "stages": list(self.stages), "cells": None if self.box is None else self.box.to_dict(),
+                "conditions_at": [list(p) for p in self.conditions_at], "text": self.describe()}
 
 
 @dataclass(frozen=True)
@@ -402,8 +412,9 @@ def _a2_a4(problem, desired, scenarios) -> tuple[list[Check], object]:
     return checks, bounds
 
 
-def _condition_checks(problem, gain, desired, norm, per_sample):
-    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample)
+def _condition_checks(problem, gain, desired, norm, per_sample, scenarios=None):
+    """The rows of (7) and (6), worst over ``scenarios`` (None: the nominal point and the box's vertices)."""
+    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=scenarios)
     if rho.bound < 1:
         status = "pass"
     elif rho.sup >= 1:
@@ -416,7 +427,7 @@ def _condition_checks(problem, gain, desired, norm, per_sample):
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""),
                kind="(7)", params=rho.worst_scenario.tolist() if rho.worst_scenario.size else None)
-    init = initial_factor(problem, gain, desired=desired, norm=norm)
+    init = initial_factor(problem, gain, desired=desired, norm=norm, scenarios=scenarios)
     note = ""
     if problem.plant.m < problem.plant.n:   # Itilde has rank m: I - Itilde L g_x keeps an eigenvalue 1
         gap = desired.x[0] - problem.x0
@@ -593,20 +604,36 @@ def delay_grid(problem, budget: Budget) -> list[float]:
     return sorted(set(chosen) | {float(t) for t in np.linspace(tau1, tau2, room + 2)[1:-1]})
 
 
+def _law_jacobian(problem, law, desired, delay: float, method: str, budget: Budget) -> dict | None:
+    """The law's Jacobians once, for the dense maps of an affine law (None: a program's depends on the plant it runs
+    on, a law that measures its gradient by experiments has none of its own, and matrix-free maps need none)."""
+    offers = capabilities(law)
+    if offers.program or offers.extra_trials or uses_operator(problem, law, method, budget):
+        return None
+    near = resample(problem, desired, problem.timepts, delay)
+    return law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0])
+
+
+def _points_looked_at(problem, design, maps, box) -> np.ndarray:
+    """Every parameter point the verdict looked at: the nominal point and the box's vertices (where (7) was
+    always checked), the design, the search's points and the cells' grid points; (S, n_p)."""
+    plant = problem.plant
+    points = {tuple(float(v) for v in p) for p in parameter_scenarios(plant)}
+    points |= {tuple(float(v) for v in p) for p in design}
+    points |= {tuple(float(v) for v in pt) for _, pt in maps}
+    if box is not None:
+        points |= {tuple(float(v) for v in pt) for pt in box.points}
+    return np.array(sorted(points), dtype=float).reshape(len(points), plant.param_bounds.shape[0])
+
+
 def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
-                   budget: Budget, method: str = "auto"):
+                   budget: Budget, method: str = "auto", law_jac: dict | None = None):
     """Sampled maps on design x delays, delays refined (``refine``: the delays were not given) where neighbouring
     radii differ by > ``delay_tol``; then, with parameters, the worst-point search: an axis grid through the worst
     point, the stack-up corners (``search``: the design does not hold every vertex), a parabolic refinement from
     the best starts, and the delay grid again at the worst point found. Returns (maps, taus, stages)."""
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
-    near = resample(problem, desired, problem.timepts, delays[0])
-    # the law's Jacobian once, for dense maps of an affine law (a program's depends on the plant it runs on, and
-    # a law that measures its gradient by experiments has none of its own)
-    offers = capabilities(law)
-    law_jac = (None if offers.program or offers.extra_trials or uses_operator(problem, law, method, budget) else
-               law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0]))
     stages: list[str] = []
 
     def evaluate(taus, pts):
@@ -1141,26 +1168,33 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     if without_gain:
         bar.close()
         return _proposal(problem, checks, results)
-    bar.set_postfix_str("(7), (6), r(w)")
-    if model_based:
-        c = [Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain L; (7) "
-                   "and (6) are conditions of the paper's law (5)+(6)", kind="(7)")]
-    else:
-        c, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm, per_sample)
-    checks += c
     law_obj = _law(problem, gain, law, q_filter)
-    if capabilities(law_obj).anticipation is not None:   # r(w) is a property of the anticipatory law (5)
-        frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, design)
-        checks.append(frozen)
+    paper = None
+    if model_based:
+        checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
+                            "L; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
+    else:
+        def paper_rows(points) -> list[Check]:
+            """(7), (6) and, for the anticipatory law (5), r(w) at every parameter point the verdict looked at."""
+            rows, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm,
+                                                                               per_sample, points)
+            if capabilities(law_obj).anticipation is not None:
+                frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, points)
+                rows.append(frozen)
+            return rows
+
+        paper = (len(checks), paper_rows)
     bar.update()
     return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
-                            start_trials, delay_tol, method, bar, budget)
+                            start_trials, delay_tol, method, bar, budget, paper)
 
 
 def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm, start_trials,
-                     delay_tol, method, bar, budget) -> Verdict:
-    """The sampled maps over design x delays along ``desired``, the confirmation run, the run from the declared
-    start (``start_trials`` trials at most; 0: none) and the overall verdict."""
+                     delay_tol, method, bar, budget, paper=None) -> Verdict:
+    """The sampled maps over design x delays along ``desired``, the certificate over cells of the box (when every
+    map converges and the delays were not given), the rows of (7), (6), r(w) at every parameter point looked at
+    (``paper``: (where in ``checks``, the function that makes them), None for a law without L), the confirmation
+    run, the run from the declared start (``start_trials`` trials at most; 0: none) and the overall verdict."""
     bar.set_postfix_str("sampled maps")
     tau1, tau2 = problem.delay_bounds
     start = delays if delays is not None else [tau1, 0.5 * (tau1 + tau2), tau2]
@@ -1170,16 +1204,28 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     if problem.plant.discrete and delays is None and len(every) <= budget.max_delays:
         start, refine = every, False   # a discrete-time plant: every whole-sample delay of the bounds
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
+    law_jac = _law_jacobian(problem, law_obj, desired, start[0], method, budget)
     maps, taus, stages = _scenario_grid(problem, law_obj, desired, start, refine, design, search, delay_tol,
-                                        budget, method)
+                                        budget, method, law_jac)
+    box = None
+    if delays is None and _converges(maps) is True:   # every map converges: try to certify the whole box
+        bar.set_postfix_str("cells")
+        box = box_certificate(problem, law_obj, desired, budget, law_jac, known=maps, compiled=taus)
+    results["box"] = box
+    conditions_at = _points_looked_at(problem, design, maps, box)
+    if paper is not None:
+        at, make = paper
+        checks[at:at] = make(conditions_at)
     maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
     computed = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap)]
     top = max(computed, key=lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), default=None)
-    coverage = Coverage("searched" if delays is None else "given", len(maps),
-                        None if top is None else (top[0][0], list(top[0][1]), float(top[1].rate)), tuple(stages))
+    kind = "given" if delays is not None else ("certified" if box is not None and box.certified else "searched")
+    coverage = Coverage(kind, len(maps), None if top is None else (top[0][0], list(top[0][1]), float(top[1].rate)),
+                        tuple(stages), box, tuple(tuple(float(v) for v in pt) for pt in conditions_at)
+                        if paper is not None else ())
     results["coverage"] = coverage
     design_points = {tuple(float(v) for v in p) for p in design}
     shown = {key for key, m in maps.items() if key[1] in design_points or not isinstance(m, SampledMap)
@@ -1213,6 +1259,9 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     bar.close()
     around = "the model's own fixed point (no x_d)" if desired.method == "fixed point" else "x_d"
     verdict = _overall(problem, checks, converges, rows, maps, around)
+    if converges is True and coverage.certified:
+        verdict += (f"; certified over the box in {len(box.closed)} cells (largest bound {box.largest:.4g}, the "
+                    "second-order remainder estimated)")
     if start_run is not None and start_run.outcome == "enters":
         verdict += f"; from the declared start: enters the certified neighbourhood at trial {start_run.entered}"
     elif start_run is not None:

@@ -25,7 +25,7 @@ LAYERS = [
      "symilc.model_free"],
     ["symilc.lifted.operator", "symilc.reproduce"],
     ["symilc.lifted.maps"],
-    ["symilc.lifted"],
+    ["symilc.lifted", "symilc.cells"],
     ["symilc.verification", "symilc.model_laws", "symilc.inverse_law", "symilc.studies"],
     ["symilc.pipeline", "symilc.comparison"],
     ["symilc.report"],

@@ -64,6 +64,15 @@ class Budget:
         The worst-point search over the box: points per parameter on each axis through the worst point; rounds of
         the finite-difference (parabolic) refinement from the worst points; corners of the stack-up search; delays
         per sample time on the delay grid.
+    box_cells, box_depth, box_maps, box_dims : int
+        The certificate over cells of the box (``symilc.cells``): at most ``box_cells`` cells examined, a cell split
+        at most ``box_depth`` times below its root cell, at most ``box_maps`` formed maps (each one trial Jacobian), and
+        only for boxes of at most ``box_dims`` dimensions (the delay and the uncertain parameters): a cell costs
+        3^d + 2 d maps.
+    box_step, box_margin : float
+        The central-difference step of a cell's derivatives at its centre, as a fraction of its half-width; the
+        factor on the estimated second-order remainder (the largest curvature seen on the cell's grid counts
+        ``box_margin`` times).
     seed : int
         The power estimate's start; the scan, the probe and the quiet-column test use seed + 3, + 4, + 2.
     """
@@ -101,6 +110,12 @@ class Budget:
     refine_steps: int = 3
     max_corners: int = 64
     tau_per_sample: int = 4
+    box_cells: int = 48
+    box_depth: int = 5
+    box_maps: int = 240
+    box_dims: int = 3
+    box_step: float = 1e-3
+    box_margin: float = 2.0
     seed: int = 0
 
     def __post_init__(self):

@@ -496,3 +496,30 @@ def _x0_neutral(problem, law, delay, desired, params, lin, rows: np.ndarray, kx:
     G = np.stack([lin.jvp(np.zeros((count, m)), np.eye(1, n, i).ravel()).reshape(-1)
                   for i in np.flatnonzero(kx[:n])], axis=1)
     return neutral_modes(rows[:, kx], G, forced, budget)
+
+
+def formed_map(problem, law, delay: float, desired, params=None, law_jac: dict | None = None,
+               build: str = "auto") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(M, fixed, silent) of the dense path alone: the formed trial-to-trial map along ``desired`` at ``delay``,
+    ``params`` and its left-out coordinates (``irrelevant_coordinates``), without any spectral analysis -- what a
+    caller that evaluates M at many points of the box (``symilc.cells``) needs. The same construction as
+    ``sampled_map``'s dense path: the trial's Jacobian by ``simulate_jacobian`` (``build``), a model-based law's
+    local affine law on this plant, the law's Jacobians (``law_jac``, for an affine law whose Jacobians do not
+    depend on the point)."""
+    from symilc.simulation import simulate_jacobian
+
+    n = problem.plant.n
+    u_d = problem.input_samples(desired.u, "u_d")
+    x0 = desired.x[0]
+    jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params, build=build)
+    count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
+    dy_du = np.asarray(jac[0], dtype=float).reshape(count * r, count * m)
+    dy_dx0 = np.asarray(jac[1], dtype=float).reshape(count * r, n)
+    if capabilities(law).local:
+        local = law.local_law(u_d, x0, dy_du, dy_dx0)[0]
+        law, law_jac = local, (law_jac if local is law else None)
+    if law_jac is None:
+        law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
+    M = compose_trial_map(law_jac, dy_du, dy_dx0)
+    fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))
+    return M, fixed, silent

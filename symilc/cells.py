@@ -1,0 +1,381 @@
+"""The certificate over cells of the declared box (parameters x delay interval): ``box_certificate``.
+
+The box is cut into cells. Along the delay the cuts include every multiple of the sample time dT (and of dT / 2
+with a declared history, ``delay_cuts``): there the input's jumps, repeated through the delay, cross the samples,
+and the sampled map's curvature in tau jumps, so a cell holds one smooth piece (the simulator cuts its own grid at
+tau mod dT and 2 tau mod dT for the same reason, ``symilc.simulation.fixed_grid``). On each cell the certified
+quantity is q(theta) = ||W M(theta)^k W^-1||_2 over the output-relevant coordinates, with W = e^(-lambda t) and k
+those of the ``Certificate`` that ``symilc.lifted.decide`` produced for the map at the cell's centre (k doubled
+while q there is at least 1/2 and doubling lowers it: any k with q < 1 certifies, and a smaller q leaves room for
+the change across the cell), held fixed across the cell. In the cell's scaled coordinates s in [-1, 1]^d
+(theta = centre + s * half-width), with G(s) = W M^k W^-1:
+
+    G(s) = G(0) + sum_i s_i g_i + R(s),     g_i = dG/ds_i at the centre (central differences, step ``box_step``),
+
+and q(s) <= max over the 2^d vertices of ||G(0) + sum_i s_i g_i||_2 (exact: the norm of an affine function is
+convex, so its largest value on the cube is at a vertex) + sup ||R||. The remainder is ESTIMATED, not bounded:
+from the 3^d grid (centre, faces, edges, corners) its Hessian H_ij is read off (H_ii = R(e_i) + R(-e_i), H_ij from
+the four points +-e_i +- e_j) together with the largest misfit of that quadratic at the grid points (third and
+higher orders), and sup ||R|| is taken as ``box_margin`` x (1/2 sum_ij ||H_ij||_2 + largest misfit). A cell
+closes when the bound is below 1; otherwise it is split in half along the coordinate that changes G most, down to
+``Budget.box_depth`` splits, within ``box_cells`` cells and ``box_maps`` formed maps. Everything is in the
+``BoxCertificate``: the cells, their bounds, the first one that did not close and why, the parameter points the maps
+were formed at.
+
+The maps are formed by ``symilc.lifted.maps.formed_map`` on the simulator's sweep build (the delay a run-time input:
+one compiled trial serves every delay of the cells); the map at each cell's centre is a full ``sampled_map``, whose
+verdict gives the certificate. Only formed (dense) maps and 2-norm certificates are bounded: a matrix-free map, a
+worst-case law's error-norm bound and a fixed-point family (its spectral projector moves across the cell) are not,
+and the verdict then rests on the worst-point search (``symilc.verification``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from symilc.desired import resample
+from symilc.errors import SymilcValueError
+from symilc.lifted.budget import Budget
+from symilc.lifted.decision import Decision
+from symilc.lifted.maps import formed_map, sampled_map, uses_operator
+
+BOUNDED = ("2-norm", "weighted 2-norm")
+REMAINDER = ("the second-order remainder is estimated from the map on the cell's 3^d grid (its curvature there, "
+             "times box_margin), not bounded: a map that curves much faster inside a cell than on its grid can "
+             "escape the bound")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One cell: ``lo``, ``hi`` per dimension (``BoxCertificate.dims``), its ``depth`` below its root cell, the
+    certificate's ``k`` and ``weight`` (lambda of W = e^(-lambda t)) from the map at its centre, the certified
+    quantity there (``centre``), its bound over the cell (``bound``: the linear part ``linear`` plus the estimated
+    remainder ``remainder``), whether it ``closed`` (bound < 1) and ``why`` not."""
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    depth: int
+    k: int | None = None
+    weight: float = 0.0
+    centre: float | None = None
+    linear: float | None = None
+    remainder: float | None = None
+    bound: float | None = None
+    closed: bool = False
+    why: str = ""
+
+    def where(self, dims) -> str:
+        return ", ".join(f"{name} in [{a:.6g}, {b:.6g}]" for name, a, b in zip(dims, self.lo, self.hi, strict=True))
+
+    def to_dict(self, dims) -> dict:
+        return {"box": {name: [a, b] for name, a, b in zip(dims, self.lo, self.hi, strict=True)}, "depth": self.depth,
+                "k": self.k, "weight": self.weight, "centre": self.centre, "linear": self.linear,
+                "remainder": self.remainder, "bound": self.bound, "closed": self.closed, "why": self.why}
+
+
+@dataclass(frozen=True)
+class BoxCertificate:
+    """The certificate over cells: ``certified`` when every cell closed; ``dims`` ("tau", then the uncertain
+    parameters' names) and ``box`` ((lo, hi) per dimension); ``cells``: the closed cells, then the first that did not
+    close; ``unexamined``: cells left when it stopped; ``maps``: maps formed; ``points``: the parameter points they
+    were formed at; ``why``: why it was not attempted or did not close ("" when certified)."""
+
+    certified: bool
+    dims: tuple[str, ...]
+    box: tuple[tuple[float, float], ...]
+    cells: tuple[Cell, ...] = ()
+    unexamined: int = 0
+    maps: int = 0
+    points: tuple[tuple[float, ...], ...] = ()
+    why: str = ""
+    rests_on: str = REMAINDER
+    roots: int = 0
+    limits: dict = field(default_factory=dict)
+
+    @property
+    def closed(self) -> list[Cell]:
+        return [c for c in self.cells if c.closed]
+
+    @property
+    def largest(self) -> float | None:
+        """The largest bound over the closed cells."""
+        return max((c.bound for c in self.closed), default=None)
+
+    @property
+    def failing(self) -> Cell | None:
+        return next((c for c in self.cells if not c.closed), None)
+
+    def describe(self) -> str:
+        box = " x ".join(f"{name} in [{a:.4g}, {b:.4g}]" for name, (a, b) in zip(self.dims, self.box, strict=True))
+        if self.certified:
+            return (f"certified over the box {box} in {len(self.cells)} cells: ||W M^k W^-1||_2 <= {self.largest:.4g} "
+                    f"< 1 on every cell (k and W from the certificate at each cell's centre; {self.rests_on})")
+        bad = self.failing
+        where = f" at {bad.where(self.dims)}" if bad is not None else ""
+        return (f"no certificate over the box {box}: {self.why}{where}"
+                + (f" ({len(self.closed)} cell(s) closed, {self.unexamined} not examined)" if self.cells else ""))
+
+    def to_dict(self) -> dict:
+        return {"certified": self.certified, "dims": list(self.dims), "box": [list(b) for b in self.box],
+                "cells": len(self.closed), "largest_bound": self.largest, "maps": self.maps,
+                "root_cells": self.roots, "unexamined": self.unexamined, "why": self.why,
+                "rests_on": ("||W M(theta)^k W^-1||_2 <= max over the cell's vertices of the norm of its first-order "
+                             "Taylor model at the centre (exact) + the second-order remainder (estimated); "
+                             + self.rests_on),
+                "not_closed": [c.to_dict(self.dims) for c in self.cells if not c.closed],
+                "closed": [c.to_dict(self.dims) for c in self.closed], "limits": self.limits,
+                "text": self.describe()}
+
+
+def delay_cuts(problem) -> list[float]:
+    """tau1, tau2 and every multiple of dT between them (with a declared history, every multiple of dT / 2 too),
+    each to 12 decimals like ``symilc.verification.delay_grid``: where the sampled map's second derivative in tau
+    jumps. An input jump at t_i reappears through the delay as a jump of x'' at t_i + tau, and y(t_j) changes its
+    curvature in tau when t_i + tau crosses t_j; a history that differs from x(0) makes x' jump at tau and x'' at
+    2 tau, one derivative lower."""
+    tau1, tau2 = problem.delay_bounds
+    dT = problem.sample_time
+    step = dT / 2 if problem.plant.history is not None else dT
+    eps = 1e-9 * max(dT, tau2)
+    cuts = [float(tau1)]
+    for j in range(int(np.floor(tau1 / step)) + 1, int(np.ceil(tau2 / step)) + 1):
+        t = round(j * step, 12)
+        if tau1 + eps < t < tau2 - eps:
+            cuts.append(t)
+    return cuts + [float(tau2)]
+
+
+def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None = None,
+                    build: str = "sweep", known: dict | None = None, compiled=()) -> BoxCertificate:
+    """The ``BoxCertificate`` of ``law`` on ``problem`` over the box of its uncertain parameters and its delay
+    interval (module docstring), along ``desired``; ``law_jac``: an affine law's Jacobians (they do not depend on
+    the point); ``build``: the simulator build of the maps it forms; ``known``: maps already formed, {(tau,
+    parameter tuple): SampledMap} (the worst-point search's), used where a cell's grid meets them; ``compiled``:
+    delays whose fixed build is compiled already (the search's): their maps use it (a trial Jacobian in less than
+    half the time of the sweep build's; the two builds' maps agree to about 1e-9)."""
+    plant = problem.plant
+    tau1, tau2 = problem.delay_bounds
+    bounds = plant.param_bounds
+    names = [q.name for q in plant.parameters]
+    moving = [i for i in range(len(names)) if bounds[i, 1] > bounds[i, 0]]
+    dims = (("tau",) if tau2 > tau1 else ()) + tuple(names[i] for i in moving)
+    box = (((float(tau1), float(tau2)),) if tau2 > tau1 else ()) + tuple(
+        (float(bounds[i, 0]), float(bounds[i, 1])) for i in moving)
+    limits = {"box_cells": budget.box_cells, "box_depth": budget.box_depth, "box_maps": budget.box_maps,
+              "box_dims": budget.box_dims, "box_step": budget.box_step, "box_margin": budget.box_margin}
+
+    def refused(why: str) -> BoxCertificate:
+        return BoxCertificate(False, dims, box, why=why, limits=limits)
+
+    if plant.discrete:
+        return refused("a discrete-time plant: its delays are whole samples, checked one by one")
+    if not dims:
+        return refused("the box is a single point")
+    if len(dims) > budget.box_dims:
+        return refused(f"the box has {len(dims)} dimensions, more than box_dims = {budget.box_dims} (a cell costs "
+                       f"3^d + 2 d maps)")
+    if uses_operator(problem, law, "auto", budget):
+        return refused("the maps are matrix-free (more than operator_size coordinates): no formed M to bound")
+    return _Cells(problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known or {},
+                  compiled).run()
+
+
+class _Cells:
+    """The state of one certificate run: the formed maps by point, the count of maps, the cells."""
+
+    def __init__(self, problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known, compiled):
+        self.problem, self.law, self.desired, self.budget = problem, law, desired, budget
+        self.law_jac, self.build, self.dims, self.box, self.limits = law_jac, build, dims, box, limits
+        self.has_tau = dims[:1] == ("tau",)
+        self.moving = moving
+        self.maps: dict[tuple, tuple] = {}
+        self.powers: dict[tuple, np.ndarray] = {}
+        self.count = 0
+        self.compiled = {round(float(t), 12) for t in compiled}
+        self.known = {_rounded(tau, pt): m for (tau, pt), m in known.items()
+                      if getattr(m, "method", None) == "dense"}
+
+    # --- points of the box -----------------------------------------------------------------------
+    def scenario(self, theta) -> tuple[float, np.ndarray | None]:
+        """(tau, full parameter vector or None) of a point of the box."""
+        plant = self.problem.plant
+        tau = theta[0] if self.has_tau else self.problem.delay_bounds[0]
+        rest = theta[1:] if self.has_tau else theta
+        if not plant.parameters:
+            return float(tau), None
+        p = np.array(plant.nominal_params, dtype=float)   # a parameter with equal bounds stays nominal
+        for i, v in zip(self.moving, rest, strict=True):
+            p[i] = v
+        return float(tau), p
+
+    def near(self, tau, p):
+        return resample(self.problem, self.desired, self.problem.timepts, tau, params=p)
+
+    def matrix(self, theta) -> tuple:
+        """(M, fixed, silent) at ``theta`` (cached)."""
+        key = tuple(float(v) for v in theta)
+        if key not in self.maps:
+            tau, p = self.scenario(key)
+            old = self.known.get(_rounded(tau, () if p is None else p))
+            if old is not None:
+                self.maps[key] = (old.matrix, old.fixed, old.silent)
+                return self.maps[key]
+            self.maps[key] = formed_map(self.problem, self.law, tau, self.near(tau, p), p, self.law_jac,
+                                        self.build_at(tau))
+            self.count += 1
+        return self.maps[key]
+
+    def build_at(self, tau: float) -> str:
+        return "fixed" if round(float(tau), 12) in self.compiled else self.build
+
+    def power(self, theta, keep, k: int, scale: np.ndarray) -> np.ndarray:
+        """G = W M^k W^-1 on the kept coordinates at ``theta`` (cached per k and W)."""
+        key = (tuple(float(v) for v in theta), k, float(scale[-1]), int(keep.sum()))
+        if key not in self.powers:
+            M, fixed, silent = self.matrix(theta)
+            if not np.array_equal(~(fixed | silent), keep):
+                raise _Open("the left-out coordinates (fixed or silent) differ inside the cell from its centre's")
+            Mk = M[np.ix_(keep, keep)]
+            self.powers[key] = (scale[:, None] * np.linalg.matrix_power(Mk, k)) / scale[None, :]
+        return self.powers[key]
+
+    # --- the cells ----------------------------------------------------------------------------------
+    def roots(self) -> list[tuple[tuple, tuple]]:
+        taus = delay_cuts(self.problem) if self.has_tau else [None, None]
+        rest = self.box[1:] if self.has_tau else self.box
+        out = []
+        for a, b in zip(taus[:-1], taus[1:], strict=True):
+            lo = ((a,) if self.has_tau else ()) + tuple(r[0] for r in rest)
+            hi = ((b,) if self.has_tau else ()) + tuple(r[1] for r in rest)
+            out.append((lo, hi))
+        return out
+
+    def run(self) -> BoxCertificate:
+        b = self.budget
+        roots = self.roots()
+        stack = [(lo, hi, 0) for lo, hi in reversed(roots)]
+        done: list[Cell] = []
+        why = ""
+        while stack:
+            if len(done) >= b.box_cells or self.count >= b.box_maps:
+                why = (f"the budget ran out (box_cells = {b.box_cells}, box_maps = {b.box_maps}) before every cell "
+                       "closed")
+                break
+            lo, hi, depth = stack.pop()
+            cell, split = self.cell(lo, hi, depth)
+            if cell.closed:
+                done.append(cell)
+                continue
+            if split is not None and depth < b.box_depth:
+                i = split
+                mid = 0.5 * (lo[i] + hi[i])
+                stack.append((lo[:i] + (mid,) + lo[i + 1:], hi, depth + 1))
+                stack.append((lo, hi[:i] + (mid,) + hi[i + 1:], depth + 1))
+                continue
+            if split is not None:
+                cell = _with(cell, why=cell.why + f"; not closed after {b.box_depth} splits (box_depth)")
+            done.append(cell)
+            why = cell.why
+            break
+        points = sorted({tuple(self.scenario(key)[1].tolist()) if self.problem.plant.parameters else ()
+                         for key in self.maps})
+        ok = not why and not stack
+        return BoxCertificate(ok, self.dims, self.box, tuple(done), len(stack), self.count, tuple(points),
+                              why, roots=len(roots), limits=self.limits)
+
+    def cell(self, lo, hi, depth) -> tuple[Cell, int | None]:
+        """One cell's bound: (Cell, the dimension to split along, or None when splitting cannot help)."""
+        lo, hi = np.array(lo, float), np.array(hi, float)
+        d = lo.size
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        base = Cell(tuple(lo.tolist()), tuple(hi.tolist()), depth)
+
+        def at(s) -> tuple:   # the point of scaled coordinates s; the grid's -1, 0, 1 exactly lo, mid, hi
+            return tuple(float(lo[i] if v == -1 else hi[i] if v == 1 else mid[i] + v * half[i])
+                         for i, v in enumerate(s))
+
+        try:
+            tau, p = self.scenario(at((0,) * d))
+            centre_map = sampled_map(self.problem, self.law, tau, self.near(tau, p), params=p, budget=self.budget,
+                                     law_jac=self.law_jac, first_k=False, build=self.build_at(tau),
+                                     method="dense")
+            self.count += 1
+            self.maps[at((0,) * d)] = (centre_map.matrix, centre_map.fixed, centre_map.silent)
+            verdict = centre_map.verdict
+            cert = verdict.facts.certificate
+            if verdict.decision is not Decision.CONVERGES or cert is None or cert.kind not in BOUNDED:
+                what = (f"a {cert.kind} certificate" if cert is not None and cert.kind not in BOUNDED else
+                        f"the map at the cell's centre: {verdict.decision.value}")
+                if verdict.decision is Decision.FIXED_POINT_FAMILY:
+                    what = "a fixed-point family at the cell's centre (its spectral projector moves across the cell)"
+                return _with(base, why=f"{what}: not bounded over cells"), None
+            keep = centre_map.keep
+            n = self.problem.plant.n
+            times = np.concatenate([np.zeros(n), np.repeat(self.problem.timepts, self.problem.plant.m)])[keep]
+            scale = np.exp(-cert.weight * times)
+            k = int(cert.k)
+
+            def G(s):
+                return self.power(at(s), keep, k, scale)
+
+            G0 = G((0,) * d)
+            while _fro(G0) >= 0.5 and 2 * k <= self.budget.kmax:   # room for the change across the cell
+                k *= 2
+                twice = G((0,) * d)
+                if not _fro(twice) < _fro(G0):
+                    k //= 2
+                    break
+                G0 = twice
+            # the rounding of M^k by repeated squaring: at most about k x size x eps x ||M||_2^k
+            rounding = k * keep.sum() * np.finfo(float).eps * max(1.0, centre_map.full.norm or 1.0) ** k
+            eta = self.budget.box_step
+            grads = []
+            for i in range(d):
+                e = np.zeros(d)
+                e[i] = eta
+                grads.append((G(tuple(e)) - G(tuple(-e))) / (2 * eta))
+            grid = [s for s in itertools.product((-1, 0, 1), repeat=d) if any(s)]
+            R = {s: G(s) - G0 - sum(si * g for si, g in zip(s, grads, strict=True)) for s in grid}
+        except SymilcValueError as exc:   # a trial of the cell failed: no linearization there
+            return _with(base, why=f"a map of the cell could not be formed: {exc}"), None
+        except _Open as exc:
+            return _with(base, why=str(exc)), None
+        H = np.zeros((d, d), dtype=object)
+        for i in range(d):
+            unit = tuple(int(j == i) for j in range(d))
+            H[i, i] = R[unit] + R[tuple(-v for v in unit)]
+            for j in range(i + 1, d):
+                pp = tuple(int(q in (i, j)) for q in range(d))
+                pm = tuple(1 if q == i else -1 if q == j else 0 for q in range(d))
+                H[i, j] = H[j, i] = (R[pp] + R[tuple(-v for v in pp)] - R[pm] - R[tuple(-v for v in pm)]) / 4
+        sizes = np.array([[_fro(H[i, j]) for j in range(d)] for i in range(d)])
+        misfit = max(_fro(R[s] - 0.5 * sum(s[i] * s[j] * H[i, j] for i in range(d) for j in range(d))) for s in grid)
+        remainder = self.budget.box_margin * (0.5 * float(sizes.sum()) + float(misfit)) + float(rounding)
+        linear = max(np.linalg.norm(G0 + sum(v * g for v, g in zip(s, grads, strict=True)), 2)
+                     for s in itertools.product((-1, 1), repeat=d))
+        bound = float(linear + remainder)
+        cell = _with(base, k=k, weight=float(cert.weight), centre=float(np.linalg.norm(G0, 2)), linear=float(linear),
+                     remainder=remainder, bound=bound, closed=bound < 1.0,
+                     why="" if bound < 1.0 else f"the bound {bound:.4g} is not below 1")
+        change = [_fro(grads[i]) + 0.5 * sizes[i].sum() for i in range(d)]
+        return cell, int(np.argmax(change))
+
+
+class _Open(Exception):
+    """A cell that cannot be bounded (not a failure of the plant)."""
+
+
+def _rounded(tau, params) -> tuple:
+    return (round(float(tau), 12), tuple(round(float(v), 12) for v in np.ravel(params)))
+
+
+def _fro(A) -> float:
+    """||A||_F, an upper bound of ||A||_2 that needs no factorization."""
+    return float(np.linalg.norm(A))
+
+
+def _with(cell: Cell, **changes) -> Cell:
+    return Cell(**{**cell.__dict__, **changes})
