@@ -238,9 +238,14 @@ class _Cells:
             M, fixed, silent = self.matrix(theta)
             if not np.array_equal(~(fixed | silent), keep):
                 raise _Open("the left-out coordinates (fixed or silent) differ inside the cell from its centre's")
-            Mk = M[np.ix_(keep, keep)]
-            self.powers[key] = (scale[:, None] * np.linalg.matrix_power(Mk, k)) / scale[None, :]
-        return self.powers[key]
+            P, err = _power(M[np.ix_(keep, keep)], k)
+            self.powers[key] = ((scale[:, None] * P) / scale[None, :], err * float(np.max(scale) / np.min(scale)))
+        return self.powers[key][0]
+
+    def rounding(self, theta, keep, k: int, scale: np.ndarray) -> float:
+        """The bound on the rounding of G at ``theta`` (``_power``)."""
+        self.power(theta, keep, k, scale)
+        return self.powers[(tuple(float(v) for v in theta), k, float(scale[-1]), int(keep.sum()))][1]
 
     # --- the cells ----------------------------------------------------------------------------------
     def roots(self) -> list[tuple[tuple, tuple]]:
@@ -260,7 +265,7 @@ class _Cells:
         done: list[Cell] = []
         why = ""
         while stack:
-            if len(done) >= b.box_cells or self.count >= b.box_maps:
+            if len(done) >= b.box_cells or self.count + 3 ** len(self.dims) + 2 * len(self.dims) > b.box_maps:
                 why = (f"the budget ran out (box_cells = {b.box_cells}, box_maps = {b.box_maps}) before every cell "
                        "closed")
                 break
@@ -329,8 +334,6 @@ class _Cells:
                     k //= 2
                     break
                 G0 = twice
-            # the rounding of M^k by repeated squaring: at most about k x size x eps x ||M||_2^k
-            rounding = k * keep.sum() * np.finfo(float).eps * max(1.0, centre_map.full.norm or 1.0) ** k
             eta = self.budget.box_step
             grads = []
             for i in range(d):
@@ -339,6 +342,9 @@ class _Cells:
                 grads.append((G(tuple(e)) - G(tuple(-e))) / (2 * eta))
             grid = [s for s in itertools.product((-1, 0, 1), repeat=d) if any(s)]
             R = {s: G(s) - G0 - sum(si * g for si, g in zip(s, grads, strict=True)) for s in grid}
+            # the rounding of the powers M^k, the largest on the grid; the differences' rounding: 2 of it / (2 eta)
+            rounding = max(self.rounding(at(s), keep, k, scale) for s in [(0,) * d, *grid])
+            rounding *= 1 + d / eta
         except SymilcValueError as exc:   # a trial of the cell failed: no linearization there
             return _with(base, why=f"a map of the cell could not be formed: {exc}"), None
         except _Open as exc:
@@ -370,6 +376,27 @@ class _Open(Exception):
 
 def _rounded(tau, params) -> tuple:
     return (round(float(tau), 12), tuple(round(float(v), 12) for v in np.ravel(params)))
+
+
+def _power(M: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """(M^k by binary powering, a bound on its rounding error in the Frobenius norm): each product A B in floating
+    point is off by at most size x eps x ||A||_F ||B||_F, and the errors of its factors propagate linearly (with
+    their product). A transient that grows ||M^j|| far above 1 before it decays makes this large: the computed M^k
+    is then not to be trusted, and the cell does not close on it."""
+    unit = M.shape[0] * np.finfo(float).eps
+    result, r_err, base, b_err = None, 0.0, M, 0.0
+    while True:
+        if k & 1:
+            if result is None:
+                result, r_err = base, b_err
+            else:
+                a, b = _fro(result), _fro(base)
+                result, r_err = result @ base, a * b_err + b * r_err + r_err * b_err + unit * a * b
+        k >>= 1
+        if not k:
+            return result, r_err
+        b = _fro(base)
+        base, b_err = base @ base, 2 * b * b_err + b_err ** 2 + unit * b * b
 
 
 def _fro(A) -> float:

@@ -268,10 +268,22 @@ def test_cli_names_what_was_checked_and_strict_asks_for_a_box_certificate(tmp_pa
     assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "20", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["converges"] is True and out["start"]["outcome"] == "enters" and out["start"]["trials"] <= 20
-    assert out["coverage"]["certified"] is False and out["paper_conditions"]["status"] == "pass"
-    # the paper's conditions hold, but no box certificate closes: --strict refuses
-    assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "0", "--strict"]) == 1
-    assert "not certified over the box" in capsys.readouterr().out
+    assert out["paper_conditions"]["status"] == "pass"
+    cells = out["coverage"]["cells"]   # the search converges, and every cell of the box closes
+    assert out["coverage"]["kind"] == "certified" and cells["certified"] and cells["cells"] >= 1
+    assert 0 < cells["largest_bound"] < 1 and "estimated" in cells["rests_on"]
+    assert out["coverage"]["text"].startswith("certified over the box tau in [0.02, 0.05]")
+    assert "certified over the box in" in out["verdict"]
+    assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "0", "--strict"]) == 0
+    capsys.readouterr()
+    # the same plant with a budget too small for any cell to close: the search decides, and --strict refuses
+    from symilc.lifted import Budget
+
+    problem = symilc.load_problem(str(model))
+    v = verify(problem, law="d", confirm=0, start=0, budget=Budget(box_maps=1))
+    assert v.converges is True and v.coverage.kind == "searched" and not v.coverage.certified
+    assert v.exit_code == 0 and v.exit_code_for(strict=True) == 1
+    assert "not certified over the box" in v.checked and "the budget ran out" in v.checked
 
 
 def test_delay_grid_follows_the_sample_time():
