@@ -174,7 +174,8 @@ def _add_verify(subparsers, common) -> None:
     sub = _command(subparsers, common, "verify",
                    "will the learning law converge? Assumptions 1-4, (7), law (6) and the sampled learning map",
                    "Check MODEL's learning law as it runs at every declared parameter scenario and delay.",
-                   "  0  certified to converge at every checked scenario (--strict: and the paper's conditions hold)\n"
+                   "  0  certified to converge at every checked scenario (--strict: and the paper's conditions hold and a "
+                   "certificate over cells covers the whole box)\n"
                    "  1  shown not to converge, or not certified")
     _add_model(sub, "gain JSON file (Gain.save / symilc synthesize -o); default: the model's L, "
                     "else Assumptions 1-4 only and the gain synthesize would propose")
