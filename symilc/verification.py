@@ -1259,9 +1259,6 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     bar.close()
     around = "the model's own fixed point (no x_d)" if desired.method == "fixed point" else "x_d"
     verdict = _overall(problem, checks, converges, rows, maps, around)
-    if converges is True and coverage.certified:
-        verdict += (f"; certified over the box in {len(box.closed)} cells (largest bound {box.largest:.4g}, the "
-                    "second-order remainder estimated)")
     if start_run is not None and start_run.outcome == "enters":
         verdict += f"; from the declared start: enters the certified neighbourhood at trial {start_run.entered}"
     elif start_run is not None:

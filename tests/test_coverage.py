@@ -273,7 +273,7 @@ def test_cli_names_what_was_checked_and_strict_asks_for_a_box_certificate(tmp_pa
     assert out["coverage"]["kind"] == "certified" and cells["certified"] and cells["cells"] >= 1
     assert 0 < cells["largest_bound"] < 1 and "estimated" in cells["rests_on"]
     assert out["coverage"]["text"].startswith("certified over the box tau in [0.02, 0.05]")
-    assert "certified over the box in" in out["verdict"]
+    assert "certified over the box tau in [0.02, 0.05]" in out["checked"]
     assert main(["verify", str(model), "--law", "d", "--confirm", "0", "--start", "0", "--strict"]) == 0
     capsys.readouterr()
     # the same plant with a budget too small for any cell to close: the search decides, and --strict refuses
