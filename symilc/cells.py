@@ -35,6 +35,7 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from symilc.desired import resample
 from symilc.errors import SymilcValueError
@@ -179,8 +180,11 @@ def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None 
                        f"3^d + 2 d maps)")
     if uses_operator(problem, law, "auto", budget):
         return refused("the maps are matrix-free (more than operator_size coordinates): no formed M to bound")
-    return _Cells(problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known or {},
-                  compiled).run()
+    # the cells' matrices are small (at most operator_size): one BLAS thread runs them fastest, and on a machine
+    # whose cores are shared a pool of spinning BLAS threads made a 204 x 204 product 40 times slower
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _Cells(problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known or {},
+                      compiled).run()
 
 
 class _Cells:

@@ -86,6 +86,7 @@ def test_a_narrow_spike_of_the_radius_in_tau():
     problem = spike_problem()
     v = verify(problem, q_filter=8.0, confirm=0, start=0, delay_tol=1.0)
     assert v.converges is False
+    assert v.coverage.kind == "searched" and v.coverage.box is None   # a divergent box: no cell is even tried
     worst = v.coverage.worst
     assert worst[0] == pytest.approx(0.09, abs=1e-9) and worst[2] > 2
     assert {0.07, 0.09} <= {sc.delay for sc in v.scenarios}
