@@ -154,3 +154,24 @@ def test_what_is_not_bounded_is_named():
                            desired_state=ca.sin(plant.t), x0=[0.0], gain=0.5)
     box = box_certificate(point, make_law("paper", point, point.gain), desired_trajectory(point), Budget())
     assert not box.certified and box.why == "the box is a single point"
+
+
+def test_a_shipped_model_is_certified_over_its_delay_interval():
+    """state_dependent_gain with the Q-filter (15 rad/s) verify names as its cure: the search converges and the cells
+    certify tau in [0.04, 0.08] (cut at the sample time); the map evaluated densely at 12 random delays stays within
+    its cell's bound. --strict still refuses: the paper's Assumption 2 fails (no global bound), not the box."""
+    problem = symilc.load_problem("state_dependent_gain")
+    v = verify(problem, q_filter=15.0, confirm=0, start=0)
+    box = v.coverage.box
+    assert v.converges is True and v.coverage.kind == "certified" and v.exit_code == 0
+    assert box.dims == ("tau",) and box.largest < 1 and len(box.closed) >= 2
+    assert v.exit_code_for(strict=True) == 1 and v.paper_conditions["status"] == "fail"
+    law = make_law("paper", problem, problem.gain, q_filter=15.0)
+    desired = v.results["desired"]
+    times = np.concatenate([np.zeros(problem.plant.n), np.repeat(problem.timepts, problem.plant.m)])
+    for tau in np.random.default_rng(5).uniform(*problem.delay_bounds, 12):
+        cell = cell_of(box, (tau,))
+        M, fixed, silent = formed_map(problem, law, tau, resample(problem, desired, problem.timepts, tau),
+                                      build="sweep")
+        keep = ~(fixed | silent)
+        assert norm_of_power(M, keep, cell.k, cell.weight, times[keep]) <= cell.bound

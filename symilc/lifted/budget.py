@@ -110,9 +110,9 @@ class Budget:
     refine_steps: int = 3
     max_corners: int = 64
     tau_per_sample: int = 4
-    box_cells: int = 48
+    box_cells: int = 32
     box_depth: int = 5
-    box_maps: int = 240
+    box_maps: int = 120
     box_dims: int = 3
     box_step: float = 1e-3
     box_margin: float = 2.0
