@@ -14,7 +14,11 @@ Scenarios (``Coverage`` records them): ``delay_grid`` (tau1, tau2 and the multip
 ``Budget.clearly_divergent``) differ by more than ``delay_tol``; the nominal parameters and every vertex while there
 are at most ``Budget.max_vertices``, beyond that a design (nominal, each parameter alone at each bound, a seeded
 Latin hypercube of 2 n_p points) and the stack-up corners; then an axis grid through the worst point, a parabolic
-refinement from the best starts and the worst point over the delay grid. Every map's decision and rate is its
+refinement from the best starts and the worst point over the delay grid. When every map converges, the certificate
+over cells (``symilc.cells.box_certificate``) bounds the certified norm on cells of the whole box; where every cell
+closes the coverage is "certified", else the search decides and the coverage says which cell did not close. (7),
+(6) and r(w) are evaluated at every parameter point looked at (``Coverage.conditions_at``). Every map's decision
+and rate is its
 ``MapVerdict`` (``symilc.lifted.decision``); the rows, the scenarios, the JSON and the overall sentence read it. The
 affine term of the neutral-mode analysis holds the declared w, v (``symilc.lifted.maps``). The ``Budget`` that ran
 is in the Verdict.
