@@ -1185,6 +1185,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
             if capabilities(law_obj).anticipation is not None:
                 frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, points)
                 rows.append(frozen)
+            if points.shape[1]:
+                for row in rows:
+                    row.evidence += (f"; at the {len(points)} parameter point(s) the verdict looked at (the nominal "
+                                     "point, the vertices, the design, the search's and the cells' points: "
+                                     "coverage.conditions_at)")
             return rows
 
         paper = (len(checks), paper_rows)

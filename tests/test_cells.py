@@ -112,7 +112,10 @@ def test_strict_passes_with_a_box_certificate_and_the_bound_holds_at_random_poin
     assert out["coverage"]["kind"] == "certified" and out["paper_conditions"]["status"] == "pass"
     assert cells["dims"] == ["tau", "b"] and cells["box"] == [[0.02, 0.07], [0.8, 1.2]]
     assert cells["root_cells"] == 2 and cells["cells"] >= 2 and 0 < cells["largest_bound"] < 1
-    assert [0.9] in out["coverage"]["conditions_at"] or len(out["coverage"]["conditions_at"]) > 3
+    at = out["coverage"]["conditions_at"]   # (7), (6) at every parameter point looked at, the cells' among them
+    assert {(0.8,), (1.0,), (1.2,), (1.0002,), (0.9998,)} <= {tuple(p) for p in at}
+    row = next(c for c in out["checks"] if c["kind"] == "(7)")
+    assert row["status"] == "pass" and f"at the {len(at)} parameter point(s)" in row["evidence"]
     problem = symilc.load_problem(str(model))
     assert delay_cuts(problem) == [0.02, 0.05, 0.07]
     law = make_law("d", problem, problem.gain)
