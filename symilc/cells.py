@@ -196,7 +196,7 @@ class _Cells:
         self.has_tau = dims[:1] == ("tau",)
         self.moving = moving
         self.maps: dict[tuple, tuple] = {}
-        self.powers: dict[tuple, np.ndarray] = {}
+        self.powers: dict[tuple, tuple[np.ndarray, float]] = {}
         self.count = 0
         self.compiled = {round(float(t), 12) for t in compiled}
         self.known = {_rounded(tau, pt): m for (tau, pt), m in known.items()
@@ -237,7 +237,7 @@ class _Cells:
 
     def power(self, theta, keep, k: int, scale: np.ndarray) -> np.ndarray:
         """G = W M^k W^-1 on the kept coordinates at ``theta`` (cached per k and W)."""
-        key = (tuple(float(v) for v in theta), k, float(scale[-1]), int(keep.sum()))
+        key = _power_key(theta, keep, k, scale)
         if key not in self.powers:
             M, fixed, silent = self.matrix(theta)
             if not np.array_equal(~(fixed | silent), keep):
@@ -249,7 +249,7 @@ class _Cells:
     def rounding(self, theta, keep, k: int, scale: np.ndarray) -> float:
         """The bound on the rounding of G at ``theta`` (``_power``)."""
         self.power(theta, keep, k, scale)
-        return self.powers[(tuple(float(v) for v in theta), k, float(scale[-1]), int(keep.sum()))][1]
+        return self.powers[_power_key(theta, keep, k, scale)][1]
 
     # --- the cells ----------------------------------------------------------------------------------
     def roots(self) -> list[tuple[tuple, tuple]]:
@@ -308,10 +308,12 @@ class _Cells:
 
         try:
             tau, p = self.scenario(at((0,) * d))
-            centre_map = sampled_map(self.problem, self.law, tau, self.near(tau, p), params=p, budget=self.budget,
-                                     law_jac=self.law_jac, first_k=False, build=self.build_at(tau),
-                                     method="dense")
-            self.count += 1
+            centre_map = self.known.get(_rounded(tau, () if p is None else p))   # the search's map, if it has one
+            if centre_map is None:
+                centre_map = sampled_map(self.problem, self.law, tau, self.near(tau, p), params=p,
+                                         budget=self.budget, law_jac=self.law_jac, first_k=False,
+                                         build=self.build_at(tau), method="dense")
+                self.count += 1
             self.maps[at((0,) * d)] = (centre_map.matrix, centre_map.fixed, centre_map.silent)
             verdict = centre_map.verdict
             cert = verdict.facts.certificate
@@ -376,6 +378,10 @@ class _Cells:
 
 class _Open(Exception):
     """A cell that cannot be bounded (not a failure of the plant)."""
+
+
+def _power_key(theta, keep, k: int, scale) -> tuple:
+    return tuple(float(v) for v in theta), k, float(scale[-1]), int(keep.sum())
 
 
 def _rounded(tau, params) -> tuple:
