@@ -93,13 +93,24 @@ import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.implicit import NODES, ImplicitStep, delay_floor, first_step, radau_step
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
-from symilc.stepping import StepChoice, StepPolicy, choose_substeps, excitation, jacobian_spectra, mode_error, modes_of
+from symilc.stepping import (
+    STABLE,
+    StepChoice,
+    StepPolicy,
+    choose_step,
+    excitation,
+    jacobian_spectra,
+    mode_error,
+    modes_of,
+    stability_along,
+)
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-11"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-12"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -150,16 +161,18 @@ def _same(a: tuple, b: tuple) -> bool:
     return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
-def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True) -> str:
+def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True,
+              method: ImplicitStep | None = None) -> str:
     """The cache key of a trial: a hash of the plant's expressions and of N, dT, T, the delay bounds,
     the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay).
     ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
-    horizon at one sample time (its time tables are run-time data).
+    horizon at one sample time (its time tables are run-time data). ``method`` None: the RK4 step; a
+    ``ImplicitStep``: the implicit step (``symilc.implicit``).
 
     Computed from the model, never from a built graph; remembered per problem object while nothing
     it depends on changes.
     """
-    options = (int(substeps), None if delay is None else float(delay), bool(horizon))
+    options = (int(substeps), None if delay is None else float(delay), bool(horizon), method)
     token = _token(problem)
     with _LOCK:
         entry = _PROBLEM_KEYS.get(id(problem))
@@ -176,13 +189,15 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
                      *(["discrete"] if plant.discrete else []),
                      *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                      f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
-                     "sweep" if delay is None else f"fixed {options[1]!r}"]
+                     "sweep" if delay is None else f"fixed {options[1]!r}",
+                     *([] if method is None else [f"implicit {method.iterations} {method.accuracy!r} {method.first!r}"])]
             key = entry[2][options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
     return key
 
 
 # --- the trial Functions -------------------------------------------------------------------------------
-def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca.Function:
+def trial_function(problem, delay: float | None = None, substeps: int = 6,
+                   method: ImplicitStep | None = None) -> ca.Function:
     """The uncompiled trial Function (see the module docstring for its inputs and outputs).
 
     Parameters
@@ -193,6 +208,8 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca
     substeps : int
         Sweep build: uniform RK4 steps per sample interval before the two cut nodes. Fixed build: the
         longest step is dT / substeps.
+    method : ImplicitStep, optional
+        The implicit Radau IIA step so configured (``symilc.implicit``; fixed build only); default RK4.
 
     Returns
     -------
@@ -205,8 +222,15 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca
             raise SymilcValueError("delay", "is None for a discrete-time plant", "give the delay: d = tau / dT samples")
         return _discrete_trial(p, p.check_delay(delay))
     if delay is None:
+        _sweep_only_rk4(method)
         return _sweep_trial(p, int(substeps))
-    return _fixed_trial(p, int(substeps), p.check_delay(delay))
+    return _fixed_trial(p, int(substeps), p.check_delay(delay), method)
+
+
+def _sweep_only_rk4(method: ImplicitStep | None) -> None:
+    if method is not None:
+        raise SymilcValueError("build", "is the sweep build, which has no implicit step",
+                               "use the fixed build (build='auto' or 'fixed'): one per delay")
 
 
 def _discrete_trial(problem, delay: float) -> ca.Function:
@@ -401,9 +425,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
-def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2) -> tuple[list[float], list[float]]:
+def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2,
+               first: float = 0.0) -> tuple[list[float], list[float]]:
     """Step starts and lengths in one sample interval: cut at 0 and at k tau mod dT for k = 1 ..
-    ``multiples``; each piece between the cuts in ceil(length / (dT / substeps)) equal steps."""
+    ``multiples``; each piece between the cuts in ceil(length / (dT / substeps)) equal steps, or with
+    ``first`` > 0 steps of first, 2 first, 4 first, ... from the cut (shorter than dT / substeps) and
+    the rest of the piece in equal steps (``implicit.first_step``)."""
     dT, eps = sample_time, 1e-9 * sample_time
     cuts = [0.0]
     for k in range(1, multiples + 1):
@@ -413,6 +440,11 @@ def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int =
     edges = sorted(cuts) + [dT]
     starts, lengths = [], []
     for a, b in zip(edges, edges[1:]):
+        step = first
+        while 0 < step < dT / substeps and a + 2 * step < b:   # graded from the cut, ending at most one step early
+            starts.append(a)
+            lengths.append(step)
+            a, step = a + step, 2 * step
         k = max(1, math.ceil((b - a) * substeps / dT - 1e-9))
         starts += [a + q * (b - a) / k for q in range(k)]
         lengths += [(b - a) / k] * k
@@ -457,8 +489,13 @@ def _hermite(data, theta: float, h: float, n: int):
     return sum(terms[1:], terms[0])
 
 
-def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
+def _fixed_layout(problem, substeps: int, delay: float, stages: tuple[float, ...] = (0.5, 1.0),
+                  first: float = 0.0) -> _FixedLayout:
     """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables.
+
+    ``stages``: the fractions of a step where its stages read the right-hand side after the step's
+    start (RK4: 1/2 and 1; the implicit step: its nodes), the last one 1 (the step's end); ``first``
+    grades the steps after every cut (``fixed_grid``).
 
     A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, x'' at 2 tau
     and the third derivative at 3 tau, so the grid is cut at all three (else at tau and 2 tau, where the input jumps
@@ -466,16 +503,17 @@ def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
     (``restarts``) where its end stages read from the left."""
     plant = problem.plant
     jumps = plant.history is not None
-    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2)
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2, first)
     dT = problem.sample_time
-    offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
-    located = [_locate(s, max(0, (k - 1) // 2), delay, dT, starts, lengths, left=k > 0 and k % 2 == 0)
+    per = len(stages)
+    offsets = [0.0] + [a + c * h for a, h in zip(starts, lengths) for c in stages]  # stage times in an interval
+    located = [_locate(s, max(0, (k - 1) // per), delay, dT, starts, lengths, left=k > 0 and k % per == 0)
                for k, s in enumerate(offsets)]
     restarts = {}
-    if jumps:  # step j >= 1 starts where step j - 1 ends (stage 2 j): its own lookup when that reads elsewhere
+    if jumps:  # step j >= 1 starts where step j - 1 ends (stage per j): its own lookup when that reads elsewhere
         for j in range(1, len(starts)):
             right = _locate(starts[j], j, delay, dT, starts, lengths)
-            if right != located[2 * j]:
+            if right != located[per * j]:
                 restarts[j] = right
     n_p = len(plant.parameters)
     everything = located + list(restarts.values())
@@ -498,13 +536,15 @@ class _FixedLayout:
     table_v: bool
 
 
-def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
+def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> _FixedParts:
+    """The fixed build's pieces with RK4 steps, or with ``method`` the implicit Radau IIA steps."""
     plant = problem.plant
     n, m = plant.n, plant.m
     dT = problem.sample_time
     n_p = len(plant.parameters)
     fn = plant.functions()
-    layout = _fixed_layout(problem, substeps, delay)
+    layout = (_fixed_layout(problem, substeps, delay) if method is None else
+              _fixed_layout(problem, substeps, delay, NODES, method.first))
     starts, lengths, offsets, located, lags = layout.starts, layout.lengths, layout.offsets, layout.located, layout.lags
     table_B, table_w = layout.table_B, layout.table_w
     S = len(starts)
@@ -549,18 +589,27 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
-    d = rhs(0, x)
-    for j, h in enumerate(lengths):
-        mid, end = 1 + 2 * j, 2 + 2 * j
-        k1 = d
-        k2 = rhs(mid, x + h / 2 * k1)
-        k3 = rhs(mid, x + h / 2 * k2)
-        k4 = rhs(end, x + h * k3)
-        x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
-        finished.append(ca.vertcat(x, d, x_new, d_new))
-        # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
-        x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
+    if method is None:
+        d = rhs(0, x)
+        for j, h in enumerate(lengths):
+            mid, end = 1 + 2 * j, 2 + 2 * j
+            k1 = d
+            k2 = rhs(mid, x + h / 2 * k1)
+            k3 = rhs(mid, x + h / 2 * k2)
+            k4 = rhs(end, x + h * k3)
+            x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
+            finished.append(ca.vertcat(x, d, x_new, d_new))
+            # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
+            x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
+    else:   # Radau IIA: the step's stages are 1 + 3 j + q; its start is stage 3 j
+        for j, h in enumerate(lengths):
+            z = ca.SX.sym("z", n)
+            J = ca.substitute(ca.jacobian(rhs(3 * j, z), z), z, x)
+            x_new, d_a, d_b = radau_step(lambda q, state, j=j: rhs(1 + 3 * j + q, state), J, x, h,
+                                         method.iterations, method.accuracy)
+            finished.append(ca.vertcat(x, d_a, x_new, d_b))
+            x = x_new
     interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN],
                            [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
 
@@ -642,9 +691,9 @@ class _FixedParts:
     nv: int                # tabulated v entries per sample
 
 
-def _fixed_trial(problem, substeps: int, delay: float) -> ca.Function:
+def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> ca.Function:
     """The fixed build as one MX Function: an explicit loop over the sample intervals."""
-    parts = _fixed_parts(problem, substeps, delay)
+    parts = _fixed_parts(problem, substeps, delay, method)
     plant, N, times = problem.plant, problem.N, problem.timepts
     table = np.array(parts.terms.map(N)(times[:N])).T.reshape(N, parts.rows)
     n, m, r = plant.n, plant.m, plant.r
@@ -911,27 +960,30 @@ _TRIALS: OrderedDict[str, CompiledTrial] = OrderedDict()
 _BATCH_DELAYS = 8  # a batch over at most this many distinct delays runs one fixed build per delay
 
 
-def _library(problem, substeps: int, delay: float | None, compiler: str, derivatives: bool = False) -> Path:
+def _library(problem, substeps: int, delay: float | None, compiler: str, derivatives: bool = False,
+             method: ImplicitStep | None = None) -> Path:
     """The library file of a build: the sweep build's per horizon, the fixed build's (with or without
-    its derivatives) for every horizon."""
+    its derivatives, RK4 or the implicit ``method``) for every horizon."""
     if delay is None:
         key = trial_key(problem, substeps, None)
         return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
-    key = trial_key(problem, substeps, delay, horizon=False)
+    key = trial_key(problem, substeps, delay, horizon=False, method=method)
     name = "symilc_fixed_derivatives" if derivatives else "symilc_fixed"
     return cache_dir() / f"{name}_{_library_key(key, compiler, _FLAGS)}.so"
 
 
-def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None = None) -> CompiledTrial | FixedTrial:
-    """The trial for ``(problem, substeps, delay)`` from memory, else from the disk cache (no graph is
-    built), else built and compiled; on CasADi's VM when no C compiler is found."""
-    key = key or trial_key(problem, substeps, delay)
+def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None = None,
+                    method: ImplicitStep | None = None) -> CompiledTrial | FixedTrial:
+    """The trial for ``(problem, substeps, delay)`` (RK4, or the implicit ``method``) from memory, else
+    from the disk cache (no graph is built), else built and compiled; on CasADi's VM when no C compiler
+    is found."""
+    key = key or trial_key(problem, substeps, delay, method=method)
     compiler = _compiler()
     memory_key = f"{key} {compiler}"
     trial = _TRIALS.get(memory_key)
     if trial is None:
         with _LOCK:
-            trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler)
+            trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler, method)
             _keep(memory_key, trial)
     return trial
 
@@ -943,18 +995,20 @@ def _keep(memory_key: str, trial) -> None:
         _TRIALS.popitem(last=False)
 
 
-def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
+def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None,
+                method: ImplicitStep | None = None):
     if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
         return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay), False)
     library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
+        _sweep_only_rk4(method)
         if library is not None and trusted(library):
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
         function = _sweep_trial(problem, substeps)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
-    return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler)) or \
-        CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+    return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler, method=method)) or \
+        CompiledTrial(_fixed_trial(problem, substeps, delay, method), False)
 
 
 def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
@@ -965,41 +1019,44 @@ def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
     return FixedTrial(library, timepts)
 
 
-def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False) -> FixedTrial | None:
+def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False,
+                method: ImplicitStep | None = None) -> FixedTrial | None:
     """The compiled fixed build from the disk cache, else built; None when the compiler fails."""
-    library = _library(problem, substeps, delay, compiler, derivatives)
+    library = _library(problem, substeps, delay, compiler, derivatives, method)
     if not trusted(library):
-        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay), derivatives)
+        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay, method), derivatives)
         store_text(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
         if not _compile_fixed(code, library, compiler, lanes=False):
             return None
     return FixedTrial(library, problem.timepts)
 
 
-def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None:
-    """The fixed build at ``delay`` compiled with its tangent and adjoint loops (``FixedTrial.TANGENT``,
-    ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial; None when no C compiler is found
-    (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
+def fixed_derivatives(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> FixedTrial | None:
+    """The fixed build at ``delay`` (RK4, or the implicit ``method``) compiled with its tangent and adjoint
+    loops (``FixedTrial.TANGENT``, ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial;
+    None when no C compiler is found (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
     compiler = _compiler()
     if compiler is None or problem.plant.discrete:
         return None
-    memory_key = f"{trial_key(problem, substeps, delay)} {compiler} derivatives"
+    memory_key = f"{trial_key(problem, substeps, delay, method=method)} {compiler} derivatives"
     with _LOCK:
         trial = _TRIALS.get(memory_key)
         if trial is None:
-            trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True)
+            trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True, method=method)
             if trial is None:
                 return None
             _keep(memory_key, trial)
     return trial
 
 
-def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
+def _trial_for(problem, substeps: int, tau: float, build: str,
+               method: ImplicitStep | None = None) -> tuple[CompiledTrial | FixedTrial, bool]:
     """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed); ``build``
-    checked by the caller."""
+    checked by the caller; the implicit ``method`` has only the fixed build."""
     if build == "sweep" and not problem.plant.discrete:
+        _sweep_only_rk4(method)
         return _compiled_trial(problem, substeps, None), False
-    return _compiled_trial(problem, substeps, tau), True
+    return _compiled_trial(problem, substeps, tau, method=method), True
 
 
 # --- the step choice: once per problem, policy and given substeps ------------------------------------
@@ -1007,7 +1064,8 @@ _CHOICES: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), policy, giv
 
 
 def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> StepChoice:
-    """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``).
+    """The method (RK4, or the implicit Radau IIA step for a stiff plant) and its steps per sample
+    interval of ``problem``'s trials (``symilc.stepping``).
 
     Chosen from the plant's Jacobians along a probe trial (the problem's u_1, x_1(0) and delay, every
     corner of the parameter box) and the probe's own error, against ``steps``; or, with ``substeps``,
@@ -1073,6 +1131,8 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         return StepChoice(1, False, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True,
                           "discrete time: the trial is the plant's own recursion, no integrator step")
     probe = policy.min_substeps if given is None else given
+    method = trial_method(policy) if policy.method == "implicit" else None   # the step the probe runs with
+    floor = delay_floor(p.sample_time, float(p.delay_bounds[0]))
     corners = _parameter_corners(plant)
     if plant.history is None:
         history = lambda t: np.tile(p.x0, (t.size, 1))  # noqa: E731
@@ -1081,11 +1141,12 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         history = lambda t: np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T  # noqa: E731
     args = [a for a, _ in _inputs(p, p.u0, None, None, True, "zoh", None, None)]
 
-    def states(substeps: int) -> np.ndarray:
-        return _compiled_trial(p, substeps, p.delay).call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
+    def states(substeps: int, method: ImplicitStep | None = None) -> np.ndarray:
+        trial = _compiled_trial(p, substeps, p.delay, method=method)
+        return trial.call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
 
     for _ in range(3):
-        x = states(probe)
+        x = states(probe, method)
         back = times - p.delay
         delayed = np.empty_like(x)
         past = back < 0
@@ -1095,14 +1156,72 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
             delayed[~past, j] = np.interp(back[~past], times, x[:, j])
         eigs, radii = jacobian_spectra(p, x, delayed, corners)
         scale = 1.0
-        if given is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
+        if given is None and method is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
             modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
             scale = excitation(modelled, x, states(2 * probe))
-        choice = choose_substeps(p.sample_time, p.N, eigs, radii, times, policy, given, scale)
-        if given is not None or np.isfinite(x).all() or choice.substeps == probe:
+        choice = choose_step(p.sample_time, p.N, eigs, radii, times, policy, given, scale, floor)
+        chosen = trial_method(policy) if choice.implicit else None
+        if given is not None or np.isfinite(x).all() or (choice.substeps, chosen) == (probe, method):
             return choice
-        probe = choice.substeps
+        probe, method = choice.substeps, chosen   # the probe blew up: again with the step it suggests
     return choice
+
+
+def trial_method(policy: StepPolicy, first: float = 0.0) -> ImplicitStep:
+    """The implicit step under ``policy`` (the ``method`` argument of the builds), its pieces graded from
+    ``first`` (0: not graded)."""
+    return ImplicitStep(int(policy.newton_iterations), float(policy.newton_accuracy), float(first))
+
+
+def choice_method(choice: StepChoice) -> ImplicitStep | None:
+    """The builds' ``method`` argument for a step choice: None for RK4, else the implicit step, graded
+    after every cut when the fastest mode is not resolved by the regular step (``implicit.first_step``)."""
+    if not choice.implicit:
+        return None
+    return trial_method(choice.policy, first_step(choice.radius + choice.delayed_radius, choice.stability))
+
+
+class _Jacobians:
+    """A = d(f + w)/dx and A_tau = df/dx(t - tau) at many points, compiled, in chunks of ``CHUNK``:
+    the re-check of RK4's stability region along the trials (``stepping.stability_along``)."""
+
+    CHUNK = 256
+
+    def __init__(self, problem):
+        plant = problem.plant
+        jac = ca.Function("symilc_recheck", [plant.t, plant.x, plant.x_tau, plant.p],
+                          [ca.densify(ca.jacobian(plant.f + plant.w, plant.x)),
+                           ca.densify(ca.jacobian(plant.f, plant.x_tau))])
+        mapped = jac.map(self.CHUNK)
+        self.function = compile_function(mapped) or mapped
+        self.n = plant.n
+
+    def __call__(self, t, x, xd, p):
+        M, n = t.size, self.n
+        A, Ad = np.empty((M, n, n)), np.empty((M, n, n))
+        for a in range(0, M, self.CHUNK):
+            b = min(M, a + self.CHUNK)
+            pad = self.CHUNK - (b - a)
+            take = lambda v: np.pad(v[a:b], [(0, pad)] + [(0, 0)] * (v.ndim - 1), mode="edge")  # noqa: E731
+            outs = self.function(take(t)[None, :], take(x).T, take(xd).T, take(p).T if p.shape[1] else p[:0].T)
+            # column k n + j of the mapped output is point k's column j
+            A[a:b] = np.array(outs[0]).reshape(n, n, self.CHUNK, order="F").transpose(2, 0, 1)[:b - a]
+            Ad[a:b] = np.array(outs[1]).reshape(n, n, self.CHUNK, order="F").transpose(2, 0, 1)[:b - a]
+        return A, Ad
+
+
+def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
+    """What re-checks RK4's stability region along every trial, or None where nothing can leave it: the
+    implicit step (A-stable), a discrete plant, a refused choice, and Jacobians that depend on neither x
+    nor x(t - tau) (then the probe saw them at every sample time and corner of the parameter box)."""
+    plant = problem.plant
+    if plant.discrete or choice.implicit or not choice.ok:
+        return None
+    states = ca.vertcat(plant.x, plant.x_tau)
+    if not (ca.depends_on(ca.jacobian(plant.f + plant.w, plant.x), states)
+            or ca.depends_on(ca.jacobian(plant.f, plant.x_tau), states)):
+        return None
+    return _Jacobians(problem)
 
 
 _ZEROS: dict[tuple, np.ndarray] = {}
@@ -1177,7 +1296,9 @@ class TrialSimulator:
         self.problem = check_problem(problem)
         self.choice = step_choice(self.problem, substeps, steps)
         self.substeps = self.choice.substeps
+        self.method = choice_method(self.choice)
         self.state_limit = self.choice.policy.state_limit
+        self.jacobians = _recheck_jacobians(self.problem, self.choice)
 
     @property
     def compiled(self) -> bool:
@@ -1197,11 +1318,41 @@ class TrialSimulator:
             raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
         if not self.choice.ok:
             return self._refused(args[0], tau)
-        trial, fixed = _trial_for(p, self.substeps, tau, build)
+        params = args[2]
+        trial, fixed = _trial_for(p, self.substeps, tau, build, self.method)
         if not fixed:
             args.insert(2, np.array([tau]))
         x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
-        return _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+        result = _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+        if self.jacobians is not None and result.success:
+            return self._rechecked([result], params[None, :])[0]
+        return result
+
+    def _rechecked(self, results: list[SimulationResult], params: np.ndarray) -> list[SimulationResult]:
+        """``results`` with every trial that left RK4's stability region refused (``stepping.stability_along``)."""
+        out = list(results)
+        for tau in {r.delay for r in results}:
+            rows = [k for k, r in enumerate(results) if r.delay == tau and r.success]
+            if not rows:
+                continue
+            states = np.stack([results[k].x for k in rows])
+            first = stability_along(self.problem, self.choice, states, params[rows] if len(params) > 1 else
+                                    np.repeat(params, len(rows), axis=0), tau, self.jacobians)
+            for k, i in zip(rows, first):
+                if i >= 0:
+                    out[k] = self._left_region(results[k], int(i))
+        return out
+
+    def _left_region(self, result: SimulationResult, i: int) -> SimulationResult:
+        """The trial refused: its state left RK4's stability region at sample ``i``."""
+        c = self.choice
+        t = result.timepts[i]
+        need = "" if c.policy.method == "rk4" else "; the implicit step (method 'implicit') has no such bound"
+        message = (f"trial refused at t = {t:.4g}: the trajectory left RK4's stability region there (h (rho(A) + "
+                   f"rho(A_tau)) > {STABLE} at x({t:.4g}) = {_fmt_vec(result.x[i])}, with {c.substeps} steps per "
+                   f"sample chosen along the probe trial); give more substeps{need}")
+        nan = np.full_like(result.x, np.nan), np.full_like(result.y, np.nan)
+        return SimulationResult(result.timepts, *nan, result.u, result.delay, False, message, c)
 
     def _refused(self, u, tau: float) -> SimulationResult:
         """The trial not run: its step cannot be trusted (``self.choice.message`` says why)."""
@@ -1237,14 +1388,17 @@ class TrialSimulator:
             return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        if build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
+        if build == "sweep":
+            _sweep_only_rk4(self.method)
+        if build == "fixed" or plant.discrete or self.method is not None or \
+                (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
                 part = [a[rows] if f else a for a, f in zip(args, per_trial)]
                 count = K if distinct.size == 1 else rows.size
                 xs, ys = (x_all, y_all) if distinct.size == 1 else (np.empty((count, *x_all.shape[1:])),
                                                                       np.empty((count, *y_all.shape[1:])))
-                _compiled_trial(p, self.substeps, float(tau)).call_batch(
+                _compiled_trial(p, self.substeps, float(tau), method=self.method).call_batch(
                     count, [np.ascontiguousarray(a) for a in part], per_trial, (xs, ys), simd)
                 if distinct.size > 1:
                     x_all[rows], y_all[rows] = xs, ys
@@ -1252,7 +1406,10 @@ class TrialSimulator:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
             _compiled_trial(p, self.substeps, None).call_batch(
                 K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
-        return _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
+        results = _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
+        if self.jacobians is None:
+            return results
+        return self._rechecked(results, args[2] if per_trial[2] else args[2][None, :])
 
 
 def _bound(p, limit: float) -> np.ndarray:

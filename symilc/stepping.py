@@ -27,19 +27,33 @@ over E at m; at most 1, and 1 when the probe is not finite.
 ``choose_substeps`` picks the smallest m in [min_substeps, max_substeps] whose step keeps
 h (rho(A) + rho(A_tau)) <= STABLE and excitation E <= tolerance / MARGIN (the rest of the tolerance
 is left for what E leaves out); when none does, the choice is not ``ok`` and says why.
+
+The implicit step (``symilc.implicit``, Radau IIA of order 5, L-stable) has the same mode error E with
+its own stability function R(z) in place of RK4's, and no stability bound: every decaying mode stays
+decaying. ``choose_step`` takes it when RK4 would need more than ``max_substeps`` (policy method
+"auto"), or always (method "implicit"); its steps are at most tau1 long (``implicit.delay_floor``),
+so that the delayed state is read from finished steps, and it counts E at excitation 1 (the probe's
+Richardson estimate is RK4's).
+
+Along every trial, ``stability_along`` re-checks RK4's bound h (rho(A) + rho(A_tau)) <= STABLE at the
+states the trial visited (the probe only saw its own): a trial that left the region is refused with
+the time where it did.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from symilc import implicit
 from symilc.errors import SymilcValueError
 
 STABLE = 2.5  # |h| (rho(A) + rho(A_tau)) at most this: inside RK4's stability region with a margin
+METHODS = ("auto", "rk4", "implicit")
 MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left for what E leaves out (the
               # delayed term's forcing, the Hermite interpolation of x(t - tau), input jumps)
 
@@ -61,12 +75,21 @@ class StepPolicy:
         A state entry beyond this (in absolute value) stops the trial as diverged, also when the
         plant declares no state bound. The default lies past any physical state, so that a
         divergence can still be measured far out, and stops a trial long before overflow.
+    method : str
+        "auto" (RK4, or the implicit Radau IIA step when RK4 would need more than ``max_substeps``),
+        "rk4" (explicit only: a plant too stiff for it fails with a message) or "implicit" (always
+        Radau IIA, ``symilc.implicit``).
+    newton_iterations : int
+        Simplified Newton steps per implicit step (at least 2: the last one measures convergence,
+        which must reach ``tolerance`` / 100 relative to 1 + |x|, or the trial stops there).
     """
 
     tolerance: float = 1e-8
     min_substeps: int = 6
     max_substeps: int = 128
     state_limit: float = 1e50
+    method: str = "auto"
+    newton_iterations: int = 4
 
     def __post_init__(self):
         if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
@@ -80,24 +103,37 @@ class StepPolicy:
                                    "give max_substeps >= min_substeps")
         if not (isinstance(self.state_limit, (int, float)) and self.state_limit > 0):
             raise SymilcValueError("state_limit", f"is {self.state_limit!r}", "give a positive number, e.g. 1e50")
+        if self.method not in METHODS:
+            raise SymilcValueError("method", f"is {self.method!r}", f"use one of {', '.join(METHODS)}")
+        iterations = self.newton_iterations
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 2:
+            raise SymilcValueError("newton_iterations", f"is {iterations!r}",
+                                   "give a whole number >= 2 (the last Newton step measures convergence)")
+
+    @property
+    def newton_accuracy(self) -> float:
+        """The last Newton increment an implicit step may leave, relative to 1 + |x|."""
+        return self.tolerance / 100
 
 
 @dataclass(frozen=True)
 class StepChoice:
-    """The RK4 steps of a trial and why: recorded in every SimulationResult.
+    """The integrator steps of a trial and why: recorded in every SimulationResult.
 
     Attributes
     ----------
-    substeps : the RK4 steps per sample interval used (before the cuts at k tau mod dT)
+    substeps : the steps per sample interval used (before the cuts at k tau mod dT)
     chosen : True when symilc chose them, False when the caller gave them (then only checked)
     radius, delayed_radius : the largest rho(A) and rho(A_tau) found along the probe trajectory
     stiff_time : the time of the probe where rho(A) is largest
-    stability : h (rho(A) + rho(A_tau)) with h = dT / substeps; at most STABLE for a stable step
+    stability : h (rho(A) + rho(A_tau)) with h = dT / substeps; at most STABLE for a stable RK4 step (the
+        stiffness per step; any value for the implicit step)
     excitation : the factor on E measured on the probe (module docstring)
     error : the largest mode error E times the excitation at these substeps
     policy : the StepPolicy it was chosen (or checked) against
     ok : the step is stable and (for a chosen step) E <= tolerance / 2 (``MARGIN``)
     message : one line saying so, or what to change
+    method : "rk4" (explicit) or "implicit" (Radau IIA, ``symilc.implicit``)
     """
 
     substeps: int
@@ -111,6 +147,12 @@ class StepChoice:
     policy: StepPolicy
     ok: bool
     message: str
+    method: str = "rk4"
+
+    @property
+    def implicit(self) -> bool:
+        """Whether the trial takes the implicit Radau IIA step."""
+        return self.method == "implicit"
 
 
 def jacobian_spectra(problem, states: np.ndarray, delayed: np.ndarray, params: list[np.ndarray]):
@@ -145,16 +187,25 @@ def jacobian_spectra(problem, states: np.ndarray, delayed: np.ndarray, params: l
     return np.array(eigs), np.array(radii)
 
 
-def mode_error(mu: np.ndarray, sample_time: float, substeps: int, samples: int) -> float:
-    """The largest E(mu, m) over the modes ``mu`` (module docstring) at m = ``substeps``, over ``samples`` samples."""
+def rk4_factor(z: np.ndarray) -> np.ndarray:
+    """RK4's R(z): one step's factor on a mode x' = mu x, z = mu h."""
+    return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+
+
+FACTORS = {"rk4": rk4_factor, "implicit": implicit.stability_function}
+
+
+def mode_error(mu: np.ndarray, sample_time: float, substeps: int, samples: int, method: str = "rk4") -> float:
+    """The largest E(mu, m) over the modes ``mu`` (module docstring) at m = ``substeps``, over ``samples``
+    samples, for the step ``method`` ("rk4" or "implicit")."""
     mu = np.asarray(mu, dtype=complex).ravel()
     mu = mu[np.isfinite(mu)]
     if mu.size == 0:
         return 0.0
     z = mu * sample_time / substeps
     i = np.arange(1, samples + 1)[:, None]
-    with np.errstate(over="ignore", invalid="ignore"):
-        R = (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** substeps          # one sample interval
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        R = FACTORS[method](z) ** substeps          # one sample interval
         err = np.abs(R ** i - np.exp(mu * sample_time * i))
     err = np.where(np.isfinite(err), err, np.inf)
     return float(err.max())
@@ -183,23 +234,36 @@ def modes_of(eigs: np.ndarray) -> np.ndarray:
 
 def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_radii: np.ndarray,
                     times: np.ndarray, policy: StepPolicy, given: int | None = None,
-                    scale: float = 1.0) -> StepChoice:
-    """The RK4 steps per sample for the modes ``eigs`` (P, N+1, n) and delayed radii (P, N+1) found
+                    scale: float = 1.0, method: str = "rk4", floor: int = 1) -> StepChoice:
+    """The steps per sample for the modes ``eigs`` (P, N+1, n) and delayed radii (P, N+1) found
     along a trajectory at ``times``, the mode error scaled by ``scale`` (``excitation``); ``given``
-    checks a caller's number instead of choosing one."""
+    checks a caller's number instead of choosing one. ``method`` "rk4" keeps inside RK4's stability
+    region; "implicit" (Radau IIA, no stability bound) takes at least ``floor`` steps (the delay bound)."""
     modes = modes_of(eigs)
     radius_t = np.where(np.isfinite(eigs), np.abs(eigs), 0.0).max(axis=(0, 2))   # per sample time
     radius = float(radius_t.max())
     stiff_time = float(times[int(np.argmax(radius_t))])
     delayed = float(np.where(np.isfinite(delayed_radii), delayed_radii, 0.0).max())
     speed = radius + delayed
+    explicit = method == "rk4"
+    name = "RK4" if explicit else f"implicit {implicit.NAME} (order {implicit.ORDER}, L-stable)"
 
     def judged(m: int) -> tuple[float, float]:
-        return sample_time / m * speed, scale * mode_error(modes, sample_time, m, samples)
+        return sample_time / m * speed, scale * mode_error(modes, sample_time, m, samples, method)
+
+    def made(m: int, chosen: bool, ok: bool, message: str) -> StepChoice:
+        stability, error = judged(m)
+        return StepChoice(m, chosen, radius, delayed, stiff_time, stability, scale, error, policy, ok, message, method)
 
     if given is not None:
         m = int(given)
         stability, error = judged(m)
+        if not explicit:
+            ok = m >= floor
+            message = (f"{name}, {m} steps per sample (given): rho(A) = {radius:.4g}, mode error {error:.2g}" if ok else
+                       f"{name} with {m} steps per sample (given) has steps longer than the shortest delay: give at "
+                       f"least {floor} substeps")
+            return made(m, False, ok, message)
         ok = stability <= STABLE
         if ok:
             message = (f"RK4, {m} steps per sample (given): h (rho(A) + rho(A_tau)) = {stability:.3g}, "
@@ -207,12 +271,13 @@ def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_
         else:
             message = (f"RK4 with {m} steps per sample (given) is outside its stability region: "
                        f"h (rho(A) + rho(A_tau)) = {stability:.3g} > {STABLE} (rho(A) = {radius:.4g} at "
-                       f"t = {stiff_time:.4g}); give at least {math.ceil(sample_time * speed / STABLE)} substeps "
-                       "or leave the choice to symilc")
-        return StepChoice(m, False, radius, delayed, stiff_time, stability, scale, error, policy, ok, message)
+                       f"t = {stiff_time:.4g}); give at least {math.ceil(sample_time * speed / STABLE)} substeps, "
+                       "choose the implicit step (method 'implicit') or leave the choice to symilc")
+        return made(m, False, ok, message)
 
-    need_stable = max(policy.min_substeps, math.ceil(sample_time * speed / STABLE - 1e-12))
-    low, found, m = need_stable, None, need_stable
+    need = math.ceil(sample_time * speed / STABLE - 1e-12) if explicit else floor
+    need = max(policy.min_substeps, need)
+    low, found, m = need, None, need
     goal = policy.tolerance / MARGIN
     while m <= policy.max_substeps:          # double until the goal is met, then bisect
         if judged(m)[1] <= goal:
@@ -230,13 +295,91 @@ def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_
             else:
                 low = mid + 1
         stability, error = judged(high)
-        message = (f"RK4, {high} steps per sample (chosen): rho(A) = {radius:.4g}, rho(A_tau) = {delayed:.4g}, "
+        message = (f"{name}, {high} steps per sample (chosen): rho(A) = {radius:.4g}, rho(A_tau) = {delayed:.4g}, "
                    f"h (rho(A) + rho(A_tau)) = {stability:.3g}, mode error {error:.2g} <= {policy.tolerance:g} / {MARGIN:g}")
-        return StepChoice(high, True, radius, delayed, stiff_time, stability, scale, error, policy, True, message)
+        return made(high, True, True, message)
 
     m = policy.max_substeps
     stability, error = judged(m)
-    message = (f"the plant is too stiff for explicit RK4 at dT = {sample_time:g}: rho(A) = {radius:.4g} at "
-               f"t = {stiff_time:.4g}, and {m} steps per sample (max_substeps) give a mode error {error:.2g} > "
-               f"tolerance / {MARGIN:g} = {goal:.2g}; lower the sample time, raise max_substeps, or loosen the tolerance")
-    return StepChoice(m, True, radius, delayed, stiff_time, stability, scale, error, policy, False, message)
+    if explicit:
+        message = (f"the plant is too stiff for explicit RK4 at dT = {sample_time:g}: rho(A) = {radius:.4g} at "
+                   f"t = {stiff_time:.4g}, and {m} steps per sample (max_substeps) give a mode error {error:.2g} > "
+                   f"tolerance / {MARGIN:g} = {goal:.2g}; lower the sample time, raise max_substeps, loosen the "
+                   "tolerance, or choose the implicit step (method 'implicit' or 'auto')")
+    elif need > policy.max_substeps:
+        message = (f"{name} needs steps no longer than the shortest delay, {need} per sample at dT = {sample_time:g}, "
+                   f"more than max_substeps = {policy.max_substeps}; raise max_substeps or lower the sample time")
+    else:
+        message = (f"{name} with {m} steps per sample (max_substeps) gives a mode error {error:.2g} > tolerance / "
+                   f"{MARGIN:g} = {goal:.2g} (rho(A) = {radius:.4g} at t = {stiff_time:.4g}); lower the sample time, "
+                   "raise max_substeps or loosen the tolerance")
+    return made(m, True, False, message)
+
+
+def choose_step(sample_time: float, samples: int, eigs: np.ndarray, delayed_radii: np.ndarray,
+                times: np.ndarray, policy: StepPolicy, given: int | None = None, scale: float = 1.0,
+                floor: int = 1) -> StepChoice:
+    """The method and its steps per sample (module docstring): RK4 when it meets the policy within
+    ``max_substeps``, else (policy method "auto", no ``given`` substeps) the implicit step; the
+    policy's method "rk4" or "implicit" forces one. ``floor``: the implicit step's fewest steps."""
+    if policy.method == "implicit":
+        return choose_substeps(sample_time, samples, eigs, delayed_radii, times, policy, given, 1.0, "implicit", floor)
+    explicit = choose_substeps(sample_time, samples, eigs, delayed_radii, times, policy, given, scale)
+    if explicit.ok or policy.method == "rk4" or given is not None:
+        return explicit
+    stiff = choose_substeps(sample_time, samples, eigs, delayed_radii, times, policy, None, 1.0, "implicit", floor)
+    why = (f"; RK4 would need more than {policy.max_substeps} steps per sample (h (rho(A) + rho(A_tau)) = "
+           f"{explicit.stability:.3g} at {explicit.substeps}, mode error {explicit.error:.2g})")
+    return dataclasses.replace(stiff, message=stiff.message + why)
+
+
+def stability_along(problem, choice: StepChoice, states: np.ndarray, params: np.ndarray, delay: float,
+                    jacobians) -> np.ndarray:
+    """Where RK4's step left its stability region along trials: per trial, the first sample time i
+    (or -1) where h (rho(A) + rho(A_tau)) > STABLE at the trial's own state, h = dT / substeps.
+
+    ``states`` (K, N+1, n) are the trials' states, ``params`` (K, n_p) their parameters; the delayed
+    state is the linear interpolant of the samples at t_i - tau (the history before 0). ``jacobians``
+    maps (t (M,), x (M, n), x_tau (M, n), p (M, n_p)) to the stacked A and A_tau, (M, n, n) each. A
+    cheap bound first (the infinity norms, which bound the radii), the eigenvalues (decaying modes,
+    as in ``jacobian_spectra``) only where it exceeds STABLE; samples that are not finite are skipped
+    (the divergence check names them)."""
+    K, count, n = states.shape
+    h = problem.sample_time / choice.substeps
+    times = problem.timepts
+    back = times - delay
+    delayed = np.empty_like(states)
+    past = back < 0
+    if past.any():
+        delayed[:, past] = _history(problem, back[past], states[:, 0])
+    if (~past).any():
+        q = np.clip(np.searchsorted(times, back[~past], side="right") - 1, 0, count - 2)
+        w = ((back[~past] - times[q]) / (times[q + 1] - times[q]))[None, :, None]
+        delayed[:, ~past] = (1 - w) * states[:, q] + w * states[:, q + 1]
+    t = np.broadcast_to(times, (K, count)).reshape(-1)
+    x, xd = states.reshape(-1, n), delayed.reshape(-1, n)
+    p = np.repeat(params, count, axis=0)
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(xd).all(axis=1)
+    A, Ad = jacobians(t, np.where(finite[:, None], x, 0.0), np.where(finite[:, None], xd, 0.0), p)
+    with np.errstate(invalid="ignore", over="ignore"):
+        bound = h * (np.abs(A).sum(axis=2).max(axis=1) + np.abs(Ad).sum(axis=2).max(axis=1))
+    suspect = np.flatnonzero(finite & ~(bound <= STABLE))
+    if suspect.size:
+        ev = np.linalg.eigvals(np.where(np.isfinite(A[suspect]), A[suspect], 0.0))
+        decaying = np.where(ev.real <= 0, np.abs(ev), 0.0).max(axis=1)
+        rd = np.abs(np.linalg.eigvals(np.where(np.isfinite(Ad[suspect]), Ad[suspect], 0.0))).max(axis=1)
+        suspect = suspect[h * (decaying + rd) > STABLE]
+    first = np.full(K, -1)
+    for index in suspect[::-1]:       # the earliest per trial
+        first[index // count] = index % count
+    return first
+
+
+def _history(problem, t: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """The history at the times ``t`` < 0 for trials starting at ``x0`` (K, n): (K, len(t), n)."""
+    plant = problem.plant
+    if plant.history is None:
+        return np.repeat(x0[:, None, :], t.size, axis=1)
+    h_fun = ca.Function("history", [plant.t, plant.p], [plant.history])
+    values = np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T
+    return np.broadcast_to(values, (x0.shape[0], *values.shape))

@@ -1,4 +1,4 @@
-"""An independent reference for delay systems: scipy's DOP853 by the method of steps.
+"""An independent reference for delay systems: scipy's DOP853 (or, for stiff plants, Radau) by the method of steps.
 
 Integration restarts at every breakpoint t_i + j tau (j = 0..3) -- the sample times, where a held
 input jumps, and their echoes through the delay -- and x(t - tau) comes from the dense output of
@@ -14,22 +14,22 @@ _SOLVED: dict = {}
 
 
 def solve_delay_reference(rhs, x0, u_samples, timepts, tau, hold="zoh", echoes=3, rtol=1e-13, atol=1e-13,
-                          cache=True, history=None):
-    """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples.
+                          cache=True, history=None, method="DOP853"):
+    """x at ``timepts`` for x' = rhs(t, x, x(t - tau), u(t)), u held between samples, by scipy's ``method``.
 
     With ``cache`` a solve is kept for the session under everything it depends on (``rhs`` by identity), so
     the tests that hold several builds against one reference pay for it once; a benchmark timing the solve
     passes ``cache=False``. ``history(t)`` gives x for t < 0 (default x0)."""
     arrays = [np.asarray(a, dtype=float) for a in (x0, u_samples, timepts)]
     if not cache:
-        return _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol, history)
-    key = (rhs, *((a.shape, a.tobytes()) for a in arrays), float(tau), hold, echoes, rtol, atol, history)
+        return _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol, history, method)
+    key = (rhs, *((a.shape, a.tobytes()) for a in arrays), float(tau), hold, echoes, rtol, atol, history, method)
     if key not in _SOLVED:
-        _SOLVED[key] = _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol, history)
+        _SOLVED[key] = _solve(rhs, *arrays, float(tau), hold, echoes, rtol, atol, history, method)
     return _SOLVED[key].copy()
 
 
-def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol, history):
+def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol, history, method):
     dT = timepts[1] - timepts[0]
     T = timepts[-1]
     breaks = {float(t) for t in timepts}
@@ -65,7 +65,7 @@ def _solve(rhs, x0, u_samples, timepts, tau, hold, echoes, rtol, atol, history):
         t_left = timepts[min(int(np.floor(a / dT + 1e-9)), len(timepts) - 2)]
         before = a < tau - 1e-13
         sol = solve_ivp(lambda t, z: rhs(t, z, past(t - tau, before), u_of(t, t_left)), (a, b), x,
-                        method="DOP853", rtol=rtol, atol=atol, dense_output=True)
+                        method=method, rtol=rtol, atol=atol, dense_output=True)
         pieces.append((a, b, sol.sol))
         x = sol.y[:, -1]
     return np.array([past(t) if t > 0 else np.asarray(x0, float) for t in timepts])

@@ -18,7 +18,7 @@ LAYERS = [
      "symilc.study_folder", "symilc.bridge", "symilc.law_protocol", "symilc.model_certificate"],
     ["symilc.models"],   # the deprecated alias of the registry
     ["symilc.plant"],
-    ["symilc.problem", "symilc.stepping"],
+    ["symilc.problem", "symilc.stepping", "symilc.implicit"],
     ["symilc.simulation", "symilc.desired", "symilc.gain"],
     ["symilc.sensitivities", "symilc.condition", "symilc.laws", "symilc.experiment"],
     ["symilc.bounds", "symilc.lifted.dense", "symilc.learning", "symilc.synthesis", "symilc.design_model",

@@ -1,0 +1,183 @@
+"""The implicit Radau IIA step for stiff plants (symilc.implicit) and the re-check of RK4's stability
+region along every trial, against exact solutions and scipy's Radau by the method of steps."""
+
+import casadi as ca
+import numpy as np
+import pytest
+from delay_reference import solve_delay_reference
+from scipy.linalg import expm
+from test_simulation import _steps_solution, _stiff_exact, _stiff_problem
+
+import symilc
+from symilc import implicit, stepping
+from symilc.errors import SymilcValueError
+
+
+def test_radau_coefficients_are_the_collocation_method():
+    """Order conditions B(5) of the nodes with the weights, C(3) of the matrix, and R(z) = e^z + O(z^6)."""
+    c, A = np.array(implicit.NODES), implicit.COEFFICIENTS
+    b = A[-1]
+    for k in range(1, 6):
+        assert b @ c ** (k - 1) == pytest.approx(1 / k, abs=1e-14)
+    for k in range(1, 4):
+        np.testing.assert_allclose(A @ c ** (k - 1), c**k / k, atol=1e-14)
+    for z in (0.04, -0.04, 0.04j):    # the local error falls as z^6: order 5
+        ratio = abs(implicit.stability_function(2 * z) - np.exp(2 * z)) / abs(implicit.stability_function(z) - np.exp(z))
+        assert ratio == pytest.approx(2**6, rel=0.1)
+    assert abs(implicit.stability_function(-1e8)) < 1e-7          # L-stable
+    assert np.all(np.abs(implicit.stability_function(-np.logspace(-3, 6, 50) + 1j * np.linspace(-1e3, 1e3, 50))) <= 1)
+
+
+@pytest.mark.parametrize("lam", [-100.0, -1000.0, -5000.0, -5e4, -1e6])
+def test_the_stiff_delay_equation_matches_its_exact_solution(lam):
+    """x' = lam x + 0.3 x(t - tau), dT = 0.05, against the method of steps in closed form: RK4 where it
+    needs at most max_substeps, the implicit step beyond."""
+    problem = _stiff_problem(lam)
+    result = symilc.simulate(problem, None)
+    assert result.success, result.message
+    exact = _stiff_exact(lam, problem.N)
+    assert np.max(np.abs(result.x[:, 0] - exact)) <= 1e-8
+    assert result.steps.method == ("rk4" if lam >= -5000 else "implicit")
+    assert result.steps.radius == pytest.approx(-lam)
+    if result.steps.implicit:
+        assert "Radau IIA" in result.steps.message and "RK4 would need more than 128" in result.steps.message
+
+
+def _forced_exact(lam: float, u: np.ndarray, lag: int = 7, b: float = 0.3, dT: float = 0.05) -> np.ndarray:
+    """x' = lam x + b x(t - lag dT) - lam u(t), u held, x = 1 for t <= 0: the chain of ``_stiff_exact``
+    with every link's held input as one more constant state."""
+    x = [1.0]
+    for i in range(u.size - 1):
+        k = i // lag + 1
+        A = np.zeros((2 * k + 1, 2 * k + 1))
+        for q in range(k):
+            A[q, q] = lam
+            A[q, q + 1 if q + 1 < k else 2 * k] = b
+            A[q, k + q] = -lam
+        start = np.array([x[i - q * lag] for q in range(k)] + [u[i - q * lag] for q in range(k)] + [1.0])
+        x.append((expm(A * dT) @ start)[0])
+    return np.array(x)
+
+
+@pytest.mark.parametrize("lam", [-5e4, -1e6])
+def test_a_forced_stiff_plant_stays_accurate_at_order_one_states(lam):
+    """x' = lam (x - u) + 0.3 x(t - tau): the state follows u (order 1), exactly by the method of steps."""
+    plant = symilc.Plant(1, 1, 1, name=f"forced stiff {lam:g}")
+    plant.set_dynamics(f=lam * plant.x + 0.3 * plant.x_tau, B=-lam)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.05, delay_bounds=(0.3, 0.4),
+                             delay=0.35, x0=[1.0])
+    u = np.cos(3 * problem.timepts)
+    result = symilc.simulate(problem, u[:, None])
+    assert result.success and result.steps.implicit, result.message
+    assert np.max(np.abs(result.x[:, 0] - _forced_exact(lam, u))) <= 1e-8
+
+
+def _actuator_problem() -> symilc.Problem:
+    """A fast first-order actuator x1' = -1e4 (x1 - u) driving a slow delayed nonlinear state."""
+    plant = symilc.Plant(2, 1, 1, name="fast actuator")
+    x, xt = plant.x, plant.x_tau
+    plant.set_dynamics(f=ca.vertcat(-1e4 * x[0], -0.5 * x[1] + ca.sin(x[0]) + 0.4 * ca.tanh(xt[1])),
+                       B=ca.vertcat(1e4, 0))
+    plant.set_output(g=x[1])
+    return symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.05, delay_bounds=(0.2, 0.3), delay=0.23,
+                          x0=[0.0, 0.5])
+
+
+def _actuator_rhs(t, x, xt, u):
+    return np.array([-1e4 * (x[0] - u[0]), -0.5 * x[1] + np.sin(x[0]) + 0.4 * np.tanh(xt[1])])
+
+
+def test_a_stiff_nonlinear_plant_against_scipy_radau():
+    problem = _actuator_problem()
+    u = np.sin(2 * problem.timepts)[:, None] + 0.5 * (problem.timepts > 0.6)[:, None]
+    result = symilc.simulate(problem, u)
+    assert result.success and result.steps.implicit, result.message
+    reference = solve_delay_reference(_actuator_rhs, problem.x0, u, problem.timepts, problem.delay, method="Radau",
+                                      rtol=1e-12, atol=1e-14)
+    assert np.max(np.abs(result.x - reference)) <= 1e-8
+    batch = symilc.simulate_batch(problem, np.stack([u, 0.5 * u]))
+    np.testing.assert_allclose(batch[0].x, result.x, rtol=0, atol=1e-14)
+    assert batch[1].success and batch[1].steps.implicit
+
+
+def test_the_implicit_step_can_be_forced_and_rk4_alone_refuses():
+    forced = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(method="implicit"))
+    assert forced.success and forced.steps.implicit and forced.steps.chosen
+    assert np.max(np.abs(forced.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-8
+    given = symilc.simulate(_stiff_problem(-1e6), None, substeps=7, steps=symilc.StepPolicy(method="implicit"))
+    assert given.success and given.steps.implicit and not given.steps.chosen and given.steps.substeps == 7
+    explicit = symilc.simulate(_stiff_problem(-1e6), None, steps=symilc.StepPolicy(method="rk4"))
+    assert not explicit.success and "too stiff for explicit RK4" in explicit.message
+    with pytest.raises(SymilcValueError, match="sweep build"):
+        symilc.simulate(_stiff_problem(-1e6), None, build="sweep")
+    for field, value in [("method", "euler"), ("newton_iterations", 1)]:
+        with pytest.raises(SymilcValueError, match=field):
+            symilc.StepPolicy(**{field: value})
+
+
+@pytest.mark.parametrize("dT", [0.1, 0.05])
+def test_the_implicit_step_steps_onto_the_history_jumps(dT):
+    """u' = -u(t - 1), history 0, u(0) = 1 (the jump at 0 reappears at 1, 2, 3): forced implicit, within
+    1e-8 of the method of steps."""
+    plant = symilc.Plant(1, 1, 1, name="history jump")
+    plant.set_dynamics(f=-plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    plant.set_history(0 * plant.t)
+    problem = symilc.Problem(plant, reference=0.0, horizon=10.0, sample_time=dT, delay_bounds=(1.0, 1.0),
+                             delay=1.0, x0=[1.0])
+    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(method="implicit"))
+    assert result.success and result.steps.implicit, result.message
+    assert np.max(np.abs(result.x[:, 0] - _steps_solution(problem.timepts))) <= 1e-8
+
+
+def test_implicit_steps_are_no_longer_than_the_shortest_delay():
+    """tau1 = 0.004 with dT = 0.05: at least 13 steps per sample, so the delayed state is read from finished steps."""
+    plant = symilc.Plant(1, 1, 1, name="short delay, stiff")
+    plant.set_dynamics(f=-1e6 * plant.x + 0.3 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.004, 0.006),
+                             delay=0.005, x0=[1.0])
+    choice = symilc.step_choice(problem)
+    assert choice.implicit and choice.substeps >= 13
+    tight = symilc.step_choice(problem, steps=symilc.StepPolicy(max_substeps=10))
+    assert not tight.ok and "shortest delay" in tight.message
+
+
+def _leaving_problem() -> symilc.Problem:
+    """x1' = u, x2' = -(1 + 1000 x1^2) x2 with x2(0) = 0: the probe (u = 0) sees rho(A) = 1; a trial with
+    u = 1 has rho = 1 + 1000 t^2, past RK4's region at 6 steps of dT / 6 once h rho > 2.5, t > 0.547; x2
+    stays 0, so nothing diverges and only the re-check can tell."""
+    plant = symilc.Plant(2, 1, 1, name="stiffening")
+    x = plant.x
+    plant.set_dynamics(f=ca.vertcat(0, -(1 + 1000 * x[0] ** 2) * x[1]), B=ca.vertcat(1, 0))
+    plant.set_output(g=x[0])
+    return symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.05, delay_bounds=(0.1, 0.1), delay=0.1,
+                          x0=[0.0, 0.0])
+
+
+def test_a_trajectory_that_leaves_the_stability_region_is_refused_naming_the_time():
+    problem = _leaving_problem()
+    assert symilc.step_choice(problem).substeps == 6 and symilc.step_choice(problem).method == "rk4"
+    ones = np.ones((problem.N + 1, 1))
+    result = symilc.simulate(problem, ones)
+    assert not result.success and np.isnan(result.x).all()
+    first = problem.timepts[np.argmax(problem.sample_time / 6 * (1 + 1000 * problem.timepts**2) > stepping.STABLE)]
+    assert f"trial refused at t = {first:.4g}" in result.message and "stability region" in result.message
+    assert symilc.simulate(problem, 0.1 * ones).success      # rho <= 11 stays inside
+    batch = symilc.simulate_batch(problem, np.stack([0.1 * ones, ones, 0.1 * ones]))
+    assert [r.success for r in batch] == [True, False, True] and batch[1].message == result.message
+
+
+def test_the_recheck_finds_the_first_sample_outside():
+    """stability_along against the closed form h (1 + 1000 x1^2) at the states of two trials."""
+    problem = _leaving_problem()
+    choice = symilc.step_choice(problem)
+    t = problem.timepts
+    states = np.stack([np.stack([s * t, 0 * t], axis=1) for s in (0.1, 1.0, 2.0)])
+    from symilc.simulation import _Jacobians
+
+    first = stepping.stability_along(problem, choice, states, np.zeros((3, 0)), problem.delay, _Jacobians(problem))
+    expected = [next((i for i in range(t.size) if problem.sample_time / 6 * (1 + 1000 * (s * t[i]) ** 2) > 2.5), -1)
+                for s in (0.1, 1.0, 2.0)]
+    assert first.tolist() == expected and expected[0] == -1 and expected[2] < expected[1]
