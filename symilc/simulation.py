@@ -102,6 +102,7 @@ from symilc.stepping import (
     StepPolicy,
     choose_step,
     excitation,
+    jacobian_bound,
     jacobian_spectra,
     mode_error,
     modes_of,
@@ -1182,46 +1183,82 @@ def choice_method(choice: StepChoice) -> ImplicitStep | None:
 
 
 class _Jacobians:
-    """A = d(f + w)/dx and A_tau = df/dx(t - tau) at many points, compiled, in chunks of ``CHUNK``:
-    the re-check of RK4's stability region along the trials (``stepping.stability_along``)."""
+    """A = d(f + w)/dx and A_tau = df/dx(t - tau) at many points: the re-check of RK4's stability region
+    along the trials (``stepping.stability_along``). ``bound`` gives ||A||_inf + ||A_tau||_inf, compiled
+    and mapped over chunks of ``CHUNK`` points; the Jacobians themselves (``__call__``) are needed only
+    where that bound is too large, on CasADi's VM."""
 
-    CHUNK = 256
+    CHUNK = 512
 
     def __init__(self, problem):
         plant = problem.plant
-        jac = ca.Function("symilc_recheck", [plant.t, plant.x, plant.x_tau, plant.p],
-                          [ca.densify(ca.jacobian(plant.f + plant.w, plant.x)),
-                           ca.densify(ca.jacobian(plant.f, plant.x_tau))])
-        mapped = jac.map(self.CHUNK)
-        self.function = compile_function(mapped) or mapped
-        self.n = plant.n
+        A, Ad = ca.jacobian(plant.f + plant.w, plant.x), ca.jacobian(plant.f, plant.x_tau)
+        inputs = [plant.t, plant.x, plant.x_tau, plant.p]
+        self.jacobians = ca.Function("symilc_recheck", inputs, [ca.densify(A), ca.densify(Ad)])
+        norm = ca.mmax(ca.sum2(ca.fabs(A))) + ca.mmax(ca.sum2(ca.fabs(Ad)))
+        mapped = ca.Function("symilc_recheck_bound", inputs, [norm]).map(self.CHUNK)
+        self.bound_function = compile_function(mapped) or mapped
+        self.n, self.n_p = plant.n, len(plant.parameters)
+        self._local = threading.local()
 
-    def __call__(self, t, x, xd, p):
-        M, n = t.size, self.n
-        A, Ad = np.empty((M, n, n)), np.empty((M, n, n))
+    def bound(self, t, x, xd, p) -> np.ndarray:
+        """||A||_inf + ||A_tau||_inf at the points (t (M,), x (M, n), x_tau (M, n), p (M, n_p))."""
+        local = self._local
+        if not hasattr(local, "buffer"):
+            local.buffer = self.bound_function.buffer()
+            local.inputs = [np.zeros(self.CHUNK), np.zeros((self.CHUNK, self.n)), np.zeros((self.CHUNK, self.n)),
+                            np.zeros((self.CHUNK, self.n_p))]
+            local.output = np.zeros(self.CHUNK)
+            buf, _ = local.buffer
+            for i, a in enumerate(local.inputs):     # a C-ordered (CHUNK, k) is CasADi's k x CHUNK
+                buf.set_arg(i, memoryview(a))
+            buf.set_res(0, memoryview(local.output))
+        trigger = local.buffer[1]
+        M = t.size
+        out = np.empty(M)
         for a in range(0, M, self.CHUNK):
             b = min(M, a + self.CHUNK)
-            pad = self.CHUNK - (b - a)
-            take = lambda v: np.pad(v[a:b], [(0, pad)] + [(0, 0)] * (v.ndim - 1), mode="edge")  # noqa: E731
-            outs = self.function(take(t)[None, :], take(x).T, take(xd).T, take(p).T if p.shape[1] else p[:0].T)
-            # column k n + j of the mapped output is point k's column j
-            A[a:b] = np.array(outs[0]).reshape(n, n, self.CHUNK, order="F").transpose(2, 0, 1)[:b - a]
-            Ad[a:b] = np.array(outs[1]).reshape(n, n, self.CHUNK, order="F").transpose(2, 0, 1)[:b - a]
-        return A, Ad
+            for buffer, values in zip(local.inputs, (t, x, xd, p)):
+                buffer[:b - a] = values[a:b]
+            trigger()
+            out[a:b] = local.output[:b - a]
+        return out
+
+    def __call__(self, t, x, xd, p):
+        """A and A_tau at the points, (M, n, n) each."""
+        n, M = self.n, t.size
+        A, Ad = self.jacobians.map(M)(t[None, :], x.T, xd.T, p.T)
+        # column k n + j of a mapped output is point k's column j
+        return tuple(np.array(J).reshape(n, n, M, order="F").transpose(2, 0, 1) for J in (A, Ad))
+
+
+_RECHECKS: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), id(choice)) -> (problem, choice, _Jacobians or None)
 
 
 def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
-    """What re-checks RK4's stability region along every trial, or None where nothing can leave it: the
-    implicit step (A-stable), a discrete plant, a refused choice, and Jacobians that depend on neither x
-    nor x(t - tau) (then the probe saw them at every sample time and corner of the parameter box)."""
+    """What re-checks RK4's stability region along every trial, or None where no trial can leave it: the
+    implicit step (A-stable), a discrete plant, a refused choice, Jacobians that depend on neither x nor
+    x(t - tau) (the probe saw them at every sample time and corner of the parameter box), and Jacobians
+    bounded inside the region for every state (``stepping.jacobian_bound``: interval arithmetic on f
+    and w). Decided once per problem object and choice."""
+    key = (id(problem), id(choice))
+    entry = _RECHECKS.get(key)
+    if entry is not None and entry[0] is problem and entry[1] is choice:
+        return entry[2]
     plant = problem.plant
-    if plant.discrete or choice.implicit or not choice.ok:
-        return None
+    checker = None
     states = ca.vertcat(plant.x, plant.x_tau)
-    if not (ca.depends_on(ca.jacobian(plant.f + plant.w, plant.x), states)
-            or ca.depends_on(ca.jacobian(plant.f, plant.x_tau), states)):
-        return None
-    return _Jacobians(problem)
+    if not (plant.discrete or choice.implicit or not choice.ok
+            or not ca.depends_on(ca.vertcat(ca.vec(ca.jacobian(plant.f + plant.w, plant.x)),
+                                            ca.vec(ca.jacobian(plant.f, plant.x_tau))), states)):
+        h = problem.sample_time / choice.substeps
+        if not h * jacobian_bound(problem, choice.policy.state_limit) <= STABLE:
+            checker = _Jacobians(problem)
+    with _LOCK:
+        _RECHECKS[key] = (problem, choice, checker)
+        while len(_RECHECKS) > 4 * _KEPT:
+            _RECHECKS.popitem(last=False)
+    return checker
 
 
 _ZEROS: dict[tuple, np.ndarray] = {}

@@ -340,34 +340,35 @@ def stability_along(problem, choice: StepChoice, states: np.ndarray, params: np.
 
     ``states`` (K, N+1, n) are the trials' states, ``params`` (K, n_p) their parameters; the delayed
     state is the linear interpolant of the samples at t_i - tau (the history before 0). ``jacobians``
-    maps (t (M,), x (M, n), x_tau (M, n), p (M, n_p)) to the stacked A and A_tau, (M, n, n) each. A
-    cheap bound first (the infinity norms, which bound the radii), the eigenvalues (decaying modes,
-    as in ``jacobian_spectra``) only where it exceeds STABLE; samples that are not finite are skipped
-    (the divergence check names them)."""
+    maps (t (M,), x (M, n), x_tau (M, n), p (M, n_p)) to the stacked A and A_tau, (M, n, n) each, and
+    its ``bound`` to ||A||_inf + ||A_tau||_inf (M,). The cheap bound first (the norms bound the radii),
+    the eigenvalues (decaying modes, as in ``jacobian_spectra``) only where it exceeds STABLE; samples
+    that are not finite are skipped (the divergence check names them)."""
     K, count, n = states.shape
-    h = problem.sample_time / choice.substeps
-    times = problem.timepts
-    back = times - delay
+    dT = problem.sample_time
+    h = dT / choice.substeps
+    lag = int(math.floor(delay / dT + 1e-9))
+    frac = max(0.0, delay / dT - lag)          # t_i - tau lies frac dT before sample i - lag
+    start = min(count, lag + (frac > 1e-9))     # the first sample whose t_i - tau >= 0
     delayed = np.empty_like(states)
-    past = back < 0
-    if past.any():
-        delayed[:, past] = _history(problem, back[past], states[:, 0])
-    if (~past).any():
-        q = np.clip(np.searchsorted(times, back[~past], side="right") - 1, 0, count - 2)
-        w = ((back[~past] - times[q]) / (times[q + 1] - times[q]))[None, :, None]
-        delayed[:, ~past] = (1 - w) * states[:, q] + w * states[:, q + 1]
-    t = np.broadcast_to(times, (K, count)).reshape(-1)
+    if start:
+        delayed[:, :start] = _history(problem, problem.timepts[:start] - delay, states[:, 0])
+    if start < count:
+        delayed[:, start:] = states[:, start - lag:count - lag]
+        if frac > 1e-9:
+            delayed[:, start:] += frac * (states[:, start - lag - 1:count - lag - 1] - delayed[:, start:])
+    t = np.tile(problem.timepts, K)
     x, xd = states.reshape(-1, n), delayed.reshape(-1, n)
     p = np.repeat(params, count, axis=0)
     finite = np.isfinite(x).all(axis=1) & np.isfinite(xd).all(axis=1)
-    A, Ad = jacobians(t, np.where(finite[:, None], x, 0.0), np.where(finite[:, None], xd, 0.0), p)
-    with np.errstate(invalid="ignore", over="ignore"):
-        bound = h * (np.abs(A).sum(axis=2).max(axis=1) + np.abs(Ad).sum(axis=2).max(axis=1))
-    suspect = np.flatnonzero(finite & ~(bound <= STABLE))
+    if not finite.all():
+        x, xd = np.where(finite[:, None], x, 0.0), np.where(finite[:, None], xd, 0.0)
+    suspect = np.flatnonzero(finite & ~(h * jacobians.bound(t, x, xd, p) <= STABLE))
     if suspect.size:
-        ev = np.linalg.eigvals(np.where(np.isfinite(A[suspect]), A[suspect], 0.0))
+        A, Ad = jacobians(t[suspect], x[suspect], xd[suspect], p[suspect])
+        ev = np.linalg.eigvals(np.where(np.isfinite(A), A, 0.0))
         decaying = np.where(ev.real <= 0, np.abs(ev), 0.0).max(axis=1)
-        rd = np.abs(np.linalg.eigvals(np.where(np.isfinite(Ad[suspect]), Ad[suspect], 0.0))).max(axis=1)
+        rd = np.abs(np.linalg.eigvals(np.where(np.isfinite(Ad), Ad, 0.0))).max(axis=1)
         suspect = suspect[h * (decaying + rd) > STABLE]
     first = np.full(K, -1)
     for index in suspect[::-1]:       # the earliest per trial
@@ -379,7 +380,91 @@ def _history(problem, t: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """The history at the times ``t`` < 0 for trials starting at ``x0`` (K, n): (K, len(t), n)."""
     plant = problem.plant
     if plant.history is None:
-        return np.repeat(x0[:, None, :], t.size, axis=1)
+        return x0[:, None, :]
     h_fun = ca.Function("history", [plant.t, plant.p], [plant.history])
-    values = np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T
-    return np.broadcast_to(values, (x0.shape[0], *values.shape))
+    return np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T[None]
+
+
+def _interval_mul(a, b):
+    products = [x * y if x != 0 and y != 0 else 0.0 for x in a for y in b]   # 0 times an unbounded end is 0
+    return min(products), max(products)
+
+
+def _monotone(fn):
+    return lambda a: (float(fn(a[0])), float(fn(a[1])))
+
+
+_UNBOUNDED = (-math.inf, math.inf)
+_INTERVAL_OPS = {
+    ca.OP_ASSIGN: lambda a: a,
+    ca.OP_ADD: lambda a, b: (a[0] + b[0], a[1] + b[1]),
+    ca.OP_SUB: lambda a, b: (a[0] - b[1], a[1] - b[0]),
+    ca.OP_MUL: _interval_mul,
+    ca.OP_DIV: lambda a, b: _interval_mul(a, (1 / b[1], 1 / b[0])) if b[0] > 0 or b[1] < 0 else _UNBOUNDED,
+    ca.OP_INV: lambda a: (1 / a[1], 1 / a[0]) if a[0] > 0 or a[1] < 0 else _UNBOUNDED,
+    ca.OP_NEG: lambda a: (-a[1], -a[0]),
+    ca.OP_TWICE: lambda a: (2 * a[0], 2 * a[1]),
+    ca.OP_SQ: lambda a: ((min(a[0] ** 2, a[1] ** 2) if a[0] * a[1] > 0 else 0.0), max(a[0] ** 2, a[1] ** 2)),
+    ca.OP_FABS: lambda a: ((min(abs(a[0]), abs(a[1])) if a[0] * a[1] > 0 else 0.0), max(abs(a[0]), abs(a[1]))),
+    ca.OP_SIN: lambda a: (-1.0, 1.0),
+    ca.OP_COS: lambda a: (-1.0, 1.0),
+    ca.OP_TANH: _monotone(math.tanh),
+    ca.OP_ATAN: _monotone(math.atan),
+    ca.OP_ERF: _monotone(math.erf),
+    ca.OP_EXP: _monotone(lambda v: math.exp(min(v, 700.0)) if v < 700 else math.inf),
+    ca.OP_SQRT: lambda a: (math.sqrt(max(a[0], 0.0)), math.sqrt(max(a[1], 0.0))),
+    ca.OP_FMIN: lambda a, b: (min(a[0], b[0]), min(a[1], b[1])),
+    ca.OP_FMAX: lambda a, b: (max(a[0], b[0]), max(a[1], b[1])),
+}
+
+
+def interval_bounds(function: ca.Function, boxes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Bounds (lower, upper) of every output entry of the SX ``function`` over its inputs in the boxes
+    ``boxes`` (one (lower, upper) pair per input), by interval arithmetic over its instructions; an
+    operation without a rule here is unbounded (a safe answer, never a wrong one). Returns one array
+    (n_out_entries, 2) per output (column-major entries)."""
+    work: dict[int, tuple[float, float]] = {}
+    outs = [np.tile([-math.inf, math.inf], (function.nnz_out(k), 1)) for k in range(function.n_out())]
+    for k in range(function.n_instructions()):
+        op, ins, res = function.instruction_id(k), function.instruction_input(k), function.instruction_output(k)
+        if op == ca.OP_CONST:
+            value = float(function.instruction_constant(k))
+            work[res[0]] = (value, value)
+        elif op == ca.OP_INPUT:
+            low, high = boxes[ins[0]]
+            work[res[0]] = (float(low[ins[1]]), float(high[ins[1]]))
+        elif op == ca.OP_OUTPUT:
+            outs[res[0]][res[1]] = work[ins[0]]
+        else:
+            rule = _INTERVAL_OPS.get(op)
+            args = [work[i] for i in ins if i >= 0][:2] if rule is not None else []
+            try:
+                value = rule(*args) if rule is not None else _UNBOUNDED
+            except (OverflowError, ZeroDivisionError, TypeError):
+                value = _UNBOUNDED
+            work[res[0]] = tuple(math.nan if v != v else v for v in value)
+            if any(v != v for v in value):   # inf - inf: unbounded
+                work[res[0]] = _UNBOUNDED
+    return outs
+
+
+def jacobian_bound(problem, state_bound: float) -> float:
+    """An upper bound of ||A||_inf + ||A_tau||_inf over every t in [0, T], every state and delayed state
+    within ``state_bound`` (per entry; the plant's own bound where it declares a smaller one) and every
+    parameter in its box: it bounds rho(A) + rho(A_tau) along any trial. inf where the interval
+    arithmetic of ``interval_bounds`` cannot bound an entry."""
+    plant = problem.plant
+    n = plant.n
+    limit = np.full(n, float(state_bound)) if plant.state_bound is None else np.minimum(plant.state_bound, state_bound)
+    jac = ca.Function("symilc_bound", [plant.t, plant.x, plant.x_tau, plant.p],
+                      [ca.densify(ca.jacobian(plant.f + plant.w, plant.x)), ca.densify(ca.jacobian(plant.f, plant.x_tau))])
+    params = [par.bounds for par in plant.parameters]
+    nominal = np.asarray(plant.nominal_params, dtype=float).reshape(-1)
+    p_low = np.array([min(b[0], v) for b, v in zip(params, nominal)]) if params else nominal
+    p_high = np.array([max(b[1], v) for b, v in zip(params, nominal)]) if params else nominal
+    boxes = [(np.zeros(1), np.full(1, float(problem.horizon))), (-limit, limit), (-limit, limit), (p_low, p_high)]
+    total = 0.0
+    for entries in interval_bounds(jac, boxes):
+        size = np.abs(entries).max(axis=1).reshape(n, n, order="F")   # column-major entries
+        total += float(size.sum(axis=1).max())
+    return total

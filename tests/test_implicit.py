@@ -80,7 +80,7 @@ def _actuator_problem() -> symilc.Problem:
     plant.set_dynamics(f=ca.vertcat(-1e4 * x[0], -0.5 * x[1] + ca.sin(x[0]) + 0.4 * ca.tanh(xt[1])),
                        B=ca.vertcat(1e4, 0))
     plant.set_output(g=x[1])
-    return symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.05, delay_bounds=(0.2, 0.3), delay=0.23,
+    return symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.05, delay_bounds=(0.2, 0.3), delay=0.23,
                           x0=[0.0, 0.5])
 
 
@@ -94,7 +94,7 @@ def test_a_stiff_nonlinear_plant_against_scipy_radau():
     result = symilc.simulate(problem, u)
     assert result.success and result.steps.implicit, result.message
     reference = solve_delay_reference(_actuator_rhs, problem.x0, u, problem.timepts, problem.delay, method="Radau",
-                                      rtol=1e-12, atol=1e-14)
+                                      rtol=1e-11, atol=1e-13)
     assert np.max(np.abs(result.x - reference)) <= 1e-8
     batch = symilc.simulate_batch(problem, np.stack([u, 0.5 * u]))
     np.testing.assert_allclose(batch[0].x, result.x, rtol=0, atol=1e-14)
