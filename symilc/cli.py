@@ -447,7 +447,10 @@ def _add_learn(subparsers, common) -> None:
                      help="fresh Gaussian noise every trial: state and output standard deviations")
     sub.add_argument("--seed", type=int, default=0, help="seed of the per-trial noise (default 0)")
     sub.add_argument("--substeps", type=int, default=None,
-                     help="RK4 steps per sample interval (default: chosen from the plant's stiffness; shown)")
+                     help="integrator steps per sample interval (default: chosen from the plant's stiffness; shown)")
+    sub.add_argument("--method", choices=("auto", "rk4", "implicit"), default="auto",
+                     help="the integrator: RK4, the implicit Radau IIA step for stiff plants, or auto (RK4 unless "
+                          "the plant is too stiff for it; default)")
     sub.add_argument("--save", help="write the ILCResult here (.npz)")
     sub.add_argument("--keep", choices=("summary", "last", "all"), default="summary",
                      help="trials the result holds: first, worst and last (default), the last, or all")
@@ -505,6 +508,7 @@ def _run_learn(args) -> int:
     from symilc.learning import learn
     from symilc.problem import load_problem
     from symilc.simulation import step_choice
+    from symilc.stepping import StepPolicy
 
     if args.measured is not None:
         if args.next is None:
@@ -523,10 +527,11 @@ def _run_learn(args) -> int:
     law = _make_law(args, problem, _gain(args, problem))
     if args.measured is not None:
         return _next_trial(law, args)
-    steps = step_choice(problem, args.substeps)  # checks --substeps before the run
+    policy = StepPolicy(method=args.method)
+    steps = step_choice(problem, args.substeps, policy)  # checks --substeps before the run
     result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=_progress(args), checkpoint=save, keep=args.keep, substeps=args.substeps)
+                   progress=_progress(args), checkpoint=save, keep=args.keep, substeps=args.substeps, steps=policy)
     message = result.message
     if not result.success and not message.startswith("diverged"):
         message += "; " + _measured_prediction(args, result)
@@ -535,7 +540,7 @@ def _run_learn(args) -> int:
     if args.json:
         out = result.summary()
         out.update(law=args.law, message=message, tol=args.tol, written=[str(p) for p in (save, plot) if p],
-                   substeps=steps.substeps, steps=steps.message)
+                   substeps=steps.substeps, method=steps.method, steps=steps.message)
         print(json.dumps(out))
     else:
         print(f"{problem.name}: {law}, true tau = {result.delay:g}")

@@ -564,7 +564,7 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
 def learn(problem, law="paper", iterations: int = 300, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
           checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None,
-          substeps: int | None = None) -> ILCResult:
+          substeps: int | None = None, steps=None) -> ILCResult:
     """Run ``iterations`` trials of the law on the simulated plant at the true ``delay``.
 
     Parameters
@@ -602,6 +602,9 @@ def learn(problem, law="paper", iterations: int = 300, delay: float | None = Non
     substeps : int, optional
         RK4 steps per sample interval of every trial (default: chosen from the plant's stiffness,
         ``symilc.simulation.step_choice``).
+    steps : StepPolicy, optional
+        The accuracy, budget and method (RK4, the implicit step, or "auto") of every trial's step
+        (default ``StepPolicy()``; see ``symilc.simulate``).
 
     Returns
     -------
@@ -621,7 +624,7 @@ def learn(problem, law="paper", iterations: int = 300, delay: float | None = Non
 
     def simulate_many(u, x0, sn, on):
         return [simulate(problem, u[0], x0=x0[0], delay=delay, disturbances=disturbances, substeps=substeps,
-                         state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
+                         steps=steps, state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
 
     return _run(problem, law, iterations, [delay], [seed], disturbances, noise, divergence_factor, progress,
                 checkpoint, checkpoint_every, simulate_many, keep, tol)[0]

@@ -37,8 +37,9 @@ import numpy as np
 from scipy.sparse.linalg import LinearOperator
 
 from symilc.errors import SymilcValueError
+from symilc.implicit import ImplicitStep
 from symilc.problem import as_floats, as_vector, check_problem
-from symilc.simulation import HOLDS, FixedTrial, fixed_derivatives, simulate, step_choice, trial_function
+from symilc.simulation import HOLDS, FixedTrial, choice_method, fixed_derivatives, simulate, step_choice, trial_function
 
 CHUNK = 64  # directions per call on CasADi's VM: bounds the memory of one call at K (N+1) (n + m + r) numbers
 SIMD_DIRECTIONS = 16  # from this many directions on, the compiled products run in SIMD lanes
@@ -52,19 +53,22 @@ class TrialDerivatives:
     -> (du (K, N+1, m), dx0 (K, n)).
     """
 
-    def __init__(self, problem, delay: float, substeps: int | None = None, compile: bool = True):
+    def __init__(self, problem, delay: float, substeps: int | None = None, compile: bool = True,
+                 method: ImplicitStep | None = None):
         plant = problem.plant
-        substeps = step_choice(problem, substeps).substeps  # None: the steps simulate chooses
-        self._built_from = (problem, float(delay), int(substeps), bool(compile))
+        choice = step_choice(problem, substeps)  # None: the steps (and method) simulate chooses
+        substeps = choice.substeps
+        method = choice_method(choice) if method is None else method
+        self._built_from = (problem, float(delay), int(substeps), bool(compile), method)
         self._shape = (problem.N + 1, plant.n, plant.m, plant.r)
-        self.library = fixed_derivatives(problem, substeps, delay) if compile else None
+        self.library = fixed_derivatives(problem, substeps, delay, method) if compile else None
         self.compiled = self.library is not None
         self._maps: dict[tuple[str, int], ca.Function] = {}
         if self.compiled:   # the point's known inputs (E r_i, F r_i) ride on the noise inputs, as in simulate
             self._noise = [np.ascontiguousarray(a) for a in problem.known_forcing]
             return
         n, m, r, count = plant.n, plant.m, plant.r, problem.N + 1
-        trial = trial_function(problem, delay, substeps)
+        trial = trial_function(problem, delay, substeps, method)
         U, X0, P = ca.MX.sym("u", m, count), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
         DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
         dU, dX0, dY = ca.MX.sym("du", m, count), ca.MX.sym("dx0", n), ca.MX.sym("dy", r, count)
@@ -120,15 +124,18 @@ class TrialDerivatives:
         return du, dx0
 
 
-def trial_derivatives(problem, delay: float, substeps: int | None = None, compile: bool = True) -> TrialDerivatives:
+def trial_derivatives(problem, delay: float, substeps: int | None = None, compile: bool = True,
+                      method: ImplicitStep | None = None) -> TrialDerivatives:
     """The derivatives of the problem's fixed trial at ``delay`` (built on first use, kept on the frozen problem);
-    ``substeps`` None: the steps ``simulate`` chooses (``step_choice``)."""
+    ``substeps`` None: the steps (and the method, RK4 or implicit) ``simulate`` chooses (``step_choice``);
+    ``method``: the implicit step at the given substeps."""
     check_problem(problem)
-    substeps = step_choice(problem, substeps).substeps
+    choice = step_choice(problem, substeps)
+    substeps, method = choice.substeps, choice_method(choice) if method is None else method
     cache = problem.__dict__.setdefault("_derivatives", {})
-    key = (float(delay), substeps, bool(compile))
+    key = (float(delay), substeps, bool(compile), method)
     if key not in cache:
-        cache[key] = TrialDerivatives(problem, float(delay), substeps, compile)
+        cache[key] = TrialDerivatives(problem, float(delay), substeps, compile, method)
     return cache[key]
 
 

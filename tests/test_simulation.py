@@ -541,11 +541,15 @@ def test_a_step_outside_the_stability_region_is_refused():
 
 
 def test_a_budget_too_small_for_the_tolerance_is_a_failure():
-    steps = symilc.StepPolicy(max_substeps=16)
+    """RK4 alone (method "rk4") fails; the default "auto" takes the implicit step instead (tests/test_implicit.py)."""
+    steps = symilc.StepPolicy(max_substeps=16, method="rk4")
     result = symilc.simulate(_stiff_problem(-100.0), None, steps=steps)
     assert not result.success and "too stiff for explicit RK4" in result.message and "max_substeps" in result.message
+    auto = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(max_substeps=24))
+    assert auto.success and auto.steps.implicit and auto.steps.substeps <= 24
+    assert np.max(np.abs(auto.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-8
     loose = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(tolerance=1e-4, max_substeps=16))
-    assert loose.success and loose.steps.substeps <= 16
+    assert loose.success and loose.steps.substeps <= 16 and not loose.steps.implicit
     assert np.max(np.abs(loose.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-4
 
 
