@@ -73,6 +73,7 @@ Contract for derived functions (sensitivities, Jacobians):
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import hashlib
 import math
 import os
@@ -93,10 +94,11 @@ import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.implicit import NODES, ImplicitStep, delay_floor, first_step, radau_step
+from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, first_step, radau_step
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
 from symilc.stepping import (
+    MARGIN,
     STABLE,
     StepChoice,
     StepPolicy,
@@ -106,6 +108,7 @@ from symilc.stepping import (
     jacobian_spectra,
     mode_error,
     modes_of,
+    richardson,
     stability_along,
 )
 
@@ -1126,7 +1129,8 @@ def _parameter_corners(plant) -> list[np.ndarray]:
 def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the
     Jacobians along them and the probe's own error (at 2x its steps, within max_substeps); a probe
-    that blew up is run again at the steps it suggests."""
+    that blew up is run again at the steps it suggests. A chosen implicit step is then held to the
+    tolerance on the probe itself (``_measured_implicit``)."""
     plant, times = p.plant, p.timepts
     if plant.discrete:   # the trial is the recursion x_{i+1} = f(...) itself: there is no integrator step to choose
         return StepChoice(1, False, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True,
@@ -1161,11 +1165,40 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
             modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
             scale = excitation(modelled, x, states(2 * probe))
         choice = choose_step(p.sample_time, p.N, eigs, radii, times, policy, given, scale, floor)
-        chosen = trial_method(policy) if choice.implicit else None
+        chosen = choice_method(choice)
         if given is not None or np.isfinite(x).all() or (choice.substeps, chosen) == (probe, method):
-            return choice
+            break
         probe, method = choice.substeps, chosen   # the probe blew up: again with the step it suggests
+    if choice.implicit and choice.ok and given is None:
+        choice = _measured_implicit(choice, states, p.sample_time)
     return choice
+
+
+def _measured_implicit(choice: StepChoice, states, sample_time: float) -> StepChoice:
+    """The implicit choice held to its tolerance on the probe trial itself: the probe at m and 2m steps
+    (Richardson at order 5, ``stepping.richardson``) must agree within tolerance / MARGIN, else m grows
+    by the order's rule, up to max_substeps. This catches what the mode error at the sample times
+    misses (a nonlinear stiff transient between two samples, a Newton iteration short of converging)."""
+    policy, m = choice.policy, choice.substeps
+    goal = policy.tolerance / MARGIN
+    speed = choice.radius + choice.delayed_radius
+    measured = math.inf
+    at = lambda q: dataclasses.replace(choice, substeps=q, stability=sample_time / q * speed)  # noqa: E731
+    while 2 * m <= policy.max_substeps:
+        measured = richardson(states(m, choice_method(at(m))), states(2 * m, choice_method(at(2 * m))), ORDER)
+        if measured <= goal:
+            chosen = at(m)
+            why = choice.message.partition("; RK4 would need")   # the reason RK4 was not taken, when it was not
+            return dataclasses.replace(chosen, error=max(choice.error, measured), message=(
+                f"implicit {NAME} (order {ORDER}, L-stable), {m} steps per sample (chosen): rho(A) = {choice.radius:.4g}, "
+                f"rho(A_tau) = {choice.delayed_radius:.4g}, h (rho(A) + rho(A_tau)) = {chosen.stability:.3g}, probe error "
+                f"{measured:.2g} (m against 2m steps) <= {policy.tolerance:g} / {MARGIN:g}" + why[1] + why[2]))
+        m = max(m + 1, math.ceil(1.2 * m * (measured / goal) ** (1 / ORDER))) if math.isfinite(measured) else 2 * m
+    return dataclasses.replace(at(min(m, policy.max_substeps)), ok=False, error=measured, message=(
+        f"the implicit {NAME} step's own error on the probe trial (Richardson at m and 2m steps) stays above "
+        f"tolerance / {MARGIN:g} = {goal:.2g} within max_substeps = {policy.max_substeps} (last {measured:.2g}"
+        f"{'' if math.isfinite(measured) else ': its Newton iteration did not converge or the state overflowed'}); "
+        "raise max_substeps or newton_iterations, lower the sample time, or loosen the tolerance"))
 
 
 def trial_method(policy: StepPolicy, first: float = 0.0) -> ImplicitStep:

@@ -218,8 +218,15 @@ def excitation(modes_error: float, x_m: np.ndarray, x_2m: np.ndarray) -> float:
         return 1.0
     if np.abs(x_2m - x_2m[0]).max() <= 1e-12 * max(1.0, np.abs(x_2m[0]).max()):
         return 1.0  # a probe that stays put says nothing about the modes
-    measured = float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) * 16 / 15
-    return min(1.0, measured / modes_error)
+    return min(1.0, richardson(x_m, x_2m, 4) / modes_error)
+
+
+def richardson(x_m: np.ndarray, x_2m: np.ndarray, order: int) -> float:
+    """The error of a trial at m steps from the same trial at 2m, for a method of ``order``:
+    max |x_m - x_2m| / (1 - 2^-order), relative where |x| > 1; inf when either is not finite."""
+    if not (np.isfinite(x_m).all() and np.isfinite(x_2m).all()):
+        return math.inf
+    return float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) / (1 - 2.0**-order)
 
 
 def modes_of(eigs: np.ndarray) -> np.ndarray:

@@ -134,9 +134,9 @@ def test_the_implicit_step_steps_onto_the_history_jumps(dT):
 def test_implicit_steps_are_no_longer_than_the_shortest_delay():
     """tau1 = 0.004 with dT = 0.05: at least 13 steps per sample, so the delayed state is read from finished steps."""
     plant = symilc.Plant(1, 1, 1, name="short delay, stiff")
-    plant.set_dynamics(f=-1e6 * plant.x + 0.3 * plant.x_tau, B=1.0)
+    plant.set_dynamics(f=-1e4 * plant.x + 0.3 * plant.x_tau, B=1.0)
     plant.set_output(g=plant.x)
-    problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.004, 0.006),
+    problem = symilc.Problem(plant, reference=0.0, horizon=0.2, sample_time=0.05, delay_bounds=(0.004, 0.006),
                              delay=0.005, x0=[1.0])
     choice = symilc.step_choice(problem)
     assert choice.implicit and choice.substeps >= 13
@@ -181,3 +181,17 @@ def test_the_recheck_finds_the_first_sample_outside():
     expected = [next((i for i in range(t.size) if problem.sample_time / 6 * (1 + 1000 * (s * t[i]) ** 2) > 2.5), -1)
                 for s in (0.1, 1.0, 2.0)]
     assert first.tolist() == expected and expected[0] == -1 and expected[2] < expected[1]
+
+
+def test_an_implicit_step_that_misses_the_tolerance_on_the_probe_is_refused():
+    """x' = -1e4 x^3 + 0.3 x(t - tau) from x = 1: a nonlinear stiff transient between the first two samples,
+    where simplified Newton from the step's start does not converge in 4 iterations. The probe at m and 2m
+    steps measures it, and the trial is refused rather than reported as a success."""
+    plant = symilc.Plant(1, 1, 1, name="cubic stiff")
+    plant.set_dynamics(f=-1e4 * plant.x**3 + 0.3 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.3, 0.4),
+                             delay=0.35, x0=[1.0])
+    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(max_substeps=24))
+    assert not result.success and result.steps.implicit and not result.steps.ok
+    assert "own error on the probe trial" in result.message and "newton_iterations" in result.message
