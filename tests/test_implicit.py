@@ -1,16 +1,21 @@
 """The implicit Radau IIA step for stiff plants (symilc.implicit) and the re-check of RK4's stability
 region along every trial, against exact solutions and scipy's Radau by the method of steps."""
 
+import json
+
 import casadi as ca
 import numpy as np
 import pytest
 from delay_reference import solve_delay_reference
 from scipy.linalg import expm
+from test_cli_fuzz import model_text
 from test_simulation import _steps_solution, _stiff_exact, _stiff_problem
 
 import symilc
 from symilc import implicit, stepping
+from symilc.cli import main
 from symilc.errors import SymilcValueError
+from symilc.simulation import _Jacobians
 
 
 def test_radau_coefficients_are_the_collocation_method():
@@ -175,8 +180,6 @@ def test_the_recheck_finds_the_first_sample_outside():
     choice = symilc.step_choice(problem)
     t = problem.timepts
     states = np.stack([np.stack([s * t, 0 * t], axis=1) for s in (0.1, 1.0, 2.0)])
-    from symilc.simulation import _Jacobians
-
     first = stepping.stability_along(problem, choice, states, np.zeros((3, 0)), problem.delay, _Jacobians(problem))
     expected = [next((i for i in range(t.size) if problem.sample_time / 6 * (1 + 1000 * (s * t[i]) ** 2) > 2.5), -1)
                 for s in (0.1, 1.0, 2.0)]
@@ -195,3 +198,17 @@ def test_an_implicit_step_that_misses_the_tolerance_on_the_probe_is_refused():
     result = symilc.simulate(problem, None, steps=symilc.StepPolicy(max_substeps=24))
     assert not result.success and result.steps.implicit and not result.steps.ok
     assert "own error on the probe trial" in result.message and "newton_iterations" in result.message
+
+
+def test_learn_takes_the_method_from_the_command_line(tmp_path, capsys):
+    """``symilc learn --method implicit`` runs every trial with the implicit step, shows it and records it
+    in the JSON; on a non-stiff plant its run matches RK4's."""
+    path = tmp_path / "tiny.py"
+    path.write_text(model_text())
+    runs = {}
+    for method in ("implicit", "rk4"):
+        assert main(["learn", str(path), "--iterations", "5", "-q", "--json", "--method", method]) in (0, 1)
+        runs[method] = json.loads(capsys.readouterr().out)
+    assert runs["implicit"]["method"] == "implicit" and "Radau IIA" in runs["implicit"]["steps"]
+    assert runs["rk4"]["method"] == "rk4" and runs["rk4"]["steps"].startswith("RK4")
+    assert runs["implicit"]["error_sup"] == pytest.approx(runs["rk4"]["error_sup"], rel=1e-6)
