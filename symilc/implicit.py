@@ -26,9 +26,11 @@ A held input jumps at every sample time, and its echoes through the delay at the
 each jump starts a transient of the fast modes, over a time 1/|mu| much shorter than a step. Radau
 damps it correctly at the step's end, but a step that does not resolve it misses its integral,
 and where the transient enters a slow state through a nonlinearity (sin x1 of a fast actuator x1)
-that is an error of order |jump|^2 / |mu| per jump. So the steps after every cut are graded: the
-first keeps h (rho(A) + rho(A_tau)) at ``GRADED``, each next one twice as long, up to the regular
-step (``first_step``; about log2(rho dT / substeps) more steps per piece).
+that is an error of order |jump|^2 / |mu| per jump. So the steps after every cut are graded: K
+steps of h / 2^K, h / 2^(K-1), ..., h / 2 before the regular steps h = dT / substeps, K the levels
+that bring the first one's h (rho(A) + rho(A_tau)) to ``GRADED`` at the chosen step
+(``graded_levels``). K stays fixed when the step is refined, so that every step halves with h and
+a Richardson estimate from m and 2m steps sees the graded steps' error too.
 
 Dense output: the collocation polynomial of degree 3 through (0, x), (c_q, x + Z_q), of order
 h^4 inside the step (stage order 3 plus one) and exact at the nodes. It is stored in the same
@@ -115,18 +117,18 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
 @dataclass(frozen=True)
 class ImplicitStep:
     """How the fixed build takes the implicit step: ``iterations`` simplified Newton steps, the last
-    increment at most ``accuracy`` (1 + |x|); the steps after every cut graded from ``first`` (0: not
-    graded; ``first_step``)."""
+    increment at most ``accuracy`` (1 + |x|); the steps after every cut graded over ``levels`` halvings
+    (0: not graded; ``graded_levels``)."""
 
     iterations: int
     accuracy: float
-    first: float = 0.0
+    levels: int = 0
 
 
-GRADED = 0.5   # the first step after a cut keeps h (rho(A) + rho(A_tau)) at this
+GRADED = 0.5   # the first step after a cut keeps h (rho(A) + rho(A_tau)) at about this
 
 
-def first_step(speed: float, stability: float) -> float:
-    """The first step after a cut (module docstring), 0 when the regular step already resolves the
-    fastest mode: ``speed`` = rho(A) + rho(A_tau), ``stability`` = h speed at the regular step h."""
-    return GRADED / speed if stability > GRADED and speed > 0 else 0.0
+def graded_levels(stability: float) -> int:
+    """The halvings K of the graded steps after a cut (module docstring): 0 when the regular step already
+    resolves the fastest mode, ``stability`` = h (rho(A) + rho(A_tau)) at the regular step h."""
+    return math.ceil(math.log2(stability / GRADED)) if stability > GRADED else 0

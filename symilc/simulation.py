@@ -94,7 +94,7 @@ import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, first_step, radau_step
+from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
 from symilc.stepping import (
@@ -194,7 +194,7 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
                      *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                      f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
                      "sweep" if delay is None else f"fixed {options[1]!r}",
-                     *([] if method is None else [f"implicit {method.iterations} {method.accuracy!r} {method.first!r}"])]
+                     *([] if method is None else [f"implicit {method.iterations} {method.accuracy!r} {method.levels}"])]
             key = entry[2][options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
     return key
 
@@ -430,11 +430,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
 def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2,
-               first: float = 0.0) -> tuple[list[float], list[float]]:
+               levels: int = 0) -> tuple[list[float], list[float]]:
     """Step starts and lengths in one sample interval: cut at 0 and at k tau mod dT for k = 1 ..
-    ``multiples``; each piece between the cuts in ceil(length / (dT / substeps)) equal steps, or with
-    ``first`` > 0 steps of first, 2 first, 4 first, ... from the cut (shorter than dT / substeps) and
-    the rest of the piece in equal steps (``implicit.first_step``)."""
+    ``multiples``; each piece between the cuts in ceil(length / h) equal steps, h = dT / substeps,
+    after ``levels`` graded ones from the cut, h / 2^levels, ..., h / 2, where the piece has room
+    (``implicit.graded_levels``)."""
     dT, eps = sample_time, 1e-9 * sample_time
     cuts = [0.0]
     for k in range(1, multiples + 1):
@@ -444,11 +444,13 @@ def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int =
     edges = sorted(cuts) + [dT]
     starts, lengths = [], []
     for a, b in zip(edges, edges[1:]):
-        step = first
-        while 0 < step < dT / substeps and a + 2 * step < b:   # graded from the cut, ending at most one step early
+        for level in range(levels, 0, -1):   # graded from the cut
+            step = dT / substeps / 2**level
+            if a + 2 * step >= b:
+                break
             starts.append(a)
             lengths.append(step)
-            a, step = a + step, 2 * step
+            a += step
         k = max(1, math.ceil((b - a) * substeps / dT - 1e-9))
         starts += [a + q * (b - a) / k for q in range(k)]
         lengths += [(b - a) / k] * k
@@ -494,11 +496,11 @@ def _hermite(data, theta: float, h: float, n: int):
 
 
 def _fixed_layout(problem, substeps: int, delay: float, stages: tuple[float, ...] = (0.5, 1.0),
-                  first: float = 0.0) -> _FixedLayout:
+                  levels: int = 0) -> _FixedLayout:
     """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables.
 
     ``stages``: the fractions of a step where its stages read the right-hand side after the step's
-    start (RK4: 1/2 and 1; the implicit step: its nodes), the last one 1 (the step's end); ``first``
+    start (RK4: 1/2 and 1; the implicit step: its nodes), the last one 1 (the step's end); ``levels``
     grades the steps after every cut (``fixed_grid``).
 
     A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, x'' at 2 tau
@@ -507,7 +509,7 @@ def _fixed_layout(problem, substeps: int, delay: float, stages: tuple[float, ...
     (``restarts``) where its end stages read from the left."""
     plant = problem.plant
     jumps = plant.history is not None
-    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2, first)
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2, levels)
     dT = problem.sample_time
     per = len(stages)
     offsets = [0.0] + [a + c * h for a, h in zip(starts, lengths) for c in stages]  # stage times in an interval
@@ -548,7 +550,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     n_p = len(plant.parameters)
     fn = plant.functions()
     layout = (_fixed_layout(problem, substeps, delay) if method is None else
-              _fixed_layout(problem, substeps, delay, NODES, method.first))
+              _fixed_layout(problem, substeps, delay, NODES, method.levels))
     starts, lengths, offsets, located, lags = layout.starts, layout.lengths, layout.offsets, layout.located, layout.lags
     table_B, table_w = layout.table_B, layout.table_w
     S = len(starts)
@@ -1175,44 +1177,53 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
 
 
 def _measured_implicit(choice: StepChoice, states, sample_time: float) -> StepChoice:
-    """The implicit choice held to its tolerance on the probe trial itself: the probe at m and 2m steps
-    (Richardson at order 5, ``stepping.richardson``) must agree within tolerance / MARGIN, else m grows
-    by the order's rule, up to max_substeps. This catches what the mode error at the sample times
-    misses (a nonlinear stiff transient between two samples, a Newton iteration short of converging)."""
+    """The implicit choice held to its tolerance on the probe trial itself: the probe's error at m steps
+    by Richardson at order 5 (``stepping.richardson``; from m and 2m steps, or, where 2m passes
+    max_substeps, the error at m/2 from m/2 and m, which bounds it without trusting the order) must be
+    at most tolerance / MARGIN, else m grows by the order's rule, up to max_substeps. This catches what
+    the mode error at the sample times misses (a nonlinear stiff transient between two samples, a
+    Newton iteration short of converging)."""
     policy, m = choice.policy, choice.substeps
     goal = policy.tolerance / MARGIN
     speed = choice.radius + choice.delayed_radius
-    measured = math.inf
     at = lambda q: dataclasses.replace(choice, substeps=q, stability=sample_time / q * speed)  # noqa: E731
-    while 2 * m <= policy.max_substeps:
-        measured = richardson(states(m, choice_method(at(m))), states(2 * m, choice_method(at(2 * m))), ORDER)
+    run = lambda q: states(q, choice_method(at(q)))  # noqa: E731
+
+    def measured_at(q: int) -> float:
+        if 2 * q <= policy.max_substeps:
+            return richardson(run(q), run(2 * q), ORDER)
+        return richardson(run(q // 2), run(q), ORDER) if q >= 2 else math.inf   # m/2's error: at least m's
+
+    while True:
+        measured = measured_at(m)
         if measured <= goal:
             chosen = at(m)
             why = choice.message.partition("; RK4 would need")   # the reason RK4 was not taken, when it was not
             return dataclasses.replace(chosen, error=max(choice.error, measured), message=(
                 f"implicit {NAME} (order {ORDER}, L-stable), {m} steps per sample (chosen): rho(A) = {choice.radius:.4g}, "
                 f"rho(A_tau) = {choice.delayed_radius:.4g}, h (rho(A) + rho(A_tau)) = {chosen.stability:.3g}, probe error "
-                f"{measured:.2g} (m against 2m steps) <= {policy.tolerance:g} / {MARGIN:g}" + why[1] + why[2]))
-        m = max(m + 1, math.ceil(1.2 * m * (measured / goal) ** (1 / ORDER))) if math.isfinite(measured) else 2 * m
-    return dataclasses.replace(at(min(m, policy.max_substeps)), ok=False, error=measured, message=(
-        f"the implicit {NAME} step's own error on the probe trial (Richardson at m and 2m steps) stays above "
-        f"tolerance / {MARGIN:g} = {goal:.2g} within max_substeps = {policy.max_substeps} (last {measured:.2g}"
+                f"{measured:.2g} (Richardson) <= {policy.tolerance:g} / {MARGIN:g}" + why[1] + why[2]))
+        if m >= policy.max_substeps:
+            break
+        grown = math.ceil(1.2 * m * (measured / goal) ** (1 / ORDER)) if math.isfinite(measured) else 2 * m
+        m = min(policy.max_substeps, max(m + 1, grown))
+    return dataclasses.replace(at(m), ok=False, error=measured, message=(
+        f"the implicit {NAME} step's own error on the probe trial (Richardson) stays above tolerance / {MARGIN:g} = "
+        f"{goal:.2g} up to max_substeps = {policy.max_substeps} (last {measured:.2g}"
         f"{'' if math.isfinite(measured) else ': its Newton iteration did not converge or the state overflowed'}); "
         "raise max_substeps or newton_iterations, lower the sample time, or loosen the tolerance"))
 
 
-def trial_method(policy: StepPolicy, first: float = 0.0) -> ImplicitStep:
-    """The implicit step under ``policy`` (the ``method`` argument of the builds), its pieces graded from
-    ``first`` (0: not graded)."""
-    return ImplicitStep(int(policy.newton_iterations), float(policy.newton_accuracy), float(first))
+def trial_method(policy: StepPolicy, levels: int = 0) -> ImplicitStep:
+    """The implicit step under ``policy`` (the ``method`` argument of the builds), its pieces graded over
+    ``levels`` (0: not graded)."""
+    return ImplicitStep(int(policy.newton_iterations), float(policy.newton_accuracy), int(levels))
 
 
 def choice_method(choice: StepChoice) -> ImplicitStep | None:
     """The builds' ``method`` argument for a step choice: None for RK4, else the implicit step, graded
-    after every cut when the fastest mode is not resolved by the regular step (``implicit.first_step``)."""
-    if not choice.implicit:
-        return None
-    return trial_method(choice.policy, first_step(choice.radius + choice.delayed_radius, choice.stability))
+    after every cut as the choice says (``StepChoice.graded``)."""
+    return trial_method(choice.policy, choice.graded) if choice.implicit else None
 
 
 class _Jacobians:

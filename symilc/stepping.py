@@ -134,6 +134,7 @@ class StepChoice:
     ok : the step is stable and (for a chosen step) E <= tolerance / 2 (``MARGIN``)
     message : one line saying so, or what to change
     method : "rk4" (explicit) or "implicit" (Radau IIA, ``symilc.implicit``)
+    graded : the implicit step's graded levels after every cut (``implicit.graded_levels``; 0 for RK4)
     """
 
     substeps: int
@@ -148,6 +149,7 @@ class StepChoice:
     ok: bool
     message: str
     method: str = "rk4"
+    graded: int = 0
 
     @property
     def implicit(self) -> bool:
@@ -260,7 +262,9 @@ def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_
 
     def made(m: int, chosen: bool, ok: bool, message: str) -> StepChoice:
         stability, error = judged(m)
-        return StepChoice(m, chosen, radius, delayed, stiff_time, stability, scale, error, policy, ok, message, method)
+        graded = 0 if explicit else implicit.graded_levels(stability)
+        return StepChoice(m, chosen, radius, delayed, stiff_time, stability, scale, error, policy, ok, message, method,
+                          graded)
 
     if given is not None:
         m = int(given)

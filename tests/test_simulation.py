@@ -545,8 +545,8 @@ def test_a_budget_too_small_for_the_tolerance_is_a_failure():
     steps = symilc.StepPolicy(max_substeps=16, method="rk4")
     result = symilc.simulate(_stiff_problem(-100.0), None, steps=steps)
     assert not result.success and "too stiff for explicit RK4" in result.message and "max_substeps" in result.message
-    auto = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(max_substeps=24))
-    assert auto.success and auto.steps.implicit and auto.steps.substeps <= 24
+    auto = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(max_substeps=48))
+    assert auto.success and auto.steps.implicit and auto.steps.substeps <= 48
     assert np.max(np.abs(auto.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-8
     loose = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(tolerance=1e-4, max_substeps=16))
     assert loose.success and loose.steps.substeps <= 16 and not loose.steps.implicit
