@@ -20,6 +20,9 @@ for its first stage, so the step that ends at t = tau sees the history's h(0) an
 The number of RK4 steps per sample interval (``substeps``) is chosen from the plant's stiffness and a
 stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
 the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
+A plant too stiff for RK4 within ``StepPolicy.max_substeps`` takes the implicit Radau IIA step instead
+(``symilc.implicit``; the fixed build only), and every RK4 trial is re-checked at the states it visited
+(``stepping.stability_along``): one that left RK4's stability region is refused, naming the time.
 
 Two builds of one trial, chosen automatically:
 
