@@ -107,11 +107,12 @@ from symilc.stepping import (
     StepPolicy,
     choose_step,
     excitation,
-    jacobian_bound,
     jacobian_spectra,
     mode_error,
     modes_of,
+    parameter_box,
     richardson,
+    safe_radius,
     stability_along,
 )
 
@@ -1237,8 +1238,10 @@ class _Jacobians:
 
     CHUNK = 512
 
-    def __init__(self, problem):
+    def __init__(self, problem, safe: float = 0.0):
         plant = problem.plant
+        self.safe = safe   # a trial within this in every state entry, parameters in their box, cannot leave
+        self.box = parameter_box(plant)
         A, Ad = ca.jacobian(plant.f + plant.w, plant.x), ca.jacobian(plant.f, plant.x_tau)
         inputs = [plant.t, plant.x, plant.x_tau, plant.p]
         self.jacobians = ca.Function("symilc_recheck", inputs, [ca.densify(A), ca.densify(Ad)])
@@ -1247,6 +1250,13 @@ class _Jacobians:
         self.bound_function = compile_function(mapped) or mapped
         self.n, self.n_p = plant.n, len(plant.parameters)
         self._local = threading.local()
+
+    def needed(self, x: np.ndarray, params: np.ndarray) -> bool:
+        """Whether trials with states ``x`` and parameters ``params`` need the re-check: not when every
+        state entry stays within ``safe`` and the parameters in their box (``stepping.safe_radius``)."""
+        if not np.abs(x).max() <= self.safe:   # NaN: not inside
+            return True
+        return bool(params.size) and not (np.all(params >= self.box[0]) and np.all(params <= self.box[1]))
 
     def bound(self, t, x, xd, p) -> np.ndarray:
         """||A||_inf + ||A_tau||_inf at the points (t (M,), x (M, n), x_tau (M, n), p (M, n_p))."""
@@ -1287,7 +1297,9 @@ def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
     implicit step (A-stable), a discrete plant, a refused choice, Jacobians that depend on neither x nor
     x(t - tau) (the probe saw them at every sample time and corner of the parameter box), and Jacobians
     bounded inside the region for every state (``stepping.jacobian_bound``: interval arithmetic on f
-    and w). Decided once per problem object and choice."""
+    and w). Where they are so bounded only within a state radius (``stepping.safe_radius``), a trial
+    that stays within it is not re-checked either (``_Jacobians.needed``). Decided once per problem
+    object and choice."""
     key = (id(problem), id(choice))
     entry = _RECHECKS.get(key)
     if entry is not None and entry[0] is problem and entry[1] is choice:
@@ -1299,8 +1311,9 @@ def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
             or not ca.depends_on(ca.vertcat(ca.vec(ca.jacobian(plant.f + plant.w, plant.x)),
                                             ca.vec(ca.jacobian(plant.f, plant.x_tau))), states)):
         h = problem.sample_time / choice.substeps
-        if not h * jacobian_bound(problem, choice.policy.state_limit) <= STABLE:
-            checker = _Jacobians(problem)
+        safe = safe_radius(problem, STABLE / h, choice.policy.state_limit)
+        if safe < choice.policy.state_limit:
+            checker = _Jacobians(problem, safe if plant.history is None else 0.0)   # a history's values are not x
     with _LOCK:
         _RECHECKS[key] = (problem, choice, checker)
         while len(_RECHECKS) > 4 * _KEPT:
@@ -1408,7 +1421,7 @@ class TrialSimulator:
             args.insert(2, np.array([tau]))
         x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
         result = _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
-        if self.jacobians is not None and result.success:
+        if self.jacobians is not None and result.success and self.jacobians.needed(result.x, params):
             return self._rechecked([result], params[None, :])[0]
         return result
 
@@ -1491,7 +1504,7 @@ class TrialSimulator:
             _compiled_trial(p, self.substeps, None).call_batch(
                 K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
         results = _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
-        if self.jacobians is None:
+        if self.jacobians is None or not self.jacobians.needed(x_all, args[2]):
             return results
         return self._rechecked(results, args[2] if per_trial[2] else args[2][None, :])
 

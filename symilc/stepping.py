@@ -459,23 +459,51 @@ def interval_bounds(function: ca.Function, boxes: list[tuple[np.ndarray, np.ndar
     return outs
 
 
-def jacobian_bound(problem, state_bound: float) -> float:
+def parameter_box(plant) -> tuple[np.ndarray, np.ndarray]:
+    """The parameters' box (lower, upper), widened to hold the nominal values."""
+    params = [par.bounds for par in plant.parameters]
+    nominal = np.asarray(plant.nominal_params, dtype=float).reshape(-1)
+    if not params:
+        return nominal, nominal
+    return (np.array([min(b[0], v) for b, v in zip(params, nominal)]),
+            np.array([max(b[1], v) for b, v in zip(params, nominal)]))
+
+
+def jacobian_bound(problem, state_bound: float, function: ca.Function | None = None) -> float:
     """An upper bound of ||A||_inf + ||A_tau||_inf over every t in [0, T], every state and delayed state
     within ``state_bound`` (per entry; the plant's own bound where it declares a smaller one) and every
-    parameter in its box: it bounds rho(A) + rho(A_tau) along any trial. inf where the interval
-    arithmetic of ``interval_bounds`` cannot bound an entry."""
+    parameter in its box (``parameter_box``): it bounds rho(A) + rho(A_tau) along any trial that stays
+    there. inf where the interval arithmetic of ``interval_bounds`` cannot bound an entry. ``function``:
+    the Jacobians' Function from an earlier call (``bound_function``)."""
     plant = problem.plant
     n = plant.n
     limit = np.full(n, float(state_bound)) if plant.state_bound is None else np.minimum(plant.state_bound, state_bound)
-    jac = ca.Function("symilc_bound", [plant.t, plant.x, plant.x_tau, plant.p],
-                      [ca.densify(ca.jacobian(plant.f + plant.w, plant.x)), ca.densify(ca.jacobian(plant.f, plant.x_tau))])
-    params = [par.bounds for par in plant.parameters]
-    nominal = np.asarray(plant.nominal_params, dtype=float).reshape(-1)
-    p_low = np.array([min(b[0], v) for b, v in zip(params, nominal)]) if params else nominal
-    p_high = np.array([max(b[1], v) for b, v in zip(params, nominal)]) if params else nominal
-    boxes = [(np.zeros(1), np.full(1, float(problem.horizon))), (-limit, limit), (-limit, limit), (p_low, p_high)]
+    jac = bound_function(plant) if function is None else function
+    boxes = [(np.zeros(1), np.full(1, float(problem.horizon))), (-limit, limit), (-limit, limit), parameter_box(plant)]
     total = 0.0
     for entries in interval_bounds(jac, boxes):
         size = np.abs(entries).max(axis=1).reshape(n, n, order="F")   # column-major entries
         total += float(size.sum(axis=1).max())
     return total
+
+
+def bound_function(plant) -> ca.Function:
+    """(t, x, x_tau, p) -> (A, A_tau), dense: what ``jacobian_bound`` bounds."""
+    return ca.Function("symilc_bound", [plant.t, plant.x, plant.x_tau, plant.p],
+                       [ca.densify(ca.jacobian(plant.f + plant.w, plant.x)), ca.densify(ca.jacobian(plant.f, plant.x_tau))])
+
+
+def safe_radius(problem, speed: float, state_limit: float, steps: int = 40) -> float:
+    """The largest R <= ``state_limit`` (to within a few percent) with ``jacobian_bound(problem, R)`` <=
+    ``speed``: every trial whose states stay within R in every entry (and parameters in their box) keeps
+    rho(A) + rho(A_tau) <= speed. 0 when no R > 1e-6 does. Bisection in log(R); the bound grows with R."""
+    function = bound_function(problem.plant)
+    if jacobian_bound(problem, state_limit, function) <= speed:
+        return float(state_limit)
+    low, high = math.log(1e-6), math.log(state_limit)
+    if not jacobian_bound(problem, math.exp(low), function) <= speed:
+        return 0.0
+    for _ in range(steps):
+        mid = (low + high) / 2
+        low, high = (mid, high) if jacobian_bound(problem, math.exp(mid), function) <= speed else (low, mid)
+    return math.exp(low)

@@ -174,6 +174,19 @@ def test_a_trajectory_that_leaves_the_stability_region_is_refused_naming_the_tim
     assert [r.success for r in batch] == [True, False, True] and batch[1].message == result.message
 
 
+def test_the_safe_radius_is_the_closed_form_of_the_interval_bound():
+    """||A||_inf + ||A_tau||_inf of the stiffening plant within |x| <= R is 1 + 3000 R^2 (row 2: 2000 R^2 + 1 + 1000
+    R^2): the largest R keeping h times it <= 2.5 at h = dT / 6, and no trial within it is re-checked."""
+    problem = _leaving_problem()
+    h = problem.sample_time / 6
+    assert stepping.jacobian_bound(problem, 0.2) == pytest.approx(1 + 3000 * 0.04)
+    radius = stepping.safe_radius(problem, stepping.STABLE / h, 1e50)
+    assert radius == pytest.approx(np.sqrt((stepping.STABLE / h - 1) / 3000), rel=1e-6)
+    checker = _Jacobians(problem, radius)
+    assert not checker.needed(np.full((3, 2), 0.9 * radius), np.zeros(0)) and checker.needed(np.full(2, 1.1 * radius),
+                                                                                              np.zeros(0))
+
+
 def test_the_recheck_finds_the_first_sample_outside():
     """stability_along against the closed form h (1 + 1000 x1^2) at the states of two trials."""
     problem = _leaving_problem()
