@@ -20,6 +20,9 @@ for its first stage, so the step that ends at t = tau sees the history's h(0) an
 The number of RK4 steps per sample interval (``substeps``) is chosen from the plant's stiffness and a
 stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
 the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
+A plant too stiff for RK4 within ``StepPolicy.max_substeps`` takes the implicit Radau IIA step instead
+(``symilc.implicit``; the fixed build only), and every RK4 trial is re-checked at the states it visited
+(``stepping.stability_along``): one that left RK4's stability region is refused, naming the time.
 
 Two builds of one trial, chosen automatically:
 
@@ -73,6 +76,7 @@ Contract for derived functions (sensitivities, Jacobians):
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import hashlib
 import math
 import os
@@ -93,13 +97,28 @@ import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
-from symilc.stepping import StepChoice, StepPolicy, choose_substeps, excitation, jacobian_spectra, mode_error, modes_of
+from symilc.stepping import (
+    MARGIN,
+    STABLE,
+    StepChoice,
+    StepPolicy,
+    choose_step,
+    excitation,
+    jacobian_spectra,
+    mode_error,
+    modes_of,
+    parameter_box,
+    richardson,
+    safe_radius,
+    stability_along,
+)
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-11"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-12"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -150,16 +169,18 @@ def _same(a: tuple, b: tuple) -> bool:
     return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
-def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True) -> str:
+def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True,
+              method: ImplicitStep | None = None) -> str:
     """The cache key of a trial: a hash of the plant's expressions and of N, dT, T, the delay bounds,
     the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay).
     ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
-    horizon at one sample time (its time tables are run-time data).
+    horizon at one sample time (its time tables are run-time data). ``method`` None: the RK4 step; a
+    ``ImplicitStep``: the implicit step (``symilc.implicit``).
 
     Computed from the model, never from a built graph; remembered per problem object while nothing
     it depends on changes.
     """
-    options = (int(substeps), None if delay is None else float(delay), bool(horizon))
+    options = (int(substeps), None if delay is None else float(delay), bool(horizon), method)
     token = _token(problem)
     with _LOCK:
         entry = _PROBLEM_KEYS.get(id(problem))
@@ -176,13 +197,15 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
                      *(["discrete"] if plant.discrete else []),
                      *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                      f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
-                     "sweep" if delay is None else f"fixed {options[1]!r}"]
+                     "sweep" if delay is None else f"fixed {options[1]!r}",
+                     *([] if method is None else [f"implicit {method.iterations} {method.accuracy!r} {method.levels}"])]
             key = entry[2][options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
     return key
 
 
 # --- the trial Functions -------------------------------------------------------------------------------
-def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca.Function:
+def trial_function(problem, delay: float | None = None, substeps: int = 6,
+                   method: ImplicitStep | None = None) -> ca.Function:
     """The uncompiled trial Function (see the module docstring for its inputs and outputs).
 
     Parameters
@@ -193,6 +216,8 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca
     substeps : int
         Sweep build: uniform RK4 steps per sample interval before the two cut nodes. Fixed build: the
         longest step is dT / substeps.
+    method : ImplicitStep, optional
+        The implicit Radau IIA step so configured (``symilc.implicit``; fixed build only); default RK4.
 
     Returns
     -------
@@ -205,8 +230,15 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6) -> ca
             raise SymilcValueError("delay", "is None for a discrete-time plant", "give the delay: d = tau / dT samples")
         return _discrete_trial(p, p.check_delay(delay))
     if delay is None:
+        _sweep_only_rk4(method)
         return _sweep_trial(p, int(substeps))
-    return _fixed_trial(p, int(substeps), p.check_delay(delay))
+    return _fixed_trial(p, int(substeps), p.check_delay(delay), method)
+
+
+def _sweep_only_rk4(method: ImplicitStep | None) -> None:
+    if method is not None:
+        raise SymilcValueError("build", "is the sweep build, which has no implicit step",
+                               "use the fixed build (build='auto' or 'fixed'): one per delay")
 
 
 def _discrete_trial(problem, delay: float) -> ca.Function:
@@ -401,9 +433,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
-def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2) -> tuple[list[float], list[float]]:
+def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int = 2,
+               levels: int = 0) -> tuple[list[float], list[float]]:
     """Step starts and lengths in one sample interval: cut at 0 and at k tau mod dT for k = 1 ..
-    ``multiples``; each piece between the cuts in ceil(length / (dT / substeps)) equal steps."""
+    ``multiples``; each piece between the cuts in ceil(length / h) equal steps, h = dT / substeps,
+    after ``levels`` graded ones from the cut, h / 2^levels, ..., h / 2, where the piece has room
+    (``implicit.graded_levels``)."""
     dT, eps = sample_time, 1e-9 * sample_time
     cuts = [0.0]
     for k in range(1, multiples + 1):
@@ -413,6 +448,13 @@ def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int =
     edges = sorted(cuts) + [dT]
     starts, lengths = [], []
     for a, b in zip(edges, edges[1:]):
+        for level in range(levels, 0, -1):   # graded from the cut
+            step = dT / substeps / 2**level
+            if a + 2 * step >= b:
+                break
+            starts.append(a)
+            lengths.append(step)
+            a += step
         k = max(1, math.ceil((b - a) * substeps / dT - 1e-9))
         starts += [a + q * (b - a) / k for q in range(k)]
         lengths += [(b - a) / k] * k
@@ -457,8 +499,13 @@ def _hermite(data, theta: float, h: float, n: int):
     return sum(terms[1:], terms[0])
 
 
-def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
+def _fixed_layout(problem, substeps: int, delay: float, stages: tuple[float, ...] = (0.5, 1.0),
+                  levels: int = 0) -> _FixedLayout:
     """The fixed build's grid in one sample interval, its lookups and which time-only terms are tables.
+
+    ``stages``: the fractions of a step where its stages read the right-hand side after the step's
+    start (RK4: 1/2 and 1; the implicit step: its nodes), the last one 1 (the step's end); ``levels``
+    grades the steps after every cut (``fixed_grid``).
 
     A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, x'' at 2 tau
     and the third derivative at 3 tau, so the grid is cut at all three (else at tau and 2 tau, where the input jumps
@@ -466,16 +513,17 @@ def _fixed_layout(problem, substeps: int, delay: float) -> _FixedLayout:
     (``restarts``) where its end stages read from the left."""
     plant = problem.plant
     jumps = plant.history is not None
-    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2)
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2, levels)
     dT = problem.sample_time
-    offsets = [0.0] + [o for a, h in zip(starts, lengths) for o in (a + h / 2, a + h)]  # stage times in an interval
-    located = [_locate(s, max(0, (k - 1) // 2), delay, dT, starts, lengths, left=k > 0 and k % 2 == 0)
+    per = len(stages)
+    offsets = [0.0] + [a + c * h for a, h in zip(starts, lengths) for c in stages]  # stage times in an interval
+    located = [_locate(s, max(0, (k - 1) // per), delay, dT, starts, lengths, left=k > 0 and k % per == 0)
                for k, s in enumerate(offsets)]
     restarts = {}
-    if jumps:  # step j >= 1 starts where step j - 1 ends (stage 2 j): its own lookup when that reads elsewhere
+    if jumps:  # step j >= 1 starts where step j - 1 ends (stage per j): its own lookup when that reads elsewhere
         for j in range(1, len(starts)):
             right = _locate(starts[j], j, delay, dT, starts, lengths)
-            if right != located[2 * j]:
+            if right != located[per * j]:
                 restarts[j] = right
     n_p = len(plant.parameters)
     everything = located + list(restarts.values())
@@ -498,13 +546,15 @@ class _FixedLayout:
     table_v: bool
 
 
-def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
+def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> _FixedParts:
+    """The fixed build's pieces with RK4 steps, or with ``method`` the implicit Radau IIA steps."""
     plant = problem.plant
     n, m = plant.n, plant.m
     dT = problem.sample_time
     n_p = len(plant.parameters)
     fn = plant.functions()
-    layout = _fixed_layout(problem, substeps, delay)
+    layout = (_fixed_layout(problem, substeps, delay) if method is None else
+              _fixed_layout(problem, substeps, delay, NODES, method.levels))
     starts, lengths, offsets, located, lags = layout.starts, layout.lengths, layout.offsets, layout.located, layout.lags
     table_B, table_w = layout.table_B, layout.table_w
     S = len(starts)
@@ -549,18 +599,27 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
-    d = rhs(0, x)
-    for j, h in enumerate(lengths):
-        mid, end = 1 + 2 * j, 2 + 2 * j
-        k1 = d
-        k2 = rhs(mid, x + h / 2 * k1)
-        k3 = rhs(mid, x + h / 2 * k2)
-        k4 = rhs(end, x + h * k3)
-        x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
-        finished.append(ca.vertcat(x, d, x_new, d_new))
-        # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
-        x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
+    if method is None:
+        d = rhs(0, x)
+        for j, h in enumerate(lengths):
+            mid, end = 1 + 2 * j, 2 + 2 * j
+            k1 = d
+            k2 = rhs(mid, x + h / 2 * k1)
+            k3 = rhs(mid, x + h / 2 * k2)
+            k4 = rhs(end, x + h * k3)
+            x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
+            finished.append(ca.vertcat(x, d, x_new, d_new))
+            # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
+            x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
+    else:   # Radau IIA: the step's stages are 1 + 3 j + q; its start is stage 3 j
+        for j, h in enumerate(lengths):
+            z = ca.SX.sym("z", n)
+            J = ca.substitute(ca.jacobian(rhs(3 * j, z), z), z, x)
+            x_new, d_a, d_b = radau_step(lambda q, state, j=j: rhs(1 + 3 * j + q, state), J, x, h,
+                                         method.iterations, method.accuracy)
+            finished.append(ca.vertcat(x, d_a, x_new, d_b))
+            x = x_new
     interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN],
                            [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
 
@@ -642,9 +701,9 @@ class _FixedParts:
     nv: int                # tabulated v entries per sample
 
 
-def _fixed_trial(problem, substeps: int, delay: float) -> ca.Function:
+def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> ca.Function:
     """The fixed build as one MX Function: an explicit loop over the sample intervals."""
-    parts = _fixed_parts(problem, substeps, delay)
+    parts = _fixed_parts(problem, substeps, delay, method)
     plant, N, times = problem.plant, problem.N, problem.timepts
     table = np.array(parts.terms.map(N)(times[:N])).T.reshape(N, parts.rows)
     n, m, r = plant.n, plant.m, plant.r
@@ -911,27 +970,30 @@ _TRIALS: OrderedDict[str, CompiledTrial] = OrderedDict()
 _BATCH_DELAYS = 8  # a batch over at most this many distinct delays runs one fixed build per delay
 
 
-def _library(problem, substeps: int, delay: float | None, compiler: str, derivatives: bool = False) -> Path:
+def _library(problem, substeps: int, delay: float | None, compiler: str, derivatives: bool = False,
+             method: ImplicitStep | None = None) -> Path:
     """The library file of a build: the sweep build's per horizon, the fixed build's (with or without
-    its derivatives) for every horizon."""
+    its derivatives, RK4 or the implicit ``method``) for every horizon."""
     if delay is None:
         key = trial_key(problem, substeps, None)
         return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
-    key = trial_key(problem, substeps, delay, horizon=False)
+    key = trial_key(problem, substeps, delay, horizon=False, method=method)
     name = "symilc_fixed_derivatives" if derivatives else "symilc_fixed"
     return cache_dir() / f"{name}_{_library_key(key, compiler, _FLAGS)}.so"
 
 
-def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None = None) -> CompiledTrial | FixedTrial:
-    """The trial for ``(problem, substeps, delay)`` from memory, else from the disk cache (no graph is
-    built), else built and compiled; on CasADi's VM when no C compiler is found."""
-    key = key or trial_key(problem, substeps, delay)
+def _compiled_trial(problem, substeps: int, delay: float | None, key: str | None = None,
+                    method: ImplicitStep | None = None) -> CompiledTrial | FixedTrial:
+    """The trial for ``(problem, substeps, delay)`` (RK4, or the implicit ``method``) from memory, else
+    from the disk cache (no graph is built), else built and compiled; on CasADi's VM when no C compiler
+    is found."""
+    key = key or trial_key(problem, substeps, delay, method=method)
     compiler = _compiler()
     memory_key = f"{key} {compiler}"
     trial = _TRIALS.get(memory_key)
     if trial is None:
         with _LOCK:
-            trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler)
+            trial = _TRIALS.get(memory_key) or _load_trial(problem, substeps, delay, key, compiler, method)
             _keep(memory_key, trial)
     return trial
 
@@ -943,18 +1005,20 @@ def _keep(memory_key: str, trial) -> None:
         _TRIALS.popitem(last=False)
 
 
-def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None):
+def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None,
+                method: ImplicitStep | None = None):
     if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
         return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay), False)
     library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
+        _sweep_only_rk4(method)
         if library is not None and trusted(library):
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
         function = _sweep_trial(problem, substeps)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
-    return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler)) or \
-        CompiledTrial(_fixed_trial(problem, substeps, delay), False)
+    return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler, method=method)) or \
+        CompiledTrial(_fixed_trial(problem, substeps, delay, method), False)
 
 
 def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
@@ -965,41 +1029,44 @@ def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
     return FixedTrial(library, timepts)
 
 
-def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False) -> FixedTrial | None:
+def _load_fixed(problem, substeps: int, delay: float, compiler: str, derivatives: bool = False,
+                method: ImplicitStep | None = None) -> FixedTrial | None:
     """The compiled fixed build from the disk cache, else built; None when the compiler fails."""
-    library = _library(problem, substeps, delay, compiler, derivatives)
+    library = _library(problem, substeps, delay, compiler, derivatives, method)
     if not trusted(library):
-        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay), derivatives)
+        code = _fixed_source(problem, _fixed_parts(problem, substeps, delay, method), derivatives)
         store_text(library.with_suffix(".c"), code)  # before the library: whoever sees it can build the lanes
         if not _compile_fixed(code, library, compiler, lanes=False):
             return None
     return FixedTrial(library, problem.timepts)
 
 
-def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None:
-    """The fixed build at ``delay`` compiled with its tangent and adjoint loops (``FixedTrial.TANGENT``,
-    ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial; None when no C compiler is found
-    (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
+def fixed_derivatives(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> FixedTrial | None:
+    """The fixed build at ``delay`` (RK4, or the implicit ``method``) compiled with its tangent and adjoint
+    loops (``FixedTrial.TANGENT``, ``FixedTrial.ADJOINT``), kept in memory and on disk like the trial;
+    None when no C compiler is found (then differentiate ``trial_function(problem, delay)`` on CasADi's VM)."""
     compiler = _compiler()
     if compiler is None or problem.plant.discrete:
         return None
-    memory_key = f"{trial_key(problem, substeps, delay)} {compiler} derivatives"
+    memory_key = f"{trial_key(problem, substeps, delay, method=method)} {compiler} derivatives"
     with _LOCK:
         trial = _TRIALS.get(memory_key)
         if trial is None:
-            trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True)
+            trial = _load_fixed(problem, substeps, delay, compiler, derivatives=True, method=method)
             if trial is None:
                 return None
             _keep(memory_key, trial)
     return trial
 
 
-def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
+def _trial_for(problem, substeps: int, tau: float, build: str,
+               method: ImplicitStep | None = None) -> tuple[CompiledTrial | FixedTrial, bool]:
     """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed); ``build``
-    checked by the caller."""
+    checked by the caller; the implicit ``method`` has only the fixed build."""
     if build == "sweep" and not problem.plant.discrete:
+        _sweep_only_rk4(method)
         return _compiled_trial(problem, substeps, None), False
-    return _compiled_trial(problem, substeps, tau), True
+    return _compiled_trial(problem, substeps, tau, method=method), True
 
 
 # --- the step choice: once per problem, policy and given substeps ------------------------------------
@@ -1007,7 +1074,8 @@ _CHOICES: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), policy, giv
 
 
 def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> StepChoice:
-    """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``).
+    """The method (RK4, or the implicit Radau IIA step for a stiff plant) and its steps per sample
+    interval of ``problem``'s trials (``symilc.stepping``).
 
     Chosen from the plant's Jacobians along a probe trial (the problem's u_1, x_1(0) and delay, every
     corner of the parameter box) and the probe's own error, against ``steps``; or, with ``substeps``,
@@ -1067,12 +1135,15 @@ def _parameter_corners(plant) -> list[np.ndarray]:
 def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the
     Jacobians along them and the probe's own error (at 2x its steps, within max_substeps); a probe
-    that blew up is run again at the steps it suggests."""
+    that blew up is run again at the steps it suggests. A chosen implicit step is then held to the
+    tolerance on the probe itself (``_measured_implicit``)."""
     plant, times = p.plant, p.timepts
     if plant.discrete:   # the trial is the recursion x_{i+1} = f(...) itself: there is no integrator step to choose
         return StepChoice(1, False, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True,
                           "discrete time: the trial is the plant's own recursion, no integrator step")
     probe = policy.min_substeps if given is None else given
+    method = trial_method(policy) if policy.method == "implicit" else None   # the step the probe runs with
+    floor = delay_floor(p.sample_time, float(p.delay_bounds[0]))
     corners = _parameter_corners(plant)
     if plant.history is None:
         history = lambda t: np.tile(p.x0, (t.size, 1))  # noqa: E731
@@ -1081,11 +1152,12 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         history = lambda t: np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T  # noqa: E731
     args = [a for a, _ in _inputs(p, p.u0, None, None, True, "zoh", None, None)]
 
-    def states(substeps: int) -> np.ndarray:
-        return _compiled_trial(p, substeps, p.delay).call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
+    def states(substeps: int, method: ImplicitStep | None = None) -> np.ndarray:
+        trial = _compiled_trial(p, substeps, p.delay, method=method)
+        return trial.call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
 
     for _ in range(3):
-        x = states(probe)
+        x = states(probe, method)
         back = times - p.delay
         delayed = np.empty_like(x)
         past = back < 0
@@ -1095,14 +1167,158 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
             delayed[~past, j] = np.interp(back[~past], times, x[:, j])
         eigs, radii = jacobian_spectra(p, x, delayed, corners)
         scale = 1.0
-        if given is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
+        if given is None and method is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
             modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
             scale = excitation(modelled, x, states(2 * probe))
-        choice = choose_substeps(p.sample_time, p.N, eigs, radii, times, policy, given, scale)
-        if given is not None or np.isfinite(x).all() or choice.substeps == probe:
-            return choice
-        probe = choice.substeps
+        choice = choose_step(p.sample_time, p.N, eigs, radii, times, policy, given, scale, floor)
+        chosen = choice_method(choice)
+        if given is not None or np.isfinite(x).all() or (choice.substeps, chosen) == (probe, method):
+            break
+        probe, method = choice.substeps, chosen   # the probe blew up: again with the step it suggests
+    if choice.implicit and choice.ok and given is None:
+        choice = _measured_implicit(choice, states, p.sample_time)
     return choice
+
+
+def _measured_implicit(choice: StepChoice, states, sample_time: float) -> StepChoice:
+    """The implicit choice held to its tolerance on the probe trial itself: the probe's error at m steps
+    by Richardson at order 5 (``stepping.richardson``; from m and 2m steps, or, where 2m passes
+    max_substeps, the error at m/2 from m/2 and m, which bounds it without trusting the order) must be
+    at most tolerance / MARGIN, else m grows by the order's rule, up to max_substeps. This catches what
+    the mode error at the sample times misses (a nonlinear stiff transient between two samples, a
+    Newton iteration short of converging)."""
+    policy, m = choice.policy, choice.substeps
+    goal = policy.tolerance / MARGIN
+    speed = choice.radius + choice.delayed_radius
+    at = lambda q: dataclasses.replace(choice, substeps=q, stability=sample_time / q * speed)  # noqa: E731
+    run = lambda q: states(q, choice_method(at(q)))  # noqa: E731
+
+    def measured_at(q: int) -> float:
+        if 2 * q <= policy.max_substeps:
+            return richardson(run(q), run(2 * q), ORDER)
+        return richardson(run(q // 2), run(q), ORDER) if q >= 2 else math.inf   # m/2's error: at least m's
+
+    while True:
+        measured = measured_at(m)
+        if measured <= goal:
+            chosen = at(m)
+            why = choice.message.partition("; RK4 would need")   # the reason RK4 was not taken, when it was not
+            return dataclasses.replace(chosen, error=max(choice.error, measured), message=(
+                f"implicit {NAME} (order {ORDER}, L-stable), {m} steps per sample (chosen): rho(A) = {choice.radius:.4g}, "
+                f"rho(A_tau) = {choice.delayed_radius:.4g}, h (rho(A) + rho(A_tau)) = {chosen.stability:.3g}, probe error "
+                f"{measured:.2g} (Richardson) <= {policy.tolerance:g} / {MARGIN:g}" + why[1] + why[2]))
+        if m >= policy.max_substeps:
+            break
+        grown = math.ceil(1.2 * m * (measured / goal) ** (1 / ORDER)) if math.isfinite(measured) else 2 * m
+        m = min(policy.max_substeps, max(m + 1, grown))
+    return dataclasses.replace(at(m), ok=False, error=measured, message=(
+        f"the implicit {NAME} step's own error on the probe trial (Richardson) stays above tolerance / {MARGIN:g} = "
+        f"{goal:.2g} up to max_substeps = {policy.max_substeps} (last {measured:.2g}"
+        f"{'' if math.isfinite(measured) else ': its Newton iteration did not converge or the state overflowed'}); "
+        "raise max_substeps or newton_iterations, lower the sample time, or loosen the tolerance"))
+
+
+def trial_method(policy: StepPolicy, levels: int = 0) -> ImplicitStep:
+    """The implicit step under ``policy`` (the ``method`` argument of the builds), its pieces graded over
+    ``levels`` (0: not graded)."""
+    return ImplicitStep(int(policy.newton_iterations), float(policy.newton_accuracy), int(levels))
+
+
+def choice_method(choice: StepChoice) -> ImplicitStep | None:
+    """The builds' ``method`` argument for a step choice: None for RK4, else the implicit step, graded
+    after every cut as the choice says (``StepChoice.graded``)."""
+    return trial_method(choice.policy, choice.graded) if choice.implicit else None
+
+
+class _Jacobians:
+    """A = d(f + w)/dx and A_tau = df/dx(t - tau) at many points: the re-check of RK4's stability region
+    along the trials (``stepping.stability_along``). ``bound`` gives ||A||_inf + ||A_tau||_inf, compiled
+    and mapped over chunks of ``CHUNK`` points; the Jacobians themselves (``__call__``) are needed only
+    where that bound is too large, on CasADi's VM."""
+
+    CHUNK = 512
+
+    def __init__(self, problem, safe: float = 0.0):
+        plant = problem.plant
+        self.safe = safe   # a trial within this in every state entry, parameters in their box, cannot leave
+        self.box = parameter_box(plant)
+        A, Ad = ca.jacobian(plant.f + plant.w, plant.x), ca.jacobian(plant.f, plant.x_tau)
+        inputs = [plant.t, plant.x, plant.x_tau, plant.p]
+        self.jacobians = ca.Function("symilc_recheck", inputs, [ca.densify(A), ca.densify(Ad)])
+        norm = ca.mmax(ca.sum2(ca.fabs(A))) + ca.mmax(ca.sum2(ca.fabs(Ad)))
+        mapped = ca.Function("symilc_recheck_bound", inputs, [norm]).map(self.CHUNK)
+        self.bound_function = compile_function(mapped) or mapped
+        self.n, self.n_p = plant.n, len(plant.parameters)
+        self._local = threading.local()
+
+    def needed(self, x: np.ndarray, params: np.ndarray) -> bool:
+        """Whether trials with states ``x`` and parameters ``params`` need the re-check: not when every
+        state entry stays within ``safe`` and the parameters in their box (``stepping.safe_radius``)."""
+        if not np.abs(x).max() <= self.safe:   # NaN: not inside
+            return True
+        return bool(params.size) and not (np.all(params >= self.box[0]) and np.all(params <= self.box[1]))
+
+    def bound(self, t, x, xd, p) -> np.ndarray:
+        """||A||_inf + ||A_tau||_inf at the points (t (M,), x (M, n), x_tau (M, n), p (M, n_p))."""
+        local = self._local
+        if not hasattr(local, "buffer"):
+            local.buffer = self.bound_function.buffer()
+            local.inputs = [np.zeros(self.CHUNK), np.zeros((self.CHUNK, self.n)), np.zeros((self.CHUNK, self.n)),
+                            np.zeros((self.CHUNK, self.n_p))]
+            local.output = np.zeros(self.CHUNK)
+            buf, _ = local.buffer
+            for i, a in enumerate(local.inputs):     # a C-ordered (CHUNK, k) is CasADi's k x CHUNK
+                buf.set_arg(i, memoryview(a))
+            buf.set_res(0, memoryview(local.output))
+        trigger = local.buffer[1]
+        M = t.size
+        out = np.empty(M)
+        for a in range(0, M, self.CHUNK):
+            b = min(M, a + self.CHUNK)
+            for buffer, values in zip(local.inputs, (t, x, xd, p)):
+                buffer[:b - a] = values[a:b]
+            trigger()
+            out[a:b] = local.output[:b - a]
+        return out
+
+    def __call__(self, t, x, xd, p):
+        """A and A_tau at the points, (M, n, n) each."""
+        n, M = self.n, t.size
+        A, Ad = self.jacobians.map(M)(t[None, :], x.T, xd.T, p.T)
+        # column k n + j of a mapped output is point k's column j
+        return tuple(np.array(J).reshape(n, n, M, order="F").transpose(2, 0, 1) for J in (A, Ad))
+
+
+_RECHECKS: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), id(choice)) -> (problem, choice, _Jacobians or None)
+
+
+def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
+    """What re-checks RK4's stability region along every trial, or None where no trial can leave it: the
+    implicit step (A-stable), a discrete plant, a refused choice, Jacobians that depend on neither x nor
+    x(t - tau) (the probe saw them at every sample time and corner of the parameter box), and Jacobians
+    bounded inside the region for every state (``stepping.jacobian_bound``: interval arithmetic on f
+    and w). Where they are so bounded only within a state radius (``stepping.safe_radius``), a trial
+    that stays within it is not re-checked either (``_Jacobians.needed``). Decided once per problem
+    object and choice."""
+    key = (id(problem), id(choice))
+    entry = _RECHECKS.get(key)
+    if entry is not None and entry[0] is problem and entry[1] is choice:
+        return entry[2]
+    plant = problem.plant
+    checker = None
+    states = ca.vertcat(plant.x, plant.x_tau)
+    if not (plant.discrete or choice.implicit or not choice.ok
+            or not ca.depends_on(ca.vertcat(ca.vec(ca.jacobian(plant.f + plant.w, plant.x)),
+                                            ca.vec(ca.jacobian(plant.f, plant.x_tau))), states)):
+        h = problem.sample_time / choice.substeps
+        safe = safe_radius(problem, STABLE / h, choice.policy.state_limit)
+        if safe < choice.policy.state_limit:
+            checker = _Jacobians(problem, safe if plant.history is None else 0.0)   # a history's values are not x
+    with _LOCK:
+        _RECHECKS[key] = (problem, choice, checker)
+        while len(_RECHECKS) > 4 * _KEPT:
+            _RECHECKS.popitem(last=False)
+    return checker
 
 
 _ZEROS: dict[tuple, np.ndarray] = {}
@@ -1177,7 +1393,9 @@ class TrialSimulator:
         self.problem = check_problem(problem)
         self.choice = step_choice(self.problem, substeps, steps)
         self.substeps = self.choice.substeps
+        self.method = choice_method(self.choice)
         self.state_limit = self.choice.policy.state_limit
+        self.jacobians = _recheck_jacobians(self.problem, self.choice)
 
     @property
     def compiled(self) -> bool:
@@ -1197,11 +1415,41 @@ class TrialSimulator:
             raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
         if not self.choice.ok:
             return self._refused(args[0], tau)
-        trial, fixed = _trial_for(p, self.substeps, tau, build)
+        params = args[2]
+        trial, fixed = _trial_for(p, self.substeps, tau, build, self.method)
         if not fixed:
             args.insert(2, np.array([tau]))
         x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
-        return _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+        result = _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+        if self.jacobians is not None and result.success and self.jacobians.needed(result.x, params):
+            return self._rechecked([result], params[None, :])[0]
+        return result
+
+    def _rechecked(self, results: list[SimulationResult], params: np.ndarray) -> list[SimulationResult]:
+        """``results`` with every trial that left RK4's stability region refused (``stepping.stability_along``)."""
+        out = list(results)
+        for tau in {r.delay for r in results}:
+            rows = [k for k, r in enumerate(results) if r.delay == tau and r.success]
+            if not rows:
+                continue
+            states = np.stack([results[k].x for k in rows])
+            first = stability_along(self.problem, self.choice, states, params[rows] if len(params) > 1 else
+                                    np.repeat(params, len(rows), axis=0), tau, self.jacobians)
+            for k, i in zip(rows, first):
+                if i >= 0:
+                    out[k] = self._left_region(results[k], int(i))
+        return out
+
+    def _left_region(self, result: SimulationResult, i: int) -> SimulationResult:
+        """The trial refused: its state left RK4's stability region at sample ``i``."""
+        c = self.choice
+        t = result.timepts[i]
+        need = "" if c.policy.method == "rk4" else "; the implicit step (method 'implicit') has no such bound"
+        message = (f"trial refused at t = {t:.4g}: the trajectory left RK4's stability region there (h (rho(A) + "
+                   f"rho(A_tau)) > {STABLE} at x({t:.4g}) = {_fmt_vec(result.x[i])}, with {c.substeps} steps per "
+                   f"sample chosen along the probe trial); give more substeps{need}")
+        nan = np.full_like(result.x, np.nan), np.full_like(result.y, np.nan)
+        return SimulationResult(result.timepts, *nan, result.u, result.delay, False, message, c)
 
     def _refused(self, u, tau: float) -> SimulationResult:
         """The trial not run: its step cannot be trusted (``self.choice.message`` says why)."""
@@ -1237,14 +1485,17 @@ class TrialSimulator:
             return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        if build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
+        if build == "sweep":
+            _sweep_only_rk4(self.method)
+        if build == "fixed" or plant.discrete or self.method is not None or \
+                (build == "auto" and distinct.size <= _BATCH_DELAYS):
             for tau in distinct:  # one fixed build per delay
                 rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
                 part = [a[rows] if f else a for a, f in zip(args, per_trial)]
                 count = K if distinct.size == 1 else rows.size
                 xs, ys = (x_all, y_all) if distinct.size == 1 else (np.empty((count, *x_all.shape[1:])),
                                                                       np.empty((count, *y_all.shape[1:])))
-                _compiled_trial(p, self.substeps, float(tau)).call_batch(
+                _compiled_trial(p, self.substeps, float(tau), method=self.method).call_batch(
                     count, [np.ascontiguousarray(a) for a in part], per_trial, (xs, ys), simd)
                 if distinct.size > 1:
                     x_all[rows], y_all[rows] = xs, ys
@@ -1252,7 +1503,10 @@ class TrialSimulator:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
             _compiled_trial(p, self.substeps, None).call_batch(
                 K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
-        return _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
+        results = _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
+        if self.jacobians is None or not self.jacobians.needed(x_all, args[2]):
+            return results
+        return self._rechecked(results, args[2] if per_trial[2] else args[2][None, :])
 
 
 def _bound(p, limit: float) -> np.ndarray:

@@ -27,19 +27,33 @@ over E at m; at most 1, and 1 when the probe is not finite.
 ``choose_substeps`` picks the smallest m in [min_substeps, max_substeps] whose step keeps
 h (rho(A) + rho(A_tau)) <= STABLE and excitation E <= tolerance / MARGIN (the rest of the tolerance
 is left for what E leaves out); when none does, the choice is not ``ok`` and says why.
+
+The implicit step (``symilc.implicit``, Radau IIA of order 5, L-stable) has the same mode error E with
+its own stability function R(z) in place of RK4's, and no stability bound: every decaying mode stays
+decaying. ``choose_step`` takes it when RK4 would need more than ``max_substeps`` (policy method
+"auto"), or always (method "implicit"); its steps are at most tau1 long (``implicit.delay_floor``),
+so that the delayed state is read from finished steps, and it counts E at excitation 1 (the probe's
+Richardson estimate is RK4's).
+
+Along every trial, ``stability_along`` re-checks RK4's bound h (rho(A) + rho(A_tau)) <= STABLE at the
+states the trial visited (the probe only saw its own): a trial that left the region is refused with
+the time where it did.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from symilc import implicit
 from symilc.errors import SymilcValueError
 
 STABLE = 2.5  # |h| (rho(A) + rho(A_tau)) at most this: inside RK4's stability region with a margin
+METHODS = ("auto", "rk4", "implicit")
 MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left for what E leaves out (the
               # delayed term's forcing, the Hermite interpolation of x(t - tau), input jumps)
 
@@ -61,12 +75,21 @@ class StepPolicy:
         A state entry beyond this (in absolute value) stops the trial as diverged, also when the
         plant declares no state bound. The default lies past any physical state, so that a
         divergence can still be measured far out, and stops a trial long before overflow.
+    method : str
+        "auto" (RK4, or the implicit Radau IIA step when RK4 would need more than ``max_substeps``),
+        "rk4" (explicit only: a plant too stiff for it fails with a message) or "implicit" (always
+        Radau IIA, ``symilc.implicit``).
+    newton_iterations : int
+        Simplified Newton steps per implicit step (at least 2: the last one measures convergence,
+        which must reach ``tolerance`` / 100 relative to 1 + |x|, or the trial stops there).
     """
 
     tolerance: float = 1e-8
     min_substeps: int = 6
     max_substeps: int = 128
     state_limit: float = 1e50
+    method: str = "auto"
+    newton_iterations: int = 4
 
     def __post_init__(self):
         if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
@@ -80,24 +103,38 @@ class StepPolicy:
                                    "give max_substeps >= min_substeps")
         if not (isinstance(self.state_limit, (int, float)) and self.state_limit > 0):
             raise SymilcValueError("state_limit", f"is {self.state_limit!r}", "give a positive number, e.g. 1e50")
+        if self.method not in METHODS:
+            raise SymilcValueError("method", f"is {self.method!r}", f"use one of {', '.join(METHODS)}")
+        iterations = self.newton_iterations
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 2:
+            raise SymilcValueError("newton_iterations", f"is {iterations!r}",
+                                   "give a whole number >= 2 (the last Newton step measures convergence)")
+
+    @property
+    def newton_accuracy(self) -> float:
+        """The last Newton increment an implicit step may leave, relative to 1 + |x|."""
+        return self.tolerance / 100
 
 
 @dataclass(frozen=True)
 class StepChoice:
-    """The RK4 steps of a trial and why: recorded in every SimulationResult.
+    """The integrator steps of a trial and why: recorded in every SimulationResult.
 
     Attributes
     ----------
-    substeps : the RK4 steps per sample interval used (before the cuts at k tau mod dT)
+    substeps : the steps per sample interval used (before the cuts at k tau mod dT)
     chosen : True when symilc chose them, False when the caller gave them (then only checked)
     radius, delayed_radius : the largest rho(A) and rho(A_tau) found along the probe trajectory
     stiff_time : the time of the probe where rho(A) is largest
-    stability : h (rho(A) + rho(A_tau)) with h = dT / substeps; at most STABLE for a stable step
+    stability : h (rho(A) + rho(A_tau)) with h = dT / substeps; at most STABLE for a stable RK4 step (the
+        stiffness per step; any value for the implicit step)
     excitation : the factor on E measured on the probe (module docstring)
     error : the largest mode error E times the excitation at these substeps
     policy : the StepPolicy it was chosen (or checked) against
     ok : the step is stable and (for a chosen step) E <= tolerance / 2 (``MARGIN``)
     message : one line saying so, or what to change
+    method : "rk4" (explicit) or "implicit" (Radau IIA, ``symilc.implicit``)
+    graded : the implicit step's graded levels after every cut (``implicit.graded_levels``; 0 for RK4)
     """
 
     substeps: int
@@ -111,6 +148,13 @@ class StepChoice:
     policy: StepPolicy
     ok: bool
     message: str
+    method: str = "rk4"
+    graded: int = 0
+
+    @property
+    def implicit(self) -> bool:
+        """Whether the trial takes the implicit Radau IIA step."""
+        return self.method == "implicit"
 
 
 def jacobian_spectra(problem, states: np.ndarray, delayed: np.ndarray, params: list[np.ndarray]):
@@ -145,16 +189,25 @@ def jacobian_spectra(problem, states: np.ndarray, delayed: np.ndarray, params: l
     return np.array(eigs), np.array(radii)
 
 
-def mode_error(mu: np.ndarray, sample_time: float, substeps: int, samples: int) -> float:
-    """The largest E(mu, m) over the modes ``mu`` (module docstring) at m = ``substeps``, over ``samples`` samples."""
+def rk4_factor(z: np.ndarray) -> np.ndarray:
+    """RK4's R(z): one step's factor on a mode x' = mu x, z = mu h."""
+    return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+
+
+FACTORS = {"rk4": rk4_factor, "implicit": implicit.stability_function}
+
+
+def mode_error(mu: np.ndarray, sample_time: float, substeps: int, samples: int, method: str = "rk4") -> float:
+    """The largest E(mu, m) over the modes ``mu`` (module docstring) at m = ``substeps``, over ``samples``
+    samples, for the step ``method`` ("rk4" or "implicit")."""
     mu = np.asarray(mu, dtype=complex).ravel()
     mu = mu[np.isfinite(mu)]
     if mu.size == 0:
         return 0.0
     z = mu * sample_time / substeps
     i = np.arange(1, samples + 1)[:, None]
-    with np.errstate(over="ignore", invalid="ignore"):
-        R = (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** substeps          # one sample interval
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        R = FACTORS[method](z) ** substeps          # one sample interval
         err = np.abs(R ** i - np.exp(mu * sample_time * i))
     err = np.where(np.isfinite(err), err, np.inf)
     return float(err.max())
@@ -167,8 +220,15 @@ def excitation(modes_error: float, x_m: np.ndarray, x_2m: np.ndarray) -> float:
         return 1.0
     if np.abs(x_2m - x_2m[0]).max() <= 1e-12 * max(1.0, np.abs(x_2m[0]).max()):
         return 1.0  # a probe that stays put says nothing about the modes
-    measured = float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) * 16 / 15
-    return min(1.0, measured / modes_error)
+    return min(1.0, richardson(x_m, x_2m, 4) / modes_error)
+
+
+def richardson(x_m: np.ndarray, x_2m: np.ndarray, order: int) -> float:
+    """The error of a trial at m steps from the same trial at 2m, for a method of ``order``:
+    max |x_m - x_2m| / (1 - 2^-order), relative where |x| > 1; inf when either is not finite."""
+    if not (np.isfinite(x_m).all() and np.isfinite(x_2m).all()):
+        return math.inf
+    return float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) / (1 - 2.0**-order)
 
 
 def modes_of(eigs: np.ndarray) -> np.ndarray:
@@ -183,23 +243,38 @@ def modes_of(eigs: np.ndarray) -> np.ndarray:
 
 def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_radii: np.ndarray,
                     times: np.ndarray, policy: StepPolicy, given: int | None = None,
-                    scale: float = 1.0) -> StepChoice:
-    """The RK4 steps per sample for the modes ``eigs`` (P, N+1, n) and delayed radii (P, N+1) found
+                    scale: float = 1.0, method: str = "rk4", floor: int = 1) -> StepChoice:
+    """The steps per sample for the modes ``eigs`` (P, N+1, n) and delayed radii (P, N+1) found
     along a trajectory at ``times``, the mode error scaled by ``scale`` (``excitation``); ``given``
-    checks a caller's number instead of choosing one."""
+    checks a caller's number instead of choosing one. ``method`` "rk4" keeps inside RK4's stability
+    region; "implicit" (Radau IIA, no stability bound) takes at least ``floor`` steps (the delay bound)."""
     modes = modes_of(eigs)
     radius_t = np.where(np.isfinite(eigs), np.abs(eigs), 0.0).max(axis=(0, 2))   # per sample time
     radius = float(radius_t.max())
     stiff_time = float(times[int(np.argmax(radius_t))])
     delayed = float(np.where(np.isfinite(delayed_radii), delayed_radii, 0.0).max())
     speed = radius + delayed
+    explicit = method == "rk4"
+    name = "RK4" if explicit else f"implicit {implicit.NAME} (order {implicit.ORDER}, L-stable)"
 
     def judged(m: int) -> tuple[float, float]:
-        return sample_time / m * speed, scale * mode_error(modes, sample_time, m, samples)
+        return sample_time / m * speed, scale * mode_error(modes, sample_time, m, samples, method)
+
+    def made(m: int, chosen: bool, ok: bool, message: str) -> StepChoice:
+        stability, error = judged(m)
+        graded = 0 if explicit else implicit.graded_levels(stability)
+        return StepChoice(m, chosen, radius, delayed, stiff_time, stability, scale, error, policy, ok, message, method,
+                          graded)
 
     if given is not None:
         m = int(given)
         stability, error = judged(m)
+        if not explicit:
+            ok = m >= floor
+            message = (f"{name}, {m} steps per sample (given): rho(A) = {radius:.4g}, mode error {error:.2g}" if ok else
+                       f"{name} with {m} steps per sample (given) has steps longer than the shortest delay: give at "
+                       f"least {floor} substeps")
+            return made(m, False, ok, message)
         ok = stability <= STABLE
         if ok:
             message = (f"RK4, {m} steps per sample (given): h (rho(A) + rho(A_tau)) = {stability:.3g}, "
@@ -207,12 +282,13 @@ def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_
         else:
             message = (f"RK4 with {m} steps per sample (given) is outside its stability region: "
                        f"h (rho(A) + rho(A_tau)) = {stability:.3g} > {STABLE} (rho(A) = {radius:.4g} at "
-                       f"t = {stiff_time:.4g}); give at least {math.ceil(sample_time * speed / STABLE)} substeps "
-                       "or leave the choice to symilc")
-        return StepChoice(m, False, radius, delayed, stiff_time, stability, scale, error, policy, ok, message)
+                       f"t = {stiff_time:.4g}); give at least {math.ceil(sample_time * speed / STABLE)} substeps, "
+                       "choose the implicit step (method 'implicit') or leave the choice to symilc")
+        return made(m, False, ok, message)
 
-    need_stable = max(policy.min_substeps, math.ceil(sample_time * speed / STABLE - 1e-12))
-    low, found, m = need_stable, None, need_stable
+    need = math.ceil(sample_time * speed / STABLE - 1e-12) if explicit else floor
+    need = max(policy.min_substeps, need)
+    low, found, m = need, None, need
     goal = policy.tolerance / MARGIN
     while m <= policy.max_substeps:          # double until the goal is met, then bisect
         if judged(m)[1] <= goal:
@@ -230,13 +306,204 @@ def choose_substeps(sample_time: float, samples: int, eigs: np.ndarray, delayed_
             else:
                 low = mid + 1
         stability, error = judged(high)
-        message = (f"RK4, {high} steps per sample (chosen): rho(A) = {radius:.4g}, rho(A_tau) = {delayed:.4g}, "
+        message = (f"{name}, {high} steps per sample (chosen): rho(A) = {radius:.4g}, rho(A_tau) = {delayed:.4g}, "
                    f"h (rho(A) + rho(A_tau)) = {stability:.3g}, mode error {error:.2g} <= {policy.tolerance:g} / {MARGIN:g}")
-        return StepChoice(high, True, radius, delayed, stiff_time, stability, scale, error, policy, True, message)
+        return made(high, True, True, message)
 
     m = policy.max_substeps
     stability, error = judged(m)
-    message = (f"the plant is too stiff for explicit RK4 at dT = {sample_time:g}: rho(A) = {radius:.4g} at "
-               f"t = {stiff_time:.4g}, and {m} steps per sample (max_substeps) give a mode error {error:.2g} > "
-               f"tolerance / {MARGIN:g} = {goal:.2g}; lower the sample time, raise max_substeps, or loosen the tolerance")
-    return StepChoice(m, True, radius, delayed, stiff_time, stability, scale, error, policy, False, message)
+    if explicit:
+        message = (f"the plant is too stiff for explicit RK4 at dT = {sample_time:g}: rho(A) = {radius:.4g} at "
+                   f"t = {stiff_time:.4g}, and {m} steps per sample (max_substeps) give a mode error {error:.2g} > "
+                   f"tolerance / {MARGIN:g} = {goal:.2g}; lower the sample time, raise max_substeps, loosen the "
+                   "tolerance, or choose the implicit step (method 'implicit' or 'auto')")
+    elif need > policy.max_substeps:
+        message = (f"{name} needs steps no longer than the shortest delay, {need} per sample at dT = {sample_time:g}, "
+                   f"more than max_substeps = {policy.max_substeps}; raise max_substeps or lower the sample time")
+    else:
+        message = (f"{name} with {m} steps per sample (max_substeps) gives a mode error {error:.2g} > tolerance / "
+                   f"{MARGIN:g} = {goal:.2g} (rho(A) = {radius:.4g} at t = {stiff_time:.4g}); lower the sample time, "
+                   "raise max_substeps or loosen the tolerance")
+    return made(m, True, False, message)
+
+
+def choose_step(sample_time: float, samples: int, eigs: np.ndarray, delayed_radii: np.ndarray,
+                times: np.ndarray, policy: StepPolicy, given: int | None = None, scale: float = 1.0,
+                floor: int = 1) -> StepChoice:
+    """The method and its steps per sample (module docstring): RK4 when it meets the policy within
+    ``max_substeps``, else (policy method "auto", no ``given`` substeps) the implicit step; the
+    policy's method "rk4" or "implicit" forces one. ``floor``: the implicit step's fewest steps."""
+    if policy.method == "implicit":
+        return choose_substeps(sample_time, samples, eigs, delayed_radii, times, policy, given, 1.0, "implicit", floor)
+    explicit = choose_substeps(sample_time, samples, eigs, delayed_radii, times, policy, given, scale)
+    if explicit.ok or policy.method == "rk4" or given is not None:
+        return explicit
+    stiff = choose_substeps(sample_time, samples, eigs, delayed_radii, times, policy, None, 1.0, "implicit", floor)
+    why = (f"; RK4 would need more than {policy.max_substeps} steps per sample (h (rho(A) + rho(A_tau)) = "
+           f"{explicit.stability:.3g} at {explicit.substeps}, mode error {explicit.error:.2g})")
+    return dataclasses.replace(stiff, message=stiff.message + why)
+
+
+def stability_along(problem, choice: StepChoice, states: np.ndarray, params: np.ndarray, delay: float,
+                    jacobians) -> np.ndarray:
+    """Where RK4's step left its stability region along trials: per trial, the first sample time i
+    (or -1) where h (rho(A) + rho(A_tau)) > STABLE at the trial's own state, h = dT / substeps.
+
+    ``states`` (K, N+1, n) are the trials' states, ``params`` (K, n_p) their parameters; the delayed
+    state is the linear interpolant of the samples at t_i - tau (the history before 0). ``jacobians``
+    maps (t (M,), x (M, n), x_tau (M, n), p (M, n_p)) to the stacked A and A_tau, (M, n, n) each, and
+    its ``bound`` to ||A||_inf + ||A_tau||_inf (M,). The cheap bound first (the norms bound the radii),
+    the eigenvalues (decaying modes, as in ``jacobian_spectra``) only where it exceeds STABLE; samples
+    that are not finite are skipped (the divergence check names them)."""
+    K, count, n = states.shape
+    dT = problem.sample_time
+    h = dT / choice.substeps
+    lag = int(math.floor(delay / dT + 1e-9))
+    frac = max(0.0, delay / dT - lag)          # t_i - tau lies frac dT before sample i - lag
+    start = min(count, lag + (frac > 1e-9))     # the first sample whose t_i - tau >= 0
+    delayed = np.empty_like(states)
+    if start:
+        delayed[:, :start] = _history(problem, problem.timepts[:start] - delay, states[:, 0])
+    if start < count:
+        delayed[:, start:] = states[:, start - lag:count - lag]
+        if frac > 1e-9:
+            delayed[:, start:] += frac * (states[:, start - lag - 1:count - lag - 1] - delayed[:, start:])
+    t = np.tile(problem.timepts, K)
+    x, xd = states.reshape(-1, n), delayed.reshape(-1, n)
+    p = np.repeat(params, count, axis=0)
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(xd).all(axis=1)
+    if not finite.all():
+        x, xd = np.where(finite[:, None], x, 0.0), np.where(finite[:, None], xd, 0.0)
+    suspect = np.flatnonzero(finite & ~(h * jacobians.bound(t, x, xd, p) <= STABLE))
+    if suspect.size:
+        A, Ad = jacobians(t[suspect], x[suspect], xd[suspect], p[suspect])
+        ev = np.linalg.eigvals(np.where(np.isfinite(A), A, 0.0))
+        decaying = np.where(ev.real <= 0, np.abs(ev), 0.0).max(axis=1)
+        rd = np.abs(np.linalg.eigvals(np.where(np.isfinite(Ad), Ad, 0.0))).max(axis=1)
+        suspect = suspect[h * (decaying + rd) > STABLE]
+    first = np.full(K, -1)
+    for index in suspect[::-1]:       # the earliest per trial
+        first[index // count] = index % count
+    return first
+
+
+def _history(problem, t: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """The history at the times ``t`` < 0 for trials starting at ``x0`` (K, n): (K, len(t), n)."""
+    plant = problem.plant
+    if plant.history is None:
+        return x0[:, None, :]
+    h_fun = ca.Function("history", [plant.t, plant.p], [plant.history])
+    return np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T[None]
+
+
+def _interval_mul(a, b):
+    products = [x * y if x != 0 and y != 0 else 0.0 for x in a for y in b]   # 0 times an unbounded end is 0
+    return min(products), max(products)
+
+
+def _monotone(fn):
+    return lambda a: (float(fn(a[0])), float(fn(a[1])))
+
+
+_UNBOUNDED = (-math.inf, math.inf)
+_INTERVAL_OPS = {
+    ca.OP_ASSIGN: lambda a: a,
+    ca.OP_ADD: lambda a, b: (a[0] + b[0], a[1] + b[1]),
+    ca.OP_SUB: lambda a, b: (a[0] - b[1], a[1] - b[0]),
+    ca.OP_MUL: _interval_mul,
+    ca.OP_DIV: lambda a, b: _interval_mul(a, (1 / b[1], 1 / b[0])) if b[0] > 0 or b[1] < 0 else _UNBOUNDED,
+    ca.OP_INV: lambda a: (1 / a[1], 1 / a[0]) if a[0] > 0 or a[1] < 0 else _UNBOUNDED,
+    ca.OP_NEG: lambda a: (-a[1], -a[0]),
+    ca.OP_TWICE: lambda a: (2 * a[0], 2 * a[1]),
+    ca.OP_SQ: lambda a: ((min(a[0] ** 2, a[1] ** 2) if a[0] * a[1] > 0 else 0.0), max(a[0] ** 2, a[1] ** 2)),
+    ca.OP_FABS: lambda a: ((min(abs(a[0]), abs(a[1])) if a[0] * a[1] > 0 else 0.0), max(abs(a[0]), abs(a[1]))),
+    ca.OP_SIN: lambda a: (-1.0, 1.0),
+    ca.OP_COS: lambda a: (-1.0, 1.0),
+    ca.OP_TANH: _monotone(math.tanh),
+    ca.OP_ATAN: _monotone(math.atan),
+    ca.OP_ERF: _monotone(math.erf),
+    ca.OP_EXP: _monotone(lambda v: math.exp(min(v, 700.0)) if v < 700 else math.inf),
+    ca.OP_SQRT: lambda a: (math.sqrt(max(a[0], 0.0)), math.sqrt(max(a[1], 0.0))),
+    ca.OP_FMIN: lambda a, b: (min(a[0], b[0]), min(a[1], b[1])),
+    ca.OP_FMAX: lambda a, b: (max(a[0], b[0]), max(a[1], b[1])),
+}
+
+
+def interval_bounds(function: ca.Function, boxes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Bounds (lower, upper) of every output entry of the SX ``function`` over its inputs in the boxes
+    ``boxes`` (one (lower, upper) pair per input), by interval arithmetic over its instructions; an
+    operation without a rule here is unbounded (a safe answer, never a wrong one). Returns one array
+    (n_out_entries, 2) per output (column-major entries)."""
+    work: dict[int, tuple[float, float]] = {}
+    outs = [np.tile([-math.inf, math.inf], (function.nnz_out(k), 1)) for k in range(function.n_out())]
+    for k in range(function.n_instructions()):
+        op, ins, res = function.instruction_id(k), function.instruction_input(k), function.instruction_output(k)
+        if op == ca.OP_CONST:
+            value = float(function.instruction_constant(k))
+            work[res[0]] = (value, value)
+        elif op == ca.OP_INPUT:
+            low, high = boxes[ins[0]]
+            work[res[0]] = (float(low[ins[1]]), float(high[ins[1]]))
+        elif op == ca.OP_OUTPUT:
+            outs[res[0]][res[1]] = work[ins[0]]
+        else:
+            rule = _INTERVAL_OPS.get(op)
+            args = [work[i] for i in ins if i >= 0][:2] if rule is not None else []
+            try:
+                value = rule(*args) if rule is not None else _UNBOUNDED
+            except (OverflowError, ZeroDivisionError, TypeError):
+                value = _UNBOUNDED
+            work[res[0]] = tuple(math.nan if v != v else v for v in value)
+            if any(v != v for v in value):   # inf - inf: unbounded
+                work[res[0]] = _UNBOUNDED
+    return outs
+
+
+def parameter_box(plant) -> tuple[np.ndarray, np.ndarray]:
+    """The parameters' box (lower, upper), widened to hold the nominal values."""
+    params = [par.bounds for par in plant.parameters]
+    nominal = np.asarray(plant.nominal_params, dtype=float).reshape(-1)
+    if not params:
+        return nominal, nominal
+    return (np.array([min(b[0], v) for b, v in zip(params, nominal)]),
+            np.array([max(b[1], v) for b, v in zip(params, nominal)]))
+
+
+def jacobian_bound(problem, state_bound: float, function: ca.Function | None = None) -> float:
+    """An upper bound of ||A||_inf + ||A_tau||_inf over every t in [0, T], every state and delayed state
+    within ``state_bound`` (per entry; the plant's own bound where it declares a smaller one) and every
+    parameter in its box (``parameter_box``): it bounds rho(A) + rho(A_tau) along any trial that stays
+    there. inf where the interval arithmetic of ``interval_bounds`` cannot bound an entry. ``function``:
+    the Jacobians' Function from an earlier call (``bound_function``)."""
+    plant = problem.plant
+    n = plant.n
+    limit = np.full(n, float(state_bound)) if plant.state_bound is None else np.minimum(plant.state_bound, state_bound)
+    jac = bound_function(plant) if function is None else function
+    boxes = [(np.zeros(1), np.full(1, float(problem.horizon))), (-limit, limit), (-limit, limit), parameter_box(plant)]
+    total = 0.0
+    for entries in interval_bounds(jac, boxes):
+        size = np.abs(entries).max(axis=1).reshape(n, n, order="F")   # column-major entries
+        total += float(size.sum(axis=1).max())
+    return total
+
+
+def bound_function(plant) -> ca.Function:
+    """(t, x, x_tau, p) -> (A, A_tau), dense: what ``jacobian_bound`` bounds."""
+    return ca.Function("symilc_bound", [plant.t, plant.x, plant.x_tau, plant.p],
+                       [ca.densify(ca.jacobian(plant.f + plant.w, plant.x)), ca.densify(ca.jacobian(plant.f, plant.x_tau))])
+
+
+def safe_radius(problem, speed: float, state_limit: float, steps: int = 40) -> float:
+    """The largest R <= ``state_limit`` (to within a few percent) with ``jacobian_bound(problem, R)`` <=
+    ``speed``: every trial whose states stay within R in every entry (and parameters in their box) keeps
+    rho(A) + rho(A_tau) <= speed. 0 when no R > 1e-6 does. Bisection in log(R); the bound grows with R."""
+    function = bound_function(problem.plant)
+    if jacobian_bound(problem, state_limit, function) <= speed:
+        return float(state_limit)
+    low, high = math.log(1e-6), math.log(state_limit)
+    if not jacobian_bound(problem, math.exp(low), function) <= speed:
+        return 0.0
+    for _ in range(steps):
+        mid = (low + high) / 2
+        low, high = (mid, high) if jacobian_bound(problem, math.exp(mid), function) <= speed else (low, mid)
+    return math.exp(low)
