@@ -126,16 +126,18 @@ def to_symengine(expr, names: dict):
 
 
 def jitcdde_trial(problem, u, delay: float):
-    """The problem's plant (nominal parameters, w on) in jitcdde with the input as control parameters;
-    returns trial() -> (x at the sample times, step attempts). Expressions are translated from the
-    model's CasADi graph."""
+    """The problem's plant (nominal parameters, w on) in jitcdde with the input and the known inputs (E r, held
+    like u) as control parameters; returns trial() -> (x at the sample times, step attempts). Expressions are
+    translated from the model's CasADi graph."""
     import casadi as ca
     import symengine as se
     from jitcdde import jitcdde, t, y
 
     plant = problem.plant
     n, m = plant.n, plant.m
-    us = se.symbols(" ".join(f"u{j}" for j in range(m))) if m > 1 else [se.Symbol("u0")]
+    us = [se.Symbol(f"u{j}") for j in range(m)]
+    rs = [se.Symbol(f"r{j}") for j in range(plant.known_count)]
+    known = problem.known if plant.known_count else np.zeros((problem.N + 1, 0))
     names = {plant.t.name(): t}
     names.update({plant.x[j].name(): y(j) for j in range(n)})
     names.update({plant.x_tau[j].name(): y(j, t - delay) for j in range(n)})
@@ -147,8 +149,11 @@ def jitcdde_trial(problem, u, delay: float):
         for j in range(m):
             if not B[i, j].is_zero():
                 row = row + to_symengine(B[i, j], names) * us[j]
+        for j in range(plant.known_count):
+            if plant.E[i, j] != 0:
+                row = row + float(plant.E[i, j]) * rs[j]
         f.append(row)
-    dde = jitcdde(f, control_pars=list(us), max_delay=max(delay, 1e-6), verbose=False)
+    dde = jitcdde(f, control_pars=us + rs, max_delay=max(delay, 1e-6), verbose=False)
     here = os.getcwd()
     with tempfile.TemporaryDirectory() as build:  # jitcdde's setuptools build must not read our pyproject
         os.chdir(build)
@@ -164,7 +169,7 @@ def jitcdde_trial(problem, u, delay: float):
         dde.set_integration_parameters(rtol=1e-9, atol=1e-11, first_step=1e-4, max_step=problem.sample_time)
         out, attempts = [np.array(problem.x0)], 0
         for i in range(problem.N):
-            dde.set_parameters(*u[i])
+            dde.set_parameters(*u[i], *known[i])
             dde.adjust_diff(shift_ratio=1e-8)
             target = times[i + 1]
             while target - dde.t > 1e-12:
@@ -212,8 +217,7 @@ def plants_table(rounds: int) -> list[tables.Table]:
         batch_u = np.random.default_rng(1).normal(size=(1000, problem.N + 1, m)) * 0.3
         first = symilc.simulate(problem, u, delay=tau)
         symilc.simulate_batch(problem, batch_u[:8], delay=tau)
-        # jitcdde integrates a continuous-time delay equation; the translation carries no known inputs
-        comparable = not (problem.plant.discrete or problem.plant.known_count)
+        comparable = not problem.plant.discrete   # jitcdde integrates a continuous-time delay equation
         jit = jitcdde_trial(problem, u, tau) if comparable else None
         x_jit = jit()[0] if comparable else None
         single, batch, jit_times = [], [], []
@@ -224,7 +228,7 @@ def plants_table(rounds: int) -> list[tables.Table]:
                 jit_times.append(timed(jit, 1))
         med = [tuple(float(np.median([r[k] for r in v])) for k in (0, 1)) if v else None
                for v in (single, batch, jit_times)]
-        rows.append((name, problem.N, first.steps.substeps, med,
+        rows.append((name, problem.N, "exact" if symilc.simulation.exact_flow(problem) else first.steps.substeps, med,
                      float(np.max(np.abs(first.x - x_jit) / np.maximum(1.0, np.abs(x_jit)))) if comparable else None))
     worst_one = max(r[3][0][1] for r in rows)
     worst_batch = max(r[3][1][1] / cores for r in rows)
@@ -237,8 +241,10 @@ def plants_table(rounds: int) -> list[tables.Table]:
           f"{thousand[0] * 1e3:.1f} / {thousand[1] / cores * 1e3:.1f} ms",
           "-" if jt is None else f"{jt[0] * 1e3:.1f} ms", "-" if jt is None else f"{jt[0] / one[0]:.0f}x",
           "-" if diff is None else f"{diff:.1e}") for name, N, sub, (one, thousand, jt), diff in rows],
-        ("x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|) over the trial; '-': a discrete-time plant or one "
-         "with known inputs, which has no jitcdde counterpart here.",
+        ("x vs jitcdde: max |x - x_jitcdde| / max(1, |x_jitcdde|) over the trial; '-': a discrete-time plant, which "
+         "has no jitcdde counterpart.",
+         "substeps 'exact': a linear time-invariant plant, whose trial is its exact sampled flow (matrix "
+         "exponentials), no RK4 step.",
          f"CPU per core: the batch's CPU time over the {cores} cores it runs on.",
          f"goal one trial <= 50 us: {'met' if worst_one <= 50e-6 else 'MISSED'} (worst CPU {worst_one * 1e6:.0f} us); "
          f"goal 1000 trials <= 20 ms: {'met' if worst_batch <= 20e-3 else 'MISSED'} "

@@ -99,7 +99,7 @@ from symilc.stepping import StepChoice, StepPolicy, choose_substeps, excitation,
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-11"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-13"   # part of every cache key: change it when the generated trial changes
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -135,8 +135,21 @@ class SimulationResult(Result):
         return ax.figure
 
 
-# --- cache keys, before any graph is built ---------------------------------------------------------
-_PROBLEM_KEYS: OrderedDict[int, tuple] = OrderedDict()  # id(problem) -> (problem, token, {options: key})
+# --- per problem: cache keys (before any graph is built), the step choices, the exact-flow test --------
+@dataclass
+class _Known:
+    """What symilc keeps per problem object: its trial keys, its step choices, whether its flow is exact and
+    its known inputs' forcing."""
+
+    problem: object
+    token: tuple
+    keys: dict
+    choices: dict
+    exact: bool | None = None
+    forcing: tuple | None = None   # the known inputs' (E r_i, F r_i), read-only
+
+
+_PROBLEMS: OrderedDict[int, _Known] = OrderedDict()  # id(problem) -> _Known (the one per-problem cache)
 _LOCK = threading.RLock()
 
 
@@ -150,34 +163,74 @@ def _same(a: tuple, b: tuple) -> bool:
     return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
+def _known(problem) -> _Known:
+    """The per-problem entry of ``problem`` (a new one when the object or its plant changed)."""
+    entry = _PROBLEMS.get(id(problem))
+    if entry is not None and entry.problem is problem and _same(entry.token, _token(problem)):
+        return entry
+    with _LOCK:
+        entry = _PROBLEMS.get(id(problem))
+        if entry is None or entry.problem is not problem or not _same(entry.token, _token(problem)):
+            entry = _PROBLEMS[id(problem)] = _Known(problem, _token(problem), {}, {})
+            while len(_PROBLEMS) > 4 * _KEPT:
+                _PROBLEMS.popitem(last=False)
+    return entry
+
+
+def exact_flow(problem) -> bool:
+    """Whether ``problem``'s fixed-build trials are the plant's exact sampled flow instead of RK4.
+
+    True for a continuous-time plant x' = A(p) x + c(p) + B(p) u + dist w(p): f affine in x with a
+    Jacobian free of x, x(t - tau) and t, f(0) free of t, B and w free of x and t, and f free of
+    x(t - tau) unless the delay bounds are both 0 (then x(t - tau) = x). Each sample interval is then
+    x_{i+1} = Phi x_i + Gamma_0 c_i + Gamma_1 c'_i with Phi = e^{A dT} and its integrals (``_exact_parts``),
+    exact for the held input and for the linear hold, whatever the stiffness; the trial does not depend on
+    tau, so one build serves every delay.
+    """
+    entry = _known(problem)
+    if entry.exact is None:
+        entry.exact = _is_exact(problem)
+    return entry.exact
+
+
+def _is_exact(problem) -> bool:
+    plant = problem.plant
+    if plant.discrete:
+        return False
+    if max(abs(float(b)) for b in problem.delay_bounds) > 0 and ca.depends_on(plant.f, plant.x_tau):
+        return False
+    states = ca.vertcat(plant.x, plant.x_tau)
+    moving = ca.vertcat(states, plant.t)
+    at_zero = ca.substitute(plant.f, states, ca.SX.zeros(states.shape))
+    return not (ca.depends_on(ca.jacobian(plant.f, states), moving) or ca.depends_on(at_zero, plant.t)
+                or ca.depends_on(plant.B, moving) or ca.depends_on(plant.w, moving))
+
+
 def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True) -> str:
     """The cache key of a trial: a hash of the plant's expressions and of N, dT, T, the delay bounds,
-    the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay).
+    the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay; a fixed
+    build of an ``exact_flow`` problem depends on neither ``substeps`` nor the delay).
     ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
     horizon at one sample time (its time tables are run-time data).
 
     Computed from the model, never from a built graph; remembered per problem object while nothing
     it depends on changes.
     """
-    options = (int(substeps), None if delay is None else float(delay), bool(horizon))
-    token = _token(problem)
-    with _LOCK:
-        entry = _PROBLEM_KEYS.get(id(problem))
-        if entry is None or entry[0] is not problem or not _same(entry[1], token):
-            entry = _PROBLEM_KEYS[id(problem)] = (problem, token, {})
-            while len(_PROBLEM_KEYS) > 4 * _KEPT:
-                _PROBLEM_KEYS.popitem(last=False)
-        key = entry[2].get(options)
-        if key is None:
-            plant = problem.plant
-            exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
-            model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
-            parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}",
-                     *(["discrete"] if plant.discrete else []),
-                     *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
-                     f"bounds {tuple(map(float, problem.delay_bounds))!r}", f"substeps {options[0]}",
-                     "sweep" if delay is None else f"fixed {options[1]!r}"]
-            key = entry[2][options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
+    exact = delay is not None and exact_flow(problem)
+    options = (None if exact else int(substeps), None if delay is None or exact else float(delay), bool(horizon))
+    entry = _known(problem)
+    key = entry.keys.get(options)
+    if key is None:
+        plant = problem.plant
+        exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
+        model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
+        build = "exact" if exact else ("sweep" if delay is None else f"fixed {options[1]!r}")
+        parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}",
+                 *(["discrete"] if plant.discrete else []),
+                 *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
+                 f"bounds {tuple(map(float, problem.delay_bounds))!r}", *([] if exact else [f"substeps {options[0]}"]),
+                 build]
+        key = entry.keys[options] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:24]
     return key
 
 
@@ -499,6 +552,9 @@ class _FixedLayout:
 
 
 def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
+    """The fixed build's pieces: RK4 on the balanced grid, or the exact flow (``exact_flow``)."""
+    if exact_flow(problem):
+        return _exact_parts(problem)
     plant = problem.plant
     n, m = plant.n, plant.m
     dT = problem.sample_time
@@ -561,7 +617,7 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
         finished.append(ca.vertcat(x, d, x_new, d_new))
         # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
         x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
-    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN],
+    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, ca.SX.sym("constants", 0)],
                            [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
@@ -575,18 +631,81 @@ def _fixed_parts(problem, substeps: int, delay: float) -> _FixedParts:
                                 for a, h in zip(starts, lengths)]) for lag in range(1, lags + 1)]
     history = ca.Function("symilc_history", [x0, P], [ca.densify(h) for h in history])  # the C reads dense segments
 
-    # one sample's output: g(x, t) + dist v(t), v from the table when it depends on t alone
-    Xs, Ts, Vs = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("v", plant.r if layout.table_v else 0)
-    y = fn.g(Ts, Xs, P) + DIST * (Vs if layout.table_v else fn.v(Ts, P))
-    output = ca.Function("symilc_output", [Xs, Ts, Vs, P, DIST], [y])
-
-    # the tables' rows: B(t), w(t) at the stage times of the interval from t_i, and v(t_i)
+    # the tables' rows: B(t), w(t) at the stage times of the interval from t_i
     p0 = plant.nominal_params
     row = ([ca.vec(fn.B(T + off, ca.DM.zeros(n), p0)) for off in offsets] if table_B else []) + \
           ([fn.w(T + off, ca.DM.zeros(n), p0) for off in offsets] if table_w else [])
     terms = ca.Function("symilc_terms", [T], [ca.vertcat(ca.SX(0, 1), *row)])
-    v_term = ca.Function("symilc_v_term", [Ts], [fn.v(Ts, p0) if layout.table_v else ca.SX(0, 1)])
-    return _FixedParts(interval, history, output, terms, v_term, lags, S * 4 * n, rows, Vs.numel())
+    prepare = ca.Function("symilc_prepare", [P], [ca.SX(0, 1)])
+    return _FixedParts(interval, history, prepare, *_output_parts(problem, layout.table_v), terms, lags, S * 4 * n,
+                       rows, 0)
+
+
+def _output_parts(problem, table_v: bool) -> tuple[ca.Function, ca.Function, int]:
+    """One sample's output g(x, t) + dist v(t), v from the table when it depends on t alone (``table_v``);
+    the table's v(t); the number of tabulated v entries."""
+    plant, fn = problem.plant, problem.plant.functions()
+    Xs, Ts, P = ca.SX.sym("x", plant.n), ca.SX.sym("t"), ca.SX.sym("p", len(plant.parameters))
+    Vs, DIST = ca.SX.sym("v", plant.r if table_v else 0), ca.SX.sym("dist")
+    y = fn.g(Ts, Xs, P) + DIST * (Vs if table_v else fn.v(Ts, P))
+    output = ca.Function("symilc_output", [Xs, Ts, Vs, P, DIST], [y])
+    v_term = ca.Function("symilc_v_term", [Ts], [fn.v(Ts, plant.nominal_params) if table_v else ca.SX(0, 1)])
+    return output, v_term, Vs.numel()
+
+
+def _flow_matrices(A: ca.SX, dT: float, squarings: int, degree: int = 12) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """Phi = e^{A dT}, Gamma_0 = int_0^dT e^{A s} ds and Gamma_1 = int_0^dT e^{A (dT - s)} s ds by scaling
+    and squaring: the Taylor series of all three at h = dT / 2^squarings (to ``degree``), then doubled:
+    Phi(2h) = Phi^2, Gamma_0(2h) = (I + Phi) Gamma_0, Gamma_1(2h) = (I + Phi) Gamma_1 + h Gamma_0."""
+    n = A.shape[0]
+    eye = ca.SX.eye(n)
+    h = dT / 2.0**squarings
+    M = A * h
+    term, phi, g0, g1 = eye, eye, h * eye, h * h / 2 * eye
+    for k in range(1, degree + 1):
+        term = ca.mtimes(term, M) / k                      # M^k / k!
+        phi, g0, g1 = phi + term, g0 + h / (k + 1) * term, g1 + h * h / ((k + 1) * (k + 2)) * term
+    for _ in range(squarings):
+        g1 = ca.mtimes(phi, g1) + g1 + h * g0
+        g0 = g0 + ca.mtimes(phi, g0)
+        phi = ca.mtimes(phi, phi)
+        h *= 2
+    return phi, g0, g1
+
+
+def _exact_parts(problem) -> _FixedParts:
+    """The fixed build of an ``exact_flow`` problem: one step per sample interval, the exact flow
+    x_{i+1} = Phi x_i + Gamma_0 c_0 + Gamma_1 c_1 of x' = A x + c_0 + c_1 s (c_0 = f(0) + B u_i + dist w + w_i,
+    c_1 = lin B (u_{i+1} - u_i) / dT), with Phi, Gamma_0, Gamma_1 computed once per trial from the parameters
+    (``symilc_prepare``; the squarings are chosen so that ||A dT|| / 2^s <= 1/8 on the parameter box's
+    corners). The segment [x_i, x'_i, x_{i+1}, x'_{i+1}] keeps the build's shape (no lookup reads it)."""
+    plant = problem.plant
+    n, m, n_p, dT = plant.n, plant.m, len(plant.parameters), problem.sample_time
+    fn = plant.functions()
+    X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
+    prev = ca.SX.sym("interval_minus_1", 4 * n, 1)
+    TAB, P, DIST, LIN = ca.SX.sym("table", 0), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
+    K = ca.SX.sym("constants", 3 * n * n)
+    zero = ca.DM.zeros(n)
+    A = ca.jacobian(fn.f(0, X, X, P), X)   # x(t - tau) = x where f reads it at all (delay bounds 0)
+    B = fn.B(0, zero, P)
+    c0 = fn.f(0, zero, zero, P) + ca.mtimes(B, U0) + DIST * fn.w(0, zero, P) + W_i
+    c1 = LIN / dT * ca.mtimes(B, U1 - U0)
+    phi, g0, g1 = (ca.reshape(K[k * n * n:(k + 1) * n * n], n, n) for k in range(3))
+    x_new = ca.mtimes(phi, X) + ca.mtimes(g0, c0) + ca.mtimes(g1, c1)
+    segment = ca.vertcat(X, ca.mtimes(A, X) + c0, x_new, ca.mtimes(A, x_new) + c0 + dT * c1)
+    interval = ca.Function("symilc_interval", [X, prev, U0, U1, TAB, T, W_i, P, DIST, LIN, K],
+                           [ca.densify(x_new), ca.densify(segment)])
+    norm = max(float(np.abs(np.array(ca.Function("A", [P], [A])(corner))).sum(axis=0).max())
+               for corner in _parameter_corners(plant)) * dT
+    squarings = max(0, math.ceil(math.log2(8 * norm))) if norm > 0 else 0
+    prepare = ca.Function("symilc_prepare", [P], [ca.densify(ca.vertcat(*[ca.vec(a) for a in
+                                                                            _flow_matrices(A, dT, squarings)]))])
+    x0 = ca.SX.sym("x0", n)
+    history = ca.Function("symilc_history", [x0, P], [ca.densify(ca.vertcat(x0, ca.SX.zeros(n), x0, ca.SX.zeros(n)))])
+    terms = ca.Function("symilc_terms", [T], [ca.SX(0, 1)])
+    table_v = not (n_p and ca.depends_on(plant.v, plant.p))
+    return _FixedParts(interval, history, prepare, *_output_parts(problem, table_v), terms, 1, 4 * n, 0, 3 * n * n)
 
 
 def _flat(parts) -> ca.SX:
@@ -631,15 +750,18 @@ def _fixed_derivatives(parts: _FixedParts) -> list[ca.Function]:
 class _FixedParts:
     """The fixed build in pieces: the interval step, the history segments, one sample's output."""
 
-    interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin)
+    interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin,
+                           #  constants) -> (x_{i+1}, the interval's segments)
     history: ca.Function   # (x0, p) -> the segments of the intervals -1..-lags
+    prepare: ca.Function   # p -> the interval's constants, once per trial (the exact flow's matrices; empty for RK4)
     output: ca.Function    # (x, t, v(t) or empty, p, dist) -> g + dist v
-    terms: ca.Function     # t_i -> the table's row of the interval from t_i
     v_term: ca.Function    # t -> v(t) (empty when v depends on the parameters)
+    nv: int                # tabulated v entries per sample
+    terms: ca.Function     # t_i -> the table's row of the interval from t_i
     lags: int
     segment: int           # doubles per interval's segments
     rows: int              # time-table entries per interval
-    nv: int                # tabulated v entries per sample
+    nk: int                # the interval's constants
 
 
 def _fixed_trial(problem, substeps: int, delay: float) -> ca.Function:
@@ -652,11 +774,12 @@ def _fixed_trial(problem, substeps: int, delay: float) -> ca.Function:
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
     W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
     history = parts.history.call([X0, PP])
+    constants = parts.prepare(PP)
     done: list[ca.MX] = []
     x, xs = X0, [X0]
     for i in range(N):
         back = [done[i - lag] if i >= lag else history[lag - i - 1] for lag in range(1, parts.lags + 1)]
-        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL)
+        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL, constants)
         done.append(segment)
         xs.append(x)
     X_all = ca.horzcat(*xs)
@@ -737,13 +860,13 @@ def _fixed_source(problem, parts: _FixedParts, derivatives: bool = False) -> str
     """C for the fixed build: CasADi's code for the pieces and symilc's loop over the intervals
     (independent of N: the time tables are run-time data); with ``derivatives`` also the tangent and
     adjoint loops."""
-    pieces = [parts.interval, parts.history, parts.output, parts.terms, parts.v_term]
+    pieces = [parts.interval, parts.history, parts.output, parts.terms, parts.v_term, parts.prepare]
     code = _generate(pieces + (_fixed_derivatives(parts) if derivatives else []))
     if derivatives:
         code = "#define SYMILC_DERIVATIVES 1\n" + code
     plant = problem.plant
     values = {"NX": plant.n, "NU": plant.m, "NY": plant.r, "NP": len(plant.parameters), "LAGS": parts.lags,
-              "SEG": parts.segment, "ROWS": parts.rows, "NV": parts.nv}
+              "SEG": parts.segment, "ROWS": parts.rows, "NV": parts.nv, "NK": parts.nk}
     driver = _template("fixed_trial.c")
     for name, value in values.items():
         driver = driver.replace(f"@{name}@", str(value))
@@ -995,17 +1118,14 @@ def fixed_derivatives(problem, substeps: int, delay: float) -> FixedTrial | None
 
 
 def _trial_for(problem, substeps: int, tau: float, build: str) -> tuple[CompiledTrial | FixedTrial, bool]:
-    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed); ``build``
-    checked by the caller."""
-    if build == "sweep" and not problem.plant.discrete:
+    """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed; an
+    ``exact_flow`` problem always); ``build`` checked by the caller."""
+    if build == "sweep" and not problem.plant.discrete and not exact_flow(problem):
         return _compiled_trial(problem, substeps, None), False
     return _compiled_trial(problem, substeps, tau), True
 
 
 # --- the step choice: once per problem, policy and given substeps ------------------------------------
-_CHOICES: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), policy, given) -> (problem, StepChoice)
-
-
 def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> StepChoice:
     """The RK4 steps per sample interval of ``problem``'s trials (``symilc.stepping``).
 
@@ -1031,17 +1151,11 @@ def step_choice(problem, substeps: int | None = None, steps: StepPolicy | None =
     if substeps is not None:
         _check_substeps(substeps)
         substeps = int(substeps)
-    key = (id(problem), steps, substeps)
-    entry = _CHOICES.get(key)  # the fast path: one lookup per trial
-    if entry is not None and entry[0] is problem:
-        return entry[1]
-    policy = StepPolicy() if steps is None else steps
     p = check_problem(problem)
-    choice = _choose(p, policy, substeps)
-    with _LOCK:
-        _CHOICES[key] = (problem, choice)
-        while len(_CHOICES) > 4 * _KEPT:
-            _CHOICES.popitem(last=False)
+    choices = _known(p).choices
+    choice = choices.get((steps, substeps))  # the fast path: one lookup per trial
+    if choice is None:
+        choice = choices[(steps, substeps)] = _choose(p, StepPolicy() if steps is None else steps, substeps)
     return choice
 
 
@@ -1072,8 +1186,10 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     if plant.discrete:   # the trial is the recursion x_{i+1} = f(...) itself: there is no integrator step to choose
         return StepChoice(1, False, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True,
                           "discrete time: the trial is the plant's own recursion, no integrator step")
-    probe = policy.min_substeps if given is None else given
     corners = _parameter_corners(plant)
+    if exact_flow(p):
+        return _exact_choice(p, policy, given, corners)
+    probe = policy.min_substeps if given is None else given
     if plant.history is None:
         history = lambda t: np.tile(p.x0, (t.size, 1))  # noqa: E731
     else:
@@ -1105,10 +1221,37 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     return choice
 
 
+def _exact_choice(p, policy: StepPolicy, given: int | None, corners) -> StepChoice:
+    """The StepChoice of an ``exact_flow`` problem: no integrator step (``substeps`` 1, stability 0),
+    rho(A) over the parameter corners recorded."""
+    plant = p.plant
+    A = ca.Function("A", [plant.x, plant.x_tau, plant.p], [ca.jacobian(plant.f, ca.vertcat(plant.x, plant.x_tau))])
+    zeros = np.zeros(plant.n)
+    radius = 0.0
+    for corner in corners:
+        J = np.array(A(zeros, zeros, corner))
+        radius = max(radius, float(np.abs(np.linalg.eigvals(J[:, :plant.n] + J[:, plant.n:])).max()))
+    unused = "" if given is None else f"; the given {given} substeps are not used"
+    message = (f"exact: the plant is linear and time-invariant (rho(A) = {radius:.4g}), so every sample interval is "
+               f"its matrix exponential, no integrator step{unused}")
+    return StepChoice(1, given is None, radius, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True, message)
+
+
 _ZEROS: dict[tuple, np.ndarray] = {}
 _FLAG = {False: np.zeros(1), True: np.ones(1)}  # the trial's 0/1 inputs (disturbances, linear hold)
 for _flag in _FLAG.values():
     _flag.flags.writeable = False
+
+
+def _known_forcing(p) -> tuple[np.ndarray, np.ndarray]:
+    """``p.known_forcing``, read-only, computed once per problem."""
+    entry = _known(p)
+    if entry.forcing is None:
+        forcing = tuple(np.ascontiguousarray(a, dtype=float) for a in p.known_forcing)
+        for a in forcing:
+            a.flags.writeable = False
+        entry.forcing = forcing
+    return entry.forcing
 
 
 def _zeros(shape: tuple) -> np.ndarray:
@@ -1145,6 +1288,7 @@ def _samples(value, default, field: str, shape: tuple, fix: str, lead: tuple = (
 def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
     """The trial's inputs as (array, per trial) pairs, checked (``lead``: the batch's leading axis)."""
     plant, n_s = p.plant, p.N + 1
+    given_state, given_output = state_noise, output_noise
     if hold not in HOLDS:
         raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
     u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
@@ -1157,8 +1301,10 @@ def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lea
     output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
                             "give samples of shape {shape}", lead)
     if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i
-        state_noise, output_noise = ((noise + forcing, per_trial) for (noise, per_trial), forcing
-                                     in zip((state_noise, output_noise), p.known_forcing, strict=True))
+        state_noise, output_noise = ((forcing if given is None else noise + forcing, per_trial)
+                                     for given, (noise, per_trial), forcing
+                                     in zip((given_state, given_output), (state_noise, output_noise),
+                                            _known_forcing(p), strict=True))
     flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
     return [u, x0, params, *flags, state_noise, output_noise]
 
@@ -1237,16 +1383,19 @@ class TrialSimulator:
             return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        if build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
-            for tau in distinct:  # one fixed build per delay
-                rows = np.flatnonzero(taus == tau) if distinct.size > 1 else slice(None)
-                part = [a[rows] if f else a for a, f in zip(args, per_trial)]
-                count = K if distinct.size == 1 else rows.size
-                xs, ys = (x_all, y_all) if distinct.size == 1 else (np.empty((count, *x_all.shape[1:])),
-                                                                      np.empty((count, *y_all.shape[1:])))
+        exact = exact_flow(p)   # the trial does not depend on tau: one build for every delay
+        if exact or build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
+            groups = ([(distinct[0], slice(None))] if exact or distinct.size == 1
+                      else [(tau, np.flatnonzero(taus == tau)) for tau in distinct])
+            for tau, rows in groups:  # one fixed build per delay
+                whole = isinstance(rows, slice)
+                part = [a if whole or not f else a[rows] for a, f in zip(args, per_trial)]
+                count = K if whole else rows.size
+                xs, ys = (x_all, y_all) if whole else (np.empty((count, *x_all.shape[1:])),
+                                                       np.empty((count, *y_all.shape[1:])))
                 _compiled_trial(p, self.substeps, float(tau)).call_batch(
                     count, [np.ascontiguousarray(a) for a in part], per_trial, (xs, ys), simd)
-                if distinct.size > 1:
+                if not whole:
                     x_all[rows], y_all[rows] = xs, ys
         else:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)

@@ -33,7 +33,7 @@ def fresh(tmp_path, monkeypatch):
     """An empty cache folder of this test and nothing compiled in memory."""
     monkeypatch.setenv("SYMILC_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
-    monkeypatch.setattr(simulation, "_PROBLEM_KEYS", OrderedDict())
+    monkeypatch.setattr(simulation, "_PROBLEMS", OrderedDict())
     return tmp_path
 
 

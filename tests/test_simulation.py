@@ -328,8 +328,12 @@ def test_cache_key_follows_everything_the_trial_depends_on(wellposed):
     for delay in (None, 0.05):
         assert simulation.trial_key(short, 6, delay) != simulation.trial_key(long_, 6, delay)
         assert simulation.trial_key(narrow, 6, delay) != simulation.trial_key(wide, 6, delay)
-        assert simulation.trial_key(narrow, 6, delay) != simulation.trial_key(narrow, 7, delay)
-    assert simulation.trial_key(narrow, 6, 0.05) != simulation.trial_key(narrow, 6, 0.06)
+    assert simulation.trial_key(narrow, 6, None) != simulation.trial_key(narrow, 7, None)
+    assert simulation.trial_key(wellposed, 6, 0.037) != simulation.trial_key(wellposed, 7, 0.037)
+    assert simulation.trial_key(wellposed, 6, 0.037) != simulation.trial_key(wellposed, 6, 0.038)
+    # the decay ignores its delay: an exact flow, whose fixed build depends on neither the substeps nor the delay
+    assert simulation.exact_flow(narrow) and not simulation.exact_flow(wellposed)
+    assert simulation.trial_key(narrow, 6, 0.05) == simulation.trial_key(narrow, 7, 0.06)
     for build in BUILDS:
         for p in (short, long_, narrow, wide):
             result = symilc.simulate(p, None, build=build)
@@ -340,7 +344,7 @@ def test_a_warm_start_builds_no_graph(wellposed, monkeypatch):
     """With the library on disk, a fresh process (nothing in memory) runs the trial without building a graph."""
     expected = symilc.simulate(wellposed, None, delay=0.037, build="fixed").y
     monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
-    monkeypatch.setattr(simulation, "_PROBLEM_KEYS", OrderedDict())
+    monkeypatch.setattr(simulation, "_PROBLEMS", OrderedDict())
     for name in ("_fixed_parts", "_fixed_trial", "_sweep_trial"):
         monkeypatch.setattr(simulation, name, lambda *a: pytest.fail("a graph was built"))
     fresh = symilc.load_problem("wellposed_example")
@@ -353,16 +357,27 @@ def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
     choice depends on the call alone."""
     monkeypatch.setenv("SYMILC_CACHE", str(tmp_path))  # nothing on disk
     monkeypatch.setattr(simulation, "_TRIALS", OrderedDict())
-    problem = decay_problem(name="automatic choice")
+    plant = symilc.Plant(1, 1, 1, name="automatic choice")
+    plant.set_dynamics(f=-plant.x + 0.5 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.1),
+                             delay=0.05, x0=[1.0])
     built = lambda delay: any(k.startswith(simulation.trial_key(problem, 6, delay)) for k in simulation._TRIALS)  # noqa: E731
     single = symilc.simulate(problem, None, delay=0.03)
     assert built(0.03) and not built(None)
-    np.testing.assert_allclose(single.x[:, 0], np.exp(-problem.timepts), rtol=1e-7)
+    reference = solve_delay_reference(lambda t, x, xt, u: -x + 0.5 * xt + u, [1.0], np.zeros((problem.N + 1, 1)),
+                                      problem.timepts, 0.03)
+    np.testing.assert_allclose(single.x, reference, rtol=1e-7)
     delays = np.linspace(0.0, 0.1, 9)
     symilc.simulate_batch(problem, np.zeros((9, problem.N + 1, 1)), delay=delays)
     assert built(None) and not built(delays[1])
     symilc.simulate_batch(problem, np.zeros((2, problem.N + 1, 1)), delay=delays[:2])
     assert built(delays[1])
+    # a plant that ignores its delay is an exact flow: one fixed build for every delay, never the sweep
+    decay = decay_problem(name="automatic choice, exact")
+    symilc.simulate_batch(decay, np.zeros((9, decay.N + 1, 1)), delay=delays)
+    assert not any(k.startswith(simulation.trial_key(decay, 6, None)) for k in simulation._TRIALS)
+    assert any(k.startswith(simulation.trial_key(decay, 6, 0.05)) for k in simulation._TRIALS)
 
 
 HISTORY_MODEL = """
@@ -656,3 +671,54 @@ def test_jacobian_spectra_are_each_sample_times_own_eigenvalues():
                                   * (1 + 0.5 * np.sin(ti)))
         np.testing.assert_allclose(np.sort_complex(eigs[0, i]), np.sort_complex(exact), rtol=1e-12)
         assert radii[0, i] == pytest.approx(0.1, rel=1e-12)
+
+
+def _linear_stiff_problem():
+    """x' = A(k) x + B u + w with a fast mode (-2000 at k = 1) and x(t - tau) = x (delay bounds 0): an exact flow."""
+    plant = symilc.Plant(2, 1, 1, name="linear stiff")
+    x, xt = plant.x, plant.x_tau
+    k = plant.parameter("k", 1.0, (0.5, 1.5))
+    plant.set_dynamics(f=ca.vertcat(-2000 * k * x[0] + 3 * x[1], -x[1] + 0.5 * xt[0]), B=ca.vertcat(1.0, 2.0),
+                       w=ca.vertcat(0.2, -0.1))
+    plant.set_output(g=x[0] + x[1])
+    return symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.05, delay_bounds=(0.0, 0.0), x0=[1.0, -1.0])
+
+
+@pytest.mark.parametrize("hold", ["zoh", "linear"])
+def test_a_linear_time_invariant_plant_is_its_exact_flow(hold):
+    """A stiff linear plant: every sample interval its matrix exponential (no RK4 step to choose), against
+    scipy's Radau on every interval at rtol 1e-12, for two parameter values, the held and the linear input and
+    a state noise; a batch gives the single trials' bits."""
+    from scipy.integrate import solve_ivp
+
+    problem = _linear_stiff_problem()
+    assert simulation.exact_flow(problem)
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(problem.N + 1, 1))
+    noise = 0.1 * rng.normal(size=(problem.N + 1, 2))
+    for k in (0.5, 1.5):
+        result = symilc.simulate(problem, u, params=[k], hold=hold, state_noise=noise)
+        assert result.success and result.steps.message.startswith("exact") and result.steps.ok
+        A = np.array([[-2000 * k, 3.0], [0.5, -1.0]])
+        b, w, dT = np.array([1.0, 2.0]), np.array([0.2, -0.1]), problem.sample_time
+        x, xs = np.array([1.0, -1.0]), [np.array([1.0, -1.0])]
+        for i in range(problem.N):
+            def rhs(t, z, i=i):
+                s = (t - i * dT) / dT if hold == "linear" else 0.0
+                return A @ z + b * ((1 - s) * u[i, 0] + s * u[i + 1, 0]) + w + noise[i]
+            x = solve_ivp(rhs, (i * dT, (i + 1) * dT), x, method="Radau", rtol=1e-12, atol=1e-14).y[:, -1]
+            xs.append(x)
+        assert np.max(np.abs(result.x - np.array(xs))) <= 1e-9
+    batch = symilc.simulate_batch(problem, np.stack([u, 2 * u]), params=[1.5], hold=hold, state_noise=noise)
+    assert np.array_equal(batch[0].x, symilc.simulate(problem, u, params=[1.5], hold=hold, state_noise=noise).x)
+
+
+def test_large_sine_arguments_give_the_lanes_bits():
+    """The paper's example grows like e^{5t} (|x| ~ 1e21 at T): sin and cos of |x| >= 2^24 are the C library's in
+    the single trial (called once) and in the SIMD lanes (libmvec hands each such lane to it), the same bits."""
+    problem = symilc.load_problem("seed_example")
+    u = 0.3 * np.random.default_rng(0).normal(size=(3, problem.N + 1, 2))
+    batch = symilc.simulate_batch(problem, u)
+    single = symilc.simulate(problem, u[1])
+    assert np.abs(single.x).max() > 1e20
+    assert np.array_equal(single.x, batch[1].x) and np.array_equal(single.y, batch[1].y)

@@ -1,7 +1,8 @@
 /* symilc: the fixed trial's loop over the sample intervals, and batches of trials (SIMD lanes when
    compiled after simd_lanes.hpp as C++, one lane as C) spread over threads. Appended to CasADi's
-   generated code for symilc_interval, symilc_history, symilc_output and the time terms symilc_terms,
-   symilc_v; the constants below are filled in by symilc.simulation. The number of intervals N and
+   generated code for symilc_interval, symilc_history, symilc_output, the time terms symilc_terms,
+   symilc_v and symilc_prepare (the per-trial constants of the interval from the parameters: the exact
+   flow's matrices of a linear time-invariant plant, nothing for RK4); the constants below are filled in by symilc.simulation. The number of intervals N and
    the time tables are run-time data (symilc_tables, filled once per horizon by symilc_fill), so one
    library serves every horizon at one sample time. */
 #include <pthread.h>
@@ -25,6 +26,7 @@
 #define SYM_SEG @SEG@
 #define SYM_ROWS @ROWS@
 #define SYM_NV @NV@
+#define SYM_NK @NK@
 
 /* The time-only terms of one horizon: B(t), w(t) at the stage times of every interval (N x ROWS),
    the sample times (N + 1) and v(t) there (N + 1 x NV; NV = 0 when v is not tabulated). */
@@ -59,7 +61,7 @@ static int symilc_sizes_io(int mode, long N, long* s_in, long* s_out, int* outpu
 
 typedef struct {
   const symilc_tables* tables;
-  casadi_real *in[9], *out[2], *x, *hist, *ring, *tab, *time, *vt, *w;
+  casadi_real *in[9], *out[2], *x, *hist, *ring, *tab, *time, *vt, *w, *consts;
   /* the tangent: dx, and the segments' tangents (ring, history); the adjoint: every interval's segments,
      the adjoint of x, the adjoint ring of the segments, the history's adjoint, scratch */
   casadi_real *dx, *dring, *dhist, *segs, *xbar, *tmp, *ringbar, *histbar, *prevbar, *ubar;
@@ -72,13 +74,14 @@ static void symilc_sizes(casadi_int* sz) {  /* the largest work of the generated
   casadi_int s[4];
   int k, q;
   for (q = 0; q < 4; ++q) sz[q] = 0;
-  for (k = 0; k < 11; ++k) {
+  for (k = 0; k < 12; ++k) {
     for (q = 0; q < 4; ++q) s[q] = 0;
     if (k == 0) symilc_interval_work(s, s + 1, s + 2, s + 3);
     if (k == 1) symilc_history_work(s, s + 1, s + 2, s + 3);
     if (k == 2) symilc_output_work(s, s + 1, s + 2, s + 3);
     if (k == 3) symilc_terms_work(s, s + 1, s + 2, s + 3);
     if (k == 4) symilc_v_term_work(s, s + 1, s + 2, s + 3);
+    if (k == 11) symilc_prepare_work(s, s + 1, s + 2, s + 3);
 #ifdef SYMILC_DERIVATIVES
     if (k == 5) symilc_interval_fwd_work(s, s + 1, s + 2, s + 3);
     if (k == 6) symilc_interval_rev_work(s, s + 1, s + 2, s + 3);
@@ -112,6 +115,13 @@ static void symilc_interval_args(symilc_work* ws, long i, const casadi_real* sto
   arg[SYM_LAGS + 6] = in[2];
   arg[SYM_LAGS + 7] = in[3];
   arg[SYM_LAGS + 8] = in[4];
+  arg[SYM_LAGS + 9] = ws->consts;
+}
+
+static void symilc_constants(symilc_work* ws) {  /* the interval's per-trial constants, from the parameters */
+  ws->arg[0] = ws->in[2];
+  ws->res[0] = ws->consts;
+  symilc_prepare(ws->arg, ws->res, ws->iw, ws->w, 0);
 }
 
 static void symilc_time_terms(symilc_work* ws, long i) {  /* sample i's time terms, into every lane */
@@ -148,6 +158,7 @@ static void symilc_primal(symilc_work* ws, casadi_real* store, long slots, int o
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
   long i, l, e, N = ws->tables->N;
+  symilc_constants(ws);
   arg[0] = in[1];
   arg[1] = in[2];
   for (l = 0; l < SYM_LAGS; ++l) res[l] = ws->hist + l * SYM_SEG;
@@ -171,7 +182,8 @@ static void symilc_tangent(symilc_work* ws) {
   casadi_real **in = ws->in, *X = ws->x, *DX = ws->dx, *dy = ws->out[0];
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
-  long i, l, e, N = ws->tables->N, b = SYM_LAGS + 9;
+  long i, l, e, N = ws->tables->N, b = SYM_LAGS + 10;
+  symilc_constants(ws);
   arg[0] = in[1];
   arg[1] = in[2];
   for (l = 0; l < SYM_LAGS; ++l) res[l] = ws->hist + l * SYM_SEG;
@@ -218,7 +230,7 @@ static void symilc_adjoint(symilc_work* ws) {
   casadi_real *ubar = ws->out[0], *SEGS = ws->segs;
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
-  long i, l, e, N = ws->tables->N, b = SYM_LAGS + 9;
+  long i, l, e, N = ws->tables->N, b = SYM_LAGS + 10;
   symilc_primal(ws, SEGS, 0, 0);
   for (e = 0; e < SYM_NU * (N + 1); ++e) ubar[e] = 0;
   for (e = 0; e < (SYM_LAGS + 1) * SYM_SEG; ++e) ws->ringbar[e] = 0;
@@ -314,7 +326,8 @@ static void* symilc_chunks(void* job_) {
   ws.tab = SYMILC_ALLOC(casadi_real, SYM_ROWS);
   ws.time = SYMILC_ALLOC(casadi_real, 1);
   ws.vt = SYMILC_ALLOC(casadi_real, SYM_NV);
-  ws.arg = SYMILC_ALLOC(const casadi_real*, sz[0] + 2 * SYM_LAGS + 16);
+  ws.consts = SYMILC_ALLOC(casadi_real, SYM_NK);
+  ws.arg = SYMILC_ALLOC(const casadi_real*, sz[0] + 2 * SYM_LAGS + 17);
   ws.res = SYMILC_ALLOC(casadi_real*, sz[1] + SYM_LAGS + 4);
   ws.iw = SYMILC_ALLOC(casadi_int, sz[2]);
   ws.w = SYMILC_ALLOC(casadi_real, sz[3]);
@@ -338,7 +351,7 @@ static void* symilc_chunks(void* job_) {
   if (job->mode != SYMILC_TRIAL) free(ws.x);
   free(ws.dx); free(ws.dring); free(ws.dhist); free(ws.segs); free(ws.xbar); free(ws.tmp); free(ws.ringbar);
   free(ws.histbar); free(ws.prevbar); free(ws.ubar);
-  free(ws.hist); free(ws.ring); free(ws.tab); free(ws.time); free(ws.vt);
+  free(ws.hist); free(ws.ring); free(ws.tab); free(ws.time); free(ws.vt); free(ws.consts);
   free((void*)ws.arg); free(ws.res); free(ws.iw); free(ws.w);
   return 0;
 }

@@ -6,8 +6,13 @@
 #define SYMILC_SCALAR2(f) \
   static inline double symilc_##f(double x, double y) { return SYMILC_MVEC2(f)((symilc_v){0} + x, (symilc_v){0} + y)[0]; }
 SYMILC_MVEC_ALL(SYMILC_SCALAR1, SYMILC_SCALAR2)
-#define sin symilc_sin
-#define cos symilc_cos
+/* libmvec's sin and cos hand a lane with |x| >= 2^23 to the C library's sin and cos: from 2^24 on (and for a
+   NaN) the C build calls those directly, once instead of once per lane -- the same bits, and the argument
+   reduction of a large x is what costs */
+static inline double symilc_wide_sin(double x) { return fabs(x) < 0x1p24 ? symilc_sin(x) : sin(x); }
+static inline double symilc_wide_cos(double x) { return fabs(x) < 0x1p24 ? symilc_cos(x) : cos(x); }
+#define sin symilc_wide_sin
+#define cos symilc_wide_cos
 #define exp symilc_exp
 #define log symilc_log
 #define pow symilc_pow
