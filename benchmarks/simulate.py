@@ -41,7 +41,7 @@ import tables
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from delay_reference import solve_delay_reference, wellposed_output, wellposed_rhs  # noqa: E402
+from delay_reference import seed_rhs, solve_delay_reference, wellposed_output, wellposed_rhs  # noqa: E402
 
 import symilc  # noqa: E402
 
@@ -252,6 +252,34 @@ def plants_table(rounds: int) -> list[tables.Table]:
     return [table]
 
 
+def seed_window_table() -> tables.Table:
+    """The paper's example on [0, 2] with the plants table's input: symilc and jitcdde against a DOP853
+    method-of-steps reference (rtol 1e-13), the largest relative state error up to each time. Its x_2 grows like
+    e^(5t), so f's term 3 sin(x_2(t - tau)) oscillates at about 5 |x_2| rad/s: once that is large against the
+    fixed RK4 step, the step no longer resolves the trajectory (jitcdde's adaptive step does)."""
+    problem = symilc.load_problem("seed_example").replace(horizon=2.0)
+    u = np.random.default_rng(0).normal(size=(problem.N + 1, 2)) * 0.3  # the plants table's first samples
+    times = problem.timepts
+    ref = solve_delay_reference(seed_rhs, problem.x0, u, times, problem.delay, rtol=1e-13, atol=1e-13)
+    ours = symilc.simulate(problem, u)
+    x_jit = jitcdde_trial(problem, u, problem.delay)()[0]
+
+    def upto(x, i):
+        return float(np.max(np.abs(x[:i + 1] - ref[:i + 1]) / np.maximum(1.0, np.abs(ref[:i + 1]))))
+
+    rows = []
+    for t in (0.5, 1.0, 1.2, 1.4, 1.6, 2.0):
+        i = int(round(t / problem.sample_time))
+        h = problem.sample_time / ours.steps.substeps
+        rows.append((f"{t:g}", f"{abs(ref[i, 1]):.3g}", f"{5 * abs(ref[i, 1]) * h:.2g}", f"{upto(ours.x, i):.1e}",
+                     f"{upto(x_jit, i):.1e}"))
+    return tables.Table(
+        "seed_example on [0, 2]: against a DOP853 method-of-steps reference (rtol 1e-13), input u ~ 0.3 N(0, 1)",
+        ("t", "|x_2(t)|", "5 |x_2| h", "symilc, max rel. error up to t", "jitcdde, max rel. error up to t"), rows,
+        (f"h = dT / {ours.steps.substeps}, the longest RK4 step. 3 sin(x_2(t - tau)) in f oscillates at about "
+         "5 |x_2| rad/s; the fixed step resolves it only while 5 |x_2| h is small.",))
+
+
 def symilc_models() -> list[str]:
     from symilc.shipped import names
 
@@ -279,7 +307,7 @@ def main() -> None:
         run.emit([compile_times()], args.markdown)
         return
     if args.plants:
-        run.emit(plants_table(args.rounds), args.markdown)
+        run.emit([*plants_table(args.rounds), seed_window_table()], args.markdown)
         return
 
     problem = symilc.load_problem(MODEL)
@@ -365,7 +393,7 @@ def main() -> None:
          for goal, met_wall, met_cpu, value in goals],
         ("A single-threaded call's wall time is its CPU time plus the time other processes hold the core, so "
          "CPU time (for the threaded batch: CPU time over the cores) is what an idle machine would show.",))
-    run.emit([trial, batches, verdicts, *plants_table(args.rounds)], args.markdown)
+    run.emit([trial, batches, verdicts, *plants_table(args.rounds), seed_window_table()], args.markdown)
 
 
 if __name__ == "__main__":

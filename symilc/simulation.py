@@ -84,7 +84,7 @@ import sys
 import tempfile
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -139,7 +139,7 @@ class SimulationResult(Result):
 @dataclass
 class _Known:
     """What symilc keeps per problem object: its trial keys, its step choices, whether its flow is exact and
-    its known inputs' forcing."""
+    its known inputs' forcing and nominal parameters."""
 
     problem: object
     token: tuple
@@ -147,6 +147,8 @@ class _Known:
     choices: dict
     exact: bool | None = None
     forcing: tuple | None = None   # the known inputs' (E r_i, F r_i), read-only
+    nominal: np.ndarray | None = None  # the nominal parameters, read-only
+    bounds: dict = field(default_factory=dict)   # state limit -> the state bound (``_bound``)
 
 
 _PROBLEMS: OrderedDict[int, _Known] = OrderedDict()  # id(problem) -> _Known (the one per-problem cache)
@@ -967,17 +969,23 @@ class FixedTrial:
         lib.symilc_batch(mode, *self._head, K, pointers.ctypes.data, flags.ctypes.data, results.ctypes.data, threads)
 
     def call(self, args, *shapes) -> list[np.ndarray]:
-        """One trial; the arguments are copied into this thread's buffers (cheaper than their addresses)."""
+        """One trial; the arguments are copied into this thread's buffers (cheaper than their addresses),
+        except a read-only array owning its data that is the one this thread's buffer already holds (the
+        defaults, the problem's x0, the known inputs' forcing)."""
         local = self._local
         if not hasattr(local, "inputs"):
             local.inputs = [np.empty(a.shape) for a in args]
+            local.held = [None] * len(args)
             local.outputs = [np.empty(shape) for shape in shapes]
             local.kept = [np.array([a.ctypes.data for a in local.inputs], dtype=np.uintp),
                           np.zeros(len(args), dtype=np.int_),
                           np.array([a.ctypes.data for a in local.outputs], dtype=np.uintp)]
             local.addresses = [a.ctypes.data for a in local.kept]
-        for buffer, a in zip(local.inputs, args):
-            np.copyto(buffer, a)
+        held = local.held
+        for k, (buffer, a) in enumerate(zip(local.inputs, args)):
+            if a is not held[k]:
+                np.copyto(buffer, a)
+                held[k] = None if a.flags.writeable or a.base is not None else a   # owned and read-only
         pointers, flags, results = local.addresses
         self._scalar.symilc_batch(self.TRIAL, *self._head, 1, pointers, flags, results, 1)
         return [a.copy() for a in local.outputs]
@@ -1243,6 +1251,16 @@ for _flag in _FLAG.values():
     _flag.flags.writeable = False
 
 
+def _nominal(p) -> np.ndarray:
+    """The plant's nominal parameters, read-only, once per problem."""
+    entry = _known(p)
+    if entry.nominal is None:
+        nominal = np.array(p.plant.nominal_params, dtype=float)
+        nominal.flags.writeable = False
+        entry.nominal = nominal
+    return entry.nominal
+
+
 def _known_forcing(p) -> tuple[np.ndarray, np.ndarray]:
     """``p.known_forcing``, read-only, computed once per problem."""
     entry = _known(p)
@@ -1294,7 +1312,7 @@ def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lea
     u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
     x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
                   "give the initial states, shape {shape}", lead)
-    params = _samples(params, None if params is not None else plant.nominal_params, "params",
+    params = _samples(params, None if params is not None else _nominal(p), "params",
                       (len(plant.parameters),), "give the parameter values, shape {shape}", lead)
     state_noise = _samples(state_noise, _zeros((n_s, plant.n)), "state_noise", (n_s, plant.n),
                            "give samples of shape {shape}", lead)
@@ -1405,25 +1423,34 @@ class TrialSimulator:
 
 
 def _bound(p, limit: float) -> np.ndarray:
-    """The state bound a trial must stay within: the plant's, and ``limit`` on every entry."""
-    bound = p.plant.state_bound
-    return np.full(p.plant.n, float(limit)) if bound is None else np.minimum(bound, limit)
+    """The state bound a trial must stay within: the plant's, and ``limit`` on every entry (read-only, once per
+    problem and limit)."""
+    bounds = _known(p).bounds
+    if limit not in bounds:
+        declared = p.plant.state_bound
+        bound = np.full(p.plant.n, float(limit)) if declared is None else np.minimum(declared, limit)
+        bound.flags.writeable = False
+        bounds[limit] = bound
+    return bounds[limit]
 
 
 def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, limit: float) -> list[SimulationResult]:
-    """SimulationResults of a batch; the check for divergence is vectorized over the trials."""
-    with np.errstate(invalid="ignore"):
-        ok = (np.abs(x_all) <= _bound(p, limit)).all(axis=(1, 2))  # False where NaN
+    """SimulationResults of a batch; the check for divergence is vectorized over the trials (a NaN makes a
+    trial's max or min NaN, which fails the comparison), the inputs copied once for all."""
+    bound = _bound(p, limit)
+    if (bound == bound[0]).all():   # one bound for every entry: the extremes of each trial's block decide
+        flat = x_all.reshape(x_all.shape[0], -1)
+        ok = (flat.max(axis=1) <= bound[0]) & (flat.min(axis=1) >= -bound[0])
+    else:
+        ok = (np.abs(x_all) <= bound).all(axis=(1, 2))   # a NaN compares False, without a warning
     timepts = _timepts(p)
-    out = []
-    for k in range(x_all.shape[0]):
-        u_k = np.array(u[k] if u_per_trial else u)
-        if ok[k]:
-            out.append(SimulationResult(timepts, x_all[k], y_all[k], u_k, float(taus[k]), True, "trial completed",
-                                        choice))
-        else:
-            out.append(_result(p, x_all[k], y_all[k], u_k, float(taus[k]), False, choice, limit))
-    return out
+    inputs = np.array(u)   # the results' own copy (views into it)
+    make = SimulationResult
+    return [make(timepts, x_all[k], y_all[k], inputs[k] if u_per_trial else inputs, float(taus[k]), True,
+                 "trial completed", choice) if ok[k]
+            else _result(p, x_all[k], y_all[k], inputs[k] if u_per_trial else inputs, float(taus[k]), False, choice,
+                         limit)
+            for k in range(x_all.shape[0])]
 
 
 _TIMEPTS: dict[tuple, np.ndarray] = {}
@@ -1439,14 +1466,22 @@ def _timepts(p) -> np.ndarray:
     return _TIMEPTS[key]
 
 
+def _within(x: np.ndarray, bound: np.ndarray) -> bool:
+    """Every entry of x finite and within ``bound`` (per state); with one bound for all, x's extremes decide
+    (a NaN makes the largest |x| NaN, which fails)."""
+    top = float(bound[0])
+    if bound.size == 1 or (bound == top).all():
+        return bool(np.abs(x).max() <= top)
+    return bool((np.abs(x) <= bound).all())   # a NaN compares False, without a warning
+
+
 def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float) -> SimulationResult:
     """The SimulationResult of one trial; ``ok`` None: check it here. A trial stops where its state
     turns non-finite or leaves the plant's state bound or ``limit``."""
     timepts = _timepts(p)
     bound = _bound(p, limit)
     if ok is None:
-        with np.errstate(invalid="ignore"):
-            ok = bool((np.abs(x) <= bound).all())
+        ok = _within(x, bound)
     if ok:
         return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed", choice)
     bad = ~np.all(np.isfinite(x), axis=1)

@@ -88,3 +88,10 @@ def wellposed_output(x, t):
     """y = g(x) + v(t) of the well-posed model, for states x (len(t), 2)."""
     v = np.array([0.1, 0.2])[None] * np.sin(0.1 * np.pi * t)[:, None]
     return np.stack([2 * x[:, 0] + np.sin(x[:, 1]), x[:, 1] + 0.5 * np.cos(x[:, 0])], axis=1) + v
+
+
+def seed_rhs(t, x, xt, u):
+    """x' of the paper's Section 4 example (the shipped seed_example) in numpy: f(x, x(t - tau)) + B(t) u + w(t)."""
+    B = np.array([[2 * t + 1, t**2], [1 - t, 1]])
+    f = np.array([2 * x[0] + 3 * np.sin(xt[1]), 5 * x[1] + 2 * np.cos(xt[0])])
+    return f + B @ u + np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)
