@@ -21,6 +21,11 @@ The number of RK4 steps per sample interval (``substeps``) is chosen from the pl
 stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
 the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
 
+A linear time-invariant plant whose f does not read x(t - tau) (or whose delay bounds are both 0) is not
+integrated at all: its fixed build is the exact sampled flow, x_{i+1} = Phi x_i + Gamma_0 c_0 + Gamma_1 c_1 with
+the matrix exponential and its integrals computed once per trial from the parameters (``exact_flow``,
+``_exact_parts``); it does not depend on tau, so it serves every delay and every build.
+
 Two builds of one trial, chosen automatically:
 
 - the *fixed* build, one per delay value: tau is a number at build time, so the grid is balanced
@@ -1345,8 +1350,8 @@ class TrialSimulator:
 
     @property
     def compiled(self) -> bool:
-        """Whether the sweep build runs as compiled C (False: the CasADi VM)."""
-        return _compiled_trial(self.problem, self.substeps, None).compiled
+        """Whether the sweep build (an ``exact_flow`` problem's one build) runs as compiled C (False: the CasADi VM)."""
+        return _trial_for(self.problem, self.substeps, self.problem.delay, "sweep")[0].compiled
 
     def _common(self, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
         return _inputs(self.problem, u, x0, params, disturbances, hold, state_noise, output_noise, lead)
