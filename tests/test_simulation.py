@@ -722,3 +722,27 @@ def test_large_sine_arguments_give_the_lanes_bits():
     single = symilc.simulate(problem, u[1])
     assert np.abs(single.x).max() > 1e20
     assert np.array_equal(single.x, batch[1].x) and np.array_equal(single.y, batch[1].y)
+
+
+def test_the_exact_flows_derivative_loops_are_its_linear_map():
+    """An exact flow's trial is affine in (u, x0): its compiled tangent J v is y(u + du, x0 + dx0) - y(u, x0), and
+    its adjoint is the tangent's transpose (<J^T dy, v> = <dy, J v>)."""
+    from symilc.sensitivities import trial_derivatives
+
+    problem = _linear_stiff_problem()
+    derivatives = trial_derivatives(problem, problem.delay)
+    assert derivatives.compiled
+    rng = np.random.default_rng(5)
+    u, x0 = rng.normal(size=(problem.N + 1, 1)), np.array([1.0, -1.0])
+    du, dx0, dy = rng.normal(size=(3, problem.N + 1, 1)), rng.normal(size=(3, 2)), rng.normal(size=(3, problem.N + 1, 1))
+    point = (u, x0, np.array([1.2]), np.ones(1), np.ones(1))   # disturbances on, linear hold
+    tangent = derivatives.jvp(point, du, dx0)
+    base = symilc.simulate(problem, u, x0=x0, params=[1.2], hold="linear").y
+    for k in range(3):
+        moved = symilc.simulate(problem, u + du[k], x0=x0 + dx0[k], params=[1.2], hold="linear").y
+        np.testing.assert_allclose(tangent[k], moved - base, atol=1e-11 * max(1.0, np.abs(base).max()))
+    gu, gx = derivatives.vjp(point, dy)
+    for j in range(3):
+        for k in range(3):
+            left = np.sum(gu[j] * du[k]) + gx[j] @ dx0[k]
+            assert left == pytest.approx(np.sum(dy[j] * tangent[k]), rel=1e-10, abs=1e-12)
