@@ -65,6 +65,8 @@ Contract for derived functions (sensitivities, Jacobians):
   1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1). Outputs ``x``
   (n x N+1) and ``y`` (r x N+1). With a float ``delay`` the delay is fixed at build time (the fixed
   build) and the ``tau`` input is absent.
+  For an ``exact_flow`` problem the fixed build is the exact flow (``substeps`` unused); ``delay=None``
+  still gives the RK4 sweep at ``substeps``, which ``simulate`` never runs for such a problem.
 - ``compile_function(function)`` compiles any such Function (or one derived from it) to C and caches
   it on disk under a hash of the function; None when no C compiler is found (then use the Function as
   it is, on CasADi's VM). ``simulate`` itself runs the fixed build as symilc's C loop over the same
