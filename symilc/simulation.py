@@ -149,7 +149,7 @@ class _Known:
     its known inputs' forcing and nominal parameters."""
 
     problem: object
-    token: tuple
+    plant: object
     keys: dict
     choices: dict
     exact: bool | None = None
@@ -162,25 +162,16 @@ _PROBLEMS: OrderedDict[int, _Known] = OrderedDict()  # id(problem) -> _Known (th
 _LOCK = threading.RLock()
 
 
-def _token(problem) -> tuple:
-    """Everything a compiled trial depends on, as objects compared by identity (cheap, per call). A
-    Problem and its plant are frozen, so the problem object itself stands for all of it."""
-    return (problem, problem.plant)
-
-
-def _same(a: tuple, b: tuple) -> bool:
-    return len(a) == len(b) and all(x is y for x, y in zip(a, b))
-
-
 def _known(problem) -> _Known:
-    """The per-problem entry of ``problem`` (a new one when the object or its plant changed)."""
+    """The per-problem entry of ``problem`` (a new one when the object or its plant changed: a Problem and its
+    plant are frozen, so the two objects stand for everything a trial depends on)."""
     entry = _PROBLEMS.get(id(problem))
-    if entry is not None and entry.problem is problem and _same(entry.token, _token(problem)):
+    if entry is not None and entry.problem is problem and entry.plant is problem.plant:
         return entry
     with _LOCK:
         entry = _PROBLEMS.get(id(problem))
-        if entry is None or entry.problem is not problem or not _same(entry.token, _token(problem)):
-            entry = _PROBLEMS[id(problem)] = _Known(problem, _token(problem), {}, {})
+        if entry is None or entry.problem is not problem or entry.plant is not problem.plant:
+            entry = _PROBLEMS[id(problem)] = _Known(problem, problem.plant, {}, {})
             while len(_PROBLEMS) > 4 * _KEPT:
                 _PROBLEMS.popitem(last=False)
     return entry
