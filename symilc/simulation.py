@@ -194,6 +194,7 @@ def exact_flow(problem) -> bool:
 
 
 def _is_exact(problem) -> bool:
+    """``exact_flow``'s test on the plant's expressions (once per problem)."""
     plant = problem.plant
     if plant.discrete:
         return False
