@@ -133,7 +133,8 @@ class StepChoice:
     policy : the StepPolicy it was chosen (or checked) against
     ok : the step is stable and (for a chosen step) E <= tolerance / 2 (``MARGIN``)
     message : one line saying so, or what to change
-    method : "rk4" (explicit) or "implicit" (Radau IIA, ``symilc.implicit``)
+    method : "rk4" (explicit), "implicit" (Radau IIA, ``symilc.implicit``) or "exact" (the exact sampled
+        flow of a linear time-invariant plant, ``simulation.exact_flow``)
     graded : the implicit step's graded levels after every cut (``implicit.graded_levels``; 0 for RK4)
     """
 
