@@ -781,8 +781,9 @@ def _sampled_row(problem, law, key, m) -> Check:
     return Check(
         label, verdict.rate, "spectral radius < 1 (neutral modes split off)", status,
         f"{verdict.decision.value}: {verdict.evidence}; "
-        f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
-        f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g}); {x0_text}; "
+        f"{law.__class__.__name__} as it runs, linearized along {m.point} ({full.size} x {full.size}); u block: "
+        f"radius {a.spectral_radius:.4g} ({a.radius_source}"
+        + (f"; Gelfand estimate {a.gelfand:.4g}" if np.isfinite(a.gelfand) else "") + f"); {x0_text}; "
         f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
         f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}"
         + ("" if m.error_norm is None or m.by_norm else f"; error map ||I - J K||_Qe = {m.error_norm:.4g} "

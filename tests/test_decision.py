@@ -15,6 +15,7 @@ from symilc.lifted import (
     RadiusFact,
     decide,
     first_contractive_power,
+    largest_radius,
 )
 
 TRUSTED = RadiusFact(0.8, "arpack", True)
@@ -46,6 +47,41 @@ CASES = [   # (facts, decision, rate)
     (MapFacts(TRUSTED, None, None, 0.9, True), Decision.CONVERGES, 0.9),       # a worst-case law: its bound alone
     (MapFacts(RadiusFact(0.5, "gelfand", True), CERT, None, 1.3, True), Decision.UNKNOWN, 1.3),
 ]
+
+
+X0_REST = RadiusFact(0.7854, "diagonal blocks", True)
+U_ESTIMATE = RadiusFact(0.63, "power iteration", False, "ARPACK did not converge in 600 products")
+U_BOUND = RadiusFact(0.75, "norm bound", False, "||A_uu^16||_2^(1/16)", 0.75)
+
+RADIUS_PARTS = [   # (parts of a block-triangular map's rest radius, value, trusted)
+    ((X0_REST, RadiusFact(0.6, "arpack", True)), 0.7854, True),
+    ((X0_REST, U_ESTIMATE), 0.7854, False),           # an estimate below a trusted value proves nothing
+    ((X0_REST, U_BOUND), 0.7854, True),               # ... a proved bound below it does
+    ((X0_REST, RadiusFact(0.63, "power iteration", False, "", 0.8)), 0.7854, False),   # a bound above it does not
+    ((U_ESTIMATE, RadiusFact(0.5, "gelfand", True)), 0.63, False),
+    ((RadiusFact(1.02, "power iteration", False), X0_REST), 1.02, False),
+]
+
+
+@pytest.mark.parametrize("parts, value, trusted", RADIUS_PARTS)
+def test_a_radius_of_parts_is_trusted_only_when_every_part_is_accounted_for(parts, value, trusted):
+    combined = largest_radius(parts, ["x0 block", "u block"])
+    assert combined.value == pytest.approx(value) and combined.trusted is trusted
+    if not trusted and parts[0].trusted:
+        assert "not proved below it" in combined.note
+
+
+@pytest.mark.parametrize("parts, decision", [
+    ((RadiusFact(1.05, "diagonal blocks", True), U_ESTIMATE), Decision.DIVERGES),   # the x0 block alone proves it
+    ((RadiusFact(1.05, "power iteration", False), X0_REST), Decision.UNKNOWN),
+    ((X0_REST, U_ESTIMATE), Decision.UNKNOWN),
+])
+def test_the_table_reads_the_rest_radius_of_parts(parts, decision):
+    """The rest radius of a fixed-point family whose other eigenvalues are not certified decides "diverges" only
+    when it is proved >= 1."""
+    rest = largest_radius(parts, ["x0 block", "u block"])
+    verdict = decide(MapFacts(RadiusFact(1.0, "gelfand", True), None, NeutralFact("fixed-point family", 1, False, rest)))
+    assert verdict.decision is decision and verdict.rate == pytest.approx(rest.value)
 
 
 @pytest.mark.parametrize("facts, decision, rate", CASES)

@@ -23,13 +23,17 @@ other eigenvalues certified
 radius >= 1, trusted              diverges            the radius
 otherwise                         unknown             the radius
 ================================  ==================  =====================================
+
+"Trusted" is decided where a radius is made: a block-triangular map's radius is the largest of its diagonal blocks'
+(``largest_radius``), trusted only when every block is trusted or proved below the largest (or the largest, trusted,
+is >= 1 and proves divergence alone).
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 
@@ -45,19 +49,22 @@ class Decision(StrEnum):
         return self.value
 
 
-RADIUS_METHODS = ("diagonal blocks", "gelfand", "arpack", "power iteration", "error norm")
+RADIUS_METHODS = ("diagonal blocks", "gelfand", "arpack", "power iteration", "norm bound", "error norm")
 
 
 @dataclass(frozen=True)
 class RadiusFact:
     """A spectral radius, the ``method`` that produced it (one of ``RADIUS_METHODS``) and whether it is the radius
     itself (``trusted``: it may then decide "diverges") or an estimate; ``note``: why an estimate stands, and
-    on which operator (e.g. the weighted map W M W^-1) it was computed."""
+    on which operator (e.g. the weighted map W M W^-1) it was computed; ``bound``: a proved upper bound on the
+    radius where one is known (||A^k||_2^(1/k) of a certificate), which lets an estimate be outranked
+    (``largest_radius``)."""
 
     value: float
     method: str
     trusted: bool
     note: str = ""
+    bound: float | None = None
 
     def __post_init__(self):
         if self.method not in RADIUS_METHODS:
@@ -76,6 +83,32 @@ class RadiusFact:
     def describe(self) -> str:
         what = "radius" if self.trusted else "estimate of the radius"
         return f"{what} {self.value:.4g} ({self.method}{'; ' + self.note if self.note else ''})"
+
+
+def largest_radius(parts, names=None) -> RadiusFact:
+    """The radius of a map whose spectrum is the union of its ``parts``' spectra (a block-triangular map's diagonal
+    blocks): the largest part's value; trusted only when that part is trusted and every other part is trusted too or
+    proved below it (its ``bound``). An estimate below a trusted value is no proof: the estimate may be low (a power
+    iteration on a far-from-normal block reads a transient), so the largest value is then an estimate too, unless
+    it is >= 1: a trusted part >= 1 proves divergence alone (the map's radius is at least that part's).
+    ``names`` (one per part) name the parts in the note of such an estimate."""
+    parts = list(parts)
+    if not parts:
+        raise ValueError("largest_radius needs at least one part")
+    names = [f"part {i + 1}" for i in range(len(parts))] if names is None else list(names)
+    order = max(range(len(parts)), key=lambda i: parts[i].value)
+    top = parts[order]
+    open_ = [i for i, p in enumerate(parts) if i != order and not p.trusted
+             and (p.bound is None or not top.trusted or p.bound > top.value)]
+    if top.trusted and open_ and top.value < 1.0:
+        why = "; ".join(f"{names[i]}: {parts[i].describe()}, not proved below it" for i in open_)
+        note = f"{names[order]}'s {top.value:.6g} ({top.method}) is the largest value; {why}"
+        return RadiusFact(top.value, top.method, False, f"{top.note}; {note}" if top.note else note, top.bound)
+    if top.trusted and open_:
+        return replace(top, note=f"{top.note}; at least" if top.note else "at least: other parts are estimates")
+    if top.trusted or len(parts) == 1:
+        return top
+    return replace(top, note=f"{names[order]}: {top.note}" if top.note else names[order])
 
 
 CERTIFICATE_KINDS = ("2-norm", "weighted 2-norm", "diagonal blocks", "error norm")

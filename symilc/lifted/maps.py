@@ -1,8 +1,9 @@
 """Sampled trial-to-trial maps built from the simulator: ``sampled_map`` (dense or matrix-free) and ``SampledMap``.
 
-z = (x_k(0), vec u_k); the map z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) linearized along x_d, u_d. The dense path
-forms M from the compiled trial's Jacobian (``symilc.simulation.simulate_jacobian``); the matrix-free path applies
-it through J v / J^T w (``symilc.sensitivities``) and the law's transpose. Both yield the same typed facts, which
+z = (x_k(0), vec u_k); the map z_{k+1} = law(u_k, y(u_k, x_k(0)), x_k(0)) linearized along x_d, u_d (or, for a
+model-based law without x_d, along the model's own fixed point: ``SampledMap.point`` says which). The dense path forms
+M from the compiled trial's Jacobian (``symilc.simulation.simulate_jacobian``); the matrix-free path applies it
+through J v / J^T w (``symilc.sensitivities``) and the law's transpose. Both yield the same typed facts, which
 ``symilc.lifted.decision.decide`` turns into the map's ``MapVerdict``.
 """
 
@@ -15,7 +16,7 @@ import numpy as np
 from symilc.errors import SymilcValueError, check_choice
 from symilc.law_protocol import capabilities
 from symilc.lifted.budget import Budget, legacy_budget
-from symilc.lifted.decision import MapFacts, MapVerdict, RadiusFact, decide
+from symilc.lifted.decision import MapFacts, MapVerdict, RadiusFact, decide, largest_radius
 from symilc.lifted.dense import (
     LiftedAnalysis,
     NeutralModes,
@@ -94,6 +95,8 @@ class SampledMap:
     ``certificate``: the certificate search in words; ``products``: products with M per purpose (matrix-free
     path); ``limit_hit``: the budget limit that stopped a certificate search without a certificate, or None.
     ``verdict`` (``MapVerdict``) is the map's decision, rate and evidence: read it, never re-derive it.
+    ``point``: where the map was linearized, in words ("x_d, u_d", or the model's own fixed point for a model-based
+    law without x_d).
     """
 
     delay: float
@@ -113,6 +116,7 @@ class SampledMap:
     by_norm: bool = False             # a worst-case law: error_norm is the sup over its weights and alone certifies
     products: dict = field(default_factory=dict)
     limit_hit: str | None = None
+    point: str = "x_d, u_d"   # where the map was linearized: x_d, u_d or the model's own fixed point
 
     @property
     def keep(self) -> np.ndarray:
@@ -210,6 +214,7 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
     if coupling == 0.0:   # block-triangular: spec M = spec of the parts; certify on the whole
         parts = [a for a in (u_part, x0_part) if a is not None]
         worst = max(parts, key=lambda a: a.spectral_radius)
+        radius = largest_radius([a.radius for a in parts], ["u block", "x0 block"][:len(parts)])
         Mk = sub(keep)
         block_radii = [a.block_radius for a in parts]
         k, exact = None, True
@@ -217,19 +222,26 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
             k = None if first_k else contractive_power_of_two(Mk, kmax)
             exact = k is None            # no power of two <= kmax certifies: look at every k
             k = first_contractive_power(Mk, kmax) if exact else k
-        full = LiftedAnalysis(worst.radius, None if None in block_radii else max(block_radii),
+        full = LiftedAnalysis(radius, None if None in block_radii else max(block_radii),
                               [b for a in parts for b in a.block_sizes], max(a.gelfand for a in parts),
                               worst.gelfand_history, None, norm2(Mk), k, Mk.shape[0], exact, kmax=kmax)
     else:
         full = analyze(sub(keep), budget)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                      None if params is None else np.asarray(params, dtype=float).reshape(-1), error_norm=error_norm,
-                     by_norm=by_norm, certificate=full.certificate())
+                     by_norm=by_norm, certificate=full.certificate(), point=_point(desired))
     if full.first_k is None and abs(full.spectral_radius - 1.0) < budget.neutral_trigger:
         neutral, limit = _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]),
                                         budget, build)
         out = replace(out, neutral=neutral, limit=limit)
     return out
+
+
+def _point(desired) -> str:
+    """Where a map along ``desired`` is linearized, in words."""
+    if desired.method == "fixed point":
+        return "the model's own fixed point x*, u* (no x_d)"
+    return "x_d, u_d"
 
 
 def _affine_offset(problem, law, delay, desired, params, build: str = "auto") -> tuple[np.ndarray, np.ndarray]:
@@ -408,53 +420,69 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     named = f"on W M W^-1 (lambda = {rate:.4g} /s)" if rate else ""
     Mu = restricted_operator(M, ku)
     op_u = weighted(Mu, scale[ku]) if rate else Mu
-    before = counter[0]
-    power_u = power_estimate(op_u, budget.power_steps, budget.seed)
-    u_radius = _named(arpack_radius(op_u, power_u, budget.rate_products, budget), named)
-    op_full = (weighted(Mk, w) if rate else Mk) if coupling != 0.0 else None   # coupled: spec M is not the blocks'
-    power_full = power_estimate(op_full, budget.power_steps, budget.seed) if op_full is not None else None
-    full_radius = (_named(arpack_radius(op_full, power_full, budget.rate_products, budget), named)
-                   if op_full is not None else None)
-    spend("radius", before)
-
-    def worst_of(u_radius, full_radius) -> tuple[RadiusFact, float, np.ndarray]:
-        if full_radius is not None:
-            return full_radius, power_full.gelfand, power_full.history
-        parts = [(u_radius, power_u.gelfand, power_u.history)]
-        if x0_part is not None:
-            x0_rest = x0_part.radius if not split else neutral.rest.radius
-            parts.append((x0_rest, x0_part.gelfand, x0_part.gelfand_history))
-        return max(parts, key=lambda p: p[0].value)
-
-    worst, gel, hist = worst_of(u_radius, full_radius)
     cert_products = budget.certificate_budget(problem.N) if products is None else int(products)
-    k, why, lam, value, limit_hit = None, f"not computed: the spectral radius {worst.value:.6g} is not below 1", 0.0, \
-        None, None
+    kmax = max(budget.kmax, cert_products)   # the products, not kmax, bound k here
     x0_ok = not split or neutral.rest.first_k is not None
+    names = ("u block", "x0 block")
     before = counter[0]
-    if (worst.value < 1 or not worst.trusted) and x0_ok:
-        kmax = max(budget.kmax, cert_products)   # the products, not kmax, bound k here
-        if first_k:
-            k, why = operator_first_contractive_power(Mk, kmax, cert_products, True, "M", budget)
-        else:
-            found = weighted_contractive_power(Mk, times[cert_mask], kmax, cert_products, weights, budget)
-            k, why, lam, value, limit_hit = found.k, found.why, found.weight, found.norm, found.limit
-    elif not x0_ok:
-        why = f"not computed: the x0 block's other eigenvalues are not certified ({neutral.rest.certificate()})"
+    dominated = _dominated(Mu, times[ku], neutral.rest.radius, kmax, cert_products // 2, weights, budget) \
+        if split and x0_ok else None
     spend("certificate", before)
-    if k is None or not worst.trusted:   # the verdict or the rate rests on the radii: the rest of their products
+    if dominated is not None:   # the u block's radius is proved below the x0 block's: the rest radius is exact
+        u_radius, found = dominated
+        power_u = None
+        worst = largest_radius([u_radius, neutral.rest.radius], names)
+        gel, hist = neutral.rest.gelfand, neutral.rest.gelfand_history
+        k, why, lam, value, limit_hit = found.k, found.why, found.weight, found.norm, None
+        first_k = False
+    else:
         before = counter[0]
-        rest = budget.radius_products - budget.rate_products
-        if not u_radius.trusted:
-            u_radius = _named(arpack_radius(op_u, power_u, rest, budget), named)
-        if full_radius is not None and not full_radius.trusted:
-            full_radius = _named(arpack_radius(op_full, power_full, rest, budget), named)
+        power_u = power_estimate(op_u, budget.power_steps, budget.seed)
+        u_radius = _named(arpack_radius(op_u, power_u, budget.rate_products, budget), named)
+        op_full = (weighted(Mk, w) if rate else Mk) if coupling != 0.0 else None   # coupled: spec M is not the blocks'
+        power_full = power_estimate(op_full, budget.power_steps, budget.seed) if op_full is not None else None
+        full_radius = (_named(arpack_radius(op_full, power_full, budget.rate_products, budget), named)
+                       if op_full is not None else None)
         spend("radius", before)
+
+        def worst_of(u_radius, full_radius) -> tuple[RadiusFact, float, np.ndarray]:
+            if full_radius is not None:
+                return full_radius, power_full.gelfand, power_full.history
+            if x0_part is None:
+                return u_radius, power_u.gelfand, power_u.history
+            x0 = x0_part if not split else neutral.rest
+            u_top = u_radius.value >= x0.radius.value
+            return (largest_radius([u_radius, x0.radius], names), *((power_u.gelfand, power_u.history) if u_top else
+                                                                     (x0.gelfand, x0.gelfand_history)))
+
         worst, gel, hist = worst_of(u_radius, full_radius)
+        spent_before = used.get("certificate", 0)
+        k, why, lam, value, limit_hit = None, f"not computed: the spectral radius {worst.value:.6g} is not below 1", \
+            0.0, None, None
+        before = counter[0]
+        if (worst.value < 1 or not worst.trusted) and x0_ok:
+            left = max(cert_products - spent_before, 1)
+            if first_k:
+                k, why = operator_first_contractive_power(Mk, kmax, left, True, "M", budget)
+            else:
+                found = weighted_contractive_power(Mk, times[cert_mask], kmax, left, weights, budget)
+                k, why, lam, value, limit_hit = found.k, found.why, found.weight, found.norm, found.limit
+        elif not x0_ok:
+            why = f"not computed: the x0 block's other eigenvalues are not certified ({neutral.rest.certificate()})"
+        spend("certificate", before)
+        if k is None or not worst.trusted:   # the verdict or the rate rests on the radii: the rest of their products
+            before = counter[0]
+            rest = budget.radius_products - budget.rate_products
+            if not u_radius.trusted:
+                u_radius = _named(arpack_radius(op_u, power_u, rest, budget), named)
+            if full_radius is not None and not full_radius.trusted:
+                full_radius = _named(arpack_radius(op_full, power_full, rest, budget), named)
+            spend("radius", before)
+            worst, gel, hist = worst_of(u_radius, full_radius)
     if split:
         why = f"u block: {why}; x0 block (formed, eigenvalue 1 split off): {neutral.rest.certificate()}"
-    u_part = LiftedAnalysis(u_radius, None, [int(ku.sum())], power_u.gelfand, power_u.history, None, None, None,
-                            int(ku.sum()))
+    u_part = LiftedAnalysis(u_radius, None, [int(ku.sum())], np.nan if power_u is None else power_u.gelfand,
+                            np.zeros(0) if power_u is None else power_u.history, None, None, None, int(ku.sum()))
     before = counter[0]
     norm = operator_norm(restricted_operator(M, keep) if split else Mk, budget.radius_products)
     spend("norm", before)
@@ -464,12 +492,29 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
         if x0_part.radius.value > worst.value:   # M's own radius is the neutral eigenvalue 1
             worst, gel, hist = x0_part.radius, x0_part.gelfand, x0_part.gelfand_history
     full = LiftedAnalysis(worst, None, [int(keep.sum())], gel, hist, None, norm, None if split else k,
-                          int(keep.sum()), first_k or k is None, weight=lam, kmax=max(budget.kmax, cert_products),
-                          certified_norm=value)
+                          int(keep.sum()), first_k or k is None, weight=lam, kmax=kmax, certified_norm=value)
     return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                       None if params is None else np.asarray(params, dtype=float).reshape(-1), neutral=neutral,
                       method="operator", certificate=why, products=used, limit_hit=None if k is not None else
-                      (limit_hit or "products"))
+                      (limit_hit or "products"), point=_point(desired))
+
+
+def _dominated(Mu, times: np.ndarray, x0_rest: RadiusFact, kmax: int, products: int, weights: list,
+               budget: Budget) -> tuple[RadiusFact, object] | None:
+    """(u block's radius fact, its certificate ``Search``) when some ||W Mu^k W^-1||_2 <= c < r^k, r the x0
+    block's other eigenvalues' radius (formed, so trusted): rho(Mu) <= c^(1/k) < r, so M's rest radius is r exactly,
+    without the u block's own radius (its top eigenvalues crowd, and ARPACK does not converge on them in hundreds of
+    products), and c < 1 certifies the u block too. None when no such k is found within ``products``."""
+    r = x0_rest.value
+    if not (x0_rest.trusted and 0.0 < r < 1.0):
+        return None
+    found = weighted_contractive_power(Mu, times, kmax, products, weights, budget, target=r)
+    if found.k is None:
+        return None
+    bound = float(found.norm ** (1.0 / found.k))
+    where = f"; on W M W^-1 (lambda = {found.weight:.4g} /s)" if found.weight else ""
+    return RadiusFact(bound, "norm bound", False, f"||A_uu^{found.k}||_2^(1/{found.k}), below the x0 block's "
+                      f"{r:.6g}{where}", bound), found
 
 
 def _named(radius: RadiusFact, named: str) -> RadiusFact:

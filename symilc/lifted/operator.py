@@ -241,8 +241,10 @@ class Search:
         return iter((self.k, self.why, self.weight, self.norm))
 
 
-def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | None = None) -> Search:
-    """``operator_first_contractive_power`` as a ``Search``."""
+def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | None = None,
+          target: float = 1.0) -> Search:
+    """``operator_first_contractive_power`` as a ``Search``; with ``target`` t < 1 it certifies ||M^k||_2 < t^k
+    instead of < 1 (so rho(M) <= ||M^k||_2^(1/k) < t), and every "1" of the description becomes t^k."""
     budget = Budget() if budget is None else budget
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
@@ -259,16 +261,17 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
         grown = float(np.linalg.norm(y))
         lower = grown                      # a proved lower bound on ||M^k||_2
         value, bound = grown, ">= "
+        goal = float(target) ** k          # ||M^k||_2 < goal certifies
         # eigsh's first Lanczos basis alone overruns the budget: no k from here on can be certified, and the
         # chain would only extend a lower bound (at N = 20 000 up to kmax: 2 000 products for ">= 1 up to 2 000")
         if size >= 3 and products - spent < 2 * k * lanczos:
             return Search(None, f"not computed beyond k = {k}: eigsh on (M^{k})^T M^{k} needs at least "
                           f"{2 * k * lanczos} products, {products - spent} of the budget of {products} are left"
                           + _proved_text(proved, growth, spent, name), None, spent, "gram basis")
-        if grown < (1.0 if first else budget.decayed) or (size < 3 and grown < 1.0):
+        if grown < goal * (1.0 if first else budget.decayed) or (size < 3 and grown < goal):
             used = [0]
 
-            def gram(x, k=k, used=used):
+            def gram(x, k=k, used=used, goal=goal):
                 if spent + used[0] + 2 * k > products:
                     raise _Spent()
                 x = np.asarray(x, dtype=float).reshape(-1)
@@ -276,7 +279,7 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
                 for _ in range(k):
                     z = M.matvec(z)
                 used[0] += k
-                if np.linalg.norm(z) >= np.linalg.norm(x) > 0.0:
+                if np.linalg.norm(z) >= goal * np.linalg.norm(x) > 0.0:
                     raise _Expands(x, z)
                 for _ in range(k):
                     z = M.rmatvec(z)
@@ -299,9 +302,9 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
                         theta, start = max(float(vals[0]), 0.0), vecs[:, 0]
                         value, bound = float(np.sqrt(theta * (1.0 + tol))), "<= "
                         lower = max(lower, float(np.sqrt(theta)))   # a Rayleigh quotient of (M^k)^T M^k
-                        if value < 1.0 or theta >= 1.0:
+                        if value < goal or theta >= goal ** 2:
                             break
-                    if value >= 1.0:   # the Ritz vector carries the chain on
+                    if value >= goal:   # the Ritz vector carries the chain on
                         v = vecs[:, 0] / np.linalg.norm(vecs[:, 0])
                         y = v
                         for _ in range(k):
@@ -315,25 +318,31 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
                 value = lower = float(np.linalg.norm(y))
                 bound = ">= "
             spent += used[0]
-            if value is not None and value < 1.0:
+            if value is not None and value < goal:
                 which = "" if first else ", not necessarily the first k"
-                return Search(k, f"||{name}^{k}||_2 <= {value:.6g} < 1 ({spent} products with M{which})", value, spent)
-        if lower >= 1.0 and proved == k - 1:
+                return Search(k, f"||{name}^{k}||_2 <= {value:.6g} < {_goal_text(target, k)} ({spent} products with "
+                              f"M{which})", value, spent)
+        if lower >= goal and proved == k - 1:
             proved, growth = k, lower
         if spent >= products:
             return Search(None, f"not computed beyond k = {k}: the budget of {products} products with M is spent "
                           f"(||{name}^{k}||_2 {bound}{value if value is None else round(value, 6)})"
-                          + _proved_text(proved, growth, spent, name), value, spent, "products")
-    return Search(None, f"no k <= {kmax} with ||{name}^k||_2 < 1" + _proved_text(proved, growth, spent, name), value,
-                  spent, "kmax")
+                          + _proved_text(proved, growth, spent, name, target), value, spent, "products")
+    return Search(None, f"no k <= {kmax} with ||{name}^k||_2 < {_goal_text(target, 'k')}"
+                  + _proved_text(proved, growth, spent, name, target), value, spent, "kmax")
 
 
-def _proved_text(proved: int, growth: float, spent: int, name: str) -> str:
+def _goal_text(target: float, k) -> str:
+    """The bound a scan certifies against: "1", or "t^k" for a target t < 1."""
+    return "1" if target == 1.0 else f"{target:.6g}^{k}"
+
+
+def _proved_text(proved: int, growth: float, spent: int, name: str, target: float = 1.0) -> str:
     """The lower bounds the scan proved, for ``operator_first_contractive_power``'s reason."""
     if proved < 2:
         return ""
-    return (f"; ||{name}^k||_2 >= 1 for every k <= {proved} (a unit vector grows to {growth:.4g} at k = {proved}; "
-            f"{spent} products)")
+    return (f"; ||{name}^k||_2 >= {_goal_text(target, 'k')} for every k <= {proved} (a unit vector grows to "
+            f"{growth:.4g} at k = {proved}; {spent} products)")
 
 
 def weighted(M, w: np.ndarray):
@@ -418,7 +427,7 @@ def _probe_chains(M, ws: list[np.ndarray], steps: int, seed: int) -> list[float]
 
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
                                products: int | None = None, weights: list | None = None,
-                               budget: Budget | None = None) -> Search:
+                               budget: Budget | None = None, target: float = 1.0) -> Search:
     """A ``Search`` (k, why, norm, weight lambda): some k with ||W M^k W^-1||_2 <= norm < 1,
     W = diag(e^(-lambda (t - t_mid))), t the time of each coordinate (``times``), which certifies convergence:
     rho(M) = rho(W M W^-1) <= ||W M^k W^-1||_2^(1/k).
@@ -431,7 +440,8 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
     certifies (8 / 17 / 24 at lambda = 2.28 / 1.73 / 1 /s). The weights are ``time_weights``'s (or ``weights``,
     from it), tried best first by ``operator_first_contractive_power`` with the products left. ``products`` None:
     ``budget.certificate_products``; ``budget=<int>`` (the old name of products) is deprecated, and so is unpacking
-    the result as the old (k, why, lambda, norm)."""
+    the result as the old (k, why, lambda, norm). ``target`` t < 1 asks for more: ||W M^k W^-1||_2 <= norm < t^k,
+    which proves rho(M) <= norm^(1/k) < t (a block's radius shown below another block's)."""
     budget, products = legacy_products(budget, products, "weighted_contractive_power")
     products = budget.certificate_products if products is None else products
     times = np.asarray(times, dtype=float)
@@ -445,7 +455,7 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
         if spent >= products:
             break
         name = f"M_W(lambda = {lam:.4g})" if lam else "M"
-        found = _scan(weighted(M, w) if lam else M, kmax, products - spent, False, name, budget)
+        found = _scan(weighted(M, w) if lam else M, kmax, products - spent, False, name, budget, target)
         spent += found.spent
         if found.k is not None:
             where = (f"; M_W = W M W^-1, W = diag(e^(-lambda (t - {mid:.4g}))): rho(M) <= "
