@@ -850,10 +850,10 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
     keep = np.ones(z_d.size, bool) if reference is None else reference.keep
     proj, where = None, keep
     if reference is not None and reference.neutral is not None and reference.neutral.semisimple:
-        proj = reference.neutral.projector
-        if proj.shape[0] != int(keep.sum()):   # the matrix-free path's: the x0 block's, whose left eigenvectors
-            where = keep.copy()                # [y; 0] read x0 only, so removing P00 d_x0 removes the neutral part
-            where[n:] = False
+        # on the matrix-free path the x0 block's projector: M's left eigenvectors [y; 0] read x0 only, so removing
+        # P00 d_x0 removes the neutral part
+        proj, where = reference.neutral.projector, reference.neutral.coordinates
+        where = keep if where is None else where
     d = np.where(keep, np.random.default_rng(0).standard_normal(z_d.size), 0.0)
     d /= np.linalg.norm(d)
     logs, why = [0.0], ""

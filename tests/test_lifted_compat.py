@@ -60,8 +60,8 @@ def test_analyze_old_keywords():
         assert analyze(A, kmax=k - 1).first_k is None
     with pytest.warns(DeprecationWarning):
         assert analyze(A, k).first_k == k   # an int in budget's place: the old positional kmax
-    B = np.array([[0.5, 1.0], [0.2, 0.3]])   # one 2 x 2 block: small_block = 1 sends it to the Gelfand estimate
-    exact = float(np.max(np.abs(np.linalg.eigvals(B))))
+    B = np.array([[0.5, 1.0], [0.0, 0.5]])   # one 2 x 2 Jordan block: small_block = 1 sends it to
+    exact = float(np.max(np.abs(np.linalg.eigvals(B))))   # the condition numbers, which refuse it: Gelfand
     with pytest.warns(DeprecationWarning, match="small_block=1"):
         out = analyze(B, small_block=1, squarings=20)
     assert out.radius.method == "gelfand" and out.radius.value == pytest.approx(exact, rel=1e-4)

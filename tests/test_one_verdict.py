@@ -1,6 +1,7 @@
 """One verdict everywhere: verify, its JSON, the report's results, the command learn's hint names, a one-row study
 and compare_laws give the same decision and rate; and the matrix-free path decides an n > m plant as the dense
-path does, at any N, at the rate of its x0 block's eigenvalues in closed form (tests/nm_plant.py)."""
+path does, at any N, at the rate of its x0 block's eigenvalues in closed form, which the real loop measures
+(tests/nm_plant.py)."""
 
 import json
 import pathlib
@@ -26,28 +27,29 @@ def nm_model(tmp_path_factory):
     return path
 
 
-def test_n_greater_m_decides_the_same_on_both_paths_at_every_N():
-    """N = 200 forms M; N = 500 and 2 000 are matrix-free (more than Budget.operator_size coordinates). All say
-    "fixed-point family" at the rate of the x0 block's second eigenvalue, from the closed form, to 1e-6."""
+def test_n_greater_m_decides_the_same_at_every_N_at_the_loops_rate():
+    """N = 200 forms M; N = 500, 2 000 and 20 000 are matrix-free (more than Budget.operator_size coordinates). At
+    every N verify says "fixed-point family" at the rate of the x0 block's second eigenvalue, from the closed form, to
+    1e-6, and the real nonlinear loop, driven for 200 iterations by the confirmation (the neutral direction projected
+    away), measures that rate within 2 %: the plant's u block contracts in the 2-norm faster than that rate from a k
+    independent of N (tests/nm_plant.py), so no transient of the u block outlasts the 200 trials at any N. One
+    delay, so one map per N; verify at N = 20 000 takes most of the time."""
     expected = nm_plant.x0_eigenvalues()
-    assert expected[0] == pytest.approx(1.0) and expected[1] > 0.75   # the neutral mode, then the rate
-    for N, method in ((200, "dense"), (500, "operator"), (2000, "operator")):
+    assert expected[0] == pytest.approx(1.0) and expected[1] > expected[2]   # the neutral mode, then the rate
+    rates = []
+    for N, method in ((200, "dense"), (500, "operator"), (2000, "operator"), (20000, "operator")):
         p = nm_plant.problem(N)
-        v = symilc.verify(p, law=nm_plant.law(p), delays=[0.05], confirm=0, progress=False)
+        v = symilc.verify(p, law=nm_plant.law(p), delays=[p.delay], confirm=200, start=0, progress=False)
         (m,) = v.results["sampled_maps"].values()
         assert m.method == method and v.converges is True and v.exit_code == 0, v.verdict
         assert m.verdict.decision is symilc.Decision.FIXED_POINT_FAMILY and m.neutral.geometric == 1
         assert m.verdict.rate == pytest.approx(expected[1], abs=1e-6), (N, m.verdict.evidence)
+        assert m.verdict.facts.neutral.rest.trusted, (N, m.verdict.evidence)   # the u block proved below it
         assert v.verdict.startswith("converges to a fixed point that depends on x_1(0)")
-
-
-def test_n_greater_m_rate_is_the_loops():
-    """The confirmation pushes a perturbation through the real nonlinear trial and law for 200 iterations (the
-    neutral direction projected away): its measured rate is the predicted one within 2 %."""
-    p = nm_plant.problem(200)
-    v = symilc.verify(p, law=nm_plant.law(p), delays=[p.delay], confirm=200, progress=False)
-    row = v["confirmation rate"]
-    assert row.status == "pass" and row.value == pytest.approx(nm_plant.x0_eigenvalues()[1], rel=0.02), row.evidence
+        row = v["confirmation rate"]
+        assert row.status == "pass" and row.value == pytest.approx(m.verdict.rate, rel=0.02), (N, row.evidence)
+        rates.append(row.value)
+    assert max(rates) / min(rates) < 1.02
 
 
 def _cases(nm_model, tmp_path):

@@ -261,8 +261,9 @@ def test_discrete_trial_is_the_recursion(discrete):
 def test_discrete_verdict_against_the_markov_lifted_matrix(discrete):
     """The norm-optimal law designed at d = 4 (the middle of [2, 5] samples, 3.5, rounded), run at d = 3:
     u_{k+1} = u_k + (J4^T J4 + R)^-1 J4^T e_k, so M = I - (J4^T J4 + R)^-1 J4^T J3 on the inputs that reach the
-    error. verify's sampled map is that matrix to 1e-10; its rate is a Gelfand estimate (the radius of a causal
-    map is taken so), which meets the eigenvalues of M to 1e-6."""
+    error. verify's sampled map is that matrix to 1e-10, and its rate that matrix's radius to 1e-10: M is one full
+    50 x 50 block (the law reads the whole trial), whose top eigenvalues' condition numbers prove LAPACK's radius of
+    it to about 1e-10 (lifted.dense.conditioned_radius)."""
     p = discrete
     law = symilc.NormOptimalLaw(p, R=0.05, initial_state=False)
     v = symilc.verify(p, law=law, delays=[0.06], confirm=0)
@@ -274,7 +275,8 @@ def test_discrete_verdict_against_the_markov_lifted_matrix(discrete):
     assert np.array_equal(kept, np.arange(n, n + p.N))   # u_0 .. u_{N-1}; x(0) fixed, u_N never reaches e
     assert np.max(np.abs(np.asarray(sm.matrix)[n:, n:] - M)) <= 1e-10
     exact = np.max(np.abs(np.linalg.eigvals(M[:p.N, :p.N])))
-    assert v.converges is True and sm.rate == pytest.approx(exact, rel=1e-5)
+    assert v.converges is True and sm.rate == pytest.approx(exact, rel=1e-10)
+    assert sm.full.radius.method == "diagonal blocks" and "condition numbers" in sm.full.radius.note
 
 
 def test_discrete_plant_refuses_the_paper_law_and_runs_learn_report_study(tmp_path, capsys):

@@ -27,6 +27,9 @@ class Budget:
     squarings, small_block : int
         Repeated squarings of the dense Gelfand estimate; diagonal blocks up to ``small_block`` give the radius by
         LAPACK.
+    eig_tol : float
+        A larger diagonal block gives its radius by LAPACK when its eigenvalues' condition numbers prove it to this
+        relative error (``lifted.dense.conditioned_radius``; a defective block fails: the Gelfand estimate then).
     certificate_products, sample_products, max_products : int
         Products with M the matrix-free certificate may spend: max(certificate_products, sample_products / (N + 1)),
         at most max_products (so its time stays about constant from N = 1 500 to 15 000 and linear beyond).
@@ -72,6 +75,7 @@ class Budget:
     kmax: int = 2000
     squarings: int = 14
     small_block: int = 8
+    eig_tol: float = 1e-8
     certificate_products: int = 4000
     sample_products: int = 60_000_000
     max_products: int = 40_000

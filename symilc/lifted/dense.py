@@ -67,6 +67,32 @@ def causal_eigenvalues(M, blocks=None, tol: float = 0.0) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
+def conditioned_radius(M, tol: float) -> tuple[float, float] | None:
+    """(radius, error bound) of M from LAPACK's eigenvalues when their condition numbers prove it to ``tol``
+    (relative), else None.
+
+    The computed eigenvalues are exact for a matrix within about eps ||M|| of M, so lambda_i is off by at most
+    e_i = eps ||M||_F / s_i to first order, s_i = |y_i^H x_i| / (||y_i|| ||x_i||) the cosine of its left and right
+    eigenvectors (LAPACK's own error bound, EPS * ANORM / RCONDE, Users' Guide section 4.8). The radius is proved when every |lambda_i| + e_i stays within
+    ``tol`` max|lambda| of the largest |lambda|: a defective or nearly defective M (s_i near 0: a Jordan block, whose
+    eigenvalues rounding moves by eps^(1/d)) fails that, and its radius must come from elsewhere."""
+    import scipy.linalg
+
+    M = _square(M)
+    if M.size == 0:
+        return 0.0, 0.0
+    vals, left, right = scipy.linalg.eig(M, left=True, right=True)
+    cosines = np.abs(np.sum(left.conj() * right, axis=0)) / (np.linalg.norm(left, axis=0)
+                                                            * np.linalg.norm(right, axis=0))
+    with np.errstate(divide="ignore"):
+        errors = np.finfo(float).eps * float(np.linalg.norm(M)) / cosines
+    radius = float(np.max(np.abs(vals)))
+    reach = float(np.max(np.abs(vals) + errors))
+    if not np.isfinite(reach) or reach - radius > tol * max(radius, np.finfo(float).tiny):
+        return None
+    return radius, reach - radius
+
+
 def gelfand_estimate(M, squarings: int = Budget.squarings) -> tuple[float, np.ndarray]:
     """(||M^{2K}|| / ||M^K||)^{1/K} for K = 2^(squarings-1), and the estimates for K = 1, 2, 4, ...
 
@@ -217,22 +243,40 @@ class LiftedAnalysis:
         return None if self.norm is None else self.norm < 1.0
 
 
+def _block_radius(M: np.ndarray, blocks: list[tuple[int, int]], budget: Budget) -> tuple[float, str] | None:
+    """(radius, note) from the diagonal blocks: LAPACK on blocks up to ``budget.small_block``, and on larger ones
+    where ``conditioned_radius`` proves their radius to ``budget.eig_tol``; None where a large block fails that."""
+    radius, bound = 0.0, 0.0
+    for a, b in blocks:
+        if b - a <= budget.small_block:
+            eig = np.linalg.eigvals(M[a:b, a:b])
+            radius = max(radius, float(np.max(np.abs(eig))) if eig.size else 0.0)
+            continue
+        found = conditioned_radius(M[a:b, a:b], budget.eig_tol)
+        if found is None:
+            return None
+        radius, bound = max(radius, found[0]), max(bound, found[1])
+    largest = max((b - a for a, b in blocks), default=0)
+    note = (f"LAPACK on a {largest} x {largest} block, proved by its eigenvalues' condition numbers to {bound:.1e}"
+            if largest > budget.small_block else "")
+    return radius, note
+
+
 def analyze(M, budget: Budget | None = None, tol: float = 0.0, certify: bool = True, lapack: bool = False, *,
             kmax: int | None = None, squarings: int | None = None, small_block: int | None = None) -> LiftedAnalysis:
-    """Spectral radius (diagonal blocks / Gelfand) and, with ``certify``, the 2-norm and the first contractive power
-    up to ``budget.kmax``. ``kmax``, ``squarings``, ``small_block`` (or an int ``budget``, kmax's old place) are
-    deprecated: they replace those fields of the Budget."""
+    """Spectral radius (diagonal blocks: LAPACK on the small ones, and on the large ones where their eigenvalues'
+    condition numbers prove it, ``conditioned_radius``; else the Gelfand estimate) and, with ``certify``, the 2-norm
+    and the first contractive power up to ``budget.kmax``. ``kmax``, ``squarings``, ``small_block`` (or an int
+    ``budget``, kmax's old place) are deprecated: they replace those fields of the Budget."""
     budget = legacy_budget(budget, "analyze", kmax=kmax, squarings=squarings, small_block=small_block)
     M = _square(M)
     blocks = block_structure(M, tol)
     sizes = [b - a for a, b in blocks]
-    small = max(sizes, default=0) <= budget.small_block
-    block_radius = None
-    if small:
-        eig = causal_eigenvalues(M, blocks)
-        block_radius = float(np.max(np.abs(eig))) if eig.size else 0.0
+    found = _block_radius(M, blocks, budget)
+    block_radius = None if found is None else found[0]
     gelfand, history = gelfand_estimate(M, budget.squarings)
-    radius = RadiusFact(block_radius if small else gelfand, "diagonal blocks" if small else "gelfand", True)
+    radius = (RadiusFact(gelfand, "gelfand", True) if found is None else
+              RadiusFact(found[0], "diagonal blocks", True, found[1]))
     lapack = (float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0) if lapack else None
     first_k = (first_contractive_power(M, budget.kmax) if certify and (radius.value < 1.0 or gelfand < 1.0)
                else None)
@@ -291,7 +335,10 @@ class NeutralModes:
     ``Budget.neutral_visible``); ``drift`` = ||P1 c|| for the affine term c of z_{k+1} = M z_k + c (> 0: the
     iterates drift along the family). ``kind``: "fixed-point family" (semisimple, no drift: the iterates converge
     to a point fixed by z_1) | "jordan" (z_k grows like k along the chain) | "drift" (the affine term moves z_k
-    along the family, above ``Budget.neutral_drift``).
+    along the family, above ``Budget.neutral_drift``). ``coordinates``: the boolean mask over the sampled map's
+    z = (x_k(0), vec u_k) of the coordinates that ``basis``, ``left`` and ``projector`` act on (the kept coordinates
+    of a formed map; the kept x0 coordinates of the matrix-free path's x0 block); None: every coordinate of the matrix
+    given to ``neutral_modes``.
     """
 
     geometric: int
@@ -304,6 +351,7 @@ class NeutralModes:
     drift: float | None
     visible: bool
     kind: str
+    coordinates: np.ndarray | None = None
 
     @property
     def semisimple(self) -> bool:

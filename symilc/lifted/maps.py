@@ -272,6 +272,7 @@ def _split_neutral(out: SampledMap, problem, law, delay, desired, params, G: np.
     Mk = M[np.ix_(keep, keep)]
     forced = offset[keep] + M[np.ix_(keep, fixed)] @ start[fixed]   # fixed coordinates keep their first value
     neutral = neutral_modes(Mk, G[:, keep], forced, budget)
+    neutral = None if neutral is None else replace(neutral, coordinates=keep)
     if neutral is None or neutral.kind != "fixed-point family":
         return neutral, None
     delta = start.copy()
@@ -540,4 +541,5 @@ def _x0_neutral(problem, law, delay, desired, params, lin, rows: np.ndarray, kx:
     forced = offset[kx] + rows[:, fixed] @ start[fixed]
     G = np.stack([lin.jvp(np.zeros((count, m)), np.eye(1, n, i).ravel()).reshape(-1)
                   for i in np.flatnonzero(kx[:n])], axis=1)
-    return neutral_modes(rows[:, kx], G, forced, budget)
+    neutral = neutral_modes(rows[:, kx], G, forced, budget)
+    return None if neutral is None else replace(neutral, coordinates=kx)
