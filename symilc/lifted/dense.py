@@ -73,9 +73,10 @@ def conditioned_radius(M, tol: float) -> tuple[float, float] | None:
 
     The computed eigenvalues are exact for a matrix within about eps ||M|| of M, so lambda_i is off by at most
     e_i = eps ||M||_F / s_i to first order, s_i = |y_i^H x_i| / (||y_i|| ||x_i||) the cosine of its left and right
-    eigenvectors (LAPACK's own error bound, EPS * ANORM / RCONDE, Users' Guide section 4.8). The radius is proved when every |lambda_i| + e_i stays within
-    ``tol`` max|lambda| of the largest |lambda|: a defective or nearly defective M (s_i near 0: a Jordan block, whose
-    eigenvalues rounding moves by eps^(1/d)) fails that, and its radius must come from elsewhere."""
+    eigenvectors (LAPACK's own error bound, EPS * ANORM / RCONDE, Users' Guide section 4.8). The radius is proved
+    when every |lambda_i| + e_i stays within ``tol`` max|lambda| of the largest |lambda|: a defective or nearly
+    defective M (s_i near 0: a Jordan block, whose eigenvalues rounding moves by eps^(1/d)) fails that, and its
+    radius must come from elsewhere."""
     import scipy.linalg
 
     M = _square(M)
