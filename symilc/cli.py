@@ -126,7 +126,8 @@ def _require_gain(args, problem) -> None:
 
 
 def _gain(args, problem):
-    """--gain checked against the problem's fingerprint (--force: used anyway, the differences printed)."""
+    """--gain read once and checked against the problem's fingerprint (--force: used anyway, the differences
+    printed): the ``Gain`` every later step receives, so the file is read and coerced here only."""
     from symilc.gain import as_gain
 
     if getattr(args, "gain", None) is None:
@@ -135,8 +136,7 @@ def _gain(args, problem):
     if gain.info.get("forced"):
         _note(args, f"--force: using {args.gain} although it was made for another model or task: "
                     + "; ".join(gain.info["forced"]))
-        return gain
-    return args.gain
+    return gain
 
 
 def _add_model(sub, gain_help: str = GAIN_HELP) -> None:

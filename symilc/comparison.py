@@ -12,7 +12,7 @@ import numpy as np
 
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError
-from symilc.gain import as_gain
+from symilc.gain import typed_gain
 from symilc.inverse_law import InverseLaw
 from symilc.laws import DTypeLaw, PaperLaw
 from symilc.learning import learn
@@ -74,7 +74,7 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
                              f"no law can learn this task: the first trial (u_1, x_1(0)) already diverges ({what}); "
                              "a model-based law would have to linearize along that trajectory, and the paper's law "
                              "acts on the same error")
-    gain = None if gain is None and p.gain is None else as_gain(gain, p)
+    gain = None if gain is None and p.gain is None else typed_gain(gain, p)
     laws = []
     if gain is not None:
         laws += [("paper (5)+(6)", lambda: PaperLaw(p, gain), iterations),

@@ -21,7 +21,7 @@ import numpy as np
 from symilc import pointwise
 from symilc.desired import DesiredTrajectory, desired_trajectory
 from symilc.errors import SymilcValueError
-from symilc.gain import as_gain
+from symilc.gain import typed_gain
 from symilc.norms import left_inverse, matrix_norms, parse_norm
 from symilc.results import single_axes
 
@@ -257,7 +257,7 @@ def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, sc
               delay_bounds=None) -> ConditionResult:
     """rho(t) of (7) on a fine grid, worst case over the parameter scenarios; sup, argmax and bound."""
     norm = parse_norm(norm)
-    gain = as_gain(gain, problem)
+    gain = typed_gain(gain, problem)
     timepts = fine_timepts(problem, per_sample) if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
     data = ConditionMatrices(problem, timepts, scenarios, desired, delay_bounds)
     M, dM = data.bracket(gain.evaluate(timepts), gain.derivative(timepts))
@@ -292,7 +292,7 @@ class InitialFactor:
 def initial_factor(problem, gain=None, desired=None, norm=2, scenarios=None) -> InitialFactor:
     """rho_0 = ||I - Itilde L(0) g_x(x_d(0), 0)||; Itilde from the nominal B(0), g_x at each scenario."""
     norm = parse_norm(norm)
-    L0 = as_gain(gain, problem).evaluate([0.0])[0]
+    L0 = typed_gain(gain, problem).evaluate([0.0])[0]
     data = ConditionMatrices(problem, np.zeros(1), scenarios, desired)
     best = None
     for A in data.initial(L0):
@@ -377,7 +377,7 @@ def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=No
     ``timepts`` defaults to the sample grid of [0, T].
     """
     norm = parse_norm(norm)
-    gain = as_gain(gain, problem)
+    gain = typed_gain(gain, problem)
     timepts = problem.timepts if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
     data = ConditionMatrices(problem, timepts, scenarios, desired, delay_bounds)
     tau1, tau2 = data.delay_bounds

@@ -331,6 +331,13 @@ def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
             arr = arr.reshape(n, r)
         gain = Gain.constant(arr, problem.horizon) if arr.ndim == 2 else Gain(
             "samples", arr, problem.horizon, timepts=problem.timepts)
+    return check_fits(gain, problem, field)
+
+
+def check_fits(gain: Gain, problem, field: str = "gain") -> Gain:
+    """``gain`` itself, checked to fit ``problem``: n x r, and a "pwc" or "poly" gain designed on its horizon (the
+    check ``as_gain`` ends with; a SymilcValueError naming ``field`` otherwise)."""
+    n, r = problem.plant.n, problem.plant.r
     if gain.shape != (n, r):
         raise SymilcValueError(field, f"L is {gain.shape[0]} x {gain.shape[1]}",
                                f"L must be n x r = {n} x {r} for model {problem.name!r}")
@@ -338,3 +345,10 @@ def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
         raise SymilcValueError(field, f"L(t) was designed on [0, {gain.horizon:g}], the task runs on "
                                f"[0, {problem.horizon:g}]", "synthesize the gain for this problem's horizon")
     return gain
+
+
+def typed_gain(value, problem, field: str = "gain") -> Gain:
+    """The gain argument of a function below the edge: a ``Gain`` (coerced once where verify, learn or the report
+    received it) is only checked to fit (``check_fits``); anything else is coerced by ``as_gain`` (a direct call
+    is its own edge)."""
+    return check_fits(value, problem, field) if isinstance(value, Gain) else as_gain(value, problem, field)

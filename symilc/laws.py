@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from symilc.condition import nominal_input_matrix
 from symilc.desired import desired_trajectory
 from symilc.errors import SymilcTypeError, SymilcValueError
-from symilc.gain import Gain, as_gain
+from symilc.gain import Gain, typed_gain
 from symilc.law_protocol import LawCapabilities
 from symilc.norms import left_inverse
 from symilc.problem import parse_delay_bounds
@@ -121,7 +121,7 @@ class LearningLaw:
     kind = "base"
 
     def __init__(self, problem, gain=None, *, q_filter=None, initial_state: bool = True):
-        self.gain: Gain = as_gain(gain, problem)
+        self.gain: Gain = typed_gain(gain, problem)
         self.q_filter = as_q_filter(q_filter, problem)
         self._take_task(problem, initial_state)
         plant = problem.plant

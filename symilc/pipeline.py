@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from symilc.errors import SymilcError, SymilcValueError, check_choice
-from symilc.gain import Gain, as_gain
+from symilc.gain import Gain, as_gain, typed_gain
 from symilc.laws import as_q_filter, make_law
 from symilc.learning import check_iterations, learn_sweep
 from symilc.problem import Problem, check_problem, load_problem
@@ -96,9 +96,9 @@ def choose_gain(problem: Problem, gain=None, synthesis=None) -> tuple[Gain | Non
     synthesized one, else the model's; (None, "") when there is none."""
     if gain is not None:
         where = f"read from {os.fspath(gain)}" if isinstance(gain, (str, os.PathLike)) else "given by the caller"
-        return as_gain(gain, problem), where
+        return typed_gain(gain, problem), where
     if synthesis is not None and getattr(synthesis, "gain", None) is not None:
-        return as_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
+        return typed_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
     if problem.gain is not None:
         return as_gain(None, problem), MODEL_GAIN
     return None, ""
@@ -178,8 +178,7 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     parse_scenarios(problem.plant, scenarios)
     q_filter = as_q_filter(q_filter, problem)
     skip = check_skip(skip)
-    if gain is not None:
-        as_gain(gain, problem)   # checked now, before any numerics
+    given = None if gain is None else choose_gain(problem, gain)   # coerced once, before any numerics
     records = {name: Analysis(name, "skipped", "skipped on request") for name in skip}
 
     if gain is not None:
@@ -189,7 +188,7 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     if "synthesis" not in records:
         records["synthesis"] = attempt(
             "synthesis", lambda: synthesize(problem, structure=structure, scenarios=scenarios), _judge_synthesis)
-    chosen, source = choose_gain(problem, gain, records["synthesis"].result)
+    chosen, source = given if given is not None else choose_gain(problem, None, records["synthesis"].result)
     if chosen is None:
         why = "there is no gain" + (f" (the synthesis failed: {records['synthesis'].reason})"
                                     if records["synthesis"].status == "failed" else "")

@@ -24,7 +24,7 @@ import numpy as np
 from symilc.condition import condition
 from symilc.errors import writable_folder
 from symilc.files import save_figure, write_text
-from symilc.gain import as_gain
+from symilc.gain import typed_gain
 from symilc.laws import PaperLaw
 from symilc.learning import ILCResult, learn, learn_sweep
 from symilc.problem import Problem, load_problem
@@ -155,7 +155,7 @@ def reproduce_seed(outdir="reports", iterations: int = 300, gain=None, progress:
     summary["figures"] += _paper_figures(seed, dict.fromkeys(BOUND_SETS), None, "seed",
                                          "seed example, the paper's L = diag(0.01, 0.02) B(t)",
                                          outdir, iterations, progress)
-    gains = wellposed_gains(wellposed) if gain is None else dict.fromkeys(BOUND_SETS, as_gain(gain, wellposed))
+    gains = wellposed_gains(wellposed) if gain is None else dict.fromkeys(BOUND_SETS, typed_gain(gain, wellposed))
     wp_gain = gains[BOUND_SETS[0]]
     summary["wellposed_gains"] = {f"{b[0]}-{b[1]}": g.to_dict() for b, g in gains.items()}
     summary["figures"] += _paper_figures(wellposed, gains, 10.0, "wellposed",

@@ -39,7 +39,7 @@ from symilc.condition import (
 from symilc.design_model import DesignModel, fixed_point
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
-from symilc.gain import as_gain
+from symilc.gain import typed_gain
 from symilc.law_protocol import capabilities
 from symilc.laws import make_law
 from symilc.lifted import (
@@ -1076,7 +1076,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     # whatever gain the model file declares for it
     local = law is not None and not isinstance(law, str) and capabilities(law).local
     model_based = gain is None and local
-    gain = None if without_gain or model_based else as_gain(gain, problem)
+    gain = None if without_gain or model_based else typed_gain(gain, problem)   # coerced here or at the CLI: once
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")

@@ -14,7 +14,7 @@ import pytest
 import symilc
 from symilc.cli import main
 from symilc.condition import least_squares_gain
-from symilc.model_laws import compare_laws
+from symilc.comparison import compare_laws
 from symilc.report import _verdict_results
 
 TESTS = pathlib.Path(__file__).resolve().parent
