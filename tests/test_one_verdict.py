@@ -13,8 +13,8 @@ import pytest
 
 import symilc
 from symilc.cli import main
-from symilc.condition import least_squares_gain
 from symilc.comparison import compare_laws
+from symilc.condition import least_squares_gain
 from symilc.report import _verdict_results
 
 TESTS = pathlib.Path(__file__).resolve().parent
