@@ -31,6 +31,8 @@ Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [
                                                                                     products with M go)
      PYTHONPATH=. python benchmarks/scaling.py --transient N STEPS   (the plain 2-norm's transient, matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --long-run N ITERATIONS   (verify's verdict against the loop at N)
+     PYTHONPATH=. python benchmarks/scaling.py --u-block 200,500 [--feedback A]   (the n > m plant's u block formed:
+                                                                  ||A_uu^k||_2 against the x0 block's rate^k)
 """
 
 from __future__ import annotations
@@ -256,6 +258,36 @@ def long_run(N: int, iterations: int) -> None:
               f"{sup[-1]:.3g} at trial {sup.size}; below its first value from trial {settled} on", flush=True)
 
 
+def u_block(sizes: list[int], feedback: float) -> None:
+    """The tests' n > m plant's u block A_uu formed at each N (its sampled map at the nominal delay): its radius,
+    its largest singular values, and ||A_uu^k||_2 against r^k, r the x0 block's closed-form rate. ``feedback`` a > 0:
+    the variant whose actuated states feel -a (x1, 2 x2), where ||A_uu^k||_2 stays near 1 for longer the longer the
+    horizon."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import nm_plant
+
+    from symilc.desired import desired_trajectory, resample
+    from symilc.lifted import sampled_map
+
+    rate = nm_plant.x0_eigenvalues()[1]
+    for N in sizes:
+        p = nm_plant.problem(N, feedback)
+        desired = resample(p, desired_trajectory(p), p.timepts, p.delay)
+        m = sampled_map(p, nm_plant.law(p), p.delay, desired, method="dense")
+        ku = m.keep.copy()
+        ku[:p.plant.n] = False
+        A = m.matrix[np.ix_(ku, ku)]
+        sv = np.linalg.svd(A, compute_uv=False)
+        print(f"N = {N}, feedback {feedback:g}: rho(A_uu) = {np.max(np.abs(np.linalg.eigvals(A))):.4f}, the map's "
+              f"rate {m.rate:.6f} (closed form {rate:.6f}); singular values {np.round(sv[:6], 3).tolist()}", flush=True)
+        P, row = np.eye(A.shape[0]), []
+        for k in range(1, 101):
+            P = P @ A
+            if k in (1, 5, 10, 15, 20, 40, 60, 100):
+                row.append(f"k = {k}: {np.linalg.norm(P, 2):.3g} (r^k {rate ** k:.3g})")
+        print("  ||A_uu^k||_2: " + "; ".join(row), flush=True)
+
+
 def main() -> None:
     run = tables.Run.start()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -283,6 +315,10 @@ def main() -> None:
                         help="instead: verify's verdict on the well-posed design at N against ITERATIONS trials of the loop")
     parser.add_argument("--transient", type=int, nargs=2, metavar=("N", "STEPS"),
                         help="instead: ||M^j v|| of a unit vector on the well-posed model's map at N, j <= STEPS")
+    parser.add_argument("--u-block", metavar="N,N",
+                        help="instead: the n > m plant's u block formed at these N, ||A_uu^k||_2 against r^k")
+    parser.add_argument("--feedback", type=float, default=0.0,
+                        help="with --u-block: the n > m plant's variant with feedback -a (x1, 2 x2) on its states")
     tables.add_markdown_option(parser)
     args = parser.parse_args()
     if args.refine:
@@ -293,6 +329,9 @@ def main() -> None:
         return
     if args.transient:
         transient(*args.transient)
+        return
+    if args.u_block:
+        u_block([int(n) for n in args.u_block.split(",")], args.feedback)
         return
     if args.long_run:
         long_run(*args.long_run)

@@ -37,12 +37,14 @@ G = np.array([[1.0, 0.2], [0.1, 1.0]])   # g_x B: the output's linear part on th
 Q_CUTOFF = 20.0
 
 
-def problem(N: int = 200) -> symilc.Problem:
+def problem(N: int = 200, feedback: float = 0.0) -> symilc.Problem:
+    """The plant on N samples; ``feedback`` a > 0 adds -a (x1, 2 x2) to h: the counterexample of the module
+    docstring (the same x0 block, a u block whose 2-norm transient grows with N)."""
     plant = symilc.Plant(states=3, inputs=2, outputs=2, name="n > m integrating tanh/sin delay plant")
     x, xt, t = plant.x, plant.x_tau, plant.t
     s = x[2] - 0.5 * x[0] - 0.3 * x[1]
     s_lag = xt[2] - 0.5 * xt[0] - 0.3 * xt[1]
-    h = ca.vertcat(0.3 * ca.tanh(s_lag), 0.5 * ca.sin(s_lag))
+    h = ca.vertcat(0.3 * ca.tanh(s_lag) - feedback * x[0], 0.5 * ca.sin(s_lag) - 2 * feedback * x[1])
     plant.set_dynamics(f=ca.DM(B) @ h + ca.vertcat(0, 0, -LAM * s + C * ca.sin(W * t)), B=ca.DM(B))
     g = ca.vertcat(x[0] + G[0, 1] * x[1] + 0.2 * ca.sin(s), x[1] + G[1, 0] * x[0] + 0.1 * ca.tanh(s))
     plant.set_output(g=g)
