@@ -292,3 +292,22 @@ def test_weighted_certificate_bounds_a_closed_form_radius():
     k, why, lam, norm = found.k, found.why, found.weight, found.norm
     assert k is not None and lam > 0, why
     assert exact <= norm ** (1.0 / k) < 1.0
+
+
+def test_a_target_below_one_proves_a_radius_below_it():
+    """weighted_contractive_power(..., target=r): ||W M^k W^-1||_2 < r^k proves rho(M) < r (the dominance proof the
+    n > m maps use); M = 0.5 I + 0.6 S has radius 0.5 and a plain 2-norm near 1.1, so a target of 0.7 is proved
+    in a weight, one below the radius never is."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import weighted_contractive_power
+
+    N, dt = 300, 0.05
+    M = 0.5 * np.eye(N) + 0.6 * np.eye(N, k=-1)
+    times = dt * np.arange(N)
+    found = weighted_contractive_power(aslinearoperator(M), times, products=6000, target=0.7)
+    assert found.k is not None and found.norm < 0.7 ** found.k and 0.5 <= found.norm ** (1 / found.k) < 0.7
+    assert f"< {0.7:.6g}^{found.k}" in found.why
+    w = np.exp(-found.weight * (times - times.mean()))
+    assert np.linalg.norm(np.linalg.matrix_power((w[:, None] * M) / w[None, :], found.k), 2) <= found.norm
+    assert weighted_contractive_power(aslinearoperator(M), times, products=3000, target=0.45).k is None

@@ -370,7 +370,10 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     and the x0 update reads no input sample (coupling 0), M is block-lower-triangular, its eigenvalue 1 is that of
     the n x n x0 block, and the other eigenvalues are the x0 block's others and the u block's: the formed x0 block
     gets ``neutral_modes`` (with the affine term, from one trial), the u block alone gets the certificate, and the
-    map's certificate is the u block's when the x0 block's other eigenvalues are certified too. ``products``
+    map's certificate is the u block's when the x0 block's other eigenvalues are certified too. The u block is first
+    asked for more (``_dominated``, half the certificate's products): some ||W A_uu^k W^-1||_2 < r^k, r the x0
+    block's other eigenvalues' radius; found, it proves rho(A_uu) < r, so the rate is r exactly, and no product goes
+    to ARPACK on the u block, whose top eigenvalues crowd on long horizons. ``products``
     counts products with M per purpose ("structure", "weights", "radius", "certificate", "norm"). ``kmax`` (or an
     int ``budget``, its old place) is deprecated: ``budget=Budget(kmax=...)``.
     """
@@ -435,7 +438,14 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
         worst = largest_radius([u_radius, neutral.rest.radius], names)
         gel, hist = neutral.rest.gelfand, neutral.rest.gelfand_history
         k, why, lam, value, limit_hit = found.k, found.why, found.weight, found.norm, None
-        first_k = False
+        if first_k:   # asked for the first k with ||M_u^k||_2 < 1 (the proof's k need not be the first)
+            before = counter[0]
+            k, why = operator_first_contractive_power(Mk, kmax, max(cert_products - used["certificate"], 1), True,
+                                                      "M", budget)
+            lam, value = 0.0, None
+            spend("certificate", before)
+            if k is None:   # the first-k search ran out: the proof's k certifies all the same
+                k, why, lam, value, first_k = found.k, found.why, found.weight, found.norm, False
     else:
         before = counter[0]
         power_u = power_estimate(op_u, budget.power_steps, budget.seed)
