@@ -136,6 +136,8 @@ def test_nonlinear_relative_degree_two_verdict_and_rate_agree_with_a_30_iteratio
     sm = v.results["sampled"][p.delay]
     assert v.converges is True and v.exit_code == 0 and 0.3 < sm.rate < 1
     assert v.results["desired"].method == "fixed point" and "fixed point" in v.verdict
+    row = next(c for c in v.rows("sampled"))   # the row says where the map was built: not along an x_d
+    assert sm.point.startswith("the model's own fixed point") and f"linearized along {sm.point}" in row.evidence
     run = symilc.learn(p, law, iterations=30, disturbances=False, progress=False, keep="all")
     steps = np.max(np.abs(np.diff(run.u, axis=0)), axis=(1, 2))
     assert contraction_rate(steps, floor=1e-11).rate == pytest.approx(sm.rate, rel=0.10)
