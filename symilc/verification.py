@@ -1264,6 +1264,17 @@ def _converges(maps) -> bool | None:
     return True if all(v is not None and v.converges for v in verdicts) else None
 
 
+def _first_largest(items, value, rel: float = 1e-9):
+    """The first of ``items`` whose ``value`` is within ``rel`` (relative) of the largest: scenarios whose rates
+    agree to rounding (a plant whose map does not depend on the delay) are named in their order, not by the last
+    bits of how each radius was computed."""
+    values = [value(item) for item in items]
+    top = max(values)
+    if not np.isfinite(top):
+        return items[values.index(top)]
+    return next(item for item, v in zip(items, values, strict=True) if v >= top - rel * abs(top))
+
+
 def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str:
     c7 = next(c for c in checks if c.kind == "(7)")
     on7 = (f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} "
@@ -1283,7 +1294,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return c.where + f" (rate {c.value:.4g})"
 
     if converges is True:
-        worst = max(decided, key=lambda c: c.value)
+        worst = _first_largest(decided, lambda c: c.value)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
         head = f"converges locally around {around} at every one of the {len(maps)} checked scenarios"
         if family:
@@ -1306,7 +1317,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
-        worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
+        worst = _first_largest(bad, lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
         others = f"{len(bad)} of {len(maps)} checked scenarios fail"
         ok = [c for c in rows if c.status == "pass"]
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
@@ -1314,7 +1325,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         value = "-" if worst.value is None else f"{worst.value:.4g}"
         return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
-    top = max(decided, key=lambda c: c.value) if decided else None
+    top = _first_largest(decided, lambda c: c.value) if decided else None
     top_map = None if top is None else map_of(top)
     what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
             else "rate")
