@@ -244,3 +244,21 @@ def test_neutral_modes_of_small_maps():
     assert neutral_modes(jordan, G).kind == "jordan"
     assert neutral_modes(semisimple, G, offset=np.array([1e-3, 0.0, 0.0])).kind == "drift"
     assert neutral_modes(0.5 * np.eye(3), G) is None
+
+
+def test_conditioned_radius_proves_a_normal_block_and_refuses_a_jordan_block():
+    """LAPACK's radius of a large block stands only where its eigenvalues' condition numbers prove it: a block
+    similar to a diagonal one by a well-conditioned basis gives its exact radius; a Jordan block (eigenvalues that
+    rounding moves by eps^(1/20)) is refused, and analyze falls back to the Gelfand estimate."""
+    from symilc.lifted import conditioned_radius
+
+    rng = np.random.default_rng(5)
+    S = np.eye(30) + 0.1 * rng.standard_normal((30, 30))
+    D = np.diag(np.linspace(0.1, 0.9, 30))
+    M = S @ D @ np.linalg.inv(S)
+    radius, bound = conditioned_radius(M, 1e-8)
+    assert radius == pytest.approx(0.9, abs=1e-12) and bound < 1e-12
+    J = 0.9 * np.eye(20) + np.eye(20, k=1)
+    assert conditioned_radius(J, 1e-8) is None
+    assert analyze(J, certify=False).radius.method == "gelfand"
+    assert analyze(M, certify=False).radius.method == "diagonal blocks"

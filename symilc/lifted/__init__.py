@@ -33,6 +33,7 @@ from symilc.lifted.dense import (
     block_structure,
     causal_eigenvalues,
     compose_trial_map,
+    conditioned_radius,
     contractive_power_of_two,
     first_contractive_power,
     gelfand_estimate,
@@ -67,7 +68,8 @@ from symilc.lifted.operator import (
 __all__ = [
     "METHODS", "Budget", "Certificate", "Decision", "LiftedAnalysis", "MapFacts", "MapVerdict", "NeutralFact",
     "NeutralModes", "PowerEstimate", "RadiusFact", "SampledMap", "Search", "affine_limit", "analyze", "arpack_radius",
-    "as_budget", "block_structure", "causal_eigenvalues", "compose_trial_map", "contractive_power_of_two", "decide",
+    "as_budget", "block_structure", "causal_eigenvalues", "compose_trial_map", "conditioned_radius",
+    "contractive_power_of_two", "decide",
     "first_contractive_power", "gelfand_estimate", "irrelevant_coordinates", "largest_radius", "law_jacobians",
     "neutral_modes", "norm2", "operator_first_contractive_power", "operator_norm", "operator_radius", "operator_sampled_map",
     "power_estimate", "restricted_operator", "sampled_map", "time_weight", "time_weights", "trial_map_operator",
