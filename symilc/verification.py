@@ -1264,7 +1264,7 @@ def _converges(maps) -> bool | None:
     return True if all(v is not None and v.converges for v in verdicts) else None
 
 
-def _first_largest(items, value, rel: float = 1e-9):
+def _first_largest(items, value, rel: float = 1e-13):
     """The first of ``items`` whose ``value`` is within ``rel`` (relative) of the largest: scenarios whose rates
     agree to rounding (a plant whose map does not depend on the delay) are named in their order, not by the last
     bits of how each radius was computed."""
