@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from symilc.errors import SymilcError, SymilcValueError, check_choice
-from symilc.gain import Gain, as_gain
+from symilc.gain import Gain, as_gain, typed_gain
 from symilc.law_protocol import capabilities
 from symilc.laws import LAWS, as_q_filter, make_law
 from symilc.learning import as_law, check_iterations, learn_sweep
@@ -103,9 +103,9 @@ def choose_gain(problem: Problem, gain=None, synthesis=None) -> tuple[Gain | Non
     synthesized one, else the model's; (None, "") when there is none."""
     if gain is not None:
         where = f"read from {os.fspath(gain)}" if isinstance(gain, (str, os.PathLike)) else "given by the caller"
-        return as_gain(gain, problem), where
+        return typed_gain(gain, problem), where
     if synthesis is not None and getattr(synthesis, "gain", None) is not None:
-        return as_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
+        return typed_gain(synthesis.gain, problem, "synthesis.gain"), "synthesized"
     if problem.gain is not None:
         return as_gain(None, problem), MODEL_GAIN
     return None, ""
@@ -208,12 +208,11 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
     q_filter = as_q_filter(q_filter, problem)
     skip = check_skip(skip)
     law = check_law(problem, law, gain, q_filter, law_options)
-    if gain is not None:
-        as_gain(gain, problem)   # checked now, before any numerics
+    given = None if gain is None else choose_gain(problem, gain)   # coerced once, before any numerics
     records = {name: Analysis(name, "skipped", "skipped on request") for name in skip}
 
     if isinstance(law, str):
-        chosen, source = _gain_of_the_paper_family(problem, gain, structure, scenarios, records)
+        chosen, source = _gain_of_the_paper_family(problem, given, structure, scenarios, records)
         options = dict(law_options or {}, **({} if q_filter is None else {"q_filter": q_filter}))
         the_law = None if chosen is None else make_law(law, problem, chosen, **options)
     else:
@@ -248,14 +247,16 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
                     the_law)
 
 
-def _gain_of_the_paper_family(problem, gain, structure, scenarios, records) -> tuple[Gain | None, str]:
-    """The gain a law of the paper's family runs with and where it comes from (``choose_gain``), after the synthesis
-    (recorded in ``records``) when neither ``gain`` nor the model gives one."""
-    if gain is not None:
+def _gain_of_the_paper_family(problem, given, structure, scenarios, records) -> tuple[Gain | None, str]:
+    """The gain a law of the paper's family runs with and where it comes from: ``given`` (``choose_gain`` of the
+    caller's gain, coerced once), else ``choose_gain`` after the synthesis (recorded in ``records``) when the model
+    gives none either."""
+    if given is not None:
         records.setdefault("synthesis", Analysis("synthesis", "skipped", "a gain was given"))
-    elif problem.gain is not None:
+        return given
+    if problem.gain is not None:
         records.setdefault("synthesis", Analysis("synthesis", "skipped", "the model proposes its own gain"))
     if "synthesis" not in records:
         records["synthesis"] = attempt(
             "synthesis", lambda: synthesize(problem, structure=structure, scenarios=scenarios), _judge_synthesis)
-    return choose_gain(problem, gain, records["synthesis"].result)
+    return choose_gain(problem, None, records["synthesis"].result)

@@ -44,7 +44,7 @@ from symilc.condition import (
 from symilc.design_model import DesignModel, fixed_point
 from symilc.desired import desired_trajectory, resample
 from symilc.errors import SymilcValueError, check_choice
-from symilc.gain import as_gain
+from symilc.gain import typed_gain
 from symilc.law_protocol import capabilities
 from symilc.laws import make_law
 from symilc.lifted import (
@@ -812,8 +812,9 @@ def _sampled_row(problem, law, key, m) -> Check:
     return Check(
         label, verdict.rate, "spectral radius < 1 (neutral modes split off)", status,
         f"{verdict.decision.value}: {verdict.evidence}; "
-        f"{law.__class__.__name__} as it runs, linearized along x_d, u_d ({full.size} x {full.size}); u block: "
-        f"radius {a.spectral_radius:.4g} ({a.radius_source}; Gelfand estimate {a.gelfand:.4g}); {x0_text}; "
+        f"{law.__class__.__name__} as it runs, linearized along {m.point} ({full.size} x {full.size}); u block: "
+        f"radius {a.spectral_radius:.4g} ({a.radius_source}"
+        + (f"; Gelfand estimate {a.gelfand:.4g}" if np.isfinite(a.gelfand) else "") + f"); {x0_text}; "
         f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
         f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}"
         + ("" if m.error_norm is None or m.by_norm else f"; error map ||I - J K||_Qe = {m.error_norm:.4g} "
@@ -880,10 +881,10 @@ def _confirm(problem, law, iterations, desired, reference: SampledMap | None, to
     keep = np.ones(z_d.size, bool) if reference is None else reference.keep
     proj, where = None, keep
     if reference is not None and reference.neutral is not None and reference.neutral.semisimple:
-        proj = reference.neutral.projector
-        if proj.shape[0] != int(keep.sum()):   # the matrix-free path's: the x0 block's, whose left eigenvectors
-            where = keep.copy()                # [y; 0] read x0 only, so removing P00 d_x0 removes the neutral part
-            where[n:] = False
+        # on the matrix-free path the x0 block's projector: M's left eigenvectors [y; 0] read x0 only, so removing
+        # P00 d_x0 removes the neutral part
+        proj, where = reference.neutral.projector, reference.neutral.coordinates
+        where = keep if where is None else where
     d = np.where(keep, np.random.default_rng(0).standard_normal(z_d.size), 0.0)
     d /= np.linalg.norm(d)
     logs, why = [0.0], ""
@@ -1106,7 +1107,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     # whatever gain the model file declares for it
     local = law is not None and not isinstance(law, str) and capabilities(law).local
     model_based = gain is None and local
-    gain = None if without_gain or model_based else as_gain(gain, problem)
+    gain = None if without_gain or model_based else typed_gain(gain, problem)   # coerced here or at the CLI: once
     require_full_rank(problem)
     bar = progress_bar(5, "verify", progress)
     bar.set_postfix_str("x_d")
@@ -1318,6 +1319,17 @@ def _converges(maps) -> bool | None:
     return True if all(v is not None and v.converges for v in verdicts) else None
 
 
+def _first_largest(items, value, rel: float = 1e-13):
+    """The first of ``items`` whose ``value`` is within ``rel`` (relative) of the largest: scenarios whose rates
+    agree to rounding (a plant whose map does not depend on the delay) are named in their order, not by the last
+    bits of how each radius was computed."""
+    values = [value(item) for item in items]
+    top = max(values)
+    if not np.isfinite(top):
+        return items[values.index(top)]
+    return next(item for item, v in zip(items, values, strict=True) if v >= top - rel * abs(top))
+
+
 def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str:
     c7 = next(c for c in checks if c.kind == "(7)")
     on7 = (f"(7) {'holds' if c7.status == 'pass' else 'fails' if c7.status == 'fail' else 'is undecided'} "
@@ -1337,7 +1349,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return c.where + f" (rate {c.value:.4g})"
 
     if converges is True:
-        worst = max(decided, key=lambda c: c.value)
+        worst = _first_largest(decided, lambda c: c.value)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
         head = f"converges locally around {around} at every one of the {len(maps)} checked scenarios"
         if family:
@@ -1360,7 +1372,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
-        worst = max(bad, key=lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
+        worst = _first_largest(bad, lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
         others = f"{len(bad)} of {len(maps)} checked scenarios fail"
         ok = [c for c in rows if c.status == "pass"]
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
@@ -1368,7 +1380,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         value = "-" if worst.value is None else f"{worst.value:.4g}"
         return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
-    top = max(decided, key=lambda c: c.value) if decided else None
+    top = _first_largest(decided, lambda c: c.value) if decided else None
     top_map = None if top is None else map_of(top)
     what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
             else "rate")
