@@ -25,6 +25,9 @@ Run: PYTHONPATH=. python benchmarks/scaling.py [--learn 200,2000,20000,200000] [
      [--models linear_delay,wellposed_example] [--iterations 100] [--cap-gb 8] [--warm] [--json out.json]
      [--method auto|dense|operator] [--refine] [--markdown FILE]   (--markdown: also write the tables there,
                                                                     benchmarks/tables.py)
+     PYTHONPATH=. python benchmarks/scaling.py --verdict --models n_greater_m --verify 2000,20000 --learn 20000
+     [--tols 1e-2,1e-3]   (one table: verify's cost, products and decisions against the goals of issue 22, and
+                           `symilc learn` with a --tol it meets and one it misses: the hint's cost)
      PYTHONPATH=. python benchmarks/scaling.py --dense-reference N [--delay TAU] [--model M]   (the map at N formed:
                                                                                     LAPACK vs matrix-free)
      PYTHONPATH=. python benchmarks/scaling.py --count-products N [--model M] [--method ...]   (where verify's
@@ -77,30 +80,97 @@ def scaled_design(model: str, N: int):
     return p, symilc.PaperLaw(p, gain, q_filter=Q_CUTOFF[model])
 
 
-def child(command: str, model: str, N: int, iterations: int) -> dict:
+def child(command: str, model: str, N: int, iterations: int, tol: float | None = None) -> dict:
     """One measurement, in this (fresh) process; returns what the parent prints."""
     import symilc
 
     start = time.perf_counter()
-    p, law = scaled_design(model, N)
-    setup = time.perf_counter() - start
+    if command == "learn-cli":   # the command line builds its own problem, from a model file
+        out = learn_command(model, N, iterations, tol)
+        setup = 0.0
+    else:
+        p, law = scaled_design(model, N)
+        setup = time.perf_counter() - start
     if command == "baseline":
         out = {"ok": True, "message": "import symilc and build the problem"}
     elif command == "learn":
         run = symilc.learn(p, law, iterations=iterations, disturbances=True, progress=False)
         out = {"ok": bool(np.isfinite(run.error_sup[-1])), "message": run.message}
-    else:   # the same scenarios at every N (tau1, mid, tau2 x the parameter design): equal work per N
+    elif command == "verify":   # the same scenarios at every N (tau1, mid, tau2 x the parameter design): equal work
         tau1, tau2 = p.delay_bounds
         v = symilc.verify(p, law=law, confirm=0, delays=None if REFINE else [tau1, 0.5 * (tau1 + tau2), tau2],
                           method=METHOD)
-        out = {"ok": True, "message": v.verdict}   # ran to its verdict (which may be "cannot be certified")
+        decisions = sorted({str(sc.decision) for sc in v.scenarios})
+        rates = [sc.radius for sc in v.scenarios if sc.radius is not None]
+        out = {"ok": True, "message": v.verdict,   # ran to its verdict (which may be "cannot be certified")
+               "products": int(sum(v.products.values())), "decisions": decisions, "scenarios": len(v.scenarios),
+               "rate": max(rates) if rates else None}
     out.update(wall=time.perf_counter() - start, setup=setup,
                peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     return out
 
 
-def measure(command: str, model: str, N: int, iterations: int, cap_gb: float, warm: bool) -> dict:
-    """Run ``child`` in a subprocess under an address-space cap; a crash or the cap gives ok = False."""
+MAP_BUILDERS = ("formed_map", "sampled_map", "operator_sampled_map", "trial_map_operator")
+
+
+def count_map_builds() -> list[str]:
+    """Wrap symilc's sampled-map builders (``symilc.lifted.maps``) under every name a loaded symilc module holds
+    them by, and return the list that each call appends its builder's name to: empty after a run that built no
+    sampled map. Modules imported later bind the wrapped names (they import them from these modules)."""
+    import functools
+
+    import symilc.lifted.maps as maps
+
+    calls: list[str] = []
+
+    def counted(builder):
+        @functools.wraps(builder)
+        def wrapper(*args, **kwargs):
+            calls.append(builder.__name__)
+            return builder(*args, **kwargs)
+        return wrapper
+
+    wrapped = {id(getattr(maps, name)): counted(getattr(maps, name)) for name in MAP_BUILDERS}
+    for name, module in list(sys.modules.items()):
+        if module is not None and (name == "symilc" or name.startswith("symilc.")):
+            for attr, value in list(vars(module).items()):
+                if id(value) in wrapped and callable(value):
+                    setattr(module, attr, wrapped[id(value)])
+    return calls
+
+
+def learn_command(model: str, N: int, iterations: int, tol: float) -> dict:
+    """``symilc learn`` as a user runs it (the command line: the run, its message and, when the run misses
+    ``tol``, learn's hint) on ``model`` at N, through a model file whose ``problem()`` is :func:`scaled_design`'s
+    and the law flags of its law (the paper's law with the model's own L and its Q); the sampled maps built on
+    the way are counted (:func:`count_map_builds`)."""
+    import contextlib
+    import io
+
+    from symilc import cli
+
+    calls = count_map_builds()
+    with tempfile.TemporaryDirectory(prefix="symilc-scaling-model-") as folder:
+        path = Path(folder) / f"{model}_{N}.py"
+        path.write_text(f"import sys\nsys.path.insert(0, {str(ROOT / 'benchmarks')!r})\n"
+                        "from scaling import scaled_design\n\n\n"
+                        f"def problem():\n    return scaled_design({model!r}, {N})[0]\n")
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            status = cli.main(["learn", str(path), "--iterations", str(iterations), "--tol", repr(tol),
+                               "--q-filter", repr(Q_CUTOFF[model]), "--json"])
+    lines = [ln for ln in printed.getvalue().splitlines() if ln.startswith("{")]
+    if status not in (0, 1) or not lines:
+        return {"ok": False, "message": f"symilc learn exit {status}: {printed.getvalue().strip()[-200:]}"}
+    run = json.loads(lines[-1])
+    return {"ok": True, "met": bool(run["success"]), "message": run["message"], "tol": tol,
+            "final_error_sup": run["final_error_sup"], "map_builds": calls}
+
+
+def measure(command: str, model: str, N: int, iterations: int, cap_gb: float, warm: bool,
+            tol: float | None = None) -> dict:
+    """Run ``child`` in a subprocess under an address-space cap; a crash or the cap gives ok = False. ``cpu``: the
+    CPU time (user + system) of that process and of every process it waited for (the C compiler's), in s."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     tmp = None
     if not warm:
@@ -111,20 +181,24 @@ def measure(command: str, model: str, N: int, iterations: int, cap_gb: float, wa
     def limit():
         resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
 
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, __file__, "--child", command, model, str(N), str(iterations)],
+    proc = subprocess.run([sys.executable, __file__, "--child", command, model, str(N), str(iterations),
+                           *([] if tol is None else [repr(tol)])],
                           capture_output=True, text=True, env=env, preexec_fn=limit)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if tmp is not None:
         tmp.cleanup()
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     if proc.returncode != 0 or not lines:
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        return {"command": command, "model": model, "N": N, "ok": False, "wall": wall, "peak_mb": None,
+        return {"command": command, "model": model, "N": N, "ok": False, "wall": wall, "cpu": cpu, "peak_mb": None,
                 "message": f"exit {proc.returncode} (cap {cap_gb:g} GB): {tail}"}
     inside = json.loads(lines[-1])
     inside["inside"] = inside.pop("wall")   # the child's own time after its imports; wall is the whole process
-    return {"command": command, "model": model, "N": N, **inside, "wall": wall}
+    return {"command": command, "model": model, "N": N, **inside, "wall": wall, "cpu": cpu}
 
 
 def exponent(sizes, costs) -> float | None:
@@ -288,6 +362,93 @@ def u_block(sizes: list[int], feedback: float) -> None:
         print("  ||A_uu^k||_2: " + "; ".join(row), flush=True)
 
 
+VERIFY_SECONDS = {2000: 20.0, 20000: 120.0}   # issue 22: verify of the n > m plant within these at these N
+VERDICT_MB = 1024.0                            # and its peak under 1 GB
+HINT_RATIO = 1.1                               # learn that misses --tol within 1.1x the run that meets it
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def _verify_row(row: dict) -> tuple[str, ...]:
+    """A verify measurement as a row of the verdict table: its cost, its products with M, its decisions and rate,
+    and the goals of its N (time on wall and on CPU, memory)."""
+    if not row["ok"]:
+        return ("verify", row["model"], str(row["N"]), "-", f"{row['wall']:.1f}", f"{row['cpu']:.1f}", "-", "-",
+                f"FAILED: {row['message'][:90]}", "-")
+    rate = "-" if row["rate"] is None else f"{row['rate']:.6g}"
+    verdict = f"{' / '.join(row['decisions'])} ({row['scenarios']} scenarios), rate {rate}"
+    seconds = VERIFY_SECONDS.get(row["N"])
+    goals = [] if seconds is None else [f"<= {seconds:g} s: wall {_met(row['wall'] <= seconds)}, "
+                                        f"CPU {_met(row['cpu'] <= seconds)}"]
+    goals.append(f"<= {VERDICT_MB:.0f} MB: {_met(row['peak_mb'] <= VERDICT_MB)}")
+    return ("verify", row["model"], str(row["N"]), "-", f"{row['wall']:.1f}", f"{row['cpu']:.1f}",
+            f"{row['peak_mb']:.0f}", str(row["products"]), verdict, "; ".join(goals))
+
+
+def _learn_rows(meets: dict, misses: dict) -> list[tuple[str, ...]]:
+    """The pair of learn measurements (the same run, a --tol it meets and one it misses) as two rows; the second
+    gives the time of the one that misses over the one that meets, against the goal HINT_RATIO, and whether its
+    hint built a sampled map."""
+    def row(r: dict, goal: str) -> tuple[str, ...]:
+        if not r["ok"]:
+            return ("learn", r["model"], str(r["N"]), "-", f"{r['wall']:.1f}", f"{r['cpu']:.1f}", "-", "-",
+                    f"FAILED: {r['message'][:90]}", goal)
+        maps = len(r["map_builds"])
+        said = (f"--tol {'met' if r['met'] else 'missed'} (last sup|e| {r['final_error_sup']:.3g}); "
+                f"sampled maps built: {maps}")
+        return ("learn", r["model"], str(r["N"]), f"{r['tol']:g}", f"{r['wall']:.1f}", f"{r['cpu']:.1f}",
+                f"{r['peak_mb']:.0f}", "0" if maps == 0 else "-", said, goal)
+
+    goal = "-"
+    if meets["ok"] and misses["ok"]:
+        if not meets["met"] or misses["met"]:
+            goal = "not measured: choose --tols so that the first is met and the second missed"
+        else:
+            wall, cpu = misses["wall"] / meets["wall"], misses["cpu"] / meets["cpu"]
+            goal = (f"x{wall:.2f} wall, x{cpu:.2f} CPU of the run that meets it; <= x{HINT_RATIO:g}: wall "
+                    f"{_met(wall <= HINT_RATIO)}, CPU {_met(cpu <= HINT_RATIO)}; no map built: "
+                    f"{_met(not misses['map_builds'])}")
+    return [row(meets, "-"), row(misses, goal)]
+
+
+def verdict_table(args, sizes: dict) -> tuple[tables.Table, list[dict]]:
+    """--verdict: verify of each model at the --verify sizes (cost, products, decisions, goals) and, at each --learn
+    size, ``symilc learn`` run twice, with the first of --tols (which it should meet) and the second (which it
+    should miss, so that it prints its hint); one table, and the measurements."""
+    tol_meets, tol_misses = (float(t) for t in args.tols.split(","))
+    cells, rows = [], []
+    for model in args.models.split(","):
+        for N in sizes["verify"]:
+            row = measure("verify", model, N, args.iterations, args.cap_gb, args.warm)
+            rows.append(row)
+            cells.append(_verify_row(row))
+            print(" | ".join(cells[-1]), flush=True)
+        for N in sizes["learn"]:
+            pair = [measure("learn-cli", model, N, args.iterations, args.cap_gb, args.warm, tol)
+                    for tol in (tol_meets, tol_misses)]
+            rows += pair
+            cells += _learn_rows(*pair)
+            print(" | ".join(cells[-2]), "\n" + " | ".join(cells[-1]), flush=True)
+    cache = "the compile cache kept from run to run (--warm)" if args.warm else "an empty compile cache per process"
+    table = tables.Table(
+        f"the verdict's cost: verify (no confirmation run, at tau1, mid, tau2; method {args.method}) and "
+        f"`symilc learn` ({args.iterations} iterations) with a --tol it meets and one it misses, a fresh process "
+        f"each, {cache}",
+        ("command", "model", "N", "--tol", "wall s", "CPU s", "peak MB", "products with M", "result", "goal"),
+        cells,
+        ("CPU s: user + system time of the process and of the C compiler it ran; wall s: the whole process, "
+         "its start-up and the compiling of the trial for that N included.",
+         "products with M: the products with the sampled map that verify spent, over every purpose "
+         "(`--count-products N --model MODEL` splits them); learn builds no sampled map (counted: calls to the "
+         "map builders of symilc.lifted.maps).",
+         f"Goals: verify within {', '.join(f'{s:g} s at N = {n}' for n, s in VERIFY_SECONDS.items())}, peak "
+         f"under {VERDICT_MB:.0f} MB; learn that misses --tol (its message then carries the hint) within "
+         f"{HINT_RATIO:g}x the time of the same run that meets it, building no sampled map."))
+    return table, rows
+
+
 def main() -> None:
     run = tables.Run.start()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -302,7 +463,12 @@ def main() -> None:
                         help="verify with its default delay refinement instead of the fixed tau1, mid, tau2")
     parser.add_argument("--warm", action="store_true", help="reuse the compile cache (SYMILC_CACHE) instead of a fresh one")
     parser.add_argument("--json", help="also write the rows here")
-    parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--verdict", action="store_true",
+                        help="instead: one table of verify's cost at the --verify sizes and of `symilc learn` at the "
+                             "--learn sizes run with each of --tols, against the goals of the verdict's cost")
+    parser.add_argument("--tols", default="1e-2,1e-3", metavar="MEETS,MISSES",
+                        help="with --verdict: a --tol the learn run meets and one it misses (default 1e-2,1e-3)")
+    parser.add_argument("--child", nargs="+", help=argparse.SUPPRESS)   # COMMAND MODEL N ITERATIONS [TOL]
     parser.add_argument("--dense-reference", type=int, metavar="N",
                         help="instead: the well-posed model's sampled map at N formed densely (N products), its "
                              "eigenvalues by LAPACK unweighted and time-weighted, against ARPACK, the certificates")
@@ -340,15 +506,21 @@ def main() -> None:
         count_products(args.count_products, args.model, args.method)
         return
     if args.child:
-        command, model, N, iterations = args.child
-        print(json.dumps(child(command, model, int(N), int(iterations))))
+        command, model, N, iterations, *tol = args.child
+        print(json.dumps(child(command, model, int(N), int(iterations), *map(float, tol))))
         return
     sizes = {"learn": [int(s) for s in args.learn.split(",") if s],
              "verify": [int(s) for s in args.verify.split(",") if s]}
+    if args.verdict:
+        table, rows = verdict_table(args, sizes)
+        run.emit([table], args.markdown)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
+        return
     rows, cost_rows, fit_rows = [], [], []
     for model in args.models.split(","):
         base = measure("baseline", model, min(min(sizes["learn"] or [200]), 200), 1, args.cap_gb, True)
-        cost_rows.append(("import", model, str(base["N"]), f"{base['wall']:.2f}", "-",
+        cost_rows.append(("import", model, str(base["N"]), f"{base['wall']:.2f}", f"{base['cpu']:.2f}", "-",
                           f"{base['peak_mb'] or float('nan'):.0f}", "-", "baseline (import, problem)"))
         print(f"import  {model} N = {base['N']}: {base['wall']:.2f} s, {base['peak_mb'] or float('nan'):.0f} MB",
               flush=True)
@@ -361,7 +533,7 @@ def main() -> None:
                 got.append(row)
                 peak = row["peak_mb"]
                 result = f"{'ok' if row['ok'] else 'FAILED'}: {row['message'][:90]}"
-                cost_rows.append((command, model, str(N), f"{row['wall']:.2f}",
+                cost_rows.append((command, model, str(N), f"{row['wall']:.2f}", f"{row['cpu']:.2f}",
                                   f"{1e6 * (row['wall'] - base['wall']) / N:.1f}" if row["ok"] else "-",
                                   f"{peak:.0f}" if peak else "-", f"{peak / goal:.2f}" if peak else "-", result))
                 print(f"{command:7} {model} N = {N}: {row['wall']:.2f} s, {peak or float('nan'):.0f} MB, {result}",
@@ -392,10 +564,11 @@ def main() -> None:
     run.emit([
         tables.Table(f"wall time and peak memory of each command against N, a fresh process each, {cache}; "
                      f"learn: {args.iterations} iterations; {scenarios} (method {args.method})",
-                     ("command", "model", "N", "wall s", "wall above baseline per sample, us", "peak MB",
+                     ("command", "model", "N", "wall s", "CPU s", "wall above baseline per sample, us", "peak MB",
                       "peak / goal", "result"), cost_rows,
                      ("The baseline is a process that only imports symilc and builds the problem; its time and "
                       "memory are taken off before fitting.",
+                      "CPU s: user + system time of the process and of the C compiler it ran.",
                       "Memory goals at N = 20 000: learn <= 1024 MB, verify <= 2048 MB (peak / goal uses the same "
                       "goal at every N).")),
         tables.Table("fitted exponents of the cost above the baseline against N (goal: exponent <= 1.15)",
