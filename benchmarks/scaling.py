@@ -142,8 +142,9 @@ def count_map_builds() -> list[str]:
 def learn_command(model: str, N: int, iterations: int, tol: float) -> dict:
     """``symilc learn`` as a user runs it (the command line: the run, its message and, when the run misses
     ``tol``, learn's hint) on ``model`` at N, through a model file whose ``problem()`` is :func:`scaled_design`'s
-    and the law flags of its law (the paper's law with the model's own L and its Q); the sampled maps built on
-    the way are counted (:func:`count_map_builds`)."""
+    and the law flags of its law (the paper's law with the model's own L and its Q), with ``--json``, whose
+    message carries the hint as the text output does; the sampled maps built on the way are counted
+    (:func:`count_map_builds`)."""
     import contextlib
     import io
 
