@@ -35,12 +35,12 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from symilc.desired import resample
 from symilc.errors import SymilcValueError
 from symilc.lifted.budget import Budget
 from symilc.lifted.decision import Decision
+from symilc.lifted.dense import one_blas_thread
 from symilc.lifted.maps import formed_map, sampled_map, uses_operator
 
 BOUNDED = ("2-norm", "weighted 2-norm")
@@ -181,8 +181,9 @@ def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None 
     if uses_operator(problem, law, "auto", budget):
         return refused("the maps are matrix-free (more than operator_size coordinates): no formed M to bound")
     # the cells' matrices are small (at most operator_size): one BLAS thread runs them fastest, and on a machine
-    # whose cores are shared a pool of spinning BLAS threads made a 204 x 204 product 40 times slower
-    with threadpool_limits(limits=1, user_api="blas"):
+    # whose cores are shared a pool of spinning BLAS threads made a 204 x 204 product 40 times slower; one thread
+    # also makes the certificate's digits the machine's, not its core count's (``one_blas_thread``)
+    with one_blas_thread():
         return _Cells(problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known or {},
                       compiled).run()
 

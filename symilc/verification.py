@@ -55,6 +55,7 @@ from symilc.lifted import (
     as_budget,
     first_contractive_power,
     law_jacobians,
+    one_blas_thread,
     operator_first_contractive_power,
     restricted_operator,
     sampled_map,
@@ -1086,7 +1087,18 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     Returns
     -------
     Verdict
+        The same for the same arguments, whatever ran before in the process, whether the compiled trials came from
+        the compile cache or were just built, and whatever the machine's core count: every random start is seeded
+        from ``budget.seed`` and the numerics run on one BLAS thread (``lifted.one_blas_thread``).
     """
+    with one_blas_thread():
+        return _verify(problem, gain, law, q_filter, delays, norm, per_sample, desired, confirm, delay_tol, progress,
+                       parameters, method, budget, start)
+
+
+def _verify(problem, gain, law, q_filter, delays, norm, per_sample, desired, confirm, delay_tol, progress, parameters,
+            method, budget, start) -> Verdict:
+    """``verify``'s work (its arguments as given)."""
     problem = check_problem(problem)
     check_choice(method, METHODS, "method")
     budget = as_budget(budget)

@@ -19,10 +19,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from symilc.errors import SymilcValueError
 from symilc.lifted.budget import Budget, legacy_budget
 from symilc.lifted.decision import Certificate, NeutralFact, RadiusFact
+
+
+def one_blas_thread() -> threadpool_limits:
+    """A context in which BLAS and LAPACK run on one thread (the caller's limits come back on exit).
+
+    A verdict's numbers must not depend on the machine's cores, on ``OPENBLAS_NUM_THREADS`` or on the limits a
+    caller set: a product or an eigenvalue split over two threads sums in another order than on one (the n > m
+    plant's sampled map at N = 60 gives the radius 0.7853553390592715 on one thread and ...729 on two), and a
+    threshold on the last digits (the ties of the worst scenario, ARPACK converging within its budget of products,
+    a condition number proving a block's radius) then turns them into another method or another scenario. One
+    thread is also the fastest on the formed maps' sizes (at most ``Budget.operator_size``) where cores are shared.
+    """
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _square(M) -> np.ndarray:

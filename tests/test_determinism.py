@@ -1,0 +1,41 @@
+"""A verdict does not depend on what ran before: ``verify`` on the same arguments gives the same JSON, byte for byte,
+a second time in one process (the trials from memory), once more with an empty compile cache (every trial built and
+compiled anew), and under a caller's BLAS limit of one or two threads (verify runs its numerics on one thread:
+``lifted.one_blas_thread``). On the formed path and on the matrix-free path (the n > m plant, tests/nm_plant.py, at
+N = 40; the matrix-free path forced through ``method``), and on a shipped model with a parameter box (linear_delay,
+formed: the worst scenario is named among radii that agree to rounding, docs/guide/verdict.md)."""
+
+import collections
+
+import nm_plant
+import pytest
+from threadpoolctl import threadpool_limits
+
+import symilc
+from symilc import simulation
+
+
+def _nm(method: str) -> str:
+    p = nm_plant.problem(40)   # a new object each time: nothing kept on a problem carries over
+    return symilc.verify(p, law=nm_plant.law(p), delays=[p.delay], method=method, confirm=30, start=20,
+                         progress=False).to_json()
+
+
+def _shipped(method: str) -> str:
+    p = symilc.load_problem("linear_delay")
+    return symilc.verify(p, q_filter=20.0, delays=[0.02, 0.05], method=method, confirm=0, start=0,
+                         progress=False).to_json()
+
+
+@pytest.mark.parametrize(("verdict", "method"), [(_nm, "dense"), (_nm, "operator"), (_shipped, "dense")],
+                         ids=["n > m formed", "n > m matrix-free", "linear_delay formed"])
+def test_verify_gives_the_same_json_whatever_ran_before(verdict, method, tmp_path, monkeypatch):
+    first = verdict(method)
+    assert verdict(method) == first                      # warm: the compiled trials from memory
+    monkeypatch.setenv("SYMILC_CACHE", str(tmp_path))   # an empty compile cache, and nothing in memory
+    monkeypatch.setattr(simulation, "_TRIALS", collections.OrderedDict())
+    assert verdict(method) == first
+    assert any(tmp_path.glob("symilc_fixed_*.so"))       # the trials were built there, not found elsewhere
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            assert verdict(method) == first, f"{threads} BLAS thread(s)"
