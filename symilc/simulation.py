@@ -52,10 +52,12 @@ node's cubic (both builds).
 
 Compiled trials are cached on disk (a private folder, see ``symilc.cache``) and in memory under a key
 computed from the plant's expressions and every option the trial depends on (N, dT, T, delay bounds,
-history, substeps, the build and its delay) before any graph is built, so a warm process loads the
-library without building anything. The fixed build's library leaves N and T out: its time tables
-(B, w, v at the stage times) are run-time data the library fills once per horizon, so its source
-and compile time do not grow with N and one library serves every horizon at one sample time.
+history, substeps, the build and its delay) and from the text of the code that writes the trial (this
+module, ``symilc.implicit``, ``symilc.plant``, the C templates) before any graph is built, so a warm process
+loads the library without building anything, and never a library other code wrote. The fixed build's
+library leaves N and T out: its time tables (B, w, v at the stage times) are run-time data the library
+fills once per horizon, so its source and compile time do not grow with N and one library serves every
+horizon at one sample time.
 Calls are thread-safe (a call buffer per thread). The CasADi VM runs the trial when no C compiler is
 found.
 
@@ -122,10 +124,14 @@ from symilc.stepping import (
     safe_radius,
     stability_along,
 )
+from symilc.version import version
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
 _VERSION = "symilc-trial-14"   # part of every cache key: change it when the generated trial changes
+# the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
+_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "templates/fixed_trial.c", "templates/vector_math.h",
+                    "templates/scalar_math.h", "templates/simd_lanes.hpp")
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
@@ -226,11 +232,30 @@ def _is_exact(problem) -> bool:
                 or ca.depends_on(plant.B, moving) or ca.depends_on(plant.w, moving))
 
 
+def _generator() -> str:
+    """A digest of the text of ``_GENERATOR_FILES`` (this module, the implicit step, the plant's functions, the C
+    templates), part of every trial's cache key: a library that other code wrote (another release, or another
+    checkout sharing the user cache folder) under the same ``_VERSION`` is never loaded in its place, so whether a
+    trial comes from the cache or is just built never changes its numbers. An installation without the sources
+    (bytecode only) keys on ``_VERSION`` and symilc's version alone."""
+    digest = hashlib.sha256(version().encode())
+    try:
+        for name in _GENERATOR_FILES:
+            digest.update(resources.files("symilc").joinpath(name).read_bytes())
+    except OSError:
+        return f"sources not found, version {version()}"
+    return digest.hexdigest()[:24]
+
+
+_GENERATOR = _generator()
+
+
 def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True,
               method: ImplicitStep | None = None) -> str:
-    """The cache key of a trial: a hash of the plant's expressions and of N, dT, T, the delay bounds,
-    the history, ``substeps`` and the build (``delay`` None: sweep; a number: fixed at that delay; a fixed
-    build of an ``exact_flow`` problem depends on neither ``substeps`` nor the delay).
+    """The cache key of a trial: a hash of the plant's expressions, of the code that writes the trial
+    (``_generator``) and of N, dT, T, the delay bounds, the history, ``substeps`` and the build (``delay`` None:
+    sweep; a number: fixed at that delay; a fixed build of an ``exact_flow`` problem depends on neither
+    ``substeps`` nor the delay).
     ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
     horizon at one sample time (its time tables are run-time data). ``method`` None: the RK4 step; a
     ``ImplicitStep``: the implicit step (``symilc.implicit``).
@@ -248,7 +273,7 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
         exprs = [plant.f, plant.B, plant.w, plant.g, plant.v] + ([] if plant.history is None else [plant.history])
         model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
         build = "exact" if exact else ("sweep" if delay is None else f"fixed {options[1]!r}")
-        parts = [_VERSION, ca.__version__, model, f"history {plant.history is not None}",
+        parts = [_VERSION, _GENERATOR, ca.__version__, model, f"history {plant.history is not None}",
                  *(["discrete"] if plant.discrete else []),
                  *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                  f"bounds {tuple(map(float, problem.delay_bounds))!r}", *([] if exact else [f"substeps {options[0]}"]),

@@ -6,6 +6,8 @@ N = 40; the matrix-free path forced through ``method``), and on a shipped model 
 formed: the worst scenario is named among radii that agree to rounding, docs/guide/verdict.md)."""
 
 import collections
+import pathlib
+import types
 
 import nm_plant
 import pytest
@@ -39,3 +41,30 @@ def test_verify_gives_the_same_json_whatever_ran_before(verdict, method, tmp_pat
     for threads in (1, 2):
         with threadpool_limits(limits=threads, user_api="blas"):
             assert verdict(method) == first, f"{threads} BLAS thread(s)"
+
+
+def test_a_library_other_code_wrote_is_never_loaded(tmp_path, monkeypatch):
+    """A trial's cache key holds the digest of the text that writes its library (``simulation._GENERATOR_FILES``):
+    a copy of those files gives this code's digest, and a copy with one changed template line (another release,
+    or another checkout sharing the user cache folder) another digest, hence other keys, so its library is never
+    the one loaded here, whatever ``_VERSION`` says."""
+    package = pathlib.Path(simulation.__file__).parent
+
+    def copy(change: bool) -> pathlib.Path:
+        root = tmp_path / ("changed" if change else "same")
+        for name in simulation._GENERATOR_FILES:
+            (root / name).parent.mkdir(parents=True, exist_ok=True)
+            text = (package / name).read_text()
+            if change and name == "templates/fixed_trial.c":
+                text += "/* another generator */\n"
+            (root / name).write_text(text)
+        return root
+
+    for change in (False, True):
+        root = copy(change)
+        monkeypatch.setattr(simulation, "resources", types.SimpleNamespace(files=lambda _package, root=root: root))
+        assert (simulation._generator() == simulation._GENERATOR) is not change
+    p = nm_plant.problem(40)
+    key = simulation.trial_key(p, 6, 0.05, horizon=False)
+    monkeypatch.setattr(simulation, "_GENERATOR", simulation._generator())   # the changed copy's digest
+    assert simulation.trial_key(nm_plant.problem(40), 6, 0.05, horizon=False) != key
