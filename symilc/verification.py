@@ -388,8 +388,8 @@ def _a1(problem, desired) -> Check:
                  evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}", kind="A1")
 
 
-def _a2_a4(problem, desired, scenarios) -> tuple[list[Check], object]:
-    bounds = plant_bounds(problem, desired, scenarios=scenarios)
+def _a2_a4(problem, desired, scenarios, seed: int) -> tuple[list[Check], object]:
+    bounds = plant_bounds(problem, desired, scenarios=scenarios, seed=seed)
     checks = []
     skipped = (f"; {bounds.skipped} of {bounds.evaluated} samples were non-finite (outside the plant's domain) and "
                "skipped" if bounds.skipped else "")
@@ -1179,7 +1179,7 @@ def _verify(problem, gain, law, q_filter, delays, norm, per_sample, desired, con
         return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
                                 start_trials, delay_tol, method, bar, budget)
     results["not_stated"] = _not_stated(problem, degree, desired)
-    a24, results["bounds"] = _a2_a4(problem, desired, design)
+    a24, results["bounds"] = _a2_a4(problem, desired, design, budget.seed)
     checks += a24
     bar.update()
     if without_gain:

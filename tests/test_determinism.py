@@ -68,3 +68,22 @@ def test_a_library_other_code_wrote_is_never_loaded(tmp_path, monkeypatch):
     key = simulation.trial_key(p, 6, 0.05, horizon=False)
     monkeypatch.setattr(simulation, "_GENERATOR", simulation._generator())   # the changed copy's digest
     assert simulation.trial_key(nm_plant.problem(40), 6, 0.05, horizon=False) != key
+
+
+def test_the_bounds_of_assumption_2_draw_from_the_budgets_seed(monkeypatch):
+    """The samples behind A2's bounds are seeded from ``Budget.seed`` like every other random start of verify (with
+    its default 0 they are the samples ``plant_bounds``' own default draws)."""
+    from symilc import verification
+
+    seen = []
+    real = verification.plant_bounds
+
+    def recording(*args, **kwargs):
+        seen.append(kwargs.get("seed"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(verification, "plant_bounds", recording)
+    p = symilc.load_problem("wellposed_example")
+    for seed in (0, 7):
+        symilc.verify(p, delays=[p.delay], confirm=0, start=0, progress=False, budget=symilc.Budget(seed=seed))
+    assert seen == [0, 7]

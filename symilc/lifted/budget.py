@@ -77,7 +77,9 @@ class Budget:
         factor on the estimated second-order remainder (the largest curvature seen on the cell's grid counts
         ``box_margin`` times).
     seed : int
-        The power estimate's start; the scan, the probe and the quiet-column test use seed + 3, + 4, + 2.
+        The power estimate's start; ARPACK's start without one, the quiet-column test, the scan, the probe and the
+        stack-up corners use seed + 1, + 2, + 3, + 4, + 5; the parameter design's Latin hypercube and the samples of
+        Assumption 2's bounds use seed itself.
     """
 
     operator_size: int = 800
