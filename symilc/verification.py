@@ -55,7 +55,7 @@ from symilc.lifted import (
     as_budget,
     first_contractive_power,
     law_jacobians,
-    one_blas_thread,
+    on_one_blas_thread,
     operator_first_contractive_power,
     restricted_operator,
     sampled_map,
@@ -1044,6 +1044,7 @@ def _fmt_set(values) -> str:
     return "{" + ", ".join(f"{v:.4g}" for v in values) + "}"
 
 
+@on_one_blas_thread
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
            desired=None, confirm: int = 300, delay_tol: float = 0.01, progress: bool | None = None,
            parameters=None, method: str = "auto", budget: Budget | None = None, start: int = 300) -> Verdict:
@@ -1091,14 +1092,6 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         the compile cache or were just built, and whatever the machine's core count: every random start is seeded
         from ``budget.seed`` and the numerics run on one BLAS thread (``lifted.one_blas_thread``).
     """
-    with one_blas_thread():
-        return _verify(problem, gain, law, q_filter, delays, norm, per_sample, desired, confirm, delay_tol, progress,
-                       parameters, method, budget, start)
-
-
-def _verify(problem, gain, law, q_filter, delays, norm, per_sample, desired, confirm, delay_tol, progress, parameters,
-            method, budget, start) -> Verdict:
-    """``verify``'s work (its arguments as given)."""
     problem = check_problem(problem)
     check_choice(method, METHODS, "method")
     budget = as_budget(budget)

@@ -87,3 +87,19 @@ def test_the_bounds_of_assumption_2_draw_from_the_budgets_seed(monkeypatch):
     for seed in (0, 7):
         symilc.verify(p, delays=[p.delay], confirm=0, start=0, progress=False, budget=symilc.Budget(seed=seed))
     assert seen == [0, 7]
+
+
+def test_a_sampled_map_has_the_same_digits_whatever_the_callers_blas_threads():
+    """``sampled_map`` (which a study and a comparison call directly) runs on one BLAS thread too: its spectral radius
+    and ||M||_2 are the same bits under a caller's limit of one or two threads."""
+    from symilc.desired import desired_trajectory, resample
+    from symilc.lifted import sampled_map
+
+    p = nm_plant.problem(40)
+    near = resample(p, desired_trajectory(p), p.timepts, p.delay)
+    seen = set()
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            m = sampled_map(p, nm_plant.law(p), p.delay, near)
+        seen.add((m.full.spectral_radius, m.full.norm, m.u_analysis.spectral_radius, m.rate))
+    assert len(seen) == 1, seen

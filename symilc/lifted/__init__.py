@@ -40,6 +40,7 @@ from symilc.lifted.dense import (
     irrelevant_coordinates,
     neutral_modes,
     norm2,
+    on_one_blas_thread,
     one_blas_thread,
 )
 from symilc.lifted.maps import (
@@ -72,7 +73,7 @@ __all__ = [
     "as_budget", "block_structure", "causal_eigenvalues", "compose_trial_map", "conditioned_radius",
     "contractive_power_of_two", "decide",
     "first_contractive_power", "gelfand_estimate", "irrelevant_coordinates", "largest_radius", "law_jacobians",
-    "neutral_modes", "norm2", "one_blas_thread", "operator_first_contractive_power", "operator_norm",
+    "neutral_modes", "norm2", "on_one_blas_thread", "one_blas_thread", "operator_first_contractive_power", "operator_norm",
     "operator_radius", "operator_sampled_map",
     "power_estimate", "restricted_operator", "sampled_map", "time_weight", "time_weights", "trial_map_operator",
     "uses_operator", "weighted", "weighted_contractive_power",

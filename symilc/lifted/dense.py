@@ -16,6 +16,7 @@ Defaults of the numerical knobs are ``Budget``'s (one place); ``analyze`` and ``
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,18 @@ def one_blas_thread() -> threadpool_limits:
     thread is also the fastest on the formed maps' sizes (at most ``Budget.operator_size``) where cores are shared.
     """
     return threadpool_limits(limits=1, user_api="blas")
+
+
+def on_one_blas_thread(function):
+    """``function`` run inside ``one_blas_thread()`` (its name, signature and docstring kept): the entry points whose
+    numbers a verdict reads (``verify``, ``sampled_map``), so a map computed by a study or a comparison has the
+    digits verify's has."""
+    @functools.wraps(function)
+    def wrapped(*args, **kwargs):
+        with one_blas_thread():
+            return function(*args, **kwargs)
+
+    return wrapped
 
 
 def _square(M) -> np.ndarray:

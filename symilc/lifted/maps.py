@@ -28,6 +28,7 @@ from symilc.lifted.dense import (
     irrelevant_coordinates,
     neutral_modes,
     norm2,
+    on_one_blas_thread,
 )
 from symilc.lifted.operator import (
     arpack_radius,
@@ -165,6 +166,7 @@ def uses_operator(problem, law, method: str = "auto", budget: Budget | None = No
                                     and offers.transpose and not offers.causal and not offers.program)
 
 
+@on_one_blas_thread
 def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget | None = None,
                 law_jac: dict | None = None, first_k: bool = True, build: str = "auto",
                 method: str = "auto", products: int | None = None, *, kmax: int | None = None) -> SampledMap:
