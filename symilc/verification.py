@@ -55,6 +55,7 @@ from symilc.lifted import (
     as_budget,
     first_contractive_power,
     law_jacobians,
+    on_one_blas_thread,
     operator_first_contractive_power,
     restricted_operator,
     sampled_map,
@@ -387,8 +388,8 @@ def _a1(problem, desired) -> Check:
                  evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}", kind="A1")
 
 
-def _a2_a4(problem, desired, scenarios) -> tuple[list[Check], object]:
-    bounds = plant_bounds(problem, desired, scenarios=scenarios)
+def _a2_a4(problem, desired, scenarios, seed: int) -> tuple[list[Check], object]:
+    bounds = plant_bounds(problem, desired, scenarios=scenarios, seed=seed)
     checks = []
     skipped = (f"; {bounds.skipped} of {bounds.evaluated} samples were non-finite (outside the plant's domain) and "
                "skipped" if bounds.skipped else "")
@@ -1043,6 +1044,7 @@ def _fmt_set(values) -> str:
     return "{" + ", ".join(f"{v:.4g}" for v in values) + "}"
 
 
+@on_one_blas_thread
 def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per_sample: int = 10,
            desired=None, confirm: int = 300, delay_tol: float = 0.01, progress: bool | None = None,
            parameters=None, method: str = "auto", budget: Budget | None = None, start: int = 300) -> Verdict:
@@ -1086,6 +1088,9 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     Returns
     -------
     Verdict
+        The same for the same arguments, whatever ran before in the process, whether the compiled trials came from
+        the compile cache or were just built, and whatever the machine's core count: every random start is seeded
+        from ``budget.seed`` and the numerics run on one BLAS thread (``lifted.one_blas_thread``).
     """
     problem = check_problem(problem)
     check_choice(method, METHODS, "method")
@@ -1167,7 +1172,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
                                 start_trials, delay_tol, method, bar, budget)
     results["not_stated"] = _not_stated(problem, degree, desired)
-    a24, results["bounds"] = _a2_a4(problem, desired, design)
+    a24, results["bounds"] = _a2_a4(problem, desired, design, budget.seed)
     checks += a24
     bar.update()
     if without_gain:

@@ -16,13 +16,40 @@ Defaults of the numerical knobs are ``Budget``'s (one place); ``analyze`` and ``
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from symilc.errors import SymilcValueError
 from symilc.lifted.budget import Budget, legacy_budget
 from symilc.lifted.decision import Certificate, NeutralFact, RadiusFact
+
+
+def one_blas_thread() -> threadpool_limits:
+    """A context in which BLAS and LAPACK run on one thread (the caller's limits come back on exit).
+
+    A verdict's numbers must not depend on the machine's cores, on ``OPENBLAS_NUM_THREADS`` or on the limits a
+    caller set: a product or an eigenvalue split over two threads sums in another order than on one (the n > m
+    plant's sampled map at N = 60 gives the radius 0.7853553390592715 on one thread and ...729 on two), and a
+    threshold on the last digits (the ties of the worst scenario, ARPACK converging within its budget of products,
+    a condition number proving a block's radius) then turns them into another method or another scenario. One
+    thread is also the fastest on the formed maps' sizes (at most ``Budget.operator_size``) where cores are shared.
+    """
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def on_one_blas_thread(function):
+    """``function`` run inside ``one_blas_thread()`` (its name, signature and docstring kept): the entry points whose
+    numbers a verdict reads (``verify``, ``sampled_map``), so a map computed by a study or a comparison has the
+    digits verify's has."""
+    @functools.wraps(function)
+    def wrapped(*args, **kwargs):
+        with one_blas_thread():
+            return function(*args, **kwargs)
+
+    return wrapped
 
 
 def _square(M) -> np.ndarray:
