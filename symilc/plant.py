@@ -178,8 +178,8 @@ class Plant(Frozen):
 
     @property
     def x_delayed(self) -> ca.SX:
-        """Deprecated alias of ``x_tau`` (x(t - tau)), the name before 0.2.0; removed in 0.3.0."""
-        warnings.warn("Plant.x_delayed is deprecated since symilc 0.2.0 and will be removed in 0.3.0; "
+        """Deprecated alias of ``x_tau`` (x(t - tau)), the name before 0.2.0; removed in 0.4.0."""
+        warnings.warn("Plant.x_delayed is deprecated since symilc 0.2.0 and will be removed in 0.4.0; "
                       "use plant.x_tau (the same symbol, x(t - tau))", DeprecationWarning, stacklevel=2)
         return self.x_tau
 

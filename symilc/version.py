@@ -4,7 +4,7 @@ distribution is installed beside it."""
 
 from __future__ import annotations
 
-VERSION = "0.2.0"
+VERSION = "0.3.0"
 
 
 def version() -> str:
