@@ -12,12 +12,14 @@ from symilc.reproduce import reproduce_seed
 # law as printed.
 REPORT_OPTIONS = {"wellposed_example": {"q_filter": 10.0}, "state_dependent_gain": {"q_filter": 15.0}}
 
-# The models the paper's law (5)+(6) does not apply to (the servo: relative degree two; the discrete-time plant) are
-# reported with the norm-optimal law verify certifies for them (`symilc verify MODEL --law noilc --weights ...
-# --fixed-x0`, docs/guide/plants.md): the servo with the peer's weights (rho = 1e-5, lambda = 1e-4).
+# The models the paper's law (5)+(6) does not apply to (the servo and the nonlinear plant: relative degree two; the
+# discrete-time plant) are reported with the norm-optimal law verify certifies for them (`symilc verify MODEL --law
+# noilc --weights ... --fixed-x0`, docs/guide/plants.md): the servo with the peer's weights (rho = 1e-5,
+# lambda = 1e-4); the nonlinear relative-degree-two plant, which has no x_d, along the law's own fixed point.
 REPORT_LAWS = {
     "double_mass_servo": lambda problem: symilc.NormOptimalLaw(problem, Qe=1.0, R=1e-4, S=1e-5, initial_state=False),
     "discrete_delay": lambda problem: symilc.NormOptimalLaw(problem, Qe=1.0, R=0.05, initial_state=False),
+    "relative_degree_two": lambda problem: symilc.NormOptimalLaw(problem, R=1e-11, initial_state=False),
 }
 
 

@@ -128,7 +128,8 @@ def test_an_option_that_does_not_apply_to_the_law_is_one_line_and_exit_2(argv, f
 
 def test_make_demo_reports_the_plants_outside_the_class_with_the_law_verify_certifies():
     """make demo's law for the servo is the one `symilc verify double_mass_servo --law noilc --weights 1 1e-4 1e-5
-    --fixed-x0` certifies (tests/test_servo.py), and its law for the discrete-time plant verifies as converging."""
+    --fixed-x0` certifies (tests/test_servo.py), its law for the discrete-time plant verifies as converging, and its
+    law for the nonlinear relative-degree-two plant is the one tests/test_plants.py verifies against a run."""
     import symilc
     from symilc.cli import _make_law, build_parser
     from symilc.demo import report_options
@@ -140,6 +141,9 @@ def test_make_demo_reports_the_plants_outside_the_class_with_the_law_verify_cert
     plant = symilc.load_problem("discrete_delay")
     law = report_options("discrete_delay", plant)["law"]
     assert symilc.verify(plant, law=law, confirm=0, start=0, progress=False).converges is True
+    nonlinear = symilc.load_problem("relative_degree_two")   # the law tests/test_plants.py verifies and runs there
+    assert report_options("relative_degree_two", nonlinear)["law"].describe() == symilc.NormOptimalLaw(
+        nonlinear, R=1e-11, initial_state=False).describe()
 
 
 def test_report_of_the_p_type_law_with_a_lead(tmp_path, capsys):
