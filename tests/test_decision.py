@@ -123,6 +123,8 @@ def test_budget_is_frozen_checked_and_sizes_the_certificate():
         Budget(max_products=0)
     with pytest.raises(symilc.SymilcValueError, match="^budget.rate_products: "):
         Budget(rate_products=5000)
+    with pytest.raises(symilc.SymilcValueError, match="^budget.param_grid: .*at least 2"):
+        Budget(param_grid=1)   # the axis grid needs both bounds (one point divided by zero in the search)
     # max(4 000, 6e7 / (N + 1)), at most 40 000: 40 000 at N = 1 000, 29 985 at N = 2 000, 4 000 at N = 20 000
     assert [b.certificate_budget(N) for N in (1000, 2000, 20000)] == [40000, 60_000_000 // 2001, 4000]
     assert Budget(max_products=500).certificate_budget(2000) == 500

@@ -64,7 +64,8 @@ class Budget:
         prediction M d_k to ``start_tol`` relative (the linearization then governs the loop); it diverges when
         sup|e_k| exceeds ``start_divergence`` x max(1, sup|e_1|) or a trial fails.
     param_grid, refine_steps, max_corners, tau_per_sample : int
-        The worst-point search over the box: points per parameter on each axis through the worst point; rounds of
+        The worst-point search over the box: points per parameter on each axis through the worst point (at least 2,
+        its bounds); rounds of
         the finite-difference (parabolic) refinement from the worst points; corners of the stack-up search; delays
         per sample time on the delay grid.
     box_cells, box_depth, box_maps, box_dims : int
@@ -138,6 +139,9 @@ class Budget:
             if not ok:
                 raise SymilcValueError(f"budget.{f.name}", f"is {value!r}",
                                        "give a positive number (a seed: an integer >= 0; a tuple: numbers)")
+        if self.param_grid < 2:   # the axis grid runs from a parameter's lower to its upper bound
+            raise SymilcValueError("budget.param_grid", f"is {self.param_grid}",
+                                   "give at least 2 points (a parameter's lower and upper bound)")
         if self.rate_products > self.radius_products:
             raise SymilcValueError("budget.rate_products", f"{self.rate_products} exceeds radius_products = "
                                    f"{self.radius_products}", "give rate_products <= radius_products")
