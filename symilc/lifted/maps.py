@@ -185,27 +185,13 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
     ``products``: the operator path's products with M for the certificate (None: ``budget.certificate_budget(N)``).
     ``kmax`` (or an int ``budget``, its old place) is deprecated: ``budget=Budget(kmax=...)``.
     """
-    from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
-
     budget = legacy_budget(budget, "sampled_map", kmax=kmax)
     n = problem.plant.n
     if uses_operator(problem, law, method, budget):
         return operator_sampled_map(problem, law, delay, desired, params, budget, first_k, products)
     kmax = budget.kmax
-    u_d = problem.input_samples(desired.u, "u_d")
-    x0 = desired.x[0]
-    jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params, build=build)
-    dy_du, dy_dx0 = (np.asarray(a, dtype=float) for a in jac[:2])
-    count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
-    dy_du, dy_dx0 = dy_du.reshape(count * r, count * m), dy_dx0.reshape(count * r, n)  # row-major (sample, channel)
-    error_norm, by_norm = None, False
-    if capabilities(law).local:   # a model-based law: the affine law its update equals near x_d on this plant
-        local, error_norm, by_norm = law.local_law(u_d, x0, dy_du, dy_dx0)
-        law, law_jac = local, (law_jac if local is law else None)
-    if law_jac is None:   # an affine law's Jacobians do not depend on the point: callers may pass them once
-        law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
-    M = compose_trial_map(law_jac, dy_du, dy_dx0)
-    fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))
+    formed = _form(problem, law, delay, desired, params, law_jac, build)
+    M, fixed, silent, law = formed.M, formed.fixed, formed.silent, formed.law
     keep = ~(fixed | silent)
     kx, ku = keep.copy(), keep.copy()
     kx[n:], ku[:n] = False, False
@@ -230,11 +216,11 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
     else:
         full = analyze(sub(keep), budget)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
-                     None if params is None else np.asarray(params, dtype=float).reshape(-1), error_norm=error_norm,
-                     by_norm=by_norm, certificate=full.certificate(), point=_point(desired))
+                     None if params is None else np.asarray(params, dtype=float).reshape(-1),
+                     error_norm=formed.error_norm, by_norm=formed.by_norm, certificate=full.certificate(),
+                     point=_point(desired))
     if full.first_k is None and abs(full.spectral_radius - 1.0) < budget.neutral_trigger:
-        neutral, limit = _split_neutral(out, problem, law, delay, desired, params, np.hstack([dy_dx0, dy_du]),
-                                        budget, build)
+        neutral, limit = _split_neutral(out, problem, law, delay, desired, params, formed.sensitivity, budget, build)
         out = replace(out, neutral=neutral, limit=limit)
     return out
 
@@ -561,24 +547,45 @@ def formed_map(problem, law, delay: float, desired, params=None, law_jac: dict |
                build: str = "auto") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(M, fixed, silent) of the dense path alone: the formed trial-to-trial map along ``desired`` at ``delay``,
     ``params`` and its left-out coordinates (``irrelevant_coordinates``), without any spectral analysis -- what a
-    caller that evaluates M at many points of the box (``symilc.cells``) needs. The same construction as
-    ``sampled_map``'s dense path: the trial's Jacobian by ``simulate_jacobian`` (``build``), a model-based law's
-    local affine law on this plant, the law's Jacobians (``law_jac``, for an affine law whose Jacobians do not
-    depend on the point)."""
-    from symilc.simulation import simulate_jacobian
+    caller that evaluates M at many points of the box (``symilc.cells``) needs; ``sampled_map``'s dense path forms
+    it the same way (``_form``)."""
+    formed = _form(problem, law, delay, desired, params, law_jac, build)
+    return formed.M, formed.fixed, formed.silent
+
+
+@dataclass(frozen=True)
+class _Formed:
+    """The dense path's formed map and what was learned forming it (``_form``)."""
+
+    M: np.ndarray
+    fixed: np.ndarray
+    silent: np.ndarray
+    sensitivity: np.ndarray     # [dy/dx0, dy/du], rows (sample, channel)
+    law: object                 # the affine law M is built from: a model-based law's local law on this plant
+    error_norm: object          # the local law's error-map norm (None for an affine law)
+    by_norm: bool
+
+
+def _form(problem, law, delay: float, desired, params, law_jac: dict | None, build: str) -> _Formed:
+    """M along ``desired`` at ``delay`` and ``params``: the trial's Jacobian by ``simulate_jacobian`` (``build``;
+    the compiled trial from x_d(0) with u_d, without w and v), a model-based law's local affine law on this plant,
+    the law's Jacobians (``law_jac``, for an affine law whose Jacobians do not depend on the point), composed."""
+    from symilc.simulation import simulate_jacobian  # the simulator module owns the trial's derivatives
 
     n = problem.plant.n
     u_d = problem.input_samples(desired.u, "u_d")
     x0 = desired.x[0]
     jac = simulate_jacobian(problem, u_d, x0=x0, delay=delay, disturbances=False, params=params, build=build)
     count, r, m = problem.N + 1, problem.plant.r, problem.plant.m
-    dy_du = np.asarray(jac[0], dtype=float).reshape(count * r, count * m)
+    dy_du = np.asarray(jac[0], dtype=float).reshape(count * r, count * m)  # row-major (sample, channel)
     dy_dx0 = np.asarray(jac[1], dtype=float).reshape(count * r, n)
-    if capabilities(law).local:
-        local = law.local_law(u_d, x0, dy_du, dy_dx0)[0]
+    error_norm, by_norm = None, False
+    if capabilities(law).local:   # a model-based law: the affine law its update equals near x_d on this plant
+        local, error_norm, by_norm = law.local_law(u_d, x0, dy_du, dy_dx0)
         law, law_jac = local, (law_jac if local is law else None)
-    if law_jac is None:
+    if law_jac is None:   # an affine law's Jacobians do not depend on the point: callers may pass them once
         law_jac = law_jacobians(law, u_d, problem.reference_samples(), x0)
     M = compose_trial_map(law_jac, dy_du, dy_dx0)
-    fixed, silent = irrelevant_coordinates(M, np.hstack([dy_dx0, dy_du]))
-    return M, fixed, silent
+    sensitivity = np.hstack([dy_dx0, dy_du])
+    fixed, silent = irrelevant_coordinates(M, sensitivity)
+    return _Formed(M, fixed, silent, sensitivity, law, error_norm, by_norm)
