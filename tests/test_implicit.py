@@ -9,7 +9,7 @@ import pytest
 from delay_reference import solve_delay_reference
 from scipy.linalg import expm
 from test_cli_fuzz import model_text
-from test_simulation import _steps_solution, _stiff_exact, _stiff_problem
+from test_simulation import _history_jump_problem, _steps_solution, _stiff_exact, _stiff_problem
 
 import symilc
 from symilc import implicit, stepping
@@ -125,12 +125,7 @@ def test_the_implicit_step_can_be_forced_and_rk4_alone_refuses():
 def test_the_implicit_step_steps_onto_the_history_jumps(dT):
     """u' = -u(t - 1), history 0, u(0) = 1 (the jump at 0 reappears at 1, 2, 3): forced implicit, within
     1e-8 of the method of steps."""
-    plant = symilc.Plant(1, 1, 1, name="history jump")
-    plant.set_dynamics(f=-plant.x_tau, B=1.0)
-    plant.set_output(g=plant.x)
-    plant.set_history(0 * plant.t)
-    problem = symilc.Problem(plant, reference=0.0, horizon=10.0, sample_time=dT, delay_bounds=(1.0, 1.0),
-                             delay=1.0, x0=[1.0])
+    problem = _history_jump_problem(dT)
     result = symilc.simulate(problem, None, steps=symilc.StepPolicy(method="implicit"))
     assert result.success and result.steps.implicit, result.message
     assert np.max(np.abs(result.x[:, 0] - _steps_solution(problem.timepts))) <= 1e-8

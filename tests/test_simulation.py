@@ -463,6 +463,16 @@ def test_without_a_cxx_compiler_batches_run_the_c_build_on_threads(monkeypatch):
         np.testing.assert_array_equal(batch[k].y, symilc.simulate(problem, inputs[k], build="fixed").y)
 
 
+def _history_jump_problem(dT: float) -> symilc.Problem:
+    """u' = -u(t - 1) on [0, 10], history 0 for t < 0, u(0) = 1 (the DDE test problem with a jump at t = 0)."""
+    plant = symilc.Plant(1, 1, 1, name="history jump")
+    plant.set_dynamics(f=-plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    plant.set_history(0 * plant.t)
+    return symilc.Problem(plant, reference=0.0, horizon=10.0, sample_time=dT, delay_bounds=(1.0, 1.0),
+                          delay=1.0, x0=[1.0])
+
+
 def _steps_solution(t: np.ndarray) -> np.ndarray:
     """u' = -u(t - 1), u = 0 for t < 0, u(0) = 1, by the method of steps: on [k, k+1],
     u(t) = sum_{j <= k} (-1)^j (t - j)^j / j! (each step integrates the previous piece once)."""
@@ -477,12 +487,7 @@ def _steps_solution(t: np.ndarray) -> np.ndarray:
 def test_a_history_jump_keeps_the_smooth_error(build, dT):
     """The history (0) differs from x(0) = 1: x' jumps at t = tau; the step ending there reads the
     delayed state from the left of t - tau = 0, the step starting there from the right."""
-    plant = symilc.Plant(1, 1, 1, name="history jump")
-    plant.set_dynamics(f=-plant.x_tau, B=1.0)
-    plant.set_output(g=plant.x)
-    plant.set_history(0 * plant.t)
-    problem = symilc.Problem(plant, reference=0.0, horizon=10.0, sample_time=dT, delay_bounds=(1.0, 1.0),
-                             delay=1.0, x0=[1.0])
+    problem = _history_jump_problem(dT)
     result = symilc.simulate(problem, None, build=build)
     assert result.success, result.message
     assert np.max(np.abs(result.x[:, 0] - _steps_solution(problem.timepts))) <= 1e-8
