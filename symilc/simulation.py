@@ -170,8 +170,8 @@ class SimulationResult(Result):
 # --- per problem: cache keys (before any graph is built), the step choices, the exact-flow test --------
 @dataclass
 class _Known:
-    """What symilc keeps per problem object: its trial keys, its step choices, whether its flow is exact and
-    its known inputs' forcing and nominal parameters."""
+    """What symilc keeps per problem object: its trial keys, its step choices, whether its flow is exact, its
+    known inputs' forcing and nominal parameters, and what re-checks each step choice along the trials."""
 
     problem: object
     plant: object
@@ -181,6 +181,7 @@ class _Known:
     forcing: tuple | None = None   # the known inputs' (E r_i, F r_i), read-only
     nominal: np.ndarray | None = None  # the nominal parameters, read-only
     bounds: dict = field(default_factory=dict)   # state limit -> the state bound (``_bound``)
+    rechecks: dict = field(default_factory=dict)   # id(choice) -> (choice, its ``_recheck_jacobians``)
 
 
 _PROBLEMS: OrderedDict[int, _Known] = OrderedDict()  # id(problem) -> _Known (the one per-problem cache)
@@ -1439,9 +1440,6 @@ class _Jacobians:
         return tuple(np.array(J).reshape(n, n, M, order="F").transpose(2, 0, 1) for J in (A, Ad))
 
 
-_RECHECKS: OrderedDict[tuple, tuple] = OrderedDict()  # (id(problem), id(choice)) -> (problem, choice, _Jacobians or None)
-
-
 def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
     """What re-checks RK4's stability region along every trial, or None where no trial can leave it: the
     implicit step (A-stable), a discrete plant, a refused choice, Jacobians that depend on neither x nor
@@ -1450,10 +1448,10 @@ def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
     and w). Where they are so bounded only within a state radius (``stepping.safe_radius``), a trial
     that stays within it is not re-checked either (``_Jacobians.needed``). Decided once per problem
     object and choice."""
-    key = (id(problem), id(choice))
-    entry = _RECHECKS.get(key)
-    if entry is not None and entry[0] is problem and entry[1] is choice:
-        return entry[2]
+    entry = _known(problem)
+    kept = entry.rechecks.get(id(choice))
+    if kept is not None and kept[0] is choice:
+        return kept[1]
     plant = problem.plant
     checker = None
     states = ca.vertcat(plant.x, plant.x_tau)
@@ -1465,9 +1463,7 @@ def _recheck_jacobians(problem, choice: StepChoice) -> _Jacobians | None:
         if safe < choice.policy.state_limit:
             checker = _Jacobians(problem, safe if plant.history is None else 0.0)   # a history's values are not x
     with _LOCK:
-        _RECHECKS[key] = (problem, choice, checker)
-        while len(_RECHECKS) > 4 * _KEPT:
-            _RECHECKS.popitem(last=False)
+        entry.rechecks[id(choice)] = (choice, checker)
     return checker
 
 
