@@ -886,6 +886,9 @@ def main(argv: list[str] | None = None) -> int:
         with _signals_and_warnings(args.command):
             return int(args.run(args) or 0)
     except BaseException as exc:   # noqa: BLE001 -- every way out becomes one line and an exit status
+        from symilc.files import remove_unfinished
+
+        remove_unfinished()   # a signal can land before a write's own cleanup holds its temporary file
         return _failed(args, exc)
 
 

@@ -21,8 +21,8 @@ import json
 import math
 import os
 import re
+import secrets
 import socket
-import tempfile
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -53,8 +53,9 @@ def atomic_write(path, mode: str = "wb", permissions: int | None = None) -> Iter
     path = Path(path)
     host = host_tag()
     remove_stale_temporaries(path, host)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{host}-{os.getpid()}.", suffix=".tmp", dir=path.parent)
+    tmp = None
     try:
+        fd, tmp = _new_temporary(path, host)
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as handle:
             yield handle
             handle.flush()
@@ -66,8 +67,42 @@ def atomic_write(path, mode: str = "wb", permissions: int | None = None) -> Iter
         os.chmod(tmp, permissions)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
         raise
+    finally:
+        _UNFINISHED.discard(tmp)
+
+
+_UNFINISHED: set[Path] = set()
+
+
+def _new_temporary(path: Path, host: str) -> tuple[int, Path]:
+    """A new temporary file beside ``path`` (its descriptor and name), named before it is made.
+
+    The name joins ``_UNFINISHED`` before the file exists, so that a signal landing anywhere between its creation
+    and the caller's cleanup (even before ``atomic_write`` holds the name) still leaves ``remove_unfinished`` a
+    name to remove."""
+    while True:
+        name = path.parent / f".{path.name}.{host}-{os.getpid()}.{secrets.token_hex(6)}.tmp"
+        _UNFINISHED.add(name)
+        try:
+            return os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o600), name
+        except FileExistsError:   # another writer's (48 random bits: practically never); not ours to remove
+            _UNFINISHED.discard(name)
+
+
+def remove_unfinished() -> list[Path]:
+    """The temporary files this process began and did not finish, removed (the CLI calls it on its way out after
+    a signal or an error, whatever point the write had reached)."""
+    removed = []
+    for name in list(_UNFINISHED):
+        with contextlib.suppress(OSError):
+            if name.exists():
+                name.unlink()
+                removed.append(name)
+        _UNFINISHED.discard(name)
+    return removed
 
 
 def write_npz(handle: IO, arrays: dict, compress: bool = False) -> None:

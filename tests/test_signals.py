@@ -66,3 +66,19 @@ def test_a_later_run_removes_the_stale_temporaries_of_a_killed_one(tmp_path):
     assert later.wait(120) in (0, 1), later.communicate()
     assert _temporaries(tmp_path) == [alive.name]
     assert symilc.ILCResult.load(tmp_path / "run.npz").iterations == 3
+
+
+def test_a_signal_before_the_write_holds_its_name_still_leaves_no_temporary(tmp_path, monkeypatch):
+    """The window a signal can hit between the temporary file's creation and the writer's own cleanup."""
+    made = files._new_temporary
+
+    def interrupted(path, host):
+        made(path, host)
+        raise KeyboardInterrupt   # after the file exists, before atomic_write has its name
+
+    monkeypatch.setattr(files, "_new_temporary", interrupted)
+    with pytest.raises(KeyboardInterrupt), files.atomic_write(tmp_path / "out.bin") as handle:
+        handle.write(b"never")
+    assert _temporaries(tmp_path) != []
+    files.remove_unfinished()
+    assert _temporaries(tmp_path) == [] and not (tmp_path / "out.bin").exists()
