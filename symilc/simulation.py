@@ -115,20 +115,27 @@ from symilc.stepping import (
     StepChoice,
     StepPolicy,
     choose_step,
+    decay_rate,
+    embedded_estimate,
+    error_time,
     excitation,
+    interval_estimate,
     jacobian_spectra,
     mode_error,
     modes_of,
     parameter_box,
+    probe_calibration,
+    rerun_substeps,
     richardson,
     safe_radius,
     stability_along,
+    trial_errors,
 )
 from symilc.version import version
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-14"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
 _GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "templates/fixed_trial.c", "templates/vector_math.h",
                     "templates/scalar_math.h", "templates/simd_lanes.hpp")
@@ -140,8 +147,15 @@ _KEPT = 32                      # compiled trials kept in memory, least recently
 
 @dataclass(repr=False)
 class SimulationResult(Result):
-    """One trial: states and measured outputs at the sample times; ``success`` False on divergence or
-    when the RK4 step cannot be trusted (``steps`` says how the step was chosen and why)."""
+    """One trial: states and measured outputs at the sample times; ``success`` False on divergence, when the
+    RK4 step cannot be trusted (``steps`` says how the step was chosen and why) or when the trial's own error
+    estimate exceeds the tolerance (``error_estimate``).
+
+    ``error_estimate``: the trial's estimated largest error at the sample times, relative to 1 + |x|
+    (``stepping.trial_errors``: RK4's embedded order-3 estimate accumulated over the trial, calibrated on the
+    probe); None where the trial has none (the implicit step, the exact flow, a discrete-time plant, a trial
+    not run). ``inaccurate``: the trial failed only because that estimate exceeds the tolerance; its x and y
+    are the simulator's (finite, within the state bound), to be used knowing that."""
 
     timepts: np.ndarray  # (N+1,)
     x: np.ndarray        # (N+1, n)
@@ -151,6 +165,8 @@ class SimulationResult(Result):
     success: bool
     message: str
     steps: StepChoice | None = None
+    error_estimate: float | None = None
+    inaccurate: bool = False
 
     def __repr__(self) -> str:
         return (f"SimulationResult(tau = {self.delay:g}, x {shape(self.x)}, y {shape(self.y)}, "
@@ -322,10 +338,12 @@ def _sweep_only_rk4(method: ImplicitStep | None) -> None:
                                "use the fixed build (build='auto' or 'fixed'): one per delay")
 
 
-def _discrete_trial(problem, delay: float) -> ca.Function:
+def _discrete_trial(problem, delay: float, estimate: bool = False) -> ca.Function:
     """A discrete-time plant's trial, the fixed build's signature: x_{i+1} = f(x_i, x_{i-d}, t_i) + B u_i
     + dist w + w_i with d = round(tau / dT), x_j = history(t_j) (default x_0) for j < 0; u is applied per
-    sample (``linear_hold`` has no meaning here and is ignored)."""
+    sample (``linear_hold`` has no meaning here and is ignored). ``estimate``: a third output of zeros (the
+    recursion has no integrator error) and an input ``decay`` it ignores, so every internal trial has one
+    signature."""
     plant, N, times, dT = problem.plant, problem.N, problem.timepts, problem.sample_time
     fn = plant.functions()
     n, m, r = plant.n, plant.m, plant.r
@@ -342,16 +360,21 @@ def _discrete_trial(problem, delay: float) -> ca.Function:
                   + DD * fn.w(times[i], x, PP) + W[:, i])
     X_all = ca.horzcat(*xs)
     Y_all = fn.g.map(N + 1)(times[None, :], X_all, PP) + DD * fn.v.map(N + 1)(times[None, :], PP)
-    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
-                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
+    names = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"]
+    if not estimate:
+        return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V], names, ["x", "y"])
+    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V, ca.MX.sym("decay")],
+                       [X_all, Y_all + V, ca.MX(1, N + 1)], [*names, "decay"], ["x", "y", "estimate"])
 
 
 def _check_substeps(substeps) -> None:
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
 
-def _sweep_trial(problem, substeps: int) -> ca.Function:
-    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``."""
+def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
+    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``; with ``estimate``
+    an input ``decay`` and a third output ``estimate`` (1 x N+1), the accumulated D of ``symilc.stepping`` at
+    every sample."""
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
@@ -374,6 +397,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         starts = [ca.fmax(bounded[k], ca.fmin(node, bounded[k + 1])) for k in range(len(starts) + 1)]
     lengths = [b - a for a, b in zip(starts, starts[1:] + [dT])]
     starts_v, lengths_v = ca.vertcat(*starts), ca.vertcat(*lengths)
+    decay = ca.SX.sym("decay")   # e^(-lambda dT): step j's error estimate weighted e^(-lambda (dT - its end))
+    weights_v = ca.vertcat(*[decay ** ((dT - a - h) / dT) for a, h in zip(starts, lengths)])
 
     tol = 1e-9 * dT
 
@@ -423,8 +448,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
             history += [hist(a), hist_dot(a), hist(b), hist_dot(b)]
     n_look = len(table)
     gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(n_look) for c in range(seg)])
-    setup = ca.Function("setup", [tau, x0, p_sym], [index_v, theta_v, hseg_v, starts_v, lengths_v,
-                                                    ca.vertcat(*history), gather_v])
+    setup = ca.Function("setup", [tau, x0, p_sym, decay], [index_v, theta_v, hseg_v, starts_v, lengths_v, weights_v,
+                                                           ca.vertcat(*history), gather_v])
 
     # --- one sample interval: S RK4 steps as one SX Function ---------------------------------------
     # Lookups into the buffer are gathered (one parametric read per interval) before the step; a
@@ -434,7 +459,7 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     u_i, u_next = ca.SX.sym("u_i", m), ca.SX.sym("u_next", m)
     t_i, w_i = ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
     idx, th, hs = ca.SX.sym("idx", n_look), ca.SX.sym("theta", n_look), ca.SX.sym("hseg", n_look)
-    st, ln = ca.SX.sym("starts", S), ca.SX.sym("lengths", S)
+    st, ln, wt = ca.SX.sym("starts", S), ca.SX.sym("lengths", S), ca.SX.sym("weights", S)
     P, dist, lin = ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
 
     def hermite(data, k):
@@ -468,6 +493,7 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     x = X
     d = F(time_terms(0), x, delayed(0, [], 0.0))
     finished = []
+    error = ca.SX(0)
     for j in range(S):
         a, h = st[j], ln[j]
         mid, end = time_terms(a + h / 2), time_terms(a + h)
@@ -479,38 +505,44 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         k4 = F(end, x + h * k3, xt_end)
         x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
+        error = error + wt[j] * embedded_estimate(h, k4, d_new, x_new)
         finished.append(ca.vertcat(x, d, x_new, d_new))
         x, d = x_new, d_new
         if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
             d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
-    outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
-    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin], outputs)
+    outputs = ca.cse([x, ca.vertcat(*finished), interval_estimate(error)])  # k2, k3 and k4, x' share their times and lookups
+    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, wt, P, dist, lin], outputs)
 
-    # the step of the unrolled trial: gather, integrate, shift the buffer
-    Xm, buf = ca.MX.sym("x", n), ca.MX.sym("buf", L * S * seg)
+    # the step of the unrolled trial: gather, integrate, shift the buffer, accumulate the error estimate
+    Xm, buf, total, decay = ca.MX.sym("x", n), ca.MX.sym("buf", L * S * seg), ca.MX.sym("estimate"), ca.MX.sym("decay")
     gather = ca.MX.sym("gather", seg * n_look)
     args = [ca.MX.sym(interval.name_in(i), interval.sparsity_in(i)) for i in range(2, interval.n_in())]
-    x_end, fresh = interval(Xm, ca.reshape(buf[gather], seg, n_look), *args)
-    step = ca.Function("step", [Xm, buf, *args[:4], gather, *args[4:]],
-                       [x_end, ca.vertcat(buf[S * seg:], fresh), x_end])
+    x_end, fresh, part = interval(Xm, ca.reshape(buf[gather], seg, n_look), *args)
+    step = ca.Function("step", [Xm, buf, total, *args[:4], gather, *args[4:], decay],
+                       [x_end, ca.vertcat(buf[S * seg:], fresh), decay * total + part, x_end])
 
     # --- the trial --------------------------------------------------------------------------------
     U = ca.MX.sym("u", m, N + 1)
     X0, TAU, PP = ca.MX.sym("x0", n), ca.MX.sym("tau"), ca.MX.sym("p", n_p)
     DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
     W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
-    idx0, th0, hs0, st0, ln0, hist0, gather0 = setup(TAU, X0, PP)
+    DECAY = ca.MX.sym("decay") if estimate else ca.MX(ca.DM(1.0))
+    idx0, th0, hs0, st0, ln0, wt0, hist0, gather0 = setup(TAU, X0, PP, DECAY)
     times = ca.DM(problem.timepts).T
-    trial = step.mapaccum("trial", N, 2, {"base": N})
-    _, _, xs = trial(X0, hist0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0, st0, ln0,
-                     PP, DIST, LIN)
+    trial = step.mapaccum("trial", N, 3, {"base": N})
+    _, _, sums, xs = trial(X0, hist0, 0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0,
+                           st0, ln0, wt0, PP, DIST, LIN, DECAY)
     X_all = ca.horzcat(X0, xs)
     tt, xx, pp, dd = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("p", n_p), ca.SX.sym("d")
     output = ca.Function("output", [tt, xx, pp, dd], [fn.g(tt, xx, pp) + dd * fn.v(tt, pp)]).map(N + 1)
     Y_all = output(times, X_all, PP, DIST) + V
-    return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
-                       ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
-                       ["x", "y"])
+    if not estimate:
+        return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
+                           ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
+                           ["x", "y"])
+    return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V, DECAY], [X_all, Y_all, ca.horzcat(0, sums)],
+                       ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise", "decay"],
+                       ["x", "y", "estimate"])
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
@@ -683,6 +715,10 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
+    # the interval's RK4 error estimates (``embedded_estimate``), step j's damped by w_j to the interval's end (the
+    # per-trial constants, ``symilc_prepare``); 0 for the implicit step
+    estimate = ca.SX(0)
+    weights = ca.SX.sym("constants", S if method is None else 0)
     if method is None:
         d = rhs(0, x)
         for j, h in enumerate(lengths):
@@ -693,6 +729,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
             k4 = rhs(end, x + h * k3)
             x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
+            estimate = estimate + weights[j] * embedded_estimate(h, k4, d_new, x_new)
             finished.append(ca.vertcat(x, d, x_new, d_new))
             # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
             x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
@@ -704,8 +741,8 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
                                          method.iterations, method.accuracy)
             finished.append(ca.vertcat(x, d_a, x_new, d_b))
             x = x_new
-    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, ca.SX.sym("constants", 0)],
-                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
+    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, weights],
+                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished), interval_estimate(estimate)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -723,9 +760,11 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     row = ([ca.vec(fn.B(T + off, ca.DM.zeros(n), p0)) for off in offsets] if table_B else []) + \
           ([fn.w(T + off, ca.DM.zeros(n), p0) for off in offsets] if table_w else [])
     terms = ca.Function("symilc_terms", [T], [ca.vertcat(ca.SX(0, 1), *row)])
-    prepare = ca.Function("symilc_prepare", [P], [ca.SX(0, 1)])
+    decay = ca.SX.sym("decay")   # e^(-lambda dT): w_j = e^(-lambda (dT - the end of step j)), ``symilc.stepping``
+    ends = [(dT - a - h) / dT for a, h in zip(starts, lengths)] if method is None else []
+    prepare = ca.Function("symilc_prepare", [P, decay], [ca.vertcat(ca.SX(0, 1), *[decay ** e for e in ends])])
     return _FixedParts(interval, history, prepare, *_output_parts(problem, layout.table_v), terms, lags, S * 4 * n,
-                       rows, 0)
+                       rows, weights.numel())
 
 
 def _output_parts(problem, table_v: bool) -> tuple[ca.Function, ca.Function, int]:
@@ -782,12 +821,12 @@ def _exact_parts(problem) -> _FixedParts:
     x_new = ca.mtimes(phi, X) + ca.mtimes(g0, c0) + ca.mtimes(g1, c1)
     segment = ca.vertcat(X, ca.mtimes(A, X) + c0, x_new, ca.mtimes(A, x_new) + c0 + dT * c1)
     interval = ca.Function("symilc_interval", [X, prev, U0, U1, TAB, T, W_i, P, DIST, LIN, K],
-                           [ca.densify(x_new), ca.densify(segment)])
+                           [ca.densify(x_new), ca.densify(segment), ca.SX(1, 1)])   # exact: no error estimate
     norm = max(float(np.abs(np.array(ca.Function("A", [P], [A])(corner))).sum(axis=0).max())
                for corner in _parameter_corners(plant)) * dT
     squarings = max(0, math.ceil(math.log2(8 * norm))) if norm > 0 else 0
-    prepare = ca.Function("symilc_prepare", [P], [ca.densify(ca.vertcat(*[ca.vec(a) for a in
-                                                                            _flow_matrices(A, dT, squarings)]))])
+    prepare = ca.Function("symilc_prepare", [P, ca.SX.sym("decay")],
+                          [ca.densify(ca.vertcat(*[ca.vec(a) for a in _flow_matrices(A, dT, squarings)]))])
     x0 = ca.SX.sym("x0", n)
     history = ca.Function("symilc_history", [x0, P], [ca.densify(ca.vertcat(x0, ca.SX.zeros(n), x0, ca.SX.zeros(n)))])
     terms = ca.Function("symilc_terms", [T], [ca.SX(0, 1)])
@@ -805,19 +844,21 @@ def _split(flat: ca.SX, like) -> list[ca.SX]:
     return [ca.densify(ca.reshape(flat[a:b], x.shape)) for a, b, x in zip(cuts, cuts[1:], like)]
 
 
-def _tangent(function: ca.Function, wrt: list[int], primal: bool) -> ca.Function:
-    """(inputs, seeds of the inputs ``wrt``) -> ([outputs,] their tangents): CasADi forward mode on SX."""
+def _tangent(function: ca.Function, wrt: list[int], primal: bool, outputs: int | None = None) -> ca.Function:
+    """(inputs, seeds of the inputs ``wrt``) -> ([outputs,] their tangents): CasADi forward mode on SX, of the
+    first ``outputs`` outputs (default all)."""
     ins = function.sx_in()
-    outs = function.call(ins)
+    outs = function.call(ins)[:outputs]
     seeds = [ca.SX.sym(f"d{k}", ins[k].shape) for k in wrt]
     tangents = _split(ca.jtimes(_flat(outs), _flat([ins[k] for k in wrt]), _flat(seeds)), outs)
     return ca.Function(f"{function.name()}_fwd", ins + seeds, ([ca.densify(o) for o in outs] if primal else []) + tangents)
 
 
-def _adjoint(function: ca.Function, wrt: list[int]) -> ca.Function:
-    """(inputs, adjoints of every output) -> adjoints of the inputs ``wrt``: CasADi reverse mode on SX."""
+def _adjoint(function: ca.Function, wrt: list[int], outputs: int | None = None) -> ca.Function:
+    """(inputs, adjoints of the first ``outputs`` outputs (default all)) -> adjoints of the inputs ``wrt``: CasADi
+    reverse mode on SX."""
     ins = function.sx_in()
-    outs = function.call(ins)
+    outs = function.call(ins)[:outputs]
     seeds = [ca.SX.sym(f"bar{k}", o.shape) for k, o in enumerate(outs)]
     wanted = [ins[k] for k in wrt]
     return ca.Function(f"{function.name()}_rev", ins + seeds,
@@ -825,10 +866,11 @@ def _adjoint(function: ca.Function, wrt: list[int]) -> ca.Function:
 
 
 def _fixed_derivatives(parts: _FixedParts) -> list[ca.Function]:
-    """The tangent and adjoint Functions of the interval (w.r.t. x, the previous segments, u_i, u_next),
-    the history (w.r.t. x0) and one sample's output (w.r.t. x) that the template's loops chain."""
+    """The tangent and adjoint Functions of the interval (its state and segments, not its error estimate; w.r.t.
+    x, the previous segments, u_i, u_next), the history (w.r.t. x0) and one sample's output (w.r.t. x) that the
+    template's loops chain."""
     interval = list(range(parts.lags + 1)) + [parts.lags + 1, parts.lags + 2]
-    return [_tangent(parts.interval, interval, True), _adjoint(parts.interval, interval),
+    return [_tangent(parts.interval, interval, True, 2), _adjoint(parts.interval, interval, 2),
             _tangent(parts.history, [0], False), _adjoint(parts.history, [0]),
             _tangent(parts.output, [0], False), _adjoint(parts.output, [0])]
 
@@ -838,9 +880,10 @@ class _FixedParts:
     """The fixed build in pieces: the interval step, the history segments, one sample's output."""
 
     interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin,
-                           #  constants) -> (x_{i+1}, the interval's segments)
+                           #  constants) -> (x_{i+1}, the interval's segments, its error estimate)
     history: ca.Function   # (x0, p) -> the segments of the intervals -1..-lags
-    prepare: ca.Function   # p -> the interval's constants, once per trial (the exact flow's matrices; empty for RK4)
+    prepare: ca.Function   # (p, decay) -> the interval's constants, once per trial (the exact flow's matrices; RK4:
+                           #  the weights of its steps' error estimates)
     output: ca.Function    # (x, t, v(t) or empty, p, dist) -> g + dist v
     v_term: ca.Function    # t -> v(t) (empty when v depends on the parameters)
     nv: int                # tabulated v entries per sample
@@ -851,8 +894,10 @@ class _FixedParts:
     nk: int                # the interval's constants
 
 
-def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | None = None) -> ca.Function:
-    """The fixed build as one MX Function: an explicit loop over the sample intervals."""
+def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | None = None,
+                 estimate: bool = False) -> ca.Function:
+    """The fixed build as one MX Function: an explicit loop over the sample intervals; with ``estimate`` an input
+    ``decay`` and a third output ``estimate`` (1 x N+1), the accumulated D of ``symilc.stepping`` at every sample."""
     parts = _fixed_parts(problem, substeps, delay, method)
     plant, N, times = problem.plant, problem.N, problem.timepts
     table = np.array(parts.terms.map(N)(times[:N])).T.reshape(N, parts.rows)
@@ -861,18 +906,25 @@ def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | No
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
     W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
     history = parts.history.call([X0, PP])
-    constants = parts.prepare(PP)
+    DECAY = ca.MX.sym("decay")
+    constants = parts.prepare(PP, DECAY if estimate else 1.0)
     done: list[ca.MX] = []
-    x, xs = X0, [X0]
+    x, xs, sums = X0, [X0], [ca.MX(1, 1)]
     for i in range(N):
         back = [done[i - lag] if i >= lag else history[lag - i - 1] for lag in range(1, parts.lags + 1)]
-        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL, constants)
+        x, segment, part = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL,
+                                          constants)
         done.append(segment)
         xs.append(x)
+        if estimate:
+            sums.append(DECAY * sums[-1] + part)
     X_all = ca.horzcat(*xs)
     Y_all = parts.output.map(N + 1)(X_all, times[None, :], parts.v_term.map(N + 1)(times[None, :]), PP, DD)
-    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
-                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
+    names = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"]
+    if not estimate:
+        return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V], names, ["x", "y"])
+    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V, DECAY], [X_all, Y_all + V, ca.horzcat(*sums)],
+                       [*names, "decay"], ["x", "y", "estimate"])
 
 
 # --- compiling, on disk ------------------------------------------------------------------------------
@@ -1165,17 +1217,17 @@ def _keep(memory_key: str, trial) -> None:
 def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler: str | None,
                 method: ImplicitStep | None = None):
     if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
-        return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay), False)
+        return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay, True), False)
     library = None if compiler is None else _library(problem, substeps, delay, compiler)
     if delay is None:
         _sweep_only_rk4(method)
         if library is not None and trusted(library):
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
-        function = _sweep_trial(problem, substeps)
+        function = _sweep_trial(problem, substeps, estimate=True)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
     return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler, method=method)) or \
-        CompiledTrial(_fixed_trial(problem, substeps, delay, method), False)
+        CompiledTrial(_fixed_trial(problem, substeps, delay, method, estimate=True), False)
 
 
 def _restore_fixed(library: Path, timepts: np.ndarray) -> FixedTrial:
@@ -1303,9 +1355,13 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         history = lambda t: np.array(h_fun.map(t.size)(t[None, :], plant.nominal_params)).T  # noqa: E731
     args = [a for a, _ in _inputs(p, p.u0, None, None, True, "zoh", None, None)]
 
-    def states(substeps: int, method: ImplicitStep | None = None) -> np.ndarray:
+    def run(substeps: int, method: ImplicitStep | None = None, decay: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         trial = _compiled_trial(p, substeps, p.delay, method=method)
-        return trial.call(args, (p.N + 1, plant.n), (p.N + 1, plant.r))[0]
+        x, _, accumulated = trial.call([*args, _decay(p, decay)], *_shapes(p))
+        return x, accumulated
+
+    def states(substeps: int, method: ImplicitStep | None = None) -> np.ndarray:
+        return run(substeps, method)[0]
 
     for _ in range(3):
         x = states(probe, method)
@@ -1317,6 +1373,7 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         for j in range(plant.n):
             delayed[~past, j] = np.interp(back[~past], times, x[:, j])
         eigs, radii = jacobian_spectra(p, x, delayed, corners)
+        decay = decay_rate(eigs)
         scale = 1.0
         if given is None and method is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
             modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
@@ -1328,7 +1385,13 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         probe, method = choice.substeps, chosen   # the probe blew up: again with the step it suggests
     if choice.implicit and choice.ok and given is None:
         choice = _measured_implicit(choice, states, p.sample_time)
-    return choice
+    if choice.implicit:
+        return choice   # no embedded estimate: the implicit step has its own Richardson check on the probe
+    m, measured = choice.substeps, (math.nan, math.nan)
+    if 2 * m <= policy.max_substeps:   # the probe's own error (Richardson) and largest D at the trials' step
+        at_m, accumulated = run(m, None, decay)
+        measured = (richardson(at_m, states(2 * m), 4), float(accumulated.max()))
+    return dataclasses.replace(choice, calibration=probe_calibration(m, decay, m, *measured))
 
 
 def _measured_implicit(choice: StepChoice, states, sample_time: float) -> StepChoice:
@@ -1483,6 +1546,22 @@ def _exact_choice(p, policy: StepPolicy, given: int | None, corners) -> StepChoi
     return StepChoice(1, given is None, radius, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True, message, method="exact")
 
 
+def _rerun_choice(problem, choice: StepChoice, substeps: int, error: float) -> StepChoice:
+    """``choice`` at ``substeps`` RK4 steps per sample, for trials whose own error estimate at ``choice.substeps``
+    was ``error`` (``TrialSimulator._accurate``), its calibration scaled to the new step
+    (``TrialCalibration.at``). One object per problem, choice and substeps."""
+    key = ("rerun", choice.policy, choice.substeps, substeps)
+    choices = _known(problem).choices
+    if key not in choices:
+        speed = choice.radius + choice.delayed_radius
+        message = (f"RK4, {substeps} steps per sample (re-run: a trial's own error estimate at {choice.substeps} "
+                   f"steps, {error:.2g} for the first such trial, exceeded the tolerance {choice.policy.tolerance:g}; "
+                   f"along the probe: {choice.message})")
+        choices[key] = dataclasses.replace(choice, substeps=substeps, stability=problem.sample_time / substeps * speed,
+                                           message=message, calibration=choice.calibration.at(substeps))
+    return choices[key]
+
+
 _ZEROS: dict[tuple, np.ndarray] = {}
 _FLAG = {False: np.zeros(1), True: np.ones(1)}  # the trial's 0/1 inputs (disturbances, linear hold)
 for _flag in _FLAG.values():
@@ -1577,11 +1656,27 @@ class TrialSimulator:
 
     def __init__(self, problem, substeps: int | None = None, steps: StepPolicy | None = None):
         self.problem = check_problem(problem)
-        self.choice = step_choice(self.problem, substeps, steps)
-        self.substeps = self.choice.substeps
-        self.method = choice_method(self.choice)
-        self.state_limit = self.choice.policy.state_limit
+        self._use(step_choice(self.problem, substeps, steps))
         self.jacobians = _recheck_jacobians(self.problem, self.choice)
+
+    def _use(self, choice: StepChoice) -> None:
+        self.choice = choice
+        self.substeps = choice.substeps
+        self.method = choice_method(choice)
+        self.state_limit = choice.policy.state_limit
+        self.calibration = choice.calibration
+        self.decay = _decay(self.problem, 0.0 if choice.calibration is None else choice.calibration.decay)
+        self.decay.flags.writeable = False
+
+    def _at(self, substeps: int, error: float) -> TrialSimulator:
+        """The same trials re-run at ``substeps`` RK4 steps per sample, because a trial's own error estimate was
+        ``error`` at this simulator's (``_rerun_choice``). Not re-checked for stability: more steps than the
+        checked run keep every state inside the region that one stayed in."""
+        again = object.__new__(TrialSimulator)
+        again.problem = self.problem
+        again._use(_rerun_choice(self.problem, self.choice, substeps, error))
+        again.jacobians = None
+        return again
 
     @property
     def compiled(self) -> bool:
@@ -1601,15 +1696,62 @@ class TrialSimulator:
             raise SymilcValueError("build", f"is {build!r}", f"use one of {', '.join(BUILDS)}")
         if not self.choice.ok:
             return self._refused(args[0], tau)
+        return self._single(args, tau, build)
+
+    def _single(self, args: list, tau: float, build: str) -> SimulationResult:
+        """One trial from checked inputs (``_inputs``), re-checked and judged by its error estimate (``_accurate``)."""
+        p = self.problem
         params = args[2]
         trial, fixed = _trial_for(p, self.substeps, tau, build, self.method)
-        if not fixed:
-            args.insert(2, np.array([tau]))
-        x, y = trial.call(args, (p.N + 1, p.plant.n), (p.N + 1, p.plant.r))
-        result = _result(p, x, y, args[0], tau, None, self.choice, self.state_limit)
+        x, y, accumulated = trial.call([*args, self.decay] if fixed else [*args[:2], np.array([tau]), *args[2:], self.decay],
+                                       *_shapes(p))
+        result = _result(p, x, y, args[0], tau, None, self.choice, self.state_limit,
+                         None if self.calibration is None else float(trial_errors(self.calibration, accumulated[None])[0]))
         if self.jacobians is not None and result.success and self.jacobians.needed(result.x, params):
-            return self._rechecked([result], params[None, :])[0]
-        return result
+            result = self._rechecked([result], params[None, :])[0]
+        if result.error_estimate is None or not result.success or result.error_estimate <= self.choice.policy.tolerance:
+            return result
+        return self._accurate([result], accumulated[None], lambda again, rows: [again._single(args, tau, build)])[0]
+
+    def _accurate(self, results: list[SimulationResult], accumulated: np.ndarray, again) -> list[SimulationResult]:
+        """``results`` with every trial whose error estimate exceeds the tolerance re-run at the substeps the
+        largest estimate asks for (``stepping.rerun_substeps``, within max_substeps, when symilc chose the step),
+        else failed naming the estimate, where it passed the tolerance and what to do (``_inaccurate``).
+        ``accumulated`` (K, N+1): the trials' accumulated estimates; ``again(simulator, rows)`` runs the trials
+        ``rows`` on another simulator and returns their results."""
+        c = self.choice
+        if not c.estimated:
+            return results
+        tolerance = c.policy.tolerance
+        rows = [k for k, r in enumerate(results) if r.success and not r.error_estimate <= tolerance]
+        if not rows:
+            return results
+        worst = max(results[k].error_estimate for k in rows)
+        m = rerun_substeps(c.substeps, worst, c.policy)
+        out = list(results)
+        if c.chosen and m <= c.policy.max_substeps:
+            for k, result in zip(rows, again(self._at(m, worst), rows), strict=True):
+                out[k] = result
+            return out
+        for k in rows:
+            out[k] = self._inaccurate(results[k], accumulated[k], m)
+        return out
+
+    def _inaccurate(self, result: SimulationResult, accumulated: np.ndarray, need: int) -> SimulationResult:
+        """The trial failed: its own error estimate exceeds the tolerance (it would need ``need`` steps per sample)."""
+        c = self.choice
+        policy = c.policy
+        t = error_time(c.calibration, accumulated, result.timepts, policy.tolerance)
+        where = (f"from t = {t:.4g} on" if t is not None else
+                 f"throughout (the probe trial's own error {c.calibration.probe_error:.2g}, which it carries)")
+        budget = (f"about {need} steps per sample, more than max_substeps = {policy.max_substeps}"
+                  if need > policy.max_substeps else f"about {need} steps per sample")
+        how = "chosen" if c.chosen else "given"
+        message = (f"trial inaccurate: its error estimate {result.error_estimate:.2g} (relative to 1 + |x|) exceeds "
+                   f"the tolerance {policy.tolerance:g} {where}, with {c.substeps} RK4 steps per sample ({how}); it "
+                   f"needs {budget}: give more substeps (substeps={need}, --substeps {need}), the implicit step "
+                   "(method 'implicit', --method implicit) or a smoother input")
+        return dataclasses.replace(result, success=False, message=message, inaccurate=True)
 
     def _rechecked(self, results: list[SimulationResult], params: np.ndarray) -> list[SimulationResult]:
         """``results`` with every trial that left RK4's stability region refused (``stepping.stability_along``)."""
@@ -1669,8 +1811,18 @@ class TrialSimulator:
         args, per_trial = [a for a, _ in inputs], [f for _, f in inputs]
         if not self.choice.ok:
             return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
+        return self._batch(args, per_trial, taus, build, simd)
+
+    def _batch(self, args: list, per_trial: list, taus: np.ndarray, build: str, simd: bool) -> list[SimulationResult]:
+        """K trials from checked inputs (``_inputs``; K blocks where ``per_trial``), re-checked and judged by their
+        error estimates (``_accurate``)."""
+        p = self.problem
+        plant = p.plant
+        K = taus.size
+        distinct = np.unique(taus)
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
+        sums = np.empty((K, p.N + 1))
         if build == "sweep":
             _sweep_only_rk4(self.method)
         exact = exact_flow(p)   # the trial does not depend on tau: one build for every delay
@@ -1682,20 +1834,29 @@ class TrialSimulator:
                 whole = isinstance(rows, slice)
                 part = [a if whole or not f else a[rows] for a, f in zip(args, per_trial)]
                 count = K if whole else rows.size
-                xs, ys = (x_all, y_all) if whole else (np.empty((count, *x_all.shape[1:])),
-                                                       np.empty((count, *y_all.shape[1:])))
+                outs = (x_all, y_all, sums) if whole else tuple(np.empty((count, *a.shape[1:]))
+                                                                 for a in (x_all, y_all, sums))
                 _compiled_trial(p, self.substeps, float(tau), method=self.method).call_batch(
-                    count, [np.ascontiguousarray(a) for a in part], per_trial, (xs, ys), simd)
+                    count, [*(np.ascontiguousarray(a) for a in part), self.decay], [*per_trial, False], outs, simd)
                 if not whole:
-                    x_all[rows], y_all[rows] = xs, ys
+                    x_all[rows], y_all[rows], sums[rows] = outs
         else:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
             _compiled_trial(p, self.substeps, None).call_batch(
-                K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
-        results = _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
-        if self.jacobians is None or not self.jacobians.needed(x_all, args[2]):
+                K, [*args[:2], delays, *args[2:], self.decay], [*per_trial[:2], True, *per_trial[2:], False],
+                (x_all, y_all, sums), simd)
+        estimates = None if self.calibration is None else trial_errors(self.calibration, sums)
+        results = _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit, estimates)
+        if self.jacobians is not None and self.jacobians.needed(x_all, args[2]):
+            results = self._rechecked(results, args[2] if per_trial[2] else args[2][None, :])
+        if estimates is None or not (estimates > self.choice.policy.tolerance).any():
             return results
-        return self._rechecked(results, args[2] if per_trial[2] else args[2][None, :])
+
+        def again(simulator: TrialSimulator, rows: list[int]) -> list[SimulationResult]:
+            picked = [a[rows] if per else a for a, per in zip(args, per_trial)]
+            return simulator._batch(picked, per_trial, taus[rows], build, simd)
+
+        return self._accurate(results, sums, again)
 
 
 def _bound(p, limit: float) -> np.ndarray:
@@ -1710,9 +1871,11 @@ def _bound(p, limit: float) -> np.ndarray:
     return bounds[limit]
 
 
-def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, limit: float) -> list[SimulationResult]:
-    """SimulationResults of a batch; the check for divergence is vectorized over the trials (a NaN makes a
-    trial's max or min NaN, which fails the comparison), the inputs copied once for all."""
+def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, limit: float,
+             estimates: np.ndarray | None) -> list[SimulationResult]:
+    """SimulationResults of a batch (``estimates``: the trials' error estimates, or None); the check for divergence
+    is vectorized over the trials (a NaN makes a trial's max or min NaN, which fails the comparison), the inputs
+    copied once for all."""
     bound = _bound(p, limit)
     if (bound == bound[0]).all():   # one bound for every entry: the extremes of each trial's block decide
         flat = x_all.reshape(x_all.shape[0], -1)
@@ -1722,14 +1885,25 @@ def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, li
     timepts = _timepts(p)
     inputs = np.array(u)   # the results' own copy (views into it)
     make = SimulationResult
+    errors = [None] * x_all.shape[0] if estimates is None else estimates.tolist()
     return [make(timepts, x_all[k], y_all[k], inputs[k] if u_per_trial else inputs, float(taus[k]), True,
-                 "trial completed", choice) if ok[k]
+                 "trial completed", choice, errors[k]) if ok[k]
             else _result(p, x_all[k], y_all[k], inputs[k] if u_per_trial else inputs, float(taus[k]), False, choice,
-                         limit)
+                         limit, errors[k])
             for k in range(x_all.shape[0])]
 
 
 _TIMEPTS: dict[tuple, np.ndarray] = {}
+
+
+def _decay(p, rate: float) -> np.ndarray:
+    """The trial's ``decay`` input: e^(-rate dT), the factor on the accumulated D per sample (``symilc.stepping``)."""
+    return np.array([math.exp(-rate * p.sample_time)])
+
+
+def _shapes(p) -> tuple[tuple, tuple, tuple]:
+    """The C-ordered shapes of a trial's outputs: x (N+1, n), y (N+1, r), the accumulated error estimate (N+1,)."""
+    return (p.N + 1, p.plant.n), (p.N + 1, p.plant.r), (p.N + 1,)
 
 
 def _timepts(p) -> np.ndarray:
@@ -1751,15 +1925,16 @@ def _within(x: np.ndarray, bound: np.ndarray) -> bool:
     return bool((np.abs(x) <= bound).all())   # a NaN compares False, without a warning
 
 
-def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float) -> SimulationResult:
-    """The SimulationResult of one trial; ``ok`` None: check it here. A trial stops where its state
-    turns non-finite or leaves the plant's state bound or ``limit``."""
+def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float,
+            estimate: float | None = None) -> SimulationResult:
+    """The SimulationResult of one trial (``estimate``: its error estimate, or None); ``ok`` None: check it here.
+    A trial stops where its state turns non-finite or leaves the plant's state bound or ``limit``."""
     timepts = _timepts(p)
     bound = _bound(p, limit)
     if ok is None:
         ok = _within(x, bound)
     if ok:
-        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed", choice)
+        return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed", choice, estimate)
     bad = ~np.all(np.isfinite(x), axis=1)
     bad |= np.any(np.abs(np.where(np.isfinite(x), x, np.inf)) > bound, axis=1)
     i = int(np.argmax(bad))
@@ -1776,7 +1951,7 @@ def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float
     y[i:] = np.nan
     last = f"; last good state x({timepts[i - 1]:.4g}) = {_fmt_vec(x[i - 1])}" if i > 0 else ""
     return SimulationResult(timepts, x, y, np.array(u), delay, False,
-                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}", choice)
+                            f"trial diverged at t = {timepts[i]:.4g}: {what}{last}", choice, estimate)
 
 
 def _fmt_vec(v: np.ndarray) -> str:

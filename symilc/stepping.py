@@ -38,6 +38,40 @@ Richardson estimate is RK4's).
 Along every trial, ``stability_along`` re-checks RK4's bound h (rho(A) + rho(A_tau)) <= STABLE at the
 states the trial visited (the probe only saw its own): a trial that left the region is refused with
 the time where it did.
+
+Every RK4 trial also estimates its own error, from what its steps compute anyway. Step j from x with
+stages k1 .. k4 gives x_new = x + h/6 (k1 + 2 k2 + 2 k3 + k4), and the next step's first stage
+k5 = f(t + h, x_new) (FSAL: the derivative the Hermite nodes store). The weights
+(1/6, 1/3, 1/3, 0, 1/6) on (k1, k2, k3, k4, k5) satisfy the order conditions up to order 3
+(sum b = 1, sum b c = 1/2, sum b c^2 = 1/3, sum b a c = 1/6) but not sum b a c^2 = 1/12 (they give
+7/72): an embedded order-3 companion x3 = x + h/6 (k1 + 2 k2 + 2 k3 + k5). So
+
+    est_j = h/6 max_c |k4_c - k5_c| / (1 + |x_new_c|)  = |x_new - x3| (relative)
+
+(``embedded_estimate``) is the companion's local error, O(h^4). On a mode x' = mu x, z = mu h, it is
+|z^4/72 (1 - z/2)| |x|, while RK4's own local error is |e^z - R(z)| = |z^5/120 + ...| |x|: RK4's error
+per step is about (72 est_j)^(5/4) / 120 = C_MODE est_j^(5/4), C_MODE = 72^(5/4)/120 = 1.75. Per
+sample interval i the trial sums s_i = sum_j est_j over its S steps; with S equal steps the sum of
+C_MODE est_j^(5/4) is C_MODE s_i^(5/4) / S^(1/4). A local error is then carried to the later samples
+by the flow, which damps it at the slowest decay rate lambda of the Jacobian's modes along the probe
+(0 when a mode does not decay): the trial accumulates
+
+    D_{i+1} = e^(-lambda dT) D_i + s_i^(5/4),      D_0 = 0,
+
+in its compiled loop, and its modelled error at sample i is C_MODE D_i / S^(1/4). What the embedded
+pair cannot see -- the quadrature error of forcing that depends on t alone (for x' = g(t), k4 = k5),
+the Hermite interpolation of x(t - tau), the delayed coupling's effect on the decay -- the probe trial
+measures: its Richardson error e_p (at the trial's substeps, scaled by h^4) and its own D_p. Either
+the probe's error is of the kind D sees but larger than the mode model says (then it scales with D:
+c_p D_i, c_p = e_p / max D_p), or it is of the kind D does not see (then a trial of the same plant
+carries it as it is: e_p + C_MODE D_i / S^(1/4)). The estimate takes the larger:
+
+    error_i = max(C_MODE D_i / S^(1/4) + e_p, c_p D_i),
+
+relative to 1 + |x| (the probe's where |x| > 1, ``richardson``). ``trial_errors`` gives its largest
+value over a trial; a trial whose estimate exceeds the policy's tolerance is re-run at the substeps
+the estimate asks for (``rerun_substeps``: RK4's error falls like h^4, towards tolerance / MARGIN),
+or fails saying its estimate, where it passed the tolerance and what to do.
 """
 
 from __future__ import annotations
@@ -53,6 +87,7 @@ from symilc import implicit
 from symilc.errors import SymilcValueError
 
 STABLE = 2.5  # |h| (rho(A) + rho(A_tau)) at most this: inside RK4's stability region with a margin
+C_MODE = 72 ** 1.25 / 120   # RK4's local error per step over est_j^(5/4) on a mode x' = mu x (module docstring)
 METHODS = ("auto", "rk4", "implicit")
 MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left for what E leaves out (the
               # delayed term's forcing, the Hermite interpolation of x(t - tau), input jumps)
@@ -136,6 +171,8 @@ class StepChoice:
     method : "rk4" (explicit), "implicit" (Radau IIA, ``symilc.implicit``) or "exact" (the exact sampled
         flow of a linear time-invariant plant, ``simulation.exact_flow``)
     graded : the implicit step's graded levels after every cut (``implicit.graded_levels``; 0 for RK4)
+    calibration : what turns a trial's accumulated estimate into its error estimate (``TrialCalibration``);
+        None where the trial has no estimate (the implicit step, the exact flow, discrete time)
     """
 
     substeps: int
@@ -151,6 +188,12 @@ class StepChoice:
     message: str
     method: str = "rk4"
     graded: int = 0
+    calibration: TrialCalibration | None = None
+
+    @property
+    def estimated(self) -> bool:
+        """Whether the trials carry their own error estimate (RK4)."""
+        return self.calibration is not None
 
     @property
     def implicit(self) -> bool:
@@ -343,6 +386,101 @@ def choose_step(sample_time: float, samples: int, eigs: np.ndarray, delayed_radi
     why = (f"; RK4 would need more than {policy.max_substeps} steps per sample (h (rho(A) + rho(A_tau)) = "
            f"{explicit.stability:.3g} at {explicit.substeps}, mode error {explicit.error:.2g})")
     return dataclasses.replace(stiff, message=stiff.message + why)
+
+
+def embedded_estimate(h, k4, k5, x_new):
+    """One RK4 step's error estimate est_j = h/6 max_c |k4_c - k5_c| / (1 + |x_new_c|) (module docstring), as
+    a CasADi expression: ``k4`` the step's last stage, ``k5`` f at its end state ``x_new``."""
+    return h / 6 * ca.mmax(ca.fabs(k4 - k5) / (1 + ca.fabs(x_new)))
+
+
+def interval_estimate(total):
+    """What a sample interval adds to the trial's accumulated D: s_i^(5/4) for the sum ``total`` = s_i of its
+    steps' ``embedded_estimate`` (two square roots, no pow)."""
+    return total * ca.sqrt(ca.sqrt(total))
+
+
+def decay_rate(eigs: np.ndarray) -> float:
+    """lambda of the module docstring: the slowest decay -Re mu of the modes ``eigs`` along the probe (growing
+    ones NaN, ``jacobian_spectra``), 0 when any mode does not decay or none is known."""
+    finite = eigs[np.isfinite(eigs)]
+    if finite.size == 0 or finite.size < eigs.size and np.isnan(eigs).any():
+        return 0.0
+    return max(0.0, float(-finite.real.max()))
+
+
+@dataclass(frozen=True)
+class TrialCalibration:
+    """What turns a trial's accumulated D into its error estimate (module docstring), at one step.
+
+    Attributes
+    ----------
+    substeps : the RK4 steps per sample it holds for
+    decay : lambda, the slowest decay rate of the modes along the probe (0: none)
+    probe_error : e_p, the probe's Richardson error scaled to these substeps (0 when not measured)
+    probe_ratio : c_p = e_p / max D_p (0 when not measured)
+    """
+
+    substeps: int
+    decay: float
+    probe_error: float = 0.0
+    probe_ratio: float = 0.0
+
+    @property
+    def mode(self) -> float:
+        """C_MODE / S^(1/4), S = the substeps (a sample interval has at least as many steps)."""
+        return C_MODE / self.substeps ** 0.25
+
+    def errors(self, accumulated: np.ndarray) -> np.ndarray:
+        """error_i = max(C_MODE D_i / S^(1/4) + e_p, c_p D_i) for ``accumulated`` D (any shape)."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            return np.maximum(self.mode * accumulated + self.probe_error, self.probe_ratio * accumulated)
+
+    def at(self, substeps: int) -> TrialCalibration:
+        """The same calibration at ``substeps``: e_p falls like h^4, c_p like h^(1/4) (D grows like h^(15/4))."""
+        ratio = self.substeps / substeps
+        return TrialCalibration(substeps, self.decay, self.probe_error * ratio ** 4, self.probe_ratio * ratio ** 0.25)
+
+
+def probe_calibration(substeps: int, decay: float, probe_substeps: int, probe_error: float,
+                      probe_accumulated: float) -> TrialCalibration:
+    """The calibration at ``substeps`` from the probe's Richardson error and its largest D at ``probe_substeps``;
+    without a finite measurement only the mode model (e_p = c_p = 0)."""
+    if not (math.isfinite(probe_error) and math.isfinite(probe_accumulated)):
+        return TrialCalibration(substeps, decay)
+    ratio = probe_error / probe_accumulated if probe_accumulated > 0 else 0.0
+    return TrialCalibration(probe_substeps, decay, probe_error, ratio).at(substeps)
+
+
+def trial_errors(calibration: TrialCalibration, accumulated: np.ndarray) -> np.ndarray:
+    """The estimated largest error of every trial (module docstring) from its accumulated D, ``accumulated``
+    (K, N+1); NaN where a trial is not finite."""
+    return calibration.errors(accumulated.max(axis=1))
+
+
+def error_time(calibration: TrialCalibration, accumulated: np.ndarray, times: np.ndarray,
+               tolerance: float) -> float | None:
+    """The first sample time where one trial's own part of its estimate, max(C_MODE D_i / S^(1/4), c_p D_i),
+    passes ``tolerance``; None when it never does (then the probe's error e_p, which every trial carries, is
+    what exceeds it)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        own = np.maximum(calibration.mode, calibration.probe_ratio) * accumulated
+    above = np.flatnonzero(~(own <= tolerance))
+    return float(times[above[0]]) if above.size else None
+
+
+def rerun_substeps(substeps: int, error: float, policy: StepPolicy) -> int:
+    """The RK4 steps per sample for a trial whose estimated error at ``substeps`` is ``error``: RK4's error
+    falls like h^4, so m (error / (tolerance / MARGIN))^(1/4), rounded up to m 2^(k/2) (few distinct builds to
+    compile) or to max_substeps; more than ``policy.max_substeps`` when the budget cannot meet it (an error not
+    finite: twice max_substeps)."""
+    if not math.isfinite(error):
+        return 2 * policy.max_substeps
+    need = substeps * max(1.0, error / (policy.tolerance / MARGIN)) ** 0.25
+    if need > policy.max_substeps:
+        return math.ceil(need)
+    k = max(1, math.ceil(2 * math.log2(need / substeps) - 1e-9))
+    return min(policy.max_substeps, math.ceil(substeps * 2 ** (k / 2) - 1e-9))
 
 
 def stability_along(problem, choice: StepChoice, states: np.ndarray, params: np.ndarray, delay: float,

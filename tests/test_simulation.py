@@ -132,10 +132,12 @@ def test_linear_delay_plant_exact_when_delay_is_a_sample(build):
 
 
 def test_divergence_stops_with_time_and_state():
-    """The paper's example with u = 0 grows like e^{5t}; past a declared bound the trial stops."""
+    """The paper's example with u = 0 grows like e^{5t}; past a declared bound the trial stops. Without one it runs
+    to the end, and its own error estimate says that the fixed step does not resolve it (below)."""
     seed = symilc.load_problem("seed_example")
     free = symilc.simulate(seed, np.zeros((seed.N + 1, 2)))
-    assert free.success
+    assert not free.success and free.inaccurate and free.error_estimate > 1e-4
+    assert free.message.startswith("trial inaccurate: its error estimate") and "--method implicit" in free.message
 
     def seed_rhs(t, x, xt, u):  # the printed example, u = 0, with its w (written out here, not read from the model)
         w = np.array([0.4, 0.6]) * np.cos(0.1 * np.pi * t)

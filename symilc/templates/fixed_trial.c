@@ -35,12 +35,13 @@ typedef struct {
   const double *table, *times, *vtab;
 } symilc_tables;
 
-/* What a call computes: the trial (x, y), or (with SYMILC_DERIVATIVES) the tangent dy = J_u du + J_x0 dx0
+/* What a call computes: the trial (x, y and the accumulated error estimate D at every sample, from the
+   point and the decay factor of D per sample), or (with SYMILC_DERIVATIVES) the tangent dy = J_u du + J_x0 dx0
    or the adjoint (J_u^T dy, J_x0^T dy) of the trial's y at the point (u, x0, p, dist, lin, w, v). */
 enum { SYMILC_TRIAL = 0, SYMILC_TANGENT = 1, SYMILC_ADJOINT = 2 };
 
-/* The sizes of the inputs (u, x0, p, dist, lin, state noise, output noise, then the mode's seeds) and of
-   the outputs; returns the number of inputs, the number of outputs in *outputs. */
+/* The sizes of the inputs (u, x0, p, dist, lin, state noise, output noise, then the trial's decay or the
+   mode's seeds) and of the outputs; returns the number of inputs, the number of outputs in *outputs. */
 static int symilc_sizes_io(int mode, long N, long* s_in, long* s_out, int* outputs) {
   s_in[0] = SYM_NU * (N + 1); s_in[1] = SYM_NX; s_in[2] = SYM_NP; s_in[3] = 1; s_in[4] = 1;
   s_in[5] = SYM_NX * (N + 1); s_in[6] = SYM_NY * (N + 1);
@@ -54,14 +55,14 @@ static int symilc_sizes_io(int mode, long N, long* s_in, long* s_out, int* outpu
     *outputs = 2;
     return 8;
   }
-  s_out[0] = SYM_NX * (N + 1); s_out[1] = SYM_NY * (N + 1);
-  *outputs = 2;
-  return 7;
+  s_in[7] = 1; s_out[0] = SYM_NX * (N + 1); s_out[1] = SYM_NY * (N + 1); s_out[2] = N + 1;
+  *outputs = 3;
+  return 8;
 }
 
 typedef struct {
   const symilc_tables* tables;
-  casadi_real *in[9], *out[2], *x, *hist, *ring, *tab, *time, *vt, *w, *consts;
+  casadi_real *in[9], *out[3], *x, *hist, *ring, *tab, *time, *vt, *w, *consts, *est;
   /* the tangent: dx, and the segments' tangents (ring, history); the adjoint: every interval's segments,
      the adjoint of x, the adjoint ring of the segments, the history's adjoint, scratch */
   casadi_real *dx, *dring, *dhist, *segs, *xbar, *tmp, *ringbar, *histbar, *prevbar, *ubar;
@@ -118,8 +119,10 @@ static void symilc_interval_args(symilc_work* ws, long i, const casadi_real* sto
   arg[SYM_LAGS + 9] = ws->consts;
 }
 
-static void symilc_constants(symilc_work* ws) {  /* the interval's per-trial constants, from the parameters */
+/* The interval's per-trial constants, from the parameters and the decay factor of the error estimate (0: none). */
+static void symilc_constants(symilc_work* ws, const casadi_real* decay) {
   ws->arg[0] = ws->in[2];
+  ws->arg[1] = decay;
   ws->res[0] = ws->consts;
   symilc_prepare(ws->arg, ws->res, ws->iw, ws->w, 0);
 }
@@ -151,26 +154,30 @@ static void symilc_sample(symilc_work* ws, long i) {  /* y_i = g(x_i, t_i) + dis
   for (e = 0; e < SYM_NY; ++e) ws->out[1][i * SYM_NY + e] += ws->in[6][i * SYM_NY + e];
 }
 
-/* One trial per lane: x (into ws->x) and, with ``outputs``, y; the segments of interval i go to the
-   store (a ring of ``slots`` entries, or every interval when slots is 0). */
+/* One trial per lane: x (into ws->x) and, with ``outputs``, y and the accumulated error estimate
+   D_{i+1} = decay D_i + the interval's estimate (out[2]); the segments of interval i go to the store (a ring of
+   ``slots`` entries, or every interval when slots is 0). */
 static void symilc_primal(symilc_work* ws, casadi_real* store, long slots, int outputs) {
   casadi_real **in = ws->in, *X = ws->x;
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
   long i, l, e, N = ws->tables->N;
-  symilc_constants(ws);
+  symilc_constants(ws, outputs ? in[7] : 0);
   arg[0] = in[1];
   arg[1] = in[2];
   for (l = 0; l < SYM_LAGS; ++l) res[l] = ws->hist + l * SYM_SEG;
   symilc_history(arg, res, ws->iw, ws->w, 0);
   for (e = 0; e < SYM_NX; ++e) X[e] = in[1][e];
+  if (outputs) ws->out[2][0] = 0;
   for (i = 0; i < N; ++i) {
     symilc_time_terms(ws, i);
     if (outputs) symilc_sample(ws, i);
     symilc_interval_args(ws, i, store, slots);
     res[0] = X + (i + 1) * SYM_NX;
     res[1] = store + (slots ? i % slots : i) * SYM_SEG;
+    res[2] = outputs ? ws->est : 0;
     symilc_interval(arg, res, ws->iw, ws->w, 0);
+    if (outputs) ws->out[2][i + 1] = in[7][0] * ws->out[2][i] + ws->est[0];
   }
   symilc_time_terms(ws, N);
   if (outputs) symilc_sample(ws, N);
@@ -183,7 +190,7 @@ static void symilc_tangent(symilc_work* ws) {
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
   long i, l, e, N = ws->tables->N, b = SYM_LAGS + 10;
-  symilc_constants(ws);
+  symilc_constants(ws, 0);
   arg[0] = in[1];
   arg[1] = in[2];
   for (l = 0; l < SYM_LAGS; ++l) res[l] = ws->hist + l * SYM_SEG;
@@ -299,7 +306,7 @@ static void* symilc_chunks(void* job_) {
   symilc_job* job = (symilc_job*)job_;
   symilc_work ws;
   casadi_int sz[4];
-  long c, i, l, e, size_in[9], size_out[2], N = job->tables->N;
+  long c, i, l, e, size_in[9], size_out[3], N = job->tables->N;
   int outputs, inputs = symilc_sizes_io(job->mode, N, size_in, size_out, &outputs);
   symilc_sizes(sz);
   memset(&ws, 0, sizeof ws);
@@ -327,6 +334,7 @@ static void* symilc_chunks(void* job_) {
   ws.time = SYMILC_ALLOC(casadi_real, 1);
   ws.vt = SYMILC_ALLOC(casadi_real, SYM_NV);
   ws.consts = SYMILC_ALLOC(casadi_real, SYM_NK);
+  ws.est = SYMILC_ALLOC(casadi_real, 1);
   ws.arg = SYMILC_ALLOC(const casadi_real*, sz[0] + 2 * SYM_LAGS + 17);
   ws.res = SYMILC_ALLOC(casadi_real*, sz[1] + SYM_LAGS + 4);
   ws.iw = SYMILC_ALLOC(casadi_int, sz[2]);
@@ -351,7 +359,7 @@ static void* symilc_chunks(void* job_) {
   if (job->mode != SYMILC_TRIAL) free(ws.x);
   free(ws.dx); free(ws.dring); free(ws.dhist); free(ws.segs); free(ws.xbar); free(ws.tmp); free(ws.ringbar);
   free(ws.histbar); free(ws.prevbar); free(ws.ubar);
-  free(ws.hist); free(ws.ring); free(ws.tab); free(ws.time); free(ws.vt); free(ws.consts);
+  free(ws.hist); free(ws.ring); free(ws.tab); free(ws.time); free(ws.vt); free(ws.consts); free(ws.est);
   free((void*)ws.arg); free(ws.res); free(ws.iw); free(ws.w);
   return 0;
 }
