@@ -155,7 +155,8 @@ class ILCResult(Result):
     what the report shows): ``kept`` their 0-based iterations (increasing), ``e`` = y_d - y_k,
     ``u`` (the inputs applied) and ``y`` (the measured outputs), each (len(kept), N+1, .).
     ``trial(k)`` is one of them by its 1-based number. Built from ``e``, ``u`` alone (``kept`` None),
-    every iteration is taken as kept and the norms are computed.
+    every iteration is taken as kept and the norms are computed. ``trial_error`` (K,): every trial's own error
+    estimate (``SimulationResult.error_estimate``; NaN where the simulator has none), or None when not recorded.
     """
 
     timepts: np.ndarray
@@ -169,6 +170,7 @@ class ILCResult(Result):
     metadata: dict = field(default_factory=dict)
     kept: np.ndarray | None = None
     norms: dict | None = None
+    trial_error: np.ndarray | None = None
 
     def __post_init__(self):
         if self.kept is None:
@@ -185,6 +187,8 @@ class ILCResult(Result):
                           "input_change": (np.max(np.abs(np.diff(u, axis=0)), axis=(1, 2)) if len(u) > 1
                                            else np.zeros(0))}
         self.norms = {k: np.asarray(self.norms[k], dtype=float) for k in NORMS}
+        if self.trial_error is not None:
+            self.trial_error = np.asarray(self.trial_error, dtype=float)
 
     @property
     def iterations(self) -> int:
@@ -229,16 +233,18 @@ class ILCResult(Result):
         path = output_file(path, "result file", (".npz",), "run")
         meta = {"delay": self.delay, "success": bool(self.success), "message": self.message, **self.metadata}
         with atomic_write(path) as fh:
+            errors = {} if self.trial_error is None else {"trial_error": self.trial_error}
             write_npz(fh, dict(timepts=self.timepts, e=self.e, u=self.u, y=self.y, x0=self.x0, kept=self.kept,
-                               metadata=np.array(json.dumps(meta)), **self.norms), compress=True)
+                               metadata=np.array(json.dumps(meta)), **self.norms, **errors), compress=True)
         return path
 
     @classmethod
     def load(cls, path) -> ILCResult:
         fix = "give a file written by ILCResult.save"
         path = existing_file(path, "result file", fix)
-        names = ("metadata", "timepts", "e", "u", "y", "x0", "kept", *NORMS)
-        arrays = read_npz(path, "result file", fix, dict.fromkeys(names), optional=("kept", *NORMS), text=("metadata",))
+        names = ("metadata", "timepts", "e", "u", "y", "x0", "kept", "trial_error", *NORMS)
+        arrays = read_npz(path, "result file", fix, dict.fromkeys(names), optional=("kept", "trial_error", *NORMS),
+                          text=("metadata",))
         meta = parse_json(str(arrays.pop("metadata")), repr(str(path)), "result file", fix)
         if not isinstance(meta, dict) or not {"delay", "success", "message"} <= set(meta):
             raise SymilcValueError("result file", f"{str(path)!r} is not an ILCResult (its metadata)", fix)
@@ -379,12 +385,17 @@ class _Trials:
         self.keep, self.shape = keep, (count, m, r, n)
         self.norms = {k: [] for k in NORMS}
         self.x0, self.stored = [], {}
+        self.errors: list[float] = []   # every trial's own error estimate (NaN: none)
+        self.inaccurate: list[int] = []   # the trials whose estimate exceeded the tolerance (0-based)
         self.last = self.worst = None
         self.worst_sup = -np.inf
 
-    def add(self, k: int, u: np.ndarray, y: np.ndarray, e: np.ndarray, x0: np.ndarray) -> float:
-        """Record trial k (0-based); returns its sup|e|. ``u``, ``y`` and ``e`` are kept as they are (the
-        trial's own arrays, never changed afterwards: no copies of long trials)."""
+    def add(self, k: int, u: np.ndarray, y: np.ndarray, e: np.ndarray, x0: np.ndarray, sim) -> float:
+        """Record trial k (0-based) and its SimulationResult ``sim``; returns its sup|e|. ``u``, ``y`` and ``e`` are
+        kept as they are (the trial's own arrays, never changed afterwards: no copies of long trials)."""
+        self.errors.append(np.nan if sim.error_estimate is None else float(sim.error_estimate))
+        if sim.inaccurate:
+            self.inaccurate.append(k)
         sup = float(np.max(np.abs(e)))
         self.norms["error_sup"].append(sup)
         self.norms["error_rms"].append(float(np.sqrt(np.mean(e ** 2))))
@@ -411,8 +422,17 @@ class _Trials:
         stack = lambda j, width: (np.stack([rows[k][j] for k in kept]) if kept  # noqa: E731
                                   else np.zeros((0, count, width)))
         x0 = np.array(self.x0) if self.x0 else np.zeros((0, n))
+        if self.inaccurate:   # never silently: the run says which trials' simulation exceeded its tolerance
+            worst = int(np.nanargmax(self.errors))
+            last = self.inaccurate[-1] == len(self.errors) - 1
+            message += (f"; {len(self.inaccurate)} of {len(self.errors)} trials' simulations are inaccurate (their own "
+                        f"error estimate exceeds the tolerance; the largest {self.errors[worst]:.2g} at iteration "
+                        f"{worst + 1}{', the last one among them' if last else ''}): give more --substeps, "
+                        "--method implicit or a smoother input")
+            success = success and not last
         return ILCResult(timepts, stack(2, r), stack(0, m), stack(1, r), x0, delay, success, message, meta,
-                         kept=np.array(kept, dtype=int), norms={k: np.array(v) for k, v in self.norms.items()})
+                         kept=np.array(kept, dtype=int), norms={k: np.array(v) for k, v in self.norms.items()},
+                         trial_error=np.array(self.errors, dtype=float))
 
 
 TRIM_BYTES = 2 ** 20   # trials at least this large (all runs of a batch) give freed heap pages back every iteration
@@ -487,15 +507,16 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
         sups = []
         for b in np.flatnonzero(active):
             sim = sims[b]
-            y = np.asarray(sim.y, dtype=float).reshape(count, r) if sim.success else None
+            usable = sim.success or sim.inaccurate   # an inaccurate trial's outputs are kept, and the run says so
+            y = np.asarray(sim.y, dtype=float).reshape(count, r) if usable else None
             e = None if y is None else law.reference - y
             if y is None or not np.all(np.isfinite(e)):
                 stop[b] = (f"diverged at iteration {k + 1}: the trial's simulation failed ({sim.message})"
-                           if not sim.success else f"diverged at iteration {k + 1}: the measured output is not finite")
+                           if not usable else f"diverged at iteration {k + 1}: the measured output is not finite")
                 active[b] = False
                 continue
             y_now[b] = y
-            sup = records[b].add(k, sim.u, y, e, x0[b])   # sim.u: the trial's own copy of u[b]
+            sup = records[b].add(k, sim.u, y, e, x0[b], sim)   # sim.u: the trial's own copy of u[b]
             sups.append(sup)
             if k == 0:
                 first_sup[b] = max(1.0, sup)
@@ -541,7 +562,7 @@ def _experiments(law, u, x0, y_now, idx, simulate_many, rngs, noise, k, stop, ac
         sims = simulate_many(full_u, full_x0, sn, on)
         ys = np.zeros((len(idx), count, r))
         for j, b in enumerate(idx):
-            if not sims[b].success:
+            if not (sims[b].success or sims[b].inaccurate):   # an inaccurate one is kept, as in the run
                 stop[b] = (f"diverged at iteration {k + 1}: an experiment of the law's update failed "
                            f"({sims[b].message})")
                 active[b] = False

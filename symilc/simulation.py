@@ -493,7 +493,7 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
     x = X
     d = F(time_terms(0), x, delayed(0, [], 0.0))
     finished = []
-    error = ca.SX(0)
+    errors = []
     for j in range(S):
         a, h = st[j], ln[j]
         mid, end = time_terms(a + h / 2), time_terms(a + h)
@@ -505,12 +505,13 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
         k4 = F(end, x + h * k3, xt_end)
         x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
-        error = error + wt[j] * embedded_estimate(h, k4, d_new, x_new)
+        errors.append(wt[j] * embedded_estimate(h, k4, d_new, x_new))
         finished.append(ca.vertcat(x, d, x_new, d_new))
         x, d = x_new, d_new
         if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
             d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
-    outputs = ca.cse([x, ca.vertcat(*finished), interval_estimate(error)])  # k2, k3 and k4, x' share their times and lookups
+    # k2, k3 and k4, x' share their times and lookups
+    outputs = ca.cse([x, ca.vertcat(*finished), interval_estimate(errors)])
     interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, wt, P, dist, lin], outputs)
 
     # the step of the unrolled trial: gather, integrate, shift the buffer, accumulate the error estimate
@@ -717,7 +718,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     x = X
     # the interval's RK4 error estimates (``embedded_estimate``), step j's damped by w_j to the interval's end (the
     # per-trial constants, ``symilc_prepare``); 0 for the implicit step
-    estimate = ca.SX(0)
+    estimates = []
     weights = ca.SX.sym("constants", S if method is None else 0)
     if method is None:
         d = rhs(0, x)
@@ -729,7 +730,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
             k4 = rhs(end, x + h * k3)
             x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
-            estimate = estimate + weights[j] * embedded_estimate(h, k4, d_new, x_new)
+            estimates.append(weights[j] * embedded_estimate(h, k4, d_new, x_new))
             finished.append(ca.vertcat(x, d, x_new, d_new))
             # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
             x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
@@ -742,7 +743,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
             finished.append(ca.vertcat(x, d_a, x_new, d_b))
             x = x_new
     interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, weights],
-                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished), interval_estimate(estimate)])])
+                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished), interval_estimate(estimates)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -1706,7 +1707,7 @@ class TrialSimulator:
         x, y, accumulated = trial.call([*args, self.decay] if fixed else [*args[:2], np.array([tau]), *args[2:], self.decay],
                                        *_shapes(p))
         result = _result(p, x, y, args[0], tau, None, self.choice, self.state_limit,
-                         None if self.calibration is None else float(trial_errors(self.calibration, accumulated[None])[0]))
+                         None if self.calibration is None else self.calibration.error(float(accumulated.max())))
         if self.jacobians is not None and result.success and self.jacobians.needed(result.x, params):
             result = self._rechecked([result], params[None, :])[0]
         if result.error_estimate is None or not result.success or result.error_estimate <= self.choice.policy.tolerance:
@@ -1743,7 +1744,8 @@ class TrialSimulator:
         policy = c.policy
         t = error_time(c.calibration, accumulated, result.timepts, policy.tolerance)
         where = (f"from t = {t:.4g} on" if t is not None else
-                 f"throughout (the probe trial's own error {c.calibration.probe_error:.2g}, which it carries)")
+                 f"throughout (the probe trial's own error beyond the mode model, {c.calibration.unseen:.2g}, which it "
+                 "carries)")
         budget = (f"about {need} steps per sample, more than max_substeps = {policy.max_substeps}"
                   if need > policy.max_substeps else f"about {need} steps per sample")
         how = "chosen" if c.chosen else "given"

@@ -51,22 +51,24 @@ k5 = f(t + h, x_new) (FSAL: the derivative the Hermite nodes store). The weights
 (``embedded_estimate``) is the companion's local error, O(h^4). On a mode x' = mu x, z = mu h, it is
 |z^4/72 (1 - z/2)| |x|, while RK4's own local error is |e^z - R(z)| = |z^5/120 + ...| |x|: RK4's error
 per step is about (72 est_j)^(5/4) / 120 = C_MODE est_j^(5/4), C_MODE = 72^(5/4)/120 = 1.75. Per
-sample interval i the trial sums s_i = sum_j est_j over its S steps; with S equal steps the sum of
-C_MODE est_j^(5/4) is C_MODE s_i^(5/4) / S^(1/4). A local error is then carried to the later samples
-by the flow, which damps it at the slowest decay rate lambda of the Jacobian's modes along the probe
-(0 when a mode does not decay): the trial accumulates
+sample interval i the trial sums s_i = sum_j est_j over its steps and keeps their largest, and
+s_i max_j(est_j)^(1/4) bounds sum_j est_j^(5/4) (equal to it for equal steps), at one fmax per step.
+A local error is then carried to the later samples by the flow, which damps it at the slowest decay
+rate lambda of the Jacobian's modes along the probe (0 when a mode does not decay): every est_j is
+weighted by e^(-lambda (t_{i+1} - its step's end)) to the interval's end, and the trial accumulates
 
-    D_{i+1} = e^(-lambda dT) D_i + s_i^(5/4),      D_0 = 0,
+    D_{i+1} = e^(-lambda dT) D_i + s_i max_j(est_j)^(1/4),      D_0 = 0,
 
-in its compiled loop, and its modelled error at sample i is C_MODE D_i / S^(1/4). What the embedded
-pair cannot see -- the quadrature error of forcing that depends on t alone (for x' = g(t), k4 = k5),
-the Hermite interpolation of x(t - tau), the delayed coupling's effect on the decay -- the probe trial
-measures: its Richardson error e_p (at the trial's substeps, scaled by h^4) and its own D_p. Either
-the probe's error is of the kind D sees but larger than the mode model says (then it scales with D:
-c_p D_i, c_p = e_p / max D_p), or it is of the kind D does not see (then a trial of the same plant
-carries it as it is: e_p + C_MODE D_i / S^(1/4)). The estimate takes the larger:
+in its compiled loop; its modelled error at sample i is C_MODE D_i (D, like RK4's error, falls like
+h^4). What the embedded pair cannot see -- the quadrature error of forcing that depends on t alone
+(for x' = g(t), k4 = k5), the Hermite interpolation of x(t - tau), the delayed coupling's effect on
+the decay -- the probe trial measures: its Richardson error e_p at the trials' substeps and its own
+largest D_p. The part of e_p that the mode model does not explain, u_p = max(0, e_p - C_MODE D_p),
+is either of the kind D sees but larger than the model says (then it scales with D: c_p D_i,
+c_p = e_p / D_p), or of the kind D does not see (then a trial of the same plant carries it as it
+is). The estimate takes the larger:
 
-    error_i = max(C_MODE D_i / S^(1/4) + e_p, c_p D_i),
+    error_i = max(C_MODE D_i + u_p, c_p D_i),
 
 relative to 1 + |x| (the probe's where |x| > 1, ``richardson``). ``trial_errors`` gives its largest
 value over a trial; a trial whose estimate exceeds the policy's tolerance is re-run at the substeps
@@ -394,10 +396,16 @@ def embedded_estimate(h, k4, k5, x_new):
     return h / 6 * ca.mmax(ca.fabs(k4 - k5) / (1 + ca.fabs(x_new)))
 
 
-def interval_estimate(total):
-    """What a sample interval adds to the trial's accumulated D: s_i^(5/4) for the sum ``total`` = s_i of its
-    steps' ``embedded_estimate`` (two square roots, no pow)."""
-    return total * ca.sqrt(ca.sqrt(total))
+def interval_estimate(steps: list):
+    """What a sample interval adds to the trial's accumulated D, from its steps' (weighted) ``embedded_estimate``
+    ``steps``: s_i max_j(est_j)^(1/4) >= sum_j est_j^(5/4), s_i = sum_j est_j (one fmax per step, two square roots
+    per interval, no pow); 0 for no steps (the implicit step)."""
+    if not steps:
+        return ca.SX(0)
+    total, largest = steps[0], steps[0]
+    for step in steps[1:]:
+        total, largest = total + step, ca.fmax(largest, step)
+    return total * ca.sqrt(ca.sqrt(largest))
 
 
 def decay_rate(eigs: np.ndarray) -> float:
@@ -417,29 +425,28 @@ class TrialCalibration:
     ----------
     substeps : the RK4 steps per sample it holds for
     decay : lambda, the slowest decay rate of the modes along the probe (0: none)
-    probe_error : e_p, the probe's Richardson error scaled to these substeps (0 when not measured)
+    unseen : u_p, the part of the probe's Richardson error that the mode model does not explain, at these
+        substeps (0 when not measured)
     probe_ratio : c_p = e_p / max D_p (0 when not measured)
     """
 
     substeps: int
     decay: float
-    probe_error: float = 0.0
+    unseen: float = 0.0
     probe_ratio: float = 0.0
 
-    @property
-    def mode(self) -> float:
-        """C_MODE / S^(1/4), S = the substeps (a sample interval has at least as many steps)."""
-        return C_MODE / self.substeps ** 0.25
+    def error(self, accumulated: float) -> float:
+        """``errors`` of one largest D, in plain floats (one trial's estimate, without numpy's call costs)."""
+        return max(C_MODE * accumulated + self.unseen, self.probe_ratio * accumulated)
 
     def errors(self, accumulated: np.ndarray) -> np.ndarray:
-        """error_i = max(C_MODE D_i / S^(1/4) + e_p, c_p D_i) for ``accumulated`` D (any shape)."""
+        """error_i = max(C_MODE D_i + u_p, c_p D_i) for ``accumulated`` D (any shape)."""
         with np.errstate(invalid="ignore", over="ignore"):
-            return np.maximum(self.mode * accumulated + self.probe_error, self.probe_ratio * accumulated)
+            return np.maximum(C_MODE * accumulated + self.unseen, self.probe_ratio * accumulated)
 
     def at(self, substeps: int) -> TrialCalibration:
-        """The same calibration at ``substeps``: e_p falls like h^4, c_p like h^(1/4) (D grows like h^(15/4))."""
-        ratio = self.substeps / substeps
-        return TrialCalibration(substeps, self.decay, self.probe_error * ratio ** 4, self.probe_ratio * ratio ** 0.25)
+        """The same calibration at ``substeps``: u_p falls like h^4 (RK4's error), c_p stays (D falls like h^4)."""
+        return TrialCalibration(substeps, self.decay, self.unseen * (self.substeps / substeps) ** 4, self.probe_ratio)
 
 
 def probe_calibration(substeps: int, decay: float, probe_substeps: int, probe_error: float,
@@ -449,7 +456,8 @@ def probe_calibration(substeps: int, decay: float, probe_substeps: int, probe_er
     if not (math.isfinite(probe_error) and math.isfinite(probe_accumulated)):
         return TrialCalibration(substeps, decay)
     ratio = probe_error / probe_accumulated if probe_accumulated > 0 else 0.0
-    return TrialCalibration(probe_substeps, decay, probe_error, ratio).at(substeps)
+    unseen = max(0.0, probe_error - C_MODE * probe_accumulated)
+    return TrialCalibration(probe_substeps, decay, unseen, ratio).at(substeps)
 
 
 def trial_errors(calibration: TrialCalibration, accumulated: np.ndarray) -> np.ndarray:
@@ -460,11 +468,11 @@ def trial_errors(calibration: TrialCalibration, accumulated: np.ndarray) -> np.n
 
 def error_time(calibration: TrialCalibration, accumulated: np.ndarray, times: np.ndarray,
                tolerance: float) -> float | None:
-    """The first sample time where one trial's own part of its estimate, max(C_MODE D_i / S^(1/4), c_p D_i),
-    passes ``tolerance``; None when it never does (then the probe's error e_p, which every trial carries, is
-    what exceeds it)."""
+    """The first sample time where one trial's own part of its estimate, max(C_MODE D_i, c_p D_i),
+    passes ``tolerance``; None when it never does (then the probe's unseen error u_p, which every trial carries,
+    is what exceeds it)."""
     with np.errstate(invalid="ignore", over="ignore"):
-        own = np.maximum(calibration.mode, calibration.probe_ratio) * accumulated
+        own = max(C_MODE, calibration.probe_ratio) * accumulated
     above = np.flatnonzero(~(own <= tolerance))
     return float(times[above[0]]) if above.size else None
 
