@@ -277,7 +277,9 @@ def seed_window_table() -> tables.Table:
         "seed_example on [0, 2]: against a DOP853 method-of-steps reference (rtol 1e-13), input u ~ 0.3 N(0, 1)",
         ("t", "|x_2(t)|", "5 |x_2| h", "symilc, max rel. error up to t", "jitcdde, max rel. error up to t"), rows,
         (f"h = dT / {ours.steps.substeps}, the longest RK4 step. 3 sin(x_2(t - tau)) in f oscillates at about "
-         "5 |x_2| rad/s; the fixed step resolves it only while 5 |x_2| h is small.",))
+         "5 |x_2| rad/s; the fixed step resolves it only while 5 |x_2| h is small.",
+         f"symilc's result: success {ours.success}, its own error estimate {ours.error_estimate:.2g}: "
+         f"{ours.message}"))
 
 
 def symilc_models() -> list[str]:
