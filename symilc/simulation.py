@@ -53,8 +53,8 @@ node's cubic (both builds).
 Compiled trials are cached on disk (a private folder, see ``symilc.cache``) and in memory under a key
 computed from the plant's expressions and every option the trial depends on (N, dT, T, delay bounds,
 history, substeps, the build and its delay) and from the text of the code that writes the trial (this
-module, ``symilc.implicit``, ``symilc.plant``, the C templates) before any graph is built, so a warm process
-loads the library without building anything, and never a library other code wrote. The fixed build's
+module, ``symilc.implicit``, ``symilc.plant``, ``symilc.stepping``, the C templates) before any graph is built,
+so a warm process loads the library without building anything, and never a library other code wrote. The fixed build's
 library leaves N and T out: its time tables (B, w, v at the stage times) are run-time data the library
 fills once per horizon, so its source and compile time do not grow with N and one library serves every
 horizon at one sample time.
@@ -125,6 +125,7 @@ from symilc.stepping import (
     modes_of,
     parameter_box,
     probe_calibration,
+    relative_scale,
     rerun_substeps,
     richardson,
     safe_radius,
@@ -137,7 +138,8 @@ HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
 _VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
-_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "templates/fixed_trial.c", "templates/vector_math.h",
+_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "templates/fixed_trial.c",
+                    "templates/vector_math.h",
                     "templates/scalar_math.h", "templates/simd_lanes.hpp")
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
@@ -250,11 +252,12 @@ def _is_exact(problem) -> bool:
 
 
 def _generator() -> str:
-    """A digest of the text of ``_GENERATOR_FILES`` (this module, the implicit step, the plant's functions, the C
-    templates), part of every trial's cache key: a library that other code wrote (another release, or another
-    checkout sharing the user cache folder) under the same ``_VERSION`` is never loaded in its place, so whether a
-    trial comes from the cache or is just built never changes its numbers. An installation without the sources
-    (bytecode only) keys on ``_VERSION`` and symilc's version alone."""
+    """A digest of the text of ``_GENERATOR_FILES`` (this module, the implicit step, the plant's functions, the
+    error estimate's expressions, the C templates), part of every trial's cache key: a library that other code
+    wrote (another release, or another checkout sharing the user cache folder) under the same ``_VERSION`` is
+    never loaded in its place, so whether a trial comes from the cache or is just built never changes its
+    numbers. An installation without the sources (bytecode only) keys on ``_VERSION`` and symilc's version
+    alone."""
     digest = hashlib.sha256(version().encode())
     try:
         for name in _GENERATOR_FILES:
@@ -397,8 +400,8 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
         starts = [ca.fmax(bounded[k], ca.fmin(node, bounded[k + 1])) for k in range(len(starts) + 1)]
     lengths = [b - a for a, b in zip(starts, starts[1:] + [dT])]
     starts_v, lengths_v = ca.vertcat(*starts), ca.vertcat(*lengths)
-    decay = ca.SX.sym("decay")   # e^(-lambda dT): step j's error estimate weighted e^(-lambda (dT - its end))
-    weights_v = ca.vertcat(*[decay ** ((dT - a - h) / dT) for a, h in zip(starts, lengths)])
+    decay = ca.SX.sym("decay")   # e^(-lambda dT): step j's error estimate weighted h_j/6 e^(-lambda (dT - its end))
+    weights_v = ca.vertcat(*[h / 6 * decay ** ((dT - a - h) / dT) for a, h in zip(starts, lengths)])
 
     tol = 1e-9 * dT
 
@@ -493,7 +496,7 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
     x = X
     d = F(time_terms(0), x, delayed(0, [], 0.0))
     finished = []
-    errors = []
+    errors, scale = [], relative_scale(X)
     for j in range(S):
         a, h = st[j], ln[j]
         mid, end = time_terms(a + h / 2), time_terms(a + h)
@@ -505,7 +508,7 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
         k4 = F(end, x + h * k3, xt_end)
         x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
-        errors.append(wt[j] * embedded_estimate(h, k4, d_new, x_new))
+        errors.append(embedded_estimate(wt[j], k4, d_new, scale))
         finished.append(ca.vertcat(x, d, x_new, d_new))
         x, d = x_new, d_new
         if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
@@ -716,9 +719,9 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
-    # the interval's RK4 error estimates (``embedded_estimate``), step j's damped by w_j to the interval's end (the
-    # per-trial constants, ``symilc_prepare``); 0 for the implicit step
-    estimates = []
+    # the interval's RK4 error estimates (``embedded_estimate``), step j's weighted h_j/6 w_j, w_j its damping to the
+    # interval's end (the per-trial constants, ``symilc_prepare``); none for the implicit step
+    estimates, scale = [], relative_scale(X)
     weights = ca.SX.sym("constants", S if method is None else 0)
     if method is None:
         d = rhs(0, x)
@@ -730,7 +733,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
             k4 = rhs(end, x + h * k3)
             x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             d_new = rhs(end, x_new)  # x' at the step's end: u still from this interval
-            estimates.append(weights[j] * embedded_estimate(h, k4, d_new, x_new))
+            estimates.append(embedded_estimate(weights[j], k4, d_new, scale))
             finished.append(ca.vertcat(x, d, x_new, d_new))
             # the next step's first stage: the same x', unless the delayed state jumps here (history at t = 0)
             x, d = x_new, (rhs(end, x_new, ("restart", j + 1)) if j + 1 in layout.restarts else d_new)
@@ -762,8 +765,9 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
           ([fn.w(T + off, ca.DM.zeros(n), p0) for off in offsets] if table_w else [])
     terms = ca.Function("symilc_terms", [T], [ca.vertcat(ca.SX(0, 1), *row)])
     decay = ca.SX.sym("decay")   # e^(-lambda dT): w_j = e^(-lambda (dT - the end of step j)), ``symilc.stepping``
-    ends = [(dT - a - h) / dT for a, h in zip(starts, lengths)] if method is None else []
-    prepare = ca.Function("symilc_prepare", [P, decay], [ca.vertcat(ca.SX(0, 1), *[decay ** e for e in ends])])
+    steps = zip(starts, lengths) if method is None else []
+    prepare = ca.Function("symilc_prepare", [P, decay],
+                          [ca.vertcat(ca.SX(0, 1), *[h / 6 * decay ** ((dT - a - h) / dT) for a, h in steps])])
     return _FixedParts(interval, history, prepare, *_output_parts(problem, layout.table_v), terms, lags, S * 4 * n,
                        rows, weights.numel())
 
@@ -1667,7 +1671,6 @@ class TrialSimulator:
         self.state_limit = choice.policy.state_limit
         self.calibration = choice.calibration
         self.decay = _decay(self.problem, 0.0 if choice.calibration is None else choice.calibration.decay)
-        self.decay.flags.writeable = False
 
     def _at(self, substeps: int, error: float) -> TrialSimulator:
         """The same trials re-run at ``substeps`` RK4 steps per sample, because a trial's own error estimate was
@@ -1898,9 +1901,18 @@ def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, li
 _TIMEPTS: dict[tuple, np.ndarray] = {}
 
 
+_DECAYS: dict[tuple, np.ndarray] = {}
+
+
 def _decay(p, rate: float) -> np.ndarray:
-    """The trial's ``decay`` input: e^(-rate dT), the factor on the accumulated D per sample (``symilc.stepping``)."""
-    return np.array([math.exp(-rate * p.sample_time)])
+    """The trial's ``decay`` input: e^(-rate dT), the factor on the accumulated D per sample (``symilc.stepping``);
+    read-only, one array per (rate, dT)."""
+    key = (float(rate), float(p.sample_time))
+    if key not in _DECAYS:
+        decay = np.array([math.exp(-key[0] * key[1])])
+        decay.flags.writeable = False
+        _DECAYS[key] = decay
+    return _DECAYS[key]
 
 
 def _shapes(p) -> tuple[tuple, tuple, tuple]:

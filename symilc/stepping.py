@@ -46,18 +46,20 @@ k5 = f(t + h, x_new) (FSAL: the derivative the Hermite nodes store). The weights
 (sum b = 1, sum b c = 1/2, sum b c^2 = 1/3, sum b a c = 1/6) but not sum b a c^2 = 1/12 (they give
 7/72): an embedded order-3 companion x3 = x + h/6 (k1 + 2 k2 + 2 k3 + k5). So
 
-    est_j = h/6 max_c |k4_c - k5_c| / (1 + |x_new_c|)  = |x_new - x3| (relative)
+    est_j = h/6 max_c |k4_c - k5_c| / (1 + |x_c|)  = |x_new - x3| (relative)
 
-(``embedded_estimate``) is the companion's local error, O(h^4). On a mode x' = mu x, z = mu h, it is
+(``embedded_estimate``, x_c at the sample interval's start: no division per step) is the companion's
+local error, O(h^4). On a mode x' = mu x, z = mu h, it is
 |z^4/72 (1 - z/2)| |x|, while RK4's own local error is |e^z - R(z)| = |z^5/120 + ...| |x|: RK4's error
 per step is about (72 est_j)^(5/4) / 120 = C_MODE est_j^(5/4), C_MODE = 72^(5/4)/120 = 1.75. Per
-sample interval i the trial sums s_i = sum_j est_j over its steps and keeps their largest, and
-s_i max_j(est_j)^(1/4) bounds sum_j est_j^(5/4) (equal to it for equal steps), at one fmax per step.
+sample interval i the trial sums s_i = sum_j est_j and q_i = sum_j est_j^2 over its steps, and
+(s_i^3 q_i)^(1/4) bounds sum_j est_j^(5/4) (Jensen), with equality for equal steps and for one
+dominant step, at a multiply-add per step.
 A local error is then carried to the later samples by the flow, which damps it at the slowest decay
 rate lambda of the Jacobian's modes along the probe (0 when a mode does not decay): every est_j is
 weighted by e^(-lambda (t_{i+1} - its step's end)) to the interval's end, and the trial accumulates
 
-    D_{i+1} = e^(-lambda dT) D_i + s_i max_j(est_j)^(1/4),      D_0 = 0,
+    D_{i+1} = e^(-lambda dT) D_i + (s_i^3 q_i)^(1/4),      D_0 = 0,
 
 in its compiled loop; its modelled error at sample i is C_MODE D_i (D, like RK4's error, falls like
 h^4). What the embedded pair cannot see -- the quadrature error of forcing that depends on t alone
@@ -390,22 +392,30 @@ def choose_step(sample_time: float, samples: int, eigs: np.ndarray, delayed_radi
     return dataclasses.replace(stiff, message=stiff.message + why)
 
 
-def embedded_estimate(h, k4, k5, x_new):
-    """One RK4 step's error estimate est_j = h/6 max_c |k4_c - k5_c| / (1 + |x_new_c|) (module docstring), as
-    a CasADi expression: ``k4`` the step's last stage, ``k5`` f at its end state ``x_new``."""
-    return h / 6 * ca.mmax(ca.fabs(k4 - k5) / (1 + ca.fabs(x_new)))
+def relative_scale(x):
+    """1 / (1 + |x_c|) per component of the state ``x`` at a sample interval's start: what makes the interval's
+    ``embedded_estimate`` relative (a division per component and interval, none per step)."""
+    return 1 / (1 + ca.fabs(x))
+
+
+def embedded_estimate(weight, k4, k5, scale):
+    """One RK4 step's error estimate est_j = h/6 max_c |k4_c - k5_c| / (1 + |x_c|) (module docstring), times its
+    damping, as a CasADi expression: ``weight`` = h/6 times the damping weight w_j, ``k4`` the step's last stage,
+    ``k5`` f at its end state, ``scale`` the interval's ``relative_scale``."""
+    return weight * ca.mmax(ca.fabs(k4 - k5) * scale)
 
 
 def interval_estimate(steps: list):
     """What a sample interval adds to the trial's accumulated D, from its steps' (weighted) ``embedded_estimate``
-    ``steps``: s_i max_j(est_j)^(1/4) >= sum_j est_j^(5/4), s_i = sum_j est_j (one fmax per step, two square roots
-    per interval, no pow); 0 for no steps (the implicit step)."""
+    ``steps``: (s^3 q)^(1/4) with s = sum_j est_j and q = sum_j est_j^2, which bounds sum_j est_j^(5/4) (Jensen:
+    sum est est^(1/4) <= s (q / s)^(1/4)) and equals it for equal steps and for one dominant step (a multiply-add
+    per step, two square roots per interval, no pow); 0 for no steps (the implicit step)."""
     if not steps:
         return ca.SX(0)
-    total, largest = steps[0], steps[0]
+    total, squares = steps[0], steps[0] * steps[0]
     for step in steps[1:]:
-        total, largest = total + step, ca.fmax(largest, step)
-    return total * ca.sqrt(ca.sqrt(largest))
+        total, squares = total + step, squares + step * step
+    return ca.sqrt(ca.sqrt(total * total * total * squares))
 
 
 def decay_rate(eigs: np.ndarray) -> float:
