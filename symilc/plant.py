@@ -8,9 +8,11 @@ x(t - tau): condition (7) takes B at x_d(t + tau_j), where a delayed state would
 with the unknown true tau.
 
 Known inputs r (a reference into a feedback loop, a feed-forward, a measured disturbance: ``known_input``)
-are signals no law may change. They are held between samples like u and enter affinely through constant
-matrices, x' = ... + E r, y = ... + F r; their samples belong to the task (``Problem(known_inputs=...)``). A
-known signal that is not held is an expression in ``plant.t`` written into f, g, w or v.
+are signals no law may change. They enter affinely through constant matrices, x' = ... + E r, y = ... + F r;
+their samples r_i belong to the task (``Problem(known_inputs=...)``). Between samples each known input is
+either held (``hold="zoh"``: r(t) = r_i on [t_i, t_{i+1}), a staircase) or continuous (``hold="foh"``, the
+first-order hold: r(t) = r_i + (t - t_i) / dT (r_{i+1} - r_i), the straight line between samples); a
+discrete-time plant has no inter-sample time and takes held known inputs only.
 
 ``x``, ``x_tau`` (x(t - tau)), ``u``, ``t`` and the uncertain parameters ``p`` are CasADi SX
 symbols owned by the plant; the user builds f, B, g, w, v from them.
@@ -29,10 +31,13 @@ from symilc import pointwise
 from symilc.errors import SymilcTypeError, SymilcValueError
 from symilc.frozen import Expression, Frozen
 
+KNOWN_HOLDS = ("zoh", "foh")   # a known input between samples: held, or the first-order hold (linear in t)
+
 
 @dataclass(frozen=True)
 class KnownInput:
-    """A known input (``Plant.known_input``): its name, SX symbol, number of channels and hold."""
+    """A known input (``Plant.known_input``): its name, SX symbol, number of channels and hold between samples
+    (``KNOWN_HOLDS``: "zoh" held, "foh" the straight line from r_i to r_{i+1})."""
 
     name: str
     symbol: ca.SX
@@ -236,10 +241,19 @@ class Plant(Frozen):
     def known_input(self, name: str, size: int = 1, hold: str = "zoh") -> ca.SX:
         """Declare a known input: a signal of ``size`` channels that no law changes; returns its SX symbol.
 
-        It is held between samples (``hold="zoh"``, the only hold: a continuous known signal is an expression in
-        plant.t written into f, g, w or v) and may enter f and g affinely with constant coefficients (x' = ... + E r,
-        y = ... + F r); its samples are the task's (``Problem(known_inputs={name: ...})``). Declare it before
-        ``set_dynamics`` and ``set_output``.
+        It may enter f and g affinely with constant coefficients (x' = ... + E r, y = ... + F r); its samples are
+        the task's (``Problem(known_inputs={name: ...})``). Declare it before ``set_dynamics`` and ``set_output``.
+
+        Parameters
+        ----------
+        name : str
+            An identifier of its own (not a parameter's name, not u1 or y1, the trial files' columns).
+        size : int
+            Its number of channels.
+        hold : str
+            How it runs between the samples r_i at t_i = i dT: "zoh" (default) held, r(t) = r_i; "foh" the
+            first-order hold, r(t) = r_i + (t - t_i) / dT (r_{i+1} - r_i), the continuous signal through the
+            samples (a reference into a feedback loop). A discrete-time plant takes "zoh" only.
         """
         self._require_open("known_input")
         taken = self._name_use(name) if isinstance(name, str) else None
@@ -251,10 +265,12 @@ class Plant(Frozen):
                                    "give each known input its own name, like 'r' or 'd_load'")
         if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
             raise SymilcValueError(f"known input {name!r} size", f"is {size!r}", "give a positive number of channels")
-        if hold != "zoh":
+        if not isinstance(hold, str) or hold not in KNOWN_HOLDS:
             raise SymilcValueError(f"known input {name!r} hold", f"is {hold!r}",
-                                   "known inputs are held between samples ('zoh'); write a continuous known signal "
-                                   "as an expression in plant.t in f, g, w or v")
+                                   "use 'zoh' (held between samples) or 'foh' (the straight line between samples)")
+        if hold == "foh" and self.discrete:
+            raise SymilcValueError(f"known input {name!r} hold", "is 'foh' on a discrete-time plant",
+                                   "use hold='zoh': the recursion x_{i+1} = f(x_i, ...) has no time between samples")
         if self._f is not None or self._g is not None:
             raise SymilcValueError("plant.known_input", "comes after set_dynamics or set_output",
                                    "declare the known inputs first, then use their symbols in f and g")
@@ -267,6 +283,11 @@ class Plant(Frozen):
     def known_count(self) -> int:
         """The number of known-input channels (all known inputs stacked in declaration order)."""
         return sum(k.size for k in self.known_inputs)
+
+    @property
+    def known_holds(self) -> tuple[str, ...]:
+        """The hold of every known-input channel, in ``known_symbols``' order ("zoh" or "foh")."""
+        return tuple(k.hold for k in self.known_inputs for _ in range(k.size))
 
     @property
     def known_symbols(self) -> ca.SX:

@@ -267,6 +267,19 @@ class Problem(Frozen):
         plant = self.plant
         return self.known @ plant.E.T, self.known @ plant.F.T
 
+    @property
+    def known_ramp(self) -> np.ndarray:
+        """The slope of the first-order-held known inputs' forcing over every sample interval, shape (N+1, n): row i
+        is E_foh (r_{i+1} - r_i) / dT, so that over [t_i, t_{i+1}] they add E_foh r_i (in ``known_forcing``) plus
+        (t - t_i) times row i to x'; E_foh is E on the channels declared ``hold="foh"`` (``Plant.known_input``).
+        The last row (no interval follows t_N) and every row without such inputs are zero."""
+        plant = self.plant
+        ramp = np.zeros((self.N + 1, plant.n))
+        foh = np.array([hold == "foh" for hold in plant.known_holds], dtype=bool)
+        if foh.any():
+            ramp[:-1] = np.diff(self.known[:, foh], axis=0) @ plant.E[:, foh].T / self.sample_time
+        return ramp
+
     def input_samples(self, u, field: str = "u") -> np.ndarray:
         """``u`` checked as an (N+1, m) array of finite input samples."""
         m, n_samples = self.plant.m, self.N + 1

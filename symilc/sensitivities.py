@@ -64,15 +64,16 @@ class TrialDerivatives:
         self.library = fixed_derivatives(problem, substeps, delay, method) if compile else None
         self.compiled = self.library is not None
         self._maps: dict[tuple[str, int], ca.Function] = {}
-        if self.compiled:   # the point's known inputs (E r_i, F r_i) ride on the noise inputs, as in simulate
-            self._noise = [np.ascontiguousarray(a) for a in problem.known_forcing]
+        known = (*problem.known_forcing, problem.known_ramp)   # the known inputs' (E r_i, F r_i, ramp_i)
+        if self.compiled:   # the point's known inputs ride on the noise and ramp inputs, as in simulate
+            self._noise = [np.ascontiguousarray(a) for a in known]
             return
         n, m, r, count = plant.n, plant.m, plant.r, problem.N + 1
         trial = trial_function(problem, delay, substeps, method)
         U, X0, P = ca.MX.sym("u", m, count), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
         DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
         dU, dX0, dY = ca.MX.sym("du", m, count), ca.MX.sym("dx0", n), ca.MX.sym("dy", r, count)
-        _, y = trial(U, X0, P, DIST, LIN, *(ca.DM(a.T) for a in problem.known_forcing))
+        _, y = trial(U, X0, P, DIST, LIN, *(ca.DM(a.T) for a in known))
         z, dz = ca.vertcat(ca.vec(U), X0), ca.vertcat(ca.vec(dU), dX0)
         point = [U, X0, P, DIST, LIN]
         adj = ca.jtimes(y, z, dY, True)
@@ -97,8 +98,9 @@ class TrialDerivatives:
         K = du.shape[0]
         out = np.empty((K, count, r))
         if self.compiled:
-            self.library.call_batch(K, [*point, *self._noise, np.ascontiguousarray(du), np.ascontiguousarray(dx0)],
-                                    [False] * 7 + [True, True], [out], K >= SIMD_DIRECTIONS, FixedTrial.TANGENT)
+            shared = [*point, *self._noise]
+            self.library.call_batch(K, [*shared, np.ascontiguousarray(du), np.ascontiguousarray(dx0)],
+                                    [False] * len(shared) + [True, True], [out], K >= SIMD_DIRECTIONS, FixedTrial.TANGENT)
             return out
         vm_point = [point[0].T, *point[1:]]
         for a in range(0, K, CHUNK):
@@ -112,7 +114,8 @@ class TrialDerivatives:
         K = dy.shape[0]
         du, dx0 = np.empty((K, count, m)), np.empty((K, n))
         if self.compiled:
-            self.library.call_batch(K, [*point, *self._noise, np.ascontiguousarray(dy)], [False] * 7 + [True],
+            shared = [*point, *self._noise]
+            self.library.call_batch(K, [*shared, np.ascontiguousarray(dy)], [False] * len(shared) + [True],
                                     [du, dx0], K >= SIMD_DIRECTIONS, FixedTrial.ADJOINT)
             return du, dx0
         vm_point = [point[0].T, *point[1:]]

@@ -3,8 +3,11 @@
     x'(t) = f(x(t), x(t - tau), t) + B(x, t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
     y_i   = g(x(t_i), t_i) + v(t_i) + v_i
 
-Known inputs r (``Plant.known_input``) are held like u: E r_i joins w_i and F r_i joins v_i (``simulate`` and
-``simulate_batch`` add them; the trial Functions take them through ``state_noise`` and ``output_noise``).
+Known inputs r (``Plant.known_input``) enter as E r(t) and F r: E r_i joins w_i and F r_i joins v_i, and a
+first-order-held known input (``hold="foh"``) adds the ramp (t - t_i) E_foh (r_{i+1} - r_i) / dT over interval i
+(``Problem.known_ramp``), so that between samples it is the straight line from r_i to r_{i+1}. ``simulate``
+and ``simulate_batch`` add them; the trial Functions take them through ``state_noise``, ``output_noise`` and
+``state_ramp``.
 
 u(t) is held between the samples u_i at t_i = i dT (zero-order hold, or linear). Every sample
 interval is cut at the offsets tau mod dT and 2 tau mod dT, where the input jumps reappear through
@@ -67,7 +70,9 @@ Contract for derived functions (sensitivities, Jacobians):
   differentiable by CasADi (``.forward(k)``, ``.reverse(k)``, ``.jacobian()``). Named inputs, in
   order: ``u`` (m x N+1, sample i in column i), ``x0`` (n), ``tau`` (1; only when ``delay`` is None,
   the sweep build), ``p`` (n_p), ``disturbances`` (1: adds w and v, 0: not), ``linear_hold`` (0 zoh,
-  1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1). Outputs ``x``
+  1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1), ``state_ramp``
+  (n x N+1: column i is the slope s_i of a forcing (t - t_i) s_i added to x' over interval i; the last column
+  is not used; read only when the plant declares a first-order-held known input). Outputs ``x``
   (n x N+1) and ``y`` (r x N+1). With a float ``delay`` the delay is fixed at build time (the fixed
   build) and the ``tau`` input is absent.
   For an ``exact_flow`` problem the fixed build is the exact flow (``substeps`` unused); ``delay=None``
@@ -128,7 +133,7 @@ from symilc.version import version
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-14"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
 _GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "templates/fixed_trial.c", "templates/vector_math.h",
                     "templates/scalar_math.h", "templates/simd_lanes.hpp")
@@ -178,7 +183,7 @@ class _Known:
     keys: dict
     choices: dict
     exact: bool | None = None
-    forcing: tuple | None = None   # the known inputs' (E r_i, F r_i), read-only
+    forcing: tuple | None = None   # the known inputs' (E r_i, F r_i, ramp_i), read-only
     nominal: np.ndarray | None = None  # the nominal parameters, read-only
     bounds: dict = field(default_factory=dict)   # state limit -> the state bound (``_bound``)
     rechecks: dict = field(default_factory=dict)   # id(choice) -> (choice, its ``_recheck_jacobians``)
@@ -322,17 +327,28 @@ def _sweep_only_rk4(method: ImplicitStep | None) -> None:
                                "use the fixed build (build='auto' or 'fixed'): one per delay")
 
 
+_FIXED_IN = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise", "state_ramp"]
+_SWEEP_IN = [*_FIXED_IN[:2], "tau", *_FIXED_IN[2:]]   # the trial Functions' inputs (the module docstring)
+
+
+def _ramped(plant) -> bool:
+    """Whether the plant declares a first-order-held known input that enters x' (its trials read ``state_ramp``)."""
+    holds = np.array([hold == "foh" for hold in plant.known_holds], dtype=bool)
+    return bool(holds.any() and np.any(plant.E[:, holds]))
+
+
 def _discrete_trial(problem, delay: float) -> ca.Function:
     """A discrete-time plant's trial, the fixed build's signature: x_{i+1} = f(x_i, x_{i-d}, t_i) + B u_i
     + dist w + w_i with d = round(tau / dT), x_j = history(t_j) (default x_0) for j < 0; u is applied per
-    sample (``linear_hold`` has no meaning here and is ignored)."""
+    sample (``linear_hold`` has no meaning here and is ignored, and so is ``state_ramp``: a discrete plant's
+    known inputs are held)."""
     plant, N, times, dT = problem.plant, problem.N, problem.timepts, problem.sample_time
     fn = plant.functions()
     n, m, r = plant.n, plant.m, plant.r
     d = int(round(delay / dT))
     U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
-    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    W, V, R = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1), ca.MX.sym("state_ramp", n, N + 1)
     past = None if plant.history is None else ca.Function("h", [plant.t, plant.p], [plant.history])
     xs = [X0]
     for i in range(N):
@@ -342,8 +358,7 @@ def _discrete_trial(problem, delay: float) -> ca.Function:
                   + DD * fn.w(times[i], x, PP) + W[:, i])
     X_all = ca.horzcat(*xs)
     Y_all = fn.g.map(N + 1)(times[None, :], X_all, PP) + DD * fn.v.map(N + 1)(times[None, :], PP)
-    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
-                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
+    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V, R], [X_all, Y_all + V], _FIXED_IN, ["x", "y"])
 
 
 def _check_substeps(substeps) -> None:
@@ -432,7 +447,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     X = ca.SX.sym("x", n)
     G = ca.SX.sym("gathered", seg, n_look)
     u_i, u_next = ca.SX.sym("u_i", m), ca.SX.sym("u_next", m)
-    t_i, w_i = ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
+    t_i, w_i, ramp_i = ca.SX.sym("t_i"), ca.SX.sym("w_i", n), ca.SX.sym("ramp_i", n)
+    ramped = _ramped(plant)
     idx, th, hs = ca.SX.sym("idx", n_look), ca.SX.sym("theta", n_look), ca.SX.sym("hseg", n_look)
     st, ln = ca.SX.sym("starts", S), ca.SX.sym("lengths", S)
     P, dist, lin = ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
@@ -459,11 +475,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
     def time_terms(offset):
         t_ = t_i + offset
-        return t_, u_i + lin * (offset / dT) * (u_next - u_i)
+        return t_, u_i + lin * (offset / dT) * (u_next - u_i), w_i + offset * ramp_i if ramped else w_i
 
     def F(terms, x, xt):
-        t_, u_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
-        return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_i
+        t_, u_, w_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
+        return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_
 
     x = X
     d = F(time_terms(0), x, delayed(0, [], 0.0))
@@ -484,7 +500,8 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
             d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
     outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
-    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin], outputs)
+    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin, ramp_i],
+                           outputs)
 
     # the step of the unrolled trial: gather, integrate, shift the buffer
     Xm, buf = ca.MX.sym("x", n), ca.MX.sym("buf", L * S * seg)
@@ -498,19 +515,17 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     U = ca.MX.sym("u", m, N + 1)
     X0, TAU, PP = ca.MX.sym("x0", n), ca.MX.sym("tau"), ca.MX.sym("p", n_p)
     DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
-    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    W, V, R = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1), ca.MX.sym("state_ramp", n, N + 1)
     idx0, th0, hs0, st0, ln0, hist0, gather0 = setup(TAU, X0, PP)
     times = ca.DM(problem.timepts).T
     trial = step.mapaccum("trial", N, 2, {"base": N})
     _, _, xs = trial(X0, hist0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0, st0, ln0,
-                     PP, DIST, LIN)
+                     PP, DIST, LIN, R[:, :N])
     X_all = ca.horzcat(X0, xs)
     tt, xx, pp, dd = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("p", n_p), ca.SX.sym("d")
     output = ca.Function("output", [tt, xx, pp, dd], [fn.g(tt, xx, pp) + dd * fn.v(tt, pp)]).map(N + 1)
     Y_all = output(times, X_all, PP, DIST) + V
-    return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
-                       ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
-                       ["x", "y"])
+    return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V, R], [X_all, Y_all], _SWEEP_IN, ["x", "y"])
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
@@ -648,6 +663,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
     prev = [ca.SX.sym(f"interval_minus_{lag}", 4 * n, S) for lag in range(1, lags + 1)]
     TAB, P, DIST, LIN = ca.SX.sym("table", rows), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
+    RAMP, ramped = ca.SX.sym("ramp", n), _ramped(plant)
     finished: list[ca.SX] = []
     lookups: dict[int, ca.SX] = {}
 
@@ -664,10 +680,12 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     forcing: dict[int, ca.SX] = {}
 
     def rhs(k, x, look=None):
-        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table;
-        the delayed state from lookup ``look`` (default: the stage time's own)."""
+        """x' at stage time k: f + (B u + dist w + w_i + off ramp_i), the bracket once per stage time when w is a
+        table (off: the stage's offset in the interval); the delayed state from lookup ``look`` (default: the
+        stage time's own)."""
         look = k if look is None else look
         t, off, row = T + offsets[k], offsets[k], 0
+        W = W_i + off * RAMP if ramped and off > 0 else W_i
         if table_B:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
             row = len(offsets) * n * m
@@ -675,11 +693,11 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
             B = fn.B(t, x, P)   # a state-dependent B(x, t) (or one with parameters) at the stage's state
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
         if not table_w:
-            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W)
         if plant.state_dependent_B:   # B u changes with the stage's state: no bracket to share
-            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i)
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W)
         if k not in forcing:
-            forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
+            forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
@@ -704,8 +722,8 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
                                          method.iterations, method.accuracy)
             finished.append(ca.vertcat(x, d_a, x_new, d_b))
             x = x_new
-    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, ca.SX.sym("constants", 0)],
-                           [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
+    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, ca.SX.sym("constants", 0),
+                                               RAMP], [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -763,25 +781,26 @@ def _flow_matrices(A: ca.SX, dT: float, squarings: int, degree: int = 12) -> tup
 def _exact_parts(problem) -> _FixedParts:
     """The fixed build of an ``exact_flow`` problem: one step per sample interval, the exact flow
     x_{i+1} = Phi x_i + Gamma_0 c_0 + Gamma_1 c_1 of x' = A x + c_0 + c_1 s (c_0 = f(0) + B u_i + dist w + w_i,
-    c_1 = lin B (u_{i+1} - u_i) / dT), with Phi, Gamma_0, Gamma_1 computed once per trial from the parameters
-    (``symilc_prepare``; the squarings are chosen so that ||A dT|| / 2^s <= 1/8 on the parameter box's
-    corners). The segment [x_i, x'_i, x_{i+1}, x'_{i+1}] keeps the build's shape (no lookup reads it)."""
+    c_1 = lin B (u_{i+1} - u_i) / dT + ramp_i: the linear hold of u and the first-order-held known inputs), with
+    Phi, Gamma_0, Gamma_1 computed once per trial from the parameters (``symilc_prepare``; the squarings are chosen
+    so that ||A dT|| / 2^s <= 1/8 on the parameter box's corners). The segment [x_i, x'_i, x_{i+1}, x'_{i+1}]
+    keeps the build's shape (no lookup reads it)."""
     plant = problem.plant
     n, m, n_p, dT = plant.n, plant.m, len(plant.parameters), problem.sample_time
     fn = plant.functions()
     X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
     prev = ca.SX.sym("interval_minus_1", 4 * n, 1)
     TAB, P, DIST, LIN = ca.SX.sym("table", 0), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
-    K = ca.SX.sym("constants", 3 * n * n)
+    K, RAMP = ca.SX.sym("constants", 3 * n * n), ca.SX.sym("ramp", n)
     zero = ca.DM.zeros(n)
     A = ca.jacobian(fn.f(0, X, X, P), X)   # x(t - tau) = x where f reads it at all (delay bounds 0)
     B = fn.B(0, zero, P)
     c0 = fn.f(0, zero, zero, P) + ca.mtimes(B, U0) + DIST * fn.w(0, zero, P) + W_i
-    c1 = LIN / dT * ca.mtimes(B, U1 - U0)
+    c1 = LIN / dT * ca.mtimes(B, U1 - U0) + (RAMP if _ramped(plant) else 0)
     phi, g0, g1 = (ca.reshape(K[k * n * n:(k + 1) * n * n], n, n) for k in range(3))
     x_new = ca.mtimes(phi, X) + ca.mtimes(g0, c0) + ca.mtimes(g1, c1)
     segment = ca.vertcat(X, ca.mtimes(A, X) + c0, x_new, ca.mtimes(A, x_new) + c0 + dT * c1)
-    interval = ca.Function("symilc_interval", [X, prev, U0, U1, TAB, T, W_i, P, DIST, LIN, K],
+    interval = ca.Function("symilc_interval", [X, prev, U0, U1, TAB, T, W_i, P, DIST, LIN, K, RAMP],
                            [ca.densify(x_new), ca.densify(segment)])
     norm = max(float(np.abs(np.array(ca.Function("A", [P], [A])(corner))).sum(axis=0).max())
                for corner in _parameter_corners(plant)) * dT
@@ -838,7 +857,7 @@ class _FixedParts:
     """The fixed build in pieces: the interval step, the history segments, one sample's output."""
 
     interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin,
-                           #  constants) -> (x_{i+1}, the interval's segments)
+                           #  constants, ramp_i) -> (x_{i+1}, the interval's segments)
     history: ca.Function   # (x0, p) -> the segments of the intervals -1..-lags
     prepare: ca.Function   # p -> the interval's constants, once per trial (the exact flow's matrices; empty for RK4)
     output: ca.Function    # (x, t, v(t) or empty, p, dist) -> g + dist v
@@ -859,20 +878,20 @@ def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | No
     n, m, r = plant.n, plant.m, plant.r
     U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
-    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    W, V, R = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1), ca.MX.sym("state_ramp", n, N + 1)
     history = parts.history.call([X0, PP])
     constants = parts.prepare(PP)
     done: list[ca.MX] = []
     x, xs = X0, [X0]
     for i in range(N):
         back = [done[i - lag] if i >= lag else history[lag - i - 1] for lag in range(1, parts.lags + 1)]
-        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL, constants)
+        x, segment = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL, constants,
+                                    R[:, i])
         done.append(segment)
         xs.append(x)
     X_all = ca.horzcat(*xs)
     Y_all = parts.output.map(N + 1)(X_all, times[None, :], parts.v_term.map(N + 1)(times[None, :]), PP, DD)
-    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V],
-                       ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"], ["x", "y"])
+    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V, R], [X_all, Y_all + V], _FIXED_IN, ["x", "y"])
 
 
 # --- compiling, on disk ------------------------------------------------------------------------------
@@ -1499,11 +1518,11 @@ def _nominal(p) -> np.ndarray:
     return entry.nominal
 
 
-def _known_forcing(p) -> tuple[np.ndarray, np.ndarray]:
-    """``p.known_forcing``, read-only, computed once per problem."""
+def _known_forcing(p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``p.known_forcing`` and ``p.known_ramp``, read-only, computed once per problem."""
     entry = _known(p)
     if entry.forcing is None:
-        forcing = tuple(np.ascontiguousarray(a, dtype=float) for a in p.known_forcing)
+        forcing = tuple(np.ascontiguousarray(a, dtype=float) for a in (*p.known_forcing, p.known_ramp))
         for a in forcing:
             a.flags.writeable = False
         entry.forcing = forcing
@@ -1556,13 +1575,16 @@ def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lea
                            "give samples of shape {shape}", lead)
     output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
                             "give samples of shape {shape}", lead)
-    if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i
+    ramp = (_zeros((n_s, plant.n)), False)
+    if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i, the ramp
+        *levels, slope = _known_forcing(p)
         state_noise, output_noise = ((forcing if given is None else noise + forcing, per_trial)
                                      for given, (noise, per_trial), forcing
-                                     in zip((given_state, given_output), (state_noise, output_noise),
-                                            _known_forcing(p), strict=True))
+                                     in zip((given_state, given_output), (state_noise, output_noise), levels,
+                                            strict=True))
+        ramp = (slope, False)
     flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
-    return [u, x0, params, *flags, state_noise, output_noise]
+    return [u, x0, params, *flags, state_noise, output_noise, ramp]
 
 
 class TrialSimulator:

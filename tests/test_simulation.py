@@ -236,7 +236,7 @@ def test_jacobian_matches_forward_ad():
     _, y = trial(*args)
     jac = ca.Function("trial_jacobian", args, [ca.jacobian(ca.vec(y), ca.vec(args[0])), ca.jacobian(ca.vec(y), args[1])])
     n_s = problem.N + 1
-    A_u, A_x = jac(u.T, x0, 0.037, [1.0], 1.0, 0.0, np.zeros((2, n_s)), np.zeros((2, n_s)))
+    A_u, A_x = jac(u.T, x0, 0.037, [1.0], 1.0, 0.0, np.zeros((2, n_s)), np.zeros((2, n_s)), np.zeros((2, n_s)))
     A_u = np.array(A_u).reshape(n_s, 2, n_s, 2)  # rows: vec of r x (N+1) = (i, r); cols: (j, m)
     A_x = np.array(A_x).reshape(n_s, 2, 2)
     scale = np.max(np.abs(A_u))
@@ -618,7 +618,7 @@ def test_every_function_in_simd_lanes_matches_the_scalar_library():
     batch = symilc.simulate_batch(problem, u, substeps=6)
     assert simulation._compiled_trial(problem, 6, 0.037).lanes() is not None  # the C++ lanes compiled
     vm = trial_function(problem, 0.037)
-    zeros = np.zeros((2, problem.N + 1)), np.zeros((1, problem.N + 1))
+    zeros = np.zeros((2, problem.N + 1)), np.zeros((1, problem.N + 1)), np.zeros((2, problem.N + 1))
     for k in (0, 4, 8):
         single = symilc.simulate(problem, u[k], substeps=6)
         assert np.array_equal(single.x, batch[k].x)

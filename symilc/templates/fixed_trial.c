@@ -36,32 +36,33 @@ typedef struct {
 } symilc_tables;
 
 /* What a call computes: the trial (x, y), or (with SYMILC_DERIVATIVES) the tangent dy = J_u du + J_x0 dx0
-   or the adjoint (J_u^T dy, J_x0^T dy) of the trial's y at the point (u, x0, p, dist, lin, w, v). */
+   or the adjoint (J_u^T dy, J_x0^T dy) of the trial's y at the point (u, x0, p, dist, lin, w, v, ramp). */
 enum { SYMILC_TRIAL = 0, SYMILC_TANGENT = 1, SYMILC_ADJOINT = 2 };
 
-/* The sizes of the inputs (u, x0, p, dist, lin, state noise, output noise, then the mode's seeds) and of
-   the outputs; returns the number of inputs, the number of outputs in *outputs. */
+/* The sizes of the inputs (u, x0, p, dist, lin, state noise, output noise, state ramp, then the mode's seeds
+   from SYMILC_SEED on) and of the outputs; returns the number of inputs, the number of outputs in *outputs. */
+#define SYMILC_SEED 8
 static int symilc_sizes_io(int mode, long N, long* s_in, long* s_out, int* outputs) {
   s_in[0] = SYM_NU * (N + 1); s_in[1] = SYM_NX; s_in[2] = SYM_NP; s_in[3] = 1; s_in[4] = 1;
-  s_in[5] = SYM_NX * (N + 1); s_in[6] = SYM_NY * (N + 1);
+  s_in[5] = SYM_NX * (N + 1); s_in[6] = SYM_NY * (N + 1); s_in[7] = SYM_NX * (N + 1);
   if (mode == SYMILC_TANGENT) {
-    s_in[7] = SYM_NU * (N + 1); s_in[8] = SYM_NX; s_out[0] = SYM_NY * (N + 1);
+    s_in[SYMILC_SEED] = SYM_NU * (N + 1); s_in[SYMILC_SEED + 1] = SYM_NX; s_out[0] = SYM_NY * (N + 1);
     *outputs = 1;
-    return 9;
+    return SYMILC_SEED + 2;
   }
   if (mode == SYMILC_ADJOINT) {
-    s_in[7] = SYM_NY * (N + 1); s_out[0] = SYM_NU * (N + 1); s_out[1] = SYM_NX;
+    s_in[SYMILC_SEED] = SYM_NY * (N + 1); s_out[0] = SYM_NU * (N + 1); s_out[1] = SYM_NX;
     *outputs = 2;
-    return 8;
+    return SYMILC_SEED + 1;
   }
   s_out[0] = SYM_NX * (N + 1); s_out[1] = SYM_NY * (N + 1);
   *outputs = 2;
-  return 7;
+  return SYMILC_SEED;
 }
 
 typedef struct {
   const symilc_tables* tables;
-  casadi_real *in[9], *out[2], *x, *hist, *ring, *tab, *time, *vt, *w, *consts;
+  casadi_real *in[SYMILC_SEED + 2], *out[2], *x, *hist, *ring, *tab, *time, *vt, *w, *consts;
   /* the tangent: dx, and the segments' tangents (ring, history); the adjoint: every interval's segments,
      the adjoint of x, the adjoint ring of the segments, the history's adjoint, scratch */
   casadi_real *dx, *dring, *dhist, *segs, *xbar, *tmp, *ringbar, *histbar, *prevbar, *ubar;
@@ -116,7 +117,9 @@ static void symilc_interval_args(symilc_work* ws, long i, const casadi_real* sto
   arg[SYM_LAGS + 7] = in[3];
   arg[SYM_LAGS + 8] = in[4];
   arg[SYM_LAGS + 9] = ws->consts;
+  arg[SYM_LAGS + 10] = in[7] + i * SYM_NX;
 }
+#define SYMILC_INTERVAL_IN (SYM_LAGS + 11)  /* the interval's inputs; its seeds follow them */
 
 static void symilc_constants(symilc_work* ws) {  /* the interval's per-trial constants, from the parameters */
   ws->arg[0] = ws->in[2];
@@ -182,16 +185,16 @@ static void symilc_tangent(symilc_work* ws) {
   casadi_real **in = ws->in, *X = ws->x, *DX = ws->dx, *dy = ws->out[0];
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
-  long i, l, e, N = ws->tables->N, b = SYM_LAGS + 10;
+  long i, l, e, N = ws->tables->N, b = SYMILC_INTERVAL_IN;
   symilc_constants(ws);
   arg[0] = in[1];
   arg[1] = in[2];
   for (l = 0; l < SYM_LAGS; ++l) res[l] = ws->hist + l * SYM_SEG;
   symilc_history(arg, res, ws->iw, ws->w, 0);
-  arg[2] = in[8];
+  arg[2] = in[SYMILC_SEED + 1];
   for (l = 0; l < SYM_LAGS; ++l) res[l] = ws->dhist + l * SYM_SEG;
   symilc_history_fwd(arg, res, ws->iw, ws->w, 0);
-  for (e = 0; e < SYM_NX; ++e) X[e] = in[1][e], DX[e] = in[8][e];
+  for (e = 0; e < SYM_NX; ++e) X[e] = in[1][e], DX[e] = in[SYMILC_SEED + 1][e];
   for (i = 0; i <= N; ++i) {
     symilc_time_terms(ws, i);
     symilc_output_args(ws, i);  /* dy_i = g_x dx_i */
@@ -202,8 +205,8 @@ static void symilc_tangent(symilc_work* ws) {
     symilc_interval_args(ws, i, ws->ring, SYM_LAGS + 1);
     arg[b] = DX + i * SYM_NX;
     for (l = 1; l <= SYM_LAGS; ++l) arg[b + l] = symilc_prev(ws->dring, ws->dhist, SYM_LAGS + 1, i, l);
-    arg[b + SYM_LAGS + 1] = in[7] + i * SYM_NU;
-    arg[b + SYM_LAGS + 2] = in[7] + (i + 1) * SYM_NU;
+    arg[b + SYM_LAGS + 1] = in[SYMILC_SEED] + i * SYM_NU;
+    arg[b + SYM_LAGS + 2] = in[SYMILC_SEED] + (i + 1) * SYM_NU;
     res[0] = X + (i + 1) * SYM_NX;
     res[1] = ws->ring + (i % (SYM_LAGS + 1)) * SYM_SEG;
     res[2] = DX + (i + 1) * SYM_NX;
@@ -217,7 +220,7 @@ static void symilc_adjoint_sample(symilc_work* ws, long i) {  /* xbar += g_x(x_i
   casadi_real** res = ws->res;
   long e;
   symilc_output_args(ws, i);
-  arg[5] = ws->in[7] + i * SYM_NY;
+  arg[5] = ws->in[SYMILC_SEED] + i * SYM_NY;
   res[0] = ws->tmp;
   symilc_output_rev(arg, res, ws->iw, ws->w, 0);
   for (e = 0; e < SYM_NX; ++e) ws->xbar[e] += ws->tmp[e];
@@ -230,7 +233,7 @@ static void symilc_adjoint(symilc_work* ws) {
   casadi_real *ubar = ws->out[0], *SEGS = ws->segs;
   const casadi_real** arg = ws->arg;
   casadi_real** res = ws->res;
-  long i, l, e, N = ws->tables->N, b = SYM_LAGS + 10;
+  long i, l, e, N = ws->tables->N, b = SYMILC_INTERVAL_IN;
   symilc_primal(ws, SEGS, 0, 0);
   for (e = 0; e < SYM_NU * (N + 1); ++e) ubar[e] = 0;
   for (e = 0; e < (SYM_LAGS + 1) * SYM_SEG; ++e) ws->ringbar[e] = 0;
@@ -299,7 +302,7 @@ static void* symilc_chunks(void* job_) {
   symilc_job* job = (symilc_job*)job_;
   symilc_work ws;
   casadi_int sz[4];
-  long c, i, l, e, size_in[9], size_out[2], N = job->tables->N;
+  long c, i, l, e, size_in[SYMILC_SEED + 2], size_out[2], N = job->tables->N;
   int outputs, inputs = symilc_sizes_io(job->mode, N, size_in, size_out, &outputs);
   symilc_sizes(sz);
   memset(&ws, 0, sizeof ws);
@@ -327,7 +330,7 @@ static void* symilc_chunks(void* job_) {
   ws.time = SYMILC_ALLOC(casadi_real, 1);
   ws.vt = SYMILC_ALLOC(casadi_real, SYM_NV);
   ws.consts = SYMILC_ALLOC(casadi_real, SYM_NK);
-  ws.arg = SYMILC_ALLOC(const casadi_real*, sz[0] + 2 * SYM_LAGS + 17);
+  ws.arg = SYMILC_ALLOC(const casadi_real*, sz[0] + 2 * SYM_LAGS + 18);
   ws.res = SYMILC_ALLOC(casadi_real*, sz[1] + SYM_LAGS + 4);
   ws.iw = SYMILC_ALLOC(casadi_int, sz[2]);
   ws.w = SYMILC_ALLOC(casadi_real, sz[3]);
