@@ -7,12 +7,13 @@ open ``Plant``:
     x' = A x + A_d x(t - tau) + B u + E r,   y = C x + F r          (linear systems)
     x' = updfcn(t, x, [u; r], params) + A_d x(t - tau),   y = outfcn(t, x, [u; r], params)   (nonlinear)
 
-The inputs named in ``known`` become known inputs r (``Plant.known_input``: held, never learned), the others
-the learned input u. The state delay is not part of a python-control system; it is given separately as the
-matrix ``delay_matrix`` = A_d. Uncertain parameters of a linear system are given as systems at a second
-point: ``parameters={"a": (system_a, nominal, (lower, upper))}`` makes every matrix
-M(a) = M + a (M_a - M), exact for families that are affine in the parameter (a gain, a stiffness, 1 / inertia)
-when ``system_a`` has the same states as ``system``.
+The inputs named in ``known`` become known inputs r (``Plant.known_input``: never learned; held between samples,
+or with ``known_hold="foh"`` the straight line between samples), the others the learned input u. The state
+delay is not part of a python-control system; it is given separately as the matrix ``delay_matrix`` = A_d.
+Uncertain parameters of a linear system are given as systems at a second point:
+``parameters={"a": (system_a, nominal, (lower, upper))}`` makes every matrix M(a) = M + a (M_a - M), exact for
+families that are affine in the parameter (a gain, a stiffness, 1 / inertia) when ``system_a`` has the same
+states as ``system``.
 """
 
 from __future__ import annotations
@@ -53,6 +54,25 @@ def _indices(system, known) -> list[int]:
     return out
 
 
+def _holds(system, idx: list[int], known_hold) -> list[str]:
+    """The hold of every known input (in the order of ``idx``): ``known_hold`` one hold for all, or {label or
+    index: hold} for some (the others "zoh"); each hold is checked by ``Plant.known_input``."""
+    if isinstance(known_hold, str):
+        return [known_hold] * len(idx)
+    if not isinstance(known_hold, dict):
+        raise SymilcTypeError("known_hold", f"is a {type(known_hold).__name__}",
+                              "give 'zoh' or 'foh' for every known input, or {input label: 'zoh' or 'foh'}")
+    labels, holds = list(system.input_labels), ["zoh"] * len(idx)
+    for key, hold in known_hold.items():
+        where = labels.index(key) if isinstance(key, str) and key in labels else \
+            int(key) if isinstance(key, (int, np.integer)) and not isinstance(key, bool) else None
+        if where not in idx:
+            raise SymilcValueError("known_hold", f"names {key!r}, which is not one of the known inputs",
+                                   "give the hold of the inputs named in known= only (by label or index)")
+        holds[idx.index(where)] = hold
+    return holds
+
+
 def _matrices(control, system):
     if isinstance(system, control.TransferFunction):
         system = control.ss(system)
@@ -68,7 +88,8 @@ def _known_names(system, idx: list[int]) -> list[str]:
     return names
 
 
-def from_control(plant_class, system, *, known=(), delay_matrix=None, parameters=None, name: str | None = None):
+def from_control(plant_class, system, *, known=(), known_hold="zoh", delay_matrix=None, parameters=None,
+                 name: str | None = None):
     """A symilc Plant from a continuous-time python-control system (see the module doc); ``Plant.from_control``
     calls it with ``plant_class`` = symilc.Plant (this module sits below the plant in the import graph).
 
@@ -79,6 +100,10 @@ def from_control(plant_class, system, *, known=(), delay_matrix=None, parameters
     known : sequence of str or int
         The inputs that are known signals (labels or indices): each becomes a known input of one channel,
         named after its label. The remaining inputs are u, in their order.
+    known_hold : str or dict
+        How the known inputs run between samples (``Plant.known_input``): "zoh" (default) held, "foh" the
+        first-order hold (the straight line between samples, a continuous reference); one hold for all, or
+        {label or index: hold} for some of them (the others held).
     delay_matrix : array_like, optional
         A_d (n x n) of the state-delay term A_d x(t - tau) (default none).
     parameters : dict, optional
@@ -106,7 +131,8 @@ def from_control(plant_class, system, *, known=(), delay_matrix=None, parameters
     idx = _indices(system, known)
     u_idx = [i for i in range(system.ninputs) if i not in idx]
     plant = plant_class(states=n, inputs=len(u_idx), outputs=outputs, name=name or str(system.name))
-    r = [plant.known_input(k) for k in _known_names(system, idx)]
+    r = [plant.known_input(k, hold=hold)
+         for k, hold in zip(_known_names(system, idx), _holds(system, idx, known_hold), strict=True)]
     x, x_tau, u = plant.x, plant.x_tau, plant.u
     inputs = [None] * system.ninputs
     for j, i in enumerate(u_idx):

@@ -6,7 +6,10 @@ A trial file holds one trial on the problem's sample grid t_i = i dT, i = 0..N:
   NPZ: arrays ``t`` (N+1,), ``u`` (N+1, m), ``y`` (N+1, r) (NaN when not yet measured), ``x0`` (n,).
 A plant with known inputs (``Plant.known_input``) gets their samples in columns of their own, after u (CSV:
 one column per channel, named after the known input, with the channel number when it has several; NPZ: the
-array ``known`` (N+1, q)): the machine applies them as they are; they are written for it, never read back.
+array ``known`` (N+1, q)) and how each runs between samples (CSV: a second comment line
+``# known hold: r=foh, d=zoh``; NPZ: the text array ``known_hold``, one entry per channel): "zoh" held, "foh"
+the straight line from r_i to r_{i+1} (``Plant.known_input``). The machine applies them so; they are written
+for it, never read back.
 Workflow: ``write_trial("trial_1.csv", problem, problem.u0, x0=problem.x0)``; run the machine with u
 and x(0) from the file; fill in y; ``next_trial(law, "trial_1.csv", "trial_2.csv")``; repeat.
 """
@@ -185,6 +188,11 @@ def known_columns(plant) -> list[str]:
     return [k.name if k.size == 1 else f"{k.name}{j + 1}" for k in plant.known_inputs for j in range(k.size)]
 
 
+def known_hold_line(plant) -> str:
+    """The CSV comment line that records every known input's hold (``Plant.known_input``)."""
+    return "# known hold: " + ", ".join(f"{k.name}={k.hold}" for k in plant.known_inputs)
+
+
 def write_trial(path, problem, u, x0, y=None) -> Path:
     """Write a trial file (CSV or NPZ by suffix), atomically; ``y`` None leaves the measured columns empty.
     The file's folder is created when it is missing.
@@ -220,12 +228,14 @@ def write_trial(path, problem, u, x0, y=None) -> Path:
     if suffix == ".npz":
         with atomic_write(path) as fh:
             write_npz(fh, dict(t=t, u=u, x0=x0, y=np.full((t.size, problem.plant.r), np.nan) if y is None else y,
-                               **({"known": problem.known} if problem.plant.known_count else {})))
+                               **({"known": problem.known, "known_hold": np.array(problem.plant.known_holds)}
+                                  if problem.plant.known_count else {})))
         return path
     m, r = problem.plant.m, problem.plant.r
     header = ",".join(["t"] + [f"u{j + 1}" for j in range(m)] + known_columns(problem.plant)
                       + [f"y{j + 1}" for j in range(r)])
-    rows = [f"# x0: {', '.join(repr(float(v)) for v in x0)}", header]
+    rows = [f"# x0: {', '.join(repr(float(v)) for v in x0)}",
+            *([known_hold_line(problem.plant)] if problem.plant.known_count else []), header]
     for i in range(t.size):
         ys = [""] * r if y is None else [repr(float(v)) for v in y[i]]
         rows.append(",".join([repr(float(t[i]))] + [repr(float(v)) for v in (*u[i], *problem.known[i])] + ys))

@@ -157,13 +157,16 @@ class Plant(Frozen):
         return new
 
     @classmethod
-    def from_control(cls, system, *, known=(), delay_matrix=None, parameters=None, name: str | None = None) -> Plant:
+    def from_control(cls, system, *, known=(), known_hold="zoh", delay_matrix=None, parameters=None,
+                     name: str | None = None) -> Plant:
         """A plant from a python-control StateSpace, TransferFunction or NonlinearIOSystem (``symilc.bridge``;
-        the optional extra ``symilc[control]``): ``known`` names the inputs that are known signals, ``delay_matrix``
-        is A_d of A_d x(t - tau), ``parameters`` {name: (system at a second point, nominal, bounds)}."""
+        the optional extra ``symilc[control]``): ``known`` names the inputs that are known signals, ``known_hold``
+        their hold ("zoh" or "foh", for all or {label: hold}), ``delay_matrix`` is A_d of A_d x(t - tau),
+        ``parameters`` {name: (system at a second point, nominal, bounds)}."""
         from symilc.bridge import from_control
 
-        return from_control(cls, system, known=known, delay_matrix=delay_matrix, parameters=parameters, name=name)
+        return from_control(cls, system, known=known, known_hold=known_hold, delay_matrix=delay_matrix,
+                            parameters=parameters, name=name)
 
     @property
     def state_dependent_B(self) -> bool:

@@ -425,7 +425,7 @@ def _plant_section(ctx: _Context) -> dict:
     s = plant_symbols(plant)
     eqs = [("f", plant.f), ("B(x, t)" if plant.state_dependent_B else "B(t)", plant.B), ("w", plant.w),
            ("g", plant.g), ("v(t)", plant.v), ("y_d (t)", problem.reference)]
-    if plant.known_inputs:   # x' = ... + E r, y = ... + F r, r the known inputs (held, never learned)
+    if plant.known_inputs:   # x' = ... + E r, y = ... + F r, r the known inputs (never learned)
         eqs += [("E", plant.E), ("F", plant.F)]
     if problem.desired_state is not None:
         eqs.append(("x_d (t)", problem.desired_state))
@@ -445,6 +445,10 @@ def _plant_section(ctx: _Context) -> dict:
     for q in plant.parameters:
         task.append([f"parameter {q.name}", f"{to_typst(q.symbol, s)} = {format_number(q.nominal, 6)} "
                      f"in [{format_number(q.bounds[0], 6)}, {format_number(q.bounds[1], 6)}]"])
+    for k in plant.known_inputs:   # how each known input runs between its samples
+        task.append([f"known input {k.name}", f"{k.size} \"channel{'s' if k.size > 1 else ''}, \" "
+                     + ("\"first-order hold: the straight line from \" r_i \" to \" r_(i+1)" if k.hold == "foh"
+                        else "\"held between samples (zero-order hold)\"")])
     if plant.state_bound is not None:
         task.append(["state bound", f"abs(x_i) <= {_row_math(plant.state_bound)}"])
     notes = []
