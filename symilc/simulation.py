@@ -259,7 +259,8 @@ _GENERATOR = _generator()
 def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True,
               method: ImplicitStep | None = None) -> str:
     """The cache key of a trial: a hash of the plant's expressions, of the code that writes the trial
-    (``_generator``) and of N, dT, T, the delay bounds, the history, ``substeps`` and the build (``delay`` None:
+    (``_generator``), of whether the trial reads ``state_ramp`` (a first-order-held known input, ``_ramped``) and
+    of N, dT, T, the delay bounds, the history, ``substeps`` and the build (``delay`` None:
     sweep; a number: fixed at that delay; a fixed build of an ``exact_flow`` problem depends on neither
     ``substeps`` nor the delay).
     ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
@@ -280,7 +281,7 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
         model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
         build = "exact" if exact else ("sweep" if delay is None else f"fixed {options[1]!r}")
         parts = [_VERSION, _GENERATOR, ca.__version__, model, f"history {plant.history is not None}",
-                 *(["discrete"] if plant.discrete else []),
+                 *(["discrete"] if plant.discrete else []), *(["state ramp"] if _ramped(plant) else []),
                  *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                  f"bounds {tuple(map(float, problem.delay_bounds))!r}", *([] if exact else [f"substeps {options[0]}"]),
                  build,

@@ -59,6 +59,20 @@ def test_foh_scalar_lti_against_lsim_in_both_builds_and_the_exact_flow():
     assert np.max(np.abs(symilc.simulate(held, u, substeps=20).y[:, 0] - _lsim(held, u, r_interp=False))) <= 1e-9
 
 
+def test_the_hold_is_part_of_the_trial_key():
+    """A held and a first-order-held r with the same f compile different trials (only the second reads the ramp):
+    the held one's library, built first, is never loaded for the other."""
+    from symilc.simulation import trial_key
+
+    held, foh = _scalar((0.02, 0.08), 0.05, hold="zoh"), _scalar((0.02, 0.08), 0.05)
+    for delay in (None, 0.05):
+        assert trial_key(held, 7, delay) != trial_key(foh, 7, delay)
+    u = np.sin(3 * foh.timepts).reshape(-1, 1)
+    for build in ("fixed", "sweep"):
+        symilc.simulate(held, u, build=build, substeps=7)
+        assert np.max(np.abs(symilc.simulate(foh, u, build=build, substeps=7).y[:, 0] - _lsim(foh, u, True))) <= 1e-9
+
+
 def _nonlinear() -> symilc.Problem:
     """x1' = -x1 + 0.5 sin x2(t - tau) + u + 2 r + d, x2' = -2 x2 + 0.3 x1^2 - r; y = x1 + 0.5 r; r foh, d held."""
     plant = symilc.Plant(states=2, inputs=1, outputs=1, name="foh delay")
