@@ -262,8 +262,9 @@ class Problem(Frozen):
 
     @property
     def known_forcing(self) -> tuple[np.ndarray, np.ndarray]:
-        """(E r_i, F r_i) at every sample, shapes (N+1, n) and (N+1, r): what the known inputs add to x' (held
-        over the sample interval) and to y_i; zeros without known inputs."""
+        """(E r_i, F r_i) at every sample, shapes (N+1, n) and (N+1, r): what the known inputs add to x' (over the
+        sample interval from t_i, plus ``known_ramp``'s ramp for the first-order-held ones) and to y_i; zeros without
+        known inputs."""
         plant = self.plant
         return self.known @ plant.E.T, self.known @ plant.F.T
 
