@@ -199,7 +199,7 @@ def test_known_inputs_in_trial_files_and_never_learned(tmp_path):
                        known_inputs={"r": np.linspace(0, 1, 21)})
     path = write_trial(tmp_path / "trial_1.csv", p, p.u0, p.x0)
     lines = path.read_text().splitlines()
-    assert lines[1] == "t,u1,r,y1" and float(lines[-1].split(",")[2]) == 1.0
+    assert lines[1:3] == ["# known hold: r=zoh", "t,u1,r,y1"] and float(lines[-1].split(",")[2]) == 1.0
     assert read_trial(path, p, need_y=False).u.shape == (21, 1)
     law = symilc.NormOptimalLaw(p, R=1e-8, initial_state=False)
     run = symilc.learn(p, law, iterations=4, disturbances=False, progress=False, keep="all")
