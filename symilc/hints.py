@@ -99,9 +99,13 @@ def suggested_cutoff(verdict) -> float | None:
 
 
 def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
-    """The next step after ``symilc verify`` of the law ``law`` (as ``law_flags`` takes it): write the proposed
-    gain, the cure of a law that does not converge (a Q-filter below the suggested cutoff), or, when it converges,
-    the learning run of the same law."""
+    """The next step after ``symilc verify`` of the law ``law`` (as ``law_flags`` takes it): verify a law that
+    applies (when this one does not), write the proposed gain, the cure of a law that does not converge (a
+    Q-filter below the suggested cutoff), or, when it converges, the learning run of the same law."""
+    if verdict.laws_that_apply:
+        applies = verdict.laws_that_apply[0]
+        return Hint(f"the law asked for does not apply to this plant ({verdict.checked}); {applies} does",
+                    command("symilc", "verify", model, "--law", applies))
     design = verdict.results.get("proposal")
     if design is not None:
         return missing_gain(model, design)

@@ -211,6 +211,7 @@ class Verdict(Result):
     budget: Budget = field(default_factory=Budget)
     start: StartRun | None = None
     coverage: Coverage | None = None
+    laws_that_apply: tuple[str, ...] = ()   # non-empty exactly when the law asked for does not apply to the plant
 
     @property
     def status(self) -> str:
@@ -252,7 +253,8 @@ class Verdict(Result):
                 "not_stated": self.results.get("not_stated", []),
                 "budget": self.budget.to_dict(), "products": self.products,
                 "start": None if self.start is None else self.start.to_dict(),
-                "coverage": None if self.coverage is None else self.coverage.to_dict()}
+                "coverage": None if self.coverage is None else self.coverage.to_dict(),
+                "laws_that_apply": list(self.laws_that_apply)}
 
     @property
     def products(self) -> dict:
@@ -1130,7 +1132,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         return Verdict(problem.name, [], "law (5)+(6) does not apply: it and its conditions are stated in continuous "
                        f"time (derivatives of the error at t + tau_j), and the plant is discrete-time; the laws that "
                        f"apply: {APPLYING_LAWS} (symilc verify MODEL --law noilc)", None, results,
-                       checked="the plant's time base")
+                       checked="the plant's time base", laws_that_apply=MODEL_LAW_NAMES)
     else:
         desired = desired_trajectory(problem) if desired is None else desired
         checks = [_a1(problem, desired)]
@@ -1152,13 +1154,14 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         return Verdict(problem.name, checks, f"law (5)+(6) does not apply: {degree.describe()}, so g_x B has no "
                        f"full rank and the learning gain acts on no first derivative of the error; the laws that "
                        f"apply: {APPLYING_LAWS} (symilc verify MODEL --law noilc)", None, results,
-                       checked="the relative degree")
+                       checked="the relative degree", laws_that_apply=MODEL_LAW_NAMES)
     if desired.x.size == 0 and gain_law:
         bar.close()
         results["not_stated"] = _not_stated(problem, degree, desired)
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "needs x_d on [0, T + tau2]", kind="(7)"))
         return Verdict(problem.name, checks, "cannot be certified: no desired trajectory x_d (Assumption 1 fails); "
-                       f"the model-based laws need none: {APPLYING_LAWS}", None, results, checked="nothing: no x_d")
+                       f"the model-based laws need none: {APPLYING_LAWS}", None, results, checked="nothing: no x_d",
+                       laws_that_apply=MODEL_LAW_NAMES)
     if desired.x.size == 0 or desired.method == "fixed point":   # a model-based law, along its model's fixed point
         bar.set_postfix_str("fixed point")
         law_obj = _law(problem, None, law, None)

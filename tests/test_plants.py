@@ -125,6 +125,9 @@ def test_paper_law_refused_for_relative_degree_two_naming_the_laws_that_apply(ca
     assert "relative degree y_1: 2" in out["verdict"] and "noilc" in out["verdict"] and "gradient" in out["verdict"]
     assert {"condition": "(7)", "stated": "no"}.items() <= next(c for c in out["not_stated"]
                                                               if c["condition"] == "(7)").items()
+    assert out["laws_that_apply"] == ["noilc", "newton", "gradient"]
+    assert main(["verify", "relative_degree_two"]) == 1   # the next step: a law that applies, by name
+    assert "next: symilc verify relative_degree_two --law noilc" in capsys.readouterr().out
 
 
 def test_nonlinear_relative_degree_two_verdict_and_rate_agree_with_a_30_iteration_run():
