@@ -255,7 +255,9 @@ def _add_model_law_options(sub) -> None:
     group.add_argument("--gamma", type=float, metavar="G",
                        help="--law inverse: the learning rate in (0, 2) of u_{k+1} = Q (u_k + G L e_k) (default 0.5)")
     group.add_argument("--step", type=float, metavar="B",
-                       help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required)")
+                       help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required); "
+                            "--law gradient: the step beta of u_{k+1} = u_k + B G^T Qe e_k (default: 1 / ||Qe^(1/2) G||^2, "
+                            "estimated on the model)")
     group.add_argument("--inner", type=int, metavar="K",
                        help="--law newton|noilc: at most K Gauss-Newton steps on the model per update, solving the "
                             "model-corrected problem (newton: default 20; noilc: default 1, its affine step with the "
@@ -273,7 +275,7 @@ LAW_OPTIONS = {
     "--robust": CONSTRAINED_LAWS, "--u-max": CONSTRAINED_LAWS, "--du-max": CONSTRAINED_LAWS,
     "--y-max": CONSTRAINED_LAWS, "--u-total-max": CONSTRAINED_LAWS,
     "--fixed-x0": CONSTRAINED_LAWS + ("gradient",),
-    "--gamma": ("inverse",), "--step": ("model-free",), "--inner": ("newton", "noilc"),
+    "--gamma": ("inverse",), "--step": ("model-free", "gradient"), "--inner": ("newton", "noilc"),
 }
 SYNTHESIS_OPTIONS = {"--structure": PAPER_LAW_CHOICES, "--local": PAPER_LAW_CHOICES}   # report's own gain
 # how many numbers --weights takes per law, and what they are
@@ -359,6 +361,8 @@ def _make_law(args, problem, gain):
     given = {"u_max": args.u_max, "du_max": args.du_max, "y_max": args.y_max, "u_total_max": args.u_total_max,
              "inner": args.inner}
     options.update({k: v for k, v in given.items() if v is not None})
+    if args.law == "gradient" and args.step is not None:
+        options["beta"] = args.step   # the absolute step, as model-free's --step
     if args.robust is not None:
         options.update(scenarios="vertices", robust=args.robust)
     return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)

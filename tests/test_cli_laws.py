@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import shlex
 
+import numpy as np
 import pypdf
 import pytest
 from test_cli_fuzz import model_text
@@ -157,3 +158,15 @@ def test_report_of_the_p_type_law_with_a_lead(tmp_path, capsys):
     assert results["law"]["kind"] == "p" and results["law"]["lead"] == 2
     assert all(run["law"]["lead"] == 2 for run in results["learning"])
     assert results["gain"]["source"] == "the model's proposed gain"
+
+
+def test_gradient_step_on_the_command_line_is_the_laws_absolute_step(capsys):
+    """--law gradient --step B runs GradientLaw(beta=B), as IterativeLearningControl2.jl's GradientILC(beta)."""
+    import symilc
+
+    assert main(["learn", "double_mass_servo", "--law", "gradient", "--step", "500", "--fixed-x0", "--iterations", "4",
+                 "--tol", "10", "--json", "-q"]) == 0
+    cli = json.loads(capsys.readouterr().out)["error_sup"]
+    servo = symilc.load_problem("double_mass_servo")
+    api = symilc.learn(servo, symilc.GradientLaw(servo, beta=500.0, initial_state=False), iterations=4, progress=False)
+    assert np.allclose(cli, api.error_sup, rtol=1e-12, atol=0)
