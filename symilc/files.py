@@ -34,7 +34,7 @@ from symilc.errors import SymilcValueError
 
 
 @contextlib.contextmanager
-def atomic_write(path, mode: str = "wb", permissions: int | None = None) -> Iterator[IO]:
+def atomic_write(path, mode: str = "wb", permissions: int | None = None, exclusive: bool = False) -> Iterator[IO]:
     """Open a temporary file beside ``path`` for writing; on success it replaces ``path``, on error it is removed.
 
     Parameters
@@ -45,6 +45,9 @@ def atomic_write(path, mode: str = "wb", permissions: int | None = None) -> Iter
         "wb" (bytes) or "w" (text, UTF-8).
     permissions : int, optional
         The file's mode bits (e.g. 0o600 for a private file); default the usual ones, 0666 less the umask.
+    exclusive : bool
+        Create ``path`` only if it does not exist (a hard link, atomic): when another writer made it first, the
+        new content is dropped and FileExistsError is raised.
 
     Returns
     -------
@@ -65,7 +68,11 @@ def atomic_write(path, mode: str = "wb", permissions: int | None = None) -> Iter
             os.umask(umask)
             permissions = 0o666 & ~umask   # mkstemp makes 0600; give the file the usual permissions
         os.chmod(tmp, permissions)
-        os.replace(tmp, path)
+        if exclusive:
+            os.link(tmp, path)
+            tmp.unlink()
+        else:
+            os.replace(tmp, path)
     except BaseException:
         if tmp is not None:
             tmp.unlink(missing_ok=True)

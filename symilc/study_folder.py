@@ -20,7 +20,6 @@ import fcntl
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 from symilc.errors import SymilcTypeError, SymilcValueError
@@ -100,19 +99,12 @@ class StudyFolder:
         path = self.folder / MANIFEST
         content = dict(self.settings, identity=self.identity)
         if not path.exists():
-            fd, tmp = tempfile.mkstemp(prefix=f".{MANIFEST}.", suffix=".tmp", dir=self.folder)
             try:
-                with os.fdopen(fd, "w", encoding="utf-8") as handle:
-                    json.dump(content, handle, indent=1)
-                    handle.flush()
-                    os.fsync(handle.fileno())
-                os.chmod(tmp, 0o644)
-                os.link(tmp, path)   # exclusive: fails when another run created it first
+                with atomic_write(path, "w", permissions=0o644, exclusive=True) as handle:
+                    json.dump(content, handle, indent=1)   # exclusive: another run may have created it first
                 return
             except FileExistsError:
                 pass
-            finally:
-                Path(tmp).unlink(missing_ok=True)
         old = self._read_manifest(path)
         if old.get("identity") != self.identity or {k: v for k, v in old.items() if k != "identity"} != self.settings:
             differ = differences({k: v for k, v in old.items() if k != "identity"}, self.settings)

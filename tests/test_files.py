@@ -53,6 +53,15 @@ def test_error_mid_write_leaves_the_old_file(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["a.bin"]  # the temporary file is gone too
 
 
+def test_an_exclusive_write_creates_or_leaves_the_first_writers_file(tmp_path):
+    target = tmp_path / "manifest.json"
+    with atomic_write(target, "w", exclusive=True) as handle:
+        handle.write("first")
+    with pytest.raises(FileExistsError), atomic_write(target, "w", exclusive=True) as handle:
+        handle.write("second")
+    assert target.read_text() == "first" and sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json"]
+
+
 def test_a_killed_process_leaves_the_old_file(tmp_path):
     """A process that dies mid-write (os._exit: no cleanup, no flush) leaves the target untouched."""
     target = tmp_path / "a.bin"
