@@ -96,6 +96,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from importlib import resources
@@ -105,7 +106,7 @@ import casadi as ca
 import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, SymilcWarning
 from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
@@ -960,8 +961,10 @@ def _fixed_source(problem, parts: _FixedParts, derivatives: bool = False) -> str
     return code + "\n" + driver
 
 
-def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("-lm",)) -> bool:
-    """``code`` compiled to ``library``, atomically (a concurrent build never sees a half-written file)."""
+def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("-lm",),
+                    instead: str = "the trial runs on CasADi's virtual machine (slower)") -> bool:
+    """``code`` compiled to ``library``, atomically (a concurrent build never sees a half-written file); when the
+    compiler fails, a SymilcWarning with its first error line and what runs ``instead``, and False."""
     with build_folder(library.parent) as tmp:
         source = tmp / ("trial.cpp" if compiler == _compiler(cxx=True) else "trial.c")
         source.write_text(code)
@@ -969,9 +972,28 @@ def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("
         result = subprocess.run([compiler, *flags, "-o", str(built), str(source), *libraries],
                                 capture_output=True, text=True)
         if result.returncode != 0:
+            said = next((line for line in result.stderr.splitlines() if "error" in line),
+                        result.stderr.strip().splitlines()[-1] if result.stderr.strip() else f"exit {result.returncode}")
+            warnings.warn(f"the compiler {compiler} failed on a trial ({said.strip()[:200]}); {instead}; results "
+                          "may differ from a compiled trial's in the last digits", SymilcWarning, stacklevel=2)
             return False
         store_file(built, library)   # its hash recorded: only this library is ever loaded from there
     return True
+
+
+_MVEC: dict[str, bool] = {}
+
+
+def _has_mvec(compiler: str) -> bool:
+    """Whether ``compiler`` links glibc's vector math library (libmvec): probed once per compiler, so that a
+    compile failing for another reason (no memory, a full disk) never silently gives a build without it."""
+    if compiler not in _MVEC:
+        with tempfile.TemporaryDirectory(prefix="symilc-mvec-") as tmp:
+            source = Path(tmp) / "probe.c"
+            source.write_text("int main(void) { return 0; }\n")
+            _MVEC[compiler] = subprocess.run([compiler, str(source), "-o", str(Path(tmp) / "probe"), "-lmvec", "-lm"],
+                                             capture_output=True).returncode == 0
+    return _MVEC[compiler]
 
 
 def _template(name: str) -> str:
@@ -980,11 +1002,14 @@ def _template(name: str) -> str:
 
 def _compile_fixed(code: str, library: Path, compiler: str, lanes: bool) -> bool:
     """The fixed build's C (``_fixed_source``) compiled as C, or with ``lanes`` as C++ in SIMD lanes;
-    both with glibc's vector math, else (no libmvec) both without it."""
+    both with glibc's vector math where the machine has it (``_has_mvec``), else both without it."""
     prelude = _template("vector_math.h") + (_template("simd_lanes.hpp") + _as_lanes(code) if lanes
                                              else _template("scalar_math.h") + code)
-    return (_compile_source(prelude, library, compiler, _FLAGS, ("-lmvec", "-lm", "-pthread"))
-            or _compile_source(prelude, library, compiler, (*_FLAGS, "-DSYMILC_NO_MVEC"), ("-lm", "-pthread")))
+    instead = ("the batch runs the C build on every core" if lanes
+               else "the trial runs on CasADi's virtual machine (slower)")
+    if _has_mvec(compiler):
+        return _compile_source(prelude, library, compiler, _FLAGS, ("-lmvec", "-lm", "-pthread"), instead)
+    return _compile_source(prelude, library, compiler, (*_FLAGS, "-DSYMILC_NO_MVEC"), ("-lm", "-pthread"), instead)
 
 
 def _as_lanes(code: str) -> str:

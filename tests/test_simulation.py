@@ -15,7 +15,7 @@ from scipy.linalg import expm
 
 import symilc
 from symilc import simulation
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcValueError, SymilcWarning
 from symilc.simulation import trial_function
 
 
@@ -755,3 +755,26 @@ def test_the_exact_flows_derivative_loops_are_its_linear_map():
         for k in range(3):
             left = np.sum(gu[j] * du[k]) + gx[j] @ dx0[k]
             assert left == pytest.approx(np.sum(dy[j] * tangent[k]), rel=1e-10, abs=1e-12)
+
+
+def _fake_compiler(folder, script: str):
+    path = folder / "cc"
+    path.write_text("#!/bin/sh\n" + script)
+    path.chmod(0o755)
+    return str(path)
+
+
+def test_a_compiler_failure_is_said_and_never_silently_gives_a_build_without_vector_math(tmp_path):
+    """The probe finds libmvec; the real compile then fails (no memory): a warning with the compiler's own line,
+    and no second build without libmvec (whose results would differ in the last digits) under the same key."""
+    calls = tmp_path / "calls"
+    cc = _fake_compiler(tmp_path, f'echo "$@" >> {calls}\ncase "$*" in *probe*) exit 0;; esac\n'
+                                  'echo "cc1: out of memory allocating 65536 bytes" >&2; exit 1\n')
+    with pytest.warns(SymilcWarning, match="out of memory.*virtual machine"):
+        assert not simulation._compile_fixed("int x;", tmp_path / "lib.so", cc, lanes=False)
+    assert "SYMILC_NO_MVEC" not in calls.read_text() and not (tmp_path / "lib.so").exists()
+
+
+def test_a_machine_without_libmvec_builds_without_it(tmp_path):
+    cc = _fake_compiler(tmp_path, 'case "$*" in *-lmvec*) exit 1;; esac\nexit 0\n')
+    assert not simulation._has_mvec(cc)
