@@ -277,6 +277,8 @@ LAW_OPTIONS = {
     "--fixed-x0": CONSTRAINED_LAWS + ("gradient",),
     "--gamma": ("inverse",), "--step": ("model-free", "gradient"), "--inner": ("newton", "noilc"),
 }
+# the options that mean something only beside another: option -> (the other, the fix)
+OPTION_NEEDS = {"--q-kind": ("--q-filter", "give the cutoff: --q-filter CUTOFF")}
 SYNTHESIS_OPTIONS = {"--structure": PAPER_LAW_CHOICES, "--local": PAPER_LAW_CHOICES}   # report's own gain
 # how many numbers --weights takes per law, and what they are
 WEIGHTS = {"noilc": ((2, 3), "QE R or QE R S"), "newton": ((2, 3), "QE R or QE R S"), "gradient": ((1,), "QE"),
@@ -291,7 +293,8 @@ def _given(args, flag: str):
 
 def _check_law_options(args, table=LAW_OPTIONS) -> None:
     """A SymilcValueError naming the first option given that does not apply to ``args.law`` (``table``: option ->
-    the laws it applies to), a --weights of the wrong length for the law, or the --step the model-free law needs."""
+    the laws it applies to) or lacks the option it needs (``OPTION_NEEDS``), a --weights of the wrong length for
+    the law, or the --step the model-free law needs."""
     if args.law == "model-free" and args.step is None:
         raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
                                "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
@@ -299,6 +302,9 @@ def _check_law_options(args, table=LAW_OPTIONS) -> None:
         if _given(args, flag) is not None and args.law not in laws:
             raise SymilcValueError(flag, f"does not apply to --law {args.law}",
                                    f"use it with --law {'|'.join(laws)}, or leave it out")
+    for flag, (needed, fix) in OPTION_NEEDS.items():
+        if _given(args, flag) is not None and _given(args, needed) is None:
+            raise SymilcValueError(flag, f"is given without {needed}", fix)
     if _given(args, "--weights") is not None:
         counts, meaning = WEIGHTS[args.law]
         if len(args.weights) not in counts:
@@ -329,9 +335,7 @@ def _law_to_run(args, problem):
 def _q_filter(args, problem):
     """--q-filter CUTOFF as the law's Q: the cutoff itself (Butterworth(4)) or the --q-kind filter at it."""
     kind = getattr(args, "q_kind", None)
-    if kind is None or args.q_filter is None:
-        if kind is not None:
-            raise SymilcValueError("--q-kind", "is given without --q-filter", "give the cutoff: --q-filter CUTOFF")
+    if kind is None or args.q_filter is None:   # --q-kind alone was refused by _check_law_options
         return args.q_filter
     from symilc.qfilter import make_q_filter
 
