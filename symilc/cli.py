@@ -255,7 +255,9 @@ def _add_model_law_options(sub) -> None:
     group.add_argument("--gamma", type=float, metavar="G",
                        help="--law inverse: the learning rate in (0, 2) of u_{k+1} = Q (u_k + G L e_k) (default 0.5)")
     group.add_argument("--step", type=float, metavar="B",
-                       help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required)")
+                       help="--law model-free: the gradient step beta of u_{k+1} = u_k + B R J R e_k (required); "
+                            "--law gradient: the step beta of u_{k+1} = u_k + B G^T Qe e_k (default: 1 / ||Qe^(1/2) G||^2, "
+                            "estimated on the model)")
     group.add_argument("--inner", type=int, metavar="K",
                        help="--law newton|noilc: at most K Gauss-Newton steps on the model per update, solving the "
                             "model-corrected problem (newton: default 20; noilc: default 1, its affine step with the "
@@ -273,8 +275,10 @@ LAW_OPTIONS = {
     "--robust": CONSTRAINED_LAWS, "--u-max": CONSTRAINED_LAWS, "--du-max": CONSTRAINED_LAWS,
     "--y-max": CONSTRAINED_LAWS, "--u-total-max": CONSTRAINED_LAWS,
     "--fixed-x0": CONSTRAINED_LAWS + ("gradient",),
-    "--gamma": ("inverse",), "--step": ("model-free",), "--inner": ("newton", "noilc"),
+    "--gamma": ("inverse",), "--step": ("model-free", "gradient"), "--inner": ("newton", "noilc"),
 }
+# the options that mean something only beside another: option -> (the other, the fix)
+OPTION_NEEDS = {"--q-kind": ("--q-filter", "give the cutoff: --q-filter CUTOFF")}
 SYNTHESIS_OPTIONS = {"--structure": PAPER_LAW_CHOICES, "--local": PAPER_LAW_CHOICES}   # report's own gain
 # how many numbers --weights takes per law, and what they are
 WEIGHTS = {"noilc": ((2, 3), "QE R or QE R S"), "newton": ((2, 3), "QE R or QE R S"), "gradient": ((1,), "QE"),
@@ -289,7 +293,8 @@ def _given(args, flag: str):
 
 def _check_law_options(args, table=LAW_OPTIONS) -> None:
     """A SymilcValueError naming the first option given that does not apply to ``args.law`` (``table``: option ->
-    the laws it applies to), a --weights of the wrong length for the law, or the --step the model-free law needs."""
+    the laws it applies to) or lacks the option it needs (``OPTION_NEEDS``), a --weights of the wrong length for
+    the law, or the --step the model-free law needs."""
     if args.law == "model-free" and args.step is None:
         raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
                                "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
@@ -297,6 +302,9 @@ def _check_law_options(args, table=LAW_OPTIONS) -> None:
         if _given(args, flag) is not None and args.law not in laws:
             raise SymilcValueError(flag, f"does not apply to --law {args.law}",
                                    f"use it with --law {'|'.join(laws)}, or leave it out")
+    for flag, (needed, fix) in OPTION_NEEDS.items():
+        if _given(args, flag) is not None and _given(args, needed) is None:
+            raise SymilcValueError(flag, f"is given without {needed}", fix)
     if _given(args, "--weights") is not None:
         counts, meaning = WEIGHTS[args.law]
         if len(args.weights) not in counts:
@@ -327,9 +335,7 @@ def _law_to_run(args, problem):
 def _q_filter(args, problem):
     """--q-filter CUTOFF as the law's Q: the cutoff itself (Butterworth(4)) or the --q-kind filter at it."""
     kind = getattr(args, "q_kind", None)
-    if kind is None or args.q_filter is None:
-        if kind is not None:
-            raise SymilcValueError("--q-kind", "is given without --q-filter", "give the cutoff: --q-filter CUTOFF")
+    if kind is None or args.q_filter is None:   # --q-kind alone was refused by _check_law_options
         return args.q_filter
     from symilc.qfilter import make_q_filter
 
@@ -359,6 +365,8 @@ def _make_law(args, problem, gain):
     given = {"u_max": args.u_max, "du_max": args.du_max, "y_max": args.y_max, "u_total_max": args.u_total_max,
              "inner": args.inner}
     options.update({k: v for k, v in given.items() if v is not None})
+    if args.law == "gradient" and args.step is not None:
+        options["beta"] = args.step   # the absolute step, as model-free's --step
     if args.robust is not None:
         options.update(scenarios="vertices", robust=args.robust)
     return MODEL_LAWS[args.law](problem, initial_state=not args.fixed_x0, **options)
