@@ -87,6 +87,8 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
     ----------
     rhs : callable (q, state) -> x' at stage q (0, 1, 2: times t + c_q h) for that state
     jacobian : SX, the Jacobian dF/dx at the step's start (n x n)
+    h : float > 0 (the fixed build), or SX (the sweep build, where the step depends on the delay and is 0
+        between two nodes that coincide: then the step returns x and slopes 0)
     iterations : int >= 2, simplified Newton steps
     accuracy : float, the last Newton increment allowed, relative to 1 + |x|
 
@@ -107,8 +109,12 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
         increment = -ca.mtimes(inverse, Z - ca.mtimes(couple, stages))
         Z = Z + increment
     values = [x] + [x + Z[q * n:(q + 1) * n] for q in range(3)]
-    d_start = sum((w * v for w, v in zip(START_SLOPE, values)), ca.SX.zeros(n)) / h
-    d_end = sum((w * v for w, v in zip(END_SLOPE, values)), ca.SX.zeros(n)) / h
+    d_start = sum((w * v for w, v in zip(START_SLOPE, values)), ca.SX.zeros(n))
+    d_end = sum((w * v for w, v in zip(END_SLOPE, values)), ca.SX.zeros(n))
+    if isinstance(h, ca.SX):    # a step of length 0: Z = 0, and the slopes' rounding is not divided by 0
+        d_start, d_end = (ca.if_else(h > 0, d / ca.if_else(h > 0, h, 1), 0) for d in (d_start, d_end))
+    else:
+        d_start, d_end = d_start / h, d_end / h
     converged = ca.mmax(ca.fabs(increment)) <= accuracy * (1 + ca.mmax(ca.fabs(x)))
     end = ca.if_else(converged, values[3], ca.inf * ca.SX.ones(n))
     return end, d_start, d_end

@@ -298,7 +298,7 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6,
         Sweep build: uniform RK4 steps per sample interval before the two cut nodes. Fixed build: the
         longest step is dT / substeps.
     method : ImplicitStep, optional
-        The implicit Radau IIA step so configured (``symilc.implicit``; fixed build only); default RK4.
+        The implicit Radau IIA step so configured (``symilc.implicit``; both builds); default RK4.
 
     Returns
     -------
@@ -311,15 +311,8 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6,
             raise SymilcValueError("delay", "is None for a discrete-time plant", "give the delay: d = tau / dT samples")
         return _discrete_trial(p, p.check_delay(delay))
     if delay is None:
-        _sweep_only_rk4(method)
-        return _sweep_trial(p, int(substeps))
+        return _sweep_trial(p, int(substeps), method)
     return _fixed_trial(p, int(substeps), p.check_delay(delay), method)
-
-
-def _sweep_only_rk4(method: ImplicitStep | None) -> None:
-    if method is not None:
-        raise SymilcValueError("build", "is the sweep build, which has no implicit step",
-                               "use the fixed build (build='auto' or 'fixed'): one per delay")
 
 
 def _discrete_trial(problem, delay: float) -> ca.Function:
@@ -350,14 +343,20 @@ def _check_substeps(substeps) -> None:
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
 
-def _sweep_trial(problem, substeps: int) -> ca.Function:
-    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``."""
+def _sweep_trial(problem, substeps: int, method: ImplicitStep | None = None) -> ca.Function:
+    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``; RK4, or with
+    ``method`` the implicit Radau IIA step (``_sweep_radau``), its steps graded after every cut over
+    ``method.levels`` halvings like the fixed build's (``fixed_grid``)."""
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
     jumps = plant.history is not None                  # a declared history may jump at t = 0 (see _fixed_layout)
     cuts = 3 if jumps else 2                           # cut nodes: k tau mod dT, k = 1 .. cuts
-    S = substeps + cuts                                # RK4 steps per sample interval
+    levels = 0 if method is None else method.levels
+    stages = (0.5, 1.0) if method is None else NODES   # where a step's stages read x(t - tau), as fractions of it
+    per = len(stages)
+    inserted = cuts + (cuts + 1) * levels              # nodes inserted into the uniform grid: cuts, graded steps
+    S = substeps + inserted                            # steps per sample interval
     L = int(np.ceil(problem.delay_bounds[1] / dT)) + 1  # buffered intervals, enough for tau <= tau2
     seg = 4 * n                                        # per step: x_a, x'_a, x_b, x'_b
     n_p = len(plant.parameters)
@@ -368,8 +367,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     sigma = tau - dT * ca.floor(tau / dT)
     sigma = ca.if_else(sigma > dT * (1 - 1e-12), 0, sigma)
     starts = [k * dT / substeps for k in range(substeps)]
-    for k in range(1, cuts + 1):  # insert k sigma mod dT into the sorted step starts
-        node = k * sigma - dT * ca.floor(k * sigma / dT)
+    nodes = [k * sigma - dT * ca.floor(k * sigma / dT) for k in range(1, cuts + 1)]   # k sigma mod dT
+    # graded steps h / 2^levels, ..., h / 2 from every cut (0 and the nodes), a node past dT a step of length 0
+    grades = [dT / substeps * (2.0 ** (level - levels) - 2.0 ** -levels) for level in range(1, levels + 1)]
+    nodes += [ca.fmin(cut + g, dT) for cut in [0.0, *nodes] for g in grades]
+    for node in nodes:  # insert the nodes into the sorted step starts
         bounded = [-np.inf, *starts, np.inf]
         starts = [ca.fmax(bounded[k], ca.fmin(node, bounded[k + 1])) for k in range(len(starts) + 1)]
     lengths = [b - a for a, b in zip(starts, starts[1:] + [dT])]
@@ -377,32 +379,29 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
 
     tol = 1e-9 * dT
 
-    def lookup(s, newest: int, left: bool = False):
-        """Segment index, weight and length for x(t_i + s), using segments up to index ``newest``; a
-        point on a node from the segment starting there, or with ``left`` from the one ending there."""
-        m_int = ca.floor(s / dT)
-        within = s - m_int * dT
-        wrap = within > dT - tol
-        m_int, within = m_int + wrap, within - wrap * dT
-        j = ca.sum1(ca.lt(starts_v, within - tol) if left else ca.le(starts_v, within + tol)) - 1  # -1: the interval before
-        index = ca.fmin((L + m_int) * S + j, newest)
-        interval = ca.floor(index / S)
-        jj = index - interval * S
-        pick = ca.vertcat(*[ca.eq(jj, k) for k in range(S)])
-        start = (interval - L) * dT + ca.dot(pick, starts_v)
-        length = ca.dot(pick, lengths_v)
-        theta = ca.if_else(length > 1e-14 * dT, (s - start) / ca.fmax(length, 1e-300), 0)
-        return index, theta, length
+    # one Function finds every lookup's segment (mapped over them: the setup grows with S, not with S^2)
+    s, newest, left = ca.SX.sym("s"), ca.SX.sym("newest"), ca.SX.sym("left")
+    at, span = ca.SX.sym("starts", S), ca.SX.sym("lengths", S)
+    m_int = ca.floor(s / dT)
+    within = s - m_int * dT
+    wrap = within > dT - tol
+    m_int, within = m_int + wrap, within - wrap * dT
+    j = ca.sum1(ca.if_else(left, ca.lt(at, within - tol), ca.le(at, within + tol))) - 1  # -1: the interval before
+    index = ca.fmin((L + m_int) * S + j, newest)
+    interval = ca.floor(index / S)
+    jj = index - interval * S
+    pick = ca.vertcat(*[ca.eq(jj, k) for k in range(S)])
+    length = ca.dot(pick, span)
+    theta = ca.if_else(length > 1e-14 * dT, (s - ((interval - L) * dT + ca.dot(pick, at))) / ca.fmax(length, 1e-300), 0)
+    # x(t_i + s) from segments up to index ``newest``; a point on a node from the segment starting there, or
+    # with ``left`` from the one ending there
+    locate = ca.Function("locate", [s, newest, left, at, span], [index, theta, length])
 
-    table = [lookup(-tau, L * S - 1)]                 # the interval start, before any new step
-    for j in range(S):
-        table.append(lookup(starts[j] + 0.5 * lengths[j] - tau, L * S + j - 1))
-        table.append(lookup(starts[j] + lengths[j] - tau, L * S + j - 1, left=True))
-    if jumps:  # the first stage of steps 1 .. S-1 reads from the right of a node
-        table += [lookup(starts[j] - tau, L * S + j - 1) for j in range(1, S)]
-    index_v = ca.vertcat(*[e[0] for e in table])
-    theta_v = ca.vertcat(*[e[1] for e in table])
-    hseg_v = ca.vertcat(*[e[2] for e in table])
+    table = [(-tau, L * S - 1, False)]                # the interval start, before any new step
+    for j in range(S):                                # step j's stage q: entry 1 + per j + q; its end from the left
+        table += [(starts[j] + c * lengths[j] - tau, L * S + j - 1, c == 1) for c in stages]
+    if jumps and method is None:  # RK4's first stage of steps 1 .. S-1 reads from the right of a node
+        table += [(starts[j] - tau, L * S + j - 1, False) for j in range(1, S)]
 
     # history buffer: the L intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -422,9 +421,18 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
             b = a + lengths[j]
             history += [hist(a), hist_dot(a), hist(b), hist_dot(b)]
     n_look = len(table)
-    gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(n_look) for c in range(seg)])
-    setup = ca.Function("setup", [tau, x0, p_sym], [index_v, theta_v, hseg_v, starts_v, lengths_v,
-                                                    ca.vertcat(*history), gather_v])
+    grid = ca.Function("grid", [tau, x0, p_sym], [starts_v, lengths_v, ca.vertcat(*[e[0] for e in table]),
+                                                  ca.vertcat(*history)])
+    tau_m, x0_m, p_m = ca.MX.sym("tau"), ca.MX.sym("x0", n), ca.MX.sym("p", n_p)
+    starts_m, lengths_m, s_m, history_m = grid(tau_m, x0_m, p_m)
+    index_v, theta_v, hseg_v = (a.T for a in locate.map(n_look)(s_m.T, ca.DM([[e[1] for e in table]]),
+                                                                ca.DM([[float(e[2]) for e in table]]),
+                                                                starts_m, lengths_m))
+    # the buffer entries each lookup gathers: lookup k's segment, seg numbers from fmin(index, L S - 1) seg
+    gather_v = ca.vec(ca.repmat((ca.fmin(index_v, L * S - 1) * seg).T, seg, 1) + ca.repmat(ca.DM(range(seg)), 1, n_look))
+    at_zero = [] if method is None else [tau_m == 0]   # the implicit step iterates x(t - tau) at tau = 0
+    setup = ca.Function("setup", [tau_m, x0_m, p_m], [index_v, theta_v, hseg_v, starts_m, lengths_m, history_m,
+                                                      gather_v, *at_zero])
 
     # --- one sample interval: S RK4 steps as one SX Function ---------------------------------------
     # Lookups into the buffer are gathered (one parametric read per interval) before the step; a
@@ -448,12 +456,12 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     def delayed(k, finished, latest):
         """x(t_i + offset - tau) for lookup k, whose offset is at most ``latest``.
 
-        Step c starts at or after (c - cuts) dT / substeps, so a lookup can land in it only when
-        (c - cuts) dT / substeps <= latest - tau1; the other finished steps need no test.
+        Step c starts at or after (c - inserted) dT / substeps, so a lookup can land in it only when
+        (c - inserted) dT / substeps <= latest - tau1; the other finished steps need no test.
         """
         data = G[:, k]
         for c, segment in enumerate(finished):  # idx == L S + c: the c-th finished step of this interval
-            if (c - cuts) * dT / substeps <= latest - tau_min + 1e-12 * dT:
+            if (c - inserted) * dT / substeps <= latest - tau_min + 1e-12 * dT:
                 data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
@@ -465,26 +473,39 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
         t_, u_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
         return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_i
 
-    x = X
-    d = F(time_terms(0), x, delayed(0, [], 0.0))
-    finished = []
-    for j in range(S):
-        a, h = st[j], ln[j]
-        mid, end = time_terms(a + h / 2), time_terms(a + h)
-        latest = min(j + 1, substeps) * dT / substeps  # step j ends at or before this offset
-        xt_mid, xt_end = delayed(1 + 2 * j, finished, latest), delayed(2 + 2 * j, finished, latest)
-        k1 = d
-        k2 = F(mid, x + h / 2 * k1, xt_mid)
-        k3 = F(mid, x + h / 2 * k2, xt_mid)
-        k4 = F(end, x + h * k3, xt_end)
-        x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
-        finished.append(ca.vertcat(x, d, x_new, d_new))
-        x, d = x_new, d_new
-        if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
-            d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
+    zero = [] if method is None else [ca.SX.sym("zero")]   # tau = 0 (the implicit step only)
+    if method is None:
+        x = X
+        d = F(time_terms(0), x, delayed(0, [], 0.0))
+        finished = []
+        for j in range(S):
+            a, h = st[j], ln[j]
+            mid, end = time_terms(a + h / 2), time_terms(a + h)
+            latest = min(j + 1, substeps) * dT / substeps  # step j ends at or before this offset
+            xt_mid, xt_end = delayed(1 + 2 * j, finished, latest), delayed(2 + 2 * j, finished, latest)
+            k1 = d
+            k2 = F(mid, x + h / 2 * k1, xt_mid)
+            k3 = F(mid, x + h / 2 * k2, xt_mid)
+            k4 = F(end, x + h * k3, xt_end)
+            x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
+            finished.append(ca.vertcat(x, d, x_new, d_new))
+            x, d = x_new, d_new
+            if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
+                d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
+    else:
+        def stage_rhs(j, q, state, done):
+            """x' at stage q of step j (q = -1: the step's start, read from the left like the previous step's
+            end); at tau = 0 the delayed state is the stage's own, inside Newton, as in the fixed build."""
+            offset = st[j] if q < 0 else st[j] + NODES[q] * ln[j]
+            look = per * j if q < 0 else 1 + per * j + q
+            xt = ca.if_else(zero[0], state, delayed(look, done, min(j + 1, substeps) * dT / substeps))
+            return F(time_terms(offset), state, xt)
+
+        x, finished = _sweep_radau(X, [ln[j] for j in range(S)], stage_rhs, method)
     outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
-    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin], outputs)
+    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin, *zero],
+                           outputs)
 
     # the step of the unrolled trial: gather, integrate, shift the buffer
     Xm, buf = ca.MX.sym("x", n), ca.MX.sym("buf", L * S * seg)
@@ -499,11 +520,11 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     X0, TAU, PP = ca.MX.sym("x0", n), ca.MX.sym("tau"), ca.MX.sym("p", n_p)
     DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
     W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
-    idx0, th0, hs0, st0, ln0, hist0, gather0 = setup(TAU, X0, PP)
+    idx0, th0, hs0, st0, ln0, hist0, gather0, *zero0 = setup(TAU, X0, PP)
     times = ca.DM(problem.timepts).T
     trial = step.mapaccum("trial", N, 2, {"base": N})
     _, _, xs = trial(X0, hist0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0, st0, ln0,
-                     PP, DIST, LIN)
+                     PP, DIST, LIN, *zero0)
     X_all = ca.horzcat(X0, xs)
     tt, xx, pp, dd = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("p", n_p), ca.SX.sym("d")
     output = ca.Function("output", [tt, xx, pp, dd], [fn.g(tt, xx, pp) + dd * fn.v(tt, pp)]).map(N + 1)
@@ -511,6 +532,26 @@ def _sweep_trial(problem, substeps: int) -> ca.Function:
     return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
                        ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
                        ["x", "y"])
+
+
+def _sweep_radau(x: ca.SX, lengths: list, rhs, method: ImplicitStep) -> tuple[ca.SX, list[ca.SX]]:
+    """One sample interval of the sweep build with the implicit Radau IIA step (``implicit.radau_step``), from
+    the state ``x``: per step (``lengths``, SX: they move with tau, and are 0 where two nodes coincide) the
+    Jacobian of x' at the step's start and the simplified Newton iterations of ``method``, as in the fixed
+    build. ``rhs(j, q, state, finished)`` is x' at stage q of step j (q = -1: the step's start), its delayed
+    state read from ``finished``, this interval's finished steps, or the buffer. Returns the end state and the
+    steps' segments (x, x' at both ends: the collocation polynomial's, ``radau_step``); a step whose Newton
+    iteration did not converge makes the end state +inf."""
+    finished: list[ca.SX] = []
+    n = x.numel()
+    for j, h in enumerate(lengths):
+        z = ca.SX.sym("z", n)
+        J = ca.substitute(ca.jacobian(rhs(j, -1, z, finished), z), z, x)
+        x_new, d_a, d_b = radau_step(lambda q, state, j=j: rhs(j, q, state, finished), J, x, h, method.iterations,
+                                     method.accuracy)
+        finished.append(ca.vertcat(x, d_a, x_new, d_b))
+        x = x_new
+    return x, finished
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
@@ -1132,7 +1173,7 @@ def _library(problem, substeps: int, delay: float | None, compiler: str, derivat
     """The library file of a build: the sweep build's per horizon, the fixed build's (with or without
     its derivatives, RK4 or the implicit ``method``) for every horizon."""
     if delay is None:
-        key = trial_key(problem, substeps, None)
+        key = trial_key(problem, substeps, None, method=method)
         return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
     key = trial_key(problem, substeps, delay, horizon=False, method=method)
     name = "symilc_fixed_derivatives" if derivatives else "symilc_fixed"
@@ -1166,12 +1207,11 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
                 method: ImplicitStep | None = None):
     if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
         return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay), False)
-    library = None if compiler is None else _library(problem, substeps, delay, compiler)
+    library = None if compiler is None else _library(problem, substeps, delay, compiler, method=method)
     if delay is None:
-        _sweep_only_rk4(method)
         if library is not None and trusted(library):
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
-        function = _sweep_trial(problem, substeps)
+        function = _sweep_trial(problem, substeps, method)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
     return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler, method=method)) or \
@@ -1219,11 +1259,9 @@ def fixed_derivatives(problem, substeps: int, delay: float, method: ImplicitStep
 def _trial_for(problem, substeps: int, tau: float, build: str,
                method: ImplicitStep | None = None) -> tuple[CompiledTrial | FixedTrial, bool]:
     """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed; an
-    ``exact_flow`` problem always); ``build`` checked by the caller; the implicit ``method`` has only the
-    fixed build."""
+    ``exact_flow`` problem always); ``build`` checked by the caller; RK4, or the implicit ``method``."""
     if build == "sweep" and not problem.plant.discrete and not exact_flow(problem):
-        _sweep_only_rk4(method)
-        return _compiled_trial(problem, substeps, None), False
+        return _compiled_trial(problem, substeps, None, method=method), False
     return _compiled_trial(problem, substeps, tau, method=method), True
 
 
@@ -1586,7 +1624,7 @@ class TrialSimulator:
     @property
     def compiled(self) -> bool:
         """Whether the sweep build (an ``exact_flow`` problem's one build) runs as compiled C (False: the CasADi VM)."""
-        return _trial_for(self.problem, self.substeps, self.problem.delay, "sweep")[0].compiled
+        return _trial_for(self.problem, self.substeps, self.problem.delay, "sweep", self.method)[0].compiled
 
     def _common(self, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
         return _inputs(self.problem, u, x0, params, disturbances, hold, state_noise, output_noise, lead)
@@ -1671,11 +1709,8 @@ class TrialSimulator:
             return [self._refused(args[0][k] if per_trial[0] else args[0], taus[k]) for k in range(K)]
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
-        if build == "sweep":
-            _sweep_only_rk4(self.method)
         exact = exact_flow(p)   # the trial does not depend on tau: one build for every delay
-        if exact or build == "fixed" or plant.discrete or self.method is not None or \
-                (build == "auto" and distinct.size <= _BATCH_DELAYS):
+        if exact or build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             groups = ([(distinct[0], slice(None))] if exact or distinct.size == 1
                       else [(tau, np.flatnonzero(taus == tau)) for tau in distinct])
             for tau, rows in groups:  # one fixed build per delay
@@ -1690,7 +1725,7 @@ class TrialSimulator:
                     x_all[rows], y_all[rows] = xs, ys
         else:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
-            _compiled_trial(p, self.substeps, None).call_batch(
+            _compiled_trial(p, self.substeps, None, method=self.method).call_batch(
                 K, args[:2] + [delays] + args[2:], per_trial[:2] + [True] + per_trial[2:], (x_all, y_all), simd)
         results = _results(p, x_all, y_all, args[0], per_trial[0], taus, self.choice, self.state_limit)
         if self.jacobians is None or not self.jacobians.needed(x_all, args[2]):
