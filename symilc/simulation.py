@@ -456,12 +456,13 @@ def _sweep_trial(problem, substeps: int, method: ImplicitStep | None = None) -> 
     def delayed(k, finished, latest):
         """x(t_i + offset - tau) for lookup k, whose offset is at most ``latest``.
 
-        Step c starts at or after (c - inserted) dT / substeps, so a lookup can land in it only when
-        (c - inserted) dT / substeps <= latest - tau1; the other finished steps need no test.
+        Step c starts at or after max(0, c - inserted) dT / substeps, so a lookup can land in it only when
+        max(0, c - inserted) dT / substeps <= latest - tau1 (never when tau1 > latest); the other finished
+        steps need no test.
         """
         data = G[:, k]
         for c, segment in enumerate(finished):  # idx == L S + c: the c-th finished step of this interval
-            if (c - inserted) * dT / substeps <= latest - tau_min + 1e-12 * dT:
+            if max(0, c - inserted) * dT / substeps <= latest - tau_min + 1e-12 * dT:
                 data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
