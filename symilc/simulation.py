@@ -495,15 +495,18 @@ def _sweep_trial(problem, substeps: int, method: ImplicitStep | None = None) -> 
             if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
                 d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
     else:
-        def stage_rhs(j, q, state, done):
-            """x' at stage q of step j (q = -1: the step's start, read from the left like the previous step's
-            end); at tau = 0 the delayed state is the stage's own, inside Newton, as in the fixed build."""
-            offset = st[j] if q < 0 else st[j] + NODES[q] * ln[j]
-            look = per * j if q < 0 else 1 + per * j + q
-            xt = ca.if_else(zero[0], state, delayed(look, done, min(j + 1, substeps) * dT / substeps))
-            return F(time_terms(offset), state, xt)
+        def stage_rhs(q, state, a, h, xt):
+            """x' at stage q (-1: the start) of the step from offset a of length h, the delayed state xt there; at
+            tau = 0 the delayed state is the stage's own, inside Newton, as in the fixed build."""
+            return F(time_terms(a if q < 0 else a + NODES[q] * h), state, ca.if_else(zero[0], state, xt))
 
-        x, finished = _sweep_radau(X, [ln[j] for j in range(S)], stage_rhs, method)
+        def looked_up(j, done):
+            """x(t - tau) at step j's start (from the left, like the previous step's end) and at its stages."""
+            latest = min(j + 1, substeps) * dT / substeps
+            return [delayed(k, done, latest) for k in (per * j, *range(1 + per * j, 1 + per * (j + 1)))]
+
+        x, finished = _sweep_radau(X, [st[j] for j in range(S)], [ln[j] for j in range(S)], stage_rhs, looked_up,
+                                   [u_i, u_next, t_i, w_i, P, dist, lin, *zero], method)
     outputs = ca.cse([x, ca.vertcat(*finished)])  # k2, k3 and k4, x' share their times and lookups
     interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, P, dist, lin, *zero],
                            outputs)
@@ -535,21 +538,29 @@ def _sweep_trial(problem, substeps: int, method: ImplicitStep | None = None) -> 
                        ["x", "y"])
 
 
-def _sweep_radau(x: ca.SX, lengths: list, rhs, method: ImplicitStep) -> tuple[ca.SX, list[ca.SX]]:
+def _sweep_radau(x: ca.SX, starts: list, lengths: list, rhs, looked_up, inputs: list,
+                 method: ImplicitStep) -> tuple[ca.SX, list[ca.SX]]:
     """One sample interval of the sweep build with the implicit Radau IIA step (``implicit.radau_step``), from
-    the state ``x``: per step (``lengths``, SX: they move with tau, and are 0 where two nodes coincide) the
-    Jacobian of x' at the step's start and the simplified Newton iterations of ``method``, as in the fixed
-    build. ``rhs(j, q, state, finished)`` is x' at stage q of step j (q = -1: the step's start), its delayed
-    state read from ``finished``, this interval's finished steps, or the buffer. Returns the end state and the
-    steps' segments (x, x' at both ends: the collocation polynomial's, ``radau_step``); a step whose Newton
-    iteration did not converge makes the end state +inf."""
-    finished: list[ca.SX] = []
+    the state ``x``: per step (``starts``, ``lengths``: SX, they move with tau, and a length is 0 where two nodes
+    coincide) the Jacobian of x' at the step's start and the simplified Newton iterations of ``method``, as in
+    the fixed build.
+
+    ``rhs(q, state, a, h, x_tau)`` is x' at stage q (-1: the step's start) of the step from offset a of length h,
+    with the delayed state x_tau there; ``looked_up(j, finished)`` the delayed states at step j's start and
+    stages, read from ``finished`` (this interval's finished steps) or the buffer; ``inputs`` the interval's
+    other symbols ``rhs`` reads. The step is one Function called S times (never inlined: the interval's C
+    grows with S by a call, not by a step). Returns the end state and the steps' segments (x, x' at both ends:
+    the collocation polynomial's); a step whose Newton iteration did not converge makes the end state +inf."""
     n = x.numel()
-    for j, h in enumerate(lengths):
-        z = ca.SX.sym("z", n)
-        J = ca.substitute(ca.jacobian(rhs(j, -1, z, finished), z), z, x)
-        x_new, d_a, d_b = radau_step(lambda q, state, j=j: rhs(j, q, state, finished), J, x, h, method.iterations,
-                                     method.accuracy)
+    state, a, h = ca.SX.sym("x", n), ca.SX.sym("a"), ca.SX.sym("h")
+    looks = [ca.SX.sym(f"x_tau_{q}", n) for q in range(len(NODES) + 1)]   # at the start and the stages
+    z = ca.SX.sym("z", n)
+    J = ca.substitute(ca.jacobian(rhs(-1, z, a, h, looks[0]), z), z, state)
+    out = radau_step(lambda q, s: rhs(q, s, a, h, looks[q + 1]), J, state, h, method.iterations, method.accuracy)
+    step = ca.Function("symilc_radau_step", [state, a, h, *looks, *inputs], list(out), {"never_inline": True})
+    finished: list[ca.SX] = []
+    for j, (start, length) in enumerate(zip(starts, lengths)):
+        x_new, d_a, d_b = step(x, start, length, *looked_up(j, finished), *inputs)
         finished.append(ca.vertcat(x, d_a, x_new, d_b))
         x = x_new
     return x, finished
@@ -1802,6 +1813,9 @@ def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float
     state = x[i]
     if not np.all(np.isfinite(state)):
         what = f"the state turned non-finite ({_fmt_vec(state)})"
+        if choice.implicit:   # ``implicit.radau_step`` sets an unconverged step's state to +inf
+            what += (f"; the implicit step's Newton iteration did not converge within {choice.policy.newton_iterations} "
+                     "iterations there, or the state overflowed: raise newton_iterations or the substeps")
     else:
         j = int(np.argmax(np.abs(state) / bound))
         declared = p.plant.state_bound is not None and p.plant.state_bound[j] <= limit

@@ -51,16 +51,18 @@ def test_the_stiff_delay_equation_matches_its_exact_solution(lam):
 def _forced_exact(lam: float, u: np.ndarray, lag: int = 7, b: float = 0.3, dT: float = 0.05) -> np.ndarray:
     """x' = lam x + b x(t - lag dT) - lam u(t), u held, x = 1 for t <= 0: the chain of ``_stiff_exact``
     with every link's held input as one more constant state."""
-    x = [1.0]
+    x, flows = [1.0], {}
     for i in range(u.size - 1):
         k = i // lag + 1
-        A = np.zeros((2 * k + 1, 2 * k + 1))
-        for q in range(k):
-            A[q, q] = lam
-            A[q, q + 1 if q + 1 < k else 2 * k] = b
-            A[q, k + q] = -lam
+        if k not in flows:   # the chain's flow over one step, the first row (the one link x is read from)
+            A = np.zeros((2 * k + 1, 2 * k + 1))
+            for q in range(k):
+                A[q, q] = lam
+                A[q, q + 1 if q + 1 < k else 2 * k] = b
+                A[q, k + q] = -lam
+            flows[k] = expm(A * dT)[0]
         start = np.array([x[i - q * lag] for q in range(k)] + [u[i - q * lag] for q in range(k)] + [1.0])
-        x.append((expm(A * dT) @ start)[0])
+        x.append(flows[k] @ start)
     return np.array(x)
 
 
@@ -114,21 +116,92 @@ def test_the_implicit_step_can_be_forced_and_rk4_alone_refuses():
     assert given.success and given.steps.implicit and not given.steps.chosen and given.steps.substeps == 7
     explicit = symilc.simulate(_stiff_problem(-1e6), None, steps=symilc.StepPolicy(method="rk4"))
     assert not explicit.success and "too stiff for explicit RK4" in explicit.message
-    with pytest.raises(SymilcValueError, match="sweep build"):
-        symilc.simulate(_stiff_problem(-1e6), None, build="sweep")
     for field, value in [("method", "euler"), ("newton_iterations", 1)]:
         with pytest.raises(SymilcValueError, match=field):
             symilc.StepPolicy(**{field: value})
 
 
+@pytest.mark.parametrize("build", ["fixed", "sweep"])
 @pytest.mark.parametrize("dT", [0.1, 0.05])
-def test_the_implicit_step_steps_onto_the_history_jumps(dT):
+def test_the_implicit_step_steps_onto_the_history_jumps(dT, build):
     """u' = -u(t - 1), history 0, u(0) = 1 (the jump at 0 reappears at 1, 2, 3): forced implicit, within
-    1e-8 of the method of steps."""
+    1e-8 of the method of steps, in both builds."""
     problem = _history_jump_problem(dT)
-    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(method="implicit"))
+    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(method="implicit"), build=build)
     assert result.success and result.steps.implicit, result.message
     assert np.max(np.abs(result.x[:, 0] - _steps_solution(problem.timepts))) <= 1e-8
+
+
+def _stiff_family() -> symilc.Problem:
+    """x' = lam x + 0.3 x(t - tau) - lam u, lam a parameter in [-5000, -100], x = 1 for t <= 0, dT = 0.05,
+    tau in [0.3, 0.4]: one plant (one compiled sweep) for the whole range of stiffness."""
+    plant = symilc.Plant(1, 1, 1, name="stiff family")
+    lam = plant.parameter("lam", nominal=-1000.0, bounds=(-5000.0, -100.0))
+    plant.set_dynamics(f=lam * plant.x + 0.3 * plant.x_tau, B=-lam)
+    plant.set_output(g=plant.x)
+    return symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.05, delay_bounds=(0.3, 0.4), delay=0.35,
+                          x0=[1.0])
+
+
+def _family_exact(lam: float, u: np.ndarray, tau: float, fine: int = 5) -> np.ndarray:
+    """``_forced_exact`` at a delay of whole hundredths: on the grid dT / 5 = 0.01, where tau is a whole number
+    of steps and u (held per sample) is held per fine step too; every fifth point."""
+    lag = round(tau / (0.05 / fine))
+    assert abs(lag * 0.05 / fine - tau) < 1e-12
+    return _forced_exact(lam, np.repeat(u, fine)[:(u.size - 1) * fine + 1], lag, dT=0.05 / fine)[::fine]
+
+
+def test_the_sweep_build_takes_the_implicit_step_over_many_delays():
+    """11 delays, 3 stiffnesses, with and without an input, in one batch: more than 8 delays, so the sweep build
+    with the implicit step (it refused before); every trial within 1e-8 of the exact solution. The fixed build
+    at the same delay steps on another grid (balanced between the cuts, where the sweep's is uniform with the
+    cuts inserted): the two agree to 1e-10 where both resolve the transients (lam <= -1000: to 1e-15), and
+    at lam = -100, where each build's own error is a few 1e-9 (the step is chosen for the box, 5000), to 5e-9."""
+    problem = _stiff_family()
+    steps = symilc.StepPolicy(method="implicit")
+    delays = np.round(np.linspace(0.3, 0.4, 11), 12)
+    lams = np.array([-100.0, -1000.0, -5000.0])
+    t = problem.timepts
+    inputs = np.stack([0 * t, np.cos(3 * t)])[:, :, None]
+    grid = [(tau, lam, k) for tau in delays for lam in lams for k in range(2)]
+    taus, params, u = (np.array([g[0] for g in grid]), np.array([[g[1]] for g in grid]),
+                       inputs[[g[2] for g in grid]])
+    runs = symilc.simulate_batch(problem, u, delay=taus, params=params, steps=steps)
+    assert all(r.success and r.steps.implicit for r in runs), runs[0].message
+    exact = np.array([_family_exact(lam, inputs[k, :, 0], tau) for tau, lam, k in grid])
+    assert np.max(np.abs(np.array([r.x[:, 0] for r in runs]) - exact)) <= 1e-8
+    alone = symilc.simulate(problem, u[0], delay=taus[0], params=params[0], steps=steps, build="sweep")
+    np.testing.assert_array_equal(alone.x, runs[0].x)     # the batch ran the sweep build
+    rows = np.flatnonzero(np.isin(taus, [0.31, 0.35]))     # the fixed build at two of the delays
+    fixed = symilc.simulate_batch(problem, u[rows], delay=taus[rows], params=params[rows], steps=steps, build="fixed")
+    differences = np.abs(np.array([r.x[:, 0] for r in fixed]) - np.array([runs[k].x[:, 0] for k in rows])).max(axis=1)
+    slow = params[rows, 0] == -100.0
+    assert differences[~slow].max() <= 1e-10 and differences[slow].max() <= 5e-9
+
+
+def test_a_stiff_plant_at_a_million_in_the_sweep_build_is_the_fixed_build():
+    """lam = -1e6 takes the implicit step by itself (RK4 would need more than 128 steps): the sweep build gives
+    the exact solution like the fixed build."""
+    problem = _stiff_problem(-1e6)
+    fixed, sweep = (symilc.simulate(problem, None, build=build) for build in ("fixed", "sweep"))
+    assert sweep.success and sweep.steps.implicit, sweep.message
+    assert np.max(np.abs(sweep.x[:, 0] - _stiff_exact(-1e6, problem.N))) <= 1e-8
+    assert np.max(np.abs(sweep.x - fixed.x)) <= 1e-10
+
+
+def test_an_unconverged_newton_iteration_fails_the_sweep_trial_too():
+    """x' = -1e4 x^3 + 0.3 x(t - tau) from x = 1 at 6 given steps: simplified Newton from the step's start does not
+    converge in the first sample interval, and both builds stop there with a message instead of a state."""
+    plant = symilc.Plant(1, 1, 1, name="cubic stiff")
+    plant.set_dynamics(f=-1e4 * plant.x**3 + 0.3 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.3, 0.4),
+                             delay=0.35, x0=[1.0])
+    steps = symilc.StepPolicy(method="implicit")
+    for build in ("fixed", "sweep"):
+        result = symilc.simulate(problem, None, substeps=6, steps=steps, build=build)
+        assert not result.success and "at t = 0.05" in result.message and "Newton" in result.message, result.message
+        assert np.isnan(result.x[1:]).all() and result.x[0, 0] == 1.0
 
 
 def test_implicit_steps_are_no_longer_than_the_shortest_delay():
