@@ -1,4 +1,4 @@
-"""The implicit step of the fixed trial for stiff plants: the 3-stage Radau IIA collocation method.
+"""The implicit step of the trial (both builds) for stiff plants: the 3-stage Radau IIA collocation method.
 
 Radau IIA with three stages (nodes c = (4 - sqrt 6)/10, (4 + sqrt 6)/10, 1) has order 5 at the step
 ends, stage order 3, and is L-stable: its stability function
@@ -29,7 +29,8 @@ and where the transient enters a slow state through a nonlinearity (sin x1 of a 
 that is an error of order |jump|^2 / |mu| per jump. So the steps after every cut are graded: K
 steps of h / 2^K, h / 2^(K-1), ..., h / 2 before the regular steps h = dT / substeps, K the levels
 that bring the first one's h (rho(A) + rho(A_tau)) to ``GRADED`` at the chosen step
-(``graded_levels``). K stays fixed when the step is refined, so that every step halves with h and
+(``graded_levels``); the sweep build, whose cuts move with tau, inserts the graded steps' nodes after every
+cut at run time (``simulation._sweep_trial``). K stays fixed when the step is refined, so that every step halves with h and
 a Richardson estimate from m and 2m steps sees the graded steps' error too.
 
 Dense output: the collocation polynomial of degree 3 through (0, x), (c_q, x + Z_q), of order
@@ -122,7 +123,7 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
 
 @dataclass(frozen=True)
 class ImplicitStep:
-    """How the fixed build takes the implicit step: ``iterations`` simplified Newton steps, the last
+    """How the builds take the implicit step: ``iterations`` simplified Newton steps, the last
     increment at most ``accuracy`` (1 + |x|); the steps after every cut graded over ``levels`` halvings
     (0: not graded; ``graded_levels``)."""
 

@@ -21,7 +21,7 @@ The number of RK4 steps per sample interval (``substeps``) is chosen from the pl
 stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
 the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
 A plant too stiff for RK4 within ``StepPolicy.max_substeps`` takes the implicit Radau IIA step instead
-(``symilc.implicit``; the fixed build only), and every RK4 trial is re-checked at the states it visited
+(``symilc.implicit``; in both builds), and every RK4 trial is re-checked at the states it visited
 (``stepping.stability_along``): one that left RK4's stability region is refused, naming the time.
 
 A linear time-invariant plant whose f does not read x(t - tau) (or whose delay bounds are both 0) is not
@@ -42,10 +42,11 @@ Two builds of one trial, chosen automatically:
   as C++ with ``casadi_real`` a vector of doubles, chunks of lanes on every core; the C build on
   every core when no C++ compiler is found. Both use glibc's vector sin/cos/exp/log and no fused
   multiply-adds, so a trial gives bit-identical results alone or in a batch.
-- the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the two cut
-  nodes, the node buffer is sized for tau2; one compiled function serves a whole delay sweep
-  (CasADi's threaded ``map`` for batches). It runs for batches over more than 8 delays and
-  with ``build="sweep"`` (single calls over many delays).
+- the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the cut nodes
+  (and, for the implicit step, the graded steps' nodes after every cut, ``_sweep_trial``), the node
+  buffer is sized for tau2; one compiled function serves a whole delay sweep (CasADi's threaded
+  ``map`` for batches). It runs for batches over more than 8 delays and with ``build="sweep"``
+  (single calls over many delays).
 
 A delay shorter than one step reads from the step's own finished part, extrapolating the last
 node's cubic (both builds).
@@ -128,7 +129,7 @@ from symilc.version import version
 
 HOLDS = ("zoh", "linear")
 BUILDS = ("auto", "fixed", "sweep")
-_VERSION = "symilc-trial-14"   # part of every cache key: change it when the generated trial changes
+_VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
 _GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "templates/fixed_trial.c", "templates/vector_math.h",
                     "templates/scalar_math.h", "templates/simd_lanes.hpp")
