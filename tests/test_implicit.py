@@ -293,3 +293,24 @@ def test_learn_takes_the_method_from_the_command_line(tmp_path, capsys):
     assert runs["implicit"]["method"] == "implicit" and "Radau IIA" in runs["implicit"]["steps"]
     assert runs["rk4"]["method"] == "rk4" and runs["rk4"]["steps"].startswith("RK4")
     assert runs["implicit"]["error_sup"] == pytest.approx(runs["rk4"]["error_sup"], rel=1e-6)
+
+
+def test_the_trial_jacobian_of_a_stiff_plant_through_the_sweep_build():
+    """verify's box certificate forms its maps on the sweep build (``symilc.cells``) from the trial's Jacobian: for
+    the stiff x' = -2e4 x + 0.3 x(t - tau) + 2e4 u (the implicit step, chosen) through the sweep build it is the
+    method of steps in matrix exponentials (``test_lifted.delay_reference``), on and off the sample grid."""
+    from test_lifted import delay_reference
+
+    plant = symilc.Plant(1, 1, 1, name="stiff linear delay")
+    plant.set_dynamics(f=-2e4 * plant.x + 0.3 * plant.x_tau, B=2e4)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.1, 0.2),
+                             delay=0.15, x0=[0.0])
+    assert symilc.step_choice(problem).implicit
+    N = problem.N
+    for tau in (0.1, 0.137):
+        J_u, J_x0 = symilc.simulate_jacobian(problem, np.zeros((N + 1, 1)), delay=tau, build="sweep")
+        Gx, Gu = delay_reference(np.array([[-2e4]]), np.array([[0.3]]), np.array([[2e4]]), np.eye(1), 1, N, 1,
+                                 problem.sample_time, tau, problem.horizon)
+        assert np.max(np.abs(J_u.reshape(N + 1, N + 1) - Gu)) <= 1e-8 * np.abs(Gu).max()
+        assert np.max(np.abs(J_x0.reshape(N + 1, 1) - Gx)) <= 1e-8
