@@ -314,3 +314,26 @@ def test_the_trial_jacobian_of_a_stiff_plant_through_the_sweep_build():
                                  problem.sample_time, tau, problem.horizon)
         assert np.max(np.abs(J_u.reshape(N + 1, N + 1) - Gu)) <= 1e-8 * np.abs(Gu).max()
         assert np.max(np.abs(J_x0.reshape(N + 1, 1) - Gx)) <= 1e-8
+
+
+def test_the_sweep_build_from_a_delay_of_zero():
+    """tau in [0, 0.1] (steps no longer than tau1 = 0 cannot be had: one step may hold several delays): nine delays
+    from 0 in one batch, the sweep build; at tau = 0 the delayed state is the stage's own, iterated inside Newton
+    as in the fixed build, and the trial is the scalar flow x' = (-1e4 + 0.3) x + 1e4 u exactly; at the other
+    delays (whole multiples of dT / 4) the method of steps."""
+    plant = symilc.Plant(1, 1, 1, name="stiff, delay from 0")
+    plant.set_dynamics(f=-1e4 * plant.x + 0.3 * plant.x_tau, B=1e4)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.05, delay_bounds=(0.0, 0.1), delay=0.05,
+                             x0=[1.0])
+    u = np.cos(3 * problem.timepts)
+    delays = np.arange(9) * 0.0125
+    runs = symilc.simulate_batch(problem, np.stack([u[:, None]] * 9), delay=delays)
+    assert all(r.success and r.steps.implicit for r in runs), runs[0].message
+    a, flow = -1e4 + 0.3, [1.0]
+    for i in range(problem.N):
+        flow.append(np.exp(a * 0.05) * flow[-1] + np.expm1(a * 0.05) / a * 1e4 * u[i])
+    assert np.max(np.abs(runs[0].x[:, 0] - flow)) <= 1e-12
+    for tau, run in zip(delays[1:], runs[1:], strict=True):
+        exact = _forced_exact(-1e4, np.repeat(u, 4)[:problem.N * 4 + 1], round(tau / 0.0125), dT=0.0125)[::4]
+        assert np.max(np.abs(run.x[:, 0] - exact)) <= 1e-8
