@@ -1,4 +1,4 @@
-"""The implicit step of the fixed trial for stiff plants: the 3-stage Radau IIA collocation method.
+"""The implicit step of the trial (both builds) for stiff plants: the 3-stage Radau IIA collocation method.
 
 Radau IIA with three stages (nodes c = (4 - sqrt 6)/10, (4 + sqrt 6)/10, 1) has order 5 at the step
 ends, stage order 3, and is L-stable: its stability function
@@ -29,7 +29,8 @@ and where the transient enters a slow state through a nonlinearity (sin x1 of a 
 that is an error of order |jump|^2 / |mu| per jump. So the steps after every cut are graded: K
 steps of h / 2^K, h / 2^(K-1), ..., h / 2 before the regular steps h = dT / substeps, K the levels
 that bring the first one's h (rho(A) + rho(A_tau)) to ``GRADED`` at the chosen step
-(``graded_levels``). K stays fixed when the step is refined, so that every step halves with h and
+(``graded_levels``); the sweep build, whose cuts move with tau, inserts the graded steps' nodes after every
+cut at run time (``simulation._sweep_trial``). K stays fixed when the step is refined, so that every step halves with h and
 a Richardson estimate from m and 2m steps sees the graded steps' error too.
 
 Dense output: the collocation polynomial of degree 3 through (0, x), (c_q, x + Z_q), of order
@@ -87,6 +88,8 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
     ----------
     rhs : callable (q, state) -> x' at stage q (0, 1, 2: times t + c_q h) for that state
     jacobian : SX, the Jacobian dF/dx at the step's start (n x n)
+    h : float > 0 (the fixed build), or SX (the sweep build, where the step depends on the delay and is 0
+        between two nodes that coincide: then the step returns x and slopes 0)
     iterations : int >= 2, simplified Newton steps
     accuracy : float, the last Newton increment allowed, relative to 1 + |x|
 
@@ -107,8 +110,12 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
         increment = -ca.mtimes(inverse, Z - ca.mtimes(couple, stages))
         Z = Z + increment
     values = [x] + [x + Z[q * n:(q + 1) * n] for q in range(3)]
-    d_start = sum((w * v for w, v in zip(START_SLOPE, values)), ca.SX.zeros(n)) / h
-    d_end = sum((w * v for w, v in zip(END_SLOPE, values)), ca.SX.zeros(n)) / h
+    d_start = sum((w * v for w, v in zip(START_SLOPE, values)), ca.SX.zeros(n))
+    d_end = sum((w * v for w, v in zip(END_SLOPE, values)), ca.SX.zeros(n))
+    if isinstance(h, ca.SX):    # a step of length 0: Z = 0, and the slopes' rounding is not divided by 0
+        d_start, d_end = (ca.if_else(h > 0, d / ca.if_else(h > 0, h, 1), 0) for d in (d_start, d_end))
+    else:
+        d_start, d_end = d_start / h, d_end / h
     converged = ca.mmax(ca.fabs(increment)) <= accuracy * (1 + ca.mmax(ca.fabs(x)))
     end = ca.if_else(converged, values[3], ca.inf * ca.SX.ones(n))
     return end, d_start, d_end
@@ -116,7 +123,7 @@ def radau_step(rhs, jacobian, x: ca.SX, h: float, iterations: int, accuracy: flo
 
 @dataclass(frozen=True)
 class ImplicitStep:
-    """How the fixed build takes the implicit step: ``iterations`` simplified Newton steps, the last
+    """How the builds take the implicit step: ``iterations`` simplified Newton steps, the last
     increment at most ``accuracy`` (1 + |x|); the steps after every cut graded over ``levels`` halvings
     (0: not graded; ``graded_levels``)."""
 
