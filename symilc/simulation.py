@@ -3,8 +3,11 @@
     x'(t) = f(x(t), x(t - tau), t) + B(x, t) u(t) + w(x, t) + w_i,    x(t) = history(t) for t < 0
     y_i   = g(x(t_i), t_i) + v(t_i) + v_i
 
-Known inputs r (``Plant.known_input``) are held like u: E r_i joins w_i and F r_i joins v_i (``simulate`` and
-``simulate_batch`` add them; the trial Functions take them through ``state_noise`` and ``output_noise``).
+Known inputs r (``Plant.known_input``) enter as E r(t) and F r: E r_i joins w_i and F r_i joins v_i, and a
+first-order-held known input (``hold="foh"``) adds the ramp (t - t_i) E_foh (r_{i+1} - r_i) / dT over interval i
+(``Problem.known_ramp``), so that between samples it is the straight line from r_i to r_{i+1}. ``simulate``
+and ``simulate_batch`` add them; the trial Functions take them through ``state_noise``, ``output_noise`` and
+``state_ramp``.
 
 u(t) is held between the samples u_i at t_i = i dT (zero-order hold, or linear). Every sample
 interval is cut at the offsets tau mod dT and 2 tau mod dT, where the input jumps reappear through
@@ -21,7 +24,7 @@ The number of RK4 steps per sample interval (``substeps``) is chosen from the pl
 stated accuracy (``step_choice``, ``symilc.stepping``) unless given; a step that cannot be trusted makes
 the trial a failure that says why, and a state past ``StepPolicy.state_limit`` stops it as diverged.
 A plant too stiff for RK4 within ``StepPolicy.max_substeps`` takes the implicit Radau IIA step instead
-(``symilc.implicit``; the fixed build only), and every RK4 trial is re-checked at the states it visited
+(``symilc.implicit``; in both builds), and every RK4 trial is re-checked at the states it visited
 (``stepping.stability_along``): one that left RK4's stability region is refused, naming the time.
 
 A linear time-invariant plant whose f does not read x(t - tau) (or whose delay bounds are both 0) is not
@@ -42,10 +45,11 @@ Two builds of one trial, chosen automatically:
   as C++ with ``casadi_real`` a vector of doubles, chunks of lanes on every core; the C build on
   every core when no C++ compiler is found. Both use glibc's vector sin/cos/exp/log and no fused
   multiply-adds, so a trial gives bit-identical results alone or in a batch.
-- the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the two cut
-  nodes, the node buffer is sized for tau2; one compiled function serves a whole delay sweep
-  (CasADi's threaded ``map`` for batches). It runs for batches over more than 8 delays and
-  with ``build="sweep"`` (single calls over many delays).
+- the *sweep* build: tau is an input, the grid has ``substeps`` uniform steps plus the cut nodes
+  (and, for the implicit step, the graded steps' nodes after every cut, ``_sweep_trial``), the node
+  buffer is sized for tau2; one compiled function serves a whole delay sweep (CasADi's threaded
+  ``map`` for batches). It runs for batches over more than 8 delays and with ``build="sweep"``
+  (single calls over many delays).
 
 A delay shorter than one step reads from the step's own finished part, extrapolating the last
 node's cubic (both builds).
@@ -67,7 +71,9 @@ Contract for derived functions (sensitivities, Jacobians):
   differentiable by CasADi (``.forward(k)``, ``.reverse(k)``, ``.jacobian()``). Named inputs, in
   order: ``u`` (m x N+1, sample i in column i), ``x0`` (n), ``tau`` (1; only when ``delay`` is None,
   the sweep build), ``p`` (n_p), ``disturbances`` (1: adds w and v, 0: not), ``linear_hold`` (0 zoh,
-  1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1). Outputs ``x``
+  1 linear), ``state_noise`` (n x N+1, held per sample), ``output_noise`` (r x N+1), ``state_ramp``
+  (n x N+1: column i is the slope s_i of a forcing (t - t_i) s_i added to x' over interval i; the last column
+  is not used; read only when the plant declares a first-order-held known input). Outputs ``x``
   (n x N+1) and ``y`` (r x N+1). With a float ``delay`` the delay is fixed at build time (the fixed
   build) and the ``tau`` input is absent.
   For an ``exact_flow`` problem the fixed build is the exact flow (``substeps`` unused); ``delay=None``
@@ -96,6 +102,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from importlib import resources
@@ -105,7 +112,7 @@ import casadi as ca
 import numpy as np
 
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
-from symilc.errors import SymilcTypeError, SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError, SymilcWarning
 from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
 from symilc.problem import as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
@@ -196,7 +203,7 @@ class _Known:
     keys: dict
     choices: dict
     exact: bool | None = None
-    forcing: tuple | None = None   # the known inputs' (E r_i, F r_i), read-only
+    forcing: tuple | None = None   # the known inputs' (E r_i, F r_i, ramp_i), read-only
     nominal: np.ndarray | None = None  # the nominal parameters, read-only
     bounds: dict = field(default_factory=dict)   # state limit -> the state bound (``_bound``)
     rechecks: dict = field(default_factory=dict)   # id(choice) -> (choice, its ``_recheck_jacobians``)
@@ -273,7 +280,8 @@ _GENERATOR = _generator()
 def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: bool = True,
               method: ImplicitStep | None = None) -> str:
     """The cache key of a trial: a hash of the plant's expressions, of the code that writes the trial
-    (``_generator``) and of N, dT, T, the delay bounds, the history, ``substeps`` and the build (``delay`` None:
+    (``_generator``), of whether the trial reads ``state_ramp`` (a first-order-held known input, ``_ramped``) and
+    of N, dT, T, the delay bounds, the history, ``substeps`` and the build (``delay`` None:
     sweep; a number: fixed at that delay; a fixed build of an ``exact_flow`` problem depends on neither
     ``substeps`` nor the delay).
     ``horizon`` False leaves N and T out: the key of the fixed build's library, which serves every
@@ -294,7 +302,7 @@ def trial_key(problem, substeps: int = 6, delay: float | None = None, horizon: b
         model = ca.Function("model", [plant.t, plant.x, plant.x_tau, plant.p], exprs).serialize()
         build = "exact" if exact else ("sweep" if delay is None else f"fixed {options[1]!r}")
         parts = [_VERSION, _GENERATOR, ca.__version__, model, f"history {plant.history is not None}",
-                 *(["discrete"] if plant.discrete else []),
+                 *(["discrete"] if plant.discrete else []), *(["state ramp"] if _ramped(plant) else []),
                  *([f"N {problem.N!r}", f"T {problem.horizon!r}"] if horizon else []), f"dT {problem.sample_time!r}",
                  f"bounds {tuple(map(float, problem.delay_bounds))!r}", *([] if exact else [f"substeps {options[0]}"]),
                  build,
@@ -317,7 +325,7 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6,
         Sweep build: uniform RK4 steps per sample interval before the two cut nodes. Fixed build: the
         longest step is dT / substeps.
     method : ImplicitStep, optional
-        The implicit Radau IIA step so configured (``symilc.implicit``; fixed build only); default RK4.
+        The implicit Radau IIA step so configured (``symilc.implicit``; both builds); default RK4.
 
     Returns
     -------
@@ -330,30 +338,33 @@ def trial_function(problem, delay: float | None = None, substeps: int = 6,
             raise SymilcValueError("delay", "is None for a discrete-time plant", "give the delay: d = tau / dT samples")
         return _discrete_trial(p, p.check_delay(delay))
     if delay is None:
-        _sweep_only_rk4(method)
-        return _sweep_trial(p, int(substeps))
+        return _sweep_trial(p, int(substeps), method)
     return _fixed_trial(p, int(substeps), p.check_delay(delay), method)
 
 
-def _sweep_only_rk4(method: ImplicitStep | None) -> None:
-    if method is not None:
-        raise SymilcValueError("build", "is the sweep build, which has no implicit step",
-                               "use the fixed build (build='auto' or 'fixed'): one per delay")
+_FIXED_IN = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise", "state_ramp"]
+_SWEEP_IN = [*_FIXED_IN[:2], "tau", *_FIXED_IN[2:]]   # the trial Functions' inputs (the module docstring)
+
+
+def _ramped(plant) -> bool:
+    """Whether the plant declares a first-order-held known input that enters x' (its trials read ``state_ramp``)."""
+    holds = np.array([hold == "foh" for hold in plant.known_holds], dtype=bool)
+    return bool(holds.any() and np.any(plant.E[:, holds]))
 
 
 def _discrete_trial(problem, delay: float, estimate: bool = False) -> ca.Function:
     """A discrete-time plant's trial, the fixed build's signature: x_{i+1} = f(x_i, x_{i-d}, t_i) + B u_i
     + dist w + w_i with d = round(tau / dT), x_j = history(t_j) (default x_0) for j < 0; u is applied per
-    sample (``linear_hold`` has no meaning here and is ignored). ``estimate``: a third output of zeros (the
-    recursion has no integrator error) and an input ``decay`` it ignores, so every internal trial has one
-    signature."""
+    sample (``linear_hold`` has no meaning here and is ignored, and so is ``state_ramp``: a discrete plant's
+    known inputs are held). ``estimate``: a third output of zeros (the recursion has no integrator error) and an
+    input ``decay`` it ignores, so every internal trial has one signature."""
     plant, N, times, dT = problem.plant, problem.N, problem.timepts, problem.sample_time
     fn = plant.functions()
     n, m, r = plant.n, plant.m, plant.r
     d = int(round(delay / dT))
     U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
-    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    W, V, R = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1), ca.MX.sym("state_ramp", n, N + 1)
     past = None if plant.history is None else ca.Function("h", [plant.t, plant.p], [plant.history])
     xs = [X0]
     for i in range(N):
@@ -363,27 +374,33 @@ def _discrete_trial(problem, delay: float, estimate: bool = False) -> ca.Functio
                   + DD * fn.w(times[i], x, PP) + W[:, i])
     X_all = ca.horzcat(*xs)
     Y_all = fn.g.map(N + 1)(times[None, :], X_all, PP) + DD * fn.v.map(N + 1)(times[None, :], PP)
-    names = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"]
     if not estimate:
-        return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V], names, ["x", "y"])
-    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V, ca.MX.sym("decay")],
-                       [X_all, Y_all + V, ca.MX(1, N + 1)], [*names, "decay"], ["x", "y", "estimate"])
+        return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V, R], [X_all, Y_all + V], _FIXED_IN,
+                           ["x", "y"])
+    return ca.Function("symilc_trial_discrete", [U, X0, PP, DD, LL, W, V, R, ca.MX.sym("decay")],
+                       [X_all, Y_all + V, ca.MX(1, N + 1)], [*_FIXED_IN, "decay"], ["x", "y", "estimate"])
 
 
 def _check_substeps(substeps) -> None:
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise SymilcValueError("substeps", f"is {substeps!r}", "give a positive integer (RK4 steps per piece)")
 
-def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
-    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``; with ``estimate``
-    an input ``decay`` and a third output ``estimate`` (1 x N+1), the accumulated D of ``symilc.stepping`` at
-    every sample."""
+def _sweep_trial(problem, substeps: int, method: ImplicitStep | None = None, estimate: bool = False) -> ca.Function:
+    """The sweep build: tau an input, a step per sample interval, unrolled with ``mapaccum``; RK4, or with
+    ``method`` the implicit Radau IIA step (``_sweep_radau``), its steps graded after every cut over
+    ``method.levels`` halvings like the fixed build's (``fixed_grid``). With ``estimate`` an input ``decay`` and a
+    third output ``estimate`` (1 x N+1), RK4's accumulated D of ``symilc.stepping`` at every sample (0 for the
+    implicit step)."""
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
     jumps = plant.history is not None                  # a declared history may jump at t = 0 (see _fixed_layout)
     cuts = 3 if jumps else 2                           # cut nodes: k tau mod dT, k = 1 .. cuts
-    S = substeps + cuts                                # RK4 steps per sample interval
+    levels = 0 if method is None else method.levels
+    stages = (0.5, 1.0) if method is None else NODES   # where a step's stages read x(t - tau), as fractions of it
+    per = len(stages)
+    inserted = cuts + (cuts + 1) * levels              # nodes inserted into the uniform grid: cuts, graded steps
+    S = substeps + inserted                            # steps per sample interval
     L = int(np.ceil(problem.delay_bounds[1] / dT)) + 1  # buffered intervals, enough for tau <= tau2
     seg = 4 * n                                        # per step: x_a, x'_a, x_b, x'_b
     n_p = len(plant.parameters)
@@ -394,8 +411,11 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
     sigma = tau - dT * ca.floor(tau / dT)
     sigma = ca.if_else(sigma > dT * (1 - 1e-12), 0, sigma)
     starts = [k * dT / substeps for k in range(substeps)]
-    for k in range(1, cuts + 1):  # insert k sigma mod dT into the sorted step starts
-        node = k * sigma - dT * ca.floor(k * sigma / dT)
+    nodes = [k * sigma - dT * ca.floor(k * sigma / dT) for k in range(1, cuts + 1)]   # k sigma mod dT
+    # graded steps h / 2^levels, ..., h / 2 from every cut (0 and the nodes), a node past dT a step of length 0
+    grades = [dT / substeps * (2.0 ** (level - levels) - 2.0 ** -levels) for level in range(1, levels + 1)]
+    nodes += [ca.fmin(cut + g, dT) for cut in [0.0, *nodes] for g in grades]
+    for node in nodes:  # insert the nodes into the sorted step starts
         bounded = [-np.inf, *starts, np.inf]
         starts = [ca.fmax(bounded[k], ca.fmin(node, bounded[k + 1])) for k in range(len(starts) + 1)]
     lengths = [b - a for a, b in zip(starts, starts[1:] + [dT])]
@@ -405,32 +425,29 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
 
     tol = 1e-9 * dT
 
-    def lookup(s, newest: int, left: bool = False):
-        """Segment index, weight and length for x(t_i + s), using segments up to index ``newest``; a
-        point on a node from the segment starting there, or with ``left`` from the one ending there."""
-        m_int = ca.floor(s / dT)
-        within = s - m_int * dT
-        wrap = within > dT - tol
-        m_int, within = m_int + wrap, within - wrap * dT
-        j = ca.sum1(ca.lt(starts_v, within - tol) if left else ca.le(starts_v, within + tol)) - 1  # -1: the interval before
-        index = ca.fmin((L + m_int) * S + j, newest)
-        interval = ca.floor(index / S)
-        jj = index - interval * S
-        pick = ca.vertcat(*[ca.eq(jj, k) for k in range(S)])
-        start = (interval - L) * dT + ca.dot(pick, starts_v)
-        length = ca.dot(pick, lengths_v)
-        theta = ca.if_else(length > 1e-14 * dT, (s - start) / ca.fmax(length, 1e-300), 0)
-        return index, theta, length
+    # one Function finds every lookup's segment (mapped over them: the setup grows with S, not with S^2)
+    s, newest, left = ca.SX.sym("s"), ca.SX.sym("newest"), ca.SX.sym("left")
+    at, span = ca.SX.sym("starts", S), ca.SX.sym("lengths", S)
+    m_int = ca.floor(s / dT)
+    within = s - m_int * dT
+    wrap = within > dT - tol
+    m_int, within = m_int + wrap, within - wrap * dT
+    j = ca.sum1(ca.if_else(left, ca.lt(at, within - tol), ca.le(at, within + tol))) - 1  # -1: the interval before
+    index = ca.fmin((L + m_int) * S + j, newest)
+    interval = ca.floor(index / S)
+    jj = index - interval * S
+    pick = ca.vertcat(*[ca.eq(jj, k) for k in range(S)])
+    length = ca.dot(pick, span)
+    theta = ca.if_else(length > 1e-14 * dT, (s - ((interval - L) * dT + ca.dot(pick, at))) / ca.fmax(length, 1e-300), 0)
+    # x(t_i + s) from segments up to index ``newest``; a point on a node from the segment starting there, or
+    # with ``left`` from the one ending there
+    locate = ca.Function("locate", [s, newest, left, at, span], [index, theta, length])
 
-    table = [lookup(-tau, L * S - 1)]                 # the interval start, before any new step
-    for j in range(S):
-        table.append(lookup(starts[j] + 0.5 * lengths[j] - tau, L * S + j - 1))
-        table.append(lookup(starts[j] + lengths[j] - tau, L * S + j - 1, left=True))
-    if jumps:  # the first stage of steps 1 .. S-1 reads from the right of a node
-        table += [lookup(starts[j] - tau, L * S + j - 1) for j in range(1, S)]
-    index_v = ca.vertcat(*[e[0] for e in table])
-    theta_v = ca.vertcat(*[e[1] for e in table])
-    hseg_v = ca.vertcat(*[e[2] for e in table])
+    table = [(-tau, L * S - 1, False)]                # the interval start, before any new step
+    for j in range(S):                                # step j's stage q: entry 1 + per j + q; its end from the left
+        table += [(starts[j] + c * lengths[j] - tau, L * S + j - 1, c == 1) for c in stages]
+    if jumps and method is None:  # RK4's first stage of steps 1 .. S-1 reads from the right of a node
+        table += [(starts[j] - tau, L * S + j - 1, False) for j in range(1, S)]
 
     # history buffer: the L intervals before t = 0
     x0 = ca.SX.sym("x0", n)
@@ -450,9 +467,18 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
             b = a + lengths[j]
             history += [hist(a), hist_dot(a), hist(b), hist_dot(b)]
     n_look = len(table)
-    gather_v = ca.vertcat(*[ca.fmin(index_v[k], L * S - 1) * seg + c for k in range(n_look) for c in range(seg)])
-    setup = ca.Function("setup", [tau, x0, p_sym, decay], [index_v, theta_v, hseg_v, starts_v, lengths_v, weights_v,
-                                                           ca.vertcat(*history), gather_v])
+    grid = ca.Function("grid", [tau, x0, p_sym, decay], [starts_v, lengths_v, ca.vertcat(*[e[0] for e in table]),
+                                                         ca.vertcat(*history), weights_v])
+    tau_m, x0_m, p_m, decay_m = ca.MX.sym("tau"), ca.MX.sym("x0", n), ca.MX.sym("p", n_p), ca.MX.sym("decay")
+    starts_m, lengths_m, s_m, history_m, weights_m = grid(tau_m, x0_m, p_m, decay_m)
+    index_v, theta_v, hseg_v = (a.T for a in locate.map(n_look)(s_m.T, ca.DM([[e[1] for e in table]]),
+                                                                ca.DM([[float(e[2]) for e in table]]),
+                                                                starts_m, lengths_m))
+    # the buffer entries each lookup gathers: lookup k's segment, seg numbers from fmin(index, L S - 1) seg
+    gather_v = ca.vec(ca.repmat((ca.fmin(index_v, L * S - 1) * seg).T, seg, 1) + ca.repmat(ca.DM(range(seg)), 1, n_look))
+    at_zero = [] if method is None else [tau_m == 0]   # the implicit step iterates x(t - tau) at tau = 0
+    setup = ca.Function("setup", [tau_m, x0_m, p_m, decay_m], [index_v, theta_v, hseg_v, starts_m, lengths_m,
+                                                                weights_m, history_m, gather_v, *at_zero])
 
     # --- one sample interval: S RK4 steps as one SX Function ---------------------------------------
     # Lookups into the buffer are gathered (one parametric read per interval) before the step; a
@@ -460,7 +486,8 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
     X = ca.SX.sym("x", n)
     G = ca.SX.sym("gathered", seg, n_look)
     u_i, u_next = ca.SX.sym("u_i", m), ca.SX.sym("u_next", m)
-    t_i, w_i = ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
+    t_i, w_i, ramp_i = ca.SX.sym("t_i"), ca.SX.sym("w_i", n), ca.SX.sym("ramp_i", n)
+    ramped = _ramped(plant)
     idx, th, hs = ca.SX.sym("idx", n_look), ca.SX.sym("theta", n_look), ca.SX.sym("hseg", n_look)
     st, ln, wt = ca.SX.sym("starts", S), ca.SX.sym("lengths", S), ca.SX.sym("weights", S)
     P, dist, lin = ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
@@ -476,46 +503,64 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
     def delayed(k, finished, latest):
         """x(t_i + offset - tau) for lookup k, whose offset is at most ``latest``.
 
-        Step c starts at or after (c - cuts) dT / substeps, so a lookup can land in it only when
-        (c - cuts) dT / substeps <= latest - tau1; the other finished steps need no test.
+        Step c starts at or after max(0, c - inserted) dT / substeps, so a lookup can land in it only when
+        max(0, c - inserted) dT / substeps <= latest - tau1 (never when tau1 > latest); the other finished
+        steps need no test.
         """
         data = G[:, k]
         for c, segment in enumerate(finished):  # idx == L S + c: the c-th finished step of this interval
-            if (c - cuts) * dT / substeps <= latest - tau_min + 1e-12 * dT:
+            if max(0, c - inserted) * dT / substeps <= latest - tau_min + 1e-12 * dT:
                 data = ca.if_else(ca.eq(idx[k], L * S + c), segment, data)
         return hermite(data, k)
 
     def time_terms(offset):
         t_ = t_i + offset
-        return t_, u_i + lin * (offset / dT) * (u_next - u_i)
+        return t_, u_i + lin * (offset / dT) * (u_next - u_i), w_i + offset * ramp_i if ramped else w_i
 
     def F(terms, x, xt):
-        t_, u_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
-        return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_i
+        t_, u_, w_ = terms   # B(x, t) u: B may depend on the state (cse folds a time-only B per stage time)
+        return fn.f(t_, x, xt, P) + ca.mtimes(fn.B(t_, x, P), u_) + dist * fn.w(t_, x, P) + w_
 
-    x = X
-    d = F(time_terms(0), x, delayed(0, [], 0.0))
-    finished = []
-    errors, scale = [], relative_scale(X)
-    for j in range(S):
-        a, h = st[j], ln[j]
-        mid, end = time_terms(a + h / 2), time_terms(a + h)
-        latest = min(j + 1, substeps) * dT / substeps  # step j ends at or before this offset
-        xt_mid, xt_end = delayed(1 + 2 * j, finished, latest), delayed(2 + 2 * j, finished, latest)
-        k1 = d
-        k2 = F(mid, x + h / 2 * k1, xt_mid)
-        k3 = F(mid, x + h / 2 * k2, xt_mid)
-        k4 = F(end, x + h * k3, xt_end)
-        x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
-        errors.append(embedded_estimate(wt[j], k4, d_new, scale))
-        finished.append(ca.vertcat(x, d, x_new, d_new))
-        x, d = x_new, d_new
-        if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
-            d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
+    zero = [] if method is None else [ca.SX.sym("zero")]   # tau = 0 (the implicit step only)
+    errors = []   # RK4's error estimates of the interval's steps (``embedded_estimate``); none for the implicit step
+    if method is None:
+        x = X
+        d = F(time_terms(0), x, delayed(0, [], 0.0))
+        finished = []
+        scale = relative_scale(X)
+        for j in range(S):
+            a, h = st[j], ln[j]
+            mid, end = time_terms(a + h / 2), time_terms(a + h)
+            latest = min(j + 1, substeps) * dT / substeps  # step j ends at or before this offset
+            xt_mid, xt_end = delayed(1 + 2 * j, finished, latest), delayed(2 + 2 * j, finished, latest)
+            k1 = d
+            k2 = F(mid, x + h / 2 * k1, xt_mid)
+            k3 = F(mid, x + h / 2 * k2, xt_mid)
+            k4 = F(end, x + h * k3, xt_end)
+            x_new = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            d_new = F(end, x_new, xt_end)   # x' at the step's end: u still from this interval
+            errors.append(embedded_estimate(wt[j], k4, d_new, scale))
+            finished.append(ca.vertcat(x, d, x_new, d_new))
+            x, d = x_new, d_new
+            if jumps and j + 1 < S:         # the next step's first stage, from the right of a node
+                d = F(end, x_new, delayed(2 * S + 1 + j, finished, latest))
+    else:
+        def stage_rhs(q, state, a, h, xt):
+            """x' at stage q (-1: the start) of the step from offset a of length h, the delayed state xt there; at
+            tau = 0 the delayed state is the stage's own, inside Newton, as in the fixed build."""
+            return F(time_terms(a if q < 0 else a + NODES[q] * h), state, ca.if_else(zero[0], state, xt))
+
+        def looked_up(j, done):
+            """x(t - tau) at step j's start (from the left, like the previous step's end) and at its stages."""
+            latest = min(j + 1, substeps) * dT / substeps
+            return [delayed(k, done, latest) for k in (per * j, *range(1 + per * j, 1 + per * (j + 1)))]
+
+        x, finished = _sweep_radau(X, [st[j] for j in range(S)], [ln[j] for j in range(S)], stage_rhs, looked_up,
+                                   [u_i, u_next, t_i, w_i, P, dist, lin, ramp_i, *zero], method)
     # k2, k3 and k4, x' share their times and lookups
     outputs = ca.cse([x, ca.vertcat(*finished), interval_estimate(errors)])
-    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, wt, P, dist, lin], outputs)
+    interval = ca.Function("interval", [X, G, u_i, u_next, t_i, w_i, idx, th, hs, st, ln, wt, P, dist, lin, ramp_i,
+                                        *zero], outputs)
 
     # the step of the unrolled trial: gather, integrate, shift the buffer, accumulate the error estimate
     Xm, buf, total, decay = ca.MX.sym("x", n), ca.MX.sym("buf", L * S * seg), ca.MX.sym("estimate"), ca.MX.sym("decay")
@@ -529,24 +574,49 @@ def _sweep_trial(problem, substeps: int, estimate: bool = False) -> ca.Function:
     U = ca.MX.sym("u", m, N + 1)
     X0, TAU, PP = ca.MX.sym("x0", n), ca.MX.sym("tau"), ca.MX.sym("p", n_p)
     DIST, LIN = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
-    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    W, V, R = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1), ca.MX.sym("state_ramp", n, N + 1)
     DECAY = ca.MX.sym("decay") if estimate else ca.MX(ca.DM(1.0))
-    idx0, th0, hs0, st0, ln0, wt0, hist0, gather0 = setup(TAU, X0, PP, DECAY)
+    idx0, th0, hs0, st0, ln0, wt0, hist0, gather0, *zero0 = setup(TAU, X0, PP, DECAY)
     times = ca.DM(problem.timepts).T
     trial = step.mapaccum("trial", N, 3, {"base": N})
-    _, _, sums, xs = trial(X0, hist0, 0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0,
-                           st0, ln0, wt0, PP, DIST, LIN, DECAY)
+    _, _, sums, xs = trial(X0, hist0, 0, U[:, :N], U[:, 1:], times[:, :N], W[:, :N], gather0, idx0, th0, hs0, st0,
+                           ln0, wt0, PP, DIST, LIN, R[:, :N], *zero0, DECAY)
     X_all = ca.horzcat(X0, xs)
     tt, xx, pp, dd = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("p", n_p), ca.SX.sym("d")
     output = ca.Function("output", [tt, xx, pp, dd], [fn.g(tt, xx, pp) + dd * fn.v(tt, pp)]).map(N + 1)
     Y_all = output(times, X_all, PP, DIST) + V
     if not estimate:
-        return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V], [X_all, Y_all],
-                           ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise"],
-                           ["x", "y"])
-    return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V, DECAY], [X_all, Y_all, ca.horzcat(0, sums)],
-                       ["u", "x0", "tau", "p", "disturbances", "linear_hold", "state_noise", "output_noise", "decay"],
-                       ["x", "y", "estimate"])
+        return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V, R], [X_all, Y_all], _SWEEP_IN, ["x", "y"])
+    return ca.Function("symilc_trial", [U, X0, TAU, PP, DIST, LIN, W, V, R, DECAY], [X_all, Y_all, ca.horzcat(0, sums)],
+                       [*_SWEEP_IN, "decay"], ["x", "y", "estimate"])
+
+
+def _sweep_radau(x: ca.SX, starts: list, lengths: list, rhs, looked_up, inputs: list,
+                 method: ImplicitStep) -> tuple[ca.SX, list[ca.SX]]:
+    """One sample interval of the sweep build with the implicit Radau IIA step (``implicit.radau_step``), from
+    the state ``x``: per step (``starts``, ``lengths``: SX, they move with tau, and a length is 0 where two nodes
+    coincide) the Jacobian of x' at the step's start and the simplified Newton iterations of ``method``, as in
+    the fixed build.
+
+    ``rhs(q, state, a, h, x_tau)`` is x' at stage q (-1: the step's start) of the step from offset a of length h,
+    with the delayed state x_tau there; ``looked_up(j, finished)`` the delayed states at step j's start and
+    stages, read from ``finished`` (this interval's finished steps) or the buffer; ``inputs`` the interval's
+    other symbols ``rhs`` reads. The step is one Function called S times (never inlined: the interval's C
+    grows with S by a call, not by a step). Returns the end state and the steps' segments (x, x' at both ends:
+    the collocation polynomial's); a step whose Newton iteration did not converge makes the end state +inf."""
+    n = x.numel()
+    state, a, h = ca.SX.sym("x", n), ca.SX.sym("a"), ca.SX.sym("h")
+    looks = [ca.SX.sym(f"x_tau_{q}", n) for q in range(len(NODES) + 1)]   # at the start and the stages
+    z = ca.SX.sym("z", n)
+    J = ca.substitute(ca.jacobian(rhs(-1, z, a, h, looks[0]), z), z, state)
+    out = radau_step(lambda q, s: rhs(q, s, a, h, looks[q + 1]), J, state, h, method.iterations, method.accuracy)
+    step = ca.Function("symilc_radau_step", [state, a, h, *looks, *inputs], list(out), {"never_inline": True})
+    finished: list[ca.SX] = []
+    for j, (start, length) in enumerate(zip(starts, lengths)):
+        x_new, d_a, d_b = step(x, start, length, *looked_up(j, finished), *inputs)
+        finished.append(ca.vertcat(x, d_a, x_new, d_b))
+        x = x_new
+    return x, finished
 
 
 # --- the fixed build: tau a number, the grid balanced, lookups and time-only terms constant -------
@@ -684,6 +754,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
     prev = [ca.SX.sym(f"interval_minus_{lag}", 4 * n, S) for lag in range(1, lags + 1)]
     TAB, P, DIST, LIN = ca.SX.sym("table", rows), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
+    RAMP, ramped = ca.SX.sym("ramp", n), _ramped(plant)
     finished: list[ca.SX] = []
     lookups: dict[int, ca.SX] = {}
 
@@ -700,10 +771,12 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
     forcing: dict[int, ca.SX] = {}
 
     def rhs(k, x, look=None):
-        """x' at stage time k: f + (B u + dist w + w_i), the bracket once per stage time when w is a table;
-        the delayed state from lookup ``look`` (default: the stage time's own)."""
+        """x' at stage time k: f + (B u + dist w + w_i + off ramp_i), the bracket once per stage time when w is a
+        table (off: the stage's offset in the interval); the delayed state from lookup ``look`` (default: the
+        stage time's own)."""
         look = k if look is None else look
         t, off, row = T + offsets[k], offsets[k], 0
+        W = W_i + off * RAMP if ramped and off > 0 else W_i
         if table_B:
             B = ca.reshape(TAB[k * n * m:(k + 1) * n * m], n, m)
             row = len(offsets) * n * m
@@ -711,11 +784,11 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
             B = fn.B(t, x, P)   # a state-dependent B(x, t) (or one with parameters) at the stage's state
         u = U0 + LIN * (off / dT) * (U1 - U0) if off > 0 else U0
         if not table_w:
-            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W_i)
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * fn.w(t, x, P) + W)
         if plant.state_dependent_B:   # B u changes with the stage's state: no bracket to share
-            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i)
+            return fn.f(t, x, delayed(look, x), P) + (ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W)
         if k not in forcing:
-            forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W_i
+            forcing[k] = ca.mtimes(B, u) + DIST * TAB[row + k * n:row + (k + 1) * n] + W
         return fn.f(t, x, delayed(look, x), P) + forcing[k]
 
     x = X
@@ -745,7 +818,7 @@ def _fixed_parts(problem, substeps: int, delay: float, method: ImplicitStep | No
                                          method.iterations, method.accuracy)
             finished.append(ca.vertcat(x, d_a, x_new, d_b))
             x = x_new
-    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, weights],
+    interval = ca.Function("symilc_interval", [X, *prev, U0, U1, TAB, T, W_i, P, DIST, LIN, weights, RAMP],
                            [ca.densify(o) for o in ca.cse([x, ca.horzcat(*finished), interval_estimate(estimates)])])
 
     # segments [x(a), x'(a), x(b), x'(b)] of the intervals before t = 0
@@ -807,25 +880,26 @@ def _flow_matrices(A: ca.SX, dT: float, squarings: int, degree: int = 12) -> tup
 def _exact_parts(problem) -> _FixedParts:
     """The fixed build of an ``exact_flow`` problem: one step per sample interval, the exact flow
     x_{i+1} = Phi x_i + Gamma_0 c_0 + Gamma_1 c_1 of x' = A x + c_0 + c_1 s (c_0 = f(0) + B u_i + dist w + w_i,
-    c_1 = lin B (u_{i+1} - u_i) / dT), with Phi, Gamma_0, Gamma_1 computed once per trial from the parameters
-    (``symilc_prepare``; the squarings are chosen so that ||A dT|| / 2^s <= 1/8 on the parameter box's
-    corners). The segment [x_i, x'_i, x_{i+1}, x'_{i+1}] keeps the build's shape (no lookup reads it)."""
+    c_1 = lin B (u_{i+1} - u_i) / dT + ramp_i: the linear hold of u and the first-order-held known inputs), with
+    Phi, Gamma_0, Gamma_1 computed once per trial from the parameters (``symilc_prepare``; the squarings are chosen
+    so that ||A dT|| / 2^s <= 1/8 on the parameter box's corners). The segment [x_i, x'_i, x_{i+1}, x'_{i+1}]
+    keeps the build's shape (no lookup reads it)."""
     plant = problem.plant
     n, m, n_p, dT = plant.n, plant.m, len(plant.parameters), problem.sample_time
     fn = plant.functions()
     X, U0, U1, T, W_i = ca.SX.sym("x", n), ca.SX.sym("u_i", m), ca.SX.sym("u_next", m), ca.SX.sym("t_i"), ca.SX.sym("w_i", n)
     prev = ca.SX.sym("interval_minus_1", 4 * n, 1)
     TAB, P, DIST, LIN = ca.SX.sym("table", 0), ca.SX.sym("p", n_p), ca.SX.sym("dist"), ca.SX.sym("lin")
-    K = ca.SX.sym("constants", 3 * n * n)
+    K, RAMP = ca.SX.sym("constants", 3 * n * n), ca.SX.sym("ramp", n)
     zero = ca.DM.zeros(n)
     A = ca.jacobian(fn.f(0, X, X, P), X)   # x(t - tau) = x where f reads it at all (delay bounds 0)
     B = fn.B(0, zero, P)
     c0 = fn.f(0, zero, zero, P) + ca.mtimes(B, U0) + DIST * fn.w(0, zero, P) + W_i
-    c1 = LIN / dT * ca.mtimes(B, U1 - U0)
+    c1 = LIN / dT * ca.mtimes(B, U1 - U0) + (RAMP if _ramped(plant) else 0)
     phi, g0, g1 = (ca.reshape(K[k * n * n:(k + 1) * n * n], n, n) for k in range(3))
     x_new = ca.mtimes(phi, X) + ca.mtimes(g0, c0) + ca.mtimes(g1, c1)
     segment = ca.vertcat(X, ca.mtimes(A, X) + c0, x_new, ca.mtimes(A, x_new) + c0 + dT * c1)
-    interval = ca.Function("symilc_interval", [X, prev, U0, U1, TAB, T, W_i, P, DIST, LIN, K],
+    interval = ca.Function("symilc_interval", [X, prev, U0, U1, TAB, T, W_i, P, DIST, LIN, K, RAMP],
                            [ca.densify(x_new), ca.densify(segment), ca.SX(1, 1)])   # exact: no error estimate
     norm = max(float(np.abs(np.array(ca.Function("A", [P], [A])(corner))).sum(axis=0).max())
                for corner in _parameter_corners(plant)) * dT
@@ -885,7 +959,7 @@ class _FixedParts:
     """The fixed build in pieces: the interval step, the history segments, one sample's output."""
 
     interval: ca.Function  # (x, segments of the intervals i-1..i-lags, u_i, u_next, table_i, t_i, w_i, p, dist, lin,
-                           #  constants) -> (x_{i+1}, the interval's segments, its error estimate)
+                           #  constants, ramp_i) -> (x_{i+1}, the interval's segments, its error estimate)
     history: ca.Function   # (x0, p) -> the segments of the intervals -1..-lags
     prepare: ca.Function   # (p, decay) -> the interval's constants, once per trial (the exact flow's matrices; RK4:
                            #  the weights of its steps' error estimates)
@@ -909,7 +983,7 @@ def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | No
     n, m, r = plant.n, plant.m, plant.r
     U, X0, PP = ca.MX.sym("u", m, N + 1), ca.MX.sym("x0", n), ca.MX.sym("p", len(plant.parameters))
     DD, LL = ca.MX.sym("disturbances"), ca.MX.sym("linear_hold")
-    W, V = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1)
+    W, V, R = ca.MX.sym("state_noise", n, N + 1), ca.MX.sym("output_noise", r, N + 1), ca.MX.sym("state_ramp", n, N + 1)
     history = parts.history.call([X0, PP])
     DECAY = ca.MX.sym("decay")
     constants = parts.prepare(PP, DECAY if estimate else 1.0)
@@ -918,18 +992,17 @@ def _fixed_trial(problem, substeps: int, delay: float, method: ImplicitStep | No
     for i in range(N):
         back = [done[i - lag] if i >= lag else history[lag - i - 1] for lag in range(1, parts.lags + 1)]
         x, segment, part = parts.interval(x, *back, U[:, i], U[:, i + 1], table[i], times[i], W[:, i], PP, DD, LL,
-                                          constants)
+                                          constants, R[:, i])
         done.append(segment)
         xs.append(x)
         if estimate:
             sums.append(DECAY * sums[-1] + part)
     X_all = ca.horzcat(*xs)
     Y_all = parts.output.map(N + 1)(X_all, times[None, :], parts.v_term.map(N + 1)(times[None, :]), PP, DD)
-    names = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "output_noise"]
     if not estimate:
-        return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V], [X_all, Y_all + V], names, ["x", "y"])
-    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V, DECAY], [X_all, Y_all + V, ca.horzcat(*sums)],
-                       [*names, "decay"], ["x", "y", "estimate"])
+        return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V, R], [X_all, Y_all + V], _FIXED_IN, ["x", "y"])
+    return ca.Function("symilc_trial_fixed", [U, X0, PP, DD, LL, W, V, R, DECAY], [X_all, Y_all + V, ca.horzcat(*sums)],
+                       [*_FIXED_IN, "decay"], ["x", "y", "estimate"])
 
 
 # --- compiling, on disk ------------------------------------------------------------------------------
@@ -1017,8 +1090,10 @@ def _fixed_source(problem, parts: _FixedParts, derivatives: bool = False) -> str
     return code + "\n" + driver
 
 
-def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("-lm",)) -> bool:
-    """``code`` compiled to ``library``, atomically (a concurrent build never sees a half-written file)."""
+def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("-lm",),
+                    instead: str = "the trial runs on CasADi's virtual machine (slower)") -> bool:
+    """``code`` compiled to ``library``, atomically (a concurrent build never sees a half-written file); when the
+    compiler fails, a SymilcWarning with its first error line and what runs ``instead``, and False."""
     with build_folder(library.parent) as tmp:
         source = tmp / ("trial.cpp" if compiler == _compiler(cxx=True) else "trial.c")
         source.write_text(code)
@@ -1026,9 +1101,28 @@ def _compile_source(code: str, library: Path, compiler: str, flags, libraries=("
         result = subprocess.run([compiler, *flags, "-o", str(built), str(source), *libraries],
                                 capture_output=True, text=True)
         if result.returncode != 0:
+            said = next((line for line in result.stderr.splitlines() if "error" in line),
+                        result.stderr.strip().splitlines()[-1] if result.stderr.strip() else f"exit {result.returncode}")
+            warnings.warn(f"the compiler {compiler} failed on a trial ({said.strip()[:200]}); {instead}; results "
+                          "may differ from a compiled trial's in the last digits", SymilcWarning, stacklevel=2)
             return False
         store_file(built, library)   # its hash recorded: only this library is ever loaded from there
     return True
+
+
+_MVEC: dict[str, bool] = {}
+
+
+def _has_mvec(compiler: str) -> bool:
+    """Whether ``compiler`` links glibc's vector math library (libmvec): probed once per compiler, so that a
+    compile failing for another reason (no memory, a full disk) never silently gives a build without it."""
+    if compiler not in _MVEC:
+        with tempfile.TemporaryDirectory(prefix="symilc-mvec-") as tmp:
+            source = Path(tmp) / "probe.c"
+            source.write_text("int main(void) { return 0; }\n")
+            _MVEC[compiler] = subprocess.run([compiler, str(source), "-o", str(Path(tmp) / "probe"), "-lmvec", "-lm"],
+                                             capture_output=True).returncode == 0
+    return _MVEC[compiler]
 
 
 def _template(name: str) -> str:
@@ -1037,11 +1131,14 @@ def _template(name: str) -> str:
 
 def _compile_fixed(code: str, library: Path, compiler: str, lanes: bool) -> bool:
     """The fixed build's C (``_fixed_source``) compiled as C, or with ``lanes`` as C++ in SIMD lanes;
-    both with glibc's vector math, else (no libmvec) both without it."""
+    both with glibc's vector math where the machine has it (``_has_mvec``), else both without it."""
     prelude = _template("vector_math.h") + (_template("simd_lanes.hpp") + _as_lanes(code) if lanes
                                              else _template("scalar_math.h") + code)
-    return (_compile_source(prelude, library, compiler, _FLAGS, ("-lmvec", "-lm", "-pthread"))
-            or _compile_source(prelude, library, compiler, (*_FLAGS, "-DSYMILC_NO_MVEC"), ("-lm", "-pthread")))
+    instead = ("the batch runs the C build on every core" if lanes
+               else "the trial runs on CasADi's virtual machine (slower)")
+    if _has_mvec(compiler):
+        return _compile_source(prelude, library, compiler, _FLAGS, ("-lmvec", "-lm", "-pthread"), instead)
+    return _compile_source(prelude, library, compiler, (*_FLAGS, "-DSYMILC_NO_MVEC"), ("-lm", "-pthread"), instead)
 
 
 def _as_lanes(code: str) -> str:
@@ -1189,7 +1286,7 @@ def _library(problem, substeps: int, delay: float | None, compiler: str, derivat
     """The library file of a build: the sweep build's per horizon, the fixed build's (with or without
     its derivatives, RK4 or the implicit ``method``) for every horizon."""
     if delay is None:
-        key = trial_key(problem, substeps, None)
+        key = trial_key(problem, substeps, None, method=method)
         return cache_dir() / f"symilc_trial_{_library_key(key, compiler, _SWEEP_FLAGS)}.so"
     key = trial_key(problem, substeps, delay, horizon=False, method=method)
     name = "symilc_fixed_derivatives" if derivatives else "symilc_fixed"
@@ -1223,12 +1320,11 @@ def _load_trial(problem, substeps: int, delay: float | None, key: str, compiler:
                 method: ImplicitStep | None = None):
     if problem.plant.discrete:   # a recursion of N steps: CasADi's VM, no compiled build
         return CompiledTrial(_discrete_trial(problem, problem.delay if delay is None else delay, True), False)
-    library = None if compiler is None else _library(problem, substeps, delay, compiler)
+    library = None if compiler is None else _library(problem, substeps, delay, compiler, method=method)
     if delay is None:
-        _sweep_only_rk4(method)
         if library is not None and trusted(library):
             return CompiledTrial(ca.external("symilc_trial", str(library)), True)
-        function = _sweep_trial(problem, substeps, estimate=True)
+        function = _sweep_trial(problem, substeps, method, estimate=True)
         compiled = compile_function(function, flags=_SWEEP_FLAGS, key=key)
         return CompiledTrial(function, False) if compiled is None else CompiledTrial(compiled, True)
     return (None if compiler is None else _load_fixed(problem, substeps, delay, compiler, method=method)) or \
@@ -1276,11 +1372,9 @@ def fixed_derivatives(problem, substeps: int, delay: float, method: ImplicitStep
 def _trial_for(problem, substeps: int, tau: float, build: str,
                method: ImplicitStep | None = None) -> tuple[CompiledTrial | FixedTrial, bool]:
     """The trial one call at delay ``tau`` runs on, and whether it is the fixed build ("auto": fixed; an
-    ``exact_flow`` problem always); ``build`` checked by the caller; the implicit ``method`` has only the
-    fixed build."""
+    ``exact_flow`` problem always); ``build`` checked by the caller; RK4, or the implicit ``method``."""
     if build == "sweep" and not problem.plant.discrete and not exact_flow(problem):
-        _sweep_only_rk4(method)
-        return _compiled_trial(problem, substeps, None), False
+        return _compiled_trial(problem, substeps, None, method=method), False
     return _compiled_trial(problem, substeps, tau, method=method), True
 
 
@@ -1583,11 +1677,11 @@ def _nominal(p) -> np.ndarray:
     return entry.nominal
 
 
-def _known_forcing(p) -> tuple[np.ndarray, np.ndarray]:
-    """``p.known_forcing``, read-only, computed once per problem."""
+def _known_forcing(p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``p.known_forcing`` and ``p.known_ramp``, read-only, computed once per problem."""
     entry = _known(p)
     if entry.forcing is None:
-        forcing = tuple(np.ascontiguousarray(a, dtype=float) for a in p.known_forcing)
+        forcing = tuple(np.ascontiguousarray(a, dtype=float) for a in (*p.known_forcing, p.known_ramp))
         for a in forcing:
             a.flags.writeable = False
         entry.forcing = forcing
@@ -1640,13 +1734,16 @@ def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lea
                            "give samples of shape {shape}", lead)
     output_noise = _samples(output_noise, _zeros((n_s, plant.r)), "output_noise", (n_s, plant.r),
                             "give samples of shape {shape}", lead)
-    if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i
+    ramp = (_zeros((n_s, plant.n)), False)
+    if plant.known_count:   # the known inputs: E r_i held over the interval like w_i, F r_i added to y_i, the ramp
+        *levels, slope = _known_forcing(p)
         state_noise, output_noise = ((forcing if given is None else noise + forcing, per_trial)
                                      for given, (noise, per_trial), forcing
-                                     in zip((given_state, given_output), (state_noise, output_noise),
-                                            _known_forcing(p), strict=True))
+                                     in zip((given_state, given_output), (state_noise, output_noise), levels,
+                                            strict=True))
+        ramp = (slope, False)
     flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
-    return [u, x0, params, *flags, state_noise, output_noise]
+    return [u, x0, params, *flags, state_noise, output_noise, ramp]
 
 
 class TrialSimulator:
@@ -1685,7 +1782,7 @@ class TrialSimulator:
     @property
     def compiled(self) -> bool:
         """Whether the sweep build (an ``exact_flow`` problem's one build) runs as compiled C (False: the CasADi VM)."""
-        return _trial_for(self.problem, self.substeps, self.problem.delay, "sweep")[0].compiled
+        return _trial_for(self.problem, self.substeps, self.problem.delay, "sweep", self.method)[0].compiled
 
     def _common(self, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
         return _inputs(self.problem, u, x0, params, disturbances, hold, state_noise, output_noise, lead)
@@ -1828,11 +1925,8 @@ class TrialSimulator:
         x_all = np.empty((K, p.N + 1, plant.n))
         y_all = np.empty((K, p.N + 1, plant.r))
         sums = np.empty((K, p.N + 1))
-        if build == "sweep":
-            _sweep_only_rk4(self.method)
         exact = exact_flow(p)   # the trial does not depend on tau: one build for every delay
-        if exact or build == "fixed" or plant.discrete or self.method is not None or \
-                (build == "auto" and distinct.size <= _BATCH_DELAYS):
+        if exact or build == "fixed" or plant.discrete or (build == "auto" and distinct.size <= _BATCH_DELAYS):
             groups = ([(distinct[0], slice(None))] if exact or distinct.size == 1
                       else [(tau, np.flatnonzero(taus == tau)) for tau in distinct])
             for tau, rows in groups:  # one fixed build per delay
@@ -1847,7 +1941,7 @@ class TrialSimulator:
                     x_all[rows], y_all[rows], sums[rows] = outs
         else:
             delays = np.ascontiguousarray(taus, dtype=float).reshape(K, 1)
-            _compiled_trial(p, self.substeps, None).call_batch(
+            _compiled_trial(p, self.substeps, None, method=self.method).call_batch(
                 K, [*args[:2], delays, *args[2:], self.decay], [*per_trial[:2], True, *per_trial[2:], False],
                 (x_all, y_all, sums), simd)
         estimates = None if self.calibration is None else trial_errors(self.calibration, sums)
@@ -1955,6 +2049,9 @@ def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float
     state = x[i]
     if not np.all(np.isfinite(state)):
         what = f"the state turned non-finite ({_fmt_vec(state)})"
+        if choice.implicit:   # ``implicit.radau_step`` sets an unconverged step's state to +inf
+            what += (f"; the implicit step's Newton iteration did not converge within {choice.policy.newton_iterations} "
+                     "iterations there, or the state overflowed: raise newton_iterations or the substeps")
     else:
         j = int(np.argmax(np.abs(state) / bound))
         declared = p.plant.state_bound is not None and p.plant.state_bound[j] <= limit

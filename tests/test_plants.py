@@ -125,6 +125,9 @@ def test_paper_law_refused_for_relative_degree_two_naming_the_laws_that_apply(ca
     assert "relative degree y_1: 2" in out["verdict"] and "noilc" in out["verdict"] and "gradient" in out["verdict"]
     assert {"condition": "(7)", "stated": "no"}.items() <= next(c for c in out["not_stated"]
                                                               if c["condition"] == "(7)").items()
+    assert out["laws_that_apply"] == ["noilc", "newton", "gradient"]
+    assert main(["verify", "relative_degree_two"]) == 1   # the next step: a law that applies, by name
+    assert "next: symilc verify relative_degree_two --law noilc" in capsys.readouterr().out
 
 
 def test_nonlinear_relative_degree_two_verdict_and_rate_agree_with_a_30_iteration_run():
@@ -199,7 +202,7 @@ def test_known_inputs_in_trial_files_and_never_learned(tmp_path):
                        known_inputs={"r": np.linspace(0, 1, 21)})
     path = write_trial(tmp_path / "trial_1.csv", p, p.u0, p.x0)
     lines = path.read_text().splitlines()
-    assert lines[1] == "t,u1,r,y1" and float(lines[-1].split(",")[2]) == 1.0
+    assert lines[1:3] == ["# known hold: r=zoh", "t,u1,r,y1"] and float(lines[-1].split(",")[2]) == 1.0
     assert read_trial(path, p, need_y=False).u.shape == (21, 1)
     law = symilc.NormOptimalLaw(p, R=1e-8, initial_state=False)
     run = symilc.learn(p, law, iterations=4, disturbances=False, progress=False, keep="all")

@@ -15,7 +15,7 @@ from scipy.linalg import expm
 
 import symilc
 from symilc import simulation
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcValueError, SymilcWarning
 from symilc.simulation import trial_function
 
 
@@ -238,7 +238,7 @@ def test_jacobian_matches_forward_ad():
     _, y = trial(*args)
     jac = ca.Function("trial_jacobian", args, [ca.jacobian(ca.vec(y), ca.vec(args[0])), ca.jacobian(ca.vec(y), args[1])])
     n_s = problem.N + 1
-    A_u, A_x = jac(u.T, x0, 0.037, [1.0], 1.0, 0.0, np.zeros((2, n_s)), np.zeros((2, n_s)))
+    A_u, A_x = jac(u.T, x0, 0.037, [1.0], 1.0, 0.0, np.zeros((2, n_s)), np.zeros((2, n_s)), np.zeros((2, n_s)))
     A_u = np.array(A_u).reshape(n_s, 2, n_s, 2)  # rows: vec of r x (N+1) = (i, r); cols: (j, m)
     A_x = np.array(A_x).reshape(n_s, 2, 2)
     scale = np.max(np.abs(A_u))
@@ -620,7 +620,7 @@ def test_every_function_in_simd_lanes_matches_the_scalar_library():
     batch = symilc.simulate_batch(problem, u, substeps=6)
     assert simulation._compiled_trial(problem, 6, 0.037).lanes() is not None  # the C++ lanes compiled
     vm = trial_function(problem, 0.037)
-    zeros = np.zeros((2, problem.N + 1)), np.zeros((1, problem.N + 1))
+    zeros = np.zeros((2, problem.N + 1)), np.zeros((1, problem.N + 1)), np.zeros((2, problem.N + 1))
     for k in (0, 4, 8):
         single = symilc.simulate(problem, u[k], substeps=6)
         assert np.array_equal(single.x, batch[k].x)
@@ -757,3 +757,26 @@ def test_the_exact_flows_derivative_loops_are_its_linear_map():
         for k in range(3):
             left = np.sum(gu[j] * du[k]) + gx[j] @ dx0[k]
             assert left == pytest.approx(np.sum(dy[j] * tangent[k]), rel=1e-10, abs=1e-12)
+
+
+def _fake_compiler(folder, script: str):
+    path = folder / "cc"
+    path.write_text("#!/bin/sh\n" + script)
+    path.chmod(0o755)
+    return str(path)
+
+
+def test_a_compiler_failure_is_said_and_never_silently_gives_a_build_without_vector_math(tmp_path):
+    """The probe finds libmvec; the real compile then fails (no memory): a warning with the compiler's own line,
+    and no second build without libmvec (whose results would differ in the last digits) under the same key."""
+    calls = tmp_path / "calls"
+    cc = _fake_compiler(tmp_path, f'echo "$@" >> {calls}\ncase "$*" in *probe*) exit 0;; esac\n'
+                                  'echo "cc1: out of memory allocating 65536 bytes" >&2; exit 1\n')
+    with pytest.warns(SymilcWarning, match="out of memory.*virtual machine"):
+        assert not simulation._compile_fixed("int x;", tmp_path / "lib.so", cc, lanes=False)
+    assert "SYMILC_NO_MVEC" not in calls.read_text() and not (tmp_path / "lib.so").exists()
+
+
+def test_a_machine_without_libmvec_builds_without_it(tmp_path):
+    cc = _fake_compiler(tmp_path, 'case "$*" in *-lmvec*) exit 1;; esac\nexit 0\n')
+    assert not simulation._has_mvec(cc)
