@@ -163,8 +163,9 @@ class SimulationResult(Result):
     ``error_estimate``: the trial's estimated largest error at the sample times, relative to 1 + |x|
     (``stepping.trial_errors``: RK4's embedded order-3 estimate accumulated over the trial, calibrated on the
     probe); None where the trial has none (the implicit step, the exact flow, a discrete-time plant, a trial
-    not run). ``inaccurate``: the trial failed only because that estimate exceeds the tolerance; its x and y
-    are the simulator's (finite, within the state bound), to be used knowing that."""
+    not run). ``inaccurate``: that estimate exceeds the tolerance; where symilc chose the step this alone made the
+    trial fail, where the caller gave the substeps the trial stands (``success``) and says so; either way its x
+    and y are the simulator's (finite, within the state bound), to be used knowing that."""
 
     timepts: np.ndarray  # (N+1,)
     x: np.ndarray        # (N+1, n)
@@ -1486,11 +1487,41 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         choice = _measured_implicit(choice, states, p.sample_time)
     if choice.implicit:
         return choice   # no embedded estimate: the implicit step has its own Richardson check on the probe
-    m, measured = choice.substeps, (math.nan, math.nan)
-    if 2 * m <= policy.max_substeps:   # the probe's own error (Richardson) and largest D at the trials' step
-        at_m, accumulated = run(m, None, decay)
-        measured = (richardson(at_m, states(2 * m), 4), float(accumulated.max()))
-    return dataclasses.replace(choice, calibration=probe_calibration(m, decay, m, *measured))
+    return _measured_rk4(choice, p.sample_time, given is None, decay, lambda m: run(m, None, decay), states)
+
+
+def _measured_rk4(choice: StepChoice, sample_time: float, chosen: bool, decay: float, run, states) -> StepChoice:
+    """The RK4 choice with its trials' calibration (``stepping.probe_calibration``) from the probe's own error
+    (Richardson from q and 2q steps, q = m or, where 2m passes max_substeps, the largest q that fits, carried to m
+    by RK4's h^4) and its largest accumulated estimate D at q. Where symilc chose m and the probe's own error at m
+    exceeds tolerance / MARGIN (what the mode error missed: a fast oscillation driven through a nonlinearity, a
+    growing mode), m grows by the h^4 rule (``stepping.rerun_substeps``) within max_substeps, so that the trials
+    need no re-run; where it cannot, the message says so and the trials' own estimates flag them. ``run(q)`` gives
+    the probe's (x, accumulated D) at q, ``states(q)`` its x."""
+    policy, m = choice.policy, choice.substeps
+    goal = policy.tolerance / MARGIN
+    speed = choice.radius + choice.delayed_radius
+    calibration = probe_calibration(m, decay, m, math.nan, math.nan)   # the mode model alone, until measured
+    for _ in range(3):
+        q = min(m, policy.max_substeps // 2)
+        if q < 1:
+            break
+        at_q, accumulated = run(q)
+        measured = richardson(at_q, states(2 * q), 4)
+        calibration = probe_calibration(m, decay, q, measured, float(accumulated.max()))
+        error = measured * (q / m) ** 4
+        need = rerun_substeps(m, error, policy)
+        if not chosen or error <= goal or need > policy.max_substeps:
+            if chosen and error > goal:
+                choice = dataclasses.replace(choice, message=choice.message + (
+                    f"; the probe trial's own error (Richardson) is {error:.2g} > {goal:g} and would need about "
+                    f"{need} steps per sample: trials like it are flagged inaccurate by their own error estimate"))
+            break
+        m = need
+        choice = dataclasses.replace(choice, substeps=m, stability=sample_time / m * speed, message=(
+            f"RK4, {m} steps per sample (chosen: the probe trial's own error at fewer steps, {error:.2g}, exceeded "
+            f"{goal:g}; the modes: {choice.message})"))
+    return dataclasses.replace(choice, calibration=calibration)
 
 
 def _measured_implicit(choice: StepChoice, states, sample_time: float) -> StepChoice:
@@ -1839,7 +1870,9 @@ class TrialSimulator:
         return out
 
     def _inaccurate(self, result: SimulationResult, accumulated: np.ndarray, need: int) -> SimulationResult:
-        """The trial failed: its own error estimate exceeds the tolerance (it would need ``need`` steps per sample)."""
+        """The trial's own error estimate exceeds the tolerance (it would need ``need`` steps per sample): a failure
+        where symilc chose the step; where the caller gave the substeps (an override: a model's discretisation
+        matched to a peer's, a quick look) the trial stands, flagged and saying so."""
         c = self.choice
         policy = c.policy
         t = error_time(c.calibration, accumulated, result.timepts, policy.tolerance)
@@ -1853,7 +1886,9 @@ class TrialSimulator:
                    f"the tolerance {policy.tolerance:g} {where}, with {c.substeps} RK4 steps per sample ({how}); it "
                    f"needs {budget}: give more substeps (substeps={need}, --substeps {need}), the implicit step "
                    "(method 'implicit', --method implicit) or a smoother input")
-        return dataclasses.replace(result, success=False, message=message, inaccurate=True)
+        if not c.chosen:   # the caller's own steps: kept, and the trial says what they cost in accuracy
+            message = f"{result.message}; {message}"
+        return dataclasses.replace(result, success=result.success and not c.chosen, message=message, inaccurate=True)
 
     def _rechecked(self, results: list[SimulationResult], params: np.ndarray) -> list[SimulationResult]:
         """``results`` with every trial that left RK4's stability region refused (``stepping.stability_along``)."""

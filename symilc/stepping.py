@@ -91,6 +91,7 @@ from symilc import implicit
 from symilc.errors import SymilcValueError
 
 STABLE = 2.5  # |h| (rho(A) + rho(A_tau)) at most this: inside RK4's stability region with a margin
+_TINY = 1e-300   # the floor under the interval's (s^3 q) in ``interval_estimate`` (its fourth root, 1e-75, taken off)
 C_MODE = 72 ** 1.25 / 120   # RK4's local error per step over est_j^(5/4) on a mode x' = mu x (module docstring)
 METHODS = ("auto", "rk4", "implicit")
 MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left for what E leaves out (the
@@ -409,13 +410,17 @@ def interval_estimate(steps: list):
     """What a sample interval adds to the trial's accumulated D, from its steps' (weighted) ``embedded_estimate``
     ``steps``: (s^3 q)^(1/4) with s = sum_j est_j and q = sum_j est_j^2, which bounds sum_j est_j^(5/4) (Jensen:
     sum est est^(1/4) <= s (q / s)^(1/4)) and equals it for equal steps and for one dominant step (a multiply-add
-    per step, two square roots per interval, no pow); 0 for no steps (the implicit step)."""
+    per step, two square roots per interval, no pow), through a floor that keeps its derivative finite where it is 0
+    (and 0 for no steps: the implicit step)."""
     if not steps:
         return ca.SX(0)
     total, squares = steps[0], steps[0] * steps[0]
     for step in steps[1:]:
         total, squares = total + step, squares + step * step
-    return ca.sqrt(ca.sqrt(total * total * total * squares))
+    # fmax: a zero estimate (a step with nothing to estimate) must not give the fourth root's infinite slope to
+    # the derivatives of a trial (CasADi's reverse mode multiplies it by the zero seed: NaN in every adjoint); the
+    # floor's own root is taken off again, so that a zero estimate stays exactly 0
+    return ca.sqrt(ca.sqrt(ca.fmax(total * total * total * squares, _TINY))) - _TINY ** 0.25
 
 
 def decay_rate(eigs: np.ndarray) -> float:

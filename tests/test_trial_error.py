@@ -55,10 +55,10 @@ def _true_error(x, reference) -> float:
 
 
 def test_the_papers_example_is_no_longer_a_silent_success():
-    """seed_example on [0, 1.5] under u ~ 0.3 N(0, 1): its term 3 sin(x_2(t - tau)) oscillates faster than the
-    fixed step resolves; the trial is inaccurate (1e-3 off a tight DOP853 reference) and now says so, with an
-    estimate of that size, where, and what to do."""
-    problem = symilc.load_problem("seed_example").replace(horizon=1.5)
+    """seed_example on [0, 2] under u ~ 0.3 N(0, 1): its term 3 sin(x_2(t - tau)) oscillates faster than any step
+    within max_substeps resolves; the trial is inaccurate (1e-3 off a tight DOP853 reference) and now says so, with
+    an estimate of that size, where, and what to do."""
+    problem = symilc.load_problem("seed_example").replace(horizon=2.0)
     u = np.random.default_rng(0).normal(size=(problem.N + 1, 2)) * 0.3
     reference = solve_delay_reference(seed_rhs, problem.x0, u, problem.timepts, problem.delay, rtol=1e-12,
                                       atol=1e-12)
@@ -73,6 +73,21 @@ def test_the_papers_example_is_no_longer_a_silent_success():
     assert "smoother input" in message
     batch = symilc.simulate_batch(problem, np.stack([u, u]))
     assert all(r.inaccurate and r.error_estimate == result.error_estimate for r in batch)
+
+
+def test_a_probe_whose_own_error_the_modes_miss_gets_the_steps_it_needs():
+    """seed_example on [0, 1]: the Jacobian's modes ask for 6 steps, the probe's own error there is 2e-7 (the
+    oscillation of 3 sin(x_2(t - tau))); the choice grows the steps by RK4's h^4 rule until the probe meets the
+    tolerance, and a trial under u ~ 0.3 N(0, 1) is then within it of a tight DOP853 reference, and says so."""
+    problem = symilc.load_problem("seed_example").replace(horizon=1.0)
+    choice = simulation.step_choice(problem)
+    assert choice.ok and choice.substeps > 6 and "the probe trial's own error at fewer steps" in choice.message
+    u = np.random.default_rng(0).normal(size=(problem.N + 1, 2)) * 0.3
+    reference = solve_delay_reference(seed_rhs, problem.x0, u, problem.timepts, problem.delay, rtol=1e-12,
+                                      atol=1e-12)
+    result = symilc.simulate(problem, u)
+    assert result.success and result.steps.substeps == choice.substeps
+    assert _true_error(result.x, reference) <= choice.policy.tolerance and result.error_estimate <= 1e-8
 
 
 @pytest.fixture(scope="module")
@@ -162,11 +177,12 @@ def test_a_rougher_trial_is_rerun_at_the_substeps_its_estimate_asks_for(wellpose
 
 
 def test_given_substeps_are_not_overridden():
-    """With given substeps the inaccurate trial fails, naming the substeps it needs, instead of being re-run."""
+    """With given substeps (an override) the inaccurate trial stands, flagged and naming the substeps it needs,
+    instead of being re-run: a model law's trials at a peer's discretisation must run (the rockit example)."""
     problem = symilc.load_problem("seed_example").replace(horizon=1.0)
     result = symilc.simulate(problem, None, substeps=6)
-    assert not result.success and result.inaccurate and not result.steps.chosen
-    assert "(given)" in result.message and "substeps=" in result.message
+    assert result.success and result.inaccurate and not result.steps.chosen and result.error_estimate > 1e-8
+    assert result.message.startswith("trial completed") and "(given)" in result.message and "substeps=" in result.message
 
 
 def test_the_vm_and_the_compiled_trial_give_one_estimate(wellposed, tmp_path, monkeypatch):
@@ -194,3 +210,17 @@ def test_learn_records_every_trials_estimate(tmp_path):
     assert run.trial_error[0] == 0 and run.trial_error[-1] > 0   # u_1 = 0 and x_1(0) = 0: the state stays at 0
     loaded = symilc.ILCResult.load(run.save(tmp_path / "run.npz"))
     np.testing.assert_array_equal(loaded.trial_error, run.trial_error)
+
+
+def test_a_zero_estimate_leaves_the_trials_derivatives_finite():
+    """linear_delay at u_1 = 0, x_1(0) = 0: every step's estimate is 0, where the interval's fourth root has an
+    infinite slope; the trial's adjoint on CasADi's VM (reverse mode through the whole trial, estimate included)
+    stays finite and equals the compiled loop's, which leaves the estimate out."""
+    from symilc.sensitivities import linearize_trial
+
+    problem = symilc.load_problem("linear_delay")
+    seed = np.random.default_rng(1).standard_normal((1, problem.N + 1, problem.plant.r))
+    vm = linearize_trial(problem, compile=False).vjp(seed)
+    compiled = linearize_trial(problem).vjp(seed)
+    for a, b in zip(vm, compiled, strict=True):
+        assert np.all(np.isfinite(a)) and np.allclose(a, b, rtol=1e-12, atol=1e-14)
