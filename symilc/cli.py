@@ -15,6 +15,7 @@ import argparse
 import contextlib
 import difflib
 import json
+import math
 import re
 import shlex
 import signal
@@ -298,6 +299,9 @@ def _check_law_options(args, table=LAW_OPTIONS) -> None:
     if args.law == "model-free" and args.step is None:
         raise SymilcValueError("--step", "is missing", "give the gradient step: --step B (monotone for "
                                "0 < B ||J||^2 < 2; symilc verify --law model-free --step B checks a value)")
+    step = getattr(args, "step", None)
+    if step is not None and not (math.isfinite(step) and step > 0):
+        raise SymilcValueError("--step", f"is {step:g}", "give a positive step size, e.g. --step 500")
     for flag, laws in table.items():
         if _given(args, flag) is not None and args.law not in laws:
             raise SymilcValueError(flag, f"does not apply to --law {args.law}",

@@ -170,3 +170,11 @@ def test_gradient_step_on_the_command_line_is_the_laws_absolute_step(capsys):
     servo = symilc.load_problem("double_mass_servo")
     api = symilc.learn(servo, symilc.GradientLaw(servo, beta=500.0, initial_state=False), iterations=4, progress=False)
     assert np.allclose(cli, api.error_sup, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("law", ["gradient", "model-free"])
+@pytest.mark.parametrize("step", ["-5", "0", "nan"])
+def test_a_step_that_is_not_positive_is_refused_naming_the_option(law, step, capsys):
+    assert main(["learn", "double_mass_servo", "--law", law, "--step", step, "--iterations", "2", "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("symilc learn: --step: is ")
