@@ -167,7 +167,8 @@ def test_non_finite_state_stops(build):
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(0, 0.1), x0=[1.0])
     result = symilc.simulate(problem, np.zeros((problem.N + 1, 1)), build=build)
-    assert not result.success and "non-finite" in result.message
+    assert not result.success and ("non-finite" in result.message or "crossed the state limit" in result.message)
+    assert result.message.startswith(("trial diverged at t = 1", "trial diverged at t = 0.9"))
 
 
 @pytest.mark.parametrize("build", BUILDS)
@@ -364,7 +365,8 @@ def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.1),
                              delay=0.05, x0=[1.0])
-    built = lambda delay: any(k.startswith(simulation.trial_key(problem, 6, delay)) for k in simulation._TRIALS)  # noqa: E731
+    m = simulation.step_choice(problem).substeps
+    built = lambda delay: any(k.startswith(simulation.trial_key(problem, m, delay)) for k in simulation._TRIALS)  # noqa: E731
     single = symilc.simulate(problem, None, delay=0.03)
     assert built(0.03) and not built(None)
     reference = solve_delay_reference(lambda t, x, xt, u: -x + 0.5 * xt + u, [1.0], np.zeros((problem.N + 1, 1)),
@@ -378,8 +380,9 @@ def test_the_build_is_chosen_automatically(tmp_path, monkeypatch):
     # a plant that ignores its delay is an exact flow: one fixed build for every delay, never the sweep
     decay = decay_problem(name="automatic choice, exact")
     symilc.simulate_batch(decay, np.zeros((9, decay.N + 1, 1)), delay=delays)
-    assert not any(k.startswith(simulation.trial_key(decay, 6, None)) for k in simulation._TRIALS)
-    assert any(k.startswith(simulation.trial_key(decay, 6, 0.05)) for k in simulation._TRIALS)
+    m = simulation.step_choice(decay).substeps
+    assert not any(k.startswith(simulation.trial_key(decay, m, None)) for k in simulation._TRIALS)
+    assert any(k.startswith(simulation.trial_key(decay, m, 0.05)) for k in simulation._TRIALS)
 
 
 HISTORY_MODEL = """
@@ -575,9 +578,15 @@ def test_a_budget_too_small_for_the_tolerance_is_a_failure():
     assert np.max(np.abs(loose.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-4
 
 
-def test_the_shipped_models_keep_their_step(wellposed):
+def test_the_wellposed_step_meets_the_tolerance_with_fewer_than_six_steps(wellposed):
+    """The choice takes fewer steps than a fixed minimum of 6 where the tolerance allows, and the probe trial at
+    them is within half the tolerance of DOP853 (rtol 1e-13)."""
     choice = simulation.step_choice(wellposed)
-    assert choice.ok and choice.substeps == 6 and choice.radius == pytest.approx(5.0)
+    assert choice.ok and choice.chosen and choice.substeps < 6 and choice.radius == pytest.approx(5.0)
+    u = np.zeros((wellposed.N + 1, 2))
+    reference = solve_delay_reference(wellposed_rhs, wellposed.x0, u, wellposed.timepts, wellposed.delay)
+    error = lambda m: np.max(np.abs(symilc.simulate(wellposed, u, substeps=m).x - reference))  # noqa: E731
+    assert error(choice.substeps) <= symilc.StepPolicy().tolerance / 2
 
 
 def test_a_state_past_the_limit_is_a_failure_naming_the_time():
@@ -632,36 +641,47 @@ _OWN_MATH_CHECK = r"""
 #include <stdio.h>
 #include <math.h>
 #include "vector_math.h"
-int main(void) {  /* the largest error of our vector tanh and atan against the C library's, in ulp */
+#include <string.h>
+int main(void) {  /* the largest error of our vector tanh and atan against the C library's, in ulp; and how many
+                     arguments the scalar forms give other bits than the vector forms */
   double worst_t = 0, worst_a = 0;
+  long differ = 0;
   for (long k = 0; k < 400000; ++k) {
     double x = k < 200000 ? -30.0 + 60.0 * k / 200000.0
                           : (k % 2 ? -1 : 1) * pow(10.0, -300.0 + 310.0 * (k - 200000) / 200000.0);
     symilc_v v = (symilc_v){0} + x;
     double t = symilc_own_tanh(v)[0], a = symilc_own_atan(v)[0];
+    double t1 = symilc_own_tanh1(x), a1 = symilc_own_atan1(x);
+    differ += memcmp(&t, &t1, sizeof t) != 0 || memcmp(&a, &a1, sizeof a) != 0;
     double et = fabs(t - tanh(x)) / fmax(fabs(tanh(x)), 1e-300), ea = fabs(a - atan(x)) / fmax(fabs(atan(x)), 1e-300);
     if (et > worst_t) worst_t = et;
     if (ea > worst_a) worst_a = ea;
   }
-  printf("%.17g %.17g\n", worst_t / 2.220446049250313e-16, worst_a / 2.220446049250313e-16);
+  printf("%.17g %.17g %ld\n", worst_t / 2.220446049250313e-16, worst_a / 2.220446049250313e-16, differ);
   return 0;
 }
 """
 
 
-def test_own_vector_tanh_and_atan_match_the_scalar_library(tmp_path):
-    """Where libmvec lacks tanh and atan (glibc < 2.35, or no libmvec) both builds use symilc's own
-    vectorized ones: within 2 ulp of the C library's on [-30, 30] and on |x| from 1e-300 to 1e10."""
+@pytest.mark.parametrize("mvec", [False, True], ids=["own exp", "libmvec exp"])
+def test_own_vector_tanh_and_atan_match_the_scalar_library(tmp_path, mvec):
+    """Both builds use symilc's own tanh and atan: the vector forms within 2 ulp of the C library's on
+    [-30, 30] and on |x| from 1e-300 to 1e10, and the scalar forms (the C build's, which branch) bit for bit
+    the vector forms' lane, with the C library's exp and with libmvec's."""
     compiler = simulation._compiler()
     if compiler is None:
         pytest.skip("no C compiler")
+    if mvec and not simulation._has_mvec(compiler):
+        pytest.skip("no libmvec")
     (tmp_path / "vector_math.h").write_text(simulation._template("vector_math.h"))
     (tmp_path / "check.c").write_text(_OWN_MATH_CHECK)
-    subprocess.run([compiler, "-O2", "-ffp-contract=off", "-DSYMILC_NO_MVEC", "-o", str(tmp_path / "check"),
-                    str(tmp_path / "check.c"), "-lm"], check=True)
-    ulps = [float(v) for v in subprocess.run([str(tmp_path / "check")], capture_output=True, text=True,
-                                             check=True).stdout.split()]
+    flags, libraries = (["-march=native"], ["-lmvec", "-lm"]) if mvec else (["-DSYMILC_NO_MVEC"], ["-lm"])
+    subprocess.run([compiler, "-O2", "-ffp-contract=off", *flags, "-o", str(tmp_path / "check"),
+                    str(tmp_path / "check.c"), *libraries], check=True)
+    *ulps, differ = [float(v) for v in subprocess.run([str(tmp_path / "check")], capture_output=True, text=True,
+                                                      check=True).stdout.split()]
     assert max(ulps) <= 2.0, ulps
+    assert differ == 0
 
 
 def test_jacobian_spectra_are_each_sample_times_own_eigenvalues():

@@ -20,10 +20,8 @@ static inline double symilc_wide_cos(double x) { return fabs(x) < 0x1p24 ? symil
 #define tan symilc_tan
 #define asin symilc_asin
 #define acos symilc_acos
-#define atan symilc_atan
 #define sinh symilc_sinh
 #define cosh symilc_cosh
-#define tanh symilc_tanh
 #define asinh symilc_asinh
 #define acosh symilc_acosh
 #define atanh symilc_atanh
@@ -36,9 +34,5 @@ static inline double symilc_wide_cos(double x) { return fabs(x) < 0x1p24 ? symil
 #define hypot symilc_hypot
 #endif
 #endif
-#ifndef SYMILC_MVEC_FULL
-static inline double symilc_tanh(double x) { return symilc_own_tanh((symilc_v){0} + x)[0]; }
-static inline double symilc_atan(double x) { return symilc_own_atan((symilc_v){0} + x)[0]; }
-#define tanh symilc_tanh
-#define atan symilc_atan
-#endif
+#define tanh symilc_own_tanh1
+#define atan symilc_own_atan1

@@ -1,8 +1,8 @@
 // symilc: casadi_real as a vector of doubles, one lane per trial (after vector_math.h, before CasADi's
 // generated C, compiled as C++). Arithmetic, comparisons and if_else map to the vector unit; the
 // elementary functions to glibc's libmvec (vector_math.h: all of them on glibc >= 2.35); sqrt, fabs,
-// floor, ceil, fmin, fmax and copysign to exact vector instructions; without libmvec's tanh and atan our
-// own (vector_math.h); what is left (fmod, the functions libmvec lacks on an older glibc) runs lane by
+// floor, ceil, fmin, fmax and copysign to exact vector instructions; tanh and atan to our own
+// (vector_math.h); what is left (fmod, the functions libmvec lacks on an older glibc) runs lane by
 // lane through the scalar library.
 #include <cmath>
 #if defined(__AVX__)
@@ -61,9 +61,9 @@ SYMILC_MVEC_ALL(SYMILC_VECTOR1, SYMILC_VECTOR2)
 #else
 SYMILC_MVEC_BASE(SYMILC_UNARY, SYMILC_BINARY)
 #endif
-#ifndef SYMILC_MVEC_FULL
 inline vreal tanh(vreal a) { return symilc_own_tanh(a.v); }
 inline vreal atan(vreal a) { return symilc_own_atan(a.v); }
+#ifndef SYMILC_MVEC_FULL
 SYMILC_MVEC_OTHERS(SYMILC_UNARY, SYMILC_BINARY)
 #endif
 SYMILC_BINARY(fmod)

@@ -1,7 +1,10 @@
 /* symilc: the vector width of this machine and glibc's vector math (libmvec). Both builds of a
    fixed trial use these functions (the C build calls them on a broadcast scalar), so a trial in a
    SIMD lane and the same trial alone give bit-identical results. libmvec has sin, cos, exp, log and
-   pow since glibc 2.22 and (SYMILC_MVEC_FULL) the rest of the elementary functions since 2.35. */
+   pow since glibc 2.22 and (SYMILC_MVEC_FULL) the rest of the elementary functions since 2.35.
+   tanh and atan are symilc's own on every machine: rational approximations whose scalar form (the C
+   build) branches on the argument and so skips the work of the branches a lane blends away; it does
+   the same operations as the taken branch of the vector form, so the two give the same bits. */
 #include <math.h>
 
 #if defined(SYMILC_NO_MVEC)
@@ -29,9 +32,8 @@ typedef long long symilc_vi __attribute__((vector_size(8 * SYMILC_WIDTH)));
 #define SYMILC_MVEC_BASE(X, Y) X(sin) X(cos) X(exp) X(log) Y(pow)
 #define SYMILC_MVEC_OTHERS(X, Y) X(tan) X(asin) X(acos) X(sinh) X(cosh) X(asinh) X(acosh) X(atanh) X(expm1) \
   X(log1p) X(log10) X(cbrt) X(erf) Y(atan2) Y(hypot)
-#define SYMILC_MVEC_MORE(X, Y) X(tanh) X(atan) SYMILC_MVEC_OTHERS(X, Y)
 #ifdef SYMILC_MVEC_FULL
-#define SYMILC_MVEC_ALL(X, Y) SYMILC_MVEC_BASE(X, Y) SYMILC_MVEC_MORE(X, Y)
+#define SYMILC_MVEC_ALL(X, Y) SYMILC_MVEC_BASE(X, Y) SYMILC_MVEC_OTHERS(X, Y)
 #else
 #define SYMILC_MVEC_ALL(X, Y) SYMILC_MVEC_BASE(X, Y)
 #endif
@@ -48,9 +50,8 @@ SYMILC_MVEC_ALL(SYMILC_DECLARE1, SYMILC_DECLARE2)
 #endif
 #endif
 
-#ifndef SYMILC_MVEC_FULL
-/* Without libmvec's tanh and atan (glibc < 2.35, or no libmvec): our own, vectorized, in both builds
-   (rational approximations after Cephes, within a few ulp of the C library's; tested). */
+/* Our own tanh and atan, in both builds (rational approximations after Cephes, within 2 ulp of the C
+   library's; tested), each with its scalar form. */
 static inline symilc_v symilc_blend(symilc_vi mask, symilc_v a, symilc_v b) {
   return (symilc_v)((mask & (symilc_vi)a) | (~mask & (symilc_vi)b));
 }
@@ -90,4 +91,27 @@ static inline symilc_v symilc_own_atan(symilc_v x) {
   symilc_v y = base + (r * (z * p / q) + r + more);
   return (symilc_v)((symilc_vi)y | sign);
 }
-#endif
+/* the scalar forms: the operations of the branch the vector form keeps for this argument */
+static inline double symilc_own_tanh1(double x) {
+  double a = fabs(x), z = x * x;
+  if (!(a < 0.625)) return copysign(1.0 - 2.0 / (symilc_vexp((symilc_v){0} + 2.0 * a)[0] + 1.0), x);
+  double p = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z - 1.61468768441708447952e3;
+  double q = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z + 4.84406305325125486048e3;
+  return x + x * z * p / q;
+}
+static inline double symilc_own_atan1(double x) {
+  double a = fabs(x), r, base, more;
+  if (a > 2.41421356237309504880) {
+    r = -1.0 / a; base = 1.57079632679489661923; more = 6.123233995736765886130e-17;
+  } else if (a > 0.66) {
+    r = (a - 1.0) / (a + 1.0); base = 0.78539816339744830962; more = 3.061616997868382943065e-17;
+  } else {
+    r = a; base = 0.0; more = 0.0;
+  }
+  double z = r * r;
+  double p = (((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z - 7.500855792314704667340e1) * z
+              - 1.228866684490136173410e2) * z - 6.485021904942025371773e1;
+  double q = ((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z
+               + 4.328810604912902668951e2) * z + 4.853903996359136964868e2) * z + 1.945506571482613964425e2;
+  return copysign(base + (r * (z * p / q) + r + more), x);
+}
