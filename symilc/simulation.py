@@ -649,6 +649,23 @@ def fixed_grid(sample_time: float, substeps: int, delay: float, multiples: int =
     return starts, lengths
 
 
+def refinement(problem, substeps: int, levels: int = 0) -> tuple[int, float]:
+    """The fewest steps per sample q > ``substeps`` whose fixed grid (the trial's: cut at tau, 2 tau and, with a
+    declared history, 3 tau mod dT; ``levels`` graded steps) has its longest step at most half as long as at
+    ``substeps``, and the ratio of the two longest steps: what a Richardson estimate of the error at ``substeps``
+    compares with. Twice the steps is not always that: where the cuts already split the interval into pieces
+    shorter than dT / substeps, 2 substeps can give the same grid (``richardson`` would then see no error)."""
+    dT, delay = problem.sample_time, float(problem.delay)
+    multiples = 3 if problem.plant.history is not None else 2
+    longest = max(fixed_grid(dT, substeps, delay, multiples, levels)[1])
+    q = substeps + 1
+    while True:   # ends by q = ceil(2 dT / longest): every step is at most dT / q there
+        finer = max(fixed_grid(dT, q, delay, multiples, levels)[1])
+        if finer <= longest / 2 * (1 + 1e-9):
+            return q, finer / longest
+        q += 1
+
+
 def _locate(s: float, j: int, delay: float, dT: float, starts, lengths, left: bool = False) -> tuple[int, int, float]:
     """Where x(t_i + s - tau) is read, for a stage of step j: (lag in intervals, step, Hermite theta).
 
@@ -1433,9 +1450,14 @@ def _parameter_corners(plant) -> list[np.ndarray]:
     return corners
 
 
+_PROBE_SUBSTEPS = 6   # the probe's first RK4 steps per sample (at least min_substeps): the fewer it takes, the
+                      # more often its first run blows up on a stiff plant and it measures less of its modes
+
+
 def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the
-    Jacobians along them and the probe's own error (at 2x its steps, within max_substeps); a probe
+    Jacobians along them and the probe's own error (against the grid that halves its longest step, within
+    max_substeps); a probe
     that blew up is run again at the steps it suggests. A chosen implicit step is then held to the
     tolerance on the probe itself (``_measured_implicit``)."""
     plant, times = p.plant, p.timepts
@@ -1445,7 +1467,7 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     corners = _parameter_corners(plant)
     if exact_flow(p):
         return _exact_choice(p, policy, given, corners)
-    probe = policy.min_substeps if given is None else given
+    probe = max(policy.min_substeps, _PROBE_SUBSTEPS) if given is None else given
     method = trial_method(policy) if policy.method == "implicit" else None   # the step the probe runs with
     floor = delay_floor(p.sample_time, float(p.delay_bounds[0]))
     if plant.history is None:
@@ -1475,24 +1497,26 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
         eigs, radii = jacobian_spectra(p, x, delayed, corners)
         decay = decay_rate(eigs)
         scale = 1.0
-        if given is None and method is None and np.isfinite(x).all() and 2 * probe <= policy.max_substeps:
+        finer, ratio = refinement(p, probe)
+        if given is None and method is None and np.isfinite(x).all() and finer <= policy.max_substeps:
             modelled = mode_error(modes_of(eigs), p.sample_time, probe, p.N)
-            scale = excitation(modelled, x, states(2 * probe))
+            scale = excitation(modelled, x, states(finer), ratio)
         choice = choose_step(p.sample_time, p.N, eigs, radii, times, policy, given, scale, floor)
         chosen = choice_method(choice)
         if given is not None or np.isfinite(x).all() or (choice.substeps, chosen) == (probe, method):
             break
         probe, method = choice.substeps, chosen   # the probe blew up: again with the step it suggests
     if choice.implicit and choice.ok and given is None:
-        choice = _measured_implicit(choice, states, p.sample_time)
+        choice = _measured_implicit(p, choice, states)
     if choice.implicit:
         return choice   # no embedded estimate: the implicit step has its own Richardson check on the probe
-    return _measured_rk4(choice, p.sample_time, given is None, decay, lambda m: run(m, None, decay), states)
+    return _measured_rk4(p, choice, given is None, decay, lambda m: run(m, None, decay), states)
 
 
-def _measured_rk4(choice: StepChoice, sample_time: float, chosen: bool, decay: float, run, states) -> StepChoice:
+def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, states) -> StepChoice:
     """The RK4 choice with its trials' calibration (``stepping.probe_calibration``) from the probe's own error
-    (Richardson from q and 2q steps, q = m or, where 2m passes max_substeps, the largest q that fits, carried to m
+    (Richardson from q steps and the grid that halves q's longest step, ``refinement``; q = m or, where that grid
+    passes max_substeps, the largest q whose refinement fits, carried to m
     by RK4's h^4) and its largest accumulated estimate D at q. Where symilc chose m and the probe's own error at m
     exceeds tolerance / MARGIN (what the mode error missed: a fast oscillation driven through a nonlinearity, a
     growing mode), m grows by the h^4 rule (``stepping.rerun_substeps``) within max_substeps, so that the trials
@@ -1503,11 +1527,14 @@ def _measured_rk4(choice: StepChoice, sample_time: float, chosen: bool, decay: f
     speed = choice.radius + choice.delayed_radius
     calibration = probe_calibration(m, decay, m, math.nan, math.nan)   # the mode model alone, until measured
     for _ in range(3):
-        q = min(m, policy.max_substeps // 2)
-        if q < 1:
+        q = m
+        while q > 1 and refinement(problem, q)[0] > policy.max_substeps:
+            q -= 1
+        finer, ratio = refinement(problem, q)
+        if finer > policy.max_substeps:
             break
         at_q, accumulated = run(q)
-        measured = richardson(at_q, states(2 * q), 4)
+        measured = richardson(at_q, states(finer), 4, ratio)
         calibration = probe_calibration(m, decay, q, measured, float(accumulated.max()))
         error = measured * (q / m) ** 4
         need = rerun_substeps(m, error, policy)
@@ -1518,29 +1545,32 @@ def _measured_rk4(choice: StepChoice, sample_time: float, chosen: bool, decay: f
                     f"{need} steps per sample: trials like it are flagged inaccurate by their own error estimate"))
             break
         m = need
-        choice = dataclasses.replace(choice, substeps=m, stability=sample_time / m * speed, message=(
+        choice = dataclasses.replace(choice, substeps=m, stability=problem.sample_time / m * speed, message=(
             f"RK4, {m} steps per sample (chosen: the probe trial's own error at fewer steps, {error:.2g}, exceeded "
             f"{goal:g}; the modes: {choice.message})"))
     return dataclasses.replace(choice, calibration=calibration)
 
 
-def _measured_implicit(choice: StepChoice, states, sample_time: float) -> StepChoice:
+def _measured_implicit(problem, choice: StepChoice, states) -> StepChoice:
     """The implicit choice held to its tolerance on the probe trial itself: the probe's error at m steps
-    by Richardson at order 5 (``stepping.richardson``; from m and 2m steps, or, where 2m passes
-    max_substeps, the error at m/2 from m/2 and m, which bounds it without trusting the order) must be
+    by Richardson at order 5 (``stepping.richardson``; from m steps and the grid that halves their longest step,
+    ``refinement``, or, where that passes max_substeps, the error at m/2 from m/2 and m, which bounds it without
+    trusting the order) must be
     at most tolerance / MARGIN, else m grows by the order's rule, up to max_substeps. This catches what
     the mode error at the sample times misses (a nonlinear stiff transient between two samples, a
     Newton iteration short of converging)."""
     policy, m = choice.policy, choice.substeps
     goal = policy.tolerance / MARGIN
     speed = choice.radius + choice.delayed_radius
-    at = lambda q: dataclasses.replace(choice, substeps=q, stability=sample_time / q * speed)  # noqa: E731
+    at = lambda q: dataclasses.replace(choice, substeps=q, stability=problem.sample_time / q * speed)  # noqa: E731
     run = lambda q: states(q, choice_method(at(q)))  # noqa: E731
 
     def measured_at(q: int) -> float:
-        if 2 * q <= policy.max_substeps:
-            return richardson(run(q), run(2 * q), ORDER)
-        return richardson(run(q // 2), run(q), ORDER) if q >= 2 else math.inf   # m/2's error: at least m's
+        finer, ratio = refinement(problem, q, choice_method(at(q)).levels)
+        if finer <= policy.max_substeps:
+            return richardson(run(q), run(finer), ORDER, ratio)
+        coarse = q // 2    # the error at q/2 from q/2 and q bounds q's without trusting the order
+        return richardson(run(coarse), run(q), ORDER) if coarse >= 1 else math.inf
 
     while True:
         measured = measured_at(m)
@@ -1856,17 +1886,18 @@ class TrialSimulator:
             return results
         tolerance = c.policy.tolerance
         rows = [k for k, r in enumerate(results) if r.success and not r.error_estimate <= tolerance]
-        if not rows:
-            return results
-        worst = max(results[k].error_estimate for k in rows)
-        m = rerun_substeps(c.substeps, worst, c.policy)
         out = list(results)
-        if c.chosen and m <= c.policy.max_substeps:
-            for k, result in zip(rows, again(self._at(m, worst), rows), strict=True):
-                out[k] = result
-            return out
+        needs: dict[int, list[int]] = {}   # each trial at its own substeps: a trial's result never depends on its batch
         for k in rows:
-            out[k] = self._inaccurate(results[k], accumulated[k], m)
+            needs.setdefault(rerun_substeps(c.substeps, results[k].error_estimate, c.policy), []).append(k)
+        for m, group in sorted(needs.items()):
+            if c.chosen and m <= c.policy.max_substeps:
+                worst = max(results[k].error_estimate for k in group)
+                for k, result in zip(group, again(self._at(m, worst), group), strict=True):
+                    out[k] = result
+            else:
+                for k in group:
+                    out[k] = self._inaccurate(results[k], accumulated[k], m)
         return out
 
     def _inaccurate(self, result: SimulationResult, accumulated: np.ndarray, need: int) -> SimulationResult:

@@ -21,8 +21,9 @@ negative real axis, 2.83 on the imaginary one).
 
 E assumes every mode excited at the scale of the state; a trajectory that excites its fast modes
 less has a smaller error. So E is scaled by ``excitation``: the error of the probe trajectory itself,
-measured by Richardson (the probe at m and 2m steps, |x_m - x_2m| 16/15, relative where |x| > 1),
-over E at m; at most 1, and 1 when the probe is not finite.
+measured by Richardson (the probe at m steps against the probe on the grid that halves its longest step,
+|x_m - x_fine| / (1 - r^4), r the ratio of the two longest steps, relative where |x| > 1), over E at m; at
+most 1, and 1 when the probe is not finite.
 
 ``choose_substeps`` picks the smallest m in [min_substeps, max_substeps] whose step keeps
 h (rho(A) + rho(A_tau)) <= STABLE and excitation E <= tolerance / MARGIN (the rest of the tolerance
@@ -108,9 +109,10 @@ class StepPolicy:
         The error allowed on every mode of the Jacobian along the probe trajectory (unit amplitude,
         at the sample times; the modes that decay or oscillate).
     min_substeps, max_substeps : int
-        RK4 steps per sample interval (before the cuts at k tau mod dT) searched over: the default
-        minimum keeps non-stiff plants on the grid they were tuned on, the maximum bounds the
-        compiled trial's size (its compile time grows about linearly: some seconds at 128).
+        RK4 steps per sample interval (before the cuts at k tau mod dT) searched over: by default from
+        1, so that the tolerance alone decides (a larger minimum buys accuracy the tolerance does not ask
+        for); the maximum bounds the compiled trial's size (its compile time grows about linearly: some
+        seconds at 128).
     state_limit : float
         A state entry beyond this (in absolute value) stops the trial as diverged, also when the
         plant declares no state bound. The default lies past any physical state, so that a
@@ -125,7 +127,7 @@ class StepPolicy:
     """
 
     tolerance: float = 1e-8
-    min_substeps: int = 6
+    min_substeps: int = 1
     max_substeps: int = 128
     state_limit: float = 1e50
     method: str = "auto"
@@ -262,22 +264,24 @@ def mode_error(mu: np.ndarray, sample_time: float, substeps: int, samples: int, 
     return float(err.max())
 
 
-def excitation(modes_error: float, x_m: np.ndarray, x_2m: np.ndarray) -> float:
+def excitation(modes_error: float, x_m: np.ndarray, x_2m: np.ndarray, ratio: float = 0.5) -> float:
     """The probe's measured error over the modelled one ``modes_error`` at m steps (module
-    docstring): in [0, 1]; 1 when a probe is not finite, stays at its initial state, or nothing is modelled."""
+    docstring), ``x_2m`` on the grid whose longest step is ``ratio`` times m's: in [0, 1]; 1 when a probe is not
+    finite, stays at its initial state, or nothing is modelled."""
     if modes_error <= 0 or not (np.isfinite(x_m).all() and np.isfinite(x_2m).all()):
         return 1.0
     if np.abs(x_2m - x_2m[0]).max() <= 1e-12 * max(1.0, np.abs(x_2m[0]).max()):
         return 1.0  # a probe that stays put says nothing about the modes
-    return min(1.0, richardson(x_m, x_2m, 4) / modes_error)
+    return min(1.0, richardson(x_m, x_2m, 4, ratio) / modes_error)
 
 
-def richardson(x_m: np.ndarray, x_2m: np.ndarray, order: int) -> float:
-    """The error of a trial at m steps from the same trial at 2m, for a method of ``order``:
-    max |x_m - x_2m| / (1 - 2^-order), relative where |x| > 1; inf when either is not finite."""
+def richardson(x_m: np.ndarray, x_2m: np.ndarray, order: int, ratio: float = 0.5) -> float:
+    """The error of a trial at m steps from the same trial on a grid whose longest step is ``ratio`` times
+    as long (2m steps: 1/2), for a method of ``order``: max |x_m - x_2m| / (1 - ratio^order), relative where
+    |x| > 1; inf when either is not finite."""
     if not (np.isfinite(x_m).all() and np.isfinite(x_2m).all()):
         return math.inf
-    return float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) / (1 - 2.0**-order)
+    return float((np.abs(x_m - x_2m) / np.maximum(1.0, np.abs(x_2m))).max()) / (1 - ratio**order)
 
 
 def modes_of(eigs: np.ndarray) -> np.ndarray:

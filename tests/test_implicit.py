@@ -231,11 +231,12 @@ def _leaving_problem() -> symilc.Problem:
 
 def test_a_trajectory_that_leaves_the_stability_region_is_refused_naming_the_time():
     problem = _leaving_problem()
-    assert symilc.step_choice(problem).substeps == 6 and symilc.step_choice(problem).method == "rk4"
+    m = symilc.step_choice(problem).substeps
+    assert symilc.step_choice(problem).method == "rk4"
     ones = np.ones((problem.N + 1, 1))
     result = symilc.simulate(problem, ones)
     assert not result.success and np.isnan(result.x).all()
-    first = problem.timepts[np.argmax(problem.sample_time / 6 * (1 + 1000 * problem.timepts**2) > stepping.STABLE)]
+    first = problem.timepts[np.argmax(problem.sample_time / m * (1 + 1000 * problem.timepts**2) > stepping.STABLE)]
     assert f"trial refused at t = {first:.4g}" in result.message and "stability region" in result.message
     assert symilc.simulate(problem, 0.1 * ones).success      # rho <= 11 stays inside
     batch = symilc.simulate_batch(problem, np.stack([0.1 * ones, ones, 0.1 * ones]))
@@ -262,7 +263,8 @@ def test_the_recheck_finds_the_first_sample_outside():
     t = problem.timepts
     states = np.stack([np.stack([s * t, 0 * t], axis=1) for s in (0.1, 1.0, 2.0)])
     first = stepping.stability_along(problem, choice, states, np.zeros((3, 0)), problem.delay, _Jacobians(problem))
-    expected = [next((i for i in range(t.size) if problem.sample_time / 6 * (1 + 1000 * (s * t[i]) ** 2) > 2.5), -1)
+    h = problem.sample_time / choice.substeps
+    expected = [next((i for i in range(t.size) if h * (1 + 1000 * (s * t[i]) ** 2) > 2.5), -1)
                 for s in (0.1, 1.0, 2.0)]
     assert first.tolist() == expected and expected[0] == -1 and expected[2] < expected[1]
 

@@ -97,15 +97,16 @@ def wellposed():
 
 @pytest.mark.parametrize("scale, build, below", [(1.0, "fixed", 1.0), (1.0, "sweep", 1.0), (0.3, "fixed", 1.05),
                                                  (0.3, "sweep", 1.05)])
-def test_wellposed_trials_succeed_at_the_same_step_below_their_estimate(wellposed, scale, build, below):
-    """The well-posed model under the benchmarks' rough held inputs: success at the chosen 6 substeps, and the
-    true error against DOP853 (rtol 1e-13) below the estimate in both builds. Under u ~ N(0, 1) the estimate is
-    about twice the true error; under 0.3 N(0, 1), closer to the probe, it is the error itself, 1 % (fixed) and
-    3 % (sweep) below it: ``below`` is how far the true error may exceed it."""
+def test_wellposed_trials_succeed_below_their_estimate(wellposed, scale, build, below):
+    """The well-posed model under the benchmarks' rough held inputs: success (at the chosen substeps, or re-run at
+    those their estimate asks for), and the true error against DOP853 (rtol 1e-13) below the estimate in both
+    builds. Under u ~ N(0, 1) the estimate is about twice the true error; under 0.3 N(0, 1), closer to the probe,
+    it is the error itself, 1 % (fixed) and 3 % (sweep) below it: ``below`` is how far the true error may exceed
+    it."""
     u = np.random.default_rng(0).normal(size=(wellposed.N + 1, 2)) * scale
     reference = solve_delay_reference(wellposed_rhs, wellposed.x0, u, wellposed.timepts, 0.037)
     result = symilc.simulate(wellposed, u, delay=0.037, build=build)
-    assert result.success and result.steps.substeps == 6 and result.steps.chosen
+    assert result.success and result.steps.chosen and result.steps.substeps >= symilc.step_choice(wellposed).substeps
     assert _true_error(result.x, reference) <= below * result.error_estimate
     assert result.error_estimate <= symilc.StepPolicy().tolerance
 
@@ -126,7 +127,7 @@ def test_linear_delay_succeeds_below_its_estimate():
         u = np.random.default_rng(1).normal(size=(problem.N + 1, 2)) * scale
         reference = solve_delay_reference(rhs, problem.x0, u, problem.timepts, problem.delay)
         result = symilc.simulate(problem, u)
-        assert result.success and result.steps.substeps == 6
+        assert result.success and result.steps.substeps == symilc.step_choice(problem).substeps
         assert _true_error(result.x, reference) <= result.error_estimate <= 1e-8
 
 
@@ -146,15 +147,16 @@ def _casadi_rhs(problem):
 @pytest.mark.parametrize("name", ["multi_sample_delay", "relative_degree_two", "stable_variant",
                                   "state_dependent_gain", "uncertain_gain"])
 def test_shipped_models_normal_trials_succeed_below_their_estimate(name):
-    """Every other shipped model integrated by RK4, under the benchmark's input u ~ 0.3 N(0, 1): success at the 6
-    substeps chosen along the probe, the true error (DOP853, rtol 1e-11) below the estimate."""
+    """Every other shipped model integrated by RK4, under the benchmark's input u ~ 0.3 N(0, 1): success at the
+    substeps chosen along the probe or re-run at those the estimate asks for, the true error (DOP853, rtol 1e-11)
+    below the estimate."""
     problem = symilc.load_problem(name)
     assert not problem.plant.known_count and problem.plant.history is None
     u = np.random.default_rng(0).normal(size=(problem.N + 1, problem.plant.m)) * 0.3
     reference = solve_delay_reference(_casadi_rhs(problem), problem.x0, u, problem.timepts, problem.delay,
                                       rtol=1e-11, atol=1e-11)
     result = symilc.simulate(problem, u)
-    assert result.success and result.steps.substeps == symilc.step_choice(problem).substeps == 6
+    assert result.success and result.steps.substeps >= symilc.step_choice(problem).substeps
     assert _true_error(result.x, reference) <= result.error_estimate <= 1e-8
 
 
