@@ -1520,11 +1520,13 @@ def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, 
     by RK4's h^4) and its largest accumulated estimate D at q. Where symilc chose m and the probe's own error at m
     exceeds tolerance / MARGIN (what the mode error missed: a fast oscillation driven through a nonlinearity, a
     growing mode), m grows by the h^4 rule (``stepping.rerun_substeps``) within max_substeps, so that the trials
-    need no re-run; where it cannot, the message says so and the trials' own estimates flag them. ``run(q)`` gives
-    the probe's (x, accumulated D) at q, ``states(q)`` its x."""
+    need no re-run; where it cannot, m goes back to the probe's first steps (more steps that still miss the
+    tolerance only cost), the message says so and the trials' own estimates flag them. ``run(q)`` gives the probe's
+    (x, accumulated D) at q, ``states(q)`` its x."""
     policy, m = choice.policy, choice.substeps
     goal = policy.tolerance / MARGIN
     speed = choice.radius + choice.delayed_radius
+    modes = choice
     calibration = probe_calibration(m, decay, m, math.nan, math.nan)   # the mode model alone, until measured
     for _ in range(3):
         q = m
@@ -1539,10 +1541,19 @@ def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, 
         error = measured * (q / m) ** 4
         need = rerun_substeps(m, error, policy)
         if not chosen or error <= goal or need > policy.max_substeps:
-            if chosen and error > goal:
-                choice = dataclasses.replace(choice, message=choice.message + (
-                    f"; the probe trial's own error (Richardson) is {error:.2g} > {goal:g} and would need about "
-                    f"{need} steps per sample: trials like it are flagged inaccurate by their own error estimate"))
+            if chosen and error > goal:   # out of reach: the probe's first steps, measured there
+                m = min(max(modes.substeps, _PROBE_SUBSTEPS), policy.max_substeps)
+                finer, ratio = refinement(problem, m)
+                if m != q and finer <= policy.max_substeps:
+                    at_m, accumulated = run(m)
+                    measured = richardson(at_m, states(finer), 4, ratio)
+                    calibration = probe_calibration(m, decay, m, measured, float(accumulated.max()))
+                    error = measured
+                choice = dataclasses.replace(modes, substeps=m, stability=problem.sample_time / m * speed, message=(
+                    f"RK4, {m} steps per sample (the probe's first: the tolerance is out of reach within "
+                    f"max_substeps = {policy.max_substeps}; the modes: {modes.message}); the probe trial's own error "
+                    f"(Richardson) is {error:.2g} > {goal:g} and would need about {need} steps per sample: trials "
+                    "like it are flagged inaccurate by their own error estimate"))
             break
         m = need
         choice = dataclasses.replace(choice, substeps=m, stability=problem.sample_time / m * speed, message=(

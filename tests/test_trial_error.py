@@ -76,9 +76,10 @@ def test_the_papers_example_is_no_longer_a_silent_success():
 
 
 def test_a_probe_whose_own_error_the_modes_miss_gets_the_steps_it_needs():
-    """seed_example on [0, 1]: the Jacobian's modes ask for 6 steps, the probe's own error there is 2e-7 (the
-    oscillation of 3 sin(x_2(t - tau))); the choice grows the steps by RK4's h^4 rule until the probe meets the
-    tolerance, and a trial under u ~ 0.3 N(0, 1) is then within it of a tight DOP853 reference, and says so."""
+    """seed_example on [0, 1]: the Jacobian's modes ask for one step per sample, the probe's own error there is far
+    above the tolerance (the oscillation of 3 sin(x_2(t - tau))); the choice grows the steps by RK4's h^4 rule until
+    the probe meets the tolerance, and a trial under u ~ 0.3 N(0, 1) is then within it of a tight DOP853 reference,
+    and says so."""
     problem = symilc.load_problem("seed_example").replace(horizon=1.0)
     choice = simulation.step_choice(problem)
     assert choice.ok and choice.substeps > 6 and "the probe trial's own error at fewer steps" in choice.message
