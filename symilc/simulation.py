@@ -114,7 +114,7 @@ import numpy as np
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError, SymilcWarning
 from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
-from symilc.problem import as_floats, as_vector, check_problem
+from symilc.problem import Problem, as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
 from symilc.stepping import (
     MARGIN,
@@ -208,6 +208,7 @@ class _Known:
     nominal: np.ndarray | None = None  # the nominal parameters, read-only
     bounds: dict = field(default_factory=dict)   # state limit -> the state bound (``_bound``)
     rechecks: dict = field(default_factory=dict)   # id(choice) -> (choice, its ``_recheck_jacobians``)
+    simulators: dict = field(default_factory=dict)   # (substeps, policy) -> the TrialSimulator ``simulate`` runs
 
 
 _PROBLEMS: OrderedDict[int, _Known] = OrderedDict()  # id(problem) -> _Known (the one per-problem cache)
@@ -2185,8 +2186,8 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
         is not run), ``steps`` (the StepChoice). Non-numeric arguments raise a SymilcTypeError naming
         them, wrong shapes or values a SymilcValueError, before the trial runs.
     """
-    return simulator(problem, substeps, steps).run(u, x0, delay, disturbances, params, hold, state_noise,
-                                                   output_noise, build)
+    return _simulator(problem, substeps, steps).run(u, x0, delay, disturbances, params, hold, state_noise,
+                                                    output_noise, build)
 
 
 def simulate_batch(problem, u, x0=None, delay=None, disturbances: bool = True, params=None, hold: str = "zoh",
@@ -2262,3 +2263,17 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
 def simulator(problem, substeps: int | None = None, steps: StepPolicy | None = None) -> TrialSimulator:
     """The trials of ``problem`` (compiled on first use, kept in a cache keyed by ``trial_key``)."""
     return TrialSimulator(problem, substeps, steps)
+
+
+def _simulator(problem, substeps, steps) -> TrialSimulator:
+    """The TrialSimulator of ``simulate``'s calls, one per problem object, ``substeps`` and ``steps`` (its calls are
+    stateless trials: sharing it changes no result, and it saves building one per trial)."""
+    if not (isinstance(problem, Problem) and (substeps is None or type(substeps) is int)
+            and (steps is None or type(steps) is StepPolicy)):
+        return simulator(problem, substeps, steps)   # the checks say what is wrong (or coerce it) every time
+    key = (substeps, steps)
+    known = _known(problem)
+    hit = known.simulators.get(key)
+    if hit is None:
+        hit = known.simulators[key] = simulator(problem, substeps, steps)
+    return hit
