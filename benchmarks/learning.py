@@ -46,8 +46,10 @@ def main(run: tables.Run, markdown: Path | None, full: bool) -> None:
     p = base.replace(delay_bounds=SIM_BOUNDS, delay=0.035)
     law = symilc.PaperLaw(p, gain, q_filter=10.0, delay_bounds=(0.02, 0.05))
     delays = np.linspace(0.02, 0.05, 20)
-    compile_s, _ = timed(lambda: symilc.learn(p, law, iterations=2, progress=False))
-    symilc.learn_sweep(p, law, iterations=2, delays=delays, progress=False)  # builds the batched function
+    # untimed first runs of both cases: they build every trial the timed runs need, also those of the trials that
+    # are re-run at more substeps than the probe chose (their own error estimate asked for them)
+    compile_s, _ = timed(lambda: (symilc.learn(p, law, iterations=300, progress=False),
+                                  symilc.learn_sweep(p, law, iterations=300, delays=delays, progress=False)))
     run_s, result = timed(lambda: symilc.learn(p, law, iterations=300, progress=False))
     sweep_s, sweep = timed(lambda: symilc.learn_sweep(p, law, iterations=300, delays=delays, progress=False))
     worst = np.nanmax(sweep.error_sup[:, -1])
@@ -60,8 +62,8 @@ def main(run: tables.Run, markdown: Path | None, full: bool) -> None:
         rows.append(("symilc reproduce seed (full grid)", f"{full_s:.3f}", "-", "-", f"{len(summary['figures'])} figures"))
     run.emit([tables.Table("learning runs of the well-posed model (tau = 0.035, poly:3 global L), after compilation, "
                            "against their goals", ("case", "measured s", "goal s", "measured / goal", "result"), rows,
-                           (f"the first call, which builds the trial (or loads it from the compile cache), took "
-                            f"{compile_s:.2f} s",))],
+                           (f"the first runs of both cases, which build every trial they need (or load it from the "
+                            f"compile cache), took {compile_s:.2f} s",))],
              markdown)
 
 
@@ -75,13 +77,14 @@ def model_laws(run: tables.Run, markdown: Path | None) -> None:
     """Item 4 of the module doc: the paper's law with Q against NOILC, Newton and gradient ILC."""
     base = symilc.load_problem("wellposed_example")
     gain = wellposed_gains(base)[0.02, 0.05]
-    symilc.learn(base, symilc.PaperLaw(base, gain, q_filter=10.0), iterations=2, progress=False)  # compile
     cases = [("paper (5)+(6), Q 10 rad/s", lambda: symilc.PaperLaw(base, gain, q_filter=10.0), 300),
              ("norm-optimal, J along x_d", lambda: symilc.NormOptimalLaw(base, R=1e-6), 15),
              ("Newton (re-linearized)", lambda: symilc.NewtonLaw(base, R=1e-6), 10),
              ("gradient, J along x_d", lambda: symilc.GradientLaw(base), 100)]
     laws = []
     for name, make, iterations in cases:
+        # an untimed first run builds every trial the timed one needs (also those of trials re-run at more substeps)
+        symilc.learn(base, make(), iterations=iterations, progress=False)
         design_s, law = timed(make)
         run_s, result = timed(lambda law=law, iterations=iterations: symilc.learn(base, law, iterations=iterations,
                                                                                     progress=False))
