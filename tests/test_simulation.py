@@ -800,3 +800,29 @@ def test_a_compiler_failure_is_said_and_never_silently_gives_a_build_without_vec
 def test_a_machine_without_libmvec_builds_without_it(tmp_path):
     cc = _fake_compiler(tmp_path, 'case "$*" in *-lmvec*) exit 1;; esac\nexit 0\n')
     assert not simulation._has_mvec(cc)
+
+
+def test_richardson_compares_with_the_grid_that_halves_the_longest_step():
+    """x' = -3 x + sin t + 0 x(t - tau), x(0) = 1 (x = (3 sin t - cos t) / 10 + 1.1 e^(-3t)), dT = 0.1, tau = 0.035:
+    the cuts at tau and 2 tau give pieces shorter than dT / 2, so 1 and 2 substeps are one grid (twice the steps
+    would measure no error); ``refinement`` finds the grid whose longest step is half as long, and Richardson against
+    it is the true error of the coarse trial to within 10 %."""
+    from symilc import stepping
+
+    plant = symilc.Plant(1, 1, 1, name="forced decay")
+    plant.set_dynamics(f=-3 * plant.x + ca.sin(plant.t) + 0 * plant.x_tau, B=1.0)
+    plant.set_output(g=plant.x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=2.0, sample_time=0.1, delay_bounds=(0.02, 0.05),
+                             delay=0.035, x0=[1.0])
+    assert not simulation.exact_flow(problem)
+    assert simulation.fixed_grid(0.1, 1, 0.035) == simulation.fixed_grid(0.1, 2, 0.035)
+    finer, ratio = simulation.refinement(problem, 1)
+    longest = max(simulation.fixed_grid(0.1, 1, 0.035)[1])
+    assert max(simulation.fixed_grid(0.1, finer, 0.035)[1]) == pytest.approx(ratio * longest) and ratio <= 0.5
+    assert max(simulation.fixed_grid(0.1, finer - 1, 0.035)[1]) > longest / 2   # the fewest such steps
+    t = problem.timepts
+    exact = (3 * np.sin(t) - np.cos(t)) / 10 + 1.1 * np.exp(-3 * t)
+    coarse, fine = (symilc.simulate(problem, None, substeps=m).x[:, 0] for m in (1, finer))
+    true = np.max(np.abs(coarse - exact))
+    assert stepping.richardson(coarse, symilc.simulate(problem, None, substeps=2).x[:, 0], 4) == 0.0
+    assert stepping.richardson(coarse, fine, 4, ratio) == pytest.approx(true, rel=0.1)
