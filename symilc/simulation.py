@@ -1456,11 +1456,10 @@ _PROBE_SUBSTEPS = 6   # the probe's first RK4 steps per sample (at least min_sub
 
 
 def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
-    """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the
-    Jacobians along them and the probe's own error (against the grid that halves its longest step, within
-    max_substeps); a probe
-    that blew up is run again at the steps it suggests. A chosen implicit step is then held to the
-    tolerance on the probe itself (``_measured_implicit``)."""
+    """Probe trials (fixed build at the problem's delay, u_1, x_1(0), nominal parameters), the Jacobians along
+    them and the probe's own error (against the grid that halves its longest step, within max_substeps); a probe
+    that blew up is run again at the steps it suggests. A chosen implicit step is then held to the tolerance on
+    the probe itself (``_measured_implicit``)."""
     plant, times = p.plant, p.timepts
     if plant.discrete:   # the trial is the recursion x_{i+1} = f(...) itself: there is no integrator step to choose
         return StepChoice(1, False, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True,
@@ -1517,8 +1516,8 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
 def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, states) -> StepChoice:
     """The RK4 choice with its trials' calibration (``stepping.probe_calibration``) from the probe's own error
     (Richardson from q steps and the grid that halves q's longest step, ``refinement``; q = m or, where that grid
-    passes max_substeps, the largest q whose refinement fits, carried to m
-    by RK4's h^4) and its largest accumulated estimate D at q. Where symilc chose m and the probe's own error at m
+    passes max_substeps, the largest q whose refinement fits, carried to m by RK4's h^4) and its largest
+    accumulated estimate D at q. Where symilc chose m and the probe's own error at m
     exceeds tolerance / MARGIN (what the mode error missed: a fast oscillation driven through a nonlinearity, a
     growing mode), m grows by the h^4 rule (``stepping.rerun_substeps``) within max_substeps, so that the trials
     need no re-run; where it cannot, m goes back to the probe's first steps (more steps that still miss the
@@ -1531,9 +1530,10 @@ def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, 
     calibration = probe_calibration(m, decay, m, math.nan, math.nan)   # the mode model alone, until measured
     for _ in range(3):
         q = m
-        while q > 1 and refinement(problem, q)[0] > policy.max_substeps:
-            q -= 1
         finer, ratio = refinement(problem, q)
+        while q > 1 and finer > policy.max_substeps:
+            q -= 1
+            finer, ratio = refinement(problem, q)
         if finer > policy.max_substeps:
             break
         at_q, accumulated = run(q)
@@ -1567,10 +1567,9 @@ def _measured_implicit(problem, choice: StepChoice, states) -> StepChoice:
     """The implicit choice held to its tolerance on the probe trial itself: the probe's error at m steps
     by Richardson at order 5 (``stepping.richardson``; from m steps and the grid that halves their longest step,
     ``refinement``, or, where that passes max_substeps, the error at m/2 from m/2 and m, which bounds it without
-    trusting the order) must be
-    at most tolerance / MARGIN, else m grows by the order's rule, up to max_substeps. This catches what
-    the mode error at the sample times misses (a nonlinear stiff transient between two samples, a
-    Newton iteration short of converging)."""
+    trusting the order) must be at most tolerance / MARGIN, else m grows by the order's rule, up to max_substeps.
+    This catches what the mode error at the sample times misses (a nonlinear stiff transient between two samples,
+    a Newton iteration short of converging)."""
     policy, m = choice.policy, choice.substeps
     goal = policy.tolerance / MARGIN
     speed = choice.radius + choice.delayed_radius
