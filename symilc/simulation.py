@@ -1451,7 +1451,7 @@ def _parameter_corners(plant) -> list[np.ndarray]:
     return corners
 
 
-_PROBE_SUBSTEPS = 6   # the probe's first RK4 steps per sample (at least min_substeps): the fewer it takes, the
+_PROBE_SUBSTEPS = 6   # the probe's first RK4 steps per sample (within [min_substeps, max_substeps]): the fewer, the
                       # more often its first run blows up on a stiff plant and it measures less of its modes
 
 
@@ -1467,7 +1467,7 @@ def _choose(p, policy: StepPolicy, given: int | None) -> StepChoice:
     corners = _parameter_corners(plant)
     if exact_flow(p):
         return _exact_choice(p, policy, given, corners)
-    probe = max(policy.min_substeps, _PROBE_SUBSTEPS) if given is None else given
+    probe = min(max(policy.min_substeps, _PROBE_SUBSTEPS), policy.max_substeps) if given is None else given
     method = trial_method(policy) if policy.method == "implicit" else None   # the step the probe runs with
     floor = delay_floor(p.sample_time, float(p.delay_bounds[0]))
     if plant.history is None:
@@ -1517,19 +1517,19 @@ def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, 
     """The RK4 choice with its trials' calibration (``stepping.probe_calibration``) from the probe's own error
     (Richardson from q steps and the grid that halves q's longest step, ``refinement``; q = m or, where that grid
     passes max_substeps, the largest q whose refinement fits, carried to m by RK4's h^4) and its largest
-    accumulated estimate D at q. Where symilc chose m and the probe's own error at m
-    exceeds tolerance / MARGIN (what the mode error missed: a fast oscillation driven through a nonlinearity, a
-    growing mode), m grows by the h^4 rule (``stepping.rerun_substeps``) within max_substeps, so that the trials
-    need no re-run; where it cannot, m goes back to the probe's first steps (more steps that still miss the
-    tolerance only cost), the message says so and the trials' own estimates flag them. ``run(q)`` gives the probe's
-    (x, accumulated D) at q, ``states(q)`` its x."""
+    accumulated estimate D at q. Where symilc chose m and the probe's own error at m exceeds tolerance / MARGIN
+    (what the mode error missed: a fast oscillation driven through a nonlinearity, a growing mode), m grows by the
+    h^4 rule (``stepping.rerun_substeps``) within max_substeps, so that the trials need no re-run; where it cannot,
+    m goes back to the modes' steps or the probe's first, whichever is more (more steps that still miss the
+    tolerance only cost), the message says so and the trials' own estimates flag them. ``run(q)`` gives the
+    probe's (x, accumulated D) at q, ``states(q)`` its x."""
     policy, m = choice.policy, choice.substeps
     goal = policy.tolerance / MARGIN
     speed = choice.radius + choice.delayed_radius
     modes = choice
     calibration = probe_calibration(m, decay, m, math.nan, math.nan)   # the mode model alone, until measured
     for _ in range(3):
-        q = m
+        q = min(m, policy.max_substeps - 1)   # refinement(q) > q: above this it cannot fit
         finer, ratio = refinement(problem, q)
         while q > 1 and finer > policy.max_substeps:
             q -= 1
@@ -1542,17 +1542,17 @@ def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, 
         error = measured * (q / m) ** 4
         need = rerun_substeps(m, error, policy)
         if not chosen or error <= goal or need > policy.max_substeps:
-            if chosen and error > goal:   # out of reach: the probe's first steps, measured there
+            if chosen and error > goal:   # out of reach: the modes' steps or the probe's first, measured there
                 m = min(max(modes.substeps, _PROBE_SUBSTEPS), policy.max_substeps)
                 finer, ratio = refinement(problem, m)
                 if m != q and finer <= policy.max_substeps:
                     at_m, accumulated = run(m)
-                    measured = richardson(at_m, states(finer), 4, ratio)
-                    calibration = probe_calibration(m, decay, m, measured, float(accumulated.max()))
-                    error = measured
+                    q, measured = m, richardson(at_m, states(finer), 4, ratio)
+                calibration = probe_calibration(m, decay, q, measured, float(accumulated.max()))
+                error = measured * (q / m) ** 4
                 choice = dataclasses.replace(modes, substeps=m, stability=problem.sample_time / m * speed, message=(
-                    f"RK4, {m} steps per sample (the probe's first: the tolerance is out of reach within "
-                    f"max_substeps = {policy.max_substeps}; the modes: {modes.message}); the probe trial's own error "
+                    f"RK4, {m} steps per sample (no step within max_substeps = {policy.max_substeps} meets the "
+                    f"tolerance, and more steps only cost; the modes: {modes.message}); the probe trial's own error "
                     f"(Richardson) is {error:.2g} > {goal:g} and would need about {need} steps per sample: trials "
                     "like it are flagged inaccurate by their own error estimate"))
             break

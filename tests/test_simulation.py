@@ -657,7 +657,11 @@ int main(void) {  /* the largest error of our vector tanh and atan against the C
     if (et > worst_t) worst_t = et;
     if (ea > worst_a) worst_a = ea;
   }
-  printf("%.17g %.17g %ld\n", worst_t / 2.220446049250313e-16, worst_a / 2.220446049250313e-16, differ);
+  double mz = -0.0;   /* -0 keeps its sign, as in the C library: tanh(-0) = atan(-0) = -0 */
+  symilc_v vmz = mz - (symilc_v){0};
+  long zeros = !signbit(symilc_own_tanh1(mz)) + !signbit(symilc_own_tanh(vmz)[0]) + !signbit(symilc_own_atan1(mz))
+               + !signbit(symilc_own_atan(vmz)[0]);
+  printf("%.17g %.17g %ld %ld\n", worst_t / 2.220446049250313e-16, worst_a / 2.220446049250313e-16, differ, zeros);
   return 0;
 }
 """
@@ -678,10 +682,10 @@ def test_own_vector_tanh_and_atan_match_the_scalar_library(tmp_path, mvec):
     flags, libraries = (["-march=native"], ["-lmvec", "-lm"]) if mvec else (["-DSYMILC_NO_MVEC"], ["-lm"])
     subprocess.run([compiler, "-O2", "-ffp-contract=off", *flags, "-o", str(tmp_path / "check"),
                     str(tmp_path / "check.c"), *libraries], check=True)
-    *ulps, differ = [float(v) for v in subprocess.run([str(tmp_path / "check")], capture_output=True, text=True,
-                                                      check=True).stdout.split()]
+    *ulps, differ, zeros = [float(v) for v in subprocess.run([str(tmp_path / "check")], capture_output=True,
+                                                             text=True, check=True).stdout.split()]
     assert max(ulps) <= 2.0, ulps
-    assert differ == 0
+    assert differ == 0 and zeros == 0
 
 
 def test_jacobian_spectra_are_each_sample_times_own_eigenvalues():

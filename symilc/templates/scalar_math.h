@@ -1,10 +1,11 @@
 /* symilc: the C build's elementary functions through the same vector functions as the SIMD lanes
-   (a broadcast scalar in, lane 0 out), so a trial alone and in a lane round alike. */
+   (a broadcast scalar in, lane 0 out), so a trial alone and in a lane round alike. A scalar is broadcast as
+   x - 0, which keeps the sign of -0 (0 + x would turn it into +0, where a lane keeps it). */
 #ifdef SYMILC_MVEC
 #define SYMILC_SCALAR1(f) \
-  static inline double symilc_##f(double x) { return SYMILC_MVEC(f)((symilc_v){0} + x)[0]; }
+  static inline double symilc_##f(double x) { return SYMILC_MVEC(f)(x - (symilc_v){0})[0]; }
 #define SYMILC_SCALAR2(f) \
-  static inline double symilc_##f(double x, double y) { return SYMILC_MVEC2(f)((symilc_v){0} + x, (symilc_v){0} + y)[0]; }
+  static inline double symilc_##f(double x, double y) { return SYMILC_MVEC2(f)(x - (symilc_v){0}, y - (symilc_v){0})[0]; }
 SYMILC_MVEC_ALL(SYMILC_SCALAR1, SYMILC_SCALAR2)
 /* libmvec's sin and cos hand a lane with |x| >= 2^23 to the C library's sin and cos: from 2^24 on (and for a
    NaN) the C build calls those directly, once instead of once per lane -- the same bits, and the argument

@@ -22,7 +22,7 @@
 struct vreal {
   symilc_v v;
   vreal() = default;
-  vreal(double d) : v(symilc_v{} + d) {}
+  vreal(double d) : v(d - symilc_v{}) {}   // d - 0 keeps the sign of -0, as the C build does
   vreal(symilc_v x) : v(x) {}
 };
 

@@ -72,7 +72,7 @@ static inline symilc_v symilc_own_tanh(symilc_v x) {
   symilc_v big = (symilc_v)((symilc_vi)(1.0 - 2.0 / (symilc_vexp(2.0 * a) + 1.0)) | sign);
   symilc_v p = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z - 1.61468768441708447952e3;
   symilc_v q = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z + 4.84406305325125486048e3;
-  return symilc_blend(a < 0.625, x + x * z * p / q, big);
+  return (symilc_v)((symilc_vi)symilc_blend(a < 0.625, x + x * z * p / q, big) | sign);   /* -0 stays -0 */
 }
 static inline symilc_v symilc_own_atan(symilc_v x) {
   symilc_vi sign = (symilc_vi)x & SYMILC_SIGN;
@@ -97,7 +97,7 @@ static inline double symilc_own_tanh1(double x) {
   if (!(a < 0.625)) return copysign(1.0 - 2.0 / (symilc_vexp((symilc_v){0} + 2.0 * a)[0] + 1.0), x);
   double p = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z - 1.61468768441708447952e3;
   double q = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z + 4.84406305325125486048e3;
-  return x + x * z * p / q;
+  return copysign(x + x * z * p / q, x);
 }
 static inline double symilc_own_atan1(double x) {
   double a = fabs(x), r, base, more;
