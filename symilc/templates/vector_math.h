@@ -66,52 +66,62 @@ static inline symilc_v symilc_vexp(symilc_v x) {
 #endif
 }
 #define SYMILC_SIGN ((symilc_vi){0} + (long long)0x8000000000000000ULL)
+/* The rational approximations' parts, written once for both forms (z = x^2 of the reduced argument; the same
+   operations on a double and on a vector), and the reduction's constants. */
+#define SYMILC_TANH_SMALL 0.625
+#define SYMILC_TANH_P(z) ((-9.64399179425052238628e-1 * (z) - 9.92877231001918586564e1) * (z) - 1.61468768441708447952e3)
+#define SYMILC_TANH_Q(z) \
+  ((((z) + 1.12811678491632931402e2) * (z) + 2.23548839060100448583e3) * (z) + 4.84406305325125486048e3)
+#define SYMILC_ATAN_FAR 2.41421356237309504880   /* tan(3 pi / 8) */
+#define SYMILC_ATAN_MID 0.66
+#define SYMILC_PI_2 1.57079632679489661923
+#define SYMILC_PI_2_LOW 6.123233995736765886130e-17
+#define SYMILC_PI_4 0.78539816339744830962
+#define SYMILC_PI_4_LOW 3.061616997868382943065e-17
+#define SYMILC_ATAN_P(z) \
+  ((((-8.750608600031904122785e-1 * (z) - 1.615753718733365076637e1) * (z) - 7.500855792314704667340e1) * (z) \
+    - 1.228866684490136173410e2) * (z) - 6.485021904942025371773e1)
+#define SYMILC_ATAN_Q(z) \
+  ((((((z) + 2.485846490142306297962e1) * (z) + 1.650270098316988542046e2) * (z) + 4.328810604912902668951e2) * (z) \
+   + 4.853903996359136964868e2) * (z) + 1.945506571482613964425e2)
 static inline symilc_v symilc_own_tanh(symilc_v x) {
   symilc_vi sign = (symilc_vi)x & SYMILC_SIGN;
   symilc_v a = (symilc_v)((symilc_vi)x & ~SYMILC_SIGN), z = x * x;
   symilc_v big = (symilc_v)((symilc_vi)(1.0 - 2.0 / (symilc_vexp(2.0 * a) + 1.0)) | sign);
-  symilc_v p = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z - 1.61468768441708447952e3;
-  symilc_v q = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z + 4.84406305325125486048e3;
-  return (symilc_v)((symilc_vi)symilc_blend(a < 0.625, x + x * z * p / q, big) | sign);   /* -0 stays -0 */
+  symilc_v p = SYMILC_TANH_P(z), q = SYMILC_TANH_Q(z);
+  return (symilc_v)((symilc_vi)symilc_blend(a < SYMILC_TANH_SMALL, x + x * z * p / q, big) | sign);   /* -0 stays -0 */
 }
 static inline symilc_v symilc_own_atan(symilc_v x) {
   symilc_vi sign = (symilc_vi)x & SYMILC_SIGN;
   symilc_v a = (symilc_v)((symilc_vi)x & ~SYMILC_SIGN);
-  symilc_vi far = a > 2.41421356237309504880, mid = (a > 0.66) & ~far;  /* tan(3 pi / 8), then pi / 4 */
+  symilc_vi far = a > SYMILC_ATAN_FAR, mid = (a > SYMILC_ATAN_MID) & ~far;
   symilc_v r = symilc_blend(far, -1.0 / a, symilc_blend(mid, (a - 1.0) / (a + 1.0), a));
-  symilc_v base = symilc_blend(far, (symilc_v){0} + 1.57079632679489661923,
-                               symilc_blend(mid, (symilc_v){0} + 0.78539816339744830962, (symilc_v){0}));
-  symilc_v more = symilc_blend(far, (symilc_v){0} + 6.123233995736765886130e-17,
-                               symilc_blend(mid, (symilc_v){0} + 3.061616997868382943065e-17, (symilc_v){0}));
+  symilc_v base = symilc_blend(far, (symilc_v){0} + SYMILC_PI_2,
+                               symilc_blend(mid, (symilc_v){0} + SYMILC_PI_4, (symilc_v){0}));
+  symilc_v more = symilc_blend(far, (symilc_v){0} + SYMILC_PI_2_LOW,
+                               symilc_blend(mid, (symilc_v){0} + SYMILC_PI_4_LOW, (symilc_v){0}));
   symilc_v z = r * r;
-  symilc_v p = (((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z - 7.500855792314704667340e1) * z
-                - 1.228866684490136173410e2) * z - 6.485021904942025371773e1;
-  symilc_v q = ((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z
-                 + 4.328810604912902668951e2) * z + 4.853903996359136964868e2) * z + 1.945506571482613964425e2;
+  symilc_v p = SYMILC_ATAN_P(z), q = SYMILC_ATAN_Q(z);
   symilc_v y = base + (r * (z * p / q) + r + more);
   return (symilc_v)((symilc_vi)y | sign);
 }
 /* the scalar forms: the operations of the branch the vector form keeps for this argument */
 static inline double symilc_own_tanh1(double x) {
   double a = fabs(x), z = x * x;
-  if (!(a < 0.625)) return copysign(1.0 - 2.0 / (symilc_vexp((symilc_v){0} + 2.0 * a)[0] + 1.0), x);
-  double p = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z - 1.61468768441708447952e3;
-  double q = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z + 4.84406305325125486048e3;
+  if (!(a < SYMILC_TANH_SMALL)) return copysign(1.0 - 2.0 / (symilc_vexp(2.0 * a - (symilc_v){0})[0] + 1.0), x);
+  double p = SYMILC_TANH_P(z), q = SYMILC_TANH_Q(z);
   return copysign(x + x * z * p / q, x);
 }
 static inline double symilc_own_atan1(double x) {
   double a = fabs(x), r, base, more;
-  if (a > 2.41421356237309504880) {
-    r = -1.0 / a; base = 1.57079632679489661923; more = 6.123233995736765886130e-17;
-  } else if (a > 0.66) {
-    r = (a - 1.0) / (a + 1.0); base = 0.78539816339744830962; more = 3.061616997868382943065e-17;
+  if (a > SYMILC_ATAN_FAR) {
+    r = -1.0 / a; base = SYMILC_PI_2; more = SYMILC_PI_2_LOW;
+  } else if (a > SYMILC_ATAN_MID) {
+    r = (a - 1.0) / (a + 1.0); base = SYMILC_PI_4; more = SYMILC_PI_4_LOW;
   } else {
     r = a; base = 0.0; more = 0.0;
   }
   double z = r * r;
-  double p = (((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z - 7.500855792314704667340e1) * z
-              - 1.228866684490136173410e2) * z - 6.485021904942025371773e1;
-  double q = ((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z
-               + 4.328810604912902668951e2) * z + 4.853903996359136964868e2) * z + 1.945506571482613964425e2;
+  double p = SYMILC_ATAN_P(z), q = SYMILC_ATAN_Q(z);
   return copysign(base + (r * (z * p / q) + r + more), x);
 }
