@@ -348,6 +348,13 @@ _FIXED_IN = ["u", "x0", "p", "disturbances", "linear_hold", "state_noise", "outp
 _SWEEP_IN = [*_FIXED_IN[:2], "tau", *_FIXED_IN[2:]]   # the trial Functions' inputs (the module docstring)
 
 
+def _cut_multiples(plant) -> int:
+    """How many echoes k tau mod dT (k = 1 .. this) both builds cut their grid at: 3 when the plant declares a
+    history, which may differ from x(0) (the jump at t = 0 reappears in x' at tau, x'' at 2 tau and the third
+    derivative at 3 tau), else 2 (where the input's jumps at the samples reappear)."""
+    return 3 if plant.history is not None else 2
+
+
 def _ramped(plant) -> bool:
     """Whether the plant declares a first-order-held known input that enters x' (its trials read ``state_ramp``)."""
     holds = np.array([hold == "foh" for hold in plant.known_holds], dtype=bool)
@@ -396,8 +403,8 @@ def _sweep_trial(problem, substeps: int, method: ImplicitStep | None = None, est
     plant = problem.plant
     n, m, r = plant.n, plant.m, plant.r
     N, dT = problem.N, problem.sample_time
-    jumps = plant.history is not None                  # a declared history may jump at t = 0 (see _fixed_layout)
-    cuts = 3 if jumps else 2                           # cut nodes: k tau mod dT, k = 1 .. cuts
+    jumps = plant.history is not None                  # a declared history may jump at t = 0 (``_cut_multiples``)
+    cuts = _cut_multiples(plant)                       # cut nodes: k tau mod dT, k = 1 .. cuts
     levels = 0 if method is None else method.levels
     stages = (0.5, 1.0) if method is None else NODES   # where a step's stages read x(t - tau), as fractions of it
     per = len(stages)
@@ -657,7 +664,7 @@ def refinement(problem, substeps: int, levels: int = 0) -> tuple[int, float]:
     compares with. Twice the steps is not always that: where the cuts already split the interval into pieces
     shorter than dT / substeps, 2 substeps can give the same grid (``richardson`` would then see no error)."""
     dT, delay = problem.sample_time, float(problem.delay)
-    multiples = 3 if problem.plant.history is not None else 2
+    multiples = _cut_multiples(problem.plant)
     longest = max(fixed_grid(dT, substeps, delay, multiples, levels)[1])
     q = substeps + 1
     while True:   # ends by q = ceil(2 dT / longest): every step is at most dT / q there
@@ -713,13 +720,12 @@ def _fixed_layout(problem, substeps: int, delay: float, stages: tuple[float, ...
     start (RK4: 1/2 and 1; the implicit step: its nodes), the last one 1 (the step's end); ``levels``
     grades the steps after every cut (``fixed_grid``).
 
-    A declared history may differ from x(0): the jump at t = 0 reappears in x' at tau, x'' at 2 tau
-    and the third derivative at 3 tau, so the grid is cut at all three (else at tau and 2 tau, where the input jumps
-    reappear), and a step's first stage reads the delayed state from the right of a node
-    (``restarts``) where its end stages read from the left."""
+    The grid is cut at the delay's echoes (``_cut_multiples``); where a declared history may jump at t = 0, a
+    step's first stage reads the delayed state from the right of a node (``restarts``) where its end stages read
+    from the left."""
     plant = problem.plant
     jumps = plant.history is not None
-    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, 3 if jumps else 2, levels)
+    starts, lengths = fixed_grid(problem.sample_time, substeps, delay, _cut_multiples(plant), levels)
     dT = problem.sample_time
     per = len(stages)
     offsets = [0.0] + [a + c * h for a, h in zip(starts, lengths) for c in stages]  # stage times in an interval
