@@ -149,8 +149,10 @@ _GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "
                     "templates/vector_math.h",
                     "templates/scalar_math.h", "templates/simd_lanes.hpp")
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
-_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
-_SWEEP_FLAGS = ("-O2", "-fPIC", "-shared")              # the sweep build (large; -O3 compiles 5x longer)
+# -fno-semantic-interposition: CasADi's helpers (casadi_fabs, casadi_fmax, casadi_sq) are global functions, which
+# -fPIC alone never inlines
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-fno-semantic-interposition", "-shared")
+_SWEEP_FLAGS = ("-O2", "-fPIC", "-fno-semantic-interposition", "-shared")  # the sweep build (-O3 compiles 5x longer)
 _KEPT = 32                      # compiled trials kept in memory, least recently used dropped first
 
 
@@ -1723,17 +1725,17 @@ def _exact_choice(p, policy: StepPolicy, given: int | None, corners) -> StepChoi
     return StepChoice(1, given is None, radius, 0.0, 0.0, 0.0, 1.0, 0.0, policy, True, message, method="exact")
 
 
-def _rerun_choice(problem, choice: StepChoice, substeps: int, error: float) -> StepChoice:
+def _rerun_choice(problem, choice: StepChoice, substeps: int) -> StepChoice:
     """``choice`` at ``substeps`` RK4 steps per sample, for trials whose own error estimate at ``choice.substeps``
-    was ``error`` (``TrialSimulator._accurate``), its calibration scaled to the new step
-    (``TrialCalibration.at``). One object per problem, choice and substeps."""
+    exceeded the tolerance (``TrialSimulator._accurate``), its calibration scaled to the new step
+    (``TrialCalibration.at``). One object per problem, choice and substeps: what it says holds for every trial
+    re-run there, whichever ran first."""
     key = ("rerun", choice.policy, choice.substeps, substeps)
     choices = _known(problem).choices
     if key not in choices:
         speed = choice.radius + choice.delayed_radius
-        message = (f"RK4, {substeps} steps per sample (re-run: a trial's own error estimate at {choice.substeps} "
-                   f"steps, {error:.2g} for the first such trial, exceeded the tolerance {choice.policy.tolerance:g}; "
-                   f"along the probe: {choice.message})")
+        message = (f"RK4, {substeps} steps per sample (re-run: the trial's own error estimate at {choice.substeps} "
+                   f"steps exceeded the tolerance {choice.policy.tolerance:g}; along the probe: {choice.message})")
         choices[key] = dataclasses.replace(choice, substeps=substeps, stability=problem.sample_time / substeps * speed,
                                            message=message, calibration=choice.calibration.at(substeps))
     return choices[key]
@@ -1847,13 +1849,13 @@ class TrialSimulator:
         self.calibration = choice.calibration
         self.decay = _decay(self.problem, 0.0 if choice.calibration is None else choice.calibration.decay)
 
-    def _at(self, substeps: int, error: float) -> TrialSimulator:
-        """The same trials re-run at ``substeps`` RK4 steps per sample, because a trial's own error estimate was
-        ``error`` at this simulator's (``_rerun_choice``). Not re-checked for stability: more steps than the
+    def _at(self, substeps: int) -> TrialSimulator:
+        """The same trials re-run at ``substeps`` RK4 steps per sample, because a trial's own error estimate at this
+        simulator's exceeded the tolerance (``_rerun_choice``). Not re-checked for stability: more steps than the
         checked run keep every state inside the region that one stayed in."""
         again = object.__new__(TrialSimulator)
         again.problem = self.problem
-        again._use(_rerun_choice(self.problem, self.choice, substeps, error))
+        again._use(_rerun_choice(self.problem, self.choice, substeps))
         again.jacobians = None
         return again
 
@@ -1909,8 +1911,7 @@ class TrialSimulator:
             needs.setdefault(rerun_substeps(c.substeps, results[k].error_estimate, c.policy), []).append(k)
         for m, group in sorted(needs.items()):
             if c.chosen and m <= c.policy.max_substeps:
-                worst = max(results[k].error_estimate for k in group)
-                for k, result in zip(group, again(self._at(m, worst), group), strict=True):
+                for k, result in zip(group, again(self._at(m), group), strict=True):
                     out[k] = result
             else:
                 for k in group:
@@ -2041,15 +2042,15 @@ class TrialSimulator:
         return self._accurate(results, sums, again)
 
 
-def _bound(p, limit: float) -> np.ndarray:
-    """The state bound a trial must stay within: the plant's, and ``limit`` on every entry (read-only, once per
-    problem and limit)."""
+def _bound(p, limit: float) -> tuple[np.ndarray, float | None]:
+    """The state bound a trial must stay within: the plant's, and ``limit`` on every entry (read-only), and its one
+    value when every entry has the same (else None); once per problem and limit."""
     bounds = _known(p).bounds
     if limit not in bounds:
         declared = p.plant.state_bound
         bound = np.full(p.plant.n, float(limit)) if declared is None else np.minimum(declared, limit)
         bound.flags.writeable = False
-        bounds[limit] = bound
+        bounds[limit] = bound, (float(bound[0]) if (bound == bound[0]).all() else None)
     return bounds[limit]
 
 
@@ -2058,10 +2059,10 @@ def _results(p, x_all, y_all, u, u_per_trial: bool, taus, choice: StepChoice, li
     """SimulationResults of a batch (``estimates``: the trials' error estimates, or None); the check for divergence
     is vectorized over the trials (a NaN makes a trial's max or min NaN, which fails the comparison), the inputs
     copied once for all."""
-    bound = _bound(p, limit)
-    if (bound == bound[0]).all():   # one bound for every entry: the extremes of each trial's block decide
+    bound, top = _bound(p, limit)
+    if top is not None:   # one bound for every entry: the extremes of each trial's block decide
         flat = x_all.reshape(x_all.shape[0], -1)
-        ok = (flat.max(axis=1) <= bound[0]) & (flat.min(axis=1) >= -bound[0])
+        ok = (flat.max(axis=1) <= top) & (flat.min(axis=1) >= -top)
     else:
         ok = (np.abs(x_all) <= bound).all(axis=(1, 2))   # a NaN compares False, without a warning
     timepts = _timepts(p)
@@ -2107,11 +2108,10 @@ def _timepts(p) -> np.ndarray:
     return _TIMEPTS[key]
 
 
-def _within(x: np.ndarray, bound: np.ndarray) -> bool:
-    """Every entry of x finite and within ``bound`` (per state); with one bound for all, x's extremes decide
-    (a NaN makes the largest |x| NaN, which fails)."""
-    top = float(bound[0])
-    if bound.size == 1 or (bound == top).all():
+def _within(x: np.ndarray, bound: np.ndarray, top: float | None) -> bool:
+    """Every entry of x finite and within ``bound`` (per state); with one bound ``top`` for all, the largest |x|
+    decides (a NaN makes it NaN, which fails)."""
+    if top is not None:
         return bool(np.abs(x).max() <= top)
     return bool((np.abs(x) <= bound).all())   # a NaN compares False, without a warning
 
@@ -2121,9 +2121,9 @@ def _result(p, x, y, u, delay, ok: bool | None, choice: StepChoice, limit: float
     """The SimulationResult of one trial (``estimate``: its error estimate, or None); ``ok`` None: check it here.
     A trial stops where its state turns non-finite or leaves the plant's state bound or ``limit``."""
     timepts = _timepts(p)
-    bound = _bound(p, limit)
+    bound, top = _bound(p, limit)
     if ok is None:
-        ok = _within(x, bound)
+        ok = _within(x, bound, top)
     if ok:
         return SimulationResult(timepts, x, y, np.array(u), delay, True, "trial completed", choice, estimate)
     bad = ~np.all(np.isfinite(x), axis=1)
