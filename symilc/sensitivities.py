@@ -39,7 +39,7 @@ from scipy.sparse.linalg import LinearOperator
 from symilc.errors import SymilcValueError
 from symilc.implicit import ImplicitStep
 from symilc.problem import as_floats, as_vector, check_problem
-from symilc.simulation import HOLDS, FixedTrial, choice_method, fixed_derivatives, simulate, step_choice, trial_function
+from symilc.simulation import FixedTrial, choice_method, fixed_derivatives, input_hold, simulate, step_choice, trial_function
 
 CHUNK = 64  # directions per call on CasADi's VM: bounds the memory of one call at K (N+1) (n + m + r) numbers
 SIMD_DIRECTIONS = 16  # from this many directions on, the compiled products run in SIMD lanes
@@ -168,7 +168,7 @@ class TrialLinearization:
 
     def _point(self) -> list:
         return [self.u, self.x0, self.params, np.ones(1) if self.disturbances else np.zeros(1),
-                np.ones(1) if self.hold == "linear" else np.zeros(1)]
+                np.ones(1) if self.hold == "foh" else np.zeros(1)]
 
     def _directions(self, value, field: str, width: int) -> tuple[np.ndarray, bool]:
         """``value`` as (K, N+1, width); ``single`` when it had no leading axis."""
@@ -252,7 +252,8 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
         Plant parameters (default nominal).
     disturbances : bool
         Whether the plant's w and v act (w may depend on x, so it changes J).
-    hold : "zoh" | "linear"
+    hold : "zoh" | "foh"
+        How u goes between samples, as in ``simulate``.
     substeps : int, optional
         RK4 steps per sample interval, as in ``simulate`` (default: its choice, ``step_choice``).
     compile : bool
@@ -272,8 +273,7 @@ def linearize_trial(problem, u=None, x0=None, delay=None, params=None, disturban
     x0 = p.x0 if x0 is None else as_vector(x0, "x0", plant.n)
     delay = p.delay if delay is None else p.check_delay(delay)
     params = plant.nominal_params if params is None else as_vector(params, "params", len(plant.parameters))
-    if hold not in HOLDS:
-        raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
+    hold = input_hold(hold, stacklevel=2)
     sim = simulate(p, u, x0=x0, delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps,
                    build="fixed")  # the build the derivatives are taken of
     if not sim.success:

@@ -114,6 +114,7 @@ import numpy as np
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError, SymilcWarning
 from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
+from symilc.plant import KNOWN_HOLDS
 from symilc.problem import Problem, as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
 from symilc.stepping import (
@@ -141,7 +142,8 @@ from symilc.stepping import (
 )
 from symilc.version import version
 
-HOLDS = ("zoh", "linear")
+HOLDS = KNOWN_HOLDS   # the input u between samples, in the known inputs' words: "zoh" held, "foh" the straight line
+_OLD_HOLDS = {"linear": "foh"}   # the old name of "foh" for u, deprecated (removed in 0.4.0)
 BUILDS = ("auto", "fixed", "sweep")
 _VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
@@ -1799,12 +1801,25 @@ def _samples(value, default, field: str, shape: tuple, fix: str, lead: tuple = (
     return (arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)), per_trial
 
 
+def input_hold(hold, stacklevel: int = 2) -> str:
+    """``hold``, how the input u goes between samples, checked: one of ``HOLDS``; "linear", the old name of "foh",
+    is taken with a DeprecationWarning (``stacklevel`` as for ``warnings.warn``, counted from the caller)."""
+    if isinstance(hold, str) and hold in _OLD_HOLDS:
+        new = _OLD_HOLDS[hold]
+        warnings.warn(f"hold={hold!r} is deprecated and is removed in 0.4.0: use hold={new!r} (the same straight line "
+                      "between samples)", DeprecationWarning, stacklevel=stacklevel + 1)
+        return new
+    if not isinstance(hold, str) or hold not in HOLDS:
+        raise SymilcValueError("hold", f"is {hold!r}",
+                               "use 'zoh' (u held between samples) or 'foh' (the straight line between samples)")
+    return hold
+
+
 def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lead=()):
     """The trial's inputs as (array, per trial) pairs, checked (``lead``: the batch's leading axis)."""
     plant, n_s = p.plant, p.N + 1
     given_state, given_output = state_noise, output_noise
-    if hold not in HOLDS:
-        raise SymilcValueError("hold", f"is {hold!r}", f"use one of {', '.join(HOLDS)}")
+    hold = input_hold(hold, stacklevel=5)   # the user's call: simulate -> run -> _common -> here
     u = _samples(u, _zeros((n_s, plant.m)), "u", (n_s, plant.m), "give one row per sample time: {shape}", lead)
     x0 = _samples(x0, None if x0 is not None else np.ascontiguousarray(p.x0, dtype=float), "x0", (plant.n,),
                   "give the initial states, shape {shape}", lead)
@@ -1822,7 +1837,7 @@ def _inputs(p, u, x0, params, disturbances, hold, state_noise, output_noise, lea
                                      in zip((given_state, given_output), (state_noise, output_noise), levels,
                                             strict=True))
         ramp = (slope, False)
-    flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "linear"], False)]
+    flags = [(_FLAG[bool(disturbances)], False), (_FLAG[hold == "foh"], False)]
     return [u, x0, params, *flags, state_noise, output_noise, ramp]
 
 
@@ -2172,7 +2187,8 @@ def simulate(problem, u, x0=None, delay=None, disturbances: bool = True, params=
     params : array_like, optional
         The plant parameters (default nominal).
     hold : str
-        "zoh" (default) or "linear" interpolation of u between samples.
+        How u goes between samples: "zoh" (default) held, "foh" the straight line from u_i to u_{i+1} (the words
+        of ``Plant.known_input``; "linear", the old name of "foh", is deprecated).
     state_noise, output_noise : array_like, optional
         (N+1, n) added to x' (held per sample) and (N+1, r) added to y.
     substeps : int, optional

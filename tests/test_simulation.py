@@ -47,8 +47,8 @@ def test_held_input_matches_reference(wellposed, rough_input, reference_zoh, bui
 
 @pytest.mark.parametrize("build", BUILDS)
 def test_linear_input_matches_reference(wellposed, rough_input, build):
-    x = solve_delay_reference(wellposed_rhs, wellposed.x0, rough_input, wellposed.timepts, 0.037, hold="linear")
-    result = symilc.simulate(wellposed, rough_input, delay=0.037, hold="linear", build=build)
+    x = solve_delay_reference(wellposed_rhs, wellposed.x0, rough_input, wellposed.timepts, 0.037, hold="foh")
+    result = symilc.simulate(wellposed, rough_input, delay=0.037, hold="foh", build=build)
     assert np.max(np.abs(result.y - wellposed_output(x, wellposed.timepts))) <= 1e-6
 
 
@@ -216,6 +216,15 @@ def test_bad_input(wellposed, kwargs, field):
     kwargs.setdefault("u", np.zeros((wellposed.N + 1, 2)))
     with pytest.raises(SymilcValueError, match=f"^{field}: .*; "):
         symilc.simulate(wellposed, **kwargs)
+
+
+def test_the_old_name_of_the_first_order_hold_still_runs_it(wellposed):
+    """hold="linear", the old name of "foh" for u, runs the first-order hold's trial and warns with the new word."""
+    u = np.random.default_rng(4).normal(size=(wellposed.N + 1, 2))
+    with pytest.warns(DeprecationWarning, match="hold='foh'"):
+        old = symilc.simulate(wellposed, u, hold="linear")
+    assert np.array_equal(old.y, symilc.simulate(wellposed, u, hold="foh").y)
+    assert not np.allclose(old.y, symilc.simulate(wellposed, u).y)   # not the zero-order hold
 
 
 def test_batch_bad_input(wellposed):
@@ -719,7 +728,7 @@ def _linear_stiff_problem():
     return symilc.Problem(plant, reference=0.0, horizon=1.0, sample_time=0.05, delay_bounds=(0.0, 0.0), x0=[1.0, -1.0])
 
 
-@pytest.mark.parametrize("hold", ["zoh", "linear"])
+@pytest.mark.parametrize("hold", ["zoh", "foh"])
 def test_a_linear_time_invariant_plant_is_its_exact_flow(hold):
     """A stiff linear plant: every sample interval its matrix exponential (no RK4 step to choose), against
     scipy's Radau on every interval at rtol 1e-12, for two parameter values, the held and the linear input and
@@ -739,7 +748,7 @@ def test_a_linear_time_invariant_plant_is_its_exact_flow(hold):
         x, xs = np.array([1.0, -1.0]), [np.array([1.0, -1.0])]
         for i in range(problem.N):
             def rhs(t, z, i=i):
-                s = (t - i * dT) / dT if hold == "linear" else 0.0
+                s = (t - i * dT) / dT if hold == "foh" else 0.0
                 return A @ z + b * ((1 - s) * u[i, 0] + s * u[i + 1, 0]) + w + noise[i]
             x = solve_ivp(rhs, (i * dT, (i + 1) * dT), x, method="Radau", rtol=1e-12, atol=1e-14).y[:, -1]
             xs.append(x)
@@ -772,9 +781,9 @@ def test_the_exact_flows_derivative_loops_are_its_linear_map():
     du, dx0, dy = rng.normal(size=(3, problem.N + 1, 1)), rng.normal(size=(3, 2)), rng.normal(size=(3, problem.N + 1, 1))
     point = (u, x0, np.array([1.2]), np.ones(1), np.ones(1))   # disturbances on, linear hold
     tangent = derivatives.jvp(point, du, dx0)
-    base = symilc.simulate(problem, u, x0=x0, params=[1.2], hold="linear").y
+    base = symilc.simulate(problem, u, x0=x0, params=[1.2], hold="foh").y
     for k in range(3):
-        moved = symilc.simulate(problem, u + du[k], x0=x0 + dx0[k], params=[1.2], hold="linear").y
+        moved = symilc.simulate(problem, u + du[k], x0=x0 + dx0[k], params=[1.2], hold="foh").y
         np.testing.assert_allclose(tangent[k], moved - base, atol=1e-11 * max(1.0, np.abs(base).max()))
     gu, gx = derivatives.vjp(point, dy)
     for j in range(3):
