@@ -126,9 +126,10 @@ def to_symengine(expr, names: dict):
 
 
 def jitcdde_trial(problem, u, delay: float):
-    """The problem's plant (nominal parameters, w on) in jitcdde with the input and the known inputs (E r, held
-    like u) as control parameters; returns trial() -> (x at the sample times, step attempts). Expressions are
-    translated from the model's CasADi graph."""
+    """The problem's plant (nominal parameters, w on) in jitcdde with the input and the known inputs as control
+    parameters: u held, the known inputs' forcing E r_i plus (t - t_i) times its ramp (nonzero for the
+    first-order-held ones, ``Problem.known_ramp``), as symilc's trial has them; returns trial() -> (x at the sample
+    times, step attempts). Expressions are translated from the model's CasADi graph."""
     import casadi as ca
     import symengine as se
     from jitcdde import jitcdde, t, y
@@ -136,8 +137,8 @@ def jitcdde_trial(problem, u, delay: float):
     plant = problem.plant
     n, m = plant.n, plant.m
     us = [se.Symbol(f"u{j}") for j in range(m)]
-    rs = [se.Symbol(f"r{j}") for j in range(plant.known_count)]
-    known = problem.known if plant.known_count else np.zeros((problem.N + 1, 0))
+    levels, slopes, start = [se.Symbol(f"e{i}") for i in range(n)], [se.Symbol(f"s{i}") for i in range(n)], se.Symbol("ti")
+    forcing, ramp = problem.known_forcing[0], problem.known_ramp
     names = {plant.t.name(): t}
     names.update({plant.x[j].name(): y(j) for j in range(n)})
     names.update({plant.x_tau[j].name(): y(j, t - delay) for j in range(n)})
@@ -149,11 +150,11 @@ def jitcdde_trial(problem, u, delay: float):
         for j in range(m):
             if not B[i, j].is_zero():
                 row = row + to_symengine(B[i, j], names) * us[j]
-        for j in range(plant.known_count):
-            if plant.E[i, j] != 0:
-                row = row + float(plant.E[i, j]) * rs[j]
+        if plant.known_count:
+            row = row + levels[i] + (t - start) * slopes[i]
         f.append(row)
-    dde = jitcdde(f, control_pars=us + rs, max_delay=max(delay, 1e-6), verbose=False)
+    known = (levels + slopes + [start]) if plant.known_count else []
+    dde = jitcdde(f, control_pars=us + known, max_delay=max(delay, 1e-6), verbose=False)
     here = os.getcwd()
     with tempfile.TemporaryDirectory() as build:  # jitcdde's setuptools build must not read our pyproject
         os.chdir(build)
@@ -169,7 +170,7 @@ def jitcdde_trial(problem, u, delay: float):
         dde.set_integration_parameters(rtol=1e-9, atol=1e-11, first_step=1e-4, max_step=problem.sample_time)
         out, attempts = [np.array(problem.x0)], 0
         for i in range(problem.N):
-            dde.set_parameters(*u[i], *known[i])
+            dde.set_parameters(*u[i], *((*forcing[i], *ramp[i], times[i]) if plant.known_count else ()))
             dde.adjust_diff(shift_ratio=1e-8)
             target = times[i + 1]
             while target - dde.t > 1e-12:
