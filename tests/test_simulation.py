@@ -646,6 +646,23 @@ def test_every_function_in_simd_lanes_matches_the_scalar_library():
         assert np.max(np.abs(scalar - single.x)) <= 1e-13
 
 
+def test_fmax_and_fmin_break_ties_of_signed_zeros_alike_in_every_build():
+    """fmax and fmin of -0 and +0 give the first argument in a lane as in the C build (glibc's choice, which CasADi's
+    VM makes too): atan2 of the result against -1 then says -pi or +pi, so a differing sign would move x by 2 pi."""
+    plant = symilc.Plant(1, 1, 1, name="signed zero ties")
+    q = plant.parameter("q", 0.0)   # a runtime +0: -q is -0, which no constant folding sees
+    x = plant.x
+    plant.set_dynamics(f=-x + 0.1 * ca.atan2(ca.fmax(-q, q), -1.0) + 0.2 * ca.atan2(ca.fmin(q, -q), -1.0), B=1.0)
+    plant.set_output(g=x)
+    problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.0, 0.0))
+    u = np.zeros((3, problem.N + 1, 1))
+    batch = symilc.simulate_batch(problem, u)
+    single = symilc.simulate(problem, u[0])
+    assert np.array_equal(single.x, batch[2].x)
+    exact = (0.1 * -np.pi + 0.2 * np.pi) * (1 - np.exp(-problem.timepts))   # x' = -x + c, x(0) = 0
+    np.testing.assert_allclose(single.x[:, 0], exact, atol=1e-9)
+
+
 _OWN_MATH_CHECK = r"""
 #include <stdio.h>
 #include <math.h>

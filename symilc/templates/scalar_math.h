@@ -37,3 +37,7 @@ static inline double symilc_wide_cos(double x) { return fabs(x) < 0x1p24 ? symil
 #endif
 #define tanh symilc_own_tanh1
 #define atan symilc_own_atan1
+static inline double symilc_fmax(double a, double b) { return SYMILC_FMAX(a, b); }
+static inline double symilc_fmin(double a, double b) { return SYMILC_FMIN(a, b); }
+#define fmax symilc_fmax
+#define fmin symilc_fmin

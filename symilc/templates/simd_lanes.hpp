@@ -74,8 +74,8 @@ inline vreal copysign(vreal a, vreal b) {
   symilc_vi sign = symilc_vi{} + (1LL << 63);
   return (symilc_v)(((symilc_vi)a.v & ~sign) | ((symilc_vi)b.v & sign));
 }
-inline vreal fmin(vreal a, vreal b) { return (a.v < b.v) | (b.v != b.v) ? a.v : b.v; }  // C's fmin: a NaN loses
-inline vreal fmax(vreal a, vreal b) { return (a.v > b.v) | (b.v != b.v) ? a.v : b.v; }
+inline vreal fmin(vreal a, vreal b) { return SYMILC_FMIN(a.v, b.v); }   // vector_math.h: the C build's too
+inline vreal fmax(vreal a, vreal b) { return SYMILC_FMAX(a.v, b.v); }
 #if defined(__AVX__) && SYMILC_WIDTH == 4
 inline vreal sqrt(vreal a) { return (symilc_v)_mm256_sqrt_pd((__m256d)a.v); }
 inline vreal floor(vreal a) { return (symilc_v)_mm256_round_pd((__m256d)a.v, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }

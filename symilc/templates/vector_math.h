@@ -125,3 +125,10 @@ static inline double symilc_own_atan1(double x) {
   double p = SYMILC_ATAN_P(z), q = SYMILC_ATAN_Q(z);
   return copysign(base + (r * (z * p / q) + r + more), x);
 }
+
+/* C's fmax and fmin, written once for the C build's doubles and the SIMD lanes' vectors: a NaN loses, and of two
+   equal arguments (-0 and +0 among them) the first wins, as in CasADi's virtual machine. The C library's and the
+   compiler's own forms leave that tie open (they differ with the optimization level), so a trial alone and in a
+   lane could give -0 and +0 where the sign then matters (atan2, 1 / x). */
+#define SYMILC_FMAX(a, b) (((a) >= (b)) | ((b) != (b)) ? (a) : (b))
+#define SYMILC_FMIN(a, b) (((a) <= (b)) | ((b) != (b)) ? (a) : (b))
