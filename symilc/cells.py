@@ -35,6 +35,7 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import qmc
 
 from symilc.desired import resample
 from symilc.errors import SymilcValueError
@@ -45,7 +46,9 @@ from symilc.lifted.maps import formed_map, sampled_map, uses_operator
 
 BOUNDED = ("2-norm", "weighted 2-norm")
 REMAINDER = ("the second-order remainder is estimated from the map on the cell's 3^d grid (its curvature there, "
-             "times box_margin), not bounded: a map that curves much faster inside a cell than on its grid can "
+             "times box_margin), not bounded, and checked at box_checks interior points of each cell (the worst "
+             "points of the dense parameter sample inside it, then scrambled Sobol points), a cell whose check "
+             "refutes it split: a map that curves much faster inside a cell than on its grid and its checks can "
              "escape the bound")
 
 
@@ -67,6 +70,9 @@ class Cell:
     bound: float | None = None
     closed: bool = False
     why: str = ""
+    checked: int = 0
+    checked_max: float | None = None
+    refuted: bool = False
 
     def where(self, dims) -> str:
         return ", ".join(f"{name} in [{a:.6g}, {b:.6g}]" for name, a, b in zip(dims, self.lo, self.hi, strict=True))
@@ -74,7 +80,8 @@ class Cell:
     def to_dict(self, dims) -> dict:
         return {"box": {name: [a, b] for name, a, b in zip(dims, self.lo, self.hi, strict=True)}, "depth": self.depth,
                 "k": self.k, "weight": self.weight, "centre": self.centre, "linear": self.linear,
-                "remainder": self.remainder, "bound": self.bound, "closed": self.closed, "why": self.why}
+                "remainder": self.remainder, "bound": self.bound, "closed": self.closed, "why": self.why,
+                "checked": self.checked, "checked_max": self.checked_max, "refuted": self.refuted}
 
 
 @dataclass(frozen=True)
@@ -82,7 +89,8 @@ class BoxCertificate:
     """The certificate over cells: ``certified`` when every cell closed; ``dims`` ("tau", then the uncertain
     parameters' names) and ``box`` ((lo, hi) per dimension); ``cells``: the closed cells, then the first that did not
     close; ``unexamined``: cells left when it stopped; ``maps``: maps formed; ``points``: the parameter points they
-    were formed at; ``why``: why it was not attempted or did not close ("" when certified)."""
+    were formed at; ``why``: why it was not attempted or did not close ("" when certified); ``refuted``: how many
+    cells an interior check refuted (each split, or the first that could not be split ends the attempt)."""
 
     certified: bool
     dims: tuple[str, ...]
@@ -95,6 +103,7 @@ class BoxCertificate:
     rests_on: str = REMAINDER
     roots: int = 0
     limits: dict = field(default_factory=dict)
+    refuted: int = 0
 
     @property
     def closed(self) -> list[Cell]:
@@ -111,21 +120,22 @@ class BoxCertificate:
 
     def describe(self) -> str:
         box = " x ".join(f"{name} in [{a:.4g}, {b:.4g}]" for name, (a, b) in zip(self.dims, self.box, strict=True))
+        split = f"; {self.refuted} cell(s) split where an interior check refuted the estimate" if self.refuted else ""
         if self.certified:
             return (f"certified over the box {box} in {len(self.cells)} cells: ||W M^k W^-1||_2 <= {self.largest:.4g} "
-                    f"< 1 on every cell (k and W from the certificate at each cell's centre; {self.rests_on})")
+                    f"< 1 on every cell (k and W from the certificate at each cell's centre; {self.rests_on}{split})")
         bad = self.failing
         where = f" at {bad.where(self.dims)}" if bad is not None else ""
         return (f"no certificate over the box {box}: {self.why}{where}"
-                + (f" ({len(self.closed)} cell(s) closed, {self.unexamined} not examined)" if self.cells else ""))
+                + (f" ({len(self.closed)} cell(s) closed, {self.unexamined} not examined{split})" if self.cells else ""))
 
     def to_dict(self) -> dict:
         return {"certified": self.certified, "dims": list(self.dims), "box": [list(b) for b in self.box],
                 "cells": len(self.closed), "largest_bound": self.largest, "maps": self.maps,
-                "root_cells": self.roots, "unexamined": self.unexamined, "why": self.why,
+                "root_cells": self.roots, "unexamined": self.unexamined, "why": self.why, "refuted": self.refuted,
                 "rests_on": ("||W M(theta)^k W^-1||_2 <= max over the cell's vertices of the norm of its first-order "
-                             "Taylor model at the centre (exact) + the second-order remainder (estimated); "
-                             + self.rests_on),
+                             "Taylor model at the centre (exact) + the second-order remainder (estimated, and "
+                             "checked inside the cell); " + self.rests_on),
                 "not_closed": [c.to_dict(self.dims) for c in self.cells if not c.closed],
                 "closed": [c.to_dict(self.dims) for c in self.closed], "limits": self.limits,
                 "text": self.describe()}
@@ -150,13 +160,15 @@ def delay_cuts(problem) -> list[float]:
 
 
 def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None = None,
-                    build: str = "sweep", known: dict | None = None, compiled=()) -> BoxCertificate:
+                    build: str = "sweep", known: dict | None = None, compiled=(), probes=None) -> BoxCertificate:
     """The ``BoxCertificate`` of ``law`` on ``problem`` over the box of its uncertain parameters and its delay
     interval (module docstring), along ``desired``; ``law_jac``: an affine law's Jacobians (they do not depend on
     the point); ``build``: the simulator build of the maps it forms; ``known``: maps already formed, {(tau,
     parameter tuple): SampledMap} (the worst-point search's), used where a cell's grid meets them; ``compiled``:
     delays whose fixed build is compiled already (the search's): their maps use it (a trial Jacobian in less than
-    half the time of the sweep build's; the two builds' maps agree to about 1e-9)."""
+    half the time of the sweep build's; the two builds' maps agree to about 1e-9); ``probes``: parameter points
+    (P, n_p), the most suspect first (verify's dense sample ranked by its cheap quantities,
+    ``symilc.parameter_sample.CheapSample.ranked``): those inside a cell are its first interior checks."""
     plant = problem.plant
     tau1, tau2 = problem.delay_bounds
     bounds = plant.param_bounds
@@ -166,7 +178,8 @@ def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None 
     box = (((float(tau1), float(tau2)),) if tau2 > tau1 else ()) + tuple(
         (float(bounds[i, 0]), float(bounds[i, 1])) for i in moving)
     limits = {"box_cells": budget.box_cells, "box_depth": budget.box_depth, "box_maps": budget.box_maps,
-              "box_dims": budget.box_dims, "box_step": budget.box_step, "box_margin": budget.box_margin}
+              "box_dims": budget.box_dims, "box_step": budget.box_step, "box_margin": budget.box_margin,
+              "box_checks": budget.box_checks}
 
     def refused(why: str) -> BoxCertificate:
         return BoxCertificate(False, dims, box, why=why, limits=limits)
@@ -185,13 +198,14 @@ def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None 
     # also makes the certificate's digits the machine's, not its core count's (``one_blas_thread``)
     with one_blas_thread():
         return _Cells(problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known or {},
-                      compiled).run()
+                      compiled, probes).run()
 
 
 class _Cells:
     """The state of one certificate run: the formed maps by point, the count of maps, the cells."""
 
-    def __init__(self, problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known, compiled):
+    def __init__(self, problem, law, desired, budget, law_jac, build, dims, box, moving, limits, known, compiled,
+                 probes=None):
         self.problem, self.law, self.desired, self.budget = problem, law, desired, budget
         self.law_jac, self.build, self.dims, self.box, self.limits = law_jac, build, dims, box, limits
         self.has_tau = dims[:1] == ("tau",)
@@ -202,6 +216,12 @@ class _Cells:
         self.compiled = {round(float(t), 12) for t in compiled}
         self.known = {_rounded(tau, pt): m for (tau, pt), m in known.items()
                       if getattr(m, "method", None) == "dense"}
+        count = problem.plant.param_bounds.shape[0]
+        self.probes = (np.zeros((0, len(moving))) if probes is None or count == 0 else
+                       np.asarray(probes, dtype=float).reshape(-1, count)[:, moving])
+        # the same scrambled Sobol points of the scaled cell [-1, 1]^d for every cell
+        self.sobol = 2 * qmc.Sobol(len(dims), scramble=True, seed=budget.seed + 7).random_base2(
+            int(np.ceil(np.log2(budget.box_checks))))[: budget.box_checks] - 1
 
     # --- points of the box -----------------------------------------------------------------------
     def scenario(self, theta) -> tuple[float, np.ndarray | None]:
@@ -252,6 +272,20 @@ class _Cells:
         self.power(theta, keep, k, scale)
         return self.powers[_power_key(theta, keep, k, scale)][1]
 
+    def checks(self, lo: np.ndarray, hi: np.ndarray) -> list[tuple[float, ...]]:
+        """The cell's ``box_checks`` interior check points in its scaled coordinates: first the probes inside it,
+        the most suspect first, at most half of them (each with the delay of the Sobol point it takes the place
+        of), then the scrambled Sobol points of the cell."""
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        off = int(self.has_tau)
+        inside = [q for q in self.probes if np.all(q >= lo[off:]) and np.all(q <= hi[off:])]
+        out = []
+        for j, q in enumerate(inside[: (self.budget.box_checks + 1) // 2]):
+            s = self.sobol[j].copy()
+            s[off:] = np.divide(q - mid[off:], half[off:], out=np.zeros_like(q), where=half[off:] > 0)
+            out.append(tuple(float(v) for v in s))
+        return out + [tuple(float(v) for v in s) for s in self.sobol[len(out):]]
+
     # --- the cells ----------------------------------------------------------------------------------
     def roots(self) -> list[tuple[tuple, tuple]]:
         taus = delay_cuts(self.problem) if self.has_tau else [None, None]
@@ -268,14 +302,16 @@ class _Cells:
         roots = self.roots()
         stack = [(lo, hi, 0) for lo, hi in reversed(roots)]
         done: list[Cell] = []
-        why = ""
+        why, refuted = "", 0
         while stack:
-            if len(done) >= b.box_cells or self.count + 3 ** len(self.dims) + 2 * len(self.dims) > b.box_maps:
+            if (len(done) >= b.box_cells
+                    or self.count + 3 ** len(self.dims) + 2 * len(self.dims) + b.box_checks > b.box_maps):
                 why = (f"the budget ran out (box_cells = {b.box_cells}, box_maps = {b.box_maps}) before every cell "
                        "closed")
                 break
             lo, hi, depth = stack.pop()
             cell, split = self.cell(lo, hi, depth)
+            refuted += cell.refuted
             if cell.closed:
                 done.append(cell)
                 continue
@@ -294,7 +330,7 @@ class _Cells:
                          for key in self.maps})
         ok = not why and not stack
         return BoxCertificate(ok, self.dims, self.box, tuple(done), len(stack), self.count, tuple(points),
-                              why, roots=len(roots), limits=self.limits)
+                              why, roots=len(roots), limits=self.limits, refuted=refuted)
 
     def cell(self, lo, hi, depth) -> tuple[Cell, int | None]:
         """One cell's bound: (Cell, the dimension to split along, or None when splitting cannot help)."""
@@ -374,7 +410,32 @@ class _Cells:
                      remainder=remainder, bound=bound, closed=bound < 1.0,
                      why="" if bound < 1.0 else f"the bound {bound:.4g} is not below 1")
         change = [_fro(grads[i]) + 0.5 * sizes[i].sum() for i in range(d)]
-        return cell, int(np.argmax(change))
+        if not cell.closed:
+            return cell, int(np.argmax(change))
+        # the estimate is put to the test before the cell closes: at interior points off the grid the remainder
+        # G(s) - G0 - sum s_i g_i must stay within it (then ||G(s)||_2 <= bound there too)
+        def off_model(s) -> float:   # ||G(s) - G0 - sum s_i g_i||_2: the remainder at s
+            return float(np.linalg.norm(G(s) - G0 - sum(si * g for si, g in zip(s, grads, strict=True)), 2))
+
+        checks = self.checks(lo, hi)
+        try:
+            values = [float(np.linalg.norm(G(s), 2)) for s in checks]
+            offs = [off_model(s) for s in checks]
+            cell = _with(cell, checked=len(checks), checked_max=max(values, default=None))
+            bad = next((j for j, off in enumerate(offs) if off > remainder), None)
+            if bad is None:
+                return cell, int(np.argmax(change))
+            s = checks[bad]
+            # split along the axis whose own share of s carries the most of the remainder
+            along = [off_model(tuple(v if j == i else 0.0 for j, v in enumerate(s))) for i in range(d)]
+        except SymilcValueError as exc:
+            return _with(cell, closed=False, why=f"a map of the cell's interior could not be formed: {exc}"), None
+        except _Open as exc:
+            return _with(cell, closed=False, why=str(exc)), None
+        where = ", ".join(f"{name} = {v:.6g}" for name, v in zip(self.dims, at(s), strict=True))
+        why = (f"the estimate is refuted inside the cell: at {where} the remainder is {offs[bad]:.4g} > its estimate "
+               f"{remainder:.4g} (||W M^k W^-1||_2 = {values[bad]:.4g} there, the bound {bound:.4g})")
+        return _with(cell, closed=False, refuted=True, why=why), int(np.argmax(along))
 
 
 class _Open(Exception):

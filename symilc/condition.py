@@ -279,7 +279,7 @@ def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, sc
 @dataclass
 class InitialFactor:
     """I - Itilde L(0) g_x(x_d(0), 0) of law (6): its norm (of kind ``norm_type``: 2, 1 or inf) and spectral
-    radius, worst over scenarios."""
+    radius, worst over scenarios; ``by_scenario``: (S,) the norm at each parameter scenario."""
 
     matrix: np.ndarray
     norm: float
@@ -287,6 +287,7 @@ class InitialFactor:
     eigenvalues: np.ndarray
     itilde: np.ndarray
     norm_type: float
+    by_scenario: np.ndarray | None = None
 
 
 def initial_factor(problem, gain=None, desired=None, norm=2, scenarios=None) -> InitialFactor:
@@ -294,13 +295,14 @@ def initial_factor(problem, gain=None, desired=None, norm=2, scenarios=None) -> 
     norm = parse_norm(norm)
     L0 = typed_gain(gain, problem).evaluate([0.0])[0]
     data = ConditionMatrices(problem, np.zeros(1), scenarios, desired)
-    best = None
+    best, norms = None, []
     for A in data.initial(L0):
         eig = np.linalg.eigvals(A)
         cand = (float(matrix_norms(A, norm)), float(np.max(np.abs(eig))), A, eig)
+        norms.append(cand[0])
         if best is None or cand[:2] > best[:2]:
             best = cand
-    return InitialFactor(best[2], best[0], best[1], best[3], data.itilde, norm)
+    return InitialFactor(best[2], best[0], best[1], best[3], data.itilde, norm, np.array(norms))
 
 
 def butterworth_magnitude(omegas, cutoff: float, order: int = 4) -> np.ndarray:
@@ -312,9 +314,10 @@ def butterworth_magnitude(omegas, cutoff: float, order: int = 4) -> np.ndarray:
 class FrozenTimeFactor:
     """r(w) = sup_t ||I - G1(t) e^{i w tau1} - G2(t) e^{i w tau2}|| on ``omegas`` (r(0) is (7)'s sup).
 
-    ``first_above_one``: the first w where r > 1 (None if never on the grid); ``peak``/``peak_omega``.
-    With ``sample_time``, |Q| is the response of the digital filter that runs (``symilc.QFilter``), up to
-    the Nyquist rate pi/dT; without it, the continuous 1 / (1 + (w/wc)^{2p}).
+    ``first_above_one``: the first w where r > 1 (None if never on the grid); ``peak``/``peak_omega``;
+    ``by_scenario``: (S, len) r(w) of each parameter scenario apart (``r`` is their largest). With
+    ``sample_time``, |Q| is the response of the digital filter that runs (``symilc.QFilter``), up to the Nyquist
+    rate pi/dT; without it, the continuous 1 / (1 + (w/wc)^{2p}).
     """
 
     omegas: np.ndarray
@@ -324,6 +327,7 @@ class FrozenTimeFactor:
     peak_omega: float
     delay_bounds: tuple[float, float]
     sample_time: float | None = None
+    by_scenario: np.ndarray | None = None
 
     def q_magnitude(self, cutoff: float, order: int = 4) -> tuple[np.ndarray, np.ndarray]:
         """(mask of ``omegas`` used, |Q(w)| there) of the zero-phase Butterworth of ``order`` and ``cutoff`` (rad/s)."""
@@ -335,8 +339,13 @@ class FrozenTimeFactor:
 
     def sup_with(self, q_filter) -> float:
         """sup_w |Q(w)| r(w) for a law's digital Q-filter (its own ``frequency_response``), w up to its Nyquist rate."""
+        return float(np.max(self.sup_with_by_scenario(q_filter)))
+
+    def sup_with_by_scenario(self, q_filter) -> np.ndarray:
+        """(S,): sup_w |Q(w)| r_s(w) of each parameter scenario, w up to the Nyquist rate of ``q_filter``."""
         band = self.omegas <= np.pi / q_filter.sample_time + 1e-12
-        return float(np.max(q_filter.frequency_response(self.omegas[band]) * self.r[band]))
+        rows = self.r[None] if self.by_scenario is None else self.by_scenario
+        return np.max(q_filter.frequency_response(self.omegas[band])[None] * rows[:, band], axis=1)
 
     def filtered_sup(self, cutoff: float, order: int = 4) -> float:
         """sup_w |Q(w)| r(w) for the zero-phase Butterworth |Q| of ``order`` and ``cutoff`` (rad/s)."""
@@ -392,17 +401,19 @@ def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=No
         omegas = np.linspace(0.0, top, 2001)
     omegas = np.asarray(omegas, dtype=float).reshape(-1)
     eye = np.eye(problem.plant.m)
-    r = np.zeros(omegas.size)
-    for G1, G2 in data.terms(gain.evaluate(timepts)):
+    terms = data.terms(gain.evaluate(timepts))
+    by_scenario = np.zeros((len(terms), omegas.size))
+    for s, (G1, G2) in enumerate(terms):
         for chunk in np.array_split(np.arange(omegas.size), max(1, omegas.size * timepts.size // 200000)):
             z1 = np.exp(1j * omegas[chunk] * tau1)[:, None, None, None]
             z2 = np.exp(1j * omegas[chunk] * tau2)[:, None, None, None]
             F = eye - G1[None] * z1 - G2[None] * z2
-            r[chunk] = np.maximum(r[chunk], matrix_norms(F, norm).max(axis=1))
+            by_scenario[s, chunk] = matrix_norms(F, norm).max(axis=1)
+    r = by_scenario.max(axis=0)
     above = np.nonzero(r > 1.0)[0]
     k = int(np.argmax(r))
     return FrozenTimeFactor(omegas, r, float(omegas[above[0]]) if above.size else None, float(r[k]),
-                            float(omegas[k]), data.delay_bounds, problem.sample_time)
+                            float(omegas[k]), data.delay_bounds, problem.sample_time, by_scenario)
 
 
 def least_squares_gain(problem, desired=None, timepts=None) -> np.ndarray:

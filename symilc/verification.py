@@ -62,6 +62,7 @@ from symilc.lifted import (
     uses_operator,
 )
 from symilc.norms import parse_norm
+from symilc.parameter_sample import CheapSample, parameter_sample
 from symilc.problem import as_floats, check_problem
 from symilc.progress import progress_bar
 from symilc.rates import contraction_rate
@@ -448,18 +449,36 @@ def _condition_checks(problem, gain, desired, norm, per_sample, scenarios=None):
     return [c7, c0], rho, init
 
 
+def _frozen_values(problem, gain, desired, law, scenarios) -> tuple[object, np.ndarray]:
+    """(the ``FrozenTimeFactor`` over ``scenarios``, (S,) the frozen-time row's value at each: sup |Q| r(w) with the
+    law's Q, else sup r(w)) for a law with anticipation (``capabilities(law).anticipation``)."""
+    offers = capabilities(law)
+    frozen = frozen_time_factor(problem, gain, desired=desired, delay_bounds=offers.anticipation, scenarios=scenarios)
+    q = offers.q_filter
+    return frozen, (frozen.sup_with_by_scenario(q) if q is not None else frozen.by_scenario.max(axis=1))
+
+
+def _cheap_sample(problem, gain, desired, law, norm, per_sample: int, budget: Budget) -> CheapSample | None:
+    """(7)'s sup rho, the initial-state factor (6) and, for a law with anticipation, the frozen-time row's value at
+    each of the ``budget.dense_points`` points of the parameter sample (``symilc.parameter_sample``, seed
+    ``budget.seed`` + 6); None without uncertain parameters."""
+    bounds = problem.plant.param_bounds
+    if bounds.shape[0] == 0:
+        return None
+    points = parameter_sample(bounds, budget.dense_points, budget.seed + 6)
+    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=points)
+    init = initial_factor(problem, gain, desired=desired, norm=norm, scenarios=points)
+    values = {"(7)": rho.by_scenario.max(axis=1), "(6)": init.by_scenario}
+    if capabilities(law).anticipation is not None:
+        values["r(w)"] = _frozen_values(problem, gain, desired, law, points)[1]
+    return CheapSample(points, values, np.asarray(bounds, dtype=float))
+
+
 def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object]:
     """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one."""
-    offers = capabilities(law)
-    bounds = offers.anticipation
-    per = [frozen_time_factor(problem, gain, desired=desired, delay_bounds=bounds, scenarios=[ps]) for ps in scenarios]
-    q = offers.q_filter
-    value_of = (lambda f: f.sup_with(q)) if q is not None else (lambda f: f.peak)
-    worst = int(np.argmax([value_of(f) for f in per]))          # the scenario of the sup, named in the row
-    r = np.max([f.r for f in per], axis=0)                      # r(w): the worst scenario at each w
-    above, k = np.nonzero(r > 1.0)[0], int(np.argmax(r))
-    frozen = replace(per[0], r=r, first_above_one=float(per[0].omegas[above[0]]) if above.size else None,
-                     peak=float(r[k]), peak_omega=float(per[0].omegas[k]))
+    frozen, values = _frozen_values(problem, gain, desired, law, scenarios)
+    q = capabilities(law).q_filter
+    worst = int(np.argmax(values))          # the scenario of the sup, named in the row (r: the worst at each w)
     cutoff = frozen.suggest_cutoff()
     where_p = scenarios[worst].tolist()
     names = _param_text(problem, scenarios[worst])
@@ -621,24 +640,30 @@ def _law_jacobian(problem, law, desired, delay: float, method: str, budget: Budg
     return law_jacobians(law, problem.input_samples(near.u, "u_d"), problem.reference_samples(), near.x[0])
 
 
-def _points_looked_at(problem, design, maps, box) -> np.ndarray:
+def _points_looked_at(problem, design, maps, box, sample: CheapSample | None = None) -> np.ndarray:
     """Every parameter point the verdict looked at: the nominal point and the box's vertices (where (7) was
-    always checked), the design, the search's points and the cells' grid points; (S, n_p)."""
+    always checked), the design, the search's points, the cells' grid and check points and the dense sample's
+    points; (S, n_p)."""
     plant = problem.plant
     points = {tuple(float(v) for v in p) for p in parameter_scenarios(plant)}
     points |= {tuple(float(v) for v in p) for p in design}
     points |= {tuple(float(v) for v in pt) for _, pt in maps}
     if box is not None:
         points |= {tuple(float(v) for v in pt) for pt in box.points}
+    if sample is not None:
+        points |= {tuple(float(v) for v in pt) for pt in sample.points}
     return np.array(sorted(points), dtype=float).reshape(len(points), plant.param_bounds.shape[0])
 
 
 def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: bool, delay_tol: float,
-                   budget: Budget, method: str = "auto", law_jac: dict | None = None):
+                   budget: Budget, method: str = "auto", law_jac: dict | None = None,
+                   sample: CheapSample | None = None):
     """Sampled maps on design x delays, delays refined (``refine``: the delays were not given) where neighbouring
-    radii differ by > ``delay_tol``; then, with parameters, the worst-point search: an axis grid through the worst
-    point, the stack-up corners (``search``: the design does not hold every vertex), a parabolic refinement from
-    the best starts, and the delay grid again at the worst point found. Returns (maps, taus, stages)."""
+    radii differ by > ``delay_tol``; then, with parameters, the worst-point search: the worst points of the cheap
+    quantities on the dense parameter sample (``sample``, ``CheapSample.seeds``: ``budget.dense_seeds`` per
+    quantity, half an axis-grid step apart) at the worst delay, an axis grid through the worst point, the stack-up
+    corners (``search``: the design does not hold every vertex), a parabolic refinement from the best starts, and
+    the delay grid again at the worst point found. Returns (maps, taus, stages)."""
     maps: dict[tuple[float, tuple], object] = {}
     points = [tuple(float(v) for v in p) for p in design]
     stages: list[str] = []
@@ -694,6 +719,15 @@ def _scenario_grid(problem, law, desired, delays, refine: bool, design, search: 
             stages.append("the search stopped: a scenario is shown to diverge")
         return maps, taus, stages
     lo, hi = bounds[:, 0], bounds[:, 1]
+    seeds = [] if sample is None else sample.seeds(budget.dense_seeds, 0.5 / (budget.param_grid - 1))
+    if seeds:   # where the cheap quantities are worst: the map is evaluated where the plant is worst
+        count = len(maps)
+        evaluate([worst_key()[0]], seeds)
+        stages.append(f"{len(maps) - count} where {', '.join(sample.informative())} are worst on the "
+                      f"{len(sample.points)}-point parameter sample (dense_points)")
+        if diverged():
+            stages.append("the search stopped: a scenario is shown to diverge")
+            return maps, taus, stages
     count = len(maps)
     tau_w, pt_w = worst_key()
     axis = []
@@ -1187,8 +1221,11 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
                             "L; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
     else:
+        sample = _cheap_sample(problem, gain, desired, law_obj, norm, per_sample, budget)
+
         def paper_rows(points) -> list[Check]:
-            """(7), (6) and, for the anticipatory law (5), r(w) at every parameter point the verdict looked at."""
+            """(7), (6) and, for the anticipatory law (5), r(w) at every parameter point of the dense sample and
+            every point the verdict looked at."""
             rows, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm,
                                                                                per_sample, points)
             if capabilities(law_obj).anticipation is not None:
@@ -1196,12 +1233,14 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
                 rows.append(frozen)
             if points.shape[1]:
                 for row in rows:
-                    row.evidence += (f"; at the {len(points)} parameter point(s) the verdict looked at (the nominal "
-                                     "point, the vertices, the design, the search's and the cells' points: "
+                    row.evidence += (f"; at the {len(points)} parameter point(s): the {len(sample.points)} points of "
+                                     "the scrambled Sobol sample of the box (dense_points; seed budget.seed + 6 = "
+                                     f"{budget.seed + 6}) and every point the verdict looked at (the nominal point, "
+                                     "the vertices, the design, the search's and the cells' points: "
                                      "coverage.conditions_at)")
             return rows
 
-        paper = (len(checks), paper_rows)
+        paper = (len(checks), paper_rows, sample)
     bar.update()
     return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
                             start_trials, delay_tol, method, bar, budget, paper)
@@ -1223,16 +1262,18 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
         start, refine = every, False   # a discrete-time plant: every whole-sample delay of the bounds
     search = len(design) > 1 and _vertex_count(problem.plant) > budget.max_vertices
     law_jac = _law_jacobian(problem, law_obj, desired, start[0], method, budget)
+    sample = None if paper is None else paper[2]
     maps, taus, stages = _scenario_grid(problem, law_obj, desired, start, refine, design, search, delay_tol,
-                                        budget, method, law_jac)
+                                        budget, method, law_jac, sample)
     box = None
     if delays is None and _converges(maps) is True:   # every map converges: try to certify the whole box
         bar.set_postfix_str("cells")
-        box = box_certificate(problem, law_obj, desired, budget, law_jac, known=maps, compiled=taus)
+        box = box_certificate(problem, law_obj, desired, budget, law_jac, known=maps, compiled=taus,
+                              probes=None if sample is None else sample.ranked())
     results["box"] = box
-    conditions_at = _points_looked_at(problem, design, maps, box)
+    conditions_at = _points_looked_at(problem, design, maps, box, sample)
     if paper is not None:
-        at, make = paper
+        at, make, _ = paper
         checks[at:at] = make(conditions_at)
     maps = _first_power_of_worst(maps, budget)
     results["sampled_maps"] = maps

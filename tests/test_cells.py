@@ -178,3 +178,28 @@ def test_a_shipped_model_is_certified_over_its_delay_interval():
                                       build="sweep")
         keep = ~(fixed | silent)
         assert norm_of_power(M, keep, cell.k, cell.weight, times[keep]) <= cell.bound
+
+
+def test_a_cell_does_not_close_on_an_estimate_its_interior_refutes():
+    """The bump plant (``bump_plant``, b peaks at p = 0.62 inside [0, 1]): the cell [0.5, 1] sees b(0.5), b(0.75),
+    b(1) <= 1.16 on its 3^d grid, and its estimated remainder would close it. Its interior check at the sample point
+    verify ranks worst (given here as the probe p = 0.62) refutes the estimate, the cell splits, and the centre of
+    [0.5, 0.75] diverges: no certificate, and the cell named holds p = 0.62, where the map formed independently of
+    the cells (``formed_map``, its eigenvalues by LAPACK) has radius above 1."""
+    import bump_plant
+
+    problem = bump_plant.problem()
+    law = make_law("paper", problem, problem.gain, q_filter=20.0)
+    desired = desired_trajectory(problem)
+    box = box_certificate(problem, law, desired, Budget(), probes=[[0.62]])
+    assert not box.certified and box.refuted >= 1
+    bad = box.failing
+    assert box.dims == ("tau", "p") and bad.lo[1] <= 0.62 <= bad.hi[1] and "diverges" in bad.why
+    assert "refuted" in box.describe() and box.to_dict()["refuted"] == box.refuted
+    tau = 0.5 * (bad.lo[0] + bad.hi[0])
+    M, fixed, silent = formed_map(problem, law, tau, resample(problem, desired, problem.timepts, tau, params=[0.62]),
+                                  [0.62], build="sweep")
+    keep = ~(fixed | silent)
+    assert max(abs(np.linalg.eigvals(M[np.ix_(keep, keep)]))) > 1
+    for cell in box.closed:   # every cell that closed was checked inside, and its checks stayed within its bound
+        assert cell.checked == Budget().box_checks and cell.checked_max <= cell.bound

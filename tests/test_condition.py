@@ -170,3 +170,20 @@ def test_matrix_norms_against_numpy_one_matrix_at_a_time(seed, size, complex_, n
     M[1] = np.eye(size) + 1e-9 * M[1]              # nearly the identity
     expected = [np.linalg.norm(A, norm) for A in M]
     assert np.allclose(matrix_norms(M, norm), expected, rtol=1e-10, atol=0)
+
+
+def test_the_factors_per_scenario_are_those_of_each_scenario_alone():
+    """One evaluation over many parameter scenarios keeps each scenario's r(w) and (6) norm: row s equals the factor
+    computed for scenario s alone, and r is their largest (uncertain_gain, b at five points of [0.5, 2.5])."""
+    problem = symilc.load_problem("uncertain_gain")
+    points = np.array([[0.5], [1.0], [1.7], [2.2], [2.5]])
+    frozen = frozen_time_factor(problem, scenarios=points)
+    init = initial_factor(problem, scenarios=points)
+    assert frozen.by_scenario.shape == (5, frozen.omegas.size) and init.by_scenario.shape == (5,)
+    for row, norm, p in zip(frozen.by_scenario, init.by_scenario, points, strict=True):
+        alone = frozen_time_factor(problem, scenarios=[p])
+        assert np.array_equal(row, alone.r)
+        assert norm == initial_factor(problem, scenarios=[p]).norm
+    assert np.array_equal(frozen.r, frozen.by_scenario.max(axis=0))
+    # b enters (7) as |1 - L b / b_nominal| at w = 0 (L = 0.5 x 2 delay terms = 1 per unit b): r_s(0) = |1 - b_s|
+    assert frozen.by_scenario[:, 0] == pytest.approx(np.abs(1 - points[:, 0]), rel=1e-9)

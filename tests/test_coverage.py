@@ -5,6 +5,7 @@ is checked against a truth that does not use verify: a long run of the learning 
 the exact recursion of the initial-state law (6).
 """
 
+import bump_plant
 import casadi as ca
 import numpy as np
 import pytest
@@ -47,6 +48,30 @@ def test_worst_parameter_inside_the_box():
     tau = cov["worst"]["delay"]
     assert long_run(problem, [0.37], tau)[0] is True
     assert long_run(problem, [0.0], tau)[0] is False
+
+
+def test_a_narrow_bump_inside_the_box_is_found_by_the_dense_sample():
+    """The bump of ``bump_plant``, 0.16 of the box wide: the axis grid and a refinement toward p = 0 never see it,
+    and the cells of [0.5, 1] close on a remainder estimated from p = 0.5, 0.75, 1. The cheap quantities on the
+    dense parameter sample find it: (7) fails at the sample point nearest 0.62 (its value the closed form there),
+    the map search seeded there diverges, and the verdict names p near 0.62. The real loop at that scenario
+    diverges; at p = 0 it converges."""
+    problem = bump_plant.problem()
+    v = verify(problem, q_filter=20.0, confirm=0, start=0)
+    assert v.converges is False and v.exit_code == 1 and not v.coverage.certified and v.coverage.box is None
+    tau, (p,), rate = v.coverage.worst
+    assert p == pytest.approx(0.62, abs=0.02) and rate > 1
+    assert v.verdict.startswith("does not converge: the sampled law diverges at") and "p = 0.6" in v.verdict
+    assert "worst on the 256-point parameter sample" in v.checked
+    c7 = v["(7) sup rho(t)"]
+    closed_form = [abs(1 - bump_plant.gain(q) / bump_plant.gain(0.0)) for (q,) in v.coverage.conditions_at]
+    assert len(closed_form) >= 256 and c7.status == "fail"
+    assert c7.value == pytest.approx(max(closed_form), rel=1e-9) and c7.params[0] == pytest.approx(0.62, abs=0.005)
+    law = symilc.PaperLaw(problem, q_filter=20.0)
+    run = symilc.learn_sweep(problem, law, iterations=60, delays=[tau, tau], params=[[p], [0.0]], disturbances=False,
+                             progress=False).runs
+    assert not run[0].success or run[0].error_sup[-1] > 10 * run[0].error_sup[0]
+    assert run[1].success and run[1].error_sup[-1] < 1e-2 * run[1].error_sup[0]
 
 
 def test_five_parameters_worst_at_a_stack_up_corner():

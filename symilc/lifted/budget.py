@@ -77,10 +77,19 @@ class Budget:
         The central-difference step of a cell's derivatives at its centre, as a fraction of its half-width; the
         factor on the estimated second-order remainder (the largest curvature seen on the cell's grid counts
         ``box_margin`` times).
+    box_checks : int
+        Interior points of each cell where the certified quantity is evaluated before the cell may close (the
+        parameter sample's worst points inside the cell, then scrambled Sobol points of the cell): where one
+        refutes the cell's estimated remainder, the cell splits instead of closing.
+    dense_points, dense_seeds : int
+        The dense sample of the parameter box (``dense_points`` scrambled Sobol points) over which verify
+        evaluates the cheap per-point quantities, (7)'s rho, the initial-state factor (6) and the frozen-time
+        factor; the ``dense_seeds`` worst points of each quantity (apart by at least half an axis-grid step) seed
+        the sampled-map search, and the sample's worst points inside a cell are its first interior checks.
     seed : int
-        The power estimate's start; ARPACK's start without one, the quiet-column test, the scan, the probe and the
-        stack-up corners use seed + 1, + 2, + 3, + 4, + 5; the parameter design's Latin hypercube and the samples of
-        Assumption 2's bounds use seed itself.
+        The power estimate's start; ARPACK's start without one, the quiet-column test, the scan, the probe, the
+        stack-up corners, the dense parameter sample and the cells' interior checks use seed + 1, + 2, + 3, + 4, + 5,
+        + 6, + 7; the parameter design's Latin hypercube and the samples of Assumption 2's bounds use seed itself.
     """
 
     operator_size: int = 800
@@ -123,6 +132,9 @@ class Budget:
     box_dims: int = 3
     box_step: float = 1e-3
     box_margin: float = 2.0
+    box_checks: int = 4
+    dense_points: int = 256
+    dense_seeds: int = 3
     seed: int = 0
 
     def __post_init__(self):
