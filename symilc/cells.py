@@ -17,8 +17,12 @@ convex, so its largest value on the cube is at a vertex) + sup ||R||. The remain
 from the 3^d grid (centre, faces, edges, corners) its Hessian H_ij is read off (H_ii = R(e_i) + R(-e_i), H_ij from
 the four points +-e_i +- e_j) together with the largest misfit of that quadratic at the grid points (third and
 higher orders), and sup ||R|| is taken as ``box_margin`` x (1/2 sum_ij ||H_ij||_2 + largest misfit). A cell
-closes when the bound is below 1; otherwise it is split in half along the coordinate that changes G most, down to
-``Budget.box_depth`` splits, within ``box_cells`` cells and ``box_maps`` formed maps. Everything is in the
+closes when the bound is below 1 and the estimate survives ``Budget.box_checks`` interior points off the grid (the
+caller's ``probes`` inside the cell, the most suspect first, then scrambled Sobol points of the cell): at each, the
+remainder G(s) - G(0) - sum_i s_i g_i must stay within the estimated sup ||R||; one that does not refutes the cell,
+which is then split along the axis whose own share of that point carries most of the remainder. Otherwise it is split
+in half along the coordinate that changes G most, down to ``Budget.box_depth`` splits, within ``box_cells`` cells and
+``box_maps`` formed maps. Everything is in the
 ``BoxCertificate``: the cells, their bounds, the first one that did not close and why, the parameter points the maps
 were formed at.
 

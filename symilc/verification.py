@@ -13,12 +13,14 @@ Scenarios (``Coverage`` records them): ``delay_grid`` (tau1, tau2 and the multip
 ``Budget.tau_per_sample``, with the half-sample resonances), refined by bisection where neighbouring radii (capped at
 ``Budget.clearly_divergent``) differ by more than ``delay_tol``; the nominal parameters and every vertex while there
 are at most ``Budget.max_vertices``, beyond that a design (nominal, each parameter alone at each bound, a seeded
-Latin hypercube of 2 n_p points) and the stack-up corners; then an axis grid through the worst point, a parabolic
-refinement from the best starts and the worst point over the delay grid. When every map converges, the certificate
-over cells (``symilc.cells.box_certificate``) bounds the certified norm on cells of the whole box; where every cell
-closes the coverage is "certified", else the search decides and the coverage says which cell did not close. (7),
-(6) and r(w) are evaluated at every parameter point looked at (``Coverage.conditions_at``). Every map's decision
-and rate is its
+Latin hypercube of 2 n_p points) and the stack-up corners; then the worst points of the cheap quantities (7), (6)
+and r(w) on a dense scrambled Sobol sample of the parameter box (``symilc.parameter_sample``, ``Budget.dense_points``),
+an axis grid through the worst point, a parabolic refinement from the best starts and the worst point over the delay
+grid. When every map converges, the certificate over cells (``symilc.cells.box_certificate``) bounds the certified
+norm on cells of the whole box, each cell checked inside at the dense sample's worst points there before it closes;
+where every cell closes the coverage is "certified", else the search decides and the coverage says which cell did
+not close. (7), (6) and r(w) are evaluated on the dense sample and at every parameter point looked at
+(``Coverage.conditions_at``). Every map's decision and rate is its
 ``MapVerdict`` (``symilc.lifted.decision``); the rows, the scenarios, the JSON and the overall sentence read it. The
 affine term of the neutral-mode analysis holds the declared w, v (``symilc.lifted.maps``). The ``Budget`` that ran
 is in the Verdict.
@@ -134,7 +136,8 @@ class Coverage:
     converge) or "given" (the delays and points the caller fixed); ``points``: the number of (delay, parameters)
     scenarios whose map the search computed; ``worst``: (delay, parameters, rate) of the largest rate found;
     ``stages``: the search's stages in words, each with its count; ``conditions_at``: the parameter points (7), (6)
-    and r(w) were evaluated at (the nominal point, the vertices, the design, the search's and the cells' points).
+    and r(w) were evaluated at (the dense sample, the nominal point, the vertices, the design, the search's and the
+    cells' points).
     ``verify --strict`` requires "certified" (see ``Verdict.exit_code_for``)."""
 
     kind: str

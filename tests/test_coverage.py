@@ -36,10 +36,14 @@ def long_run(problem, params, delay, iterations=300):
 
 def test_worst_parameter_inside_the_box():
     """b = 1 + 1.5 exp(-((p - 0.37) / 0.15)^2), p in [0, 1]: b is 1 at the nominal point and at both bounds, 2.5 at
-    p = 0.37, off every axis grid point. The search refines to p = 0.37; the long run there diverges, at p = 0
-    it converges."""
+    p = 0.37, off every axis grid point. The dense sample's worst points of (7) and r(w) lead the map there; without
+    them (dense_seeds = 0) the search refines to p = 0.37 alone; the long run there diverges, at p = 0 it
+    converges."""
     problem = input_gain_problem(lambda ps: 1 + 1.5 * ca.exp(-((ps[0] - 0.37) / 0.15) ** 2), ["p"], (0.0, 1.0), 0.0)
-    v = verify(problem, q_filter=8.0, confirm=0, start=0)
+    seeded = verify(problem, q_filter=8.0, confirm=0, start=0)
+    assert seeded.converges is False and "worst on the 256-point parameter sample" in seeded.checked
+    assert seeded.coverage.worst[1][0] == pytest.approx(0.37, abs=0.02) and "parabolic" not in seeded.checked
+    v = verify(problem, q_filter=8.0, confirm=0, start=0, budget=symilc.Budget(dense_seeds=0))
     cov = v.to_dict()["coverage"]
     assert v.converges is False and v.exit_code == 1
     assert cov["kind"] == "searched" and not cov["certified"] and cov["points"] == len(v.scenarios)

@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields, replace
 
 from symilc.errors import SymilcValueError
 
+ZERO_ALLOWED = ("dense_seeds",)   # 0: the map search takes no seeds from the dense parameter sample
+
 
 @dataclass(frozen=True)
 class Budget:
@@ -85,7 +87,8 @@ class Budget:
         The dense sample of the parameter box (``dense_points`` scrambled Sobol points) over which verify
         evaluates the cheap per-point quantities, (7)'s rho, the initial-state factor (6) and the frozen-time
         factor; the ``dense_seeds`` worst points of each quantity (apart by at least half an axis-grid step) seed
-        the sampled-map search, and the sample's worst points inside a cell are its first interior checks.
+        the sampled-map search (0: none; the search alone then looks), and the sample's worst points inside a cell
+        are its first interior checks.
     seed : int
         The power estimate's start; ARPACK's start without one, the quiet-column test, the scan, the probe, the
         stack-up corners, the dense parameter sample and the cells' interior checks use seed + 1, + 2, + 3, + 4, + 5,
@@ -145,12 +148,14 @@ class Budget:
             elif isinstance(value, tuple):
                 ok = len(value) > 0 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
             elif f.type == "int":
-                ok = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+                least = 0 if f.name in ZERO_ALLOWED else 1
+                ok = isinstance(value, int) and not isinstance(value, bool) and value >= least
             else:
                 ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
             if not ok:
                 raise SymilcValueError(f"budget.{f.name}", f"is {value!r}",
-                                       "give a positive number (a seed: an integer >= 0; a tuple: numbers)")
+                                       "give a positive number (a seed or dense_seeds: an integer >= 0; a tuple: "
+                                       "numbers)")
         if self.param_grid < 2:   # the axis grid runs from a parameter's lower to its upper bound
             raise SymilcValueError("budget.param_grid", f"is {self.param_grid}",
                                    "give at least 2 points (a parameter's lower and upper bound)")
