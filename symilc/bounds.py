@@ -149,8 +149,12 @@ def _sup(fun, domain, params, n, rng, samples, ascents, count=None):
 
 
 def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=None,
-                 samples: int = 2000, ascents: int = 3, seed: int = 0, scenarios=None) -> BoundsResult:
+                 samples: int = 2000, ascents: int = 3, seed: int = 0, scenarios=None,
+                 a3_scenarios=None) -> BoundsResult:
     """The bounds of Assumptions 2-4 (estimates from below) and the A3 checks on [0, T].
+
+    ``scenarios``: the parameter points (S, n_p) the bounds sample (default the nominal point and the vertices);
+    ``a3_scenarios``: those of the A3 checks, a few matrix factorizations per point (default ``scenarios``).
 
     ``box``: (n, 2) lower/upper state bounds (used for x and x_tau) instead of the tube of
     ``radius`` around x_d. ``radii``: tube radii evaluated to flag growth, default s (1, 10, 100)
@@ -196,7 +200,8 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
             unbounded = bool(g.size > 1 and np.all(np.isfinite(g)) and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
         out[name] = Bound(name, QUANTITIES[name], float(value) if np.isfinite(value) else float("nan"), where,
                           growth, unbounded)
-    sig, sig_t, dev, dev_t = _assumption3(problem, scenarios, desired)
+    sig, sig_t, dev, dev_t = _assumption3(problem, scenarios if a3_scenarios is None else
+                                          np.atleast_2d(np.asarray(a3_scenarios, float)), desired)
     domain = (f"box {box.tolist()}" if box is not None else f"tube of radius {radius:g} (inf-norm) around x_d")
     if plant.state_bound is not None and box is None:
         domain += f" within the state bound {plant.state_bound.tolist()}"

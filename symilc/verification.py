@@ -394,8 +394,11 @@ def _a1(problem, desired) -> Check:
                  evidence, f"t = {desired.timepts[int(np.argmax(desired.residual))]:.4g}", kind="A1")
 
 
-def _a2_a4(problem, desired, scenarios, seed: int) -> tuple[list[Check], object]:
-    bounds = plant_bounds(problem, desired, scenarios=scenarios, seed=seed)
+def _a2_a4(problem, desired, scenarios, seed: int, dense: np.ndarray) -> tuple[list[Check], object]:
+    """The rows of Assumptions 2-4: the bounds sampled at ``scenarios`` (the design, seeded by ``seed``), the A3
+    checks also at ``dense`` (the dense parameter sample, (S, n_p): they are cheap per point)."""
+    a3_points = np.vstack([scenarios, dense]) if dense.size else scenarios
+    bounds = plant_bounds(problem, desired, scenarios=scenarios, seed=seed, a3_scenarios=a3_points)
     checks = []
     skipped = (f"; {bounds.skipped} of {bounds.evaluated} samples were non-finite (outside the plant's domain) and "
                "skipped" if bounds.skipped else "")
@@ -413,12 +416,14 @@ def _a2_a4(problem, desired, scenarios, seed: int) -> tuple[list[Check], object]
         status = "unknown" if not finite else _status(not b.unbounded)
         checks.append(Check(f"{label} {name}", b.value if finite else None, "finite globally (paper)", status,
                             head + tail + skipped, where, kind=label, params=b.where.get("params")))
+    over = (f", at {len(a3_points)} parameter points (the design and the {len(dense)}-point scrambled Sobol sample "
+            "of the box)" if dense.size else "")
     checks.append(Check("A3 sigma_min(B)", bounds.sigma_min, "> 0", _status(bounds.sigma_min > 1e-10),
-                        "smallest singular value of B(t) on a grid of 10 points per sample, every parameter scenario",
-                        f"t = {bounds.sigma_min_time:.4g}", kind="A3"))
+                        "smallest singular value of B(t) on a grid of 10 points per sample, every parameter scenario"
+                        + over, f"t = {bounds.sigma_min_time:.4g}", kind="A3"))
     checks.append(Check("A3 Itilde constant", bounds.itilde_deviation, "max ||Itilde(t) - Itilde(0)|| = 0",
                         _status(bounds.itilde_deviation < 1e-8),
-                        "Itilde(t) = B (B^T B)^{-1} B^T, the range projector of B(t)",
+                        "Itilde(t) = B (B^T B)^{-1} B^T, the range projector of B(t)" + over,
                         f"t = {bounds.itilde_deviation_time:.4g}", kind="A3"))
     return checks, bounds
 
@@ -461,14 +466,13 @@ def _frozen_values(problem, gain, desired, law, scenarios) -> tuple[object, np.n
     return frozen, (frozen.sup_with_by_scenario(q) if q is not None else frozen.by_scenario.max(axis=1))
 
 
-def _cheap_sample(problem, gain, desired, law, norm, per_sample: int, budget: Budget) -> CheapSample | None:
+def _cheap_sample(problem, gain, desired, law, norm, per_sample: int, points: np.ndarray) -> CheapSample | None:
     """(7)'s sup rho, the initial-state factor (6) and, for a law with anticipation, the frozen-time row's value at
-    each of the ``budget.dense_points`` points of the parameter sample (``symilc.parameter_sample``, seed
-    ``budget.seed`` + 6); None without uncertain parameters."""
+    each of ``points`` (S, n_p), the dense parameter sample (``symilc.parameter_sample``); None without uncertain
+    parameters."""
     bounds = problem.plant.param_bounds
     if bounds.shape[0] == 0:
         return None
-    points = parameter_sample(bounds, budget.dense_points, budget.seed + 6)
     rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=points)
     init = initial_factor(problem, gain, desired=desired, norm=norm, scenarios=points)
     values = {"(7)": rho.by_scenario.max(axis=1), "(6)": init.by_scenario}
@@ -1212,7 +1216,8 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         return _sampled_verdict(problem, law_obj, desired, checks, results, delays, design, described, confirm,
                                 start_trials, delay_tol, method, bar, budget)
     results["not_stated"] = _not_stated(problem, degree, desired)
-    a24, results["bounds"] = _a2_a4(problem, desired, design, budget.seed)
+    dense = parameter_sample(problem.plant.param_bounds, budget.dense_points, budget.seed + 6)
+    a24, results["bounds"] = _a2_a4(problem, desired, design, budget.seed, dense)
     checks += a24
     bar.update()
     if without_gain:
@@ -1224,7 +1229,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
                             "L; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
     else:
-        sample = _cheap_sample(problem, gain, desired, law_obj, norm, per_sample, budget)
+        sample = _cheap_sample(problem, gain, desired, law_obj, norm, per_sample, dense)
 
         def paper_rows(points) -> list[Check]:
             """(7), (6) and, for the anticipatory law (5), r(w) at every parameter point of the dense sample and

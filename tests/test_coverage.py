@@ -329,3 +329,23 @@ def test_delay_grid_follows_the_sample_time():
     assert len(grid) == 17 and grid[0] == 0.0 and grid[-1] == 0.96
     assert all(abs(t / 0.02 - round(t / 0.02)) < 1e-9 for t in grid)   # each a multiple of dT / 2
     assert max(np.diff(grid)) < 0.1
+
+
+def test_assumption_3_is_checked_on_the_dense_sample():
+    """B(p) = 1 - 0.99 exp(-((p - 0.62) / 0.02)^2), p in [0, 1]: B is 1 at the vertices and 0.01 at p = 0.62. The A3
+    row's sigma_min is the smallest closed-form B over the design and the dense sample (every 1/256 of the range:
+    below 0.05 at the sample point nearest 0.62), not the vertices' 1."""
+    from symilc.desired import desired_trajectory
+    from symilc.parameter_sample import parameter_sample
+    from symilc.verification import _a2_a4, scenario_design
+
+    b = lambda p: 1 - 0.99 * np.exp(-((p - 0.62) / 0.02) ** 2)   # noqa: E731
+    problem = input_gain_problem(lambda ps: 1 - 0.99 * ca.exp(-((ps[0] - 0.62) / 0.02) ** 2), ["p"], (0.0, 1.0), 0.0)
+    budget = symilc.Budget()
+    design = scenario_design(problem.plant, budget.max_vertices, budget.seed)[0]
+    dense = parameter_sample(problem.plant.param_bounds, budget.dense_points, budget.seed + 6)
+    rows, _ = _a2_a4(problem, desired_trajectory(problem), design, budget.seed, dense)
+    a3 = next(r for r in rows if r.name == "A3 sigma_min(B)")
+    assert a3.value == pytest.approx(min(b(q) for q in np.vstack([design, dense])[:, 0]), rel=1e-9)
+    assert a3.value < 0.05 and min(b(q) for q in design[:, 0]) > 0.99
+    assert f"at {len(design) + 256} parameter points" in a3.evidence
