@@ -315,7 +315,8 @@ class FrozenTimeFactor:
     """r(w) = sup_t ||I - G1(t) e^{i w tau1} - G2(t) e^{i w tau2}|| on ``omegas`` (r(0) is (7)'s sup).
 
     ``first_above_one``: the first w where r > 1 (None if never on the grid); ``peak``/``peak_omega``;
-    ``by_scenario``: (S, len) r(w) of each parameter scenario apart (``r`` is their largest). With
+    ``by_scenario``: (S, len) r(w) of each parameter scenario apart (``r`` is their largest), ``scenarios`` (S, n_p)
+    those parameter points. With
     ``sample_time``, |Q| is the response of the digital filter that runs (``symilc.QFilter``), up to the Nyquist
     rate pi/dT; without it, the continuous 1 / (1 + (w/wc)^{2p}).
     """
@@ -328,6 +329,7 @@ class FrozenTimeFactor:
     delay_bounds: tuple[float, float]
     sample_time: float | None = None
     by_scenario: np.ndarray | None = None
+    scenarios: np.ndarray | None = None
 
     def q_magnitude(self, cutoff: float, order: int = 4) -> tuple[np.ndarray, np.ndarray]:
         """(mask of ``omegas`` used, |Q(w)| there) of the zero-phase Butterworth of ``order`` and ``cutoff`` (rad/s)."""
@@ -409,11 +411,19 @@ def frozen_time_factor(problem, gain=None, omegas=None, timepts=None, desired=No
             z2 = np.exp(1j * omegas[chunk] * tau2)[:, None, None, None]
             F = eye - G1[None] * z1 - G2[None] * z2
             by_scenario[s, chunk] = matrix_norms(F, norm).max(axis=1)
+    return frozen_from_rows(omegas, by_scenario, data.scenarios, data.delay_bounds, problem.sample_time)
+
+
+def frozen_from_rows(omegas, by_scenario, scenarios, delay_bounds, sample_time) -> FrozenTimeFactor:
+    """The ``FrozenTimeFactor`` of the rows r_s(w) (S, len(omegas)) of the parameter ``scenarios`` (S, n_p): r is
+    their largest at each w. Rows computed apart on the same ``omegas`` join into one factor this way."""
+    by_scenario = np.atleast_2d(np.asarray(by_scenario, dtype=float))
     r = by_scenario.max(axis=0)
     above = np.nonzero(r > 1.0)[0]
     k = int(np.argmax(r))
     return FrozenTimeFactor(omegas, r, float(omegas[above[0]]) if above.size else None, float(r[k]),
-                            float(omegas[k]), data.delay_bounds, problem.sample_time, by_scenario)
+                            float(omegas[k]), tuple(delay_bounds), sample_time, by_scenario,
+                            np.atleast_2d(np.asarray(scenarios, dtype=float)))
 
 
 def least_squares_gain(problem, desired=None, timepts=None) -> np.ndarray:

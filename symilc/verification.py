@@ -38,6 +38,7 @@ from symilc.cells import BoxCertificate, box_certificate
 from symilc.condition import (
     RelativeDegree,
     condition,
+    frozen_from_rows,
     frozen_time_factor,
     initial_factor,
     parameter_scenarios,
@@ -457,33 +458,45 @@ def _condition_checks(problem, gain, desired, norm, per_sample, scenarios=None):
     return [c7, c0], rho, init
 
 
-def _frozen_values(problem, gain, desired, law, scenarios) -> tuple[object, np.ndarray]:
+def _frozen_values(problem, gain, desired, law, scenarios, known=None) -> tuple[object, np.ndarray]:
     """(the ``FrozenTimeFactor`` over ``scenarios``, (S,) the frozen-time row's value at each: sup |Q| r(w) with the
-    law's Q, else sup r(w)) for a law with anticipation (``capabilities(law).anticipation``)."""
+    law's Q, else sup r(w)) for a law with anticipation (``capabilities(law).anticipation``); ``known``: a factor
+    computed before (the dense sample's), whose rows serve the scenarios it holds."""
     offers = capabilities(law)
-    frozen = frozen_time_factor(problem, gain, desired=desired, delay_bounds=offers.anticipation, scenarios=scenarios)
+    scenarios = np.atleast_2d(np.asarray(scenarios, dtype=float))
+    have = {} if known is None else {tuple(p): i for i, p in enumerate(known.scenarios)}
+    missing = [p for p in scenarios if tuple(p) not in have]
+    frozen = (frozen_time_factor(problem, gain, desired=desired, delay_bounds=offers.anticipation, scenarios=missing)
+              if missing else None)
+    if have:
+        new = {tuple(p): i for i, p in enumerate(missing)}
+        rows = [known.by_scenario[have[tuple(p)]] if tuple(p) in have else frozen.by_scenario[new[tuple(p)]]
+                for p in scenarios]
+        frozen = frozen_from_rows(known.omegas, rows, scenarios, known.delay_bounds, known.sample_time)
     q = offers.q_filter
     return frozen, (frozen.sup_with_by_scenario(q) if q is not None else frozen.by_scenario.max(axis=1))
 
 
-def _cheap_sample(problem, gain, desired, law, norm, per_sample: int, points: np.ndarray) -> CheapSample | None:
-    """(7)'s sup rho, the initial-state factor (6) and, for a law with anticipation, the frozen-time row's value at
-    each of ``points`` (S, n_p), the dense parameter sample (``symilc.parameter_sample``); None without uncertain
-    parameters."""
+def _cheap_sample(problem, gain, desired, law, norm, per_sample: int, points: np.ndarray) -> tuple:
+    """(the ``CheapSample`` of (7)'s sup rho, the initial-state factor (6) and, for a law with anticipation, the
+    frozen-time row's value at each of ``points`` (S, n_p), the dense parameter sample (``symilc.parameter_sample``),
+    the ``FrozenTimeFactor`` there or None); (None, None) without uncertain parameters."""
     bounds = problem.plant.param_bounds
     if bounds.shape[0] == 0:
-        return None
+        return None, None
     rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=points)
     init = initial_factor(problem, gain, desired=desired, norm=norm, scenarios=points)
     values = {"(7)": rho.by_scenario.max(axis=1), "(6)": init.by_scenario}
+    frozen = None
     if capabilities(law).anticipation is not None:
-        values["r(w)"] = _frozen_values(problem, gain, desired, law, points)[1]
-    return CheapSample(points, values, np.asarray(bounds, dtype=float))
+        frozen, values["r(w)"] = _frozen_values(problem, gain, desired, law, points)
+    return CheapSample(points, values, np.asarray(bounds, dtype=float)), frozen
 
 
-def _frozen_check(problem, gain, desired, law, scenarios) -> tuple[Check, object]:
-    """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one."""
-    frozen, values = _frozen_values(problem, gain, desired, law, scenarios)
+def _frozen_check(problem, gain, desired, law, scenarios, known=None) -> tuple[Check, object]:
+    """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one (``known``: as for
+    ``_frozen_values``)."""
+    frozen, values = _frozen_values(problem, gain, desired, law, scenarios, known)
     q = capabilities(law).q_filter
     worst = int(np.argmax(values))          # the scenario of the sup, named in the row (r: the worst at each w)
     cutoff = frozen.suggest_cutoff()
@@ -1229,7 +1242,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         checks.append(Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain "
                             "L; (7) and (6) are conditions of the paper's law (5)+(6)", kind="(7)"))
     else:
-        sample = _cheap_sample(problem, gain, desired, law_obj, norm, per_sample, dense)
+        sample, sample_frozen = _cheap_sample(problem, gain, desired, law_obj, norm, per_sample, dense)
 
         def paper_rows(points) -> list[Check]:
             """(7), (6) and, for the anticipatory law (5), r(w) at every parameter point of the dense sample and
@@ -1237,7 +1250,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
             rows, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm,
                                                                                per_sample, points)
             if capabilities(law_obj).anticipation is not None:
-                frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, points)
+                frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, points, sample_frozen)
                 rows.append(frozen)
             if points.shape[1]:
                 for row in rows:

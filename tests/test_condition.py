@@ -13,6 +13,7 @@ from symilc.condition import (
     butterworth_magnitude,
     condition,
     fine_timepts,
+    frozen_from_rows,
     frozen_time_factor,
     initial_factor,
     parameter_scenarios,
@@ -185,5 +186,10 @@ def test_the_factors_per_scenario_are_those_of_each_scenario_alone():
         assert np.array_equal(row, alone.r)
         assert norm == initial_factor(problem, scenarios=[p]).norm
     assert np.array_equal(frozen.r, frozen.by_scenario.max(axis=0))
+    halves = [frozen_time_factor(problem, scenarios=part) for part in (points[:2], points[2:])]
+    joined = frozen_from_rows(frozen.omegas, np.vstack([h.by_scenario for h in halves]), points,
+                              frozen.delay_bounds, frozen.sample_time)
+    assert np.array_equal(joined.r, frozen.r) and joined.peak == frozen.peak
+    assert joined.first_above_one == frozen.first_above_one and np.array_equal(joined.scenarios, points)
     # b enters (7) as |1 - L b / b_nominal| at w = 0 (L = 0.5 x 2 delay terms = 1 per unit b): r_s(0) = |1 - b_s|
     assert frozen.by_scenario[:, 0] == pytest.approx(np.abs(1 - points[:, 0]), rel=1e-9)
