@@ -50,10 +50,11 @@ from symilc.lifted.maps import formed_map, sampled_map, uses_operator
 
 BOUNDED = ("2-norm", "weighted 2-norm")
 REMAINDER = ("the second-order remainder is estimated from the map on the cell's 3^d grid (its curvature there, "
-             "times box_margin), not bounded, and checked at box_checks interior points of each cell (the worst "
-             "points of the dense parameter sample inside it, then scrambled Sobol points), a cell whose check "
-             "refutes it split: a map that curves much faster inside a cell than on its grid and its checks can "
-             "escape the bound")
+             "times box_margin), not bounded, and checked at box_checks interior points of each cell ({checks}), a "
+             "cell whose check refutes it split: a map that curves much faster inside a cell than on its grid and "
+             "its checks can escape the bound")
+PROBED = "the worst points of the dense parameter sample inside it, then scrambled Sobol points"
+UNPROBED = "scrambled Sobol points"
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,7 @@ class BoxCertificate:
     maps: int = 0
     points: tuple[tuple[float, ...], ...] = ()
     why: str = ""
-    rests_on: str = REMAINDER
+    rests_on: str = REMAINDER.format(checks=UNPROBED)
     roots: int = 0
     limits: dict = field(default_factory=dict)
     refuted: int = 0
@@ -194,7 +195,7 @@ def box_certificate(problem, law, desired, budget: Budget, law_jac: dict | None 
         return refused("the box is a single point")
     if len(dims) > budget.box_dims:
         return refused(f"the box has {len(dims)} dimensions, more than box_dims = {budget.box_dims} (a cell costs "
-                       f"3^d + 2 d maps)")
+                       "3^d + 2 d maps and box_checks interior checks)")
     if uses_operator(problem, law, "auto", budget):
         return refused("the maps are matrix-free (more than operator_size coordinates): no formed M to bound")
     # the cells' matrices are small (at most operator_size): one BLAS thread runs them fastest, and on a machine
@@ -282,7 +283,7 @@ class _Cells:
         of), then the scrambled Sobol points of the cell."""
         mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         off = int(self.has_tau)
-        inside = [q for q in self.probes if np.all(q >= lo[off:]) and np.all(q <= hi[off:])]
+        inside = self.probes[np.all((self.probes >= lo[off:]) & (self.probes <= hi[off:]), axis=1)]
         out = []
         for j, q in enumerate(inside[: (self.budget.box_checks + 1) // 2]):
             s = self.sobol[j].copy()
@@ -309,7 +310,7 @@ class _Cells:
         why, refuted = "", 0
         while stack:
             if (len(done) >= b.box_cells
-                    or self.count + 3 ** len(self.dims) + 2 * len(self.dims) + b.box_checks > b.box_maps):
+                    or self.count + 3 ** len(self.dims) + 3 * len(self.dims) + b.box_checks > b.box_maps):
                 why = (f"the budget ran out (box_cells = {b.box_cells}, box_maps = {b.box_maps}) before every cell "
                        "closed")
                 break
@@ -334,7 +335,8 @@ class _Cells:
                          for key in self.maps})
         ok = not why and not stack
         return BoxCertificate(ok, self.dims, self.box, tuple(done), len(stack), self.count, tuple(points),
-                              why, roots=len(roots), limits=self.limits, refuted=refuted)
+                              why, REMAINDER.format(checks=PROBED if len(self.probes) else UNPROBED), len(roots),
+                              self.limits, refuted)
 
     def cell(self, lo, hi, depth) -> tuple[Cell, int | None]:
         """One cell's bound: (Cell, the dimension to split along, or None when splitting cannot help)."""
