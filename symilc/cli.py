@@ -456,7 +456,8 @@ def _add_learn(subparsers, common) -> None:
                    "--measured and --next, turn one measured trial of a real machine into the next.",
                    "  0  the run met its criterion: the last trial's sup|e_K| <= --tol\n"
                    "     (with --measured: the next trial was written)\n"
-                   "  1  it did not (the message says what verify's sampled map predicts when it ran)")
+                   "  1  it did not (the message says what the run measured: its rate, a floor or growth, and the\n"
+                   "     verify command that decides whether the law converges)")
     _add_model(sub)
     sub.add_argument("--iterations", type=int, default=300, help="number of trials K (default 300)")
     sub.add_argument("--tol", type=float, default=1e-3,
@@ -486,12 +487,6 @@ def _add_learn(subparsers, common) -> None:
     sub.set_defaults(run=_run_learn)
 
 
-def _settled(sup) -> bool:
-    """Whether a run's sup|e_k| (one value per iteration) has stopped falling: its last value is above 0.9 times the
-    value three quarters of the way through."""
-    return sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]
-
-
 def _measured_prediction(args, result) -> str:
     """What the run itself says when it missed --tol, and the verify command that would decide.
 
@@ -500,19 +495,23 @@ def _measured_prediction(args, result) -> str:
     import numpy as np
 
     from symilc.hints import command, law_flags, word
+    from symilc.learning import error_trend
     from symilc.rates import contraction_rate
 
     change = result.error_change
     rate = contraction_rate(change) if change.size >= 4 else None
     verify = command("symilc", "verify", args.model, "--delays", word(result.delay), *law_flags(_law_options(args)))
     ask = f"`{verify}` decides whether the sampled law converges"
+    trend = error_trend(result.error_sup)
+    if trend.kind == "rising":   # whatever rate the steps show, the error itself grows: no floor, no convergence
+        return f"{trend.growth()}: the law does not converge on this trial; {ask}"
     if rate is None or not np.isfinite(rate.rate):
         return f"too few iterations to measure a rate; run more --iterations, or {ask}"
     measured = f"the run measured a rate of {rate.describe()}"
     if rate.rate < 1 and rate.settled:
         sup = result.error_sup
-        if _settled(sup):   # contracting steps, but no longer falling
-            return (f"{measured}, but sup|e| has settled near {sup.min():.3g}: the floor of this law's fixed point "
+        if trend.kind == "settled":   # contracting steps, but no longer falling
+            return (f"{measured}, but sup|e| has settled near {trend.last:.3g}: the floor of this law's fixed point "
                     "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff; " + ask)
         more = int(np.ceil(np.log(args.tol / max(sup[-1], 1e-300)) / np.log(rate.rate))) if sup[-1] > 0 else 0
         return f"{measured}: about {max(more, 1)} more iterations would reach --tol at that rate; {ask}"
@@ -575,20 +574,21 @@ def _announce_learn_files(save, plot) -> None:
 def _after_learn(args, result):
     """The next step after a simulated learning run: the report on success; verify's cure after a divergence; a
     tolerance the run can meet when its error settled above --tol; more iterations while it is still falling."""
-    import numpy as np
-
     from symilc import hints
+    from symilc.learning import error_trend
 
     law = _law_options(args)
     if result.success:
         return hints.Hint("the run met its tolerance: write the report",
                           hints.command("symilc", "report", args.model, *hints.law_flags(law)))
-    sup = result.error_sup
-    if result.message.startswith("diverged") or not np.all(np.isfinite(sup)) or sup[-1] > sup[0]:
+    trend = error_trend(result.error_sup)
+    if result.message.startswith("diverged") or trend.kind == "diverged":
         return hints.verify_first(args.model, law, "the run did not converge")
-    if _settled(sup):
-        tol = hints.nice_above(float(np.min(sup)))
-        return hints.Hint(f"the error settled near {np.min(sup):.3g}, above --tol {args.tol:g}: the floor of this law's "
+    if trend.kind == "rising":
+        return hints.verify_first(args.model, law, f"{trend.growth()}: the run does not converge")
+    if trend.kind == "settled":
+        tol = hints.nice_above(trend.floor)
+        return hints.Hint(f"the error settled near {trend.last:.3g}, above --tol {args.tol:g}: the floor of this law's "
                           "fixed point; a tolerance it can meet", hints.rerun(args.argv, "--tol", tol))
     return hints.Hint("the error is still falling: more iterations",
                       hints.rerun(args.argv, "--iterations", 2 * args.iterations))

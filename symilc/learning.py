@@ -118,6 +118,50 @@ def settled_iteration(error_sup, tol: float) -> int | None:
     return int(above[-1] + 2) if above.size else 1
 
 
+RISEN = 2.0   # a last quarter whose median is this many times the run's best is no floor: noise and a Q-filter's fixed
+              # point keep sup|e| scattered about its floor, they do not double it
+
+
+@dataclass(frozen=True)
+class ErrorTrend:
+    """What a run's sup|e_k| did (``error_trend``).
+
+    ``kind``: "diverged" (a value not finite); "rising" (it fell to ``best`` at iteration ``best_iteration`` and the
+    median of its last quarter after that lies above RISEN times it, or it ends above its start: growth, not a
+    floor); "settled" (it stopped falling: its last value above 0.9 times the value three quarters of the way
+    through, and no rise); "falling". ``last`` is the last value, ``floor`` the largest of the last quarter (a
+    tolerance above it is met by the same run)."""
+
+    kind: str
+    best: float
+    best_iteration: int
+    last: float
+    floor: float
+
+    def growth(self) -> str:
+        """How a "rising" run's error grew, in words: from its start, or after falling to its best."""
+        if self.best_iteration == 1:
+            return f"sup|e| grew from {self.best:.3g} (k = 1) to {self.last:.3g}"
+        return f"sup|e| fell to {self.best:.3g} (k = {self.best_iteration}) and then grew to {self.last:.3g}"
+
+
+def error_trend(error_sup) -> ErrorTrend:
+    """The ``ErrorTrend`` of a run's sup|e_k| (one value per iteration, at least one)."""
+    sup = np.asarray(error_sup, dtype=float)
+    if not np.all(np.isfinite(sup)):
+        return ErrorTrend("diverged", float("nan"), 0, float(sup[-1]), float("nan"))
+    k, start = int(np.argmin(sup)), (3 * sup.size) // 4
+    best, last, floor = float(sup[k]), float(sup[-1]), float(sup[start:].max())
+    after = sup[max(start, k + 1):]   # the last quarter's values after the best
+    if sup.size >= 8 and after.size and float(np.median(after)) > RISEN * best or sup[-1] > sup[0]:
+        kind = "rising"
+    elif sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:
+        kind = "settled"
+    else:
+        kind = "falling"
+    return ErrorTrend(kind, best, k + 1, last, floor)
+
+
 NORMS = ("error_sup", "error_rms", "error_change", "input_change")
 KEEP_MODES = ("summary", "last", "all")
 
