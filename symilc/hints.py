@@ -101,7 +101,8 @@ def suggested_cutoff(verdict) -> float | None:
 def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
     """The next step after ``symilc verify`` of the law ``law`` (as ``law_flags`` takes it): verify a law that
     applies (when this one does not), write the proposed gain, the cure of a law that does not converge (a
-    Q-filter below the suggested cutoff), or, when it converges, the learning run of the same law."""
+    Q-filter below the suggested cutoff, where the frozen-time row fails; a synthesized gain, where the model's own
+    gain misses (7)), or, when it converges, the learning run of the same law."""
     if verdict.laws_that_apply:
         applies = verdict.laws_that_apply[0]
         return Hint(f"the law asked for does not apply to this plant ({verdict.checked}); {applies} does",
@@ -114,10 +115,18 @@ def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
                     command("symilc", "learn", model, *law_flags(law)))
     cutoff = suggested_cutoff(verdict)
     q_filter = law.get("--q-filter")
-    if cutoff is not None and (q_filter is None or q_filter > cutoff):
+    frozen_failed = any(c.kind == "frozen" and c.status == "fail" for c in verdict.checks)
+    # a lower cutoff cures only what the frozen-time row finds: where that row passes with the law's own Q, the
+    # divergence lies elsewhere (a delay, a parameter), and a lower cutoff can make it worse
+    if cutoff is not None and frozen_failed and (q_filter is None or q_filter > cutoff):
         return Hint(f"the cure verify found: a Q-filter with cutoff below {verdict.results['frozen'].suggest_cutoff():.3g}"
                     " rad/s (its frozen-time row)",
                     command("symilc", "verify", model, *law_flags({**law, "--q-filter": cutoff})))
+    condition = next((c for c in verdict.checks if c.kind == "(7)" and c.status == "fail" and c.value is not None), None)
+    if condition is not None and law.get("--gain") is None:   # the model's own L misses (7): a gain made for the box
+        return Hint(f"(7) fails with the model's gain (sup rho = {condition.value:.3g}): symilc synthesize designs a gain "
+                    "for the whole box; then verify with --gain gain.json and the same options",
+                    command("symilc", "synthesize", model, "-o", "gain.json"))
     return None
 
 
