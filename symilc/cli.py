@@ -126,14 +126,32 @@ def _require_gain(args, problem) -> None:
                            f"run `{hint.command}` (it writes the gain symilc proposes), then pass --gain gain.json")
 
 
+def _problem(args):
+    """The command's MODEL loaded, and the options whose bounds come from it checked before any work: --q-filter
+    against the Nyquist rate pi / dT (a law without a gain would never build its Q, and the command would run on)."""
+    from symilc.problem import load_problem
+
+    problem = load_problem(args.model)
+    cutoff = getattr(args, "q_filter", None)
+    nyquist = math.pi / problem.sample_time
+    if cutoff is not None and not (math.isfinite(cutoff) and 0 < cutoff < nyquist):
+        raise SymilcValueError("--q-filter", f"is {cutoff:g} rad/s",
+                               f"give a cutoff 0 < CUTOFF < pi/dT = {nyquist:.4g} rad/s (the Nyquist rate at dT = "
+                               f"{problem.sample_time:g} s)")
+    return problem
+
+
 def _gain(args, problem):
     """--gain read once and checked against the problem's fingerprint (--force: used anyway, the differences
     printed): the ``Gain`` every later step receives, so the file is read and coerced here only."""
     from symilc.gain import as_gain
+    from symilc.hints import command
 
     if getattr(args, "gain", None) is None:
         return None
-    gain = as_gain(args.gain, problem, "--gain", force=args.force)
+    model = getattr(args, "model", None)   # reproduce has none: its problem is fixed
+    gain = as_gain(args.gain, problem, "--gain", force=args.force,
+                   remake=None if model is None else command("symilc", "synthesize", model, "-o", "gain.json"))
     if gain.info.get("forced"):
         _note(args, f"--force: using {args.gain} although it was made for another model or task: "
                     + "; ".join(gain.info["forced"]))
@@ -208,11 +226,10 @@ def _add_verify(subparsers, common) -> None:
 
 def _run_verify(args) -> int:
     from symilc.lifted import Budget
-    from symilc.problem import load_problem
     from symilc.verification import verify
 
     _check_law_options(args)
-    problem = load_problem(args.model)
+    problem = _problem(args)
     gain = _gain(args, problem)
     as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
     law = _make_law(args, problem, gain) if as_object else args.law
@@ -422,11 +439,10 @@ def _parse_domain(text: str | None):
 
 
 def _run_synthesize(args) -> int:
-    from symilc.problem import load_problem
     from symilc.synthesis import synthesize
 
     output = None if args.output is None else output_file(args.output, "--output", (".json",), "gain")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     result = synthesize(problem, structure=args.structure, norm=args.norm,
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box,
@@ -520,7 +536,6 @@ def _measured_prediction(args, result) -> str:
 
 def _run_learn(args) -> int:
     from symilc.learning import learn
-    from symilc.problem import load_problem
     from symilc.simulation import step_choice
     from symilc.stepping import StepPolicy
 
@@ -536,7 +551,7 @@ def _run_learn(args) -> int:
     _check_law_options(args)
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     law = _law_to_run(args, problem)
     if args.measured is not None:
         return _next_trial(law, args)
@@ -623,21 +638,33 @@ def _add_trial(subparsers, common) -> None:
                    "Write trial 1 of MODEL's task: t, the first input u_1 and x_1(0), with empty y columns "
                    "to fill in from the machine; then: symilc learn MODEL --measured FILE --next trial_2.csv.",
                    "  0  the file was written")
-    sub.add_argument("model", help=MODEL_HELP)
+    _add_model(sub, "gain JSON file of the law learn will run on the measured trials (trial 1 does not use it: it "
+                    "goes into the next command, checked against the model)")
+    _add_law(sub, "the law learn will run on the measured trials (default paper): trial 1 does not depend on it, "
+                  "the next command carries it")
     sub.add_argument("-o", "--output", required=True, help="the trial file to write (.csv or .npz)")
     sub.set_defaults(run=_run_trial)
 
 
 def _run_trial(args) -> int:
+    from symilc import hints
     from symilc.experiment import write_trial
-    from symilc.problem import load_problem
 
+    _check_law_options(args)
     path = output_file(args.output, "--output", (".csv", ".npz"), "trial_1")
-    problem = load_problem(args.model)
+    problem = _problem(args)
+    law = _law_options(args)
+    if args.gain is not None:
+        _gain(args, problem)   # a gain of another model is refused now, not after the machine ran the trial
+    first = ""
+    if args.law in PAPER_LAW_CHOICES and args.gain is None and problem.gain is None:
+        law["--gain"] = "gain.json"
+        first = f"`{hints.command('symilc', 'synthesize', args.model, '-o', 'gain.json')}` (the model proposes no gain), "
+    learn = hints.command("symilc", "learn", args.model, *hints.law_flags(law), "--measured", path,
+                          "--next", path.with_name(f"trial_2{path.suffix}"))
     write_trial(path, problem, problem.u0, problem.x0)
     print(f"trial 1 of {problem.name!r} ({problem.N + 1} samples, x0 = {problem.x0.tolist()}) written to {path}; "
-          f"fill in y1..y{problem.plant.r}, then: symilc learn {args.model} --measured {path} --next trial_2"
-          f"{path.suffix}")
+          f"fill in y1..y{problem.plant.r}, then: {first}`{learn}`")
     return 0
 
 
@@ -667,12 +694,11 @@ def _add_report(subparsers, common) -> None:
 
 
 def _run_report(args) -> int:
-    from symilc.problem import load_problem
     from symilc.report import report_model
 
     _check_law_options(args, {**LAW_OPTIONS, **SYNTHESIS_OPTIONS})
     output = output_file(_report_path(args), "--output", (".pdf",), "reports/NAME")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     if args.law in PAPER_LAW_CHOICES:   # built by the analyses, with the gain they choose (maybe synthesized)
         if args.structure is None:
             _require_gain(args, problem)
@@ -762,7 +788,6 @@ def _add_study(subparsers, common) -> None:
 
 def _run_study(args) -> int:
     """0 when every sample was computed (whatever it shows); bad input exits 2 before any work."""
-    from symilc.problem import load_problem
     from symilc.studies import study
 
     distributions = {}
@@ -782,7 +807,7 @@ def _run_study(args) -> int:
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "study")
     if args.out is not None:
         writable_folder(Path(args.out).parent, "--out")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     law = _law_to_run(args, problem)
     try:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,

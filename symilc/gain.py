@@ -276,7 +276,7 @@ def fingerprint_differences(gain: Gain, problem) -> list[str]:
     return out
 
 
-def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
+def as_gain(value, problem, field: str = "gain", force: bool = False, remake: str | None = None) -> Gain:
     """Any accepted gain form as a ``Gain`` checked against the problem's n x r.
 
     Parameters
@@ -292,6 +292,9 @@ def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
     force : bool
         Use a gain file whose fingerprint names another model or task (the differences are kept in
         ``gain.info["forced"]``); without it that is a SymilcValueError saying what differs.
+    remake : str, optional
+        How the caller makes a gain for this problem, for that error's fix (the CLI: its exact
+        ``symilc synthesize ...`` line); default: ``symilc.synthesize``.
 
     Returns
     -------
@@ -310,7 +313,7 @@ def as_gain(value, problem, field: str = "gain", force: bool = False) -> Gain:
         if differs and not force:
             raise SymilcValueError(field, f"{str(path)!r} was made for {value.fingerprint.get('model')!r}, not this "
                                    f"model and task ({'; '.join(differs)})",
-                                   f"synthesize a gain for {problem.name!r} (symilc synthesize MODEL -o gain.json), "
+                                   f"synthesize a gain for {problem.name!r} ({remake or 'symilc.synthesize(problem)'}), "
                                    "or pass --force (force=True) to use it anyway")
         if differs:
             value.info["forced"] = differs

@@ -4,6 +4,7 @@ and the result objects' shared interface (short reprs, no truth value, .plot() -
 from __future__ import annotations
 
 import json
+import shlex
 
 import matplotlib
 import numpy as np
@@ -121,19 +122,37 @@ def test_force_uses_a_gain_of_another_model_and_says_what_differs(tiny, tmp_path
     assert code == 0 and "--force: using" in err and "model name: 'other' (gain) vs 'tiny' (here)" in err
 
 
+def _then(out: str) -> list[list[str]]:
+    """The commands a trial's "then:" names, as a shell reads them."""
+    return [shlex.split(part) for part in out.split("then: ", 1)[1].split("`")[1::2]]
+
+
 def test_trial_writes_the_first_trial_file(tiny, tmp_path, capsys):
     path = tmp_path / "trial_1.csv"
-    code, out, _ = run(["trial", tiny, "-o", path], capsys)
-    assert code == 0 and "--measured" in out
+    code, out, _ = run(["trial", tiny, "--q-filter", "3", "-o", path], capsys)
+    assert code == 0
     problem = symilc.load_problem(tiny)
     trial = symilc.read_trial(path, problem, need_y=False)
     assert trial.y is None and np.array_equal(trial.t, problem.timepts) and np.array_equal(trial.u, problem.u0)
-    # the loop the README describes: fill in y, get trial 2
+    # the loop the README describes: fill in y, run the command trial printed (the law's options travel along)
+    (learn,) = _then(out)
+    assert learn == ["symilc", "learn", str(tiny), "--q-filter", "3", "--measured", str(path), "--next",
+                     str(tmp_path / "trial_2.csv")]
     text = path.read_text().splitlines()
     filled = text[:2] + [line + "0.1" for line in text[2:]]
     path.write_text("\n".join(filled) + "\n")
-    code, out, _ = run(["learn", tiny, "--measured", path, "--next", tmp_path / "trial_2.csv"], capsys)
+    code, out, _ = run(learn[1:], capsys)
     assert code == 0 and (tmp_path / "trial_2.csv").exists()
+
+
+def test_trial_of_a_model_without_a_gain_names_the_synthesis_first(tmp_path, capsys):
+    model = tmp_path / "no_gain.py"
+    model.write_text(model_text(gain="None"))
+    code, out, _ = run(["trial", model, "-o", tmp_path / "trial_1.npz"], capsys)
+    assert code == 0
+    synthesize, learn = _then(out)
+    assert synthesize == ["symilc", "synthesize", str(model), "-o", "gain.json"]
+    assert learn[:5] == ["symilc", "learn", str(model), "--gain", "gain.json"]
 
 
 def test_results_have_short_reprs_no_truth_value_and_plot_a_figure(tiny):

@@ -106,6 +106,8 @@ def files(tmp_path_factory):
     paths["model:not python"] = root / "notes.txt"
     paths["model:not python"].write_text("hello")
     paths["model:a folder"] = paths["folder"]
+    paths["model:no gain"] = root / "no_gain.py"
+    paths["model:no gain"].write_text(model_text(gain="None"))
 
     problem = symilc.load_problem(good)
     gains = {
@@ -209,6 +211,12 @@ def cases(files) -> dict[str, list[str]]:
         "--q-filter negative": ["learn", good, "--q-filter", "-1"],
         "--q-filter nan": ["learn", good, "--q-filter", "nan"],
         "--q-filter zero": ["verify", good, "--q-filter", "0"],
+        "--q-filter above the Nyquist rate": ["verify", good, "--q-filter", "1e6"],
+        "--q-filter negative, no gain": ["verify", p["model:no gain"], "--q-filter", "-2"],
+        "trial --q-filter negative": ["trial", good, "--q-filter", "-1", "-o", str(root / "t.csv")],
+        "trial --weights with the paper law": ["trial", good, "--weights", "1", "-o", str(root / "t.csv")],
+        "trial gain for another model": ["trial", good, "--gain", p["gain:for another model"], "-o",
+                                         str(root / "t.csv")],
         "--noise negative": ["learn", good, "--noise", "-1", "0"],
         "--noise nan": ["learn", good, "--noise", "nan", "0"],
         "--noise one value": ["learn", good, "--noise", "1"],
@@ -313,6 +321,8 @@ def test_messages_name_the_field_and_the_fix(files, capsys):
                                          "--force"),
         "reproduce --outdir missing": ("--outdir: folder", "cannot be created"),
         "verify model sample time does not divide": ("0.3 does not divide horizon 1;", "0.25 (N = 4) or 0.5 (N = 2)"),
+        "--q-filter negative, no gain": ("--q-filter: is -2 rad/s", "0 < CUTOFF < pi/dT"),
+        "trial gain for another model": ("--gain:", "made for 'other'", "(symilc synthesize ", " -o gain.json)"),
     }
     all_cases = cases(files)
     for name, parts in checks.items():
