@@ -12,7 +12,9 @@ alone, never on how the work is scheduled. For every sample the study records
 - ``what="learn"``: a learning run of ``iterations`` trials on the plant (p_i, tau_i) (with measurement
   noise when ``noise`` is given, from the sample's second stream); ``converged`` is: the run succeeded and
   sup|e_k| reached and stayed below ``tol`` (``iterations_to_tol`` is that first iteration);
-- ``what="both"``: both, ``converged`` from the learning run.
+- ``what="both"``: both, ``converged`` from the learning run; ``map_converged`` is the sampled map's decision
+  (with what="verify" the same as ``converged``, with what="learn" False: not computed), so that a plant whose map
+  converges but whose run misses ``tol`` (a Q-filter's floor above it) is told from one that diverges.
 
 Samples are computed in chunks of ``chunk_size`` (one task each: the learning runs of a chunk go through
 one ``simulate_batch`` call per iteration, each sampled map through one batched Jacobian call), on a Dask
@@ -51,8 +53,8 @@ from symilc.study_folder import StudyFolder, arrow
 from symilc.version import version
 
 WHAT = ("verify", "learn", "both")
-RESULT_COLUMNS = ("sample", "delay", "radius", "converged", "iterations_to_tol", "first_error", "final_error",
-                  "message")
+RESULT_COLUMNS = ("sample", "delay", "radius", "map_converged", "converged", "iterations_to_tol", "first_error",
+                  "final_error", "message")
 DISTRIBUTIONS = ("normal", "uniform")
 
 
@@ -317,11 +319,12 @@ def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
     params = np.array([d[0] for d in draws], dtype=float).reshape(count, len(plan.parameters))
     delays = np.array([d[1] for d in draws], dtype=float)
     radius, messages = np.full(count, np.nan), [""] * count
-    converged = np.zeros(count, dtype=bool)
+    map_converged = np.zeros(count, dtype=bool)
     to_tol, first, final = np.full(count, np.nan), np.full(count, np.nan), np.full(count, np.nan)
     if plan.what != "learn":
         for j in range(count):
-            radius[j], converged[j], messages[j] = _radius(ctx, params[j], delays[j])
+            radius[j], map_converged[j], messages[j] = _radius(ctx, params[j], delays[j])
+    converged = map_converged.copy()
     if plan.what != "verify":
         runs = _learn_chunk(ctx, params, delays, [plan.noise_seed(i) for i in range(start, stop)])
         for j, run in enumerate(runs):
@@ -334,9 +337,27 @@ def _run_chunk(payload: bytes, start: int, stop: int) -> dict:
                 messages[j] = "; ".join(m for m in (messages[j], run.message) if m)
     columns = {"sample": np.arange(start, stop, dtype=np.int64)}
     columns.update({name: params[:, k] for k, name in enumerate(plan.parameters)})
-    columns.update({"delay": delays, "radius": radius, "converged": converged, "iterations_to_tol": to_tol,
+    columns.update({"delay": delays, "radius": radius, "map_converged": map_converged, "converged": converged,
+                    "iterations_to_tol": to_tol,
                     "first_error": first, "final_error": final, "message": messages})
     return columns
+
+
+def _headline(result: StudyResult) -> str:
+    """The study's one-line message: what "converged" counts for its ``what`` (the sampled map, or runs that met
+    ``tol``), and with what="both" the map's count beside the runs', so a run that misses ``tol`` on a law's floor is
+    not read as a divergence; the notes, with the runs among them that diverged."""
+    c, plan = result.columns, result.plan
+    p, lo, hi = result.convergence_probability()
+    interval = f"(P = {p:.3f}, 95 % Wilson interval [{lo:.3f}, {hi:.3f}])"
+    runs = f"runs that met tol {plan.tol:g}: {int(np.sum(c['converged']))} {interval}"
+    counts = {"verify": f"converged (sampled map) {int(np.sum(c['converged']))} {interval}", "learn": runs,
+              "both": f"sampled map converges: {int(np.sum(c['map_converged']))}; {runs}"}[plan.what]
+    notes = [m for m in c["message"] if m]
+    diverging = sum("diverge" in m for m in notes)   # a map that diverges, a run that diverged
+    said = (f"; {len(notes)} with a note (see the message column)" if notes else "") + \
+        (f", {diverging} of them diverging" if diverging else "")
+    return f"{len(result)} sampled plants ({plan.what}): {counts}{said}"
 
 
 # --- where the chunks run ------------------------------------------------------------------------------------
@@ -530,13 +551,13 @@ class _Runner:
 # --- the study's files -------------------------------------------------------------------------------------
 def _settings(plan: StudyPlan, problem) -> dict:
     """What a study folder's manifest records: the plan, the problem's fingerprint (plant, y_d, T, dT, delay
-    bounds, x_1(0), u_1) and symilc's version."""
+    bounds, x_1(0), u_1), symilc's version and the table's columns (parts of another layout are never mixed in)."""
     from symilc.gain import fingerprint
 
     stamp = fingerprint(problem)
     stamp["start"] = hashlib.sha256(np.ascontiguousarray(problem.x0, dtype=float).tobytes()
                                     + np.ascontiguousarray(problem.u0, dtype=float).tobytes()).hexdigest()[:16]
-    return dict(plan.to_dict(), fingerprint=stamp, symilc=version())
+    return dict(plan.to_dict(), fingerprint=stamp, symilc=version(), columns=list(RESULT_COLUMNS))
 
 
 # --- the result ----------------------------------------------------------------------------------------------
@@ -544,7 +565,8 @@ def _settings(plan: StudyPlan, problem) -> dict:
 class StudyResult(Result):
     """The study's table (``columns``: one entry per sample, in sample order) and what produced it.
 
-    Columns: sample, one per plant parameter, delay, radius (NaN with what="learn"), converged,
+    Columns: sample, one per plant parameter, delay, radius (NaN with what="learn"), map_converged (the sampled
+    map's decision; False with what="learn"), converged (what="verify": the map's; else the run met tol),
     iterations_to_tol, first_error, final_error (NaN with what="verify"), message (why a value is missing
     or a run failed). ``computed`` / ``resumed``: chunks computed now / read back from ``out``.
     """
@@ -800,13 +822,10 @@ def _study(problem, law, plan: StudyPlan, folder: StudyFolder | None, scheduler,
     columns = {name: (sum((results[i][name] for i in range(len(chunks))), []) if name == "message" else
                       np.concatenate([np.asarray(results[i][name]) for i in range(len(chunks))]))
                for name in results[0]}
-    columns["converged"] = columns["converged"].astype(bool)
+    for name in ("map_converged", "converged"):
+        columns[name] = columns[name].astype(bool)
     uncomputed = int(np.sum(np.isnan(columns["radius"]))) if what != "learn" else 0
     result = StudyResult(columns, plan, None if folder is None else folder.folder, len(todo), resumed,
                          success=uncomputed == 0)
-    p, lo, hi = result.convergence_probability()
-    missing = int(np.sum([bool(m) for m in columns["message"]]))
-    result.message = (f"{samples} sampled plants ({what}): converged {int(np.sum(columns['converged']))} "
-                      f"(P = {p:.3f}, 95 % Wilson interval [{lo:.3f}, {hi:.3f}])"
-                      + (f"; {missing} with a note (see the message column)" if missing else ""))
+    result.message = _headline(result)
     return result

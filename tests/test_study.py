@@ -53,7 +53,7 @@ def same_table(a, b) -> None:
 
 def test_table_is_tidy_and_seeded_per_sample(problem, serial):
     assert len(serial) == 24 and list(serial.columns["sample"]) == list(range(24))
-    assert set(serial.columns) == {"sample", "b", "delay", "radius", "converged", "iterations_to_tol",
+    assert set(serial.columns) == {"sample", "b", "delay", "radius", "map_converged", "converged", "iterations_to_tol",
                                    "first_error", "final_error", "message"}
     lo, hi = problem.delay_bounds
     assert np.all((serial.columns["b"] >= 0.5) & (serial.columns["b"] <= 2.5))
@@ -179,6 +179,20 @@ def test_learning_runs_batched_per_chunk(problem):
                          scheduler="serial")
     assert np.all(np.isnan(noisy.columns["radius"])) and np.all(noisy.columns["final_error"] != c["final_error"][:2])
     assert len(result.plot().axes) == 3
+
+
+def test_both_counts_the_maps_and_the_runs_apart(problem):
+    """what='both' with a tolerance below the Q-filter's floor: every run misses it, yet the maps of the plants with
+    b < 2 converge. The headline says both counts, and the map's decision is a column of its own, equal to what a
+    study of the maps alone decides."""
+    kwargs = dict(samples=4, chunk_size=4, seed=3, distributions={"b": "uniform:0.5,1.5"}, q_filter=20.0,
+                  scheduler="serial")
+    both = symilc.study(problem, what="both", iterations=20, tol=1e-9, **kwargs)
+    maps = symilc.study(problem, what="verify", **kwargs)
+    assert not both.columns["converged"].any()
+    assert both.columns["map_converged"].all() and np.array_equal(both.columns["map_converged"], maps.columns["converged"])
+    assert both.message.startswith("4 sampled plants (both): sampled map converges: 4; runs that met tol 1e-09: 0 (P")
+    assert maps.message.startswith("4 sampled plants (verify): converged (sampled map) 4 (P = 1.000")
 
 
 @pytest.mark.parametrize("kwargs, field", [
