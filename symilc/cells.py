@@ -310,7 +310,7 @@ class _Cells:
         why, refuted = "", 0
         while stack:
             if (len(done) >= b.box_cells
-                    or self.count + 3 ** len(self.dims) + 3 * len(self.dims) + b.box_checks > b.box_maps):
+                    or self.count + 3 ** len(self.dims) + 2 * len(self.dims) + b.box_checks > b.box_maps):
                 why = (f"the budget ran out (box_cells = {b.box_cells}, box_maps = {b.box_maps}) before every cell "
                        "closed")
                 break

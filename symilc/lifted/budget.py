@@ -74,7 +74,8 @@ class Budget:
         The certificate over cells of the box (``symilc.cells``): at most ``box_cells`` cells examined, a cell split
         at most ``box_depth`` times below its root cell, at most ``box_maps`` formed maps (each one trial Jacobian), and
         only for boxes of at most ``box_dims`` dimensions (the delay and the uncertain parameters): a cell costs
-        up to 3^d + 2 d maps, and ``box_checks`` more (d more where a check refutes it).
+        up to 3^d + 2 d maps and ``box_checks`` more, a cell is begun only while that many are left (a check that
+        refutes it costs d more, which may pass ``box_maps`` by d).
     box_step, box_margin : float
         The central-difference step of a cell's derivatives at its centre, as a fraction of its half-width; the
         factor on the estimated second-order remainder (the largest curvature seen on the cell's grid counts
