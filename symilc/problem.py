@@ -207,9 +207,12 @@ class Problem(Frozen):
             expr = self.plant.check_expression(u0, "u0", (m, 1), {"plant.t": self.plant.t})
             fun = ca.Function("u0", [self.plant.t], [expr])
             return pointwise.evaluate(fun, n_samples, self.timepts)[0].T.reshape(n_samples, m)
-        arr = as_floats(u0, "u0", f"give None, {m} numbers, ({n_samples}, {m}) samples or an expression in plant.t")
+        forms = f"give None, {m} number(s) (held over the trial), ({n_samples}, {m}) samples or an expression in plant.t"
+        arr = as_floats(u0, "u0", forms)
         if arr.size == m:
             arr = np.tile(arr.reshape(1, m), (n_samples, 1))
+        elif (arr.reshape(-1, 1) if arr.ndim == 1 and m == 1 else arr).shape != (n_samples, m):
+            raise SymilcValueError("u0", f"has shape {arr.shape}", forms)
         return self.input_samples(arr, "u0")
 
     def _known_samples(self, known) -> np.ndarray:

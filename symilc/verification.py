@@ -1239,7 +1239,8 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
     computed = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap)]
-    top = max(computed, key=lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), default=None)
+    top = _first_largest(computed, lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), lambda kv: kv[0]) if computed \
+        else None
     kind = "given" if delays is not None else ("certified" if box is not None and box.certified else "searched")
     coverage = Coverage(kind, len(maps), None if top is None else (top[0][0], list(top[0][1]), float(top[1].rate)),
                         tuple(stages), box, tuple(tuple(float(v) for v in pt) for pt in conditions_at)
@@ -1327,15 +1328,30 @@ def _converges(maps) -> bool | None:
     return True if all(v is not None and v.converges for v in verdicts) else None
 
 
-def _first_largest(items, value, rel: float = 1e-13):
-    """The first of ``items`` whose ``value`` is within ``rel`` (relative) of the largest: scenarios whose rates
-    agree to rounding (a plant whose map does not depend on the delay) are named in their order, not by the last
-    bits of how each radius was computed."""
-    values = [value(item) for item in items]
+TIE = 1e-6   # rates this close (relative) name the same worst scenario: the verdict shows 4 digits, and rates that
+             # differ further down (the map's slight dependence on tau mod dT, how each radius was computed) would
+             # name a scenario no digit on the page sets apart
+
+
+def _first_largest(items, value, scenario, rel: float = TIE):
+    """The worst of ``items``: the first, in scenario order (``scenario(item)`` = (delay, parameters)), whose ``value``
+    is within ``rel`` (relative) of the largest. The verdict's worst and the search's worst (``Coverage``) are both
+    named here, so the two lines of one verify name the same scenario."""
+    ordered = sorted(items, key=lambda item: _scenario_order(scenario(item)))
+    values = [value(item) for item in ordered]
     top = max(values)
     if not np.isfinite(top):
-        return items[values.index(top)]
-    return next(item for item, v in zip(items, values, strict=True) if v >= top - rel * abs(top))
+        return ordered[values.index(top)]
+    return next(item for item, v in zip(ordered, values, strict=True) if v >= top - rel * abs(top))
+
+
+def _scenario_order(scenario) -> tuple:
+    delay, params = scenario
+    return (np.inf if delay is None else float(delay), tuple(float(v) for v in (params or ())))
+
+
+def _row_scenario(c) -> tuple:
+    return c.delay, c.params
 
 
 def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str:
@@ -1357,7 +1373,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return c.where + f" (rate {c.value:.4g})"
 
     if converges is True:
-        worst = _first_largest(decided, lambda c: c.value)
+        worst = _first_largest(decided, lambda c: c.value, _row_scenario)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
         head = f"converges locally around {around} at every one of the {len(maps)} checked scenarios"
         if family:
@@ -1380,7 +1396,8 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
-        worst = _first_largest(bad, lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf))
+        worst = _first_largest(bad, lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf),
+                               _row_scenario)
         others = f"{len(bad)} of {len(maps)} checked scenarios fail"
         ok = [c for c in rows if c.status == "pass"]
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
@@ -1388,7 +1405,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         value = "-" if worst.value is None else f"{worst.value:.4g}"
         return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
-    top = _first_largest(decided, lambda c: c.value) if decided else None
+    top = _first_largest(decided, lambda c: c.value, _row_scenario) if decided else None
     top_map = None if top is None else map_of(top)
     what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
             else "rate")

@@ -219,8 +219,8 @@ def test_implicit_steps_are_no_longer_than_the_shortest_delay():
 
 def _leaving_problem() -> symilc.Problem:
     """x1' = u, x2' = -(1 + 1000 x1^2) x2 with x2(0) = 0: the probe (u = 0) sees rho(A) = 1; a trial with
-    u = 1 has rho = 1 + 1000 t^2, past RK4's region at 6 steps of dT / 6 once h rho > 2.5, t > 0.547; x2
-    stays 0, so nothing diverges and only the re-check can tell."""
+    u = 1 has rho = 1 + 1000 t^2, past RK4's region at the chosen m steps of dT / m once h rho > 2.5 (m = 2:
+    t > 0.35); x2 stays 0, so nothing diverges and only the re-check can tell."""
     plant = symilc.Plant(2, 1, 1, name="stiffening")
     x = plant.x
     plant.set_dynamics(f=ca.vertcat(0, -(1 + 1000 * x[0] ** 2) * x[1]), B=ca.vertcat(1, 0))

@@ -118,6 +118,12 @@ def test_task_validation(kwargs, field):
         make(**kwargs)
 
 
+def test_a_first_input_of_the_wrong_shape_hears_every_form_it_may_take():
+    with pytest.raises(SymilcValueError, match=r"^u0: has shape \(3, 1\); give None, 1 number\(s\) \(held over the trial\)"):
+        make(u0=np.zeros((3, 1)))
+    assert np.array_equal(make(u0=[0.5]).u0, np.full((make().N + 1, 1), 0.5))
+
+
 def test_reference_must_be_in_t():
     plant = scalar_plant()
     with pytest.raises(SymilcValueError, match="^reference: depends on"):
