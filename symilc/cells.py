@@ -17,7 +17,8 @@ convex, so its largest value on the cube is at a vertex) + sup ||R||. The remain
 from the 3^d grid (centre, faces, edges, corners) its Hessian H_ij is read off (H_ii = R(e_i) + R(-e_i), H_ij from
 the four points +-e_i +- e_j) together with the largest misfit of that quadratic at the grid points (third and
 higher orders), and sup ||R|| is taken as ``box_margin`` x (1/2 sum_ij ||H_ij||_2 + largest misfit). A cell
-closes when the bound is below 1; otherwise it is split in half along the coordinate that changes G most, down to
+closes when the bound is below (1 - margin)^k (``Budget.certificate_margin``: the formed maps' own error, the margin
+every certificate clears); otherwise it is split in half along the coordinate that changes G most, down to
 ``Budget.box_depth`` splits, within ``box_cells`` cells and ``box_maps`` formed maps. Everything is in the
 ``BoxCertificate``: the cells, their bounds, the first one that did not close and why, the parameter points the maps
 were formed at.
@@ -39,7 +40,7 @@ import numpy as np
 from symilc.desired import resample
 from symilc.errors import SymilcValueError
 from symilc.lifted.budget import Budget
-from symilc.lifted.decision import Decision
+from symilc.lifted.decision import Decision, format_rate, goal_text
 from symilc.lifted.dense import one_blas_thread
 from symilc.lifted.maps import formed_map, sampled_map, uses_operator
 
@@ -54,7 +55,7 @@ class Cell:
     """One cell: ``lo``, ``hi`` per dimension (``BoxCertificate.dims``), its ``depth`` below its root cell, the
     certificate's ``k`` and ``weight`` (lambda of W = e^(-lambda t)) from the map at its centre, the certified
     quantity there (``centre``), its bound over the cell (``bound``: the linear part ``linear`` plus the estimated
-    remainder ``remainder``), whether it ``closed`` (bound < 1) and ``why`` not."""
+    remainder ``remainder``), whether it ``closed`` (bound < (1 - ``Budget.certificate_margin``)^k) and ``why`` not."""
 
     lo: tuple[float, ...]
     hi: tuple[float, ...]
@@ -112,8 +113,9 @@ class BoxCertificate:
     def describe(self) -> str:
         box = " x ".join(f"{name} in [{a:.4g}, {b:.4g}]" for name, (a, b) in zip(self.dims, self.box, strict=True))
         if self.certified:
-            return (f"certified over the box {box} in {len(self.cells)} cells: ||W M^k W^-1||_2 <= {self.largest:.4g} "
-                    f"< 1 on every cell (k and W from the certificate at each cell's centre; {self.rests_on})")
+            return (f"certified over the box {box} in {len(self.cells)} cells: ||W M^k W^-1||_2 <= "
+                    f"{format_rate(self.largest)} < (1 - margin)^k on every cell (k and W from the certificate at each "
+                    f"cell's centre; {self.rests_on})")
         bad = self.failing
         where = f" at {bad.where(self.dims)}" if bad is not None else ""
         return (f"no certificate over the box {box}: {self.why}{where}"
@@ -370,9 +372,11 @@ class _Cells:
         linear = max(np.linalg.norm(G0 + sum(v * g for v, g in zip(s, grads, strict=True)), 2)
                      for s in itertools.product((-1, 1), repeat=d))
         bound = float(linear + remainder)
+        margin = self.budget.certificate_margin   # the formed maps' own error, as for the centre's certificate
+        closed = bound < (1.0 - margin) ** k
         cell = _with(base, k=k, weight=float(cert.weight), centre=float(np.linalg.norm(G0, 2)), linear=float(linear),
-                     remainder=remainder, bound=bound, closed=bound < 1.0,
-                     why="" if bound < 1.0 else f"the bound {bound:.4g} is not below 1")
+                     remainder=remainder, bound=bound, closed=closed,
+                     why="" if closed else f"the bound {format_rate(bound)} is not below {goal_text(margin, k)}")
         change = [_fro(grads[i]) + 0.5 * sizes[i].sum() for i in range(d)]
         return cell, int(np.argmax(change))
 

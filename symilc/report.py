@@ -46,6 +46,7 @@ from symilc.files import write_bytes
 from symilc.gain import Gain
 from symilc.law_protocol import capabilities
 from symilc.learning import settled_iteration
+from symilc.lifted.decision import split_near_one
 from symilc.mathfmt import escape, format_number, plant_symbols, prose, to_typst, unsupported_characters
 from symilc.pipeline import ANALYSES, LAW_GAIN, MODEL_GAIN, OPTIONAL, Analyses, choose_gain, run_analyses
 from symilc.problem import check_problem, load_problem
@@ -59,7 +60,9 @@ _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 # --- small formatting helpers -----------------------------------------------------------------------
 def format_value(value, digits: int = 4) -> str:
-    """A number as table text: 4 significant digits, 1.42×10³ outside [1e-3, 1e5); strings as they are."""
+    """A number as table text: 4 significant digits, 1.42×10³ outside [1e-3, 1e5), "1 − 6×10⁻¹⁶" where 4 digits would
+    round a value other than 1 to "1" (``symilc.lifted.decision.split_near_one``: a rate next to "< 1" must show on
+    which side of 1 it is); strings as they are."""
     if value is None:
         return "–"
     if isinstance(value, str):
@@ -76,6 +79,9 @@ def format_value(value, digits: int = 4) -> str:
         return "NaN"
     if math.isinf(v):
         return "∞" if v > 0 else "−∞"
+    near = split_near_one(v, digits)
+    if near is not None:
+        return f"1 {'−' if near[0] == '-' else '+'} {format_value(near[1], 2)}"
     if v == 0 or 1e-3 <= abs(v) < 1e5:
         text = f"{v:.{digits}g}"
         if "e" not in text:

@@ -27,6 +27,7 @@ is in the Verdict.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -53,7 +54,10 @@ from symilc.lifted import (
     Decision,
     SampledMap,
     as_budget,
+    clears_margin,
     first_contractive_power,
+    format_rate,
+    goal_text,
     law_jacobians,
     on_one_blas_thread,
     operator_first_contractive_power,
@@ -71,6 +75,8 @@ STATUSES = ("pass", "fail", "unknown")
 KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen", "sampled", "confirmation", "start", "gain", "relative degree",
          "fixed point")
 PAPER_KINDS = ("A1", "A2", "A3", "A4", "(7)")
+# the JSON's old key "status": the rows' summary, kept beside its new name until 0.4.0
+DEPRECATED_STATUS = "the same as checks_status (the rows' summary, not whether the law converges); removed in 0.4.0"
 
 
 @dataclass
@@ -152,7 +158,7 @@ class Coverage:
             return f"checked at {self.points} points; no map could be computed"
         tau, params, rate = self.worst
         at = f"tau = {tau:.4g}" + (f", p = {[round(v, 6) for v in params]}" if params else "")
-        search = f"checked at {self.points} points, worst found at {at} (rate {rate:.4g})"
+        search = f"checked at {self.points} points, worst found at {at} (rate {format_rate(rate)})"
         if self.certified:
             return f"{self.box.describe()}; the search: {search}"
         cells = "" if self.box is None else f"; {self.box.describe()}"
@@ -214,9 +220,20 @@ class Verdict(Result):
     laws_that_apply: tuple[str, ...] = ()   # non-empty exactly when the law asked for does not apply to the plant
 
     @property
-    def status(self) -> str:
+    def checks_status(self) -> str:
+        """The rows' summary, not the verdict: "fail" when some row fails, "pass" when every row passes, else
+        "unknown". The rows include the paper's Assumptions 1-4 and (7), which a law may converge without (a
+        model-based law has no (7)), so "fail" here sits beside ``converges`` True whenever such a row fails;
+        whether the law converges is ``converges`` (and the exit code), never this."""
         states = {c.status for c in self.checks}
         return "fail" if "fail" in states else ("pass" if states == {"pass"} else "unknown")
+
+    @property
+    def status(self) -> str:
+        """Deprecated (removed in 0.4.0): ``checks_status``, the rows' summary (not whether the law converges)."""
+        warnings.warn("Verdict.status is deprecated: it is the rows' summary, now Verdict.checks_status (whether the "
+                      "law converges is Verdict.converges)", DeprecationWarning, stacklevel=2)
+        return self.checks_status
 
     @property
     def paper_conditions(self) -> dict:
@@ -246,7 +263,9 @@ class Verdict(Result):
 
     def to_dict(self) -> dict:
         return {"problem": self.problem, "checks": [asdict(c) for c in self.checks], "verdict": self.verdict,
-                "status": self.status, "converges": self.converges, "paper_conditions": self.paper_conditions,
+                "converges": self.converges, "checks_status": self.checks_status,
+                "status": self.checks_status, "deprecated": {"status": DEPRECATED_STATUS},
+                "paper_conditions": self.paper_conditions,
                 "checked": self.checked, "scenarios": [sc.to_dict() for sc in self.scenarios],
                 "relative_degree": (list(self.results["relative_degree"].degrees)
                                     if "relative_degree" in self.results else None),
@@ -271,7 +290,7 @@ class Verdict(Result):
     def table(self) -> str:
         rows = [("check", "value", "threshold", "status", "where")]
         for c in self.checks:
-            rows.append((c.name, "-" if c.value is None else f"{c.value:.4g}", c.threshold, c.status, c.where))
+            rows.append((c.name, "-" if c.value is None else format_rate(c.value), c.threshold, c.status, c.where))
         widths = [max(len(r[i]) for r in rows) for i in range(5)]
         lines = ["  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip() for r in rows]
         lines.insert(1, "  ".join("-" * w for w in widths))
@@ -788,7 +807,8 @@ def _first_power_of_worst(maps, budget: Budget) -> dict:
             worst = replace(worst, certificate=worst.certificate + f"; the plain 2-norm's first k: {why}")
     else:
         Mk = worst.matrix[np.ix_(worst.keep, worst.keep)]
-        worst = replace(worst, full=replace(worst.full, first_k=first_contractive_power(Mk, budget.kmax),
+        worst = replace(worst, full=replace(worst.full, first_k=first_contractive_power(Mk, budget.kmax,
+                                                                                        budget.certificate_margin),
                                             first_k_exact=True))
         worst = replace(worst, certificate=worst.full.certificate())
     return {**maps, key: worst}
@@ -807,24 +827,34 @@ def _sampled_row(problem, law, key, m) -> Check:
     status = verdict.status
     cert = m.certificate or full.certificate()
     x0_text = ("x0 fixed (reset)" if x0 is None else
-               f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {x0.spectral_radius:.4g}")
+               f"x0 block I - Itilde L(0) g_x(x_d(0)): radius {format_rate(x0.spectral_radius)}")
     out = m.left_out(problem.plant.n, problem.plant.m)
     shown = ", ".join(out[:6]) + (f", ... ({len(out)} in all)" if len(out) > 6 else "")
     left = f"; left out (never reach the error): {shown}" if out else ""
     neutral = _neutral_text(m)
+
+    def contracts(bound: float) -> bool:
+        return clears_margin(bound, full.margin)
+
+    goal = goal_text(full.margin, 1)
+    worst_case = ("" if not m.by_norm else
+                  f"< {goal}: ||e_k||_Qe decreases whatever lambda the program picks" if contracts(m.error_norm) else
+                  f"not below {goal}: not certified")
+
     return Check(
         label, verdict.rate, "spectral radius < 1 (neutral modes split off)", status,
         f"{verdict.decision.value}: {verdict.evidence}; "
         f"{law.__class__.__name__} as it runs, linearized along {m.point} ({full.size} x {full.size}); u block: "
-        f"radius {a.spectral_radius:.4g} ({a.radius_source}"
-        + (f"; Gelfand estimate {a.gelfand:.4g}" if np.isfinite(a.gelfand) else "") + f"); {x0_text}; "
-        f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {full.norm:.4g} "
+        f"radius {format_rate(a.spectral_radius)} ({a.radius_source}"
+        + (f"; Gelfand estimate {format_rate(a.gelfand)}" if np.isfinite(a.gelfand) else "") + f"); {x0_text}; "
+        f"coupling ||dx0'/du|| = {m.coupling:.2g}; {cert}; ||M||_2 = {format_rate(full.norm)} "
         f"({'monotonic' if full.monotone else 'not monotonic'} in the 2-norm){neutral}{left}"
-        + ("" if m.error_norm is None or m.by_norm else f"; error map ||I - J K||_Qe = {m.error_norm:.4g} "
-           f"({'monotonic' if m.error_norm < 1 else 'not monotonic'} in ||e||_Qe)")
+        + ("" if m.error_norm is None or m.by_norm else f"; error map ||I - J K||_Qe = {format_rate(m.error_norm)} "
+           f"({'monotonic' if contracts(m.error_norm) else 'not monotonic'} in ||e||_Qe"
+           f"{'' if contracts(m.error_norm) else ': not below ' + goal_text(full.margin, 1)})")
         + (f"; worst case: the program's update is the weighted-sum law of some scenario weights lambda at every "
-           f"e_k (KKT), so the certificate is sup over lambda of ||I - J K_lambda||_Qe = {m.error_norm:.4g} "
-           f"({'< 1: ||e_k||_Qe decreases whatever lambda the program picks' if m.error_norm < 1 else '>= 1: not certified'}"
+           f"e_k (KKT), so the certificate is sup over lambda of ||I - J K_lambda||_Qe = {format_rate(m.error_norm)} "
+           f"({worst_case}"
            "; searched over the simplex's vertices, edge midpoints, centroid and by Nelder-Mead; M above is the map "
            "of the worst lambda found)" if m.by_norm else ""),
         where, kind="sampled", delay=tau, params=params or None)
@@ -845,7 +875,7 @@ def _neutral_text(m: SampledMap) -> str:
     seen = (f"seen by e with weight {nm.visibility:.2g} (e_inf depends on x_1(0) too)" if nm.visible else
             f"invisible in e (weight {nm.visibility:.2g})")
     text = (head + f", semisimple, {seen}: a family of fixed points; the other eigenvalues: radius "
-            f"{rest.spectral_radius:.4g} ({cert})")
+            f"{format_rate(rest.spectral_radius)} ({cert})")
     if m.limit is not None:
         text += (f"; linearization: x_k(0) -> {np.round(m.limit['x0'], 6).tolist()}, sup|e_inf| = "
                  f"{m.limit['e_sup']:.3g}")
@@ -1353,8 +1383,8 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
     def place(c):
         m = map_of(c)
         if isinstance(m, SampledMap) and m.radius_estimated:
-            return c.where + f" (power-iteration estimate {c.value:.4g}; {m.full.radius.note})"
-        return c.where + f" (rate {c.value:.4g})"
+            return c.where + f" (power-iteration estimate {format_rate(c.value)}; {m.full.radius.note})"
+        return c.where + f" (rate {format_rate(c.value)})"
 
     if converges is True:
         worst = _first_largest(decided, lambda c: c.value)
@@ -1370,13 +1400,18 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
                     "invisible in e")
             head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
                     f"{where}); " + head)
-        how = "||M^k||_2 < 1" + (" (with the neutral modes split off: ||R^k||_2 < 1, R = M - P1)" if family else "")
+        margin = max(m.full.margin for m in maps.values())   # one Budget: the same margin at every scenario
+        goal, one = goal_text(margin, "k"), goal_text(margin, 1)
+        how = f"||M^k||_2 < {goal}" + (f" (with the neutral modes split off: ||R^k||_2 < {goal}, R = M - P1)"
+                                       if family else "")
         if any(m.full.weight or (m.neutral is not None and m.neutral.rest is not None and m.neutral.rest.weight)
                for m in maps.values()):
-            how = ("||M^k||_2 < 1 or, on the matrix-free maps, ||W M^k W^-1||_2 < 1 in a time weight W = e^(-lambda t) "
-                   "(the same eigenvalues)" + (" with the neutral modes split off" if family else ""))
+            how = (f"||M^k||_2 < {goal} or, on the matrix-free maps, ||W M^k W^-1||_2 < {goal} in a time weight "
+                   "W = e^(-lambda t) (the same eigenvalues)" + (" with the neutral modes split off" if family else ""))
         if any(m.by_norm for m in maps.values()):
-            how = "sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < 1 (monotone ||e_k||_Qe)"
+            how = f"sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < {one} (monotone ||e_k||_Qe)"
+        if margin:
+            how += f" (margin {margin:.2g}: the computed map's own error)"
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
@@ -1385,7 +1420,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         ok = [c for c in rows if c.status == "pass"]
         nominal_ok = any(c.params is None or np.allclose(c.params, problem.plant.nominal_params) for c in ok)
         note = "; the nominal plant converges" if nominal_ok and problem.plant.parameters else ""
-        value = "-" if worst.value is None else f"{worst.value:.4g}"
+        value = "-" if worst.value is None else format_rate(worst.value)
         return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
     top = _first_largest(decided, lambda c: c.value) if decided else None
@@ -1393,7 +1428,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
     what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
             else "rate")
     why = ("no sampled map could be computed" if not decided else
-           f"the largest {what} is {top.value:.4g} but not every scenario is certified")
+           f"the largest {what} is {format_rate(top.value)} but not every scenario is certified")
     if any(isinstance(m, SampledMap) and m.by_norm and m.error_norm >= 1 for m in maps.values()):
         why += (" (a worst-case law: its certificate, the sup over all scenario weights of ||I - J K||_Qe, is "
                 ">= 1 somewhere -- a sufficient bound, not a sign of divergence; the weighted-sum law, robust='sum', "

@@ -111,7 +111,7 @@ def test_the_certificate_message_quotes_the_kmax_that_ran():
     A = np.array([[0.99, 50.0], [0.0, 0.99]])   # ||A^k||_2 >= 1 until k is near 900 (checked by the dense scan)
     assert first_contractive_power(A, 2000) > 300
     short = analyze(A, Budget(kmax=300))
-    assert short.first_k is None and short.certificate() == "no k <= 300 with ||M^k||_2 < 1"
+    assert short.first_k is None and short.certificate() == "no k <= 300 with ||M^k||_2 < (1 - 3.5e-09)^k"
     assert analyze(A).certificate_fact.k == first_contractive_power(A, 2000)
 
 

@@ -7,10 +7,24 @@ the messages quote the budget that ran. ``Budget()`` holds the defaults; ``datac
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, fields, replace
 
 from symilc.errors import SymilcValueError
+
+#: The relative step of the central differences that form a map's trial Jacobian (``symilc.simulate_jacobian``'s
+#: ``step``; a test holds the two equal).
+DIFFERENCE_STEP = 1e-5
+#: The relative error of a formed map's entries: the central differences' truncation, step^2 (for third derivatives
+#: of the trial of order one; the tests check about 1e-10 against CasADi's forward AD) and their rounding, eps / step.
+ENTRY_ERROR = DIFFERENCE_STEP ** 2 + 2.0 ** -52 / DIFFERENCE_STEP
+#: The most coordinates method "auto" forms a map with (``Budget.operator_size``'s default).
+FORMED_SIZE = 800
+#: ``Budget.certificate_margin``'s default: the error of ||M||_2 on the largest formed map, from its entries'
+#: (an entrywise relative error d moves the 2-norm by at most d ||M||_F <= d sqrt(size) ||M||_2) and from the
+#: norm's own floating point (size x eps ||M||_2), at ||M||_2 = 1: 3.5e-9.
+CERTIFICATE_MARGIN = math.sqrt(FORMED_SIZE) * ENTRY_ERROR + FORMED_SIZE * 2.0 ** -52
 
 
 @dataclass(frozen=True)
@@ -23,7 +37,18 @@ class Budget:
         method "auto" forms M up to this many coordinates z = (x0, u) and goes matrix-free beyond (one map at
         tau = 0.035: formed 2.1 s vs matrix-free 2.6 s at 602 coordinates, 43.6 vs 8.4 s at 1 402).
     kmax : int
-        The largest power k a dense certificate ||M^k||_2 < 1 looks at.
+        The largest power k a dense certificate ||M^k||_2 < (1 - certificate_margin)^k looks at.
+    certificate_margin : float
+        How far below 1 a contraction certificate must be: ||(W) M^k (W^-1)||_2 <= (1 - certificate_margin)^k (every
+        bound of a certificate: dense, matrix-free, over cells, a worst-case law's error norm), which proves a rate
+        rho(M) <= 1 - certificate_margin. The computed M is not the map: its entries carry the central differences'
+        error (``ENTRY_ERROR`` = step^2 + eps / step = 1.2e-10 relative at the step 1e-5), which moves ||M||_2 by up
+        to sqrt(size) times that, and a norm of the k-th power by about k times the error of one power (plus the
+        product's rounding, k size eps). The default, ``CERTIFICATE_MARGIN`` = sqrt(800) x 1.2e-10 + 800 eps =
+        3.5e-9, covers both on the largest formed map (800 coordinates); the matrix-free products are AD, exact to
+        their rounding (9e-13 at 40 004 coordinates). A rate within the margin of 1 is no certificate and no
+        divergence: it is neutral, and the eigenvalue-1 analysis (``neutral_*``) decides. Must stay below
+        ``neutral_trigger``, so that every such map gets that analysis.
     squarings, small_block : int
         Repeated squarings of the dense Gelfand estimate; diagonal blocks up to ``small_block`` give the radius by
         LAPACK.
@@ -83,8 +108,9 @@ class Budget:
         Assumption 2's bounds use seed itself.
     """
 
-    operator_size: int = 800
+    operator_size: int = FORMED_SIZE
     kmax: int = 2000
+    certificate_margin: float = CERTIFICATE_MARGIN
     squarings: int = 14
     small_block: int = 8
     eig_tol: float = 1e-8
@@ -142,6 +168,10 @@ class Budget:
         if self.param_grid < 2:   # the axis grid runs from a parameter's lower to its upper bound
             raise SymilcValueError("budget.param_grid", f"is {self.param_grid}",
                                    "give at least 2 points (a parameter's lower and upper bound)")
+        if not self.certificate_margin < self.neutral_trigger:   # a rate within the margin gets the neutral analysis
+            raise SymilcValueError("budget.certificate_margin", f"{self.certificate_margin!r} is not below "
+                                   f"neutral_trigger = {self.neutral_trigger!r}",
+                                   "give a margin below neutral_trigger (or raise neutral_trigger)")
         if self.rate_products > self.radius_products:
             raise SymilcValueError("budget.rate_products", f"{self.rate_products} exceeds radius_products = "
                                    f"{self.radius_products}", "give rate_products <= radius_products")

@@ -9,20 +9,25 @@ reads that object.
 
 The decision table (first matching row wins):
 
-================================  ==================  =====================================
-facts                             decision            rate
-================================  ==================  =====================================
-worst-case law, sup norm < 1      converges           the norm bound
-worst-case law, sup norm >= 1     unknown             the norm bound
-a certificate                     converges           the radius
-eigenvalue 1 Jordan or drift      diverges            the radius
-eigenvalue 1 semisimple, the      fixed-point family  the other eigenvalues' radius
+==========================================  ==================  =====================================
+facts                                       decision            rate
+==========================================  ==================  =====================================
+worst-case law, sup norm <= 1 - margin      converges           the norm bound
+worst-case law, sup norm > 1 - margin       unknown             the norm bound
+a certificate                               converges           the radius
+eigenvalue 1 Jordan or drift                diverges            the radius
+eigenvalue 1 semisimple, the                fixed-point family  the other eigenvalues' radius
 other eigenvalues certified
-... other radius >= 1, trusted    diverges            the other eigenvalues' radius
-... otherwise                     unknown             the other eigenvalues' radius
-radius >= 1, trusted              diverges            the radius
-otherwise                         unknown             the radius
-================================  ==================  =====================================
+... other radius >= 1 + margin, trusted     diverges            the other eigenvalues' radius
+... otherwise                               unknown             the other eigenvalues' radius
+radius >= 1 + margin, trusted               diverges            the radius
+otherwise                                   unknown             the radius
+==========================================  ==================  =====================================
+
+``margin`` is ``MapFacts.margin`` (``Budget.certificate_margin``): the error of the computed map. A certificate
+exists only where its bound clears 1 by it (||M^k||_2 <= (1 - margin)^k: the rate is at most 1 - margin), so a rate
+within the margin of 1 is never "converges" by certificate, and never "diverges" either: such a map is neutral, and
+the eigenvalue-1 analysis (``NeutralFact``) decides it, or it is "unknown".
 
 "Trusted" is decided where a radius is made: a block-triangular map's radius is the largest of its diagonal blocks'
 (``largest_radius``), trusted only when every block is trusted or proved below the largest (or the largest, trusted,
@@ -47,6 +52,37 @@ class Decision(StrEnum):
 
     def __str__(self) -> str:
         return self.value
+
+
+def split_near_one(value: float, digits: int = 4) -> tuple[str, float] | None:
+    """("-" or "+", |value - 1|) when ``value`` differs from 1 but rounds to 1 at ``digits`` significant digits, else
+    None: the one rule by which every rendering (verify's table and sentences, the report) writes such a value as
+    "1 - 6.1e-16" instead of a "1" that reads as neither below nor above 1."""
+    if not math.isfinite(value) or value == 1.0 or f"{value:.{digits}g}" != "1":
+        return None
+    return ("-", 1.0 - value) if value < 1.0 else ("+", value - 1.0)
+
+
+def format_rate(value: float, digits: int = 4) -> str:
+    """``value`` with ``digits`` significant digits, "1 - d" / "1 + d" where that would round it to 1
+    (``split_near_one``), "not computed" when it is not finite."""
+    if not math.isfinite(value):
+        return "not computed"
+    near = split_near_one(value, digits)
+    return f"{value:.{digits}g}" if near is None else f"1 {near[0]} {near[1]:.2g}"
+
+
+def clears_margin(bound: float, margin: float) -> bool:
+    """Whether a contraction bound certifies: below 1 and at most 1 - ``margin`` (``Budget.certificate_margin``, the
+    computed map's own error)."""
+    return bound < 1.0 and bound <= 1.0 - margin
+
+
+def goal_text(margin: float, k) -> str:
+    """The bound a certificate at power ``k`` clears: "1" (no margin), "1 - m" (k = 1) or "(1 - m)^k"."""
+    if not margin:
+        return "1"
+    return f"1 - {margin:.2g}" if k == 1 else f"(1 - {margin:.2g})^{k}"
 
 
 RADIUS_METHODS = ("diagonal blocks", "gelfand", "arpack", "power iteration", "norm bound", "error norm")
@@ -82,7 +118,7 @@ class RadiusFact:
 
     def describe(self) -> str:
         what = "radius" if self.trusted else "estimate of the radius"
-        return f"{what} {self.value:.4g} ({self.method}{'; ' + self.note if self.note else ''})"
+        return f"{what} {format_rate(self.value)} ({self.method}{'; ' + self.note if self.note else ''})"
 
 
 def largest_radius(parts, names=None) -> RadiusFact:
@@ -120,33 +156,40 @@ class Certificate:
     W = e^(-``weight`` t)), "diagonal blocks" (a block-lower-triangular map: its formed x0 block certified and its
     u block by ||(W) Auu^k (W^-1)||_2 < 1, so every eigenvalue is below 1) or "error norm" (a worst-case law's
     sup ||I - J K||_Qe < 1, k = 1); ``norm`` the bound
-    (None where only "< 1" was decided); ``first``: k is the first such power."""
+    (None where only "< 1" was decided); ``first``: k is the first such power; ``margin``: the bound is at most
+    (1 - margin)^k (``Budget.certificate_margin``: the computed map's own error), not merely below 1."""
 
     kind: str
     k: int
     norm: float | None = None
     weight: float = 0.0
     first: bool = False
+    margin: float = 0.0
 
     def __post_init__(self):
         if self.kind not in CERTIFICATE_KINDS:
             raise ValueError(f"Certificate.kind {self.kind!r} is not one of {CERTIFICATE_KINDS}")
 
     def describe(self, name: str = "M") -> str:
-        bound = "< 1" if self.norm is None else f"<= {self.norm:.6g} < 1"
+        def bound(k) -> str:
+            goal = goal_text(self.margin, k)
+            return f"< {goal}" if self.norm is None else f"<= {format_rate(self.norm, 6)} < {goal}"
+
         if self.kind == "error norm":
-            return f"sup ||I - J K||_Qe {bound}"
+            return f"sup ||I - J K||_Qe {bound(1)}"
         if self.kind == "diagonal blocks":
             weight = f"W A_uu^{self.k} W^-1, lambda = {self.weight:.4g} /s" if self.weight else f"A_uu^{self.k}"
-            return f"both diagonal blocks of the block-triangular {name}: the x0 block formed, ||{weight}||_2 {bound}"
+            return (f"both diagonal blocks of the block-triangular {name}: the x0 block formed, ||{weight}||_2 "
+                    f"{bound(self.k)}")
         if self.kind == "weighted 2-norm":
-            return (f"||W {name}^{self.k} W^-1||_2 {bound}, W = diag(e^(-lambda t)), lambda = {self.weight:.4g} /s"
-                    + ("" if self.first else " (not necessarily the first k)"))
-        return (f"||{name}^k||_2 {bound} from k = {self.k}" if self.first else
-                f"||{name}^{self.k}||_2 {bound} (not necessarily the first k)")
+            return (f"||W {name}^{self.k} W^-1||_2 {bound(self.k)}, W = diag(e^(-lambda t)), lambda = "
+                    f"{self.weight:.4g} /s" + ("" if self.first else " (not necessarily the first k)"))
+        return (f"||{name}^k||_2 {bound('k')} from k = {self.k}" if self.first else
+                f"||{name}^{self.k}||_2 {bound(self.k)} (not necessarily the first k)")
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "k": self.k, "norm": self.norm, "weight": self.weight, "first": self.first}
+        return {"kind": self.kind, "k": self.k, "norm": self.norm, "weight": self.weight, "first": self.first,
+                "margin": self.margin}
 
 
 NEUTRAL_KINDS = ("fixed-point family", "jordan", "drift")
@@ -171,13 +214,15 @@ class NeutralFact:
 @dataclass(frozen=True)
 class MapFacts:
     """What one sampled map showed: its ``radius``, a ``certificate`` or None, the ``neutral`` modes or None and,
-    for a worst-case law (``by_norm``), the bound ``error_norm`` that alone decides."""
+    for a worst-case law (``by_norm``), the bound ``error_norm`` that alone decides; ``margin``: the computed map's
+    own error (``Budget.certificate_margin``), within which of 1 neither a bound nor a radius decides."""
 
     radius: RadiusFact
     certificate: Certificate | None = None
     neutral: NeutralFact | None = None
     error_norm: float | None = None
     by_norm: bool = False
+    margin: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -202,12 +247,13 @@ class MapVerdict:
     def sentence(self, where: str = "") -> str:
         """One line for people: the decision, the rate and the evidence (``where``: e.g. "at tau = 0.05")."""
         at = f" {where}" if where else ""
-        return f"{self.decision.value}{at}: rate {_num(self.rate)}; {self.evidence}"
+        return f"{self.decision.value}{at}: rate {format_rate(self.rate)}; {self.evidence}"
 
     def to_dict(self) -> dict:
         f = self.facts
         return {"decision": self.decision.value, "rate": None if not math.isfinite(self.rate) else self.rate,
                 "radius": {"value": f.radius.value, "method": f.radius.method, "trusted": f.radius.trusted},
+                "margin": f.margin,
                 "certificate": None if f.certificate is None else f.certificate.to_dict(),
                 "neutral": None if f.neutral is None else {
                     "kind": f.neutral.kind, "geometric": f.neutral.geometric, "visible": f.neutral.visible,
@@ -217,20 +263,19 @@ class MapVerdict:
                 "evidence": self.evidence}
 
 
-def _num(value: float) -> str:
-    return f"{value:.4g}" if math.isfinite(value) else "not computed"
-
-
 def decide(facts: MapFacts) -> MapVerdict:
     """The decision table of this module's docstring, applied to ``facts``."""
-    radius, cert, neutral = facts.radius, facts.certificate, facts.neutral
+    radius, cert, neutral, margin = facts.radius, facts.certificate, facts.neutral, facts.margin
+    within = f", within the margin {margin:.2g} of 1 (the computed map's own error): neutral" if margin else ""
     if facts.by_norm:
         bound = facts.error_norm
-        if bound < 1:
-            return MapVerdict(Decision.CONVERGES, bound, f"worst-case bound sup ||I - J K||_Qe = {bound:.4g} < 1",
-                              facts)
-        return MapVerdict(Decision.UNKNOWN, bound, f"worst-case bound sup ||I - J K||_Qe = {bound:.4g} >= 1: a "
-                          "sufficient bound, not a sign of divergence", facts)
+        if clears_margin(bound, margin):
+            return MapVerdict(Decision.CONVERGES, bound, f"worst-case bound sup ||I - J K||_Qe = {format_rate(bound)} "
+                              f"< {goal_text(margin, 1)}", facts)
+        near = within if abs(bound - 1.0) < margin else ""
+        return MapVerdict(Decision.UNKNOWN, bound, f"worst-case bound sup ||I - J K||_Qe = {format_rate(bound)} "
+                          f"{'>= 1' if bound >= 1 else '> ' + goal_text(margin, 1)}{near}: a sufficient bound, not a "
+                          "sign of divergence", facts)
     if cert is not None:
         return MapVerdict(Decision.CONVERGES, radius.value, f"certified by {cert.describe()}; {radius.describe()}",
                           facts)
@@ -247,12 +292,14 @@ def decide(facts: MapFacts) -> MapVerdict:
         if neutral.rest_certificate is not None:
             return MapVerdict(Decision.FIXED_POINT_FAMILY, rest.value, f"{head}; the other eigenvalues: "
                               f"{rest.describe()}, certified by {neutral.rest_certificate.describe('R')}", facts)
-        if rest is not None and rest.trusted and rest.value >= 1:
+        if rest is not None and rest.trusted and rest.value >= 1.0 + margin:
             return MapVerdict(Decision.DIVERGES, rest.value, f"{head}; but the other eigenvalues: {rest.describe()} "
                               ">= 1", facts)
         return MapVerdict(Decision.UNKNOWN, rest.value if rest is not None else radius.value,
                           f"{head}; the other eigenvalues are not certified"
-                          + (f" ({rest.describe()})" if rest is not None else ""), facts)
-    if radius.trusted and radius.value >= 1:
+                          + (f" ({rest.describe()}{within if abs(rest.value - 1.0) < margin else ''})"
+                             if rest is not None else ""), facts)
+    if radius.trusted and radius.value >= 1.0 + margin:
         return MapVerdict(Decision.DIVERGES, radius.value, f"{radius.describe()} >= 1", facts)
-    return MapVerdict(Decision.UNKNOWN, radius.value, f"{radius.describe()}, no certificate", facts)
+    near = within + ", and no eigenvalue 1 was split off" if abs(radius.value - 1.0) < margin else ""
+    return MapVerdict(Decision.UNKNOWN, radius.value, f"{radius.describe()}, no certificate{near}", facts)

@@ -8,7 +8,8 @@ Jordan block of size d by eps^(1/d)). Here:
   block-lower-triangular; the eigenvalues are those of the diagonal blocks (``causal_eigenvalues``).
 - ``gelfand_estimate``: (||M^{2K}|| / ||M^K||)^{1/K} by repeated squaring (normalized at every
   squaring, so rounding perturbs the powers relatively, not M itself); it tends to the spectral radius.
-- ``first_contractive_power``: the first k with ||M^k||_2 < 1, a certificate of convergence.
+- ``first_contractive_power``: the first k with ||M^k||_2 < (1 - margin)^k, a certificate of convergence
+  (``Budget.certificate_margin``: the bound must clear 1 by the computed M's own error).
 - ``neutral_modes``: the eigenvalue-1 structure (a family of fixed points, a Jordan block, a drift).
 
 Defaults of the numerical knobs are ``Budget``'s (one place); ``analyze`` and ``neutral_modes`` take the Budget.
@@ -24,7 +25,7 @@ from threadpoolctl import threadpool_limits
 
 from symilc.errors import SymilcValueError
 from symilc.lifted.budget import Budget, legacy_budget
-from symilc.lifted.decision import Certificate, NeutralFact, RadiusFact
+from symilc.lifted.decision import Certificate, NeutralFact, RadiusFact, clears_margin, goal_text
 
 
 def one_blas_thread() -> threadpool_limits:
@@ -149,27 +150,31 @@ def gelfand_estimate(M, squarings: int = Budget.squarings) -> tuple[float, np.nd
     return float(estimates[-1]), estimates
 
 
-def _below_one(P: np.ndarray) -> bool:
-    """||P||_2 < 1, decided by a Cholesky factorization of I - P^T P (an SVD only when it is too close to call)."""
-    S = np.eye(P.shape[1]) - P.T @ P
+def _below(P: np.ndarray, goal: float) -> bool:
+    """||P||_2 < ``goal``, decided by a Cholesky factorization of goal^2 I - P^T P (an SVD only when it is too close
+    to call)."""
+    S = goal * goal * np.eye(P.shape[1]) - P.T @ P
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
         return False
     if np.min(np.abs(np.diag(L))) ** 2 > 1e-10 * P.shape[1]:
         return True
-    return norm2(P) < 1.0
+    return norm2(P) < goal
 
 
-def contractive_power_of_two(M, kmax: int = Budget.kmax) -> int | None:
-    """Some k = 2^j <= kmax with ||M^k||_2 < 1 (by repeated squaring: about log2 k products), or None.
+def contractive_power_of_two(M, kmax: int = Budget.kmax, margin: float = Budget.certificate_margin) -> int | None:
+    """Some k = 2^j <= kmax with ||M^k||_2 < (1 - ``margin``)^k (by repeated squaring: about log2 k products), or None.
 
-    A cheaper certificate than ``first_contractive_power`` when the first such k is not needed."""
+    A cheaper certificate than ``first_contractive_power`` when the first such k is not needed. ``margin``: how far
+    below 1 the bound must be (``Budget.certificate_margin``, the computed M's own error): a certificate proves a rate
+    rho(M) <= 1 - margin."""
     P, k = _square(M).copy(), 1
     while k <= kmax:
-        if np.linalg.norm(P) < 1.0:                     # Frobenius >= 2-norm
+        goal = (1.0 - margin) ** k
+        if np.linalg.norm(P) < goal:                     # Frobenius >= 2-norm
             return k
-        if np.max(np.linalg.norm(P, axis=0)) < 1.0 and _below_one(P):   # a column of norm >= 1: not below 1
+        if np.max(np.linalg.norm(P, axis=0)) < goal and _below(P, goal):   # a column of norm >= goal: not below it
             return k
         if not np.all(np.isfinite(P)) or np.linalg.norm(P) > 1e150:
             return None
@@ -177,19 +182,22 @@ def contractive_power_of_two(M, kmax: int = Budget.kmax) -> int | None:
     return None
 
 
-def first_contractive_power(M, kmax: int = Budget.kmax) -> int | None:
-    """The first k <= kmax with ||M^k||_2 < 1, or None.
+def first_contractive_power(M, kmax: int = Budget.kmax, margin: float = Budget.certificate_margin) -> int | None:
+    """The first k <= kmax with ||M^k||_2 < (1 - ``margin``)^k, or None.
 
+    ``margin`` (``Budget.certificate_margin``): the computed M's own error, which the bound must clear, so that the
+    certificate proves a rate rho(M) <= 1 - margin (a norm of 1 - 6e-16 is rounding, not a contraction).
     Cheap bounds skip most SVDs: sqrt(||P||_1 ||P||_inf) >= ||P||_2 >= ||P v|| for the unit vector v
     that a few power steps on P^T P (warm-started from the previous power's) produce; the exact 2-norm
-    is computed only when that lower bound is below 1.
+    is computed only when that lower bound is below the goal.
     """
     M = _square(M)
     P = M.copy()
     v = np.ones(M.shape[0]) / np.sqrt(max(M.shape[0], 1))
     for k in range(1, int(kmax) + 1):
+        goal = (1.0 - margin) ** k
         A = np.abs(P)
-        if np.sqrt(A.sum(axis=0).max() * A.sum(axis=1).max()) < 1.0:
+        if np.sqrt(A.sum(axis=0).max() * A.sum(axis=1).max()) < goal:
             return k
         for _ in range(4):
             w = P.T @ (P @ v)
@@ -200,7 +208,7 @@ def first_contractive_power(M, kmax: int = Budget.kmax) -> int | None:
         lower = np.linalg.norm(P @ v)
         if not np.isfinite(lower) or lower > 1e150:
             return None
-        if lower < 1.0 and _below_one(P):
+        if lower < goal and _below(P, goal):
             return k
         P = P @ M
     return None
@@ -218,6 +226,7 @@ class LiftedAnalysis:
     lambda > 0: in the weighted norm ||W M^k W^-1||_2, W = e^(-lambda t)), ``certified_norm`` its bound where one
     was computed, ``kmax`` the largest power the search looked at; ``blocks``: M is block-lower-triangular and
     first_k certifies its u block (the x0 block, n x n, is certified formed), which bounds its spectrum below 1.
+    ``margin``: the ``Budget.certificate_margin`` the certificate search cleared 1 by (so "monotone" too).
     """
 
     radius: RadiusFact
@@ -234,6 +243,7 @@ class LiftedAnalysis:
     kmax: int = Budget.kmax
     certified_norm: float | None = None
     blocks: bool = False   # block-lower-triangular: first_k certifies the u block, the x0 block is certified formed
+    margin: float = Budget.certificate_margin
 
     @property
     def spectral_radius(self) -> float:
@@ -251,24 +261,25 @@ class LiftedAnalysis:
             return None
         if self.blocks:
             return Certificate("diagonal blocks", int(self.first_k), self.certified_norm, float(self.weight),
-                               bool(self.first_k_exact))
+                               bool(self.first_k_exact), self.margin)
         return Certificate("weighted 2-norm" if self.weight else "2-norm", int(self.first_k), self.certified_norm,
-                           float(self.weight), bool(self.first_k_exact))
+                           float(self.weight), bool(self.first_k_exact), self.margin)
 
     def certificate(self) -> str:
         """The convergence certificate in words (the search's limit when there is none)."""
         cert = self.certificate_fact
-        return f"no k <= {self.kmax} with ||M^k||_2 < 1" if cert is None else cert.describe()
+        return (f"no k <= {self.kmax} with ||M^k||_2 < {goal_text(self.margin, 'k')}" if cert is None else
+                cert.describe())
 
     @property
     def converges(self) -> bool:
-        """Asymptotic convergence of z_{k+1} = M z_k: certified when some ||M^k||_2 < 1."""
+        """Asymptotic convergence of z_{k+1} = M z_k: certified when some ||M^k||_2 < (1 - margin)^k."""
         return self.first_k is not None
 
     @property
     def monotone(self) -> bool | None:
-        """Monotonic convergence in the 2-norm: ||M||_2 < 1 (None when the norm was not computed)."""
-        return None if self.norm is None else self.norm < 1.0
+        """Monotonic convergence in the 2-norm: ||M||_2 <= 1 - margin (None when the norm was not computed)."""
+        return None if self.norm is None else clears_margin(self.norm, self.margin)
 
 
 def _block_radius(M: np.ndarray, blocks: list[tuple[int, int]], budget: Budget) -> tuple[float, str] | None:
@@ -306,10 +317,10 @@ def analyze(M, budget: Budget | None = None, tol: float = 0.0, certify: bool = T
     radius = (RadiusFact(gelfand, "gelfand", True) if found is None else
               RadiusFact(found[0], "diagonal blocks", True, found[1]))
     lapack = (float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0) if lapack else None
-    first_k = (first_contractive_power(M, budget.kmax) if certify and (radius.value < 1.0 or gelfand < 1.0)
-               else None)
+    first_k = (first_contractive_power(M, budget.kmax, budget.certificate_margin)
+               if certify and (radius.value < 1.0 or gelfand < 1.0) else None)
     return LiftedAnalysis(radius, block_radius, sizes, gelfand, history, lapack, norm2(M) if certify else None,
-                          first_k, M.shape[0], kmax=budget.kmax)
+                          first_k, M.shape[0], kmax=budget.kmax, margin=budget.certificate_margin)
 
 
 def compose_trial_map(law_jac: dict, dy_du: np.ndarray, dy_dx0: np.ndarray) -> np.ndarray:

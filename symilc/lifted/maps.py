@@ -95,7 +95,8 @@ class SampledMap:
     settles from the problem's first trial: "x0" (x_inf(0)), "e_sup" (sup|e_inf|, dense path only).
     ``certificate``: the certificate search in words; ``products``: products with M per purpose (matrix-free
     path); ``limit_hit``: the budget limit that stopped a certificate search without a certificate, or None.
-    ``verdict`` (``MapVerdict``) is the map's decision, rate and evidence: read it, never re-derive it.
+    ``verdict`` (``MapVerdict``) is the map's decision, rate and evidence: read it, never re-derive it; its margin
+    (``Budget.certificate_margin``) is ``full.margin``.
     ``point``: where the map was linearized, in words ("x_d, u_d", or the model's own fixed point for a model-based
     law without x_d).
     """
@@ -127,7 +128,8 @@ class SampledMap:
     def facts(self) -> MapFacts:
         """The typed facts ``decide`` reads."""
         return MapFacts(self.full.radius, self.full.certificate_fact,
-                        None if self.neutral is None else self.neutral.fact, self.error_norm, self.by_norm)
+                        None if self.neutral is None else self.neutral.fact, self.error_norm, self.by_norm,
+                        self.full.margin)
 
     @property
     def verdict(self) -> MapVerdict:
@@ -207,12 +209,13 @@ def sampled_map(problem, law, delay: float, desired, params=None, budget: Budget
         block_radii = [a.block_radius for a in parts]
         k, exact = None, True
         if worst.spectral_radius < 1 - budget.neutral_trigger:   # at 1: the neutral split below decides
-            k = None if first_k else contractive_power_of_two(Mk, kmax)
+            k = None if first_k else contractive_power_of_two(Mk, kmax, budget.certificate_margin)
             exact = k is None            # no power of two <= kmax certifies: look at every k
-            k = first_contractive_power(Mk, kmax) if exact else k
+            k = first_contractive_power(Mk, kmax, budget.certificate_margin) if exact else k
         full = LiftedAnalysis(radius, None if None in block_radii else max(block_radii),
                               [b for a in parts for b in a.block_sizes], max(a.gelfand for a in parts),
-                              worst.gelfand_history, None, norm2(Mk), k, Mk.shape[0], exact, kmax=kmax)
+                              worst.gelfand_history, None, norm2(Mk), k, Mk.shape[0], exact, kmax=kmax,
+                              margin=budget.certificate_margin)
     else:
         full = analyze(sub(keep), budget)
     out = SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
@@ -481,7 +484,8 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
     if split:
         why = f"u block: {why}; x0 block (formed, eigenvalue 1 split off): {neutral.rest.certificate()}"
     u_part = LiftedAnalysis(u_radius, None, [int(ku.sum())], np.nan if power_u is None else power_u.gelfand,
-                            np.zeros(0) if power_u is None else power_u.history, None, None, None, int(ku.sum()))
+                            np.zeros(0) if power_u is None else power_u.history, None, None, None, int(ku.sum()),
+                            margin=budget.certificate_margin)
     before = counter[0]
     norm = operator_norm(restricted_operator(M, keep) if split else Mk, budget.radius_products)
     spend("norm", before)
@@ -491,7 +495,8 @@ def operator_sampled_map(problem, law, delay: float, desired, params=None, budge
         if x0_part.radius.value > worst.value:   # M's own radius is the neutral eigenvalue 1
             worst, gel, hist = x0_part.radius, x0_part.gelfand, x0_part.gelfand_history
     full = LiftedAnalysis(worst, None, [int(keep.sum())], gel, hist, None, norm, None if split else k,
-                          int(keep.sum()), first_k or k is None, weight=lam, kmax=kmax, certified_norm=value)
+                          int(keep.sum()), first_k or k is None, weight=lam, kmax=kmax, certified_norm=value,
+                          margin=budget.certificate_margin)
     return SampledMap(float(delay), M, full, u_part, x0_part, coupling, fixed, silent,
                       None if params is None else np.asarray(params, dtype=float).reshape(-1), neutral=neutral,
                       method="operator", certificate=why, products=used, limit_hit=None if k is not None else

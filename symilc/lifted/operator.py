@@ -1,8 +1,9 @@
 """Matrix-free spectra and certificates of a lifted map M given as a scipy LinearOperator (large N).
 
 The radius by ARPACK (``arpack_radius``; a Ritz value >= 1 must grow like one before it is believed), else the
-power iteration's estimate, marked untrusted; the certificate ||M^k||_2 < 1 by a chain of products and eigsh on the
-Gram (``operator_first_contractive_power``), or in a time-weighted 2-norm ||W M^k W^-1||_2 < 1 with
+power iteration's estimate, marked untrusted; the certificate ||M^k||_2 < (1 - margin)^k
+(``Budget.certificate_margin``: the computed map's own error) by a chain of products and eigsh on the Gram
+(``operator_first_contractive_power``), or in a time-weighted 2-norm ||W M^k W^-1||_2 < (1 - margin)^k with
 W = e^(-lambda t) (``weighted_contractive_power``): W M W^-1 has M's eigenvalues and is far closer to normal when an
 error front travels along t, which keeps k bounded in N and makes ARPACK converge where LAPACK on M is off.
 Every product count, tolerance and seed comes from the ``Budget`` passed in (its defaults where none is).
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from symilc.lifted.budget import Budget, legacy_products
-from symilc.lifted.decision import RadiusFact
+from symilc.lifted.decision import RadiusFact, format_rate, goal_text
 from symilc.lifted.dense import norm2
 
 
@@ -199,8 +200,9 @@ class _Expands(Exception):
 def operator_first_contractive_power(M, kmax: int = Budget.kmax, products: int | None = None,
                                      first: bool = True, name: str = "M",
                                      budget: Budget | None = None) -> tuple[int | None, str]:
-    """(k, why): the first k <= kmax with ||M^k||_2 < 1 (``first``), else some such k, not necessarily the first;
-    k None with the reason when none was found within ``products`` products with M.
+    """(k, why): the first k <= kmax with ||M^k||_2 < (1 - margin)^k (``first``), else some such k, not necessarily
+    the first; k None with the reason when none was found within ``products`` products with M. The margin is
+    ``budget.certificate_margin`` (the bound clears 1 by the computed map's own error); "1" below stands for that goal.
 
     One chain y_j = M^j v advances a product per k: while ||y_j|| >= 1 (||v|| = 1), ||M^j||_2 >= 1 is proved and
     j is passed over. Where the chain has fallen below 1 (``first``; else below ``budget.decayed``) eigsh (ARPACK
@@ -242,10 +244,13 @@ class Search:
 
 
 def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | None = None,
-          target: float = 1.0) -> Search:
-    """``operator_first_contractive_power`` as a ``Search``; with ``target`` t < 1 it certifies ||M^k||_2 < t^k
-    instead of < 1 (so rho(M) <= ||M^k||_2^(1/k) < t), and every "1" of the description becomes t^k."""
+          target: float | None = None) -> Search:
+    """``operator_first_contractive_power`` as a ``Search``: it certifies ||M^k||_2 < t^k, t = 1 -
+    ``budget.certificate_margin`` (the bound clears 1 by the computed map's own error, so rho(M) <= ||M^k||_2^(1/k)
+    < t), or t = ``target`` where a target below that is asked for; the description names the bound."""
     budget = Budget() if budget is None else budget
+    margin = budget.certificate_margin
+    target = 1.0 - margin if target is None or target >= 1.0 - margin else float(target)
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
     size = M.shape[0]
@@ -320,28 +325,29 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
             spent += used[0]
             if value is not None and value < goal:
                 which = "" if first else ", not necessarily the first k"
-                return Search(k, f"||{name}^{k}||_2 <= {value:.6g} < {_goal_text(target, k)} ({spent} products with "
-                              f"M{which})", value, spent)
+                return Search(k, f"||{name}^{k}||_2 <= {format_rate(value, 6)} < {_goal_text(target, k, margin)} "
+                              f"({spent} products with M{which})", value, spent)
         if lower >= goal and proved == k - 1:
             proved, growth = k, lower
         if spent >= products:
             return Search(None, f"not computed beyond k = {k}: the budget of {products} products with M is spent "
                           f"(||{name}^{k}||_2 {bound}{value if value is None else round(value, 6)})"
-                          + _proved_text(proved, growth, spent, name, target), value, spent, "products")
-    return Search(None, f"no k <= {kmax} with ||{name}^k||_2 < {_goal_text(target, 'k')}"
-                  + _proved_text(proved, growth, spent, name, target), value, spent, "kmax")
+                          + _proved_text(proved, growth, spent, name, target, margin), value, spent, "products")
+    return Search(None, f"no k <= {kmax} with ||{name}^k||_2 < {_goal_text(target, 'k', margin)}"
+                  + _proved_text(proved, growth, spent, name, target, margin), value, spent, "kmax")
 
 
-def _goal_text(target: float, k) -> str:
-    """The bound a scan certifies against: "1", or "t^k" for a target t < 1."""
-    return "1" if target == 1.0 else f"{target:.6g}^{k}"
+def _goal_text(target: float, k, margin: float = 0.0) -> str:
+    """The bound a scan certifies against: "(1 - margin)^k" (``goal_text``), or "t^k" for a target t below it."""
+    return goal_text(margin, k) if target == 1.0 - margin else f"{target:.6g}^{k}"
 
 
-def _proved_text(proved: int, growth: float, spent: int, name: str, target: float = 1.0) -> str:
+def _proved_text(proved: int, growth: float, spent: int, name: str, target: float = 1.0,
+                 margin: float = 0.0) -> str:
     """The lower bounds the scan proved, for ``operator_first_contractive_power``'s reason."""
     if proved < 2:
         return ""
-    return (f"; ||{name}^k||_2 >= {_goal_text(target, 'k')} for every k <= {proved} (a unit vector grows to "
+    return (f"; ||{name}^k||_2 >= {_goal_text(target, 'k', margin)} for every k <= {proved} (a unit vector grows to "
             f"{growth:.4g} at k = {proved}; {spent} products)")
 
 
@@ -427,7 +433,7 @@ def _probe_chains(M, ws: list[np.ndarray], steps: int, seed: int) -> list[float]
 
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
                                products: int | None = None, weights: list | None = None,
-                               budget: Budget | None = None, target: float = 1.0) -> Search:
+                               budget: Budget | None = None, target: float | None = None) -> Search:
     """A ``Search`` (k, why, norm, weight lambda): some k with ||W M^k W^-1||_2 <= norm < 1,
     W = diag(e^(-lambda (t - t_mid))), t the time of each coordinate (``times``), which certifies convergence:
     rho(M) = rho(W M W^-1) <= ||W M^k W^-1||_2^(1/k).
@@ -440,8 +446,10 @@ def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
     certifies (8 / 17 / 24 at lambda = 2.28 / 1.73 / 1 /s). The weights are ``time_weights``'s (or ``weights``,
     from it), tried best first by ``operator_first_contractive_power`` with the products left. ``products`` None:
     ``budget.certificate_products``; ``budget=<int>`` (the old name of products) is deprecated, and so is unpacking
-    the result as the old (k, why, lambda, norm). ``target`` t < 1 asks for more: ||W M^k W^-1||_2 <= norm < t^k,
-    which proves rho(M) <= norm^(1/k) < t (a block's radius shown below another block's)."""
+    the result as the old (k, why, lambda, norm). The bound must clear 1 by ``budget.certificate_margin`` (the
+    computed map's own error): norm < (1 - margin)^k. ``target`` t below 1 - margin asks for more:
+    ||W M^k W^-1||_2 <= norm < t^k, which proves rho(M) <= norm^(1/k) < t (a block's radius shown below another
+    block's)."""
     budget, products = legacy_products(budget, products, "weighted_contractive_power")
     products = budget.certificate_products if products is None else products
     times = np.asarray(times, dtype=float)
