@@ -146,3 +146,27 @@ def test_cli_max_products_is_checked(capsys):
     assert main(["verify", "linear_delay", "--max-products", "0"]) == 2
     err = capsys.readouterr().err
     assert "--max-products" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_within_the_margin_of_one_nothing_is_decided_by_a_bound_or_a_radius():
+    """A rate within Budget.certificate_margin of 1 is neither "converges" (a worst-case bound of 1 - 6e-16) nor
+    "diverges" (a trusted radius of 1 + 1e-15): both are the computed map's rounding; outside the margin they decide."""
+    from symilc.lifted import format_rate
+    from symilc.lifted.decision import split_near_one
+
+    m = Budget().certificate_margin
+    near = [MapFacts(RadiusFact(1 - 6e-16, "diagonal blocks", True), margin=m),
+            MapFacts(RadiusFact(1 + 1e-15, "diagonal blocks", True), margin=m),
+            MapFacts(TRUSTED, None, None, 1 - 6e-16, True, m),
+            MapFacts(RadiusFact(1.0, "gelfand", True), None,
+                     NeutralFact("fixed-point family", 1, False, RadiusFact(1 + 1e-15, "gelfand", True)), margin=m)]
+    for facts in near:
+        verdict = decide(facts)
+        assert verdict.decision is Decision.UNKNOWN and "within the margin" in verdict.evidence, facts
+    assert decide(MapFacts(TRUSTED, None, None, 1 - 1e-3, True, m)).decision is Decision.CONVERGES
+    assert decide(MapFacts(RadiusFact(1 + 1e-6, "diagonal blocks", True), margin=m)).decision is Decision.DIVERGES
+    # written so that a value next to "< 1" shows its side of 1
+    assert split_near_one(1 - 2.0 ** -51) == ("-", 2.0 ** -51) and split_near_one(0.9996) is None
+    assert format_rate(1 + 2e-5) == "1 + 2e-05" and format_rate(1.0) == "1" and format_rate(0.5) == "0.5"
+    assert decide(MapFacts(TRUSTED, Certificate("2-norm", 3, None, 0.0, True, m))).evidence.startswith(
+        "certified by ||M^k||_2 < (1 - 3.5e-09)^k from k = 3")

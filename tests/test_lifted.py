@@ -262,3 +262,68 @@ def test_conditioned_radius_proves_a_normal_block_and_refuses_a_jordan_block():
     assert conditioned_radius(J, 1e-8) is None
     assert analyze(J, certify=False).radius.method == "gelfand"
     assert analyze(M, certify=False).radius.method == "diagonal blocks"
+
+
+# --- the certificate's margin: a bound must clear 1 by the computed map's own error ------------------------------
+
+
+def _scaled_rotation(size: int, rate: float, seed: int = 0) -> np.ndarray:
+    """rate x an orthogonal matrix: normal, so ||M^k||_2 = rate^k and rho(M) = rate, in closed form."""
+    q, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((size, size)))
+    return rate * q
+
+
+def test_the_margin_is_derived_from_the_maps_error_and_matches_the_differences_step():
+    """Budget.certificate_margin's default: sqrt(800) x (step^2 + eps / step) + 800 eps at simulate_jacobian's step."""
+    import inspect
+
+    from symilc.lifted import Budget
+    from symilc.lifted.budget import DIFFERENCE_STEP
+    from symilc.simulation import simulate_jacobian
+
+    assert inspect.signature(simulate_jacobian).parameters["step"].default == DIFFERENCE_STEP
+    eps = np.finfo(float).eps
+    expected = np.sqrt(800) * (1e-5 ** 2 + eps / 1e-5) + 800 * eps
+    assert Budget().certificate_margin == pytest.approx(expected, rel=1e-12) and 3e-9 < expected < 4e-9
+    with pytest.raises(SymilcValueError, match="certificate_margin"):
+        Budget(certificate_margin=1e-4)          # not below neutral_trigger: a near-1 map might skip the analysis
+
+
+@pytest.mark.parametrize("rate, certified", [(1 - 1e-3, True), (1 - 1e-12, False), (1 - 6e-16, False), (1.0, False)])
+def test_every_certificate_path_clears_one_by_the_margin(rate, certified):
+    """An exact contraction of 1 - 1e-3 is certified by the dense, the power-of-two and the matrix-free searches at
+    k = 1 (||M||_2 = rate) and by the weighted one (some k: it waits for the chain to decay below ``Budget.decayed``,
+    k near log(0.1) / log(rate) = 2 302); one within the margin of 1 (1 - 1e-12, a rounding's 1 - 6e-16) is certified
+    by none, at any k up to kmax: ||M^k||_2 = rate^k > (1 - margin)^k."""
+    from scipy.sparse.linalg import aslinearoperator
+
+    from symilc.lifted import (
+        Budget,
+        contractive_power_of_two,
+        operator_first_contractive_power,
+        weighted_contractive_power,
+    )
+
+    budget = Budget(kmax=400)
+    M = _scaled_rotation(30, rate)
+    op = aslinearoperator(M)
+    found = [first_contractive_power(M, budget.kmax, budget.certificate_margin),
+             contractive_power_of_two(M, budget.kmax, budget.certificate_margin),
+             operator_first_contractive_power(op, budget.kmax, 5000, budget=budget)[0],
+             weighted_contractive_power(op, 0.01 * np.arange(30), 3000, 40_000, budget=budget).k]
+    assert found[:3] == ([1, 1, 1] if certified else [None] * 3)
+    assert (found[3] is not None and 2000 < found[3] <= 3000) if certified else found[3] is None
+    assert analyze(M, budget).converges is certified and analyze(M, budget).monotone is certified
+
+
+def test_a_transient_contraction_of_one_minus_1e_3_is_certified_at_the_closed_form_k():
+    """M = [[a, c], [0, a]], a = 0.999: ||M^k||_2 = (q + sqrt(q^2 + 4 p^2)) / 2 with p = a^k, q = k a^(k-1) c, so the
+    first k with ||M^k||_2 < (1 - margin)^k is known in closed form (1 623 for c = 0.003, far from a tie)."""
+    from symilc.lifted import Budget
+
+    a, c, margin = 0.999, 0.003, Budget().certificate_margin
+    k = np.arange(1, 5000)
+    p, q = a ** k, k * a ** (k - 1) * c
+    closed = int(k[np.argmax((q + np.sqrt(q * q + 4 * p * p)) / 2 < (1 - margin) ** k)])
+    assert closed == 1623
+    assert first_contractive_power(np.array([[a, c], [0.0, a]]), 5000, margin) == closed

@@ -42,7 +42,7 @@ def test_stable_variant_verdict():
     assert v["A1 desired trajectory"].status == "pass"
     assert v["A2 b_gx"].status == "fail" and "no global bound" in v["A2 b_gx"].evidence
     assert v["A3 sigma_min(B)"].status == "pass"
-    assert v.status == "fail" and v.exit_code == 1
+    assert v.checks_status == "fail" and v.exit_code == 1
     assert v.converges is False and v.verdict.startswith("does not converge")
     assert v.paper_conditions["status"] == "fail" and "(7) sup rho(t)" in v.paper_conditions["failing"]
 
@@ -64,7 +64,7 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     assert wc < continuous.suggest_cutoff() and frozen.filtered_sup(wc) < 1 <= frozen.filtered_sup(1.01 * wc)
     assert v["A2 b_gx"].status == "pass" and v["A3 Itilde constant"].status == "pass"
     row = v["sampled map, tau = 0.02"]                                          # docs/findings.md: 0.7862
-    assert row.status == "pass" and 0.775 <= row.value <= 0.826 and "||M^k||_2 < 1 from k" in row.evidence
+    assert row.status == "pass" and 0.775 <= row.value <= 0.826 and "||M^k||_2 < (1 - 3.5e-09)^k from k" in row.evidence
     assert 80 <= v.results["sampled"][0.02].full.first_k <= 130                 # docs/findings.md: k = 101
     assert v.converges is True and v.verdict.startswith("converges locally") and v.exit_code == 0
     d = v.to_dict()
@@ -74,7 +74,8 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
     assert [{k: s[k] for k in ("delay", "parameters", "radius", "decision")} for s in sc] == [
         {"delay": 0.02, "parameters": [], "radius": row.value, "decision": "converges"}]
     assert sc[0]["verdict"]["certificate"] == {"kind": "2-norm", "k": v.results["sampled"][0.02].full.first_k,
-                                               "norm": None, "weight": 0.0, "first": True}
+                                               "norm": None, "weight": 0.0, "first": True,
+                                               "margin": symilc.Budget().certificate_margin}
     assert sc[0]["limit"] is None and d["budget"]["kmax"] == 2000
     assert d["paper_conditions"] == {"status": "fail", "failing": ["A2 b_f"]}     # -2 x: a linear drift, no global bound
     assert v.exit_code_for(strict=True) == 1
@@ -430,3 +431,49 @@ def test_matrix_free_verify_agrees_with_the_dense_one(wellposed):
         else:                      # the others: the weighted certificate, at a k below the plain one's
             assert o.full.weight > 0 and o.full.certificate_fact.kind == "weighted 2-norm" and o.full.first_k < 66
     assert "time weight" in oper.verdict and "time weight" not in dense.verdict
+
+
+def test_a_norm_of_one_minus_rounding_is_no_certificate_relative_degree_two_noilc(capsys):
+    """relative_degree_two with --law noilc: its map keeps an eigenvalue 1 at every delay (r < n), and at tau = 0.06
+    its computed ||M||_2 comes out 1 - O(eps), which once read as "converges, certified by ||M^k||_2 < 1 from k = 1".
+    Within Budget.certificate_margin of 1 that is rounding: the map goes to the eigenvalue-1 analysis and is the
+    fixed-point family its neighbours are, at their rate (the other eigenvalues' radius, 1 - 1e-5). Every rendering
+    says the same: the rows' value, the JSON's decision and certificate, the sentence."""
+    from symilc.lifted import norm2
+
+    delays = ["0.055", "0.06", "0.065"]
+    code = main(["verify", "relative_degree_two", "--law", "noilc", "--delays", *delays, "--confirm", "0",
+                 "--start", "0", "--json", "-q"])
+    out = json.loads(capsys.readouterr().out)
+    margin = out["budget"]["certificate_margin"]
+    assert code == 0 and out["converges"] is True
+    for sc in out["scenarios"]:
+        v = sc["verdict"]
+        assert sc["decision"] == v["decision"] == "fixed-point family" and v["certificate"] is None, sc["delay"]
+        assert v["neutral"]["kind"] == "fixed-point family" and v["neutral"]["rest_certificate"]["margin"] == margin
+        assert v["radius"]["value"] == pytest.approx(1.0, abs=1e-12)            # the eigenvalue 1 itself
+        assert 1 - 1e-3 < sc["radius"] < 1 - 10 * margin                        # the rate clears the margin
+    rows = [c for c in out["checks"] if c["kind"] == "sampled"]
+    assert [c["status"] for c in rows] == ["pass"] * 3 and all("fixed-point family:" in c["evidence"] for c in rows)
+    # the map at 0.06 is one whose computed 2-norm is within the margin of 1: the case the margin is for
+    p = symilc.load_problem("relative_degree_two")
+    v = verify(p, law=symilc.NormOptimalLaw(p), delays=[0.06], confirm=0, start=0, progress=False)   # --law noilc
+    sm = v.results["sampled"][0.06]
+    assert abs(norm2(sm.matrix[np.ix_(sm.keep, sm.keep)]) - 1.0) < margin and sm.verdict.facts.certificate is None
+    text = v.table()
+    assert re.search(r"sampled map, tau = 0\.06 +1 - 1e-05 ", text) and "rate 1 - 1e-05" in text
+    assert "(margin 3.5e-09: the computed map's own error)" in v.verdict
+
+
+def test_the_json_names_the_rows_summary_checks_status_beside_converges(capsys):
+    """"status" was the rows' summary ("fail" when any row fails, the paper's conditions' rows among them), which sat
+    as "fail" beside "converges": true; it is "checks_status" now, the old key kept (the same value) until 0.4.0,
+    and Verdict.status warns."""
+    p = symilc.load_problem("relative_degree_two")
+    v = verify(p, law=symilc.NormOptimalLaw(p), delays=[0.05], confirm=0, start=0, progress=False)
+    d = v.to_dict()
+    assert d["converges"] is True and v.exit_code == 0
+    assert d["checks_status"] == d["status"] == "fail" and "A1 desired trajectory" in d["paper_conditions"]["failing"]
+    assert "checks_status" in d["deprecated"]["status"] and "0.4.0" in d["deprecated"]["status"]
+    with pytest.warns(DeprecationWarning, match="checks_status"):
+        assert v.status == v.checks_status
