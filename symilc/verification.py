@@ -1400,18 +1400,14 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
                     "invisible in e")
             head = (f"converges to a fixed point that depends on x_1(0) (eigenvalue 1 semisimple, {seen}"
                     f"{where}); " + head)
-        margin = max(m.full.margin for m in maps.values())   # one Budget: the same margin at every scenario
-        goal, one = goal_text(margin, "k"), goal_text(margin, 1)
-        how = f"||M^k||_2 < {goal}" + (f" (with the neutral modes split off: ||R^k||_2 < {goal}, R = M - P1)"
-                                       if family else "")
+        # the kind of certificate; each bound, with the margin it clears (Budget.certificate_margin), is in the rows
+        how = "||M^k||_2 < 1" + (" (with the neutral modes split off: ||R^k||_2 < 1, R = M - P1)" if family else "")
         if any(m.full.weight or (m.neutral is not None and m.neutral.rest is not None and m.neutral.rest.weight)
                for m in maps.values()):
-            how = (f"||M^k||_2 < {goal} or, on the matrix-free maps, ||W M^k W^-1||_2 < {goal} in a time weight "
-                   "W = e^(-lambda t) (the same eigenvalues)" + (" with the neutral modes split off" if family else ""))
+            how = ("||M^k||_2 < 1 or, on the matrix-free maps, ||W M^k W^-1||_2 < 1 in a time weight W = e^(-lambda t) "
+                   "(the same eigenvalues)" + (" with the neutral modes split off" if family else ""))
         if any(m.by_norm for m in maps.values()):
-            how = f"sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < {one} (monotone ||e_k||_Qe)"
-        if margin:
-            how += f" (margin {margin:.2g}: the computed map's own error)"
+            how = "sup over the worst-case weights lambda of ||I - J K_lambda||_Qe < 1 (monotone ||e_k||_Qe)"
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]

@@ -462,7 +462,7 @@ def test_a_norm_of_one_minus_rounding_is_no_certificate_relative_degree_two_noil
     assert abs(norm2(sm.matrix[np.ix_(sm.keep, sm.keep)]) - 1.0) < margin and sm.verdict.facts.certificate is None
     text = v.table()
     assert re.search(r"sampled map, tau = 0\.06 +1 - 1e-05 ", text) and "rate 1 - 1e-05" in text
-    assert "(margin 3.5e-09: the computed map's own error)" in v.verdict
+    assert "||R^k||_2 < (1 - 3.5e-09)^k from k = 1" in sm.verdict.evidence
 
 
 def test_the_json_names_the_rows_summary_checks_status_beside_converges(capsys):
