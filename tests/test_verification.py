@@ -219,7 +219,7 @@ def test_x0_block_is_the_initial_state_factor_and_confirmation_run(wellposed, we
     # 40 iterations are too few to confirm here: this map is far from normal (||M^k||_2 < 1 only at k = 128 at
     # the problem's delay), so the fit has not settled on the dominant mode: the row says so and stays undecided
     assert confirm.status == "unknown" and "the fit has not settled" in confirm.evidence
-    assert re.search(r"\|\|M\^\d+\|\|_2 < 1", confirm.evidence)   # the certificate, and its k
+    assert re.search(r"\|\|M\^\d+\|\|_2 < \(1 - 3\.5e-09\)\^\d+", confirm.evidence)   # the certificate, its k
 
 
 
