@@ -314,6 +314,9 @@ def test_format_value():
     assert report.format_value(0.7939) == "0.7939"
     assert report.format_value(None) == "–"
     assert report.format_value(float("inf")) == "∞"
+    # a value four digits would round to "1" shows its side of 1 (a rate next to "< 1")
+    assert report.format_value(1 - 2.0 ** -51) == "1 − 4.4×10⁻¹⁶" and report.format_value(1 + 2e-5) == "1 + 2×10⁻⁵"
+    assert report.format_value(1.0) == "1" and report.format_value(0.9996) == "0.9996"
 
 
 def test_cli_report(tmp_path, capsys):
