@@ -434,7 +434,7 @@ def _probe_chains(M, ws: list[np.ndarray], steps: int, seed: int) -> list[float]
 def weighted_contractive_power(M, times: np.ndarray, kmax: int = Budget.kmax,
                                products: int | None = None, weights: list | None = None,
                                budget: Budget | None = None, target: float | None = None) -> Search:
-    """A ``Search`` (k, why, norm, weight lambda): some k with ||W M^k W^-1||_2 <= norm < 1,
+    """A ``Search`` (k, why, norm, weight lambda): some k with ||W M^k W^-1||_2 <= norm < (1 - margin)^k,
     W = diag(e^(-lambda (t - t_mid))), t the time of each coordinate (``times``), which certifies convergence:
     rho(M) = rho(W M W^-1) <= ||W M^k W^-1||_2^(1/k).
 
