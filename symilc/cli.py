@@ -126,14 +126,32 @@ def _require_gain(args, problem) -> None:
                            f"run `{hint.command}` (it writes the gain symilc proposes), then pass --gain gain.json")
 
 
+def _problem(args):
+    """The command's MODEL loaded, and the options whose bounds come from it checked before any work: --q-filter
+    against the Nyquist rate pi / dT (a law without a gain would never build its Q, and the command would run on)."""
+    from symilc.problem import load_problem
+
+    problem = load_problem(args.model)
+    cutoff = getattr(args, "q_filter", None)
+    nyquist = math.pi / problem.sample_time
+    if cutoff is not None and not (math.isfinite(cutoff) and 0 < cutoff < nyquist):
+        raise SymilcValueError("--q-filter", f"is {cutoff:g} rad/s",
+                               f"give a cutoff 0 < CUTOFF < pi/dT = {nyquist:.4g} rad/s (the Nyquist rate at dT = "
+                               f"{problem.sample_time:g} s)")
+    return problem
+
+
 def _gain(args, problem):
     """--gain read once and checked against the problem's fingerprint (--force: used anyway, the differences
     printed): the ``Gain`` every later step receives, so the file is read and coerced here only."""
     from symilc.gain import as_gain
+    from symilc.hints import command
 
     if getattr(args, "gain", None) is None:
         return None
-    gain = as_gain(args.gain, problem, "--gain", force=args.force)
+    model = getattr(args, "model", None)   # reproduce has none: its problem is fixed
+    gain = as_gain(args.gain, problem, "--gain", force=args.force,
+                   remake=None if model is None else command("symilc", "synthesize", model, "-o", "gain.json"))
     if gain.info.get("forced"):
         _note(args, f"--force: using {args.gain} although it was made for another model or task: "
                     + "; ".join(gain.info["forced"]))
@@ -208,11 +226,10 @@ def _add_verify(subparsers, common) -> None:
 
 def _run_verify(args) -> int:
     from symilc.lifted import Budget
-    from symilc.problem import load_problem
     from symilc.verification import verify
 
     _check_law_options(args)
-    problem = load_problem(args.model)
+    problem = _problem(args)
     gain = _gain(args, problem)
     as_object = args.law in MODEL_LAW_CHOICES or args.lead is not None
     law = _make_law(args, problem, gain) if as_object else args.law
@@ -422,11 +439,10 @@ def _parse_domain(text: str | None):
 
 
 def _run_synthesize(args) -> int:
-    from symilc.problem import load_problem
     from symilc.synthesis import synthesize
 
     output = None if args.output is None else output_file(args.output, "--output", (".json",), "gain")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     result = synthesize(problem, structure=args.structure, norm=args.norm,
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box,
@@ -456,7 +472,8 @@ def _add_learn(subparsers, common) -> None:
                    "--measured and --next, turn one measured trial of a real machine into the next.",
                    "  0  the run met its criterion: the last trial's sup|e_K| <= --tol\n"
                    "     (with --measured: the next trial was written)\n"
-                   "  1  it did not (the message says what verify's sampled map predicts when it ran)")
+                   "  1  it did not (the message says what the run measured: its rate, a floor or growth, and the\n"
+                   "     verify command that decides whether the law converges)")
     _add_model(sub)
     sub.add_argument("--iterations", type=int, default=300, help="number of trials K (default 300)")
     sub.add_argument("--tol", type=float, default=1e-3,
@@ -486,12 +503,6 @@ def _add_learn(subparsers, common) -> None:
     sub.set_defaults(run=_run_learn)
 
 
-def _settled(sup) -> bool:
-    """Whether a run's sup|e_k| (one value per iteration) has stopped falling: its last value is above 0.9 times the
-    value three quarters of the way through."""
-    return sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]
-
-
 def _measured_prediction(args, result) -> str:
     """What the run itself says when it missed --tol, and the verify command that would decide.
 
@@ -500,19 +511,23 @@ def _measured_prediction(args, result) -> str:
     import numpy as np
 
     from symilc.hints import command, law_flags, word
+    from symilc.learning import error_trend
     from symilc.rates import contraction_rate
 
     change = result.error_change
     rate = contraction_rate(change) if change.size >= 4 else None
     verify = command("symilc", "verify", args.model, "--delays", word(result.delay), *law_flags(_law_options(args)))
     ask = f"`{verify}` decides whether the sampled law converges"
+    trend = error_trend(result.error_sup)
+    if trend.kind == "rising":   # whatever rate the steps show, the error itself grows: no floor, no convergence
+        return f"{trend.growth()}: the law does not converge on this trial; {ask}"
     if rate is None or not np.isfinite(rate.rate):
         return f"too few iterations to measure a rate; run more --iterations, or {ask}"
     measured = f"the run measured a rate of {rate.describe()}"
     if rate.rate < 1 and rate.settled:
         sup = result.error_sup
-        if _settled(sup):   # contracting steps, but no longer falling
-            return (f"{measured}, but sup|e| has settled near {sup.min():.3g}: the floor of this law's fixed point "
+        if trend.kind == "settled":   # contracting steps, but no longer falling
+            return (f"{measured}, but sup|e| has settled near {trend.last:.3g}: the floor of this law's fixed point "
                     "(a Q-filter, noise or disturbances keep it above 0); loosen --tol or raise the Q cutoff; " + ask)
         more = int(np.ceil(np.log(args.tol / max(sup[-1], 1e-300)) / np.log(rate.rate))) if sup[-1] > 0 else 0
         return f"{measured}: about {max(more, 1)} more iterations would reach --tol at that rate; {ask}"
@@ -521,7 +536,6 @@ def _measured_prediction(args, result) -> str:
 
 def _run_learn(args) -> int:
     from symilc.learning import learn
-    from symilc.problem import load_problem
     from symilc.simulation import step_choice
     from symilc.stepping import StepPolicy
 
@@ -537,7 +551,7 @@ def _run_learn(args) -> int:
     _check_law_options(args)
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     law = _law_to_run(args, problem)
     if args.measured is not None:
         return _next_trial(law, args)
@@ -575,20 +589,21 @@ def _announce_learn_files(save, plot) -> None:
 def _after_learn(args, result):
     """The next step after a simulated learning run: the report on success; verify's cure after a divergence; a
     tolerance the run can meet when its error settled above --tol; more iterations while it is still falling."""
-    import numpy as np
-
     from symilc import hints
+    from symilc.learning import error_trend
 
     law = _law_options(args)
     if result.success:
         return hints.Hint("the run met its tolerance: write the report",
                           hints.command("symilc", "report", args.model, *hints.law_flags(law)))
-    sup = result.error_sup
-    if result.message.startswith("diverged") or not np.all(np.isfinite(sup)) or sup[-1] > sup[0]:
+    trend = error_trend(result.error_sup)
+    if result.message.startswith("diverged") or trend.kind == "diverged":
         return hints.verify_first(args.model, law, "the run did not converge")
-    if _settled(sup):
-        tol = hints.nice_above(float(np.min(sup)))
-        return hints.Hint(f"the error settled near {np.min(sup):.3g}, above --tol {args.tol:g}: the floor of this law's "
+    if trend.kind == "rising":
+        return hints.verify_first(args.model, law, f"{trend.growth()}: the run does not converge")
+    if trend.kind == "settled":
+        tol = hints.nice_above(trend.floor)
+        return hints.Hint(f"the error settled near {trend.last:.3g}, above --tol {args.tol:g}: the floor of this law's "
                           "fixed point; a tolerance it can meet", hints.rerun(args.argv, "--tol", tol))
     return hints.Hint("the error is still falling: more iterations",
                       hints.rerun(args.argv, "--iterations", 2 * args.iterations))
@@ -623,21 +638,33 @@ def _add_trial(subparsers, common) -> None:
                    "Write trial 1 of MODEL's task: t, the first input u_1 and x_1(0), with empty y columns "
                    "to fill in from the machine; then: symilc learn MODEL --measured FILE --next trial_2.csv.",
                    "  0  the file was written")
-    sub.add_argument("model", help=MODEL_HELP)
+    _add_model(sub, "gain JSON file of the law learn will run on the measured trials (trial 1 does not use it: it "
+                    "goes into the next command, checked against the model)")
+    _add_law(sub, "the law learn will run on the measured trials (default paper): trial 1 does not depend on it, "
+                  "the next command carries it")
     sub.add_argument("-o", "--output", required=True, help="the trial file to write (.csv or .npz)")
     sub.set_defaults(run=_run_trial)
 
 
 def _run_trial(args) -> int:
+    from symilc import hints
     from symilc.experiment import write_trial
-    from symilc.problem import load_problem
 
+    _check_law_options(args)
     path = output_file(args.output, "--output", (".csv", ".npz"), "trial_1")
-    problem = load_problem(args.model)
+    problem = _problem(args)
+    law = _law_options(args)
+    if args.gain is not None:
+        _gain(args, problem)   # a gain of another model is refused now, not after the machine ran the trial
+    first = ""
+    if args.law in PAPER_LAW_CHOICES and args.gain is None and problem.gain is None:
+        law["--gain"] = "gain.json"
+        first = f"`{hints.command('symilc', 'synthesize', args.model, '-o', 'gain.json')}` (the model proposes no gain), "
+    learn = hints.command("symilc", "learn", args.model, *hints.law_flags(law), "--measured", path,
+                          "--next", path.with_name(f"trial_2{path.suffix}"))
     write_trial(path, problem, problem.u0, problem.x0)
     print(f"trial 1 of {problem.name!r} ({problem.N + 1} samples, x0 = {problem.x0.tolist()}) written to {path}; "
-          f"fill in y1..y{problem.plant.r}, then: symilc learn {args.model} --measured {path} --next trial_2"
-          f"{path.suffix}")
+          f"fill in y1..y{problem.plant.r}, then: {first}`{learn}`")
     return 0
 
 
@@ -667,12 +694,11 @@ def _add_report(subparsers, common) -> None:
 
 
 def _run_report(args) -> int:
-    from symilc.problem import load_problem
     from symilc.report import report_model
 
     _check_law_options(args, {**LAW_OPTIONS, **SYNTHESIS_OPTIONS})
     output = output_file(_report_path(args), "--output", (".pdf",), "reports/NAME")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     if args.law in PAPER_LAW_CHOICES:   # built by the analyses, with the gain they choose (maybe synthesized)
         if args.structure is None:
             _require_gain(args, problem)
@@ -762,7 +788,6 @@ def _add_study(subparsers, common) -> None:
 
 def _run_study(args) -> int:
     """0 when every sample was computed (whatever it shows); bad input exits 2 before any work."""
-    from symilc.problem import load_problem
     from symilc.studies import study
 
     distributions = {}
@@ -782,7 +807,7 @@ def _run_study(args) -> int:
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "study")
     if args.out is not None:
         writable_folder(Path(args.out).parent, "--out")
-    problem = load_problem(args.model)
+    problem = _problem(args)
     law = _law_to_run(args, problem)
     try:
         result = study(problem, law, samples=args.samples, distributions=distributions, delays=delays,
