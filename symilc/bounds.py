@@ -8,7 +8,10 @@ Each sup is taken over dense random samples of the domain (seeded) and refined b
 from the best samples, so every value is an estimate from below of the true sup. The domain is a
 tube {x : |x - x_d(t)|_inf <= radius} around x_d (x(t - tau) around x_d(t - tau), tau in [tau1, tau2])
 by default, or a box the user gives. The paper asks for global bounds: evaluating the tube at
-growing radii shows when one cannot exist (the sup keeps growing with the radius).
+growing radii shows when one cannot exist (the sup keeps growing with the radius), and so does a sup
+found next to the edge of the plant's domain (sqrt or log of a state near 0): from the largest value found,
+toward the nearest sample where the quantity is not finite, the value keeps growing as the distance to that
+edge halves (``_edge_growth``; c / (2 sqrt(h)) by sqrt(2) per halving).
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ MAX_GROWTH_SCENARIOS = 4   # the growth test samples at most the first few scena
 class Bound:
     """One sup: ``value`` on the main domain (an estimate from below), attained at ``where``.
 
-    ``growth`` maps tube radius -> sup; ``unbounded`` flags growth that rules out a global bound.
+    ``growth`` maps tube radius -> sup; ``unbounded`` flags growth that rules out a global bound: with the tube, or
+    (``edge``: where, and the values as the distance halves) toward the edge of the plant's domain.
     """
 
     name: str
@@ -46,6 +50,7 @@ class Bound:
     where: dict
     growth: dict = field(default_factory=dict)
     unbounded: bool = False
+    edge: dict | None = None
 
 
 @dataclass
@@ -136,6 +141,7 @@ def _sup(fun, domain, params, n, rng, samples, ascents, count=None):
         count[1] += samples
     if not np.isfinite(vals).any():
         return -np.inf, {}
+    outside = z[~np.isfinite(vals)]
     best = np.argsort(vals)[::-1][:ascents]
     top_v, top_z = float(vals.max()), z[int(np.argmax(vals))]
     single = fun.map(1)
@@ -145,7 +151,33 @@ def _sup(fun, domain, params, n, rng, samples, ascents, count=None):
         if np.isfinite(res.fun) and -res.fun > top_v:
             top_v, top_z = float(-res.fun), res.x
     t, x, xt = domain(top_z[None])
-    return top_v, {"t": float(t[0]), "x": x[0].tolist(), "x_tau": xt[0].tolist()}
+    where = {"t": float(t[0]), "x": x[0].tolist(), "x_tau": xt[0].tolist()}
+    if ascents and outside.size:
+        edge = _edge_growth(lambda zz: values(zz[None], single, 1)[0], top_z, outside)
+        if edge is not None:
+            t, x, xt = domain(edge.pop("z")[None])
+            where["edge"] = dict(edge, t=float(t[0]), x=x[0].tolist(), x_tau=xt[0].tolist())
+    return top_v, where
+
+
+EDGE_HALVINGS = 8   # halvings of the distance to the domain's edge watched
+EDGE_RATIO = 1.1    # each of them must multiply the value by at least this (sqrt(2) for c / (2 sqrt(h)))
+
+
+def _edge_growth(value, top, outside, bisections: int = 50) -> dict | None:
+    """Whether ``value`` (unit coordinates -> the quantity, -inf where not finite) grows without limit toward the
+    edge of the plant's domain: the edge is bisected on the segment from ``top`` (the largest value found) to the
+    nearest point of ``outside`` (where it is not finite), then the value is read as the distance to the edge halves
+    EDGE_HALVINGS times; it grows when every halving multiplies it by EDGE_RATIO or more. Returns the edge point
+    ("z") and the values read ("values"), or None."""
+    inside, out = top.copy(), outside[int(np.argmin(np.sum((outside - top) ** 2, axis=1)))].copy()
+    for _ in range(bisections):
+        mid = (inside + out) / 2
+        inside, out = (mid, out) if np.isfinite(value(mid)) else (inside, mid)
+    step = top - inside
+    read = [value(inside + step * 2.0 ** -k) for k in range(EDGE_HALVINGS + 1)]
+    grows = all(np.isfinite(v) and v > 0 for v in read) and all(b >= EDGE_RATIO * a for a, b in zip(read, read[1:]))
+    return {"z": inside, "values": [float(v) for v in read]} if grows else None
 
 
 def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=None,
@@ -194,8 +226,9 @@ def plant_bounds(problem, desired=None, radius: float = 1.0, box=None, radii=Non
                                               samples // 4, 0)[0] for ps in scenarios[:MAX_GROWTH_SCENARIOS])
             g = np.array(list(growth.values()))
             unbounded = bool(g.size > 1 and np.all(np.isfinite(g)) and np.all(g[1:] > 1.5 * g[:-1] + 1e-12))
+        edge = where.pop("edge", None)
         out[name] = Bound(name, QUANTITIES[name], float(value) if np.isfinite(value) else float("nan"), where,
-                          growth, unbounded)
+                          growth, unbounded or edge is not None, edge)
     sig, sig_t, dev, dev_t = _assumption3(problem, scenarios, desired)
     domain = (f"box {box.tolist()}" if box is not None else f"tube of radius {radius:g} (inf-norm) around x_d")
     if plant.state_bound is not None and box is None:

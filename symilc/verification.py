@@ -421,9 +421,17 @@ def _a2_a4(problem, desired, scenarios, seed: int) -> tuple[list[Check], object]
         finite = np.isfinite(b.value)
         head = (f"bounded on the checked domain ({b.meaning} = {b.value:.4g} on the {bounds.domain}, an estimate "
                 "from below)" if finite else f"{b.meaning}: no finite sample on the {bounds.domain}")
-        tail = (f"; no global bound: grows with the tube, {growth} (the paper's theorem asks for one; "
-                "information for the local verdict)" if b.unbounded else
-                (f"; no growth with the tube: {growth}" if growth else ""))
+        if b.edge is not None:
+            read = ", ".join(f"{v:.3g}" for v in b.edge["values"][::4])
+            tail = (f"; no global bound: grows without limit toward the edge of the plant's domain (not finite beyond "
+                    f"x = {[round(v, 4) for v in b.edge['x']]}, x_tau = {[round(v, 4) for v in b.edge['x_tau']]} at "
+                    f"t = {b.edge['t']:.4g}: {read} as the distance to it shrinks 16-fold each step; the paper's "
+                    "theorem asks for one; information for the local verdict)")
+        elif b.unbounded:
+            tail = (f"; no global bound: grows with the tube, {growth} (the paper's theorem asks for one; "
+                    "information for the local verdict)")
+        else:
+            tail = f"; no growth with the tube: {growth}" if growth else ""
         where = f"t = {b.where['t']:.4g}" if "t" in b.where else ""
         status = "unknown" if not finite else _status(not b.unbounded)
         checks.append(Check(f"{label} {name}", b.value if finite else None, "finite globally (paper)", status,

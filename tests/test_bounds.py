@@ -76,6 +76,30 @@ def test_non_finite_samples_are_skipped_and_the_state_bound_is_kept():
     assert bounded["b_f"].value <= np.sqrt(0.5) + 1e-9 and "state bound" in bounded.domain
 
 
+def test_a_derivative_singular_at_the_domains_edge_has_no_global_bound():
+    """h' = -sqrt(h) + u: f_x = -1 / (2 sqrt(h)) has no bound as h -> 0+, inside the tube, however the tube is sized.
+    k_f1 is flagged (its values grow by sqrt(2) each time the distance to h = 0 halves), b_f = sup sqrt(h) is not:
+    it shrinks toward the edge. The plant x' = -x (no edge) flags nothing."""
+    import casadi as ca
+
+    def tank(f):
+        plant = symilc.Plant(states=1, inputs=1, outputs=1, name="tank")
+        plant.set_dynamics(f=f(plant.x[0]), B=ca.DM([[1.0]]))
+        plant.set_output(g=plant.x)
+        h_d = 0.3 + 0.1 * ca.sin(plant.t)
+        problem = symilc.Problem(plant, reference=h_d, horizon=1.0, sample_time=0.1, delay_bounds=(0.0, 0.05),
+                                 desired_state=h_d, x0=[0.3])
+        return plant_bounds(problem, desired_trajectory(problem), samples=400)
+
+    b = tank(lambda h: -ca.sqrt(h))
+    assert b["k_f1"].unbounded and b["k_f1"].edge is not None
+    values = np.array(b["k_f1"].edge["values"])
+    np.testing.assert_allclose(values[1:] / values[:-1], np.sqrt(2), rtol=0.05)
+    assert abs(b["k_f1"].edge["x"][0]) < 1e-9 and b["b_f"].edge is None
+    linear = tank(lambda h: -h)
+    assert not any(linear[name].edge for name in linear.bounds)
+
+
 def test_rank_deficient_B_is_an_assumption_3_error():
     import casadi as ca
 
