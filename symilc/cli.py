@@ -462,6 +462,9 @@ def _add_learn(subparsers, common) -> None:
     sub.add_argument("--tol", type=float, default=1e-3,
                      help="success criterion: sup_t |e_K(t)| <= TOL on the last trial (default 1e-3)")
     sub.add_argument("--delay", type=float, help="true delay tau within the model's bounds (default: the model's)")
+    sub.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="a true parameter value within its bounds, as study's --dist NAME=VALUE (repeatable; "
+                          "default: the nominal values; the law keeps its nominal model)")
     sub.add_argument("--no-disturbances", action="store_true", help="leave out the plant's w and v")
     _add_law(sub)
     sub.add_argument("--noise", type=float, nargs=2, metavar=("STATE", "OUTPUT"),
@@ -538,6 +541,9 @@ def _run_learn(args) -> int:
     save = None if args.save is None else output_file(args.save, "--save", (".npz",), "run")
     plot = None if args.plot is None else output_file(args.plot, "--plot", PLOT_SUFFIXES, "run")
     problem = load_problem(args.model)
+    if args.measured is not None and args.param:
+        raise SymilcValueError("--param", "is given with --measured", "leave it out: the machine has its own parameters")
+    params = _param_values(problem, args.param)
     law = _law_to_run(args, problem)
     if args.measured is not None:
         return _next_trial(law, args)
@@ -545,7 +551,8 @@ def _run_learn(args) -> int:
     steps = step_choice(problem, args.substeps, policy)  # checks --substeps before the run
     result = learn(problem, law, iterations=args.iterations, delay=args.delay, tol=args.tol,
                    disturbances=not args.no_disturbances, noise=args.noise, seed=args.seed,
-                   progress=_progress(args), checkpoint=save, keep=args.keep, substeps=args.substeps, steps=policy)
+                   progress=_progress(args), checkpoint=save, keep=args.keep, substeps=args.substeps, steps=policy,
+                   params=params)
     message = result.message
     if not result.success and not message.startswith("diverged"):
         message += "; " + _measured_prediction(args, result)
@@ -554,15 +561,72 @@ def _run_learn(args) -> int:
     if args.json:
         out = result.summary()
         out.update(law=args.law, message=message, tol=args.tol, written=[str(p) for p in (save, plot) if p],
-                   substeps=steps.substeps, method=steps.method, steps=steps.message)
+                   substeps=steps.substeps, method=steps.method, steps=steps.message,
+                   params=result.metadata["params"], box=_box_text(problem))
         print(json.dumps(out))
     else:
-        print(f"{problem.name}: {law}, true tau = {result.delay:g}")
+        print(f"{problem.name}: {law}, true tau = {result.delay:g}{_ran_at_text(problem, result)}")
         print(f"simulation: {steps.message}")
         print(message)
         _announce_learn_files(save, plot)
-        _hint(args, _after_learn(args, result))
+        _hint(args, _after_learn(args, result, problem))
     return 0 if result.success else 1
+
+
+def _assignments(items, flag: str, fix: str) -> dict[str, str]:
+    """NAME=SPEC items of a repeatable option (study's --dist, learn's --param) as {name: spec}."""
+    out = {}
+    for item in items:
+        name, sep, spec = item.partition("=")
+        if not sep or not name:
+            raise SymilcValueError(flag, f"{item!r} has no NAME=", fix)
+        out[name] = spec
+    return out
+
+
+def _param_values(problem, items):
+    """learn's --param NAME=VALUE items as the parameter vector (nominal where not given), or None without any."""
+    import numpy as np
+
+    given = _assignments(items, "--param", "give NAME=VALUE, e.g. --param b=2.5")
+    if not given:
+        return None
+    names = [q.name for q in problem.plant.parameters]
+    values = problem.plant.nominal_params.astype(float).copy()
+    for name, spec in given.items():
+        if name not in names:
+            raise SymilcValueError("--param", f"names {name!r}, which is no parameter of the model",
+                                   f"use one of {', '.join(names)}" if names else "leave it out: the model has none")
+        try:
+            value = float(spec)
+        except ValueError:
+            raise SymilcValueError("--param", f"{name}={spec!r} is not a number", f"give {name}=VALUE") from None
+        q = problem.plant.parameters[names.index(name)]
+        if not (np.isfinite(value) and q.bounds[0] <= value <= q.bounds[1]):
+            raise SymilcValueError("--param", f"{name} = {spec} lies outside its bounds [{q.bounds[0]:g}, "
+                                   f"{q.bounds[1]:g}]", "give a value within the model's bounds, or widen them")
+        values[names.index(name)] = value
+    return values
+
+
+def _box_text(problem) -> str:
+    """The declared parameter box in words ("b in [0.5, 2.5]"; "" without parameters)."""
+    return ", ".join(f"{q.name} in [{q.bounds[0]:g}, {q.bounds[1]:g}]" for q in problem.plant.parameters)
+
+
+def _nominal_run(problem, result) -> bool:
+    ran = result.metadata.get("params") or {}
+    return all(ran.get(q.name) == q.nominal for q in problem.plant.parameters)
+
+
+def _ran_at_text(problem, result) -> str:
+    """", b = 1 (nominal; the box b in [0.5, 2.5] is verify's)": the parameters a run ran at ("" without any)."""
+    ran = result.metadata.get("params") or {}
+    if not ran:
+        return ""
+    values = ", ".join(f"{name} = {value:g}" for name, value in ran.items())
+    return (f", {values} ({'nominal' if _nominal_run(problem, result) else 'set by --param'}; one point of the "
+            f"declared box {_box_text(problem)}, which verify and the report cover)")
 
 
 def _announce_learn_files(save, plot) -> None:
@@ -572,16 +636,22 @@ def _announce_learn_files(save, plot) -> None:
         print(f"figure written to {plot}")
 
 
-def _after_learn(args, result):
-    """The next step after a simulated learning run: the report on success; verify's cure after a divergence; a
-    tolerance the run can meet when its error settled above --tol; more iterations while it is still falling."""
+def _after_learn(args, result, problem):
+    """The next step after a simulated learning run: the report on success (saying, for a plant with uncertain
+    parameters, that the run was one point of the box and the report's verdict covers the box); verify's cure after
+    a divergence; a tolerance the run can meet when its error settled above --tol; more iterations while it is
+    still falling."""
     import numpy as np
 
     from symilc import hints
 
     law = _law_options(args)
     if result.success:
-        return hints.Hint("the run met its tolerance: write the report",
+        ran = result.metadata.get("params") or {}
+        at = ", ".join(f"{name} = {value:g}" for name, value in ran.items())
+        return hints.Hint("the run met its tolerance: write the report" + (
+            f" (this run was one point, tau = {result.delay:g}, {at}; the report's verdict covers the box "
+            f"{_box_text(problem)} and runs its worst scenario)" if ran else ""),
                           hints.command("symilc", "report", args.model, *hints.law_flags(law)))
     sup = result.error_sup
     if result.message.startswith("diverged") or not np.all(np.isfinite(sup)) or sup[-1] > sup[0]:
@@ -766,10 +836,7 @@ def _run_study(args) -> int:
     from symilc.studies import study
 
     distributions = {}
-    for item in args.dist:
-        name, sep, spec = item.partition("=")
-        if not sep or not name:
-            raise SymilcValueError("--dist", f"{item!r} has no NAME=", "give NAME=normal:MU,SIGMA or NAME=uniform:A,B")
+    for name, spec in _assignments(args.dist, "--dist", "give NAME=normal:MU,SIGMA or NAME=uniform:A,B").items():
         try:
             distributions[name] = float(spec)
         except ValueError:

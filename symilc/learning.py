@@ -463,8 +463,10 @@ def _seed_record(seed):
 
 
 def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances: bool, noise, divergence_factor,
-         progress, checkpoint, checkpoint_every, simulate_many, keep, tol=None) -> list[ILCResult]:
+         progress, checkpoint, checkpoint_every, simulate_many, keep, tol=None, params=None) -> list[ILCResult]:
     """The loop shared by learn and learn_sweep; ``simulate_many(u, x0, state_noise, output_noise)`` runs a batch.
+    ``params``: the plant parameters of the batch's runs, (n_p,) or (B, n_p) (None: nominal), recorded in each
+    run's ``metadata["params"]`` ({name: value}).
 
     Memory: O(B N) for the current trials plus the kept ones, whatever the number of iterations (large
     trials: freed heap pages are given back every iteration, ``_heap_trimmer``).
@@ -483,6 +485,10 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
     meta = {"law": law.describe(), "problem": problem.name, "disturbances": bool(disturbances), "tol": tol,
             "noise": {"state": state_std, "output": output_std}, "divergence_factor": divergence_factor}
     extra = capabilities(law).extra_trials   # experiments besides the trial itself, per update
+    names = [q.name for q in problem.plant.parameters]
+    rows = np.broadcast_to(problem.plant.nominal_params if params is None else np.asarray(params, dtype=float),
+                           (B, len(names)))
+    ran_at = [{nm: float(v) for nm, v in zip(names, row, strict=True)} for row in rows]
     extra_run = np.zeros(B, dtype=int)
 
     def results() -> list[ILCResult]:
@@ -495,7 +501,7 @@ def _run(problem, law: LearningLaw, iterations: int, delays, seeds, disturbances
                 success, message = _verdict(sup, tol)
             counted = {"experiments": int(len(rec.norms["error_sup"]) + extra_run[b])} if extra else {}
             out.append(rec.result(problem.timepts, float(delays[b]), success, message,
-                                  {**meta, "seed": _seed_record(seeds[b]), **counted}))
+                                  {**meta, "seed": _seed_record(seeds[b]), "params": ran_at[b], **counted}))
         return out
 
     first_sup = np.ones(B)
@@ -585,8 +591,8 @@ def _checkpoint(runs: list[ILCResult], path) -> None:
 def learn(problem, law="paper", iterations: int = 300, delay: float | None = None, disturbances: bool = True,
           seed=None, noise=None, gain=None, divergence_factor: float = 1e3, progress: bool | None = None,
           checkpoint=None, checkpoint_every: int = 25, keep="summary", tol: float | None = None,
-          substeps: int | None = None, steps=None) -> ILCResult:
-    """Run ``iterations`` trials of the law on the simulated plant at the true ``delay``.
+          substeps: int | None = None, steps=None, params=None) -> ILCResult:
+    """Run ``iterations`` trials of the law on the simulated plant at the true ``delay`` and parameters ``params``.
 
     Parameters
     ----------
@@ -626,11 +632,14 @@ def learn(problem, law="paper", iterations: int = 300, delay: float | None = Non
     steps : StepPolicy, optional
         The accuracy, budget and method (RK4, the implicit step, or "auto") of every trial's step
         (default ``StepPolicy()``; see ``symilc.simulate``).
+    params : array_like, optional
+        The true plant's parameters (n_p,) (default nominal); the law keeps its nominal model.
 
     Returns
     -------
     ILCResult
-        e, u, y, x0 per iteration, error norms, ``success`` and ``message``.
+        e, u, y, x0 per iteration, error norms, ``success`` and ``message``; ``metadata["params"]`` the
+        parameters it ran at ({name: value}).
     """
     from symilc.simulation import simulate
 
@@ -642,13 +651,15 @@ def learn(problem, law="paper", iterations: int = 300, delay: float | None = Non
     tol = _check_tol(tol)
     law = as_law(law, problem, gain)
     delay = problem.delay if delay is None else problem.check_delay(delay)
+    params = _per_run_params(problem, params, 1)
 
     def simulate_many(u, x0, sn, on):
         return [simulate(problem, u[0], x0=x0[0], delay=delay, disturbances=disturbances, substeps=substeps,
-                         steps=steps, state_noise=None if sn is None else sn[0], output_noise=None if on is None else on[0])]
+                         steps=steps, params=params, state_noise=None if sn is None else sn[0],
+                         output_noise=None if on is None else on[0])]
 
     return _run(problem, law, iterations, [delay], [seed], disturbances, noise, divergence_factor, progress,
-                checkpoint, checkpoint_every, simulate_many, keep, tol)[0]
+                checkpoint, checkpoint_every, simulate_many, keep, tol, params)[0]
 
 
 def learn_sweep(problem, law="paper", iterations: int = 300, delays=None, seeds=None, disturbances: bool = True,
@@ -707,7 +718,7 @@ def learn_sweep(problem, law="paper", iterations: int = 300, delays=None, seeds=
                               state_noise=sn, output_noise=on, build=build)
 
     runs = _run(problem, law, iterations, delays, seeds, disturbances, noise, divergence_factor, progress,
-                checkpoint, checkpoint_every, simulate_many, keep, tol)
+                checkpoint, checkpoint_every, simulate_many, keep, tol, params)
     return SweepResult(delays, [_seed_record(s) for s in seeds], runs)
 
 

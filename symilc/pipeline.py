@@ -8,7 +8,9 @@ The law is one of the paper's family by name ("paper", "d", "p"; with a zero-pha
 ``symilc.law_protocol``), which brings its own gain or none: a law without L (model-based,
 inverse-model, model-free) needs no synthesis, and verify takes it along its own fixed point on the
 model where it does that (``verification.model_fixed_point``). Then ``symilc.verify`` and
-``learn_sweep`` over tau1, mid, tau2 (the distinct ones) with and without the disturbances. Every option is checked
+``learn_sweep`` over tau1, mid, tau2 (the distinct ones) at the nominal parameters and at the verification's
+worst scenario (its delay and its parameters, ``Coverage.worst``: the scenario the verdict names), with and
+without the disturbances (``learning_scenarios``). Every option is checked
 before any numerics (a SymilcError naming it). Each analysis ends as one ``Analysis``
 record: ``ok`` (its result is in ``result``), ``skipped`` (not asked for, or nothing to run it on;
 ``reason`` says which) or ``failed`` (``reason`` says why). An analysis fails when it raises a
@@ -188,7 +190,8 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         The learning runs' progress line on stderr (default: only on a terminal).
     laws : bool
         Also compare the laws side by side (the record "laws": ``symilc.comparison.compare_laws`` with the
-        chosen gain, Q at ``q_filter`` or 10 rad/s).
+        chosen gain, Q at ``q_filter`` or 10 rad/s, certified over verify's design points of the box and at the
+        verification's worst scenario).
     law : str or law object
         "paper" (default), "d" or "p", built with the chosen gain, ``q_filter`` and ``law_options``; or a law
         object built for ``model`` (then ``gain``, ``q_filter`` and ``law_options`` are not given): its own gain
@@ -227,12 +230,11 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         for name in ("verification", "learning"):
             records.setdefault(name, Analysis(name, "skipped", why))
 
-    tau1, tau2 = problem.delay_bounds
-    delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})   # one run per distinct delay (a known delay: one)
-
     def learning():
-        return [learn_sweep(problem, the_law, iterations=iterations, delays=delays, disturbances=d, progress=progress)
-                for d in (True, False)]
+        delays, params = learning_scenarios(problem, records["verification"].result)
+        params = params if params.shape[1] else None   # a plant without parameters: nothing to set
+        return [learn_sweep(problem, the_law, iterations=iterations, delays=delays, params=params, disturbances=d,
+                            progress=progress) for d in (True, False)]
 
     if "verification" not in records:
         records["verification"] = attempt("verification", lambda: verify(problem, chosen, law=the_law), _judge_verdict)
@@ -242,9 +244,28 @@ def run_analyses(model, gain=None, structure: str = "poly:3", scenarios="global"
         from symilc.comparison import compare_laws
 
         cutoff = 10.0 if q_filter is None else q_filter.cutoff
-        records["laws"] = attempt("laws", lambda: compare_laws(problem, chosen, q_filter=cutoff, iterations=iterations))
+        worst = getattr(getattr(records["verification"].result, "coverage", None), "worst", None)
+        at = [] if worst is None else [(worst[0], worst[1])]   # the scenario verify names: its row agrees with verify
+        records["laws"] = attempt("laws", lambda: compare_laws(problem, chosen, q_filter=cutoff, iterations=iterations,
+                                                               scenarios=at))
     return Analyses(problem, chosen, source, {name: records[name] for name in ANALYSES + OPTIONAL if name in records},
                     the_law)
+
+
+def learning_scenarios(problem: Problem, verdict=None) -> tuple[list[float], np.ndarray]:
+    """The (delays, parameters (runs, n_p)) the report's learning runs take: tau1, mid, tau2 (the distinct ones) at
+    the nominal parameters, then the worst scenario of ``verdict`` (``coverage.worst``: the delay and the parameters
+    its verdict names) when it is not among them, so that a run confirms (or shows) what the verdict says."""
+    tau1, tau2 = problem.delay_bounds
+    nominal = problem.plant.nominal_params
+    delays = sorted({tau1, 0.5 * (tau1 + tau2), tau2})   # one run per distinct delay (a known delay: one)
+    rows = [nominal] * len(delays)
+    worst = getattr(getattr(verdict, "coverage", None), "worst", None)
+    if worst is not None:
+        tau, point = float(worst[0]), np.asarray(worst[1], dtype=float).reshape(nominal.shape)
+        if not any(tau == d and np.array_equal(point, p) for d, p in zip(delays, rows, strict=True)):
+            delays, rows = [*delays, tau], [*rows, point]
+    return delays, np.array(rows, dtype=float).reshape(len(delays), nominal.size)
 
 
 def _gain_of_the_paper_family(problem, given, structure, scenarios, records) -> tuple[Gain | None, str]:

@@ -9,7 +9,8 @@ reads (duck-typed, nothing else):
 
 - verdict: ``.verdict`` (str) and ``.checks``, rows with ``name, value, threshold, status, evidence,
   where`` (attributes or mapping keys); for the figures, ``.results`` when present (see
-  ``_verdict_results``: rho(t) of (7), the sampled map's spectral radius per delay, r(w)).
+  ``_verdict_results``: rho(t) of (7), the sampled map's rate per delay at the verdict's worst parameter point
+  (and at the nominal one), r(w)).
 - synthesis: ``.gain`` (anything ``symilc.as_gain`` accepts), ``.rho``, ``.solver_status``, ``.message``,
   ``.active_times``; for the rho(t) figure, when present, ``.timepts`` with ``.rho_t`` and ``.rho_xd_t``.
 - law: the law object verified and run (``describe()``; its gain through ``symilc.law_protocol``), when
@@ -159,11 +160,16 @@ def _gain_figure(gain: Gain, timepts: np.ndarray) -> bytes:
 
 
 def _run_label(run, index: int, markup: bool = False) -> str:
-    """``τ = 0.02, with w, v`` (or typst markup with math when ``markup``), else ``run i``."""
+    """``τ = 0.02, b = 2.5, with w, v`` (or typst markup with math when ``markup``), else ``run i``: the delay,
+    the parameters it ran at (``metadata["params"]``, when the plant has any) and the disturbances."""
     parts = []
     delay = getattr(run, "delay", None)
     if delay is not None:
         parts.append(f"$tau = {format_number(float(delay), 6)}$" if markup else f"τ = {format_value(delay)}")
+    params = (getattr(run, "metadata", None) or {}).get("params") or {}
+    for name, value in params.items():
+        parts.append(_literal(name) + f" $= {format_number(float(value), 6)}$" if markup
+                     else f"{name} = {format_value(value)}")
     dist = _disturbances(run)
     if dist is not None:
         parts.append(("with" if dist else "without") + (" $w, v$" if markup else " w, v"))
@@ -203,19 +209,19 @@ def _pair(value, field: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 def _verdict_results(verdict) -> dict:
     """The curves behind a verdict, when it carries them in ``.results`` (symilc.verify's Verdict):
-    "condition" (``.timepts``, ``.rho``), "sampled" ({tau: map whose ``verdict.rate`` is the map's rate: its
-    spectral radius, or with a fixed-point family that of the other eigenvalues}), "frozen" (``.omegas``, ``.r``)."""
+    "condition" (``.timepts``, ``.rho``), "delay_curves" (``symilc.verification.delay_curves``: the rate over delay
+    at the worst parameter point the verdict names, then at the nominal one when that differs; each with
+    ``.delays``, ``.rates``, ``.decisions``, ``.where``, ``.params``), "frozen" (``.omegas``, ``.r``)."""
     results = getattr(verdict, "results", None) or {}
-    out = {"rho_curve": None, "spectral": None, "frozen": None}
+    out = {"rho_curve": None, "spectral": None, "frozen": None, "spectral_curves": ()}
     cond = results.get("condition")
     if getattr(cond, "timepts", None) is not None and getattr(cond, "rho", None) is not None:
         out["rho_curve"] = (cond.timepts, cond.rho)
-    rates = {float(tau): (float(m.verdict.rate), m.verdict.decision.value)
-             for tau, m in (results.get("sampled") or {}).items() if getattr(m, "verdict", None) is not None}
-    if rates:
-        taus = sorted(rates)
-        out["spectral"] = (taus, [rates[t][0] for t in taus])
-        out["decisions"] = [rates[t][1] for t in taus]
+    curves = tuple(results.get("delay_curves") or ())
+    if curves:   # the first is the worst point's: the figure's "largest" is the verdict's rate
+        out["spectral"] = (list(curves[0].delays), list(curves[0].rates))
+        out["decisions"] = list(curves[0].decisions)
+        out["spectral_curves"] = curves
     frozen = results.get("frozen")
     if getattr(frozen, "omegas", None) is not None and getattr(frozen, "r", None) is not None:
         out["frozen"] = _pair((frozen.omegas, frozen.r), "verdict frozen-time factor")
@@ -273,12 +279,18 @@ def _rho_figure(curves) -> bytes:
     return _svg(fig)
 
 
-def _spectral_figure(delays: np.ndarray, radii: np.ndarray) -> bytes:
+def _spectral_figure(delays: np.ndarray, radii: np.ndarray, curves=()) -> bytes:
+    """The rate over delay: the given pair, or the verdict's ``curves`` (the worst parameter point's first, solid;
+    the nominal point's dashed)."""
     fig, (ax,) = _figure(height=2.4)
-    order = np.argsort(delays)
-    ax.plot(delays[order], radii[order], "o-", lw=1.2, ms=4, label="rate of the sampled map")
+    lines = [(np.asarray(c.delays), np.asarray(c.rates),
+              ("worst point" if c.role == "worst" else "nominal") + (f": {c.where}" if c.where else ""),
+              "o-" if c.role == "worst" else "s--") for c in curves] or [(delays, radii, "rate of the sampled map", "o-")]
+    for d, r, label, style in lines:
+        order = np.argsort(d)
+        ax.plot(d[order], r[order], style, lw=1.2, ms=4, label=label)
     ax.axhline(1.0, color="k", ls="--", lw=0.9, label="bound 1")
-    _log_if_large(ax, float(np.max(radii)))
+    _log_if_large(ax, max(float(np.max(r)) for _, r, _, _ in lines))
     ax.set_xlabel(r"true delay $\tau$ [s]")
     ax.set_ylabel("rate (spectral radius)")
     ax.legend(fontsize=7)
@@ -394,6 +406,7 @@ class _Context:
     laws: object = None   # a symilc.comparison.LawComparison, when the laws were compared
     law: dict | None = None   # the verified and run law's describe(), when known
     decisions: list | None = None   # the sampled maps' decisions at the delays of ``spectral`` (from the verdict)
+    spectral_curves: tuple = ()   # the verdict's DelayCurves (worst point first), when ``spectral`` is the verdict's
 
     def result(self, key: str):
         return {"verification": self.verdict, "synthesis": self.synthesis, "learning": self.runs or None,
@@ -646,12 +659,14 @@ def _figures_section(ctx: _Context) -> dict:
     else:
         notes.append("No ρ(t) curve was given: the figure of condition (7) over t is not shown.")
     if spectral is not None:
-        ctx.files["spectral.svg"] = _spectral_figure(*spectral)
+        ctx.files["spectral.svg"] = _spectral_figure(*spectral, ctx.spectral_curves)
         delays, radii = spectral
         figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
                         "the delay interval (with a family of fixed points, that of the other eigenvalues: the "
-                        f"rate; below 1 and certified: convergence); largest {_num(np.max(radii))} at "
-                        f"$tau = {_math_value(delays[int(np.argmax(radii))])}$."})
+                        "rate; below 1 and certified: convergence)" + _spectral_where(ctx.spectral_curves)
+                        + f"; largest {_num(np.max(radii))} at $tau = {_math_value(delays[int(np.argmax(radii))])}$"
+                        + (f", {prose(ctx.spectral_curves[0].where)}" if ctx.spectral_curves
+                           and ctx.spectral_curves[0].where else "") + "."})
     else:
         notes.append("No spectral radii of the sampled learning map were given: that figure is not shown.")
     if frozen is not None:
@@ -671,6 +686,10 @@ def _figures_section(ctx: _Context) -> dict:
         ctx.files["errors.svg"] = _error_figure(runs)
         delays = sorted({float(r.delay) for r in runs if getattr(r, "delay", None) is not None})
         sweep = f" over the true delays $tau in {{{', '.join(_math_value(d) for d in delays)}}}$" if delays else ""
+        points = sorted({tuple((getattr(r, "metadata", None) or {}).get("params", {}).items()) for r in runs} - {()})
+        if points:   # where in the parameter box the runs ran (each run's label says it too)
+            sweep += ", at " + " and ".join(", ".join(f"{_literal(nm)} $= {_math_value(v)}$" for nm, v in pt)
+                                            for pt in points)
         law = _law_text(ctx.law)
         figures.append({"file": "errors.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration (log axis)"
                         f"{sweep}, for {len(runs)} learning run{'s' if len(runs) > 1 else ''}"
@@ -693,6 +712,20 @@ def _figures_section(ctx: _Context) -> dict:
         notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
                      + ": the error norms per iteration, y_k against y_d and u_k are not shown.")
     return {"title": "Figures", "paragraphs": [], "figures": figures, "notes": notes}
+
+
+def _spectral_where(curves) -> str:
+    """Where the rate-over-delay figure was evaluated, in words (empty for a curve the caller gave)."""
+    if not curves:
+        return ""
+    worst = curves[0]
+    if not worst.where:
+        return ", at every delay the verification checked (the plant has no uncertain parameters)"
+    text = (f", at the parameter point of the verification's worst scenario, {prose(worst.where)}"
+            + (" (the nominal point)" if len(curves) == 1 else ""))
+    if len(curves) > 1:
+        text += f", and dashed at the nominal point, {prose(curves[1].where)}"
+    return text
 
 
 def _laws_figure(laws) -> bytes:
@@ -722,21 +755,34 @@ def _laws_section(ctx: _Context) -> dict | None:
     ctx.files["laws.svg"] = _laws_figure(laws)
     rows = []
     trials = laws.experiments or [np.asarray(err).size for err in laws.error_sup]
-    for name, err, radius, norm, ran in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, trials,
-                                            strict=True):
+    worst = getattr(laws, "worst", None) or [None] * len(laws.names)
+    names = [q.name for q in ctx.problem.plant.parameters]
+    for name, err, radius, norm, ran, at in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, trials,
+                                                worst, strict=True):
         err = np.asarray(err, dtype=float)
-        rows.append([escape(name), "–" if radius is None else _num(radius), "–" if norm is None else _num(norm),
+        place = "" if at is None else (f" at $tau = {_math_value(at[0])}$" + "".join(
+            f", {_literal(nm)} $= {_math_value(v)}$" for nm, v in zip(names, at[1], strict=True)))
+        rows.append([escape(name), "–" if radius is None else _num(radius) + place,
+                     "–" if norm is None else _num(norm),
                      str(err.size) if ran == err.size else f"{err.size} ({ran} trials)",
                      "–" if not err.size else _num(float(err[-1])),
                      "–" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
     delays = ", ".join(_math_value(d) for d in laws.delays)
+    where = getattr(laws, "where", "")
+    nominal = ", ".join(f"{_literal(q.name)} $= {_math_value(q.nominal)}$" for q in ctx.problem.plant.parameters)
     paragraphs = [_say("Every law learns at the true delay "
-                       f"$tau = {_math_value(ctx.problem.delay)}$ with the plant's $w, v$, from the same first trial "
+                       f"$tau = {_math_value(ctx.problem.delay)}$" + (f" and the nominal parameters ({nominal})"
+                                                                     if nominal else "")
+                       + " with the plant's $w, v$, from the same first trial "
                        f"($sup_t abs(e_1) = {_math_value(laws.first_sup)}$). Certificate: the largest spectral radius "
-                       f"of the sampled trial-to-trial map along $x_d$ over $tau in {{{delays}}}$ (below 1: "
-                       "convergence), and for the model-based laws the largest $norm(I - J K)_(Q_e)$ of the error "
-                       "map (below 1: $norm(e_k)_(Q_e)$ decreases monotonically).", laws.message)]
-    table = {"header": ["law", "radius", "||I - JK||_Qe", "iterations", "final sup|e|", "below the first"],
+                       f"of the sampled trial-to-trial map along $x_d$ over $tau in {{{delays}}}$"
+                       + (" at the parameter points of the verification's design and its worst scenario (the "
+                          "radius column says where the largest is)" if where else "")
+                       + " (below 1: convergence), and for the model-based laws the largest $norm(I - J K)_(Q_e)$ "
+                       "of the error map (below 1: $norm(e_k)_(Q_e)$ decreases monotonically).",
+                       (f" Parameter points: {where}. " if where else "") + laws.message)]
+    table = {"header": ["law", "radius (worst scenario)" if where else "radius", "||I - JK||_Qe", "iterations",
+                        "final sup|e|", "below the first"],
              "rows": rows}   # cells are typst markup; the header is plain text
     return {"title": title, "paragraphs": paragraphs, "table": table, "notes": [],
             "figures": [{"file": "laws.svg", "caption": "Tracking error $sup_t abs(e_k (t))$ per iteration of each "
@@ -771,14 +817,19 @@ def _findings(ctx: _Context) -> list[list[str]]:
     """What failed and why, one sentence per fact, from the numbers."""
     verdict, synthesis, runs = ctx.verdict, ctx.synthesis, ctx.runs
     out = [_user(f"The {key} failed: ", f"{reason}.") for key, reason in ctx.failed.items()]
-    failed_checks = []
+    failed_checks = {"sufficient": [], "necessary": [], "other": []}
+    diverging = []   # (delay, params) of the sampled maps shown to diverge
     if verdict is not None:
-        for row in _verdict_rows(verdict):
+        for row, check in zip(_verdict_rows(verdict), verdict.checks, strict=True):
             status, name = str(row["status"]), str(row["name"])
             where, evidence = row["where"], row["evidence"]
             place = f" (at {format_value(where)})" if where not in (None, "") else ""
             if status == "fail":
-                failed_checks.append(name)
+                kind = _field(check, "kind")
+                group = ("sufficient" if kind in SUFFICIENT_KINDS else "necessary" if kind == "sampled" else "other")
+                failed_checks[group].append(name)
+                if kind == "sampled":
+                    diverging.append((_field(check, "delay"), _field(check, "params")))
                 out.append(_say("", f"{name} fails: {format_value(row['value'])}, required "
                                 f"{format_value(row['threshold'])}{place}."
                                 + (f" {_clip(evidence, 260)}" if evidence else "")))
@@ -821,9 +872,7 @@ def _findings(ctx: _Context) -> list[list[str]]:
         out.append(_say(f"{len(converged)} of {len(runs)} learning run{'s' if len(runs) > 1 else ''} converged: "
                         f"$sup_t abs(e_k)$ fell from at most {_num(first)} to at most {_num(last)}, below "
                         f"${format_number(CONVERGED)}$ from iteration {settle} on."))
-        if failed_checks:
-            out.append(_say("These runs converged although ", "; ".join(failed_checks)
-                            + " failed: those checks are sufficient conditions or global bounds, not necessary ones."))
+        out += _converged_although(failed_checks, diverging, converged, runs)
     done = [key for key in ANALYSES if ctx.result(key) is not None]
     if not out and done:
         out.append(_say("Nothing failed in the analyses that were run (" + ", ".join(done) + ")."))
@@ -832,6 +881,51 @@ def _findings(ctx: _Context) -> list[list[str]]:
             out.append(_missing(ctx, key))
     if ctx.gain is None and not _gainless(ctx):
         out.append(_say("There was no gain to judge."))
+    return out
+
+
+# the failing rows a converging run does not contradict: the paper's Assumptions 1-4 and (7), the bound (6) and the
+# frozen-time factor r(w) are sufficient conditions or global bounds; a sampled map shown to diverge is not (its
+# rate >= 1 is necessary for convergence near x_d, and proves divergence there)
+SUFFICIENT_KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen")
+
+
+def _ran_at(run, delay, params) -> bool:
+    """Whether ``run`` ran at the scenario (``delay``, ``params``; None: the nominal point or no parameters)."""
+    ran = [float(v) for v in ((getattr(run, "metadata", None) or {}).get("params") or {}).values()]
+    return (delay is not None and getattr(run, "delay", None) is not None and math.isclose(float(run.delay), delay)
+            and len(ran) == len(params or ran) and np.allclose(ran, params or ran))
+
+
+def _labels(chosen, runs) -> str:
+    """The labels of the runs in ``chosen`` (numbered as in ``runs``)."""
+    return "; ".join(_run_label(r, next(i for i, x in enumerate(runs) if x is r), markup=True) for r in chosen)
+
+
+def _converged_although(failed_checks: dict, diverging: list, converged: list, runs: list) -> list[list[str]]:
+    """What the converged runs say about the failing rows: nothing against a sufficient condition; a sampled map
+    shown to diverge (a necessary condition) is never explained away: the runs ran elsewhere, or too few trials."""
+    out = []
+    if failed_checks["sufficient"]:
+        out.append(_say("These runs converged although ", "; ".join(failed_checks["sufficient"])
+                        + " failed: the paper's Assumptions 1-4 and condition (7), (6) and r(w) are sufficient "
+                        "conditions or global bounds, not necessary ones."))
+    if failed_checks["other"]:
+        out.append(_say("These runs converged although ", "; ".join(failed_checks["other"]) + " failed."))
+    if failed_checks["necessary"]:
+        ran = [(run, err) for run, err in converged if any(_ran_at(run, d, p) for d, p in diverging)]
+        if ran:
+            out.append(_say("The sampled map diverges (rate at least 1: a necessary condition of convergence "
+                            "fails, so the law diverges near $x_d$) where these runs converged within their "
+                            f"{'/'.join(str(e.size) for _, e in ran)} trials: {_labels([r for r, _ in ran], runs)}; "
+                            "the map's rate decides (its growth can start after a long transient): ",
+                            "; ".join(failed_checks["necessary"]) + "."))
+        else:
+            runs_ok = [r for r, _ in converged]
+            out.append(_say("The runs that converged ran at other scenarios "
+                            f"({_labels(runs_ok, runs)}) than those where the sampled map diverges: a rate of at "
+                            "least 1 is a necessary condition failing, not a sufficient one, and proves divergence "
+                            "near $x_d$ there: ", "; ".join(failed_checks["necessary"]) + "."))
     return out
 
 
@@ -875,7 +969,9 @@ def _results(ctx: _Context) -> dict:
     return _jsonable({
         "rho_curves": [{"label": label, "timepts": t, "rho": rho} for label, t, rho in ctx.curves] or None,
         "spectral": None if spectral is None else {"delays": spectral[0], "radius": spectral[1],
-                                                   **({} if ctx.decisions is None else {"decision": ctx.decisions})},
+                                                   **({} if ctx.decisions is None else {"decision": ctx.decisions}),
+                                                   **({} if not ctx.spectral_curves else
+                                                      {"curves": [c.to_dict() for c in ctx.spectral_curves]})},
         "frozen": None if frozen is None else {"omegas": frozen[0], "r": frozen[1]},
         "format": FORMAT_VERSION, "model": problem.name,
         "problem": {"n": problem.plant.n, "m": problem.plant.m, "r": problem.plant.r, "horizon": problem.horizon,
@@ -1059,7 +1155,8 @@ def write_report(problem, path, gain=None, verdict=None, synthesis=None, learnin
                    _rho_curves(rho_curve if rho_curve is not None else from_verdict["rho_curve"], synthesis),
                    _pair(spectral if spectral is not None else from_verdict["spectral"], "spectral"),
                    from_verdict["frozen"], skipped, failed, _check_study(study), laws=laws,
-                   decisions=from_verdict.get("decisions") if spectral is None else None, law=description)
+                   decisions=from_verdict.get("decisions") if spectral is None else None, law=description,
+                   spectral_curves=from_verdict["spectral_curves"] if spectral is None else ())
     bar = progress_bar(6 + len(SECTIONS), "symilc report", progress)
 
     def step(what: str) -> None:

@@ -167,6 +167,53 @@ class Coverage:
 
 
 @dataclass(frozen=True)
+class DelayCurve:
+    """The sampled map's rate over the delays checked at one parameter point: the curve a report draws.
+
+    ``role``: "worst" (the point of ``Coverage.worst``, the scenario the verdict names: its largest rate is the
+    verdict's) or "nominal" (the nominal parameters, drawn beside the worst point when they differ); ``params``:
+    the point, ``where`` it in words ("b = 2.5"; "" without parameters); ``delays``, ``rates``, ``decisions``: one
+    per delay with a computed map at that point, increasing in delay."""
+
+    role: str
+    params: tuple[float, ...]
+    where: str
+    delays: tuple[float, ...]
+    rates: tuple[float, ...]
+    decisions: tuple[str, ...]
+
+    @property
+    def largest(self) -> tuple[float, float]:
+        """(delay, rate) of the largest rate on the curve (the first of equal ones)."""
+        i = int(np.argmax(np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)))
+        return self.delays[i], self.rates[i]
+
+    def to_dict(self) -> dict:
+        return {"role": self.role, "parameters": list(self.params), "where": self.where,
+                "delays": list(self.delays), "rates": list(self.rates), "decisions": list(self.decisions)}
+
+
+def delay_curves(problem, maps, worst) -> tuple[DelayCurve, ...]:
+    """The rate over delay at the worst parameter point of ``worst`` ((delay, parameters) of ``Coverage.worst``),
+    then at the nominal point when that differs: the one place the verdict's maps become the curves a report
+    draws (so the report's "largest" is the verdict's rate). Empty when no map was computed."""
+    if worst is None:
+        return ()
+    nominal = tuple(float(v) for v in problem.plant.nominal_params)
+    points = [("worst", tuple(float(v) for v in worst[1]))]
+    if points[0][1] != nominal:
+        points.append(("nominal", nominal))
+    out = []
+    for role, pt in points:
+        at = sorted((tau, m) for (tau, p), m in maps.items() if p == pt and isinstance(m, SampledMap))
+        if at:
+            out.append(DelayCurve(role, pt, _param_text(problem, pt) if pt else "", tuple(float(t) for t, _ in at),
+                                  tuple(float(m.verdict.rate) for _, m in at),
+                                  tuple(m.verdict.decision.value for _, m in at)))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class StartRun:
     """The nonlinear loop from the declared x_1(0), u_1 at one scenario (``delay``, ``params``), without w, v.
 
@@ -1245,6 +1292,7 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
                         tuple(stages), box, tuple(tuple(float(v) for v in pt) for pt in conditions_at)
                         if paper is not None else ())
     results["coverage"] = coverage
+    results["delay_curves"] = delay_curves(problem, maps, None if top is None else top[0])
     design_points = {tuple(float(v) for v in p) for p in design}
     shown = {key for key, m in maps.items() if key[1] in design_points or not isinstance(m, SampledMap)
              or not m.verdict.converges} | ({top[0]} if top is not None else set())
