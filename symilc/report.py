@@ -755,7 +755,7 @@ def _laws_section(ctx: _Context) -> dict | None:
     ctx.files["laws.svg"] = _laws_figure(laws)
     rows = []
     trials = laws.experiments or [np.asarray(err).size for err in laws.error_sup]
-    worst = getattr(laws, "worst", None) or [None] * len(laws.names)
+    worst = laws.worst or [None] * len(laws.names)
     names = [q.name for q in ctx.problem.plant.parameters]
     for name, err, radius, norm, ran, at in zip(laws.names, laws.error_sup, laws.radius, laws.error_norm, trials,
                                                 worst, strict=True):
@@ -768,7 +768,7 @@ def _laws_section(ctx: _Context) -> dict | None:
                      "–" if not err.size else _num(float(err[-1])),
                      "–" if not err.size else ("yes" if float(err[-1]) < float(err[0]) else "no")])
     delays = ", ".join(_math_value(d) for d in laws.delays)
-    where = getattr(laws, "where", "")
+    where = laws.where
     nominal = ", ".join(f"{_literal(q.name)} $= {_math_value(q.nominal)}$" for q in ctx.problem.plant.parameters)
     paragraphs = [_say("Every law learns at the true delay "
                        f"$tau = {_math_value(ctx.problem.delay)}$" + (f" and the nominal parameters ({nominal})"

@@ -80,9 +80,12 @@ def test_every_consumer_reads_the_same_verdict(nm_model, tmp_path, capsys):
         scenario = next(s for s in v.to_dict()["scenarios"] if tuple(s["parameters"]) == nominal)
         assert (scenario["decision"], scenario["radius"]) == (decision, rate) == (
             scenario["verdict"]["decision"], scenario["verdict"]["rate"]), name
-        # the report's figure and results.json read the same map
+        # the report's figure and results.json read the map of the verdict's worst scenario (the nominal one when
+        # the plant has no parameters)
+        worst = v.results["sampled_maps"][(tau, tuple(v.coverage.worst[1]))].verdict
         spectral = _verdict_results(v)
-        assert spectral["spectral"] == ([tau], [rate]) and spectral["decisions"] == [decision], name
+        assert spectral["spectral"] == ([tau], [worst.rate]) and spectral["decisions"] == [worst.decision.value], name
+        assert worst.rate == v.coverage.worst[2] >= rate, name
         # learn's hint names a verify command; that command says the same
         code, out = main(["learn", model, "--iterations", "2", "-q", *gain_flags,
                           *([] if q is None else ["--q-filter", f"{q:g}"])]), capsys.readouterr().out
