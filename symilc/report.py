@@ -52,6 +52,7 @@ from symilc.pipeline import ANALYSES, LAW_GAIN, MODEL_GAIN, OPTIONAL, Analyses, 
 from symilc.problem import check_problem, load_problem
 from symilc.progress import progress_bar
 from symilc.results import decimated
+from symilc.verification import PAPER_KINDS
 from symilc.version import version
 
 FORMAT_VERSION = 1
@@ -887,7 +888,7 @@ def _findings(ctx: _Context) -> list[list[str]]:
 # the failing rows a converging run does not contradict: the paper's Assumptions 1-4 and (7), the bound (6) and the
 # frozen-time factor r(w) are sufficient conditions or global bounds; a sampled map shown to diverge is not (its
 # rate >= 1 is necessary for convergence near x_d, and proves divergence there)
-SUFFICIENT_KINDS = ("A1", "A2", "A3", "A4", "(7)", "(6)", "frozen")
+SUFFICIENT_KINDS = (*PAPER_KINDS, "(6)", "frozen")
 
 
 def _ran_at(run, delay, params) -> bool:
