@@ -21,7 +21,7 @@ from symilc.model_free import ModelFreeLaw
 from symilc.model_laws import GradientLaw, NewtonLaw, NormOptimalLaw
 from symilc.problem import check_problem
 from symilc.simulation import simulate
-from symilc.verification import scenario_design
+from symilc.verification import scenario_design, worst_scenario
 
 
 @dataclass
@@ -121,7 +121,8 @@ def compare_laws(problem, gain=None, q_filter=10.0, iterations: int = 300, model
             continue
         out.names.append(name)
         out.error_sup.append(run.error_sup)
-        top = int(np.argmax([np.nan_to_num(m.verdict.rate, nan=-np.inf) for m in maps])) if maps else None
+        top = worst_scenario(list(range(len(maps))), lambda j: np.nan_to_num(maps[j].verdict.rate, nan=-np.inf),
+                             lambda j: points[j]) if maps else None   # verify's tie rule: the scenario it names
         out.radius.append(None if top is None else maps[top].verdict.rate)
         out.worst.append(None if top is None else (points[top][0], list(points[top][1])))
         out.verdicts.append([m.verdict for m in maps])

@@ -53,7 +53,7 @@ from symilc.pipeline import ANALYSES, LAW_GAIN, MODEL_GAIN, OPTIONAL, Analyses, 
 from symilc.problem import check_problem, load_problem
 from symilc.progress import progress_bar
 from symilc.results import decimated
-from symilc.verification import PAPER_KINDS
+from symilc.verification import PAPER_KINDS, worst_scenario
 from symilc.version import version
 
 FORMAT_VERSION = 1
@@ -671,7 +671,7 @@ def _figures_section(ctx: _Context) -> dict:
         figures.append({"file": "spectral.svg", "caption": "Spectral radius of the sampled trial-to-trial map across "
                         "the delay interval (with a family of fixed points, that of the other eigenvalues: the "
                         "rate; below 1 and certified: convergence)" + _spectral_where(ctx.spectral_curves)
-                        + f"; largest {_num(np.max(radii))} at $tau = {_math_value(delays[int(np.argmax(radii))])}$"
+                        + f"; largest {_num(np.max(radii))} at $tau = {_math_value(delays[_worst_delay(delays, radii)])}$"
                         + (f", {prose(ctx.spectral_curves[0].where)}" if ctx.spectral_curves
                            and ctx.spectral_curves[0].where else "") + "."})
     else:
@@ -719,6 +719,12 @@ def _figures_section(ctx: _Context) -> dict:
         notes.append("No learning runs were given" + (f" ({reason})" if reason else "")
                      + ": the error norms per iteration, y_k against y_d and u_k are not shown.")
     return {"title": "Figures", "paragraphs": [], "figures": figures, "notes": notes}
+
+
+def _worst_delay(delays, radii) -> int:
+    """The index of the delay the figure names as the largest: verify's tie rule (``verification.worst_scenario``),
+    so that the caption names the scenario the verdict names."""
+    return worst_scenario(list(range(len(radii))), lambda k: float(radii[k]), lambda k: (float(delays[k]), ()))
 
 
 def _spectral_where(curves) -> str:

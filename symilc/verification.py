@@ -1324,7 +1324,7 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     nominal = tuple(float(v) for v in problem.plant.nominal_params)
     results["sampled"] = {tau: m for (tau, pt), m in maps.items() if pt == nominal and isinstance(m, SampledMap)}
     computed = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap)]
-    top = _first_largest(computed, lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), lambda kv: kv[0]) if computed \
+    top = worst_scenario(computed, lambda kv: np.nan_to_num(kv[1].rate, nan=-np.inf), lambda kv: kv[0]) if computed \
         else None
     kind = "given" if delays is not None else ("certified" if box is not None and box.certified else "searched")
     coverage = Coverage(kind, len(maps), None if top is None else (top[0][0], list(top[0][1]), float(top[1].rate)),
@@ -1419,7 +1419,7 @@ TIE = 1e-6   # rates this close (relative) name the same worst scenario: the ver
              # name a scenario no digit on the page sets apart
 
 
-def _first_largest(items, value, scenario, rel: float = TIE):
+def worst_scenario(items, value, scenario, rel: float = TIE):
     """The worst of ``items``: the first, in scenario order (``scenario(item)`` = (delay, parameters)), whose ``value``
     is within ``rel`` (relative) of the largest. The verdict's worst and the search's worst (``Coverage``) are both
     named here, so the two lines of one verify name the same scenario."""
@@ -1459,7 +1459,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return c.where + f" (rate {format_rate(c.value)})"
 
     if converges is True:
-        worst = _first_largest(decided, lambda c: c.value, _row_scenario)
+        worst = worst_scenario(decided, lambda c: c.value, _row_scenario)
         family = [m for m in maps.values() if m.verdict.decision is Decision.FIXED_POINT_FAMILY]
         head = f"converges locally around {around} at every one of the {len(maps)} checked scenarios"
         if family:
@@ -1483,7 +1483,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         return f"{head}; worst {place(worst)}, certified by {how}; {on7}; {cond}"
     if converges is False:
         bad = [c for c in rows if c.status == "fail"]
-        worst = _first_largest(bad, lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf),
+        worst = worst_scenario(bad, lambda c: np.nan_to_num(c.value if c.value is not None else np.nan, nan=np.inf),
                                _row_scenario)
         others = f"{len(bad)} of {len(maps)} checked scenarios fail"
         ok = [c for c in rows if c.status == "pass"]
@@ -1492,7 +1492,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
         value = "-" if worst.value is None else format_rate(worst.value)
         return (f"does not converge: the sampled law diverges at {worst.where} (rate {value}); {others}{note}; "
                 + (f"although {on7}" if c7.status == "pass" else on7) + f"; {cond}")
-    top = _first_largest(decided, lambda c: c.value, _row_scenario) if decided else None
+    top = worst_scenario(decided, lambda c: c.value, _row_scenario) if decided else None
     top_map = None if top is None else map_of(top)
     what = ("power-iteration estimate of the radius" if isinstance(top_map, SampledMap) and top_map.radius_estimated
             else "rate")
