@@ -1560,11 +1560,12 @@ def _measured_rk4(problem, choice: StepChoice, chosen: bool, decay: float, run, 
                     q, measured = m, richardson(at_m, states(finer), 4, ratio)
                 calibration = probe_calibration(m, decay, q, measured, float(accumulated.max()))
                 error = measured * (q / m) ** 4
+                outcome = (": trials like it are flagged inaccurate by their own error estimate" if modes.ok else
+                           "")   # a step the modes refuse runs no trial: none is flagged
                 choice = dataclasses.replace(modes, substeps=m, stability=problem.sample_time / m * speed, message=(
                     f"RK4, {m} steps per sample (no step within max_substeps = {policy.max_substeps} meets the "
                     f"tolerance, and more steps only cost; the modes: {modes.message}); the probe trial's own error "
-                    f"(Richardson) is {error:.2g} > {goal:g} and would need about {need} steps per sample: trials "
-                    "like it are flagged inaccurate by their own error estimate"))
+                    f"(Richardson) is {error:.2g} > {goal:g} and would need about {need} steps per sample{outcome}"))
             break
         m = need
         choice = dataclasses.replace(choice, substeps=m, stability=problem.sample_time / m * speed, message=(

@@ -579,6 +579,7 @@ def test_a_budget_too_small_for_the_tolerance_is_a_failure():
     steps = symilc.StepPolicy(max_substeps=16, method="rk4")
     result = symilc.simulate(_stiff_problem(-100.0), None, steps=steps)
     assert not result.success and "too stiff for explicit RK4" in result.message and "max_substeps" in result.message
+    assert result.message.startswith("trial not run") and "flagged" not in result.message   # no trial ran to flag
     auto = symilc.simulate(_stiff_problem(-100.0), None, steps=symilc.StepPolicy(max_substeps=48))
     assert auto.success and auto.steps.implicit and auto.steps.substeps <= 48
     assert np.max(np.abs(auto.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-8
