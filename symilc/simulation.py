@@ -1911,9 +1911,8 @@ class TrialSimulator:
         return self._accurate([result], accumulated[None], lambda again, rows: [again._single(args, tau, build)])[0]
 
     def _accurate(self, results: list[SimulationResult], accumulated: np.ndarray, again) -> list[SimulationResult]:
-        """``results`` with every trial whose error estimate exceeds the tolerance re-run at the substeps its
-        estimate asks for (``stepping.rerun_substeps``, within max_substeps and max_rerun times the chosen steps,
-        when symilc chose the step),
+        """``results`` with every trial whose error estimate exceeds the tolerance re-run at the substeps the
+        largest estimate asks for (``stepping.rerun_substeps``, within max_substeps, when symilc chose the step),
         else failed naming the estimate, where it passed the tolerance and what to do (``_inaccurate``).
         ``accumulated`` (K, N+1): the trials' accumulated estimates; ``again(simulator, rows)`` runs the trials
         ``rows`` on another simulator and returns their results."""
@@ -1927,7 +1926,7 @@ class TrialSimulator:
         for k in rows:
             needs.setdefault(rerun_substeps(c.substeps, results[k].error_estimate, c.policy), []).append(k)
         for m, group in sorted(needs.items()):
-            if c.chosen and m <= min(c.policy.max_substeps, c.policy.max_rerun * c.substeps):
+            if c.chosen and m <= c.policy.max_substeps:
                 for k, result in zip(group, again(self._at(m), group), strict=True):
                     out[k] = result
             else:
@@ -1945,13 +1944,8 @@ class TrialSimulator:
         where = (f"from t = {t:.4g} on" if t is not None else
                  f"throughout (the probe trial's own error beyond the mode model, {c.calibration.unseen:.2g}, which it "
                  "carries)")
-        if need > policy.max_substeps:
-            budget = f"about {need} steps per sample, more than max_substeps = {policy.max_substeps}"
-        elif c.chosen and need > policy.max_rerun * c.substeps:   # far rougher than the probe: not re-run
-            budget = (f"about {need} steps per sample, more than max_rerun = {policy.max_rerun:g} times the "
-                      f"{c.substeps} chosen")
-        else:
-            budget = f"about {need} steps per sample"
+        budget = (f"about {need} steps per sample, more than max_substeps = {policy.max_substeps}"
+                  if need > policy.max_substeps else f"about {need} steps per sample")
         how = "chosen" if c.chosen else "given"
         message = (f"trial inaccurate: its error estimate {result.error_estimate:.2g} (relative to 1 + |x|) exceeds "
                    f"the tolerance {policy.tolerance:g} {where}, with {c.substeps} RK4 steps per sample ({how}); it "

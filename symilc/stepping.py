@@ -124,12 +124,6 @@ class StepPolicy:
     newton_iterations : int
         Simplified Newton steps per implicit step (at least 2: the last one measures convergence,
         which must reach ``tolerance`` / 100 relative to 1 + |x|, or the trial stops there).
-    max_rerun : float
-        A trial whose own error estimate asks for at most this many times the chosen steps per sample is
-        re-run at them; one that asks for more is flagged inaccurate instead, saying how many it needs.
-        Re-runs are for inputs somewhat rougher than the probe's: a much rougher input, or a diverging
-        trial whose state outgrows every step, needs a step chosen for it (``substeps``), and each rung
-        of the way there would compile a build of its own (seconds each) for one trial.
     """
 
     tolerance: float = 1e-8
@@ -138,7 +132,6 @@ class StepPolicy:
     state_limit: float = 1e50
     method: str = "auto"
     newton_iterations: int = 4
-    max_rerun: float = 4.0
 
     def __post_init__(self):
         if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
@@ -154,9 +147,6 @@ class StepPolicy:
             raise SymilcValueError("state_limit", f"is {self.state_limit!r}", "give a positive number, e.g. 1e50")
         if self.method not in METHODS:
             raise SymilcValueError("method", f"is {self.method!r}", f"use one of {', '.join(METHODS)}")
-        if isinstance(self.max_rerun, bool) or not (isinstance(self.max_rerun, (int, float)) and self.max_rerun >= 1):
-            raise SymilcValueError("max_rerun", f"is {self.max_rerun!r}",
-                                   "give a factor >= 1 on the chosen steps (1: never re-run), e.g. 4")
         iterations = self.newton_iterations
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 2:
             raise SymilcValueError("newton_iterations", f"is {iterations!r}",

@@ -227,17 +227,3 @@ def test_a_zero_estimate_leaves_the_trials_derivatives_finite():
     compiled = linearize_trial(problem).vjp(seed)
     for a, b in zip(vm, compiled, strict=True):
         assert np.all(np.isfinite(a)) and np.allclose(a, b, rtol=1e-12, atol=1e-14)
-
-
-def test_a_trial_far_rougher_than_the_probe_is_flagged_not_rerun():
-    """stable_variant under white noise asks for 10 steps where the probe chose 5: re-run by default (max_rerun 4),
-    flagged inaccurate with the steps it needs under max_rerun = 1.5, which no re-run may exceed."""
-    problem = symilc.load_problem("stable_variant")
-    u = np.random.default_rng(0).normal(size=(problem.N + 1, problem.plant.m)) * 0.3
-    rerun = symilc.simulate(problem, u)
-    assert rerun.success and rerun.steps.substeps == 10 and "re-run" in rerun.steps.message
-    flagged = symilc.simulate(problem, u, steps=symilc.StepPolicy(max_rerun=1.5))
-    assert not flagged.success and flagged.inaccurate and flagged.steps.substeps == 5
-    assert "about 10 steps per sample, more than max_rerun = 1.5 times the 5 chosen" in flagged.message
-    with pytest.raises(symilc.SymilcValueError, match="^max_rerun: "):
-        symilc.StepPolicy(max_rerun=0.5)
