@@ -633,12 +633,16 @@ def _nominal_run(problem, result) -> bool:
     return all(ran.get(q.name) == q.nominal for q in problem.plant.parameters)
 
 
+def _ran_values(result) -> str:
+    """"b = 2.5, c = 1": the parameters a run ran at, as given ("" without any)."""
+    return ", ".join(f"{name} = {value:g}" for name, value in (result.metadata.get("params") or {}).items())
+
+
 def _ran_at_text(problem, result) -> str:
     """", b = 1 (nominal; the box b in [0.5, 2.5] is verify's)": the parameters a run ran at ("" without any)."""
-    ran = result.metadata.get("params") or {}
-    if not ran:
+    values = _ran_values(result)
+    if not values:
         return ""
-    values = ", ".join(f"{name} = {value:g}" for name, value in ran.items())
     return (f", {values} ({'nominal' if _nominal_run(problem, result) else 'set by --param'}; one point of the "
             f"declared box {_box_text(problem)}, which verify and the report cover)")
 
@@ -660,11 +664,10 @@ def _after_learn(args, result, problem):
 
     law = _law_options(args)
     if result.success:
-        ran = result.metadata.get("params") or {}
-        at = ", ".join(f"{name} = {value:g}" for name, value in ran.items())
+        at = _ran_values(result)
         return hints.Hint("the run met its tolerance: write the report" + (
             f" (this run was one point, tau = {result.delay:g}, {at}; the report's verdict covers the box "
-            f"{_box_text(problem)} and runs its worst scenario)" if ran else ""),
+            f"{_box_text(problem)} and runs its worst scenario)" if at else ""),
                           hints.command("symilc", "report", args.model, *hints.law_flags(law)))
     trend = error_trend(result.error_sup)
     if result.message.startswith("diverged") or trend.kind == "diverged":
