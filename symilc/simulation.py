@@ -119,6 +119,7 @@ from symilc.problem import Problem, as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
 from symilc.stepping import (
     MARGIN,
+    RERUN_RUNG,
     STABLE,
     StepChoice,
     StepPolicy,
@@ -1911,8 +1912,8 @@ class TrialSimulator:
         return self._accurate([result], accumulated[None], lambda again, rows: [again._single(args, tau, build)])[0]
 
     def _accurate(self, results: list[SimulationResult], accumulated: np.ndarray, again) -> list[SimulationResult]:
-        """``results`` with every trial whose error estimate exceeds the tolerance re-run at the substeps the
-        largest estimate asks for (``stepping.rerun_substeps``, within max_substeps, when symilc chose the step),
+        """``results`` with every trial whose error estimate exceeds the tolerance re-run at the substeps its
+        estimate asks for (``stepping.rerun_substeps`` on the rungs m 2^k, within max_substeps, when symilc chose the step),
         else failed naming the estimate, where it passed the tolerance and what to do (``_inaccurate``).
         ``accumulated`` (K, N+1): the trials' accumulated estimates; ``again(simulator, rows)`` runs the trials
         ``rows`` on another simulator and returns their results."""
@@ -1924,7 +1925,7 @@ class TrialSimulator:
         out = list(results)
         needs: dict[int, list[int]] = {}   # each trial at its own substeps: a trial's result never depends on its batch
         for k in rows:
-            needs.setdefault(rerun_substeps(c.substeps, results[k].error_estimate, c.policy), []).append(k)
+            needs.setdefault(rerun_substeps(c.substeps, results[k].error_estimate, c.policy, RERUN_RUNG), []).append(k)
         for m, group in sorted(needs.items()):
             if c.chosen and m <= c.policy.max_substeps:
                 for k, result in zip(group, again(self._at(m), group), strict=True):

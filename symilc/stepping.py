@@ -75,7 +75,7 @@ is). The estimate takes the larger:
 
 relative to 1 + |x| (the probe's where |x| > 1, ``richardson``). ``trial_errors`` gives its largest
 value over a trial; a trial whose estimate exceeds the policy's tolerance is re-run at the substeps
-the estimate asks for (``rerun_substeps``: RK4's error falls like h^4, towards tolerance / MARGIN),
+the estimate asks for (``rerun_substeps``: RK4's error falls like h^4, towards tolerance / MARGIN, on the rungs m 2^k),
 or fails saying its estimate, where it passed the tolerance and what to do.
 """
 
@@ -95,6 +95,9 @@ STABLE = 2.5  # |h| (rho(A) + rho(A_tau)) at most this: inside RK4's stability r
 _TINY = 1e-300   # the floor under the interval's (s^3 q) in ``interval_estimate`` (its fourth root, 1e-75, taken off)
 C_MODE = 72 ** 1.25 / 120   # RK4's local error per step over est_j^(5/4) on a mode x' = mu x (module docstring)
 METHODS = ("auto", "rk4", "implicit")
+RERUN_RUNG = 2.0  # a re-run's steps: m 2^k. Each build compiles in time proportional to its steps, as long as
+                  # thousands of trials take to run, and a trial whose error grows run by run (a diverging learning
+                  # run) would climb every finer rung, one build each
 MARGIN = 2.0  # a chosen step keeps E <= tolerance / MARGIN: the rest is left for what E leaves out (the
               # delayed term's forcing, the Hermite interpolation of x(t - tau), input jumps)
 
@@ -496,18 +499,18 @@ def error_time(calibration: TrialCalibration, accumulated: np.ndarray, times: np
     return float(times[above[0]]) if above.size else None
 
 
-def rerun_substeps(substeps: int, error: float, policy: StepPolicy) -> int:
+def rerun_substeps(substeps: int, error: float, policy: StepPolicy, rung: float = 2 ** 0.5) -> int:
     """The RK4 steps per sample for a trial whose estimated error at ``substeps`` is ``error``: RK4's error
-    falls like h^4, so m (error / (tolerance / MARGIN))^(1/4), rounded up to m 2^(k/2) (few distinct builds to
-    compile) or to max_substeps; more than ``policy.max_substeps`` when the budget cannot meet it (an error not
-    finite: twice max_substeps)."""
+    falls like h^4, so m (error / (tolerance / MARGIN))^(1/4), rounded up to m rung^k (few distinct builds to
+    compile; the step choice's fine rungs, ``RERUN_RUNG`` for a re-run) or to max_substeps; more than
+    ``policy.max_substeps`` when the budget cannot meet it (an error not finite: twice max_substeps)."""
     if not math.isfinite(error):
         return 2 * policy.max_substeps
     need = substeps * max(1.0, error / (policy.tolerance / MARGIN)) ** 0.25
     if need > policy.max_substeps:
         return math.ceil(need)
-    k = max(1, math.ceil(2 * math.log2(need / substeps) - 1e-9))
-    return min(policy.max_substeps, math.ceil(substeps * 2 ** (k / 2) - 1e-9))
+    k = max(1, math.ceil(math.log(need / substeps) / math.log(rung) - 1e-9))
+    return min(policy.max_substeps, math.ceil(substeps * rung ** k - 1e-9))
 
 
 def stability_along(problem, choice: StepChoice, states: np.ndarray, params: np.ndarray, delay: float,

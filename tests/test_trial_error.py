@@ -227,3 +227,21 @@ def test_a_zero_estimate_leaves_the_trials_derivatives_finite():
     compiled = linearize_trial(problem).vjp(seed)
     for a, b in zip(vm, compiled, strict=True):
         assert np.all(np.isfinite(a)) and np.allclose(a, b, rtol=1e-12, atol=1e-14)
+
+
+def test_a_rerun_meets_its_estimate_on_few_rungs():
+    """A re-run's substeps meet RK4's h^4 rule for the estimate (m (error / (tolerance / MARGIN))^(1/4)) with less
+    than a factor 2 to spare, on the rungs m 2^k or max_substeps: a trial whose error grows run by run (a diverging
+    learning run) compiles one build per rung, five from 5 steps, where the step choice's rungs m 2^(k/2) are ten."""
+    policy = symilc.StepPolicy()
+    goal = policy.tolerance / stepping.MARGIN
+    rungs = set()
+    for error in np.geomspace(policy.tolerance * 1.001, goal * (policy.max_substeps / 5) ** 4, 400):
+        need = 5 * (error / goal) ** 0.25
+        m = stepping.rerun_substeps(5, error, policy, stepping.RERUN_RUNG)
+        assert need <= m and (m < 2 * need or m == policy.max_substeps), (error, need, m)
+        rungs.add(m)
+    assert rungs == {10, 20, 40, 80, policy.max_substeps}
+    fine = {stepping.rerun_substeps(5, e, policy) for e in np.geomspace(policy.tolerance * 1.001, goal * 25.6 ** 4, 400)}
+    assert len(fine) == 10
+    assert stepping.rerun_substeps(5, goal * 30 ** 4, policy, stepping.RERUN_RUNG) > policy.max_substeps
