@@ -114,6 +114,7 @@ import numpy as np
 from symilc.cache import build_folder, cache_dir, read_trusted_text, store_file, store_text, trusted
 from symilc.errors import SymilcTypeError, SymilcValueError, SymilcWarning
 from symilc.implicit import NAME, NODES, ORDER, ImplicitStep, delay_floor, radau_step
+from symilc.packed_calls import packed
 from symilc.plant import KNOWN_HOLDS
 from symilc.problem import Problem, as_floats, as_vector, check_problem
 from symilc.results import Result, shape, short, single_axes
@@ -148,7 +149,7 @@ _OLD_HOLDS = {"linear": "foh"}   # the old name of "foh" for u, deprecated (remo
 BUILDS = ("auto", "fixed", "sweep")
 _VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
-_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "templates/fixed_trial.c",
+_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "packed_calls.py", "templates/fixed_trial.c",
                     "templates/vector_math.h",
                     "templates/scalar_math.h", "templates/simd_lanes.hpp")
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
@@ -1160,10 +1161,11 @@ def _template(name: str) -> str:
 
 
 def _compile_fixed(code: str, library: Path, compiler: str, lanes: bool) -> bool:
-    """The fixed build's C (``_fixed_source``) compiled as C, or with ``lanes`` as C++ in SIMD lanes;
-    both with glibc's vector math where the machine has it (``_has_mvec``), else both without it."""
+    """The fixed build's C (``_fixed_source``) compiled as C, its independent calls packed (``packed_calls``), or
+    with ``lanes`` as C++ in SIMD lanes; both with glibc's vector math where the machine has it (``_has_mvec``),
+    else both without it."""
     prelude = _template("vector_math.h") + (_template("simd_lanes.hpp") + _as_lanes(code) if lanes
-                                             else _template("scalar_math.h") + code)
+                                             else _template("scalar_math.h") + packed(code))
     instead = ("the batch runs the C build on every core" if lanes
                else "the trial runs on CasADi's virtual machine (slower)")
     if _has_mvec(compiler):

@@ -1,6 +1,27 @@
 /* symilc: the C build's elementary functions through the same vector functions as the SIMD lanes
    (a broadcast scalar in, lane 0 out), so a trial alone and in a lane round alike. A scalar is broadcast as
    x - 0, which keeps the sign of -0 (0 + x would turn it into +0, where a lane keeps it). */
+/* The packed calls (symilc/packed_calls.py): four calls of one function in one vector, each lane the
+   function a single call computes (on a 2-wide machine two calls; without libmvec the C library lane by
+   lane); defined before the names below are taken over. */
+typedef double symilc_pack __attribute__((vector_size(32)));
+#if SYMILC_WIDTH == 4
+#define SYMILC_PACK_BY(name, vector) \
+  static inline symilc_pack symilc_pack_##name(symilc_pack x) { return vector(x); }
+#else
+#define SYMILC_PACK_BY(name, vector) \
+  static inline symilc_pack symilc_pack_##name(symilc_pack x) { \
+    symilc_v low = vector((symilc_v){x[0], x[1]}), high = vector((symilc_v){x[2], x[3]}); \
+    return (symilc_pack){low[0], low[1], high[0], high[1]}; }
+#endif
+#ifdef SYMILC_MVEC
+SYMILC_PACK_BY(sin, SYMILC_MVEC(sin)) SYMILC_PACK_BY(cos, SYMILC_MVEC(cos))
+SYMILC_PACK_BY(exp, SYMILC_MVEC(exp)) SYMILC_PACK_BY(log, SYMILC_MVEC(log))
+#else
+#define SYMILC_PACK_LANES(f) \
+  static inline symilc_pack symilc_pack_##f(symilc_pack x) { return (symilc_pack){f(x[0]), f(x[1]), f(x[2]), f(x[3])}; }
+SYMILC_PACK_LANES(sin) SYMILC_PACK_LANES(cos) SYMILC_PACK_LANES(exp) SYMILC_PACK_LANES(log)
+#endif
 #ifdef SYMILC_MVEC
 #define SYMILC_SCALAR1(f) \
   static inline double symilc_##f(double x) { return SYMILC_MVEC(f)(x - (symilc_v){0})[0]; }
