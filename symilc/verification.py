@@ -414,6 +414,12 @@ def _status(ok: bool | None) -> str:
     return "unknown" if ok is None else ("pass" if ok else "fail")
 
 
+def _below_one(value: float, margin: float) -> str:
+    """A row's "< 1": pass at most 1 - ``margin`` (``Budget.certificate_margin``), fail from 1 on, and between the
+    two unknown: rounding cannot tell such a value from 1 (for n > m the factor of (6) has an exact eigenvalue 1)."""
+    return "pass" if value <= 1 - margin else ("fail" if value >= 1 else "unknown")
+
+
 MODEL_LAW_NAMES = ("noilc", "newton", "gradient")
 APPLYING_LAWS = "the model-based laws noilc (norm-optimal), newton (Gauss-Newton) and gradient"
 
@@ -503,15 +509,11 @@ def _a2_a4(problem, desired, scenarios, seed: int, dense: np.ndarray) -> tuple[l
     return checks, bounds
 
 
-def _condition_checks(problem, gain, desired, norm, per_sample, scenarios=None):
-    """The rows of (7) and (6), worst over ``scenarios`` (None: the nominal point and the box's vertices)."""
+def _condition_checks(problem, gain, desired, norm, per_sample, margin: float, scenarios=None):
+    """The rows of (7) and (6), worst over ``scenarios`` (None: the nominal point and the box's vertices); each passes
+    at most 1 - ``margin`` (``_below_one``; for (7) its bound between the grid points)."""
     rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=scenarios)
-    if rho.bound < 1:
-        status = "pass"
-    elif rho.sup >= 1:
-        status = "fail"
-    else:
-        status = "unknown"
+    status = "fail" if rho.sup >= 1 else _below_one(rho.bound, margin)
     label = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.norm]
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
                f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
@@ -525,7 +527,7 @@ def _condition_checks(problem, gain, desired, norm, per_sample, scenarios=None):
         off = float(np.linalg.norm(gap - init.itilde @ gap))
         note = (f"; m < n: law (6) moves x_k(0) only within range B(0), and x_d(0) - x_1(0) is "
                 f"{'in it' if off <= 1e-9 * (1 + np.linalg.norm(gap)) else f'{off:.3g} away from it'}")
-    c0 = Check("(6) initial-state factor", init.norm, "< 1", _status(init.norm < 1),
+    c0 = Check("(6) initial-state factor", init.norm, "< 1", _below_one(init.norm, margin),
                f"||I - Itilde L(0) g_x(x_d(0), 0)|| (the theorem never states it); spectral radius "
                f"{init.spectral_radius:.4g} (law (6) alone converges iff < 1; for n > m its eigenvalue 1 is analysed "
                f"in the sampled map){note}", "t = 0", kind="(6)")
@@ -567,9 +569,9 @@ def _cheap_sample(problem, gain, desired, law, norm, per_sample: int, points: np
     return CheapSample(points, values, np.asarray(bounds, dtype=float)), frozen
 
 
-def _frozen_check(problem, gain, desired, law, scenarios, known=None) -> tuple[Check, object]:
-    """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one (``known``: as for
-    ``_frozen_values``)."""
+def _frozen_check(problem, gain, desired, law, scenarios, margin: float, known=None) -> tuple[Check, object]:
+    """r(w) and the Q-filter rule at every parameter scenario; the row names the worst one and passes at most
+    1 - ``margin`` (``_below_one``; ``known``: as for ``_frozen_values``)."""
     frozen, values = _frozen_values(problem, gain, desired, law, scenarios, known)
     q = capabilities(law).q_filter
     worst = int(np.argmax(values))          # the scenario of the sup, named in the row (r: the worst at each w)
@@ -582,12 +584,12 @@ def _frozen_check(problem, gain, desired, law, scenarios, known=None) -> tuple[C
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
         value = frozen.sup_with(q)
-        return Check("frozen-time sup |Q| r(w)", value, "< 1", _status(value < 1),
+        return Check("frozen-time sup |Q| r(w)", value, "< 1", _below_one(value, margin),
                      f"{over}law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate "
                      f"{np.pi / problem.sample_time:.4g} rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",
                      f"w in [0, {np.pi / problem.sample_time:.4g}] rad/s", kind="frozen",
                      params=where_p or None), frozen
-    return Check("frozen-time sup r(w)", frozen.peak, "< 1", _status(frozen.peak < 1),
+    return Check("frozen-time sup r(w)", frozen.peak, "< 1", _below_one(frozen.peak, margin),
                  f"{over}r(w) > 1 {first}, peak at w = {frozen.peak_omega:.3g} rad/s (r(0) = {frozen.r[0]:.4g} is (7) "
                  f"on the sample grid); {suggestion}", f"w = {frozen.peak_omega:.4g}", kind="frozen",
                  params=where_p or None), frozen
@@ -1332,10 +1334,12 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
         def paper_rows(points) -> list[Check]:
             """(7), (6) and, for the anticipatory law (5), r(w) at every parameter point of the dense sample and
             every point the verdict looked at."""
+            margin = budget.certificate_margin
             rows, results["condition"], results["initial"] = _condition_checks(problem, gain, desired, norm,
-                                                                               per_sample, points)
+                                                                               per_sample, margin, points)
             if capabilities(law_obj).anticipation is not None:
-                frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, points, sample_frozen)
+                frozen, results["frozen"] = _frozen_check(problem, gain, desired, law_obj, points, margin,
+                                                          sample_frozen)
                 rows.append(frozen)
             if points.shape[1]:
                 for row in rows:

@@ -16,7 +16,7 @@ LAYERS = [
      "symilc.pointwise", "symilc.rates", "symilc.norms", "symilc.qfilter", "symilc.shipped",
      "symilc.hints", "symilc.lifted.budget", "symilc.lifted.decision", "symilc.version", "symilc.cache",
      "symilc.study_folder", "symilc.bridge", "symilc.law_protocol", "symilc.model_certificate",
-     "symilc.parameter_sample"],
+     "symilc.parameter_sample", "symilc.packed_calls"],
     ["symilc.models"],   # the deprecated alias of the registry
     ["symilc.plant"],
     ["symilc.problem", "symilc.stepping", "symilc.implicit"],
