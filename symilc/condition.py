@@ -22,6 +22,7 @@ from symilc import pointwise
 from symilc.desired import DesiredTrajectory, desired_trajectory
 from symilc.errors import SymilcValueError
 from symilc.gain import typed_gain
+from symilc.lifted.budget import CERTIFICATE_MARGIN
 from symilc.norms import left_inverse, matrix_norms, parse_norm
 from symilc.results import single_axes
 
@@ -140,6 +141,7 @@ class ConditionResult:
     ends plus half its change across the cell: a certified sup when ||M'|| varies at most linearly
     within a cell (an estimate to second order in h otherwise; a piecewise-constant L jumps, and the
     bound does not cover a jump inside a cell). ``by_scenario`` is (S, len); ``norm`` is 2, 1 or inf.
+    ``satisfied``: the bound clears 1 by ``margin`` (``Budget.certificate_margin``), as verify's (7) row passes.
     """
 
     timepts: np.ndarray
@@ -153,10 +155,11 @@ class ConditionResult:
     argmax: float
     worst_scenario: np.ndarray
     bound: float
+    margin: float = CERTIFICATE_MARGIN
     satisfied: bool = field(init=False)
 
     def __post_init__(self):
-        self.satisfied = bool(self.bound < 1.0)
+        self.satisfied = bool(self.bound <= 1.0 - self.margin)
 
     def plot(self, ax=None):
         """rho(t) of every scenario and the line rho = 1 on ``ax`` or a new Axes; returns the Figure."""
@@ -254,8 +257,9 @@ def fine_timepts(problem, per_sample: int = 10) -> np.ndarray:
 
 
 def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, scenarios=None, desired=None,
-              delay_bounds=None) -> ConditionResult:
-    """rho(t) of (7) on a fine grid, worst case over the parameter scenarios; sup, argmax and bound."""
+              delay_bounds=None, margin: float = CERTIFICATE_MARGIN) -> ConditionResult:
+    """rho(t) of (7) on a fine grid, worst case over the parameter scenarios; sup, argmax and bound; ``satisfied``
+    where the bound is at most 1 - ``margin`` (``Budget.certificate_margin``: within it of 1, rounding decides)."""
     norm = parse_norm(norm)
     gain = typed_gain(gain, problem)
     timepts = fine_timepts(problem, per_sample) if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
@@ -273,7 +277,7 @@ def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, sc
     else:
         bound = float(rho[0])
     return ConditionResult(timepts, rho, deriv, by_scenario, data.scenarios, data.delay_bounds, norm, float(rho[i]),
-                           float(timepts[i]), data.scenarios[worst[i]], bound)
+                           float(timepts[i]), data.scenarios[worst[i]], bound, float(margin))
 
 
 @dataclass

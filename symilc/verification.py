@@ -415,9 +415,16 @@ def _status(ok: bool | None) -> str:
 
 
 def _below_one(value: float, margin: float) -> str:
-    """A row's "< 1": pass at most 1 - ``margin`` (``Budget.certificate_margin``), fail from 1 on, and between the
-    two unknown: rounding cannot tell such a value from 1 (for n > m the factor of (6) has an exact eigenvalue 1)."""
-    return "pass" if value <= 1 - margin else ("fail" if value >= 1 else "unknown")
+    """A row's "< 1": pass at most 1 - ``margin`` (``Budget.certificate_margin``), fail from 1 + ``margin`` on, and
+    within ``margin`` of 1 unknown: rounding cannot tell such a value from 1 on either side (for n > m the factor of
+    (6) has an exact eigenvalue 1, its norm computed as 1 - eps or 1 + eps by the same plant on two machines), as a
+    sampled map's rate within the margin of 1 neither converges nor diverges (``symilc.lifted.decision``)."""
+    return "pass" if value <= 1 - margin else ("fail" if value >= 1 + margin else "unknown")
+
+
+def _near_one(value: float, margin: float) -> str:
+    """The evidence's note on a value ``_below_one`` leaves unknown for its nearness to 1 (else "")."""
+    return f"; within {margin:.2g} of 1: rounding cannot tell it from 1" if abs(value - 1) < margin else ""
 
 
 MODEL_LAW_NAMES = ("noilc", "newton", "gradient")
@@ -511,13 +518,18 @@ def _a2_a4(problem, desired, scenarios, seed: int, dense: np.ndarray) -> tuple[l
 
 def _condition_checks(problem, gain, desired, norm, per_sample, margin: float, scenarios=None):
     """The rows of (7) and (6), worst over ``scenarios`` (None: the nominal point and the box's vertices); each passes
-    at most 1 - ``margin`` (``_below_one``; for (7) its bound between the grid points)."""
-    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=scenarios)
-    status = "fail" if rho.sup >= 1 else _below_one(rho.bound, margin)
+    at most 1 - ``margin`` (``_below_one``). (7) passes by its bound between the grid points and fails by its sup on
+    the grid: a sup below 1 under a bound that is not is unknown (the bound is an upper estimate, no failure)."""
+    rho = condition(problem, gain, desired=desired, norm=norm, per_sample=per_sample, scenarios=scenarios,
+                    margin=margin)
+    on_grid = _below_one(rho.sup, margin)
+    status = "pass" if rho.satisfied else ("fail" if on_grid == "fail" else "unknown")
+    undecided = ("" if status != "unknown" else _near_one(rho.sup, margin) or _near_one(rho.bound, margin) or
+                 "; below 1 on the grid, not between its points: a finer grid (per_sample) decides")
     label = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.norm]
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
                f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
-               f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}",
+               f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}{undecided}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""),
                kind="(7)", params=rho.worst_scenario.tolist() if rho.worst_scenario.size else None)
     init = initial_factor(problem, gain, desired=desired, norm=norm, scenarios=scenarios)
@@ -530,7 +542,7 @@ def _condition_checks(problem, gain, desired, norm, per_sample, margin: float, s
     c0 = Check("(6) initial-state factor", init.norm, "< 1", _below_one(init.norm, margin),
                f"||I - Itilde L(0) g_x(x_d(0), 0)|| (the theorem never states it); spectral radius "
                f"{init.spectral_radius:.4g} (law (6) alone converges iff < 1; for n > m its eigenvalue 1 is analysed "
-               f"in the sampled map){note}", "t = 0", kind="(6)")
+               f"in the sampled map){note}{_near_one(init.norm, margin)}", "t = 0", kind="(6)")
     return [c7, c0], rho, init
 
 
@@ -586,12 +598,14 @@ def _frozen_check(problem, gain, desired, law, scenarios, margin: float, known=N
         value = frozen.sup_with(q)
         return Check("frozen-time sup |Q| r(w)", value, "< 1", _below_one(value, margin),
                      f"{over}law's Q (cutoff {q.cutoff:g} rad/s) up to the Nyquist rate "
-                     f"{np.pi / problem.sample_time:.4g} rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}",
+                     f"{np.pi / problem.sample_time:.4g} rad/s; r(w) > 1 {first}, peak {frozen.peak:.3g}; {suggestion}"
+                     f"{_near_one(value, margin)}",
                      f"w in [0, {np.pi / problem.sample_time:.4g}] rad/s", kind="frozen",
                      params=where_p or None), frozen
     return Check("frozen-time sup r(w)", frozen.peak, "< 1", _below_one(frozen.peak, margin),
                  f"{over}r(w) > 1 {first}, peak at w = {frozen.peak_omega:.3g} rad/s (r(0) = {frozen.r[0]:.4g} is (7) "
-                 f"on the sample grid); {suggestion}", f"w = {frozen.peak_omega:.4g}", kind="frozen",
+                 f"on the sample grid); {suggestion}{_near_one(frozen.peak, margin)}", f"w = {frozen.peak_omega:.4g}",
+                 kind="frozen",
                  params=where_p or None), frozen
 
 

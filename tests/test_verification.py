@@ -477,3 +477,70 @@ def test_the_json_names_the_rows_summary_checks_status_beside_converges(capsys):
     assert "checks_status" in d["deprecated"]["status"] and "0.4.0" in d["deprecated"]["status"]
     with pytest.warns(DeprecationWarning, match="checks_status"):
         assert v.status == v.checks_status
+
+
+def _projector_plant(c: float, w: float):
+    """n = 2 > m = 1, B = (1, w), g = x_1 + w x_2, L = c (1, w): Itilde L g_x = c (1 + w^2) P with P the orthogonal
+    projector onto range B, so I - Itilde L g_x is symmetric with eigenvalues 1 - c (1 + w^2) and exactly 1: its
+    2-norm, the factor of (6), is exactly 1 whenever 0 < c (1 + w^2) < 2."""
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="projector")
+    x, xt, t = plant.x, plant.x_tau, plant.t
+    plant.set_dynamics(f=ca.vertcat(-x[0] + 0.1 * xt[1], -x[1] + 0.1 * xt[0]), B=ca.vertcat(1.0, w))
+    plant.set_output(g=x[0] + w * x[1])
+    xd = ca.vertcat(0.5 * ca.sin(t), 0.5 * w * ca.sin(t))
+    return symilc.Problem(plant, reference=(1 + w * w) * 0.5 * ca.sin(t), horizon=1.0, sample_time=0.05,
+                          delay_bounds=(0.04, 0.08), delay=0.06, x0=[0.0, 0.0], gain=[[c], [c * w]], desired_state=xd)
+
+
+def test_an_initial_factor_of_exactly_one_is_unknown_however_it_rounds():
+    """The factor of (6) is exactly 1 for both plants (``_projector_plant``); LAPACK gives 1.0 for one and 1 - eps for
+    the other. Within Budget.certificate_margin of 1 rounding decides the side, so both rows say unknown (never pass
+    on 1 - eps, never fail on 1.0 where the twin is unknown), and the evidence says why."""
+    from symilc.desired import desired_trajectory
+    from symilc.verification import _condition_checks
+
+    margin = symilc.Budget().certificate_margin
+    seen = set()
+    for c, w in ((0.2, 1.0), (0.24049217002237136, 0.7)):
+        problem = _projector_plant(c, w)
+        rows, _, init = _condition_checks(problem, None, desired_trajectory(problem), 2, 10, margin)
+        six = next(r for r in rows if r.kind == "(6)")
+        assert abs(init.norm - 1) <= 4 * np.finfo(float).eps and init.spectral_radius == pytest.approx(1, abs=1e-12)
+        assert six.status == "unknown" and "rounding cannot tell it from 1" in six.evidence, (init.norm, six)
+        seen.add(init.norm < 1)
+    assert seen == {True, False}   # one computed below 1, one not: the two sides of the rounding
+
+
+def test_condition_seven_below_one_on_the_grid_under_a_bound_above_one_is_unknown():
+    """A gain oscillating at 40 rad/s: on the coarse grid (one point per sample) sup rho = 0.90 while the bound between
+    the grid points exceeds 1. That bound is an upper estimate, no failure: the row is unknown and says a finer grid
+    decides, and the finer grid (20 points per sample) proves (7), its bound below 1 - margin, so the row passes there
+    and ``ConditionResult.satisfied`` agrees with it."""
+    from symilc.condition import condition
+    from symilc.desired import desired_trajectory
+    from symilc.verification import _condition_checks
+
+    problem = symilc.load_problem("state_dependent_gain")
+    problem = problem.replace(gain=0.3 + 0.25 * ca.sin(40 * problem.plant.t))
+    margin = symilc.Budget().certificate_margin
+    desired = desired_trajectory(problem)
+    coarse = condition(problem, per_sample=1)
+    assert coarse.sup < 0.95 and coarse.bound > 1 and not coarse.satisfied
+    rows, *_ = _condition_checks(problem, None, desired, 2, 1, margin)
+    seven = next(r for r in rows if r.kind == "(7)")
+    assert seven.status == "unknown" and "a finer grid" in seven.evidence
+    fine = condition(problem, per_sample=20)
+    assert fine.bound <= 1 - margin and fine.satisfied
+    rows, *_ = _condition_checks(problem, None, desired, 2, 20, margin)
+    assert next(r for r in rows if r.kind == "(7)").status == "pass"
+
+
+@pytest.mark.parametrize(("value", "status"), [(1 - 1e-8, "pass"), (1 - 1e-12, "unknown"), (1.0, "unknown"),
+                                                (1 + 1e-12, "unknown"), (1 + 1e-8, "fail"), (np.inf, "fail"),
+                                                (np.nan, "unknown")])
+def test_a_row_below_one_decides_only_outside_the_margin(value, status):
+    """pass at most 1 - margin, fail from 1 + margin on, unknown within the margin of 1 on either side (and for a
+    value that is no number), as a sampled map's rate (symilc.lifted.decision)."""
+    from symilc.verification import _below_one
+
+    assert _below_one(value, symilc.Budget().certificate_margin) == status

@@ -50,7 +50,8 @@ class Budget:
         their rounding (9e-13 at 40 004 coordinates). A rate within the margin of 1 is no certificate and no
         divergence: it is neutral, and the eigenvalue-1 analysis (``neutral_*``) decides. Must stay below
         ``neutral_trigger``, so that every such map gets that analysis. verify's rows of the paper's (7), (6) and
-        the frozen-time factor pass at most 1 - certificate_margin too (between that and 1: unknown).
+        the frozen-time factor pass at most 1 - certificate_margin too, fail from 1 + certificate_margin on, and are unknown
+        within it of 1.
     squarings, small_block : int
         Repeated squarings of the dense Gelfand estimate; diagonal blocks up to ``small_block`` give the radius by
         LAPACK.
