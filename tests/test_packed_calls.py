@@ -85,3 +85,78 @@ def test_the_trial_packs_its_delayed_functions_and_keeps_its_bits(tmp_path, monk
     alone = symilc.simulate(problem, u[2], delay=problem.delay, build="fixed")
     lanes = symilc.simulate_batch(problem, u, delay=problem.delay)
     assert alone.x.tobytes() == lanes[2].x.tobytes()
+
+
+def _shapes() -> ca.Function:
+    """The statement shapes CasADi writes for an SX function, feeding packable calls and fed by them: if_else
+    (``a1=(a2?a3:a4);``), comparisons, fmin/fmax, floor, casadi_sq, constants such as 1.e-3 and 1e30, more than ten
+    work variables (a1 beside a10), calls of a call's result, and outputs stored between the calls."""
+    x = ca.SX.sym("x", 6)
+    c = [ca.if_else(x[0] > x[1], x[2], x[3]), x[4] <= 1e-3 * x[5], ca.fmin(x[0], x[5]), ca.fmax(x[1], -x[4]),
+         ca.floor(x[2] * 0.5), x[3] ** 2, x[0] * 1e30, x[1] == x[2]]
+    first = ca.vertcat(ca.sin(c[0]), ca.sin(c[1]), ca.cos(c[2]), ca.cos(c[3]), ca.exp(c[4] * 1e-3), ca.exp(-c[5]),
+                       ca.log(1 + c[5]), ca.log(2 + ca.fabs(c[2])), ca.sin(c[6]), ca.cos(c[6] * 1e-30 + c[7]))
+    second = ca.vertcat(ca.sin(first[0] + first[2]), ca.sin(first[1] - c[0]), ca.exp(ca.cos(first[4])),
+                        ca.log(ca.exp(first[5]) + 1), ca.if_else(first[8] < 0, ca.sin(x[5]), ca.cos(x[5])))
+    return ca.Function("packed_probe", [x], [first, ca.tanh(second) + ca.atan(x[0]), second[0] * x[1]])
+
+
+SPECIAL = (0.0, -0.0, np.inf, -np.inf, np.nan, 2.0 ** 24, -2.0 ** 24, 2.0 ** 23 + 0.5, 1e22, -1e300, 5e-324, 709.8,
+           -745.2, 1e-310)
+
+
+@needs_mvec
+@pytest.mark.parametrize("flags", [("-O3", "-march=native"), ("-O2", "-mno-avx"), ("-O2", "-DSYMILC_NO_MVEC")],
+                         ids=["native", "sse2", "no-libmvec"])
+def test_packed_calls_keep_the_bits_on_every_statement_shape_and_special_argument(tmp_path, flags):
+    """Every shape of ``_shapes`` is parsed (each of the four functions is packed at least once) and the packed
+    function's values equal the unpacked one's bit for bit, also at zeros of either sign, infinities, NaN (its sign
+    and payload included), the 2^23 and 2^24 borders of libmvec's large-argument path, huge, subnormal and
+    overflowing arguments: every lane of a pack meets the same vector function a single call meets."""
+    code = _generated(_shapes(), tmp_path)
+    assert all(name in code for name in ("?", "casadi_sq(", "fmin(", "floor(", "a10=", "1.0000000000000000e-03"))
+    packed = packed_calls.packed(code)
+    assert all(packed.count(f"symilc_pack_{f}(") >= 1 for f in packed_calls.FUNCTIONS), packed
+    plain, packed = _compiled(code, tmp_path / "plain.so", flags), _compiled(packed, tmp_path / "packed.so", flags)
+    rng = np.random.default_rng(1)
+    for k in range(300):
+        x = rng.normal(size=6) * 10.0 ** rng.integers(-3, 9)
+        x[rng.integers(6, size=k % 4)] = rng.choice(SPECIAL, size=k % 4)
+        for a, b in zip(plain(x), packed(x), strict=True):
+            assert np.array(a).tobytes() == np.array(b).tobytes(), (x, a, b)
+
+
+def test_the_derivative_builds_pack_and_keep_the_bits_of_their_lanes():
+    """A plant with log and exp of the delayed state, if_else, fmin and floor, a state-dependent B, a parameter and a
+    known input: its fixed trial alone (packed) gives the bits of its SIMD lane (not packed), and so do the
+    tangent and adjoint products of the derivatives build (two directions run in C, packed; sixteen in lanes)."""
+    from symilc import sensitivities
+
+    plant = symilc.Plant(states=2, inputs=1, outputs=1, name="packed derivatives")
+    x, xt, t = plant.x, plant.x_tau, plant.t
+    a = plant.parameter("a", 0.5, (0.4, 0.6))
+    d = plant.known_input("d")
+    plant.set_dynamics(f=ca.vertcat(-x[0] + a * ca.log(1 + xt[0] ** 2) + 0.1 * ca.exp(-xt[1] ** 2) + 0.3 * d,
+                                    -x[1] + ca.if_else(xt[0] > 0, ca.sin(xt[0]), ca.cos(xt[1]))
+                                    + 0.1 * ca.fmin(xt[0], xt[1]) + 0.01 * ca.floor(xt[0])),
+                       B=ca.vertcat(1 + 0.2 * ca.sin(x[0]), 0.5 + 0.1 * ca.cos(x[1])))
+    plant.set_output(g=x[0] + 0.1 * ca.sin(x[1]) + 0.01 * ca.log(2 + x[0] ** 2))
+    problem = symilc.Problem(plant, reference=0.5 * ca.sin(t), horizon=0.5, sample_time=0.02,
+                             delay_bounds=(0.04, 0.08), delay=0.06, x0=[0.1, -0.2], gain=[[0.3], [0.0]],
+                             known_inputs={"d": ca.sin(3 * t)})
+    choice = simulation.step_choice(problem)
+    parts = simulation._fixed_parts(problem, choice.substeps, problem.delay)
+    source = packed_calls.packed(simulation._fixed_source(problem, parts, derivatives=True))
+    assert all(source.count(f"symilc_pack_{f}(") >= 2 for f in packed_calls.FUNCTIONS)
+    rng = np.random.default_rng(5)
+    N, m, n = problem.N, plant.m, plant.n
+    u = rng.normal(size=(4, N + 1, m)) * 0.3
+    alone = symilc.simulate(problem, u[1], build="fixed")
+    assert alone.success and alone.x.tobytes() == symilc.simulate_batch(problem, u, build="fixed")[1].x.tobytes()
+    products = sensitivities.trial_derivatives(problem, problem.delay)
+    assert products.compiled
+    point = (u[1], np.asarray(problem.x0, float), np.asarray(plant.nominal_params, float), np.ones(1), np.zeros(1))
+    du, dx0, dy = rng.normal(size=(16, N + 1, m)), rng.normal(size=(16, n)), rng.normal(size=(16, N + 1, plant.r))
+    assert products.jvp(point, du[:2], dx0[:2]).tobytes() == products.jvp(point, du, dx0)[:2].tobytes()
+    for few, many in zip(products.vjp(point, dy[:2]), products.vjp(point, dy), strict=True):
+        assert few.tobytes() == many[:2].tobytes()
