@@ -29,6 +29,8 @@ FUNCTIONS = ("sin", "cos", "exp", "log")  # libmvec's (scalar_math.h: symilc_pac
                                          # whose vector forms compute every branch and cost more than four scalars
 WIDTH = 4                                 # the lanes of one packed call (two 2-wide calls on an SSE2 machine)
 WINDOW = 1000                             # how many statements ahead a call looks for partners
+PAD = "1.0"   # the unused lanes of a pack: an argument on every function's fast path (a copy of a lane's argument
+              # would repeat libmvec's slow path of a |x| >= 2^23 in sin and cos, of 0 or < 0 in log)
 
 _FUNCTION = re.compile(r"static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
                        r"casadi_real\* w, int mem\) \{\n")
@@ -148,7 +150,7 @@ def _packed_body(body: str) -> str | None:
             write(i)
             continue
         values = [f"v{statements[j].operands[0]}" for j in pack]
-        values += values[:1] * (WIDTH - len(values))
+        values += [PAD] * (WIDTH - len(values))
         results = " ".join(f"{statements[j].name}=r[{lane}];" for lane, j in enumerate(pack))
         lines.append(f"  {{ symilc_pack r=symilc_pack_{s.function}((symilc_pack){{{', '.join(values)}}}); {results} }}")
         for j in pack:

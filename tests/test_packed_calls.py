@@ -54,6 +54,8 @@ def test_packed_calls_give_the_bits_of_single_calls(tmp_path, flags):
     packed = packed_calls.packed(code)
     assert packed.count("symilc_pack_sin(") == 1 and packed.count("symilc_pack_exp(") == 1
     assert packed.count("symilc_pack_log(") == 1 and "symilc_pack_cos(" not in packed   # one cos: nothing to share
+    log = packed.split("symilc_pack_log((symilc_pack){", 1)[1].split("}", 1)[0].split(", ")
+    assert log[2:] == [packed_calls.PAD] * 2   # two logs: the other lanes on the fast path, no copy of an argument
     plain, packed = _compiled(code, tmp_path / "plain.so", flags), _compiled(packed, tmp_path / "packed.so", flags)
     rng = np.random.default_rng(0)
     for scale in (1e-3, 1.0, 30.0, 1e7, 3e7):
