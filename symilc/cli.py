@@ -398,10 +398,11 @@ def _add_synthesize(subparsers, common) -> None:
     sub = _command(subparsers, common, "synthesize", "synthesize the learning gain L (convex program for the smallest rho)",
                    "Minimize rho* = sup_t ||I - B_L(t) C(t)|| of condition (7) over L; write L as JSON with the "
                    "fingerprint of MODEL and its task.",
-                   "  0  a gain meets (7) (rho* < 1); written to -o when given\n"
-                   "  1  no gain of this structure meets (7) (rho* >= 1) or the solver failed; nothing written")
+                   "  0  a gain meets (7) (rho* <= 1 - Budget.certificate_margin); written to -o when given\n"
+                   "  1  no gain of this structure meets (7) (rho* not below 1 - that margin) or the solver failed; nothing "
+                   "written")
     sub.add_argument("model", help=MODEL_HELP)
-    sub.add_argument("-o", "--output", help="gain JSON file to write (only when rho* < 1)")
+    sub.add_argument("-o", "--output", help="gain JSON file to write (only when the gain meets (7))")
     sub.add_argument("--structure", default="constant", help="constant | pwc:K | pwl:K | poly:D (default constant)")
     sub.add_argument("--norm", default="2", help="2 | 1 | inf (default 2)")
     sub.add_argument("--rho0-max", type=float, default=None, help="bound on rho_0 = ||I - Itilde L(0) g_x(x_d(0))||")
@@ -439,6 +440,7 @@ def _parse_domain(text: str | None):
 
 
 def _run_synthesize(args) -> int:
+    from symilc.lifted import format_rate
     from symilc.synthesis import synthesize
 
     output = None if args.output is None else output_file(args.output, "--output", (".json",), "gain")
@@ -447,7 +449,7 @@ def _run_synthesize(args) -> int:
                         scenarios="global" if args.global_ else args.scenarios, domain=_parse_domain(args.domain),
                         rho0_max=args.rho0_max, gain_bound=args.gain_bound, grid=args.grid, box=args.box,
                         progress=_progress(args))
-    meets = bool(result.success and result.rho < 1)
+    meets = result.meets
     if meets and output is not None:
         result.gain.save(output, problem)
     if args.json:
@@ -458,7 +460,8 @@ def _run_synthesize(args) -> int:
         print(f"gain written to {output}" if output is not None else "no -o given: gain not written")
         _hint(args, _after_synthesize(args, output))
     elif result.success:
-        print(f"no gain of structure {args.structure} meets condition (7): rho* = {result.rho:.4g} >= 1; "
+        print(f"no gain of structure {args.structure} meets condition (7): rho* = {format_rate(result.rho)}, not "
+              f"below 1 - {result.margin:.2g}; "
               "nothing written (try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds)")
     else:
         print("nothing written: the synthesis did not finish")

@@ -79,7 +79,7 @@ def law_flags(law: Mapping[str, object]) -> list[str]:
 def missing_gain(model: str, design) -> Hint:
     """No gain given and the model proposes none: the gain ``symilc synthesize MODEL`` proposes (``design``, its
     ``SynthesisResult`` with the default options) and the command that writes it. Every command says this."""
-    if design.success and design.rho is not None and design.rho < 1:
+    if design.meets:
         coefficients = [[round(float(v), 4) for v in row] for row in design.gain.evaluate([0.0])[0]]
         reason = (f"no gain: the model proposes none and no --gain was given; symilc synthesize proposes the constant "
                   f"L = {coefficients} (rho* = {design.rho:.3g} < 1): this writes it, then pass --gain gain.json")

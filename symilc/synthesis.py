@@ -38,6 +38,7 @@ from symilc import pointwise
 from symilc.condition import ConditionMatrices, parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain, fingerprint
+from symilc.lifted.budget import CERTIFICATE_MARGIN
 from symilc.norms import Z_2X2, matrix_norms, parse_norm
 from symilc.problem import as_floats, finite_float
 from symilc.progress import progress_bar
@@ -160,7 +161,9 @@ class SynthesisResult(Result):
     ``rho`` is rho* = max over the fine grid and every scenario of ||I - A L C_theta|| for the returned
     gain, evaluated with numpy (not the solver's objective, ``objective``). ``rho_t`` is its worst
     value over the scenarios at each of ``timepts``; ``rho_xd_t``/``rho_xd`` the same along x_d for
-    the nominal plant; ``rho0`` is ||I - Itilde L(0) g_x(x_d(0), 0)|| (worst parameter scenario).
+    the nominal plant; ``rho0`` is ||I - Itilde L(0) g_x(x_d(0), 0)|| (worst parameter scenario). ``meets``: the
+    gain meets (7), rho* at most 1 - ``margin`` (``Budget.certificate_margin``, as verify's rows ask: within it of 1
+    rounding decides, and for m > r the optimum is exactly 1).
     """
 
     gain: Gain | None
@@ -185,6 +188,12 @@ class SynthesisResult(Result):
     solve_seconds: float
     total_seconds: float
     info: dict = field(default_factory=dict)
+    margin: float = CERTIFICATE_MARGIN
+
+    @property
+    def meets(self) -> bool:
+        """Whether the program succeeded and rho* <= 1 - ``margin``: a gain that meets (7) on the fine grid."""
+        return bool(self.success and self.rho <= 1 - self.margin)
 
     def __repr__(self) -> str:
         return (f"SynthesisResult({self.structure}, norm {self.norm:g}, rho* = {self.rho:.4g}, rho_0 = {self.rho0:.4g}, "
@@ -538,7 +547,8 @@ def _box_vertices(box: np.ndarray) -> np.ndarray:
 def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices", domain=None,
                rho0_max: float | None = None, gain_bound: float | None = None, mask=None, grid=None,
                tol: float = 1e-7, method: str = "active-set", max_rounds: int = 60,
-               box: str = "interval", progress: bool | None = None) -> SynthesisResult:
+               box: str = "interval", progress: bool | None = None,
+               margin: float = CERTIFICATE_MARGIN) -> SynthesisResult:
     """The gain L minimizing rho* = max_{i, theta} ||I - A(t_i) L(t_i) C_theta(t_i)|| (condition (7)).
 
     Parameters
@@ -574,6 +584,9 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
         has no rule) or 'samples'.
     progress : bool, optional
         A bar on stderr (None: only when stderr is a terminal).
+    margin : float
+        How far below 1 rho* must be for the gain to meet (7) (``SynthesisResult.meets``; default
+        ``Budget.certificate_margin``, what verify's (7) row asks).
 
     Returns
     -------
@@ -655,7 +668,9 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     if success:
         message = (f"rho* = {rho:.6g} over {P} times x {S} scenarios ({scen_text}); {rounds} round(s), "
                    f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}; "
-                   + ("condition (7) holds (rho* < 1)" if rho < 1 else
+                   + ("condition (7) holds (rho* < 1)" if rho <= 1 - margin else
+                      f"rho* is 1 to within {margin:.2g}: rounding cannot tell it from 1 (for m > r it is exactly 1), "
+                      "so no gain of this structure is shown to meet condition (7)" if rho < 1 + margin else
                       "rho* >= 1: no gain of this structure meets condition (7) on these scenarios"))
     elif status != "optimal":
         message = f"the solver returned {status}: rho* = {rho:.6g} may be inaccurate (program optimum {s_opt:.6g})"
@@ -664,7 +679,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
                    f"program's optimum {s_opt:.6g} by {gap:.3g} > tol = {tol:g} (relative to max(1, rho))")
     else:
         message = "the solution violates rho0_max or gain_bound on the fine grid by more than tol"
-    return SynthesisResult(gain, rho, s_opt, status, success, message, rho_t=rho_t, rho_xd_t=rho_xd_t,
+    return SynthesisResult(gain, rho, s_opt, status, success, message, margin=margin, rho_t=rho_t, rho_xd_t=rho_xd_t,
                            rho_xd=float(rho_xd_t.max()), rho0=rho0, **common)
 
 

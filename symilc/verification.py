@@ -1336,7 +1336,7 @@ def verify(problem, gain=None, law=None, q_filter=None, delays=None, norm=2, per
     bar.update()
     if without_gain:
         bar.close()
-        return _proposal(problem, checks, results)
+        return _proposal(problem, checks, results, budget.certificate_margin)
     law_obj = _law(problem, gain, law, q_filter)
     paper = None
     if model_based:
@@ -1456,14 +1456,15 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     return Verdict(problem.name, checks, verdict, converges, results, scenarios, checked, budget, start_run, coverage)
 
 
-def _proposal(problem, checks, results) -> Verdict:
-    """No gain anywhere: the gain ``symilc.synthesize`` would propose (constant L, parameter vertices)."""
+def _proposal(problem, checks, results, margin: float) -> Verdict:
+    """No gain anywhere: the gain ``symilc.synthesize`` would propose (constant L, parameter vertices), its row passing
+    at most 1 - ``margin`` (``_below_one``)."""
     from symilc.synthesis import synthesize
 
-    design = synthesize(problem)
+    design = synthesize(problem, margin=margin)
     results["proposal"] = design
     if design.success:
-        row = Check("proposed gain", design.rho, "rho* < 1", _status(design.rho < 1),
+        row = Check("proposed gain", design.rho, "rho* < 1", _below_one(design.rho, margin),
                     f"symilc synthesize (constant L, nominal and vertex parameters) proposes L = "
                     f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {design.rho:.4g}, "
                     f"rho_0 = {design.rho0:.4g}; save it with `symilc synthesize MODEL -o gain.json` and verify "

@@ -495,3 +495,37 @@ def test_cli_failures(tmp_path, capsys):
     assert main(["synthesize", "wellposed_example", "--global", "--domain=-4:4,-4:4",
                  "--box", "samples"]) == 0
     assert "box by dense samples" in capsys.readouterr().out
+
+
+_PROJECTOR_MODEL = '''
+import casadi as ca
+import symilc
+
+
+def problem(w={w}):
+    """m = 2 > r = 1: I - B_L(t) g_x B is I minus a rank-one matrix, its eigenvalue 1 exact, so rho* = 1 exactly."""
+    plant = symilc.Plant(states=2, inputs=2, outputs=1, name="more inputs than outputs")
+    x, xt, t = plant.x, plant.x_tau, plant.t
+    plant.set_dynamics(f=ca.vertcat(-x[0] + 0.1 * xt[1], -x[1] + 0.1 * xt[0]), B=ca.DM.eye(2))
+    plant.set_output(g=x[0] + w * x[1])
+    return symilc.Problem(plant, reference=0.5 * ca.sin(t), horizon=1.0, sample_time=0.05,
+                          delay_bounds=(0.04, 0.08), delay=0.06, x0=[0.0, 0.0])
+'''
+
+
+@pytest.mark.parametrize("w", [1.0, 0.7])
+def test_an_optimum_of_exactly_one_meets_nothing_however_it_rounds(tmp_path, capsys, w):
+    """With more inputs than outputs (m > r) no gain reaches below 1: I - B_L G keeps the eigenvalue 1 of G's null
+    space, and the optimum B_L = G^T / (2 |G|^2) gives exactly 1, which numpy computes as 1 - eps for w = 1 and as
+    1.0 for w = 0.7. Neither meets (7) (rho* <= 1 - Budget.certificate_margin, what verify's row asks), so
+    ``symilc synthesize`` exits 1 and writes nothing in both, and the message says why."""
+    model = tmp_path / "projector.py"
+    model.write_text(_PROJECTOR_MODEL.format(w=w))
+    from symilc.problem import load_problem
+
+    result = symilc.synthesize(load_problem(str(model)))
+    assert result.success and abs(result.rho - 1) <= 4 * np.finfo(float).eps and not result.meets
+    assert "rounding cannot tell it from 1" in result.message
+    out = tmp_path / "gain.json"
+    assert main(["synthesize", str(model), "-o", str(out)]) == 1 and not out.exists()
+    assert "not below 1 - 3.5e-09" in capsys.readouterr().out
