@@ -290,9 +290,8 @@ def _spectral_figure(delays: np.ndarray, radii: np.ndarray, curves=()) -> bytes:
     """The rate over delay: the given pair, or the verdict's ``curves`` (the worst parameter point's first, solid;
     the nominal point's dashed)."""
     fig, (ax,) = _figure(height=2.4)
-    lines = [(np.asarray(c.delays), np.asarray(c.rates),
-              ("worst point" if c.role == "worst" else "nominal") + (f": {c.where}" if c.where else ""),
-              "o-" if c.role == "worst" else "s--") for c in curves] or [(delays, radii, "rate of the sampled map", "o-")]
+    lines = ([(np.asarray(c.delays), np.asarray(c.rates), c.label, c.line_style) for c in curves]
+             or [(delays, radii, "rate of the sampled map", "o-")])
     for d, r, label, style in lines:
         order = np.argsort(d)
         ax.plot(d[order], r[order], style, lw=1.2, ms=4, label=label)

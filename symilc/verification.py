@@ -194,6 +194,16 @@ class DelayCurve:
     decisions: tuple[str, ...]
 
     @property
+    def label(self) -> str:
+        """The curve's name in a figure's legend: "worst point" or "nominal", with the point in words."""
+        return ("worst point" if self.role == "worst" else "nominal") + (f": {self.where}" if self.where else "")
+
+    @property
+    def line_style(self) -> str:
+        """How a figure draws it: the worst point's solid with circles, the nominal one's dashed with squares."""
+        return "o-" if self.role == "worst" else "s--"
+
+    @property
     def largest(self) -> tuple[float, float]:
         """(delay, rate) of the largest rate on the curve (the first of equal ones)."""
         i = int(np.argmax(np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)))
@@ -374,7 +384,9 @@ class Verdict(Result):
                 f"{counts['unknown']} unknown; converges={self.converges}; {short(self.verdict, 60)!r})")
 
     def plot(self, ax=None):
-        """rho(t) of (7) against 1 and, on a second Axes, the sampled map's spectral radius per delay.
+        """rho(t) of (7) against 1 and, on a second Axes, the sampled map's rate over delay: the report's curves
+        (``delay_curves``: at the worst parameter point the verdict names, whose largest rate is the verdict's, and at
+        the nominal point when that differs).
 
         ``ax``: None (a new figure with both panels), one Axes (rho(t) only) or two. Returns the Figure.
         """
@@ -388,15 +400,9 @@ class Verdict(Result):
         a.set_ylabel(r"$\rho(t)$")
         a.legend(fontsize=8)
         a.set_title(short(self.verdict, 110), fontsize=8)
-        if len(axes) > 1:   # one curve per parameter scenario
-            curves = {}
-            for c in self.checks:
-                if c.kind == "sampled" and c.value is not None and c.delay is not None:
-                    curves.setdefault(tuple(c.params or ()), []).append((c.delay, c.value))
-            for params, points in curves.items():
-                points.sort()
-                label = "p = " + ", ".join(f"{v:g}" for v in params) if params else "spectral radius"
-                axes[1].plot(*zip(*points, strict=True), "o-", ms=3, label=label)
+        if len(axes) > 1:   # the report's curves: the rate over delay at the worst point, and the nominal one
+            for curve in self.results.get("delay_curves") or ():
+                axes[1].plot(curve.delays, curve.rates, curve.line_style, ms=3, label=curve.label)
             axes[1].axhline(1.0, color="k", lw=0.8, ls=":", label="1")
             axes[1].set_xlabel(r"true delay $\tau$ [s]")
             axes[1].set_ylabel("sampled-map radius")

@@ -44,6 +44,17 @@ def test_the_curve_the_report_draws_is_the_worst_points_and_its_largest_is_the_v
     assert growth == pytest.approx(rate, rel=0.1)
 
 
+def test_the_verdicts_own_figure_draws_the_reports_curves(verdict):
+    """Verdict.plot's rate-over-delay panel is the report's figure: the worst point's curve (its largest the
+    verdict's rate, 1.397 at b = 2.5) and the nominal one, labelled alike, not one line per row of the table."""
+    fig = verdict.plot()
+    lines = [line for line in fig.axes[1].get_lines() if line.get_label() != "1"]
+    assert [line.get_label() for line in lines] == ["worst point: b = 2.5", "nominal: b = 1"]
+    worst = lines[0]
+    assert max(worst.get_ydata()) == verdict.coverage.worst[2]
+    assert list(worst.get_xdata()) == [0.02, 0.04, 0.06]
+
+
 def test_the_learning_runs_add_the_verdicts_worst_scenario(problem, verdict):
     delays, params = pipeline.learning_scenarios(problem, verdict)
     assert delays == [0.02, 0.04, 0.06, 0.02]
