@@ -286,6 +286,18 @@ def _rho_figure(curves) -> bytes:
     return _svg(fig)
 
 
+def _frozen_reading(verdict, r0: float) -> str:
+    """What the frozen-time figure says about (7), as verify's (7) row says it (r(0) is (7) on the sample grid;
+    within ``Budget.certificate_margin`` of 1 the row is undecided); without a verdict, from r(0)."""
+    seven = next((c for c in getattr(verdict, "checks", ()) if c.kind == "(7)" and c.value is not None), None)
+    status = seven.status if seven is not None else ("fail" if r0 >= 1 else "pass")
+    if status == "fail":
+        return "Since $r(0) >= 1$, (7) itself fails and no low-pass $Q$ can help."
+    if status == "unknown" and seven is not None and abs(r0 - 1) <= verdict.budget.certificate_margin:
+        return "$r(0)$ is 1 to within rounding: (7) is undecided, and no low-pass $Q$ lowers $r(0)$."
+    return "Above 1 the anticipatory law amplifies those frequencies unless a low-pass $Q$ removes them."
+
+
 def _spectral_figure(delays: np.ndarray, radii: np.ndarray, curves=()) -> bytes:
     """The rate over delay: the given pair, or the verdict's ``curves`` (the worst parameter point's first, solid;
     the nominal point's dashed)."""
@@ -684,9 +696,7 @@ def _figures_section(ctx: _Context) -> dict:
         figures.append({"file": "frozen.svg", "caption": "Frozen-time factor $r(omega) = sup_t norm(I - B_L (t) "
                         "sum_j g_x B(t + tau_j) e^(i omega tau_j))$ against 1 ($r(0)$ is the sup of (7)); "
                         f"{where}, peak {_num(np.max(r))} at $omega = {_math_value(omegas[int(np.argmax(r))])}$ "
-                        "rad/s. " + ("Since $r(0) >= 1$, (7) itself fails and no low-pass $Q$ can help."
-                                     if r[0] >= 1 else "Above 1 the anticipatory law amplifies those frequencies "
-                                     "unless a low-pass $Q$ removes them.")})
+                        "rad/s. " + _frozen_reading(ctx.verdict, float(r[0]))})
     runs = ctx.trials
     if runs:
         ctx.files["errors.svg"] = _error_figure(runs)

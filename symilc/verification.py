@@ -299,7 +299,8 @@ class Verdict(Result):
 
     @property
     def paper_conditions(self) -> dict:
-        """pass | fail of the paper's theorem's hypotheses (Assumptions 1-4 and (7)), with the failing rows."""
+        """pass | fail | unknown of the paper's theorem's hypotheses (Assumptions 1-4 and (7)), with the rows that
+        fail and those undecided (``_paper_conditions``)."""
         return _paper_conditions(self.checks)
 
     def exit_code_for(self, strict: bool = False) -> int:
@@ -358,7 +359,7 @@ class Verdict(Result):
         lines.insert(1, "  ".join("-" * w for w in widths))
         evidence = [f"  {c.name}: {c.evidence}" for c in self.checks]
         paper = self.paper_conditions
-        cond = "pass" if paper["status"] == "pass" else "fail (" + ", ".join(paper["failing"]) + ")"
+        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper)})"
         return "\n".join([f"symilc verify: {self.problem}", *lines, "", "evidence:", *evidence, "",
                           f"checked: {self.checked}", f"paper's conditions (Assumptions 1-4, (7)): {cond}",
                           f"verdict: {self.verdict}"])
@@ -411,9 +412,18 @@ class Verdict(Result):
 
 
 def _paper_conditions(checks) -> dict:
+    """The paper's rows summed up: "fail" when one fails, "pass" when every one passes, else "unknown" (a row
+    undecided, such as (7) within the margin of 1); ``failing`` and ``undecided`` name them."""
     rows = [c for c in checks if c.kind in PAPER_KINDS]
-    failing = [c.name for c in rows if c.status != "pass"]
-    return {"status": "pass" if rows and not failing else "fail", "failing": failing}
+    failing = [c.name for c in rows if c.status == "fail"]
+    undecided = [c.name for c in rows if c.status not in ("pass", "fail")]
+    status = "fail" if failing else ("pass" if rows and not undecided else "unknown")
+    return {"status": status, "failing": failing, "undecided": undecided}
+
+
+def _paper_names(paper: dict) -> str:
+    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided."""
+    return ", ".join(paper["failing"] + [f"{name} undecided" for name in paper["undecided"]])
 
 
 def _status(ok: bool | None) -> str:
@@ -1533,7 +1543,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
            f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
     paper = _paper_conditions(checks)
     cond = ("the paper's conditions hold" if paper["status"] == "pass" else
-            "paper's conditions not met: " + ", ".join(paper["failing"]))
+            "paper's conditions not met: " + _paper_names(paper))
     decided = [c for c in rows if c.value is not None]
 
     def map_of(c):

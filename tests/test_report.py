@@ -461,3 +461,18 @@ def test_names_the_fonts_cannot_show_are_refused_before_any_work(linear, tmp_pat
     with pytest.raises(symilc.SymilcValueError, match="model name: .* cannot show: '水' \\(U\\+6C34\\)"):
         report.report_model(cjk, tmp_path / "r.pdf")
     assert not (tmp_path / "r.pdf").exists()
+
+
+def test_the_frozen_time_caption_reads_condition_seven_as_the_verdicts_row_does():
+    """The caption says (7) fails only where verify's (7) row fails; where that row is undecided on a value 1 to
+    within the certificate margin, it says so; without a verdict it reads r(0) itself."""
+    from symilc.report import _frozen_reading
+    from symilc.verification import Check, Verdict
+
+    def verdict(status, value):
+        return Verdict("toy", [Check("(7) sup rho(t)", value, "< 1", status, "", kind="(7)")], "", None)
+
+    assert "(7) itself fails" in _frozen_reading(verdict("fail", 1.2), 1.2)
+    assert "(7) is undecided" in _frozen_reading(verdict("unknown", 1.0), 1.0 - 1e-15)
+    assert "amplifies" in _frozen_reading(verdict("unknown", 0.9), 0.9)   # undecided by the bound between grid points
+    assert "(7) itself fails" in _frozen_reading(None, 1.2) and "amplifies" in _frozen_reading(None, 0.5)

@@ -77,7 +77,8 @@ def test_wellposed_with_a_gain_meeting_7(wellposed_verdict):
                                                "norm": None, "weight": 0.0, "first": True,
                                                "margin": symilc.Budget().certificate_margin}
     assert sc[0]["limit"] is None and d["budget"]["kmax"] == 2000
-    assert d["paper_conditions"] == {"status": "fail", "failing": ["A2 b_f"]}     # -2 x: a linear drift, no global bound
+    # -2 x: a linear drift, no global bound
+    assert d["paper_conditions"] == {"status": "fail", "failing": ["A2 b_f"], "undecided": []}
     assert v.exit_code_for(strict=True) == 1
 
 
@@ -544,3 +545,18 @@ def test_a_row_below_one_decides_only_outside_the_margin(value, status):
     from symilc.verification import _below_one
 
     assert _below_one(value, symilc.Budget().certificate_margin) == status
+
+
+def test_the_papers_conditions_with_an_undecided_row_are_unknown_not_failed():
+    """No paper row fails, (7) is undecided: the summary is "unknown" (naming it as undecided), not "fail"; a failing
+    row makes it "fail" whatever else is undecided; --strict needs "pass" either way."""
+    from symilc.verification import Check, Verdict, _paper_conditions
+
+    rows = [Check("A1 desired trajectory", 0.0, "= 0", "pass", "", kind="A1"),
+            Check("(7) sup rho(t)", 1.0, "< 1", "unknown", "", kind="(7)")]
+    assert _paper_conditions(rows) == {"status": "unknown", "failing": [], "undecided": ["(7) sup rho(t)"]}
+    verdict = Verdict("toy", rows, "converges", True)
+    assert "paper's conditions (Assumptions 1-4, (7)): unknown ((7) sup rho(t) undecided)" in verdict.table()
+    assert verdict.exit_code_for(strict=True) == 1 and verdict.exit_code_for() == 0
+    rows.append(Check("A2 b_f", 5.0, "finite", "fail", "", kind="A2"))
+    assert _paper_conditions(rows) == {"status": "fail", "failing": ["A2 b_f"], "undecided": ["(7) sup rho(t)"]}
