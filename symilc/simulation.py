@@ -1932,9 +1932,10 @@ class TrialSimulator:
             if c.chosen and m <= c.policy.max_substeps:
                 for k, result in zip(group, again(self._at(m), group), strict=True):
                     out[k] = result
-            else:
+            else:   # the message advises the steps the estimate asks for, not the re-run's rung above them
                 for k in group:
-                    out[k] = self._inaccurate(results[k], accumulated[k], m)
+                    need = rerun_substeps(c.substeps, results[k].error_estimate, c.policy, None)
+                    out[k] = self._inaccurate(results[k], accumulated[k], need)
         return out
 
     def _inaccurate(self, result: SimulationResult, accumulated: np.ndarray, need: int) -> SimulationResult:

@@ -499,16 +499,17 @@ def error_time(calibration: TrialCalibration, accumulated: np.ndarray, times: np
     return float(times[above[0]]) if above.size else None
 
 
-def rerun_substeps(substeps: int, error: float, policy: StepPolicy, rung: float = 2 ** 0.5) -> int:
+def rerun_substeps(substeps: int, error: float, policy: StepPolicy, rung: float | None = 2 ** 0.5) -> int:
     """The RK4 steps per sample for a trial whose estimated error at ``substeps`` is ``error``: RK4's error
     falls like h^4, so m (error / (tolerance / MARGIN))^(1/4), rounded up to m rung^k (few distinct builds to
-    compile; the step choice's fine rungs, ``RERUN_RUNG`` for a re-run) or to max_substeps; more than
-    ``policy.max_substeps`` when the budget cannot meet it (an error not finite: twice max_substeps)."""
+    compile; the step choice's fine rungs, ``RERUN_RUNG`` for a re-run; None: to the next integer, the number a
+    message advises) or to max_substeps; more than ``policy.max_substeps`` when the budget cannot meet it (an
+    error not finite: twice max_substeps)."""
     if not math.isfinite(error):
         return 2 * policy.max_substeps
     need = substeps * max(1.0, error / (policy.tolerance / MARGIN)) ** 0.25
-    if need > policy.max_substeps:
-        return math.ceil(need)
+    if need > policy.max_substeps or rung is None:
+        return math.ceil(need - 1e-9)
     k = max(1, math.ceil(math.log(need / substeps) / math.log(rung) - 1e-9))
     return min(policy.max_substeps, math.ceil(substeps * rung ** k - 1e-9))
 

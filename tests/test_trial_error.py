@@ -3,6 +3,8 @@ the probe) against independent references: the closed form of a mode, tight scip
 of steps."""
 
 import importlib.util
+import math
+import re
 from pathlib import Path
 
 import casadi as ca
@@ -186,6 +188,10 @@ def test_given_substeps_are_not_overridden():
     result = symilc.simulate(problem, None, substeps=6)
     assert result.success and result.inaccurate and not result.steps.chosen and result.error_estimate > 1e-8
     assert result.message.startswith("trial completed") and "(given)" in result.message and "substeps=" in result.message
+    # the advice is the h^4 rule's own number of steps, not the re-run rung (m 2^k) above it
+    advised = int(re.search(r"substeps=(\d+)", result.message).group(1))
+    goal = symilc.StepPolicy().tolerance / stepping.MARGIN
+    assert advised == math.ceil(6 * (result.error_estimate / goal) ** 0.25)
 
 
 def test_the_vm_and_the_compiled_trial_give_one_estimate(wellposed, tmp_path, monkeypatch):
