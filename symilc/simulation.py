@@ -1740,10 +1740,11 @@ def _rerun_choice(problem, choice: StepChoice, substeps: int) -> StepChoice:
     choices = _known(problem).choices
     if key not in choices:
         speed = choice.radius + choice.delayed_radius
+        probe = choice.probe or choice   # a re-run of a re-run names the probe's choice once, not nested
         message = (f"RK4, {substeps} steps per sample (re-run: the trial's own error estimate at {choice.substeps} "
-                   f"steps exceeded the tolerance {choice.policy.tolerance:g}; along the probe: {choice.message})")
+                   f"steps exceeded the tolerance {choice.policy.tolerance:g}; along the probe: {probe.message})")
         choices[key] = dataclasses.replace(choice, substeps=substeps, stability=problem.sample_time / substeps * speed,
-                                           message=message, calibration=choice.calibration.at(substeps))
+                                           message=message, calibration=choice.calibration.at(substeps), probe=probe)
     return choices[key]
 
 

@@ -183,6 +183,8 @@ class StepChoice:
     graded : the implicit step's graded levels after every cut (``implicit.graded_levels``; 0 for RK4)
     calibration : what turns a trial's accumulated estimate into its error estimate (``TrialCalibration``);
         None where the trial has no estimate (the implicit step, the exact flow, discrete time)
+    probe : for the choice of a re-run (``simulation``'s trials re-run at more steps), the probe's choice it
+        started from; None for the probe's own
     """
 
     substeps: int
@@ -199,6 +201,7 @@ class StepChoice:
     method: str = "rk4"
     graded: int = 0
     calibration: TrialCalibration | None = None
+    probe: StepChoice | None = None
 
     @property
     def estimated(self) -> bool:

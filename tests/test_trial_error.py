@@ -251,3 +251,14 @@ def test_a_rerun_meets_its_estimate_on_few_rungs():
     fine = {stepping.rerun_substeps(5, e, policy) for e in np.geomspace(policy.tolerance * 1.001, goal * 25.6 ** 4, 400)}
     assert len(fine) == 10
     assert stepping.rerun_substeps(5, goal * 30 ** 4, policy, stepping.RERUN_RUNG) > policy.max_substeps
+
+
+def test_a_rerun_of_a_rerun_names_the_probes_choice_once(wellposed):
+    """A trial re-run at 10 steps whose estimate still misses the tolerance is re-run again; its recorded choice
+    says where it came from (10 steps) and the probe's choice, not the first re-run's message inside its own."""
+    choice = symilc.step_choice(wellposed)
+    first = simulation._rerun_choice(wellposed, choice, 2 * choice.substeps)
+    second = simulation._rerun_choice(wellposed, first, 4 * choice.substeps)
+    assert first.probe is choice and second.probe is choice
+    assert second.message.count("re-run:") == 1 and f"estimate at {first.substeps} steps" in second.message
+    assert second.message.endswith(f"along the probe: {choice.message})")
