@@ -57,6 +57,7 @@ from symilc.lifted import (
     Decision,
     SampledMap,
     as_budget,
+    beyond_margin,
     clears_margin,
     first_contractive_power,
     format_rate,
@@ -435,7 +436,7 @@ def _below_one(value: float, margin: float) -> str:
     within ``margin`` of 1 unknown: rounding cannot tell such a value from 1 on either side (for n > m the factor of
     (6) has an exact eigenvalue 1, its norm computed as 1 - eps or 1 + eps by the same plant on two machines), as a
     sampled map's rate within the margin of 1 neither converges nor diverges (``symilc.lifted.decision``)."""
-    return "pass" if value <= 1 - margin else ("fail" if value >= 1 + margin else "unknown")
+    return "pass" if clears_margin(value, margin) else ("fail" if beyond_margin(value, margin) else "unknown")
 
 
 def _near_one(value: float, margin: float) -> str:

@@ -22,6 +22,7 @@ from symilc.lifted.decision import (
     MapVerdict,
     NeutralFact,
     RadiusFact,
+    beyond_margin,
     clears_margin,
     decide,
     format_rate,
@@ -73,8 +74,8 @@ from symilc.lifted.operator import (
 __all__ = [
     "METHODS", "Budget", "Certificate", "Decision", "LiftedAnalysis", "MapFacts", "MapVerdict", "NeutralFact",
     "NeutralModes", "PowerEstimate", "RadiusFact", "SampledMap", "Search", "affine_limit", "analyze", "arpack_radius",
-    "as_budget", "block_structure", "causal_eigenvalues", "clears_margin", "compose_trial_map", "conditioned_radius",
-    "contractive_power_of_two", "decide", "format_rate", "goal_text",
+    "as_budget", "beyond_margin", "block_structure", "causal_eigenvalues", "clears_margin", "compose_trial_map",
+    "conditioned_radius", "contractive_power_of_two", "decide", "format_rate", "goal_text",
     "first_contractive_power", "gelfand_estimate", "irrelevant_coordinates", "largest_radius", "law_jacobians",
     "neutral_modes", "norm2", "on_one_blas_thread", "one_blas_thread", "operator_first_contractive_power", "operator_norm",
     "operator_radius", "operator_sampled_map",

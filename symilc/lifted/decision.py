@@ -78,6 +78,12 @@ def clears_margin(bound: float, margin: float) -> bool:
     return bound < 1.0 and bound <= 1.0 - margin
 
 
+def beyond_margin(value: float, margin: float) -> bool:
+    """Whether a rate is above 1 by more than ``margin`` (``Budget.certificate_margin``): only then does it show
+    growth; within the margin of 1 rounding cannot tell it from 1."""
+    return value >= 1.0 + margin
+
+
 def goal_text(margin: float, k) -> str:
     """The bound a certificate at power ``k`` clears: "1" (no margin), "1 - m" (k = 1) or "(1 - m)^k"."""
     if not margin:
@@ -292,14 +298,14 @@ def decide(facts: MapFacts) -> MapVerdict:
         if neutral.rest_certificate is not None:
             return MapVerdict(Decision.FIXED_POINT_FAMILY, rest.value, f"{head}; the other eigenvalues: "
                               f"{rest.describe()}, certified by {neutral.rest_certificate.describe('R')}", facts)
-        if rest is not None and rest.trusted and rest.value >= 1.0 + margin:
+        if rest is not None and rest.trusted and beyond_margin(rest.value, margin):
             return MapVerdict(Decision.DIVERGES, rest.value, f"{head}; but the other eigenvalues: {rest.describe()} "
                               ">= 1", facts)
         return MapVerdict(Decision.UNKNOWN, rest.value if rest is not None else radius.value,
                           f"{head}; the other eigenvalues are not certified"
                           + (f" ({rest.describe()}{within if abs(rest.value - 1.0) < margin else ''})"
                              if rest is not None else ""), facts)
-    if radius.trusted and radius.value >= 1.0 + margin:
+    if radius.trusted and beyond_margin(radius.value, margin):
         return MapVerdict(Decision.DIVERGES, radius.value, f"{radius.describe()} >= 1", facts)
     near = within + ", and no eigenvalue 1 was split off" if abs(radius.value - 1.0) < margin else ""
     return MapVerdict(Decision.UNKNOWN, radius.value, f"{radius.describe()}, no certificate{near}", facts)
