@@ -23,6 +23,7 @@ from symilc.desired import DesiredTrajectory, desired_trajectory
 from symilc.errors import SymilcValueError
 from symilc.gain import typed_gain
 from symilc.lifted.budget import CERTIFICATE_MARGIN
+from symilc.lifted.decision import clears_margin
 from symilc.norms import left_inverse, matrix_norms, parse_norm
 from symilc.results import single_axes
 
@@ -159,7 +160,7 @@ class ConditionResult:
     satisfied: bool = field(init=False)
 
     def __post_init__(self):
-        self.satisfied = bool(self.bound <= 1.0 - self.margin)
+        self.satisfied = clears_margin(self.bound, self.margin)
 
     def plot(self, ax=None):
         """rho(t) of every scenario and the line rho = 1 on ``ax`` or a new Axes; returns the Figure."""

@@ -39,6 +39,7 @@ from symilc.condition import ConditionMatrices, parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain, fingerprint
 from symilc.lifted.budget import CERTIFICATE_MARGIN
+from symilc.lifted.decision import clears_margin
 from symilc.norms import Z_2X2, matrix_norms, parse_norm
 from symilc.problem import as_floats, finite_float
 from symilc.progress import progress_bar
@@ -193,7 +194,7 @@ class SynthesisResult(Result):
     @property
     def meets(self) -> bool:
         """Whether the program succeeded and rho* <= 1 - ``margin``: a gain that meets (7) on the fine grid."""
-        return bool(self.success and self.rho <= 1 - self.margin)
+        return bool(self.success and clears_margin(self.rho, self.margin))
 
     def __repr__(self) -> str:
         return (f"SynthesisResult({self.structure}, norm {self.norm:g}, rho* = {self.rho:.4g}, rho_0 = {self.rho0:.4g}, "
