@@ -129,10 +129,6 @@ def _packed_body(body: str) -> str | None:
             lines.append(f"  {s.name}={s.text};" if s.name else f"  {s.text}")
         done[i] = True
 
-    def write_needs(i: int) -> None:
-        for j in sorted(needs(i)[1:]):   # CasADi's order is an order of dependence
-            write(j)
-
     for i, s in enumerate(statements):
         if done[i]:
             continue
@@ -143,8 +139,10 @@ def _packed_body(body: str) -> str | None:
         for j in later[bisect.bisect_right(later, i):]:
             if len(pack) == WIDTH or j - i > WINDOW:
                 break
-            if not done[j] and needs(j) is not None:
-                write_needs(j)
+            order = None if done[j] else needs(j)
+            if order is not None:
+                for k in sorted(order[1:]):   # CasADi's order is an order of dependence
+                    write(k)
                 pack.append(j)
         if len(pack) == 1:
             write(i)
