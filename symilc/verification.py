@@ -68,6 +68,7 @@ from symilc.lifted import (
     restricted_operator,
     sampled_map,
     uses_operator,
+    within_margin,
 )
 from symilc.norms import parse_norm
 from symilc.parameter_sample import CheapSample, parameter_sample
@@ -441,7 +442,7 @@ def _below_one(value: float, margin: float) -> str:
 
 def _near_one(value: float, margin: float) -> str:
     """The evidence's note on a value ``_below_one`` leaves unknown for its nearness to 1 (else "")."""
-    return f"; within {margin:.2g} of 1: rounding cannot tell it from 1" if abs(value - 1) < margin else ""
+    return f"; within {margin:.2g} of 1: rounding cannot tell it from 1" if within_margin(value, margin) else ""
 
 
 MODEL_LAW_NAMES = ("noilc", "newton", "gradient")

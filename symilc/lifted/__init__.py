@@ -28,6 +28,7 @@ from symilc.lifted.decision import (
     format_rate,
     goal_text,
     largest_radius,
+    within_margin,
 )
 from symilc.lifted.dense import (
     LiftedAnalysis,
@@ -80,7 +81,7 @@ __all__ = [
     "neutral_modes", "norm2", "on_one_blas_thread", "one_blas_thread", "operator_first_contractive_power", "operator_norm",
     "operator_radius", "operator_sampled_map",
     "power_estimate", "restricted_operator", "sampled_map", "time_weight", "time_weights", "trial_map_operator",
-    "uses_operator", "weighted", "weighted_contractive_power",
+    "uses_operator", "weighted", "weighted_contractive_power", "within_margin",
 ]
 
 # the module globals these names were before the Budget: read-only aliases of its defaults

@@ -84,6 +84,12 @@ def beyond_margin(value: float, margin: float) -> bool:
     return value >= 1.0 + margin
 
 
+def within_margin(value: float, margin: float) -> bool:
+    """Whether ``value`` is within ``margin`` of 1, where rounding cannot tell it from 1: neither ``clears_margin``
+    nor ``beyond_margin``."""
+    return abs(value - 1.0) < margin
+
+
 def goal_text(margin: float, k) -> str:
     """The bound a certificate at power ``k`` clears: "1" (no margin), "1 - m" (k = 1) or "(1 - m)^k"."""
     if not margin:
@@ -278,7 +284,7 @@ def decide(facts: MapFacts) -> MapVerdict:
         if clears_margin(bound, margin):
             return MapVerdict(Decision.CONVERGES, bound, f"worst-case bound sup ||I - J K||_Qe = {format_rate(bound)} "
                               f"< {goal_text(margin, 1)}", facts)
-        near = within if abs(bound - 1.0) < margin else ""
+        near = within if within_margin(bound, margin) else ""
         return MapVerdict(Decision.UNKNOWN, bound, f"worst-case bound sup ||I - J K||_Qe = {format_rate(bound)} "
                           f"{'>= 1' if bound >= 1 else '> ' + goal_text(margin, 1)}{near}: a sufficient bound, not a "
                           "sign of divergence", facts)
@@ -303,9 +309,9 @@ def decide(facts: MapFacts) -> MapVerdict:
                               ">= 1", facts)
         return MapVerdict(Decision.UNKNOWN, rest.value if rest is not None else radius.value,
                           f"{head}; the other eigenvalues are not certified"
-                          + (f" ({rest.describe()}{within if abs(rest.value - 1.0) < margin else ''})"
+                          + (f" ({rest.describe()}{within if within_margin(rest.value, margin) else ''})"
                              if rest is not None else ""), facts)
     if radius.trusted and beyond_margin(radius.value, margin):
         return MapVerdict(Decision.DIVERGES, radius.value, f"{radius.describe()} >= 1", facts)
-    near = within + ", and no eigenvalue 1 was split off" if abs(radius.value - 1.0) < margin else ""
+    near = within + ", and no eigenvalue 1 was split off" if within_margin(radius.value, margin) else ""
     return MapVerdict(Decision.UNKNOWN, radius.value, f"{radius.describe()}, no certificate{near}", facts)
