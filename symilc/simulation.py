@@ -149,9 +149,9 @@ _OLD_HOLDS = {"linear": "foh"}   # the old name of "foh" for u, deprecated (remo
 BUILDS = ("auto", "fixed", "sweep")
 _VERSION = "symilc-trial-15"   # part of every cache key: change it when the generated trial changes
 # the files whose text writes a trial's library: their digest is part of every cache key too (``_generator``)
-_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "packed_calls.py", "templates/fixed_trial.c",
-                    "templates/vector_math.h",
-                    "templates/scalar_math.h", "templates/simd_lanes.hpp")
+_GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "packed_calls.py",
+                    "templates/fixed_trial.c", "templates/vector_math.h", "templates/scalar_math.h",
+                    "templates/simd_lanes.hpp")
 # the fixed build and its SIMD lanes: no fused multiply-adds, so a lane and the C build round alike
 # -fno-semantic-interposition: CasADi's helpers (casadi_fabs, casadi_fmax, casadi_sq) are global functions, which
 # -fPIC alone never inlines
