@@ -22,7 +22,7 @@ from symilc import pointwise
 from symilc.desired import DesiredTrajectory, desired_trajectory
 from symilc.errors import SymilcValueError
 from symilc.gain import typed_gain
-from symilc.lifted.budget import CERTIFICATE_MARGIN
+from symilc.lifted.budget import CERTIFICATE_MARGIN, checked_margin
 from symilc.lifted.decision import clears_margin
 from symilc.norms import left_inverse, matrix_norms, parse_norm
 from symilc.results import single_axes
@@ -262,6 +262,7 @@ def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, sc
     """rho(t) of (7) on a fine grid, worst case over the parameter scenarios; sup, argmax and bound; ``satisfied``
     where the bound is at most 1 - ``margin`` (``Budget.certificate_margin``: within it of 1, rounding decides)."""
     norm = parse_norm(norm)
+    margin = checked_margin(margin)
     gain = typed_gain(gain, problem)
     timepts = fine_timepts(problem, per_sample) if timepts is None else np.asarray(timepts, dtype=float).reshape(-1)
     data = ConditionMatrices(problem, timepts, scenarios, desired, delay_bounds)
@@ -278,7 +279,7 @@ def condition(problem, gain=None, timepts=None, norm=2, per_sample: int = 10, sc
     else:
         bound = float(rho[0])
     return ConditionResult(timepts, rho, deriv, by_scenario, data.scenarios, data.delay_bounds, norm, float(rho[i]),
-                           float(timepts[i]), data.scenarios[worst[i]], bound, float(margin))
+                           float(timepts[i]), data.scenarios[worst[i]], bound, margin)
 
 
 @dataclass

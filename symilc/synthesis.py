@@ -38,8 +38,8 @@ from symilc import pointwise
 from symilc.condition import ConditionMatrices, parameter_scenarios
 from symilc.errors import SymilcTypeError, SymilcValueError, check_choice
 from symilc.gain import Gain, fingerprint
-from symilc.lifted.budget import CERTIFICATE_MARGIN
-from symilc.lifted.decision import clears_margin
+from symilc.lifted.budget import CERTIFICATE_MARGIN, checked_margin
+from symilc.lifted.decision import beyond_margin, clears_margin
 from symilc.norms import Z_2X2, matrix_norms, parse_norm
 from symilc.problem import as_floats, finite_float
 from symilc.progress import progress_bar
@@ -608,6 +608,7 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     free = _check_mask(mask, n, r)
     timepts = _check_grid(grid, problem.horizon, problem.timepts)
     tol = _positive(tol, "tol", "give a tolerance > 0 on rho, relative to max(1, rho) (e.g. 1e-7)")
+    margin = checked_margin(margin)
     check_choice(method, METHODS, "method")
     if isinstance(max_rounds, bool) or not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
         raise SymilcValueError("max_rounds", f"is {max_rounds!r}", "give a positive integer")
@@ -669,10 +670,10 @@ def synthesize(problem, structure: str = "constant", norm=2, scenarios="vertices
     if success:
         message = (f"rho* = {rho:.6g} over {P} times x {S} scenarios ({scen_text}); {rounds} round(s), "
                    f"{active_times.size} active times; rho along x_d = {rho_xd_t.max():.6g}, rho_0 = {rho0:.4g}; "
-                   + ("condition (7) holds (rho* < 1)" if rho <= 1 - margin else
+                   + ("condition (7) holds (rho* < 1)" if clears_margin(rho, margin) else
                       f"rho* is 1 to within {margin:.2g}: rounding cannot tell it from 1 (for m > r it is exactly 1), "
-                      "so no gain of this structure is shown to meet condition (7)" if rho < 1 + margin else
-                      "rho* >= 1: no gain of this structure meets condition (7) on these scenarios"))
+                      "so no gain of this structure is shown to meet condition (7)" if not beyond_margin(rho, margin)
+                      else "rho* >= 1: no gain of this structure meets condition (7) on these scenarios"))
     elif status != "optimal":
         message = f"the solver returned {status}: rho* = {rho:.6g} may be inaccurate (program optimum {s_opt:.6g})"
     elif not converged:

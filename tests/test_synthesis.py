@@ -529,3 +529,15 @@ def test_an_optimum_of_exactly_one_meets_nothing_however_it_rounds(tmp_path, cap
     out = tmp_path / "gain.json"
     assert main(["synthesize", str(model), "-o", str(out)]) == 1 and not out.exists()
     assert "not below 1 - 3.5e-09" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bad", ["x", -1.0, 1.0, float("nan")])
+def test_a_bad_margin_names_the_field_and_the_fix(bad):
+    """synthesize's and condition's margin: a number in [0, 1), else an error naming "margin" and the default."""
+    from symilc.condition import condition
+    from symilc.errors import SymilcError
+
+    problem = symilc.load_problem("linear_delay")
+    for call in (lambda: symilc.synthesize(problem, margin=bad, progress=False), lambda: condition(problem, margin=bad)):
+        with pytest.raises(SymilcError, match=r"margin: .*give a number in \[0, 1\)"):
+            call()

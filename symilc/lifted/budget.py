@@ -11,7 +11,7 @@ import math
 import warnings
 from dataclasses import dataclass, fields, replace
 
-from symilc.errors import SymilcValueError
+from symilc.errors import SymilcTypeError, SymilcValueError
 
 ZERO_ALLOWED = ("dense_seeds",)   # 0: the map search takes no seeds from the dense parameter sample
 #: The relative step of the central differences that form a map's trial Jacobian (``symilc.simulate_jacobian``'s
@@ -202,6 +202,19 @@ class Budget:
 
     def to_dict(self) -> dict:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+
+
+def checked_margin(value, field: str = "margin") -> float:
+    """``value`` as a margin below 1 a "< 1" must clear (``Budget.certificate_margin``'s kind): a float in [0, 1),
+    else an error naming ``field``."""
+    fix = f"give a number in [0, 1), e.g. the default {CERTIFICATE_MARGIN:.2g} (Budget.certificate_margin)"
+    try:
+        margin = float(value)
+    except (TypeError, ValueError) as exc:
+        raise SymilcTypeError(field, f"is {value!r}", fix) from exc
+    if not 0.0 <= margin < 1.0:
+        raise SymilcValueError(field, f"is {margin!r}", fix)
+    return margin
 
 
 def as_budget(value) -> Budget:
