@@ -888,12 +888,16 @@ def _output_parts(problem, table_v: bool) -> tuple[ca.Function, ca.Function, int
     return output, v_term, Vs.numel()
 
 
-def _flow_matrices(A: ca.SX, dT: float, squarings: int, degree: int = 12) -> tuple[ca.SX, ca.SX, ca.SX]:
+def _flow_matrices(A: ca.MX, dT: float, squarings: int, degree: int = 12) -> tuple[ca.MX, ca.MX, ca.MX]:
     """Phi = e^{A dT}, Gamma_0 = int_0^dT e^{A s} ds and Gamma_1 = int_0^dT e^{A (dT - s)} s ds by scaling
     and squaring: the Taylor series of all three at h = dT / 2^squarings (to ``degree``), then doubled:
-    Phi(2h) = Phi^2, Gamma_0(2h) = (I + Phi) Gamma_0, Gamma_1(2h) = (I + Phi) Gamma_1 + h Gamma_0."""
+    Phi(2h) = Phi^2, Gamma_0(2h) = (I + Phi) Gamma_0, Gamma_1(2h) = (I + Phi) Gamma_1 + h Gamma_0.
+
+    On MX, so that every product is one matrix product in the generated C (a loop), not n^3 scalar lines: the
+    degree + 3 squarings products (48 for the 6-state double-mass servo, 12 squarings) written out as scalars are
+    most of the build's C and of its compile time, in the C build, its lanes and the derivatives build alike."""
     n = A.shape[0]
-    eye = ca.SX.eye(n)
+    eye = ca.MX.eye(n)
     h = dT / 2.0**squarings
     M = A * h
     term, phi, g0, g1 = eye, eye, h * eye, h * h / 2 * eye
@@ -935,8 +939,10 @@ def _exact_parts(problem) -> _FixedParts:
     norm = max(float(np.abs(np.array(ca.Function("A", [P], [A])(corner))).sum(axis=0).max())
                for corner in _parameter_corners(plant)) * dT
     squarings = max(0, math.ceil(math.log2(8 * norm))) if norm > 0 else 0
-    prepare = ca.Function("symilc_prepare", [P, ca.SX.sym("decay")],
-                          [ca.densify(ca.vertcat(*[ca.vec(a) for a in _flow_matrices(A, dT, squarings)]))])
+    P_m = ca.MX.sym("p", n_p)
+    A_m = ca.Function("symilc_flow_a", [P], [A])(P_m)   # A(p): a few scalar lines; the matrix exponential on MX
+    prepare = ca.Function("symilc_prepare", [P_m, ca.MX.sym("decay")],
+                          [ca.densify(ca.vertcat(*[ca.vec(a) for a in _flow_matrices(A_m, dT, squarings)]))])
     x0 = ca.SX.sym("x0", n)
     history = ca.Function("symilc_history", [x0, P], [ca.densify(ca.vertcat(x0, ca.SX.zeros(n), x0, ca.SX.zeros(n)))])
     terms = ca.Function("symilc_terms", [T], [ca.SX(0, 1)])
