@@ -12,7 +12,7 @@ from test_cli_fuzz import model_text
 from test_simulation import _history_jump_problem, _steps_solution, _stiff_exact, _stiff_problem
 
 import symilc
-from symilc import implicit, stepping
+from symilc import implicit, simulation, stepping
 from symilc.cli import main
 from symilc.errors import SymilcValueError
 from symilc.simulation import _Jacobians
@@ -114,7 +114,8 @@ def test_the_implicit_step_can_be_forced_and_rk4_alone_refuses():
     assert np.max(np.abs(forced.x[:, 0] - _stiff_exact(-100.0, 40))) <= 1e-8
     given = symilc.simulate(_stiff_problem(-1e6), None, substeps=7, steps=symilc.StepPolicy(method="implicit"))
     assert given.success and given.steps.implicit and not given.steps.chosen and given.steps.substeps == 7
-    explicit = symilc.simulate(_stiff_problem(-1e6), None, steps=symilc.StepPolicy(method="rk4"))
+    # RK4 would need 20 000 steps per sample: refused at any budget below, here 24
+    explicit = symilc.simulate(_stiff_problem(-1e6), None, steps=symilc.StepPolicy(method="rk4", max_substeps=24))
     assert not explicit.success and "too stiff for explicit RK4" in explicit.message
     for field, value in [("method", "euler"), ("newton_iterations", 1)]:
         with pytest.raises(SymilcValueError, match=field):
@@ -156,7 +157,9 @@ def test_the_sweep_build_takes_the_implicit_step_over_many_delays():
     with the implicit step (it refused before); every trial within 1e-8 of the exact solution. The fixed build
     at the same delay steps on another grid (balanced between the cuts, where the sweep's is uniform with the
     cuts inserted): the two agree to 1e-10 where both resolve the transients (lam <= -1000: to 1e-15), and
-    at lam = -100, where each build's own error is a few 1e-9 (the step is chosen for the box, 5000), to 5e-9."""
+    at lam = -100, where each build's own error is a few 1e-9 (the step is chosen for the box, 5000), to 5e-9. The
+    fixed build's batch runs its C on threads (its SIMD lanes give the same bits; the implicit step's lanes are held
+    to the single trial in ``test_a_stiff_nonlinear_plant_against_scipy_radau``)."""
     problem = _stiff_family()
     steps = symilc.StepPolicy(method="implicit")
     delays = np.round(np.linspace(0.3, 0.4, 11), 12)
@@ -172,8 +175,9 @@ def test_the_sweep_build_takes_the_implicit_step_over_many_delays():
     assert np.max(np.abs(np.array([r.x[:, 0] for r in runs]) - exact)) <= 1e-8
     alone = symilc.simulate(problem, u[0], delay=taus[0], params=params[0], steps=steps, build="sweep")
     np.testing.assert_array_equal(alone.x, runs[0].x)     # the batch ran the sweep build
-    rows = np.flatnonzero(np.isin(taus, [0.31, 0.35]))     # the fixed build at two of the delays
-    fixed = symilc.simulate_batch(problem, u[rows], delay=taus[rows], params=params[rows], steps=steps, build="fixed")
+    rows = np.flatnonzero(np.isin(taus, [0.31, 0.35]))     # the fixed build at two of the delays, its C on threads
+    fixed = simulation.simulator(problem, None, steps).run_batch(u[rows], delay=taus[rows], params=params[rows],
+                                                                 build="fixed", simd=False)
     differences = np.abs(np.array([r.x[:, 0] for r in fixed]) - np.array([runs[k].x[:, 0] for k in rows])).max(axis=1)
     slow = params[rows, 0] == -100.0
     assert differences[~slow].max() <= 1e-10 and differences[slow].max() <= 5e-9
@@ -272,14 +276,15 @@ def test_the_recheck_finds_the_first_sample_outside():
 def test_an_implicit_step_that_misses_the_tolerance_on_the_probe_is_refused():
     """x' = -1e4 x^3 + 0.3 x(t - tau) from x = 1: a nonlinear stiff transient between the first two samples,
     where simplified Newton from the step's start does not converge in 4 iterations. The probe at m and 2m
-    steps measures it, and the trial is refused rather than reported as a success."""
+    steps measures it, and the trial is refused rather than reported as a success: at any budget, and at 12 the
+    step grows from 4 through both measures (4 against the grid that halves its steps, then m/2 against m) to it."""
     plant = symilc.Plant(1, 1, 1, name="cubic stiff")
     plant.set_dynamics(f=-1e4 * plant.x**3 + 0.3 * plant.x_tau, B=1.0)
     plant.set_output(g=plant.x)
     problem = symilc.Problem(plant, reference=0.0, horizon=0.5, sample_time=0.05, delay_bounds=(0.3, 0.4),
                              delay=0.35, x0=[1.0])
-    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(max_substeps=24))
-    assert not result.success and result.steps.implicit and not result.steps.ok
+    result = symilc.simulate(problem, None, steps=symilc.StepPolicy(max_substeps=12))
+    assert not result.success and result.steps.implicit and not result.steps.ok and result.steps.substeps == 12
     assert "own error on the probe trial" in result.message and "newton_iterations" in result.message
 
 
