@@ -49,6 +49,7 @@ bench-docs: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/study.py --samples 2000 --markdown docs/benchmarks/study.md
 	$(BIN)/python benchmarks/simulate.py --markdown docs/benchmarks/simulate.md
 	$(BIN)/python benchmarks/simulate.py --compile --markdown docs/benchmarks/simulate-compile.md
+	$(BIN)/python benchmarks/trial_time.py --markdown docs/benchmarks/trial-time.md
 	$(BIN)/python benchmarks/scaling.py --learn 200,2000,20000,200000 --verify 200,2000 --markdown docs/benchmarks/scaling.md
 	$(BIN)/python benchmarks/scaling.py --verdict --models n_greater_m --verify 2000,20000 --learn 20000 --markdown docs/benchmarks/scaling-verdict.md
 
