@@ -96,7 +96,10 @@ class BoxCertificate:
     parameters' names) and ``box`` ((lo, hi) per dimension); ``cells``: the closed cells, then the first that did not
     close; ``unexamined``: cells left when it stopped; ``maps``: maps formed; ``points``: the parameter points they
     were formed at; ``why``: why it was not attempted or did not close ("" when certified); ``refuted``: how many
-    cells an interior check refuted (each split, or the first that could not be split ends the attempt)."""
+    cells an interior check refuted (each split, or the first that could not be split ends the attempt);
+    ``divergent``: the maps formed at a cell's centre that were shown to diverge, {(tau, parameter tuple):
+    SampledMap}, keyed as the worst-point search's maps: scenarios of the box that diverge, which the verdict
+    counts as it counts the search's."""
 
     certified: bool
     dims: tuple[str, ...]
@@ -110,6 +113,7 @@ class BoxCertificate:
     roots: int = 0
     limits: dict = field(default_factory=dict)
     refuted: int = 0
+    divergent: dict = field(default_factory=dict, repr=False)
 
     @property
     def closed(self) -> list[Cell]:
@@ -145,6 +149,8 @@ class BoxCertificate:
                              "checked inside the cell); " + self.rests_on),
                 "not_closed": [c.to_dict(self.dims) for c in self.cells if not c.closed],
                 "closed": [c.to_dict(self.dims) for c in self.closed], "limits": self.limits,
+                "divergent": [{"delay": tau, "parameters": list(pt), "rate": m.verdict.rate}
+                              for (tau, pt), m in self.divergent.items()],
                 "text": self.describe()}
 
 
@@ -220,6 +226,7 @@ class _Cells:
         self.maps: dict[tuple, tuple] = {}
         self.powers: dict[tuple, tuple[np.ndarray, float]] = {}
         self.count = 0
+        self.divergent: dict[tuple, object] = {}
         self.compiled = {round(float(t), 12) for t in compiled}
         self.known = {_rounded(tau, pt): m for (tau, pt), m in known.items()
                       if getattr(m, "method", None) == "dense"}
@@ -338,7 +345,7 @@ class _Cells:
         ok = not why and not stack
         return BoxCertificate(ok, self.dims, self.box, tuple(done), len(stack), self.count, tuple(points),
                               why, REMAINDER.format(checks=PROBED if len(self.probes) else UNPROBED), len(roots),
-                              self.limits, refuted)
+                              self.limits, refuted, self.divergent)
 
     def cell(self, lo, hi, depth) -> tuple[Cell, int | None]:
         """One cell's bound: (Cell, the dimension to split along, or None when splitting cannot help)."""
@@ -361,6 +368,8 @@ class _Cells:
                 self.count += 1
             self.maps[at((0,) * d)] = (centre_map.matrix, centre_map.fixed, centre_map.silent)
             verdict = centre_map.verdict
+            if verdict.decision is Decision.DIVERGES:   # a scenario of the box shown to diverge: the verdict's too
+                self.divergent[_rounded(tau, () if p is None else p)] = centre_map
             cert = verdict.facts.certificate
             if verdict.decision is not Decision.CONVERGES or cert is None or cert.kind not in BOUNDED:
                 what = (f"a {cert.kind} certificate" if cert is not None and cert.kind not in BOUNDED else

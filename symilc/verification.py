@@ -1412,6 +1412,9 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
         bar.set_postfix_str("cells")
         box = box_certificate(problem, law_obj, desired, budget, law_jac, known=maps, compiled=taus,
                               probes=None if sample is None else sample.ranked())
+        if box.divergent:   # a cell's centre diverges: a scenario of the box, counted as the search's are
+            maps.update(box.divergent)
+            stages.append(f"{len(box.divergent)} at the centre of a cell of the box, shown to diverge")
     results["box"] = box
     conditions_at = _points_looked_at(problem, design, maps, box, sample)
     if paper is not None:

@@ -349,3 +349,36 @@ def test_assumption_3_is_checked_on_the_dense_sample():
     assert a3.value == pytest.approx(min(b(q) for q in np.vstack([design, dense])[:, 0]), rel=1e-9)
     assert a3.value < 0.05 and min(b(q) for q in design[:, 0]) > 0.99
     assert f"at {len(design) + 256} parameter points" in a3.evidence
+
+
+def spike_between_grid_problem(horizon=0.6):
+    """``spike_problem``'s plant with the spike narrowed (0.001 wide) and moved to tau = 0.085, halfway between the
+    quarter-sample grid points 0.08 and 0.09: the search's seven delays all see the radius of x' = u (0.55). The
+    cells of the box [0.08, 0.1] split where an interior check refutes the estimate, and the half [0.08, 0.09] has
+    its centre at the spike."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="delay spike between grid points")
+    x, xt, t = plant.x[0], plant.x_tau[0], plant.t
+    w, K = 0.001, 12.0
+    plant.set_dynamics(f=K * w * np.sqrt(np.pi) / 2 * ca.erf((x - xt - 0.085) / w), B=1.0)
+    plant.set_output(g=x)
+    plant.set_history(t)
+    return symilc.Problem(plant, reference=t, horizon=horizon, sample_time=0.04, delay_bounds=(0.04, 0.1),
+                          desired_state=t, x0=[0.0], gain=0.45, delay=0.07)
+
+
+def test_a_cell_centre_that_diverges_makes_the_verdict_diverge():
+    """Every map of the search converges, but the cells' map at tau = 0.085 (a cell's centre) diverges: that scenario
+    of the box counts as the search's do, so the verdict is "does not converge" there, not "converges" with exit 0.
+    The truth, without verify: the real loop from the declared start at 0.085 falls to a few 1e-3 and then stalls
+    above it (its linearization at x_d diverges), while at the grid's 0.07 it converges to rounding."""
+    problem = spike_between_grid_problem()
+    v = verify(problem, q_filter=8.0, confirm=0, start=0)
+    assert v.converges is False and v.exit_code == 1
+    assert v.coverage.worst[0] == pytest.approx(0.085, abs=1e-9) and v.coverage.worst[2] > 2
+    assert v.coverage.kind == "searched" and not v.coverage.box.certified
+    assert [d["delay"] for d in v.coverage.box.to_dict()["divergent"]] == [pytest.approx(0.085)]
+    assert "diverges at tau = 0.085" in v.verdict
+    law = symilc.PaperLaw(problem, q_filter=8.0)
+    bad, good = (symilc.learn(problem, law, iterations=40, delay=tau, progress=False).error_sup for tau in (0.085, 0.07))
+    assert bad[-1] > 3 * min(bad) and bad[-1] > 1e-3
+    assert good[-1] < 1e-10
