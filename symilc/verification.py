@@ -1172,22 +1172,52 @@ def run_from_start(problem, law, delay: float, params, reference: SampledMap, it
                     errors, why)
 
 
-def _start_check(problem, law, maps, iterations: int, budget: Budget) -> tuple[Check, StartRun] | None:
-    """The run from the declared start at the worst converging scenario (largest rate), or None when none converges."""
+def _start_scenarios(maps, design) -> list:
+    """The scenarios the run from the declared start is made at: the worst converging one (largest rate), then each
+    design point (the nominal point and the vertices, or the design that stands for them) at its own worst
+    converging delay; [(key, SampledMap)], the worst first, each scenario once."""
     ok = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap) and m.verdict.converges]
     if not ok:
+        return []
+    order = [max(ok, key=lambda kv: kv[1].rate)]
+    for pt in (tuple(float(v) for v in row) for row in np.atleast_2d(design)):
+        at = [(key, m) for key, m in ok if key[1] == pt]
+        if at:
+            best = max(at, key=lambda kv: kv[1].rate)
+            if all(best[0] != key for key, _ in order):
+                order.append(best)
+    return order
+
+
+def _start_check(problem, law, maps, iterations: int, budget: Budget, design=()) -> tuple[Check, StartRun] | None:
+    """The run from the declared start at the worst converging scenario and at each design point
+    (``_start_scenarios``): a start that leaves the basin at one vertex only is seen there. The row reports the first
+    run that does not enter the certified neighbourhood, else the worst scenario's; None when no map converges."""
+    order = _start_scenarios(maps, design)
+    if not order:
         return None
-    (tau, pt), m = max(ok, key=lambda kv: kv[1].rate)
-    run = run_from_start(problem, law, tau, np.array(pt), m, iterations, budget)
+    runs = []
+    for (tau, pt), m in order:
+        runs.append(((tau, pt), run_from_start(problem, law, tau, np.array(pt), m, iterations, budget)))
+        if runs[-1][1].outcome != "enters":
+            break
+    (tau, pt), run = runs[-1] if runs[-1][1].outcome != "enters" else runs[0]
     where = f"tau = {tau:.4g}" + (f", {_param_text(problem, pt)}" if pt else "")
     status = {"enters": "pass", "diverges": "fail", "undecided": "unknown"}[run.outcome]
     text = {"enters": "enters the certified neighbourhood", "diverges": "diverges",
             "undecided": "does not enter the certified neighbourhood"}[run.outcome]
+    which = "the worst converging scenario" if (tau, pt) == order[0][0] else "the design point"
+    others = ""
+    if run.outcome == "enters" and len(runs) > 1:
+        others = (f"; also at the {len(runs) - 1} other design point(s), each at its worst delay: every run enters "
+                  f"(the latest at trial {max(r.entered for _, r in runs)})")
+    elif run.outcome != "enters" and len(runs) > 1:
+        others = f"; the {len(runs) - 1} run(s) before it, at the worst converging scenario and design points, enter"
     return Check("from the declared start", run.error_sup[-1] if run.error_sup else None,
                  "enters the certified neighbourhood", status,
-                 f"the loop from the declared x_1(0), u_1 (no w, v) at the worst converging scenario {where} "
+                 f"the loop from the declared x_1(0), u_1 (no w, v) at {which} {where} "
                  f"{text}: {run.why}; sup|e| per trial {_fmt_set(run.error_sup[:6])}"
-                 + ("..." if len(run.error_sup) > 6 else ""), where, kind="start", delay=tau,
+                 + ("..." if len(run.error_sup) > 6 else "") + others, where, kind="start", delay=tau,
                  params=list(pt) or None), run
 
 
@@ -1457,7 +1487,7 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     converges = _converges(maps)
     start_run = None
     if start_trials and converges is True:
-        found = _start_check(problem, law_obj, maps, start_trials, budget)
+        found = _start_check(problem, law_obj, maps, start_trials, budget, design)
         if found is not None:
             checks.append(found[0])
             start_run = results["start"] = found[1]

@@ -382,3 +382,33 @@ def test_a_cell_centre_that_diverges_makes_the_verdict_diverge():
     bad, good = (symilc.learn(problem, law, iterations=40, delay=tau, progress=False).error_sup for tau in (0.085, 0.07))
     assert bad[-1] > 3 * min(bad) and bad[-1] > 1e-3
     assert good[-1] < 1e-10
+
+
+def far_gain_problem():
+    """x' = -x + 0.5 x(t - tau) + B(x, p) u, y = x, x_d = 0.5 sin t, B = 1 + 0.2 sin x + 6 p (1 - exp(-(x / 1.5)^6)),
+    p in [0, 1], from u_1 = 3: near x_d (|x| <= 0.5) B hardly depends on p, so every map has the same radius (0.7,
+    the x(0) block) and the worst scenario is the nominal p = 0; far from x_d, where u_1 = 3 drives x, the gain at
+    p = 1 is up to 7 times the model's and the loop overshoots further every trial."""
+    plant = symilc.Plant(states=1, inputs=1, outputs=1, name="far gain")
+    x, x_tau, t = plant.x, plant.x_tau, plant.t
+    p = plant.parameter("p", nominal=0.0, bounds=(0.0, 1.0))
+    plant.set_dynamics(f=-x + 0.5 * x_tau, B=1 + 0.2 * ca.sin(x) + 6 * p * (1 - ca.exp(-(x / 1.5) ** 6)))
+    plant.set_output(g=x)
+    x_d = 0.5 * ca.sin(t)
+    return symilc.Problem(plant, reference=x_d, horizon=1.0, sample_time=0.02, delay_bounds=(0.04, 0.08),
+                          delay=0.06, x0=[0.0], u0=[3.0], desired_state=x_d, gain=[[0.3]])
+
+
+def test_the_declared_start_is_run_at_every_vertex_not_only_at_the_worst_rate():
+    """The worst rate is at p = 0, where the loop from u_1 = 3 converges; at the vertex p = 1 the same start diverges.
+    verify runs the start at the vertices too, so it says "not from the declared start" there (exit 1), not
+    "converges" from a run at p = 0 alone. The truth, without verify: the real loop from the declared start."""
+    problem = far_gain_problem()
+    v = verify(problem, q_filter=15.0, confirm=0)
+    assert v.converges is False and v.exit_code == 1
+    assert v.start.outcome == "diverges" and v.start.params == [1.0]
+    assert v.verdict.startswith("converges near x_d, not from the declared start") and "p = 1" in v.verdict
+    law = symilc.PaperLaw(problem, q_filter=15.0)
+    runs = {p: symilc.learn(problem, law, iterations=60, delay=0.04, params=[p], progress=False) for p in (0.0, 1.0)}
+    assert runs[0.0].success and runs[0.0].error_sup[-1] < 1e-3
+    assert not runs[1.0].success and max(runs[1.0].error_sup) > 1e3 * runs[1.0].error_sup[0]
