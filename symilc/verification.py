@@ -546,7 +546,8 @@ def _condition_checks(problem, gain, desired, norm, per_sample, margin: float, s
                  "; below 1 on the grid, not between its points: a finer grid (per_sample) decides")
     label = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.norm]
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
-               f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
+               f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g} (from rho and rho' "
+               f"at the grid points: a change of L, B or g narrower than the grid spacing is not seen); worst over "
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}{undecided}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""),
                kind="(7)", params=rho.worst_scenario.tolist() if rho.worst_scenario.size else None)
