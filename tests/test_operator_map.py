@@ -311,3 +311,35 @@ def test_a_target_below_one_proves_a_radius_below_it():
     w = np.exp(-found.weight * (times - times.mean()))
     assert np.linalg.norm(np.linalg.matrix_power((w[:, None] * M) / w[None, :], found.k), 2) <= found.norm
     assert weighted_contractive_power(aslinearoperator(M), times, products=3000, target=0.45).k is None
+
+
+def _guarded(A):
+    """A as a LinearOperator that refuses a non-finite direction, as a trial's Jacobian does."""
+    from scipy.sparse.linalg import LinearOperator
+
+    from symilc.errors import SymilcValueError
+
+    def apply(x, mat):
+        x = np.asarray(x, dtype=float)
+        if not np.all(np.isfinite(x)):
+            raise SymilcValueError("du", "has non-finite entries", "give finite samples")
+        return mat @ x
+
+    return LinearOperator(A.shape, matvec=lambda x: apply(x, A), rmatvec=lambda x: apply(x, A.T), dtype=float)
+
+
+def test_the_certificate_scan_survives_a_chain_past_the_float_range():
+    """M = 2 I: ||M^k v|| = 2^k passes the float range at k = 1024. The scan keeps its chain as a unit vector and a
+    logarithm, so it never hands an overflowed direction to M (a trial's Jacobian refuses one) and ends with no
+    certificate, as 2^k says. And a far-from-normal M whose powers grow by 1e9 before they decay is certified at the
+    first k with ||M^k||_2 < 1 - margin, as numpy's matrix powers say."""
+    from symilc.lifted.operator import operator_first_contractive_power
+
+    budget = symilc.Budget()
+    k, why = operator_first_contractive_power(_guarded(2.0 * np.eye(8)), kmax=1500, products=20000, budget=budget)
+    assert k is None and why.startswith("no k <= 1500") and "grows past the float range" in why
+    A = np.diag(np.full(4, 0.5)) + np.diag(np.full(3, 1e3), 1)
+    goal = 1.0 - budget.certificate_margin
+    first = next(j for j in range(1, 500) if np.linalg.norm(np.linalg.matrix_power(A, j), 2) < goal ** j)
+    k, why = operator_first_contractive_power(_guarded(A), kmax=500, products=20000, budget=budget)
+    assert k == first

@@ -256,14 +256,17 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
     size = M.shape[0]
     spent, v = 0, np.random.default_rng(budget.seed + 3).standard_normal(size)
     v /= np.linalg.norm(v)
-    y = v
+    # the chain M^k v is kept as e^log_y y with y a unit vector (``_unit``): a chain that grows through a long
+    # transient, or under a steep time weight, would overflow, and a trial's Jacobian refuses a non-finite direction
+    y, log_y = v, 0.0
     proved, growth = 0, 1.0   # ||M^i||_2 >= 1 for every i <= proved; growth: the proving vector's ||M^proved v||
     value, bound, k = None, "= ", 0
     lanczos = min(size - 1, budget.gram_vectors)
     for k in range(1, int(kmax) + 1):
-        y = M.matvec(y)
+        y, step = _unit(M.matvec(y))
+        log_y += step
         spent += 1
-        grown = float(np.linalg.norm(y))
+        grown = float(np.exp(min(log_y, LOG_EDGE)))   # ||M^k v||, held at the float range's edge (no k certifies there)
         lower = grown                      # a proved lower bound on ||M^k||_2
         value, bound = grown, ">= "
         goal = float(target) ** k          # ||M^k||_2 < goal certifies
@@ -311,16 +314,17 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
                             break
                     if value >= goal:   # the Ritz vector carries the chain on
                         v = vecs[:, 0] / np.linalg.norm(vecs[:, 0])
-                        y = v
+                        y, log_y = v, 0.0
                         for _ in range(k):
-                            y = M.matvec(y)
+                            y, step = _unit(M.matvec(y))
+                            log_y += step
                         used[0] += k
             except (ArpackNoConvergence, _Spent):
                 value, bound = None, "= "
             except _Expands as grew:
                 scale = float(np.linalg.norm(grew.x))
-                v, y = grew.x / scale, grew.y / scale
-                value = lower = float(np.linalg.norm(y))
+                v, (y, log_y) = grew.x / scale, _unit(grew.y / scale)
+                value = lower = float(np.exp(min(log_y, LOG_EDGE)))
                 bound = ">= "
             spent += used[0]
             if value is not None and value < goal:
@@ -337,6 +341,17 @@ def _scan(M, kmax: int, products: int, first: bool, name: str, budget: Budget | 
                   + _proved_text(proved, growth, spent, name, target, margin), value, spent, "kmax")
 
 
+LOG_EDGE = 709.0                   # log of the largest ||M^k v|| the scan reports: e^709 is near float's largest
+FLOAT_EDGE = float(np.exp(LOG_EDGE))
+
+
+def _unit(y) -> tuple[np.ndarray, float]:
+    """(y / ||y||, log ||y||); a zero y stays zero (log -inf)."""
+    y = np.asarray(y, dtype=float).reshape(-1)
+    size = float(np.linalg.norm(y))
+    return (y / size, float(np.log(size))) if size > 0.0 else (y, -np.inf)
+
+
 def _goal_text(target: float, k, margin: float = 0.0) -> str:
     """The bound a scan certifies against: "(1 - margin)^k" (``goal_text``), or "t^k" for a target t below it."""
     return goal_text(margin, k) if target == 1.0 - margin else f"{target:.6g}^{k}"
@@ -347,8 +362,9 @@ def _proved_text(proved: int, growth: float, spent: int, name: str, target: floa
     """The lower bounds the scan proved, for ``operator_first_contractive_power``'s reason."""
     if proved < 2:
         return ""
-    return (f"; ||{name}^k||_2 >= {_goal_text(target, 'k', margin)} for every k <= {proved} (a unit vector grows to "
-            f"{growth:.4g} at k = {proved}; {spent} products)")
+    grows = "past the float range" if growth >= FLOAT_EDGE else f"to {growth:.4g}"
+    return (f"; ||{name}^k||_2 >= {_goal_text(target, 'k', margin)} for every k <= {proved} (a unit vector grows "
+            f"{grows} at k = {proved}; {spent} products)")
 
 
 def weighted(M, w: np.ndarray):
