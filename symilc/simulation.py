@@ -268,10 +268,10 @@ def _is_exact(problem) -> bool:
 
 def _generator() -> str:
     """A digest of the text of ``_GENERATOR_FILES`` (this module, the implicit step, the plant's functions, the
-    error estimate's expressions, the C templates), part of every trial's cache key: a library that other code
-    wrote (another release, or another checkout sharing the user cache folder) under the same ``_VERSION`` is
-    never loaded in its place, so whether a trial comes from the cache or is just built never changes its
-    numbers. An installation without the sources (bytecode only) keys on ``_VERSION`` and symilc's version
+    error estimate's expressions, the packing of the C build's calls, the C templates), part of every trial's cache
+    key: a library that other code wrote (another release, or another checkout sharing the user cache folder) under
+    the same ``_VERSION`` is never loaded in its place, so whether a trial comes from the cache or is just built
+    never changes its numbers. An installation without the sources (bytecode only) keys on ``_VERSION`` and symilc's version
     alone."""
     digest = hashlib.sha256(version().encode())
     try:
