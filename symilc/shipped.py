@@ -10,6 +10,7 @@ take a shipped model by its name; a shipped name wins over a file of the same na
 from __future__ import annotations
 
 import difflib
+import re
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
@@ -38,12 +39,16 @@ def model_file(model) -> Path:
 
 
 def summary(name: str) -> str:
-    """The first sentence of the shipped model ``name``'s module docstring (what ``symilc models`` lists)."""
+    """The first sentence of the shipped model ``name``'s module docstring (what ``symilc models`` lists), up to a
+    colon that introduces an equation: an abbreviation's full stop (e.g., i.e.) does not end it."""
     import ast
 
     doc = ast.get_docstring(ast.parse(model_file(name).read_text(encoding="utf-8"))) or ""
     paragraph = " ".join(doc.strip().split("\n\n")[0].split())
-    return paragraph.split(": ")[0].split(". ")[0].rstrip(".")
+    return _SENTENCE_END.split(paragraph, maxsplit=1)[0].rstrip(".:")
+
+
+_SENTENCE_END = re.compile(r"(?<!\be\.g)(?<!\bi\.e)(?:\. |: )")   # a full stop or colon, not an abbreviation's
 
 
 def closest(model) -> str | None:

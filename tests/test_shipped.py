@@ -41,6 +41,18 @@ def test_every_shipped_model_has_a_summary_line():
         assert shipped.summary(name), name
 
 
+def test_a_summary_is_a_whole_sentence_of_the_docstring(tmp_path, monkeypatch):
+    """"e.g." inside a parenthesis does not end the sentence, and the colon before an equation is not listed."""
+    (tmp_path / "abbreviated.py").write_text('"""A plant (as identified, e.g. the MathWorks examples):\n\n'
+                                             '    x\' = -x + u\n\nMore."""\n', encoding="utf-8")
+    (tmp_path / "colon.py").write_text('"""A plant of relative degree two:\n\n    x1\' = x2\n"""\n', encoding="utf-8")
+    (tmp_path / "two.py").write_text('"""First sentence. Second: more."""\n', encoding="utf-8")
+    monkeypatch.setattr(shipped, "model_file", lambda name: tmp_path / f"{name}.py")
+    assert shipped.summary("abbreviated") == "A plant (as identified, e.g. the MathWorks examples)"
+    assert shipped.summary("colon") == "A plant of relative degree two"
+    assert shipped.summary("two") == "First sentence"
+
+
 X_DELAYED_MODEL = '''
 import casadi as ca
 import symilc
