@@ -595,7 +595,8 @@ class StudyResult(Result):
         return self.plan.parameters
 
     def table(self):
-        """The table as a pyarrow Table (``.to_pandas()`` gives a DataFrame)."""
+        """The table as a pyarrow Table (``pip install 'symilc[study]'``; its ``.to_pandas()`` gives a DataFrame where
+        pandas is installed, which symilc does not require)."""
         pa = arrow()
         if pa is None:
             raise SymilcValueError("table", "needs pyarrow, which is not installed", "pip install 'symilc[study]'")
