@@ -661,7 +661,7 @@ def _after_learn(args, result, problem):
     """The next step after a simulated learning run: the report on success (saying, for a plant with uncertain
     parameters, that the run was one point of the box and the report's verdict covers the box); verify's cure after
     a divergence; a tolerance the run can meet when its error settled above --tol; more iterations while it is
-    still falling."""
+    still falling or too short to tell."""
     from symilc import hints
     from symilc.learning import error_trend
 
@@ -681,7 +681,8 @@ def _after_learn(args, result, problem):
         tol = hints.nice_above(trend.floor)
         return hints.Hint(f"the error settled near {trend.last:.3g}, above --tol {args.tol:g}: the floor of this law's "
                           "fixed point; a tolerance it can meet", hints.rerun(args.argv, "--tol", tol))
-    return hints.Hint("the error is still falling: more iterations",
+    return hints.Hint("the error is still falling: more iterations" if trend.kind == "falling" else
+                      "too few iterations to tell a floor from a rise: more iterations",
                       hints.rerun(args.argv, "--iterations", 2 * args.iterations))
 
 

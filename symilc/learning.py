@@ -120,6 +120,7 @@ def settled_iteration(error_sup, tol: float) -> int | None:
 
 RISEN = 2.0   # a last quarter whose median is this many times the run's best is no floor: noise and a Q-filter's fixed
               # point keep sup|e| scattered about its floor, they do not double it
+TREND_RUN = 8   # fewer iterations have no last quarter to read a floor or a rise after the best from
 
 
 @dataclass(frozen=True)
@@ -129,8 +130,9 @@ class ErrorTrend:
     ``kind``: "diverged" (a value not finite); "rising" (it fell to ``best`` at iteration ``best_iteration`` and the
     median of its last quarter after that lies above RISEN times it, or it ends above its start: growth, not a
     floor); "settled" (it stopped falling: its last value above 0.9 times the value three quarters of the way
-    through, and no rise); "falling". ``last`` is the last value, ``floor`` the largest of the last quarter (a
-    tolerance above it is met by the same run)."""
+    through, and no rise); "unclear" (fewer than TREND_RUN values, not ending above the start nor at the
+    smallest: too few to tell a floor from a rise); "falling". ``last`` is the last value, ``floor`` the largest of
+    the last quarter (a tolerance above it is met by the same run)."""
 
     kind: str
     best: float
@@ -153,10 +155,12 @@ def error_trend(error_sup) -> ErrorTrend:
     k, start = int(np.argmin(sup)), (3 * sup.size) // 4
     best, last, floor = float(sup[k]), float(sup[-1]), float(sup[start:].max())
     after = sup[max(start, k + 1):]   # the last quarter's values after the best
-    if sup.size >= 8 and after.size and float(np.median(after)) > RISEN * best or sup[-1] > sup[0]:
+    if sup.size >= TREND_RUN and after.size and float(np.median(after)) > RISEN * best or sup[-1] > sup[0]:
         kind = "rising"
-    elif sup.size >= 8 and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:
+    elif sup.size >= TREND_RUN and sup[-1] > 0.9 * sup[(3 * sup.size) // 4]:
         kind = "settled"
+    elif sup.size < TREND_RUN and k + 1 < sup.size:
+        kind = "unclear"
     else:
         kind = "falling"
     return ErrorTrend(kind, best, k + 1, last, floor)

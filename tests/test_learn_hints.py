@@ -4,6 +4,7 @@ hint proposes is met when its command runs as printed."""
 
 from __future__ import annotations
 
+import json
 import shlex
 
 import numpy as np
@@ -41,6 +42,22 @@ def test_growth_is_rising_and_says_how(sup, best_iteration):
     trend = error_trend(sup)
     assert trend.kind == "rising" and trend.best_iteration == best_iteration
     assert f"{sup[-1]:.3g}" in trend.growth() and f"{sup.min():.3g}" in trend.growth()
+
+
+def test_a_short_run_past_its_best_is_unclear_and_the_hint_does_not_call_it_falling(tmp_path, monkeypatch, capsys):
+    """Three iterations that fell and rose a little (below the start): neither a floor nor growth can be read from
+    them, and the hint asks for more iterations without saying the error still falls."""
+    trend = error_trend([1.32, 1.11, 1.15])
+    assert trend.kind == "unclear" and trend.best_iteration == 2
+    assert error_trend([1.32, 1.11, 1.05]).kind == "falling"   # short, and at its smallest at the end
+    monkeypatch.chdir(tmp_path)
+    assert main(["learn", "stable_variant", "--iterations", "3", "--json"]) == 1   # diverges, slowly at first
+    sup = json.loads(capsys.readouterr().out)["error_sup"]
+    assert sup[-1] < sup[0] and sup[-1] > min(sup)   # what the run did: below its start, above its best
+    assert main(["learn", "stable_variant", "--iterations", "3"]) == 1
+    out = capsys.readouterr().out
+    assert "still falling" not in out and "too few iterations to tell" in out
+    assert _next(out) == ["learn", "stable_variant", "--iterations", "6"]
 
 
 def test_a_value_not_finite_is_diverged():
