@@ -741,7 +741,7 @@ def _run_trial(args) -> int:
                           "--next", path.with_name(f"trial_2{path.suffix}"))
     write_trial(path, problem, problem.u0, problem.x0)
     print(f"trial 1 of {problem.name!r} ({problem.N + 1} samples, x0 = {problem.x0.tolist()}) written to {path}; "
-          f"fill in y1..y{problem.plant.r}, then: {first}`{learn}`")
+          f"fill in {'y1' if problem.plant.r == 1 else f'y1..y{problem.plant.r}'}, then: {first}`{learn}`")
     return 0
 
 

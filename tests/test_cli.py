@@ -134,6 +134,7 @@ def test_trial_writes_the_first_trial_file(tiny, tmp_path, capsys):
     problem = symilc.load_problem(tiny)
     trial = symilc.read_trial(path, problem, need_y=False)
     assert trial.y is None and np.array_equal(trial.t, problem.timepts) and np.array_equal(trial.u, problem.u0)
+    assert problem.plant.r == 1 and "fill in y1, then: " in out   # one output: not "y1..y1"
     # the loop the README describes: fill in y, run the command trial printed (the law's options travel along)
     (learn,) = _then(out)
     assert learn == ["symilc", "learn", str(tiny), "--q-filter", "3", "--measured", str(path), "--next",
