@@ -361,7 +361,8 @@ class FrozenTimeFactor:
         return float(np.max(magnitude * self.r[band]))
 
     def suggest_cutoff(self, order: int = 4, target: float = 1.0) -> float | None:
-        """The largest cutoff wc with sup_w |Q(w)| r(w) < target (bisection; it grows with wc).
+        """The largest cutoff wc with sup_w |Q(w)| r(w) < target (bisection; it grows with wc). verify asks for
+        target = 1 - ``Budget.certificate_margin``, the value at which its frozen-time row passes.
 
         None when r(0) >= target: no low-pass Q (|Q(0)| = 1) can help then.
         """

@@ -90,12 +90,19 @@ def missing_gain(model: str, design) -> Hint:
     return Hint(reason, command("symilc", "synthesize", model, "-o", "gain.json"))
 
 
-def suggested_cutoff(verdict) -> float | None:
-    """The Q-filter cutoff (rad/s) verify's frozen-time check suggests for ``verdict``'s law, rounded down with a
-    margin (``nice_below``), or None when verify knows no such cure."""
+def cutoff_bound(verdict) -> float | None:
+    """The largest Q-filter cutoff (rad/s) under which verify's frozen-time row of ``verdict``'s law passes (sup
+    |Q| r(w) below 1 - ``Budget.certificate_margin``), or None when no low-pass Q makes it pass."""
     frozen = verdict.results.get("frozen")
-    bound = None if frozen is None else frozen.suggest_cutoff()
-    return None if bound is None or not math.isfinite(bound) or bound <= 0 else nice_below(bound)
+    bound = None if frozen is None else frozen.suggest_cutoff(target=1.0 - verdict.budget.certificate_margin)
+    return None if bound is None or not math.isfinite(bound) or bound <= 0 else bound
+
+
+def suggested_cutoff(verdict) -> float | None:
+    """The Q-filter cutoff (rad/s) verify's frozen-time check suggests for ``verdict``'s law: ``cutoff_bound``
+    rounded down with a margin (``nice_below``), or None when verify knows no such cure."""
+    bound = cutoff_bound(verdict)
+    return None if bound is None else nice_below(bound)
 
 
 def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
@@ -119,8 +126,8 @@ def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
     # a lower cutoff cures only what the frozen-time row finds: where that row passes with the law's own Q, the
     # divergence lies elsewhere (a delay, a parameter), and a lower cutoff can make it worse
     if cutoff is not None and frozen_failed and (q_filter is None or q_filter > cutoff):
-        return Hint(f"the cure verify found: a Q-filter with cutoff below {verdict.results['frozen'].suggest_cutoff():.3g}"
-                    " rad/s (its frozen-time row)",
+        return Hint(f"the cure verify found: a Q-filter with cutoff below {cutoff_bound(verdict):.3g} rad/s (its "
+                    "frozen-time row)",
                     command("symilc", "verify", model, *law_flags({**law, "--q-filter": cutoff})))
     condition = next((c for c in verdict.checks if c.kind == "(7)" and c.status == "fail" and c.value is not None), None)
     if condition is not None and law.get("--gain") is None:   # the model's own L misses (7): a gain made for the box

@@ -605,12 +605,13 @@ def _frozen_check(problem, gain, desired, law, scenarios, margin: float, known=N
     frozen, values = _frozen_values(problem, gain, desired, law, scenarios, known)
     q = capabilities(law).q_filter
     worst = int(np.argmax(values))          # the scenario of the sup, named in the row (r: the worst at each w)
-    cutoff = frozen.suggest_cutoff()
+    cutoff = frozen.suggest_cutoff(target=1.0 - margin)   # a Q the row passes: sup |Q| r at most 1 - margin
     where_p = scenarios[worst].tolist()
     names = _param_text(problem, scenarios[worst])
     over = f"worst of {len(scenarios)} parameter scenario(s) at {names}; " if scenarios.shape[1] else ""
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
-                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
+                  f"(sup |Q| r < 1 - margin at every scenario)" if cutoff is not None else
+                  "no low-pass Q can help: r(0) is not below 1 - margin")
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
         value = frozen.sup_with(q)

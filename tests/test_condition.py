@@ -125,6 +125,28 @@ def test_frozen_time_factor_and_q():
     assert butterworth_magnitude([0.0, 10.0], 10.0, 4) == pytest.approx([1.0, 0.5])
 
 
+@pytest.mark.parametrize("below_one", [1e-16, 1e-12, 1e-3])
+def test_the_suggested_cutoff_is_one_the_frozen_time_row_passes(below_one):
+    """r(0) = 1 - d: a low-pass Q keeps sup |Q| r >= r(0) (|Q(0)| = 1), so verify's row, which passes at most
+    1 - margin, can pass under some cutoff only when d clears the margin; the hint names a cutoff exactly then."""
+    from types import SimpleNamespace
+
+    from symilc.hints import cutoff_bound, suggested_cutoff
+    from symilc.lifted.budget import CERTIFICATE_MARGIN
+
+    w = np.linspace(0.0, 100.0, 2001)
+    r = (1 - below_one) * np.sqrt(1 + (w / 20.0) ** 2)   # rises above 1 from w = 20 sqrt(d (2 - d)) / (1 - d)
+    frozen = frozen_from_rows(w, r[None], np.zeros((1, 0)), (0.1, 0.2), None)
+    verdict = SimpleNamespace(results={"frozen": frozen}, budget=symilc.Budget())
+    wc = cutoff_bound(verdict)
+    if below_one <= CERTIFICATE_MARGIN:
+        assert wc is None and suggested_cutoff(verdict) is None
+        assert frozen.suggest_cutoff() is not None   # what a bare "< 1" would have offered
+    else:
+        assert frozen.filtered_sup(wc) < 1 - CERTIFICATE_MARGIN <= frozen.filtered_sup(1.01 * wc)
+        assert suggested_cutoff(verdict) <= 0.7 * wc
+
+
 def test_parameter_scenarios_and_robust_worst_case():
     problem = symilc.load_problem("linear_delay")
     scen = parameter_scenarios(problem.plant)
