@@ -207,8 +207,10 @@ class DelayCurve:
 
     @property
     def largest(self) -> tuple[float, float]:
-        """(delay, rate) of the largest rate on the curve (the first of equal ones)."""
-        i = int(np.argmax(np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)))
+        """(delay, rate) of the largest rate on the curve by the verdict's tie rule (``worst_scenario``: the smallest
+        delay whose rate is within ``TIE`` of the top), so that the worst point's curve names the verdict's worst."""
+        rates = np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)
+        i = worst_scenario(list(range(len(rates))), lambda k: float(rates[k]), lambda k: (self.delays[k], ()))
         return self.delays[i], self.rates[i]
 
     def to_dict(self) -> dict:

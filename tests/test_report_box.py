@@ -44,6 +44,20 @@ def test_the_curve_the_report_draws_is_the_worst_points_and_its_largest_is_the_v
     assert growth == pytest.approx(rate, rel=0.1)
 
 
+def test_a_flat_curves_largest_is_the_first_delay_within_the_tie_as_the_verdict_names_it():
+    """two_tank's worst curve with Q: the rate does not depend on the delay (0.7075306 at every one) and its digits
+    past the seventh differ by how each radius was computed; the verdict names the first delay (tau1), so must the
+    curve, not the delay whose rounding came out highest."""
+    from symilc.verification import TIE, DelayCurve
+
+    rates = (0.7075306278793775, 0.7075306315859835, 0.7075306316960294, 0.7075306278793775)
+    assert max(rates) - min(rates) < TIE * max(rates)
+    curve = DelayCurve("worst", (0.6,), "c = 0.6", (0.3, 0.325, 0.475, 0.6), rates, ("converges",) * 4)
+    assert curve.largest == (0.3, rates[0])
+    apart = DelayCurve("worst", (), "", (0.3, 0.45, 0.6), (0.70, 0.75, 0.70), ("converges",) * 3)
+    assert apart.largest == (0.45, 0.75)
+
+
 def test_the_verdicts_own_figure_draws_the_reports_curves(verdict):
     """Verdict.plot's rate-over-delay panel is the report's figure: the worst point's curve (its largest the
     verdict's rate, 1.397 at b = 2.5) and the nominal one, labelled alike, not one line per row of the table."""
