@@ -440,6 +440,7 @@ def _parse_domain(text: str | None):
 
 
 def _run_synthesize(args) -> int:
+    from symilc import hints
     from symilc.lifted import format_rate
     from symilc.synthesis import synthesize
 
@@ -460,9 +461,14 @@ def _run_synthesize(args) -> int:
         print(f"gain written to {output}" if output is not None else "no -o given: gain not written")
         _hint(args, _after_synthesize(args, output))
     elif result.success:
+        plant = problem.plant
+        advice = (f"no structure can: with more inputs than outputs (m = {plant.m} > r = {plant.r}) every L leaves "
+                  "I - B_L g_x B an eigenvalue 1; the model-based laws need no (7): "
+                  f"`{hints.command('symilc', 'verify', args.model, '--law', 'noilc')}`"
+                  if plant.m > plant.r else
+                  "try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds")
         print(f"no gain of structure {args.structure} meets condition (7): rho* = {format_rate(result.rho)}, not "
-              f"below 1 - {result.margin:.2g}; "
-              "nothing written (try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds)")
+              f"below 1 - {result.margin:.2g}; nothing written ({advice})")
     else:
         print("nothing written: the synthesis did not finish")
     return 0 if meets else 1

@@ -528,7 +528,9 @@ def test_an_optimum_of_exactly_one_meets_nothing_however_it_rounds(tmp_path, cap
     assert "rounding cannot tell it from 1" in result.message
     out = tmp_path / "gain.json"
     assert main(["synthesize", str(model), "-o", str(out)]) == 1 and not out.exists()
-    assert "not below 1 - 3.5e-09" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "not below 1 - 3.5e-09" in printed
+    assert "no structure can" in printed and "richer --structure" not in printed   # every L(t) keeps the eigenvalue 1
 
 
 @pytest.mark.parametrize("bad", ["x", -1.0, 1.0, float("nan")])
