@@ -363,7 +363,7 @@ class Verdict(Result):
         lines.insert(1, "  ".join("-" * w for w in widths))
         evidence = [f"  {c.name}: {c.evidence}" for c in self.checks]
         paper = self.paper_conditions
-        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper)})"
+        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper, self.checks)})"
         return "\n".join([f"symilc verify: {self.problem}", *lines, "", "evidence:", *evidence, "",
                           f"checked: {self.checked}", f"paper's conditions (Assumptions 1-4, (7)): {cond}",
                           f"verdict: {self.verdict}"])
@@ -425,9 +425,12 @@ def _paper_conditions(checks) -> dict:
     return {"status": status, "failing": failing, "undecided": undecided}
 
 
-def _paper_names(paper: dict) -> str:
-    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided."""
-    return ", ".join(paper["failing"] + [f"{name} undecided" for name in paper["undecided"]])
+def _paper_names(paper: dict, checks) -> str:
+    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided; a (7) row
+    without a value is "not stated" (no gain L, or no x_d: the verdict says "(7) does not apply")."""
+    unstated = {c.name for c in checks if c.kind == "(7)" and c.value is None}
+    return ", ".join(paper["failing"] + [f"{name} {'not stated' if name in unstated else 'undecided'}"
+                                         for name in paper["undecided"]])
 
 
 def _status(ok: bool | None) -> str:
@@ -1548,7 +1551,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
            f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
     paper = _paper_conditions(checks)
     cond = ("the paper's conditions hold" if paper["status"] == "pass" else
-            "paper's conditions not met: " + _paper_names(paper))
+            "paper's conditions not met: " + _paper_names(paper, checks))
     decided = [c for c in rows if c.value is not None]
 
     def map_of(c):

@@ -547,6 +547,20 @@ def test_a_row_below_one_decides_only_outside_the_margin(value, status):
     assert _below_one(value, symilc.Budget().certificate_margin) == status
 
 
+def test_a_seven_row_that_cannot_be_stated_is_named_not_stated_not_undecided():
+    """A law without a gain L (model-based) has no (7): the verdict says "(7) does not apply", and the paper's
+    conditions name that row "not stated" (as the JSON's not_stated does), not "undecided" beside it."""
+    from symilc.verification import Check, Verdict, _overall
+
+    rows = [Check("A1 desired trajectory", 0.0, "= 0", "pass", "", kind="A1"),
+            Check("(7) sup rho(t)", None, "< 1", "unknown", "not applicable: the model-based law has no gain L",
+                  kind="(7)")]
+    sentence = _overall(None, rows, None, [], {})
+    assert "(7) does not apply" in sentence and "(7) sup rho(t) not stated" in sentence
+    assert "undecided" not in sentence
+    assert "unknown ((7) sup rho(t) not stated)" in Verdict("toy", rows, sentence, None).table()
+
+
 def test_the_papers_conditions_with_an_undecided_row_are_unknown_not_failed():
     """No paper row fails, (7) is undecided: the summary is "unknown" (naming it as undecided), not "fail"; a failing
     row makes it "fail" whatever else is undecided; --strict needs "pass" either way."""
