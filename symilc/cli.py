@@ -120,8 +120,12 @@ def _require_gain(args, problem) -> None:
     from symilc.hints import missing_gain
     from symilc.synthesis import synthesize
 
-    hint = missing_gain(args.model, synthesize(problem))
+    design = synthesize(problem)
+    hint = missing_gain(args.model, design, problem.plant.m > problem.plant.r)
     _hint(args, hint)   # the line verify prints in the same situation
+    if problem.plant.m > problem.plant.r and not design.meets:
+        raise SymilcValueError("--gain", "none given and the model proposes none, and with more inputs than outputs "
+                               "no gain L meets (7)", f"run `{hint.command}`: a model-based law needs no gain")
     raise SymilcValueError("--gain", "none given and the model proposes none",
                            f"run `{hint.command}` (it writes the gain symilc proposes), then pass --gain gain.json")
 

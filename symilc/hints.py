@@ -76,9 +76,15 @@ def law_flags(law: Mapping[str, object]) -> list[str]:
     return words
 
 
-def missing_gain(model: str, design) -> Hint:
+def missing_gain(model: str, design, more_inputs: bool = False) -> Hint:
     """No gain given and the model proposes none: the gain ``symilc synthesize MODEL`` proposes (``design``, its
-    ``SynthesisResult`` with the default options) and the command that writes it. Every command says this."""
+    ``SynthesisResult`` with the default options) and the command that writes it. Every command says this.
+    ``more_inputs``: the plant has more inputs than outputs, so no L of any structure meets (7) (I - B_L g_x B keeps
+    an eigenvalue 1); the next step is then a model-based law, which needs no (7)."""
+    if not design.meets and more_inputs:
+        return Hint("no gain: the model proposes none and no --gain was given, and with more inputs than outputs no "
+                    "gain L of any structure meets (7) (I - B_L g_x B keeps an eigenvalue 1); the model-based laws "
+                    "need no (7)", command("symilc", "verify", model, "--law", "noilc"))
     if design.meets:
         coefficients = [[round(float(v), 4) for v in row] for row in design.gain.evaluate([0.0])[0]]
         reason = (f"no gain: the model proposes none and no --gain was given; symilc synthesize proposes the constant "
@@ -116,7 +122,7 @@ def after_verify(model: str, verdict, law: Mapping[str, object]) -> Hint | None:
                     command("symilc", "verify", model, "--law", applies))
     design = verdict.results.get("proposal")
     if design is not None:
-        return missing_gain(model, design)
+        return missing_gain(model, design, verdict.results.get("more_inputs", False))
     if verdict.converges is True:
         return Hint("verify certifies convergence: run the learning loop",
                     command("symilc", "learn", model, *law_flags(law)))

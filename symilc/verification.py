@@ -1487,18 +1487,26 @@ def _proposal(problem, checks, results, margin: float) -> Verdict:
 
     design = synthesize(problem, margin=margin)
     results["proposal"] = design
+    results["more_inputs"] = problem.plant.m > problem.plant.r   # no L of any structure meets (7) then
     if design.success:
+        best = (f"symilc synthesize (constant L, nominal and vertex parameters) "
+                f"{'proposes' if design.meets else 'finds at best'} L = "
+                f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {format_rate(design.rho)}, "
+                f"rho_0 = {design.rho0:.4g}")
         row = Check("proposed gain", design.rho, "rho* < 1", _below_one(design.rho, margin),
-                    f"symilc synthesize (constant L, nominal and vertex parameters) proposes L = "
-                    f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {design.rho:.4g}, "
-                    f"rho_0 = {design.rho0:.4g}; save it with `symilc synthesize MODEL -o gain.json` and verify "
-                    "with --gain", kind="gain")
+                    f"{best}; save it with `symilc synthesize MODEL -o gain.json` and verify with --gain" if design.meets
+                    else f"{best}, which does not meet (7) (rho* at most 1 - {margin:.2g}): no gain is proposed"
+                    + ("; with more inputs than outputs no L of any structure meets it" if results["more_inputs"]
+                       else ""), kind="gain")
     else:
         row = Check("proposed gain", None, "rho* < 1", "unknown", f"synthesize found none: {design.message}",
                     kind="gain")
     checks.append(row)
+    proposed = ("a gain is proposed" if design.meets else
+                "no constant L meets (7)" + (": with more inputs than outputs no L of any structure does"
+                                             if results["more_inputs"] else ""))
     return Verdict(problem.name, checks, "cannot be certified: no learning gain (the model proposes none and none "
-                   "was given); Assumptions 1-4 were checked and a gain is proposed", None, results,
+                   f"was given); Assumptions 1-4 were checked and {proposed}", None, results,
                    checked="Assumptions 1-4 only (no gain)")
 
 

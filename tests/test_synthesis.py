@@ -533,6 +533,23 @@ def test_an_optimum_of_exactly_one_meets_nothing_however_it_rounds(tmp_path, cap
     assert "no structure can" in printed and "richer --structure" not in printed   # every L(t) keeps the eigenvalue 1
 
 
+def test_without_a_gain_a_plant_with_more_inputs_than_outputs_is_sent_to_a_model_based_law(tmp_path, capsys):
+    """No gain anywhere and m > r: the best constant L gives rho* = 1 exactly (the eigenvalue 1 of G's null space
+    stays for every L(t)), so verify proposes none and does not send the user to synthesize (which writes nothing
+    for this plant, whatever --structure), and learn refuses naming the same next step."""
+    model = tmp_path / "projector.py"
+    model.write_text(_PROJECTOR_MODEL.format(w=1.0))
+    assert main(["verify", str(model)]) == 1
+    out = capsys.readouterr().out
+    (row,) = [line for line in out.splitlines() if line.startswith("  proposed gain:")]
+    assert "does not meet (7)" in row and "save it with" not in row
+    assert "a gain is proposed" not in out and "no L of any structure" in out
+    assert out.strip().splitlines()[-1].startswith(f"next: symilc verify {model} --law noilc")
+    assert main(["learn", str(model)]) == 2
+    captured = capsys.readouterr()
+    assert f"symilc verify {model} --law noilc" in captured.err and "synthesize" not in captured.err
+
+
 @pytest.mark.parametrize("bad", ["x", -1.0, 1.0, float("nan")])
 def test_a_bad_margin_names_the_field_and_the_fix(bad):
     """synthesize's and condition's margin: a number in [0, 1), else an error naming "margin" and the default."""
