@@ -615,8 +615,9 @@ def _frozen_check(problem, gain, desired, law, scenarios, margin: float, known=N
     names = _param_text(problem, scenarios[worst])
     over = f"worst of {len(scenarios)} parameter scenario(s) at {names}; " if scenarios.shape[1] else ""
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
-                  f"(sup |Q| r < 1 - margin at every scenario)" if cutoff is not None else
-                  "no low-pass Q can help: r(0) is not below 1 - margin")
+                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else
+                  "no low-pass Q can help: " + ("r(0) >= 1" if frozen.r[0] >= 1 else
+                                                f"r(0) is 1 to within {margin:.2g}"))
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
         value = frozen.sup_with(q)
