@@ -120,8 +120,12 @@ def _require_gain(args, problem) -> None:
     from symilc.hints import missing_gain
     from symilc.synthesis import synthesize
 
-    hint = missing_gain(args.model, synthesize(problem))
+    design = synthesize(problem)
+    hint = missing_gain(args.model, design, problem.plant.m > problem.plant.r)
     _hint(args, hint)   # the line verify prints in the same situation
+    if problem.plant.m > problem.plant.r and not design.meets:
+        raise SymilcValueError("--gain", "none given and the model proposes none, and with more inputs than outputs "
+                               "no gain L meets (7)", f"run `{hint.command}`: a model-based law needs no gain")
     raise SymilcValueError("--gain", "none given and the model proposes none",
                            f"run `{hint.command}` (it writes the gain symilc proposes), then pass --gain gain.json")
 
@@ -440,6 +444,7 @@ def _parse_domain(text: str | None):
 
 
 def _run_synthesize(args) -> int:
+    from symilc import hints
     from symilc.lifted import format_rate
     from symilc.synthesis import synthesize
 
@@ -460,9 +465,14 @@ def _run_synthesize(args) -> int:
         print(f"gain written to {output}" if output is not None else "no -o given: gain not written")
         _hint(args, _after_synthesize(args, output))
     elif result.success:
+        plant = problem.plant
+        advice = (f"no structure can: with more inputs than outputs (m = {plant.m} > r = {plant.r}) every L leaves "
+                  "I - B_L g_x B an eigenvalue 1; the model-based laws need no (7): "
+                  f"`{hints.command('symilc', 'verify', args.model, '--law', 'noilc')}`"
+                  if plant.m > plant.r else
+                  "try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds")
         print(f"no gain of structure {args.structure} meets condition (7): rho* = {format_rate(result.rho)}, not "
-              f"below 1 - {result.margin:.2g}; "
-              "nothing written (try a richer --structure such as pwc:K or poly:D, or narrower parameter or delay bounds)")
+              f"below 1 - {result.margin:.2g}; nothing written ({advice})")
     else:
         print("nothing written: the synthesis did not finish")
     return 0 if meets else 1
@@ -661,7 +671,7 @@ def _after_learn(args, result, problem):
     """The next step after a simulated learning run: the report on success (saying, for a plant with uncertain
     parameters, that the run was one point of the box and the report's verdict covers the box); verify's cure after
     a divergence; a tolerance the run can meet when its error settled above --tol; more iterations while it is
-    still falling."""
+    still falling or too short to tell."""
     from symilc import hints
     from symilc.learning import error_trend
 
@@ -681,7 +691,8 @@ def _after_learn(args, result, problem):
         tol = hints.nice_above(trend.floor)
         return hints.Hint(f"the error settled near {trend.last:.3g}, above --tol {args.tol:g}: the floor of this law's "
                           "fixed point; a tolerance it can meet", hints.rerun(args.argv, "--tol", tol))
-    return hints.Hint("the error is still falling: more iterations",
+    return hints.Hint("the error is still falling: more iterations" if trend.kind == "falling" else
+                      "too few iterations to tell a floor from a rise: more iterations",
                       hints.rerun(args.argv, "--iterations", 2 * args.iterations))
 
 
@@ -740,7 +751,7 @@ def _run_trial(args) -> int:
                           "--next", path.with_name(f"trial_2{path.suffix}"))
     write_trial(path, problem, problem.u0, problem.x0)
     print(f"trial 1 of {problem.name!r} ({problem.N + 1} samples, x0 = {problem.x0.tolist()}) written to {path}; "
-          f"fill in y1..y{problem.plant.r}, then: {first}`{learn}`")
+          f"fill in {'y1' if problem.plant.r == 1 else f'y1..y{problem.plant.r}'}, then: {first}`{learn}`")
     return 0
 
 

@@ -207,8 +207,10 @@ class DelayCurve:
 
     @property
     def largest(self) -> tuple[float, float]:
-        """(delay, rate) of the largest rate on the curve (the first of equal ones)."""
-        i = int(np.argmax(np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)))
+        """(delay, rate) of the largest rate on the curve by the verdict's tie rule (``worst_scenario``: the smallest
+        delay whose rate is within ``TIE`` of the top), so that the worst point's curve names the verdict's worst."""
+        rates = np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)
+        i = worst_scenario(list(range(len(rates))), lambda k: float(rates[k]), lambda k: (self.delays[k], ()))
         return self.delays[i], self.rates[i]
 
     def to_dict(self) -> dict:
@@ -361,7 +363,7 @@ class Verdict(Result):
         lines.insert(1, "  ".join("-" * w for w in widths))
         evidence = [f"  {c.name}: {c.evidence}" for c in self.checks]
         paper = self.paper_conditions
-        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper)})"
+        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper, self.checks)})"
         return "\n".join([f"symilc verify: {self.problem}", *lines, "", "evidence:", *evidence, "",
                           f"checked: {self.checked}", f"paper's conditions (Assumptions 1-4, (7)): {cond}",
                           f"verdict: {self.verdict}"])
@@ -423,9 +425,12 @@ def _paper_conditions(checks) -> dict:
     return {"status": status, "failing": failing, "undecided": undecided}
 
 
-def _paper_names(paper: dict) -> str:
-    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided."""
-    return ", ".join(paper["failing"] + [f"{name} undecided" for name in paper["undecided"]])
+def _paper_names(paper: dict, checks) -> str:
+    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided; a (7) row
+    without a value is "not stated" (no gain L, or no x_d: the verdict says "(7) does not apply")."""
+    unstated = {c.name for c in checks if c.kind == "(7)" and c.value is None}
+    return ", ".join(paper["failing"] + [f"{name} {'not stated' if name in unstated else 'undecided'}"
+                                         for name in paper["undecided"]])
 
 
 def _status(ok: bool | None) -> str:
@@ -606,12 +611,14 @@ def _frozen_check(problem, gain, desired, law, scenarios, margin: float, known=N
     frozen, values = _frozen_values(problem, gain, desired, law, scenarios, known)
     q = capabilities(law).q_filter
     worst = int(np.argmax(values))          # the scenario of the sup, named in the row (r: the worst at each w)
-    cutoff = frozen.suggest_cutoff()
+    cutoff = frozen.suggest_cutoff(target=1.0 - margin)   # a Q the row passes: sup |Q| r at most 1 - margin
     where_p = scenarios[worst].tolist()
     names = _param_text(problem, scenarios[worst])
     over = f"worst of {len(scenarios)} parameter scenario(s) at {names}; " if scenarios.shape[1] else ""
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
-                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
+                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else
+                  "no low-pass Q can help: " + ("r(0) >= 1" if frozen.r[0] >= 1 else
+                                                f"r(0) is 1 to within {margin:.2g}"))
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
         value = frozen.sup_with(q)
@@ -1515,18 +1522,26 @@ def _proposal(problem, checks, results, margin: float) -> Verdict:
 
     design = synthesize(problem, margin=margin)
     results["proposal"] = design
+    results["more_inputs"] = problem.plant.m > problem.plant.r   # no L of any structure meets (7) then
     if design.success:
+        best = (f"symilc synthesize (constant L, nominal and vertex parameters) "
+                f"{'proposes' if design.meets else 'finds at best'} L = "
+                f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {format_rate(design.rho)}, "
+                f"rho_0 = {design.rho0:.4g}")
         row = Check("proposed gain", design.rho, "rho* < 1", _below_one(design.rho, margin),
-                    f"symilc synthesize (constant L, nominal and vertex parameters) proposes L = "
-                    f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {design.rho:.4g}, "
-                    f"rho_0 = {design.rho0:.4g}; save it with `symilc synthesize MODEL -o gain.json` and verify "
-                    "with --gain", kind="gain")
+                    f"{best}; save it with `symilc synthesize MODEL -o gain.json` and verify with --gain" if design.meets
+                    else f"{best}, which does not meet (7) (rho* at most 1 - {margin:.2g}): no gain is proposed"
+                    + ("; with more inputs than outputs no L of any structure meets it" if results["more_inputs"]
+                       else ""), kind="gain")
     else:
         row = Check("proposed gain", None, "rho* < 1", "unknown", f"synthesize found none: {design.message}",
                     kind="gain")
     checks.append(row)
+    proposed = ("a gain is proposed" if design.meets else
+                "no constant L meets (7)" + (": with more inputs than outputs no L of any structure does"
+                                             if results["more_inputs"] else ""))
     return Verdict(problem.name, checks, "cannot be certified: no learning gain (the model proposes none and none "
-                   "was given); Assumptions 1-4 were checked and a gain is proposed", None, results,
+                   f"was given); Assumptions 1-4 were checked and {proposed}", None, results,
                    checked="Assumptions 1-4 only (no gain)")
 
 
@@ -1579,7 +1594,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
            f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
     paper = _paper_conditions(checks)
     cond = ("the paper's conditions hold" if paper["status"] == "pass" else
-            "paper's conditions not met: " + _paper_names(paper))
+            "paper's conditions not met: " + _paper_names(paper, checks))
     decided = [c for c in rows if c.value is not None]
 
     def map_of(c):
