@@ -1,4 +1,6 @@
-"""state_dependent_gain with an f-only bump c(p) x, p in [0, 1], centred at 0.53 and 0.02 wide."""
+"""state_dependent_gain with an f-only bump c(p) x, p in [0, 1], centred at 0.6 and 0.008 wide (c = 6 there).
+
+verify --q-filter 15 certifies the box; the map at p = 0.6 has radius 1.28 and the loop there diverges."""
 import casadi as ca
 
 import symilc

@@ -1,5 +1,5 @@
-"""state_dependent_gain with B(x, p) = 1 + 0.2 sin x - 1.5 p (1 - exp(-(x/1.5)^6)): the same near x_d at every p,
-reversed far from it when p = 1; the first trial u_1 = 3 drives x there."""
+"""state_dependent_gain with B(x, p) = 1 + 0.2 sin x + 10 p (1 - exp(-(x/1.5)^6)): the same near x_d at every p,
+11 times the model's far from it when p = 1; the first trial u_1 = 3 drives x there."""
 import casadi as ca
 
 import symilc
