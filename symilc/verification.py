@@ -207,8 +207,10 @@ class DelayCurve:
 
     @property
     def largest(self) -> tuple[float, float]:
-        """(delay, rate) of the largest rate on the curve (the first of equal ones)."""
-        i = int(np.argmax(np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)))
+        """(delay, rate) of the largest rate on the curve by the verdict's tie rule (``worst_scenario``: the smallest
+        delay whose rate is within ``TIE`` of the top), so that the worst point's curve names the verdict's worst."""
+        rates = np.nan_to_num(np.asarray(self.rates, dtype=float), nan=-np.inf)
+        i = worst_scenario(list(range(len(rates))), lambda k: float(rates[k]), lambda k: (self.delays[k], ()))
         return self.delays[i], self.rates[i]
 
     def to_dict(self) -> dict:
@@ -361,7 +363,7 @@ class Verdict(Result):
         lines.insert(1, "  ".join("-" * w for w in widths))
         evidence = [f"  {c.name}: {c.evidence}" for c in self.checks]
         paper = self.paper_conditions
-        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper)})"
+        cond = "pass" if paper["status"] == "pass" else f"{paper['status']} ({_paper_names(paper, self.checks)})"
         return "\n".join([f"symilc verify: {self.problem}", *lines, "", "evidence:", *evidence, "",
                           f"checked: {self.checked}", f"paper's conditions (Assumptions 1-4, (7)): {cond}",
                           f"verdict: {self.verdict}"])
@@ -423,9 +425,12 @@ def _paper_conditions(checks) -> dict:
     return {"status": status, "failing": failing, "undecided": undecided}
 
 
-def _paper_names(paper: dict) -> str:
-    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided."""
-    return ", ".join(paper["failing"] + [f"{name} undecided" for name in paper["undecided"]])
+def _paper_names(paper: dict, checks) -> str:
+    """The rows of ``paper_conditions`` that do not pass, in words: those that fail, then those undecided; a (7) row
+    without a value is "not stated" (no gain L, or no x_d: the verdict says "(7) does not apply")."""
+    unstated = {c.name for c in checks if c.kind == "(7)" and c.value is None}
+    return ", ".join(paper["failing"] + [f"{name} {'not stated' if name in unstated else 'undecided'}"
+                                         for name in paper["undecided"]])
 
 
 def _status(ok: bool | None) -> str:
@@ -546,7 +551,8 @@ def _condition_checks(problem, gain, desired, norm, per_sample, margin: float, s
                  "; below 1 on the grid, not between its points: a finer grid (per_sample) decides")
     label = {2: "2-norm", 1: "1-norm", np.inf: "inf-norm"}[rho.norm]
     c7 = Check("(7) sup rho(t)", rho.sup, "< 1", status,
-               f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g}; worst over "
+               f"{label}, {rho.timepts.size} points on [0, T]; bound between grid points {rho.bound:.4g} (from rho and rho' "
+               f"at the grid points: a change of L, B or g narrower than the grid spacing is not seen); worst over "
                f"{len(rho.scenarios)} parameter scenario(s); rho(0) = {rho.rho[0]:.4g}{undecided}",
                f"t = {rho.argmax:.4g}" + (f", p = {rho.worst_scenario.tolist()}" if rho.worst_scenario.size else ""),
                kind="(7)", params=rho.worst_scenario.tolist() if rho.worst_scenario.size else None)
@@ -605,12 +611,14 @@ def _frozen_check(problem, gain, desired, law, scenarios, margin: float, known=N
     frozen, values = _frozen_values(problem, gain, desired, law, scenarios, known)
     q = capabilities(law).q_filter
     worst = int(np.argmax(values))          # the scenario of the sup, named in the row (r: the worst at each w)
-    cutoff = frozen.suggest_cutoff()
+    cutoff = frozen.suggest_cutoff(target=1.0 - margin)   # a Q the row passes: sup |Q| r at most 1 - margin
     where_p = scenarios[worst].tolist()
     names = _param_text(problem, scenarios[worst])
     over = f"worst of {len(scenarios)} parameter scenario(s) at {names}; " if scenarios.shape[1] else ""
     suggestion = (f"suggested Q: Butterworth(4) forward-backward with cutoff below {cutoff:.3g} rad/s "
-                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else "no low-pass Q can help: r(0) >= 1")
+                  f"(sup |Q| r < 1 at every scenario)" if cutoff is not None else
+                  "no low-pass Q can help: " + ("r(0) >= 1" if frozen.r[0] >= 1 else
+                                                f"r(0) is 1 to within {margin:.2g}"))
     first = "never on the grid" if frozen.first_above_one is None else f"from w = {frozen.first_above_one:.3g} rad/s"
     if q is not None:   # the law's digital Q: its response is periodic in w, so only up to the Nyquist rate
         value = frozen.sup_with(q)
@@ -1172,22 +1180,52 @@ def run_from_start(problem, law, delay: float, params, reference: SampledMap, it
                     errors, why)
 
 
-def _start_check(problem, law, maps, iterations: int, budget: Budget) -> tuple[Check, StartRun] | None:
-    """The run from the declared start at the worst converging scenario (largest rate), or None when none converges."""
+def _start_scenarios(maps, design) -> list:
+    """The scenarios the run from the declared start is made at: the worst converging one (largest rate), then each
+    design point (the nominal point and the vertices, or the design that stands for them) at its own worst
+    converging delay; [(key, SampledMap)], the worst first, each scenario once."""
     ok = [(key, m) for key, m in maps.items() if isinstance(m, SampledMap) and m.verdict.converges]
     if not ok:
+        return []
+    order = [max(ok, key=lambda kv: kv[1].rate)]
+    for pt in (tuple(float(v) for v in row) for row in np.atleast_2d(design)):
+        at = [(key, m) for key, m in ok if key[1] == pt]
+        if at:
+            best = max(at, key=lambda kv: kv[1].rate)
+            if all(best[0] != key for key, _ in order):
+                order.append(best)
+    return order
+
+
+def _start_check(problem, law, maps, iterations: int, budget: Budget, design=()) -> tuple[Check, StartRun] | None:
+    """The run from the declared start at the worst converging scenario and at each design point
+    (``_start_scenarios``): a start that leaves the basin at one vertex only is seen there. The row reports the first
+    run that does not enter the certified neighbourhood, else the worst scenario's; None when no map converges."""
+    order = _start_scenarios(maps, design)
+    if not order:
         return None
-    (tau, pt), m = max(ok, key=lambda kv: kv[1].rate)
-    run = run_from_start(problem, law, tau, np.array(pt), m, iterations, budget)
+    runs = []
+    for (tau, pt), m in order:
+        runs.append(((tau, pt), run_from_start(problem, law, tau, np.array(pt), m, iterations, budget)))
+        if runs[-1][1].outcome != "enters":
+            break
+    (tau, pt), run = runs[-1] if runs[-1][1].outcome != "enters" else runs[0]
     where = f"tau = {tau:.4g}" + (f", {_param_text(problem, pt)}" if pt else "")
     status = {"enters": "pass", "diverges": "fail", "undecided": "unknown"}[run.outcome]
     text = {"enters": "enters the certified neighbourhood", "diverges": "diverges",
             "undecided": "does not enter the certified neighbourhood"}[run.outcome]
+    which = "the worst converging scenario" if (tau, pt) == order[0][0] else "the design point"
+    others = ""
+    if run.outcome == "enters" and len(runs) > 1:
+        others = (f"; also at the {len(runs) - 1} other design point(s), each at its worst delay: every run enters "
+                  f"(the latest at trial {max(r.entered for _, r in runs)})")
+    elif run.outcome != "enters" and len(runs) > 1:
+        others = f"; the {len(runs) - 1} run(s) before it, at the worst converging scenario and design points, enter"
     return Check("from the declared start", run.error_sup[-1] if run.error_sup else None,
                  "enters the certified neighbourhood", status,
-                 f"the loop from the declared x_1(0), u_1 (no w, v) at the worst converging scenario {where} "
+                 f"the loop from the declared x_1(0), u_1 (no w, v) at {which} {where} "
                  f"{text}: {run.why}; sup|e| per trial {_fmt_set(run.error_sup[:6])}"
-                 + ("..." if len(run.error_sup) > 6 else ""), where, kind="start", delay=tau,
+                 + ("..." if len(run.error_sup) > 6 else "") + others, where, kind="start", delay=tau,
                  params=list(pt) or None), run
 
 
@@ -1412,6 +1450,9 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
         bar.set_postfix_str("cells")
         box = box_certificate(problem, law_obj, desired, budget, law_jac, known=maps, compiled=taus,
                               probes=None if sample is None else sample.ranked())
+        if box.divergent:   # a cell's centre diverges: a scenario of the box, counted as the search's are
+            maps.update(box.divergent)
+            stages.append(f"{len(box.divergent)} at the centre of a cell of the box, shown to diverge")
     results["box"] = box
     conditions_at = _points_looked_at(problem, design, maps, box, sample)
     if paper is not None:
@@ -1454,7 +1495,7 @@ def _sampled_verdict(problem, law_obj, desired, checks, results, delays, design,
     converges = _converges(maps)
     start_run = None
     if start_trials and converges is True:
-        found = _start_check(problem, law_obj, maps, start_trials, budget)
+        found = _start_check(problem, law_obj, maps, start_trials, budget, design)
         if found is not None:
             checks.append(found[0])
             start_run = results["start"] = found[1]
@@ -1481,18 +1522,26 @@ def _proposal(problem, checks, results, margin: float) -> Verdict:
 
     design = synthesize(problem, margin=margin)
     results["proposal"] = design
+    results["more_inputs"] = problem.plant.m > problem.plant.r   # no L of any structure meets (7) then
     if design.success:
+        best = (f"symilc synthesize (constant L, nominal and vertex parameters) "
+                f"{'proposes' if design.meets else 'finds at best'} L = "
+                f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {format_rate(design.rho)}, "
+                f"rho_0 = {design.rho0:.4g}")
         row = Check("proposed gain", design.rho, "rho* < 1", _below_one(design.rho, margin),
-                    f"symilc synthesize (constant L, nominal and vertex parameters) proposes L = "
-                    f"{np.round(design.gain.evaluate([0.0])[0], 4).tolist()} with sup rho = {design.rho:.4g}, "
-                    f"rho_0 = {design.rho0:.4g}; save it with `symilc synthesize MODEL -o gain.json` and verify "
-                    "with --gain", kind="gain")
+                    f"{best}; save it with `symilc synthesize MODEL -o gain.json` and verify with --gain" if design.meets
+                    else f"{best}, which does not meet (7) (rho* at most 1 - {margin:.2g}): no gain is proposed"
+                    + ("; with more inputs than outputs no L of any structure meets it" if results["more_inputs"]
+                       else ""), kind="gain")
     else:
         row = Check("proposed gain", None, "rho* < 1", "unknown", f"synthesize found none: {design.message}",
                     kind="gain")
     checks.append(row)
+    proposed = ("a gain is proposed" if design.meets else
+                "no constant L meets (7)" + (": with more inputs than outputs no L of any structure does"
+                                             if results["more_inputs"] else ""))
     return Verdict(problem.name, checks, "cannot be certified: no learning gain (the model proposes none and none "
-                   "was given); Assumptions 1-4 were checked and a gain is proposed", None, results,
+                   f"was given); Assumptions 1-4 were checked and {proposed}", None, results,
                    checked="Assumptions 1-4 only (no gain)")
 
 
@@ -1545,7 +1594,7 @@ def _overall(problem, checks, converges, rows, maps, around: str = "x_d") -> str
            f"(sup rho = {c7.value:.3g})" if c7.value is not None else "(7) does not apply (no gain L)")
     paper = _paper_conditions(checks)
     cond = ("the paper's conditions hold" if paper["status"] == "pass" else
-            "paper's conditions not met: " + _paper_names(paper))
+            "paper's conditions not met: " + _paper_names(paper, checks))
     decided = [c for c in rows if c.value is not None]
 
     def map_of(c):
