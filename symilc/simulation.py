@@ -158,6 +158,10 @@ _GENERATOR_FILES = ("simulation.py", "implicit.py", "plant.py", "stepping.py", "
 _FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-fno-semantic-interposition", "-shared")
 _SWEEP_FLAGS = ("-O2", "-fPIC", "-fno-semantic-interposition", "-shared")  # the sweep build (-O3 compiles 5x longer)
 _KEPT = 32                      # compiled trials kept in memory, least recently used dropped first
+# from this many trial-samples (trials x (N + 1)) on, ``simulate_jacobian``'s central differences run in the fixed
+# build's SIMD lanes: a smaller batch takes less time in C on every core than compiling the lanes once (seconds, per
+# delay: verify forms a map at each delay of its search)
+_JACOBIAN_LANES_FROM = 1_000_000
 
 
 @dataclass(repr=False)
@@ -2269,7 +2273,8 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     J_x0 shape (N+1, r, n). The step is ``step`` scaled by max(1, |entry|); the error is
     O(step^2) (about 1e-10 relative) -- checked against CasADi forward AD in the tests. Batched
     differences beat compiled AD here: the derivative of the unrolled trial takes minutes to compile.
-    ``build``, ``steps`` as in ``simulate_batch``.
+    ``build``, ``steps`` as in ``simulate_batch``; the batch runs in the SIMD lanes only from
+    ``_JACOBIAN_LANES_FROM`` trial-samples on (in C on every core below: the same results).
     """
     p = check_problem(problem)
     n, m, n_samples = p.plant.n, p.plant.m, p.N + 1
@@ -2279,9 +2284,10 @@ def simulate_jacobian(problem, u, x0=None, delay=None, disturbances: bool = True
     base = np.concatenate([u.reshape(-1), x0])
     h = step * np.maximum(1.0, np.abs(base))
     shifted = np.concatenate([base + np.diag(h), base - np.diag(h)])  # (2 size, size)
-    runs = simulate_batch(p, shifted[:, :n_samples * m].reshape(-1, n_samples, m), x0=shifted[:, n_samples * m:],
-                          delay=delay, disturbances=disturbances, params=params, hold=hold, substeps=substeps, build=build,
-                          steps=steps)
+    runs = simulator(p, substeps, steps).run_batch(
+        shifted[:, :n_samples * m].reshape(-1, n_samples, m), x0=shifted[:, n_samples * m:], delay=delay,
+        disturbances=disturbances, params=params, hold=hold, build=build,
+        simd=shifted.shape[0] * n_samples >= _JACOBIAN_LANES_FROM)   # the same bits either way
     failed = [r for r in runs if not r.success]
     if failed:
         raise SymilcValueError("u", f"a perturbed trial failed ({failed[0].message})",
