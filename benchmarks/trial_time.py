@@ -257,21 +257,25 @@ def seed_table(rounds: int, repeat: int = 500) -> tables.Table:
     """seed_example on [0, H]: the compiled trial's time and what each further sample costs."""
     problem = symilc.load_problem("seed_example")
     u = np.random.default_rng(0).normal(size=(problem.N + 1, 2)) * 0.3
-    rows, before = [], None
+    rows, before, per_sample = [], None, []
     for horizon in (2.0, 4.0, 6.0, 8.0, 10.0):
         part = problem.replace(horizon=horizon)
         call, substeps = compiled_call(part, u[:part.N + 1])
         seconds = best(call, rounds, repeat)
         size = float(np.abs(symilc.simulate(part, u[:part.N + 1]).x).max())
-        step = "-" if before is None else f"{(seconds - before[1]) / (part.N - before[0]) * 1e6:.2f}"
-        rows.append((f"{horizon:g}", str(part.N), str(substeps), f"{size:.3g}", f"{seconds * 1e6:.1f}", step))
+        if before is not None:
+            per_sample.append((seconds - before[1]) / (part.N - before[0]))
+        rows.append((f"{horizon:g}", str(part.N), str(substeps), f"{size:.3g}", f"{seconds * 1e6:.1f}",
+                     f"{per_sample[-1] * 1e6:.2f}" if before is not None else "-"))
         before = (part.N, seconds)
+    small, large = per_sample[0], float(np.mean(per_sample[1:]))   # [2, 4]: |x| < 1e8; from 4 on: beyond
     return tables.Table(
         f"seed_example on [0, H], input u ~ 0.3 N(0, 1): symilc's compiled trial (the C call), fastest of {rounds} "
         f"rounds of {repeat} calls",
         ("H", "N", "substeps", "max |x| on [0, H]", "us per trial", "us per sample since the row above"), rows,
-        ("A sample costs three to four times as much once |x(t - tau)| passes about 1e8: the C library's sin and cos "
-         "reduce such arguments by their slow large-argument path.",))
+        (f"A sample costs {large / small:.1f}x as much once |x(t - tau)| passes about 1e8 (the mean of the rows from "
+         f"H = 6 on over the H = 4 row): the C library's sin and cos reduce such arguments by their slow "
+         "large-argument path.",))
 
 
 def main() -> None:
